@@ -1,0 +1,197 @@
+"""Simulation of the one `TransportModel`: fixed-step RK4 over whole records, and a CVODES reference.
+
+Inputs are held over each sample (zero-order hold at the controller's 2 ms period). The fixed-step
+integrator takes ``substeps`` RK4 steps per sample; one sample is a CasADi `Function` compiled to
+C, and a whole record is that function chained by ``mapaccum`` (and ``map`` over runs), so no
+Python loop runs per step. An input delay tau = m*dt + f*dt is exact on the held input: in sample
+k the plant sees u[k-m-1] for the first f*dt and u[k-m] for the rest, each part integrated with
+its own substeps.
+
+Slack: eq. (9) is evaluated with ``max(0, .)`` at every stage of every substep, so the tension
+is never negative; the kink costs accuracy only in the step in which the tape goes slack or taut.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tapeid.errors import ParameterError, SolverError
+from tapeid.model.codegen import compiled
+from tapeid.model.physics import TransportModel
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """A simulated record.
+
+    Attributes
+    ----------
+    t : ndarray (N,)
+        Sample times [s].
+    x : ndarray (N+1, n_states)
+        States at each sample time, and after the last sample.
+    y : ndarray (N, 2)
+        Outputs [V (m/s), measured T (N)] at each sample time.
+    u : ndarray (N, 2)
+        The inputs applied (before any input delay) [V].
+    state_names : tuple of str
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    state_names: tuple[str, ...]
+
+    def state(self, name: str) -> np.ndarray:
+        """One state over the record (N+1 values)."""
+        return self.x[:, self.state_names.index(name)]
+
+
+def rk4(ode: ca.Function, x, u, p, h, n: int):
+    """``n`` RK4 steps of size ``h`` of ``ode(x, u, p)`` with ``u`` held (symbolic)."""
+    for _ in range(n):
+        k1 = ode(x, u, p)
+        k2 = ode(x + h / 2 * k1, u, p)
+        k3 = ode(x + h / 2 * k2, u, p)
+        k4 = ode(x + h * k3, u, p)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+class Simulator:
+    """Fixed-step simulator of a `TransportModel` at sample period ``sample_time``.
+
+    Parameters
+    ----------
+    model : TransportModel
+    sample_time : float
+        Sample period [s]; the paper's controller runs at 500 Hz (2 ms).
+    substeps : int
+        RK4 steps per sample (per part of a sample when an input delay splits it).
+    compile : bool
+        Generate and compile C for whole records (cached on disk); otherwise CasADi's VM.
+
+    Attributes
+    ----------
+    sample : casadi.Function
+        ``(x, u_prev, u, p, frac) -> (x_next, y)``: one sample, ``u_prev`` acting for the first
+        ``frac`` of it (the delayed-input split), ``y`` the outputs at the sample's start. It is
+        symbolic, so that other graphs (the closed-loop lab, the fitting NLPs) can embed it.
+    """
+
+    def __init__(self, model: TransportModel, sample_time: float = 0.002, substeps: int = 4, compile: bool = True):
+        if not (isinstance(sample_time, (int, float)) and sample_time > 0 and math.isfinite(sample_time)):
+            raise ParameterError(f"sample_time = {sample_time!r} s; expected a positive period")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ParameterError(f"substeps = {substeps!r}; expected a positive integer")
+        self.model = model
+        self.sample_time = float(sample_time)
+        self.substeps = substeps
+        nx = model.n_states
+        x = ca.SX.sym("x", nx)
+        u_prev = ca.SX.sym("u_prev", 2)
+        u = ca.SX.sym("u", 2)
+        p = ca.SX.sym("p", len(model.parameter_names))
+        frac = ca.SX.sym("frac")
+        h = self.sample_time / substeps
+        if model.input_delay_parameter is None:
+            x_next = rk4(model.ode, x, u, p, h, substeps)
+        else:
+            x_mid = rk4(model.ode, x, u_prev, p, frac * h, substeps)
+            x_next = rk4(model.ode, x_mid, u, p, (1 - frac) * h, substeps)
+        y = model.output(x, u, p)
+        sample = ca.Function("tapeid_sample", [x, u_prev, u, p, frac], [x_next, y],
+                             ["x", "u_prev", "u", "p", "frac"], ["x_next", "y"], {"cse": True})
+        self.sample = sample
+        self.compile = compile
+        self._records: dict[tuple[int, int], ca.Function] = {}
+
+    def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
+        """``(x0, U_prev, U, p, frac) -> (X, Y)`` for ``n_runs`` records of ``n_samples``.
+
+        One sample chained by ``mapaccum`` over the record and ``map`` over the runs; inputs and
+        outputs of the runs are stacked side by side (X is nx x (R*N), Y is 2 x (R*N)).
+        Compiled to C once per shape and cached.
+        """
+        key = (n_samples, n_runs)
+        if key not in self._records:
+            record = self.sample.mapaccum("tapeid_record", n_samples)
+            if n_runs > 1:
+                record = record.map(f"tapeid_runs_{n_runs}", "serial", n_runs, [], [])
+            self._records[key] = compiled(record, ("-O3",)) if self.compile else record
+        return self._records[key]
+
+    def _delayed_inputs(self, u: np.ndarray, p: np.ndarray):
+        tau = self.model.input_delay(p)
+        m, frac = divmod(tau / self.sample_time, 1.0)
+        m = int(m)
+        # Before the record starts the input is taken to have been u[0] (steady pre-history).
+        pad = np.concatenate([np.repeat(u[:1], m + 1, axis=0), u], axis=0)
+        n = len(u)
+        return pad[:n], pad[1:n + 1], float(frac)
+
+    def simulate(self, x0, u, p) -> SimulationResult:
+        """Simulate one record.
+
+        Parameters
+        ----------
+        x0 : array (n_states,)
+            Initial state.
+        u : array (N, 2)
+            Inputs [V], held over each sample.
+        p : array
+            Parameter vector (`TransportModel.parameter_vector`).
+        """
+        res = self.simulate_runs(np.asarray(x0, float)[None], np.asarray(u, float)[None], p)
+        return res[0]
+
+    def simulate_runs(self, x0s, us, p) -> list[SimulationResult]:
+        """Simulate R records of equal length at once (``map`` over runs); x0s (R, nx), us (R, N, 2)."""
+        x0s = np.atleast_2d(np.asarray(x0s, dtype=float))
+        us = np.asarray(us, dtype=float)
+        p = np.asarray(p, dtype=float)
+        if us.ndim != 3 or us.shape[2] != 2 or us.shape[0] != x0s.shape[0]:
+            raise ParameterError(f"inputs must have shape (runs, samples, 2) matching {x0s.shape[0]} initial states; got {us.shape}")
+        if x0s.shape[1] != self.model.n_states:
+            raise ParameterError(f"initial state has {x0s.shape[1]} entries; the model has {self.model.n_states} states {self.model.state_names}")
+        if not (np.all(np.isfinite(us)) and np.all(np.isfinite(x0s)) and np.all(np.isfinite(p))):
+            raise ParameterError("inputs, initial states and parameters must be finite (NaN or inf found)")
+        R, N, _ = us.shape
+        u_prev, u_now, frac = zip(*(self._delayed_inputs(us[r], p) for r in range(R)))
+        X, Y = self.record_function(N, R)(x0s.T, np.hstack([a.T for a in u_prev]), np.hstack([a.T for a in u_now]),
+                    np.repeat(p[:, None], R, axis=1), np.asarray(frac)[None])
+        X = np.asarray(X).reshape(self.model.n_states, R, N)
+        Y = np.asarray(Y).reshape(2, R, N)
+        if not np.all(np.isfinite(X)):
+            raise SolverError("the fixed-step simulation diverged (non-finite state); reduce sample_time or add substeps")
+        t = np.arange(N) * self.sample_time
+        return [SimulationResult(t, np.vstack([x0s[r], X[:, r].T]), Y[:, r].T, us[r], self.model.state_names)
+                for r in range(R)]
+
+
+def simulate_reference(model: TransportModel, x0, u, p, sample_time: float = 0.002,
+                       rtol: float = 1e-10, atol: float = 1e-12) -> SimulationResult:
+    """Variable-step reference: CVODES on the same model, sample by sample with the input held.
+
+    For accuracy checks of `Simulator`; it is 10-100x slower. Input delays are not supported here.
+    """
+    if model.input_delay_parameter is not None:
+        raise ParameterError("simulate_reference does not support input-delay effects")
+    x = ca.MX.sym("x", model.n_states)
+    q = ca.MX.sym("q", 2 + len(model.parameter_names))
+    dae = {"x": x, "p": q, "ode": model.ode(x, q[:2], q[2:])}
+    integ = ca.integrator("reference", "cvodes", dae, 0.0, sample_time,
+                          {"abstol": atol, "reltol": rtol, "max_num_steps": 100000})
+    u = np.asarray(u, dtype=float)
+    p = np.asarray(p, dtype=float)
+    N = len(u)
+    step = ca.Function("reference_step", [x, q], [integ(x0=x, p=q)["xf"], model.output(x, q[:2], q[2:])])
+    X, Y = step.mapaccum("reference_record", N)(np.asarray(x0, float), np.vstack([u.T, np.repeat(p[:, None], N, axis=1)]))
+    X = np.asarray(X)
+    return SimulationResult(np.arange(N) * sample_time, np.vstack([np.asarray(x0, float), X.T]),
+                            np.asarray(Y).T, u, model.state_names)
