@@ -1,0 +1,98 @@
+"""The ``tapeid`` command line: arguments in, library calls, text or JSON out.
+
+No computation lives here: each subcommand parses its options, calls one library function and
+formats what it returns. Errors that tapeid raises on purpose (bad input, failed solvers) are
+printed as one line on stderr with exit status 2; anything else is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Sequence
+
+import numpy as np
+
+from tapeid import __version__
+from tapeid.errors import TapeidError
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.summary import ModelSummary, describe
+
+
+def _format_matrix(name: str, M: np.ndarray, rows: Sequence[str], cols: Sequence[str]) -> str:
+    width = max(12, *(len(c) + 2 for c in cols))
+    head = f"{name:>10} " + "".join(f"{c:>{width}}" for c in cols)
+    lines = [head]
+    for r, row in zip(rows, M):
+        lines.append(f"{r:>10} " + "".join(f"{v:>{width}.5g}" for v in row))
+    return "\n".join(lines)
+
+
+def format_model_summary(summary: ModelSummary) -> str:
+    """Human-readable text of ``tapeid model``."""
+    lin = summary.linear
+    op = lin.operating_point
+    out = [
+        f"Linear model at r1 = {op.r1 * 1e3:.3g} mm, r2 = {op.r2 * 1e3:.3g} mm, "
+        f"V = {op.speed:.3g} m/s, T = {op.tension:.3g} N",
+        f"state {list(lin.state_names)}, input {list(lin.input_names)} [V], output V [m/s], T [N]",
+        "",
+        _format_matrix("A", lin.A, lin.state_names, lin.state_names),
+        "",
+        _format_matrix("B", lin.B, lin.state_names, lin.input_names),
+        "",
+        _format_matrix("C", lin.C, lin.output_names, lin.state_names),
+        "",
+        _format_matrix("D", lin.D, lin.output_names, lin.input_names),
+        "",
+        "poles [rad/s]: " + ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" for p in lin.poles),
+        f"tension mode: {summary.tension_mode_hz:.2f} Hz natural frequency, damping ratio "
+        f"{summary.tension_mode_damping:.3f}; |u2->T| peaks at {summary.peak_hz:.2f} Hz",
+    ]
+    for c in summary.channels:
+        out.append(f"  {c.channel}: {c.gain_db:7.2f} dB, phase {c.phase_deg:8.2f} deg "
+                   f"({c.lag_deg:.1f} deg behind its low-frequency phase)")
+    return "\n".join(out)
+
+
+def _cmd_model(args: argparse.Namespace) -> int:
+    plant = PlantParameters()
+    op = OperatingPoint(r1=args.r1, r2=args.r2, speed=args.speed, tension=args.tension).validated(plant)
+    summary = describe(plant, op, full=args.full)
+    if args.json:
+        print(json.dumps(summary.to_dict(), indent=2))
+    else:
+        print(format_model_summary(summary))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(prog="tapeid", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"tapeid {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    model = sub.add_parser("model", help="the linear model at an operating point (paper section II-C)")
+    model.add_argument("--r1", type=float, default=13e-3, help="reel-1 radius [m] (default 0.013)")
+    model.add_argument("--r2", type=float, default=19e-3, help="reel-2 radius [m] (default 0.019)")
+    model.add_argument("--speed", type=float, default=5.0, help="tape speed [m/s] (default 5)")
+    model.add_argument("--tension", type=float, default=0.28, help="tape tension [N] (default 0.28)")
+    model.add_argument("--full", action="store_true", help="the full 7-state model instead of the paper's [T, omega1, omega2]")
+    model.add_argument("--json", action="store_true", help="print one JSON object")
+    model.set_defaults(func=_cmd_model)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``tapeid`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except TapeidError as exc:
+        print(f"tapeid {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

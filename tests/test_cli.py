@@ -1,0 +1,36 @@
+"""The command line: output keys, numbers and error messages (run in-process through ``main``)."""
+
+import json
+
+import pytest
+
+from tapeid.cli import main
+
+
+def test_model_json_has_the_documented_keys_and_numbers(capsys):
+    assert main(["model", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("A", "B", "C", "D", "poles", "tension_mode_hz", "tension_mode_damping"):
+        assert key in out
+    assert len(out["A"]) == 3 and len(out["B"][0]) == 2 and len(out["C"]) == 2
+    assert out["tension_mode_hz"] == pytest.approx(47.3, abs=0.3)
+    assert all(len(p) == 2 for p in out["poles"])
+    assert max(p[1] for p in out["poles"]) / (2 * 3.141592653589793) == pytest.approx(46.6, abs=0.3)
+
+
+def test_model_text_and_full_model(capsys):
+    assert main(["model", "--r1", "0.016", "--r2", "0.016", "--full"]) == 0
+    text = capsys.readouterr().out
+    assert "theta1" in text and "tension mode" in text and "u2->T" in text
+
+
+def test_model_refuses_negative_tension_with_a_clear_message(capsys):
+    assert main(["model", "--tension", "-0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "'tension' = -0.1" in err and "positive" in err
+    assert "Traceback" not in err
+
+
+def test_model_refuses_radius_outside_the_reel(capsys):
+    assert main(["model", "--r1", "0.05"]) == 2
+    assert "[r_inner, r_outer]" in capsys.readouterr().err

@@ -1,0 +1,98 @@
+"""Fixed-step simulation: accuracy against CVODES, slack, batching and bad input."""
+
+import numpy as np
+import pytest
+
+from tapeid.errors import ParameterError
+from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, simulate_reference, trim
+
+DT = 0.002
+
+
+@pytest.fixture(scope="module")
+def model():
+    return TransportModel()
+
+
+@pytest.fixture(scope="module")
+def simulator(model):
+    return Simulator(model, sample_time=DT, substeps=4)
+
+
+def startup_inputs(model, plant, n):
+    """Open-loop start-up: from the input that holds 0.28 N at rest to the trim input of 5 m/s, by a raised cosine over 0.3 s."""
+    p = model.parameter_vector(plant)
+    r1, r2 = 13e-3, 19e-3
+    u_rest = np.array([-0.28 * r1 / plant.Kt, 0.28 * r2 / plant.Kt])  # tension torque balanced, eqs. (6)-(7)
+    _, u_run = trim(model, plant, OperatingPoint(r1, r2, 5.0, 0.28), p)
+    t = np.arange(n) * DT
+    blend = 0.5 * (1 - np.cos(np.pi * np.clip(t / 0.3, 0, 1)))
+    u = u_rest + blend[:, None] * (u_run - u_rest)
+    x0 = model.initial_state(plant, r1, r2, stretch=0.28 / plant.K)
+    return x0, u, p
+
+
+def test_fixed_step_matches_cvodes_on_a_2s_startup(model, simulator):
+    plant = PlantParameters()
+    x0, u, p = startup_inputs(model, plant, 1000)
+    fixed = simulator.simulate(x0, u, p)
+    ref = simulate_reference(model, x0, u, p, sample_time=DT)
+    assert fixed.y[-1, 0] > 4.0  # it did start up
+    assert fixed.y[:, 1].min() > 0  # and stayed taut: the comparison is not across a kink
+    err = np.max(np.abs(fixed.y - ref.y), axis=0) / np.max(np.abs(ref.y), axis=0)
+    assert np.all(err < 1e-4), err
+    err_x = np.max(np.abs(fixed.x - ref.x), axis=0) / np.maximum(np.max(np.abs(ref.x), axis=0), 1e-12)
+    assert np.max(err_x[:5]) < 1e-4
+
+
+def test_slack_gives_zero_tension_never_negative(model, simulator):
+    """Reel 2 driven backwards while reel 1 holds: the tape goes slack, T = 0, and the integration goes on."""
+    plant = PlantParameters()
+    p = model.parameter_vector(plant)
+    r1, r2 = 13e-3, 19e-3
+    x0 = model.initial_state(plant, r1, r2, stretch=0.28 / plant.K)
+    n = 500
+    u = np.empty((n, 2))
+    u[:, 0] = -0.28 * r1 / plant.Kt  # reel 1 holds against the tension it had
+    u[:, 1] = -1.0  # reel 2 unwinds
+    res = simulator.simulate(x0, u, p)
+    T = res.y[:, 1]
+    assert np.all(np.isfinite(res.x))
+    assert T.min() == 0.0  # exactly zero when slack, not a small negative number
+    slack = T == 0.0
+    assert slack.sum() > 0.5 * n  # most of the run is slack
+    assert res.state("S")[-1] < 0  # the tape has more length than the span: stretch negative
+    assert res.state("omega2")[-1] < 0  # reel 2 kept running backwards
+
+
+def test_runs_are_simulated_together_and_match_one_by_one(model, simulator):
+    plant = PlantParameters()
+    p = model.parameter_vector(plant)
+    x0, u0 = trim(model, plant, OperatingPoint(), p)
+    rng = np.random.default_rng(3)
+    us = u0 + 0.05 * rng.standard_normal((3, 256, 2))
+    together = simulator.simulate_runs(np.repeat(x0[None], 3, axis=0), us, p)
+    alone = simulator.simulate(x0, us[2], p)
+    np.testing.assert_allclose(together[2].y, alone.y, rtol=1e-12, atol=1e-14)
+    assert not np.allclose(together[0].y, together[1].y)
+
+
+def test_compiled_and_virtual_machine_agree(model, simulator):
+    plant = PlantParameters()
+    x0, u, p = startup_inputs(model, plant, 200)
+    vm = Simulator(model, sample_time=DT, substeps=4, compile=False)
+    np.testing.assert_allclose(simulator.simulate(x0, u, p).y, vm.simulate(x0, u, p).y, rtol=1e-10, atol=1e-12)
+
+
+def test_bad_simulation_input_is_refused(model, simulator):
+    plant = PlantParameters()
+    p = model.parameter_vector(plant)
+    x0 = model.initial_state(plant, 13e-3, 19e-3)
+    with pytest.raises(ParameterError, match="NaN"):
+        simulator.simulate(x0, np.full((10, 2), np.nan), p)
+    with pytest.raises(ParameterError, match="shape"):
+        simulator.simulate(x0, np.zeros((10, 3)), p)
+    with pytest.raises(ParameterError, match="sample_time"):
+        Simulator(model, sample_time=-1.0)
+    with pytest.raises(ParameterError, match="r1"):
+        model.initial_state(plant, 0.05, 19e-3)
