@@ -13,14 +13,16 @@ The paper writes the state with T instead of S; we integrate S because T is not 
 slack branch of eq. (9), and recover the paper's coordinates exactly in `tapeid.model.linearize`.
 
 Unmodelled effects (``shared/spec/diagnosis.md``) are `Effect` objects handed to the
-constructor: each may add states and parameters and rewrite one stage of the physics (the motor
-torque, the friction, the contact radius, the spring constant, the tension measurement) or add
-an input delay. They extend this one model; they never copy it.
+constructor: each may add states and parameters, rewrite one stage of the physics (the motor
+torque, the friction, the contact radius, the spring constant, the tension measurement), give
+the derivatives of its states (which may read the true tension) or add an input delay. They
+extend this one model; they never copy it.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import ClassVar, Mapping, Sequence
 
@@ -79,10 +81,12 @@ class Effect:
 
     Subclasses set the class attributes and override the hooks they need. Hooks run in this
     order: `motor_torque`, `friction_torque`, `contact_radius`, `spring_constant`,
-    `measured_tension`; each may also register derivatives of its own states in
-    ``ctx.extra_rhs``. An effect with ``input_delay`` set delays both plant inputs by the value
-    of that parameter (simulated exactly on the zero-order-hold input, and as ``exp(-s tau)`` in
-    the linearisation).
+    `measured_tension`, `state_derivatives`; each may also register derivatives of its own states
+    in ``ctx.extra_rhs``. Within a stage the effects run in their canonical order (``order``,
+    then ``name``), so a model does not depend on the order the effects were listed in and two
+    effects on one stage compose in a fixed way. An effect with ``input_delay`` set delays both
+    plant inputs by the value of that parameter (simulated exactly on the zero-order-hold input,
+    and as ``exp(-s tau)`` in the linearisation).
     """
 
     name: ClassVar[str] = ""
@@ -90,6 +94,8 @@ class Effect:
     parameters: ClassVar[tuple[EffectParameter, ...]] = ()
     states: ClassVar[tuple[str, ...]] = ()
     input_delay: ClassVar[str | None] = None
+    #: Rank in the canonical order (lower runs first within a stage; ties broken by name).
+    order: ClassVar[int] = 100
 
     def motor_torque(self, ctx: BuildContext) -> None:
         """Rewrite ``ctx.motor_torque`` (default: ``Kt*u_i``)."""
@@ -106,8 +112,20 @@ class Effect:
     def measured_tension(self, ctx: BuildContext) -> None:
         """Rewrite ``ctx.measured_tension`` (default: the true tension)."""
 
-    def initial_states(self, ctx_values: Mapping[str, float]) -> dict[str, float]:
-        """Consistent initial values of this effect's states given the nominal ones."""
+    def state_derivatives(self, ctx: BuildContext) -> None:
+        """Register state derivatives that need the true tension (``ctx.tension`` is set here)."""
+
+    def initial_states(self, values: Mapping[str, float], params: Mapping[str, float]) -> dict[str, float]:
+        """Initial values of this effect's states.
+
+        Parameters
+        ----------
+        values : mapping
+            The nominal states by name, the speed ``"V"`` [m/s] of eq. (10) and the true tension
+            ``"T"`` [N] of eq. (9) (evaluated with every effect state at zero).
+        params : mapping
+            The parameter values by name (nominal names and ``"effect.param"``).
+        """
         return {s: 0.0 for s in self.states}
 
 
@@ -117,8 +135,8 @@ class TransportModel:
     Parameters
     ----------
     effects : sequence of Effect, optional
-        Extensions of the nominal physics. Their order does not matter except where two rewrite
-        the same stage, in which case they compose in the given order.
+        Extensions of the nominal physics. They are put in canonical order (``Effect.order``,
+        then name), which also orders their states and parameters; the given order is irrelevant.
 
     Attributes
     ----------
@@ -136,6 +154,7 @@ class TransportModel:
     """
 
     def __init__(self, effects: Sequence[Effect] = ()):
+        effects = sorted(effects, key=lambda e: (e.order, e.name))
         names = [e.name for e in effects]
         if len(set(names)) != len(names):
             raise ParameterError(f"each effect may be added once; got {names}")
@@ -186,6 +205,8 @@ class TransportModel:
         ctx.measured_tension = T
         for e in effects:
             e.measured_tension(ctx)
+        for e in effects:
+            e.state_derivatives(ctx)
 
         dr1 = -eps * w1 / (2 * math.pi)  # eq. (1)
         dr2 = eps * w2 / (2 * math.pi)  # eq. (2)
@@ -244,7 +265,7 @@ class TransportModel:
             for q in e.parameters:
                 key = f"{e.name}.{q.name}"
                 v = effect_params.get(key, q.default)
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not (q.lower <= v <= q.upper):
+                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not (q.lower <= v <= q.upper):
                     raise ParameterError(
                         f"effect '{e.name}': parameter '{q.name}' = {v!r} is outside its range "
                         f"[{q.lower:g}, {q.upper:g}] {q.unit} ({q.description})"
@@ -259,14 +280,24 @@ class TransportModel:
         return float(p[self.parameter_names.index(self.input_delay_parameter)])
 
     def initial_state(self, plant: PlantParameters, r1: float, r2: float, omega1: float = 0.0,
-                      omega2: float = 0.0, stretch: float = 0.0) -> np.ndarray:
-        """A state vector with the given radii [m], angular velocities [rad/s] and stretch [m]."""
+                      omega2: float = 0.0, stretch: float = 0.0,
+                      effect_params: Mapping[str, float] | None = None) -> np.ndarray:
+        """A state vector with the given radii [m], angular velocities [rad/s] and stretch [m].
+
+        The effects' states come from `Effect.initial_states`, given the true tension of this
+        state and the parameter values (``effect_params`` as in `parameter_vector`).
+        """
         plant.check_radius("r1", r1, "initial state")
         plant.check_radius("r2", r2, "initial state")
         nominal = {"S": stretch, "r1": r1, "r2": r2, "omega1": omega1, "omega2": omega2,
                    "theta1": 0.0, "theta2": 0.0}
         x = [nominal[n] for n in STATE_NAMES]
+        p = self.parameter_vector(plant, effect_params)
+        x_zero = np.concatenate([x, np.zeros(self.n_states - len(x))])
+        values = dict(nominal, V=(r1 * omega1 + r2 * omega2) / 2,  # eq. (10)
+                      T=float(self.tension(x_zero, np.zeros(2), p)))
+        params = dict(zip(self.parameter_names, p.tolist()))
         for e in self.effects:
-            init = e.initial_states(nominal)
+            init = e.initial_states(values, params)
             x.extend(init[s] for s in e.states)
         return np.asarray(x, dtype=float)
