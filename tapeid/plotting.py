@@ -1,0 +1,138 @@
+"""Plots of estimated frequency responses (the only tapeid module that imports matplotlib).
+
+Figures are built as :class:`matplotlib.figure.Figure` objects, never through pyplot's global
+state, so this works headless and in threads. Nothing from tapeid is imported here: the functions
+take any object with the attributes of ``tapeid.ident.frf.FrequencyResponse`` (``freqs_hz``,
+``channels``, ``outputs``, ``inputs``, ``output_units``, ``input_units``, ``coherence`` and the
+methods ``magnitude_db``, ``phase_deg``, ``bounds95``, ``channel``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+
+def _model_channel(model: Any, channel: str, frf: Any, f_hz: np.ndarray) -> np.ndarray:
+    """Complex response of one channel of a model on the grid `f_hz` (Hz)."""
+    if hasattr(model, "frequency_response") and callable(model.frequency_response):
+        model = model.frequency_response                      # a LinearModel
+    value = model(f_hz) if callable(model) else model
+    if hasattr(value, "response") and hasattr(value, "freqs_hz"):   # another FrequencyResponse
+        return value.channel(channel)
+    if isinstance(value, Mapping):
+        return np.asarray(value[channel], dtype=complex)
+    arr = np.asarray(value, dtype=complex)
+    inp, out = channel.split("->")
+    if arr.ndim == 3:
+        return arr[:, list(frf.outputs).index(out), list(frf.inputs).index(inp)]
+    if arr.ndim == 1 and len(frf.channels) == 1:
+        return arr
+    raise ValueError(f"model for channel {channel!r} must be an array (nf, n_out, n_in), a dict "
+                     f"channel -> array or a callable f_hz -> such an array; got shape {arr.shape}")
+
+
+def _model_grid(model: Any, frf: Any) -> np.ndarray:
+    if hasattr(model, "freqs_hz") and hasattr(model, "response"):
+        return np.asarray(model.freqs_hz)
+    if callable(model) or hasattr(model, "frequency_response"):   # dense grid, smooth curves
+        f = np.asarray(frf.freqs_hz)
+        return np.geomspace(f.min(), f.max(), max(400, f.size))
+    return np.asarray(frf.freqs_hz)
+
+
+def bode(frf: Any, channels: Sequence[str] | None = None,
+         models: Mapping[str, Any] | None = None, ax: Any = None) -> Figure:
+    """Bode plot of an estimated frequency response with shaded 95% bands.
+
+    Parameters
+    ----------
+    frf : FrequencyResponse
+        The estimate (data points with shaded 95% magnitude and phase bands).
+    channels : sequence of str, optional
+        Channels such as ``"u1->T"``; default all, laid out as one column per channel.
+    models : dict label -> model, optional
+        Curves drawn over the data. A model is a complex array (nf, n_out, n_in) on the
+        estimate's grid, a dict channel -> complex array (nf,), a callable ``f_hz -> `` either of
+        these (evaluated on a dense grid), or another FrequencyResponse.
+    ax : sequence of matplotlib Axes, optional
+        ``2 * len(channels)`` axes: magnitude then phase axis of each channel, in order. Default:
+        a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Log frequency axis (Hz), magnitude in dB, unwrapped phase in degrees.
+    """
+    channels = list(frf.channels if channels is None else channels)
+    if ax is None:
+        fig = Figure(figsize=(3.2 * len(channels) + 1.0, 5.5), layout="constrained")
+        axes = fig.subplots(2, len(channels), sharex=True, squeeze=False)
+        pairs = [(axes[0, j], axes[1, j]) for j in range(len(channels))]
+    else:
+        flat = list(np.ravel(ax))
+        if len(flat) != 2 * len(channels):
+            raise ValueError(f"ax must hold {2 * len(channels)} axes (magnitude and phase per "
+                             f"channel), got {len(flat)}")
+        pairs = [(flat[2 * j], flat[2 * j + 1]) for j in range(len(channels))]
+        fig = flat[0].figure
+    f = np.asarray(frf.freqs_hz)
+    for ch, (ax_m, ax_p) in zip(channels, pairs):
+        inp, out = ch.split("->")
+        o_unit = frf.output_units[list(frf.outputs).index(out)]
+        i_unit = frf.input_units[list(frf.inputs).index(inp)]
+        mag, ph = frf.magnitude_db(ch), frf.phase_deg(ch)
+        lo, hi, half = frf.bounds95(ch)
+        floor = np.nanmin(mag) - 40.0   # draw a band reaching 0 (|G| inside the circle) finite
+        ax_m.fill_between(f, np.maximum(lo, floor), hi, color="C0", alpha=0.25, lw=0,
+                          label="95% band")
+        ax_m.semilogx(f, mag, ".", color="C0", ms=2.5, label="estimate")
+        ax_p.fill_between(f, ph - half, ph + half, color="C0", alpha=0.25, lw=0)
+        ax_p.semilogx(f, ph, ".", color="C0", ms=2.5)
+        for j, (label, model) in enumerate((models or {}).items()):
+            fm = _model_grid(model, frf)
+            gm = _model_channel(model, ch, frf, fm)
+            ph_m = np.degrees(np.unwrap(np.angle(gm)))
+            # shift the model phase by whole turns to lie next to the data's unwrapped phase
+            ph_m += 360.0 * np.round((np.interp(fm[0], f, ph) - ph_m[0]) / 360.0)
+            color = f"C{j + 1}"
+            ax_m.semilogx(fm, 20.0 * np.log10(np.abs(gm)), "-", color=color, lw=1.2, label=label)
+            ax_p.semilogx(fm, ph_m, "-", color=color, lw=1.2)
+        ax_m.set_title(ch)
+        ax_m.set_ylabel(f"|G| [dB re 1 {o_unit}/{i_unit}]")
+        ax_p.set_ylabel("phase [deg]")
+        ax_p.set_xlabel("frequency [Hz]")
+        for a in (ax_m, ax_p):
+            a.grid(True, which="both", alpha=0.3)
+    pairs[0][0].legend(fontsize="small", loc="best")
+    return fig
+
+
+def coherence_plot(frf: Any, ax: Any = None) -> Figure:
+    """Multiple coherence of each output against frequency (log axis, 0..1).
+
+    Parameters
+    ----------
+    frf : FrequencyResponse
+    ax : matplotlib Axes, optional
+        Axis to draw on; default a new figure.
+    """
+    if ax is None:
+        fig = Figure(figsize=(6.0, 3.0), layout="constrained")
+        ax = fig.subplots()
+    else:
+        fig = ax.figure
+    f = np.asarray(frf.freqs_hz)
+    for o, name in enumerate(frf.outputs):
+        ax.semilogx(f, np.asarray(frf.coherence)[:, o], "-", lw=1.0, label=name)
+    ax.set_ylim(0.0, 1.05)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("multiple coherence")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small")
+    return fig
+
+
+__all__ = ["bode", "coherence_plot"]
