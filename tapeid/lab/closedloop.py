@@ -1,0 +1,290 @@
+"""The closed loop of the virtual lab: plant sample and controller step chained in one graph.
+
+One sample at the controller's rate: the plant's outputs at the sample time are measured (encoder
+counts of the reel angles, tension plus sensor noise), the controller step
+(`tapeid.control.runtime.ControllerRuntime.step`) gives the command, and the plant is integrated
+over the sample with that command held (`tapeid.model.simulate.Simulator.sample`, which also
+splits the sample for an input-delay effect). The sample is chained by ``mapaccum`` over the
+record, ``map`` over runs, and compiled to C (`tapeid.model.codegen.compiled`): no Python loop
+runs per step. Noise arrays are drawn beforehand and enter the graph as inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from tapeid.control.design import ControllerDesign
+from tapeid.control.runtime import SIGNAL_NAMES, ControllerRuntime
+from tapeid.errors import ParameterError, SolverError
+from tapeid.lab.measurement import TapeEvent, encoder_counts, tape_events
+from tapeid.model.codegen import compiled
+from tapeid.model.effects import min_substeps
+from tapeid.model.linearize import trim
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.physics import TransportModel
+from tapeid.model.simulate import Simulator, rk4
+
+#: Per-sample log of the closed loop, in order (SI units; see `ClosedLoopResult`).
+LOG_NAMES = ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "theta1", "theta2", "V", "r1", "r2",
+             "v_ref", "T_ref", "T_true", "V_true", "r1_true", "r2_true", "omega1_true", "omega2_true",
+             "g_v", "g_t")
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """One closed-loop record.
+
+    Attributes
+    ----------
+    t : ndarray (N,)
+        Sample times [s].
+    signals : dict of ndarray (N,)
+        By `LOG_NAMES`: applied commands u1, u2 and injected d1, d2 [V]; encoder velocities
+        omega1, omega2 [rad/s]; measured tension T [N]; reel angles theta1, theta2 [rad];
+        the controller's speed V [m/s] and radii r1, r2 [m]; references v_ref [m/s], T_ref [N];
+        the truth T_true [N], V_true [m/s], r1_true, r2_true [m], omega1_true, omega2_true
+        [rad/s]; the scheduled gain factors g_v, g_t.
+    x_final : ndarray
+        Plant state after the last sample.
+    events : tuple of TapeEvent
+        Slack and over-tension events (section V-B).
+    """
+
+    t: np.ndarray
+    signals: Mapping[str, np.ndarray]
+    x_final: np.ndarray
+    events: tuple[TapeEvent, ...] = field(default=())
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    @property
+    def ok(self) -> bool:
+        """True when the tape never went slack nor over 0.6 N."""
+        return not self.events
+
+
+class ClosedLoop:
+    """The transport under a controller design, simulated a whole record at a time.
+
+    Parameters
+    ----------
+    model : TransportModel
+        The plant, with its effects.
+    design : ControllerDesign
+    plant : PlantParameters
+        The plant's nominal physics.
+    effect_params : mapping, optional
+        Effect parameter values by ``"effect.param"`` name.
+    substeps : int, optional
+        RK4 steps per sample; default `min_substeps` (at least 4).
+    compile : bool
+        Compile the record functions to C.
+    runtime : ControllerRuntime, optional
+        The controller; built from ``design`` by default.
+    """
+
+    def __init__(self, model: TransportModel, design: ControllerDesign, plant: PlantParameters,
+                 effect_params: Mapping[str, float] | None = None, substeps: int | None = None,
+                 compile: bool = True, runtime: ControllerRuntime | None = None):
+        self.model = model
+        self.design = design
+        self.plant = plant
+        self.effect_params = dict(effect_params or {})
+        self.p = model.parameter_vector(plant, self.effect_params)
+        self.dt = design.sample_time
+        self.runtime = runtime or ControllerRuntime(design)
+        if substeps is None:
+            substeps = min_substeps(model, self.p, self.dt, 4)
+        self.sim = Simulator(model, sample_time=self.dt, substeps=substeps, compile=False)
+        tau = model.input_delay(self.p)
+        m, frac = divmod(tau / self.dt, 1.0)
+        if frac > 1 - 1e-9:
+            m, frac = m + 1, 0.0
+        self.delay_samples, self.delay_frac = int(m), float(frac)
+        self.has_delay = model.input_delay_parameter is not None
+        self.compile = compile
+        self.sample = self._build_sample()
+        self._records: dict[tuple[int, int], ca.Function] = {}
+        self._trims: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
+
+    # ------------------------------------------------------------------ graph
+    @property
+    def n_buffer(self) -> int:
+        """Past commands held for the input delay (2 values each)."""
+        return self.delay_samples + 1 if self.has_delay else 0
+
+    def _build_sample(self) -> ca.Function:
+        model, ctrl = self.model, self.runtime
+        nx, nc, nb = model.n_states, len(ctrl.state_names), self.n_buffer
+        z = ca.SX.sym("z", nx + nc + 2 * nb)
+        w = ca.SX.sym("w", 5)  # v_ref, T_ref, d1, d2, tension-sensor noise
+        p = ca.SX.sym("p", len(model.parameter_names))
+        q = ca.SX.sym("q", ctrl.n_parameters)
+        frac = ca.SX.sym("frac")
+        x, xc, buf = z[:nx], z[nx:nx + nc], z[nx + nc:]
+        names = model.state_names
+        zero = ca.DM.zeros(2)
+        y = model.output(x, zero, p)
+        T_true = model.tension(x, zero, p)
+        th1, th2 = x[names.index("theta1")], x[names.index("theta2")]
+        r1, r2 = x[names.index("r1")], x[names.index("r2")]
+        counts = encoder_counts(ca.vertcat(th1, th2), ctrl.counts_per_rev)
+        T_meas = y[1] + w[4]
+        meas = ca.vertcat(counts, T_meas, r1, r2)
+        xc_next, u, sig = ctrl.step(xc, meas, w[0:2], w[2:4], q)
+        if nb:
+            m = self.delay_samples
+            u_now = u if m == 0 else buf[2 * (m - 1):2 * m]
+            u_prev = buf[2 * m:2 * m + 2]
+            buf_next = ca.vertcat(u, buf[:2 * (nb - 1)])
+        else:
+            u_now = u_prev = u
+            buf_next = ca.SX(0, 1)
+        if nb and self.delay_frac == 0.0:
+            # the delay is a whole number of samples: no split, one held input over the sample
+            x_next = rk4(model.ode, x, u_now, p, self.dt / self.sim.substeps, self.sim.substeps)
+        else:
+            x_next, _ = self.sim.sample(x, u_prev, u_now, p, frac)
+        s = dict(zip(SIGNAL_NAMES, ca.vertsplit(sig)))
+        log = ca.vertcat(u, s["omega1"], s["omega2"], T_meas, w[2], w[3], th1, th2, s["V"], s["r1_hat"],
+                         s["r2_hat"], w[0], w[1], T_true, y[0], r1, r2, x[names.index("omega1")],
+                         x[names.index("omega2")], s["g_v"], s["g_t"])
+        return ca.Function("tapeid_lab_sample", [z, w, p, q, frac], [ca.vertcat(x_next, xc_next, buf_next), log],
+                           ["z", "w", "p", "q", "frac"], ["z_next", "log"], {"cse": True})
+
+    def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
+        """``(z0, W, p, q, frac) -> (Z, LOG)`` for ``n_runs`` records of ``n_samples`` (compiled, cached)."""
+        key = (n_samples, n_runs)
+        if key not in self._records:
+            record = self.sample.mapaccum("tapeid_lab_record", n_samples)
+            if n_runs > 1:
+                record = record.map(f"tapeid_lab_runs_{n_runs}", "serial", n_runs, [], [])
+            self._records[key] = compiled(record, ("-O2",)) if self.compile else record
+        return self._records[key]
+
+    # ------------------------------------------------------------------ running
+    def trim(self, op: OperatingPoint) -> tuple[np.ndarray, np.ndarray]:
+        """``(x0, u0)`` holding ``op`` on this plant (`tapeid.model.linearize.trim`, cached by point)."""
+        key = (op.r1, op.r2, op.speed, op.tension)
+        if key not in self._trims:
+            self._trims[key] = trim(self.model, self.plant, op.validated(self.plant), self.p)
+        x0, u0 = self._trims[key]
+        return x0.copy(), u0.copy()
+
+    def run(self, x0s: np.ndarray, xc0s: np.ndarray, u0s: np.ndarray, v_ref: np.ndarray, T_ref: np.ndarray,
+            d: np.ndarray, sensor_noise: np.ndarray, qs: Sequence[np.ndarray], skip: int = 0) -> list[ClosedLoopResult]:
+        """Simulate R runs at once.
+
+        Parameters
+        ----------
+        x0s : (R, nx)
+            Plant initial states.
+        xc0s : (R, nc)
+            Controller initial states (`ControllerRuntime.initial_state`).
+        u0s : (R, 2)
+            The command [V] before the run (fills the input-delay buffer).
+        v_ref, T_ref : (R, N)
+            References [m/s], [N].
+        d : (R, N, 2)
+            Injected noise [V].
+        sensor_noise : (R, N)
+            Tension-sensor noise [N].
+        qs : sequence of R arrays
+            Controller parameters (`ControllerRuntime.parameters`).
+        skip : int
+            Leading samples (a warm-up) left out of the results; time restarts at 0 after them.
+        """
+        x0s, xc0s, u0s = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (x0s, xc0s, u0s))
+        v_ref, T_ref, sensor_noise = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (v_ref, T_ref, sensor_noise))
+        d = np.asarray(d, dtype=float)
+        if d.ndim == 2:
+            d = d[None]
+        R, N = v_ref.shape
+        shapes = {"x0s": (x0s.shape, (R, self.model.n_states)), "xc0s": (xc0s.shape, (R, len(self.runtime.state_names))),
+                  "u0s": (u0s.shape, (R, 2)), "T_ref": (T_ref.shape, (R, N)), "d": (d.shape, (R, N, 2)),
+                  "sensor_noise": (sensor_noise.shape, (R, N))}
+        for name, (got, want) in shapes.items():
+            if got != want:
+                raise ParameterError(f"closed-loop input {name} has shape {got}; expected {want}")
+        if len(qs) != R:
+            raise ParameterError(f"{len(qs)} controller parameter vectors for {R} runs")
+        if not (0 <= skip < N):
+            raise ParameterError(f"skip = {skip!r}; expected 0 <= skip < {N} samples")
+        for name, a in (("x0s", x0s), ("xc0s", xc0s), ("v_ref", v_ref), ("T_ref", T_ref), ("d", d),
+                        ("sensor_noise", sensor_noise)):
+            if not np.all(np.isfinite(a)):
+                raise ParameterError(f"closed-loop input {name} holds NaN or inf")
+        buf = np.tile(u0s, (1, self.n_buffer))
+        z0 = np.hstack([x0s, xc0s, buf]).T
+        W = np.hstack([np.vstack([v_ref[r], T_ref[r], d[r].T, sensor_noise[r]]) for r in range(R)])
+        Q = np.column_stack([np.asarray(q, dtype=float) for q in qs])
+        P = np.repeat(self.p[:, None], R, axis=1)
+        F = np.full((1, R), self.delay_frac)
+        Z, LOG = _evaluate(self.record_function(N, R), (z0, W, P, Q, F))
+        Z = Z.reshape(-1, R, N)
+        LOG = LOG.reshape(len(LOG_NAMES), R, N)
+        if not (np.all(np.isfinite(Z)) and np.all(np.isfinite(LOG))):
+            raise SolverError("the closed-loop simulation diverged (non-finite state): the loop is unstable "
+                              "or the integration step too long", "diverged")
+        nx = self.model.n_states
+        t = np.arange(N - skip) * self.dt
+        t.setflags(write=False)
+        out = []
+        for r in range(R):
+            sig = {name: np.ascontiguousarray(LOG[i, r, skip:]) for i, name in enumerate(LOG_NAMES)}
+            for a in sig.values():
+                a.setflags(write=False)
+            x_final = Z[:nx, r, -1].copy()
+            x_final.setflags(write=False)
+            out.append(ClosedLoopResult(t, MappingProxyType(sig), x_final, tuple(tape_events(t, sig["T_true"], r))))
+        return out
+
+
+def _evaluate(f: ca.Function, args) -> list[np.ndarray]:
+    """``f(*args)`` through CasADi's zero-copy buffer (dense inputs and outputs), as numpy arrays.
+
+    Inputs given with fewer columns than ``f`` takes are repeated across (as CasADi's call does).
+    """
+    dense = all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and \
+        all(f.sparsity_out(j).is_dense() for j in range(f.n_out()))
+    if not dense:
+        return [np.asarray(o) for o in f(*args)]
+    buf, trigger = f.buffer()
+    keep = []
+    for i, a in enumerate(args):
+        n, m = f.size1_in(i), f.size2_in(i)
+        a = np.asarray(a, dtype=float).reshape(n, -1)
+        if a.shape[1] != m:
+            a = np.tile(a, (1, m // a.shape[1]))
+        col = np.ascontiguousarray(a.T)  # CasADi stores column-major
+        keep.append(col)
+        buf.set_arg(i, memoryview(col))
+    outs = [np.empty((f.size2_out(j), f.size1_out(j))) for j in range(f.n_out())]
+    for j, o in enumerate(outs):
+        buf.set_res(j, memoryview(o))
+    trigger()
+    return [o.T for o in outs]
+
+
+def check_radii_range(plant: PlantParameters, r1: float, r2: float, speed: float, duration: float) -> None:
+    """Refuse a start outside the reels, or a run that would wind one past its hub or rim (eq. (32))."""
+    plant.check_radius("r1", r1, "run start")
+    plant.check_radius("r2", r2, "run start")
+    length = abs(speed) * duration
+    area = math.pi * (r1**2 + r2**2)
+    sign = 1.0 if speed >= 0 else -1.0
+    r_from = r1 if sign > 0 else r2
+    r_end_sq = r_from**2 - length * plant.thickness / math.pi
+    if r_end_sq < plant.r_inner**2 or area / math.pi - r_end_sq > plant.r_outer**2:
+        raise ParameterError(f"a run of {duration:g} s at {speed:g} m/s from r1 = {r1:g} m, r2 = {r2:g} m would "
+                             f"wind past a hub or rim ([{plant.r_inner:g}, {plant.r_outer:g}] m); shorten it")
+
+
+__all__ = ["ClosedLoop", "ClosedLoopResult", "LOG_NAMES", "check_radii_range"]

@@ -1,0 +1,270 @@
+"""The virtual lab: the paper's controller in closed loop, its experiments and shipped datasets."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+from tapeid.commands import lab as lab_command
+from tapeid.control.design import load_design
+from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
+from tapeid.data import load_dataset
+from tapeid.errors import ParameterError, SolverError
+from tapeid.lab.experiments import Lab, noise_injection, startup, steady
+from tapeid.model.linearize import trim
+from tapeid.model.parameters import OperatingPoint
+
+ROOT = Path(__file__).resolve().parents[1]
+DESIGN = ROOT / "design" / "paper.toml"
+DT = 0.002
+
+
+def _load_make():
+    spec = importlib.util.spec_from_file_location("datasets_make", ROOT / "datasets" / "make.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+MAKE = _load_make()
+
+
+@pytest.fixture(scope="module")
+def design():
+    return load_design(DESIGN)
+
+
+@pytest.fixture(scope="module")
+def calibrated(design):
+    """The Fig. 4 plant of datasets/make.py with its sensor gain."""
+    return Lab.create(design, MAKE.PAPER_FIG4_EFFECTS, sensor_gain=MAKE.PAPER_FIG4_SENSOR_GAIN)
+
+
+def _settle_time(res, t_ref_start):
+    """Time [s] after the reference starts from which speed and tension stay inside Table I's bands."""
+    V, T = res["V_true"], res["T_true"]
+    inside = (np.abs(V - 5.08) <= 0.05 * 5.08) & (np.abs(T - 0.28) <= 0.15 * 0.28)
+    out = np.nonzero(~inside)[0]
+    return (res.t[out[-1] + 1] if len(out) else 0.0) - t_ref_start
+
+
+def test_table_i_startup_on_calibrated_plant(calibrated):
+    hold = 0.02
+    result = startup(calibrated, radii=MAKE.STARTUP_RADII, duration_s=0.6, hold_s=hold)
+    assert result.ok and len(result.runs) == 3
+    for res in result.runs:
+        T = res["T_true"]
+        assert _settle_time(res, hold) < 0.150  # Table I: start time 150 ms
+        assert T.max() <= 0.56  # Table I: peak tension
+        assert T.min() > 0.05  # never slack
+        assert abs(res["V_true"][-1] - 5.08) < 0.05 * 5.08
+        # the schedule: velocity gain x2 during start-up, x1 in steady; tension /4 when stopped
+        assert res["g_v"][0] == pytest.approx(2.0) and res["g_v"][-1] == pytest.approx(1.0, abs=1e-3)
+        assert res["g_t"][0] == pytest.approx(0.25)
+        assert res["g_t"][-1] == pytest.approx(calibrated.design.schedule.tension_steady_gain, abs=1e-3)
+        # bumpless: a factor moves by at most dt/(ramp+dt) of its jump per sample
+        assert np.max(np.abs(np.diff(res["g_v"]))) <= 1.0 * DT / (0.01 + DT) + 1e-12
+
+
+def test_paper_design_on_the_nominal_plant_is_unstable(design):
+    """Why Table I is not met on the nominal plant: C_ten (designed on the run-time plant of Fig. 4)
+    does not notch the nominal 46 Hz resonance; with the design file's sensor gain of 1 V/N the
+    start-up goes unstable, and the lab says so rather than logging it as data."""
+    lab = Lab.create(design, ())
+    try:
+        result = startup(lab, duration_s=0.4)
+    except SolverError as exc:
+        assert exc.status == "diverged"
+    else:
+        assert not result.ok and any(e.kind in ("slack", "over_tension") for e in result.events)
+
+
+def test_whole_reel_reel1_full_to_nearly_empty(calibrated):
+    plant = calibrated.plant
+    area = plant.r_outer**2 + plant.r_inner**2  # eq. (32): reel 1 full, reel 2 empty
+    r1a, r1b = 0.0210, 0.0103
+    r2a = math.sqrt(area - r1a**2)
+    duration = math.pi * (r1a**2 - r1b**2) / plant.thickness / 5.0  # tape length / speed
+    result = steady(calibrated, r1=r1a, r2=r2a, speed=5.0, duration_s=duration)
+    res = result.runs[0]
+    assert result.ok
+    assert res["r1_true"][-1] < 0.0105 and res["r2_true"][-1] > 0.0205
+    settled = res.t > 0.2
+    assert np.all(np.abs(res["T_true"][settled] - 0.28) < 0.15 * 0.28)
+    assert np.all(np.abs(res["V_true"][settled] - 5.0) < 0.05 * 5.0)
+    # eq. (34) tracks the radii from the omega ratio over the whole reel
+    assert np.max(np.abs(res["r1"][settled] / res["r1_true"][settled] - 1)) < 0.01
+
+
+def test_encoder_velocity_is_quantised_and_unbiased(calibrated):
+    res = steady(calibrated, duration_s=0.5).runs[0]
+    step = 2 * math.pi / (ENCODER_COUNTS * DT)  # one count per sample [rad/s]
+    q = res["omega1"] / step
+    assert np.max(np.abs(q - np.round(q))) < 1e-6
+    assert np.mean(res["omega1"]) == pytest.approx(np.mean(res["omega1_true"]), rel=2e-3)
+    assert np.std(res["omega1"] - res["omega1_true"]) > 0.1 * step  # the quantisation is there
+
+
+def test_closed_loop_graph_matches_a_step_by_step_loop(design):
+    """The compiled mapaccum graph equals the controller and plant steps called one by one,
+    including the input-delay buffer (tau = 2.5 samples)."""
+    lab = Lab.create(design, ["transport_delay:tau=0.005", "air_entrainment"], sensor_gain=0.3)
+    cl = lab.closed_loop
+    r1, r2, N = 0.013, 0.019, 60
+    x0, u0 = trim(lab.model, lab.plant, OperatingPoint(r1, r2, 5.0, 0.28), cl.p)
+    xc0 = cl.runtime.initial_state(u0, r1, r2, 5 / r1, 5 / r2, v_ref=5.0)
+    q = cl.runtime.parameters(r1, r2)
+    rng = np.random.default_rng(5)
+    d, noise = 0.05 * rng.standard_normal((N, 2)), 0.002 * rng.standard_normal(N)
+    res = cl.run(x0[None], xc0[None], u0[None], np.full((1, N), 5.0), np.full((1, N), 0.28), d[None], noise[None], [q])[0]
+    names = lab.model.state_names
+    x, xc, us = x0.copy(), xc0.copy(), [u0] * 3
+    for k in range(N):
+        y = np.asarray(lab.model.output(x, np.zeros(2), cl.p)).ravel()
+        counts = np.floor(x[[names.index("theta1"), names.index("theta2")]] * ENCODER_COUNTS / (2 * math.pi))
+        meas = np.concatenate([counts, [y[1] + noise[k]], x[[1, 2]]])
+        xc, u, _ = (np.asarray(a).ravel() for a in cl.runtime.step(xc, meas, [5.0, 0.28], d[k], q))
+        us.append(u)
+        assert u == pytest.approx([res["u1"][k], res["u2"][k]], rel=1e-9, abs=1e-12)
+        x = np.asarray(cl.sim.sample(x, us[-4], us[-3], cl.p, 0.5)[0]).ravel()  # u[k-3] then u[k-2]
+    assert x == pytest.approx(res.x_final, rel=1e-9, abs=1e-12)
+
+
+def test_noise_injection_dataset(calibrated, tmp_path):
+    result = noise_injection(calibrated, runs=3, samples=512, seed=4, output=tmp_path / "ni")
+    ds = load_dataset(result.path)
+    assert len(ds.runs) == 3 and all(r.kind == "noise_injection" and r.n_samples == 512 for r in ds.runs)
+    T = np.concatenate([r.signals["T"] for r in ds.runs])
+    assert 0.15 < np.std(T) / 0.28 < 0.25  # Appendix B: about 20 % of 0.28 N
+    assert np.mean(T) == pytest.approx(0.28, rel=0.05)
+    d = ds.runs[0].d
+    assert np.std(d[:, 0]) == pytest.approx(result.truth["injection_std"], rel=0.15)
+    u = ds.runs[0].u
+    assert np.corrcoef(d[:, 1], u[:, 1])[0, 1] > 0.3  # the excitation is in the applied input
+    assert ds.truth["effects"]["air_entrainment"]["K_eff"] == pytest.approx(0.219 * 2000)
+    assert ds.truth["seed"] == 4 and ds.truth["tension_sensor_gain"] == MAKE.PAPER_FIG4_SENSOR_GAIN
+    assert ds.truth["ok"] is True and ds.operating_point == {"speed": 5.0, "tension": 0.28}
+    assert ds.runs[0].r1 == pytest.approx(0.013, abs=2e-4)  # after the 0.2 s warm-up
+
+
+def test_same_seed_same_data(calibrated):
+    a = noise_injection(calibrated, runs=2, samples=128, seed=11)
+    b = noise_injection(calibrated, runs=2, samples=128, seed=11)
+    c = noise_injection(calibrated, runs=2, samples=128, seed=12)
+    for ra, rb, rc in zip(a.runs, b.runs, c.runs):
+        for name in ("u1", "T", "omega2", "d1"):
+            assert np.array_equal(ra[name], rb[name])
+        assert not np.array_equal(ra["T"], rc["T"])
+
+
+def test_slack_and_over_tension_are_recorded(calibrated, tmp_path):
+    result = noise_injection(calibrated, runs=2, samples=256, tension_variation=1.0, seed=3, output=tmp_path / "bad")
+    assert not result.ok
+    kinds = {e.kind for e in result.events}
+    assert "slack" in kinds
+    ds = load_dataset(result.path)
+    assert ds.truth["ok"] is False and len(ds.truth["events"]) == len(result.events)
+    assert "WARNING" in ds.notes and "slack" in ds.notes
+    meta = tomllib.loads((result.path / "dataset.toml").read_text())["run"]
+    assert any(not m["ok"] and m["slack_samples"] > 0 for m in meta)
+    # an event is where the true tension is 0
+    e = next(e for e in result.events if e.kind == "slack")
+    res = result.runs[e.run]
+    k = int(round(e.start_s / DT))
+    assert res["T_true"][k] == 0.0 and e.extreme_n == 0.0
+
+
+def test_shipped_nominal_noise_peaks_at_46_hz():
+    from tapeid.ident.frf import estimate_frf
+
+    ds = load_dataset(ROOT / "datasets" / "nominal-noise")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fr = estimate_frf(ds)
+    f = fr.freqs_hz
+    band = (f > 5) & (f < 150)
+    for ch in ("u1->T", "u2->T"):
+        peak = f[band][np.argmax(np.abs(fr.channel(ch))[band])]
+        assert peak == pytest.approx(46.0, abs=1.0)
+
+
+def test_make_regenerates_bit_for_bit(tmp_path):
+    for name in ("paper-startup", "nominal-noise"):
+        MAKE.make(name, tmp_path)
+        shipped = ROOT / "datasets" / name
+        files = sorted(p.name for p in shipped.iterdir())
+        assert files == sorted(p.name for p in (tmp_path / name).iterdir())
+        for f in files:
+            assert (tmp_path / name / f).read_bytes() == (shipped / f).read_bytes(), f
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="tapeid")
+    sub = p.add_subparsers(dest="command", required=True)
+    lab_command.register(sub)
+    return p
+
+
+def test_cli_runs_an_experiment(tmp_path, capsys):
+    effects = [a for e in MAKE.PAPER_FIG4_EFFECTS for a in ("--effect", e)]
+    args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "startup", "--duration", "0.4",
+                                 "--sensor-gain", str(MAKE.PAPER_FIG4_SENSOR_GAIN), *effects, "--seed", "7",
+                                 "-o", str(tmp_path / "su")])
+    assert args.func(args) == 0
+    ds = load_dataset(tmp_path / "su")
+    assert ds.runs[0].kind == "startup" and ds.runs[0].n_samples == 200
+    assert ds.truth["effect_names"] == ["air_entrainment", "sensor_lag", "transport_delay"]
+    assert ds.runs[0].signals["v_ref"][-1] == pytest.approx(5.08)
+    assert "startup: 1 run(s), ok" in capsys.readouterr().out
+    # the softened span alone (no delay, no sensor lag) goes slack on start-up: exit 1, events kept
+    args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "startup", "--duration", "0.4",
+                                 "--sensor-gain", "0.3", "--effect", "air_entrainment:K_eff=438",
+                                 "-o", str(tmp_path / "bad")])
+    assert args.func(args) == 1
+    assert load_dataset(tmp_path / "bad").truth["ok"] is False
+    args = _parser().parse_args(["lab", "effects"])
+    assert args.func(args) == 0 and "transport_delay" in capsys.readouterr().out
+
+
+def test_bad_input_is_refused(design, tmp_path):
+    with pytest.raises(ParameterError, match="unknown effect 'air_drag'.*air_entrainment"):
+        Lab.create(design, ["air_drag:K=1"])
+    with pytest.raises(ParameterError, match="transport_delay.*tau.*outside its range"):
+        Lab.create(design, ["transport_delay:tau=1.0"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text(DESIGN.read_text().replace("[velocity_loop]", "[velocity_loop_x]"))
+    args = _parser().parse_args(["lab", "run", "--design", str(bad), "--experiment", "steady", "-o", str(tmp_path / "x")])
+    with pytest.raises(ParameterError, match="bad.toml"):
+        args.func(args)
+    unstable = tmp_path / "unstable.toml"
+    unstable.write_text(DESIGN.read_text().replace("{ rad_s = 1500.0 }", "{ rad_s = -1500.0 }"))
+    with pytest.raises(ParameterError, match="unstable block"):
+        load_design(unstable)
+    lab = Lab.create(design, (), sensor_gain=0.3)
+    with pytest.raises(ParameterError, match="wind past a hub"):
+        steady(lab, r1=0.0100, r2=0.0210, duration_s=5.0)
+    with pytest.raises(ParameterError, match="'r1' = 0.05 m is outside the reel"):
+        noise_injection(lab, r1=0.05, runs=2, samples=64)
+    with pytest.raises(ParameterError, match="runs"):
+        noise_injection(lab, runs=1)
+    with pytest.raises(ParameterError, match="sensor_gain"):
+        Lab.create(design, (), sensor_gain=-1.0)
+
+
+def test_raised_cosine_reference():
+    t = np.arange(0, 0.2, DT)
+    v = raised_cosine(t, 5.08, 0.1, 0.02)
+    assert v[0] == 0.0 and v[t >= 0.12].min() == pytest.approx(5.08)
+    assert v[np.argmin(np.abs(t - 0.07))] == pytest.approx(2.54, rel=1e-9)
+    assert np.all(np.diff(v) >= 0)
