@@ -1,0 +1,179 @@
+"""The closed-loop experiment: the paper's decoupled two-loop control at 500 Hz, with noise injection.
+
+Everything here is this generator's own choice:
+
+* controller at 500 Hz, commands held (zero-order hold) between samples and applied at once:
+  decoupling De of eq. (19) from the (ideally known) radii and the nominal J(r) of eq. (3), a PI
+  on tension (kp = 0.05 V/N, ki = 15 V/(N s)) into t_i and a PI on speed (kp = 0.3 V s/m,
+  ki = 3 V/m) into v_i, plus a feed-forward of the nominal model's trim commands at the current
+  radii (so that the slow radius drift leaves no ramp-following error). The tension loop crosses
+  over near 4 Hz, well below the 46 Hz resonance, so it stays stable with every effect at its
+  largest. The integrators are warm-started at the commands that hold the set-point with the true
+  effects (the transport has been running for a long time), then a 0.3 s warm-up is discarded;
+* injected excitation d1, d2 at both plant inputs (added after De, logged in d1, d2 and contained
+  in u1, u2): independent *uniform* white noise through a one-pole low-pass at 120 Hz, held at
+  500 Hz, 0.0115 V rms each: the tension varies by about 6 % rms, +-17 % (3 sigma) of 0.28 N;
+* tension sensor: true (or lagged) tension + uniform white noise of 1.5 mN rms + an AR(1) drift of
+  0.5 mN rms (pole 0.995), then a 12-bit converter over 0..1 N;
+* velocities: encoder angle quantised to 2048 counts/rev (random offset), differenced over one
+  sample, so omega_k is the mean over the previous interval (half a sample, 1 ms, behind t_k);
+  theta1, theta2 columns are the quantised angles;
+* V = (r1 omega1 + r2 omega2)/2 from the measured omegas and the radii; the r1, r2 columns are the
+  true radii (an ideal radius estimate), and the controller uses them;
+* radii: a noise-injection run is centred at r1 = 13 mm, r2 = 19 mm (+-0.1 mm per run; r1 falls by
+  about 1.3 mm over a 2 s run at 5 m/s, eq. 1); a steady run starts at r1 = 17.9 mm (area
+  conservation with the 13/19 mm pack gives r2 = 14.5 mm) so that 4096 samples fit on the pack;
+* logged row k: t_k, the command applied over [t_k, t_k+1), the measurements taken at t_k.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .effects import T_SET, V_SET, DelayLine, Effects, FirstOrderLag
+from .plant import DT_FINE, LX, NX, Q1, Q2, R1, R2, S, TH1, TH2, W1, W2, Plant, inertia
+
+FS = 500.0
+TS = 1.0 / FS
+SUB = int(round(TS / DT_FINE))  # 20 fine steps per sample
+KP_T, KI_T = 0.05, 15.0
+KP_V, KI_V = 0.3, 3.0
+D_RMS = 0.0115  # V, injected noise level per input
+D_CUTOFF = 120.0  # Hz
+SENSOR_WHITE = 1.5e-3  # N rms
+SENSOR_DRIFT = 0.5e-3  # N rms
+ADC_STEP = 1.0 / 4096  # N
+COUNTS = 2048
+WARMUP = 0.3  # s
+R1_MID, R2_MID = 13e-3, 19e-3
+R1_STEADY = 17.9e-3  # a steady run of 4096 samples at 5 m/s runs r1 from 17.9 mm down to ~13.8 mm
+
+COLUMNS = ("t", "u1", "u2", "omega1", "omega2", "T", "d1", "d2",
+           "theta1", "theta2", "V", "r1", "r2", "v_ref", "T_ref")
+
+
+def radii_at_start(params, r1_at, t_before):
+    """Radii ``t_before`` seconds before reel 1 has radius ``r1_at`` (area conservation, r2 from the
+    13/19 mm pack total), running at 5 m/s: d(r1^2)/dt = -eps V / pi from eq. (1)."""
+    total = R1_MID**2 + R2_MID**2
+    shift = params["thickness"] * V_SET * t_before / math.pi
+    r1 = np.sqrt(r1_at**2 + shift)
+    r2 = np.sqrt(total - r1_at**2 - shift)
+    return r1, r2
+
+
+def injection(rng, n, n_runs):
+    """Uniform white noise through a one-pole low-pass, scaled to D_RMS: shape (n, 2, n_runs)."""
+    w = rng.uniform(-1.0, 1.0, size=(n + 200, 2, n_runs))
+    a = math.exp(-2 * math.pi * D_CUTOFF / FS)
+    y = lfilter([1.0 - a], [1.0, -a], w, axis=0)[200:]
+    # rms of the filtered uniform noise: var(w) = 1/3, gain^2 = (1-a)^2/(1-a^2) = (1-a)/(1+a)
+    rms = math.sqrt((1.0 / 3.0) * (1.0 - a) / (1.0 + a))
+    return y * (D_RMS / rms)
+
+
+def sensor_noise(rng, n, n_runs):
+    white = rng.uniform(-1.0, 1.0, size=(n, n_runs)) * SENSOR_WHITE * math.sqrt(3.0)
+    p = 0.995
+    e = rng.uniform(-1.0, 1.0, size=(n + 2000, n_runs)) * math.sqrt(3.0) * SENSOR_DRIFT * math.sqrt(1 - p * p)
+    drift = lfilter([1.0], [1.0, -p], e, axis=0)[2000:]
+    return white + drift
+
+
+def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator, n_runs: int,
+                   n_samples: int, inject: bool = True, r1_first=None) -> dict[str, np.ndarray]:
+    """Simulate ``n_runs`` closed-loop runs side by side; returns columns of shape (n_samples, n_runs).
+
+    ``r1_first``: reel-1 radius at the first recorded sample (array or float); by default chosen so
+    that the middle of the record is at r1 = 13 mm, r2 = 19 mm (with +-0.1 mm jitter per run).
+    """
+    fx = Effects(effects, params)
+    plant = Plant(params, fx)
+    n_warm = int(round(WARMUP * FS))
+    n_tot = n_warm + n_samples
+    if r1_first is None:
+        r1_mid = R1_MID + rng.uniform(-1e-4, 1e-4, size=n_runs)
+        r1_0, r2_0 = radii_at_start(params, r1_mid, WARMUP + 0.5 * n_samples * TS)
+    else:
+        r1_0, r2_0 = radii_at_start(params, np.broadcast_to(np.asarray(r1_first, float), (n_runs,)), WARMUP)
+    fx.ecc_phase = rng.uniform(0, 2 * math.pi, size=n_runs)
+
+    # initial state: steady at the set-point with the true effects
+    x = np.zeros((NX, n_runs))
+    x[R1], x[R2] = r1_0, r2_0
+    x[W1], x[W2] = V_SET / r1_0, V_SET / r2_0
+    x[TH1] = rng.uniform(0, 2 * math.pi, size=n_runs)
+    x[TH2] = rng.uniform(0, 2 * math.pi, size=n_runs)
+    x[LX] = fx.air_span_steady(np.full(n_runs, V_SET), np.full(n_runs, T_SET)) if fx.air_dL > 0 else 0.0
+    x[S] = T_SET * (plant.L + x[LX]) / plant.EA
+    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, V_SET, T_SET)
+    x[Q1], x[Q2] = tq1, tq2
+
+    def decoupling_gain(r1, r2):
+        return r2 * inertia(params, r1) / (r1 * inertia(params, r2))
+
+    nominal = Plant(params, Effects(None, params))
+
+    def feedforward(r1, r2):
+        u1, u2, _, _ = nominal.equilibrium_inputs(r1, r2, V_SET, T_SET)
+        return np.stack([u1, u2])
+
+    g0 = decoupling_gain(r1_0, r2_0)
+    ff0 = feedforward(r1_0, r2_0)
+    xi_v = 0.5 * ((u2e - ff0[1]) + (u1e - ff0[0]) / g0)
+    xi_t = 0.5 * ((u2e - ff0[1]) - (u1e - ff0[0]) / g0)
+
+    d = injection(rng, n_tot, n_runs) if inject else np.zeros((n_tot, 2, n_runs))
+    noise_T = sensor_noise(rng, n_tot, n_runs)
+    delay = DelayLine(fx.delay, DT_FINE, np.stack([u1e, u2e]))
+    T0, _ = plant.tension(x)
+    sensor = FirstOrderLag(fx.sensor_tau, DT_FINE, T0)
+    q = 2 * math.pi / COUNTS
+    enc_off = rng.uniform(0, q, size=(2, n_runs))
+    th_prev = np.floor((np.stack([x[TH1], x[TH2]]) - np.stack([x[W1], x[W2]]) * TS + enc_off) / q) * q
+
+    out = {c: np.empty((n_samples, n_runs)) for c in COLUMNS}
+    for k in range(n_tot):
+        # --- sample at t_k ---
+        if fx.sensor_tau > 0:
+            T_true = sensor.y
+        else:
+            T_true, _ = plant.tension(x)
+        T_m = np.round((T_true + noise_T[k]) / ADC_STEP) * ADC_STEP
+        th_q = np.floor((np.stack([x[TH1], x[TH2]]) + enc_off) / q) * q
+        w_m = (th_q - th_prev) / TS
+        th_prev = th_q
+        r1, r2 = x[R1].copy(), x[R2].copy()
+        V_m = 0.5 * (r1 * w_m[0] + r2 * w_m[1])
+        # --- controller ---
+        e_t = T_SET - T_m
+        e_v = V_SET - V_m
+        t_i = KP_T * e_t + xi_t
+        v_i = KP_V * e_v + xi_v
+        xi_t = xi_t + KI_T * TS * e_t
+        xi_v = xi_v + KI_V * TS * e_v
+        g = decoupling_gain(r1, r2)
+        u = np.stack([g * (v_i - t_i), v_i + t_i]) + feedforward(r1, r2) + d[k]
+        if k >= n_warm:
+            j = k - n_warm
+            o = out
+            o["t"][j] = j * TS
+            o["u1"][j], o["u2"][j] = u
+            o["omega1"][j], o["omega2"][j] = w_m
+            o["T"][j] = T_m
+            o["d1"][j], o["d2"][j] = d[k]
+            o["theta1"][j], o["theta2"][j] = th_q
+            o["V"][j] = V_m
+            o["r1"][j], o["r2"][j] = r1, r2
+            o["v_ref"][j] = V_SET
+            o["T_ref"][j] = T_SET
+        # --- plant over one sample interval ---
+        for _ in range(SUB):
+            ud = delay.push_read(u)
+            x = plant.heun(x, ud)
+            if fx.sensor_tau > 0:
+                sensor.step(plant.tension(x)[0])
+    return out
