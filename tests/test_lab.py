@@ -21,6 +21,8 @@ from tapeid.control.design import load_design
 from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError, SolverError
+from tapeid.ident.features import frf_resonance
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, calibrated_sensor_gain
 from tapeid.lab.experiments import Lab, noise_injection, startup, steady
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint
@@ -48,7 +50,7 @@ def design():
 @pytest.fixture(scope="module")
 def calibrated(design):
     """The Fig. 4 plant of datasets/make.py with its sensor gain."""
-    return Lab.create(design, MAKE.PAPER_FIG4_EFFECTS, sensor_gain=MAKE.PAPER_FIG4_SENSOR_GAIN)
+    return Lab.create(design, PAPER_FIG4_EFFECTS)
 
 
 def _settle_time(res, t_ref_start):
@@ -152,8 +154,8 @@ def test_noise_injection_dataset(calibrated, tmp_path):
     assert np.std(d[:, 0]) == pytest.approx(result.truth["injection_std"], rel=0.15)
     u = ds.runs[0].u
     assert np.corrcoef(d[:, 1], u[:, 1])[0, 1] > 0.3  # the excitation is in the applied input
-    assert ds.truth["effects"]["air_entrainment"]["K_eff"] == pytest.approx(0.219 * 2000)
-    assert ds.truth["seed"] == 4 and ds.truth["tension_sensor_gain"] == MAKE.PAPER_FIG4_SENSOR_GAIN
+    assert ds.truth["effects"]["air_entrainment"]["K_eff"] == pytest.approx(600.0)
+    assert ds.truth["seed"] == 4 and ds.truth["tension_sensor_gain"] == calibrated.design.tension_sensor_gain
     assert ds.truth["ok"] is True and ds.operating_point == {"speed": 5.0, "tension": 0.28}
     assert ds.runs[0].r1 == pytest.approx(0.013, abs=2e-4)  # after the 0.2 s warm-up
 
@@ -168,8 +170,10 @@ def test_same_seed_same_data(calibrated):
         assert not np.array_equal(ra["T"], rc["T"])
 
 
-def test_slack_and_over_tension_are_recorded(calibrated, tmp_path):
-    result = noise_injection(calibrated, runs=2, samples=256, tension_variation=1.0, seed=3, output=tmp_path / "bad")
+def test_slack_and_over_tension_are_recorded(design, tmp_path):
+    # ten times the calibrated sensor gain: the tension loop is unstable and the tape goes slack
+    unstable = Lab.create(design, PAPER_FIG4_EFFECTS, sensor_gain=10 * design.tension_sensor_gain)
+    result = noise_injection(unstable, runs=2, samples=256, seed=3, output=tmp_path / "bad")
     assert not result.ok
     kinds = {e.kind for e in result.events}
     assert "slack" in kinds
@@ -217,14 +221,14 @@ def _parser():
 
 
 def test_cli_runs_an_experiment(tmp_path, capsys):
-    effects = [a for e in MAKE.PAPER_FIG4_EFFECTS for a in ("--effect", e)]
+    effects = [a for e in PAPER_FIG4_EFFECTS for a in ("--effect", e)]
     args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "startup", "--duration", "0.4",
-                                 "--sensor-gain", str(MAKE.PAPER_FIG4_SENSOR_GAIN), *effects, "--seed", "7",
+                                 *effects, "--seed", "7",
                                  "-o", str(tmp_path / "su")])
     assert args.func(args) == 0
     ds = load_dataset(tmp_path / "su")
     assert ds.runs[0].kind == "startup" and ds.runs[0].n_samples == 200
-    assert ds.truth["effect_names"] == ["air_entrainment", "sensor_lag", "transport_delay"]
+    assert sorted(ds.truth["effect_names"]) == ["air_entrainment", "amplifier_lag", "sensor_lag", "transport_delay"]
     assert ds.runs[0].signals["v_ref"][-1] == pytest.approx(5.08)
     assert "startup: 1 run(s), ok" in capsys.readouterr().out
     # the softened span alone (no delay, no sensor lag) goes slack on start-up: exit 1, events kept
@@ -268,3 +272,23 @@ def test_raised_cosine_reference():
     assert v[0] == 0.0 and v[t >= 0.12].min() == pytest.approx(5.08)
     assert v[np.argmin(np.abs(t - 0.07))] == pytest.approx(2.54, rel=1e-9)
     assert np.all(np.diff(v) >= 0)
+
+
+def test_paper_sensor_gain_puts_the_tension_crossover_at_113_rad_s(design):
+    """design/paper.toml's sensor gain is the one that makes C_ten cross at 113 rad/s on the Fig. 4 plant."""
+    choice = calibrated_sensor_gain(design)
+    assert design.tension_sensor_gain == pytest.approx(choice.gain_v_per_n, rel=2e-3)
+    # the phase margin this gives, next to the paper's 45 deg, and the other margins of that loop
+    assert 30.0 < choice.pm_deg < 45.0
+    assert choice.margins.gm_db > 6.0 and choice.margins.ms_db < 6.0
+
+
+def test_paper_fig4_reproduces_the_papers_fig4():
+    """The shipped paper-fig4 dataset: resonance at 22 +- 1 Hz with 128 +- 10 deg of lag at it (Fig. 4)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fr = estimate_frf(load_dataset(ROOT / "datasets" / "paper-fig4"))
+    for channel in ("u1->T", "u2->T"):
+        res = frf_resonance(fr, channel)
+        assert res.peak_hz == pytest.approx(22.0, abs=1.0), channel
+        assert res.lag_deg == pytest.approx(128.0, abs=10.0), channel
