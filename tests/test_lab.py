@@ -22,6 +22,7 @@ from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident.features import frf_resonance
+from tapeid.ident.frf import estimate_frf
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, calibrated_sensor_gain
 from tapeid.lab.experiments import Lab, noise_injection, startup, steady
 from tapeid.model.linearize import trim
@@ -190,7 +191,6 @@ def test_slack_and_over_tension_are_recorded(design, tmp_path):
 
 
 def test_shipped_nominal_noise_peaks_at_46_hz():
-    from tapeid.ident.frf import estimate_frf
 
     ds = load_dataset(ROOT / "datasets" / "nominal-noise")
     with warnings.catch_warnings():
