@@ -15,6 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from tapeid import __version__
+from tapeid.commands import lab as lab_command
 from tapeid.errors import TapeidError
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.summary import ModelSummary, describe
@@ -81,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--full", action="store_true", help="the full 7-state model instead of the paper's [T, omega1, omega2]")
     model.add_argument("--json", action="store_true", help="print one JSON object")
     model.set_defaults(func=_cmd_model)
+
+    lab_command.register(sub)
     return parser
 
 
@@ -92,6 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TapeidError as exc:
         print(f"tapeid {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader (e.g. `| head`) went away: not an error of ours
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

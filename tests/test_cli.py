@@ -1,6 +1,7 @@
 """The command line: output keys, numbers and error messages (run in-process through ``main``)."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -34,3 +35,19 @@ def test_model_refuses_negative_tension_with_a_clear_message(capsys):
 def test_model_refuses_radius_outside_the_reel(capsys):
     assert main(["model", "--r1", "0.05"]) == 2
     assert "[r_inner, r_outer]" in capsys.readouterr().err
+
+
+def test_lab_effects_lists_every_effect_of_the_spec(capsys):
+    assert main(["lab", "effects", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    names = {r["name"] for r in rows}
+    assert {"air_entrainment", "transport_delay", "sensor_lag", "amplifier_lag", "coulomb_friction",
+            "reel_eccentricity", "torque_mismatch"} <= names
+
+
+def test_lab_run_refuses_an_unknown_effect_naming_the_valid_ones(tmp_path, capsys):
+    code = main(["lab", "run", "--design", str(Path(__file__).resolve().parents[1] / "design" / "paper.toml"), "--experiment", "steady", "--effect", "wobble",
+                 "-o", str(tmp_path / "x")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "wobble" in err and "transport_delay" in err
