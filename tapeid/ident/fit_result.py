@@ -1,0 +1,377 @@
+"""Fitted-parameter bookkeeping shared by the frequency- and time-domain fits.
+
+`resolve_parameters` turns names such as ``"K"``, ``"tau"`` or ``"sensor_lag.tau"`` into the
+entries of the parameter vector of one `TransportModel(effects)` (adding the effect a name needs),
+with units, bounds and scaling. `FitResult` is the immutable outcome of a fit: values, standard
+errors, covariance, cost, and all that is needed to rebuild the fitted model (plant table, effects
+with their values, operating point); it writes and reads the JSON contract of
+``tapeid identify --json`` / ``tapeid tune --plant``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from tapeid.errors import ParameterError
+from tapeid.model.effects import EFFECTS, make_effects
+from tapeid.model.linearize import LinearModel, linearise, transfer_matrix
+from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
+from tapeid.model.physics import NOMINAL_PARAMETERS, Effect, TransportModel
+
+#: The tension-sensor gain: a calibration scale on the measured T (not physics), dimensionless.
+TENSION_GAIN = "T_gain"
+#: Short names accepted for effect parameters.
+ALIASES: Mapping[str, str] = MappingProxyType({
+    "tau": "transport_delay.tau",
+    "delay": "transport_delay.tau",
+    "Kt_ratio": "torque_mismatch.ratio",
+    "ratio": "torque_mismatch.ratio",
+    "sensor_lag": "sensor_lag.tau",
+    "amplifier_lag": "amplifier_lag.tau",
+    "K_eff": "air_entrainment.K_eff",
+    "tension_gain": TENSION_GAIN,
+})
+#: Default bounds of a fitted nominal parameter: this factor either side of its start value.
+NOMINAL_RANGE = 10.0
+
+
+def display_name(key: str) -> str:
+    """The name a result reports for parameter ``key`` (``"tau"`` for the transport delay)."""
+    return "tau" if key == "transport_delay.tau" else key
+
+
+@dataclass(frozen=True)
+class FitParameter:
+    """One fitted parameter: its key in the model, unit, bounds [unit] and scale [unit]."""
+
+    name: str
+    key: str
+    unit: str
+    lower: float
+    upper: float
+    scale: float
+    start: float
+    is_delay: bool
+
+
+def _effect_list(effects: Sequence[Effect | str]) -> list[Effect]:
+    out = []
+    for e in effects:
+        if isinstance(e, str):
+            out.extend(make_effects([e]))
+        elif isinstance(e, Effect):
+            out.append(e)
+        else:
+            raise ParameterError(f"effects: {e!r} is neither an effect name nor an Effect; valid names are "
+                                 f"{', '.join(EFFECTS)}")
+    return out
+
+
+def resolve_parameters(parameters: Sequence[str], effects: Sequence[Effect | str], plant: PlantParameters,
+                       effect_params: Mapping[str, float] | None = None,
+                       bounds: Mapping[str, tuple[float, float]] | None = None,
+                       start: Mapping[str, float] | None = None):
+    """The model and fitted parameters for ``parameters``.
+
+    Returns ``(model, fitted, p0, gain0)``: the `TransportModel` with ``effects`` plus any effect a
+    fitted name needs, the list of `FitParameter`, the full numeric parameter vector at the start
+    and the start tension gain.
+    """
+    if isinstance(parameters, str) or not parameters:
+        raise ParameterError(f"parameters = {parameters!r}; expected a non-empty list of names such as "
+                             "['K', 'D', 'tau']")
+    effect_list = _effect_list(effects)
+    keys = []
+    for name in parameters:
+        if not isinstance(name, str):
+            raise ParameterError(f"parameter name {name!r} is not a string")
+        key = ALIASES.get(name, name)
+        if key in keys:
+            raise ParameterError(f"parameter {name!r} is listed twice")
+        if "." in key:
+            effect_name, _, local = key.partition(".")
+            if effect_name not in EFFECTS and effect_name not in {e.name for e in effect_list}:
+                raise ParameterError(f"parameter {name!r}: unknown effect {effect_name!r}; valid effects are "
+                                     f"{', '.join(EFFECTS)}")
+            if effect_name not in {e.name for e in effect_list}:
+                effect_list.extend(make_effects([effect_name]))
+        elif key not in NOMINAL_PARAMETERS and key != TENSION_GAIN:
+            raise ParameterError(f"unknown parameter {name!r}; expected one of {', '.join(NOMINAL_PARAMETERS)}, "
+                                 f"{TENSION_GAIN}, an alias ({', '.join(ALIASES)}) or 'effect.param'")
+        keys.append(key)
+    model = TransportModel(effect_list)
+    effect_params = dict(effect_params or {})
+    for k in list(effect_params):
+        if k in ALIASES:
+            effect_params[ALIASES[k]] = effect_params.pop(k)
+    gain0 = float(effect_params.pop(TENSION_GAIN, 1.0))
+    start = {ALIASES.get(k, k): v for k, v in dict(start or {}).items()}
+    bounds = {ALIASES.get(k, k): v for k, v in dict(bounds or {}).items()}
+    for k in set(start) | set(bounds):
+        if k not in keys:
+            raise ParameterError(f"start/bounds given for {k!r}, which is not fitted; fitted: {keys}")
+    for k in keys:
+        if "." in k and k not in model.parameter_names:
+            raise ParameterError(f"parameter {k!r}: the effect has no such parameter; this model has "
+                                 f"{[n for n in model.parameter_names if '.' in n]}")
+    for k, v in start.items():
+        if "." in k:
+            effect_params[k] = v
+    p0 = model.parameter_vector(plant, effect_params)
+    fitted = []
+    for k in keys:
+        if k == TENSION_GAIN:
+            unit, lo, hi, v0 = "-", 0.2, 5.0, float(start.get(k, gain0))
+        elif "." in k:
+            q = next(q for e in model.effects for q in e.parameters if f"{e.name}.{q.name}" == k)
+            unit, lo, hi, v0 = q.unit, q.lower, q.upper, float(p0[model.parameter_names.index(k)])
+        else:
+            spec = PARAMETER_SPECS[k]
+            v0 = float(start.get(k, getattr(plant, k)))
+            spec.check(v0, f"start of {k}")
+            unit, lo, hi = spec.unit, max(v0 / NOMINAL_RANGE, spec.lower), min(v0 * NOMINAL_RANGE, spec.upper)
+        if k in bounds:
+            try:
+                lo, hi = (float(b) for b in bounds[k])
+            except (TypeError, ValueError):
+                raise ParameterError(f"bounds[{k!r}] = {bounds[k]!r}; expected (lower, upper)") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ParameterError(f"bounds of {k!r} = ({lo!r}, {hi!r}) {unit}; expected finite lower < upper")
+        if not (lo <= v0 <= hi):
+            raise ParameterError(f"start of {k!r} = {v0!r} {unit} lies outside its bounds [{lo:g}, {hi:g}]")
+        if k != TENSION_GAIN and k in NOMINAL_PARAMETERS:
+            p0[model.parameter_names.index(k)] = v0
+        scale = abs(v0) if v0 != 0 else max(abs(lo), abs(hi))
+        fitted.append(FitParameter(display_name(k), k, unit, lo, hi, scale, v0,
+                                   k == model.input_delay_parameter))
+    if TENSION_GAIN in keys:
+        gain0 = float(start.get(TENSION_GAIN, gain0))
+    return model, fitted, p0, gain0
+
+
+def _readonly(a) -> np.ndarray:
+    out = np.array(a, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """An immutable fitted model with its uncertainty.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Fitted parameters (``"K"``, ``"D"``, ``"tau"`` = ``transport_delay.tau``, ``"effect.param"``,
+        ``"T_gain"``).
+    values, se : ndarray
+        Estimates and standard errors from the Fisher information, in ``units``.
+    units : tuple of str
+    covariance : ndarray (n, n)
+        Inverse Fisher information at the estimate (from the data's noise covariance).
+    cost : float
+        The ML cost at the optimum (frequency domain: sum over frequencies of r^H Cov^-1 r; time
+        domain: half the weighted sum of squared output errors); ``2*cost`` is chi-square with
+        ``dof`` degrees of freedom when the model is right.
+    dof : int
+        Number of real residuals minus the number of fitted parameters.
+    status : str
+        IPOPT's return status (only successful fits become results).
+    plant : PlantParameters
+        The plant table with the fitted nominal values.
+    effect_params : mapping
+        Every effect parameter of the model by ``"effect.param"`` (fitted ones at their estimate).
+    effects : tuple of str
+        Effect names of the model (library effects, default options).
+    tension_gain : float
+        Tension-sensor gain (1 unless fitted).
+    operating_point : OperatingPoint
+    method : str
+        ``"frequency"`` or ``"time"``.
+    hold : float or None
+        Zero-order-hold period [s] of the sampled-data model the FRF was fitted with (None:
+        continuous); see `frequency_response`.
+    aliases : int
+        Alias terms either side used with ``hold``.
+    """
+
+    names: tuple[str, ...]
+    values: np.ndarray
+    se: np.ndarray
+    units: tuple[str, ...]
+    covariance: np.ndarray
+    cost: float
+    dof: int
+    status: str
+    plant: PlantParameters
+    effect_params: Mapping[str, float]
+    effects: tuple[str, ...]
+    tension_gain: float
+    operating_point: OperatingPoint
+    method: str = "frequency"
+    hold: float | None = None
+    aliases: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "values", _readonly(self.values))
+        object.__setattr__(self, "se", _readonly(self.se))
+        object.__setattr__(self, "covariance", _readonly(self.covariance))
+        object.__setattr__(self, "effect_params", MappingProxyType(dict(self.effect_params)))
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "units", tuple(self.units))
+        object.__setattr__(self, "effects", tuple(self.effects))
+
+    @property
+    def params(self) -> dict[str, float]:
+        """Estimates by name."""
+        return dict(zip(self.names, self.values.tolist()))
+
+    @property
+    def standard_errors(self) -> dict[str, float]:
+        """Standard errors by name."""
+        return dict(zip(self.names, self.se.tolist()))
+
+    def __getitem__(self, name: str) -> float:
+        key = display_name(ALIASES.get(name, name))
+        if key not in self.names:
+            raise ParameterError(f"{name!r} was not fitted; fitted parameters are {list(self.names)}")
+        return float(self.values[self.names.index(key)])
+
+    # ------------------------------------------------------------------ the fitted model
+    def transport_model(self) -> TransportModel:
+        """The `TransportModel` with this result's effects."""
+        return TransportModel(make_effects(self.effects))
+
+    def linear_model(self, r1: float | None = None, r2: float | None = None, speed: float | None = None,
+                     tension: float | None = None) -> LinearModel:
+        """The fitted model linearised at the given radii [m], speed [m/s], tension [N].
+
+        Missing values take the fit's operating point. The tension-sensor gain scales the T row
+        of C and D.
+        """
+        op0 = self.operating_point
+        op = OperatingPoint(op0.r1 if r1 is None else r1, op0.r2 if r2 is None else r2,
+                            op0.speed if speed is None else speed, op0.tension if tension is None else tension)
+        lin = linearise(self.transport_model(), self.plant, op, dict(self.effect_params))
+        if self.tension_gain == 1.0:
+            return lin
+        C, D = lin.C.copy(), lin.D.copy()
+        C[1] *= self.tension_gain
+        D[1] *= self.tension_gain
+        return LinearModel(lin.A, lin.B, C, D, lin.state_names, lin.input_names, lin.output_names,
+                           lin.delay, lin.operating_point, lin.x0, lin.u0)
+
+    def frequency_response(self, freqs_hz, sampled: bool = True) -> np.ndarray:
+        """G (nf, 2, 2) of the fitted model as the fit compared it with the data.
+
+        With ``sampled`` and a ``hold``, the sampled-data response of held inputs
+        (`sampled_response`); otherwise the continuous G(j w) exp(-j w tau).
+        """
+        lin = self.linear_model()
+        if sampled and self.hold:
+            return sampled_response(lin, freqs_hz, self.hold, self.aliases)
+        return lin.frequency_response(freqs_hz)
+
+    def tension_mode(self, f_max: float = 250.0) -> tuple[float, float]:
+        """``(f_mode [Hz], phase lag [deg])`` of the fitted model at its operating point.
+
+        The mode is the peak of |u1->T| on a fine log grid from 1 Hz to ``f_max``; the lag is the
+        unwrapped u1->T phase at 1 Hz minus that at the mode (positive = lag), as read off the
+        paper's Fig. 4 (22 Hz, 128 deg).
+        """
+        lin = self.linear_model()
+        return tension_mode(lin, f_max)
+
+    # ------------------------------------------------------------------ JSON contract
+    def to_json(self) -> dict:
+        """The JSON object of ``tapeid identify --json`` (without ``files``)."""
+        f_mode, lag = self.tension_mode()
+        effects: dict[str, dict[str, float]] = {name: {} for name in self.effects}
+        for key, v in self.effect_params.items():
+            e, _, q = key.partition(".")
+            effects.setdefault(e, {})[q] = float(v)
+        model = {"plant": self.plant.as_dict(), "effects": effects,
+                 "operating_point": {"r1": self.operating_point.r1, "r2": self.operating_point.r2,
+                                     "speed": self.operating_point.speed,
+                                     "tension": self.operating_point.tension}}
+        if self.tension_gain != 1.0 or TENSION_GAIN in self.names:
+            model["tension_gain"] = float(self.tension_gain)
+        return {
+            "params": {n: {"value": float(v), "se": float(s), "unit": u}
+                       for n, v, s, u in zip(self.names, self.values, self.se, self.units)},
+            "tension_mode_hz": float(f_mode),
+            "phase_lag_at_mode_deg": float(lag),
+            "cost": float(self.cost),
+            "dof": int(self.dof),
+            "solver_status": self.status,
+            "method": self.method,
+            "covariance": self.covariance.tolist(),
+            "hold": self.hold,
+            "aliases": int(self.aliases),
+            "model": model,
+        }
+
+    @classmethod
+    def from_json(cls, doc: Mapping) -> "FitResult":
+        """Rebuild a result from `to_json` output (``covariance`` optional: diag(se^2) if absent)."""
+        try:
+            params = doc["params"]
+            model = doc["model"]
+            plant = PlantParameters.from_table(model["plant"], source="fit JSON model.plant")
+            opd = model["operating_point"]
+            op = OperatingPoint(float(opd["r1"]), float(opd["r2"]), float(opd["speed"]), float(opd["tension"]))
+            names = tuple(params)
+            values = [float(params[n]["value"]) for n in names]
+            se = [float(params[n]["se"]) for n in names]
+            units = tuple(str(params[n]["unit"]) for n in names)
+            effects = tuple(model.get("effects", {}))
+            effect_params = {f"{e}.{q}": float(v) for e, qs in model.get("effects", {}).items() for q, v in qs.items()}
+            cov = np.asarray(doc.get("covariance", np.diag(np.square(se))), dtype=float)
+            status = str(doc["solver_status"])
+            cost = float(doc["cost"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ParameterError(f"not a tapeid fit JSON object: {exc!r} (expected keys params, model.plant, "
+                                 "model.effects, model.operating_point, cost, solver_status)") from None
+        unknown = [e for e in effects if e not in EFFECTS]
+        if unknown:
+            raise ParameterError(f"fit JSON: unknown effect(s) {unknown}; valid effects are {', '.join(EFFECTS)}")
+        TransportModel(make_effects(effects)).parameter_vector(plant, effect_params)  # validates ranges
+        return cls(names, np.asarray(values), np.asarray(se), units, cov, cost, int(doc.get("dof", 0)), status,
+                   plant, effect_params, effects, float(model.get("tension_gain", 1.0)), op,
+                   str(doc.get("method", "frequency")),
+                   None if doc.get("hold") is None else float(doc["hold"]), int(doc.get("aliases", 0)))
+
+
+def sampled_response(lin: LinearModel, freqs_hz, hold: float, aliases: int = 2) -> np.ndarray:
+    """Sampled-data response (nf, 2, 2) of ``lin`` driven by inputs held for ``hold`` seconds.
+
+    ``sum_{|k| <= aliases} h(w_k) G(j w_k) exp(-j w_k tau)``, w_k = w + k 2 pi/hold, with the
+    zero-order hold ``h(w) = (1 - exp(-j w hold))/(j w hold)``: the model `FrequencyDomainFit`
+    fits when ``hold`` is set (the same formula, numerically).
+    """
+    f = np.asarray(freqs_hz, dtype=float)
+    out = np.zeros((len(f), lin.C.shape[0], lin.B.shape[1]), dtype=complex)
+    for k in range(-aliases, aliases + 1):
+        fk = f + k / hold
+        wT = 2 * np.pi * fk * hold
+        h = (1 - np.exp(-1j * wT)) / (1j * wT)
+        out += h[:, None, None] * transfer_matrix(lin.A, lin.B, lin.C, lin.D, fk, lin.delay)
+    return out
+
+
+def tension_mode(lin: LinearModel, f_max: float = 250.0, f_low: float = 1.0) -> tuple[float, float]:
+    """Peak frequency [Hz] of |u1->T| of ``lin`` above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
+    f = np.geomspace(f_low, f_max, 4000)
+    g = transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)[:, 1, 0]
+    k = int(np.argmax(np.abs(g)))
+    lo, hi = f[max(k - 1, 0)], f[min(k + 1, len(f) - 1)]
+    fine = np.linspace(lo, hi, 400)
+    gk = transfer_matrix(lin.A, lin.B, lin.C, lin.D, fine, lin.delay)[:, 1, 0]
+    j = int(np.argmax(np.abs(gk)))
+    phase = np.unwrap(np.angle(np.concatenate([g[:k + 1], gk[j:j + 1]])))
+    return float(fine[j]), float(np.degrees(phase[0] - phase[-1]))
