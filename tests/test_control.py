@@ -311,20 +311,20 @@ def test_sensor_gain_puts_tension_crossover_at_113(design, nominal, softened):
         assert not closed_loop_stability(lm, De, figures[label, True].design, discrete=True).stable
 
 
-def test_shipped_sensor_gain_on_the_lagged_reference_plant(design):
-    """paper.toml's g_s: the softened plant with amplifier and sensor lags that roll it off."""
+def test_crossover_gain_on_a_lagged_plant_leaves_the_sampled_loop_stable(design):
+    """With lags that roll the plant off, the 113 rad/s gain keeps the sampled loop stable (the
+    shipped gain itself is checked on the lab's calibrated plant in tests/test_lab.py)."""
     plant = PlantParameters.table_ii().with_values(K=K_SOFT)
     model = TransportModel(make_effects(["amplifier_lag", "sensor_lag"]))
     lm = linearise(model, plant, OP, {"amplifier_lag.tau": 0.003, "sensor_lag.tau": 0.005})
     De = decoupling_matrix(TransportModel(), plant, OP.r1, OP.r2)
     ch = tension_sensor_gain_for_crossover(lm, De, design, 113.0, discrete=True)
     m = ch.margins
-    vel = loop_responses(lm, De, design, discrete=True).velocity.margins()
+    vel = loop_responses(lm, De, ch.design, discrete=True).velocity.margins()
     print(f"lagged reference plant: g_s = {ch.gain_v_per_n:.4f} V/N, PM {ch.pm_deg:.1f} deg at 113 rad/s, "
           f"GM {m.gm_db:.1f} dB, Ms {m.ms_db:.1f} dB, disk {m.disk_margin:.3f}; velocity loop "
           f"{vel.crossover_rad_s:.1f} rad/s, PM {vel.pm_deg:.1f} deg")
-    assert design.tension_sensor_gain == pytest.approx(ch.gain_v_per_n, rel=1e-3)
-    assert closed_loop_stability(lm, De, design, discrete=True).stable
+    assert closed_loop_stability(lm, De, ch.design, discrete=True).stable
     assert m.gm_db > 0 and 0 < ch.pm_deg < 90
     assert 30.0 < vel.crossover_rad_s < 45.0  # the paper's "about 36 rad/s"
 
