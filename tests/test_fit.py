@@ -7,6 +7,7 @@ import pytest
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident.fit import FitResult, FrequencyDomainFit, TimeDomainFit, tension_mode, whitening
+from tapeid.ident.fit_result import response_mode, sampled_response
 from tapeid.ident.fit_time import TimeRecords
 from tapeid.ident.frf import FrequencyResponse
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim
@@ -155,7 +156,11 @@ def test_json_round_trip_and_fitted_linear_model(kdtau):
     assert doc["solver_status"] == "Solve_Succeeded"
     assert doc["model"]["effects"]["transport_delay"]["tau"] == pytest.approx(fit.params_["tau"])
     assert doc["model"]["plant"]["K"] == pytest.approx(fit.params_["K"])
-    f_true, lag_true = tension_mode(lin)
+    # the mode as the fitted data show it (sampled data: the held inputs' half-sample delay included)
+    hold = fit.result_.hold
+    f_true, lag_true = response_mode(
+        (lambda f: sampled_response(lin, f, hold, 2)[:, 1, 0]) if hold else (lambda f: lin.frequency_response(f)[:, 1, 0]),
+        249.0)
     assert doc["tension_mode_hz"] == pytest.approx(f_true, rel=0.01)
     assert doc["phase_lag_at_mode_deg"] == pytest.approx(lag_true, abs=1.0)
     back = FitResult.from_json(doc)
@@ -220,7 +225,8 @@ def test_end_to_end_from_simulated_runs_through_the_frf_estimator():
     res = Simulator(model, 0.002, 4, compile=False).simulate_runs(np.repeat(x0[None], R, 0), u0 + d, p)
     y = np.stack([r.y for r in res]) + rng.standard_normal((R, N, 2)) * np.array([2e-4, 2e-3])
     frf = estimate_frf_arrays(u0 + d, y, d, 500.0, "instrumented").select(1.0, 100.0)
-    fit = FrequencyDomainFit(["K", "D", "tau"], hold=0.002).fit(frf, thin, OP)  # sampled data, held inputs
+    # sampled data, held inputs; the simulated velocities are instantaneous samples, not encoder differences
+    fit = FrequencyDomainFit(["K", "D", "tau"], hold=0.002, velocity_average=False).fit(frf, thin, OP)
     for name, value in TRUTH.items():
         assert abs(fit.params_[name] - value) < 5 * fit.se_[name], (name, fit.params_[name], fit.se_[name])
     # the sampled-data model the fit used: cost recomputed from FitResult.frequency_response

@@ -114,9 +114,12 @@ class Run:
     def radii(self, thickness: float) -> tuple[np.ndarray, np.ndarray]:
         """Reel radii over the run, m.
 
-        Uses the ``r1``/``r2`` columns when present. Otherwise the radii are integrated from the
-        start radii with the paper's eqs. (1)-(2), from the reel angles when ``theta1``/``theta2``
-        are logged and else from the angular velocities (trapezoidal rule).
+        Integrated from the run's start radii with the paper's eqs. (1)-(2), from the reel angles
+        when ``theta1``/``theta2`` are logged and else from the angular velocities (trapezoidal
+        rule). The optional ``r1``/``r2`` columns are not used: they are the controller's
+        estimates (eq. (34), from the ratio of the measured velocities), and on a noise-injection
+        run they carry the injected excitation itself, which would leak into V = (r1 omega1 +
+        r2 omega2)/2 and bias the u->V responses.
 
         Parameters
         ----------
@@ -132,8 +135,6 @@ class Run:
                 and thickness > 0):
             raise ParameterError(f"thickness must be a positive number of metres, got {thickness!r}")
         s = self.signals
-        if "r1" in s and "r2" in s:
-            return np.asarray(s["r1"]), np.asarray(s["r2"])
         k = thickness / (2.0 * np.pi)
         if "theta1" in s and "theta2" in s:
             # eq. (1)-(2) integrated exactly: r1 = r1_0 - eps*(theta1 - theta1_0)/(2 pi), and

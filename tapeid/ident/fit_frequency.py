@@ -118,7 +118,8 @@ class _Problem:
     """The symbolic FD-ML problem for one model, fitted set, plant, operating point and frequency grid."""
 
     def __init__(self, model, fitted, p0, gain0, plant: PlantParameters, op: OperatingPoint, freqs_hz,
-                 max_iter: int, tol: float, hold: float | None = None, aliases: int = 0):
+                 max_iter: int, tol: float, hold: float | None = None, aliases: int = 0,
+                 velocity_average: bool = True):
         self.model, self.fitted, self.p0, self.gain0 = model, fitted, p0, gain0
         self.freqs = np.asarray(freqs_hz, float)
         nf = len(self.freqs)
@@ -178,7 +179,11 @@ class _Problem:
         wvec = ca.DM(w_all)
         c, s = ca.cos(wvec * tau), ca.sin(wvec * tau)
         Gr, Gi = Gr * c + Gi * s, Gi * c - Gr * s
-        hr, hi = ca.repmat(ca.DM(h.real), 1, 4), ca.repmat(ca.DM(h.imag), 1, 4)
+        # Velocities differenced from encoder angles over one sample (section II-A) are the mean
+        # of omega over the previous sample: the V rows see the same average once more.
+        hv = h * h if (hold and velocity_average) else h
+        cols = np.column_stack([hv, h, hv, h])  # vec order: u1->V, u1->T, u2->V, u2->T
+        hr, hi = ca.DM(cols.real), ca.DM(cols.imag)
         Gr, Gi = hr * Gr - hi * Gi, hr * Gi + hi * Gr
         Gr = sum(Gr[a * nf:(a + 1) * nf, :] for a in range(len(ks)))
         Gi = sum(Gi[a * nf:(a + 1) * nf, :] for a in range(len(ks)))
@@ -340,6 +345,11 @@ class FrequencyDomainFit:
         computed from a continuous model).
     aliases : int
         Alias terms |k| <= aliases kept in the sampled-data response (0: the hold only).
+    velocity_average : bool
+        With ``hold``: the measured velocities are encoder angles differenced over one sample
+        (the paper's section II-A and the dataset format's ``omega``), i.e. the mean of omega
+        over the previous sample, so the V rows carry the hold's average once more (another
+        half-sample delay). False for velocities sampled instantaneously.
     max_iter, tol : IPOPT settings.
 
     Attributes (after `fit`)
@@ -357,7 +367,7 @@ class FrequencyDomainFit:
                  effect_params: Mapping[str, float] | None = None, *, bounds: Mapping | None = None,
                  start: Mapping[str, float] | None = None, delay_starts: Sequence[float] | None = None, n_delay_starts: int = 2,
                  fmin: float = 0.0, fmax: float = math.inf, hold: float | None = 0.002, aliases: int = 2,
-                 max_iter: int = 200,
+                 velocity_average: bool = True, max_iter: int = 200,
                  tol: float = 1e-8):
         self.parameters = tuple(parameters) if not isinstance(parameters, str) else parameters
         self.effects = tuple(effects)
@@ -372,6 +382,7 @@ class FrequencyDomainFit:
         if not (isinstance(aliases, int) and 0 <= aliases <= 50):
             raise ParameterError(f"aliases = {aliases!r}; expected an integer in [0, 50]")
         self.hold, self.aliases = hold, aliases
+        self.velocity_average = bool(velocity_average)
         self.max_iter, self.tol = max_iter, tol
         self._cache: tuple | None = None
 
@@ -393,7 +404,8 @@ class FrequencyDomainFit:
             if len(freqs) * 8 <= len(fitted):
                 raise ParameterError(f"{len(freqs)} frequencies cannot determine {len(fitted)} parameters")
             self._cache = (key, _Problem(model, fitted, p0, gain0, plant, operating_point, freqs,
-                                         self.max_iter, self.tol, self.hold, self.aliases))
+                                         self.max_iter, self.tol, self.hold, self.aliases,
+                                         self.velocity_average))
         return self._cache[1]
 
     def _select(self, frf):
@@ -462,7 +474,7 @@ class FrequencyDomainFit:
         return FitResult(tuple(q.name for q in prob.fitted), theta, se, tuple(q.unit for q in prob.fitted), cov,
                          float(cost), prob.n_res - prob.n_theta, status, fitted_plant, effect_params,
                          tuple(e.name for e in prob.model.effects), gain, op, "frequency", self.hold,
-                         self.aliases if self.hold else 0)
+                         self.aliases if self.hold else 0, bool(self.hold) and self.velocity_average)
 
     # ------------------------------------------------------------------ Cramer-Rao
     def fisher_information(self, freqs_hz, covariance, plant: PlantParameters, operating_point: OperatingPoint,

@@ -198,6 +198,9 @@ class FitResult:
         continuous); see `frequency_response`.
     aliases : int
         Alias terms either side used with ``hold``.
+    velocity_average : bool
+        The V rows were modelled as encoder-differenced velocities (the mean over the previous
+        sample; see `FrequencyDomainFit`).
     """
 
     names: tuple[str, ...]
@@ -216,6 +219,7 @@ class FitResult:
     method: str = "frequency"
     hold: float | None = None
     aliases: int = 0
+    velocity_average: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "values", _readonly(self.values))
@@ -274,18 +278,21 @@ class FitResult:
         """
         lin = self.linear_model()
         if sampled and self.hold:
-            return sampled_response(lin, freqs_hz, self.hold, self.aliases)
+            return sampled_response(lin, freqs_hz, self.hold, self.aliases, self.velocity_average)
         return lin.frequency_response(freqs_hz)
 
-    def tension_mode(self, f_max: float = 250.0) -> tuple[float, float]:
+    def tension_mode(self, f_max: float = 250.0, channel: tuple[int, int] = (1, 0)) -> tuple[float, float]:
         """``(f_mode [Hz], phase lag [deg])`` of the fitted model at its operating point.
 
-        The mode is the peak of |u1->T| on a fine log grid from 1 Hz to ``f_max``; the lag is the
-        unwrapped u1->T phase at 1 Hz minus that at the mode (positive = lag), as read off the
-        paper's Fig. 4 (22 Hz, 128 deg).
+        The mode is the peak of |u1->T| (``channel`` = (output, input)) on a fine grid from
+        0.1 Hz to ``f_max`` (and below Nyquist for a sampled fit); the lag is the unwrapped phase
+        at 0.1 Hz minus that at the mode (positive = lag), as read off the paper's Fig. 4 (22 Hz,
+        128 deg). For a fit to sampled data it is the sampled-data response, as the data show it
+        (the hold's half-sample delay included), so that it compares with the measured FRF.
         """
-        lin = self.linear_model()
-        return tension_mode(lin, f_max)
+        if self.hold:
+            f_max = min(f_max, 0.499 / self.hold)
+        return response_mode(lambda f: self.frequency_response(f)[:, channel[0], channel[1]], f_max)
 
     # ------------------------------------------------------------------ JSON contract
     def to_json(self) -> dict:
@@ -313,6 +320,7 @@ class FitResult:
             "covariance": self.covariance.tolist(),
             "hold": self.hold,
             "aliases": int(self.aliases),
+            "velocity_average": bool(self.velocity_average),
             "model": model,
         }
 
@@ -344,15 +352,19 @@ class FitResult:
         return cls(names, np.asarray(values), np.asarray(se), units, cov, cost, int(doc.get("dof", 0)), status,
                    plant, effect_params, effects, float(model.get("tension_gain", 1.0)), op,
                    str(doc.get("method", "frequency")),
-                   None if doc.get("hold") is None else float(doc["hold"]), int(doc.get("aliases", 0)))
+                   None if doc.get("hold") is None else float(doc["hold"]), int(doc.get("aliases", 0)),
+                   bool(doc.get("velocity_average", False)))
 
 
-def sampled_response(lin: LinearModel, freqs_hz, hold: float, aliases: int = 2) -> np.ndarray:
+def sampled_response(lin: LinearModel, freqs_hz, hold: float, aliases: int = 2,
+                     velocity_average: bool = False) -> np.ndarray:
     """Sampled-data response (nf, 2, 2) of ``lin`` driven by inputs held for ``hold`` seconds.
 
     ``sum_{|k| <= aliases} h(w_k) G(j w_k) exp(-j w_k tau)``, w_k = w + k 2 pi/hold, with the
     zero-order hold ``h(w) = (1 - exp(-j w hold))/(j w hold)``: the model `FrequencyDomainFit`
-    fits when ``hold`` is set (the same formula, numerically).
+    fits when ``hold`` is set (the same formula, numerically). ``velocity_average``: the V row
+    (output 0) is an encoder-differenced velocity, the mean over the previous sample, and carries
+    ``h`` once more.
     """
     f = np.asarray(freqs_hz, dtype=float)
     out = np.zeros((len(f), lin.C.shape[0], lin.B.shape[1]), dtype=complex)
@@ -360,8 +372,23 @@ def sampled_response(lin: LinearModel, freqs_hz, hold: float, aliases: int = 2) 
         fk = f + k / hold
         wT = 2 * np.pi * fk * hold
         h = (1 - np.exp(-1j * wT)) / (1j * wT)
-        out += h[:, None, None] * transfer_matrix(lin.A, lin.B, lin.C, lin.D, fk, lin.delay)
+        g = h[:, None, None] * transfer_matrix(lin.A, lin.B, lin.C, lin.D, fk, lin.delay)
+        if velocity_average:
+            g[:, 0, :] *= h[:, None]
+        out += g
     return out
+
+
+def response_mode(response, f_max: float, f_low: float = 0.1) -> tuple[float, float]:
+    """Peak frequency [Hz] of |response(f)| above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
+    f = np.geomspace(f_low, f_max, 4000)
+    g = response(f)
+    k = int(np.argmax(np.abs(g)))
+    fine = np.linspace(f[max(k - 1, 0)], f[min(k + 1, len(f) - 1)], 400)
+    gk = response(fine)
+    j = int(np.argmax(np.abs(gk)))
+    phase = np.unwrap(np.angle(np.concatenate([g[:k + 1], gk[j:j + 1]])))
+    return float(fine[j]), float(np.degrees(phase[0] - phase[-1]))
 
 
 def tension_mode(lin: LinearModel, f_max: float = 250.0, f_low: float = 1.0) -> tuple[float, float]:
