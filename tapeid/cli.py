@@ -15,6 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from tapeid import __version__
+from tapeid.commands import identify as identify_command
 from tapeid.commands import lab as lab_command
 from tapeid.errors import TapeidError
 from tapeid.model.parameters import OperatingPoint, PlantParameters
@@ -84,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     model.set_defaults(func=_cmd_model)
 
     lab_command.register(sub)
+    identify_command.register(sub)
     return parser
 
 

@@ -459,6 +459,8 @@ class FrequencyDomainFit:
 
     def _result(self, prob: _Problem, w, data, cost, status, plant, op) -> FitResult:
         theta = w[:prob.n_theta] * np.array([q.scale for q in prob.fitted])
+        # IPOPT may end a hair outside a bound (its bound_relax_factor); the estimate is on the bound.
+        theta = np.clip(theta, [q.lower for q in prob.fitted], [q.upper for q in prob.fitted])
         cov = _covariance(prob.fisher(w, data))
         se = np.sqrt(np.diag(cov))
         nominal = {q.key: float(v) for q, v in zip(prob.fitted, theta) if "." not in q.key and q.key != TENSION_GAIN}

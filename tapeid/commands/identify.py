@@ -1,0 +1,69 @@
+"""``tapeid identify DATASET [-o DIR] [--json] [--estimator instrumented|direct] [--fit K,D,tau,...]``.
+
+Formatting only; the work is `tapeid.ident.identify.identify`. Progress goes to stderr; the
+parameter table (or, with ``--json``, one JSON object) to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tapeid.ident.identify import DEFAULT_BAND_HZ, Identification, identify, write_identification
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``identify`` subcommand to ``subparsers``."""
+    p = subparsers.add_parser("identify", help="MIMO FRF and a fitted plant model (K, D, delay, ...) from a dataset",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("dataset", help="dataset folder (tapeid-dataset/1) with noise_injection runs")
+    p.add_argument("-o", "--output", default=None,
+                   help="folder for frf.npz, frf.csv, fit.json, bode.png, coherence.png (default: none written)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--estimator", choices=("instrumented", "direct"), default="instrumented",
+                   help="instrumented (uses the logged injection d; default) or the paper's direct estimator")
+    p.add_argument("--fit", default="auto",
+                   help="comma-separated parameters (K,D,tau,sensor_lag,amplifier_lag,Kt_ratio,beta,T_gain,...) "
+                        "or 'auto' (K, D, tau plus the lags the data ask for; default)")
+    p.add_argument("--band", nargs=2, type=float, default=DEFAULT_BAND_HZ, metavar=("LOW", "HIGH"),
+                   help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g})")
+    p.set_defaults(func=run)
+    return p
+
+
+def summary_table(ident: Identification) -> str:
+    """Text: the fitted parameters with standard errors and CRLB, the mode and the fit's figures."""
+    fit = ident.fit
+    op = ident.operating_point
+    f_mode, lag = fit.tension_mode()
+    lines = [f"{ident.dataset}: {ident.frf.n_runs} runs, {ident.frf.estimator} estimator; operating point "
+             f"r1 = {op.r1 * 1e3:.2f} mm, r2 = {op.r2 * 1e3:.2f} mm, {op.speed:g} m/s, {op.tension:g} N",
+             f"  {'parameter':<20}{'value':>14}{'std. error':>13}{'CRLB':>13}  unit"]
+    for name, value, se, unit in zip(fit.names, fit.values, fit.se, fit.units):
+        lines.append(f"  {name:<20}{value:>14.6g}{se:>13.3g}{ident.crlb.get(name, float('nan')):>13.3g}  {unit}")
+    lines.append(f"  tension mode {f_mode:.2f} Hz, u1->T phase lag there {lag:.1f} deg (relative to low frequency)")
+    lines.append(f"  ML cost {fit.cost:.1f} on {fit.dof} degrees of freedom (2 cost/dof = {2 * fit.cost / fit.dof:.2f}); "
+                 f"IPOPT: {fit.status}")
+    if ident.direct_bias is not None:
+        b = ident.direct_bias
+        lines.append(f"  direct estimator's bias, {b.band_hz[0]:g}-{b.band_hz[1]:g} Hz median: " + ", ".join(
+            f"{ch} {b.gain_db[ch]:+.2f} dB {b.phase_deg[ch]:+.1f} deg" for ch in ("u1->T", "u2->T")))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
+    ident = identify(args.dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
+                     progress=lambda text: print(text, file=sys.stderr, flush=True))
+    files = write_identification(ident, Path(args.output)) if args.output else {}
+    if args.json:
+        doc = ident.to_json()
+        doc["files"] = files
+        print(json.dumps(doc, indent=2, allow_nan=False))
+    else:
+        print(summary_table(ident))
+        for role, path in files.items():
+            print(f"  wrote {path}")
+    return 0

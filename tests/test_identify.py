@@ -1,0 +1,117 @@
+"""The identification job on the shipped lab datasets: the numbers issue 4 asks for."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tapeid.commands import identify as identify_command
+from tapeid.data import load_dataset, write_dataset
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident.fit_result import sampled_response
+from tapeid.ident.frf import estimate_frf
+from tapeid.ident.identify import identify, operating_point_of
+from tapeid.model import PlantParameters, TransportModel, linearise
+
+DATASETS = Path(__file__).resolve().parents[1] / "datasets"
+
+
+@pytest.fixture(scope="module")
+def fig4():
+    # The calibration's parameters named explicitly (one fit instead of the automatic selection's three).
+    return identify(DATASETS / "paper-fig4", parameters=["K", "D", "tau", "sensor_lag", "amplifier_lag"])
+
+
+def test_paper_fig4_fit_recovers_the_labs_truth(fig4):
+    truth = load_dataset(DATASETS / "paper-fig4").truth["reported"]  # the test may look; identify never does
+    p = fig4.fit.params
+    assert p["K"] == pytest.approx(truth["air_entrainment"]["K_eff"], rel=0.05)
+    assert abs(p["tau"] - truth["transport_delay"]["tau"]) < 0.5e-3
+    assert p["sensor_lag.tau"] == pytest.approx(truth["sensor_lag"]["tau"], rel=0.05)
+    assert p["amplifier_lag.tau"] == pytest.approx(truth["amplifier_lag"]["tau"], rel=0.05)
+    assert fig4.fit.status == "Solve_Succeeded"
+    assert 2 * fig4.fit.cost / fig4.fit.dof < 1.5  # the model explains the data to their noise level
+    assert all(0 < fig4.fit.standard_errors[n] < 0.05 * abs(p[n]) for n in ("K", "D", "sensor_lag.tau"))
+    assert all(fig4.crlb[n] > 0 for n in fig4.fit.names)
+
+
+def test_paper_fig4_fitted_model_reproduces_fig4(fig4):
+    f_mode, lag = fig4.fit.tension_mode()
+    assert f_mode == pytest.approx(22.0, abs=1.0)
+    assert lag == pytest.approx(128.0, abs=10.0)
+
+
+def test_nominal_noise_instrumented_estimate_covers_the_true_response():
+    ds = load_dataset(DATASETS / "nominal-noise")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        frf = estimate_frf(ds)
+    op = operating_point_of(ds)
+    true = sampled_response(linearise(TransportModel(), ds.plant, op), frf.freqs_hz, 1 / ds.sample_rate_hz, 2,
+                            velocity_average=True)
+    band = (frf.freqs_hz >= 2) & (frf.freqs_hz <= 100)
+    for ch, (o, i) in (("u1->T", (1, 0)), ("u2->T", (1, 1))):
+        # 95 % region of a circular complex estimate: |error|^2 / variance < chi2(2 dof, 0.95)/2
+        z2 = np.abs(frf.channel(ch) - true[:, o, i]) ** 2 / frf.variance(ch)
+        inside = np.mean(z2[band] < 5.991 / 2)
+        assert inside >= 0.90, (ch, inside)
+
+
+def test_nominal_noise_auto_selection_fits_no_lag_and_reports_the_direct_bias():
+    res = identify(DATASETS / "nominal-noise")
+    assert set(res.fit.names) == {"K", "D", "tau"}
+    assert res.fit.params["K"] == pytest.approx(PlantParameters().K, rel=0.01)
+    assert res.fit.params["tau"] < 0.2e-3
+    b = res.direct_bias
+    assert set(b.gain_db) == {"u1->V", "u1->T", "u2->V", "u2->T"}
+    assert all(np.isfinite(v) for v in (*b.gain_db.values(), *b.phase_deg.values()))
+    doc = res.to_json()
+    assert [s["parameter"] for s in doc["selection"]] == ["sensor_lag", "amplifier_lag"]
+    assert not any(s["taken"] for s in doc["selection"])
+
+
+def test_cli_json_has_the_documented_keys_and_writes_files(tmp_path, capsys):
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    identify_command.register(sub)
+    args = p.parse_args(["identify", str(DATASETS / "nominal-noise"), "--fit", "K,D,tau", "--json", "-o", str(tmp_path)])
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for key in ("params", "tension_mode_hz", "phase_lag_at_mode_deg", "cost", "solver_status", "files"):
+        assert key in doc
+    assert set(doc["params"]["K"]) == {"value", "se", "unit"} and doc["params"]["K"]["unit"] == "N/m"
+    assert doc["tension_mode_hz"] == pytest.approx(46.0, abs=1.0)
+    for path in doc["files"].values():
+        assert Path(path).is_file() and Path(path).stat().st_size > 0
+    saved = json.loads(Path(doc["files"]["fit"]).read_text())
+    assert saved["params"]["K"]["value"] == doc["params"]["K"]["value"]
+
+
+def _tiny_dataset(path, d_scale=1.0, op=True):
+    rng = np.random.default_rng(0)
+    n = 256
+    t = np.arange(n) / 500.0
+    runs = []
+    for k in range(3):
+        d = d_scale * rng.normal(0, 0.05, (n, 2))
+        runs.append(({"file": f"run-{k}.csv", "kind": "noise_injection", "r1": 0.013, "r2": 0.019},
+                     {"t": t, "u1": 1.4 + d[:, 0], "u2": 1.3 + d[:, 1], "omega1": np.full(n, 384.0),
+                      "omega2": np.full(n, 263.0), "T": 0.28 + rng.normal(0, 0.01, n), "d1": d[:, 0], "d2": d[:, 1]}))
+    return write_dataset(path, "tiny", 500.0, runs, operating_point={"speed": 5.0, "tension": 0.28} if op else None)
+
+
+def test_zero_injection_with_the_instrumented_estimator_is_refused(tmp_path):
+    path = _tiny_dataset(tmp_path / "zero", d_scale=0.0)
+    with pytest.raises((DatasetError, ParameterError), match="d"):
+        identify(path, parameters=["K", "D", "tau"])
+
+
+def test_missing_operating_point_is_refused_naming_the_table(tmp_path):
+    path = _tiny_dataset(tmp_path / "noop", op=False)
+    with pytest.raises(DatasetError, match=r"\[operating_point\]"):
+        identify(path, parameters=["K", "D", "tau"])
