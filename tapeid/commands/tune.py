@@ -1,0 +1,77 @@
+"""``tapeid tune SPEC.toml --plant FIT.json [-o OUT.toml] [--json]``: auto-tune the controller.
+
+Formatting only; the work is `tapeid.tune.tuner.tune`. Progress goes to stderr; the margin table
+(start and tuned design, per loop and radius) or the JSON object to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from tapeid.control.design import save_design
+from tapeid.tune.plant import load_fit
+from tapeid.tune.spec import load_spec
+from tapeid.tune.tuner import TuneResult, plant_set_for, tune
+from tapeid.tune.verify import Verification
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``tune`` subcommand to ``subparsers``."""
+    p = subparsers.add_parser("tune", help="auto-tune the controller against margin goals over the reel radii",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("spec", help="tuning spec (tapeid-tune/1 TOML, e.g. design/tune.toml)")
+    p.add_argument("--plant", required=True, help="fitted plant: the JSON of 'tapeid identify --json'")
+    p.add_argument("-o", "--output", default=None, help="tuned design file (default: tuned-<spec name>.toml)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+    return p
+
+
+def _f(v: float, fmt: str) -> str:
+    return format(v, fmt) if math.isfinite(v) else "inf"
+
+
+def margin_table(title: str, check: Verification) -> str:
+    """Text table: loop, radius, crossover, PM, GM, Ms, disk margin."""
+    lines = [title, f"  {'loop':<14}{'radius':<15}{'w_c [rad/s]':>12}{'PM [deg]':>10}{'GM [dB]':>9}"
+                    f"{'Ms [dB]':>9}{'disk':>7}"]
+    for m in check.margins:
+        lines.append(f"  {m.loop:<14}{m.radius:<15}{_f(m.crossover_rad_s, '12.1f')}{_f(m.pm_deg, '10.1f')}"
+                     f"{_f(m.gm_db, '9.2f')}{_f(m.ms_db, '9.2f')}{_f(m.disk_margin, '7.3f')}")
+    lines.append("  closed loop: " + ("stable" if check.stable else "UNSTABLE") + ", max |z| per radius "
+                 + ", ".join(f"{r:.4f}" for r in check.max_pole_radius))
+    return "\n".join(lines)
+
+
+def result_json(result: TuneResult, path: Path) -> dict:
+    """The ``--json`` object."""
+    return {"crossover_rad_s": result.crossover_rad_s(),
+            "margins": [m.to_dict() for m in result.tuned_check.margins],
+            "start_margins": [m.to_dict() for m in result.start_check.margins],
+            "stable": result.tuned_check.stable,
+            "solver_status": result.solver_status, "iterations": result.iterations,
+            "total_iterations": result.total_iterations, "elapsed_s": result.elapsed_s, "design": str(path)}
+
+
+def run(args: argparse.Namespace) -> int:
+    spec = load_spec(args.spec)
+    fit = load_fit(args.plant)
+    plants = plant_set_for(spec, fit, args.plant)
+    progress = (lambda s: print(f"tapeid tune: {s}", file=sys.stderr))
+    result = tune(spec, plants, progress)
+    out = Path(args.output) if args.output else Path(f"tuned-{spec.name}.toml")
+    save_design(result.tuned, out)
+    if args.json:
+        print(json.dumps(result_json(result, out), indent=2))
+        return 0
+    print(margin_table(f"start design '{result.start.name}' (loop-at-a-time, discrete at "
+                       f"{result.start.sample_rate_hz:g} Hz, fitted delay):", result.start_check))
+    print()
+    print(margin_table(f"tuned design ({result.solver_status}, {result.iterations} iterations, "
+                       f"{result.elapsed_s:.1f} s):", result.tuned_check))
+    print(f"\nwrote {out}")
+    return 0

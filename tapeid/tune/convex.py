@@ -1,0 +1,207 @@
+"""The convex layer: loop parameters that enter linearly, poles fixed, cvxpy + Clarabel.
+
+With every pole and zero of the structure fixed, the tension compensator is linear in its gain,
+``C_ten = K_T phi_T(w)``, and the velocity PI of eq. (22) is linear in ``(k_p, k_i)``:
+``gain (s/z + 1)/s = k_p + k_i/s`` (``k_p = gain/z``, ``k_i = gain``), so
+``C_vel = (k_p + k_i/(j nu)) phi_V(w)`` with ``nu`` its section's warped frequency. Breaking one
+loop with the other closed at its current value (the paper's sequential loop closing, eq. (21)),
+``L = theta^T psi(w)`` is affine in that loop's parameters theta.
+
+The non-convex margin constraints "L outside a disc" (`tapeid.tune.nlp.margin_disc` and the Ms
+circle) are replaced by the tangent half-planes at the previous loop, ``Re{conj(n_k)(L_k - c)}
+>= r`` with ``n_k`` the unit vector from the disc centre c to ``L_prev,k``: linear in theta and
+conservative (``Re{conj(n) z} <= |z|``), so every iterate is feasible for the true discs on the
+grid; re-linearising is the convex-concave procedure. The velocity crossover hold
+``|L_vel(j w_v)| >= 1`` is linearised the same way. Objective: the largest tension gain (hence,
+with the shape fixed, crossover), then the largest velocity integral gain k_i. A trust region
+keeps each step within a factor of the previous values.
+
+Each stage is one cvxpy problem built once, with ``cp.Parameter`` matrices (the products of the
+unit vectors with the loop responses, so that the problem stays DPP) re-filled and re-solved by
+Clarabel at every iteration.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from tapeid.control.design import ControllerDesign
+from tapeid.control.discretize import discretize
+from tapeid.errors import ParameterError, SolverError
+from tapeid.tune.loopresp import loops_numeric
+from tapeid.tune.nlp import margin_disc
+from tapeid.tune.plant import PlantSet
+from tapeid.tune.spec import TuneSpec
+from tapeid.tune.structure import TunableParameter, current_value
+
+TRUST = 1.5  # each iterate stays within this factor of the previous value
+
+
+@dataclass(frozen=True)
+class ConvexResult:
+    """Outcome of `convex_tune`: the tuned values (their units, in the spec's order), the
+    iterations, the Clarabel status of the last solve, wall time [s] and the least tangent-plane
+    slack of the last iterate on the true discs (>= 0: every grid constraint holds)."""
+
+    values: tuple[float, ...]
+    iterations: int
+    status: str
+    elapsed_s: float
+    least_slack: float
+
+
+def _find(params, loop, quantity=None, section_kind=None):
+    for i, p in enumerate(params):
+        if p.loop == loop and (quantity is None and p.section is None or
+                               quantity is not None and p.quantity == quantity and p.kind == section_kind):
+            return i
+    return None
+
+
+class _Stage:
+    """One loop's convex problem: max c^T theta s.t. G theta >= h, trust box; built once."""
+
+    def __init__(self, n_rows: int, p: int, objective: np.ndarray):
+        self.theta = cp.Variable(p)
+        self.G = cp.Parameter((n_rows, p))
+        self.h = cp.Parameter(n_rows)
+        self.lo = cp.Parameter(p)
+        self.hi = cp.Parameter(p)
+        cons = [self.G @ self.theta >= self.h, self.theta >= self.lo, self.theta <= self.hi]
+        self.problem = cp.Problem(cp.Maximize(objective @ self.theta), cons)
+
+    def solve(self, G, h, lo, hi):
+        self.G.value, self.h.value, self.lo.value, self.hi.value = G, h, lo, hi
+        self.problem.solve(solver=cp.CLARABEL)
+        if self.problem.status not in ("optimal", "optimal_inaccurate"):
+            raise SolverError("convex layer: Clarabel did not solve the linearised problem", self.problem.status)
+        return np.asarray(self.theta.value, float), self.problem.status
+
+
+def _rows(L_prev: np.ndarray, psi: np.ndarray, centre: complex, radius: float):
+    """Half-planes Re{conj(n)(psi theta - centre)} >= radius, n = unit(L_prev - centre): (G, h)."""
+    nvec = (L_prev - centre) / np.abs(L_prev - centre)
+    G = np.real(np.conj(nvec)[:, None] * psi)
+    h = radius + np.real(np.conj(nvec) * centre)
+    return G, h
+
+
+def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velocity_hold=(),
+                max_iter: int = 30, tol: float = 1e-4) -> ConvexResult:
+    """Tune the linear parameters of ``design`` (tension gain; velocity gain and PI zero, when the
+    spec tunes them) by the convex-concave procedure (module docstring), from ``design``.
+
+    Returns values for every parameter of ``spec`` (the non-linear ones as in ``design``).
+    Raises `ParameterError` when the spec does not tune the tension gain.
+    """
+    t0 = time.perf_counter()
+    params: tuple[TunableParameter, ...] = spec.parameters
+    it_gain = _find(params, "tension_loop")
+    if it_gain is None:
+        raise ParameterError(f"{spec.source}: the convex layer needs the tension-loop gain among the tuned parameters")
+    iv_gain = _find(params, "velocity_loop")
+    iv_zero = _find(params, "velocity_loop", "rad_s", "zeros")
+    pi = iv_gain is not None and iv_zero is not None
+    T = design.sample_time
+    w = np.append(np.geomspace(spec.w_min, spec.w_max_fraction * math.pi / T, spec.points), math.pi / T)
+    dd = discretize(design)
+    gs = design.tension_sensor_gain
+    phi_t = dd.tension.frequency_response(w) / dd.tension.gain  # the tension loop's fixed shape
+    cv_w = dd.velocity.frequency_response(w)
+    K_T = dd.tension.gain
+    vel_sec = None
+    if pi:
+        names = [s.name for s in design.velocity_loop.sections]
+        vel_sec = names.index(params[iv_zero].section)
+        bq = dd.velocity.biquads[vel_sec]
+        sec = design.velocity_loop.sections[vel_sec]
+        w0 = sec.prewarp_rad_s
+        c = w0 / math.tan(w0 * T / 2) if w0 > 0 else 2.0 / T
+        nu = c * np.tan(w * T / 2)
+        rest = dd.velocity.frequency_response(w) / (dd.velocity.gain * bq.frequency_response(w, T))
+        z = sec.zeros[0].wn
+        theta_v = np.array([design.velocity_loop.gain / z, design.velocity_loop.gain])  # (k_p, k_i)
+        psi_v_base = np.stack([rest, rest / (1j * nu)], axis=1)
+    D = [p.frequency_response(w) for p in plants.plants]
+    Dh = [p.frequency_response(np.asarray(velocity_hold, float)[[i]]) for i, p in enumerate(plants.plants)
+          if i < len(velocity_hold)]
+    R, M = len(plants.plants), len(w)
+    goals_t, goals_v = spec.goals["tension_loop"], spec.goals["velocity_loop"]
+    st = _Stage(2 * M * R, 1, np.array([1.0]))
+    sv = _Stage(2 * M * R + len(Dh), 2, np.array([0.0, 1.0])) if pi else None
+    status, k = "not run", 0
+    p_lo = [params[it_gain].lower, params[it_gain].upper]
+    sigma_t, rho_t = margin_disc(goals_t)
+    for k in range(1, max_iter + 1):
+        old = (K_T, theta_v.copy() if pi else None)
+        # tension stage, velocity loop closed at its current value
+        Gs, hs = [], []
+        for Dr in D:
+            H = loops_numeric(Dr, cv_w, phi_t, gs)[0]  # L_ten per unit tension gain
+            for centre, radius in ((sigma_t, rho_t), (-1.0, 10 ** (-goals_t.ms_db / 20))):
+                G, h = _rows(K_T * H, H[:, None], centre, radius)
+                Gs.append(G)
+                hs.append(h)
+        lo = max(K_T / TRUST, p_lo[0])
+        hi = min(K_T * TRUST, p_lo[1])
+        th, status = st.solve(np.vstack(Gs), np.concatenate(hs), np.array([lo]), np.array([hi]))
+        K_T = float(th[0])
+        ct_w = K_T * phi_t
+        if pi:
+            Gs, hs = [], []
+            for i, Dr in enumerate(D):
+                # L_vel = C_vel * (d11 - d12 kt d21/(1 + kt d22)), C_vel = psi_v theta_v
+                d11, d12, d21, d22 = Dr[:, 0, 0], Dr[:, 0, 1], Dr[:, 1, 0], Dr[:, 1, 1]
+                kt = ct_w * gs
+                Hv = d11 - d12 * kt * d21 / (1 + kt * d22)
+                psi = psi_v_base * Hv[:, None]
+                L_prev = psi @ theta_v
+                for centre, radius in ((margin_disc(goals_v)[0], margin_disc(goals_v)[1]),
+                                       (-1.0, 10 ** (-goals_v.ms_db / 20))):
+                    G, h = _rows(L_prev, psi, centre, radius)
+                    Gs.append(G)
+                    hs.append(h)
+            for i, Dr in enumerate(Dh):
+                wv = np.asarray(velocity_hold, float)[[i]]
+                ct = K_T * dd.tension.frequency_response(wv) / dd.tension.gain
+                d11, d12, d21, d22 = Dr[:, 0, 0], Dr[:, 0, 1], Dr[:, 1, 0], Dr[:, 1, 1]
+                Hv = d11 - d12 * ct * gs * d21 / (1 + ct * gs * d22)
+                nu_v = c * np.tan(wv * T / 2)
+                rest_v = (dd.velocity.frequency_response(wv) / (dd.velocity.gain * bq.frequency_response(wv, T)))
+                psi = np.stack([rest_v, rest_v / (1j * nu_v)], axis=1) * Hv[:, None]
+                G, h = _rows(psi @ theta_v, psi, 0.0, 1.0)
+                Gs.append(G)
+                hs.append(h)
+            g_lo = [params[iv_gain].lower, params[iv_gain].upper]
+            z_lo = [params[iv_zero].lower, params[iv_zero].upper]
+            lo = np.array([max(theta_v[0] / TRUST, g_lo[0] / z_lo[1]), max(theta_v[1] / TRUST, g_lo[0])])
+            hi = np.array([min(theta_v[0] * TRUST, g_lo[1] / z_lo[0]), min(theta_v[1] * TRUST, g_lo[1])])
+            theta_v, status = sv.solve(np.vstack(Gs), np.concatenate(hs), lo, hi)
+            cv_w = psi_v_base @ theta_v
+        change = abs(K_T / old[0] - 1) + (np.max(np.abs(theta_v / old[1] - 1)) if pi else 0.0)
+        if change < tol:
+            break
+    values = []
+    for p in params:
+        if p is params[it_gain]:
+            values.append(K_T)
+        elif pi and p is params[iv_gain]:
+            values.append(float(theta_v[1]))
+        elif pi and p is params[iv_zero]:
+            values.append(float(theta_v[1] / theta_v[0]))
+        else:
+            values.append(current_value(design, p))
+    values = [min(max(v, p.lower), p.upper) for v, p in zip(values, params)]
+    # least slack of the true discs on the grid at the result
+    least = math.inf
+    for Dr in D:
+        for loop, L in zip(("tension_loop", "velocity_loop"), loops_numeric(Dr, cv_w, ct_w, gs)):
+            sigma, rho = margin_disc(spec.goals[loop])
+            least = min(least, float(np.min(np.abs(L - sigma) - rho)),
+                        float(np.min(np.abs(1 + L) - 10 ** (-spec.goals[loop].ms_db / 20))))
+    return ConvexResult(tuple(values), k, status, time.perf_counter() - t0, least)

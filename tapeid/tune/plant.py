@@ -1,0 +1,225 @@
+"""The plant set a tuning run designs for: the fitted plant at several reel radii, sampled at 500 Hz.
+
+Each member is the fitted model (``tapeid identify --json``, rebuilt by `FitResult.from_json`)
+linearised at one pair of radii by the one CasADi model, with the radius-dependent decoupling
+matrix De of eq. (19) at its input, so that its 2x2 transfer matrix is D(s) = G(s) De of eq. (21)
+from [v_i, t_i] [V] to [V [m/s], T_measured [N]].
+
+The radii and reel angles are frozen (the quasi-steady linearisation of section II-C: they
+drift by one tape thickness per revolution); the remaining states are the stretch, the reel
+speeds and the effects' states. The controller runs at sample period T behind a zero-order hold,
+so the plant the compensator sees is the exact ZOH sample of ``G(s) exp(-s tau)``: with
+``tau = n T + e`` (0 <= e < T)
+
+    x[k+1] = Phi x[k] + Gamma1 u[k-n] + Gamma0 u[k-n-1],
+    Phi = exp(A T), Gamma1 = int_0^{T-e} exp(A s) ds B, Gamma0 = exp(A (T-e)) int_0^e exp(A s) ds B,
+
+whose frequency response at z = exp(j w T) includes the hold and the fractional delay exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+
+from tapeid.errors import ParameterError
+from tapeid.ident.fit_result import FitResult
+from tapeid.model.linearize import LinearModel, decoupling_matrix
+
+#: States held constant in the tuning model (frozen radii and angles, section II-C).
+FROZEN_STATES = ("r1", "r2", "theta1", "theta2")
+
+
+@dataclass(frozen=True)
+class RadiusPlant:
+    """The decoupled, sampled plant D(z) = P_zoh(z) De at one pair of radii.
+
+    Attributes
+    ----------
+    label : str
+        Name of the radius case (e.g. ``"reel 1 empty"``).
+    r1, r2 : float
+        Reel radii [m].
+    T : float
+        Sample period [s].
+    Phi, Gamma1, Gamma0 : ndarray
+        The ZOH sample of the continuous plant with fractional delay (module docstring); the
+        Gammas are already multiplied by De.
+    C : ndarray
+        Output matrix, rows [V [m/s], T_measured [N]].
+    n_delay : int
+        Whole samples of input delay.
+    De : ndarray
+        Decoupling matrix of eq. (19) at (r1, r2).
+    delay : float
+        Fitted input delay tau [s].
+    continuous : LinearModel
+        The linearisation it was sampled from (frozen radii not removed).
+    """
+
+    label: str
+    r1: float
+    r2: float
+    T: float
+    Phi: np.ndarray
+    Gamma1: np.ndarray
+    Gamma0: np.ndarray
+    C: np.ndarray
+    n_delay: int
+    De: np.ndarray
+    delay: float
+    continuous: LinearModel
+
+    def frequency_response(self, w_rad_s) -> np.ndarray:
+        """D(e^{j w T}), shape (nw, 2 outputs [V, T], 2 inputs [v_i, t_i])."""
+        w = np.atleast_1d(np.asarray(w_rad_s, dtype=float))
+        z = np.exp(1j * w * self.T)
+        n = self.Phi.shape[0]
+        M = z[:, None, None] * np.eye(n)[None] - self.Phi[None]
+        Gz = self.Gamma1[None] + self.Gamma0[None] / z[:, None, None]
+        X = np.linalg.solve(M, Gz)
+        return (self.C[None] @ X) * (z ** (-self.n_delay))[:, None, None]
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Discrete (A, B, C, D) from [v_i, t_i] to [V, T_measured], delay line as states."""
+        n = self.Phi.shape[0]
+        m = self.n_delay + (1 if np.any(self.Gamma0) else 0)  # samples of input to remember
+        N = n + 2 * m
+        A = np.zeros((N, N))
+        B = np.zeros((N, 2))
+        A[:n, :n] = self.Phi
+
+        def feed(j: int, G: np.ndarray) -> None:  # x[k+1] += G u[k-j]
+            if j == 0:
+                B[:n] += G
+            else:
+                A[:n, n + 2 * (j - 1):n + 2 * j] += G
+
+        feed(self.n_delay, self.Gamma1)
+        if m > self.n_delay:
+            feed(self.n_delay + 1, self.Gamma0)
+        if m:
+            B[n:n + 2] = np.eye(2)  # b_1[k+1] = u[k]
+            for j in range(1, m):  # b_{j+1}[k+1] = b_j[k]
+                A[n + 2 * j:n + 2 * j + 2, n + 2 * (j - 1):n + 2 * j] = np.eye(2)
+        C = np.zeros((2, N))
+        C[:, :n] = self.C
+        return A, B, C, np.zeros((2, 2))
+
+
+@dataclass(frozen=True)
+class PlantSet:
+    """All radius cases of a tuning run, from one fit."""
+
+    plants: tuple[RadiusPlant, ...]
+    fit: FitResult
+    source: str
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return tuple(p.label for p in self.plants)
+
+
+def _integral(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(exp(A t), int_0^t exp(A s) ds B) by one matrix exponential."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * t)
+    return E[:n, :n], E[:n, n:]
+
+
+def sample_plant(lin: LinearModel, De: np.ndarray, T: float, label: str) -> RadiusPlant:
+    """The ZOH sample (with the fitted fractional delay) of ``lin`` at period ``T`` [s], De at its input."""
+    keep = [i for i, name in enumerate(lin.state_names) if name not in FROZEN_STATES]
+    A = lin.A[np.ix_(keep, keep)]
+    B = lin.B[keep] @ De
+    C = lin.C[:, keep]
+    if np.any(lin.D):
+        raise ParameterError("the fitted model has a direct feedthrough D != 0; the tuner expects a strictly proper plant")
+    n_delay = int(math.floor(lin.delay / T + 1e-12))
+    e = max(lin.delay - n_delay * T, 0.0)
+    if e < 1e-12 * T:
+        e = 0.0
+    Phi_a, G1 = _integral(A, B, T - e)
+    Phi = expm(A * T)
+    if e > 0.0:
+        _, Ge = _integral(A, B, e)
+        G0 = Phi_a @ Ge
+    else:
+        G0 = np.zeros_like(G1)
+    op = lin.operating_point
+    return RadiusPlant(label, op.r1, op.r2, T, Phi, G1, G0, C, n_delay, De, lin.delay, lin)
+
+
+def load_fit(path: str | os.PathLike) -> FitResult:
+    """The fit of ``tapeid identify --json`` in file ``path`` (`ParameterError` if unreadable)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"--plant {path}: file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"--plant {path}: not a JSON fit ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ParameterError(f"--plant {path}: expected a JSON object from 'tapeid identify --json'")
+    return FitResult.from_json(doc)
+
+
+def radii_for(position: str, fit: FitResult) -> tuple[float, float]:
+    """Radii [m] for ``"empty"``, ``"mid"`` or ``"full"`` (reel 1), keeping the fit's tape length.
+
+    The tape area on both reels is constant: ``r1^2 + r2^2`` equals its value at the fit's
+    operating point (eq. (3)'s packs, thickness-independent).
+    """
+    op, pl = fit.operating_point, fit.plant
+    total = op.r1**2 + op.r2**2
+    other = total - pl.r_inner**2
+    if other <= pl.r_inner**2 or other > pl.r_outer**2 * (1 + 1e-9):
+        raise ParameterError(f"plant: the fit's radii ({op.r1 * 1e3:g}, {op.r2 * 1e3:g}) mm leave "
+                             f"{math.sqrt(max(other, 0)) * 1e3:.4g} mm on the full reel, outside "
+                             f"[r_inner, r_outer] = [{pl.r_inner * 1e3:g}, {pl.r_outer * 1e3:g}] mm")
+    full = min(math.sqrt(other), pl.r_outer)
+    if position == "empty":
+        return pl.r_inner, full
+    if position == "full":
+        return full, pl.r_inner
+    if position == "mid":
+        r = math.sqrt(total / 2)
+        return r, r
+    raise ParameterError(f"plant.radius.position = {position!r}; expected 'empty', 'mid' or 'full'")
+
+
+def build_plant_set(fit: FitResult, cases, T: float, source: str = "<fit>",
+                    speed: float | None = None, tension: float | None = None) -> PlantSet:
+    """Linearise and sample ``fit`` at every radius case.
+
+    Parameters
+    ----------
+    fit : FitResult
+    cases : sequence of (label, r1 [m], r2 [m])
+    T : float
+        Controller sample period [s].
+    speed, tension : float, optional
+        Operating speed [m/s] and tension [N]; default the fit's.
+    """
+    model = fit.transport_model()
+    plants = []
+    for label, r1, r2 in cases:
+        for name, r in (("r1", r1), ("r2", r2)):
+            if not fit.plant.r_inner * (1 - 1e-9) <= r <= fit.plant.r_outer * (1 + 1e-9):
+                raise ParameterError(
+                    f"spec plant radius '{label}': {name} = {r * 1e3:g} mm does not match the fitted plant "
+                    f"({source}), whose reels span [r_inner, r_outer] = [{fit.plant.r_inner * 1e3:g}, "
+                    f"{fit.plant.r_outer * 1e3:g}] mm")
+        lin = fit.linear_model(r1, r2, speed, tension)
+        De = decoupling_matrix(model, fit.plant, r1, r2)
+        plants.append(sample_plant(lin, De, T, label))
+    return PlantSet(tuple(plants), fit, source)

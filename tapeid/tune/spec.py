@@ -1,0 +1,245 @@
+"""Tuning specs (``tapeid-tune/1``, e.g. ``design/tune.toml``): structure, bounds, plant set, goals.
+
+A spec names a start design (``start``, a ``tapeid-design/1`` file, relative to the spec), the
+tunable parameters of its loops with bounds (`tapeid.tune.structure`), the radius cases of the
+plant set, the hard goals of each loop (phase margin [deg], gain margin [dB], peak sensitivity
+[dB], every loop broken in turn with the other closed, as the paper's sequential loop closing)
+and the objective. Every key is checked: unknown keys, lower > upper, a start outside its
+bounds, or a bad value raise `ParameterError` naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from tapeid.control.design import ControllerDesign, load_design
+from tapeid.errors import ParameterError
+from tapeid.tune.structure import LOOPS, TunableParameter, resolve
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+FORMAT = "tapeid-tune/1"
+OBJECTIVES = ("tension_crossover",)
+POSITIONS = ("empty", "mid", "full")
+
+
+@dataclass(frozen=True)
+class LoopGoals:
+    """Hard goals of one loop: PM >= pm_deg [deg], GM >= gm_db [dB], max |S| <= ms_db [dB]."""
+
+    pm_deg: float = 45.0
+    gm_db: float = 6.0
+    ms_db: float = 6.0
+
+
+@dataclass(frozen=True)
+class RadiusCase:
+    """A member of the plant set: ``position`` ("empty"/"mid"/"full" reel 1) or radii r1, r2 [m]."""
+
+    label: str
+    position: str | None = None
+    r1: float | None = None
+    r2: float | None = None
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """A validated tuning spec.
+
+    Attributes
+    ----------
+    start : ControllerDesign
+        The design whose structure is tuned (and the starting values).
+    parameters : tuple of TunableParameter
+    radii : tuple of RadiusCase
+    goals : mapping loop -> LoopGoals
+    hold_velocity_crossover : bool
+        Keep the velocity crossover at every radius at least at the start design's.
+    w_min, w_max_fraction : float
+        Frequency grid from ``w_min`` [rad/s] to ``w_max_fraction`` of Nyquist, ``points`` log-spaced.
+    starts, seed, max_iter : int
+        NLP starts (the first is the start design, the rest random in the bounds), RNG seed, IPOPT iterations.
+    convex_start : bool
+        Add the convex layer's result as a start.
+    """
+
+    name: str
+    source: str
+    start_path: Path
+    start: ControllerDesign
+    objective: str
+    parameters: tuple[TunableParameter, ...]
+    radii: tuple[RadiusCase, ...]
+    goals: Mapping[str, LoopGoals]
+    hold_velocity_crossover: bool
+    required_effects: tuple[str, ...]
+    speed: float | None
+    tension: float | None
+    w_min: float
+    w_max_fraction: float
+    points: int
+    starts: int
+    seed: int
+    max_iter: int
+    convex_start: bool
+    description: str = ""
+
+
+class _Ctx:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, msg: str) -> ParameterError:
+        return ParameterError(f"{self.source}: {key}: {msg}")
+
+    def table(self, d: Any, key: str) -> Mapping[str, Any]:
+        if not isinstance(d, Mapping):
+            raise self.fail(key, f"expected a table, got {type(d).__name__}")
+        return d
+
+    def keys(self, d: Mapping, key: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> None:
+        unknown = sorted(set(d) - set(allowed))
+        if unknown:
+            raise self.fail(key, f"unknown key(s) {unknown}; valid keys are {list(allowed)}")
+        missing = [k for k in required if k not in d]
+        if missing:
+            raise self.fail(key, f"missing key(s) {missing}")
+
+    def number(self, d: Mapping, k: str, key: str, lo: float, hi: float, default: float | None = None,
+               integer: bool = False) -> float:
+        if k not in d:
+            if default is None:
+                raise self.fail(f"{key}.{k}", "missing")
+            return default
+        v = d[k]
+        ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
+        if isinstance(v, bool) or not ok_type or not math.isfinite(v) or not lo <= v <= hi:
+            what = "an integer" if integer else "a number"
+            raise self.fail(f"{key}.{k}", f"{v!r}; expected {what} in [{lo:g}, {hi:g}]")
+        return int(v) if integer else float(v)
+
+
+def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path | None = None) -> TuneSpec:
+    """Validate a parsed spec table; ``base`` is the folder ``start`` is relative to."""
+    c = _Ctx(source)
+    top = c.table(data, "top level")
+    c.keys(top, "top level", ("format", "name", "description", "start", "objective", "plant", "goals", "grid",
+                              "solver", "parameters"), ("format", "name", "start", "plant", "parameters"))
+    if top["format"] != FORMAT:
+        raise c.fail("format", f"{top['format']!r}; expected {FORMAT!r}")
+    for k in ("name", "description", "start"):
+        if not isinstance(top.get(k, ""), str):
+            raise c.fail(k, f"{top[k]!r} is not a string")
+    objective = top.get("objective", OBJECTIVES[0])
+    if objective not in OBJECTIVES:
+        raise c.fail("objective", f"{objective!r}; valid objectives are {list(OBJECTIVES)}")
+    start_path = Path(top["start"])
+    if not start_path.is_absolute():
+        start_path = (base or Path.cwd()) / start_path
+    start = load_design(start_path)
+
+    pl = c.table(top["plant"], "[plant]")
+    c.keys(pl, "[plant]", ("radius", "speed_m_s", "tension_n", "required_effects"), ("radius",))
+    speed = c.number(pl, "speed_m_s", "[plant]", -50.0, 50.0) if "speed_m_s" in pl else None
+    tension = c.number(pl, "tension_n", "[plant]", 1e-6, 100.0) if "tension_n" in pl else None
+    req = pl.get("required_effects", [])
+    if not isinstance(req, list) or not all(isinstance(e, str) for e in req):
+        raise c.fail("[plant].required_effects", f"{req!r}; expected a list of effect names")
+    raw = pl["radius"]
+    if not isinstance(raw, list) or not raw:
+        raise c.fail("[[plant.radius]]", "expected one or more radius cases")
+    radii = []
+    for i, rd in enumerate(raw):
+        key = f"[[plant.radius]] #{i + 1}"
+        rd = c.table(rd, key)
+        c.keys(rd, key, ("label", "position", "r1_mm", "r2_mm"), ("label",))
+        if not isinstance(rd["label"], str):
+            raise c.fail(f"{key}.label", "expected a string")
+        if "position" in rd:
+            if "r1_mm" in rd or "r2_mm" in rd:
+                raise c.fail(key, "give either 'position' or 'r1_mm' and 'r2_mm', not both")
+            if rd["position"] not in POSITIONS:
+                raise c.fail(f"{key}.position", f"{rd['position']!r}; expected one of {list(POSITIONS)}")
+            radii.append(RadiusCase(rd["label"], rd["position"]))
+        else:
+            if not ("r1_mm" in rd and "r2_mm" in rd):
+                raise c.fail(key, "expected 'position' or both 'r1_mm' and 'r2_mm'")
+            radii.append(RadiusCase(rd["label"], None, c.number(rd, "r1_mm", key, 1e-3, 1e4) * 1e-3,
+                                    c.number(rd, "r2_mm", key, 1e-3, 1e4) * 1e-3))
+
+    gd = c.table(top.get("goals", {}), "[goals]")
+    c.keys(gd, "[goals]", LOOPS + ("hold_velocity_crossover",))
+    hold = gd.get("hold_velocity_crossover", True)
+    if not isinstance(hold, bool):
+        raise c.fail("[goals].hold_velocity_crossover", f"{hold!r}; expected true or false")
+    goals = {}
+    for lp in LOOPS:
+        g = c.table(gd.get(lp, {}), f"[goals.{lp}]")
+        c.keys(g, f"[goals.{lp}]", ("pm_deg", "gm_db", "ms_db"))
+        goals[lp] = LoopGoals(c.number(g, "pm_deg", f"[goals.{lp}]", 0.0, 89.0, 45.0),
+                              c.number(g, "gm_db", f"[goals.{lp}]", 0.0, 40.0, 6.0),
+                              c.number(g, "ms_db", f"[goals.{lp}]", 0.1, 40.0, 6.0))
+
+    gr = c.table(top.get("grid", {}), "[grid]")
+    c.keys(gr, "[grid]", ("w_min_rad_s", "w_max_fraction_of_nyquist", "points"))
+    w_min = c.number(gr, "w_min_rad_s", "[grid]", 1e-3, 1e3, 1.0)
+    w_frac = c.number(gr, "w_max_fraction_of_nyquist", "[grid]", 0.1, 0.999, 0.98)
+    points = c.number(gr, "points", "[grid]", 20, 20000, 300, integer=True)
+    if w_min >= w_frac * math.pi * start.sample_rate_hz:
+        raise c.fail("[grid].w_min_rad_s", f"{w_min:g} rad/s is above the top of the grid")
+
+    so = c.table(top.get("solver", {}), "[solver]")
+    c.keys(so, "[solver]", ("starts", "seed", "max_iter", "convex_start"))
+    starts = c.number(so, "starts", "[solver]", 1, 1000, 3, integer=True)
+    seed = c.number(so, "seed", "[solver]", 0, 2**31, 0, integer=True)
+    max_iter = c.number(so, "max_iter", "[solver]", 1, 10000, 200, integer=True)
+    convex = so.get("convex_start", True)
+    if not isinstance(convex, bool):
+        raise c.fail("[solver].convex_start", f"{convex!r}; expected true or false")
+
+    pt = c.table(top["parameters"], "[parameters]")
+    c.keys(pt, "[parameters]", LOOPS)
+    params = []
+    for lp in LOOPS:
+        for path, bd in c.table(pt.get(lp, {}), f"[parameters.{lp}]").items():
+            key = f"[parameters.{lp}].\"{path}\""
+            p = resolve(start, lp, path, f"{source}: {key}")
+            bd = c.table(bd, key)
+            c.keys(bd, key, ("lower", "upper", "start"), ("lower", "upper"))
+            lo = c.number(bd, "lower", key, 1e-9, 1e9)
+            hi = c.number(bd, "upper", key, 1e-9, 1e9)
+            if lo > hi:
+                raise c.fail(key, f"lower = {lo:g} > upper = {hi:g}")
+            if p.quantity in ("zeta", "re_over_im") and p.kind == "zeros" and hi >= 1.0:
+                raise c.fail(f"{key}.upper", f"{hi:g}; a tuned notch needs re_over_im (or zeta) < 1")
+            st = c.number(bd, "start", key, 1e-9, 1e9, p.start)
+            if not lo <= st <= hi:
+                raise c.fail(key, f"start value {st:g} (from {'the spec' if 'start' in bd else 'the start design'}) "
+                                  f"is outside [lower, upper] = [{lo:g}, {hi:g}]")
+            params.append(TunableParameter(p.loop, p.path, lo, hi, st, p.section, p.kind, p.index, p.quantity))
+    if not params:
+        raise c.fail("[parameters]", "no tunable parameter given")
+    return TuneSpec(top["name"], source, start_path, start, objective, tuple(params), tuple(radii),
+                    MappingProxyType(goals), hold,
+                    tuple(req), speed, tension, w_min, w_frac, points, starts, seed, max_iter, convex,
+                    top.get("description", ""))
+
+
+def load_spec(path: str | os.PathLike) -> TuneSpec:
+    """Read and validate a tuning spec file (`ParameterError` naming the file and key)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: tuning spec not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{path}: not a valid TOML tuning spec ({exc})") from None
+    return spec_from_dict(data, str(path), path.parent)

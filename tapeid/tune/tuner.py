@@ -1,0 +1,193 @@
+"""A whole tuning run: spec + fitted plant -> tuned design, verified independently.
+
+`tune` builds the plant set of the spec from the fit, measures the start design
+(`tapeid.tune.verify`), solves the NLP (`tapeid.tune.nlp`) from ``spec.starts`` starting points
+(in this order: the convex layer's result (`tapeid.tune.convex`, a start certified on the grid)
+when ``spec.convex_start``; the start design detuned until its sampled loop is stable, `detuned_starts`;
+the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
+radius with the largest verified tension crossover (least over the radii). When no candidate
+meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
+and the best margins reached.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from tapeid.control.design import ControllerDesign
+from tapeid.errors import ParameterError, SolverError
+from tapeid.ident.fit_result import FitResult
+from tapeid.tune.convex import ConvexResult, convex_tune
+from tapeid.tune.nlp import NLPSolution, TuningNLP
+from tapeid.tune.plant import PlantSet, build_plant_set, radii_for
+from tapeid.tune.spec import TuneSpec
+from tapeid.tune.structure import apply
+from tapeid.tune.verify import Verification, closed_loop_matrix, verify
+
+
+class InfeasibleSpecError(SolverError):
+    """No design of the structure meets the spec's goals; names the binding constraint.
+
+    Attributes: ``binding`` (text: constraint, loop, radius, frequency) and ``best``
+    (`Verification` of the design closest to feasible).
+    """
+
+    def __init__(self, message: str, status: str | None, binding: str, best: Verification | None):
+        super().__init__(message, status)
+        self.binding, self.best = binding, best
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """Outcome of `tune` (immutable).
+
+    Attributes
+    ----------
+    start, tuned : ControllerDesign
+    start_check, tuned_check : Verification
+        Independent margins of each design on the plant set.
+    solver_status : str
+        IPOPT's status of the chosen run.
+    iterations : int
+        IPOPT iterations of the chosen run (``total_iterations`` over all starts).
+    runs : tuple of NLPSolution
+    elapsed_s : float
+        Wall time [s].
+    """
+
+    start: ControllerDesign
+    tuned: ControllerDesign
+    start_check: Verification
+    tuned_check: Verification
+    solver_status: str
+    iterations: int
+    total_iterations: int
+    runs: tuple[NLPSolution, ...]
+    elapsed_s: float
+    convex: ConvexResult | None = None
+
+    def crossover_rad_s(self) -> dict[str, float]:
+        """Least crossover over the radii of each loop of the tuned design [rad/s]."""
+        return {lp: self.tuned_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")}
+
+
+def plant_set_for(spec: TuneSpec, fit: FitResult, source: str = "<fit>") -> PlantSet:
+    """The spec's radius cases of ``fit``, sampled at the start design's rate.
+
+    Raises `ParameterError` naming the key when the fit does not match the spec (a required
+    effect missing, a radius outside the fitted reel).
+    """
+    missing = [e for e in spec.required_effects if e not in fit.effects]
+    if missing:
+        raise ParameterError(f"{spec.source}: [plant].required_effects: the fitted plant ({source}) has no "
+                             f"{missing}; its effects are {list(fit.effects) or 'none'}")
+    cases = []
+    for c in spec.radii:
+        r1, r2 = radii_for(c.position, fit) if c.position else (c.r1, c.r2)
+        cases.append((c.label, r1, r2))
+    return build_plant_set(fit, cases, spec.start.sample_time, source, spec.speed, spec.tension)
+
+
+def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, keep: int = 1) -> list[np.ndarray]:
+    """Starts near the start design that the NLP can work from: the tension gain scaled by
+    0.25...1 and the tension loop's tuned poles (roll-off, lead) moved down by up to 2x, clipped to
+    the bounds; the ``keep`` closed-loop-stable ones (at every radius) with the least violated
+    grid constraint. The paper's design itself has too much gain near Nyquist for a fitted delay
+    of a few ms (its sampled loop is unstable), and IPOPT from an unstable start can stall."""
+    base = np.array([p.start for p in spec.parameters])
+    scored = []
+    for gain in (1.0, 0.7, 0.5, 0.35, 0.25):
+        for roll in (1.0, 0.7, 0.5):
+            v = base.copy()
+            for i, p in enumerate(spec.parameters):
+                if p.loop == "tension_loop" and p.section is None:
+                    v[i] *= gain
+                elif p.loop == "tension_loop" and p.kind == "poles":
+                    v[i] *= roll
+            v = np.clip(v, [p.lower for p in spec.parameters], [p.upper for p in spec.parameters])
+            try:
+                d = apply(spec.start, spec.parameters, v)
+            except ParameterError:
+                continue
+            if all(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(d, p)))) < 1.0 for p in plants.plants):
+                z = nlp.start_vector(v, wc * gain)
+                scored.append((nlp.binding(z)[0], z))
+    scored.sort(key=lambda t: -t[0])
+    return [z for _, z in scored[:keep]]
+
+
+def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
+         extra_starts: tuple = ()) -> TuneResult:
+    """Tune ``spec`` on ``plants`` (see module docstring)."""
+    say = progress or (lambda s: None)
+    t0 = time.perf_counter()
+    start_check = verify(spec.start, plants)
+    hold = [m.crossover_rad_s for m in start_check.of("velocity_loop")] if spec.hold_velocity_crossover else []
+    if any(not math.isfinite(h) for h in hold):
+        raise ParameterError(f"{spec.source}: [goals].hold_velocity_crossover: the start design's velocity loop "
+                             "has no crossover at some radius; set it false")
+    say(f"start design '{spec.start.name}': tension crossover {start_check.crossover('tension_loop'):.1f} rad/s "
+        f"(least over {len(plants.plants)} radii)")
+    nlp = TuningNLP(spec, plants, hold)
+    say(f"NLP: {nlp.n} parameters, {len(nlp.lbg)} constraints on {len(nlp.grid)} frequencies")
+    wc0 = start_check.crossover("tension_loop")
+    wc0 = wc0 if math.isfinite(wc0) else 100.0
+    detuned = detuned_starts(spec, plants, nlp, wc0)
+    starts = []
+    convex = None
+    if spec.convex_start and detuned:
+        d0 = apply(spec.start, spec.parameters, np.exp(detuned[0][:nlp.n]))
+        try:
+            convex = convex_tune(spec, plants, d0, hold)
+        except SolverError as exc:  # the linearised goals have no solution near the detuned start
+            say(f"convex layer: no start ({exc})")
+        if convex is not None:
+            dc = apply(spec.start, spec.parameters, convex.values)
+            cchk = verify(dc, plants)
+            say(f"convex layer (Clarabel): {convex.iterations} iterations, {convex.status}, {convex.elapsed_s:.2f} s; "
+                f"verified: {'meets the goals' if cchk.meets(spec.goals) else 'misses a goal'}, tension crossover "
+                f"{cchk.crossover('tension_loop'):.1f} rad/s")
+            wcc = cchk.crossover("tension_loop")
+            starts.append(nlp.start_vector(convex.values, wcc if math.isfinite(wcc) else wc0))
+    starts += detuned + [nlp.start_vector([p.start for p in spec.parameters], wc0)]
+    starts += [nlp.start_vector(v, wc0) for v in extra_starts]
+    starts = starts[:spec.starts] + nlp.random_starts(max(spec.starts - len(starts), 0), spec.seed)
+    runs, best = [], None
+    for i, z0 in enumerate(starts):
+        sol = nlp.solve(z0)
+        runs.append(sol)
+        msg = f"start {i + 1}/{len(starts)}: {sol.status}, {sol.iterations} iterations, w_c >= {sol.crossover_rad_s:.1f} rad/s"
+        if sol.feasible:
+            try:
+                d = apply(spec.start, spec.parameters, sol.values, name=f"{spec.name}")
+            except ParameterError as exc:
+                say(msg + f"; rejected ({exc})")
+                continue
+            chk = verify(d, plants)
+            ok = chk.meets(spec.goals)
+            msg += f"; verified: {'meets the goals' if ok else 'misses a goal'}, tension crossover {chk.crossover('tension_loop'):.1f} rad/s"
+            if ok and (best is None or chk.crossover("tension_loop") > best[2].crossover("tension_loop")):
+                best = (sol, d, chk)
+        say(msg)
+    total = sum(r.iterations for r in runs)
+    if best is None:
+        closest = min(runs, key=lambda r: r.max_violation)
+        try:
+            chk = verify(apply(spec.start, spec.parameters, closest.values), plants)
+        except ParameterError:
+            chk = None
+        reach = ""
+        if chk is not None:
+            reach = "; best margins reached: " + ", ".join(
+                f"{m.loop}@{m.radius}: PM {m.pm_deg:.1f} deg, GM {m.gm_db:.1f} dB, Ms {m.ms_db:.1f} dB"
+                for m in chk.margins)
+        raise InfeasibleSpecError(f"{spec.source}: the goals cannot all hold with this structure and bounds; "
+                                  f"binding constraint: {closest.binding}{reach}", closest.status, closest.binding, chk)
+    sol, design, chk = best
+    return TuneResult(spec.start, design, start_check, chk, sol.status, sol.iterations, total, tuple(runs),
+                      time.perf_counter() - t0, convex)

@@ -1,0 +1,313 @@
+"""Controller auto-tuning (issue 5): specs, plant set, NLP, independent verification, CLI."""
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tapeid.control.design import load_design
+from tapeid.errors import ParameterError
+from tapeid.model.parameters import PlantParameters
+from tapeid.tune.convex import convex_tune
+from tapeid.tune.nlp import TuningNLP, margin_disc
+from tapeid.tune.plant import PlantSet, RadiusPlant, load_fit
+from tapeid.tune.spec import load_spec, spec_from_dict
+from tapeid.tune.structure import apply
+from tapeid.tune.tuner import InfeasibleSpecError, detuned_starts, plant_set_for, tune
+from tapeid.tune.verify import reference_margins, verify
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+DESIGN = Path(__file__).resolve().parents[1] / "design"
+SPEC = str(DESIGN / "tune.toml")
+
+
+def _fit_doc(effects=None):
+    pl = PlantParameters.table_ii().with_values(K=0.219 * 2000)
+    return {"params": {"K": {"value": pl.K, "se": 1.0, "unit": "N/m"}, "tau": {"value": 0.004, "se": 1e-4, "unit": "s"}},
+            "tension_mode_hz": 22.0, "phase_lag_at_mode_deg": 128.0, "cost": 1.0, "solver_status": "Solve_Succeeded",
+            "model": {"plant": pl.as_dict(),
+                      "effects": effects if effects is not None else {"transport_delay": {"tau": 0.004},
+                                                                      "sensor_lag": {"tau": 0.002}},
+                      "operating_point": {"r1": 0.013, "r2": 0.019, "speed": 5.0, "tension": 0.28}}}
+
+
+@pytest.fixture(scope="module")
+def fit_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("fit") / "fit.json"
+    p.write_text(json.dumps(_fit_doc()))
+    return p
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(SPEC)
+
+
+@pytest.fixture(scope="module")
+def plants(spec, fit_path):
+    return plant_set_for(spec, load_fit(fit_path), str(fit_path))
+
+
+@pytest.fixture(scope="module")
+def paper_check(spec, plants):
+    return verify(spec.start, plants)
+
+
+def _spec_dict():
+    return tomllib.loads(open(SPEC, encoding="utf-8").read())
+
+
+# ------------------------------------------------------------------ spec and plant set
+
+def test_spec_loads_the_paper_structure_with_its_starting_values(spec, plants):
+    keys = {p.key: p for p in spec.parameters}
+    assert keys["tension_loop.gain"].start == 130.0
+    assert keys["tension_loop.notch_22Hz_integrator.zeros[0].freq_hz"].start == pytest.approx(22.3)
+    assert keys["tension_loop.notch_59Hz.zeros[0].re_over_im"].start == pytest.approx(0.2)
+    assert keys["velocity_loop.pi.zeros[0].rad_s"].start == pytest.approx(10.0)
+    r = [(p.r1 * 1e3, p.r2 * 1e3) for p in plants.plants]
+    assert r[0] == pytest.approx((9.75, 20.855), abs=1e-3)     # reel 1 empty, tape length of 13/19 mm
+    assert r[1][0] == pytest.approx(r[1][1]) == pytest.approx(16.279, abs=1e-3)
+    assert r[2] == pytest.approx((20.855, 9.75), abs=1e-3)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda d: d["goals"].update(bandwidth=3), ["unknown key", "bandwidth"]),
+    (lambda d: d["parameters"]["tension_loop"]["gain"].update(lower=500.0, upper=100.0),
+     ["gain", "lower = 500 > upper = 100"]),
+    (lambda d: d["parameters"]["tension_loop"].update({"notch_22Hz_integrator.zeros[0].depth": {"lower": 1, "upper": 2}}),
+     ["depth", "not tunable"]),
+    (lambda d: d["parameters"]["velocity_loop"].update({"pid.zeros[0].rad_s": {"lower": 1, "upper": 2}}),
+     ["no section 'pid'"]),
+    (lambda d: d["parameters"]["velocity_loop"]["gain"].update(lower=20.0), ["start value 10", "[lower, upper] = [20, 100]"]),
+    (lambda d: d["goals"]["tension_loop"].update(pm_deg=120.0), ["pm_deg", "120"]),
+])
+def test_bad_specs_raise_naming_the_key(tmp_path, edit, words):
+    d = _spec_dict()
+    edit(d)
+    with pytest.raises(ParameterError) as exc:
+        spec_from_dict(d, "tune.toml", base=DESIGN)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_a_plant_file_that_does_not_match_the_spec_is_refused(tmp_path, spec):
+    p = tmp_path / "nodelay.json"
+    p.write_text(json.dumps(_fit_doc({"sensor_lag": {"tau": 0.002}})))
+    with pytest.raises(ParameterError, match=r"required_effects.*transport_delay"):
+        plant_set_for(spec, load_fit(p))
+    d = _spec_dict()
+    d["plant"]["radius"] = [{"label": "huge", "r1_mm": 30.0, "r2_mm": 10.0}]
+    s = spec_from_dict(d, "tune.toml", DESIGN)
+    good = tmp_path / "fit.json"
+    good.write_text(json.dumps(_fit_doc()))
+    with pytest.raises(ParameterError, match=r"'huge': r1 = 30 mm does not match the fitted plant"):
+        plant_set_for(s, load_fit(good))
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ParameterError, match="not a JSON fit"):
+        load_fit(tmp_path / "bad.json")
+
+
+def test_sampled_plant_state_space_matches_its_frequency_response(plants):
+    p = plants.plants[0]
+    A, B, C, _ = p.state_space()
+    w = np.array([3.0, 113.0, 900.0])
+    H = np.array([C @ np.linalg.solve(np.exp(1j * x * p.T) * np.eye(len(A)) - A, B) for x in w])
+    assert np.max(np.abs(H - p.frequency_response(w))) < 1e-12
+    # the hold adds half a sample of delay at low frequency: d22 lags the continuous (frozen-radius)
+    # model with its delay by w T / 2 = 1 mrad at 1 rad/s
+    from tapeid.model.linearize import transfer_matrix
+    from tapeid.tune.plant import FROZEN_STATES
+    lin = p.continuous
+    keep = [i for i, s in enumerate(lin.state_names) if s not in FROZEN_STATES]
+    g = transfer_matrix(lin.A[np.ix_(keep, keep)], lin.B[keep] @ p.De, lin.C[:, keep], lin.D,
+                        [1.0 / (2 * np.pi)], lin.delay)[0]
+    lag = np.angle(p.frequency_response([1.0])[0, 1, 1] / g[1, 1])
+    assert lag == pytest.approx(-0.001, abs=1e-5)
+
+
+# ------------------------------------------------------------------ the paper's controller
+
+def test_paper_controller_on_the_fitted_plant(paper_check, plants, spec):
+    t = {m.radius: m for m in paper_check.of("tension_loop")}
+    v = {m.radius: m for m in paper_check.of("velocity_loop")}
+    # Section III-B: "PM about 45 deg at a crossover of 113 rad/s"; velocity crossover about 36 rad/s
+    # (design/paper.toml's tension_sensor_gain is set for the 113 rad/s crossover)
+    assert t["mid"].crossover_rad_s == pytest.approx(113.0, rel=0.1)
+    for r in ("reel 1 empty", "mid"):
+        assert t[r].pm_deg == pytest.approx(45.0, abs=8.0)
+    assert v["mid"].crossover_rad_s == pytest.approx(36.0, rel=0.05)
+    assert v["reel 1 full"].crossover_rad_s < 0.75 * v["mid"].crossover_rad_s  # De does not hold it
+    # with the fitted 4 ms delay behind the 500 Hz hold, its high-frequency gain leaves less than
+    # 6 dB of gain margin at every radius and the sampled MIMO loop is unstable
+    assert all(m.gm_db < 6.0 and m.ms_db > 6.0 for m in t.values())
+    assert t["reel 1 full"].pm_deg < 45.0
+    assert not paper_check.stable and all(r > 1.0 for r in paper_check.max_pole_radius)
+
+
+def test_verification_agrees_with_python_control(paper_check, plants, spec):
+    ref = reference_margins(spec.start, plants.plants[0], "tension_loop")
+    m = paper_check.of("tension_loop")[0]
+    assert ref["pm_deg"] == pytest.approx(m.pm_deg, abs=0.05)
+    assert ref["wgc"] == pytest.approx(m.crossover_rad_s, rel=1e-4)
+    assert ref["disk_margin"] == pytest.approx(m.disk_margin, rel=1e-3)
+    refv = reference_margins(spec.start, plants.plants[0], "velocity_loop")
+    mv = paper_check.of("velocity_loop")[0]
+    assert refv["gm_db"] == pytest.approx(mv.gm_db, abs=0.01)
+    assert refv["pm_deg"] == pytest.approx(mv.pm_deg, abs=0.05)
+
+
+def test_verification_agrees_with_the_control_loops_module(paper_check, plants, spec):
+    """tapeid.control.loops (another implementation of eq. (21) and the ZOH plant) gives the same."""
+    from tapeid.control import loops
+    for i, p in enumerate(plants.plants):
+        theirs = {m.loop: m for m in loops.loop_margins(p.continuous, p.De, spec.start, discrete=True)
+                  if m.condition == "other_closed"}
+        for mine in (m for m in paper_check.margins if m.radius == p.label):
+            t = theirs[mine.loop.split("_")[0]]
+            assert mine.crossover_rad_s == pytest.approx(t.crossover_rad_s, rel=1e-4)
+            assert mine.pm_deg == pytest.approx(t.pm_deg, abs=0.05)
+            assert mine.gm_db == pytest.approx(t.gm_db, abs=0.02)
+            assert mine.ms_db == pytest.approx(t.ms_db, abs=0.02)
+            assert mine.disk_margin == pytest.approx(t.disk_margin, rel=1e-3)
+        cs = loops.closed_loop_stability(p.continuous, p.De, spec.start, discrete=True)
+        assert paper_check.max_pole_radius[i] == pytest.approx(cs.worst, rel=1e-9)
+
+
+# ------------------------------------------------------------------ tuning through the CLI
+
+@pytest.fixture(scope="module")
+def tuned(fit_path, tmp_path_factory):
+    from tapeid.commands.tune import register
+    out = tmp_path_factory.mktemp("tuned") / "tuned.toml"
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers(dest="command"))
+    args = ap.parse_args(["tune", SPEC, "--plant", str(fit_path), "-o", str(out), "--json"])
+    return args, out
+
+
+def test_tuned_design_meets_the_goals_by_independent_verification(tuned, capsys, spec, plants, paper_check):
+    args, out = tuned
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["design"] == str(out) and doc["solver_status"]
+    assert len(doc["margins"]) == 6
+    for m in doc["margins"]:
+        assert m["pm_deg"] >= 45.0 and m["gm_db"] >= 6.0 and m["ms_db"] <= 6.0
+    d = load_design(out)  # numerator/denominator checked against the sections on load
+    assert "numerator" in open(out).read()
+    chk = verify(d, plants)
+    assert chk.stable and chk.meets(spec.goals)
+    wc = chk.crossover("tension_loop")
+    assert wc == pytest.approx(doc["crossover_rad_s"]["tension_loop"], rel=1e-6)
+    assert wc >= paper_check.crossover("tension_loop") * 1.1          # > 97.9 rad/s of the paper's
+    assert chk.crossover("velocity_loop") >= paper_check.crossover("velocity_loop") * 0.999
+    # where the paper's controller misses the GM and Ms bounds, the tuned one does not
+    assert all(m.gm_db >= 6.0 and m.ms_db <= 6.0 for m in chk.of("tension_loop"))
+
+
+# ------------------------------------------------------------------ canonical and infeasible problems
+
+def _canonical(tmp_path, k=1.0, n_delay=2, T=0.002, pm=45.0, gm=6.0):
+    """Decoupled integrators k/s behind a delay of n_delay samples, gain-only compensators."""
+    start = tmp_path / "gain.toml"
+    text = open(DESIGN / "paper.toml", encoding="utf-8").read()
+    d = tomllib.loads(text)
+    d["tension_sensor_gain"] = 1.0
+    for lp, g in (("tension_loop", 30.0), ("velocity_loop", 2.0)):
+        d[lp] = {"gain": g, "section": [{"name": "k", "zeros": [], "poles": []}]}
+    import tomli_w
+    start.write_text(tomli_w.dumps(d))
+    sd = {"format": "tapeid-tune/1", "name": "canonical", "start": str(start),
+          "plant": {"radius": [{"label": "one", "r1_mm": 16.0, "r2_mm": 16.0}]},
+          "goals": {"hold_velocity_crossover": False, "tension_loop": {"pm_deg": pm, "gm_db": gm, "ms_db": 6.0}},
+          "grid": {"points": 400, "w_min_rad_s": 1.0}, "solver": {"starts": 1, "max_iter": 100},
+          "parameters": {"tension_loop": {"gain": {"lower": 1.0, "upper": 1000.0}}}}
+    spec = spec_from_dict(sd, "canonical.toml")
+    rp = RadiusPlant("one", 0.016, 0.016, T, np.eye(2), np.diag([1.0, k]) * T, np.zeros((2, 2)), np.eye(2),
+                     n_delay, np.eye(2), n_delay * T, None)
+    return spec, PlantSet((rp,), None, "canonical")
+
+
+def test_canonical_integrator_with_delay_gain_only_optimum(tmp_path):
+    spec, plants = _canonical(tmp_path)
+    T, n = 0.002, 2
+    # exact sampled loop: L = K T z^-n / (z - 1); the optimum gain puts L on the margin disc (or the
+    # Ms circle), found here by bisection on a very fine grid, independently of the NLP
+    sigma, rho = margin_disc(spec.goals["tension_loop"])
+    w = np.geomspace(1.0, math.pi / T, 200000)
+    z = np.exp(1j * w * T)
+
+    def ok(K):
+        L = K * T * z ** (-n) / (z - 1)
+        return np.min(np.abs(L - sigma)) >= rho and np.min(np.abs(1 + L)) >= 10 ** (-6 / 20)
+
+    lo, hi = 1.0, 1000.0
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    K_star = lo
+    wc_star = 2 / T * math.asin(K_star * T / 2)  # |L| = K T / (2 sin(wT/2)) = 1
+    nlp = TuningNLP(spec, plants, inflate=1.0)
+    sol = nlp.solve(nlp.start_vector([30.0], 100.0))
+    assert sol.feasible
+    assert sol.values[0] == pytest.approx(K_star, rel=0.01)
+    assert sol.crossover_rad_s == pytest.approx(wc_star, rel=0.01)
+    cv = convex_tune(spec, plants, spec.start)
+    assert cv.status == "optimal" and cv.least_slack >= -1e-6
+    assert cv.values[0] == pytest.approx(K_star, rel=0.01)
+
+
+def test_canonical_sampled_integrator_closed_form_optimum(tmp_path):
+    """Sampled integrator k/s behind the hold, gain-only: L(e^{jwT}) = K k T/(z - 1) runs on the
+    vertical line Re L = -K k T/2 (L = -KkT/2 (1 + j cot(wT/2))), which touches the margin disc
+    only at its right end -1/GM on the real axis (at Nyquist). So K* = 2/(GM k T) in closed form
+    (when 1/GM < 1 - 1/Ms, the Ms circle is slack), and w_c* = (2/T) asin(K* k T/2)."""
+    T, k, gm_db = 0.002, 2.0, 8.0
+    spec, plants = _canonical(tmp_path, k=k, n_delay=0, T=T, gm=gm_db)
+    K_star = 2 * 10 ** (-gm_db / 20) / (k * T)
+    wc_star = 2 / T * math.asin(K_star * k * T / 2)
+    nlp = TuningNLP(spec, plants, inflate=1.0)
+    sol = nlp.solve(nlp.start_vector([30.0], 100.0))
+    assert sol.status == "Solve_Succeeded" and sol.feasible
+    assert sol.values[0] == pytest.approx(K_star, rel=0.01)          # 199.05
+    assert sol.crossover_rad_s == pytest.approx(wc_star, rel=0.01)   # 409.5 rad/s
+    assert "1571 rad/s" in sol.binding and "PM/GM disc" in sol.binding
+    cv = convex_tune(spec, plants, spec.start)
+    assert cv.status == "optimal"
+    assert cv.values[0] == pytest.approx(K_star, rel=0.01)
+
+
+def test_convex_layer_gives_a_certified_start_fast(spec, plants, paper_check):
+    hold = [m.crossover_rad_s for m in paper_check.of("velocity_loop")]
+    nlp = TuningNLP(spec, plants, hold)
+    d0 = apply(spec.start, spec.parameters, np.exp(detuned_starts(spec, plants, nlp, 100.0)[0][:-1]))
+    cv = convex_tune(spec, plants, d0, hold)
+    assert cv.elapsed_s < 2.0 and cv.iterations >= 2 and cv.status == "optimal"
+    assert cv.least_slack >= -1e-5                      # tangent planes are inside the true discs
+    chk = verify(apply(spec.start, spec.parameters, cv.values), plants)
+    assert chk.stable and chk.meets(spec.goals)         # certified by the independent verification
+    assert min(m.crossover_rad_s for m in chk.of("velocity_loop")) >= min(hold) * 0.999
+
+
+def test_infeasible_spec_names_the_binding_constraint(tmp_path):
+    spec, plants = _canonical(tmp_path, pm=85.0)
+    sd = {"format": "tapeid-tune/1", "name": "infeasible", "start": str(spec.start_path),
+          "plant": {"radius": [{"label": "one", "r1_mm": 16.0, "r2_mm": 16.0}]},
+          "goals": {"hold_velocity_crossover": False, "tension_loop": {"pm_deg": 85.0, "gm_db": 30.0, "ms_db": 0.5}},
+          "grid": {"points": 100}, "solver": {"starts": 1, "max_iter": 40},
+          "parameters": {"tension_loop": {"gain": {"lower": 20.0, "upper": 1000.0}}}}
+    spec = spec_from_dict(sd, "infeasible.toml")
+    with pytest.raises(InfeasibleSpecError) as exc:
+        tune(spec, plants)
+    msg = str(exc.value)
+    assert "binding constraint" in msg and "tension_loop" in msg and "radius 'one'" in msg and "rad/s" in msg
+    assert "best margins reached" in msg and "PM" in msg
+    assert exc.value.best is not None
