@@ -14,6 +14,7 @@ for is left out, so a nominal dataset gets K, D and tau only.
 
 from __future__ import annotations
 
+import gc
 import math
 import warnings
 from dataclasses import dataclass
@@ -135,8 +136,13 @@ def direct_bias(dataset: Dataset, instrumented: FrequencyResponse, band_hz=(2.0,
     return DirectBias(tuple(band_hz), gain, phase)
 
 
+#: Alias terms of the sampled-data model either side: one changes the paper-fig4 estimates by
+#: less than 1e-6 relative against two, for 25 % less time and memory (benchmarks/bench_identify.py).
+ALIASES = 1
+
+
 def _fit(frf, dataset, op, parameters, band) -> FrequencyDomainFit:
-    return FrequencyDomainFit(parameters=list(parameters), fmin=band[0], fmax=band[1],
+    return FrequencyDomainFit(parameters=list(parameters), fmin=band[0], fmax=band[1], aliases=ALIASES,
                               hold=1.0 / dataset.sample_rate_hz).fit(frf, dataset.plant, op)
 
 
@@ -167,34 +173,34 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
     frf = estimate_frf(ds, estimator=estimator)
     bias = direct_bias(ds, frf) if estimator == "instrumented" else None
-    selection: list[tuple[str, float]] = []
+    selection: list[tuple[str, float | None, str]] = []
+    # Only results are kept: a fitted problem holds large expression graphs, so one at a time.
     if parameters == "auto":
         chosen = list(BASE_PARAMETERS)
         say(f"{ds.name}: fitting {', '.join(chosen)}")
-        fit = _fit(frf, ds, op, chosen, (lo, hi))
+        result = _fit(frf, ds, op, chosen, (lo, hi)).result_
         threshold = float(stats.chi2.isf(ALPHA, 1))
         for name in OPTIONAL_PARAMETERS:
             say(f"{ds.name}: trying {name}")
+            gc.collect()
             try:
-                trial = _fit(frf, ds, op, chosen + [name], (lo, hi))
+                trial = _fit(frf, ds, op, chosen + [name], (lo, hi)).result_
             except SolverError as exc:  # a candidate the solver cannot fit is not taken
                 selection.append((name, None, exc.status))
                 continue
-            lr = 2.0 * (fit.cost_ - trial.cost_)
-            selection.append((name, lr, trial.status_))
+            lr = 2.0 * (result.cost - trial.cost)
+            selection.append((name, lr, trial.status))
             if lr > threshold:
                 chosen.append(name)
-                fit = trial
+                result = trial
     else:
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         say(f"{ds.name}: fitting {', '.join(names)}")
-        fit = _fit(frf, ds, op, names, (lo, hi))
-    band = frf.select(lo, hi)
-    # The bound for this experiment (its frequencies and noise covariance) at the estimate; the
-    # cached problem of the fit is reused (same grid, same plant table).
-    crlb_cov = fit.cramer_rao_bound(band.freqs_hz, band.covariance, ds.plant, op, fit.params_)
-    crlb = {n: float(math.sqrt(max(crlb_cov[i, i], 0.0))) for i, n in enumerate(fit.result_.names)}
-    return Identification(ds.name, frf, fit.result_, op, bias, tuple(selection), crlb)
+        result = _fit(frf, ds, op, names, (lo, hi)).result_
+    # The Cramer-Rao bound of this experiment (its frequencies and FRF covariance) evaluated at the
+    # estimate: the inverse Fisher information, which is also the covariance of the ML estimate.
+    crlb = {n: float(math.sqrt(max(result.covariance[i, i], 0.0))) for i, n in enumerate(result.names)}
+    return Identification(ds.name, frf, result, op, bias, tuple(selection), crlb)
 
 
 def write_identification(ident: Identification, outdir: str | Path) -> dict[str, str]:
