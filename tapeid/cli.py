@@ -17,6 +17,7 @@ import numpy as np
 from tapeid import __version__
 from tapeid.commands import identify as identify_command
 from tapeid.commands import lab as lab_command
+from tapeid.commands import report as report_command
 from tapeid.commands import tune as tune_command
 from tapeid.errors import TapeidError
 from tapeid.model.parameters import OperatingPoint, PlantParameters
@@ -88,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     lab_command.register(sub)
     identify_command.register(sub)
     tune_command.register(sub)
+    report_command.register(sub)
     return parser
 
 

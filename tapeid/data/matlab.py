@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import fields
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -42,7 +43,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from tapeid.data.dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run
-from tapeid.errors import DatasetError
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.model.parameters import PlantParameters
 
 #: Relative tolerance of the clock checks (as for CSV runs).
 CLOCK_RTOL = 1e-6
@@ -221,6 +223,12 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
         raise DatasetError(f"{mat_path}: noise_injection runs must all have the same length, got "
                            f"{sorted({r.n_samples for r in ni})} samples")
     truth = doc.get("truth")
+    try:
+        plant = PlantParameters.from_table(doc.get("plant", {}), source=f"{toml_path}: [plant]")
+    except ParameterError as exc:
+        raise DatasetError(str(exc)) from None
+    # the validated plant is a field of Dataset in the current reader; older ones lack it
+    extra = {"plant": plant} if "plant" in {f.name for f in fields(Dataset)} else {}
     return Dataset(path=folder, name=name, sample_rate_hz=float(fs), notes=str(doc.get("notes", "")),
                    plant_table=dict(doc.get("plant", {})), operating_point=dict(doc.get("operating_point", {})),
-                   truth=truth if isinstance(truth, dict) else None, runs=tuple(runs))
+                   truth=truth if isinstance(truth, dict) else None, runs=tuple(runs), **extra)

@@ -1,0 +1,71 @@
+"""Write files so that a reader never sees a half-written one: a temporary sibling, then rename.
+
+``os.replace`` is atomic on POSIX and Windows within one file system; the temporary file lives in
+the destination folder so that it always is on the same one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Any, Iterator
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of the files written (mkstemp makes 0600; a report is as readable as any other file).
+FILE_MODE = 0o666 & ~_umask()
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
+    """Open a temporary file next to ``path``; on a clean exit it is flushed and renamed to ``path``.
+
+    On an exception (including KeyboardInterrupt) the temporary file is removed and ``path`` is
+    left as it was.
+    """
+    if mode not in ("wb", "w"):
+        raise ValueError(f"atomic_open mode must be 'w' or 'wb', got {mode!r}")
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": "\n"} if mode == "w" else {})) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, FILE_MODE)
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def dumps_json(doc: Any) -> str:
+    """Strict JSON (NaN and infinities refused: ``ValueError``), indented, keys in insertion order."""
+    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+
+
+def write_json(path: str | os.PathLike, doc: Any) -> Path:
+    """Write ``doc`` as strict JSON to ``path`` atomically."""
+    return write_text(path, dumps_json(doc))

@@ -1,0 +1,377 @@
+"""A batch of reports: discovery, content hash, skip/force/resume, process pool or Dask cluster.
+
+`run_batch` checks every argument before any work starts (a missing path, an output folder that is
+a file), runs each dataset's pipeline in a worker (`process_item`: serial, a
+``concurrent.futures.ProcessPoolExecutor`` with ``jobs`` workers, or a ``dask.distributed`` cluster
+at ``scheduler``), and rewrites ``index.json``/``index.html`` after every dataset. A dataset
+whose report is up to date (its ``.tapeid-state.json`` holds the same content hash of the data
+files, the settings, the stages and the tapeid version, and every file it lists exists) is skipped
+unless ``force``. A failing dataset becomes an index entry with its error and the batch goes on;
+the number of failures is the CLI's exit code. An interrupted batch leaves every finished report
+intact (files are renamed into place, report.json and the state file last) and the next run
+redoes only the rest.
+
+Workers stream: each one loads one dataset, writes its report and returns a small summary (the
+index entry), so memory per worker is that of one dataset.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import resource
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from tapeid import __version__
+from tapeid.errors import ParameterError
+from tapeid.ident.fit import resolve_parameters
+from tapeid.model.parameters import PlantParameters
+from tapeid.report import atomic, index
+from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
+from tapeid.report.progress import NullProgress, Progress
+from tapeid.report.writer import write_report
+
+STATE_FILE = ".tapeid-state.json"
+_CHUNK = 1 << 20
+
+
+@dataclass(frozen=True)
+class WorkItem:
+    """One dataset of a batch: its report folder name, the dataset folder and the output folder."""
+
+    name: str
+    path: str
+    out_dir: str
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """What a batch did: the index document, failures, computed and skipped names, per-dataset outcomes."""
+
+    index: Mapping[str, Any]
+    failures: int
+    computed: tuple[str, ...]
+    skipped: tuple[str, ...]
+    outcomes: tuple[Mapping[str, Any], ...]
+    seconds: float
+
+
+# ----------------------------------------------------------------------------------- discovery
+
+
+def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> list[WorkItem]:
+    """The datasets of a batch, refusing bad arguments before any work.
+
+    A path holding ``dataset.toml`` is a dataset. A folder without one whose subfolders hold
+    datasets stands for all its (non-hidden) subfolders. Any other existing path is kept as an item
+    and fails as "not a dataset". Names are the folder names, made unique with ``-2``, ``-3``...
+
+    Raises
+    ------
+    ParameterError
+        No paths, a path that does not exist, or an output folder that is a file.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"-o {out}: the output folder is a file; give a folder (created if missing)")
+    if not paths:
+        raise ParameterError("no datasets given; expected one or more dataset folders")
+    missing = [str(p) for p in paths if not Path(p).exists()]
+    if missing:
+        raise ParameterError(f"dataset path(s) do not exist: {', '.join(missing)}")
+    folders: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir() and not (p / "dataset.toml").is_file():
+            subs = sorted(c for c in p.iterdir() if c.is_dir() and not c.name.startswith("."))
+            if any((c / "dataset.toml").is_file() for c in subs):
+                folders += subs
+                continue
+        folders.append(p)
+    items, seen = [], set()
+    out_abs = out.resolve()
+    for f in folders:
+        if f.resolve() == out_abs:
+            continue
+        base = f.resolve().name or "dataset"
+        name, k = base, 2
+        while name in seen or name.startswith("index."):
+            name, k = f"{base}-{k}", k + 1
+        seen.add(name)
+        items.append(WorkItem(name, str(f.resolve()), str(out_abs)))
+    return items
+
+
+def content_hash(path: Path, settings: Settings, stages: Sequence[Stage]) -> str:
+    """SHA-256 of the dataset's files (names and bytes), the settings, the stage list and tapeid's version."""
+    h = hashlib.sha256()
+    key = {"tapeid": __version__, "settings": settings.hash_key(), "formats": list(settings.formats),
+           "stages": [f"{s.name}:{s.func.__module__}.{s.func.__qualname__}" for s in stages]}
+    h.update(json.dumps(key, sort_keys=True).encode())
+    files = sorted(p for p in path.rglob("*") if p.is_file()
+                   and not any(part.startswith(".") for part in p.relative_to(path).parts)) if path.is_dir() else []
+    for f in files:
+        h.update(b"\0file\0" + str(f.relative_to(path)).encode() + b"\0")
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(_CHUNK), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def up_to_date(report_dir: Path, digest: str) -> dict | None:
+    """The report document when ``report_dir`` holds a complete, successful report of ``digest``."""
+    try:
+        state = json.loads((report_dir / STATE_FILE).read_text(encoding="utf-8"))
+        doc = json.loads((report_dir / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if state.get("hash") != digest or doc.get("status") != "ok" or state.get("status") != "ok":
+        return None
+    if not all((report_dir / f).is_file() for f in doc.get("files", {})):
+        return None
+    return doc
+
+
+# ----------------------------------------------------------------------------------- one dataset
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process [MB]: VmHWM on Linux (reset by exec, so a spawned worker
+    reports its own peak, not its parent's), else ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return r / (1024.0 * 1024.0) if sys.platform == "darwin" else r / 1024.0
+
+
+def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = DEFAULT_STAGES,
+                 force: bool = False, events: Any = None) -> dict:
+    """Report one dataset (in a worker); returns ``{"name", "entry", "skipped", "seconds", "peak_rss_mb"}``.
+
+    ``events``: a queue receiving ``("stage", name, stage, k, n)`` before each stage.
+    Never raises for bad data or a failed write: the failure becomes the entry's error.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)  # figures are drawn off-screen
+    t0 = time.perf_counter()
+    report_dir = Path(item.out_dir) / item.name
+    path = Path(item.path)
+    skipped = False
+    try:
+        digest = content_hash(path, settings, stages)
+        doc = None if force else up_to_date(report_dir, digest)
+        if doc is not None:
+            skipped = True
+        else:
+            def on_stage(stage: str, k: int, n: int) -> None:
+                if events is not None:
+                    events.put(("stage", item.name, stage, k, n))
+
+            result = run_pipeline(path, settings, stages, label=item.name, on_stage=on_stage)
+            doc = write_report(result, report_dir, settings)
+            atomic.write_json(report_dir / STATE_FILE, {"hash": digest, "status": doc["status"],
+                                                        "tapeid_version": __version__})
+        entry = index.entry(doc, item.name)
+    except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
+        entry = index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
+    return {"name": item.name, "entry": entry, "skipped": skipped,
+            "seconds": time.perf_counter() - t0, "peak_rss_mb": _peak_rss_mb(), "pid": os.getpid()}
+
+
+# ----------------------------------------------------------------------------------- the batch
+
+
+class _Batch:
+    def __init__(self, items: list[WorkItem], out_dir: Path, progress: Progress):
+        self.items, self.out_dir, self.progress = items, out_dir, progress
+        self.entries: dict[str, dict] = {}
+        self.outcomes: list[dict] = []
+
+    def record(self, outcome: dict) -> None:
+        e = outcome["entry"]
+        self.entries[outcome["name"]] = e
+        self.outcomes.append(outcome)
+        self.progress.done(outcome["name"], e["status"], e.get("error"), outcome["skipped"], outcome["seconds"],
+                           e["warnings"]["value"])
+        self.write_index(final=False)
+
+    def fail(self, item: WorkItem, message: str) -> None:
+        self.record({"name": item.name, "entry": index.failure_entry(item.name, item.path, message),
+                     "skipped": False, "seconds": 0.0, "peak_rss_mb": 0.0, "pid": None})
+
+    def write_index(self, final: bool) -> dict:
+        entries = []
+        for it in self.items:
+            if it.name in self.entries:
+                entries.append(self.entries[it.name])
+            elif not final:
+                entries.append({"dataset": it.name, "folder": it.path, "status": "pending", "error": None,
+                                "report": None, "warnings": {"value": 0, "unit": "1"}})
+        return index.write(self.out_dir, entries)
+
+
+def _drain(events: Any, progress: Progress) -> None:
+    while True:
+        try:
+            kind, *rest = events.get_nowait()
+        except Exception:  # queue.Empty (or a closed manager at shutdown)
+            return
+        if kind == "stage":
+            progress.stage(*rest)
+
+
+def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, settings: Settings = Settings(),
+              jobs: int = 1, scheduler: Any = None, force: bool = False,
+              stages: Sequence[Stage] = DEFAULT_STAGES, progress: Progress | None = None) -> BatchResult:
+    """Report every dataset of ``paths`` into ``out_dir`` (see the module docstring).
+
+    Parameters
+    ----------
+    jobs : int
+        Worker processes (1: in this process).
+    scheduler : str or dask.distributed.Client, optional
+        Address of a Dask scheduler (``tcp://host:8786``) or a Client; the datasets and ``out_dir``
+        must be on a file system the workers share.
+    force : bool
+        Redo up-to-date reports too.
+    stages : sequence of Stage
+        The pipeline (default `DEFAULT_STAGES`).
+
+    Raises
+    ------
+    ParameterError
+        Bad arguments, before any work. KeyboardInterrupt passes through after the index of the
+        finished datasets is written.
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ParameterError(f"--jobs {jobs!r}: expected a positive integer")
+    items = discover(paths, out_dir)
+    check_settings(settings)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = progress or NullProgress(len(items))
+    batch = _Batch(items, out, progress)
+    t0 = time.perf_counter()
+    stages = tuple(stages)
+    try:
+        if scheduler is not None:
+            _run_dask(batch, scheduler, settings, stages, force)
+        elif jobs == 1 or len(items) <= 1:
+            for it in items:
+                batch.record(process_item(it, settings, stages, force,
+                                          _DirectEvents(progress)))
+        else:
+            _run_pool(batch, jobs, settings, stages, force)
+    finally:
+        doc = batch.write_index(final=len(batch.entries) == len(items))
+    failures = sum(e["status"] != "ok" for e in batch.entries.values())
+    skipped = tuple(o["name"] for o in batch.outcomes if o["skipped"])
+    computed = tuple(o["name"] for o in batch.outcomes if not o["skipped"])
+    progress.close(failures, len(skipped))
+    return BatchResult(doc, failures, computed, skipped, tuple(batch.outcomes), time.perf_counter() - t0)
+
+
+def check_settings(settings: Settings) -> None:
+    """Refuse fitted-parameter names the fit does not know, before any work (`ParameterError`)."""
+    if settings.fit == ("auto",):
+        return
+    try:
+        resolve_parameters(settings.fit, (), PlantParameters())
+    except ParameterError as exc:
+        raise ParameterError(f"--fit {','.join(settings.fit)}: {exc}") from None
+
+
+class _DirectEvents:
+    """A queue-like object that forwards events straight to the progress display (serial runs)."""
+
+    def __init__(self, progress: Progress):
+        self.progress = progress
+
+    def put(self, event: tuple) -> None:
+        if event[0] == "stage":
+            self.progress.stage(*event[1:])
+
+
+#: Worker processes run single-threaded BLAS: N workers x N BLAS threads would oversubscribe the cores.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool) -> None:
+
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    for k, v in WORKER_ENV.items():
+        os.environ.setdefault(k, v)  # inherited by the spawned workers (a user's own setting wins)
+    try:
+        _pool(batch, jobs, settings, stages, force, mp.get_context("spawn"))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool, ctx) -> None:
+    # spawn, not fork: no fork of a process holding threads (BLAS, CasADi, a Dask client)
+    with ctx.Manager() as manager:
+        events = manager.Queue()
+        pool = ProcessPoolExecutor(max_workers=min(jobs, len(batch.items)), mp_context=ctx)
+        try:
+            futures = {pool.submit(process_item, it, settings, stages, force, events): it for it in batch.items}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(events, batch.progress)
+                for fut in done:
+                    try:
+                        batch.record(fut.result())
+                    except BrokenProcessPool:
+                        batch.fail(futures[fut], "worker process died (killed or out of memory) before the "
+                                   "report was finished; rerun to resume")
+                    except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
+                        batch.fail(futures[fut], f"worker error: {error_message(exc)}")
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, force: bool) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ParameterError("--scheduler needs dask.distributed: pip install 'tapeid[dask]'") from None
+    own = not isinstance(scheduler, Client)
+    try:
+        client = Client(scheduler, timeout=30) if own else scheduler
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ParameterError(f"--scheduler {scheduler}: cannot connect to the Dask scheduler ({exc})") from None
+    try:
+        futures = client.map(process_item, batch.items, settings=settings, stages=stages, force=force,
+                             pure=False, key=[f"tapeid-report-{it.name}-{id(batch)}" for it in batch.items])
+        by_key = {f.key: it for f, it in zip(futures, batch.items)}
+        try:
+            for fut in as_completed(futures):
+                try:
+                    batch.record(fut.result())
+                except Exception as exc:  # noqa: BLE001 - a worker that died, a lost task
+                    batch.fail(by_key[fut.key], f"dask worker error: {error_message(exc)}; rerun to resume")
+        except BaseException:
+            client.cancel(futures)
+            raise
+    finally:
+        if own:
+            client.close()

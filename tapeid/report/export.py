@@ -1,0 +1,91 @@
+"""The fitted model and the estimated FRF in formats other tools read.
+
+- python-control: `to_statespace` (``control.StateSpace``) and `to_transfer_function`
+  (``control.TransferFunction``); the input delay is returned next to them (python-control has
+  no pure delay) or, on request, folded in as a Pade approximant.
+- MATLAB: `model_mat_bytes` gives a ``.mat`` file (v5) with ``A``, ``B``, ``C``, ``D`` (SI units),
+  ``delay`` [s], the state/input/output names and the operating point.
+- CSV: `frf_csv_text` writes one row per frequency with, per channel, the magnitude in dB and the
+  unwrapped phase in degrees (``f_hz, u1->V_mag_db, u1->V_phase_deg, ...``).
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+
+from tapeid.errors import ParameterError
+
+
+def _linear(fit: Any):
+    if not hasattr(fit, "linear_model"):
+        raise ParameterError(f"expected a FitResult (with linear_model()), got {type(fit).__name__}")
+    return fit.linear_model()
+
+
+def to_statespace(fit: Any):
+    """``(sys, delay)``: the fitted model at its operating point as ``control.StateSpace`` and its input delay [s]."""
+    lin = _linear(fit)
+    return lin.to_control(), float(lin.delay)
+
+
+def to_transfer_function(fit: Any, pade_order: int | None = None):
+    """The fitted model as a MIMO ``control.TransferFunction``.
+
+    Without ``pade_order`` returns ``(tf, delay)`` with the delay [s] apart; with an integer order
+    returns ``(tf * pade(delay), 0.0)``, the delay replaced by its Pade approximant.
+    """
+    import control
+
+    ss, delay = to_statespace(fit)
+    tf = control.ss2tf(ss)
+    if pade_order is None or delay == 0.0:
+        return tf, delay
+    if not isinstance(pade_order, int) or pade_order < 1:
+        raise ParameterError(f"pade_order must be a positive integer, got {pade_order!r}")
+    num, den = control.pade(delay, pade_order)
+    pd = control.tf2ss(control.tf(num, den))
+    delayed = ss * control.append(*([pd] * ss.ninputs))  # the delay acts on every input
+    return control.ss2tf(delayed), 0.0
+
+
+def model_mat_bytes(fit: Any) -> bytes:
+    """The fitted linear model as the bytes of a MATLAB v5 ``.mat`` file (scipy.io.savemat)."""
+    import scipy.io
+
+    lin = _linear(fit)
+    op = lin.operating_point
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, {
+        "A": np.asarray(lin.A, float), "B": np.asarray(lin.B, float),
+        "C": np.asarray(lin.C, float), "D": np.asarray(lin.D, float),
+        "delay": float(lin.delay),
+        "state_names": np.array(lin.state_names, dtype=object),
+        "input_names": np.array(lin.input_names, dtype=object),
+        "output_names": np.array(lin.output_names, dtype=object),
+        "operating_point": {"r1": op.r1, "r2": op.r2, "speed": op.speed, "tension": op.tension},
+    }, do_compression=True, oned_as="column")
+    return buf.getvalue()
+
+
+def frf_csv_text(frf: Any) -> str:
+    """CSV text of ``frf``: ``f_hz`` then ``<channel>_mag_db`` and ``<channel>_phase_deg`` per channel."""
+    cols, header = [np.asarray(frf.freqs_hz, float)], ["f_hz"]
+    for ch in frf.channels:
+        cols += [frf.magnitude_db(ch), frf.phase_deg(ch)]
+        header += [f"{ch}_mag_db", f"{ch}_phase_deg"]
+    table = np.column_stack(cols)
+    if not np.all(np.isfinite(table)):
+        raise ParameterError("the FRF holds a zero or non-finite response; refusing to write -inf/NaN to CSV")
+    buf = io.StringIO()
+    np.savetxt(buf, table, fmt="%.10g", delimiter=",", header=",".join(header), comments="")
+    return buf.getvalue()
+
+
+def frf_npz_bytes(frf: Any) -> bytes:
+    """The bytes of ``FrequencyResponse.save_npz`` (exact round trip)."""
+    buf = io.BytesIO()
+    frf.save_npz(buf)
+    return buf.getvalue()

@@ -1,0 +1,209 @@
+"""Self-contained HTML of a report and of the batch index, generated from the JSON documents.
+
+Every number on a page is rendered by `Page.num` from a path into the document
+(``stages.identify.fit.params.K.value``), as ``<span class="num" data-path=... data-unit=...>``,
+so the page shows exactly what report.json holds, with the unit stored next to it. Figures are
+embedded as base64 PNG (``data:`` URIs); the page loads no external resource and prints cleanly.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from typing import Any, Mapping
+
+CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:2em auto;max-width:60em;color:#222;
+line-height:1.4;padding:0 1em}
+h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;border-bottom:1px solid #ccc;margin-top:1.6em}
+table{border-collapse:collapse;margin:.6em 0}th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left}
+th{background:#f2f2f2}td.n,span.num{font-variant-numeric:tabular-nums}
+.ok{color:#17631a;font-weight:bold}.failed{color:#a40e0e;font-weight:bold}
+.error{background:#fde8e8;border:1px solid #e0a0a0;padding:.6em}
+.warn li{color:#7a4b00}figure{margin:1em 0;page-break-inside:avoid}figure img{max-width:100%}
+figcaption{font-size:.9em;color:#555}.muted{color:#777}body.wide{max-width:none}
+body.wide td{vertical-align:top}
+@media print{body{margin:0;max-width:none}a{color:#000;text-decoration:none}h2{page-break-after:avoid}
+table,figure{page-break-inside:avoid}}
+"""
+
+
+def fmt(value: Any) -> str:
+    """A number as shown on a page: integers exactly, floats to 4 significant digits."""
+    if isinstance(value, bool) or value is None:
+        return "—"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.4g}"
+
+
+def resolve(doc: Any, path: str) -> Any:
+    """The value at a dotted ``path`` of ``doc`` (keys may contain '->'; list indices are integers)."""
+    node = doc
+    for part in path.split("|"):
+        node = node[int(part)] if isinstance(node, list) else node[part]
+    return node
+
+
+class Page:
+    """Builds one HTML page whose numbers come from ``doc`` (paths are '|'-separated keys)."""
+
+    def __init__(self, doc: Mapping[str, Any], title: str, wide: bool = False):
+        self.doc, self.title, self.parts, self.wide = doc, title, [], wide
+
+    def add(self, text: str) -> None:
+        self.parts.append(text)
+
+    def num(self, path: str, unit: bool = True) -> str:
+        """The number at ``path`` as a span, followed by its unit (from the sibling ``unit`` key)."""
+        value = resolve(self.doc, path)
+        parent = resolve(self.doc, path.rpartition("|")[0]) if "|" in path else {}
+        u = parent.get("unit", "") if isinstance(parent, Mapping) else ""
+        span = (f'<span class="num" data-path="{html.escape(path)}" data-unit="{html.escape(u)}">'
+                f"{fmt(value)}</span>")
+        return span + (f" {html.escape(u)}" if unit and u and u != "1" else "")
+
+    def render(self) -> str:
+        return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+                f"<title>{html.escape(self.title)}</title><style>{CSS}</style></head>"
+                + ('<body class="wide">' if self.wide else "<body>") + "\n"
+                + "\n".join(self.parts) + "\n</body></html>\n")
+
+
+def esc(x: Any) -> str:
+    return html.escape(str(x))
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{esc(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def image_tag(png: bytes, alt: str) -> str:
+    """An <img> with the PNG embedded as a data URI."""
+    return f'<img alt="{esc(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
+
+
+def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> str:
+    """The report page of one dataset (``figures_png``: figure name -> PNG bytes)."""
+    p = Page(doc, f"tapeid report: {doc['dataset']}")
+    st = doc["stages"]
+    p.add(f"<h1>Identification report: {esc(doc['dataset'])}</h1>")
+    p.add(f'<p>Status: <span class="{esc(doc["status"])}">{esc(doc["status"])}</span> · dataset '
+          f'{esc(doc["name"])} · folder <code>{esc(doc["folder"])}</code> · tapeid {esc(doc["tapeid_version"])}</p>')
+    if doc.get("error"):
+        p.add(f'<div class="error"><strong>The report could not be completed.</strong> {esc(doc["error"])}</div>')
+    if "validate" in st:
+        v, b = st["validate"], "stages|validate|"
+        p.add("<h2>Data</h2>")
+        rows = [["sample rate", p.num(b + "sample_rate_hz|value")],
+                ["runs (all kinds)", p.num(b + "runs|value")],
+                ["noise-injection runs", p.num(b + "noise_runs|value")],
+                ["samples per run", p.num(b + "samples_per_run|value")],
+                ["run duration", p.num(b + "run_duration_s|value")],
+                ["frequency resolution", p.num(b + "resolution_hz|value")]]
+        rows += [[f"runs of kind {esc(k)}", p.num(f"{b}runs_by_kind|{k}|value")] for k in v["runs_by_kind"]]
+        rows += [[f"excitation {esc(k.replace('_std', ''))} (std)", p.num(f"{b}excitation|{k}|value")]
+                 for k in v["excitation"]]
+        rows += [["tension mean", p.num(b + "tension_mean|value")],
+                 ["tension std within a run", p.num(b + "tension_std|value")]]
+        rows += [[f"operating point {esc(k)}", p.num(f"{b}operating_point|{k}|value")] for k in v["operating_point"]]
+        p.add(_table(["quantity", "value"], rows))
+        p.add("<p>Nominal plant ([plant] table, missing keys at Table II): "
+              + ", ".join(f"{esc(k)} = {p.num(f'{b}plant|{k}|value')}" for k in v["plant"]) + "</p>")
+        p.add(_figures(doc, figures_png, ("signals",)))
+    if "identify" in st and st["identify"].get("available") is False:
+        p.add("<h2>Frequency response and fit</h2>")
+        p.add(_optional_section(st["identify"]))
+    elif "identify" in st:
+        i, b = st["identify"], "stages|identify|"
+        p.add("<h2>Frequency response</h2>")
+        f = i["frf"]
+        p.add(f"<p>Estimator: <strong>{esc(f['estimator'])}</strong> (transient suppression {esc(f['transient'])}), "
+              f"{p.num(b + 'frf|runs|value')} runs, {p.num(b + 'frf|frequencies|value')} frequencies from "
+              f"{p.num(b + 'frf|f_min|value')} to {p.num(b + 'frf|f_max|value')}. Mean coherence in the fit band: "
+              + ", ".join(f"{esc(o)} {p.num(f'{b}frf|coherence_mean|{o}|value')} (min "
+                          f"{p.num(f'{b}frf|coherence_min|{o}|value')})" for o in f["coherence_mean"])
+              + f"; largest input-matrix condition number {p.num(b + 'frf|condition_number_max|value')}.</p>")
+        p.add(_figures(doc, figures_png, ("bode", "coherence", "residuals")))
+        p.add("<h2>Fitted parameters</h2>")
+        fit = i["fit"]
+        rows = [[esc(n), p.num(f"{b}fit|params|{n}|value", False), p.num(f"{b}fit|params|{n}|se", False),
+                 p.num(f"{b}fit|params|{n}|crlb_sd", False), esc(pr["unit"])] for n, pr in fit["params"].items()]
+        p.add(_table(["parameter", "estimate", "standard error", "CRLB (sd)", "unit"], rows))
+        p.add(f"<p>Fit band {p.num(b + 'fit|band|f_min|value')} to {p.num(b + 'fit|band|f_max|value')}; "
+              f"IPOPT status <code>{esc(fit['solver_status'])}</code>; cost {p.num(b + 'fit|cost|value')} "
+              f"with {p.num(b + 'fit|dof|value')} degrees of freedom, chi-square per dof "
+              f"{p.num(b + 'fit|chi2_per_dof|value')}. Fitted model: {p.num(b + 'fit|states|value')} states, delay "
+              f"{p.num(b + 'fit|delay|value')}; tension mode at {p.num(b + 'fit|tension_mode_hz|value')} with a "
+              f"u1->T phase lag of {p.num(b + 'fit|phase_lag_at_mode_deg|value')} there."
+              + (f" The model is compared with the data as sampled: inputs held for {p.num(b + 'fit|hold|value')} "
+                 f"(zero-order hold) with {p.num(b + 'fit|aliases|value')} alias terms either side."
+                 if fit.get("hold") else "") + "</p>")
+        p.add("<h2>Residual checks</h2>")
+        rows = [[esc(ch), p.num(f"{b}residuals|{ch}|inside_95|value"), p.num(f"{b}residuals|{ch}|normalised_rms|value")]
+                for ch in i["residuals"]]
+        p.add("<p>Fraction of the fit band where the fitted model lies inside the FRF's 95% region, and the "
+              "RMS model error in units of the FRF's standard deviation (about 1 for a right model).</p>")
+        p.add(_table(["channel", "inside 95% region", "normalised RMS error"], rows))
+    p.add("<h2>Sim-to-real gap</h2>")
+    p.add(_optional_section(st.get("diagnose")))
+    if doc["settings"].get("tune_spec") or "tune" in st:
+        p.add("<h2>Tuned controller</h2>")
+        p.add(_optional_section(st.get("tune")))
+    p.add("<h2>Warnings</h2>")
+    if doc["warnings"]:
+        p.add('<ul class="warn">' + "".join(f"<li>[{esc(w['stage'])}] {esc(w['message'])}</li>"
+                                              for w in doc["warnings"]) + "</ul>")
+    else:
+        p.add("<p>None.</p>")
+    files = doc.get("files", {})
+    if files:
+        p.add("<h2>Files</h2><ul>" + "".join(f'<li><a href="{esc(fn)}">{esc(fn)}</a> ({esc(what)})</li>'
+                                             for fn, what in files.items()) + "</ul>")
+    return p.render()
+
+
+def _figures(doc: Mapping[str, Any], figures_png: Mapping[str, bytes], names: tuple[str, ...]) -> str:
+    return "".join(f"<figure>{image_tag(figures_png[f['name']], f['caption'])}"
+                   f"<figcaption>{esc(f['caption'])}</figcaption></figure>"
+                   for f in doc["figures"] if f["name"] in names and f["name"] in figures_png)
+
+
+def _optional_section(section: Mapping | None) -> str:
+    if not section or section.get("available") is False:
+        reason = (section or {}).get("reason", "not run")
+        return f'<p class="muted">Not available: {esc(reason)}</p>'
+    return "<pre>" + esc(section) + "</pre>"
+
+
+def render_index(index: Mapping[str, Any]) -> str:
+    """The batch index page: one row per dataset with its key numbers and a link to its report."""
+    p = Page(index, "tapeid reports", wide=True)
+
+    p.add("<h1>Identification reports</h1>")
+    p.add(f"<p>{p.num('summary|datasets|value')} datasets: {p.num('summary|ok|value')} reported, "
+          f"{p.num('summary|failed|value')} failed · tapeid {esc(index['tapeid_version'])}</p>")
+    rows = []
+    for k, e in enumerate(index["datasets"]):
+        b = f"datasets|{k}|"
+        link = f'<a href="{esc(e["report"])}">{esc(e["dataset"])}</a>' if e.get("report") else esc(e["dataset"])
+        cells = [link, f'<span class="{esc(e["status"])}">{esc(e["status"])}</span>']
+        for n in ("K", "D", "tau"):
+            if e.get("params", {}).get(n):
+                cells.append(f"{p.num(b + f'params|{n}|value', False)} ± {p.num(b + f'params|{n}|se', False)} "
+                             f"{esc(e['params'][n]['unit'])}")
+            else:
+                cells.append("—")
+        cells.append(p.num(b + "tension_mode_hz|value") if e.get("tension_mode_hz") else "—")
+        cells.append(esc(e["best_effect"]) if e.get("best_effect") else "—")
+        cells.append(p.num(b + "shrink|value") if e.get("shrink") else "—")
+        cells.append(p.num(b + "crossover_rad_s|value") if e.get("crossover_rad_s") else "—")
+        cells.append(p.num(b + "min_pm_deg|value") if e.get("min_pm_deg") else "—")
+        cells.append(p.num(b + "warnings|value", False))
+        cells.append(esc(e["error"]) if e.get("error") else "")
+        rows.append(cells)
+    p.add(_table(["dataset", "status", "K", "D", "tau", "tension mode", "best effect", "shrink", "crossover",
+                  "min phase margin", "warnings", "error"], rows))
+    return p.render()

@@ -1,0 +1,462 @@
+"""The per-dataset pipeline: a list of stages, each a plain function of the earlier stages' results.
+
+A `Stage` is ``(name, func, optional)``; ``func(ctx)`` receives a `Context` (the dataset folder,
+the `Settings` and the immutable `StageOutput` of every earlier stage) and returns a
+`StageOutput`: a JSON-able ``section`` (every number as ``{"value", "unit"}``), objects later
+stages need (the dataset, the FRF, the fit), figures and warnings. `run_pipeline` runs the stages
+in order and assembles the report document::
+
+    {"schema", "dataset", "folder", "status": "ok" | "failed", "error", "tapeid_version",
+     "settings", "stages": {name: section}, "warnings": [{"stage", "message"}], "figures": [...]}
+
+A failing required stage ends the pipeline with ``status = "failed"`` and a one-line ``error``
+naming the stage (never a traceback). An optional stage (``diagnose``, ``tune``) that is not
+available or fails leaves a warning and the report goes on.
+
+Stages: `validate` (read the dataset, operating point, excitation), `identify` (FRF with 95%
+bands and the K, D, tau fit with standard errors and CRLB, residual checks), `diagnose` and `tune`
+(placeholders to be connected to ``tapeid.diagnose`` and ``tapeid.tune``; they raise
+`StageUnavailable`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from tapeid import __version__
+from tapeid import plotting
+from tapeid.data.dataset import load_dataset
+from tapeid.data.matlab import has_mat_table, load_mat_dataset
+from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
+from tapeid.ident.fit_result import resolve_parameters
+from tapeid.ident.identify import DEFAULT_BAND_HZ
+from tapeid.ident.identify import identify as identify_dataset
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+
+SCHEMA = "tapeid-report/1"
+ESTIMATORS = ("auto", "instrumented", "direct")
+FORMATS = ("html", "pdf", "json")
+#: chi-square(2) 95% quantile: the radius of the 95% circle of a complex estimate is sqrt(q var / 2).
+CHI2_2_95 = -2.0 * math.log(0.05)
+
+
+class StageUnavailable(TapeidError):
+    """An optional stage that cannot run in this build or on these data (recorded as a warning)."""
+
+
+def q(value: Any, unit: str) -> dict:
+    """A reported quantity ``{"value": float | None, "unit": unit}``; non-finite values become None."""
+    v = float(value)
+    return {"value": v if math.isfinite(v) else None, "unit": unit}
+
+
+def count(n: int) -> dict:
+    """A count as a quantity (unit ``"1"``)."""
+    return {"value": int(n), "unit": "1"}
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Settings of a report run; part of the content hash that decides whether a report is up to date.
+
+    Attributes
+    ----------
+    estimator : {"auto", "instrumented", "direct"}
+        FRF estimator; ``auto`` uses the injected noise as instrument when it is logged.
+    fit : tuple of str
+        Parameters fitted (names of `tapeid.ident.fit.FrequencyDomainFit`).
+    fmin_hz, fmax_hz : float
+        Band of the fit [Hz].
+    tune_spec : str or None
+        A tuning spec (TOML) to tune against the fitted model.
+    tune_spec_text : str
+        Its contents (hashed, so a changed spec redoes the reports).
+    formats : tuple of str
+        Files written: any of ``html``, ``pdf``, ``json`` (report.json is always written: it is the
+        record of the run).
+    """
+
+    estimator: str = "auto"
+    fit: tuple[str, ...] = ("auto",)
+    fmin_hz: float = DEFAULT_BAND_HZ[0]
+    fmax_hz: float = DEFAULT_BAND_HZ[1]
+    tune_spec: str | None = None
+    tune_spec_text: str = ""
+    formats: tuple[str, ...] = FORMATS
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATORS:
+            raise ParameterError(f"estimator = {self.estimator!r}; expected one of {', '.join(ESTIMATORS)}")
+        object.__setattr__(self, "fit", tuple(self.fit))
+        object.__setattr__(self, "formats", tuple(self.formats))
+        if not self.fit:
+            raise ParameterError("fit: expected at least one parameter name, e.g. K,D,tau")
+        bad = [f for f in self.formats if f not in FORMATS]
+        if bad or not self.formats:
+            raise ParameterError(f"--format {','.join(self.formats)!r}: unknown format(s) {bad}; expected a "
+                                 f"comma-separated list of {', '.join(FORMATS)}")
+        if not (0.0 <= self.fmin_hz < self.fmax_hz) or not math.isfinite(self.fmax_hz):
+            raise ParameterError(f"fit band [{self.fmin_hz}, {self.fmax_hz}] Hz; expected 0 <= fmin < fmax < inf")
+
+    def to_json(self) -> dict:
+        """The settings as recorded in report.json (the spec's path, not its text)."""
+        return {"estimator": self.estimator, "fit": list(self.fit), "fit_band_hz": [self.fmin_hz, self.fmax_hz],
+                "tune_spec": self.tune_spec,
+                "formats": list(self.formats)}
+
+    def hash_key(self) -> dict:
+        """What of the settings changes a report's content (formats are checked file by file)."""
+        d = self.to_json()
+        d.pop("formats")
+        d["tune_spec"] = self.tune_spec_text if self.tune_spec else None
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class FigureOut:
+    """A figure of a report: file stem, caption and the matplotlib Figure."""
+
+    name: str
+    caption: str
+    figure: Any
+
+
+@dataclass(frozen=True, eq=False)
+class StageOutput:
+    """What a stage produced: the JSON-able ``section``, objects for later stages, figures, warnings."""
+
+    section: Mapping[str, Any]
+    objects: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    figures: tuple[FigureOut, ...] = ()
+    warnings: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "objects", MappingProxyType(dict(self.objects)))
+        object.__setattr__(self, "figures", tuple(self.figures))
+        object.__setattr__(self, "warnings", tuple(self.warnings))
+
+
+@dataclass(frozen=True, eq=False)
+class Context:
+    """Input of a stage: the dataset folder, the settings and the earlier stages' outputs by name."""
+
+    path: Path
+    settings: Settings
+    previous: Mapping[str, StageOutput]
+
+    def need(self, stage: str, key: str) -> Any:
+        """Object ``key`` of an earlier ``stage`` (a clear error if that stage did not run)."""
+        try:
+            return self.previous[stage].objects[key]
+        except KeyError:
+            raise ParameterError(f"stage order: {key!r} of stage {stage!r} is needed but that stage did not "
+                                 f"run before") from None
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One step of the pipeline. ``optional`` stages leave a warning instead of failing the report;
+    ``needs_tune`` stages run only with a tuning spec."""
+
+    name: str
+    func: Callable[[Context], StageOutput]
+    optional: bool = False
+    needs_tune: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class PipelineResult:
+    """The report document (JSON-able), its figures and the objects exports need (``frf``, ``fit``)."""
+
+    document: Mapping[str, Any]
+    figures: tuple[FigureOut, ...]
+    objects: Mapping[str, Any]
+
+    @property
+    def ok(self) -> bool:
+        return self.document["status"] == "ok"
+
+
+# ----------------------------------------------------------------------------------- stages
+
+
+def open_dataset(path: Path):
+    """Load a dataset folder: CSV runs (`tapeid.data.load_dataset`) or a ``[mat]`` table (`load_mat_dataset`)."""
+
+    if path.is_file():
+        raise DatasetError(f"{path}: is a file; a dataset is a folder holding dataset.toml and its runs")
+    if not (path / "dataset.toml").is_file():
+        raise DatasetError(f"{path}: not a dataset (no dataset.toml in the folder)")
+    return load_mat_dataset(path) if has_mat_table(path) else load_dataset(path)
+
+
+def validate(ctx: Context) -> StageOutput:
+    """Read and check the dataset; the operating point of the fit; what data went in."""
+
+    ds = open_dataset(ctx.path)
+    toml = ctx.path / "dataset.toml"
+    plant = PlantParameters.from_table(ds.plant_table, source=f"{toml} [plant]")
+    runs = ds.runs_of_kind("noise_injection")
+    notes = []
+    if len(runs) == 1:
+        raise DatasetError(f"{toml}: 1 noise_injection run; the 2x2 frequency response needs at least 2")
+    if not runs:
+        notes.append(f"no noise_injection runs (kinds present: {', '.join(sorted({r.kind for r in ds.runs}))}): "
+                     "no frequency response can be estimated from these data")
+    opt = ds.operating_point
+    for key, default in (("speed", 5.0), ("tension", 0.28)):
+        if key not in opt:
+            notes.append(f"[operating_point] has no {key!r}; the paper's {default} is assumed")
+    basis = runs or ds.runs
+    op = OperatingPoint(float(np.mean([r.r1 for r in basis])), float(np.mean([r.r2 for r in basis])),
+                        float(opt.get("speed", 5.0)), float(opt.get("tension", 0.28))
+                        ).validated(plant, source=f"{toml} operating point")
+    excitation: dict[str, Any] = {}
+    if runs:
+        u = np.stack([r.u for r in runs])
+        u_std = u.std(axis=1).mean(axis=0)
+        for i in range(2):
+            if not np.any(np.ptp(u[:, :, i], axis=1) > 0):
+                raise DatasetError(f"{toml}: unexcited: input u{i + 1} is constant in every noise_injection run; "
+                                   f"inject noise into both inputs")
+        excitation.update(u1_std=q(u_std[0], "V"), u2_std=q(u_std[1], "V"))
+    if runs and all(r.has_excitation for r in runs):
+        d = np.stack([r.d for r in runs])
+        for i in range(2):
+            if not np.any(d[:, :, i]):
+                raise DatasetError(f"{toml}: unexcited: the injected excitation d{i + 1} is zero in every "
+                                   f"noise_injection run")
+        d_std = d.std(axis=1).mean(axis=0)
+        excitation.update(d1_std=q(d_std[0], "V"), d2_std=q(d_std[1], "V"))
+    elif runs:
+        notes.append("the injected excitation d1, d2 is not logged: the FRF uses the direct estimator, "
+                     "biased under feedback")
+    T = np.concatenate([r.signals["T"] for r in basis])
+    if runs and np.min(T) <= 0.0:
+        notes.append(f"the tension reaches {np.min(T):.3g} N <= 0: the tape went slack during a noise run, "
+                     "the linear model does not hold there")
+    kinds = {k: sum(r.kind == k for r in ds.runs) for k in sorted({r.kind for r in ds.runs})}
+    n = basis[0].n_samples
+    section = {
+        "name": ds.name, "notes": ds.notes, "format": "mat" if basis[0].file.suffix == ".mat" else "csv",
+        "sample_rate_hz": q(ds.sample_rate_hz, "Hz"),
+        "runs": count(len(ds.runs)), "noise_runs": count(len(runs)),
+        "runs_by_kind": {k: count(v) for k, v in kinds.items()},
+        "samples_per_run": count(n), "run_duration_s": q(n / ds.sample_rate_hz, "s"),
+        "resolution_hz": q(ds.sample_rate_hz / n, "Hz"),
+        "excitation": excitation,
+        "tension_mean": q(T.mean(), "N"),
+        "tension_std": q(np.mean([r.signals["T"].std() for r in basis]), "N"),
+        "operating_point": {"r1": q(op.r1, "m"), "r2": q(op.r2, "m"), "speed": q(op.speed, "m/s"),
+                            "tension": q(op.tension, "N")},
+        "plant": {k: q(v, _PLANT_UNITS[k]) for k, v in plant.as_dict().items()},
+    }
+    others = [r for r in ds.runs if r.kind != "noise_injection"][:3]
+    figures = (FigureOut("signals", "Logged tape speed and tension of the runs other than noise injection",
+                         _signals_figure(others, plant.thickness)),) if others else ()
+    return StageOutput(section, {"dataset": ds, "plant": plant, "operating_point": op}, figures, tuple(notes))
+
+
+def _signals_figure(runs, thickness: float):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 4.0), layout="constrained")
+    ax_v, ax_t = fig.subplots(2, 1, sharex=True)
+    for r in runs:
+        ax_v.plot(r.t - r.t[0], r.tape_speed(thickness), lw=0.9, label=f"{r.file.name} ({r.kind})")
+        ax_t.plot(r.t - r.t[0], r.signals["T"], lw=0.9)
+    ax_v.set_ylabel("tape speed V [m/s]")
+    ax_t.set_ylabel("tension T [N]")
+    ax_t.set_xlabel("time from the run's start [s]")
+    for a in (ax_v, ax_t):
+        a.grid(True, alpha=0.3)
+    ax_v.legend(fontsize="small")
+    return fig
+
+
+_PLANT_UNITS = {"density": "kg/m^3", "modulus": "N/m^2", "thickness": "m", "width": "m", "span": "m", "K": "N/m",
+                "D": "N s/m", "r_inner": "m", "r_outer": "m", "J_m": "kg m^2", "Kt": "N m/V", "beta": "N m s/rad"}
+
+
+def identify(ctx: Context) -> StageOutput:
+    """The identification job of ``tapeid identify`` (`tapeid.ident.identify.identify`): FRF with
+    95% bands, the fit (``settings.fit``; ``auto`` selects the lags by likelihood ratio) with
+    standard errors and the Cramer-Rao bound; plus residual checks of the fitted model on the FRF."""
+    s = ctx.settings
+    ds = ctx.need("validate", "dataset")
+    runs = ds.runs_of_kind("noise_injection")
+    if not runs:
+        raise StageUnavailable("no noise_injection runs: no frequency response or frequency-domain fit; the "
+                               "time-domain fit (tapeid.ident.fit.TimeDomainFit) is not connected to the report yet")
+    estimator = s.estimator
+    if estimator == "auto":
+        estimator = "instrumented" if all(r.has_excitation for r in runs) else "direct"
+    notes = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ident = identify_dataset(ds, estimator=estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
+                                 band_hz=(s.fmin_hz, s.fmax_hz))
+    notes += sorted({str(w.message) for w in caught})
+    frf, res = ident.frf, ident.fit
+    fj = ident.to_json()
+    params = {}
+    for name, p in fj["params"].items():
+        se = p["se"] if math.isfinite(p["se"]) else None
+        params[name] = {"value": p["value"], "se": se, "crlb_sd": ident.crlb.get(name), "unit": p["unit"]}
+        if se is None:
+            notes.append(f"{name} is not identifiable from these data (infinite standard error)")
+    _, fitted, _, _ = resolve_parameters(list(res.names), (), ds.plant)
+    for fp in fitted:
+        v = res.params.get(fp.name)
+        if v is not None and (v <= fp.lower + 1e-9 * max(abs(fp.lower), fp.scale)
+                              or v >= fp.upper - 1e-9 * max(abs(fp.upper), fp.scale)):
+            notes.append(f"{fp.name} = {v:.6g} {fp.unit} sits at its bound [{fp.lower:g}, {fp.upper:g}] {fp.unit}: "
+                         "its standard error is not meaningful there")
+    lin = res.linear_model()
+    band = frf.select(s.fmin_hz, s.fmax_hz)
+    g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: hold, aliases, encoders
+    residuals = {}
+    for ch in band.channels:
+        o, i = band._loc(ch)
+        r = g_model[:, o, i] - band.channel(ch)
+        var = np.maximum(band.variance(ch), 1e-300)
+        inside = np.abs(r) <= np.sqrt(CHI2_2_95 * var / 2.0)
+        residuals[ch] = {"inside_95": q(inside.mean(), "1"),
+                         "normalised_rms": q(np.sqrt(np.mean(np.abs(r) ** 2 / var)), "1")}
+    coh = band.coherence
+    section = {
+        "frf": {"estimator": frf.estimator, "transient": frf.transient, "runs": count(frf.n_runs),
+                "frequencies": count(frf.freqs_hz.size), "f_min": q(frf.freqs_hz.min(), "Hz"),
+                "f_max": q(frf.freqs_hz.max(), "Hz"),
+                "coherence_mean": {o: q(coh[:, k].mean(), "1") for k, o in enumerate(frf.outputs)},
+                "coherence_min": {o: q(coh[:, k].min(), "1") for k, o in enumerate(frf.outputs)},
+                "condition_number_max": q(band.condition_number.max(), "1")},
+        "fit": {"params": params,
+                "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
+                "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
+                "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
+                "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
+                "solver_status": fj["solver_status"],
+                "band": {"f_min": q(s.fmin_hz, "Hz"), "f_max": q(s.fmax_hz, "Hz")},
+                "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
+                "hold": q(res.hold, "s") if res.hold else None, "aliases": count(res.aliases),
+                "selection": fj.get("selection", []),
+                "model": fj["model"]},
+        "residuals": residuals,
+    }
+    if ident.direct_bias is not None:
+        b = ident.direct_bias
+        section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
+                                  for ch in b.gain_db}
+    bode = plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
+    figures = (FigureOut("bode", "Frequency response u -> [V, T] with 95% bands (shaded) and the fitted model", bode),
+               FigureOut("coherence", "Multiple coherence of V and T", plotting.coherence_plot(frf)),
+               FigureOut("residuals", "Model error over the FRF's own 95% radius, per channel",
+                         _residual_figure(band, g_model)))
+    return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident},
+                       figures, tuple(notes))
+
+
+def _residual_figure(frf, g_model):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 3.0), layout="constrained")
+    ax = fig.subplots()
+    for ch in frf.channels:
+        o, i = frf._loc(ch)
+        rho = np.sqrt(CHI2_2_95 * np.maximum(frf.variance(ch), 1e-300) / 2.0)
+        ax.semilogx(frf.freqs_hz, np.abs(g_model[:, o, i] - frf.channel(ch)) / rho, lw=0.9, label=ch)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="95% radius")
+    ax.set_yscale("log")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("|model - data| / 95% radius")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small", ncol=5)
+    return fig
+
+
+def diagnose(ctx: Context) -> StageOutput:
+    """The sim-to-real diagnosis (``tapeid.diagnose``, issue 6); not connected yet."""
+    raise StageUnavailable("the sim-to-real diagnosis (tapeid.diagnose, issue 6) is not connected to the report "
+                           "yet; no gap analysis in this report")
+
+
+def tune(ctx: Context) -> StageOutput:
+    """Tuning against the fitted model (``tapeid.tune``, issue 5); not connected yet."""
+    raise StageUnavailable(f"tuning (tapeid.tune, issue 5) is not connected to the report yet; --tune "
+                           f"{ctx.settings.tune_spec} was not applied")
+
+
+DEFAULT_STAGES: tuple[Stage, ...] = (
+    Stage("validate", validate),
+    Stage("identify", identify),
+    Stage("diagnose", diagnose, optional=True),
+    Stage("tune", tune, optional=True, needs_tune=True),
+)
+
+
+# ----------------------------------------------------------------------------------- runner
+
+
+def error_message(exc: BaseException) -> str:
+    """One line for the user: the message of a tapeid error, or the type and message of a bug."""
+    if isinstance(exc, SolverError):
+        return str(exc)
+    if isinstance(exc, TapeidError):
+        return str(exc)
+    if isinstance(exc, (OSError, MemoryError)):
+        return f"{type(exc).__name__}: {exc}"
+    return f"internal error ({type(exc).__name__}): {exc}"
+
+
+def run_pipeline(path: str | Path, settings: Settings = Settings(), stages: Sequence[Stage] = DEFAULT_STAGES,
+                 label: str | None = None,
+                 on_stage: Callable[[str, int, int], None] | None = None) -> PipelineResult:
+    """Run ``stages`` on the dataset folder ``path``; never raises for bad data (see the module docstring).
+
+    ``on_stage(name, index, total)`` is called before each stage (progress reporting).
+    KeyboardInterrupt and SystemExit pass through.
+    """
+    path = Path(path)
+    active = [st for st in stages if not st.needs_tune or settings.tune_spec]
+    done: dict[str, StageOutput] = {}
+    sections: dict[str, Any] = {}
+    notes: list[dict] = []
+    figures: list[FigureOut] = []
+    status, error = "ok", None
+    for k, st in enumerate(active):
+        if on_stage is not None:
+            on_stage(st.name, k, len(active))
+        try:
+            out = st.func(Context(path, settings, MappingProxyType(dict(done))))
+        except StageUnavailable as exc:
+            sections[st.name] = {"available": False, "reason": str(exc)}
+            notes.append({"stage": st.name, "message": str(exc)})
+            continue
+        except Exception as exc:  # noqa: BLE001 - every failure becomes a line in the report
+            if st.optional:
+                sections[st.name] = {"available": False, "reason": error_message(exc)}
+                notes.append({"stage": st.name, "message": f"{st.name} failed: {error_message(exc)}"})
+                continue
+            status, error = "failed", f"{st.name}: {error_message(exc)}"
+            break
+        done[st.name] = out
+        sections[st.name] = dict(out.section)
+        notes += [{"stage": st.name, "message": m} for m in out.warnings]
+        figures += out.figures
+    name = label or path.name
+    val = done.get("validate")
+    doc = {"schema": SCHEMA, "dataset": name, "name": val.section["name"] if val else name,
+           "folder": str(path), "status": status, "error": error, "tapeid_version": __version__,
+           "settings": settings.to_json(), "stages": sections, "warnings": notes,
+           "figures": [{"name": f.name, "caption": f.caption, "file": f"figures/{f.name}.png"} for f in figures
+                       if {"html", "pdf"} & set(settings.formats)]}
+    objects = {k: v for out in done.values() for k, v in out.objects.items()}
+    return PipelineResult(doc, tuple(figures), MappingProxyType(objects))

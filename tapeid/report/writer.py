@@ -1,0 +1,63 @@
+"""Write the files of one report: figures, exports, report.html, report.pdf and (last) report.json.
+
+Each file is written atomically; report.json is written after every file it lists, so its presence
+means the report is complete.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+from tapeid.report import atomic, export
+from tapeid.report.html import render_report
+from tapeid.report.pdf import render_pdf
+from tapeid.report.pipeline import PipelineResult, Settings, error_message
+
+
+def figure_png(fig: Any, dpi: int = 100) -> bytes:
+    """PNG bytes of a matplotlib Figure (no pyplot, no global state)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -> dict:
+    """Write every file of ``result`` into ``report_dir``; returns the document as written to report.json."""
+    doc = dict(result.document)
+    doc["warnings"] = list(doc["warnings"])
+    files: dict[str, str] = {}
+    pngs = {}
+    drawn = result.figures if {"html", "pdf"} & set(settings.formats) else ()
+    for f in drawn:
+        pngs[f.name] = figure_png(f.figure)
+        atomic.write_bytes(report_dir / "figures" / f"{f.name}.png", pngs[f.name])
+        files[f"figures/{f.name}.png"] = f"figure: {f.caption}"
+    frf, fit = result.objects.get("frf"), result.objects.get("fit")
+    exports = []
+    if frf is not None:
+        exports += [("frf.csv", "FRF per channel, magnitude in dB and phase in degrees",
+                     lambda: export.frf_csv_text(frf).encode()),
+                    ("frf.npz", "FRF with covariance and coherence (numpy)", lambda: export.frf_npz_bytes(frf))]
+    if fit is not None:
+        exports.append(("model.mat", "fitted linear model A, B, C, D and delay for MATLAB",
+                        lambda: export.model_mat_bytes(fit)))
+    for name, what, make in exports:
+        try:
+            atomic.write_bytes(report_dir / name, make())
+            files[name] = what
+        except Exception as exc:  # noqa: BLE001 - an export that fails is a warning, not a lost report
+            doc["warnings"].append({"stage": "export", "message": f"{name} not written: {error_message(exc)}"})
+    if "pdf" in settings.formats:
+        files["report.pdf"] = "this report as PDF"
+    if "html" in settings.formats:
+        files["report.html"] = "this report, self-contained HTML"
+    files["report.json"] = "every number of the report with its unit"
+    doc["files"] = files
+    if "pdf" in settings.formats:
+        atomic.write_bytes(report_dir / "report.pdf", render_pdf(doc, result.figures, pngs))
+    if "html" in settings.formats:
+        atomic.write_text(report_dir / "report.html", render_report(doc, pngs))
+    atomic.write_json(report_dir / "report.json", doc)
+    return doc

@@ -1,0 +1,492 @@
+"""The batch report engine (issue 7): files, numbers, failures, skip/resume, pool and Dask, .mat, exports.
+
+Datasets are written here with `tapeid.data.write_dataset` from a linear simulation (the CasADi
+model linearised with a 4 ms transport delay, discretised with scipy's ZOH) driven by white noise
+injected at both inputs, with sensor noise: 4 runs x 1024 samples each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html.parser
+import io
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+from scipy.signal import cont2discrete
+
+from tapeid.commands import report as report_cmd
+from tapeid.data import load_dataset, write_dataset
+from tapeid.data.matlab import load_mat_dataset
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident.fit import tension_mode
+from tapeid.ident.frf import estimate_frf
+from tapeid.model.effects import make_effects
+from tapeid.model.linearize import linearise
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.physics import TransportModel
+from tapeid.report import Settings, Stage, StageOutput, run_batch
+from tapeid.report import export
+from tapeid.report.batch import STATE_FILE, discover
+from tapeid.report.html import resolve
+from tapeid.report.pipeline import count, q, validate
+from tapeid.report.progress import Progress
+
+FS = 500.0
+TAU = 0.004
+OP = OperatingPoint(0.013, 0.019, 5.0, 0.28)
+FMAX = 60.0  # fit band 1..60 Hz (the tension mode is at 46 Hz): a third of the fit time of 100 Hz
+
+
+def truth_model():
+    return linearise(TransportModel(make_effects(["transport_delay"])), PlantParameters(K=2000.0), OP,
+                     {"transport_delay.tau": TAU})
+
+
+def simulate_columns(seed: int, n_runs: int = 4, n: int = 1024, excite: bool = True) -> list[dict]:
+    """Columns of each run: u = u0 + d (d white, 0.05 V), ZOH linear response, sensor noise; omega
+    from the reel angles differenced over one sample (as an encoder gives it)."""
+    lin = truth_model()
+    Ad, Bd, *_ = cont2discrete((lin.A, lin.B, lin.C, lin.D), 1 / FS, method="zoh")
+    lag = int(round(TAU * FS))
+    rng = np.random.default_rng(seed)
+    th1, th2 = lin.state_names.index("theta1"), lin.state_names.index("theta2")
+    out = []
+    for _ in range(n_runs):
+        m = n + 200  # 200 samples of warm-up are dropped
+        d = rng.standard_normal((m, 2)) * 0.05 if excite else np.zeros((m, 2))
+        ud = np.vstack([np.zeros((lag, 2)), d[:-lag]])
+        x, X = np.zeros(len(lin.A)), np.empty((m, len(lin.A)))
+        for k in range(m):
+            X[k] = x
+            x = Ad @ x + Bd @ ud[k]
+        # velocities as the transport measures them: encoder angles differenced over one sample
+        omega = np.diff(X[199:, [th1, th2]], axis=0) * FS
+        X, d = X[200:], d[200:]
+        out.append({"t": np.arange(n) / FS, "u1": lin.u0[0] + d[:, 0], "u2": lin.u0[1] + d[:, 1],
+                    "omega1": lin.x0[lin.state_names.index("omega1")] + omega[:, 0] + 1e-3 * rng.standard_normal(n),
+                    "omega2": lin.x0[lin.state_names.index("omega2")] + omega[:, 1] + 1e-3 * rng.standard_normal(n),
+                    "T": OP.tension + X @ lin.C[1] + 2e-3 * rng.standard_normal(n),
+                    "d1": d[:, 0], "d2": d[:, 1], "r1": np.full(n, OP.r1), "r2": np.full(n, OP.r2)})
+    return out
+
+
+def make_dataset(path: Path, seed: int, excite: bool = True, n_runs: int = 4, name: str | None = None) -> Path:
+    # The linear simulation holds the radii at OP; the reader integrates them from the logged
+    # velocities (eqs. (1)-(2)), so start each run where the radii pass OP at mid-run.
+    lin = truth_model()
+    half = 0.5 * 1024 / FS * PlantParameters().thickness / (2 * np.pi)
+    r1 = OP.r1 + half * lin.x0[lin.state_names.index("omega1")]
+    r2 = OP.r2 - half * lin.x0[lin.state_names.index("omega2")]
+    runs = [({"file": f"run-{i:02d}.csv", "kind": "noise_injection", "r1": r1, "r2": r2}, cols)
+            for i, cols in enumerate(simulate_columns(seed, n_runs, excite=excite))]
+    return write_dataset(path, name or path.name, FS, runs, plant={"K": 2000.0},
+                         operating_point={"speed": OP.speed, "tension": OP.tension}, overwrite=True)
+
+
+def run_cli(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="tapeid")
+    report_cmd.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> dict[str, Path]:
+    """Two good datasets, one with a corrupt CSV cell, one folder that is no dataset, one unexcited."""
+    root = tmp_path_factory.mktemp("datasets")
+    good_a = make_dataset(root / "drive-a", seed=1)
+    good_b = make_dataset(root / "drive-b", seed=2)
+    corrupt = make_dataset(root / "drive-corrupt", seed=3)
+    run = corrupt / "run-02.csv"
+    lines = run.read_text().splitlines()
+    cells = lines[7].split(",")
+    cells[3] = "12.5.3"  # omega1 of data row 7
+    lines[7] = ",".join(cells)
+    run.write_text("\n".join(lines) + "\n")
+    notes = root / "notes"
+    notes.mkdir()
+    (notes / "readme.txt").write_text("not a dataset\n")
+    unexcited = make_dataset(root / "drive-unexcited", seed=4, excite=False)
+    return {"a": good_a, "b": good_b, "corrupt": corrupt, "notes": notes, "unexcited": unexcited}
+
+
+@pytest.fixture(scope="module")
+def serial(inputs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports") / "out"
+    code = run_cli(["report", *map(str, inputs.values()), "-o", str(out), "--quiet", "--fmax", str(FMAX)])
+    return out, code
+
+
+def test_batch_writes_every_file_and_names_the_three_failures(inputs, serial):
+    out, code = serial
+    assert code == 3
+    idx = json.loads((out / "index.json").read_text())
+    assert (out / "index.html").is_file()
+    by = {e["dataset"]: e for e in idx["datasets"]}
+    assert list(by) == ["drive-a", "drive-b", "drive-corrupt", "notes", "drive-unexcited"]
+    assert idx["summary"]["failed"]["value"] == 3 and idx["summary"]["ok"]["value"] == 2
+    err = by["drive-corrupt"]["error"]
+    assert "run-02.csv" in err and "row 7" in err and "'omega1'" in err and "12.5.3" in err
+    assert "not a dataset" in by["notes"]["error"] and "dataset.toml" in by["notes"]["error"]
+    assert "unexcited" in by["drive-unexcited"]["error"] and "u1" in by["drive-unexcited"]["error"]
+    for name in ("drive-a", "drive-b"):
+        d = out / name
+        for f in ("report.html", "report.json", "report.pdf", "frf.csv", "frf.npz", "model.mat",
+                  "figures/bode.png", "figures/coherence.png", "figures/residuals.png", STATE_FILE):
+            assert (d / f).is_file() and (d / f).stat().st_size > 0, f"{name}/{f}"
+        assert (d / "report.pdf").read_bytes()[:5] == b"%PDF-"
+        assert (d / "figures/bode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        doc = json.loads((d / "report.json").read_text())
+        assert set(doc["files"]) >= {"report.html", "report.pdf", "model.mat", "frf.csv"}
+        assert doc["status"] == "ok" and by[name]["status"] == "ok"
+        params = doc["stages"]["identify"]["fit"]["params"]
+        # the synthetic plant: K = 2000 N/m, D = 2 N s/m, delay 4 ms (the fit models the ZOH itself)
+        assert params["K"]["value"] == pytest.approx(2000.0, rel=0.03)
+        assert params["D"]["value"] == pytest.approx(2.0, rel=0.10)
+        assert params["tau"]["value"] == pytest.approx(TAU, abs=2e-4)
+        assert doc["stages"]["identify"]["fit"]["hold"] == {"value": 1 / FS, "unit": "s"}
+        assert params["K"]["unit"] == "N/m" and params["tau"]["unit"] == "s"
+        assert 0 < params["K"]["se"] < 50 and params["K"]["crlb_sd"] == pytest.approx(params["K"]["se"], rel=0.2)
+        f_true, _ = tension_mode(truth_model())
+        assert doc["stages"]["identify"]["fit"]["tension_mode_hz"]["value"] == pytest.approx(f_true, rel=0.02)
+        assert by[name]["params"]["K"] == params["K"]
+        # the fitted model of the right structure lies inside the FRF's own 95% region at most
+        # frequencies of the T channels, and its error is about one FRF standard deviation
+        for ch in ("u1->T", "u2->T"):
+            r = doc["stages"]["identify"]["residuals"][ch]
+            assert r["inside_95"]["value"] > 0.6 and r["normalised_rms"]["value"] < 2.0, (ch, r)
+        assert doc["stages"]["diagnose"]["available"] is False
+        assert any("diagnosis" in w["message"] for w in doc["warnings"])
+    for name in ("drive-corrupt", "notes", "drive-unexcited"):
+        doc = json.loads((out / name / "report.json").read_text())
+        assert doc["status"] == "failed" and doc["error"] == by[name]["error"]
+        assert "Traceback" not in (out / name / "report.html").read_text()
+
+
+class _Spans(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.spans, self._cur = [], None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "span" and "data-path" in a:
+            self._cur = [a["data-path"], a["data-unit"], ""]
+
+    def handle_data(self, data):
+        if self._cur is not None:
+            self._cur[2] += data
+
+    def handle_endtag(self, tag):
+        if tag == "span" and self._cur is not None:
+            self.spans.append(tuple(self._cur))
+            self._cur = None
+
+
+def _check_page(page: Path, doc: dict) -> int:
+    parser = _Spans()
+    text = page.read_text()
+    parser.feed(text)
+    visible = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", text)
+    assert not re.search(r"\b(nan|inf|-inf|infinity)\b", visible, re.IGNORECASE)
+    for path, unit, shown in parser.spans:
+        value = resolve(doc, path)
+        parent = resolve(doc, path.rpartition("|")[0])
+        assert unit == parent.get("unit", ""), path
+        if value is None:
+            assert shown == "—", path
+        else:
+            assert float(shown) == pytest.approx(value, rel=6e-4, abs=1e-300), path
+    return len(parser.spans)
+
+
+def test_every_number_on_the_pages_equals_report_json(serial):
+    out, _ = serial
+    doc = json.loads((out / "drive-a" / "report.json").read_text())
+    n = _check_page(out / "drive-a" / "report.html", doc)
+    assert n >= 50
+    paths = {s[0] for s in (_collect(out / "drive-a" / "report.html"))}
+    for needed in ("stages|identify|fit|params|K|value", "stages|identify|fit|params|tau|se",
+                   "stages|identify|fit|tension_mode_hz|value", "stages|validate|excitation|d1_std|value"):
+        assert needed in paths
+    idx = json.loads((out / "index.json").read_text())
+    assert _check_page(out / "index.html", idx) >= 3 + 2 * 7
+    json.loads((out / "drive-a" / "report.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+
+
+def _collect(page: Path):
+    p = _Spans()
+    p.feed(page.read_text())
+    return p.spans
+
+
+def test_rerun_skips_up_to_date_reports_and_force_redoes(inputs, serial, tmp_path):
+    out, _ = serial
+    before = (out / "index.json").read_text()
+    mtime = (out / "drive-a" / "report.json").stat().st_mtime_ns
+    res = run_batch(list(inputs.values()), out, Settings(fmax_hz=FMAX))
+    assert res.skipped == ("drive-a", "drive-b")
+    assert set(res.computed) == {"drive-corrupt", "notes", "drive-unexcited"} and res.failures == 3
+    assert (out / "drive-a" / "report.json").stat().st_mtime_ns == mtime
+    assert (out / "index.json").read_text() == before
+
+
+# --------------------------------------------------------------- resume (cheap stages, no fit)
+
+INTERRUPT = {"at": None}
+
+
+def _light(ctx) -> StageOutput:
+    ds = ctx.need("validate", "dataset")
+    T = np.concatenate([r.signals["T"] for r in ds.runs])
+    return StageOutput({"tension_max": q(T.max(), "N"), "runs": count(len(ds.runs))})
+
+
+def _interrupt(ctx) -> StageOutput:
+    if INTERRUPT["at"] == ctx.path.name:
+        raise KeyboardInterrupt
+    return StageOutput({})
+
+
+LIGHT = (Stage("validate", validate), Stage("light", _light), Stage("interrupt", _interrupt))
+
+
+def test_interrupted_batch_resumes_and_redoes_only_the_unfinished(inputs, tmp_path):
+    paths = [inputs["a"], inputs["b"], inputs["corrupt"]]
+    settings = Settings(formats=("json",))
+    ref = tmp_path / "ref"
+    run_batch(paths, ref, settings, stages=LIGHT)
+    out = tmp_path / "out"
+    INTERRUPT["at"] = "drive-b"
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_batch(paths, out, settings, stages=LIGHT)
+    finally:
+        INTERRUPT["at"] = None
+    partial = json.loads((out / "index.json").read_text())
+    assert [e["status"] for e in partial["datasets"]] == ["ok", "pending", "pending"]
+    assert (out / "drive-a" / "report.json").is_file() and not (out / "drive-b" / "report.json").exists()
+    assert not list(out.rglob("*.tmp"))
+    res = run_batch(paths, out, settings, stages=LIGHT)
+    assert res.skipped == ("drive-a",) and res.computed == ("drive-b", "drive-corrupt")
+    assert (out / "index.json").read_text() == (ref / "index.json").read_text()
+    # a changed data file makes its report stale; the others stay up to date
+    data = tmp_path / "drive-a"
+    shutil.copytree(inputs["a"], data)
+    paths2 = [data, inputs["b"]]
+    run_batch(paths2, tmp_path / "o2", settings, stages=LIGHT)
+    with open(data / "run-01.csv", "a") as fh:
+        fh.write("")
+    (data / "dataset.toml").write_text((data / "dataset.toml").read_text() + '\nnotes = "re-logged"\n')
+    res = run_batch(paths2, tmp_path / "o2", settings, stages=LIGHT)
+    assert res.computed == ("drive-a",) and res.skipped == ("drive-b",)
+    res = run_batch(paths2, tmp_path / "o2", settings, stages=LIGHT, force=True)
+    assert res.computed == ("drive-a", "drive-b")
+
+
+def _die(ctx) -> StageOutput:
+    if os.environ.get("TAPEID_TEST_DIE_AT") == ctx.path.name:
+        os._exit(3)  # a worker killed mid-report (OOM killer, kill -9)
+    return StageOutput({})
+
+
+DYING = (Stage("validate", validate), Stage("light", _light), Stage("die", _die))
+
+
+def test_a_killed_worker_is_recorded_and_the_rerun_redoes_only_the_unfinished(inputs, tmp_path, monkeypatch):
+    paths = [inputs["a"], inputs["b"], inputs["corrupt"], inputs["notes"]]
+    settings = Settings(formats=("json",))
+    run_batch(paths, tmp_path / "ref", settings, stages=DYING)
+    out = tmp_path / "out"
+    monkeypatch.setenv("TAPEID_TEST_DIE_AT", "drive-b")
+    res = run_batch(paths, out, settings, jobs=2, stages=DYING)
+    by = {e["dataset"]: e for e in res.index["datasets"]}
+    assert by["drive-b"]["status"] == "failed" and "worker process died" in by["drive-b"]["error"]
+    assert res.failures == sum(e["status"] != "ok" for e in by.values()) >= 2
+    assert not (out / "drive-b" / "report.json").exists()
+    finished = {n for n, e in by.items() if e["status"] == "ok"}
+    monkeypatch.delenv("TAPEID_TEST_DIE_AT")
+    res = run_batch(paths, out, settings, stages=DYING)
+    assert set(res.skipped) == finished and "drive-b" in res.computed
+    assert set(res.skipped) | set(res.computed) == {"drive-a", "drive-b", "drive-corrupt", "notes"}
+    assert (out / "index.json").read_text() == (tmp_path / "ref" / "index.json").read_text()
+
+
+def _numbers(out: Path, names) -> dict:
+    return {n: json.loads((out / n / "report.json").read_text())["stages"] for n in names}
+
+
+def _entries(out: Path, names=None) -> list:
+    return [{k: v for k, v in e.items() if k != "report"} for e in json.loads((out / "index.json").read_text())["datasets"]
+            if names is None or e["dataset"] in names]
+
+
+#: One dataset to fit and the three failures: the parallel runs do the same work as the serial one.
+PARALLEL = ("a", "corrupt", "notes", "unexcited")
+PARALLEL_NAMES = ("drive-a", "drive-corrupt", "notes", "drive-unexcited")
+
+
+def test_process_pool_equals_serial(inputs, serial, tmp_path):
+    out, _ = serial
+    res = run_batch([inputs[k] for k in PARALLEL], tmp_path / "pool", Settings(fmax_hz=FMAX, formats=("json",)),
+                    jobs=2)
+    assert res.failures == 3
+    assert len({o["pid"] for o in res.outcomes}) == 2  # two worker processes did the work
+    assert _entries(tmp_path / "pool") == _entries(out, PARALLEL_NAMES)
+    assert _numbers(tmp_path / "pool", ["drive-a"]) == _numbers(out, ["drive-a"])
+    assert all(o["peak_rss_mb"] < 1024 for o in res.outcomes)
+
+
+def test_dask_local_cluster_equals_serial(inputs, serial, tmp_path):
+    from distributed import LocalCluster
+
+    out, _ = serial
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        res = run_batch([inputs[k] for k in PARALLEL], tmp_path / "dask", Settings(fmax_hz=FMAX, formats=("json",)),
+                        scheduler=cluster.scheduler_address)
+    assert res.failures == 3
+    assert _entries(tmp_path / "dask") == _entries(out, PARALLEL_NAMES)
+    assert _numbers(tmp_path / "dask", ["drive-a"]) == _numbers(out, ["drive-a"])
+
+
+# --------------------------------------------------------------- arguments, progress
+
+
+def test_bad_arguments_are_refused_before_any_work(inputs, tmp_path, capsys):
+    out = tmp_path / "never"
+    with pytest.raises(ParameterError, match="do not exist: .*missing-drive"):
+        run_cli(["report", str(inputs["a"]), str(tmp_path / "missing-drive"), "-o", str(out)])
+    assert not out.exists()
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    with pytest.raises(ParameterError, match="output folder is a file"):
+        run_batch([inputs["a"]], afile)
+    with pytest.raises(ParameterError, match="--tune .*no such file"):
+        run_cli(["report", str(inputs["a"]), "-o", str(out), "--tune", str(tmp_path / "spec.toml")])
+    with pytest.raises(ParameterError, match="--fit K,Q: unknown parameter 'Q'"):
+        run_cli(["report", str(inputs["a"]), "-o", str(out), "--fit", "K,Q"])
+    with pytest.raises(ParameterError, match="unknown format"):
+        run_cli(["report", str(inputs["a"]), "-o", str(out), "--format", "html,docx"])
+    assert not out.exists()
+    # a folder of datasets stands for its subfolders; names stay unique
+    items = discover([inputs["a"].parent, inputs["a"]], tmp_path / "o")
+    names = [i.name for i in items]
+    assert names[:5] == sorted(["drive-a", "drive-b", "drive-corrupt", "drive-unexcited", "notes"])
+    assert names[5] == "drive-a-2"
+
+
+def test_progress_bars_on_a_terminal_and_lines_elsewhere():
+    buf = io.StringIO()
+    p = Progress(2, stream=buf, verbosity=1, tty=True)
+    p.stage("drive-a", "identify", 1, 3)
+    p.done("drive-a", "ok", seconds=1.0)
+    p.done("drive-b", "failed", error="validate: bad")
+    text = buf.getvalue()
+    assert "\x1b[" in text and "[######" in text and "identify" in text
+    assert "[2/2] drive-b: FAILED: validate: bad" in text
+    buf = io.StringIO()
+    p = Progress(2, stream=buf, verbosity=0, tty=False)
+    p.stage("drive-a", "identify", 1, 3)
+    p.done("drive-a", "ok", seconds=1.0)
+    p.done("drive-b", "failed", error="validate: bad")
+    assert buf.getvalue() == "[2/2] drive-b: FAILED: validate: bad\n"
+    buf = io.StringIO()
+    p = Progress(1, stream=buf, verbosity=2, tty=False)
+    p.stage("drive-a", "identify", 1, 3)
+    assert buf.getvalue() == "drive-a: identify (2/3)\n"
+
+
+# --------------------------------------------------------------- MATLAB logs, exports
+
+
+def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_path):
+    csv_ds = load_dataset(inputs["a"])
+    folder = tmp_path / "mat-drive"
+    folder.mkdir()
+    names = {"t": "time", "u1": "cmd1", "u2": "cmd2", "omega1": "w1", "omega2": "w2", "T": "tension",
+             "d1": "n1", "d2": "n2", "r1": "radius1", "r2": "radius2"}
+    log = {"time": csv_ds.runs[0].t, "bench": {}}
+    for col, var in names.items():
+        if col != "t":
+            log["bench"][var] = np.column_stack([r.signals[col] for r in csv_ds.runs])
+    scipy.io.savemat(folder / "log.mat", log)
+    cols = ", ".join(f'{c} = "bench.{v}"' if c != "t" else f'{c} = "{v}"' for c, v in names.items())
+    runs = "".join(f'\n[[run]]\nkind = "noise_injection"\nr1 = {r.r1!r}\nr2 = {r.r2!r}\n' for r in csv_ds.runs)
+    (folder / "dataset.toml").write_text(
+        f'format = "tapeid-dataset/1"\nname = "from-matlab"\nsample_rate_hz = {FS}\n'
+        f'[plant]\nK = 2000.0\n[operating_point]\nspeed = 5.0\ntension = 0.28\n'
+        f'[mat]\nfile = "log.mat"\ncolumns = {{ {cols} }}\n{runs}')
+    ds = load_mat_dataset(folder)
+    assert ds.name == "from-matlab" and len(ds.runs) == 4 and ds.runs[0].file == folder / "log.mat"
+    for r_mat, r_csv in zip(ds.runs, csv_ds.runs):
+        np.testing.assert_array_equal(r_mat.t, r_csv.t)
+        for col in ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "r1", "r2"):
+            np.testing.assert_array_equal(r_mat.signals[col], r_csv.signals[col])
+    np.testing.assert_allclose(estimate_frf(ds).response, estimate_frf(csv_ds).response, rtol=1e-6, atol=1e-9)
+    # the pipeline's validate stage reads it too
+    from tapeid.report.pipeline import Context
+
+    out = validate(Context(folder, Settings(), {}))
+    assert out.section["format"] == "mat" and out.section["noise_runs"]["value"] == 4
+    # errors name the file and the variable
+    toml = (folder / "dataset.toml").read_text()
+    (folder / "dataset.toml").write_text(toml.replace('"bench.w2"', '"bench.omega_2"'))
+    with pytest.raises(DatasetError, match=r"log\.mat: variable 'bench\.omega_2' \(mapped to column 'omega2'\) not found"):
+        load_mat_dataset(folder)
+    (folder / "dataset.toml").write_text(toml.replace('T = "bench.tension", ', ""))
+    with pytest.raises(DatasetError, match=r"\[mat.columns\] does not map the required column\(s\) T"):
+        load_mat_dataset(folder)
+    bad = dict(log)
+    bad["bench"] = dict(log["bench"], w1=np.where(np.arange(1024)[:, None] == 9, np.nan, log["bench"]["w1"]))
+    scipy.io.savemat(folder / "log.mat", bad)
+    (folder / "dataset.toml").write_text(toml)
+    with pytest.raises(DatasetError, match=r"log\.mat, run 1, column 'omega1' \(variable 'bench\.w1'\), sample 10"):
+        load_mat_dataset(folder)
+
+
+def test_exports_python_control_matlab_and_csv(serial):
+    out, _ = serial
+    import control
+
+    from tapeid.ident.fit import FitResult
+    from tapeid.ident.frf import FrequencyResponse
+
+    d = out / "drive-a"
+    doc = json.loads((d / "report.json").read_text())
+    fit_doc = {"params": {n: {k: p[k] for k in ("value", "se", "unit")}
+                          for n, p in doc["stages"]["identify"]["fit"]["params"].items()},
+               "model": doc["stages"]["identify"]["fit"]["model"], "cost": 0.0, "solver_status": "Solve_Succeeded"}
+    fit = FitResult.from_json(fit_doc)
+    lin = fit.linear_model()
+    m = scipy.io.loadmat(d / "model.mat", simplify_cells=True)
+    for k in "ABCD":
+        np.testing.assert_allclose(m[k], getattr(lin, k), rtol=1e-12, atol=1e-12 * np.abs(getattr(lin, k)).max())
+    assert m["delay"] == pytest.approx(doc["stages"]["identify"]["fit"]["params"]["tau"]["value"], rel=1e-12)
+    assert m["delay"] == pytest.approx(doc["stages"]["identify"]["fit"]["delay"]["value"], rel=1e-12)
+    f = np.array([5.0, 30.0, 80.0])
+    ss, delay = export.to_statespace(fit)
+    assert isinstance(ss, control.StateSpace) and delay == pytest.approx(lin.delay)
+    g_ss = np.moveaxis(ss(2j * np.pi * f), -1, 0) * np.exp(-2j * np.pi * f * delay)[:, None, None]
+    np.testing.assert_allclose(g_ss, lin.frequency_response(f), rtol=1e-8)
+    tf, delay_tf = export.to_transfer_function(fit)
+    assert isinstance(tf, control.TransferFunction) and delay_tf == delay
+    np.testing.assert_allclose(np.moveaxis(tf(2j * np.pi * f), -1, 0) * np.exp(-2j * np.pi * f * delay)[:, None, None],
+                               lin.frequency_response(f), rtol=1e-5)
+    tfp, zero = export.to_transfer_function(fit, pade_order=6)
+    assert zero == 0.0
+    np.testing.assert_allclose(np.moveaxis(tfp(2j * np.pi * f), -1, 0), lin.frequency_response(f), rtol=1e-3)
+    frf = FrequencyResponse.load_npz(d / "frf.npz")
+    table = np.loadtxt(d / "frf.csv", delimiter=",", skiprows=1)
+    header = (d / "frf.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["f_hz", "u1->V_mag_db", "u1->V_phase_deg"] and len(header) == 9
+    np.testing.assert_allclose(table[:, 0], frf.freqs_hz, rtol=1e-9)
+    np.testing.assert_allclose(table[:, header.index("u2->T_mag_db")], frf.magnitude_db("u2->T"), rtol=1e-8)
+    np.testing.assert_allclose(table[:, header.index("u1->T_phase_deg")], frf.phase_deg("u1->T"), rtol=1e-8, atol=1e-8)
+    assert np.isfinite(table).all()
