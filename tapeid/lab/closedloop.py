@@ -7,6 +7,15 @@ over the sample with that command held (`tapeid.model.simulate.Simulator.sample`
 splits the sample for an input-delay effect). The sample is chained by ``mapaccum`` over the
 record, ``map`` over runs, and compiled to C (`tapeid.model.codegen.compiled`): no Python loop
 runs per step. Noise arrays are drawn beforehand and enter the graph as inputs.
+
+Faults (section V) are switched on per sample by the rows of `FAULT_ROWS`, inputs of the graph
+like the noise: ``encoder1``/``encoder2`` freeze that reel's encoder count (a disconnected
+encoder); ``tape_break`` switches the tape spring and damper of eq. (9) to zero (K, D -> 0: a
+broken or unthreaded tape carries no tension); ``amplifier1``/``amplifier2`` zero that reel's
+command at the plant (a failed motor amplifier; the controller's command is still logged);
+``sensor_offset_n`` [N] is added to the measured tension; ``guide_stiction`` switches on the
+``guide_stiction`` effect of the model (`tapeid.model.faults`), when it has one. All zero, the
+sample is exactly the fault-free one.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from tapeid.errors import ParameterError, SolverError
 from tapeid.lab.measurement import TapeEvent, encoder_counts, tape_events
 from tapeid.model.codegen import compiled
 from tapeid.model.effects import min_substeps
+from tapeid.model.faults import GuideStiction
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
@@ -33,7 +43,9 @@ from tapeid.model.simulate import Simulator, rk4
 #: Per-sample log of the closed loop, in order (SI units; see `ClosedLoopResult`).
 LOG_NAMES = ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "theta1", "theta2", "V", "r1", "r2",
              "v_ref", "T_ref", "T_true", "V_true", "r1_true", "r2_true", "omega1_true", "omega2_true",
-             "g_v", "g_t")
+             "g_v", "g_t", "arc1", "arc2", "obs1", "obs2", "mode", "test", "fault")
+#: Fault switches per sample (`ClosedLoop.run`'s ``faults``), in order.
+FAULT_ROWS = ("encoder1", "encoder2", "tape_break", "amplifier1", "amplifier2", "sensor_offset_n", "guide_stiction")
 
 
 @dataclass(frozen=True)
@@ -49,7 +61,9 @@ class ClosedLoopResult:
         omega1, omega2 [rad/s]; measured tension T [N]; reel angles theta1, theta2 [rad];
         the controller's speed V [m/s] and radii r1, r2 [m]; references v_ref [m/s], T_ref [N];
         the truth T_true [N], V_true [m/s], r1_true, r2_true [m], omega1_true, omega2_true
-        [rad/s]; the scheduled gain factors g_v, g_t.
+        [rad/s]; the scheduled gain factors g_v, g_t; the ARC feedforward arc1, arc2 [V]; the
+        observer's velocities obs1, obs2 [rad/s]; the monitor's mode, test and fault codes
+        (`tapeid.control.faults`).
     x_final : ndarray
         Plant state after the last sample.
     events : tuple of TapeEvent
@@ -123,22 +137,38 @@ class ClosedLoop:
     def _build_sample(self) -> ca.Function:
         model, ctrl = self.model, self.runtime
         nx, nc, nb = model.n_states, len(ctrl.state_names), self.n_buffer
-        z = ca.SX.sym("z", nx + nc + 2 * nb)
-        w = ca.SX.sym("w", 5)  # v_ref, T_ref, d1, d2, tension-sensor noise
-        p = ca.SX.sym("p", len(model.parameter_names))
+        z = ca.SX.sym("z", nx + nc + 2 * nb + 2)  # ..., the encoder counts held by a disconnected encoder
+        w = ca.SX.sym("w", 5 + len(FAULT_ROWS))  # v_ref, T_ref, d1, d2, tension-sensor noise, fault switches
+        p_in = p = ca.SX.sym("p", len(model.parameter_names))
         q = ca.SX.sym("q", ctrl.n_parameters)
         frac = ca.SX.sym("frac")
-        x, xc, buf = z[:nx], z[nx:nx + nc], z[nx + nc:]
+        x, xc, buf, held = z[:nx], z[nx:nx + nc], z[nx + nc:nx + nc + 2 * nb], z[nx + nc + 2 * nb:]
+        f = {name: w[5 + k] for k, name in enumerate(FAULT_ROWS)}
         names = model.state_names
+        # switched parameters: the broken tape (K, D -> 0), the guide stiction effect
+        pn = list(model.parameter_names)
+        p_fault = ca.vertcat(*[p[k] for k in range(len(pn))])
+        p_fault[pn.index("K")] = 0.0
+        p_fault[pn.index("D")] = 0.0
+        p = ca.if_else(f["tape_break"] > 0.5, p_fault, p)
+        key = f"{GuideStiction.name}.{GuideStiction.switch}"
+        if key in pn:
+            p_on = ca.vertcat(*[p[k] for k in range(len(pn))])
+            p_on[pn.index(key)] = 1.0
+            p = ca.if_else(f["guide_stiction"] > 0.5, p_on, p)
         zero = ca.DM.zeros(2)
         y = model.output(x, zero, p)
         T_true = model.tension(x, zero, p)
         th1, th2 = x[names.index("theta1")], x[names.index("theta2")]
         r1, r2 = x[names.index("r1")], x[names.index("r2")]
         counts = encoder_counts(ca.vertcat(th1, th2), ctrl.counts_per_rev)
-        T_meas = y[1] + w[4]
+        enc = (f["encoder1"] > 0.5, f["encoder2"] > 0.5)
+        counts = ca.vertcat(*[ca.if_else(enc[i], held[i], counts[i]) for i in range(2)])  # frozen when disconnected
+        held_next = counts
+        T_meas = ca.if_else(f["sensor_offset_n"] != 0, y[1] + w[4] + f["sensor_offset_n"], y[1] + w[4])
         meas = ca.vertcat(counts, T_meas, r1, r2)
-        xc_next, u, sig = ctrl.step(xc, meas, w[0:2], w[2:4], q)
+        xc_next, u_cmd, sig = ctrl.step(xc, meas, w[0:2], w[2:4], q)
+        u = ca.vertcat(*[ca.if_else(f[f"amplifier{i + 1}"] > 0.5, 0.0, u_cmd[i]) for i in range(2)])  # at the plant
         if nb:
             m = self.delay_samples
             u_now = u if m == 0 else buf[2 * (m - 1):2 * m]
@@ -153,10 +183,12 @@ class ClosedLoop:
         else:
             x_next, _ = self.sim.sample(x, u_prev, u_now, p, frac)
         s = dict(zip(SIGNAL_NAMES, ca.vertsplit(sig)))
-        log = ca.vertcat(u, s["omega1"], s["omega2"], T_meas, w[2], w[3], th1, th2, s["V"], s["r1_hat"],
+        log = ca.vertcat(u_cmd, s["omega1"], s["omega2"], T_meas, w[2], w[3], th1, th2, s["V"], s["r1_hat"],
                          s["r2_hat"], w[0], w[1], T_true, y[0], r1, r2, x[names.index("omega1")],
-                         x[names.index("omega2")], s["g_v"], s["g_t"])
-        return ca.Function("tapeid_lab_sample", [z, w, p, q, frac], [ca.vertcat(x_next, xc_next, buf_next), log],
+                         x[names.index("omega2")], s["g_v"], s["g_t"],
+                         *[s[k] for k in ("arc1", "arc2", "obs1", "obs2", "mode", "test", "fault")])
+        return ca.Function("tapeid_lab_sample", [z, w, p_in, q, frac],
+                           [ca.vertcat(x_next, xc_next, buf_next, held_next), log],
                            ["z", "w", "p", "q", "frac"], ["z_next", "log"], {"cse": True})
 
     def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
@@ -179,7 +211,8 @@ class ClosedLoop:
         return x0.copy(), u0.copy()
 
     def run(self, x0s: np.ndarray, xc0s: np.ndarray, u0s: np.ndarray, v_ref: np.ndarray, T_ref: np.ndarray,
-            d: np.ndarray, sensor_noise: np.ndarray, qs: Sequence[np.ndarray], skip: int = 0) -> list[ClosedLoopResult]:
+            d: np.ndarray, sensor_noise: np.ndarray, qs: Sequence[np.ndarray], skip: int = 0,
+            faults: np.ndarray | None = None) -> list[ClosedLoopResult]:
         """Simulate R runs at once.
 
         Parameters
@@ -197,9 +230,15 @@ class ClosedLoop:
         sensor_noise : (R, N)
             Tension-sensor noise [N].
         qs : sequence of R arrays
-            Controller parameters (`ControllerRuntime.parameters`).
+            Controller parameters (`ControllerRuntime.parameters`). Known limitation kept for the
+            shipped datasets: the record maps q over its samples and R different vectors are
+            tiled across them (run r, sample j gets ``qs[(r N + j) % R]``); give runs with
+            different parameters in separate calls (`tapeid.lab.faults` and
+            `tapeid.lab.arc_experiments` do).
         skip : int
             Leading samples (a warm-up) left out of the results; time restarts at 0 after them.
+        faults : (R, N, len(FAULT_ROWS)), optional
+            Fault switches per sample (`FAULT_ROWS`); none by default.
         """
         x0s, xc0s, u0s = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (x0s, xc0s, u0s))
         v_ref, T_ref, sensor_noise = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (v_ref, T_ref, sensor_noise))
@@ -207,9 +246,10 @@ class ClosedLoop:
         if d.ndim == 2:
             d = d[None]
         R, N = v_ref.shape
+        faults = np.zeros((R, N, len(FAULT_ROWS))) if faults is None else np.asarray(faults, dtype=float)
         shapes = {"x0s": (x0s.shape, (R, self.model.n_states)), "xc0s": (xc0s.shape, (R, len(self.runtime.state_names))),
                   "u0s": (u0s.shape, (R, 2)), "T_ref": (T_ref.shape, (R, N)), "d": (d.shape, (R, N, 2)),
-                  "sensor_noise": (sensor_noise.shape, (R, N))}
+                  "sensor_noise": (sensor_noise.shape, (R, N)), "faults": (faults.shape, (R, N, len(FAULT_ROWS)))}
         for name, (got, want) in shapes.items():
             if got != want:
                 raise ParameterError(f"closed-loop input {name} has shape {got}; expected {want}")
@@ -218,12 +258,12 @@ class ClosedLoop:
         if not (0 <= skip < N):
             raise ParameterError(f"skip = {skip!r}; expected 0 <= skip < {N} samples")
         for name, a in (("x0s", x0s), ("xc0s", xc0s), ("v_ref", v_ref), ("T_ref", T_ref), ("d", d),
-                        ("sensor_noise", sensor_noise)):
+                        ("sensor_noise", sensor_noise), ("faults", faults)):
             if not np.all(np.isfinite(a)):
                 raise ParameterError(f"closed-loop input {name} holds NaN or inf")
         buf = np.tile(u0s, (1, self.n_buffer))
-        z0 = np.hstack([x0s, xc0s, buf]).T
-        W = np.hstack([np.vstack([v_ref[r], T_ref[r], d[r].T, sensor_noise[r]]) for r in range(R)])
+        z0 = np.hstack([x0s, xc0s, buf, np.zeros((R, 2))]).T
+        W = np.hstack([np.vstack([v_ref[r], T_ref[r], d[r].T, sensor_noise[r], faults[r].T]) for r in range(R)])
         Q = np.column_stack([np.asarray(q, dtype=float) for q in qs])
         P = np.repeat(self.p[:, None], R, axis=1)
         F = np.full((1, R), self.delay_frac)
@@ -287,4 +327,4 @@ def check_radii_range(plant: PlantParameters, r1: float, r2: float, speed: float
                              f"wind past a hub or rim ([{plant.r_inner:g}, {plant.r_outer:g}] m); shorten it")
 
 
-__all__ = ["ClosedLoop", "ClosedLoopResult", "LOG_NAMES", "check_radii_range"]
+__all__ = ["ClosedLoop", "ClosedLoopResult", "FAULT_ROWS", "LOG_NAMES", "check_radii_range"]

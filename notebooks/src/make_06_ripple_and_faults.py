@@ -1,0 +1,156 @@
+"""Writes notebooks/06-ripple-and-faults.ipynb (unexecuted); the test suite executes it."""
+from pathlib import Path
+
+import nbformat as nbf
+
+cells = []
+md = lambda s: cells.append(nbf.v4.new_markdown_cell(s))
+code = lambda s: cells.append(nbf.v4.new_code_cell(s))
+
+md("""# 06 — Adaptive ripple cancellation and fault tolerance (sections IV and V)
+
+The virtual lab runs the paper's controller (`design/paper.toml`) on the calibrated run-time plant of Fig. 4
+(`tapeid.lab.calibration.PAPER_FIG4_EFFECTS`) with eccentric packs on both reels (20 µm each). This notebook
+reproduces
+
+* **Fig. 9**: tension spectra with and without ARC, at the paper's radii (reel 2 full, tape winding onto reel 1);
+* **Fig. 10**: a start-up and run with ARC;
+* **Fig. 11**: an encoder disconnected in mid-run, detected by the reduced-order observer of eqs. (23)-(27),
+  and the transport stopped under tension control (ARC off, as in the paper).
+
+The paper's regressor phases (φ₁ = 44°, φ₂ = 180°) are compared with this plant's phase at the two rotation
+frequencies, and the automatic setting (φᵢ from the linearised plant, scheduled with the radii) is run over a
+whole reel.""")
+code("""%matplotlib inline
+import math
+import numpy as np
+import matplotlib.pyplot as plt
+from scipy.signal import welch
+
+from tapeid.control.arc import PAPER_ARC, ArcSettings, arc_plant
+from tapeid.control.design import load_design
+from tapeid.lab.arc_experiments import automatic, convergent_gains, parse_arc, ripple, startup_runs, steady_runs
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+from tapeid.lab.experiments import Lab
+from tapeid.lab.faults import fault_lab, monitor_events, run_time
+from tapeid.model.parameters import OperatingPoint
+
+design = load_design("../design/paper.toml")
+ECC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
+lab = Lab.create(design, PAPER_FIG4_EFFECTS + (ECC,))
+R1, R2, SPEED = 0.0114, 0.0200, -5.08   # reel 2 full, tape-up on reel 1 (section IV)
+op = OperatingPoint(R1, R2, SPEED, 0.28)
+pl = arc_plant(lab.model, lab.plant, design, op, lab.closed_loop.effect_params)
+for i, paper_phi in ((0, 44.0), (1, 180.0)):
+    off = abs((paper_phi - pl.phase_deg[i] + 180) % 360 - 180)
+    print(f"reel {i + 1}: f = {pl.freqs_hz[i]:.1f} Hz, plant phase {pl.phase_deg[i]:7.1f} deg, |P| = "
+          f"{pl.gain_n_per_v[i]:.3f} N/V; the paper's phi = {paper_phi:g} deg is {off:.0f} deg away")""")
+md("""The paper's φ₂ lies well inside the ±90° region of this plant; its φ₁ lies 79° from the plant's phase, near the
+edge, where (with k₁ = 0.06 and the small gain of reel 1's input at 71 Hz) the adaptation takes some ten
+seconds. The automatic setting puts φᵢ at the plant's phase and picks kᵢ for a 0.2 s adaptation.""")
+code("""auto = ArcSettings(phi_deg=pl.phase_deg, k=convergent_gains(lab, op))
+off, paper, on = steady_runs(lab, [None, PAPER_ARC, auto], r1=R1, r2=R2, speed=SPEED, duration_s=3.0)
+r_off = ripple(off, 1.0)
+for name, r in (("no ARC", off), ("paper's setting", paper), ("automatic phase", on)):
+    rp = ripple(r, 1.0)
+    print(f"{name:16s} std {1e3 * rp.std:5.2f} mN ({100 * (1 - rp.std / r_off.std):4.0f} % less), lines "
+          f"{1e3 * rp.lines[0]:5.2f} / {1e3 * rp.lines[1]:5.2f} mN "
+          f"({20 * math.log10(r_off.lines[0] / rp.lines[0]):4.1f} / {20 * math.log10(r_off.lines[1] / rp.lines[1]):4.1f} dB less)")""")
+code("""fig, ax = plt.subplots(figsize=(8, 4))
+fs = design.sample_rate_hz
+for r, label in ((off, "(a) no ARC"), (paper, "paper's phi, k"), (on, "(b) ARC, automatic phase")):
+    T = r["T"][r.t >= 1.0]
+    f, P = welch(T - T.mean(), fs=fs, nperseg=500)
+    ax.semilogy(f, np.sqrt(P), label=label)
+for fr, n in zip(pl.freqs_hz, ("f1", "f2")):
+    ax.axvline(fr, color="k", ls=":", lw=0.8)
+    ax.text(fr, ax.get_ylim()[1] * 0.5, n)
+ax.set_xlabel("frequency [Hz]"); ax.set_ylabel("tension spectrum [N/sqrt(Hz)]"); ax.set_xlim(0, 150)
+ax.set_title("Fig. 9: steady tension ripple, reel 2 full, 5.08 m/s onto reel 1"); ax.legend(); plt.show()""")
+md("""## Fig. 10 — a run with ARC
+
+From rest, the raised cosine to 5.08 m/s; ARC is suspended during the start (the schedule's start-up phase) and
+adapts once the run has settled. The phases are the automatic schedule over the whole reel.""")
+code("""plant = lab.plant
+area = R1**2 + R2**2
+sched = parse_arc("auto", lab, R1, R2, SPEED)  # the automatic phase over every radius these packs reach
+su_off, su_on = startup_runs(lab, [None, sched], r1=R1, r2=R2, direction=-1, duration_s=2.0)
+fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+axes[0].plot(su_on.t, -su_on["V_true"]); axes[0].set_ylabel("speed [m/s]")
+axes[1].plot(su_off.t, su_off["T_true"], lw=0.6, label="no ARC")
+axes[1].plot(su_on.t, su_on["T_true"], lw=0.6, label="ARC")
+axes[1].set_ylabel("tension [N]"); axes[1].legend()
+axes[2].plot(su_on.t, su_on["arc1"], label="u_ARC,1"); axes[2].plot(su_on.t, su_on["arc2"], label="u_ARC,2")
+axes[2].set_ylabel("feedforward [V]"); axes[2].set_xlabel("t [s]"); axes[2].legend()
+axes[0].set_title("Fig. 10: start-up and run with ARC"); plt.show()""")
+md("""## The automatic phase over a whole reel
+
+Reel 2 full to nearly empty at 5.08 m/s (20.7 s): φᵢ and kᵢ scheduled on the controller's reel-1 radius (eq. (34)).""")
+code("""r2a, r2b = 0.0210, 0.0103
+A = plant.r_outer**2 + plant.r_inner**2
+r1a = math.sqrt(A - r2a**2)
+dur = math.pi * (r2a**2 - r2b**2) / plant.thickness / abs(SPEED)
+whole = automatic(lab, (r1a, math.sqrt(A - r2b**2)), A, SPEED)
+w_off, w_on = steady_runs(lab, [None, whole], r1=r1a, r2=r2a, speed=SPEED, duration_s=dur)
+starts = np.arange(1.0, dur - 1.0, 1.0)
+red = [1 - ripple(w_on, a, a + 1).std / ripple(w_off, a, a + 1).std for a in starts]
+r2s = [w_on["r2_true"][int(a / 0.002)] * 1e3 for a in starts]
+fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+ax[0].plot(r2s, 100 * np.array(red), "o-"); ax[0].axhline(80, color="r", ls="--")
+ax[0].set_xlabel("reel-2 radius [mm]"); ax[0].set_ylabel("ripple std reduction [%]"); ax[0].invert_xaxis()
+rows = np.array(whole.schedule)
+ax[1].plot(rows[:, 0] * 1e3, rows[:, 1], "o-", label="phi_1"); ax[1].plot(rows[:, 0] * 1e3, rows[:, 2], "s-", label="phi_2")
+ax[1].set_xlabel("reel-1 radius [mm]"); ax[1].set_ylabel("regressor phase [deg]"); ax[1].legend()
+plt.tight_layout(); plt.show()
+print(f"least reduction over the reel: {100 * min(red):.0f} %")""")
+md("""## Fig. 11 — an encoder disconnected in mid-run
+
+Reel 1's encoder count freezes at t = 0.6 s. The observer's estimate and the (now zero) encoder velocity part by
+more than 10 %; the controller names the fault and runs the two-step stop: v_i decays by 0.95 per sample while the
+tension loop stays on (ARC off, as in the paper).""")
+code("""flab = fault_lab(design, PAPER_FIG4_EFFECTS + (ECC,))
+res = run_time(flab, [("encoder_disconnect", 0.6)], duration_s=2.5, seed=3)[0]
+ev = monitor_events(res)
+for e in ev:
+    print(f"t = {e.t:.3f} s: {e.test} -> {e.fault}; {e.action}")
+fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+axes[0].plot(res.t, res["V_true"], label="tape speed (true)"); axes[0].plot(res.t, res["V"], lw=0.6, label="controller's V")
+axes[0].set_ylabel("speed [m/s]"); axes[0].legend()
+axes[1].plot(res.t, res["omega1"], lw=0.6, label="encoder omega1"); axes[1].plot(res.t, res["obs1"], label="observer omega1")
+axes[1].set_ylabel("[rad/s]"); axes[1].legend()
+axes[2].plot(res.t, res["T_true"]); axes[2].axhline(0.6, color="r", ls="--"); axes[2].axhline(0.0, color="r", ls="--")
+axes[2].set_ylabel("tension [N]"); axes[2].set_xlabel("t [s]")
+for a in axes:
+    a.axvline(ev[0].t, color="k", ls=":")
+axes[0].set_title("Fig. 11: encoder 1 disconnected at 0.6 s, detected, stopped under tension control"); plt.show()
+k = int(0.6 / 0.002)
+print(f"tension during the stop: [{res['T_true'][k:].min():.3f}, {res['T_true'][k:].max():.3f}] N")""")
+
+md("""## Every fault, at power-up and at run time
+
+The initialisation tests (section V-A) on a good transport and on each faulty one, then the run-time checks
+(section V-B) with each run-time fault switched on at 0.6 s (the stiction is there from power-up).""")
+code("""from tapeid.lab.faults import FAULTS, init_tests
+for name in (None,) + FAULTS:
+    rep, _ = init_tests(flab, name)
+    last = rep.tests[-1]
+    print(f"{str(name):20s} -> {rep.fault or 'passed':20s} ({last.name}: {last.detail})")""")
+code("""runs = [(None, 0.0), ("encoder_disconnect", 0.6), ("tape_break", 0.6), ("amplifier_failure", 0.6), ("guide_stiction", 0.0)]
+out = run_time(flab, runs, duration_s=1.2, seed=3)
+fig, ax = plt.subplots(1, 2, figsize=(11, 3.5))
+for (name, at), r in zip(runs, out):
+    ev = monitor_events(r)
+    print(f"{str(name):20s}: " + ("; ".join(f"t = {e.t:.3f} s {e.test} -> {e.fault or '?'}" for e in ev) or "no check fired"))
+    if name in ("tape_break", "amplifier_failure"):
+        ax[0].plot(r.t, r["omega1_true"], label=f"{name}: reel 1"); ax[0].plot(r.t, r["omega2_true"], "--", label=f"{name}: reel 2")
+        ax[0].axvline(ev[0].t, color="k", ls=":"); ax[0].axvline(ev[0].t + 0.06, color="r", ls=":")
+ax[0].set_xlim(0.55, 0.8); ax[0].set_xlabel("t [s]"); ax[0].set_ylabel("reel speed [rad/s]"); ax[0].legend(fontsize=7)
+ax[0].set_title("proportional stop: detection (black) and +60 ms (red)")
+r = out[-1]
+ax[1].plot(r.t, r["T"], label="measured (reel-2 side)"); ax[1].plot(r.t, r["T_true"], label="span tension")
+ax[1].set_xlim(0, 0.4); ax[1].set_xlabel("t [s]"); ax[1].set_ylabel("tension [N]"); ax[1].legend()
+ax[1].set_title("guide stiction: the start-up transient trips the checks")
+plt.tight_layout(); plt.show()""")
+
+nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
+nbf.write(nb, Path(__file__).resolve().parents[1] / "06-ripple-and-faults.ipynb")
