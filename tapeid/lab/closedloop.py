@@ -230,11 +230,7 @@ class ClosedLoop:
         sensor_noise : (R, N)
             Tension-sensor noise [N].
         qs : sequence of R arrays
-            Controller parameters (`ControllerRuntime.parameters`). Known limitation kept for the
-            shipped datasets: the record maps q over its samples and R different vectors are
-            tiled across them (run r, sample j gets ``qs[(r N + j) % R]``); give runs with
-            different parameters in separate calls (`tapeid.lab.faults` and
-            `tapeid.lab.arc_experiments` do).
+            Controller parameters (`ControllerRuntime.parameters`), one per run.
         skip : int
             Leading samples (a warm-up) left out of the results; time restarts at 0 after them.
         faults : (R, N, len(FAULT_ROWS)), optional
@@ -264,7 +260,9 @@ class ClosedLoop:
         buf = np.tile(u0s, (1, self.n_buffer))
         z0 = np.hstack([x0s, xc0s, buf, np.zeros((R, 2))]).T
         W = np.hstack([np.vstack([v_ref[r], T_ref[r], d[r].T, sensor_noise[r], faults[r].T]) for r in range(R)])
-        Q = np.column_stack([np.asarray(q, dtype=float) for q in qs])
+        # The record maps q over its samples and the runs over blocks of N columns: run r's
+        # vector repeated over its own N samples.
+        Q = np.repeat(np.column_stack([np.asarray(q, dtype=float) for q in qs]), N, axis=1)
         P = np.repeat(self.p[:, None], R, axis=1)
         F = np.full((1, R), self.delay_frac)
         Z, LOG = _evaluate(self.record_function(N, R), (z0, W, P, Q, F))
