@@ -34,7 +34,8 @@ from tapeid import __version__
 from tapeid.errors import ParameterError
 from tapeid.ident.fit import resolve_parameters
 from tapeid.model.parameters import PlantParameters
-from tapeid.report import atomic, index
+from tapeid import atomic
+from tapeid.report import index
 from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
 from tapeid.report.progress import NullProgress, Progress
 from tapeid.report.writer import write_report

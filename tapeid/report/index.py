@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from tapeid import __version__
-from tapeid.report import atomic
+from tapeid import atomic
 from tapeid.report.html import render_index
 
 SCHEMA = "tapeid-index/1"

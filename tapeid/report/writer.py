@@ -10,7 +10,8 @@ import io
 from pathlib import Path
 from typing import Any
 
-from tapeid.report import atomic, export
+from tapeid import atomic
+from tapeid.report import export
 from tapeid.report.html import render_report
 from tapeid.report.pdf import render_pdf
 from tapeid.report.pipeline import PipelineResult, Settings, error_message
