@@ -15,6 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from tapeid import __version__
+from tapeid.commands import diagnose as diagnose_command
 from tapeid.commands import identify as identify_command
 from tapeid.commands import lab as lab_command
 from tapeid.commands import report as report_command
@@ -89,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     lab_command.register(sub)
     identify_command.register(sub)
     tune_command.register(sub)
+    diagnose_command.register(sub)
     report_command.register(sub)
     return parser
 

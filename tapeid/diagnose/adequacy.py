@@ -1,0 +1,132 @@
+"""Can the data support a conclusion, and which effects can they test?
+
+A dataset too short, unexcited, saturated or slack is reported as such (`Adequacy.problems`) and
+not diagnosed. Each library effect needs particular evidence:
+
+* the small-signal effects (delay, lags, torque mismatch, air entrainment) need the measured
+  frequency response: at least two noise-injection runs with the injected noise logged;
+* air entrainment at one speed is a softer spring: it cannot be told from a wrong K (the data
+  would need runs at several speeds or tensions); it is reported as K_eff with that caveat;
+* Coulomb friction shows in the steady inputs (C/Kt on both); it needs a steady or start-up run
+  (noise injection alone is not enough), and at one speed it cannot be told from a wrong viscous
+  friction beta;
+* reel eccentricity shows as tension lines once per revolution of a reel: it needs runs at speed
+  over at least `MIN_REVOLUTIONS` revolutions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+from tapeid.diagnose.evidence import FLOOR_BINS, MIN_SPEED, Evidence
+from tapeid.model.effects import EFFECTS
+
+MIN_SAMPLES = 256
+MIN_REVOLUTIONS = 4 * FLOOR_BINS
+#: Fraction of samples of a run at one extreme value that is called saturation.
+SATURATION_FRACTION = 0.01
+#: A run is slack when the tension falls below this fraction of the operating tension for more than
+#: `SLACK_FRACTION` of its samples.
+SLACK_LEVEL = 0.05
+SLACK_FRACTION = 0.005
+#: Median multiple coherence of T (2-100 Hz) below which the noise runs are called unexcited.
+MIN_COHERENCE = 0.3
+FRF_EFFECTS = ("air_entrainment", "transport_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
+
+
+@dataclass(frozen=True)
+class Adequacy:
+    """``problems``: why no conclusion can be drawn (empty when the data are adequate);
+    ``testable``/``untestable``: effect -> what the data offer / lack; ``warnings``: caveats."""
+
+    problems: tuple[str, ...]
+    testable: Mapping[str, str]
+    untestable: Mapping[str, str]
+    warnings: tuple[str, ...]
+    run_problems: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def _saturated(x: np.ndarray) -> bool:
+    for extreme in (x.max(), x.min()):
+        if np.count_nonzero(np.abs(x - extreme) <= 1e-9 * max(abs(extreme), 1.0)) > SATURATION_FRACTION * len(x):
+            return np.ptp(x) > 0
+    return False
+
+
+def run_problems(dataset, tension: float) -> list[str]:
+    """Per-run problems: too short, unexcited inputs, saturated commands, slack tape."""
+    out = []
+    for run in dataset.runs:
+        name = run.file.name
+        if run.n_samples < MIN_SAMPLES:
+            out.append(f"{name}: too short ({run.n_samples} samples; at least {MIN_SAMPLES} are needed)")
+        u = run.u
+        for j in range(2):
+            if _saturated(u[:, j]):
+                out.append(f"{name}: u{j + 1} is saturated (stuck at its extreme {u[:, j].max():.4g} V "
+                           f"or {u[:, j].min():.4g} V for more than {SATURATION_FRACTION:.0%} of the samples)")
+        if run.kind == "noise_injection":
+            if not run.has_excitation:
+                out.append(f"{name}: noise-injection run without the injected noise d1, d2")
+            elif np.any(np.ptp(run.d, axis=0) == 0):
+                out.append(f"{name}: unexcited (the injected noise d1 or d2 is constant)")
+        T = run.signals["T"]
+        slack = np.count_nonzero(T < SLACK_LEVEL * tension)
+        if slack > SLACK_FRACTION * len(T):
+            out.append(f"{name}: the tape is slack (T < {SLACK_LEVEL * tension:.3g} N) in {slack} of "
+                       f"{len(T)} samples")
+    return out
+
+
+def assess_adequacy(dataset, ev: Evidence) -> Adequacy:
+    """Problems, testable and untestable effects of ``dataset`` given its evidence ``ev``."""
+    problems = run_problems(dataset, ev.operating_point.tension)
+    bad_runs = bool(problems)
+    warnings = list(ev.warnings)
+    testable: dict[str, str] = {}
+    untestable: dict[str, str] = {}
+    noise = dataset.runs_of_kind("noise_injection")
+    if ev.frf_band is not None:
+        coh = float(np.median(ev.frf_band.coherence[:, 1]))
+        if coh < MIN_COHERENCE:
+            problems.append(f"unexcited: the median coherence of T with the injected noise is {coh:.2f} in "
+                            f"2-100 Hz (at least {MIN_COHERENCE} is needed)")
+        for e in FRF_EFFECTS:
+            testable[e] = f"frequency response from {len(noise)} noise-injection runs"
+        testable["air_entrainment"] += (" (at one speed a softer spring: air entrainment cannot be told from a "
+                                        "wrong K; K_eff is the spring constant the data show)")
+    else:
+        why = (f"needs a frequency response from at least 2 noise-injection runs with d1, d2 logged "
+               f"(the dataset has {len(noise)})")
+        for e in FRF_EFFECTS:
+            untestable[e] = why
+    moving = [r for r in dataset.runs if r.kind in ("steady", "startup")]
+    if moving and ev.steady_inputs:
+        testable["coulomb_friction"] = (f"steady inputs of {len(ev.steady_inputs)} constant-speed record(s) "
+                                        "(at one speed C cannot be told from a wrong viscous friction beta)")
+    else:
+        untestable["coulomb_friction"] = ("needs a steady or start-up run: noise-injection runs at one speed "
+                                          "cannot reveal Coulomb friction")
+    if ev.lines:
+        testable["reel_eccentricity"] = (f"once-per-revolution tension lines of {len({ln.run for ln in ev.lines})} "
+                                         "run(s) at speed")
+    else:
+        untestable["reel_eccentricity"] = (f"needs runs at speed (> {MIN_SPEED} m/s) over at least "
+                                           f"{MIN_REVOLUTIONS} revolutions of a reel")
+    if not testable:
+        problems.append("no effect of the library can be tested with these runs")
+    if len(noise) and ev.frf is None:
+        problems.append("the noise-injection runs give no frequency response (see warnings)")
+    order = list(EFFECTS)
+    testable = {k: testable[k] for k in order if k in testable}
+    untestable = {k: untestable[k] for k in order if k in untestable}
+    return Adequacy(tuple(problems), MappingProxyType(testable), MappingProxyType(untestable), tuple(warnings),
+                    bad_runs or ev.frf is None and bool(noise))

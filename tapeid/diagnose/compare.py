@@ -1,0 +1,171 @@
+"""A candidate model against the evidence: residuals, chi-square and the one misfit measure.
+
+A `ModelSpec` is the plant table (with its fitted D), a set of library effects and their
+parameter values; it is always the one `TransportModel(effects)`. `assess` gives, per block of
+evidence, the chi-square of the standardised residuals and its degrees of freedom:
+
+* ``frf``: the u1->T and u2->T response in `BAND_HZ`, residual r_k = G_data - G_model against the
+  2x2 complex covariance of those entries: 2 r^H C^-1 r (4 real degrees of freedom per line);
+  ``frf_V`` the same for u1->V and u2->V (a separate block: the speed from differenced encoder
+  counts carries quantisation and radius errors of its own);
+* ``lines``: the once-per-revolution tension lines, 2 P/floor per line (2*LINE_BINS dof); an
+  eccentric model removes its predicted amplitude from the line first;
+* ``steady``: the mean inputs of constant-speed runs against the model's trim, with a systematic
+  floor `STEADY_REL_FLOOR` of the input added to the standard error.
+
+The misfit is ``sqrt(mean_b chi2_b/dof_b)``: the RMS standardised residual of each block of
+evidence, averaged over the blocks with equal weight (so that the few steady inputs count as
+much as the hundreds of response lines), 1 when the model agrees with the data within their
+uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+from tapeid.diagnose.evidence import LINE_BINS, Evidence
+from tapeid.model.effects import make_effects
+from tapeid.model.linearize import linearise, transfer_matrix, trim
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.physics import TransportModel
+
+#: Relative systematic uncertainty of a modelled steady input (the [plant] friction and torque
+#: constants are known to about this): below it an input offset is not called a gap.
+STEADY_REL_FLOOR = 0.005
+#: Alias terms either side kept in the sampled-data response (fit and comparisons alike).
+ALIASES = 1
+#: Effect parameters held fixed by the diagnosis (not reported, poorly determined by the data).
+FIXED = MappingProxyType({"air_entrainment.tau_air": 0.5})
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Plant, effect names and their parameter values (``"effect.param"``), plus eccentricity line
+    amplitudes [N] per (run, reel) that the model predicts (filled by the eccentricity fit)."""
+
+    plant: PlantParameters
+    effects: tuple[str, ...] = ()
+    values: Mapping[str, float] = field(default_factory=dict)
+    line_amplitudes: Mapping[tuple[int, int], float] = field(default_factory=dict)
+
+    def with_effect(self, name: str, values: Mapping[str, float], plant: PlantParameters | None = None,
+                    line_amplitudes: Mapping | None = None) -> "ModelSpec":
+        effects = self.effects if name in self.effects else self.effects + (name,)
+        merged = dict(self.values)
+        merged.update(values)
+        amps = dict(self.line_amplitudes)
+        amps.update(line_amplitudes or {})
+        return ModelSpec(plant or self.plant, effects, merged, amps)
+
+    def model(self) -> TransportModel:
+        return TransportModel(make_effects(self.effects))
+
+    def parameters(self, model: TransportModel | None = None) -> dict[str, float]:
+        model = model or self.model()
+        names = set(model.parameter_names)
+        out = {k: v for k, v in FIXED.items() if k in names}
+        out.update({k: float(v) for k, v in self.values.items() if k in names})
+        return out
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """Chi-square and degrees of freedom per evidence block, and the lead's u->T relative RMS gap."""
+
+    chi2: Mapping[str, float]
+    dof: Mapping[str, int]
+    rel_rms_uT: float
+
+    @property
+    def misfit(self) -> float:
+        """sqrt of the mean over blocks of chi2_b/dof_b (every block weighs the same)."""
+        per = [self.chi2[b] / self.dof[b] for b in self.chi2 if self.dof[b] > 0]
+        return math.sqrt(sum(per) / len(per)) if per else 0.0
+
+
+def response(spec: ModelSpec, op: OperatingPoint, freqs_hz, hold: float | None = None,
+             aliases: int = ALIASES) -> np.ndarray:
+    """G (nf, [V, T], [u1, u2]) of the spec linearised at ``op``, delay included.
+
+    With ``hold`` [s] the sampled-data response of inputs held over each sample, as in the
+    frequency-domain fit: sum_k h(w_k) G(j w_k), w_k = w + 2 pi k/hold, |k| <= ``aliases``,
+    h(w) = (1 - exp(-j w hold))/(j w hold).
+    """
+    model = spec.model()
+    lin = linearise(model, spec.plant, op, spec.parameters(model))
+    f = np.asarray(freqs_hz, float)
+    if not hold:
+        return transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)
+    out = np.zeros((len(f), 2, 2), complex)
+    for k in range(-aliases, aliases + 1):
+        fk = f + k / hold
+        w = 2 * np.pi * fk
+        h = (1 - np.exp(-1j * w * hold)) / (1j * w * hold)
+        out += h[:, None, None] * transfer_matrix(lin.A, lin.B, lin.C, lin.D, fk, lin.delay)
+    return out
+
+
+def _chi2(r: np.ndarray, C: np.ndarray) -> float:
+    x = np.linalg.solve(C, r[:, :, None])[:, :, 0]
+    return float(2.0 * np.sum(np.real(np.conj(r) * x)))
+
+
+def frf_block(spec: ModelSpec, ev: Evidence) -> tuple[float, int, float, np.ndarray, float]:
+    """(chi2 of u->T, dof, relative RMS gap of u->T, complex residual (nf, 2), chi2 of u->V) on the band."""
+    frf = ev.frf_band
+    G = response(spec, ev.operating_point, frf.freqs_hz, 1.0 / ev.fs)
+    r = frf.response[:, 1, :] - G[:, 1, :]
+    chi2 = _chi2(r, frf.covariance[:, [1, 3]][:, :, [1, 3]])
+    chi2_v = _chi2(frf.response[:, 0, :] - G[:, 0, :], frf.covariance[:, [0, 2]][:, :, [0, 2]])
+    rel = float(np.sqrt(np.mean(np.abs(r) ** 2 / np.abs(frf.response[:, 1, :]) ** 2)))
+    return chi2, 4 * len(G), rel, r, chi2_v
+
+
+def steady_prediction(spec: ModelSpec, op: OperatingPoint, model: TransportModel | None = None) -> np.ndarray:
+    """The model's steady inputs [V] at ``op``."""
+    model = model or spec.model()
+    p = model.parameter_vector(spec.plant, spec.parameters(model))
+    return np.asarray(trim(model, spec.plant, op, p)[1], float)
+
+
+def steady_block(spec: ModelSpec, ev: Evidence) -> tuple[float, int, list[np.ndarray]]:
+    """(chi2, dof, standardised offsets per item) of the steady inputs."""
+    model = spec.model()
+    chi2, z = 0.0, []
+    for item in ev.steady_inputs:
+        u0 = steady_prediction(spec, item.operating_point, model)
+        se = np.sqrt(np.square(item.u_se) + np.square(STEADY_REL_FLOOR * u0))
+        zi = (np.asarray(item.u_mean) - u0) / se
+        z.append(zi)
+        chi2 += float(np.sum(zi**2))
+    return chi2, 2 * len(ev.steady_inputs), z
+
+
+def line_block(spec: ModelSpec, ev: Evidence) -> tuple[float, int]:
+    """(chi2, dof) of the order lines after removing the amplitudes the spec predicts."""
+    chi2 = 0.0
+    for ln in ev.lines:
+        a = spec.line_amplitudes.get((ln.run, ln.reel), 0.0) * ln.n_points / 2.0
+        excess = max(ln.power - LINE_BINS * ln.floor, 0.0)
+        resid = LINE_BINS * ln.floor + (math.sqrt(excess) - a) ** 2 if a > 0 else ln.power
+        chi2 += 2.0 * resid / ln.floor
+    return chi2, 2 * LINE_BINS * len(ev.lines)
+
+
+def assess(spec: ModelSpec, ev: Evidence) -> Assessment:
+    """Every block of evidence against ``spec``."""
+    chi2, dof = {}, {}
+    rel = 0.0
+    if ev.frf_band is not None:
+        chi2["frf"], dof["frf"], rel, _, chi2["frf_V"] = frf_block(spec, ev)
+        dof["frf_V"] = dof["frf"]
+    if ev.lines:
+        chi2["lines"], dof["lines"] = line_block(spec, ev)
+    if ev.steady_inputs:
+        chi2["steady"], dof["steady"], _ = steady_block(spec, ev)
+    return Assessment(MappingProxyType(chi2), MappingProxyType(dof), rel)

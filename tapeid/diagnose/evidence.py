@@ -1,0 +1,264 @@
+"""What a dataset says, prepared once for the diagnosis: never the ``[truth]`` table.
+
+Three kinds of evidence, each with its own uncertainty:
+
+* the measured frequency response u -> [V, T] (``tapeid.ident.frf.estimate_frf``, instrumented
+  estimator, LPM). The data see a zero-order-hold plant sampled at T = 1/fs: every model
+  response compared with them is the sampled-data response (`tapeid.diagnose.compare.response`:
+  the alias sum of the hold times G, as the frequency-domain fit uses; without the hold every
+  dataset would show a delay of T/2). The speed V is computed from encoder velocities
+  differenced over one sample, which averages over the previous sample and adds a factor
+  F = exp(-jwT/2) sinc(wT/2) on the V row only: the data's V row (and its covariance) is divided
+  by F (`correct_frf`).
+* tension lines once per revolution of each reel: the tension residual (`residual_lines`: the
+  measured tension minus the model's replay of the measured inputs) resampled uniformly in
+  that reel's angle (integrated from its measured speed, so the line stays at order 1 while
+  V/(2 pi r) drifts with the radius), and the power in the order-1 bins compared with the local
+  noise floor of the order spectrum (`OrderLine`).
+* the steady input: mean u over runs at constant speed with its standard error from batch means
+  (`SteadyInput`), which a friction torque offsets by C/Kt on both inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from tapeid.errors import DatasetError
+from tapeid.ident.frf import FrequencyResponse, estimate_frf
+from tapeid.model.parameters import OperatingPoint
+
+#: Band [Hz] in which the diagnosis compares models with the measured response.
+BAND_HZ = (2.0, 100.0)
+#: Use every STRIDE-th DFT line: LPM estimates of neighbouring lines are correlated (a 7-line window),
+#: and the fit problems are built per frequency (their build time dominates).
+STRIDE = 3
+#: Half-width (bins) of the neighbourhood whose median gives the noise floor of an order line.
+FLOOR_BINS = 12
+#: Number of order-1 bins summed (the line and one either side).
+LINE_BINS = 3
+#: Minimum speed [m/s] of a run used for lines and steady inputs.
+MIN_SPEED = 0.5
+
+
+def sampled_factor(freqs_hz, fs: float) -> np.ndarray:
+    """F(w) = exp(-jwT/2) sinc(wT/2): zero-order hold (or one-sample averaging) seen at the samples."""
+    w = 2 * np.pi * np.asarray(freqs_hz, float)
+    T = 1.0 / fs
+    return np.exp(-1j * w * T / 2) * np.sinc(w * T / (2 * np.pi))
+
+
+def correct_frf(frf: FrequencyResponse, fs: float) -> FrequencyResponse:
+    """The speed row divided by F (encoder differencing), its covariance alike (see module doc)."""
+    F = sampled_factor(frf.freqs_hz, fs)
+    power = np.array([1 if o == "V" else 0 for o in frf.outputs])
+    fac = F[:, None, None] ** power[None, :, None] * np.ones((1, 1, frf.n_inputs))
+    v = np.swapaxes(fac, 1, 2).reshape(len(F), -1)  # vec order (input-major)
+    cov = frf.covariance / (v[:, :, None] * v[:, None, :].conj())
+    return dataclasses.replace(frf, response=frf.response / fac, covariance=cov)
+
+
+@dataclass(frozen=True)
+class OrderLine:
+    """The once-per-revolution tension line of one reel in one run.
+
+    ``power``: summed power of the order-1 bins [N^2 per bin, DFT scaling], ``floor``: noise floor
+    per bin (median of the neighbourhood / ln 2), ``ratio = power/(LINE_BINS*floor)`` (about 1
+    without a line), ``amplitude`` [N] the line's peak amplitude above the floor, ``freq_hz`` the
+    mean rotation frequency V/(2 pi r) of that reel in the run, ``n_points`` the resampled length.
+    """
+
+    run: int
+    reel: int
+    freq_hz: float
+    power: float
+    floor: float
+    ratio: float
+    amplitude: float
+    n_points: int
+
+
+@dataclass(frozen=True)
+class SteadyInput:
+    """Mean inputs [V] of a constant-speed record with standard errors, and where it ran."""
+
+    label: str
+    u_mean: tuple[float, float]
+    u_se: tuple[float, float]
+    operating_point: OperatingPoint
+
+
+@dataclass(frozen=True, eq=False)
+class Evidence:
+    """Everything the diagnosis compares models with (see module doc). Built by `gather`."""
+
+    dataset: str
+    fs: float
+    plant: object
+    operating_point: OperatingPoint
+    frf: FrequencyResponse | None
+    frf_band: FrequencyResponse | None
+    lines: tuple[OrderLine, ...]
+    steady_inputs: tuple[SteadyInput, ...]
+    warnings: tuple[str, ...]
+
+
+def operating_point(dataset) -> OperatingPoint:
+    """Speed and tension from ``[operating_point]`` (else the noise runs' means); radii: the noise
+    runs' mean r1, r2 (else all runs')."""
+    runs = dataset.runs_of_kind("noise_injection") or dataset.runs
+    eps = dataset.plant.thickness
+    radii = [r.radii(eps) for r in runs]
+    r1 = float(np.mean([np.mean(a) for a, _ in radii]))
+    r2 = float(np.mean([np.mean(b) for _, b in radii]))
+    opt = dataset.operating_point or {}
+    speed = opt.get("speed")
+    tension = opt.get("tension")
+    if speed is None:
+        speed = float(np.mean([np.mean(r.tape_speed(eps)) for r in runs]))
+    if tension is None:
+        tension = float(np.mean([np.mean(r.signals["T"]) for r in runs]))
+    r1 = min(max(r1, dataset.plant.r_inner), dataset.plant.r_outer)
+    r2 = min(max(r2, dataset.plant.r_inner), dataset.plant.r_outer)
+    return OperatingPoint(r1, r2, float(speed), float(tension))
+
+
+def _integrate(t, w):
+    return np.concatenate(([0.0], np.cumsum(0.5 * np.diff(t) * (w[1:] + w[:-1]))))
+
+
+def order_line(t, T, omega, run: int, reel: int) -> OrderLine | None:
+    """The order-1 line of ``T`` in the angle of a reel turning at ``omega`` [rad/s] (None if too few turns)."""
+    theta = _integrate(t, omega)
+    n_rev = int(np.floor(theta[-1] / (2 * np.pi)))
+    if n_rev < 4 * FLOOR_BINS or np.any(np.diff(theta) <= 0):
+        return None
+    n = int(2 ** math.ceil(math.log2(max(len(t), 64))))
+    grid = np.linspace(0.0, n_rev * 2 * np.pi, n, endpoint=False)
+    y = np.interp(grid, theta, T)
+    k = np.arange(n)
+    y = y - np.polyval(np.polyfit(k, y, 1), k)
+    X = np.fft.rfft(y)
+    P = np.abs(X) ** 2
+    lo, hi = max(n_rev - FLOOR_BINS, 1), min(n_rev + FLOOR_BINS + 1, len(P))
+    neigh = [j for j in range(lo, hi) if abs(j - n_rev) > LINE_BINS // 2 + 1]
+    floor = float(np.median(P[neigh]) / math.log(2))
+    core = P[n_rev - LINE_BINS // 2:n_rev + LINE_BINS // 2 + 1]
+    power = float(np.sum(core))
+    excess = max(power - LINE_BINS * floor, 0.0)
+    amplitude = 2.0 * math.sqrt(excess) / n
+    freq = float(np.mean(omega) / (2 * np.pi))
+    return OrderLine(run, reel, freq, power, max(floor, 1e-300), power / max(LINE_BINS * floor, 1e-300),
+                     amplitude, n)
+
+
+def _batch_se(x: np.ndarray, batches: int = 8) -> float:
+    m = len(x) // batches
+    means = x[:m * batches].reshape(batches, m).mean(axis=1)
+    return float(np.std(means, ddof=1) / math.sqrt(batches))
+
+
+def _clamp(r: float, plant) -> float:
+    return min(max(float(r), plant.r_inner), plant.r_outer)
+
+
+def _settled_part(run, index: int, eps: float, plant) -> SteadyInput | None:
+    """The second half of a start-up run when the speed has settled there (within 2 %)."""
+    V = run.tape_speed(eps)
+    half = run.n_samples // 2
+    v = V[half:]
+    if half < 128 or abs(np.mean(v)) < MIN_SPEED or np.std(v) > 0.02 * abs(np.mean(v)):
+        return None
+    r1, r2 = (np.asarray(a)[half:] for a in run.radii(eps))
+    op = OperatingPoint(_clamp(np.mean(r1), plant), _clamp(np.mean(r2), plant), float(np.mean(v)),
+                        float(np.mean(run.signals["T"][half:])))
+    u = run.u[half:]
+    return SteadyInput(f"run {index} ({run.file.name}), settled half", tuple(map(float, u.mean(axis=0))),
+                       tuple(_batch_se(u[:, j]) for j in range(2)), op)
+
+
+def residual_lines(ev: Evidence, dataset, predict) -> Evidence:
+    """The evidence with its order lines taken from the tension residual T - T_model(u).
+
+    ``predict(run) -> T_model`` replays a run's measured inputs through a model. Under feedback
+    the measured inputs carry the controller's reaction to a ripple; the residual removes it,
+    so that the line left is the open-loop response to the eccentricity.
+    """
+    lines = []
+    for ln_run in sorted({ln.run for ln in ev.lines}):
+        run = dataset.runs[ln_run]
+        resid = np.asarray(run.signals["T"]) - predict(run)
+        for reel in (1, 2):
+            line = order_line(run.t, resid, run.signals[f"omega{reel}"], ln_run, reel)
+            if line is not None:
+                lines.append(line)
+    return dataclasses.replace(ev, lines=tuple(lines))
+
+
+def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
+    """The evidence of ``dataset`` (a `tapeid.data.Dataset`); ``frf`` to reuse an estimate.
+
+    Reads the runs, ``[plant]`` and ``[operating_point]`` only.
+    """
+    notes: list[str] = []
+    op = operating_point(dataset)
+    fs = float(dataset.sample_rate_hz)
+    eps = dataset.plant.thickness
+    noise = dataset.runs_of_kind("noise_injection")
+    corrected = band = None
+    if len(noise) >= 2:
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                raw = frf if frf is not None else estimate_frf(dataset)
+            notes += [str(w.message) for w in caught]
+            corrected = correct_frf(raw, fs)
+            f = corrected.freqs_hz
+            idx = np.flatnonzero((f >= BAND_HZ[0]) & (f <= BAND_HZ[1]))[::STRIDE]
+            if len(idx) >= 8:
+                band = dataclasses.replace(corrected, freqs_hz=f[idx], response=corrected.response[idx],
+                                           covariance=corrected.covariance[idx], coherence=corrected.coherence[idx],
+                                           condition_number=corrected.condition_number[idx])
+            else:
+                notes.append(f"only {len(idx)} frequencies of the response lie in {BAND_HZ} Hz")
+        except DatasetError as exc:
+            notes.append(f"no frequency response: {exc}")
+    lines: list[OrderLine] = []
+    steady: list[SteadyInput] = []
+    noise_means, noise_ops = [], []
+    for i, run in enumerate(dataset.runs):
+        if run.kind == "startup":
+            item = _settled_part(run, i, eps, dataset.plant)
+            if item is not None:
+                steady.append(item)
+            continue
+        if run.kind not in ("noise_injection", "steady"):
+            continue
+        V = run.tape_speed(eps)
+        if abs(np.mean(V)) < MIN_SPEED or run.n_samples < 256:
+            continue
+        for reel in (1, 2):
+            line = order_line(run.t, run.signals["T"], run.signals[f"omega{reel}"], i, reel)
+            if line is not None:
+                lines.append(line)
+        r1, r2 = (_clamp(np.mean(a), dataset.plant) for a in run.radii(eps))
+        run_op = OperatingPoint(r1, r2, float(np.mean(V)), float(np.mean(run.signals["T"])))
+        u = run.u
+        if run.kind == "steady":
+            steady.append(SteadyInput(f"run {i} ({run.file.name})", tuple(map(float, u.mean(axis=0))),
+                                      tuple(_batch_se(u[:, j]) for j in range(2)), run_op))
+        else:
+            noise_means.append(u.mean(axis=0))
+            noise_ops.append(run_op)
+    if len(noise_means) >= 2:
+        m = np.array(noise_means)
+        ops = noise_ops
+        mean_op = OperatingPoint(float(np.mean([o.r1 for o in ops])), float(np.mean([o.r2 for o in ops])),
+                                 float(np.mean([o.speed for o in ops])), float(np.mean([o.tension for o in ops])))
+        steady.append(SteadyInput(f"{len(m)} noise-injection runs", tuple(map(float, m.mean(axis=0))),
+                                  tuple(map(float, m.std(axis=0, ddof=1) / math.sqrt(len(m)))), mean_op))
+    return Evidence(dataset.name, fs, dataset.plant, op, corrected, band, tuple(lines), tuple(steady), tuple(notes))

@@ -1,0 +1,165 @@
+"""The diagnosis of one dataset and its report (``shared/spec/diagnosis.md``).
+
+`diagnose(dataset)` -> `Diagnosis` (immutable); `Diagnosis.to_json()` is the report of
+``tapeid diagnose --json``: the spec's ``dataset``, ``best``, ``where``, ``ranking`` and the extra
+keys ``adequate``, ``problems``, ``chain`` (each step as fitted when it was added, the final
+jointly refitted ``params`` of every effect of the chain, and the total), ``misfit_measure``,
+``testable``/``untestable`` (effect -> reason) and ``warnings``. The diagnosis never reads the
+dataset's ``[truth]`` table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from tapeid.diagnose.adequacy import Adequacy, assess_adequacy
+from tapeid.diagnose.compare import ModelSpec, assess
+from tapeid.diagnose.evidence import BAND_HZ, Evidence, gather, residual_lines
+from tapeid.diagnose.where import Gap, where
+from tapeid.diagnose.which import Candidate, WhichResult, baseline, replay, reported, which
+
+MISFIT_MEASURE = (
+    "sqrt(mean over evidence blocks of chi2/dof), each block's mean squared standardised residual, "
+    "blocks weighted equally: the u->T and the u->V frequency "
+    f"response in {BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz against its covariance (model: sampled-data response), the "
+    "once-per-revolution tension lines against their noise floor, and the steady inputs against the "
+    "model's trim; 1 means agreement within the data's own uncertainty. shrink = 1 - misfit_after/misfit_before. "
+    "gap_uT_rel_rms is the relative RMS complex error sqrt(mean |G_data - G_model|^2/|G_data|^2) of "
+    "the u->T channels in the same band."
+)
+
+
+def _finite(x: float) -> float:
+    x = float(x)
+    return x if math.isfinite(x) else 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class Diagnosis:
+    """The answer for one dataset: adequacy, where, the ranking and the chain."""
+
+    dataset: str
+    adequacy: Adequacy
+    evidence: Evidence
+    gaps: tuple[Gap, ...]
+    result: WhichResult | None
+
+    @property
+    def best(self) -> str:
+        if self.result is None or not self.result.chain:
+            return "none"
+        return self.result.chain[0].effect
+
+    @property
+    def chain(self) -> tuple[str, ...]:
+        return tuple(c.effect for c in self.result.chain) if self.result else ()
+
+    def fitted(self, effect: str) -> dict:
+        """Reported parameters of ``effect``: in the final chain model (all refitted together), else
+        as fitted on M0 in the ranking."""
+        if self.result is None:
+            return {}
+        if effect in self.chain:
+            return reported(self.result.final, effect)
+        for c in self.result.ranking:
+            if c.effect == effect:
+                return dict(c.params)
+        return {}
+
+    @staticmethod
+    def _entry(c: Candidate) -> dict:
+        out = {"effect": c.effect, "params": {k: (int(v) if k == "reel" else _finite(v)) for k, v in c.params.items()},
+               "misfit_before": _finite(c.misfit_before), "misfit_after": _finite(c.misfit_after),
+               "shrink": _finite(c.shrink), "score": _finite(c.score), "significant": bool(c.significant)}
+        if c.note:
+            out["note"] = c.note
+        return out
+
+    def to_json(self) -> dict:
+        """The report (spec keys first, then the extras)."""
+        r = self.result
+        ranking = [self._entry(c) for c in r.ranking] if r else []
+        chain = {"effects": list(self.chain), "steps": [self._entry(c) for c in r.chain] if r else [],
+                 "params": {e: self.fitted(e) for e in self.chain}}
+        if r is not None:
+            m0, m1 = r.baseline_assessment.misfit, r.final_assessment.misfit
+            g0, g1 = r.baseline_assessment.rel_rms_uT, r.final_assessment.rel_rms_uT
+            chain.update({"misfit_before": _finite(m0), "misfit_after": _finite(m1),
+                          "shrink": _finite(1 - m1 / m0) if m0 > 0 else 0.0,
+                          "gap_uT_rel_rms_before": _finite(g0), "gap_uT_rel_rms_after": _finite(g1),
+                          "gap_uT_shrink": _finite(1 - g1 / g0) if g0 > 0 else 0.0,
+                          "baseline_D": _finite(r.baseline.plant.D)})
+        return {
+            "dataset": self.dataset,
+            "best": self.best,
+            "where": [g.to_json() for g in self.gaps],
+            "ranking": ranking,
+            "adequate": self.adequacy.ok,
+            "problems": list(self.adequacy.problems),
+            "chain": chain,
+            "misfit_measure": MISFIT_MEASURE,
+            "testable": dict(self.adequacy.testable),
+            "untestable": dict(self.adequacy.untestable),
+            "warnings": list(self.adequacy.warnings) + self._extra_warnings(),
+        }
+
+    def _extra_warnings(self) -> list[str]:
+        out = []
+        if self.best == "none" and self.gaps and self.adequacy.untestable:
+            out.append(f"the model misses the data in {len(self.gaps)} place(s) (see where) but no testable effect "
+                       f"explains it; these data cannot test {', '.join(self.adequacy.untestable)}")
+        return out
+
+    def summary(self) -> str:
+        """Human-readable text of ``tapeid diagnose``."""
+        out = [f"dataset {self.dataset}: best = {self.best}"]
+        if not self.adequacy.ok:
+            out.append("the data cannot support a conclusion:")
+            out += [f"  - {p}" for p in self.adequacy.problems]
+        if self.gaps:
+            out.append("where the nominal model misses:")
+            for g in self.gaps:
+                win = f" window {g.window_s[0]:.3f}-{g.window_s[1]:.3f} s ({g.run})" if g.window_s else ""
+                out.append(f"  {g.channel:>16} {g.band_hz[0]:7.2f}-{g.band_hz[1]:7.2f} Hz {g.quantity}: "
+                           f"{g.size:.4g} {g.unit}{win}")
+        if self.result is not None:
+            out.append("ranking (each effect added to the nominal model with D refitted):")
+            for c in self.result.ranking:
+                ps = ", ".join(f"{k}={v:.4g}" for k, v in c.params.items())
+                out.append(f"  {c.effect:>18}: misfit {c.misfit_before:.4g} -> {c.misfit_after:.4g} "
+                           f"(shrink {c.shrink:6.1%}), score {c.score:10.4g} {'*' if c.significant else ' '} {ps}")
+            if self.result.chain:
+                j = self.to_json()["chain"]
+                ps = "; ".join(f"{e}: " + ", ".join(f"{k}={v:.4g}" for k, v in p.items()) for e, p in j["params"].items())
+                out.append(f"chain (final fit): {ps}")
+                out.append(f"chain: {' + '.join(self.chain)}: misfit {j['misfit_before']:.4g} -> "
+                           f"{j['misfit_after']:.4g} (shrink {j['shrink']:.1%}); u->T relative gap "
+                           f"{j['gap_uT_rel_rms_before']:.3g} -> {j['gap_uT_rel_rms_after']:.3g} "
+                           f"(shrink {j['gap_uT_shrink']:.1%})")
+        for k, v in self.adequacy.untestable.items():
+            out.append(f"untestable: {k}: {v}")
+        for w in list(self.adequacy.warnings) + self._extra_warnings():
+            out.append(f"warning: {w}")
+        return "\n".join(out)
+
+
+def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosis:
+    """Diagnose ``dataset`` (a `tapeid.data.Dataset`): where, which, how far. Never reads ``truth``."""
+    ev = gather(dataset)
+    adequacy = assess_adequacy(dataset, ev)
+    if not adequacy.ok:
+        # runs that are fine but test no effect (start-up runs only): still say where the model misses
+        gaps = tuple(where(ModelSpec(ev.plant), ev, dataset)) if not adequacy.run_problems else ()
+        return Diagnosis(dataset.name, adequacy, ev, gaps, None)
+    base = baseline(ev, progress)
+    if ev.lines:
+        ev = residual_lines(ev, dataset, replay(base, ev.fs))
+    result = which(ev, dataset, list(adequacy.testable), progress, base)
+    nominal = ModelSpec(result.baseline.plant)
+    gaps = tuple(where(nominal, ev, dataset))
+    return Diagnosis(dataset.name, adequacy, ev, gaps, result)
+
+
+__all__ = ["Diagnosis", "MISFIT_MEASURE", "assess", "diagnose"]

@@ -1,0 +1,210 @@
+"""The diagnosis (issue 6): none on nominal data, the delay on a second generator's data, the chain
+on paper-fig4, inadequate data reported as such, truth never read, the blind-check harness."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from generator2 import make_dataset
+from tapeid.commands.diagnose import EXIT_INADEQUATE, register
+from tapeid.data import load_dataset, write_dataset
+from tapeid.diagnose import diagnose
+from tapeid.diagnose.blindcheck import run_blindcheck, strip_truth
+from test_diagnose_schema import check_report
+
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = ROOT / "datasets"
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return diagnose(load_dataset(DATASETS / "nominal-noise"))
+
+
+@pytest.fixture(scope="module")
+def delayed(tmp_path_factory):
+    """Second generator (tests/generator2), transport delay 6 ms, 20 noise-injection runs."""
+    path = tmp_path_factory.mktemp("g2") / "delay"
+    truth = make_dataset(path, {"transport_delay": {"tau": 0.006}}, seed=11)
+    return truth, diagnose(load_dataset(path))
+
+
+@pytest.fixture(scope="module")
+def fig4():
+    ds = load_dataset(DATASETS / "paper-fig4")
+    # the scoring (not the diagnosis) reads the truth: the effects the lab's calibration used
+    expected = set(ds.truth["effect_names"])
+    return expected, diagnose(ds)
+
+
+def test_nominal_data_give_none_and_a_misfit_near_one(nominal):
+    assert nominal.adequacy.ok
+    assert nominal.best == "none"
+    assert nominal.chain == ()
+    r = nominal.result
+    # the nominal model agrees with its own data within their uncertainty: RMS standardised residual ~ 1
+    assert 0.7 < r.baseline_assessment.misfit < 1.5
+    assert r.baseline_assessment.rel_rms_uT < 0.05
+    assert not any(c.significant for c in r.ranking)
+    assert all(c.shrink < 0.2 for c in r.ranking)
+    # noise runs at one speed: Coulomb friction cannot be tested, and the report says so
+    assert "coulomb_friction" in nominal.adequacy.untestable
+    assert "wrong K" in nominal.adequacy.testable["air_entrainment"]
+    # no frequency-domain gap on the u->T channels
+    assert not [g for g in nominal.gaps if g.channel in ("u1->T", "u2->T")]
+
+
+def test_second_generator_delay_found_with_tau_within_25_percent(delayed):
+    truth, d = delayed
+    assert d.adequacy.ok
+    assert d.best == "transport_delay"
+    tau = d.fitted("transport_delay")["tau"]
+    assert tau == pytest.approx(truth["params"]["tau"], rel=0.25)
+    assert tau == pytest.approx(0.006, abs=0.0005)  # in fact much closer than 25 %
+    top = d.result.ranking[0]
+    assert top.effect == "transport_delay" and top.shrink > 0.9
+    assert d.chain == ("transport_delay",)  # one effect, and nothing else significant after it
+    assert d.result.final_assessment.misfit < 1.5
+    # where: a phase gap in the u->T channels growing to > 90 deg by 100 Hz
+    phase = [g for g in d.gaps if g.channel in ("u1->T", "u2->T") and g.quantity == "phase"]
+    assert phase and max(abs(g.size) for g in phase) > 90
+    check_report(d.to_json())
+
+
+def test_paper_fig4_chain_finds_every_calibrated_effect_and_closes_the_gap(fig4):
+    expected, fig4 = fig4
+    assert fig4.adequacy.ok
+    assert len(expected) >= 2 and "air_entrainment" in expected
+    assert set(fig4.chain) == expected
+    j = fig4.to_json()["chain"]
+    assert j["gap_uT_shrink"] >= 0.8
+    assert j["shrink"] >= 0.8
+    # each step shrinks the misfit of the model before it
+    for step in j["steps"]:
+        assert step["misfit_after"] < step["misfit_before"]
+        assert step["shrink"] == pytest.approx(1 - step["misfit_after"] / step["misfit_before"])
+    # the stiffness the data show is far below the nominal 2010 N/m (the 47 -> 22 Hz shift)
+    assert fig4.fitted("air_entrainment")["K_eff"] < 1000.0
+    check_report(fig4.to_json())
+
+
+def test_the_diagnosis_never_reads_the_truth_and_the_cli_json_matches_the_spec(tmp_path, nominal, capsys):
+    blind = tmp_path / "nominal-noise"
+    shutil.copytree(DATASETS / "nominal-noise", blind)
+    assert strip_truth(blind)
+    assert load_dataset(blind).truth is None
+    parser = argparse.ArgumentParser(prog="tapeid")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["diagnose", str(blind), "--json", "-q"])
+    assert args.func(args) == 0
+    other = json.loads(capsys.readouterr().out)
+    check_report(other)
+    ref = nominal.to_json()
+    assert other["best"] == ref["best"] == "none"
+    assert other["dataset"] == "nominal-noise"
+    assert [e["effect"] for e in other["ranking"]] == [e["effect"] for e in ref["ranking"]]
+    for a, b in zip(other["ranking"], ref["ranking"]):
+        assert a["misfit_after"] == pytest.approx(b["misfit_after"], rel=1e-9)
+
+
+def _rewrite(src: Path, dst: Path, edit) -> Path:
+    ds = load_dataset(src)
+    runs = []
+    for k, run in enumerate(ds.runs):
+        cols = {"t": np.asarray(run.t), **{c: np.array(v) for c, v in run.signals.items()}}
+        cols = edit(k, cols)
+        runs.append(({"file": f"run-{k:02d}.csv", "kind": run.kind, "r1": run.r1, "r2": run.r2}, cols))
+    return write_dataset(dst, ds.name + "-edited", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
+
+
+def _short(k, cols):
+    return {c: v[:200] for c, v in cols.items()}
+
+
+def _unexcited(k, cols):
+    cols["d1"] = np.zeros_like(cols["d1"])
+    cols["d2"] = np.zeros_like(cols["d2"])
+    return cols
+
+
+def _slack(k, cols):
+    cols["T"][100:300] = 0.0
+    return cols
+
+
+def _saturated(k, cols):
+    cols["u1"] = np.minimum(cols["u1"], np.percentile(cols["u1"], 60))
+    return cols
+
+
+@pytest.mark.parametrize("edit, words", [(_short, "too short"), (_unexcited, "unexcited"),
+                                         (_slack, "slack"), (_saturated, "saturated")])
+def test_inadequate_data_are_reported_not_diagnosed(tmp_path, edit, words):
+    path = _rewrite(DATASETS / "nominal-noise", tmp_path / "bad", edit)
+    d = diagnose(load_dataset(path))
+    assert not d.adequacy.ok
+    assert any(words in p for p in d.adequacy.problems)
+    j = d.to_json()
+    assert j["adequate"] is False and j["best"] == "none" and j["ranking"] == []
+    assert "nan" not in json.dumps(j).lower()
+
+
+def test_cli_reports_inadequate_data_with_exit_code_and_json(tmp_path, capsys):
+    path = _rewrite(DATASETS / "nominal-noise", tmp_path / "bad", _slack)
+    parser = argparse.ArgumentParser(prog="tapeid")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["diagnose", str(path), "--json", "-q", "-o", str(tmp_path / "out")])
+    assert args.func(args) == EXIT_INADEQUATE
+    out = json.loads(capsys.readouterr().out)
+    assert out["adequate"] is False
+    assert any("slack" in p for p in out["problems"])
+    assert (tmp_path / "out" / "diagnosis.json").exists()
+    assert (tmp_path / "out" / "diagnosis-channels.png").stat().st_size > 1000
+
+
+def test_blindcheck_harness_scores_against_truth_it_keeps_to_itself(tmp_path):
+    """A generator whose data cannot support a conclusion: every effect case is missed, none is right."""
+    calls = []
+
+    def generator(path, effect, params, seed):
+        calls.append((effect, dict(params)))
+        _rewrite(DATASETS / "nominal-noise", path, _short)
+        (Path(path) / "dataset.toml").write_text((Path(path) / "dataset.toml").read_text()
+                                                 + f'\n[truth]\neffect = "{effect}"\n')
+
+    res = run_blindcheck(6, seed=3, generator=generator, workdir=tmp_path / "cases")
+    assert len(res.cases) == 6 and len(calls) == 6
+    assert [c.truth for c in res.cases] == [e for e, _ in calls]
+    # the truth table was stripped before the diagnosis read the folder
+    for i in range(6):
+        assert "[truth]" not in (tmp_path / "cases" / f"case-{i:03d}" / "dataset.toml").read_text()
+    n_none = sum(c.truth == "none" for c in res.cases)
+    assert res.accuracy == pytest.approx(n_none / 6)
+    assert res.false_positive_rate == 0.0
+    conf = res.confusion
+    assert sum(sum(row.values()) for row in conf.values()) == 6
+    assert sum(row["none"] for row in conf.values()) == 6  # every answer was none (inadequate data)
+    j = res.to_json()
+    assert j["n_cases"] == 6 and math.isfinite(j["accuracy"])
+
+
+def test_second_generator_eccentricity_found_on_the_right_reel(tmp_path):
+    """Tension ripple once per revolution of reel 2 (generator2, e = 3 um): the reel and e within 10 %."""
+    truth = make_dataset(tmp_path / "ecc", {"reel_eccentricity": {"reel": 2, "e": 3e-6}}, seed=5)
+    d = diagnose(load_dataset(tmp_path / "ecc"))
+    assert d.best == "reel_eccentricity"
+    got = d.fitted("reel_eccentricity")
+    assert got["reel"] == 2
+    assert got["e"] == pytest.approx(truth["params"]["e"], rel=0.10)
+    ripple = [g for g in d.gaps if g.quantity.startswith("ripple (reel 2")]
+    assert len(ripple) == 1
+    lo, hi = ripple[0].band_hz
+    assert 35.0 < lo <= hi < 50.0  # V/(2 pi r2) at 5 m/s, r2 about 19 mm: 42 Hz
+    assert not [g for g in d.gaps if g.quantity.startswith("ripple (reel 1")]

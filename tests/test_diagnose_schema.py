@@ -1,0 +1,83 @@
+"""The ``tapeid diagnose --json`` report against ``shared/spec/diagnosis.md`` (keys, types, names).
+
+`check_report` is the schema; ``tests/test_diagnose.py`` applies it to the CLI's JSON on
+nominal-noise and to the reports on paper-fig4 and the second generator's data (their diagnoses
+are computed once there).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from tapeid.model.effects import EFFECTS
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORTED = {name: set(cls.reported) for name, cls in EFFECTS.items()}
+
+
+def _walk_numbers(x):
+    if isinstance(x, dict):
+        for v in x.values():
+            yield from _walk_numbers(v)
+    elif isinstance(x, list):
+        for v in x:
+            yield from _walk_numbers(v)
+    elif isinstance(x, (int, float)) and not isinstance(x, bool):
+        yield x
+
+
+def check_report(rep: dict) -> None:
+    assert isinstance(rep["dataset"], str) and rep["dataset"]
+    assert rep["best"] == "none" or rep["best"] in EFFECTS
+    assert isinstance(rep["where"], list)
+    for w in rep["where"]:
+        assert isinstance(w["channel"], str)
+        assert w["channel"] in ("u1->V", "u2->V", "u1->T", "u2->T", "T", "time") or w["channel"].startswith("steady-input")
+        lo, hi = w["band_hz"]
+        assert 0.0 <= lo <= hi
+        assert isinstance(w["quantity"], str) and isinstance(w["unit"], str)
+        assert isinstance(w["size"], float)
+        if w["channel"] == "time":
+            a, b = w["window_s"]
+            assert 0.0 <= a <= b
+    assert isinstance(rep["ranking"], list)
+    names = [e["effect"] for e in rep["ranking"]]
+    assert len(set(names)) == len(names)
+    assert set(names) | set(rep["untestable"]) == set(EFFECTS) or not rep["adequate"]
+    scores = [e["score"] for e in rep["ranking"]]
+    assert scores == sorted(scores, reverse=True)  # best first
+    for e in rep["ranking"]:
+        assert e["effect"] in EFFECTS
+        assert set(e["params"]) == REPORTED[e["effect"]] or not e["params"]
+        for k in ("misfit_before", "misfit_after", "shrink", "score"):
+            assert isinstance(e[k], float)
+        assert e["shrink"] == pytest.approx(1 - e["misfit_after"] / e["misfit_before"], abs=1e-12)
+    if rep["best"] != "none":
+        assert rep["best"] == next(e["effect"] for e in rep["ranking"] if e["significant"])
+        assert rep["chain"]["effects"][0] == rep["best"]
+    for key in ("chain", "misfit_measure", "testable", "untestable", "warnings", "adequate", "problems"):
+        assert key in rep
+    assert isinstance(rep["misfit_measure"], str) and "shrink" in rep["misfit_measure"]
+    assert all(math.isfinite(v) for v in _walk_numbers(rep))
+    assert "NaN" not in json.dumps(rep)
+
+
+def test_inadequate_report_matches_the_spec(tmp_path):
+    import numpy as np
+
+    from tapeid.data import load_dataset, write_dataset
+    from tapeid.diagnose import diagnose
+
+    ds = load_dataset(ROOT / "datasets" / "nominal-noise")
+    runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
+             {"t": np.asarray(r.t)[:100], **{c: np.asarray(v)[:100] for c, v in r.signals.items()}})
+            for k, r in enumerate(ds.runs)]
+    path = write_dataset(tmp_path / "short", "short", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
+    rep = diagnose(load_dataset(path)).to_json()
+    check_report(rep)
+    assert rep["adequate"] is False and rep["best"] == "none"
+    assert any("too short" in p for p in rep["problems"])
