@@ -12,24 +12,22 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
+from tapeid.atomic import atomic_open
 from tapeid.diagnose.compare import ModelSpec, response
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
+def _figure(nrows: int = 1, ncols: int = 1, figsize=(7, 3.5), **kwargs):
+    """A Figure not registered with pyplot (no global state, any backend), and its axes."""
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, fig.subplots(nrows, ncols, **kwargs)
 
 
 def plot_channels(diagnosis, fmax: float = 150.0):
     """Bode plots of the four channels: data, nominal, nominal + chain; gap bands shaded."""
-    plt = _plt()
     ev = diagnosis.evidence
-    fig, axes = plt.subplots(2, 4, figsize=(16, 6), sharex=True)
+    fig, axes = _figure(2, 4, figsize=(16, 6), sharex=True)
     if ev.frf is None:
         return fig
     keep = (ev.frf.freqs_hz >= 1.0) & (ev.frf.freqs_hz <= fmax)
@@ -70,8 +68,7 @@ def plot_channels(diagnosis, fmax: float = 150.0):
 
 def plot_shrink(diagnosis):
     """Bar chart of the shrink of each effect tried on the nominal model."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    fig, ax = _figure()
     ranking = diagnosis.result.ranking if diagnosis.result else ()
     names = [c.effect for c in ranking]
     vals = [c.shrink for c in ranking]
@@ -80,14 +77,12 @@ def plot_shrink(diagnosis):
     ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("shrink = 1 - after/before")
     ax.set_title(f"{diagnosis.dataset}: best = {diagnosis.best}")
-    fig.tight_layout()
     return fig
 
 
 def plot_residual_spectrum(diagnosis):
     """Tension line power over noise floor per run, against each reel's rotation frequency."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    fig, ax = _figure()
     for reel, color in ((1, "tab:blue"), (2, "tab:orange")):
         lines = [ln for ln in diagnosis.evidence.lines if ln.reel == reel]
         if not lines:
@@ -100,19 +95,17 @@ def plot_residual_spectrum(diagnosis):
     ax.set_xlabel("reel rotation frequency V/(2 pi r) [Hz]")
     ax.set_ylabel("tension line power / noise floor")
     ax.legend(fontsize=8)
-    fig.tight_layout()
     return fig
 
 
 def save_figures(diagnosis, folder) -> list[Path]:
     """Write the three figures as PNG into ``folder``; returns the paths."""
-    plt = _plt()
     folder = Path(folder)
     out = []
     for name, fn in (("channels", plot_channels), ("shrink", plot_shrink), ("residual-spectrum", plot_residual_spectrum)):
         fig = fn(diagnosis)
         path = folder / f"diagnosis-{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=110)
         out.append(path)
     return out
