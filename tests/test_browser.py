@@ -145,7 +145,7 @@ def test_reports_render_in_headless_chromium(tmp_path):
     try:
         for page, shot, n_images, text in (
                 (out / "index.html", "index.png", 0, "drive-a"),
-                (out / "drive-a" / "report.html", "report-drive-a.png", 3, "Fitted parameters"),
+                (out / "drive-a" / "report.html", "report-drive-a.png", 6, "Fitted parameters"),
                 (out / "not-a-dataset" / "report.html", "report-failed.png", 0, "not a dataset")):
             problems = tools.load(page.as_uri())
             assert problems == [], f"{page.name}: {problems}"

@@ -162,8 +162,12 @@ def test_batch_writes_every_file_and_names_the_three_failures(inputs, serial):
         for ch in ("u1->T", "u2->T"):
             r = doc["stages"]["identify"]["residuals"][ch]
             assert r["inside_95"]["value"] > 0.6 and r["normalised_rms"]["value"] < 2.0, (ch, r)
-        assert doc["stages"]["diagnose"]["available"] is False
-        assert any("diagnosis" in w["message"] for w in doc["warnings"])
+        # the synthetic plant has a 4 ms delay that its [plant] table does not: the diagnosis finds it
+        diag = doc["stages"]["diagnose"]
+        assert diag["best"] == "transport_delay" and by[name]["best_effect"] == "transport_delay"
+        assert diag["chain"]["steps"][0]["params"]["tau"] == pytest.approx(TAU, rel=0.05)
+        assert by[name]["shrink"]["value"] > 0.8
+        assert (d / "figures/diagnosis-channels.png").is_file()
     for name in ("drive-corrupt", "notes", "drive-unexcited"):
         doc = json.loads((out / name / "report.json").read_text())
         assert doc["status"] == "failed" and doc["error"] == by[name]["error"]

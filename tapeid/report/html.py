@@ -148,7 +148,12 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
               "RMS model error in units of the FRF's standard deviation (about 1 for a right model).</p>")
         p.add(_table(["channel", "inside 95% region", "normalised RMS error"], rows))
     p.add("<h2>Sim-to-real gap</h2>")
-    p.add(_optional_section(st.get("diagnose")))
+    diag = st.get("diagnose")
+    if diag and diag.get("available") is not False:
+        p.add(_diagnosis_section(p, diag, "stages|diagnose|"))
+        p.add(_figures(doc, figures_png, ("diagnosis-channels", "diagnosis-shrink", "diagnosis-spectrum")))
+    else:
+        p.add(_optional_section(diag))
     if doc["settings"].get("tune_spec") or "tune" in st:
         p.add("<h2>Tuned controller</h2>")
         p.add(_optional_section(st.get("tune")))
@@ -169,6 +174,53 @@ def _figures(doc: Mapping[str, Any], figures_png: Mapping[str, bytes], names: tu
     return "".join(f"<figure>{image_tag(figures_png[f['name']], f['caption'])}"
                    f"<figcaption>{esc(f['caption'])}</figcaption></figure>"
                    for f in doc["figures"] if f["name"] in names and f["name"] in figures_png)
+
+
+def _params_text(params: Any) -> str:
+    """``{'tau': 0.00203}`` as ``tau = 0.00203``; nested ``{effect: {...}}`` as ``effect: tau = ...``."""
+    if not isinstance(params, Mapping):
+        return esc(params)
+    parts = []
+    for k, v in params.items():
+        parts.append(f"{esc(k)}: {_params_text(v)}" if isinstance(v, Mapping) else f"{esc(k)} = {fmt(v)}")
+    return "; ".join(parts)
+
+
+def _band_text(band: Any) -> str:
+    return "–".join(fmt(float(x)) for x in band) if isinstance(band, (list, tuple)) else esc(band)
+
+
+def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
+    """The diagnosis of ``shared/spec/diagnosis.md``: best effect, where, the chain, the ranking."""
+    out = [f"<p>Best effect: <strong>{esc(d['best'])}</strong>.</p>"]
+    if d.get("adequate") is False:
+        out.append("<p>The data cannot support a conclusion: " + esc("; ".join(map(str, d.get("problems", [])))) + "</p>")
+        return "".join(out)
+    where = d.get("where", [])
+    if where:
+        rows = [[esc(w["channel"]), _band_text(w.get("band_hz") or w.get("window_s")), esc(w["quantity"]),
+                 p.num(f"{b}where|{k}|size")] for k, w in enumerate(where)]
+        out.append("<h3>Where the nominal model misses</h3>" + _table(["channel", "band [Hz] / window [s]", "quantity", "size"], rows))
+    chain = d.get("chain") or {}
+    if chain.get("steps"):
+        rows = [[esc(s["effect"]), _params_text(s["params"]), p.num(f"{b}chain|steps|{k}|misfit_before"),
+                 p.num(f"{b}chain|steps|{k}|misfit_after"), p.num(f"{b}chain|steps|{k}|shrink")]
+                for k, s in enumerate(chain["steps"])]
+        out.append("<h3>The chain of effects</h3>" + _table(["effect added", "its parameters", "misfit before",
+                                                            "misfit after", "shrink"], rows))
+        out.append(f"<p>Whole chain: misfit {p.num(b + 'chain|misfit_before')} to {p.num(b + 'chain|misfit_after')} "
+                   f"(shrink {p.num(b + 'chain|shrink')}); jointly refitted parameters: {_params_text(chain.get('params'))}.</p>")
+    rows = [[esc(r["effect"]), _params_text(r["params"]), p.num(f"{b}ranking|{k}|misfit_before"),
+             p.num(f"{b}ranking|{k}|misfit_after"), p.num(f"{b}ranking|{k}|shrink"), p.num(f"{b}ranking|{k}|score")]
+            for k, r in enumerate(d.get("ranking", []))]
+    out.append("<h3>Every effect tried on the nominal model</h3>" + _table(
+        ["effect", "fitted parameters", "misfit before", "misfit after", "shrink", "score"], rows))
+    out.append(f"<p class=\"muted\">Misfit: {esc(d.get('misfit_measure', ''))}</p>")
+    untestable = d.get("untestable") or {}
+    if untestable:
+        out.append("<p>What these data cannot test:</p><ul>" + "".join(
+            f"<li>{esc(e)}: {esc(why)}</li>" for e, why in untestable.items()) + "</ul>")
+    return "".join(out)
 
 
 def _optional_section(section: Mapping | None) -> str:

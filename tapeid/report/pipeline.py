@@ -15,8 +15,7 @@ available or fails leaves a warning and the report goes on.
 
 Stages: `validate` (read the dataset, operating point, excitation), `identify` (FRF with 95%
 bands and the K, D, tau fit with standard errors and CRLB, residual checks), `diagnose` and `tune`
-(placeholders to be connected to ``tapeid.diagnose`` and ``tapeid.tune``; they raise
-`StageUnavailable`).
+(`tapeid.diagnose` and ``tapeid.tune``; tune runs only with a tuning spec).
 """
 
 from __future__ import annotations
@@ -34,6 +33,8 @@ from tapeid import __version__
 from tapeid import plotting
 from tapeid.data.dataset import load_dataset
 from tapeid.data.matlab import has_mat_table, load_mat_dataset
+from tapeid.diagnose import diagnose as diagnose_dataset
+from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
 from tapeid.ident.fit_result import resolve_parameters
 from tapeid.ident.identify import DEFAULT_BAND_HZ
@@ -383,9 +384,19 @@ def _residual_figure(frf, g_model):
 
 
 def diagnose(ctx: Context) -> StageOutput:
-    """The sim-to-real diagnosis (``tapeid.diagnose``, issue 6); not connected yet."""
-    raise StageUnavailable("the sim-to-real diagnosis (tapeid.diagnose, issue 6) is not connected to the report "
-                           "yet; no gap analysis in this report")
+    """The sim-to-real diagnosis (`tapeid.diagnose.diagnose`): where the nominal model misses, the
+    chain of effects that explains it and how far the gap shrinks; the spec's report as the section."""
+    ds = ctx.need("validate", "dataset")
+    d = diagnose_dataset(ds)
+    section = d.to_json()
+    figures = ()
+    if section.get("adequate", True):
+        figures = (FigureOut("diagnosis-channels", "Data against the nominal model, nominal + best effect and "
+                             "nominal + the chain; the gap bands shaded", plot_channels(d)),
+                   FigureOut("diagnosis-shrink", "Shrink of the misfit per effect tried", plot_shrink(d)),
+                   FigureOut("diagnosis-spectrum", "Tension lines once per reel revolution against their noise floor",
+                             plot_residual_spectrum(d)))
+    return StageOutput(section, {"diagnosis": d}, figures, tuple(str(w) for w in section.get("warnings", ())))
 
 
 def tune(ctx: Context) -> StageOutput:
