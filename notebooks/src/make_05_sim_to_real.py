@@ -17,13 +17,14 @@ and **how far** the gap shrinks. The diagnosis never reads the dataset's `[truth
 to score it. Then a small blind check."""),
     code("""%matplotlib inline
 import json
+from functools import partial
 from pathlib import Path
 
 from IPython.display import display
 
 from tapeid.data import load_dataset
 from tapeid.diagnose import diagnose
-from tapeid.diagnose.blindcheck import run_blindcheck
+from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck
 from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 
 ROOT = Path.cwd().parent
@@ -57,7 +58,7 @@ display(plot_residual_spectrum(d))"""),
 The lab makes datasets with an effect drawn at random (or none) at a magnitude drawn from a stated range, the
 `[truth]` table is stripped, and the diagnosis is scored (`tapeid blindcheck --cases 24 --seed 1` runs the full
 check; `benchmarks/bench_diagnose.py` records it: 24/24 on the lab and on the independent generator)."""),
-    code("""bc = run_blindcheck(3, seed=11)
+    code("""bc = run_blindcheck(3, seed=11, generator=partial(lab_generator, design=ROOT / "design" / "paper.toml"))
 print(bc.summary())"""),
 ]
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}

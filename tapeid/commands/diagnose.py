@@ -10,9 +10,16 @@ Exit status of ``diagnose``: 0 with an answer, 3 when the data cannot support a 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
+
+from tapeid.atomic import write_json
+from tapeid.data import load_dataset
+from tapeid.diagnose import diagnose
+from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck
+from tapeid.diagnose.plots import save_figures
 
 EXIT_INADEQUATE = 3
 
@@ -22,18 +29,13 @@ def _progress(text: str) -> None:
 
 
 def _cmd_diagnose(args: argparse.Namespace) -> int:
-    from tapeid.data import load_dataset
-    from tapeid.diagnose import diagnose
-
     d = diagnose(load_dataset(args.dataset), progress=None if args.quiet else _progress)
     report = d.to_json()
     files = []
     if args.output:
-        from tapeid.diagnose.plots import save_figures
-
         out = Path(args.output)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "diagnosis.json").write_text(json.dumps(report, indent=2))
+        write_json(out / "diagnosis.json", report)
         files = [str(out / "diagnosis.json")] + [str(p) for p in save_figures(d, out)]
     if args.json:
         print(json.dumps(report, indent=2))
@@ -45,15 +47,14 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
 
 def _cmd_blindcheck(args: argparse.Namespace) -> int:
-    from tapeid.diagnose.blindcheck import run_blindcheck
-
     work = Path(args.output) / "cases" if args.output else None
-    res = run_blindcheck(args.cases, args.seed, workdir=work, progress=None if args.quiet else _progress,
-                         keep=args.output is not None)
+    generator = functools.partial(lab_generator, design=args.design) if args.design else None
+    res = run_blindcheck(args.cases, args.seed, generator=generator, workdir=work,
+                         progress=None if args.quiet else _progress, keep=args.output is not None)
     report = res.to_json()
     if args.output:
         Path(args.output).mkdir(parents=True, exist_ok=True)
-        (Path(args.output) / "blindcheck.json").write_text(json.dumps(report, indent=2))
+        write_json(Path(args.output) / "blindcheck.json", report)
     print(json.dumps(report, indent=2) if args.json else res.summary())
     return 0
 
@@ -74,4 +75,6 @@ def register(subparsers) -> None:
     b.add_argument("-o", "--output", help="folder for the cases and blindcheck.json (default: a temporary one)")
     b.add_argument("--json", action="store_true", help="print the scores as JSON")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    b.add_argument("--design", default=None,
+                   help="controller design the lab runs (default: design/paper.toml of the current folder or source tree)")
     b.set_defaults(func=_cmd_blindcheck)

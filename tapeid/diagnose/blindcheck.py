@@ -24,8 +24,11 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from tapeid.data import load_dataset
+from tapeid.control.design import load_design
+from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose.report import diagnose
+from tapeid.errors import ParameterError
+from tapeid.lab.experiments import Lab, noise_injection
 
 #: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
 #: present but physically modest (the paper's Fig. 4 effects are larger).
@@ -227,13 +230,21 @@ def _lab_option(effect: str, params: Mapping[str, float]) -> list[str]:
     return [effect + ":" + ",".join(f"{k}={v!r}" for k, v in params.items())]
 
 
-def lab_generator(path: Path, effect: str, params: Mapping[str, float], seed: int) -> None:
-    """The virtual lab (`tapeid.lab`): 20 noise-injection runs and a 4 s steady run at 5 m/s."""
-    from tapeid.control.design import load_design
-    from tapeid.data import write_dataset
-    from tapeid.lab.experiments import Lab, noise_injection
+def find_design(name: str = "paper.toml") -> Path:
+    """``design/NAME`` in the current folder or in the source tree next to the package."""
+    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
+        candidate = base / "design" / name
+        if candidate.is_file():
+            return candidate
+    raise ParameterError(f"design/{name} was found neither in the current folder nor next to the tapeid package; "
+                         f"pass the design file (--design PATH)")
 
-    design_file = Path(__file__).resolve().parents[2] / "design" / "paper.toml"
+
+def lab_generator(path: Path, effect: str, params: Mapping[str, float], seed: int,
+                  design: str | Path | None = None) -> None:
+    """The virtual lab (`tapeid.lab`) running ``design`` (default `find_design`): 20 noise-injection
+    runs and a steady run at 5 m/s."""
+    design_file = Path(design) if design is not None else find_design()
     lab = Lab.create(load_design(design_file), _lab_option(effect, params))
     tmp = Path(tempfile.mkdtemp(prefix="tapeid-lab-"))
     try:
