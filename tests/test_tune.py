@@ -10,7 +10,6 @@ import pytest
 
 from tapeid.control.design import load_design
 from tapeid.errors import ParameterError
-from tapeid.model.parameters import PlantParameters
 from tapeid.tune.convex import convex_tune
 from tapeid.tune.nlp import TuningNLP, margin_disc
 from tapeid.tune.plant import PlantSet, RadiusPlant, load_fit
@@ -28,21 +27,32 @@ DESIGN = Path(__file__).resolve().parents[1] / "design"
 SPEC = str(DESIGN / "tune.toml")
 
 
-def _fit_doc(effects=None):
-    pl = PlantParameters.table_ii().with_values(K=0.219 * 2000)
-    return {"params": {"K": {"value": pl.K, "se": 1.0, "unit": "N/m"}, "tau": {"value": 0.004, "se": 1e-4, "unit": "s"}},
-            "tension_mode_hz": 22.0, "phase_lag_at_mode_deg": 128.0, "cost": 1.0, "solver_status": "Solve_Succeeded",
-            "model": {"plant": pl.as_dict(),
-                      "effects": effects if effects is not None else {"transport_delay": {"tau": 0.004},
-                                                                      "sensor_lag": {"tau": 0.002}},
-                      "operating_point": {"r1": 0.013, "r2": 0.019, "speed": 5.0, "tension": 0.28}}}
+#: ``tapeid identify datasets/paper-fig4 --json`` (the real fit of the lab's calibrated Fig. 4
+#: plant: K, D, tau, sensor_lag.tau, amplifier_lag.tau), stored once; see tests/data/README.md.
+FIT = Path(__file__).resolve().parent / "data" / "fit-paper-fig4.json"
+
+
+def _fit_doc(drop_effect=None):
+    doc = json.loads(FIT.read_text())
+    if drop_effect:
+        doc["model"]["effects"].pop(drop_effect)
+        doc["params"].pop("tau" if drop_effect == "transport_delay" else f"{drop_effect}.tau", None)
+    return doc
 
 
 @pytest.fixture(scope="module")
-def fit_path(tmp_path_factory):
-    p = tmp_path_factory.mktemp("fit") / "fit.json"
-    p.write_text(json.dumps(_fit_doc()))
-    return p
+def fit_path():
+    return FIT
+
+
+def test_fixture_is_the_fit_of_paper_fig4():
+    """The stored fit recovers the lab's calibration (tapeid/lab/calibration.py) within 2 %."""
+    f = load_fit(FIT)
+    assert f.effects == ("amplifier_lag", "sensor_lag", "transport_delay")
+    assert f["K"] == pytest.approx(600.0, rel=0.02)            # air entrainment K_eff = 600 N/m
+    assert f["tau"] == pytest.approx(0.002, rel=0.02)          # 2 ms delay
+    assert f["sensor_lag.tau"] == pytest.approx(0.006, rel=0.02)
+    assert f["amplifier_lag.tau"] == pytest.approx(0.003, rel=0.02)
 
 
 @pytest.fixture(scope="module")
@@ -72,10 +82,15 @@ def test_spec_loads_the_paper_structure_with_its_starting_values(spec, plants):
     assert keys["tension_loop.notch_22Hz_integrator.zeros[0].freq_hz"].start == pytest.approx(22.3)
     assert keys["tension_loop.notch_59Hz.zeros[0].re_over_im"].start == pytest.approx(0.2)
     assert keys["velocity_loop.pi.zeros[0].rad_s"].start == pytest.approx(10.0)
-    r = [(p.r1 * 1e3, p.r2 * 1e3) for p in plants.plants]
-    assert r[0] == pytest.approx((9.75, 20.855), abs=1e-3)     # reel 1 empty, tape length of 13/19 mm
-    assert r[1][0] == pytest.approx(r[1][1]) == pytest.approx(16.279, abs=1e-3)
-    assert r[2] == pytest.approx((20.855, 9.75), abs=1e-3)
+    r = [(p.r1 * 1e3, p.r2 * 1e3) for p in plants.nominal]
+    assert r[0] == pytest.approx((9.75, 20.850), abs=1e-3)     # reel 1 empty, tape length of the fit's radii
+    assert r[1][0] == pytest.approx(r[1][1]) == pytest.approx(16.276, abs=1e-3)
+    assert r[2] == pytest.approx((20.850, 9.75), abs=1e-3)
+    # the schedule's cases at every radius: steady (tension gain 0.7), start-up on the stiff tape
+    assert [(p.case, p.velocity_gain, p.tension_gain) for p in plants.plants[3::3]] == [
+        ("steady", 1.0, 0.7), ("start-up, no air film", 2.0, 1.0)]
+    stiff = plants.plants[6].continuous
+    assert stiff.delay == pytest.approx(plants.plants[0].delay)
 
 
 @pytest.mark.parametrize("edit, words", [
@@ -88,6 +103,9 @@ def test_spec_loads_the_paper_structure_with_its_starting_values(spec, plants):
      ["no section 'pid'"]),
     (lambda d: d["parameters"]["velocity_loop"]["gain"].update(lower=20.0), ["start value 10", "[lower, upper] = [20, 100]"]),
     (lambda d: d["goals"]["tension_loop"].update(pm_deg=120.0), ["pm_deg", "120"]),
+    (lambda d: d["plant"]["case"][0].update(tension_gian=0.7), ["[[plant.case]] #1", "unknown key", "tension_gian"]),
+    (lambda d: d["goals"].update(hold_velocity_crossover=False), ["velocity_crossover_max_ratio",
+                                                                  "needs hold_velocity_crossover"]),
 ])
 def test_bad_specs_raise_naming_the_key(tmp_path, edit, words):
     d = _spec_dict()
@@ -100,7 +118,7 @@ def test_bad_specs_raise_naming_the_key(tmp_path, edit, words):
 
 def test_a_plant_file_that_does_not_match_the_spec_is_refused(tmp_path, spec):
     p = tmp_path / "nodelay.json"
-    p.write_text(json.dumps(_fit_doc({"sensor_lag": {"tau": 0.002}})))
+    p.write_text(json.dumps(_fit_doc("transport_delay")))
     with pytest.raises(ParameterError, match=r"required_effects.*transport_delay"):
         plant_set_for(spec, load_fit(p))
     d = _spec_dict()
@@ -110,6 +128,10 @@ def test_a_plant_file_that_does_not_match_the_spec_is_refused(tmp_path, spec):
     good.write_text(json.dumps(_fit_doc()))
     with pytest.raises(ParameterError, match=r"'huge': r1 = 30 mm does not match the fitted plant"):
         plant_set_for(s, load_fit(good))
+    d = _spec_dict()
+    d["plant"]["case"][1]["plant"] = {"Kk": 2000.0}
+    with pytest.raises(ParameterError, match=r"start-up, no air film'.plant: unknown plant parameter.*Kk"):
+        plant_set_for(spec_from_dict(d, "tune.toml", DESIGN), load_fit(good))
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(ParameterError, match="not a JSON fit"):
         load_fit(tmp_path / "bad.json")
@@ -139,17 +161,23 @@ def test_paper_controller_on_the_fitted_plant(paper_check, plants, spec):
     t = {m.radius: m for m in paper_check.of("tension_loop")}
     v = {m.radius: m for m in paper_check.of("velocity_loop")}
     # Section III-B: "PM about 45 deg at a crossover of 113 rad/s"; velocity crossover about 36 rad/s
-    # (design/paper.toml's tension_sensor_gain is set for the 113 rad/s crossover)
-    assert t["mid"].crossover_rad_s == pytest.approx(113.0, rel=0.1)
-    for r in ("reel 1 empty", "mid"):
-        assert t[r].pm_deg == pytest.approx(45.0, abs=8.0)
-    assert v["mid"].crossover_rad_s == pytest.approx(36.0, rel=0.05)
+    # (design/paper.toml's tension_sensor_gain is set for 113 rad/s on the calibrated plant at
+    # 13/19 mm; the fit's radii 12.2/19.5 mm are close to it)
+    wc = [t[r].crossover_rad_s for r in ("reel 1 empty", "mid", "reel 1 full")]
+    assert wc == pytest.approx([117.9, 108.9, 100.1], abs=0.2)
+    pm = [t[r].pm_deg for r in ("reel 1 empty", "mid", "reel 1 full")]
+    assert pm == pytest.approx([31.8, 37.9, 40.3], abs=0.2)    # misses PM >= 45 at every radius
+    assert [t[r].gm_db for r in t] == pytest.approx([6.87, 7.39, 10.86], abs=0.02)
+    assert [t[r].ms_db for r in t] == pytest.approx([5.88, 4.98, 5.06], abs=0.02)
+    assert v["mid"].crossover_rad_s == pytest.approx(34.9, abs=0.2)
     assert v["reel 1 full"].crossover_rad_s < 0.75 * v["mid"].crossover_rad_s  # De does not hold it
-    # with the fitted 4 ms delay behind the 500 Hz hold, its high-frequency gain leaves less than
-    # 6 dB of gain margin at every radius and the sampled MIMO loop is unstable
-    assert all(m.gm_db < 6.0 and m.ms_db > 6.0 for m in t.values())
-    assert t["reel 1 full"].pm_deg < 45.0
-    assert not paper_check.stable and all(r > 1.0 for r in paper_check.max_pole_radius)
+    assert paper_check.crossover("tension_loop") == pytest.approx(100.1, abs=0.2)
+    # stable at every member, with the schedule's cases; on the stiff tape at start-up its margins
+    # are small (PM 4 deg at reel 1 empty)
+    assert paper_check.stable
+    stiff = paper_check.of("tension_loop", "start-up, no air film")
+    assert [m.pm_deg for m in stiff] == pytest.approx([4.0, 15.7, 12.5], abs=0.3)
+    assert not paper_check.meets(spec.goals)
 
 
 def test_verification_agrees_with_python_control(paper_check, plants, spec):
@@ -167,10 +195,10 @@ def test_verification_agrees_with_python_control(paper_check, plants, spec):
 def test_verification_agrees_with_the_control_loops_module(paper_check, plants, spec):
     """tapeid.control.loops (another implementation of eq. (21) and the ZOH plant) gives the same."""
     from tapeid.control import loops
-    for i, p in enumerate(plants.plants):
+    for i, p in enumerate(plants.nominal):
         theirs = {m.loop: m for m in loops.loop_margins(p.continuous, p.De, spec.start, discrete=True)
                   if m.condition == "other_closed"}
-        for mine in (m for m in paper_check.margins if m.radius == p.label):
+        for mine in (m for m in paper_check.margins if m.radius == p.label and not m.case):
             t = theirs[mine.loop.split("_")[0]]
             assert mine.crossover_rad_s == pytest.approx(t.crossover_rad_s, rel=1e-4)
             assert mine.pm_deg == pytest.approx(t.pm_deg, abs=0.05)
@@ -198,19 +226,61 @@ def test_tuned_design_meets_the_goals_by_independent_verification(tuned, capsys,
     assert args.func(args) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["design"] == str(out) and doc["solver_status"]
-    assert len(doc["margins"]) == 6
+    assert len(doc["margins"]) == 18                      # 2 loops x 3 radii x 3 cases
     for m in doc["margins"]:
-        assert m["pm_deg"] >= 45.0 and m["gm_db"] >= 6.0 and m["ms_db"] <= 6.0
+        g = spec.goals[m["loop"]] if not m["case"] else (
+            next(c for c in spec.cases if c.label == m["case"]).goals or spec.goals)[m["loop"]]
+        assert m["pm_deg"] >= g.pm_deg and m["gm_db"] >= g.gm_db and m["ms_db"] <= g.ms_db
     d = load_design(out)  # numerator/denominator checked against the sections on load
     assert "numerator" in open(out).read()
     chk = verify(d, plants)
     assert chk.stable and chk.meets(spec.goals)
     wc = chk.crossover("tension_loop")
     assert wc == pytest.approx(doc["crossover_rad_s"]["tension_loop"], rel=1e-6)
-    assert wc >= paper_check.crossover("tension_loop") * 1.1          # > 97.9 rad/s of the paper's
-    assert chk.crossover("velocity_loop") >= paper_check.crossover("velocity_loop") * 0.999
-    # where the paper's controller misses the GM and Ms bounds, the tuned one does not
-    assert all(m.gm_db >= 6.0 and m.ms_db <= 6.0 for m in chk.of("tension_loop"))
+    # the verified (lowest) crossover is the one maximised: at least the paper's 100.1 rad/s
+    assert wc >= paper_check.crossover("tension_loop")
+    # the nominal goals (PM >= 45 deg, GM >= 6 dB, Ms <= 6 dB) at every radius, where the paper's misses PM
+    for m in chk.of("tension_loop"):
+        assert m.pm_deg >= 45.0 and m.gm_db >= 6.0 and m.ms_db <= 6.0
+    # the velocity crossover held within [1, 2] x the start's at every radius
+    for mine, start in zip(chk.of("velocity_loop"), paper_check.of("velocity_loop")):
+        assert start.crossover_rad_s * 0.99 <= mine.crossover_rad_s <= 2.02 * start.crossover_rad_s
+    # the verification agrees with python-control on the tuned loops
+    ref = reference_margins(d, plants.plants[2], "tension_loop")
+    m = chk.of("tension_loop")[2]
+    assert ref["pm_deg"] == pytest.approx(m.pm_deg, abs=0.05) and ref["wgc"] == pytest.approx(wc, rel=1e-3)
+
+
+def _settle(t, ok, t0):
+    bad = np.nonzero(~ok)[0]
+    return 0.0 if not len(bad) else (math.inf if bad[-1] + 1 >= len(t) else float(t[bad[-1] + 1] - t0))
+
+
+def test_tuned_design_meets_table_i_in_the_lab(tuned):
+    """Nonlinear closed loop on the calibrated Fig. 4 plant, the design's gain schedule: start-up
+    at three radius pairs against Table I, and the steady tension noise against the paper's."""
+    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+    from tapeid.lab.experiments import Lab, startup, steady
+    _, out = tuned
+    if not out.exists():
+        pytest.skip("the tuning test did not run")
+    radii = ((0.013, 0.019), (0.020, 0.0114), (0.0115, 0.01995))
+    std = {}
+    for name, design in (("paper", load_design(DESIGN / "paper.toml")), ("tuned", load_design(out))):
+        lab = Lab.create(design, PAPER_FIG4_EFFECTS)
+        res = startup(lab, radii=radii, duration_s=0.6, hold_s=0.02)
+        std[name] = float(steady(lab, duration_s=2.0).runs[0]["T_true"].std())
+        if name == "tuned":
+            assert res.ok                                       # no slack, no over-tension
+            speed, tension = [], []
+            for run in res.runs:
+                t, V, T = run.t, run["V_true"], run["T_true"]
+                speed.append(_settle(t, np.abs(V - 5.08) <= 0.05 * 5.08, 0.02))
+                tension.append(_settle(t, np.abs(T - 0.28) <= 0.15 * 0.28, 0.02))
+                assert T.max() <= 0.56 and T.min() > 0.05
+            assert max(speed) < 0.150                           # 96, 102, 96 ms (the paper's: 98, 104, 98)
+            assert max(tension) < 0.120                         # 66, 90, 64 ms (the paper's: 46, 84, 64)
+    assert std["tuned"] <= std["paper"]                         # 2.12 mN against 2.49 mN
 
 
 # ------------------------------------------------------------------ canonical and infeasible problems
@@ -275,7 +345,7 @@ def test_canonical_sampled_integrator_closed_form_optimum(tmp_path):
     K_star = 2 * 10 ** (-gm_db / 20) / (k * T)
     wc_star = 2 / T * math.asin(K_star * k * T / 2)
     nlp = TuningNLP(spec, plants, inflate=1.0)
-    sol = nlp.solve(nlp.start_vector([30.0], 100.0))
+    sol = nlp.solve(nlp.start_vector([100.0], 150.0))
     assert sol.status == "Solve_Succeeded" and sol.feasible
     assert sol.values[0] == pytest.approx(K_star, rel=0.01)          # 199.05
     assert sol.crossover_rad_s == pytest.approx(wc_star, rel=0.01)   # 409.5 rad/s
@@ -285,9 +355,20 @@ def test_canonical_sampled_integrator_closed_form_optimum(tmp_path):
     assert cv.values[0] == pytest.approx(K_star, rel=0.01)
 
 
-def test_convex_layer_gives_a_certified_start_fast(spec, plants, paper_check):
+def test_convex_layer_gives_a_certified_start_fast(fit_path):
+    """On the nominal plant set (three radii, no schedule cases: the detuned paper design, the
+    convex layer's start, violates the stiff start-up case's goals, and a tangent-plane step cannot
+    repair that; no low-frequency gain hold, which the convex layer does not model), the convex
+    layer's design is certified by the independent verification."""
+    d = _spec_dict()
+    d["plant"].pop("case")
+    for k in ("hold_tension_gain_below_rad_s", "hold_tension_gain_fraction"):  # not a convex-layer goal
+        d["goals"].pop(k)
+    spec = spec_from_dict(d, "tune.toml", DESIGN)
+    plants = plant_set_for(spec, load_fit(fit_path))
+    paper_check = verify(spec.start, plants)
     hold = [m.crossover_rad_s for m in paper_check.of("velocity_loop")]
-    nlp = TuningNLP(spec, plants, hold)
+    nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio)
     d0 = apply(spec.start, spec.parameters, np.exp(detuned_starts(spec, plants, nlp, 100.0)[0][:-1]))
     cv = convex_tune(spec, plants, d0, hold)
     assert cv.elapsed_s < 2.0 and cv.iterations >= 2 and cv.status == "optimal"

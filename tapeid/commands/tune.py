@@ -36,13 +36,14 @@ def _f(v: float, fmt: str) -> str:
 
 
 def margin_table(title: str, check: Verification) -> str:
-    """Text table: loop, radius, crossover, PM, GM, Ms, disk margin."""
-    lines = [title, f"  {'loop':<14}{'radius':<15}{'w_c [rad/s]':>12}{'PM [deg]':>10}{'GM [dB]':>9}"
+    """Text table: case, loop, radius, crossover, PM, GM, Ms, disk margin ("nominal": the fit at
+    the design's gains; the other cases of the spec's [[plant.case]] after it)."""
+    lines = [title, f"  {'case':<23}{'loop':<14}{'radius':<15}{'w_c [rad/s]':>12}{'PM [deg]':>10}{'GM [dB]':>9}"
                     f"{'Ms [dB]':>9}{'disk':>7}"]
     for m in check.margins:
-        lines.append(f"  {m.loop:<14}{m.radius:<15}{_f(m.crossover_rad_s, '12.1f')}{_f(m.pm_deg, '10.1f')}"
-                     f"{_f(m.gm_db, '9.2f')}{_f(m.ms_db, '9.2f')}{_f(m.disk_margin, '7.3f')}")
-    lines.append("  closed loop: " + ("stable" if check.stable else "UNSTABLE") + ", max |z| per radius "
+        lines.append(f"  {(m.case or 'nominal')[:22]:<23}{m.loop:<14}{m.radius:<15}{_f(m.crossover_rad_s, '12.1f')}"
+                     f"{_f(m.pm_deg, '10.1f')}{_f(m.gm_db, '9.2f')}{_f(m.ms_db, '9.2f')}{_f(m.disk_margin, '7.3f')}")
+    lines.append("  closed loop: " + ("stable" if check.stable else "UNSTABLE") + ", max |z| per member "
                  + ", ".join(f"{r:.4f}" for r in check.max_pole_radius))
     return "\n".join(lines)
 
@@ -50,6 +51,7 @@ def margin_table(title: str, check: Verification) -> str:
 def result_json(result: TuneResult, path: Path) -> dict:
     """The ``--json`` object."""
     return {"crossover_rad_s": result.crossover_rad_s(),
+            "start_crossover_rad_s": {lp: result.start_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")},
             "margins": [m.to_dict() for m in result.tuned_check.margins],
             "start_margins": [m.to_dict() for m in result.start_check.margins],
             "stable": result.tuned_check.stable,

@@ -131,19 +131,20 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
     Dh = [p.frequency_response(np.asarray(velocity_hold, float)[[i]]) for i, p in enumerate(plants.plants)
           if i < len(velocity_hold)]
     R, M = len(plants.plants), len(w)
-    goals_t, goals_v = spec.goals["tension_loop"], spec.goals["velocity_loop"]
     st = _Stage(2 * M * R, 1, np.array([1.0]))
-    sv = _Stage(2 * M * R + len(Dh), 2, np.array([0.0, 1.0])) if pi else None
+    sv = _Stage(2 * M * R + len(Dh) + 2, 2, np.array([0.0, 1.0])) if pi else None
     status, k = "not run", 0
     p_lo = [params[it_gain].lower, params[it_gain].upper]
-    sigma_t, rho_t = margin_disc(goals_t)
     for k in range(1, max_iter + 1):
         old = (K_T, theta_v.copy() if pi else None)
         # tension stage, velocity loop closed at its current value
         Gs, hs = [], []
-        for Dr in D:
-            H = loops_numeric(Dr, cv_w, phi_t, gs)[0]  # L_ten per unit tension gain
-            for centre, radius in ((sigma_t, rho_t), (-1.0, 10 ** (-goals_t.ms_db / 20))):
+        for pl, Dr in zip(plants.plants, D):
+            gt = (pl.goals or spec.goals)["tension_loop"]
+            sigma_t, rho_t = margin_disc(gt)
+            # L_ten per unit tension gain, with the member's gain factors
+            H = loops_numeric(Dr, pl.velocity_gain * cv_w, pl.tension_gain * phi_t, gs)[0]
+            for centre, radius in ((sigma_t, rho_t), (-1.0, 10 ** (-gt.ms_db / 20))):
                 G, h = _rows(K_T * H, H[:, None], centre, radius)
                 Gs.append(G)
                 hs.append(h)
@@ -154,15 +155,16 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
         ct_w = K_T * phi_t
         if pi:
             Gs, hs = [], []
-            for i, Dr in enumerate(D):
+            for pl, Dr in zip(plants.plants, D):
                 # L_vel = C_vel * (d11 - d12 kt d21/(1 + kt d22)), C_vel = psi_v theta_v
+                gv = (pl.goals or spec.goals)["velocity_loop"]
                 d11, d12, d21, d22 = Dr[:, 0, 0], Dr[:, 0, 1], Dr[:, 1, 0], Dr[:, 1, 1]
-                kt = ct_w * gs
+                kt = pl.tension_gain * ct_w * gs
                 Hv = d11 - d12 * kt * d21 / (1 + kt * d22)
-                psi = psi_v_base * Hv[:, None]
+                psi = pl.velocity_gain * psi_v_base * Hv[:, None]
                 L_prev = psi @ theta_v
-                for centre, radius in ((margin_disc(goals_v)[0], margin_disc(goals_v)[1]),
-                                       (-1.0, 10 ** (-goals_v.ms_db / 20))):
+                for centre, radius in ((margin_disc(gv)[0], margin_disc(gv)[1]),
+                                       (-1.0, 10 ** (-gv.ms_db / 20))):
                     G, h = _rows(L_prev, psi, centre, radius)
                     Gs.append(G)
                     hs.append(h)
@@ -179,6 +181,9 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
                 hs.append(h)
             g_lo = [params[iv_gain].lower, params[iv_gain].upper]
             z_lo = [params[iv_zero].lower, params[iv_zero].upper]
+            # the PI zero k_i/k_p within its bounds: k_i - z_lo k_p >= 0, z_hi k_p - k_i >= 0
+            Gs.append(np.array([[-z_lo[0], 1.0], [z_lo[1], -1.0]]))
+            hs.append(np.zeros(2))
             lo = np.array([max(theta_v[0] / TRUST, g_lo[0] / z_lo[1]), max(theta_v[1] / TRUST, g_lo[0])])
             hi = np.array([min(theta_v[0] * TRUST, g_lo[1] / z_lo[0]), min(theta_v[1] * TRUST, g_lo[1])])
             theta_v, status = sv.solve(np.vstack(Gs), np.concatenate(hs), lo, hi)
@@ -199,9 +204,11 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
     values = [min(max(v, p.lower), p.upper) for v, p in zip(values, params)]
     # least slack of the true discs on the grid at the result
     least = math.inf
-    for Dr in D:
-        for loop, L in zip(("tension_loop", "velocity_loop"), loops_numeric(Dr, cv_w, ct_w, gs)):
-            sigma, rho = margin_disc(spec.goals[loop])
+    for pl, Dr in zip(plants.plants, D):
+        for loop, L in zip(("tension_loop", "velocity_loop"),
+                           loops_numeric(Dr, pl.velocity_gain * cv_w, pl.tension_gain * ct_w, gs)):
+            gl = (pl.goals or spec.goals)[loop]
+            sigma, rho = margin_disc(gl)
             least = min(least, float(np.min(np.abs(L - sigma) - rho)),
-                        float(np.min(np.abs(1 + L) - 10 ** (-spec.goals[loop].ms_db / 20))))
+                        float(np.min(np.abs(1 + L) - 10 ** (-gl.ms_db / 20))))
     return ConvexResult(tuple(values), k, status, time.perf_counter() - t0, least)

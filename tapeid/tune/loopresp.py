@@ -179,6 +179,11 @@ class SymbolicLoop:
             w = ca.DM(w)
         half = w * (T / 2)
         tan_half = ca.tan(half) if isinstance(w, (ca.SX, ca.MX, ca.DM)) else math.tan(half)
+        return self.at_tan(tan_half)
+
+    def at_tan(self, tan_half) -> Cx:
+        """C at ``tan(w T/2) = tan_half`` (numeric or symbolic): the prewarped biquads depend on w only so."""
+        T = self.T
         out = Cx(self.gain * (1.0 + 0.0 * tan_half), 0.0 * tan_half)
         for s, zeros, poles, w0 in self.sections:
             if isinstance(w0, (int, float)) and w0 == 0.0:

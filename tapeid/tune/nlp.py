@@ -1,7 +1,8 @@
 """The tuning NLP: CasADi symbols for the structure parameters, IPOPT, exact derivatives.
 
 Decision variables: the logarithms of the tuned numbers (`tapeid.tune.structure`) and
-``y = log(w_c)``, the tension crossover [rad/s] guaranteed at every radius. Objective: maximise y.
+``y = log(w_c)``, the tension crossover [rad/s] guaranteed at every radius of the objective
+members of the plant set (the nominal case, and cases marked ``objective``). Objective: maximise y.
 
 The plant responses are numbers (the ZOH sample with the fitted delay, `tapeid.tune.plant`); the
 compensators are symbolic and respond exactly as their prewarped biquads (`SymbolicLoop`). For
@@ -15,8 +16,23 @@ every point of a dense log grid up to Nyquist:
   real axis GM or more;
 - peak sensitivity: ``|1 + L| >= 1/Ms``;
 
-and, with the plant evaluated symbolically at w_c, ``|L_ten(j w_c)| >= 1`` at every radius; the
-velocity crossover is held by ``|L_vel(j w_v)| >= 1`` at the start design's w_v per radius.
+and the crossover, which the verification defines as the *lowest* frequency where |L_ten| falls
+through 1: ``|L_ten| >= CROSSOVER_FLOOR`` (1.02) at every point of a fine crossover grid (2 % steps
+from w_min to 0.9 Nyquist) below w_c, switched off smoothly above it by a logistic switch in
+``log w - y`` (about 0.05 at w_c, 1/2 three steps above it), written bounded as
+``|L|^2/(f^2 + |L|^2) - 1/2 + switch >= 0``; and, with the plant evaluated symbolically at w_c,
+``|L_ten(j w_c)| >= 1``. (A single point constraint at w_c alone lets |L| dip below 1 at a lower
+frequency, e.g. at the 22 Hz notch, and the true crossover falls far below the optimiser's.) The
+velocity loop's lowest crossover is held in ``[w_v, ratio w_v]`` of the start design's w_v per
+radius: ``|L_vel| >= 1`` on the crossover grid below w_v and at w_v, ``|L_vel| <= 1`` at
+``ratio w_v``. With ``[goals] hold_tension_gain_below_rad_s``, ``|L_ten|`` is kept at least
+``hold_tension_gain_fraction`` times the start design's on every third crossover-grid point
+below that frequency, at every member of the plant set.
+
+The compensators are one SX function of the tuned numbers at ``tan(w T/2)``, mapped over the
+grids (built and differentiated once, not per point); the loops of every member of the plant set
+(radius x case, with the case's gain factors) are elementwise MX operations on its numeric plant
+response.
 
 A constraint ``|X| >= r`` is written ``1 - r^2/|X|^2 >= 0``: bounded above by 1 where |X| is
 large (the integrator's decades do not swamp the scaling), smooth, and steep where it binds. The
@@ -41,6 +57,15 @@ from tapeid.tune.plant import PlantSet
 from tapeid.tune.spec import LoopGoals, TuneSpec
 
 LOOPS = ("tension_loop", "velocity_loop")
+#: Spacing of the crossover grid in log frequency (2 %).
+CROSSOVER_STEP = 0.02
+#: |L_ten| >= this below w_c (0.17 dB): no tangency of |L| with 1 below the crossover.
+CROSSOVER_FLOOR = 1.02
+EXPAND = False
+#: IPOPT options of every solve (besides the iteration limit of the spec and the L-BFGS Hessian).
+IPOPT_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-4, "acceptable_iter": 5, "constr_viol_tol": 1e-7}
+#: The switch that frees |L_ten| >= 1 above w_c is 1/(1 + e^SHIFT) at w_c and 1/2 SHIFT steps above it.
+SWITCH_SHIFT = 3.0
 
 
 def margin_disc(goals: LoopGoals) -> tuple[float, float]:
@@ -83,54 +108,124 @@ class TuningNLP:
     """
 
     def __init__(self, spec: TuneSpec, plants: PlantSet, velocity_hold: Sequence[float] = (),
-                 inflate: float = 1.01):
+                 inflate: float = 1.02, velocity_max_ratio: float | None = None,
+                 crossover_step: float = CROSSOVER_STEP):
         self.spec, self.plants = spec, plants
         params = spec.parameters
         T = spec.start.sample_time
         n = len(params)
         self.n = n
+        w_top = 0.9 * math.pi / T
         self.lbx = np.log([p.lower for p in params] + [spec.w_min])
-        self.ubx = np.log([p.upper for p in params] + [0.9 * math.pi / T])
-        z = ca.SX.sym("z", n + 1)
-        vals = [ca.exp(z[i]) for i in range(n)]
-        wc = ca.exp(z[n])
+        self.ubx = np.log([p.upper for p in params] + [w_top])
+        gs = spec.start.tension_sensor_gain
         w = np.geomspace(spec.w_min, spec.w_max_fraction * math.pi / T, spec.points)
         w = np.append(w, math.pi / T)
         self.grid = w
+        wx = np.exp(np.arange(math.log(spec.w_min), math.log(w_top), crossover_step))
+        self.crossover_grid = wx
+
+        # the compensators at one frequency as an SX function of the tuned numbers, at
+        # tan(w T/2) = t (the prewarped biquads depend on w only so); mapped over the grids (built and
+        # differentiated once, not per point), and combined with the numeric plant responses by
+        # elementwise MX operations
+        zs, ts = ca.SX.sym("z", n + 1), ca.SX.sym("t")
+        vals = [ca.exp(zs[i]) for i in range(n)]
         cten = SymbolicLoop(spec.start.tension_loop, T, params, vals)
         cvel = SymbolicLoop(spec.start.velocity_loop, T, params, vals)
-        gs = spec.start.tension_sensor_gain
-        ct_w, cv_w = cten.at(w), cvel.at(w)
+        ct_s, cv_s = cten.at_tan(ts), cvel.at_tan(ts)
+        point = ca.Function("compensators_at", [zs, ts], [ct_s.re, ct_s.im, cv_s.re, cv_s.im])
+        z = ca.MX.sym("z", n + 1)
+        y = z[n]
+
+        def compensators(wk):
+            out = point.map("compensators_map", "serial", len(wk), [0], [])(z, ca.DM(np.tan(wk * T / 2)).T)
+            return Cx(out[0], out[1]), Cx(out[2], out[3])
+
+        def loops_at(members, comp=None):
+            """(L_ten, L_vel) as `Cx` of MX rows over [(plant, w), ...] concatenated; ``comp``:
+            the compensators on the (shared) grid of every member."""
+            lts, lvs = [], []
+            for p, wk in members:
+                ct, cv = comp if comp is not None else compensators(wk)
+                Dn = p.frequency_response(wk)
+                D = [[Cx(ca.DM(Dn[:, i, j].real).T, ca.DM(Dn[:, i, j].imag).T) for j in range(2)] for i in range(2)]
+                lt, lv = broken_loops(D, cv * p.velocity_gain, ct * p.tension_gain, gs)
+                lts.append(lt)
+                lvs.append(lv)
+            return (Cx(ca.horzcat(*[l.re for l in lts]).T, ca.horzcat(*[l.im for l in lts]).T),
+                    Cx(ca.horzcat(*[l.re for l in lvs]).T, ca.horzcat(*[l.im for l in lvs]).T))
+
+        def outside(re, im, centre, r):  # |L - centre| >= r, as 1 - r^2/|L - centre|^2 >= 0
+            return 1.0 - r * r / ((re - centre) ** 2 + im * im)
+
         g, self.labels = [], []
-
-        def outside(X: Cx, r: float):  # |X| >= r, as 1 - r^2/|X|^2 >= 0
-            return 1.0 - r * r / X.abs2()
-
-        for p in plants.plants:
-            Dn = p.frequency_response(w)
-            D = [[Cx.of(Dn[:, i, j]) for j in range(2)] for i in range(2)]
-            for loop, L in zip(LOOPS, broken_loops(D, cv_w, ct_w, gs)):
-                goals = spec.goals[loop]
-                sigma, rho = margin_disc(goals)
-                g.append(outside(L - sigma, rho * inflate))
-                self.labels += [(loop, p.label, "PM/GM disc", wk) for wk in w]
-                g.append(outside(L + 1.0, inflate * 10 ** (-goals.ms_db / 20)))
-                self.labels += [(loop, p.label, "peak sensitivity", wk) for wk in w]
-            lt_c, _ = broken_loops(plant_at_symbolic(p, wc), cvel.at(wc), cten.at(wc), gs)
-            g.append(outside(lt_c, 1.0))
-            self.labels.append(("tension_loop", p.label, "crossover", ("z", n)))
-        for p, wv in zip(plants.plants, velocity_hold):
-            Dn = p.frequency_response(np.array([wv]))
-            D = [[Cx.of(Dn[:, i, j]) for j in range(2)] for i in range(2)]
-            _, lv = broken_loops(D, cvel.at(np.array([wv])), cten.at(np.array([wv])), gs)
-            g.append(outside(lv, 1.0))
-            self.labels.append(("velocity_loop", p.label, "velocity crossover hold", wv))
+        # margin disc and peak sensitivity, both loops, every member of the plant set
+        Lt, Lv = loops_at([(p, w) for p in plants.plants], compensators(w))
+        for loop, (re, im) in zip(LOOPS, ((Lt.re, Lt.im), (Lv.re, Lv.im))):
+            sig, rho, ms = [], [], []
+            for p in plants.plants:
+                goals = (p.goals or spec.goals)[loop]
+                s, r = margin_disc(goals)
+                sig.append(np.full(len(w), s))
+                rho.append(np.full(len(w), r * inflate))
+                ms.append(np.full(len(w), inflate * 10 ** (-goals.ms_db / 20)))
+            g.append(outside(re, im, ca.DM(np.concatenate(sig)), ca.DM(np.concatenate(rho))))
+            self.labels += [(loop, p.name, "PM/GM disc", wk) for p in plants.plants for wk in w]
+            g.append(outside(re, im, -1.0, ca.DM(np.concatenate(ms))))
+            self.labels += [(loop, p.name, "peak sensitivity", wk) for p in plants.plants for wk in w]
+        # |L_ten| >= CROSSOVER_FLOOR at every crossover-grid point below w_c, for the objective
+        # members; the switch frees the points above w_c smoothly
+        obj = [p for p in plants.plants if p.objective]
+        if obj:
+            Lt, _ = loops_at([(p, wx) for p in obj], compensators(wx))
+            re, im = Lt.re, Lt.im
+            lw = ca.DM(np.tile(np.log(wx), len(obj)))
+            switch = 0.5 * (1.0 + ca.tanh(0.5 * ((lw - y) / crossover_step - SWITCH_SHIFT)))
+            a = re * re + im * im
+            g.append(a / (CROSSOVER_FLOOR ** 2 + a) - 0.5 + switch)
+            self.labels += [("tension_loop", p.name, "|L| >= 1 below the crossover", wk) for p in obj for wk in wx]
+        # |L_ten(e^{j w_c T})| >= 1, the plant evaluated symbolically at w_c
+        wcs = ca.exp(zs[n])
+        for p in obj:
+            lt_c, _ = broken_loops(plant_at_symbolic(p, wcs), cvel.at(wcs) * p.velocity_gain,
+                                   cten.at(wcs) * p.tension_gain, gs)
+            fc = ca.Function("crossover", [zs], [1.0 - 1.0 / lt_c.abs2()])
+            g.append(fc(z))
+            self.labels.append(("tension_loop", p.name, "crossover", ("z", n)))
+        # |L_ten| at least the start design's below spec.tension_gain_hold_rad_s, every member
+        if spec.tension_gain_hold_rad_s is not None:
+            from tapeid.tune.verify import loop_functions
+            wl = wx[wx <= spec.tension_gain_hold_rad_s][::3]
+            if len(wl):
+                Lt, _ = loops_at([(p, wl) for p in plants.plants], compensators(wl))
+                ref = spec.tension_gain_hold_fraction * np.concatenate(
+                    [np.abs(loop_functions(spec.start, p)(wl)[0]) for p in plants.plants])
+                g.append(outside(Lt.re, Lt.im, 0.0, ca.DM(ref)))
+                self.labels += [("tension_loop", p.name, "low-frequency gain hold", wk) for p in plants.plants
+                                for wk in wl]
+        # the velocity loop's (lowest) crossover in [w_v, ratio w_v]: |L_vel| >= 1 on the crossover
+        # grid below w_v and at w_v, |L_vel| <= 1 at ratio w_v (nominal members)
+        nominal = plants.nominal
+        if velocity_hold:
+            hold = [(p, np.append(wx[wx < wv], wv)) for p, wv in zip(nominal, velocity_hold)]
+            _, Lv = loops_at(hold)
+            re, im = Lv.re, Lv.im
+            g.append(outside(re, im, 0.0, 1.0))
+            self.labels += [("velocity_loop", p.name, "velocity crossover hold", wk) for p, wh in hold for wk in wh]
+            if velocity_max_ratio is not None:
+                up = [(p, np.array([wv * velocity_max_ratio])) for p, wv in zip(nominal, velocity_hold)]
+                _, Lv = loops_at(up)
+                re, im = Lv.re, Lv.im
+                g.append(1.0 - (re * re + im * im))
+                self.labels += [("velocity_loop", p.name, f"velocity crossover <= {velocity_max_ratio:g} x start",
+                                 float(wu[0])) for p, wu in up]
         gvec = ca.vertcat(*g)
         self.lbg = np.zeros(gvec.shape[0])
         self.g_fun = ca.Function("g", [z], [gvec])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": spec.max_iter,
-                "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
-                "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes", "ipopt.constr_viol_tol": 1e-7}
+                "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes", "expand": EXPAND,
+                **{f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}}
         self.solver = ca.nlpsol("tune", "ipopt", {"x": z, "f": -z[n], "g": gvec}, opts)
 
     def start_vector(self, values: Sequence[float], wc: float) -> np.ndarray:

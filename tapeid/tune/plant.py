@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +61,14 @@ class RadiusPlant:
         Fitted input delay tau [s].
     continuous : LinearModel
         The linearisation it was sampled from (frozen radii not removed).
+    case : str
+        Operating case (`tapeid.tune.spec.PlantCase`; "" the nominal: the fit, the design's gains).
+    velocity_gain, tension_gain : float
+        Factors on the loop gains in this case (the design's schedule).
+    goals : mapping loop -> LoopGoals, or None
+        Goals of this case (None: the spec's).
+    objective : bool
+        The case's tension crossover is maximised (bounded below by w_c).
     """
 
     label: str
@@ -75,6 +83,16 @@ class RadiusPlant:
     De: np.ndarray
     delay: float
     continuous: LinearModel
+    case: str = ""
+    velocity_gain: float = 1.0
+    tension_gain: float = 1.0
+    goals: object = None
+    objective: bool = True
+
+    @property
+    def name(self) -> str:
+        """``radius`` or ``radius / case``."""
+        return self.label if not self.case else f"{self.label} / {self.case}"
 
     def frequency_response(self, w_rad_s) -> np.ndarray:
         """D(e^{j w T}), shape (nw, 2 outputs [V, T], 2 inputs [v_i, t_i])."""
@@ -123,7 +141,12 @@ class PlantSet:
 
     @property
     def labels(self) -> tuple[str, ...]:
-        return tuple(p.label for p in self.plants)
+        return tuple(p.name for p in self.plants)
+
+    @property
+    def nominal(self) -> tuple[RadiusPlant, ...]:
+        """The members of the nominal case (the fit at the design's gains)."""
+        return tuple(p for p in self.plants if not p.case)
 
 
 def _integral(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -198,7 +221,7 @@ def radii_for(position: str, fit: FitResult) -> tuple[float, float]:
 
 
 def build_plant_set(fit: FitResult, cases, T: float, source: str = "<fit>",
-                    speed: float | None = None, tension: float | None = None) -> PlantSet:
+                    speed: float | None = None, tension: float | None = None, operating_cases=()) -> PlantSet:
     """Linearise and sample ``fit`` at every radius case.
 
     Parameters
@@ -209,9 +232,16 @@ def build_plant_set(fit: FitResult, cases, T: float, source: str = "<fit>",
         Controller sample period [s].
     speed, tension : float, optional
         Operating speed [m/s] and tension [N]; default the fit's.
+    operating_cases : sequence of `tapeid.tune.spec.PlantCase`
+        Further cases, each at every radius, after the nominal ones.
     """
     model = fit.transport_model()
     plants = []
+    for oc in operating_cases:
+        bad = sorted(set(oc.plant) - set(fit.plant.as_dict()))
+        if bad:
+            raise ParameterError(f"[[plant.case]] '{oc.label}'.plant: unknown plant parameter(s) {bad}; "
+                                 f"valid: {sorted(fit.plant.as_dict())}")
     for label, r1, r2 in cases:
         for name, r in (("r1", r1), ("r2", r2)):
             if not fit.plant.r_inner * (1 - 1e-9) <= r <= fit.plant.r_outer * (1 + 1e-9):
@@ -222,4 +252,12 @@ def build_plant_set(fit: FitResult, cases, T: float, source: str = "<fit>",
         lin = fit.linear_model(r1, r2, speed, tension)
         De = decoupling_matrix(model, fit.plant, r1, r2)
         plants.append(sample_plant(lin, De, T, label))
+    nominal = list(plants)
+    for oc in operating_cases:
+        fc = replace(fit, plant=fit.plant.with_values(**oc.plant)) if oc.plant else fit
+        for p in nominal:
+            lin = fc.linear_model(p.r1, p.r2, speed, tension) if oc.plant else p.continuous
+            sp = sample_plant(lin, p.De, T, p.label) if oc.plant else p
+            plants.append(replace(sp, case=oc.label, velocity_gain=oc.velocity_gain, tension_gain=oc.tension_gain,
+                                  goals=oc.goals, objective=oc.objective))
     return PlantSet(tuple(plants), fit, source)

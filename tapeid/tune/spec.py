@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
@@ -51,6 +51,25 @@ class RadiusCase:
 
 
 @dataclass(frozen=True)
+class PlantCase:
+    """An operating case of the plant set, applied at every radius.
+
+    ``plant`` overrides nominal plant parameters of the fit (e.g. ``K`` [N/m]: the stiff tape at
+    rest, before the air film builds); ``velocity_gain`` and ``tension_gain`` multiply the loop
+    gains (the design's gain schedule, section III-B); ``goals`` replace the spec's goals of a
+    loop in this case (None: the spec's); ``objective``: the case's tension crossover is bounded
+    below by the optimised w_c too.
+    """
+
+    label: str
+    plant: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    velocity_gain: float = 1.0
+    tension_gain: float = 1.0
+    goals: Mapping[str, LoopGoals] | None = None
+    objective: bool = False
+
+
+@dataclass(frozen=True)
 class TuneSpec:
     """A validated tuning spec.
 
@@ -63,6 +82,13 @@ class TuneSpec:
     goals : mapping loop -> LoopGoals
     hold_velocity_crossover : bool
         Keep the velocity crossover at every radius at least at the start design's.
+    velocity_max_ratio : float or None
+        ... and at most this factor above it.
+    tension_gain_hold_rad_s : float or None
+        Keep |L_ten| at least at the start design's at every frequency below this [rad/s], for
+        every member of the plant set (the low-frequency tension regulation of the start-up),
+        times ``tension_gain_hold_fraction``.
+    cases : tuple of PlantCase
     w_min, w_max_fraction : float
         Frequency grid from ``w_min`` [rad/s] to ``w_max_fraction`` of Nyquist, ``points`` log-spaced.
     starts, seed, max_iter : int
@@ -91,6 +117,10 @@ class TuneSpec:
     max_iter: int
     convex_start: bool
     description: str = ""
+    cases: tuple[PlantCase, ...] = ()
+    velocity_max_ratio: float | None = None
+    tension_gain_hold_rad_s: float | None = None
+    tension_gain_hold_fraction: float = 1.0
 
 
 class _Ctx:
@@ -147,7 +177,7 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
     start = load_design(start_path)
 
     pl = c.table(top["plant"], "[plant]")
-    c.keys(pl, "[plant]", ("radius", "speed_m_s", "tension_n", "required_effects"), ("radius",))
+    c.keys(pl, "[plant]", ("radius", "speed_m_s", "tension_n", "required_effects", "case"), ("radius",))
     speed = c.number(pl, "speed_m_s", "[plant]", -50.0, 50.0) if "speed_m_s" in pl else None
     tension = c.number(pl, "tension_n", "[plant]", 1e-6, 100.0) if "tension_n" in pl else None
     req = pl.get("required_effects", [])
@@ -176,17 +206,52 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
                                     c.number(rd, "r2_mm", key, 1e-3, 1e4) * 1e-3))
 
     gd = c.table(top.get("goals", {}), "[goals]")
-    c.keys(gd, "[goals]", LOOPS + ("hold_velocity_crossover",))
+    c.keys(gd, "[goals]", LOOPS + ("hold_velocity_crossover", "velocity_crossover_max_ratio",
+                                    "hold_tension_gain_below_rad_s", "hold_tension_gain_fraction"))
     hold = gd.get("hold_velocity_crossover", True)
     if not isinstance(hold, bool):
         raise c.fail("[goals].hold_velocity_crossover", f"{hold!r}; expected true or false")
-    goals = {}
-    for lp in LOOPS:
-        g = c.table(gd.get(lp, {}), f"[goals.{lp}]")
-        c.keys(g, f"[goals.{lp}]", ("pm_deg", "gm_db", "ms_db"))
-        goals[lp] = LoopGoals(c.number(g, "pm_deg", f"[goals.{lp}]", 0.0, 89.0, 45.0),
-                              c.number(g, "gm_db", f"[goals.{lp}]", 0.0, 40.0, 6.0),
-                              c.number(g, "ms_db", f"[goals.{lp}]", 0.1, 40.0, 6.0))
+    vmax = c.number(gd, "velocity_crossover_max_ratio", "[goals]", 1.05, 100.0) \
+        if "velocity_crossover_max_ratio" in gd else None
+    lf_hold = c.number(gd, "hold_tension_gain_below_rad_s", "[goals]", 1e-3, 1e4) \
+        if "hold_tension_gain_below_rad_s" in gd else None
+    lf_frac = c.number(gd, "hold_tension_gain_fraction", "[goals]", 1e-3, 10.0, 1.0)
+    if vmax is not None and not hold:
+        raise c.fail("[goals].velocity_crossover_max_ratio", "needs hold_velocity_crossover = true")
+
+    def loop_goals(g: Mapping, key: str, base: LoopGoals | None = None) -> LoopGoals:
+        g = c.table(g, key)
+        c.keys(g, key, ("pm_deg", "gm_db", "ms_db"))
+        b = base or LoopGoals()
+        return LoopGoals(c.number(g, "pm_deg", key, 0.0, 89.0, b.pm_deg), c.number(g, "gm_db", key, 0.0, 40.0, b.gm_db),
+                         c.number(g, "ms_db", key, 0.1, 40.0, b.ms_db))
+
+    goals = {lp: loop_goals(gd.get(lp, {}), f"[goals.{lp}]") for lp in LOOPS}
+
+    cases = []
+    raw_cases = pl.get("case", [])
+    if not isinstance(raw_cases, list):
+        raise c.fail("[[plant.case]]", "expected an array of tables")
+    for i, cd in enumerate(raw_cases):
+        key = f"[[plant.case]] #{i + 1}"
+        cd = c.table(cd, key)
+        c.keys(cd, key, ("label", "plant", "velocity_gain", "tension_gain", "goals", "objective"), ("label",))
+        if not isinstance(cd["label"], str) or not cd["label"]:
+            raise c.fail(f"{key}.label", "expected a non-empty string")
+        over = c.table(cd.get("plant", {}), f"{key}.plant")
+        for k in over:
+            c.number(over, k, f"{key}.plant", 1e-12, 1e12)
+        cg = None
+        if "goals" in cd:
+            gt = c.table(cd["goals"], f"{key}.goals")
+            c.keys(gt, f"{key}.goals", LOOPS)
+            cg = MappingProxyType({lp: loop_goals(gt.get(lp, {}), f"{key}.goals.{lp}", goals[lp]) for lp in LOOPS})
+        obj = cd.get("objective", False)
+        if not isinstance(obj, bool):
+            raise c.fail(f"{key}.objective", f"{obj!r}; expected true or false")
+        cases.append(PlantCase(cd["label"], MappingProxyType({k: float(v) for k, v in over.items()}),
+                               c.number(cd, "velocity_gain", key, 1e-3, 1e3, 1.0),
+                               c.number(cd, "tension_gain", key, 1e-3, 1e3, 1.0), cg, obj))
 
     gr = c.table(top.get("grid", {}), "[grid]")
     c.keys(gr, "[grid]", ("w_min_rad_s", "w_max_fraction_of_nyquist", "points"))
@@ -230,7 +295,7 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
     return TuneSpec(top["name"], source, start_path, start, objective, tuple(params), tuple(radii),
                     MappingProxyType(goals), hold,
                     tuple(req), speed, tension, w_min, w_frac, points, starts, seed, max_iter, convex,
-                    top.get("description", ""))
+                    top.get("description", ""), tuple(cases), vmax, lf_hold, lf_frac)
 
 
 def load_spec(path: str | os.PathLike) -> TuneSpec:

@@ -2,9 +2,9 @@
 
 `tune` builds the plant set of the spec from the fit, measures the start design
 (`tapeid.tune.verify`), solves the NLP (`tapeid.tune.nlp`) from ``spec.starts`` starting points
-(in this order: the convex layer's result (`tapeid.tune.convex`, a start certified on the grid)
-when ``spec.convex_start``; the start design detuned until its sampled loop is stable, `detuned_starts`;
-the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
+(in this order: the start design detuned until its sampled loop is stable, `detuned_starts`; the
+convex layer's result (`tapeid.tune.convex`, a start certified on the grid) when
+``spec.convex_start``; the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
 radius with the largest verified tension crossover (least over the radii). When no candidate
 meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
 and the best margins reached.
@@ -90,7 +90,33 @@ def plant_set_for(spec: TuneSpec, fit: FitResult, source: str = "<fit>") -> Plan
     for c in spec.radii:
         r1, r2 = radii_for(c.position, fit) if c.position else (c.r1, c.r2)
         cases.append((c.label, r1, r2))
-    return build_plant_set(fit, cases, spec.start.sample_time, source, spec.speed, spec.tension)
+    return build_plant_set(fit, cases, spec.start.sample_time, source, spec.speed, spec.tension, spec.cases)
+
+
+def objective_crossover(check: Verification, spec: TuneSpec) -> float:
+    """The crossover the NLP maximises, as verified: the least tension crossover [rad/s] over the
+    radii of the nominal case and of every case marked ``objective``."""
+    cases = [""] + [c.label for c in spec.cases if c.objective]
+    return min(check.crossover("tension_loop", c) for c in cases)
+
+
+def velocity_in_range(check: Verification, spec: TuneSpec, hold) -> bool:
+    """The verified velocity crossover at each radius within [hold, ratio hold] (1 % slack)."""
+    if not hold:
+        return True
+    ratio = spec.velocity_max_ratio or math.inf
+    return all(0.99 * h <= m.crossover_rad_s <= 1.01 * ratio * h for m, h in zip(check.of("velocity_loop"), hold))
+
+
+def consistent_start(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, values, fallback: float = 100.0) -> np.ndarray:
+    """The NLP's start for tuned ``values``, with w_c just below the design's own verified
+    (lowest) crossover (coarse grid), so that the crossover constraints hold at the start: IPOPT
+    from a w_c the design does not reach can drive w_c to its lower bound and stall."""
+    try:
+        wc = objective_crossover(verify(apply(spec.start, spec.parameters, values), plants, n=2000), spec)
+    except ParameterError:
+        wc = math.nan
+    return nlp.start_vector(values, 0.97 * wc if math.isfinite(wc) and wc > spec.w_min else fallback)
 
 
 def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, keep: int = 1) -> list[np.ndarray]:
@@ -116,9 +142,9 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
                 continue
             if all(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(d, p)))) < 1.0 for p in plants.plants):
                 z = nlp.start_vector(v, wc * gain)
-                scored.append((nlp.binding(z)[0], z))
+                scored.append((nlp.binding(z)[0], v))
     scored.sort(key=lambda t: -t[0])
-    return [z for _, z in scored[:keep]]
+    return [consistent_start(spec, plants, nlp, v, wc) for _, v in scored[:keep]]
 
 
 def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
@@ -133,12 +159,12 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
                              "has no crossover at some radius; set it false")
     say(f"start design '{spec.start.name}': tension crossover {start_check.crossover('tension_loop'):.1f} rad/s "
         f"(least over {len(plants.plants)} radii)")
-    nlp = TuningNLP(spec, plants, hold)
+    nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio)
     say(f"NLP: {nlp.n} parameters, {len(nlp.lbg)} constraints on {len(nlp.grid)} frequencies")
-    wc0 = start_check.crossover("tension_loop")
+    wc0 = objective_crossover(start_check, spec)
     wc0 = wc0 if math.isfinite(wc0) else 100.0
     detuned = detuned_starts(spec, plants, nlp, wc0)
-    starts = []
+    starts = list(detuned)
     convex = None
     if spec.convex_start and detuned:
         d0 = apply(spec.start, spec.parameters, np.exp(detuned[0][:nlp.n]))
@@ -152,11 +178,12 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
             say(f"convex layer (Clarabel): {convex.iterations} iterations, {convex.status}, {convex.elapsed_s:.2f} s; "
                 f"verified: {'meets the goals' if cchk.meets(spec.goals) else 'misses a goal'}, tension crossover "
                 f"{cchk.crossover('tension_loop'):.1f} rad/s")
-            wcc = cchk.crossover("tension_loop")
-            starts.append(nlp.start_vector(convex.values, wcc if math.isfinite(wcc) else wc0))
-    starts += detuned + [nlp.start_vector([p.start for p in spec.parameters], wc0)]
-    starts += [nlp.start_vector(v, wc0) for v in extra_starts]
-    starts = starts[:spec.starts] + nlp.random_starts(max(spec.starts - len(starts), 0), spec.seed)
+            wcc = objective_crossover(cchk, spec)
+            starts.append(consistent_start(spec, plants, nlp, convex.values, wc0))
+    starts += [consistent_start(spec, plants, nlp, [p.start for p in spec.parameters], wc0)]
+    starts += [consistent_start(spec, plants, nlp, v, wc0) for v in extra_starts]
+    starts = starts[:spec.starts] + [consistent_start(spec, plants, nlp, np.exp(z[:nlp.n]), wc0) for z in
+                                     nlp.random_starts(max(spec.starts - len(starts), 0), spec.seed)]
     runs, best = [], None
     for i, z0 in enumerate(starts):
         sol = nlp.solve(z0)
@@ -169,9 +196,13 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
                 say(msg + f"; rejected ({exc})")
                 continue
             chk = verify(d, plants)
-            ok = chk.meets(spec.goals)
-            msg += f"; verified: {'meets the goals' if ok else 'misses a goal'}, tension crossover {chk.crossover('tension_loop'):.1f} rad/s"
-            if ok and (best is None or chk.crossover("tension_loop") > best[2].crossover("tension_loop")):
+            ok = chk.meets(spec.goals) and velocity_in_range(chk, spec, hold)
+            fails = chk.failures(spec.goals)
+            msg += (f"; verified: {'meets the goals' if ok else 'misses a goal'}"
+                    + (f" ({fails[0]})" if fails else "" if ok else " (velocity crossover out of range)")
+                    + f", tension crossover {chk.crossover('tension_loop'):.1f} rad/s (objective "
+                      f"{objective_crossover(chk, spec):.1f})")
+            if ok and (best is None or objective_crossover(chk, spec) > objective_crossover(best[2], spec)):
                 best = (sol, d, chk)
         say(msg)
     total = sum(r.iterations for r in runs)
@@ -184,7 +215,8 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
         reach = ""
         if chk is not None:
             reach = "; best margins reached: " + ", ".join(
-                f"{m.loop}@{m.radius}: PM {m.pm_deg:.1f} deg, GM {m.gm_db:.1f} dB, Ms {m.ms_db:.1f} dB"
+                f"{m.loop}@{m.radius}{' (' + m.case + ')' if m.case else ''}: PM {m.pm_deg:.1f} deg, "
+                f"GM {m.gm_db:.1f} dB, Ms {m.ms_db:.1f} dB"
                 for m in chk.margins)
         raise InfeasibleSpecError(f"{spec.source}: the goals cannot all hold with this structure and bounds; "
                                   f"binding constraint: {closest.binding}{reach}", closest.status, closest.binding, chk)

@@ -21,7 +21,9 @@ each radius and loop (broken with the other closed, `tapeid.tune.loopresp`):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+from typing import Mapping
 
 import numpy as np
 from scipy.linalg import block_diag
@@ -49,9 +51,11 @@ class LoopMargins:
     pm_at_rad_s: float
     gm_at_rad_s: float
     ms_at_rad_s: float
+    case: str = ""
 
     def to_dict(self) -> dict:
-        return {"loop": self.loop, "radius": self.radius, "crossover_rad_s": _num(self.crossover_rad_s),
+        return {"loop": self.loop, "radius": self.radius, "case": self.case,
+                "crossover_rad_s": _num(self.crossover_rad_s),
                 "pm_deg": _num(self.pm_deg), "gm_db": _num(self.gm_db), "ms_db": _num(self.ms_db),
                 "disk_margin": _num(self.disk_margin)}
 
@@ -62,37 +66,62 @@ def _num(v: float):
 
 @dataclass(frozen=True)
 class Verification:
-    """Margins of both loops at every radius, and closed-loop stability."""
+    """Margins of both loops at every member of the plant set (radius, case), and closed-loop stability.
+
+    ``crossover``, ``of`` and the margin table default to the nominal case (``case == ""``: the
+    fit at the design's gains); ``case_goals`` holds the goals of the other cases that have their own.
+    """
 
     margins: tuple[LoopMargins, ...]
-    max_pole_radius: tuple[float, ...]  # per radius, max |z| of the closed loop
+    max_pole_radius: tuple[float, ...]  # per member of the plant set, max |z| of the closed loop
+    case_goals: Mapping[str, Mapping] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def stable(self) -> bool:
         return all(r < 1.0 for r in self.max_pole_radius)
 
-    def of(self, loop: str) -> tuple[LoopMargins, ...]:
-        return tuple(m for m in self.margins if m.loop == loop)
+    def of(self, loop: str, case: str | None = "") -> tuple[LoopMargins, ...]:
+        """Margins of ``loop`` in ``case`` ("": nominal; None: every case)."""
+        return tuple(m for m in self.margins if m.loop == loop and (case is None or m.case == case))
 
-    def crossover(self, loop: str) -> float:
-        """Least crossover [rad/s] of ``loop`` over the radii."""
-        return min(m.crossover_rad_s for m in self.of(loop))
+    @property
+    def cases(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(m.case for m in self.margins))
+
+    def crossover(self, loop: str, case: str = "") -> float:
+        """Least crossover [rad/s] of ``loop`` over the radii (nominal case by default)."""
+        return min(m.crossover_rad_s for m in self.of(loop, case))
+
+    def failures(self, goals) -> tuple[str, ...]:
+        """Each missed goal as text (loop, radius, case, value against bound); unstable members too."""
+        out = []
+        for m in self.margins:
+            g = self.case_goals.get(m.case, goals)[m.loop]
+            where = f"{m.loop} at '{m.radius}'" + (f" ({m.case})" if m.case else "")
+            if m.pm_deg < g.pm_deg - 1e-6:
+                out.append(f"{where}: PM {m.pm_deg:.1f} < {g.pm_deg:g} deg")
+            if m.gm_db < g.gm_db - 1e-6:
+                out.append(f"{where}: GM {m.gm_db:.2f} < {g.gm_db:g} dB")
+            if m.ms_db > g.ms_db + 1e-6:
+                out.append(f"{where}: Ms {m.ms_db:.2f} > {g.ms_db:g} dB")
+        out += [f"closed loop #{i} unstable (max |z| = {r:.4f})" for i, r in enumerate(self.max_pole_radius) if r >= 1]
+        return tuple(out)
 
     def meets(self, goals) -> bool:
-        """True when every loop meets its `LoopGoals` at every radius and the loop is stable."""
-        return self.stable and all(
-            m.pm_deg >= goals[m.loop].pm_deg - 1e-6 and m.gm_db >= goals[m.loop].gm_db - 1e-6
-            and m.ms_db <= goals[m.loop].ms_db + 1e-6 for m in self.margins)
+        """True when every loop meets its `LoopGoals` (a case's own, where it has them) at every
+        member of the plant set and every closed loop is stable."""
+        return not self.failures(goals)
 
 
 def loop_functions(design: ControllerDesign, plant: RadiusPlant):
-    """``w -> (L_ten, L_vel)`` of the sampled loops of ``design`` on ``plant``."""
+    """``w -> (L_ten, L_vel)`` of the sampled loops of ``design`` on ``plant`` (its case's gain factors)."""
     dd = discretize(design)
+    kv, kt = plant.velocity_gain, plant.tension_gain
 
     def f(w):
         w = np.atleast_1d(np.asarray(w, dtype=float))
-        return loops_numeric(plant.frequency_response(w), dd.velocity.frequency_response(w),
-                             dd.tension.frequency_response(w), design.tension_sensor_gain)
+        return loops_numeric(plant.frequency_response(w), kv * dd.velocity.frequency_response(w),
+                             kt * dd.tension.frequency_response(w), design.tension_sensor_gain)
     return f
 
 
@@ -161,7 +190,8 @@ def closed_loop_matrix(design: ControllerDesign, plant: RadiusPlant) -> np.ndarr
     Av, Bv, Cv, Dv = dd.velocity.state_space()
     At, Bt, Ct, Dt = dd.tension.state_space()
     Ac, Bc, Cc, Dc = block_diag(Av, At), block_diag(Bv, Bt), block_diag(Cv, Ct), block_diag(Dv, Dt)
-    G = np.diag([1.0, design.tension_sensor_gain])  # errors: e = -G y (zero references)
+    # errors: e = -G y (zero references), the case's gain factors on the compensator inputs
+    G = np.diag([plant.velocity_gain, plant.tension_gain * design.tension_sensor_gain])
     top = np.hstack([Ap - Bp @ Dc @ G @ Cp, Bp @ Cc])
     bot = np.hstack([-Bc @ G @ Cp, Ac])
     return np.vstack([top, bot])
@@ -169,15 +199,18 @@ def closed_loop_matrix(design: ControllerDesign, plant: RadiusPlant) -> np.ndarr
 
 def verify(design: ControllerDesign, plants: PlantSet, n: int = 20000) -> Verification:
     """Margins of both loops of ``design`` at every radius of ``plants``, and closed-loop stability."""
-    out, poles = [], []
+    out, poles, cg = [], [], {}
     w = verification_grid(design.sample_time, n)
     for p in plants.plants:
         f = loop_functions(design, p)
         wn = math.pi / design.sample_time
-        out.append(loop_margins(lambda x: f(x)[0], w, "tension_loop", p.label, wn))
-        out.append(loop_margins(lambda x: f(x)[1], w, "velocity_loop", p.label, wn))
+        for i, loop in enumerate(LOOP_NAMES):
+            m = loop_margins(lambda x: f(x)[i], w, loop, p.label, wn)
+            out.append(replace(m, case=p.case))
         poles.append(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(design, p))))))
-    return Verification(tuple(out), tuple(poles))
+        if p.case and p.goals is not None:
+            cg[p.case] = p.goals
+    return Verification(tuple(out), tuple(poles), MappingProxyType(cg))
 
 
 def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n: int = 3000) -> dict:
@@ -192,8 +225,8 @@ def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n
     T = design.sample_time
     dd = discretize(design)
     P = control.ss(*plant.state_space(), dt=T)
-    Cv = control.ss(*dd.velocity.state_space(), dt=T)
-    Ct = control.ss(*dd.tension.state_space(), dt=T) * design.tension_sensor_gain
+    Cv = control.ss(*dd.velocity.state_space(), dt=T) * plant.velocity_gain
+    Ct = control.ss(*dd.tension.state_space(), dt=T) * (design.tension_sensor_gain * plant.tension_gain)
     zero = control.ss([], [], [], [[0.0]], dt=T)
     if loop == "tension_loop":
         inner = control.feedback(P, control.append(Cv, zero))  # velocity loop closed
