@@ -34,8 +34,10 @@ from tapeid.model.physics import TransportModel
 from tapeid.report import Settings, Stage, StageOutput, run_batch
 from tapeid.report import export
 from tapeid.report.batch import STATE_FILE, discover
-from tapeid.report.html import resolve
-from tapeid.report.pipeline import count, q, validate
+from tapeid.ident.fit import FitResult
+from tapeid.report.html import Page, _tune_section, resolve
+from tapeid.report.pipeline import Context, count, q, validate
+from tapeid.report.pipeline import tune as tune_stage
 from tapeid.report.progress import Progress
 
 FS = 500.0
@@ -494,3 +496,22 @@ def test_exports_python_control_matlab_and_csv(serial):
     np.testing.assert_allclose(table[:, header.index("u2->T_mag_db")], frf.magnitude_db("u2->T"), rtol=1e-8)
     np.testing.assert_allclose(table[:, header.index("u1->T_phase_deg")], frf.phase_deg("u1->T"), rtol=1e-8, atol=1e-8)
     assert np.isfinite(table).all()
+
+
+def test_tune_stage_tunes_the_fitted_plant_and_the_page_shows_its_margins():
+    """The --tune stage on the fit of paper-fig4 (tests/data/fit-paper-fig4.json): the tuned
+    design's verified crossover beats the starting design's, and its margins reach the page."""
+    root = Path(__file__).resolve().parent
+    fit = FitResult.from_json(json.loads((root / "data" / "fit-paper-fig4.json").read_text()))
+    spec = root.parent / "design" / "tune.toml"
+    ctx = Context(root, Settings(tune_spec=str(spec), tune_spec_text=spec.read_text()),
+                  {"identify": StageOutput({}, {"fit": fit})})
+    out = tune_stage(ctx)
+    sec = out.section
+    assert sec["stable"] is True and sec["solver_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert sec["crossover_rad_s"] >= sec["start_crossover_rad_s"]["tension_loop"]
+    nominal = [m for m in sec["margins"] if m["loop"] == "tension_loop" and m["case"] in ("nominal", "", None)]
+    assert nominal and all(m["pm_deg"] >= 45.0 - 0.5 and m["gm_db"] >= 6.0 - 0.1 for m in nominal)
+    doc = {"stages": {"tune": sec}}
+    html = _tune_section(Page(doc, "t"), sec, "stages|tune|")
+    assert "Tuned design" in html and f'{sec["crossover_rad_s"]:.4g}' in html

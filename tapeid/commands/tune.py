@@ -48,17 +48,6 @@ def margin_table(title: str, check: Verification) -> str:
     return "\n".join(lines)
 
 
-def result_json(result: TuneResult, path: Path) -> dict:
-    """The ``--json`` object."""
-    return {"crossover_rad_s": result.crossover_rad_s(),
-            "start_crossover_rad_s": {lp: result.start_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")},
-            "margins": [m.to_dict() for m in result.tuned_check.margins],
-            "start_margins": [m.to_dict() for m in result.start_check.margins],
-            "stable": result.tuned_check.stable,
-            "solver_status": result.solver_status, "iterations": result.iterations,
-            "total_iterations": result.total_iterations, "elapsed_s": result.elapsed_s, "design": str(path)}
-
-
 def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)
     fit = load_fit(args.plant)
@@ -68,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(f"tuned-{spec.name}.toml")
     save_design(result.tuned, out)
     if args.json:
-        print(json.dumps(result_json(result, out), indent=2))
+        print(json.dumps(result.to_json(str(out)), indent=2))
         return 0
     print(margin_table(f"start design '{result.start.name}' (loop-at-a-time, discrete at "
                        f"{result.start.sample_rate_hz:g} Hz, fitted delay):", result.start_check))

@@ -156,7 +156,11 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
         p.add(_optional_section(diag))
     if doc["settings"].get("tune_spec") or "tune" in st:
         p.add("<h2>Tuned controller</h2>")
-        p.add(_optional_section(st.get("tune")))
+        tuned = st.get("tune")
+        if tuned and tuned.get("available") is not False:
+            p.add(_tune_section(p, tuned, "stages|tune|"))
+        else:
+            p.add(_optional_section(tuned))
     p.add("<h2>Warnings</h2>")
     if doc["warnings"]:
         p.add('<ul class="warn">' + "".join(f"<li>[{esc(w['stage'])}] {esc(w['message'])}</li>"
@@ -220,6 +224,22 @@ def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
     if untestable:
         out.append("<p>What these data cannot test:</p><ul>" + "".join(
             f"<li>{esc(e)}: {esc(why)}</li>" for e, why in untestable.items()) + "</ul>")
+    return "".join(out)
+
+
+def _tune_section(p: Page, t: Mapping[str, Any], b: str) -> str:
+    """Margins of the starting and the tuned design per loop, radius and schedule case."""
+    out = [f"<p>IPOPT {esc(t['solver_status'])}, {p.num(b + 'iterations')} iterations, "
+           f"{p.num(b + 'elapsed_s')} s; closed loops {'stable' if t['stable'] else 'UNSTABLE'} at every radius. "
+           f"Tension-loop crossover (least over the radii): {p.num(b + 'crossover_rad_s')} rad/s, against "
+           f"{p.num(b + 'start_crossover_rad_s|tension_loop')} rad/s for the starting design.</p>"]
+    for key, title in (("start_margins", "Starting design"), ("margins", "Tuned design")):
+        rows = [[esc(m["loop"]), esc(m["radius"]), esc(m.get("case", "")),
+                 p.num(f"{b}{key}|{k}|crossover_rad_s"), p.num(f"{b}{key}|{k}|pm_deg"),
+                 p.num(f"{b}{key}|{k}|gm_db"), p.num(f"{b}{key}|{k}|ms_db"), p.num(f"{b}{key}|{k}|disk_margin")]
+                for k, m in enumerate(t.get(key, []))]
+        out.append(f"<h3>{title}</h3>" + _table(["loop", "radius", "case", "crossover [rad/s]", "PM [deg]",
+                                                  "GM [dB]", "Ms [dB]", "disk margin"], rows))
     return "".join(out)
 
 

@@ -36,10 +36,14 @@ from tapeid.data.matlab import has_mat_table, load_mat_dataset
 from tapeid.diagnose import diagnose as diagnose_dataset
 from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
+from tapeid.control.design import design_to_dict
 from tapeid.ident.fit_result import resolve_parameters
 from tapeid.ident.identify import DEFAULT_BAND_HZ
 from tapeid.ident.identify import identify as identify_dataset
 from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.tune.spec import load_spec
+from tapeid.tune.tuner import plant_set_for
+from tapeid.tune.tuner import tune as tune_design
 
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")
@@ -400,9 +404,20 @@ def diagnose(ctx: Context) -> StageOutput:
 
 
 def tune(ctx: Context) -> StageOutput:
-    """Tuning against the fitted model (``tapeid.tune``, issue 5); not connected yet."""
-    raise StageUnavailable(f"tuning (tapeid.tune, issue 5) is not connected to the report yet; --tune "
-                           f"{ctx.settings.tune_spec} was not applied")
+    """Tuning against the fitted model (`tapeid.tune`): the spec ``--tune SPEC.toml`` on the
+    plant set of the identify stage's fit, verified independently; the tuned design's loops
+    (numerator and denominator in s) go into the section."""
+    spec = load_spec(ctx.settings.tune_spec)
+    fit = ctx.need("identify", "fit")
+    result = tune_design(spec, plant_set_for(spec, fit, str(ctx.path)))
+    doc = result.to_json()
+    cross = doc["crossover_rad_s"]
+    section = {"crossover_rad_s": cross["tension_loop"], "crossover_by_loop": cross,
+               "start_crossover_rad_s": doc["start_crossover_rad_s"], "margins": doc["margins"],
+               "start_margins": doc["start_margins"], "stable": doc["stable"],
+               "solver_status": doc["solver_status"], "iterations": doc["iterations"],
+               "elapsed_s": doc["elapsed_s"], "design": design_to_dict(result.tuned)}
+    return StageOutput(section, {"tuned": result})
 
 
 DEFAULT_STAGES: tuple[Stage, ...] = (

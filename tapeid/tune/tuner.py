@@ -75,6 +75,16 @@ class TuneResult:
         """Least crossover over the radii of each loop of the tuned design [rad/s]."""
         return {lp: self.tuned_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")}
 
+    def to_json(self, design_path: str | None = None) -> dict:
+        """The JSON object of ``tapeid tune --json`` (``design``: the path the tuned design was written to)."""
+        return {"crossover_rad_s": self.crossover_rad_s(),
+                "start_crossover_rad_s": {lp: self.start_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")},
+                "margins": [m.to_dict() for m in self.tuned_check.margins],
+                "start_margins": [m.to_dict() for m in self.start_check.margins],
+                "stable": self.tuned_check.stable,
+                "solver_status": self.solver_status, "iterations": self.iterations,
+                "total_iterations": self.total_iterations, "elapsed_s": self.elapsed_s, "design": design_path}
+
 
 def plant_set_for(spec: TuneSpec, fit: FitResult, source: str = "<fit>") -> PlantSet:
     """The spec's radius cases of ``fit``, sampled at the start design's rate.
