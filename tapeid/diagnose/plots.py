@@ -62,7 +62,7 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     axes[1, 0].set_ylabel("phase [deg]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.get_layout_engine().set(rect=(0, 0.06, 1, 1))  # room for the figure legend below the axes
     return fig
 
 
