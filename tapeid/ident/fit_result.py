@@ -393,12 +393,4 @@ def response_mode(response, f_max: float, f_low: float = 0.1) -> tuple[float, fl
 
 def tension_mode(lin: LinearModel, f_max: float = 250.0, f_low: float = 1.0) -> tuple[float, float]:
     """Peak frequency [Hz] of |u1->T| of ``lin`` above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
-    f = np.geomspace(f_low, f_max, 4000)
-    g = transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)[:, 1, 0]
-    k = int(np.argmax(np.abs(g)))
-    lo, hi = f[max(k - 1, 0)], f[min(k + 1, len(f) - 1)]
-    fine = np.linspace(lo, hi, 400)
-    gk = transfer_matrix(lin.A, lin.B, lin.C, lin.D, fine, lin.delay)[:, 1, 0]
-    j = int(np.argmax(np.abs(gk)))
-    phase = np.unwrap(np.angle(np.concatenate([g[:k + 1], gk[j:j + 1]])))
-    return float(fine[j]), float(np.degrees(phase[0] - phase[-1]))
+    return response_mode(lambda f: transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)[:, 1, 0], f_max, f_low)
