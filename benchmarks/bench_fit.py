@@ -21,7 +21,9 @@ Targets: FD fit < 1 s, TD fit of 20 runs < 30 s, MC mean within 2 SE, variance <
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -31,6 +33,10 @@ from tapeid.ident.fit_time import TimeRecords
 from tapeid.ident.frf import FrequencyResponse
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim
 from tapeid.model.effects import make_effects
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_fit import TRUTH as SAMPLED_TRUTH  # noqa: E402  (the tests' simulated runs, shared)
+from test_fit import simulated_sampled_frf  # noqa: E402
 
 PLANT = PlantParameters.table_ii()
 OP = OperatingPoint()
@@ -148,28 +154,18 @@ def bench_time():
 
 def bench_sampled():
     print("== sampled data: 6 simulated runs (ZOH inputs, 500 Hz) -> estimate_frf_arrays (LPM) -> fit, 1..100 Hz ==")
-    from tapeid.ident.frf import estimate_frf_arrays
-
-    thin = PLANT.with_values(thickness=1e-9)  # radii frozen over the 2 s runs
-    model = TransportModel(make_effects(["transport_delay"]))
-    truth = thin.with_values(K=TRUTH["K"], D=TRUTH["D"])
-    p = model.parameter_vector(truth, {"transport_delay.tau": TRUTH["tau"]})
-    x0, u0 = trim(model, truth, OP, p)
-    rng = np.random.default_rng(11)
-    R, N = 6, 1024
-    d = 0.05 * rng.standard_normal((R, N, 2))
-    res = Simulator(model, 0.002, 4).simulate_runs(np.repeat(x0[None], R, 0), u0 + d, p)
-    y = np.stack([r.y for r in res]) + rng.standard_normal((R, N, 2)) * np.array([2e-4, 2e-3])
-    data = estimate_frf_arrays(u0 + d, y, d, 500.0, "instrumented").select(1.0, 100.0)
+    thin, data = simulated_sampled_frf(compile=True)
     for hold, aliases in ((None, 0), (0.002, 0), (0.002, 2)):
-        fit = FrequencyDomainFit(["K", "D", "tau"], hold=hold, aliases=aliases)
+        # the simulated velocities are instantaneous samples, not encoder differences
+        fit = FrequencyDomainFit(["K", "D", "tau"], hold=hold, aliases=aliases, velocity_average=False)
         t = time.perf_counter()
         fit.problem(data.freqs_hz, thin, OP)
         t_build = time.perf_counter() - t
         t = time.perf_counter()
         fit.fit(data, thin, OP)
         t_fit = time.perf_counter() - t
-        est = ", ".join(f"{n} {fit.params_[n]:.6g} +- {fit.se_[n]:.2g}" for n in TRUTH)
+        est = ", ".join(f"{n} {fit.params_[n]:.6g} +- {fit.se_[n]:.2g} (truth {SAMPLED_TRUTH[n]:g})"
+                        for n in SAMPLED_TRUTH)
         print(f"hold {hold}, aliases {aliases}: build {t_build:.1f} s, fit {t_fit * 1e3:.0f} ms; {est}; "
               f"2 cost/dof {2 * fit.cost_ / fit.result_.dof:.3f}")
 

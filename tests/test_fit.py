@@ -209,11 +209,15 @@ def test_time_records_refuse_nan():
         TimeRecords(rec.u, y, rec.radii, 0.002)
 
 
-def test_end_to_end_from_simulated_runs_through_the_frf_estimator():
+def simulated_sampled_frf(compile: bool = False):
+    """Six simulated runs of Table II with a 2 ms delay (ZOH inputs, 500 Hz, instrumented FRF 1-100 Hz).
+
+    Returns (plant, frf). A very thin tape keeps the radii (the operating point) fixed over the 2 s
+    runs: at 10 um r1 drifts by 1.2 mm per run at 5 m/s, which a fit at one operating point cannot
+    represent. Shared with benchmarks/bench_fit.py.
+    """
     from tapeid.ident.frf import estimate_frf_arrays
 
-    # A very thin tape keeps the radii (the operating point) fixed over the 2 s runs: at 10 um
-    # r1 drifts by 1.2 mm per run at 5 m/s, which a fit at one operating point cannot represent.
     thin = PLANT.with_values(thickness=1e-9)
     model = TransportModel(make_effects(["transport_delay"]))
     truth = thin.with_values(K=TRUTH["K"], D=TRUTH["D"])
@@ -222,9 +226,13 @@ def test_end_to_end_from_simulated_runs_through_the_frf_estimator():
     rng = np.random.default_rng(11)
     R, N = 6, 1024
     d = 0.05 * rng.standard_normal((R, N, 2))
-    res = Simulator(model, 0.002, 4, compile=False).simulate_runs(np.repeat(x0[None], R, 0), u0 + d, p)
+    res = Simulator(model, 0.002, 4, compile=compile).simulate_runs(np.repeat(x0[None], R, 0), u0 + d, p)
     y = np.stack([r.y for r in res]) + rng.standard_normal((R, N, 2)) * np.array([2e-4, 2e-3])
-    frf = estimate_frf_arrays(u0 + d, y, d, 500.0, "instrumented").select(1.0, 100.0)
+    return thin, estimate_frf_arrays(u0 + d, y, d, 500.0, "instrumented").select(1.0, 100.0)
+
+
+def test_end_to_end_from_simulated_runs_through_the_frf_estimator():
+    thin, frf = simulated_sampled_frf()
     # sampled data, held inputs; the simulated velocities are instantaneous samples, not encoder differences
     fit = FrequencyDomainFit(["K", "D", "tau"], hold=0.002, velocity_average=False).fit(frf, thin, OP)
     for name, value in TRUTH.items():

@@ -455,6 +455,11 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     (folder / "dataset.toml").write_text(toml)
     with pytest.raises(DatasetError, match=r"log\.mat, run 1, column 'omega1' \(variable 'bench\.w1'\), sample 10"):
         load_mat_dataset(folder)
+    # the same clock rule as the CSV reader (tapeid.data.dataset.check_clock): a dropped sample
+    late = dict(log, time=np.where(np.arange(1024) >= 500, log["time"] + 1.0 / FS, log["time"]))
+    scipy.io.savemat(folder / "log.mat", late)
+    with pytest.raises(DatasetError, match=r"log\.mat, run 1: sample 501, column 't': step .* the clock must be uniform"):
+        load_mat_dataset(folder)
 
 
 def test_exports_python_control_matlab_and_csv(serial):

@@ -32,6 +32,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from tapeid.errors import ParameterError
+from tapeid.files import read_toml
 
 try:  # Python >= 3.11
     import tomllib
@@ -416,13 +417,7 @@ def load_design(path: str | os.PathLike) -> ControllerDesign:
         message names the file and the key or block, and what is valid.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise ParameterError(f"{path}: design file not found") from exc
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{path}: not a valid TOML design file ({exc})") from exc
-    return design_from_dict(data, str(path))
+    return design_from_dict(read_toml(path, "design file", ParameterError), str(path))
 
 
 def _loop_table(loop: LoopDesign) -> dict[str, Any]:

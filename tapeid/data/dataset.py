@@ -26,12 +26,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from tapeid.errors import DatasetError, ParameterError
+from tapeid.files import read_toml
 from tapeid.model.parameters import PlantParameters
 
 FORMAT = "tapeid-dataset/1"
@@ -299,32 +295,38 @@ def _read_csv(csv_path: Path) -> tuple[list[str], np.ndarray]:
     return header, data
 
 
-def _check_clock(t: np.ndarray, fs: float, csv_path: Path) -> None:
-    """Refuse a clock that is not strictly increasing, not uniform, or not at `fs` (Hz)."""
+def check_clock(t: np.ndarray, fs: float, where: str, sample_label=None) -> None:
+    """Refuse a clock that is not strictly increasing, not uniform, or not at `fs` (Hz).
+
+    The one rule of the dataset format for every reader (CSV runs and MATLAB logs alike).
+    ``where`` names the file (and variable) in the message; ``sample_label(i)`` names sample ``i``
+    (0-based), by default as the CSV's data row and line.
+    """
+    label = sample_label or (lambda i: f"data row {i + 1} (line {i + 2})")
     if t.size < 2:
-        raise DatasetError(f"{csv_path}: {t.size} sample(s), expected at least 2")
+        raise DatasetError(f"{where}: {t.size} sample(s), expected at least 2")
     dt = np.diff(t)
     nonpos = np.flatnonzero(dt <= 0)
     if nonpos.size:
-        i = nonpos[0] + 1  # 0-based index of the offending sample -> data row i+1
+        i = nonpos[0] + 1  # 0-based index of the offending sample
         raise DatasetError(
-            f"{csv_path}: data row {i + 1} (line {i + 2}), column 't': t = {t[i]!r} s does not "
-            f"increase (previous row has t = {t[i - 1]!r} s); t must be strictly increasing"
+            f"{where}: {label(i)}, column 't': t = {t[i]!r} s does not "
+            f"increase (the previous sample has t = {t[i - 1]!r} s); t must be strictly increasing"
         )
     step = float(np.median(dt))
     off = np.flatnonzero(np.abs(dt - step) > CLOCK_STEP_RTOL * step)
     if off.size:
         i = off[0] + 1
         raise DatasetError(
-            f"{csv_path}: data row {i + 1} (line {i + 2}), column 't': step {dt[i - 1]!r} s from "
-            f"the previous row differs from the run's median step {step!r} s by more than "
+            f"{where}: {label(i)}, column 't': step {dt[i - 1]!r} s from "
+            f"the previous sample differs from the run's median step {step!r} s by more than "
             f"{100 * CLOCK_STEP_RTOL:g} %; the clock must be uniform (a dropped, repeated or "
             f"late sample?)"
         )
     measured = (t.size - 1) / (t[-1] - t[0])
     if abs(measured - fs) > CLOCK_RATE_RTOL * fs:
         raise DatasetError(
-            f"{csv_path}: column 't' runs at {measured:.9g} Hz (rows 1 to {t.size}) but "
+            f"{where}: column 't' runs at {measured:.9g} Hz (samples 1 to {t.size}) but "
             f"dataset.toml says sample_rate_hz = {fs!r}; they must agree to "
             f"{CLOCK_RATE_RTOL:g} relative"
         )
@@ -333,7 +335,7 @@ def _check_clock(t: np.ndarray, fs: float, csv_path: Path) -> None:
 def _make_run(csv_path: Path, meta: dict, fs: float) -> Run:
     header, data = _read_csv(csv_path)
     t = np.ascontiguousarray(data[:, header.index("t")])
-    _check_clock(t, fs, csv_path)
+    check_clock(t, fs, str(csv_path))
     t.setflags(write=False)
     signals = {}
     for j, name in enumerate(header):
@@ -401,10 +403,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         what = "folder does not exist" if not folder.exists() else "no dataset.toml in the folder"
         raise DatasetError(f"{toml_path}: missing ({what}); a dataset is a folder holding "
                            f"dataset.toml and one CSV per run")
-    try:
-        doc = tomllib.loads(toml_path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{toml_path}: not valid TOML ({exc})") from None
+    doc = read_toml(toml_path, "dataset description", DatasetError)
 
     if "format" not in doc:
         raise DatasetError(f"{toml_path}: missing the required key 'format'; expected "

@@ -42,12 +42,10 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from tapeid.data.dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run
+from tapeid.data.dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_clock
 from tapeid.errors import DatasetError, ParameterError
+from tapeid.files import read_toml
 from tapeid.model.parameters import PlantParameters
-
-#: Relative tolerance of the clock checks (as for CSV runs).
-CLOCK_RTOL = 1e-6
 
 
 def has_mat_table(path: str | os.PathLike) -> bool:
@@ -87,24 +85,6 @@ def _lookup(data: dict, name: str, mat_path: Path, column: str) -> np.ndarray:
     return arr
 
 
-def _check_clock(t: np.ndarray, fs: float, where: str) -> None:
-    if t.size < 2:
-        raise DatasetError(f"{where}: {t.size} sample(s), expected at least 2")
-    dt = np.diff(t)
-    bad = np.flatnonzero(dt <= 0)
-    if bad.size:
-        raise DatasetError(f"{where}, column 't', sample {bad[0] + 2}: t = {t[bad[0] + 1]!r} s does not increase")
-    step = (t[-1] - t[0]) / (t.size - 1)
-    tol = CLOCK_RTOL * step + 8.0 * np.finfo(float).eps * float(np.max(np.abs(t)))
-    off = np.flatnonzero(np.abs(dt - step) > tol)
-    if off.size:
-        raise DatasetError(f"{where}, column 't', sample {off[0] + 2}: step {dt[off[0]]!r} s differs from the "
-                           f"mean step {step!r} s; the clock must be uniform")
-    if abs(1.0 / step - fs) > CLOCK_RTOL * fs + tol / step * fs:
-        raise DatasetError(f"{where}: column 't' runs at {1.0 / step:.9g} Hz but dataset.toml says "
-                           f"sample_rate_hz = {fs!r}")
-
-
 def load_mat_dataset(path: str | os.PathLike) -> Dataset:
     """Read and validate a dataset whose runs are in a ``.mat`` file (see the module docstring).
 
@@ -117,12 +97,7 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
     if folder.name == "dataset.toml":
         folder = folder.parent
     toml_path = folder / "dataset.toml"
-    try:
-        doc = tomllib.loads(toml_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DatasetError(f"{toml_path}: missing; a dataset is a folder holding dataset.toml") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{toml_path}: not valid TOML ({exc})") from None
+    doc = read_toml(toml_path, "dataset description (a dataset is a folder holding dataset.toml)", DatasetError)
     if doc.get("format") != FORMAT:
         raise DatasetError(f"{toml_path}: format = {doc.get('format')!r}, expected exactly {FORMAT!r}")
     name = doc.get("name")
@@ -209,7 +184,7 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
             if bad.size:
                 raise DatasetError(f"{run_where}, column {c!r} (variable {columns[c]!r}), sample {bad[0] + 1}: "
                                    f"{v[bad[0]]!r}, expected a finite number")
-        _check_clock(cols["t"], float(fs), run_where)
+        check_clock(cols["t"], float(fs), run_where, lambda i: f"sample {i + 1}")
         frozen = {}
         for c, v in cols.items():
             v = np.array(v, dtype=float)
