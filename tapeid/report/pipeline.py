@@ -298,8 +298,9 @@ def identify(ctx: Context) -> StageOutput:
     ds = ctx.need("validate", "dataset")
     runs = ds.runs_of_kind("noise_injection")
     if not runs:
-        raise StageUnavailable("no noise_injection runs: no frequency response or frequency-domain fit; the "
-                               "time-domain fit (tapeid.ident.fit.TimeDomainFit) is not connected to the report yet")
+        raise StageUnavailable("no noise_injection runs: the frequency response and the fit of K, D and the "
+                               "delay need noise-injection runs (Appendix B); the other runs are compared with "
+                               "the model in the diagnosis")
     estimator = s.estimator
     if estimator == "auto":
         estimator = "instrumented" if all(r.has_excitation for r in runs) else "direct"
