@@ -18,6 +18,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from tapeid.errors import ParameterError
+from tapeid.frozen import readonly
 from tapeid.model.effects import EFFECTS, make_effects
 from tapeid.model.linearize import LinearModel, linearise, transfer_matrix
 from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
@@ -154,12 +155,6 @@ def resolve_parameters(parameters: Sequence[str], effects: Sequence[Effect | str
     return model, fitted, p0, gain0
 
 
-def _readonly(a) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
-
-
 @dataclass(frozen=True, eq=False)
 class FitResult:
     """An immutable fitted model with its uncertainty.
@@ -222,9 +217,9 @@ class FitResult:
     velocity_average: bool = False
 
     def __post_init__(self):
-        object.__setattr__(self, "values", _readonly(self.values))
-        object.__setattr__(self, "se", _readonly(self.se))
-        object.__setattr__(self, "covariance", _readonly(self.covariance))
+        object.__setattr__(self, "values", readonly(self.values))
+        object.__setattr__(self, "se", readonly(self.se))
+        object.__setattr__(self, "covariance", readonly(self.covariance))
         object.__setattr__(self, "effect_params", MappingProxyType(dict(self.effect_params)))
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "units", tuple(self.units))

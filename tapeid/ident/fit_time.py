@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
+from tapeid.frozen import readonly
 from tapeid.ident.fit_frequency import OK_STATUSES, _covariance, ipopt_print_level
 from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters
 from tapeid.model.codegen import compiled
@@ -36,12 +37,6 @@ from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import STATE_NAMES, Effect
 from tapeid.model.simulate import Simulator
-
-
-def _ro(a) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +63,7 @@ class TimeRecords:
         if not (isinstance(self.sample_time, (int, float)) and math.isfinite(self.sample_time) and self.sample_time > 0):
             raise ParameterError(f"sample_time = {self.sample_time!r} s; expected a positive period")
         for a, v in (("u", u), ("y", y), ("radii", r)):
-            object.__setattr__(self, a, _ro(v))
+            object.__setattr__(self, a, readonly(v))
         object.__setattr__(self, "sample_time", float(self.sample_time))
 
     @classmethod

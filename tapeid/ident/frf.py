@@ -55,6 +55,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from tapeid.errors import DatasetError, ParameterError
+from tapeid.frozen import readonly
 
 ESTIMATORS = ("direct", "instrumented")
 TRANSIENTS = ("lpm", "none")
@@ -65,12 +66,6 @@ CHI2_2_95 = -2.0 * math.log(0.05)
 
 class FrequenciesDroppedWarning(RuntimeWarning):
     """Some frequencies were left out of an estimate because the input matrix was singular."""
-
-
-def _readonly(a: Any, dtype: Any) -> np.ndarray:
-    out = np.array(a, dtype=dtype, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,15 +119,15 @@ class FrequencyResponse:
     _index: dict = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        f = _readonly(self.freqs_hz, float)
-        g = _readonly(self.response, complex)
+        f = readonly(self.freqs_hz, float)
+        g = readonly(self.response, complex)
         nf, no, ni = g.shape if g.ndim == 3 else (None, None, None)
         if nf is None or f.shape != (nf,):
             raise ParameterError(f"response must have shape (nf, n_out, n_in) matching freqs_hz "
                                  f"{f.shape}, got {np.shape(self.response)}")
-        c = _readonly(self.covariance, complex)
-        coh = _readonly(self.coherence, float)
-        cn = _readonly(self.condition_number, float)
+        c = readonly(self.covariance, complex)
+        coh = readonly(self.coherence, float)
+        cn = readonly(self.condition_number, float)
         if c.shape != (nf, no * ni, no * ni) or coh.shape != (nf, no) or cn.shape != (nf,):
             raise ParameterError(f"covariance/coherence/condition_number shapes {c.shape}, "
                                  f"{coh.shape}, {cn.shape} do not match response {g.shape}")
@@ -407,7 +402,6 @@ def _local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int 
     """
     n_runs, nlines, nz = z.shape
     nx = x.shape[2]
-    nc = nx + nz
     # columns ordered (channel, run): x channels first, then z
     xz = np.ascontiguousarray(np.concatenate((x, z), axis=2).transpose(1, 2, 0))  # (K, nc, N)
     if order is None:
