@@ -15,7 +15,8 @@ from tapeid.control.arc import ARC_OFF, PAPER_ARC, ArcSettings, arc_plant
 from tapeid.control.design import load_design
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError
-from tapeid.lab.arc_experiments import automatic, convergent_gains, parse_arc, ripple, steady_runs
+from tapeid.lab.arc_experiments import automatic, convergent_gains, reduction, ripple, steady_runs
+from tapeid.lab.arc_setting import line_growth_rate, parse_arc, search_arc_phases, searched_arc
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.experiments import Lab
 from tapeid.model.parameters import OperatingPoint
@@ -100,6 +101,88 @@ def test_stability_condition_on_the_lab(lab, plant_at_paper_radii):
     assert not r_above.ok
 
 
+@pytest.fixture(scope="module")
+def searches(lab):
+    """The paper's procedure on the lab (section IV): each reel's ARC alone at k = 0.06, 2 s trials."""
+    return search_arc_phases(lab, r1=R1, r2=R2, speed=SPEED)
+
+
+def _inside(phi, lo, hi):
+    return (phi - lo) % 360 < (hi - lo) % 360
+
+
+def _diff(a, b):
+    """a - b [deg], wrapped to [-180, 180)."""
+    return (a - b + 180) % 360 - 180
+
+
+def test_the_papers_phase_search_on_the_lab(lab, searches, plant_at_paper_radii):
+    pl = plant_at_paper_radii
+    s1, s2 = searches
+    # a 30 deg scan and 5 bisections per boundary, to 1 deg
+    assert [len(s.trials) for s in searches] == [22, 22]
+    # the instability boundaries found on the lab, and phi at their average
+    assert s1.boundaries_deg == pytest.approx((27.9, -165.5), abs=1.0)
+    assert s2.boundaries_deg == pytest.approx((149.4, -37.0), abs=1.0)
+    assert (s1.phi_deg, s2.phi_deg) == pytest.approx((111.2, -123.8), abs=1.0)
+    # against the exact region of arc.py on the linearised plant (lab minus model): reel 2's ends
+    # 1.7 and 4.3 deg above; reel 1's lower end 5.0 deg below, its upper end 17.9 deg below (the
+    # radii drift in a 2 s trial; see the 1 s trials below)
+    assert [_diff(a, b) for a, b in zip(s2.boundaries_deg, s2.model_region_deg)] == pytest.approx([1.7, 4.3], abs=1.0)
+    assert [_diff(a, b) for a, b in zip(s1.boundaries_deg, s1.model_region_deg)] == pytest.approx([-5.0, -17.9], abs=1.5)
+    assert _diff(s1.phi_deg, pl.phase_deg[0]) == pytest.approx(-11.5, abs=1.0)
+    assert _diff(s2.phi_deg, pl.phase_deg[1]) == pytest.approx(2.7, abs=1.0)
+    # each trial's verdict: adapting inside the boundaries, diverging outside
+    for s in searches:
+        for tr in s.trials:
+            if min(abs(_diff(tr.phi_deg, b)) for b in s.boundaries_deg) > 2:
+                assert (tr.rate_per_s < 0) == _inside(tr.phi_deg, *s.boundaries_deg)
+    # the paper's numbers lie inside this lab's regions (phi_1 = 44 deg 16 deg from an edge)
+    assert _inside(44.0, *s1.boundaries_deg) and _inside(180.0, *s2.boundaries_deg)
+    # shorter trials (1 s, radii nearly still): reel 1's upper boundary moves onto arc.py's
+    short = search_arc_phases(lab, r1=R1, r2=R2, speed=SPEED, trial_s=1.0)[0]
+    assert _diff(short.boundaries_deg[1], s1.model_region_deg[1]) == pytest.approx(-0.9, abs=1.5)
+
+
+def test_the_must_show_with_the_papers_procedure_and_gains(lab, searches):
+    """Searched phi, k = 0.06 (the paper's procedure and gains) from the paper's radii, 10 s run."""
+    arc = searched_arc(searches)
+    assert arc.k == (0.06, 0.06)
+    off, on, paper = steady_runs(lab, [None, arc, PAPER_ARC], r1=R1, r2=R2, speed=SPEED, duration_s=10.0)
+    assert on.ok and paper.ok
+    # after 2 s of adaptation, over the window [2, 4) s (r2 = 19.2 to 18.3 mm): the paper's 58 %
+    # and 20 dB on both lines
+    red = reduction(ripple(off, 2.0, 4.0), ripple(on, 2.0, 4.0))
+    assert red.std_fraction == pytest.approx(0.888, abs=0.01) and red.std_fraction >= 0.58
+    assert red.lines_db[0] == pytest.approx(23.6, abs=1.0) and red.lines_db[0] >= 20
+    assert red.lines_db[1] >= 30
+    # but in 1 s windows reel 1's line sits at 17-22 dB up to 8 s: a 2.5-3.5 mN residual of the
+    # slow (k = 0.06) adaptation following the drifting radii, which turns between windows
+    per_s = [reduction(ripple(off, a, a + 1), ripple(on, a, a + 1)) for a in range(2, 8)]
+    assert [r.lines_db[0] for r in per_s] == pytest.approx([19.7, 19.5, 17.4, 17.9, 19.3, 21.6], abs=1.0)
+    assert min(r.std_fraction for r in per_s) > 0.87 and min(r.lines_db[1] for r in per_s) > 30
+    # the paper's literal phi (44, 180 deg): reel 1's line is down 20 dB only from 7 s on (its phi is
+    # 67 deg from the searched one, so it adapts at a third of the rate); reel 2's at once
+    lit = [reduction(ripple(off, a, a + 1), ripple(paper, a, a + 1)) for a in range(10)]
+    assert next(a for a, r in enumerate(lit) if r.lines_db[0] >= 20) == 7
+    assert lit[6].lines_db[0] < 17 and lit[7].lines_db[0] > 25
+    lit_window = reduction(ripple(off, 2.0, 4.0), ripple(paper, 2.0, 4.0))
+    assert lit_window.std_fraction == pytest.approx(0.639, abs=0.01) and lit_window.lines_db[0] < 8
+
+
+def test_line_growth_rate_reads_the_arc_mode(lab, plant_at_paper_radii):
+    """Reel 2 alone: the log-linear rate of the measured line has the sign of the exact region's verdict."""
+    pl = plant_at_paper_radii
+    psi = pl.phase_deg[1]
+    runs = steady_runs(lab, [ArcSettings(phi_deg=(0.0, psi + o), k=(0.0, 0.06)) for o in (-120, 0)],
+                       r1=R1, r2=R2, speed=SPEED, duration_s=2.0)
+    grow, decay = (line_growth_rate(r, 2) for r in runs)
+    assert grow > 0.5 and decay < -2.0
+    assert pl.spectral_radius((0.0, psi - 120), (0.0, 0.06)) > 1 > pl.spectral_radius((0.0, psi), (0.0, 0.06))
+    with pytest.raises(ParameterError, match="need >= 3"):
+        line_growth_rate(runs[0], 2, start_s=1.5)
+
+
 def test_automatic_phase_over_a_whole_reel(lab):
     """Reel 2 full to nearly empty at 5.08 m/s (20.7 s): >= 80 % less ripple at every radius."""
     plant = lab.plant
@@ -150,3 +233,11 @@ def test_cli_arc_experiment_and_refusal(tmp_path, capsys):
     assert ds.truth["arc_phi_deg"] == [122.0, -126.0] and "arc1" in ds.runs[0].signals
     with pytest.raises(ParameterError, match="PHI1,PHI2"):
         parse_arc("fast", Lab.create(load_design(DESIGN), (), compile=False), R1, R2, SPEED)
+    # the paper's procedure from the CLI: the search on the lab, then the run with its phi
+    capsys.readouterr()
+    args = p.parse_args(base + ["--arc=search", "-o", str(tmp_path / "search")])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    assert "reel 1, k = 0.06: lab boundaries phi = 27.9 and -165.5 deg (22 trials) -> phi_1 = 111.2 deg" in out
+    assert "phi_2 = -123.8 deg" in out
+    assert load_dataset(tmp_path / "search").truth["arc_phi_deg"] == pytest.approx([111.2, -123.8], abs=0.05)

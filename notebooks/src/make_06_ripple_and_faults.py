@@ -18,9 +18,13 @@ reproduces
 * **Fig. 11**: an encoder disconnected in mid-run, detected by the reduced-order observer of eqs. (23)-(27),
   and the transport stopped under tension control (ARC off, as in the paper).
 
-The paper's regressor phases (φ₁ = 44°, φ₂ = 180°) are compared with this plant's phase at the two rotation
-frequencies, and the automatic setting (φᵢ from the linearised plant, scheduled with the radii) is run over a
-whole reel.""")
+Three ARC settings are compared. The paper's *settings* are its procedure and its gains: "the phase of the plant
+was determined by manually setting each φ and searching for the two corresponding instability boundaries. The
+actual phase of the plant is close to the average of these two measurements" (section IV), with k₁ = k₂ = 0.06.
+That search is run here on the lab (`search_arc_phase`: trial runs at k = 0.06, the growth rate of each reel's
+ripple line, bisection of the two sign changes) and gives this plant's φᵢ. The paper's literal *numbers*
+(φ₁ = 44°, φ₂ = 180°) came out of that procedure on the paper's hardware; they are run here too. Last, the
+automatic setting (φᵢ from the linearised plant, scheduled with the radii) is run over a whole reel.""")
 code("""%matplotlib inline
 import math
 import numpy as np
@@ -29,7 +33,8 @@ from scipy.signal import welch
 
 from tapeid.control.arc import PAPER_ARC, ArcSettings, arc_plant
 from tapeid.control.design import load_design
-from tapeid.lab.arc_experiments import automatic, convergent_gains, parse_arc, ripple, startup_runs, steady_runs
+from tapeid.lab.arc_experiments import automatic, convergent_gains, reduction, ripple, startup_runs, steady_runs
+from tapeid.lab.arc_setting import parse_arc, search_arc_phases, searched_arc
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.experiments import Lab
 from tapeid.lab.faults import fault_lab, monitor_events, run_time
@@ -45,28 +50,76 @@ for i, paper_phi in ((0, 44.0), (1, 180.0)):
     off = abs((paper_phi - pl.phase_deg[i] + 180) % 360 - 180)
     print(f"reel {i + 1}: f = {pl.freqs_hz[i]:.1f} Hz, plant phase {pl.phase_deg[i]:7.1f} deg, |P| = "
           f"{pl.gain_n_per_v[i]:.3f} N/V; the paper's phi = {paper_phi:g} deg is {off:.0f} deg away")""")
-md("""The paper's φ₂ lies well inside the ±90° region of this plant; its φ₁ lies 79° from the plant's phase, near the
-edge, where (with k₁ = 0.06 and the small gain of reel 1's input at 71 Hz) the adaptation takes some ten
-seconds. The automatic setting puts φᵢ at the plant's phase and picks kᵢ for a 0.2 s adaptation.""")
+md("""## The paper's phase search, on the lab
+
+Each reel's ARC alone, k = 0.06, a 2 s trial run per φ from the paper's radii; the rate is the slope of the log
+amplitude of that reel's line in the measured tension (0.2 s windows). A scan every 30° brackets the two sign
+changes, each is bisected to 1°, and φᵢ is set at the average of the two boundaries, as the paper did. The
+exact region `arc.py` computes on the linearised plant (`ArcPlant.stable_phases`) is drawn for comparison.""")
+code("""searches = search_arc_phases(lab, r1=R1, r2=R2, speed=SPEED)
+searched = searched_arc(searches)
+fig, axes = plt.subplots(1, 2, figsize=(11, 3.5))
+for s, ax in zip(searches, axes):
+    print(s.summary())
+    tr = sorted(s.trials, key=lambda t: t.phi_deg)
+    ax.plot([t.phi_deg for t in tr], [min(t.rate_per_s, 8.0) for t in tr], "o-", ms=3, label="lab trials")
+    ax.axhline(0, color="k", lw=0.6)
+    for b in s.boundaries_deg:
+        ax.axvline(b, color="g", ls="--")
+    ax.axvline(s.phi_deg, color="g", label=f"searched phi = {s.phi_deg:.1f} deg")
+    for b in s.model_region_deg:
+        ax.axvline((b + 180) % 360 - 180, color="r", ls=":")
+    ax.axvline(s.model_phase_deg, color="r", lw=0.8, label=f"model phase {s.model_phase_deg:.1f} deg")
+    ax.set_xlabel(f"phi_{s.reel} [deg]"); ax.set_ylabel("line growth rate [1/s]"); ax.set_title(f"reel {s.reel}, k = {s.k:g}")
+    ax.legend(fontsize=7)
+plt.tight_layout(); plt.show()""")
+md("""On reel 2 the lab's boundaries fall within 5° of the model's region; on reel 1 the lower one within 5° and the
+upper one 18° inside it, because the radii drift in a 2 s trial at 5 m/s (with 1 s trials it lands within 1° of
+the model's, but the slow reel-1 rate is then measured over half as many windows). The paper's φ₁ = 44° and
+φ₂ = 180° both lie inside this lab's regions; φ₁ = 44° is 67° from the searched phase, so at k₁ = 0.06 reel 1
+adapts at about a third of the rate. The automatic setting puts φᵢ at the model's phase and picks kᵢ for a 0.2 s
+adaptation.""")
 code("""auto = ArcSettings(phi_deg=pl.phase_deg, k=convergent_gains(lab, op))
-off, paper, on = steady_runs(lab, [None, PAPER_ARC, auto], r1=R1, r2=R2, speed=SPEED, duration_s=3.0)
-r_off = ripple(off, 1.0)
-for name, r in (("no ARC", off), ("paper's setting", paper), ("automatic phase", on)):
-    rp = ripple(r, 1.0)
-    print(f"{name:16s} std {1e3 * rp.std:5.2f} mN ({100 * (1 - rp.std / r_off.std):4.0f} % less), lines "
-          f"{1e3 * rp.lines[0]:5.2f} / {1e3 * rp.lines[1]:5.2f} mN "
-          f"({20 * math.log10(r_off.lines[0] / rp.lines[0]):4.1f} / {20 * math.log10(r_off.lines[1] / rp.lines[1]):4.1f} dB less)")""")
+runs = steady_runs(lab, [None, searched, PAPER_ARC, auto], r1=R1, r2=R2, speed=SPEED, duration_s=4.0)
+off = runs[0]
+names = ("no ARC", "paper's procedure", "paper's numbers", "automatic phase")
+r_off = ripple(off, 2.0)
+print("window [2, 4) s, after 2 s of adaptation:")
+for name, r in zip(names, runs):
+    rp, red = ripple(r, 2.0), reduction(r_off, ripple(r, 2.0))
+    print(f"{name:18s} std {1e3 * rp.std:5.2f} mN ({100 * red.std_fraction:4.0f} % less), lines "
+          f"{1e3 * rp.lines[0]:5.2f} / {1e3 * rp.lines[1]:5.2f} mN ({red.lines_db[0]:4.1f} / {red.lines_db[1]:4.1f} dB less)")""")
 code("""fig, ax = plt.subplots(figsize=(8, 4))
 fs = design.sample_rate_hz
-for r, label in ((off, "(a) no ARC"), (paper, "paper's phi, k"), (on, "(b) ARC, automatic phase")):
-    T = r["T"][r.t >= 1.0]
+labels = ("(a) no ARC", "(b) ARC, paper's procedure (searched phi, k = 0.06)", "paper's numbers (44, 180 deg)",
+          "automatic phase")
+for r, label in zip(runs, labels):
+    T = r["T"][r.t >= 2.0]
     f, P = welch(T - T.mean(), fs=fs, nperseg=500)
     ax.semilogy(f, np.sqrt(P), label=label)
-for fr, n in zip(pl.freqs_hz, ("f1", "f2")):
+late = off.t >= 2.0  # the radii have moved since the start: the rotation frequencies in this window
+for w_true, n in (("omega1_true", "f1"), ("omega2_true", "f2")):
+    fr = np.mean(np.abs(off[w_true][late])) / (2 * math.pi)
     ax.axvline(fr, color="k", ls=":", lw=0.8)
     ax.text(fr, ax.get_ylim()[1] * 0.5, n)
 ax.set_xlabel("frequency [Hz]"); ax.set_ylabel("tension spectrum [N/sqrt(Hz)]"); ax.set_xlim(0, 150)
-ax.set_title("Fig. 9: steady tension ripple, reel 2 full, 5.08 m/s onto reel 1"); ax.legend(); plt.show()""")
+ax.set_title("Fig. 9: steady tension ripple, reel 2 full, 5.08 m/s onto reel 1"); ax.legend(fontsize=7); plt.show()""")
+md("""## The paper's procedure and the paper's numbers over a longer run
+
+16 s from the paper's radii (reel 2 empties from 20.0 to 11.9 mm), ripple and line reductions in 1 s windows.
+With k = 0.06 the reel-1 ARC is slow (about 1.5 s) and follows the drifting radii with a residual of a few mN
+that turns from one window to the next, so in 1 s windows reel 1's line hovers around 20 dB (over 2 s windows
+the turning residual averages down and it reads above). With the paper's numbers reel 1's line takes about 7 s
+to come down 20 dB; both fixed settings lose reel 2's line as r2 moves away from the radii they were set at
+("around a chosen set of operating radii", section IV).""")
+code("""long = steady_runs(lab, [None, searched, PAPER_ARC], r1=R1, r2=R2, speed=SPEED, duration_s=16.0)
+print("window     r2 [mm]   procedure: std, line 1, line 2   |   numbers: std, line 1, line 2")
+for a in range(16):
+    w = [ripple(r, a, a + 1) for r in long]
+    rs, rl = reduction(w[0], w[1]), reduction(w[0], w[2])
+    print(f"[{a:2d}, {a + 1:2d}) s  {1e3 * long[0]['r2_true'][int(a / 0.002)]:5.2f}   {100 * rs.std_fraction:5.1f} % "
+          f"{rs.lines_db[0]:5.1f} {rs.lines_db[1]:5.1f} dB   |   {100 * rl.std_fraction:5.1f} % {rl.lines_db[0]:5.1f} "
+          f"{rl.lines_db[1]:5.1f} dB")""")
 md("""## Fig. 10 — a run with ARC
 
 From rest, the raised cosine to 5.08 m/s; ARC is suspended during the start (the schedule's start-up phase) and

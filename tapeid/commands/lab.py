@@ -7,10 +7,16 @@ Parsing and printing only; the experiments live in `tapeid.lab.experiments`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
+from tapeid.commands import effects as effects_command
 from tapeid.control.design import load_design
 from tapeid.errors import ParameterError
+from tapeid.lab.arc_experiments import arc_steady
+from tapeid.lab.arc_setting import parse_arc, search_arc_phases, searched_arc
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+from tapeid.lab.faults import fault, fault_lab
 from tapeid.lab.experiments import EXPERIMENTS, Lab, noise_injection, startup, steady, stderr_progress
 
 #: The experiments of ``lab run``: those of `tapeid.lab.experiments`, ARC (section IV) and faults (section V).
@@ -32,7 +38,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     run.add_argument("--at", type=float, default=None, metavar="SECONDS",
                      help="fault experiment: time of the fault [s] (0: present at power-up; default by fault)")
     run.add_argument("--arc", default=None, metavar="SETTING",
-                     help="arc experiment: off, paper, auto (default) or PHI1,PHI2[:K1,K2] [deg]; "
+                     help="arc experiment: off, paper, search (the paper's phase search on the lab), auto (default) "
+                          "or PHI1,PHI2[:K1,K2] [deg]; "
                           "write --arc=-126,120 for a setting that starts with a minus sign")
     run.add_argument("--effect", action="append", default=None, metavar="NAME[:param=value,...]",
                      help="an unmodelled effect of the plant (repeatable); see 'tapeid lab effects'")
@@ -49,12 +56,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="replace an existing dataset folder")
     run.add_argument("-o", "--output", required=True, help="dataset folder to write")
     run.set_defaults(func=cmd_run)
-    try:
-        from tapeid.commands import effects as effects_command
-    except ImportError:  # pragma: no cover - the effects command is optional
-        effects_command = None
-    if effects_command is not None:
-        effects_command.register(sub)
+    effects_command.register(sub)
     return lab
 
 
@@ -95,11 +97,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _run_fault(args: argparse.Namespace, design) -> int:
     """``--experiment fault``: exit 0 when the drive did what it should (no fault: no check fired; a fault:
     detected under its name), 1 otherwise."""
-    import dataclasses
-
-    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-    from tapeid.lab.faults import fault, fault_lab
-
     if args.sensor_gain is not None:
         Lab.create(design, (), sensor_gain=args.sensor_gain, compile=False)  # the same check of the value
         design = dataclasses.replace(design, tension_sensor_gain=float(args.sensor_gain))
@@ -115,10 +112,14 @@ def _run_fault(args: argparse.Namespace, design) -> int:
 
 def _run_arc(args: argparse.Namespace, lab: Lab) -> int:
     """``--experiment arc``: steady running with ARC; the setting is refused outside its stability region."""
-    from tapeid.lab.arc_experiments import arc_steady, parse_arc
-
     text = "auto" if args.arc is None else args.arc
-    settings = parse_arc(text, lab, args.r1, args.r2, args.speed)
+    if text.strip() == "search":  # the paper's procedure (section IV); print what it found
+        searches = search_arc_phases(lab, r1=args.r1, r2=args.r2, speed=args.speed)
+        for s in searches:
+            print(s.summary())
+        settings = searched_arc(searches)
+    else:
+        settings = parse_arc(text, lab, args.r1, args.r2, args.speed)
     res, path = arc_steady(lab, settings, r1=args.r1, r2=args.r2, speed=args.speed, duration_s=args.duration,
                            seed=args.seed, output=args.output, name=args.name, overwrite=args.overwrite)
     t0 = min(1.0, res.t[-1] / 2)

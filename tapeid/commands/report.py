@@ -13,6 +13,9 @@ from pathlib import Path
 
 from tapeid.errors import ParameterError
 from tapeid.ident.identify import DEFAULT_BAND_HZ
+from tapeid.report.batch import check_settings, discover, run_batch
+from tapeid.report.pipeline import Settings
+from tapeid.report.progress import Progress
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -43,10 +46,6 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run the batch; returns the number of failed datasets."""
-    from tapeid.report.batch import check_settings, discover, run_batch
-    from tapeid.report.pipeline import Settings
-    from tapeid.report.progress import Progress
-
     spec_text = ""
     if args.tune:
         spec = Path(args.tune)

@@ -22,6 +22,13 @@ that is not, and names the phases (at the setting's k) and the largest k (at its
 are. ARC adapts only in steady running and feeds forward only while moving (section IV:
 suspended at rest and in start and stop transitions).
 
+The convention (regressor ``theta_i + phi_i``, error ``T_ref - T_meas``, u_ff added to the motor
+command u_i after the decoupling, ``psi_i`` the phase from u_i to T_meas with the loops closed,
+conjugated when the reels turn backwards) is checked on the lab by the paper's own procedure
+(`tapeid.lab.arc_experiments.search_arc_phase`): the average of the lab's two instability
+boundaries lies within 12 deg of ``psi_i`` at the paper's radii, and the paper's 44/180 deg lie
+inside the lab's regions, which no sign flip of phi or of the error would give.
+
 `arc_plant` evaluates ``P_i(e^{j 2 pi f_i T})`` on the linearised lab plant (exact Jacobians of
 the one model, zero-order hold with its delay, the discrete loops of the design with their steady
 gains); `automatic_arc` schedules ``phi_i = psi_i`` over the radii of a whole reel (the paper's

@@ -1,5 +1,6 @@
 """ARC in the lab (section IV): steady runs with and without the ripple cancellation, the ripple
-measures of Figs. 9-10, and the full-reel run with the automatic phase.
+measures of Figs. 9-10, the paper's phase search by instability boundaries (`search_arc_phase`),
+and the full-reel run with the automatic phase.
 
 All runs of one comparison go through the mapped closed loop in one call (`ClosedLoop.run`).
 The ripple is measured on the true tension after the adaptation has settled:
@@ -18,6 +19,8 @@ from typing import Sequence
 import numpy as np
 
 from tapeid.control.arc import ArcSettings, arc_plant, automatic_arc
+from tapeid.control.runtime import raised_cosine
+from tapeid.data.dataset import write_dataset
 from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoopResult, check_radii_range
 from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab
@@ -61,6 +64,22 @@ def ripple(res: ClosedLoopResult, start_s: float, stop_s: float | None = None) -
     return Ripple(float(T.std()), (lines[0], lines[1]))
 
 
+@dataclass(frozen=True)
+class RippleReduction:
+    """What ARC took off the ripple of a window: ``std_fraction`` = 1 - std_on/std_off (the
+    paper's 58 %) and ``lines_db`` = 20 log10(line_off/line_on) [dB] at reel 1's and reel 2's
+    rotation (Fig. 9)."""
+
+    std_fraction: float
+    lines_db: tuple[float, float]
+
+
+def reduction(off: Ripple, on: Ripple) -> RippleReduction:
+    """`RippleReduction` of ``on`` against ``off`` (the same window of runs without and with ARC)."""
+    return RippleReduction(1.0 - on.std / off.std,
+                           tuple(20.0 * math.log10(a / b) for a, b in zip(off.lines, on.lines)))
+
+
 def convergent_gains(lab: Lab, op: OperatingPoint, convergence_s: float = ARC_CONVERGENCE_S) -> tuple[float, float]:
     """Adaptation gains k_i giving the averaged ARC loop the time constant ``convergence_s`` [s]:
     ``k_i = 2 T/(g_s |P_i| convergence_s)`` (see `tapeid.control.arc`)."""
@@ -101,52 +120,14 @@ def steady_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2: 
     return out
 
 
-__all__ = ["ARC_CONVERGENCE_S", "Ripple", "automatic", "convergent_gains", "ripple", "steady_runs"]
-
-
-def parse_arc(text: str, lab: Lab, r1: float, r2: float, speed: float) -> ArcSettings | None:
-    """An ARC setting from the CLI: ``off``, ``paper`` (section IV), ``auto`` (the automatic phase
-    at these radii, scheduled over the whole reel) or ``PHI1,PHI2[:K1,K2]`` [deg][, gains].
-
-    A fixed setting is checked against the stability region at ``(r1, r2, speed)``.
-    """
-    if not isinstance(text, str):
-        raise ParameterError(f"ARC setting {text!r}; expected off, paper, auto or PHI1,PHI2[:K1,K2]")
-    text = text.strip()
-    if text == "off":
-        return None
-    tension = lab.design.reference.tension_n
-    op = OperatingPoint(r1, r2, speed, tension)
-    if text == "auto":
-        area = r1**2 + r2**2
-        margin = 1e-5  # [m], keeps both radii inside the reel after rounding
-        lo = max(lab.plant.r_inner, math.sqrt(max(area - lab.plant.r_outer**2, 0.0))) + margin
-        hi = min(lab.plant.r_outer, math.sqrt(area - lab.plant.r_inner**2)) - margin
-        return automatic(lab, (lo, hi), area, speed, tension)
-    if text == "paper":
-        from tapeid.control.arc import PAPER_ARC
-        settings = PAPER_ARC
-    else:
-        phis, _, ks = text.partition(":")
-        try:
-            phi = tuple(float(v) for v in phis.split(","))
-            k = tuple(float(v) for v in ks.split(",")) if ks else (0.06, 0.06)
-        except ValueError:
-            raise ParameterError(f"ARC setting {text!r}: expected off, paper, auto or PHI1,PHI2[:K1,K2] "
-                                 "(numbers)") from None
-        if len(phi) != 2 or len(k) != 2:
-            raise ParameterError(f"ARC setting {text!r}: give two phases [deg] and optionally two gains")
-        settings = ArcSettings(phi_deg=phi, k=k)
-    arc_plant(lab.model, lab.plant, lab.design, op, lab.closed_loop.effect_params).check(settings)
-    return settings
+__all__ = ["ARC_CONVERGENCE_S", "Ripple", "RippleReduction", "automatic", "convergent_gains", "reduction", "ripple",
+           "steady_runs"]
 
 
 def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed: float, duration_s: float,
                seed: int = 0, output=None, name: str | None = None, overwrite: bool = False):
     """Steady running with ARC (``arc``; None: off), written as a dataset with the feedforward
     columns ``arc1``, ``arc2`` [V] and the reel angles. Returns ``(result, path)``."""
-    from tapeid.data.dataset import write_dataset
-
     res = steady_runs(lab, [arc], r1=r1, r2=r2, speed=speed, duration_s=duration_s, seed=seed)[0]
     path = None
     if output is not None:
@@ -163,7 +144,7 @@ def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed
     return res, path
 
 
-__all__ += ["arc_steady", "parse_arc"]
+__all__ += ["arc_steady"]
 
 
 def startup_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2: float, direction: int = 1,
@@ -171,8 +152,6 @@ def startup_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2:
                  seed: int = 0) -> list[ClosedLoopResult]:
     """Start-up from rest and run (Fig. 10), one run per ARC setting: ARC waits through the start
     (the schedule's start-up phase) and adapts once the run has settled."""
-    from tapeid.control.runtime import raised_cosine
-
     if direction not in (1, -1):
         raise ParameterError(f"direction = {direction!r}; expected +1 (onto reel 2) or -1 (onto reel 1)")
     cl = lab.closed_loop
