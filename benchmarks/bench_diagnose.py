@@ -24,6 +24,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 from tapeid.data import load_dataset  # noqa: E402
 from tapeid.diagnose import diagnose  # noqa: E402
 from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck  # noqa: E402
+from tapeid.diagnose.compare import ModelSpec  # noqa: E402
+from tapeid.diagnose.residual import residual_tests  # noqa: E402
 
 
 def generator2(path, effect, params, seed):
@@ -65,10 +67,14 @@ def bench_blind(cases: int, seed: int, which: str, out: str | None) -> int:
 
 def bench_datasets() -> None:
     for name in ("nominal-noise", "paper-fig4", "paper-startup"):
+        ds = load_dataset(ROOT / "datasets" / name)
         t0 = time.perf_counter()
-        d = diagnose(load_dataset(ROOT / "datasets" / name))
+        d = diagnose(ds)
+        dt = time.perf_counter() - t0
         print(d.summary())
-        print(f"({time.perf_counter() - t0:.1f} s)\n")
+        t1 = time.perf_counter()
+        residual_tests(ModelSpec(d.evidence.plant), ds, d.evidence.fs, "nominal")
+        print(f"({dt:.1f} s; of which one model's residual tests, replay included: {time.perf_counter() - t1:.2f} s)\n")
 
 
 def main() -> int:

@@ -1,5 +1,7 @@
 """The diagnosis (issue 6): none on nominal data, the delay on a second generator's data, the chain
-on paper-fig4, inadequate data reported as such, truth never read, the blind-check harness."""
+on paper-fig4, inadequate data reported as such, truth never read, the blind-check harness, the
+residual tests (whiteness, independence from the injection) of the nominal model, and no spurious
+effect on tests/test_report.py's synthetic plant."""
 
 from __future__ import annotations
 
@@ -17,6 +19,9 @@ from tapeid.commands.diagnose import EXIT_INADEQUATE, register
 from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose import diagnose
 from tapeid.diagnose.blindcheck import run_blindcheck, strip_truth
+from tapeid.diagnose.evidence import gather
+from tapeid.diagnose.which import which
+from test_report import make_dataset as report_make_dataset
 from test_diagnose_schema import check_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +66,24 @@ def test_nominal_data_give_none_and_a_misfit_near_one(nominal):
     assert not [g for g in nominal.gaps if g.channel in ("u1->T", "u2->T")]
 
 
+def test_nominal_model_on_nominal_data_passes_the_residual_tests(nominal):
+    """A good model on noisy data: the replayed tension residual is white and no channel's
+    residual is correlated with its injected signal (tests at the 1 % level, 25 lags)."""
+    (tests,) = [t for t in nominal.residuals if t.model == "nominal"]
+    assert [c.channel for c in tests.channels] == ["u1->V", "u2->V", "u1->T", "u2->T"]
+    assert tests.alpha == 0.01 and tests.lags == 25
+    for c in tests.channels:
+        assert c.independence.dof == 51 and c.independence.p_value > 0.05 and not c.flagged
+        # the residuals' variance is the noise's: the normalised cross-correlations stay within ~3/sqrt(N)
+        assert max(map(abs, c.independence.correlation)) < 3.5 / np.sqrt(c.independence.n)
+    for name in ("u1->T", "u2->T"):
+        w = tests.channel(name).whiteness
+        assert w.dof == 25 and w.passed and w.p_value > 0.02
+    assert tests.channel("u1->V").whiteness is None  # differenced encoder counts: coloured by construction
+    j = nominal.to_json()["residual_tests"]["nominal"]
+    assert [c["flagged"] for c in j["channels"]] == [False] * 4
+
+
 def test_second_generator_delay_found_with_tau_within_25_percent(delayed):
     truth, d = delayed
     assert d.adequacy.ok
@@ -93,6 +116,36 @@ def test_paper_fig4_chain_finds_every_calibrated_effect_and_closes_the_gap(fig4)
     # the stiffness the data show is far below the nominal 2010 N/m (the 47 -> 22 Hz shift)
     assert fig4.fitted("air_entrainment")["K_eff"] < 1000.0
     check_report(fig4.to_json())
+    # the nominal model fails the residual tests: its tension residual follows both injections
+    nominal = next(t for t in fig4.residuals if t.model == "nominal")
+    for name in ("u1->T", "u2->T"):
+        c = nominal.channel(name)
+        assert c.flagged and c.independence.p_value < 1e-12 and c.independence.statistic > 1000
+        assert not c.whiteness.passed
+    # the final chain model (the calibration's four effects) passes them: with the initial state
+    # estimated per run (the air film is not at its trim when a record starts) its tension
+    # residual is white and no channel's residual follows its injection at the 1 % level
+    final = next(t for t in fig4.residuals if t.model == "final")
+    for name in ("u1->T", "u2->T"):
+        assert final.channel(name).independence.statistic < 0.02 * nominal.channel(name).independence.statistic
+        assert final.channel(name).whiteness.passed
+    assert not any(c.flagged for c in final.channels)
+
+
+def test_report_generator_plant_gives_its_delay_and_no_spurious_lag(tmp_path):
+    """tests/test_report.py's linear plant (4 ms delay, ZOH, encoder-differenced speeds, little
+    speed noise): the delay alone brings the misfit to ~1 and nothing joins it. The speed average
+    used to be divided out of the data at the base frequency only, 8 % wrong on u->V at 100 Hz by
+    the alias terms; a 0.5 ms amplifier lag then absorbed the error (misfit 2.56 -> 1.01)."""
+    path = report_make_dataset(tmp_path / "report-plant", seed=1)
+    ds = load_dataset(path)
+    ev = gather(ds)
+    r = which(ev, ds, ["transport_delay", "amplifier_lag"])
+    assert [c.effect for c in r.chain] == ["transport_delay"]
+    assert r.final.values["transport_delay.tau"] == pytest.approx(0.004, rel=0.02)
+    a = r.final_assessment
+    assert 0.7 < a.misfit < 1.2
+    assert a.chi2["frf_V"] / a.dof["frf_V"] < 1.3  # was 24 with the data-side correction
 
 
 def test_the_diagnosis_never_reads_the_truth_and_the_cli_json_matches_the_spec(tmp_path, nominal, capsys):

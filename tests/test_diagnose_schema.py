@@ -62,6 +62,18 @@ def check_report(rep: dict) -> None:
     for key in ("chain", "misfit_measure", "testable", "untestable", "warnings", "adequate", "problems"):
         assert key in rep
     assert isinstance(rep["misfit_measure"], str) and "shrink" in rep["misfit_measure"]
+    # extra key: the residual tests per model tested and channel
+    for label, t in rep["residual_tests"].items():
+        assert label in ("nominal", "final") and t["model"] == label
+        for c in t["channels"]:
+            assert c["channel"] in ("u1->V", "u2->V", "u1->T", "u2->T")
+            for test in (c["whiteness"], c["independence"]):
+                if test is None:
+                    continue
+                assert isinstance(test["statistic"], float) and isinstance(test["dof"], int) and test["dof"] > 0
+                assert 0.0 <= test["p_value"] <= 1.0 and test["passed"] == (test["p_value"] >= test["alpha"])
+            assert c["flagged"] == (not c["independence"]["passed"])
+            assert c["channel"].endswith("->V") or c["whiteness"] is not None
     assert all(math.isfinite(v) for v in _walk_numbers(rep))
     assert "NaN" not in json.dumps(rep)
 

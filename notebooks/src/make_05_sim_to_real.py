@@ -37,6 +37,20 @@ print(d.summary())"""),
     band = w.get("band_hz") or w.get("window_s")
     print(f"{w['channel']:>6} {w['quantity']:>10} {str(band):>22}: {w['size']:.3g} {w['unit']}")
 display(plot_channels(d))"""),
+    md("""### Is the gap real? The residual tests
+
+A good model on noisy data must not be flagged. Besides the response's own covariance, the classical residual tests
+(Ljung; MATLAB `resid`) judge it: the measured inputs replayed through the model, the tension residual tested for
+whiteness (Ljung-Box, 25 lags) and each channel's residual for independence from the *injected* signal (the motor
+inputs are correlated with the noise through the feedback; the injection is not), at the 1 % level. A channel's
+frequency gaps are reported only when its independence test fails."""),
+    code("""for label, t in report["residual_tests"].items():
+    print(f"{label} model:")
+    for c in t["channels"]:
+        i, w = c["independence"], c["whiteness"]
+        white = f"whiteness Q = {w['statistic']:9.1f} (dof {w['dof']}, p = {w['p_value']:.2g})" if w else "whiteness not tested"
+        print(f"  {c['channel']}: independence S = {i['statistic']:8.1f} (dof {i['dof']}, p = {i['p_value']:.2g}) "
+              f"{'FAIL' if c['flagged'] else 'pass'};  {white}")"""),
     md("## Which effects, in a chain, and how far each closes the gap"),
     code("""chain = report["chain"]
 print(f"misfit measure: {report['misfit_measure']}")

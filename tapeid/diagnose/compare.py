@@ -29,6 +29,7 @@ from typing import Mapping
 import numpy as np
 
 from tapeid.diagnose.evidence import LINE_BINS, Evidence
+from tapeid.ident.fit_result import sampled_response
 from tapeid.model.effects import make_effects
 from tapeid.model.linearize import linearise, transfer_matrix, trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
@@ -92,22 +93,17 @@ def response(spec: ModelSpec, op: OperatingPoint, freqs_hz, hold: float | None =
              aliases: int = ALIASES) -> np.ndarray:
     """G (nf, [V, T], [u1, u2]) of the spec linearised at ``op``, delay included.
 
-    With ``hold`` [s] the sampled-data response of inputs held over each sample, as in the
-    frequency-domain fit: sum_k h(w_k) G(j w_k), w_k = w + 2 pi k/hold, |k| <= ``aliases``,
-    h(w) = (1 - exp(-j w hold))/(j w hold).
+    With ``hold`` [s] the sampled-data response the data see, the model of the frequency-domain
+    fit (`tapeid.ident.fit_result.sampled_response`): inputs held over each sample, ``aliases``
+    alias terms either side, and the V row (encoder angles differenced over one sample, the mean
+    speed over the previous sample) averaged once more, inside the alias sum.
     """
     model = spec.model()
     lin = linearise(model, spec.plant, op, spec.parameters(model))
     f = np.asarray(freqs_hz, float)
     if not hold:
         return transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)
-    out = np.zeros((len(f), 2, 2), complex)
-    for k in range(-aliases, aliases + 1):
-        fk = f + k / hold
-        w = 2 * np.pi * fk
-        h = (1 - np.exp(-1j * w * hold)) / (1j * w * hold)
-        out += h[:, None, None] * transfer_matrix(lin.A, lin.B, lin.C, lin.D, fk, lin.delay)
-    return out
+    return sampled_response(lin, f, hold, aliases, velocity_average=True)
 
 
 def _chi2(r: np.ndarray, C: np.ndarray) -> float:

@@ -3,13 +3,13 @@
 Three kinds of evidence, each with its own uncertainty:
 
 * the measured frequency response u -> [V, T] (``tapeid.ident.frf.estimate_frf``, instrumented
-  estimator, LPM). The data see a zero-order-hold plant sampled at T = 1/fs: every model
-  response compared with them is the sampled-data response (`tapeid.diagnose.compare.response`:
-  the alias sum of the hold times G, as the frequency-domain fit uses; without the hold every
-  dataset would show a delay of T/2). The speed V is computed from encoder velocities
-  differenced over one sample, which averages over the previous sample and adds a factor
-  F = exp(-jwT/2) sinc(wT/2) on the V row only: the data's V row (and its covariance) is divided
-  by F (`correct_frf`).
+  estimator, LPM), as measured. The data see a zero-order-hold plant sampled at T = 1/fs, and a
+  speed from encoder angles differenced over one sample (the mean over the previous sample):
+  every model response compared with them is the sampled-data response of the frequency-domain
+  fit (`tapeid.diagnose.compare.response`), the hold and the speed average on the model side,
+  inside the alias sum. (Dividing the data by the average's factor at the base frequency only
+  is wrong by the alias terms: 8 % on u->V at 100 Hz, far beyond the response's uncertainty on
+  data with little speed noise.)
 * tension lines once per revolution of each reel: the tension residual (`residual_lines`: the
   measured tension minus the model's replay of the measured inputs) resampled uniformly in
   that reel's angle (integrated from its measured speed, so the line stays at order 1 while
@@ -43,23 +43,6 @@ FLOOR_BINS = 12
 LINE_BINS = 3
 #: Minimum speed [m/s] of a run used for lines and steady inputs.
 MIN_SPEED = 0.5
-
-
-def sampled_factor(freqs_hz, fs: float) -> np.ndarray:
-    """F(w) = exp(-jwT/2) sinc(wT/2): zero-order hold (or one-sample averaging) seen at the samples."""
-    w = 2 * np.pi * np.asarray(freqs_hz, float)
-    T = 1.0 / fs
-    return np.exp(-1j * w * T / 2) * np.sinc(w * T / (2 * np.pi))
-
-
-def correct_frf(frf: FrequencyResponse, fs: float) -> FrequencyResponse:
-    """The speed row divided by F (encoder differencing), its covariance alike (see module doc)."""
-    F = sampled_factor(frf.freqs_hz, fs)
-    power = np.array([1 if o == "V" else 0 for o in frf.outputs])
-    fac = F[:, None, None] ** power[None, :, None] * np.ones((1, 1, frf.n_inputs))
-    v = np.swapaxes(fac, 1, 2).reshape(len(F), -1)  # vec order (input-major)
-    cov = frf.covariance / (v[:, :, None] * v[:, None, :].conj())
-    return dataclasses.replace(frf, response=frf.response / fac, covariance=cov)
 
 
 @dataclass(frozen=True)
@@ -209,20 +192,19 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
     fs = float(dataset.sample_rate_hz)
     eps = dataset.plant.thickness
     noise = dataset.runs_of_kind("noise_injection")
-    corrected = band = None
+    measured = band = None
     if len(noise) >= 2:
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                raw = frf if frf is not None else estimate_frf(dataset)
+                measured = frf if frf is not None else estimate_frf(dataset)
             notes += [str(w.message) for w in caught]
-            corrected = correct_frf(raw, fs)
-            f = corrected.freqs_hz
+            f = measured.freqs_hz
             idx = np.flatnonzero((f >= BAND_HZ[0]) & (f <= BAND_HZ[1]))[::STRIDE]
             if len(idx) >= 8:
-                band = dataclasses.replace(corrected, freqs_hz=f[idx], response=corrected.response[idx],
-                                           covariance=corrected.covariance[idx], coherence=corrected.coherence[idx],
-                                           condition_number=corrected.condition_number[idx])
+                band = dataclasses.replace(measured, freqs_hz=f[idx], response=measured.response[idx],
+                                           covariance=measured.covariance[idx], coherence=measured.coherence[idx],
+                                           condition_number=measured.condition_number[idx])
             else:
                 notes.append(f"only {len(idx)} frequencies of the response lie in {BAND_HZ} Hz")
         except DatasetError as exc:
@@ -261,4 +243,4 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
                                  float(np.mean([o.speed for o in ops])), float(np.mean([o.tension for o in ops])))
         steady.append(SteadyInput(f"{len(m)} noise-injection runs", tuple(map(float, m.mean(axis=0))),
                                   tuple(map(float, m.std(axis=0, ddof=1) / math.sqrt(len(m)))), mean_op))
-    return Evidence(dataset.name, fs, dataset.plant, op, corrected, band, tuple(lines), tuple(steady), tuple(notes))
+    return Evidence(dataset.name, fs, dataset.plant, op, measured, band, tuple(lines), tuple(steady), tuple(notes))

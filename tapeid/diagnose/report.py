@@ -4,7 +4,9 @@
 ``tapeid diagnose --json``: the spec's ``dataset``, ``best``, ``where``, ``ranking`` and the extra
 keys ``adequate``, ``problems``, ``chain`` (each step as fitted when it was added, the final
 jointly refitted ``params`` of every effect of the chain, and the total), ``misfit_measure``,
-``testable``/``untestable`` (effect -> reason) and ``warnings``. The diagnosis never reads the
+``testable``/``untestable`` (effect -> reason), ``residual_tests`` (per channel whiteness and
+independence tests of the nominal model, and of the chain's final model when there is a chain;
+`tapeid.diagnose.residual`) and ``warnings``. The diagnosis never reads the
 dataset's ``[truth]`` table.
 """
 
@@ -17,6 +19,7 @@ from typing import Callable
 from tapeid.diagnose.adequacy import Adequacy, assess_adequacy
 from tapeid.diagnose.compare import ModelSpec, assess
 from tapeid.diagnose.evidence import BAND_HZ, Evidence, gather, residual_lines
+from tapeid.diagnose.residual import ResidualTests, residual_tests
 from tapeid.diagnose.where import Gap, where
 from tapeid.diagnose.which import Candidate, WhichResult, baseline, replay, reported, which
 
@@ -45,6 +48,8 @@ class Diagnosis:
     evidence: Evidence
     gaps: tuple[Gap, ...]
     result: WhichResult | None
+    #: residual tests of the nominal model and (with a chain) of the final model
+    residuals: tuple[ResidualTests, ...] = ()
 
     @property
     def best(self) -> str:
@@ -102,6 +107,7 @@ class Diagnosis:
             "misfit_measure": MISFIT_MEASURE,
             "testable": dict(self.adequacy.testable),
             "untestable": dict(self.adequacy.untestable),
+            "residual_tests": {t.model: t.to_json() for t in self.residuals},
             "warnings": list(self.adequacy.warnings) + self._extra_warnings(),
         }
 
@@ -138,6 +144,17 @@ class Diagnosis:
                            f"{j['misfit_after']:.4g} (shrink {j['shrink']:.1%}); u->T relative gap "
                            f"{j['gap_uT_rel_rms_before']:.3g} -> {j['gap_uT_rel_rms_after']:.3g} "
                            f"(shrink {j['gap_uT_shrink']:.1%})")
+        for t in self.residuals:
+            out.append(f"residual tests of the {t.model} model (lags {t.lags}, level {t.alpha:g}; "
+                       "independence from the injected signal):")
+            for c in t.channels:
+                w = (f"whiteness Q = {c.whiteness.statistic:.4g} (dof {c.whiteness.dof}, p = {c.whiteness.p_value:.3g})"
+                     if c.whiteness is not None else "whiteness not tested")
+                i = c.independence
+                out.append(f"  {c.channel:>6}: independence S = {i.statistic:.4g} (dof {i.dof}, p = {i.p_value:.3g}) "
+                           f"{'FAIL' if c.flagged else 'pass'}; {w}")
+            if t.note:
+                out.append(f"  ({t.note})")
         for k, v in self.adequacy.untestable.items():
             out.append(f"untestable: {k}: {v}")
         for w in list(self.adequacy.warnings) + self._extra_warnings():
@@ -151,15 +168,21 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     adequacy = assess_adequacy(dataset, ev)
     if not adequacy.ok:
         # runs that are fine but test no effect (start-up runs only): still say where the model misses
-        gaps = tuple(where(ModelSpec(ev.plant), ev, dataset)) if not adequacy.run_problems else ()
-        return Diagnosis(dataset.name, adequacy, ev, gaps, None)
+        if adequacy.run_problems:
+            return Diagnosis(dataset.name, adequacy, ev, (), None)
+        tests = residual_tests(ModelSpec(ev.plant), dataset, ev.fs, "nominal")
+        return Diagnosis(dataset.name, adequacy, ev, tuple(where(ModelSpec(ev.plant), ev, dataset, tests)), None,
+                         (tests,))
     base = baseline(ev, progress)
     if ev.lines:
         ev = residual_lines(ev, dataset, replay(base, ev.fs))
     result = which(ev, dataset, list(adequacy.testable), progress, base)
     nominal = ModelSpec(result.baseline.plant)
-    gaps = tuple(where(nominal, ev, dataset))
-    return Diagnosis(dataset.name, adequacy, ev, gaps, result)
+    tests = (residual_tests(nominal, dataset, ev.fs, "nominal"),)
+    if result.chain:
+        tests += (residual_tests(result.final, dataset, ev.fs, "final"),)
+    gaps = tuple(where(nominal, ev, dataset, tests[0]))
+    return Diagnosis(dataset.name, adequacy, ev, gaps, result, tests)
 
 
 __all__ = ["Diagnosis", "MISFIT_MEASURE", "assess", "diagnose"]

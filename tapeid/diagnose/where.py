@@ -5,7 +5,9 @@
   above `LINE_THRESHOLD` (p = 1e-4) are off. Runs of such lines (gaps of up to `MERGE` lines
   bridged, at least `MIN_LINES` long) form a band, reported in magnitude [dB] and phase [deg] (the
   largest gap in the band, phase unwrapped along it) when that exceeds 3 of its own standard errors
-  and `MIN_DB` / `MIN_DEG`. Up to 100 Hz.
+  and `MIN_DB` / `MIN_DEG`. Up to 100 Hz. A channel is searched only when the residual tests
+  (`tapeid.diagnose.residual`: the replayed residual against the injected signal) say the model
+  misses it.
 * Tension lines once per revolution of a reel (frequency V/(2 pi r) of the runs): combined power
   against the noise floor (chi-square with 2*LINE_BINS*runs dof, p < 1e-6): quantity ``ripple``.
 * Steady inputs against the model's trim: quantity ``offset`` on the ``steady-input`` channel.
@@ -24,6 +26,7 @@ from scipy import stats
 
 from tapeid.diagnose.compare import ModelSpec, response, steady_block, steady_prediction
 from tapeid.diagnose.evidence import LINE_BINS, Evidence
+from tapeid.diagnose.residual import ResidualTests
 from tapeid.errors import ParameterError, SolverError
 from tapeid.model.simulate import Simulator
 
@@ -75,8 +78,13 @@ def _bands(flag: np.ndarray) -> list[tuple[int, int]]:
     return [(a, b) for a, b in out if b - a + 1 >= MIN_LINES]
 
 
-def frequency_gaps(spec: ModelSpec, ev: Evidence) -> list[Gap]:
-    """Bands per channel where the response departs from ``spec`` beyond its uncertainty."""
+def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = None) -> list[Gap]:
+    """Bands per channel where the response departs from ``spec`` beyond its uncertainty.
+
+    With ``tests`` (the residual tests of ``spec``), a channel whose residual is independent of
+    its injection at the tests' level is not flagged: the FRF lines alone are many, and a few
+    outliers of a right model on noisy data must not make a gap.
+    """
     if ev.frf is None:
         return []
     frf = ev.frf
@@ -87,6 +95,9 @@ def frequency_gaps(spec: ModelSpec, ev: Evidence) -> list[Gap]:
     gaps = []
     for i, u in enumerate(frf.inputs):
         for o, y in enumerate(frf.outputs):
+            test = tests.channel(f"{u}->{y}") if tests is not None else None
+            if test is not None and not test.flagged:
+                continue
             var = np.real(frf.covariance[keep][:, i * frf.n_outputs + o, i * frf.n_outputs + o])
             d, m = Gd[:, o, i], Gm[:, o, i]
             z = np.abs(d - m) ** 2 / np.maximum(var, 1e-300)
@@ -182,6 +193,7 @@ def time_gaps(spec: ModelSpec, dataset, fs: float) -> list[Gap]:
     return gaps
 
 
-def where(spec: ModelSpec, ev: Evidence, dataset) -> list[Gap]:
-    """Every gap of ``spec`` (normally M0) with the data."""
-    return frequency_gaps(spec, ev) + line_gaps(ev) + steady_gaps(spec, ev) + time_gaps(spec, dataset, ev.fs)
+def where(spec: ModelSpec, ev: Evidence, dataset, tests: ResidualTests | None = None) -> list[Gap]:
+    """Every gap of ``spec`` (normally M0) with the data; ``tests``: its residual tests (`frequency_gaps`)."""
+    return (frequency_gaps(spec, ev, tests) + line_gaps(ev) + steady_gaps(spec, ev)
+            + time_gaps(spec, dataset, ev.fs))

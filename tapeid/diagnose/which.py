@@ -11,7 +11,7 @@ Each candidate = current model + one effect, fitted with the parameters it is co
   sensor_lag tau, amplifier_lag tau, torque_mismatch ratio): frequency-domain maximum likelihood
   (`tapeid.ident.fit.FrequencyDomainFit`, IPOPT, exact derivatives) of D, every parameter of the
   effects already in the chain and the new ones; the model is the sampled-data response (hold and
-  one alias either side, ``hold=1/fs``), the data's V row is corrected for encoder differencing;
+  one alias either side, ``hold=1/fs``, the V row averaged over one sample as encoder speeds are);
 * coulomb_friction C: weighted least squares of the steady inputs against the model's trim,
   which is affine in C (two trims give the slope);
 * reel_eccentricity (reel, e): the model is linear in small e; the measured inputs of a few runs
@@ -141,8 +141,7 @@ def _fit_once(spec: ModelSpec, ev: Evidence, effects: list[str], params: list[st
     bounds = {k: v for k, v in FIT_BOUNDS.items() if k in params}
     fit = FrequencyDomainFit(parameters=params, effects=effects, effect_params=fixed, start=start, max_iter=MAX_ITER,
                              bounds=bounds,
-                             hold=1.0 / ev.fs, aliases=ALIASES,
-                             velocity_average=False)  # the evidence's V row is already corrected (correct_frf)
+                             hold=1.0 / ev.fs, aliases=ALIASES, velocity_average=True)
     fit.fit(ev.frf_band, spec.plant, ev.operating_point)
     return fit.result_
 
