@@ -5,6 +5,7 @@ import pytest
 
 from tapeid.errors import ParameterError
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, simulate_reference, trim
+from tapeid.model.effects import make_effects
 
 DT = 0.002
 
@@ -96,3 +97,26 @@ def test_bad_simulation_input_is_refused(model, simulator):
         Simulator(model, sample_time=-1.0)
     with pytest.raises(ParameterError, match="r1"):
         model.initial_state(plant, 0.05, 19e-3)
+
+
+def test_output_sensitivity_to_the_initial_state_is_exact():
+    """The forward sensitivities of the outputs to x0 (through the same RK4 sample, the input
+    delay split included) agree with central differences of whole simulations, for the states the
+    outputs depend on linearly (S, omega1) and nonlinearly (the air film's compliance)."""
+    m = TransportModel(make_effects(["air_entrainment", "transport_delay"]))
+    plant = PlantParameters.table_ii()
+    p = m.parameter_vector(plant, {"air_entrainment.K_eff": 600.0, "air_entrainment.tau_air": 0.5,
+                                   "transport_delay.tau": 0.003})
+    x0, u0 = trim(m, plant, OperatingPoint(), p)
+    u = u0 + 0.05 * np.random.default_rng(0).standard_normal((300, 2))
+    sim = Simulator(m, DT, 4, compile=False)
+    dY = sim.output_sensitivity(x0, u, p)
+    assert dY.shape == (300, 2, m.n_states)
+    for name in ("S", "omega1", "air_entrainment.compliance"):
+        j = m.state_names.index(name)
+        h = 1e-6 * max(1.0, abs(x0[j]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[j] += h
+        xm[j] -= h
+        fd = (sim.simulate(xp, u, p).y - sim.simulate(xm, u, p).y) / (2 * h)
+        assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name

@@ -110,6 +110,7 @@ class Simulator:
         self.sample = sample
         self.compile = compile
         self._records: dict[tuple[int, int], ca.Function] = {}
+        self._sensitivity: ca.Function | None = None
 
     def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
         """``(x0, U_prev, U, p, frac) -> (X, Y)`` for ``n_runs`` records of ``n_samples``.
@@ -172,6 +173,33 @@ class Simulator:
         t = np.arange(N) * self.sample_time
         return [SimulationResult(t, np.vstack([x0s[r], X[:, r].T]), Y[:, r].T, us[r], self.model.state_names)
                 for r in range(R)]
+
+    def output_sensitivity(self, x0, u, p) -> np.ndarray:
+        """(N, 2, nx): the exact derivative of each output sample [V; T] of `simulate` (x0, u, p)
+        with respect to the initial state x0.
+
+        Forward sensitivities along the trajectory (S_{k+1} = d x_{k+1}/d x_k S_k through the
+        same RK4 sample, by CasADi), so a state the outputs depend on nonlinearly (the air film
+        that sets the stiffness) gets its effect along the actual record, not at a trim.
+        """
+        x0 = np.asarray(x0, dtype=float)
+        u = np.asarray(u, dtype=float)
+        p = np.asarray(p, dtype=float)
+        nx = self.model.n_states
+        if self._sensitivity is None:
+            x = ca.SX.sym("x", nx)
+            S = ca.SX.sym("S", nx, nx)
+            u_prev, u_now, q, frac = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
+            x_next, y = self.sample(x, u_prev, u_now, q, frac)
+            step = ca.Function("tapeid_sensitivity_sample", [x, S, u_prev, u_now, q, frac],
+                               [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1)],
+                               {"cse": True})
+            self._sensitivity = step
+        u_prev, u_now, frac = self._delayed_inputs(u, p)
+        N = len(u)
+        record = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
+        _, _, dY = record(x0, np.eye(nx), u_prev.T, u_now.T, np.repeat(p[:, None], N, axis=1), frac)
+        return np.asarray(dY).T.reshape(N, nx, 2).transpose(0, 2, 1)
 
 
 def simulate_reference(model: TransportModel, x0, u, p, sample_time: float = 0.002,
