@@ -220,11 +220,38 @@ def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
     out.append("<h3>Every effect tried on the nominal model</h3>" + _table(
         ["effect", "fitted parameters", "misfit before", "misfit after", "shrink", "score"], rows))
     out.append(f"<p class=\"muted\">Misfit: {esc(d.get('misfit_measure', ''))}</p>")
+    out.append(_residual_tests(p, d.get("residual_tests") or {}, b))
     untestable = d.get("untestable") or {}
     if untestable:
         out.append("<p>What these data cannot test:</p><ul>" + "".join(
             f"<li>{esc(e)}: {esc(why)}</li>" for e, why in untestable.items()) + "</ul>")
     return "".join(out)
+
+
+def _residual_tests(p: Page, tests: Mapping[str, Any], b: str) -> str:
+    """Whiteness and independence-from-the-injection tests of the nominal and the final model."""
+    rows, notes, level = [], [], None
+    for model, t in tests.items():
+        base = f"{b}residual_tests|{model}|"
+        level = level or (t.get("lags"), t.get("alpha"))
+        if t.get("note"):
+            notes.append(f"{model}: {t['note']}")
+        for k, c in enumerate(t.get("channels", [])):
+            cb = f"{base}channels|{k}|"
+            white = ("not tested" if c.get("whiteness") is None else
+                     f"Q {p.num(cb + 'whiteness|statistic')} (dof {p.num(cb + 'whiteness|dof')}), "
+                     f"p {p.num(cb + 'whiteness|p_value')}: {'pass' if c['whiteness']['passed'] else 'FAIL'}")
+            rows.append([esc(model), esc(c["channel"]),
+                         f"S {p.num(cb + 'independence|statistic')} (dof {p.num(cb + 'independence|dof')}), "
+                         f"p {p.num(cb + 'independence|p_value')}: {'pass' if c['independence']['passed'] else 'FAIL'}",
+                         white])
+    if not rows:
+        return "".join(f"<p class=\"muted\">Residual tests: {esc(n)}</p>" for n in notes)
+    head = (f"<h3>Residual tests</h3><p>The measured inputs replayed through each model; the residual tested for "
+            f"whiteness (Ljung-Box) and for independence from the injected noise, {esc(level[0])} lags, "
+            f"at the {esc(level[1])} level.</p>")
+    tail = "".join(f"<p class=\"muted\">{esc(n)}</p>" for n in notes)
+    return head + _table(["model", "channel", "independence from the injection", "whiteness"], rows) + tail
 
 
 def _tune_section(p: Page, t: Mapping[str, Any], b: str) -> str:

@@ -40,6 +40,16 @@ def summary_lines(doc: Mapping[str, Any]) -> list[str]:
             out.append(f"  {ch}: inside 95% {fmt(r['inside_95']['value'])}, normalised RMS "
                        f"{fmt(r['normalised_rms']['value'])}")
         out.append("")
+    d = st.get("diagnose")
+    if d and d.get("available") is not False and "best" in d:
+        out.append(f"diagnosis: best effect {d['best']}")
+        for model, t in (d.get("residual_tests") or {}).items():
+            for c in t.get("channels", []):
+                w = c.get("whiteness")
+                white = "not tested" if w is None else f"Q {fmt(w['statistic'])}, p {fmt(w['p_value'])}"
+                out.append(f"  {model} {c['channel']}: independence S {fmt(c['independence']['statistic'])}, "
+                           f"p {fmt(c['independence']['p_value'])}; whiteness {white}")
+        out.append("")
     if doc["warnings"]:
         out.append("warnings:")
         out += [f"  [{w['stage']}] {w['message'][:110]}" for w in doc["warnings"]]
