@@ -5,8 +5,12 @@ cases, PM >= 45 deg, GM >= 6 dB, Ms <= 6 dB per loop, velocity crossover held in
 and a fitted plant (``--plant FIT.json`` from ``tapeid identify --json``; default: the stored fit of
 ``datasets/paper-fig4``, ``tests/data/fit-paper-fig4.json``):
 
-1. the whole tuning (convex start + NLP + independent verification): wall time, iterations, status;
-2. the convex layer alone (cvxpy + Clarabel, linear parameters, poles fixed);
+1. the whole tuning (convex start + NLP + independent verification): wall time, iterations, status,
+   on design/tune.toml and on its three radii alone (nominal case), each beside the baseline (the
+   NLP with every grid row and the former IPOPT stopping rule, ``TuningNLP(lean=False)``);
+2. the convex layer alone (cvxpy + Clarabel, linear parameters, poles fixed): with the spec's
+   low-frequency gain floor (which cannot hold with the poles fixed: the error names it), without
+   it, and on the nominal case with a floor of 0.4;
 3. NLP vs convex: crossover reached, iterations and time of each;
 4. a ``--starts``-start search (default 100) of the same structure: the NLP from random points in
    the bounds, every result verified independently; the tuned crossover against the best found;
@@ -15,8 +19,9 @@ and a fitted plant (``--plant FIT.json`` from ``tapeid identify --json``; defaul
    within 15 % (settling times from the start of the reference), peak tension <= 0.56 N, no slack,
    and the steady tension standard deviation.
 
-Run:  python benchmarks/bench_tune.py [--plant FIT.json] [--starts 100] [--no-lab]
-(one NLP run takes 10-30 s on two shared cores: 100 starts take about half an hour)
+Run:  python benchmarks/bench_tune.py [--plant FIT.json] [--starts 100] [--spread 2] [--no-lab] [--search-only]
+(one NLP run from a random start takes 5-40 s on two shared cores: 100 starts take half an hour or more;
+``--search-only --starts 50 --seed 1`` and ``--seed 2`` in two processes split them)
 Targets: tuning < 10 s, convex layer < 2 s, tuned crossover within 3 % of the best of the search.
 """
 
@@ -29,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tapeid.errors import ParameterError, SolverError
 from tapeid.tune.convex import convex_tune
 from tapeid.tune.nlp import TuningNLP
 from tapeid.tune.plant import load_fit
@@ -54,56 +60,97 @@ def main() -> None:
     ap.add_argument("--spread", type=float, default=2.0,
                     help="search starts: each tuned number times a log-uniform factor in [1/spread, spread] of the "
                          "start design's (clipped to the bounds); 0: uniform (in log) over the whole bounds")
+    ap.add_argument("--search-only", action="store_true", help="only the multi-start search (task 4)")
     args = ap.parse_args()
     spec = load_spec(SPEC)
     fit_path = Path(args.plant)
     fit = load_fit(fit_path)
     plants = plant_set_for(spec, fit, str(fit_path))
 
-    print("1. tension-loop tuning over three radii (convex start + IPOPT + verification)")
-    t0 = time.perf_counter()
-    res = tune(spec, plants, progress=lambda s: print("   ", s))
-    t_tune = time.perf_counter() - t0
-    wc_tuned = res.tuned_check.crossover("tension_loop")
-    print(f"   {t_tune:.2f} s (target < 10 s), IPOPT {res.solver_status}, {res.iterations} iterations; "
-          f"least tension crossover {res.start_check.crossover('tension_loop'):.1f} (paper, sampled loop "
-          f"{'stable' if res.start_check.stable else 'UNSTABLE'}) -> {wc_tuned:.1f} rad/s, goals met: "
-          f"{res.tuned_check.meets(spec.goals)}")
-
+    if args.search_only:
+        hold = [m.crossover_rad_s for m in verify(spec.start, plants).of("velocity_loop")]
+        nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio)
+        search(spec, plants, nlp, hold, math.nan, args)
+        return
+    print("1. tension-loop tuning (convex start + IPOPT + verification): now against the baseline (the NLP with "
+          "every grid row and the former IPOPT stopping rule, same starts), side by side")
     import tomllib
     d = tomllib.loads(SPEC.read_text())
     d["plant"].pop("case", None)
     spec3 = spec_from_dict(d, str(SPEC), SPEC.parent)
     plants3 = plant_set_for(spec3, fit, str(fit_path))
-    t0 = time.perf_counter()
-    res3 = tune(spec3, plants3)
-    print(f"   the three radii alone (nominal case, no schedule cases): {time.perf_counter() - t0:.2f} s, IPOPT "
-          f"{res3.solver_status}, {res3.iterations} iterations, least tension crossover "
-          f"{res3.tuned_check.crossover('tension_loop'):.1f} rad/s, goals met: {res3.tuned_check.meets(spec3.goals)}")
+    rows, res = [], None
+    for what, sp, pl in (("design/tune.toml (3 radii x 3 cases)", spec, plants),
+                         ("3 radii, nominal case only", spec3, plants3)):
+        for lean in (False, True):
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = tune(sp, pl, lean=lean)
+            rows.append((what, "now" if lean else "baseline", time.perf_counter() - t0, time.process_time() - c0, r))
+            if lean and sp is spec:
+                res = r
+    print(f"   {'plant set':38s} {'NLP':9s} {'wall [s]':>8s} {'CPU [s]':>8s} {'iter':>5s} {'status':28s} "
+          f"{'w_c [rad/s]':>11s} goals met")
+    for what, how, t, c, r in rows:
+        print(f"   {what:38s} {how:9s} {t:8.2f} {c:8.2f} {r.iterations:5d} {r.solver_status:28s} "
+              f"{r.tuned_check.crossover('tension_loop'):11.1f} {r.tuned_check.meets(spec.goals)}")
+    print("   target: < 10 s (CPU time: the process's own, what the wall time is on an idle machine; the two cores "
+          "are shared); the start design (paper): least tension crossover "
+          f"{res.start_check.crossover('tension_loop'):.1f} rad/s")
+    wc_tuned = res.tuned_check.crossover("tension_loop")
 
-    print("2. convex layer alone (cvxpy + Clarabel, built once, re-solved)")
+    print("2. convex layer alone (cvxpy + Clarabel, built once, re-solved), from the detuned start design")
     hold = [m.crossover_rad_s for m in res.start_check.of("velocity_loop")]
     nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio)
     d0 = apply(spec.start, spec.parameters, np.exp(detuned_starts(spec, plants, nlp, 100.0)[0][:-1]))
-    cv = convex_tune(spec, plants, d0, hold)
-    cchk = verify(apply(spec.start, spec.parameters, cv.values), plants)
-    print(f"   {cv.elapsed_s:.3f} s (target < 2 s), {cv.iterations} convex-concave iterations, {cv.status}; "
-          f"verified: goals met {cchk.meets(spec.goals)}, least tension crossover {cchk.crossover('tension_loop'):.1f} rad/s")
+    t0 = time.perf_counter()
+    try:
+        convex_tune(spec, plants, d0, hold)
+        print("   design/tune.toml: a start")
+    except SolverError as exc:
+        print(f"   design/tune.toml, with its gain floor: {time.perf_counter() - t0:.3f} s, no start: {exc}")
+    d["goals"].pop("hold_tension_gain_below_rad_s")
+    d["goals"].pop("hold_tension_gain_fraction")
+    d["plant"]["case"] = tomllib.loads(SPEC.read_text())["plant"]["case"]
+    spec_nf = spec_from_dict(d, str(SPEC), SPEC.parent)
+    for what, sp, pl in (("design/tune.toml without the floor", spec_nf, plants),
+                         ("nominal case, floor 0.4", _with_floor(spec3, 0.4), plants3)):
+        cv = convex_tune(sp, pl, d0, hold)
+        cchk = verify(apply(sp.start, sp.parameters, cv.values), pl)
+        print(f"   {what}: {cv.elapsed_s:.3f} s (target < 2 s), {cv.iterations} convex-concave iterations, {cv.status}, "
+              f"floor slack {cv.floor_slack:.3g}; verified: goals met {cchk.meets(sp.goals)}, least tension crossover "
+              f"{cchk.crossover('tension_loop'):.1f} rad/s")
 
-    print("3. NLP vs convex")
+    print("3. NLP vs convex (design/tune.toml; the convex start without the floor)")
+    cv = convex_tune(spec_nf, plants, d0, hold)
+    cchk = verify(apply(spec.start, spec.parameters, cv.values), plants)
     t0 = time.perf_counter()
     sol = nlp.solve(consistent_start(spec, plants, nlp, cv.values))
     t_nlp = time.perf_counter() - t0
     nchk = verify(apply(spec.start, spec.parameters, sol.values), plants)
     print(f"   convex (tension gain, velocity PI; shapes fixed): {cchk.crossover('tension_loop'):7.1f} rad/s in "
           f"{cv.elapsed_s:.2f} s, {cv.iterations} iterations")
-    print(f"   NLP (all {nlp.n} parameters) from it:              {nchk.crossover('tension_loop'):7.1f} rad/s in "
-          f"{t_nlp:.2f} s, {sol.iterations} iterations, {sol.status}")
+    print(f"   NLP (all {nlp.n} parameters) from it:              {objective_crossover(nchk, spec):7.1f} rad/s in "
+          f"{t_nlp:.2f} s, {sol.iterations} iterations, {sol.status}, goals met {nchk.meets(spec.goals)}")
+    print(f"   the tuner (task 1):                               {wc_tuned:7.1f} rad/s")
 
+    if args.starts > 0:
+        search(spec, plants, nlp, hold, wc_tuned, args)
+    if not args.no_lab:
+        lab_startup(spec, res.tuned)
+
+
+def _with_floor(spec, fraction: float):
+    from dataclasses import replace
+    return replace(spec, tension_gain_hold_fraction=fraction)
+
+
+def search(spec, plants, nlp, hold, wc_tuned: float, args) -> None:
+    """Task 4: the NLP from ``args.starts`` random starts, each result verified independently."""
     where = (f"log-uniform within x{args.spread:g} of the start design" if args.spread > 0
-             else "uniform in log over the bounds")
+             else "log-uniform over the whole bounds")
     print(f"4. {args.starts}-start search of the same structure (random starts {where}, each verified)")
-    best, n_ok, t0 = -math.inf, 0, time.perf_counter()
+    best, n_ok, n_conv, n_feas, t0 = -math.inf, 0, 0, 0, time.perf_counter()
+    iters = []
     rng = np.random.default_rng(args.seed)
     lo, hi = np.array([p.lower for p in spec.parameters]), np.array([p.upper for p in spec.parameters])
     base = np.array([p.start for p in spec.parameters])
@@ -113,25 +160,34 @@ def main() -> None:
         else:
             v = np.exp(rng.uniform(np.log(lo), np.log(hi)))
         s = nlp.solve(consistent_start(spec, plants, nlp, v))
+        iters.append(s.iterations)
+        n_conv += s.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        n_feas += s.feasible
         if s.feasible:
             try:
                 chk = verify(apply(spec.start, spec.parameters, s.values), plants)
-            except Exception as exc:  # an invalid design (e.g. a corner beyond Nyquist): not a candidate
+            except ParameterError as exc:  # an invalid design (e.g. a corner beyond Nyquist): not a candidate
                 print(f"    start {i + 1}: rejected ({exc})")
                 continue
             if chk.meets(spec.goals) and velocity_in_range(chk, spec, hold):
                 n_ok += 1
-                best = max(best, objective_crossover(chk, spec))
+                wc = objective_crossover(chk, spec)
+                print(f"    start {i + 1}: {s.status}, {s.iterations} iterations, verified objective crossover "
+                      f"{wc:.1f} rad/s")
+                best = max(best, wc)
         if (i + 1) % 5 == 0:
-            print(f"    {i + 1} starts, {n_ok} verified designs, best {best:.1f} rad/s, {time.perf_counter() - t0:.0f} s")
+            print(f"    {i + 1} starts: {n_conv} converged, {n_feas} feasible on the grid, {n_ok} verified; "
+                  f"best {best:.1f} rad/s, {time.perf_counter() - t0:.0f} s")
+    print(f"   {args.starts} starts in {time.perf_counter() - t0:.0f} s: {n_conv} converged (IPOPT), {n_feas} feasible "
+          f"on the grid, {n_ok} verified designs; iterations median {np.median(iters):.0f}, max {max(iters)}")
     ref = max(best, wc_tuned)
-    if n_ok == 0:
-        print(f"   no start of the search ended in a verified design (of {args.starts}); tuned {wc_tuned:.1f} rad/s")
+    if math.isnan(wc_tuned):
+        print(f"   best of the search {best:.1f} rad/s (the tuned design: task 1)")
+    elif n_ok == 0:
+        print(f"   no start of the search ended in a verified design; tuned {wc_tuned:.1f} rad/s")
     else:
-        print(f"   best of the search {best:.1f} rad/s ({n_ok}/{args.starts} starts verified); tuned {wc_tuned:.1f} rad/s "
-              f"= {100 * wc_tuned / ref:.1f} % of the best found (target >= 97 %)")
-    if not args.no_lab:
-        lab_startup(spec, res.tuned)
+        print(f"   best of the search {best:.1f} rad/s; tuned {wc_tuned:.1f} rad/s = {100 * wc_tuned / ref:.1f} % of the "
+              f"best found (target >= 97 %)")
 
 
 def _settle(t: np.ndarray, ok: np.ndarray, t_start: float) -> float:

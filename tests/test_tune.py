@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from tapeid.control.design import load_design
-from tapeid.errors import ParameterError
+from tapeid.errors import ParameterError, SolverError
 from tapeid.tune.convex import convex_tune
 from tapeid.tune.nlp import TuningNLP, margin_disc
 from tapeid.tune.plant import PlantSet, RadiusPlant, load_fit
 from tapeid.tune.spec import load_spec, spec_from_dict
 from tapeid.tune.structure import apply
 from tapeid.tune.tuner import InfeasibleSpecError, detuned_starts, plant_set_for, tune
-from tapeid.tune.verify import reference_margins, verify
+from tapeid.tune.verify import loop_functions, reference_margins, verify
 
 try:
     import tomllib
@@ -146,7 +146,7 @@ def test_sampled_plant_state_space_matches_its_frequency_response(plants):
     # the hold adds half a sample of delay at low frequency: d22 lags the continuous (frozen-radius)
     # model with its delay by w T / 2 = 1 mrad at 1 rad/s
     from tapeid.model.linearize import transfer_matrix
-    from tapeid.tune.plant import FROZEN_STATES
+    from tapeid.control.loops import FROZEN_STATES
     lin = p.continuous
     keep = [i for i, s in enumerate(lin.state_names) if s not in FROZEN_STATES]
     g = transfer_matrix(lin.A[np.ix_(keep, keep)], lin.B[keep] @ p.De, lin.C[:, keep], lin.D,
@@ -237,8 +237,11 @@ def test_tuned_design_meets_the_goals_by_independent_verification(tuned, capsys,
     assert chk.stable and chk.meets(spec.goals)
     wc = chk.crossover("tension_loop")
     assert wc == pytest.approx(doc["crossover_rad_s"]["tension_loop"], rel=1e-6)
-    # the verified (lowest) crossover is the one maximised: at least the paper's 100.1 rad/s
+    # the verified (lowest) crossover is the one maximised: at least the paper's 100.1 rad/s, and
+    # within 3 % of the best a 100-start search of the structure finds (102.6 rad/s, 11 of the
+    # 54 verified designs of benchmarks/bench_tune.py --search-only, seeds 1 and 2)
     assert wc >= paper_check.crossover("tension_loop")
+    assert wc >= 0.97 * 102.6
     # the nominal goals (PM >= 45 deg, GM >= 6 dB, Ms <= 6 dB) at every radius, where the paper's misses PM
     for m in chk.of("tension_loop"):
         assert m.pm_deg >= 45.0 and m.gm_db >= 6.0 and m.ms_db <= 6.0
@@ -262,8 +265,7 @@ def test_tuned_design_meets_table_i_in_the_lab(tuned):
     from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
     from tapeid.lab.experiments import Lab, startup, steady
     _, out = tuned
-    if not out.exists():
-        pytest.skip("the tuning test did not run")
+    assert out.exists(), "the tuning test (which writes the tuned design) must run first"
     radii = ((0.013, 0.019), (0.020, 0.0114), (0.0115, 0.01995))
     std = {}
     for name, design in (("paper", load_design(DESIGN / "paper.toml")), ("tuned", load_design(out))):
@@ -279,8 +281,8 @@ def test_tuned_design_meets_table_i_in_the_lab(tuned):
                 tension.append(_settle(t, np.abs(T - 0.28) <= 0.15 * 0.28, 0.02))
                 assert T.max() <= 0.56 and T.min() > 0.05
             assert max(speed) < 0.150                           # 96, 102, 96 ms (the paper's: 98, 104, 98)
-            assert max(tension) < 0.120                         # 66, 90, 64 ms (the paper's: 46, 84, 64)
-    assert std["tuned"] <= std["paper"]                         # 2.12 mN against 2.49 mN
+            assert max(tension) < 0.120                         # 46, 88, 46 ms (the paper's: 46, 84, 64)
+    assert std["tuned"] <= std["paper"]                         # 2.11 mN against 2.49 mN
 
 
 # ------------------------------------------------------------------ canonical and infeasible problems
@@ -358,12 +360,11 @@ def test_canonical_sampled_integrator_closed_form_optimum(tmp_path):
 def test_convex_layer_gives_a_certified_start_fast(fit_path):
     """On the nominal plant set (three radii, no schedule cases: the detuned paper design, the
     convex layer's start, violates the stiff start-up case's goals, and a tangent-plane step cannot
-    repair that; no low-frequency gain hold, which the convex layer does not model), the convex
-    layer's design is certified by the independent verification."""
+    repair that) with the low-frequency gain floor at 0.4 of the start design's, the convex
+    layer's design is certified by the independent verification and holds the floor."""
     d = _spec_dict()
     d["plant"].pop("case")
-    for k in ("hold_tension_gain_below_rad_s", "hold_tension_gain_fraction"):  # not a convex-layer goal
-        d["goals"].pop(k)
+    d["goals"]["hold_tension_gain_fraction"] = 0.4
     spec = spec_from_dict(d, "tune.toml", DESIGN)
     plants = plant_set_for(spec, load_fit(fit_path))
     paper_check = verify(spec.start, plants)
@@ -373,9 +374,26 @@ def test_convex_layer_gives_a_certified_start_fast(fit_path):
     cv = convex_tune(spec, plants, d0, hold)
     assert cv.elapsed_s < 2.0 and cv.iterations >= 2 and cv.status == "optimal"
     assert cv.least_slack >= -1e-5                      # tangent planes are inside the true discs
-    chk = verify(apply(spec.start, spec.parameters, cv.values), plants)
+    assert cv.floor_slack >= 0.0
+    dc = apply(spec.start, spec.parameters, cv.values)
+    chk = verify(dc, plants)
     assert chk.stable and chk.meets(spec.goals)         # certified by the independent verification
     assert min(m.crossover_rad_s for m in chk.of("velocity_loop")) >= min(hold) * 0.999
+    # the floor, checked independently on a fine grid below 20 rad/s: |L_ten| >= 0.4 x the paper's
+    w = np.geomspace(1.0, 20.0, 300)
+    for p in plants.plants:
+        ratio = np.abs(loop_functions(dc, p)(w)[0]) / np.abs(loop_functions(spec.start, p)(w)[0])
+        assert ratio.min() >= 0.4 * 0.999
+
+
+def test_convex_layer_names_the_gain_floor_it_cannot_hold(spec, plants, paper_check):
+    """design/tune.toml's floor (0.6 x the paper's |L_ten| below 20 rad/s) cannot hold with the
+    poles fixed at the detuned start and the margins at every member: the error says so."""
+    hold = [m.crossover_rad_s for m in paper_check.of("velocity_loop")]
+    nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio)
+    d0 = apply(spec.start, spec.parameters, np.exp(detuned_starts(spec, plants, nlp, 100.0)[0][:-1]))
+    with pytest.raises(SolverError, match=r"hold_tension_gain_fraction = 0.6.*radius '.*', [0-9.]+ rad/s"):
+        convex_tune(spec, plants, d0, hold)
 
 
 def test_infeasible_spec_names_the_binding_constraint(tmp_path):

@@ -248,24 +248,22 @@ def frozen_state_space(model):
     return model.A[np.ix_(keep, keep)], model.B[keep], model.C[:, keep], model.D
 
 
-def zoh_plant(model, T: float, extra_delay_s: float = 0.0):
-    """Exact zero-order-hold discretisation at period ``T`` [s] of a `LinearModel` and its input
-    delay (plus ``extra_delay_s``): discrete ``(A, B, C, D)`` with the delayed inputs as states.
+def zoh_sample(A: np.ndarray, B: np.ndarray, T: float, delay_s: float = 0.0):
+    """Exact zero-order-hold sample at period ``T`` [s] of ``x' = A x + B u(t - delay_s)``.
 
-    With the delay ``tau = d T + tau'`` (``0 <= tau' < T``) the held input reaches the plant as
+    With ``delay_s = d T + tau'`` (``0 <= tau' < T``) the held input reaches the plant as
     ``u[k-d-1]`` for the first ``tau'`` of each interval and ``u[k-d]`` for the rest, so
     ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]`` with
     ``Gamma0 = int_0^{T-tau'} e^{A s} ds B`` and ``Gamma1 = e^{A (T-tau')} int_0^{tau'} e^{A s} ds B``
-    (the modified z-transform; aliasing is included exactly). The radius and angle states are
-    frozen (`frozen_state_space`).
+    (the modified z-transform; aliasing is included exactly). Returns ``(Phi, Gamma0, Gamma1, d,
+    d_direct)``, ``d_direct`` the samples of delay of a direct feedthrough (``u(kT - delay_s)`` is
+    ``u[k-d-1]`` when ``tau' > 0``).
     """
     from scipy.linalg import expm
 
-    A, B, C, D = frozen_state_space(model)
     n, m = B.shape
-    tau = float(model.delay) + float(extra_delay_s)
-    d = int(math.floor(tau / T + 1e-9))
-    tp = max(tau - d * T, 0.0)
+    d = int(math.floor(delay_s / T + 1e-9))
+    tp = max(delay_s - d * T, 0.0)
     if tp < 1e-12 * T:
         tp = 0.0
 
@@ -277,7 +275,15 @@ def zoh_plant(model, T: float, extra_delay_s: float = 0.0):
 
     Phi, _ = exp_int(T)
     P0, G0 = exp_int(T - tp)
-    G1 = P0 @ exp_int(tp)[1]
+    G1 = P0 @ exp_int(tp)[1] if tp > 0 else np.zeros_like(G0)
+    return Phi, G0, G1, d, d + 1 if tp > 0 else d
+
+
+def delay_line_state_space(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int | None = None):
+    """Discrete ``(A, B, C, D)`` of ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]``,
+    ``y[k] = C x[k] + D u[k-d_direct]`` (`zoh_sample`; ``d_direct`` default ``d``), the past inputs
+    u[k-1] ... u[k-d-1] as states."""
+    n, m = Gamma0.shape
     nq = m * (d + 1)  # past inputs u[k-1] ... u[k-d-1]
     N = n + nq
 
@@ -290,27 +296,60 @@ def zoh_plant(model, T: float, extra_delay_s: float = 0.0):
 
     Ad, Bd = np.zeros((N, N)), np.zeros((N, m))
     Ad[:n, :n] = Phi
-    for G, j in ((G0, d), (G1, d + 1)):
+    for G, j in ((Gamma0, d), (Gamma1, d + 1)):
         Ez, Eu = past(j)
         Ad[:n] += G @ Ez
         Bd[:n] += G @ Eu
     Bd[n:n + m] = np.eye(m)
     for j in range(1, d + 1):
         Ad[n + m * j: n + m * (j + 1), n + m * (j - 1): n + m * j] = np.eye(m)
-    Ez, Eu = past(d + 1 if tp > 0 else d)
+    Ez, Eu = past(d if d_direct is None else d_direct)
     Cd = np.hstack([C, np.zeros((C.shape[0], nq))]) + D @ Ez
     return Ad, Bd, Cd, D @ Eu
 
 
+def zoh_plant(model, T: float, extra_delay_s: float = 0.0):
+    """Exact zero-order-hold discretisation at period ``T`` [s] of a `LinearModel` and its input
+    delay (plus ``extra_delay_s``): discrete ``(A, B, C, D)`` with the delayed inputs as states
+    (`zoh_sample`, `delay_line_state_space`). The radius and angle states are frozen
+    (`frozen_state_space`).
+    """
+    A, B, C, D = frozen_state_space(model)
+    Phi, G0, G1, d, d_direct = zoh_sample(A, B, T, float(model.delay) + float(extra_delay_s))
+    return delay_line_state_space(Phi, G0, G1, C, D, d, d_direct)
+
+
+def sampled_frequency_response(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int, T: float, w_rad_s) -> np.ndarray:
+    """The response at ``z = e^{jwT}`` of the sampled plant of `zoh_sample` (shape (nf, outputs,
+    inputs)): ``C (zI - Phi)^-1 (Gamma0 + Gamma1 z^-1) z^-d + D z^-d_direct``, without the delay
+    line's states (`delay_line_state_space` has the same response)."""
+    z = np.exp(1j * np.asarray(w_rad_s, float) * T)
+    M = z[:, None, None] * np.eye(Phi.shape[0])[None] - Phi[None]
+    X = np.linalg.solve(M, Gamma0[None] + Gamma1[None] / z[:, None, None])
+    return (C[None] @ X) * (z ** -d)[:, None, None] + D[None] * (z ** -d_direct)[:, None, None]
+
+
 def zoh_frequency_response(model, T: float, w_rad_s, extra_delay_s: float = 0.0) -> np.ndarray:
     """``G_d(e^{jwT})`` (nf, 2, 2) of `zoh_plant`: the plant as a sampled-data controller sees it."""
-    Ad, Bd, Cd, Dd = zoh_plant(model, T, extra_delay_s)
-    z = np.exp(1j * np.asarray(w_rad_s, float) * T)
-    M = z[:, None, None] * np.eye(Ad.shape[0])[None] - Ad[None]
-    return Cd[None] @ np.linalg.solve(M, np.broadcast_to(Bd, (len(z),) + Bd.shape)) + Dd[None]
+    A, B, C, D = frozen_state_space(model)
+    Phi, G0, G1, d, d_direct = zoh_sample(A, B, T, float(model.delay) + float(extra_delay_s))
+    return sampled_frequency_response(Phi, G0, G1, C, D, d, d_direct, T, w_rad_s)
 
 
 # --------------------------------------------------------------------------- loops
+
+def broken_loops(d11, d12, d21, d22, k_v, k_t):
+    """``(L_t, L_v)``: each loop broken at its compensator's output with the other closed (eq. (21)),
+
+    ``L_t = K_t (d22 - d21 K_v d12 / (1 + K_v d11))``, ``L_v = K_v (d11 - d12 K_t d21 / (1 + K_t d22))``,
+
+    ``d_ij`` the entries of the decoupled plant D = G De, ``k_v``, ``k_t`` the loop gains ``K_v``,
+    ``K_t`` (schedule factors and sensor gain included). Any operands with ``+ - * /`` serve: numpy
+    arrays over frequency, or the (re, im) pairs of CasADi expressions of `tapeid.tune.loopresp`.
+    """
+    return (k_t * (d22 - d21 * k_v * d12 / (1 + k_v * d11)),
+            k_v * (d11 - d12 * k_t * d21 / (1 + k_t * d22)))  # eq. (21), (1,1) entry
+
 
 def _check_gains(gains) -> tuple[float, float]:
     try:
@@ -379,8 +418,7 @@ def loop_responses(plant, De: np.ndarray, design: ControllerDesign, *, discrete:
     d11, d12, d21, d22 = D[:, 0, 0], D[:, 0, 1], D[:, 1, 0], D[:, 1, 1]
     L_t_alone = Kt * d22
     L_v_alone = Kv * d11
-    L_t = Kt * (d22 - d21 * Kv * d12 / (1 + Kv * d11))
-    L_v = Kv * (d11 - d12 * Kt * d21 / (1 + Kt * d22))  # eq. (21), (1,1) entry
+    L_t, L_v = broken_loops(d11, d12, d21, d22, Kv, Kt)
     mk = lambda name, cond, L: LoopResponse(name, cond, w, L, discrete)  # noqa: E731
     return LoopSet(w, D, np.stack([Kv, Kt], axis=1), mk("tension", "alone", L_t_alone),
                    mk("tension", "other_closed", L_t), mk("velocity", "alone", L_v_alone),
@@ -511,11 +549,8 @@ def closed_loop_stability(model, De, design: ControllerDesign, *, discrete: bool
     kv, kt = _check_gains(gains)
     De = np.asarray(De, float)
     if discrete:
-        T = design.sample_time
-        Ad, Bd, Cd, Dd = zoh_plant(model, T, extra_delay_s)
-        P = control.ss(Ad, Bd @ De, Cd, Dd @ De, dt=T)
-        dd = discretize(design)
-        Cv, Ct = (control.ss(*loop.state_space(), dt=T) for loop in (dd.velocity, dd.tension))
+        Ad, Bd, Cd, Dd = zoh_plant(model, design.sample_time, extra_delay_s)
+        return sampled_closed_loop((Ad, Bd @ De, Cd, Dd @ De), design, gains)
     else:
         A, B, C, D = frozen_state_space(model)
         P = control.ss(A, B @ De, C, D @ De)
@@ -529,5 +564,32 @@ def closed_loop_stability(model, De, design: ControllerDesign, *, discrete: bool
     K = control.append(kv * Cv, kt * design.tension_sensor_gain * Ct)
     cl = control.feedback(P * K, np.eye(2))
     poles = np.linalg.eigvals(cl.A)
-    worst = float(np.max(np.abs(poles))) if discrete else float(np.max(poles.real))
-    return ClosedLoopStability(poles, worst < 1.0 if discrete else worst < 0.0, worst, discrete)
+    worst = float(np.max(poles.real))
+    return ClosedLoopStability(poles, worst < 0.0, worst, False)
+
+
+def sampled_closed_loop(plant_ss, design: ControllerDesign, gains=(1.0, 1.0), discretized=None) -> ClosedLoopStability:
+    """Poles of a sampled plant with both loops of ``design`` closed (its biquad cascades).
+
+    ``plant_ss`` is the discrete ``(A, B, C, D)`` at the design's sample period from [v_i, t_i]
+    (De included) to [V, T]; ``gains`` the schedule factors; ``discretized`` the design's
+    `discretize` result when at hand. The errors are ``e = -G y`` (zero references), ``G =
+    diag(k_v, k_t g_s)``, and the compensators' output ``u = Cc xc + Dc e``.
+    """
+    from scipy.linalg import block_diag
+
+    kv, kt = _check_gains(gains)
+    Ap, Bp, Cp, Dp = (np.asarray(x, float) for x in plant_ss)
+    dd = discretized if discretized is not None else discretize(design)
+    Av, Bv, Cv, Dv = dd.velocity.state_space()
+    At, Bt, Ct, Dt = dd.tension.state_space()
+    Ac, Bc, Cc, Dc = block_diag(Av, At), block_diag(Bv, Bt), block_diag(Cv, Ct), block_diag(Dv, Dt)
+    G = np.diag([kv, kt * design.tension_sensor_gain])
+    # u = (I + Dc G Dp)^-1 (Cc xc - Dc G Cp xp): the algebraic loop of the direct feedthroughs
+    M = np.linalg.inv(np.eye(2) + Dc @ G @ Dp)
+    Ux, Uc = -M @ Dc @ G @ Cp, M @ Cc
+    Yx, Yc = Cp + Dp @ Ux, Dp @ Uc
+    A = np.vstack([np.hstack([Ap + Bp @ Ux, Bp @ Uc]), np.hstack([-Bc @ G @ Yx, Ac - Bc @ G @ Yc])])
+    poles = np.linalg.eigvals(A)
+    worst = float(np.max(np.abs(poles)))
+    return ClosedLoopStability(poles, worst < 1.0, worst, True)

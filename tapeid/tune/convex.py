@@ -12,7 +12,12 @@ circle) are replaced by the tangent half-planes at the previous loop, ``Re{conj(
 >= r`` with ``n_k`` the unit vector from the disc centre c to ``L_prev,k``: linear in theta and
 conservative (``Re{conj(n) z} <= |z|``), so every iterate is feasible for the true discs on the
 grid; re-linearising is the convex-concave procedure. The velocity crossover hold
-``|L_vel(j w_v)| >= 1`` is linearised the same way. Objective: the largest tension gain (hence,
+``|L_vel(j w_v)| >= 1`` is linearised the same way, and so is the spec's low-frequency gain floor
+(``[goals] hold_tension_gain_below_rad_s``, ``hold_tension_gain_fraction``): ``|L_ten| >=
+fraction |L_ten of the start design|`` below that frequency at every member becomes
+``Re{conj(n) L} >= floor`` with ``n = L_prev/|L_prev|`` (exact in the tension stage, where L_ten
+is K_T times a fixed shape; capped at what the step's trust region can reach, so that a start
+below the floor climbs to it). Objective: the largest tension gain (hence,
 with the shape fixed, crossover), then the largest velocity integral gain k_i. A trust region
 keeps each step within a factor of the previous values.
 
@@ -37,6 +42,7 @@ from tapeid.tune.loopresp import loops_numeric
 from tapeid.tune.nlp import margin_disc
 from tapeid.tune.plant import PlantSet
 from tapeid.tune.spec import TuneSpec
+from tapeid.tune.verify import loop_functions
 from tapeid.tune.structure import TunableParameter, current_value
 
 TRUST = 1.5  # each iterate stays within this factor of the previous value
@@ -45,14 +51,16 @@ TRUST = 1.5  # each iterate stays within this factor of the previous value
 @dataclass(frozen=True)
 class ConvexResult:
     """Outcome of `convex_tune`: the tuned values (their units, in the spec's order), the
-    iterations, the Clarabel status of the last solve, wall time [s] and the least tangent-plane
-    slack of the last iterate on the true discs (>= 0: every grid constraint holds)."""
+    iterations, the Clarabel status of the last solve, wall time [s], the least tangent-plane
+    slack of the last iterate on the true discs (>= 0: every grid constraint holds) and the least
+    relative slack of the low-frequency gain floor on the grid (|L_ten|/floor - 1; inf without one)."""
 
     values: tuple[float, ...]
     iterations: int
     status: str
     elapsed_s: float
     least_slack: float
+    floor_slack: float = math.inf
 
 
 def _find(params, loop, quantity=None, section_kind=None):
@@ -89,6 +97,23 @@ def _rows(L_prev: np.ndarray, psi: np.ndarray, centre: complex, radius: float):
     G = np.real(np.conj(nvec)[:, None] * psi)
     h = radius + np.real(np.conj(nvec) * centre)
     return G, h
+
+
+class GainFloorConflict(SolverError):
+    """The low-frequency gain floor and the margins cannot both hold with the poles fixed."""
+
+
+def _floor_conflict(spec, plants, wl, Hs, low, floor, K_margin: float) -> GainFloorConflict:
+    """The error when the gain floor and the margins cannot both hold with the poles fixed: the
+    floor's least fraction reached at the margins' largest tension gain, where (radius, frequency)."""
+    ratios = [K_margin * np.abs(H[low]) / f for H, f in zip(Hs, floor)]
+    i = int(np.argmin([r.min() for r in ratios]))
+    k = int(np.argmin(ratios[i]))
+    return GainFloorConflict(f"convex layer: the low-frequency gain floor ([goals] hold_tension_gain_fraction = "
+                       f"{spec.tension_gain_hold_fraction:g}) and the margins cannot both hold with the poles fixed: at "
+                       f"the largest tension gain the margins allow ({K_margin:.4g}), |L_ten| is "
+                       f"{ratios[i][k] * spec.tension_gain_hold_fraction:.3g} x the start design's at radius "
+                       f"'{plants.plants[i].name}', {wl[k]:.3g} rad/s", "infeasible")
 
 
 def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velocity_hold=(),
@@ -131,14 +156,21 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
     Dh = [p.frequency_response(np.asarray(velocity_hold, float)[[i]]) for i, p in enumerate(plants.plants)
           if i < len(velocity_hold)]
     R, M = len(plants.plants), len(w)
-    st = _Stage(2 * M * R, 1, np.array([1.0]))
+    # the low-frequency gain floor |L_ten| >= fraction |L_ten of the start design| below the spec's
+    # frequency, at every member: with the shape fixed L_ten = K_T H, so the tangent half-plane
+    # Re{conj(n) L} >= floor (n = L_prev/|L_prev|) is K_T |H| >= floor itself, exact
+    low = np.nonzero(w <= spec.tension_gain_hold_rad_s)[0] if spec.tension_gain_hold_rad_s is not None else []
+    floor = [spec.tension_gain_hold_fraction * np.abs(loop_functions(spec.start, pl)(w[low])[0]) for pl in plants.plants] \
+        if len(low) else []
+    st = _Stage(2 * M * R + len(low) * R, 1, np.array([1.0]))
+    st0 = _Stage(2 * M * R, 1, np.array([1.0])) if len(low) else None  # without the floor: diagnosis
     sv = _Stage(2 * M * R + len(Dh) + 2, 2, np.array([0.0, 1.0])) if pi else None
     status, k = "not run", 0
     p_lo = [params[it_gain].lower, params[it_gain].upper]
     for k in range(1, max_iter + 1):
         old = (K_T, theta_v.copy() if pi else None)
         # tension stage, velocity loop closed at its current value
-        Gs, hs = [], []
+        Gs, hs, Hs = [], [], []
         for pl, Dr in zip(plants.plants, D):
             gt = (pl.goals or spec.goals)["tension_loop"]
             sigma_t, rho_t = margin_disc(gt)
@@ -148,9 +180,23 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
                 G, h = _rows(K_T * H, H[:, None], centre, radius)
                 Gs.append(G)
                 hs.append(h)
+            Hs.append(H)
         lo = max(K_T / TRUST, p_lo[0])
         hi = min(K_T * TRUST, p_lo[1])
-        th, status = st.solve(np.vstack(Gs), np.concatenate(hs), np.array([lo]), np.array([hi]))
+        n_margin = len(Gs)
+        for i, H in enumerate(Hs if len(low) else ()):
+            # the floor, capped at what this step's trust region reaches (a start below it climbs)
+            G, h = _rows(K_T * H[low], H[low][:, None], 0.0, np.minimum(floor[i], 0.999 * hi * np.abs(H[low])))
+            Gs.append(G)
+            hs.append(h)
+        try:
+            th, status = st.solve(np.vstack(Gs), np.concatenate(hs), np.array([lo]), np.array([hi]))
+        except SolverError:
+            if n_margin == len(Gs):
+                raise
+            raise _floor_conflict(spec, plants, w[low], Hs, low, floor,
+                                  st0.solve(np.vstack(Gs[:n_margin]), np.concatenate(hs[:n_margin]),
+                                            np.array([lo]), np.array([hi]))[0][0]) from None
         K_T = float(th[0])
         ct_w = K_T * phi_t
         if pi:
@@ -211,4 +257,8 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
             sigma, rho = margin_disc(gl)
             least = min(least, float(np.min(np.abs(L - sigma) - rho)),
                         float(np.min(np.abs(1 + L) - 10 ** (-gl.ms_db / 20))))
-    return ConvexResult(tuple(values), k, status, time.perf_counter() - t0, least)
+    floor_slack = math.inf
+    for fl, pl, Dr in zip(floor, plants.plants, D):
+        L = loops_numeric(Dr, pl.velocity_gain * cv_w, pl.tension_gain * ct_w, gs)[0][low]
+        floor_slack = min(floor_slack, float(np.min(np.abs(L) / fl - 1.0)))
+    return ConvexResult(tuple(values), k, status, time.perf_counter() - t0, least, floor_slack)

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from tapeid.control.design import LoopDesign
+from tapeid.control.loops import broken_loops as control_broken_loops
 from tapeid.tune.structure import TunableParameter
 
 
@@ -90,15 +91,12 @@ def _cx(o) -> Cx:
 
 
 def broken_loops(D, c_vel, c_ten, gs: float):
-    """(L_ten, L_vel) of eq. (21)'s loops, one broken with the other closed (module docstring).
+    """(L_ten, L_vel) of eq. (21)'s loops, one broken with the other closed
+    (`tapeid.control.loops.broken_loops`, the sensor gain ``gs`` on the tension compensator).
 
     ``D`` is a sequence-like with ``D[i][j]`` = d_{i+1, j+1} (arrays over frequency, or `Cx`).
     """
-    d11, d12, d21, d22 = D[0][0], D[0][1], D[1][0], D[1][1]
-    kt = c_ten * gs
-    l_ten = kt * (d22 - d21 * d12 * c_vel / (1 + d11 * c_vel))
-    l_vel = c_vel * (d11 - d12 * kt * d21 / (1 + kt * d22))
-    return l_ten, l_vel
+    return control_broken_loops(D[0][0], D[0][1], D[1][0], D[1][1], c_vel, c_ten * gs)
 
 
 def loops_numeric(D: np.ndarray, c_vel: np.ndarray, c_ten: np.ndarray, gs: float):

@@ -14,7 +14,8 @@ every point of a dense log grid up to Nyquist:
   ``x_g = -1/GM``, ``x_p = -cos PM``, radius ``x_g - sigma``: the combined GM/PM disc of Karimi et
   al.). Outside it, every crossing of |L| = 1 has PM or more and every crossing of the negative
   real axis GM or more;
-- peak sensitivity: ``|1 + L| >= 1/Ms``;
+- peak sensitivity: ``|1 + L| >= 1/Ms``, where the Ms circle is not inside the margin disc
+  (when it is, as with GM 6 dB and Ms 6 dB, whose circles meet at -1/2, the disc keeps L out of it);
 
 and the crossover, which the verification defines as the *lowest* frequency where |L_ten| falls
 through 1: ``|L_ten| >= CROSSOVER_FLOOR`` (1.02) at every point of a fine crossover grid (2 % steps
@@ -24,10 +25,12 @@ from w_min to 0.9 Nyquist) below w_c, switched off smoothly above it by a logist
 ``|L_ten(j w_c)| >= 1``. (A single point constraint at w_c alone lets |L| dip below 1 at a lower
 frequency, e.g. at the 22 Hz notch, and the true crossover falls far below the optimiser's.) The
 velocity loop's lowest crossover is held in ``[w_v, ratio w_v]`` of the start design's w_v per
-radius: ``|L_vel| >= 1`` on the crossover grid below w_v and at w_v, ``|L_vel| <= 1`` at
+radius: ``|L_vel| >= 1`` on every third crossover-grid point below w_v and at w_v, ``|L_vel| <= 1`` at
 ``ratio w_v``. With ``[goals] hold_tension_gain_below_rad_s``, ``|L_ten|`` is kept at least
-``hold_tension_gain_fraction`` times the start design's on every third crossover-grid point
-below that frequency, at every member of the plant set.
+``hold_tension_gain_fraction`` times the start design's on `HOLD_POINTS` log-spaced points
+below that frequency, at every member of the plant set whose L_ten is not a multiple of another's.
+(Rows that are redundant or nearly parallel, as those of a smooth |L| on a dense grid, make the
+problem degenerate and IPOPT slow: ``lean=False`` keeps them, for the benchmark's baseline.)
 
 The compensators are one SX function of the tuned numbers at ``tan(w T/2)``, mapped over the
 grids (built and differentiated once, not per point); the loops of every member of the plant set
@@ -55,17 +58,50 @@ from tapeid.errors import SolverError
 from tapeid.tune.loopresp import Cx, SymbolicLoop, broken_loops, plant_at_symbolic
 from tapeid.tune.plant import PlantSet
 from tapeid.tune.spec import LoopGoals, TuneSpec
+from tapeid.tune.verify import loop_functions
 
 LOOPS = ("tension_loop", "velocity_loop")
 #: Spacing of the crossover grid in log frequency (2 %).
 CROSSOVER_STEP = 0.02
 #: |L_ten| >= this below w_c (0.17 dB): no tangency of |L| with 1 below the crossover.
 CROSSOVER_FLOOR = 1.02
+#: Expanding the MX graph to SX makes an iteration about 1.5x faster here but takes about 5 s to
+#: build (measured on design/tune.toml): not worth it for one solve of about 70 iterations.
 EXPAND = False
-#: IPOPT options of every solve (besides the iteration limit of the spec and the L-BFGS Hessian).
-IPOPT_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-4, "acceptable_iter": 5, "constr_viol_tol": 1e-7}
+#: IPOPT options of every solve (besides the iteration limit of the spec and the L-BFGS Hessian):
+#: "acceptable" once the objective (log w_c) changes by less than 1e-4 for 3 iterations with the
+#: constraints met to 1e-4 (`FEASIBLE_TOL`; the tail of a tighter tolerance moves w_c by well under 1 %, and
+#: the verification, not IPOPT's optimality, decides what is kept).
+IPOPT_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3, "acceptable_obj_change_tol": 1e-4,
+                 "acceptable_constr_viol_tol": 1e-4, "constr_viol_tol": 1e-7}
+#: A solution holds the constraints when none is below -FEASIBLE_TOL (the IPOPT acceptable level):
+#: 1 - r^2/|L - c|^2 >= -1e-4 is |L - c| >= (1 - 5e-5) r, far inside the 2 % the discs are inflated by,
+#: and the independent verification decides anyway.
+FEASIBLE_TOL = 1e-4
+#: ... before the speed-up (``lean=False``, the benchmark's baseline): no stop on a stalled objective.
+IPOPT_OPTIONS_BASELINE = {"tol": 1e-6, "acceptable_tol": 1e-4, "acceptable_iter": 5, "constr_viol_tol": 1e-7}
 #: The switch that frees |L_ten| >= 1 above w_c is 1/(1 + e^SHIFT) at w_c and 1/2 SHIFT steps above it.
 SWITCH_SHIFT = 3.0
+#: Points of the low-frequency gain hold (log-spaced from w_min to the spec's frequency).
+HOLD_POINTS = 6
+#: The velocity crossover hold |L_vel| >= 1 on every this-many-th crossover-grid point below w_v
+#: (|L_vel| is smooth there: denser rows are nearly parallel).
+VELOCITY_HOLD_EVERY = 3
+
+
+def _distinct_tension_shapes(plants):
+    """The members of ``plants`` whose L_ten is not a constant multiple of an earlier one's: L_ten
+    scales with the tension gain factor alone when the plant and the velocity gain are the same."""
+    out = []
+    for p in plants:
+        if not any(q.label == p.label and q.velocity_gain == p.velocity_gain and _same_plant(p, q) for q in out):
+            out.append(p)
+    return out
+
+
+def _same_plant(p, q) -> bool:
+    return p.n_delay == q.n_delay and all(np.array_equal(getattr(p, k), getattr(q, k))
+                                          for k in ("Phi", "Gamma1", "Gamma0", "C"))
 
 
 def margin_disc(goals: LoopGoals) -> tuple[float, float]:
@@ -82,7 +118,7 @@ def margin_disc(goals: LoopGoals) -> tuple[float, float]:
 @dataclass(frozen=True)
 class NLPSolution:
     """One IPOPT run: values of the tuned numbers (their units), least tension crossover [rad/s],
-    status, iterations, whether the constraints hold (to 1e-5), the largest violation and the
+    status, iterations, whether the constraints hold (to `FEASIBLE_TOL`), the largest violation and the
     binding (or most violated) constraint as text (constraint, loop, radius, frequency)."""
 
     values: tuple[float, ...]
@@ -105,11 +141,19 @@ class TuningNLP:
         Velocity crossover [rad/s] to hold at each radius (empty: no hold).
     inflate : float
         Factor (>= 1) by which the margin discs are enlarged on the grid.
+    velocity_max_ratio : float or None
+        The velocity crossover at most this factor above ``velocity_hold``.
+    crossover_step : float
+        Spacing of the crossover grid in log frequency.
+    lean : bool
+        Leave out the redundant and nearly parallel rows (module docstring) and stop once the
+        objective stalls (`IPOPT_OPTIONS`); False builds every row and uses the former stopping
+        rule (`IPOPT_OPTIONS_BASELINE`): the benchmark's baseline, same optimum, about 2x the rows.
     """
 
     def __init__(self, spec: TuneSpec, plants: PlantSet, velocity_hold: Sequence[float] = (),
                  inflate: float = 1.02, velocity_max_ratio: float | None = None,
-                 crossover_step: float = CROSSOVER_STEP):
+                 crossover_step: float = CROSSOVER_STEP, lean: bool = True):
         self.spec, self.plants = spec, plants
         params = spec.parameters
         T = spec.start.sample_time
@@ -160,20 +204,28 @@ class TuningNLP:
             return 1.0 - r * r / ((re - centre) ** 2 + im * im)
 
         g, self.labels = [], []
-        # margin disc and peak sensitivity, both loops, every member of the plant set
+        # margin disc and peak sensitivity, both loops, every member of the plant set; the peak-
+        # sensitivity rows only where the Ms circle |1 + L| < 1/Ms is not inside the (inflated)
+        # margin disc, which keeps L out of it already (with the nominal goals, PM 45 deg, GM 6 dB,
+        # Ms 6 dB, both pass through -1/2 and the circle is inside: half of the rows are redundant)
         Lt, Lv = loops_at([(p, w) for p in plants.plants], compensators(w))
+        nw = len(w)
         for loop, (re, im) in zip(LOOPS, ((Lt.re, Lt.im), (Lv.re, Lv.im))):
-            sig, rho, ms = [], [], []
+            sig, rho, ms, need_ms = [], [], [], []
             for p in plants.plants:
                 goals = (p.goals or spec.goals)[loop]
                 s, r = margin_disc(goals)
-                sig.append(np.full(len(w), s))
-                rho.append(np.full(len(w), r * inflate))
-                ms.append(np.full(len(w), inflate * 10 ** (-goals.ms_db / 20)))
+                r_ms = inflate * 10 ** (-goals.ms_db / 20)
+                sig.append(np.full(nw, s))
+                rho.append(np.full(nw, r * inflate))
+                ms.append(np.full(nw, r_ms))
+                need_ms.append(np.full(nw, abs(s + 1.0) + r_ms > r * inflate or not lean))
             g.append(outside(re, im, ca.DM(np.concatenate(sig)), ca.DM(np.concatenate(rho))))
             self.labels += [(loop, p.name, "PM/GM disc", wk) for p in plants.plants for wk in w]
-            g.append(outside(re, im, -1.0, ca.DM(np.concatenate(ms))))
-            self.labels += [(loop, p.name, "peak sensitivity", wk) for p in plants.plants for wk in w]
+            rows = np.nonzero(np.concatenate(need_ms))[0]
+            if len(rows):
+                g.append(outside(re[rows.tolist()], im[rows.tolist()], -1.0, ca.DM(np.concatenate(ms)[rows])))
+                self.labels += [(loop, plants.plants[k // nw].name, "peak sensitivity", w[k % nw]) for k in rows]
         # |L_ten| >= CROSSOVER_FLOOR at every crossover-grid point below w_c, for the objective
         # members; the switch frees the points above w_c smoothly
         obj = [p for p in plants.plants if p.objective]
@@ -193,22 +245,32 @@ class TuningNLP:
             fc = ca.Function("crossover", [zs], [1.0 - 1.0 / lt_c.abs2()])
             g.append(fc(z))
             self.labels.append(("tension_loop", p.name, "crossover", ("z", n)))
-        # |L_ten| at least the start design's below spec.tension_gain_hold_rad_s, every member
+        # |L_ten| at least the start design's below spec.tension_gain_hold_rad_s, on a few log-spaced
+        # points: below the crossover |L_ten| is smooth (the integrator's slope), so the rows of a dense
+        # grid are nearly parallel, and such degenerate constraints slow IPOPT down; members whose
+        # L_ten is a multiple of another's (same plant and velocity gain, another tension gain factor:
+        # the steady case) have the same rows, and only the first is kept
         if spec.tension_gain_hold_rad_s is not None:
-            from tapeid.tune.verify import loop_functions
-            wl = wx[wx <= spec.tension_gain_hold_rad_s][::3]
+            wl = wx[wx <= spec.tension_gain_hold_rad_s]
+            if not lean:
+                wl = wl[::3]
+            elif len(wl) > HOLD_POINTS:
+                wl = np.exp(np.linspace(math.log(wl[0]), math.log(wl[-1]), HOLD_POINTS))
+            members = _distinct_tension_shapes(plants.plants) if lean else plants.plants
             if len(wl):
-                Lt, _ = loops_at([(p, wl) for p in plants.plants], compensators(wl))
+                Lt, _ = loops_at([(p, wl) for p in members], compensators(wl))
                 ref = spec.tension_gain_hold_fraction * np.concatenate(
-                    [np.abs(loop_functions(spec.start, p)(wl)[0]) for p in plants.plants])
+                    [np.abs(loop_functions(spec.start, p)(wl)[0]) for p in members])
                 g.append(outside(Lt.re, Lt.im, 0.0, ca.DM(ref)))
-                self.labels += [("tension_loop", p.name, "low-frequency gain hold", wk) for p in plants.plants
+                self.labels += [("tension_loop", p.name, "low-frequency gain hold", wk) for p in members
                                 for wk in wl]
-        # the velocity loop's (lowest) crossover in [w_v, ratio w_v]: |L_vel| >= 1 on the crossover
-        # grid below w_v and at w_v, |L_vel| <= 1 at ratio w_v (nominal members)
+        # the velocity loop's (lowest) crossover in [w_v, ratio w_v]: |L_vel| >= 1 on every third
+        # crossover-grid point below w_v (|L_vel| is smooth there) and at w_v, |L_vel| <= 1 at
+        # ratio w_v (nominal members)
         nominal = plants.nominal
         if velocity_hold:
-            hold = [(p, np.append(wx[wx < wv], wv)) for p, wv in zip(nominal, velocity_hold)]
+            every = VELOCITY_HOLD_EVERY if lean else 1
+            hold = [(p, np.append(wx[wx < wv][::-1][::every][::-1], wv)) for p, wv in zip(nominal, velocity_hold)]
             _, Lv = loops_at(hold)
             re, im = Lv.re, Lv.im
             g.append(outside(re, im, 0.0, 1.0))
@@ -225,7 +287,7 @@ class TuningNLP:
         self.g_fun = ca.Function("g", [z], [gvec])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": spec.max_iter,
                 "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes", "expand": EXPAND,
-                **{f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}}
+                **{f"ipopt.{k}": v for k, v in (IPOPT_OPTIONS if lean else IPOPT_OPTIONS_BASELINE).items()}}
         self.solver = ca.nlpsol("tune", "ipopt", {"x": z, "f": -z[n], "g": gvec}, opts)
 
     def start_vector(self, values: Sequence[float], wc: float) -> np.ndarray:
@@ -257,4 +319,4 @@ class TuningNLP:
         least, binding = self.binding(z)
         viol = max(-least, 0.0)
         return NLPSolution(tuple(np.exp(z[:self.n])), float(np.exp(z[self.n])), str(st.get("return_status")),
-                           int(st.get("iter_count", 0)), viol < 1e-6, viol, binding)
+                           int(st.get("iter_count", 0)), viol < FEASIBLE_TOL, viol, binding)

@@ -14,26 +14,24 @@ so the plant the compensator sees is the exact ZOH sample of ``G(s) exp(-s tau)`
     x[k+1] = Phi x[k] + Gamma1 u[k-n] + Gamma0 u[k-n-1],
     Phi = exp(A T), Gamma1 = int_0^{T-e} exp(A s) ds B, Gamma0 = exp(A (T-e)) int_0^e exp(A s) ds B,
 
-whose frequency response at z = exp(j w T) includes the hold and the fractional delay exactly.
+whose frequency response at z = exp(j w T) includes the hold and the fractional delay exactly. The
+sampling and the delay line are `tapeid.control.loops.zoh_sample` and `delay_line_state_space`
+(whose Gamma0, Gamma1 are this module's Gamma1, Gamma0), shared with the control module.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
-from dataclasses import dataclass, replace
-from pathlib import Path
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.linalg import expm
 
+from tapeid.control.loops import delay_line_state_space, frozen_state_space, sampled_frequency_response, zoh_sample
 from tapeid.errors import ParameterError
+from tapeid.files import read_json_object
 from tapeid.ident.fit_result import FitResult
 from tapeid.model.linearize import LinearModel, decoupling_matrix
-
-#: States held constant in the tuning model (frozen radii and angles, section II-C).
-FROZEN_STATES = ("r1", "r2", "theta1", "theta2")
 
 
 @dataclass(frozen=True)
@@ -97,38 +95,13 @@ class RadiusPlant:
     def frequency_response(self, w_rad_s) -> np.ndarray:
         """D(e^{j w T}), shape (nw, 2 outputs [V, T], 2 inputs [v_i, t_i])."""
         w = np.atleast_1d(np.asarray(w_rad_s, dtype=float))
-        z = np.exp(1j * w * self.T)
-        n = self.Phi.shape[0]
-        M = z[:, None, None] * np.eye(n)[None] - self.Phi[None]
-        Gz = self.Gamma1[None] + self.Gamma0[None] / z[:, None, None]
-        X = np.linalg.solve(M, Gz)
-        return (self.C[None] @ X) * (z ** (-self.n_delay))[:, None, None]
+        return sampled_frequency_response(self.Phi, self.Gamma1, self.Gamma0, self.C, np.zeros((2, 2)), self.n_delay,
+                                          self.n_delay, self.T, w)
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Discrete (A, B, C, D) from [v_i, t_i] to [V, T_measured], delay line as states."""
-        n = self.Phi.shape[0]
-        m = self.n_delay + (1 if np.any(self.Gamma0) else 0)  # samples of input to remember
-        N = n + 2 * m
-        A = np.zeros((N, N))
-        B = np.zeros((N, 2))
-        A[:n, :n] = self.Phi
-
-        def feed(j: int, G: np.ndarray) -> None:  # x[k+1] += G u[k-j]
-            if j == 0:
-                B[:n] += G
-            else:
-                A[:n, n + 2 * (j - 1):n + 2 * j] += G
-
-        feed(self.n_delay, self.Gamma1)
-        if m > self.n_delay:
-            feed(self.n_delay + 1, self.Gamma0)
-        if m:
-            B[n:n + 2] = np.eye(2)  # b_1[k+1] = u[k]
-            for j in range(1, m):  # b_{j+1}[k+1] = b_j[k]
-                A[n + 2 * j:n + 2 * j + 2, n + 2 * (j - 1):n + 2 * j] = np.eye(2)
-        C = np.zeros((2, N))
-        C[:, :n] = self.C
-        return A, B, C, np.zeros((2, 2))
+        """Discrete (A, B, C, D) from [v_i, t_i] to [V, T_measured], delay line as states
+        (`tapeid.control.loops.delay_line_state_space`)."""
+        return delay_line_state_space(self.Phi, self.Gamma1, self.Gamma0, self.C, np.zeros((2, 2)), self.n_delay)
 
 
 @dataclass(frozen=True)
@@ -138,6 +111,18 @@ class PlantSet:
     plants: tuple[RadiusPlant, ...]
     fit: FitResult
     source: str
+    #: memo of `responses` (the same fine grid serves every verification of a run)
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def responses(self, w_rad_s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Every member's `RadiusPlant.frequency_response` on ``w_rad_s`` (computed once per grid)."""
+        w = np.asarray(w_rad_s, float)
+        key = (w.size, float(w[0]), float(w[-1]), float(w.sum()))
+        if key not in self._memo:
+            if len(self._memo) >= 3:  # a few grids at a time: the memo of a fine grid is a few MB
+                self._memo.clear()
+            self._memo[key] = tuple(p.frequency_response(w) for p in self.plants)
+        return self._memo[key]
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -149,50 +134,21 @@ class PlantSet:
         return tuple(p for p in self.plants if not p.case)
 
 
-def _integral(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(exp(A t), int_0^t exp(A s) ds B) by one matrix exponential."""
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A
-    M[:n, n:] = B
-    E = expm(M * t)
-    return E[:n, :n], E[:n, n:]
-
-
 def sample_plant(lin: LinearModel, De: np.ndarray, T: float, label: str) -> RadiusPlant:
-    """The ZOH sample (with the fitted fractional delay) of ``lin`` at period ``T`` [s], De at its input."""
-    keep = [i for i, name in enumerate(lin.state_names) if name not in FROZEN_STATES]
-    A = lin.A[np.ix_(keep, keep)]
-    B = lin.B[keep] @ De
-    C = lin.C[:, keep]
-    if np.any(lin.D):
+    """The ZOH sample (with the fitted fractional delay) of ``lin`` at period ``T`` [s], De at its
+    input (`tapeid.control.loops.zoh_sample`: sampling is linear in B, so Gamma(B De) = Gamma(B) De)."""
+    A, B, C, D = frozen_state_space(lin)
+    if np.any(D):
         raise ParameterError("the fitted model has a direct feedthrough D != 0; the tuner expects a strictly proper plant")
-    n_delay = int(math.floor(lin.delay / T + 1e-12))
-    e = max(lin.delay - n_delay * T, 0.0)
-    if e < 1e-12 * T:
-        e = 0.0
-    Phi_a, G1 = _integral(A, B, T - e)
-    Phi = expm(A * T)
-    if e > 0.0:
-        _, Ge = _integral(A, B, e)
-        G0 = Phi_a @ Ge
-    else:
-        G0 = np.zeros_like(G1)
+    Phi, G_now, G_prev, n_delay, _ = zoh_sample(A, B @ De, T, float(lin.delay))
     op = lin.operating_point
-    return RadiusPlant(label, op.r1, op.r2, T, Phi, G1, G0, C, n_delay, De, lin.delay, lin)
+    return RadiusPlant(label, op.r1, op.r2, T, Phi, G_now, G_prev, C, n_delay, De, lin.delay, lin)
 
 
 def load_fit(path: str | os.PathLike) -> FitResult:
     """The fit of ``tapeid identify --json`` in file ``path`` (`ParameterError` if unreadable)."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"--plant {path}: file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"--plant {path}: not a JSON fit ({exc})") from None
-    if not isinstance(doc, dict):
-        raise ParameterError(f"--plant {path}: expected a JSON object from 'tapeid identify --json'")
+    doc = read_json_object(path, "fit (the output of 'tapeid identify --json')", ParameterError,
+                           label=f"--plant {path}")
     return FitResult.from_json(doc)
 
 

@@ -19,12 +19,8 @@ from typing import Any, Mapping
 
 from tapeid.control.design import ControllerDesign, load_design
 from tapeid.errors import ParameterError
+from tapeid.files import read_toml
 from tapeid.tune.structure import LOOPS, TunableParameter, resolve
-
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
 
 FORMAT = "tapeid-tune/1"
 OBJECTIVES = ("tension_crossover",)
@@ -92,7 +88,8 @@ class TuneSpec:
     w_min, w_max_fraction : float
         Frequency grid from ``w_min`` [rad/s] to ``w_max_fraction`` of Nyquist, ``points`` log-spaced.
     starts, seed, max_iter : int
-        NLP starts (the first is the start design, the rest random in the bounds), RNG seed, IPOPT iterations.
+        NLP starts (in the order of `tapeid.tune.tuner.tune`: the convex layer's start, the detuned
+        start design, the start design, then random points in the bounds), RNG seed, IPOPT iterations.
     convex_start : bool
         Add the convex layer's result as a start.
     """
@@ -301,10 +298,5 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
 def load_spec(path: str | os.PathLike) -> TuneSpec:
     """Read and validate a tuning spec file (`ParameterError` naming the file and key)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: tuning spec not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{path}: not a valid TOML tuning spec ({exc})") from None
+    data = read_toml(path, "tuning spec", ParameterError)
     return spec_from_dict(data, str(path), path.parent)

@@ -2,9 +2,10 @@
 
 `tune` builds the plant set of the spec from the fit, measures the start design
 (`tapeid.tune.verify`), solves the NLP (`tapeid.tune.nlp`) from ``spec.starts`` starting points
-(in this order: the start design detuned until its sampled loop is stable, `detuned_starts`; the
-convex layer's result (`tapeid.tune.convex`, a start certified on the grid) when
-``spec.convex_start``; the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
+(in this order: the convex layer's result (`tapeid.tune.convex`, a start certified on the grid,
+from the best detuned start design; without the spec's low-frequency gain floor when that cannot
+hold with the poles fixed) when ``spec.convex_start``; the start design detuned until its sampled
+loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
 radius with the largest verified tension crossover (least over the radii). When no candidate
 meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
 and the best margins reached.
@@ -14,20 +15,21 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from tapeid.control.design import ControllerDesign
+from tapeid.control.discretize import discretize
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident.fit_result import FitResult
-from tapeid.tune.convex import ConvexResult, convex_tune
+from tapeid.tune.convex import ConvexResult, GainFloorConflict, convex_tune
 from tapeid.tune.nlp import NLPSolution, TuningNLP
 from tapeid.tune.plant import PlantSet, build_plant_set, radii_for
 from tapeid.tune.spec import TuneSpec
 from tapeid.tune.structure import apply
-from tapeid.tune.verify import Verification, closed_loop_matrix, verify
+from tapeid.tune.verify import Verification, max_pole_radius, verify
 
 
 class InfeasibleSpecError(SolverError):
@@ -150,7 +152,8 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
                 d = apply(spec.start, spec.parameters, v)
             except ParameterError:
                 continue
-            if all(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(d, p)))) < 1.0 for p in plants.plants):
+            dd = discretize(d)
+            if all(max_pole_radius(d, p, dd) < 1.0 for p in plants.plants):
                 z = nlp.start_vector(v, wc * gain)
                 scored.append((nlp.binding(z)[0], v))
     scored.sort(key=lambda t: -t[0])
@@ -158,8 +161,9 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
 
 
 def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
-         extra_starts: tuple = ()) -> TuneResult:
-    """Tune ``spec`` on ``plants`` (see module docstring)."""
+         extra_starts: tuple = (), lean: bool = True) -> TuneResult:
+    """Tune ``spec`` on ``plants`` (see module docstring); ``lean``: see `TuningNLP` (False: the
+    benchmark's baseline)."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     start_check = verify(spec.start, plants)
@@ -169,7 +173,7 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
                              "has no crossover at some radius; set it false")
     say(f"start design '{spec.start.name}': tension crossover {start_check.crossover('tension_loop'):.1f} rad/s "
         f"(least over {len(plants.plants)} radii)")
-    nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio)
+    nlp = TuningNLP(spec, plants, hold, velocity_max_ratio=spec.velocity_max_ratio, lean=lean)
     say(f"NLP: {nlp.n} parameters, {len(nlp.lbg)} constraints on {len(nlp.grid)} frequencies")
     wc0 = objective_crossover(start_check, spec)
     wc0 = wc0 if math.isfinite(wc0) else 100.0
@@ -180,6 +184,15 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
         d0 = apply(spec.start, spec.parameters, np.exp(detuned[0][:nlp.n]))
         try:
             convex = convex_tune(spec, plants, d0, hold)
+        except GainFloorConflict as exc:
+            # the floor needs the poles to move, which only the NLP does: the convex layer's start
+            # without the floor, from which the NLP restores it (on design/tune.toml it reaches the
+            # best crossover of the benchmark's 100-start search)
+            say(f"{exc}; the convex layer's start without the floor")
+            try:
+                convex = convex_tune(replace(spec, tension_gain_hold_rad_s=None), plants, d0, hold)
+            except SolverError as exc2:
+                say(f"convex layer: no start ({exc2})")
         except SolverError as exc:  # the linearised goals have no solution near the detuned start
             say(f"convex layer: no start ({exc})")
         if convex is not None:
@@ -188,8 +201,7 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
             say(f"convex layer (Clarabel): {convex.iterations} iterations, {convex.status}, {convex.elapsed_s:.2f} s; "
                 f"verified: {'meets the goals' if cchk.meets(spec.goals) else 'misses a goal'}, tension crossover "
                 f"{cchk.crossover('tension_loop'):.1f} rad/s")
-            wcc = objective_crossover(cchk, spec)
-            starts.append(consistent_start(spec, plants, nlp, convex.values, wc0))
+            starts.insert(0, consistent_start(spec, plants, nlp, convex.values, wc0))
     starts += [consistent_start(spec, plants, nlp, [p.start for p in spec.parameters], wc0)]
     starts += [consistent_start(spec, plants, nlp, v, wc0) for v in extra_starts]
     starts = starts[:spec.starts] + [consistent_start(spec, plants, nlp, np.exp(z[:nlp.n]), wc0) for z in

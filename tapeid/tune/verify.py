@@ -8,11 +8,15 @@ each radius and loop (broken with the other closed, `tapeid.tune.loopresp`):
   margin over every crossing of |L| = 1; GM [dB]: ``-20 log10 |L|`` at the crossing of the
   negative real axis (a sampled loop's Nyquist end point included) closest to 0 dB, negative
   when the gain must fall to reach instability there (the convention of
-  `tapeid.control.loops` and python-control). Crossings are located on a fine log grid and
-  refined between grid points by bisection on the exact response;
-- Ms [dB]: max |1/(1 + L)|; disk margin alpha = 1/max|S - 1/2| (balanced, Seiler et al. 2020);
+  `tapeid.control.loops` and python-control). Crossings are located on a fine log grid (20,000
+  points up to Nyquist) and interpolated between grid points;
+- Ms [dB]: max |1/(1 + L)| (L piecewise linear between grid points); disk margin
+  alpha = 1/max|S - 1/2| (balanced, Seiler et al. 2020);
 - the closed-loop poles of the whole sampled MIMO loop (both compensators, plant, delay line):
   stable when every |z| < 1.
+
+The margins and the closed loop are those of `tapeid.control.loops` (`margins_from_response`,
+`sampled_closed_loop`), applied to the tuner's plant set.
 
 `reference_margins` recomputes the same numbers with python-control (`stability_margins`,
 `disk_margins`) from its own state-space interconnection, as the reference the tests compare to.
@@ -26,11 +30,10 @@ from types import MappingProxyType
 from typing import Mapping
 
 import numpy as np
-from scipy.linalg import block_diag
-from scipy.optimize import brentq
 
 from tapeid.control.design import ControllerDesign
 from tapeid.control.discretize import discretize
+from tapeid.control.loops import margins_from_response, sampled_closed_loop
 from tapeid.tune.loopresp import loops_numeric
 from tapeid.tune.plant import PlantSet, RadiusPlant
 
@@ -113,101 +116,59 @@ class Verification:
         return not self.failures(goals)
 
 
-def loop_functions(design: ControllerDesign, plant: RadiusPlant):
-    """``w -> (L_ten, L_vel)`` of the sampled loops of ``design`` on ``plant`` (its case's gain factors)."""
-    dd = discretize(design)
-    kv, kt = plant.velocity_gain, plant.tension_gain
+def loop_functions(design: ControllerDesign, plant: RadiusPlant, discretized=None):
+    """``w -> (L_ten, L_vel)`` of the sampled loops of ``design`` on ``plant`` (its case's gain
+    factors); ``discretized``: the design's `discretize` result when at hand."""
+    dd = discretized if discretized is not None else discretize(design)
 
     def f(w):
         w = np.atleast_1d(np.asarray(w, dtype=float))
-        return loops_numeric(plant.frequency_response(w), kv * dd.velocity.frequency_response(w),
-                             kt * dd.tension.frequency_response(w), design.tension_sensor_gain)
+        return _loops_on(design, dd, plant, w, plant.frequency_response(w))
     return f
 
 
-def _refine(g, a: float, b: float) -> float:
-    try:
-        return brentq(g, a, b, xtol=1e-10 * b, rtol=1e-12)
-    except ValueError:
-        return 0.5 * (a + b)
+def _loops_on(design: ControllerDesign, dd, plant: RadiusPlant, w: np.ndarray, D: np.ndarray):
+    """(L_ten, L_vel) on ``w`` from the plant's response ``D`` there."""
+    return loops_numeric(D, plant.velocity_gain * dd.velocity.frequency_response(w),
+                         plant.tension_gain * dd.tension.frequency_response(w), design.tension_sensor_gain)
 
 
-def loop_margins(L_of, w: np.ndarray, loop: str, radius: str, w_nyquist: float | None = None) -> LoopMargins:
-    """Margins of the loop ``L_of(w)`` (vectorised) on grid ``w``, refined between points.
-
-    ``w_nyquist`` [rad/s]: for a sampled loop, the Nyquist frequency, where L is real.
-    """
-    L = L_of(w)
-    mag = np.abs(L)
-    lm = np.log(mag)
-    # gain crossings |L| = 1
-    idx = np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]
-    cross = [_refine(lambda x: math.log(abs(L_of(x)[0])), w[k], w[k + 1]) for k in idx]
-    down = [c for k, c in zip(idx, cross) if lm[k] > 0]
-    wc = min(down) if down else math.inf
-    if cross:
-        pms = [abs(math.degrees(np.angle(-L_of(c)[0]))) for c in cross]
-        i = int(np.argmin(pms))
-        pm, pm_w = pms[i], cross[i]
-    else:
-        pm, pm_w = math.inf, math.nan
-    # phase crossings: L on the negative real axis
-    im = L.imag
-    idx = np.nonzero((np.sign(im[:-1]) != np.sign(im[1:])) & (L.real[:-1] + L.real[1:] < 0))[0]
-    gms, gws = [], []
-    for k in idx:
-        c = _refine(lambda x: float(L_of(x)[0].imag), w[k], w[k + 1])
-        v = L_of(c)[0]
-        if v.real < 0:
-            gms.append(-20 * math.log10(abs(v)))
-            gws.append(c)
-    if w_nyquist is not None:  # L is real at Nyquist: a phase crossing when it is negative there
-        v = L_of(w_nyquist)[0]
-        if v.real < 0:
-            gms.append(-20 * math.log10(abs(v)))
-            gws.append(w_nyquist)
-    if gms:
-        i = int(np.argmin(np.abs(gms)))
-        gm, gm_w = gms[i], gws[i]
-    else:
-        gm, gm_w = math.inf, math.nan
-    S = 1.0 / (1.0 + L)
-    k = int(np.argmax(np.abs(S)))
-    ms = 20 * math.log10(float(np.abs(S[k])))
-    alpha = 1.0 / float(np.max(np.abs(S - 0.5)))
-    return LoopMargins(loop, radius, wc, pm, gm, ms, alpha, pm_w, gm_w, float(w[k]))
+def loop_margins(L: np.ndarray, w: np.ndarray, loop: str, radius: str) -> LoopMargins:
+    """Margins of the loop response ``L`` on the grid ``w`` [rad/s]
+    (`tapeid.control.loops.margins_from_response`, interpolated between grid points; a sampled
+    loop's grid should end at Nyquist, where L is real). The crossover is the lowest frequency
+    where |L| falls through 1."""
+    m = margins_from_response(w, L, loop)
+    # crossings alternate in direction: the first falls through 1 when |L| starts above it
+    down = m.crossovers_rad_s[0 if abs(L[0]) > 1 else 1:][::2]
+    wc = down[0] if down else math.inf
+    pm = m.pm_deg if m.crossovers_rad_s else math.inf
+    pm_w = m.pm_crossover_rad_s if m.crossovers_rad_s else math.nan
+    gm_w = m.phase_crossover_rad_s if math.isfinite(m.gm_db) else math.nan
+    return LoopMargins(loop, radius, wc, pm, m.gm_db, m.ms_db, m.disk_margin, pm_w, gm_w, m.ms_rad_s)
 
 
 def verification_grid(T: float, n: int = 20000, w_min: float = 0.1) -> np.ndarray:
-    """Fine log grid from ``w_min`` to 0.9999 of Nyquist [rad/s]."""
-    return np.geomspace(w_min, 0.9999 * math.pi / T, n)
+    """Fine log grid from ``w_min`` to Nyquist (included) [rad/s]."""
+    return np.geomspace(w_min, math.pi / T, n)
 
 
-def closed_loop_matrix(design: ControllerDesign, plant: RadiusPlant) -> np.ndarray:
-    """State matrix of the sampled MIMO closed loop (plant with delay line, both compensators)."""
-    dd = discretize(design)
-    Ap, Bp, Cp, _ = plant.state_space()
-    Av, Bv, Cv, Dv = dd.velocity.state_space()
-    At, Bt, Ct, Dt = dd.tension.state_space()
-    Ac, Bc, Cc, Dc = block_diag(Av, At), block_diag(Bv, Bt), block_diag(Cv, Ct), block_diag(Dv, Dt)
-    # errors: e = -G y (zero references), the case's gain factors on the compensator inputs
-    G = np.diag([plant.velocity_gain, plant.tension_gain * design.tension_sensor_gain])
-    top = np.hstack([Ap - Bp @ Dc @ G @ Cp, Bp @ Cc])
-    bot = np.hstack([-Bc @ G @ Cp, Ac])
-    return np.vstack([top, bot])
+def max_pole_radius(design: ControllerDesign, plant: RadiusPlant, discretized=None) -> float:
+    """Largest |z| of the sampled MIMO closed loop (plant with its delay line, both compensators,
+    the case's gain factors; `tapeid.control.loops.sampled_closed_loop`)."""
+    return sampled_closed_loop(plant.state_space(), design, (plant.velocity_gain, plant.tension_gain),
+                               discretized).worst
 
 
 def verify(design: ControllerDesign, plants: PlantSet, n: int = 20000) -> Verification:
     """Margins of both loops of ``design`` at every radius of ``plants``, and closed-loop stability."""
     out, poles, cg = [], [], {}
     w = verification_grid(design.sample_time, n)
-    for p in plants.plants:
-        f = loop_functions(design, p)
-        wn = math.pi / design.sample_time
-        for i, loop in enumerate(LOOP_NAMES):
-            m = loop_margins(lambda x: f(x)[i], w, loop, p.label, wn)
-            out.append(replace(m, case=p.case))
-        poles.append(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(design, p))))))
+    dd = discretize(design)
+    for p, D in zip(plants.plants, plants.responses(w)):
+        for loop, L in zip(LOOP_NAMES, _loops_on(design, dd, p, w, D)):
+            out.append(replace(loop_margins(L, w, loop, p.label), case=p.case))
+        poles.append(max_pole_radius(design, p, dd))
         if p.case and p.goals is not None:
             cg[p.case] = p.goals
     return Verification(tuple(out), tuple(poles), MappingProxyType(cg))
