@@ -43,7 +43,7 @@ import numpy as np
 import scipy.linalg
 
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters
+from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import STATE_NAMES, Effect
@@ -127,13 +127,7 @@ class _Problem:
         names = model.parameter_names
         theta_s = ca.SX.sym("theta_s", n_theta)
         theta = ca.vertcat(*[theta_s[i] * q.scale for i, q in enumerate(fitted)])
-        p = ca.SX(ca.DM(p0))
-        gain = ca.SX(gain0)
-        for i, q in enumerate(fitted):
-            if q.key == TENSION_GAIN:
-                gain = theta[i]
-            else:
-                p[names.index(q.key)] = theta[i]
+        p, gain = symbolic_parameters(p0, gain0, fitted, names, theta, ca.SX)
         # Trim unknowns, as tapeid.model.linearize.trim, scaled by the start trim.
         x_trim, u_trim = trim(model, plant, op, p0)
         z_nom = np.concatenate([[x_trim[0]], u_trim, x_trim[len(STATE_NAMES):]])

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Mapping, Sequence
 
+import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError
@@ -153,6 +154,19 @@ def resolve_parameters(parameters: Sequence[str], effects: Sequence[Effect | str
     if TENSION_GAIN in keys:
         gain0 = float(start.get(TENSION_GAIN, gain0))
     return model, fitted, p0, gain0
+
+
+def symbolic_parameters(p0, gain0: float, fitted: Sequence["FitParameter"], names: Sequence[str], theta, kind):
+    """The model's parameter vector and the tension-sensor gain, with the fitted entries replaced by
+    ``theta[i]`` (CasADi symbols of ``kind``, ``ca.SX`` or ``ca.MX``) and the others at ``p0``."""
+    parts = [kind(float(v)) for v in p0]
+    gain = kind(float(gain0))
+    for i, q in enumerate(fitted):
+        if q.key == TENSION_GAIN:
+            gain = theta[i]
+        else:
+            parts[list(names).index(q.key)] = theta[i]
+    return ca.vertcat(*parts), gain
 
 
 @dataclass(frozen=True, eq=False)

@@ -31,7 +31,7 @@ import numpy as np
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.frozen import readonly
 from tapeid.ident.fit_frequency import OK_STATUSES, _covariance, ipopt_print_level
-from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters
+from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
 from tapeid.model.codegen import compiled
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
@@ -144,14 +144,7 @@ class TimeDomainFit:
         inv_sigma, m_dt = ca.MX.sym("inv_sigma", 2), ca.MX.sym("m_dt")
         par = ca.vertcat(ca.vec(U_prev), ca.vec(U_now), ca.vec(Y_meas), ca.vec(radii), inv_sigma, m_dt)
         theta = theta_s * ca.DM(scales)
-        p_parts = [ca.MX(float(v)) for v in p0]
-        gain = ca.MX(gain0)
-        for i, q in enumerate(fitted):
-            if q.key == TENSION_GAIN:
-                gain = theta[i]
-            else:
-                p_parts[names.index(q.key)] = theta[i]
-        p = ca.vertcat(*p_parts)
+        p, gain = symbolic_parameters(p0, gain0, fitted, names, theta, ca.MX)
         tau = p[names.index(model.input_delay_parameter)] if model.input_delay_parameter else ca.MX(0)
         frac = tau / dt - m_dt
         xs = x0_s * ca.repmat(ca.DM(x_scale), 1, R)
