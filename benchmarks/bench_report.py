@@ -18,7 +18,7 @@ Prints
   straight-line fit (reading, the FRF and the diagnosis's replay grow with the runs; the fit and
   the figures do not).
 
-Run:  python benchmarks/bench_report.py [--datasets 24] [--runs 10,20,40] [--per-size 1]
+Run:  python benchmarks/bench_report.py [--datasets 24] [--runs 10,20,40] [--per-size 2] [--scaling-only]
 (about 35 minutes on two quiet cores; other processes on the machine distort the speed-up)
 """
 
@@ -40,7 +40,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from tapeid.cli import main as tapeid_main
 from tapeid.control.design import load_design
+from tapeid.data import load_dataset
 from tapeid.diagnose.blindcheck import NOISE_GAINS, draw_case, find_design, lab_generator
+from tapeid.ident.frf import estimate_frf
 from tapeid.lab.experiments import Lab, noise_injection
 from tapeid.report import Settings, run_batch
 
@@ -92,74 +94,90 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", type=int, default=24)
     ap.add_argument("--runs", default="10,20,40", help="runs per dataset for the scaling table")
-    ap.add_argument("--per-size", type=int, default=1, help="datasets per size in the scaling table")
+    ap.add_argument("--per-size", type=int, default=2, help="datasets per size in the scaling table")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--scaling-only", action="store_true", help="only the runs-per-dataset table")
     args = ap.parse_args()
     if args.datasets < 4:
         raise SystemExit("--datasets must be at least 4 (three of them are bad)")
     tmp = Path(tempfile.mkdtemp(prefix="bench-report-"))
     try:
-        t0 = time.perf_counter()
-        paths, truth = make_fleet(tmp / "data", args.datasets, args.seed)
-        effects = defaultdict(int)
-        for e in truth.values():
-            effects[e] += 1
-        print(f"{args.datasets} lab datasets written in {time.perf_counter() - t0:.0f} s (effects: "
-              + ", ".join(f"{k} {v}" for k, v in sorted(effects.items())) + "; bad: "
-              + ", ".join(f"drive-{i:02d} {k}" for i, k in bad_positions(args.datasets).items()) + ")")
-        w1, r1 = batch(paths, tmp / "out1", 1)
-        w2, r2 = batch(paths, tmp / "out2", 2)
-        n_ok = sum(e["status"] == "ok" for e in r2.index["datasets"])
-        print(f"\n{'jobs':>4} {'wall [s]':>9} {'per dataset [s]':>16} {'reports':>8} {'failures':>9}")
-        for jobs, w, r in ((1, w1, r1), (2, w2, r2)):
-            ok = sum(e["status"] == "ok" for e in r.index["datasets"])
-            print(f"{jobs:>4} {w:>9.1f} {w / len(paths):>16.2f} {ok:>8} {r.failures:>9}")
-        print(f"speed-up --jobs 2 over --jobs 1: {w1 / w2:.2f}x (target >= 1.7x); time per dataset inside a "
-              f"worker: {np.mean([o['seconds'] for o in r1.outcomes]):.1f} s serial, "
-              f"{np.mean([o['seconds'] for o in r2.outcomes]):.1f} s with 2 workers; "
-              f"{os.cpu_count()} CPUs, load average now {os.getloadavg()[0]:.1f} (other processes count)")
-        print(f"--jobs 1 and --jobs 2 indexes equal: {r1.index['datasets'] == r2.index['datasets']}")
-        print(f"\n{n_ok} reports; failures named in the index:")
-        for e in r2.index["datasets"]:
-            if e["status"] != "ok":
-                print(f"  {e['dataset']}: {e['status']}: {e.get('error')}")
-        peak = defaultdict(float)
-        for o in r2.outcomes:
-            if o["pid"] is not None:
-                peak[o["pid"]] = max(peak[o["pid"]], o["peak_rss_mb"])
-        print("peak memory per worker (--jobs 2): " + ", ".join(f"pid {p}: {m:.0f} MB" for p, m in sorted(peak.items()))
-              + f" (target < 1024 MB); serial process: {max(o['peak_rss_mb'] for o in r1.outcomes):.0f} MB")
-        # the CLI on the same folder: the 21 reports are up to date (skipped), the three bad ones redone
-        t = time.perf_counter()
-        code = tapeid_main(["report", *map(str, paths), "-o", str(tmp / "out2"), "--jobs", "2", "--quiet"])
-        index = json.loads((tmp / "out2" / "index.json").read_text())
-        print(f"`tapeid report DATASETS -o OUT --jobs 2` rerun: exit code {code} (expected: the number of failures, 3) in "
-              f"{time.perf_counter() - t:.1f} s; index lists {len(index['datasets'])} datasets")
-
-        sizes = [int(x) for x in args.runs.split(",")]
-        # the nominal lab (no effect): every size gets the same diagnosis path (answer `none`),
-        # so the table shows how the time grows with the runs alone
-        lab = Lab.create(load_design(find_design()))
-        per = []
-        print(f"\n{'runs':>5} {'time per dataset [s]':>21} {'peak RSS [MB]':>14}")
-        for n in sizes:
-            ps = []
-            for k in range(args.per_size):
-                p = tmp / f"size-{n}" / f"drive-{k}"
-                noise_injection(lab, seed=500 + k, runs=n, gain_scale=NOISE_GAINS, output=p, name=p.name)
-                ps.append(p)
-            _, res = batch(ps, tmp / f"out-size-{n}", 1)
-            if res.failures:
-                raise SystemExit(f"scaling dataset failed: {res.index['datasets']}")
-            t = float(np.mean([o["seconds"] for o in res.outcomes]))
-            per.append(t)
-            print(f"{n:>5} {t:>21.1f} {max(o['peak_rss_mb'] for o in res.outcomes):>14.0f}")
-        slope, icpt = np.polyfit(sizes, per, 1)
-        pred = np.polyval([slope, icpt], sizes)
-        print(f"straight line: {icpt:.1f} s + {slope:.2f} s per run; largest deviation "
-              f"{np.max(np.abs(pred - per)) / np.mean(per) * 100:.1f}% of the mean")
+        if not args.scaling_only:
+            fleet(tmp, args)
+        scaling(tmp, args)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def fleet(tmp: Path, args) -> None:
+    """The batch of `make_fleet` with --jobs 1 and 2, its failures, memory and the CLI's exit code."""
+    t0 = time.perf_counter()
+    paths, truth = make_fleet(tmp / "data", args.datasets, args.seed)
+    effects = defaultdict(int)
+    for e in truth.values():
+        effects[e] += 1
+    print(f"{args.datasets} lab datasets written in {time.perf_counter() - t0:.0f} s (effects: "
+          + ", ".join(f"{k} {v}" for k, v in sorted(effects.items())) + "; bad: "
+          + ", ".join(f"drive-{i:02d} {k}" for i, k in bad_positions(args.datasets).items()) + ")")
+    w1, r1 = batch(paths, tmp / "out1", 1)
+    w2, r2 = batch(paths, tmp / "out2", 2)
+    n_ok = sum(e["status"] == "ok" for e in r2.index["datasets"])
+    print(f"\n{'jobs':>4} {'wall [s]':>9} {'per dataset [s]':>16} {'reports':>8} {'failures':>9}")
+    for jobs, w, r in ((1, w1, r1), (2, w2, r2)):
+        ok = sum(e["status"] == "ok" for e in r.index["datasets"])
+        print(f"{jobs:>4} {w:>9.1f} {w / len(paths):>16.2f} {ok:>8} {r.failures:>9}")
+    print(f"speed-up --jobs 2 over --jobs 1: {w1 / w2:.2f}x (target >= 1.7x); time per dataset inside a "
+          f"worker: {np.mean([o['seconds'] for o in r1.outcomes]):.1f} s serial, "
+          f"{np.mean([o['seconds'] for o in r2.outcomes]):.1f} s with 2 workers; "
+          f"{os.cpu_count()} CPUs, load average now {os.getloadavg()[0]:.1f} (other processes count)")
+    print(f"--jobs 1 and --jobs 2 indexes equal: {r1.index['datasets'] == r2.index['datasets']}")
+    print(f"\n{n_ok} reports; failures named in the index:")
+    for e in r2.index["datasets"]:
+        if e["status"] != "ok":
+            print(f"  {e['dataset']}: {e['status']}: {e.get('error')}")
+    peak = defaultdict(float)
+    for o in r2.outcomes:
+        if o["pid"] is not None:
+            peak[o["pid"]] = max(peak[o["pid"]], o["peak_rss_mb"])
+    print("peak memory per worker (--jobs 2): " + ", ".join(f"pid {p}: {m:.0f} MB" for p, m in sorted(peak.items()))
+          + f" (target < 1024 MB); serial process: {max(o['peak_rss_mb'] for o in r1.outcomes):.0f} MB")
+    # the CLI on the same folder: the 21 reports are up to date (skipped), the three bad ones redone
+    t = time.perf_counter()
+    code = tapeid_main(["report", *map(str, paths), "-o", str(tmp / "out2"), "--jobs", "2", "--quiet"])
+    index = json.loads((tmp / "out2" / "index.json").read_text())
+    print(f"`tapeid report DATASETS -o OUT --jobs 2` rerun: exit code {code} (expected: the number of failures, 3) in "
+          f"{time.perf_counter() - t:.1f} s; index lists {len(index['datasets'])} datasets")
+
+
+def scaling(tmp: Path, args) -> None:
+    """Time per dataset against its number of runs; the O(runs) part (reading, the FRF) apart."""
+    sizes = [int(x) for x in args.runs.split(",")]
+    # the nominal lab (no effect): every size gets the same diagnosis path (answer `none`),
+    # so the table shows how the time grows with the runs alone
+    lab = Lab.create(load_design(find_design()))
+    per, io = [], []
+    print(f"\n{'runs':>5} {'time per dataset [s]':>21} {'read + FRF [s]':>15} {'peak RSS [MB]':>14}")
+    for n in sizes:
+        ps = []
+        for k in range(args.per_size):
+            p = tmp / f"size-{n}" / f"drive-{k}"
+            noise_injection(lab, seed=500 + k, runs=n, gain_scale=NOISE_GAINS, output=p, name=p.name)
+            ps.append(p)
+        _, res = batch(ps, tmp / f"out-size-{n}", 1)
+        if res.failures:
+            raise SystemExit(f"scaling dataset failed: {res.index['datasets']}")
+        t = float(np.mean([o["seconds"] for o in res.outcomes]))
+        per.append(t)
+        t1 = time.perf_counter()
+        for path in ps:  # the stages whose work grows with the runs: read and validate, the FRF
+            estimate_frf(load_dataset(path))
+        io.append((time.perf_counter() - t1) / len(ps))
+        print(f"{n:>5} {t:>21.1f} {io[-1]:>15.3f} {max(o['peak_rss_mb'] for o in res.outcomes):>14.0f}")
+    for label, y in (("whole report", per), ("read + FRF", io)):
+        slope, icpt = np.polyfit(sizes, y, 1)
+        pred = np.polyval([slope, icpt], sizes)
+        print(f"{label}: straight line {icpt:.3g} s + {slope * 1e3:.3g} ms per run; largest deviation "
+              f"{np.max(np.abs(pred - np.asarray(y))) / np.mean(y) * 100:.1f}% of the mean")
 
 
 if __name__ == "__main__":
