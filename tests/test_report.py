@@ -33,7 +33,7 @@ from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.report import Settings, Stage, StageOutput, run_batch
 from tapeid.report import export
-from tapeid.report.batch import STATE_FILE, discover
+from tapeid.report.batch import STATE_FILE, discover, ignored_files
 from tapeid.ident.fit import FitResult
 from tapeid.report.html import Page, _tune_section, resolve
 from tapeid.report.pipeline import Context, count, q, validate
@@ -386,6 +386,13 @@ def test_bad_arguments_are_refused_before_any_work(inputs, tmp_path, capsys):
     names = [i.name for i in items]
     assert names[:5] == sorted(["drive-a", "drive-b", "drive-corrupt", "drive-unexcited", "notes"])
     assert names[5] == "drive-a-2"
+    # `datasets/*` also expands to the README and scripts beside the datasets: left out and named
+    readme = tmp_path / "README.md"
+    readme.write_text("the datasets\n")
+    items = discover([readme, inputs["a"]], tmp_path / "o")
+    assert [i.name for i in items] == ["drive-a"] and ignored_files([readme, inputs["a"]]) == [str(readme)]
+    with pytest.raises(ParameterError, match="no dataset among the paths given .*README.md.*expected dataset folders"):
+        discover([readme], tmp_path / "o")
 
 
 def test_progress_bars_on_a_terminal_and_lines_elsewhere():

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from tapeid.errors import ParameterError
 from tapeid.ident.identify import DEFAULT_BAND_HZ
-from tapeid.report.batch import check_settings, discover, run_batch
+from tapeid.report.batch import check_settings, discover, ignored_files, run_batch
 from tapeid.report.pipeline import Settings
 from tapeid.report.progress import Progress
 
@@ -60,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
                         tune_spec_text=spec_text,
                         formats=tuple(x.strip() for x in args.format.split(",") if x.strip()))
     items = discover(args.datasets, args.output)  # refuses bad paths before any work
+    for f in ignored_files(args.datasets):
+        print(f"tapeid report: left out {f}: a file, not a dataset folder", file=sys.stderr)
     check_settings(settings)
     verbosity = 0 if args.quiet else 2 if args.verbose else 1
     progress = Progress(len(items), stream=sys.stderr, verbosity=verbosity)

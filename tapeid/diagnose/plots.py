@@ -94,7 +94,10 @@ def plot_residual_spectrum(diagnosis):
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_xlabel("reel rotation frequency V/(2 pi r) [Hz]")
     ax.set_ylabel("tension line power / noise floor")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    else:  # no noise-injection or steady runs at speed: no lines to measure
+        ax.text(0.5, 0.5, "no tension lines measured (no runs at speed)", transform=ax.transAxes, ha="center")
     return fig
 
 

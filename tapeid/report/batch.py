@@ -68,17 +68,24 @@ class BatchResult:
 # ----------------------------------------------------------------------------------- discovery
 
 
+def ignored_files(paths: Sequence[str | os.PathLike]) -> list[str]:
+    """The plain files among ``paths`` that `discover` leaves out (not folders, not dataset.toml)."""
+    return [str(p) for p in paths if Path(p).is_file() and Path(p).name != "dataset.toml"]
+
+
 def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> list[WorkItem]:
     """The datasets of a batch, refusing bad arguments before any work.
 
-    A path holding ``dataset.toml`` is a dataset. A folder without one whose subfolders hold
-    datasets stands for all its (non-hidden) subfolders. Any other existing path is kept as an item
-    and fails as "not a dataset". Names are the folder names, made unique with ``-2``, ``-3``...
+    A path holding ``dataset.toml`` (or that file itself) is a dataset. A folder without one whose
+    subfolders hold datasets stands for all its (non-hidden) subfolders. Any other folder is kept
+    as an item and fails as "not a dataset"; other plain files (what ``datasets/*`` also expands
+    to: a README, a script) are left out, and `ignored_files` names them. Names are the folder
+    names, made unique with ``-2``, ``-3``...
 
     Raises
     ------
     ParameterError
-        No paths, a path that does not exist, or an output folder that is a file.
+        No paths, a path that does not exist, only plain files, or an output folder that is a file.
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -88,8 +95,13 @@ def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> 
     missing = [str(p) for p in paths if not Path(p).exists()]
     if missing:
         raise ParameterError(f"dataset path(s) do not exist: {', '.join(missing)}")
+    if not any(p.is_dir() or p.name == "dataset.toml" for p in map(Path, paths)):
+        raise ParameterError(f"no dataset among the paths given ({', '.join(map(str, paths))}): they are files; "
+                             f"expected dataset folders (holding dataset.toml)")
     folders: list[Path] = []
     for p in map(Path, paths):
+        if p.is_file() and p.name != "dataset.toml":
+            continue  # a README or a script next to the datasets (see ignored_files)
         if p.is_dir() and not (p / "dataset.toml").is_file():
             subs = sorted(c for c in p.iterdir() if c.is_dir() and not c.name.startswith("."))
             if any((c / "dataset.toml").is_file() for c in subs):
