@@ -18,6 +18,18 @@ except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
 
+def _read_text(path: Path, what: str, error: type[Exception], name: str, invalid: str) -> str:
+    """The file's text; ``invalid`` starts the message for bytes that are not UTF-8 text."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error(f"{name}: {what} not found") from None
+    except IsADirectoryError:
+        raise error(f"{name}: is a folder, expected a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{name}: {invalid} {what} ({exc})") from None
+
+
 def read_toml(path: str | os.PathLike, what: str, error: type[Exception], label: str | None = None) -> dict:
     """The table in TOML file ``path``; ``error`` naming the file and ``what`` it should be.
 
@@ -25,13 +37,10 @@ def read_toml(path: str | os.PathLike, what: str, error: type[Exception], label:
     """
     path = Path(path)
     name = label or str(path)
+    text = _read_text(path, what, error, name, "not a valid TOML")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise error(f"{name}: {what} not found") from None
-    except IsADirectoryError:
-        raise error(f"{name}: is a folder, expected a {what}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise error(f"{name}: not a valid TOML {what} ({exc})") from None
 
 
@@ -40,13 +49,10 @@ def read_json_object(path: str | os.PathLike, what: str, error: type[Exception],
     """The JSON object in file ``path``; ``error`` naming the file and ``what`` it should be."""
     path = Path(path)
     name = label or str(path)
+    text = _read_text(path, what, error, name, "not a JSON")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise error(f"{name}: {what} not found") from None
-    except IsADirectoryError:
-        raise error(f"{name}: is a folder, expected a {what}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
         raise error(f"{name}: not a JSON {what} ({exc})") from None
     if not isinstance(doc, dict):
         raise error(f"{name}: expected a JSON object ({what}), got a {type(doc).__name__}")
