@@ -111,6 +111,7 @@ class Simulator:
         self.compile = compile
         self._records: dict[tuple[int, int], ca.Function] = {}
         self._sensitivity: ca.Function | None = None
+        self._sensitivity_records: dict[int, ca.Function] = {}
 
     def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
         """``(x0, U_prev, U, p, frac) -> (X, Y)`` for ``n_runs`` records of ``n_samples``.
@@ -197,8 +198,10 @@ class Simulator:
             self._sensitivity = step
         u_prev, u_now, frac = self._delayed_inputs(u, p)
         N = len(u)
-        record = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
-        _, _, dY = record(x0, np.eye(nx), u_prev.T, u_now.T, np.repeat(p[:, None], N, axis=1), frac)
+        if N not in self._sensitivity_records:  # one chain per record length, as record_function
+            self._sensitivity_records[N] = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
+        _, _, dY = self._sensitivity_records[N](x0, np.eye(nx), u_prev.T, u_now.T,
+                                                 np.repeat(p[:, None], N, axis=1), frac)
         return np.asarray(dY).T.reshape(N, nx, 2).transpose(0, 2, 1)
 
 
