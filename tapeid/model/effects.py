@@ -8,6 +8,7 @@ name                   law                                          reported par
 =====================  ===========================================  ========================
 ``air_entrainment``    air-film compliance in series with K         ``K_eff`` [N/m]
 ``transport_delay``    both inputs delayed by tau                   ``tau`` [s]
+``measurement_delay``  the measured tension delayed by tau          ``tau`` [s]
 ``sensor_lag``         first-order low-pass on the measured T       ``tau`` [s]
 ``amplifier_lag``      first-order lag from command to torque       ``tau`` [s]
 ``coulomb_friction``   C tanh(omega/omega_s) opposing each reel     ``C`` [N m]
@@ -163,6 +164,21 @@ class TransportDelay(LibraryEffect):
     description = "pure delay of both inputs (propagation along the tape path, computation, sampling)"
     parameters = (EffectParameter("tau", "s", 0.005, 0.0, 0.05, "input delay"),)
     input_delay = "tau"
+    reported = ("tau",)
+
+
+class MeasurementDelay(LibraryEffect):
+    """A pure delay tau of the measured tension only: ``T_meas(t) = T(t - tau)``; V is not delayed.
+
+    Propagation of the tension along the tape path to the sensor, the sensor electronics and the
+    logging. The V channel is the witness that tells it from `TransportDelay`, which delays both
+    outputs (the structure-selection notes' table of look-alike effects).
+    """
+
+    name = "measurement_delay"
+    description = "pure delay of the measured tension only (sensor path, electronics, logging); V not delayed"
+    parameters = (EffectParameter("tau", "s", 0.002, 0.0, 0.05, "tension-measurement delay"),)
+    output_delay = "tau"
     reported = ("tau",)
 
 
@@ -325,7 +341,7 @@ class TorqueMismatch(LibraryEffect):
 
 #: The library by name (read-only).
 EFFECTS: Mapping[str, type[LibraryEffect]] = MappingProxyType({
-    cls.name: cls for cls in (AirEntrainment, TransportDelay, SensorLag, AmplifierLag, CoulombFriction,
+    cls.name: cls for cls in (AirEntrainment, TransportDelay, MeasurementDelay, SensorLag, AmplifierLag, CoulombFriction,
                               ReelEccentricity, TorqueMismatch)
 })
 

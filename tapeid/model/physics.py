@@ -86,7 +86,8 @@ class Effect:
     then ``name``), so a model does not depend on the order the effects were listed in and two
     effects on one stage compose in a fixed way. An effect with ``input_delay`` set delays both
     plant inputs by the value of that parameter (simulated exactly on the zero-order-hold input,
-    and as ``exp(-s tau)`` in the linearisation).
+    and as ``exp(-s tau)`` in the linearisation); one with ``output_delay`` set delays the
+    measured tension only (V is not delayed) by the value of that parameter.
     """
 
     name: ClassVar[str] = ""
@@ -94,6 +95,7 @@ class Effect:
     parameters: ClassVar[tuple[EffectParameter, ...]] = ()
     states: ClassVar[tuple[str, ...]] = ()
     input_delay: ClassVar[str | None] = None
+    output_delay: ClassVar[str | None] = None
     #: Rank in the canonical order (lower runs first within a stage; ties broken by name).
     order: ClassVar[int] = 100
 
@@ -170,6 +172,10 @@ class TransportModel:
         if len(delays) > 1:
             raise ParameterError("only one input-delay effect may be added")
         self.input_delay_parameter = f"{delays[0].name}.{delays[0].input_delay}" if delays else None
+        delays = [e for e in effects if e.output_delay]
+        if len(delays) > 1:
+            raise ParameterError("only one measurement-delay effect may be added")
+        self.output_delay_parameter = f"{delays[0].name}.{delays[0].output_delay}" if delays else None
 
         x = ca.SX.sym("x", len(self.state_names))
         u = ca.SX.sym("u", 2)
@@ -278,6 +284,12 @@ class TransportModel:
         if self.input_delay_parameter is None:
             return 0.0
         return float(p[self.parameter_names.index(self.input_delay_parameter)])
+
+    def output_delay(self, p: np.ndarray) -> float:
+        """The delay [s] of the measured tension in parameter vector ``p`` (0 when the model has none)."""
+        if self.output_delay_parameter is None:
+            return 0.0
+        return float(p[self.parameter_names.index(self.output_delay_parameter)])
 
     def initial_state(self, plant: PlantParameters, r1: float, r2: float, omega1: float = 0.0,
                       omega2: float = 0.0, stretch: float = 0.0,
