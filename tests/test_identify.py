@@ -62,17 +62,22 @@ def test_nominal_noise_instrumented_estimate_covers_the_true_response():
         assert inside >= 0.90, (ch, inside)
 
 
-def test_nominal_noise_auto_selection_fits_no_lag_and_reports_the_direct_bias():
+def test_nominal_noise_auto_selection_finds_the_nominal_structure_and_reports_the_direct_bias():
     res = identify(DATASETS / "nominal-noise")
-    assert set(res.fit.names) == {"K", "D", "tau"}
+    # the lab's nominal plant has no delay and no lag: the start structure's delay is eliminated
+    assert set(res.fit.names) == {"K", "D"} and res.structure == ()
     assert res.fit.params["K"] == pytest.approx(PlantParameters().K, rel=0.01)
-    assert res.fit.params["tau"] < 0.2e-3
+    assert res.adequate and res.adequacy.ratio < 1.2
+    drops = [t for t in res.selection if t.action == "drop" and t.effect == "transport_delay"]
+    assert drops and drops[-1].decision == "dropped" and drops[-1].lr < drops[-1].threshold
     b = res.direct_bias
     assert set(b.gain_db) == {"u1->V", "u1->T", "u2->V", "u2->T"}
     assert all(np.isfinite(v) for v in (*b.gain_db.values(), *b.phase_deg.values()))
     doc = res.to_json()
-    assert [s["parameter"] for s in doc["selection"]] == ["sensor_lag", "amplifier_lag"]
-    assert not any(s["taken"] for s in doc["selection"])
+    assert doc["adequate"] is True and doc["structure"] == [] and doc["automatic_structure"] is True
+    tried = {t["effect"] for t in doc["selection"] if t["action"] == "add"}
+    assert tried == {"measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch"}
+    assert not any(t["decision"] == "taken" for t in doc["selection"])
 
 
 def test_cli_json_has_the_documented_keys_and_writes_files(tmp_path, capsys):
@@ -84,7 +89,10 @@ def test_cli_json_has_the_documented_keys_and_writes_files(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     for key in ("params", "tension_mode_hz", "phase_lag_at_mode_deg", "cost", "solver_status", "files"):
         assert key in doc
-    assert set(doc["params"]["K"]) == {"value", "se", "unit"} and doc["params"]["K"]["unit"] == "N/m"
+    assert set(doc["params"]["K"]) == {"value", "se", "se_fisher", "se_runs", "unit", "at_bound"}
+    assert doc["params"]["K"]["unit"] == "N/m"
+    assert doc["params"]["K"]["se"] == max(doc["params"]["K"]["se_fisher"], doc["params"]["K"]["se_runs"])
+    assert doc["adequate"] is True and doc["sampling"] == "exact"
     assert doc["tension_mode_hz"] == pytest.approx(46.0, abs=1.0)
     for path in doc["files"].values():
         assert Path(path).is_file() and Path(path).stat().st_size > 0

@@ -1,7 +1,8 @@
-"""``tapeid identify DATASET [-o DIR] [--json] [--estimator instrumented|direct] [--fit K,D,tau,...]``.
+"""``tapeid identify DATASET [-o DIR] [--json] [--estimator instrumented|direct] [--fit K,D,tau,...] [--strict]``.
 
 Formatting only; the work is `tapeid.ident.identify.identify`. Progress goes to stderr; the
-parameter table (or, with ``--json``, one JSON object) to stdout.
+parameter table (or, with ``--json``, one JSON object) to stdout. A fit that fails the adequacy
+gate prints one warning line on stderr, and with ``--strict`` the exit status is 3.
 """
 
 from __future__ import annotations
@@ -25,8 +26,11 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--estimator", choices=("instrumented", "direct"), default="instrumented",
                    help="instrumented (uses the logged injection d; default) or the paper's direct estimator")
     p.add_argument("--fit", default="auto",
-                   help="comma-separated parameters (K,D,tau,sensor_lag,amplifier_lag,Kt_ratio,beta,T_gain,...) "
-                        "or 'auto' (K, D, tau plus the lags the data ask for; default)")
+                   help="comma-separated parameters (K,D,tau,measurement_delay,sensor_lag,amplifier_lag,Kt_ratio,"
+                        "beta,Kt,J_m,T_gain) or 'auto' (K, D and the delays, lags and torque ratio the data ask for; "
+                        "default)")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 3 when the fit fails the adequacy gate (the model misses the data)")
     p.add_argument("--band", nargs=2, type=float, default=DEFAULT_BAND_HZ, metavar=("LOW", "HIGH"),
                    help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g})")
     p.set_defaults(func=run)
@@ -40,12 +44,21 @@ def summary_table(ident: Identification) -> str:
     f_mode, lag = fit.tension_mode()
     lines = [f"{ident.dataset}: {ident.frf.n_runs} runs, {ident.frf.estimator} estimator; operating point "
              f"r1 = {op.r1 * 1e3:.2f} mm, r2 = {op.r2 * 1e3:.2f} mm, {op.speed:g} m/s, {op.tension:g} N",
-             f"  {'parameter':<20}{'value':>14}{'std. error':>13}{'CRLB':>13}  unit"]
-    for name, value, se, unit in zip(fit.names, fit.values, fit.se, fit.units):
-        lines.append(f"  {name:<20}{value:>14.6g}{se:>13.3g}{ident.crlb.get(name, float('nan')):>13.3g}  {unit}")
+             f"  structure: {', '.join(ident.structure) or 'nominal'} "
+             f"({'selected from the data' if ident.automatic else 'as given'})",
+             f"  {'parameter':<24}{'value':>14}{'std. error':>12}{'(Fisher)':>11}{'(runs)':>11}  unit"]
+    for name, value, se, sf, sr, unit, bound in zip(fit.names, fit.values, fit.se, fit.se_fisher, fit.se_runs,
+                                                    fit.units, fit.at_bound):
+        if bound:
+            lines.append(f"  {name:<24}{value:>14.6g}{'at its bound':>34}  {unit}")
+            continue
+        runs = f"{sr:>11.3g}" if sr == sr else f"{'-':>11}"
+        lines.append(f"  {name:<24}{value:>14.6g}{se:>12.3g}{sf:>11.3g}{runs}  {unit}")
     lines.append(f"  tension mode {f_mode:.2f} Hz, u1->T phase lag there {lag:.1f} deg (relative to low frequency)")
     lines.append(f"  ML cost {fit.cost:.1f} on {fit.dof} degrees of freedom (2 cost/dof = {2 * fit.cost / fit.dof:.2f}); "
                  f"IPOPT: {fit.status}")
+    if ident.adequacy is not None:
+        lines.append(f"  adequacy: {'adequate' if ident.adequate else 'INADEQUATE'} ({ident.adequacy.reason})")
     if ident.direct_bias is not None:
         b = ident.direct_bias
         lines.append(f"  direct estimator's bias, {b.band_hz[0]:g}-{b.band_hz[1]:g} Hz median: " + ", ".join(
@@ -66,4 +79,10 @@ def run(args: argparse.Namespace) -> int:
         print(summary_table(ident))
         for role, path in files.items():
             print(f"  wrote {path}")
+    if not ident.adequate:
+        print(f"tapeid identify: warning: {ident.dataset}: the fitted model is inadequate: {ident.adequacy.reason}; "
+              "its parameters and errors may be wrong (try `tapeid diagnose` for what is missing)",
+              file=sys.stderr, flush=True)
+        if args.strict:
+            return 3
     return 0

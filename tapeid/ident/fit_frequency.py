@@ -295,7 +295,8 @@ class _Problem:
         return J.T @ J
 
 
-def _covariance(F: np.ndarray) -> np.ndarray:
+def inverse_fisher(F: np.ndarray) -> np.ndarray:
+    """F^-1, with an infinite variance on unidentifiable directions (never a NaN)."""
     d = np.sqrt(np.maximum(np.diag(F), 1e-300))
     Fn = F / np.outer(d, d)
     if not np.all(np.isfinite(Fn)) or np.linalg.cond(Fn) > 1e12:
@@ -455,7 +456,7 @@ class FrequencyDomainFit:
         theta = w[:prob.n_theta] * np.array([q.scale for q in prob.fitted])
         # IPOPT may end a hair outside a bound (its bound_relax_factor); the estimate is on the bound.
         theta = np.clip(theta, [q.lower for q in prob.fitted], [q.upper for q in prob.fitted])
-        cov = _covariance(prob.fisher(w, data))
+        cov = inverse_fisher(prob.fisher(w, data))
         se = np.sqrt(np.diag(cov))
         nominal = {q.key: float(v) for q, v in zip(prob.fitted, theta) if "." not in q.key and q.key != TENSION_GAIN}
         fitted_plant = plant.with_values(**nominal) if nominal else plant
@@ -490,4 +491,4 @@ class FrequencyDomainFit:
 
     def cramer_rao_bound(self, freqs_hz, covariance, plant, operating_point, values=None) -> np.ndarray:
         """The Cramer-Rao lower bound F^-1 (n, n) at ``values`` (see `fisher_information`)."""
-        return _covariance(self.fisher_information(freqs_hz, covariance, plant, operating_point, values))
+        return inverse_fisher(self.fisher_information(freqs_hz, covariance, plant, operating_point, values))

@@ -24,6 +24,7 @@ from tapeid.model.effects import EFFECTS, make_effects
 from tapeid.model.linearize import LinearModel, linearise, transfer_matrix
 from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.model.physics import NOMINAL_PARAMETERS, Effect, TransportModel
+from tapeid.model.plant_model import PlantModel
 
 #: The tension-sensor gain: a calibration scale on the measured T (not physics), dimensionless.
 TENSION_GAIN = "T_gain"
@@ -36,6 +37,7 @@ ALIASES: Mapping[str, str] = MappingProxyType({
     "sensor_lag": "sensor_lag.tau",
     "amplifier_lag": "amplifier_lag.tau",
     "K_eff": "air_entrainment.K_eff",
+    "measurement_delay": "measurement_delay.tau",
     "tension_gain": TENSION_GAIN,
 })
 #: Default bounds of a fitted nominal parameter: this factor either side of its start value.
@@ -210,6 +212,14 @@ class FitResult:
     velocity_average : bool
         The V rows were modelled as encoder-differenced velocities (the mean over the previous
         sample; see `FrequencyDomainFit`).
+    exact_sampling : bool
+        The sampled-data model was the exact one (`tapeid.model.sampled`, the fitting engine's)
+        rather than an alias series of ``aliases`` terms.
+    se_fisher, se_runs : ndarray or None
+        The standard error from the Fisher information and from the scatter between runs
+        (delete-one-run jackknife; NaN where it could not be formed); ``se`` is the larger.
+    at_bound : tuple of bool
+        The estimate lies on a bound of its fit (its standard errors are then not meaningful).
     """
 
     names: tuple[str, ...]
@@ -229,6 +239,10 @@ class FitResult:
     hold: float | None = None
     aliases: int = 0
     velocity_average: bool = False
+    exact_sampling: bool = False
+    se_fisher: np.ndarray | None = None
+    se_runs: np.ndarray | None = None
+    at_bound: tuple[bool, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "values", readonly(self.values))
@@ -238,6 +252,10 @@ class FitResult:
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "units", tuple(self.units))
         object.__setattr__(self, "effects", tuple(self.effects))
+        for name in ("se_fisher", "se_runs"):
+            v = getattr(self, name)
+            object.__setattr__(self, name, readonly(self.se if v is None else v))
+        object.__setattr__(self, "at_bound", tuple(bool(b) for b in self.at_bound) or (False,) * len(self.names))
 
     @property
     def params(self) -> dict[str, float]:
@@ -256,6 +274,11 @@ class FitResult:
         return float(self.values[self.names.index(key)])
 
     # ------------------------------------------------------------------ the fitted model
+    def plant_model(self) -> PlantModel:
+        """The fitted plant as a `PlantModel` (effects, values, sensor gain, measurement convention)."""
+        return PlantModel(self.plant, self.effects, dict(self.effect_params), self.tension_gain,
+                          self.operating_point, self.hold, self.velocity_average)
+
     def transport_model(self) -> TransportModel:
         """The `TransportModel` with this result's effects."""
         return TransportModel(make_effects(self.effects))
@@ -285,6 +308,8 @@ class FitResult:
         With ``sampled`` and a ``hold``, the sampled-data response of held inputs
         (`sampled_response`); otherwise the continuous G(j w) exp(-j w tau).
         """
+        if self.exact_sampling:
+            return self.plant_model().response(freqs_hz, sampled=sampled)
         lin = self.linear_model()
         if sampled and self.hold:
             return sampled_response(lin, freqs_hz, self.hold, self.aliases, self.velocity_average)
@@ -317,9 +342,14 @@ class FitResult:
                                      "tension": self.operating_point.tension}}
         if self.tension_gain != 1.0 or TENSION_GAIN in self.names:
             model["tension_gain"] = float(self.tension_gain)
+        def number(x):
+            return float(x) if np.isfinite(x) else None
+
         return {
-            "params": {n: {"value": float(v), "se": float(s), "unit": u}
-                       for n, v, s, u in zip(self.names, self.values, self.se, self.units)},
+            "params": {n: {"value": float(v), "se": number(s), "se_fisher": number(sf), "se_runs": number(sr),
+                           "unit": u, "at_bound": bool(b)}
+                       for n, v, s, sf, sr, u, b in zip(self.names, self.values, self.se, self.se_fisher,
+                                                        self.se_runs, self.units, self.at_bound)},
             "tension_mode_hz": float(f_mode),
             "phase_lag_at_mode_deg": float(lag),
             "cost": float(self.cost),
@@ -330,6 +360,7 @@ class FitResult:
             "hold": self.hold,
             "aliases": int(self.aliases),
             "velocity_average": bool(self.velocity_average),
+            "sampling": "exact" if self.exact_sampling else "alias",
             "model": model,
         }
 
@@ -344,7 +375,10 @@ class FitResult:
             op = OperatingPoint(float(opd["r1"]), float(opd["r2"]), float(opd["speed"]), float(opd["tension"]))
             names = tuple(params)
             values = [float(params[n]["value"]) for n in names]
-            se = [float(params[n]["se"]) for n in names]
+            se = [math.inf if params[n]["se"] is None else float(params[n]["se"]) for n in names]
+            se_fisher = [float(params[n].get("se_fisher") or s) for n, s in zip(names, se)]
+            se_runs = [math.nan if params[n].get("se_runs") is None else float(params[n]["se_runs"]) for n in names]
+            at_bound = tuple(bool(params[n].get("at_bound", False)) for n in names)
             units = tuple(str(params[n]["unit"]) for n in names)
             effects = tuple(model.get("effects", {}))
             effect_params = {f"{e}.{q}": float(v) for e, qs in model.get("effects", {}).items() for q, v in qs.items()}
@@ -362,7 +396,8 @@ class FitResult:
                    plant, effect_params, effects, float(model.get("tension_gain", 1.0)), op,
                    str(doc.get("method", "frequency")),
                    None if doc.get("hold") is None else float(doc["hold"]), int(doc.get("aliases", 0)),
-                   bool(doc.get("velocity_average", False)))
+                   bool(doc.get("velocity_average", False)), doc.get("sampling") == "exact",
+                   np.asarray(se_fisher), np.asarray(se_runs), at_bound)
 
 
 def sampled_response(lin: LinearModel, freqs_hz, hold: float, aliases: int = 2,

@@ -30,7 +30,7 @@ import numpy as np
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.frozen import readonly
-from tapeid.ident.fit_frequency import OK_STATUSES, _covariance, ipopt_print_level
+from tapeid.ident.fit_frequency import OK_STATUSES, inverse_fisher, ipopt_print_level
 from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
 from tapeid.model.codegen import compiled
 from tapeid.model.linearize import trim
@@ -231,7 +231,7 @@ class TimeDomainFit:
         cost = float(sol["f"])
         Jn = np.asarray(jac(w_opt, pvec))
         Jn = Jn / np.concatenate([scales, np.tile(x_scale, R)])[None, :]
-        cov_full = _covariance(Jn.T @ Jn)
+        cov_full = inverse_fisher(Jn.T @ Jn)
         cov = cov_full[:n_th, :n_th]
         theta_v = w_opt[:n_th] * scales
         nominal = {q.key: float(v) for q, v in zip(fitted, theta_v) if "." not in q.key and q.key != TENSION_GAIN}

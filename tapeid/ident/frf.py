@@ -623,6 +623,23 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
                              tuple(input_units))
 
 
+def run_arrays(dataset: Any, estimator: str = "instrumented", thickness: float | None = None):
+    """``(u, y, d)`` of a dataset's ``noise_injection`` runs, stacked (runs, samples, channels):
+    the inputs, the outputs ``[V, T]`` (V from eq. (10) with each run's reel radii) and, for the
+    instrumented estimator, the injected signal (None otherwise)."""
+    runs = dataset.runs_of_kind("noise_injection")
+    if not runs:
+        raise DatasetError(f"{dataset.path}: no noise_injection runs to estimate a frequency "
+                           f"response from (kinds present: "
+                           f"{', '.join(sorted({r.kind for r in dataset.runs}))})")
+    if thickness is None:
+        thickness = float(dataset.plant.thickness)
+    u = np.stack([r.u for r in runs])
+    y = np.stack([np.column_stack((r.tape_speed(thickness), r.signals["T"])) for r in runs])
+    d = np.stack([r.d for r in runs]) if estimator == "instrumented" else None
+    return u, y, d
+
+
 def estimate_frf(dataset: Any, estimator: str = "instrumented", transient: str = "lpm",
                  thickness: float | None = None, **kwargs: Any) -> FrequencyResponse:
     """Estimate the plant ``[u1, u2] -> [V, T]`` from a dataset's ``noise_injection`` runs.
@@ -642,15 +659,5 @@ def estimate_frf(dataset: Any, estimator: str = "instrumented", transient: str =
     **kwargs
         Passed on to :func:`estimate_frf_arrays` (``half_width``, ``order``).
     """
-    runs = dataset.runs_of_kind("noise_injection")
-    if not runs:
-        raise DatasetError(f"{dataset.path}: no noise_injection runs to estimate a frequency "
-                           f"response from (kinds present: "
-                           f"{', '.join(sorted({r.kind for r in dataset.runs}))})")
-    if thickness is None:
-        thickness = float(dataset.plant.thickness)
-    u = np.stack([r.u for r in runs])
-    # y = [V, T], V from eq. (10) with the reel radii of each run
-    y = np.stack([np.column_stack((r.tape_speed(thickness), r.signals["T"])) for r in runs])
-    d = np.stack([r.d for r in runs]) if estimator == "instrumented" else None
+    u, y, d = run_arrays(dataset, estimator, thickness)
     return estimate_frf_arrays(u, y, d, dataset.sample_rate_hz, estimator, transient, **kwargs)

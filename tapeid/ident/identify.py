@@ -1,20 +1,19 @@
 """The identification job: a dataset in, the MIMO FRF and a fitted model with its uncertainty out.
 
 `identify` estimates the frequency response of the noise-injection runs (Appendix B; the
-instrumented estimator by default), fits the one CasADi model's sampled-data response to it
-(`FrequencyDomainFit`), and measures the bias of the paper's direct estimator against the
-instrumented one. `write_identification` saves the FRF (NPZ, CSV), the fit (JSON) and the figures.
-
-Parameter selection. K, D and the delay tau are always fitted. With ``parameters="auto"`` (the
-default) the optional lags of the tension path, ``sensor_lag`` and ``amplifier_lag``, are added
-one at a time (forward selection) while each lowers the ML cost significantly: a likelihood-ratio
-test, ``2 (cost_without - cost_with) > chi2(1 dof, 1 - ALPHA)``. A lag that the data do not ask
-for is left out, so a nominal dataset gets K, D and tau only.
+instrumented estimator by default) and fits the one CasADi model's exact sampled-data response to
+it with the fitting engine (`tapeid.ident.engine`): K and D always, and the structure — the
+input delay, the measurement delay, the sensor and amplifier lags, the torque-constant ratio —
+chosen by the engine's selection (`tapeid.ident.selection`: nested trials from the parent's
+optimum, forward selection by a penalised likelihood ratio, backward elimination), or given by
+the caller. The result says whether the fit is adequate (the chi-square gate), carries every
+trial of the selection, and gives each parameter two standard errors: from the Fisher
+information and from the scatter between runs (delete-one-run jackknife); ``se`` is the larger.
+`write_identification` saves the FRF (NPZ, CSV), the fit (JSON) and the figures.
 """
 
 from __future__ import annotations
 
-import gc
 import math
 import warnings
 from dataclasses import dataclass
@@ -22,21 +21,27 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy import stats
 
 from tapeid.atomic import atomic_open, write_json
 from tapeid.data.dataset import Dataset, load_dataset
-from tapeid.errors import DatasetError, ParameterError, SolverError
-from tapeid.ident.fit import FitResult, FrequencyDomainFit
-from tapeid.ident.frf import FrequencyResponse, estimate_frf
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident.engine import (SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of,
+                                 slot_bounds)
+from tapeid.ident.fit_frequency import inverse_fisher
+from tapeid.ident.fit_result import ALIASES, FitResult, display_name
+from tapeid.ident.frf import FrequencyResponse, estimate_frf, estimate_frf_arrays, run_arrays
+from tapeid.ident.selection import Adequacy, Selector, assess_adequacy
 from tapeid.model.parameters import OperatingPoint
 
-#: Always fitted.
-BASE_PARAMETERS: tuple[str, ...] = ("K", "D", "tau")
-#: Candidates of the automatic selection, tried in this order.
-OPTIONAL_PARAMETERS: tuple[str, ...] = ("sensor_lag", "amplifier_lag")
-#: Significance level of the likelihood-ratio test of the automatic selection.
-ALPHA = 1e-3
+#: Always fitted: the tape's spring constant and damping.
+REQUIRED_SLOTS: tuple[str, ...] = ("K", "D")
+#: The structure the selection starts from (every drive has some input delay; the backward
+#: elimination drops it when the data do not ask for it).
+START_EFFECTS: tuple[str, ...] = ("transport_delay",)
+#: The effects the automatic selection may add (K is always fitted, so air entrainment is not
+#: a separate candidate here: the fitted K is the spring constant with the air film).
+CANDIDATES: tuple[str, ...] = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
+                               "torque_mismatch")
 #: Default fitted band [Hz]: below 2 Hz the loops' integrators reject the injection (the lines
 #: carry little information and most of the LPM's edge effects); above 150 Hz the coherence of
 #: the tension channels falls off on the paper's experiment.
@@ -72,12 +77,18 @@ class Identification:
     direct_bias : DirectBias or None
         The direct estimator's bias against the instrumented one (None when the runs carry no
         injected signal, so there is nothing to compare with).
-    selection : tuple of (str, float or None, str)
-        The automatic selection's steps: the parameter tried, the likelihood-ratio statistic
-        (None when the solver failed on it, which rejects it) and the solver status.
+    selection : tuple of Trial
+        Every fit the structure selection made (start, additions, removals), with values, cost,
+        status and decision; for a given structure, its one fit.
     crlb : dict
         Cramer-Rao lower bound of the standard error of each parameter for this experiment (the
         Fisher information at the estimate with the FRF's covariance).
+    adequacy : Adequacy
+        The adequacy gate of the final fit (``adequacy.adequate``; the reason when it is not).
+    structure : tuple of str
+        The effects of the final model.
+    automatic : bool
+        The structure was selected (``parameters="auto"``), not given.
     """
 
     dataset: str
@@ -87,6 +98,13 @@ class Identification:
     direct_bias: DirectBias | None
     selection: tuple
     crlb: dict
+    adequacy: Adequacy | None = None
+    structure: tuple = ()
+    automatic: bool = False
+
+    @property
+    def adequate(self) -> bool:
+        return bool(self.adequacy is None or self.adequacy.adequate)
 
     def to_json(self) -> dict:
         """The JSON object of ``tapeid identify --json`` (without ``files``)."""
@@ -94,9 +112,12 @@ class Identification:
         doc["dataset"] = self.dataset
         doc["estimator"] = self.frf.estimator
         doc["crlb"] = {k: float(v) for k, v in self.crlb.items()}
-        doc["selection"] = [{"parameter": p, "lr_statistic": None if lr is None else float(lr), "solver_status": st,
-                             "taken": p in self.fit.names or f"{p}.tau" in self.fit.names}
-                            for p, lr, st in self.selection]
+        doc["structure"] = list(self.structure)
+        doc["automatic_structure"] = bool(self.automatic)
+        doc["selection"] = [t.to_json() for t in self.selection]
+        if self.adequacy is not None:
+            doc["adequate"] = bool(self.adequacy.adequate)
+            doc["adequacy"] = self.adequacy.to_json()
         if self.direct_bias is not None:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
@@ -136,19 +157,84 @@ def direct_bias(dataset: Dataset, instrumented: FrequencyResponse, band_hz=(2.0,
     return DirectBias(tuple(band_hz), gain, phase)
 
 
-#: Alias terms of the sampled-data model either side: one changes the paper-fig4 estimates by
-#: less than 1e-6 relative against two, for 25 % less time and memory (benchmarks/bench_identify.py).
-ALIASES = 1
+def slots_of(parameters: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``(slots, effects)`` for user-given parameter names (``K``, ``D``, ``tau``, ``sensor_lag``,
+    ``amplifier_lag``, ``measurement_delay``, ``Kt_ratio``, ``beta``, ``Kt``, ``J_m``, ``T_gain``
+    or ``effect.param``); an unknown or unidentifiable name is refused with the valid list."""
+    slots, effects = [], []
+    for name in parameters:
+        if not isinstance(name, str):
+            raise ParameterError(f"parameter name {name!r} is not a string")
+        key = ALIASES.get(name, name)
+        if key not in SLOTS:
+            valid = sorted({display_name(s) for s in SLOTS} | {k for k, v in ALIASES.items() if v in SLOTS})
+            raise ParameterError(f"parameter {name!r} cannot be identified from the frequency response; "
+                                 f"valid names are {', '.join(valid)}")
+        if key in slots:
+            raise ParameterError(f"parameter {name!r} is listed twice")
+        slots.append(key)
+        effect = key.partition(".")[0] if "." in key else None
+        if effect and effect not in effects:
+            effects.append(effect)
+    return slots, effects
 
 
-def _fit(frf, dataset, op, parameters, band) -> FrequencyDomainFit:
-    return FrequencyDomainFit(parameters=list(parameters), fmin=band[0], fmax=band[1], aliases=ALIASES,
-                              hold=1.0 / dataset.sample_rate_hz).fit(frf, dataset.plant, op)
+def check_excitation(frf: FrequencyResponse, name: str) -> None:
+    """Refuse a response that cannot identify the plant: an unexcited input or no coherent line."""
+    coh = np.asarray(frf.coherence)
+    if coh.size and np.all(~np.isfinite(coh) | (coh < 0.05)):
+        raise DatasetError(f"{name}: no line of the fitted band has a coherence above 0.05; the injection does not "
+                           "excite the plant there, so K, D and the delays cannot be identified (record noise-"
+                           "injection runs with the injection switched on, Appendix B)")
+
+
+def _result(problem: EngineProblem, data: ProblemData, sol: Solution, members: Sequence[str], hold: float,
+            op: OperatingPoint, se_runs: np.ndarray | None) -> FitResult:
+    from_slots = list(sol.free)
+    cov = inverse_fisher(problem.fisher(sol, data))
+    se_f = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    se_r = np.full(len(from_slots), np.nan) if se_runs is None else np.asarray(se_runs, float)
+    se = np.where(np.isfinite(se_r), np.maximum(se_f, se_r), se_f)
+    values = np.array([sol.value(s) for s in from_slots])
+    at_bound = []
+    for s, v in zip(from_slots, values):
+        lo, hi = slot_bounds(s, data.plant)
+        at_bound.append(bool(abs(v - lo) <= 1e-6 * max(abs(lo), abs(hi), 1e-12)
+                             or abs(v - hi) <= 1e-6 * max(abs(lo), abs(hi), 1e-12)))
+    pm = plant_model_of(sol, data.plant, op, hold, problem.velocity_average, members)
+    return FitResult(tuple(display_name(s) for s in from_slots), values, se, tuple(UNITS[s] for s in from_slots),
+                     cov, float(sol.cost), problem.n_res - len(from_slots), sol.status, pm.plant, dict(pm.values),
+                     tuple(pm.effects), pm.tension_gain, op, "frequency", hold, 0, problem.velocity_average,
+                     True, se_f, se_r, tuple(at_bound))
+
+
+def jackknife_se(problem: EngineProblem, data: ProblemData, sol: Solution, dataset: Dataset, estimator: str,
+                 band: tuple[float, float]) -> np.ndarray:
+    """Delete-one-run jackknife standard errors of the free slots (the structure-selection notes):
+    se_J^2 = (M-1)/M sum_i (theta_(i) - mean)^2, each theta_(i) one Gauss-Newton step from the
+    full-data optimum on the FRF without run i (the radii drift within and between runs; the
+    Fisher error does not see that)."""
+    u, y, d = run_arrays(dataset, estimator)
+    M = len(u)
+    if M < 4:
+        return np.full(len(sol.free), np.nan)
+    est = []
+    for i in range(M):
+        keep = np.arange(M) != i
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            frf_i = estimate_frf_arrays(u[keep], y[keep], None if d is None else d[keep], dataset.sample_rate_hz,
+                                        estimator).select(*band)
+        if len(frf_i.freqs_hz) != len(problem.freqs) or not np.allclose(frf_i.freqs_hz, problem.freqs):
+            return np.full(len(sol.free), np.nan)
+        est.append(problem.gauss_newton_step(sol, problem.with_response(data, frf_i.response, frf_i.covariance)))
+    est = np.asarray(est)
+    return np.sqrt((M - 1) / M * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
 
 
 def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
              parameters: Sequence[str] | str = "auto", band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
-             progress: Callable[[str], None] | None = None) -> Identification:
+             progress: Callable[[str], None] | None = None, jackknife: bool = True) -> Identification:
     """Estimate the FRF of ``dataset``'s noise-injection runs and fit the model to it.
 
     Parameters
@@ -157,50 +243,75 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     estimator : ``"instrumented"`` (uses the logged injection d; the default) or ``"direct"``
         (the paper's Appendix B estimator; biased under feedback).
     parameters : ``"auto"`` or names
-        Fitted parameters (``K``, ``D``, ``tau``, ``sensor_lag``, ``amplifier_lag``,
-        ``Kt_ratio``, ``beta``, ``T_gain``, any ``effect.param``); ``"auto"``: see the module.
+        ``"auto"``: K, D and the structure the engine's selection finds (module doc). Names:
+        exactly these (``K``, ``D``, ``tau``, ``measurement_delay``, ``sensor_lag``,
+        ``amplifier_lag``, ``Kt_ratio``, ``beta``, ``Kt``, ``J_m``, ``T_gain``).
     band_hz : (float, float)
-        The fitted band [Hz].
+        The fitted band [Hz]; its top must lie below the Nyquist frequency of the dataset.
+    progress : callable, optional
+        Called with one line per stage.
+    jackknife : bool
+        Also estimate the standard errors from the scatter between runs.
+
+    Raises
+    ------
+    DatasetError
+        No noise-injection runs, no operating point, no coherent line.
+    ParameterError
+        An unknown or unidentifiable parameter name, a band outside (0, Nyquist).
+    SolverError
+        The start structure could not be fitted from any start (the status is named).
     """
     say = progress or (lambda text: None)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
     if estimator not in ("instrumented", "direct"):
         raise ParameterError(f"estimator = {estimator!r}; expected 'instrumented' or 'direct'")
     lo, hi = (float(b) for b in band_hz)
+    nyquist = ds.sample_rate_hz / 2
     if not (0 <= lo < hi and math.isfinite(hi)):
         raise ParameterError(f"band_hz = {band_hz!r}; expected 0 <= low < high [Hz]")
+    if hi >= nyquist:
+        raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz: the top must lie below the Nyquist frequency "
+                             f"{nyquist:g} Hz of {ds.name} (sample rate {ds.sample_rate_hz:g} Hz)")
+    if parameters != "auto":
+        names = [parameters] if isinstance(parameters, str) else list(parameters)
+        slots, effects = slots_of(names)
     op = operating_point_of(ds)
     say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
     frf = estimate_frf(ds, estimator=estimator)
     bias = direct_bias(ds, frf) if estimator == "instrumented" else None
-    selection: list[tuple[str, float | None, str]] = []
-    # Only results are kept: a fitted problem holds large expression graphs, so one at a time.
+    band = frf.select(lo, hi)
+    if len(band.freqs_hz) < 8:
+        raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz holds {len(band.freqs_hz)} lines of the FRF; "
+                             "expected at least 8")
+    check_excitation(band, ds.name)
+    hold = 1.0 / ds.sample_rate_hz
+    say(f"{ds.name}: building the fitting engine ({len(band.freqs_hz)} lines; once per grid)")
+    problem = engine_problem(band.freqs_hz, hold, ds.plant, op)
+    data = problem.data(band.response, band.covariance, ds.plant, op)
     if parameters == "auto":
-        chosen = list(BASE_PARAMETERS)
-        say(f"{ds.name}: fitting {', '.join(chosen)}")
-        result = _fit(frf, ds, op, chosen, (lo, hi)).result_
-        threshold = float(stats.chi2.isf(ALPHA, 1))
-        for name in OPTIONAL_PARAMETERS:
-            say(f"{ds.name}: trying {name}")
-            gc.collect()
-            try:
-                trial = _fit(frf, ds, op, chosen + [name], (lo, hi)).result_
-            except SolverError as exc:  # a candidate the solver cannot fit is not taken
-                selection.append((name, None, exc.status))
-                continue
-            lr = 2.0 * (result.cost - trial.cost)
-            selection.append((name, lr, trial.status))
-            if lr > threshold:
-                chosen.append(name)
-                result = trial
+        selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"))
+        sel = selector.run(list(START_EFFECTS), CANDIDATES)
+        members, sol, trials = sel.members, sel.solution, sel.trials
     else:
-        names = [parameters] if isinstance(parameters, str) else list(parameters)
+        required = [s for s in slots if "." not in s]
+        selector = Selector(problem, data, required)
+        members = tuple(effects)
         say(f"{ds.name}: fitting {', '.join(names)}")
-        result = _fit(frf, ds, op, names, (lo, hi)).result_
-    # The Cramer-Rao bound of this experiment (its frequencies and FRF covariance) evaluated at the
-    # estimate: the inverse Fisher information, which is also the covariance of the ML estimate.
+        sol = selector.fit_start(list(members))
+        free_order = tuple(slots)
+        sol = Solution(sol.theta, sol.z, sol.cost, sol.status, sol.iterations, free_order)
+        selector._record(0, "start", None, list(members), sol, None, "start")
+        trials = tuple(selector.trials)
+    adequacy = assess_adequacy(problem, data, sol, problem.n_res - len(sol.free), band.response, band.covariance)
+    se_runs = None
+    if jackknife:
+        say(f"{ds.name}: standard errors from the scatter between runs (jackknife)")
+        se_runs = jackknife_se(problem, data, sol, ds, estimator, (lo, hi))
+    result = _result(problem, data, sol, members, hold, op, se_runs)
     crlb = {n: float(math.sqrt(max(result.covariance[i, i], 0.0))) for i, n in enumerate(result.names)}
-    return Identification(ds.name, frf, result, op, bias, tuple(selection), crlb)
+    return Identification(ds.name, frf, result, op, bias, tuple(trials), crlb, adequacy, tuple(members),
+                          parameters == "auto")
 
 
 def write_identification(ident: Identification, outdir: str | Path) -> dict[str, str]:

@@ -33,6 +33,8 @@ class LinearModel:
     operating_point : OperatingPoint
     x0, u0 : ndarray
         The trim state and input.
+    output_delay : float
+        Delay [s] of the measured tension only (the T row times ``exp(-s output_delay)``).
     """
 
     A: np.ndarray
@@ -46,6 +48,7 @@ class LinearModel:
     operating_point: OperatingPoint
     x0: np.ndarray
     u0: np.ndarray
+    output_delay: float = 0.0
 
     @property
     def poles(self) -> np.ndarray:
@@ -55,7 +58,7 @@ class LinearModel:
 
     def frequency_response(self, freqs_hz: np.ndarray) -> np.ndarray:
         """G(j 2 pi f) as an array (n_freq, n_out, n_in), vectorised over frequency."""
-        return transfer_matrix(self.A, self.B, self.C, self.D, freqs_hz, self.delay)
+        return transfer_matrix(self.A, self.B, self.C, self.D, freqs_hz, self.delay, self.output_delay)
 
     def channel_index(self, channel: str) -> tuple[int, int]:
         """(output, input) indices of a channel named like ``"u1->T"``."""
@@ -74,8 +77,11 @@ class LinearModel:
                           outputs=list(self.output_names), states=list(self.state_names))
 
 
-def transfer_matrix(A, B, C, D, freqs_hz, delay: float = 0.0) -> np.ndarray:
-    """C (sI - A)^-1 B + D at s = j 2 pi f for every f, by one batched solve; shape (nf, ny, nu)."""
+def transfer_matrix(A, B, C, D, freqs_hz, delay: float = 0.0, output_delay: float = 0.0) -> np.ndarray:
+    """C (sI - A)^-1 B + D at s = j 2 pi f for every f, by one batched solve; shape (nf, ny, nu).
+
+    ``delay`` delays every input, ``output_delay`` the tension row (output 1) only.
+    """
     s = 2j * np.pi * np.asarray(freqs_hz, dtype=float)
     n = A.shape[0]
     M = s[:, None, None] * np.eye(n)[None] - A[None]
@@ -83,6 +89,8 @@ def transfer_matrix(A, B, C, D, freqs_hz, delay: float = 0.0) -> np.ndarray:
     G = C[None] @ X + D[None]
     if delay:
         G = G * np.exp(-s * delay)[:, None, None]
+    if output_delay:
+        G[:, 1, :] *= np.exp(-s * output_delay)[:, None]
     return G
 
 
@@ -131,7 +139,7 @@ def linearise(model: TransportModel, plant: PlantParameters, op: OperatingPoint,
     jac = ca.Function("jacobians", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(y, x), ca.jacobian(y, u)])
     A, B, C, D = (np.asarray(m, dtype=float) for m in jac(x0, u0))
     return LinearModel(A, B, C, D, model.state_names, model.input_names, model.output_names,
-                       model.input_delay(p), op, x0, u0)
+                       model.input_delay(p), op, x0, u0, model.output_delay(p))
 
 
 def reduce_to_paper_state(model: TransportModel, plant: PlantParameters, op: OperatingPoint) -> LinearModel:

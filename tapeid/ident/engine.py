@@ -1,0 +1,375 @@
+"""The fitting engine: one compiled frequency-domain ML problem that serves every structure.
+
+Every structure the frequency response can express is a subset of one model: the paper's physics
+with the input delay (``transport_delay``), the tension-measurement delay
+(``measurement_delay``), the torque-constant ratio (``torque_mismatch``), the amplifier lag and
+the sensor lag, plus the Table II parameters and the tension-sensor gain. A structure fits some
+of these slots and holds the others at their neutral values (delays 0, ratio 1, lags
+`LAG_NEUTRAL`, the plant's own values), so one CasADi/IPOPT problem — built once per frequency
+grid and sample period and kept in a process-wide cache — answers every trial of the structure
+selection, for every dataset on that grid: the data, their covariance, the operating point, the
+fixed plant values and the scales are parameters of the NLP, and a held slot is a variable with
+equal bounds (IPOPT makes it a parameter).
+
+A nested trial therefore starts exactly at its parent's optimum (the new slot at its neutral
+value has the parent's cost), and IPOPT is told not to push that start off its bounds.
+
+The model is the exact sampled-data response (`tapeid.model.sampled`): held inputs, the delays
+placed exactly, encoder-differenced speeds. The cost is the frequency-domain ML cost
+``V = sum_k r_k^H Cov_k^-1 r_k`` (``whitening``), the trim of the operating point is a set of
+equality constraints as in `tapeid.ident.fit_frequency`, and the Gauss-Newton Hessian J^T J is
+the Fisher information; `EngineProblem.fisher` gives it through the trim (implicit function).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from tapeid.errors import ParameterError
+from tapeid.ident.fit_frequency import OK_STATUSES, _stack, ipopt_print_level, whitening
+from tapeid.ident.fit_result import TENSION_GAIN
+from tapeid.model.effects import make_effects
+from tapeid.model.linearize import trim
+from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
+from tapeid.model.physics import NOMINAL_PARAMETERS, STATE_NAMES, TransportModel
+from tapeid.model.plant_model import PlantModel, output_reaching_states
+from tapeid.model.sampled import balancing, response_parts, squarings_for
+
+#: The engine's effects: every effect the small-signal response can express, besides K.
+ENGINE_EFFECTS: tuple[str, ...] = ("transport_delay", "measurement_delay", "torque_mismatch", "amplifier_lag",
+                                   "sensor_lag")
+#: The slots of the parameter vector, in order: Table II values, the sensor gain, the effects'.
+SLOTS: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", TENSION_GAIN, "transport_delay.tau",
+                          "measurement_delay.tau", "torque_mismatch.ratio", "amplifier_lag.tau",
+                          "sensor_lag.tau")
+#: A lag held at this time constant [s] is absent in every figure that matters (0.05 deg of
+#: phase at 150 Hz, 0.007 deg at 20 Hz, where the FRF's own scatter is ~0.5 deg); the lag states
+#: stay in the one model so that no structure needs a build of its own.
+LAG_NEUTRAL = 1e-6
+#: Neutral values of the effect slots (a structure without the effect holds them there).
+NEUTRAL: Mapping[str, float] = MappingProxyType({
+    TENSION_GAIN: 1.0, "transport_delay.tau": 0.0, "measurement_delay.tau": 0.0,
+    "torque_mismatch.ratio": 1.0, "amplifier_lag.tau": LAG_NEUTRAL, "sensor_lag.tau": LAG_NEUTRAL,
+})
+#: Fit bounds of the effect slots (a delay beyond 20 ms or a lag beyond 50 ms is no longer a
+#: small correction of this plant at 500 Hz: the loops would not have been stable).
+EFFECT_BOUNDS: Mapping[str, tuple[float, float]] = MappingProxyType({
+    TENSION_GAIN: (0.2, 5.0), "transport_delay.tau": (0.0, 0.02), "measurement_delay.tau": (0.0, 0.02),
+    "torque_mismatch.ratio": (0.5, 2.0), "amplifier_lag.tau": (LAG_NEUTRAL, 0.05),
+    "sensor_lag.tau": (LAG_NEUTRAL, 0.05),
+})
+#: Scales of the effect slots (typical magnitudes) for the scaled decision variables.
+EFFECT_SCALES: Mapping[str, float] = MappingProxyType({
+    TENSION_GAIN: 1.0, "transport_delay.tau": 2e-3, "measurement_delay.tau": 2e-3,
+    "torque_mismatch.ratio": 1.0, "amplifier_lag.tau": 2e-3, "sensor_lag.tau": 2e-3,
+})
+#: Fitted Table II values may move this factor either side of the dataset's value.
+NOMINAL_RANGE = 10.0
+#: Plant values that are never fitted by the response (they enter as NLP parameters).
+FIXED_PLANT: tuple[str, ...] = ("thickness", "density", "width", "r_inner")
+#: Units of the slots.
+UNITS: Mapping[str, str] = MappingProxyType({
+    **{k: PARAMETER_SPECS[k].unit for k in ("K", "D", "beta", "Kt", "J_m")}, TENSION_GAIN: "-",
+    "transport_delay.tau": "s", "measurement_delay.tau": "s", "torque_mismatch.ratio": "-",
+    "amplifier_lag.tau": "s", "sensor_lag.tau": "s",
+})
+#: Points of the grid on which the cost is screened for the starts of a multimodal slot.
+SCREEN_POINTS = 41
+
+
+def slot_bounds(slot: str, plant: PlantParameters) -> tuple[float, float]:
+    """Fit bounds of ``slot`` for a dataset with this plant table."""
+    if slot in EFFECT_BOUNDS:
+        return EFFECT_BOUNDS[slot]
+    v, spec = getattr(plant, slot), PARAMETER_SPECS[slot]
+    return max(v / NOMINAL_RANGE, spec.lower), min(v * NOMINAL_RANGE, spec.upper)
+
+
+def neutral_value(slot: str, plant: PlantParameters) -> float:
+    """The value a structure without ``slot`` holds it at."""
+    return NEUTRAL[slot] if slot in NEUTRAL else float(getattr(plant, slot))
+
+
+def slot_scale(slot: str, plant: PlantParameters) -> float:
+    return EFFECT_SCALES[slot] if slot in EFFECT_SCALES else float(getattr(plant, slot))
+
+
+@dataclass(frozen=True)
+class Solution:
+    """One solve of the engine problem: slot values, the trim, cost, IPOPT status and iterations."""
+
+    theta: np.ndarray
+    z: np.ndarray
+    cost: float
+    status: str
+    iterations: int
+    free: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        return self.status in OK_STATUSES and math.isfinite(self.cost) and bool(np.all(np.isfinite(self.theta)))
+
+    def value(self, slot: str) -> float:
+        return float(self.theta[SLOTS.index(slot)])
+
+
+class EngineProblem:
+    """The compiled problem on one frequency grid and sample period (see the module).
+
+    Build it through `engine_problem` (cached); `data` packs a dataset's FRF, covariance, plant
+    and operating point into the NLP's parameters, `solve` fits a set of free slots.
+    """
+
+    def __init__(self, freqs_hz: np.ndarray, hold: float, velocity_average: bool,
+                 plant_ref: PlantParameters, op_ref: OperatingPoint):
+        self.freqs = np.asarray(freqs_hz, float)
+        self.hold, self.velocity_average = float(hold), bool(velocity_average)
+        nf = len(self.freqs)
+        model = TransportModel(make_effects(ENGINE_EFFECTS))
+        self.model = model
+        names = model.parameter_names
+        n = len(SLOTS)
+        theta_s = ca.SX.sym("theta_s", n)
+        theta_scale = ca.SX.sym("theta_scale", n)
+        theta = theta_s * theta_scale
+        fixed = ca.SX.sym("fixed_plant", len(FIXED_PLANT))
+        opv = ca.SX.sym("op", 4)  # r1, r2, speed, tension
+        by_name = {s: theta[i] for i, s in enumerate(SLOTS)}
+        by_name.update({s: fixed[i] for i, s in enumerate(FIXED_PLANT)})
+        p = ca.vertcat(*[by_name[k] for k in names])
+        gain = by_name[TENSION_GAIN]
+        n_extra = model.n_states - len(STATE_NAMES)
+        self.nz = 3 + n_extra
+        z_s, z_scale = ca.SX.sym("z_s", self.nz), ca.SX.sym("z_scale", self.nz)
+        z = z_s * z_scale
+        r1, r2, V0, T0 = (opv[i] for i in range(4))
+        x = ca.vertcat(z[0], r1, r2, V0 / r1, V0 / r2, 0.0, 0.0, z[3:])
+        u = z[1:3]
+        xs, us, ps = ca.SX.sym("x", model.n_states), ca.SX.sym("u", 2), ca.SX.sym("p", len(names))
+        jac = ca.Function("engine_lin", [xs, us, ps], [ca.jacobian(model.ode(xs, us, ps), xs),
+                                                      ca.jacobian(model.ode(xs, us, ps), us),
+                                                      ca.jacobian(model.output(xs, us, ps), xs)])
+        A, B, C = jac(x, u, p)
+        # the reel angles reach no output and the radii are the operating point (FROZEN_STATES):
+        # the same states as PlantModel.response, chosen from the structure
+        sp_a = (np.array(ca.DM(jac.sparsity_out(0), 1)) != 0).astype(float)
+        sp_c = (np.array(ca.DM(jac.sparsity_out(2), 1)) != 0).astype(float)
+        keep = output_reaching_states(sp_a, sp_c, model.state_names)
+        A, B, C = A[keep, keep], B[keep, :], C[:, keep]
+        xdot = model.ode(x, u, p)
+        g = ca.vertcat(model.tension(x, u, p) - T0, xdot[3], xdot[4], xdot[len(STATE_NAMES):]) / T0
+        # A fixed similarity (balancing at the reference plant) and the squarings for the largest
+        # norm the bounds allow (a lag at its neutral 0.1 us): numbers chosen once per build.
+        ref = self._reference(plant_ref, op_ref)
+        A_num = np.asarray(ca.Function("a_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [A])(*ref))
+        d = balancing(A_num)
+        Ab = ca.mtimes(ca.mtimes(ca.diag(ca.DM(1.0 / d)), A), ca.diag(ca.DM(d)))
+        Bb = ca.mtimes(ca.diag(ca.DM(1.0 / d)), B)
+        Cb = ca.mtimes(C, ca.diag(ca.DM(d)))
+        Ab_num = np.diag(1 / d) @ A_num @ np.diag(d)
+        B_num = np.asarray(ca.Function("b_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [Bb])(*ref))
+        norm = (np.abs(np.hstack([Ab_num, B_num])).sum(axis=0).max() + 1.0 / LAG_NEUTRAL) * self.hold
+        self.squarings = squarings_for(norm)
+        omega0 = max(float(np.max(np.abs(np.linalg.eigvals(Ab_num)))), 1.0)
+        tau_u, tau_m = by_name["transport_delay.tau"], by_name["measurement_delay.tau"]
+        re, im = response_parts(Ab, Bb, Cb, self.hold, tau_u, tau_u + tau_m, self.freqs, self.squarings,
+                                min(omega0, 2.0 / self.hold), self.velocity_average)
+        row_gain = ca.horzcat(1, gain, 1, gain)  # vec order: u1->V, u1->T, u2->V, u2->T
+        re, im = re * ca.repmat(row_gain, nf, 1), im * ca.repmat(row_gain, nf, 1)
+        model_ri = ca.horzcat(re, im).T  # (8, nf)
+        GM, QM = ca.SX.sym("GM", 8, nf), ca.SX.sym("QM", 64, nf)
+        e = GM - model_ri
+        rows = [sum(QM[8 * i + j, :] * e[j, :] for j in range(8)) for i in range(8)]
+        eps = ca.vec(ca.vertcat(*rows))  # eps_k = Q_k e_k, frequency-major
+        self.n_data = 72 * nf
+        par = ca.vertcat(ca.vec(GM), ca.vec(QM), theta_scale, fixed, opv, z_scale)
+        w = ca.vertcat(theta_s, z_s)
+        self.n_theta, self.n_res = n, 8 * nf
+        self.residual = ca.Function("engine_eps", [w, par], [eps])
+        self.jacobians = ca.Function("engine_jac", [w, par], [ca.jacobian(eps, theta_s), ca.jacobian(eps, z_s),
+                                                            ca.jacobian(g, theta_s), ca.jacobian(g, z_s)])
+        self.constraint = ca.Function("engine_g", [w, par], [g])
+        self.constraint_jac = ca.Function("engine_g_z", [w, par], [ca.jacobian(g, z_s)])
+        cost = ca.Function("engine_cost", [w, par], [0.5 * ca.sumsqr(eps)])
+        self.cost = cost
+        self.cost_grid = cost.map("engine_cost_grid", "serial", SCREEN_POINTS, [1], [])
+        self.response = ca.Function("engine_response", [w, par], [model_ri])
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+        J = ca.jacobian(eps, w)
+        H = lam_f * ca.mtimes(J.T, J) + ca.hessian(ca.dot(lam_g, g), w)[0]
+        hess = ca.Function("engine_hess", [w, par, lam_f, lam_g], [ca.triu(H)])
+        opts = {"hess_lag": hess, "ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": 300, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-5,
+                # a selection needs the cost to ~1e-9 relative, not the gradient to 1e-8: stop
+                # once the cost has settled at an acceptable point
+                "ipopt.acceptable_iter": 2, "ipopt.acceptable_obj_change_tol": 1e-10,
+                "ipopt.mu_strategy": "adaptive",
+                # keep a warm start where it is: a nested trial starts at its parent's optimum
+                "ipopt.bound_push": 1e-10, "ipopt.bound_frac": 1e-10, "ipopt.mu_init": 1e-6,
+                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-10,
+                "ipopt.warm_start_bound_frac": 1e-10, "ipopt.warm_start_mult_bound_push": 1e-10}
+        self.solver = ca.nlpsol("engine", "ipopt", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(eps), "g": g}, opts)
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _reference(plant: PlantParameters, op: OperatingPoint):
+        theta = np.array([neutral_value(s, plant) for s in SLOTS])
+        theta[SLOTS.index("amplifier_lag.tau")] = theta[SLOTS.index("sensor_lag.tau")] = 2e-3
+        scales = np.array([slot_scale(s, plant) for s in SLOTS])
+        z = np.ones(3 + TransportModel(make_effects(ENGINE_EFFECTS)).n_states - len(STATE_NAMES))
+        fixed = np.array([getattr(plant, k) for k in FIXED_PLANT])
+        opv = np.array([op.r1, op.r2, op.speed, op.tension])
+        return theta / scales, scales, fixed, opv, z, z * op.tension / plant.K
+
+    # ------------------------------------------------------------------ data
+    def data(self, g_meas: np.ndarray, covariance: np.ndarray, plant: PlantParameters,
+             op: OperatingPoint) -> "ProblemData":
+        """The NLP parameters for one FRF (nf, 2, 2) with covariance (nf, 4, 4) of a dataset."""
+        if len(g_meas) != len(self.freqs):
+            raise ParameterError(f"the FRF has {len(g_meas)} lines; this problem was built for {len(self.freqs)}")
+        q = whitening(covariance)
+        scales = np.array([slot_scale(s, plant) for s in SLOTS])
+        fixed = np.array([getattr(plant, k) for k in FIXED_PLANT])
+        opv = np.array([op.r1, op.r2, op.speed, op.tension])
+        model = self.model
+        p0 = model.parameter_vector(plant, {"amplifier_lag.tau": 2e-3, "sensor_lag.tau": 2e-3,
+                                            "transport_delay.tau": 0.0, "measurement_delay.tau": 0.0,
+                                            "torque_mismatch.ratio": 1.0})
+        x0, u0 = trim(model, plant, op, p0)
+        z_nom = np.concatenate([[x0[0]], u0, x0[len(STATE_NAMES):]])
+        z_scale = np.where(np.abs(z_nom) > 1e-12, np.abs(z_nom), 1.0)
+        head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
+        return ProblemData(np.concatenate([head, scales, fixed, opv, z_scale]), scales, z_nom / z_scale, plant, op)
+
+    def with_response(self, data: "ProblemData", g_meas: np.ndarray, covariance: np.ndarray) -> "ProblemData":
+        """``data`` with another FRF and covariance on the same grid (the same dataset's runs)."""
+        q = whitening(covariance)
+        head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
+        return ProblemData(np.concatenate([head, data.vector[len(head):]]), data.scales, data.z_start, data.plant,
+                           data.op)
+
+    # ------------------------------------------------------------------ solving
+    def solve(self, data: "ProblemData", start: Mapping[str, float], free: Sequence[str],
+              z_start: np.ndarray | None = None) -> Solution:
+        """Fit the ``free`` slots from ``start`` (every slot's value; held slots stay there)."""
+        plant = data.plant
+        theta0 = np.array([float(start.get(s, neutral_value(s, plant))) for s in SLOTS])
+        lbx = theta0.copy()
+        ubx = theta0.copy()
+        for s in free:
+            i = SLOTS.index(s)
+            lo, hi = slot_bounds(s, plant)
+            lbx[i], ubx[i] = lo, hi
+            theta0[i] = min(max(theta0[i], lo), hi)
+        zs = data.z_start if z_start is None else z_start
+        w0 = np.concatenate([theta0 / data.scales, zs])
+        lb = np.concatenate([lbx / data.scales, -np.inf * np.ones(self.nz)])
+        ub = np.concatenate([ubx / data.scales, np.inf * np.ones(self.nz)])
+        with self._lock:  # one solver object; IPOPT's state is not shared between threads
+            sol = self.solver(x0=w0, p=data.vector, lbx=lb, ubx=ub, lbg=0.0, ubg=0.0)
+            stats = self.solver.stats()
+        wv = np.asarray(sol["x"]).ravel()
+        theta = np.clip(wv[:self.n_theta] * data.scales, lbx, ubx)
+        return Solution(theta, wv[self.n_theta:], float(sol["f"]), str(stats["return_status"]),
+                        int(stats.get("iter_count", -1)), tuple(free))
+
+    def screen(self, data: "ProblemData", base: Solution, slot: str, n_best: int = 2,
+               below: float = math.inf) -> list[float]:
+        """The lowest local minima of the cost along ``slot`` (others at ``base``): starts of a
+        multimodal slot (a delay's phase wraps every 1/f). Only minima whose cost is below
+        ``below`` are returned (a start that cannot beat a known solution is not worth a solve)."""
+        lo, hi = slot_bounds(slot, data.plant)
+        if slot == "K":
+            grid = np.geomspace(lo, hi, SCREEN_POINTS)
+        else:
+            grid = np.linspace(lo, hi, SCREEN_POINTS)
+        i = SLOTS.index(slot)
+        th = np.repeat((base.theta / data.scales)[:, None], SCREEN_POINTS, axis=1)
+        th[i] = grid / data.scales[i]
+        zs = np.repeat(base.z[:, None], SCREEN_POINTS, axis=1)
+        cost = np.asarray(self.cost_grid(np.vstack([th, zs]), data.vector)).ravel()
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        is_min = np.r_[True, cost[1:] < cost[:-1]] & np.r_[cost[:-1] < cost[1:], True]
+        order = np.argsort(cost[is_min])
+        return [float(v) for v, c in zip(grid[is_min][order][:n_best], cost[is_min][order][:n_best]) if c < below]
+
+    def fisher(self, sol: Solution, data: "ProblemData") -> np.ndarray:
+        """F = J^T J of the free slots in physical units, J = d eps/d theta through the trim."""
+        w = np.concatenate([sol.theta / data.scales, sol.z])
+        e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.jacobians(w, data.vector))
+        J = e_t - e_z @ np.linalg.solve(g_z, g_t)
+        idx = [SLOTS.index(s) for s in sol.free]
+        J = J[:, idx] / data.scales[idx][None, :]
+        return J.T @ J
+
+    def gauss_newton_step(self, sol: Solution, data: "ProblemData") -> np.ndarray:
+        """The free slots after one Gauss-Newton step from ``sol`` on ``data`` (physical units).
+
+        From the optimum on all runs, one step on the data without one run is the delete-one
+        jackknife's estimate to second order in the perturbation (the runs' share is 1/M).
+        """
+        w = np.concatenate([sol.theta / data.scales, sol.z])
+        eps = np.asarray(self.residual(w, data.vector)).ravel()
+        e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.jacobians(w, data.vector))
+        J = e_t - e_z @ np.linalg.solve(g_z, g_t)
+        idx = [SLOTS.index(s) for s in sol.free]
+        step = np.linalg.lstsq(J[:, idx], -eps, rcond=None)[0]
+        return sol.theta[idx] + step * data.scales[idx]
+
+    def model_response(self, sol: Solution, data: "ProblemData") -> np.ndarray:
+        """The fitted model's sampled response (nf, 2, 2) on the grid, as the cost saw it."""
+        w = np.concatenate([sol.theta / data.scales, sol.z])
+        ri = np.asarray(self.response(w, data.vector))  # (8, nf)
+        v = ri[:4].T + 1j * ri[4:].T
+        return np.swapaxes(v.reshape(len(v), 2, 2), 1, 2)
+
+
+@dataclass(frozen=True, eq=False)
+class ProblemData:
+    """A dataset's FRF, covariance, plant and operating point, packed for `EngineProblem`."""
+
+    vector: np.ndarray
+    scales: np.ndarray
+    z_start: np.ndarray
+    plant: PlantParameters
+    op: OperatingPoint
+
+
+_CACHE: dict[tuple, EngineProblem] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def engine_problem(freqs_hz, hold: float, plant: PlantParameters, op: OperatingPoint,
+                   velocity_average: bool = True) -> EngineProblem:
+    """The compiled problem for this frequency grid and sample period, built on first use.
+
+    Later datasets on the same grid (same sample rate, record length and band) reuse it: their
+    plant, operating point and data are parameters, so nothing is rebuilt.
+    """
+    freqs = np.asarray(freqs_hz, float)
+    key = (freqs.tobytes(), float(hold), bool(velocity_average))
+    with _CACHE_LOCK:
+        if key not in _CACHE:
+            _CACHE[key] = EngineProblem(freqs, hold, velocity_average, plant, op)
+        return _CACHE[key]
+
+
+def plant_model_of(sol: Solution, plant: PlantParameters, op: OperatingPoint, hold: float,
+                   velocity_average: bool, members: Sequence[str]) -> PlantModel:
+    """The `PlantModel` of a solution: the fitted Table II values, and the effects of ``members``
+    (effect names) with their values; the slots of absent effects are at their neutral values."""
+    nominal = {s: sol.value(s) for s in ("K", "D", "beta", "Kt", "J_m")}
+    fitted_plant = plant.with_values(**{k: v for k, v in nominal.items() if v != getattr(plant, k)})
+    values = {s: sol.value(s) for s in SLOTS if "." in s and s.partition(".")[0] in members}
+    return PlantModel(fitted_plant, tuple(members), values, sol.value(TENSION_GAIN), op, hold, velocity_average)
+
+
+__all__ = ["ENGINE_EFFECTS", "EngineProblem", "LAG_NEUTRAL", "NEUTRAL", "ProblemData", "SLOTS", "Solution",
+           "TENSION_GAIN", "UNITS", "engine_problem", "neutral_value", "plant_model_of", "slot_bounds"]

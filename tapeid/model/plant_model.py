@@ -1,0 +1,134 @@
+"""`PlantModel`: one home for a plant as a fit, the diagnosis, the lab or the tuner sees it.
+
+A plant model is the paper's physics with a set of library effects and their values, the
+Table II parameters, the tension-sensor gain and the measurement convention of the data it is
+compared with (the sample period of the held inputs and whether the speeds are
+encoder-differenced). Everything downstream asks it for the one `TransportModel`, its
+linearisation at an operating point, or its frequency response — continuous, or sampled exactly
+as the data are (`tapeid.model.sampled`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+from tapeid.errors import ParameterError
+from tapeid.model.effects import make_effects
+from tapeid.model.linearize import LinearModel, linearise
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.physics import TransportModel
+from tapeid.model.sampled import sampled_response
+
+
+#: States held at their operating values in the small-signal response: the reel radii change by
+#: one tape thickness per revolution (eqs. (1)-(2)), so over a run they are the operating point,
+#: not dynamics (the paper's section II-C neglects the terms in epsilon likewise).
+FROZEN_STATES: tuple[str, ...] = ("r1", "r2")
+
+
+def output_reaching_states(A: np.ndarray, C: np.ndarray, state_names=None) -> list[int]:
+    """Indices of the states that reach an output (directly or through other states), less the
+    `FROZEN_STATES` when ``state_names`` are given.
+
+    The reel angles, for instance, reach neither output of an untouched model and are dropped
+    before a state-space response is computed (their integrators would only add poles at 0).
+    """
+    frozen = {i for i, n in enumerate(state_names or ()) if n in FROZEN_STATES}
+    A = np.where(np.isin(np.arange(A.shape[1]), sorted(frozen))[None, :], 0.0, A)
+    C = np.where(np.isin(np.arange(C.shape[1]), sorted(frozen))[None, :], 0.0, C)
+    keep = set(np.flatnonzero(np.any(C != 0, axis=0)).tolist())
+    changed = True
+    while changed:
+        changed = False
+        for j in range(A.shape[1]):
+            if j not in keep and np.any(A[sorted(keep), j] != 0):
+                keep.add(j)
+                changed = True
+    return sorted(keep - frozen)
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """A plant: physics, effects with values, sensor gain and measurement convention.
+
+    Attributes
+    ----------
+    plant : PlantParameters
+        Table II values (fitted ones included).
+    effects : tuple of str
+        Library effects of the model.
+    values : mapping
+        Effect parameter values by ``"effect.param"``; missing ones take the effect's default.
+    tension_gain : float
+        Calibration scale of the measured tension [-] (1: the sensor reads the tension).
+    operating_point : OperatingPoint or None
+        The default operating point of `linear` and `response`.
+    hold : float or None
+        Sample period [s] of the held inputs and sampled outputs (None: continuous data).
+    velocity_average : bool
+        The speeds are encoder angles differenced over one sample (section II-A).
+    """
+
+    plant: PlantParameters
+    effects: tuple[str, ...] = ()
+    values: Mapping[str, float] = field(default_factory=dict)
+    tension_gain: float = 1.0
+    operating_point: OperatingPoint | None = None
+    hold: float | None = None
+    velocity_average: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "effects", tuple(self.effects))
+        object.__setattr__(self, "values", MappingProxyType({k: float(v) for k, v in dict(self.values).items()}))
+        if not (math.isfinite(self.tension_gain) and self.tension_gain > 0):
+            raise ParameterError(f"tension_gain = {self.tension_gain!r}; expected a positive number")
+        if self.hold is not None and not (math.isfinite(self.hold) and self.hold > 0):
+            raise ParameterError(f"hold = {self.hold!r} s; expected the sample period or None")
+
+    def transport(self) -> TransportModel:
+        """The one `TransportModel` with this plant's effects."""
+        return TransportModel(make_effects(self.effects))
+
+    def parameter_vector(self, model: TransportModel | None = None) -> np.ndarray:
+        """The numeric parameter vector of `transport` (values checked against the effects' ranges)."""
+        model = model or self.transport()
+        return model.parameter_vector(self.plant, dict(self.values))
+
+    def with_values(self, **changes) -> "PlantModel":
+        return replace(self, **changes)
+
+    def _op(self, op: OperatingPoint | None) -> OperatingPoint:
+        op = op or self.operating_point
+        if op is None:
+            raise ParameterError("no operating point: give one, or build the PlantModel with operating_point")
+        return op
+
+    def linear(self, op: OperatingPoint | None = None) -> LinearModel:
+        """The linearisation at ``op`` (default: the model's operating point), the T row scaled by the sensor gain."""
+        lin = linearise(self.transport(), self.plant, self._op(op), dict(self.values))
+        if self.tension_gain == 1.0:
+            return lin
+        C, D = lin.C.copy(), lin.D.copy()
+        C[1] *= self.tension_gain
+        D[1] *= self.tension_gain
+        return replace(lin, C=C, D=D)
+
+    def response(self, freqs_hz, op: OperatingPoint | None = None, sampled: bool = True) -> np.ndarray:
+        """G (nf, [V, T], [u1, u2]) at ``op``.
+
+        ``sampled`` (and a ``hold``): the exact sampled-data response the data see (held inputs,
+        delays placed exactly, encoder-averaged speeds when ``velocity_average``); otherwise the
+        continuous G(j w) with its delays.
+        """
+        lin = self.linear(op)
+        if not (sampled and self.hold):
+            return lin.frequency_response(freqs_hz)
+        keep = output_reaching_states(lin.A, lin.C, lin.state_names)
+        A, B, C = lin.A[np.ix_(keep, keep)], lin.B[keep], lin.C[:, keep]
+        return sampled_response(A, B, C, lin.D, freqs_hz, self.hold, lin.delay, lin.delay + lin.output_delay,
+                                self.velocity_average)

@@ -1,0 +1,215 @@
+"""The exact sampled-data frequency response of the transport: zero-order hold, delays, encoder averaging.
+
+The data are samples: the commands u_i are held over each sample period h (the drive's
+zero-order hold), the tension is sampled every h after a delay, and the speeds are encoder
+angles differenced over one sample (section II-A, the mean of omega over the previous sample).
+This module is the one home of that measurement convention. It is exact — no alias series is
+truncated (the structure-selection notes, "Exact sampled-data models"):
+
+* the held input: ``x[k+1] = Phi x[k] + Gamma u[k]`` with ``Phi = e^{A h}``,
+  ``Gamma = int_0^h e^{A s} ds B``, both from one matrix exponential of ``[[A, B], [0, 0]] h``;
+* an output delayed by ``delta = m h + beta`` (0 <= beta < h) is the state between two samples
+  (the modified z-transform): ``y(k h - delta) = c (e^{A s} x[k-m-1] + Gamma(s) u[k-m-1])``,
+  ``s = h - beta``, so ``Y(z) = c (e^{A s} (zI - Phi)^-1 Gamma + Gamma(s)) z^-(m+1) U(z)``;
+  an input delay common to both inputs is the same delay on every output (linear time
+  invariance), so the V row is delayed by the input delay and the T row by the input delay plus
+  the measurement delay;
+* an encoder-differenced speed is exact with the state augmented by the integral q of the speed
+  output: ``V[k] = (q(k h - delta) - q((k-1) h - delta))/h``, i.e. the q row times ``(1 - z^-1)/h``.
+
+The same code serves numbers (``casadi.DM``) and the symbolic fit (``casadi.SX``): the matrix
+exponential is a Taylor polynomial after scaling and squaring (CasADi has no differentiable expm
+for SX), with the number of squarings chosen for the largest norm the caller expects, and the
+resolvent ``(zI - Phi)^-1`` enters through the Faddeev-LeVerrier polynomials of Phi, so that a
+frequency costs a few multiply-adds with the numeric powers ``z^p``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from tapeid.errors import ParameterError
+
+#: Order of the Taylor polynomial of the scaled matrix exponential: with the scaled norm <= 1/4
+#: its relative truncation error is below 0.25^9/9! = 1.1e-11 (the fit's derivatives go through
+#: every term, so the order is kept no higher than the data need).
+TAYLOR_ORDER = 8
+#: The norm the scaled block matrix is brought below before the Taylor polynomial.
+SCALED_NORM = 0.25
+
+
+def squarings_for(norm: float) -> int:
+    """Squarings that bring a matrix of 1-norm ``norm`` to at most `SCALED_NORM`."""
+    if not math.isfinite(norm) or norm < 0:
+        raise ParameterError(f"matrix norm {norm!r}: expected a finite non-negative number")
+    return max(0, math.ceil(math.log2(max(norm, 1e-300) / SCALED_NORM)))
+
+
+def expm_minus_identity(M, squarings: int):
+    """e^M - I by scaling and squaring of a Taylor polynomial, in CasADi operations (SX, MX or DM).
+
+    The identity is never added: the series ``psi = X + X^2/2! + ...`` of the scaled X is squared
+    as ``psi <- 2 psi + psi^2`` (that is, (I + psi)^2 - I), so the slow modes of a fast-sampled
+    plant (e^{a h} - 1 ~ a h) keep their precision (the delta-operator form).
+    """
+    n = M.shape[0]
+    eye = ca.DM.eye(n)
+    X = M / (2.0 ** squarings)
+    S = eye
+    for k in range(TAYLOR_ORDER, 1, -1):  # Horner: psi = X (I + X/2 (I + X/3 (... X/8)))
+        S = eye + ca.mtimes(X, S) / k
+    psi = ca.mtimes(X, S)
+    for _ in range(squarings):
+        psi = 2 * psi + ca.mtimes(psi, psi)
+    return psi
+
+
+def hold_blocks(A, B, s, squarings: int):
+    """``(e^{A s} - I, int_0^s e^{A r} dr B)`` from one exponential of ``[[A, B], [0, 0]] s``."""
+    n, m = A.shape[0], B.shape[1]
+    M = ca.vertcat(ca.horzcat(A, B), ca.DM.zeros(m, n + m)) * s
+    P = expm_minus_identity(M, squarings)
+    return P[:n, :n], P[:n, n:]
+
+
+def _faddeev_leverrier(F):
+    """``(c, Ms)``: det(zI - F) = sum_k c[k] z^k and adj(zI - F) = sum_k Ms[k] z^(N-1-k)."""
+    N = F.shape[0]
+    c = [None] * (N + 1)
+    c[N] = 1.0
+    M = ca.DM.eye(N)
+    Ms = []
+    for k in range(1, N + 1):
+        Ms.append(M)
+        FM = ca.mtimes(F, M)
+        c[N - k] = -ca.trace(FM) / k
+        M = FM + c[N - k] * ca.DM.eye(N)
+    return c, Ms
+
+
+def response_parts(A, B, C, hold: float, delay_v, delay_t, freqs_hz, squarings: int, omega0: float,
+                   velocity_average: bool = True):
+    """Real and imaginary parts (nf, 4) of the sampled-data response, columns in vec(G) order
+    (input-major: u1->V, u1->T, u2->V, u2->T).
+
+    ``A`` (n, n), ``B`` (n, 2), ``C`` (2, n) with rows [V, T] are the continuous linearisation
+    (no direct feedthrough: every output of the transport is a state function); ``delay_v`` and
+    ``delay_t`` [s] the total delays of the V and T rows; ``freqs_hz`` numeric; ``omega0``
+    [rad/s] a scale of the fastest mode. Works on `casadi.DM` and `casadi.SX` alike.
+
+    The resolvent is taken in the delta operator: with ``zeta = (z - 1)/(h omega0)`` and
+    ``F = (Phi - I)/(h omega0)``, ``(zI - Phi)^-1 = (zeta I - F)^-1 / (h omega0)``; F's
+    Faddeev-LeVerrier polynomials are as well scaled as those of the continuous A/omega0.
+    """
+    n = A.shape[0]
+    if velocity_average:  # q' = V: the speed's integral, differenced over one sample below
+        A = ca.vertcat(ca.horzcat(A, ca.DM.zeros(n, 1)), ca.horzcat(C[0, :], 0))
+        B = ca.vertcat(B, ca.DM.zeros(1, B.shape[1]))
+        rows = [ca.horzcat(ca.DM.zeros(1, n), 1), ca.horzcat(C[1, :], 0)]
+    else:
+        rows = [C[0, :], C[1, :]]
+    scale = hold * omega0
+    Psi, Gamma = hold_blocks(A, B, hold, squarings)
+    c, Ms = _faddeev_leverrier(Psi / scale)
+    N = Psi.shape[0]
+    w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
+    z = np.exp(1j * w * hold)
+    zeta_p = ((z - 1) / scale)[:, None] ** np.arange(N + 1)[None, :]
+    Pr, Pi = ca.DM(zeta_p.real), ca.DM(zeta_p.imag)
+    den = ca.vertcat(*c)
+    den_r, den_i = ca.mtimes(Pr, den), ca.mtimes(Pi, den)
+    mag = den_r**2 + den_i**2
+    wv = ca.DM(w)
+    nu = B.shape[1]
+    out_r, out_i = [], []
+    for i, (row, delta) in enumerate(zip(rows, (delay_v, delay_t))):
+        m = ca.floor(delta / hold)
+        Ps, Gs = hold_blocks(A, B, hold - (delta - m * hold), squarings)
+        lead = row + ca.mtimes(row, Ps)  # c e^{A s}
+        coef = [ca.mtimes(ca.mtimes(lead, Ms[k]), Gamma) / scale for k in range(N)]  # of zeta^(N-1-k)
+        num = ca.vertcat(*([coef[N - 1 - q] for q in range(N)] + [ca.DM.zeros(1, nu)]))
+        num = num + ca.mtimes(den, ca.mtimes(row, Gs))  # + c Gamma(s) det
+        nr, ni = ca.mtimes(Pr, num), ca.mtimes(Pi, num)
+        dr, di, mg = (ca.repmat(v, 1, nu) for v in (den_r, den_i, mag))
+        gr, gi = (nr * dr + ni * di) / mg, (ni * dr - nr * di) / mg
+        phase = wv * hold * (m + 1)  # z^-(m+1)
+        cs, sn = ca.repmat(ca.cos(phase), 1, nu), ca.repmat(ca.sin(phase), 1, nu)
+        gr, gi = gr * cs + gi * sn, gi * cs - gr * sn
+        if velocity_average and i == 0:  # (1 - z^-1)/h
+            d = (1 - 1 / z) / hold
+            fr, fi = ca.repmat(ca.DM(d.real), 1, nu), ca.repmat(ca.DM(d.imag), 1, nu)
+            gr, gi = gr * fr - gi * fi, gr * fi + gi * fr
+        out_r.append(gr)
+        out_i.append(gi)
+    order = [(0, 0), (1, 0), (0, 1), (1, 1)]  # (row, input) in vec order
+    re = ca.horzcat(*[out_r[r][:, j] for r, j in order])
+    im = ca.horzcat(*[out_i[r][:, j] for r, j in order])
+    return re, im
+
+
+def balancing(A: np.ndarray) -> np.ndarray:
+    """Diagonal similarity scaling d (x = diag(d) x_b) that balances ``A``: the same response, better conditioned."""
+    _, (scale, _) = scipy.linalg.matrix_balance(np.asarray(A, float), permute=False, separate=True)
+    return np.asarray(scale, float)
+
+
+def sampled_response(A, B, C, D, freqs_hz, hold: float, delay_v: float = 0.0, delay_t: float = 0.0,
+                     velocity_average: bool = True) -> np.ndarray:
+    """The exact sampled-data response (nf, 2, 2), rows [V, T], of a numeric continuous model.
+
+    See `response_parts`; the state is balanced first and the squarings follow the matrix norm.
+    """
+    A, B, C, D = (np.asarray(x, float) for x in (A, B, C, D))
+    if np.any(D != 0):
+        raise ParameterError("the sampled-data response assumes outputs without direct feedthrough (D = 0)")
+    if not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold > 0):
+        raise ParameterError(f"hold = {hold!r} s; expected the sample period of the held inputs")
+    for name, d in (("delay_v", delay_v), ("delay_t", delay_t)):
+        if not (math.isfinite(d) and d >= 0):
+            raise ParameterError(f"{name} = {d!r} s; expected a non-negative delay")
+    scale = balancing(A)
+    Ab, Bb, Cb = (A * scale[None, :]) / scale[:, None], B / scale[:, None], C * scale[None, :]
+    aug_norm = np.abs(np.block([[Ab, Bb], [np.zeros((2, len(A) + 2))]])).sum(axis=0).max() * hold
+    sq = squarings_for(aug_norm + (np.abs(Cb[0]).sum() * hold if velocity_average else 0.0))
+    omega0 = max(float(np.max(np.abs(np.linalg.eigvals(Ab)))), 1.0)
+    re, im = response_parts(ca.DM(Ab), ca.DM(Bb), ca.DM(Cb), hold, delay_v, delay_t, freqs_hz, sq, omega0,
+                            velocity_average)
+    g = np.asarray(re) + 1j * np.asarray(im)  # (nf, 4), vec order
+    return np.swapaxes(g.reshape(len(g), 2, 2), 1, 2)
+
+
+def reference_response(A, B, C, freqs_hz, hold: float, delay_v: float = 0.0, delay_t: float = 0.0,
+                       velocity_average: bool = True) -> np.ndarray:
+    """The same response by scipy's expm and a complex solve per frequency: the independent check
+    of `sampled_response` (tests only; slower, not differentiable)."""
+    A, B, C = (np.asarray(x, float) for x in (A, B, C))
+    n = len(A)
+    if velocity_average:
+        A = np.block([[A, np.zeros((n, 1))], [C[:1], np.zeros((1, 1))]])
+        B = np.vstack([B, np.zeros((1, 2))])
+        rows = [np.r_[np.zeros(n), 1.0], np.r_[C[1], 0.0]]
+    else:
+        rows = [C[0], C[1]]
+    N = len(A)
+
+    def blocks(s):
+        E = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, N + 2))]]) * s)
+        return E[:N, :N], E[:N, N:]
+
+    Phi, Gam = blocks(hold)
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, float) * hold)
+    out = np.zeros((len(z), 2, 2), complex)
+    for i, (row, delta) in enumerate(zip(rows, (delay_v, delay_t))):
+        m = math.floor(delta / hold)
+        Es, Gs = blocks(hold - (delta - m * hold))
+        for k, zk in enumerate(z):
+            X = np.linalg.solve(zk * np.eye(N) - Phi, Gam)
+            g = (row @ Es @ X + row @ Gs) * zk ** (-(m + 1))
+            if velocity_average and i == 0:
+                g = g * (1 - 1 / zk) / hold
+            out[k, i] = g
+    return out

@@ -1,0 +1,245 @@
+"""The fitting engine on data it was not tuned to: structure selection, adequacy, honest errors, exactness.
+
+The selection set (tests/selection_set.py) is made here by the virtual lab and by the independent
+generator (tests/generator2), over random seeds, single effects and pairs, at two operating points;
+`identify` never sees the truth.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import selection_set as S
+from tapeid.control import load_design
+from tapeid.data import load_dataset, write_dataset
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident.engine import SLOTS, engine_problem
+from tapeid.ident.frf import estimate_frf
+from tapeid.ident.identify import identify, operating_point_of
+from tapeid.ident.selection import Selector, assess_adequacy
+from tapeid.lab import Lab
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+from tapeid.lab.experiments import noise_injection
+from tapeid.model.effects import air_spring_constant
+from tapeid.model.plant_model import PlantModel
+from tapeid.model.sampled import reference_response, sampled_response
+
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = ROOT / "datasets"
+#: Effects each generator can make today (both: every candidate of the selection).
+EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
+
+
+def _lab_effects() -> tuple[str, ...]:
+    return EFFECTS if "measurement_delay" in S.lab_time_domain_effects() else tuple(e for e in EFFECTS
+                                                                                  if e != "measurement_delay")
+
+
+def _g2_effects() -> tuple[str, ...]:
+    return tuple(e for e in EFFECTS if e in S.generator2_effects())
+
+
+@pytest.fixture(scope="module")
+def selection_scores():
+    cases = S.draw_cases(32, seed=2026, lab_effects=_lab_effects(), g2_effects=_g2_effects())
+    scores, results = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            path = S.make_case(case, Path(tmp) / case.label)
+            t0 = time.perf_counter()
+            res = identify(path, jackknife=False)
+            scores.append(S.score(case, res, time.perf_counter() - t0))
+            results.append(res)
+    print("\n" + S.table(scores))
+    return scores, results
+
+
+def test_selection_set_right_structure_and_parameters(selection_scores):
+    scores, _ = selection_scores
+    assert len(scores) >= 30
+    assert {s.case.generator for s in scores} == {"lab", "generator2"}
+    assert {(s.case.speed, s.case.tension) for s in scores if s.case.generator == "lab"} == set(S.POINTS)
+    assert any(len(s.case.structure) == 2 for s in scores) and any(len(s.case.structure) == 1 for s in scores)
+    right = sum(s.structure_ok for s in scores) / len(scores)
+    within = sum(s.ok for s in scores) / len(scores)
+    assert right >= 0.95, S.table([s for s in scores if not s.structure_ok])
+    assert within >= 0.95, S.table([s for s in scores if not s.ok])
+
+
+def test_no_nested_trial_ends_above_its_parent(selection_scores):
+    _, results = selection_scores
+    n = 0
+    for res in results:
+        for t in res.selection:
+            if t.action == "add" and t.cost is not None and t.decision != "failed":
+                n += 1
+                assert t.cost <= t.parent_cost * (1 + 1e-6) + 1e-6, (res.dataset, t)
+    assert n > 100
+
+
+def test_adequacy_gate_quiet_on_every_right_structure(selection_scores):
+    scores, _ = selection_scores
+    right = [s for s in scores if s.structure_ok]
+    assert right and all(s.adequate for s in right), [(s.case.label, s.chi2_ratio) for s in right if not s.adequate]
+
+
+def _paper_fig4_lab(seed: int, path: Path) -> Path:
+    lab = Lab.create(load_design(ROOT / "design" / "paper.toml"), PAPER_FIG4_EFFECTS)
+    noise_injection(lab, seed=seed, output=path, name=f"fig4-s{seed}")
+    return path
+
+
+def test_paper_fig4_recipe_over_ten_seeds_with_honest_errors(tmp_path):
+    # datasets/make.py's paper-fig4 recipe (the calibrated Fig. 4 plant) with seeds 11..20
+    K_true = air_spring_constant(2000.0, 600.0, 5.0, 0.28)
+    Ks, ses = [], []
+    for seed in range(11, 21):
+        res = identify(_paper_fig4_lab(seed, tmp_path / f"s{seed}"))
+        p = res.fit.params
+        assert set(res.structure) == {"transport_delay", "sensor_lag", "amplifier_lag"}, (seed, res.structure)
+        assert p["K"] == pytest.approx(K_true, rel=0.02), seed
+        assert p["sensor_lag.tau"] == pytest.approx(0.006, rel=0.15), seed
+        assert p["amplifier_lag.tau"] == pytest.approx(0.003, rel=0.15), seed
+        assert abs(p["tau"] - 0.002) < 0.5e-3, seed
+        assert res.adequate, (seed, res.adequacy.reason)
+        Ks.append(p["K"])
+        ses.append(res.fit.standard_errors["K"])
+    scatter = float(np.std(Ks, ddof=1))
+    se = float(np.mean(ses))
+    print(f"\nK over 10 seeds: mean {np.mean(Ks):.2f} N/m, scatter {scatter:.3f}, mean reported se {se:.3f}")
+    assert 0.5 <= scatter / se <= 2.0
+
+
+def test_noise_free_sampled_response_is_fitted_without_bias():
+    # a known plant with every effect, its exact sampled response as the "measurement", the
+    # covariance of paper-fig4's FRF: the fit must return it (bias < 0.1 standard error)
+    ds = load_dataset(DATASETS / "paper-fig4")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        frf = estimate_frf(ds).select(2.0, 150.0)
+    op = operating_point_of(ds)
+    truth = {"K": 650.0, "D": 1.7, "transport_delay.tau": 0.0023, "measurement_delay.tau": 0.0011,
+             "sensor_lag.tau": 0.005, "amplifier_lag.tau": 0.0031, "torque_mismatch.ratio": 1.06}
+    plant = ds.plant.with_values(K=truth["K"], D=truth["D"])
+    effects = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
+    pm = PlantModel(plant, effects, {k: v for k, v in truth.items() if "." in k}, 1.0, op, 1 / ds.sample_rate_hz)
+    G = pm.response(frf.freqs_hz)
+    problem = engine_problem(frf.freqs_hz, 1 / ds.sample_rate_hz, ds.plant, op)
+    data = problem.data(G, frf.covariance, ds.plant, op)
+    free = ("K", "D") + tuple(k for k in truth if "." in k)
+    sol = problem.solve(data, {"K": 600.0, "D": 2.0, "transport_delay.tau": 0.002, "measurement_delay.tau": 0.001,
+                               "sensor_lag.tau": 0.006, "amplifier_lag.tau": 0.003, "torque_mismatch.ratio": 1.0},
+                        free)
+    assert sol.ok, sol.status
+    cov = np.linalg.inv(problem.fisher(sol, data))
+    for i, name in enumerate(free):
+        bias = sol.value(name) - truth[name]
+        assert abs(bias) < 0.1 * math.sqrt(cov[i, i]), (name, bias, math.sqrt(cov[i, i]))
+    assert 2 * sol.cost < 1e-6  # the exact model reproduces its own response
+
+
+def test_exact_sampled_response_matches_the_independent_reference():
+    lin = PlantModel(load_dataset(DATASETS / "paper-fig4").plant, ("transport_delay", "sensor_lag", "amplifier_lag",
+                                                                    "measurement_delay"),
+                     {"transport_delay.tau": 0.0027, "measurement_delay.tau": 0.0013, "sensor_lag.tau": 0.006,
+                      "amplifier_lag.tau": 0.003}, 1.0, operating_point_of(load_dataset(DATASETS / "paper-fig4")),
+                     0.002)
+    f = np.linspace(0.5, 240.0, 200)
+    lm = lin.linear()
+    keep = [i for i, n in enumerate(lm.state_names) if not n.startswith(("theta", "r"))]
+    A, B, C = lm.A[np.ix_(keep, keep)], lm.B[keep], lm.C[:, keep]
+    ref = reference_response(A, B, C, f, 0.002, lm.delay, lm.delay + lm.output_delay)
+    got = sampled_response(A, B, C, lm.D, f, 0.002, lm.delay, lm.delay + lm.output_delay)
+    assert np.max(np.abs(got - ref) / np.abs(ref)) < 1e-6
+    assert np.max(np.abs(lin.response(f) - ref) / np.abs(ref)) < 1e-6
+
+
+def test_adequacy_gate_fires_on_an_effect_the_model_cannot_express():
+    # a load-cell mounting mode (80 Hz, zeta 0.08) on the T channels of an otherwise right plant,
+    # measured with paper-fig4's noise: no structure of the engine expresses it
+    ds = load_dataset(DATASETS / "paper-fig4")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        frf = estimate_frf(ds).select(2.0, 150.0)
+    op = operating_point_of(ds)
+    pm = PlantModel(ds.plant.with_values(K=600.0), ("transport_delay", "sensor_lag"),
+                    {"transport_delay.tau": 0.002, "sensor_lag.tau": 0.005}, 1.0, op, 1 / ds.sample_rate_hz)
+    G = pm.response(frf.freqs_hz)
+    s = 2j * np.pi * frf.freqs_hz
+    wr = 2 * np.pi * 80.0
+    G[:, 1, :] *= (wr**2 / (s**2 + 2 * 0.08 * wr * s + wr**2))[:, None]
+    rng = np.random.default_rng(3)
+    L = np.linalg.cholesky(frf.covariance)
+    noise = L @ ((rng.normal(size=(len(G), 4, 1)) + 1j * rng.normal(size=(len(G), 4, 1))) / math.sqrt(2))
+    G_meas = G + np.swapaxes(noise[:, :, 0].reshape(-1, 2, 2), 1, 2)
+    problem = engine_problem(frf.freqs_hz, 1 / ds.sample_rate_hz, ds.plant, op)
+    data = problem.data(G_meas, frf.covariance, ds.plant, op)
+    sel = Selector(problem, data, ("K", "D")).run(["transport_delay"],
+                                                   ["measurement_delay", "sensor_lag", "amplifier_lag",
+                                                    "torque_mismatch"])
+    a = assess_adequacy(problem, data, sel.solution, sel.dof, G_meas, frf.covariance)
+    assert not a.adequate and a.ratio > 2 * a.limit, a
+    # the T channels carry the misfit, the V channels do not
+    assert min(a.channel_ratio["u1->T"], a.channel_ratio["u2->T"]) > a.limit
+    assert max(a.channel_ratio["u1->V"], a.channel_ratio["u2->V"]) < a.limit
+    # and without the mode the same noise is adequate
+    G_ok = pm.response(frf.freqs_hz) + np.swapaxes(noise[:, :, 0].reshape(-1, 2, 2), 1, 2)
+    data = problem.data(G_ok, frf.covariance, ds.plant, op)
+    sel = Selector(problem, data, ("K", "D")).run(["transport_delay"], ["measurement_delay", "sensor_lag"])
+    assert assess_adequacy(problem, data, sel.solution, sel.dof, G_ok, frf.covariance).adequate
+    assert set(sel.members) == {"transport_delay", "sensor_lag"}
+
+
+def test_unknown_or_unidentifiable_fit_names_list_the_valid_ones():
+    for bad in (["K", "wobble"], ["K", "air_entrainment.tau_air"], ["K", "coulomb_friction.C"]):
+        with pytest.raises(ParameterError, match=r"cannot be identified.*valid names are .*sensor_lag"):
+            identify(DATASETS / "nominal-noise", parameters=bad)
+
+
+def test_band_above_nyquist_is_refused():
+    with pytest.raises(ParameterError, match="Nyquist frequency 250 Hz"):
+        identify(DATASETS / "nominal-noise", band_hz=(2.0, 300.0))
+
+
+def test_only_steady_runs_name_what_cannot_be_identified():
+    with pytest.raises(DatasetError, match="no noise_injection runs"):
+        identify(DATASETS / "paper-startup")
+
+
+def test_an_unexcited_input_is_refused_with_a_reason(tmp_path):
+    ds = load_dataset(DATASETS / "nominal-noise")
+    runs = []
+    for k, r in enumerate(ds.runs_of_kind("noise_injection")):
+        cols = {"t": np.asarray(r.t), **{c: np.asarray(v).copy() for c, v in r.signals.items()}}
+        cols["u2"] = cols["u2"] - cols["d2"]  # input 2 not excited
+        cols["d2"] = np.zeros_like(cols["d2"])
+        runs.append(({"file": f"run-{k:02d}.csv", "kind": "noise_injection", "r1": r.r1, "r2": r.r2}, cols))
+    path = write_dataset(tmp_path / "unexcited", "unexcited", ds.sample_rate_hz, runs, ds.plant_table,
+                         ds.operating_point)
+    with pytest.raises((DatasetError, ParameterError), match="d2|excit|u2"):
+        identify(path)
+
+
+def test_every_trial_is_recorded_with_status_and_decision():
+    res = identify(DATASETS / "paper-fig4", jackknife=False)
+    doc = res.to_json()
+    assert doc["adequate"] is True and doc["structure"] == ["transport_delay", "sensor_lag", "amplifier_lag"]
+    decisions = {t["decision"] for t in doc["selection"]}
+    assert {"start", "taken", "rejected", "kept"} <= decisions
+    for t in doc["selection"]:
+        assert t["solver_status"] and t["threshold"] > 10
+        if t["decision"] in ("taken", "rejected", "kept", "dropped"):
+            assert t["cost"] is not None and t["lr"] is not None
+    assert doc["solver_status"] == res.fit.status
+    # the engine is built once: a second dataset on the same grid reuses it
+    from tapeid.ident import engine
+    n = len(engine._CACHE)
+    identify(DATASETS / "nominal-noise", jackknife=False)
+    assert len(engine._CACHE) == n
