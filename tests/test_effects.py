@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from tapeid.commands import effects as effects_command
 from tapeid.errors import ParameterError
@@ -98,6 +99,109 @@ def test_transport_delay_is_exact_on_the_held_input(delay_samples):
     assert np.max(np.abs(y[:, 1] - y_ref[:, 1])) < 1e-9
     assert np.max(np.abs(y[:, 0] - y_ref[:, 0])) < 1e-9
     assert np.ptp(y[:, 1]) > 0.01  # the input did move the tension
+
+
+def _noise_input(n=200, seed=1):
+    model0 = TransportModel()
+    p0 = model0.parameter_vector(PLANT)
+    x0, u0 = trim(model0, PLANT, OP, p0)
+    u = u0 + 0.05 * np.random.default_rng(seed).standard_normal((n, 2))
+    u[:10] = u0
+    return x0, u
+
+
+@pytest.mark.parametrize("others", [[], ["transport_delay"]])
+@pytest.mark.parametrize("delay_samples", [0.0, 1.0, 3.0])
+def test_measurement_delay_shifts_the_tension_by_whole_samples_exactly(delay_samples, others):
+    """tau = m samples: T_with[k] = T_without[k - m] bit for bit (T_without[0] before the record
+    starts), V identical; alone and composed with an input delay of 2.5 samples."""
+    x0, u = _noise_input()
+    values = {"transport_delay.tau": 2.5 * DT} if others else {}
+    base = TransportModel(make_effects(others))
+    y0 = Simulator(base, DT, substeps=4, compile=False).simulate(x0, u, base.parameter_vector(PLANT, values)).y
+    model = TransportModel(make_effects(others + ["measurement_delay"]))
+    p = model.parameter_vector(PLANT, dict(values, **{"measurement_delay.tau": delay_samples * DT}))
+    assert model.output_delay(p) == delay_samples * DT and model.input_delay(p) == values.get("transport_delay.tau", 0.0)
+    y = Simulator(model, DT, substeps=4, compile=False).simulate(x0, u, p).y
+    m = int(delay_samples)
+    np.testing.assert_array_equal(y[:, 0], y0[:, 0])
+    np.testing.assert_array_equal(y[m:, 1], y0[:len(u) - m, 1])
+    np.testing.assert_array_equal(y[:m, 1], np.full(m, y0[0, 1]))
+    assert np.ptp(y0[:, 1]) > 0.1  # the input did move the tension
+
+
+@pytest.mark.parametrize("others", [[], ["transport_delay"]])
+@pytest.mark.parametrize("delay_samples", [0.4, 1.25, 2.5])
+def test_measurement_delay_is_exact_to_rk4_accuracy_for_a_fraction_of_a_sample(delay_samples, others):
+    """A fractional tau: T_with[k] is the tension at k dt - tau of a reference at dt/20 (RK4 step
+    dt/20), within what the dt/4 RK4 of the model without the delay itself misses of it (2.7e-6 N
+    of 0.27 N peak to peak; the bound is 5e-6 N); V identical to the model without the delay."""
+    x0, u = _noise_input()
+    n, sub = len(u), 20
+    tau_in = 0.004 if others else 0.0  # two whole samples: the dt/20 reference takes it exactly
+    values = {"transport_delay.tau": tau_in} if others else {}
+    base = TransportModel(make_effects(others))
+    y0 = Simulator(base, DT, substeps=4, compile=False).simulate(x0, u, base.parameter_vector(PLANT, values)).y
+    model = TransportModel(make_effects(others + ["measurement_delay"]))
+    p = model.parameter_vector(PLANT, dict(values, **{"measurement_delay.tau": delay_samples * DT}))
+    y = Simulator(model, DT, substeps=4, compile=False).simulate(x0, u, p).y
+    np.testing.assert_array_equal(y[:, 0], y0[:, 0])
+    nominal = TransportModel()
+    u_fine = np.repeat(np.concatenate([np.tile(u[:1], (int(round(tau_in / DT)), 1)), u])[:n], sub, axis=0)
+    T_fine = Simulator(nominal, DT / sub, substeps=1, compile=False).simulate(x0, u_fine, nominal.parameter_vector(PLANT)).y[:, 1]
+    shift = int(round(delay_samples * sub))
+    T_ref = np.concatenate([np.full(shift, T_fine[0]), T_fine])[:sub * n][::sub]  # T(k dt - tau)
+    err = np.max(np.abs(y[:, 1] - T_ref))
+    err_nominal = np.max(np.abs(y0[:, 1] - T_fine[::sub]))  # the RK4 error of the undelayed model
+    assert err < 5e-6 and err < 1.5 * err_nominal, (err, err_nominal)
+    # and it is not the undelayed tension: the shift is there
+    assert np.max(np.abs(y[:, 1] - y0[:, 1])) > 100 * err
+
+
+def _zoh(A, B, h):
+    """``(exp(A h), int_0^h exp(A s) ds B)``: the zero-order-hold sample of ``dx = A x + B u`` over h."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * h, B * h
+    E = scipy.linalg.expm(M)
+    return E[:n, :n], E[:n, n:]
+
+
+def test_measurement_delay_matches_the_sampled_linear_model_on_T_only(nominal):
+    """Sinusoids at 10, 30 and 70 Hz into u1 of the simulated open-loop plant with and without a
+    measurement delay of 3.3 ms (1.65 samples): the extra u1->T phase is that of the linear model
+    sampled with the hold and measured tau late, y_k = C x(k dt - tau) (within 0.05 deg; the
+    sampled signal's phase is not exactly -360 f tau: the hold's images alias differently at the
+    shifted instants, up to 0.9 deg off at 70 Hz), the |u1->T| ratio too (within 0.1 %), and V
+    is the same to the last bit."""
+    tau, n = 0.0033, 1500
+    model0 = TransportModel()
+    p0 = model0.parameter_vector(PLANT)
+    p0[NOMINAL_PARAMETERS.index("thickness")] = 0.0  # radii frozen: the trim is an equilibrium
+    x0, u0 = trim(model0, PLANT, OP, p0)
+    model = TransportModel(make_effects(["measurement_delay"]))
+    p = np.concatenate([p0, [tau]])
+    m, b = divmod(tau / DT, 1.0)
+    Phi, Gam = _zoh(nominal.A, nominal.B, DT)
+    E_g, Gam_g = _zoh(nominal.A, nominal.B, (1 - b) * DT)
+    t = np.arange(n) * DT
+    k = slice(n // 2, n // 2 + 500)  # 1 s after the transient: a whole number of periods
+    for f in (10.0, 30.0, 70.0):
+        u = np.tile(u0, (n, 1))
+        u[:, 0] += 0.01 * np.sin(2 * np.pi * f * t)
+        y0 = Simulator(model0, DT, compile=False).simulate(x0, u, p0).y
+        y = Simulator(model, DT, compile=False).simulate(x0, u, p).y
+        np.testing.assert_array_equal(y[:, 0], y0[:, 0])
+        phasor = lambda s: np.sum((s[k] - s[k].mean()) * np.exp(-2j * np.pi * f * t[k]))  # noqa: E731
+        ratio = phasor(y[:, 1]) / phasor(y0[:, 1])
+        z = np.exp(2j * np.pi * f * DT)
+        X = np.linalg.solve(z * np.eye(len(Phi)) - Phi, Gam[:, :1])
+        H0 = nominal.C[1] @ X + nominal.D[1, 0]
+        H = z ** -(m + 1) * (nominal.C[1] @ (E_g @ X + Gam_g[:, :1]) + nominal.D[1, 0])
+        predicted = (H / H0).item()
+        assert np.degrees(np.angle(ratio / predicted)) == pytest.approx(0.0, abs=0.05), f
+        assert abs(ratio) == pytest.approx(abs(predicted), rel=1e-3), f
+        assert np.degrees(np.angle(predicted)) == pytest.approx(-360 * f * tau, abs=1.0), f
 
 
 def test_sensor_lag_rolls_off_the_tension_only(nominal):
@@ -315,8 +419,8 @@ def test_unknown_or_repeated_effects_and_bad_values_are_refused():
 def test_describe_effects_lists_every_parameter_with_unit_and_range():
     rows = describe_effects()
     assert {r.name for r in rows} == set(EFFECTS) == {
-        "air_entrainment", "transport_delay", "sensor_lag", "amplifier_lag", "coulomb_friction",
-        "reel_eccentricity", "torque_mismatch"}
+        "air_entrainment", "transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
+        "coulomb_friction", "reel_eccentricity", "torque_mismatch"}
     by_key = {(r.name, r.parameter): r for r in rows}
     assert by_key["air_entrainment", "K_eff"].unit == "N/m"
     assert by_key["coulomb_friction", "C"].unit == "N m"
@@ -324,7 +428,8 @@ def test_describe_effects_lists_every_parameter_with_unit_and_range():
     for r in rows:
         assert r.lower <= r.default <= r.upper and r.lower < r.upper and r.unit and r.description
     for name, cls in EFFECTS.items():  # the spec's reported parameters
-        assert cls.reported == {"air_entrainment": ("K_eff",), "transport_delay": ("tau",), "sensor_lag": ("tau",),
+        assert cls.reported == {"air_entrainment": ("K_eff",), "transport_delay": ("tau",),
+                                "measurement_delay": ("tau",), "sensor_lag": ("tau",),
                                 "amplifier_lag": ("tau",), "coulomb_friction": ("C",),
                                 "reel_eccentricity": ("reel", "e"), "torque_mismatch": ("ratio",)}[name]
 

@@ -120,3 +120,51 @@ def test_output_sensitivity_to_the_initial_state_is_exact():
         xm[j] -= h
         fd = (sim.simulate(xp, u, p).y - sim.simulate(xm, u, p).y) / (2 * h)
         assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
+
+
+def test_output_sensitivity_with_a_measurement_delay_is_exact():
+    """With a measurement delay of 1.65 samples on top of an input delay of 1.5 samples, the
+    sensitivities still agree with central differences of whole simulations (relative 1e-5), and
+    the T rows are the undelayed model's shifted: a delay of whole samples (2) gives exactly
+    the undelayed rows two samples later (the first sample's rows before)."""
+    plant = PlantParameters.table_ii()
+    m = TransportModel(make_effects(["measurement_delay", "transport_delay"]))
+    p = m.parameter_vector(plant, {"measurement_delay.tau": 0.0033, "transport_delay.tau": 0.003})
+    x0, u0 = trim(m, plant, OperatingPoint(), p)
+    u = u0 + 0.05 * np.random.default_rng(0).standard_normal((300, 2))
+    sim = Simulator(m, DT, 4, compile=False)
+    dY = sim.output_sensitivity(x0, u, p)
+    assert dY.shape == (300, 2, m.n_states)
+    for name in ("S", "omega1", "omega2"):
+        j = m.state_names.index(name)
+        h = 1e-6 * max(1.0, abs(x0[j]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[j] += h
+        xm[j] -= h
+        fd = (sim.simulate(xp, u, p).y - sim.simulate(xm, u, p).y) / (2 * h)
+        assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
+    base = TransportModel(make_effects(["transport_delay"]))
+    dY0 = Simulator(base, DT, 4, compile=False).output_sensitivity(x0, u, base.parameter_vector(plant, {"transport_delay.tau": 0.003}))
+    p[m.parameter_names.index("measurement_delay.tau")] = 2 * DT
+    dY2 = sim.output_sensitivity(x0, u, p)
+    np.testing.assert_array_equal(dY2[:, 0], dY0[:, 0])
+    np.testing.assert_array_equal(dY2[2:, 1], dY0[:-2, 1])
+    np.testing.assert_array_equal(dY2[:2, 1], dY0[[0, 0], 1])
+
+
+def test_measurement_delay_runs_together_match_one_by_one_and_the_reference_refuses_it():
+    plant = PlantParameters()
+    m = TransportModel(make_effects(["measurement_delay"]))
+    p = m.parameter_vector(plant, {"measurement_delay.tau": 0.0031})
+    x0, u0 = trim(m, plant, OperatingPoint(), p)
+    us = u0 + 0.05 * np.random.default_rng(3).standard_normal((3, 256, 2))
+    sim = Simulator(m, sample_time=DT, substeps=4)  # compiled
+    together = sim.simulate_runs(np.repeat(x0[None], 3, axis=0), us, p)
+    alone = Simulator(m, sample_time=DT, substeps=4, compile=False).simulate(x0, us[2], p)
+    np.testing.assert_allclose(together[2].y, alone.y, rtol=1e-12, atol=1e-14)
+    assert not np.allclose(together[0].y, together[1].y)
+    assert sim.output_delay_split(p) == (1, pytest.approx(0.55))
+    with pytest.raises(ParameterError, match="output-delay.*measurement_delay"):
+        simulate_reference(m, x0, us[0], p)
+    with pytest.raises(ParameterError, match="no output delay"):
+        Simulator(TransportModel(), DT).measured_record_function(10)

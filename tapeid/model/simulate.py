@@ -7,6 +7,14 @@ Python loop runs per step. An input delay tau = m*dt + f*dt is exact on the held
 k the plant sees u[k-m-1] for the first f*dt and u[k-m] for the rest, each part integrated with
 its own substeps.
 
+An output delay (``measurement_delay``: the measured tension only, V is not delayed) tau = m*dt +
+b*dt with 0 < b < 1 is exact in the same way: the measured T at sample k is the tension at
+k*dt - tau, which lies at the fraction g = 1 - b of sample k - m - 1; every sample also integrates
+from its start to that point (through the input-delay split, if any) and evaluates the output
+there, and the record of those values is shifted by m + 1 samples (by m when b = 0, without the
+split). Before the record starts the tension is the first sample's (steady pre-history, as for the
+input). The states and V are those of the model without the output delay, bit for bit.
+
 Slack: eq. (9) is evaluated with ``max(0, .)`` at every stage of every substep, so the tension
 is never negative; the kink costs accuracy only in the step in which the tape goes slack or taut.
 """
@@ -82,6 +90,11 @@ class Simulator:
         ``(x, u_prev, u, p, frac) -> (x_next, y)``: one sample, ``u_prev`` acting for the first
         ``frac`` of it (the delayed-input split), ``y`` the outputs at the sample's start. It is
         symbolic, so that other graphs (the closed-loop lab, the fitting NLPs) can embed it.
+        It does not apply an output delay.
+    measure : casadi.Function or None
+        ``(x, u_prev, u, p, frac, g) -> T_g``: the measured tension (the model's T output) at the
+        fraction ``g`` of the sample that starts in ``x``, with the same inputs and split as
+        `sample`; the building block of the output delay (None when the model has none).
     """
 
     def __init__(self, model: TransportModel, sample_time: float = 0.002, substeps: int = 4, compile: bool = True):
@@ -108,10 +121,26 @@ class Simulator:
         sample = ca.Function("tapeid_sample", [x, u_prev, u, p, frac], [x_next, y],
                              ["x", "u_prev", "u", "p", "frac"], ["x_next", "y"], {"cse": True})
         self.sample = sample
+        self.measure: ca.Function | None = None
+        self._measured_sample: ca.Function | None = None
+        if model.output_delay_parameter is not None:
+            g = ca.SX.sym("g")
+            if model.input_delay_parameter is None:
+                x_g = rk4(model.ode, x, u, p, g * h, substeps)
+            else:  # u_prev up to min(frac, g), then u up to g
+                a = ca.fmin(frac, g)
+                x_g = rk4(model.ode, rk4(model.ode, x, u_prev, p, a * h, substeps), u, p, (g - a) * h, substeps)
+            T_g = model.output(x_g, u, p)[1]
+            self.measure = ca.Function("tapeid_measure", [x, u_prev, u, p, frac, g], [T_g],
+                                       ["x", "u_prev", "u", "p", "frac", "g"], ["T_g"], {"cse": True})
+            self._measured_sample = ca.Function(
+                "tapeid_measured_sample", [x, u_prev, u, p, frac, g], [x_next, y, T_g],
+                ["x", "u_prev", "u", "p", "frac", "g"], ["x_next", "y", "T_g"], {"cse": True})
         self.compile = compile
         self._records: dict[tuple[int, int], ca.Function] = {}
+        self._measured_records: dict[tuple[int, int], ca.Function] = {}
         self._sensitivity: ca.Function | None = None
-        self._sensitivity_records: dict[int, ca.Function] = {}
+        self._sensitivity_records: dict[object, ca.Function] = {}
 
     def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
         """``(x0, U_prev, U, p, frac) -> (X, Y)`` for ``n_runs`` records of ``n_samples``.
@@ -127,6 +156,44 @@ class Simulator:
                 record = record.map(f"tapeid_runs_{n_runs}", "serial", n_runs, [], [])
             self._records[key] = compiled(record, ("-O3",)) if self.compile else record
         return self._records[key]
+
+    def measured_record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
+        """``(x0, U_prev, U, p, frac, g) -> (X, Y, T_g)``: `record_function` plus, per sample, the
+        measured tension at the fraction ``g`` of it (`measure`); for a model with an output delay.
+        """
+        if self._measured_sample is None:
+            raise ParameterError("this model has no output delay (measurement_delay); use record_function")
+        key = (n_samples, n_runs)
+        if key not in self._measured_records:
+            record = self._measured_sample.mapaccum("tapeid_measured_record", n_samples)
+            if n_runs > 1:
+                record = record.map(f"tapeid_measured_runs_{n_runs}", "serial", n_runs, [], [])
+            self._measured_records[key] = compiled(record, ("-O3",)) if self.compile else record
+        return self._measured_records[key]
+
+    def output_delay_split(self, p) -> tuple[int, float]:
+        """``(m, b)`` of the output delay tau = (m + b) dt in ``p``, 0 <= b < 1 (``b`` within 1e-9
+        of 0 or 1 is rounded to a whole number of samples). (0, 0.0) without an output delay."""
+        tau = self.model.output_delay(np.asarray(p, dtype=float))
+        m, b = divmod(tau / self.sample_time, 1.0)
+        if b > 1 - 1e-9:
+            m, b = m + 1, 0.0
+        elif b < 1e-9:
+            b = 0.0
+        return int(m), float(b)
+
+    def delay_output(self, T: np.ndarray, T_g: np.ndarray, p) -> np.ndarray:
+        """The measured tension with the output delay of ``p``, from the undelayed one at the
+        sample times ``T`` (N,) and at the fraction g = 1 - b of each sample ``T_g`` (N,)
+        (`output_delay_split`); works on leading-axis arrays (N, ...) as well (sensitivities)."""
+        m, b = self.output_delay_split(p)
+        src, shift = (T, m) if b == 0.0 else (T_g, m + 1)
+        N = len(T)
+        out = np.empty_like(T)
+        k0 = min(shift, N)
+        out[:k0] = T[:1]  # steady pre-history: the tension of the first sample
+        out[k0:] = src[:N - k0]
+        return out
 
     def _delayed_inputs(self, u: np.ndarray, p: np.ndarray):
         tau = self.model.input_delay(p)
@@ -165,10 +232,21 @@ class Simulator:
             raise ParameterError("inputs, initial states and parameters must be finite (NaN or inf found)")
         R, N, _ = us.shape
         u_prev, u_now, frac = zip(*(self._delayed_inputs(us[r], p) for r in range(R)))
-        X, Y = self.record_function(N, R)(x0s.T, np.hstack([a.T for a in u_prev]), np.hstack([a.T for a in u_now]),
-                    np.repeat(p[:, None], R, axis=1), np.asarray(frac)[None])
-        X = np.asarray(X).reshape(self.model.n_states, R, N)
-        Y = np.asarray(Y).reshape(2, R, N)
+        if self.model.output_delay_parameter is None:
+            X, Y = self.record_function(N, R)(x0s.T, np.hstack([a.T for a in u_prev]), np.hstack([a.T for a in u_now]),
+                        np.repeat(p[:, None], R, axis=1), np.asarray(frac)[None])
+            X = np.asarray(X).reshape(self.model.n_states, R, N)
+            Y = np.asarray(Y).reshape(2, R, N)
+        else:
+            _, b = self.output_delay_split(p)
+            X, Y, Tg = self.measured_record_function(N, R)(
+                x0s.T, np.hstack([a.T for a in u_prev]), np.hstack([a.T for a in u_now]),
+                np.repeat(p[:, None], R * N, axis=1), np.repeat(np.asarray(frac), N)[None], np.full((1, R * N), 1.0 - b))
+            X = np.asarray(X).reshape(self.model.n_states, R, N)
+            Y = np.array(Y).reshape(2, R, N)
+            Tg = np.asarray(Tg).reshape(R, N)
+            for r in range(R):
+                Y[1, r] = self.delay_output(Y[1, r], Tg[r], p)
         if not np.all(np.isfinite(X)):
             raise SolverError("the fixed-step simulation diverged (non-finite state); reduce sample_time or add substeps")
         t = np.arange(N) * self.sample_time
@@ -177,7 +255,8 @@ class Simulator:
 
     def output_sensitivity(self, x0, u, p) -> np.ndarray:
         """(N, 2, nx): the exact derivative of each output sample [V; T] of `simulate` (x0, u, p)
-        with respect to the initial state x0.
+        with respect to the initial state x0 (the output delay included: a measured T before the
+        record starts is the first sample's).
 
         Forward sensitivities along the trajectory (S_{k+1} = d x_{k+1}/d x_k S_k through the
         same RK4 sample, by CasADi), so a state the outputs depend on nonlinearly (the air film
@@ -198,21 +277,47 @@ class Simulator:
             self._sensitivity = step
         u_prev, u_now, frac = self._delayed_inputs(u, p)
         N = len(u)
+        if self.model.output_delay_parameter is not None:
+            return self._delayed_output_sensitivity(x0, u_prev, u_now, p, frac)
         if N not in self._sensitivity_records:  # one chain per record length, as record_function
             self._sensitivity_records[N] = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
         _, _, dY = self._sensitivity_records[N](x0, np.eye(nx), u_prev.T, u_now.T,
                                                  np.repeat(p[:, None], N, axis=1), frac)
         return np.asarray(dY).T.reshape(N, nx, 2).transpose(0, 2, 1)
 
+    def _delayed_output_sensitivity(self, x0, u_prev, u_now, p, frac) -> np.ndarray:
+        """`output_sensitivity` of a model with an output delay: the chain also carries d T_g/d x0."""
+        nx, N = self.model.n_states, len(u_now)
+        key = ("measured", N)
+        if key not in self._sensitivity_records:
+            x = ca.SX.sym("x", nx)
+            S = ca.SX.sym("S", nx, nx)
+            up, un, q = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p))
+            fr, g = ca.SX.sym("frac"), ca.SX.sym("g")
+            x_next, y, T_g = self._measured_sample(x, up, un, q, fr, g)
+            step = ca.Function("tapeid_measured_sensitivity_sample", [x, S, up, un, q, fr, g],
+                               [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1),
+                                ca.reshape(ca.jacobian(T_g, x) @ S, nx, 1)], {"cse": True})
+            self._sensitivity_records[key] = step.mapaccum("tapeid_measured_sensitivity_record", N, 2)
+        _, b = self.output_delay_split(p)
+        _, _, dY, dTg = self._sensitivity_records[key](x0, np.eye(nx), u_prev.T, u_now.T,
+                                                         np.repeat(p[:, None], N, axis=1), frac, 1.0 - b)
+        dY = np.asarray(dY).T.reshape(N, nx, 2).transpose(0, 2, 1).copy()
+        dY[:, 1, :] = self.delay_output(dY[:, 1, :], np.asarray(dTg).T, p)
+        return dY
+
 
 def simulate_reference(model: TransportModel, x0, u, p, sample_time: float = 0.002,
                        rtol: float = 1e-10, atol: float = 1e-12) -> SimulationResult:
     """Variable-step reference: CVODES on the same model, sample by sample with the input held.
 
-    For accuracy checks of `Simulator`; it is 10-100x slower. Input delays are not supported here.
+    For accuracy checks of `Simulator`; it is 10-100x slower. Input and output delays are not
+    supported here.
     """
     if model.input_delay_parameter is not None:
         raise ParameterError("simulate_reference does not support input-delay effects")
+    if model.output_delay_parameter is not None:
+        raise ParameterError("simulate_reference does not support output-delay effects (measurement_delay)")
     x = ca.MX.sym("x", model.n_states)
     q = ca.MX.sym("q", 2 + len(model.parameter_names))
     dae = {"x": x, "p": q, "ode": model.ode(x, q[:2], q[2:])}
