@@ -144,6 +144,70 @@ def test_closed_loop_graph_matches_a_step_by_step_loop(design):
     assert x == pytest.approx(res.x_final, rel=1e-9, abs=1e-12)
 
 
+@pytest.mark.parametrize("options", [["measurement_delay:tau=0.003"],
+                                     ["measurement_delay:tau=0.0033", "transport_delay:tau=0.005", "air_entrainment"],
+                                     ["measurement_delay:tau=0.004", "transport_delay:tau=0.0013"]])
+def test_measurement_delay_is_in_the_loop_and_the_log(design, options):
+    """The measurement delay sits inside the loop: the tension the controller used (logged T, minus
+    the sensor noise) is, to 1e-12 N, what the open-loop `Simulator` with the measurement delay
+    gives for the logged commands (its V is the logged true V); T_true stays undelayed. Radii
+    frozen (thickness 0 in p) so that the trim is an equilibrium before the run."""
+    from tapeid.model.physics import NOMINAL_PARAMETERS
+    from tapeid.model.simulate import Simulator
+
+    lab = Lab.create(design, options, sensor_gain=0.3, compile=False)
+    cl = lab.closed_loop
+    cl.p[NOMINAL_PARAMETERS.index("thickness")] = 0.0
+    r1, r2, N = 0.013, 0.019, 80
+    x0, u0 = trim(lab.model, lab.plant, OperatingPoint(r1, r2, 5.0, 0.28), cl.p)
+    xc0 = cl.runtime.initial_state(u0, r1, r2, 5 / r1, 5 / r2, v_ref=5.0)
+    q = cl.runtime.parameters(r1, r2)
+    rng = np.random.default_rng(5)
+    d, noise = 0.02 * rng.standard_normal((N, 2)), 0.002 * rng.standard_normal(N)
+    res = cl.run(x0[None], xc0[None], u0[None], np.full((1, N), 5.0), np.full((1, N), 0.28), d[None], noise[None], [q])[0]
+    u = np.column_stack([res["u1"], res["u2"]])
+    sim = Simulator(lab.model, cl.dt, cl.sim.substeps, compile=False)
+    pre = 30  # the steady pre-history of the input delay: u0
+    y = sim.simulate(x0, np.vstack([np.tile(u0, (pre, 1)), u]), cl.p).y[pre:]
+    assert np.max(np.abs(res["T"] - noise - y[:, 1])) < 1e-12
+    assert np.max(np.abs(res["V_true"] - y[:, 0])) < 1e-12
+    assert np.ptp(res["T_true"]) > 0.02  # the tension moved
+    tau = lab.model.output_delay(cl.p)
+    if tau == 0.004:  # two whole samples: the sensor reports T_true two samples late
+        np.testing.assert_allclose(res["T"][2:] - noise[2:], res["T_true"][:-2], rtol=0, atol=1e-12)
+        assert res["T"][0] - noise[0] == pytest.approx(res["T_true"][0], abs=1e-12)
+
+
+def test_noise_injection_with_a_measurement_delay_steepens_the_T_phase_only(calibrated, tmp_path):
+    """The Fig. 4 plant with a 3 ms measurement delay against the same plant without (8 runs each,
+    same seed): the measured u->T FRFs carry the extra -omega tau (fitted slope 3 ms +- 0.3 ms on
+    5-60 Hz), the u->V FRFs no slope beyond three standard errors (their fitted slope is within
+    0.6 ms of 0)."""
+    delayed = Lab.create(calibrated.design, list(PAPER_FIG4_EFFECTS) + ["measurement_delay:tau=0.003"])
+    frf = {}
+    for key, lab in (("nominal", calibrated), ("delayed", delayed)):
+        result = noise_injection(lab, runs=8, samples=1024, seed=4, output=tmp_path / key)
+        assert result.ok
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            frf[key] = estimate_frf(load_dataset(result.path))
+    ds = load_dataset(tmp_path / "delayed")
+    assert ds.truth["effects"]["measurement_delay"] == {"tau": 0.003}
+    f = frf["nominal"].freqs_hz
+    band = (f > 5) & (f < 60)
+    w = 2 * np.pi * f[band]
+    for ch in ("u1->T", "u2->T", "u1->V", "u2->V"):
+        a, b = frf["delayed"], frf["nominal"]
+        phase = np.unwrap(np.angle(a.channel(ch)[band] / b.channel(ch)[band]))
+        sd = np.hypot(a.std(ch) / np.abs(a.channel(ch)), b.std(ch) / np.abs(b.channel(ch)))[band]
+        (slope, _), cov = np.polyfit(w, phase, 1, w=1 / sd, cov="unscaled")
+        se = math.sqrt(cov[0, 0])
+        if ch.endswith("T"):
+            assert -slope == pytest.approx(0.003, abs=3e-4), ch
+        else:
+            assert abs(slope) < 3 * se and abs(slope) < 6e-4, (ch, slope, se)
+
+
 def test_noise_injection_dataset(calibrated, tmp_path):
     result = noise_injection(calibrated, runs=3, samples=512, seed=4, output=tmp_path / "ni")
     ds = load_dataset(result.path)
@@ -238,7 +302,13 @@ def test_cli_runs_an_experiment(tmp_path, capsys):
     assert args.func(args) == 1
     assert load_dataset(tmp_path / "bad").truth["ok"] is False
     args = _parser().parse_args(["lab", "effects"])
-    assert args.func(args) == 0 and "transport_delay" in capsys.readouterr().out
+    out = capsys.readouterr().out if args.func(args) == 0 else ""
+    assert "transport_delay" in out and "measurement_delay" in out
+    # the measurement delay through the generic --effect option
+    args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "steady", "--duration", "0.2",
+                                 *effects, "--effect", "measurement_delay:tau=0.003", "-o", str(tmp_path / "md")])
+    assert args.func(args) == 0
+    assert load_dataset(tmp_path / "md").truth["effects"]["measurement_delay"] == {"tau": 0.003}
 
 
 def test_bad_input_is_refused(design, tmp_path):

@@ -8,6 +8,14 @@ splits the sample for an input-delay effect). The sample is chained by ``mapaccu
 record, ``map`` over runs, and compiled to C (`tapeid.model.codegen.compiled`): no Python loop
 runs per step. Noise arrays are drawn beforehand and enter the graph as inputs.
 
+A measurement delay (``measurement_delay``, an output delay of the tension only) sits in the
+measurement path, inside the loop: the controller and the log see the tension of tau = (m + b) dt
+earlier. The plant's tension at the fraction 1 - b of each sample (`Simulator.measure`, through
+the input-delay split) goes into a buffer in the loop state and is read m + 1 samples later (the
+sample-time tension m samples later when b = 0); before the run it is the first sample's
+tension (steady pre-history). The sensor noise and offset are added at the sample time, after the
+delay. ``T_true`` stays the undelayed tension. A model without it builds the graph as before.
+
 Faults (section V) are switched on per sample by the rows of `FAULT_ROWS`, inputs of the graph
 like the noise: ``encoder1``/``encoder2`` freeze that reel's encoder count (a disconnected
 encoder); ``tape_break`` switches the tape spring and damper of eq. (9) to zero (K, D -> 0: a
@@ -123,6 +131,12 @@ class ClosedLoop:
             m, frac = m + 1, 0.0
         self.delay_samples, self.delay_frac = int(m), float(frac)
         self.has_delay = model.input_delay_parameter is not None
+        self.has_output_delay = model.output_delay_parameter is not None
+        m_out, b_out = self.sim.output_delay_split(self.p)
+        #: samples between the tension's buffering and its measurement, and the fraction of a
+        #: sample at which it is taken (1 - b; 0 when the delay is a whole number of samples)
+        self.output_delay_samples = (m_out + 1 if b_out > 0 else m_out) if self.has_output_delay else 0
+        self.output_delay_point = 1.0 - b_out if b_out > 0 else 0.0
         self.compile = compile
         self.sample = self._build_sample()
         self._records: dict[tuple[int, int], ca.Function] = {}
@@ -134,15 +148,22 @@ class ClosedLoop:
         """Past commands held for the input delay (2 values each)."""
         return self.delay_samples + 1 if self.has_delay else 0
 
+    @property
+    def n_tension_buffer(self) -> int:
+        """Past tensions held for the measurement delay."""
+        return self.output_delay_samples if self.has_output_delay else 0
+
     def _build_sample(self) -> ca.Function:
         model, ctrl = self.model, self.runtime
-        nx, nc, nb = model.n_states, len(ctrl.state_names), self.n_buffer
-        z = ca.SX.sym("z", nx + nc + 2 * nb + 2)  # ..., the encoder counts held by a disconnected encoder
+        nx, nc, nb, nt = model.n_states, len(ctrl.state_names), self.n_buffer, self.n_tension_buffer
+        # ..., the encoder counts held by a disconnected encoder, the tensions of the measurement delay
+        z = ca.SX.sym("z", nx + nc + 2 * nb + 2 + nt)
         w = ca.SX.sym("w", 5 + len(FAULT_ROWS))  # v_ref, T_ref, d1, d2, tension-sensor noise, fault switches
         p_in = p = ca.SX.sym("p", len(model.parameter_names))
         q = ca.SX.sym("q", ctrl.n_parameters)
         frac = ca.SX.sym("frac")
-        x, xc, buf, held = z[:nx], z[nx:nx + nc], z[nx + nc:nx + nc + 2 * nb], z[nx + nc + 2 * nb:]
+        x, xc, buf = z[:nx], z[nx:nx + nc], z[nx + nc:nx + nc + 2 * nb]
+        held, tbuf = z[nx + nc + 2 * nb:nx + nc + 2 * nb + 2], z[nx + nc + 2 * nb + 2:]
         f = {name: w[5 + k] for k, name in enumerate(FAULT_ROWS)}
         names = model.state_names
         # switched parameters: the broken tape (K, D -> 0), the guide stiction effect
@@ -165,7 +186,8 @@ class ClosedLoop:
         enc = (f["encoder1"] > 0.5, f["encoder2"] > 0.5)
         counts = ca.vertcat(*[ca.if_else(enc[i], held[i], counts[i]) for i in range(2)])  # frozen when disconnected
         held_next = counts
-        T_meas = ca.if_else(f["sensor_offset_n"] != 0, y[1] + w[4] + f["sensor_offset_n"], y[1] + w[4])
+        T_sensed = tbuf[nt - 1] if nt else y[1]  # the measurement delay, or none
+        T_meas = ca.if_else(f["sensor_offset_n"] != 0, T_sensed + w[4] + f["sensor_offset_n"], T_sensed + w[4])
         meas = ca.vertcat(counts, T_meas, r1, r2)
         xc_next, u_cmd, sig = ctrl.step(xc, meas, w[0:2], w[2:4], q)
         u = ca.vertcat(*[ca.if_else(f[f"amplifier{i + 1}"] > 0.5, 0.0, u_cmd[i]) for i in range(2)])  # at the plant
@@ -182,13 +204,21 @@ class ClosedLoop:
             x_next = rk4(model.ode, x, u_now, p, self.dt / self.sim.substeps, self.sim.substeps)
         else:
             x_next, _ = self.sim.sample(x, u_prev, u_now, p, frac)
+        if nt:
+            # what the sensor will report nt samples on: the tension at the fraction g of this
+            # sample (the whole-sample delay: at its start)
+            g = self.output_delay_point
+            T_later = self.sim.measure(x, u_prev, u_now, p, frac, g) if g > 0 else y[1]
+            tbuf_next = ca.vertcat(T_later, tbuf[:nt - 1]) if nt > 1 else T_later
+        else:
+            tbuf_next = ca.SX(0, 1)
         s = dict(zip(SIGNAL_NAMES, ca.vertsplit(sig)))
         log = ca.vertcat(u_cmd, s["omega1"], s["omega2"], T_meas, w[2], w[3], th1, th2, s["V"], s["r1_hat"],
                          s["r2_hat"], w[0], w[1], T_true, y[0], r1, r2, x[names.index("omega1")],
                          x[names.index("omega2")], s["g_v"], s["g_t"],
                          *[s[k] for k in ("arc1", "arc2", "obs1", "obs2", "mode", "test", "fault")])
         return ca.Function("tapeid_lab_sample", [z, w, p_in, q, frac],
-                           [ca.vertcat(x_next, xc_next, buf_next, held_next), log],
+                           [ca.vertcat(x_next, xc_next, buf_next, held_next, tbuf_next), log],
                            ["z", "w", "p", "q", "frac"], ["z_next", "log"], {"cse": True})
 
     def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
@@ -222,7 +252,8 @@ class ClosedLoop:
         xc0s : (R, nc)
             Controller initial states (`ControllerRuntime.initial_state`).
         u0s : (R, 2)
-            The command [V] before the run (fills the input-delay buffer).
+            The command [V] before the run (fills the input-delay buffer; the measurement-delay
+            buffer holds the measured tension of the initial state).
         v_ref, T_ref : (R, N)
             References [m/s], [N].
         d : (R, N, 2)
@@ -259,6 +290,9 @@ class ClosedLoop:
                 raise ParameterError(f"closed-loop input {name} holds NaN or inf")
         buf = np.tile(u0s, (1, self.n_buffer))
         z0 = np.hstack([x0s, xc0s, buf, np.zeros((R, 2))]).T
+        if self.n_tension_buffer:
+            T0 = [float(self.model.output(x0, np.zeros(2), self.p)[1]) for x0 in x0s]
+            z0 = np.vstack([z0, np.tile(np.asarray(T0)[None], (self.n_tension_buffer, 1))])
         W = np.hstack([np.vstack([v_ref[r], T_ref[r], d[r].T, sensor_noise[r], faults[r].T]) for r in range(R)])
         # The record maps q over its samples and the runs over blocks of N columns: run r's
         # vector repeated over its own N samples.
