@@ -10,27 +10,40 @@ sensor and a 2048-count encoder (``experiment``); the dataset written from the f
 
 Public API
 ----------
-``make_dataset(path, effects, seed, runs=20, steady=False) -> truth``
+``make_dataset(path, effects, seed, runs=20, steady=False, speed=None, tension=None, thickness=None) -> truth``
     ``effects``: ``None`` or ``{name: {param: value}}`` with the spec's names and parameters, one or
-    several combined. The truth is returned, never written (the dataset has no [truth] table).
+    several combined, and the effects outside the library (``effects.OUTSIDE``:
+    ``load_cell_resonance``, ``idler_roller``). The operating point (default 5 m/s, 0.28 N) and
+    the tape thickness (default 10 um; K scales with it, E t w / L) go into ``[operating_point]``
+    and ``[plant]``. The truth is returned, never written (the dataset has no [truth] table).
 ``random_case(rng) -> (effect_name or "none", params)``
-    uniform over ``none`` and the seven effects, magnitude uniform in ``RANGES``.
+    uniform over ``none`` and the seven effects of ``RANGES``, magnitude uniform in ``RANGES``
+    (unchanged: it draws neither ``measurement_delay`` nor the operating point).
+``random_scenario(rng) -> scenario``
+    a combination of 2-3 library effects (``LIBRARY_RANGES``, ``measurement_delay`` included) or an
+    effect outside the library (``OUTSIDE_RANGES``, alone or with one library effect), and an
+    operating point and tape (``OPERATING_RANGES``); ``make_scenario(path, scenario, seed)`` writes it.
 
-What the data can show: every run is at 5 m/s and 0.28 N, so ``coulomb_friction`` only adds a
-constant torque (taken up by the integrators: invisible in the FRFs, only in the steady-state
-commands) and the speed/tension dependence of ``air_entrainment`` is not exercised.
+What the data can show: all noise runs of a dataset are at one operating point, so
+``coulomb_friction`` only adds a constant torque (taken up by the integrators: invisible in the
+FRFs, only in the steady-state commands) and the speed/tension dependence of ``air_entrainment``
+is not exercised within a dataset (``K_eff`` is the spring constant at the dataset's operating
+point, the film's law is referred to it).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from .effects import T_SET, V_SET, check_effects
+from .effects import OUTSIDE, T_SET, V_SET, check_effects
 from .experiment import FS, R1_STEADY, run_experiment
 from .plant import TABLE_II
 from .writer import write_dataset
 
-__all__ = ["make_dataset", "random_case", "RANGES", "N_SAMPLES", "N_STEADY", "TABLE_II"]
+__all__ = ["make_dataset", "random_case", "random_scenario", "make_scenario", "RANGES", "LIBRARY_RANGES",
+           "OUTSIDE_RANGES", "OPERATING_RANGES", "THICKNESSES", "N_SAMPLES", "N_STEADY", "TABLE_II"]
 
 N_SAMPLES = 1024
 N_STEADY = 4096
@@ -46,6 +59,17 @@ RANGES = {
     "torque_mismatch": {"ratio": (0.80, 0.92)},  # or its mirror (1.08, 1.20), equal probability
 }
 CASES = ("none",) + tuple(RANGES)
+#: the library effects `random_scenario` combines: ``RANGES`` and the measurement delay
+LIBRARY_RANGES = {**RANGES, "measurement_delay": {"tau": (0.002, 0.008)}}  # s
+#: the effects outside the library `random_scenario` draws
+OUTSIDE_RANGES = {
+    "load_cell_resonance": {"f_hz": (60.0, 120.0), "zeta": (0.05, 0.2)},  # Hz, -
+    "idler_roller": {"f_hz": (60.0, 150.0), "split": (0.35, 0.65)},  # Hz, -
+}
+#: operating points `random_scenario` draws (uniform): speed [m/s], tension [N]
+OPERATING_RANGES = {"speed": (3.0, 5.0), "tension": (0.2, 0.28)}
+#: tape thicknesses [m] `random_scenario` draws from (equal probability)
+THICKNESSES = (10e-6, 15e-6)
 
 
 def random_case(rng: np.random.Generator) -> tuple[str, dict[str, float]]:
@@ -64,31 +88,111 @@ def random_case(rng: np.random.Generator) -> tuple[str, dict[str, float]]:
     return name, params
 
 
+def _checked(name: str, v, lo: float, hi: float, unit: str) -> float:
+    v = float(v)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise ValueError(f"{name} = {v} {unit} outside [{lo}, {hi}] {unit}")
+    return v
+
+
 def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
                  steady: bool = False, name: str | None = None,
-                 steady_samples: int = N_STEADY) -> dict:
+                 steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
+                 thickness: float | None = None) -> dict:
     """Write a dataset of ``runs`` noise-injection runs (1024 samples at 500 Hz, 5 m/s, 0.28 N,
     middle of each run at r1 = 13 mm, r2 = 19 mm) and, if ``steady``, one steady run without
     injection (``steady_samples``, default 4096, r1 from 17.9 mm down to about 13.8 mm). ``name``:
     the dataset name (default from the effects and seed). Returns the truth:
     ``{"effect": name or "none", "params": {...}, "effects": {name: params}, "best": name, "seed": seed}``
     (never written to disk). With several effects, ``effect``/``best`` are their names joined by
-    ``+`` (in the order given) and ``params`` is empty: read ``effects``.
+    ``+`` (in the order given) and ``params`` is empty: read ``effects``. With an effect outside the
+    library, ``best`` is ``"unexplained"`` (what a diagnosis should answer).
+
+    ``speed`` [m/s] (0.5..10), ``tension`` [N] (0.05..0.6): the operating point, the controller's
+    set-points, written to ``[operating_point]`` (default 5 m/s, 0.28 N). ``thickness`` [m]
+    (2..30 um): the tape, written to ``[plant]`` with ``K`` scaled by thickness/10 um (E t w / L;
+    default Table II: 10 um, K = 2000 N/m). Given any of them, the truth also holds
+    ``"operating_point": {"speed", "tension"}`` and ``"thickness"``.
     """
     fx = check_effects(effects)
+    custom = not (speed is None and tension is None and thickness is None)
+    speed = V_SET if speed is None else _checked("speed", speed, 0.5, 10.0, "m/s")
+    tension = T_SET if tension is None else _checked("tension", tension, 0.05, 0.6, "N")
+    params = dict(TABLE_II)
+    if thickness is not None:
+        params["thickness"] = _checked("thickness", thickness, 2e-6, 30e-6, "m")
+        params["K"] = TABLE_II["K"] * params["thickness"] / TABLE_II["thickness"]
     rng = np.random.default_rng(seed)
     rng_runs, rng_steady = rng.spawn(2)
     out_runs = []
     if runs > 0:
-        cols = run_experiment(TABLE_II, fx, rng_runs, runs, N_SAMPLES, inject=True)
+        cols = run_experiment(params, fx, rng_runs, runs, N_SAMPLES, inject=True, speed=speed, tension=tension)
         for i in range(runs):
             out_runs.append({"kind": "noise_injection", "columns": {c: v[:, i] for c, v in cols.items()}})
     if steady:
-        cols = run_experiment(TABLE_II, fx, rng_steady, 1, int(steady_samples), inject=False, r1_first=R1_STEADY)
+        cols = run_experiment(params, fx, rng_steady, 1, int(steady_samples), inject=False, r1_first=R1_STEADY,
+                              speed=speed, tension=tension)
         out_runs.append({"kind": "steady", "columns": {c: v[:, 0] for c, v in cols.items()}})
     label = name or ("g2-" + ("+".join(fx) if fx else "none") + f"-s{seed}")
-    write_dataset(path, label, FS, TABLE_II, {"speed": V_SET, "tension": T_SET}, out_runs,
+    write_dataset(path, label, FS, params, {"speed": speed, "tension": tension}, out_runs,
                   notes="second independent generator (tests/generator2)")
-    best = next(iter(fx)) if len(fx) == 1 else ("none" if not fx else "+".join(fx))
-    return {"effect": best, "params": dict(fx[best]) if len(fx) == 1 else {},
-            "effects": {k: dict(v) for k, v in fx.items()}, "best": best, "seed": int(seed)}
+    effect = next(iter(fx)) if len(fx) == 1 else ("none" if not fx else "+".join(fx))
+    best = "unexplained" if any(n in OUTSIDE for n in fx) else effect
+    truth = {"effect": effect, "params": dict(fx[effect]) if len(fx) == 1 else {},
+             "effects": {k: dict(v) for k, v in fx.items()}, "best": best, "seed": int(seed)}
+    if custom:
+        truth["operating_point"] = {"speed": speed, "tension": tension}
+        truth["thickness"] = params["thickness"]
+    return truth
+
+
+def _draw_library(rng: np.random.Generator, name: str) -> dict[str, float]:
+    """Magnitudes of library effect ``name`` from ``LIBRARY_RANGES``, as `random_case` draws them."""
+    params = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in LIBRARY_RANGES[name].items()}
+    if name == "reel_eccentricity":
+        params = {"reel": int(rng.integers(1, 3)), "e": params["e"]}
+    if name == "torque_mismatch" and rng.uniform() < 0.5:
+        params["ratio"] = 2.0 - params["ratio"]  # mirror into (1.08, 1.20)
+    return params
+
+
+def random_scenario(rng: np.random.Generator, kind: str | None = None) -> dict:
+    """A scenario: effects, operating point and tape, all from ``rng`` (reproducible by seed).
+
+    ``kind`` (drawn with equal probability when None): ``"combination"``, 2 or 3 distinct library
+    effects of ``LIBRARY_RANGES``; ``"outside"``, one effect of ``OUTSIDE_RANGES``, alone or (half
+    the time) with one library effect. Speed and tension uniform in ``OPERATING_RANGES``, the
+    thickness one of ``THICKNESSES``. Returns ``{"kind", "effects": {name: params}, "speed",
+    "tension", "thickness", "expected"}``, ``expected`` being the effects' names (combination) or
+    ``"unexplained"`` (outside).
+    """
+    kinds = ("combination", "outside")
+    if kind is None:
+        kind = kinds[int(rng.integers(2))]
+    if kind not in kinds:
+        raise ValueError(f"kind = {kind!r}; expected one of {kinds} or None")
+    library = tuple(LIBRARY_RANGES)
+    effects: dict[str, dict[str, float]] = {}
+    if kind == "combination":
+        k = int(rng.integers(2, 4))
+        for i in sorted(rng.choice(len(library), size=k, replace=False)):
+            effects[library[int(i)]] = _draw_library(rng, library[int(i)])
+    else:
+        outside = tuple(OUTSIDE_RANGES)
+        name = outside[int(rng.integers(len(outside)))]
+        effects[name] = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in OUTSIDE_RANGES[name].items()}
+        if rng.uniform() < 0.5:
+            extra = library[int(rng.integers(len(library)))]
+            effects[extra] = _draw_library(rng, extra)
+    speed = float(rng.uniform(*OPERATING_RANGES["speed"]))
+    tension = float(rng.uniform(*OPERATING_RANGES["tension"]))
+    thickness = THICKNESSES[int(rng.integers(len(THICKNESSES)))]
+    expected = "+".join(effects) if kind == "combination" else "unexplained"
+    return {"kind": kind, "effects": effects, "speed": speed, "tension": tension, "thickness": thickness,
+            "expected": expected}
+
+
+def make_scenario(path, scenario: dict, seed: int, runs: int = 20, **kwargs) -> dict:
+    """`make_dataset` of a `random_scenario` (its effects, operating point and tape); the truth."""
+    return make_dataset(path, scenario["effects"], seed, runs=runs, speed=scenario["speed"],
+                        tension=scenario["tension"], thickness=scenario["thickness"], **kwargs)

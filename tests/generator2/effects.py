@@ -20,6 +20,26 @@ Names and parameters are the spec's; the implementations are this generator's ow
 ``reel_eccentricity`` reel (1 or 2), e [m]: the contact radius (moment arm and tape-feed radius) of
                       that reel is r + e sin(theta + phi), phi random per run.
 ``torque_mismatch``   ratio [-]: Kt2 = ratio * Kt1 (the controller still assumes matched motors).
+``measurement_delay`` tau [s]: the measured tension (after the sensor's own dynamics) is read from a
+                      history kept at the 0.2 ms step, ``tau`` back with linear interpolation, before
+                      the noise and the converter: T_meas(t) = T(t - tau). V (from the encoders) is
+                      not delayed. Before the run the history is the starting tension.
+
+Effects outside the library (not names of the spec; a diagnosis should answer ``unexplained``):
+
+``load_cell_resonance`` f_hz [Hz], zeta [-]: the tension sensor is a lightly damped second-order
+                      system, T_s'' + 2 zeta w T_s' + w^2 T_s = w^2 T, w = 2 pi f_hz, discretised
+                      exactly at the fine step for an input linear over it (first-order hold). On the
+                      measured T only (before a sensor lag and a measurement delay); V untouched.
+``idler_roller``      f_hz [Hz], split [-] (optional, default 0.5): an idler roller of radius
+                      ``IDLER_RADIUS`` = 6 mm between the reels splits the span into L_a = split L
+                      (reel 1 to roller) and L_b = (1 - split) L (roller to reel 2), springs
+                      E A / L_a, E A / L_b with dampers D L / L_a, D L / L_b, and the roller's inertia
+                      J_r = r_r^2 (K_a + K_b) / (2 pi f_hz)^2 between them, so that the roller's own
+                      mode (reels held) lies at f_hz; a frictionless bearing. Reel 1 feels the tension
+                      of span a, reel 2 that of span b; the sensor measures span b (the air film of
+                      ``air_entrainment`` lengthens span b, on the take-up side). Its damping is the
+                      tape's: zeta ~ D w / (2 K), 0.3 at 100 Hz.
 """
 
 from __future__ import annotations
@@ -37,7 +57,18 @@ ACCEPTED = {
     "coulomb_friction": {"C": (0.0, 0.02)},
     "reel_eccentricity": {"reel": (1, 2), "e": (0.0, 2e-4)},
     "torque_mismatch": {"ratio": (0.5, 2.0)},
+    "measurement_delay": {"tau": (0.0, 0.05)},
+    # outside the library
+    "load_cell_resonance": {"f_hz": (20.0, 500.0), "zeta": (0.01, 1.0)},
+    "idler_roller": {"f_hz": (30.0, 300.0), "split": (0.2, 0.8)},
 }
+#: parameters that may be left out, with their values
+OPTIONAL = {"idler_roller": {"split": 0.5}}
+#: the effects of the spec's library, and those outside it
+LIBRARY = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "air_entrainment",
+           "coulomb_friction", "reel_eccentricity", "torque_mismatch")
+OUTSIDE = ("load_cell_resonance", "idler_roller")
+IDLER_RADIUS = 6e-3  # m
 
 V_SET = 5.0
 T_SET = 0.28
@@ -53,7 +84,7 @@ def check_effects(effects: dict | None) -> dict[str, dict[str, float]]:
             continue
         if name not in ACCEPTED:
             raise ValueError(f"unknown effect {name!r}; known: {sorted(ACCEPTED)}")
-        params = dict(params or {})
+        params = dict(OPTIONAL.get(name, {}), **dict(params or {}))
         want = ACCEPTED[name]
         if set(params) != set(want):
             raise ValueError(f"effect {name!r} needs parameters {sorted(want)}, got {sorted(params)}")
@@ -74,10 +105,16 @@ def check_effects(effects: dict | None) -> dict[str, dict[str, float]]:
 class Effects:
     """The configured effects of one dataset, as the hooks the plant and the experiment call."""
 
-    def __init__(self, effects: dict | None, plant_params: dict):
+    def __init__(self, effects: dict | None, plant_params: dict, v_ref: float = V_SET, t_ref: float = T_SET):
         self.spec = check_effects(effects)
         e = self.spec
+        self.v_ref, self.t_ref = float(v_ref), float(t_ref)  # the operating point (the air film's reference)
         self.delay = e.get("transport_delay", {}).get("tau", 0.0)
+        self.meas_delay = e.get("measurement_delay", {}).get("tau", 0.0)
+        lc = e.get("load_cell_resonance")
+        self.lc_f, self.lc_zeta = (lc["f_hz"], lc["zeta"]) if lc else (0.0, 0.0)
+        idler = e.get("idler_roller")
+        self.idler_f, self.idler_split = (idler["f_hz"], idler["split"]) if idler else (0.0, 0.5)
         self.sensor_tau = e.get("sensor_lag", {}).get("tau", 0.0)
         self.amp_tau = e.get("amplifier_lag", {}).get("tau", 0.0)
         self.coulomb = e.get("coulomb_friction", {}).get("C", 0.0)
@@ -110,7 +147,12 @@ class Effects:
         return self.coulomb * np.clip(w / OMEGA_DEADBAND, -1.0, 1.0)
 
     def air_span_steady(self, V, T):
-        return self.air_dL * (np.abs(V) / V_SET) * np.sqrt(T_SET / np.maximum(T, 0.05))
+        return self.air_dL * (np.abs(V) / self.v_ref) * np.sqrt(self.t_ref / np.maximum(T, 0.05))
+
+    @property
+    def measurement_chain(self) -> bool:
+        """True when the measured tension goes through more than an optional first-order lag."""
+        return self.lc_f > 0.0 or self.meas_delay > 0.0
 
 
 class DelayLine:
@@ -133,6 +175,35 @@ class DelayLine:
         a = self.buf[(self.k - self.i0) % self.size]
         b = self.buf[(self.k - self.i0 - 1) % self.size]
         return (1.0 - self.frac) * a + self.frac * b
+
+
+class SecondOrderSensor:
+    """A load cell: y'' + 2 zeta w y' + w^2 y = w^2 x, w = 2 pi f_hz, discretised exactly at step dt for
+    an input varying linearly over the step (first-order hold); starts at rest at y0."""
+
+    def __init__(self, f_hz: float, zeta: float, dt: float, y0):
+        from scipy.linalg import expm
+
+        w = 2.0 * math.pi * f_hz
+        # augmented state [y, y', x0, slope]: x(t) = x0 + slope t over the step
+        A = np.array([[0.0, 1.0, 0.0, 0.0], [-w * w, -2.0 * zeta * w, w * w, 0.0],
+                      [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+        E = expm(A * dt)
+        self.F, self.G = E[:2, :2], E[:2, 2:]
+        self.dt = dt
+        y0 = np.array(y0, dtype=float)
+        self.z = np.stack([y0, np.zeros_like(y0)])
+        self.x_prev = y0.copy()
+
+    @property
+    def y(self):
+        return self.z[0]
+
+    def step(self, x):
+        x = np.array(x, dtype=float)
+        self.z = self.F @ self.z + self.G @ np.stack([self.x_prev, (x - self.x_prev) / self.dt])
+        self.x_prev = x
+        return self.z[0]
 
 
 class FirstOrderLag:

@@ -13,7 +13,7 @@ Everything here is this generator's own choice:
 * injected excitation d1, d2 at both plant inputs (added after De, logged in d1, d2 and contained
   in u1, u2): independent *uniform* white noise through a one-pole low-pass at 120 Hz, held at
   500 Hz, 0.0115 V rms each: the tension varies by about 6 % rms, +-17 % (3 sigma) of 0.28 N;
-* tension sensor: true (or lagged) tension + uniform white noise of 1.5 mN rms + an AR(1) drift of
+* tension sensor: true (or lagged, load-cell filtered, delayed) tension + uniform white noise of 1.5 mN rms + an AR(1) drift of
   0.5 mN rms (pole 0.995), then a 12-bit converter over 0..1 N;
 * velocities: encoder angle quantised to 2048 counts/rev (random offset), differenced over one
   sample, so omega_k is the mean over the previous interval (half a sample, 1 ms, behind t_k);
@@ -23,6 +23,8 @@ Everything here is this generator's own choice:
 * radii: a noise-injection run is centred at r1 = 13 mm, r2 = 19 mm (+-0.1 mm per run; r1 falls by
   about 1.3 mm over a 2 s run at 5 m/s, eq. 1); a steady run starts at r1 = 17.9 mm (area
   conservation with the 13/19 mm pack gives r2 = 14.5 mm) so that 4096 samples fit on the pack;
+* operating point: 5 m/s and 0.28 N unless given (``speed``, ``tension``): the set-points, the
+  feed-forward and the warm start follow it;
 * logged row k: t_k, the command applied over [t_k, t_k+1), the measurements taken at t_k.
 """
 
@@ -33,8 +35,8 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
-from .effects import T_SET, V_SET, DelayLine, Effects, FirstOrderLag
-from .plant import DT_FINE, LX, NX, Q1, Q2, R1, R2, S, TH1, TH2, W1, W2, Plant, inertia
+from .effects import T_SET, V_SET, DelayLine, Effects, FirstOrderLag, SecondOrderSensor
+from .plant import DT_FINE, LX, NX_IDLER, Q1, Q2, R1, R2, S, SB, TH1, TH2, W1, W2, WR, Plant, inertia
 
 FS = 500.0
 TS = 1.0 / FS
@@ -55,11 +57,11 @@ COLUMNS = ("t", "u1", "u2", "omega1", "omega2", "T", "d1", "d2",
            "theta1", "theta2", "V", "r1", "r2", "v_ref", "T_ref")
 
 
-def radii_at_start(params, r1_at, t_before):
+def radii_at_start(params, r1_at, t_before, speed=V_SET):
     """Radii ``t_before`` seconds before reel 1 has radius ``r1_at`` (area conservation, r2 from the
-    13/19 mm pack total), running at 5 m/s: d(r1^2)/dt = -eps V / pi from eq. (1)."""
+    13/19 mm pack total), running at ``speed`` (5 m/s): d(r1^2)/dt = -eps V / pi from eq. (1)."""
     total = R1_MID**2 + R2_MID**2
-    shift = params["thickness"] * V_SET * t_before / math.pi
+    shift = params["thickness"] * speed * t_before / math.pi
     r1 = np.sqrt(r1_at**2 + shift)
     r2 = np.sqrt(total - r1_at**2 - shift)
     return r1, r2
@@ -84,41 +86,49 @@ def sensor_noise(rng, n, n_runs):
 
 
 def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator, n_runs: int,
-                   n_samples: int, inject: bool = True, r1_first=None) -> dict[str, np.ndarray]:
+                   n_samples: int, inject: bool = True, r1_first=None, speed: float = V_SET,
+                   tension: float = T_SET) -> dict[str, np.ndarray]:
     """Simulate ``n_runs`` closed-loop runs side by side; returns columns of shape (n_samples, n_runs).
 
     ``r1_first``: reel-1 radius at the first recorded sample (array or float); by default chosen so
     that the middle of the record is at r1 = 13 mm, r2 = 19 mm (with +-0.1 mm jitter per run).
+    ``speed`` [m/s], ``tension`` [N]: the operating point, the controller's set-points (and the
+    feed-forward's and the warm start's).
     """
-    fx = Effects(effects, params)
+    fx = Effects(effects, params, speed, tension)
     plant = Plant(params, fx)
     n_warm = int(round(WARMUP * FS))
     n_tot = n_warm + n_samples
     if r1_first is None:
         r1_mid = R1_MID + rng.uniform(-1e-4, 1e-4, size=n_runs)
-        r1_0, r2_0 = radii_at_start(params, r1_mid, WARMUP + 0.5 * n_samples * TS)
+        r1_0, r2_0 = radii_at_start(params, r1_mid, WARMUP + 0.5 * n_samples * TS, speed)
     else:
-        r1_0, r2_0 = radii_at_start(params, np.broadcast_to(np.asarray(r1_first, float), (n_runs,)), WARMUP)
+        r1_0, r2_0 = radii_at_start(params, np.broadcast_to(np.asarray(r1_first, float), (n_runs,)), WARMUP, speed)
     fx.ecc_phase = rng.uniform(0, 2 * math.pi, size=n_runs)
 
     # initial state: steady at the set-point with the true effects
-    x = np.zeros((NX, n_runs))
+    x = np.zeros((plant.nx, n_runs))
     x[R1], x[R2] = r1_0, r2_0
-    x[W1], x[W2] = V_SET / r1_0, V_SET / r2_0
+    x[W1], x[W2] = speed / r1_0, speed / r2_0
     x[TH1] = rng.uniform(0, 2 * math.pi, size=n_runs)
     x[TH2] = rng.uniform(0, 2 * math.pi, size=n_runs)
-    x[LX] = fx.air_span_steady(np.full(n_runs, V_SET), np.full(n_runs, T_SET)) if fx.air_dL > 0 else 0.0
-    x[S] = T_SET * (plant.L + x[LX]) / plant.EA
-    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, V_SET, T_SET)
+    x[LX] = fx.air_span_steady(np.full(n_runs, speed), np.full(n_runs, tension)) if fx.air_dL > 0 else 0.0
+    if plant.nx == NX_IDLER:  # two spans and the roller turning with the tape
+        x[S] = tension * plant.L_a / plant.EA
+        x[SB] = tension * (plant.L_b + x[LX]) / plant.EA
+        x[WR] = speed / plant.r_r
+    else:
+        x[S] = tension * (plant.L + x[LX]) / plant.EA
+    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, speed, tension)
     x[Q1], x[Q2] = tq1, tq2
 
     def decoupling_gain(r1, r2):
         return r2 * inertia(params, r1) / (r1 * inertia(params, r2))
 
-    nominal = Plant(params, Effects(None, params))
+    nominal = Plant(params, Effects(None, params, speed, tension))
 
     def feedforward(r1, r2):
-        u1, u2, _, _ = nominal.equilibrium_inputs(r1, r2, V_SET, T_SET)
+        u1, u2, _, _ = nominal.equilibrium_inputs(r1, r2, speed, tension)
         return np.stack([u1, u2])
 
     g0 = decoupling_gain(r1_0, r2_0)
@@ -131,6 +141,11 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
     delay = DelayLine(fx.delay, DT_FINE, np.stack([u1e, u2e]))
     T0, _ = plant.tension(x)
     sensor = FirstOrderLag(fx.sensor_tau, DT_FINE, T0)
+    chain = fx.measurement_chain  # load cell -> sensor lag -> measurement delay, at the fine step
+    if chain:
+        load_cell = SecondOrderSensor(fx.lc_f, fx.lc_zeta, DT_FINE, T0) if fx.lc_f > 0 else None
+        late = DelayLine(fx.meas_delay, DT_FINE, T0)  # steady pre-history: the starting tension
+        T_sensed = np.array(T0, dtype=float)
     q = 2 * math.pi / COUNTS
     enc_off = rng.uniform(0, q, size=(2, n_runs))
     th_prev = np.floor((np.stack([x[TH1], x[TH2]]) - np.stack([x[W1], x[W2]]) * TS + enc_off) / q) * q
@@ -138,7 +153,9 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
     out = {c: np.empty((n_samples, n_runs)) for c in COLUMNS}
     for k in range(n_tot):
         # --- sample at t_k ---
-        if fx.sensor_tau > 0:
+        if chain:
+            T_true = T_sensed
+        elif fx.sensor_tau > 0:
             T_true = sensor.y
         else:
             T_true, _ = plant.tension(x)
@@ -149,8 +166,8 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
         r1, r2 = x[R1].copy(), x[R2].copy()
         V_m = 0.5 * (r1 * w_m[0] + r2 * w_m[1])
         # --- controller ---
-        e_t = T_SET - T_m
-        e_v = V_SET - V_m
+        e_t = tension - T_m
+        e_v = speed - V_m
         t_i = KP_T * e_t + xi_t
         v_i = KP_V * e_v + xi_v
         xi_t = xi_t + KI_T * TS * e_t
@@ -168,12 +185,19 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
             o["theta1"][j], o["theta2"][j] = th_q
             o["V"][j] = V_m
             o["r1"][j], o["r2"][j] = r1, r2
-            o["v_ref"][j] = V_SET
-            o["T_ref"][j] = T_SET
+            o["v_ref"][j] = speed
+            o["T_ref"][j] = tension
         # --- plant over one sample interval ---
         for _ in range(SUB):
             ud = delay.push_read(u)
             x = plant.heun(x, ud)
-            if fx.sensor_tau > 0:
+            if chain:
+                T_fine = plant.tension(x)[0]
+                if load_cell is not None:
+                    T_fine = load_cell.step(T_fine)
+                if fx.sensor_tau > 0:
+                    T_fine = sensor.step(T_fine)
+                T_sensed = late.push_read(T_fine)
+            elif fx.sensor_tau > 0:
                 sensor.step(plant.tension(x)[0])
     return out

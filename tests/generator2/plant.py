@@ -10,6 +10,9 @@ State (one column per run, shape ``(NX, n_runs)``):
     th1 th2 reel angles [rad]
     q1 q2  motor torques [N m] (a state only with ``amplifier_lag``; else it follows Kt*u)
     Lx     air-film extra span [m] (a state only with ``air_entrainment``; else 0)
+    Sb wr thr  with ``idler_roller`` only (``NX_IDLER`` states): S is then the stretch of span a
+           (reel 1 to roller), Sb that of span b (roller to reel 2), wr, thr the roller's angular
+           velocity [rad/s] and angle [rad]
 
 Integrator: fixed-step explicit trapezoidal rule (Heun, 2nd order) at ``DT_FINE`` = 0.2 ms,
 the input held over each fine step (halving the step changes the logged tension by at most one
@@ -40,8 +43,9 @@ TABLE_II = {
 
 DT_FINE = 2e-4
 
-S, R1, R2, W1, W2, TH1, TH2, Q1, Q2, LX = range(10)
+S, R1, R2, W1, W2, TH1, TH2, Q1, Q2, LX, SB, WR, THR = range(13)
 NX = 10
+NX_IDLER = 13
 SIGN = np.array([[1.0], [-1.0]])
 
 
@@ -71,6 +75,25 @@ class Plant:
         self.g = 4.0 * self.eps * self.kj / (2.0 * math.pi)
         self.kt_col = np.array([[self.p["Kt"]], [self.p["Kt"] * fx.kt_ratio]])
         self.rdot_col = np.array([[-self.eps / (2.0 * math.pi)], [self.eps / (2.0 * math.pi)]])
+        self.nx = NX
+        if fx.idler_f > 0.0:  # effects.py, idler_roller
+            from .effects import IDLER_RADIUS
+
+            self.nx = NX_IDLER
+            self.L_a, self.L_b = fx.idler_split * self.L, (1.0 - fx.idler_split) * self.L
+            self.K_a, self.K_b = self.EA / self.L_a, self.EA / self.L_b
+            self.D_a, self.D_b = self.p["D"] * self.L / self.L_a, self.p["D"] * self.L / self.L_b
+            self.r_r = IDLER_RADIUS
+            self.J_r = self.r_r**2 * (self.K_a + self.K_b) / (2.0 * math.pi * fx.idler_f) ** 2
+
+    def span_tensions(self, x, a):
+        """With the idler roller: tensions of spans a and b, and their stretch rates."""
+        Sa_dot = self.r_r * x[WR] - a[0] * x[W1]
+        Sb_dot = a[1] * x[W2] - self.r_r * x[WR]
+        kb = self.EA / (self.L_b + x[LX]) if self.fx.air_dL > 0.0 else self.K_b
+        Ta = np.maximum(0.0, self.K_a * x[S] + self.D_a * Sa_dot)
+        Tb = np.maximum(0.0, kb * x[SB] + self.D_b * Sb_dot)
+        return Ta, Tb, Sa_dot, Sb_dot
 
     def arms(self, x):
         """Moment arms / tape-feed radii of the two reels, shape (2, n) (eccentricity modulates one)."""
@@ -80,6 +103,9 @@ class Plant:
         """Eq. (9) with the slack clamp: T = max(0, K S + D dS/dt), dS/dt = a2 w2 - a1 w1 (eq. 8)."""
         if a is None:
             a = self.arms(x)
+        if self.nx == NX_IDLER:  # the sensor is on span b
+            _, Tb, _, Sb_dot = self.span_tensions(x, a)
+            return Tb, Sb_dot
         Sdot = a[1] * x[W2] - a[0] * x[W1]
         k = self.EA / (self.L + x[LX]) if self.fx.air_dL > 0.0 else self.K
         return np.maximum(0.0, k * x[S] + self.p["D"] * Sdot), Sdot
@@ -91,6 +117,8 @@ class Plant:
         the opposite signs of the tension and dJ/dt terms in eqs. (6) and (7).
         """
         p, fx = self.p, self.fx
+        if self.nx == NX_IDLER:
+            return self._deriv_idler(x, u)
         a = self.arms(x)
         T, Sdot = self.tension(x, a)
         r = x[R1:R2 + 1]
@@ -109,6 +137,32 @@ class Plant:
         if fx.air_dL > 0.0:
             V = 0.5 * (a[0] * w[0] + a[1] * w[1])
             dx[LX] = (fx.air_span_steady(V, T) - x[LX]) / fx.air_tau
+        return dx
+
+    def _deriv_idler(self, x, u):
+        """`deriv` with the idler roller: reel 1 pulled by span a, reel 2 by span b, the roller between."""
+        p, fx = self.p, self.fx
+        a = self.arms(x)
+        Ta, Tb, Sa_dot, Sb_dot = self.span_tensions(x, a)
+        T = np.stack([Ta, Tb])
+        r = x[R1:R2 + 1]
+        w = x[W1:W2 + 1]
+        c = self.kt_col * u
+        tq = x[Q1:Q2 + 1] if fx.amp_tau > 0.0 else c
+        J = self.J_m + self.kj * (r**4 - self.ri4)
+        dx = np.zeros_like(x)
+        dx[S] = Sa_dot
+        dx[SB] = Sb_dot
+        dx[R1:R2 + 1] = self.rdot_col * w
+        dx[W1:W2 + 1] = (tq - p["beta"] * w - fx.friction(w) + SIGN * (T * a + self.g * r**3 * w * w)) / J
+        dx[TH1:TH2 + 1] = w
+        dx[WR] = self.r_r * (Tb - Ta) / self.J_r
+        dx[THR] = x[WR]
+        if fx.amp_tau > 0.0:
+            dx[Q1:Q2 + 1] = (c - tq) / fx.amp_tau
+        if fx.air_dL > 0.0:
+            V = 0.5 * (a[0] * w[0] + a[1] * w[1])
+            dx[LX] = (fx.air_span_steady(V, Tb) - x[LX]) / fx.air_tau
         return dx
 
     def heun(self, x, u, dt=DT_FINE):
