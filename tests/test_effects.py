@@ -170,9 +170,9 @@ def _zoh(A, B, h):
 def test_measurement_delay_matches_the_sampled_linear_model_on_T_only(nominal):
     """Sinusoids at 10, 30 and 70 Hz into u1 of the simulated open-loop plant with and without a
     measurement delay of 3.3 ms (1.65 samples): the extra u1->T phase is that of the linear model
-    sampled with the hold and measured tau late, y_k = C x(k dt - tau) (within 0.05 deg; the
+    sampled with the hold and measured tau late, y_k = C x(k dt - tau) (within 0.01 deg; the
     sampled signal's phase is not exactly -360 f tau: the hold's images alias differently at the
-    shifted instants, up to 0.9 deg off at 70 Hz), the |u1->T| ratio too (within 0.1 %), and V
+    shifted instants, 0.95 deg off at 70 Hz), the |u1->T| ratio too (within 0.01 %), and V
     is the same to the last bit."""
     tau, n = 0.0033, 1500
     model0 = TransportModel()
@@ -199,8 +199,10 @@ def test_measurement_delay_matches_the_sampled_linear_model_on_T_only(nominal):
         H0 = nominal.C[1] @ X + nominal.D[1, 0]
         H = z ** -(m + 1) * (nominal.C[1] @ (E_g @ X + Gam_g[:, :1]) + nominal.D[1, 0])
         predicted = (H / H0).item()
-        assert np.degrees(np.angle(ratio / predicted)) == pytest.approx(0.0, abs=0.05), f
-        assert abs(ratio) == pytest.approx(abs(predicted), rel=1e-3), f
+        print(f"{f:g} Hz: simulated {np.degrees(np.angle(ratio)):.4f} deg x{abs(ratio):.5f}, sampled linear model "
+              f"{np.degrees(np.angle(predicted)):.4f} deg x{abs(predicted):.5f}, -360 f tau = {-360 * f * tau:.2f} deg")
+        assert np.degrees(np.angle(ratio / predicted)) == pytest.approx(0.0, abs=0.01), f
+        assert abs(ratio) == pytest.approx(abs(predicted), rel=1e-4), f
         assert np.degrees(np.angle(predicted)) == pytest.approx(-360 * f * tau, abs=1.0), f
 
 

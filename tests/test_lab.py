@@ -202,6 +202,7 @@ def test_noise_injection_with_a_measurement_delay_steepens_the_T_phase_only(cali
         sd = np.hypot(a.std(ch) / np.abs(a.channel(ch)), b.std(ch) / np.abs(b.channel(ch)))[band]
         (slope, _), cov = np.polyfit(w, phase, 1, w=1 / sd, cov="unscaled")
         se = math.sqrt(cov[0, 0])
+        print(f"{ch}: extra phase slope {-slope * 1e3:.3f} ms (standard error {se * 1e3:.3f} ms)")
         if ch.endswith("T"):
             assert -slope == pytest.approx(0.003, abs=3e-4), ch
         else:

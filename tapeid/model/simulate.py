@@ -43,7 +43,7 @@ class SimulationResult:
     x : ndarray (N+1, n_states)
         States at each sample time, and after the last sample.
     y : ndarray (N, 2)
-        Outputs [V (m/s), measured T (N)] at each sample time.
+        Outputs [V (m/s), measured T (N)] at each sample time (T with the output delay, if any).
     u : ndarray (N, 2)
         The inputs applied (before any input delay) [V].
     state_names : tuple of str
