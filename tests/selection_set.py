@@ -67,8 +67,9 @@ class Case:
 
 
 def draw_cases(n: int, seed: int, generators=("lab", "generator2"), lab_effects=None, g2_effects=None) -> list[Case]:
-    """``n`` cases alternating between the generators: a quarter single effects... drawn uniformly
-    over none, the singles and the pairs of the effects each generator can make."""
+    """``n`` cases alternating between the generators, each with none (1 in 5), one (2 in 5) or two
+    (2 in 5) effects, a magnitude uniform in `RANGES`, an operating point of `POINTS`, and air
+    entrainment (a softer K) in half of them."""
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
@@ -77,25 +78,17 @@ def draw_cases(n: int, seed: int, generators=("lab", "generator2"), lab_effects=
                      else RANGES)
         size = int(rng.choice([0, 1, 1, 2, 2]))
         chosen = sorted(rng.choice(names, size=size, replace=False).tolist()) if size else []
-        if "transport_delay" in chosen and "measurement_delay" in chosen:
-            chosen.remove("measurement_delay")
         effects = {}
         for name in chosen:
             params = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES[name].items()}
             if name == "torque_mismatch" and rng.uniform() < 0.5:
                 params["ratio"] = 2.0 - params["ratio"]
             effects[name] = params
-        speed, tension = POINTS[int(rng.integers(len(POINTS)))] if gen == "lab" or _g2_points() else POINTS[0]
+        speed, tension = POINTS[int(rng.integers(len(POINTS)))]
         K_eff = float(rng.uniform(500.0, 1300.0)) if rng.uniform() < 0.5 else None
         out.append(Case(gen, int(rng.integers(1, 2**31)), effects, speed, tension, K_eff,
                         f"{gen}-{i:02d}"))
     return out
-
-
-def _g2_points() -> bool:
-    """generator2 takes an operating point (speed, tension) when its make_dataset has them."""
-    import inspect
-    return "speed" in inspect.signature(generator2.make_dataset).parameters
 
 
 def true_K(case: Case, plant: PlantParameters | None = None) -> float:
@@ -103,12 +96,9 @@ def true_K(case: Case, plant: PlantParameters | None = None) -> float:
     plant = plant or PlantParameters()
     if case.K_eff is None:
         return plant.K
-    if case.generator == "lab":
+    if case.generator == "lab":  # K_eff is defined at 5 m/s, 0.28 N (tapeid.model.effects)
         return air_spring_constant(plant.K, case.K_eff, case.speed, case.tension)
-    # generator2: dL_ss = dL_ref (|V|/5) sqrt(0.28/T), K = E A / (L + dL) (its effects module)
-    dL_ref = plant.span * (plant.K / case.K_eff - 1.0)
-    dL = dL_ref * (abs(case.speed) / 5.0) * math.sqrt(0.28 / case.tension)
-    return plant.K * plant.span / (plant.span + dL)
+    return case.K_eff  # generator2 refers its film law to the dataset's operating point
 
 
 def make_case(case: Case, path: Path) -> Path:
@@ -134,8 +124,8 @@ def make_case(case: Case, path: Path) -> Path:
     else:
         if case.K_eff is not None:
             effects["air_entrainment"] = {"K_eff": case.K_eff}
-        kwargs = {"speed": case.speed, "tension": case.tension} if _g2_points() else {}
-        generator2.make_dataset(path, effects or None, case.seed, name=case.label, **kwargs)
+        generator2.make_dataset(path, effects or None, case.seed, name=case.label, speed=case.speed,
+                                tension=case.tension)
     return path
 
 

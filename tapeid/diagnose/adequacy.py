@@ -35,7 +35,8 @@ SLACK_LEVEL = 0.05
 SLACK_FRACTION = 0.005
 #: Median multiple coherence of T (2-100 Hz) below which the noise runs are called unexcited.
 MIN_COHERENCE = 0.3
-FRF_EFFECTS = ("air_entrainment", "transport_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
+FRF_EFFECTS = ("air_entrainment", "transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
+               "torque_mismatch")
 
 
 @dataclass(frozen=True)

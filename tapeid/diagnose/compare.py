@@ -29,17 +29,18 @@ from typing import Mapping
 import numpy as np
 
 from tapeid.diagnose.evidence import LINE_BINS, Evidence
-from tapeid.ident.fit_result import sampled_response
-from tapeid.model.effects import make_effects
-from tapeid.model.linearize import linearise, transfer_matrix, trim
+from tapeid.model.effects import air_spring_constant, make_effects
+from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
+from tapeid.model.plant_model import PlantModel
 
 #: Relative systematic uncertainty of a modelled steady input (the [plant] friction and torque
 #: constants are known to about this): below it an input offset is not called a gap.
 STEADY_REL_FLOOR = 0.005
-#: Alias terms either side kept in the sampled-data response (fit and comparisons alike).
-ALIASES = 1
+#: Effects the small-signal response carries as they are (air entrainment enters as its spring
+#: constant at the operating point; friction and eccentricity do not change the response).
+SMALL_SIGNAL_EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
 #: Effect parameters held fixed by the diagnosis (not reported, poorly determined by the data).
 FIXED = MappingProxyType({"air_entrainment.tau_air": 0.5})
 
@@ -89,21 +90,27 @@ class Assessment:
         return math.sqrt(sum(per) / len(per)) if per else 0.0
 
 
-def response(spec: ModelSpec, op: OperatingPoint, freqs_hz, hold: float | None = None,
-             aliases: int = ALIASES) -> np.ndarray:
-    """G (nf, [V, T], [u1, u2]) of the spec linearised at ``op``, delay included.
-
-    With ``hold`` [s] the sampled-data response the data see, the model of the frequency-domain
-    fit (`tapeid.ident.fit_result.sampled_response`): inputs held over each sample, ``aliases``
-    alias terms either side, and the V row (encoder angles differenced over one sample, the mean
-    speed over the previous sample) averaged once more, inside the alias sum.
+def small_signal(spec: ModelSpec, op: OperatingPoint, hold: float | None = None) -> PlantModel:
+    """The spec's small-signal plant at ``op``, as the fitting engine fits it: air entrainment is
+    the spring constant its steady film gives at ``op`` (`air_spring_constant`; the film's own slow
+    dynamics, tau_air >= 0.5 s, move the resonance by less than 0.5 %), every other effect as it is.
     """
-    model = spec.model()
-    lin = linearise(model, spec.plant, op, spec.parameters(model))
-    f = np.asarray(freqs_hz, float)
-    if not hold:
-        return transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)
-    return sampled_response(lin, f, hold, aliases, velocity_average=True)
+    effects = tuple(e for e in spec.effects if e in SMALL_SIGNAL_EFFECTS)
+    values = {k: v for k, v in spec.values.items() if k.partition(".")[0] in effects}
+    plant = spec.plant
+    if "air_entrainment" in spec.effects:
+        plant = plant.with_values(K=air_spring_constant(plant.K, spec.values["air_entrainment.K_eff"], op.speed,
+                                                        op.tension))
+    return PlantModel(plant, effects, values, 1.0, op, hold, True)
+
+
+def response(spec: ModelSpec, op: OperatingPoint, freqs_hz, hold: float | None = None) -> np.ndarray:
+    """G (nf, [V, T], [u1, u2]) of the spec's small-signal plant at ``op`` (`small_signal`).
+
+    With ``hold`` [s] the exact sampled-data response the data see (`tapeid.model.sampled`: held
+    inputs, the delays placed exactly, encoder-differenced speeds); otherwise the continuous one.
+    """
+    return small_signal(spec, op, hold).response(np.asarray(freqs_hz, float), sampled=bool(hold))
 
 
 def _chi2(r: np.ndarray, C: np.ndarray) -> float:

@@ -182,6 +182,14 @@ def residual_lines(ev: Evidence, dataset, predict) -> Evidence:
     return dataclasses.replace(ev, lines=tuple(lines))
 
 
+def band_of(frf: FrequencyResponse) -> FrequencyResponse:
+    """The lines of ``frf`` the diagnosis compares models with: `BAND_HZ`, every `STRIDE`-th line."""
+    f = frf.freqs_hz
+    idx = np.flatnonzero((f >= BAND_HZ[0]) & (f <= BAND_HZ[1]))[::STRIDE]
+    return dataclasses.replace(frf, freqs_hz=f[idx], response=frf.response[idx], covariance=frf.covariance[idx],
+                               coherence=frf.coherence[idx], condition_number=frf.condition_number[idx])
+
+
 def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
     """The evidence of ``dataset`` (a `tapeid.data.Dataset`); ``frf`` to reuse an estimate.
 
@@ -199,14 +207,10 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
                 warnings.simplefilter("always")
                 measured = frf if frf is not None else estimate_frf(dataset)
             notes += [str(w.message) for w in caught]
-            f = measured.freqs_hz
-            idx = np.flatnonzero((f >= BAND_HZ[0]) & (f <= BAND_HZ[1]))[::STRIDE]
-            if len(idx) >= 8:
-                band = dataclasses.replace(measured, freqs_hz=f[idx], response=measured.response[idx],
-                                           covariance=measured.covariance[idx], coherence=measured.coherence[idx],
-                                           condition_number=measured.condition_number[idx])
-            else:
-                notes.append(f"only {len(idx)} frequencies of the response lie in {BAND_HZ} Hz")
+            band = band_of(measured)
+            if len(band.freqs_hz) < 8:
+                notes.append(f"only {len(band.freqs_hz)} frequencies of the response lie in {BAND_HZ} Hz")
+                band = None
         except DatasetError as exc:
             notes.append(f"no frequency response: {exc}")
     lines: list[OrderLine] = []

@@ -67,7 +67,7 @@ class Diagnosis:
         if self.result is None:
             return {}
         if effect in self.chain:
-            return reported(self.result.final, effect)
+            return reported(self.result.final, effect, self.evidence.operating_point)
         for c in self.result.ranking:
             if c.effect == effect:
                 return dict(c.params)
@@ -108,6 +108,7 @@ class Diagnosis:
             "testable": dict(self.adequacy.testable),
             "untestable": dict(self.adequacy.untestable),
             "residual_tests": {t.model: t.to_json() for t in self.residuals},
+            "selection": [t.to_json() for t in r.trials] if r else [],
             "warnings": list(self.adequacy.warnings) + self._extra_warnings(),
         }
 

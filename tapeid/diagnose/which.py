@@ -1,17 +1,21 @@
-"""Which effect: add each library effect to the current model, fit it, score it, rank, chain.
+"""Which effect: the fitting engine's selection on the response, then friction and eccentricity; rank, chain.
 
 Baseline M0: the nominal model (the dataset's ``[plant]``) with the tape damping D refitted (D is
 poorly known). K is held at the ``[plant]`` value: on noise-injection data at one speed a wrong
 K and air entrainment are the same thing, so the fitted stiffness is reported as air
-entrainment's K_eff (`adequacy` says that the data cannot separate them).
+entrainment's K_eff, the spring constant at the dataset's operating point (`adequacy` says that
+the data cannot separate them).
 
-Each candidate = current model + one effect, fitted with the parameters it is confounded with:
+The effects that change the small-signal response (air entrainment as K, the input and
+measurement delays, the sensor and amplifier lags, the torque ratio) are chosen by the one
+structure selection of `tapeid.ident.selection` — the same engine, rules and trials as
+``tapeid identify`` (nested trials from the parent's optimum, forward selection by the
+likelihood ratio, significance against the scatter between runs, backward elimination) — on the
+diagnosis's band of the response. Its first step (each effect added to M0) is the ranking's entry
+for that effect.
 
-* effects that change the small-signal response (air_entrainment K_eff, transport_delay tau,
-  sensor_lag tau, amplifier_lag tau, torque_mismatch ratio): frequency-domain maximum likelihood
-  (`tapeid.ident.fit.FrequencyDomainFit`, IPOPT, exact derivatives) of D, every parameter of the
-  effects already in the chain and the new ones; the model is the sampled-data response (hold and
-  one alias either side, ``hold=1/fs``, the V row averaged over one sample as encoder speeds are);
+Then, on top of that model, the effects seen by other evidence:
+
 * coulomb_friction C: weighted least squares of the steady inputs against the model's trim,
   which is affine in C (two trims give the slope);
 * reel_eccentricity (reel, e): the model is linear in small e; the measured inputs of a few runs
@@ -19,13 +23,12 @@ Each candidate = current model + one effect, fitted with the parameters it is co
   difference scales the measured line amplitude (in the tension residual, `residual_lines`) to e;
   the reel whose fitted line removes more of the measured lines is reported.
 
-Score: the likelihood-ratio statistic LR = sum over evidence blocks of (chi2_before - chi2_after)/s_b,
-s_b the block's dispersion of the best model of the step (a quasi-likelihood correction, as in an
-F test, so that a block with unmodelled scatter cannot produce significance by itself; see
-`score_step`), minus the BIC penalty k ln(n) for the k parameters added on n residuals. An effect is significant when LR exceeds the 99.9 % chi-square
-quantile with k degrees of freedom, the score is positive, and the misfit shrinks by at least
-`MIN_SHRINK`. The best significant effect joins the chain and the search repeats (at most
-`MAX_CHAIN` effects); none significant at the first step gives ``none``.
+Score of every candidate: the likelihood-ratio statistic LR = sum over evidence blocks of
+(chi2_before - chi2_after)/s_b, s_b the block's dispersion of the best model of the step (a
+quasi-likelihood correction, as in an F test; see `score_step`), minus the BIC penalty k ln(n).
+Friction and eccentricity are significant when LR exceeds the 99.9 % chi-square quantile with k
+degrees of freedom, the score is positive and the misfit shrinks by at least `MIN_SHRINK`; the
+response effects are significant when the engine takes them.
 """
 
 from __future__ import annotations
@@ -38,22 +41,18 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy import stats
 
-from tapeid.diagnose.compare import ALIASES, FIXED, Assessment, ModelSpec, assess, steady_prediction
-from tapeid.diagnose.evidence import Evidence, order_line
+from tapeid.diagnose.compare import Assessment, ModelSpec, assess, steady_prediction
+from tapeid.diagnose.evidence import Evidence, band_of, order_line
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.fit import FrequencyDomainFit
-from tapeid.model.effects import EFFECTS
+from tapeid.ident.engine import ProblemData, effect_value, engine_problem
+from tapeid.ident.identify import leave_one_out
+from tapeid.ident.selection import CANDIDATE_SLOTS, Selector, Trial
+from tapeid.model.effects import EFFECTS, air_reference_K_eff, air_spring_constant
 from tapeid.model.physics import TransportModel
 from tapeid.model.simulate import Simulator
 
-#: Fitted parameters of the effects that change the small-signal response.
-FRF_PARAMETERS: Mapping[str, tuple[str, ...]] = {
-    "air_entrainment": ("air_entrainment.K_eff",),
-    "transport_delay": ("transport_delay.tau",),
-    "sensor_lag": ("sensor_lag.tau",),
-    "amplifier_lag": ("amplifier_lag.tau",),
-    "torque_mismatch": ("torque_mismatch.ratio",),
-}
+#: The effects the engine selects on the response (air entrainment as the spring constant K).
+FRF_EFFECTS: tuple[str, ...] = tuple(CANDIDATE_SLOTS)
 MIN_SHRINK = 0.2
 MAX_CHAIN = 4
 SIGNIFICANCE = 0.999
@@ -62,8 +61,6 @@ E_REF = 5e-6
 C_REF = 1e-3
 #: Runs replayed per reel to scale the eccentricity line.
 ECC_RUNS = 2
-#: IPOPT iterations per fit (a fit that needs more is reported as failed, not significant).
-MAX_ITER = 80
 
 
 @dataclass(frozen=True)
@@ -87,7 +84,7 @@ class Candidate:
 
 @dataclass(frozen=True)
 class WhichResult:
-    """Baseline, the first-step ranking (every effect tried on M0) and the greedy chain."""
+    """Baseline, the first-step ranking (every effect tried on M0), the chain and the engine's trials."""
 
     baseline: ModelSpec
     baseline_assessment: Assessment
@@ -95,6 +92,7 @@ class WhichResult:
     chain: tuple[Candidate, ...]
     final: ModelSpec
     final_assessment: Assessment
+    trials: tuple[Trial, ...] = ()
 
 
 def _progress(progress, text):
@@ -102,82 +100,39 @@ def _progress(progress, text):
         progress(text)
 
 
-def _frf_effects(spec: ModelSpec) -> list[str]:
-    return [e for e in spec.effects if e in FRF_PARAMETERS]
+@dataclass(frozen=True, eq=False)
+class ResponseFit:
+    """The engine on the diagnosis's band of the response: problem, data and the run replicates."""
+
+    problem: object
+    data: ProblemData
+    replicates: tuple[ProblemData, ...]
 
 
-#: Extra starts (fractions of the [plant] K for K_eff, of the default for time constants) tried
-#: for a new effect: the cost is multimodal in K_eff (the resonance can be matched to the wrong
-#: peak) and a fit can stall at a bound when the effect is absent.
-EXTRA_STARTS: Mapping[str, tuple[float, ...]] = {
-    "air_entrainment.K_eff": (0.6,),
-    "amplifier_lag.tau": (0.3, 3.0),
-    "sensor_lag.tau": (0.5, 2.0),
-    "torque_mismatch.ratio": (0.9, 1.1),
-}
+def response_fit(ev: Evidence, dataset) -> ResponseFit:
+    """The engine problem (built once per grid, cached) with this dataset's response, and the
+    delete-one-run replicates of the same band."""
+    band = ev.frf_band
+    problem = engine_problem(band.freqs_hz, 1.0 / ev.fs, ev.plant, ev.operating_point)
+    data = problem.data(band.response, band.covariance, ev.plant, ev.operating_point)
+    replicates = leave_one_out(problem, data, dataset, "instrumented", band_of) if dataset is not None else ()
+    return ResponseFit(problem, data, replicates)
 
 
-#: Fit bounds narrower than the effects' physical ranges: a lag far below the 2 ms sample period
-#: is invisible in the data and makes the problem stiff (IPOPT stalls at the bound).
-FIT_BOUNDS: Mapping[str, tuple[float, float]] = {
-    "amplifier_lag.tau": (3e-5, 0.05),
-    "sensor_lag.tau": (3e-5, 0.2),
-}
-
-
-def _param_spec(key: str):
-    effect, _, local = key.partition(".")
-    return next(q for q in EFFECTS[effect].parameters if q.name == local)
-
-
-def _clip(key: str, value: float) -> float:
-    q = _param_spec(key)
-    lo, hi = FIT_BOUNDS.get(key, (q.lower, q.upper))
-    return min(max(float(value), lo), hi)
-
-
-def _fit_once(spec: ModelSpec, ev: Evidence, effects: list[str], params: list[str], start: dict):
-    fixed = {k: v for k, v in FIXED.items() if k.partition(".")[0] in effects}
-    bounds = {k: v for k, v in FIT_BOUNDS.items() if k in params}
-    fit = FrequencyDomainFit(parameters=params, effects=effects, effect_params=fixed, start=start, max_iter=MAX_ITER,
-                             bounds=bounds,
-                             hold=1.0 / ev.fs, aliases=ALIASES, velocity_average=True)
-    fit.fit(ev.frf_band, spec.plant, ev.operating_point)
-    return fit.result_
-
-
-def fit_frf(spec: ModelSpec, ev: Evidence, new: str | None) -> ModelSpec:
-    """D, the chain's response parameters and (``new``'s) refitted on the band response.
-
-    Several starts for the new effect's parameter (`EXTRA_STARTS`); the lowest ML cost wins.
-    """
-    effects = _frf_effects(spec) + ([new] if new and new not in spec.effects else [])
-    params = ["D"] + [p for e in effects for p in FRF_PARAMETERS[e]]
-    start = {p: _clip(p, spec.values[p]) for p in params if p in spec.values}
-    start["D"] = float(spec.plant.D)
-    starts = [start]
-    for p in (FRF_PARAMETERS[new] if new else ()):
-        q = _param_spec(p)
-        base = spec.plant.K if p == "air_entrainment.K_eff" else q.default
-        starts += [dict(start, **{p: _clip(p, f * base)}) for f in EXTRA_STARTS.get(p, ())]
-    best, errors = None, []
-    for i, st in enumerate(starts):
-        if i > 0 and new != "air_entrainment" and (best is not None or i > 1):
-            break  # one extra start only after a failure, except for the multimodal K_eff
-        try:
-            res = _fit_once(spec, ev, effects, params, st)
-        except (SolverError, ParameterError) as exc:
-            errors.append(exc)
-            continue
-        if best is None or res.cost < best.cost:
-            best = res
-    if best is None:
-        raise errors[-1]
-    values = {k: _clip(k, v) for k, v in best.effect_params.items() if k in params}
-    out = ModelSpec(spec.plant.with_values(D=float(best.plant.D)), spec.effects, dict(spec.values),
-                    dict(spec.line_amplitudes))
-    return out.with_effect(new, values) if new else ModelSpec(out.plant, out.effects, {**out.values, **values},
-                                                             out.line_amplitudes)
+def spec_of(values: Mapping[str, float], members: Sequence[str], ev: Evidence) -> ModelSpec:
+    """The `ModelSpec` of engine slot values: D fitted, and each member's parameter (air
+    entrainment's K_eff from the fitted spring constant at the dataset's operating point)."""
+    plant = ev.plant.with_values(D=float(values["D"]))
+    out = {}
+    for m in members:
+        if m == "air_entrainment":
+            op = ev.operating_point
+            out["air_entrainment.K_eff"] = min(max(air_reference_K_eff(ev.plant.K, float(values["K"]), op.speed,
+                                                                       op.tension), 1.0), 1e6)
+        else:
+            for slot in CANDIDATE_SLOTS[m]:
+                out[slot] = effect_value(slot, values[slot])
+    return ModelSpec(plant, tuple(members), out)
 
 
 def fit_coulomb(spec: ModelSpec, ev: Evidence) -> ModelSpec:
@@ -241,11 +196,14 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     return best[0]
 
 
-def reported(spec: ModelSpec, effect: str) -> dict[str, object]:
-    """The spec's reported parameters of ``effect`` (diagnosis.md)."""
+def reported(spec: ModelSpec, effect: str, op=None) -> dict[str, object]:
+    """The spec's reported parameters of ``effect`` (diagnosis.md); air entrainment's K_eff is the
+    spring constant at the operating point ``op`` (the dataset's) when given."""
     cls = EFFECTS[effect]
     values = {k: v for k, v in spec.values.items() if k.startswith(effect + ".")}
     out = cls().report(values)
+    if effect == "air_entrainment" and op is not None:
+        out["K_eff"] = air_spring_constant(spec.plant.K, values["air_entrainment.K_eff"], op.speed, op.tension)
     return {k: (int(v) if k == "reel" else float(v)) for k, v in out.items()}
 
 
@@ -253,10 +211,7 @@ def try_effect(effect: str, spec: ModelSpec, before: Assessment, ev: Evidence, d
     """Fit ``effect`` on top of ``spec``; the candidate is scored later, with its rivals (`score_step`)."""
     m = before.misfit
     try:
-        if effect in FRF_PARAMETERS:
-            cand = fit_frf(spec, ev, effect)
-            k = len(FRF_PARAMETERS[effect])
-        elif effect == "coulomb_friction":
+        if effect == "coulomb_friction":
             cand, k = fit_coulomb(spec, ev), 1
         elif effect == "reel_eccentricity":
             cand, k = fit_eccentricity(spec, ev, dataset), 2
@@ -267,7 +222,8 @@ def try_effect(effect: str, spec: ModelSpec, before: Assessment, ev: Evidence, d
         return Candidate(effect, None, {}, m, m, 0.0, 0.0, 0, 0, 0.0, False, None, f"fit failed: {exc}")
     m1 = after.misfit
     shrink = 1.0 - m1 / m if m > 0 else 0.0
-    return Candidate(effect, cand, reported(cand, effect), m, m1, shrink, 0.0, k, 0, 0.0, False, after)
+    return Candidate(effect, cand, reported(cand, effect, ev.operating_point), m, m1, shrink, 0.0, k, 0, 0.0, False,
+                     after)
 
 
 def score_step(cands: Sequence[Candidate], before: Assessment) -> list[Candidate]:
@@ -302,11 +258,12 @@ def score_step(cands: Sequence[Candidate], before: Assessment) -> list[Candidate
 
 def baseline(ev: Evidence, progress: Callable[[str], None] | None = None) -> ModelSpec:
     """M0: the nominal model with D refitted on the response (the [plant] model without one)."""
-    spec = ModelSpec(ev.plant)
-    if ev.frf_band is not None:
-        _progress(progress, "baseline: nominal model with D refitted")
-        spec = fit_frf(spec, ev, None)
-    return spec
+    if ev.frf_band is None:
+        return ModelSpec(ev.plant)
+    _progress(progress, "baseline: nominal model with D refitted")
+    rf = response_fit(ev, None)
+    sol = Selector(rf.problem, rf.data, ("D",)).fit_start([])
+    return spec_of({"D": sol.value("D")}, (), ev)
 
 
 def replay(spec: ModelSpec, fs: float):
@@ -325,31 +282,75 @@ def replay(spec: ModelSpec, fs: float):
     return predict
 
 
+def _trial_candidate(t: Trial, ev: Evidence, before: Assessment, members: Sequence[str]) -> Candidate:
+    """A candidate from an engine trial: its model assessed on every block of evidence."""
+    m = before.misfit
+    if t.cost is None or t.decision == "failed":
+        return Candidate(t.effect, None, {}, m, m, 0.0, 0.0, 0, 0, 0.0, False, None, f"fit failed: {t.note}")
+    spec = spec_of(t.values, list(members), ev)
+    after = assess(spec, ev)
+    shrink = 1.0 - after.misfit / m if m > 0 else 0.0
+    note = "" if t.decision == "taken" else t.note
+    return Candidate(t.effect, spec, reported(spec, t.effect, ev.operating_point), m, after.misfit, shrink,
+                     float(t.lr or 0.0), 1, 0, 0.0, t.decision == "taken", after, note)
+
+
 def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[str], None] | None = None,
           base_spec: ModelSpec | None = None) -> WhichResult:
-    """Rank every testable effect on M0 (``base_spec``, default `baseline`) and build the greedy chain."""
+    """Rank every testable effect on M0 and build the chain: the engine's selection on the response,
+    then friction and eccentricity greedily on top (module doc)."""
     base_spec = base_spec or baseline(ev, progress)
     base = assess(base_spec, ev)
-    current, current_a = base_spec, base
+    frf = [e for e in testable if e in FRF_EFFECTS]
+    others = [e for e in testable if e not in FRF_EFFECTS]
     ranking: list[Candidate] = []
     chain: list[Candidate] = []
+    current, current_a, trials = base_spec, base, ()
+    if frf and ev.frf_band is not None:
+        rf = response_fit(ev, dataset)
+        selector = Selector(rf.problem, rf.data, ("D",), progress=progress, replicates=rf.replicates)
+        sel = selector.run([], frf)
+        trials = sel.trials
+        step1 = [t for t in trials if t.step == 1 and t.action == "add"]
+        ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
+        # the chain: the final members in the order they were found, each step as fitted when added
+        prev = base
+        found = [t for t in trials if t.decision == "taken" and t.effect in sel.members]
+        for t in found:
+            c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in sel.members])
+            chain.append(c)
+            prev = c.assessment or prev
+        if sel.members:
+            current = spec_of({s: sel.solution.value(s) for s in sel.solution.free}, sel.members, ev)
+            current_a = assess(current, ev)
+    # friction and eccentricity, on the base for the ranking and greedily on the chain's model
+    first = [try_effect(name, base_spec, base, ev, dataset) for name in others]
+    ranking += score_step(first, base) if first else []
     for step in range(MAX_CHAIN):
         cands = []
-        for name in testable:
+        for name in others:
             if name in current.effects:
                 continue
-            _progress(progress, f"step {step + 1}: trying {name}")
-            c = try_effect(name, current, current_a, ev, dataset)
-            _progress(progress, f"step {step + 1}: {name}: misfit {c.misfit_before:.4g} -> {c.misfit_after:.4g}"
-                                + (f" ({c.note})" if c.note else ""))
-            cands.append(c)
-        cands = sorted(score_step(cands, current_a), key=lambda c: -c.score)
-        if step == 0:
-            ranking = cands
-        winners = [c for c in cands if c.significant]
+            _progress(progress, f"trying {name} on top of {' + '.join(current.effects) or 'the nominal model'}")
+            cands.append(try_effect(name, current, current_a, ev, dataset))
+        winners = [c for c in sorted(score_step(cands, current_a), key=lambda c: -c.score) if c.significant]
         if not winners:
             break
-        pick = winners[0]
-        chain.append(pick)
-        current, current_a = pick.spec, pick.assessment
-    return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a)
+        chain.append(winners[0])
+        current, current_a = winners[0].spec, winners[0].assessment
+    ranking = _ranked(ranking, base)
+    return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a, tuple(trials))
+
+
+def _ranked(ranking: list[Candidate], base: Assessment) -> list[Candidate]:
+    """Every candidate with its score (the LR less the BIC penalty), best first; a response effect's
+    LR is the engine's, the others' the evidence blocks' (`score_step`)."""
+    n = sum(base.dof.values())
+    out = []
+    for c in ranking:
+        if c.assessment is None:
+            out.append(c)
+            continue
+        k = max(c.k, 1)
+        out.append(dataclasses.replace(c, k=k, n=n, score=c.lr - k * math.log(max(n, 2))))
+    return sorted(out, key=lambda c: (-c.significant, -c.score))

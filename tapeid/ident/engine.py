@@ -35,7 +35,7 @@ import numpy as np
 from tapeid.errors import ParameterError
 from tapeid.ident.fit_frequency import OK_STATUSES, _stack, ipopt_print_level, whitening
 from tapeid.ident.fit_result import TENSION_GAIN
-from tapeid.model.effects import make_effects
+from tapeid.model.effects import EFFECTS, make_effects
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.model.physics import NOMINAL_PARAMETERS, STATE_NAMES, TransportModel
@@ -157,16 +157,15 @@ class EngineProblem:
                                                       ca.jacobian(model.ode(xs, us, ps), us),
                                                       ca.jacobian(model.output(xs, us, ps), xs)])
         A, B, C = jac(x, u, p)
-        # the reel angles reach no output and the radii are the operating point (FROZEN_STATES):
-        # the same states as PlantModel.response, chosen from the structure
+        # the reel angles reach no output: the same states as PlantModel.response, from the structure
         sp_a = (np.array(ca.DM(jac.sparsity_out(0), 1)) != 0).astype(float)
         sp_c = (np.array(ca.DM(jac.sparsity_out(2), 1)) != 0).astype(float)
-        keep = output_reaching_states(sp_a, sp_c, model.state_names)
+        keep = output_reaching_states(sp_a, sp_c)
         A, B, C = A[keep, keep], B[keep, :], C[:, keep]
         xdot = model.ode(x, u, p)
         g = ca.vertcat(model.tension(x, u, p) - T0, xdot[3], xdot[4], xdot[len(STATE_NAMES):]) / T0
         # A fixed similarity (balancing at the reference plant) and the squarings for the largest
-        # norm the bounds allow (a lag at its neutral 0.1 us): numbers chosen once per build.
+        # norm the bounds allow (a lag at its neutral 1 us): numbers chosen once per build.
         ref = self._reference(plant_ref, op_ref)
         A_num = np.asarray(ca.Function("a_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [A])(*ref))
         d = balancing(A_num)
@@ -201,6 +200,7 @@ class EngineProblem:
         self.cost = cost
         self.cost_grid = cost.map("engine_cost_grid", "serial", SCREEN_POINTS, [1], [])
         self.response = ca.Function("engine_response", [w, par], [model_ri])
+        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
         J = ca.jacobian(eps, w)
         H = lam_f * ca.mtimes(J.T, J) + ca.hessian(ca.dot(lam_g, g), w)[0]
@@ -361,15 +361,23 @@ def engine_problem(freqs_hz, hold: float, plant: PlantParameters, op: OperatingP
         return _CACHE[key]
 
 
+def effect_value(slot: str, value: float) -> float:
+    """An effect slot's value within its effect's physical range (a lag the fit left at its neutral
+    1 us sits below a lag the library can model, and is as absent as that)."""
+    effect, _, name = slot.partition(".")
+    q = next(q for q in EFFECTS[effect].parameters if q.name == name)
+    return min(max(float(value), q.lower), q.upper)
+
+
 def plant_model_of(sol: Solution, plant: PlantParameters, op: OperatingPoint, hold: float,
                    velocity_average: bool, members: Sequence[str]) -> PlantModel:
     """The `PlantModel` of a solution: the fitted Table II values, and the effects of ``members``
     (effect names) with their values; the slots of absent effects are at their neutral values."""
     nominal = {s: sol.value(s) for s in ("K", "D", "beta", "Kt", "J_m")}
     fitted_plant = plant.with_values(**{k: v for k, v in nominal.items() if v != getattr(plant, k)})
-    values = {s: sol.value(s) for s in SLOTS if "." in s and s.partition(".")[0] in members}
+    values = {s: effect_value(s, sol.value(s)) for s in SLOTS if "." in s and s.partition(".")[0] in members}
     return PlantModel(fitted_plant, tuple(members), values, sol.value(TENSION_GAIN), op, hold, velocity_average)
 
 
-__all__ = ["ENGINE_EFFECTS", "EngineProblem", "LAG_NEUTRAL", "NEUTRAL", "ProblemData", "SLOTS", "Solution",
+__all__ = ["ENGINE_EFFECTS", "effect_value", "EngineProblem", "LAG_NEUTRAL", "NEUTRAL", "ProblemData", "SLOTS", "Solution",
            "TENSION_GAIN", "UNITS", "engine_problem", "neutral_value", "plant_model_of", "slot_bounds"]

@@ -208,28 +208,25 @@ def _result(problem: EngineProblem, data: ProblemData, sol: Solution, members: S
                      True, se_f, se_r, tuple(at_bound))
 
 
-def jackknife_se(problem: EngineProblem, data: ProblemData, sol: Solution, dataset: Dataset, estimator: str,
-                 band: tuple[float, float]) -> np.ndarray:
-    """Delete-one-run jackknife standard errors of the free slots (the structure-selection notes):
-    se_J^2 = (M-1)/M sum_i (theta_(i) - mean)^2, each theta_(i) one Gauss-Newton step from the
-    full-data optimum on the FRF without run i (the radii drift within and between runs; the
-    Fisher error does not see that)."""
+def leave_one_out(problem: EngineProblem, data: ProblemData, dataset: Dataset, estimator: str,
+                  select: Callable[[FrequencyResponse], FrequencyResponse]) -> tuple[ProblemData, ...]:
+    """The dataset's FRF without each of its runs in turn, reduced by ``select`` to the fitted
+    lines and packed for the engine (the jackknife's replicates); empty with fewer than 4 runs."""
     u, y, d = run_arrays(dataset, estimator)
     M = len(u)
     if M < 4:
-        return np.full(len(sol.free), np.nan)
-    est = []
+        return ()
+    out = []
     for i in range(M):
         keep = np.arange(M) != i
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            frf_i = estimate_frf_arrays(u[keep], y[keep], None if d is None else d[keep], dataset.sample_rate_hz,
-                                        estimator).select(*band)
+            frf_i = select(estimate_frf_arrays(u[keep], y[keep], None if d is None else d[keep],
+                                               dataset.sample_rate_hz, estimator))
         if len(frf_i.freqs_hz) != len(problem.freqs) or not np.allclose(frf_i.freqs_hz, problem.freqs):
-            return np.full(len(sol.free), np.nan)
-        est.append(problem.gauss_newton_step(sol, problem.with_response(data, frf_i.response, frf_i.covariance)))
-    est = np.asarray(est)
-    return np.sqrt((M - 1) / M * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
+            return ()
+        out.append(problem.with_response(data, frf_i.response, frf_i.covariance))
+    return tuple(out)
 
 
 def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
@@ -251,7 +248,8 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     progress : callable, optional
         Called with one line per stage.
     jackknife : bool
-        Also estimate the standard errors from the scatter between runs.
+        Also estimate the standard errors from the scatter between runs (the automatic selection
+        always uses that scatter to judge an effect's significance).
 
     Raises
     ------
@@ -289,13 +287,16 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     say(f"{ds.name}: building the fitting engine ({len(band.freqs_hz)} lines; once per grid)")
     problem = engine_problem(band.freqs_hz, hold, ds.plant, op)
     data = problem.data(band.response, band.covariance, ds.plant, op)
+    replicates = leave_one_out(problem, data, ds, estimator, lambda f: f.select(lo, hi)) \
+        if (jackknife or parameters == "auto") else ()
     if parameters == "auto":
-        selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"))
+        selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"),
+                            replicates=replicates)
         sel = selector.run(list(START_EFFECTS), CANDIDATES)
         members, sol, trials = sel.members, sel.solution, sel.trials
     else:
         required = [s for s in slots if "." not in s]
-        selector = Selector(problem, data, required)
+        selector = Selector(problem, data, required, replicates=replicates)
         members = tuple(effects)
         say(f"{ds.name}: fitting {', '.join(names)}")
         sol = selector.fit_start(list(members))
@@ -307,7 +308,7 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     se_runs = None
     if jackknife:
         say(f"{ds.name}: standard errors from the scatter between runs (jackknife)")
-        se_runs = jackknife_se(problem, data, sol, ds, estimator, (lo, hi))
+        se_runs = selector.jackknife(sol)
     result = _result(problem, data, sol, members, hold, op, se_runs)
     crlb = {n: float(math.sqrt(max(result.covariance[i, i], 0.0))) for i, n in enumerate(result.names)}
     return Identification(ds.name, frf, result, op, bias, tuple(trials), crlb, adequacy, tuple(members),

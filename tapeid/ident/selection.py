@@ -14,6 +14,13 @@ One engine (`tapeid.ident.engine`) and one procedure for `identify` and the diag
 3. backward elimination: each member of the final set is dropped in turn (refitted without it);
    a member whose LR of being kept is no longer significant is dropped, so the order of
    discovery cannot leave a wrong member in;
+
+   in both directions an effect must also be significant against the scatter between runs: the
+   Wald statistic of its value against its neutral one with the delete-one-run jackknife's
+   standard error (when the runs are given as replicates). The radii drift within and between
+   runs, which the model at the mean radii does not see; and it must exceed the model's
+   resolution (`RESOLUTION`: a torque ratio of 1.003 is significant on data from an independent
+   simulator with matched motors, and means nothing);
 4. the adequacy gate: the final fit's ``2 V/nu`` against its distribution (`ADEQUACY_LEVEL`), per
    channel as well, and the whiteness of the standardised residual across frequency.
 
@@ -58,6 +65,15 @@ COVARIANCE_FACTOR = 1.08
 MAX_MEMBERS = 6
 #: Relative tolerance of "a richer model ends above its parent".
 ABOVE_PARENT_TOL = 1e-7
+#: The smallest effect the selection reports, as a distance from the neutral value: below these
+#: an effect changes the response by less than the systematic error of the linearised,
+#: frozen-radius model on data from an independent simulator (a torque ratio of 1.002-1.004 was
+#: found significant on the lab and generator2 with matched motors: the radius drift over a run
+#: and the simulators' own discretisation); the tolerances of the must-show are 2 % and 0.5 ms.
+RESOLUTION: Mapping[str, float] = MappingProxyType({
+    "torque_mismatch.ratio": 0.01, "transport_delay.tau": 1e-4, "measurement_delay.tau": 1e-4,
+    "sensor_lag.tau": 1e-4, "amplifier_lag.tau": 1e-4,
+})
 #: Extra starts of a new lag [s] besides its neutral value.
 LAG_STARTS = (3e-3,)
 
@@ -138,9 +154,11 @@ class Selector:
     """Runs the selection on one dataset's `ProblemData` with an `EngineProblem`."""
 
     def __init__(self, problem: EngineProblem, data: ProblemData, required: Sequence[str],
-                 progress: Callable[[str], None] | None = None, alpha: float = ALPHA):
+                 progress: Callable[[str], None] | None = None, alpha: float = ALPHA,
+                 replicates: Sequence[ProblemData] = ()):
         self.problem, self.data = problem, data
         self.required = tuple(required)
+        self.replicates = tuple(replicates)
         self.say = progress or (lambda text: None)
         self.threshold = max(float(stats.chi2.isf(alpha, 1)), math.log(problem.n_res))
         self.trials: list[Trial] = []
@@ -154,6 +172,32 @@ class Selector:
                                  None if sol is None or not sol.ok else sol.cost, self.dof(free),
                                  "not_run" if sol is None else sol.status, lr, self.threshold, decision, note,
                                  None if parent is None else parent.cost))
+
+    def jackknife(self, sol: Solution) -> np.ndarray:
+        """Delete-one-run jackknife standard errors of ``sol``'s free slots (NaN without replicates):
+        se_J^2 = (M-1)/M sum_i (theta_(i) - mean)^2, each theta_(i) one Gauss-Newton step from
+        ``sol`` on the data without run i."""
+        M = len(self.replicates)
+        if M < 4:
+            return np.full(len(sol.free), np.nan)
+        est = np.array([self.problem.gauss_newton_step(sol, d) for d in self.replicates])
+        return np.sqrt((M - 1) / M * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
+
+    def wald(self, sol: Solution, effect: str, se_runs: np.ndarray | None = None) -> float:
+        """((value - neutral)/se_runs)^2 of the effect's slot: its significance against the scatter
+        between runs (inf without replicates, so that the likelihood ratio alone decides)."""
+        se = self.jackknife(sol) if se_runs is None else se_runs
+        out = math.inf
+        for slot in CANDIDATE_SLOTS[effect]:
+            i = sol.free.index(slot)
+            if np.isfinite(se[i]) and se[i] > 0:
+                out = min(out, ((sol.value(slot) - neutral_value(slot, self.data.plant)) / se[i]) ** 2)
+        return out
+
+    def resolved(self, sol: Solution, effect: str) -> bool:
+        """The effect's value lies beyond `RESOLUTION` from its neutral value."""
+        return all(abs(sol.value(s) - neutral_value(s, self.data.plant)) > RESOLUTION.get(s, 0.0)
+                   for s in CANDIDATE_SLOTS[effect])
 
     def best_of(self, starts: Sequence[Mapping[str, float]], free: Sequence[str]) -> tuple[Solution | None, list[Solution]]:
         sols = [self.problem.solve(self.data, st, free) for st in starts]
@@ -232,16 +276,33 @@ class Selector:
             if not results:
                 break
             results.sort(key=lambda r: -r[0])
-            lr, effect, sol = results[0]
+            # the best candidate by LR that is also significant against the scatter between runs
+            pick, notes = None, {}
             for lr_i, eff_i, sol_i in results:
-                taken = eff_i == effect and lr_i > self.threshold
+                if lr_i <= self.threshold:
+                    notes[eff_i] = f"LR {lr_i:.3g} <= {self.threshold:.3g}"
+                    continue
+                if pick is not None:
+                    notes[eff_i] = f"LR {lr_i:.3g} below {pick[1]}'s {pick[0]:.3g}"
+                    continue
+                if not self.resolved(sol_i, eff_i):
+                    notes[eff_i] = (f"LR {lr_i:.3g}, but its value is within the resolution of the model "
+                                    f"({', '.join(f'{s} = {sol_i.value(s):.4g}' for s in CANDIDATE_SLOTS[eff_i])})")
+                    continue
+                w = self.wald(sol_i, eff_i)
+                if w <= self.threshold:
+                    notes[eff_i] = (f"LR {lr_i:.3g}, but its value is within the scatter between runs "
+                                    f"(jackknife Wald {w:.3g} <= {self.threshold:.3g})")
+                    continue
+                pick = (lr_i, eff_i, sol_i)
+            for lr_i, eff_i, sol_i in results:
+                taken = pick is not None and eff_i == pick[1]
                 self._record(step, "add", eff_i, members + [eff_i], sol_i, lr_i, "taken" if taken else "rejected",
-                             "" if taken else (f"LR {lr_i:.3g} <= {self.threshold:.3g}" if lr_i <= self.threshold
-                                               else f"LR {lr_i:.3g} below {effect}'s {lr:.3g}"), current)
-            if lr <= self.threshold:
+                             notes.get(eff_i, ""), current)
+            if pick is None:
                 break
-            members.append(effect)
-            current = sol
+            members.append(pick[1])
+            current = pick[2]
         members, current = self.eliminate(members, current, step + 1)
         return SelectionResult(tuple(members), self.required, current, self.dof(current.free), tuple(self.trials))
 
@@ -249,6 +310,7 @@ class Selector:
         """Backward elimination: drop the least significant member while it is not significant."""
         while True:
             disp = max(1.0, 2 * current.cost / self.dof(current.free))
+            se_runs = self.jackknife(current)
             worst = None
             for m in members:
                 rest = [x for x in members if x != m]
@@ -263,10 +325,13 @@ class Selector:
                                  current)
                     continue
                 lr = 2 * (sol.cost - current.cost) / disp
-                if worst is None or lr < worst[0]:
-                    worst = (lr, m, rest, sol)
-                self._record(step, "drop", m, rest, sol, lr, "kept" if lr > self.threshold else "dropped",
-                             f"LR of keeping {m}: {lr:.3g}", current)
+                w = self.wald(current, m, se_runs)
+                evidence = min(lr, w) if self.resolved(current, m) else 0.0
+                if worst is None or evidence < worst[0]:
+                    worst = (evidence, m, rest, sol)
+                self._record(step, "drop", m, rest, sol, lr, "kept" if evidence > self.threshold else "dropped",
+                             f"LR of keeping {m}: {lr:.3g}" + (f", jackknife Wald {w:.3g}" if math.isfinite(w) else ""),
+                             current)
             if worst is None or worst[0] > self.threshold:
                 return members, current
             _, m, members, current = worst

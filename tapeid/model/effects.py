@@ -72,6 +72,22 @@ def air_spring_constant(K: float, K_eff: float, speed: float, tension: float) ->
     return 1.0 / (1.0 / K + float(air_compliance_steady(speed, tension, c_ref)))
 
 
+def air_reference_K_eff(K: float, K_op: float, speed: float, tension: float) -> float:
+    """The inverse of `air_spring_constant`: the ``K_eff`` (defined at 5 m/s, 0.28 N) whose steady
+    film gives the spring constant ``K_op`` [N/m] at ``speed`` [m/s] and ``tension`` [N].
+
+    A spring constant at or above K means no air (``K_eff = K``); at rest no K_op < K can be
+    reached and the reference value is returned as the largest film the law allows (1 N/m).
+    """
+    factor = float(air_compliance_steady(speed, tension, 1.0))  # c_ss per unit c_ref
+    c = 1.0 / K_op - 1.0 / K
+    if c <= 0.0:
+        return float(K)
+    if factor <= 0.0:
+        return 1.0
+    return 1.0 / (1.0 / K + c / factor)
+
+
 def _check(effect: str, q: EffectParameter, value: object) -> float:
     """``value`` as a float, or `ParameterError` naming the effect, parameter, value and range."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \

@@ -25,22 +25,15 @@ from tapeid.model.physics import TransportModel
 from tapeid.model.sampled import sampled_response
 
 
-#: States held at their operating values in the small-signal response: the reel radii change by
-#: one tape thickness per revolution (eqs. (1)-(2)), so over a run they are the operating point,
-#: not dynamics (the paper's section II-C neglects the terms in epsilon likewise).
-FROZEN_STATES: tuple[str, ...] = ("r1", "r2")
-
-
-def output_reaching_states(A: np.ndarray, C: np.ndarray, state_names=None) -> list[int]:
-    """Indices of the states that reach an output (directly or through other states), less the
-    `FROZEN_STATES` when ``state_names`` are given.
+def output_reaching_states(A: np.ndarray, C: np.ndarray) -> list[int]:
+    """Indices of the states that reach an output (directly or through other states).
 
     The reel angles, for instance, reach neither output of an untouched model and are dropped
     before a state-space response is computed (their integrators would only add poles at 0).
+    The radii stay: their epsilon terms (eqs. (1)-(2)) shift the low-frequency response of the two
+    reels differently by a few tenths of a per cent at 2 Hz, which a fit would otherwise read as
+    a torque-constant ratio of 1.002.
     """
-    frozen = {i for i, n in enumerate(state_names or ()) if n in FROZEN_STATES}
-    A = np.where(np.isin(np.arange(A.shape[1]), sorted(frozen))[None, :], 0.0, A)
-    C = np.where(np.isin(np.arange(C.shape[1]), sorted(frozen))[None, :], 0.0, C)
     keep = set(np.flatnonzero(np.any(C != 0, axis=0)).tolist())
     changed = True
     while changed:
@@ -49,7 +42,7 @@ def output_reaching_states(A: np.ndarray, C: np.ndarray, state_names=None) -> li
             if j not in keep and np.any(A[sorted(keep), j] != 0):
                 keep.add(j)
                 changed = True
-    return sorted(keep - frozen)
+    return sorted(keep)
 
 
 @dataclass(frozen=True)
@@ -128,7 +121,7 @@ class PlantModel:
         lin = self.linear(op)
         if not (sampled and self.hold):
             return lin.frequency_response(freqs_hz)
-        keep = output_reaching_states(lin.A, lin.C, lin.state_names)
+        keep = output_reaching_states(lin.A, lin.C)
         A, B, C = lin.A[np.ix_(keep, keep)], lin.B[keep], lin.C[:, keep]
         return sampled_response(A, B, C, lin.D, freqs_hz, self.hold, lin.delay, lin.delay + lin.output_delay,
                                 self.velocity_average)
