@@ -20,8 +20,19 @@ def _umask() -> int:
     return mask
 
 
-#: Mode of the files written (mkstemp makes 0600; a report is as readable as any other file).
+#: Mode of the files written at import (mkstemp makes 0600; a report is as readable as any other
+#: file). The writers read the umask at each call (`file_mode`), so a later umask is honoured.
 FILE_MODE = 0o666 & ~_umask()
+
+
+def file_mode() -> int:
+    """0666 minus the current umask: the mode ``open()`` would give a new file."""
+    return 0o666 & ~_umask()
+
+
+def folder_mode() -> int:
+    """0777 minus the current umask: the mode ``mkdir`` would give a new folder."""
+    return 0o777 & ~_umask()
 
 
 @contextlib.contextmanager
@@ -41,7 +52,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, FILE_MODE)
+        os.chmod(tmp, file_mode())
         os.replace(tmp, dest)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

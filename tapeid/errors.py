@@ -24,3 +24,11 @@ class SolverError(TapeidError, RuntimeError):
     def __init__(self, message: str, status: str | None = None):
         super().__init__(message if status is None else f"{message} (solver status: {status})")
         self.status = status
+
+
+class OutputError(TapeidError):
+    """An output that cannot or must not be written: unwritable, in use, or a file tapeid did not write."""
+
+
+class OutputExistsError(OutputError, FileExistsError):
+    """An output that exists where the caller did not ask to replace it."""

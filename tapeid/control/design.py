@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -445,28 +444,23 @@ def design_to_dict(design: ControllerDesign) -> dict[str, Any]:
     }
 
 
-def save_design(design: ControllerDesign, path: str | os.PathLike) -> Path:
+def save_design(design: ControllerDesign, path: str | os.PathLike, owner: str | None = None) -> Path:
     """Write ``design`` as TOML atomically (temporary file in the same folder, then rename).
 
     The written file loads back to an equal design (up to floating-point rounding of the factor
-    conversion).
+    conversion). ``owner`` (e.g. ``"tapeid tune"``) puts tapeid's ownership marker on the first
+    line (`tapeid.outputs.mark`), so that a later run may replace this file and no other. The file
+    gets the mode of the umask (``0666 & ~umask``).
     """
     import tomli_w
+
+    from tapeid.atomic import write_text
+    from tapeid.outputs import mark
 
     path = Path(path)
     text = tomli_w.dumps(design_to_dict(design))
     design_from_dict(tomllib.loads(text), str(path))  # never write a file we would refuse to read
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_text(path, mark(text, owner) if owner else text)
 
 
 # --------------------------------------------------------------------------- run-time laws of a design

@@ -26,11 +26,15 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from tapeid.errors import DatasetError, ParameterError
+from tapeid.atomic import folder_mode
+from tapeid.errors import DatasetError, OutputExistsError, ParameterError
 from tapeid.files import read_toml
+from tapeid.outputs import check_dataset_folder, record
 from tapeid.model.parameters import PlantParameters
 
 FORMAT = "tapeid-dataset/1"
+#: The keys and tables of dataset.toml (``shared/spec/dataset-format.md``); any other is refused.
+TOP_LEVEL_KEYS = ("format", "name", "sample_rate_hz", "notes", "plant", "operating_point", "truth", "run")
 KINDS = ("noise_injection", "startup", "steady", "fault", "other")
 REQUIRED_COLUMNS = ("t", "u1", "u2", "omega1", "omega2", "T")
 OPTIONAL_COLUMNS = ("d1", "d2", "theta1", "theta2", "V", "r1", "r2", "v_ref", "T_ref")
@@ -276,6 +280,8 @@ def _read_csv(csv_path: Path) -> tuple[list[str], np.ndarray]:
                 f"{', '.join(header)}{_suggest(name, header)}; required columns are "
                 f"{', '.join(REQUIRED_COLUMNS)}"
             )
+    if not any(line.strip() for line in text.splitlines()[1:]):
+        raise DatasetError(f"{csv_path}: no data rows after the header")
     try:
         data = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2, dtype=float,
                           encoding=None)
@@ -290,7 +296,7 @@ def _read_csv(csv_path: Path) -> tuple[list[str], np.ndarray]:
         row, col = np.argwhere(bad)[0]
         raise DatasetError(
             f"{csv_path}: data row {row + 1} (line {row + 2}), column {header[col]!r}: sample is "
-            f"{data[row, col]!r}, expected a finite number"
+            f"{float(data[row, col])}, expected a finite number"
         )
     return header, data
 
@@ -310,15 +316,15 @@ def check_clock(t: np.ndarray, fs: float, where: str, sample_label=None) -> None
     if nonpos.size:
         i = nonpos[0] + 1  # 0-based index of the offending sample
         raise DatasetError(
-            f"{where}: {label(i)}, column 't': t = {t[i]!r} s does not "
-            f"increase (the previous sample has t = {t[i - 1]!r} s); t must be strictly increasing"
+            f"{where}: {label(i)}, column 't': t = {float(t[i])!r} s does not "
+            f"increase (the previous sample has t = {float(t[i - 1])!r} s); t must be strictly increasing"
         )
     step = float(np.median(dt))
     off = np.flatnonzero(np.abs(dt - step) > CLOCK_STEP_RTOL * step)
     if off.size:
         i = off[0] + 1
         raise DatasetError(
-            f"{where}: {label(i)}, column 't': step {dt[i - 1]!r} s from "
+            f"{where}: {label(i)}, column 't': step {float(dt[i - 1])!r} s from "
             f"the previous sample differs from the run's median step {step!r} s by more than "
             f"{100 * CLOCK_STEP_RTOL:g} %; the clock must be uniform (a dropped, repeated or "
             f"late sample?)"
@@ -405,6 +411,15 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
                            f"dataset.toml and one CSV per run")
     doc = read_toml(toml_path, "dataset description", DatasetError)
 
+    unknown = [k for k in doc if k not in TOP_LEVEL_KEYS]
+    if unknown:
+        k = unknown[0]
+        kind = "table" if isinstance(doc[k], (dict, list)) else "key"
+        close = difflib.get_close_matches(k, TOP_LEVEL_KEYS, n=1, cutoff=0.6)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        extra = "; a [mat] table is read by tapeid.data.matlab.load_mat_dataset" if k == "mat" else ""
+        raise DatasetError(f"{toml_path}: unknown {kind} {k!r}{hint}; valid keys and tables are "
+                           f"{', '.join(TOP_LEVEL_KEYS)}{extra}")
     if "format" not in doc:
         raise DatasetError(f"{toml_path}: missing the required key 'format'; expected "
                            f"format = {FORMAT!r} as the first line")
@@ -531,9 +546,9 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
     if not isinstance(digits, int) or not 9 <= digits <= 17:
         raise ParameterError(f"digits must be an integer in 9..17, got {digits!r}")
     if dest.exists() and not overwrite:
-        raise FileExistsError(f"{dest} already exists (pass overwrite=True to replace it)")
-    if dest.exists() and not (dest / "dataset.toml").is_file() and any(dest.iterdir()):
-        raise FileExistsError(f"{dest} exists and is not a dataset folder; refusing to replace it")
+        raise OutputExistsError(f"{dest} already exists (pass overwrite=True to replace it)")
+    if dest.exists():  # replaced only when every file in it is one tapeid wrote (tapeid.outputs)
+        check_dataset_folder("dataset", dest, overwrite=True)
     doc: dict[str, Any] = {"format": FORMAT, "name": name, "sample_rate_hz": float(sample_rate_hz)}
     if notes is not None:
         doc["notes"] = notes
@@ -572,6 +587,8 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
                 np.savetxt(fh, table, fmt=fmt, delimiter=",")
         (tmp / "dataset.toml").write_text(tomli_w.dumps(doc), encoding="utf-8")
         load_dataset(tmp)  # never publish a dataset that the reader would refuse
+        record(tmp)  # the manifest: which files tapeid wrote, with their hashes
+        os.chmod(tmp, folder_mode())  # mkdtemp makes 0700; a dataset is as readable as any folder
         if dest.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
             os.replace(dest, old / "d")

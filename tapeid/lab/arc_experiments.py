@@ -23,7 +23,7 @@ from tapeid.control.runtime import raised_cosine
 from tapeid.data.dataset import write_dataset
 from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoopResult, check_radii_range
-from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab
+from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
 from tapeid.lab.measurement import NoiseLevels
 from tapeid.model.parameters import OperatingPoint
 
@@ -137,7 +137,8 @@ def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed
                           arc_k=list(arc.k) if arc else [], arc_phi_deg=list(arc.phi_deg) if arc else [],
                           arc_schedule=[list(r) for r in (arc.schedule or ())] if arc else [])
         notes = (f"Virtual-lab steady running with adaptive ripple cancellation (section IV) "
-                 f"{'on' if arc else 'off'} at {speed:g} m/s from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm.")
+                 f"{'on' if arc else 'off'} at {speed:g} m/s from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm."
+                 + plant_note(lab))
         path = write_dataset(output, name or "arc", lab.design.sample_rate_hz, [(meta, {"t": res.t, **{c: res[c] for c in cols}})],
                              plant=lab.plant.as_dict(), operating_point={"speed": speed, "tension": lab.design.reference.tension_n},
                              truth=truth, notes=notes, overwrite=overwrite, digits=9)

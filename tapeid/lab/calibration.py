@@ -39,6 +39,11 @@ PAPER_FIG4_EFFECTS: tuple[str, ...] = (
     "sensor_lag:tau=0.006",
     "amplifier_lag:tau=0.003",
 )
+#: The reel eccentricity whose once-per-revolution tension ripple the ARC experiments cancel (section IV;
+#: 20 um on both reels): the lab's ``--experiment arc`` adds it to the Fig. 4 plant by default.
+ARC_ECCENTRICITY = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
+#: The default plant of ``tapeid lab run --experiment arc``: the Fig. 4 plant with `ARC_ECCENTRICITY`.
+PAPER_ARC_EFFECTS: tuple[str, ...] = (*PAPER_FIG4_EFFECTS, ARC_ECCENTRICITY)
 #: The operating point of Fig. 4: r1 = 13 mm, r2 = 19 mm, 5 m/s, 0.28 N.
 PAPER_FIG4_OPERATING_POINT = OperatingPoint(r1=0.013, r2=0.019, speed=5.0, tension=0.28)
 #: The paper's tension-loop crossover [rad/s] (section III-B).

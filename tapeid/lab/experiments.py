@@ -99,10 +99,12 @@ class Lab:
     plant: PlantParameters
     effect_options: tuple[str, ...]
     closed_loop: ClosedLoop
+    #: Which plant this is, in words (`describe_plant`); written into the dataset's notes when set.
+    label: str = ""
 
     @classmethod
     def create(cls, design: ControllerDesign, effects: Sequence[str] = (), plant: PlantParameters | None = None,
-               sensor_gain: float | None = None, compile: bool = True) -> "Lab":
+               sensor_gain: float | None = None, compile: bool = True, label: str = "") -> "Lab":
         """``effects``: options ``NAME[:param=value,...]`` (`tapeid.model.effects.parse_effect_option`).
 
         ``sensor_gain`` [V/N] replaces the design's ``tension_sensor_gain`` when given.
@@ -117,7 +119,7 @@ class Lab:
         plant = plant or PlantParameters()
         objs, values = build_effects(effects)
         model = TransportModel(objs)
-        return cls(design, plant, tuple(effects), ClosedLoop(model, design, plant, values, compile=compile))
+        return cls(design, plant, tuple(effects), ClosedLoop(model, design, plant, values, compile=compile), label)
 
     @property
     def model(self) -> TransportModel:
@@ -169,6 +171,26 @@ def _columns(res: ClosedLoopResult, kind: str) -> dict[str, np.ndarray]:
     return {"t": res.t, **{c: res[c] for c in DATASET_COLUMNS[kind]}}
 
 
+def describe_plant(effects: Sequence[str]) -> str:
+    """The plant of a lab in words: the calibrated Fig. 4 plant, the bare model, or the effects given."""
+    from tapeid.lab.calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
+
+    effects = tuple(effects)
+    if effects == tuple(PAPER_FIG4_EFFECTS):
+        return ("the calibrated Fig. 4 plant (tapeid/lab/calibration.py: " + ", ".join(effects) + ")")
+    if effects == tuple(PAPER_ARC_EFFECTS):
+        return ("the calibrated Fig. 4 plant with the reel eccentricity of the ARC experiments "
+                "(tapeid/lab/calibration.py: " + ", ".join(effects) + ")")
+    if not effects:
+        return "the nominal model of section II (no unmodelled effect)"
+    return "the model of section II with " + ", ".join(effects)
+
+
+def plant_note(lab: Lab) -> str:
+    """`Lab.label` as a sentence of the dataset's notes ("" when unset)."""
+    return f" Plant: {lab.label}." if lab.label else ""
+
+
 def _write(lab: Lab, output, name: str, kind: str, results: Sequence[ClosedLoopResult], truth: dict,
            op: Mapping[str, float], notes: str, overwrite: bool) -> Path:
     runs = []
@@ -181,6 +203,7 @@ def _write(lab: Lab, output, name: str, kind: str, results: Sequence[ClosedLoopR
     if events:
         notes += (" WARNING: this dataset holds slack or over-tension events (section V-B); it is not good data: "
                   + "; ".join(e.describe() for e in events[:10]) + (" ..." if len(events) > 10 else ""))
+    notes += plant_note(lab)
     plant = lab.plant.as_dict()
     return write_dataset(output, name, lab.design.sample_rate_hz, runs, plant=plant, operating_point=op,
                          truth=truth, notes=notes, overwrite=overwrite, digits=9)

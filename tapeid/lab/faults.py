@@ -43,12 +43,13 @@ from tapeid.data.dataset import write_dataset
 from tapeid.errors import ParameterError
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.closedloop import FAULT_ROWS, ClosedLoop, ClosedLoopResult
-from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab
+from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
 from tapeid.lab.measurement import NoiseLevels
 from tapeid.model.effects import build_effects
 from tapeid.model.faults import GuideStiction
 from tapeid.model.parameters import PlantParameters
 from tapeid.model.physics import TransportModel
+from tapeid.outputs import record
 
 FAULTS = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
 #: Default time of each fault [s]: in mid-run, or present at power-up.
@@ -115,7 +116,7 @@ class FaultResult:
 
 def fault_lab(design: ControllerDesign, effects: Sequence[str] = PAPER_FIG4_EFFECTS,
               plant: PlantParameters | None = None, compile: bool = True,
-              stiction_n: float = GUIDE_STICTION_N) -> Lab:
+              stiction_n: float = GUIDE_STICTION_N, label: str = "") -> Lab:
     """A `Lab` whose model carries the (disengaged) guide-stiction effect, so that every fault can
     be switched on; with no fault it runs exactly as ``Lab.create(design, effects)``."""
     if isinstance(effects, str):
@@ -124,7 +125,7 @@ def fault_lab(design: ControllerDesign, effects: Sequence[str] = PAPER_FIG4_EFFE
     objs, values = build_effects(effects)
     values.update({f"{GuideStiction.name}.F_s": stiction_n, f"{GuideStiction.name}.{GuideStiction.switch}": 0.0})
     model = TransportModel([*objs, GuideStiction()])
-    return Lab(design, plant, tuple(effects), ClosedLoop(model, design, plant, values, compile=compile))
+    return Lab(design, plant, tuple(effects), ClosedLoop(model, design, plant, values, compile=compile), label)
 
 
 def check_fault(name: object, at_s: object, duration_s: float) -> tuple[str, float]:
@@ -309,7 +310,8 @@ def _write(lab: Lab, out: Path, name: str, result: FaultResult, init_record: dic
                       events=[e.__dict__ for e in result.events])
     notes = (f"Virtual-lab fault experiment (section V): {result.fault or 'no fault'} at {result.at_s:g} s. "
              f"Run 0 holds the initialisation tests (section V-A); run 1, when the drive started, the "
-             f"start-and-run with the run-time tests on (section V-B). The checks that fired are in events.csv.")
+             f"start-and-run with the run-time tests on (section V-B). The checks that fired are in events.csv."
+             + plant_note(lab))
     path = write_dataset(out, name, lab.design.sample_rate_hz, runs, plant=lab.plant.as_dict(),
                          operating_point={"speed": lab.design.reference.speed_m_s,
                                           "tension": lab.design.reference.tension_n},
@@ -319,6 +321,7 @@ def _write(lab: Lab, out: Path, name: str, result: FaultResult, init_record: dic
         w.writerow(EVENT_COLUMNS)
         for e in result.events:
             w.writerow([f"{e.t:.6f}", e.test, e.fault, e.action])
+    record(path, ["events.csv"])  # tapeid wrote it: a later --overwrite may replace it
     return path
 
 
