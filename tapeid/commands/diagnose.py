@@ -10,33 +10,46 @@ Exit status of ``diagnose``: 0 with an answer, 3 when the data cannot support a 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
-import sys
 from pathlib import Path
 
-from tapeid.atomic import write_json
-from tapeid.data import load_dataset
-from tapeid.diagnose import diagnose
-from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck
-from tapeid.diagnose.plots import save_figures
+from tapeid.commands.common import add_json, add_overwrite, add_quiet, positive_int, progress_for
 
 EXIT_INADEQUATE = 3
+#: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.diagnose.plots.save_figures`).
+OUTPUT_FILES = ("diagnosis.json", "diagnosis-channels.png", "diagnosis-shrink.png",
+                "diagnosis-residual-spectrum.png")
 
 
-def _progress(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
+def _claim(args: argparse.Namespace, names, **kw):
+    from tapeid import outputs
+
+    if not args.output:
+        return contextlib.nullcontext(None)
+    return outputs.claim_folder("-o", args.output, names, overwrite=args.overwrite, **kw)
 
 
 def _cmd_diagnose(args: argparse.Namespace) -> int:
-    d = diagnose(load_dataset(args.dataset), progress=None if args.quiet else _progress)
+    with _claim(args, OUTPUT_FILES, inputs=[args.dataset]) as out:
+        return _diagnose(args, out)
+
+
+def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
+    from tapeid import outputs
+    from tapeid.atomic import write_json
+    from tapeid.data import load_dataset
+    from tapeid.diagnose import diagnose
+    from tapeid.diagnose.plots import save_figures
+
+    d = diagnose(load_dataset(args.dataset), progress=progress_for(args))
     report = d.to_json()
     files = []
-    if args.output:
-        out = Path(args.output)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         write_json(out / "diagnosis.json", report)
         files = [str(out / "diagnosis.json")] + [str(p) for p in save_figures(d, out)]
+        outputs.record(out, files)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -47,14 +60,28 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
 
 def _cmd_blindcheck(args: argparse.Namespace) -> int:
-    work = Path(args.output) / "cases" if args.output else None
+    with _claim(args, ("blindcheck.json",), prefixes=("cases",)) as out:
+        return _blindcheck(args, out)
+
+
+def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
+    import shutil
+
+    from tapeid import outputs
+    from tapeid.atomic import write_json
+    from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck
+
+    work = out / "cases" if out is not None else None
+    if work is not None and work.is_dir():  # checked by _claim: only tapeid's own earlier cases
+        shutil.rmtree(work)
     generator = functools.partial(lab_generator, design=args.design) if args.design else None
     res = run_blindcheck(args.cases, args.seed, generator=generator, workdir=work,
-                         progress=None if args.quiet else _progress, keep=args.output is not None)
+                         progress=progress_for(args), keep=out is not None)
     report = res.to_json()
-    if args.output:
-        Path(args.output).mkdir(parents=True, exist_ok=True)
-        write_json(Path(args.output) / "blindcheck.json", report)
+    if out is not None:
+        write_json(out / "blindcheck.json", report)
+        outputs.record(out, [out / "blindcheck.json",
+                             *(p for p in work.rglob("*") if p.is_file())])
     print(json.dumps(report, indent=2) if args.json else res.summary())
     return 0
 
@@ -64,17 +91,19 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("diagnose", help="where the nominal model misses a dataset, which effect explains it",
                               description=__doc__.splitlines()[0])
     p.add_argument("dataset", help="dataset folder (tapeid dataset format)")
-    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    add_json(p, "the report")
     p.add_argument("-o", "--output", help="folder for diagnosis.json and the figures")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_quiet(p)
+    add_overwrite(p)
     p.set_defaults(func=_cmd_diagnose)
     b = subparsers.add_parser("blindcheck", help="diagnose lab datasets with random hidden effects and score it",
                               description="The blind check of the diagnosis (truth kept from it).")
-    b.add_argument("--cases", type=int, default=24, help="number of datasets (default 24)")
+    b.add_argument("--cases", type=positive_int, default=24, help="number of datasets, at least 1 (default 24)")
     b.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
     b.add_argument("-o", "--output", help="folder for the cases and blindcheck.json (default: a temporary one)")
-    b.add_argument("--json", action="store_true", help="print the scores as JSON")
-    b.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_json(b, "the scores")
+    add_quiet(b)
+    add_overwrite(b)
     b.add_argument("--design", default=None,
                    help="controller design the lab runs (default: design/paper.toml of the current folder or source tree)")
     b.set_defaults(func=_cmd_blindcheck)

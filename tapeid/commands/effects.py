@@ -8,8 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 
-from tapeid.model.effects import EFFECTS, describe_effects
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``tapeid lab effects``."""
@@ -27,6 +25,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def effects_table() -> list[dict]:
     """The library as JSON-ready data: one entry per effect with its parameter rows."""
+    from tapeid.model.effects import EFFECTS, describe_effects
+
     rows = describe_effects()
     return [
         {"name": name, "description": cls.description, "reported": list(cls.reported),

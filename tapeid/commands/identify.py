@@ -8,10 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-from tapeid.ident.identify import DEFAULT_BAND_HZ, Identification, identify, write_identification
+from tapeid.commands.common import add_json, add_overwrite, add_quiet, progress_for
+
+#: `tapeid.ident.identify.DEFAULT_BAND_HZ`, repeated so that ``--help`` needs no numerical import
+#: (tests/test_cli.py checks that they agree).
+DEFAULT_BAND_HZ = (2.0, 150.0)
+#: The files ``-o`` receives (`tapeid.ident.identify.write_identification`).
+OUTPUT_FILES = ("frf.npz", "frf.csv", "fit.json", "bode.png", "coherence.png")
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -21,7 +26,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset folder (tapeid-dataset/1) with noise_injection runs")
     p.add_argument("-o", "--output", default=None,
                    help="folder for frf.npz, frf.csv, fit.json, bode.png, coherence.png (default: none written)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json(p)
+    add_quiet(p)
+    add_overwrite(p)
     p.add_argument("--estimator", choices=("instrumented", "direct"), default="instrumented",
                    help="instrumented (uses the logged injection d; default) or the paper's direct estimator")
     p.add_argument("--fit", default="auto",
@@ -33,7 +40,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def summary_table(ident: Identification) -> str:
+def summary_table(ident) -> str:
     """Text: the fitted parameters with standard errors and CRLB, the mode and the fit's figures."""
     fit = ident.fit
     op = ident.operating_point
@@ -54,10 +61,25 @@ def summary_table(ident: Identification) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tapeid import outputs
+
+    if not args.output:
+        return _run(args, None)
+    with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
+                              inputs=[args.dataset]) as out:
+        return _run(args, out)
+
+
+def _run(args: argparse.Namespace, out: Path | None) -> int:
+    from tapeid import outputs
+    from tapeid.ident.identify import identify, write_identification
+
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
     ident = identify(args.dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
-                     progress=lambda text: print(text, file=sys.stderr, flush=True))
-    files = write_identification(ident, Path(args.output)) if args.output else {}
+                     progress=progress_for(args))
+    files = write_identification(ident, out) if out is not None else {}
+    if out is not None:
+        outputs.record(out, files.values())
     if args.json:
         doc = ident.to_json()
         doc["files"] = files

@@ -9,14 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
-from tapeid.control.design import save_design
-from tapeid.tune.plant import load_fit
-from tapeid.tune.spec import load_spec
-from tapeid.tune.tuner import TuneResult, plant_set_for, tune
-from tapeid.tune.verify import Verification
+from tapeid.commands.common import add_json, add_overwrite, add_quiet, progress_for
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -26,7 +21,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("spec", help="tuning spec (tapeid-tune/1 TOML, e.g. design/tune.toml)")
     p.add_argument("--plant", required=True, help="fitted plant: the JSON of 'tapeid identify --json'")
     p.add_argument("-o", "--output", default=None, help="tuned design file (default: tuned-<spec name>.toml)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json(p)
+    add_quiet(p)
+    add_overwrite(p)
     p.set_defaults(func=run)
     return p
 
@@ -35,7 +32,7 @@ def _f(v: float, fmt: str) -> str:
     return format(v, fmt) if math.isfinite(v) else "inf"
 
 
-def margin_table(title: str, check: Verification) -> str:
+def margin_table(title: str, check) -> str:
     """Text table: case, loop, radius, crossover, PM, GM, Ms, disk margin ("nominal": the fit at
     the design's gains; the other cases of the spec's [[plant.case]] after it)."""
     lines = [title, f"  {'case':<23}{'loop':<14}{'radius':<15}{'w_c [rad/s]':>12}{'PM [deg]':>10}{'GM [dB]':>9}"
@@ -49,13 +46,20 @@ def margin_table(title: str, check: Verification) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tapeid import outputs
+    from tapeid.control.design import save_design
+    from tapeid.tune.plant import load_fit
+    from tapeid.tune.spec import load_spec
+    from tapeid.tune.tuner import plant_set_for, tune
+
     spec = load_spec(args.spec)
-    fit = load_fit(args.plant)
-    plants = plant_set_for(spec, fit, args.plant)
-    progress = (lambda s: print(f"tapeid tune: {s}", file=sys.stderr))
-    result = tune(spec, plants, progress)
     out = Path(args.output) if args.output else Path(f"tuned-{spec.name}.toml")
-    save_design(result.tuned, out)
+    with outputs.claim_file("-o", out, overwrite=args.overwrite, inputs=[args.spec, args.plant, spec.start_path]):
+        fit = load_fit(args.plant)
+        plants = plant_set_for(spec, fit, args.plant)
+        progress = progress_for(args, "tapeid tune: ") or (lambda s: None)
+        result = tune(spec, plants, progress)
+        save_design(result.tuned, out, owner="tapeid tune")
     if args.json:
         print(json.dumps(result.to_json(str(out)), indent=2))
         return 0

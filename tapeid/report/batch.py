@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import os
 import resource
@@ -34,7 +35,7 @@ from tapeid import __version__
 from tapeid.errors import ParameterError
 from tapeid.ident.fit import resolve_parameters
 from tapeid.model.parameters import PlantParameters
-from tapeid import atomic
+from tapeid import atomic, outputs
 from tapeid.report import index
 from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
 from tapeid.report.progress import NullProgress, Progress
@@ -42,6 +43,9 @@ from tapeid.report.writer import write_report
 
 STATE_FILE = ".tapeid-state.json"
 _CHUNK = 1 << 20
+#: The files of one report folder (`tapeid.report.writer.write_report`; ``figures/`` besides).
+REPORT_FILES = ("report.json", "report.html", "report.pdf", "frf.csv", "frf.npz", "model.mat", STATE_FILE)
+INDEX_FILES = ("index.json", "index.html")
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,37 @@ def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> 
     return items
 
 
+def check_outputs(items: Sequence[WorkItem], out_dir: str | os.PathLike, datasets: Sequence[str | os.PathLike] = (),
+                  flag: str = "-o") -> None:
+    """Refuse, before any work, an output folder tapeid must not write (`tapeid.outputs.check_folder`):
+    unwritable, inside a dataset of the batch, or holding an index or report file tapeid did not
+    write (a hand-written ``index.html`` or ``<dataset>/report.html`` is named, never replaced)."""
+    out = Path(out_dir)
+    inputs = [*datasets, *(it.path for it in items)]
+    outputs.check_folder(flag, out, INDEX_FILES, inputs=inputs, resumable=True)
+    for it in items:
+        outputs.check_folder(flag, out / it.name, REPORT_FILES, prefixes=("figures",), resumable=True)
+
+
+def check_band(items: Sequence[WorkItem], settings: Settings) -> None:
+    """Refuse an ``fmax`` at or above the Nyquist frequency of a dataset of the batch, or at or
+    below the band's lower end (`ParameterError`, before any work). A dataset whose sample rate
+    cannot be read is left to its own report (it fails there, named)."""
+    from tapeid.files import read_toml
+
+    fmax = settings.fmax_hz
+    for it in items:
+        toml = Path(it.path) / "dataset.toml"
+        try:
+            fs = read_toml(toml, "dataset description", ParameterError).get("sample_rate_hz")
+        except ParameterError:
+            continue
+        if isinstance(fs, (int, float)) and not isinstance(fs, bool) and math.isfinite(fs) and fs > 0 \
+                and fmax >= fs / 2:
+            raise ParameterError(f"--fmax {fmax:g} Hz: at or above the Nyquist frequency {fs / 2:g} Hz of "
+                                 f"{it.path} (sample_rate_hz = {fs:g}); give --fmax below {fs / 2:g}")
+
+
 def content_hash(path: Path, settings: Settings, stages: Sequence[Stage]) -> str:
     """SHA-256 of the dataset's files (names and bytes), the settings, the stage list and tapeid's version."""
     h = hashlib.sha256()
@@ -197,6 +232,7 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
             doc = write_report(result, report_dir, settings)
             atomic.write_json(report_dir / STATE_FILE, {"hash": digest, "status": doc["status"],
                                                         "tapeid_version": __version__})
+            outputs.record(report_dir, [*doc.get("files", {}), STATE_FILE])  # tapeid's own files, hashed
         entry = index.entry(doc, item.name)
     except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
         entry = index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
@@ -207,11 +243,26 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
 # ----------------------------------------------------------------------------------- the batch
 
 
+def earlier_entries(out_dir: Path) -> list[dict]:
+    """The entries of the index already in ``out_dir`` (from earlier runs into the folder) whose
+    report is still there (failed entries are kept too); [] without a readable index."""
+    try:
+        doc = json.loads((out_dir / "index.json").read_text(encoding="utf-8"))
+        entries = [e for e in doc["datasets"] if isinstance(e, dict) and isinstance(e.get("dataset"), str)]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [e for e in entries
+            if e.get("status") != "pending" and (e.get("report") is None or (out_dir / str(e["report"])).is_file())]
+
+
 class _Batch:
     def __init__(self, items: list[WorkItem], out_dir: Path, progress: Progress):
         self.items, self.out_dir, self.progress = items, out_dir, progress
         self.entries: dict[str, dict] = {}
         self.outcomes: list[dict] = []
+        names = {it.name for it in items}
+        #: datasets that earlier runs into this folder reported and this run does not: kept in the index
+        self.earlier = [e for e in earlier_entries(out_dir) if e["dataset"] not in names]
 
     def record(self, outcome: dict) -> None:
         e = outcome["entry"]
@@ -226,7 +277,7 @@ class _Batch:
                      "skipped": False, "seconds": 0.0, "peak_rss_mb": 0.0, "pid": None})
 
     def write_index(self, final: bool) -> dict:
-        entries = []
+        entries = list(self.earlier)
         for it in self.items:
             if it.name in self.entries:
                 entries.append(self.entries[it.name])
@@ -273,8 +324,15 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, se
         raise ParameterError(f"--jobs {jobs!r}: expected a positive integer")
     items = discover(paths, out_dir)
     check_settings(settings)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    check_band(items, settings)
+    check_outputs(items, out_dir, paths)
+    with outputs.claim_folder("-o", out_dir, INDEX_FILES, inputs=[*paths, *(it.path for it in items)],
+                              resumable=True) as out:
+        return _run_batch(items, out, settings, jobs, scheduler, force, stages, progress)
+
+
+def _run_batch(items, out: Path, settings: Settings, jobs: int, scheduler: Any, force: bool, stages,
+               progress: Progress | None) -> BatchResult:
     progress = progress or NullProgress(len(items))
     batch = _Batch(items, out, progress)
     t0 = time.perf_counter()

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from tapeid import __version__
-from tapeid import atomic
+from tapeid import atomic, outputs
 from tapeid.report.html import render_index
 
 SCHEMA = "tapeid-index/1"
@@ -64,4 +64,5 @@ def write(out_dir: Path, entries: Sequence[Mapping[str, Any]]) -> dict:
     doc = build(entries)
     atomic.write_json(out_dir / "index.json", doc)
     atomic.write_text(out_dir / "index.html", render_index(doc))
+    outputs.record(out_dir, ["index.json", "index.html"])
     return doc

@@ -147,9 +147,21 @@ def sample_plant(lin: LinearModel, De: np.ndarray, T: float, label: str) -> Radi
 
 def load_fit(path: str | os.PathLike) -> FitResult:
     """The fit of ``tapeid identify --json`` in file ``path`` (`ParameterError` if unreadable)."""
-    doc = read_json_object(path, "fit (the output of 'tapeid identify --json')", ParameterError,
-                           label=f"--plant {path}")
-    return FitResult.from_json(doc)
+    what = "fit (the output of 'tapeid identify --json')"
+    doc = read_json_object(path, what, ParameterError, label=f"--plant {path}")
+    missing = [k for k in ("params", "model", "cost", "solver_status") if k not in doc]
+    model = doc.get("model")
+    if not missing and isinstance(model, dict):
+        missing = [f"model.{k}" for k in ("plant", "operating_point") if k not in model]
+    elif not missing:
+        missing = ["model (a table)"]
+    if missing:
+        raise ParameterError(f"--plant {path}: not a {what}: missing {', '.join(missing)}; expected the JSON "
+                             f"object with params, model.plant, model.operating_point, cost, solver_status")
+    try:
+        return FitResult.from_json(doc)
+    except ParameterError as exc:
+        raise ParameterError(f"--plant {path}: {exc}") from None
 
 
 def radii_for(position: str, fit: FitResult) -> tuple[float, float]:
