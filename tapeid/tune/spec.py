@@ -173,8 +173,8 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
         start_path = (base or Path.cwd()) / start_path
     if not start_path.is_file():
         where = "" if Path(top["start"]).is_absolute() else \
-            f" (a relative start is resolved against the spec's own folder, {base or Path.cwd()})"
-        raise c.fail("start", f"{top['start']!r}: no design file {start_path}{where}; expected a "
+            f" (a relative start is resolved against the spec's own folder, {(base or Path.cwd()).resolve()})"
+        raise c.fail("start", f"{top['start']!r}: no design file {start_path.resolve()}{where}; expected a "
                               f"tapeid-design/1 file such as design/paper.toml")
     start = load_design(start_path)
 
