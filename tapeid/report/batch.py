@@ -153,8 +153,10 @@ def check_band(items: Sequence[WorkItem], settings: Settings) -> None:
             continue
         if isinstance(fs, (int, float)) and not isinstance(fs, bool) and math.isfinite(fs) and fs > 0 \
                 and fmax >= fs / 2:
+            rel = os.path.relpath(it.path)
+            shown = it.path if rel.startswith("..") else rel
             raise ParameterError(f"--fmax {fmax:g} Hz: at or above the Nyquist frequency {fs / 2:g} Hz of "
-                                 f"{it.path} (sample_rate_hz = {fs:g}); give --fmax below {fs / 2:g}")
+                                 f"{shown} (sample_rate_hz = {fs:g}); give --fmax below {fs / 2:g}")
 
 
 def content_hash(path: Path, settings: Settings, stages: Sequence[Stage]) -> str:
