@@ -383,6 +383,20 @@ def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters) 
             )
 
 
+def check_top_level(doc: Mapping[str, Any], toml_path: Path, extra: Sequence[str] = ()) -> None:
+    """Refuse a key or table of dataset.toml that the format does not know (a misspelt ``[plantx]``
+    would otherwise be ignored), naming the valid ones; ``extra``: those of a particular reader."""
+    valid = (*TOP_LEVEL_KEYS, *extra)
+    unknown = [k for k in doc if k not in valid]
+    if unknown:
+        k = unknown[0]
+        kind = "table" if isinstance(doc[k], (dict, list)) else "key"
+        close = difflib.get_close_matches(k, valid, n=1, cutoff=0.6)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise DatasetError(f"{toml_path}: unknown {kind} {k!r}{hint}; valid keys and tables are {', '.join(valid)}"
+                           + ("; a [mat] table is read by tapeid.data.matlab.load_mat_dataset" if k == "mat" else ""))
+
+
 def load_dataset(path: str | os.PathLike) -> Dataset:
     """Read and validate a dataset folder.
 
@@ -411,15 +425,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
                            f"dataset.toml and one CSV per run")
     doc = read_toml(toml_path, "dataset description", DatasetError)
 
-    unknown = [k for k in doc if k not in TOP_LEVEL_KEYS]
-    if unknown:
-        k = unknown[0]
-        kind = "table" if isinstance(doc[k], (dict, list)) else "key"
-        close = difflib.get_close_matches(k, TOP_LEVEL_KEYS, n=1, cutoff=0.6)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        extra = "; a [mat] table is read by tapeid.data.matlab.load_mat_dataset" if k == "mat" else ""
-        raise DatasetError(f"{toml_path}: unknown {kind} {k!r}{hint}; valid keys and tables are "
-                           f"{', '.join(TOP_LEVEL_KEYS)}{extra}")
+    check_top_level(doc, toml_path)
     if "format" not in doc:
         raise DatasetError(f"{toml_path}: missing the required key 'format'; expected "
                            f"format = {FORMAT!r} as the first line")

@@ -42,7 +42,7 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from tapeid.data.dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_clock
+from tapeid.data.dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_clock, check_top_level
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
 from tapeid.model.parameters import PlantParameters
@@ -98,6 +98,7 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
         folder = folder.parent
     toml_path = folder / "dataset.toml"
     doc = read_toml(toml_path, "dataset description (a dataset is a folder holding dataset.toml)", DatasetError)
+    check_top_level(doc, toml_path, extra=("mat",))
     if doc.get("format") != FORMAT:
         raise DatasetError(f"{toml_path}: format = {doc.get('format')!r}, expected exactly {FORMAT!r}")
     name = doc.get("name")
