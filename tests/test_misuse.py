@@ -356,3 +356,36 @@ def test_the_index_merges_the_datasets_of_every_run_into_the_folder(tmp_path):
     manifest = outputs.read_manifest(out)
     assert {"index.json", "index.html"} <= set(manifest)
     assert "report.json" in outputs.read_manifest(out / "paper-startup")
+
+
+def test_an_output_folder_holds_a_manifest_and_only_its_files_are_replaced(tmp_path):
+    out = tmp_path / "fit"
+    outputs.check_folder("-o", out, ["fit.json"])                    # absent: fine, nothing created
+    assert not out.exists()
+    out.mkdir()
+    (out / "fit.json").write_text("{}")
+    with pytest.raises(OutputError, match="fit.json is in the way"):  # a file tapeid did not write
+        outputs.check_folder("-o", out, ["fit.json"], overwrite=True)
+    outputs.record(out, ["fit.json"])
+    with pytest.raises(OutputError, match="--overwrite"):             # tapeid's own: only when asked
+        outputs.check_folder("-o", out, ["fit.json"])
+    outputs.check_folder("-o", out, ["fit.json"], overwrite=True)
+    outputs.check_folder("-o", out, ["fit.json"], resumable=True)
+    (out / "fit.json").write_text('{"edited": true}')
+    with pytest.raises(OutputError, match="changed since tapeid wrote it"):
+        outputs.check_folder("-o", out, ["fit.json"], overwrite=True)
+    (out / "figures").mkdir()
+    (out / "figures" / "mine.png").write_bytes(b"png")
+    with pytest.raises(OutputError, match="mine.png"):
+        outputs.check_folder("-o", out, [], prefixes=["figures"], overwrite=True)
+
+
+def test_report_prints_the_index_as_json(monkeypatch, capsys, tmp_path):
+    import tapeid.report.batch
+    from tapeid.report.batch import BatchResult
+
+    index = {"schema": "tapeid-index/1", "datasets": []}
+    monkeypatch.setattr(tapeid.report.batch, "run_batch",
+                        lambda *a, **k: BatchResult(index, 0, (), (), (), 0.0))
+    assert main(["report", FIG4, "-o", str(tmp_path / "r"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == index
