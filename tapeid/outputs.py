@@ -276,7 +276,11 @@ def lock(flag: str, target: str | os.PathLike, lock_file: str | os.PathLike | No
     yet, e.g. ``.NAME.tapeid-lock`` beside a dataset). It is removed on release; the inode is
     checked after locking so that a file removed by a previous holder is never shared.
     """
-    import fcntl
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX (Windows): no lock, the checks still apply
+        yield Path(target)
+        return
 
     target = Path(target)
     path = Path(lock_file) if lock_file is not None else target / LOCK

@@ -389,3 +389,12 @@ def test_report_prints_the_index_as_json(monkeypatch, capsys, tmp_path):
                         lambda *a, **k: BatchResult(index, 0, (), (), (), 0.0))
     assert main(["report", FIG4, "-o", str(tmp_path / "r"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == index
+
+
+def test_an_arc_search_without_a_ripple_says_what_to_change(capsys, tmp_path):
+    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+
+    effects = [a for e in PAPER_FIG4_EFFECTS for a in ("--effect", e)]
+    one_line_refusal(capsys, ["lab", "run", "--design", DESIGN, "--experiment", "arc", "--arc", "search", "-q",
+                              "--r1", "0.0114", "--r2", "0.02", "--speed=-5.08", *effects, "-o", str(tmp_path / "a")],
+                     "instability boundaries", "add --effect reel_eccentricity")

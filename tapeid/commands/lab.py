@@ -121,10 +121,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                 return _run_fault(args, design, effects, label)
             return _run(args, design, effects, label)
         except SolverError as exc:
+            text = str(exc).split(" (solver status")[0]
+            if exc.status == "no single region":  # the ARC phase search found no clear stability region
+                eccentric = any(e.startswith("reel_eccentricity") for e in effects)
+                advice = _advice(args) if args.nominal or eccentric else (
+                    "the search needs the once-per-revolution ripple of a reel eccentricity: drop --effect (the "
+                    "default arc plant has one) or add --effect reel_eccentricity:e1=2e-5,e2=2e-5")
+                raise SolverError(f"--experiment arc --arc search on {label}: {text}; {advice}", exc.status) from None
             if exc.status != "diverged":
                 raise
-            raise SolverError(f"--experiment {args.experiment} on {label}: {str(exc).split(' (solver status')[0]}; "
-                              f"{_advice(args)}", exc.status) from None
+            raise SolverError(f"--experiment {args.experiment} on {label}: {text}; {_advice(args)}", exc.status) from None
 
 
 def _report(args: argparse.Namespace, doc: dict, text: str) -> None:
