@@ -13,7 +13,7 @@ from pathlib import Path
 from tapeid.commands.common import add_json, add_overwrite, add_quiet, progress_for
 
 #: `tapeid.ident.identify.DEFAULT_BAND_HZ`, repeated so that ``--help`` needs no numerical import
-#: (tests/test_cli.py checks that they agree).
+#: (tests/test_misuse.py checks that they agree).
 DEFAULT_BAND_HZ = (2.0, 150.0)
 #: The files ``-o`` receives (`tapeid.ident.identify.write_identification`).
 OUTPUT_FILES = ("frf.npz", "frf.csv", "fit.json", "bode.png", "coherence.png")

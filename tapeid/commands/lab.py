@@ -19,7 +19,7 @@ from tapeid.commands import effects as effects_command
 from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_float, positive_int, progress_for
 
 #: `tapeid.lab.experiments.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
-#: that ``--help`` needs no numerical import (tests/test_cli.py checks that they agree).
+#: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
 LAB_EXPERIMENTS = ("noise_injection", "startup", "steady", "arc", "fault")
 #: The faults of ``--fault`` (`tapeid.lab.faults.FAULTS`; ``none``: a nominal run with the checks on).
 FAULT_NAMES = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from tapeid.commands.common import OVERWRITE_HELP, add_json, positive_int
 
-#: `tapeid.ident.identify.DEFAULT_BAND_HZ`'s upper end (tests/test_cli.py checks that they agree).
+#: `tapeid.ident.identify.DEFAULT_BAND_HZ`'s upper end (tests/test_misuse.py checks that they agree).
 DEFAULT_FMAX_HZ = 150.0
 
 
