@@ -134,9 +134,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         text = plain_numbers(str(exc).splitlines()[0] if str(exc).strip() else "")
         what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-        if isinstance(exc, OSError) and exc.filename:
-            what = f"{exc.filename}: {exc.strerror or what}"
-        print(f"tapeid {name}: error: {what} (unexpected; run with --debug for the traceback)", file=sys.stderr)
+        if isinstance(exc, OSError) and exc.filename:  # the system refused a file (disk full, permission)
+            print(f"tapeid {name}: error: {exc.filename}: {exc.strerror or what} (run with --debug for the "
+                  f"traceback)", file=sys.stderr)
+        else:
+            print(f"tapeid {name}: error: {what} (unexpected; run with --debug for the traceback)", file=sys.stderr)
         return EXIT_ERROR
 
 
