@@ -398,3 +398,10 @@ def test_an_arc_search_without_a_ripple_says_what_to_change(capsys, tmp_path):
     one_line_refusal(capsys, ["lab", "run", "--design", DESIGN, "--experiment", "arc", "--arc", "search", "-q",
                               "--r1", "0.0114", "--r2", "0.02", "--speed=-5.08", *effects, "-o", str(tmp_path / "a")],
                      "instability boundaries", "add --effect reel_eccentricity")
+
+
+def test_lab_run_into_an_empty_existing_folder_needs_no_overwrite(capsys, tmp_path):
+    (tmp_path / "empty").mkdir()
+    assert main(["lab", "run", "--design", DESIGN, "--experiment", "startup", "--duration", "0.2", "-q",
+                 "-o", str(tmp_path / "empty")]) == 0
+    assert (tmp_path / "empty" / "dataset.toml").is_file()

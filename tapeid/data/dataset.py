@@ -551,7 +551,8 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
     dest = Path(path)
     if not isinstance(digits, int) or not 9 <= digits <= 17:
         raise ParameterError(f"digits must be an integer in 9..17, got {digits!r}")
-    if dest.exists() and not overwrite:
+    empty = dest.is_dir() and not any(dest.iterdir())  # an empty folder holds nothing to lose
+    if dest.exists() and not overwrite and not empty:
         raise OutputExistsError(f"{dest} already exists (pass overwrite=True to replace it)")
     if dest.exists():  # replaced only when every file in it is one tapeid wrote (tapeid.outputs)
         check_dataset_folder("dataset", dest, overwrite=True)
