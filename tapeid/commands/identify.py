@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from tapeid.commands.common import add_json, add_overwrite, add_quiet, progress_for
