@@ -410,3 +410,12 @@ def test_infeasible_spec_names_the_binding_constraint(tmp_path):
     assert "binding constraint" in msg and "tension_loop" in msg and "radius 'one'" in msg and "rad/s" in msg
     assert "best margins reached" in msg and "PM" in msg
     assert exc.value.best is not None
+
+
+def test_a_fit_with_a_measurement_delay_is_refused_by_the_tuner_with_the_reason(tmp_path, spec):
+    doc = _fit_doc()
+    doc["model"]["effects"]["measurement_delay"] = {"tau": 0.0015}
+    p = tmp_path / "mdelay.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ParameterError, match=r"measurement delay of 1.5 ms.*input only"):
+        plant_set_for(spec, load_fit(p))

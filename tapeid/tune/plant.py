@@ -140,6 +140,11 @@ def sample_plant(lin: LinearModel, De: np.ndarray, T: float, label: str) -> Radi
     A, B, C, D = frozen_state_space(lin)
     if np.any(D):
         raise ParameterError("the fitted model has a direct feedthrough D != 0; the tuner expects a strictly proper plant")
+    if lin.output_delay:
+        raise ParameterError(f"the fitted model has a measurement delay of {lin.output_delay * 1e3:.3g} ms on the tension; "
+                             "the tuner's loops model delays at the plant input only, so its margins would be wrong: "
+                             "refit with --fit K,D,tau,... without measurement_delay (an input delay of the same size "
+                             "is the conservative stand-in for the tension loop)")
     Phi, G_now, G_prev, n_delay, _ = zoh_sample(A, B @ De, T, float(lin.delay))
     op = lin.operating_point
     return RadiusPlant(label, op.r1, op.r2, T, Phi, G_now, G_prev, C, n_delay, De, lin.delay, lin)
