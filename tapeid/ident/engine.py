@@ -192,19 +192,30 @@ class EngineProblem:
         w = ca.vertcat(theta_s, z_s)
         self.n_theta, self.n_res = n, 8 * nf
         self.residual = ca.Function("engine_eps", [w, par], [eps])
-        self.jacobians = ca.Function("engine_jac", [w, par], [ca.jacobian(eps, theta_s), ca.jacobian(eps, z_s),
-                                                            ca.jacobian(g, theta_s), ca.jacobian(g, z_s)])
+        # one Jacobian of the residual and one of the trim, sliced (each costs a second to form)
+        Jw, Gw = ca.jacobian(eps, w), ca.jacobian(g, w)
+        self.jacobians = ca.Function("engine_jac", [w, par], [Jw[:, :n], Jw[:, n:], Gw[:, :n], Gw[:, n:]])
         self.constraint = ca.Function("engine_g", [w, par], [g])
-        self.constraint_jac = ca.Function("engine_g_z", [w, par], [ca.jacobian(g, z_s)])
+        self.constraint_jac = ca.Function("engine_g_z", [w, par], [Gw[:, n:]])
         cost = ca.Function("engine_cost", [w, par], [0.5 * ca.sumsqr(eps)])
         self.cost = cost
         self.cost_grid = cost.map("engine_cost_grid", "serial", SCREEN_POINTS, [1], [])
         self.response = ca.Function("engine_response", [w, par], [model_ri])
-        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
-        J = ca.jacobian(eps, w)
-        H = lam_f * ca.mtimes(J.T, J) + ca.hessian(ca.dot(lam_g, g), w)[0]
-        hess = ca.Function("engine_hess", [w, par, lam_f, lam_g], [ca.triu(H)])
+        # the model's response and its Jacobian (line-major rows) and the trim's: data-independent
+        model_lines = ca.vec(model_ri)
+        self.response_jacobians = ca.Function("engine_response_jac", [w, par], [
+            model_ri, ca.jacobian(model_lines, w), ca.jacobian(g, theta_s), ca.jacobian(g, z_s)])
+        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature;
+        # the product is a dense MX multiplication of the SX Jacobian (as one SX expression J^T J
+        # costs more to build and to evaluate than the Jacobian itself)
+        lam_g = ca.SX.sym("lam_g", g.shape[0])
+        jac_w = ca.Function("engine_jac_w", [w, par], [ca.densify(Jw)])
+        con_hess = ca.Function("engine_con_hess", [w, par, lam_g], [ca.hessian(ca.dot(lam_g, g), w)[0]])
+        wm, parm = ca.MX.sym("w", w.shape[0]), ca.MX.sym("par", par.shape[0])
+        lfm, lgm = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+        Jm = jac_w(wm, parm)
+        Hm = lfm * ca.mtimes(Jm.T, Jm) + con_hess(wm, parm, lgm)
+        hess = ca.Function("engine_hess", [wm, parm, lfm, lgm], [ca.triu(Hm)])
         opts = {"hess_lag": hess, "ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
                 "ipopt.max_iter": 300, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-5,
                 # a selection needs the cost to ~1e-9 relative, not the gradient to 1e-8: stop
@@ -246,14 +257,15 @@ class EngineProblem:
         z_nom = np.concatenate([[x0[0]], u0, x0[len(STATE_NAMES):]])
         z_scale = np.where(np.abs(z_nom) > 1e-12, np.abs(z_nom), 1.0)
         head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
-        return ProblemData(np.concatenate([head, scales, fixed, opv, z_scale]), scales, z_nom / z_scale, plant, op)
+        return ProblemData(np.concatenate([head, scales, fixed, opv, z_scale]), scales, z_nom / z_scale, plant, op,
+                           _stack(g_meas), q)
 
     def with_response(self, data: "ProblemData", g_meas: np.ndarray, covariance: np.ndarray) -> "ProblemData":
         """``data`` with another FRF and covariance on the same grid (the same dataset's runs)."""
         q = whitening(covariance)
         head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
         return ProblemData(np.concatenate([head, data.vector[len(head):]]), data.scales, data.z_start, data.plant,
-                           data.op)
+                           data.op, _stack(g_meas), q)
 
     # ------------------------------------------------------------------ solving
     def solve(self, data: "ProblemData", start: Mapping[str, float], free: Sequence[str],
@@ -309,19 +321,30 @@ class EngineProblem:
         J = J[:, idx] / data.scales[idx][None, :]
         return J.T @ J
 
-    def gauss_newton_step(self, sol: Solution, data: "ProblemData") -> np.ndarray:
-        """The free slots after one Gauss-Newton step from ``sol`` on ``data`` (physical units).
+    def jackknife_estimates(self, sol: Solution, data: "ProblemData",
+                            replicates: Sequence["ProblemData"]) -> np.ndarray:
+        """(M, n_free): the free slots after one Gauss-Newton step from ``sol`` on each replicate.
 
         From the optimum on all runs, one step on the data without one run is the delete-one
-        jackknife's estimate to second order in the perturbation (the runs' share is 1/M).
+        jackknife's estimate to second order in the perturbation (the run's share is 1/M). The
+        model's response and its Jacobian do not depend on the data: they are evaluated once, and
+        each replicate only whitens its own residual (numpy).
         """
         w = np.concatenate([sol.theta / data.scales, sol.z])
-        eps = np.asarray(self.residual(w, data.vector)).ravel()
-        e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.jacobians(w, data.vector))
-        J = e_t - e_z @ np.linalg.solve(g_z, g_t)
+        model_ri, dmodel, g_t, g_z = (np.asarray(m) for m in self.response_jacobians(w, data.vector))
+        nf, nw = len(self.freqs), len(w)
+        dmodel = dmodel.reshape(nf, 8, nw)  # d [Re; Im] vec G_model / d w per line
+        d_theta = dmodel[:, :, :self.n_theta] - dmodel[:, :, self.n_theta:] @ np.linalg.solve(g_z, g_t)
         idx = [SLOTS.index(s) for s in sol.free]
-        step = np.linalg.lstsq(J[:, idx], -eps, rcond=None)[0]
-        return sol.theta[idx] + step * data.scales[idx]
+        d_theta = d_theta[:, :, idx]
+        out = []
+        for rep in replicates:
+            e = rep.g_stack - model_ri.T  # (nf, 8)
+            eps = np.einsum("kij,kj->ki", rep.q, e).ravel()
+            J = -np.einsum("kij,kjw->kiw", rep.q, d_theta).reshape(8 * nf, len(idx))
+            step = np.linalg.lstsq(J, -eps, rcond=None)[0]
+            out.append(sol.theta[idx] + step * data.scales[idx])
+        return np.asarray(out)
 
     def model_response(self, sol: Solution, data: "ProblemData") -> np.ndarray:
         """The fitted model's sampled response (nf, 2, 2) on the grid, as the cost saw it."""
@@ -340,6 +363,8 @@ class ProblemData:
     z_start: np.ndarray
     plant: PlantParameters
     op: OperatingPoint
+    g_stack: np.ndarray  # (nf, 8) [Re; Im] vec G_meas
+    q: np.ndarray  # (nf, 8, 8) whitening, Q^T Q = Sigma^-1
 
 
 _CACHE: dict[tuple, EngineProblem] = {}

@@ -180,7 +180,7 @@ class Selector:
         M = len(self.replicates)
         if M < 4:
             return np.full(len(sol.free), np.nan)
-        est = np.array([self.problem.gauss_newton_step(sol, d) for d in self.replicates])
+        est = self.problem.jackknife_estimates(sol, self.data, self.replicates)
         return np.sqrt((M - 1) / M * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
 
     def wald(self, sol: Solution, effect: str, se_runs: np.ndarray | None = None) -> float:
@@ -205,12 +205,24 @@ class Selector:
         return (min(ok, key=lambda s: s.cost) if ok else None), sols
 
     def fit_start(self, members: Sequence[str]) -> Solution:
-        """The start structure from screened starts of K and the input delay."""
+        """The start structure: K and the input delay screened on their grids first (one after the
+        other, from the plant's values), one solve from the best point, then a solve from any
+        other screened minimum that beats that solution (the cost is multimodal in both)."""
         free = _free(self.required, members)
         plant = self.data.plant
-        first = self.problem.solve(self.data, {}, free)
-        base = first if first.ok else Solution(np.array([neutral_value(s, plant) for s in SLOTS]),
-                                               self.data.z_start, math.inf, "", 0, tuple(free))
+        point = Solution(np.array([neutral_value(s, plant) for s in SLOTS]), self.data.z_start, math.inf, "", 0,
+                         tuple(free))
+        start: dict[str, float] = {}
+        for slot in ("K", "transport_delay.tau"):
+            if slot in free:
+                best_v = self.problem.screen(self.data, point, slot, n_best=1)
+                if best_v:
+                    start[slot] = best_v[0]
+                    theta = point.theta.copy()
+                    theta[SLOTS.index(slot)] = best_v[0]
+                    point = Solution(theta, point.z, math.inf, "", 0, point.free)
+        first = self.problem.solve(self.data, start, free)
+        base = first if first.ok else point
         starts = [{**_start_of(base), slot: v} for slot in ("K", "transport_delay.tau") if slot in free
                   for v in self.problem.screen(self.data, base, slot, below=base.cost)]
         best, sols = self.best_of(starts, free)
