@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import generator2
 import selection_set as S
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
@@ -214,8 +215,8 @@ def test_band_above_nyquist_is_refused():
         identify(DATASETS / "nominal-noise", band_hz=(2.0, 300.0))
 
 
-def test_only_steady_runs_name_what_cannot_be_identified():
-    with pytest.raises(DatasetError, match="no noise_injection runs"):
+def test_only_start_up_runs_name_what_cannot_be_identified():
+    with pytest.raises(DatasetError, match=r"no noise_injection runs \(runs present: startup\); K, D, the delays"):
         identify(DATASETS / "paper-startup")
 
 
@@ -229,8 +230,23 @@ def test_an_unexcited_input_is_refused_with_a_reason(tmp_path):
         runs.append(({"file": f"run-{k:02d}.csv", "kind": "noise_injection", "r1": r.r1, "r2": r.r2}, cols))
     path = write_dataset(tmp_path / "unexcited", "unexcited", ds.sample_rate_hz, runs, ds.plant_table,
                          ds.operating_point)
-    with pytest.raises((DatasetError, ParameterError), match="d2|excit|u2"):
+    with pytest.raises(DatasetError, match=r"input u2 is not excited .* K, D, the delays and the lags cannot be "
+                                           r"identified"):
         identify(path)
+
+
+def test_a_load_cell_resonance_fails_the_gate_and_strict_exits_3(tmp_path, capsys):
+    # generator2's load-cell mounting mode: no structure of the library expresses it
+    from tapeid.cli import main
+
+    generator2.make_dataset(tmp_path / "loadcell", {"load_cell_resonance": {"f_hz": 85.0, "zeta": 0.1}}, seed=4)
+    res = identify(tmp_path / "loadcell", jackknife=False)
+    assert not res.adequate and res.adequacy.ratio > 2 * res.adequacy.limit
+    assert res.to_json()["adequate"] is False and "misses the data" in res.to_json()["adequacy"]["reason"]
+    assert main(["identify", str(tmp_path / "loadcell"), "--strict", "-q"]) == 3
+    err = capsys.readouterr().err
+    assert err.count("warning:") == 1 and "inadequate" in err
+    assert main(["identify", str(tmp_path / "loadcell"), "-q"]) == 0  # without --strict: a warning only
 
 
 def test_every_trial_is_recorded_with_status_and_decision():

@@ -128,7 +128,11 @@ def operating_point_of(dataset: Dataset) -> OperatingPoint:
     """The noise-injection runs' operating point: set-points from the dataset, radii averaged over the runs."""
     runs = dataset.runs_of_kind("noise_injection")
     if not runs:
-        raise DatasetError(f"{dataset.path}: no noise_injection runs to identify from")
+        kinds = ", ".join(sorted({r.kind for r in dataset.runs})) or "none"
+        raise DatasetError(f"{dataset.path}: no noise_injection runs (runs present: {kinds}); K, D, the delays, the "
+                           "lags and the torque ratio are identified from the frequency response of noise-injection "
+                           "runs (Appendix B), which these runs cannot give: record at least two with the injected "
+                           "noise logged as d1, d2")
     op = dataset.operating_point or {}
     missing = [k for k in ("speed", "tension") if k not in op]
     if missing:
@@ -179,8 +183,20 @@ def slots_of(parameters: Sequence[str]) -> tuple[list[str], list[str]]:
     return slots, effects
 
 
+def check_inputs_excited(dataset: Dataset, estimator: str) -> None:
+    """Refuse noise-injection runs one of whose inputs carries no injection, naming what is lost."""
+    runs = dataset.runs_of_kind("noise_injection")
+    for j in (0, 1):
+        if estimator == "instrumented" and all(r.has_excitation for r in runs) \
+                and all(np.ptp(r.d[:, j]) == 0 for r in runs):
+            raise DatasetError(f"{dataset.path}: input u{j + 1} is not excited (d{j + 1} is constant in every "
+                               f"noise-injection run): the u{j + 1} columns of the 2x2 response cannot be measured, "
+                               "so K, D, the delays and the lags cannot be identified from it; inject noise into "
+                               "both inputs (Appendix B)")
+
+
 def check_excitation(frf: FrequencyResponse, name: str) -> None:
-    """Refuse a response that cannot identify the plant: an unexcited input or no coherent line."""
+    """Refuse a response that cannot identify the plant: no coherent line in the band."""
     coh = np.asarray(frf.coherence)
     if coh.size and np.all(~np.isfinite(coh) | (coh < 0.05)):
         raise DatasetError(f"{name}: no line of the fitted band has a coherence above 0.05; the injection does not "
@@ -275,6 +291,7 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         slots, effects = slots_of(names)
     op = operating_point_of(ds)
+    check_inputs_excited(ds, estimator)
     say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
     frf = estimate_frf(ds, estimator=estimator)
     bias = direct_bias(ds, frf) if estimator == "instrumented" else None
