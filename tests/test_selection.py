@@ -118,19 +118,25 @@ def test_paper_fig4_recipe_over_ten_seeds_with_honest_errors(tmp_path):
     at_level = float(np.sqrt(np.sum(resid**2) / (len(Ks) - 2)))
     print(f"\nK over 10 seeds: mean {np.mean(Ks):.2f} N/m, scatter {scatter:.3f} (at a given tension variation "
           f"{at_level:.3f}; correlation with it {np.corrcoef(levels, Ks)[0, 1]:.2f}), mean reported se {se:.3f} "
-          f"(Fisher alone {np.mean([r for r in fisher]):.3f})")
+          f"(Fisher alone {np.mean(fisher):.3f})")
     assert 0.5 <= at_level / se <= 2.0
     assert scatter / np.mean(fisher) > 2.0  # the Fisher error alone would understate it
 
 
-def test_noise_free_sampled_response_is_fitted_without_bias():
-    # a known plant with every effect, its exact sampled response as the "measurement", the
-    # covariance of paper-fig4's FRF: the fit must return it (bias < 0.1 standard error)
+@pytest.fixture(scope="module")
+def fig4_band():
+    """paper-fig4, its measured response in 2-150 Hz (the covariance of a real experiment) and its operating point."""
     ds = load_dataset(DATASETS / "paper-fig4")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         frf = estimate_frf(ds).select(2.0, 150.0)
-    op = operating_point_of(ds)
+    return ds, frf, operating_point_of(ds)
+
+
+def test_noise_free_sampled_response_is_fitted_without_bias(fig4_band):
+    # a known plant with every effect, its exact sampled response as the "measurement", the
+    # covariance of paper-fig4's FRF: the fit must return it (bias < 0.1 standard error)
+    ds, frf, op = fig4_band
     truth = {"K": 650.0, "D": 1.7, "transport_delay.tau": 0.0023, "measurement_delay.tau": 0.0011,
              "sensor_lag.tau": 0.005, "amplifier_lag.tau": 0.0031, "torque_mismatch.ratio": 1.06}
     plant = ds.plant.with_values(K=truth["K"], D=truth["D"])
@@ -167,14 +173,10 @@ def test_exact_sampled_response_matches_the_independent_reference():
     assert np.max(np.abs(lin.response(f) - ref) / np.abs(ref)) < 1e-6
 
 
-def test_adequacy_gate_fires_on_an_effect_the_model_cannot_express():
+def test_adequacy_gate_fires_on_an_effect_the_model_cannot_express(fig4_band):
     # a load-cell mounting mode (80 Hz, zeta 0.08) on the T channels of an otherwise right plant,
     # measured with paper-fig4's noise: no structure of the engine expresses it
-    ds = load_dataset(DATASETS / "paper-fig4")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        frf = estimate_frf(ds).select(2.0, 150.0)
-    op = operating_point_of(ds)
+    ds, frf, op = fig4_band
     pm = PlantModel(ds.plant.with_values(K=600.0), ("transport_delay", "sensor_lag"),
                     {"transport_delay.tau": 0.002, "sensor_lag.tau": 0.005}, 1.0, op, 1 / ds.sample_rate_hz)
     G = pm.response(frf.freqs_hz)
