@@ -21,7 +21,7 @@ import selection_set as S
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.engine import SLOTS, engine_problem
+from tapeid.ident.engine import engine_problem
 from tapeid.ident.frf import estimate_frf
 from tapeid.ident.identify import identify, operating_point_of
 from tapeid.ident.selection import Selector, assess_adequacy

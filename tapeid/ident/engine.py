@@ -38,7 +38,7 @@ from tapeid.ident.fit_result import TENSION_GAIN
 from tapeid.model.effects import EFFECTS, make_effects
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
-from tapeid.model.physics import NOMINAL_PARAMETERS, STATE_NAMES, TransportModel
+from tapeid.model.physics import STATE_NAMES, TransportModel
 from tapeid.model.plant_model import PlantModel, output_reaching_states
 from tapeid.model.sampled import balancing, response_parts, squarings_for
 

@@ -314,13 +314,9 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     else:
         required = [s for s in slots if "." not in s]
         selector = Selector(problem, data, required, replicates=replicates)
-        members = tuple(effects)
         say(f"{ds.name}: fitting {', '.join(names)}")
-        sol = selector.fit_start(list(members))
-        free_order = tuple(slots)
-        sol = Solution(sol.theta, sol.z, sol.cost, sol.status, sol.iterations, free_order)
-        selector._record(0, "start", None, list(members), sol, None, "start")
-        trials = tuple(selector.trials)
+        sel = selector.fit_given(effects, slots)
+        members, sol, trials = sel.members, sel.solution, sel.trials
     adequacy = assess_adequacy(problem, data, sol, problem.n_res - len(sol.free), band.response, band.covariance)
     se_runs = None
     if jackknife:

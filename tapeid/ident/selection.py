@@ -40,7 +40,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy import stats
 
-from tapeid.errors import ParameterError, SolverError
+from tapeid.errors import SolverError
 from tapeid.ident.engine import SLOTS, EngineProblem, ProblemData, Solution, neutral_value
 from tapeid.ident.residuals import whiteness
 
@@ -132,7 +132,6 @@ class SelectionResult:
     solution: Solution
     dof: int
     trials: tuple[Trial, ...] = field(default=())
-    adequacy: Adequacy | None = None
 
 
 def _free(required: Sequence[str], members: Sequence[str]) -> tuple[str, ...]:
@@ -232,6 +231,15 @@ class Selector:
             raise SolverError(f"IPOPT failed to fit the start structure {list(free)} from all {len(starts) + 1} "
                               f"starts (statuses {', '.join(statuses)})", statuses[-1] if statuses else "failed")
         return min(cands, key=lambda s: s.cost)
+
+    def fit_given(self, members: Sequence[str], order: Sequence[str] | None = None) -> SelectionResult:
+        """A given structure (no selection): its start fit, recorded as the one trial; the free
+        slots reported in ``order`` (default: required, then the members')."""
+        sol = self.fit_start(members)
+        if order is not None:
+            sol = Solution(sol.theta, sol.z, sol.cost, sol.status, sol.iterations, tuple(order))
+        self._record(0, "start", None, members, sol, None, "start")
+        return SelectionResult(tuple(members), self.required, sol, self.dof(sol.free), tuple(self.trials))
 
     def add(self, parent: Solution, members: Sequence[str], effect: str, step: int) -> tuple[Solution | None, float | None]:
         """The nested trial ``members + [effect]`` from the parent's optimum (and screened starts)."""
