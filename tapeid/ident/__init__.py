@@ -1,8 +1,10 @@
 """Identification: the MIMO frequency response (Appendix B), the fitting engine and the identification job.
 
-`identify` is the job (a dataset in; the FRF, the fitted plant with its structure, adequacy and
-standard errors out); `FrequencyResponse`/`estimate_frf` the nonparametric estimate; the fitting
-engine (`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with.
+The job is `tapeid.ident.identify.identify` (a dataset in; the FRF, the fitted plant with its
+structure, adequacy and standard errors out; the module and the function share a name, so the
+function is not re-exported here, where it would hide its module); `FrequencyResponse`/
+`estimate_frf` are the nonparametric estimate; the fitting engine (`engine_problem`, `Selector`)
+is what `identify` and the diagnosis fit with.
 """
 
 from tapeid.ident.engine import EngineProblem, engine_problem
@@ -13,7 +15,7 @@ from tapeid.ident.frf import (
     estimate_frf,
     estimate_frf_arrays,
 )
-from tapeid.ident.identify import Identification, identify, write_identification
+from tapeid.ident.identify import Identification, write_identification
 from tapeid.ident.selection import Adequacy, Selector, Trial
 
 __all__ = [
@@ -28,6 +30,5 @@ __all__ = [
     "engine_problem",
     "estimate_frf",
     "estimate_frf_arrays",
-    "identify",
     "write_identification",
 ]
