@@ -44,7 +44,7 @@ def _model_grid(model: Any, frf: Any) -> np.ndarray:
 
 
 def bode(frf: Any, channels: Sequence[str] | None = None,
-         models: Mapping[str, Any] | None = None, ax: Any = None) -> Figure:
+         models: Mapping[str, Any] | None = None, ax: Any = None, coherence_min: float = 0.5) -> Figure:
     """Bode plot of an estimated frequency response with shaded 95% bands.
 
     Parameters
@@ -60,6 +60,9 @@ def bode(frf: Any, channels: Sequence[str] | None = None,
     ax : sequence of matplotlib Axes, optional
         ``2 * len(channels)`` axes: magnitude then phase axis of each channel, in order. Default:
         a new figure.
+    coherence_min : float
+        Points whose multiple coherence is below this are drawn faded and do not set the axis
+        limits (the limits follow the coherent band).
 
     Returns
     -------
@@ -79,18 +82,27 @@ def bode(frf: Any, channels: Sequence[str] | None = None,
         pairs = [(flat[2 * j], flat[2 * j + 1]) for j in range(len(channels))]
         fig = flat[0].figure
     f = np.asarray(frf.freqs_hz)
+    coh_all = np.asarray(getattr(frf, "coherence", np.ones((f.size, len(frf.outputs)))))
     for ch, (ax_m, ax_p) in zip(channels, pairs):
         inp, out = ch.split("->")
         o_unit = frf.output_units[list(frf.outputs).index(out)]
         i_unit = frf.input_units[list(frf.inputs).index(inp)]
         mag, ph = frf.magnitude_db(ch), frf.phase_deg(ch)
         lo, hi, half = frf.bounds95(ch)
+        good = coh_all[:, list(frf.outputs).index(out)] >= coherence_min
         floor = np.nanmin(mag) - 40.0   # draw a band reaching 0 (|G| inside the circle) finite
-        ax_m.fill_between(f, np.maximum(lo, floor), hi, color="C0", alpha=0.25, lw=0,
-                          label="95% band")
-        ax_m.semilogx(f, mag, ".", color="C0", ms=2.5, label="estimate")
-        ax_p.fill_between(f, ph - half, ph + half, color="C0", alpha=0.25, lw=0)
-        ax_p.semilogx(f, ph, ".", color="C0", ms=2.5)
+        lo_c = np.maximum(lo, floor)
+        ax_m.fill_between(f, np.where(good, lo_c, np.nan), np.where(good, hi, np.nan), color="C0", alpha=0.25,
+                          lw=0, label="95% band")
+        ax_m.fill_between(f, np.where(good, np.nan, lo_c), np.where(good, np.nan, hi), color="C0", alpha=0.07, lw=0)
+        ax_m.semilogx(f[good], mag[good], ".", color="C0", ms=2.5, label="estimate")
+        ax_m.semilogx(f[~good], mag[~good], ".", color="C0", ms=2.5, alpha=0.2,
+                      label=f"coherence < {coherence_min:g}")
+        ax_p.fill_between(f, np.where(good, ph - half, np.nan), np.where(good, ph + half, np.nan), color="C0",
+                          alpha=0.25, lw=0)
+        ax_p.semilogx(f[good], ph[good], ".", color="C0", ms=2.5)
+        ax_p.semilogx(f[~good], ph[~good], ".", color="C0", ms=2.5, alpha=0.2)
+        lim_m, lim_p = [mag[good]], [ph[good]]
         for j, (label, model) in enumerate((models or {}).items()):
             fm = _model_grid(model, frf)
             gm = _model_channel(model, ch, frf, fm)
@@ -98,15 +110,27 @@ def bode(frf: Any, channels: Sequence[str] | None = None,
             # shift the model phase by whole turns to lie next to the data's unwrapped phase
             ph_m += 360.0 * np.round((np.interp(fm[0], f, ph) - ph_m[0]) / 360.0)
             color = f"C{j + 1}"
-            ax_m.semilogx(fm, 20.0 * np.log10(np.abs(gm)), "-", color=color, lw=1.2, label=label)
+            mag_m = 20.0 * np.log10(np.abs(gm))
+            ax_m.semilogx(fm, mag_m, "-", color=color, lw=1.2, label=label)
             ax_p.semilogx(fm, ph_m, "-", color=color, lw=1.2)
-        ax_m.set_title(ch)
+            if good.any():
+                inside = (fm >= f[good].min()) & (fm <= f[good].max())
+                lim_m.append(mag_m[inside])
+                lim_p.append(ph_m[inside])
+        for a, vals in ((ax_m, lim_m), (ax_p, lim_p)):
+            v = np.concatenate(vals) if vals else np.array([])
+            v = v[np.isfinite(v)]
+            if v.size >= 3:  # limits from the coherent band: noisy points beyond it do not set them
+                span = max(float(v.max() - v.min()), 1e-9)
+                a.set_ylim(float(v.min()) - 0.08 * span, float(v.max()) + 0.08 * span)
+        ax_m.set_title(f"{ch}: magnitude", fontsize=10)
+        ax_p.set_title(f"{ch}: phase", fontsize=10)
         ax_m.set_ylabel(f"|G| [dB re 1 {o_unit}/{i_unit}]")
         ax_p.set_ylabel("phase [deg]")
         ax_p.set_xlabel("frequency [Hz]")
         for a in (ax_m, ax_p):
             a.grid(True, which="both", alpha=0.3)
-    pairs[0][0].legend(fontsize="small", loc="best")
+    pairs[0][0].legend(fontsize=9, loc="best")
     return fig
 
 
@@ -127,7 +151,9 @@ def coherence_plot(frf: Any, ax: Any = None) -> Figure:
     f = np.asarray(frf.freqs_hz)
     for o, name in enumerate(frf.outputs):
         ax.semilogx(f, np.asarray(frf.coherence)[:, o], "-", lw=1.0, label=name)
+    ax.axhline(0.5, color="k", ls="--", lw=0.8, label="0.5")
     ax.set_ylim(0.0, 1.05)
+    ax.set_title("multiple coherence per output", fontsize=10)
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("multiple coherence")
     ax.grid(True, which="both", alpha=0.3)

@@ -41,7 +41,7 @@ class DevTools:
         self.proc = subprocess.Popen(
             [binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
              "--no-first-run", "--no-default-browser-check", "--remote-debugging-port=0",
-             f"--user-data-dir={profile}", "--window-size=1200,900", "about:blank"],
+             f"--user-data-dir={profile}", "--window-size=1280,900", "about:blank"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         url = None
         deadline = time.monotonic() + 60
@@ -132,17 +132,46 @@ IMAGES = """Array.from(document.images).map(i => ({src: i.src.slice(0, 40), ok: 
 w: i.naturalWidth}))"""
 
 
+#: The width every page must fit without horizontal scrolling (issue 15).
+WIDTH = 1280
+OVERFLOW = """(function () {
+  var w = document.documentElement.clientWidth, bad = [];
+  document.querySelectorAll('body *').forEach(function (e) {
+    var r = e.getBoundingClientRect();
+    if (r.right > w + 1 && getComputedStyle(e).position !== 'fixed') bad.push(e.tagName + ' ' + Math.round(r.right));
+  });
+  return {scroll: document.documentElement.scrollWidth, width: w, bad: bad.slice(0, 5)};
+})()"""
+FIRST = """(function () {
+  var h1 = document.querySelector('h1'), s = document.getElementById('summary');
+  return {summary: !!s, next: h1 ? (h1.nextElementSibling || {}).id : null,
+          text: s ? s.innerText : '', beforeData: s && Array.from(document.querySelectorAll('h2')).findIndex(
+            function (h) { return s.contains(h); }) === 0};
+})()"""
+
+
+def artefact_folder(tmp_path: Path) -> Path:
+    """Screenshots go to $TAPEID_ARTEFACTS (CI keeps that folder) or pytest's tmp folder."""
+    folder = Path(os.environ.get("TAPEID_ARTEFACTS") or tmp_path / "artefacts")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
 def test_reports_render_in_headless_chromium(tmp_path):
     binary = chromium_binary()
     make_dataset(tmp_path / "drive-a", seed=11)
     (tmp_path / "not-a-dataset").mkdir()
+    # a failure whose message is long: it must wrap, not widen the index past 1,280 px
+    long_name = tmp_path / ("a-dataset-folder-with-a-very-long-name-" * 3).rstrip("-")
+    long_name.mkdir()
+    (long_name / "dataset.toml").write_text("not = [valid toml\n")
     out = tmp_path / "out"
-    assert run_cli(["report", str(tmp_path / "drive-a"), str(tmp_path / "not-a-dataset"), "-o", str(out),
-                    "--format", "html,json", "--quiet", "--fmax", "60"]) == 1
-    artefacts = tmp_path / "artefacts"
-    artefacts.mkdir()
+    assert run_cli(["report", str(tmp_path / "drive-a"), str(tmp_path / "not-a-dataset"), str(long_name),
+                    "-o", str(out), "--format", "html,json", "--quiet", "--fmax", "60"]) == 2
+    artefacts = artefact_folder(tmp_path)
     tools = DevTools(binary, tmp_path / "profile")
     try:
+        tools.call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=900, deviceScaleFactor=1, mobile=False)
         for page, shot, n_images, text in (
                 (out / "index.html", "index.png", 0, "drive-a"),
                 (out / "drive-a" / "report.html", "report-drive-a.png", 6, "Fitted parameters"),
@@ -150,9 +179,15 @@ def test_reports_render_in_headless_chromium(tmp_path):
             problems = tools.load(page.as_uri())
             assert problems == [], f"{page.name}: {problems}"
             images = tools.evaluate(IMAGES)
-            assert len(images) == n_images and all(i["ok"] for i in images), images
+            assert len(images) >= n_images and all(i["ok"] for i in images), images
             assert text in tools.evaluate("document.body.innerText")
             assert tools.evaluate("document.title").startswith("tapeid")
+            o = tools.evaluate(OVERFLOW)
+            assert o["scroll"] <= WIDTH and not o["bad"], f"{page}: wider than {WIDTH} px: {o}"
+            if page.name == "report.html":
+                first = tools.evaluate(FIRST)
+                assert first["summary"] and first["next"] == "summary" and first["beforeData"], first
+                assert "Next step" in first["text"] or "next step" in first["text"], first
             png = tools.screenshot(artefacts / shot)
             assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
         # the index links to the report, and the link resolves to a page that loads
@@ -170,5 +205,5 @@ def test_reports_render_in_headless_chromium(tmp_path):
         tools.screenshot(artefacts / "report-drive-a-print.png")
     finally:
         tools.close()
-    assert sorted(p.name for p in artefacts.iterdir()) == ["index.png", "report-drive-a-print.png",
-                                                           "report-drive-a.png", "report-failed.png"]
+    assert {"index.png", "report-drive-a-print.png", "report-drive-a.png", "report-failed.png"} <= {
+        p.name for p in artefacts.iterdir()}

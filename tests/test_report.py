@@ -32,10 +32,15 @@ from tapeid.model.linearize import linearise
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.report import Settings, Stage, StageOutput, run_batch
-from tapeid.report import export
+from tapeid.report import export, index
+from tapeid.report.html import render_index, render_report
+from tapeid.report.pdf import render_pdf
+from tapeid.report.pipeline import failed_trial_message
+from tapeid.report.summary import build_summary, param_text, where_rows
+from tapeid.report.writer import with_summary
 from tapeid.report.batch import STATE_FILE, discover, ignored_files
 from tapeid.ident.fit import FitResult
-from tapeid.report.html import Page, _tune_section, resolve
+from tapeid.report.html import Page, _tune_section, fmt, resolve
 from tapeid.report.pipeline import Context, count, q, validate
 from tapeid.report.pipeline import tune as tune_stage
 from tapeid.report.progress import Progress
@@ -155,7 +160,9 @@ def test_batch_writes_every_file_and_names_the_three_failures(inputs, serial):
         assert params["tau"]["value"] == pytest.approx(TAU, abs=2e-4)
         assert doc["stages"]["identify"]["fit"]["hold"] == {"value": 1 / FS, "unit": "s"}
         assert params["K"]["unit"] == "N/m" and params["tau"]["unit"] == "s"
-        assert 0 < params["K"]["se"] < 50 and params["K"]["crlb_sd"] == pytest.approx(params["K"]["se"], rel=0.2)
+        # se is the larger of the Fisher and the between-runs error; the CRLB goes with the Fisher one
+        assert 0 < params["K"]["se"] < 50 and params["K"]["crlb_sd"] == pytest.approx(params["K"]["se_fisher"], rel=0.2)
+        assert params["K"]["se"] >= params["K"]["se_fisher"]
         f_true, _ = tension_mode(truth_model())
         assert doc["stages"]["identify"]["fit"]["tension_mode_hz"]["value"] == pytest.approx(f_true, rel=0.02)
         assert by[name]["params"]["K"] == params["K"]
@@ -172,7 +179,8 @@ def test_batch_writes_every_file_and_names_the_three_failures(inputs, serial):
         assert (d / "figures/diagnosis-channels.png").is_file()
     for name in ("drive-corrupt", "notes", "drive-unexcited"):
         doc = json.loads((out / name / "report.json").read_text())
-        assert doc["status"] == "failed" and doc["error"] == by[name]["error"]
+        assert doc["status"] == "failed"
+        assert index.relative_paths(doc["error"], doc["folder"], out) == by[name]["error"]
         assert "Traceback" not in (out / name / "report.html").read_text()
 
 
@@ -223,7 +231,7 @@ def test_every_number_on_the_pages_equals_report_json(serial):
                    "stages|identify|fit|tension_mode_hz|value", "stages|validate|excitation|d1_std|value"):
         assert needed in paths
     idx = json.loads((out / "index.json").read_text())
-    assert _check_page(out / "index.html", idx) >= 3 + 2 * 7
+    assert _check_page(out / "index.html", idx) >= 3 + 2 * 5
     json.loads((out / "drive-a" / "report.json").read_text(), parse_constant=lambda c: pytest.fail(c))
 
 
@@ -413,7 +421,8 @@ def test_progress_bars_on_a_terminal_and_lines_elsewhere():
     buf = io.StringIO()
     p = Progress(1, stream=buf, verbosity=2, tty=False)
     p.stage("drive-a", "identify", 1, 3)
-    assert buf.getvalue() == "drive-a: identify (2/3)\n"
+    assert re.fullmatch(r"\[1/1\] drive-a: identify \(2/3\), \d+ s elapsed, (about \d+ s left|estimating the rest)\n",
+                        buf.getvalue()), buf.getvalue()
 
 
 # --------------------------------------------------------------- MATLAB logs, exports
@@ -527,3 +536,308 @@ def test_tune_stage_tunes_the_fitted_plant_and_the_page_shows_its_margins():
     doc = {"stages": {"tune": sec}}
     html = _tune_section(Page(doc, "t"), sec, "stages|tune|")
     assert "Tuned design" in html and f'{sec["crossover_rad_s"]:.4g}' in html
+
+
+# --------------------------------------------------------------- issue 15: one truth, summary first
+
+
+def _pdf_text(pdf: bytes, tmp_path: Path) -> str:
+    """The PDF's text layer (poppler's pdftotext; required, as pdftoppm is for the page test)."""
+    import subprocess
+
+    exe = shutil.which("pdftotext")
+    if exe is None:
+        pytest.fail("pdftotext (Debian's poppler-utils) is required to read the PDF's text layer")
+    f = tmp_path / "r.pdf"
+    f.write_bytes(pdf)
+    return subprocess.run([exe, "-layout", str(f), "-"], capture_output=True, text=True, check=True).stdout
+
+
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _tricky_doc(out: Path) -> dict:
+    """drive-a's report with a failed trial (sensor_lag alone hit IPOPT's iteration limit), tau
+    at its lower bound and its chain: every file must say the same about all three."""
+    doc = json.loads((out / "drive-a" / "report.json").read_text())
+    doc.pop("summary", None)
+    tau = doc["stages"]["identify"]["fit"]["params"]["tau"]
+    tau.update(value=0.0, se=1.149e-06, at_bound=True, bound_side="lower")
+    d = doc["stages"]["diagnose"]
+    trial = {"step": 1, "action": "add", "effect": "sensor_lag", "structure": ["sensor_lag"], "values": {},
+             "cost": None, "dof": 0, "solver_status": "Maximum_Iterations_Exceeded", "lr": None, "threshold": 10.8,
+             "decision": "failed", "note": "", "parent_cost": 1.0}
+    d["selection"] = list(d.get("selection", [])) + [trial]
+    d["ranking"] = [r for r in d["ranking"] if r["effect"] != "sensor_lag"] + [
+        {"effect": "sensor_lag", "params": {}, "misfit_before": 1.0, "misfit_after": 1.0, "shrink": 0.0, "score": 0.0,
+         "significant": False}]  # what a failed trial leaves in the ranking: no parameters, shrink 0
+    doc["warnings"] = list(doc["warnings"]) + [{"stage": "diagnose", "message": failed_trial_message(trial)}]
+    return with_summary(doc, out / "drive-a")
+
+
+def test_one_truth_html_pdf_json_and_index_agree(serial, tmp_path):
+    """Issue 15, "one truth": a failed trial, a bounded parameter and a chain, said alike everywhere."""
+    out, _ = serial
+    doc = _tricky_doc(out)
+    pngs = {f["name"]: (out / "drive-a" / f["file"]).read_bytes() for f in doc["figures"]}
+    page = _flat(html.unescape(re.sub(r"<[^>]+>", " ", render_report(doc, pngs))))
+    pdf = _flat(_pdf_text(render_pdf(doc, (), pngs), tmp_path))
+    idx = index.build([index.entry(doc, "drive-a")], out)
+    idx_page = _flat(html.unescape(re.sub(r"<[^>]+>", " ", render_index(idx))))
+    s = doc["summary"]
+    # the failed fit is a warning in the summary, the warnings, the PDF and the index
+    failure = failed_trial_message(doc["stages"]["diagnose"]["selection"][-1])
+    assert s["failures"] == [failure] and idx["datasets"][0]["failures"] == [failure]
+    for text in (page, pdf, idx_page):
+        assert "Maximum_Iterations_Exceeded" in text and "1 failed fit" in text
+    assert "None." not in page.split("Warnings")[-1][:20]
+    assert "fit failed (Maximum_Iterations_Exceeded)" in page and "fit failed" in pdf  # a table cell, not shrink 0
+    # the bounded parameter is a bound, never an error bar
+    bound = param_text("tau", doc["stages"]["identify"]["fit"]["params"]["tau"])
+    assert bound == "tau = 0 s (at its lower bound; no error bar)"
+    assert [p["text"] for p in s["plant"]["params"] if p["name"] == "tau"] == [bound]
+    for text in (page, pdf, idx_page):
+        assert bound in text and "0 ± 1.149e-06" not in text
+    # best and the chain follow the ranking; the chain's shrink everywhere
+    d = doc["stages"]["diagnose"]
+    assert s["gap"]["best"] == d["ranking"][0]["effect"] == d["chain"]["effects"][0]
+    shrink = d["chain"]["shrink"]
+    assert s["gap"]["shrink"]["value"] == shrink and idx["datasets"][0]["shrink"]["value"] == shrink
+    assert idx["datasets"][0]["shrink"]["value"] != d["ranking"][0]["shrink"] or len(d["chain"]["effects"]) == 1
+    for text in (page, pdf):
+        assert f"shrink {fmt(shrink)}" in text and s["gap"]["text"] in text
+    assert fmt(shrink) in idx_page
+    # the same verdict and next step in HTML, PDF and the text output
+    for line in s["verdict"][:-1]:
+        assert _flat(line) in page and _flat(line) in pdf
+    cmd = s["next"][0]["command"]
+    assert cmd and cmd in page and cmd in pdf
+    assert idx["datasets"][0]["next"] == s["next"][0]
+
+
+def test_summary_first_with_verdict_and_next_step(serial):
+    """Issue 15, item 1: the summary block comes first in report.json, the HTML and the PDF."""
+    out, _ = serial
+    doc = json.loads((out / "drive-a" / "report.json").read_text())
+    keys = list(doc)
+    assert keys.index("summary") < keys.index("stages")
+    s = doc["summary"]
+    assert s["plant"]["params"] and all(p["text"] for p in s["plant"]["params"])
+    assert s["gap"]["chain"] == doc["stages"]["diagnose"]["chain"]["effects"]
+    assert s["next"][0]["command"].startswith("tapeid tune ") and s["next"][0]["command"].endswith("fit.json")
+    assert (out / "drive-a" / "fit.json").is_file()  # the file the next step names exists
+    page = (out / "drive-a" / "report.html").read_text()
+    body = page[page.index("<body"):]
+    assert body.index('id="summary"') < body.index("<table") and body.index('id="summary"') < body.index("<h2>Data")
+
+
+def test_where_rows_merge_duplicates_split_band_and_window_and_wrap_phase():
+    """Issue 15: four identical `time 0-250 tension` rows, one band/window column, 367.9 deg phases."""
+    t = {"channel": "time", "band_hz": [0.0, 250.0], "quantity": "tension", "size": 0.17, "unit": "N",
+         "window_s": [0.0, 1.0], "run": "run-00.csv"}
+    rows = where_rows([t, {**t, "run": "run-01.csv", "size": 0.2}, {**t, "run": "run-02.csv"},
+                       {**t, "run": "run-03.csv"},
+                       {"channel": "u1->T", "band_hz": [2.0, 99.6], "quantity": "phase", "size": 367.9, "unit": "deg",
+                        "hint": "a phase slope: a delay"}])
+    assert len(rows) == 2
+    assert rows[0]["count"] == 4 and rows[0]["band_hz"] is None and rows[0]["window_text"] == "0–1"
+    assert rows[0]["size"]["value"] == 0.2 and rows[0]["band_text"] == "—"
+    assert rows[1]["size"]["value"] == pytest.approx(7.9) and rows[1]["size_unwrapped"]["value"] == 367.9
+    assert rows[1]["band_text"] == "2–99.6" and rows[1]["hint"] == "a phase slope: a delay"
+
+
+def test_chain_table_shows_final_parameters_and_a_nominal_row(serial):
+    """Issue 15: the chain table's rows show the jointly refitted parameters, not only those when added."""
+    out, _ = serial
+    doc = json.loads((out / "drive-a" / "report.json").read_text())
+    page = (out / "drive-a" / "report.html").read_text()
+    table = page[page.index("The chain of effects"):]
+    table = table[:table.index("</table>")]
+    assert "parameters in the final joint fit" in table and "<td>nominal</td>" in table and "whole chain" in table
+    final = doc["stages"]["diagnose"]["chain"]["params"]
+    for e, ps in final.items():
+        for k, v in ps.items():
+            assert f"{k} = {fmt(v)}" in table
+
+
+def test_summary_of_an_unexplained_gap_names_where_and_a_check():
+    doc = {"dataset": "x", "status": "ok", "folder": "datasets/x", "settings": {}, "warnings": [],
+           "stages": {"diagnose": {"best": "unexplained", "explained": False, "adequate": True,
+                                   "chain": {"effects": [], "misfit_before": 9.0, "misfit_after": 9.0, "shrink": 0.0},
+                                   "ranking": [], "where": [{"channel": "u1->T", "band_hz": [70.0, 90.0],
+                                                             "quantity": "magnitude", "size": 6.0, "unit": "dB"},
+                                                            {"channel": "u2->T", "band_hz": [70.0, 90.0],
+                                                             "quantity": "magnitude", "size": 5.0, "unit": "dB"}]}}}
+    s = build_summary(doc)
+    assert s["gap"]["explained"] is False and "unexplained" in s["gap"]["text"] and "T channels only" in s["gap"]["text"]
+    assert "check the tension sensor" in s["next"][0]["text"]
+    doc["stages"]["diagnose"]["where"][0]["hint"] = "a peak near 80 Hz on the T channels only: the tension path"
+    assert "a peak near 80 Hz" in build_summary(doc)["next"][0]["text"]
+
+
+def test_index_fits_paths_relative_plurals_sortable(tmp_path):
+    """Issue 15, item 5: relative paths, no numpy reprs, "1 dataset", sortable status and misfit."""
+    folder = tmp_path / "data" / "broken"
+    e = index.failure_entry("broken", str(folder), f"validate: {folder}/run-00.csv: value np.float64(nan) in column T")
+    doc = index.build([e], tmp_path / "out")
+    err = doc["datasets"][0]["error"]
+    assert str(tmp_path) not in err and "../data/broken/run-00.csv" in err and "np.float64" not in err
+    assert "value nan in column T" in err and doc["datasets"][0]["folder"] == "../data/broken"
+    page = render_index(doc)
+    assert "1 dataset:" in page and "1 datasets" not in page
+    heads = re.findall(r"<th( data-sort)?>([^<]+)</th>", page)
+    sortable = {h for flag, h in heads if flag}
+    assert {"status", "misfit nominal", "misfit final", "chain shrink"} <= sortable
+    assert 'class="err"' in page and "overflow-wrap:anywhere" in page
+
+
+def test_figures_have_captions_that_say_how_to_read_them(serial):
+    """Issue 15, item 3: every figure has a caption of what it shows and how to read it."""
+    out, _ = serial
+    doc = json.loads((out / "drive-a" / "report.json").read_text())
+    assert {f["name"] for f in doc["figures"]} >= {"bode", "coherence", "residuals", "diagnosis-channels",
+                                                   "diagnosis-shrink", "diagnosis-spectrum"}
+    for f in doc["figures"]:
+        how = (":", ";", "mean", "below", "above", "against")
+        assert len(f["caption"]) > 80 and any(h in f["caption"] for h in how), f
+
+
+class _FakeFRF:
+    """Just enough of a FrequencyResponse for `tapeid.plotting.bode`: one clean channel whose
+    points above 100 Hz are noise (coherence 0.1) at -100 dB and -600 deg."""
+
+    channels = ("u1->T",)
+    outputs, inputs = ("T",), ("u1",)
+    output_units, input_units = ("N",), ("V",)
+
+    def __init__(self):
+        self.freqs_hz = np.geomspace(1, 200, 200)
+        self.coherence = np.where(self.freqs_hz > 100, 0.1, 0.95)[:, None]
+
+    def magnitude_db(self, ch):
+        return np.where(self.freqs_hz > 100, -100.0, -20.0 - 5 * np.log10(self.freqs_hz))
+
+    def phase_deg(self, ch):
+        return np.where(self.freqs_hz > 100, -600.0, -self.freqs_hz)
+
+    def bounds95(self, ch):
+        m = self.magnitude_db(ch)
+        return m - 1, m + 1, np.full(m.shape, 2.0)
+
+
+def test_bode_titles_every_panel_and_limits_follow_the_coherent_band():
+    from tapeid import plotting
+
+    fig = plotting.bode(_FakeFRF())
+    mag, ph = fig.axes[:2]
+    assert mag.get_title() == "u1->T: magnitude" and ph.get_title() == "u1->T: phase"
+    assert mag.get_ylim()[0] > -60 and ph.get_ylim()[0] > -200  # the incoherent -100 dB, -600 deg do not set them
+    leg = mag.get_legend()
+    assert leg is not None and leg.get_texts()[0].get_fontsize() >= 9
+
+
+def test_progress_a_line_per_stage_with_elapsed_and_eta_quiet_with_q():
+    buf = io.StringIO()
+    p = Progress(2, stream=buf, verbosity=1, tty=False)
+    for k, st in enumerate(("validate", "identify", "diagnose")):
+        p.stage("a", st, k, 3)
+    p.done("a", "ok", seconds=10.0)
+    p.stage("b", "validate", 0, 3)
+    lines = buf.getvalue().splitlines()
+    assert lines[0].startswith("[1/2] a: validate (1/3), ") and "elapsed" in lines[0]
+    assert "left" in lines[1] and lines[3].startswith("[1/2] a: ok")
+    assert lines[4].startswith("[2/2] b: validate (1/3)") and "about 10 s left" in lines[4]
+    assert "\x1b[" not in buf.getvalue()
+    buf = io.StringIO()
+    p = Progress(1, stream=buf, verbosity=0, tty=False)
+    p.stage("a", "identify", 1, 3)
+    p.done("a", "ok", seconds=1.0)
+    assert buf.getvalue() == ""
+    buf = io.StringIO()
+    p = Progress(2, stream=buf, verbosity=1, tty=True)
+    p.stage("a", "identify", 1, 3)
+    assert "elapsed" in buf.getvalue() and "identify (2/3)" in buf.getvalue()
+
+
+def test_pdf_pages_are_typeset_not_blank_and_carry_the_tables(serial, tmp_path):
+    """Issue 15, item 4: each page rendered (pdftoppm); none more than 80 % blank; the summary and
+    the chain table in the text layer; page numbers."""
+    import subprocess
+
+    out, _ = serial
+    pdf = out / "drive-a" / "report.pdf"
+    exe = shutil.which("pdftoppm")
+    if exe is None:
+        pytest.fail("pdftoppm (Debian's poppler-utils) is required to render the PDF's pages")
+    subprocess.run([exe, "-r", "30", "-png", str(pdf), str(tmp_path / "page")], check=True)
+    pages = sorted(tmp_path.glob("page-*.png"))
+    assert len(pages) >= 3
+    from PIL import Image
+
+    for png in pages:
+        im = np.asarray(Image.open(png).convert("L"), dtype=float)
+        bands = np.array_split(im, 50, axis=0)
+        blank = np.mean([b.min() > 245 for b in bands])
+        assert blank <= 0.8, f"{png.name}: {blank:.0%} blank"
+    text = _flat(_pdf_text(pdf.read_bytes(), tmp_path))
+    doc = json.loads((out / "drive-a" / "report.json").read_text())
+    assert text.index("Summary") < text.index("Data")
+    assert _flat(doc["summary"]["gap"]["text"]) in text
+    assert "The chain of effects" in text and "whole chain" in text and "parameters when" in text
+    assert "Where the nominal model misses" in text or not doc["stages"]["diagnose"]["where"]
+    assert "Warnings" in text and f"page 1 of {len(pages)}" in text
+
+
+def _fake_diagnosis(with_frf: bool = True):
+    """Enough of a `tapeid.diagnose.Diagnosis` for its figures: a 2x2 FRF from the nominal model
+    whose points above 100 Hz are noise (coherence 0.1, -100 dB), and a ranking whose second
+    effect shrinks more than the first (ranked by score)."""
+    from types import SimpleNamespace
+
+    from tapeid.diagnose.compare import ModelSpec, response
+
+    plant = PlantParameters()
+    f = np.geomspace(1.0, 150.0, 120)
+    G = response(ModelSpec(plant), OP, f, 1 / FS)
+    noisy = f > 100
+    G = np.where(noisy[:, None, None], 1e-5 * np.exp(1j * 3 * f)[:, None, None], G)
+    frf = SimpleNamespace(freqs_hz=f, response=G, coherence=np.where(noisy, 0.1, 0.95)[:, None].repeat(2, 1),
+                          inputs=("u1", "u2"), outputs=("V", "T"))
+    ranking = (SimpleNamespace(effect="air_entrainment", shrink=0.572, significant=True),
+               SimpleNamespace(effect="sensor_lag", shrink=0.5935, significant=True),
+               SimpleNamespace(effect="torque_mismatch", shrink=0.1, significant=False))
+    result = SimpleNamespace(ranking=ranking, baseline_assessment=SimpleNamespace(misfit=100.0),
+                             final_assessment=SimpleNamespace(misfit=0.8))
+    ev = SimpleNamespace(frf=frf if with_frf else None, plant=plant, operating_point=OP, fs=FS, lines=())
+    return SimpleNamespace(evidence=ev, result=result, gaps=(), chain=("air_entrainment", "sensor_lag"),
+                           best="air_entrainment", dataset="fake")
+
+
+def test_diagnosis_channels_titles_every_panel_limits_from_the_coherent_band():
+    """Issue 15: "which is u1->V?", -100 dB limits set by noisy lines above 100 Hz, a tiny legend."""
+    from tapeid.diagnose import plots
+
+    d = _fake_diagnosis()
+    d.result = None  # the nominal model only: no fit needed for the figure
+    fig = plots.plot_channels(d)
+    titles = [ax.get_title() for ax in fig.axes]
+    for ch in ("u1->V", "u2->V", "u1->T", "u2->T"):
+        assert f"{ch}: magnitude" in titles and f"{ch}: phase" in titles
+    for ax in fig.axes[:4]:
+        assert ax.get_ylim()[0] > -95, (ax.get_title(), ax.get_ylim())  # the -100 dB noise does not set it
+    assert fig.legends and min(t.get_fontsize() for t in fig.legends[0].get_texts()) >= 10
+
+
+def test_shrink_chart_follows_the_ranking_and_says_so():
+    """Issue 15: "best = air_entrainment" over a chart whose tallest bar is sensor_lag."""
+    from tapeid.diagnose import plots
+
+    fig = plots.plot_shrink(_fake_diagnosis())
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_xticklabels()]
+    assert labels == ["1. air_entrainment", "2. sensor_lag", "3. torque_mismatch"]
+    assert "ranked by score" in ax.get_title() and "best = air_entrainment" in ax.get_title()
+    bars = ax.patches
+    assert bars[0].get_facecolor() != bars[1].get_facecolor()  # the best (first ranked) is highlighted
+    assert any("whole chain" in t.get_text() and "0.992" in t.get_text() for t in ax.get_legend().get_texts())

@@ -44,8 +44,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                         f"(default {DEFAULT_FMAX_HZ:g} Hz)")
     add_json(p, "the index (index.json)")
     loud = p.add_mutually_exclusive_group()
-    loud.add_argument("-q", "--quiet", action="store_true", help="only failures and the final line")
-    loud.add_argument("--verbose", action="store_true", help="every stage of every dataset")
+    loud.add_argument("-q", "--quiet", action="store_true", help="only failures and the final line (no progress)")
+    loud.add_argument("--verbose", action="store_true", help="every stage of every dataset (the default shows them too)")
     p.set_defaults(func=run)
     return p
 
@@ -87,5 +87,26 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.index, indent=2, allow_nan=False))
     elif not args.quiet:
+        for line in summaries(Path(args.output), result.index):
+            print(line)
         print(f"{Path(args.output) / 'index.html'}")
     return result.failures
+
+
+def summaries(out: Path, index: dict) -> list[str]:
+    """The summary of each report of the index (`tapeid.report.summary.summary_text`), the verdict first."""
+    from tapeid.report.summary import summary_text
+
+    lines = []
+    for e in index.get("datasets", []):
+        doc_path = out / str(e.get("report") or "").replace("report.html", "report.json")
+        try:
+            doc = json.loads(doc_path.read_text(encoding="utf-8")) if e.get("report") else None
+        except (OSError, ValueError):
+            doc = None
+        if doc is None or "summary" not in doc:
+            lines.append(f"Summary of {e['dataset']}: {e['status']}" + (f": {e['error']}" if e.get("error") else ""))
+        else:
+            lines += summary_text(doc)
+        lines.append("")
+    return lines

@@ -24,15 +24,35 @@ def _figure(nrows: int = 1, ncols: int = 1, figsize=(7, 3.5), **kwargs):
     return fig, fig.subplots(nrows, ncols, **kwargs)
 
 
+#: Below this multiple coherence an FRF point is mostly noise: drawn faded, and left out of the axis limits.
+COHERENCE_MIN = 0.5
+
+
+def coherent_limits(values, mask, pad: float = 0.08):
+    """Axis limits of ``values`` over ``mask`` (the coherent points), padded; None when too few points."""
+    v = np.asarray(values)[np.asarray(mask) & np.isfinite(values)]
+    if v.size < 3:
+        return None
+    lo, hi = float(np.min(v)), float(np.max(v))
+    span = max(hi - lo, 1e-9)
+    return lo - pad * span, hi + pad * span
+
+
 def plot_channels(diagnosis, fmax: float = 150.0):
-    """Bode plots of the four channels: data, nominal, nominal + chain; gap bands shaded."""
+    """Bode plots of the four channels: data, nominal, nominal + best effect, nominal + chain; gap
+    bands shaded. Every panel is titled with its channel and quantity; the axis limits follow the
+    coherent points (multiple coherence >= `COHERENCE_MIN`), the other points are drawn faded."""
     ev = diagnosis.evidence
-    fig, axes = _figure(2, 4, figsize=(16, 6), sharex=True)
+    fig, axes = _figure(2, 4, figsize=(16, 7), sharex=True)
     if ev.frf is None:
+        for ax in axes.ravel():
+            ax.text(0.5, 0.5, "no frequency response (no noise-injection runs)", transform=ax.transAxes,
+                    ha="center", fontsize=9)
         return fig
     keep = (ev.frf.freqs_hz >= 1.0) & (ev.frf.freqs_hz <= fmax)
     f = ev.frf.freqs_hz[keep]
     Gd = ev.frf.response[keep]
+    coh = np.asarray(ev.frf.coherence)[keep]
     res = diagnosis.result
     models = [("nominal", ModelSpec(ev.plant))]
     if res is not None:
@@ -44,39 +64,70 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     curves = [(label, response(spec, ev.operating_point, f, 1.0 / ev.fs)) for label, spec in models]
     for j, (i, o) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)]):
         name = f"{ev.frf.inputs[i]}->{ev.frf.outputs[o]}"
+        good = coh[:, o] >= COHERENCE_MIN
         am, ap = axes[0, j], axes[1, j]
-        am.semilogx(f, 20 * np.log10(np.abs(Gd[:, o, i])), ".", ms=2, color="k", label="data")
+        mag_d = 20 * np.log10(np.abs(Gd[:, o, i]))
         ph_d = np.degrees(np.unwrap(np.angle(Gd[:, o, i])))
-        ap.semilogx(f, ph_d, ".", ms=2, color="k")
+        am.semilogx(f[good], mag_d[good], ".", ms=3, color="k", label="data (coherent)")
+        am.semilogx(f[~good], mag_d[~good], ".", ms=3, color="k", alpha=0.15, label="data, coherence < 0.5")
+        ap.semilogx(f[good], ph_d[good], ".", ms=3, color="k")
+        ap.semilogx(f[~good], ph_d[~good], ".", ms=3, color="k", alpha=0.15)
+        mags, phs = [mag_d], [ph_d]
         for label, G in curves:
-            am.semilogx(f, 20 * np.log10(np.abs(G[:, o, i])), label=label)
+            m = 20 * np.log10(np.abs(G[:, o, i]))
             ph = np.degrees(np.unwrap(np.angle(G[:, o, i])))
-            ap.semilogx(f, ph - 360.0 * np.round((ph[0] - ph_d[0]) / 360.0))  # same branch as the data
+            ph = ph - 360.0 * np.round((ph[0] - ph_d[0]) / 360.0)  # same branch as the data
+            am.semilogx(f, m, label=label, lw=1.4)
+            ap.semilogx(f, ph, lw=1.4)
+            mags.append(m)
+            phs.append(ph)
+        for ax, vals in ((am, mags), (ap, phs)):
+            lims = coherent_limits(np.concatenate([v[good] for v in vals]), np.ones(sum(good) * len(vals), bool))
+            if lims is not None:
+                ax.set_ylim(*lims)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.tick_params(labelsize=9)
         for g in diagnosis.gaps:
             if g.channel == name:
                 for ax in (am, ap):
                     ax.axvspan(g.band_hz[0], g.band_hz[1], color="tab:red", alpha=0.08)
-        am.set_title(name)
+        am.set_title(f"{name}: magnitude", fontsize=11)
+        ap.set_title(f"{name}: phase", fontsize=11)
         ap.set_xlabel("frequency [Hz]")
     axes[0, 0].set_ylabel("magnitude [dB]")
     axes[1, 0].set_ylabel("phase [deg]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
-    fig.get_layout_engine().set(rect=(0, 0.06, 1, 1))  # room for the figure legend below the axes
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=11, frameon=False)
+    fig.get_layout_engine().set(rect=(0, 0.07, 1, 0.93))  # room for the figure legend below the axes
     return fig
 
 
 def plot_shrink(diagnosis):
-    """Bar chart of the shrink of each effect tried on the nominal model."""
-    fig, ax = _figure()
+    """Bar chart of the shrink of each effect tried alone on the nominal model, in the ranking's
+    order (by score): the first bar, the best effect, is highlighted; the whole chain's shrink is a
+    dashed line."""
+    fig, ax = _figure(figsize=(7, 3.8))
     ranking = diagnosis.result.ranking if diagnosis.result else ()
     names = [c.effect for c in ranking]
     vals = [c.shrink for c in ranking]
-    colors = ["tab:blue" if c.significant else "lightgray" for c in ranking]
+    best = diagnosis.best
+    colors = ["tab:blue" if c.effect == best else "tab:cyan" if c.significant else "lightgray" for c in ranking]
     ax.bar(range(len(names)), vals, color=colors)
-    ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+    for k, v in enumerate(vals):
+        ax.text(k, v, f"{v:.3g}", ha="center", va="bottom", fontsize=9)
+    ax.set_xticks(range(len(names)), [f"{k + 1}. {n}" for k, n in enumerate(names)], rotation=25, ha="right",
+                  fontsize=9)
     ax.set_ylabel("shrink = 1 - after/before")
-    ax.set_title(f"{diagnosis.dataset}: best = {diagnosis.best}")
+    if diagnosis.result is not None and diagnosis.chain:
+        r = diagnosis.result
+        m0, m1 = r.baseline_assessment.misfit, r.final_assessment.misfit
+        shrink = 1.0 - m1 / m0 if m0 > 0 else 0.0
+        ax.axhline(shrink, color="k", ls="--", lw=1.0, label=f"whole chain ({' + '.join(diagnosis.chain)}): "
+                                                             f"{shrink:.4g}")
+        ax.legend(fontsize=9, loc="upper right")
+    ax.set_ylim(0, 1.12)
+    ax.set_title(f"{diagnosis.dataset}: effects ranked by score; best = {best}", fontsize=11)
+    ax.grid(True, axis="y", alpha=0.3)
     return fig
 
 
@@ -92,10 +143,11 @@ def plot_residual_spectrum(diagnosis):
         for ln in lines:
             ax.axvline(ln.freq_hz, color=color, alpha=0.15)
     ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_title("once-per-revolution tension lines, one point per run and reel", fontsize=11)
     ax.set_xlabel("reel rotation frequency V/(2 pi r) [Hz]")
     ax.set_ylabel("tension line power / noise floor")
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=9)
     else:  # no noise-injection or steady runs at speed: no lines to measure
         ax.text(0.5, 0.5, "no tension lines measured (no runs at speed)", transform=ax.transAxes, ha="center")
     return fig

@@ -44,7 +44,7 @@ from tapeid.report.writer import write_report
 STATE_FILE = ".tapeid-state.json"
 _CHUNK = 1 << 20
 #: The files of one report folder (`tapeid.report.writer.write_report`; ``figures/`` besides).
-REPORT_FILES = ("report.json", "report.html", "report.pdf", "frf.csv", "frf.npz", "model.mat", STATE_FILE)
+REPORT_FILES = ("report.json", "report.html", "report.pdf", "frf.csv", "frf.npz", "model.mat", "fit.json", STATE_FILE)
 INDEX_FILES = ("index.json", "index.html")
 
 

@@ -13,28 +13,29 @@ import html
 from typing import Any, Mapping
 
 CSS = """
-body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:2em auto;max-width:60em;color:#222;
-line-height:1.4;padding:0 1em}
+*{box-sizing:border-box}
+body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:2em auto;max-width:62em;color:#222;
+line-height:1.45;padding:0 1em;font-size:16px}
 h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;border-bottom:1px solid #ccc;margin-top:1.6em}
-table{border-collapse:collapse;margin:.6em 0}th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left}
+h3{font-size:1.05em;margin-bottom:.3em}
+table{border-collapse:collapse;margin:.6em 0;max-width:100%}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top;overflow-wrap:anywhere}
 th{background:#f2f2f2}td.n,span.num{font-variant-numeric:tabular-nums}
-.ok{color:#17631a;font-weight:bold}.failed{color:#a40e0e;font-weight:bold}
+code{overflow-wrap:anywhere;background:#f4f4f4;padding:0 .2em}
+.ok{color:#17631a;font-weight:bold}.failed{color:#a40e0e;font-weight:bold}.pending{color:#777}
 .error{background:#fde8e8;border:1px solid #e0a0a0;padding:.6em}
-.warn li{color:#7a4b00}figure{margin:1em 0;page-break-inside:avoid}figure img{max-width:100%}
-figcaption{font-size:.9em;color:#555}.muted{color:#777}body.wide{max-width:none}
-body.wide td{vertical-align:top}
+.warn li{color:#7a4b00}figure{margin:1em 0;page-break-inside:avoid}figure img{max-width:100%;height:auto}
+figcaption{font-size:.92em;color:#444}.muted{color:#666}body.wide{max-width:80em}
+section.summary{border:2px solid #3b6ea8;background:#f3f7fc;padding:.4em 1em .8em;margin:1em 0}
+section.summary h2{margin-top:.4em;border:none}section.summary li{margin:.25em 0}
+.next{font-weight:bold}tr.bad td{background:#fff4f4}
+th[data-sort]{cursor:pointer;text-decoration:underline dotted}
+td.err{font-size:.9em;min-width:14em}
 @media print{body{margin:0;max-width:none}a{color:#000;text-decoration:none}h2{page-break-after:avoid}
 table,figure{page-break-inside:avoid}}
 """
 
-
-def fmt(value: Any) -> str:
-    """A number as shown on a page: integers exactly, floats to 4 significant digits."""
-    if isinstance(value, bool) or value is None:
-        return "—"
-    if isinstance(value, int):
-        return str(value)
-    return f"{value:.4g}"
+from tapeid.report.summary import fmt, param_text, plural, where_rows  # noqa: E402 - one formatting for every file
 
 
 def resolve(doc: Any, path: str) -> Any:
@@ -63,11 +64,13 @@ class Page:
                 f"{fmt(value)}</span>")
         return span + (f" {html.escape(u)}" if unit and u and u != "1" else "")
 
-    def render(self) -> str:
+    def render(self, script: str = "") -> str:
         return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+                "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
                 f"<title>{html.escape(self.title)}</title><style>{CSS}</style></head>"
                 + ('<body class="wide">' if self.wide else "<body>") + "\n"
-                + "\n".join(self.parts) + "\n</body></html>\n")
+                + "\n".join(self.parts) + (f"\n<script>{script}</script>" if script else "")
+                + "\n</body></html>\n")
 
 
 def esc(x: Any) -> str:
@@ -90,6 +93,8 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
     p = Page(doc, f"tapeid report: {doc['dataset']}")
     st = doc["stages"]
     p.add(f"<h1>Identification report: {esc(doc['dataset'])}</h1>")
+    if doc.get("summary"):
+        p.add(_summary_section(p, doc["summary"]))
     p.add(f'<p>Status: <span class="{esc(doc["status"])}">{esc(doc["status"])}</span> · dataset '
           f'{esc(doc["name"])} · folder <code>{esc(doc["folder"])}</code> · tapeid {esc(doc["tapeid_version"])}</p>')
     if doc.get("error"):
@@ -129,9 +134,21 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
         p.add(_figures(doc, figures_png, ("bode", "coherence", "residuals")))
         p.add("<h2>Fitted parameters</h2>")
         fit = i["fit"]
-        rows = [[esc(n), p.num(f"{b}fit|params|{n}|value", False), p.num(f"{b}fit|params|{n}|se", False),
-                 p.num(f"{b}fit|params|{n}|crlb_sd", False), esc(pr["unit"])] for n, pr in fit["params"].items()]
+        rows = []
+        for n, pr in fit["params"].items():
+            if pr.get("at_bound"):
+                se = f"at its {esc(pr.get('bound_side') or '')} bound: no error bar"
+            else:
+                se = p.num(f"{b}fit|params|{n}|se", False)
+            rows.append([esc(n), p.num(f"{b}fit|params|{n}|value", False), se,
+                         p.num(f"{b}fit|params|{n}|crlb_sd", False), esc(pr["unit"])])
         p.add(_table(["parameter", "estimate", "standard error", "CRLB (sd)", "unit"], rows))
+        if fit.get("adequate") is not None:
+            a = fit.get("adequacy") or {}
+            p.add(f"<p>Adequacy (fitting engine): <strong>{'adequate' if fit['adequate'] else 'NOT adequate'}</strong>"
+                  + (f", chi-square ratio {p.num(b + 'fit|adequacy|chi2_ratio')} against the limit "
+                     f"{p.num(b + 'fit|adequacy|limit')}" if a.get("chi2_ratio") is not None else "")
+                  + (f"; {esc(a['reason'])}" if a.get("reason") else "") + ".</p>")
         p.add(f"<p>Fit band {p.num(b + 'fit|band|f_min|value')} to {p.num(b + 'fit|band|f_max|value')}; "
               f"IPOPT status <code>{esc(fit['solver_status'])}</code>; cost {p.num(b + 'fit|cost|value')} "
               f"with {p.num(b + 'fit|dof|value')} degrees of freedom, chi-square per dof "
@@ -174,6 +191,23 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
     return p.render()
 
 
+def _summary_section(p: Page, s: Mapping[str, Any]) -> str:
+    """The verdict: plant, gap, data quality, failures and the next step (from ``doc["summary"]``)."""
+    items = []
+    for k, line in enumerate(s.get("verdict", [])[:-1]):  # the last line is the next step, listed below
+        head, sep, rest = line.partition(": ")
+        cls = ' class="failed"' if (k == 0 and s.get("status") != "ok") or "failed" in head else ""
+        items.append(f"<li{cls}><strong>{esc(head)}{sep.strip()}</strong> {esc(rest)}</li>" if sep and len(head) < 60
+                     else f"<li{cls}>{esc(line)}</li>")
+    nxt = []
+    for k, n in enumerate(s.get("next") or []):
+        cmd = f" <code>{esc(n['command'])}</code>" if n.get("command") else ""
+        cls = ' class="next"' if k == 0 else ""
+        nxt.append(f"<li{cls}>{esc(n['text'])}{cmd}</li>")
+    return ('<section id="summary" class="summary"><h2>Summary</h2><ul>' + "".join(items) + "</ul>"
+            "<h3>Recommended next step</h3><ol>" + "".join(nxt) + "</ol></section>")
+
+
 def _figures(doc: Mapping[str, Any], figures_png: Mapping[str, bytes], names: tuple[str, ...]) -> str:
     return "".join(f"<figure>{image_tag(figures_png[f['name']], f['caption'])}"
                    f"<figcaption>{esc(f['caption'])}</figcaption></figure>"
@@ -190,35 +224,70 @@ def _params_text(params: Any) -> str:
     return "; ".join(parts)
 
 
+def _params_text_plain(params: Any) -> str:
+    """`_params_text` without HTML escaping (the PDF and the text output)."""
+    return html.unescape(_params_text(params))
+
+
 def _band_text(band: Any) -> str:
     return "–".join(fmt(float(x)) for x in band) if isinstance(band, (list, tuple)) else esc(band)
 
 
 def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
     """The diagnosis of ``shared/spec/diagnosis.md``: best effect, where, the chain, the ranking."""
-    out = [f"<p>Best effect: <strong>{esc(d['best'])}</strong>.</p>"]
+    chain = d.get("chain") or {}
+    out = [f"<p>Best effect: <strong>{esc(d['best'])}</strong>"
+           + (f"; chain {esc(' + '.join(chain['effects']))}, shrink {p.num(b + 'chain|shrink')}"
+              if chain.get("effects") and chain.get("shrink") is not None else "")
+           + (f"; explained: {'yes' if d['explained'] else 'no'}" if d.get("explained") is not None else "")
+           + ".</p>"]
     if d.get("adequate") is False:
         out.append("<p>The data cannot support a conclusion: " + esc("; ".join(map(str, d.get("problems", [])))) + "</p>")
         return "".join(out)
-    where = d.get("where", [])
-    if where:
-        rows = [[esc(w["channel"]), _band_text(w.get("band_hz") or w.get("window_s")), esc(w["quantity"]),
-                 p.num(f"{b}where|{k}|size")] for k, w in enumerate(where)]
-        out.append("<h3>Where the nominal model misses</h3>" + _table(["channel", "band [Hz] / window [s]", "quantity", "size"], rows))
+    rows_w = where_rows(d.get("where", []))
+    if rows_w:
+        rows = []
+        for r in rows_w:
+            size = f"{fmt(r['size']['value'])} {esc(r['size']['unit'])}"
+            if r.get("size_unwrapped"):
+                size += f" <span class=\"muted\">(accumulated {fmt(r['size_unwrapped']['value'])})</span>"
+            rows.append([esc(r["channel"]), esc(r["quantity"]), r["band_text"], r["window_text"], size,
+                         esc(plural(r["count"], "run")) if r["runs"] else str(r["count"]), esc(r.get("hint") or "—")])
+        out.append("<h3>Where the nominal model misses</h3>" + _table(
+            ["channel", "quantity", "band [Hz]", "window [s]", "largest size", "places", "what it suggests"], rows)
+            + "<p class=\"muted\">Phase differences are shown modulo one turn, on (-180, 180] deg; the phase "
+              "accumulated over the band is in brackets.</p>")
     chain = d.get("chain") or {}
     if chain.get("steps"):
-        rows = [[esc(s["effect"]), _params_text(s["params"]), p.num(f"{b}chain|steps|{k}|misfit_before"),
-                 p.num(f"{b}chain|steps|{k}|misfit_after"), p.num(f"{b}chain|steps|{k}|shrink")]
-                for k, s in enumerate(chain["steps"])]
-        out.append("<h3>The chain of effects</h3>" + _table(["effect added", "its parameters", "misfit before",
-                                                            "misfit after", "shrink"], rows))
-        out.append(f"<p>Whole chain: misfit {p.num(b + 'chain|misfit_before')} to {p.num(b + 'chain|misfit_after')} "
-                   f"(shrink {p.num(b + 'chain|shrink')}); jointly refitted parameters: {_params_text(chain.get('params'))}.</p>")
-    rows = [[esc(r["effect"]), _params_text(r["params"]), p.num(f"{b}ranking|{k}|misfit_before"),
-             p.num(f"{b}ranking|{k}|misfit_after"), p.num(f"{b}ranking|{k}|shrink"), p.num(f"{b}ranking|{k}|score")]
-            for k, r in enumerate(d.get("ranking", []))]
-    out.append("<h3>Every effect tried on the nominal model</h3>" + _table(
-        ["effect", "fitted parameters", "misfit before", "misfit after", "shrink", "score"], rows))
+        final = chain.get("params") or {}
+        rows = [["nominal", "—", "—", "—", p.num(f"{b}chain|misfit_before"), "—"]]
+        for k, s_ in enumerate(chain["steps"]):
+            rows.append([esc(s_["effect"]), _params_text(s_["params"]), _params_text(final.get(s_["effect"], {})),
+                         p.num(f"{b}chain|steps|{k}|misfit_before"), p.num(f"{b}chain|steps|{k}|misfit_after"),
+                         p.num(f"{b}chain|steps|{k}|shrink")])
+        rows.append(["<strong>whole chain</strong>", "—", _params_text(final), p.num(b + "chain|misfit_before"),
+                     p.num(b + "chain|misfit_after"), "<strong>" + p.num(b + "chain|shrink") + "</strong>"])
+        out.append("<h3>The chain of effects</h3>" + _table(
+            ["effect added", "parameters when added", "parameters in the final joint fit", "misfit before",
+             "misfit after", "shrink"], rows))
+    failed = {t.get("effect"): t for t in d.get("selection", []) if t.get("decision") == "failed"
+              and t.get("action") == "add" and not (t.get("structure") or [])[:-1]}
+    rows = []
+    for k, r in enumerate(d.get("ranking", [])):
+        if r["effect"] in failed:
+            t = failed[r["effect"]]
+            rows.append([str(k + 1), esc(r["effect"]),
+                         f'<span class="failed">fit failed</span> ({esc(t.get("solver_status"))})', "—", "—", "—", "—"])
+            continue
+        rows.append([str(k + 1) + (" (best)" if k == 0 and r["effect"] == d.get("best") else ""), esc(r["effect"]),
+                     _params_text(r["params"]), p.num(f"{b}ranking|{k}|misfit_before"),
+                     p.num(f"{b}ranking|{k}|misfit_after"), p.num(f"{b}ranking|{k}|shrink"),
+                     p.num(f"{b}ranking|{k}|score")])
+    out.append("<h3>Every effect tried alone on the nominal model, ranked</h3>"
+               "<p>Ranked by score: the likelihood gain penalised for the parameters an effect adds, so an effect "
+               "with a slightly larger shrink may rank lower. The best effect is the first of the ranking and starts "
+               "the chain.</p>" + _table(
+                   ["rank", "effect", "fitted parameters", "misfit before", "misfit after", "shrink", "score"], rows))
     out.append(f"<p class=\"muted\">Misfit: {esc(d.get('misfit_measure', ''))}</p>")
     out.append(_residual_tests(p, d.get("residual_tests") or {}, b))
     untestable = d.get("untestable") or {}
@@ -277,32 +346,82 @@ def _optional_section(section: Mapping | None) -> str:
     return "<pre>" + esc(section) + "</pre>"
 
 
-def render_index(index: Mapping[str, Any]) -> str:
-    """The batch index page: one row per dataset with its key numbers and a link to its report."""
-    p = Page(index, "tapeid reports", wide=True)
+SORT_JS = """
+document.querySelectorAll('th[data-sort]').forEach(function (th) {
+  th.addEventListener('click', function () {
+    var table = th.closest('table'), body = table.tBodies[0], col = th.cellIndex;
+    var asc = th.getAttribute('data-dir') !== 'asc';
+    th.setAttribute('data-dir', asc ? 'asc' : 'desc');
+    var rows = Array.from(body.rows);
+    rows.sort(function (a, b) {
+      var x = a.cells[col].getAttribute('data-v'), y = b.cells[col].getAttribute('data-v');
+      var nx = parseFloat(x), ny = parseFloat(y);
+      var c = (isNaN(nx) || isNaN(ny)) ? String(x).localeCompare(String(y)) : nx - ny;
+      return asc ? c : -c;
+    });
+    rows.forEach(function (r) { body.appendChild(r); });
+  });
+});
+"""
 
+#: Sort keys of the status column: failures first when sorted ascending.
+STATUS_ORDER = {"failed": 0, "pending": 1, "ok": 2}
+
+
+def render_index(index: Mapping[str, Any]) -> str:
+    """The batch index page: one row per dataset with its key numbers and a link to its report.
+
+    Fits 1,280 px: the plant is one cell (a line per parameter), a long error wraps in its own
+    cell; the status and misfit columns sort on a click (a little inline script, no resource)."""
+    p = Page(index, "tapeid reports", wide=True)
+    sm = index["summary"]
+    n, ok, failed = sm["datasets"]["value"], sm["ok"]["value"], sm["failed"]["value"]
+    pending = sm.get("pending", {}).get("value", 0)
     p.add("<h1>Identification reports</h1>")
-    p.add(f"<p>{p.num('summary|datasets|value')} datasets: {p.num('summary|ok|value')} reported, "
-          f"{p.num('summary|failed|value')} failed · tapeid {esc(index['tapeid_version'])}</p>")
+    p.add(f"<p>{esc(plural(n, 'dataset'))}: {p.num('summary|ok|value')} reported, "
+          f"{p.num('summary|failed|value')} failed" + (f", {pending} pending" if pending else "")
+          + f" · tapeid {esc(index['tapeid_version'])}. Click a column heading marked with a dotted line to "
+          "sort by it.</p>")
+    del ok, failed
     rows = []
     for k, e in enumerate(index["datasets"]):
         b = f"datasets|{k}|"
         link = f'<a href="{esc(e["report"])}">{esc(e["dataset"])}</a>' if e.get("report") else esc(e["dataset"])
-        cells = [link, f'<span class="{esc(e["status"])}">{esc(e["status"])}</span>']
-        for n in ("K", "D", "tau"):
-            if e.get("params", {}).get(n):
-                cells.append(f"{p.num(b + f'params|{n}|value', False)} ± {p.num(b + f'params|{n}|se', False)} "
-                             f"{esc(e['params'][n]['unit'])}")
-            else:
-                cells.append("—")
-        cells.append(p.num(b + "tension_mode_hz|value") if e.get("tension_mode_hz") else "—")
-        cells.append(esc(e["best_effect"]) if e.get("best_effect") else "—")
-        cells.append(p.num(b + "shrink|value") if e.get("shrink") else "—")
-        cells.append(p.num(b + "crossover_rad_s|value") if e.get("crossover_rad_s") else "—")
-        cells.append(p.num(b + "min_pm_deg|value") if e.get("min_pm_deg") else "—")
-        cells.append(p.num(b + "warnings|value", False))
-        cells.append(esc(e["error"]) if e.get("error") else "")
-        rows.append(cells)
-    p.add(_table(["dataset", "status", "K", "D", "tau", "tension mode", "best effect", "shrink", "crossover",
-                  "min phase margin", "warnings", "error"], rows))
-    return p.render()
+        st_ = e["status"]
+        cells = [(link, e["dataset"]), (f'<span class="{esc(st_)}">{esc(st_)}</span>'
+                                        + (f' <span class="failed">({esc(plural(len(e["failures"]), "failed fit"))})</span>'
+                                           if e.get("failures") else ""), STATUS_ORDER.get(st_, 3))]
+        texts = e.get("param_text") or {}
+        plant = "<br>".join(esc(t) for t in texts.values())
+        cells.append((plant or "—", ""))
+        cells.append((p.num(b + "tension_mode_hz|value") if e.get("tension_mode_hz") else "—",
+                      (e.get("tension_mode_hz") or {}).get("value", "")))
+        chain = " + ".join(e.get("chain") or []) or (e.get("best_effect") or "—")
+        cells.append((esc(chain), chain))
+        for key in ("misfit_before", "misfit_after", "shrink"):
+            v = (e.get(key) or {}).get("value")
+            cells.append((p.num(b + f"{key}|value") if v is not None else "—", "" if v is None else v))
+        if e.get("crossover_rad_s"):
+            cells.append((p.num(b + "crossover_rad_s|value") + (", PM " + p.num(b + "min_pm_deg|value")
+                                                                  if e.get("min_pm_deg") else ""), ""))
+        else:
+            cells.append(("—", ""))
+        cells.append((p.num(b + "warnings|value", False), e["warnings"]["value"]))
+        msg = e.get("error") or "; ".join(e.get("failures") or []) or ""
+        nxt = e.get("next") or {}
+        if not msg and nxt:
+            msg = esc(nxt.get("text", "")) + (f" <code>{esc(nxt['command'])}</code>" if nxt.get("command") else "")
+        else:
+            msg = esc(msg)
+        cells.append((msg, ""))
+        cls = ' class="bad"' if st_ == "failed" else ""
+        rows.append(f"<tr{cls}>" + "".join(f'<td data-v="{esc(v)}"' + (' class="err"' if j == len(cells) - 1 else "")
+                                           + f">{c}</td>" for j, (c, v) in enumerate(cells)) + "</tr>")
+    heads = [("dataset", True), ("status", True), ("fitted plant", False), ("tension mode", True),
+             ("chain of effects", True), ("misfit nominal", True), ("misfit final", True), ("chain shrink", True),
+             ("tuned crossover", False), ("warnings", True), ("error / next step", False)]
+    head = "".join(f"<th{' data-sort' if srt else ''}>{esc(h)}</th>" for h, srt in heads)
+    p.add(f'<table id="index"><thead><tr>{head}</tr></thead><tbody>' + "".join(rows) + "</tbody></table>")
+    p.add("<p class=\"muted\">Misfit: 1 means agreement within the data's own uncertainty; chain shrink = 1 - "
+          "final/nominal misfit of the whole chain of effects the diagnosis found.</p>")
+    return p.render(SORT_JS)

@@ -1,85 +1,443 @@
-"""The PDF of a report with matplotlib's PdfPages: a summary page of text and one page per figure."""
+"""The PDF of a report, typeset with matplotlib alone (a project dependency: works after ``pip install``).
+
+The same sections, tables and figures as the HTML, in the same order, summary first: headings,
+wrapped paragraphs, real tables (ruled, header repeated after a page break, columns sized to their
+contents and wrapped to the text width), figures scaled to the text width (or the space left on
+the page) with their captions, and ``page k of n`` on every page. Text is embedded as TrueType
+(``pdf.fonttype`` 42) so it is searchable and extractable (pdftotext).
+
+`blocks(doc)` turns a report document into a list of blocks; `Layout` places them on A4 pages;
+`render_pdf` draws the pages.
+"""
 
 from __future__ import annotations
 
 import io
+import textwrap
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
-import matplotlib.image as mpimg
-from matplotlib.backends.backend_pdf import PdfPages
-from matplotlib.figure import Figure
+from tapeid.report.summary import fmt, plural, where_rows
 
-from tapeid.report.html import fmt
+PAGE_W, PAGE_H = 8.27, 11.69  # A4 [in]
+MARGIN_X, MARGIN_TOP, MARGIN_BOTTOM = 0.75, 0.7, 0.8
+TEXT_W = PAGE_W - 2 * MARGIN_X
+#: mean advance of a DejaVu Sans character in em (a little generous, so wrapped lines never overflow)
+CHAR_EM = 0.56
 
 
-def summary_lines(doc: Mapping[str, Any]) -> list[str]:
-    """The text of the summary page (the same numbers as report.json, 4 significant digits)."""
-    out = [f"tapeid identification report: {doc['dataset']}", f"status: {doc['status']}", ""]
+@dataclass
+class Block:
+    kind: str  # h1 h2 h3 p li code table figure
+    text: str = ""
+    header: Sequence[str] = ()
+    rows: Sequence[Sequence[str]] = ()
+    png: bytes = b""
+    extra: dict = field(default_factory=dict)
+
+
+def _pt(inches: float) -> float:
+    return inches * 72.0
+
+
+def _chars(width_in: float, size: float) -> int:
+    return max(4, int(_pt(width_in) / (size * CHAR_EM)))
+
+
+class Layout:
+    """Places blocks on pages: a list of pages, each a list of drawing operations in inches from the top left."""
+
+    def __init__(self) -> None:
+        self.pages: list[list[tuple]] = [[]]
+        self.y = MARGIN_TOP
+
+    @property
+    def bottom(self) -> float:
+        return PAGE_H - MARGIN_BOTTOM
+
+    def new_page(self) -> None:
+        self.pages.append([])
+        self.y = MARGIN_TOP
+
+    def need(self, h: float) -> None:
+        if self.y + h > self.bottom and self.y > MARGIN_TOP + 1e-9:
+            self.new_page()
+
+    def op(self, *args) -> None:
+        self.pages[-1].append(args)
+
+    def lines(self, text: str, size: float, indent: float = 0.0, weight: str = "normal", style: str = "normal",
+              color: str = "#222222", family: str = "sans-serif", gap: float = 0.06, bullet: str = "") -> None:
+        width = TEXT_W - indent
+        wrapped = []
+        for para in text.split("\n"):
+            wrapped += textwrap.wrap(para, _chars(width, size), break_long_words=True, break_on_hyphens=False) or [""]
+        lh = size * 1.32 / 72.0
+        for k, line in enumerate(wrapped):
+            self.need(lh)
+            if bullet and k == 0:
+                self.op("text", MARGIN_X + indent - 0.16, self.y, bullet, dict(size=size, color=color))
+            self.op("text", MARGIN_X + indent, self.y, line, dict(size=size, weight=weight, style=style, color=color,
+                                                                 family=family))
+            self.y += lh
+        self.y += gap
+
+    def heading(self, text: str, level: int) -> None:
+        size = {1: 17.0, 2: 13.0, 3: 10.5}[level]
+        self.need(size / 72.0 * 1.4 + (1.0 if level > 1 else 0.0))  # keep a heading with what follows
+        if level == 2:
+            self.y += 0.12
+        self.lines(text, size, weight="bold", gap=0.02)
+        if level <= 2:
+            self.op("line", MARGIN_X, PAGE_W - MARGIN_X, self.y, 0.6, "#999999")
+            self.y += 0.08
+
+    def table(self, header: Sequence[str], rows: Sequence[Sequence[str]], size: float = 7.8) -> None:
+        n = len(header)
+        cw = size * CHAR_EM / 72.0
+        pad = 0.08
+        cells = [list(map(str, header))] + [list(map(str, r)) + [""] * (n - len(r)) for r in rows]
+        natural = [max(len(c[j]) for c in cells) * cw + 2 * pad for j in range(n)]
+        longest_word = [max((len(w) for c in cells for w in c[j].split()), default=1) * cw + 2 * pad
+                        for j in range(n)]
+        widths = list(natural)
+        if sum(widths) > TEXT_W:
+            floor = [min(natural[j], max(longest_word[j], 0.55)) for j in range(n)]
+            spare = TEXT_W - sum(floor)
+            flex = [natural[j] - floor[j] for j in range(n)]
+            widths = [floor[j] + (spare * flex[j] / sum(flex) if sum(flex) > 0 and spare > 0 else 0.0)
+                      for j in range(n)]
+            if sum(widths) > TEXT_W:  # even the floors are too wide: scale them
+                widths = [w * TEXT_W / sum(widths) for w in widths]
+        lh = size * 1.25 / 72.0
+
+        def wrap(c: Sequence[str]) -> list[list[str]]:
+            return [textwrap.wrap(c[j], max(2, int((widths[j] - 2 * pad) / cw + 1e-6)), break_long_words=True,
+                                  break_on_hyphens=False) or [""] for j in range(n)]
+
+        def draw_row(c: Sequence[str], head: bool) -> None:
+            w = wrap(c)
+            h = max(len(x) for x in w) * lh + 2 * 0.045
+            if self.y + h > self.bottom:
+                self.new_page()
+                if not head:
+                    draw_row(cells[0], True)
+            top = self.y
+            if head:
+                self.op("rect", MARGIN_X, top, sum(widths), h, "#eeeeee")
+            x = MARGIN_X
+            for j in range(n):
+                for k, line in enumerate(w[j]):
+                    self.op("text", x + pad, top + 0.045 + k * lh, line,
+                            dict(size=size, weight="bold" if head else "normal", color="#222222",
+                                 family="sans-serif"))
+                x += widths[j]
+            self.y = top + h
+            self.op("line", MARGIN_X, MARGIN_X + sum(widths), self.y, 0.8 if head else 0.3,
+                    "#555555" if head else "#bbbbbb")
+
+        self.need(lh * 4)
+        self.op("line", MARGIN_X, MARGIN_X + sum(widths), self.y, 0.8, "#555555")
+        draw_row(cells[0], True)
+        for c in cells[1:]:
+            draw_row(c, False)
+        self.y += 0.12
+
+    def figure(self, png: bytes, caption: str) -> None:
+        import matplotlib.image as mpimg
+
+        img = mpimg.imread(io.BytesIO(png), format="png")
+        ih, iw = img.shape[:2]
+        cap_lines = len(textwrap.wrap(caption, _chars(TEXT_W, 8.5))) or 1
+        cap_h = cap_lines * 8.5 * 1.32 / 72.0 + 0.1
+        w = TEXT_W
+        h = w * ih / iw
+        full = self.bottom - MARGIN_TOP - cap_h
+        if h > full:  # taller than a page: scale to the page
+            w, h = w * full / h, full
+        room = self.bottom - self.y - cap_h
+        if h > room:
+            if room >= 0.65 * h:  # shrink a little to fit rather than leave the page blank
+                w, h = w * room / h, room
+            else:
+                self.new_page()
+        self.op("image", MARGIN_X + (TEXT_W - w) / 2, self.y, w, h, img)
+        self.y += h + 0.05
+        self.lines(caption, 8.5, style="italic", color="#444444", gap=0.18)
+
+
+def blocks(doc: Mapping[str, Any]) -> list[Block]:
+    """The report as blocks, section by section as in the HTML (`tapeid.report.html.render_report`)."""
+    from tapeid.report.html import _params_text_plain  # one parameter formatting for both
+
+    out: list[Block] = [Block("h1", f"Identification report: {doc['dataset']}")]
+    s = doc.get("summary")
+    if s:
+        out.append(Block("h2", "Summary"))
+        out += [Block("li", line) for line in s.get("verdict", [])[:-1]]  # the last: the next step, below
+        out.append(Block("h3", "Recommended next step"))
+        for k, n in enumerate(s.get("next") or []):
+            out.append(Block("li", f"{k + 1}. {n['text']}" + (f": {n['command']}" if n.get("command") else ""),
+                             extra={"bold": k == 0}))
+    out.append(Block("p", f"Status: {doc['status']} · dataset {doc['name']} · folder {doc['folder']} · "
+                          f"tapeid {doc['tapeid_version']}"))
     if doc.get("error"):
-        out += ["error:", f"  {doc['error']}", ""]
+        out.append(Block("p", f"The report could not be completed. {doc['error']}", extra={"color": "#a40e0e"}))
+    figs = {f["name"]: f for f in doc.get("figures", [])}
+
+    def figure(name: str) -> None:
+        if name in figs:
+            out.append(Block("figure", figs[name]["caption"], extra={"name": name}))
+
     st = doc["stages"]
     v = st.get("validate")
     if v:
-        out += [f"runs: {v['runs']['value']} ({v['noise_runs']['value']} noise injection) of "
-                f"{v['samples_per_run']['value']} samples at {fmt(v['sample_rate_hz']['value'])} Hz",
-                "operating point: " + ", ".join(f"{k} = {fmt(x['value'])} {x['unit']}"
-                                                for k, x in v["operating_point"].items()), ""]
+        out.append(Block("h2", "Data"))
+        rows = [["sample rate", _q(v["sample_rate_hz"])], ["runs (all kinds)", _q(v["runs"])],
+                ["noise-injection runs", _q(v["noise_runs"])], ["samples per run", _q(v["samples_per_run"])],
+                ["run duration", _q(v["run_duration_s"])], ["frequency resolution", _q(v["resolution_hz"])]]
+        rows += [[f"runs of kind {k}", _q(x)] for k, x in v["runs_by_kind"].items()]
+        rows += [[f"excitation {k.replace('_std', '')} (std)", _q(x)] for k, x in v["excitation"].items()]
+        rows += [["tension mean", _q(v["tension_mean"])], ["tension std within a run", _q(v["tension_std"])]]
+        rows += [[f"operating point {k}", _q(x)] for k, x in v["operating_point"].items()]
+        out.append(Block("table", header=["quantity", "value"], rows=rows))
+        out.append(Block("p", "Nominal plant ([plant] table, missing keys at Table II): "
+                         + ", ".join(f"{k} = {_q(x)}" for k, x in v["plant"].items())))
+        figure("signals")
     i = st.get("identify")
     if i and i.get("available") is False:
-        out += [f"frequency response and fit: not available ({i['reason']})", ""]
+        out += [Block("h2", "Frequency response and fit"), Block("p", f"Not available: {i['reason']}")]
     elif i:
-        out.append(f"FRF: {i['frf']['estimator']} estimator, {i['frf']['frequencies']['value']} frequencies")
-        out.append(f"{'parameter':<10}{'estimate':>14}{'std error':>14}{'CRLB sd':>14}  unit")
-        for n, p in i["fit"]["params"].items():
-            out.append(f"{n:<10}{fmt(p['value']):>14}{fmt(p['se']):>14}{fmt(p['crlb_sd']):>14}  {p['unit']}")
-        f = i["fit"]
-        out += [f"tension mode {fmt(f['tension_mode_hz']['value'])} Hz, phase lag "
-                f"{fmt(f['phase_lag_at_mode_deg']['value'])} deg; chi2/dof {fmt(f['chi2_per_dof']['value'])}; "
-                f"solver {f['solver_status']}", ""]
-        for ch, r in i["residuals"].items():
-            out.append(f"  {ch}: inside 95% {fmt(r['inside_95']['value'])}, normalised RMS "
-                       f"{fmt(r['normalised_rms']['value'])}")
-        out.append("")
+        f = i["frf"]
+        out.append(Block("h2", "Frequency response"))
+        out.append(Block("p", f"Estimator: {f['estimator']} (transient suppression {f['transient']}), "
+                              f"{_q(f['runs'])} runs, {_q(f['frequencies'])} frequencies from {_q(f['f_min'])} to "
+                              f"{_q(f['f_max'])}. Mean coherence in the fit band: "
+                         + ", ".join(f"{o} {_q(x)} (min {_q(f['coherence_min'][o])})"
+                                     for o, x in f["coherence_mean"].items())
+                         + f"; largest input-matrix condition number {_q(f['condition_number_max'])}."))
+        for name in ("bode", "coherence", "residuals"):
+            figure(name)
+        fit = i["fit"]
+        out.append(Block("h2", "Fitted parameters"))
+        rows = [[n, fmt(p["value"]), f"at its {p.get('bound_side') or ''} bound: no error bar" if p.get("at_bound")
+                 else fmt(p.get("se")), fmt(p.get("crlb_sd")), p["unit"]] for n, p in fit["params"].items()]
+        out.append(Block("table", header=["parameter", "estimate", "standard error", "CRLB (sd)", "unit"], rows=rows))
+        if fit.get("adequate") is not None:
+            a = fit.get("adequacy") or {}
+            out.append(Block("p", f"Adequacy (fitting engine): {'adequate' if fit['adequate'] else 'NOT adequate'}"
+                             + (f", chi-square ratio {fmt(a['chi2_ratio'])} against the limit {fmt(a.get('limit'))}"
+                                if a.get("chi2_ratio") is not None else "")
+                             + (f"; {a['reason']}" if a.get("reason") else "") + "."))
+        out.append(Block("p", f"Fit band {_q(fit['band']['f_min'])} to {_q(fit['band']['f_max'])}; IPOPT status "
+                              f"{fit['solver_status']}; cost {_q(fit['cost'])} with {_q(fit['dof'])} degrees of "
+                              f"freedom, chi-square per dof {_q(fit['chi2_per_dof'])}. Fitted model: "
+                              f"{_q(fit['states'])} states, delay {_q(fit['delay'])}; tension mode at "
+                              f"{_q(fit['tension_mode_hz'])} with a u1->T phase lag of "
+                              f"{_q(fit['phase_lag_at_mode_deg'])} there."))
+        out.append(Block("h2", "Residual checks"))
+        out.append(Block("p", "Fraction of the fit band where the fitted model lies inside the FRF's 95% region, "
+                              "and the RMS model error in units of the FRF's standard deviation (about 1 for a right "
+                              "model)."))
+        out.append(Block("table", header=["channel", "inside 95% region", "normalised RMS error"],
+                         rows=[[ch, _q(r["inside_95"]), _q(r["normalised_rms"])] for ch, r in i["residuals"].items()]))
+    out.append(Block("h2", "Sim-to-real gap"))
     d = st.get("diagnose")
     if d and d.get("available") is not False and "best" in d:
-        out.append(f"diagnosis: best effect {d['best']}")
-        for model, t in (d.get("residual_tests") or {}).items():
-            for c in t.get("channels", []):
-                w = c.get("whiteness")
-                white = "not tested" if w is None else f"Q {fmt(w['statistic'])}, p {fmt(w['p_value'])}"
-                out.append(f"  {model} {c['channel']}: independence S {fmt(c['independence']['statistic'])}, "
-                           f"p {fmt(c['independence']['p_value'])}; whiteness {white}")
-        out.append("")
+        chain = d.get("chain") or {}
+        out.append(Block("p", f"Best effect: {d['best']}"
+                         + (f"; chain {' + '.join(chain['effects'])}, shrink {fmt(chain.get('shrink'))}"
+                            if chain.get("effects") and chain.get("shrink") is not None else "")
+                         + (f"; explained: {'yes' if d['explained'] else 'no'}" if d.get("explained") is not None
+                            else "") + "."))
+        if d.get("adequate") is False:
+            out.append(Block("p", "The data cannot support a conclusion: " + "; ".join(map(str, d.get("problems", [])))))
+        else:
+            rw = where_rows(d.get("where", []))
+            if rw:
+                out.append(Block("h3", "Where the nominal model misses"))
+                out.append(Block("table", header=["channel", "quantity", "band [Hz]", "window [s]", "largest size",
+                                                  "places", "what it suggests"],
+                                 rows=[[r["channel"], r["quantity"], r["band_text"], r["window_text"],
+                                        f"{fmt(r['size']['value'])} {r['size']['unit']}"
+                                        + (f" (accumulated {fmt(r['size_unwrapped']['value'])})"
+                                           if r.get("size_unwrapped") else ""),
+                                        plural(r["count"], "run") if r["runs"] else str(r["count"]),
+                                        r.get("hint") or "—"] for r in rw]))
+            if chain.get("steps"):
+                final = chain.get("params") or {}
+                rows = [["nominal", "—", "—", "—", fmt(chain.get("misfit_before")), "—"]]
+                rows += [[c["effect"], _params_text_plain(c["params"]), _params_text_plain(final.get(c["effect"], {})),
+                          fmt(c["misfit_before"]), fmt(c["misfit_after"]), fmt(c["shrink"])] for c in chain["steps"]]
+                rows.append(["whole chain", "—", _params_text_plain(final), fmt(chain.get("misfit_before")),
+                             fmt(chain.get("misfit_after")), fmt(chain.get("shrink"))])
+                out.append(Block("h3", "The chain of effects"))
+                out.append(Block("table", header=["effect added", "parameters when added",
+                                                  "parameters in the final joint fit", "misfit before",
+                                                  "misfit after", "shrink"], rows=rows))
+            failed = {t.get("effect"): t for t in d.get("selection", []) if t.get("decision") == "failed"
+                      and t.get("action") == "add" and not (t.get("structure") or [])[:-1]}
+            rows = []
+            for k, r in enumerate(d.get("ranking", [])):
+                if r["effect"] in failed:
+                    rows.append([str(k + 1), r["effect"], f"fit failed ({failed[r['effect']].get('solver_status')})",
+                                 "—", "—", "—", "—"])
+                else:
+                    rows.append([str(k + 1) + (" (best)" if k == 0 and r["effect"] == d.get("best") else ""),
+                                 r["effect"], _params_text_plain(r["params"]), fmt(r["misfit_before"]),
+                                 fmt(r["misfit_after"]), fmt(r["shrink"]), fmt(r["score"])])
+            out.append(Block("h3", "Every effect tried alone on the nominal model, ranked"))
+            out.append(Block("p", "Ranked by score: the likelihood gain penalised for the parameters an effect adds, "
+                                  "so an effect with a slightly larger shrink may rank lower. The best effect is the "
+                                  "first of the ranking and starts the chain."))
+            out.append(Block("table", header=["rank", "effect", "fitted parameters", "misfit before", "misfit after",
+                                              "shrink", "score"], rows=rows))
+            out.append(Block("p", f"Misfit: {d.get('misfit_measure', '')}", extra={"small": True}))
+            trows = []
+            for model, t in (d.get("residual_tests") or {}).items():
+                for c in t.get("channels", []):
+                    w, ind = c.get("whiteness"), c["independence"]
+                    trows.append([model, c["channel"],
+                                  f"S {fmt(ind['statistic'])} (dof {fmt(ind['dof'])}), p {fmt(ind['p_value'])}: "
+                                  + ("pass" if ind["passed"] else "FAIL"),
+                                  "not tested" if w is None else f"Q {fmt(w['statistic'])} (dof {fmt(w['dof'])}), "
+                                  f"p {fmt(w['p_value'])}: " + ("pass" if w["passed"] else "FAIL")])
+            if trows:
+                out.append(Block("h3", "Residual tests"))
+                out.append(Block("table", header=["model", "channel", "independence from the injection", "whiteness"],
+                                 rows=trows))
+            unt = d.get("untestable") or {}
+            if unt:
+                out.append(Block("p", "What these data cannot test:"))
+                out += [Block("li", f"{e}: {why}") for e, why in unt.items()]
+        for name in ("diagnosis-channels", "diagnosis-shrink", "diagnosis-spectrum"):
+            figure(name)
+    else:
+        out.append(Block("p", f"Not available: {(d or {}).get('reason', 'not run')}"))
+    t = st.get("tune")
+    if doc["settings"].get("tune_spec") or t:
+        out.append(Block("h2", "Tuned controller"))
+        if t and t.get("available") is not False:
+            out.append(Block("p", f"IPOPT {t['solver_status']}, {fmt(t['iterations'])} iterations; closed loops "
+                                  f"{'stable' if t['stable'] else 'UNSTABLE'} at every radius. Tension-loop crossover "
+                                  f"{fmt(t['crossover_rad_s'])} rad/s."))
+            for key, title in (("start_margins", "Starting design"), ("margins", "Tuned design")):
+                out.append(Block("h3", title))
+                out.append(Block("table", header=["loop", "radius", "case", "crossover [rad/s]", "PM [deg]", "GM [dB]",
+                                                  "Ms [dB]", "disk margin"],
+                                 rows=[[m["loop"], str(m["radius"]), str(m.get("case", "")), fmt(m.get("crossover_rad_s")),
+                                        fmt(m.get("pm_deg")), fmt(m.get("gm_db")), fmt(m.get("ms_db")),
+                                        fmt(m.get("disk_margin"))] for m in t.get(key, [])]))
+        else:
+            out.append(Block("p", f"Not available: {(t or {}).get('reason', 'not run')}"))
+    out.append(Block("h2", "Warnings"))
     if doc["warnings"]:
-        out.append("warnings:")
-        out += [f"  [{w['stage']}] {w['message'][:110]}" for w in doc["warnings"]]
+        out += [Block("li", f"[{w['stage']}] {w['message']}") for w in doc["warnings"]]
+    else:
+        out.append(Block("p", "None."))
+    files = doc.get("files", {})
+    if files:
+        out.append(Block("h2", "Files"))
+        out += [Block("li", f"{fn} ({what})") for fn, what in files.items()]
     return out
 
 
-def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any], pngs: Mapping[str, bytes] | None = None) -> bytes:
-    """PDF bytes: the summary page then each figure.
+def _q(x: Any) -> str:
+    """A quantity ``{"value", "unit"}`` as text."""
+    if not isinstance(x, Mapping):
+        return fmt(x)
+    u = x.get("unit", "")
+    return fmt(x.get("value")) + (f" {u}" if u and u != "1" else "")
 
-    ``figures`` are objects with ``.name``, ``.caption`` and ``.figure`` (matplotlib). When ``pngs``
-    holds a figure's PNG (as embedded in the HTML) the page shows that raster with its caption,
-    which is several times faster than drawing the figure again as vectors.
+
+def summary_lines(doc: Mapping[str, Any]) -> list[str]:
+    """The report as plain text lines (headings, paragraphs and table rows), in the PDF's order."""
+    out = []
+    for b in blocks(doc):
+        if b.kind == "table":
+            out.append(" | ".join(b.header))
+            out += [" | ".join(map(str, r)) for r in b.rows]
+        elif b.kind == "figure":
+            out.append(f"[figure] {b.text}")
+        else:
+            out.append(b.text)
+    return out
+
+
+def layout(doc: Mapping[str, Any], pngs: Mapping[str, bytes]) -> Layout:
+    lay = Layout()
+    for b in blocks(doc):
+        if b.kind in ("h1", "h2", "h3"):
+            lay.heading(b.text, int(b.kind[1]))
+        elif b.kind == "p":
+            small = b.extra.get("small")
+            lay.lines(b.text, 7.5 if small else 9.0, color=b.extra.get("color", "#555555" if small else "#222222"),
+                      gap=0.1)
+        elif b.kind == "li":
+            lay.lines(b.text, 9.0, indent=0.2, bullet="•", weight="bold" if b.extra.get("bold") else "normal",
+                      gap=0.04)
+        elif b.kind == "table":
+            lay.table(b.header, b.rows)
+        elif b.kind == "figure" and b.extra["name"] in pngs:
+            lay.figure(pngs[b.extra["name"]], b.text)
+    if not lay.pages[-1]:
+        lay.pages.pop()
+    return lay
+
+
+def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mapping[str, bytes] | None = None) -> bytes:
+    """PDF bytes of the report (see the module docstring).
+
+    ``figures`` are objects with ``.name`` and ``.figure`` (matplotlib); a figure whose PNG is not
+    in ``pngs`` is rasterised here.
     """
+    import matplotlib
+    from matplotlib.backends.backend_pdf import PdfPages
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
+
+    pngs = dict(pngs or {})
+    for f in figures:
+        if f.name not in pngs:
+            buf = io.BytesIO()
+            f.figure.savefig(buf, format="png", dpi=100)
+            pngs[f.name] = buf.getvalue()
+    lay = layout(doc, pngs)
     buf = io.BytesIO()
-    with PdfPages(buf, metadata={"Title": f"tapeid report {doc['dataset']}", "Creator": "tapeid",
-                                 "CreationDate": None}) as pdf:
-        page = Figure(figsize=(8.27, 11.69))
-        lines = summary_lines(doc)
-        page.text(0.06, 0.96, "\n".join(lines), va="top", ha="left", family="monospace", fontsize=7.5)
-        pdf.savefig(page)
-        for f in figures:
-            if pngs and f.name in pngs:
-                img = mpimg.imread(io.BytesIO(pngs[f.name]), format="png")
-                h, w = img.shape[:2]
-                page = Figure(figsize=(8.27, 8.27 * h / w + 0.6))
-                ax = page.add_axes((0.0, 0.6 / (8.27 * h / w + 0.6), 1.0, 1.0 - 0.6 / (8.27 * h / w + 0.6)))
-                ax.imshow(img, interpolation="antialiased")
-                ax.set_axis_off()
-                page.text(0.5, 0.2 / (8.27 * h / w + 0.6), f.caption, ha="center", fontsize=9)
+    with matplotlib.rc_context({"pdf.fonttype": 42, "font.family": "DejaVu Sans"}):
+        with PdfPages(buf, metadata={"Title": f"tapeid report {doc['dataset']}", "Creator": "tapeid",
+                                     "CreationDate": None}) as pdf:
+            n = len(lay.pages)
+            for k, ops in enumerate(lay.pages):
+                page = Figure(figsize=(PAGE_W, PAGE_H))
+
+                def X(x: float) -> float:
+                    return x / PAGE_W
+
+                def Y(y: float) -> float:
+                    return 1.0 - y / PAGE_H
+
+                for o in ops:
+                    if o[0] == "text":
+                        _, x, y, s, kw = o
+                        page.text(X(x), Y(y), s, ha="left", va="top", fontsize=kw.pop("size"), parse_math=False,
+                                  fontweight=kw.pop("weight", "normal"), fontstyle=kw.pop("style", "normal"),
+                                  color=kw.pop("color", "#222222"), family=kw.pop("family", "sans-serif"))
+                    elif o[0] == "line":
+                        _, x0, x1, y, lw, color = o
+                        page.add_artist(Line2D([X(x0), X(x1)], [Y(y), Y(y)], lw=lw, color=color,
+                                               transform=page.transFigure))
+                    elif o[0] == "rect":
+                        _, x, y, w, h, color = o
+                        page.add_artist(Rectangle((X(x), Y(y + h)), w / PAGE_W, h / PAGE_H, color=color, lw=0,
+                                                  transform=page.transFigure, zorder=-1))
+                    elif o[0] == "image":
+                        _, x, y, w, h, img = o
+                        ax = page.add_axes((X(x), Y(y + h), w / PAGE_W, h / PAGE_H))
+                        ax.imshow(img, interpolation="antialiased", aspect="auto")
+                        ax.set_axis_off()
+                page.text(0.5, MARGIN_BOTTOM / 2 / PAGE_H, f"tapeid report {doc['dataset']} — page {k + 1} of {n}",
+                          ha="center", va="center", fontsize=7.5, color="#666666", parse_math=False)
                 pdf.savefig(page)
-            else:
-                pdf.savefig(f.figure)
     return buf.getvalue()

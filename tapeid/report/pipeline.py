@@ -21,6 +21,7 @@ bands and the K, D, tau fit with standard errors and CRLB, residual checks), `di
 from __future__ import annotations
 
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,7 @@ from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.tune.spec import load_spec
 from tapeid.tune.tuner import plant_set_for
 from tapeid.tune.tuner import tune as tune_design
+from tapeid.report.summary import clean_message
 
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")
@@ -60,6 +62,24 @@ def q(value: Any, unit: str) -> dict:
     """A reported quantity ``{"value": float | None, "unit": unit}``; non-finite values become None."""
     v = float(value)
     return {"value": v if math.isfinite(v) else None, "unit": unit}
+
+
+def _finite_or_none(x: Any) -> float | None:
+    """A float, or None when missing or not finite."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def failed_trial_message(t: Mapping[str, Any]) -> str:
+    """The warning of a trial fit that failed (`tapeid.ident.selection.Trial.to_json`)."""
+    what = {"add": f"adding {t.get('effect')}", "drop": f"dropping {t.get('effect')}",
+            "start": "the starting model"}.get(str(t.get("action")), str(t.get("effect")))
+    structure = " + ".join(t.get("structure") or []) or "nominal"
+    return (f"the fit {what} (model {structure}) failed: solver {t.get('solver_status')}"
+            + (f" ({t['note']})" if t.get("note") else "") + "; it is left out of the comparison")
 
 
 def count(n: int) -> dict:
@@ -264,7 +284,8 @@ def validate(ctx: Context) -> StageOutput:
         "plant": {k: q(v, _PLANT_UNITS[k]) for k, v in plant.as_dict().items()},
     }
     others = [r for r in ds.runs if r.kind != "noise_injection"][:3]
-    figures = (FigureOut("signals", "Logged tape speed and tension of the runs other than noise injection",
+    figures = (FigureOut("signals", "Logged tape speed (top) and tension (bottom) of up to three runs other than "
+                                    "noise injection, against time from each run's start",
                          _signals_figure(others, plant.thickness)),) if others else ()
     return StageOutput(section, {"dataset": ds, "plant": plant, "operating_point": op}, figures, tuple(notes))
 
@@ -277,12 +298,14 @@ def _signals_figure(runs, thickness: float):
     for r in runs:
         ax_v.plot(r.t - r.t[0], r.tape_speed(thickness), lw=0.9, label=f"{r.file.name} ({r.kind})")
         ax_t.plot(r.t - r.t[0], r.signals["T"], lw=0.9)
+    ax_v.set_title("tape speed V", fontsize=10)
+    ax_t.set_title("tension T", fontsize=10)
     ax_v.set_ylabel("tape speed V [m/s]")
     ax_t.set_ylabel("tension T [N]")
     ax_t.set_xlabel("time from the run's start [s]")
     for a in (ax_v, ax_t):
         a.grid(True, alpha=0.3)
-    ax_v.legend(fontsize="small")
+    ax_v.legend(fontsize=9)
     return fig
 
 
@@ -313,18 +336,32 @@ def identify(ctx: Context) -> StageOutput:
     frf, res = ident.frf, ident.fit
     fj = ident.to_json()
     params = {}
-    for name, p in fj["params"].items():
-        se = p["se"] if math.isfinite(p["se"]) else None
-        params[name] = {"value": p["value"], "se": se, "crlb_sd": ident.crlb.get(name), "unit": p["unit"]}
-        if se is None:
-            notes.append(f"{name} is not identifiable from these data (infinite standard error)")
     _, fitted, _, _ = resolve_parameters(list(res.names), (), ds.plant)
-    for fp in fitted:
-        v = res.params.get(fp.name)
-        if v is not None and (v <= fp.lower + 1e-9 * max(abs(fp.lower), fp.scale)
-                              or v >= fp.upper - 1e-9 * max(abs(fp.upper), fp.scale)):
-            notes.append(f"{fp.name} = {v:.6g} {fp.unit} sits at its bound [{fp.lower:g}, {fp.upper:g}] {fp.unit}: "
-                         "its standard error is not meaningful there")
+    bounds = {fp.name: fp for fp in fitted}
+    for name, p in fj["params"].items():
+        se = _finite_or_none(p.get("se"))
+        fp = bounds.get(name)
+        v = p["value"]
+        side = None
+        if fp is not None and v <= fp.lower + 1e-9 * max(abs(fp.lower), fp.scale):
+            side = "lower"
+        elif fp is not None and v >= fp.upper - 1e-9 * max(abs(fp.upper), fp.scale):
+            side = "upper"
+        elif p.get("at_bound"):
+            side = "lower" if fp is None or abs(v - fp.lower) <= abs(v - fp.upper) else "upper"
+        params[name] = {"value": v, "se": se, "se_fisher": _finite_or_none(p.get("se_fisher")),
+                        "se_runs": _finite_or_none(p.get("se_runs")), "crlb_sd": _finite_or_none(ident.crlb.get(name)),
+                        "unit": p["unit"], "at_bound": side is not None, "bound_side": side,
+                        "bounds": [_finite_or_none(fp.lower), _finite_or_none(fp.upper)] if fp is not None else None}
+        if side is not None:
+            notes.append(f"{name} = {v:.6g} {p['unit']} sits at its {side} bound"
+                         + (f" [{fp.lower:g}, {fp.upper:g}] {p['unit']}" if fp is not None else "")
+                         + ": its standard error is not meaningful there (shown as a bound)")
+        elif se is None:
+            notes.append(f"{name} is not identifiable from these data (infinite standard error)")
+    for t in fj.get("selection", []):
+        if t.get("decision") == "failed":
+            notes.append(failed_trial_message(t))
     lin = res.linear_model()
     band = frf.select(s.fmin_hz, s.fmax_hz)
     g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: hold, aliases, encoders
@@ -354,6 +391,10 @@ def identify(ctx: Context) -> StageOutput:
                 "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
                 "hold": q(res.hold, "s") if res.hold else None, "aliases": count(res.aliases),
                 "selection": fj.get("selection", []),
+                "structure": fj.get("structure", []),
+                "automatic_structure": fj.get("automatic_structure"),
+                "adequate": fj.get("adequate"),
+                "adequacy": fj.get("adequacy"),
                 "model": fj["model"]},
         "residuals": residuals,
     }
@@ -362,11 +403,17 @@ def identify(ctx: Context) -> StageOutput:
         section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
                                   for ch in b.gain_db}
     bode = plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
-    figures = (FigureOut("bode", "Frequency response u -> [V, T] with 95% bands (shaded) and the fitted model", bode),
-               FigureOut("coherence", "Multiple coherence of V and T", plotting.coherence_plot(frf)),
-               FigureOut("residuals", "Model error over the FRF's own 95% radius, per channel",
+    figures = (FigureOut("bode", "Frequency response of each channel u -> V, T (dots, 95% band shaded) with the "
+                                 "fitted model (line); axis limits follow the coherent band, faded points have "
+                                 "coherence below 0.5 and are not to be trusted", bode),
+               FigureOut("coherence", "Multiple coherence of V and T against frequency: near 1 the estimate is "
+                                      "reliable, below 0.5 (dashed) the points are mostly noise",
+                         plotting.coherence_plot(frf)),
+               FigureOut("residuals", "Model error divided by the FRF's own 95% radius per channel: values below "
+                                      "the dashed line at 1 mean the model lies inside the data's uncertainty",
                          _residual_figure(band, g_model)))
-    return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident},
+    return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
+                                 "fit_json": fj},
                        figures, tuple(notes))
 
 
@@ -383,8 +430,9 @@ def _residual_figure(frf, g_model):
     ax.set_yscale("log")
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("|model - data| / 95% radius")
+    ax.set_title("model error per channel, in units of the FRF's 95% radius", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small", ncol=5)
+    ax.legend(fontsize=9, ncol=5)
     return fig
 
 
@@ -396,12 +444,19 @@ def diagnose(ctx: Context) -> StageOutput:
     section = d.to_json()
     figures = ()
     if section.get("adequate", True):
-        figures = (FigureOut("diagnosis-channels", "Data against the nominal model, nominal + best effect and "
-                             "nominal + the chain; the gap bands shaded", plot_channels(d)),
-                   FigureOut("diagnosis-shrink", "Shrink of the misfit per effect tried", plot_shrink(d)),
-                   FigureOut("diagnosis-spectrum", "Tension lines once per reel revolution against their noise floor",
-                             plot_residual_spectrum(d)))
-    return StageOutput(section, {"diagnosis": d}, figures, tuple(str(w) for w in section.get("warnings", ())))
+        figures = (FigureOut("diagnosis-channels", "Measured response (dots) of each channel against the nominal "
+                             "model, nominal + the best effect and nominal + the whole chain (lines); red shading marks "
+                             "where the nominal model misses, faded points have low coherence", plot_channels(d)),
+                   FigureOut("diagnosis-shrink", "Shrink of the misfit when each effect alone is added to the nominal "
+                             "model, in ranking order (by score, penalised for added parameters): the first bar is the "
+                             "best effect, grey bars are not significant, the dashed line is the whole chain's shrink",
+                             plot_shrink(d)),
+                   FigureOut("diagnosis-spectrum", "Each point is one run's tension line at a reel's rotation "
+                             "frequency V/(2 pi r), as power over the neighbouring noise floor: points well above 1 "
+                             "mean a reel is eccentric", plot_residual_spectrum(d)))
+    notes = [str(w) for w in section.get("warnings", ())]
+    notes += [failed_trial_message(t) for t in section.get("selection", []) if t.get("decision") == "failed"]
+    return StageOutput(section, {"diagnosis": d}, figures, tuple(notes))
 
 
 def tune(ctx: Context) -> StageOutput:
@@ -434,13 +489,11 @@ DEFAULT_STAGES: tuple[Stage, ...] = (
 
 def error_message(exc: BaseException) -> str:
     """One line for the user: the message of a tapeid error, or the type and message of a bug."""
-    if isinstance(exc, SolverError):
-        return str(exc)
-    if isinstance(exc, TapeidError):
-        return str(exc)
+    if isinstance(exc, (SolverError, TapeidError)):
+        return clean_message(str(exc))
     if isinstance(exc, (OSError, MemoryError)):
-        return f"{type(exc).__name__}: {exc}"
-    return f"internal error ({type(exc).__name__}): {exc}"
+        return clean_message(f"{type(exc).__name__}: {exc}")
+    return clean_message(f"internal error ({type(exc).__name__}): {exc}")
 
 
 def run_pipeline(path: str | Path, settings: Settings = Settings(), stages: Sequence[Stage] = DEFAULT_STAGES,
@@ -476,7 +529,7 @@ def run_pipeline(path: str | Path, settings: Settings = Settings(), stages: Sequ
             break
         done[st.name] = out
         sections[st.name] = dict(out.section)
-        notes += [{"stage": st.name, "message": m} for m in out.warnings]
+        notes += [{"stage": st.name, "message": clean_message(m)} for m in out.warnings]
         figures += out.figures
     name = label or path.name
     val = done.get("validate")

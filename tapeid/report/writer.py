@@ -14,6 +14,7 @@ from tapeid import atomic
 from tapeid.report import export
 from tapeid.report.html import render_report
 from tapeid.report.pdf import render_pdf
+from tapeid.report.summary import build_summary
 from tapeid.report.pipeline import PipelineResult, Settings, error_message
 
 
@@ -22,6 +23,20 @@ def figure_png(fig: Any, dpi: int = 100) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
     return buf.getvalue()
+
+
+def with_summary(doc: dict, report_dir: Path | None) -> dict:
+    """``doc`` with its ``summary`` (`tapeid.report.summary.build_summary`) placed right after the status."""
+    summary = build_summary(doc, report_dir)
+    out: dict = {}
+    for k, v in doc.items():
+        if k == "summary":
+            continue
+        out[k] = v
+        if k == "error":
+            out["summary"] = summary
+    out.setdefault("summary", summary)
+    return out
 
 
 def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -> dict:
@@ -36,7 +51,11 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
         atomic.write_bytes(report_dir / "figures" / f"{f.name}.png", pngs[f.name])
         files[f"figures/{f.name}.png"] = f"figure: {f.caption}"
     frf, fit = result.objects.get("frf"), result.objects.get("fit")
+    ident = result.objects.get("identification")
     exports = []
+    if ident is not None:
+        exports.append(("fit.json", "the fitted plant as 'tapeid identify --json' writes it (for tapeid tune --plant)",
+                        lambda: atomic.dumps_json(ident.to_json()).encode()))
     if frf is not None:
         exports += [("frf.csv", "FRF per channel, magnitude in dB and phase in degrees",
                      lambda: export.frf_csv_text(frf).encode()),
@@ -56,6 +75,7 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
         files["report.html"] = "this report, self-contained HTML"
     files["report.json"] = "every number of the report with its unit"
     doc["files"] = files
+    doc = with_summary(doc, report_dir)
     if "pdf" in settings.formats:
         atomic.write_bytes(report_dir / "report.pdf", render_pdf(doc, result.figures, pngs))
     if "html" in settings.formats:
