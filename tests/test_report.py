@@ -290,7 +290,8 @@ def test_interrupted_batch_resumes_and_redoes_only_the_unfinished(inputs, tmp_pa
     assert not list(out.rglob("*.tmp"))
     res = run_batch(paths, out, settings, stages=LIGHT)
     assert res.skipped == ("drive-a",) and res.computed == ("drive-b", "drive-corrupt")
-    assert (out / "index.json").read_text() == (ref / "index.json").read_text()
+    # the same index, but for the output folder named in the next step's command
+    assert (out / "index.json").read_text().replace(str(out), str(ref)) == (ref / "index.json").read_text()
     # a changed data file makes its report stale; the others stay up to date
     data = tmp_path / "drive-a"
     shutil.copytree(inputs["a"], data)
@@ -330,7 +331,8 @@ def test_a_killed_worker_is_recorded_and_the_rerun_redoes_only_the_unfinished(in
     res = run_batch(paths, out, settings, stages=DYING)
     assert set(res.skipped) == finished and "drive-b" in res.computed
     assert set(res.skipped) | set(res.computed) == {"drive-a", "drive-b", "drive-corrupt", "notes"}
-    assert (out / "index.json").read_text() == (tmp_path / "ref" / "index.json").read_text()
+    assert (out / "index.json").read_text().replace(str(out), str(tmp_path / "ref")) == \
+        (tmp_path / "ref" / "index.json").read_text()
 
 
 def _numbers(out: Path, names) -> dict:
@@ -338,8 +340,23 @@ def _numbers(out: Path, names) -> dict:
 
 
 def _entries(out: Path, names=None) -> list:
-    return [{k: v for k, v in e.items() if k != "report"} for e in json.loads((out / "index.json").read_text())["datasets"]
-            if names is None or e["dataset"] in names]
+    """The index's entries with the paths they name relative to the index made absolute again and
+    the output folder in the next step's command replaced by OUT (so folders can be compared)."""
+    rows = []
+    for e in json.loads((out / "index.json").read_text())["datasets"]:
+        if names is not None and e["dataset"] not in names:
+            continue
+        e = {k: v for k, v in e.items() if k != "report"}
+        if e.get("folder"):
+            absolute = os.path.normpath(out / e["folder"])
+            if e.get("error"):
+                e["error"] = e["error"].replace(e["folder"], absolute)
+            e["failures"] = [m.replace(e["folder"], absolute) for m in e.get("failures", [])]
+            e["folder"] = absolute
+        if (e.get("next") or {}).get("command"):
+            e["next"] = {**e["next"], "command": e["next"]["command"].replace(str(out), "OUT")}
+        rows.append(e)
+    return rows
 
 
 #: One dataset to fit and the three failures: the parallel runs do the same work as the serial one.
@@ -686,8 +703,8 @@ def test_index_fits_paths_relative_plurals_sortable(tmp_path):
     assert "value nan in column T" in err and doc["datasets"][0]["folder"] == "../data/broken"
     page = render_index(doc)
     assert "1 dataset:" in page and "1 datasets" not in page
-    heads = re.findall(r"<th( data-sort)?>([^<]+)</th>", page)
-    sortable = {h for flag, h in heads if flag}
+    heads = re.findall(r"<th( data-sort)?>(.+?)</th>", page)
+    sortable = {h.replace("<br>", " ") for flag, h in heads if flag}
     assert {"status", "misfit nominal", "misfit final", "chain shrink"} <= sortable
     assert 'class="err"' in page and "overflow-wrap:anywhere" in page
 

@@ -19,18 +19,19 @@ line-height:1.45;padding:0 1em;font-size:16px}
 h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;border-bottom:1px solid #ccc;margin-top:1.6em}
 h3{font-size:1.05em;margin-bottom:.3em}
 table{border-collapse:collapse;margin:.6em 0;max-width:100%}
-th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top;overflow-wrap:anywhere}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top;overflow-wrap:break-word}
 th{background:#f2f2f2}td.n,span.num{font-variant-numeric:tabular-nums}
 code{overflow-wrap:anywhere;background:#f4f4f4;padding:0 .2em}
 .ok{color:#17631a;font-weight:bold}.failed{color:#a40e0e;font-weight:bold}.pending{color:#777}
 .error{background:#fde8e8;border:1px solid #e0a0a0;padding:.6em}
 .warn li{color:#7a4b00}figure{margin:1em 0;page-break-inside:avoid}figure img{max-width:100%;height:auto}
-figcaption{font-size:.92em;color:#444}.muted{color:#666}body.wide{max-width:80em}
+figcaption{font-size:.92em;color:#444}.muted{color:#666}body.wide{max-width:none;font-size:14px}
+#index{width:100%}#index th{white-space:nowrap}
 section.summary{border:2px solid #3b6ea8;background:#f3f7fc;padding:.4em 1em .8em;margin:1em 0}
 section.summary h2{margin-top:.4em;border:none}section.summary li{margin:.25em 0}
 .next{font-weight:bold}tr.bad td{background:#fff4f4}
 th[data-sort]{cursor:pointer;text-decoration:underline dotted}
-td.err{font-size:.9em;min-width:14em}
+td.err{font-size:.92em;min-width:16em;overflow-wrap:anywhere}
 @media print{body{margin:0;max-width:none}a{color:#000;text-decoration:none}h2{page-break-after:avoid}
 table,figure{page-break-inside:avoid}}
 """
@@ -381,7 +382,8 @@ def render_index(index: Mapping[str, Any]) -> str:
     p.add(f"<p>{esc(plural(n, 'dataset'))}: {p.num('summary|ok|value')} reported, "
           f"{p.num('summary|failed|value')} failed" + (f", {pending} pending" if pending else "")
           + f" · tapeid {esc(index['tapeid_version'])}. Click a column heading marked with a dotted line to "
-          "sort by it.</p>")
+          "sort by it. Mode: the fitted tension mode; misfit 1 means agreement within the data's own "
+          "uncertainty.</p>")
     del ok, failed
     rows = []
     for k, e in enumerate(index["datasets"]):
@@ -417,10 +419,10 @@ def render_index(index: Mapping[str, Any]) -> str:
         cls = ' class="bad"' if st_ == "failed" else ""
         rows.append(f"<tr{cls}>" + "".join(f'<td data-v="{esc(v)}"' + (' class="err"' if j == len(cells) - 1 else "")
                                            + f">{c}</td>" for j, (c, v) in enumerate(cells)) + "</tr>")
-    heads = [("dataset", True), ("status", True), ("fitted plant", False), ("tension mode", True),
-             ("chain of effects", True), ("misfit nominal", True), ("misfit final", True), ("chain shrink", True),
-             ("tuned crossover", False), ("warnings", True), ("error / next step", False)]
-    head = "".join(f"<th{' data-sort' if srt else ''}>{esc(h)}</th>" for h, srt in heads)
+    heads = [("dataset", True), ("status", True), ("fitted plant", False), ("mode", True),
+             ("chain of effects", True), ("misfit<br>nominal", True), ("misfit<br>final", True), ("chain<br>shrink", True),
+             ("tuned", False), ("warn.", True), ("error / next step", False)]
+    head = "".join(f"<th{' data-sort' if srt else ''}>{h}</th>" for h, srt in heads)
     p.add(f'<table id="index"><thead><tr>{head}</tr></thead><tbody>' + "".join(rows) + "</tbody></table>")
     p.add("<p class=\"muted\">Misfit: 1 means agreement within the data's own uncertainty; chain shrink = 1 - "
           "final/nominal misfit of the whole chain of effects the diagnosis found.</p>")

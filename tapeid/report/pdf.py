@@ -178,7 +178,7 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
         out.append(Block("h3", "Recommended next step"))
         for k, n in enumerate(s.get("next") or []):
             out.append(Block("li", f"{k + 1}. {n['text']}" + (f": {n['command']}" if n.get("command") else ""),
-                             extra={"bold": k == 0}))
+                             extra={"bold": k == 0, "numbered": True}))
     out.append(Block("p", f"Status: {doc['status']} · dataset {doc['name']} · folder {doc['folder']} · "
                           f"tapeid {doc['tapeid_version']}"))
     if doc.get("error"):
@@ -374,7 +374,8 @@ def layout(doc: Mapping[str, Any], pngs: Mapping[str, bytes]) -> Layout:
             lay.lines(b.text, 7.5 if small else 9.0, color=b.extra.get("color", "#555555" if small else "#222222"),
                       gap=0.1)
         elif b.kind == "li":
-            lay.lines(b.text, 9.0, indent=0.2, bullet="•", weight="bold" if b.extra.get("bold") else "normal",
+            lay.lines(b.text, 9.0, indent=0.2, bullet="" if b.extra.get("numbered") else "•",
+                      weight="bold" if b.extra.get("bold") else "normal",
                       gap=0.04)
         elif b.kind == "table":
             lay.table(b.header, b.rows)
