@@ -18,7 +18,7 @@ from typing import TextIO
 
 BAR = 20
 #: Usual share of a dataset's time per stage (identify and diagnose fit models; validate reads files).
-STAGE_WEIGHTS = {"validate": 0.04, "identify": 0.45, "diagnose": 0.45, "tune": 0.3}
+STAGE_WEIGHTS = {"validate": 0.02, "identify": 0.3, "diagnose": 0.68, "tune": 0.3}
 
 
 class Progress:
@@ -71,7 +71,7 @@ class Progress:
                 left += max(per * (1.0 - self._fraction(nm)), 0.0)
             queued = self.total - self.finished - len(self.active)
             return left + queued * per
-        if done <= 0.02:
+        if done < 0.1 or self.elapsed() < 1.0:  # too early: the first seconds say little
             return None
         return max(self.elapsed() / done * self.total - self.elapsed(), 0.0)
 
