@@ -29,7 +29,7 @@ figcaption{font-size:.92em;color:#444}.muted{color:#666}body.wide{max-width:none
 #index{width:100%}#index th{white-space:nowrap}
 section.summary{border:2px solid #3b6ea8;background:#f3f7fc;padding:.4em 1em .8em;margin:1em 0}
 section.summary h2{margin-top:.4em;border:none}section.summary li{margin:.25em 0}
-.next{font-weight:bold}tr.bad td{background:#fff4f4}
+.next{font-weight:bold}.nw{white-space:nowrap}tr.bad td{background:#fff4f4}
 th[data-sort]{cursor:pointer;text-decoration:underline dotted}
 td.err{font-size:.92em;min-width:16em;overflow-wrap:anywhere}
 @media print{body{margin:0;max-width:none}a{color:#000;text-decoration:none}h2{page-break-after:avoid}
@@ -252,7 +252,8 @@ def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
             size = f"{fmt(r['size']['value'])} {esc(r['size']['unit'])}"
             if r.get("size_unwrapped"):
                 size += f" <span class=\"muted\">(accumulated {fmt(r['size_unwrapped']['value'])})</span>"
-            rows.append([esc(r["channel"]), esc(r["quantity"]), r["band_text"], r["window_text"], size,
+            rows.append([esc(r["channel"]), esc(r["quantity"]), f'<span class="nw">{r["band_text"]}</span>',
+                         f'<span class="nw">{r["window_text"]}</span>', size,
                          esc(plural(r["count"], "run")) if r["runs"] else str(r["count"]), esc(r.get("hint") or "—")])
         out.append("<h3>Where the nominal model misses</h3>" + _table(
             ["channel", "quantity", "band [Hz]", "window [s]", "largest size", "places", "what it suggests"], rows)
