@@ -43,6 +43,35 @@ def _model_grid(model: Any, frf: Any) -> np.ndarray:
     return np.asarray(frf.freqs_hz)
 
 
+def _shade(ax: Any, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, good: np.ndarray, points: np.ndarray,
+           label: str | None = None) -> None:
+    """The 95% band between ``lo`` and ``hi`` (full where ``good``, faded elsewhere) and the points
+    that are not ``good`` as faded dots, all in one PolyCollection."""
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_rgba
+
+    polys, colors = [], []
+    start = 0
+    for k in range(1, f.size + 1):
+        if k == f.size or good[k] != good[start]:
+            idx = np.arange(start, min(k + 1, f.size))  # overlap one point: the band stays continuous
+            polys.append(np.column_stack([np.concatenate([f[idx], f[idx][::-1]]),
+                                          np.concatenate([lo[idx], hi[idx][::-1]])]))
+            colors.append(to_rgba("C0", 0.25 if good[start] else 0.07))
+            start = k
+    sel = good & np.isfinite(points)
+    span = float(np.ptp(points[sel])) if sel.sum() > 1 else 1.0
+    dy = 0.02 * max(span, 1e-9)
+    for x, y in zip(f[~good], points[~good]):
+        if np.isfinite(y):
+            polys.append(np.array([[x / 1.02, y], [x, y + dy], [x * 1.02, y], [x, y - dy]]))
+            colors.append(to_rgba("C0", 0.35))
+    pc = PolyCollection(polys, facecolors=colors, edgecolors="none", label=label)
+    ax.add_collection(pc)
+    ax.set_xscale("log")
+    ax.autoscale_view()
+
+
 def bode(frf: Any, channels: Sequence[str] | None = None,
          models: Mapping[str, Any] | None = None, ax: Any = None, coherence_min: float = 0.5) -> Figure:
     """Bode plot of an estimated frequency response with shaded 95% bands.
@@ -92,16 +121,11 @@ def bode(frf: Any, channels: Sequence[str] | None = None,
         good = coh_all[:, list(frf.outputs).index(out)] >= coherence_min
         floor = np.nanmin(mag) - 40.0   # draw a band reaching 0 (|G| inside the circle) finite
         lo_c = np.maximum(lo, floor)
-        ax_m.fill_between(f, np.where(good, lo_c, np.nan), np.where(good, hi, np.nan), color="C0", alpha=0.25,
-                          lw=0, label="95% band")
-        ax_m.fill_between(f, np.where(good, np.nan, lo_c), np.where(good, np.nan, hi), color="C0", alpha=0.07, lw=0)
+        # one collection per axis: the 95% band (faded where incoherent) and the incoherent points as faded dots
+        _shade(ax_m, f, lo_c, hi, good, mag, label=f"95% band (faded: coherence < {coherence_min:g})")
         ax_m.semilogx(f[good], mag[good], ".", color="C0", ms=2.5, label="estimate")
-        ax_m.semilogx(f[~good], mag[~good], ".", color="C0", ms=2.5, alpha=0.2,
-                      label=f"coherence < {coherence_min:g}")
-        ax_p.fill_between(f, np.where(good, ph - half, np.nan), np.where(good, ph + half, np.nan), color="C0",
-                          alpha=0.25, lw=0)
+        _shade(ax_p, f, ph - half, ph + half, good, ph)
         ax_p.semilogx(f[good], ph[good], ".", color="C0", ms=2.5)
-        ax_p.semilogx(f[~good], ph[~good], ".", color="C0", ms=2.5, alpha=0.2)
         lim_m, lim_p = [mag[good]], [ph[good]]
         for j, (label, model) in enumerate((models or {}).items()):
             fm = _model_grid(model, frf)
@@ -151,7 +175,7 @@ def coherence_plot(frf: Any, ax: Any = None) -> Figure:
     f = np.asarray(frf.freqs_hz)
     for o, name in enumerate(frf.outputs):
         ax.semilogx(f, np.asarray(frf.coherence)[:, o], "-", lw=1.0, label=name)
-    ax.axhline(0.5, color="k", ls="--", lw=0.8, label="0.5")
+    ax.axhspan(0.0, 0.5, color="0.5", alpha=0.08, lw=0, label="below 0.5: mostly noise")
     ax.set_ylim(0.0, 1.05)
     ax.set_title("multiple coherence per output", fontsize=10)
     ax.set_xlabel("frequency [Hz]")

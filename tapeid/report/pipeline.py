@@ -407,7 +407,7 @@ def identify(ctx: Context) -> StageOutput:
                                  "fitted model (line); axis limits follow the coherent band, faded points have "
                                  "coherence below 0.5 and are not to be trusted", bode),
                FigureOut("coherence", "Multiple coherence of V and T against frequency: near 1 the estimate is "
-                                      "reliable, below 0.5 (dashed) the points are mostly noise",
+                                      "reliable, in the grey band below 0.5 the points are mostly noise",
                          plotting.coherence_plot(frf)),
                FigureOut("residuals", "Model error divided by the FRF's own 95% radius per channel: values below "
                                       "the dashed line at 1 mean the model lies inside the data's uncertainty",
