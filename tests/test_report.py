@@ -779,7 +779,8 @@ def test_progress_a_line_per_stage_with_elapsed_and_eta_quiet_with_q():
     p.stage("b", "validate", 0, 3)
     lines = buf.getvalue().splitlines()
     assert lines[0].startswith("[1/2] a: validate (1/3), ") and "elapsed" in lines[0]
-    assert "left" in lines[1] and lines[3].startswith("[1/2] a: ok")
+    assert "estimating the rest" in lines[1]  # within the first second nothing is estimated
+    assert lines[3].startswith("[1/2] a: ok")
     assert lines[4].startswith("[2/2] b: validate (1/3)") and "about 10 s left" in lines[4]
     assert "\x1b[" not in buf.getvalue()
     buf = io.StringIO()

@@ -287,8 +287,14 @@ def build_summary(doc: Mapping[str, Any], report_dir: str | os.PathLike | None =
                                "uncertainty: look at the gap before tuning on it", "command": f"tapeid diagnose {folder}"})
         if fit and not any(s["command"] and s["command"].startswith("tapeid tune") for s in next_steps) \
                 and not (gap.get("available") and (gap.get("explained") is False or gap.get("adequate") is False)):
-            next_steps.append({"text": "tune the controller against the fitted plant",
-                               "command": f"tapeid tune {spec} --plant {fit_json}"})
+            tuned = st.get("tune") or {}
+            if tuned and tuned.get("available") is not False and tuned.get("crossover_rad_s") is not None:
+                next_steps.append({"text": f"try the tuned controller of this report on the transport (closed loops "
+                                   f"{'stable' if tuned.get('stable') else 'NOT stable'}, tension-loop crossover "
+                                   f"{fmt(tuned['crossover_rad_s'])} rad/s; see Tuned controller)", "command": None})
+            else:
+                next_steps.append({"text": "tune the controller against the fitted plant",
+                                   "command": f"tapeid tune {spec} --plant {fit_json}"})
         if "coulomb_friction" in gap.get("untestable", {}):
             next_steps.append({"text": "record a steady run to test friction", "command": None})
         if not fit and ident.get("available") is False:
