@@ -24,6 +24,8 @@ MARGIN_X, MARGIN_TOP, MARGIN_BOTTOM = 0.75, 0.7, 0.8
 TEXT_W = PAGE_W - 2 * MARGIN_X
 #: mean advance of a DejaVu Sans character in em (a little generous, so wrapped lines never overflow)
 CHAR_EM = 0.56
+#: A figure at least this wide (pixels at 100 dpi: wider than 10 in) is placed on a landscape page.
+WIDE_PX = 1000
 
 
 @dataclass
@@ -50,6 +52,8 @@ class Layout:
     def __init__(self) -> None:
         self.pages: list[list[tuple]] = [[]]
         self.y = MARGIN_TOP
+        #: pages turned to landscape (a wide figure alone, e.g. the 2 x 4 Bode panels)
+        self.landscape: set[int] = set()
 
     @property
     def bottom(self) -> float:
@@ -150,6 +154,20 @@ class Layout:
         ih, iw = img.shape[:2]
         cap_lines = len(textwrap.wrap(caption, _chars(TEXT_W, 8.5))) or 1
         cap_h = cap_lines * 8.5 * 1.32 / 72.0 + 0.1
+        if iw >= WIDE_PX:  # a wide figure gets a landscape page of its own, at a readable size
+            if self.pages[-1]:
+                self.new_page()
+            self.landscape.add(len(self.pages) - 1)
+            w = PAGE_H - 2 * MARGIN_X
+            h = w * ih / iw
+            room = PAGE_W - MARGIN_TOP - MARGIN_BOTTOM - cap_h
+            if h > room:
+                w, h = w * room / h, room
+            self.op("image", MARGIN_X + (PAGE_H - 2 * MARGIN_X - w) / 2, self.y, w, h, img)
+            self.y += h + 0.05
+            self.lines(caption, 8.5, style="italic", color="#444444", gap=0.18)
+            self.new_page()
+            return
         w = TEXT_W
         h = w * ih / iw
         full = self.bottom - MARGIN_TOP - cap_h
@@ -411,13 +429,14 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
                                      "CreationDate": None}) as pdf:
             n = len(lay.pages)
             for k, ops in enumerate(lay.pages):
-                page = Figure(figsize=(PAGE_W, PAGE_H))
+                pw, ph = (PAGE_H, PAGE_W) if k in lay.landscape else (PAGE_W, PAGE_H)
+                page = Figure(figsize=(pw, ph))
 
-                def X(x: float) -> float:
-                    return x / PAGE_W
+                def X(x: float, pw: float = pw) -> float:
+                    return x / pw
 
-                def Y(y: float) -> float:
-                    return 1.0 - y / PAGE_H
+                def Y(y: float, ph: float = ph) -> float:
+                    return 1.0 - y / ph
 
                 for o in ops:
                     if o[0] == "text":
@@ -431,14 +450,14 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
                                                transform=page.transFigure))
                     elif o[0] == "rect":
                         _, x, y, w, h, color = o
-                        page.add_artist(Rectangle((X(x), Y(y + h)), w / PAGE_W, h / PAGE_H, color=color, lw=0,
+                        page.add_artist(Rectangle((X(x), Y(y + h)), w / pw, h / ph, color=color, lw=0,
                                                   transform=page.transFigure, zorder=-1))
                     elif o[0] == "image":
                         _, x, y, w, h, img = o
-                        ax = page.add_axes((X(x), Y(y + h), w / PAGE_W, h / PAGE_H))
+                        ax = page.add_axes((X(x), Y(y + h), w / pw, h / ph))
                         ax.imshow(img, interpolation="antialiased", aspect="auto")
                         ax.set_axis_off()
-                page.text(0.5, MARGIN_BOTTOM / 2 / PAGE_H, f"tapeid report {doc['dataset']} — page {k + 1} of {n}",
+                page.text(0.5, MARGIN_BOTTOM / 2 / ph, f"tapeid report {doc['dataset']} — page {k + 1} of {n}",
                           ha="center", va="center", fontsize=7.5, color="#666666", parse_math=False)
                 pdf.savefig(page)
     return buf.getvalue()
