@@ -2,7 +2,9 @@
 
 Every number on a page is rendered by `Page.num` from a path into the document
 (``stages.identify.fit.params.K.value``), as ``<span class="num" data-path=... data-unit=...>``,
-so the page shows exactly what report.json holds, with the unit stored next to it. Figures are
+so the page shows exactly what report.json holds, with the unit stored next to it. The page opens
+with the ``summary`` section (`tapeid.report.summary`), rendered from the same strings as the PDF,
+the index and the text output. Figures are
 embedded as base64 PNG (``data:`` URIs); the page loads no external resource and prints cleanly.
 """
 

@@ -3,7 +3,8 @@
 The same sections, tables and figures as the HTML, in the same order, summary first: headings,
 wrapped paragraphs, real tables (ruled, header repeated after a page break, columns sized to their
 contents and wrapped to the text width), figures scaled to the text width (or the space left on
-the page) with their captions, and ``page k of n`` on every page. Text is embedded as TrueType
+the page; a wide figure on a landscape page of its own) with their captions, and ``page k of n``
+on every page. Text is embedded as TrueType
 (``pdf.fonttype`` 42) so it is searchable and extractable (pdftotext).
 
 `blocks(doc)` turns a report document into a list of blocks; `Layout` places them on A4 pages;
