@@ -1,0 +1,70 @@
+"""``tapeid export``: a design's discrete controller as it runs, for a real rig's controller.
+
+Writes into the ``-o`` folder ``controller.json`` (schema ``tapeid-controller/1``: the biquad
+sections per loop, the decoupling with its radius table, the scheduling rule, the radius
+estimate and the friction bias; `tapeid.control.export`), ``controller.h`` (the same numbers as
+``static const float`` data with the sample rate and a version stamp) and ``reference.py`` (a
+plain-numpy implementation of the difference equations that reads ``controller.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from tapeid.commands.common import add_json, add_overwrite, add_quiet
+
+OUTPUT_FILES = ("controller.json", "controller.h", "reference.py")
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("export", help="a design's discrete controller as JSON, a C header and numpy code",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--design", required=True, help="controller design file (tapeid-design/1), e.g. design/paper.toml")
+    p.add_argument("-o", "--output", required=True, help="folder to write controller.json, controller.h, reference.py")
+    add_overwrite(p)
+    add_quiet(p)
+    add_json(p, "the files written")
+    p.set_defaults(func=cmd_export)
+    return p
+
+
+def reference_source() -> str:
+    """``reference.py``: `ReferenceController` as a standalone module (numpy only)."""
+    import inspect
+
+    from tapeid.control import export
+
+    return ('"""Plain-numpy reference of the exported controller (tapeid-controller/1), written by tapeid export.\n\n'
+            'Usage: ctl = ReferenceController(json.load(open("controller.json")), r1_0, r2_0);\n'
+            'xc, u = ctl.step(xc, [count1, count2, T_meas, r1, r2], [v_ref, T_ref], [d1, d2]).\n"""\n\n'
+            "import math\nfrom typing import Any, Mapping, Sequence\n\nimport numpy as np\n\n"
+            f"SCHEMA = {export.SCHEMA!r}\nParameterError = ValueError\n\n\n"
+            + inspect.getsource(export.ReferenceController))
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from tapeid import outputs
+    from tapeid.atomic import write_text
+    from tapeid.control.design import load_design
+    from tapeid.control.export import c_header, export_design, json_text
+
+    with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
+                              inputs=[args.design]) as out:
+        doc = export_design(load_design(args.design))
+        out = Path(out)
+        texts = {"controller.json": json_text(doc), "controller.h": c_header(doc), "reference.py": reference_source()}
+        for name, text in texts.items():
+            write_text(out / name, text)
+        files = [str(out / n) for n in OUTPUT_FILES]
+        outputs.record(out, files)
+    if args.json:
+        print(json.dumps({"design": doc["design"], "sample_rate_hz": doc["sample_rate_hz"], "files": files}, indent=2))
+    else:
+        sec = ", ".join(f"{k} {len(v['sections'])} sections" for k, v in doc["loops"].items())
+        print(f"controller '{doc['design']}' at {doc['sample_rate_hz']:g} Hz ({sec})")
+        for f in files:
+            print(f"wrote {f}")
+    return 0
