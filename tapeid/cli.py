@@ -18,6 +18,8 @@ from typing import Sequence
 
 from tapeid import __version__
 from tapeid.commands import diagnose as diagnose_command
+from tapeid.commands import excite as excite_command
+from tapeid.commands import export as export_command
 from tapeid.commands import identify as identify_command
 from tapeid.commands import lab as lab_command
 from tapeid.commands import report as report_command
@@ -101,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune_command.register(sub)
     diagnose_command.register(sub)
     report_command.register(sub)
+    excite_command.register(sub)
+    export_command.register(sub)
     return parser
 
 

@@ -20,7 +20,7 @@ from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_fl
 
 #: `tapeid.lab.experiments.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
 #: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
-LAB_EXPERIMENTS = ("noise_injection", "startup", "steady", "arc", "fault")
+LAB_EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine", "arc", "fault")
 #: The faults of ``--fault`` (`tapeid.lab.faults.FAULTS`; ``none``: a nominal run with the checks on).
 FAULT_NAMES = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
 #: Loop-gain factors (velocity, tension) of a noise injection on the nominal model: its 46 Hz mode is
@@ -52,6 +52,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                      help="arc experiment: off, paper, search (the paper's phase search on the lab), auto (default) "
                           "or PHI1,PHI2[:K1,K2] [deg]; "
                           "write --arc=-126,120 for a setting that starts with a minus sign")
+    run.add_argument("--excitation", default=None, metavar="DIR",
+                     help="multisine experiment: the folder tapeid excite wrote (excitation.csv, dataset.toml)")
     plant = run.add_mutually_exclusive_group()
     plant.add_argument("--effect", action="append", default=None, metavar="NAME[:param=value,...]",
                        help="the plant is the model of section II with exactly these effects (repeatable; "
@@ -110,6 +112,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ParameterError("--fault and --at belong to --experiment fault")
     if args.arc is not None and args.experiment != "arc":
         raise ParameterError("--arc belongs to --experiment arc")
+    if (args.excitation is not None) != (args.experiment == "multisine"):
+        raise ParameterError("--experiment multisine needs --excitation DIR (the folder tapeid excite wrote), "
+                             "and --excitation belongs to --experiment multisine")
     if args.fault is not None and args.fault.strip() == "none":
         args.fault = None
     design = load_design(args.design)
@@ -142,7 +147,7 @@ def _report(args: argparse.Namespace, doc: dict, text: str) -> None:
 
 def _run(args: argparse.Namespace, design, effects, label) -> int:
     from tapeid.errors import ParameterError
-    from tapeid.lab.experiments import Lab, noise_injection, startup, steady
+    from tapeid.lab.experiments import Lab, multisine, noise_injection, startup, steady
 
     lab = Lab.create(design, effects, sensor_gain=args.sensor_gain, label=label)
     if args.experiment == "arc":
@@ -153,6 +158,15 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
         extra = {"gain_scale": NOMINAL_NOISE_GAINS} if not effects else {}
         result = noise_injection(lab, r1=args.r1, r2=args.r2, speed=args.speed,
                                  runs=20 if args.runs is None else args.runs, samples=args.samples, **extra, **common)
+    elif args.experiment == "multisine":
+        from tapeid.ident.excitation import load_excitation
+
+        if args.runs is not None:
+            raise ParameterError(f"--runs {args.runs}: a multisine experiment runs as many runs as its excitation "
+                                 f"lists (tapeid excite --runs)")
+        ex = load_excitation(args.excitation)
+        extra = {"gain_scale": NOMINAL_NOISE_GAINS} if not effects else {}
+        result = multisine(lab, ex, r1=args.r1, r2=args.r2, speed=args.speed, tension=ex.tension_n, **extra, **common)
     elif args.experiment == "startup":
         if args.runs not in (None, 1):
             raise ParameterError(f"--runs {args.runs}: a startup experiment runs once per (r1, r2); give --r1/--r2")

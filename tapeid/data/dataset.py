@@ -34,7 +34,13 @@ from tapeid.model.parameters import PlantParameters
 
 FORMAT = "tapeid-dataset/1"
 #: The keys and tables of dataset.toml (``shared/spec/dataset-format.md``); any other is refused.
-TOP_LEVEL_KEYS = ("format", "name", "sample_rate_hz", "notes", "plant", "operating_point", "truth", "run")
+TOP_LEVEL_KEYS = ("format", "name", "sample_rate_hz", "notes", "plant", "operating_point", "truth", "multisine",
+                  "run")
+#: Keys of the optional ``[multisine]`` table (periodic excitation of ``tapeid excite``): the period
+#: [samples], periods per block, number of Hadamard blocks, the excited DFT lines of a period; the
+#: others are descriptive. Each multisine run carries ``multisine_block = b`` (0-based) in its
+#: ``[[run]]`` table, and its length must be a whole number of periods.
+MULTISINE_REQUIRED = ("period_samples", "periods", "blocks", "lines")
 KINDS = ("noise_injection", "startup", "steady", "fault", "other")
 REQUIRED_COLUMNS = ("t", "u1", "u2", "omega1", "omega2", "T")
 OPTIONAL_COLUMNS = ("d1", "d2", "theta1", "theta2", "V", "r1", "r2", "v_ref", "T_ref")
@@ -78,6 +84,13 @@ class Run:
     r2: float
     t: np.ndarray
     signals: Mapping[str, np.ndarray]
+    #: The Hadamard block of a multisine run (``multisine_block`` of its ``[[run]]``), else None.
+    multisine_block: int | None = None
+
+    @property
+    def meta(self) -> dict:
+        """Extra per-run keys tapeid reads (``multisine_block`` when set)."""
+        return {} if self.multisine_block is None else {"multisine_block": self.multisine_block}
 
     @property
     def n_samples(self) -> int:
@@ -199,6 +212,8 @@ class Dataset:
     truth: dict | None
     runs: tuple[Run, ...]
     plant: PlantParameters
+    #: The ``[multisine]`` table (``MULTISINE_REQUIRED`` keys checked), or None.
+    multisine: dict | None = None
 
     def runs_of_kind(self, kind: str) -> tuple[Run, ...]:
         """Runs whose ``kind`` is `kind` (one of ``KINDS``), in dataset order."""
@@ -350,8 +365,9 @@ def _make_run(csv_path: Path, meta: dict, fs: float) -> Run:
         col = np.ascontiguousarray(data[:, j])
         col.setflags(write=False)
         signals[name] = col
+    block = meta.get("multisine_block")
     return Run(file=csv_path, kind=meta["kind"], r1=float(meta["r1"]), r2=float(meta["r2"]), t=t,
-               signals=MappingProxyType(signals))
+               signals=MappingProxyType(signals), multisine_block=None if block is None else int(block))
 
 
 def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters) -> None:
@@ -476,9 +492,46 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
                 f"combined frequency by frequency; {listing} samples while the other "
                 f"{lengths[common]} {kind} run(s) have {common}"
             )
+    multisine = _check_multisine(doc.get("multisine"), metas, runs, toml_path)
     return Dataset(path=folder, name=name, sample_rate_hz=float(fs), notes=notes,
                    plant_table=plant, operating_point=op, truth=truth, runs=runs,
-                   plant=plant_parameters)
+                   plant=plant_parameters, multisine=multisine)
+
+
+def _check_multisine(table: Any, metas: list, runs: Sequence[Run], toml_path: Path) -> dict | None:
+    """Validate the ``[multisine]`` table and the ``multisine_block`` of the runs (a period must divide each run)."""
+    marked = [(m, r) for m, r in zip(metas, runs) if "multisine_block" in m]
+    if table is None:
+        if marked:
+            raise DatasetError(f"{toml_path}: run {marked[0][0]['file']!r} has multisine_block but the dataset has "
+                               f"no [multisine] table (period_samples, periods, blocks, lines)")
+        return None
+    if not isinstance(table, dict):
+        raise DatasetError(f"{toml_path}: [multisine] must be a table, got {table!r}")
+    for key in MULTISINE_REQUIRED:
+        if key not in table:
+            raise DatasetError(f"{toml_path}: [multisine] is missing {key!r}; expected {', '.join(MULTISINE_REQUIRED)}")
+    for key in ("period_samples", "periods", "blocks"):
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise DatasetError(f"{toml_path}: [multisine] {key} = {v!r}; expected a positive integer")
+    period = table["period_samples"]
+    lines = table["lines"]
+    if (not isinstance(lines, list) or not lines
+            or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k < period / 2 for k in lines)):
+        raise DatasetError(f"{toml_path}: [multisine] lines must be a non-empty list of DFT lines in "
+                           f"1..{(period - 1) // 2} (period {period} samples)")
+    if not marked:
+        raise DatasetError(f"{toml_path}: [multisine] table but no [[run]] has multisine_block")
+    for meta, run in marked:
+        b = meta["multisine_block"]
+        if isinstance(b, bool) or not isinstance(b, int) or not 0 <= b < table["blocks"]:
+            raise DatasetError(f"{toml_path}: run {meta['file']!r}: multisine_block = {b!r}; expected an integer "
+                               f"in [0, {table['blocks'] - 1}]")
+        if run.n_samples % period:
+            raise DatasetError(f"{run.file}: {run.n_samples} samples is not a whole number of multisine periods "
+                               f"of {period} samples ([multisine] period_samples); log whole periods")
+    return dict(table)
 
 
 # ----------------------------------------------------------------------------------- writing
@@ -514,7 +567,7 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
                   plant: Mapping[str, float] | None = None,
                   operating_point: Mapping[str, float] | None = None,
                   truth: Mapping[str, Any] | None = None, notes: str | None = None, *,
-                  overwrite: bool = False, digits: int = 12) -> Path:
+                  overwrite: bool = False, digits: int = 12, multisine: Mapping[str, Any] | None = None) -> Path:
     """Write a dataset folder atomically.
 
     The folder is first written to a temporary sibling directory and validated with
@@ -533,8 +586,8 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
         ``meta`` holds ``file``, ``kind``, ``r1``, ``r2`` (m) (extra keys are written too);
         ``columns`` maps column name -> 1-D array (``t``, ``u1``, ``u2``, ``omega1``, ``omega2``,
         ``T`` required; optional and extra columns allowed).
-    plant, operating_point, truth : mapping, optional
-        The ``[plant]``, ``[operating_point]`` and ``[truth]`` tables.
+    plant, operating_point, truth, multisine : mapping, optional
+        The ``[plant]``, ``[operating_point]``, ``[truth]`` and ``[multisine]`` tables.
     notes : str, optional
         Free text.
     overwrite : bool, default False
@@ -565,6 +618,8 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
         doc["operating_point"] = _plain(operating_point)
     if truth is not None:
         doc["truth"] = _plain(truth)
+    if multisine is not None:
+        doc["multisine"] = _plain(multisine)
     doc["run"] = [_plain(meta) for meta, _ in runs]
 
     import tomli_w  # a dependency of tapeid; imported here so reading does not need it

@@ -7,6 +7,11 @@
 - `startup` (section III-B): from rest with the tension held, the raised-cosine speed reference
   to 5.08 m/s and 0.28 N.
 - `steady`: running at a chosen speed.
+- `multisine` (issue 17): plays a `tapeid.ident.excitation.MultisineDesign` (the file of
+  ``tapeid excite``) at the operating point with the Appendix B loop gains, both Hadamard blocks in
+  one continuous record (as a rig plays the file), logged as one run per block (kind ``other``,
+  ``multisine_block`` b) into a dataset with the design's ``[multisine]`` table; the start of each
+  block is logged too, so its transient is there for the estimator to detect.
 
 Each returns an `ExperimentResult` and, given ``output``, writes the dataset
 (``shared/spec/dataset-format.md``) with ``[plant]``, ``[operating_point]`` and a ``[truth]``
@@ -36,13 +41,14 @@ from tapeid.model.effects import build_effects, reported_parameters
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 
-EXPERIMENTS = ("noise_injection", "startup", "steady")
+EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine")
 #: Columns written to the datasets by experiment (the truth columns T_true etc. stay in the
 #: results; the reel angles and constant references are left out to keep the files small).
 DATASET_COLUMNS = {
     "noise_injection": ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "r1", "r2"),
     "startup": ("u1", "u2", "omega1", "omega2", "T", "V", "r1", "r2", "v_ref", "T_ref"),
     "steady": ("u1", "u2", "omega1", "omega2", "T", "V", "r1", "r2", "v_ref", "T_ref"),
+    "multisine": ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "r1", "r2"),
 }
 #: Runs simulated per compiled call (progress is reported between calls).
 RUNS_PER_CALL = 20
@@ -342,3 +348,70 @@ def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0
     truth = lab.truth(seed, noise)
     notes = f"Virtual-lab steady running at {speed:g} m/s and {tension:g} N from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm."
     return _finish(lab, "steady", results, truth, {"speed": speed, "tension": tension}, notes, output, name, overwrite)
+
+
+def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float):
+    """The lab's plant as a `PlantModel` (its effects and values, sampled at the design's rate)."""
+    from tapeid.model.plant_model import PlantModel
+
+    objs, values = build_effects(lab.effect_options)
+    return PlantModel(lab.plant, tuple(e.name for e in objs), values, 1.0,
+                      OperatingPoint(r1, r2, speed, tension), lab.closed_loop.dt, True)
+
+
+def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,
+              tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] = (0.5, 0.5),
+              tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None, name: str | None = None,
+              overwrite: bool = False, progress: Callable[[str], None] | None = None) -> ExperimentResult:
+    """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2.
+
+    Each run starts at the trimmed operating point and plays its block for ``warmup_s`` (unlogged,
+    rounded to samples) before the logged whole periods, as `noise_injection` warms up.
+    """
+    warmup_s = _check_float("warmup_s", warmup_s, 0.0, 60.0, "s")
+    seed = _check_int("seed", seed, 0, 2**63 - 1)
+    cl = lab.closed_loop
+    if abs(excitation.fs - lab.design.sample_rate_hz) > 1e-9 * excitation.fs:
+        raise ParameterError(f"the excitation is sampled at {excitation.fs:g} Hz but the design '{lab.design.name}' "
+                             f"runs at {lab.design.sample_rate_hz:g} Hz; design it for this controller")
+    skip = int(round(warmup_s / cl.dt))
+    n_log = excitation.periods * excitation.period
+    n = skip + n_log
+    check_radii_range(lab.plant, r1, r2, speed, n * cl.dt)
+    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, gain_scale)
+    q = cl.runtime.parameters(r1, r2, gain_scale)
+    runs = excitation.runs
+    _, n_sensor = NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), runs, n)
+    d = np.stack([excitation.block(r % 2, lead=skip) for r in range(runs)])
+    results: list[ClosedLoopResult] = []
+    for first in range(0, runs, RUNS_PER_CALL):
+        k = min(RUNS_PER_CALL, runs - first)
+        _progress(progress, f"multisine: runs {first + 1}-{first + k} of {runs} ({excitation.periods} period(s) of "
+                            f"{excitation.period} samples), {excitation.rms_v:.4g} V RMS per input")
+        reps = lambda a: np.repeat(a[None], k, axis=0)
+        results += cl.run(reps(x0), reps(xc0), reps(u0), np.full((k, n), speed), np.full((k, n), tension),
+                          d[first:first + k], n_sensor[first:first + k], [q] * k, skip=skip)
+    events = tuple(e for r in results for e in r.events)
+    noise = NoiseLevels(tension_sensor_std, 0.0)
+    truth = dict(lab.truth(seed, noise, warmup_s=skip * cl.dt, gain_scale=list(gain_scale)),
+                 ok=not events, events=[e.as_dict() for e in events])
+    path = None
+    if output is not None:
+        notes = (f"Virtual-lab multisine (tapeid excite): {len(excitation.lines)} {excitation.grid} lines, "
+                 f"{excitation.band_hz[0]:.3g}-{excitation.band_hz[1]:.3g} Hz, {excitation.rms_v:.4g} V RMS per input; "
+                 f"{runs} runs of {excitation.periods} period(s) of {excitation.period} samples alternating two "
+                 f"Hadamard blocks (d2's sign flipped in block 1), each from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm, "
+                 f"{speed:g} m/s, {tension:g} N after {skip * cl.dt:g} s of unlogged warm-up with the excitation on.")
+        if events:
+            notes += (" WARNING: this dataset holds slack or over-tension events; it is not good data: "
+                      + "; ".join(e.describe() for e in events[:10]))
+        notes += plant_note(lab)
+        metas = []
+        for r, res in enumerate(results):
+            meta = {"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2,
+                    "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0]), "ok": res.ok}
+            metas.append((meta, _columns(res, "multisine")))
+        path = write_dataset(output, name or "multisine", lab.design.sample_rate_hz, metas, plant=lab.plant.as_dict(),
+                             operating_point={"speed": speed, "tension": tension}, truth=truth, notes=notes,
+                             overwrite=overwrite, digits=9, multisine=excitation.table())
+    return ExperimentResult("multisine", tuple(results), events, truth, path)

@@ -1,0 +1,127 @@
+"""``tapeid excite``: a multisine injection for a real rig, designed on the model.
+
+Random-phase multisines on d1 and d2 in two Hadamard blocks (block 1 flips d2), on a grid of DFT
+lines of the period inside a band (default: from the model's tension resonance), crest factor
+minimised, the amplitude chosen so that the tension predicted on the model stays inside
+``--tension-band`` (0.2: the paper's 20 %) of the operating tension (`tapeid.ident.excitation`).
+The model is the lab's calibrated Fig. 4 plant unless ``--nominal`` or ``--effect`` say otherwise.
+Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: one run of each block), ``excitation.mat``
+(the same plus both blocks, the lines and the settings, for the rig's controller) and a
+``dataset.toml`` stub listing the runs to log (run r plays block r % 2) with its ``[multisine]``
+table; ``tapeid lab run --experiment multisine --excitation DIR`` plays it on the lab.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_float, positive_int
+
+OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
+GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident.excitation.GRIDS, repeated for a fast --help
+SHAPES = ("tension", "flat")
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("excite", help="design a multisine injection for a rig from the model",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--design", required=True, help="controller design file (tapeid-design/1), e.g. design/paper.toml")
+    plant = p.add_mutually_exclusive_group()
+    plant.add_argument("--effect", action="append", default=None, metavar="NAME[:param=value,...]",
+                       help="the model is section II with exactly these effects (default: the calibrated Fig. 4 plant)")
+    plant.add_argument("--nominal", action="store_true", help="the bare model of section II")
+    p.add_argument("--r1", type=finite_float, default=0.013, help="reel-1 radius [m] (default 0.013)")
+    p.add_argument("--r2", type=finite_float, default=0.019, help="reel-2 radius [m] (default 0.019)")
+    p.add_argument("--speed", type=finite_float, default=5.0, help="tape speed [m/s] (default 5)")
+    p.add_argument("--tension", type=finite_float, default=0.28, help="operating tension [N] (default 0.28)")
+    p.add_argument("--period", type=positive_int, default=512, help="samples per period (default 512)")
+    p.add_argument("--periods", type=positive_int, default=2, help="periods per run (default 2)")
+    p.add_argument("--runs", type=positive_int, default=20, help="runs, alternating the two blocks (default 20)")
+    p.add_argument("--band", type=finite_float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="band [Hz] (default: f_r/20 to 4 f_r of the model's tension resonance f_r)")
+    p.add_argument("--grid", choices=GRIDS, default="random-odd", help="excited lines (default random-odd)")
+    p.add_argument("--lines", type=positive_int, default=None, metavar="N",
+                   help="excite N lines of the grid, spread over the band (default: every grid line)")
+    p.add_argument("--shape", choices=SHAPES, default="tension",
+                   help="line amplitudes: 1/|d -> T| on the model (default) or flat")
+    p.add_argument("--tension-band", type=finite_float, default=0.2,
+                   help="allowed relative tension variation (default 0.2)")
+    p.add_argument("--band-measure", choices=("peak", "std"), default="peak",
+                   help="the band bounds the tension's peak deviation (default: it stays inside) or its std "
+                        "(the lab's noise-injection reading of the paper's 20 %%)")
+    p.add_argument("--amplitude", type=finite_float, default=None, metavar="V_RMS",
+                   help="RMS per input [V] instead of the model's choice (refused if the model predicts slack)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random phases and grid (default 0)")
+    p.add_argument("-o", "--output", required=True, help="folder to write excitation.csv, excitation.mat, dataset.toml")
+    add_overwrite(p)
+    add_quiet(p)
+    add_json(p, "the design")
+    p.set_defaults(func=cmd_excite)
+    return p
+
+
+def stub_toml(ms, design, op, name: str = "multisine") -> str:
+    """The ``dataset.toml`` stub to log the runs into."""
+    import tomli_w
+
+    doc = {"format": "tapeid-dataset/1", "name": name, "sample_rate_hz": float(ms.fs),
+           "notes": (f"Rig multisine from tapeid excite (design '{design.name}'): log run r playing Hadamard block "
+                     f"r % 2 of excitation.csv / excitation.mat, {ms.periods} whole period(s) of {ms.period} samples "
+                     f"per run, as run-XX.csv with t,u1,u2,omega1,omega2,T,d1,d2."),
+           "operating_point": {"speed": float(op.speed), "tension": float(op.tension)},
+           "multisine": ms.table(),
+           "run": [{"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2, "r1": float(op.r1),
+                    "r2": float(op.r2)} for r in range(ms.runs)]}
+    return tomli_w.dumps(doc)
+
+
+def cmd_excite(args: argparse.Namespace) -> int:
+    import io
+    import json
+    from pathlib import Path
+
+    import numpy as np
+    import scipy.io
+
+    from tapeid import outputs
+    from tapeid.atomic import write_bytes, write_text
+    from tapeid.control.design import load_design
+    from tapeid.ident.excitation import design_multisine
+    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+    from tapeid.lab.experiments import Lab, lab_plant_model
+
+    with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
+                              inputs=[args.design]) as out:
+        design = load_design(args.design)
+        effects = () if args.nominal else tuple(args.effect) if args.effect is not None else PAPER_FIG4_EFFECTS
+        lab = Lab.create(design, effects, compile=False)
+        pm = lab_plant_model(lab, args.r1, args.r2, args.speed, args.tension)
+        op = pm.operating_point.validated(lab.plant)
+        ms = design_multisine(pm, design, op, period=args.period, periods=args.periods, runs=args.runs,
+                              band_hz=None if args.band is None else tuple(args.band), grid=args.grid,
+                              shape=args.shape, tension_band=args.tension_band, rms_v=args.amplitude, seed=args.seed,
+                              n_lines=args.lines, band_measure=args.band_measure)
+        out = Path(out)
+        t, d = ms.record()
+        buf = io.StringIO()
+        buf.write("t,d1,d2\n")
+        np.savetxt(buf, np.column_stack([t, d]), fmt=["%.17g", "%.12g", "%.12g"], delimiter=",")
+        write_text(out / "excitation.csv", buf.getvalue())
+        mat = io.BytesIO()
+        scipy.io.savemat(mat, {"t": t[:, None], "d1": d[:, :1], "d2": d[:, 1:], "block0": ms.block(0),
+                               "block1": ms.block(1), "fs": ms.fs, "period": float(ms.period),
+                               "periods": float(ms.periods), "runs": float(ms.runs),
+                               "lines": ms.lines.astype(float)[None], "freqs_hz": ms.freqs_hz[None],
+                               "signs": ms.signs, "rms_v": ms.rms_v}, do_compression=True)
+        write_bytes(out / "excitation.mat", mat.getvalue())
+        write_text(out / "dataset.toml", stub_toml(ms, design, op))
+        files = [str(out / n) for n in OUTPUT_FILES]
+        outputs.record(out, files)
+    if args.json:
+        doc = dict(ms.table(), crest_factors=list(ms.crest_factors), files=files)
+        print(json.dumps(doc, indent=2))
+    else:
+        print(ms.summary())
+        for f in files:
+            print(f"wrote {f}")
+    return 0

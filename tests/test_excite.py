@@ -1,0 +1,174 @@
+"""Multisine injection (`tapeid excite`), periodic FRF estimation and the lab's multisine experiment
+(issue 17, items 1 and 2)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from tapeid.cli import main
+from tapeid.control.design import load_design
+from tapeid.data import load_dataset
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident.excitation import design_multisine, load_excitation
+from tapeid.ident.frf import analyze_multisine, analyze_periodic, detect_transient, estimate_frf_arrays
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+from tapeid.lab.experiments import Lab, lab_plant_model, multisine, noise_injection
+
+ROOT = Path(__file__).resolve().parents[1]
+DESIGN = ROOT / "design" / "paper.toml"
+BAND = (5.0, 60.0)
+
+
+def _arrays(res, names):
+    return np.stack([np.column_stack([r[n] for n in names]) for r in res.runs])
+
+
+def _analyze(res, ex, **kw):
+    return analyze_periodic(_arrays(res, ["u1", "u2"]), _arrays(res, ["V", "T"]), _arrays(res, ["d1", "d2"]),
+                            ex.period, ex.fs, blocks=[r % 2 for r in range(ex.runs)], **kw)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    design = load_design(DESIGN)
+    lab = Lab.create(design, PAPER_FIG4_EFFECTS)
+    pm = lab_plant_model(lab, 0.013, 0.019, 5.0, 0.28)
+    return design, lab, pm, pm.operating_point
+
+
+@pytest.fixture(scope="module")
+def peak_run(setup):
+    """The default design (the tension stays inside +-20 %), 20 runs x 2 periods x 512 = paper-fig4's length."""
+    design, lab, pm, op = setup
+    ex = design_multisine(pm, design, op, period=512, periods=2, runs=20)
+    return ex, multisine(lab, ex)
+
+
+def test_design_grid_orthogonality_and_speed(setup):
+    design, lab, pm, op = setup
+    t0 = time.perf_counter()
+    ex = design_multisine(pm, design, op, period=512, periods=2, runs=20)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 2.0
+    assert ex.runs * ex.periods * ex.period == 20 * 1024       # paper-fig4's 20 x 1024 samples
+    assert np.all(ex.lines % 2 == 1)                            # random-odd: odd lines only ...
+    odd_in_band = np.arange(ex.lines[0], ex.lines[-1] + 1, 2)
+    assert len(ex.lines) < len(odd_in_band)                     # ... some odd lines left out to detect
+    f_res = ex.resonance_hz
+    assert 10 < f_res < 30 and ex.band_hz[1] == pytest.approx(min(4 * f_res, 200), rel=1e-9)
+    assert max(ex.crest_factors) < 3.0
+    # Hadamard: the two blocks' input matrices [[S1, S1], [S2, -S2]] are orthogonal up to the amplitudes
+    s0, s1 = (np.fft.rfft(ex.block(b, periods=1), axis=0)[ex.lines] for b in (0, 1))
+    for k in range(len(ex.lines)):
+        m = np.column_stack([s0[k], s1[k]])
+        g = m @ m.conj().T
+        assert abs(g[0, 1]) < 1e-9 * abs(g[0, 0])
+    lo, hi = ex.predicted_tension_range
+    assert 0.28 * 0.8 < lo and hi < 0.28 * 1.2
+
+
+def test_tension_stays_in_the_band_on_the_lab(peak_run):
+    ex, res = peak_run
+    assert res.ok
+    T = np.concatenate([r["T_true"] for r in res.runs])
+    assert 0.28 * 0.8 < T.min() and T.max() < 0.28 * 1.2
+
+
+def test_bad_designs_are_named(setup):
+    design, lab, pm, op = setup
+    with pytest.raises(ParameterError, match="above Nyquist"):
+        design_multisine(pm, design, op, band_hz=(5, 260))
+    with pytest.raises(ParameterError, match="below the frequency resolution"):
+        design_multisine(pm, design, op, period=512, band_hz=(0.5, 60))
+    with pytest.raises(ParameterError, match="do not fit in a period"):
+        design_multisine(pm, design, op, period=64, grid="all", band_hz=(8, 240), n_lines=40)
+    with pytest.raises(ParameterError, match="holds 9 odd lines"):
+        design_multisine(pm, design, op, period=64, grid="odd", band_hz=(8, 160), n_lines=20)
+    with pytest.raises(ParameterError, match="slackens"):
+        design_multisine(pm, design, op, rms_v=5.0)
+    with pytest.raises(ParameterError, match="fewer than 2 periods"):
+        design_multisine(pm, design, op, periods=1, runs=3)
+
+
+def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_std(setup):
+    """At the lab's noise-injection convention (tension std 20 % of 0.28 N) and the same logged length."""
+    design, lab, pm, op = setup
+    ex = design_multisine(pm, design, op, period=512, periods=2, runs=20, band_measure="std")
+    an = _analyze(multisine(lab, ex), ex)
+    ni = noise_injection(lab)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = estimate_frf_arrays(_arrays(ni, ["u1", "u2"]), _arrays(ni, ["V", "T"]), _arrays(ni, ["d1", "d2"]), 500.0)
+    ms, nz = an.frf.select(*BAND), g.select(*BAND)
+    for ch in ms.channels:
+        ratio = np.median(nz.variance(ch)) / np.median(ms.variance(ch))
+        assert ratio > 2.0, ch
+    # the estimate agrees with the model of the lab's plant at the operating point
+    G = pm.response(ms.freqs_hz)
+    rel = np.abs(ms.G[:, 1, 1] - G[:, 1, 1]) / np.abs(G[:, 1, 1])
+    assert np.median(rel) < 0.05
+
+
+def test_distortion_below_noise_nominal_and_above_near_slack(setup, peak_run):
+    design, lab, pm, op = setup
+    ex, res = peak_run
+    an = _analyze(res, ex)
+    assert an.transient_periods == (0,) * 20        # the warm-up plays the excitation: no transient left
+    assert an.levels()["T"]["distortion"] < an.levels()["T"]["noise"]
+    big = dataclasses.replace(ex, signals=ex.signals * 4.5)  # the tension down to about 0.07 N
+    hard = _analyze(multisine(lab, big), big)
+    assert hard.levels()["T"]["distortion"] > 5 * hard.levels()["T"]["noise"]
+
+
+def test_transient_is_detected_when_the_log_starts_with_the_excitation(setup):
+    design, lab, pm, op = setup
+    ex = design_multisine(pm, design, op, period=256, periods=6, runs=2)
+    res = multisine(lab, ex, warmup_s=0.0)                # logged from the first sample of the excitation
+    an = _analyze(res, ex)
+    assert all(k >= 1 for k in an.transient_periods)
+    assert all(k <= 3 for k in an.transient_periods)
+    z = np.fft.rfft(np.random.default_rng(0).normal(size=(8, 64, 2)), axis=1)
+    assert detect_transient(z) == 0                       # stationary noise: nothing dropped
+
+
+def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
+    out = tmp_path / "exc"
+    assert main(["excite", "--design", str(DESIGN), "--runs", "4", "--periods", "2", "--period", "256",
+                 "-o", str(out)]) == 0
+    csv = np.loadtxt(out / "excitation.csv", delimiter=",", skiprows=1)
+    assert csv.shape == (2 * 2 * 256, 3)
+    mat = scipy.io.loadmat(out / "excitation.mat")
+    assert np.allclose(mat["d1"].ravel(), csv[:, 1], atol=1e-9) and int(mat["period"].item()) == 256
+    ex = load_excitation(out)
+    assert ex.runs == 4 and ex.period == 256
+    ds_dir = tmp_path / "ms"
+    assert main(["lab", "run", "--design", str(DESIGN), "--experiment", "multisine", "--excitation", str(out),
+                 "-o", str(ds_dir), "-q"]) == 0
+    ds = load_dataset(ds_dir)
+    assert ds.multisine["period_samples"] == 256 and [r.multisine_block for r in ds.runs] == [0, 1, 0, 1]
+    an = analyze_multisine(ds)
+    assert an.frf.transient == "periodic" and len(an.frf.freqs_hz) == len(ex.lines)
+    capsys.readouterr()
+    assert main(["excite", "--design", str(DESIGN), "--band", "5", "300", "-o", str(tmp_path / "bad")]) == 2
+    assert "Nyquist" in capsys.readouterr().err
+
+
+def test_a_period_that_does_not_divide_the_runs_is_named(tmp_path):
+    assert main(["excite", "--design", str(DESIGN), "--runs", "2", "--periods", "2", "--period", "256",
+                 "-o", str(tmp_path / "exc")]) == 0
+    ds_dir = tmp_path / "ms"
+    assert main(["lab", "run", "--design", str(DESIGN), "--experiment", "multisine", "--excitation",
+                 str(tmp_path / "exc"), "-o", str(ds_dir), "-q"]) == 0
+    toml = (ds_dir / "dataset.toml").read_text()
+    (ds_dir / "dataset.toml").write_text(toml.replace("period_samples = 256", "period_samples = 300"))
+    with pytest.raises(DatasetError, match="not a whole number of multisine periods of 300"):
+        load_dataset(ds_dir)
+    with pytest.raises(DatasetError, match="does not divide"):
+        analyze_periodic(np.ones((2, 512, 2)), np.ones((2, 512, 2)), np.ones((2, 512, 2)), 300)
