@@ -139,6 +139,11 @@ def test_transient_is_detected_when_the_log_starts_with_the_excitation(setup):
 
 
 def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
+    from tapeid.commands import excite as excite_cmd
+    from tapeid.ident import excitation
+
+    assert excite_cmd.FIG4_EFFECTS == PAPER_FIG4_EFFECTS
+    assert excite_cmd.GRIDS == excitation.GRIDS and excite_cmd.SHAPES == excitation.SHAPES
     out = tmp_path / "exc"
     assert main(["excite", "--design", str(DESIGN), "--runs", "4", "--periods", "2", "--period", "256",
                  "-o", str(out)]) == 0

@@ -20,6 +20,10 @@ from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_fl
 OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
 GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident.excitation.GRIDS, repeated for a fast --help
 SHAPES = ("tension", "flat")
+#: `tapeid.lab.calibration.PAPER_FIG4_EFFECTS`, repeated so that excite needs no import of the lab (the
+#: closed loop's CasADi graphs); tests/test_excite.py checks that they agree.
+FIG4_EFFECTS = ("air_entrainment:K_eff=600,tau_air=0.5", "transport_delay:tau=0.002", "sensor_lag:tau=0.006",
+                "amplifier_lag:tau=0.003")
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -87,16 +91,14 @@ def cmd_excite(args: argparse.Namespace) -> int:
     from tapeid.atomic import write_bytes, write_text
     from tapeid.control.design import load_design
     from tapeid.ident.excitation import design_multisine
-    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-    from tapeid.lab.experiments import Lab, lab_plant_model
+    from tapeid.ident.excitation import plant_model_of
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:
         design = load_design(args.design)
-        effects = () if args.nominal else tuple(args.effect) if args.effect is not None else PAPER_FIG4_EFFECTS
-        lab = Lab.create(design, effects, compile=False)
-        pm = lab_plant_model(lab, args.r1, args.r2, args.speed, args.tension)
-        op = pm.operating_point.validated(lab.plant)
+        effects = () if args.nominal else tuple(args.effect) if args.effect is not None else FIG4_EFFECTS
+        pm = plant_model_of(effects, args.r1, args.r2, args.speed, args.tension, design.sample_time)
+        op = pm.operating_point.validated(pm.plant)
         ms = design_multisine(pm, design, op, period=args.period, periods=args.periods, runs=args.runs,
                               band_hz=None if args.band is None else tuple(args.band), grid=args.grid,
                               shape=args.shape, tension_band=args.tension_band, rms_v=args.amplitude, seed=args.seed,

@@ -352,11 +352,9 @@ def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0
 
 def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float):
     """The lab's plant as a `PlantModel` (its effects and values, sampled at the design's rate)."""
-    from tapeid.model.plant_model import PlantModel
+    from tapeid.ident.excitation import plant_model_of
 
-    objs, values = build_effects(lab.effect_options)
-    return PlantModel(lab.plant, tuple(e.name for e in objs), values, 1.0,
-                      OperatingPoint(r1, r2, speed, tension), lab.closed_loop.dt, True)
+    return plant_model_of(lab.effect_options, r1, r2, speed, tension, lab.closed_loop.dt, lab.plant)
 
 
 def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,

@@ -1,0 +1,103 @@
+"""Benchmark of issue 17: ``tapeid excite``, the periodic FRF, and the multisine against noise injection.
+
+Prints, each next to its baseline from the same run:
+
+* the time of ``tapeid excite`` (the whole command in a fresh process) next to ``tapeid model`` (the
+  start-up cost of any command), and of `design_multisine` in-process (target: excite under 2 s);
+* the time of the periodic FRF (`analyze_periodic`) of a 2x2 multisine experiment of 20 periods and of
+  the full 40-period one (20 runs x 2 periods x 512 samples) next to the noise-injection FRF
+  (`estimate_frf_arrays`, LPM) of the same data length, 20 x 1024 (target: under 50 ms);
+* the median FRF variance over 5-60 Hz per channel of the multisine (designed with the tension inside
+  +-20 % of 0.28 N, and at the noise injection's own convention, tension std 20 %) next to the
+  20 x 1024 noise injection, and the lab's tension range.
+
+Usage: ``python benchmarks/bench_excite.py``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tapeid.control.design import load_design  # noqa: E402
+from tapeid.ident.excitation import design_multisine  # noqa: E402
+from tapeid.ident.frf import analyze_periodic, estimate_frf_arrays  # noqa: E402
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS  # noqa: E402
+from tapeid.lab.experiments import Lab, lab_plant_model, multisine, noise_injection  # noqa: E402
+
+
+def best_of(f, n=5):
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
+def arrays(res, names):
+    return np.stack([np.column_stack([r[n] for n in names]) for r in res.runs])
+
+
+def main() -> None:
+    design_file = ROOT / "design" / "paper.toml"
+    env = {"PYTHONPATH": str(ROOT)}
+    import os
+
+    env = {**os.environ, **env}
+    with TemporaryDirectory() as tmp:
+        t_cli, _ = best_of(lambda: subprocess.run([sys.executable, "-m", "tapeid.cli", "excite", "--design",
+                                                   str(design_file), "-o", f"{tmp}/x", "--overwrite", "-q"],
+                                                  check=True, capture_output=True, env=env), 3)
+        t_model, _ = best_of(lambda: subprocess.run([sys.executable, "-m", "tapeid.cli", "model", "--json"],
+                                                    check=True, capture_output=True, env=env), 3)
+    design = load_design(design_file)
+    lab = Lab.create(design, PAPER_FIG4_EFFECTS)
+    pm = lab_plant_model(lab, 0.013, 0.019, 5.0, 0.28)
+    op = pm.operating_point
+    t_design, ex = best_of(lambda: design_multisine(pm, design, op, period=512, periods=2, runs=20), 3)
+    print(f"tapeid excite (fresh process): {t_cli:.2f} s   [baseline tapeid model: {t_model:.2f} s]; "
+          f"design_multisine in-process {t_design * 1e3:.0f} ms")
+
+    ni = noise_injection(lab)
+    u, y, d = arrays(ni, ["u1", "u2"]), arrays(ni, ["V", "T"]), arrays(ni, ["d1", "d2"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t_lpm, g_noise = best_of(lambda: estimate_frf_arrays(u, y, d, 500.0))
+    rows = {}
+    for label, kw in (("peak: tension inside +-20 %", {}), ("std: tension std 20 %", {"band_measure": "std"})):
+        e = design_multisine(pm, design, op, period=512, periods=2, runs=20, **kw)
+        res = multisine(lab, e)
+        U, Y, D = arrays(res, ["u1", "u2"]), arrays(res, ["V", "T"]), arrays(res, ["d1", "d2"])
+        blocks = [r % 2 for r in range(e.runs)]
+        t_full, an = best_of(lambda: analyze_periodic(U, Y, D, e.period, 500.0, blocks=blocks))
+        t_half, _ = best_of(lambda: analyze_periodic(U[:10], Y[:10], D[:10], e.period, 500.0, blocks=blocks[:10]))
+        T = np.concatenate([r["T_true"] for r in res.runs])
+        rows[label] = (an, t_full, t_half, T.min(), T.max())
+    an0, t_full, t_half = rows["peak: tension inside +-20 %"][:3]
+    print(f"periodic FRF 2x2, 20 periods: {t_half * 1e3:.1f} ms, 40 periods: {t_full * 1e3:.1f} ms   "
+          f"[baseline noise-injection LPM FRF, 20 x 1024: {t_lpm * 1e3:.1f} ms]")
+    nz = g_noise.select(5, 60)
+    print("median FRF variance 5-60 Hz (noise injection / multisine = the factor the multisine gains):")
+    for label, (an, _, _, tmin, tmax) in rows.items():
+        ms = an.frf.select(5, 60)
+        ratios = {ch: float(np.median(nz.variance(ch)) / np.median(ms.variance(ch))) for ch in ms.channels}
+        lv = an.levels()
+        print(f"  {label:28s} " + ", ".join(f"{c} x{r:.2f}" for c, r in ratios.items())
+              + f"; lab tension [{tmin:.3f}, {tmax:.3f}] N; distortion/noise at the detection lines "
+              f"V {lv['V']['distortion'] / lv['V']['noise']:.2f}, T {lv['T']['distortion'] / lv['T']['noise']:.2f}")
+    Tn = np.concatenate([r["T_true"] for r in ni.runs])
+    print(f"  [baseline noise injection 20 x 1024: tension [{Tn.min():.3f}, {Tn.max():.3f}] N, std {Tn.std():.4f} N]")
+
+
+if __name__ == "__main__":
+    main()
