@@ -32,7 +32,8 @@ def _arrays(res, names):
 
 def _analyze(res, ex, **kw):
     return analyze_periodic(_arrays(res, ["u1", "u2"]), _arrays(res, ["V", "T"]), _arrays(res, ["d1", "d2"]),
-                            ex.period, ex.fs, blocks=[r % 2 for r in range(ex.runs)], **kw)
+                            ex.period, ex.fs, blocks=[r % 2 for r in range(ex.runs)],
+                            realisations=[r // 2 for r in range(ex.runs)], **kw)
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +94,10 @@ def test_bad_designs_are_named(setup):
         design_multisine(pm, design, op, period=64, grid="odd", band_hz=(8, 160), n_lines=20)
     with pytest.raises(ParameterError, match="slackens"):
         design_multisine(pm, design, op, rms_v=5.0)
-    with pytest.raises(ParameterError, match="fewer than 2 periods"):
-        design_multisine(pm, design, op, periods=1, runs=3)
+    with pytest.raises(ParameterError, match="at least 2 periods"):
+        design_multisine(pm, design, op, periods=1, runs=4)
+    with pytest.raises(ParameterError, match="even number"):
+        design_multisine(pm, design, op, runs=5)
 
 
 def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_std(setup):
@@ -116,15 +119,19 @@ def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tensio
     assert np.median(rel) < 0.05
 
 
-def test_distortion_below_noise_nominal_and_above_near_slack(setup, peak_run):
+def test_distortion_below_noise_nominal_and_above_with_light_slack(setup, peak_run):
     design, lab, pm, op = setup
     ex, res = peak_run
     an = _analyze(res, ex)
     assert an.transient_periods == (0,) * 20        # the warm-up plays the excitation: no transient left
-    assert an.levels()["T"]["distortion"] < an.levels()["T"]["noise"]
-    big = dataclasses.replace(ex, signals=ex.signals * 4.5)  # the tension down to about 0.07 N
-    hard = _analyze(multisine(lab, big), big)
-    assert hard.levels()["T"]["distortion"] > 5 * hard.levels()["T"]["noise"]
+    for out in ("V", "T"):
+        assert an.levels()[out]["distortion"] < 0.5 * an.levels()[out]["noise"]
+    scale = 1.15 * 0.28 / (ex.predicted_tension_range[1] - 0.28)  # light slack: the tension touches 0 N
+    big = dataclasses.replace(ex, signals=ex.signals * scale)
+    res_big = multisine(lab, big)
+    assert res_big.events and all(e.kind == "slack" for e in res_big.events)
+    hard = _analyze(res_big, big)
+    assert hard.levels()["T"]["distortion"] > 1.5 * hard.levels()["T"]["noise"]
 
 
 def test_transient_is_detected_when_the_log_starts_with_the_excitation(setup):
@@ -148,7 +155,7 @@ def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
     assert main(["excite", "--design", str(DESIGN), "--runs", "4", "--periods", "2", "--period", "256",
                  "-o", str(out)]) == 0
     csv = np.loadtxt(out / "excitation.csv", delimiter=",", skiprows=1)
-    assert csv.shape == (2 * 2 * 256, 3)
+    assert csv.shape == (4 * 2 * 256, 3)
     mat = scipy.io.loadmat(out / "excitation.mat")
     assert np.allclose(mat["d1"].ravel(), csv[:, 1], atol=1e-9) and int(mat["period"].item()) == 256
     ex = load_excitation(out)
@@ -177,3 +184,39 @@ def test_a_period_that_does_not_divide_the_runs_is_named(tmp_path):
         load_dataset(ds_dir)
     with pytest.raises(DatasetError, match="does not divide"):
         analyze_periodic(np.ones((2, 512, 2)), np.ones((2, 512, 2)), np.ones((2, 512, 2)), 300)
+
+
+def _fit(frf, op, names=("K", "D", "tau", "sensor_lag", "amplifier_lag")):
+    """K, D and the lags fitted by the engine of `tapeid identify` on 2-100 Hz (the lab's structure given)."""
+    from tapeid.ident.engine import engine_problem
+    from tapeid.ident.identify import slots_of
+    from tapeid.ident.selection import Selector
+    from tapeid.model.parameters import PlantParameters
+
+    band = frf.select(2.0, 100.0)
+    slots, effects = slots_of(list(names))
+    problem = engine_problem(band.freqs_hz, 0.002, PlantParameters(), op)
+    data = problem.data(band.response, band.covariance, PlantParameters(), op)
+    sol = Selector(problem, data, [s for s in slots if "." not in s], replicates=()).fit_start(effects)
+    return {s: float(sol.value(s)) for s in slots}
+
+
+def test_fitted_k_and_lags_from_the_multisine(setup, tmp_path):
+    """Both experiments of paper-fig4's length through their datasets; the truth is the lab's
+    K_eff 600 N/m, delay 2 ms, sensor lag 6 ms, amplifier lag 3 ms."""
+    from tapeid.ident.frf import estimate_frf
+
+    design, lab, pm, op = setup
+    noise_injection(lab, output=tmp_path / "n")
+    ex = design_multisine(pm, design, op, period=512, periods=2, runs=20)
+    multisine(lab, ex, output=tmp_path / "m")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fn = _fit(estimate_frf(load_dataset(tmp_path / "n")), op)
+    fm = _fit(analyze_multisine(load_dataset(tmp_path / "m")).frf, op)
+    truth = {"K": 600.0, "transport_delay.tau": 2e-3, "sensor_lag.tau": 6e-3, "amplifier_lag.tau": 3e-3}
+    err_n = {k: abs(fn[k] - v) for k, v in truth.items()}
+    err_m = {k: abs(fm[k] - v) for k, v in truth.items()}
+    assert err_m["K"] <= err_n["K"] and err_m["transport_delay.tau"] <= err_n["transport_delay.tau"]
+    # the lags: within 0.2 ms of the truth (the noise injection's are within 0.15 ms here)
+    assert err_m["sensor_lag.tau"] < 2e-4 and err_m["amplifier_lag.tau"] < 2e-4

@@ -5,9 +5,9 @@ lines of the period inside a band (default: from the model's tension resonance),
 minimised, the amplitude chosen so that the tension predicted on the model stays inside
 ``--tension-band`` (0.2: the paper's 20 %) of the operating tension (`tapeid.ident.excitation`).
 The model is the lab's calibrated Fig. 4 plant unless ``--nominal`` or ``--effect`` say otherwise.
-Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: one run of each block), ``excitation.mat``
-(the same plus both blocks, the lines and the settings, for the rig's controller) and a
-``dataset.toml`` stub listing the runs to log (run r plays block r % 2) with its ``[multisine]``
+Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: every run in turn), ``excitation.mat``
+(the same, ``runs_d`` per run, the lines and the settings, for the rig's controller) and a
+``dataset.toml`` stub listing the runs to log (run r plays block r % 2 of realisation r // 2: its own random phases) with its ``[multisine]``
 table; ``tapeid lab run --experiment multisine --excitation DIR`` plays it on the lab.
 """
 
@@ -70,11 +70,12 @@ def stub_toml(ms, design, op, name: str = "multisine") -> str:
 
     doc = {"format": "tapeid-dataset/1", "name": name, "sample_rate_hz": float(ms.fs),
            "notes": (f"Rig multisine from tapeid excite (design '{design.name}'): log run r playing Hadamard block "
-                     f"r % 2 of excitation.csv / excitation.mat, {ms.periods} whole period(s) of {ms.period} samples "
+                     f"r % 2 of realisation r // 2 (rows r*{ms.periods * ms.period} on of excitation.csv; runs{{r}} of excitation.mat), {ms.periods} whole period(s) of {ms.period} samples "
                      f"per run, as run-XX.csv with t,u1,u2,omega1,omega2,T,d1,d2."),
            "operating_point": {"speed": float(op.speed), "tension": float(op.tension)},
            "multisine": ms.table(),
-           "run": [{"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2, "r1": float(op.r1),
+           "run": [{"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2,
+                    "multisine_realisation": r // 2, "r1": float(op.r1),
                     "r2": float(op.r2)} for r in range(ms.runs)]}
     return tomli_w.dumps(doc)
 
@@ -110,8 +111,9 @@ def cmd_excite(args: argparse.Namespace) -> int:
         np.savetxt(buf, np.column_stack([t, d]), fmt=["%.17g", "%.12g", "%.12g"], delimiter=",")
         write_text(out / "excitation.csv", buf.getvalue())
         mat = io.BytesIO()
-        scipy.io.savemat(mat, {"t": t[:, None], "d1": d[:, :1], "d2": d[:, 1:], "block0": ms.block(0),
-                               "block1": ms.block(1), "fs": ms.fs, "period": float(ms.period),
+        runs = np.stack([ms.run_signal(r) for r in range(ms.runs)])      # (runs, samples, 2)
+        scipy.io.savemat(mat, {"t": t[:, None], "d1": d[:, :1], "d2": d[:, 1:], "runs_d": runs,
+                               "fs": ms.fs, "realisations": float(ms.realisations), "period": float(ms.period),
                                "periods": float(ms.periods), "runs": float(ms.runs),
                                "lines": ms.lines.astype(float)[None], "freqs_hz": ms.freqs_hz[None],
                                "signs": ms.signs, "rms_v": ms.rms_v}, do_compression=True)

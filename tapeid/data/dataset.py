@@ -38,8 +38,9 @@ TOP_LEVEL_KEYS = ("format", "name", "sample_rate_hz", "notes", "plant", "operati
                   "run")
 #: Keys of the optional ``[multisine]`` table (periodic excitation of ``tapeid excite``): the period
 #: [samples], periods per block, number of Hadamard blocks, the excited DFT lines of a period; the
-#: others are descriptive. Each multisine run carries ``multisine_block = b`` (0-based) in its
-#: ``[[run]]`` table, and its length must be a whole number of periods.
+#: others are descriptive. Each multisine run carries ``multisine_block = b`` (0-based) and
+#: optionally ``multisine_realisation = m`` (its set of random phases, default 0) in its ``[[run]]``
+#: table, and its length must be a whole number of periods.
 MULTISINE_REQUIRED = ("period_samples", "periods", "blocks", "lines")
 KINDS = ("noise_injection", "startup", "steady", "fault", "other")
 REQUIRED_COLUMNS = ("t", "u1", "u2", "omega1", "omega2", "T")
@@ -86,11 +87,8 @@ class Run:
     signals: Mapping[str, np.ndarray]
     #: The Hadamard block of a multisine run (``multisine_block`` of its ``[[run]]``), else None.
     multisine_block: int | None = None
-
-    @property
-    def meta(self) -> dict:
-        """Extra per-run keys tapeid reads (``multisine_block`` when set)."""
-        return {} if self.multisine_block is None else {"multisine_block": self.multisine_block}
+    #: The realisation (set of random phases) of a multisine run (``multisine_realisation``), else None.
+    multisine_realisation: int | None = None
 
     @property
     def n_samples(self) -> int:
@@ -365,9 +363,10 @@ def _make_run(csv_path: Path, meta: dict, fs: float) -> Run:
         col = np.ascontiguousarray(data[:, j])
         col.setflags(write=False)
         signals[name] = col
-    block = meta.get("multisine_block")
+    block, real = meta.get("multisine_block"), meta.get("multisine_realisation")
     return Run(file=csv_path, kind=meta["kind"], r1=float(meta["r1"]), r2=float(meta["r2"]), t=t,
-               signals=MappingProxyType(signals), multisine_block=None if block is None else int(block))
+               signals=MappingProxyType(signals), multisine_block=None if block is None else int(block),
+               multisine_realisation=None if real is None else int(real))
 
 
 def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters) -> None:
@@ -528,6 +527,10 @@ def _check_multisine(table: Any, metas: list, runs: Sequence[Run], toml_path: Pa
         if isinstance(b, bool) or not isinstance(b, int) or not 0 <= b < table["blocks"]:
             raise DatasetError(f"{toml_path}: run {meta['file']!r}: multisine_block = {b!r}; expected an integer "
                                f"in [0, {table['blocks'] - 1}]")
+        m = meta.get("multisine_realisation", 0)
+        if isinstance(m, bool) or not isinstance(m, int) or m < 0:
+            raise DatasetError(f"{toml_path}: run {meta['file']!r}: multisine_realisation = {m!r}; expected an "
+                               f"integer >= 0")
         if run.n_samples % period:
             raise DatasetError(f"{run.file}: {run.n_samples} samples is not a whole number of multisine periods "
                                f"of {period} samples ([multisine] period_samples); log whole periods")

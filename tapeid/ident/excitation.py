@@ -68,9 +68,9 @@ class MultisineDesign:
         a run restarted at the operating point: the reels hold only a few seconds of tape).
     lines : ndarray (nl,) int
         Excited DFT lines (both inputs), ``f = lines fs / period``.
-    spectra : ndarray (nl, 2) complex
+    spectra : ndarray (M, nl, 2) complex
         DFT coefficients (numpy ``rfft`` of one period) of s1, s2 at ``lines``.
-    signals : ndarray (period, 2)
+    signals : ndarray (M, period, 2)
         One period of s1, s2 [V].
     signs : ndarray (2, 2)
         Hadamard signs: block b plays ``signs[b, i] s_i``.
@@ -125,23 +125,33 @@ class MultisineDesign:
         """Logged time of the whole experiment [s] (all runs)."""
         return self.runs * self.periods * self.period / self.fs
 
-    def block(self, b: int, periods: int | None = None, lead: int = 0) -> np.ndarray:
-        """The injection of block ``b`` [V], shape (lead + periods * period, 2): ``lead`` samples of the
-        periodic signal before the first whole period (a warm-up), then ``periods`` (default: the design's)."""
+    @property
+    def realisations(self) -> int:
+        """Sets of random phases (one per pair of runs)."""
+        return int(self.signals.shape[0])
+
+    def block(self, b: int, periods: int | None = None, lead: int = 0, realisation: int = 0) -> np.ndarray:
+        """The injection of block ``b`` of ``realisation`` [V], shape (lead + periods * period, 2): ``lead``
+        samples of the periodic signal before the first whole period (a warm-up), then ``periods``
+        (default: the design's)."""
         periods = self.periods if periods is None else periods
-        one = self.signals * self.signs[b]
+        one = self.signals[realisation] * self.signs[b]
         k = (np.arange(lead + periods * self.period) - lead) % self.period
         return one[k]
 
+    def run_signal(self, r: int, lead: int = 0) -> np.ndarray:
+        """The injection of run ``r``: block ``r % 2`` of realisation ``r // 2``."""
+        return self.block(r % 2, lead=lead, realisation=r // 2)
+
     def record(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(t, d)`` of one run of each block in turn: (n,) [s] and (n, 2) [V]."""
-        d = np.vstack([self.block(b) for b in range(self.n_blocks)])
+        """``(t, d)`` of every run in turn: (runs * periods * period,) [s] and (..., 2) [V]."""
+        d = np.vstack([self.run_signal(r) for r in range(self.runs)])
         return np.arange(len(d)) / self.fs, d
 
     def table(self) -> dict:
         """The ``[multisine]`` table of the dataset this design is logged into."""
         return {"period_samples": int(self.period), "periods": int(self.periods), "blocks": self.n_blocks,
-                "runs": int(self.runs),
+                "runs": int(self.runs), "realisations": self.realisations,
                 "lines": [int(k) for k in self.lines], "signs": self.signs.tolist(), "grid": self.grid,
                 "rms_v": float(self.rms_v), "band_hz": [float(f) for f in self.band_hz], "seed": int(self.seed),
                 "tension_n": float(self.tension_n), "tension_band": float(self.tension_band),
@@ -185,49 +195,48 @@ def _crest(x: np.ndarray) -> float:
 
 
 def _minimise_crest(lines: np.ndarray, period: int, rng: np.random.Generator, iterations: int,
-                    amp: np.ndarray) -> np.ndarray:
-    """Spectrum of amplitudes ``amp`` at ``lines`` with random phases improved by iterative clipping."""
-    X = np.zeros(period // 2 + 1, complex)
-    X[lines] = amp * np.exp(2j * np.pi * rng.random(len(lines)))
-    best, best_cf = X[lines].copy(), _crest(np.fft.irfft(X, period))
-    clip = 0.9
-    for _ in range(iterations):
-        x = np.fft.irfft(X, period)
-        peak = np.max(np.abs(x))
-        x = np.clip(x, -clip * peak, clip * peak)
-        ph = np.angle(np.fft.rfft(x)[lines])
-        X[lines] = amp * np.exp(1j * ph)
-        cf = _crest(np.fft.irfft(X, period))
-        if cf < best_cf:
-            best, best_cf = X[lines].copy(), cf
+                    amp: np.ndarray, n: int) -> np.ndarray:
+    """``n`` spectra of amplitudes ``amp`` (nl,) at ``lines`` with random phases improved by iterative
+    clipping, shape (n, nl)."""
+    X = np.zeros((n, period // 2 + 1), complex)
+    X[:, lines] = amp * np.exp(2j * np.pi * rng.random((n, len(lines))))
+    best = X[:, lines].copy()
+    best_cf = np.full(n, np.inf)
+    for _ in range(iterations + 1):
+        x = np.fft.irfft(X, period, axis=1)
+        peak = np.max(np.abs(x), axis=1)
+        cf = peak / np.sqrt(np.mean(x ** 2, axis=1))
+        better = cf < best_cf
+        best[better], best_cf[better] = X[better][:, lines], cf[better]
+        x = np.clip(x, -0.9 * peak[:, None], 0.9 * peak[:, None])
+        X[:, lines] = amp * np.exp(1j * np.angle(np.fft.rfft(x, axis=1)[:, lines]))
     return best
 
 
-def _tension_peak(X: np.ndarray, Hl: np.ndarray, lines: np.ndarray, period: int) -> tuple[float, list]:
-    out, peak = [], 0.0
+def _tension(X: np.ndarray, Hl: np.ndarray, lines: np.ndarray, period: int) -> np.ndarray:
+    """Predicted tension of both blocks, shape (M, 2, period), for input spectra X (M, nl, 2)."""
+    Tb = np.zeros((X.shape[0], 2, period // 2 + 1), complex)
     for b in range(2):
-        Tb = np.zeros(period // 2 + 1, complex)
-        Tb[lines] = np.sum(Hl * X * HADAMARD[b], axis=1)
-        t = np.fft.irfft(Tb, period)
-        out.append(t)
-        peak = max(peak, float(np.max(np.abs(t))))
-    return peak, out
+        Tb[:, b, lines] = np.sum(Hl * X * HADAMARD[b], axis=2)
+    return np.fft.irfft(Tb, period, axis=2)
 
 
 def _minimise_tension_peak(X: np.ndarray, Hl: np.ndarray, lines: np.ndarray, period: int,
                            iterations: int) -> np.ndarray:
-    """Phases of d1, d2 (amplitudes kept) that lower the peak of the predicted tension of both blocks:
-    clip both blocks' tension, and read the two inputs' parts back as the half sum and difference."""
+    """Phases of d1, d2 (amplitudes kept) of each realisation (X: (M, nl, 2)) that lower the peak of
+    the predicted tension of both blocks: clip both blocks' tension, and read the two inputs' parts
+    back as the half sum and difference."""
     amp = np.abs(X)
-    best, (best_peak, _) = X.copy(), _tension_peak(X, Hl, lines, period)
-    for _ in range(iterations):
-        peak, ts = _tension_peak(X, Hl, lines, period)
-        c = [np.fft.rfft(np.clip(t, -0.9 * peak, 0.9 * peak))[lines] for t in ts]
-        parts = np.stack([(c[0] + c[1]) / 2, (c[0] - c[1]) / 2], axis=1)  # H_i D_i
+    best = X.copy()
+    best_peak = np.full(X.shape[0], np.inf)
+    for _ in range(iterations + 1):
+        ts = _tension(X, Hl, lines, period)
+        peak = np.max(np.abs(ts), axis=(1, 2))
+        better = peak < best_peak
+        best[better], best_peak[better] = X[better], peak[better]
+        c = np.fft.rfft(np.clip(ts, -0.9 * peak[:, None, None], 0.9 * peak[:, None, None]), axis=2)[:, :, lines]
+        parts = np.stack([(c[:, 0] + c[:, 1]) / 2, (c[:, 0] - c[:, 1]) / 2], axis=2)  # H_i D_i
         X = amp * np.exp(1j * np.angle(parts / Hl))
-        p, _ = _tension_peak(X, Hl, lines, period)
-        if p < best_peak:
-            best, best_peak = X.copy(), p
     return best
 
 
@@ -303,8 +312,9 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
     periods : int
         Periods per run.
     runs : int
-        Runs (restarts at the operating point), alternating the two Hadamard blocks; each block
-        needs at least 2 periods in all (the scatter between periods is the noise estimate).
+        Runs (restarts at the operating point), even: run r plays Hadamard block ``r % 2`` of
+        realisation ``r // 2`` (its own random phases; the scatter over realisations gives the
+        noise plus the stochastic distortion, the scatter between periods the noise alone).
     band_hz : (float, float), optional
         Band excited; default from the model's tension resonance.
     grid : {"random-odd", "odd", "all", "log"}
@@ -332,9 +342,12 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
         raise ParameterError(f"periods = {periods!r}; expected an integer in [1, 10000] per run")
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or not 2 <= runs <= 10000:
         raise ParameterError(f"runs = {runs!r}; expected an integer in [2, 10000] (two Hadamard blocks)")
-    if (runs // 2) * periods < 2:
-        raise ParameterError(f"{runs} runs of {periods} period(s) give a Hadamard block fewer than 2 periods; the "
-                             f"scatter between periods is the noise estimate: raise periods or runs")
+    if runs % 2:
+        raise ParameterError(f"runs = {runs}; expected an even number (each realisation is a run of each of the "
+                             f"two Hadamard blocks)")
+    if periods < 2:
+        raise ParameterError(f"periods = {periods}: a run of 1 period leaves no scatter between periods for the "
+                             f"noise estimate; expected at least 2 periods per run")
     if band_measure not in BAND_MEASURES:
         raise ParameterError(f"band_measure = {band_measure!r}; expected one of {', '.join(BAND_MEASURES)}")
     if shape not in SHAPES:
@@ -384,16 +397,17 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
         amp = np.minimum(amp, AMPLITUDE_RANGE * amp.min(axis=0))
     else:
         amp = np.ones((len(lines), 2))
-    spectra = np.stack([_minimise_crest(lines, period, rng, iterations, amp[:, i]) for i in range(2)], axis=1)
-    X = np.zeros((period // 2 + 1, 2), complex)
-    X[lines] = spectra
-    X[lines] = _minimise_tension_peak(X[lines], Hl, lines, period, iterations)
-    unit = np.fft.irfft(X, period, axis=0)
-    unit_rms = np.sqrt(np.mean(unit ** 2, axis=0))
-    X /= unit_rms
-    unit /= unit_rms
-    peak, ts = _tension_peak(X[lines], Hl, lines, period)
-    std = float(np.sqrt(np.mean(np.square(ts))))
+    n_real = runs // 2  # one set of random phases per pair of runs (a realisation)
+    X = np.stack([_minimise_crest(lines, period, rng, iterations, amp[:, i], n_real) for i in range(2)], axis=2)
+    X = _minimise_tension_peak(X, Hl, lines, period, iterations)
+    full = np.zeros((n_real, period // 2 + 1, 2), complex)
+    full[:, lines] = X
+    units = np.fft.irfft(full, period, axis=1)                  # (M, period, 2)
+    unit_rms = np.sqrt(np.mean(units ** 2, axis=1))[:, None]     # the same for every realisation (Parseval)
+    units, X = units / unit_rms, X / unit_rms
+    ts = _tension(X, Hl, lines, period)
+    peak = float(np.max(np.abs(ts)))
+    std = float(np.sqrt(np.mean(ts ** 2)))
     T0 = float(op.tension)
     if rms_v is None:
         rms = margin * tension_band * T0 / peak if band_measure == "peak" else tension_band * T0 / std
@@ -410,9 +424,10 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
                                  f"{T0 - rms * peak:.4f} N, the tape slackens (0 N); at most "
                                  f"{T0 / peak:.4g} V RMS, {tension_band * T0 / peak:.4g} V RMS for the "
                                  f"+-{100 * tension_band:g} % band")
-    signals = unit * rms
-    return MultisineDesign(fs, period, periods, lines, X[lines] * rms, signals, HADAMARD, rms,
-                           (_crest(signals[:, 0]), _crest(signals[:, 1])), (lo, hi), T0, float(tension_band),
+    signals = units * rms
+    return MultisineDesign(fs, period, periods, lines, X * rms, signals, HADAMARD, rms,
+                           (max(_crest(x[:, 0]) for x in signals), max(_crest(x[:, 1]) for x in signals)),
+                           (lo, hi), T0, float(tension_band),
                            (T0 - rms * peak, T0 + rms * peak), f_res, grid, int(seed), int(runs))
 
 
@@ -441,18 +456,20 @@ def load_excitation(folder) -> MultisineDesign:
         raise DatasetError(f"{csv}: not a t,d1,d2 table of numbers ({exc})") from None
     period, periods = int(tab["period_samples"]), int(tab["periods"])
     fs = float(doc.get("sample_rate_hz", 0.0))
-    if data.shape != (2 * periods * period, 3):
-        raise DatasetError(f"{csv}: {data.shape[0]} rows of {data.shape[1]} columns; expected "
-                           f"{2 * periods * period} rows (2 blocks x {periods} periods x {period} samples) of t,d1,d2")
     signs = np.asarray(tab["signs"], float)
-    one = data[:period, 1:] / signs[0]
-    _, expect = MultisineDesign(fs, period, periods, np.asarray(tab["lines"]), np.zeros((1, 2)), one, signs,
-                                float(tab["rms_v"]), (0.0, 0.0), (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), 0.0).record()
-    if not np.allclose(expect, data[:, 1:], rtol=0, atol=1e-9 + 1e-6 * float(np.max(np.abs(one)))):
-        raise DatasetError(f"{csv}: d1, d2 are not the periodic Hadamard blocks of [multisine] in {stub}")
+    runs = int(tab["runs"])
+    n_run = periods * period
+    if data.shape != (runs * n_run, 3):
+        raise DatasetError(f"{csv}: {data.shape[0]} rows of {data.shape[1]} columns; expected {runs * n_run} rows "
+                           f"({runs} runs x {periods} periods x {period} samples) of t,d1,d2")
+    signals = np.stack([data[2 * m * n_run:2 * m * n_run + period, 1:] / signs[0] for m in range(runs // 2)])
     lines = np.asarray(tab["lines"], int)
-    return MultisineDesign(fs, period, periods, lines, np.fft.rfft(one, axis=0)[lines], one, signs,
-                           float(tab["rms_v"]), (_crest(one[:, 0]), _crest(one[:, 1])),
-                           tuple(float(f) for f in tab["band_hz"]), float(tab["tension_n"]),
-                           float(tab["tension_band"]), tuple(float(t) for t in tab["predicted_tension_n"]),
-                           float(tab["resonance_hz"]), str(tab["grid"]), int(tab["seed"]), int(tab["runs"]))
+    ms = MultisineDesign(fs, period, periods, lines, np.fft.rfft(signals, axis=1)[:, lines], signals, signs,
+                         float(tab["rms_v"]), (max(_crest(x[:, 0]) for x in signals), max(_crest(x[:, 1]) for x in signals)),
+                         tuple(float(f) for f in tab["band_hz"]), float(tab["tension_n"]),
+                         float(tab["tension_band"]), tuple(float(t) for t in tab["predicted_tension_n"]),
+                         float(tab["resonance_hz"]), str(tab["grid"]), int(tab["seed"]), runs)
+    _, expect = ms.record()
+    if not np.allclose(expect, data[:, 1:], rtol=0, atol=1e-9 + 1e-6 * float(np.max(np.abs(signals)))):
+        raise DatasetError(f"{csv}: d1, d2 are not the periodic Hadamard blocks of [multisine] in {stub}")
+    return ms

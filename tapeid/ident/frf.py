@@ -696,6 +696,23 @@ class PeriodicAnalysis:
     output_power: np.ndarray
     noise_power: np.ndarray
     outputs: tuple[str, ...] = ("V", "T")
+    #: Cov(vec G) of the noise alone (the periods' scatter); ``frf.covariance`` is the total (noise
+    #: plus stochastic distortion, from the scatter over realisations) when there are two or more.
+    noise_covariance: np.ndarray | None = None
+    realisations: int = 1
+
+    def distortion_variance(self, name: str) -> np.ndarray:
+        """The stochastic nonlinear distortion's part of the variance of channel ``name`` of the BLA:
+        total minus noise, at least 0 (zero with a single realisation)."""
+        o, i = self.frf._loc(name)
+        j = i * len(self.frf.outputs) + o
+        return np.maximum(self.frf.covariance[:, j, j].real - self.noise_covariance[:, j, j].real, 0.0)
+
+    def noise_variance(self, name: str) -> np.ndarray:
+        """The noise part of the variance of channel ``name`` of the BLA."""
+        o, i = self.frf._loc(name)
+        j = i * len(self.frf.outputs) + o
+        return np.maximum(self.noise_covariance[:, j, j].real, 0.0)
 
     @property
     def distortion_power(self) -> np.ndarray:
@@ -741,7 +758,8 @@ def detect_transient(z: np.ndarray, threshold: float = 1.5) -> int:
 
 def analyze_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, *,
                      transient: int | str = "auto", lines: Sequence[int] | None = None,
-                     blocks: Sequence[int] | None = None, detrend: bool = True, outputs: Sequence[str] = ("V", "T"), inputs: Sequence[str] = ("u1", "u2"),
+                     blocks: Sequence[int] | None = None, realisations: Sequence[int] | None = None,
+                     detrend: bool = True, outputs: Sequence[str] = ("V", "T"), inputs: Sequence[str] = ("u1", "u2"),
                      output_units: Sequence[str] = ("m/s", "N"),
                      input_units: Sequence[str] = ("V", "V")) -> PeriodicAnalysis:
     """FRF, noise and nonlinear distortion of periodic runs (Pintelon & Schoukens, ch. 2-4).
@@ -761,6 +779,11 @@ def analyze_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, *,
         Sample rate [Hz].
     transient : "auto" or int
         Leading periods dropped per run: detected (`detect_transient`) or given.
+    realisations : sequence of int, optional
+        The realisation (a set of random phases) of each run (default: one). With two or more,
+        G is the mean of the realisations' estimates (the best linear approximation), and its
+        covariance their scatter: noise plus the stochastic nonlinear distortion, whose part is
+        the total minus the noise covariance of the periods (`PeriodicAnalysis.distortion_variance`).
     detrend : bool
         Remove from each run's u and y the straight line whose slope is that of the per-period
         means (a run with two or more periods): a slow drift across the run (the reel radii wind
@@ -813,10 +836,9 @@ def analyze_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, *,
         z = z - slope[:, None, None, :] * ramp[None, :, :, None]
     zf = np.fft.rfft(z, axis=2)                                   # (B, P, K, nz)
     dfr = np.fft.rfft(d.reshape(n_runs, n_p, period, n_in), axis=2).mean(axis=1)  # (R, K, n_in)
-    df_ = np.stack([dfr[[r for r in range(n_runs) if blocks[r] == b]].mean(axis=0) for b in names])
     k_max = (period - 1) // 2                                     # lines below Nyquist
     if lines is None:
-        power = np.sum(np.abs(df_) ** 2, axis=(0, 2))
+        power = np.sum(np.abs(dfr) ** 2, axis=(0, 2))
         power[0] = 0.0
         power[k_max + 1:] = 0.0
         lines = np.flatnonzero(power > 1e-12 * max(float(power.max()), 1e-300))
@@ -834,53 +856,84 @@ def analyze_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, *,
         else:
             raise ParameterError(f"transient = {transient!r}; expected 'auto' or an integer in [0, {n_p - 2}] "
                                  f"(periods dropped per run of {n_p})")
-    zbar = np.empty((n_blocks, zf.shape[2], nz), complex)
-    cz = np.empty((n_blocks, zf.shape[2], nz, nz), complex)
     used = [n_p - k0 for k0 in drops]
-    for b, name in enumerate(names):
-        mine = [r for r in range(n_runs) if blocks[r] == name]
-        zp = np.concatenate([zf[r, drops[r]:] for r in mine])
-        pos = np.concatenate([np.arange(drops[r], n_p) for r in mine])
-        m = zp.shape[0]
-        if m < 2:
-            raise DatasetError(f"excitation block {name} has {m} steady period(s) after the transient; at least 2 "
-                               f"are needed for the noise estimate")
-        zbar[b] = zp.mean(axis=0)
-        # The noise from the scatter about the mean of the periods at the same place in their run
-        # (runs restarted at the operating point repeat any slow drift of the plant, e.g. the reel
-        # radii: that is part of the response, not noise); m - (number of places) degrees of
-        # freedom. One run per block: the scatter about the block's mean, m - 1.
-        groups = np.unique(pos)
-        dof = m - len(groups)
-        if dof >= 1:
-            e = zp.copy()
-            for g_ in groups:
-                e[pos == g_] -= zp[pos == g_].mean(axis=0)
-        else:
-            e, dof = zp - zbar[b], m - 1
-        # Cov of the mean: E[e conj(e')] / m
-        cz[b] = np.einsum("pki,pkj->kij", e, e.conj()) / dof / m
-    ze, dm = zbar[:, lines].transpose(1, 2, 0), df_[:, lines].transpose(1, 2, 0)   # (K, nz, B), (K, n_in, B)
-    dd = dm @ dm.conj().transpose(0, 2, 1)
-    dd_inv, cond_full = _inverse_and_condition(dd)
-    mm = dm.conj().transpose(0, 2, 1) @ dd_inv                    # (K, B, n_in)
-    gzd = ze @ mm
-    nk = len(lines)
-    blk = np.zeros((nk, n_blocks * nz, n_blocks * nz), complex)
-    for b in range(n_blocks):
-        blk[:, b * nz:(b + 1) * nz, b * nz:(b + 1) * nz] = cz[b, lines]
-    t = _batched_kron(mm.transpose(0, 2, 1), np.broadcast_to(np.eye(nz), (nk, nz, nz)))
-    covzd = t @ blk @ t.conj().transpose(0, 2, 1)
-    gyd, gud = gzd[:, :n_out], gzd[:, n_out:]
-    cond_ud = _cond(gud)
-    bad_ud = ~np.isfinite(cond_ud) | (cond_ud > COND_LIMIT)
-    gud_inv = np.linalg.inv(np.where(bad_ud[:, None, None], np.eye(n_in), gud))
-    g = gyd @ gud_inv
-    jac = _batched_kron(gud_inv.transpose(0, 2, 1),
-                        np.concatenate((np.broadcast_to(np.eye(n_out), (nk, n_out, n_out)), -g), axis=2))
-    cov = jac @ covzd @ jac.conj().transpose(0, 2, 1)
+    def one(runs: list[int], where: str = ""):
+        """G, Cov_noise(vec G), the block means and their covariances, cond, of the runs of one realisation."""
+        df_ = np.stack([dfr[[r for r in runs if blocks[r] == b]].mean(axis=0) for b in names])
+        zbar = np.empty((n_blocks, zf.shape[2], nz), complex)
+        cz = np.empty((n_blocks, zf.shape[2], nz, nz), complex)
+        for b, name in enumerate(names):
+            mine = [r for r in runs if blocks[r] == name]
+            zp = np.concatenate([zf[r, drops[r]:] for r in mine])
+            pos = np.concatenate([np.arange(drops[r], n_p) for r in mine])
+            m = zp.shape[0]
+            if m < 2:
+                raise DatasetError(f"excitation block {name}{where} has {m} steady period(s) after the transient; at least 2 "
+                                   f"are needed for the noise estimate")
+            zbar[b] = zp.mean(axis=0)
+            # The noise from the scatter about the mean of the periods at the same place in their run
+            # (runs restarted at the operating point repeat any slow drift of the plant, e.g. the reel
+            # radii: that is part of the response, not noise); m - (number of places) degrees of
+            # freedom. One run per block: the scatter about the block's mean, m - 1.
+            groups = np.unique(pos)
+            dof = m - len(groups)
+            if dof >= 1:
+                e = zp.copy()
+                for g_ in groups:
+                    e[pos == g_] -= zp[pos == g_].mean(axis=0)
+            else:
+                e, dof = zp - zbar[b], m - 1
+            # Cov of the mean: E[e conj(e')] / m
+            cz[b] = np.einsum("pki,pkj->kij", e, e.conj()) / dof / m
+        ze, dm = zbar[:, lines].transpose(1, 2, 0), df_[:, lines].transpose(1, 2, 0)   # (K, nz, B), (K, n_in, B)
+        dd = dm @ dm.conj().transpose(0, 2, 1)
+        dd_inv, cond_full = _inverse_and_condition(dd)
+        mm = dm.conj().transpose(0, 2, 1) @ dd_inv                    # (K, B, n_in)
+        gzd = ze @ mm
+        nk = len(lines)
+        blk = np.zeros((nk, n_blocks * nz, n_blocks * nz), complex)
+        for b in range(n_blocks):
+            blk[:, b * nz:(b + 1) * nz, b * nz:(b + 1) * nz] = cz[b, lines]
+        t = _batched_kron(mm.transpose(0, 2, 1), np.broadcast_to(np.eye(nz), (nk, nz, nz)))
+        covzd = t @ blk @ t.conj().transpose(0, 2, 1)
+        gyd, gud = gzd[:, :n_out], gzd[:, n_out:]
+        cond_ud = _cond(gud)
+        bad_ud = ~np.isfinite(cond_ud) | (cond_ud > COND_LIMIT)
+        gud_inv = np.linalg.inv(np.where(bad_ud[:, None, None], np.eye(n_in), gud))
+        g = gyd @ gud_inv
+        jac = _batched_kron(gud_inv.transpose(0, 2, 1),
+                            np.concatenate((np.broadcast_to(np.eye(n_out), (nk, n_out, n_out)), -g), axis=2))
+        cov = jac @ covzd @ jac.conj().transpose(0, 2, 1)
+        cov = 0.5 * (cov + cov.conj().transpose(0, 2, 1))
+        cond = np.where(bad_ud | ~np.isfinite(cond_full), np.inf, _cond(gud @ dm))
+        return g, cov, zbar, cz, cond
+
+    reals = [0] * n_runs if realisations is None else [int(m) for m in realisations]
+    if len(reals) != n_runs:
+        raise ParameterError(f"{len(reals)} realisation labels for {n_runs} runs")
+    groups_m = sorted(set(reals))
+    for m in groups_m:
+        missing = [b for b in names if not any(reals[r] == m and blocks[r] == b for r in range(n_runs))]
+        if missing:
+            raise DatasetError(f"realisation {m} has no run of excitation block(s) {missing}; every realisation "
+                               f"needs a run of each block")
+    parts = [one([r for r in range(n_runs) if reals[r] == m], f" of realisation {m}" if len(groups_m) > 1 else "")
+             for m in groups_m]
+    n_m = len(parts)
+    gs = np.stack([pt[0] for pt in parts])                       # (M, K, n_out, n_in)
+    g = gs.mean(axis=0)
+    noise_cov = np.mean([pt[1] for pt in parts], axis=0) / n_m   # Cov of the mean over the realisations
+    if n_m >= 2:
+        # Robust method (Pintelon & Schoukens): the scatter of G over the realisations (independent
+        # random phases) holds the noise and the stochastic nonlinear distortion; the periods' the noise.
+        dev = (gs - g).transpose(0, 1, 3, 2).reshape(n_m, len(lines), -1)   # vec: column-stacked
+        cov = np.einsum("mki,mkj->kij", dev, dev.conj()) / (n_m - 1) / n_m
+    else:
+        cov = noise_cov
     cov = 0.5 * (cov + cov.conj().transpose(0, 2, 1))
-    cond = np.where(bad_ud | ~np.isfinite(cond_full), np.inf, _cond(gud @ dm))
+    zbar = np.concatenate([pt[2] for pt in parts])
+    cz = np.concatenate([pt[3] for pt in parts])
+    cond = np.max([pt[4] for pt in parts], axis=0)
     ypow = np.mean(np.abs(zbar[:, lines, :n_out]) ** 2, axis=0)
     ynoise = np.mean(np.real(np.diagonal(cz[:, lines, :n_out, :n_out], axis1=2, axis2=3)), axis=0)
     coh = ypow / (ypow + ynoise)
@@ -891,13 +944,15 @@ def analyze_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, *,
     freqs = lines * fs / period
     frf = FrequencyResponse(freqs[keep], g[keep], cov[keep], coh[keep], cond[keep], "instrumented", n_runs,
                             "periodic", outputs, inputs, tuple(output_units), tuple(input_units))
+    nc = noise_cov[keep]
+    nc.setflags(write=False)
     det = np.setdiff1d(np.arange(lines[0], lines[-1] + 1), lines)
     opow = np.mean(np.abs(zbar[:, det, :n_out]) ** 2, axis=0)
     npow = np.mean(np.real(np.diagonal(cz[:, det, :n_out, :n_out], axis1=2, axis2=3)), axis=0)
     det_f = det * fs / period
     for a in (det_f, opow, npow):
         a.setflags(write=False)
-    return PeriodicAnalysis(frf, tuple(drops), tuple(used), det_f, opow, npow, outputs)
+    return PeriodicAnalysis(frf, tuple(drops), tuple(used), det_f, opow, npow, outputs, nc, n_m)
 
 
 def estimate_frf_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, **kwargs: Any) -> FrequencyResponse:
@@ -906,7 +961,7 @@ def estimate_frf_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0
 
 
 def multisine_arrays(dataset: Any, thickness: float | None = None):
-    """``(u, y, d, period, blocks)`` of a dataset's multisine runs (its ``[multisine]`` table)."""
+    """``(u, y, d, period, blocks, realisations)`` of a dataset's multisine runs (its ``[multisine]`` table)."""
     table = getattr(dataset, "multisine", None)
     if not table:
         raise DatasetError(f"{dataset.path}: no [multisine] table: not a multisine dataset (tapeid lab run "
@@ -922,11 +977,12 @@ def multisine_arrays(dataset: Any, thickness: float | None = None):
     u = np.stack([r.u[:n] for r in runs])
     y = np.stack([np.column_stack((r.tape_speed(thickness), r.signals["T"]))[:n] for r in runs])
     d = np.stack([r.d[:n] for r in runs])
-    return u, y, d, period, [r.multisine_block for r in runs]
+    return u, y, d, period, [r.multisine_block for r in runs], [r.multisine_realisation or 0 for r in runs]
 
 
 def analyze_multisine(dataset: Any, thickness: float | None = None, **kwargs: Any) -> PeriodicAnalysis:
     """`analyze_periodic` of a multisine dataset (``[multisine]`` table, runs with ``multisine_block``)."""
-    u, y, d, period, blocks = multisine_arrays(dataset, thickness)
+    u, y, d, period, blocks, reals = multisine_arrays(dataset, thickness)
     lines = dataset.multisine.get("lines")
-    return analyze_periodic(u, y, d, period, dataset.sample_rate_hz, lines=lines, blocks=blocks, **kwargs)
+    return analyze_periodic(u, y, d, period, dataset.sample_rate_hz, lines=lines, blocks=blocks, realisations=reals,
+                            **kwargs)

@@ -361,7 +361,8 @@ def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, spe
               tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] = (0.5, 0.5),
               tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None, name: str | None = None,
               overwrite: bool = False, progress: Callable[[str], None] | None = None) -> ExperimentResult:
-    """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2.
+    """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2 of
+    realisation r // 2.
 
     Each run starts at the trimmed operating point and plays its block for ``warmup_s`` (unlogged,
     rounded to samples) before the logged whole periods, as `noise_injection` warms up.
@@ -380,7 +381,7 @@ def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, spe
     q = cl.runtime.parameters(r1, r2, gain_scale)
     runs = excitation.runs
     _, n_sensor = NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), runs, n)
-    d = np.stack([excitation.block(r % 2, lead=skip) for r in range(runs)])
+    d = np.stack([excitation.run_signal(r, lead=skip) for r in range(runs)])
     results: list[ClosedLoopResult] = []
     for first in range(0, runs, RUNS_PER_CALL):
         k = min(RUNS_PER_CALL, runs - first)
@@ -406,7 +407,7 @@ def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, spe
         notes += plant_note(lab)
         metas = []
         for r, res in enumerate(results):
-            meta = {"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2,
+            meta = {"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2, "multisine_realisation": r // 2,
                     "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0]), "ok": res.ok}
             metas.append((meta, _columns(res, "multisine")))
         path = write_dataset(output, name or "multisine", lab.design.sample_rate_hz, metas, plant=lab.plant.as_dict(),
