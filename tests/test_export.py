@@ -81,11 +81,20 @@ def test_c_header_compiles(tmp_path):
     assert "TAPEID_VERSION" in (tmp_path / "controller.h").read_text()
 
 
-def test_export_command(tmp_path, capsys):
+def test_export_command(tmp_path, capsys, recorded):
+    import importlib.util
+
     out = tmp_path / "ctl"
     assert main(["export", "--design", str(DESIGN), "-o", str(out)]) == 0
     doc = json.loads((out / "controller.json").read_text())
     assert doc["format"] == SCHEMA
+    # the standalone reference.py (numpy only) reproduces the lab's logged command from the files alone
+    spec = importlib.util.spec_from_file_location("exported_reference", out / "reference.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    design, lab, r, xc0, meas, ref, d = recorded
+    u = mod.ReferenceController(doc, 0.013, 0.019).run(xc0, meas, ref, d)
+    assert np.max(np.abs(u - np.column_stack([r["u1"], r["u2"]]))) < 1e-9
     assert (out / "controller.h").read_text().startswith("/*")
     assert "def step" in (out / "reference.py").read_text()
     assert main(["export", "--design", str(DESIGN), "-o", str(out)]) == 2  # tapeid's output: --overwrite
