@@ -64,6 +64,11 @@ def test_document_contents():
     tab = doc["decoupling"]["radius_table"]
     assert tab["r_m"][0] == pytest.approx(9.75e-3) and tab["r_m"][-1] == pytest.approx(21.2e-3)
     assert np.all(np.diff(tab["J_kg_m2"]) > 0)
+    pk = doc["decoupling"]["pack_table"]
+    r1, r2 = np.array(pk["r1_m"]), np.array(pk["r2_m"])
+    assert np.allclose(r1 ** 2 + r2 ** 2, 0.013 ** 2 + 0.019 ** 2)
+    ctl = ReferenceController(doc, 0.013, 0.019)
+    assert np.allclose(pk["a"], r2 * np.array([ctl.inertia(x) for x in r1]) / (r1 * np.array([ctl.inertia(x) for x in r2])))
     with pytest.raises(ParameterError, match="format"):
         ReferenceController({"format": "other"}, 0.013, 0.019)
 

@@ -10,8 +10,9 @@ at each sample:
   ``y = b0 x + s1; s1 <- b1 x - a1 y + s2; s2 <- b2 x - a2 y``. The biquads do not depend on the
   radii: the radius enters through the decoupling only.
 - ``decoupling``: eq. (19), ``u = [a (v_i - t_i), v_i + t_i]`` with ``a = r2 J(r1) / (r1 J(r2))``,
-  ``J(r) = J_m + K_J (r^4 - r_inner^4)`` (eq. (3)), and the same ``a`` and ``J`` tabulated on a
-  radius grid (``radius_table``) for a controller that interpolates.
+  ``J(r) = J_m + K_J (r^4 - r_inner^4)`` (eq. (3)), with ``J`` tabulated on a radius grid
+  (``radius_table``) and ``a`` along a tape pack, r1 from hub to rim with ``r1^2 + r2^2`` fixed
+  (``pack_table``, eq. (32)), for a controller that interpolates.
 - ``schedule``: the gain factors by phase (stopped / start-up / steady, section III-B), the
   stopped speed, the settling time and the first-order ramp of the factors (bumpless switching).
 - ``radius``: measured radii or eq. (34) with its update condition and smoothing.
@@ -44,8 +45,10 @@ TABLE_POINTS = 12
 
 
 def export_design(design: ControllerDesign, *, nominal: PlantParameters | None = None, gain_ramp_s: float = 0.01,
-                  counts_per_rev: int = 4096, table_points: int = TABLE_POINTS) -> dict[str, Any]:
-    """The exported controller document of ``design`` (see the module docstring)."""
+                  counts_per_rev: int = 4096, table_points: int = TABLE_POINTS,
+                  pack_radii: tuple[float, float] = (0.013, 0.019)) -> dict[str, Any]:
+    """The exported controller document of ``design`` (see the module docstring); ``pack_radii`` [m]
+    set the tape pack along which ``decoupling.pack_table`` tabulates ``a`` (r1 hub to rim)."""
     if not (isinstance(gain_ramp_s, (int, float)) and 0 < gain_ramp_s < 10):
         raise ParameterError(f"gain_ramp_s = {gain_ramp_s!r} s; expected a time constant in (0, 10) s")
     if isinstance(table_points, bool) or not isinstance(table_points, int) or not 2 <= table_points <= 1000:
@@ -60,6 +63,14 @@ def export_design(design: ControllerDesign, *, nominal: PlantParameters | None =
     K_J = p.density * p.width * math.pi / 2.0
     radii = np.linspace(p.r_inner, p.r_outer, table_points)
     J = p.J_m + K_J * (radii ** 4 - p.r_inner ** 4)
+    # a along the tape pack of pack_radii (eq. (32): r1^2 + r2^2 constant), r1 from hub to rim
+    area = pack_radii[0] ** 2 + pack_radii[1] ** 2
+    r1_lo = math.sqrt(max(p.r_inner ** 2, area - p.r_outer ** 2))
+    r1_hi = math.sqrt(min(p.r_outer ** 2, area - p.r_inner ** 2))
+    r1s = np.linspace(r1_lo, r1_hi, table_points)
+    r2s = np.sqrt(area - r1s ** 2)
+    Jf = lambda r: p.J_m + K_J * (r ** 4 - p.r_inner ** 4)  # noqa: E731
+    a_tab = r2s * Jf(r1s) / (r1s * Jf(r2s))
     s, fb, rd = design.schedule, design.friction_bias, design.radius
     return {
         "format": SCHEMA,
@@ -75,6 +86,8 @@ def export_design(design: ControllerDesign, *, nominal: PlantParameters | None =
                         "J(r) = J_m + K_J*(r^4 - r_inner^4)",
             "J_m": float(p.J_m), "K_J": float(K_J), "r_inner": float(p.r_inner),
             "radius_table": {"r_m": radii.tolist(), "J_kg_m2": J.tolist()},
+            "pack_table": {"r1_m": r1s.tolist(), "r2_m": r2s.tolist(), "a": a_tab.tolist(),
+                           "note": f"the tape pack of r1 = {pack_radii[0]:g} m, r2 = {pack_radii[1]:g} m (eq. (32))"},
         },
         "schedule": {"velocity_startup_gain": s.velocity_startup_gain, "velocity_steady_gain": s.velocity_steady_gain,
                      "tension_stopped_gain": s.tension_stopped_gain, "tension_startup_gain": s.tension_startup_gain,
@@ -137,7 +150,13 @@ def c_header(doc: Mapping[str, Any]) -> str:
     lines += [f"static const float TAPEID_J_M = {_f(dc['J_m'])};", f"static const float TAPEID_K_J = {_f(dc['K_J'])};",
               f"static const float TAPEID_R_INNER = {_f(dc['r_inner'])};", f"#define TAPEID_RADIUS_TABLE_N {m}",
               f"static const float TAPEID_RADIUS_TABLE_R[{m}] = {{{', '.join(_f(x) for x in tab['r_m'])}}};",
-              f"static const float TAPEID_RADIUS_TABLE_J[{m}] = {{{', '.join(_f(x) for x in tab['J_kg_m2'])}}};", ""]
+              f"static const float TAPEID_RADIUS_TABLE_J[{m}] = {{{', '.join(_f(x) for x in tab['J_kg_m2'])}}};"]
+    pk = dc["pack_table"]
+    n = len(pk["a"])
+    lines += [f"#define TAPEID_PACK_TABLE_N {n}  /* decoupling a along {pk['note']} */"]
+    for key, name in (("r1_m", "R1"), ("r2_m", "R2"), ("a", "A")):
+        lines.append(f"static const float TAPEID_PACK_TABLE_{name}[{n}] = {{{', '.join(_f(x) for x in pk[key])}}};")
+    lines.append("")
     for table in ("schedule", "radius", "friction_bias"):
         for key, val in doc[table].items():
             if isinstance(val, bool):
