@@ -7,8 +7,8 @@ minimised, the amplitude chosen so that the tension predicted on the model stays
 The model is the lab's calibrated Fig. 4 plant unless ``--nominal`` or ``--effect`` say otherwise.
 Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: every run in turn), ``excitation.mat``
 (the same, ``runs_d`` per run, the lines and the settings, for the rig's controller) and a
-``dataset.toml`` stub listing the runs to log (run r plays block r % 2 of realisation r // 2: its own random phases) with its ``[multisine]``
-table; ``tapeid lab run --experiment multisine --excitation DIR`` plays it on the lab.
+``dataset.toml`` stub listing the runs to log (run r plays block r % 2 of realisation r // 2, each
+realisation with its own random phases) with its ``[multisine]`` table; ``tapeid lab run --experiment multisine --excitation DIR`` plays it on the lab.
 """
 
 from __future__ import annotations
@@ -70,7 +70,8 @@ def stub_toml(ms, design, op, name: str = "multisine") -> str:
 
     doc = {"format": "tapeid-dataset/1", "name": name, "sample_rate_hz": float(ms.fs),
            "notes": (f"Rig multisine from tapeid excite (design '{design.name}'): log run r playing Hadamard block "
-                     f"r % 2 of realisation r // 2 (rows r*{ms.periods * ms.period} on of excitation.csv; runs{{r}} of excitation.mat), {ms.periods} whole period(s) of {ms.period} samples "
+                     f"r % 2 of realisation r // 2 (rows from r*{ms.periods * ms.period} of excitation.csv; "
+                     f"runs_d(r+1,:,:) of excitation.mat), {ms.periods} whole period(s) of {ms.period} samples "
                      f"per run, as run-XX.csv with t,u1,u2,omega1,omega2,T,d1,d2."),
            "operating_point": {"speed": float(op.speed), "tension": float(op.tension)},
            "multisine": ms.table(),
