@@ -220,3 +220,16 @@ def test_fitted_k_and_lags_from_the_multisine(setup, tmp_path):
     assert err_m["K"] <= err_n["K"] and err_m["transport_delay.tau"] <= err_n["transport_delay.tau"]
     # the lags: within 0.2 ms of the truth (the noise injection's are within 0.15 ms here)
     assert err_m["sensor_lag.tau"] < 2e-4 and err_m["amplifier_lag.tau"] < 2e-4
+
+
+def test_nominal_model_design_carries_its_loop_gains_to_the_lab(tmp_path):
+    out = tmp_path / "exc"
+    assert main(["excite", "--design", str(DESIGN), "--nominal", "--runs", "2", "--period", "256", "-o", str(out),
+                 "-q"]) == 0
+    ex = load_excitation(out)
+    assert ex.gain_scale == (0.5, 0.03)           # the lab's loop gains for the nominal model (tapeid lab --nominal)
+    assert main(["lab", "run", "--design", str(DESIGN), "--experiment", "multisine", "--nominal", "--excitation",
+                 str(out), "-o", str(tmp_path / "ms"), "-q"]) == 0   # exit 0: no slack, no over-tension
+    ds = load_dataset(tmp_path / "ms")
+    T = np.concatenate([r.signals["T"] for r in ds.runs])
+    assert 0.28 * 0.75 < T.min() and T.max() < 0.28 * 1.25  # measured (with sensor noise): inside the band

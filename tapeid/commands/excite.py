@@ -55,6 +55,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                         "(the lab's noise-injection reading of the paper's 20 %%)")
     p.add_argument("--amplitude", type=finite_float, default=None, metavar="V_RMS",
                    help="RMS per input [V] instead of the model's choice (refused if the model predicts slack)")
+    p.add_argument("--gain-scale", type=finite_float, nargs=2, default=None, metavar=("VEL", "TEN"),
+                   help="loop-gain factors during the experiment (default 0.5 0.5 as Appendix B; --nominal: 0.5 0.03, "
+                        "as the lab's noise injection on the nominal model)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random phases and grid (default 0)")
     p.add_argument("-o", "--output", required=True, help="folder to write excitation.csv, excitation.mat, dataset.toml")
     add_overwrite(p)
@@ -99,12 +102,13 @@ def cmd_excite(args: argparse.Namespace) -> int:
                               inputs=[args.design]) as out:
         design = load_design(args.design)
         effects = () if args.nominal else tuple(args.effect) if args.effect is not None else FIG4_EFFECTS
+        gain_scale = tuple(args.gain_scale) if args.gain_scale else (0.5, 0.03) if args.nominal else (0.5, 0.5)
         pm = plant_model_of(effects, args.r1, args.r2, args.speed, args.tension, design.sample_time)
         op = pm.operating_point.validated(pm.plant)
         ms = design_multisine(pm, design, op, period=args.period, periods=args.periods, runs=args.runs,
                               band_hz=None if args.band is None else tuple(args.band), grid=args.grid,
                               shape=args.shape, tension_band=args.tension_band, rms_v=args.amplitude, seed=args.seed,
-                              n_lines=args.lines, band_measure=args.band_measure)
+                              n_lines=args.lines, band_measure=args.band_measure, gain_scale=gain_scale)
         out = Path(out)
         t, d = ms.record()
         buf = io.StringIO()

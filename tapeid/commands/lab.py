@@ -164,9 +164,8 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
         if args.runs is not None:
             raise ParameterError(f"--runs {args.runs}: a multisine experiment runs as many runs as its excitation "
                                  f"lists (tapeid excite --runs)")
-        ex = load_excitation(args.excitation)
-        extra = {"gain_scale": NOMINAL_NOISE_GAINS} if not effects else {}
-        result = multisine(lab, ex, r1=args.r1, r2=args.r2, speed=args.speed, tension=ex.tension_n, **extra, **common)
+        ex = load_excitation(args.excitation)  # played with the loop gains it was designed for
+        result = multisine(lab, ex, r1=args.r1, r2=args.r2, speed=args.speed, tension=ex.tension_n, **common)
     elif args.experiment == "startup":
         if args.runs not in (None, 1):
             raise ParameterError(f"--runs {args.runs}: a startup experiment runs once per (r1, r2); give --r1/--r2")

@@ -105,6 +105,8 @@ class MultisineDesign:
     grid: str = "random-odd"
     seed: int = 0
     runs: int = 2
+    #: The loop-gain factors (velocity, tension) the amplitude was designed for; the lab plays it with them.
+    gain_scale: tuple[float, float] = (0.5, 0.5)
 
     def __post_init__(self):
         for name in ("lines", "spectra", "signals", "signs"):
@@ -156,7 +158,7 @@ class MultisineDesign:
                 "rms_v": float(self.rms_v), "band_hz": [float(f) for f in self.band_hz], "seed": int(self.seed),
                 "tension_n": float(self.tension_n), "tension_band": float(self.tension_band),
                 "predicted_tension_n": [float(t) for t in self.predicted_tension_range],
-                "resonance_hz": float(self.resonance_hz)}
+                "resonance_hz": float(self.resonance_hz), "gain_scale": [float(g) for g in self.gain_scale]}
 
     def summary(self) -> str:
         lo, hi = self.predicted_tension_range
@@ -348,6 +350,9 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
     if periods < 2:
         raise ParameterError(f"periods = {periods}: a run of 1 period leaves no scatter between periods for the "
                              f"noise estimate; expected at least 2 periods per run")
+    if len(gain_scale) != 2 or not all(isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g)
+                                       and 0 < g <= 100 for g in gain_scale):
+        raise ParameterError(f"gain_scale = {tuple(gain_scale)!r}; expected two loop-gain factors in (0, 100]")
     if band_measure not in BAND_MEASURES:
         raise ParameterError(f"band_measure = {band_measure!r}; expected one of {', '.join(BAND_MEASURES)}")
     if shape not in SHAPES:
@@ -428,7 +433,8 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
     return MultisineDesign(fs, period, periods, lines, X * rms, signals, HADAMARD, rms,
                            (max(_crest(x[:, 0]) for x in signals), max(_crest(x[:, 1]) for x in signals)),
                            (lo, hi), T0, float(tension_band),
-                           (T0 - rms * peak, T0 + rms * peak), f_res, grid, int(seed), int(runs))
+                           (T0 - rms * peak, T0 + rms * peak), f_res, grid, int(seed), int(runs),
+                           (float(gain_scale[0]), float(gain_scale[1])))
 
 
 def load_excitation(folder) -> MultisineDesign:
@@ -468,7 +474,8 @@ def load_excitation(folder) -> MultisineDesign:
                          float(tab["rms_v"]), (max(_crest(x[:, 0]) for x in signals), max(_crest(x[:, 1]) for x in signals)),
                          tuple(float(f) for f in tab["band_hz"]), float(tab["tension_n"]),
                          float(tab["tension_band"]), tuple(float(t) for t in tab["predicted_tension_n"]),
-                         float(tab["resonance_hz"]), str(tab["grid"]), int(tab["seed"]), runs)
+                         float(tab["resonance_hz"]), str(tab["grid"]), int(tab["seed"]), runs,
+                         tuple(float(g) for g in tab.get("gain_scale", (0.5, 0.5))))
     _, expect = ms.record()
     if not np.allclose(expect, data[:, 1:], rtol=0, atol=1e-9 + 1e-6 * float(np.max(np.abs(signals)))):
         raise DatasetError(f"{csv}: d1, d2 are not the periodic Hadamard blocks of [multisine] in {stub}")

@@ -358,17 +358,19 @@ def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float
 
 
 def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,
-              tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] = (0.5, 0.5),
+              tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] | None = None,
               tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None, name: str | None = None,
               overwrite: bool = False, progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2 of
     realisation r // 2.
 
     Each run starts at the trimmed operating point and plays its block for ``warmup_s`` (unlogged,
-    rounded to samples) before the logged whole periods, as `noise_injection` warms up.
+    rounded to samples) before the logged whole periods, as `noise_injection` warms up; the loop
+    gains are the design's times ``gain_scale`` (default: those the excitation was designed for).
     """
     warmup_s = _check_float("warmup_s", warmup_s, 0.0, 60.0, "s")
     seed = _check_int("seed", seed, 0, 2**63 - 1)
+    gain_scale = tuple(excitation.gain_scale) if gain_scale is None else tuple(gain_scale)
     cl = lab.closed_loop
     if abs(excitation.fs - lab.design.sample_rate_hz) > 1e-9 * excitation.fs:
         raise ParameterError(f"the excitation is sampled at {excitation.fs:g} Hz but the design '{lab.design.name}' "
