@@ -32,7 +32,12 @@ def _walk_numbers(x):
 
 def check_report(rep: dict) -> None:
     assert isinstance(rep["dataset"], str) and rep["dataset"]
-    assert rep["best"] == "none" or rep["best"] in EFFECTS
+    assert rep["best"] in ("none", "unexplained") or rep["best"] in EFFECTS
+    assert isinstance(rep["explained"], bool)
+    if rep["best"] == "none" and rep["adequate"]:
+        assert rep["explained"] is True  # none: the nominal model agrees with the data, and only then
+    if rep["best"] == "unexplained":
+        assert rep["explained"] is False and rep["chain"]["effects"] == []
     assert isinstance(rep["where"], list)
     for w in rep["where"]:
         assert isinstance(w["channel"], str)
@@ -44,6 +49,10 @@ def check_report(rep: dict) -> None:
         if w["channel"] == "time":
             a, b = w["window_s"]
             assert 0.0 <= a <= b
+        if "hint" in w:
+            assert isinstance(w["hint"], str) and w["hint"]
+        if "model" in w:
+            assert w["model"] in ("nominal", "final")
     assert isinstance(rep["ranking"], list)
     names = [e["effect"] for e in rep["ranking"]]
     assert len(set(names)) == len(names)
@@ -56,9 +65,14 @@ def check_report(rep: dict) -> None:
         for k in ("misfit_before", "misfit_after", "shrink", "score"):
             assert isinstance(e[k], float)
         assert e["shrink"] == pytest.approx(1 - e["misfit_after"] / e["misfit_before"], abs=1e-12)
-    if rep["best"] != "none":
-        assert rep["best"] == next(e["effect"] for e in rep["ranking"] if e["significant"])
+    if rep["best"] not in ("none", "unexplained"):
         assert rep["chain"]["effects"][0] == rep["best"]
+        assert set(e["effect"] for e in rep["ranking"] if e["significant"]) <= set(rep["chain"]["effects"])
+    if rep["adequate"]:
+        for k in ("misfit_before", "misfit_after"):
+            assert isinstance(rep["chain"][k], float)
+        assert set(rep["chain"]["params"]) == set(rep["chain"]["effects"])
+        assert isinstance(rep["verdict"]["explained"], bool) and rep["verdict"]["explained"] == rep["explained"]
     for key in ("chain", "misfit_measure", "testable", "untestable", "warnings", "adequate", "problems"):
         assert key in rep
     assert isinstance(rep["misfit_measure"], str) and "shrink" in rep["misfit_measure"]

@@ -69,14 +69,24 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
 
     from tapeid import outputs
     from tapeid.atomic import write_json
-    from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck
+    from tapeid.diagnose.blindcheck import generator2_scenario, lab_scenario, run_blindcheck
+    from tapeid.errors import ParameterError
 
+    if args.generator == "generator2":
+        if args.design:
+            raise ParameterError("--design is for the virtual lab (--generator lab), not generator2")
+        generator = generator2_scenario()
+    else:
+        if args.outside:
+            raise ParameterError("--outside needs effects outside the library, which the virtual lab has not: "
+                                 "use --generator generator2")
+        generator = functools.partial(lab_scenario, design=args.design) if args.design else lab_scenario
     work = out / "cases" if out is not None else None
     if work is not None and work.is_dir():  # checked by _claim: only tapeid's own earlier cases
         shutil.rmtree(work)
-    generator = functools.partial(lab_generator, design=args.design) if args.design else None
-    res = run_blindcheck(args.cases, args.seed, generator=generator, workdir=work,
-                         progress=progress_for(args), keep=out is not None)
+    res = run_blindcheck(args.cases, args.seed, workdir=work, progress=progress_for(args), keep=out is not None,
+                         name=args.generator, combos=args.combos, outside=args.outside, points=args.points,
+                         nulls=args.nulls, scenario_generator=generator)
     report = res.to_json()
     if out is not None:
         write_json(out / "blindcheck.json", report)
@@ -97,13 +107,22 @@ def register(subparsers) -> None:
     add_overwrite(p)
     p.set_defaults(func=_cmd_diagnose)
     b = subparsers.add_parser("blindcheck", help="diagnose lab datasets with random hidden effects and score it",
-                              description="The blind check of the diagnosis (truth kept from it).")
+                              description="The blind check of the diagnosis (truth kept from it): single effects "
+                                          "by default; --combos, --outside, --points change what is drawn.")
     b.add_argument("--cases", type=positive_int, default=24, help="number of datasets, at least 1 (default 24)")
     b.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
     b.add_argument("-o", "--output", help="folder for the cases and blindcheck.json (default: a temporary one)")
     add_json(b, "the scores")
     add_quiet(b)
     add_overwrite(b)
+    b.add_argument("--combos", action="store_true", help="two or three library effects per case")
+    b.add_argument("--outside", action="store_true",
+                   help="effects outside the library (load-cell resonance, idler roller; needs --generator generator2)")
+    b.add_argument("--points", action="store_true",
+                   help="operating point (3-5 m/s, 0.2-0.28 N) and tape (10 or 15 um) drawn per case")
+    b.add_argument("--nulls", type=int, default=0, help="nominal datasets added to the cases (default 0)")
+    b.add_argument("--generator", choices=("lab", "generator2"), default="lab",
+                   help="the virtual lab (default) or the source tree's independent tests/generator2")
     b.add_argument("--design", default=None,
                    help="controller design the lab runs (default: design/paper.toml of the current folder or source tree)")
     b.set_defaults(func=_cmd_blindcheck)

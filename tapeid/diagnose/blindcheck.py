@@ -1,4 +1,16 @@
-"""The blind check: datasets with a randomly drawn effect (or none), diagnosed without their truth.
+"""The blind check: datasets with randomly drawn effects (or none), diagnosed without their truth.
+
+Modes (`run_blindcheck`): single effects of the library or none (the default); ``combos``, two or
+three distinct library effects per case; ``outside``, an effect outside the library (a load-cell
+resonance, an idler roller between the reels: `tests/generator2` only), alone or with one library
+effect; ``points``, the operating point (speed, tension) and the tape (10 or 15 um) drawn per case
+(`OPERATING_RANGES`, `THICKNESSES`); ``nulls``, that many nominal datasets added. A case is right
+when: ``none`` for a nominal dataset; the reported chain's set of effects exactly the truth's (with
+every parameter within `PARAM_TOLERANCE`, K_eff within `K_TOLERANCE`, the reel right) for library
+effects; ``unexplained`` or ``explained: false`` for an effect outside the library, with a
+``where`` band containing the extra mode's frequency and, for the load cell, the hint naming the
+T channels only. A case with a delay also scores whether the delay's kind (input or measurement)
+was told (by the V channel).
 
 A generator (default: the virtual lab, `lab_generator`; the tests also use an independent one)
 writes each case to a folder; the blind check strips any ``[truth]`` table from it (the truth
@@ -8,7 +20,11 @@ remains and scores the answers: top-1 accuracy, the confusion matrix, the false-
 
 A generator is a callable ``generate(path, effect, params, seed)`` writing a dataset folder at
 ``path`` with the effect ``effect`` (a library name or ``"none"``) at the reported parameters
-``params`` (``{"tau": 0.006}``, ``{"reel": 2, "e": 3e-6}``, ...).
+``params`` (``{"tau": 0.006}``, ``{"reel": 2, "e": 3e-6}``, ...); a *scenario* generator
+(`lab_scenario`, ``generator2_scenario``) is ``generate(path, scenario, seed)`` with
+``scenario = {"effects": {name: params}, "speed", "tension", "thickness"}``, the parameters as
+reported at that operating point (air entrainment's K_eff: the spring constant at its speed and
+tension).
 """
 
 from __future__ import annotations
@@ -34,6 +50,7 @@ from tapeid.lab.experiments import Lab, noise_injection
 #: present but physically modest (the paper's Fig. 4 effects are larger).
 RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
     "transport_delay": {"tau": (0.003, 0.010)},
+    "measurement_delay": {"tau": (0.002, 0.008)},
     "sensor_lag": {"tau": (0.003, 0.010)},
     "amplifier_lag": {"tau": (0.002, 0.006)},
     "air_entrainment": {"K_eff": (450.0, 1300.0)},
@@ -42,6 +59,20 @@ RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
     "torque_mismatch": {"ratio": (0.80, 0.92)},
 })
 CASES = ("none",) + tuple(RANGES)
+#: Effects outside the library (`tests/generator2` makes them) and their ranges.
+OUTSIDE_RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
+    "load_cell_resonance": {"f_hz": (60.0, 120.0), "zeta": (0.05, 0.2)},
+    "idler_roller": {"f_hz": (60.0, 150.0), "split": (0.35, 0.65)},
+})
+#: Operating points drawn per case with ``points`` (uniform): speed [m/s], tension [N]; tapes [m].
+OPERATING_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({"speed": (3.0, 5.0), "tension": (0.2, 0.28)})
+THICKNESSES = (10e-6, 15e-6)
+#: The paper's operating point and tape (without ``points``).
+PAPER_POINT = MappingProxyType({"speed": 5.0, "tension": 0.28, "thickness": 10e-6})
+#: A fitted parameter is right within this relative error; air entrainment's K_eff within K_TOLERANCE.
+PARAM_TOLERANCE = 0.25
+K_TOLERANCE = 0.05
+DELAYS = ("transport_delay", "measurement_delay")
 #: Loop-gain factors (velocity, tension) of the lab's noise-injection runs.
 NOISE_GAINS = (0.5, 0.03)
 
@@ -60,6 +91,55 @@ def draw_case(rng: np.random.Generator) -> tuple[str, dict]:
     if name == "torque_mismatch" and rng.uniform() < 0.5:
         params["ratio"] = 2.0 - params["ratio"]
     return name, params
+
+
+def _draw_params(rng: np.random.Generator, name: str) -> dict:
+    params = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES[name].items()}
+    if name == "reel_eccentricity":
+        params = {"reel": int(rng.integers(1, 3)), "e": params["e"]}
+    if name == "torque_mismatch" and rng.uniform() < 0.5:
+        params["ratio"] = 2.0 - params["ratio"]
+    return params
+
+
+def draw_scenario(rng: np.random.Generator, combos: bool = False, outside: bool = False,
+                  points: bool = False) -> dict:
+    """One case: ``{"kind", "effects", "speed", "tension", "thickness"}`` (module doc). With both
+    ``combos`` and ``outside`` each case is one or the other with equal probability."""
+    kinds = [k for k, on in (("combination", combos), ("outside", outside)) if on] or ["single"]
+    kind = kinds[int(rng.integers(len(kinds)))]
+    library = tuple(RANGES)
+    effects: dict[str, dict] = {}
+    if kind == "single":
+        name, params = draw_case(rng)
+        if name != "none":
+            effects[name] = params
+    elif kind == "combination":
+        k = int(rng.integers(2, 4))
+        for i in sorted(rng.choice(len(library), size=k, replace=False)):
+            effects[library[int(i)]] = _draw_params(rng, library[int(i)])
+    else:
+        names = tuple(OUTSIDE_RANGES)
+        name = names[int(rng.integers(len(names)))]
+        effects[name] = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in OUTSIDE_RANGES[name].items()}
+        if rng.uniform() < 0.5:
+            extra = library[int(rng.integers(len(library)))]
+            effects[extra] = _draw_params(rng, extra)
+    point = _draw_point(rng, points)
+    return {"kind": kind, "effects": effects, **point}
+
+
+def _draw_point(rng: np.random.Generator, points: bool) -> dict:
+    if not points:
+        return dict(PAPER_POINT)
+    return {"speed": float(rng.uniform(*OPERATING_RANGES["speed"])),
+            "tension": float(rng.uniform(*OPERATING_RANGES["tension"])),
+            "thickness": THICKNESSES[int(rng.integers(len(THICKNESSES)))]}
+
+
+def nominal_scenario(rng: np.random.Generator, points: bool = False) -> dict:
+    """A nominal case (no effect), at a drawn operating point with ``points``."""
+    return {"kind": "null", "effects": {}, **_draw_point(rng, points)}
 
 
 _TRUTH_HEADER = re.compile(r"^\s*\[+\s*truth\s*[\].]")
@@ -86,7 +166,14 @@ def strip_truth(folder: Path) -> bool:
 
 @dataclass(frozen=True)
 class Case:
-    """One blind case: the truth (kept here only) and the diagnosis' answer."""
+    """One blind case: the truth (kept here only) and the diagnosis' answer.
+
+    ``truth``: the effect's name, ``none``, the effects joined by ``+`` (a combination) or the
+    names with ``unexplained`` expected (outside); ``effect_errors``: per true effect and parameter
+    the relative error of the fitted value (only effects the chain reports); ``where_ok``/
+    ``path_ok``: an outside case's band containing the mode and the hint's path; ``delay_ok``: a
+    case with a delay told its kind (None when the truth has no delay).
+    """
 
     index: int
     seed: int
@@ -99,16 +186,51 @@ class Case:
     shrink: float
     adequate: bool
     seconds: float
+    kind: str = "single"
+    truth_effects: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    point: Mapping[str, float] = field(default_factory=dict)
+    explained: bool = True
+    effect_errors: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    reel_ok: bool = True
+    where_ok: bool | None = None
+    path_ok: bool | None = None
+    delay_ok: bool | None = None
+    misfit: float = 0.0
+
+    @property
+    def params_ok(self) -> bool:
+        """Every fitted parameter of a true effect within its tolerance (K_eff 5 %, others 25 %)."""
+        for e, errs in self.effect_errors.items():
+            for k, v in errs.items():
+                if abs(v) > (K_TOLERANCE if k == "K_eff" else PARAM_TOLERANCE):
+                    return False
+        return self.reel_ok
 
     @property
     def correct(self) -> bool:
-        return self.best == self.truth
+        if self.kind in ("single", "null"):
+            return self.best == self.truth
+        if self.kind == "combination":
+            return set(self.chain) == set(self.truth_effects) and self.params_ok
+        # outside the library: unexplained (or not explained), placed, and the path named
+        return (self.best == "unexplained" or not self.explained) and bool(self.where_ok) and self.path_ok is not False
 
     def to_json(self) -> dict:
-        return {"index": self.index, "seed": self.seed, "truth": self.truth, "truth_params": dict(self.truth_params),
-                "best": self.best, "chain": list(self.chain), "fitted": dict(self.fitted),
-                "param_errors": dict(self.param_errors), "shrink": self.shrink, "adequate": self.adequate,
-                "correct": self.correct, "seconds": self.seconds}
+        return {"index": self.index, "seed": self.seed, "kind": self.kind, "truth": self.truth,
+                "truth_params": dict(self.truth_params),
+                "truth_effects": {k: dict(v) for k, v in self.truth_effects.items()}, "point": dict(self.point),
+                "best": self.best, "explained": bool(self.explained), "chain": list(self.chain),
+                "fitted": dict(self.fitted), "param_errors": dict(self.param_errors),
+                "effect_errors": {k: dict(v) for k, v in self.effect_errors.items()},
+                "params_ok": self.params_ok, "where_ok": self.where_ok, "path_ok": self.path_ok,
+                "delay_ok": self.delay_ok, "shrink": self.shrink, "misfit": self.misfit,
+                "adequate": self.adequate, "correct": self.correct, "seconds": self.seconds}
+
+
+def _rate(cases) -> dict:
+    n = len(cases)
+    ok = sum(c.correct for c in cases)
+    return {"n": n, "correct": ok, "rate": ok / n if n else 0.0}
 
 
 @dataclass(frozen=True)
@@ -131,20 +253,43 @@ class BlindCheck:
 
     @property
     def confusion(self) -> dict[str, dict[str, int]]:
-        labels = list(CASES)
-        m = {t: {p: 0 for p in labels} for t in labels}
+        """truth -> answer -> count, over the single-effect and nominal cases."""
+        labels = list(CASES) + ["unexplained"]
+        m = {t: {p: 0 for p in labels} for t in CASES}
         for c in self.cases:
+            if c.kind not in ("single", "null"):
+                continue
             m.setdefault(c.truth, {p: 0 for p in labels})
             m[c.truth][c.best] = m[c.truth].get(c.best, 0) + 1
         return m
 
+    def tables(self) -> dict[str, dict]:
+        """The scores per kind of case: singles (top-1), nulls, combos (exact set, parameters),
+        outside (unexplained, band, path), delays (kind told)."""
+        by = {k: [c for c in self.cases if c.kind == k] for k in ("single", "null", "combination", "outside")}
+        nones = [c for c in self.cases if c.truth == "none"]
+        out = {"singles": _rate([c for c in by["single"] if c.truth != "none"]),
+               "nulls": dict(_rate(nones), false_positives=sum(c.best != "none" for c in nones)),
+               "combos": dict(_rate(by["combination"]),
+                              exact_set=sum(set(c.chain) == set(c.truth_effects) for c in by["combination"]),
+                              params_ok=sum(c.params_ok for c in by["combination"])),
+               "outside": dict(_rate(by["outside"]),
+                               not_explained=sum(c.best == "unexplained" or not c.explained for c in by["outside"]),
+                               where_ok=sum(bool(c.where_ok) for c in by["outside"]),
+                               path_ok=sum(c.path_ok is not False for c in by["outside"]))}
+        delays = [c for c in self.cases if c.delay_ok is not None]
+        out["delays"] = {"n": len(delays), "correct": sum(bool(c.delay_ok) for c in delays),
+                         "rate": sum(bool(c.delay_ok) for c in delays) / len(delays) if delays else 0.0}
+        return out
+
     def parameter_errors(self) -> dict[str, dict[str, float]]:
-        """Per effect and parameter: the largest and mean absolute relative error of correct answers."""
+        """Per effect and parameter: the largest and mean absolute relative error where the
+        effect was reported (every kind of case)."""
         out: dict[str, dict[str, list[float]]] = {}
         for c in self.cases:
-            if c.correct:
-                for k, v in c.param_errors.items():
-                    out.setdefault(c.truth, {}).setdefault(k, []).append(abs(v))
+            for e, errs in c.effect_errors.items():
+                for k, v in errs.items():
+                    out.setdefault(e, {}).setdefault(k, []).append(abs(v))
         return {e: {k: {"max_abs_rel": float(max(v)), "mean_abs_rel": float(np.mean(v)), "n": len(v)}
                     for k, v in ps.items()} for e, ps in out.items()}
 
@@ -152,19 +297,38 @@ class BlindCheck:
         shrinks = [c.shrink for c in self.cases if c.truth != "none" and c.correct]
         return {"generator": self.generator, "n_cases": len(self.cases), "accuracy": self.accuracy,
                 "false_positive_rate_none": self.false_positive_rate, "confusion": self.confusion,
-                "parameter_errors": self.parameter_errors(),
+                "tables": self.tables(), "parameter_errors": self.parameter_errors(),
                 "shrink": {"mean": float(np.mean(shrinks)) if shrinks else 0.0,
                            "min": float(np.min(shrinks)) if shrinks else 0.0},
-                "ranges": self.ranges, "cases": [c.to_json() for c in self.cases]}
+                "seconds": {"total": float(sum(c.seconds for c in self.cases)),
+                            "max": float(max((c.seconds for c in self.cases), default=0.0))},
+                "ranges": self.ranges, "outside_ranges": {k: dict(v) for k, v in OUTSIDE_RANGES.items()},
+                "cases": [c.to_json() for c in self.cases]}
 
     def summary(self) -> str:
         j = self.to_json()
-        out = [f"blind check ({self.generator}): {len(self.cases)} cases, top-1 accuracy {self.accuracy:.1%}, "
-               f"false positives on none {self.false_positive_rate:.1%}, mean shrink {j['shrink']['mean']:.3f}"]
+        out = [f"blind check ({self.generator}): {len(self.cases)} cases, right {self.accuracy:.1%}, "
+               f"false positives on none {self.false_positive_rate:.1%}, mean shrink {j['shrink']['mean']:.3f}, "
+               f"{j['seconds']['total']:.0f} s diagnosing (longest {j['seconds']['max']:.1f} s)"]
         for c in self.cases:
-            errs = ", ".join(f"{k} {v:+.1%}" for k, v in c.param_errors.items())
-            out.append(f"  case {c.index:3d}: truth {c.truth:>18} -> {c.best:>18} {'ok ' if c.correct else 'BAD'} "
-                       f"{errs} ({c.seconds:.1f} s)")
+            errs = ", ".join(f"{e}.{k} {v:+.1%}" for e, ps in c.effect_errors.items() for k, v in ps.items())
+            pt = (f" @{c.point['speed']:.2f} m/s {c.point['tension']:.3f} N {c.point['thickness'] * 1e6:.0f} um"
+                  if c.point else "")
+            answer = "+".join(c.chain) if c.chain else c.best
+            if c.kind == "outside" or not c.explained:
+                answer += f" [explained {str(c.explained).lower()}, best {c.best}]"
+            extra = ""
+            if c.kind == "outside":
+                extra = f" where {'ok' if c.where_ok else 'MISSED'}, path {'ok' if c.path_ok is not False else 'WRONG'}"
+            out.append(f"  case {c.index:3d} {c.kind:>11}: {c.truth} -> {answer} {'ok ' if c.correct else 'BAD'}"
+                       f"{pt} {errs}{extra} ({c.seconds:.1f} s)")
+        t = j["tables"]
+        out.append(f"  singles top-1 {t['singles']['correct']}/{t['singles']['n']}; nulls none "
+                   f"{t['nulls']['correct']}/{t['nulls']['n']}; combos exact {t['combos']['correct']}/{t['combos']['n']} "
+                   f"(set {t['combos']['exact_set']}, params {t['combos']['params_ok']}); outside "
+                   f"{t['outside']['correct']}/{t['outside']['n']} (not explained {t['outside']['not_explained']}, "
+                   f"band {t['outside']['where_ok']}, path {t['outside']['path_ok']}); delays told "
+                   f"{t['delays']['correct']}/{t['delays']['n']}")
         for e, ps in j["parameter_errors"].items():
             for k, v in ps.items():
                 out.append(f"  {e}.{k}: max |error| {v['max_abs_rel']:.1%}, mean {v['mean_abs_rel']:.1%} (n={v['n']})")
@@ -181,44 +345,108 @@ def _errors(truth: str, tparams: Mapping, fitted: Mapping) -> dict[str, float]:
     return out
 
 
+def _outside_scores(d, effects: Mapping[str, Mapping]) -> tuple[bool | None, bool | None]:
+    """(band containing the outside mode's frequency, hint naming its path) of an outside case."""
+    outside = [(n, p) for n, p in effects.items() if n in OUTSIDE_RANGES]
+    if not outside:
+        return None, None
+    name, p = outside[0]
+    f = float(p["f_hz"])
+    entries = [g for g in d.gaps if "->" in g.channel]
+    holding = [g for g in entries if g.band_hz[0] <= f <= g.band_hz[1]]
+    if not holding:
+        return False, None
+    if name == "load_cell_resonance":
+        return True, any(g.hint and "T channels only" in g.hint for g in holding)
+    return True, None
+
+
+def _score(index: int, seed: int, kind: str, effects: Mapping[str, Mapping], point: Mapping, d,
+           seconds: float) -> Case:
+    chain = d.chain
+    effect_errors, reel_ok = {}, True
+    for e, tp in effects.items():
+        if e in OUTSIDE_RANGES or e not in chain:
+            continue
+        got = d.fitted(e)
+        effect_errors[e] = _errors(e, tp, got)
+        if "reel" in tp and got.get("reel") != tp["reel"]:
+            reel_ok = False
+    library = [e for e in effects if e not in OUTSIDE_RANGES]
+    if kind == "outside":
+        truth = "+".join(effects) + " (unexplained)"
+    elif not effects:
+        truth = "none"
+    else:
+        truth = "+".join(effects)
+    single = library[0] if len(effects) == 1 and library else None
+    fitted = d.fitted(single) if single else {}
+    where_ok, path_ok = _outside_scores(d, effects)
+    true_delays = {e for e in library if e in DELAYS}
+    delay_ok = (true_delays == {e for e in chain if e in DELAYS}) if true_delays else None
+    j = d.to_json()
+    shrink = float(j["chain"].get("shrink", 0.0)) if chain else 0.0
+    misfit = float(j["chain"].get("misfit_after", 0.0))
+    return Case(index, seed, truth, dict(effects[single]) if single else {}, d.best, chain, fitted,
+                _errors(single, effects[single], fitted) if single else {}, shrink, d.adequacy.ok, seconds, kind,
+                {k: dict(v) for k, v in effects.items()}, dict(point), d.explained, effect_errors, reel_ok,
+                where_ok, path_ok, delay_ok, misfit)
+
+
 def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = None, workdir: Path | None = None,
                    progress: Callable[[str], None] | None = None, keep: bool = False,
-                   name: str | None = None) -> BlindCheck:
-    """Generate, blind and diagnose ``n_cases`` datasets; score the answers.
+                   name: str | None = None, *, combos: bool = False, outside: bool = False, points: bool = False,
+                   nulls: int = 0, scenario_generator: Callable | None = None) -> BlindCheck:
+    """Generate, blind and diagnose ``n_cases`` datasets (plus ``nulls`` nominal ones); score the answers.
 
-    ``workdir``: where the datasets go (a temporary folder, removed afterwards unless ``keep``).
+    ``generator``: ``generate(path, effect, params, seed)`` (single effects at the paper's point
+    only); ``scenario_generator``: ``generate(path, scenario, seed)`` (every mode; default
+    `lab_scenario`). ``workdir``: where the datasets go (a temporary folder, removed afterwards
+    unless ``keep``).
     """
-    generator = generator or lab_generator
+    if generator is not None and (combos or outside or points):
+        raise ParameterError("combos, outside and points need a scenario generator (generate(path, scenario, seed))")
+    if generator is None and scenario_generator is None:
+        scenario_generator = lab_scenario
+    if outside and getattr(scenario_generator, "library_only", False):
+        raise ParameterError("the virtual lab has no effect outside the library (a load-cell resonance, an idler "
+                             "roller): use the second generator (--generator generator2)")
     rng = np.random.default_rng(seed)
     own = workdir is None
     root = Path(tempfile.mkdtemp(prefix="tapeid-blind-")) if own else Path(workdir)
     root.mkdir(parents=True, exist_ok=True)
     cases = []
+    plan = [draw_scenario(rng, combos, outside, points) for _ in range(int(n_cases))]
+    plan += [nominal_scenario(rng, points) for _ in range(int(nulls))]
+    seeds = [int(rng.integers(1, 2**31 - 1)) for _ in plan]
+    total = len(plan)
     try:
-        for i in range(int(n_cases)):
-            effect, params = draw_case(rng)
-            case_seed = int(rng.integers(1, 2**31 - 1))
+        for i, (sc, case_seed) in enumerate(zip(plan, seeds)):
             folder = root / f"case-{i:03d}"
             if folder.exists():
                 shutil.rmtree(folder)
             if progress:
-                progress(f"case {i + 1}/{n_cases}: generating")
-            generator(folder, effect, dict(params), case_seed)
+                progress(f"case {i + 1}/{total}: generating {sc['kind']} {sc['effects'] or 'none'}")
+            effects = sc["effects"]
+            if generator is not None:
+                (eff, params), = effects.items() if effects else (("none", {}),)
+                generator(folder, eff, dict(params), case_seed)
+            else:
+                scenario_generator(folder, sc, case_seed)
             strip_truth(folder)
             t0 = time.perf_counter()
             d = diagnose(load_dataset(folder))
-            fitted = d.fitted(effect) if effect != "none" else {}
-            j = d.to_json()
-            shrink = next((s["shrink"] for s in j["chain"]["steps"] if s["effect"] == effect), 0.0)
-            case = Case(i, case_seed, effect, dict(params), d.best, d.chain, fitted,
-                        _errors(effect, params, fitted), float(shrink), d.adequacy.ok, time.perf_counter() - t0)
+            point = {k: sc[k] for k in ("speed", "tension", "thickness")}
+            case = _score(i, case_seed, sc["kind"], effects, point, d, time.perf_counter() - t0)
             cases.append(case)
             if progress:
-                progress(f"case {i + 1}/{n_cases}: truth {effect} {params} -> {d.best} {dict(fitted)}")
+                progress(f"case {i + 1}/{total}: truth {case.truth} -> {'+'.join(case.chain) or case.best} "
+                         f"(explained {str(case.explained).lower()}) {'ok' if case.correct else 'BAD'} "
+                         f"({case.seconds:.1f} s)")
     finally:
         if own and not keep:
             shutil.rmtree(root, ignore_errors=True)
-    label = name or getattr(generator, "__name__", type(generator).__name__)
+    label = name or getattr(scenario_generator or generator, "__name__", "generator")
     return BlindCheck(tuple(cases), label)
 
 
@@ -244,18 +472,44 @@ def lab_generator(path: Path, effect: str, params: Mapping[str, float], seed: in
                   design: str | Path | None = None) -> None:
     """The virtual lab (`tapeid.lab`) running ``design`` (default `find_design`): 20 noise-injection
     runs and a steady run at 5 m/s."""
+    effects = {} if effect == "none" else {effect: dict(params)}
+    lab_scenario(path, {"effects": effects, **PAPER_POINT}, seed, design=design)
+
+
+def lab_scenario(path: Path, scenario: Mapping, seed: int, design: str | Path | None = None) -> None:
+    """The virtual lab running ``design`` with the scenario's library effects at its operating point
+    and tape: 20 noise-injection runs and a steady run. Air entrainment's K_eff (the spring
+    constant at the scenario's speed and tension) is given to the lab as its reference value
+    (`tapeid.model.effects.air_reference_K_eff`)."""
+    from tapeid.model.effects import air_reference_K_eff
+    from tapeid.model.parameters import PlantParameters
+
+    speed, tension = float(scenario["speed"]), float(scenario["tension"])
+    thickness = float(scenario.get("thickness", PAPER_POINT["thickness"]))
+    base = PlantParameters()
+    plant = base.with_values(thickness=thickness, K=base.K * thickness / base.thickness)
+    options = []
+    for effect, params in scenario["effects"].items():
+        if effect not in RANGES:
+            raise ParameterError(f"the virtual lab has no effect {effect!r} (outside the library): use the second "
+                                 "generator (--generator generator2)")
+        params = dict(params)
+        if effect == "air_entrainment":
+            params["K_eff"] = air_reference_K_eff(plant.K, params["K_eff"], speed, tension)
+        options += _lab_option(effect, params)
     design_file = Path(design) if design is not None else find_design()
-    lab = Lab.create(load_design(design_file), _lab_option(effect, params))
+    lab = Lab.create(load_design(design_file), options, plant=plant)
     tmp = Path(tempfile.mkdtemp(prefix="tapeid-lab-"))
     try:
         # Appendix B's lowered loop gains, with the tension gain low enough for the stiff nominal
         # plant (as datasets/make.py does for nominal-noise)
-        noise_injection(lab, seed=seed, gain_scale=NOISE_GAINS, output=tmp / "noise", name="noise")
+        noise_injection(lab, seed=seed, speed=speed, tension=tension, gain_scale=NOISE_GAINS, output=tmp / "noise",
+                        name="noise")
         # steady running: the lab's `steady` experiment runs the full loop gains, which the stiff
         # nominal plant does not tolerate; a run with the lowered gains and a negligible injection
         # (0.1 % tension variation) is steady running for the diagnosis (logged without d)
         noise_injection(lab, seed=seed + 1, runs=2, samples=2048, tension_variation=1e-3, r1=0.016, r2=0.0165,
-                        gain_scale=NOISE_GAINS, output=tmp / "steady", name="steady")
+                        speed=speed, tension=tension, gain_scale=NOISE_GAINS, output=tmp / "steady", name="steady")
         a, b = load_dataset(tmp / "noise"), load_dataset(tmp / "steady")
         runs = []
         for k, run in enumerate(a.runs + b.runs[:1]):
@@ -269,4 +523,31 @@ def lab_generator(path: Path, effect: str, params: Mapping[str, float], seed: in
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["BlindCheck", "CASES", "Case", "RANGES", "draw_case", "lab_generator", "run_blindcheck", "strip_truth"]
+lab_scenario.library_only = True  # type: ignore[attr-defined]
+
+
+def generator2_scenario():
+    """The second, independent generator of the source tree's tests (``tests/generator2``) as a
+    scenario generator (20 noise runs and a 4096-sample steady run); a `ParameterError` outside a
+    source tree."""
+    import sys
+
+    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
+        if (base / "tests" / "generator2" / "__init__.py").is_file():
+            if str(base / "tests") not in sys.path:
+                sys.path.insert(0, str(base / "tests"))
+            break
+    else:
+        raise ParameterError("tests/generator2 was found neither in the current folder nor next to the tapeid "
+                             "package (it ships with the source tree only)")
+    from generator2 import make_dataset
+
+    def generator2(path, scenario, seed):
+        make_dataset(path, {k: dict(v) for k, v in scenario["effects"].items()} or None, seed, steady=True,
+                     speed=scenario["speed"], tension=scenario["tension"], thickness=scenario["thickness"])
+
+    return generator2
+
+
+__all__ = ["BlindCheck", "CASES", "Case", "OUTSIDE_RANGES", "RANGES", "draw_case", "draw_scenario", "generator2_scenario",
+           "lab_generator", "lab_scenario", "nominal_scenario", "run_blindcheck", "strip_truth"]

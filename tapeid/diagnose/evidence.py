@@ -90,21 +90,40 @@ class Evidence:
     warnings: tuple[str, ...]
 
 
+#: Largest relative difference between ``[operating_point]`` and what the runs measure (speed from
+#: the encoders, tension from the sensor) before the dataset is called contradictory.
+SPEED_TOLERANCE = 0.10
+TENSION_TOLERANCE = 0.30
+
+
 def operating_point(dataset) -> OperatingPoint:
-    """Speed and tension from ``[operating_point]`` (else the noise runs' means); radii: the noise
-    runs' mean r1, r2 (else all runs')."""
+    """Speed and tension from ``[operating_point]``, checked against the runs (the noise runs'
+    mean encoder speed and measured tension); radii: the noise runs' mean r1, r2 (else all runs').
+
+    A missing ``[operating_point]`` speed or tension, or one that contradicts the runs (by more than
+    `SPEED_TOLERANCE` / `TENSION_TOLERANCE`), is a `DatasetError` naming both values: the operating
+    point sets the linearisation and the reported parameters (K_eff at its speed).
+    """
     runs = dataset.runs_of_kind("noise_injection") or dataset.runs
     eps = dataset.plant.thickness
     radii = [r.radii(eps) for r in runs]
     r1 = float(np.mean([np.mean(a) for a, _ in radii]))
     r2 = float(np.mean([np.mean(b) for _, b in radii]))
     opt = dataset.operating_point or {}
-    speed = opt.get("speed")
-    tension = opt.get("tension")
-    if speed is None:
-        speed = float(np.mean([np.mean(r.tape_speed(eps)) for r in runs]))
-    if tension is None:
-        tension = float(np.mean([np.mean(r.signals["T"]) for r in runs]))
+    measured_speed = float(np.mean([np.mean(r.tape_speed(eps)) for r in runs]))
+    measured_tension = float(np.mean([np.mean(r.signals["T"]) for r in runs]))
+    speed, tension = opt.get("speed"), opt.get("tension")
+    for key, value, got, unit in (("speed", speed, measured_speed, "m/s (the encoders)"),
+                                  ("tension", tension, measured_tension, "N (the tension sensor)")):
+        if value is None:
+            raise DatasetError(f"{dataset.name}: [operating_point] has no {key}; the runs measure "
+                               f"{got:.4g} {unit}: write {key} = ... in dataset.toml")
+    for key, value, got, tol, unit in (("speed", speed, measured_speed, SPEED_TOLERANCE, "m/s from the encoders"),
+                                       ("tension", tension, measured_tension, TENSION_TOLERANCE,
+                                        "N from the tension sensor")):
+        if abs(got - float(value)) > tol * max(abs(float(value)), 1e-9):
+            raise DatasetError(f"{dataset.name}: [operating_point] {key} = {float(value):.4g} contradicts its runs: "
+                               f"they measure {got:.4g} {unit} (more than {tol:.0%} apart)")
     r1 = min(max(r1, dataset.plant.r_inner), dataset.plant.r_outer)
     r2 = min(max(r2, dataset.plant.r_inner), dataset.plant.r_outer)
     return OperatingPoint(r1, r2, float(speed), float(tension))

@@ -20,7 +20,8 @@ from tapeid.diagnose.adequacy import Adequacy, assess_adequacy
 from tapeid.diagnose.compare import ModelSpec, assess
 from tapeid.diagnose.evidence import BAND_HZ, Evidence, gather, residual_lines
 from tapeid.diagnose.residual import ResidualTests, residual_tests
-from tapeid.diagnose.where import Gap, where
+from tapeid.diagnose.verdict import Verdict, hinted, judge, remaining_gaps, top_hz
+from tapeid.diagnose.where import WHERE_BAND, Gap, where
 from tapeid.diagnose.which import Candidate, WhichResult, baseline, replay, reported, which
 
 MISFIT_MEASURE = (
@@ -50,12 +51,23 @@ class Diagnosis:
     result: WhichResult | None
     #: residual tests of the nominal model and (with a chain) of the final model
     residuals: tuple[ResidualTests, ...] = ()
+    #: does the final model explain the data (None: the data cannot support a conclusion)
+    verdict: Verdict | None = None
+
+    @property
+    def explained(self) -> bool:
+        return bool(self.verdict is not None and self.verdict.explained)
 
     @property
     def best(self) -> str:
-        if self.result is None or not self.result.chain:
+        """The chain's first effect; ``none`` when the nominal model agrees with the data (and when
+        the data cannot support a conclusion: ``adequate`` false); ``unexplained`` when it does
+        not and no effect of the library helps."""
+        if self.result is None or self.verdict is None:
             return "none"
-        return self.result.chain[0].effect
+        if self.result.chain:
+            return self.result.chain[0].effect
+        return "none" if self.verdict.explained else "unexplained"
 
     @property
     def chain(self) -> tuple[str, ...]:
@@ -99,11 +111,19 @@ class Diagnosis:
         return {
             "dataset": self.dataset,
             "best": self.best,
+            "explained": self.explained,
             "where": [g.to_json() for g in self.gaps],
             "ranking": ranking,
+            "chain": chain,
+            "verdict": self.verdict.to_json() if self.verdict is not None else None,
+            "operating_point": {"speed": _finite(self.evidence.operating_point.speed),
+                                "tension": _finite(self.evidence.operating_point.tension),
+                                "r1": _finite(self.evidence.operating_point.r1),
+                                "r2": _finite(self.evidence.operating_point.r2),
+                                "thickness": _finite(self.evidence.plant.thickness),
+                                "K": _finite(self.evidence.plant.K)},
             "adequate": self.adequacy.ok,
             "problems": list(self.adequacy.problems),
-            "chain": chain,
             "misfit_measure": MISFIT_MEASURE,
             "testable": dict(self.adequacy.testable),
             "untestable": dict(self.adequacy.untestable),
@@ -113,15 +133,38 @@ class Diagnosis:
         }
 
     def _extra_warnings(self) -> list[str]:
-        out = []
+        out = list(self.result.notes) if self.result is not None else []
         if self.best == "none" and self.gaps and self.adequacy.untestable:
             out.append(f"the model misses the data in {len(self.gaps)} place(s) (see where) but no testable effect "
                        f"explains it; these data cannot test {', '.join(self.adequacy.untestable)}")
         return out
 
+    def headline(self) -> str:
+        """The verdict in one sentence (the text report's first line)."""
+        if self.verdict is None:
+            return f"dataset {self.dataset}: no conclusion (the data cannot support one; see below)"
+        op = self.evidence.operating_point
+        at = f" (at {op.speed:.3g} m/s, {op.tension:.3g} N, {self.evidence.plant.thickness * 1e6:.3g} um tape)"
+        if self.best == "none":
+            return f"dataset {self.dataset}: none: the nominal model agrees with the data within their uncertainty{at}"
+        lead = next((g for g in self.gaps if g.hint and "->" in g.channel), None)
+        where = ""
+        if lead is not None:
+            where = f"; remaining gap {lead.channel} {lead.band_hz[0]:.3g}-{lead.band_hz[1]:.3g} Hz: {lead.hint}"
+        if self.best == "unexplained":
+            return (f"dataset {self.dataset}: UNEXPLAINED: the nominal model misses the data and no effect of the "
+                    f"library explains it{at}{where}")
+        chain = " + ".join(self.chain)
+        if self.explained:
+            return f"dataset {self.dataset}: explained by {chain}{at}"
+        return f"dataset {self.dataset}: {chain} helps but does NOT explain the data (explained: false){at}{where}"
+
     def summary(self) -> str:
-        """Human-readable text of ``tapeid diagnose``."""
-        out = [f"dataset {self.dataset}: best = {self.best}"]
+        """Human-readable text of ``tapeid diagnose``: the verdict first."""
+        out = [self.headline(), f"best = {self.best}, explained = {str(self.explained).lower()}"]
+        if self.verdict is not None and self.verdict.reasons:
+            out.append("why not explained:")
+            out += [f"  - {r}" for r in self.verdict.reasons]
         if not self.adequacy.ok:
             out.append("the data cannot support a conclusion:")
             out += [f"  - {p}" for p in self.adequacy.problems]
@@ -130,7 +173,9 @@ class Diagnosis:
             for g in self.gaps:
                 win = f" window {g.window_s[0]:.3f}-{g.window_s[1]:.3f} s ({g.run})" if g.window_s else ""
                 out.append(f"  {g.channel:>16} {g.band_hz[0]:7.2f}-{g.band_hz[1]:7.2f} Hz {g.quantity}: "
-                           f"{g.size:.4g} {g.unit}{win}")
+                           f"{g.size:.4g} {g.unit}{win}" + (f" [{g.model}]" if g.model else ""))
+                if g.hint:
+                    out.append(f"  {'':>16} -> {g.hint}")
         if self.result is not None:
             out.append("ranking (each effect added to the nominal model with D refitted):")
             for c in self.result.ranking:
@@ -182,8 +227,15 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     tests = (residual_tests(nominal, dataset, ev.fs, "nominal"),)
     if result.chain:
         tests += (residual_tests(result.final, dataset, ev.fs, "final"),)
-    gaps = tuple(where(nominal, ev, dataset, tests[0]))
-    return Diagnosis(dataset.name, adequacy, ev, gaps, result, tests)
+    top = max(top_hz(ev), WHERE_BAND[1])
+    gaps = hinted(nominal, ev, where(nominal, ev, dataset, tests[0], band=(WHERE_BAND[0], top)),
+                  "nominal")
+    final_tests = tests[-1]
+    remaining = remaining_gaps(result.final, ev, final_tests)
+    verdict = judge(result.final_assessment, final_tests, remaining)
+    if result.chain and not verdict.explained:
+        gaps = hinted(result.final, ev, remaining, "final") + gaps
+    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict)
 
 
 __all__ = ["Diagnosis", "MISFIT_MEASURE", "assess", "diagnose"]

@@ -53,6 +53,10 @@ class Gap:
     unit: str
     window_s: tuple[float, float] | None = None
     run: str | None = None
+    #: what the gap's shape and channels suggest (`tapeid.diagnose.verdict.hint`)
+    hint: str | None = None
+    #: the model the gap is measured from: ``nominal`` or ``final`` (the remaining gap)
+    model: str | None = None
 
     def to_json(self) -> dict:
         out = {"channel": self.channel, "band_hz": [float(self.band_hz[0]), float(self.band_hz[1])],
@@ -61,6 +65,10 @@ class Gap:
             out["window_s"] = [float(self.window_s[0]), float(self.window_s[1])]
         if self.run is not None:
             out["run"] = self.run
+        if self.hint is not None:
+            out["hint"] = self.hint
+        if self.model is not None:
+            out["model"] = self.model
         return out
 
 
@@ -78,7 +86,8 @@ def _bands(flag: np.ndarray) -> list[tuple[int, int]]:
     return [(a, b) for a, b in out if b - a + 1 >= MIN_LINES]
 
 
-def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = None) -> list[Gap]:
+def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = None,
+                   band: tuple[float, float] = WHERE_BAND) -> list[Gap]:
     """Bands per channel where the response departs from ``spec`` beyond its uncertainty.
 
     With ``tests`` (the residual tests of ``spec``), a channel whose residual is independent of
@@ -88,7 +97,7 @@ def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = 
     if ev.frf is None:
         return []
     frf = ev.frf
-    keep = (frf.freqs_hz >= WHERE_BAND[0]) & (frf.freqs_hz <= WHERE_BAND[1])
+    keep = (frf.freqs_hz >= band[0]) & (frf.freqs_hz <= band[1])
     f = frf.freqs_hz[keep]
     Gd = frf.response[keep]
     Gm = response(spec, ev.operating_point, f, 1.0 / ev.fs)
@@ -193,7 +202,8 @@ def time_gaps(spec: ModelSpec, dataset, fs: float) -> list[Gap]:
     return gaps
 
 
-def where(spec: ModelSpec, ev: Evidence, dataset, tests: ResidualTests | None = None) -> list[Gap]:
+def where(spec: ModelSpec, ev: Evidence, dataset, tests: ResidualTests | None = None,
+          band: tuple[float, float] = WHERE_BAND) -> list[Gap]:
     """Every gap of ``spec`` (normally M0) with the data; ``tests``: its residual tests (`frequency_gaps`)."""
-    return (frequency_gaps(spec, ev, tests) + line_gaps(ev) + steady_gaps(spec, ev)
+    return (frequency_gaps(spec, ev, tests, band) + line_gaps(ev) + steady_gaps(spec, ev)
             + time_gaps(spec, dataset, ev.fs))

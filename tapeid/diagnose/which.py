@@ -44,7 +44,7 @@ from scipy import stats
 from tapeid.diagnose.compare import Assessment, ModelSpec, assess, steady_prediction
 from tapeid.diagnose.evidence import Evidence, band_of, order_line
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.engine import ProblemData, effect_value, engine_problem
+from tapeid.ident.engine import SLOTS, ProblemData, effect_value, engine_problem, neutral_value
 from tapeid.ident.identify import leave_one_out
 from tapeid.ident.selection import CANDIDATE_SLOTS, Selector, Trial
 from tapeid.model.effects import EFFECTS, air_reference_K_eff, air_spring_constant
@@ -61,6 +61,10 @@ E_REF = 5e-6
 C_REF = 1e-3
 #: Runs replayed per reel to scale the eccentricity line.
 ECC_RUNS = 2
+#: Air entrainment only softens the span: a fitted spring constant above (1 - AIR_RESOLUTION) K
+#: is no air film (a K a little above the [plant] value on data from an independent simulator
+#: of a 15 um tape was otherwise reported as air entrainment with K_eff = K).
+AIR_RESOLUTION = 0.02
 
 
 @dataclass(frozen=True)
@@ -93,6 +97,8 @@ class WhichResult:
     final: ModelSpec
     final_assessment: Assessment
     trials: tuple[Trial, ...] = ()
+    #: what the diagnosis did with the engine's selection (a member dropped, a chain rejected)
+    notes: tuple[str, ...] = ()
 
 
 def _progress(progress, text):
@@ -306,23 +312,46 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
     ranking: list[Candidate] = []
     chain: list[Candidate] = []
     current, current_a, trials = base_spec, base, ()
+    notes: list[str] = []
     if frf and ev.frf_band is not None:
         rf = response_fit(ev, dataset)
         selector = Selector(rf.problem, rf.data, ("D",), progress=progress, replicates=rf.replicates)
         sel = selector.run([], frf)
         trials = sel.trials
+        members, sol = list(sel.members), sel.solution
+        if "air_entrainment" in members and sol.value("K") > (1.0 - AIR_RESOLUTION) * ev.plant.K:
+            # no softening: not an air film; the rest refitted without it (K at the [plant] value)
+            rest = [m for m in members if m != "air_entrainment"]
+            start = {s_: sol.value(s_) for s_ in SLOTS}
+            start["K"] = neutral_value("K", ev.plant)
+            free = ("D",) + tuple(slot for m in rest for slot in CANDIDATE_SLOTS[m])
+            refit, _ = selector.best_of([start], free)
+            if refit is not None:
+                notes.append(f"air_entrainment dropped: the fitted spring constant {sol.value('K'):.4g} N/m is not "
+                             f"below the [plant] K = {ev.plant.K:.4g} N/m by more than {AIR_RESOLUTION:.0%} "
+                             "(an air film only softens the span)")
+                members, sol = rest, refit
         step1 = [t for t in trials if t.step == 1 and t.action == "add"]
         ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
         # the chain: the final members in the order they were found, each step as fitted when added
         prev = base
-        found = [t for t in trials if t.decision == "taken" and t.effect in sel.members]
+        found = [t for t in trials if t.decision == "taken" and t.effect in members]
         for t in found:
-            c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in sel.members])
+            c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in members])
             chain.append(c)
             prev = c.assessment or prev
-        if sel.members:
-            current = spec_of({s: sel.solution.value(s) for s in sel.solution.free}, sel.members, ev)
-            current_a = assess(current, ev)
+        if members:
+            cand = spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev)
+            cand_a = assess(cand, ev)
+            if cand_a.misfit <= (1.0 - MIN_SHRINK) * base.misfit:
+                current, current_a = cand, cand_a
+            else:
+                # the engine's likelihood ratio on the response alone took them, but on every block
+                # of evidence they do not bring the model closer to the data: not an explanation
+                notes.append(f"the response effects {' + '.join(members)} selected on the frequency response do "
+                             f"not reduce the misfit (all evidence) by {MIN_SHRINK:.0%}: "
+                             f"{base.misfit:.4g} -> {cand_a.misfit:.4g}; not kept")
+                chain = []
     # friction and eccentricity, on the base for the ranking and greedily on the chain's model
     first = [try_effect(name, base_spec, base, ev, dataset) for name in others]
     ranking += score_step(first, base) if first else []
@@ -338,13 +367,16 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
             break
         chain.append(winners[0])
         current, current_a = winners[0].spec, winners[0].assessment
-    ranking = _ranked(ranking, base)
-    return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a, tuple(trials))
+    ranking = _ranked(ranking, base, {c.effect for c in chain})
+    return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a, tuple(trials),
+                       tuple(notes))
 
 
-def _ranked(ranking: list[Candidate], base: Assessment) -> list[Candidate]:
+def _ranked(ranking: list[Candidate], base: Assessment, chain: set[str]) -> list[Candidate]:
     """Every candidate with its score (the LR less the BIC penalty), best first; a response effect's
-    LR is the engine's, the others' the evidence blocks' (`score_step`)."""
+    LR is the engine's, the others' the evidence blocks' (`score_step`). An effect is significant
+    here only when it is in the final chain (a first step the elimination or the misfit rule
+    removed is not)."""
     n = sum(base.dof.values())
     out = []
     for c in ranking:
@@ -352,5 +384,7 @@ def _ranked(ranking: list[Candidate], base: Assessment) -> list[Candidate]:
             out.append(c)
             continue
         k = max(c.k, 1)
-        out.append(dataclasses.replace(c, k=k, n=n, score=c.lr - k * math.log(max(n, 2))))
+        sig = bool(c.significant and c.effect in chain)
+        note = c.note or ("" if sig or not c.significant else "significant when added first, not in the final chain")
+        out.append(dataclasses.replace(c, k=k, n=n, score=c.lr - k * math.log(max(n, 2)), significant=sig, note=note))
     return sorted(out, key=lambda c: (-c.significant, -c.score))
