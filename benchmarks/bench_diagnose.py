@@ -1,12 +1,14 @@
-"""Benchmarks of the diagnosis (issue 6): speed of one diagnosis, and the blind checks.
+"""Benchmarks of the diagnosis (issues 6, 13): speed of one diagnosis, and the blind checks.
 
-    python benchmarks/bench_diagnose.py speed            # one diagnosis: 20 noise runs + a steady run (generator2)
+    python benchmarks/bench_diagnose.py speed            # one diagnosis with a chain of three: 20 noise runs + a steady run (generator2)
     python benchmarks/bench_diagnose.py blind --cases 24 --seed 1 [--generator lab|generator2]
+                                          [--combos] [--outside] [--points] [--nulls N]
     python benchmarks/bench_diagnose.py datasets         # the shipped datasets
 
-The blind check prints top-1 accuracy, the false-positive rate on ``none``, the confusion and the
-parameter errors, and the goals of the issue (accuracy >= 90 %, no false positive on none,
-delay and lag time constants within 25 %).
+The blind check prints its per-kind tables (singles top-1, nulls, combos exact set with
+parameters, outside unexplained with band and path, delays told apart) and the goals of issue 13
+(combos and outside >= 90 %, no false positive on none, singles >= 95 %, every delay told, 24
+cases within 6 minutes; one diagnosis with a chain of three within 15 s).
 """
 
 from __future__ import annotations
@@ -23,16 +25,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from tapeid.data import load_dataset  # noqa: E402
 from tapeid.diagnose import diagnose  # noqa: E402
-from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck  # noqa: E402
+from tapeid.diagnose.blindcheck import generator2_scenario, lab_scenario, run_blindcheck  # noqa: E402
 from tapeid.diagnose.compare import ModelSpec  # noqa: E402
 from tapeid.diagnose.residual import residual_tests  # noqa: E402
-
-
-def generator2(path, effect, params, seed):
-    """The independent generator of the tests, with a 4096-sample steady run."""
-    from generator2 import make_dataset
-
-    make_dataset(path, {} if effect == "none" else {effect: dict(params)}, seed, steady=True)
 
 
 def bench_speed() -> None:
@@ -40,26 +35,34 @@ def bench_speed() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "case"
-        make_dataset(path, {"sensor_lag": {"tau": 0.006}}, 5, steady=True)
+        effects = {"air_entrainment": {"K_eff": 800.0}, "amplifier_lag": {"tau": 0.004},
+                   "measurement_delay": {"tau": 0.004}}
+        make_dataset(path, effects, 5, steady=True)
         ds = load_dataset(path)
         t0 = time.perf_counter()
         d = diagnose(ds, progress=lambda s: print(f"  [{time.perf_counter() - t0:6.1f} s] {s}", file=sys.stderr))
         dt = time.perf_counter() - t0
     kinds = [r.kind for r in ds.runs]
-    print(f"diagnosis of {kinds.count('noise_injection')} noise runs + {kinds.count('steady')} steady run: "
-          f"{dt:.1f} s (goal < 60 s); best = {d.best}, chain = {list(d.chain)}")
+    print(f"diagnosis of {kinds.count('noise_injection')} noise runs + {kinds.count('steady')} steady run with "
+          f"three effects: {dt:.1f} s (goal <= 15 s); best = {d.best}, chain = {list(d.chain)}, "
+          f"explained = {d.explained}")
 
 
-def bench_blind(cases: int, seed: int, which: str, out: str | None) -> int:
-    gen = {"lab": lab_generator, "generator2": generator2}[which]
+def bench_blind(cases: int, seed: int, which: str, out: str | None, combos: bool, outside: bool, points: bool,
+                nulls: int) -> int:
+    gen = {"lab": lab_scenario, "generator2": generator2_scenario() if which == "generator2" else None}[which]
     t0 = time.perf_counter()
-    res = run_blindcheck(cases, seed, generator=gen, progress=lambda s: print(s, file=sys.stderr), name=which)
+    res = run_blindcheck(cases, seed, scenario_generator=gen, progress=lambda s: print(s, file=sys.stderr),
+                         name=which, combos=combos, outside=outside, points=points, nulls=nulls)
+    wall = time.perf_counter() - t0
     print(res.summary())
     j = res.to_json()
-    taus = [abs(c.param_errors.get("tau", 0.0)) for c in res.cases if c.correct and "tau" in c.param_errors]
-    print(f"\n{which}: accuracy {res.accuracy:.1%} (goal >= 90 %), false positives on none "
-          f"{res.false_positive_rate:.1%} (goal 0), largest time-constant error "
-          f"{max(taus) if taus else 0.0:.1%} (goal <= 25 %), {time.perf_counter() - t0:.0f} s")
+    t = j["tables"]
+    print(f"\n{which}: {len(res.cases)} cases in {wall:.0f} s wall (goal <= 360 s for 24)")
+    for key, goal in (("singles", "top-1 >= 95 %"), ("nulls", "every one none"), ("combos", "exact set >= 90 %"),
+                      ("outside", "unexplained, band, path >= 90 %"), ("delays", "every one told")):
+        if t[key]["n"]:
+            print(f"  {key:>8}: {t[key]['correct']}/{t[key]['n']} = {t[key]['rate']:.0%} (goal: {goal})")
     if out:
         Path(out).write_text(json.dumps(j, indent=2))
     return 0
@@ -86,12 +89,16 @@ def main() -> int:
     b.add_argument("--seed", type=int, default=1)
     b.add_argument("--generator", choices=("lab", "generator2"), default="generator2")
     b.add_argument("-o", "--output")
+    b.add_argument("--combos", action="store_true")
+    b.add_argument("--outside", action="store_true")
+    b.add_argument("--points", action="store_true")
+    b.add_argument("--nulls", type=int, default=0)
     sub.add_parser("datasets")
     a = p.parse_args()
     if a.what == "speed":
         bench_speed()
     elif a.what == "blind":
-        return bench_blind(a.cases, a.seed, a.generator, a.output)
+        return bench_blind(a.cases, a.seed, a.generator, a.output, a.combos, a.outside, a.points, a.nulls)
     else:
         bench_datasets()
     return 0

@@ -261,3 +261,109 @@ def test_second_generator_eccentricity_found_on_the_right_reel(tmp_path):
     lo, hi = ripple[0].band_hz
     assert 35.0 < lo <= hi < 50.0  # V/(2 pi r2) at 5 m/s, r2 about 19 mm: 42 Hz
     assert not [g for g in d.gaps if g.quantity.startswith("ripple (reel 1")]
+
+
+# --- issue 13: several effects at once, effects outside the library, a measurement delay, any operating point
+
+
+@pytest.fixture(scope="module")
+def g2_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("g2-issue13")
+
+
+def _g2(root, name, effects, seed=7, **kw):
+    path = root / name
+    truth = make_dataset(path, effects, seed, steady=True, **kw)
+    return truth, diagnose(load_dataset(path))
+
+
+def test_load_cell_resonance_is_unexplained_and_placed_on_the_tension_path(g2_root):
+    """A load-cell mounting mode at 80 Hz (no library effect): not `none` (the misfit was 38), but
+    `unexplained`, with the remaining gap's band holding 80 Hz on the T channels and a hint naming
+    the tension measurement path, not V."""
+    _, d = _g2(g2_root, "load-cell", {"load_cell_resonance": {"f_hz": 80.0, "zeta": 0.1}})
+    assert d.adequacy.ok
+    assert d.best == "unexplained" and not d.explained and d.chain == ()
+    assert d.result.baseline_assessment.misfit > 5
+    j = d.to_json()
+    check_report(j)
+    assert j["best"] == "unexplained" and j["explained"] is False
+    holding = [w for w in j["where"] if "->" in w["channel"] and w["band_hz"][0] <= 80.0 <= w["band_hz"][1]]
+    assert holding and {w["channel"] for w in holding} <= {"u1->T", "u2->T"}
+    assert all("T channels only" in w["hint"] for w in holding)
+    assert any("peak near" in w["hint"] for w in holding)
+    assert not [w for w in j["where"] if w["channel"] in ("u1->V", "u2->V")]
+    assert d.summary().splitlines()[0].startswith(f"dataset {d.dataset}: UNEXPLAINED")
+
+
+def test_idler_roller_mode_is_not_explained_and_placed_on_both_paths(g2_root):
+    """A second mechanical mode (an idler roller between the reels, 100 Hz): explained false, a band
+    holding 100 Hz, and the hint says V and T both miss (the plant, not the measurement)."""
+    _, d = _g2(g2_root, "idler", {"idler_roller": {"f_hz": 100.0, "split": 0.5}})
+    assert not d.explained and d.best in ("unexplained",) + tuple(d.chain[:1])
+    j = d.to_json()
+    check_report(j)
+    holding = [w for w in j["where"] if "->" in w["channel"] and w["band_hz"][0] <= 100.0 <= w["band_hz"][1]]
+    assert holding and all("both V and T" in w["hint"] for w in holding)
+
+
+def test_measurement_delay_is_told_from_an_input_delay_by_the_V_channel(g2_root, delayed):
+    """A delay on the tension measurement only (V not delayed) is `measurement_delay`, not a lag
+    and not the input delay; the input delay of the other fixture is not a measurement delay."""
+    _, d = _g2(g2_root, "mdelay", {"measurement_delay": {"tau": 0.005}})
+    assert d.chain == ("measurement_delay",) and d.explained
+    assert d.fitted("measurement_delay")["tau"] == pytest.approx(0.005, rel=0.05)
+    assert d.result.final_assessment.misfit < 1.3
+    check_report(d.to_json())
+    _, other = delayed
+    assert "measurement_delay" not in other.chain and other.explained
+
+
+def test_three_effects_at_once_are_the_chain_and_close_the_gap(g2_root):
+    """The paper's own situation: air entrainment, an amplifier lag and a measurement delay together.
+    The chain is exactly those three (in any order), jointly refitted (K within 5 %, the time
+    constants within 25 %), and the final misfit about 1 (it was 2.2 with a wrong member)."""
+    truth, d = _g2(g2_root, "three", {"air_entrainment": {"K_eff": 800.0}, "amplifier_lag": {"tau": 0.004},
+                                      "measurement_delay": {"tau": 0.004}})
+    assert set(d.chain) == set(truth["effects"]) and len(d.chain) == 3
+    assert d.explained and d.best == d.chain[0]
+    assert d.fitted("air_entrainment")["K_eff"] == pytest.approx(800.0, rel=0.05)
+    assert d.fitted("amplifier_lag")["tau"] == pytest.approx(0.004, rel=0.25)
+    assert d.fitted("measurement_delay")["tau"] == pytest.approx(0.004, rel=0.25)
+    assert d.result.final_assessment.misfit < 1.3
+    j = d.to_json()
+    check_report(j)
+    assert j["chain"]["misfit_after"] < 1.3 and j["chain"]["params"]["air_entrainment"]["K_eff"] == pytest.approx(
+        d.fitted("air_entrainment")["K_eff"])
+
+
+def test_any_operating_point_and_tape_come_from_the_dataset(g2_root):
+    """3.5 m/s, 0.22 N on a 15 um tape (K = 3000 N/m), nominal: `none` (a K fitted 0.2 % above the
+    [plant] value is no air film); air entrainment at 3 m/s: K_eff, the spring constant at 3 m/s,
+    within 5 % (it was 7.6 % off)."""
+    _, d = _g2(g2_root, "nominal-15um", None, speed=3.5, tension=0.22, thickness=15e-6)
+    assert d.best == "none" and d.explained and d.chain == ()
+    j = d.to_json()
+    check_report(j)
+    assert j["operating_point"]["speed"] == pytest.approx(3.5) and j["operating_point"]["K"] == pytest.approx(3000.0)
+    assert d.summary().splitlines()[0].startswith(f"dataset {d.dataset}: none")
+    _, a = _g2(g2_root, "air-3ms", {"air_entrainment": {"K_eff": 800.0}}, speed=3.0)
+    assert a.chain == ("air_entrainment",) and a.explained
+    assert a.fitted("air_entrainment")["K_eff"] == pytest.approx(800.0, rel=0.05)
+
+
+@pytest.mark.parametrize("op, words", [({"speed": 3.0, "tension": 0.28}, ["speed = 3 ", "measure 4.99"]),
+                                       ({"tension": 0.28}, ["no speed", "measure 4.99"]),
+                                       ({"speed": 5.0, "tension": 0.6}, ["tension = 0.6 ", "measure 0.2"])])
+def test_an_operating_point_missing_or_contradicting_the_runs_is_an_error_naming_both(tmp_path, op, words):
+    ds = load_dataset(DATASETS / "nominal-noise")
+    runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
+             {"t": np.asarray(r.t), **{c: np.asarray(v) for c, v in r.signals.items()}})
+            for k, r in enumerate(ds.runs[:3])]
+    path = write_dataset(tmp_path / "op", "op", ds.sample_rate_hz, runs, ds.plant_table, op)
+    from tapeid.errors import DatasetError
+
+    with pytest.raises(DatasetError) as err:
+        diagnose(load_dataset(path))
+    for w in words:
+        assert w in str(err.value)

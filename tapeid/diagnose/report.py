@@ -208,6 +208,16 @@ class Diagnosis:
         return "\n".join(out)
 
 
+def _without_ripple(spec: ModelSpec) -> ModelSpec:
+    """``spec`` without reel eccentricity, for the residual tests: the ripple's phase is not fitted
+    (only its amplitude, from the order lines), and a replayed ripple of the wrong phase is a
+    model error the tests of the response to the injection must not see."""
+    if "reel_eccentricity" not in spec.effects:
+        return spec
+    return ModelSpec(spec.plant, tuple(e for e in spec.effects if e != "reel_eccentricity"),
+                     {k: v for k, v in spec.values.items() if not k.startswith("reel_eccentricity.")})
+
+
 def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosis:
     """Diagnose ``dataset`` (a `tapeid.data.Dataset`): where, which, how far. Never reads ``truth``."""
     ev = gather(dataset)
@@ -226,7 +236,7 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     nominal = ModelSpec(result.baseline.plant)
     tests = (residual_tests(nominal, dataset, ev.fs, "nominal"),)
     if result.chain:
-        tests += (residual_tests(result.final, dataset, ev.fs, "final"),)
+        tests += (residual_tests(_without_ripple(result.final), dataset, ev.fs, "final"),)
     top = max(top_hz(ev), WHERE_BAND[1])
     gaps = hinted(nominal, ev, where(nominal, ev, dataset, tests[0], band=(WHERE_BAND[0], top)),
                   "nominal")

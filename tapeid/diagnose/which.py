@@ -301,6 +301,99 @@ def _trial_candidate(t: Trial, ev: Evidence, before: Assessment, members: Sequen
                      float(t.lr or 0.0), 1, 0, 0.0, t.decision == "taken", after, note)
 
 
+def _drop_stiff_air(selector: Selector, members: list[str], sol, ev: Evidence, notes: list[str]):
+    """Air entrainment with a spring constant not below (1 - `AIR_RESOLUTION`) K is no air film:
+    the rest refitted without it (K at the [plant] value)."""
+    if "air_entrainment" not in members or sol.value("K") <= (1.0 - AIR_RESOLUTION) * ev.plant.K:
+        return members, sol
+    rest = [m for m in members if m != "air_entrainment"]
+    start = {s_: sol.value(s_) for s_ in SLOTS}
+    start["K"] = neutral_value("K", ev.plant)
+    free = ("D",) + tuple(slot for m in rest for slot in CANDIDATE_SLOTS[m])
+    refit, _ = selector.best_of([start], free)
+    if refit is None:
+        return members, sol
+    notes.append(f"air_entrainment dropped: the fitted spring constant {sol.value('K'):.4g} N/m is not "
+                 f"below the [plant] K = {ev.plant.K:.4g} N/m by more than {AIR_RESOLUTION:.0%} "
+                 "(an air film only softens the span)")
+    return rest, refit
+
+
+RESPONSE_BLOCKS = ("frf", "frf_V")
+
+
+def _not_helping(before: Assessment, after: Assessment) -> str:
+    """Why the response effects of ``after`` do not help (empty when they do): the response
+    blocks' misfit must shrink by `MIN_SHRINK`, and no other block (lines, steady inputs) may be
+    pushed above its acceptance level and its former value (a torque ratio of 1.4 fitted to a
+    load-cell peak spoils the steady inputs)."""
+    from tapeid.diagnose.verdict import block_limit
+
+    def resp(a):
+        per = [a.chi2[b] / a.dof[b] for b in RESPONSE_BLOCKS if a.dof.get(b, 0) > 0]
+        return math.sqrt(sum(per) / len(per)) if per else 0.0
+
+    r0, r1 = resp(before), resp(after)
+    if r1 > (1.0 - MIN_SHRINK) * r0:
+        return f"the response misfit {r0:.4g} -> {r1:.4g} does not shrink by {MIN_SHRINK:.0%}"
+    for b, c2 in after.chi2.items():
+        if b in RESPONSE_BLOCKS or after.dof[b] <= 0:
+            continue
+        x0, x1 = before.chi2[b] / before.dof[b], c2 / after.dof[b]
+        if x1 > max(block_limit(after.dof[b]), 2.0 * x0):
+            return f"they spoil the {b} block (chi2/dof {x0:.3g} -> {x1:.3g})"
+    return ""
+
+
+def _response_adequate(spec: ModelSpec, ev: Evidence) -> bool:
+    """The spec's u->T and u->V response blocks within their acceptance level (`verdict.block_limit`)."""
+    from tapeid.diagnose.verdict import block_limit
+
+    a = assess(spec, ev)
+    return all(a.chi2[b] / a.dof[b] <= block_limit(a.dof[b]) for b in ("frf", "frf_V") if a.dof.get(b, 0) > 0)
+
+
+def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequence[str], ev: Evidence,
+             progress=None):
+    """One exchange step when the selected response model still misses the data: each member in
+    turn replaced by each other candidate (the rest refitted without it, then the candidate added
+    as a nested trial with its screened starts); the set of the lowest cost if it beats the
+    selection's by a significant likelihood ratio (forward selection can take, for a delay and a
+    lag summed on T, the wrong one first and never undo it), else None."""
+    plant = ev.plant
+    best_cost, best = sol.cost, None
+    for m in members:
+        rest = [x for x in members if x != m]
+        start = {s_: sol.value(s_) for s_ in SLOTS}
+        for slot in CANDIDATE_SLOTS[m]:
+            start[slot] = neutral_value(slot, plant)
+        free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
+        reduced, _ = selector.best_of([start], free)
+        if reduced is None:
+            continue
+        for c in candidates:
+            if c in members:
+                continue
+            _progress(progress, f"exchange: {m} -> {c}")
+            new, _ = selector.add(reduced, rest, c, 99)
+            if new is not None and new.cost < best_cost:
+                best_cost, best = new.cost, (rest + [c], new)
+    if best is None:
+        return None
+    disp = max(1.0, 2 * best_cost / selector.dof(best[1].free))
+    return best if 2 * (sol.cost - best_cost) / disp > selector.threshold else None
+
+
+def _final_candidate(effect: str, members: Sequence[str], sol, ev: Evidence, before: Assessment) -> Candidate:
+    """A chain step from the final fit's values of ``members`` (the effects up to ``effect``)."""
+    spec = spec_of({s_: sol.value(s_) for s_ in sol.free}, list(members), ev)
+    after = assess(spec, ev)
+    m = before.misfit
+    shrink = 1.0 - after.misfit / m if m > 0 else 0.0
+    return Candidate(effect, spec, reported(spec, effect, ev.operating_point), m, after.misfit, shrink, 0.0, 1, 0,
+                     0.0, True, after, "came in by an exchange (final fit's values)")
+
+
 def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[str], None] | None = None,
           base_spec: ModelSpec | None = None) -> WhichResult:
     """Rank every testable effect on M0 and build the chain: the engine's selection on the response,
@@ -319,38 +412,50 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
         sel = selector.run([], frf)
         trials = sel.trials
         members, sol = list(sel.members), sel.solution
-        if "air_entrainment" in members and sol.value("K") > (1.0 - AIR_RESOLUTION) * ev.plant.K:
-            # no softening: not an air film; the rest refitted without it (K at the [plant] value)
-            rest = [m for m in members if m != "air_entrainment"]
-            start = {s_: sol.value(s_) for s_ in SLOTS}
-            start["K"] = neutral_value("K", ev.plant)
-            free = ("D",) + tuple(slot for m in rest for slot in CANDIDATE_SLOTS[m])
-            refit, _ = selector.best_of([start], free)
-            if refit is not None:
-                notes.append(f"air_entrainment dropped: the fitted spring constant {sol.value('K'):.4g} N/m is not "
-                             f"below the [plant] K = {ev.plant.K:.4g} N/m by more than {AIR_RESOLUTION:.0%} "
-                             "(an air film only softens the span)")
-                members, sol = rest, refit
+        members, sol = _drop_stiff_air(selector, members, sol, ev, notes)
         step1 = [t for t in trials if t.step == 1 and t.action == "add"]
         ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
+        if members and not _response_adequate(spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev), ev):
+            swapped = exchange(selector, members, sol, frf, ev, progress)
+            if swapped is not None:
+                old_members = list(members)
+                sel2 = selector.run(swapped[0], frf)
+                if sel2.solution.cost <= swapped[1].cost * (1 + 1e-6):
+                    new_members, new_sol = list(sel2.members), sel2.solution
+                else:  # the restart missed the exchange's optimum: eliminate from it instead
+                    new_members, new_sol = selector.eliminate(list(swapped[0]), swapped[1], 100)
+                notes.append(f"exchange: {' + '.join(old_members)} missed the response; "
+                             f"{' + '.join(swapped[0])} fits it better ({' + '.join(new_members)} after "
+                             "forward selection and elimination)")
+                members, sol = _drop_stiff_air(selector, list(new_members), new_sol, ev, notes)
+                trials = tuple(selector.trials)
         # the chain: the final members in the order they were found, each step as fitted when added
+        # (a member that came in by an exchange: the final fit's values)
         prev = base
-        found = [t for t in trials if t.decision == "taken" and t.effect in members]
-        for t in found:
-            c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in members])
-            chain.append(c)
-            prev = c.assessment or prev
+        seen: list[str] = []
+        for t in trials:
+            if t.decision == "taken" and t.effect in members and t.effect not in seen:
+                seen.append(t.effect)
+                c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in members])
+                chain.append(c)
+                prev = c.assessment or prev
+        for m in members:
+            if m not in seen:
+                seen.append(m)
+                c = _final_candidate(m, seen, sol, ev, prev)
+                chain.append(c)
+                prev = c.assessment or prev
         if members:
             cand = spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev)
             cand_a = assess(cand, ev)
-            if cand_a.misfit <= (1.0 - MIN_SHRINK) * base.misfit:
+            why = _not_helping(base, cand_a)
+            if not why:
                 current, current_a = cand, cand_a
             else:
-                # the engine's likelihood ratio on the response alone took them, but on every block
-                # of evidence they do not bring the model closer to the data: not an explanation
-                notes.append(f"the response effects {' + '.join(members)} selected on the frequency response do "
-                             f"not reduce the misfit (all evidence) by {MIN_SHRINK:.0%}: "
-                             f"{base.misfit:.4g} -> {cand_a.misfit:.4g}; not kept")
+                # the engine's likelihood ratio took them on the response, but they do not bring the
+                # model closer to the data: not an explanation
+                notes.append(f"the response effects {' + '.join(members)} selected on the frequency response are "
+                             f"not kept: {why}")
                 chain = []
     # friction and eccentricity, on the base for the ranking and greedily on the chain's model
     first = [try_effect(name, base_spec, base, ev, dataset) for name in others]

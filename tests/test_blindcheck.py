@@ -1,0 +1,101 @@
+"""The blind check's modes (issue 13): what it draws (combos, outside, points, nulls), how it scores
+each kind of case, the lab refusing effects outside the library, and a small real run on the
+independent generator (tests/generator2)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tapeid.commands.diagnose import register
+from tapeid.data import load_dataset, write_dataset
+from tapeid.diagnose.blindcheck import (DELAYS, OPERATING_RANGES, OUTSIDE_RANGES, RANGES, THICKNESSES, draw_scenario,
+                                        generator2_scenario, lab_scenario, nominal_scenario, run_blindcheck)
+from tapeid.errors import ParameterError
+
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = ROOT / "datasets"
+
+
+def test_draws_combos_outside_and_points_reproducibly():
+    rng = np.random.default_rng(4)
+    combos = [draw_scenario(rng, combos=True, points=True) for _ in range(40)]
+    assert all(c["kind"] == "combination" and 2 <= len(c["effects"]) <= 3 for c in combos)
+    assert all(set(c["effects"]) <= set(RANGES) for c in combos)
+    assert any(len(c["effects"]) == 3 for c in combos) and any("measurement_delay" in c["effects"] for c in combos)
+    for c in combos:
+        assert OPERATING_RANGES["speed"][0] <= c["speed"] <= OPERATING_RANGES["speed"][1]
+        assert OPERATING_RANGES["tension"][0] <= c["tension"] <= OPERATING_RANGES["tension"][1]
+        assert c["thickness"] in THICKNESSES
+    assert {c["thickness"] for c in combos} == set(THICKNESSES)
+    outside = [draw_scenario(rng, outside=True) for _ in range(30)]
+    assert all(c["kind"] == "outside" and any(e in OUTSIDE_RANGES for e in c["effects"]) for c in outside)
+    assert {e for c in outside for e in c["effects"] if e in OUTSIDE_RANGES} == set(OUTSIDE_RANGES)
+    assert all((c["speed"], c["tension"], c["thickness"]) == (5.0, 0.28, 10e-6) for c in outside)
+    assert draw_scenario(np.random.default_rng(9), True, True, True) == draw_scenario(np.random.default_rng(9), True,
+                                                                                      True, True)
+    n = nominal_scenario(np.random.default_rng(1), points=True)
+    assert n["kind"] == "null" and n["effects"] == {}
+
+
+def test_the_lab_refuses_effects_outside_the_library(tmp_path, capsys):
+    with pytest.raises(ParameterError, match="outside the library"):
+        lab_scenario(tmp_path / "x", {"effects": {"load_cell_resonance": {"f_hz": 80.0, "zeta": 0.1}},
+                                      "speed": 5.0, "tension": 0.28, "thickness": 10e-6}, 1)
+    with pytest.raises(ParameterError, match="generator2"):
+        run_blindcheck(1, outside=True, scenario_generator=lab_scenario, workdir=tmp_path / "c")
+    parser = argparse.ArgumentParser(prog="tapeid")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["blindcheck", "--outside", "--cases", "1", "-q"])
+    with pytest.raises(ParameterError, match="generator2"):
+        args.func(args)
+
+
+def _short_copy(path: Path) -> None:
+    """nominal-noise cut to 200 samples: inadequate data, every answer `none`."""
+    ds = load_dataset(DATASETS / "nominal-noise")
+    runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
+             {"t": np.asarray(r.t)[:200], **{c: np.asarray(v)[:200] for c, v in r.signals.items()}})
+            for k, r in enumerate(ds.runs)]
+    write_dataset(path, "short", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point, overwrite=True)
+
+
+def test_scoring_of_each_kind_of_case(tmp_path):
+    """Inadequate data answer `none`: nulls right, combinations and outside cases wrong, and the
+    tables count them per kind."""
+    seen = []
+
+    def gen(path, scenario, seed):
+        seen.append(scenario)
+        _short_copy(path)
+
+    res = run_blindcheck(4, seed=5, scenario_generator=gen, workdir=tmp_path / "c", combos=True, outside=True,
+                         points=True, nulls=2)
+    assert len(res.cases) == 6 == len(seen)
+    t = res.tables()
+    kinds = [c.kind for c in res.cases]
+    assert kinds.count("null") == 2 and t["nulls"]["n"] == 2 and t["nulls"]["correct"] == 2
+    assert t["nulls"]["false_positives"] == 0
+    assert t["combos"]["n"] + t["outside"]["n"] == 4 and t["combos"]["correct"] == 0
+    # outside cases: `none` is neither unexplained nor placed
+    assert t["outside"]["correct"] == 0
+    for c in res.cases:
+        assert c.point == {k: seen[c.index][k] for k in ("speed", "tension", "thickness")}
+        if any(e in DELAYS for e in c.truth_effects):
+            assert c.delay_ok is False
+    j = res.to_json()
+    assert j["tables"] == t and j["n_cases"] == 6
+
+
+@pytest.mark.slow
+def test_a_small_blind_check_of_combinations_at_drawn_operating_points(tmp_path):
+    """Two combination cases and a null on the independent generator at drawn operating points and
+    tapes: the chains are exactly the truth with every parameter in tolerance, the null is `none`."""
+    res = run_blindcheck(2, seed=11, scenario_generator=generator2_scenario(), workdir=tmp_path / "c",
+                         combos=True, points=True, nulls=1, name="generator2")
+    t = res.tables()
+    assert t["nulls"]["correct"] == 1
+    assert t["combos"]["correct"] == 2, res.summary()
