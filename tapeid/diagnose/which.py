@@ -184,14 +184,24 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
         lines = [ln for ln in ev.lines if ln.reel == reel]
         if not lines:
             continue
-        chosen = sorted(lines, key=lambda ln: -ln.ratio)[:ECC_RUNS]
-        gains = [_replay_line(base, dataset.runs[ln.run], sim, model, reel) / E_REF for ln in chosen]
-        gain = float(np.mean(gains))
-        if not gain > 0:
+        # the line per unit e depends on the run's radii and speed: a gain per kind of run (the
+        # noise runs share one operating point, a steady run has radii of its own), e from the
+        # kind with the most lines, each line predicted with its own kind's gain
+        groups: dict[str, list] = {}
+        for ln in lines:
+            groups.setdefault(dataset.runs[ln.run].kind, []).append(ln)
+        gain_of = {}
+        for kind, lns in groups.items():
+            chosen = sorted(lns, key=lambda ln: -ln.ratio)[:ECC_RUNS]
+            g = float(np.mean([_replay_line(base, dataset.runs[ln.run], sim, model, reel) / E_REF for ln in chosen]))
+            if g > 0:
+                gain_of[kind] = g
+        if not gain_of:
             continue
-        e = float(np.mean([ln.amplitude for ln in lines]) / gain)
+        main = max(gain_of, key=lambda k: len(groups[k]))
+        e = float(np.mean([ln.amplitude for ln in groups[main]]) / gain_of[main])
         e = min(e, EFFECTS["reel_eccentricity"].parameters[0].upper)
-        amps = {(ln.run, reel): e * gain for ln in lines}
+        amps = {(ln.run, reel): e * gain_of.get(kind, gain_of[main]) for kind, lns in groups.items() for ln in lns}
         values = {"reel_eccentricity.e1": e if reel == 1 else 0.0, "reel_eccentricity.e2": e if reel == 2 else 0.0}
         cand = spec.with_effect("reel_eccentricity", values, line_amplitudes=amps)
         a = assess(cand, ev)
