@@ -1,7 +1,10 @@
 """The diagnosis (issue 6): none on nominal data, the delay on a second generator's data, the chain
 on paper-fig4, inadequate data reported as such, truth never read, the blind-check harness, the
 residual tests (whiteness, independence from the injection) of the nominal model, and no spurious
-effect on tests/test_report.py's synthetic plant."""
+effect on tests/test_report.py's synthetic plant. Issue 13: `unexplained` with the remaining gap
+placed and described (load cell: T only; idler roller: V and T), the measurement delay told from
+the input delay, three effects at once, other operating points and tapes, and an operating point
+missing or contradicting the runs."""
 
 from __future__ import annotations
 

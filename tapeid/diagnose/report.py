@@ -134,9 +134,12 @@ class Diagnosis:
 
     def _extra_warnings(self) -> list[str]:
         out = list(self.result.notes) if self.result is not None else []
-        if self.best == "none" and self.gaps and self.adequacy.untestable:
+        if self.best in ("none", "unexplained") and self.gaps and self.adequacy.untestable:
             out.append(f"the model misses the data in {len(self.gaps)} place(s) (see where) but no testable effect "
                        f"explains it; these data cannot test {', '.join(self.adequacy.untestable)}")
+        if self.verdict is not None and not self.verdict.explained and self.adequacy.untestable:
+            out.append("not explained with the effects these data can test; untestable here: "
+                       + ", ".join(f"{k} ({v})" for k, v in self.adequacy.untestable.items()))
         return out
 
     def headline(self) -> str:

@@ -14,6 +14,19 @@ likelihood ratio, significance against the scatter between runs, backward elimin
 diagnosis's band of the response. Its first step (each effect added to M0) is the ranking's entry
 for that effect.
 
+The diagnosis's own rules on the engine's answer:
+
+* air entrainment only softens the span: a fitted spring constant not below (1 - `AIR_RESOLUTION`)
+  K is dropped and the rest refitted (`_drop_stiff_air`);
+* when the selected response model still misses the response beyond its acceptance level, one
+  exchange step (`exchange`): each member replaced by each other candidate, the best set if its
+  likelihood ratio is significant, then the engine's forward selection and elimination again
+  from it (forward selection can take, for a delay and a lag summed on T, the wrong one first);
+* the response effects are kept only when they shrink the response blocks' misfit by
+  `MIN_SHRINK` without spoiling another block (`_not_helping`): on an effect outside the library
+  (a load-cell peak) the engine's likelihood ratio takes a torque ratio of 1.4 that spoils the
+  steady inputs; then the chain is empty and the answer `unexplained` (`tapeid.diagnose.verdict`).
+
 Then, on top of that model, the effects seen by other evidence:
 
 * coulomb_friction C: weighted least squares of the steady inputs against the model's trim,
@@ -176,7 +189,12 @@ def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, re
 
 def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     """The reel and e whose predicted once-per-revolution line best removes the measured lines."""
-    base = ModelSpec(spec.plant, ("reel_eccentricity",), {"reel_eccentricity.phase1": 0.0})
+    # the replay carries the chain's effects that set the reels' speeds (friction, a torque ratio):
+    # without them the open-loop replay of the measured inputs drifts off the measured speed, and
+    # the ripple, tracked in the measured reel angle, smears (a 17-fold e with 3 mN m of friction)
+    keep = tuple(e for e in spec.effects if e in ("coulomb_friction", "torque_mismatch"))
+    vals = {k: v for k, v in spec.values.items() if k.partition(".")[0] in keep}
+    base = ModelSpec(spec.plant, keep + ("reel_eccentricity",), {**vals, "reel_eccentricity.phase1": 0.0})
     model = base.model()
     sim = Simulator(model, sample_time=1.0 / ev.fs, compile=False)
     best = None
@@ -425,7 +443,10 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
         members, sol = _drop_stiff_air(selector, members, sol, ev, notes)
         step1 = [t for t in trials if t.step == 1 and t.action == "add"]
         ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
-        if members and not _response_adequate(spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev), ev):
+        selected = spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev) if members else None
+        # the exchange only where the selection helps but misses (a wrong member); not where
+        # nothing of the library helps (an effect outside it: dozens of wasted refits)
+        if members and not _not_helping(base, assess(selected, ev)) and not _response_adequate(selected, ev):
             swapped = exchange(selector, members, sol, frf, ev, progress)
             if swapped is not None:
                 old_members = list(members)
