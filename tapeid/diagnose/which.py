@@ -192,7 +192,10 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     # the replay carries the chain's effects that set the reels' speeds (friction, a torque ratio):
     # without them the open-loop replay of the measured inputs drifts off the measured speed, and
     # the ripple, tracked in the measured reel angle, smears (a 17-fold e with 3 mN m of friction)
-    keep = tuple(e for e in spec.effects if e in ("coulomb_friction", "torque_mismatch"))
+    # (and the sensor lag, which attenuates the measured line: 0.55 at 30 Hz with 8 ms, the air
+    # film's softer spring and the amplifier lag; a pure delay leaves the amplitude as it is)
+    keep = tuple(e for e in spec.effects if e in ("coulomb_friction", "torque_mismatch", "sensor_lag",
+                                                   "amplifier_lag", "air_entrainment"))
     vals = {k: v for k, v in spec.values.items() if k.partition(".")[0] in keep}
     base = ModelSpec(spec.plant, keep + ("reel_eccentricity",), {**vals, "reel_eccentricity.phase1": 0.0})
     model = base.model()
