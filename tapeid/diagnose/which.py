@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import MappingProxyType
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
@@ -78,6 +79,8 @@ ECC_RUNS = 2
 #: is no air film (a K a little above the [plant] value on data from an independent simulator
 #: of a 15 um tape was otherwise reported as air entrainment with K_eff = K).
 AIR_RESOLUTION = 0.02
+#: The evidence block each effect seen outside the response shows in (`score_step`).
+OWN_BLOCK = MappingProxyType({"reel_eccentricity": "lines", "coulomb_friction": "steady"})
 
 
 @dataclass(frozen=True)
@@ -286,7 +289,13 @@ def score_step(cands: Sequence[Candidate], before: Assessment) -> list[Candidate
         penalty = c.k * math.log(max(n, 2))
         score = lr - penalty
         threshold = float(stats.chi2.ppf(SIGNIFICANCE, c.k))
-        significant = bool(lr > threshold and score > 0 and c.shrink >= MIN_SHRINK)
+        # the shrink of the effect's own block counts too: a ripple left in the lines alone moves
+        # the misfit (a mean over four blocks) by less than MIN_SHRINK when everything else fits
+        own = OWN_BLOCK.get(c.effect)
+        shrink = c.shrink
+        if own in before.chi2 and before.chi2[own] > 0:
+            shrink = max(shrink, 1.0 - math.sqrt(max(c.assessment.chi2[own], 0.0) / before.chi2[own]))
+        significant = bool(lr > threshold and score > 0 and shrink >= MIN_SHRINK)
         note = "" if significant else (f"not significant: LR = {lr:.3g} (needs > {threshold:.3g} and > "
                                        f"{c.k} ln n = {penalty:.3g}), shrink {c.shrink:.3f} (needs >= {MIN_SHRINK})")
         out.append(dataclasses.replace(c, lr=lr, n=n, score=score, significant=significant, note=note))
