@@ -418,6 +418,30 @@ def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequen
             new, _ = selector.add(reduced, rest, c, 99)
             if new is not None and new.cost < best_cost:
                 best_cost, best = new.cost, (rest + [c], new)
+    if best is None and len(members) >= 2:
+        # a pair exchanged (a delay and a lag mirrored between the input and the measurement:
+        # T sees the same, only V tells them apart, and no single exchange improves)
+        import itertools
+
+        for pair in itertools.combinations(members, 2):
+            rest = [x for x in members if x not in pair]
+            start = {s_: sol.value(s_) for s_ in SLOTS}
+            for m in pair:
+                for slot in CANDIDATE_SLOTS[m]:
+                    start[slot] = neutral_value(slot, plant)
+            free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
+            reduced, _ = selector.best_of([start], free)
+            if reduced is None:
+                continue
+            others = [c for c in candidates if c not in members]
+            for c1, c2 in itertools.combinations(others, 2):
+                _progress(progress, f"exchange: {' + '.join(pair)} -> {c1} + {c2}")
+                mid, _ = selector.add(reduced, rest, c1, 99)
+                if mid is None:
+                    continue
+                new, _ = selector.add(mid, rest + [c1], c2, 99)
+                if new is not None and new.cost < best_cost:
+                    best_cost, best = new.cost, (rest + [c1, c2], new)
     if best is None:
         return None
     disp = max(1.0, 2 * best_cost / selector.dof(best[1].free))
