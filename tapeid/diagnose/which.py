@@ -14,6 +14,19 @@ likelihood ratio, significance against the scatter between runs, backward elimin
 diagnosis's band of the response. Its first step (each effect added to M0) is the ranking's entry
 for that effect.
 
+The diagnosis's own rules on the engine's answer:
+
+* air entrainment only softens the span: a fitted spring constant not below (1 - `AIR_RESOLUTION`)
+  K is dropped and the rest refitted (`_drop_stiff_air`);
+* when the selected response model still misses the response beyond its acceptance level, one
+  exchange step (`exchange`): each member replaced by each other candidate, the best set if its
+  likelihood ratio is significant, then the engine's forward selection and elimination again
+  from it (forward selection can take, for a delay and a lag summed on T, the wrong one first);
+* the response effects are kept only when they shrink the response blocks' misfit by
+  `MIN_SHRINK` without spoiling another block (`_not_helping`): on an effect outside the library
+  (a load-cell peak) the engine's likelihood ratio takes a torque ratio of 1.4 that spoils the
+  steady inputs; then the chain is empty and the answer `unexplained` (`tapeid.diagnose.verdict`).
+
 Then, on top of that model, the effects seen by other evidence:
 
 * coulomb_friction C: weighted least squares of the steady inputs against the model's trim,
@@ -35,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import MappingProxyType
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
@@ -44,7 +58,7 @@ from scipy import stats
 from tapeid.diagnose.compare import Assessment, ModelSpec, assess, steady_prediction
 from tapeid.diagnose.evidence import Evidence, band_of, order_line
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.engine import ProblemData, effect_value, engine_problem
+from tapeid.ident.engine import SLOTS, ProblemData, effect_value, engine_problem, neutral_value
 from tapeid.ident.identify import leave_one_out
 from tapeid.ident.selection import CANDIDATE_SLOTS, Selector, Trial
 from tapeid.model.effects import EFFECTS, air_reference_K_eff, air_spring_constant
@@ -61,6 +75,12 @@ E_REF = 5e-6
 C_REF = 1e-3
 #: Runs replayed per reel to scale the eccentricity line.
 ECC_RUNS = 2
+#: Air entrainment only softens the span: a fitted spring constant above (1 - AIR_RESOLUTION) K
+#: is no air film (a K a little above the [plant] value on data from an independent simulator
+#: of a 15 um tape was otherwise reported as air entrainment with K_eff = K).
+AIR_RESOLUTION = 0.02
+#: The evidence block each effect seen outside the response shows in (`score_step`).
+OWN_BLOCK = MappingProxyType({"reel_eccentricity": "lines", "coulomb_friction": "steady"})
 
 
 @dataclass(frozen=True)
@@ -93,6 +113,8 @@ class WhichResult:
     final: ModelSpec
     final_assessment: Assessment
     trials: tuple[Trial, ...] = ()
+    #: what the diagnosis did with the engine's selection (a member dropped, a chain rejected)
+    notes: tuple[str, ...] = ()
 
 
 def _progress(progress, text):
@@ -170,7 +192,15 @@ def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, re
 
 def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     """The reel and e whose predicted once-per-revolution line best removes the measured lines."""
-    base = ModelSpec(spec.plant, ("reel_eccentricity",), {"reel_eccentricity.phase1": 0.0})
+    # the replay carries the chain's effects that set the reels' speeds (friction, a torque ratio):
+    # without them the open-loop replay of the measured inputs drifts off the measured speed, and
+    # the ripple, tracked in the measured reel angle, smears (a 17-fold e with 3 mN m of friction)
+    # (and the sensor lag, which attenuates the measured line: 0.55 at 30 Hz with 8 ms, the air
+    # film's softer spring and the amplifier lag; a pure delay leaves the amplitude as it is)
+    keep = tuple(e for e in spec.effects if e in ("coulomb_friction", "torque_mismatch", "sensor_lag",
+                                                   "amplifier_lag", "air_entrainment"))
+    vals = {k: v for k, v in spec.values.items() if k.partition(".")[0] in keep}
+    base = ModelSpec(spec.plant, keep + ("reel_eccentricity",), {**vals, "reel_eccentricity.phase1": 0.0})
     model = base.model()
     sim = Simulator(model, sample_time=1.0 / ev.fs, compile=False)
     best = None
@@ -178,14 +208,24 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
         lines = [ln for ln in ev.lines if ln.reel == reel]
         if not lines:
             continue
-        chosen = sorted(lines, key=lambda ln: -ln.ratio)[:ECC_RUNS]
-        gains = [_replay_line(base, dataset.runs[ln.run], sim, model, reel) / E_REF for ln in chosen]
-        gain = float(np.mean(gains))
-        if not gain > 0:
+        # the line per unit e depends on the run's radii and speed: a gain per kind of run (the
+        # noise runs share one operating point, a steady run has radii of its own), e from the
+        # kind with the most lines, each line predicted with its own kind's gain
+        groups: dict[str, list] = {}
+        for ln in lines:
+            groups.setdefault(dataset.runs[ln.run].kind, []).append(ln)
+        gain_of = {}
+        for kind, lns in groups.items():
+            chosen = sorted(lns, key=lambda ln: -ln.ratio)[:ECC_RUNS]
+            g = float(np.mean([_replay_line(base, dataset.runs[ln.run], sim, model, reel) / E_REF for ln in chosen]))
+            if g > 0:
+                gain_of[kind] = g
+        if not gain_of:
             continue
-        e = float(np.mean([ln.amplitude for ln in lines]) / gain)
+        main = max(gain_of, key=lambda k: len(groups[k]))
+        e = float(np.mean([ln.amplitude for ln in groups[main]]) / gain_of[main])
         e = min(e, EFFECTS["reel_eccentricity"].parameters[0].upper)
-        amps = {(ln.run, reel): e * gain for ln in lines}
+        amps = {(ln.run, reel): e * gain_of.get(kind, gain_of[main]) for kind, lns in groups.items() for ln in lns}
         values = {"reel_eccentricity.e1": e if reel == 1 else 0.0, "reel_eccentricity.e2": e if reel == 2 else 0.0}
         cand = spec.with_effect("reel_eccentricity", values, line_amplitudes=amps)
         a = assess(cand, ev)
@@ -249,7 +289,13 @@ def score_step(cands: Sequence[Candidate], before: Assessment) -> list[Candidate
         penalty = c.k * math.log(max(n, 2))
         score = lr - penalty
         threshold = float(stats.chi2.ppf(SIGNIFICANCE, c.k))
-        significant = bool(lr > threshold and score > 0 and c.shrink >= MIN_SHRINK)
+        # the shrink of the effect's own block counts too: a ripple left in the lines alone moves
+        # the misfit (a mean over four blocks) by less than MIN_SHRINK when everything else fits
+        own = OWN_BLOCK.get(c.effect)
+        shrink = c.shrink
+        if own in before.chi2 and before.chi2[own] > 0:
+            shrink = max(shrink, 1.0 - math.sqrt(max(c.assessment.chi2[own], 0.0) / before.chi2[own]))
+        significant = bool(lr > threshold and score > 0 and shrink >= MIN_SHRINK)
         note = "" if significant else (f"not significant: LR = {lr:.3g} (needs > {threshold:.3g} and > "
                                        f"{c.k} ln n = {penalty:.3g}), shrink {c.shrink:.3f} (needs >= {MIN_SHRINK})")
         out.append(dataclasses.replace(c, lr=lr, n=n, score=score, significant=significant, note=note))
@@ -295,6 +341,123 @@ def _trial_candidate(t: Trial, ev: Evidence, before: Assessment, members: Sequen
                      float(t.lr or 0.0), 1, 0, 0.0, t.decision == "taken", after, note)
 
 
+def _drop_stiff_air(selector: Selector, members: list[str], sol, ev: Evidence, notes: list[str]):
+    """Air entrainment with a spring constant not below (1 - `AIR_RESOLUTION`) K is no air film:
+    the rest refitted without it (K at the [plant] value)."""
+    if "air_entrainment" not in members or sol.value("K") <= (1.0 - AIR_RESOLUTION) * ev.plant.K:
+        return members, sol
+    rest = [m for m in members if m != "air_entrainment"]
+    start = {s_: sol.value(s_) for s_ in SLOTS}
+    start["K"] = neutral_value("K", ev.plant)
+    free = ("D",) + tuple(slot for m in rest for slot in CANDIDATE_SLOTS[m])
+    refit, _ = selector.best_of([start], free)
+    if refit is None:
+        return members, sol
+    notes.append(f"air_entrainment dropped: the fitted spring constant {sol.value('K'):.4g} N/m is not "
+                 f"below the [plant] K = {ev.plant.K:.4g} N/m by more than {AIR_RESOLUTION:.0%} "
+                 "(an air film only softens the span)")
+    return rest, refit
+
+
+RESPONSE_BLOCKS = ("frf", "frf_V")
+
+
+def _not_helping(before: Assessment, after: Assessment) -> str:
+    """Why the response effects of ``after`` do not help (empty when they do): the response
+    blocks' misfit must shrink by `MIN_SHRINK`, and no other block (lines, steady inputs) may be
+    pushed above its acceptance level and its former value (a torque ratio of 1.4 fitted to a
+    load-cell peak spoils the steady inputs)."""
+    from tapeid.diagnose.verdict import block_limit
+
+    def resp(a):
+        per = [a.chi2[b] / a.dof[b] for b in RESPONSE_BLOCKS if a.dof.get(b, 0) > 0]
+        return math.sqrt(sum(per) / len(per)) if per else 0.0
+
+    r0, r1 = resp(before), resp(after)
+    if r1 > (1.0 - MIN_SHRINK) * r0:
+        return f"the response misfit {r0:.4g} -> {r1:.4g} does not shrink by {MIN_SHRINK:.0%}"
+    for b, c2 in after.chi2.items():
+        if b in RESPONSE_BLOCKS or after.dof[b] <= 0:
+            continue
+        x0, x1 = before.chi2[b] / before.dof[b], c2 / after.dof[b]
+        if x1 > max(block_limit(after.dof[b]), 2.0 * x0):
+            return f"they spoil the {b} block (chi2/dof {x0:.3g} -> {x1:.3g})"
+    return ""
+
+
+def _response_adequate(spec: ModelSpec, ev: Evidence) -> bool:
+    """The spec's u->T and u->V response blocks within their acceptance level (`verdict.block_limit`)."""
+    from tapeid.diagnose.verdict import block_limit
+
+    a = assess(spec, ev)
+    return all(a.chi2[b] / a.dof[b] <= block_limit(a.dof[b]) for b in ("frf", "frf_V") if a.dof.get(b, 0) > 0)
+
+
+def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequence[str], ev: Evidence,
+             progress=None):
+    """One exchange step when the selected response model still misses the data: each member in
+    turn replaced by each other candidate (the rest refitted without it, then the candidate added
+    as a nested trial with its screened starts); the set of the lowest cost if it beats the
+    selection's by a significant likelihood ratio (forward selection can take, for a delay and a
+    lag summed on T, the wrong one first and never undo it), else None."""
+    plant = ev.plant
+    best_cost, best = sol.cost, None
+    for m in members:
+        rest = [x for x in members if x != m]
+        start = {s_: sol.value(s_) for s_ in SLOTS}
+        for slot in CANDIDATE_SLOTS[m]:
+            start[slot] = neutral_value(slot, plant)
+        free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
+        reduced, _ = selector.best_of([start], free)
+        if reduced is None:
+            continue
+        for c in candidates:
+            if c in members:
+                continue
+            _progress(progress, f"exchange: {m} -> {c}")
+            new, _ = selector.add(reduced, rest, c, 99)
+            if new is not None and new.cost < best_cost:
+                best_cost, best = new.cost, (rest + [c], new)
+    if best is None and len(members) >= 2:
+        # a pair exchanged (a delay and a lag mirrored between the input and the measurement:
+        # T sees the same, only V tells them apart, and no single exchange improves)
+        import itertools
+
+        for pair in itertools.combinations(members, 2):
+            rest = [x for x in members if x not in pair]
+            start = {s_: sol.value(s_) for s_ in SLOTS}
+            for m in pair:
+                for slot in CANDIDATE_SLOTS[m]:
+                    start[slot] = neutral_value(slot, plant)
+            free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
+            reduced, _ = selector.best_of([start], free)
+            if reduced is None:
+                continue
+            others = [c for c in candidates if c not in members]
+            for c1, c2 in itertools.combinations(others, 2):
+                _progress(progress, f"exchange: {' + '.join(pair)} -> {c1} + {c2}")
+                mid, _ = selector.add(reduced, rest, c1, 99)
+                if mid is None:
+                    continue
+                new, _ = selector.add(mid, rest + [c1], c2, 99)
+                if new is not None and new.cost < best_cost:
+                    best_cost, best = new.cost, (rest + [c1, c2], new)
+    if best is None:
+        return None
+    disp = max(1.0, 2 * best_cost / selector.dof(best[1].free))
+    return best if 2 * (sol.cost - best_cost) / disp > selector.threshold else None
+
+
+def _final_candidate(effect: str, members: Sequence[str], sol, ev: Evidence, before: Assessment) -> Candidate:
+    """A chain step from the final fit's values of ``members`` (the effects up to ``effect``)."""
+    spec = spec_of({s_: sol.value(s_) for s_ in sol.free}, list(members), ev)
+    after = assess(spec, ev)
+    m = before.misfit
+    shrink = 1.0 - after.misfit / m if m > 0 else 0.0
+    return Candidate(effect, spec, reported(spec, effect, ev.operating_point), m, after.misfit, shrink, 0.0, 1, 0,
+                     0.0, True, after, "came in by an exchange (final fit's values)")
+
+
 def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[str], None] | None = None,
           base_spec: ModelSpec | None = None) -> WhichResult:
     """Rank every testable effect on M0 and build the chain: the engine's selection on the response,
@@ -306,23 +469,61 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
     ranking: list[Candidate] = []
     chain: list[Candidate] = []
     current, current_a, trials = base_spec, base, ()
+    notes: list[str] = []
     if frf and ev.frf_band is not None:
         rf = response_fit(ev, dataset)
         selector = Selector(rf.problem, rf.data, ("D",), progress=progress, replicates=rf.replicates)
         sel = selector.run([], frf)
         trials = sel.trials
+        members, sol = list(sel.members), sel.solution
+        members, sol = _drop_stiff_air(selector, members, sol, ev, notes)
         step1 = [t for t in trials if t.step == 1 and t.action == "add"]
         ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
+        selected = spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev) if members else None
+        # the exchange only where the selection helps but misses (a wrong member); not where
+        # nothing of the library helps (an effect outside it: dozens of wasted refits)
+        if members and not _not_helping(base, assess(selected, ev)) and not _response_adequate(selected, ev):
+            swapped = exchange(selector, members, sol, frf, ev, progress)
+            if swapped is not None:
+                old_members = list(members)
+                sel2 = selector.run(swapped[0], frf)
+                if sel2.solution.cost <= swapped[1].cost * (1 + 1e-6):
+                    new_members, new_sol = list(sel2.members), sel2.solution
+                else:  # the restart missed the exchange's optimum: eliminate from it instead
+                    new_members, new_sol = selector.eliminate(list(swapped[0]), swapped[1], 100)
+                notes.append(f"exchange: {' + '.join(old_members)} missed the response; "
+                             f"{' + '.join(swapped[0])} fits it better ({' + '.join(new_members)} after "
+                             "forward selection and elimination)")
+                members, sol = _drop_stiff_air(selector, list(new_members), new_sol, ev, notes)
+                trials = tuple(selector.trials)
         # the chain: the final members in the order they were found, each step as fitted when added
+        # (a member that came in by an exchange: the final fit's values)
         prev = base
-        found = [t for t in trials if t.decision == "taken" and t.effect in sel.members]
-        for t in found:
-            c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in sel.members])
-            chain.append(c)
-            prev = c.assessment or prev
-        if sel.members:
-            current = spec_of({s: sel.solution.value(s) for s in sel.solution.free}, sel.members, ev)
-            current_a = assess(current, ev)
+        seen: list[str] = []
+        for t in trials:
+            if t.decision == "taken" and t.effect in members and t.effect not in seen:
+                seen.append(t.effect)
+                c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in members])
+                chain.append(c)
+                prev = c.assessment or prev
+        for m in members:
+            if m not in seen:
+                seen.append(m)
+                c = _final_candidate(m, seen, sol, ev, prev)
+                chain.append(c)
+                prev = c.assessment or prev
+        if members:
+            cand = spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev)
+            cand_a = assess(cand, ev)
+            why = _not_helping(base, cand_a)
+            if not why:
+                current, current_a = cand, cand_a
+            else:
+                # the engine's likelihood ratio took them on the response, but they do not bring the
+                # model closer to the data: not an explanation
+                notes.append(f"the response effects {' + '.join(members)} selected on the frequency response are "
+                             f"not kept: {why}")
+                chain = []
     # friction and eccentricity, on the base for the ranking and greedily on the chain's model
     first = [try_effect(name, base_spec, base, ev, dataset) for name in others]
     ranking += score_step(first, base) if first else []
@@ -338,13 +539,16 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
             break
         chain.append(winners[0])
         current, current_a = winners[0].spec, winners[0].assessment
-    ranking = _ranked(ranking, base)
-    return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a, tuple(trials))
+    ranking = _ranked(ranking, base, {c.effect for c in chain})
+    return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a, tuple(trials),
+                       tuple(notes))
 
 
-def _ranked(ranking: list[Candidate], base: Assessment) -> list[Candidate]:
+def _ranked(ranking: list[Candidate], base: Assessment, chain: set[str]) -> list[Candidate]:
     """Every candidate with its score (the LR less the BIC penalty), best first; a response effect's
-    LR is the engine's, the others' the evidence blocks' (`score_step`)."""
+    LR is the engine's, the others' the evidence blocks' (`score_step`). An effect is significant
+    here only when it is in the final chain (a first step the elimination or the misfit rule
+    removed is not)."""
     n = sum(base.dof.values())
     out = []
     for c in ranking:
@@ -352,5 +556,7 @@ def _ranked(ranking: list[Candidate], base: Assessment) -> list[Candidate]:
             out.append(c)
             continue
         k = max(c.k, 1)
-        out.append(dataclasses.replace(c, k=k, n=n, score=c.lr - k * math.log(max(n, 2))))
+        sig = bool(c.significant and c.effect in chain)
+        note = c.note or ("" if sig or not c.significant else "significant when added first, not in the final chain")
+        out.append(dataclasses.replace(c, k=k, n=n, score=c.lr - k * math.log(max(n, 2)), significant=sig, note=note))
     return sorted(out, key=lambda c: (-c.significant, -c.score))
