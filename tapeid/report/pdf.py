@@ -156,12 +156,15 @@ class Layout:
         cap_lines = len(textwrap.wrap(caption, _chars(TEXT_W, 8.5))) or 1
         cap_h = cap_lines * 8.5 * 1.32 / 72.0 + 0.1
         if iw >= WIDE_PX:  # a wide figure gets a landscape page of its own, at a readable size
-            if self.pages[-1]:
+            # a short lead-in alone on this page (a section's heading and its first lines) goes
+            # with its figure onto the landscape page instead of leaving a page nearly blank
+            lead_in = bool(self.pages[-1]) and self.y - MARGIN_TOP < 0.3 * PAGE_W
+            if self.pages[-1] and not lead_in:
                 self.new_page()
             self.landscape.add(len(self.pages) - 1)
             w = PAGE_H - 2 * MARGIN_X
             h = w * ih / iw
-            room = PAGE_W - MARGIN_TOP - MARGIN_BOTTOM - cap_h
+            room = PAGE_W - self.y - MARGIN_BOTTOM - cap_h
             if h > room:
                 w, h = w * room / h, room
             self.op("image", MARGIN_X + (PAGE_H - 2 * MARGIN_X - w) / 2, self.y, w, h, img)
