@@ -47,6 +47,7 @@ response effects are significant when the engine takes them.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from types import MappingProxyType
 from dataclasses import dataclass
@@ -402,13 +403,18 @@ def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequen
     lag summed on T, the wrong one first and never undo it), else None."""
     plant = ev.plant
     best_cost, best = sol.cost, None
-    for m in members:
-        rest = [x for x in members if x != m]
+    def reduced_without(removed):
+        """The selection's model refitted without the ``removed`` members (theirs at neutral)."""
+        rest = [x for x in members if x not in removed]
         start = {s_: sol.value(s_) for s_ in SLOTS}
-        for slot in CANDIDATE_SLOTS[m]:
-            start[slot] = neutral_value(slot, plant)
+        for m in removed:
+            for slot in CANDIDATE_SLOTS[m]:
+                start[slot] = neutral_value(slot, plant)
         free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
-        reduced, _ = selector.best_of([start], free)
+        return rest, selector.best_of([start], free)[0]
+
+    for m in members:
+        rest, reduced = reduced_without((m,))
         if reduced is None:
             continue
         for c in candidates:
@@ -421,16 +427,8 @@ def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequen
     if best is None and len(members) >= 2:
         # a pair exchanged (a delay and a lag mirrored between the input and the measurement:
         # T sees the same, only V tells them apart, and no single exchange improves)
-        import itertools
-
         for pair in itertools.combinations(members, 2):
-            rest = [x for x in members if x not in pair]
-            start = {s_: sol.value(s_) for s_ in SLOTS}
-            for m in pair:
-                for slot in CANDIDATE_SLOTS[m]:
-                    start[slot] = neutral_value(slot, plant)
-            free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
-            reduced, _ = selector.best_of([start], free)
+            rest, reduced = reduced_without(pair)
             if reduced is None:
                 continue
             others = [c for c in candidates if c not in members]
