@@ -99,6 +99,18 @@ def test_bad_simulation_input_is_refused(model, simulator):
         model.initial_state(plant, 0.05, 19e-3)
 
 
+def _assert_matches_central_differences(sim, m, x0, u, p, dY, names):
+    """dY[:, :, j] against central differences of whole simulations in state j (relative 1e-5)."""
+    for name in names:
+        j = m.state_names.index(name)
+        h = 1e-6 * max(1.0, abs(x0[j]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[j] += h
+        xm[j] -= h
+        fd = (sim.simulate(xp, u, p).y - sim.simulate(xm, u, p).y) / (2 * h)
+        assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
+
+
 def test_output_sensitivity_to_the_initial_state_is_exact():
     """The forward sensitivities of the outputs to x0 (through the same RK4 sample, the input
     delay split included) agree with central differences of whole simulations, for the states the
@@ -112,14 +124,7 @@ def test_output_sensitivity_to_the_initial_state_is_exact():
     sim = Simulator(m, DT, 4, compile=False)
     dY = sim.output_sensitivity(x0, u, p)
     assert dY.shape == (300, 2, m.n_states)
-    for name in ("S", "omega1", "air_entrainment.compliance"):
-        j = m.state_names.index(name)
-        h = 1e-6 * max(1.0, abs(x0[j]))
-        xp, xm = x0.copy(), x0.copy()
-        xp[j] += h
-        xm[j] -= h
-        fd = (sim.simulate(xp, u, p).y - sim.simulate(xm, u, p).y) / (2 * h)
-        assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
+    _assert_matches_central_differences(sim, m, x0, u, p, dY, ("S", "omega1", "air_entrainment.compliance"))
 
 
 def test_output_sensitivity_with_a_measurement_delay_is_exact():
@@ -135,14 +140,7 @@ def test_output_sensitivity_with_a_measurement_delay_is_exact():
     sim = Simulator(m, DT, 4, compile=False)
     dY = sim.output_sensitivity(x0, u, p)
     assert dY.shape == (300, 2, m.n_states)
-    for name in ("S", "omega1", "omega2"):
-        j = m.state_names.index(name)
-        h = 1e-6 * max(1.0, abs(x0[j]))
-        xp, xm = x0.copy(), x0.copy()
-        xp[j] += h
-        xm[j] -= h
-        fd = (sim.simulate(xp, u, p).y - sim.simulate(xm, u, p).y) / (2 * h)
-        assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
+    _assert_matches_central_differences(sim, m, x0, u, p, dY, ("S", "omega1", "omega2"))
     base = TransportModel(make_effects(["transport_delay"]))
     dY0 = Simulator(base, DT, 4, compile=False).output_sensitivity(x0, u, base.parameter_vector(plant, {"transport_delay.tau": 0.003}))
     p[m.parameter_names.index("measurement_delay.tau")] = 2 * DT

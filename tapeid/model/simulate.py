@@ -149,13 +149,17 @@ class Simulator:
         outputs of the runs are stacked side by side (X is nx x (R*N), Y is 2 x (R*N)).
         Compiled to C once per shape and cached.
         """
+        return self._chained(self.sample, "tapeid", self._records, n_samples, n_runs)
+
+    def _chained(self, sample: ca.Function, name: str, cache: dict, n_samples: int, n_runs: int) -> ca.Function:
+        """``sample`` chained by ``mapaccum`` over a record and ``map`` over the runs, compiled once per shape."""
         key = (n_samples, n_runs)
-        if key not in self._records:
-            record = self.sample.mapaccum("tapeid_record", n_samples)
+        if key not in cache:
+            record = sample.mapaccum(f"{name}_record", n_samples)
             if n_runs > 1:
-                record = record.map(f"tapeid_runs_{n_runs}", "serial", n_runs, [], [])
-            self._records[key] = compiled(record, ("-O3",)) if self.compile else record
-        return self._records[key]
+                record = record.map(f"{name}_runs_{n_runs}", "serial", n_runs, [], [])
+            cache[key] = compiled(record, ("-O3",)) if self.compile else record
+        return cache[key]
 
     def measured_record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
         """``(x0, U_prev, U, p, frac, g) -> (X, Y, T_g)``: `record_function` plus, per sample, the
@@ -163,13 +167,7 @@ class Simulator:
         """
         if self._measured_sample is None:
             raise ParameterError("this model has no output delay (measurement_delay); use record_function")
-        key = (n_samples, n_runs)
-        if key not in self._measured_records:
-            record = self._measured_sample.mapaccum("tapeid_measured_record", n_samples)
-            if n_runs > 1:
-                record = record.map(f"tapeid_measured_runs_{n_runs}", "serial", n_runs, [], [])
-            self._measured_records[key] = compiled(record, ("-O3",)) if self.compile else record
-        return self._measured_records[key]
+        return self._chained(self._measured_sample, "tapeid_measured", self._measured_records, n_samples, n_runs)
 
     def output_delay_split(self, p) -> tuple[int, float]:
         """``(m, b)`` of the output delay tau = (m + b) dt in ``p``, 0 <= b < 1 (``b`` within 1e-9
