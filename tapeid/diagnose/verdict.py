@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 from typing import Mapping, Sequence
 
 import numpy as np
-from scipy import stats
+from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.diagnose.compare import Assessment, ModelSpec, response
 from tapeid.diagnose.evidence import Evidence
@@ -64,7 +64,7 @@ def block_limit(dof: int) -> float:
     """The acceptance level of chi2/dof for a block of ``dof`` degrees of freedom (module doc)."""
     dof = max(int(dof), 1)
     return COVARIANCE_FACTOR * max(1.0 + ADEQUACY_SIGMAS * math.sqrt(2.0 / dof),
-                                   float(stats.chi2.isf(BLOCK_P, dof)) / dof)
+                                   float(special.chdtri(dof, BLOCK_P)) / dof)
 
 
 @dataclass(frozen=True)

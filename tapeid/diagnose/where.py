@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.diagnose.compare import ModelSpec, response, steady_block, steady_prediction
 from tapeid.diagnose.evidence import LINE_BINS, Evidence
@@ -134,7 +134,7 @@ def line_gaps(ev: Evidence, p_value: float = 1e-6) -> list[Gap]:
         if not lines:
             continue
         chi2 = sum(2.0 * ln.power / ln.floor for ln in lines)
-        if stats.chi2.sf(chi2, 2 * LINE_BINS * len(lines)) < p_value:
+        if special.chdtrc(2 * LINE_BINS * len(lines), chi2) < p_value:
             fr = [ln.freq_hz for ln in lines]
             gaps.append(Gap("T", (float(min(fr)), float(max(fr))), f"ripple (reel {reel} once per revolution)",
                             float(np.mean([ln.amplitude for ln in lines])), "N"))

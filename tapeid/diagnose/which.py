@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-from scipy import stats
+from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.diagnose.compare import Assessment, ModelSpec, assess, steady_prediction
 from tapeid.diagnose.evidence import Evidence, band_of, order_line
@@ -289,7 +289,7 @@ def score_step(cands: Sequence[Candidate], before: Assessment) -> list[Candidate
         n = sum(before.dof.values())
         penalty = c.k * math.log(max(n, 2))
         score = lr - penalty
-        threshold = float(stats.chi2.ppf(SIGNIFICANCE, c.k))
+        threshold = float(special.chdtri(c.k, 1.0 - SIGNIFICANCE))
         # the shrink of the effect's own block counts too: a ripple left in the lines alone moves
         # the misfit (a mean over four blocks) by less than MIN_SHRINK when everything else fits
         own = OWN_BLOCK.get(c.effect)

@@ -40,7 +40,7 @@ from tapeid.model.linearize import trim
 from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.model.physics import STATE_NAMES, TransportModel
 from tapeid.model.plant_model import PlantModel, output_reaching_states
-from tapeid.model.sampled import balancing, response_parts, squarings_for
+from tapeid.model.sampled import balancing, response_on_grid, response_polynomials, squarings_for
 
 #: The engine's effects: every effect the small-signal response can express, besides K.
 ENGINE_EFFECTS: tuple[str, ...] = ("transport_delay", "measurement_delay", "torque_mismatch", "amplifier_lag",
@@ -176,23 +176,40 @@ class EngineProblem:
         B_num = np.asarray(ca.Function("b_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [Bb])(*ref))
         norm = (np.abs(np.hstack([Ab_num, B_num])).sum(axis=0).max() + 1.0 / LAG_NEUTRAL) * self.hold
         self.squarings = squarings_for(norm)
-        omega0 = max(float(np.max(np.abs(np.linalg.eigvals(Ab_num)))), 1.0)
+        omega0 = min(max(float(np.max(np.abs(np.linalg.eigvals(Ab_num)))), 1.0), 2.0 / self.hold)
         tau_u, tau_m = by_name["transport_delay.tau"], by_name["measurement_delay.tau"]
-        re, im = response_parts(Ab, Bb, Cb, self.hold, tau_u, tau_u + tau_m, self.freqs, self.squarings,
-                                min(omega0, 2.0 / self.hold), self.velocity_average)
-        row_gain = ca.horzcat(1, gain, 1, gain)  # vec order: u1->V, u1->T, u2->V, u2->T
+        # Two levels, as CasADi's sysid example: the frequency-independent polynomials of the
+        # response (SX, small: the exponentials and Faddeev-LeVerrier of one state matrix) in one
+        # Function, and their evaluation on the grid, the residual and the cost in MX on whole
+        # columns. The derivatives of the grid level are a few dozen vectorised nodes; those of
+        # the polynomials the SX Function's own (a Jacobian of the whole SX chain per line cost
+        # seconds to form).
+        polys = response_polynomials(Ab, Bb, Cb, self.hold, tau_u, tau_u + tau_m, self.squarings, omega0,
+                                     self.velocity_average)
+        w_sx = ca.vertcat(theta_s, z_s)
+        small_sx = ca.vertcat(theta_scale, fixed, opv, z_scale)
+        poly_fn = ca.Function("engine_polynomials", [w_sx, small_sx], [*polys, gain])
+        trim_fn = ca.Function("engine_trim", [w_sx, small_sx], [g])
+        self.n_theta = n
+        nw = w_sx.shape[0]
+        self.n_data = 72 * nf
+        w = ca.MX.sym("w", nw)
+        par = ca.MX.sym("par", self.n_data + small_sx.shape[0])  # [vec GM; vec QM; scales, plant, op, z scales]
+        GM = ca.reshape(par[:8 * nf], 8, nf)
+        QM = ca.reshape(par[8 * nf:self.n_data], 64, nf)
+        small = par[self.n_data:]
+        den, num_v, num_t, m_v, m_t, gain_m = poly_fn(w, small)
+        re, im = response_on_grid(den, num_v, num_t, m_v, m_t, self.freqs, self.hold, self.hold * omega0,
+                                  self.velocity_average)
+        row_gain = ca.horzcat(1, gain_m, 1, gain_m)  # vec order: u1->V, u1->T, u2->V, u2->T
         re, im = re * ca.repmat(row_gain, nf, 1), im * ca.repmat(row_gain, nf, 1)
         model_ri = ca.horzcat(re, im).T  # (8, nf)
-        GM, QM = ca.SX.sym("GM", 8, nf), ca.SX.sym("QM", 64, nf)
         e = GM - model_ri
         rows = [sum(QM[8 * i + j, :] * e[j, :] for j in range(8)) for i in range(8)]
         eps = ca.vec(ca.vertcat(*rows))  # eps_k = Q_k e_k, frequency-major
-        self.n_data = 72 * nf
-        par = ca.vertcat(ca.vec(GM), ca.vec(QM), theta_scale, fixed, opv, z_scale)
-        w = ca.vertcat(theta_s, z_s)
-        self.n_theta, self.n_res = n, 8 * nf
+        g = trim_fn(w, small)
+        self.n_res = 8 * nf
         self.residual = ca.Function("engine_eps", [w, par], [eps])
-        # one Jacobian of the residual and one of the trim, sliced (each costs a second to form)
         Jw, Gw = ca.jacobian(eps, w), ca.jacobian(g, w)
         self.jacobians = ca.Function("engine_jac", [w, par], [Jw[:, :n], Jw[:, n:], Gw[:, :n], Gw[:, n:]])
         self.constraint = ca.Function("engine_g", [w, par], [g])
@@ -204,20 +221,17 @@ class EngineProblem:
         # the model's response and its Jacobian (line-major rows) and the trim's: data-independent
         model_lines = ca.vec(model_ri)
         self.response_jacobians = ca.Function("engine_response_jac", [w, par], [
-            model_ri, ca.jacobian(model_lines, w), ca.jacobian(g, theta_s), ca.jacobian(g, z_s)])
-        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature;
-        # the product is a dense MX multiplication of the SX Jacobian (as one SX expression J^T J
-        # costs more to build and to evaluate than the Jacobian itself)
-        lam_g = ca.SX.sym("lam_g", g.shape[0])
-        jac_w = ca.Function("engine_jac_w", [w, par], [ca.densify(Jw)])
-        con_hess = ca.Function("engine_con_hess", [w, par, lam_g], [ca.hessian(ca.dot(lam_g, g), w)[0]])
-        wm, parm = ca.MX.sym("w", w.shape[0]), ca.MX.sym("par", par.shape[0])
-        lfm, lgm = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
-        Jm = jac_w(wm, parm)
-        Hm = lfm * ca.mtimes(Jm.T, Jm) + con_hess(wm, parm, lgm)
-        hess = ca.Function("engine_hess", [wm, parm, lfm, lgm], [ca.triu(Hm)])
+            model_ri, ca.jacobian(model_lines, w), Gw[:, :n], Gw[:, n:]])
+        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+        lam_sx = ca.SX.sym("lam_g", g.shape[0])
+        con_hess = ca.Function("engine_con_hess", [w_sx, small_sx, lam_sx],
+                               [ca.hessian(ca.dot(lam_sx, trim_fn(w_sx, small_sx)), w_sx)[0]])
+        Jd = ca.densify(Jw)
+        Hm = lam_f * ca.mtimes(Jd.T, Jd) + con_hess(w, small, lam_g)
+        hess = ca.Function("engine_hess", [w, par, lam_f, lam_g], [ca.triu(Hm)])
         opts = {"hess_lag": hess, "ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": 300, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-5,
+                "ipopt.max_iter": 300, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-3,
                 # a selection needs the cost to ~1e-9 relative, not the gradient to 1e-8: stop
                 # once the cost has settled at an acceptable point
                 "ipopt.acceptable_iter": 2, "ipopt.acceptable_obj_change_tol": 1e-10,

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
+from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 from scipy.linalg import pinvh, toeplitz
 
 from tapeid.errors import ParameterError
@@ -112,7 +112,7 @@ def whiteness(e, lags: int = LAGS, alpha: float = ALPHA) -> ResidualTest:
     n = sum(len(r) for r in recs)
     k = np.arange(1, lags + 1)
     q = float(n * (n + 2) * np.sum(rho**2 / (n - k)))
-    return ResidualTest("whiteness", q, lags, float(stats.chi2.sf(q, lags)), alpha, n, tuple(int(i) for i in k),
+    return ResidualTest("whiteness", q, lags, float(special.chdtrc(lags, q)), alpha, n, tuple(int(i) for i in k),
                         tuple(map(float, rho)))
 
 
@@ -143,7 +143,7 @@ def independence(e, u, lags: int = LAGS, alpha: float = ALPHA) -> ResidualTest:
     Pinv, rank = pinvh(P, atol=1e-9 * float(np.max(np.abs(col))), return_rank=True)
     s = float(n * rho @ Pinv @ rho)
     dof = int(rank)
-    return ResidualTest("independence", s, dof, float(stats.chi2.sf(s, dof)), alpha, n,
+    return ResidualTest("independence", s, dof, float(special.chdtrc(dof, s)), alpha, n,
                         tuple(int(t) for t in taus), tuple(map(float, rho)))
 
 

@@ -38,7 +38,7 @@ from types import MappingProxyType
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-from scipy import stats
+from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.errors import SolverError
 from tapeid.ident.engine import SLOTS, EngineProblem, ProblemData, Solution, neutral_value
@@ -159,7 +159,7 @@ class Selector:
         self.required = tuple(required)
         self.replicates = tuple(replicates)
         self.say = progress or (lambda text: None)
-        self.threshold = max(float(stats.chi2.isf(alpha, 1)), math.log(problem.n_res))
+        self.threshold = max(float(special.chdtri(1, alpha)), math.log(problem.n_res))
         self.trials: list[Trial] = []
 
     def dof(self, free: Sequence[str]) -> int:
@@ -373,7 +373,7 @@ def assess_adequacy(problem: EngineProblem, data: ProblemData, sol: Solution, do
     """
     ratio = 2 * sol.cost / dof
     limit = COVARIANCE_FACTOR * (1 + ADEQUACY_SIGMAS * math.sqrt(2.0 / dof))
-    p_value = float(stats.chi2.sf(2 * sol.cost / COVARIANCE_FACTOR, dof))
+    p_value = float(special.chdtrc(dof, 2 * sol.cost / COVARIANCE_FACTOR))
     r = np.asarray(g_meas) - problem.model_response(sol, data)
     var = np.real(np.diagonal(np.asarray(covariance), axis1=1, axis2=2))  # vec order
     names = ("u1->V", "u1->T", "u2->V", "u2->T")

@@ -99,14 +99,26 @@ def response_parts(A, B, C, hold: float, delay_v, delay_t, freqs_hz, squarings: 
     ``A`` (n, n), ``B`` (n, 2), ``C`` (2, n) with rows [V, T] are the continuous linearisation
     (no direct feedthrough: every output of the transport is a state function); ``delay_v`` and
     ``delay_t`` [s] the total delays of the V and T rows; ``freqs_hz`` numeric; ``omega0``
-    [rad/s] a scale of the fastest mode. Works on `casadi.DM` and `casadi.SX` alike.
+    [rad/s] a scale of the fastest mode. Works on `casadi.DM` and `casadi.SX` alike: it is
+    `response_polynomials` (the frequency-independent part) then `response_on_grid`.
+    """
+    polys = response_polynomials(A, B, C, hold, delay_v, delay_t, squarings, omega0, velocity_average)
+    return response_on_grid(*polys, freqs_hz, hold, hold * omega0, velocity_average)
 
-    The resolvent is taken in the delta operator: with ``zeta = (z - 1)/(h omega0)`` and
-    ``F = (Phi - I)/(h omega0)``, ``(zI - Phi)^-1 = (zeta I - F)^-1 / (h omega0)``; F's
-    Faddeev-LeVerrier polynomials are as well scaled as those of the continuous A/omega0.
+
+def response_polynomials(A, B, C, hold: float, delay_v, delay_t, squarings: int, omega0: float,
+                         velocity_average: bool = True):
+    """The frequency-independent part of `response_parts`: ``(den, num_v, num_t, shift_v, shift_t)``.
+
+    In the delta operator ``zeta = (z - 1)/(h omega0)``, with ``F = (Phi - I)/(h omega0)``,
+    ``(zI - Phi)^-1 = (zeta I - F)^-1 / (h omega0)``: F's Faddeev-LeVerrier polynomials are as
+    well scaled as those of the continuous A/omega0. ``den`` (N+1, 1) holds det(zeta I - F) by
+    ascending power, ``num_*`` (N+1, 2) each row's numerator by ascending power of zeta, and
+    ``shift_*`` the whole samples m of each row's delay (its response is times z^-(m+1)).
+    Being small, it is what a fit differentiates; `response_on_grid` evaluates it per frequency.
     """
     n = A.shape[0]
-    if velocity_average:  # q' = V: the speed's integral, differenced over one sample below
+    if velocity_average:  # q' = V: the speed's integral, differenced over one sample on the grid
         A = ca.vertcat(ca.horzcat(A, ca.DM.zeros(n, 1)), ca.horzcat(C[0, :], 0))
         B = ca.vertcat(B, ca.DM.zeros(1, B.shape[1]))
         rows = [ca.horzcat(ca.DM.zeros(1, n), 1), ca.horzcat(C[1, :], 0)]
@@ -116,23 +128,38 @@ def response_parts(A, B, C, hold: float, delay_v, delay_t, freqs_hz, squarings: 
     Psi, Gamma = hold_blocks(A, B, hold, squarings)
     c, Ms = _faddeev_leverrier(Psi / scale)
     N = Psi.shape[0]
-    w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
-    z = np.exp(1j * w * hold)
-    zeta_p = ((z - 1) / scale)[:, None] ** np.arange(N + 1)[None, :]
-    Pr, Pi = ca.DM(zeta_p.real), ca.DM(zeta_p.imag)
-    den = ca.vertcat(*c)
-    den_r, den_i = ca.mtimes(Pr, den), ca.mtimes(Pi, den)
-    mag = den_r**2 + den_i**2
-    wv = ca.DM(w)
     nu = B.shape[1]
-    out_r, out_i = [], []
-    for i, (row, delta) in enumerate(zip(rows, (delay_v, delay_t))):
+    den = ca.vertcat(*c)
+    out = []
+    for row, delta in zip(rows, (delay_v, delay_t)):
         m = ca.floor(delta / hold)
         Ps, Gs = hold_blocks(A, B, hold - (delta - m * hold), squarings)
         lead = row + ca.mtimes(row, Ps)  # c e^{A s}
         coef = [ca.mtimes(ca.mtimes(lead, Ms[k]), Gamma) / scale for k in range(N)]  # of zeta^(N-1-k)
         num = ca.vertcat(*([coef[N - 1 - q] for q in range(N)] + [ca.DM.zeros(1, nu)]))
-        num = num + ca.mtimes(den, ca.mtimes(row, Gs))  # + c Gamma(s) det
+        out.append((num + ca.mtimes(den, ca.mtimes(row, Gs)), m))  # + c Gamma(s) det
+    (num_v, m_v), (num_t, m_t) = out
+    return den, num_v, num_t, m_v, m_t
+
+
+def response_on_grid(den, num_v, num_t, shift_v, shift_t, freqs_hz, hold: float, scale: float,
+                     velocity_average: bool = True):
+    """`response_parts` from its `response_polynomials` on the numeric grid ``freqs_hz``.
+
+    ``scale`` = h omega0 of the polynomials. Every operation is on whole columns over the grid
+    (numeric powers of zeta times the coefficients), so in CasADi's MX it is a few dozen nodes.
+    """
+    N = den.shape[0] - 1
+    nu = num_v.shape[1]
+    w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
+    z = np.exp(1j * w * hold)
+    zeta_p = ((z - 1) / scale)[:, None] ** np.arange(N + 1)[None, :]
+    Pr, Pi = ca.DM(zeta_p.real), ca.DM(zeta_p.imag)
+    den_r, den_i = ca.mtimes(Pr, den), ca.mtimes(Pi, den)
+    mag = den_r**2 + den_i**2
+    wv = ca.DM(w)
+    out_r, out_i = [], []
+    for i, (num, m) in enumerate(((num_v, shift_v), (num_t, shift_t))):
         nr, ni = ca.mtimes(Pr, num), ca.mtimes(Pi, num)
         dr, di, mg = (ca.repmat(v, 1, nu) for v in (den_r, den_i, mag))
         gr, gi = (nr * dr + ni * di) / mg, (ni * dr - nr * di) / mg
