@@ -2,7 +2,7 @@
 
     python benchmarks/bench_diagnose.py speed            # one diagnosis with a chain of three: 20 noise runs + a steady run (generator2)
     python benchmarks/bench_diagnose.py blind --cases 24 --seed 1 [--generator lab|generator2]
-                                          [--combos] [--outside] [--points] [--nulls N]
+                                          [--combos] [--outside] [--points] [--nulls N] [--jobs 2]
     python benchmarks/bench_diagnose.py datasets         # the shipped datasets
 
 The blind check prints its per-kind tables (singles top-1, nulls, combos exact set with
@@ -49,11 +49,11 @@ def bench_speed() -> None:
 
 
 def bench_blind(cases: int, seed: int, which: str, out: str | None, combos: bool, outside: bool, points: bool,
-                nulls: int) -> int:
+                nulls: int, jobs: int) -> int:
     gen = {"lab": lab_scenario, "generator2": generator2_scenario() if which == "generator2" else None}[which]
     t0 = time.perf_counter()
     res = run_blindcheck(cases, seed, scenario_generator=gen, progress=lambda s: print(s, file=sys.stderr),
-                         name=which, combos=combos, outside=outside, points=points, nulls=nulls)
+                         name=which, combos=combos, outside=outside, points=points, nulls=nulls, jobs=jobs)
     wall = time.perf_counter() - t0
     print(res.summary())
     j = res.to_json()
@@ -93,12 +93,13 @@ def main() -> int:
     b.add_argument("--outside", action="store_true")
     b.add_argument("--points", action="store_true")
     b.add_argument("--nulls", type=int, default=0)
+    b.add_argument("--jobs", type=int, default=2, help="worker processes (default 2: the quiet 2-core machine)")
     sub.add_parser("datasets")
     a = p.parse_args()
     if a.what == "speed":
         bench_speed()
     elif a.what == "blind":
-        return bench_blind(a.cases, a.seed, a.generator, a.output, a.combos, a.outside, a.points, a.nulls)
+        return bench_blind(a.cases, a.seed, a.generator, a.output, a.combos, a.outside, a.points, a.nulls, a.jobs)
     else:
         bench_datasets()
     return 0

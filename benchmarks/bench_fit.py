@@ -155,9 +155,9 @@ def bench_time():
 def bench_sampled():
     print("== sampled data: 6 simulated runs (ZOH inputs, 500 Hz) -> estimate_frf_arrays (LPM) -> fit, 1..100 Hz ==")
     thin, data = simulated_sampled_frf(compile=True)
-    for hold, aliases in ((None, 0), (0.002, 0), (0.002, 2)):
+    for hold in (None, 0.002):
         # the simulated velocities are instantaneous samples, not encoder differences
-        fit = FrequencyDomainFit(["K", "D", "tau"], hold=hold, aliases=aliases, velocity_average=False)
+        fit = FrequencyDomainFit(["K", "D", "tau"], hold=hold, velocity_average=False)
         t = time.perf_counter()
         fit.problem(data.freqs_hz, thin, OP)
         t_build = time.perf_counter() - t
@@ -166,7 +166,7 @@ def bench_sampled():
         t_fit = time.perf_counter() - t
         est = ", ".join(f"{n} {fit.params_[n]:.6g} +- {fit.se_[n]:.2g} (truth {SAMPLED_TRUTH[n]:g})"
                         for n in SAMPLED_TRUTH)
-        print(f"hold {hold}, aliases {aliases}: build {t_build:.1f} s, fit {t_fit * 1e3:.0f} ms; {est}; "
+        print(f"hold {hold} ({'exact sampled' if hold else 'continuous'}): build {t_build:.1f} s, fit {t_fit * 1e3:.0f} ms; {est}; "
               f"2 cost/dof {2 * fit.cost_ / fit.result_.dof:.3f}")
 
 

@@ -9,8 +9,7 @@ Each job runs in a fresh child process (its wall time and peak resident set are 
   structure ``--fit K,D,tau,sensor_lag,amplifier_lag``;
 * in one process: the automatic identification of DATASET, then of a second dataset on the same
   grid (``datasets/nominal-noise``): the engine is built once, so the second costs only its solves;
-* the baseline: the previous engine (`FrequencyDomainFit`, one CasADi build per structure, the
-  alias-series model), K, D, tau and then each lag by a likelihood-ratio test, as `identify` did.
+* the baseline: the previous engine (`FrequencyDomainFit`, one CasADi build per structure), K, D, tau and then each lag by a likelihood-ratio test, as `identify` did.
 
 ``--selection N`` also prints the structure-selection table of N cases (tests/selection_set.py:
 the lab and generator2, single effects and pairs, two operating points).
@@ -43,7 +42,7 @@ from tapeid.ident.frf import estimate_frf
 from tapeid.ident.identify import operating_point_of
 ds = load_dataset({dataset!r}); op = operating_point_of(ds); frf = estimate_frf(ds)
 def fit(names):
-    return FrequencyDomainFit(names, fmin=2.0, fmax=150.0, aliases=1, hold=1 / ds.sample_rate_hz).fit(frf, ds.plant, op).result_
+    return FrequencyDomainFit(names, fmin=2.0, fmax=150.0, hold=1 / ds.sample_rate_hz).fit(frf, ds.plant, op).result_
 chosen = ["K", "D", "tau"]; res = fit(chosen)
 for name in ("sensor_lag", "amplifier_lag"):
     trial = fit(chosen + [name])

@@ -7,7 +7,8 @@ import pytest
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident.fit import FitResult, FrequencyDomainFit, TimeDomainFit, tension_mode, whitening
-from tapeid.ident.fit_result import response_mode, sampled_response
+from tapeid.ident.fit_result import response_mode
+from tapeid.model.sampled import sampled_response
 from tapeid.ident.fit_time import TimeRecords
 from tapeid.ident.frf import FrequencyResponse
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim
@@ -159,7 +160,8 @@ def test_json_round_trip_and_fitted_linear_model(kdtau):
     # the mode as the fitted data show it (sampled data: the held inputs' half-sample delay included)
     hold = fit.result_.hold
     f_true, lag_true = response_mode(
-        (lambda f: sampled_response(lin, f, hold, 2)[:, 1, 0]) if hold else (lambda f: lin.frequency_response(f)[:, 1, 0]),
+        (lambda f: sampled_response(lin.A, lin.B, lin.C, lin.D, f, hold, lin.delay, lin.delay,
+                                     fit.result_.velocity_average)[:, 1, 0]) if hold else (lambda f: lin.frequency_response(f)[:, 1, 0]),
         249.0)
     assert doc["tension_mode_hz"] == pytest.approx(f_true, rel=0.01)
     assert doc["phase_lag_at_mode_deg"] == pytest.approx(lag_true, abs=1.0)

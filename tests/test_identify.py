@@ -13,7 +13,7 @@ import pytest
 from tapeid.commands import identify as identify_command
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.fit_result import sampled_response
+from tapeid.model.sampled import sampled_response
 from tapeid.ident.frf import estimate_frf
 from tapeid.ident.identify import identify, operating_point_of
 from tapeid.model import PlantParameters, TransportModel, linearise
@@ -52,7 +52,8 @@ def test_nominal_noise_instrumented_estimate_covers_the_true_response():
         warnings.simplefilter("ignore")
         frf = estimate_frf(ds)
     op = operating_point_of(ds)
-    true = sampled_response(linearise(TransportModel(), ds.plant, op), frf.freqs_hz, 1 / ds.sample_rate_hz, 2,
+    lin = linearise(TransportModel(), ds.plant, op)
+    true = sampled_response(lin.A, lin.B, lin.C, lin.D, frf.freqs_hz, 1 / ds.sample_rate_hz, lin.delay, lin.delay,
                             velocity_average=True)
     band = (frf.freqs_hz >= 2) & (frf.freqs_hz <= 100)
     for ch, (o, i) in (("u1->T", (1, 0)), ("u2->T", (1, 1))):

@@ -86,7 +86,7 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
         shutil.rmtree(work)
     res = run_blindcheck(args.cases, args.seed, workdir=work, progress=progress_for(args), keep=out is not None,
                          name=args.generator, combos=args.combos, outside=args.outside, points=args.points,
-                         nulls=args.nulls, scenario_generator=generator)
+                         nulls=args.nulls, scenario_generator=generator, jobs=args.jobs)
     report = res.to_json()
     if out is not None:
         write_json(out / "blindcheck.json", report)
@@ -111,6 +111,8 @@ def register(subparsers) -> None:
                                           "by default; --combos, --outside, --points change what is drawn.")
     b.add_argument("--cases", type=positive_int, default=24, help="number of datasets, at least 1 (default 24)")
     b.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
+    b.add_argument("--jobs", type=positive_int, default=1, metavar="N",
+                   help="worker processes (default 1; the scores do not depend on it)")
     b.add_argument("-o", "--output", help="folder for the cases and blindcheck.json (default: a temporary one)")
     add_json(b, "the scores")
     add_quiet(b)

@@ -34,6 +34,7 @@ import numpy as np
 from tapeid.control.design import ControllerDesign
 from tapeid.control.discretize import discretize
 from tapeid.errors import ParameterError
+from tapeid.model.sampled import delay_line_state_space, hold_factor, sampled_frequency_response, zoh_sample
 
 #: The paper's tension-loop crossover [rad/s] and phase margin [deg] (section III-B).
 PAPER_TENSION_CROSSOVER_RAD_S = 113.0
@@ -248,66 +249,6 @@ def frozen_state_space(model):
     return model.A[np.ix_(keep, keep)], model.B[keep], model.C[:, keep], model.D
 
 
-def zoh_sample(A: np.ndarray, B: np.ndarray, T: float, delay_s: float = 0.0):
-    """Exact zero-order-hold sample at period ``T`` [s] of ``x' = A x + B u(t - delay_s)``.
-
-    With ``delay_s = d T + tau'`` (``0 <= tau' < T``) the held input reaches the plant as
-    ``u[k-d-1]`` for the first ``tau'`` of each interval and ``u[k-d]`` for the rest, so
-    ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]`` with
-    ``Gamma0 = int_0^{T-tau'} e^{A s} ds B`` and ``Gamma1 = e^{A (T-tau')} int_0^{tau'} e^{A s} ds B``
-    (the modified z-transform; aliasing is included exactly). Returns ``(Phi, Gamma0, Gamma1, d,
-    d_direct)``, ``d_direct`` the samples of delay of a direct feedthrough (``u(kT - delay_s)`` is
-    ``u[k-d-1]`` when ``tau' > 0``).
-    """
-    from scipy.linalg import expm
-
-    n, m = B.shape
-    d = int(math.floor(delay_s / T + 1e-9))
-    tp = max(delay_s - d * T, 0.0)
-    if tp < 1e-12 * T:
-        tp = 0.0
-
-    def exp_int(t):
-        M = np.zeros((n + m, n + m))
-        M[:n, :n], M[:n, n:] = A * t, B * t
-        E = expm(M)
-        return E[:n, :n], E[:n, n:]
-
-    Phi, _ = exp_int(T)
-    P0, G0 = exp_int(T - tp)
-    G1 = P0 @ exp_int(tp)[1] if tp > 0 else np.zeros_like(G0)
-    return Phi, G0, G1, d, d + 1 if tp > 0 else d
-
-
-def delay_line_state_space(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int | None = None):
-    """Discrete ``(A, B, C, D)`` of ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]``,
-    ``y[k] = C x[k] + D u[k-d_direct]`` (`zoh_sample`; ``d_direct`` default ``d``), the past inputs
-    u[k-1] ... u[k-d-1] as states."""
-    n, m = Gamma0.shape
-    nq = m * (d + 1)  # past inputs u[k-1] ... u[k-d-1]
-    N = n + nq
-
-    def past(j):  # (matrix on the state, matrix on u) giving u[k-j]
-        if j == 0:
-            return np.zeros((m, N)), np.eye(m)
-        E = np.zeros((m, N))
-        E[:, n + m * (j - 1): n + m * j] = np.eye(m)
-        return E, np.zeros((m, m))
-
-    Ad, Bd = np.zeros((N, N)), np.zeros((N, m))
-    Ad[:n, :n] = Phi
-    for G, j in ((Gamma0, d), (Gamma1, d + 1)):
-        Ez, Eu = past(j)
-        Ad[:n] += G @ Ez
-        Bd[:n] += G @ Eu
-    Bd[n:n + m] = np.eye(m)
-    for j in range(1, d + 1):
-        Ad[n + m * j: n + m * (j + 1), n + m * (j - 1): n + m * j] = np.eye(m)
-    Ez, Eu = past(d if d_direct is None else d_direct)
-    Cd = np.hstack([C, np.zeros((C.shape[0], nq))]) + D @ Ez
-    return Ad, Bd, Cd, D @ Eu
-
-
 def zoh_plant(model, T: float, extra_delay_s: float = 0.0):
     """Exact zero-order-hold discretisation at period ``T`` [s] of a `LinearModel` and its input
     delay (plus ``extra_delay_s``): discrete ``(A, B, C, D)`` with the delayed inputs as states
@@ -317,16 +258,6 @@ def zoh_plant(model, T: float, extra_delay_s: float = 0.0):
     A, B, C, D = frozen_state_space(model)
     Phi, G0, G1, d, d_direct = zoh_sample(A, B, T, float(model.delay) + float(extra_delay_s))
     return delay_line_state_space(Phi, G0, G1, C, D, d, d_direct)
-
-
-def sampled_frequency_response(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int, T: float, w_rad_s) -> np.ndarray:
-    """The response at ``z = e^{jwT}`` of the sampled plant of `zoh_sample` (shape (nf, outputs,
-    inputs)): ``C (zI - Phi)^-1 (Gamma0 + Gamma1 z^-1) z^-d + D z^-d_direct``, without the delay
-    line's states (`delay_line_state_space` has the same response)."""
-    z = np.exp(1j * np.asarray(w_rad_s, float) * T)
-    M = z[:, None, None] * np.eye(Phi.shape[0])[None] - Phi[None]
-    X = np.linalg.solve(M, Gamma0[None] + Gamma1[None] / z[:, None, None])
-    return (C[None] @ X) * (z ** -d)[:, None, None] + D[None] * (z ** -d_direct)[:, None, None]
 
 
 def zoh_frequency_response(model, T: float, w_rad_s, extra_delay_s: float = 0.0) -> np.ndarray:
@@ -404,8 +335,7 @@ def loop_responses(plant, De: np.ndarray, design: ControllerDesign, *, discrete:
         G = zoh_frequency_response(plant, design.sample_time, w, extra_delay_s)
     D = G @ De
     if discrete and not exact and (hold if hold is not None else not sampled):
-        x = w * design.sample_time
-        D = D * ((1 - np.exp(-1j * x)) / (1j * x))[:, None, None]
+        D = D * hold_factor(w, design.sample_time)[:, None, None]
     if extra_delay_s and not exact:
         D = D * np.exp(-1j * w * extra_delay_s)[:, None, None]
     if discrete:

@@ -29,6 +29,7 @@ tension).
 
 from __future__ import annotations
 
+import multiprocessing
 import re
 import shutil
 import tempfile
@@ -43,7 +44,7 @@ import numpy as np
 from tapeid.control.design import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose.report import diagnose
-from tapeid.errors import ParameterError
+from tapeid.errors import ParameterError, SolverError
 from tapeid.lab.experiments import Lab, noise_injection
 
 #: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
@@ -396,14 +397,17 @@ def _score(index: int, seed: int, kind: str, effects: Mapping[str, Mapping], poi
 def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = None, workdir: Path | None = None,
                    progress: Callable[[str], None] | None = None, keep: bool = False,
                    name: str | None = None, *, combos: bool = False, outside: bool = False, points: bool = False,
-                   nulls: int = 0, scenario_generator: Callable | None = None) -> BlindCheck:
+                   nulls: int = 0, scenario_generator: Callable | None = None, jobs: int = 1) -> BlindCheck:
     """Generate, blind and diagnose ``n_cases`` datasets (plus ``nulls`` nominal ones); score the answers.
 
     ``generator``: ``generate(path, effect, params, seed)`` (single effects at the paper's point
     only); ``scenario_generator``: ``generate(path, scenario, seed)`` (every mode; default
     `lab_scenario`). ``workdir``: where the datasets go (a temporary folder, removed afterwards
-    unless ``keep``).
+    unless ``keep``). ``jobs``: worker processes (forked: the cases are independent, and the
+    result is the same for any number of them, in the order of the plan).
     """
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ParameterError(f"jobs = {jobs!r}; expected a whole number >= 1")
     if generator is not None and (combos or outside or points):
         raise ParameterError("combos, outside and points need a scenario generator (generate(path, scenario, seed))")
     if generator is None and scenario_generator is None:
@@ -420,34 +424,83 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
     plan += [nominal_scenario(rng, points) for _ in range(int(nulls))]
     seeds = [int(rng.integers(1, 2**31 - 1)) for _ in plan]
     total = len(plan)
+
+    def run_case(i: int) -> Case:
+        sc, case_seed = plan[i], seeds[i]
+        folder = root / f"case-{i:03d}"
+        if folder.exists():
+            shutil.rmtree(folder)
+        effects = sc["effects"]
+        if generator is not None:
+            (eff, params), = effects.items() if effects else (("none", {}),)
+            generator(folder, eff, dict(params), case_seed)
+        else:
+            scenario_generator(folder, sc, case_seed)
+        strip_truth(folder)
+        t0 = time.perf_counter()
+        d = diagnose(load_dataset(folder))
+        point = {k: sc[k] for k in ("speed", "tension", "thickness")}
+        return _score(i, case_seed, sc["kind"], effects, point, d, time.perf_counter() - t0)
+
+    def told(case: Case, done: int) -> None:
+        if progress:
+            progress(f"case {case.index + 1}/{total} ({done} done): truth {case.truth} -> "
+                     f"{'+'.join(case.chain) or case.best} (explained {str(case.explained).lower()}) "
+                     f"{'ok' if case.correct else 'BAD'} ({case.seconds:.1f} s)")
+
     try:
-        for i, (sc, case_seed) in enumerate(zip(plan, seeds)):
-            folder = root / f"case-{i:03d}"
-            if folder.exists():
-                shutil.rmtree(folder)
-            if progress:
-                progress(f"case {i + 1}/{total}: generating {sc['kind']} {sc['effects'] or 'none'}")
-            effects = sc["effects"]
-            if generator is not None:
-                (eff, params), = effects.items() if effects else (("none", {}),)
-                generator(folder, eff, dict(params), case_seed)
-            else:
-                scenario_generator(folder, sc, case_seed)
-            strip_truth(folder)
-            t0 = time.perf_counter()
-            d = diagnose(load_dataset(folder))
-            point = {k: sc[k] for k in ("speed", "tension", "thickness")}
-            case = _score(i, case_seed, sc["kind"], effects, point, d, time.perf_counter() - t0)
-            cases.append(case)
-            if progress:
-                progress(f"case {i + 1}/{total}: truth {case.truth} -> {'+'.join(case.chain) or case.best} "
-                         f"(explained {str(case.explained).lower()}) {'ok' if case.correct else 'BAD'} "
-                         f"({case.seconds:.1f} s)")
+        if jobs == 1 or total < 2:
+            for i in range(total):
+                if progress:
+                    progress(f"case {i + 1}/{total}: generating {plan[i]['kind']} {plan[i]['effects'] or 'none'}")
+                cases.append(run_case(i))
+                told(cases[-1], i + 1)
+        else:
+            cases = _in_workers(run_case, total, min(jobs, total), told)
     finally:
         if own and not keep:
             shutil.rmtree(root, ignore_errors=True)
     label = name or getattr(scenario_generator or generator, "__name__", "generator")
     return BlindCheck(tuple(cases), label)
+
+
+def _worker(run_case: Callable[[int], "Case"], tasks, results) -> None:
+    """A forked worker: cases by index from ``tasks`` until None, each result (or the error's
+    text) onto ``results``."""
+    while (i := tasks.get()) is not None:
+        try:
+            results.put((i, run_case(i), None))
+        except Exception as exc:  # reported by the parent, which stops the check
+            results.put((i, None, f"{type(exc).__name__}: {exc}"))
+
+
+def _in_workers(run_case: Callable[[int], "Case"], total: int, jobs: int,
+                told: Callable[["Case", int], None]) -> list["Case"]:
+    """``run_case`` for every index in ``jobs`` forked processes (the closure and the generator
+    are inherited, not pickled; only the results travel); the cases in index order."""
+    ctx = multiprocessing.get_context("fork")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for i in range(total):
+        tasks.put(i)
+    for _ in range(jobs):
+        tasks.put(None)
+    procs = [ctx.Process(target=_worker, args=(run_case, tasks, results), daemon=True) for _ in range(jobs)]
+    for proc in procs:
+        proc.start()
+    out: dict[int, Case] = {}
+    try:
+        while len(out) < total:
+            i, case, error = results.get()
+            if error is not None:
+                raise SolverError(f"blind check case {i + 1}/{total} failed in a worker: {error}")
+            out[i] = case
+            told(case, len(out))
+    finally:
+        for proc in procs:
+            if proc.is_alive() and len(out) < total:
+                proc.terminate()
+            proc.join()
+    return [out[i] for i in range(total)]
 
 
 def _lab_option(effect: str, params: Mapping[str, float]) -> list[str]:

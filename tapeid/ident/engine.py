@@ -80,6 +80,8 @@ UNITS: Mapping[str, str] = MappingProxyType({
     "transport_delay.tau": "s", "measurement_delay.tau": "s", "torque_mismatch.ratio": "-",
     "amplifier_lag.tau": "s", "sensor_lag.tau": "s",
 })
+#: IPOPT's iteration limit per solve.
+MAX_ITERATIONS = 150
 #: Points of the grid on which the cost is screened for the starts of a multimodal slot.
 SCREEN_POINTS = 41
 
@@ -231,7 +233,10 @@ class EngineProblem:
         Hm = lam_f * ca.mtimes(Jd.T, Jd) + con_hess(w, small, lam_g)
         hess = ca.Function("engine_hess", [w, par, lam_f, lam_g], [ca.triu(Hm)])
         opts = {"hess_lag": hess, "ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": 300, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-3,
+                # a fit from a warm start settles in < 100 iterations; beyond, IPOPT is cycling
+                # between the lobes of a delay's cost (a wrong structure far from the data):
+                # that trial is failed either way, and retried from other starts
+                "ipopt.max_iter": MAX_ITERATIONS, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-3,
                 # a selection needs the cost to ~1e-9 relative, not the gradient to 1e-8: stop
                 # once the cost has settled at an acceptable point
                 "ipopt.acceptable_iter": 2, "ipopt.acceptable_obj_change_tol": 1e-10,

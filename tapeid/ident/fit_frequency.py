@@ -17,8 +17,8 @@ of frequency); each frequency then costs a few multiply-adds with the numeric po
 That is 6x fewer operations than the per-frequency symbolic solve (66k against 368k for 204
 lines) and 15x faster to build; it agrees with `LinearModel.frequency_response` to ~1e-9
 relative (tested). States that influence neither the outputs nor other states (the reel angles)
-are dropped structurally. For sampled data with held inputs (``hold``) the model is the
-sampled-data response: the alias sum of the zero-order hold times G.
+are dropped structurally. For sampled data with held inputs (``hold``) the model is the exact
+sampled-data response of `tapeid.model.sampled` (the fitting engine's).
 
 Cost (frequency-domain ML for circular complex Gaussian errors of known covariance
 Cov_k = Cov(vec G_k)): ``V = sum_k r_k^H Cov_k^-1 r_k``, r_k = vec(G_meas - G_model) (column
@@ -40,13 +40,13 @@ from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import STATE_NAMES, Effect
+from tapeid.model.sampled import balancing, response_parts, squarings_for
 
 #: Points of the grid on which the cost is screened for starting values of the input delay.
 DELAY_GRID = 41
@@ -118,8 +118,7 @@ class _Problem:
     """The symbolic FD-ML problem for one model, fitted set, plant, operating point and frequency grid."""
 
     def __init__(self, model, fitted, p0, gain0, plant: PlantParameters, op: OperatingPoint, freqs_hz,
-                 max_iter: int, tol: float, hold: float | None = None, aliases: int = 0,
-                 velocity_average: bool = True):
+                 max_iter: int, tol: float, hold: float | None = None, velocity_average: bool = True):
         self.model, self.fitted, self.p0, self.gain0 = model, fitted, p0, gain0
         self.freqs = np.asarray(freqs_hz, float)
         nf = len(self.freqs)
@@ -150,37 +149,32 @@ class _Problem:
         self.g_scale = 1.0 / max(op.tension, 1e-6)
         g = g * self.g_scale
         tau = p[names.index(model.input_delay_parameter)] if model.input_delay_parameter else ca.SX(0)
-        # Balance and scale the (numeric, start-value) realisation: a fixed similarity transform,
-        # which leaves G unchanged and keeps the polynomial coefficients below well scaled.
+        # Balance the (numeric, start-value) realisation: a fixed similarity transform, which
+        # leaves G unchanged and keeps the polynomial coefficients below well scaled.
         w_start = np.concatenate([[q.start / q.scale for q in fitted], self.z_start])
         A_num = np.asarray(ca.Function("fdml_a0", [theta_s, z_s], [A])(w_start[:n_theta], w_start[n_theta:]))
-        _, (bal, _) = scipy.linalg.matrix_balance(A_num, permute=False, separate=True)
+        bal = balancing(A_num)
         omega0 = max(float(np.max(np.abs(np.linalg.eigvals(A_num)))), 1.0)
         T, Tinv = ca.DM(np.diag(bal)), ca.DM(np.diag(1.0 / bal))
-        As, Bs, Cs = Tinv @ A @ T / omega0, Tinv @ B / omega0, C @ T
-        # Sampled data with inputs held for `hold` seconds: the discrete frequency response is the
-        # alias sum G_d = sum_k h(w_k) G(j w_k) exp(-j w_k tau), w_k = w + k 2 pi/hold,
-        # h(w) = (1 - exp(-j w hold))/(j w hold) (zero-order hold), truncated at |k| <= aliases.
-        w_base = 2 * np.pi * self.freqs
-        ks = range(-aliases, aliases + 1) if hold else [0]
-        w_all = np.concatenate([w_base + k * 2 * np.pi / hold for k in ks]) if hold else w_base
-        h = (1 - np.exp(-1j * w_all * hold)) / (1j * w_all * hold) if hold else np.ones(len(w_all))
-        num_r, num_i, den_r, den_i = _rational(As, Bs, Cs, D, w_all / omega0)
-        # G = num/den (complex division), times exp(-j w tau), T row times the sensor gain.
-        mag = den_r**2 + den_i**2
-        Gr = (num_r * den_r + num_i * den_i) / mag
-        Gi = (num_i * den_r - num_r * den_i) / mag
-        wvec = ca.DM(w_all)
-        c, s = ca.cos(wvec * tau), ca.sin(wvec * tau)
-        Gr, Gi = Gr * c + Gi * s, Gi * c - Gr * s
-        # Velocities differenced from encoder angles over one sample (section II-A) are the mean
-        # of omega over the previous sample: the V rows see the same average once more.
-        hv = h * h if (hold and velocity_average) else h
-        cols = np.column_stack([hv, h, hv, h])  # vec order: u1->V, u1->T, u2->V, u2->T
-        hr, hi = ca.DM(cols.real), ca.DM(cols.imag)
-        Gr, Gi = hr * Gr - hi * Gi, hr * Gi + hi * Gr
-        Gr = sum(Gr[a * nf:(a + 1) * nf, :] for a in range(len(ks)))
-        Gi = sum(Gi[a * nf:(a + 1) * nf, :] for a in range(len(ks)))
+        if hold:
+            # the exact sampled-data response of held inputs (tapeid.model.sampled), its squarings
+            # for 16x the start's norm (a fitted lag or stiffness may move that far)
+            Ab, Bb, Cb = Tinv @ A @ T, Tinv @ B, C @ T
+            B_num = np.asarray(ca.Function("fdml_b0", [theta_s, z_s], [Bb])(w_start[:n_theta], w_start[n_theta:]))
+            Ab_num = np.diag(1 / bal) @ A_num @ np.diag(bal)
+            norm = 16 * np.abs(np.hstack([Ab_num, B_num])).sum(axis=0).max() * hold
+            Gr, Gi = response_parts(Ab, Bb, Cb, hold, tau, tau, self.freqs, squarings_for(norm),
+                                    min(omega0, 2.0 / hold), velocity_average)
+        else:
+            As, Bs, Cs = Tinv @ A @ T / omega0, Tinv @ B / omega0, C @ T
+            num_r, num_i, den_r, den_i = _rational(As, Bs, Cs, D, 2 * np.pi * self.freqs / omega0)
+            # G = num/den (complex division), times exp(-j w tau)
+            mag = den_r**2 + den_i**2
+            Gr = (num_r * den_r + num_i * den_i) / mag
+            Gi = (num_i * den_r - num_r * den_i) / mag
+            wvec = ca.DM(2 * np.pi * self.freqs)
+            c, s = ca.cos(wvec * tau), ca.sin(wvec * tau)
+            Gr, Gi = Gr * c + Gi * s, Gi * c - Gr * s
         row_gain = ca.horzcat(1, gain, 1, gain)  # vec order: u1->V, u1->T, u2->V, u2->T
         Gr = Gr * ca.repmat(row_gain, nf, 1)
         Gi = Gi * ca.repmat(row_gain, nf, 1)
@@ -333,13 +327,10 @@ class FrequencyDomainFit:
         Frequency band used [Hz].
     hold : float or None
         Sample period [s] of the zero-order hold of the inputs (default 2 ms, the paper's 500 Hz
-        controller; pass ``1/sample_rate_hz`` of the dataset). The model is then the sampled-data
-        response of the held inputs, ``sum_k h(w_k) G(j w_k)``, w_k = w + k 2 pi/hold, with the
-        zero-order hold h (a half-sample delay and a sinc droop) and ``aliases`` alias terms either
-        side, so that tau is the plant's own delay. None fits the continuous model (for an FRF
-        computed from a continuous model).
-    aliases : int
-        Alias terms |k| <= aliases kept in the sampled-data response (0: the hold only).
+        controller; pass ``1/sample_rate_hz`` of the dataset). The model is then the exact
+        sampled-data response of the held inputs (`tapeid.model.sampled`), so that tau is the
+        plant's own delay. None fits the continuous model (for an FRF computed from a continuous
+        model).
     velocity_average : bool
         With ``hold``: the measured velocities are encoder angles differenced over one sample
         (the paper's section II-A and the dataset format's ``omega``), i.e. the mean of omega
@@ -361,7 +352,7 @@ class FrequencyDomainFit:
     def __init__(self, parameters: Sequence[str] = ("K", "D", "tau"), effects: Sequence[Effect | str] = (),
                  effect_params: Mapping[str, float] | None = None, *, bounds: Mapping | None = None,
                  start: Mapping[str, float] | None = None, delay_starts: Sequence[float] | None = None, n_delay_starts: int = 2,
-                 fmin: float = 0.0, fmax: float = math.inf, hold: float | None = 0.002, aliases: int = 2,
+                 fmin: float = 0.0, fmax: float = math.inf, hold: float | None = 0.002,
                  velocity_average: bool = True, max_iter: int = 200,
                  tol: float = 1e-8):
         self.parameters = tuple(parameters) if not isinstance(parameters, str) else parameters
@@ -374,9 +365,7 @@ class FrequencyDomainFit:
         self.fmin, self.fmax = fmin, fmax
         if hold is not None and not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold > 0):
             raise ParameterError(f"hold = {hold!r} s; expected the sample period of the held inputs or None")
-        if not (isinstance(aliases, int) and 0 <= aliases <= 50):
-            raise ParameterError(f"aliases = {aliases!r}; expected an integer in [0, 50]")
-        self.hold, self.aliases = hold, aliases
+        self.hold = hold
         self.velocity_average = bool(velocity_average)
         self.max_iter, self.tol = max_iter, tol
         self._cache: tuple | None = None
@@ -399,8 +388,7 @@ class FrequencyDomainFit:
             if len(freqs) * 8 <= len(fitted):
                 raise ParameterError(f"{len(freqs)} frequencies cannot determine {len(fitted)} parameters")
             self._cache = (key, _Problem(model, fitted, p0, gain0, plant, operating_point, freqs,
-                                         self.max_iter, self.tol, self.hold, self.aliases,
-                                         self.velocity_average))
+                                         self.max_iter, self.tol, self.hold, self.velocity_average))
         return self._cache[1]
 
     def _select(self, frf):
@@ -471,7 +459,7 @@ class FrequencyDomainFit:
         return FitResult(tuple(q.name for q in prob.fitted), theta, se, tuple(q.unit for q in prob.fitted), cov,
                          float(cost), prob.n_res - prob.n_theta, status, fitted_plant, effect_params,
                          tuple(e.name for e in prob.model.effects), gain, op, "frequency", self.hold,
-                         self.aliases if self.hold else 0, bool(self.hold) and self.velocity_average)
+                         bool(self.hold) and self.velocity_average)
 
     # ------------------------------------------------------------------ Cramer-Rao
     def fisher_information(self, freqs_hz, covariance, plant: PlantParameters, operating_point: OperatingPoint,

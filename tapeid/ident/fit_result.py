@@ -206,15 +206,11 @@ class FitResult:
         ``"frequency"`` or ``"time"``.
     hold : float or None
         Zero-order-hold period [s] of the sampled-data model the FRF was fitted with (None:
-        continuous); see `frequency_response`.
-    aliases : int
-        Alias terms either side used with ``hold``.
+        continuous); see `frequency_response`. The sampled-data model is the exact one of
+        `tapeid.model.sampled`.
     velocity_average : bool
         The V rows were modelled as encoder-differenced velocities (the mean over the previous
         sample; see `FrequencyDomainFit`).
-    exact_sampling : bool
-        The sampled-data model was the exact one (`tapeid.model.sampled`, the fitting engine's)
-        rather than an alias series of ``aliases`` terms.
     se_fisher, se_runs : ndarray or None
         The standard error from the Fisher information and from the scatter between runs
         (delete-one-run jackknife; NaN where it could not be formed); ``se`` is the larger.
@@ -237,9 +233,7 @@ class FitResult:
     operating_point: OperatingPoint
     method: str = "frequency"
     hold: float | None = None
-    aliases: int = 0
     velocity_average: bool = False
-    exact_sampling: bool = False
     se_fisher: np.ndarray | None = None
     se_runs: np.ndarray | None = None
     at_bound: tuple[bool, ...] = ()
@@ -305,15 +299,12 @@ class FitResult:
     def frequency_response(self, freqs_hz, sampled: bool = True) -> np.ndarray:
         """G (nf, 2, 2) of the fitted model as the fit compared it with the data.
 
-        With ``sampled`` and a ``hold``, the sampled-data response of held inputs
-        (`sampled_response`); otherwise the continuous G(j w) exp(-j w tau).
+        With ``sampled`` and a ``hold``, the exact sampled-data response of held inputs
+        (`PlantModel.response`); otherwise the continuous G(j w) exp(-j w tau).
         """
-        if self.exact_sampling:
-            return self.plant_model().response(freqs_hz, sampled=sampled)
-        lin = self.linear_model()
         if sampled and self.hold:
-            return sampled_response(lin, freqs_hz, self.hold, self.aliases, self.velocity_average)
-        return lin.frequency_response(freqs_hz)
+            return self.plant_model().response(freqs_hz, sampled=True)
+        return self.linear_model().frequency_response(freqs_hz)
 
     def tension_mode(self, f_max: float = 250.0, channel: tuple[int, int] = (1, 0)) -> tuple[float, float]:
         """``(f_mode [Hz], phase lag [deg])`` of the fitted model at its operating point.
@@ -358,9 +349,8 @@ class FitResult:
             "method": self.method,
             "covariance": self.covariance.tolist(),
             "hold": self.hold,
-            "aliases": int(self.aliases),
             "velocity_average": bool(self.velocity_average),
-            "sampling": "exact" if self.exact_sampling else "alias",
+            "sampling": "exact" if self.hold else "continuous",
             "model": model,
         }
 
@@ -395,32 +385,8 @@ class FitResult:
         return cls(names, np.asarray(values), np.asarray(se), units, cov, cost, int(doc.get("dof", 0)), status,
                    plant, effect_params, effects, float(model.get("tension_gain", 1.0)), op,
                    str(doc.get("method", "frequency")),
-                   None if doc.get("hold") is None else float(doc["hold"]), int(doc.get("aliases", 0)),
-                   bool(doc.get("velocity_average", False)), doc.get("sampling") == "exact",
-                   np.asarray(se_fisher), np.asarray(se_runs), at_bound)
-
-
-def sampled_response(lin: LinearModel, freqs_hz, hold: float, aliases: int = 2,
-                     velocity_average: bool = False) -> np.ndarray:
-    """Sampled-data response (nf, 2, 2) of ``lin`` driven by inputs held for ``hold`` seconds.
-
-    ``sum_{|k| <= aliases} h(w_k) G(j w_k) exp(-j w_k tau)``, w_k = w + k 2 pi/hold, with the
-    zero-order hold ``h(w) = (1 - exp(-j w hold))/(j w hold)``: the model `FrequencyDomainFit`
-    fits when ``hold`` is set (the same formula, numerically). ``velocity_average``: the V row
-    (output 0) is an encoder-differenced velocity, the mean over the previous sample, and carries
-    ``h`` once more.
-    """
-    f = np.asarray(freqs_hz, dtype=float)
-    out = np.zeros((len(f), lin.C.shape[0], lin.B.shape[1]), dtype=complex)
-    for k in range(-aliases, aliases + 1):
-        fk = f + k / hold
-        wT = 2 * np.pi * fk * hold
-        h = (1 - np.exp(-1j * wT)) / (1j * wT)
-        g = h[:, None, None] * transfer_matrix(lin.A, lin.B, lin.C, lin.D, fk, lin.delay)
-        if velocity_average:
-            g[:, 0, :] *= h[:, None]
-        out += g
-    return out
+                   None if doc.get("hold") is None else float(doc["hold"]),
+                   bool(doc.get("velocity_average", False)), np.asarray(se_fisher), np.asarray(se_runs), at_bound)
 
 
 def response_mode(response, f_max: float, f_low: float = 0.1) -> tuple[float, float]:

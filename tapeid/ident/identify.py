@@ -220,8 +220,8 @@ def _result(problem: EngineProblem, data: ProblemData, sol: Solution, members: S
     pm = plant_model_of(sol, data.plant, op, hold, problem.velocity_average, members)
     return FitResult(tuple(display_name(s) for s in from_slots), values, se, tuple(UNITS[s] for s in from_slots),
                      cov, float(sol.cost), problem.n_res - len(from_slots), sol.status, pm.plant, dict(pm.values),
-                     tuple(pm.effects), pm.tension_gain, op, "frequency", hold, 0, problem.velocity_average,
-                     True, se_f, se_r, tuple(at_bound))
+                     tuple(pm.effects), pm.tension_gain, op, "frequency", hold, problem.velocity_average,
+                     se_f, se_r, tuple(at_bound))
 
 
 def leave_one_out(problem: EngineProblem, data: ProblemData, dataset: Dataset, estimator: str,

@@ -178,6 +178,84 @@ def response_on_grid(den, num_v, num_t, shift_v, shift_t, freqs_hz, hold: float,
     return re, im
 
 
+# ---------------------------------------------------------------- the discrete state space
+
+def hold_factor(w_rad_s, T: float) -> np.ndarray:
+    """The zero-order hold ``(1 - e^{-j w T})/(j w T)`` (magnitude sinc(wT/2), phase -wT/2): the
+    held input's fundamental, for a response known only on a grid (its aliases neglected)."""
+    x = np.asarray(w_rad_s, dtype=float) * T
+    return (1 - np.exp(-1j * x)) / (1j * x)
+
+
+
+def zoh_sample(A: np.ndarray, B: np.ndarray, T: float, delay_s: float = 0.0):
+    """Exact zero-order-hold sample at period ``T`` [s] of ``x' = A x + B u(t - delay_s)``.
+
+    With ``delay_s = d T + tau'`` (``0 <= tau' < T``) the held input reaches the plant as
+    ``u[k-d-1]`` for the first ``tau'`` of each interval and ``u[k-d]`` for the rest, so
+    ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]`` with
+    ``Gamma0 = int_0^{T-tau'} e^{A s} ds B`` and ``Gamma1 = e^{A (T-tau')} int_0^{tau'} e^{A s} ds B``
+    (the modified z-transform; aliasing is included exactly). Returns ``(Phi, Gamma0, Gamma1, d,
+    d_direct)``, ``d_direct`` the samples of delay of a direct feedthrough (``u(kT - delay_s)`` is
+    ``u[k-d-1]`` when ``tau' > 0``).
+    """
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n, m = B.shape
+    d = int(math.floor(delay_s / T + 1e-9))
+    tp = max(delay_s - d * T, 0.0)
+    if tp < 1e-12 * T:
+        tp = 0.0
+    squarings = squarings_for(np.abs(np.hstack([A, B])).sum(axis=0).max() * T)
+
+    def exp_int(t):  # (e^{A t}, int_0^t e^{A s} ds B): the one hold of this module
+        P, G = hold_blocks(ca.DM(A), ca.DM(B), t, squarings)
+        return np.eye(n) + np.asarray(P), np.asarray(G)
+
+    Phi, _ = exp_int(T)
+    P0, G0 = exp_int(T - tp)
+    G1 = P0 @ exp_int(tp)[1] if tp > 0 else np.zeros_like(G0)
+    return Phi, G0, G1, d, d + 1 if tp > 0 else d
+
+
+def delay_line_state_space(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int | None = None):
+    """Discrete ``(A, B, C, D)`` of ``x[k+1] = Phi x[k] + Gamma0 u[k-d] + Gamma1 u[k-d-1]``,
+    ``y[k] = C x[k] + D u[k-d_direct]`` (`zoh_sample`; ``d_direct`` default ``d``), the past inputs
+    u[k-1] ... u[k-d-1] as states."""
+    n, m = Gamma0.shape
+    nq = m * (d + 1)  # past inputs u[k-1] ... u[k-d-1]
+    N = n + nq
+
+    def past(j):  # (matrix on the state, matrix on u) giving u[k-j]
+        if j == 0:
+            return np.zeros((m, N)), np.eye(m)
+        E = np.zeros((m, N))
+        E[:, n + m * (j - 1): n + m * j] = np.eye(m)
+        return E, np.zeros((m, m))
+
+    Ad, Bd = np.zeros((N, N)), np.zeros((N, m))
+    Ad[:n, :n] = Phi
+    for G, j in ((Gamma0, d), (Gamma1, d + 1)):
+        Ez, Eu = past(j)
+        Ad[:n] += G @ Ez
+        Bd[:n] += G @ Eu
+    Bd[n:n + m] = np.eye(m)
+    for j in range(1, d + 1):
+        Ad[n + m * j: n + m * (j + 1), n + m * (j - 1): n + m * j] = np.eye(m)
+    Ez, Eu = past(d if d_direct is None else d_direct)
+    Cd = np.hstack([C, np.zeros((C.shape[0], nq))]) + D @ Ez
+    return Ad, Bd, Cd, D @ Eu
+
+
+def sampled_frequency_response(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int, T: float, w_rad_s) -> np.ndarray:
+    """The response at ``z = e^{jwT}`` of the sampled plant of `zoh_sample` (shape (nf, outputs,
+    inputs)): ``C (zI - Phi)^-1 (Gamma0 + Gamma1 z^-1) z^-d + D z^-d_direct``, without the delay
+    line's states (`delay_line_state_space` has the same response)."""
+    z = np.exp(1j * np.asarray(w_rad_s, float) * T)
+    M = z[:, None, None] * np.eye(Phi.shape[0])[None] - Phi[None]
+    X = np.linalg.solve(M, Gamma0[None] + Gamma1[None] / z[:, None, None])
+    return (C[None] @ X) * (z ** -d)[:, None, None] + D[None] * (z ** -d_direct)[:, None, None]
+
+
 def balancing(A: np.ndarray) -> np.ndarray:
     """Diagonal similarity scaling d (x = diag(d) x_b) that balances ``A``: the same response, better conditioned."""
     _, (scale, _) = scipy.linalg.matrix_balance(np.asarray(A, float), permute=False, separate=True)

@@ -71,6 +71,13 @@ def rk4(ode: ca.Function, x, u, p, h, n: int):
     return x
 
 
+#: Compiler flags of the one-sample sensitivity step: the Jacobian of four RK4 substeps times
+#: the sensitivity is ~15,000 operations a sample, 10x faster compiled than in CasADi's virtual
+#: machine; -O1 compiles it in a few seconds (once per model structure, cached on disk), -O3
+#: would take several times longer for little more.
+SENSITIVITY_FLAGS = ("-O1",)
+
+
 class Simulator:
     """Fixed-step simulator of a `TransportModel` at sample period ``sample_time``.
 
@@ -264,19 +271,19 @@ class Simulator:
         u = np.asarray(u, dtype=float)
         p = np.asarray(p, dtype=float)
         nx = self.model.n_states
-        if self._sensitivity is None:
-            x = ca.SX.sym("x", nx)
-            S = ca.SX.sym("S", nx, nx)
-            u_prev, u_now, q, frac = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
-            x_next, y = self.sample(x, u_prev, u_now, q, frac)
-            step = ca.Function("tapeid_sensitivity_sample", [x, S, u_prev, u_now, q, frac],
-                               [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1)],
-                               {"cse": True})
-            self._sensitivity = step
         u_prev, u_now, frac = self._delayed_inputs(u, p)
         N = len(u)
         if self.model.output_delay_parameter is not None:
             return self._delayed_output_sensitivity(x0, u_prev, u_now, p, frac)
+        if self._sensitivity is None:
+            x = ca.SX.sym("x", nx)
+            S = ca.SX.sym("S", nx, nx)
+            up, un, q, fr = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
+            x_next, y = self.sample(x, up, un, q, fr)
+            step = ca.Function("tapeid_sensitivity_sample", [x, S, up, un, q, fr],
+                               [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1)],
+                               {"cse": True})
+            self._sensitivity = compiled(step, SENSITIVITY_FLAGS)
         if N not in self._sensitivity_records:  # one chain per record length, as record_function
             self._sensitivity_records[N] = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
         _, _, dY = self._sensitivity_records[N](x0, np.eye(nx), u_prev.T, u_now.T,
@@ -296,6 +303,7 @@ class Simulator:
             step = ca.Function("tapeid_measured_sensitivity_sample", [x, S, up, un, q, fr, g],
                                [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1),
                                 ca.reshape(ca.jacobian(T_g, x) @ S, nx, 1)], {"cse": True})
+            step = compiled(step, SENSITIVITY_FLAGS)
             self._sensitivity_records[key] = step.mapaccum("tapeid_measured_sensitivity_record", N, 2)
         _, b = self.output_delay_split(p)
         _, _, dY, dTg = self._sensitivity_records[key](x0, np.eye(nx), u_prev.T, u_now.T,

@@ -22,6 +22,7 @@ from tapeid.errors import ParameterError
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
+from tapeid.model.sampled import hold_factor
 from tapeid.model.simulate import Simulator
 
 
@@ -93,5 +94,4 @@ def simulated_frequency_response(
             du = U[1 + j * nf + k, win, j] - u0[j]
             G[k, :, j] = (e @ dy) / (e @ du)
     w = 2 * np.pi * f_used
-    hold = (1 - np.exp(-1j * w * sample_time)) / (1j * w * sample_time)
-    return f_used, G / hold[:, None, None]
+    return f_used, G / hold_factor(w, sample_time)[:, None, None]

@@ -159,7 +159,7 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
               f"{p.num(b + 'fit|delay|value')}; tension mode at {p.num(b + 'fit|tension_mode_hz|value')} with a "
               f"u1->T phase lag of {p.num(b + 'fit|phase_lag_at_mode_deg|value')} there."
               + (f" The model is compared with the data as sampled: inputs held for {p.num(b + 'fit|hold|value')} "
-                 f"(zero-order hold) with {p.num(b + 'fit|aliases|value')} alias terms either side."
+                 f"(zero-order hold; the exact sampled-data response, delays and encoder averaging included)."
                  if fit.get("hold") else "") + "</p>")
         p.add("<h2>Residual checks</h2>")
         rows = [[esc(ch), p.num(f"{b}residuals|{ch}|inside_95|value"), p.num(f"{b}residuals|{ch}|normalised_rms|value")]

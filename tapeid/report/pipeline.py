@@ -364,7 +364,7 @@ def identify(ctx: Context) -> StageOutput:
             notes.append(failed_trial_message(t))
     lin = res.linear_model()
     band = frf.select(s.fmin_hz, s.fmax_hz)
-    g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: hold, aliases, encoders
+    g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
     residuals = {}
     for ch in band.channels:
         o, i = band._loc(ch)
@@ -389,7 +389,7 @@ def identify(ctx: Context) -> StageOutput:
                 "solver_status": fj["solver_status"],
                 "band": {"f_min": q(s.fmin_hz, "Hz"), "f_max": q(s.fmax_hz, "Hz")},
                 "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
-                "hold": q(res.hold, "s") if res.hold else None, "aliases": count(res.aliases),
+                "hold": q(res.hold, "s") if res.hold else None, "sampling": fj.get("sampling"),
                 "selection": fj.get("selection", []),
                 "structure": fj.get("structure", []),
                 "automatic_structure": fj.get("automatic_structure"),
