@@ -49,9 +49,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from types import MappingProxyType
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from types import MappingProxyType
 
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -255,7 +255,7 @@ class EngineProblem:
 
     # ------------------------------------------------------------------ data
     def data(self, g_meas: np.ndarray, covariance: np.ndarray, plant: PlantParameters,
-             op: OperatingPoint) -> "ProblemData":
+             op: OperatingPoint) -> ProblemData:
         """The NLP parameters for one FRF (nf, 2, 2) with covariance (nf, 4, 4) of a dataset."""
         if len(g_meas) != len(self.freqs):
             raise ParameterError(f"the FRF has {len(g_meas)} lines; this problem was built for {len(self.freqs)}")
@@ -274,7 +274,7 @@ class EngineProblem:
         return ProblemData(np.concatenate([head, scales, fixed, opv, z_scale]), scales, z_nom / z_scale, plant, op,
                            _stack(g_meas), q)
 
-    def with_response(self, data: "ProblemData", g_meas: np.ndarray, covariance: np.ndarray) -> "ProblemData":
+    def with_response(self, data: ProblemData, g_meas: np.ndarray, covariance: np.ndarray) -> ProblemData:
         """``data`` with another FRF and covariance on the same grid (the same dataset's runs)."""
         q = whitening(covariance)
         head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
@@ -282,7 +282,7 @@ class EngineProblem:
                            data.op, _stack(g_meas), q)
 
     # ------------------------------------------------------------------ solving
-    def solve(self, data: "ProblemData", start: Mapping[str, float], free: Sequence[str],
+    def solve(self, data: ProblemData, start: Mapping[str, float], free: Sequence[str],
               z_start: np.ndarray | None = None) -> Solution:
         """Fit the ``free`` slots from ``start`` (every slot's value; held slots stay there)."""
         plant = data.plant
@@ -306,7 +306,7 @@ class EngineProblem:
         return Solution(theta, wv[self.n_theta:], float(sol["f"]), str(stats["return_status"]),
                         int(stats.get("iter_count", -1)), tuple(free))
 
-    def screen(self, data: "ProblemData", base: Solution, slot: str, n_best: int = 2,
+    def screen(self, data: ProblemData, base: Solution, slot: str, n_best: int = 2,
                below: float = math.inf) -> list[float]:
         """The lowest local minima of the cost along ``slot`` (others at ``base``): starts of a
         multimodal slot (a delay's phase wraps every 1/f). Only minima whose cost is below
@@ -326,7 +326,7 @@ class EngineProblem:
         order = np.argsort(cost[is_min])
         return [float(v) for v, c in zip(grid[is_min][order][:n_best], cost[is_min][order][:n_best]) if c < below]
 
-    def fisher(self, sol: Solution, data: "ProblemData") -> np.ndarray:
+    def fisher(self, sol: Solution, data: ProblemData) -> np.ndarray:
         """F = J^T J of the free slots in physical units, J = d eps/d theta through the trim."""
         w = np.concatenate([sol.theta / data.scales, sol.z])
         e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.jacobians(w, data.vector))
@@ -335,8 +335,8 @@ class EngineProblem:
         J = J[:, idx] / data.scales[idx][None, :]
         return J.T @ J
 
-    def jackknife_estimates(self, sol: Solution, data: "ProblemData",
-                            replicates: Sequence["ProblemData"]) -> np.ndarray:
+    def jackknife_estimates(self, sol: Solution, data: ProblemData,
+                            replicates: Sequence[ProblemData]) -> np.ndarray:
         """(M, n_free): the free slots after one Gauss-Newton step from ``sol`` on each replicate.
 
         From the optimum on all runs, one step on the data without one run is the delete-one
@@ -360,7 +360,7 @@ class EngineProblem:
             out.append(sol.theta[idx] + step * data.scales[idx])
         return np.asarray(out)
 
-    def model_response(self, sol: Solution, data: "ProblemData") -> np.ndarray:
+    def model_response(self, sol: Solution, data: ProblemData) -> np.ndarray:
         """The fitted model's sampled response (nf, 2, 2) on the grid, as the cost saw it."""
         w = np.concatenate([sol.theta / data.scales, sol.z])
         ri = np.asarray(self.response(w, data.vector))  # (8, nf)

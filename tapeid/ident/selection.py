@@ -33,9 +33,9 @@ decision.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
