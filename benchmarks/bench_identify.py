@@ -81,6 +81,7 @@ def cli(args: list[str]) -> str:
 def selection_table(n: int, seed: int) -> None:
     sys.path.insert(0, str(ROOT / "tests"))
     import selection_set as S  # noqa: E402  (the tests' case maker)
+
     from tapeid.ident.identify import identify
 
     scores = []

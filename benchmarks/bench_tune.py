@@ -38,11 +38,9 @@ from tapeid.errors import ParameterError, SolverError
 from tapeid.tune.convex import convex_tune
 from tapeid.tune.nlp import TuningNLP
 from tapeid.tune.plant import load_fit
-from tapeid.tune.spec import load_spec
+from tapeid.tune.spec import load_spec, spec_from_dict
 from tapeid.tune.structure import apply
-from tapeid.tune.spec import spec_from_dict
-from tapeid.tune.tuner import (consistent_start, detuned_starts, objective_crossover, plant_set_for, tune,
-                               velocity_in_range)
+from tapeid.tune.tuner import consistent_start, detuned_starts, objective_crossover, plant_set_for, tune, velocity_in_range
 from tapeid.tune.verify import verify
 
 SPEC = Path(__file__).resolve().parents[1] / "design" / "tune.toml"

@@ -14,7 +14,7 @@ import argparse
 import json
 import re
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from tapeid import __version__
 from tapeid.commands import diagnose as diagnose_command

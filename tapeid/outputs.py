@@ -24,8 +24,8 @@ import errno
 import hashlib
 import json
 import os
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping
 
 from tapeid.atomic import file_mode, write_text
 from tapeid.errors import OutputError

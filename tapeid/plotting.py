@@ -9,7 +9,8 @@ methods ``magnitude_db``, ``phase_deg``, ``bounds95``, ``channel``).
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure

@@ -12,8 +12,18 @@ import pytest
 
 from tapeid.commands.diagnose import register
 from tapeid.data import load_dataset, write_dataset
-from tapeid.diagnose.blindcheck import (DELAYS, OPERATING_RANGES, OUTSIDE_RANGES, RANGES, THICKNESSES, draw_scenario,
-                                        generator2_scenario, lab_scenario, nominal_scenario, run_blindcheck)
+from tapeid.diagnose.blindcheck import (
+    DELAYS,
+    OPERATING_RANGES,
+    OUTSIDE_RANGES,
+    RANGES,
+    THICKNESSES,
+    draw_scenario,
+    generator2_scenario,
+    lab_scenario,
+    nominal_scenario,
+    run_blindcheck,
+)
 from tapeid.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import pytest
 import websocket
-
 from test_report import make_dataset, run_cli
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")

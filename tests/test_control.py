@@ -150,9 +150,8 @@ def test_bad_design_files_are_refused_naming_file_and_key(tmp_path, old, new, ex
 @pytest.mark.parametrize("block, key", [(None, "velocity_loop"), (None, "friction_bias"), ("tension_loop", "section"),
                                         ("radius", "min_tension_n")])
 def test_missing_blocks_are_named(tmp_path, block, key):
-    import tomllib
-
     import tomli_w
+    import tomllib
 
     data = tomllib.loads(PAPER.read_text())
     del (data if block is None else data[block])[key]

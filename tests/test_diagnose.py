@@ -16,16 +16,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from generator2 import make_dataset
+from test_diagnose_schema import check_report
+from test_report import make_dataset as report_make_dataset
+
 from tapeid.commands.diagnose import EXIT_INADEQUATE, register
 from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose import diagnose
 from tapeid.diagnose.blindcheck import run_blindcheck, strip_truth
 from tapeid.diagnose.evidence import gather
 from tapeid.diagnose.which import which
-from test_report import make_dataset as report_make_dataset
-from test_diagnose_schema import check_report
 
 ROOT = Path(__file__).resolve().parents[1]
 DATASETS = ROOT / "datasets"

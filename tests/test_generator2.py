@@ -6,14 +6,25 @@ The generator shares no code with tapeid; neither does this test.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-from generator2 import (LIBRARY_RANGES, N_SAMPLES, N_STEADY, OPERATING_RANGES, OUTSIDE_RANGES, RANGES, TABLE_II,
-                        THICKNESSES, make_dataset, make_scenario, random_case, random_scenario)
+import tomllib
+from generator2 import (
+    LIBRARY_RANGES,
+    N_SAMPLES,
+    N_STEADY,
+    OPERATING_RANGES,
+    OUTSIDE_RANGES,
+    RANGES,
+    TABLE_II,
+    THICKNESSES,
+    make_dataset,
+    make_scenario,
+    random_case,
+    random_scenario,
+)
 
 REQUIRED = ("t", "u1", "u2", "omega1", "omega2", "T")
 FS = 500.0

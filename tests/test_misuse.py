@@ -124,7 +124,9 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": str(ROOT)}).stdout
     assert out.strip() == "[]"
-    from tapeid.commands import identify as identify_cmd, lab as lab_cmd, report as report_cmd
+    from tapeid.commands import identify as identify_cmd
+    from tapeid.commands import lab as lab_cmd
+    from tapeid.commands import report as report_cmd
     from tapeid.ident.identify import DEFAULT_BAND_HZ
     from tapeid.lab.experiments import EXPERIMENTS
     from tapeid.lab.faults import FAULTS
@@ -206,10 +208,10 @@ def test_lab_overwrite_replaces_its_own_dataset_and_never_deletes_a_users_file(c
 
 
 def test_output_modes_follow_the_umask(tmp_path):
+    import numpy as np
+
     from tapeid.control.design import load_design, save_design
     from tapeid.data import write_dataset
-
-    import numpy as np
 
     t = np.arange(64) / 500.0
     cols = {"t": t, "u1": 0 * t, "u2": 0 * t, "omega1": 0 * t + 1, "omega2": 0 * t - 1, "T": 0 * t + 0.28}

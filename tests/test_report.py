@@ -25,25 +25,21 @@ from tapeid.commands import report as report_cmd
 from tapeid.data import load_dataset, write_dataset
 from tapeid.data.matlab import load_mat_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.fit import tension_mode
+from tapeid.ident.fit import FitResult, tension_mode
 from tapeid.ident.frf import estimate_frf
 from tapeid.model.effects import make_effects
 from tapeid.model.linearize import linearise
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
-from tapeid.report import Settings, Stage, StageOutput, run_batch
-from tapeid.report import export, index
-from tapeid.report.html import render_index, render_report
-from tapeid.report.pdf import render_pdf
-from tapeid.report.pipeline import failed_trial_message
-from tapeid.report.summary import build_summary, param_text, where_rows
-from tapeid.report.writer import with_summary
+from tapeid.report import Settings, Stage, StageOutput, export, index, run_batch
 from tapeid.report.batch import STATE_FILE, discover, ignored_files
-from tapeid.ident.fit import FitResult
-from tapeid.report.html import Page, _tune_section, fmt, resolve
-from tapeid.report.pipeline import Context, count, q, validate
+from tapeid.report.html import Page, _tune_section, fmt, render_index, render_report, resolve
+from tapeid.report.pdf import render_pdf
+from tapeid.report.pipeline import Context, count, failed_trial_message, q, validate
 from tapeid.report.pipeline import tune as tune_stage
 from tapeid.report.progress import Progress
+from tapeid.report.summary import build_summary, param_text, where_rows
+from tapeid.report.writer import with_summary
 
 FS = 500.0
 TAU = 0.004

@@ -13,11 +13,11 @@ import time
 import warnings
 from pathlib import Path
 
+import generator2
 import numpy as np
 import pytest
-
-import generator2
 import selection_set as S
+
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError

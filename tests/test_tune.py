@@ -145,8 +145,8 @@ def test_sampled_plant_state_space_matches_its_frequency_response(plants):
     assert np.max(np.abs(H - p.frequency_response(w))) < 1e-12
     # the hold adds half a sample of delay at low frequency: d22 lags the continuous (frozen-radius)
     # model with its delay by w T / 2 = 1 mrad at 1 rad/s
-    from tapeid.model.linearize import transfer_matrix
     from tapeid.control.loops import FROZEN_STATES
+    from tapeid.model.linearize import transfer_matrix
     lin = p.continuous
     keep = [i for i, s in enumerate(lin.state_names) if s not in FROZEN_STATES]
     g = transfer_matrix(lin.A[np.ix_(keep, keep)], lin.B[keep] @ p.De, lin.C[:, keep], lin.D,

@@ -2,6 +2,7 @@
 from pathlib import Path
 
 import nbformat as nbf
+
 nb = nbf.v4.new_notebook()
 md = nbf.v4.new_markdown_cell; code = nbf.v4.new_code_cell
 nb.cells = [

@@ -95,8 +95,7 @@ def cmd_excite(args: argparse.Namespace) -> int:
     from tapeid import outputs
     from tapeid.atomic import write_bytes, write_text
     from tapeid.control.design import load_design
-    from tapeid.ident.excitation import design_multisine
-    from tapeid.ident.excitation import plant_model_of
+    from tapeid.ident.excitation import design_multisine, plant_model_of
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:

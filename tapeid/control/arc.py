@@ -38,8 +38,8 @@ gains); `automatic_arc` schedules ``phi_i = psi_i`` over the radii of a whole re
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import numpy as np
 

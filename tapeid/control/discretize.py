@@ -17,9 +17,9 @@ stays a pole at z = 1 with a low-frequency gain off by ``tan(w0 T/2)/(w0 T/2)`` 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 

@@ -51,8 +51,7 @@ import numpy as np
 from tapeid.control.arc import ARC_OFF, ARC_TABLE_POINTS, ARC_VECTOR_SIZE, ArcSettings
 from tapeid.control.design import ControllerDesign
 from tapeid.control.discretize import DiscreteDesign, discretize
-from tapeid.control.faults import MODE_DECAY, MODE_PSTOP, MODE_ZERO, MONITOR_OFF, MONITOR_VECTOR_SIZE, \
-    MonitorSettings
+from tapeid.control.faults import MODE_DECAY, MODE_PSTOP, MODE_ZERO, MONITOR_OFF, MONITOR_VECTOR_SIZE, MonitorSettings
 from tapeid.errors import ParameterError
 from tapeid.model.parameters import PlantParameters
 from tapeid.model.physics import NOMINAL_PARAMETERS, TransportModel

@@ -19,18 +19,19 @@ import os
 import shutil
 import tempfile
 from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from tapeid.atomic import folder_mode
 from tapeid.errors import DatasetError, OutputExistsError, ParameterError
 from tapeid.files import read_toml
-from tapeid.outputs import check_dataset_folder, record
 from tapeid.model.parameters import PlantParameters
+from tapeid.outputs import check_dataset_folder, record
 
 FORMAT = "tapeid-dataset/1"
 #: The keys and tables of dataset.toml (``shared/spec/dataset-format.md``); any other is refused.

@@ -16,9 +16,9 @@ not diagnosed. Each library effect needs particular evidence:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 

@@ -22,9 +22,9 @@ uncertainty.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
@@ -56,7 +56,7 @@ class ModelSpec:
     line_amplitudes: Mapping[tuple[int, int], float] = field(default_factory=dict)
 
     def with_effect(self, name: str, values: Mapping[str, float], plant: PlantParameters | None = None,
-                    line_amplitudes: Mapping | None = None) -> "ModelSpec":
+                    line_amplitudes: Mapping | None = None) -> ModelSpec:
         effects = self.effects if name in self.effects else self.effects + (name,)
         merged = dict(self.values)
         merged.update(values)

@@ -13,8 +13,8 @@ dataset's ``[truth]`` table.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from tapeid.diagnose.adequacy import Adequacy, assess_adequacy
 from tapeid.diagnose.compare import ModelSpec, assess

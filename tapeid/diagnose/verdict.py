@@ -28,8 +28,8 @@ reel), an offset of the steady inputs (friction, or a level that changes with sp
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Mapping, Sequence
 
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)

@@ -31,8 +31,8 @@ Bad settings raise `tapeid.errors.ParameterError` naming the setting.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -268,8 +268,8 @@ def closed_loop_tension_response(plant_model, design, op, freqs_hz: np.ndarray,
     from dataclasses import replace
 
     from tapeid.control.discretize import discretize
-    from tapeid.model.physics import TransportModel
     from tapeid.model.parameters import PlantParameters
+    from tapeid.model.physics import TransportModel
 
     w = 2 * np.pi * np.asarray(freqs_hz, float)
     G = plant_model.response(freqs_hz, op, sampled=True)              # (nf, 2, 2)

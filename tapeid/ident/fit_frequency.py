@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -421,7 +421,7 @@ class FrequencyDomainFit:
         return f[keep], g, c
 
     # ------------------------------------------------------------------ fit
-    def fit(self, frf, plant: PlantParameters, operating_point: OperatingPoint) -> "FrequencyDomainFit":
+    def fit(self, frf, plant: PlantParameters, operating_point: OperatingPoint) -> FrequencyDomainFit:
         """Fit to ``frf`` (a `FrequencyResponse`) about ``operating_point``; returns self.
 
         Raises

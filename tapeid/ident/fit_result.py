@@ -11,9 +11,9 @@ with their values, operating point); it writes and reads the JSON contract of
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -158,7 +158,7 @@ def resolve_parameters(parameters: Sequence[str], effects: Sequence[Effect | str
     return model, fitted, p0, gain0
 
 
-def symbolic_parameters(p0, gain0: float, fitted: Sequence["FitParameter"], names: Sequence[str], theta, kind):
+def symbolic_parameters(p0, gain0: float, fitted: Sequence[FitParameter], names: Sequence[str], theta, kind):
     """The model's parameter vector and the tension-sensor gain, with the fitted entries replaced by
     ``theta[i]`` (CasADi symbols of ``kind``, ``ca.SX`` or ``ca.MX``) and the others at ``p0``."""
     parts = [kind(float(v)) for v in p0]
@@ -365,7 +365,7 @@ class FitResult:
         }
 
     @classmethod
-    def from_json(cls, doc: Mapping) -> "FitResult":
+    def from_json(cls, doc: Mapping) -> FitResult:
         """Rebuild a result from `to_json` output (``covariance`` optional: diag(se^2) if absent)."""
         try:
             params = doc["params"]

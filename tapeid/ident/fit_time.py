@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -67,7 +67,7 @@ class TimeRecords:
         object.__setattr__(self, "sample_time", float(self.sample_time))
 
     @classmethod
-    def from_dataset(cls, dataset, kinds: Sequence[str] = ("noise_injection",)) -> "TimeRecords":
+    def from_dataset(cls, dataset, kinds: Sequence[str] = ("noise_injection",)) -> TimeRecords:
         """Runs of the given kinds (equal length) of a `tapeid.data.Dataset`; y = [V (eq. 10), T]."""
         runs = [r for r in dataset.runs if r.kind in kinds]
         if not runs:
@@ -115,7 +115,7 @@ class TimeDomainFit:
         self.substeps = substeps
         self.max_iter, self.tol = max_iter, tol
 
-    def fit(self, data, plant: PlantParameters, operating_point: OperatingPoint) -> "TimeDomainFit":
+    def fit(self, data, plant: PlantParameters, operating_point: OperatingPoint) -> TimeDomainFit:
         """Fit to ``data`` (`TimeRecords` or a `tapeid.data.Dataset`); returns self.
 
         ``operating_point`` gives the trim used as the start of every run's initial state.

@@ -48,9 +48,10 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -224,13 +225,13 @@ class FrequencyResponse:
         return lo, 20.0 * np.log10(mag + rho), half
 
     # ------------------------------------------------------------------ transforms
-    def _replace(self, keep: np.ndarray) -> "FrequencyResponse":
+    def _replace(self, keep: np.ndarray) -> FrequencyResponse:
         return FrequencyResponse(self.freqs_hz[keep], self.response[keep], self.covariance[keep],
                                  self.coherence[keep], self.condition_number[keep],
                                  self.estimator, self.n_runs, self.transient, self.outputs,
                                  self.inputs, self.output_units, self.input_units)
 
-    def select(self, fmin: float = 0.0, fmax: float = np.inf) -> "FrequencyResponse":
+    def select(self, fmin: float = 0.0, fmax: float = np.inf) -> FrequencyResponse:
         """The part of the response with ``fmin <= f <= fmax`` (Hz)."""
         if not fmin <= fmax:
             raise ParameterError(f"select needs fmin <= fmax, got {fmin!r} > {fmax!r}")
@@ -255,7 +256,7 @@ class FrequencyResponse:
                  output_units=np.array(self.output_units), input_units=np.array(self.input_units))
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "FrequencyResponse":
+    def load_npz(cls, path: str | Path) -> FrequencyResponse:
         """Read a file written by :meth:`save_npz`."""
         with np.load(path, allow_pickle=False) as z:
             try:

@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from tapeid.atomic import atomic_open, write_json
 from tapeid.data.dataset import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.engine import (SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of,
-                                 slot_bounds)
+from tapeid.ident.engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
 from tapeid.ident.fit_frequency import inverse_fisher
 from tapeid.ident.fit_result import ALIASES, FitResult, display_name
 from tapeid.ident.frf import FrequencyResponse, estimate_frf, estimate_frf_arrays, run_arrays

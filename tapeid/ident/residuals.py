@@ -23,8 +23,8 @@ residual against the external (injected) signal, which is independent of the noi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)

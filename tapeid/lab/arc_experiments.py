@@ -13,8 +13,8 @@ The ripple is measured on the true tension after the adaptation has settled:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -12,8 +12,8 @@ from a log-linear fit; the boundaries are where the rate changes sign. The model
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -29,9 +29,9 @@ sample is exactly the fault-free one.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np

@@ -25,9 +25,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -110,7 +110,7 @@ class Lab:
 
     @classmethod
     def create(cls, design: ControllerDesign, effects: Sequence[str] = (), plant: PlantParameters | None = None,
-               sensor_gain: float | None = None, compile: bool = True, label: str = "") -> "Lab":
+               sensor_gain: float | None = None, compile: bool = True, label: str = "") -> Lab:
         """``effects``: options ``NAME[:param=value,...]`` (`tapeid.model.effects.parse_effect_option`).
 
         ``sensor_gain`` [V/N] replaces the design's ``tension_sensor_gain`` when given.

@@ -29,15 +29,22 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from tapeid.control.design import ControllerDesign
-from tapeid.control.faults import ACTIONS, InitReport, InitTestSettings, MonitorSettings, check_name, \
-    evaluate_init_tests, fault_name
+from tapeid.control.faults import (
+    ACTIONS,
+    InitReport,
+    InitTestSettings,
+    MonitorSettings,
+    check_name,
+    evaluate_init_tests,
+    fault_name,
+)
 from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
 from tapeid.data.dataset import write_dataset
 from tapeid.errors import ParameterError

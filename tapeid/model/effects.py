@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Iterable, Mapping
 from types import MappingProxyType
-from typing import ClassVar, Iterable, Mapping, NamedTuple
+from typing import ClassVar, NamedTuple
 
 import casadi as ca
 import numpy as np

@@ -9,8 +9,8 @@ inertia or a hub larger than the full reel.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Mapping
 
 from tapeid.errors import ParameterError
 
@@ -118,12 +118,12 @@ class PlantParameters:
             )
 
     @classmethod
-    def table_ii(cls) -> "PlantParameters":
+    def table_ii(cls) -> PlantParameters:
         """The paper's Table II values, with K = 2000 N/m as the table states."""
         return cls(K=2000.0)
 
     @classmethod
-    def from_table(cls, table: Mapping[str, object] | None, source: str = "[plant]") -> "PlantParameters":
+    def from_table(cls, table: Mapping[str, object] | None, source: str = "[plant]") -> PlantParameters:
         """Build from a dataset's ``[plant]`` table; missing keys take the Table II value.
 
         K, when absent, is computed as ``modulus*thickness*width/span`` from the (possibly
@@ -162,7 +162,7 @@ class PlantParameters:
         """Inertia coefficient K_J = t_rho t_w pi / 2 [kg/m^2] of eq. (3)."""
         return self.density * self.width * math.pi / 2.0
 
-    def with_values(self, **changes: float) -> "PlantParameters":
+    def with_values(self, **changes: float) -> PlantParameters:
         """A copy with some values replaced (validated)."""
         return replace(self, **changes)
 
@@ -194,7 +194,7 @@ class OperatingPoint:
     speed: float = 5.0
     tension: float = 0.28
 
-    def validated(self, params: PlantParameters, source: str = "operating point") -> "OperatingPoint":
+    def validated(self, params: PlantParameters, source: str = "operating point") -> OperatingPoint:
         """Return self after checking radii and tension against ``params``."""
         params.check_radius("r1", self.r1, source)
         params.check_radius("r2", self.r2, source)

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Mapping, Sequence
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -71,7 +72,7 @@ class BuildContext:
     measured_tension: ca.SX | None = None
     extra_rhs: dict[str, ca.SX] = field(default_factory=dict)
 
-    def param(self, effect: "Effect", name: str) -> ca.SX:
+    def param(self, effect: Effect, name: str) -> ca.SX:
         """The symbol of parameter ``name`` of ``effect``."""
         return self.p[f"{effect.name}.{name}"]
 

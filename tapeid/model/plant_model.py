@@ -11,9 +11,9 @@ as the data are (`tapeid.model.sampled`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
@@ -92,7 +92,7 @@ class PlantModel:
         model = model or self.transport()
         return model.parameter_vector(self.plant, dict(self.values))
 
-    def with_values(self, **changes) -> "PlantModel":
+    def with_values(self, **changes) -> PlantModel:
         return replace(self, **changes)
 
     def _op(self, op: OperatingPoint | None) -> OperatingPoint:

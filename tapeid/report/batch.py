@@ -25,17 +25,17 @@ import os
 import resource
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
-from tapeid import __version__
+from tapeid import __version__, atomic, outputs
 from tapeid.errors import ParameterError
 from tapeid.ident.fit import resolve_parameters
 from tapeid.model.parameters import PlantParameters
-from tapeid import atomic, outputs
 from tapeid.report import index
 from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
 from tapeid.report.progress import NullProgress, Progress

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import base64
 import html
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 CSS = """
 *{box-sizing:border-box}
@@ -38,7 +39,7 @@ td.err{font-size:.92em;min-width:16em;overflow-wrap:anywhere}
 table,figure{page-break-inside:avoid}}
 """
 
-from tapeid.report.summary import fmt, param_text, plural, where_rows  # noqa: E402 - one formatting for every file
+from tapeid.report.summary import fmt, plural, where_rows  # noqa: E402 - one formatting for every file
 
 
 def resolve(doc: Any, path: str) -> Any:

@@ -7,11 +7,11 @@ the same index as an uninterrupted one.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
-from tapeid import __version__
-from tapeid import atomic, outputs
+from tapeid import __version__, atomic, outputs
 from tapeid.report.html import render_index
 from tapeid.report.summary import build_summary, clean_message
 

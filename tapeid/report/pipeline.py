@@ -21,31 +21,30 @@ bands and the K, D, tau fit with standard errors and CRLB, residual checks), `di
 from __future__ import annotations
 
 import math
-import re
 import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from tapeid import __version__
-from tapeid import plotting
+from tapeid import __version__, plotting
+from tapeid.control.design import design_to_dict
 from tapeid.data.dataset import load_dataset
 from tapeid.data.matlab import has_mat_table, load_mat_dataset
 from tapeid.diagnose import diagnose as diagnose_dataset
 from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
-from tapeid.control.design import design_to_dict
 from tapeid.ident.fit_result import resolve_parameters
 from tapeid.ident.identify import DEFAULT_BAND_HZ
 from tapeid.ident.identify import identify as identify_dataset
 from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.report.summary import clean_message
 from tapeid.tune.spec import load_spec
 from tapeid.tune.tuner import plant_set_for
 from tapeid.tune.tuner import tune as tune_design
-from tapeid.report.summary import clean_message
 
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")

@@ -21,8 +21,9 @@ from __future__ import annotations
 import math
 import os
 import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 #: A chain whose final misfit is at most this agrees with the data within their own uncertainty
 #: (used only when the diagnosis does not say ``explained`` itself).

@@ -14,8 +14,8 @@ from tapeid import atomic
 from tapeid.report import export
 from tapeid.report.html import render_report
 from tapeid.report.pdf import render_pdf
-from tapeid.report.summary import build_summary
 from tapeid.report.pipeline import PipelineResult, Settings, error_message
+from tapeid.report.summary import build_summary
 
 
 def figure_png(fig: Any, dpi: int = 100) -> bytes:

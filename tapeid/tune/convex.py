@@ -42,8 +42,8 @@ from tapeid.tune.loopresp import loops_numeric
 from tapeid.tune.nlp import margin_disc
 from tapeid.tune.plant import PlantSet
 from tapeid.tune.spec import TuneSpec
-from tapeid.tune.verify import loop_functions
 from tapeid.tune.structure import TunableParameter, current_value
+from tapeid.tune.verify import loop_functions
 
 TRUST = 1.5  # each iterate stays within this factor of the previous value
 

@@ -20,7 +20,7 @@ following the tuned numbers by the rule of `tapeid.control.design.Section`.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
@@ -39,7 +39,7 @@ class Cx:
         self.re, self.im = re, im
 
     @staticmethod
-    def of(v) -> "Cx":
+    def of(v) -> Cx:
         if isinstance(v, Cx):
             return v
         v = np.asarray(v)

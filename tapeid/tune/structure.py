@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Mapping, Sequence
 
 from tapeid.control.design import ControllerDesign, Factor, LoopDesign, design_from_dict, design_to_dict
 from tapeid.errors import ParameterError

@@ -25,9 +25,9 @@ The margins and the closed loop are those of `tapeid.control.loops` (`margins_fr
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
