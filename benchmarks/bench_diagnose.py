@@ -1,6 +1,7 @@
 """Benchmarks of the diagnosis (issues 6, 13): speed of one diagnosis, and the blind checks.
 
-    python benchmarks/bench_diagnose.py speed            # one diagnosis with a chain of three: 20 noise runs + a steady run (generator2)
+    python benchmarks/bench_diagnose.py speed            # one diagnosis with a chain of three (generator2):
+                                                         # 20 noise runs + a steady run
     python benchmarks/bench_diagnose.py blind --cases 24 --seed 1 [--generator lab|generator2]
                                           [--combos] [--outside] [--points] [--nulls N]
     python benchmarks/bench_diagnose.py datasets         # the shipped datasets

@@ -79,9 +79,9 @@ def main() -> None:
         res = multisine(lab, e)
         U, Y, D = arrays(res, ["u1", "u2"]), arrays(res, ["V", "T"]), arrays(res, ["d1", "d2"])
         blocks, reals = [r % 2 for r in range(e.runs)], [r // 2 for r in range(e.runs)]
-        t_full, an = best_of(lambda: analyze_periodic(U, Y, D, e.period, 500.0, blocks=blocks, realisations=reals))
-        t_half, _ = best_of(lambda: analyze_periodic(U[:10], Y[:10], D[:10], e.period, 500.0, blocks=blocks[:10],
-                                                     realisations=reals[:10]))
+        t_full, an = best_of(lambda: analyze_periodic(U, Y, D, e.period, 500.0, blocks=blocks, realisations=reals))  # noqa: B023 (called at once)
+        t_half, _ = best_of(lambda: analyze_periodic(U[:10], Y[:10], D[:10], e.period, 500.0, blocks=blocks[:10],  # noqa: B023
+                                                     realisations=reals[:10]))  # noqa: B023
         T = np.concatenate([r["T_true"] for r in res.runs])
         rows[label] = (an, t_full, t_half, T.min(), T.max())
     an0, t_full, t_half = rows["peak: tension inside +-20 %"][:3]

@@ -86,7 +86,7 @@ def main(argv=None):
           f"{args.repeats} repeats")
     results = {}
     for est in ("direct", "instrumented"):
-        med, mn, frf = median_ms(lambda: estimate_frf_arrays(u, y, d, FS, est), args.repeats)
+        med, mn, frf = median_ms(lambda: estimate_frf_arrays(u, y, d, FS, est), args.repeats)  # noqa: B023 (called at once)
         results[est] = frf, med
         ok = "OK" if med < 20.0 else "over the 20 ms target"
         print(f"  tapeid {est:<13s} {med:7.2f} ms ({mn:6.2f} ms)   {ok}")

@@ -88,9 +88,11 @@ def main() -> None:
 
     print(f"simulate {RUNS} runs x {SAMPLES} samples at {1 / DT:.0f} Hz ({sim_seconds:.1f} s of tape motion)")
     print(f"{'method':<44}{'wall [s]':>10}{'realtime x':>12}{'max rel. error':>16}")
-    print(f"{'tapeid CasADi RK4x4, compiled, mapaccum+map':<44}{t_casadi:>10.4f}{sim_seconds / t_casadi:>12.0f}{err_casadi:>16.2e}")
+    print(f"{'tapeid CasADi RK4x4, compiled, mapaccum+map':<44}{t_casadi:>10.4f}{sim_seconds / t_casadi:>12.0f}"
+          f"{err_casadi:>16.2e}")
     print(f"{'scipy solve_ivp RK45 (rtol 1e-6), numpy rhs':<44}{t_scipy:>10.3f}{sim_seconds / t_scipy:>12.1f}{err_scipy:>16.2e}")
-    print(f"speed-up over the baseline: {t_scipy / t_casadi:.0f}x  (first call incl. build and compile/cache load: {first:.2f} s)")
+    print(f"speed-up over the baseline: {t_scipy / t_casadi:.0f}x  "
+          f"(first call incl. build and compile/cache load: {first:.2f} s)")
     print(f"targets: >= 1000x realtime [{'met' if sim_seconds / t_casadi >= 1000 else 'MISSED'}], "
           f">= 20x faster than baseline [{'met' if t_scipy / t_casadi >= 20 else 'MISSED'}]")
     verdict = "less accurate, which favours it" if err_scipy > err_casadi else "at least as accurate"

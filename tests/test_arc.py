@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PAPER_DESIGN
 
 from tapeid.commands import lab as lab_command
 from tapeid.control.arc import ARC_OFF, PAPER_ARC, ArcSettings, arc_plant
@@ -21,8 +21,6 @@ from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.experiments import Lab
 from tapeid.model.parameters import OperatingPoint
 
-DESIGN = Path(__file__).resolve().parents[1] / "design" / "paper.toml"
-
 ECCENTRIC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
 #: Section IV: "reel-2 full and tape-up on reel-1", at the paper's speed.
 R1, R2, SPEED = 0.0114, 0.0200, -5.08
@@ -31,7 +29,7 @@ RUN_S, SETTLED_S = 1.5, 1.0
 
 @pytest.fixture(scope="module")
 def lab():
-    return Lab.create(load_design(DESIGN), PAPER_FIG4_EFFECTS + (ECCENTRIC,))
+    return Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS + (ECCENTRIC,))
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +92,8 @@ def test_stability_condition_on_the_lab(lab, plant_at_paper_radii):
     assert k_limit == pytest.approx(0.356, rel=0.02) and k_limit > 5 * k2  # "sufficiently small" k
     with pytest.raises(ParameterError, match=f"k_2 < {k_limit:.3g} at this phi"):
         pl.check(ArcSettings(phi_deg=(0.0, psi), k=(0.0, 1.3 * k_limit)))
-    below, above = ArcSettings(phi_deg=(0.0, psi), k=(0.0, 0.7 * k_limit)), ArcSettings(phi_deg=(0.0, psi), k=(0.0, 1.3 * k_limit))
+    below = ArcSettings(phi_deg=(0.0, psi), k=(0.0, 0.7 * k_limit))
+    above = ArcSettings(phi_deg=(0.0, psi), k=(0.0, 1.3 * k_limit))
     pl.check(below)
     r_below, r_above = steady_runs(lab, [below, above], r1=R1, r2=R2, speed=SPEED, duration_s=RUN_S)
     assert r_below.ok and ripple(r_below, SETTLED_S).lines[1] < 0.1 * line_off  # the lab agrees
@@ -220,7 +219,7 @@ def test_cli_arc_experiment_and_refusal(tmp_path, capsys):
     p = argparse.ArgumentParser(prog="tapeid")
     lab_command.register(p.add_subparsers(dest="command", required=True))
     effects = [a for e in PAPER_FIG4_EFFECTS + (ECCENTRIC,) for a in ("--effect", e)]
-    base = ["lab", "run", "--design", str(DESIGN), "--experiment", "arc", *effects, "--r1", str(R1), "--r2", str(R2),
+    base = ["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "arc", *effects, "--r1", str(R1), "--r2", str(R2),
             "--speed", str(SPEED), "--duration", "0.6"]
     args = p.parse_args(base + ["--arc=-126,120:0.06,0.06", "-o", str(tmp_path / "bad")])
     with pytest.raises(ParameterError, match=r"outside the stability region.*reel 1: phi_1 = -126 deg.*"
@@ -232,7 +231,7 @@ def test_cli_arc_experiment_and_refusal(tmp_path, capsys):
     ds = load_dataset(tmp_path / "ok")
     assert ds.truth["arc_phi_deg"] == [122.0, -126.0] and "arc1" in ds.runs[0].signals
     with pytest.raises(ParameterError, match="PHI1,PHI2"):
-        parse_arc("fast", Lab.create(load_design(DESIGN), (), compile=False), R1, R2, SPEED)
+        parse_arc("fast", Lab.create(load_design(PAPER_DESIGN), (), compile=False), R1, R2, SPEED)
     # the paper's procedure from the CLI: the search on the lab, then the run with its phi
     capsys.readouterr()
     args = p.parse_args(base + ["--arc=search", "-o", str(tmp_path / "search")])

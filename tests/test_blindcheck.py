@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATASETS
 
 from tapeid.commands.diagnose import register
 from tapeid.data import load_dataset, write_dataset
@@ -25,9 +26,6 @@ from tapeid.diagnose.blindcheck import (
     run_blindcheck,
 )
 from tapeid.errors import ParameterError
-
-ROOT = Path(__file__).resolve().parents[1]
-DATASETS = ROOT / "datasets"
 
 
 def test_draws_combos_outside_and_points_reproducibly():

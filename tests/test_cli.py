@@ -1,9 +1,9 @@
 """The command line: output keys, numbers and error messages (run in-process through ``main``)."""
 
 import json
-from pathlib import Path
 
 import pytest
+from conftest import PAPER_DESIGN
 
 from tapeid.cli import main
 
@@ -46,7 +46,7 @@ def test_lab_effects_lists_every_effect_of_the_spec(capsys):
 
 
 def test_lab_run_refuses_an_unknown_effect_naming_the_valid_ones(tmp_path, capsys):
-    code = main(["lab", "run", "--design", str(Path(__file__).resolve().parents[1] / "design" / "paper.toml"), "--experiment", "steady", "--effect", "wobble",
+    code = main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "steady", "--effect", "wobble",
                  "-o", str(tmp_path / "x")])
     assert code == 2
     err = capsys.readouterr().err

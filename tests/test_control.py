@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import control
 import numpy as np
 import pytest
+from conftest import PAPER_DESIGN
 
 from tapeid.control import (
     PHASES,
@@ -35,16 +35,9 @@ from tapeid.errors import ParameterError
 from tapeid.model import OperatingPoint, PlantParameters, TransportModel, decoupling_matrix, linearise
 from tapeid.model.effects import make_effects
 
-ROOT = Path(__file__).resolve().parents[1]
-PAPER = ROOT / "design" / "paper.toml"
 OP = OperatingPoint(r1=13e-3, r2=19e-3, speed=5.0, tension=0.28)
 DELAY_S = 0.004
 K_SOFT = 0.219 * 2000.0
-
-
-@pytest.fixture(scope="module")
-def design():
-    return load_design(PAPER)
 
 
 @pytest.fixture(scope="module")
@@ -65,9 +58,9 @@ def softened():
 
 # --------------------------------------------------------------------------- design files
 
-def test_paper_design_holds_eq20_and_eq22(design):
-    ct, cv = design.loops["tension"], design.loops["velocity"]
-    assert design.sample_rate_hz == 500.0 and design.sample_time == pytest.approx(2e-3)
+def test_paper_design_holds_eq20_and_eq22(paper_design):
+    ct, cv = paper_design.loops["tension"], paper_design.loops["velocity"]
+    assert paper_design.sample_rate_hz == 500.0 and paper_design.sample_time == pytest.approx(2e-3)
     # eq. (20) written out from the paper's zeros, evaluated at 113 rad/s
     z1, z2 = -22.3 * 2 * np.pi * (0.1 + 1j), -58.9 * 2 * np.pi * (0.2 + 1j)
     s = 113j
@@ -77,22 +70,22 @@ def test_paper_design_holds_eq20_and_eq22(design):
     assert cv.frequency_response(np.array([36.0]))[0] == pytest.approx(10 * (36j / 10 + 1) / 36j, rel=1e-12)
     # one integrator per loop; the continuous polynomials have the paper's orders
     assert np.polyval(ct.denominator(), 0.0) == 0.0 and len(ct.numerator()) == 6 and len(ct.denominator()) == 6
-    sch = design.schedule
+    sch = paper_design.schedule
     assert (sch.velocity_startup_gain, sch.velocity_steady_gain, sch.tension_stopped_gain) == (2.0, 1.0, 0.25)
-    assert design.friction_bias.static_v == 0.0732 and design.friction_bias.coulomb_v == 0.0610
-    assert design.reference.speed_m_s == 5.08 and design.reference.tension_n == 0.28
+    assert paper_design.friction_bias.static_v == 0.0732 and paper_design.friction_bias.coulomb_v == 0.0610
+    assert paper_design.reference.speed_m_s == 5.08 and paper_design.reference.tension_n == 0.28
 
 
-def test_save_design_round_trips_with_transfer_functions(design, tmp_path):
-    out = save_design(design, tmp_path / "sub" / "copy.toml")
+def test_save_design_round_trips_with_transfer_functions(paper_design, tmp_path):
+    out = save_design(paper_design, tmp_path / "sub" / "copy.toml")
     back = load_design(out)
-    assert back == design  # bit for bit, factor forms included
+    assert back == paper_design  # bit for bit, factor forms included
     assert [f.to_table() for s in back.tension_loop.sections for f in s.zeros] == \
         [{"freq_hz": 22.3, "re_over_im": 0.1}, {"freq_hz": 58.9, "re_over_im": 0.2}, {"rad_s": 87.5}]
     import tomllib
 
     table = tomllib.loads(out.read_text())
-    for name, loop in design.loops.items():
+    for name, loop in paper_design.loops.items():
         t = table[f"{name}_loop"]
         np.testing.assert_allclose(t["numerator"], loop.numerator(), rtol=1e-15)
         np.testing.assert_allclose(t["denominator"], loop.denominator(), rtol=1e-15)
@@ -100,19 +93,20 @@ def test_save_design_round_trips_with_transfer_functions(design, tmp_path):
     # a tuned loop with programmatic factors (no source form) round-trips too
     from tapeid.control import Factor
 
-    sec = design.tension_loop.sections[1]
+    sec = paper_design.tension_loop.sections[1]
     pairs = [Factor(2 * np.pi * 61.0 * 1.01, 0.17 + k * 1e-3) for k in range(20)]
     tuned = [replace(sec, zeros=(f,), prewarp_rad_s=f.notch_rad_s) for f in pairs]
     for t in tuned:
-        moved = replace(design, tension_sensor_gain=0.5, tension_loop=replace(
-            design.tension_loop, sections=(design.tension_loop.sections[0], t, design.tension_loop.sections[2])))
+        loop = paper_design.tension_loop
+        moved = replace(paper_design, tension_sensor_gain=0.5,
+                        tension_loop=replace(loop, sections=(loop.sections[0], t, loop.sections[2])))
         back = load_design(save_design(moved, tmp_path / "moved.toml"))
         assert back == moved
         assert back.tension_loop.sections[1].zeros[0].zeta == t.zeros[0].zeta  # bit for bit
 
 
 def _edited(tmp_path, old, new, count=1):
-    text = PAPER.read_text()
+    text = PAPER_DESIGN.read_text()
     assert old in text
     path = tmp_path / "bad.toml"
     path.write_text(text.replace(old, new, count))
@@ -153,7 +147,7 @@ def test_missing_blocks_are_named(tmp_path, block, key):
     import tomli_w
     import tomllib
 
-    data = tomllib.loads(PAPER.read_text())
+    data = tomllib.loads(PAPER_DESIGN.read_text())
     del (data if block is None else data[block])[key]
     path = tmp_path / "missing.toml"
     path.write_text(tomli_w.dumps(data))
@@ -173,42 +167,42 @@ def test_missing_and_malformed_files(tmp_path):
 
 # --------------------------------------------------------------------------- discretisation
 
-def test_prewarped_notch_centres_within_half_percent(design):
-    dd = discretize(design)
-    centres = notch_centres(design.tension_loop, dd.tension, whole_loop=False)
+def test_prewarped_notch_centres_within_half_percent(paper_design):
+    dd = discretize(paper_design)
+    centres = notch_centres(paper_design.tension_loop, dd.tension, whole_loop=False)
     assert [c.section for c in centres] == ["notch_22Hz_integrator", "notch_59Hz"]
     for c in centres:
         print(f"{c.section}: continuous {c.continuous_rad_s / 2 / np.pi:.3f} Hz, discrete "
               f"{c.discrete_rad_s / 2 / np.pi:.3f} Hz ({100 * c.relative_error:.3f} %)")
         assert c.relative_error < 0.005
     # without prewarping the 59 Hz notch moves by more than 1 %: the prewarp is what holds it
-    plain = notch_centres(design.tension_loop, discretize(design, prewarp=False).tension, whole_loop=False)
+    plain = notch_centres(paper_design.tension_loop, discretize(paper_design, prewarp=False).tension, whole_loop=False)
     assert plain[1].relative_error > 0.01
     # the 22 Hz notch of the whole cascade stays within 0.5 % as well
-    whole = notch_centres(design.tension_loop, dd.tension)
+    whole = notch_centres(paper_design.tension_loop, dd.tension)
     assert whole[0].relative_error < 0.005
 
 
-def test_discrete_parts_from_continuous_above_crossover_below_nyquist(design):
-    dd = discretize(design)
-    nyq = np.pi * design.sample_rate_hz
-    ten = compare(design.tension_loop, dd.tension)
-    vel = compare(design.velocity_loop, dd.velocity, w_min=0.5)
+def test_discrete_parts_from_continuous_above_crossover_below_nyquist(paper_design):
+    dd = discretize(paper_design)
+    nyq = np.pi * paper_design.sample_rate_hz
+    ten = compare(paper_design.tension_loop, dd.tension)
+    vel = compare(paper_design.velocity_loop, dd.velocity, w_min=0.5)
     print(f"C_ten parts by 1 dB / 5 deg at {ten.parts_at_rad_s:.1f} rad/s "
           f"({ten.parts_at_rad_s / 2 / np.pi:.1f} Hz); C_vel at {vel.parts_at_rad_s:.1f} rad/s")
     assert 3 * 113.0 < ten.parts_at_rad_s < nyq
     below = ten.w_rad_s <= 113.0  # up to the crossover the cascade is within 0.2 dB and 0.5 deg
     assert np.max(np.abs(ten.mag_db[below])) < 0.2 and np.max(np.abs(ten.phase_deg[below])) < 0.5
     # the integrator's section is prewarped at 22 Hz: its low-frequency gain is off by tan(x)/x
-    x = 2 * np.pi * design.tension_loop.sections[0].prewarp_rad_s / (2 * np.pi) * design.sample_time / 2
+    x = 2 * np.pi * paper_design.tension_loop.sections[0].prewarp_rad_s / (2 * np.pi) * paper_design.sample_time / 2
     assert ten.mag_db[0] == pytest.approx(20 * np.log10(np.tan(x) / x), abs=1e-3)
-    plain = compare(design.tension_loop, discretize(design, prewarp=False).tension)
+    plain = compare(paper_design.tension_loop, discretize(paper_design, prewarp=False).tension)
     assert plain.parts_at_rad_s < ten.parts_at_rad_s  # prewarping holds the cascade closer for longer
     assert vel.parts_at_rad_s > 10 * 36.0  # the PI agrees to near Nyquist (a pure warp of a flat gain)
 
 
-def test_discrete_state_space_matches_biquads_and_steady_state_holds(design):
-    dd = discretize(design)
+def test_discrete_state_space_matches_biquads_and_steady_state_holds(paper_design):
+    dd = discretize(paper_design)
     w = np.logspace(0, 3, 50)
     for loop in dd.loops.values():
         A, B, C, D = loop.state_space()
@@ -223,11 +217,11 @@ def test_discrete_state_space_matches_biquads_and_steady_state_holds(design):
 
 # --------------------------------------------------------------------------- loops and margins
 
-def test_margins_agree_with_python_control(design, nominal, softened):
+def test_margins_agree_with_python_control(paper_design, nominal, softened):
     checked_ms = 0
     for lm, De in (nominal, softened):
         for discrete in (False, True):
-            loops = loop_responses(lm, De, design, discrete=discrete, w_rad_s=default_grid(design, discrete, n=1500))
+            loops = loop_responses(lm, De, paper_design, discrete=discrete, w_rad_s=default_grid(paper_design, discrete, n=1500))
             for r in (loops.tension, loops.velocity):
                 m = r.margins()
                 gm, pm, sm, wpc, wgc, wms = control.stability_margins(r.to_frd(), returnall=True)
@@ -251,7 +245,7 @@ def test_margins_agree_with_python_control(design, nominal, softened):
     assert checked_ms >= 4
 
 
-def test_disk_margin_agrees_with_python_control(design):
+def test_disk_margin_agrees_with_python_control(paper_design):
     """On the softened plant with the 4 ms delay as a Pade approximant, so that python-control
     can take the loop as a transfer function."""
     plant = PlantParameters.table_ii().with_values(K=K_SOFT)
@@ -260,11 +254,11 @@ def test_disk_margin_agrees_with_python_control(design):
     keep = [i for i, n in enumerate(lm.state_names) if n not in ("r1", "r2", "theta1", "theta2")]
     pade = control.ss(control.tf(*control.pade(DELAY_S, 4)))
     P = control.ss(lm.A[np.ix_(keep, keep)], lm.B[keep], lm.C[:, keep], lm.D) * control.append(pade, pade)
-    Ct = control.tf(design.tension_loop.numerator(), design.tension_loop.denominator())
+    Ct = control.tf(paper_design.tension_loop.numerator(), paper_design.tension_loop.denominator())
     w = np.logspace(np.log10(0.5), 3.5, 3000)
     G = np.moveaxis(P(1j * w), -1, 0)
-    ours = loop_responses((w, G), De, design).tension_alone.margins()
-    L = design.tension_sensor_gain * Ct * control.tf(control.ss(P.A, P.B @ De, P.C, P.D @ De)[1, 1])
+    ours = loop_responses((w, G), De, paper_design).tension_alone.margins()
+    L = paper_design.tension_sensor_gain * Ct * control.tf(control.ss(P.A, P.B @ De, P.C, P.D @ De)[1, 1])
     dm, dgm, dpm = control.disk_margins(L, w)
     print(f"softened plant, 4 ms Pade delay, tension loop alone: disk margin {ours.disk_margin:.3f} "
           f"(python-control {dm:.3f}), disk GM {ours.disk_gm_db:.2f} dB, disk PM {ours.disk_pm_deg:.2f} deg")
@@ -278,12 +272,12 @@ def test_disk_margin_agrees_with_python_control(design):
     np.testing.assert_allclose(pm[inside][np.argsort(wgc[inside])], ours.phase_margins_deg, atol=0.05)
 
 
-def test_sensor_gain_puts_tension_crossover_at_113(design, nominal, softened):
+def test_sensor_gain_puts_tension_crossover_at_113(paper_design, nominal, softened):
     figures = {}
     for label, (lm, De) in (("nominal", nominal), ("softened+delay", softened)):
         for discrete in (False, True):
-            grid = default_grid(design, discrete, n=2000)
-            ch = tension_sensor_gain_for_crossover(lm, De, design, 113.0, discrete=discrete, w_rad_s=grid)
+            grid = default_grid(paper_design, discrete, n=2000)
+            ch = tension_sensor_gain_for_crossover(lm, De, paper_design, 113.0, discrete=discrete, w_rad_s=grid)
             assert ch.margins.crossover_rad_s == pytest.approx(113.0, rel=1e-6)
             # independent: the loop is linear in the sensor gain, |L(j113)| = 1 from python-control
             loops = loop_responses(lm, De, ch.design, discrete=discrete, w_rad_s=np.unique(np.append(grid, 113.0)))
@@ -310,14 +304,14 @@ def test_sensor_gain_puts_tension_crossover_at_113(design, nominal, softened):
         assert not closed_loop_stability(lm, De, figures[label, True].design, discrete=True).stable
 
 
-def test_crossover_gain_on_a_lagged_plant_leaves_the_sampled_loop_stable(design):
+def test_crossover_gain_on_a_lagged_plant_leaves_the_sampled_loop_stable(paper_design):
     """With lags that roll the plant off, the 113 rad/s gain keeps the sampled loop stable (the
     shipped gain itself is checked on the lab's calibrated plant in tests/test_lab.py)."""
     plant = PlantParameters.table_ii().with_values(K=K_SOFT)
     model = TransportModel(make_effects(["amplifier_lag", "sensor_lag"]))
     lm = linearise(model, plant, OP, {"amplifier_lag.tau": 0.003, "sensor_lag.tau": 0.005})
     De = decoupling_matrix(TransportModel(), plant, OP.r1, OP.r2)
-    ch = tension_sensor_gain_for_crossover(lm, De, design, 113.0, discrete=True)
+    ch = tension_sensor_gain_for_crossover(lm, De, paper_design, 113.0, discrete=True)
     m = ch.margins
     vel = loop_responses(lm, De, ch.design, discrete=True).velocity.margins()
     print(f"lagged reference plant: g_s = {ch.gain_v_per_n:.4f} V/N, PM {ch.pm_deg:.1f} deg at 113 rad/s, "
@@ -328,81 +322,81 @@ def test_crossover_gain_on_a_lagged_plant_leaves_the_sampled_loop_stable(design)
     assert 30.0 < vel.crossover_rad_s < 45.0  # the paper's "about 36 rad/s"
 
 
-def test_velocity_loop_crossover_and_startup_doubling(design, nominal):
+def test_velocity_loop_crossover_and_startup_doubling(paper_design, nominal):
     lm, De = nominal
-    base = loop_responses(lm, De, design).velocity.margins()
-    fast = loop_responses(lm, De, design, gains=(2.0, 1.0)).velocity.margins()
+    base = loop_responses(lm, De, paper_design).velocity.margins()
+    fast = loop_responses(lm, De, paper_design, gains=(2.0, 1.0)).velocity.margins()
     print(f"velocity loop: crossover {base.crossover_rad_s:.1f} rad/s (paper about 36), "
           f"PM {base.pm_deg:.1f} deg; doubled: {fast.crossover_rad_s:.1f} rad/s")
     assert 30.0 < base.crossover_rad_s < 45.0
     assert 1.7 * base.crossover_rad_s < fast.crossover_rad_s < 2.1 * base.crossover_rad_s
 
 
-def test_closed_loop_poles_agree_with_gain_margin(design, nominal):
+def test_closed_loop_poles_agree_with_gain_margin(paper_design, nominal):
     """State-space poles (ZOH plant + biquads) against the frequency-domain gain margin."""
     lm, De = nominal
-    assert closed_loop_stability(lm, De, design).stable  # continuous: phase never reaches -180
-    m = loop_responses(lm, De, design, discrete=True).tension.margins()
+    assert closed_loop_stability(lm, De, paper_design).stable  # continuous: phase never reaches -180
+    m = loop_responses(lm, De, paper_design, discrete=True).tension.margins()
     assert m.gm_db < 0  # the biproper C_ten keeps |L| > 1 up to Nyquist on the rigid model
-    assert not closed_loop_stability(lm, De, design, discrete=True).stable
-    below = closed_loop_stability(lm, De, design, discrete=True, gains=(1.0, 10 ** ((m.gm_db - 3) / 20)))
-    above = closed_loop_stability(lm, De, design, discrete=True, gains=(1.0, 10 ** ((m.gm_db + 3) / 20)))
+    assert not closed_loop_stability(lm, De, paper_design, discrete=True).stable
+    below = closed_loop_stability(lm, De, paper_design, discrete=True, gains=(1.0, 10 ** ((m.gm_db - 3) / 20)))
+    above = closed_loop_stability(lm, De, paper_design, discrete=True, gains=(1.0, 10 ** ((m.gm_db + 3) / 20)))
     assert below.stable and not above.stable
     # eq. (21): with the tension loop closed, T follows T_ref at low frequency
-    ls = loop_responses(lm, De, design)
+    ls = loop_responses(lm, De, paper_design)
     assert abs(ls.tension_closed()[0, 1, 1]) == pytest.approx(1.0, abs=1e-3)
     assert np.abs(ls.closed_loop()[0]) == pytest.approx(np.eye(2), abs=2e-2)
 
 
-def test_measured_sampled_response_gives_the_same_loops(design, softened):
+def test_measured_sampled_response_gives_the_same_loops(paper_design, softened):
     """A response measured from 500 Hz data is the sampled plant: used as it is, no second hold."""
     from types import SimpleNamespace
 
     from tapeid.control import zoh_frequency_response
 
     lm, De = softened
-    w = default_grid(design, True, n=800)
-    measured = SimpleNamespace(freqs_hz=w / (2 * np.pi), response=zoh_frequency_response(lm, design.sample_time, w))
-    a = loop_responses(measured, De, design, discrete=True).tension
-    b = loop_responses(lm, De, design, discrete=True, w_rad_s=w).tension
+    w = default_grid(paper_design, True, n=800)
+    measured = SimpleNamespace(freqs_hz=w / (2 * np.pi), response=zoh_frequency_response(lm, paper_design.sample_time, w))
+    a = loop_responses(measured, De, paper_design, discrete=True).tension
+    b = loop_responses(lm, De, paper_design, discrete=True, w_rad_s=w).tension
     np.testing.assert_allclose(a.L, b.L, rtol=1e-12)
     # the hold approximation on the continuous response (aliases neglected) agrees to 1 % and
     # 0.2 deg up to an eighth of Nyquist, and is off by more than 20 % towards Nyquist
-    c = loop_responses((w, lm.frequency_response(w / (2 * np.pi))), De, design, discrete=True).tension
+    c = loop_responses((w, lm.frequency_response(w / (2 * np.pi))), De, paper_design, discrete=True).tension
     ratio = c.L / b.L
-    low = w < np.pi / design.sample_time / 8
+    low = w < np.pi / paper_design.sample_time / 8
     assert np.max(np.abs(np.abs(ratio[low]) - 1)) < 0.01 and np.max(np.abs(np.angle(ratio[low], deg=True))) < 0.2
     assert np.min(np.abs(ratio)) < 0.8
 
 
-def test_loop_inputs_are_checked(design, nominal):
+def test_loop_inputs_are_checked(paper_design, nominal):
     lm, De = nominal
     with pytest.raises(ParameterError, match="2x2"):
-        loop_responses(lm, np.eye(3), design)
+        loop_responses(lm, np.eye(3), paper_design)
     with pytest.raises(ParameterError, match="schedule factors"):
-        loop_responses(lm, De, design, gains=(1.0, -1.0))
+        loop_responses(lm, De, paper_design, gains=(1.0, -1.0))
     w = np.logspace(0, 3, 10)
     G = lm.frequency_response(w / 2 / np.pi)
     G[4, 1, 1] = np.nan
     with pytest.raises(ParameterError, match="not finite at"):
-        loop_responses((w, G), De, design)
+        loop_responses((w, G), De, paper_design)
     with pytest.raises(ParameterError, match="shape"):
-        loop_responses((w, G[:, :1]), De, design)
+        loop_responses((w, G[:, :1]), De, paper_design)
     with pytest.raises(ParameterError, match="outside the plant's frequency grid"):
-        tension_sensor_gain_for_crossover((w, lm.frequency_response(w / 2 / np.pi)), De, design, 5000.0)
+        tension_sensor_gain_for_crossover((w, lm.frequency_response(w / 2 / np.pi)), De, paper_design, 5000.0)
     with pytest.raises(ParameterError, match="zero or not finite"):
         margins_from_response(w, np.zeros(10))
 
 
 # --------------------------------------------------------------------------- run-time laws
 
-def test_schedule_phases_on_raised_cosine(design):
-    sch = design.schedule
+def test_schedule_phases_on_raised_cosine(paper_design):
+    sch = paper_design.schedule
     t = np.arange(0, 0.6, 0.002)
-    rise = design.reference.rise_time_s
+    rise = paper_design.reference.rise_time_s
     t0 = 0.05
     x = np.clip((t - t0) / rise, 0, 1)
-    v = design.reference.speed_m_s * 0.5 * (1 - np.cos(np.pi * x))
+    v = paper_design.reference.speed_m_s * 0.5 * (1 - np.cos(np.pi * x))
     ph = schedule_phases(t, v, sch)
     names = np.array(PHASES)[ph]
     assert set(names[t <= t0]) == {"stopped"}
@@ -419,15 +413,15 @@ def test_schedule_phases_on_raised_cosine(design):
         schedule_phases(t[::-1], v, sch)
 
 
-def test_friction_bias_eq30(design):
-    fb = design.friction_bias
+def test_friction_bias_eq30(paper_design):
+    fb = paper_design.friction_bias
     u = np.array([0.5, -0.5, 0.5, -0.5, 0.0])
     w = np.array([1.0, 1.0, 50.0, -50.0, -7.12])
     np.testing.assert_allclose(friction_bias_v(u, w, fb), [0.0732, -0.0732, 0.0610, -0.0610, -0.0610])
     assert np.all(friction_bias_v(u, w, replace(fb, enabled=False)) == 0.0)
 
 
-def test_radius_computation_eq34(design):
+def test_radius_computation_eq34(paper_design):
     r10, r20 = 13e-3, 19e-3
     r1 = np.linspace(10e-3, 21e-3, 12)
     r2 = np.sqrt(r10**2 + r20**2 - r1**2)  # eq. (32): the tape area is conserved
@@ -435,7 +429,7 @@ def test_radius_computation_eq34(design):
     c1, c2 = computed_radii(V / r1, V / r2, r10, r20)
     np.testing.assert_allclose(c1, r1, rtol=1e-12)
     np.testing.assert_allclose(c2, r2, rtol=1e-12)
-    setting = design.radius
+    setting = paper_design.radius
     held = update_radii((r10, r20), 5.0 / 0.015, 5.0 / 0.0178, 0.01, (r10, r20), setting, 0.002)
     assert held == (r10, r20)  # tension below min_tension_n: no update
     new = update_radii((r10, r20), V / r1[3], V / r2[3], 0.28, (r10, r20), replace(setting, filter_time_s=0.0), 0.002)
@@ -477,7 +471,7 @@ def test_zoh_plant_with_fractional_delay_matches_continuous_simulation():
         for a, b in ((k * T, split), (split, (k + 1) * T)):
             j = int(math.floor(((a + b) / 2 - tau) / T))  # the held sample reaching the plant
             uk = u[j] if 0 <= j < n else np.zeros(2)
-            x = solve_ivp(lambda t, xx: A @ xx + B @ uk, (a, b), x, rtol=1e-11, atol=1e-13).y[:, -1]
+            x = solve_ivp(lambda t, xx: A @ xx + B @ uk, (a, b), x, rtol=1e-11, atol=1e-13).y[:, -1]  # noqa: B023
     y_c, y_d = np.array(y_c), np.array(y_d)
     assert np.max(np.abs(y_c - y_d)) < 1e-8 * np.max(np.abs(y_c))
     assert np.max(np.abs(y_c[:2])) == 0.0  # nothing arrives before the 3.1 ms delay

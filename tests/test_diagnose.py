@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATASETS
 from generator2 import make_dataset
 from test_diagnose_schema import check_report
 from test_report import make_dataset as report_make_dataset
@@ -26,9 +27,6 @@ from tapeid.diagnose import diagnose
 from tapeid.diagnose.blindcheck import run_blindcheck, strip_truth
 from tapeid.diagnose.evidence import gather
 from tapeid.diagnose.which import which
-
-ROOT = Path(__file__).resolve().parents[1]
-DATASETS = ROOT / "datasets"
 
 
 @pytest.fixture(scope="module")

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import pytest
+from conftest import NOMINAL_NOISE
 
 from tapeid.model.effects import EFFECTS
 
-ROOT = Path(__file__).resolve().parents[1]
 REPORTED = {name: set(cls.reported) for name, cls in EFFECTS.items()}
 
 
@@ -98,7 +97,7 @@ def test_inadequate_report_matches_the_spec(tmp_path):
     from tapeid.data import load_dataset, write_dataset
     from tapeid.diagnose import diagnose
 
-    ds = load_dataset(ROOT / "datasets" / "nominal-noise")
+    ds = load_dataset(NOMINAL_NOISE)
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t)[:100], **{c: np.asarray(v)[:100] for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs)]

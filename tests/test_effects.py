@@ -46,8 +46,9 @@ def _db(G):
     return 20 * np.log10(np.abs(G))
 
 
-def _resonance_hz(lin, f=np.linspace(5.0, 100.0, 19001)):
+def _resonance_hz(lin):
     """Frequency [Hz] of the peak of |u2->T| (the tension resonance), on a 5 mHz grid."""
+    f = np.linspace(5.0, 100.0, 19001)
     return float(f[np.argmax(np.abs(lin.frequency_response(f)[:, 1, 1]))])
 
 
@@ -192,7 +193,7 @@ def test_measurement_delay_matches_the_sampled_linear_model_on_T_only(nominal):
         y0 = Simulator(model0, DT, compile=False).simulate(x0, u, p0).y
         y = Simulator(model, DT, compile=False).simulate(x0, u, p).y
         np.testing.assert_array_equal(y[:, 0], y0[:, 0])
-        phasor = lambda s: np.sum((s[k] - s[k].mean()) * np.exp(-2j * np.pi * f * t[k]))  # noqa: E731
+        phasor = lambda s: np.sum((s[k] - s[k].mean()) * np.exp(-2j * np.pi * f * t[k]))  # noqa: E731, B023
         ratio = phasor(y[:, 1]) / phasor(y0[:, 1])
         z = np.exp(2j * np.pi * f * DT)
         X = np.linalg.solve(z * np.eye(len(Phi)) - Phi, Gam[:, :1])

@@ -6,11 +6,11 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.io
+from conftest import PAPER_DESIGN
 
 from tapeid.cli import main
 from tapeid.control.design import load_design
@@ -21,8 +21,6 @@ from tapeid.ident.frf import analyze_multisine, analyze_periodic, detect_transie
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.experiments import Lab, lab_plant_model, multisine, noise_injection
 
-ROOT = Path(__file__).resolve().parents[1]
-DESIGN = ROOT / "design" / "paper.toml"
 BAND = (5.0, 60.0)
 
 
@@ -38,7 +36,7 @@ def _analyze(res, ex, **kw):
 
 @pytest.fixture(scope="module")
 def setup():
-    design = load_design(DESIGN)
+    design = load_design(PAPER_DESIGN)
     lab = Lab.create(design, PAPER_FIG4_EFFECTS)
     pm = lab_plant_model(lab, 0.013, 0.019, 5.0, 0.28)
     return design, lab, pm, pm.operating_point
@@ -152,7 +150,7 @@ def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
     assert excite_cmd.FIG4_EFFECTS == PAPER_FIG4_EFFECTS
     assert excite_cmd.GRIDS == excitation.GRIDS and excite_cmd.SHAPES == excitation.SHAPES
     out = tmp_path / "exc"
-    assert main(["excite", "--design", str(DESIGN), "--runs", "4", "--periods", "2", "--period", "256",
+    assert main(["excite", "--design", str(PAPER_DESIGN), "--runs", "4", "--periods", "2", "--period", "256",
                  "-o", str(out)]) == 0
     csv = np.loadtxt(out / "excitation.csv", delimiter=",", skiprows=1)
     assert csv.shape == (4 * 2 * 256, 3)
@@ -161,22 +159,22 @@ def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
     ex = load_excitation(out)
     assert ex.runs == 4 and ex.period == 256
     ds_dir = tmp_path / "ms"
-    assert main(["lab", "run", "--design", str(DESIGN), "--experiment", "multisine", "--excitation", str(out),
+    assert main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "multisine", "--excitation", str(out),
                  "-o", str(ds_dir), "-q"]) == 0
     ds = load_dataset(ds_dir)
     assert ds.multisine["period_samples"] == 256 and [r.multisine_block for r in ds.runs] == [0, 1, 0, 1]
     an = analyze_multisine(ds)
     assert an.frf.transient == "periodic" and len(an.frf.freqs_hz) == len(ex.lines)
     capsys.readouterr()
-    assert main(["excite", "--design", str(DESIGN), "--band", "5", "300", "-o", str(tmp_path / "bad")]) == 2
+    assert main(["excite", "--design", str(PAPER_DESIGN), "--band", "5", "300", "-o", str(tmp_path / "bad")]) == 2
     assert "Nyquist" in capsys.readouterr().err
 
 
 def test_a_period_that_does_not_divide_the_runs_is_named(tmp_path):
-    assert main(["excite", "--design", str(DESIGN), "--runs", "2", "--periods", "2", "--period", "256",
+    assert main(["excite", "--design", str(PAPER_DESIGN), "--runs", "2", "--periods", "2", "--period", "256",
                  "-o", str(tmp_path / "exc")]) == 0
     ds_dir = tmp_path / "ms"
-    assert main(["lab", "run", "--design", str(DESIGN), "--experiment", "multisine", "--excitation",
+    assert main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "multisine", "--excitation",
                  str(tmp_path / "exc"), "-o", str(ds_dir), "-q"]) == 0
     toml = (ds_dir / "dataset.toml").read_text()
     (ds_dir / "dataset.toml").write_text(toml.replace("period_samples = 256", "period_samples = 300"))
@@ -224,11 +222,11 @@ def test_fitted_k_and_lags_from_the_multisine(setup, tmp_path):
 
 def test_nominal_model_design_carries_its_loop_gains_to_the_lab(tmp_path):
     out = tmp_path / "exc"
-    assert main(["excite", "--design", str(DESIGN), "--nominal", "--runs", "2", "--period", "256", "-o", str(out),
+    assert main(["excite", "--design", str(PAPER_DESIGN), "--nominal", "--runs", "2", "--period", "256", "-o", str(out),
                  "-q"]) == 0
     ex = load_excitation(out)
     assert ex.gain_scale == (0.5, 0.03)           # the lab's loop gains for the nominal model (tapeid lab --nominal)
-    assert main(["lab", "run", "--design", str(DESIGN), "--experiment", "multisine", "--nominal", "--excitation",
+    assert main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "multisine", "--nominal", "--excitation",
                  str(out), "-o", str(tmp_path / "ms"), "-q"]) == 0   # exit 0: no slack, no over-tension
     ds = load_dataset(tmp_path / "ms")
     T = np.concatenate([r.signals["T"] for r in ds.runs])

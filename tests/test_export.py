@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PAPER_DESIGN
 
 from tapeid.cli import main
 from tapeid.control.design import load_design
@@ -18,14 +18,11 @@ from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.experiments import Lab, startup
 from tapeid.lab.measurement import encoder_counts
 
-ROOT = Path(__file__).resolve().parents[1]
-DESIGN = ROOT / "design" / "paper.toml"
-
 
 @pytest.fixture(scope="module")
 def recorded():
     """A start-up run of the lab (schedule switching, radius estimation, friction bias all active)."""
-    design = load_design(DESIGN)
+    design = load_design(PAPER_DESIGN)
     lab = Lab.create(design, PAPER_FIG4_EFFECTS)
     r = startup(lab, radii=[(0.013, 0.019)], duration_s=0.6, seed=3).runs[0]
     x0, u0 = lab._trimmed(0.013, 0.019, 0.0, design.reference.tension_n)
@@ -54,7 +51,7 @@ def test_reference_reproduces_runtime(recorded):
 
 
 def test_document_contents():
-    design = load_design(DESIGN)
+    design = load_design(PAPER_DESIGN)
     doc = export_design(design)
     assert doc["format"] == SCHEMA and doc["sample_rate_hz"] == 500.0
     assert [len(v["sections"]) for v in doc["loops"].values()] == [3, 1]
@@ -75,7 +72,7 @@ def test_document_contents():
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 def test_c_header_compiles(tmp_path):
-    design = load_design(DESIGN)
+    design = load_design(PAPER_DESIGN)
     (tmp_path / "controller.h").write_text(c_header(export_design(design)))
     (tmp_path / "use.c").write_text('#include "controller.h"\n'
                                     "float first(void) { return TAPEID_TENSION_SOS[0][0] * TAPEID_SAMPLE_RATE_HZ"
@@ -90,7 +87,7 @@ def test_export_command(tmp_path, capsys, recorded):
     import importlib.util
 
     out = tmp_path / "ctl"
-    assert main(["export", "--design", str(DESIGN), "-o", str(out)]) == 0
+    assert main(["export", "--design", str(PAPER_DESIGN), "-o", str(out)]) == 0
     doc = json.loads((out / "controller.json").read_text())
     assert doc["format"] == SCHEMA
     # the standalone reference.py (numpy only) reproduces the lab's logged command from the files alone
@@ -102,6 +99,6 @@ def test_export_command(tmp_path, capsys, recorded):
     assert np.max(np.abs(u - np.column_stack([r["u1"], r["u2"]]))) < 1e-9
     assert (out / "controller.h").read_text().startswith("/*")
     assert "def step" in (out / "reference.py").read_text()
-    assert main(["export", "--design", str(DESIGN), "-o", str(out)]) == 2  # tapeid's output: --overwrite
+    assert main(["export", "--design", str(PAPER_DESIGN), "-o", str(out)]) == 2  # tapeid's output: --overwrite
     assert "--overwrite" in capsys.readouterr().err
-    assert main(["export", "--design", str(DESIGN), "-o", str(out), "--overwrite"]) == 0
+    assert main(["export", "--design", str(PAPER_DESIGN), "-o", str(out), "--overwrite"]) == 0

@@ -6,13 +6,12 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PAPER_DESIGN
 
 from tapeid.commands import lab as lab_command
-from tapeid.control.design import load_design
 from tapeid.control.faults import InitTestSettings, MonitorSettings, observer_matrices
 from tapeid.control.runtime import EXTRA_STATE_NAMES, ControllerRuntime
 from tapeid.data import load_dataset
@@ -21,24 +20,17 @@ from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.faults import FAULTS, check_fault, fault_lab, init_tests, monitor_events, run_time
 from tapeid.model.parameters import PlantParameters
 
-DESIGN = Path(__file__).resolve().parents[1] / "design" / "paper.toml"
-
 DT = 0.002
 ECCENTRIC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
 
 
 @pytest.fixture(scope="module")
-def design():
-    return load_design(DESIGN)
-
-
-@pytest.fixture(scope="module")
-def lab(design):
+def lab(paper_design):
     """The calibrated Fig. 4 plant with eccentric packs on both reels, every fault switchable."""
-    return fault_lab(design, PAPER_FIG4_EFFECTS + (ECCENTRIC,))
+    return fault_lab(paper_design, PAPER_FIG4_EFFECTS + (ECCENTRIC,))
 
 
-def test_observer_is_the_zoh_of_eqs_23_27_with_poles_at_0_9(design):
+def test_observer_is_the_zoh_of_eqs_23_27_with_poles_at_0_9(paper_design):
     plant = PlantParameters()
     obs = observer_matrices(plant, 0.013, 0.019)
     assert obs.poles == pytest.approx([0.9, 0.9], abs=1e-12)
@@ -46,7 +38,7 @@ def test_observer_is_the_zoh_of_eqs_23_27_with_poles_at_0_9(design):
     assert obs.Phi[0, 0] == pytest.approx(math.exp(-plant.beta * DT / J1), rel=1e-12)
     assert obs.Gamma[0, 2] > 0 > obs.Gamma[1, 2]  # tension pulls reel 1 forward, holds reel 2 back
     # the controller step's observer update is that same discrete observer, at its radii
-    rt = ControllerRuntime(design)
+    rt = ControllerRuntime(paper_design)
     q = rt.parameters(0.013, 0.019, nominal=plant, monitor=MonitorSettings())
     xc = rt.initial_state(np.array([0.5, 0.8]), 0.013, 0.019, 300.0, 260.0, v_ref=5.0)
     i_obs = len(rt.state_names) - len(EXTRA_STATE_NAMES) + EXTRA_STATE_NAMES.index("obs.omega1")
@@ -159,7 +151,7 @@ def _events(path):
 
 
 def test_fault_experiment_writes_events_csv(tmp_path, capsys):
-    base = ["lab", "run", "--design", str(DESIGN), "--experiment", "fault", "--duration", "1.2"]
+    base = ["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "fault", "--duration", "1.2"]
     args = _parser().parse_args(base + ["-o", str(tmp_path / "none")])
     assert args.func(args) == 0
     assert _events(tmp_path / "none") == [["t", "test", "fault", "action"]]  # header only
@@ -180,7 +172,7 @@ def test_fault_experiment_writes_events_csv(tmp_path, capsys):
     assert len(load_dataset(tmp_path / "off").runs) == 1
 
 
-def test_bad_fault_input_is_refused(design, tmp_path):
+def test_bad_fault_input_is_refused(paper_design, tmp_path):
     with pytest.raises(ParameterError, match="unknown fault 'tape_tear'.*encoder_disconnect.*amplifier_failure"):
         check_fault("tape_tear", 0.5, 2.0)
     with pytest.raises(ParameterError, match=r"--at 2.5 s; expected a time in \[0, 2\) s"):
@@ -190,7 +182,7 @@ def test_bad_fault_input_is_refused(design, tmp_path):
     with pytest.raises(ParameterError, match="power-up fault.*tape_break"):
         check_fault("unthreaded", 0.5, 2.0)
     assert check_fault("sensor_offset", None, 2.0) == ("sensor_offset", 0.0)
-    base = ["lab", "run", "--design", str(DESIGN), "--experiment"]
+    base = ["lab", "run", "--design", str(PAPER_DESIGN), "--experiment"]
     args = _parser().parse_args(base + ["fault", "--fault", "snapped", "-o", str(tmp_path / "x")])
     with pytest.raises(ParameterError, match="unknown fault 'snapped'; valid faults are encoder_disconnect"):
         args.func(args)
@@ -202,15 +194,15 @@ def test_bad_fault_input_is_refused(design, tmp_path):
     with pytest.raises(ParameterError, match="observer pole"):
         observer_matrices(PlantParameters(), 0.013, 0.019, pole=1.2)
     with pytest.raises(ParameterError, match="monitor = 'on'"):
-        ControllerRuntime(design).parameters(0.013, 0.019, monitor="on")
+        ControllerRuntime(paper_design).parameters(0.013, 0.019, monitor="on")
     assert not (tmp_path / "x").exists()
 
 
-def test_fault_lab_without_a_fault_is_the_plain_lab(design):
+def test_fault_lab_without_a_fault_is_the_plain_lab(paper_design):
     """The disengaged stiction effect and the zero fault switches change nothing."""
     from tapeid.lab.experiments import Lab, steady
 
-    plain = steady(Lab.create(design, PAPER_FIG4_EFFECTS), duration_s=0.3, seed=5).runs[0]
-    with_faults = steady(fault_lab(design, PAPER_FIG4_EFFECTS), duration_s=0.3, seed=5).runs[0]
+    plain = steady(Lab.create(paper_design, PAPER_FIG4_EFFECTS), duration_s=0.3, seed=5).runs[0]
+    with_faults = steady(fault_lab(paper_design, PAPER_FIG4_EFFECTS), duration_s=0.3, seed=5).runs[0]
     for name in ("u1", "u2", "T", "omega1", "T_true"):
         assert np.array_equal(plain[name], with_faults[name]), name

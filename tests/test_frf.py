@@ -167,10 +167,10 @@ def test_closed_loop_direct_estimator_is_biased_instrumented_is_not(open_loop):
         o, i = 1, int(ch[1]) - 1
 
         def db(g):
-            return np.median(20 * np.log10(np.abs(g[band, o, i]) / np.abs(truth[band, o, i])))
+            return np.median(20 * np.log10(np.abs(g[band, o, i]) / np.abs(truth[band, o, i])))  # noqa: B023 (used in this iteration)
 
         def deg(g):
-            return np.median(np.degrees(np.angle(g[band, o, i] / truth[band, o, i])))
+            return np.median(np.degrees(np.angle(g[band, o, i] / truth[band, o, i])))  # noqa: B023
 
         print(f"{ch}: median bias 2-100 Hz: direct {db(direct.response):+.2f} dB "
               f"{deg(direct.response):+.1f} deg (truth inside its 95% bounds at {frac_d:.0%}); "

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomli_w
+from conftest import PAPER_DESIGN, TUNE_SPEC
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -31,7 +32,6 @@ try:
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = 400
 MIN_EXAMPLES = 350
 FUZZ = settings(max_examples=EXAMPLES, deadline=1000, derandomize=True, database=None,
@@ -51,8 +51,8 @@ def _base_dataset() -> tuple[str, str]:
 
 
 DATASET_TOML, RUN_CSV = _base_dataset()
-DESIGN_TOML = (ROOT / "design" / "paper.toml").read_text()
-SPEC_TOML = (ROOT / "design" / "tune.toml").read_text()
+DESIGN_TOML = PAPER_DESIGN.read_text()
+SPEC_TOML = TUNE_SPEC.read_text()
 
 scalars = (st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True, allow_infinity=True)
            | st.text(max_size=12) | st.sampled_from(["", "noise_injection", "run-00.csv", "tapeid-dataset/1",

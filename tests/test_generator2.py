@@ -349,7 +349,7 @@ def test_operating_point_and_tape_are_the_datasets_own(tmp_path_factory):
     T = np.concatenate([c["T"] for _, c in runs])
     print(f"mean speed {V.mean():.4f} m/s, mean tension {T.mean():.4f} N")
     assert abs(V.mean() - 3.5) < 0.02 and abs(T.mean() - 0.22) < 0.005
-    for entry, c in runs:
+    for _, c in runs:
         assert np.all(c["v_ref"] == 3.5) and np.all(c["T_ref"] == 0.22)
         rate = np.polyfit(c["t"], c["r1"] ** 2, 1)[0]
         assert rate == pytest.approx(-15e-6 * 3.5 / math.pi, rel=0.03)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATASETS
 
 from tapeid.commands import identify as identify_command
 from tapeid.data import load_dataset, write_dataset
@@ -18,30 +19,22 @@ from tapeid.ident.frf import estimate_frf
 from tapeid.ident.identify import identify, operating_point_of
 from tapeid.model import PlantParameters, TransportModel, linearise
 
-DATASETS = Path(__file__).resolve().parents[1] / "datasets"
 
-
-@pytest.fixture(scope="module")
-def fig4():
-    # The calibration's parameters named explicitly (one fit instead of the automatic selection's three).
-    return identify(DATASETS / "paper-fig4", parameters=["K", "D", "tau", "sensor_lag", "amplifier_lag"])
-
-
-def test_paper_fig4_fit_recovers_the_labs_truth(fig4):
+def test_paper_fig4_fit_recovers_the_labs_truth(paper_plant):
     truth = load_dataset(DATASETS / "paper-fig4").truth["reported"]  # the test may look; identify never does
-    p = fig4.fit.params
+    p = paper_plant.fit.params
     assert p["K"] == pytest.approx(truth["air_entrainment"]["K_eff"], rel=0.05)
     assert abs(p["tau"] - truth["transport_delay"]["tau"]) < 0.5e-3
     assert p["sensor_lag.tau"] == pytest.approx(truth["sensor_lag"]["tau"], rel=0.05)
     assert p["amplifier_lag.tau"] == pytest.approx(truth["amplifier_lag"]["tau"], rel=0.05)
-    assert fig4.fit.status == "Solve_Succeeded"
-    assert 2 * fig4.fit.cost / fig4.fit.dof < 1.5  # the model explains the data to their noise level
-    assert all(0 < fig4.fit.standard_errors[n] < 0.05 * abs(p[n]) for n in ("K", "D", "sensor_lag.tau"))
-    assert all(fig4.crlb[n] > 0 for n in fig4.fit.names)
+    assert paper_plant.fit.status == "Solve_Succeeded"
+    assert 2 * paper_plant.fit.cost / paper_plant.fit.dof < 1.5  # the model explains the data to their noise level
+    assert all(0 < paper_plant.fit.standard_errors[n] < 0.05 * abs(p[n]) for n in ("K", "D", "sensor_lag.tau"))
+    assert all(paper_plant.crlb[n] > 0 for n in paper_plant.fit.names)
 
 
-def test_paper_fig4_fitted_model_reproduces_fig4(fig4):
-    f_mode, lag = fig4.fit.tension_mode()
+def test_paper_fig4_fitted_model_reproduces_fig4(paper_plant):
+    f_mode, lag = paper_plant.fit.tension_mode()
     assert f_mode == pytest.approx(22.0, abs=1.0)
     assert lag == pytest.approx(128.0, abs=10.0)
 

@@ -6,7 +6,6 @@ import argparse
 import importlib.util
 import math
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +14,8 @@ try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
+
+from conftest import DATASETS, NOMINAL_NOISE, PAPER_DESIGN, PAPER_FIG4
 
 from tapeid.commands import lab as lab_command
 from tapeid.control.design import load_design
@@ -28,13 +29,11 @@ from tapeid.lab.experiments import Lab, noise_injection, startup, steady
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint
 
-ROOT = Path(__file__).resolve().parents[1]
-DESIGN = ROOT / "design" / "paper.toml"
 DT = 0.002
 
 
 def _load_make():
-    spec = importlib.util.spec_from_file_location("datasets_make", ROOT / "datasets" / "make.py")
+    spec = importlib.util.spec_from_file_location("datasets_make", DATASETS / "make.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -44,14 +43,9 @@ MAKE = _load_make()
 
 
 @pytest.fixture(scope="module")
-def design():
-    return load_design(DESIGN)
-
-
-@pytest.fixture(scope="module")
-def calibrated(design):
+def calibrated(paper_design):
     """The Fig. 4 plant of datasets/make.py with its sensor gain."""
-    return Lab.create(design, PAPER_FIG4_EFFECTS)
+    return Lab.create(paper_design, PAPER_FIG4_EFFECTS)
 
 
 def _settle_time(res, t_ref_start):
@@ -80,11 +74,11 @@ def test_table_i_startup_on_calibrated_plant(calibrated):
         assert np.max(np.abs(np.diff(res["g_v"]))) <= 1.0 * DT / (0.01 + DT) + 1e-12
 
 
-def test_paper_design_on_the_nominal_plant_is_unstable(design):
+def test_paper_design_on_the_nominal_plant_is_unstable(paper_design):
     """Why Table I is not met on the nominal plant: C_ten (designed on the run-time plant of Fig. 4)
     does not notch the nominal 46 Hz resonance; with the design file's sensor gain of 1 V/N the
     start-up goes unstable, and the lab says so rather than logging it as data."""
-    lab = Lab.create(design, ())
+    lab = Lab.create(paper_design, ())
     try:
         result = startup(lab, duration_s=0.4)
     except SolverError as exc:
@@ -119,10 +113,10 @@ def test_encoder_velocity_is_quantised_and_unbiased(calibrated):
     assert np.std(res["omega1"] - res["omega1_true"]) > 0.1 * step  # the quantisation is there
 
 
-def test_closed_loop_graph_matches_a_step_by_step_loop(design):
+def test_closed_loop_graph_matches_a_step_by_step_loop(paper_design):
     """The compiled mapaccum graph equals the controller and plant steps called one by one,
     including the input-delay buffer (tau = 2.5 samples)."""
-    lab = Lab.create(design, ["transport_delay:tau=0.005", "air_entrainment"], sensor_gain=0.3)
+    lab = Lab.create(paper_design, ["transport_delay:tau=0.005", "air_entrainment"], sensor_gain=0.3)
     cl = lab.closed_loop
     r1, r2, N = 0.013, 0.019, 60
     x0, u0 = trim(lab.model, lab.plant, OperatingPoint(r1, r2, 5.0, 0.28), cl.p)
@@ -147,7 +141,7 @@ def test_closed_loop_graph_matches_a_step_by_step_loop(design):
 @pytest.mark.parametrize("options", [["measurement_delay:tau=0.003"],
                                      ["measurement_delay:tau=0.0033", "transport_delay:tau=0.005", "air_entrainment"],
                                      ["measurement_delay:tau=0.004", "transport_delay:tau=0.0013"]])
-def test_measurement_delay_is_in_the_loop_and_the_log(design, options):
+def test_measurement_delay_is_in_the_loop_and_the_log(paper_design, options):
     """The measurement delay sits inside the loop: the tension the controller used (logged T, minus
     the sensor noise) is, to 1e-12 N, what the open-loop `Simulator` with the measurement delay
     gives for the logged commands (its V is the logged true V); T_true stays undelayed. Radii
@@ -155,7 +149,7 @@ def test_measurement_delay_is_in_the_loop_and_the_log(design, options):
     from tapeid.model.physics import NOMINAL_PARAMETERS
     from tapeid.model.simulate import Simulator
 
-    lab = Lab.create(design, options, sensor_gain=0.3, compile=False)
+    lab = Lab.create(paper_design, options, sensor_gain=0.3, compile=False)
     cl = lab.closed_loop
     cl.p[NOMINAL_PARAMETERS.index("thickness")] = 0.0
     r1, r2, N = 0.013, 0.019, 80
@@ -236,9 +230,9 @@ def test_same_seed_same_data(calibrated):
         assert not np.array_equal(ra["T"], rc["T"])
 
 
-def test_slack_and_over_tension_are_recorded(design, tmp_path):
+def test_slack_and_over_tension_are_recorded(paper_design, tmp_path):
     # ten times the calibrated sensor gain: the tension loop is unstable and the tape goes slack
-    unstable = Lab.create(design, PAPER_FIG4_EFFECTS, sensor_gain=10 * design.tension_sensor_gain)
+    unstable = Lab.create(paper_design, PAPER_FIG4_EFFECTS, sensor_gain=10 * paper_design.tension_sensor_gain)
     result = noise_injection(unstable, runs=2, samples=256, seed=3, output=tmp_path / "bad")
     assert not result.ok
     kinds = {e.kind for e in result.events}
@@ -257,7 +251,7 @@ def test_slack_and_over_tension_are_recorded(design, tmp_path):
 
 def test_shipped_nominal_noise_peaks_at_46_hz():
 
-    ds = load_dataset(ROOT / "datasets" / "nominal-noise")
+    ds = load_dataset(NOMINAL_NOISE)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fr = estimate_frf(ds)
@@ -271,7 +265,7 @@ def test_shipped_nominal_noise_peaks_at_46_hz():
 def test_make_regenerates_bit_for_bit(tmp_path):
     for name in ("paper-startup", "nominal-noise"):
         MAKE.make(name, tmp_path)
-        shipped = ROOT / "datasets" / name
+        shipped = DATASETS / name
         files = sorted(p.name for p in shipped.iterdir())
         assert files == sorted(p.name for p in (tmp_path / name).iterdir())
         for f in files:
@@ -287,7 +281,7 @@ def _parser():
 
 def test_cli_runs_an_experiment(tmp_path, capsys):
     effects = [a for e in PAPER_FIG4_EFFECTS for a in ("--effect", e)]
-    args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "startup", "--duration", "0.4",
+    args = _parser().parse_args(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "startup", "--duration", "0.4",
                                  *effects, "--seed", "7",
                                  "-o", str(tmp_path / "su")])
     assert args.func(args) == 0
@@ -297,7 +291,7 @@ def test_cli_runs_an_experiment(tmp_path, capsys):
     assert ds.runs[0].signals["v_ref"][-1] == pytest.approx(5.08)
     assert "startup: 1 run(s), ok" in capsys.readouterr().out
     # the softened span alone (no delay, no sensor lag) goes slack on start-up: exit 1, events kept
-    args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "startup", "--duration", "0.4",
+    args = _parser().parse_args(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "startup", "--duration", "0.4",
                                  "--sensor-gain", "0.3", "--effect", "air_entrainment:K_eff=438",
                                  "-o", str(tmp_path / "bad")])
     assert args.func(args) == 1
@@ -306,27 +300,27 @@ def test_cli_runs_an_experiment(tmp_path, capsys):
     out = capsys.readouterr().out if args.func(args) == 0 else ""
     assert "transport_delay" in out and "measurement_delay" in out
     # the measurement delay through the generic --effect option
-    args = _parser().parse_args(["lab", "run", "--design", str(DESIGN), "--experiment", "steady", "--duration", "0.2",
+    args = _parser().parse_args(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "steady", "--duration", "0.2",
                                  *effects, "--effect", "measurement_delay:tau=0.003", "-o", str(tmp_path / "md")])
     assert args.func(args) == 0
     assert load_dataset(tmp_path / "md").truth["effects"]["measurement_delay"] == {"tau": 0.003}
 
 
-def test_bad_input_is_refused(design, tmp_path):
+def test_bad_input_is_refused(paper_design, tmp_path):
     with pytest.raises(ParameterError, match="unknown effect 'air_drag'.*air_entrainment"):
-        Lab.create(design, ["air_drag:K=1"])
+        Lab.create(paper_design, ["air_drag:K=1"])
     with pytest.raises(ParameterError, match="transport_delay.*tau.*outside its range"):
-        Lab.create(design, ["transport_delay:tau=1.0"])
+        Lab.create(paper_design, ["transport_delay:tau=1.0"])
     bad = tmp_path / "bad.toml"
-    bad.write_text(DESIGN.read_text().replace("[velocity_loop]", "[velocity_loop_x]"))
+    bad.write_text(PAPER_DESIGN.read_text().replace("[velocity_loop]", "[velocity_loop_x]"))
     args = _parser().parse_args(["lab", "run", "--design", str(bad), "--experiment", "steady", "-o", str(tmp_path / "x")])
     with pytest.raises(ParameterError, match="bad.toml"):
         args.func(args)
     unstable = tmp_path / "unstable.toml"
-    unstable.write_text(DESIGN.read_text().replace("{ rad_s = 1500.0 }", "{ rad_s = -1500.0 }"))
+    unstable.write_text(PAPER_DESIGN.read_text().replace("{ rad_s = 1500.0 }", "{ rad_s = -1500.0 }"))
     with pytest.raises(ParameterError, match="unstable block"):
         load_design(unstable)
-    lab = Lab.create(design, (), sensor_gain=0.3)
+    lab = Lab.create(paper_design, (), sensor_gain=0.3)
     with pytest.raises(ParameterError, match="wind past a hub"):
         steady(lab, r1=0.0100, r2=0.0210, duration_s=5.0)
     with pytest.raises(ParameterError, match="'r1' = 0.05 m is outside the reel"):
@@ -334,7 +328,7 @@ def test_bad_input_is_refused(design, tmp_path):
     with pytest.raises(ParameterError, match="runs"):
         noise_injection(lab, runs=1)
     with pytest.raises(ParameterError, match="sensor_gain"):
-        Lab.create(design, (), sensor_gain=-1.0)
+        Lab.create(paper_design, (), sensor_gain=-1.0)
 
 
 def test_raised_cosine_reference():
@@ -345,10 +339,10 @@ def test_raised_cosine_reference():
     assert np.all(np.diff(v) >= 0)
 
 
-def test_paper_sensor_gain_puts_the_tension_crossover_at_113_rad_s(design):
+def test_paper_sensor_gain_puts_the_tension_crossover_at_113_rad_s(paper_design):
     """design/paper.toml's sensor gain is the one that makes C_ten cross at 113 rad/s on the Fig. 4 plant."""
-    choice = calibrated_sensor_gain(design)
-    assert design.tension_sensor_gain == pytest.approx(choice.gain_v_per_n, rel=2e-3)
+    choice = calibrated_sensor_gain(paper_design)
+    assert paper_design.tension_sensor_gain == pytest.approx(choice.gain_v_per_n, rel=2e-3)
     # the phase margin this gives, next to the paper's 45 deg, and the other margins of that loop
     assert 30.0 < choice.pm_deg < 45.0
     assert choice.margins.gm_db > 6.0 and choice.margins.ms_db < 6.0
@@ -358,7 +352,7 @@ def test_paper_fig4_reproduces_the_papers_fig4():
     """The shipped paper-fig4 dataset: resonance at 22 +- 1 Hz with 128 +- 10 deg of lag at it (Fig. 4)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fr = estimate_frf(load_dataset(ROOT / "datasets" / "paper-fig4"))
+        fr = estimate_frf(load_dataset(PAPER_FIG4))
     for channel in ("u1->T", "u2->T"):
         res = frf_resonance(fr, channel)
         assert res.peak_hz == pytest.approx(22.0, abs=1.0), channel

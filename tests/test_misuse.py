@@ -14,19 +14,16 @@ import subprocess
 import sys
 import threading
 import warnings
-from pathlib import Path
 
 import pytest
+from conftest import NOMINAL_NOISE, PAPER_DESIGN, PAPER_FIG4, PAPER_STARTUP, ROOT, TUNE_SPEC
 
 from tapeid import outputs
 from tapeid.cli import build_parser, main, plain_numbers
 from tapeid.errors import OutputError
 
-ROOT = Path(__file__).resolve().parents[1]
-DESIGN = str(ROOT / "design" / "paper.toml")
-FIG4 = str(ROOT / "datasets" / "paper-fig4")
-STARTUP = str(ROOT / "datasets" / "paper-startup")
-SPEC = str(ROOT / "design" / "tune.toml")
+# the paths as the command line takes them
+DESIGN, FIG4, STARTUP, SPEC = map(str, (PAPER_DESIGN, PAPER_FIG4, PAPER_STARTUP, TUNE_SPEC))
 
 
 @pytest.fixture
@@ -352,7 +349,7 @@ def test_the_index_merges_the_datasets_of_every_run_into_the_folder(tmp_path):
     settings = Settings(formats=("json",))
     out = tmp_path / "reports"
     run_batch([STARTUP], out, settings, stages=stages)
-    res = run_batch([str(ROOT / "datasets" / "nominal-noise")], out, settings, stages=stages)
+    res = run_batch([str(NOMINAL_NOISE)], out, settings, stages=stages)
     names = [e["dataset"] for e in json.loads((out / "index.json").read_text())["datasets"]]
     assert names == ["paper-startup", "nominal-noise"] and res.index["summary"]["datasets"]["value"] == 2
     manifest = outputs.read_manifest(out)

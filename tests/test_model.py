@@ -68,7 +68,8 @@ def test_full_model_agrees_with_reduced_above_a_few_hertz(model):
 
 
 def test_fig3_linear_model_matches_nonlinear_simulation(model):
-    """Fig. 3: small sines on the nonlinear model around 5 m/s, 0.28 N agree with the linear model within 1 dB and 5 deg, 1-100 Hz."""
+    """Fig. 3: small sines on the nonlinear model around 5 m/s, 0.28 N agree with the linear model within 1 dB and
+    5 deg, 1-100 Hz."""
     plant = PlantParameters()
     op = OperatingPoint(r1=16e-3, r2=16.2e-3)
     f, G_sim = simulated_frequency_response(model, plant, op, np.geomspace(1, 100, 12))
@@ -103,7 +104,9 @@ def test_decoupling_breaks_down_at_low_frequency_when_radii_differ(model):
 def test_decoupling_matrix_is_eq19(model):
     plant = PlantParameters()
     De = decoupling_matrix(model, plant, 12e-3, 20e-3)
-    J = lambda r: plant.J_m + plant.K_J * (r**4 - plant.r_inner**4)  # eq. (3)
+    def J(r):
+        return plant.J_m + plant.K_J * (r**4 - plant.r_inner**4)  # eq. (3)
+
     a = 20e-3 * J(12e-3) / (12e-3 * J(20e-3))
     np.testing.assert_allclose(De, [[a, -a], [1, 1]], rtol=1e-12)
 

@@ -23,8 +23,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 #: Lines that compute for long (a refused one does not: it stops before any work).
 SLOW = ("tapeid identify", "tapeid tune", "tapeid diagnose", "tapeid blindcheck", "tapeid report", "python datasets/make.py")
 

@@ -693,7 +693,7 @@ def test_chain_table_shows_final_parameters_and_a_nominal_row(serial):
     table = table[:table.index("</table>")]
     assert "parameters in the final joint fit" in table and "<td>nominal</td>" in table and "whole chain" in table
     final = doc["stages"]["diagnose"]["chain"]["params"]
-    for e, ps in final.items():
+    for ps in final.values():
         for k, v in ps.items():
             assert f"{k} = {fmt(v)}" in table
 

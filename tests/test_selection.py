@@ -17,6 +17,7 @@ import generator2
 import numpy as np
 import pytest
 import selection_set as S
+from conftest import DATASETS, PAPER_DESIGN
 
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
@@ -32,8 +33,6 @@ from tapeid.model.effects import air_spring_constant
 from tapeid.model.plant_model import PlantModel
 from tapeid.model.sampled import reference_response, sampled_response
 
-ROOT = Path(__file__).resolve().parents[1]
-DATASETS = ROOT / "datasets"
 #: The candidates of the selection; both generators make each of them.
 EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
 
@@ -84,7 +83,7 @@ def test_adequacy_gate_quiet_on_every_right_structure(selection_scores):
 
 
 def _paper_fig4_lab(seed: int, path: Path) -> Path:
-    lab = Lab.create(load_design(ROOT / "design" / "paper.toml"), PAPER_FIG4_EFFECTS)
+    lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
     noise_injection(lab, seed=seed, output=path, name=f"fig4-s{seed}")
     return path
 

@@ -1,8 +1,6 @@
 """The README's Quickstart and CI stay in step: CI runs exactly the README's test command."""
 
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT
 
 
 def quickstart_commands():

@@ -142,7 +142,8 @@ def test_output_sensitivity_with_a_measurement_delay_is_exact():
     assert dY.shape == (300, 2, m.n_states)
     _assert_matches_central_differences(sim, m, x0, u, p, dY, ("S", "omega1", "omega2"))
     base = TransportModel(make_effects(["transport_delay"]))
-    dY0 = Simulator(base, DT, 4, compile=False).output_sensitivity(x0, u, base.parameter_vector(plant, {"transport_delay.tau": 0.003}))
+    p_base = base.parameter_vector(plant, {"transport_delay.tau": 0.003})
+    dY0 = Simulator(base, DT, 4, compile=False).output_sensitivity(x0, u, p_base)
     p[m.parameter_names.index("measurement_delay.tau")] = 2 * DT
     dY2 = sim.output_sensitivity(x0, u, p)
     np.testing.assert_array_equal(dY2[:, 0], dY0[:, 0])

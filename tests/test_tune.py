@@ -3,10 +3,10 @@
 import argparse
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DESIGNS, PAPER_DESIGN, PAPER_FIT_JSON, TUNE_SPEC
 
 from tapeid.control.design import load_design
 from tapeid.errors import ParameterError, SolverError
@@ -23,13 +23,12 @@ try:
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-DESIGN = Path(__file__).resolve().parents[1] / "design"
-SPEC = str(DESIGN / "tune.toml")
+SPEC = str(TUNE_SPEC)
 
 
 #: ``tapeid identify datasets/paper-fig4 --json`` (the real fit of the lab's calibrated Fig. 4
 #: plant: K, D, tau, sensor_lag.tau, amplifier_lag.tau), stored once; see tests/data/README.md.
-FIT = Path(__file__).resolve().parent / "data" / "fit-paper-fig4.json"
+FIT = PAPER_FIT_JSON
 
 
 def _fit_doc(drop_effect=None):
@@ -111,7 +110,7 @@ def test_bad_specs_raise_naming_the_key(tmp_path, edit, words):
     d = _spec_dict()
     edit(d)
     with pytest.raises(ParameterError) as exc:
-        spec_from_dict(d, "tune.toml", base=DESIGN)
+        spec_from_dict(d, "tune.toml", base=DESIGNS)
     for w in words:
         assert w in str(exc.value)
 
@@ -123,7 +122,7 @@ def test_a_plant_file_that_does_not_match_the_spec_is_refused(tmp_path, spec):
         plant_set_for(spec, load_fit(p))
     d = _spec_dict()
     d["plant"]["radius"] = [{"label": "huge", "r1_mm": 30.0, "r2_mm": 10.0}]
-    s = spec_from_dict(d, "tune.toml", DESIGN)
+    s = spec_from_dict(d, "tune.toml", DESIGNS)
     good = tmp_path / "fit.json"
     good.write_text(json.dumps(_fit_doc()))
     with pytest.raises(ParameterError, match=r"'huge': r1 = 30 mm does not match the fitted plant"):
@@ -131,7 +130,7 @@ def test_a_plant_file_that_does_not_match_the_spec_is_refused(tmp_path, spec):
     d = _spec_dict()
     d["plant"]["case"][1]["plant"] = {"Kk": 2000.0}
     with pytest.raises(ParameterError, match=r"start-up, no air film'.plant: unknown plant parameter.*Kk"):
-        plant_set_for(spec_from_dict(d, "tune.toml", DESIGN), load_fit(good))
+        plant_set_for(spec_from_dict(d, "tune.toml", DESIGNS), load_fit(good))
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(ParameterError, match="not a JSON fit"):
         load_fit(tmp_path / "bad.json")
@@ -268,7 +267,7 @@ def test_tuned_design_meets_table_i_in_the_lab(tuned):
     assert out.exists(), "the tuning test (which writes the tuned design) must run first"
     radii = ((0.013, 0.019), (0.020, 0.0114), (0.0115, 0.01995))
     std = {}
-    for name, design in (("paper", load_design(DESIGN / "paper.toml")), ("tuned", load_design(out))):
+    for name, design in (("paper", load_design(PAPER_DESIGN)), ("tuned", load_design(out))):
         lab = Lab.create(design, PAPER_FIG4_EFFECTS)
         res = startup(lab, radii=radii, duration_s=0.6, hold_s=0.02)
         std[name] = float(steady(lab, duration_s=2.0).runs[0]["T_true"].std())
@@ -290,7 +289,7 @@ def test_tuned_design_meets_table_i_in_the_lab(tuned):
 def _canonical(tmp_path, k=1.0, n_delay=2, T=0.002, pm=45.0, gm=6.0):
     """Decoupled integrators k/s behind a delay of n_delay samples, gain-only compensators."""
     start = tmp_path / "gain.toml"
-    text = open(DESIGN / "paper.toml", encoding="utf-8").read()
+    text = open(PAPER_DESIGN, encoding="utf-8").read()
     d = tomllib.loads(text)
     d["tension_sensor_gain"] = 1.0
     for lp, g in (("tension_loop", 30.0), ("velocity_loop", 2.0)):
@@ -365,7 +364,7 @@ def test_convex_layer_gives_a_certified_start_fast(fit_path):
     d = _spec_dict()
     d["plant"].pop("case")
     d["goals"]["hold_tension_gain_fraction"] = 0.4
-    spec = spec_from_dict(d, "tune.toml", DESIGN)
+    spec = spec_from_dict(d, "tune.toml", DESIGNS)
     plants = plant_set_for(spec, load_fit(fit_path))
     paper_check = verify(spec.start, plants)
     hold = [m.crossover_rad_s for m in paper_check.of("velocity_loop")]

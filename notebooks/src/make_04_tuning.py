@@ -4,7 +4,8 @@ from pathlib import Path
 import nbformat as nbf
 
 nb = nbf.v4.new_notebook()
-md = nbf.v4.new_markdown_cell; code = nbf.v4.new_code_cell
+md = nbf.v4.new_markdown_cell
+code = nbf.v4.new_code_cell
 nb.cells = [
 md("""# 04 — Auto-tuning the paper's controller on the plant identified from `paper-fig4`
 

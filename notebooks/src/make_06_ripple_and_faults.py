@@ -4,8 +4,14 @@ from pathlib import Path
 import nbformat as nbf
 
 cells = []
-md = lambda s: cells.append(nbf.v4.new_markdown_cell(s))
-code = lambda s: cells.append(nbf.v4.new_code_cell(s))
+def md(s):
+    cells.append(nbf.v4.new_markdown_cell(s))
+
+
+def code(s):
+    cells.append(nbf.v4.new_code_cell(s))
+
+
 
 md("""# 06 — Adaptive ripple cancellation and fault tolerance (sections IV and V)
 

@@ -8,7 +8,8 @@ The model is the lab's calibrated Fig. 4 plant unless ``--nominal`` or ``--effec
 Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: every run in turn), ``excitation.mat``
 (the same, ``runs_d`` per run, the lines and the settings, for the rig's controller) and a
 ``dataset.toml`` stub listing the runs to log (run r plays block r % 2 of realisation r // 2, each
-realisation with its own random phases) with its ``[multisine]`` table; ``tapeid lab run --experiment multisine --excitation DIR`` plays it on the lab.
+realisation with its own random phases) with its ``[multisine]`` table; ``tapeid lab run --experiment multisine
+--excitation DIR`` plays it on the lab.
 """
 
 from __future__ import annotations

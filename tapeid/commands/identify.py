@@ -100,7 +100,7 @@ def _run(args: argparse.Namespace, out: Path | None) -> int:
         print(json.dumps(doc, indent=2, allow_nan=False))
     else:
         print(summary_table(ident))
-        for role, path in files.items():
+        for path in files.values():
             print(f"  wrote {path}")
     if not ident.adequate:
         print(f"tapeid identify: warning: {ident.dataset}: the fitted model is inadequate: {ident.adequacy.reason}; "

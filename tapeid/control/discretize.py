@@ -261,7 +261,7 @@ def notch_centres(loop: LoopDesign, discrete: DiscreteLoop, whole_loop: bool = T
     from scipy.optimize import minimize_scalar
 
     out = []
-    for i, (sec, bq) in enumerate(zip(loop.sections, discrete.biquads)):
+    for sec, bq in zip(loop.sections, discrete.biquads):
         pairs = [f for f in sec.zeros if f.zeta is not None]
         if not pairs:
             continue

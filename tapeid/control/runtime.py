@@ -424,7 +424,8 @@ class ControllerRuntime:
         s = self.design.schedule
         stopped = abs(v_ref) <= s.stopped_speed_m_s
         g_v = (s.velocity_steady_gain if settled and not stopped else s.velocity_startup_gain) * gain_scale[0]
-        g_t = (s.tension_stopped_gain if stopped else s.tension_steady_gain if settled else s.tension_startup_gain) * gain_scale[1]
+        g_t = (s.tension_stopped_gain if stopped else s.tension_steady_gain if settled
+               else s.tension_startup_gain) * gain_scale[1]
         timer = s.settle_time_s if settled else 0.0
         extra = np.zeros(len(EXTRA_STATE_NAMES))
         extra[EXTRA_STATE_NAMES.index("obs.omega1")] = omega1  # the observer starts on the measurement

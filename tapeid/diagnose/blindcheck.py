@@ -200,7 +200,7 @@ class Case:
     @property
     def params_ok(self) -> bool:
         """Every fitted parameter of a true effect within its tolerance (K_eff 5 %, others 25 %)."""
-        for e, errs in self.effect_errors.items():
+        for errs in self.effect_errors.values():
             for k, v in errs.items():
                 if abs(v) > (K_TOLERANCE if k == "K_eff" else PARAM_TOLERANCE):
                     return False

@@ -525,7 +525,7 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
     # friction and eccentricity, on the base for the ranking and greedily on the chain's model
     first = [try_effect(name, base_spec, base, ev, dataset) for name in others]
     ranking += score_step(first, base) if first else []
-    for step in range(MAX_CHAIN):
+    for _ in range(MAX_CHAIN):
         cands = []
         for name in others:
             if name in current.effects:

@@ -171,8 +171,9 @@ class TimeDomainFit:
         fs, gs = grad(ws, ps)
         grad_f = ca.Function(f"{tag}_gf", [ws, ps], [fs, gs])
         nlp = {"x": ws, "p": ps, "f": 0.5 * ca.sumsqr(resid(ws, ps))}
-        opts = {"ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": int(self.max_iter),
-                "ipopt.tol": float(self.tol), "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 2,
+        opts = {"ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": int(self.max_iter), "ipopt.tol": float(self.tol), "ipopt.acceptable_tol": 1e-3,
+                "ipopt.acceptable_iter": 2,
                 "ipopt.acceptable_obj_change_tol": 1e-10, "hess_lag": hess, "grad_f": grad_f, "no_nlp_grad": True,
                 "calc_lam_p": False, "calc_lam_x": False}
         solver = ca.nlpsol(f"{tag}_nlp", "ipopt", nlp, opts)
@@ -194,7 +195,7 @@ class TimeDomainFit:
         ubx = np.concatenate([[q.upper / q.scale for q in fitted], np.inf * np.ones(len(w0) - n_th)])
         for sig in passes:
             if sig is None:  # re-weight with the residual noise of the first pass
-                e_opt = np.asarray(resid(w_opt, pvec)).ravel().reshape(R * N, 2) / inv
+                e_opt = np.asarray(resid(w_opt, pvec)).ravel().reshape(R * N, 2) / inv  # noqa: F821 (bound by the first pass)
                 sig = np.maximum(np.sqrt(np.mean(e_opt**2, axis=0)), 1e-12)
             inv = 1.0 / sig
             visited = set()

@@ -139,8 +139,9 @@ def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed
         notes = (f"Virtual-lab steady running with adaptive ripple cancellation (section IV) "
                  f"{'on' if arc else 'off'} at {speed:g} m/s from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm."
                  + plant_note(lab))
-        path = write_dataset(output, name or "arc", lab.design.sample_rate_hz, [(meta, {"t": res.t, **{c: res[c] for c in cols}})],
-                             plant=lab.plant.as_dict(), operating_point={"speed": speed, "tension": lab.design.reference.tension_n},
+        path = write_dataset(output, name or "arc", lab.design.sample_rate_hz,
+                             [(meta, {"t": res.t, **{c: res[c] for c in cols}})], plant=lab.plant.as_dict(),
+                             operating_point={"speed": speed, "tension": lab.design.reference.tension_n},
                              truth=truth, notes=notes, overwrite=overwrite, digits=9)
     return res, path
 

@@ -261,7 +261,7 @@ def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: fl
     target = tension_variation * tension
 
     def simulate(level: float, first: int, k: int) -> list[ClosedLoopResult]:
-        reps = lambda a: np.repeat(a[None], k, axis=0)
+        reps = lambda a: np.repeat(a[None], k, axis=0)  # noqa: E731
         return cl.run(reps(x0), reps(xc0), reps(u0), np.full((k, n), speed), np.full((k, n), tension),
                       level * d_unit[first:first + k], n_sensor[first:first + k], [q] * k, skip=skip)
 
@@ -389,7 +389,7 @@ def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, spe
         k = min(RUNS_PER_CALL, runs - first)
         _progress(progress, f"multisine: runs {first + 1}-{first + k} of {runs} ({excitation.periods} period(s) of "
                             f"{excitation.period} samples), {excitation.rms_v:.4g} V RMS per input")
-        reps = lambda a: np.repeat(a[None], k, axis=0)
+        reps = lambda a: np.repeat(a[None], k, axis=0)  # noqa: E731, B023 (used in this iteration)
         results += cl.run(reps(x0), reps(xc0), reps(u0), np.full((k, n), speed), np.full((k, n), tension),
                           d[first:first + k], n_sensor[first:first + k], [q] * k, skip=skip)
     events = tuple(e for r in results for e in r.events)

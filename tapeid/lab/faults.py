@@ -305,7 +305,8 @@ def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 
 
 
 def _write(lab: Lab, out: Path, name: str, result: FaultResult, init_record: dict, seed: int, overwrite: bool) -> Path:
-    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests", "r1": result.init.radii[0] if result.init.radii else 0.013,
+    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests",
+              "r1": result.init.radii[0] if result.init.radii else 0.013,
               "r2": result.init.radii[1] if result.init.radii else 0.019, "ok": result.init.passed}, init_record)]
     if result.run is not None:
         res = result.run

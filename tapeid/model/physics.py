@@ -272,7 +272,8 @@ class TransportModel:
             for q in e.parameters:
                 key = f"{e.name}.{q.name}"
                 v = effect_params.get(key, q.default)
-                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not (q.lower <= v <= q.upper):
+                if (isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)
+                        or not (q.lower <= v <= q.upper)):
                     raise ParameterError(
                         f"effect '{e.name}': parameter '{q.name}' = {v!r} is outside its range "
                         f"[{q.lower:g}, {q.upper:g}] {q.unit} ({q.description})"

@@ -223,9 +223,11 @@ class Simulator:
         us = np.asarray(us, dtype=float)
         p = np.asarray(p, dtype=float)
         if us.ndim != 3 or us.shape[2] != 2 or us.shape[0] != x0s.shape[0]:
-            raise ParameterError(f"inputs must have shape (runs, samples, 2) matching {x0s.shape[0]} initial states; got {us.shape}")
+            raise ParameterError(f"inputs must have shape (runs, samples, 2) matching {x0s.shape[0]} initial states; "
+                                 f"got {us.shape}")
         if x0s.shape[1] != self.model.n_states:
-            raise ParameterError(f"initial state has {x0s.shape[1]} entries; the model has {self.model.n_states} states {self.model.state_names}")
+            raise ParameterError(f"initial state has {x0s.shape[1]} entries; the model has {self.model.n_states} states "
+                                 f"{self.model.state_names}")
         if not (np.all(np.isfinite(us)) and np.all(np.isfinite(x0s)) and np.all(np.isfinite(p))):
             raise ParameterError("inputs, initial states and parameters must be finite (NaN or inf found)")
         R, N, _ = us.shape

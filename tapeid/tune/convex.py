@@ -167,7 +167,7 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
     sv = _Stage(2 * M * R + len(Dh) + 2, 2, np.array([0.0, 1.0])) if pi else None
     status, k = "not run", 0
     p_lo = [params[it_gain].lower, params[it_gain].upper]
-    for k in range(1, max_iter + 1):
+    for k in range(1, max_iter + 1):  # noqa: B007 (k: the iterations taken, reported)
         old = (K_T, theta_v.copy() if pi else None)
         # tension stage, velocity loop closed at its current value
         Gs, hs, Hs = [], [], []

@@ -183,7 +183,7 @@ class SymbolicLoop:
         """C at ``tan(w T/2) = tan_half`` (numeric or symbolic): the prewarped biquads depend on w only so."""
         T = self.T
         out = Cx(self.gain * (1.0 + 0.0 * tan_half), 0.0 * tan_half)
-        for s, zeros, poles, w0 in self.sections:
+        for _, zeros, poles, w0 in self.sections:
             if isinstance(w0, (int, float)) and w0 == 0.0:
                 c = 2.0 / T
             else:
@@ -201,8 +201,8 @@ def plant_at_symbolic(plant, w) -> list[list[Cx]]:
     Phi, G1, G0, C = plant.Phi, plant.Gamma1, plant.Gamma0, plant.C
     n = Phi.shape[0]
     cw, sw = ca.cos(w * plant.T), ca.sin(w * plant.T)
-    I = ca.DM.eye(n)
-    Mr, Mi = cw * I - ca.DM(Phi), sw * I
+    eye = ca.DM.eye(n)
+    Mr, Mi = cw * eye - ca.DM(Phi), sw * eye
     Mbig = ca.vertcat(ca.horzcat(Mr, -Mi), ca.horzcat(Mi, Mr))
     Gr = ca.DM(G1) + ca.DM(G0) * cw  # G1 + G0 z^-1, z^-1 = cw - j sw
     Gi = -ca.DM(G0) * sw

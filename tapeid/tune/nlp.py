@@ -197,8 +197,8 @@ class TuningNLP:
                 lt, lv = broken_loops(D, cv * p.velocity_gain, ct * p.tension_gain, gs)
                 lts.append(lt)
                 lvs.append(lv)
-            return (Cx(ca.horzcat(*[l.re for l in lts]).T, ca.horzcat(*[l.im for l in lts]).T),
-                    Cx(ca.horzcat(*[l.re for l in lvs]).T, ca.horzcat(*[l.im for l in lvs]).T))
+            return (Cx(ca.horzcat(*[r.re for r in lts]).T, ca.horzcat(*[r.im for r in lts]).T),
+                    Cx(ca.horzcat(*[r.re for r in lvs]).T, ca.horzcat(*[r.im for r in lvs]).T))
 
         def outside(re, im, centre, r):  # |L - centre| >= r, as 1 - r^2/|L - centre|^2 >= 0
             return 1.0 - r * r / ((re - centre) ** 2 + im * im)

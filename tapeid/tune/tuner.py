@@ -5,7 +5,8 @@
 (in this order: the convex layer's result (`tapeid.tune.convex`, a start certified on the grid,
 from the best detuned start design; without the spec's low-frequency gain floor when that cannot
 hold with the poles fixed) when ``spec.convex_start``; the start design detuned until its sampled
-loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
+loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in
+the bounds), and keeps the candidate whose *verified* margins meet every goal at every
 radius with the largest verified tension crossover (least over the radii). When no candidate
 meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
 and the best margins reached.
