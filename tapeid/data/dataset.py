@@ -424,12 +424,23 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     Returns
     -------
     Dataset
+        The validated dataset (frozen; its arrays read-only).
 
     Raises
     ------
     DatasetError
         If anything departs from ``shared/spec/dataset-format.md``; the message names the file,
         row and column concerned and what was expected.
+
+    Examples
+    --------
+    >>> from tapeid.data import load_dataset
+    >>> ds = load_dataset("datasets/nominal-noise")
+    >>> ds.name, ds.sample_rate_hz, ds.operating_point
+    ('nominal-noise', 500.0, {'speed': 5.0, 'tension': 0.28})
+    >>> runs = ds.runs_of_kind("noise_injection")
+    >>> len(runs), runs[0].n_samples, runs[0].has_excitation
+    (20, 1024, True)
     """
     folder = Path(path)
     if folder.name == "dataset.toml" and folder.is_file():

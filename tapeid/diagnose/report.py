@@ -222,7 +222,42 @@ def _without_ripple(spec: ModelSpec) -> ModelSpec:
 
 
 def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosis:
-    """Diagnose ``dataset`` (a `tapeid.data.Dataset`): where, which, how far. Never reads ``truth``."""
+    """Diagnose ``dataset``: where the nominal model misses, which effect explains it, how far the gap shrinks.
+
+    Never reads the dataset's ``[truth]`` table.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        A loaded dataset (`tapeid.data.load_dataset`).
+    progress : callable, optional
+        Called with one line per stage.
+
+    Returns
+    -------
+    Diagnosis
+        Adequacy, the gaps (``where``), the ranking and chain of effects, the residual tests and
+        the verdict; ``to_json()`` is the report of ``shared/spec/diagnosis.md``.
+
+    Raises
+    ------
+    DatasetError
+        An ``[operating_point]`` missing or contradicting what the runs measure.
+
+    Examples
+    --------
+    The shipped start-up runs (no noise injection): the steady parts test the friction, and the
+    replayed start-ups show where in time the nominal model leaves the data:
+
+    >>> from tapeid.data import load_dataset
+    >>> from tapeid.diagnose import diagnose
+    >>> d = diagnose(load_dataset("datasets/paper-startup"))
+    >>> d.best, d.explained, d.chain
+    ('none', True, ())
+    >>> gap = d.gaps[0]
+    >>> gap.channel, gap.quantity, gap.run, round(gap.size, 2), gap.unit
+    ('time', 'tension', 'run-00.csv', 0.18, 'N')
+    """
     ev = gather(dataset)
     adequacy = assess_adequacy(dataset, ev)
     if not adequacy.ok:

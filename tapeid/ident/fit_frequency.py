@@ -345,17 +345,44 @@ class FrequencyDomainFit:
         (the paper's section II-A and the dataset format's ``omega``), i.e. the mean of omega
         over the previous sample, so the V rows carry the hold's average once more (another
         half-sample delay). False for velocities sampled instantaneously.
-    max_iter, tol : IPOPT settings.
+    max_iter, tol : int, float
+        IPOPT settings.
 
-    Attributes (after `fit`)
-    ------------------------
+    Attributes
+    ----------
     params_, se_ : dict
-        Estimates and standard errors by name.
+        After `fit`: estimates and standard errors by name.
     cost_ : float
-        sum_k r_k^H Cov_k^-1 r_k at the optimum.
+        After `fit`: sum_k r_k^H Cov_k^-1 r_k at the optimum.
     status_ : str
+        After `fit`: IPOPT's status.
     result_ : FitResult
+        After `fit`: the fitted model.
     starts_ : list of (start values, cost or None, status)
+        After `fit`: every start tried.
+
+    Raises
+    ------
+    ParameterError
+        A ``hold`` that is not a positive period, ``aliases`` outside [0, 50]; at `fit`, an unknown
+        parameter name, a band without lines, an FRF that is not 2x2.
+
+    Examples
+    --------
+    K and D of the bare model from its measured response on 30-60 Hz (the tension resonance),
+    with the dataset's own hold and operating point:
+
+    >>> from tapeid.data import load_dataset
+    >>> from tapeid.ident import estimate_frf
+    >>> from tapeid.ident.fit_frequency import FrequencyDomainFit
+    >>> from tapeid.ident.identify import operating_point_of
+    >>> ds = load_dataset("datasets/nominal-noise")
+    >>> fit = FrequencyDomainFit(["K", "D"], fmin=30.0, fmax=60.0, hold=1 / ds.sample_rate_hz)
+    >>> fit = fit.fit(estimate_frf(ds), ds.plant, operating_point_of(ds))
+    >>> fit.status_, round(fit.params_["K"]), round(fit.params_["D"], 2)
+    ('Solve_Succeeded', 2011, 2.0)
+    >>> round(2 * fit.cost_ / fit.result_.dof, 1)  # 2V/nu: the model explains the data to their noise
+    1.0
     """
 
     def __init__(self, parameters: Sequence[str] = ("K", "D", "tau"), effects: Sequence[Effect | str] = (),
@@ -422,10 +449,27 @@ class FrequencyDomainFit:
 
     # ------------------------------------------------------------------ fit
     def fit(self, frf, plant: PlantParameters, operating_point: OperatingPoint) -> FrequencyDomainFit:
-        """Fit to ``frf`` (a `FrequencyResponse`) about ``operating_point``; returns self.
+        """Fit to ``frf`` about ``operating_point``.
+
+        Parameters
+        ----------
+        frf : FrequencyResponse
+            The measured 2x2 response with its covariance.
+        plant : PlantParameters
+            The plant whose unfitted values are held and whose fitted values are the starts.
+        operating_point : OperatingPoint
+            Radii, speed and tension of the linearisation.
+
+        Returns
+        -------
+        FrequencyDomainFit
+            self, with ``params_``, ``se_``, ``cost_``, ``status_``, ``result_`` and ``starts_`` set.
 
         Raises
         ------
+        ParameterError
+            No line of ``frf`` in [fmin, fmax], an FRF that is not 2x2, a covariance that is not
+            positive definite.
         SolverError
             When IPOPT fails from every start (the message carries the statuses).
         """

@@ -318,7 +318,7 @@ class FitResult:
     def tension_mode(self, f_max: float = 250.0, channel: tuple[int, int] = (1, 0)) -> tuple[float, float]:
         """``(f_mode [Hz], phase lag [deg])`` of the fitted model at its operating point.
 
-        The mode is the peak of |u1->T| (``channel`` = (output, input)) on a fine grid from
+        The mode is the peak of ``|u1->T|`` (``channel`` = (output, input)) on a fine grid from
         0.1 Hz to ``f_max`` (and below Nyquist for a sampled fit); the lag is the unwrapped phase
         at 0.1 Hz minus that at the mode (positive = lag), as read off the paper's Fig. 4 (22 Hz,
         128 deg). For a fit to sampled data it is the sampled-data response, as the data show it

@@ -195,7 +195,7 @@ class FrequencyResponse:
         return np.sqrt(self.variance(name))
 
     def magnitude_db(self, name: str) -> np.ndarray:
-        """Magnitude of channel `name`, dB (20 log10 |G|)."""
+        """Magnitude of channel `name`, dB (``20 log10 |G|``)."""
         return 20.0 * np.log10(np.abs(self.channel(name)))
 
     def phase_deg(self, name: str, unwrap: bool = True) -> np.ndarray:
@@ -659,6 +659,36 @@ def estimate_frf(dataset: Any, estimator: str = "instrumented", transient: str =
         ``dataset.plant.thickness`` (the [plant] table, else Table II).
     **kwargs
         Passed on to :func:`estimate_frf_arrays` (``half_width``, ``order``).
+
+    Returns
+    -------
+    FrequencyResponse
+        The 2x2 response on the DFT lines of the runs up to Nyquist, with its covariance,
+        coherence and condition number.
+
+    Raises
+    ------
+    DatasetError
+        No ``noise_injection`` runs, fewer runs than inputs, an input or (instrumented) an
+        injection that is never excited, or runs without ``d1``/``d2``.
+    ParameterError
+        An unknown estimator or transient method, or LPM settings that leave no degrees of freedom.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from tapeid.data import load_dataset
+    >>> from tapeid.ident import estimate_frf
+    >>> frf = estimate_frf(load_dataset("datasets/nominal-noise"))
+    >>> frf.channels, frf.estimator, frf.n_runs, len(frf.freqs_hz)
+    (('u1->V', 'u1->T', 'u2->V', 'u2->T'), 'instrumented', 20, 512)
+
+    The tension resonance of the bare model (Table II: 46 Hz at 13 mm / 19 mm) on the lines of
+    1024-sample runs at 500 Hz:
+
+    >>> band = frf.select(20.0, 80.0)
+    >>> round(float(band.freqs_hz[np.argmax(band.magnitude_db("u2->T"))]), 1)
+    45.4
     """
     u, y, d = run_arrays(dataset, estimator, thickness)
     return estimate_frf_arrays(u, y, d, dataset.sample_rate_hz, estimator, transient, **kwargs)

@@ -252,8 +252,10 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     Parameters
     ----------
     dataset : Dataset or path
-    estimator : ``"instrumented"`` (uses the logged injection d; the default) or ``"direct"``
-        (the paper's Appendix B estimator; biased under feedback).
+        A loaded dataset or its folder (read with `tapeid.data.load_dataset`).
+    estimator : str
+        ``"instrumented"`` (uses the logged injection d; the default) or ``"direct"`` (the
+        paper's Appendix B estimator; biased under feedback).
     parameters : ``"auto"`` or names
         ``"auto"``: K, D and the structure the engine's selection finds (module doc). Names:
         exactly these (``K``, ``D``, ``tau``, ``measurement_delay``, ``sensor_lag``,
@@ -266,6 +268,12 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
         Also estimate the standard errors from the scatter between runs (the automatic selection
         always uses that scatter to judge an effect's significance).
 
+    Returns
+    -------
+    Identification
+        The FRF, the fitted plant (values, standard errors, structure), its adequacy and the
+        selection's trials.
+
     Raises
     ------
     DatasetError
@@ -274,6 +282,19 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
         An unknown or unidentifiable parameter name, a band outside (0, Nyquist).
     SolverError
         The start structure could not be fitted from any start (the status is named).
+
+    Examples
+    --------
+    The bare model of section II (its ``[plant]`` table: K = 2009.7 N/m, D = 2 N s/m) fitted for
+    K and D alone; the engine is built once per frequency grid (about a second), the fit takes a
+    fraction of that:
+
+    >>> from tapeid.ident.identify import identify
+    >>> res = identify("datasets/nominal-noise", parameters=["K", "D"], jackknife=False)
+    >>> round(res.fit.params["K"]), round(res.fit.params["D"], 2), res.structure, res.adequate
+    (2011, 2.0, (), True)
+    >>> res.fit.standard_errors["K"] < 1.0
+    True
     """
     say = progress or (lambda text: None)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)

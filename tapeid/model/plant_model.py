@@ -49,7 +49,7 @@ def output_reaching_states(A: np.ndarray, C: np.ndarray) -> list[int]:
 class PlantModel:
     """A plant: physics, effects with values, sensor gain and measurement convention.
 
-    Attributes
+    Parameters
     ----------
     plant : PlantParameters
         Table II values (fitted ones included).
@@ -65,6 +65,28 @@ class PlantModel:
         Sample period [s] of the held inputs and sampled outputs (None: continuous data).
     velocity_average : bool
         The speeds are encoder angles differenced over one sample (section II-A).
+
+    Raises
+    ------
+    ParameterError
+        A tension gain that is not positive, a ``hold`` that is not a positive period; an effect
+        value outside its range when the model is built.
+
+    Examples
+    --------
+    Table II with a 2 ms transport delay, sampled at 500 Hz as the data see it:
+
+    >>> from tapeid.model import OperatingPoint, PlantParameters
+    >>> from tapeid.model.plant_model import PlantModel
+    >>> pm = PlantModel(PlantParameters(), ("transport_delay",), {"transport_delay.tau": 0.002},
+    ...                 operating_point=OperatingPoint(0.013, 0.019, 5.0, 0.28), hold=0.002)
+    >>> G = pm.response([10.0, 46.0])  # (nf, [V, T], [u1, u2])
+    >>> G.shape
+    (2, 2, 2)
+    >>> [round(float(abs(g)), 3) for g in G[:, 1, 1]]  # |u2->T| [N/V] at 10 Hz and at the resonance
+    [0.877, 2.69]
+    >>> pm.linear().state_names[:3]
+    ('S', 'r1', 'r2')
     """
 
     plant: PlantParameters

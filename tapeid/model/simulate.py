@@ -95,6 +95,30 @@ class Simulator:
         ``(x, u_prev, u, p, frac, g) -> T_g``: the measured tension (the model's T output) at the
         fraction ``g`` of the sample that starts in ``x``, with the same inputs and split as
         `sample`; the building block of the output delay (None when the model has none).
+
+    Raises
+    ------
+    ParameterError
+        A sample time that is not a positive period, a substep count that is not a positive integer.
+
+    Examples
+    --------
+    The bare model at the trim of 5 m/s and 0.28 N, then 50 mV more on the take-up motor:
+
+    >>> import numpy as np
+    >>> from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, trim
+    >>> model, plant = TransportModel(), PlantParameters()
+    >>> p = model.parameter_vector(plant)
+    >>> x0, u0 = trim(model, plant, OperatingPoint(0.013, 0.019, 5.0, 0.28), p)
+    >>> u = np.tile(u0, (100, 1))  # 0.2 s at 500 Hz ...
+    >>> u[50:, 1] += 0.05  # ... the step after 0.1 s
+    >>> rec = Simulator(model, sample_time=0.002, compile=False).simulate(x0, u, p)
+    >>> rec.y.shape, rec.x.shape
+    ((100, 2), (101, 7))
+    >>> [round(float(v), 4) for v in rec.y[0]]  # [V m/s, T N] at the trim
+    [5.0, 0.28]
+    >>> round(float(rec.y[50:, 1].max()), 3)  # the tension's peak after the step [N]
+    0.364
     """
 
     def __init__(self, model: TransportModel, sample_time: float = 0.002, substeps: int = 4, compile: bool = True):
@@ -213,6 +237,18 @@ class Simulator:
             Inputs [V], held over each sample.
         p : array
             Parameter vector (`TransportModel.parameter_vector`).
+
+        Returns
+        -------
+        SimulationResult
+            Times, states (N+1), outputs ``[V, T]`` and inputs of the record.
+
+        Raises
+        ------
+        ParameterError
+            Inputs or an initial state of the wrong shape, or values that are not finite.
+        SolverError
+            The fixed-step integration diverged (a non-finite state).
         """
         res = self.simulate_runs(np.asarray(x0, float)[None], np.asarray(u, float)[None], p)
         return res[0]

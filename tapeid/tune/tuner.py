@@ -163,8 +163,53 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
 
 def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
          extra_starts: tuple = (), lean: bool = True) -> TuneResult:
-    """Tune ``spec`` on ``plants`` (see module docstring); ``lean``: see `TuningNLP` (False: the
-    benchmark's baseline)."""
+    """Tune ``spec`` on ``plants`` (see module docstring).
+
+    Parameters
+    ----------
+    spec : TuneSpec
+        The tuning spec (`tapeid.tune.spec.load_spec`): start design, tuned parameters and their
+        bounds, goals per loop, radii and operating cases.
+    plants : PlantSet
+        The fitted plant at the spec's radii and cases (`plant_set_for`).
+    progress : callable, optional
+        Called with one line per stage.
+    extra_starts : tuple
+        Further starts of the NLP (parameter vectors, log scale), tried after the spec's.
+    lean : bool
+        See `TuningNLP` (False: the benchmark's baseline).
+
+    Returns
+    -------
+    TuneResult
+        The start and tuned designs with their independently verified margins.
+
+    Raises
+    ------
+    ParameterError
+        ``hold_velocity_crossover`` with a start design whose velocity loop has no crossover.
+    InfeasibleSpecError
+        No candidate meets every goal at every radius; the message names the binding constraint.
+
+    Examples
+    --------
+    The spec of ``design/tune.toml`` on the stored fit of paper-fig4, three radii times three
+    cases (nominal, steady gains, start-up without the air film):
+
+    >>> from tapeid.tune.plant import load_fit
+    >>> from tapeid.tune.spec import load_spec
+    >>> from tapeid.tune.tuner import plant_set_for, tune
+    >>> spec = load_spec("design/tune.toml")
+    >>> plants = plant_set_for(spec, load_fit("tests/data/fit-paper-fig4.json"))
+    >>> spec.start.name, len(plants.plants)
+    ('paper', 9)
+
+    The tuning itself takes about 6 s (``tests/test_tune.py`` runs it and checks its margins):
+
+    >>> result = tune(spec, plants)  # doctest: +SKIP
+    >>> round(result.crossover_rad_s()["tension_loop"])  # doctest: +SKIP
+    103
+    """
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     start_check = verify(spec.start, plants)
