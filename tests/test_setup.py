@@ -20,3 +20,4 @@ def test_ci_runs_the_readme_test_command_in_a_fresh_venv():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "venv" in ci
     assert quickstart_commands()[1] in ci
+    assert ci.rstrip().endswith("ruff check .")  # then the linter, in that environment
