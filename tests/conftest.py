@@ -1,8 +1,9 @@
-"""Shared test fixtures: the repository's paths, the shipped datasets, the paper's design and its fitted plant.
+"""Shared test fixtures: the repository's paths, the shipped datasets, the paper's design, its fitted plant, the model.
 
-The paths are module constants as well as fixtures: parametrisations and module-level tables need them
-at collection time (``from conftest import PAPER_DESIGN``). The loaded objects are frozen (a `Dataset`, a
-`ControllerDesign`, an `Identification`), so one instance per session serves every test.
+The paths are module constants: parametrisations, module-level tables and helpers need them at
+collection time (``from conftest import PAPER_DESIGN``). The loaded objects are session fixtures: they
+are frozen (a `Dataset`, a `ControllerDesign`, an `Identification`) or read only (the model), so one
+instance serves every test.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import pytest
 from tapeid.control.design import load_design
 from tapeid.data import load_dataset
 from tapeid.ident.identify import identify
+from tapeid.model import TransportModel
 
 ROOT = Path(__file__).resolve().parents[1]
 DATASETS = ROOT / "datasets"
@@ -55,3 +57,9 @@ def nominal_noise():
 def paper_plant():
     """paper-fig4 identified with the calibration's parameters: the fitted paper plant, fitted once."""
     return identify(PAPER_FIG4, parameters=list(PAPER_FIT_PARAMETERS))
+
+
+@pytest.fixture(scope="session")
+def transport_model():
+    """The bare model of section II (no effects): the one CasADi model, built once."""
+    return TransportModel()

@@ -30,8 +30,8 @@ from tapeid.diagnose.which import which
 
 
 @pytest.fixture(scope="module")
-def nominal():
-    return diagnose(load_dataset(DATASETS / "nominal-noise"))
+def nominal(nominal_noise):
+    return diagnose(nominal_noise)
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +43,8 @@ def delayed(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def fig4():
-    ds = load_dataset(DATASETS / "paper-fig4")
+def fig4(paper_fig4):
+    ds = paper_fig4
     # the scoring (not the diagnosis) reads the truth: the effects the lab's calibration used
     expected = set(ds.truth["effect_names"])
     return expected, diagnose(ds)
@@ -356,8 +356,8 @@ def test_any_operating_point_and_tape_come_from_the_dataset(g2_root):
 @pytest.mark.parametrize("op, words", [({"speed": 3.0, "tension": 0.28}, ["speed = 3 ", "measure 4.99"]),
                                        ({"tension": 0.28}, ["no speed", "measure 4.99"]),
                                        ({"speed": 5.0, "tension": 0.6}, ["tension = 0.6 ", "measure 0.2"])])
-def test_an_operating_point_missing_or_contradicting_the_runs_is_an_error_naming_both(tmp_path, op, words):
-    ds = load_dataset(DATASETS / "nominal-noise")
+def test_an_operating_point_missing_or_contradicting_the_runs_is_an_error_naming_both(tmp_path, op, words, nominal_noise):
+    ds = nominal_noise
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t), **{c: np.asarray(v) for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs[:3])]

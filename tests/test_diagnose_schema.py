@@ -11,7 +11,6 @@ import json
 import math
 
 import pytest
-from conftest import NOMINAL_NOISE
 
 from tapeid.model.effects import EFFECTS
 
@@ -91,13 +90,13 @@ def check_report(rep: dict) -> None:
     assert "NaN" not in json.dumps(rep)
 
 
-def test_inadequate_report_matches_the_spec(tmp_path):
+def test_inadequate_report_matches_the_spec(tmp_path, nominal_noise):
     import numpy as np
 
     from tapeid.data import load_dataset, write_dataset
     from tapeid.diagnose import diagnose
 
-    ds = load_dataset(NOMINAL_NOISE)
+    ds = nominal_noise
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t)[:100], **{c: np.asarray(v)[:100] for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs)]

@@ -12,7 +12,7 @@ import pytest
 from conftest import DATASETS
 
 from tapeid.commands import identify as identify_command
-from tapeid.data import load_dataset, write_dataset
+from tapeid.data import write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.fit_result import sampled_response
 from tapeid.ident.frf import estimate_frf
@@ -20,8 +20,8 @@ from tapeid.ident.identify import identify, operating_point_of
 from tapeid.model import PlantParameters, TransportModel, linearise
 
 
-def test_paper_fig4_fit_recovers_the_labs_truth(paper_plant):
-    truth = load_dataset(DATASETS / "paper-fig4").truth["reported"]  # the test may look; identify never does
+def test_paper_fig4_fit_recovers_the_labs_truth(paper_plant, paper_fig4):
+    truth = paper_fig4.truth["reported"]  # the test may look; identify never does
     p = paper_plant.fit.params
     assert p["K"] == pytest.approx(truth["air_entrainment"]["K_eff"], rel=0.05)
     assert abs(p["tau"] - truth["transport_delay"]["tau"]) < 0.5e-3
@@ -39,8 +39,8 @@ def test_paper_fig4_fitted_model_reproduces_fig4(paper_plant):
     assert lag == pytest.approx(128.0, abs=10.0)
 
 
-def test_nominal_noise_instrumented_estimate_covers_the_true_response():
-    ds = load_dataset(DATASETS / "nominal-noise")
+def test_nominal_noise_instrumented_estimate_covers_the_true_response(nominal_noise):
+    ds = nominal_noise
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         frf = estimate_frf(ds)

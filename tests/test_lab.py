@@ -15,7 +15,7 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-from conftest import DATASETS, NOMINAL_NOISE, PAPER_DESIGN, PAPER_FIG4
+from conftest import DATASETS, PAPER_DESIGN
 
 from tapeid.commands import lab as lab_command
 from tapeid.control.design import load_design
@@ -249,9 +249,9 @@ def test_slack_and_over_tension_are_recorded(paper_design, tmp_path):
     assert res["T_true"][k] == 0.0 and e.extreme_n == 0.0
 
 
-def test_shipped_nominal_noise_peaks_at_46_hz():
+def test_shipped_nominal_noise_peaks_at_46_hz(nominal_noise):
 
-    ds = load_dataset(NOMINAL_NOISE)
+    ds = nominal_noise
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fr = estimate_frf(ds)
@@ -348,11 +348,11 @@ def test_paper_sensor_gain_puts_the_tension_crossover_at_113_rad_s(paper_design)
     assert choice.margins.gm_db > 6.0 and choice.margins.ms_db < 6.0
 
 
-def test_paper_fig4_reproduces_the_papers_fig4():
+def test_paper_fig4_reproduces_the_papers_fig4(paper_fig4):
     """The shipped paper-fig4 dataset: resonance at 22 +- 1 Hz with 128 +- 10 deg of lag at it (Fig. 4)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fr = estimate_frf(load_dataset(PAPER_FIG4))
+        fr = estimate_frf(paper_fig4)
     for channel in ("u1->T", "u2->T"):
         res = frf_resonance(fr, channel)
         assert res.peak_hz == pytest.approx(22.0, abs=1.0), channel

@@ -7,7 +7,6 @@ from tapeid.errors import ParameterError
 from tapeid.model import (
     OperatingPoint,
     PlantParameters,
-    TransportModel,
     closed_form_reduced,
     decoupling_matrix,
     linearise,
@@ -18,11 +17,6 @@ from tapeid.model.summary import describe
 from tapeid.model.sweep import simulated_frequency_response
 
 
-@pytest.fixture(scope="module")
-def model():
-    return TransportModel()
-
-
 def relative_difference(M, ref):
     """Elementwise |M - ref| / |ref|, with entries that are zero in ``ref`` judged against the matrix scale."""
     scale = np.where(ref != 0, np.abs(ref), np.abs(ref).max())
@@ -30,10 +24,10 @@ def relative_difference(M, ref):
 
 
 @pytest.mark.parametrize("r1, r2", [(10.0e-3, 21.0e-3), (16.0e-3, 16.1e-3), (21.0e-3, 10.2e-3)])
-def test_casadi_linearisation_equals_closed_form(model, r1, r2):
+def test_casadi_linearisation_equals_closed_form(transport_model, r1, r2):
     """Eqs. (14)-(16) by hand and the CasADi Jacobians agree to 1e-9 (reel 1 nearly empty, mid, nearly full)."""
     plant = PlantParameters.table_ii()
-    lin = reduce_to_paper_state(model, plant, OperatingPoint(r1=r1, r2=r2, speed=5.0, tension=0.28))
+    lin = reduce_to_paper_state(transport_model, plant, OperatingPoint(r1=r1, r2=r2, speed=5.0, tension=0.28))
     A, B, C = closed_form_reduced(plant, r1, r2)
     assert relative_difference(lin.A, A) < 1e-9
     assert relative_difference(lin.B, B) < 1e-9
@@ -41,7 +35,7 @@ def test_casadi_linearisation_equals_closed_form(model, r1, r2):
     assert np.all(lin.D == 0)
 
 
-def test_tension_mode_matches_the_paper(model):
+def test_tension_mode_matches_the_paper(transport_model):
     """At r1 = 13 mm, r2 = 19 mm: poles at 46.5 Hz, |u2->T| peak at 46.0 Hz, 65 deg lag (section III)."""
     summary = describe(PlantParameters.table_ii(), OperatingPoint())
     mode = summary.linear.poles[np.argmax(summary.linear.poles.imag)]
@@ -55,11 +49,11 @@ def test_tension_mode_matches_the_paper(model):
     assert 0.1 < summary.tension_mode_damping < 0.25
 
 
-def test_full_model_agrees_with_reduced_above_a_few_hertz(model):
+def test_full_model_agrees_with_reduced_above_a_few_hertz(transport_model):
     """The epsilon terms matter only near DC: the full 7-state linearisation equals the reduced one within 0.1 dB above 5 Hz."""
     plant, op = PlantParameters(), OperatingPoint()
-    full = linearise(model, plant, op)
-    red = reduce_to_paper_state(model, plant, op)
+    full = linearise(transport_model, plant, op)
+    red = reduce_to_paper_state(transport_model, plant, op)
     assert full.A.shape == (7, 7) and full.B.shape == (7, 2) and full.C.shape == (2, 7)
     f = np.geomspace(5, 200, 50)
     ratio = full.frequency_response(f) / red.frequency_response(f)
@@ -67,43 +61,43 @@ def test_full_model_agrees_with_reduced_above_a_few_hertz(model):
     assert np.max(np.abs(np.angle(ratio, deg=True))) < 1.0
 
 
-def test_fig3_linear_model_matches_nonlinear_simulation(model):
+def test_fig3_linear_model_matches_nonlinear_simulation(transport_model):
     """Fig. 3: small sines on the nonlinear model around 5 m/s, 0.28 N agree with the linear model within 1 dB and
     5 deg, 1-100 Hz."""
     plant = PlantParameters()
     op = OperatingPoint(r1=16e-3, r2=16.2e-3)
-    f, G_sim = simulated_frequency_response(model, plant, op, np.geomspace(1, 100, 12))
-    G_lin = reduce_to_paper_state(model, plant, op).frequency_response(f)
+    f, G_sim = simulated_frequency_response(transport_model, plant, op, np.geomspace(1, 100, 12))
+    G_lin = reduce_to_paper_state(transport_model, plant, op).frequency_response(f)
     ratio = G_sim / G_lin
     assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) < 1.0
     assert np.max(np.abs(np.angle(ratio, deg=True))) < 5.0
 
 
-def test_fig5_decoupling_at_equal_packs(model):
+def test_fig5_decoupling_at_equal_packs(transport_model):
     """Fig. 5: at equal radii the off-diagonal entries of G*De are at least 40 dB below the diagonal above 10 Hz."""
     plant = PlantParameters()
     r = 15.5e-3
-    lin = linearise(model, plant, OperatingPoint(r1=r, r2=r))
+    lin = linearise(transport_model, plant, OperatingPoint(r1=r, r2=r))
     f = np.geomspace(10, 250, 200)
-    GD = lin.frequency_response(f) @ decoupling_matrix(model, plant, r, r)
+    GD = lin.frequency_response(f) @ decoupling_matrix(transport_model, plant, r, r)
     # Compare within each output row, where the units agree: v_i->V vs t_i->V and t_i->T vs v_i->T.
     v_row = 20 * np.log10(np.abs(GD[:, 0, 1]) / np.abs(GD[:, 0, 0]))
     t_row = 20 * np.log10(np.abs(GD[:, 1, 0]) / np.abs(GD[:, 1, 1]))
     assert np.max(v_row) < -40 and np.max(t_row) < -40
 
 
-def test_decoupling_breaks_down_at_low_frequency_when_radii_differ(model):
+def test_decoupling_breaks_down_at_low_frequency_when_radii_differ(transport_model):
     """Fig. 5: with reel 1 empty the v_i->T coupling is no longer negligible at low frequency."""
     plant = PlantParameters()
     r1, r2 = 10e-3, 21e-3
-    lin = linearise(model, plant, OperatingPoint(r1=r1, r2=r2))
-    GD = lin.frequency_response(np.array([1.0])) @ decoupling_matrix(model, plant, r1, r2)
+    lin = linearise(transport_model, plant, OperatingPoint(r1=r1, r2=r2))
+    GD = lin.frequency_response(np.array([1.0])) @ decoupling_matrix(transport_model, plant, r1, r2)
     assert 20 * np.log10(abs(GD[0, 1, 0]) / abs(GD[0, 1, 1])) > -20
 
 
-def test_decoupling_matrix_is_eq19(model):
+def test_decoupling_matrix_is_eq19(transport_model):
     plant = PlantParameters()
-    De = decoupling_matrix(model, plant, 12e-3, 20e-3)
+    De = decoupling_matrix(transport_model, plant, 12e-3, 20e-3)
     def J(r):
         return plant.J_m + plant.K_J * (r**4 - plant.r_inner**4)  # eq. (3)
 
@@ -111,12 +105,12 @@ def test_decoupling_matrix_is_eq19(model):
     np.testing.assert_allclose(De, [[a, -a], [1, 1]], rtol=1e-12)
 
 
-def test_trim_holds_the_operating_point(model):
+def test_trim_holds_the_operating_point(transport_model):
     plant, op = PlantParameters(), OperatingPoint(r1=12e-3, r2=20e-3, speed=-3.0, tension=0.4)
-    p = model.parameter_vector(plant)
-    x0, u0 = trim(model, plant, op, p)
-    xdot = np.asarray(model.ode(x0, u0, p)).ravel()
-    y = np.asarray(model.output(x0, u0, p)).ravel()
+    p = transport_model.parameter_vector(plant)
+    x0, u0 = trim(transport_model, plant, op, p)
+    xdot = np.asarray(transport_model.ode(x0, u0, p)).ravel()
+    y = np.asarray(transport_model.output(x0, u0, p)).ravel()
     assert y == pytest.approx([-3.0, 0.4], rel=1e-12)
     assert np.abs(xdot[3:5]).max() < 1e-9  # steady omegas
 

@@ -11,33 +11,28 @@ DT = 0.002
 
 
 @pytest.fixture(scope="module")
-def model():
-    return TransportModel()
+def simulator(transport_model):
+    return Simulator(transport_model, sample_time=DT, substeps=4)
 
 
-@pytest.fixture(scope="module")
-def simulator(model):
-    return Simulator(model, sample_time=DT, substeps=4)
-
-
-def startup_inputs(model, plant, n):
+def startup_inputs(transport_model, plant, n):
     """Open-loop start-up: from the input that holds 0.28 N at rest to the trim input of 5 m/s, by a raised cosine over 0.3 s."""
-    p = model.parameter_vector(plant)
+    p = transport_model.parameter_vector(plant)
     r1, r2 = 13e-3, 19e-3
     u_rest = np.array([-0.28 * r1 / plant.Kt, 0.28 * r2 / plant.Kt])  # tension torque balanced, eqs. (6)-(7)
-    _, u_run = trim(model, plant, OperatingPoint(r1, r2, 5.0, 0.28), p)
+    _, u_run = trim(transport_model, plant, OperatingPoint(r1, r2, 5.0, 0.28), p)
     t = np.arange(n) * DT
     blend = 0.5 * (1 - np.cos(np.pi * np.clip(t / 0.3, 0, 1)))
     u = u_rest + blend[:, None] * (u_run - u_rest)
-    x0 = model.initial_state(plant, r1, r2, stretch=0.28 / plant.K)
+    x0 = transport_model.initial_state(plant, r1, r2, stretch=0.28 / plant.K)
     return x0, u, p
 
 
-def test_fixed_step_matches_cvodes_on_a_2s_startup(model, simulator):
+def test_fixed_step_matches_cvodes_on_a_2s_startup(transport_model, simulator):
     plant = PlantParameters()
-    x0, u, p = startup_inputs(model, plant, 1000)
+    x0, u, p = startup_inputs(transport_model, plant, 1000)
     fixed = simulator.simulate(x0, u, p)
-    ref = simulate_reference(model, x0, u, p, sample_time=DT)
+    ref = simulate_reference(transport_model, x0, u, p, sample_time=DT)
     assert fixed.y[-1, 0] > 4.0  # it did start up
     assert fixed.y[:, 1].min() > 0  # and stayed taut: the comparison is not across a kink
     err = np.max(np.abs(fixed.y - ref.y), axis=0) / np.max(np.abs(ref.y), axis=0)
@@ -46,12 +41,12 @@ def test_fixed_step_matches_cvodes_on_a_2s_startup(model, simulator):
     assert np.max(err_x[:5]) < 1e-4
 
 
-def test_slack_gives_zero_tension_never_negative(model, simulator):
+def test_slack_gives_zero_tension_never_negative(transport_model, simulator):
     """Reel 2 driven backwards while reel 1 holds: the tape goes slack, T = 0, and the integration goes on."""
     plant = PlantParameters()
-    p = model.parameter_vector(plant)
+    p = transport_model.parameter_vector(plant)
     r1, r2 = 13e-3, 19e-3
-    x0 = model.initial_state(plant, r1, r2, stretch=0.28 / plant.K)
+    x0 = transport_model.initial_state(plant, r1, r2, stretch=0.28 / plant.K)
     n = 500
     u = np.empty((n, 2))
     u[:, 0] = -0.28 * r1 / plant.Kt  # reel 1 holds against the tension it had
@@ -66,10 +61,10 @@ def test_slack_gives_zero_tension_never_negative(model, simulator):
     assert res.state("omega2")[-1] < 0  # reel 2 kept running backwards
 
 
-def test_runs_are_simulated_together_and_match_one_by_one(model, simulator):
+def test_runs_are_simulated_together_and_match_one_by_one(transport_model, simulator):
     plant = PlantParameters()
-    p = model.parameter_vector(plant)
-    x0, u0 = trim(model, plant, OperatingPoint(), p)
+    p = transport_model.parameter_vector(plant)
+    x0, u0 = trim(transport_model, plant, OperatingPoint(), p)
     rng = np.random.default_rng(3)
     us = u0 + 0.05 * rng.standard_normal((3, 256, 2))
     together = simulator.simulate_runs(np.repeat(x0[None], 3, axis=0), us, p)
@@ -78,25 +73,25 @@ def test_runs_are_simulated_together_and_match_one_by_one(model, simulator):
     assert not np.allclose(together[0].y, together[1].y)
 
 
-def test_compiled_and_virtual_machine_agree(model, simulator):
+def test_compiled_and_virtual_machine_agree(transport_model, simulator):
     plant = PlantParameters()
-    x0, u, p = startup_inputs(model, plant, 200)
-    vm = Simulator(model, sample_time=DT, substeps=4, compile=False)
+    x0, u, p = startup_inputs(transport_model, plant, 200)
+    vm = Simulator(transport_model, sample_time=DT, substeps=4, compile=False)
     np.testing.assert_allclose(simulator.simulate(x0, u, p).y, vm.simulate(x0, u, p).y, rtol=1e-10, atol=1e-12)
 
 
-def test_bad_simulation_input_is_refused(model, simulator):
+def test_bad_simulation_input_is_refused(transport_model, simulator):
     plant = PlantParameters()
-    p = model.parameter_vector(plant)
-    x0 = model.initial_state(plant, 13e-3, 19e-3)
+    p = transport_model.parameter_vector(plant)
+    x0 = transport_model.initial_state(plant, 13e-3, 19e-3)
     with pytest.raises(ParameterError, match="NaN"):
         simulator.simulate(x0, np.full((10, 2), np.nan), p)
     with pytest.raises(ParameterError, match="shape"):
         simulator.simulate(x0, np.zeros((10, 3)), p)
     with pytest.raises(ParameterError, match="sample_time"):
-        Simulator(model, sample_time=-1.0)
+        Simulator(transport_model, sample_time=-1.0)
     with pytest.raises(ParameterError, match="r1"):
-        model.initial_state(plant, 0.05, 19e-3)
+        transport_model.initial_state(plant, 0.05, 19e-3)
 
 
 def _assert_matches_central_differences(sim, m, x0, u, p, dY, names):
