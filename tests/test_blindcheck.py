@@ -9,15 +9,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATASETS
 
 from tapeid.commands.diagnose import register
 from tapeid.data import load_dataset, write_dataset
-from tapeid.diagnose.blindcheck import (DELAYS, OPERATING_RANGES, OUTSIDE_RANGES, RANGES, THICKNESSES, draw_scenario,
-                                        generator2_scenario, lab_scenario, nominal_scenario, run_blindcheck)
+from tapeid.diagnose.blindcheck import (
+    DELAYS,
+    OPERATING_RANGES,
+    OUTSIDE_RANGES,
+    RANGES,
+    THICKNESSES,
+    draw_scenario,
+    generator2_scenario,
+    lab_scenario,
+    nominal_scenario,
+    run_blindcheck,
+)
 from tapeid.errors import ParameterError
-
-ROOT = Path(__file__).resolve().parents[1]
-DATASETS = ROOT / "datasets"
 
 
 def test_draws_combos_outside_and_points_reproducibly():

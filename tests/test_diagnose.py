@@ -16,24 +16,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
+from conftest import DATASETS
 from generator2 import make_dataset
+from test_diagnose_schema import check_report
+from test_report import make_dataset as report_make_dataset
+
 from tapeid.commands.diagnose import EXIT_INADEQUATE, register
 from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose import diagnose
 from tapeid.diagnose.blindcheck import run_blindcheck, strip_truth
 from tapeid.diagnose.evidence import gather
 from tapeid.diagnose.which import which
-from test_report import make_dataset as report_make_dataset
-from test_diagnose_schema import check_report
-
-ROOT = Path(__file__).resolve().parents[1]
-DATASETS = ROOT / "datasets"
 
 
 @pytest.fixture(scope="module")
-def nominal():
-    return diagnose(load_dataset(DATASETS / "nominal-noise"))
+def nominal(nominal_noise):
+    return diagnose(nominal_noise)
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +43,8 @@ def delayed(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def fig4():
-    ds = load_dataset(DATASETS / "paper-fig4")
+def fig4(paper_fig4):
+    ds = paper_fig4
     # the scoring (not the diagnosis) reads the truth: the effects the lab's calibration used
     expected = set(ds.truth["effect_names"])
     return expected, diagnose(ds)
@@ -358,8 +356,8 @@ def test_any_operating_point_and_tape_come_from_the_dataset(g2_root):
 @pytest.mark.parametrize("op, words", [({"speed": 3.0, "tension": 0.28}, ["speed = 3 ", "measure 4.99"]),
                                        ({"tension": 0.28}, ["no speed", "measure 4.99"]),
                                        ({"speed": 5.0, "tension": 0.6}, ["tension = 0.6 ", "measure 0.2"])])
-def test_an_operating_point_missing_or_contradicting_the_runs_is_an_error_naming_both(tmp_path, op, words):
-    ds = load_dataset(DATASETS / "nominal-noise")
+def test_an_operating_point_missing_or_contradicting_the_runs_is_an_error_naming_both(tmp_path, op, words, nominal_noise):
+    ds = nominal_noise
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t), **{c: np.asarray(v) for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs[:3])]

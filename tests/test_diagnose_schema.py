@@ -9,13 +9,11 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import pytest
 
 from tapeid.model.effects import EFFECTS
 
-ROOT = Path(__file__).resolve().parents[1]
 REPORTED = {name: set(cls.reported) for name, cls in EFFECTS.items()}
 
 
@@ -92,13 +90,13 @@ def check_report(rep: dict) -> None:
     assert "NaN" not in json.dumps(rep)
 
 
-def test_inadequate_report_matches_the_spec(tmp_path):
+def test_inadequate_report_matches_the_spec(tmp_path, nominal_noise):
     import numpy as np
 
     from tapeid.data import load_dataset, write_dataset
     from tapeid.diagnose import diagnose
 
-    ds = load_dataset(ROOT / "datasets" / "nominal-noise")
+    ds = nominal_noise
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t)[:100], **{c: np.asarray(v)[:100] for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs)]

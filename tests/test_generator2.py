@@ -6,14 +6,25 @@ The generator shares no code with tapeid; neither does this test.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-from generator2 import (LIBRARY_RANGES, N_SAMPLES, N_STEADY, OPERATING_RANGES, OUTSIDE_RANGES, RANGES, TABLE_II,
-                        THICKNESSES, make_dataset, make_scenario, random_case, random_scenario)
+import tomllib
+from generator2 import (
+    LIBRARY_RANGES,
+    N_SAMPLES,
+    N_STEADY,
+    OPERATING_RANGES,
+    OUTSIDE_RANGES,
+    RANGES,
+    TABLE_II,
+    THICKNESSES,
+    make_dataset,
+    make_scenario,
+    random_case,
+    random_scenario,
+)
 
 REQUIRED = ("t", "u1", "u2", "omega1", "omega2", "T")
 FS = 500.0
@@ -338,7 +349,7 @@ def test_operating_point_and_tape_are_the_datasets_own(tmp_path_factory):
     T = np.concatenate([c["T"] for _, c in runs])
     print(f"mean speed {V.mean():.4f} m/s, mean tension {T.mean():.4f} N")
     assert abs(V.mean() - 3.5) < 0.02 and abs(T.mean() - 0.22) < 0.005
-    for entry, c in runs:
+    for _, c in runs:
         assert np.all(c["v_ref"] == 3.5) and np.all(c["T_ref"] == 0.22)
         rate = np.polyfit(c["t"], c["r1"] ** 2, 1)[0]
         assert rate == pytest.approx(-15e-6 * 3.5 / math.pi, rel=0.03)

@@ -14,19 +14,16 @@ import subprocess
 import sys
 import threading
 import warnings
-from pathlib import Path
 
 import pytest
+from conftest import NOMINAL_NOISE, PAPER_DESIGN, PAPER_FIG4, PAPER_STARTUP, ROOT, TUNE_SPEC
 
 from tapeid import outputs
 from tapeid.cli import build_parser, main, plain_numbers
 from tapeid.errors import OutputError
 
-ROOT = Path(__file__).resolve().parents[1]
-DESIGN = str(ROOT / "design" / "paper.toml")
-FIG4 = str(ROOT / "datasets" / "paper-fig4")
-STARTUP = str(ROOT / "datasets" / "paper-startup")
-SPEC = str(ROOT / "design" / "tune.toml")
+# the paths as the command line takes them
+DESIGN, FIG4, STARTUP, SPEC = map(str, (PAPER_DESIGN, PAPER_FIG4, PAPER_STARTUP, TUNE_SPEC))
 
 
 @pytest.fixture
@@ -124,7 +121,9 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": str(ROOT)}).stdout
     assert out.strip() == "[]"
-    from tapeid.commands import identify as identify_cmd, lab as lab_cmd, report as report_cmd
+    from tapeid.commands import identify as identify_cmd
+    from tapeid.commands import lab as lab_cmd
+    from tapeid.commands import report as report_cmd
     from tapeid.ident.identify import DEFAULT_BAND_HZ
     from tapeid.lab.experiments import EXPERIMENTS
     from tapeid.lab.faults import FAULTS
@@ -206,10 +205,10 @@ def test_lab_overwrite_replaces_its_own_dataset_and_never_deletes_a_users_file(c
 
 
 def test_output_modes_follow_the_umask(tmp_path):
+    import numpy as np
+
     from tapeid.control.design import load_design, save_design
     from tapeid.data import write_dataset
-
-    import numpy as np
 
     t = np.arange(64) / 500.0
     cols = {"t": t, "u1": 0 * t, "u2": 0 * t, "omega1": 0 * t + 1, "omega2": 0 * t - 1, "T": 0 * t + 0.28}
@@ -350,7 +349,7 @@ def test_the_index_merges_the_datasets_of_every_run_into_the_folder(tmp_path):
     settings = Settings(formats=("json",))
     out = tmp_path / "reports"
     run_batch([STARTUP], out, settings, stages=stages)
-    res = run_batch([str(ROOT / "datasets" / "nominal-noise")], out, settings, stages=stages)
+    res = run_batch([str(NOMINAL_NOISE)], out, settings, stages=stages)
     names = [e["dataset"] for e in json.loads((out / "index.json").read_text())["datasets"]]
     assert names == ["paper-startup", "nominal-noise"] and res.index["summary"]["datasets"]["value"] == 2
     manifest = outputs.read_manifest(out)

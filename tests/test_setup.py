@@ -1,8 +1,6 @@
 """The README's Quickstart and CI stay in step: CI runs exactly the README's test command."""
 
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT
 
 
 def quickstart_commands():
@@ -22,3 +20,4 @@ def test_ci_runs_the_readme_test_command_in_a_fresh_venv():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "venv" in ci
     assert quickstart_commands()[1] in ci
+    assert ci.rstrip().endswith("ruff check .")  # then the linter, in that environment

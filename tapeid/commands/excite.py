@@ -8,7 +8,8 @@ The model is the lab's calibrated Fig. 4 plant unless ``--nominal`` or ``--effec
 Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: every run in turn), ``excitation.mat``
 (the same, ``runs_d`` per run, the lines and the settings, for the rig's controller) and a
 ``dataset.toml`` stub listing the runs to log (run r plays block r % 2 of realisation r // 2, each
-realisation with its own random phases) with its ``[multisine]`` table; ``tapeid lab run --experiment multisine --excitation DIR`` plays it on the lab.
+realisation with its own random phases) with its ``[multisine]`` table; ``tapeid lab run --experiment multisine
+--excitation DIR`` plays it on the lab.
 """
 
 from __future__ import annotations
@@ -95,8 +96,7 @@ def cmd_excite(args: argparse.Namespace) -> int:
     from tapeid import outputs
     from tapeid.atomic import write_bytes, write_text
     from tapeid.control.design import load_design
-    from tapeid.ident.excitation import design_multisine
-    from tapeid.ident.excitation import plant_model_of
+    from tapeid.ident.excitation import design_multisine, plant_model_of
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:

@@ -17,9 +17,9 @@ stays a pole at z = 1 with a low-frequency gain off by ``tan(w0 T/2)/(w0 T/2)`` 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
@@ -261,7 +261,7 @@ def notch_centres(loop: LoopDesign, discrete: DiscreteLoop, whole_loop: bool = T
     from scipy.optimize import minimize_scalar
 
     out = []
-    for i, (sec, bq) in enumerate(zip(loop.sections, discrete.biquads)):
+    for sec, bq in zip(loop.sections, discrete.biquads):
         pairs = [f for f in sec.zeros if f.zeta is not None]
         if not pairs:
             continue

@@ -19,18 +19,19 @@ import os
 import shutil
 import tempfile
 from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from tapeid.atomic import folder_mode
 from tapeid.errors import DatasetError, OutputExistsError, ParameterError
 from tapeid.files import read_toml
-from tapeid.outputs import check_dataset_folder, record
 from tapeid.model.parameters import PlantParameters
+from tapeid.outputs import check_dataset_folder, record
 
 FORMAT = "tapeid-dataset/1"
 #: The keys and tables of dataset.toml (``shared/spec/dataset-format.md``); any other is refused.
@@ -423,12 +424,23 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     Returns
     -------
     Dataset
+        The validated dataset (frozen; its arrays read-only).
 
     Raises
     ------
     DatasetError
         If anything departs from ``shared/spec/dataset-format.md``; the message names the file,
         row and column concerned and what was expected.
+
+    Examples
+    --------
+    >>> from tapeid.data import load_dataset
+    >>> ds = load_dataset("datasets/nominal-noise")
+    >>> ds.name, ds.sample_rate_hz, ds.operating_point
+    ('nominal-noise', 500.0, {'speed': 5.0, 'tension': 0.28})
+    >>> runs = ds.runs_of_kind("noise_injection")
+    >>> len(runs), runs[0].n_samples, runs[0].has_excitation
+    (20, 1024, True)
     """
     folder = Path(path)
     if folder.name == "dataset.toml" and folder.is_file():

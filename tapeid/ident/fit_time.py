@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -67,7 +67,7 @@ class TimeRecords:
         object.__setattr__(self, "sample_time", float(self.sample_time))
 
     @classmethod
-    def from_dataset(cls, dataset, kinds: Sequence[str] = ("noise_injection",)) -> "TimeRecords":
+    def from_dataset(cls, dataset, kinds: Sequence[str] = ("noise_injection",)) -> TimeRecords:
         """Runs of the given kinds (equal length) of a `tapeid.data.Dataset`; y = [V (eq. 10), T]."""
         runs = [r for r in dataset.runs if r.kind in kinds]
         if not runs:
@@ -115,7 +115,7 @@ class TimeDomainFit:
         self.substeps = substeps
         self.max_iter, self.tol = max_iter, tol
 
-    def fit(self, data, plant: PlantParameters, operating_point: OperatingPoint) -> "TimeDomainFit":
+    def fit(self, data, plant: PlantParameters, operating_point: OperatingPoint) -> TimeDomainFit:
         """Fit to ``data`` (`TimeRecords` or a `tapeid.data.Dataset`); returns self.
 
         ``operating_point`` gives the trim used as the start of every run's initial state.
@@ -171,8 +171,9 @@ class TimeDomainFit:
         fs, gs = grad(ws, ps)
         grad_f = ca.Function(f"{tag}_gf", [ws, ps], [fs, gs])
         nlp = {"x": ws, "p": ps, "f": 0.5 * ca.sumsqr(resid(ws, ps))}
-        opts = {"ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": int(self.max_iter),
-                "ipopt.tol": float(self.tol), "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 2,
+        opts = {"ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": int(self.max_iter), "ipopt.tol": float(self.tol), "ipopt.acceptable_tol": 1e-3,
+                "ipopt.acceptable_iter": 2,
                 "ipopt.acceptable_obj_change_tol": 1e-10, "hess_lag": hess, "grad_f": grad_f, "no_nlp_grad": True,
                 "calc_lam_p": False, "calc_lam_x": False}
         solver = ca.nlpsol(f"{tag}_nlp", "ipopt", nlp, opts)
@@ -194,7 +195,7 @@ class TimeDomainFit:
         ubx = np.concatenate([[q.upper / q.scale for q in fitted], np.inf * np.ones(len(w0) - n_th)])
         for sig in passes:
             if sig is None:  # re-weight with the residual noise of the first pass
-                e_opt = np.asarray(resid(w_opt, pvec)).ravel().reshape(R * N, 2) / inv
+                e_opt = np.asarray(resid(w_opt, pvec)).ravel().reshape(R * N, 2) / inv  # noqa: F821 (bound by the first pass)
                 sig = np.maximum(np.sqrt(np.mean(e_opt**2, axis=0)), 1e-12)
             inv = 1.0 / sig
             visited = set()

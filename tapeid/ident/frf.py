@@ -48,9 +48,10 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -194,7 +195,7 @@ class FrequencyResponse:
         return np.sqrt(self.variance(name))
 
     def magnitude_db(self, name: str) -> np.ndarray:
-        """Magnitude of channel `name`, dB (20 log10 |G|)."""
+        """Magnitude of channel `name`, dB (``20 log10 |G|``)."""
         return 20.0 * np.log10(np.abs(self.channel(name)))
 
     def phase_deg(self, name: str, unwrap: bool = True) -> np.ndarray:
@@ -224,13 +225,13 @@ class FrequencyResponse:
         return lo, 20.0 * np.log10(mag + rho), half
 
     # ------------------------------------------------------------------ transforms
-    def _replace(self, keep: np.ndarray) -> "FrequencyResponse":
+    def _replace(self, keep: np.ndarray) -> FrequencyResponse:
         return FrequencyResponse(self.freqs_hz[keep], self.response[keep], self.covariance[keep],
                                  self.coherence[keep], self.condition_number[keep],
                                  self.estimator, self.n_runs, self.transient, self.outputs,
                                  self.inputs, self.output_units, self.input_units)
 
-    def select(self, fmin: float = 0.0, fmax: float = np.inf) -> "FrequencyResponse":
+    def select(self, fmin: float = 0.0, fmax: float = np.inf) -> FrequencyResponse:
         """The part of the response with ``fmin <= f <= fmax`` (Hz)."""
         if not fmin <= fmax:
             raise ParameterError(f"select needs fmin <= fmax, got {fmin!r} > {fmax!r}")
@@ -255,7 +256,7 @@ class FrequencyResponse:
                  output_units=np.array(self.output_units), input_units=np.array(self.input_units))
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "FrequencyResponse":
+    def load_npz(cls, path: str | Path) -> FrequencyResponse:
         """Read a file written by :meth:`save_npz`."""
         with np.load(path, allow_pickle=False) as z:
             try:
@@ -658,6 +659,36 @@ def estimate_frf(dataset: Any, estimator: str = "instrumented", transient: str =
         ``dataset.plant.thickness`` (the [plant] table, else Table II).
     **kwargs
         Passed on to :func:`estimate_frf_arrays` (``half_width``, ``order``).
+
+    Returns
+    -------
+    FrequencyResponse
+        The 2x2 response on the DFT lines of the runs up to Nyquist, with its covariance,
+        coherence and condition number.
+
+    Raises
+    ------
+    DatasetError
+        No ``noise_injection`` runs, fewer runs than inputs, an input or (instrumented) an
+        injection that is never excited, or runs without ``d1``/``d2``.
+    ParameterError
+        An unknown estimator or transient method, or LPM settings that leave no degrees of freedom.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from tapeid.data import load_dataset
+    >>> from tapeid.ident import estimate_frf
+    >>> frf = estimate_frf(load_dataset("datasets/nominal-noise"))
+    >>> frf.channels, frf.estimator, frf.n_runs, len(frf.freqs_hz)
+    (('u1->V', 'u1->T', 'u2->V', 'u2->T'), 'instrumented', 20, 512)
+
+    The tension resonance of the bare model (Table II: 46 Hz at 13 mm / 19 mm) on the lines of
+    1024-sample runs at 500 Hz:
+
+    >>> band = frf.select(20.0, 80.0)
+    >>> round(float(band.freqs_hz[np.argmax(band.magnitude_db("u2->T"))]), 1)
+    45.4
     """
     u, y, d = run_arrays(dataset, estimator, thickness)
     return estimate_frf_arrays(u, y, d, dataset.sample_rate_hz, estimator, transient, **kwargs)

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Mapping, Sequence
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -71,7 +72,7 @@ class BuildContext:
     measured_tension: ca.SX | None = None
     extra_rhs: dict[str, ca.SX] = field(default_factory=dict)
 
-    def param(self, effect: "Effect", name: str) -> ca.SX:
+    def param(self, effect: Effect, name: str) -> ca.SX:
         """The symbol of parameter ``name`` of ``effect``."""
         return self.p[f"{effect.name}.{name}"]
 
@@ -271,7 +272,8 @@ class TransportModel:
             for q in e.parameters:
                 key = f"{e.name}.{q.name}"
                 v = effect_params.get(key, q.default)
-                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not (q.lower <= v <= q.upper):
+                if (isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)
+                        or not (q.lower <= v <= q.upper)):
                     raise ParameterError(
                         f"effect '{e.name}': parameter '{q.name}' = {v!r} is outside its range "
                         f"[{q.lower:g}, {q.upper:g}] {q.unit} ({q.description})"

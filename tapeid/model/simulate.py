@@ -102,6 +102,30 @@ class Simulator:
         ``(x, u_prev, u, p, frac, g) -> T_g``: the measured tension (the model's T output) at the
         fraction ``g`` of the sample that starts in ``x``, with the same inputs and split as
         `sample`; the building block of the output delay (None when the model has none).
+
+    Raises
+    ------
+    ParameterError
+        A sample time that is not a positive period, a substep count that is not a positive integer.
+
+    Examples
+    --------
+    The bare model at the trim of 5 m/s and 0.28 N, then 50 mV more on the take-up motor:
+
+    >>> import numpy as np
+    >>> from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, trim
+    >>> model, plant = TransportModel(), PlantParameters()
+    >>> p = model.parameter_vector(plant)
+    >>> x0, u0 = trim(model, plant, OperatingPoint(0.013, 0.019, 5.0, 0.28), p)
+    >>> u = np.tile(u0, (100, 1))  # 0.2 s at 500 Hz ...
+    >>> u[50:, 1] += 0.05  # ... the step after 0.1 s
+    >>> rec = Simulator(model, sample_time=0.002, compile=False).simulate(x0, u, p)
+    >>> rec.y.shape, rec.x.shape
+    ((100, 2), (101, 7))
+    >>> [round(float(v), 4) for v in rec.y[0]]  # [V m/s, T N] at the trim
+    [5.0, 0.28]
+    >>> round(float(rec.y[50:, 1].max()), 3)  # the tension's peak after the step [N]
+    0.364
     """
 
     def __init__(self, model: TransportModel, sample_time: float = 0.002, substeps: int = 4, compile: bool = True):
@@ -220,6 +244,18 @@ class Simulator:
             Inputs [V], held over each sample.
         p : array
             Parameter vector (`TransportModel.parameter_vector`).
+
+        Returns
+        -------
+        SimulationResult
+            Times, states (N+1), outputs ``[V, T]`` and inputs of the record.
+
+        Raises
+        ------
+        ParameterError
+            Inputs or an initial state of the wrong shape, or values that are not finite.
+        SolverError
+            The fixed-step integration diverged (a non-finite state).
         """
         res = self.simulate_runs(np.asarray(x0, float)[None], np.asarray(u, float)[None], p)
         return res[0]
@@ -230,9 +266,11 @@ class Simulator:
         us = np.asarray(us, dtype=float)
         p = np.asarray(p, dtype=float)
         if us.ndim != 3 or us.shape[2] != 2 or us.shape[0] != x0s.shape[0]:
-            raise ParameterError(f"inputs must have shape (runs, samples, 2) matching {x0s.shape[0]} initial states; got {us.shape}")
+            raise ParameterError(f"inputs must have shape (runs, samples, 2) matching {x0s.shape[0]} initial states; "
+                                 f"got {us.shape}")
         if x0s.shape[1] != self.model.n_states:
-            raise ParameterError(f"initial state has {x0s.shape[1]} entries; the model has {self.model.n_states} states {self.model.state_names}")
+            raise ParameterError(f"initial state has {x0s.shape[1]} entries; the model has {self.model.n_states} states "
+                                 f"{self.model.state_names}")
         if not (np.all(np.isfinite(us)) and np.all(np.isfinite(x0s)) and np.all(np.isfinite(p))):
             raise ParameterError("inputs, initial states and parameters must be finite (NaN or inf found)")
         R, N, _ = us.shape

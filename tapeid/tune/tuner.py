@@ -5,7 +5,8 @@
 (in this order: the convex layer's result (`tapeid.tune.convex`, a start certified on the grid,
 from the best detuned start design; without the spec's low-frequency gain floor when that cannot
 hold with the poles fixed) when ``spec.convex_start``; the start design detuned until its sampled
-loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in the bounds), and keeps the candidate whose *verified* margins meet every goal at every
+loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in
+the bounds), and keeps the candidate whose *verified* margins meet every goal at every
 radius with the largest verified tension crossover (least over the radii). When no candidate
 meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
 and the best margins reached.
@@ -15,8 +16,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
@@ -162,8 +163,53 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
 
 def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
          extra_starts: tuple = (), lean: bool = True) -> TuneResult:
-    """Tune ``spec`` on ``plants`` (see module docstring); ``lean``: see `TuningNLP` (False: the
-    benchmark's baseline)."""
+    """Tune ``spec`` on ``plants`` (see module docstring).
+
+    Parameters
+    ----------
+    spec : TuneSpec
+        The tuning spec (`tapeid.tune.spec.load_spec`): start design, tuned parameters and their
+        bounds, goals per loop, radii and operating cases.
+    plants : PlantSet
+        The fitted plant at the spec's radii and cases (`plant_set_for`).
+    progress : callable, optional
+        Called with one line per stage.
+    extra_starts : tuple
+        Further starts of the NLP (parameter vectors, log scale), tried after the spec's.
+    lean : bool
+        See `TuningNLP` (False: the benchmark's baseline).
+
+    Returns
+    -------
+    TuneResult
+        The start and tuned designs with their independently verified margins.
+
+    Raises
+    ------
+    ParameterError
+        ``hold_velocity_crossover`` with a start design whose velocity loop has no crossover.
+    InfeasibleSpecError
+        No candidate meets every goal at every radius; the message names the binding constraint.
+
+    Examples
+    --------
+    The spec of ``design/tune.toml`` on the stored fit of paper-fig4, three radii times three
+    cases (nominal, steady gains, start-up without the air film):
+
+    >>> from tapeid.tune.plant import load_fit
+    >>> from tapeid.tune.spec import load_spec
+    >>> from tapeid.tune.tuner import plant_set_for, tune
+    >>> spec = load_spec("design/tune.toml")
+    >>> plants = plant_set_for(spec, load_fit("tests/data/fit-paper-fig4.json"))
+    >>> spec.start.name, len(plants.plants)
+    ('paper', 9)
+
+    The tuning itself takes about 6 s (``tests/test_tune.py`` runs it and checks its margins):
+
+    >>> result = tune(spec, plants)  # doctest: +SKIP
+    >>> round(result.crossover_rad_s()["tension_loop"])  # doctest: +SKIP
+    103
+    """
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     start_check = verify(spec.start, plants)
