@@ -166,7 +166,8 @@ def bench_sampled():
         t_fit = time.perf_counter() - t
         est = ", ".join(f"{n} {fit.params_[n]:.6g} +- {fit.se_[n]:.2g} (truth {SAMPLED_TRUTH[n]:g})"
                         for n in SAMPLED_TRUTH)
-        print(f"hold {hold} ({'exact sampled' if hold else 'continuous'}): build {t_build:.1f} s, fit {t_fit * 1e3:.0f} ms; {est}; "
+        kind = "exact sampled" if hold else "continuous"
+        print(f"hold {hold} ({kind}): build {t_build:.1f} s, fit {t_fit * 1e3:.0f} ms; {est}; "
               f"2 cost/dof {2 * fit.cost_ / fit.result_.dof:.3f}")
 
 

@@ -9,7 +9,8 @@ Each job runs in a fresh child process (its wall time and peak resident set are 
   structure ``--fit K,D,tau,sensor_lag,amplifier_lag``;
 * in one process: the automatic identification of DATASET, then of a second dataset on the same
   grid (``datasets/nominal-noise``): the engine is built once, so the second costs only its solves;
-* the baseline: the previous engine (`FrequencyDomainFit`, one CasADi build per structure), K, D, tau and then each lag by a likelihood-ratio test, as `identify` did.
+* the baseline: the previous engine (`FrequencyDomainFit`, one CasADi build per structure), K, D,
+  tau and then each lag by a likelihood-ratio test, as `identify` did.
 
 ``--selection N`` also prints the structure-selection table of N cases (tests/selection_set.py:
 the lab and generator2, single effects and pairs, two operating points).

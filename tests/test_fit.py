@@ -8,11 +8,11 @@ import pytest
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident.fit import FitResult, FrequencyDomainFit, TimeDomainFit, tension_mode, whitening
 from tapeid.ident.fit_result import response_mode
-from tapeid.model.sampled import sampled_response
 from tapeid.ident.fit_time import TimeRecords
 from tapeid.ident.frf import FrequencyResponse
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim
 from tapeid.model.effects import make_effects
+from tapeid.model.sampled import sampled_response
 
 PLANT = PlantParameters.table_ii()
 OP = OperatingPoint()
@@ -159,10 +159,13 @@ def test_json_round_trip_and_fitted_linear_model(kdtau):
     assert doc["model"]["plant"]["K"] == pytest.approx(fit.params_["K"])
     # the mode as the fitted data show it (sampled data: the held inputs' half-sample delay included)
     hold = fit.result_.hold
-    f_true, lag_true = response_mode(
-        (lambda f: sampled_response(lin.A, lin.B, lin.C, lin.D, f, hold, lin.delay, lin.delay,
-                                     fit.result_.velocity_average)[:, 1, 0]) if hold else (lambda f: lin.frequency_response(f)[:, 1, 0]),
-        249.0)
+    def true_u1_t(f):
+        if not hold:
+            return lin.frequency_response(f)[:, 1, 0]
+        return sampled_response(lin.A, lin.B, lin.C, lin.D, f, hold, lin.delay, lin.delay,
+                                fit.result_.velocity_average)[:, 1, 0]
+
+    f_true, lag_true = response_mode(true_u1_t, 249.0)
     assert doc["tension_mode_hz"] == pytest.approx(f_true, rel=0.01)
     assert doc["phase_lag_at_mode_deg"] == pytest.approx(lag_true, abs=1.0)
     back = FitResult.from_json(doc)

@@ -464,7 +464,7 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
     return BlindCheck(tuple(cases), label)
 
 
-def _worker(run_case: Callable[[int], "Case"], tasks, results) -> None:
+def _worker(run_case: Callable[[int], Case], tasks, results) -> None:
     """A forked worker: cases by index from ``tasks`` until None, each result (or the error's
     text) onto ``results``."""
     while (i := tasks.get()) is not None:
@@ -474,8 +474,8 @@ def _worker(run_case: Callable[[int], "Case"], tasks, results) -> None:
             results.put((i, None, f"{type(exc).__name__}: {exc}"))
 
 
-def _in_workers(run_case: Callable[[int], "Case"], total: int, jobs: int,
-                told: Callable[["Case", int], None]) -> list["Case"]:
+def _in_workers(run_case: Callable[[int], Case], total: int, jobs: int,
+                told: Callable[[Case, int], None]) -> list[Case]:
     """``run_case`` for every index in ``jobs`` forked processes (the closure and the generator
     are inherited, not pickled; only the results travel); the cases in index order."""
     ctx = multiprocessing.get_context("fork")
