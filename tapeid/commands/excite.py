@@ -96,14 +96,17 @@ def cmd_excite(args: argparse.Namespace) -> int:
     from tapeid import outputs
     from tapeid.atomic import write_bytes, write_text
     from tapeid.control.design import load_design
-    from tapeid.ident.excitation import design_multisine, plant_model_of
+    from tapeid.ident.excitation import design_multisine
+    from tapeid.model import OperatingPoint
+    from tapeid.model.plant_model import PlantModel
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:
         design = load_design(args.design)
         effects = () if args.nominal else tuple(args.effect) if args.effect is not None else FIG4_EFFECTS
         gain_scale = tuple(args.gain_scale) if args.gain_scale else (0.5, 0.03) if args.nominal else (0.5, 0.5)
-        pm = plant_model_of(effects, args.r1, args.r2, args.speed, args.tension, design.sample_time)
+        pm = PlantModel.from_options(effects, OperatingPoint(args.r1, args.r2, args.speed, args.tension),
+                                     design.sample_time)
         op = pm.operating_point.validated(pm.plant)
         ms = design_multisine(pm, design, op, period=args.period, periods=args.periods, runs=args.runs,
                               band_hz=None if args.band is None else tuple(args.band), grid=args.grid,

@@ -242,19 +242,6 @@ def _minimise_tension_peak(X: np.ndarray, Hl: np.ndarray, lines: np.ndarray, per
     return best
 
 
-def plant_model_of(effects: Sequence[str], r1: float, r2: float, speed: float, tension: float, sample_time: float,
-                   plant=None):
-    """The plant of effect options ``effects`` (``NAME[:param=value,...]``) as a `PlantModel` at the
-    operating point, sampled every ``sample_time`` [s]."""
-    from tapeid.model.effects import build_effects
-    from tapeid.model.parameters import OperatingPoint, PlantParameters
-    from tapeid.model.plant_model import PlantModel
-
-    objs, values = build_effects(effects)
-    return PlantModel(plant or PlantParameters(), tuple(e.name for e in objs), values, 1.0,
-                      OperatingPoint(r1, r2, speed, tension), sample_time, True)
-
-
 def closed_loop_tension_response(plant_model, design, op, freqs_hz: np.ndarray,
                                  gain_scale: Sequence[float] = (0.5, 0.5)) -> np.ndarray:
     """``d -> T`` (the true tension) of the closed loop on the model, shape (nf, 2) [N/V], the loops at

@@ -21,7 +21,7 @@ import numpy as np
 from tapeid.errors import ParameterError
 from tapeid.frozen import readonly
 from tapeid.model.effects import EFFECTS, make_effects
-from tapeid.model.linearize import LinearModel, linearise, transfer_matrix
+from tapeid.model.linearize import LinearModel, transfer_matrix
 from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.model.physics import NOMINAL_PARAMETERS, Effect, TransportModel
 from tapeid.model.plant_model import PlantModel
@@ -275,26 +275,19 @@ class FitResult:
 
     def transport_model(self) -> TransportModel:
         """The `TransportModel` with this result's effects."""
-        return TransportModel(make_effects(self.effects))
+        return self.plant_model().transport()
 
     def linear_model(self, r1: float | None = None, r2: float | None = None, speed: float | None = None,
                      tension: float | None = None) -> LinearModel:
         """The fitted model linearised at the given radii [m], speed [m/s], tension [N].
 
         Missing values take the fit's operating point. The tension-sensor gain scales the T row
-        of C and D.
+        of C and D (`PlantModel.linear`).
         """
         op0 = self.operating_point
         op = OperatingPoint(op0.r1 if r1 is None else r1, op0.r2 if r2 is None else r2,
                             op0.speed if speed is None else speed, op0.tension if tension is None else tension)
-        lin = linearise(self.transport_model(), self.plant, op, dict(self.effect_params))
-        if self.tension_gain == 1.0:
-            return lin
-        C, D = lin.C.copy(), lin.D.copy()
-        C[1] *= self.tension_gain
-        D[1] *= self.tension_gain
-        return LinearModel(lin.A, lin.B, C, D, lin.state_names, lin.input_names, lin.output_names,
-                           lin.delay, lin.operating_point, lin.x0, lin.u0)
+        return self.plant_model().linear(op)
 
     def frequency_response(self, freqs_hz, sampled: bool = True) -> np.ndarray:
         """G (nf, 2, 2) of the fitted model as the fit compared it with the data.

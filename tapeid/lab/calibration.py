@@ -27,10 +27,10 @@ from __future__ import annotations
 
 from tapeid.control.design import ControllerDesign
 from tapeid.control.loops import SensorGainChoice, tension_sensor_gain_for_crossover
-from tapeid.model.effects import build_effects
-from tapeid.model.linearize import decoupling_matrix, linearise
+from tapeid.model.linearize import decoupling_matrix
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
+from tapeid.model.plant_model import PlantModel
 
 #: The effects of the Fig. 4 plant, as ``--effect`` options of ``tapeid lab run``.
 PAPER_FIG4_EFFECTS: tuple[str, ...] = (
@@ -59,7 +59,6 @@ def calibrated_sensor_gain(design: ControllerDesign, plant: PlantParameters | No
     plant with its zero-order hold at the design's sample rate.
     """
     plant = PlantParameters() if plant is None else plant
-    eff, values = build_effects(effects)
-    lin = linearise(TransportModel(eff), plant, op, values)
+    lin = PlantModel.from_options(effects, op, plant=plant).linear()
     De = decoupling_matrix(TransportModel(), plant, op.r1, op.r2)  # eq. (19): the controller's nominal J(r)
     return tension_sensor_gain_for_crossover(lin, De, design, PAPER_TENSION_CROSSOVER_RAD_S, discrete=True)

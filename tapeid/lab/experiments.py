@@ -37,9 +37,10 @@ from tapeid.data.dataset import write_dataset
 from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
 from tapeid.lab.measurement import NoiseLevels, TapeEvent
-from tapeid.model.effects import build_effects, reported_parameters
+from tapeid.model.effects import reported_parameters
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
+from tapeid.model.plant_model import PlantModel
 
 EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine")
 #: Columns written to the datasets by experiment (the truth columns T_true etc. stay in the
@@ -122,10 +123,9 @@ class Lab:
                     or not math.isfinite(sensor_gain) or sensor_gain <= 0:
                 raise ParameterError(f"sensor_gain = {sensor_gain!r} V/N; expected a positive number")
             design = dataclasses.replace(design, tension_sensor_gain=float(sensor_gain))
-        plant = plant or PlantParameters()
-        objs, values = build_effects(effects)
-        model = TransportModel(objs)
-        return cls(design, plant, tuple(effects), ClosedLoop(model, design, plant, values, compile=compile), label)
+        pm = PlantModel.from_options(effects, plant=plant)
+        return cls(design, pm.plant, tuple(effects), ClosedLoop(pm.transport(), design, pm.plant, dict(pm.values),
+                                                                compile=compile), label)
 
     @property
     def model(self) -> TransportModel:
@@ -352,9 +352,8 @@ def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0
 
 def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float):
     """The lab's plant as a `PlantModel` (its effects and values, sampled at the design's rate)."""
-    from tapeid.ident.excitation import plant_model_of
-
-    return plant_model_of(lab.effect_options, r1, r2, speed, tension, lab.closed_loop.dt, lab.plant)
+    return PlantModel.from_options(lab.effect_options, OperatingPoint(r1, r2, speed, tension), lab.closed_loop.dt,
+                                   lab.plant)
 
 
 def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,

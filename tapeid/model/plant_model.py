@@ -18,7 +18,7 @@ from types import MappingProxyType
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.model.effects import make_effects
+from tapeid.model.effects import build_effects, make_effects
 from tapeid.model.linearize import LinearModel, linearise
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
@@ -104,6 +104,15 @@ class PlantModel:
             raise ParameterError(f"tension_gain = {self.tension_gain!r}; expected a positive number")
         if self.hold is not None and not (math.isfinite(self.hold) and self.hold > 0):
             raise ParameterError(f"hold = {self.hold!r} s; expected the sample period or None")
+
+    @classmethod
+    def from_options(cls, options, operating_point: OperatingPoint | None = None, hold: float | None = None,
+                     plant: PlantParameters | None = None, velocity_average: bool = True) -> PlantModel:
+        """The plant of effect options ``NAME[:param=value,...]`` (`tapeid.model.effects.build_effects`,
+        as the lab and the CLI take them) on ``plant`` (default Table II), the sensor reading the tension."""
+        objs, values = build_effects([options] if isinstance(options, str) else options)
+        return cls(plant or PlantParameters(), tuple(e.name for e in objs), values, 1.0, operating_point, hold,
+                   velocity_average)
 
     def transport(self) -> TransportModel:
         """The one `TransportModel` with this plant's effects."""
