@@ -13,8 +13,9 @@ from scipy import stats
 
 from tapeid.data.dataset import Dataset, Run
 from tapeid.diagnose.compare import STEADY_REL_FLOOR, Assessment, ModelSpec, assess, response, steady_prediction
-from tapeid.diagnose.evidence import LINE_BINS, Evidence, OrderLine, SteadyInput
+from tapeid.diagnose.evidence import LINE_BINS, Evidence, OrderLine, SteadyInput, order_line
 from tapeid.diagnose.residual import SKIP_S, ChannelTest, ResidualTests, replay_residuals, residual_tests
+from tapeid.diagnose.verdict import hinted
 from tapeid.diagnose.where import LINE_THRESHOLD, MIN_LINES, frequency_gaps, line_gaps, steady_gaps
 from tapeid.ident.frf import FrequencyResponse
 from tapeid.ident.residuals import ResidualTest, independence
@@ -118,6 +119,25 @@ def test_a_line_is_a_ripple_gap_exactly_when_its_chi_square_passes_the_1e_6_tail
     assert [(g.channel, g.quantity, g.size, g.unit) for g in gaps] == [
         ("T", "ripple (reel 1 once per revolution)", 2e-3, "N")]
     assert gaps[0].band_hz == (60.0, 60.0)
+
+
+def test_a_tension_line_twice_per_revolution_is_found_at_order_2_and_reported_with_its_reel():
+    rng = np.random.default_rng(4)
+    t = np.arange(2000) / FS  # 4 s at 5 m/s on a 19 mm reel: 168 revolutions
+    omega = np.full_like(t, 5.0 / 0.019)
+    theta = omega * t
+    T = 0.28 + 2e-3 * np.cos(2 * theta + 0.3) + 1e-4 * rng.standard_normal(len(t))
+    once, twice = (order_line(t, T, omega, 0, 2, order) for order in (1, 2))
+    assert once.ratio < 5.0 and twice.ratio > 1e3
+    assert twice.freq_hz == pytest.approx(2 * 5.0 / (2 * math.pi * 0.019))
+    # within the linear resampling's attenuation of a line six samples a period (0.91 here)
+    assert twice.amplitude == pytest.approx(2e-3, rel=0.15)
+    ev = Evidence("hand-made", FS, PLANT, OP, None, None, (once,), (), (), (twice,))
+    gaps = line_gaps(ev)
+    assert [g.quantity for g in gaps] == ["ripple (reel 2 twice per revolution)"]
+    assert line_gaps(ev, once=False) == gaps  # a model's own once-per-revolution lines do not hide it
+    (hint,) = [g.hint for g in hinted(SPEC, ev, gaps, "final")]
+    assert hint.startswith("a line twice per revolution of reel 2")
 
 
 def _steady_at(z: tuple[float, float], u_se: float = 1e-3) -> SteadyInput:

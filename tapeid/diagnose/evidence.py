@@ -63,6 +63,8 @@ class OrderLine:
     ratio: float
     amplitude: float
     n_points: int
+    #: 1: once per revolution (an eccentric pack or hub); 2: twice (an oval hub, a pack pressed flat)
+    order: int = 1
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,8 @@ class Evidence:
     lines: tuple[OrderLine, ...]
     steady_inputs: tuple[SteadyInput, ...]
     warnings: tuple[str, ...]
+    #: The twice-per-revolution lines (no library effect makes one: they are reported, not fitted).
+    twice_lines: tuple[OrderLine, ...] = ()
 
 
 #: Largest relative difference between ``[operating_point]`` and what the runs measure (speed from
@@ -133,12 +137,14 @@ def _integrate(t, w):
     return np.concatenate(([0.0], np.cumsum(0.5 * np.diff(t) * (w[1:] + w[:-1]))))
 
 
-def order_line(t, T, omega, run: int, reel: int) -> OrderLine | None:
-    """The order-1 line of ``T`` in the angle of a reel turning at ``omega`` [rad/s] (None if too few turns)."""
+def order_line(t, T, omega, run: int, reel: int, order: int = 1) -> OrderLine | None:
+    """The line of ``T`` at ``order`` times the rotation of a reel turning at ``omega`` [rad/s], in
+    the reel's angle (None if too few turns)."""
     theta = _integrate(t, omega)
     n_rev = int(np.floor(theta[-1] / (2 * np.pi)))
     if n_rev < 4 * FLOOR_BINS or np.any(np.diff(theta) <= 0):
         return None
+    n_line = order * n_rev  # the bin of the line: ``order`` periods per revolution
     n = int(2 ** math.ceil(math.log2(max(len(t), 64))))
     grid = np.linspace(0.0, n_rev * 2 * np.pi, n, endpoint=False)
     y = np.interp(grid, theta, T)
@@ -146,16 +152,18 @@ def order_line(t, T, omega, run: int, reel: int) -> OrderLine | None:
     y = y - np.polyval(np.polyfit(k, y, 1), k)
     X = np.fft.rfft(y)
     P = np.abs(X) ** 2
-    lo, hi = max(n_rev - FLOOR_BINS, 1), min(n_rev + FLOOR_BINS + 1, len(P))
-    neigh = [j for j in range(lo, hi) if abs(j - n_rev) > LINE_BINS // 2 + 1]
+    if n_line + FLOOR_BINS + 1 > len(P):
+        return None
+    lo, hi = max(n_line - FLOOR_BINS, 1), n_line + FLOOR_BINS + 1
+    neigh = [j for j in range(lo, hi) if abs(j - n_line) > LINE_BINS // 2 + 1]
     floor = float(np.median(P[neigh]) / math.log(2))
-    core = P[n_rev - LINE_BINS // 2:n_rev + LINE_BINS // 2 + 1]
+    core = P[n_line - LINE_BINS // 2:n_line + LINE_BINS // 2 + 1]
     power = float(np.sum(core))
     excess = max(power - LINE_BINS * floor, 0.0)
     amplitude = 2.0 * math.sqrt(excess) / n
-    freq = float(np.mean(omega) / (2 * np.pi))
+    freq = float(order * np.mean(omega) / (2 * np.pi))
     return OrderLine(run, reel, freq, power, max(floor, 1e-300), power / max(LINE_BINS * floor, 1e-300),
-                     amplitude, n)
+                     amplitude, n, order)
 
 
 def _batch_se(x: np.ndarray, batches: int = 8) -> float:
@@ -233,6 +241,7 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
         except DatasetError as exc:
             notes.append(f"no frequency response: {exc}")
     lines: list[OrderLine] = []
+    twice: list[OrderLine] = []
     steady: list[SteadyInput] = []
     noise_means, noise_ops = [], []
     for i, run in enumerate(dataset.runs):
@@ -247,9 +256,10 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
         if abs(np.mean(V)) < MIN_SPEED or run.n_samples < 256:
             continue
         for reel in (1, 2):
-            line = order_line(run.t, run.signals["T"], run.signals[f"omega{reel}"], i, reel)
-            if line is not None:
-                lines.append(line)
+            for order, found in ((1, lines), (2, twice)):
+                line = order_line(run.t, run.signals["T"], run.signals[f"omega{reel}"], i, reel, order)
+                if line is not None:
+                    found.append(line)
         r1, r2 = (_clamp(np.mean(a), dataset.plant) for a in run.radii(eps))
         run_op = OperatingPoint(r1, r2, float(np.mean(V)), float(np.mean(run.signals["T"])))
         u = run.u
@@ -266,4 +276,5 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
                                  float(np.mean([o.speed for o in ops])), float(np.mean([o.tension for o in ops])))
         steady.append(SteadyInput(f"{len(m)} noise-injection runs", tuple(map(float, m.mean(axis=0))),
                                   tuple(map(float, m.std(axis=0, ddof=1) / math.sqrt(len(m)))), mean_op))
-    return Evidence(dataset.name, fs, dataset.plant, op, measured, band, tuple(lines), tuple(steady), tuple(notes))
+    return Evidence(dataset.name, fs, dataset.plant, op, measured, band, tuple(lines), tuple(steady), tuple(notes),
+                    tuple(twice))

@@ -181,12 +181,12 @@ def hinted(spec: ModelSpec, ev: Evidence, gaps: Sequence[Gap], model: str) -> li
 
 def remaining_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None) -> list[Gap]:
     """The gaps of the final model ``spec``: response bands over the whole measured range (on the
-    channels its residual tests flag), once-per-revolution lines it leaves, steady offsets."""
+    channels its residual tests flag), once- and twice-per-revolution lines it leaves, steady offsets."""
     top = top_hz(ev)
     gaps = frequency_gaps(spec, ev, tests, band=(1.0, top)) if top > 0 else []
-    lines = []
-    if ev.lines and not spec.line_amplitudes:
-        lines = line_gaps(ev)
+    # the once-per-revolution lines a model with an eccentricity predicts are its own; no library
+    # effect makes a twice-per-revolution line
+    lines = line_gaps(ev, once=bool(ev.lines) and not spec.line_amplitudes)
     return gaps + lines + steady_gaps(spec, ev)
 
 

@@ -126,18 +126,20 @@ def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = 
     return gaps
 
 
-def line_gaps(ev: Evidence, p_value: float = 1e-6) -> list[Gap]:
-    """Tension lines at each reel's rotation frequency stronger than the noise floor."""
+def line_gaps(ev: Evidence, p_value: float = 1e-6, once: bool = True) -> list[Gap]:
+    """Tension lines once (``once``) and twice per revolution of each reel stronger than the noise floor."""
     gaps = []
-    for reel in (1, 2):
-        lines = [ln for ln in ev.lines if ln.reel == reel]
-        if not lines:
-            continue
-        chi2 = sum(2.0 * ln.power / ln.floor for ln in lines)
-        if special.chdtrc(2 * LINE_BINS * len(lines), chi2) < p_value:
-            fr = [ln.freq_hz for ln in lines]
-            gaps.append(Gap("T", (float(min(fr)), float(max(fr))), f"ripple (reel {reel} once per revolution)",
-                            float(np.mean([ln.amplitude for ln in lines])), "N"))
+    for order, found in ((1, ev.lines if once else ()), (2, ev.twice_lines)):
+        for reel in (1, 2):
+            lines = [ln for ln in found if ln.reel == reel]
+            if not lines:
+                continue
+            chi2 = sum(2.0 * ln.power / ln.floor for ln in lines)
+            if special.chdtrc(2 * LINE_BINS * len(lines), chi2) < p_value:
+                fr = [ln.freq_hz for ln in lines]
+                gaps.append(Gap("T", (float(min(fr)), float(max(fr))),
+                                f"ripple (reel {reel} {'once' if order == 1 else 'twice'} per revolution)",
+                                float(np.mean([ln.amplitude for ln in lines])), "N"))
     return gaps
 
 
