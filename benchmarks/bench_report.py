@@ -38,12 +38,13 @@ import numpy as np
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main as tapeid_main
 from tapeid.control.design import load_design
 from tapeid.data import load_dataset
 from tapeid.diagnose.blindcheck import NOISE_GAINS, draw_case, find_design, lab_generator
 from tapeid.ident.frf import estimate_frf
-from tapeid.lab.experiments import Lab, noise_injection
+from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection
 from tapeid.report import Settings, run_batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -66,7 +67,7 @@ def make_fleet(root: Path, n: int, seed: int) -> tuple[list[Path], dict[str, str
         kind = bad.get(i)
         if kind is None or kind == "corrupt":
             effect, params = draw_case(rng)
-            lab_generator(path, effect, params, seed=1000 + i)
+            write_dataset_folder(lab_generator(effect, params, seed=1000 + i), path)
             truth[name] = effect
         if kind == "corrupt":
             run = path / "run-03.csv"
@@ -161,7 +162,8 @@ def scaling(tmp: Path, args) -> None:
         ps = []
         for k in range(args.per_size):
             p = tmp / f"size-{n}" / f"drive-{k}"
-            noise_injection(lab, seed=500 + k, runs=n, gain_scale=NOISE_GAINS, output=p, name=p.name)
+            res = noise_injection(lab, seed=500 + k, runs=n, gain_scale=NOISE_GAINS, name=p.name)
+            write_dataset_folder(res.dataset, p, digits=DATASET_DIGITS)
             ps.append(p)
         _, res = batch(ps, tmp / f"out-size-{n}", 1)
         if res.failures:

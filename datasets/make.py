@@ -15,9 +15,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.control.design import load_design
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import Lab, noise_injection, startup, stderr_progress
+from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection, startup, stderr_progress
 
 HERE = Path(__file__).resolve().parent
 DESIGN = HERE.parent / "design" / "paper.toml"
@@ -43,22 +44,23 @@ def make(name: str, root: Path = HERE) -> Path:
     out = root / name
     if name == "nominal-noise":
         lab = Lab.create(design, (), sensor_gain=PAPER_FIG4_SENSOR_GAIN)
-        res = noise_injection(lab, gain_scale=NOMINAL_NOISE_GAINS, seed=SEEDS[name], output=out, name=name,
-                              overwrite=True, progress=stderr_progress)
+        res = noise_injection(lab, gain_scale=NOMINAL_NOISE_GAINS, seed=SEEDS[name], name=name,
+                              progress=stderr_progress)
     elif name == "paper-fig4":
         lab = Lab.create(design, PAPER_FIG4_EFFECTS, sensor_gain=PAPER_FIG4_SENSOR_GAIN)
-        res = noise_injection(lab, gain_scale=PAPER_FIG4_NOISE_GAINS, seed=SEEDS[name], output=out, name=name,
-                              overwrite=True, progress=stderr_progress)
+        res = noise_injection(lab, gain_scale=PAPER_FIG4_NOISE_GAINS, seed=SEEDS[name], name=name,
+                              progress=stderr_progress)
     elif name == "paper-startup":
         lab = Lab.create(design, PAPER_FIG4_EFFECTS, sensor_gain=PAPER_FIG4_SENSOR_GAIN)
-        res = startup(lab, radii=STARTUP_RADII, duration_s=1.0, seed=SEEDS[name], output=out, name=name,
-                      overwrite=True, progress=stderr_progress)
+        res = startup(lab, radii=STARTUP_RADII, duration_s=1.0, seed=SEEDS[name], name=name,
+                      progress=stderr_progress)
     else:
         raise SystemExit(f"unknown dataset {name!r}; known: {', '.join(SEEDS)}")
+    path = write_dataset_folder(res.dataset, out, overwrite=True, digits=DATASET_DIGITS)
     print(res.summary())
     if not res.ok:
         print(f"warning: {name} holds tape events", file=sys.stderr)
-    return res.path
+    return path
 
 
 def main(argv=None) -> int:

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.lab import Lab
-from tapeid.lab.experiments import noise_injection
+from tapeid.lab.experiments import DATASET_DIGITS, noise_injection
 from tapeid.model.effects import air_spring_constant
 from tapeid.model.parameters import PlantParameters
 
@@ -111,8 +112,9 @@ def make_case(case: Case, path: Path) -> Path:
         lab = Lab.create(load_design(ROOT / "design" / "paper.toml"), options)
         tmp = Path(tempfile.mkdtemp(prefix="tapeid-sel-"))
         try:
-            noise_injection(lab, seed=case.seed, gain_scale=NOISE_GAINS, speed=case.speed, tension=case.tension,
-                            output=tmp / "d", name=case.label)
+            res = noise_injection(lab, seed=case.seed, gain_scale=NOISE_GAINS, speed=case.speed, tension=case.tension,
+                                  name=case.label)
+            write_dataset_folder(res.dataset, tmp / "d", digits=DATASET_DIGITS)
             ds = load_dataset(tmp / "d")
             runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
                      {"t": np.asarray(r.t), **{c: np.asarray(v) for c, v in r.signals.items()}})

@@ -5,14 +5,14 @@ independent generator (tests/generator2)."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import DATASETS
 
 from tapeid.commands.diagnose import register
-from tapeid.data import load_dataset, write_dataset
+from tapeid.data import load_dataset
+from tapeid.data.dataset import dataset_in_memory
 from tapeid.diagnose.blindcheck import (
     DELAYS,
     OPERATING_RANGES,
@@ -49,12 +49,12 @@ def test_draws_combos_outside_and_points_reproducibly():
     assert n["kind"] == "null" and n["effects"] == {}
 
 
-def test_the_lab_refuses_effects_outside_the_library(tmp_path, capsys):
+def test_the_lab_refuses_effects_outside_the_library(capsys):
     with pytest.raises(ParameterError, match="outside the library"):
-        lab_scenario(tmp_path / "x", {"effects": {"load_cell_resonance": {"f_hz": 80.0, "zeta": 0.1}},
-                                      "speed": 5.0, "tension": 0.28, "thickness": 10e-6}, 1)
+        lab_scenario({"effects": {"load_cell_resonance": {"f_hz": 80.0, "zeta": 0.1}},
+                      "speed": 5.0, "tension": 0.28, "thickness": 10e-6}, 1)
     with pytest.raises(ParameterError, match="generator2"):
-        run_blindcheck(1, outside=True, scenario_generator=lab_scenario, workdir=tmp_path / "c")
+        run_blindcheck(1, outside=True, scenario_generator=lab_scenario)
     parser = argparse.ArgumentParser(prog="tapeid")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["blindcheck", "--outside", "--cases", "1", "-q"])
@@ -62,26 +62,25 @@ def test_the_lab_refuses_effects_outside_the_library(tmp_path, capsys):
         args.func(args)
 
 
-def _short_copy(path: Path) -> None:
+def _short_copy():
     """nominal-noise cut to 200 samples: inadequate data, every answer `none`."""
     ds = load_dataset(DATASETS / "nominal-noise")
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t)[:200], **{c: np.asarray(v)[:200] for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs)]
-    write_dataset(path, "short", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point, overwrite=True)
+    return dataset_in_memory("short", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
 
 
-def test_scoring_of_each_kind_of_case(tmp_path):
+def test_scoring_of_each_kind_of_case():
     """Inadequate data answer `none`: nulls right, combinations and outside cases wrong, and the
     tables count them per kind."""
     seen = []
 
-    def gen(path, scenario, seed):
+    def gen(scenario, seed):
         seen.append(scenario)
-        _short_copy(path)
+        return _short_copy()
 
-    res = run_blindcheck(4, seed=5, scenario_generator=gen, workdir=tmp_path / "c", combos=True, outside=True,
-                         points=True, nulls=2)
+    res = run_blindcheck(4, seed=5, scenario_generator=gen, combos=True, outside=True, points=True, nulls=2)
     assert len(res.cases) == 6 == len(seen)
     t = res.tables()
     kinds = [c.kind for c in res.cases]
@@ -99,11 +98,11 @@ def test_scoring_of_each_kind_of_case(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_small_blind_check_of_combinations_at_drawn_operating_points(tmp_path):
+def test_a_small_blind_check_of_combinations_at_drawn_operating_points():
     """Two combination cases and a null on the independent generator at drawn operating points and
     tapes: the chains are exactly the truth with every parameter in tolerance, the null is `none`."""
-    res = run_blindcheck(2, seed=11, scenario_generator=generator2_scenario(), workdir=tmp_path / "c",
-                         combos=True, points=True, nulls=1, name="generator2")
+    res = run_blindcheck(2, seed=11, scenario_generator=generator2_scenario(), combos=True, points=True, nulls=1,
+                         name="generator2")
     t = res.tables()
     assert t["nulls"]["correct"] == 1
     assert t["combos"]["correct"] == 2, res.summary()

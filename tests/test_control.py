@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import PAPER_DESIGN
 
+from tapeid.artefacts import write_design
 from tapeid.control import (
     PHASES,
     closed_loop_stability,
@@ -25,7 +26,6 @@ from tapeid.control import (
     loop_responses,
     margins_from_response,
     notch_centres,
-    save_design,
     schedule_gains,
     schedule_phases,
     tension_sensor_gain_for_crossover,
@@ -77,7 +77,7 @@ def test_paper_design_holds_eq20_and_eq22(paper_design):
 
 
 def test_save_design_round_trips_with_transfer_functions(paper_design, tmp_path):
-    out = save_design(paper_design, tmp_path / "sub" / "copy.toml")
+    out = write_design(paper_design, tmp_path / "sub" / "copy.toml")
     back = load_design(out)
     assert back == paper_design  # bit for bit, factor forms included
     assert [f.to_table() for s in back.tension_loop.sections for f in s.zeros] == \
@@ -100,7 +100,7 @@ def test_save_design_round_trips_with_transfer_functions(paper_design, tmp_path)
         loop = paper_design.tension_loop
         moved = replace(paper_design, tension_sensor_gain=0.5,
                         tension_loop=replace(loop, sections=(loop.sections[0], t, loop.sections[2])))
-        back = load_design(save_design(moved, tmp_path / "moved.toml"))
+        back = load_design(write_design(moved, tmp_path / "moved.toml"))
         assert back == moved
         assert back.tension_loop.sections[1].zeros[0].zeta == t.zeros[0].zeta  # bit for bit
 

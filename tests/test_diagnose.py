@@ -9,9 +9,9 @@ missing or contradicting the runs."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +21,11 @@ from generator2 import make_dataset
 from test_diagnose_schema import check_report
 from test_report import make_dataset as report_make_dataset
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.commands.diagnose import EXIT_INADEQUATE, register
 from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose import diagnose
-from tapeid.diagnose.blindcheck import run_blindcheck, strip_truth
+from tapeid.diagnose.blindcheck import blinded, run_blindcheck
 from tapeid.diagnose.evidence import gather
 from tapeid.diagnose.which import which
 
@@ -150,10 +151,10 @@ def test_report_generator_plant_gives_its_delay_and_no_spurious_lag(tmp_path):
 
 
 def test_the_diagnosis_never_reads_the_truth_and_the_cli_json_matches_the_spec(tmp_path, nominal, capsys):
-    blind = tmp_path / "nominal-noise"
-    shutil.copytree(DATASETS / "nominal-noise", blind)
-    assert strip_truth(blind)
-    assert load_dataset(blind).truth is None
+    shipped = load_dataset(DATASETS / "nominal-noise")
+    assert shipped.truth["seed"] == 1 and blinded(shipped).truth is None
+    blind = write_dataset_folder(blinded(shipped), tmp_path / "nominal-noise")
+    assert load_dataset(blind).truth is None and "[truth]" not in (blind / "dataset.toml").read_text()
     parser = argparse.ArgumentParser(prog="tapeid")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["diagnose", str(blind), "--json", "-q"])
@@ -225,20 +226,18 @@ def test_cli_reports_inadequate_data_with_exit_code_and_json(tmp_path, capsys):
 
 def test_blindcheck_harness_scores_against_truth_it_keeps_to_itself(tmp_path):
     """A generator whose data cannot support a conclusion: every effect case is missed, none is right."""
-    calls = []
+    calls, kept = [], []
+    short = load_dataset(_rewrite(DATASETS / "nominal-noise", tmp_path / "short", _short))
 
-    def generator(path, effect, params, seed):
+    def generator(effect, params, seed):
         calls.append((effect, dict(params)))
-        _rewrite(DATASETS / "nominal-noise", path, _short)
-        (Path(path) / "dataset.toml").write_text((Path(path) / "dataset.toml").read_text()
-                                                 + f'\n[truth]\neffect = "{effect}"\n')
+        return dataclasses.replace(short, truth={"effect": effect})
 
-    res = run_blindcheck(6, seed=3, generator=generator, workdir=tmp_path / "cases")
+    res = run_blindcheck(6, seed=3, generator=generator, keep=lambda i, ds: kept.append((i, ds)))
     assert len(res.cases) == 6 and len(calls) == 6
     assert [c.truth for c in res.cases] == [e for e, _ in calls]
-    # the truth table was stripped before the diagnosis read the folder
-    for i in range(6):
-        assert "[truth]" not in (tmp_path / "cases" / f"case-{i:03d}" / "dataset.toml").read_text()
+    # the truth table was dropped before the diagnosis (and the keeper) saw the dataset
+    assert [i for i, _ in kept] == list(range(6)) and all(ds.truth is None for _, ds in kept)
     n_none = sum(c.truth == "none" for c in res.cases)
     assert res.accuracy == pytest.approx(n_none / 6)
     assert res.false_positive_rate == 0.0

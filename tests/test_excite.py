@@ -12,6 +12,7 @@ import pytest
 import scipy.io
 from conftest import PAPER_DESIGN
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
 from tapeid.control.design import load_design
 from tapeid.data import load_dataset
@@ -19,7 +20,7 @@ from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.excitation import design_multisine, load_excitation
 from tapeid.ident.frf import analyze_multisine, analyze_periodic, detect_transient, estimate_frf_arrays
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import Lab, lab_plant_model, multisine, noise_injection
+from tapeid.lab.experiments import DATASET_DIGITS, Lab, lab_plant_model, multisine, noise_injection
 
 BAND = (5.0, 60.0)
 
@@ -205,9 +206,9 @@ def test_fitted_k_and_lags_from_the_multisine(setup, tmp_path):
     from tapeid.ident.frf import estimate_frf
 
     design, lab, pm, op = setup
-    noise_injection(lab, output=tmp_path / "n")
+    write_dataset_folder(noise_injection(lab).dataset, tmp_path / "n", digits=DATASET_DIGITS)
     ex = design_multisine(pm, design, op, period=512, periods=2, runs=20)
-    multisine(lab, ex, output=tmp_path / "m")
+    write_dataset_folder(multisine(lab, ex).dataset, tmp_path / "m", digits=DATASET_DIGITS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fn = _fit(estimate_frf(load_dataset(tmp_path / "n")), op)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
+from tapeid.artefacts import frf_csv_text, frf_npz_bytes
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident import FrequenciesDroppedWarning, FrequencyResponse, estimate_frf, estimate_frf_arrays
@@ -280,13 +281,13 @@ def test_95_percent_bounds(frf):
 
 
 def test_npz_round_trip_and_csv(frf, tmp_path):
-    frf.save_npz(tmp_path / "g.npz")
+    (tmp_path / "g.npz").write_bytes(frf_npz_bytes(frf))
     back = FrequencyResponse.load_npz(tmp_path / "g.npz")
     for name in ("freqs_hz", "response", "covariance", "coherence", "condition_number"):
         np.testing.assert_array_equal(getattr(back, name), getattr(frf, name))
     assert (back.estimator, back.transient, back.n_runs, back.outputs, back.input_units) == \
         ("instrumented", "lpm", 20, ("V", "T"), ("V", "V"))
-    frf.save_csv(tmp_path / "g.csv")
+    (tmp_path / "g.csv").write_text(frf_csv_text(frf))
     header = (tmp_path / "g.csv").read_text().splitlines()[0].split(",")
     table = np.loadtxt(tmp_path / "g.csv", delimiter=",", skiprows=1)
     assert table.shape == (N // 2, len(header))

@@ -17,6 +17,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 from conftest import DATASETS, PAPER_DESIGN
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.commands import lab as lab_command
 from tapeid.control.design import load_design
 from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
@@ -25,7 +26,7 @@ from tapeid.errors import ParameterError, SolverError
 from tapeid.ident.features import frf_resonance
 from tapeid.ident.frf import estimate_frf
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, calibrated_sensor_gain
-from tapeid.lab.experiments import Lab, noise_injection, startup, steady
+from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection, startup, steady
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint
 
@@ -180,12 +181,12 @@ def test_noise_injection_with_a_measurement_delay_steepens_the_T_phase_only(cali
     delayed = Lab.create(calibrated.design, list(PAPER_FIG4_EFFECTS) + ["measurement_delay:tau=0.003"])
     frf = {}
     for key, lab in (("nominal", calibrated), ("delayed", delayed)):
-        result = noise_injection(lab, runs=8, samples=1024, seed=4, output=tmp_path / key)
+        result = noise_injection(lab, runs=8, samples=1024, seed=4)
         assert result.ok
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            frf[key] = estimate_frf(load_dataset(result.path))
-    ds = load_dataset(tmp_path / "delayed")
+            frf[key] = estimate_frf(result.dataset)  # the dataset in memory, as the lab returns it
+    ds = result.dataset
     assert ds.truth["effects"]["measurement_delay"] == {"tau": 0.003}
     f = frf["nominal"].freqs_hz
     band = (f > 5) & (f < 60)
@@ -204,8 +205,13 @@ def test_noise_injection_with_a_measurement_delay_steepens_the_T_phase_only(cali
 
 
 def test_noise_injection_dataset(calibrated, tmp_path):
-    result = noise_injection(calibrated, runs=3, samples=512, seed=4, output=tmp_path / "ni")
-    ds = load_dataset(result.path)
+    result = noise_injection(calibrated, runs=3, samples=512, seed=4)
+    ds = load_dataset(write_dataset_folder(result.dataset, tmp_path / "ni", digits=DATASET_DIGITS))
+    for run, kept in zip(ds.runs, result.dataset.runs):  # the file holds the memory's values to 9 digits
+        assert run.table == kept.table and set(run.signals) == set(kept.signals)
+        np.testing.assert_array_equal(run.t, kept.t)
+        for name in kept.signals:
+            np.testing.assert_allclose(run.signals[name], kept.signals[name], rtol=6e-9, atol=1e-300)
     assert len(ds.runs) == 3 and all(r.kind == "noise_injection" and r.n_samples == 512 for r in ds.runs)
     T = np.concatenate([r.signals["T"] for r in ds.runs])
     assert 0.15 < np.std(T) / 0.28 < 0.25  # Appendix B: about 20 % of 0.28 N
@@ -233,14 +239,15 @@ def test_same_seed_same_data(calibrated):
 def test_slack_and_over_tension_are_recorded(paper_design, tmp_path):
     # ten times the calibrated sensor gain: the tension loop is unstable and the tape goes slack
     unstable = Lab.create(paper_design, PAPER_FIG4_EFFECTS, sensor_gain=10 * paper_design.tension_sensor_gain)
-    result = noise_injection(unstable, runs=2, samples=256, seed=3, output=tmp_path / "bad")
+    result = noise_injection(unstable, runs=2, samples=256, seed=3)
     assert not result.ok
     kinds = {e.kind for e in result.events}
     assert "slack" in kinds
-    ds = load_dataset(result.path)
+    path = write_dataset_folder(result.dataset, tmp_path / "bad", digits=DATASET_DIGITS)
+    ds = load_dataset(path)
     assert ds.truth["ok"] is False and len(ds.truth["events"]) == len(result.events)
     assert "WARNING" in ds.notes and "slack" in ds.notes
-    meta = tomllib.loads((result.path / "dataset.toml").read_text())["run"]
+    meta = tomllib.loads((path / "dataset.toml").read_text())["run"]
     assert any(not m["ok"] and m["slack_samples"] > 0 for m in meta)
     # an event is where the true tension is 0
     e = next(e for e in result.events if e.kind == "slack")

@@ -121,6 +121,8 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": str(ROOT)}).stdout
     assert out.strip() == "[]"
+    from tapeid.artefacts import DIAGNOSIS_FIGURES, IDENTIFICATION_FILES
+    from tapeid.commands import diagnose as diagnose_cmd
     from tapeid.commands import identify as identify_cmd
     from tapeid.commands import lab as lab_cmd
     from tapeid.commands import report as report_cmd
@@ -131,6 +133,8 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
     assert identify_cmd.DEFAULT_BAND_HZ == DEFAULT_BAND_HZ and report_cmd.DEFAULT_FMAX_HZ == DEFAULT_BAND_HZ[1]
     assert lab_cmd.LAB_EXPERIMENTS == (*EXPERIMENTS, "arc", "fault")
     assert set(lab_cmd.FAULT_NAMES) == set(FAULTS)
+    assert identify_cmd.OUTPUT_FILES == tuple(IDENTIFICATION_FILES.values())
+    assert diagnose_cmd.OUTPUT_FILES == ("diagnosis.json", *(f"diagnosis-{n}.png" for n in DIAGNOSIS_FIGURES))
 
 
 # ------------------------------------------------------------------------ 2: ownership
@@ -153,12 +157,13 @@ def test_one_spelling_of_overwrite_quiet_and_json_on_every_writing_command():
 
 
 def test_a_design_file_is_replaced_only_when_tapeid_wrote_it(tmp_path):
-    from tapeid.control.design import load_design, save_design
+    from tapeid.artefacts import write_design
+    from tapeid.control.design import load_design
 
     design = load_design(DESIGN)
     out = tmp_path / "tuned.toml"
     outputs.check_file("-o", out)                                   # absent: fine
-    save_design(design, out, owner="tapeid tune")
+    write_design(design, out, owner="tapeid tune")
     assert load_design(out).name == design.name                     # the marker is a TOML comment
     with pytest.raises(OutputError, match="--overwrite"):
         outputs.check_file("-o", out)
@@ -207,7 +212,8 @@ def test_lab_overwrite_replaces_its_own_dataset_and_never_deletes_a_users_file(c
 def test_output_modes_follow_the_umask(tmp_path):
     import numpy as np
 
-    from tapeid.control.design import load_design, save_design
+    from tapeid.artefacts import write_design
+    from tapeid.control.design import load_design
     from tapeid.data import write_dataset
 
     t = np.arange(64) / 500.0
@@ -216,7 +222,7 @@ def test_output_modes_follow_the_umask(tmp_path):
     try:
         ds = write_dataset(tmp_path / "ds", "ds", 500.0, [({"file": "a.csv", "kind": "steady", "r1": 0.013,
                                                             "r2": 0.019}, cols)])
-        design = save_design(load_design(DESIGN), tmp_path / "tuned.toml", owner="tapeid tune")
+        design = write_design(load_design(DESIGN), tmp_path / "tuned.toml", owner="tapeid tune")
     finally:
         os.umask(old)
     assert ds.stat().st_mode & 0o777 == 0o750

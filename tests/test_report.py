@@ -525,11 +525,18 @@ def test_exports_python_control_matlab_and_csv(serial):
     frf = FrequencyResponse.load_npz(d / "frf.npz")
     table = np.loadtxt(d / "frf.csv", delimiter=",", skiprows=1)
     header = (d / "frf.csv").read_text().splitlines()[0].split(",")
-    assert header[:3] == ["f_hz", "u1->V_mag_db", "u1->V_phase_deg"] and len(header) == 9
+    # the one frf.csv (as tapeid identify -o writes it): per channel magnitude, phase and their 95 %
+    # bounds, then the coherence per output and the condition number
+    assert header[:6] == ["f_hz", "u1->V_mag_db", "u1->V_phase_deg", "u1->V_mag_lo_db", "u1->V_mag_hi_db",
+                          "u1->V_phase_ci_deg"]
+    assert header[-3:] == ["coherence_V", "coherence_T", "condition_number"] and len(header) == 1 + 4 * 5 + 3
     np.testing.assert_allclose(table[:, 0], frf.freqs_hz, rtol=1e-9)
     np.testing.assert_allclose(table[:, header.index("u2->T_mag_db")], frf.magnitude_db("u2->T"), rtol=1e-8)
     np.testing.assert_allclose(table[:, header.index("u1->T_phase_deg")], frf.phase_deg("u1->T"), rtol=1e-8, atol=1e-8)
-    assert np.isfinite(table).all()
+    np.testing.assert_allclose(table[:, header.index("coherence_T")], frf.coherence[:, 1], rtol=1e-8)
+    lo = np.array([header.index(h) for h in header if h.endswith("_mag_lo_db")])  # -inf: no lower bound
+    assert np.isfinite(np.delete(table, lo, axis=1)).all()
+    assert (table[:, header.index("u2->T_mag_lo_db")] < table[:, header.index("u2->T_mag_db")]).all()
 
 
 def test_tune_stage_tunes_the_fitted_plant_and_the_page_shows_its_margins():

@@ -19,6 +19,7 @@ import pytest
 import selection_set as S
 from conftest import DATASETS, PAPER_DESIGN
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
@@ -28,7 +29,7 @@ from tapeid.ident.identify import identify, operating_point_of
 from tapeid.ident.selection import Selector, assess_adequacy
 from tapeid.lab import Lab
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import noise_injection
+from tapeid.lab.experiments import DATASET_DIGITS, noise_injection
 from tapeid.model.effects import air_spring_constant
 from tapeid.model.plant_model import PlantModel
 from tapeid.model.sampled import reference_response, sampled_response
@@ -84,7 +85,7 @@ def test_adequacy_gate_quiet_on_every_right_structure(selection_scores):
 
 def _paper_fig4_lab(seed: int, path: Path) -> Path:
     lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
-    noise_injection(lab, seed=seed, output=path, name=f"fig4-s{seed}")
+    write_dataset_folder(noise_injection(lab, seed=seed, name=f"fig4-s{seed}").dataset, path, digits=DATASET_DIGITS)
     return path
 
 

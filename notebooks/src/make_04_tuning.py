@@ -28,7 +28,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tapeid.control.design import load_design, save_design
+from tapeid.artefacts import write_design
+from tapeid.control.design import load_design
 from tapeid.ident.identify import identify
 from tapeid.lab import Lab, startup, steady
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
@@ -58,7 +59,7 @@ plants = plant_set_for(spec, fit, "paper-fig4 fit")
 res = tune(spec, plants, progress=print)
 paper, tuned = res.start, res.tuned
 tuned_path = Path(tempfile.mkdtemp()) / "tuned.toml"   # the design file the lab runs
-save_design(tuned, tuned_path)
+write_design(tuned, tuned_path)
 print(f"tuned in {res.elapsed_s:.1f} s, IPOPT {res.solver_status}; least tension crossover "
       f"{res.start_check.crossover('tension_loop'):.1f} (paper) -> {res.tuned_check.crossover('tension_loop'):.1f} rad/s")"""),
 md("## Margin table (independent verification, nominal case: the fit at the design's gains)"),

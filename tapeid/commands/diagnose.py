@@ -18,7 +18,7 @@ from pathlib import Path
 from tapeid.commands.common import add_json, add_overwrite, add_quiet, positive_int, progress_for
 
 EXIT_INADEQUATE = 3
-#: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.diagnose.plots.save_figures`).
+#: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.artefacts.write_diagnosis_figures`).
 OUTPUT_FILES = ("diagnosis.json", "diagnosis-channels.png", "diagnosis-shrink.png",
                 "diagnosis-residual-spectrum.png")
 
@@ -38,17 +38,17 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
 def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
+    from tapeid.artefacts import write_diagnosis_figures
     from tapeid.atomic import write_json
     from tapeid.data import load_dataset
     from tapeid.diagnose import diagnose
-    from tapeid.diagnose.plots import save_figures
 
     d = diagnose(load_dataset(args.dataset), progress=progress_for(args))
     report = d.to_json()
     files = []
     if out is not None:
         write_json(out / "diagnosis.json", report)
-        files = [str(out / "diagnosis.json")] + [str(p) for p in save_figures(d, out)]
+        files = [str(out / "diagnosis.json")] + [str(p) for p in write_diagnosis_figures(d, out)]
         outputs.record(out, files)
     if args.json:
         print(json.dumps(report, indent=2))
@@ -68,6 +68,7 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
     import shutil
 
     from tapeid import outputs
+    from tapeid.artefacts import write_dataset_folder
     from tapeid.atomic import write_json
     from tapeid.diagnose.blindcheck import generator2_scenario, lab_scenario, run_blindcheck
     from tapeid.errors import ParameterError
@@ -84,7 +85,13 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
     work = out / "cases" if out is not None else None
     if work is not None and work.is_dir():  # checked by _claim: only tapeid's own earlier cases
         shutil.rmtree(work)
-    res = run_blindcheck(args.cases, args.seed, workdir=work, progress=progress_for(args), keep=out is not None,
+    # the cases as the generator made them: the lab's to its files' digits, generator2's exactly
+    digits = 17 if args.generator == "generator2" else 12
+
+    def keep(index, dataset):
+        write_dataset_folder(dataset, work / f"case-{index:03d}", digits=digits)
+
+    res = run_blindcheck(args.cases, args.seed, progress=progress_for(args), keep=keep if work is not None else None,
                          name=args.generator, combos=args.combos, outside=args.outside, points=args.points,
                          nulls=args.nulls, scenario_generator=generator, jobs=args.jobs)
     report = res.to_json()

@@ -1,7 +1,8 @@
 """``tapeid lab``: the virtual lab. ``lab run`` runs one experiment and writes its dataset;
 ``lab effects`` lists the effect library.
 
-Parsing and printing only; the experiments live in `tapeid.lab.experiments`. Every experiment
+Parsing and printing only; the experiments live in `tapeid.lab.experiments` and return their
+dataset, which `tapeid.artefacts` writes. Every experiment
 runs on the calibrated Fig. 4 plant (`tapeid.lab.calibration.PAPER_FIG4_EFFECTS`, the plant
 ``design/paper.toml``'s sensor gain is calibrated for) unless ``--nominal`` (the bare model of
 section II) or ``--effect`` (exactly the effects given) says otherwise; the dataset's notes say
@@ -145,6 +146,14 @@ def _report(args: argparse.Namespace, doc: dict, text: str) -> None:
         print(text)
 
 
+def _write(args: argparse.Namespace, dataset):
+    """Write the experiment's ``dataset`` to ``-o`` (its digits: `tapeid.lab.experiments.DATASET_DIGITS`)."""
+    from tapeid.artefacts import write_dataset_folder
+    from tapeid.lab.experiments import DATASET_DIGITS
+
+    return write_dataset_folder(dataset, args.output, overwrite=args.overwrite, digits=DATASET_DIGITS)
+
+
 def _run(args: argparse.Namespace, design, effects, label) -> int:
     from tapeid.errors import ParameterError
     from tapeid.lab.experiments import Lab, multisine, noise_injection, startup, steady
@@ -152,8 +161,7 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
     lab = Lab.create(design, effects, sensor_gain=args.sensor_gain, label=label)
     if args.experiment == "arc":
         return _run_arc(args, lab)
-    common = dict(seed=args.seed, output=args.output, name=args.name, overwrite=args.overwrite,
-                  progress=progress_for(args))
+    common = dict(seed=args.seed, name=args.name, progress=progress_for(args))
     if args.experiment == "noise_injection":
         extra = {"gain_scale": NOMINAL_NOISE_GAINS} if not effects else {}
         result = noise_injection(lab, r1=args.r1, r2=args.r2, speed=args.speed,
@@ -175,9 +183,10 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
         if args.runs not in (None, 1):
             raise ParameterError(f"--runs {args.runs}: a steady experiment is one run")
         result = steady(lab, r1=args.r1, r2=args.r2, speed=args.speed, duration_s=args.duration, **common)
-    _report(args, {"experiment": args.experiment, "plant": label, "path": str(result.path), "ok": bool(result.ok),
+    path = _write(args, result.dataset)
+    _report(args, {"experiment": args.experiment, "plant": label, "path": str(path), "ok": bool(result.ok),
                    "runs": len(result.runs), "events": [e.describe() for e in result.events]},
-            f"{result.summary()}\nplant: {label}\nwrote {result.path}")
+            f"{result.summary()}\nplant: {label}\nwrote {path}")
     if not result.ok:
         print("warning: the tape went slack or over 0.6 N; the dataset records the events", file=sys.stderr)
         return 1
@@ -187,7 +196,8 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
 def _run_fault(args: argparse.Namespace, design, effects, label) -> int:
     """``--experiment fault``: exit 0 when the drive did what it should (no fault: no check fired; a fault:
     detected under its name), 1 otherwise."""
-    from tapeid.lab.experiments import Lab
+    from tapeid.artefacts import write_fault_dataset
+    from tapeid.lab.experiments import DATASET_DIGITS, Lab
     from tapeid.lab.faults import fault, fault_lab
 
     if args.sensor_gain is not None:
@@ -195,12 +205,12 @@ def _run_fault(args: argparse.Namespace, design, effects, label) -> int:
         design = dataclasses.replace(design, tension_sensor_gain=float(args.sensor_gain))
     lab = fault_lab(design, effects, label=label)
     result = fault(lab, args.fault, args.at, r1=args.r1, r2=args.r2, duration_s=args.duration, seed=args.seed,
-                   output=args.output, dataset_name=args.name, overwrite=args.overwrite,
-                   progress=progress_for(args))
+                   dataset_name=args.name, progress=progress_for(args))
+    path = write_fault_dataset(result, args.output, overwrite=args.overwrite, digits=DATASET_DIGITS)
     ok = not result.events if args.fault is None else result.detected == args.fault
-    _report(args, {"experiment": "fault", "plant": label, "path": str(result.path), "fault": args.fault,
+    _report(args, {"experiment": "fault", "plant": label, "path": str(path), "fault": args.fault,
                    "detected": result.detected, "events": [dict(e.__dict__) for e in result.events], "ok": bool(ok)},
-            f"{result.summary()}\nplant: {label}\nwrote {result.path} (events in {result.path / 'events.csv'})")
+            f"{result.summary()}\nplant: {label}\nwrote {path} (events in {path / 'events.csv'})")
     return 0 if ok else 1
 
 
@@ -217,8 +227,9 @@ def _run_arc(args: argparse.Namespace, lab) -> int:
         settings = searched_arc(searches)
     else:
         settings = parse_arc(text, lab, args.r1, args.r2, args.speed)
-    res, path = arc_steady(lab, settings, r1=args.r1, r2=args.r2, speed=args.speed, duration_s=args.duration,
-                           seed=args.seed, output=args.output, name=args.name, overwrite=args.overwrite)
+    res, dataset = arc_steady(lab, settings, r1=args.r1, r2=args.r2, speed=args.speed, duration_s=args.duration,
+                              seed=args.seed, name=args.name)
+    path = _write(args, dataset)
     t0 = min(1.0, res.t[-1] / 2)
     T = res["T_true"][res.t >= t0]
     lines += [f"arc ({text}): tension std {T.std():.4f} N from t = {t0:g} s (the adaptation settled)",

@@ -47,7 +47,7 @@ def margin_table(title: str, check) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from tapeid import outputs
-    from tapeid.control.design import save_design
+    from tapeid.artefacts import write_design
     from tapeid.tune.plant import load_fit
     from tapeid.tune.spec import load_spec
     from tapeid.tune.tuner import plant_set_for, tune
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         plants = plant_set_for(spec, fit, args.plant)
         progress = progress_for(args, "tapeid tune: ") or (lambda s: None)
         result = tune(spec, plants, progress)
-        save_design(result.tuned, out, owner="tapeid tune")
+        write_design(result.tuned, out, owner="tapeid tune")
     if args.json:
         print(json.dumps(result.to_json(str(out)), indent=2))
         return 0

@@ -445,23 +445,19 @@ def design_to_dict(design: ControllerDesign) -> dict[str, Any]:
     }
 
 
-def save_design(design: ControllerDesign, path: str | os.PathLike, owner: str | None = None) -> Path:
-    """Write ``design`` as TOML atomically (temporary file in the same folder, then rename).
+def design_toml(design: ControllerDesign, source: str = "design") -> str:
+    """``design`` as the TOML text of a design file (``tapeid-design/1``).
 
-    The written file loads back to an equal design (up to floating-point rounding of the factor
-    conversion). ``owner`` (e.g. ``"tapeid tune"``) puts tapeid's ownership marker on the first
-    line (`tapeid.outputs.mark`), so that a later run may replace this file and no other. The file
-    gets the mode of the umask (``0666 & ~umask``).
+    The text loads back to an equal design (up to floating-point rounding of the factor
+    conversion): it is read back here and refused (`ParameterError` naming ``source``) otherwise,
+    so that no file is ever written that tapeid would refuse to read. The edge writes it
+    (`tapeid.artefacts.write_design`).
     """
     import tomli_w
 
-    from tapeid.atomic import write_text
-    from tapeid.outputs import mark
-
-    path = Path(path)
     text = tomli_w.dumps(design_to_dict(design))
-    design_from_dict(tomllib.loads(text), str(path))  # never write a file we would refuse to read
-    return write_text(path, mark(text, owner) if owner else text)
+    design_from_dict(tomllib.loads(text), source)
+    return text
 
 
 # --------------------------------------------------------------------------- run-time laws of a design

@@ -1,9 +1,11 @@
 """Reading and writing tapeid datasets (``shared/spec/dataset-format.md``, version 1).
 
 A dataset is a folder holding ``dataset.toml`` and one CSV file per run. :func:`load_dataset`
-validates it and returns an immutable :class:`Dataset`; :func:`write_dataset` writes one
-atomically (the virtual lab uses it). Every problem raises :class:`tapeid.errors.DatasetError`
-whose message names the file, the row and the column, what was found and what was expected.
+validates it and returns an immutable :class:`Dataset`; :func:`dataset_in_memory` builds one from
+arrays without a folder (what the virtual lab returns); :func:`write_dataset` writes one
+atomically (the edge's `tapeid.artefacts.write_dataset_folder` writes a `Dataset` with it).
+Every problem raises :class:`tapeid.errors.DatasetError` whose message names the file, the row
+and the column, what was found and what was expected.
 
 Row numbers in messages are 1-based *data* rows (the header is row 0), and the physical line of
 the file is given next to them (``line = row + 1``).
@@ -20,7 +22,7 @@ import shutil
 import tempfile
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -90,6 +92,8 @@ class Run:
     multisine_block: int | None = None
     #: The realisation (set of random phases) of a multisine run (``multisine_realisation``), else None.
     multisine_realisation: int | None = None
+    #: The run's ``[[run]]`` table as read (or to be written), every key in its order.
+    table: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def n_samples(self) -> int:
@@ -367,7 +371,7 @@ def _make_run(csv_path: Path, meta: dict, fs: float) -> Run:
     block, real = meta.get("multisine_block"), meta.get("multisine_realisation")
     return Run(file=csv_path, kind=meta["kind"], r1=float(meta["r1"]), r2=float(meta["r2"]), t=t,
                signals=MappingProxyType(signals), multisine_block=None if block is None else int(block),
-               multisine_realisation=None if real is None else int(real))
+               multisine_realisation=None if real is None else int(real), table=MappingProxyType(dict(meta)))
 
 
 def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters) -> None:
@@ -577,6 +581,60 @@ def _column_order(names: Iterable[str]) -> list[str]:
     return known + [c for c in names if c not in KNOWN_COLUMNS]
 
 
+def _run_columns(i: int, meta: Mapping[str, Any], columns: Mapping[str, Any]) -> tuple[str, dict[str, np.ndarray]]:
+    """The file name and the float columns of run ``i``, refused when a required column is
+    missing or the columns are not 1-D of one length."""
+    file = meta.get("file")
+    if not isinstance(file, str):
+        raise DatasetError(f"run {i + 1}: meta must hold 'file' (a string), got {file!r}")
+    cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
+    missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+    if missing:
+        raise DatasetError(f"run {i + 1} ({file}): missing column(s) {', '.join(missing)}")
+    lengths = {k: v.shape for k, v in cols.items()}
+    if any(len(s) != 1 for s in lengths.values()) or len(set(lengths.values())) != 1:
+        raise DatasetError(f"run {i + 1} ({file}): columns must be 1-D arrays of equal "
+                           f"length, got shapes {lengths}")
+    return file, cols
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)  # a copy: the caller's array stays writable and unshared
+    a.setflags(write=False)
+    return a
+
+
+def dataset_in_memory(name: str, sample_rate_hz: float,
+                      runs: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]],
+                      plant: Mapping[str, float] | None = None,
+                      operating_point: Mapping[str, float] | None = None,
+                      truth: Mapping[str, Any] | None = None, notes: str = "",
+                      multisine: Mapping[str, Any] | None = None) -> Dataset:
+    """A `Dataset` held in memory: what `write_dataset` would write, without a folder.
+
+    The arguments are those of `write_dataset`; the tables are kept as TOML would hold them
+    (numpy scalars made Python numbers), each run's ``meta`` as its `Run.table`. ``path`` is
+    ``<in-memory dataset NAME>`` (messages name it), each run's file that name / ``meta["file"]``.
+    The signals keep their full precision (a file holds the digits its writer is given).
+    """
+    folder = Path(f"<in-memory dataset {name}>")
+    plant_table = _plain(dict(plant or {}))
+    out = []
+    for i, (meta, columns) in enumerate(runs):
+        file, cols = _run_columns(i, meta, columns)
+        table = _plain(dict(meta))
+        block, real = table.get("multisine_block"), table.get("multisine_realisation")
+        out.append(Run(file=folder / file, kind=table["kind"], r1=float(table["r1"]), r2=float(table["r2"]),
+                       t=_read_only(cols.pop("t")), signals=MappingProxyType({k: _read_only(v) for k, v in cols.items()}),
+                       multisine_block=None if block is None else int(block),
+                       multisine_realisation=None if real is None else int(real), table=MappingProxyType(table)))
+    return Dataset(path=folder, name=name, sample_rate_hz=float(sample_rate_hz), notes=notes, plant_table=plant_table,
+                   operating_point=_plain(dict(operating_point or {})),
+                   truth=None if truth is None else _plain(truth), runs=tuple(out),
+                   plant=PlantParameters.from_table(plant_table, source=f"{folder}: [plant]"),
+                   multisine=None if multisine is None else _plain(multisine))
+
+
 def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
                   runs: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]],
                   plant: Mapping[str, float] | None = None,
@@ -643,17 +701,7 @@ def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=dest.parent))
     try:
         for i, (meta, columns) in enumerate(runs):
-            file = meta.get("file")
-            if not isinstance(file, str):
-                raise DatasetError(f"run {i + 1}: meta must hold 'file' (a string), got {file!r}")
-            cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
-            missing = [c for c in REQUIRED_COLUMNS if c not in cols]
-            if missing:
-                raise DatasetError(f"run {i + 1} ({file}): missing column(s) {', '.join(missing)}")
-            lengths = {k: v.shape for k, v in cols.items()}
-            if any(len(s) != 1 for s in lengths.values()) or len(set(lengths.values())) != 1:
-                raise DatasetError(f"run {i + 1} ({file}): columns must be 1-D arrays of equal "
-                                   f"length, got shapes {lengths}")
+            file, cols = _run_columns(i, meta, columns)
             order = _column_order(cols)
             table = np.column_stack([cols[c] for c in order])
             fmt = ["%.17g" if c == "t" else f"%.{digits}g" for c in order]

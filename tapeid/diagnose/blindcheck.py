@@ -13,15 +13,16 @@ T channels only. A case with a delay also scores whether the delay's kind (input
 was told (by the V channel).
 
 A generator (default: the virtual lab, `lab_generator`; the tests also use an independent one)
-writes each case to a folder; the blind check strips any ``[truth]`` table from it (the truth
-stays in this module's memory: the `Case` list), runs `tapeid.diagnose.diagnose` on what
+makes each case's dataset; the blind check drops its ``[truth]`` table (`blinded`: the truth
+stays in this module's memory, the `Case` list), runs `tapeid.diagnose.diagnose` on what
 remains and scores the answers: top-1 accuracy, the confusion matrix, the false-positive rate on
-``none`` cases, the relative error of each fitted effect parameter, and the shrink.
+``none`` cases, the relative error of each fitted effect parameter, and the shrink. The blinded
+datasets are handed to ``keep`` when given (``tapeid blindcheck -o`` writes them there).
 
-A generator is a callable ``generate(path, effect, params, seed)`` writing a dataset folder at
-``path`` with the effect ``effect`` (a library name or ``"none"``) at the reported parameters
-``params`` (``{"tau": 0.006}``, ``{"reel": 2, "e": 3e-6}``, ...); a *scenario* generator
-(`lab_scenario`, ``generator2_scenario``) is ``generate(path, scenario, seed)`` with
+A generator is a callable ``generate(effect, params, seed)`` returning a `Dataset` with the effect
+``effect`` (a library name or ``"none"``) at the reported parameters ``params``
+(``{"tau": 0.006}``, ``{"reel": 2, "e": 3e-6}``, ...); a *scenario* generator
+(`lab_scenario`, ``generator2_scenario``) is ``generate(scenario, seed)`` with
 ``scenario = {"effects": {name: params}, "speed", "tension", "thickness"}``, the parameters as
 reported at that operating point (air entrainment's K_eff: the spring constant at its speed and
 tension).
@@ -29,10 +30,8 @@ tension).
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
-import re
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -42,10 +41,10 @@ from types import MappingProxyType
 import numpy as np
 
 from tapeid.control.design import load_design
-from tapeid.data import load_dataset, write_dataset
+from tapeid.data.dataset import Dataset, dataset_in_memory
 from tapeid.diagnose.report import diagnose
 from tapeid.errors import ParameterError, SolverError
-from tapeid.lab.experiments import Lab, noise_injection
+from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection
 
 #: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
 #: present but physically modest (the paper's Fig. 4 effects are larger).
@@ -77,7 +76,7 @@ DELAYS = ("transport_delay", "measurement_delay")
 #: Loop-gain factors (velocity, tension) of the lab's noise-injection runs.
 NOISE_GAINS = (0.5, 0.03)
 
-Generator = Callable[[Path, str, Mapping[str, float], int], object]
+Generator = Callable[[str, Mapping[str, float], int], Dataset]
 
 
 def draw_case(rng: np.random.Generator) -> tuple[str, dict]:
@@ -143,26 +142,9 @@ def nominal_scenario(rng: np.random.Generator, points: bool = False) -> dict:
     return {"kind": "null", "effects": {}, **_draw_point(rng, points)}
 
 
-_TRUTH_HEADER = re.compile(r"^\s*\[+\s*truth\s*[\].]")
-_HEADER = re.compile(r"^\s*\[")
-
-
-def strip_truth(folder: Path) -> bool:
-    """Remove every ``[truth...]`` table from ``folder/dataset.toml``; True when one was there."""
-    path = Path(folder) / "dataset.toml"
-    lines = path.read_text().splitlines(keepends=True)
-    out, skipping, found = [], False, False
-    for line in lines:
-        if _TRUTH_HEADER.match(line):
-            skipping = found = True
-            continue
-        if skipping and _HEADER.match(line):
-            skipping = False
-        if not skipping:
-            out.append(line)
-    if found:
-        path.write_text("".join(out))
-    return found
+def blinded(dataset: Dataset) -> Dataset:
+    """``dataset`` without its ``[truth]`` table: what the diagnosis of a blind case sees."""
+    return dataclasses.replace(dataset, truth=None)
 
 
 @dataclass(frozen=True)
@@ -394,31 +376,30 @@ def _score(index: int, seed: int, kind: str, effects: Mapping[str, Mapping], poi
                 where_ok, path_ok, delay_ok, misfit)
 
 
-def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = None, workdir: Path | None = None,
-                   progress: Callable[[str], None] | None = None, keep: bool = False,
+def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = None,
+                   progress: Callable[[str], None] | None = None,
                    name: str | None = None, *, combos: bool = False, outside: bool = False, points: bool = False,
-                   nulls: int = 0, scenario_generator: Callable | None = None, jobs: int = 1) -> BlindCheck:
+                   nulls: int = 0, scenario_generator: Callable | None = None,
+                   keep: Callable[[int, Dataset], object] | None = None, jobs: int = 1) -> BlindCheck:
     """Generate, blind and diagnose ``n_cases`` datasets (plus ``nulls`` nominal ones); score the answers.
 
-    ``generator``: ``generate(path, effect, params, seed)`` (single effects at the paper's point
-    only); ``scenario_generator``: ``generate(path, scenario, seed)`` (every mode; default
-    `lab_scenario`). ``workdir``: where the datasets go (a temporary folder, removed afterwards
-    unless ``keep``). ``jobs``: worker processes (forked: the cases are independent, and the
-    result is the same for any number of them, in the order of the plan).
+    ``generator``: ``generate(effect, params, seed) -> Dataset`` (single effects at the paper's
+    point only); ``scenario_generator``: ``generate(scenario, seed) -> Dataset`` (every mode;
+    default `lab_scenario`). ``keep(index, dataset)`` receives each blinded case before its
+    diagnosis (the edge writes it; with several jobs, in the worker that made it). ``jobs``:
+    worker processes (forked: the cases are independent, and the result is the same for any
+    number of them, in the order of the plan).
     """
     if not (isinstance(jobs, int) and jobs >= 1):
         raise ParameterError(f"jobs = {jobs!r}; expected a whole number >= 1")
     if generator is not None and (combos or outside or points):
-        raise ParameterError("combos, outside and points need a scenario generator (generate(path, scenario, seed))")
+        raise ParameterError("combos, outside and points need a scenario generator (generate(scenario, seed))")
     if generator is None and scenario_generator is None:
         scenario_generator = lab_scenario
     if outside and getattr(scenario_generator, "library_only", False):
         raise ParameterError("the virtual lab has no effect outside the library (a load-cell resonance, an idler "
                              "roller): use the second generator (--generator generator2)")
     rng = np.random.default_rng(seed)
-    own = workdir is None
-    root = Path(tempfile.mkdtemp(prefix="tapeid-blind-")) if own else Path(workdir)
-    root.mkdir(parents=True, exist_ok=True)
     cases = []
     plan = [draw_scenario(rng, combos, outside, points) for _ in range(int(n_cases))]
     plan += [nominal_scenario(rng, points) for _ in range(int(nulls))]
@@ -427,18 +408,16 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
 
     def run_case(i: int) -> Case:
         sc, case_seed = plan[i], seeds[i]
-        folder = root / f"case-{i:03d}"
-        if folder.exists():
-            shutil.rmtree(folder)
         effects = sc["effects"]
         if generator is not None:
             (eff, params), = effects.items() if effects else (("none", {}),)
-            generator(folder, eff, dict(params), case_seed)
+            dataset = blinded(generator(eff, dict(params), case_seed))
         else:
-            scenario_generator(folder, sc, case_seed)
-        strip_truth(folder)
+            dataset = blinded(scenario_generator(sc, case_seed))
+        if keep is not None:
+            keep(i, dataset)
         t0 = time.perf_counter()
-        d = diagnose(load_dataset(folder))
+        d = diagnose(dataset)
         point = {k: sc[k] for k in ("speed", "tension", "thickness")}
         return _score(i, case_seed, sc["kind"], effects, point, d, time.perf_counter() - t0)
 
@@ -448,18 +427,14 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
                      f"{'+'.join(case.chain) or case.best} (explained {str(case.explained).lower()}) "
                      f"{'ok' if case.correct else 'BAD'} ({case.seconds:.1f} s)")
 
-    try:
-        if jobs == 1 or total < 2:
-            for i in range(total):
-                if progress:
-                    progress(f"case {i + 1}/{total}: generating {plan[i]['kind']} {plan[i]['effects'] or 'none'}")
-                cases.append(run_case(i))
-                told(cases[-1], i + 1)
-        else:
-            cases = _in_workers(run_case, total, min(jobs, total), told)
-    finally:
-        if own and not keep:
-            shutil.rmtree(root, ignore_errors=True)
+    if jobs == 1 or total < 2:
+        for i in range(total):
+            if progress:
+                progress(f"case {i + 1}/{total}: generating {plan[i]['kind']} {plan[i]['effects'] or 'none'}")
+            cases.append(run_case(i))
+            told(cases[-1], i + 1)
+    else:
+        cases = _in_workers(run_case, total, min(jobs, total), told)
     label = name or getattr(scenario_generator or generator, "__name__", "generator")
     return BlindCheck(tuple(cases), label)
 
@@ -521,19 +496,24 @@ def find_design(name: str = "paper.toml") -> Path:
                          f"pass the design file (--design PATH)")
 
 
-def lab_generator(path: Path, effect: str, params: Mapping[str, float], seed: int,
-                  design: str | Path | None = None) -> None:
+def lab_generator(effect: str, params: Mapping[str, float], seed: int, design: str | Path | None = None) -> Dataset:
     """The virtual lab (`tapeid.lab`) running ``design`` (default `find_design`): 20 noise-injection
     runs and a steady run at 5 m/s."""
     effects = {} if effect == "none" else {effect: dict(params)}
-    lab_scenario(path, {"effects": effects, **PAPER_POINT}, seed, design=design)
+    return lab_scenario({"effects": effects, **PAPER_POINT}, seed, design=design)
 
 
-def lab_scenario(path: Path, scenario: Mapping, seed: int, design: str | Path | None = None) -> None:
+def _logged(values: np.ndarray) -> np.ndarray:
+    """``values`` as a lab dataset's file holds them (`DATASET_DIGITS` significant digits)."""
+    return np.array([float(f"{v:.{DATASET_DIGITS}g}") for v in np.asarray(values, float).tolist()])
+
+
+def lab_scenario(scenario: Mapping, seed: int, design: str | Path | None = None) -> Dataset:
     """The virtual lab running ``design`` with the scenario's library effects at its operating point
     and tape: 20 noise-injection runs and a steady run. Air entrainment's K_eff (the spring
     constant at the scenario's speed and tension) is given to the lab as its reference value
-    (`tapeid.model.effects.air_reference_K_eff`)."""
+    (`tapeid.model.effects.air_reference_K_eff`). The signals are those a lab dataset's files hold
+    (`DATASET_DIGITS` digits), so that a case diagnoses the same in memory and written."""
     from tapeid.model.effects import air_reference_K_eff
     from tapeid.model.parameters import PlantParameters
 
@@ -552,28 +532,22 @@ def lab_scenario(path: Path, scenario: Mapping, seed: int, design: str | Path | 
         options += _lab_option(effect, params)
     design_file = Path(design) if design is not None else find_design()
     lab = Lab.create(load_design(design_file), options, plant=plant)
-    tmp = Path(tempfile.mkdtemp(prefix="tapeid-lab-"))
-    try:
-        # Appendix B's lowered loop gains, with the tension gain low enough for the stiff nominal
-        # plant (as datasets/make.py does for nominal-noise)
-        noise_injection(lab, seed=seed, speed=speed, tension=tension, gain_scale=NOISE_GAINS, output=tmp / "noise",
-                        name="noise")
-        # steady running: the lab's `steady` experiment runs the full loop gains, which the stiff
-        # nominal plant does not tolerate; a run with the lowered gains and a negligible injection
-        # (0.1 % tension variation) is steady running for the diagnosis (logged without d)
-        noise_injection(lab, seed=seed + 1, runs=2, samples=2048, tension_variation=1e-3, r1=0.016, r2=0.0165,
-                        speed=speed, tension=tension, gain_scale=NOISE_GAINS, output=tmp / "steady", name="steady")
-        a, b = load_dataset(tmp / "noise"), load_dataset(tmp / "steady")
-        runs = []
-        for k, run in enumerate(a.runs + b.runs[:1]):
-            kind = run.kind if k < len(a.runs) else "steady"
-            cols = {"t": np.asarray(run.t), **{c: np.asarray(v) for c, v in run.signals.items()
-                                              if kind != "steady" or c not in ("d1", "d2")}}
-            runs.append(({"file": f"run-{k:02d}.csv", "kind": kind, "r1": run.r1, "r2": run.r2}, cols))
-        write_dataset(path, f"blind-{seed}", a.sample_rate_hz, runs, a.plant_table, a.operating_point, None,
-                      "blind-check case (virtual lab)", overwrite=True)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    # Appendix B's lowered loop gains, with the tension gain low enough for the stiff nominal
+    # plant (as datasets/make.py does for nominal-noise)
+    a = noise_injection(lab, seed=seed, speed=speed, tension=tension, gain_scale=NOISE_GAINS, name="noise").dataset
+    # steady running: the lab's `steady` experiment runs the full loop gains, which the stiff
+    # nominal plant does not tolerate; a run with the lowered gains and a negligible injection
+    # (0.1 % tension variation) is steady running for the diagnosis (logged without d)
+    b = noise_injection(lab, seed=seed + 1, runs=2, samples=2048, tension_variation=1e-3, r1=0.016, r2=0.0165,
+                        speed=speed, tension=tension, gain_scale=NOISE_GAINS, name="steady").dataset
+    runs = []
+    for k, run in enumerate(a.runs + b.runs[:1]):
+        kind = run.kind if k < len(a.runs) else "steady"
+        cols = {"t": np.asarray(run.t), **{c: _logged(v) for c, v in run.signals.items()
+                                          if kind != "steady" or c not in ("d1", "d2")}}
+        runs.append(({"file": f"run-{k:02d}.csv", "kind": kind, "r1": run.r1, "r2": run.r2}, cols))
+    return dataset_in_memory(f"blind-{seed}", a.sample_rate_hz, runs, a.plant_table, a.operating_point, None,
+                             "blind-check case (virtual lab)")
 
 
 lab_scenario.library_only = True  # type: ignore[attr-defined]
@@ -593,14 +567,19 @@ def generator2_scenario():
     else:
         raise ParameterError("tests/generator2 was found neither in the current folder nor next to the tapeid "
                              "package (it ships with the source tree only)")
-    from generator2 import make_dataset
+    from generator2 import simulate_dataset
 
-    def generator2(path, scenario, seed):
-        make_dataset(path, {k: dict(v) for k, v in scenario["effects"].items()} or None, seed, steady=True,
-                     speed=scenario["speed"], tension=scenario["tension"], thickness=scenario["thickness"])
+    def generator2(scenario, seed):
+        made = simulate_dataset({k: dict(v) for k, v in scenario["effects"].items()} or None, seed, steady=True,
+                                speed=scenario["speed"], tension=scenario["tension"],
+                                thickness=scenario["thickness"])
+        runs = [({"file": f"run-{i:02d}.csv", "kind": r["kind"], "r1": float(r["columns"]["r1"][0]),
+                  "r2": float(r["columns"]["r2"][0])}, r["columns"]) for i, r in enumerate(made["runs"])]
+        return dataset_in_memory(made["name"], made["sample_rate_hz"], runs, made["plant"], made["operating_point"],
+                                 None, made["notes"])
 
     return generator2
 
 
 __all__ = ["BlindCheck", "CASES", "Case", "OUTSIDE_RANGES", "RANGES", "draw_case", "draw_scenario", "generator2_scenario",
-           "lab_generator", "lab_scenario", "nominal_scenario", "run_blindcheck", "strip_truth"]
+           "lab_generator", "lab_scenario", "nominal_scenario", "run_blindcheck", "blinded"]

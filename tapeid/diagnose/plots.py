@@ -5,16 +5,15 @@
 * `plot_shrink`: the shrink of every effect tried (bars; significant ones filled);
 * `plot_residual_spectrum`: the order spectra of the tension lines with each reel's rotation
   frequency V/(2 pi r) marked.
+
+Each returns a matplotlib Figure; the edge saves them (`tapeid.artefacts.write_diagnosis_figures`).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from matplotlib.figure import Figure
 
-from tapeid.atomic import atomic_open
 from tapeid.diagnose.compare import ModelSpec, response
 
 
@@ -151,16 +150,3 @@ def plot_residual_spectrum(diagnosis):
     else:  # no noise-injection or steady runs at speed: no lines to measure
         ax.text(0.5, 0.5, "no tension lines measured (no runs at speed)", transform=ax.transAxes, ha="center")
     return fig
-
-
-def save_figures(diagnosis, folder) -> list[Path]:
-    """Write the three figures as PNG into ``folder``; returns the paths."""
-    folder = Path(folder)
-    out = []
-    for name, fn in (("channels", plot_channels), ("shrink", plot_shrink), ("residual-spectrum", plot_residual_spectrum)):
-        fig = fn(diagnosis)
-        path = folder / f"diagnosis-{name}.png"
-        with atomic_open(path, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=110)
-        out.append(path)
-    return out

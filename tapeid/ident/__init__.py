@@ -15,7 +15,7 @@ from tapeid.ident.frf import (
     estimate_frf,
     estimate_frf_arrays,
 )
-from tapeid.ident.identify import Identification, write_identification
+from tapeid.ident.identify import Identification
 from tapeid.ident.selection import Adequacy, Selector, Trial
 
 __all__ = [
@@ -30,5 +30,4 @@ __all__ = [
     "engine_problem",
     "estimate_frf",
     "estimate_frf_arrays",
-    "write_identification",
 ]

@@ -246,18 +246,9 @@ class FrequencyResponse:
             inputs=list(self.inputs), outputs=list(self.outputs))
 
     # ------------------------------------------------------------------ files
-    def save_npz(self, path: str | Path) -> None:
-        """Save every array and label to a ``.npz`` file (exact round trip, no pickle)."""
-        np.savez(path, freqs_hz=self.freqs_hz, response=self.response,
-                 covariance=self.covariance, coherence=self.coherence,
-                 condition_number=self.condition_number, estimator=np.array(self.estimator),
-                 transient=np.array(self.transient), n_runs=np.array(self.n_runs),
-                 outputs=np.array(self.outputs), inputs=np.array(self.inputs),
-                 output_units=np.array(self.output_units), input_units=np.array(self.input_units))
-
     @classmethod
     def load_npz(cls, path: str | Path) -> FrequencyResponse:
-        """Read a file written by :meth:`save_npz`."""
+        """Read a ``frf.npz`` (written by `tapeid.artefacts.frf_npz_bytes`)."""
         with np.load(path, allow_pickle=False) as z:
             try:
                 return cls(z["freqs_hz"], z["response"], z["covariance"], z["coherence"],
@@ -267,27 +258,6 @@ class FrequencyResponse:
                            tuple(z["input_units"].tolist()))
             except KeyError as exc:
                 raise DatasetError(f"{path}: not a FrequencyResponse file (missing {exc})") from None
-
-    def save_csv(self, path: str | Path) -> None:
-        """Write one row per frequency.
-
-        Columns: ``f_hz``; per channel ``<ch>_mag_db``, ``<ch>_phase_deg``, ``<ch>_mag_lo_db``,
-        ``<ch>_mag_hi_db``, ``<ch>_phase_ci_deg`` (95% half-width); ``coherence_<output>`` per
-        output; ``condition_number``.
-        """
-        cols, header = [self.freqs_hz], ["f_hz"]
-        for ch in self.channels:
-            lo, hi, half = self.bounds95(ch)
-            cols += [self.magnitude_db(ch), self.phase_deg(ch), lo, hi, half]
-            header += [f"{ch}_{s}" for s in ("mag_db", "phase_deg", "mag_lo_db", "mag_hi_db",
-                                             "phase_ci_deg")]
-        for o, name in enumerate(self.outputs):
-            cols.append(self.coherence[:, o])
-            header.append(f"coherence_{name}")
-        cols.append(self.condition_number)
-        header.append("condition_number")
-        np.savetxt(path, np.column_stack(cols), fmt="%.10g", delimiter=",",
-                   header=",".join(header), comments="")
 
     def plot(self, channels: Sequence[str] | None = None, model: Any = None, ax: Any = None):
         """Bode plot with shaded 95% bands; see :func:`tapeid.plotting.bode`.

@@ -9,7 +9,8 @@ optimum, forward selection by a penalised likelihood ratio, backward elimination
 the caller. The result says whether the fit is adequate (the chi-square gate), carries every
 trial of the selection, and gives each parameter two standard errors: from the Fisher
 information and from the scatter between runs (delete-one-run jackknife); ``se`` is the larger.
-`write_identification` saves the FRF (NPZ, CSV), the fit (JSON) and the figures.
+The edge writes the result (`tapeid.artefacts.write_identification`: the FRF as NPZ and CSV, the
+fit as JSON and the figures of `Identification.bode_figure` and the FRF's coherence).
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from tapeid.atomic import atomic_open, write_json
 from tapeid.data.dataset import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
@@ -121,6 +121,13 @@ class Identification:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
         return doc
+
+    def bode_figure(self):
+        """The measured FRF up to 150 Hz with its 95 % bands and the fitted model: a matplotlib Figure."""
+        shown = self.frf.select(0.0, 150.0)
+        fig = shown.plot(model={"fitted model": lambda f: self.fit.frequency_response(f)})
+        fig.suptitle(f"{self.dataset}: measured FRF (95 % bands) and the fitted model")
+        return fig
 
 
 def operating_point_of(dataset: Dataset) -> OperatingPoint:
@@ -346,31 +353,3 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     crlb = {n: float(math.sqrt(max(result.covariance[i, i], 0.0))) for i, n in enumerate(result.names)}
     return Identification(ds.name, frf, result, op, bias, tuple(trials), crlb, adequacy, tuple(members),
                           parameters == "auto")
-
-
-def write_identification(ident: Identification, outdir: str | Path) -> dict[str, str]:
-    """Write the FRF (``frf.npz``, ``frf.csv``), the fit (``fit.json``) and the figures
-    (``bode.png``: the FRF with 95 % bands and the fitted model; ``coherence.png``) into
-    ``outdir``, each atomically. Returns the files written by role."""
-    out = Path(outdir)
-    if out.exists() and not out.is_dir():
-        raise ParameterError(f"output folder {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    files = {"frf_npz": out / "frf.npz", "frf_csv": out / "frf.csv", "fit": out / "fit.json",
-             "bode": out / "bode.png", "coherence": out / "coherence.png"}
-    with atomic_open(files["frf_npz"], "wb") as fh:
-        ident.frf.save_npz(fh)
-    with atomic_open(files["frf_csv"], "w") as fh:
-        ident.frf.save_csv(fh)
-    doc = ident.to_json()
-    doc["files"] = {k: str(v) for k, v in files.items()}
-    write_json(files["fit"], doc)
-    shown = ident.frf.select(0.0, 150.0)
-    fig = shown.plot(model={"fitted model": lambda f: ident.fit.frequency_response(f)})
-    fig.suptitle(f"{ident.dataset}: measured FRF (95 % bands) and the fitted model")
-    with atomic_open(files["bode"], "wb") as fh:
-        fig.savefig(fh, format="png", dpi=110)
-    fig = ident.frf.plot_coherence()
-    with atomic_open(files["coherence"], "wb") as fh:
-        fig.savefig(fh, format="png", dpi=110)
-    return {k: str(v) for k, v in files.items()}

@@ -20,7 +20,7 @@ import numpy as np
 
 from tapeid.control.arc import ArcSettings, arc_plant, automatic_arc
 from tapeid.control.runtime import raised_cosine
-from tapeid.data.dataset import write_dataset
+from tapeid.data.dataset import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoopResult, check_radii_range
 from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
@@ -125,25 +125,23 @@ __all__ = ["ARC_CONVERGENCE_S", "Ripple", "RippleReduction", "automatic", "conve
 
 
 def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed: float, duration_s: float,
-               seed: int = 0, output=None, name: str | None = None, overwrite: bool = False):
-    """Steady running with ARC (``arc``; None: off), written as a dataset with the feedforward
-    columns ``arc1``, ``arc2`` [V] and the reel angles. Returns ``(result, path)``."""
+               seed: int = 0, name: str | None = None) -> tuple[ClosedLoopResult, Dataset]:
+    """Steady running with ARC (``arc``; None: off) and its dataset (in memory) with the
+    feedforward columns ``arc1``, ``arc2`` [V] and the reel angles. Returns ``(result, dataset)``."""
     res = steady_runs(lab, [arc], r1=r1, r2=r2, speed=speed, duration_s=duration_s, seed=seed)[0]
-    path = None
-    if output is not None:
-        cols = ("u1", "u2", "omega1", "omega2", "T", "theta1", "theta2", "V", "r1", "r2", "v_ref", "T_ref", "arc1", "arc2")
-        meta = {"file": "run-00.csv", "kind": "steady", "arc": arc is not None, "r1": r1, "r2": r2, "ok": res.ok}
-        truth = lab.truth(seed, NoiseLevels(TENSION_SENSOR_STD, 0.0), arc_enabled=arc is not None and arc.enabled,
-                          arc_k=list(arc.k) if arc else [], arc_phi_deg=list(arc.phi_deg) if arc else [],
-                          arc_schedule=[list(r) for r in (arc.schedule or ())] if arc else [])
-        notes = (f"Virtual-lab steady running with adaptive ripple cancellation (section IV) "
-                 f"{'on' if arc else 'off'} at {speed:g} m/s from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm."
-                 + plant_note(lab))
-        path = write_dataset(output, name or "arc", lab.design.sample_rate_hz,
-                             [(meta, {"t": res.t, **{c: res[c] for c in cols}})], plant=lab.plant.as_dict(),
-                             operating_point={"speed": speed, "tension": lab.design.reference.tension_n},
-                             truth=truth, notes=notes, overwrite=overwrite, digits=9)
-    return res, path
+    cols = ("u1", "u2", "omega1", "omega2", "T", "theta1", "theta2", "V", "r1", "r2", "v_ref", "T_ref", "arc1", "arc2")
+    meta = {"file": "run-00.csv", "kind": "steady", "arc": arc is not None, "r1": r1, "r2": r2, "ok": res.ok}
+    truth = lab.truth(seed, NoiseLevels(TENSION_SENSOR_STD, 0.0), arc_enabled=arc is not None and arc.enabled,
+                      arc_k=list(arc.k) if arc else [], arc_phi_deg=list(arc.phi_deg) if arc else [],
+                      arc_schedule=[list(r) for r in (arc.schedule or ())] if arc else [])
+    notes = (f"Virtual-lab steady running with adaptive ripple cancellation (section IV) "
+             f"{'on' if arc else 'off'} at {speed:g} m/s from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm."
+             + plant_note(lab))
+    dataset = dataset_in_memory(name or "arc", lab.design.sample_rate_hz, [(meta, {"t": res.t, **{c: res[c] for c in cols}})],
+                                plant=lab.plant.as_dict(),
+                                operating_point={"speed": speed, "tension": lab.design.reference.tension_n},
+                                truth=truth, notes=notes)
+    return res, dataset
 
 
 __all__ += ["arc_steady"]

@@ -13,11 +13,12 @@
   ``multisine_block`` b) into a dataset with the design's ``[multisine]`` table; the start of each
   block is logged too, so its transient is there for the estimator to detect.
 
-Each returns an `ExperimentResult` and, given ``output``, writes the dataset
+Each returns an `ExperimentResult` whose ``dataset`` is the experiment as a `Dataset` in memory
 (``shared/spec/dataset-format.md``) with ``[plant]``, ``[operating_point]`` and a ``[truth]``
 table holding the effects and their parameters, the seed, the noise levels, the tension-sensor
 gain and any slack/over-tension event (section V-B), which also goes into the notes and the run's
-metadata (``ok = false``), so a bad run is never taken for good data.
+metadata (``ok = false``), so a bad run is never taken for good data. The edge writes it
+(`tapeid.artefacts.write_dataset_folder`, with `DATASET_DIGITS`).
 """
 
 from __future__ import annotations
@@ -27,13 +28,12 @@ import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from tapeid.control.design import ControllerDesign
 from tapeid.control.runtime import raised_cosine
-from tapeid.data.dataset import write_dataset
+from tapeid.data.dataset import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
 from tapeid.lab.measurement import NoiseLevels, TapeEvent
@@ -54,6 +54,8 @@ DATASET_COLUMNS = {
 RUNS_PER_CALL = 20
 #: Default tension-sensor noise [N] (not given by the paper).
 TENSION_SENSOR_STD = 0.002
+#: Significant digits of the signals in a lab dataset's files (far finer than any sensor's noise).
+DATASET_DIGITS = 9
 
 
 @dataclass(frozen=True)
@@ -67,16 +69,16 @@ class ExperimentResult:
     events : tuple of TapeEvent
         Slack / over-tension events of all runs (empty for a good experiment).
     truth : dict
-        The ``[truth]`` table written to the dataset.
-    path : Path or None
-        The dataset folder, when written.
+        The dataset's ``[truth]`` table.
+    dataset : Dataset
+        The logged columns of the runs as a dataset (in memory; the edge writes it).
     """
 
     kind: str
     runs: tuple[ClosedLoopResult, ...]
     events: tuple[TapeEvent, ...]
     truth: Mapping
-    path: Path | None = None
+    dataset: Dataset
 
     @property
     def ok(self) -> bool:
@@ -197,8 +199,8 @@ def plant_note(lab: Lab) -> str:
     return f" Plant: {lab.label}." if lab.label else ""
 
 
-def _write(lab: Lab, output, name: str, kind: str, results: Sequence[ClosedLoopResult], truth: dict,
-           op: Mapping[str, float], notes: str, overwrite: bool) -> Path:
+def _dataset(lab: Lab, name: str, kind: str, results: Sequence[ClosedLoopResult], truth: dict,
+              op: Mapping[str, float], notes: str) -> Dataset:
     runs = []
     for i, res in enumerate(results):
         meta = {"file": f"run-{i:02d}.csv", "kind": kind, "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0]),
@@ -211,15 +213,15 @@ def _write(lab: Lab, output, name: str, kind: str, results: Sequence[ClosedLoopR
                   + "; ".join(e.describe() for e in events[:10]) + (" ..." if len(events) > 10 else ""))
     notes += plant_note(lab)
     plant = lab.plant.as_dict()
-    return write_dataset(output, name, lab.design.sample_rate_hz, runs, plant=plant, operating_point=op,
-                         truth=truth, notes=notes, overwrite=overwrite, digits=9)
+    return dataset_in_memory(name, lab.design.sample_rate_hz, runs, plant=plant, operating_point=op, truth=truth,
+                             notes=notes)
 
 
-def _finish(lab, kind, results, truth, op, notes, output, name, overwrite) -> ExperimentResult:
+def _finish(lab, kind, results, truth, op, notes, name) -> ExperimentResult:
     events = tuple(e for r in results for e in r.events)
     truth = dict(truth, ok=not events, events=[e.as_dict() for e in events])
-    path = _write(lab, output, name or kind, kind, results, truth, op, notes, overwrite) if output is not None else None
-    return ExperimentResult(kind, tuple(results), events, truth, path)
+    return ExperimentResult(kind, tuple(results), events, truth,
+                            _dataset(lab, name or kind, kind, results, truth, op, notes))
 
 
 def _progress(progress: Callable[[str], None] | None, text: str) -> None:
@@ -237,7 +239,7 @@ def stderr_progress(text: str) -> None:
 def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0, tension: float = 0.28,
                     runs: int = 20, samples: int = 1024, warmup_s: float = 0.2, tension_variation: float = 0.2,
                     gain_scale: tuple[float, float] = (0.5, 0.5), tension_sensor_std: float = TENSION_SENSOR_STD,
-                    seed: int = 0, output=None, name: str | None = None, overwrite: bool = False,
+                    seed: int = 0, name: str | None = None,
                     progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Appendix B: ``runs`` records of ``samples`` with white noise injected into both inputs.
 
@@ -282,13 +284,12 @@ def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: fl
     notes = (f"Virtual-lab noise injection (Appendix B): {runs} runs of {samples} samples at "
              f"{lab.design.sample_rate_hz:g} Hz from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm, {speed:g} m/s, "
              f"{tension:g} N; white noise of {level:.4g} V std injected into both inputs (d1, d2).")
-    return _finish(lab, "noise_injection", results, truth, {"speed": speed, "tension": tension}, notes,
-                   output, name, overwrite)
+    return _finish(lab, "noise_injection", results, truth, {"speed": speed, "tension": tension}, notes, name)
 
 
 def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),), duration_s: float = 2.0,
             hold_s: float = 0.02, direction: int = 1, tension_sensor_std: float = TENSION_SENSOR_STD,
-            seed: int = 0, output=None, name: str | None = None, overwrite: bool = False,
+            seed: int = 0, name: str | None = None,
             progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Start-up from rest with the tension held: the design's raised cosine to its speed after ``hold_s``.
 
@@ -324,13 +325,12 @@ def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),
     truth = lab.truth(seed, noise, hold_s=hold_s)
     notes = (f"Virtual-lab start-up (section III-B): from rest at {ref.tension_n:g} N, raised cosine to "
              f"{speed:g} m/s over {ref.rise_time_s:g} s starting at t = {hold_s:g} s.")
-    return _finish(lab, "startup", results, truth, {"speed": speed, "tension": ref.tension_n}, notes,
-                   output, name, overwrite)
+    return _finish(lab, "startup", results, truth, {"speed": speed, "tension": ref.tension_n}, notes, name)
 
 
 def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0, tension: float | None = None,
-           duration_s: float = 2.0, tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None,
-           name: str | None = None, overwrite: bool = False,
+           duration_s: float = 2.0, tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0,
+           name: str | None = None,
            progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Steady running at ``speed`` [m/s] (tension: the design's reference) from the trimmed point."""
     cl = lab.closed_loop
@@ -347,7 +347,7 @@ def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0
                      np.zeros((1, n, 2)), n_sensor, [cl.runtime.parameters(r1, r2)])
     truth = lab.truth(seed, noise)
     notes = f"Virtual-lab steady running at {speed:g} m/s and {tension:g} N from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm."
-    return _finish(lab, "steady", results, truth, {"speed": speed, "tension": tension}, notes, output, name, overwrite)
+    return _finish(lab, "steady", results, truth, {"speed": speed, "tension": tension}, notes, name)
 
 
 def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float):
@@ -359,8 +359,8 @@ def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float
 
 def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,
               tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] | None = None,
-              tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None, name: str | None = None,
-              overwrite: bool = False, progress: Callable[[str], None] | None = None) -> ExperimentResult:
+              tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, name: str | None = None,
+              progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2 of
     realisation r // 2.
 
@@ -396,23 +396,21 @@ def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, spe
     noise = NoiseLevels(tension_sensor_std, 0.0)
     truth = dict(lab.truth(seed, noise, warmup_s=skip * cl.dt, gain_scale=list(gain_scale)),
                  ok=not events, events=[e.as_dict() for e in events])
-    path = None
-    if output is not None:
-        notes = (f"Virtual-lab multisine (tapeid excite): {len(excitation.lines)} {excitation.grid} lines, "
-                 f"{excitation.band_hz[0]:.3g}-{excitation.band_hz[1]:.3g} Hz, {excitation.rms_v:.4g} V RMS per input; "
-                 f"{runs} runs of {excitation.periods} period(s) of {excitation.period} samples alternating two "
-                 f"Hadamard blocks (d2's sign flipped in block 1), each from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm, "
-                 f"{speed:g} m/s, {tension:g} N after {skip * cl.dt:g} s of unlogged warm-up with the excitation on.")
-        if events:
-            notes += (" WARNING: this dataset holds slack or over-tension events; it is not good data: "
-                      + "; ".join(e.describe() for e in events[:10]))
-        notes += plant_note(lab)
-        metas = []
-        for r, res in enumerate(results):
-            meta = {"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2, "multisine_realisation": r // 2,
-                    "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0]), "ok": res.ok}
-            metas.append((meta, _columns(res, "multisine")))
-        path = write_dataset(output, name or "multisine", lab.design.sample_rate_hz, metas, plant=lab.plant.as_dict(),
-                             operating_point={"speed": speed, "tension": tension}, truth=truth, notes=notes,
-                             overwrite=overwrite, digits=9, multisine=excitation.table())
-    return ExperimentResult("multisine", tuple(results), events, truth, path)
+    notes = (f"Virtual-lab multisine (tapeid excite): {len(excitation.lines)} {excitation.grid} lines, "
+             f"{excitation.band_hz[0]:.3g}-{excitation.band_hz[1]:.3g} Hz, {excitation.rms_v:.4g} V RMS per input; "
+             f"{runs} runs of {excitation.periods} period(s) of {excitation.period} samples alternating two "
+             f"Hadamard blocks (d2's sign flipped in block 1), each from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm, "
+             f"{speed:g} m/s, {tension:g} N after {skip * cl.dt:g} s of unlogged warm-up with the excitation on.")
+    if events:
+        notes += (" WARNING: this dataset holds slack or over-tension events; it is not good data: "
+                  + "; ".join(e.describe() for e in events[:10]))
+    notes += plant_note(lab)
+    metas = []
+    for r, res in enumerate(results):
+        meta = {"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2, "multisine_realisation": r // 2,
+                "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0]), "ok": res.ok}
+        metas.append((meta, _columns(res, "multisine")))
+    dataset = dataset_in_memory(name or "multisine", lab.design.sample_rate_hz, metas, plant=lab.plant.as_dict(),
+                                operating_point={"speed": speed, "tension": tension}, truth=truth, notes=notes,
+                                multisine=excitation.table())
+    return ExperimentResult("multisine", tuple(results), events, truth, dataset)

@@ -1,5 +1,5 @@
 """Faults in the virtual lab (section V): the initialisation tests, the run-time checks at work,
-and the ``fault`` experiment that writes a dataset with its ``events.csv``.
+and the ``fault`` experiment whose dataset goes with an ``events.csv``.
 
 The faults (`FAULTS`), each switched on at a time ``at`` [s] of the run:
 
@@ -15,9 +15,10 @@ initialisation tests (section V-A); the drive does not start when they fail, and
 told the fault's name. Otherwise the drive starts (the raised cosine of section III-B) with the
 run-time tests on (`tapeid.control.faults.MonitorSettings`), and the fault comes at ``at``.
 
-``fault(lab, name, at_s, output=DIR)`` writes the dataset (run 0: the initialisation tests;
-run 1: the run, when the drive started) and ``DIR/events.csv`` with columns ``t`` [s], ``test``,
-``fault``, ``action``: one row per check that fired (header only when none did). The ``t`` of an
+``fault(lab, name, at_s)`` returns the dataset in memory (run 0: the initialisation tests; run 1:
+the run, when the drive started) and the events; the edge writes them
+(`tapeid.artefacts.write_fault_dataset`), the events as ``events.csv`` with columns ``t`` [s],
+``test``, ``fault``, ``action``: one row per check that fired (header only when none did). The ``t`` of an
 initialisation-test row (``test = init:NAME``) is the time in run 0 at which that test ended; of a
 run-time row, the time in run 1. Limits of the diagnosis (`tapeid.control.faults`): a trip in a
 start or stop transition is named ``guide_stiction``; a sensor offset that appears in mid-run is
@@ -27,11 +28,9 @@ initialisation tests.
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -46,7 +45,7 @@ from tapeid.control.faults import (
     fault_name,
 )
 from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
-from tapeid.data.dataset import write_dataset
+from tapeid.data.dataset import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
 from tapeid.lab.closedloop import FAULT_ROWS, ClosedLoop, ClosedLoopResult
@@ -56,7 +55,6 @@ from tapeid.model.effects import build_effects
 from tapeid.model.faults import GuideStiction
 from tapeid.model.parameters import PlantParameters
 from tapeid.model.physics import TransportModel
-from tapeid.outputs import record
 
 FAULTS = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
 #: Default time of each fault [s]: in mid-run, or present at power-up.
@@ -83,6 +81,11 @@ class FaultEvent:
     action: str
 
 
+def first_fault(events: Sequence[FaultEvent]) -> str:
+    """The first fault named by any of ``events`` ("" when none)."""
+    return next((e.fault for e in events if e.fault), "")
+
+
 @dataclass(frozen=True)
 class FaultResult:
     """What the ``fault`` experiment produced.
@@ -96,7 +99,8 @@ class FaultResult:
     run : ClosedLoopResult or None
         The run, when the initialisation tests passed.
     events : tuple of FaultEvent
-    path : Path or None
+    dataset : Dataset
+        The initialisation tests (run 0) and the run (run 1) as a dataset (in memory).
     """
 
     fault: str | None
@@ -104,12 +108,12 @@ class FaultResult:
     init: InitReport
     run: ClosedLoopResult | None
     events: tuple[FaultEvent, ...]
-    path: Path | None = None
+    dataset: Dataset
 
     @property
     def detected(self) -> str:
         """The first fault named by any check ("" when none)."""
-        return next((e.fault for e in self.events if e.fault), "")
+        return first_fault(self.events)
 
     def summary(self) -> str:
         lines = [f"fault experiment: {self.fault or 'no fault'} at {self.at_s:g} s", self.init.describe()]
@@ -267,13 +271,12 @@ def init_tests(lab: Lab, fault: str | None = None, *, r1: float = 0.013, r2: flo
 # --------------------------------------------------------------------------- the experiment
 
 def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 0.013, r2: float = 0.019,
-          duration_s: float = 1.2, seed: int = 0, output=None, dataset_name: str | None = None,
-          overwrite: bool = False, progress: Callable[[str], None] | None = None) -> FaultResult:
+          duration_s: float = 1.2, seed: int = 0, dataset_name: str | None = None,
+          progress: Callable[[str], None] | None = None) -> FaultResult:
     """The ``fault`` experiment: initialisation tests, then (if they pass) a start-and-run with the
     run-time tests on and fault ``name`` (None: none) at ``at_s`` [s] (default `DEFAULT_AT_S`).
 
-    ``lab`` should come from `fault_lab` (the guide-stiction fault needs its effect). Given
-    ``output``, writes the dataset and ``events.csv`` there.
+    ``lab`` should come from `fault_lab` (the guide-stiction fault needs its effect).
     """
     if name is None:
         at = 0.0 if at_s is None else float(at_s)
@@ -297,42 +300,32 @@ def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 
             progress(f"fault: start-and-run of {duration_s:g} s" + (f", {name} at {at:g} s" if name else ""))
         run = run_time(lab, [(name, at)], r1=r1, r2=r2, duration_s=duration_s, seed=seed)[0]
         events += monitor_events(run)
-    result = FaultResult(name, at, report, run, tuple(events))
-    if output is not None:
-        result = FaultResult(name, at, report, run, tuple(events),
-                             _write(lab, Path(output), dataset_name or "fault", result, init_record, seed, overwrite))
-    return result
+    dataset = _dataset(lab, dataset_name or "fault", name, at, report, run, tuple(events), init_record, seed)
+    return FaultResult(name, at, report, run, tuple(events), dataset)
 
 
-def _write(lab: Lab, out: Path, name: str, result: FaultResult, init_record: dict, seed: int, overwrite: bool) -> Path:
-    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests",
-              "r1": result.init.radii[0] if result.init.radii else 0.013,
-              "r2": result.init.radii[1] if result.init.radii else 0.019, "ok": result.init.passed}, init_record)]
-    if result.run is not None:
-        res = result.run
+def _dataset(lab: Lab, name: str, fault: str | None, at_s: float, init: InitReport, run: ClosedLoopResult | None,
+             events: tuple[FaultEvent, ...], init_record: dict, seed: int) -> Dataset:
+    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests", "r1": init.radii[0] if init.radii else 0.013,
+              "r2": init.radii[1] if init.radii else 0.019, "ok": init.passed}, init_record)]
+    if run is not None:
+        res = run
         runs.append(({"file": "run-01.csv", "kind": "fault", "r1": float(res["r1_true"][0]),
                       "r2": float(res["r2_true"][0]), "ok": res.ok},
                      {"t": res.t, **{c: res[c] for c in RUN_COLUMNS}}))
-    truth = lab.truth(seed, NoiseLevels(TENSION_SENSOR_STD, 0.0), fault=result.fault or "", fault_at_s=result.at_s,
-                      detected=result.detected, init_tests=[t.__dict__ for t in result.init.tests],
-                      events=[e.__dict__ for e in result.events])
-    notes = (f"Virtual-lab fault experiment (section V): {result.fault or 'no fault'} at {result.at_s:g} s. "
+    truth = lab.truth(seed, NoiseLevels(TENSION_SENSOR_STD, 0.0), fault=fault or "", fault_at_s=at_s,
+                      detected=first_fault(events), init_tests=[t.__dict__ for t in init.tests],
+                      events=[e.__dict__ for e in events])
+    notes = (f"Virtual-lab fault experiment (section V): {fault or 'no fault'} at {at_s:g} s. "
              f"Run 0 holds the initialisation tests (section V-A); run 1, when the drive started, the "
              f"start-and-run with the run-time tests on (section V-B). The checks that fired are in events.csv."
              + plant_note(lab))
-    path = write_dataset(out, name, lab.design.sample_rate_hz, runs, plant=lab.plant.as_dict(),
-                         operating_point={"speed": lab.design.reference.speed_m_s,
-                                          "tension": lab.design.reference.tension_n},
-                         truth=truth, notes=notes, overwrite=overwrite, digits=9)
-    with open(path / "events.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(EVENT_COLUMNS)
-        for e in result.events:
-            w.writerow([f"{e.t:.6f}", e.test, e.fault, e.action])
-    record(path, ["events.csv"])  # tapeid wrote it: a later --overwrite may replace it
-    return path
+    return dataset_in_memory(name, lab.design.sample_rate_hz, runs, plant=lab.plant.as_dict(),
+                             operating_point={"speed": lab.design.reference.speed_m_s,
+                                              "tension": lab.design.reference.tension_n},
+                             truth=truth, notes=notes)
 
 
 __all__ = ["DEFAULT_AT_S", "EVENT_COLUMNS", "FAULTS", "FaultEvent", "FaultResult", "GUIDE_STICTION_N",
-           "SENSOR_OFFSET_N", "check_fault", "fault", "fault_lab", "fault_rows", "init_tests", "monitor_events",
-           "run_time"]
+           "SENSOR_OFFSET_N", "check_fault", "fault", "fault_lab", "fault_rows", "first_fault", "init_tests",
+           "monitor_events", "run_time"]

@@ -5,8 +5,8 @@
   no pure delay) or, on request, folded in as a Pade approximant.
 - MATLAB: `model_mat_bytes` gives a ``.mat`` file (v5) with ``A``, ``B``, ``C``, ``D`` (SI units),
   ``delay`` [s], the state/input/output names and the operating point.
-- CSV: `frf_csv_text` writes one row per frequency with, per channel, the magnitude in dB and the
-  unwrapped phase in degrees (``f_hz, u1->V_mag_db, u1->V_phase_deg, ...``).
+
+The FRF's files (``frf.csv``, ``frf.npz``) are those of ``tapeid identify -o``: `tapeid.artefacts`.
 """
 
 from __future__ import annotations
@@ -67,25 +67,4 @@ def model_mat_bytes(fit: Any) -> bytes:
         "output_names": np.array(lin.output_names, dtype=object),
         "operating_point": {"r1": op.r1, "r2": op.r2, "speed": op.speed, "tension": op.tension},
     }, do_compression=True, oned_as="column")
-    return buf.getvalue()
-
-
-def frf_csv_text(frf: Any) -> str:
-    """CSV text of ``frf``: ``f_hz`` then ``<channel>_mag_db`` and ``<channel>_phase_deg`` per channel."""
-    cols, header = [np.asarray(frf.freqs_hz, float)], ["f_hz"]
-    for ch in frf.channels:
-        cols += [frf.magnitude_db(ch), frf.phase_deg(ch)]
-        header += [f"{ch}_mag_db", f"{ch}_phase_deg"]
-    table = np.column_stack(cols)
-    if not np.all(np.isfinite(table)):
-        raise ParameterError("the FRF holds a zero or non-finite response; refusing to write -inf/NaN to CSV")
-    buf = io.StringIO()
-    np.savetxt(buf, table, fmt="%.10g", delimiter=",", header=",".join(header), comments="")
-    return buf.getvalue()
-
-
-def frf_npz_bytes(frf: Any) -> bytes:
-    """The bytes of ``FrequencyResponse.save_npz`` (exact round trip)."""
-    buf = io.BytesIO()
-    frf.save_npz(buf)
     return buf.getvalue()

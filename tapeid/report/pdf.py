@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from tapeid.artefacts import REPORT_FIGURE_DPI, figure_png
 from tapeid.report.summary import fmt, plural, where_rows
 
 PAGE_W, PAGE_H = 8.27, 11.69  # A4 [in]
@@ -424,9 +425,7 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
     pngs = dict(pngs or {})
     for f in figures:
         if f.name not in pngs:
-            buf = io.BytesIO()
-            f.figure.savefig(buf, format="png", dpi=100)
-            pngs[f.name] = buf.getvalue()
+            pngs[f.name] = figure_png(f.figure, REPORT_FIGURE_DPI)
     lay = layout(doc, pngs)
     buf = io.BytesIO()
     with matplotlib.rc_context({"pdf.fonttype": 42, "font.family": "DejaVu Sans"}):

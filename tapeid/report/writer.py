@@ -6,23 +6,14 @@ means the report is complete.
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
-from typing import Any
 
-from tapeid import atomic
+from tapeid import artefacts, atomic
 from tapeid.report import export
 from tapeid.report.html import render_report
 from tapeid.report.pdf import render_pdf
 from tapeid.report.pipeline import PipelineResult, Settings, error_message
 from tapeid.report.summary import build_summary
-
-
-def figure_png(fig: Any, dpi: int = 100) -> bytes:
-    """PNG bytes of a matplotlib Figure (no pyplot, no global state)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
-    return buf.getvalue()
 
 
 def with_summary(doc: dict, report_dir: Path | None) -> dict:
@@ -47,7 +38,7 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
     pngs = {}
     drawn = result.figures if {"html", "pdf"} & set(settings.formats) else ()
     for f in drawn:
-        pngs[f.name] = figure_png(f.figure)
+        pngs[f.name] = artefacts.figure_png(f.figure, artefacts.REPORT_FIGURE_DPI)
         atomic.write_bytes(report_dir / "figures" / f"{f.name}.png", pngs[f.name])
         files[f"figures/{f.name}.png"] = f"figure: {f.caption}"
     frf, fit = result.objects.get("frf"), result.objects.get("fit")
@@ -57,9 +48,10 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
         exports.append(("fit.json", "the fitted plant as 'tapeid identify --json' writes it (for tapeid tune --plant)",
                         lambda: atomic.dumps_json(ident.to_json()).encode()))
     if frf is not None:
-        exports += [("frf.csv", "FRF per channel, magnitude in dB and phase in degrees",
-                     lambda: export.frf_csv_text(frf).encode()),
-                    ("frf.npz", "FRF with covariance and coherence (numpy)", lambda: export.frf_npz_bytes(frf))]
+        exports += [("frf.csv", "FRF per channel: magnitude in dB and phase in degrees with their 95 % bounds, "
+                                "coherence per output, condition number",
+                     lambda: artefacts.frf_csv_text(frf).encode()),
+                    ("frf.npz", "FRF with covariance and coherence (numpy)", lambda: artefacts.frf_npz_bytes(frf))]
     if fit is not None:
         exports.append(("model.mat", "fitted linear model A, B, C, D and delay for MATLAB",
                         lambda: export.model_mat_bytes(fit)))

@@ -42,7 +42,7 @@ from .experiment import FS, R1_STEADY, run_experiment
 from .plant import TABLE_II
 from .writer import write_dataset
 
-__all__ = ["make_dataset", "random_case", "random_scenario", "make_scenario", "RANGES", "LIBRARY_RANGES",
+__all__ = ["make_dataset", "simulate_dataset", "random_case", "random_scenario", "make_scenario", "RANGES", "LIBRARY_RANGES",
            "OUTSIDE_RANGES", "OPERATING_RANGES", "THICKNESSES", "N_SAMPLES", "N_STEADY", "TABLE_II"]
 
 N_SAMPLES = 1024
@@ -99,10 +99,23 @@ def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, r
                  steady: bool = False, name: str | None = None,
                  steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
                  thickness: float | None = None) -> dict:
-    """Write a dataset of ``runs`` noise-injection runs (1024 samples at 500 Hz, 5 m/s, 0.28 N,
+    """Write the dataset of `simulate_dataset` (same arguments) to ``path``; returns its truth."""
+    made = simulate_dataset(effects, seed, runs, steady, name, steady_samples, speed, tension, thickness)
+    write_dataset(path, made["name"], made["sample_rate_hz"], made["plant"], made["operating_point"], made["runs"],
+                  notes=made["notes"])
+    return made["truth"]
+
+
+def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
+                     steady: bool = False, name: str | None = None,
+                     steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
+                     thickness: float | None = None) -> dict:
+    """The dataset of ``runs`` noise-injection runs (1024 samples at 500 Hz, 5 m/s, 0.28 N,
     middle of each run at r1 = 13 mm, r2 = 19 mm) and, if ``steady``, one steady run without
     injection (``steady_samples``, default 4096, r1 from 17.9 mm down to about 13.8 mm). ``name``:
-    the dataset name (default from the effects and seed). Returns the truth:
+    the dataset name (default from the effects and seed). Returns ``{"name", "sample_rate_hz",
+    "plant", "operating_point", "runs", "notes", "truth"}`` (``runs`` as `writer.write_dataset` takes
+    them), the truth being:
     ``{"effect": name or "none", "params": {...}, "effects": {name: params}, "best": name, "seed": seed}``
     (never written to disk). With several effects, ``effect``/``best`` are their names joined by
     ``+`` (in the order given) and ``params`` is empty: read ``effects``. With an effect outside the
@@ -134,8 +147,6 @@ def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, r
                               speed=speed, tension=tension)
         out_runs.append({"kind": "steady", "columns": {c: v[:, 0] for c, v in cols.items()}})
     label = name or ("g2-" + ("+".join(fx) if fx else "none") + f"-s{seed}")
-    write_dataset(path, label, FS, params, {"speed": speed, "tension": tension}, out_runs,
-                  notes="second independent generator (tests/generator2)")
     effect = next(iter(fx)) if len(fx) == 1 else ("none" if not fx else "+".join(fx))
     best = "unexplained" if any(n in OUTSIDE for n in fx) else effect
     truth = {"effect": effect, "params": dict(fx[effect]) if len(fx) == 1 else {},
@@ -143,7 +154,8 @@ def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, r
     if custom:
         truth["operating_point"] = {"speed": speed, "tension": tension}
         truth["thickness"] = params["thickness"]
-    return truth
+    return {"name": label, "sample_rate_hz": FS, "plant": params, "operating_point": {"speed": speed, "tension": tension},
+            "runs": out_runs, "notes": "second independent generator (tests/generator2)", "truth": truth}
 
 
 def _draw_library(rng: np.random.Generator, name: str) -> dict[str, float]:

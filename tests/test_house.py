@@ -1,0 +1,159 @@
+"""The house rule on files: the computing packages return objects, only the edge writes.
+
+Every module of tapeid/model, control, lab, ident, tune and diagnose is read (its syntax tree, so
+that a docstring or a comment that names a writer is not taken for one) for what writes a file:
+``open`` with a writing mode, ``write_text``/``write_bytes``, ``savefig``, ``np.save``/``savez``/
+``savetxt``, ``to_csv``, ``mkdir``, the writers of `tapeid.atomic` and `tapeid.artefacts`,
+``write_dataset``, ``json.dump``/``tomli_w.dump``, temporary folders, renames and removals. Each
+finding is reported as ``path:line: text``. The edge (tapeid/commands, tapeid/report,
+tapeid/artefacts.py, tapeid/outputs.py, tapeid/atomic.py) is not read.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPUTING = ("model", "control", "lab", "ident", "tune", "diagnose")
+
+#: Methods whose call writes (or removes) a file whatever they are called on.
+WRITING_METHODS = frozenset({
+    "write_text", "write_bytes", "savefig", "savetxt", "savez", "savez_compressed", "to_csv", "to_excel",
+    "to_parquet", "mkdir", "makedirs", "touch", "unlink", "rmdir", "rmtree", "symlink_to", "atomic_open",
+    "write_json", "write_dataset", "write_dataset_folder", "write_figure", "write_design", "savemat", "tofile",
+    "mkdtemp", "mkstemp", "NamedTemporaryFile", "TemporaryDirectory", "copyfile", "copytree",
+})
+#: ``module.function`` calls that write, where the bare name is common (``str.replace``, ``dict.save``).
+WRITING_FUNCTIONS = frozenset({
+    ("np", "save"), ("numpy", "save"), ("os", "replace"), ("os", "rename"), ("os", "remove"), ("shutil", "move"),
+    ("shutil", "copy"), ("shutil", "copy2"), ("json", "dump"), ("tomli_w", "dump"), ("pickle", "dump"),
+})
+#: Modules whose import brings the edge's writers into a computing module.
+WRITING_MODULES = frozenset({"tapeid.atomic", "tapeid.artefacts", "tapeid.outputs"})
+#: Lines allowed to write, with the reason. The key is (path, the line's text without indentation).
+ALLOWED = {
+    ("tapeid/model/codegen.py", "with tempfile.TemporaryDirectory() as tmp:"):
+        "the compile cache: CasADi generates the C source into a temporary folder, removed at once",
+    ("tapeid/model/codegen.py", "target.parent.mkdir(parents=True, exist_ok=True)"):
+        "the compile cache's folder ($TAPEID_CACHE), not an output",
+    ("tapeid/model/codegen.py", "os.replace(partial, target)  # atomic: a concurrent process never loads half a file"):
+        "the compiled function put into the cache, not an output",
+}
+
+
+def _mode_writes(node: ast.Call) -> bool:
+    """``open(path, MODE)`` / ``path.open(MODE)`` / ``io.open``: a mode with w, a, x or +."""
+    is_method = isinstance(node.func, ast.Attribute)
+    args = list(node.args[0:1] if is_method else node.args[1:2])
+    args += [k.value for k in node.keywords if k.arg == "mode"]
+    for a in args:
+        if isinstance(a, ast.Constant) and isinstance(a.value, str):
+            return any(c in a.value for c in "wax+")
+        return True  # a mode computed at run time: assume it may write
+    return False
+
+
+def _writes(node: ast.AST) -> bool:
+    if isinstance(node, ast.Import):
+        return any(a.name in WRITING_MODULES for a in node.names)
+    if isinstance(node, ast.ImportFrom):
+        names = {f"{node.module}.{a.name}" for a in node.names} | {node.module or ""}
+        return bool(names & WRITING_MODULES)
+    if not isinstance(node, ast.Call):
+        return False
+    f = node.func
+    if isinstance(f, ast.Name):
+        return f.id in WRITING_METHODS or (f.id == "open" and _mode_writes(node))
+    if isinstance(f, ast.Attribute):
+        if f.attr in WRITING_METHODS:
+            return True
+        if f.attr == "open":
+            if isinstance(f.value, ast.Name) and f.value.id == "os":  # os.open(path, flags): writes with these
+                return any(isinstance(n, ast.Attribute) and n.attr in ("O_WRONLY", "O_RDWR", "O_CREAT", "O_APPEND")
+                           for a in node.args[1:] for n in ast.walk(a))
+            return _mode_writes(node)
+        return isinstance(f.value, ast.Name) and (f.value.id, f.attr) in WRITING_FUNCTIONS
+    return False
+
+
+def file_writes(source: str, path: str = "<string>") -> list[str]:
+    """``path:line: text`` of every statement of ``source`` that writes a file (not in `ALLOWED`)."""
+    lines = source.splitlines()
+    found = []
+    for node in ast.walk(ast.parse(source, path)):
+        if _writes(node):
+            text = lines[node.lineno - 1].strip()
+            if (path, text) not in ALLOWED:
+                found.append(f"{path}:{node.lineno}: {text}")
+    return sorted(set(found), key=lambda s: int(s.split(":")[1]))
+
+
+def _computing_modules() -> list[Path]:
+    return sorted(p for pkg in COMPUTING for p in (ROOT / "tapeid" / pkg).rglob("*.py"))
+
+
+def test_no_computing_module_writes_a_file():
+    assert len(_computing_modules()) > 40  # the packages are there and read
+    found = [hit for p in _computing_modules()
+             for hit in file_writes(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix())]
+    assert not found, "a computing module writes a file (return the object; tapeid/artefacts.py writes):\n" + \
+        "\n".join(found)
+
+
+def test_every_allowed_line_is_still_there():
+    """An allowance outlives its line only by mistake: each must name a line of its file."""
+    for (path, text), why in ALLOWED.items():
+        assert why and text in [ln.strip() for ln in (ROOT / path).read_text(encoding="utf-8").splitlines()], path
+
+
+WRITERS = '''\
+def f(path, fig, frame, arr, design):
+    with open(path, "w") as fh:
+        fh.write("x")
+    with path.open(mode="ab") as fh:
+        pass
+    path.write_text("x")
+    path.parent.mkdir(parents=True)
+    fig.savefig(path)
+    np.savez(path, a=arr)
+    np.save(path, arr)
+    frame.to_csv(path)
+    atomic_open(path, "wb")
+    os.replace(path, path)
+    json.dump({}, path)
+    from tapeid.atomic import write_text
+    import tapeid.artefacts
+'''
+READERS = '''\
+"""A docstring that names open(path, "w"), savefig and write_text is no writer."""
+def g(path, s, design):
+    # a comment: path.write_text("x")
+    with open(path) as fh:
+        fh.read()
+    with open(path, "rb") as fh:
+        fh.read()
+    with path.open() as fh:
+        pass
+    t = s.replace("a", "b")
+    d = dataclasses.replace(design, name="x")
+    text = json.dumps({})
+    from tapeid.errors import ParameterError
+'''
+
+
+def test_the_check_finds_each_writer_and_no_reader():
+    found = file_writes(WRITERS, "w.py")
+    expected = [2, 4, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16]
+    assert [int(h.split(":")[1]) for h in found] == expected, found
+    assert found[0] == 'w.py:2: with open(path, "w") as fh:'
+    assert file_writes(READERS, "r.py") == []
+    # a writer added back into a computing module's source is named with its file and line
+    src = (ROOT / "tapeid" / "diagnose" / "plots.py").read_text(encoding="utf-8")
+    n = len(src.splitlines())
+    hits = file_writes(src + "\n\ndef save(fig, path):\n    fig.savefig(path)\n", "tapeid/diagnose/plots.py")
+    assert hits == [f"tapeid/diagnose/plots.py:{n + 4}: fig.savefig(path)"]
+    # an allowance holds for its own line only
+    codegen = "tapeid/model/codegen.py"
+    assert file_writes("target.parent.mkdir(parents=True, exist_ok=True)\n", codegen) == []
+    assert file_writes("target.mkdir()\n", codegen) == [f"{codegen}:1: target.mkdir()"]
