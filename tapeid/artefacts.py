@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from tapeid import atomic
+from tapeid.data.dataset import write_dataset
 from tapeid.errors import ParameterError
 from tapeid.outputs import mark, record
 
@@ -133,7 +134,7 @@ def write_identification(ident: Any, folder: str | os.PathLike) -> dict[str, str
 
 def write_diagnosis_figures(diagnosis: Any, folder: str | os.PathLike) -> list[Path]:
     """The three figures of a diagnosis (`tapeid.diagnose.plots`) as ``diagnosis-NAME.png`` in ``folder``."""
-    from tapeid.diagnose import plots
+    from tapeid.diagnose import plots  # here, not at the top: the diagnosis pulls in CasADi and matplotlib
 
     drawn = {"channels": plots.plot_channels, "shrink": plots.plot_shrink,
              "residual-spectrum": plots.plot_residual_spectrum}
@@ -147,7 +148,7 @@ def write_design(design: Any, path: str | os.PathLike, owner: str | None = None)
     (`tapeid.outputs.mark`), so that a later run may replace this file and no other. The file
     gets the mode of the umask (``0666 & ~umask``).
     """
-    from tapeid.control.design import design_toml
+    from tapeid.control.design import design_toml  # here, not at the top: tapeid.control imports python-control
 
     path = Path(path)
     text = design_toml(design, str(path))
@@ -165,8 +166,6 @@ def write_dataset_folder(dataset: Any, folder: str | os.PathLike, *, overwrite: 
     ``digits`` significant digits (``t`` with 17); the folder is written beside its destination,
     validated and renamed into place with its manifest (`tapeid.data.dataset.write_dataset`).
     """
-    from tapeid.data.dataset import write_dataset
-
     runs = []
     for run in dataset.runs:
         table = dict(run.table) or {"file": run.file.name, "kind": run.kind, "r1": run.r1, "r2": run.r2}
@@ -188,7 +187,7 @@ def write_csv_table(path: str | os.PathLike, header: Sequence[str], rows: Iterab
 def write_fault_dataset(result: Any, folder: str | os.PathLike, *, overwrite: bool = False, digits: int = 12) -> Path:
     """A fault experiment's dataset (`tapeid.lab.faults.FaultResult`) with its ``events.csv``:
     columns ``t`` [s], ``test``, ``fault``, ``action``, one row per check that fired."""
-    from tapeid.lab.faults import EVENT_COLUMNS
+    from tapeid.lab.faults import EVENT_COLUMNS  # here, not at the top: the lab pulls in CasADi
 
     path = write_dataset_folder(result.dataset, folder, overwrite=overwrite, digits=digits)
     write_csv_table(path / "events.csv", EVENT_COLUMNS,
