@@ -25,6 +25,15 @@ def add_overwrite(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
 
 
+def add_output_folder(p: argparse.ArgumentParser, files: str, json_what: str) -> None:
+    """A required ``-o`` folder for ``files`` with ``--overwrite``, ``-q`` and ``--json``, as every
+    command that writes a set of files has them."""
+    p.add_argument("-o", "--output", required=True, help=f"folder to write {files}")
+    add_overwrite(p)
+    add_quiet(p)
+    add_json(p, json_what)
+
+
 def progress_for(args: argparse.Namespace, prefix: str = ""):
     """The progress callback of a command: a line on stderr, or None with ``--quiet``."""
     if getattr(args, "quiet", False):

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_float, positive_int
+from tapeid.commands.common import add_output_folder, finite_float, positive_int
 
 OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
 GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident.excitation.GRIDS, repeated for a fast --help
@@ -60,10 +60,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="loop-gain factors during the experiment (default 0.5 0.5 as Appendix B; --nominal: 0.5 0.03, "
                         "as the lab's noise injection on the nominal model)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random phases and grid (default 0)")
-    p.add_argument("-o", "--output", required=True, help="folder to write excitation.csv, excitation.mat, dataset.toml")
-    add_overwrite(p)
-    add_quiet(p)
-    add_json(p, "the design")
+    add_output_folder(p, "excitation.csv, excitation.mat, dataset.toml", "the design")
     p.set_defaults(func=cmd_excite)
     return p
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from tapeid.commands.common import add_json, add_overwrite, add_quiet
+from tapeid.commands.common import add_output_folder
 
 OUTPUT_FILES = ("controller.json", "controller.h", "reference.py")
 
@@ -20,10 +20,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("export", help="a design's discrete controller as JSON, a C header and numpy code",
                               description=__doc__.splitlines()[0])
     p.add_argument("--design", required=True, help="controller design file (tapeid-design/1), e.g. design/paper.toml")
-    p.add_argument("-o", "--output", required=True, help="folder to write controller.json, controller.h, reference.py")
-    add_overwrite(p)
-    add_quiet(p)
-    add_json(p, "the files written")
+    add_output_folder(p, "controller.json, controller.h, reference.py", "the files written")
     p.set_defaults(func=cmd_export)
     return p
 
