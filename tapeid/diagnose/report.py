@@ -271,6 +271,7 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     if ev.lines:
         ev = residual_lines(ev, dataset, replay(base, ev.fs))
     result = which(ev, dataset, list(adequacy.testable), progress, base)
+    ev = result.evidence or ev  # the lines the chain was scored on
     nominal = ModelSpec(result.baseline.plant)
     tests = (residual_tests(nominal, dataset, ev.fs, "nominal"),)
     if result.chain:

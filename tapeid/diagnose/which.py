@@ -57,7 +57,7 @@ import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.diagnose.compare import Assessment, ModelSpec, assess, steady_prediction
-from tapeid.diagnose.evidence import Evidence, band_of, order_line
+from tapeid.diagnose.evidence import Evidence, band_of, order_line, residual_lines
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident.engine import SLOTS, ProblemData, effect_value, engine_problem, neutral_value
 from tapeid.ident.identify import leave_one_out
@@ -116,6 +116,8 @@ class WhichResult:
     trials: tuple[Trial, ...] = ()
     #: what the diagnosis did with the engine's selection (a member dropped, a chain rejected)
     notes: tuple[str, ...] = ()
+    #: the evidence the chain was scored on (its tension lines those the response chain's replay leaves)
+    evidence: Evidence | None = None
 
 
 def _progress(progress, text):
@@ -522,6 +524,13 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
                 notes.append(f"the response effects {' + '.join(members)} selected on the frequency response are "
                              f"not kept: {why}")
                 chain = []
+    if ev.lines and current.effects and "reel_eccentricity" in others:
+        # the lines the response chain's replay leaves: under feedback the measured inputs carry the
+        # controller's reaction to a ripple, and only a model with the chain's response (its lags,
+        # air film, delays) removes it at the line's frequency; against the nominal replay an
+        # amplifier lag left a third of the line in the residual (e 20-30 % off)
+        ev = residual_lines(ev, dataset, replay(current, ev.fs))
+        base, current_a = assess(base_spec, ev), assess(current, ev)
     # friction and eccentricity, on the base for the ranking and greedily on the chain's model
     first = [try_effect(name, base_spec, base, ev, dataset) for name in others]
     ranking += score_step(first, base) if first else []
@@ -539,7 +548,7 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
         current, current_a = winners[0].spec, winners[0].assessment
     ranking = _ranked(ranking, base, {c.effect for c in chain})
     return WhichResult(base_spec, base, tuple(ranking), tuple(chain), current, current_a, tuple(trials),
-                       tuple(notes))
+                       tuple(notes), ev)
 
 
 def _ranked(ranking: list[Candidate], base: Assessment, chain: set[str]) -> list[Candidate]:
