@@ -59,7 +59,7 @@ def softened():
 # --------------------------------------------------------------------------- design files
 
 def test_paper_design_holds_eq20_and_eq22(paper_design):
-    ct, cv = paper_design.loops["tension"], paper_design.loops["velocity"]
+    ct, cv = paper_design.loops["tension_loop"], paper_design.loops["velocity_loop"]
     assert paper_design.sample_rate_hz == 500.0 and paper_design.sample_time == pytest.approx(2e-3)
     # eq. (20) written out from the paper's zeros, evaluated at 113 rad/s
     z1, z2 = -22.3 * 2 * np.pi * (0.1 + 1j), -58.9 * 2 * np.pi * (0.2 + 1j)
@@ -86,7 +86,7 @@ def test_save_design_round_trips_with_transfer_functions(paper_design, tmp_path)
 
     table = tomllib.loads(out.read_text())
     for name, loop in paper_design.loops.items():
-        t = table[f"{name}_loop"]
+        t = table[name]
         np.testing.assert_allclose(t["numerator"], loop.numerator(), rtol=1e-15)
         np.testing.assert_allclose(t["denominator"], loop.denominator(), rtol=1e-15)
     assert not list(out.parent.glob(".*.tmp"))  # atomic write leaves no temporary behind

@@ -198,7 +198,7 @@ def test_verification_agrees_with_the_control_loops_module(paper_check, plants, 
         theirs = {m.loop: m for m in loops.loop_margins(p.continuous, p.De, spec.start, discrete=True)
                   if m.condition == "other_closed"}
         for mine in (m for m in paper_check.margins if m.radius == p.label and not m.case):
-            t = theirs[mine.loop.split("_")[0]]
+            t = theirs[mine.loop]
             assert mine.crossover_rad_s == pytest.approx(t.crossover_rad_s, rel=1e-4)
             assert mine.pm_deg == pytest.approx(t.pm_deg, abs=0.05)
             assert mine.gm_db == pytest.approx(t.gm_db, abs=0.02)

@@ -76,7 +76,7 @@ for col, (title, H, pairs) in enumerate([
 ax[0, 0].set_ylabel("magnitude [dB]"); ax[1, 0].set_ylabel("phase [deg]")
 plt.tight_layout(); plt.show()
 for m in steady.margins()[:2]:
-    print(f"{m.loop:>8} loop ({m.condition}): crossover {m.crossover_rad_s:.1f} rad/s, PM {m.pm_deg:.1f} deg, "
+    print(f"{m.loop:>13} ({m.condition}): crossover {m.crossover_rad_s:.1f} rad/s, PM {m.pm_deg:.1f} deg, "
           f"GM {m.gm_db:.1f} dB, peak sensitivity {m.ms_db:.1f} dB, disk margin {m.disk_margin:.2f}")"""),
 md("## Table I — the start-up transient at three reel radii"),
 code("""lab = Lab.create(design, PAPER_FIG4_EFFECTS)

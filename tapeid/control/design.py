@@ -33,6 +33,7 @@ import numpy as np
 
 from tapeid.errors import ParameterError
 from tapeid.files import read_toml
+from tapeid.tables import TableReader
 
 try:  # Python >= 3.11
     import tomllib
@@ -41,6 +42,9 @@ except ModuleNotFoundError:  # pragma: no cover
 
 FORMAT = "tapeid-design/1"
 RADIUS_SOURCES = ("measured", "computed")
+#: The two loops by name, in the order the paper closes them: the tables of a design file, the
+#: `ControllerDesign` attributes and the labels of every loop result (margins, goals, tunables).
+LOOPS = ("tension_loop", "velocity_loop")
 
 
 # --------------------------------------------------------------------------- dataclasses
@@ -213,7 +217,7 @@ class ControllerDesign:
     @property
     def loops(self) -> Mapping[str, LoopDesign]:
         """The loop compensators by name, in the order the paper closes them: tension, velocity."""
-        return MappingProxyType({"tension": self.tension_loop, "velocity": self.velocity_loop})
+        return MappingProxyType(dict(zip(LOOPS, (self.tension_loop, self.velocity_loop))))
 
 
 def _product(factors) -> np.ndarray:
@@ -223,46 +227,7 @@ def _product(factors) -> np.ndarray:
     return out
 
 
-# --------------------------------------------------------------------------- validation helpers
-
-class _Ctx:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, where: str, message: str) -> ParameterError:
-        return ParameterError(f"{self.source}: {where}: {message}")
-
-    def table(self, data: Any, where: str) -> Mapping[str, Any]:
-        if not isinstance(data, Mapping):
-            raise self.fail(where, f"expected a table, got {type(data).__name__}")
-        return data
-
-    def keys(self, data: Mapping[str, Any], where: str, required: tuple[str, ...], optional: tuple[str, ...] = ()):
-        unknown = sorted(set(data) - set(required) - set(optional))
-        if unknown:
-            raise self.fail(where, f"unknown key(s) {unknown}; valid keys are {list(required + optional)}")
-        missing = [k for k in required if k not in data]
-        if missing:
-            raise self.fail(where, f"missing key(s) {missing}; required keys are {list(required)}"
-                                   + (f", optional {list(optional)}" if optional else ""))
-
-    def number(self, data: Mapping[str, Any], key: str, where: str, lower: float = -math.inf,
-               upper: float = math.inf, open_lower: bool = False, default: float | None = None) -> float:
-        if key not in data:
-            if default is None:
-                raise self.fail(where, f"missing key '{key}'")
-            return default
-        v = data[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.fail(f"{where}.{key}", f"{v!r} is not a finite number")
-        ok = (v > lower if open_lower else v >= lower) and v <= upper
-        if not ok:
-            lo = "(" if open_lower else "["
-            raise self.fail(f"{where}.{key}", f"{v!r} is outside {lo}{lower:g}, {upper:g}]")
-        return float(v)
-
-
-def _factor(ctx: _Ctx, data: Any, where: str, is_pole: bool) -> list[Factor]:
+def _factor(ctx: TableReader, data: Any, where: str, is_pole: bool) -> list[Factor]:
     d = ctx.table(data, where)
     forms = {("rad_s",), ("hz",), ("freq_hz", "re_over_im"), ("wn_rad_s", "zeta")}
     present = tuple(k for k in ("rad_s", "hz", "freq_hz", "re_over_im", "wn_rad_s", "zeta") if k in d)
@@ -305,9 +270,9 @@ def _default_prewarp(zeros: tuple[Factor, ...], poles: tuple[Factor, ...]) -> fl
     return float(np.exp(np.mean(np.log(corners)))) if corners else 0.0
 
 
-def _loop(ctx: _Ctx, data: Any, where: str, fs: float) -> LoopDesign:
+def _loop(ctx: TableReader, data: Any, where: str, fs: float) -> LoopDesign:
     d = ctx.table(data, f"[{where}]")
-    ctx.keys(d, f"[{where}]", ("gain", "section"), ("numerator", "denominator", "description"))
+    ctx.keys(d, f"[{where}]", required=("gain", "section"), optional=("numerator", "denominator", "description"))
     gain = ctx.number(d, "gain", f"[{where}]", 0.0, open_lower=True)
     raw = d["section"]
     if not isinstance(raw, list) or not raw:
@@ -316,7 +281,7 @@ def _loop(ctx: _Ctx, data: Any, where: str, fs: float) -> LoopDesign:
     for i, sd in enumerate(raw):
         sw = f"[[{where}.section]] #{i + 1}"
         sd = ctx.table(sd, sw)
-        ctx.keys(sd, sw, ("zeros", "poles"), ("name", "prewarp_hz"))
+        ctx.keys(sd, sw, required=("zeros", "poles"), optional=("name", "prewarp_hz"))
         name = sd.get("name", f"section{i + 1}")
         if not isinstance(name, str):
             raise ctx.fail(f"{sw}.name", f"{name!r} is not a string")
@@ -363,10 +328,11 @@ def _loop(ctx: _Ctx, data: Any, where: str, fs: float) -> LoopDesign:
 
 def design_from_dict(data: Mapping[str, Any], source: str = "<design>") -> ControllerDesign:
     """Validate a parsed design table and build the `ControllerDesign`."""
-    ctx = _Ctx(source)
+    ctx = TableReader(source)
     top = ctx.table(data, "top level")
-    blocks = ("tension_loop", "velocity_loop", "reference", "schedule", "friction_bias", "radius")
-    ctx.keys(top, "top level", ("format", "name", "sample_rate_hz", "tension_sensor_gain") + blocks, ("description",))
+    blocks = LOOPS + ("reference", "schedule", "friction_bias", "radius")
+    ctx.keys(top, "top level", required=("format", "name", "sample_rate_hz", "tension_sensor_gain") + blocks,
+             optional=("description",))
     if top["format"] != FORMAT:
         raise ctx.fail("format", f"{top['format']!r}; expected {FORMAT!r}")
     if not isinstance(top["name"], str) or not isinstance(top.get("description", ""), str):
@@ -378,7 +344,7 @@ def design_from_dict(data: Mapping[str, Any], source: str = "<design>") -> Contr
 
     def block(name, cls, limits):
         d = ctx.table(top[name], f"[{name}]")
-        ctx.keys(d, f"[{name}]", tuple(limits))
+        ctx.keys(d, f"[{name}]", required=tuple(limits))
         return cls(**{k: ctx.number(d, k, f"[{name}]", lo, hi, open_lower=op) for k, (lo, hi, op) in limits.items()})
 
     inf = math.inf
@@ -390,13 +356,13 @@ def design_from_dict(data: Mapping[str, Any], source: str = "<design>") -> Contr
         "tension_steady_gain": (0.0, 100.0, True), "stopped_speed_m_s": (0.0, inf, False),
         "settle_time_s": (0.0, inf, False)})
     fb = ctx.table(top["friction_bias"], "[friction_bias]")
-    ctx.keys(fb, "[friction_bias]", ("enabled", "static_v", "coulomb_v", "threshold_rad_s"))
+    ctx.keys(fb, "[friction_bias]", required=("enabled", "static_v", "coulomb_v", "threshold_rad_s"))
     if not isinstance(fb["enabled"], bool):
         raise ctx.fail("[friction_bias].enabled", f"{fb['enabled']!r}; expected true or false")
     friction = FrictionBias(fb["enabled"], *(ctx.number(fb, k, "[friction_bias]", 0.0, 10.0)
                                              for k in ("static_v", "coulomb_v", "threshold_rad_s")))
     rd = ctx.table(top["radius"], "[radius]")
-    ctx.keys(rd, "[radius]", ("source", "min_tension_n", "min_speed_rad_s", "filter_time_s"))
+    ctx.keys(rd, "[radius]", required=("source", "min_tension_n", "min_speed_rad_s", "filter_time_s"))
     if rd["source"] not in RADIUS_SOURCES:
         raise ctx.fail("[radius].source", f"{rd['source']!r}; expected one of {list(RADIUS_SOURCES)}")
     radius = RadiusSetting(rd["source"], *(ctx.number(rd, k, "[radius]", 0.0, inf)

@@ -23,7 +23,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign, LoopDesign, Section
+from tapeid.control.design import LOOPS, ControllerDesign, LoopDesign, Section
 from tapeid.errors import ParameterError
 
 
@@ -193,8 +193,8 @@ class DiscreteDesign:
 
     @property
     def loops(self) -> Mapping[str, DiscreteLoop]:
-        """The loops by name (tension, velocity), as `ControllerDesign.loops`."""
-        return MappingProxyType({"tension": self.tension, "velocity": self.velocity})
+        """The loops by name (`LOOPS`: tension, velocity), as `ControllerDesign.loops`."""
+        return MappingProxyType(dict(zip(LOOPS, (self.tension, self.velocity))))
 
 
 def discretize(design: ControllerDesign, prewarp: bool = True) -> DiscreteDesign:

@@ -57,7 +57,8 @@ def export_design(design: ControllerDesign, *, nominal: PlantParameters | None =
     p = nominal or PlantParameters()
     disc = discretize(design)
     loops = {}
-    for name, loop in disc.loops.items():
+    # the document keeps its own keys, loops.tension/loops.velocity (tapeid-controller/1)
+    for name, loop in (("tension", disc.tension), ("velocity", disc.velocity)):
         loops[name] = {"gain": float(loop.gain),
                        "sections": [{"name": bq.name, "sos": [bq.b[0], bq.b[1], bq.b[2], 1.0, bq.a[0], bq.a[1]],
                                      "prewarp_rad_s": float(bq.prewarp_rad_s)} for bq in loop.biquads]}

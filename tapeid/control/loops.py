@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
+from tapeid.control.design import LOOPS, ControllerDesign
 from tapeid.control.discretize import discretize
 from tapeid.errors import ParameterError
 from tapeid.model.sampled import delay_line_state_space, hold_factor, sampled_frequency_response, zoh_sample
@@ -55,7 +55,7 @@ class LoopMargins:
     Attributes
     ----------
     loop, condition : str
-        ``"tension"``/``"velocity"``; ``"alone"`` or ``"other_closed"``.
+        ``"tension_loop"``/``"velocity_loop"`` (`LOOPS`); ``"alone"`` or ``"other_closed"``.
     crossover_rad_s : float
         Lowest gain crossover ``|L| = 1`` [rad/s]; 0 when the loop never crosses on the grid.
     crossovers_rad_s, phase_margins_deg : tuple of float
@@ -350,9 +350,10 @@ def loop_responses(plant, De: np.ndarray, design: ControllerDesign, *, discrete:
     L_v_alone = Kv * d11
     L_t, L_v = broken_loops(d11, d12, d21, d22, Kv, Kt)
     mk = lambda name, cond, L: LoopResponse(name, cond, w, L, discrete)  # noqa: E731
-    return LoopSet(w, D, np.stack([Kv, Kt], axis=1), mk("tension", "alone", L_t_alone),
-                   mk("tension", "other_closed", L_t), mk("velocity", "alone", L_v_alone),
-                   mk("velocity", "other_closed", L_v), discrete)
+    tension, velocity = LOOPS
+    return LoopSet(w, D, np.stack([Kv, Kt], axis=1), mk(tension, "alone", L_t_alone),
+                   mk(tension, "other_closed", L_t), mk(velocity, "alone", L_v_alone),
+                   mk(velocity, "other_closed", L_v), discrete)
 
 
 # --------------------------------------------------------------------------- margins

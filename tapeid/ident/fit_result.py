@@ -28,8 +28,8 @@ from tapeid.model.plant_model import PlantModel
 
 #: The tension-sensor gain: a calibration scale on the measured T (not physics), dimensionless.
 TENSION_GAIN = "T_gain"
-#: Short names accepted for effect parameters.
-ALIASES: Mapping[str, str] = MappingProxyType({
+#: Short names accepted for effect parameters (``"tau"`` for ``"transport_delay.tau"``).
+PARAMETER_ALIASES: Mapping[str, str] = MappingProxyType({
     "tau": "transport_delay.tau",
     "delay": "transport_delay.tau",
     "Kt_ratio": "torque_mismatch.ratio",
@@ -94,7 +94,7 @@ def resolve_parameters(parameters: Sequence[str], effects: Sequence[Effect | str
     for name in parameters:
         if not isinstance(name, str):
             raise ParameterError(f"parameter name {name!r} is not a string")
-        key = ALIASES.get(name, name)
+        key = PARAMETER_ALIASES.get(name, name)
         if key in keys:
             raise ParameterError(f"parameter {name!r} is listed twice")
         if "." in key:
@@ -106,16 +106,17 @@ def resolve_parameters(parameters: Sequence[str], effects: Sequence[Effect | str
                 effect_list.extend(make_effects([effect_name]))
         elif key not in NOMINAL_PARAMETERS and key != TENSION_GAIN:
             raise ParameterError(f"unknown parameter {name!r}; expected one of {', '.join(NOMINAL_PARAMETERS)}, "
-                                 f"{TENSION_GAIN}, an alias ({', '.join(ALIASES)}) or 'effect.param'")
+                                 f"{TENSION_GAIN}, an alias ({', '.join(PARAMETER_ALIASES)}) "
+                                 "or 'effect.param'")
         keys.append(key)
     model = TransportModel(effect_list)
     effect_params = dict(effect_params or {})
     for k in list(effect_params):
-        if k in ALIASES:
-            effect_params[ALIASES[k]] = effect_params.pop(k)
+        if k in PARAMETER_ALIASES:
+            effect_params[PARAMETER_ALIASES[k]] = effect_params.pop(k)
     gain0 = float(effect_params.pop(TENSION_GAIN, 1.0))
-    start = {ALIASES.get(k, k): v for k, v in dict(start or {}).items()}
-    bounds = {ALIASES.get(k, k): v for k, v in dict(bounds or {}).items()}
+    start = {PARAMETER_ALIASES.get(k, k): v for k, v in dict(start or {}).items()}
+    bounds = {PARAMETER_ALIASES.get(k, k): v for k, v in dict(bounds or {}).items()}
     for k in set(start) | set(bounds):
         if k not in keys:
             raise ParameterError(f"start/bounds given for {k!r}, which is not fitted; fitted: {keys}")
@@ -262,7 +263,7 @@ class FitResult:
         return dict(zip(self.names, self.se.tolist()))
 
     def __getitem__(self, name: str) -> float:
-        key = display_name(ALIASES.get(name, name))
+        key = display_name(PARAMETER_ALIASES.get(name, name))
         if key not in self.names:
             raise ParameterError(f"{name!r} was not fitted; fitted parameters are {list(self.names)}")
         return float(self.values[self.names.index(key)])

@@ -27,7 +27,7 @@ from tapeid.data.dataset import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
 from tapeid.ident.fit_frequency import inverse_fisher
-from tapeid.ident.fit_result import ALIASES, FitResult, display_name
+from tapeid.ident.fit_result import PARAMETER_ALIASES, FitResult, display_name
 from tapeid.ident.frf import FrequencyResponse, estimate_frf, estimate_frf_arrays, run_arrays
 from tapeid.ident.selection import Adequacy, Selector, assess_adequacy
 from tapeid.model.parameters import OperatingPoint
@@ -168,9 +168,10 @@ def slots_of(parameters: Sequence[str]) -> tuple[list[str], list[str]]:
     for name in parameters:
         if not isinstance(name, str):
             raise ParameterError(f"parameter name {name!r} is not a string")
-        key = ALIASES.get(name, name)
+        key = PARAMETER_ALIASES.get(name, name)
         if key not in SLOTS:
-            valid = sorted({display_name(s) for s in SLOTS} | {k for k, v in ALIASES.items() if v in SLOTS})
+            valid = sorted({display_name(s) for s in SLOTS}
+                           | {k for k, v in PARAMETER_ALIASES.items() if v in SLOTS})
             raise ParameterError(f"parameter {name!r} cannot be identified from the frequency response; "
                                  f"valid names are {', '.join(valid)}")
         if key in slots:

@@ -71,8 +71,8 @@ class ModelSummary:
         }
 
 
-def tension_mode(lin: LinearModel) -> complex:
-    """The tension mode: the complex pole with the largest positive imaginary part."""
+def tension_pole(lin: LinearModel) -> complex:
+    """The pole of the tension mode: the complex pole with the largest positive imaginary part."""
     poles = lin.poles
     upper = poles[poles.imag > 1e-9]
     if upper.size == 0:
@@ -107,6 +107,6 @@ def describe(plant: PlantParameters, op: OperatingPoint, full: bool = False,
     """Linearise at ``op`` and summarise (the paper's reduced model unless ``full``)."""
     model = model or TransportModel()
     lin = linearise(model, plant, op) if full else reduce_to_paper_state(model, plant, op)
-    mode = tension_mode(lin)
+    mode = tension_pole(lin)
     peak, rows = channel_at_peak(lin, mode)
     return ModelSummary(lin, abs(mode) / (2 * np.pi), -mode.real / abs(mode), peak, rows)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
+from tapeid.control.design import LOOPS, ControllerDesign
 from tapeid.control.discretize import discretize
 from tapeid.errors import ParameterError, SolverError
 from tapeid.tune.loopresp import loops_numeric
@@ -251,7 +251,7 @@ def convex_tune(spec: TuneSpec, plants: PlantSet, design: ControllerDesign, velo
     # least slack of the true discs on the grid at the result
     least = math.inf
     for pl, Dr in zip(plants.plants, D):
-        for loop, L in zip(("tension_loop", "velocity_loop"),
+        for loop, L in zip(LOOPS,
                            loops_numeric(Dr, pl.velocity_gain * cv_w, pl.tension_gain * ct_w, gs)):
             gl = (pl.goals or spec.goals)[loop]
             sigma, rho = margin_disc(gl)

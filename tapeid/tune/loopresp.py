@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from tapeid.control.design import LoopDesign
-from tapeid.control.loops import broken_loops as control_broken_loops
+from tapeid.control.loops import broken_loops
 from tapeid.tune.structure import TunableParameter
 
 
@@ -90,18 +90,18 @@ def _cx(o) -> Cx:
     return Cx.of(o)
 
 
-def broken_loops(D, c_vel, c_ten, gs: float):
-    """(L_ten, L_vel) of eq. (21)'s loops, one broken with the other closed
-    (`tapeid.control.loops.broken_loops`, the sensor gain ``gs`` on the tension compensator).
+def decoupled_loops(D, c_vel, c_ten, gs: float):
+    """(L_ten, L_vel) of eq. (21)'s loops on the decoupled plant ``D``, one broken with the other
+    closed (`tapeid.control.loops.broken_loops`, the sensor gain ``gs`` on the tension compensator).
 
     ``D`` is a sequence-like with ``D[i][j]`` = d_{i+1, j+1} (arrays over frequency, or `Cx`).
     """
-    return control_broken_loops(D[0][0], D[0][1], D[1][0], D[1][1], c_vel, c_ten * gs)
+    return broken_loops(D[0][0], D[0][1], D[1][0], D[1][1], c_vel, c_ten * gs)
 
 
 def loops_numeric(D: np.ndarray, c_vel: np.ndarray, c_ten: np.ndarray, gs: float):
-    """`broken_loops` for a numpy D of shape (nw, 2, 2)."""
-    return broken_loops([[D[:, 0, 0], D[:, 0, 1]], [D[:, 1, 0], D[:, 1, 1]]], c_vel, c_ten, gs)
+    """`decoupled_loops` for a numpy D of shape (nw, 2, 2)."""
+    return decoupled_loops([[D[:, 0, 0], D[:, 0, 1]], [D[:, 1, 0], D[:, 1, 1]]], c_vel, c_ten, gs)
 
 
 def _factor_at(wn, zeta, nu) -> Cx:

@@ -54,13 +54,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from tapeid.control.design import LOOPS
 from tapeid.errors import SolverError
-from tapeid.tune.loopresp import Cx, SymbolicLoop, broken_loops, plant_at_symbolic
+from tapeid.tune.loopresp import Cx, SymbolicLoop, decoupled_loops, plant_at_symbolic
 from tapeid.tune.plant import PlantSet
 from tapeid.tune.spec import LoopGoals, TuneSpec
 from tapeid.tune.verify import loop_functions
 
-LOOPS = ("tension_loop", "velocity_loop")
 #: Spacing of the crossover grid in log frequency (2 %).
 CROSSOVER_STEP = 0.02
 #: |L_ten| >= this below w_c (0.17 dB): no tangency of |L| with 1 below the crossover.
@@ -194,7 +194,7 @@ class TuningNLP:
                 ct, cv = comp if comp is not None else compensators(wk)
                 Dn = p.frequency_response(wk)
                 D = [[Cx(ca.DM(Dn[:, i, j].real).T, ca.DM(Dn[:, i, j].imag).T) for j in range(2)] for i in range(2)]
-                lt, lv = broken_loops(D, cv * p.velocity_gain, ct * p.tension_gain, gs)
+                lt, lv = decoupled_loops(D, cv * p.velocity_gain, ct * p.tension_gain, gs)
                 lts.append(lt)
                 lvs.append(lv)
             return (Cx(ca.horzcat(*[r.re for r in lts]).T, ca.horzcat(*[r.im for r in lts]).T),
@@ -240,8 +240,8 @@ class TuningNLP:
         # |L_ten(e^{j w_c T})| >= 1, the plant evaluated symbolically at w_c
         wcs = ca.exp(zs[n])
         for p in obj:
-            lt_c, _ = broken_loops(plant_at_symbolic(p, wcs), cvel.at(wcs) * p.velocity_gain,
-                                   cten.at(wcs) * p.tension_gain, gs)
+            lt_c, _ = decoupled_loops(plant_at_symbolic(p, wcs), cvel.at(wcs) * p.velocity_gain,
+                                      cten.at(wcs) * p.tension_gain, gs)
             fc = ca.Function("crossover", [zs], [1.0 - 1.0 / lt_c.abs2()])
             g.append(fc(z))
             self.labels.append(("tension_loop", p.name, "crossover", ("z", n)))

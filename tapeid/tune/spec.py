@@ -18,10 +18,11 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from tapeid.control.design import ControllerDesign, load_design
+from tapeid.control.design import LOOPS, ControllerDesign, load_design
 from tapeid.errors import ParameterError
 from tapeid.files import read_toml
-from tapeid.tune.structure import LOOPS, TunableParameter, resolve
+from tapeid.tables import TableReader
+from tapeid.tune.structure import TunableParameter, resolve
 
 FORMAT = "tapeid-tune/1"
 OBJECTIVES = ("tension_crossover",)
@@ -121,46 +122,12 @@ class TuneSpec:
     tension_gain_hold_fraction: float = 1.0
 
 
-class _Ctx:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, msg: str) -> ParameterError:
-        return ParameterError(f"{self.source}: {key}: {msg}")
-
-    def table(self, d: Any, key: str) -> Mapping[str, Any]:
-        if not isinstance(d, Mapping):
-            raise self.fail(key, f"expected a table, got {type(d).__name__}")
-        return d
-
-    def keys(self, d: Mapping, key: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> None:
-        unknown = sorted(set(d) - set(allowed))
-        if unknown:
-            raise self.fail(key, f"unknown key(s) {unknown}; valid keys are {list(allowed)}")
-        missing = [k for k in required if k not in d]
-        if missing:
-            raise self.fail(key, f"missing key(s) {missing}")
-
-    def number(self, d: Mapping, k: str, key: str, lo: float, hi: float, default: float | None = None,
-               integer: bool = False) -> float:
-        if k not in d:
-            if default is None:
-                raise self.fail(f"{key}.{k}", "missing")
-            return default
-        v = d[k]
-        ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
-        if isinstance(v, bool) or not ok_type or not math.isfinite(v) or not lo <= v <= hi:
-            what = "an integer" if integer else "a number"
-            raise self.fail(f"{key}.{k}", f"{v!r}; expected {what} in [{lo:g}, {hi:g}]")
-        return int(v) if integer else float(v)
-
-
 def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path | None = None) -> TuneSpec:
     """Validate a parsed spec table; ``base`` is the folder ``start`` is relative to."""
-    c = _Ctx(source)
+    c = TableReader(source)
     top = c.table(data, "top level")
-    c.keys(top, "top level", ("format", "name", "description", "start", "objective", "plant", "goals", "grid",
-                              "solver", "parameters"), ("format", "name", "start", "plant", "parameters"))
+    c.keys(top, "top level", required=("format", "name", "start", "plant", "parameters"),
+           optional=("description", "objective", "goals", "grid", "solver"))
     if top["format"] != FORMAT:
         raise c.fail("format", f"{top['format']!r}; expected {FORMAT!r}")
     for k in ("name", "description", "start"):
@@ -180,7 +147,7 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
     start = load_design(start_path)
 
     pl = c.table(top["plant"], "[plant]")
-    c.keys(pl, "[plant]", ("radius", "speed_m_s", "tension_n", "required_effects", "case"), ("radius",))
+    c.keys(pl, "[plant]", required=("radius",), optional=("speed_m_s", "tension_n", "required_effects", "case"))
     speed = c.number(pl, "speed_m_s", "[plant]", -50.0, 50.0) if "speed_m_s" in pl else None
     tension = c.number(pl, "tension_n", "[plant]", 1e-6, 100.0) if "tension_n" in pl else None
     req = pl.get("required_effects", [])
@@ -193,7 +160,7 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
     for i, rd in enumerate(raw):
         key = f"[[plant.radius]] #{i + 1}"
         rd = c.table(rd, key)
-        c.keys(rd, key, ("label", "position", "r1_mm", "r2_mm"), ("label",))
+        c.keys(rd, key, required=("label",), optional=("position", "r1_mm", "r2_mm"))
         if not isinstance(rd["label"], str):
             raise c.fail(f"{key}.label", "expected a string")
         if "position" in rd:
@@ -209,8 +176,8 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
                                     c.number(rd, "r2_mm", key, 1e-3, 1e4) * 1e-3))
 
     gd = c.table(top.get("goals", {}), "[goals]")
-    c.keys(gd, "[goals]", LOOPS + ("hold_velocity_crossover", "velocity_crossover_max_ratio",
-                                    "hold_tension_gain_below_rad_s", "hold_tension_gain_fraction"))
+    c.keys(gd, "[goals]", optional=LOOPS + ("hold_velocity_crossover", "velocity_crossover_max_ratio",
+                                             "hold_tension_gain_below_rad_s", "hold_tension_gain_fraction"))
     hold = gd.get("hold_velocity_crossover", True)
     if not isinstance(hold, bool):
         raise c.fail("[goals].hold_velocity_crossover", f"{hold!r}; expected true or false")
@@ -218,16 +185,17 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
         if "velocity_crossover_max_ratio" in gd else None
     lf_hold = c.number(gd, "hold_tension_gain_below_rad_s", "[goals]", 1e-3, 1e4) \
         if "hold_tension_gain_below_rad_s" in gd else None
-    lf_frac = c.number(gd, "hold_tension_gain_fraction", "[goals]", 1e-3, 10.0, 1.0)
+    lf_frac = c.number(gd, "hold_tension_gain_fraction", "[goals]", 1e-3, 10.0, default=1.0)
     if vmax is not None and not hold:
         raise c.fail("[goals].velocity_crossover_max_ratio", "needs hold_velocity_crossover = true")
 
     def loop_goals(g: Mapping, key: str, base: LoopGoals | None = None) -> LoopGoals:
         g = c.table(g, key)
-        c.keys(g, key, ("pm_deg", "gm_db", "ms_db"))
+        c.keys(g, key, optional=("pm_deg", "gm_db", "ms_db"))
         b = base or LoopGoals()
-        return LoopGoals(c.number(g, "pm_deg", key, 0.0, 89.0, b.pm_deg), c.number(g, "gm_db", key, 0.0, 40.0, b.gm_db),
-                         c.number(g, "ms_db", key, 0.1, 40.0, b.ms_db))
+        return LoopGoals(c.number(g, "pm_deg", key, 0.0, 89.0, default=b.pm_deg),
+                         c.number(g, "gm_db", key, 0.0, 40.0, default=b.gm_db),
+                         c.number(g, "ms_db", key, 0.1, 40.0, default=b.ms_db))
 
     goals = {lp: loop_goals(gd.get(lp, {}), f"[goals.{lp}]") for lp in LOOPS}
 
@@ -238,7 +206,7 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
     for i, cd in enumerate(raw_cases):
         key = f"[[plant.case]] #{i + 1}"
         cd = c.table(cd, key)
-        c.keys(cd, key, ("label", "plant", "velocity_gain", "tension_gain", "goals", "objective"), ("label",))
+        c.keys(cd, key, required=("label",), optional=("plant", "velocity_gain", "tension_gain", "goals", "objective"))
         if not isinstance(cd["label"], str) or not cd["label"]:
             raise c.fail(f"{key}.label", "expected a non-empty string")
         over = c.table(cd.get("plant", {}), f"{key}.plant")
@@ -247,48 +215,48 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<spec>", base: Path |
         cg = None
         if "goals" in cd:
             gt = c.table(cd["goals"], f"{key}.goals")
-            c.keys(gt, f"{key}.goals", LOOPS)
+            c.keys(gt, f"{key}.goals", optional=LOOPS)
             cg = MappingProxyType({lp: loop_goals(gt.get(lp, {}), f"{key}.goals.{lp}", goals[lp]) for lp in LOOPS})
         obj = cd.get("objective", False)
         if not isinstance(obj, bool):
             raise c.fail(f"{key}.objective", f"{obj!r}; expected true or false")
         cases.append(PlantCase(cd["label"], MappingProxyType({k: float(v) for k, v in over.items()}),
-                               c.number(cd, "velocity_gain", key, 1e-3, 1e3, 1.0),
-                               c.number(cd, "tension_gain", key, 1e-3, 1e3, 1.0), cg, obj))
+                               c.number(cd, "velocity_gain", key, 1e-3, 1e3, default=1.0),
+                               c.number(cd, "tension_gain", key, 1e-3, 1e3, default=1.0), cg, obj))
 
     gr = c.table(top.get("grid", {}), "[grid]")
-    c.keys(gr, "[grid]", ("w_min_rad_s", "w_max_fraction_of_nyquist", "points"))
-    w_min = c.number(gr, "w_min_rad_s", "[grid]", 1e-3, 1e3, 1.0)
-    w_frac = c.number(gr, "w_max_fraction_of_nyquist", "[grid]", 0.1, 0.999, 0.98)
-    points = c.number(gr, "points", "[grid]", 20, 20000, 300, integer=True)
+    c.keys(gr, "[grid]", optional=("w_min_rad_s", "w_max_fraction_of_nyquist", "points"))
+    w_min = c.number(gr, "w_min_rad_s", "[grid]", 1e-3, 1e3, default=1.0)
+    w_frac = c.number(gr, "w_max_fraction_of_nyquist", "[grid]", 0.1, 0.999, default=0.98)
+    points = c.number(gr, "points", "[grid]", 20, 20000, default=300, integer=True)
     if w_min >= w_frac * math.pi * start.sample_rate_hz:
         raise c.fail("[grid].w_min_rad_s", f"{w_min:g} rad/s is above the top of the grid")
 
     so = c.table(top.get("solver", {}), "[solver]")
-    c.keys(so, "[solver]", ("starts", "seed", "max_iter", "convex_start"))
-    starts = c.number(so, "starts", "[solver]", 1, 1000, 3, integer=True)
-    seed = c.number(so, "seed", "[solver]", 0, 2**31, 0, integer=True)
-    max_iter = c.number(so, "max_iter", "[solver]", 1, 10000, 200, integer=True)
+    c.keys(so, "[solver]", optional=("starts", "seed", "max_iter", "convex_start"))
+    starts = c.number(so, "starts", "[solver]", 1, 1000, default=3, integer=True)
+    seed = c.number(so, "seed", "[solver]", 0, 2**31, default=0, integer=True)
+    max_iter = c.number(so, "max_iter", "[solver]", 1, 10000, default=200, integer=True)
     convex = so.get("convex_start", True)
     if not isinstance(convex, bool):
         raise c.fail("[solver].convex_start", f"{convex!r}; expected true or false")
 
     pt = c.table(top["parameters"], "[parameters]")
-    c.keys(pt, "[parameters]", LOOPS)
+    c.keys(pt, "[parameters]", optional=LOOPS)
     params = []
     for lp in LOOPS:
         for path, bd in c.table(pt.get(lp, {}), f"[parameters.{lp}]").items():
             key = f"[parameters.{lp}].\"{path}\""
             p = resolve(start, lp, path, f"{source}: {key}")
             bd = c.table(bd, key)
-            c.keys(bd, key, ("lower", "upper", "start"), ("lower", "upper"))
+            c.keys(bd, key, required=("lower", "upper"), optional=("start",))
             lo = c.number(bd, "lower", key, 1e-9, 1e9)
             hi = c.number(bd, "upper", key, 1e-9, 1e9)
             if lo > hi:
                 raise c.fail(key, f"lower = {lo:g} > upper = {hi:g}")
             if p.quantity in ("zeta", "re_over_im") and p.kind == "zeros" and hi >= 1.0:
                 raise c.fail(f"{key}.upper", f"{hi:g}; a tuned notch needs re_over_im (or zeta) < 1")
-            st = c.number(bd, "start", key, 1e-9, 1e9, p.start)
+            st = c.number(bd, "start", key, 1e-9, 1e9, default=p.start)
             if not lo <= st <= hi:
                 raise c.fail(key, f"start value {st:g} (from {'the spec' if 'start' in bd else 'the start design'}) "
                                   f"is outside [lower, upper] = [{lo:g}, {hi:g}]")

@@ -21,10 +21,9 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
-from tapeid.control.design import ControllerDesign, Factor, LoopDesign, design_from_dict, design_to_dict
+from tapeid.control.design import LOOPS, ControllerDesign, Factor, LoopDesign, design_from_dict, design_to_dict
 from tapeid.errors import ParameterError
 
-LOOPS = ("tension_loop", "velocity_loop")
 _PATH = re.compile(r"^(?P<section>[^.\[\]]+)\.(?P<kind>zeros|poles)\[(?P<index>\d+)\]\.(?P<quantity>\w+)$")
 REAL_QUANTITIES = ("rad_s", "hz")
 PAIR_QUANTITIES = ("freq_hz", "re_over_im", "wn_rad_s", "zeta")
@@ -50,7 +49,7 @@ class TunableParameter:
 
 
 def loop_of(design: ControllerDesign, loop: str) -> LoopDesign:
-    return design.tension_loop if loop == "tension_loop" else design.velocity_loop
+    return design.loops[loop]
 
 
 def factor_quantities(f: Factor) -> dict[str, float]:

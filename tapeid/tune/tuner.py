@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
+from tapeid.control.design import LOOPS, ControllerDesign
 from tapeid.control.discretize import discretize
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident.fit_result import FitResult
@@ -76,12 +76,12 @@ class TuneResult:
 
     def crossover_rad_s(self) -> dict[str, float]:
         """Least crossover over the radii of each loop of the tuned design [rad/s]."""
-        return {lp: self.tuned_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")}
+        return {lp: self.tuned_check.crossover(lp) for lp in LOOPS}
 
     def to_json(self, design_path: str | None = None) -> dict:
         """The JSON object of ``tapeid tune --json`` (``design``: the path the tuned design was written to)."""
         return {"crossover_rad_s": self.crossover_rad_s(),
-                "start_crossover_rad_s": {lp: self.start_check.crossover(lp) for lp in ("tension_loop", "velocity_loop")},
+                "start_crossover_rad_s": {lp: self.start_check.crossover(lp) for lp in LOOPS},
                 "margins": [m.to_dict() for m in self.tuned_check.margins],
                 "start_margins": [m.to_dict() for m in self.start_check.margins],
                 "stable": self.tuned_check.stable,

@@ -31,18 +31,18 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
+from tapeid.control.design import LOOPS, ControllerDesign
 from tapeid.control.discretize import discretize
 from tapeid.control.loops import margins_from_response, sampled_closed_loop
 from tapeid.tune.loopresp import loops_numeric
 from tapeid.tune.plant import PlantSet, RadiusPlant
 
-LOOP_NAMES = ("tension_loop", "velocity_loop")
-
 
 @dataclass(frozen=True)
-class LoopMargins:
-    """Margins of one loop at one radius (units in the names; inf when there is no crossing)."""
+class RadiusMargins:
+    """Margins of one loop at one member of the plant set (its radius and case), as the tuner checks
+    its goals (units in the names; inf when there is no crossing). Derived from the full
+    `tapeid.control.LoopMargins` of the broken loop by `radius_margins`."""
 
     loop: str
     radius: str
@@ -75,7 +75,7 @@ class Verification:
     fit at the design's gains); ``case_goals`` holds the goals of the other cases that have their own.
     """
 
-    margins: tuple[LoopMargins, ...]
+    margins: tuple[RadiusMargins, ...]
     max_pole_radius: tuple[float, ...]  # per member of the plant set, max |z| of the closed loop
     case_goals: Mapping[str, Mapping] = field(default_factory=lambda: MappingProxyType({}))
 
@@ -83,7 +83,7 @@ class Verification:
     def stable(self) -> bool:
         return all(r < 1.0 for r in self.max_pole_radius)
 
-    def of(self, loop: str, case: str | None = "") -> tuple[LoopMargins, ...]:
+    def of(self, loop: str, case: str | None = "") -> tuple[RadiusMargins, ...]:
         """Margins of ``loop`` in ``case`` ("": nominal; None: every case)."""
         return tuple(m for m in self.margins if m.loop == loop and (case is None or m.case == case))
 
@@ -133,7 +133,7 @@ def _loops_on(design: ControllerDesign, dd, plant: RadiusPlant, w: np.ndarray, D
                          plant.tension_gain * dd.tension.frequency_response(w), design.tension_sensor_gain)
 
 
-def loop_margins(L: np.ndarray, w: np.ndarray, loop: str, radius: str) -> LoopMargins:
+def radius_margins(L: np.ndarray, w: np.ndarray, loop: str, radius: str) -> RadiusMargins:
     """Margins of the loop response ``L`` on the grid ``w`` [rad/s]
     (`tapeid.control.loops.margins_from_response`, interpolated between grid points; a sampled
     loop's grid should end at Nyquist, where L is real). The crossover is the lowest frequency
@@ -145,7 +145,7 @@ def loop_margins(L: np.ndarray, w: np.ndarray, loop: str, radius: str) -> LoopMa
     pm = m.pm_deg if m.crossovers_rad_s else math.inf
     pm_w = m.pm_crossover_rad_s if m.crossovers_rad_s else math.nan
     gm_w = m.phase_crossover_rad_s if math.isfinite(m.gm_db) else math.nan
-    return LoopMargins(loop, radius, wc, pm, m.gm_db, m.ms_db, m.disk_margin, pm_w, gm_w, m.ms_rad_s)
+    return RadiusMargins(loop, radius, wc, pm, m.gm_db, m.ms_db, m.disk_margin, pm_w, gm_w, m.ms_rad_s)
 
 
 def verification_grid(T: float, n: int = 20000, w_min: float = 0.1) -> np.ndarray:
@@ -166,8 +166,8 @@ def verify(design: ControllerDesign, plants: PlantSet, n: int = 20000) -> Verifi
     w = verification_grid(design.sample_time, n)
     dd = discretize(design)
     for p, D in zip(plants.plants, plants.responses(w)):
-        for loop, L in zip(LOOP_NAMES, _loops_on(design, dd, p, w, D)):
-            out.append(replace(loop_margins(L, w, loop, p.label), case=p.case))
+        for loop, L in zip(LOOPS, _loops_on(design, dd, p, w, D)):
+            out.append(replace(radius_margins(L, w, loop, p.label), case=p.case))
         poles.append(max_pole_radius(design, p, dd))
         if p.case and p.goals is not None:
             cg[p.case] = p.goals
