@@ -11,7 +11,6 @@ for the traceback. The command modules import the numerical libraries only when 
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from collections.abc import Sequence
@@ -22,63 +21,13 @@ from tapeid.commands import excite as excite_command
 from tapeid.commands import export as export_command
 from tapeid.commands import identify as identify_command
 from tapeid.commands import lab as lab_command
+from tapeid.commands import model as model_command
 from tapeid.commands import report as report_command
 from tapeid.commands import tune as tune_command
-from tapeid.commands.common import finite_float
 from tapeid.errors import TapeidError
 
 #: Exit status of every refused command (bad input, bad output, failed solver, a bug).
 EXIT_ERROR = 2
-
-
-def _format_matrix(name: str, M, rows: Sequence[str], cols: Sequence[str]) -> str:
-    width = max(12, *(len(c) + 2 for c in cols))
-    head = f"{name:>10} " + "".join(f"{c:>{width}}" for c in cols)
-    lines = [head]
-    for r, row in zip(rows, M):
-        lines.append(f"{r:>10} " + "".join(f"{v:>{width}.5g}" for v in row))
-    return "\n".join(lines)
-
-
-def format_model_summary(summary) -> str:
-    """Human-readable text of ``tapeid model``."""
-    lin = summary.linear
-    op = lin.operating_point
-    out = [
-        f"Linear model at r1 = {op.r1 * 1e3:.3g} mm, r2 = {op.r2 * 1e3:.3g} mm, "
-        f"V = {op.speed:.3g} m/s, T = {op.tension:.3g} N",
-        f"state {list(lin.state_names)}, input {list(lin.input_names)} [V], output V [m/s], T [N]",
-        "",
-        _format_matrix("A", lin.A, lin.state_names, lin.state_names),
-        "",
-        _format_matrix("B", lin.B, lin.state_names, lin.input_names),
-        "",
-        _format_matrix("C", lin.C, lin.output_names, lin.state_names),
-        "",
-        _format_matrix("D", lin.D, lin.output_names, lin.input_names),
-        "",
-        "poles [rad/s]: " + ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" for p in lin.poles),
-        f"tension mode: {summary.tension_mode_hz:.2f} Hz natural frequency, damping ratio "
-        f"{summary.tension_mode_damping:.3f}; |u2->T| peaks at {summary.peak_hz:.2f} Hz",
-    ]
-    for c in summary.channels:
-        out.append(f"  {c.channel}: {c.gain_db:7.2f} dB, phase {c.phase_deg:8.2f} deg "
-                   f"({c.lag_deg:.1f} deg behind its low-frequency phase)")
-    return "\n".join(out)
-
-
-def _cmd_model(args: argparse.Namespace) -> int:
-    from tapeid.model.parameters import OperatingPoint, PlantParameters
-    from tapeid.model.summary import describe
-
-    plant = PlantParameters()
-    op = OperatingPoint(r1=args.r1, r2=args.r2, speed=args.speed, tension=args.tension).validated(plant)
-    summary = describe(plant, op, full=args.full)
-    if args.json:
-        print(json.dumps(summary.to_dict(), indent=2))
-    else:
-        print(format_model_summary(summary))
-    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,15 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the Python traceback of an unexpected error (a bug: please report it)")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    model = sub.add_parser("model", help="the linear model at an operating point (paper section II-C)")
-    model.add_argument("--r1", type=finite_float, default=13e-3, help="reel-1 radius [m] (default 0.013)")
-    model.add_argument("--r2", type=finite_float, default=19e-3, help="reel-2 radius [m] (default 0.019)")
-    model.add_argument("--speed", type=finite_float, default=5.0, help="tape speed [m/s] (default 5)")
-    model.add_argument("--tension", type=finite_float, default=0.28, help="tape tension [N] (default 0.28)")
-    model.add_argument("--full", action="store_true", help="the full 7-state model instead of the paper's [T, omega1, omega2]")
-    model.add_argument("--json", action="store_true", help="print one JSON object")
-    model.set_defaults(func=_cmd_model)
-
+    model_command.register(sub)
     lab_command.register(sub)
     identify_command.register(sub)
     tune_command.register(sub)

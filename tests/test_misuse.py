@@ -7,6 +7,7 @@ index that merges runs. Item 4 is tests/test_readme.py, item 7 tests/test_fuzz.p
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -131,6 +132,10 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
     assert identify_cmd.DEFAULT_BAND_HZ == DEFAULT_BAND_HZ and report_cmd.DEFAULT_FMAX_HZ == DEFAULT_BAND_HZ[1]
     assert lab_cmd.LAB_EXPERIMENTS == (*EXPERIMENTS, "arc", "fault")
     assert set(lab_cmd.FAULT_NAMES) == set(FAULTS)
+    from tapeid.commands.common import DEFAULT_OPERATING_POINT as cli_point
+    from tapeid.model.parameters import DEFAULT_OPERATING_POINT
+
+    assert dict(cli_point) == dataclasses.asdict(DEFAULT_OPERATING_POINT)
 
 
 # ------------------------------------------------------------------------ 2: ownership

@@ -7,10 +7,30 @@ from __future__ import annotations
 
 import argparse
 import sys
+from types import MappingProxyType
+from typing import Mapping
 
 #: What ``--overwrite`` means on every command.
 OVERWRITE_HELP = ("replace tapeid's own earlier output there (files tapeid did not write are never replaced; "
                   "they are refused with their name)")
+
+
+#: `tapeid.model.parameters.DEFAULT_OPERATING_POINT` (r1, r2 [m], speed [m/s], tension [N]), repeated so
+#: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
+DEFAULT_OPERATING_POINT: Mapping[str, float] = MappingProxyType({"r1": 0.013, "r2": 0.019, "speed": 5.0,
+                                                                 "tension": 0.28})
+OPERATING_POINT_HELP: Mapping[str, str] = MappingProxyType({
+    "r1": "reel-1 radius [m]", "r2": "reel-2 radius [m]", "speed": "tape speed [m/s]", "tension": "tape tension [N]"})
+
+
+def add_operating_point(p: argparse.ArgumentParser, names: tuple[str, ...] = ("r1", "r2", "speed", "tension"),
+                        helps: Mapping[str, str] | None = None) -> None:
+    """``--r1``, ``--r2``, ``--speed``, ``--tension`` (those of ``names``), defaulting to the paper's
+    operating point; ``helps`` replaces the help text of some."""
+    for name in names:
+        text = (helps or {}).get(name, OPERATING_POINT_HELP[name])
+        p.add_argument(f"--{name}", type=finite_float, default=DEFAULT_OPERATING_POINT[name],
+                       help=f"{text} (default %(default)g)")
 
 
 def add_json(p: argparse.ArgumentParser, what: str = "the result") -> None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_float, positive_int
+from tapeid.commands.common import add_json, add_operating_point, add_overwrite, add_quiet, finite_float, positive_int
 
 OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
 GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident.excitation.GRIDS, repeated for a fast --help
@@ -35,10 +35,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     plant.add_argument("--effect", action="append", default=None, metavar="NAME[:param=value,...]",
                        help="the model is section II with exactly these effects (default: the calibrated Fig. 4 plant)")
     plant.add_argument("--nominal", action="store_true", help="the bare model of section II")
-    p.add_argument("--r1", type=finite_float, default=0.013, help="reel-1 radius [m] (default 0.013)")
-    p.add_argument("--r2", type=finite_float, default=0.019, help="reel-2 radius [m] (default 0.019)")
-    p.add_argument("--speed", type=finite_float, default=5.0, help="tape speed [m/s] (default 5)")
-    p.add_argument("--tension", type=finite_float, default=0.28, help="operating tension [N] (default 0.28)")
+    add_operating_point(p, helps={"tension": "operating tension [N]"})
     p.add_argument("--period", type=positive_int, default=512, help="samples per period (default 512)")
     p.add_argument("--periods", type=positive_int, default=2, help="periods per run (default 2)")
     p.add_argument("--runs", type=positive_int, default=20, help="runs, alternating the two blocks (default 20)")

@@ -16,7 +16,8 @@ import json
 import sys
 
 from tapeid.commands import effects as effects_command
-from tapeid.commands.common import add_json, add_overwrite, add_quiet, finite_float, positive_int, progress_for
+from tapeid.commands.common import (add_json, add_operating_point, add_overwrite, add_quiet, finite_float, positive_int,
+                                   progress_for)
 
 #: `tapeid.lab.experiments.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
 #: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
@@ -64,9 +65,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     run.add_argument("--runs", type=positive_int, default=None, help="runs (noise_injection: default 20)")
     run.add_argument("--samples", type=positive_int, default=1024, help="samples per noise-injection run (default 1024)")
-    run.add_argument("--speed", type=finite_float, default=5.0, help="tape speed [m/s] of noise_injection/steady (default 5)")
-    run.add_argument("--r1", type=finite_float, default=0.013, help="reel-1 radius at the start [m] (default 0.013)")
-    run.add_argument("--r2", type=finite_float, default=0.019, help="reel-2 radius at the start [m] (default 0.019)")
+    add_operating_point(run, ("speed", "r1", "r2"), {"speed": "tape speed [m/s] of noise_injection/steady",
+                                                     "r1": "reel-1 radius at the start [m]",
+                                                     "r2": "reel-2 radius at the start [m]"})
     run.add_argument("--duration", type=finite_float, default=2.0, help="length of a startup/steady run [s] (default 2)")
     run.add_argument("--sensor-gain", type=finite_float, default=None,
                      help="tension-sensor gain [V/N] replacing the design's tension_sensor_gain")

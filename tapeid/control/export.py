@@ -38,7 +38,7 @@ from tapeid import __version__
 from tapeid.control.design import ControllerDesign
 from tapeid.control.discretize import discretize
 from tapeid.errors import ParameterError
-from tapeid.model.parameters import PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
 
 SCHEMA = "tapeid-controller/1"
 #: Radii of the exported decoupling table [m] (the reel's range is r_inner..r_outer).
@@ -47,7 +47,8 @@ TABLE_POINTS = 12
 
 def export_design(design: ControllerDesign, *, nominal: PlantParameters | None = None, gain_ramp_s: float = 0.01,
                   counts_per_rev: int = 4096, table_points: int = TABLE_POINTS,
-                  pack_radii: tuple[float, float] = (0.013, 0.019)) -> dict[str, Any]:
+                  pack_radii: tuple[float, float] = (DEFAULT_OPERATING_POINT.r1, DEFAULT_OPERATING_POINT.r2)
+                  ) -> dict[str, Any]:
     """The exported controller document of ``design`` (see the module docstring); ``pack_radii`` [m]
     set the tape pack along which ``decoupling.pack_table`` tabulates ``a`` (r1 hub to rim)."""
     if not (isinstance(gain_ramp_s, (int, float)) and 0 < gain_ramp_s < 10):

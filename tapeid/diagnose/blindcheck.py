@@ -46,6 +46,7 @@ from tapeid.data import load_dataset, write_dataset
 from tapeid.diagnose.report import diagnose
 from tapeid.errors import ParameterError, SolverError
 from tapeid.lab.experiments import Lab, noise_injection
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
 
 #: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
 #: present but physically modest (the paper's Fig. 4 effects are larger).
@@ -69,7 +70,8 @@ OUTSIDE_RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyTy
 OPERATING_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({"speed": (3.0, 5.0), "tension": (0.2, 0.28)})
 THICKNESSES = (10e-6, 15e-6)
 #: The paper's operating point and tape (without ``points``).
-PAPER_POINT = MappingProxyType({"speed": 5.0, "tension": 0.28, "thickness": 10e-6})
+PAPER_POINT = MappingProxyType({"speed": DEFAULT_OPERATING_POINT.speed, "tension": DEFAULT_OPERATING_POINT.tension,
+                                "thickness": PlantParameters().thickness})
 #: A fitted parameter is right within this relative error; air entrainment's K_eff within K_TOLERANCE.
 PARAM_TOLERANCE = 0.25
 K_TOLERANCE = 0.05
@@ -535,7 +537,6 @@ def lab_scenario(path: Path, scenario: Mapping, seed: int, design: str | Path | 
     constant at the scenario's speed and tension) is given to the lab as its reference value
     (`tapeid.model.effects.air_reference_K_eff`)."""
     from tapeid.model.effects import air_reference_K_eff
-    from tapeid.model.parameters import PlantParameters
 
     speed, tension = float(scenario["speed"]), float(scenario["tension"])
     thickness = float(scenario.get("thickness", PAPER_POINT["thickness"]))

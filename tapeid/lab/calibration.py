@@ -28,7 +28,7 @@ from __future__ import annotations
 from tapeid.control.design import ControllerDesign
 from tapeid.control.loops import SensorGainChoice, tension_sensor_gain_for_crossover
 from tapeid.model.linearize import decoupling_matrix
-from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.model.plant_model import PlantModel
 
@@ -45,7 +45,7 @@ ARC_ECCENTRICITY = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
 #: The default plant of ``tapeid lab run --experiment arc``: the Fig. 4 plant with `ARC_ECCENTRICITY`.
 PAPER_ARC_EFFECTS: tuple[str, ...] = (*PAPER_FIG4_EFFECTS, ARC_ECCENTRICITY)
 #: The operating point of Fig. 4: r1 = 13 mm, r2 = 19 mm, 5 m/s, 0.28 N.
-PAPER_FIG4_OPERATING_POINT = OperatingPoint(r1=0.013, r2=0.019, speed=5.0, tension=0.28)
+PAPER_FIG4_OPERATING_POINT = DEFAULT_OPERATING_POINT
 #: The paper's tension-loop crossover [rad/s] (section III-B).
 PAPER_TENSION_CROSSOVER_RAD_S = 113.0
 

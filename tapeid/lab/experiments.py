@@ -38,7 +38,7 @@ from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
 from tapeid.lab.measurement import NoiseLevels, TapeEvent
 from tapeid.model.effects import reported_parameters
-from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.model.plant_model import PlantModel
 
@@ -234,7 +234,8 @@ def stderr_progress(text: str) -> None:
 
 # --------------------------------------------------------------------------- experiments
 
-def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0, tension: float = 0.28,
+def noise_injection(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
+                    speed: float = DEFAULT_OPERATING_POINT.speed, tension: float = DEFAULT_OPERATING_POINT.tension,
                     runs: int = 20, samples: int = 1024, warmup_s: float = 0.2, tension_variation: float = 0.2,
                     gain_scale: tuple[float, float] = (0.5, 0.5), tension_sensor_std: float = TENSION_SENSOR_STD,
                     seed: int = 0, output=None, name: str | None = None, overwrite: bool = False,
@@ -286,8 +287,9 @@ def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: fl
                    output, name, overwrite)
 
 
-def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),), duration_s: float = 2.0,
-            hold_s: float = 0.02, direction: int = 1, tension_sensor_std: float = TENSION_SENSOR_STD,
+def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((DEFAULT_OPERATING_POINT.r1, DEFAULT_OPERATING_POINT.r2),),
+            duration_s: float = 2.0, hold_s: float = 0.02, direction: int = 1,
+            tension_sensor_std: float = TENSION_SENSOR_STD,
             seed: int = 0, output=None, name: str | None = None, overwrite: bool = False,
             progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Start-up from rest with the tension held: the design's raised cosine to its speed after ``hold_s``.
@@ -328,8 +330,9 @@ def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),
                    output, name, overwrite)
 
 
-def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0, tension: float | None = None,
-           duration_s: float = 2.0, tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None,
+def steady(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
+           speed: float = DEFAULT_OPERATING_POINT.speed, tension: float | None = None, duration_s: float = 2.0,
+           tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None,
            name: str | None = None, overwrite: bool = False,
            progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Steady running at ``speed`` [m/s] (tension: the design's reference) from the trimmed point."""
@@ -356,8 +359,9 @@ def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float
                                    lab.plant)
 
 
-def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,
-              tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] | None = None,
+def multisine(lab: Lab, excitation, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
+              speed: float = DEFAULT_OPERATING_POINT.speed, tension: float = DEFAULT_OPERATING_POINT.tension,
+              warmup_s: float = 0.2, gain_scale: tuple[float, float] | None = None,
               tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, output=None, name: str | None = None,
               overwrite: bool = False, progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2 of

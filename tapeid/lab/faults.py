@@ -54,7 +54,7 @@ from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
 from tapeid.lab.measurement import NoiseLevels
 from tapeid.model.effects import build_effects
 from tapeid.model.faults import GuideStiction
-from tapeid.model.parameters import PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.outputs import record
 
@@ -172,7 +172,8 @@ def monitor_events(res: ClosedLoopResult) -> tuple[FaultEvent, ...]:
 
 # --------------------------------------------------------------------------- run time
 
-def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float = 0.013, r2: float = 0.019,
+def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float = DEFAULT_OPERATING_POINT.r1,
+             r2: float = DEFAULT_OPERATING_POINT.r2,
              duration_s: float = 1.2, hold_s: float = 0.02, monitor: MonitorSettings | None = None,
              tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0,
              angles: Sequence[tuple[float, float]] | None = None) -> list[ClosedLoopResult]:
@@ -211,7 +212,8 @@ def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float 
 
 # --------------------------------------------------------------------------- initialisation tests
 
-def init_tests(lab: Lab, fault: str | None = None, *, r1: float = 0.013, r2: float = 0.019,
+def init_tests(lab: Lab, fault: str | None = None, *, r1: float = DEFAULT_OPERATING_POINT.r1,
+               r2: float = DEFAULT_OPERATING_POINT.r2,
                settings: InitTestSettings | None = None, area: float | None = None,
                tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0) -> tuple[InitReport, dict]:
     """Run the three initialisation tests of section V-A open loop on the lab plant.
@@ -266,7 +268,8 @@ def init_tests(lab: Lab, fault: str | None = None, *, r1: float = 0.013, r2: flo
 
 # --------------------------------------------------------------------------- the experiment
 
-def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 0.013, r2: float = 0.019,
+def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = DEFAULT_OPERATING_POINT.r1,
+          r2: float = DEFAULT_OPERATING_POINT.r2,
           duration_s: float = 1.2, seed: int = 0, output=None, dataset_name: str | None = None,
           overwrite: bool = False, progress: Callable[[str], None] | None = None) -> FaultResult:
     """The ``fault`` experiment: initialisation tests, then (if they pass) a start-and-run with the
@@ -305,9 +308,9 @@ def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 
 
 
 def _write(lab: Lab, out: Path, name: str, result: FaultResult, init_record: dict, seed: int, overwrite: bool) -> Path:
-    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests",
-              "r1": result.init.radii[0] if result.init.radii else 0.013,
-              "r2": result.init.radii[1] if result.init.radii else 0.019, "ok": result.init.passed}, init_record)]
+    r1, r2 = result.init.radii or (DEFAULT_OPERATING_POINT.r1, DEFAULT_OPERATING_POINT.r2)
+    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests", "r1": r1, "r2": r2,
+               "ok": result.init.passed}, init_record)]
     if result.run is not None:
         res = result.run
         runs.append(({"file": "run-01.csv", "kind": "fault", "r1": float(res["r1_true"][0]),

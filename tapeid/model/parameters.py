@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
+from types import MappingProxyType
 
 from tapeid.errors import ParameterError
 
@@ -61,6 +62,8 @@ PARAMETER_SPECS: dict[str, ParameterSpec] = {
         ParameterSpec("beta", "N m s/rad", 1.03e-4, 1e-12, 1e3, "viscous friction coefficient"),
     )
 }
+#: The Table II value of every parameter that has one (K has none: it follows from the tape).
+_TABLE_II = MappingProxyType({name: s.default for name, s in PARAMETER_SPECS.items() if s.default is not None})
 
 
 @dataclass(frozen=True)
@@ -93,18 +96,18 @@ class PlantParameters:
         Viscous friction of each motor [N m s/rad].
     """
 
-    density: float = 1607.0
-    modulus: float = 8.29e9
-    thickness: float = 10e-6
-    width: float = 8e-3
-    span: float = 0.33
-    K: float = 8.29e9 * 10e-6 * 8e-3 / 0.33
-    D: float = 2.0
-    r_inner: float = 9.75e-3
-    r_outer: float = 21.2e-3
-    J_m: float = 103.5e-7
-    Kt: float = 24.8e-3
-    beta: float = 1.03e-4
+    density: float = _TABLE_II["density"]
+    modulus: float = _TABLE_II["modulus"]
+    thickness: float = _TABLE_II["thickness"]
+    width: float = _TABLE_II["width"]
+    span: float = _TABLE_II["span"]
+    K: float = _TABLE_II["modulus"] * _TABLE_II["thickness"] * _TABLE_II["width"] / _TABLE_II["span"]
+    D: float = _TABLE_II["D"]
+    r_inner: float = _TABLE_II["r_inner"]
+    r_outer: float = _TABLE_II["r_outer"]
+    J_m: float = _TABLE_II["J_m"]
+    Kt: float = _TABLE_II["Kt"]
+    beta: float = _TABLE_II["beta"]
 
     def __post_init__(self) -> None:
         self._validate("PlantParameters")
@@ -189,7 +192,7 @@ class OperatingPoint:
     The tension must be positive: the linearisation is taken on the taut branch of eq. (9).
     """
 
-    r1: float = 13e-3
+    r1: float = 13e-3  # the paper's Fig. 4 point: r1 = 13 mm, r2 = 19 mm, 5 m/s, 0.28 N
     r2: float = 19e-3
     speed: float = 5.0
     tension: float = 0.28
@@ -206,3 +209,9 @@ class OperatingPoint:
                 "(the tape carries no compression, eq. (9))"
             )
         return self
+
+
+#: The operating point of the paper's measurements (Fig. 4, Table I): r1 = 13 mm, r2 = 19 mm,
+#: 5 m/s, 0.28 N. Every default radius, speed and tension of the commands, the lab and the
+#: report is this one.
+DEFAULT_OPERATING_POINT = OperatingPoint()

@@ -40,7 +40,7 @@ from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
 from tapeid.ident.fit_result import resolve_parameters
 from tapeid.ident.identify import DEFAULT_BAND_HZ
 from tapeid.ident.identify import identify as identify_dataset
-from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
 from tapeid.report.summary import clean_message
 from tapeid.tune.spec import load_spec
 from tapeid.tune.tuner import plant_set_for
@@ -235,12 +235,13 @@ def validate(ctx: Context) -> StageOutput:
         notes.append(f"no noise_injection runs (kinds present: {', '.join(sorted({r.kind for r in ds.runs}))}): "
                      "no frequency response can be estimated from these data")
     opt = ds.operating_point
-    for key, default in (("speed", 5.0), ("tension", 0.28)):
+    for key, default in (("speed", DEFAULT_OPERATING_POINT.speed), ("tension", DEFAULT_OPERATING_POINT.tension)):
         if key not in opt:
             notes.append(f"[operating_point] has no {key!r}; the paper's {default} is assumed")
     basis = runs or ds.runs
     op = OperatingPoint(float(np.mean([r.r1 for r in basis])), float(np.mean([r.r2 for r in basis])),
-                        float(opt.get("speed", 5.0)), float(opt.get("tension", 0.28))
+                        float(opt.get("speed", DEFAULT_OPERATING_POINT.speed)),
+                        float(opt.get("tension", DEFAULT_OPERATING_POINT.tension))
                         ).validated(plant, source=f"{toml} operating point")
     excitation: dict[str, Any] = {}
     if runs:
