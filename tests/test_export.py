@@ -25,7 +25,7 @@ def recorded():
     design = load_design(PAPER_DESIGN)
     lab = Lab.create(design, PAPER_FIG4_EFFECTS)
     r = startup(lab, radii=[(0.013, 0.019)], duration_s=0.6, seed=3).runs[0]
-    x0, u0 = lab._trimmed(0.013, 0.019, 0.0, design.reference.tension_n)
+    x0, u0 = lab.trimmed_state(0.013, 0.019, 0.0, design.reference.tension_n)
     xc0 = lab.closed_loop.runtime.initial_state(u0, 0.013, 0.019, 0.0, 0.0, v_ref=0.0, settled=True)
     meas = np.column_stack([encoder_counts(r["theta1"]), encoder_counts(r["theta2"]), r["T"], r["r1_true"],
                             r["r2_true"]])

@@ -17,7 +17,7 @@ from scipy.signal import cont2discrete
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident import FrequenciesDroppedWarning, FrequencyResponse, estimate_frf, estimate_frf_arrays
-from tapeid.ident.frf import _local_regression
+from tapeid.ident.frf import local_regression
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel
 from tapeid.model.linearize import linearise
 
@@ -216,7 +216,7 @@ def test_vectorised_lpm_equals_an_explicit_per_line_least_squares():
     n_runs, nlines = 4, 40
     x = rng.standard_normal((n_runs, nlines, 2)) + 1j * rng.standard_normal((n_runs, nlines, 2))
     z = rng.standard_normal((n_runs, nlines, 3)) + 1j * rng.standard_normal((n_runs, nlines, 3))
-    g, cov, cond, _, _ = _local_regression(z, x, 3, 2)
+    g, cov, cond, _, _ = local_regression(z, x, 3, 2)
     assert np.all(np.isfinite(cond))
     for k in (0, 2, 3, 20, 36, 39):              # edge windows and interior ones
         g_ref, s2, cov_g = explicit_lpm_line(z, x, k, 3, 2)
@@ -235,7 +235,7 @@ def test_lpm_removes_a_transient_exactly():
     kk = np.arange(n)[None, :, None]
     trans = rng.standard_normal((n_runs, 1, 2)) * (1 + 0.01 * kk + 1e-4 * kk ** 2)
     y = u @ g0.T + trans
-    g, cov, _, _, coh = _local_regression(y, u, 3, 2)
+    g, cov, _, _, coh = local_regression(y, u, 3, 2)
     np.testing.assert_allclose(g, np.broadcast_to(g0, g.shape), atol=1e-9)
     assert np.all(coh > 1 - 1e-12)
 

@@ -33,7 +33,7 @@ from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.report import Settings, Stage, StageOutput, export, index, run_batch
 from tapeid.report.batch import STATE_FILE, discover, ignored_files
-from tapeid.report.html import Page, _tune_section, fmt, render_index, render_report, resolve
+from tapeid.report.html import Page, fmt, render_index, render_report, resolve, tune_section
 from tapeid.report.pdf import render_pdf
 from tapeid.report.pipeline import Context, count, failed_trial_message, q, validate
 from tapeid.report.pipeline import tune as tune_stage
@@ -547,7 +547,7 @@ def test_tune_stage_tunes_the_fitted_plant_and_the_page_shows_its_margins():
     nominal = [m for m in sec["margins"] if m["loop"] == "tension_loop" and m["case"] in ("nominal", "", None)]
     assert nominal and all(m["pm_deg"] >= 45.0 - 0.5 and m["gm_db"] >= 6.0 - 0.1 for m in nominal)
     doc = {"stages": {"tune": sec}}
-    html = _tune_section(Page(doc, "t"), sec, "stages|tune|")
+    html = tune_section(Page(doc, "t"), sec, "stages|tune|")
     assert "Tuned design" in html and f'{sec["crossover_rad_s"]:.4g}' in html
 
 

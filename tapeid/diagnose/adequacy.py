@@ -1,6 +1,6 @@
 """Can the data support a conclusion, and which effects can they test?
 
-A dataset too short, unexcited, saturated or slack is reported as such (`Adequacy.problems`) and
+A dataset too short, unexcited, saturated or slack is reported as such (`DataAdequacy.problems`) and
 not diagnosed. Each library effect needs particular evidence:
 
 * the small-signal effects (delay, lags, torque mismatch, air entrainment) need the measured
@@ -40,7 +40,7 @@ FRF_EFFECTS = ("air_entrainment", "transport_delay", "measurement_delay", "senso
 
 
 @dataclass(frozen=True)
-class Adequacy:
+class DataAdequacy:
     """``problems``: why no conclusion can be drawn (empty when the data are adequate);
     ``testable``/``untestable``: effect -> what the data offer / lack; ``warnings``: caveats."""
 
@@ -87,7 +87,7 @@ def run_problems(dataset, tension: float) -> list[str]:
     return out
 
 
-def assess_adequacy(dataset, ev: Evidence) -> Adequacy:
+def assess_data(dataset, ev: Evidence) -> DataAdequacy:
     """Problems, testable and untestable effects of ``dataset`` given its evidence ``ev``."""
     problems = run_problems(dataset, ev.operating_point.tension)
     bad_runs = bool(problems)
@@ -129,5 +129,5 @@ def assess_adequacy(dataset, ev: Evidence) -> Adequacy:
     order = list(EFFECTS)
     testable = {k: testable[k] for k in order if k in testable}
     untestable = {k: untestable[k] for k in order if k in untestable}
-    return Adequacy(tuple(problems), MappingProxyType(testable), MappingProxyType(untestable), tuple(warnings),
+    return DataAdequacy(tuple(problems), MappingProxyType(testable), MappingProxyType(untestable), tuple(warnings),
                     bad_runs or ev.frf is None and bool(noise))

@@ -16,7 +16,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from tapeid.diagnose.adequacy import Adequacy, assess_adequacy
+from tapeid.diagnose.adequacy import DataAdequacy, assess_data
 from tapeid.diagnose.compare import ModelSpec, assess
 from tapeid.diagnose.evidence import BAND_HZ, Evidence, gather, residual_lines
 from tapeid.diagnose.residual import ResidualTests, residual_tests
@@ -45,7 +45,7 @@ class Diagnosis:
     """The answer for one dataset: adequacy, where, the ranking and the chain."""
 
     dataset: str
-    adequacy: Adequacy
+    adequacy: DataAdequacy
     evidence: Evidence
     gaps: tuple[Gap, ...]
     result: WhichResult | None
@@ -259,7 +259,7 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     ('time', 'tension', 'run-00.csv', 0.18, 'N')
     """
     ev = gather(dataset)
-    adequacy = assess_adequacy(dataset, ev)
+    adequacy = assess_data(dataset, ev)
     if not adequacy.ok:
         # runs that are fine but test no effect (start-up runs only): still say where the model misses
         if adequacy.run_problems:

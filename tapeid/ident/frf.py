@@ -61,7 +61,8 @@ from tapeid.frozen import readonly
 ESTIMATORS = ("direct", "instrumented")
 TRANSIENTS = ("lpm", "none")
 COND_LIMIT = 1e10
-# chi-square quantile with 2 degrees of freedom: P(chi2_2 <= x) = 1 - exp(-x/2).
+#: chi-square quantile with 2 degrees of freedom, P(chi2_2 <= x) = 1 - exp(-x/2): the 95 % circle of a
+#: complex estimate has the radius sqrt(CHI2_2_95 var / 2).
 CHI2_2_95 = -2.0 * math.log(0.05)
 
 
@@ -172,7 +173,8 @@ class FrequencyResponse:
         """Channel names ``"input->output"`` in vec(G) order (column-stacked)."""
         return tuple(self._index)
 
-    def _loc(self, name: str) -> tuple[int, int]:
+    def channel_index(self, name: str) -> tuple[int, int]:
+        """``(output, input)`` indices of channel ``name`` (e.g. ``"u1->T"``) in the response arrays."""
         try:
             return self._index[name]
         except KeyError:
@@ -181,12 +183,12 @@ class FrequencyResponse:
 
     def channel(self, name: str) -> np.ndarray:
         """Complex response of channel `name` (e.g. ``"u1->T"``), shape (nf,)."""
-        o, i = self._loc(name)
+        o, i = self.channel_index(name)
         return self.response[:, o, i]
 
     def variance(self, name: str) -> np.ndarray:
         """E|dG|^2 of channel `name`, (output unit / input unit)^2, shape (nf,)."""
-        o, i = self._loc(name)
+        o, i = self.channel_index(name)
         j = i * len(self.outputs) + o
         return np.maximum(self.covariance[:, j, j].real, 0.0)
 
@@ -379,7 +381,7 @@ def _inverse_and_condition(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ainv, np.where(bad, np.inf, cond)
 
 
-def _local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int | None):
+def local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int | None):
     """Regress the DFT lines of z on those of x, combining runs, with optional LPM.
 
     Parameters
@@ -587,12 +589,12 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
     n_out = yf.shape[2]
     if estimator == "direct":
         # eq. (31): G = Phi Psi^H (Psi Psi^H)^-1, as a (local-polynomial) least-squares fit
-        g, cov, cond_full, a00, coh = _local_regression(yf, uf, half_width, reg_order)
+        g, cov, cond_full, a00, coh = local_regression(yf, uf, half_width, reg_order)
         cond = _cond(a00)
     else:
         df = np.fft.rfft(d, axis=1)[:, 1:nlines + 1]
         zf = np.concatenate((yf, uf), axis=2)                    # joint [y; u] against d
-        gzd, covzd, cond_full, a00, coh_z = _local_regression(zf, df, half_width, reg_order)
+        gzd, covzd, cond_full, a00, coh_z = local_regression(zf, df, half_width, reg_order)
         gyd, gud = gzd[:, :n_out], gzd[:, n_out:]
         # U D^H in the local sense = G_ud (D D^H); D D^H = conj(A_00)
         cond = _cond(gud @ a00.conj())
@@ -735,13 +737,13 @@ class PeriodicAnalysis:
     def distortion_variance(self, name: str) -> np.ndarray:
         """The stochastic nonlinear distortion's part of the variance of channel ``name`` of the BLA:
         total minus noise, at least 0 (zero with a single realisation)."""
-        o, i = self.frf._loc(name)
+        o, i = self.frf.channel_index(name)
         j = i * len(self.frf.outputs) + o
         return np.maximum(self.frf.covariance[:, j, j].real - self.noise_covariance[:, j, j].real, 0.0)
 
     def noise_variance(self, name: str) -> np.ndarray:
         """The noise part of the variance of channel ``name`` of the BLA."""
-        o, i = self.frf._loc(name)
+        o, i = self.frf.channel_index(name)
         j = i * len(self.frf.outputs) + o
         return np.maximum(self.noise_covariance[:, j, j].real, 0.0)
 

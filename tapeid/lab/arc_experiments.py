@@ -111,7 +111,7 @@ def steady_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2: 
     tension = lab.design.reference.tension_n if tension is None else tension
     check_radii_range(lab.plant, r1, r2, speed, duration_s)
     n = int(round(duration_s / cl.dt))
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, (1.0, 1.0))
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, (1.0, 1.0))
     _, noise = NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), 1, n)
     out = []
     for a in arcs:  # one call per setting (`ClosedLoop.run` tiles distinct q across samples)
@@ -161,7 +161,7 @@ def startup_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2:
     speed = direction * ref.speed_m_s
     check_radii_range(lab.plant, r1, r2, speed, duration_s)
     n = int(round(duration_s / cl.dt))
-    x0, u0 = lab._trimmed(r1, r2, 0.0, ref.tension_n)
+    x0, u0 = lab.trimmed_state(r1, r2, 0.0, ref.tension_n)
     xc0 = cl.runtime.initial_state(u0, r1, r2, 0.0, 0.0, v_ref=0.0, settled=True)
     _, noise = NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), 1, n)
     v_ref = raised_cosine(np.arange(n) * cl.dt, speed, ref.rise_time_s, hold_s)[None]

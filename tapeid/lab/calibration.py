@@ -26,7 +26,7 @@ about 45 deg), gain margin 7 dB, peak sensitivity 5.6 dB, and the start-up meets
 from __future__ import annotations
 
 from tapeid.control.design import ControllerDesign
-from tapeid.control.loops import SensorGainChoice, tension_sensor_gain_for_crossover
+from tapeid.control.loops import PAPER_TENSION_CROSSOVER_RAD_S, SensorGainChoice, tension_sensor_gain_for_crossover
 from tapeid.model.linearize import decoupling_matrix
 from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
@@ -46,8 +46,6 @@ ARC_ECCENTRICITY = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
 PAPER_ARC_EFFECTS: tuple[str, ...] = (*PAPER_FIG4_EFFECTS, ARC_ECCENTRICITY)
 #: The operating point of Fig. 4: r1 = 13 mm, r2 = 19 mm, 5 m/s, 0.28 N.
 PAPER_FIG4_OPERATING_POINT = DEFAULT_OPERATING_POINT
-#: The paper's tension-loop crossover [rad/s] (section III-B).
-PAPER_TENSION_CROSSOVER_RAD_S = 113.0
 
 
 def calibrated_sensor_gain(design: ControllerDesign, plant: PlantParameters | None = None,

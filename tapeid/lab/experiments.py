@@ -151,11 +151,14 @@ class Lab:
         }
 
     # ------------------------------------------------------------------ helpers
-    def _trimmed(self, r1: float, r2: float, speed: float, tension: float):
+    def trimmed_state(self, r1: float, r2: float, speed: float, tension: float):
+        """``(x0, u0)``: the plant's state and inputs in equilibrium at radii [m], speed [m/s], tension [N]."""
         return self.closed_loop.trim(OperatingPoint(r1, r2, speed, tension))
 
-    def _start_running(self, r1, r2, speed, tension, gain_scale):
-        x0, u0 = self._trimmed(r1, r2, speed, tension)
+    def running_state(self, r1: float, r2: float, speed: float, tension: float, gain_scale: tuple[float, float]):
+        """``(x0, u0, xc0)``: the plant trimmed at the operating point and the controller settled there
+        (loop gains scaled by ``gain_scale``), so that a run starts in steady running."""
+        x0, u0 = self.trimmed_state(r1, r2, speed, tension)
         xc0 = self.closed_loop.runtime.initial_state(u0, r1, r2, speed / r1, speed / r2, v_ref=speed,
                                                       settled=True, gain_scale=gain_scale)
         return x0, u0, xc0
@@ -255,7 +258,7 @@ def noise_injection(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: flo
     skip = int(round(warmup_s / cl.dt))
     n = skip + samples
     check_radii_range(lab.plant, r1, r2, speed, n * cl.dt)
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, gain_scale)
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, gain_scale)
     q = cl.runtime.parameters(r1, r2, gain_scale)
     unit = NoiseLevels(tension_sensor_std, 1.0)
     d_unit, n_sensor = unit.draw(np.random.default_rng(seed), runs, n)
@@ -310,7 +313,7 @@ def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((DEFAULT_OPERAT
     x0s, u0s, xc0s, qs = [], [], [], []
     for r1, r2 in radii:
         check_radii_range(lab.plant, r1, r2, speed, duration_s)
-        x0, u0 = lab._trimmed(r1, r2, 0.0, ref.tension_n)
+        x0, u0 = lab.trimmed_state(r1, r2, 0.0, ref.tension_n)
         x0s.append(x0)
         u0s.append(u0)
         xc0s.append(cl.runtime.initial_state(u0, r1, r2, 0.0, 0.0, v_ref=0.0, settled=True))
@@ -342,7 +345,7 @@ def steady(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFA
     seed = _check_int("seed", seed, 0, 2**63 - 1)
     n = int(round(duration_s / cl.dt))
     check_radii_range(lab.plant, r1, r2, speed, duration_s)
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, (1.0, 1.0))
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, (1.0, 1.0))
     noise = NoiseLevels(tension_sensor_std, 0.0)
     _, n_sensor = noise.draw(np.random.default_rng(seed), 1, n)
     _progress(progress, f"steady: {duration_s:g} s at {speed:g} m/s")
@@ -382,7 +385,7 @@ def multisine(lab: Lab, excitation, *, r1: float = DEFAULT_OPERATING_POINT.r1, r
     n_log = excitation.periods * excitation.period
     n = skip + n_log
     check_radii_range(lab.plant, r1, r2, speed, n * cl.dt)
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, gain_scale)
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, gain_scale)
     q = cl.runtime.parameters(r1, r2, gain_scale)
     runs = excitation.runs
     _, n_sensor = NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), runs, n)

@@ -190,7 +190,7 @@ def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float 
     k = len(faults)
     if k == 0:
         raise ParameterError("run_time needs at least one run")
-    x0, u0 = lab._trimmed(r1, r2, 0.0, ref.tension_n)
+    x0, u0 = lab.trimmed_state(r1, r2, 0.0, ref.tension_n)
     angles = [(0.0, 0.0)] * k if angles is None else [tuple(map(float, a)) for a in angles]
     if len(angles) != k:
         raise ParameterError(f"{len(angles)} start angles for {k} runs")
@@ -250,7 +250,7 @@ def init_tests(lab: Lab, fault: str | None = None, *, r1: float = DEFAULT_OPERAT
     u_plant = u.copy()
     if fault == "amplifier_failure":
         u_plant[:, 0] = 0.0
-    x0, _ = lab._trimmed(r1, r2, 0.0, INIT_TENSION_N)
+    x0, _ = lab.trimmed_state(r1, r2, 0.0, INIT_TENSION_N)
     sim = cl.sim.simulate(x0, u_plant, p)
     T = sim.y[:, 1] + NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), 1, n)[1][0]
     if fault == "sensor_offset":

@@ -179,7 +179,7 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
         p.add("<h2>Tuned controller</h2>")
         tuned = st.get("tune")
         if tuned and tuned.get("available") is not False:
-            p.add(_tune_section(p, tuned, "stages|tune|"))
+            p.add(tune_section(p, tuned, "stages|tune|"))
         else:
             p.add(_optional_section(tuned))
     p.add("<h2>Warnings</h2>")
@@ -328,7 +328,7 @@ def _residual_tests(p: Page, tests: Mapping[str, Any], b: str) -> str:
     return head + _table(["model", "channel", "independence from the injection", "whiteness"], rows) + tail
 
 
-def _tune_section(p: Page, t: Mapping[str, Any], b: str) -> str:
+def tune_section(p: Page, t: Mapping[str, Any], b: str) -> str:
     """Margins of the starting and the tuned design per loop, radius and schedule case."""
     out = [f"<p>IPOPT {esc(t['solver_status'])}, {p.num(b + 'iterations')} iterations, "
            f"{p.num(b + 'elapsed_s')} s; closed loops {'stable' if t['stable'] else 'UNSTABLE'} at every radius. "

@@ -38,6 +38,7 @@ from tapeid.diagnose import diagnose as diagnose_dataset
 from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
 from tapeid.ident.fit_result import resolve_parameters
+from tapeid.ident.frf import CHI2_2_95
 from tapeid.ident.identify import DEFAULT_BAND_HZ
 from tapeid.ident.identify import identify as identify_dataset
 from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
@@ -49,8 +50,6 @@ from tapeid.tune.tuner import tune as tune_design
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")
 FORMATS = ("html", "pdf", "json")
-#: chi-square(2) 95% quantile: the radius of the 95% circle of a complex estimate is sqrt(q var / 2).
-CHI2_2_95 = -2.0 * math.log(0.05)
 
 
 class StageUnavailable(TapeidError):
@@ -367,7 +366,7 @@ def identify(ctx: Context) -> StageOutput:
     g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
     residuals = {}
     for ch in band.channels:
-        o, i = band._loc(ch)
+        o, i = band.channel_index(ch)
         r = g_model[:, o, i] - band.channel(ch)
         var = np.maximum(band.variance(ch), 1e-300)
         inside = np.abs(r) <= np.sqrt(CHI2_2_95 * var / 2.0)
@@ -423,7 +422,7 @@ def _residual_figure(frf, g_model):
     fig = Figure(figsize=(6.5, 3.0), layout="constrained")
     ax = fig.subplots()
     for ch in frf.channels:
-        o, i = frf._loc(ch)
+        o, i = frf.channel_index(ch)
         rho = np.sqrt(CHI2_2_95 * np.maximum(frf.variance(ch), 1e-300) / 2.0)
         ax.semilogx(frf.freqs_hz, np.abs(g_model[:, o, i] - frf.channel(ch)) / rho, lw=0.9, label=ch)
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="95% radius")
