@@ -8,6 +8,7 @@ index that merges runs. Item 4 is tests/test_readme.py, item 7 tests/test_fuzz.p
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import os
 import shutil
@@ -35,13 +36,14 @@ def no_compute(monkeypatch):
 
     import tapeid.diagnose
     import tapeid.diagnose.blindcheck
-    import tapeid.ident.identify
     import tapeid.lab.experiments
     import tapeid.lab.faults
     import tapeid.report.batch
     import tapeid.tune.tuner
 
-    for mod, name in ((tapeid.ident.identify, "identify"), (tapeid.diagnose, "diagnose"),
+    # the module, where the command looks the job up (tapeid.ident.identify is the function itself)
+    identify_module = importlib.import_module("tapeid.ident.identify")
+    for mod, name in ((identify_module, "identify"), (tapeid.diagnose, "diagnose"),
                       (tapeid.diagnose.blindcheck, "run_blindcheck"), (tapeid.tune.tuner, "tune"),
                       (tapeid.tune.tuner, "plant_set_for"), (tapeid.report.batch, "process_item"),
                       (tapeid.lab.experiments, "startup"), (tapeid.lab.experiments, "noise_injection"),

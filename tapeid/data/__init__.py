@@ -10,14 +10,9 @@ from tapeid.data.dataset import (
     load_dataset,
     write_dataset,
 )
+from tapeid.data.matlab import has_mat_table, load_mat_dataset
 
 __all__ = [
-    "FORMAT",
-    "KINDS",
-    "OPTIONAL_COLUMNS",
-    "REQUIRED_COLUMNS",
-    "Dataset",
-    "Run",
-    "load_dataset",
-    "write_dataset",
+    "Dataset", "FORMAT", "KINDS", "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "Run", "has_mat_table", "load_dataset",
+    "load_mat_dataset", "write_dataset",
 ]

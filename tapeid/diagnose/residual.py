@@ -38,7 +38,7 @@ import numpy as np
 
 from tapeid.diagnose.compare import ModelSpec
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.residuals import ALPHA, LAGS, ResidualTest, independence, whiteness
+from tapeid.ident.residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, independence, whiteness
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint
 from tapeid.model.simulate import Simulator
@@ -148,8 +148,8 @@ def replay_residuals(spec: ModelSpec, runs, fs: float) -> tuple[list[np.ndarray]
     return res_T, res_V
 
 
-def residual_tests(spec: ModelSpec, dataset, fs: float, label: str, lags: int = LAGS,
-                   alpha: float = ALPHA) -> ResidualTests:
+def residual_tests(spec: ModelSpec, dataset, fs: float, label: str, lags: int = RESIDUAL_LAGS,
+                   alpha: float = RESIDUAL_ALPHA) -> ResidualTests:
     """Whiteness and independence tests of ``spec`` per channel on the noise-injection runs."""
     runs = [r for r in dataset.runs_of_kind("noise_injection") if r.has_excitation]
     if not runs:

@@ -1,34 +1,80 @@
 """Identification: the MIMO frequency response (Appendix B), the fitting engine and the identification job.
 
-The job is `tapeid.ident.identify.identify` (a dataset in; the FRF, the fitted plant with its
-structure, adequacy and standard errors out; the module and the function share a name, so the
-function is not re-exported here, where it would hide its module); `FrequencyResponse`/
-`estimate_frf` are the nonparametric estimate; the fitting engine (`engine_problem`, `Selector`)
-is what `identify` and the diagnosis fit with.
+`identify` is the job (a dataset in; the FRF, the fitted plant with its structure, adequacy and
+standard errors out, as an `Identification`). The function carries the name of its module,
+``tapeid.ident.identify``, and hides it as an attribute of this package: import the function from
+here (``from tapeid.ident import identify``) and the module's other names by their full path
+(``from tapeid.ident.identify import DEFAULT_BAND_HZ``), never ``tapeid.ident.identify`` as a module
+object. `FrequencyResponse`/`estimate_frf` are the nonparametric estimate; the fitting engine
+(`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with; `FrequencyDomainFit`
+and `TimeDomainFit` fit a chosen parameter list; `design_multisine` plans an excitation.
 """
 
-from tapeid.ident.engine import EngineProblem, engine_problem
-from tapeid.ident.fit_result import FitResult
+from tapeid.ident.engine import (
+    SLOTS,
+    EngineProblem,
+    ProblemData,
+    Solution,
+    effect_value,
+    engine_problem,
+    neutral_value,
+    plant_model_of,
+)
+from tapeid.ident.excitation import MultisineDesign, design_multisine, load_excitation, plant_model_for_effects
+from tapeid.ident.features import Resonance, frf_resonance, resonance
+from tapeid.ident.fit_frequency import FrequencyDomainFit, inverse_fisher, whitening
+from tapeid.ident.fit_result import (
+    PARAMETER_ALIASES,
+    TENSION_GAIN,
+    FitParameter,
+    FitResult,
+    alias_series_response,
+    resolve_parameters,
+    response_mode,
+    tension_mode,
+)
+from tapeid.ident.fit_time import TimeDomainFit, TimeRecords
 from tapeid.ident.frf import (
+    CHI2_2_95,
     FrequenciesDroppedWarning,
     FrequencyResponse,
+    analyze_multisine,
+    analyze_periodic,
+    detect_transient,
     estimate_frf,
     estimate_frf_arrays,
+    local_regression,
 )
-from tapeid.ident.identify import Identification, write_identification
-from tapeid.ident.selection import Adequacy, Selector, Trial
+from tapeid.ident.identify import (
+    DEFAULT_BAND_HZ,
+    Identification,
+    identify,
+    leave_one_out,
+    operating_point_of,
+    slots_of,
+    write_identification,
+)
+from tapeid.ident.residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, autocorrelation, independence, whiteness
+from tapeid.ident.selection import (
+    ADEQUACY_SIGMAS,
+    CANDIDATE_SLOTS,
+    COVARIANCE_FACTOR,
+    Adequacy,
+    SelectionResult,
+    Selector,
+    Trial,
+    assess_adequacy,
+)
 
 __all__ = [
-    "Adequacy",
-    "EngineProblem",
-    "FitResult",
-    "FrequenciesDroppedWarning",
-    "FrequencyResponse",
-    "Identification",
-    "Selector",
-    "Trial",
-    "engine_problem",
-    "estimate_frf",
-    "estimate_frf_arrays",
-    "write_identification",
+    "ADEQUACY_SIGMAS", "Adequacy", "CANDIDATE_SLOTS", "CHI2_2_95", "COVARIANCE_FACTOR", "DEFAULT_BAND_HZ",
+    "EngineProblem", "FitParameter", "FitResult", "FrequenciesDroppedWarning", "FrequencyDomainFit",
+    "FrequencyResponse", "Identification", "MultisineDesign", "PARAMETER_ALIASES", "ProblemData", "RESIDUAL_ALPHA",
+    "RESIDUAL_LAGS", "ResidualTest", "Resonance", "SLOTS", "SelectionResult", "Selector", "Solution", "TENSION_GAIN",
+    "TimeDomainFit", "TimeRecords", "Trial", "alias_series_response", "analyze_multisine", "analyze_periodic",
+    "assess_adequacy", "autocorrelation", "design_multisine", "detect_transient", "effect_value", "engine_problem",
+    "estimate_frf", "estimate_frf_arrays", "frf_resonance", "identify", "independence", "inverse_fisher",
+    "leave_one_out", "load_excitation", "local_regression", "neutral_value", "operating_point_of",
+    "plant_model_for_effects", "plant_model_of", "resolve_parameters", "resonance", "response_mode", "slots_of",
+    "tension_mode", "whiteness", "whitening", "write_identification",
 ]

@@ -33,9 +33,9 @@ from scipy.linalg import pinvh, toeplitz
 from tapeid.errors import ParameterError
 
 #: Number of lags tested (MATLAB ``resid``'s default).
-LAGS = 25
+RESIDUAL_LAGS = 25
 #: Level of the tests: a test fails when its p-value is below it.
-ALPHA = 0.01
+RESIDUAL_ALPHA = 0.01
 
 
 @dataclass(frozen=True)
@@ -97,14 +97,14 @@ def _lagged(a: Sequence[np.ndarray], b: Sequence[np.ndarray], lags: np.ndarray) 
     return out
 
 
-def autocorrelation(e, lags: int = LAGS) -> np.ndarray:
+def autocorrelation(e, lags: int = RESIDUAL_LAGS) -> np.ndarray:
     """rho_e(k), k = 0..``lags``, pooled over the records of ``e``."""
     recs = _records(e, "residual")
     r = _lagged(recs, recs, np.arange(lags + 1))
     return r / r[0]
 
 
-def whiteness(e, lags: int = LAGS, alpha: float = ALPHA) -> ResidualTest:
+def whiteness(e, lags: int = RESIDUAL_LAGS, alpha: float = RESIDUAL_ALPHA) -> ResidualTest:
     """Ljung-Box test that the residual ``e`` (one record or a list) is white (module doc)."""
     recs = _records(e, "residual")
     _check(lags, alpha, min(len(r) for r in recs))
@@ -116,7 +116,7 @@ def whiteness(e, lags: int = LAGS, alpha: float = ALPHA) -> ResidualTest:
                         tuple(map(float, rho)))
 
 
-def independence(e, u, lags: int = LAGS, alpha: float = ALPHA) -> ResidualTest:
+def independence(e, u, lags: int = RESIDUAL_LAGS, alpha: float = RESIDUAL_ALPHA) -> ResidualTest:
     """Test that the residual ``e`` is independent of the input ``u`` at lags -M..M (module doc)."""
     es, us = _records(e, "residual"), _records(u, "input")
     if len(es) != len(us) or any(len(a) != len(b) for a, b in zip(es, us)):
@@ -147,4 +147,4 @@ def independence(e, u, lags: int = LAGS, alpha: float = ALPHA) -> ResidualTest:
                         tuple(int(t) for t in taus), tuple(map(float, rho)))
 
 
-__all__ = ["ALPHA", "LAGS", "ResidualTest", "autocorrelation", "independence", "whiteness"]
+__all__ = ["RESIDUAL_ALPHA", "RESIDUAL_LAGS", "ResidualTest", "autocorrelation", "independence", "whiteness"]

@@ -1,11 +1,69 @@
 """The virtual lab: the paper's controller closing the loop on the one transport model, with the
-unmodelled effects and measurement realism, running the paper's experiments into datasets."""
+unmodelled effects and measurement realism, running the paper's experiments into datasets.
 
+`Lab` is the closed loop on a plant (``Lab.create(design, effects)``); the experiments
+(`noise_injection`, `startup`, `steady`, `multisine`, ARC's `arc_steady`, the faults' `fault`)
+run on it. `PAPER_FIG4_EFFECTS` is the calibrated plant of the paper's Fig. 4.
+"""
+
+from tapeid.lab.arc_experiments import (
+    Ripple,
+    RippleReduction,
+    arc_steady,
+    automatic,
+    convergent_gains,
+    reduction,
+    ripple,
+    startup_runs,
+    steady_runs,
+)
+from tapeid.lab.arc_setting import (
+    PhaseSearch,
+    PhaseTrial,
+    line_growth_rate,
+    parse_arc,
+    search_arc_phase,
+    search_arc_phases,
+    searched_arc,
+)
+from tapeid.lab.calibration import (
+    PAPER_ARC_EFFECTS,
+    PAPER_FIG4_EFFECTS,
+    PAPER_FIG4_OPERATING_POINT,
+    calibrated_sensor_gain,
+)
 from tapeid.lab.closedloop import LOG_NAMES, ClosedLoop, ClosedLoopResult
-from tapeid.lab.experiments import EXPERIMENTS, ExperimentResult, Lab, noise_injection, startup, steady
+from tapeid.lab.experiments import (
+    EXPERIMENTS,
+    ExperimentResult,
+    Lab,
+    describe_plant,
+    lab_plant_model,
+    multisine,
+    noise_injection,
+    startup,
+    stderr_progress,
+    steady,
+)
+from tapeid.lab.faults import (
+    FAULTS,
+    FaultEvent,
+    FaultResult,
+    check_fault,
+    fault,
+    fault_lab,
+    init_tests,
+    monitor_events,
+    run_time,
+)
 from tapeid.lab.measurement import OVER_TENSION_N, NoiseLevels, TapeEvent, encoder_counts, tape_events
 
 __all__ = [
-    "ClosedLoop", "ClosedLoopResult", "EXPERIMENTS", "ExperimentResult", "LOG_NAMES", "Lab", "NoiseLevels",
-    "OVER_TENSION_N", "TapeEvent", "encoder_counts", "noise_injection", "startup", "steady", "tape_events",
+    "ClosedLoop", "ClosedLoopResult", "EXPERIMENTS", "ExperimentResult", "FAULTS", "FaultEvent", "FaultResult",
+    "LOG_NAMES", "Lab", "NoiseLevels", "OVER_TENSION_N", "PAPER_ARC_EFFECTS", "PAPER_FIG4_EFFECTS",
+    "PAPER_FIG4_OPERATING_POINT", "PhaseSearch", "PhaseTrial", "Ripple", "RippleReduction", "TapeEvent", "arc_steady",
+    "automatic", "calibrated_sensor_gain", "check_fault", "convergent_gains", "describe_plant", "encoder_counts",
+    "fault", "fault_lab", "init_tests", "lab_plant_model", "line_growth_rate", "monitor_events", "multisine",
+    "noise_injection", "parse_arc", "reduction", "ripple", "run_time", "search_arc_phase", "search_arc_phases",
+    "searched_arc", "startup", "startup_runs", "stderr_progress", "steady", "steady_runs", "tape_events",
 ]

@@ -1,9 +1,31 @@
 """The one CasADi model of the transport and what is built directly from it.
 
 Data flow: `PlantParameters` + effects -> `TransportModel` (CasADi functions) -> `linearise` /
-`Simulator`.
+`Simulator` / `PlantModel` (the fitted plant as the sampled data see it). `DEFAULT_OPERATING_POINT`
+is the paper's operating point, the default of every command, experiment and report.
 """
 
+from types import MappingProxyType
+
+from tapeid.lazy import first_use
+
+from tapeid.model.codegen import compiled
+from tapeid.model.effects import (
+    EFFECTS,
+    EffectRow,
+    LibraryEffect,
+    ReelEccentricity,
+    air_compliance_steady,
+    air_reference_K_eff,
+    air_spring_constant,
+    build_effects,
+    describe_effects,
+    make_effects,
+    min_substeps,
+    parse_effect_option,
+    reported_parameters,
+)
+from tapeid.model.faults import GuideStiction
 from tapeid.model.linearize import (
     LinearModel,
     closed_form_reduced,
@@ -13,7 +35,13 @@ from tapeid.model.linearize import (
     transfer_matrix,
     trim,
 )
-from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, ParameterSpec, PlantParameters
+from tapeid.model.parameters import (
+    DEFAULT_OPERATING_POINT,
+    PARAMETER_SPECS,
+    OperatingPoint,
+    ParameterSpec,
+    PlantParameters,
+)
 from tapeid.model.physics import (
     INPUT_NAMES,
     NOMINAL_PARAMETERS,
@@ -24,12 +52,28 @@ from tapeid.model.physics import (
     EffectParameter,
     TransportModel,
 )
-from tapeid.model.simulate import SimulationResult, Simulator, simulate_reference
+from tapeid.model.simulate import SimulationResult, Simulator, rk4, simulate_reference
+
+#: The names of the modules that need scipy (linalg, optimize), loaded on their first use so that
+#: the light uses of the model (its parameters, effects and the CasADi functions) do not pay for it.
+_ON_FIRST_USE = MappingProxyType({
+    "PlantModel": "plant_model", "output_reaching_states": "plant_model",
+    "balancing": "sampled", "reference_response": "sampled", "response_on_grid": "sampled",
+    "response_polynomials": "sampled", "sampled_response": "sampled", "squarings_for": "sampled",
+    "ChannelAtMode": "summary", "ModelSummary": "summary", "describe": "summary", "tension_pole": "summary",
+    "simulated_frequency_response": "sweep",
+})
+
+__getattr__ = first_use(__name__, _ON_FIRST_USE)
 
 __all__ = [
-    "BuildContext", "Effect", "EffectParameter", "INPUT_NAMES", "LinearModel", "NOMINAL_PARAMETERS",
-    "OUTPUT_NAMES", "OperatingPoint", "PARAMETER_SPECS", "ParameterSpec", "PlantParameters",
-    "STATE_NAMES", "SimulationResult", "Simulator", "TransportModel", "closed_form_reduced",
-    "decoupling_matrix", "linearise", "reduce_to_paper_state", "simulate_reference",
-    "transfer_matrix", "trim",
+    "BuildContext", "ChannelAtMode", "DEFAULT_OPERATING_POINT", "EFFECTS", "Effect", "EffectParameter", "EffectRow",
+    "GuideStiction", "INPUT_NAMES", "LibraryEffect", "LinearModel", "ModelSummary", "NOMINAL_PARAMETERS",
+    "OUTPUT_NAMES", "OperatingPoint", "PARAMETER_SPECS", "ParameterSpec", "PlantModel", "PlantParameters",
+    "ReelEccentricity", "STATE_NAMES", "SimulationResult", "Simulator", "TransportModel", "air_compliance_steady",
+    "air_reference_K_eff", "air_spring_constant", "balancing", "build_effects", "closed_form_reduced", "compiled",
+    "decoupling_matrix", "describe", "describe_effects", "linearise", "make_effects", "min_substeps",
+    "output_reaching_states", "parse_effect_option", "reduce_to_paper_state", "reference_response",
+    "reported_parameters", "response_on_grid", "response_polynomials", "rk4", "sampled_response", "simulate_reference",
+    "simulated_frequency_response", "squarings_for", "tension_pole", "transfer_matrix", "trim",
 ]

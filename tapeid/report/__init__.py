@@ -1,14 +1,44 @@
-"""Batch identification reports (issue 7): datasets in, self-contained HTML/PDF/JSON reports out.
+"""Batch identification reports: datasets in, self-contained HTML/PDF/JSON reports out.
 
-Layers: `pipeline` (per-dataset stages returning JSON-able sections), `summary` (the verdict every
-file shows first: plant, gap, data quality, failed fits, next step), `export` (fitted model and
-FRF in interoperable formats), `html` / `pdf` / `index` (documents rendered from report.json),
-`atomic` (temp file + rename), `progress` (terminal bars or log lines) and `batch` (discovery,
-content hash, skip/force/resume, process pool or Dask cluster, failure capture).
+`run_batch` is the job (dataset folders in, one report folder each and an index out); `run_pipeline`
+reports one dataset. Layers: the pipeline (per-dataset stages returning JSON-able sections), the
+summary (the verdict every file shows first: plant, gap, data quality, failed fits, next step),
+the exports (fitted model and FRF in interoperable formats), the HTML, PDF and index documents
+rendered from report.json, the progress display (terminal bars or log lines) and the batch
+(discovery, content hash, skip/force/resume, process pool or Dask cluster, failure capture).
 """
 
-from tapeid.report.batch import BatchResult, discover, run_batch
-from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, StageOutput, StageUnavailable, run_pipeline
+from tapeid.report.batch import (
+    STATE_FILE,
+    BatchResult,
+    check_band,
+    check_outputs,
+    check_settings,
+    discover,
+    ignored_files,
+    run_batch,
+)
+from tapeid.report.html import render_index, render_report
+from tapeid.report.pdf import render_pdf
+from tapeid.report.pipeline import (
+    DEFAULT_STAGES,
+    Context,
+    PipelineResult,
+    Settings,
+    Stage,
+    StageOutput,
+    StageUnavailable,
+    failed_trial_message,
+    run_pipeline,
+    validate,
+)
+from tapeid.report.progress import Progress
+from tapeid.report.summary import build_summary, summary_text
+from tapeid.report.writer import with_summary, write_report
 
-__all__ = ["BatchResult", "DEFAULT_STAGES", "Settings", "Stage", "StageOutput", "StageUnavailable",
-           "discover", "run_batch", "run_pipeline"]
+__all__ = [
+    "BatchResult", "Context", "DEFAULT_STAGES", "PipelineResult", "Progress", "STATE_FILE", "Settings", "Stage",
+    "StageOutput", "StageUnavailable", "build_summary", "check_band", "check_outputs", "check_settings", "discover",
+    "failed_trial_message", "ignored_files", "render_index", "render_pdf", "render_report", "run_batch", "run_pipeline",
+    "summary_text", "validate", "with_summary", "write_report",
+]

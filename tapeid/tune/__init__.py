@@ -1,8 +1,52 @@
-"""Controller auto-tuning (issue 5): the paper's loop structure re-tuned against margin goals.
+"""Controller auto-tuning: the paper's loop structure re-tuned against margin goals.
 
-Layers, bottom to top: `spec` (tuning specs as TOML), `structure` (tunable parameters of a
-design), `plant` (the fitted plant at several reel radii, sampled with its delay), `loopresp`
-(loop responses with one loop broken and the other closed, eq. (21)), `verify` (margins
-independent of the optimisers), `nlp` (CasADi/IPOPT), `convex` (cvxpy/Clarabel) and `tuner`
-(the whole run, `tune` -> `TuneResult`).
+`tune` is the run (a `TuneSpec` and a `PlantSet` in, a `TuneResult` out): ``spec = load_spec(path)``,
+``plants = plant_set_for(spec, load_fit(fit_json))``, ``tune(spec, plants)``. Layers, bottom to
+top: the spec (tuning specs as TOML), the tunable structure of a design, the plant set (the fitted
+plant at several reel radii, sampled with its delay), the loop responses (one loop broken and the
+other closed, eq. (21)), `verify` (margins independent of the optimisers), the NLP (CasADi/IPOPT),
+the convex start (cvxpy/Clarabel) and the tuner.
 """
+
+from tapeid.tune.convex import ConvexResult, GainFloorConflict, convex_tune
+from tapeid.tune.nlp import NLPSolution, TuningNLP, margin_disc
+from tapeid.tune.plant import PlantSet, RadiusPlant, build_plant_set, load_fit, radii_for
+from tapeid.tune.spec import (
+    OBJECTIVES,
+    POSITIONS,
+    LoopGoals,
+    PlantCase,
+    RadiusCase,
+    TuneSpec,
+    load_spec,
+    spec_from_dict,
+)
+from tapeid.tune.structure import TunableParameter, apply, current_value
+from tapeid.tune.tuner import (
+    InfeasibleSpecError,
+    TuneResult,
+    consistent_start,
+    detuned_starts,
+    objective_crossover,
+    plant_set_for,
+    tune,
+    velocity_in_range,
+)
+from tapeid.tune.verify import (
+    RadiusMargins,
+    Verification,
+    loop_functions,
+    max_pole_radius,
+    radius_margins,
+    reference_margins,
+    verify,
+)
+
+__all__ = [
+    "ConvexResult", "GainFloorConflict", "InfeasibleSpecError", "LoopGoals", "NLPSolution", "OBJECTIVES", "POSITIONS",
+    "PlantCase", "PlantSet", "RadiusCase", "RadiusMargins", "RadiusPlant", "TunableParameter", "TuneResult", "TuneSpec",
+    "TuningNLP", "Verification", "apply", "build_plant_set", "consistent_start", "convex_tune", "current_value",
+    "detuned_starts", "load_fit", "load_spec", "loop_functions", "margin_disc", "max_pole_radius",
+    "objective_crossover", "plant_set_for", "radii_for", "radius_margins", "reference_margins", "spec_from_dict",
+    "tune", "velocity_in_range", "verify",
+]
