@@ -8,6 +8,7 @@ report`` exits with the number of failed datasets: none of the shipped ones fail
 environment first (``python3 -m venv .venv && ... pip install . &&``): the test runs them in the
 environment it runs in, from the first ``tapeid`` on; the second Quickstart line is ``pytest``, this
 very suite, and is not run from inside itself (``.ci/run`` runs it, tests/test_setup.py checks that).
+The Python blocks of the section "The Python API" run last, each as one script in the same folder.
 
 Lines that compute for long (identify, tune, diagnose, blind check, report) are marked ``slow``:
 ``pytest -m "not slow" tests/test_readme.py`` runs the rest in about a minute.
@@ -27,6 +28,8 @@ from conftest import ROOT
 
 #: Lines that compute for long (a refused one does not: it stops before any work).
 SLOW = ("tapeid identify", "tapeid tune", "tapeid diagnose", "tapeid blindcheck", "tapeid report", "python datasets/make.py")
+#: Calls of the Python API that compute for long (as the commands of SLOW).
+SLOW_CALLS = ("identify(", "tune(", "diagnose(", "run_blindcheck(", "run_batch(", "run_pipeline(")
 
 
 def _console_lines(text: str) -> list[tuple[str, str | None]]:
@@ -55,6 +58,12 @@ def _quickstart_lines(text: str) -> list[str]:
     return [ln.strip() for ln in block.splitlines()[1:] if ln.strip() and not ln.startswith("#")]
 
 
+def api_blocks(text: str) -> list[str]:
+    """The Python blocks of the README's API section, each run as one script."""
+    section = text.split("## The Python API", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```python\n(.*?)```", section, flags=re.S)
+
+
 def _datasets_readme_lines(text: str) -> list[str]:
     """The indented command lines of datasets/README.md and the alternatives in their comments."""
     out = []
@@ -80,6 +89,8 @@ def readme_commands() -> list[tuple[str, str, str | None]]:
     cmds += [("README.md", c, e) for c, e in _console_lines(readme)]
     cmds += [("datasets/README.md", c, None) for c in
              _datasets_readme_lines((ROOT / "datasets" / "README.md").read_text(encoding="utf-8"))]
+    # the Python API's examples, after the commands (the tuning example reads nothing they wrote)
+    cmds += [("README.md The Python API", f"python - <<'EOF'\n{block}EOF", None) for block in api_blocks(readme)]
     return cmds
 
 
@@ -116,9 +127,11 @@ def _env() -> dict:
 def _params():
     out = []
     for k, (where, cmd, err) in enumerate(COMMANDS):
-        slow = err is None and cmd.startswith(SLOW)
+        slow = err is None and (cmd.startswith(SLOW) or cmd.startswith("python - <<") and any(
+            call in cmd for call in SLOW_CALLS))
         marks = [pytest.mark.slow] if slow else []
-        out.append(pytest.param(where, cmd, err, marks=marks, id=f"{k:02d}-{cmd[:60]}"))
+        label = cmd.splitlines()[1] if cmd.startswith("python - <<") else cmd
+        out.append(pytest.param(where, cmd, err, marks=marks, id=f"{k:02d}-{label[:60]}"))
     return out
 
 

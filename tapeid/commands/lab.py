@@ -16,8 +16,15 @@ import json
 import sys
 
 from tapeid.commands import effects as effects_command
-from tapeid.commands.common import (add_json, add_operating_point, add_overwrite, add_quiet, finite_float, positive_int,
-                                   progress_for)
+from tapeid.commands.common import (
+    add_json,
+    add_operating_point,
+    add_overwrite,
+    add_quiet,
+    finite_float,
+    positive_int,
+    progress_for,
+)
 
 #: `tapeid.lab.experiments.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
 #: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).

@@ -13,6 +13,14 @@ from tapeid.data.dataset import (
 from tapeid.data.matlab import has_mat_table, load_mat_dataset
 
 __all__ = [
-    "Dataset", "FORMAT", "KINDS", "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "Run", "has_mat_table", "load_dataset",
-    "load_mat_dataset", "write_dataset",
+    "FORMAT",
+    "KINDS",
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "Dataset",
+    "Run",
+    "has_mat_table",
+    "load_dataset",
+    "load_mat_dataset",
+    "write_dataset",
 ]

@@ -7,8 +7,7 @@ the Fisher information, the model to rebuild, and the JSON contract of ``tapeid 
 """
 
 from tapeid.ident.fit_frequency import FrequencyDomainFit, whitening
-from tapeid.ident.fit_result import (PARAMETER_ALIASES, TENSION_GAIN, FitParameter, FitResult, resolve_parameters,
-                                     tension_mode)
+from tapeid.ident.fit_result import PARAMETER_ALIASES, TENSION_GAIN, FitParameter, FitResult, resolve_parameters, tension_mode
 from tapeid.ident.fit_time import TimeDomainFit
 
 __all__ = ["PARAMETER_ALIASES", "FitParameter", "FitResult", "FrequencyDomainFit", "TENSION_GAIN", "TimeDomainFit",
