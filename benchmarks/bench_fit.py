@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from tapeid.ident.fit import FrequencyDomainFit, TimeDomainFit
+from tapeid.ident import FrequencyDomainFit, TimeDomainFit
 from tapeid.ident.fit_time import TimeRecords
 from tapeid.ident.frf import FrequencyResponse
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim

@@ -38,7 +38,7 @@ print(json.dumps(out))
 BASELINE = """
 from scipy import stats
 from tapeid.data import load_dataset
-from tapeid.ident.fit import FrequencyDomainFit
+from tapeid.ident import FrequencyDomainFit
 from tapeid.ident.frf import estimate_frf
 from tapeid.ident.identify import operating_point_of
 ds = load_dataset({dataset!r}); op = operating_point_of(ds); frf = estimate_frf(ds)

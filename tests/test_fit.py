@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
-from tapeid.ident.fit import FitResult, FrequencyDomainFit, TimeDomainFit, tension_mode, whitening
+from tapeid.ident import FitResult, FrequencyDomainFit, TimeDomainFit, tension_mode, whitening
 from tapeid.ident.fit_result import response_mode
 from tapeid.ident.fit_time import TimeRecords
 from tapeid.ident.frf import FrequencyResponse

@@ -25,7 +25,7 @@ from tapeid.commands import report as report_cmd
 from tapeid.data import load_dataset, write_dataset
 from tapeid.data.matlab import load_mat_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.fit import FitResult, tension_mode
+from tapeid.ident import FitResult, tension_mode
 from tapeid.ident.frf import estimate_frf
 from tapeid.model.effects import make_effects
 from tapeid.model.linearize import linearise
@@ -495,7 +495,7 @@ def test_exports_python_control_matlab_and_csv(serial):
     out, _ = serial
     import control
 
-    from tapeid.ident.fit import FitResult
+    from tapeid.ident import FitResult
     from tapeid.ident.frf import FrequencyResponse
 
     d = out / "drive-a"

@@ -34,7 +34,7 @@ from typing import Any
 
 from tapeid import __version__, atomic, outputs
 from tapeid.errors import ParameterError
-from tapeid.ident.fit import resolve_parameters
+from tapeid.ident import resolve_parameters
 from tapeid.model.parameters import PlantParameters
 from tapeid.report import index
 from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline

@@ -94,7 +94,7 @@ class Settings:
     estimator : {"auto", "instrumented", "direct"}
         FRF estimator; ``auto`` uses the injected noise as instrument when it is logged.
     fit : tuple of str
-        Parameters fitted (names of `tapeid.ident.fit.FrequencyDomainFit`).
+        Parameters fitted (names of `tapeid.ident.FrequencyDomainFit`).
     fmin_hz, fmax_hz : float
         Band of the fit [Hz].
     tune_spec : str or None
