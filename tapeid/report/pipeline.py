@@ -41,7 +41,7 @@ from tapeid.ident.fit_result import resolve_parameters
 from tapeid.ident.frf import CHI2_2_95
 from tapeid.ident.identify import DEFAULT_BAND_HZ
 from tapeid.ident.identify import identify as identify_dataset
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.report.summary import clean_message
 from tapeid.tune.spec import load_spec
 from tapeid.tune.tuner import plant_set_for
@@ -280,7 +280,7 @@ def validate(ctx: Context) -> StageOutput:
         "tension_std": q(np.mean([r.signals["T"].std() for r in basis]), "N"),
         "operating_point": {"r1": q(op.r1, "m"), "r2": q(op.r2, "m"), "speed": q(op.speed, "m/s"),
                             "tension": q(op.tension, "N")},
-        "plant": {k: q(v, _PLANT_UNITS[k]) for k, v in plant.as_dict().items()},
+        "plant": {k: q(v, PARAMETER_SPECS[k].unit) for k, v in plant.as_dict().items()},
     }
     others = [r for r in ds.runs if r.kind != "noise_injection"][:3]
     figures = (FigureOut("signals", "Logged tape speed (top) and tension (bottom) of up to three runs other than "
@@ -306,10 +306,6 @@ def _signals_figure(runs, thickness: float):
         a.grid(True, alpha=0.3)
     ax_v.legend(fontsize=9)
     return fig
-
-
-_PLANT_UNITS = {"density": "kg/m^3", "modulus": "N/m^2", "thickness": "m", "width": "m", "span": "m", "K": "N/m",
-                "D": "N s/m", "r_inner": "m", "r_outer": "m", "J_m": "kg m^2", "Kt": "N m/V", "beta": "N m s/rad"}
 
 
 def identify(ctx: Context) -> StageOutput:
