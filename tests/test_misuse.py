@@ -350,9 +350,9 @@ def test_a_second_run_into_a_locked_output_is_refused_with_a_clear_message(no_co
 
 def test_the_index_merges_the_datasets_of_every_run_into_the_folder(tmp_path):
     from tapeid.report.batch import run_batch
-    from tapeid.report.pipeline import Settings, Stage, validate
+    from tapeid.report.pipeline import Settings, Stage, validate_stage
 
-    stages = (Stage("validate", validate),)
+    stages = (Stage("validate", validate_stage),)
     settings = Settings(formats=("json",))
     out = tmp_path / "reports"
     run_batch([STARTUP], out, settings, stages=stages)

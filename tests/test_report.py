@@ -35,8 +35,7 @@ from tapeid.report import Settings, Stage, StageOutput, export, index, run_batch
 from tapeid.report.batch import STATE_FILE, discover, ignored_files
 from tapeid.report.html import Page, fmt, render_index, render_report, resolve, tune_section
 from tapeid.report.pdf import render_pdf
-from tapeid.report.pipeline import Context, count, failed_trial_message, q, validate
-from tapeid.report.pipeline import tune as tune_stage
+from tapeid.report.pipeline import Context, count, failed_trial_message, q, tune_stage, validate_stage
 from tapeid.report.progress import Progress
 from tapeid.report.summary import build_summary, param_text, where_rows
 from tapeid.report.writer import with_summary
@@ -265,7 +264,7 @@ def _interrupt(ctx) -> StageOutput:
     return StageOutput({})
 
 
-LIGHT = (Stage("validate", validate), Stage("light", _light), Stage("interrupt", _interrupt))
+LIGHT = (Stage("validate", validate_stage), Stage("light", _light), Stage("interrupt", _interrupt))
 
 
 def test_interrupted_batch_resumes_and_redoes_only_the_unfinished(inputs, tmp_path):
@@ -308,7 +307,7 @@ def _die(ctx) -> StageOutput:
     return StageOutput({})
 
 
-DYING = (Stage("validate", validate), Stage("light", _light), Stage("die", _die))
+DYING = (Stage("validate", validate_stage), Stage("light", _light), Stage("die", _die))
 
 
 def test_a_killed_worker_is_recorded_and_the_rerun_redoes_only_the_unfinished(inputs, tmp_path, monkeypatch):
@@ -468,7 +467,7 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     # the pipeline's validate stage reads it too
     from tapeid.report.pipeline import Context
 
-    out = validate(Context(folder, Settings(), {}))
+    out = validate_stage(Context(folder, Settings(), {}))
     assert out.section["format"] == "mat" and out.section["noise_runs"]["value"] == 4
     # errors name the file and the variable
     toml = (folder / "dataset.toml").read_text()

@@ -1,6 +1,6 @@
 """``tapeid identify DATASET [-o DIR] [--json] [--estimator instrumented|direct] [--fit K,D,tau,...] [--strict]``.
 
-Formatting only; the work is `tapeid.ident.identify.identify`. Progress goes to stderr; the
+Formatting only; the work is `tapeid.ident.identify`. Progress goes to stderr; the
 parameter table (or, with ``--json``, one JSON object) to stdout. A fit that fails the adequacy
 gate prints one warning line on stderr, and with ``--strict`` the exit status is 3.
 """

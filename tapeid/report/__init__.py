@@ -30,7 +30,7 @@ from tapeid.report.pipeline import (
     StageUnavailable,
     failed_trial_message,
     run_pipeline,
-    validate,
+    validate_stage,
 )
 from tapeid.report.progress import Progress
 from tapeid.report.summary import build_summary, summary_text
@@ -60,7 +60,7 @@ __all__ = [
     "run_batch",
     "run_pipeline",
     "summary_text",
-    "validate",
+    "validate_stage",
     "with_summary",
     "write_report",
 ]

@@ -34,18 +34,17 @@ from tapeid import __version__, plotting
 from tapeid.control.design import design_to_dict
 from tapeid.data.dataset import load_dataset
 from tapeid.data.matlab import has_mat_table, load_mat_dataset
-from tapeid.diagnose import diagnose as diagnose_dataset
+from tapeid.diagnose import diagnose
 from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
+from tapeid.ident import identify
 from tapeid.ident.fit_result import resolve_parameters
 from tapeid.ident.frf import CHI2_2_95
 from tapeid.ident.identify import DEFAULT_BAND_HZ
-from tapeid.ident.identify import identify as identify_dataset
 from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.report.summary import clean_message
 from tapeid.tune.spec import load_spec
-from tapeid.tune.tuner import plant_set_for
-from tapeid.tune.tuner import tune as tune_design
+from tapeid.tune.tuner import plant_set_for, tune
 
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")
@@ -220,7 +219,7 @@ def open_dataset(path: Path):
     return load_mat_dataset(path) if has_mat_table(path) else load_dataset(path)
 
 
-def validate(ctx: Context) -> StageOutput:
+def validate_stage(ctx: Context) -> StageOutput:
     """Read and check the dataset; the operating point of the fit; what data went in."""
 
     ds = open_dataset(ctx.path)
@@ -308,8 +307,8 @@ def _signals_figure(runs, thickness: float):
     return fig
 
 
-def identify(ctx: Context) -> StageOutput:
-    """The identification job of ``tapeid identify`` (`tapeid.ident.identify.identify`): FRF with
+def identify_stage(ctx: Context) -> StageOutput:
+    """The identification job of ``tapeid identify`` (`tapeid.ident.identify`): FRF with
     95% bands, the fit (``settings.fit``; ``auto`` selects the lags by likelihood ratio) with
     standard errors and the Cramer-Rao bound; plus residual checks of the fitted model on the FRF."""
     s = ctx.settings
@@ -325,7 +324,7 @@ def identify(ctx: Context) -> StageOutput:
     notes = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        ident = identify_dataset(ds, estimator=estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
+        ident = identify(ds, estimator=estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
                                  band_hz=(s.fmin_hz, s.fmax_hz))
     notes += sorted({str(w.message) for w in caught})
     frf, res = ident.frf, ident.fit
@@ -431,11 +430,11 @@ def _residual_figure(frf, g_model):
     return fig
 
 
-def diagnose(ctx: Context) -> StageOutput:
+def diagnose_stage(ctx: Context) -> StageOutput:
     """The sim-to-real diagnosis (`tapeid.diagnose.diagnose`): where the nominal model misses, the
     chain of effects that explains it and how far the gap shrinks; the spec's report as the section."""
     ds = ctx.need("validate", "dataset")
-    d = diagnose_dataset(ds)
+    d = diagnose(ds)
     section = d.to_json()
     figures = ()
     if section.get("adequate", True):
@@ -454,13 +453,13 @@ def diagnose(ctx: Context) -> StageOutput:
     return StageOutput(section, {"diagnosis": d}, figures, tuple(notes))
 
 
-def tune(ctx: Context) -> StageOutput:
+def tune_stage(ctx: Context) -> StageOutput:
     """Tuning against the fitted model (`tapeid.tune`): the spec ``--tune SPEC.toml`` on the
     plant set of the identify stage's fit, verified independently; the tuned design's loops
     (numerator and denominator in s) go into the section."""
     spec = load_spec(ctx.settings.tune_spec)
     fit = ctx.need("identify", "fit")
-    result = tune_design(spec, plant_set_for(spec, fit, str(ctx.path)))
+    result = tune(spec, plant_set_for(spec, fit, str(ctx.path)))
     doc = result.to_json()
     cross = doc["crossover_rad_s"]
     section = {"crossover_rad_s": cross["tension_loop"], "crossover_by_loop": cross,
@@ -472,10 +471,10 @@ def tune(ctx: Context) -> StageOutput:
 
 
 DEFAULT_STAGES: tuple[Stage, ...] = (
-    Stage("validate", validate),
-    Stage("identify", identify),
-    Stage("diagnose", diagnose, optional=True),
-    Stage("tune", tune, optional=True, needs_tune=True),
+    Stage("validate", validate_stage),
+    Stage("identify", identify_stage),
+    Stage("diagnose", diagnose_stage, optional=True),
+    Stage("tune", tune_stage, optional=True, needs_tune=True),
 )
 
 
