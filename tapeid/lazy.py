@@ -7,8 +7,8 @@ import (scipy.signal, matplotlib, the lab's CasADi closed loop) are bound by `fi
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from importlib import import_module
-from typing import Callable, Mapping
 
 
 def first_use(package: str, modules: Mapping[str, str]) -> Callable[[str], object]:

@@ -7,7 +7,8 @@ and what was expected, as `ParameterError`.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from tapeid.errors import ParameterError
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Mapping
 
 #: What ``--overwrite`` means on every command.
 OVERWRITE_HELP = ("replace tapeid's own earlier output there (files tapeid did not write are never replaced; "

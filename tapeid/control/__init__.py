@@ -53,18 +53,15 @@ from tapeid.control.loops import (
     broken_loops,
     closed_loop_stability,
     default_grid,
-    delay_line_state_space,
     frozen_state_space,
     loop_margins,
     loop_responses,
     margins_from_response,
     plant_response,
     sampled_closed_loop,
-    sampled_frequency_response,
     tension_sensor_gain_for_crossover,
     zoh_frequency_response,
     zoh_plant,
-    zoh_sample,
 )
 from tapeid.lazy import first_use
 
@@ -127,7 +124,6 @@ __all__ = [
     "compare",
     "computed_radii",
     "default_grid",
-    "delay_line_state_space",
     "design_from_dict",
     "design_to_dict",
     "discretize",
@@ -147,7 +143,6 @@ __all__ = [
     "plant_response",
     "raised_cosine",
     "sampled_closed_loop",
-    "sampled_frequency_response",
     "save_design",
     "schedule_gains",
     "schedule_phases",
@@ -155,5 +150,4 @@ __all__ = [
     "update_radii",
     "zoh_frequency_response",
     "zoh_plant",
-    "zoh_sample",
 ]

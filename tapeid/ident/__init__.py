@@ -20,7 +20,7 @@ from tapeid.ident.engine import (
     neutral_value,
     plant_model_of,
 )
-from tapeid.ident.excitation import MultisineDesign, design_multisine, load_excitation, plant_model_for_effects
+from tapeid.ident.excitation import MultisineDesign, design_multisine, load_excitation
 from tapeid.ident.features import Resonance, frf_resonance, resonance
 from tapeid.ident.fit_frequency import FrequencyDomainFit, inverse_fisher, whitening
 from tapeid.ident.fit_result import (
@@ -28,7 +28,6 @@ from tapeid.ident.fit_result import (
     TENSION_GAIN,
     FitParameter,
     FitResult,
-    alias_series_response,
     resolve_parameters,
     response_mode,
     tension_mode,
@@ -63,7 +62,6 @@ from tapeid.ident.selection import (
     SelectionResult,
     Selector,
     Trial,
-    assess_adequacy,
 )
 
 __all__ = [
@@ -95,10 +93,8 @@ __all__ = [
     "TimeDomainFit",
     "TimeRecords",
     "Trial",
-    "alias_series_response",
     "analyze_multisine",
     "analyze_periodic",
-    "assess_adequacy",
     "autocorrelation",
     "design_multisine",
     "detect_transient",
@@ -115,7 +111,6 @@ __all__ = [
     "local_regression",
     "neutral_value",
     "operating_point_of",
-    "plant_model_for_effects",
     "plant_model_of",
     "resolve_parameters",
     "resonance",

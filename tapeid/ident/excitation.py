@@ -85,7 +85,7 @@ class MultisineDesign:
     predicted_tension_range : (float, float)
         Min and max of the tension predicted on the model over both blocks [N].
     resonance_hz : float
-        The model's tension resonance (peak of the predicted |d -> T|).
+        The model's tension resonance (peak of the predicted ``|d -> T|``).
     """
 
     fs: float

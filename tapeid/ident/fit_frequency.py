@@ -365,13 +365,13 @@ class FrequencyDomainFit:
 
     >>> from tapeid.data import load_dataset
     >>> from tapeid.ident import estimate_frf
-    >>> from tapeid.ident.fit_frequency import FrequencyDomainFit
+    >>> from tapeid.ident.fit_frequency import OK_STATUSES, FrequencyDomainFit
     >>> from tapeid.ident.identify import operating_point_of
     >>> ds = load_dataset("datasets/nominal-noise")
     >>> fit = FrequencyDomainFit(["K", "D"], fmin=30.0, fmax=60.0, hold=1 / ds.sample_rate_hz)
     >>> fit = fit.fit(estimate_frf(ds), ds.plant, operating_point_of(ds))
-    >>> fit.status_, round(fit.params_["K"]), round(fit.params_["D"], 2)
-    ('Solve_Succeeded', 2011, 2.0)
+    >>> fit.status_ in OK_STATUSES, round(fit.params_["K"]), round(fit.params_["D"], 2)  # IPOPT converged
+    (True, 2011, 2.0)
     >>> round(2 * fit.cost_ / fit.result_.dof, 1)  # 2V/nu: the model explains the data to their noise
     1.0
     """

@@ -384,7 +384,7 @@ class FitResult:
 
 
 def response_mode(response, f_max: float, f_low: float = 0.1) -> tuple[float, float]:
-    """Peak frequency [Hz] of |response(f)| above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
+    """Peak frequency [Hz] of ``|response(f)|`` above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
     f = np.geomspace(f_low, f_max, 4000)
     g = response(f)
     k = int(np.argmax(np.abs(g)))
@@ -396,5 +396,5 @@ def response_mode(response, f_max: float, f_low: float = 0.1) -> tuple[float, fl
 
 
 def tension_mode(lin: LinearModel, f_max: float = 250.0, f_low: float = 1.0) -> tuple[float, float]:
-    """Peak frequency [Hz] of |u1->T| of ``lin`` above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
+    """Peak frequency [Hz] of ``|u1->T|`` of ``lin`` above ``f_low`` and the phase lag [deg] there relative to ``f_low``."""
     return response_mode(lambda f: transfer_matrix(lin.A, lin.B, lin.C, lin.D, f, lin.delay)[:, 1, 0], f_max, f_low)

@@ -57,8 +57,10 @@ from tapeid.model.simulate import SimulationResult, Simulator, rk4, simulate_ref
 #: the light uses of the model (its parameters, effects and the CasADi functions) do not pay for it.
 _ON_FIRST_USE = MappingProxyType({
     "PlantModel": "plant_model", "output_reaching_states": "plant_model",
-    "balancing": "sampled", "reference_response": "sampled", "response_on_grid": "sampled",
-    "response_polynomials": "sampled", "sampled_response": "sampled", "squarings_for": "sampled",
+    "balancing": "sampled", "delay_line_state_space": "sampled", "hold_factor": "sampled", "reference_response": "sampled",
+    "response_on_grid": "sampled", "response_parts": "sampled", "response_polynomials": "sampled",
+    "sampled_frequency_response": "sampled", "sampled_response": "sampled", "squarings_for": "sampled",
+    "zoh_sample": "sampled",
     "ChannelAtMode": "summary", "ModelSummary": "summary", "describe": "summary", "tension_pole": "summary",
     "simulated_frequency_response": "sweep",
 })
@@ -98,8 +100,10 @@ __all__ = [
     "closed_form_reduced",
     "compiled",
     "decoupling_matrix",
+    "delay_line_state_space",
     "describe",
     "describe_effects",
+    "hold_factor",
     "linearise",
     "make_effects",
     "min_substeps",
@@ -109,8 +113,10 @@ __all__ = [
     "reference_response",
     "reported_parameters",
     "response_on_grid",
+    "response_parts",
     "response_polynomials",
     "rk4",
+    "sampled_frequency_response",
     "sampled_response",
     "simulate_reference",
     "simulated_frequency_response",
@@ -118,4 +124,5 @@ __all__ = [
     "tension_pole",
     "transfer_matrix",
     "trim",
+    "zoh_sample",
 ]

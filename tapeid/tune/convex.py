@@ -53,7 +53,7 @@ class ConvexResult:
     """Outcome of `convex_tune`: the tuned values (their units, in the spec's order), the
     iterations, the Clarabel status of the last solve, wall time [s], the least tangent-plane
     slack of the last iterate on the true discs (>= 0: every grid constraint holds) and the least
-    relative slack of the low-frequency gain floor on the grid (|L_ten|/floor - 1; inf without one)."""
+    relative slack of the low-frequency gain floor on the grid (``|L_ten|/floor - 1``; inf without one)."""
 
     values: tuple[float, ...]
     iterations: int

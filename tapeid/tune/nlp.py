@@ -105,7 +105,7 @@ def _same_plant(p, q) -> bool:
 
 
 def margin_disc(goals: LoopGoals) -> tuple[float, float]:
-    """(sigma, rho): the disc |L - sigma| < rho that L must avoid for PM and GM (module docstring)."""
+    """(sigma, rho): the disc ``|L - sigma| < rho`` that L must avoid for PM and GM (module docstring)."""
     xg = -10 ** (-goals.gm_db / 20)
     xp = -math.cos(math.radians(goals.pm_deg))
     if xg - xp < 0.02:  # GM point left of the PM chord: a disc about -1 through the PM points

@@ -31,7 +31,7 @@ POSITIONS = ("empty", "mid", "full")
 
 @dataclass(frozen=True)
 class LoopGoals:
-    """Hard goals of one loop: PM >= pm_deg [deg], GM >= gm_db [dB], max |S| <= ms_db [dB]."""
+    """Hard goals of one loop: PM >= pm_deg [deg], GM >= gm_db [dB], ``max |S|`` <= ms_db [dB]."""
 
     pm_deg: float = 45.0
     gm_db: float = 6.0
@@ -83,7 +83,7 @@ class TuneSpec:
     velocity_max_ratio : float or None
         ... and at most this factor above it.
     tension_gain_hold_rad_s : float or None
-        Keep |L_ten| at least at the start design's at every frequency below this [rad/s], for
+        Keep ``|L_ten|`` at least at the start design's at every frequency below this [rad/s], for
         every member of the plant set (the low-frequency tension regulation of the start-up),
         times ``tension_gain_hold_fraction``.
     cases : tuple of PlantCase

@@ -137,7 +137,7 @@ def radius_margins(L: np.ndarray, w: np.ndarray, loop: str, radius: str) -> Radi
     """Margins of the loop response ``L`` on the grid ``w`` [rad/s]
     (`tapeid.control.loops.margins_from_response`, interpolated between grid points; a sampled
     loop's grid should end at Nyquist, where L is real). The crossover is the lowest frequency
-    where |L| falls through 1."""
+    where ``|L|`` falls through 1."""
     m = margins_from_response(w, L, loop)
     # crossings alternate in direction: the first falls through 1 when |L| starts above it
     down = m.crossovers_rad_s[0 if abs(L[0]) > 1 else 1:][::2]
@@ -154,7 +154,7 @@ def verification_grid(T: float, n: int = 20000, w_min: float = 0.1) -> np.ndarra
 
 
 def max_pole_radius(design: ControllerDesign, plant: RadiusPlant, discretized=None) -> float:
-    """Largest |z| of the sampled MIMO closed loop (plant with its delay line, both compensators,
+    """Largest ``|z|`` of the sampled MIMO closed loop (plant with its delay line, both compensators,
     the case's gain factors; `tapeid.control.loops.sampled_closed_loop`)."""
     return sampled_closed_loop(plant.state_space(), design, (plant.velocity_gain, plant.tension_gain),
                                discretized).worst
