@@ -7,6 +7,8 @@ index that merges runs. Item 4 is tests/test_readme.py, item 7 tests/test_fuzz.p
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import json
 import os
 import shutil
@@ -34,13 +36,14 @@ def no_compute(monkeypatch):
 
     import tapeid.diagnose
     import tapeid.diagnose.blindcheck
-    import tapeid.ident.identify
     import tapeid.lab.experiments
     import tapeid.lab.faults
     import tapeid.report.batch
     import tapeid.tune.tuner
 
-    for mod, name in ((tapeid.ident.identify, "identify"), (tapeid.diagnose, "diagnose"),
+    # the module, where the command looks the job up (tapeid.ident.identify is the function itself)
+    identify_module = importlib.import_module("tapeid.ident.identify")
+    for mod, name in ((identify_module, "identify"), (tapeid.diagnose, "diagnose"),
                       (tapeid.diagnose.blindcheck, "run_blindcheck"), (tapeid.tune.tuner, "tune"),
                       (tapeid.tune.tuner, "plant_set_for"), (tapeid.report.batch, "process_item"),
                       (tapeid.lab.experiments, "startup"), (tapeid.lab.experiments, "noise_injection"),
@@ -135,6 +138,10 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
     assert set(lab_cmd.FAULT_NAMES) == set(FAULTS)
     assert identify_cmd.OUTPUT_FILES == tuple(IDENTIFICATION_FILES.values())
     assert diagnose_cmd.OUTPUT_FILES == ("diagnosis.json", *(f"diagnosis-{n}.png" for n in DIAGNOSIS_FIGURES))
+    from tapeid.commands.common import DEFAULT_OPERATING_POINT as cli_point
+    from tapeid.model.parameters import DEFAULT_OPERATING_POINT
+
+    assert dict(cli_point) == dataclasses.asdict(DEFAULT_OPERATING_POINT)
 
 
 # ------------------------------------------------------------------------ 2: ownership
@@ -349,9 +356,9 @@ def test_a_second_run_into_a_locked_output_is_refused_with_a_clear_message(no_co
 
 def test_the_index_merges_the_datasets_of_every_run_into_the_folder(tmp_path):
     from tapeid.report.batch import run_batch
-    from tapeid.report.pipeline import Settings, Stage, validate
+    from tapeid.report.pipeline import Settings, Stage, validate_stage
 
-    stages = (Stage("validate", validate),)
+    stages = (Stage("validate", validate_stage),)
     settings = Settings(formats=("json",))
     out = tmp_path / "reports"
     run_batch([STARTUP], out, settings, stages=stages)

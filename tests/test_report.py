@@ -25,7 +25,7 @@ from tapeid.commands import report as report_cmd
 from tapeid.data import load_dataset, write_dataset
 from tapeid.data.matlab import load_mat_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.fit import FitResult, tension_mode
+from tapeid.ident import FitResult, tension_mode
 from tapeid.ident.frf import estimate_frf
 from tapeid.model.effects import make_effects
 from tapeid.model.linearize import linearise
@@ -33,10 +33,9 @@ from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.report import Settings, Stage, StageOutput, export, index, run_batch
 from tapeid.report.batch import STATE_FILE, discover, ignored_files
-from tapeid.report.html import Page, _tune_section, fmt, render_index, render_report, resolve
+from tapeid.report.html import Page, fmt, render_index, render_report, resolve, tune_section
 from tapeid.report.pdf import render_pdf
-from tapeid.report.pipeline import Context, count, failed_trial_message, q, validate
-from tapeid.report.pipeline import tune as tune_stage
+from tapeid.report.pipeline import Context, count, failed_trial_message, q, tune_stage, validate_stage
 from tapeid.report.progress import Progress
 from tapeid.report.summary import build_summary, param_text, where_rows
 from tapeid.report.writer import with_summary
@@ -265,7 +264,7 @@ def _interrupt(ctx) -> StageOutput:
     return StageOutput({})
 
 
-LIGHT = (Stage("validate", validate), Stage("light", _light), Stage("interrupt", _interrupt))
+LIGHT = (Stage("validate", validate_stage), Stage("light", _light), Stage("interrupt", _interrupt))
 
 
 def test_interrupted_batch_resumes_and_redoes_only_the_unfinished(inputs, tmp_path):
@@ -308,7 +307,7 @@ def _die(ctx) -> StageOutput:
     return StageOutput({})
 
 
-DYING = (Stage("validate", validate), Stage("light", _light), Stage("die", _die))
+DYING = (Stage("validate", validate_stage), Stage("light", _light), Stage("die", _die))
 
 
 def test_a_killed_worker_is_recorded_and_the_rerun_redoes_only_the_unfinished(inputs, tmp_path, monkeypatch):
@@ -468,7 +467,7 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     # the pipeline's validate stage reads it too
     from tapeid.report.pipeline import Context
 
-    out = validate(Context(folder, Settings(), {}))
+    out = validate_stage(Context(folder, Settings(), {}))
     assert out.section["format"] == "mat" and out.section["noise_runs"]["value"] == 4
     # errors name the file and the variable
     toml = (folder / "dataset.toml").read_text()
@@ -495,7 +494,7 @@ def test_exports_python_control_matlab_and_csv(serial):
     out, _ = serial
     import control
 
-    from tapeid.ident.fit import FitResult
+    from tapeid.ident import FitResult
     from tapeid.ident.frf import FrequencyResponse
 
     d = out / "drive-a"
@@ -554,7 +553,7 @@ def test_tune_stage_tunes_the_fitted_plant_and_the_page_shows_its_margins():
     nominal = [m for m in sec["margins"] if m["loop"] == "tension_loop" and m["case"] in ("nominal", "", None)]
     assert nominal and all(m["pm_deg"] >= 45.0 - 0.5 and m["gm_db"] >= 6.0 - 0.1 for m in nominal)
     doc = {"stages": {"tune": sec}}
-    html = _tune_section(Page(doc, "t"), sec, "stages|tune|")
+    html = tune_section(Page(doc, "t"), sec, "stages|tune|")
     assert "Tuned design" in html and f'{sec["crossover_rad_s"]:.4g}' in html
 
 

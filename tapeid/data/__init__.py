@@ -10,6 +10,7 @@ from tapeid.data.dataset import (
     load_dataset,
     write_dataset,
 )
+from tapeid.data.matlab import has_mat_table, load_mat_dataset
 
 __all__ = [
     "FORMAT",
@@ -18,6 +19,8 @@ __all__ = [
     "REQUIRED_COLUMNS",
     "Dataset",
     "Run",
+    "has_mat_table",
     "load_dataset",
+    "load_mat_dataset",
     "write_dataset",
 ]

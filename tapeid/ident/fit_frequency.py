@@ -370,7 +370,7 @@ class FrequencyDomainFit:
     >>> ds = load_dataset("datasets/nominal-noise")
     >>> fit = FrequencyDomainFit(["K", "D"], fmin=30.0, fmax=60.0, hold=1 / ds.sample_rate_hz)
     >>> fit = fit.fit(estimate_frf(ds), ds.plant, operating_point_of(ds))
-    >>> fit.status_ in OK_STATUSES, round(fit.params_["K"]), round(fit.params_["D"], 2)
+    >>> fit.status_ in OK_STATUSES, round(fit.params_["K"]), round(fit.params_["D"], 2)  # IPOPT converged
     (True, 2011, 2.0)
     >>> round(2 * fit.cost_ / fit.result_.dof, 1)  # 2V/nu: the model explains the data to their noise
     1.0

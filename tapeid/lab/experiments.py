@@ -38,7 +38,7 @@ from tapeid.errors import ParameterError
 from tapeid.lab.closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
 from tapeid.lab.measurement import NoiseLevels, TapeEvent
 from tapeid.model.effects import reported_parameters
-from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
 from tapeid.model.physics import TransportModel
 from tapeid.model.plant_model import PlantModel
 
@@ -153,11 +153,14 @@ class Lab:
         }
 
     # ------------------------------------------------------------------ helpers
-    def _trimmed(self, r1: float, r2: float, speed: float, tension: float):
+    def trimmed_state(self, r1: float, r2: float, speed: float, tension: float):
+        """``(x0, u0)``: the plant's state and inputs in equilibrium at radii [m], speed [m/s], tension [N]."""
         return self.closed_loop.trim(OperatingPoint(r1, r2, speed, tension))
 
-    def _start_running(self, r1, r2, speed, tension, gain_scale):
-        x0, u0 = self._trimmed(r1, r2, speed, tension)
+    def running_state(self, r1: float, r2: float, speed: float, tension: float, gain_scale: tuple[float, float]):
+        """``(x0, u0, xc0)``: the plant trimmed at the operating point and the controller settled there
+        (loop gains scaled by ``gain_scale``), so that a run starts in steady running."""
+        x0, u0 = self.trimmed_state(r1, r2, speed, tension)
         xc0 = self.closed_loop.runtime.initial_state(u0, r1, r2, speed / r1, speed / r2, v_ref=speed,
                                                       settled=True, gain_scale=gain_scale)
         return x0, u0, xc0
@@ -236,7 +239,8 @@ def stderr_progress(text: str) -> None:
 
 # --------------------------------------------------------------------------- experiments
 
-def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0, tension: float = 0.28,
+def noise_injection(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
+                    speed: float = DEFAULT_OPERATING_POINT.speed, tension: float = DEFAULT_OPERATING_POINT.tension,
                     runs: int = 20, samples: int = 1024, warmup_s: float = 0.2, tension_variation: float = 0.2,
                     gain_scale: tuple[float, float] = (0.5, 0.5), tension_sensor_std: float = TENSION_SENSOR_STD,
                     seed: int = 0, name: str | None = None,
@@ -256,7 +260,7 @@ def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: fl
     skip = int(round(warmup_s / cl.dt))
     n = skip + samples
     check_radii_range(lab.plant, r1, r2, speed, n * cl.dt)
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, gain_scale)
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, gain_scale)
     q = cl.runtime.parameters(r1, r2, gain_scale)
     unit = NoiseLevels(tension_sensor_std, 1.0)
     d_unit, n_sensor = unit.draw(np.random.default_rng(seed), runs, n)
@@ -287,8 +291,9 @@ def noise_injection(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: fl
     return _finish(lab, "noise_injection", results, truth, {"speed": speed, "tension": tension}, notes, name)
 
 
-def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),), duration_s: float = 2.0,
-            hold_s: float = 0.02, direction: int = 1, tension_sensor_std: float = TENSION_SENSOR_STD,
+def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((DEFAULT_OPERATING_POINT.r1, DEFAULT_OPERATING_POINT.r2),),
+            duration_s: float = 2.0, hold_s: float = 0.02, direction: int = 1,
+            tension_sensor_std: float = TENSION_SENSOR_STD,
             seed: int = 0, name: str | None = None,
             progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Start-up from rest with the tension held: the design's raised cosine to its speed after ``hold_s``.
@@ -309,7 +314,7 @@ def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),
     x0s, u0s, xc0s, qs = [], [], [], []
     for r1, r2 in radii:
         check_radii_range(lab.plant, r1, r2, speed, duration_s)
-        x0, u0 = lab._trimmed(r1, r2, 0.0, ref.tension_n)
+        x0, u0 = lab.trimmed_state(r1, r2, 0.0, ref.tension_n)
         x0s.append(x0)
         u0s.append(u0)
         xc0s.append(cl.runtime.initial_state(u0, r1, r2, 0.0, 0.0, v_ref=0.0, settled=True))
@@ -328,8 +333,9 @@ def startup(lab: Lab, *, radii: Sequence[tuple[float, float]] = ((0.013, 0.019),
     return _finish(lab, "startup", results, truth, {"speed": speed, "tension": ref.tension_n}, notes, name)
 
 
-def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0, tension: float | None = None,
-           duration_s: float = 2.0, tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0,
+def steady(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
+           speed: float = DEFAULT_OPERATING_POINT.speed, tension: float | None = None, duration_s: float = 2.0,
+           tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0,
            name: str | None = None,
            progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Steady running at ``speed`` [m/s] (tension: the design's reference) from the trimmed point."""
@@ -339,7 +345,7 @@ def steady(lab: Lab, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0
     seed = _check_int("seed", seed, 0, 2**63 - 1)
     n = int(round(duration_s / cl.dt))
     check_radii_range(lab.plant, r1, r2, speed, duration_s)
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, (1.0, 1.0))
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, (1.0, 1.0))
     noise = NoiseLevels(tension_sensor_std, 0.0)
     _, n_sensor = noise.draw(np.random.default_rng(seed), 1, n)
     _progress(progress, f"steady: {duration_s:g} s at {speed:g} m/s")
@@ -356,8 +362,9 @@ def lab_plant_model(lab: Lab, r1: float, r2: float, speed: float, tension: float
                                    lab.plant)
 
 
-def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, speed: float = 5.0,
-              tension: float = 0.28, warmup_s: float = 0.2, gain_scale: tuple[float, float] | None = None,
+def multisine(lab: Lab, excitation, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
+              speed: float = DEFAULT_OPERATING_POINT.speed, tension: float = DEFAULT_OPERATING_POINT.tension,
+              warmup_s: float = 0.2, gain_scale: tuple[float, float] | None = None,
               tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0, name: str | None = None,
               progress: Callable[[str], None] | None = None) -> ExperimentResult:
     """Play ``excitation`` (a `MultisineDesign`): ``excitation.runs`` runs, run r Hadamard block r % 2 of
@@ -378,7 +385,7 @@ def multisine(lab: Lab, excitation, *, r1: float = 0.013, r2: float = 0.019, spe
     n_log = excitation.periods * excitation.period
     n = skip + n_log
     check_radii_range(lab.plant, r1, r2, speed, n * cl.dt)
-    x0, u0, xc0 = lab._start_running(r1, r2, speed, tension, gain_scale)
+    x0, u0, xc0 = lab.running_state(r1, r2, speed, tension, gain_scale)
     q = cl.runtime.parameters(r1, r2, gain_scale)
     runs = excitation.runs
     _, n_sensor = NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), runs, n)

@@ -53,7 +53,7 @@ from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
 from tapeid.lab.measurement import NoiseLevels
 from tapeid.model.effects import build_effects
 from tapeid.model.faults import GuideStiction
-from tapeid.model.parameters import PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
 from tapeid.model.physics import TransportModel
 
 FAULTS = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
@@ -176,7 +176,8 @@ def monitor_events(res: ClosedLoopResult) -> tuple[FaultEvent, ...]:
 
 # --------------------------------------------------------------------------- run time
 
-def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float = 0.013, r2: float = 0.019,
+def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float = DEFAULT_OPERATING_POINT.r1,
+             r2: float = DEFAULT_OPERATING_POINT.r2,
              duration_s: float = 1.2, hold_s: float = 0.02, monitor: MonitorSettings | None = None,
              tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0,
              angles: Sequence[tuple[float, float]] | None = None) -> list[ClosedLoopResult]:
@@ -193,7 +194,7 @@ def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float 
     k = len(faults)
     if k == 0:
         raise ParameterError("run_time needs at least one run")
-    x0, u0 = lab._trimmed(r1, r2, 0.0, ref.tension_n)
+    x0, u0 = lab.trimmed_state(r1, r2, 0.0, ref.tension_n)
     angles = [(0.0, 0.0)] * k if angles is None else [tuple(map(float, a)) for a in angles]
     if len(angles) != k:
         raise ParameterError(f"{len(angles)} start angles for {k} runs")
@@ -215,7 +216,8 @@ def run_time(lab: Lab, faults: Sequence[tuple[str | None, float]], *, r1: float 
 
 # --------------------------------------------------------------------------- initialisation tests
 
-def init_tests(lab: Lab, fault: str | None = None, *, r1: float = 0.013, r2: float = 0.019,
+def init_tests(lab: Lab, fault: str | None = None, *, r1: float = DEFAULT_OPERATING_POINT.r1,
+               r2: float = DEFAULT_OPERATING_POINT.r2,
                settings: InitTestSettings | None = None, area: float | None = None,
                tension_sensor_std: float = TENSION_SENSOR_STD, seed: int = 0) -> tuple[InitReport, dict]:
     """Run the three initialisation tests of section V-A open loop on the lab plant.
@@ -252,7 +254,7 @@ def init_tests(lab: Lab, fault: str | None = None, *, r1: float = 0.013, r2: flo
     u_plant = u.copy()
     if fault == "amplifier_failure":
         u_plant[:, 0] = 0.0
-    x0, _ = lab._trimmed(r1, r2, 0.0, INIT_TENSION_N)
+    x0, _ = lab.trimmed_state(r1, r2, 0.0, INIT_TENSION_N)
     sim = cl.sim.simulate(x0, u_plant, p)
     T = sim.y[:, 1] + NoiseLevels(tension_sensor_std, 0.0).draw(np.random.default_rng(seed), 1, n)[1][0]
     if fault == "sensor_offset":
@@ -270,8 +272,8 @@ def init_tests(lab: Lab, fault: str | None = None, *, r1: float = 0.013, r2: flo
 
 # --------------------------------------------------------------------------- the experiment
 
-def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 0.013, r2: float = 0.019,
-          duration_s: float = 1.2, seed: int = 0, dataset_name: str | None = None,
+def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = DEFAULT_OPERATING_POINT.r1,
+          r2: float = DEFAULT_OPERATING_POINT.r2, duration_s: float = 1.2, seed: int = 0, dataset_name: str | None = None,
           progress: Callable[[str], None] | None = None) -> FaultResult:
     """The ``fault`` experiment: initialisation tests, then (if they pass) a start-and-run with the
     run-time tests on and fault ``name`` (None: none) at ``at_s`` [s] (default `DEFAULT_AT_S`).
@@ -306,8 +308,9 @@ def fault(lab: Lab, name: str | None, at_s: float | None = None, *, r1: float = 
 
 def _dataset(lab: Lab, name: str, fault: str | None, at_s: float, init: InitReport, run: ClosedLoopResult | None,
              events: tuple[FaultEvent, ...], init_record: dict, seed: int) -> Dataset:
-    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests", "r1": init.radii[0] if init.radii else 0.013,
-              "r2": init.radii[1] if init.radii else 0.019, "ok": init.passed}, init_record)]
+    r1, r2 = init.radii or (DEFAULT_OPERATING_POINT.r1, DEFAULT_OPERATING_POINT.r2)
+    runs = [({"file": "run-00.csv", "kind": "other", "test": "init_tests", "r1": r1, "r2": r2,
+              "ok": init.passed}, init_record)]
     if run is not None:
         res = run
         runs.append(({"file": "run-01.csv", "kind": "fault", "r1": float(res["r1_true"][0]),

@@ -34,23 +34,21 @@ from tapeid import __version__, plotting
 from tapeid.control.design import design_to_dict
 from tapeid.data.dataset import load_dataset
 from tapeid.data.matlab import has_mat_table, load_mat_dataset
-from tapeid.diagnose import diagnose as diagnose_dataset
+from tapeid.diagnose import diagnose
 from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
+from tapeid.ident import identify
 from tapeid.ident.fit_result import resolve_parameters
+from tapeid.ident.frf import CHI2_2_95
 from tapeid.ident.identify import DEFAULT_BAND_HZ
-from tapeid.ident.identify import identify as identify_dataset
-from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.report.summary import clean_message
 from tapeid.tune.spec import load_spec
-from tapeid.tune.tuner import plant_set_for
-from tapeid.tune.tuner import tune as tune_design
+from tapeid.tune.tuner import plant_set_for, tune
 
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")
 FORMATS = ("html", "pdf", "json")
-#: chi-square(2) 95% quantile: the radius of the 95% circle of a complex estimate is sqrt(q var / 2).
-CHI2_2_95 = -2.0 * math.log(0.05)
 
 
 class StageUnavailable(TapeidError):
@@ -95,7 +93,7 @@ class Settings:
     estimator : {"auto", "instrumented", "direct"}
         FRF estimator; ``auto`` uses the injected noise as instrument when it is logged.
     fit : tuple of str
-        Parameters fitted (names of `tapeid.ident.fit.FrequencyDomainFit`).
+        Parameters fitted (names of `tapeid.ident.FrequencyDomainFit`).
     fmin_hz, fmax_hz : float
         Band of the fit [Hz].
     tune_spec : str or None
@@ -221,7 +219,7 @@ def open_dataset(path: Path):
     return load_mat_dataset(path) if has_mat_table(path) else load_dataset(path)
 
 
-def validate(ctx: Context) -> StageOutput:
+def validate_stage(ctx: Context) -> StageOutput:
     """Read and check the dataset; the operating point of the fit; what data went in."""
 
     ds = open_dataset(ctx.path)
@@ -235,12 +233,13 @@ def validate(ctx: Context) -> StageOutput:
         notes.append(f"no noise_injection runs (kinds present: {', '.join(sorted({r.kind for r in ds.runs}))}): "
                      "no frequency response can be estimated from these data")
     opt = ds.operating_point
-    for key, default in (("speed", 5.0), ("tension", 0.28)):
+    for key, default in (("speed", DEFAULT_OPERATING_POINT.speed), ("tension", DEFAULT_OPERATING_POINT.tension)):
         if key not in opt:
             notes.append(f"[operating_point] has no {key!r}; the paper's {default} is assumed")
     basis = runs or ds.runs
     op = OperatingPoint(float(np.mean([r.r1 for r in basis])), float(np.mean([r.r2 for r in basis])),
-                        float(opt.get("speed", 5.0)), float(opt.get("tension", 0.28))
+                        float(opt.get("speed", DEFAULT_OPERATING_POINT.speed)),
+                        float(opt.get("tension", DEFAULT_OPERATING_POINT.tension))
                         ).validated(plant, source=f"{toml} operating point")
     excitation: dict[str, Any] = {}
     if runs:
@@ -280,7 +279,7 @@ def validate(ctx: Context) -> StageOutput:
         "tension_std": q(np.mean([r.signals["T"].std() for r in basis]), "N"),
         "operating_point": {"r1": q(op.r1, "m"), "r2": q(op.r2, "m"), "speed": q(op.speed, "m/s"),
                             "tension": q(op.tension, "N")},
-        "plant": {k: q(v, _PLANT_UNITS[k]) for k, v in plant.as_dict().items()},
+        "plant": {k: q(v, PARAMETER_SPECS[k].unit) for k, v in plant.as_dict().items()},
     }
     others = [r for r in ds.runs if r.kind != "noise_injection"][:3]
     figures = (FigureOut("signals", "Logged tape speed (top) and tension (bottom) of up to three runs other than "
@@ -308,12 +307,8 @@ def _signals_figure(runs, thickness: float):
     return fig
 
 
-_PLANT_UNITS = {"density": "kg/m^3", "modulus": "N/m^2", "thickness": "m", "width": "m", "span": "m", "K": "N/m",
-                "D": "N s/m", "r_inner": "m", "r_outer": "m", "J_m": "kg m^2", "Kt": "N m/V", "beta": "N m s/rad"}
-
-
-def identify(ctx: Context) -> StageOutput:
-    """The identification job of ``tapeid identify`` (`tapeid.ident.identify.identify`): FRF with
+def identify_stage(ctx: Context) -> StageOutput:
+    """The identification job of ``tapeid identify`` (`tapeid.ident.identify`): FRF with
     95% bands, the fit (``settings.fit``; ``auto`` selects the lags by likelihood ratio) with
     standard errors and the Cramer-Rao bound; plus residual checks of the fitted model on the FRF."""
     s = ctx.settings
@@ -329,7 +324,7 @@ def identify(ctx: Context) -> StageOutput:
     notes = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        ident = identify_dataset(ds, estimator=estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
+        ident = identify(ds, estimator=estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
                                  band_hz=(s.fmin_hz, s.fmax_hz))
     notes += sorted({str(w.message) for w in caught})
     frf, res = ident.frf, ident.fit
@@ -366,7 +361,7 @@ def identify(ctx: Context) -> StageOutput:
     g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
     residuals = {}
     for ch in band.channels:
-        o, i = band._loc(ch)
+        o, i = band.channel_index(ch)
         r = g_model[:, o, i] - band.channel(ch)
         var = np.maximum(band.variance(ch), 1e-300)
         inside = np.abs(r) <= np.sqrt(CHI2_2_95 * var / 2.0)
@@ -422,7 +417,7 @@ def _residual_figure(frf, g_model):
     fig = Figure(figsize=(6.5, 3.0), layout="constrained")
     ax = fig.subplots()
     for ch in frf.channels:
-        o, i = frf._loc(ch)
+        o, i = frf.channel_index(ch)
         rho = np.sqrt(CHI2_2_95 * np.maximum(frf.variance(ch), 1e-300) / 2.0)
         ax.semilogx(frf.freqs_hz, np.abs(g_model[:, o, i] - frf.channel(ch)) / rho, lw=0.9, label=ch)
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="95% radius")
@@ -435,11 +430,11 @@ def _residual_figure(frf, g_model):
     return fig
 
 
-def diagnose(ctx: Context) -> StageOutput:
+def diagnose_stage(ctx: Context) -> StageOutput:
     """The sim-to-real diagnosis (`tapeid.diagnose.diagnose`): where the nominal model misses, the
     chain of effects that explains it and how far the gap shrinks; the spec's report as the section."""
     ds = ctx.need("validate", "dataset")
-    d = diagnose_dataset(ds)
+    d = diagnose(ds)
     section = d.to_json()
     figures = ()
     if section.get("adequate", True):
@@ -458,13 +453,13 @@ def diagnose(ctx: Context) -> StageOutput:
     return StageOutput(section, {"diagnosis": d}, figures, tuple(notes))
 
 
-def tune(ctx: Context) -> StageOutput:
+def tune_stage(ctx: Context) -> StageOutput:
     """Tuning against the fitted model (`tapeid.tune`): the spec ``--tune SPEC.toml`` on the
     plant set of the identify stage's fit, verified independently; the tuned design's loops
     (numerator and denominator in s) go into the section."""
     spec = load_spec(ctx.settings.tune_spec)
     fit = ctx.need("identify", "fit")
-    result = tune_design(spec, plant_set_for(spec, fit, str(ctx.path)))
+    result = tune(spec, plant_set_for(spec, fit, str(ctx.path)))
     doc = result.to_json()
     cross = doc["crossover_rad_s"]
     section = {"crossover_rad_s": cross["tension_loop"], "crossover_by_loop": cross,
@@ -476,10 +471,10 @@ def tune(ctx: Context) -> StageOutput:
 
 
 DEFAULT_STAGES: tuple[Stage, ...] = (
-    Stage("validate", validate),
-    Stage("identify", identify),
-    Stage("diagnose", diagnose, optional=True),
-    Stage("tune", tune, optional=True, needs_tune=True),
+    Stage("validate", validate_stage),
+    Stage("identify", identify_stage),
+    Stage("diagnose", diagnose_stage, optional=True),
+    Stage("tune", tune_stage, optional=True, needs_tune=True),
 )
 
 
