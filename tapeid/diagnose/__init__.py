@@ -26,7 +26,7 @@ _ON_FIRST_USE = MappingProxyType({
     "RANGES": "blindcheck", "THICKNESSES": "blindcheck", "draw_case": "blindcheck", "draw_scenario": "blindcheck",
     "find_design": "blindcheck", "generator2_scenario": "blindcheck", "lab_generator": "blindcheck",
     "lab_scenario": "blindcheck", "nominal_scenario": "blindcheck", "run_blindcheck": "blindcheck",
-    "strip_truth": "blindcheck", "plot_channels": "plots", "plot_residual_spectrum": "plots", "plot_shrink": "plots",
+    "blinded": "blindcheck", "plot_channels": "plots", "plot_residual_spectrum": "plots", "plot_shrink": "plots",
 })
 
 __getattr__ = first_use(__name__, _ON_FIRST_USE)
@@ -67,5 +67,5 @@ __all__ = [
     "plot_shrink",
     "residual_tests",
     "run_blindcheck",
-    "strip_truth",
+    "blinded",
 ]
