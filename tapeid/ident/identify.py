@@ -29,8 +29,9 @@ from tapeid.ident.engine import (SLOTS, UNITS, EngineProblem, ProblemData, Solut
                                  slot_bounds)
 from tapeid.ident.fit_frequency import inverse_fisher
 from tapeid.ident.fit_result import ALIASES, FitResult, display_name
-from tapeid.ident.frf import FrequencyResponse, estimate_frf, estimate_frf_arrays, run_arrays
-from tapeid.ident.selection import Adequacy, Selector, assess_adequacy
+from tapeid.ident.frf import (FrequencyResponse, analyze_multisine, analyze_periodic, estimate_frf, estimate_frf_arrays, multisine_arrays,
+                              run_arrays)
+from tapeid.ident.selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
 from tapeid.model.parameters import OperatingPoint
 
 #: Always fitted: the tape's spring constant and damping.
@@ -124,9 +125,10 @@ class Identification:
         return doc
 
 
-def operating_point_of(dataset: Dataset) -> OperatingPoint:
-    """The noise-injection runs' operating point: set-points from the dataset, radii averaged over the runs."""
-    runs = dataset.runs_of_kind("noise_injection")
+def operating_point_of(dataset: Dataset, runs: Sequence | None = None) -> OperatingPoint:
+    """The operating point of ``runs`` (default: the noise-injection runs): set-points from the
+    dataset, radii averaged over the runs."""
+    runs = dataset.runs_of_kind("noise_injection") if runs is None else tuple(runs)
     if not runs:
         kinds = ", ".join(sorted({r.kind for r in dataset.runs})) or "none"
         raise DatasetError(f"{dataset.path}: no noise_injection runs (runs present: {kinds}); K, D, the delays, the "
@@ -245,6 +247,49 @@ def leave_one_out(problem: EngineProblem, data: ProblemData, dataset: Dataset, e
     return tuple(out)
 
 
+def periodic_covariance_factor(realisations: int, n_channels: int) -> float | None:
+    """The expected 2V/nu of a right model fitted with a periodic FRF's covariance.
+
+    With two or more realisations the covariance is the sample covariance of the realisations'
+    estimates (nu = M - 1 degrees of freedom, p = ``n_channels`` complex dimensions), independent of
+    their mean; then E[r^H S^-1 r] = p nu/(nu - p) instead of p (the inverse complex Wishart).
+    With one realisation it is the periods' scatter over many degrees of freedom: the
+    noise-injection `COVARIANCE_FACTOR` is kept. None when nu <= p: the scatter of so few
+    realisations does not fix the covariance well enough to judge a fit by (no adequacy gate).
+    """
+    if realisations < 2:
+        return COVARIANCE_FACTOR
+    nu = realisations - 1
+    return nu / (nu - n_channels) if nu > n_channels else None
+
+
+def multisine_runs(dataset: Dataset) -> tuple:
+    """The runs of a multisine dataset that carry an excitation block (`tapeid.ident.frf.multisine_arrays`)."""
+    return tuple(r for r in dataset.runs if r.multisine_block is not None)
+
+
+def leave_one_realisation_out(problem: EngineProblem, data: ProblemData, dataset: Dataset,
+                              select: Callable[[FrequencyResponse], FrequencyResponse]) -> tuple[ProblemData, ...]:
+    """The periodic FRF of a multisine dataset without each realisation (a set of random phases,
+    one run per excitation block) in turn, packed for the engine: the jackknife's replicates over
+    the independent parts of a multisine experiment; empty with fewer than 4 realisations."""
+    u, y, d, period, blocks, reals = multisine_arrays(dataset)
+    names = sorted(set(reals))
+    if len(names) < 4:
+        return ()
+    lines = dataset.multisine.get("lines")
+    out = []
+    for m in names:
+        keep = np.array([r != m for r in reals])
+        frf_m = select(analyze_periodic(u[keep], y[keep], d[keep], period, dataset.sample_rate_hz, lines=lines,
+                                        blocks=[b for b, k in zip(blocks, keep) if k],
+                                        realisations=[r for r, k in zip(reals, keep) if k]).frf)
+        if len(frf_m.freqs_hz) != len(problem.freqs) or not np.allclose(frf_m.freqs_hz, problem.freqs):
+            return ()
+        out.append(problem.with_response(data, frf_m.response, frf_m.covariance))
+    return tuple(out)
+
+
 def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
              parameters: Sequence[str] | str = "auto", band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
              progress: Callable[[str], None] | None = None, jackknife: bool = True) -> Identification:
@@ -290,11 +335,23 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     if parameters != "auto":
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         slots, effects = slots_of(names)
-    op = operating_point_of(ds)
-    check_inputs_excited(ds, estimator)
-    say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
-    frf = estimate_frf(ds, estimator=estimator)
-    bias = direct_bias(ds, frf) if estimator == "instrumented" else None
+    periodic = bool(ds.multisine)
+    if periodic:
+        # whole periods of a periodic excitation: the periods averaged, the noise covariance
+        # from their scatter (no window, no leakage), the distortion from the unexcited lines
+        runs = multisine_runs(ds)
+        op = operating_point_of(ds, runs)
+        say(f"{ds.name}: periodic FRF of {len(runs)} multisine runs ({ds.multisine['period_samples']} samples a period)")
+        analysis = analyze_multisine(ds)
+        frf, bias = analysis.frf, None
+        factor = periodic_covariance_factor(analysis.realisations, frf.n_inputs * frf.n_outputs)
+    else:
+        op = operating_point_of(ds)
+        check_inputs_excited(ds, estimator)
+        say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
+        frf = estimate_frf(ds, estimator=estimator)
+        bias = direct_bias(ds, frf) if estimator == "instrumented" else None
+        factor = COVARIANCE_FACTOR
     band = frf.select(lo, hi)
     if len(band.freqs_hz) < 8:
         raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz holds {len(band.freqs_hz)} lines of the FRF; "
@@ -304,8 +361,10 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     say(f"{ds.name}: building the fitting engine ({len(band.freqs_hz)} lines; once per grid)")
     problem = engine_problem(band.freqs_hz, hold, ds.plant, op)
     data = problem.data(band.response, band.covariance, ds.plant, op)
-    replicates = leave_one_out(problem, data, ds, estimator, lambda f: f.select(lo, hi)) \
-        if (jackknife or parameters == "auto") else ()
+    replicates = ()
+    if jackknife or parameters == "auto":
+        replicates = leave_one_realisation_out(problem, data, ds, lambda f: f.select(lo, hi)) if periodic \
+            else leave_one_out(problem, data, ds, estimator, lambda f: f.select(lo, hi))
     if parameters == "auto":
         selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"),
                             replicates=replicates)
@@ -317,7 +376,8 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
         say(f"{ds.name}: fitting {', '.join(names)}")
         sel = selector.fit_given(effects, slots)
         members, sol, trials = sel.members, sel.solution, sel.trials
-    adequacy = assess_adequacy(problem, data, sol, problem.n_res - len(sol.free), band.response, band.covariance)
+    adequacy = None if factor is None else assess_adequacy(problem, data, sol, problem.n_res - len(sol.free),
+                                                           band.response, band.covariance, factor)
     se_runs = None
     if jackknife:
         say(f"{ds.name}: standard errors from the scatter between runs (jackknife)")

@@ -362,18 +362,21 @@ class Selector:
 
 
 def assess_adequacy(problem: EngineProblem, data: ProblemData, sol: Solution, dof: int,
-                    g_meas: np.ndarray, covariance: np.ndarray) -> Adequacy:
+                    g_meas: np.ndarray, covariance: np.ndarray,
+                    covariance_factor: float = COVARIANCE_FACTOR) -> Adequacy:
     """The adequacy gate of ``sol`` (module doc).
 
-    Overall: 2V/nu against `COVARIANCE_FACTOR` (1 + `ADEQUACY_SIGMAS` sqrt(2/nu)). Per channel:
+    Overall: 2V/nu against ``covariance_factor`` (1 + `ADEQUACY_SIGMAS` sqrt(2/nu)); the factor is
+    the expected 2V/nu of a right model with this estimate of the covariance (`COVARIANCE_FACTOR`
+    for the noise-injection FRF; larger for a covariance from the scatter of a few realisations). Per channel:
     the mean of |r|^2/var over the lines (1 for a right model), which says where a misfit lies.
     The whiteness of each channel's standardised residual across frequency (Ljung-Box) is
     reported, not gated on: the local polynomial method correlates neighbouring lines, so a right
     model's residual is not white across frequency at the shortest lags.
     """
     ratio = 2 * sol.cost / dof
-    limit = COVARIANCE_FACTOR * (1 + ADEQUACY_SIGMAS * math.sqrt(2.0 / dof))
-    p_value = float(special.chdtrc(dof, 2 * sol.cost / COVARIANCE_FACTOR))
+    limit = covariance_factor * (1 + ADEQUACY_SIGMAS * math.sqrt(2.0 / dof))
+    p_value = float(special.chdtrc(dof, 2 * sol.cost / covariance_factor))
     r = np.asarray(g_meas) - problem.model_response(sol, data)
     var = np.real(np.diagonal(np.asarray(covariance), axis1=1, axis2=2))  # vec order
     names = ("u1->V", "u1->T", "u2->V", "u2->T")
