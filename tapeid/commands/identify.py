@@ -25,7 +25,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``identify`` subcommand to ``subparsers``."""
     p = subparsers.add_parser("identify", help="MIMO FRF and a fitted plant model (K, D, delay, ...) from a dataset",
                               description=__doc__.splitlines()[0])
-    p.add_argument("dataset", help="dataset folder (tapeid-dataset/1) with noise_injection runs")
+    p.add_argument("dataset", help="dataset folder (tapeid-dataset/1): noise_injection runs, a multisine "
+                                   "experiment, or start-up/steady runs (fitted in the time domain)")
     p.add_argument("-o", "--output", default=None,
                    help="folder for frf.npz, frf.csv, fit.json, bode.png, coherence.png (default: none written)")
     add_json(p)
@@ -50,7 +51,13 @@ def summary_table(ident) -> str:
     fit = ident.fit
     op = ident.operating_point
     f_mode, lag = fit.tension_mode()
-    lines = [f"{ident.dataset}: {ident.frf.n_runs} runs, {ident.frf.estimator} estimator; operating point "
+    if ident.frf is None:
+        source = f"{ident.runs} runs without injection, time-domain output-error fit"
+    elif ident.frf.transient == "periodic":
+        source = f"{ident.frf.n_runs} multisine runs, periodic FRF"
+    else:
+        source = f"{ident.frf.n_runs} runs, {ident.frf.estimator} estimator"
+    lines = [f"{ident.dataset}: {source}; operating point "
              f"r1 = {op.r1 * 1e3:.2f} mm, r2 = {op.r2 * 1e3:.2f} mm, {op.speed:g} m/s, {op.tension:g} N",
              f"  structure: {', '.join(ident.structure) or 'nominal'} "
              f"({'selected from the data' if ident.automatic else 'as given'})",
@@ -63,8 +70,12 @@ def summary_table(ident) -> str:
         runs = f"{sr:>11.3g}" if sr == sr else f"{'-':>11}"
         lines.append(f"  {name:<24}{value:>14.6g}{se:>12.3g}{sf:>11.3g}{runs}  {unit}")
     lines.append(f"  tension mode {f_mode:.2f} Hz, u1->T phase lag there {lag:.1f} deg (relative to low frequency)")
+    solver = "Levenberg-Marquardt" if fit.method == "time" else "IPOPT"
     lines.append(f"  ML cost {fit.cost:.1f} on {fit.dof} degrees of freedom (2 cost/dof = {2 * fit.cost / fit.dof:.2f}); "
-                 f"IPOPT: {fit.status}")
+                 f"{solver}: {fit.status}")
+    for verdict in ident.identifiability:
+        if not verdict.identifiable:
+            lines.append(f"  not identifiable from these runs: {verdict.name}: {verdict.reason}")
     if ident.adequacy is not None:
         lines.append(f"  adequacy: {'adequate' if ident.adequate else 'INADEQUATE'} ({ident.adequacy.reason})")
     if ident.direct_bias is not None:

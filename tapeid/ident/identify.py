@@ -9,6 +9,13 @@ optimum, forward selection by a penalised likelihood ratio, backward elimination
 the caller. The result says whether the fit is adequate (the chi-square gate), carries every
 trial of the selection, and gives each parameter two standard errors: from the Fisher
 information and from the scatter between runs (delete-one-run jackknife); ``se`` is the larger.
+
+A multisine dataset (a ``[multisine]`` table, `tapeid excite`) gives its periodic FRF instead: the
+periods averaged, the noise covariance from their scatter (no window, no leakage) and, with
+several realisations, the covariance from the realisations' scatter; the same engine fits it, and
+the jackknife leaves out one realisation at a time. A dataset without injection (start-up, steady
+and other operating runs only) is fitted in the time domain (`tapeid.ident.fit_logs`), which also
+says which parameters such runs can and cannot identify.
 `write_identification` saves the FRF (NPZ, CSV), the fit (JSON) and the figures.
 """
 
@@ -28,6 +35,7 @@ from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.engine import (SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of,
                                  slot_bounds)
 from tapeid.ident.fit_frequency import inverse_fisher
+from tapeid.ident.fit_logs import fit_logs, log_runs
 from tapeid.ident.fit_result import ALIASES, FitResult, display_name
 from tapeid.ident.frf import (FrequencyResponse, analyze_multisine, analyze_periodic, estimate_frf, estimate_frf_arrays, multisine_arrays,
                               run_arrays)
@@ -86,6 +94,10 @@ class Identification:
         Fisher information at the estimate with the FRF's covariance).
     adequacy : Adequacy
         The adequacy gate of the final fit (``adequacy.adequate``; the reason when it is not).
+    identifiability : tuple of Identifiability
+        For a time-domain fit of runs without injection: whether the runs identify each probed
+        parameter, with its Cramer-Rao bound and the reason (`tapeid.ident.fit_logs`); empty for
+        a frequency response.
     structure : tuple of str
         The effects of the final model.
     automatic : bool
@@ -93,7 +105,7 @@ class Identification:
     """
 
     dataset: str
-    frf: FrequencyResponse
+    frf: FrequencyResponse | None
     fit: FitResult
     operating_point: OperatingPoint
     direct_bias: DirectBias | None
@@ -102,6 +114,8 @@ class Identification:
     adequacy: Adequacy | None = None
     structure: tuple = ()
     automatic: bool = False
+    identifiability: tuple = ()
+    runs: int = 0
 
     @property
     def adequate(self) -> bool:
@@ -111,7 +125,7 @@ class Identification:
         """The JSON object of ``tapeid identify --json`` (without ``files``)."""
         doc = self.fit.to_json()
         doc["dataset"] = self.dataset
-        doc["estimator"] = self.frf.estimator
+        doc["estimator"] = "output-error" if self.frf is None else self.frf.estimator
         doc["crlb"] = {k: float(v) for k, v in self.crlb.items()}
         doc["structure"] = list(self.structure)
         doc["automatic_structure"] = bool(self.automatic)
@@ -119,6 +133,8 @@ class Identification:
         if self.adequacy is not None:
             doc["adequate"] = bool(self.adequacy.adequate)
             doc["adequacy"] = self.adequacy.to_json()
+        if self.identifiability:
+            doc["identifiability"] = [i.to_json() for i in self.identifiability]
         if self.direct_bias is not None:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
@@ -336,6 +352,8 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         slots, effects = slots_of(names)
     periodic = bool(ds.multisine)
+    if not periodic and not ds.runs_of_kind("noise_injection"):
+        return identify_logs(ds, parameters, say)
     if periodic:
         # whole periods of a periodic excitation: the periods averaged, the noise covariance
         # from their scatter (no window, no leakage), the distortion from the unexcited lines
@@ -388,6 +406,28 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
                           parameters == "auto")
 
 
+def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
+                  progress: Callable[[str], None] | None = None) -> Identification:
+    """The time-domain output-error fit of a dataset without injection (start-up, steady and other
+    operating runs; `tapeid.ident.fit_logs`), reported as `identify` reports a frequency response."""
+    runs = log_runs(ds)
+    steady = [r for r in runs if r.kind == "steady"]
+    op = operating_point_of(ds, steady or runs)
+    if parameters != "auto":
+        names = [parameters] if isinstance(parameters, str) else list(parameters)
+        for name in names:
+            key = ALIASES.get(name, name)
+            if key not in SLOTS and key not in ("air_entrainment.K_eff", "air_entrainment.tau_air"):
+                valid = sorted({display_name(s) for s in SLOTS} | {"air_entrainment.K_eff", "air_entrainment.tau_air"})
+                raise ParameterError(f"parameter {name!r} cannot be identified from these runs; valid names are "
+                                     f"{', '.join(valid)}")
+        parameters = names
+    res = fit_logs(ds, op, parameters, progress)
+    crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}
+    return Identification(ds.name, None, res.fit, op, None, res.trials, crlb, res.adequacy, res.structure,
+                          parameters == "auto", res.identifiability, len(res.runs))
+
+
 def write_identification(ident: Identification, outdir: str | Path) -> dict[str, str]:
     """Write the FRF (``frf.npz``, ``frf.csv``), the fit (``fit.json``) and the figures
     (``bode.png``: the FRF with 95 % bands and the fitted model; ``coherence.png``) into
@@ -396,6 +436,11 @@ def write_identification(ident: Identification, outdir: str | Path) -> dict[str,
     if out.exists() and not out.is_dir():
         raise ParameterError(f"output folder {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
+    if ident.frf is None:  # a time-domain fit: no frequency response to write
+        doc = ident.to_json()
+        doc["files"] = {"fit": str(out / "fit.json")}
+        write_json(out / "fit.json", doc)
+        return {"fit": str(out / "fit.json")}
     files = {"frf_npz": out / "frf.npz", "frf_csv": out / "frf.csv", "fit": out / "fit.json",
              "bode": out / "bode.png", "coherence": out / "coherence.png"}
     with atomic_open(files["frf_npz"], "wb") as fh:

@@ -1,0 +1,569 @@
+"""Identification from logs without injection: the time-domain output-error fit of start-up, steady
+and other operating runs, and what such data can and cannot identify.
+
+Runs without injected noise carry no frequency response to fit; what they carry is the response of
+the plant to the inputs the controller applied. The output-error fit replays the logged inputs
+u1, u2 through the one model's RK4 sample (`tapeid.model.simulate.Simulator.sample`) and fits the
+parameters and each window's initial state to the logged outputs [V, T]:
+
+    V = 1/2 sum_windows sum_k sum_o ((y_o,model[k] - y_o,meas[k]) / sigma_o)^2,
+
+with V as the encoders give it (each reel's angle differenced over the sample before). The runs
+are cut into windows of `WINDOW_SAMPLES`, each with its own initial state: the plant's speed is
+an integrator, so over a long record an open-loop replay drifts with any small error of the
+motor parameters, and a window bounds that drift while keeping every sample.
+
+Exact derivatives without a compile per dataset: one CasADi function takes one sample and carries
+the forward sensitivities of the state to the fitted parameters and the window's initial state
+(``jtimes`` of the RK4 sample: exact, no finite differences). It depends only on the model's
+structure, so it is compiled to C once per structure and cached on disk for every dataset, record
+length and number of runs (a compiled chain of a whole record would be built anew for each shape,
+about a minute each on a small machine); the samples are stepped in Python, all windows at once.
+The minimisation is Levenberg-Marquardt on the Gauss-Newton Hessian J^T J, which is also the
+Fisher information: the standard errors come from it with the initial states as nuisance
+parameters, and so does the identifiability below.
+
+What these data can identify: the Fisher information of the probe structure (K or the air film,
+D, the input delay, both lags, the torque ratio) at the fit of K and D, with the initial states as
+nuisance. A parameter whose Cramer-Rao bound is not small against its value (`IDENTIFIABLE`) is
+named as not identifiable with its bound and the reason (the runs do not excite it, or it cannot be
+told from another parameter), held at its neutral value (a lag absent, no delay) and left out of
+the fit. A start-up from rest passes through the stiff tape at rest and the air film that builds
+with speed; when the runs hold one (`START_FRACTION`) the model carries the air film
+(``air_entrainment``), the plant table's K is the spring at rest, and the fitted spring at the
+operating point is ``air_entrainment.K_eff`` (defined at 5 m/s and 0.28 N).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+from scipy import special
+
+from tapeid.data.dataset import Dataset
+from tapeid.errors import DatasetError, ParameterError, SolverError
+from tapeid.ident.fit_frequency import inverse_fisher
+from tapeid.ident.fit_result import ALIASES, FitResult, display_name, resolve_parameters
+from tapeid.ident.residuals import whiteness
+from tapeid.ident.selection import Adequacy, Trial
+from tapeid.model.codegen import compiled
+from tapeid.model.linearize import trim
+from tapeid.model.parameters import OperatingPoint, PlantParameters
+from tapeid.model.physics import STATE_NAMES
+from tapeid.model.simulate import Simulator
+
+#: Run kinds the time-domain fit reads (``fault`` runs are excluded: their plant is not the plant).
+LOG_KINDS: tuple[str, ...] = ("startup", "steady", "other")
+#: Samples per window (1 s at 500 Hz): long enough to hold a start-up transient and many periods of
+#: the tension mode, short enough that the open-loop replay does not drift (module doc).
+WINDOW_SAMPLES = 500
+#: A run is a start-up from rest when its speed starts below this fraction of the operating speed.
+START_FRACTION = 0.1
+#: The candidate effects of the time-domain probe (the measurement delay is not modelled here).
+CANDIDATES: tuple[str, ...] = ("transport_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
+#: Values at which the sensitivity to a candidate is probed (a lag of 2 ms, a delay of 1 ms): the
+#: sensitivity of the outputs to a lag at 0 vanishes, so it is measured at a typical value.
+PROBE: Mapping[str, float] = MappingProxyType({
+    "transport_delay.tau": 1e-3, "sensor_lag.tau": 2e-3, "amplifier_lag.tau": 2e-3, "torque_mismatch.ratio": 1.0,
+    "air_entrainment.tau_air": 0.5,
+})
+#: A parameter is identifiable when its Cramer-Rao bound is below these (relative to its value for
+#: the positive parameters, absolute for the delay [s] and the ratio [-]).
+IDENTIFIABLE: Mapping[str, float] = MappingProxyType({
+    "relative": 0.2, "transport_delay.tau": 5e-4, "torque_mismatch.ratio": 0.02,
+})
+#: Two parameters whose estimates correlate beyond this cannot be told apart by these runs.
+CORRELATED = 0.995
+#: Levenberg-Marquardt: iterations, and the decrease of the cost (half a chi-square) that ends them:
+#: 1e-3 moves an estimate by a few hundredths of its standard error.
+MAX_ITERATIONS = 40
+COST_TOL = 1e-3
+#: The adequacy gate: the tension residual's variance against the noise floor of the tension
+#: (from second differences of the logged tension) may exceed 1 by this factor.
+ADEQUACY_LIMIT = 1.5
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """Whether the runs identify one parameter: its Cramer-Rao bound at the probe, and why not."""
+
+    name: str
+    identifiable: bool
+    value: float
+    crlb: float
+    unit: str
+    reason: str
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "identifiable": bool(self.identifiable), "value": float(self.value),
+                "crlb": float(self.crlb) if math.isfinite(self.crlb) else None, "unit": self.unit,
+                "reason": self.reason}
+
+
+#: The verdict on the measurement delay, which this fit does not model.
+NOT_MODELLED = Identifiability("measurement_delay.tau", False, 0.0, math.inf, "s",
+                               "not modelled by the time-domain fit (a delay of the measured tension against V); "
+                               "it needs the frequency response of noise-injection or multisine runs")
+
+
+@dataclass(frozen=True, eq=False)
+class Windows:
+    """The logged runs cut into windows: inputs with their pre-history for the delay, outputs,
+    the radii at each window's start; ``runs`` the files they came from."""
+
+    u: tuple  # per window: (pre + W, 2) inputs, the first `pre` samples before the window
+    y: np.ndarray  # (R, W, 2)
+    radii: np.ndarray  # (R, 2)
+    pre: int
+    sample_time: float
+    runs: tuple
+    from_rest: bool
+
+
+def log_runs(dataset: Dataset) -> tuple:
+    """The runs of ``dataset`` the time-domain fit reads, or a `DatasetError` saying what is missing."""
+    runs = tuple(r for r in dataset.runs if r.kind in LOG_KINDS and r.n_samples >= 50)
+    if not runs:
+        kinds = ", ".join(f"{r.file.name} ({r.kind}, {r.n_samples} samples)" for r in dataset.runs) or "none"
+        raise DatasetError(f"{dataset.path}: no usable run: identification needs noise_injection runs (the "
+                           f"frequency response), a [multisine] table, or start-up, steady or other operating "
+                           f"runs of at least 50 samples for the time-domain fit; runs present: {kinds}")
+    return runs
+
+
+def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window: int = WINDOW_SAMPLES,
+               pre: int = 12) -> Windows:
+    """``runs`` cut into windows of ``window`` samples (a shorter run is one window of its length;
+    the last window of a run ends at its last sample); ``pre`` samples of input before each window
+    carry the input delay's pre-history (the run's first input before the run)."""
+    eps = dataset.plant.thickness
+    W = min(window, min(r.n_samples for r in runs))
+    us, ys, rs = [], [], []
+    from_rest = False
+    for r in runs:
+        y = np.column_stack((r.tape_speed(eps), r.signals["T"]))
+        r1, r2 = r.radii(eps)
+        if abs(y[0, 0]) < START_FRACTION * max(abs(operating_speed), 1e-9):
+            from_rest = True
+        u = np.concatenate([np.repeat(r.u[:1], pre, axis=0), r.u])
+        starts = list(range(0, r.n_samples - W + 1, W))
+        if starts[-1] + W < r.n_samples:
+            starts.append(r.n_samples - W)
+        for k in starts:
+            us.append(u[k:k + pre + W])
+            ys.append(y[k:k + W])
+            rs.append([r1[k], r2[k]])
+    return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest)
+
+
+class SensitivityStep:
+    """One RK4 sample of a model with the forward sensitivities of its state and outputs to
+    ``n_dir`` directions (``jtimes``), compiled once per model structure (module doc), mapped
+    over the windows."""
+
+    def __init__(self, model, sample_time: float, substeps: int, n_dir: int):
+        sim = Simulator(model, sample_time, substeps, compile=False)
+        nx, n_p = model.n_states, len(model.parameter_names)
+        x, S = ca.SX.sym("x", nx), ca.SX.sym("S", nx, n_dir)
+        up, un, p, dP = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", n_p), ca.SX.sym("dP", n_p, n_dir)
+        fr, dfr = ca.SX.sym("frac"), ca.SX.sym("dfrac", 1, n_dir)
+        x_next, y = sim.sample(x, up, un, p, fr)
+        arg, seed = ca.vertcat(x, p, fr), ca.vertcat(S, dP, dfr)
+        tag = hashlib.sha1(repr((model.state_names, model.parameter_names, sample_time, substeps, n_dir)).encode())
+        step = ca.Function(f"tapeid_logs_step_{tag.hexdigest()[:10]}", [x, S, up, un, p, dP, fr, dfr],
+                           [x_next, ca.jtimes(x_next, arg, seed), y, ca.jtimes(y, arg, seed)], {"cse": True})
+        self.step = compiled(step, ("-O1",))
+        self.maps: dict[int, ca.Function] = {}
+
+    @classmethod
+    def of(cls, model, sample_time: float, substeps: int, n_dir: int) -> "SensitivityStep":
+        key = (model.state_names, model.parameter_names, sample_time, substeps, n_dir)
+        if key not in _STEPS:
+            _STEPS[key] = cls(model, sample_time, substeps, n_dir)
+        return _STEPS[key]
+
+    def record(self, n_windows: int, n_samples: int) -> ca.Function:
+        """The step mapped over the windows and chained over the samples (``mapaccum``, in CasADi's
+        virtual machine around the compiled step): (x0, S0, U_prev, U, P, dP, frac, dfrac) ->
+        (X, S, Y, dY), the windows side by side in each sample's block of columns."""
+        key = (n_windows, n_samples)
+        if key not in self.maps:
+            self.maps[key] = self.step.map(n_windows, "serial").mapaccum(f"{self.step.name()}_record", n_samples,
+                                                                         [0, 1], [0, 1])
+        return self.maps[key]
+
+
+_STEPS: dict[tuple, SensitivityStep] = {}
+
+
+class LogsProblem:
+    """The output-error problem of one structure on the windows: residuals and their exact Jacobian."""
+
+    def __init__(self, parameters: Sequence[str], effects: Sequence[str], effect_params: Mapping[str, float],
+                 plant: PlantParameters, op: OperatingPoint, win: Windows, velocity_average: bool = True,
+                 substeps: int = 4, start: Mapping[str, float] | None = None):
+        model, fitted, p0, _ = resolve_parameters(list(parameters), list(effects), plant, dict(effect_params),
+                                                  start=dict(start or {}))
+        if model.output_delay_parameter is not None:
+            raise ParameterError(f"the time-domain fit does not model '{model.output_delay_parameter}' (a delay of "
+                                 "the measured tension only); fit it from the frequency response of noise-injection "
+                                 "or multisine runs")
+        self.model, self.fitted, self.p0, self.win = model, tuple(fitted), np.asarray(p0, float), win
+        self.names = model.parameter_names
+        self.velocity_average = velocity_average
+        self.free = [0, 3, 4] + list(range(len(STATE_NAMES), model.n_states))
+        x_op, _ = trim(model, plant, op, self.p0)
+        self.x_scale = np.where(np.abs(x_op[self.free]) > 1e-12, np.abs(x_op[self.free]), 1.0)
+        self.n_theta, self.nxf = len(fitted), len(self.free)
+        self.n_dir = self.n_theta + self.nxf
+        self.scales = np.array([q.scale for q in fitted])
+        self.lower = np.array([q.lower for q in fitted]) / self.scales
+        self.upper = np.array([q.upper for q in fitted]) / self.scales
+        self.step = SensitivityStep.of(model, win.sample_time, substeps, self.n_dir)
+        R = len(win.y)
+        self.x_base = np.array([self._window_start(plant, op, r) for r in range(R)])  # (R, nx)
+        self.delay_index = next((i for i, q in enumerate(fitted) if q.is_delay), None)
+
+    def _window_start(self, plant, op, r) -> np.ndarray:
+        V0, T0 = float(self.win.y[r, 0, 0]), float(self.win.y[r, 0, 1])
+        tension = T0 if T0 > 0.05 * op.tension else op.tension
+        try:
+            return trim(self.model, plant, OperatingPoint(float(self.win.radii[r, 0]), float(self.win.radii[r, 1]),
+                                                          V0, tension), self.p0)[0]
+        except SolverError:  # a state the model cannot hold: start from the operating point
+            return trim(self.model, plant, op, self.p0)[0]
+
+    def states(self, w: np.ndarray) -> np.ndarray:
+        """The windows' initial states (R, nx) of the decision vector ``w``."""
+        x = self.x_base.copy()
+        x[:, self.free] = w[self.n_theta:].reshape(len(x), self.nxf) * self.x_scale
+        return x
+
+    def carried(self, other: "LogsProblem", w_other: np.ndarray) -> np.ndarray:
+        """The start of this problem with the initial states of ``other``'s solution ``w_other``
+        carried over state by state (by name; a state ``other`` lacks starts at its trim)."""
+        w = self.start()
+        x_other = other.states(w_other)
+        x = self.x_base.copy()
+        for j, name in enumerate(self.model.state_names):
+            if name in other.model.state_names:
+                x[:, j] = x_other[:, other.model.state_names.index(name)]
+        w[self.n_theta:] = (x[:, self.free] / self.x_scale).ravel()
+        return w
+
+    def start(self) -> np.ndarray:
+        theta = np.array([q.start / q.scale for q in self.fitted])
+        x0 = np.array([self.x_base[r][self.free] / self.x_scale for r in range(len(self.win.y))])
+        return np.concatenate([theta, x0.ravel()])
+
+    def parameter_vector(self, w: np.ndarray) -> np.ndarray:
+        p = self.p0.copy()
+        for i, q in enumerate(self.fitted):
+            p[self.names.index(q.key)] = w[i] * self.scales[i]
+        return p
+
+    def simulate(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Model outputs (R, W, 2) and their derivatives (R, W, 2, n_dir) with respect to
+        [theta (scaled), the window's own initial state (scaled)]."""
+        win, model = self.win, self.model
+        R, W, _ = win.y.shape
+        nx, nt, nd, dt = model.n_states, self.n_theta, self.n_dir, win.sample_time
+        p = self.parameter_vector(w)
+        tau = model.input_delay(p)
+        m = int(math.floor(tau / dt + 1e-12))
+        frac = tau / dt - m
+        if m + 1 > win.pre:
+            raise ParameterError(f"input delay {tau * 1e3:.3g} ms exceeds the {win.pre} samples of pre-history")
+        dP = np.zeros((len(p), nd))
+        dfr = np.zeros((1, nd))
+        for i, q in enumerate(self.fitted):
+            dP[self.names.index(q.key), i] = self.scales[i]
+            if i == self.delay_index:
+                dfr[0, i] = self.scales[i] / dt
+        x0 = self.states(w).T  # (nx, R)
+        S0 = np.zeros((nx, R, nd))
+        for j, f in enumerate(self.free):
+            S0[f, :, nt + j] = self.x_scale[j]
+        u = np.stack(win.u)  # (R, pre + W, 2)
+        first = win.pre - m  # u[first + k] is the input of sample k, delayed by m whole samples
+        u_prev = u[:, first - 1:first - 1 + W].transpose(2, 1, 0).reshape(2, W * R)  # column k*R + r
+        u_now = u[:, first:first + W].transpose(2, 1, 0).reshape(2, W * R)
+        out = self.step.record(R, W)(x0, S0.reshape(nx, R * nd), u_prev, u_now, np.tile(p[:, None], (1, R * W)),
+                                     np.tile(dP, (1, R * W)), np.full((1, R * W), frac), np.tile(dfr, (1, R * W)))
+        xn, sn, y, dy = (np.asarray(o) for o in out)
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy))):
+            raise SolverError("the replay of the logged inputs diverged (non-finite output)", "diverged")
+        Y = y.reshape(2, W, R).transpose(2, 1, 0).copy()
+        dY = dy.reshape(2, W, R, nd).transpose(2, 1, 0, 3).copy()
+        if self.velocity_average:
+            # eq. (10) with each reel's velocity the angle differenced over the sample before; before
+            # the window the reels turned at their initial velocities
+            keep = [1, 2, 5, 6]  # r1, r2, theta1, theta2 at the sample times 0..W-1
+            xs = np.concatenate([x0[keep][:, None, :], xn.reshape(nx, W, R)[keep, :W - 1]], axis=1)  # (4, W, R)
+            ss = np.concatenate([S0[keep][:, None], sn.reshape(nx, W, R, nd)[keep, :W - 1]], axis=1)  # (4, W, R, nd)
+            d_theta = np.concatenate([x0[3:5][:, None, :] * dt, np.diff(xs[2:4], axis=1)], axis=1)
+            ds = np.concatenate([S0[3:5][:, None] * dt, np.diff(ss[2:4], axis=1)], axis=1)
+            Y[:, :, 0] = (np.sum(xs[0:2] * d_theta, axis=0) / (2 * dt)).T
+            dv = np.sum(ss[0:2] * d_theta[..., None] + xs[0:2][..., None] * ds, axis=0) / (2 * dt)  # (W, R, nd)
+            dY[:, :, 0, :] = dv.transpose(1, 0, 2)
+        return Y, dY
+
+    def residual(self, w: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nxf), window-sparse."""
+        Y, dY = self.simulate(w)
+        R, W, _ = Y.shape
+        e = ((Y - self.win.y) / sigma).ravel()
+        J = np.zeros((R, W, 2, self.n_theta + R * self.nxf))
+        dYw = dY / sigma[None, None, :, None]
+        J[..., :self.n_theta] = dYw[..., :self.n_theta]
+        for r in range(R):
+            c = self.n_theta + r * self.nxf
+            J[r, :, :, c:c + self.nxf] = dYw[r, :, :, self.n_theta:]
+        return e, J.reshape(R * W * 2, -1)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n_theta + len(self.win.y) * self.nxf
+        lo, hi = -np.inf * np.ones(n), np.inf * np.ones(n)
+        lo[:self.n_theta], hi[:self.n_theta] = self.lower, self.upper
+        return lo, hi
+
+
+@dataclass(frozen=True, eq=False)
+class LogsSolution:
+    w: np.ndarray
+    cost: float
+    status: str
+    iterations: int
+    sigma: np.ndarray
+    jacobian: np.ndarray
+    residual: np.ndarray
+
+
+def levenberg_marquardt(problem: LogsProblem, w0: np.ndarray, sigma: np.ndarray,
+                        max_iter: int = MAX_ITERATIONS) -> LogsSolution:
+    """Minimise 1/2 |e(w)|^2 within the bounds of the fitted parameters (projected steps)."""
+    lo, hi = problem.bounds()
+    w = np.clip(w0, lo, hi)
+    e, J = problem.residual(w, sigma)
+    cost = 0.5 * float(e @ e)
+    lam, status, it = 1e-3, "Maximum_Iterations_Exceeded", 0
+    for it in range(1, max_iter + 1):
+        H, g = J.T @ J, J.T @ e
+        d = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
+        improved = False
+        for _ in range(12):
+            step = np.linalg.solve(H + lam * np.diag(d), -g)
+            w_new = np.clip(w + step, lo, hi)
+            try:
+                e_new, J_new = problem.residual(w_new, sigma)
+                cost_new = 0.5 * float(e_new @ e_new)
+            except SolverError:
+                cost_new = math.inf
+            if cost_new < cost:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            status = "Converged"  # no step lowers the cost: a (bounded) minimum to machine precision
+            break
+        change = cost - cost_new
+        moved = float(np.max(np.abs(w_new - w)))
+        w, e, J, cost = w_new, e_new, J_new, cost_new
+        lam = max(lam / 10.0, 1e-9)
+        if change < COST_TOL or moved < 1e-8:
+            status = "Converged"
+            break
+    return LogsSolution(w, cost, status, it, sigma, J, e)
+
+
+def noise_floor(win: Windows) -> np.ndarray:
+    """Standard deviation of white noise on each output from second differences (robust: median
+    absolute deviation), which a smooth response hardly reaches at 500 Hz."""
+    d2 = np.diff(win.y, n=2, axis=1).reshape(-1, 2)
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return np.maximum(1.4826 * mad / math.sqrt(6.0), 1e-12)
+
+
+def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | None = None) -> LogsSolution:
+    """Two passes: weighted by ``sigma0``, then by the residual noise of the first pass."""
+    first = levenberg_marquardt(problem, problem.start() if w0 is None else w0, sigma0)
+    R, W, _ = problem.win.y.shape
+    r = (first.residual.reshape(R * W, 2)) * sigma0
+    sigma = np.maximum(np.sqrt(np.mean(r ** 2, axis=0)), 1e-12)
+    return levenberg_marquardt(problem, first.w, sigma)
+
+
+def covariance(sol: LogsSolution, n_theta: int) -> np.ndarray:
+    """The fitted parameters' covariance [scaled units] from J^T J, the initial states as nuisance."""
+    return inverse_fisher(sol.jacobian.T @ sol.jacobian)[:n_theta, :n_theta]
+
+
+@dataclass(frozen=True, eq=False)
+class LogsFit:
+    """What `fit_logs` produced: the fit, the identifiability of each probed parameter, the adequacy."""
+
+    fit: FitResult
+    identifiability: tuple
+    adequacy: Adequacy
+    structure: tuple
+    windows: int
+    runs: tuple
+    trials: tuple = ()
+
+
+def _neutral(key: str) -> str:
+    return {"transport_delay.tau": "no input delay", "sensor_lag.tau": "no sensor lag",
+            "amplifier_lag.tau": "no amplifier lag", "torque_mismatch.ratio": "equal torque constants"
+            }.get(key, "the plant table's value")
+
+
+def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Sequence[str],
+          always: Sequence[str] = ()) -> list[Identifiability]:
+    """Identifiable or not, for each parameter, from its Cramer-Rao bound and its correlations;
+    the parameters ``always`` fitted are kept in the fit all the same (their error says how well)."""
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    out = []
+    for i, key in enumerate(keys):
+        v, s = float(values[i]), float(sd[i])
+        limit = IDENTIFIABLE.get(key, IDENTIFIABLE["relative"] * abs(v))
+        shown = display_name(key)
+        if math.isfinite(s) and s <= limit:
+            out.append(Identifiability(shown, True, v, s, units[i], f"Cramer-Rao bound {s:.3g} {units[i]} "
+                                                                     f"(limit {limit:.3g})"))
+            continue
+        partner = [display_name(keys[j]) for j in range(len(keys))
+                   if j != i and math.isfinite(corr[i, j]) and abs(corr[i, j]) > CORRELATED]
+        why = (f"it cannot be told from {', '.join(partner)} on these runs (correlation above {CORRELATED})"
+               if partner else "the runs do not excite it: the outputs hardly change with it")
+        bound = f"{s:.3g} {units[i]}" if math.isfinite(s) else "unbounded"
+        fate = "fitted all the same (always part of this model)" if key in always else f"held at {_neutral(key)}"
+        out.append(Identifiability(shown, False, v, s, units[i],
+                                   f"Cramer-Rao bound {bound} at {v:.3g} {units[i]} (limit {limit:.3g}): {why}; "
+                                   f"{fate}"))
+    return out
+
+
+def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters, op: OperatingPoint,
+                order: Sequence[str]) -> FitResult:
+    cov_s = covariance(sol, problem.n_theta)
+    idx = [next(i for i, q in enumerate(problem.fitted) if q.key == k) for k in order]
+    theta = sol.w[:problem.n_theta] * problem.scales
+    cov = (cov_s * np.outer(problem.scales, problem.scales))[np.ix_(idx, idx)]
+    se = np.sqrt(np.where(np.isfinite(np.diag(cov)), np.maximum(np.diag(cov), 0.0), np.inf))
+    fitted = [problem.fitted[i] for i in idx]
+    values = theta[idx]
+    at_bound = tuple(bool(abs(v - q.lower) <= 1e-6 * q.scale or abs(v - q.upper) <= 1e-6 * q.scale)
+                     for v, q in zip(values, fitted))
+    nominal = {q.key: float(v) for q, v in zip(fitted, values) if "." not in q.key}
+    p = problem.parameter_vector(sol.w)
+    effect_params = {n: float(v) for n, v in zip(problem.names, p) if "." in n}
+    R, W, _ = problem.win.y.shape
+    dof = 2 * R * W - len(sol.w)
+    return FitResult(tuple(q.name for q in fitted), values, se, tuple(q.unit for q in fitted), cov, sol.cost, dof,
+                     sol.status, plant.with_values(**nominal) if nominal else plant, effect_params,
+                     tuple(e.name for e in problem.model.effects), 1.0, op, "time", problem.win.sample_time, 0,
+                     problem.velocity_average, False, se, np.full(len(fitted), np.nan), at_bound)
+
+
+def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
+    """The residual against the outputs' noise floor (`noise_floor`): a right model leaves only the
+    noise, so the tension residual's variance over the floor's is near 1; gated on T (the encoder
+    speed's quantisation noise is not white, so its floor from second differences is not its level)."""
+    R, W, _ = win.y.shape
+    r = sol.residual.reshape(R, W, 2) * sol.sigma
+    floor = noise_floor(win)
+    ratio = {name: float(np.mean(r[:, :, o] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
+    white = {name: float(whiteness([r[i, :, o] for i in range(R)], lags=min(25, W // 4)).p_value)
+             for o, name in enumerate(("V", "T"))}
+    n = R * W
+    p_value = float(special.chdtrc(n, n * ratio["T"]))
+    ok = ratio["T"] <= ADEQUACY_LIMIT
+    reason = (f"tension residual {ratio['T']:.3g} times the noise floor of the logged tension "
+              + ("(limit " if ok else "exceeds the limit ") + f"{ADEQUACY_LIMIT:g}" + (")" if ok else
+              ": the model misses the logged response beyond its noise"))
+    return Adequacy(ok, ratio["T"], ADEQUACY_LIMIT, p_value, MappingProxyType(ratio), MappingProxyType(white), reason)
+
+
+def _trial(step: int, action: str, effect: str | None, effects: Sequence[str], problem: LogsProblem,
+           sol: LogsSolution, decision: str, note: str) -> Trial:
+    values = {q.name: float(v) for q, v in zip(problem.fitted, sol.w[:problem.n_theta] * problem.scales)}
+    R, W, _ = problem.win.y.shape
+    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * R * W - len(sol.w), sol.status, None,
+                 0.0, decision, note)
+
+
+def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | str = "auto",
+             progress: Callable[[str], None] | None = None) -> LogsFit:
+    """The time-domain identification of ``dataset``'s start-up, steady and other runs (module doc).
+
+    ``parameters``: ``"auto"`` (K or the air film's K_eff, D and the probed effects the runs
+    identify) or names (``K``, ``D``, ``tau``, ``sensor_lag``, ``amplifier_lag``, ``Kt_ratio``,
+    ``air_entrainment.K_eff``, ...): exactly these, their identifiability reported all the same.
+    """
+    say = progress or (lambda text: None)
+    runs = log_runs(dataset)
+    plant = dataset.plant
+    win = windows_of(dataset, runs, op.speed)
+    R, W, _ = win.y.shape
+    sigma0 = noise_floor(win)
+    spring = "air_entrainment.K_eff" if win.from_rest else "K"
+    base_effects = ["air_entrainment"] if win.from_rest else []
+    base = [spring, "D"] + (["air_entrainment.tau_air"] if win.from_rest else [])
+    start = {"air_entrainment.K_eff": plant.K * 0.5, "air_entrainment.tau_air": PROBE["air_entrainment.tau_air"]} \
+        if win.from_rest else {}
+    say(f"{dataset.name}: time-domain fit of {len(runs)} runs in {R} windows of {W} samples"
+        + (" (a start-up from rest: the model carries the air film)" if win.from_rest else ""))
+    trials = []
+    # the probe: the spring, the damping and every candidate at its probe value, fitted together;
+    # the Fisher information at its optimum says what these runs identify
+    probe_keys = base + [ALIASES.get(c, c) for c in ("tau", "sensor_lag", "amplifier_lag", "Kt_ratio")]
+    probe_effects = base_effects + list(CANDIDATES)
+    probe_start = {**{k: v for k, v in PROBE.items() if k in probe_keys}, **start}
+    probe = LogsProblem(probe_keys, probe_effects, {}, plant, op, win, start=probe_start)
+    say(f"{dataset.name}: fitting the probe structure {', '.join(display_name(k) for k in probe_keys)}")
+    sol = fit_structure(probe, sigma0)
+    trials.append(_trial(0, "start", None, probe_effects, probe, sol, "start",
+                         "the probe: the spring, the damping and every candidate free"))
+    cov = covariance(sol, probe.n_theta) * np.outer(probe.scales, probe.scales)
+    values = sol.w[:probe.n_theta] * probe.scales
+    verdict = judge(probe_keys, values, cov, [q.unit for q in probe.fitted], base) + [NOT_MODELLED]
+    by_key = dict(zip(probe_keys, verdict))
+    if parameters == "auto":
+        keys = [k for k in probe_keys if k in base or by_key[k].identifiable]
+    else:
+        names = [parameters] if isinstance(parameters, str) else list(parameters)
+        keys = [ALIASES.get(n, n) for n in names]
+        if win.from_rest and "K" in keys and spring not in keys:
+            keys[keys.index("K")] = spring
+    effects = list(base_effects)
+    for k in keys:
+        e = k.partition(".")[0] if "." in k else None
+        if e and e not in effects:
+            effects.append(e)
+    final = probe
+    if keys != probe_keys:
+        fitted_now = dict(zip(probe_keys, values))
+        final_start = {k: fitted_now[k] for k in keys if k in fitted_now}
+        final = LogsProblem(keys, effects, {}, plant, op, win, start=final_start)
+        say(f"{dataset.name}: fitting {', '.join(display_name(k) for k in keys)}")
+        sol = fit_structure(final, sol.sigma, final.carried(probe, sol.w))
+        dropped = [display_name(k) for k in probe_keys if k not in keys]
+        trials.append(_trial(1, "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
+                             "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
+                                                  if dropped else "the structure as given")))
+    result = _fit_result(final, sol, plant, op, keys)
+    structure = tuple(e for e in effects)
+    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), structure, R, tuple(r.file.name for r in runs),
+                   tuple(trials))
+
+
+__all__ = ["CANDIDATES", "Identifiability", "LOG_KINDS", "LogsFit", "LogsProblem", "WINDOW_SAMPLES", "fit_logs",
+           "log_runs", "windows_of"]
