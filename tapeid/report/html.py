@@ -126,6 +126,13 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
         p.add(_optional_section(st["identify"]))
     elif "identify" in st:
         i, b = st["identify"], "stages|identify|"
+        if "frf" not in i:  # a time-domain fit of runs without injection
+            p.add("<h2>Time-domain fit</h2>")
+            p.add(f"<p>No injection in these runs: the logged inputs of {p.num(b + 'fit|runs|value')} start-up, "
+                  "steady and operating runs are replayed through the model and the parameters fitted to the "
+                  "logged speed and tension (output error).</p>")
+    if "identify" in st and st["identify"].get("available") is not False and "frf" in st["identify"]:
+        i, b = st["identify"], "stages|identify|"
         p.add("<h2>Frequency response</h2>")
         f = i["frf"]
         p.add(f"<p>Estimator: <strong>{esc(f['estimator'])}</strong> (transient suppression {esc(f['transient'])}), "
@@ -135,6 +142,8 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
                           f"{p.num(f'{b}frf|coherence_min|{o}|value')})" for o in f["coherence_mean"])
               + f"; largest input-matrix condition number {p.num(b + 'frf|condition_number_max|value')}.</p>")
         p.add(_figures(doc, figures_png, ("bode", "coherence", "residuals")))
+    if "identify" in st and st["identify"].get("available") is not False:
+        i, b = st["identify"], "stages|identify|"
         p.add("<h2>Fitted parameters</h2>")
         fit = i["fit"]
         rows = []
@@ -152,6 +161,19 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
                   + (f", chi-square ratio {p.num(b + 'fit|adequacy|chi2_ratio')} against the limit "
                      f"{p.num(b + 'fit|adequacy|limit')}" if a.get("chi2_ratio") is not None else "")
                   + (f"; {esc(a['reason'])}" if a.get("reason") else "") + ".</p>")
+        if "frf" not in i:
+            p.add(f"<p>Levenberg-Marquardt status <code>{esc(fit['solver_status'])}</code>; cost "
+                  f"{p.num(b + 'fit|cost|value')} with {p.num(b + 'fit|dof|value')} degrees of freedom. Fitted model: "
+                  f"tension mode at {p.num(b + 'fit|tension_mode_hz|value')} with a u1->T phase lag of "
+                  f"{p.num(b + 'fit|phase_lag_at_mode_deg|value')} there.</p>")
+            p.add("<h3>What these runs identify</h3>")
+            p.add(_table(["parameter", "identifiable", "Cramer-Rao bound", "why"],
+                         [[esc(v["name"]), "yes" if v["identifiable"] else "no",
+                           esc("-" if v["crlb"] is None else f"{v['crlb']:.3g} {v['unit']}"), esc(v["reason"])]
+                          for v in fit.get("identifiability", [])]))
+    if "identify" in st and st["identify"].get("available") is not False and "frf" in st["identify"]:
+        i, b = st["identify"], "stages|identify|"
+        fit = i["fit"]
         p.add(f"<p>Fit band {p.num(b + 'fit|band|f_min|value')} to {p.num(b + 'fit|band|f_max|value')}; "
               f"IPOPT status <code>{esc(fit['solver_status'])}</code>; cost {p.num(b + 'fit|cost|value')} "
               f"with {p.num(b + 'fit|dof|value')} degrees of freedom, chi-square per dof "

@@ -229,6 +229,23 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
     i = st.get("identify")
     if i and i.get("available") is False:
         out += [Block("h2", "Frequency response and fit"), Block("p", f"Not available: {i['reason']}")]
+    elif i and "frf" not in i:  # a time-domain fit of runs without injection
+        fit = i["fit"]
+        out.append(Block("h2", "Time-domain fit"))
+        out.append(Block("p", f"No injection in these runs: the logged inputs of {_q(fit['runs'])} start-up, steady "
+                              "and operating runs are replayed through the model and the parameters fitted to the "
+                              f"logged speed and tension (output error); Levenberg-Marquardt status "
+                              f"{fit['solver_status']}, cost {_q(fit['cost'])} with {_q(fit['dof'])} degrees of freedom."))
+        out.append(Block("table", header=["parameter", "estimate", "standard error", "unit"],
+                         rows=[[n, fmt(p["value"]), fmt(p.get("se")), p["unit"]] for n, p in fit["params"].items()]))
+        out.append(Block("h3", "What these runs identify"))
+        out.append(Block("table", header=["parameter", "identifiable", "Cramer-Rao bound", "why"],
+                         rows=[[v["name"], "yes" if v["identifiable"] else "no",
+                                "-" if v["crlb"] is None else f"{fmt(v['crlb'])} {v['unit']}", v["reason"]]
+                               for v in fit.get("identifiability", [])]))
+        if fit.get("adequate") is not None:
+            out.append(Block("p", f"Adequacy: {'adequate' if fit['adequate'] else 'NOT adequate'}; "
+                                  f"{(fit.get('adequacy') or {}).get('reason', '')}."))
     elif i:
         f = i["frf"]
         out.append(Block("h2", "Frequency response"))

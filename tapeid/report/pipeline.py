@@ -320,10 +320,8 @@ def identify(ctx: Context) -> StageOutput:
     s = ctx.settings
     ds = ctx.need("validate", "dataset")
     runs = ds.runs_of_kind("noise_injection")
-    if not runs:
-        raise StageUnavailable("no noise_injection runs: the frequency response and the fit of K, D and the "
-                               "delay need noise-injection runs (Appendix B); the other runs are compared with "
-                               "the model in the diagnosis")
+    if not runs and not ds.multisine:
+        return identify_logs(ctx)
     estimator = s.estimator
     if estimator == "auto":
         estimator = "instrumented" if all(r.has_excitation for r in runs) else "direct"
@@ -335,33 +333,7 @@ def identify(ctx: Context) -> StageOutput:
     notes += sorted({str(w.message) for w in caught})
     frf, res = ident.frf, ident.fit
     fj = ident.to_json()
-    params = {}
-    _, fitted, _, _ = resolve_parameters(list(res.names), (), ds.plant)
-    bounds = {fp.name: fp for fp in fitted}
-    for name, p in fj["params"].items():
-        se = _finite_or_none(p.get("se"))
-        fp = bounds.get(name)
-        v = p["value"]
-        side = None
-        if fp is not None and v <= fp.lower + 1e-9 * max(abs(fp.lower), fp.scale):
-            side = "lower"
-        elif fp is not None and v >= fp.upper - 1e-9 * max(abs(fp.upper), fp.scale):
-            side = "upper"
-        elif p.get("at_bound"):
-            side = "lower" if fp is None or abs(v - fp.lower) <= abs(v - fp.upper) else "upper"
-        params[name] = {"value": v, "se": se, "se_fisher": _finite_or_none(p.get("se_fisher")),
-                        "se_runs": _finite_or_none(p.get("se_runs")), "crlb_sd": _finite_or_none(ident.crlb.get(name)),
-                        "unit": p["unit"], "at_bound": side is not None, "bound_side": side,
-                        "bounds": [_finite_or_none(fp.lower), _finite_or_none(fp.upper)] if fp is not None else None}
-        if side is not None:
-            notes.append(f"{name} = {v:.6g} {p['unit']} sits at its {side} bound"
-                         + (f" [{fp.lower:g}, {fp.upper:g}] {p['unit']}" if fp is not None else "")
-                         + ": its standard error is not meaningful there (shown as a bound)")
-        elif se is None:
-            notes.append(f"{name} is not identifiable from these data (infinite standard error)")
-    for t in fj.get("selection", []):
-        if t.get("decision") == "failed":
-            notes.append(failed_trial_message(t))
+    params = _params_section(ident, fj, ds, notes)
     lin = res.linear_model()
     band = frf.select(s.fmin_hz, s.fmax_hz)
     g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: hold, aliases, encoders
@@ -415,6 +387,77 @@ def identify(ctx: Context) -> StageOutput:
     return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
                                  "fit_json": fj},
                        figures, tuple(notes))
+
+
+def _params_section(ident, fj: Mapping[str, Any], ds, notes: list) -> dict:
+    """The fitted parameters with their errors, Cramer-Rao bound and bounds; a note for each one at a
+    bound or not identifiable, and for each failed trial."""
+    res = ident.fit
+    params = {}
+    _, fitted, _, _ = resolve_parameters(list(res.names), (), ds.plant)
+    bounds = {fp.name: fp for fp in fitted}
+    for name, p in fj["params"].items():
+        se = _finite_or_none(p.get("se"))
+        fp = bounds.get(name)
+        v = p["value"]
+        side = None
+        if fp is not None and v <= fp.lower + 1e-9 * max(abs(fp.lower), fp.scale):
+            side = "lower"
+        elif fp is not None and v >= fp.upper - 1e-9 * max(abs(fp.upper), fp.scale):
+            side = "upper"
+        elif p.get("at_bound"):
+            side = "lower" if fp is None or abs(v - fp.lower) <= abs(v - fp.upper) else "upper"
+        params[name] = {"value": v, "se": se, "se_fisher": _finite_or_none(p.get("se_fisher")),
+                        "se_runs": _finite_or_none(p.get("se_runs")), "crlb_sd": _finite_or_none(ident.crlb.get(name)),
+                        "unit": p["unit"], "at_bound": side is not None, "bound_side": side,
+                        "bounds": [_finite_or_none(fp.lower), _finite_or_none(fp.upper)] if fp is not None else None}
+        if side is not None:
+            notes.append(f"{name} = {v:.6g} {p['unit']} sits at its {side} bound"
+                         + (f" [{fp.lower:g}, {fp.upper:g}] {p['unit']}" if fp is not None else "")
+                         + ": its standard error is not meaningful there (shown as a bound)")
+        elif se is None:
+            notes.append(f"{name} is not identifiable from these data (infinite standard error)")
+    for t in fj.get("selection", []):
+        if t.get("decision") == "failed":
+            notes.append(failed_trial_message(t))
+    return params
+
+
+def identify_logs(ctx: Context) -> StageOutput:
+    """The identification of a dataset without injection (start-up, steady, other runs): the
+    time-domain output-error fit with its parameters, what the runs can and cannot identify, and
+    the adequacy against the logged tension's noise floor."""
+    s = ctx.settings
+    ds = ctx.need("validate", "dataset")
+    notes: list[str] = []
+    ident = identify_dataset(ds, parameters="auto" if s.fit == ("auto",) else s.fit)
+    res = ident.fit
+    fj = ident.to_json()
+    params = _params_section(ident, fj, ds, notes)
+    for v in ident.identifiability:
+        if not v.identifiable:
+            notes.append(f"{v.name} is not identifiable from these runs: {v.reason}")
+    lin = res.linear_model()
+    section = {
+        "method": "time",
+        "fit": {"params": params,
+                "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
+                "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
+                "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
+                "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
+                "solver_status": fj["solver_status"],
+                "runs": count(ident.runs),
+                "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
+                "selection": fj.get("selection", []),
+                "structure": fj.get("structure", []),
+                "automatic_structure": fj.get("automatic_structure"),
+                "adequate": fj.get("adequate"),
+                "adequacy": fj.get("adequacy"),
+                "identifiability": fj.get("identifiability", []),
+                "model": fj["model"]},
+    }
+    return StageOutput(section, {"fit": res, "linear_model": lin, "identification": ident, "fit_json": fj},
+                       (), tuple(notes))
 
 
 def _residual_figure(frf, g_model):

@@ -1,0 +1,134 @@
+"""Identification from logs without injection (the time-domain output-error fit of start-up and
+steady runs, and what they can and cannot identify) and from multisine datasets, on the lab."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tapeid.cli import main
+from tapeid.control.design import load_design
+from tapeid.data import load_dataset
+from tapeid.data.dataset import write_dataset
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident.excitation import design_multisine
+from tapeid.ident.fit_time import TimeDomainFit, TimeRecords
+from tapeid.ident.identify import identify
+from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT
+from tapeid.lab.experiments import DATASET_COLUMNS, Lab, lab_plant_model, multisine, startup, steady
+from tapeid.model.parameters import PlantParameters
+from tapeid.report.pipeline import run_pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
+DESIGN = ROOT / "design" / "paper.toml"
+#: The lab's Fig. 4 plant: K_eff 600 N/m (the spring with the air film at 5 m/s, 0.28 N), input
+#: delay 2 ms, sensor lag 6 ms, amplifier lag 3 ms (tapeid/lab/calibration.py).
+TRUTH = {"air_entrainment.K_eff": 600.0, "tau": 2e-3, "sensor_lag.tau": 6e-3, "amplifier_lag.tau": 3e-3}
+
+
+def _write(path, results, kinds):
+    runs = []
+    for res, kind in zip(results, kinds):
+        meta = {"file": f"run-{len(runs):02d}.csv", "kind": kind, "r1": float(res["r1_true"][0]),
+                "r2": float(res["r2_true"][0])}
+        runs.append((meta, {"t": res.t, **{c: res[c] for c in DATASET_COLUMNS[kind]}}))
+    return write_dataset(path, "logs", 500.0, runs, plant=PlantParameters().as_dict(),
+                         operating_point={"speed": 5.0, "tension": 0.28}, digits=9)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return Lab.create(load_design(DESIGN), PAPER_FIG4_EFFECTS)
+
+
+@pytest.fixture(scope="module")
+def logs(lab, tmp_path_factory):
+    """Two start-ups from rest (two pairs of radii) and one steady run, 2 s each: no injection."""
+    up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
+    run = steady(lab, duration_s=2.0, seed=1)
+    path = _write(tmp_path_factory.mktemp("logs") / "logs", up.runs + run.runs, ["startup", "startup", "steady"])
+    return path, identify(path)
+
+
+def test_time_domain_fit_of_startup_and_steady_runs(logs):
+    path, ident = logs
+    fit = ident.fit
+    assert fit.method == "time" and ident.frf is None and fit.status == "Converged"
+    values = dict(zip(fit.names, fit.values))
+    se = dict(zip(fit.names, fit.se))
+    # the spring at the operating point: 639 +- 69 N/m on these 6 s (within 7 % of the lab's 600;
+    # the runs hold it to about 11 %, through the air film's build-up after each start)
+    k = values["air_entrainment.K_eff"]
+    assert abs(k - 600.0) < 2 * se["air_entrainment.K_eff"] and abs(k - 600.0) < 0.08 * 600.0
+    # the start-ups excite the lags and the delay: each within 3 % (0.1 ms for the delay)
+    assert abs(values["tau"] - 2e-3) < 1e-4
+    assert abs(values["sensor_lag.tau"] - 6e-3) < 0.03 * 6e-3
+    assert abs(values["amplifier_lag.tau"] - 3e-3) < 0.03 * 3e-3
+    assert abs(values["D"] - 2.0) < 3 * se["D"]
+    verdict = {v.name: v for v in ident.identifiability}
+    for lag in ("tau", "sensor_lag.tau", "amplifier_lag.tau"):
+        assert verdict[lag].identifiable, verdict[lag]
+    assert not verdict["measurement_delay.tau"].identifiable
+    assert "not modelled" in verdict["measurement_delay.tau"].reason
+    assert ident.adequate and ident.adequacy.ratio < 1.2
+    doc = ident.to_json()
+    assert doc["method"] == "time" and doc["estimator"] == "output-error" and doc["solver_status"] == "Converged"
+    assert set(doc["params"]["D"]) >= {"value", "se", "unit"} and doc["params"]["D"]["unit"] == "N s/m"
+    assert doc["adequate"] is True and doc["identifiability"][0]["name"] == "air_entrainment.K_eff"
+    json.dumps(doc, allow_nan=False)
+
+
+def test_a_steady_run_alone_names_the_lags_it_cannot_identify(lab, tmp_path):
+    """At speed without injection only the sensor noise fed back moves the plant: too little to see
+    a lag of a few ms; the fit says so, with the bound and the reason."""
+    path = _write(tmp_path / "steady", steady(lab, duration_s=2.0, seed=3).runs, ["steady"])
+    ident = identify(path)
+    verdict = {v.name: v for v in ident.identifiability}
+    missing = [n for n in ("sensor_lag.tau", "amplifier_lag.tau") if not verdict[n].identifiable]
+    assert missing, verdict
+    for n in missing:
+        assert "do not excite" in verdict[n].reason or "cannot be told" in verdict[n].reason
+        assert n not in ident.fit.names          # held at its neutral value: no lag
+    assert "K" in ident.fit.names                 # at one speed the film is steady: K is the spring there
+
+
+def test_a_dataset_without_a_usable_run_is_named(lab, tmp_path):
+    res = steady(lab, duration_s=0.05).runs
+    path = _write(tmp_path / "short", res, ["steady"])
+    with pytest.raises(DatasetError, match="no usable run"):
+        identify(path)
+
+
+def test_time_domain_fit_refuses_the_measurement_delay_by_name():
+    n = 40
+    rec = TimeRecords(np.zeros((1, n, 2)), np.ones((1, n, 2)), np.array([[0.013, 0.019]]), 0.002)
+    with pytest.raises(ParameterError, match="measurement_delay.tau"):
+        TimeDomainFit(["K", "D", "measurement_delay"]).fit(rec, PlantParameters(), PAPER_FIG4_OPERATING_POINT)
+
+
+def test_identify_reads_a_multisine_dataset(lab, tmp_path, capsys):
+    design = load_design(DESIGN)
+    pm = lab_plant_model(lab, 0.013, 0.019, 5.0, 0.28)
+    ex = design_multisine(pm, design, pm.operating_point, period=512, periods=2, runs=20)
+    multisine(lab, ex, output=tmp_path / "ms")
+    assert main(["identify", str(tmp_path / "ms"), "--json", "-q"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["structure"] == ["transport_delay", "sensor_lag", "amplifier_lag"]
+    assert abs(doc["params"]["K"]["value"] - 600.0) < 0.02 * 600.0
+    assert doc["params"]["K"]["se_runs"] is not None          # the jackknife over the realisations
+    assert doc["adequate"] is True                              # 2V/nu against 9/(9 - 4) for 10 realisations
+    assert doc["adequacy"]["limit"] > 1.8
+
+
+def test_report_includes_the_time_domain_fit(logs):
+    path, _ = logs
+    result = run_pipeline(path)
+    assert result.doc["status"] == "ok", result.doc["error"]
+    section = result.doc["stages"]["identify"]
+    assert section["method"] == "time"
+    assert abs(section["fit"]["params"]["air_entrainment.K_eff"]["value"] - 600.0) < 0.08 * 600.0
+    assert any(v["name"] == "measurement_delay.tau" and not v["identifiable"]
+               for v in section["fit"]["identifiability"])
