@@ -11,7 +11,6 @@ import pytest
 
 from tapeid.cli import main
 from tapeid.control.design import load_design
-from tapeid.data import load_dataset
 from tapeid.data.dataset import write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.excitation import design_multisine
@@ -54,7 +53,7 @@ def logs(lab, tmp_path_factory):
 
 
 def test_time_domain_fit_of_startup_and_steady_runs(logs):
-    path, ident = logs
+    _, ident = logs
     fit = ident.fit
     assert fit.method == "time" and ident.frf is None and fit.status == "Converged"
     values = dict(zip(fit.names, fit.values))

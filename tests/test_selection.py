@@ -217,9 +217,14 @@ def test_band_above_nyquist_is_refused():
         identify(DATASETS / "nominal-noise", band_hz=(2.0, 300.0))
 
 
-def test_only_start_up_runs_name_what_cannot_be_identified():
-    with pytest.raises(DatasetError, match=r"no noise_injection runs \(runs present: startup\); K, D, the delays"):
-        identify(DATASETS / "paper-startup")
+def test_a_dataset_without_a_usable_run_is_named(tmp_path):
+    """Start-up runs are fitted in the time domain (tests/test_logs.py); fault runs alone leave nothing."""
+    ds = load_dataset(DATASETS / "paper-startup")
+    runs = [({"file": f"run-{k:02d}.csv", "kind": "fault", "r1": r.r1, "r2": r.r2},
+             {"t": np.asarray(r.t), **{c: np.asarray(v) for c, v in r.signals.items()}}) for k, r in enumerate(ds.runs)]
+    path = write_dataset(tmp_path / "faults", "faults", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
+    with pytest.raises(DatasetError, match=r"no usable run: identification needs noise_injection runs"):
+        identify(path)
 
 
 def test_an_unexcited_input_is_refused_with_a_reason(tmp_path):

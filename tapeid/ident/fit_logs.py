@@ -76,7 +76,7 @@ PROBE: Mapping[str, float] = MappingProxyType({
 #: A parameter is identifiable when its Cramer-Rao bound is below these (relative to its value for
 #: the positive parameters, absolute for the delay [s] and the ratio [-]).
 IDENTIFIABLE: Mapping[str, float] = MappingProxyType({
-    "relative": 0.2, "transport_delay.tau": 5e-4, "torque_mismatch.ratio": 0.02,
+    "relative": 0.1, "transport_delay.tau": 5e-4, "torque_mismatch.ratio": 0.02,
 })
 #: Two parameters whose estimates correlate beyond this cannot be told apart by these runs.
 CORRELATED = 0.995
@@ -276,7 +276,7 @@ class LogsProblem:
         nx, nt, nd, dt = model.n_states, self.n_theta, self.n_dir, win.sample_time
         p = self.parameter_vector(w)
         tau = model.input_delay(p)
-        m = int(math.floor(tau / dt + 1e-12))
+        m = math.floor(tau / dt + 1e-12)
         frac = tau / dt - m
         if m + 1 > win.pre:
             raise ParameterError(f"input delay {tau * 1e3:.3g} ms exceeds the {win.pre} samples of pre-history")
@@ -565,5 +565,5 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                    tuple(trials))
 
 
-__all__ = ["CANDIDATES", "Identifiability", "LOG_KINDS", "LogsFit", "LogsProblem", "WINDOW_SAMPLES", "fit_logs",
+__all__ = ["CANDIDATES", "LOG_KINDS", "WINDOW_SAMPLES", "Identifiability", "LogsFit", "LogsProblem", "fit_logs",
            "log_runs", "windows_of"]

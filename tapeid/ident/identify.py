@@ -309,7 +309,9 @@ def leave_one_realisation_out(problem: EngineProblem, data: ProblemData, dataset
 def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
              parameters: Sequence[str] | str = "auto", band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
              progress: Callable[[str], None] | None = None, jackknife: bool = True) -> Identification:
-    """Estimate the FRF of ``dataset``'s noise-injection runs and fit the model to it.
+    """Estimate the FRF of ``dataset``'s noise-injection runs (or the periodic FRF of its multisine
+    runs) and fit the model to it; a dataset without injection is fitted in the time domain
+    (`identify_logs`).
 
     Parameters
     ----------
@@ -331,7 +333,8 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     Raises
     ------
     DatasetError
-        No noise-injection runs, no operating point, no coherent line.
+        No usable run (no noise injection, no multisine table and no start-up, steady or other
+        run), no operating point, no coherent line.
     ParameterError
         An unknown or unidentifiable parameter name, a band outside (0, Nyquist).
     SolverError

@@ -353,21 +353,9 @@ def identify(ctx: Context) -> StageOutput:
                 "coherence_mean": {o: q(coh[:, k].mean(), "1") for k, o in enumerate(frf.outputs)},
                 "coherence_min": {o: q(coh[:, k].min(), "1") for k, o in enumerate(frf.outputs)},
                 "condition_number_max": q(band.condition_number.max(), "1")},
-        "fit": {"params": params,
-                "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
-                "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
-                "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
-                "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
-                "solver_status": fj["solver_status"],
+        "fit": {**_fit_section(fj, params, lin),
                 "band": {"f_min": q(s.fmin_hz, "Hz"), "f_max": q(s.fmax_hz, "Hz")},
-                "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
-                "hold": q(res.hold, "s") if res.hold else None, "aliases": count(res.aliases),
-                "selection": fj.get("selection", []),
-                "structure": fj.get("structure", []),
-                "automatic_structure": fj.get("automatic_structure"),
-                "adequate": fj.get("adequate"),
-                "adequacy": fj.get("adequacy"),
-                "model": fj["model"]},
+                "hold": q(res.hold, "s") if res.hold else None, "aliases": count(res.aliases)},
         "residuals": residuals,
     }
     if ident.direct_bias is not None:
@@ -387,6 +375,23 @@ def identify(ctx: Context) -> StageOutput:
     return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
                                  "fit_json": fj},
                        figures, tuple(notes))
+
+
+def _fit_section(fj: Mapping[str, Any], params: dict, lin) -> dict:
+    """The fit's figures common to a frequency-response and a time-domain fit."""
+    return {"params": params,
+            "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
+            "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
+            "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
+            "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
+            "solver_status": fj["solver_status"],
+            "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
+            "selection": fj.get("selection", []),
+            "structure": fj.get("structure", []),
+            "automatic_structure": fj.get("automatic_structure"),
+            "adequate": fj.get("adequate"),
+            "adequacy": fj.get("adequacy"),
+            "model": fj["model"]}
 
 
 def _params_section(ident, fj: Mapping[str, Any], ds, notes: list) -> dict:
@@ -440,21 +445,8 @@ def identify_logs(ctx: Context) -> StageOutput:
     lin = res.linear_model()
     section = {
         "method": "time",
-        "fit": {"params": params,
-                "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
-                "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
-                "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
-                "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
-                "solver_status": fj["solver_status"],
-                "runs": count(ident.runs),
-                "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
-                "selection": fj.get("selection", []),
-                "structure": fj.get("structure", []),
-                "automatic_structure": fj.get("automatic_structure"),
-                "adequate": fj.get("adequate"),
-                "adequacy": fj.get("adequacy"),
-                "identifiability": fj.get("identifiability", []),
-                "model": fj["model"]},
+        "fit": {**_fit_section(fj, params, lin), "runs": count(ident.runs),
+                "identifiability": fj.get("identifiability", [])},
     }
     return StageOutput(section, {"fit": res, "linear_model": lin, "identification": ident, "fit_json": fj},
                        (), tuple(notes))
