@@ -19,7 +19,8 @@ from tapeid.ident.identify import identify
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT
 from tapeid.lab.experiments import DATASET_COLUMNS, Lab, lab_plant_model, multisine, startup, steady
 from tapeid.model.parameters import PlantParameters
-from tapeid.report.pipeline import run_pipeline
+from tapeid.report.pipeline import Settings, run_pipeline
+from tapeid.report.writer import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "design" / "paper.toml"
@@ -122,12 +123,16 @@ def test_identify_reads_a_multisine_dataset(lab, tmp_path, capsys):
     assert doc["adequacy"]["limit"] > 1.8
 
 
-def test_report_includes_the_time_domain_fit(logs):
+def test_report_includes_the_time_domain_fit(logs, tmp_path):
     path, _ = logs
     result = run_pipeline(path)
-    assert result.doc["status"] == "ok", result.doc["error"]
-    section = result.doc["stages"]["identify"]
+    assert result.ok, result.document["error"]
+    doc = write_report(result, tmp_path, Settings())
+    section = doc["stages"]["identify"]
     assert section["method"] == "time"
     assert abs(section["fit"]["params"]["air_entrainment.K_eff"]["value"] - 600.0) < 0.08 * 600.0
     assert any(v["name"] == "measurement_delay.tau" and not v["identifiable"]
                for v in section["fit"]["identifiability"])
+    html = (tmp_path / "report.html").read_text()
+    assert "Time-domain fit" in html and "What these runs identify" in html
+    assert (tmp_path / "report.pdf").stat().st_size > 1000 and (tmp_path / "fit.json").exists()
