@@ -53,6 +53,7 @@ from tapeid.ident.fit_result import ALIASES, FitResult, display_name, resolve_pa
 from tapeid.ident.residuals import whiteness
 from tapeid.ident.selection import Adequacy, Trial
 from tapeid.model.codegen import compiled
+from tapeid.model.effects import EFFECTS
 from tapeid.model.linearize import trim
 from tapeid.model.parameters import OperatingPoint, PlantParameters
 from tapeid.model.physics import STATE_NAMES
@@ -60,6 +61,10 @@ from tapeid.model.simulate import Simulator
 
 #: Run kinds the time-domain fit reads (``fault`` runs are excluded: their plant is not the plant).
 LOG_KINDS: tuple[str, ...] = ("startup", "steady", "other")
+#: The parameters the time-domain fit can be given (besides ``effect.param`` names of its effects).
+FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", "transport_delay.tau", "sensor_lag.tau",
+                             "amplifier_lag.tau", "torque_mismatch.ratio", "air_entrainment.K_eff",
+                             "air_entrainment.tau_air")
 #: Samples per window (1 s at 500 Hz): long enough to hold a start-up transient and many periods of
 #: the tension mode, short enough that the open-loop replay does not drift (module doc).
 WINDOW_SAMPLES = 500
@@ -137,12 +142,14 @@ def log_runs(dataset: Dataset) -> tuple:
     return runs
 
 
-def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window: int = WINDOW_SAMPLES,
-               pre: int = 12) -> Windows:
+def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window: int = WINDOW_SAMPLES) -> Windows:
     """``runs`` cut into windows of ``window`` samples (a shorter run is one window of its length;
-    the last window of a run ends at its last sample); ``pre`` samples of input before each window
-    carry the input delay's pre-history (the run's first input before the run)."""
+    the last window of a run ends at its last sample); the inputs before each window, as long as
+    the longest input delay the library allows, carry the delay's pre-history (the run's first
+    input before the run)."""
     eps = dataset.plant.thickness
+    tau_max = next(q.upper for q in EFFECTS["transport_delay"].parameters if q.name == "tau")
+    pre = math.ceil(tau_max * dataset.sample_rate_hz) + 2
     W = min(window, min(r.n_samples for r in runs))
     us, ys, rs = [], [], []
     from_rest = False

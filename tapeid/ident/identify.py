@@ -35,7 +35,7 @@ from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.engine import (SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of,
                                  slot_bounds)
 from tapeid.ident.fit_frequency import inverse_fisher
-from tapeid.ident.fit_logs import fit_logs, log_runs
+from tapeid.ident.fit_logs import FITTABLE, fit_logs, log_runs
 from tapeid.ident.fit_result import ALIASES, FitResult, display_name
 from tapeid.ident.frf import (FrequencyResponse, analyze_multisine, analyze_periodic, estimate_frf, estimate_frf_arrays, multisine_arrays,
                               run_arrays)
@@ -419,11 +419,10 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
     if parameters != "auto":
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         for name in names:
-            key = ALIASES.get(name, name)
-            if key not in SLOTS and key not in ("air_entrainment.K_eff", "air_entrainment.tau_air"):
-                valid = sorted({display_name(s) for s in SLOTS} | {"air_entrainment.K_eff", "air_entrainment.tau_air"})
-                raise ParameterError(f"parameter {name!r} cannot be identified from these runs; valid names are "
-                                     f"{', '.join(valid)}")
+            key = ALIASES.get(name, name) if isinstance(name, str) else name
+            if key not in FITTABLE and key != "measurement_delay.tau":  # that one is refused by name below
+                raise ParameterError(f"parameter {name!r} cannot be identified from runs without injection; valid "
+                                     f"names are {', '.join(sorted(display_name(k) for k in FITTABLE))}")
         parameters = names
     res = fit_logs(ds, op, parameters, progress)
     crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}
