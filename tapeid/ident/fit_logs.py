@@ -65,9 +65,10 @@ LOG_KINDS: tuple[str, ...] = ("startup", "steady", "other")
 FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", "transport_delay.tau", "sensor_lag.tau",
                              "amplifier_lag.tau", "torque_mismatch.ratio", "air_entrainment.K_eff",
                              "air_entrainment.tau_air")
-#: Samples per window (1 s at 500 Hz): long enough to hold a start-up transient and many periods of
-#: the tension mode, short enough that the open-loop replay does not drift (module doc).
-WINDOW_SAMPLES = 500
+#: Samples per window (2 s at 500 Hz): the model replays a 2 s start-up of the lab within the
+#: sensor noise, and fewer windows mean fewer nuisance states and iterations (1 s windows took 3x
+#: as long on the lab's start-ups for the same precision); longer runs are cut.
+WINDOW_SAMPLES = 1000
 #: A run is a start-up from rest when its speed starts below this fraction of the operating speed.
 START_FRACTION = 0.1
 #: The candidate effects of the time-domain probe (the measurement delay is not modelled here).
