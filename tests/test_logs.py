@@ -76,8 +76,9 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     # the film's time constant: 0.44 +- 0.08 s (the lab's 0.5), above the 10 % the verdict asks for
     assert not verdict["air_entrainment.tau_air"].identifiable
     assert "fitted all the same" in verdict["air_entrainment.tau_air"].reason
-    assert not verdict["measurement_delay.tau"].identifiable
-    assert "not modelled" in verdict["measurement_delay.tau"].reason
+    # the lab has no measurement delay: the runs tell (V witnesses the input delay), and it is left out
+    assert verdict["measurement_delay.tau"].identifiable and verdict["measurement_delay.tau"].value < 3e-4
+    assert "left out" in verdict["measurement_delay.tau"].reason and "measurement_delay" not in ident.structure
     assert ident.adequate and ident.adequacy.ratio < 1.2
     doc = ident.to_json()
     assert doc["method"] == "time" and doc["estimator"] == "output-error" and doc["solver_status"] == "Converged"
@@ -98,6 +99,19 @@ def test_a_steady_run_alone_names_the_lags_it_cannot_identify(lab, tmp_path):
         assert "do not excite" in verdict[n].reason or "cannot be told" in verdict[n].reason
         assert n not in ident.fit.names          # held at its neutral value: no lag
     assert "K" in ident.fit.names                 # at one speed the film is steady: K is the spring there
+
+
+def test_a_measurement_delay_is_fitted_in_the_time_domain(tmp_path):
+    """The Fig. 4 plant with the tension measured 2 ms late (V not delayed): the start-ups tell it
+    from the input delay, and the fit puts it back."""
+    lab = Lab.create(load_design(DESIGN), (*PAPER_FIG4_EFFECTS, "measurement_delay:tau=0.002"))
+    up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
+    path = _write(tmp_path / "late", up.runs, ["startup", "startup"])
+    ident = identify(path)
+    values = dict(zip(ident.fit.names, ident.fit.values))
+    assert "measurement_delay" in ident.structure
+    assert abs(values["measurement_delay.tau"] - 2e-3) < 2e-4 and abs(values["tau"] - 2e-3) < 2e-4
+    assert abs(values["sensor_lag.tau"] - 6e-3) < 0.05 * 6e-3
 
 
 def test_a_dataset_without_a_usable_run_is_named(lab, tmp_path):
@@ -136,8 +150,7 @@ def test_report_includes_the_time_domain_fit(logs, tmp_path):
     section = doc["stages"]["identify"]
     assert section["method"] == "time"
     assert abs(section["fit"]["params"]["air_entrainment.K_eff"]["value"] - 600.0) < 0.12 * 600.0
-    assert any(v["name"] == "measurement_delay.tau" and not v["identifiable"]
-               for v in section["fit"]["identifiability"])
+    assert any(v["name"] == "amplifier_lag.tau" and v["identifiable"] for v in section["fit"]["identifiability"])
     html = (tmp_path / "report.html").read_text()
     assert "Time-domain fit" in html and "What these runs identify" in html
     assert (tmp_path / "report.pdf").stat().st_size > 1000 and (tmp_path / "fit.json").exists()

@@ -23,12 +23,18 @@ The minimisation is Levenberg-Marquardt on the Gauss-Newton Hessian J^T J, which
 Fisher information: the standard errors come from it with the initial states as nuisance
 parameters, and so does the identifiability below.
 
+The measurement delay (the tension only, V not delayed) is exact as in the `Simulator`: the
+measured T at sample k is the tension at the fraction g = 1 - b of sample k - m - 1 for a delay
+(m + b) dt, differentiable in b; before a run its tension is the first sample's (steady
+pre-history), and in a window inside a run the first tensions, measured before it, are left out.
+
 What these data can identify: the Fisher information of the probe structure (K or the air film,
-D, the input delay, both lags, the torque ratio) at the fit of K and D, with the initial states as
-nuisance. A parameter whose Cramer-Rao bound is not small against its value (`IDENTIFIABLE`) is
-named as not identifiable with its bound and the reason (the runs do not excite it, or it cannot be
-told from another parameter), held at its neutral value (a lag absent, no delay) and left out of
-the fit. A start-up from rest passes through the stiff tape at rest and the air film that builds
+D, the input and measurement delays, both lags, the torque ratio), fitted with every candidate
+free, with the initial states as nuisance. A parameter whose Cramer-Rao bound is not small
+against its value (`IDENTIFIABLE`) is named as not identifiable with its bound and the reason (the
+runs do not excite it, or it cannot be told from another parameter), held at its neutral value (a
+lag absent, no delay) and left out of the fit; so is an identifiable one whose estimate does not
+differ from its neutral value (`present`). A start-up from rest passes through the stiff tape at rest and the air film that builds
 with speed; when the runs hold one (`START_FRACTION`) the model carries the air film
 (``air_entrainment``), the plant table's K is the spring at rest, and the fitted spring at the
 operating point is ``air_entrainment.K_eff`` (defined at 5 m/s and 0.28 N).
@@ -36,6 +42,7 @@ operating point is ``air_entrainment.K_eff`` (defined at 5 m/s and 0.28 N).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass
@@ -51,7 +58,7 @@ from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident.fit_frequency import inverse_fisher
 from tapeid.ident.fit_result import ALIASES, FitResult, display_name, resolve_parameters
 from tapeid.ident.residuals import whiteness
-from tapeid.ident.selection import Adequacy, Trial
+from tapeid.ident.selection import RESOLUTION, Adequacy, Trial
 from tapeid.model.codegen import compiled
 from tapeid.model.effects import EFFECTS
 from tapeid.model.linearize import trim
@@ -62,7 +69,8 @@ from tapeid.model.simulate import Simulator
 #: Run kinds the time-domain fit reads (``fault`` runs are excluded: their plant is not the plant).
 LOG_KINDS: tuple[str, ...] = ("startup", "steady", "other")
 #: The parameters the time-domain fit can be given (besides ``effect.param`` names of its effects).
-FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", "transport_delay.tau", "sensor_lag.tau",
+FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", "transport_delay.tau", "measurement_delay.tau",
+                             "sensor_lag.tau",
                              "amplifier_lag.tau", "torque_mismatch.ratio", "air_entrainment.K_eff",
                              "air_entrainment.tau_air")
 #: Samples per window (2 s at 500 Hz): the model replays a 2 s start-up of the lab within the
@@ -71,18 +79,19 @@ FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", "transport_delay.tau
 WINDOW_SAMPLES = 1000
 #: A run is a start-up from rest when its speed starts below this fraction of the operating speed.
 START_FRACTION = 0.1
-#: The candidate effects of the time-domain probe (the measurement delay is not modelled here).
-CANDIDATES: tuple[str, ...] = ("transport_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
+#: The candidate effects of the time-domain probe.
+CANDIDATES: tuple[str, ...] = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
+                               "torque_mismatch")
 #: Values at which the sensitivity to a candidate is probed (a lag of 2 ms, a delay of 1 ms): the
 #: sensitivity of the outputs to a lag at 0 vanishes, so it is measured at a typical value.
 PROBE: Mapping[str, float] = MappingProxyType({
-    "transport_delay.tau": 1e-3, "sensor_lag.tau": 2e-3, "amplifier_lag.tau": 2e-3, "torque_mismatch.ratio": 1.0,
+    "transport_delay.tau": 1e-3, "measurement_delay.tau": 1e-3, "sensor_lag.tau": 2e-3, "amplifier_lag.tau": 2e-3, "torque_mismatch.ratio": 1.0,
     "air_entrainment.tau_air": 0.5,
 })
 #: A parameter is identifiable when its Cramer-Rao bound is below these (relative to its value for
 #: the positive parameters, absolute for the delay [s] and the ratio [-]).
 IDENTIFIABLE: Mapping[str, float] = MappingProxyType({
-    "relative": 0.1, "transport_delay.tau": 5e-4, "torque_mismatch.ratio": 0.02,
+    "relative": 0.1, "transport_delay.tau": 5e-4, "measurement_delay.tau": 5e-4, "torque_mismatch.ratio": 0.02,
 })
 #: Two parameters whose estimates correlate beyond this cannot be told apart by these runs.
 CORRELATED = 0.995
@@ -112,12 +121,6 @@ class Identifiability:
                 "reason": self.reason}
 
 
-#: The verdict on the measurement delay, which this fit does not model.
-NOT_MODELLED = Identifiability("measurement_delay.tau", False, 0.0, math.inf, "s",
-                               "not modelled by the time-domain fit (a delay of the measured tension against V); "
-                               "it needs the frequency response of noise-injection or multisine runs")
-
-
 @dataclass(frozen=True, eq=False)
 class Windows:
     """The logged runs cut into windows: inputs with their pre-history for the delay, outputs,
@@ -130,6 +133,7 @@ class Windows:
     sample_time: float
     runs: tuple
     from_rest: bool
+    at_run_start: tuple = ()  # per window: it starts at its run's first sample (steady pre-history)
 
 
 def log_runs(dataset: Dataset) -> tuple:
@@ -152,7 +156,7 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
     tau_max = next(q.upper for q in EFFECTS["transport_delay"].parameters if q.name == "tau")
     pre = math.ceil(tau_max * dataset.sample_rate_hz) + 2
     W = min(window, min(r.n_samples for r in runs))
-    us, ys, rs = [], [], []
+    us, ys, rs, firsts = [], [], [], []
     from_rest = False
     for r in runs:
         y = np.column_stack((r.tape_speed(eps), r.signals["T"]))
@@ -167,7 +171,9 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
             us.append(u[k:k + pre + W])
             ys.append(y[k:k + W])
             rs.append([r1[k], r2[k]])
-    return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest)
+            firsts.append(k == 0)
+    return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest,
+                   tuple(firsts))
 
 
 class SensitivityStep:
@@ -181,11 +187,15 @@ class SensitivityStep:
         x, S = ca.SX.sym("x", nx), ca.SX.sym("S", nx, n_dir)
         up, un, p, dP = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", n_p), ca.SX.sym("dP", n_p, n_dir)
         fr, dfr = ca.SX.sym("frac"), ca.SX.sym("dfrac", 1, n_dir)
+        g, dg = ca.SX.sym("g"), ca.SX.sym("dg", 1, n_dir)
         x_next, y = sim.sample(x, up, un, p, fr)
-        arg, seed = ca.vertcat(x, p, fr), ca.vertcat(S, dP, dfr)
+        # the tension at the fraction g of the sample (the measurement delay's building block)
+        T_g = sim.measure(x, up, un, p, fr, g) if sim.measure is not None else y[1]
+        arg, seed = ca.vertcat(x, p, fr, g), ca.vertcat(S, dP, dfr, dg)
         tag = hashlib.sha1(repr((model.state_names, model.parameter_names, sample_time, substeps, n_dir)).encode())
-        step = ca.Function(f"tapeid_logs_step_{tag.hexdigest()[:10]}", [x, S, up, un, p, dP, fr, dfr],
-                           [x_next, ca.jtimes(x_next, arg, seed), y, ca.jtimes(y, arg, seed)], {"cse": True})
+        step = ca.Function(f"tapeid_logs_step_{tag.hexdigest()[:10]}", [x, S, up, un, p, dP, fr, dfr, g, dg],
+                           [x_next, ca.jtimes(x_next, arg, seed), y, ca.jtimes(y, arg, seed), T_g,
+                            ca.jtimes(T_g, arg, seed)], {"cse": True})
         self.step = compiled(step, ("-O1",))
         self.maps: dict[int, ca.Function] = {}
 
@@ -198,8 +208,8 @@ class SensitivityStep:
 
     def record(self, n_windows: int, n_samples: int) -> ca.Function:
         """The step mapped over the windows and chained over the samples (``mapaccum``, in CasADi's
-        virtual machine around the compiled step): (x0, S0, U_prev, U, P, dP, frac, dfrac) ->
-        (X, S, Y, dY), the windows side by side in each sample's block of columns."""
+        virtual machine around the compiled step): (x0, S0, U_prev, U, P, dP, frac, dfrac, g, dg)
+        -> (X, S, Y, dY, T_g, dT_g), the windows side by side in each sample's block of columns."""
         key = (n_windows, n_samples)
         if key not in self.maps:
             self.maps[key] = self.step.map(n_windows, "serial").mapaccum(f"{self.step.name()}_record", n_samples,
@@ -218,10 +228,6 @@ class LogsProblem:
                  substeps: int = 4, start: Mapping[str, float] | None = None):
         model, fitted, p0, _ = resolve_parameters(list(parameters), list(effects), plant, dict(effect_params),
                                                   start=dict(start or {}))
-        if model.output_delay_parameter is not None:
-            raise ParameterError(f"the time-domain fit does not model '{model.output_delay_parameter}' (a delay of "
-                                 "the measured tension only); fit it from the frequency response of noise-injection "
-                                 "or multisine runs")
         self.model, self.fitted, self.p0, self.win = model, tuple(fitted), np.asarray(p0, float), win
         self.names = model.parameter_names
         self.velocity_average = velocity_average
@@ -237,6 +243,8 @@ class LogsProblem:
         R = len(win.y)
         self.x_base = np.array([self._window_start(plant, op, r) for r in range(R)])  # (R, nx)
         self.delay_index = next((i for i, q in enumerate(fitted) if q.is_delay), None)
+        tau_max = next(q.upper for q in EFFECTS["measurement_delay"].parameters if q.name == "tau")
+        self.masked = math.ceil(tau_max / win.sample_time) + 1  # samples of T left out with a measurement delay
 
     def _window_start(self, plant, op, r) -> np.ndarray:
         V0, T0 = float(self.win.y[r, 0, 0]), float(self.win.y[r, 0, 1])
@@ -288,12 +296,19 @@ class LogsProblem:
         frac = tau / dt - m
         if m + 1 > win.pre:
             raise ParameterError(f"input delay {tau * 1e3:.3g} ms exceeds the {win.pre} samples of pre-history")
+        # the measurement delay tau_m = (m_out + b) dt: T measured at k is the tension at the fraction
+        # g = 1 - b of sample k - m_out - 1 (`tapeid.model.simulate`), continuous in b
+        tau_m = model.output_delay(p)
+        m_out = math.floor(tau_m / dt + 1e-12)
+        g = 1.0 - (tau_m / dt - m_out)
         dP = np.zeros((len(p), nd))
-        dfr = np.zeros((1, nd))
+        dfr, dg = np.zeros((1, nd)), np.zeros((1, nd))
         for i, q in enumerate(self.fitted):
             dP[self.names.index(q.key), i] = self.scales[i]
             if i == self.delay_index:
                 dfr[0, i] = self.scales[i] / dt
+            if q.key == model.output_delay_parameter:
+                dg[0, i] = -self.scales[i] / dt
         x0 = self.states(w).T  # (nx, R)
         S0 = np.zeros((nx, R, nd))
         for j, f in enumerate(self.free):
@@ -303,12 +318,21 @@ class LogsProblem:
         u_prev = u[:, first - 1:first - 1 + W].transpose(2, 1, 0).reshape(2, W * R)  # column k*R + r
         u_now = u[:, first:first + W].transpose(2, 1, 0).reshape(2, W * R)
         out = self.step.record(R, W)(x0, S0.reshape(nx, R * nd), u_prev, u_now, np.tile(p[:, None], (1, R * W)),
-                                     np.tile(dP, (1, R * W)), np.full((1, R * W), frac), np.tile(dfr, (1, R * W)))
-        xn, sn, y, dy = (np.asarray(o) for o in out)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy))):
+                                     np.tile(dP, (1, R * W)), np.full((1, R * W), frac), np.tile(dfr, (1, R * W)),
+                                     np.full((1, R * W), g), np.tile(dg, (1, R * W)))
+        xn, sn, y, dy, tg, dtg = (np.asarray(o) for o in out)
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy)) and np.all(np.isfinite(tg))):
             raise SolverError("the replay of the logged inputs diverged (non-finite output)", "diverged")
         Y = y.reshape(2, W, R).transpose(2, 1, 0).copy()
         dY = dy.reshape(2, W, R, nd).transpose(2, 1, 0, 3).copy()
+        if model.output_delay_parameter is not None:
+            # shifted by m_out + 1 samples; before that the tension of the first sample (a run's
+            # steady pre-history; masked in the residual for a window inside a run)
+            T_g = tg.reshape(W, R).T
+            dT_g = dtg.reshape(W, R, nd).transpose(1, 0, 2)
+            k0 = min(m_out + 1, W)
+            Y[:, k0:, 1], dY[:, k0:, 1] = T_g[:, :W - k0], dT_g[:, :W - k0]
+            Y[:, :k0, 1], dY[:, :k0, 1] = Y[:, :1, 1], dY[:, :1, 1]
         if self.velocity_average:
             # eq. (10) with each reel's velocity the angle differenced over the sample before; before
             # the window the reels turned at their initial velocities
@@ -326,9 +350,15 @@ class LogsProblem:
         """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nxf), window-sparse."""
         Y, dY = self.simulate(w)
         R, W, _ = Y.shape
-        e = ((Y - self.win.y) / sigma).ravel()
+        weight = np.ones((R, W, 2))
+        if self.model.output_delay_parameter is not None:
+            # a window inside a run: its first tensions are measured before it starts (not simulated)
+            for r, first in enumerate(self.win.at_run_start):
+                if not first:
+                    weight[r, :self.masked, 1] = 0.0
+        e = ((Y - self.win.y) / sigma * weight).ravel()
         J = np.zeros((R, W, 2, self.n_theta + R * self.nxf))
-        dYw = dY / sigma[None, None, :, None]
+        dYw = dY / sigma[None, None, :, None] * weight[..., None]
         J[..., :self.n_theta] = dYw[..., :self.n_theta]
         for r in range(R):
             c = self.n_theta + r * self.nxf
@@ -426,9 +456,18 @@ class LogsFit:
 
 
 def _neutral(key: str) -> str:
-    return {"transport_delay.tau": "no input delay", "sensor_lag.tau": "no sensor lag",
+    return {"transport_delay.tau": "no input delay", "measurement_delay.tau": "no measurement delay",
+            "sensor_lag.tau": "no sensor lag",
             "amplifier_lag.tau": "no amplifier lag", "torque_mismatch.ratio": "equal torque constants"
             }.get(key, "the plant table's value")
+
+
+def present(verdict: Identifiability, key: str) -> bool:
+    """The effect an identifiable candidate stands for is there: its estimate lies more than three
+    Cramer-Rao bounds, and more than the model's resolution (`tapeid.ident.selection.RESOLUTION`),
+    from its neutral value (no delay, no lag, equal torque constants)."""
+    neutral = 1.0 if key == "torque_mismatch.ratio" else 0.0
+    return abs(verdict.value - neutral) > max(3 * verdict.crlb, RESOLUTION.get(key, 0.0))
 
 
 def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Sequence[str],
@@ -532,7 +571,8 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     trials = []
     # the probe: the spring, the damping and every candidate at its probe value, fitted together;
     # the Fisher information at its optimum says what these runs identify
-    probe_keys = base + [ALIASES.get(c, c) for c in ("tau", "sensor_lag", "amplifier_lag", "Kt_ratio")]
+    probe_keys = base + [ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
+                                                     "Kt_ratio")]
     probe_effects = base_effects + list(CANDIDATES)
     probe_start = {**{k: v for k, v in PROBE.items() if k in probe_keys}, **start}
     probe = LogsProblem(probe_keys, probe_effects, {}, plant, op, win, start=probe_start)
@@ -542,10 +582,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                          "the probe: the spring, the damping and every candidate free"))
     cov = covariance(sol, probe.n_theta) * np.outer(probe.scales, probe.scales)
     values = sol.w[:probe.n_theta] * probe.scales
-    verdict = judge(probe_keys, values, cov, [q.unit for q in probe.fitted], base) + [NOT_MODELLED]
+    verdict = judge(probe_keys, values, cov, [q.unit for q in probe.fitted], base)
     by_key = dict(zip(probe_keys, verdict))
     if parameters == "auto":
-        keys = [k for k in probe_keys if k in base or by_key[k].identifiable]
+        keys = [k for k in probe_keys if k in base or (by_key[k].identifiable and present(by_key[k], k))]
+        verdict = [v if k in keys or not v.identifiable else dataclasses.replace(
+            v, reason=f"{v.reason}; the estimate {v.value:.3g} {v.unit} does not differ from "
+                      f"{_neutral(k)} (3 bounds, or the model's resolution): left out") for k, v in zip(probe_keys, verdict)]
     else:
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         keys = [ALIASES.get(n, n) for n in names]

@@ -420,7 +420,7 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         for name in names:
             key = ALIASES.get(name, name) if isinstance(name, str) else name
-            if key not in FITTABLE and key != "measurement_delay.tau":  # that one is refused by name below
+            if key not in FITTABLE:
                 raise ParameterError(f"parameter {name!r} cannot be identified from runs without injection; valid "
                                      f"names are {', '.join(sorted(display_name(k) for k in FITTABLE))}")
         parameters = names
