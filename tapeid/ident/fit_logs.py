@@ -57,6 +57,7 @@ from tapeid.data.dataset import Dataset
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident.fit_frequency import inverse_fisher
 from tapeid.ident.fit_result import ALIASES, FitResult, display_name, resolve_parameters
+from tapeid.ident.fit_time import start_state
 from tapeid.ident.residuals import whiteness
 from tapeid.ident.selection import RESOLUTION, Adequacy, Trial
 from tapeid.model.codegen import compiled
@@ -241,19 +242,11 @@ class LogsProblem:
         self.upper = np.array([q.upper for q in fitted]) / self.scales
         self.step = SensitivityStep.of(model, win.sample_time, substeps, self.n_dir)
         R = len(win.y)
-        self.x_base = np.array([self._window_start(plant, op, r) for r in range(R)])  # (R, nx)
+        self.x_base = np.array([start_state(model, plant, op, self.p0, win.radii[r], win.y[r, 0, 0], win.y[r, 0, 1])
+                                for r in range(R)])  # (R, nx): the trim at each window's first sample
         self.delay_index = next((i for i, q in enumerate(fitted) if q.is_delay), None)
         tau_max = next(q.upper for q in EFFECTS["measurement_delay"].parameters if q.name == "tau")
         self.masked = math.ceil(tau_max / win.sample_time) + 1  # samples of T left out with a measurement delay
-
-    def _window_start(self, plant, op, r) -> np.ndarray:
-        V0, T0 = float(self.win.y[r, 0, 0]), float(self.win.y[r, 0, 1])
-        tension = T0 if T0 > 0.05 * op.tension else op.tension
-        try:
-            return trim(self.model, plant, OperatingPoint(float(self.win.radii[r, 0]), float(self.win.radii[r, 1]),
-                                                          V0, tension), self.p0)[0]
-        except SolverError:  # a state the model cannot hold: start from the operating point
-            return trim(self.model, plant, op, self.p0)[0]
 
     def states(self, w: np.ndarray) -> np.ndarray:
         """The windows' initial states (R, nx) of the decision vector ``w``."""

@@ -94,16 +94,12 @@ class TimeDomainFit:
         the residuals of a first pass.
     substeps : int
         RK4 steps per sample.
-    velocity_average : bool
-        Model the V output as the encoders give it: each reel's angle differenced over the sample
-        before (the mean velocity over it), not the velocity at the sample time. On a start-up
-        ramp the two differ by half a sample of acceleration, far above the encoders' noise.
     max_iter, tol : IPOPT settings.
 
     Each run starts from the trim at its first sample (its radii, logged speed and tension: a
     start-up starts at rest), and its initial stretch, velocities and effect states are fitted.
     The model's measurement delay (``measurement_delay``: the measured tension only) is refused:
-    the shift of T against V is not part of this fit.
+    the shift of T against V is not part of this fit (`tapeid.ident.fit_logs` models it).
 
     Attributes (after `fit`)
     ------------------------
@@ -114,7 +110,7 @@ class TimeDomainFit:
     def __init__(self, parameters: Sequence[str] = ("K", "D", "tau"), effects: Sequence[Effect | str] = (),
                  effect_params: Mapping[str, float] | None = None, *, bounds: Mapping | None = None,
                  start: Mapping[str, float] | None = None, noise_std: tuple[float, float] | None = None,
-                 substeps: int = 4, max_iter: int = 50, tol: float = 1e-6, velocity_average: bool = False):
+                 substeps: int = 4, max_iter: int = 50, tol: float = 1e-6):
         self.parameters = tuple(parameters) if not isinstance(parameters, str) else parameters
         self.effects = tuple(effects)
         self.effect_params = dict(effect_params or {})
@@ -123,7 +119,6 @@ class TimeDomainFit:
         self.noise_std = noise_std
         self.substeps = substeps
         self.max_iter, self.tol = max_iter, tol
-        self.velocity_average = bool(velocity_average)
 
     def fit(self, data, plant: PlantParameters, operating_point: OperatingPoint) -> "TimeDomainFit":
         """Fit to ``data`` (`TimeRecords` or a `tapeid.data.Dataset`); returns self.
@@ -147,7 +142,8 @@ class TimeDomainFit:
         sim = Simulator(model, dt, self.substeps, compile=False)
         x_trim, u_trim = trim(model, plant, operating_point, p0)
         free = [0, 3, 4] + list(range(len(STATE_NAMES), model.n_states))
-        x_runs = np.array([self._run_start(model, plant, operating_point, p0, rec, r)[free] for r in range(R)])
+        x_runs = np.array([start_state(model, plant, operating_point, p0, rec.radii[r], rec.y[r, 0, 0],
+                                       rec.y[r, 0, 1])[free] for r in range(R)])
         x_scale = np.where(np.abs(x_trim[free]) > 1e-12, np.abs(x_trim[free]), 1.0)
         scales = np.array([q.scale for q in fitted])
 
@@ -168,13 +164,12 @@ class TimeDomainFit:
             rows.append(xs[3:, :])
         X0 = ca.vertcat(*rows)
         record = sim.record_function(N, R)
-        X, Y = record(X0, U_prev, U_now, ca.repmat(p, 1, R), ca.repmat(frac, 1, R))
-        v_row = encoder_speed(X0, X, N, dt) if self.velocity_average else Y[0, :]
-        Y = ca.vertcat(v_row, gain * Y[1, :])
+        _, Y = record(X0, U_prev, U_now, ca.repmat(p, 1, R), ca.repmat(frac, 1, R))
+        Y = ca.vertcat(Y[0, :], gain * Y[1, :])
         e = ca.vec((Y - Y_meas) * ca.repmat(inv_sigma, 1, R * N))
         f = 0.5 * ca.sumsqr(e)
         tag = "tdfit_" + hashlib.sha1(repr((names, [q.key for q in fitted], list(p0), gain0, R, N, dt, self.substeps,
-                                           list(x_scale), list(scales), self.velocity_average)).encode()).hexdigest()[:10]
+                                           list(x_scale), list(scales))).encode()).hexdigest()[:10]
         # Residual, gradient (reverse mode) and the Gauss-Newton Hessian J^T J (forward-mode
         # Jacobian), all compiled to C once per problem shape (cached on disk).
         resid = compiled(ca.Function(f"{tag}_e", [w, par], [e]), ("-O1",))
@@ -275,34 +270,16 @@ class TimeDomainFit:
         #: of the last solve, e.g. for a finite-difference baseline on the same cost.
         self.problem_ = (resid, pvec, np.concatenate([[q.start / q.scale for q in fitted], (x_runs / x_scale).ravel()]),
                          lbx.copy(), ubx.copy(), scales)
-        self.jacobian_ = (jac, w_opt, pvec)
         return self
 
-    @staticmethod
-    def _run_start(model, plant: PlantParameters, operating_point: OperatingPoint, p0, rec: "TimeRecords",
-                   r: int) -> np.ndarray:
-        """The trim at run ``r``'s first sample (its radii, logged speed and tension): the start of its
-        initial state (a start-up begins at rest, a steady run at speed)."""
-        V0, T0 = float(rec.y[r, 0, 0]), float(rec.y[r, 0, 1])
-        tension = T0 if T0 > 0.05 * operating_point.tension else operating_point.tension
-        op_r = OperatingPoint(float(rec.radii[r, 0]), float(rec.radii[r, 1]), V0, tension)
-        try:
-            return trim(model, plant, op_r, p0)[0]
-        except SolverError:  # e.g. a tension the model cannot hold at rest: start from the operating point
-            return trim(model, plant, operating_point, p0)[0]
 
-
-def encoder_speed(X0, X, n_samples: int, dt: float):
-    """The tape speed as encoders give it, (1, R*N) MX: V[k] = (r1 (theta1[k] - theta1[k-1]) +
-    r2 (theta2[k] - theta2[k-1]))/(2 dt) (eq. (10) with each reel's velocity the mean over the
-    sample before), from the initial states X0 (nx, R) and the states after each sample X (nx, R*N);
-    before a run the reels turned at their initial velocities."""
-    rows = []
-    for r in range(X0.shape[1]):
-        x_end = X[:, r * n_samples:(r + 1) * n_samples]
-        x_start = ca.horzcat(X0[:, r], x_end[:, :n_samples - 1])  # the state at each sample time
-        th = x_start[5:7, :]
-        th_before = ca.horzcat(X0[5:7, r] - dt * X0[3:5, r], th[:, :n_samples - 1])
-        d_theta = th - th_before
-        rows.append((x_start[1, :] * d_theta[0, :] + x_start[2, :] * d_theta[1, :]) / (2 * dt))  # eq. (10)
-    return ca.horzcat(*rows)
+def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, p0, radii, speed: float,
+                tension: float) -> np.ndarray:
+    """The trim at a record's first sample (its radii [m], logged speed [m/s] and tension [N]): the
+    start of its initial state (a start-up begins at rest, a steady run at speed); the operating
+    point's trim where the logged tension is implausibly low or the model cannot hold that state."""
+    tension = tension if tension > 0.05 * operating_point.tension else operating_point.tension
+    try:
+        return trim(model, plant, OperatingPoint(float(radii[0]), float(radii[1]), float(speed), tension), p0)[0]
+    except SolverError:
+        return trim(model, plant, operating_point, p0)[0]
