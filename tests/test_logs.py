@@ -17,7 +17,14 @@ from tapeid.ident.excitation import design_multisine
 from tapeid.ident.fit_time import TimeDomainFit, TimeRecords
 from tapeid.ident.identify import identify
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT
-from tapeid.lab.experiments import DATASET_COLUMNS, Lab, lab_plant_model, multisine, startup, steady
+from tapeid.lab.experiments import (
+    DATASET_COLUMNS,
+    Lab,
+    lab_plant_model,
+    multisine,
+    startup,
+    steady,
+)
 from tapeid.model.parameters import PlantParameters
 from tapeid.report.pipeline import Settings, run_pipeline
 from tapeid.report.writer import write_report
