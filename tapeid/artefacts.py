@@ -120,8 +120,15 @@ def write_frf(folder: str | os.PathLike, frf: Any) -> dict[str, Path]:
 def write_identification(ident: Any, folder: str | os.PathLike) -> dict[str, str]:
     """The files of ``tapeid identify -o`` from an `Identification`: the FRF (``frf.npz``,
     ``frf.csv``), the fit (``fit.json``, with the files listed) and the figures (``bode.png``:
-    the FRF with 95 % bands and the fitted model; ``coherence.png``). Returns the files by role."""
+    the FRF with 95 % bands and the fitted model; ``coherence.png``); only ``fit.json`` for a
+    time-domain fit (no FRF). Returns the files by role."""
     folder = Path(folder)
+    if ident.frf is None:  # a time-domain fit of logs without injection: no frequency response to write
+        fit = folder / IDENTIFICATION_FILES["fit"]
+        doc = ident.to_json()
+        doc["files"] = {"fit": str(fit)}
+        atomic.write_json(fit, doc)
+        return {"fit": str(fit)}
     files = {role: folder / name for role, name in IDENTIFICATION_FILES.items()}
     write_frf(folder, ident.frf)
     doc = ident.to_json()

@@ -96,6 +96,11 @@ class TimeDomainFit:
         RK4 steps per sample.
     max_iter, tol : IPOPT settings.
 
+    Each run starts from the trim at its first sample (its radii, logged speed and tension: a
+    start-up starts at rest), and its initial stretch, velocities and effect states are fitted.
+    The model's measurement delay (``measurement_delay``: the measured tension only) is refused:
+    the shift of T against V is not part of this fit (`tapeid.ident.fit_logs` models it).
+
     Attributes (after `fit`)
     ------------------------
     params_, se_, cost_, status_, result_ as for the frequency-domain fit; ``noise_std_`` the
@@ -126,6 +131,10 @@ class TimeDomainFit:
         operating_point.validated(plant)
         model, fitted, p0, gain0 = resolve_parameters(self.parameters, self.effects, plant, self.effect_params,
                                                       self.bounds, self.start)
+        if model.output_delay_parameter is not None:
+            raise ParameterError(f"the time-domain fit does not model '{model.output_delay_parameter}' (a delay of "
+                                 "the measured tension only); fit it from the frequency response of noise-injection "
+                                 "or multisine runs, or leave measurement_delay out of the structure")
         R, N, _ = rec.u.shape
         dt = rec.sample_time
         names = model.parameter_names
@@ -133,6 +142,8 @@ class TimeDomainFit:
         sim = Simulator(model, dt, self.substeps, compile=False)
         x_trim, u_trim = trim(model, plant, operating_point, p0)
         free = [0, 3, 4] + list(range(len(STATE_NAMES), model.n_states))
+        x_runs = np.array([start_state(model, plant, operating_point, p0, rec.radii[r], rec.y[r, 0, 0],
+                                       rec.y[r, 0, 1])[free] for r in range(R)])
         x_scale = np.where(np.abs(x_trim[free]) > 1e-12, np.abs(x_trim[free]), 1.0)
         scales = np.array([q.scale for q in fitted])
 
@@ -180,7 +191,7 @@ class TimeDomainFit:
 
         delay_i = next((i for i, q in enumerate(fitted) if q.is_delay), None)
         tau_now = model.input_delay(p0)
-        w0 = np.concatenate([[q.start / q.scale for q in fitted], np.tile(x_trim[free] / x_scale, R)])
+        w0 = np.concatenate([[q.start / q.scale for q in fitted], (x_runs / x_scale).ravel()])
         y_meas = rec.y
         if self.noise_std is not None:
             sig = np.asarray(self.noise_std, float)
@@ -258,6 +269,18 @@ class TimeDomainFit:
         #: (residual function (w, data) -> weighted errors, data vector, start w, lower, upper bounds of w,
         #: scales of the fitted parameters [unit per scaled unit])
         #: of the last solve, e.g. for a finite-difference baseline on the same cost.
-        self.problem_ = (resid, pvec, np.concatenate([[q.start / q.scale for q in fitted],
-                                                      np.tile(x_trim[free] / x_scale, R)]), lbx.copy(), ubx.copy(), scales)
+        self.problem_ = (resid, pvec, np.concatenate([[q.start / q.scale for q in fitted], (x_runs / x_scale).ravel()]),
+                         lbx.copy(), ubx.copy(), scales)
         return self
+
+
+def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, p0, radii, speed: float,
+                tension: float) -> np.ndarray:
+    """The trim at a record's first sample (its radii [m], logged speed [m/s] and tension [N]): the
+    start of its initial state (a start-up begins at rest, a steady run at speed); the operating
+    point's trim where the logged tension is implausibly low or the model cannot hold that state."""
+    tension = tension if tension > 0.05 * operating_point.tension else operating_point.tension
+    try:
+        return trim(model, plant, OperatingPoint(float(radii[0]), float(radii[1]), float(speed), tension), p0)[0]
+    except SolverError:
+        return trim(model, plant, operating_point, p0)[0]

@@ -9,6 +9,13 @@ optimum, forward selection by a penalised likelihood ratio, backward elimination
 the caller. The result says whether the fit is adequate (the chi-square gate), carries every
 trial of the selection, and gives each parameter two standard errors: from the Fisher
 information and from the scatter between runs (delete-one-run jackknife); ``se`` is the larger.
+
+A multisine dataset (a ``[multisine]`` table, `tapeid excite`) gives its periodic FRF instead: the
+periods averaged, the noise covariance from their scatter (no window, no leakage) and, with
+several realisations, the covariance from the realisations' scatter; the same engine fits it, and
+the jackknife leaves out one realisation at a time. A dataset without injection (start-up, steady
+and other operating runs only) is fitted in the time domain (`tapeid.ident.fit_logs`), which also
+says which parameters such runs can and cannot identify.
 The edge writes the result (`tapeid.artefacts.write_identification`: the FRF as NPZ and CSV, the
 fit as JSON and the figures of `Identification.bode_figure` and the FRF's coherence).
 """
@@ -27,9 +34,18 @@ from tapeid.data.dataset import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident.engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
 from tapeid.ident.fit_frequency import inverse_fisher
+from tapeid.ident.fit_logs import FITTABLE, fit_logs, log_runs
 from tapeid.ident.fit_result import PARAMETER_ALIASES, FitResult, display_name
-from tapeid.ident.frf import FrequencyResponse, estimate_frf, estimate_frf_arrays, run_arrays
-from tapeid.ident.selection import Adequacy, Selector, assess_adequacy
+from tapeid.ident.frf import (
+    FrequencyResponse,
+    analyze_multisine,
+    analyze_periodic,
+    estimate_frf,
+    estimate_frf_arrays,
+    multisine_arrays,
+    run_arrays,
+)
+from tapeid.ident.selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
 from tapeid.model.parameters import OperatingPoint
 
 #: Always fitted: the tape's spring constant and damping.
@@ -84,6 +100,10 @@ class Identification:
         Fisher information at the estimate with the FRF's covariance).
     adequacy : Adequacy
         The adequacy gate of the final fit (``adequacy.adequate``; the reason when it is not).
+    identifiability : tuple of Identifiability
+        For a time-domain fit of runs without injection: whether the runs identify each probed
+        parameter, with its Cramer-Rao bound and the reason (`tapeid.ident.fit_logs`); empty for
+        a frequency response.
     structure : tuple of str
         The effects of the final model.
     automatic : bool
@@ -91,7 +111,7 @@ class Identification:
     """
 
     dataset: str
-    frf: FrequencyResponse
+    frf: FrequencyResponse | None
     fit: FitResult
     operating_point: OperatingPoint
     direct_bias: DirectBias | None
@@ -100,6 +120,8 @@ class Identification:
     adequacy: Adequacy | None = None
     structure: tuple = ()
     automatic: bool = False
+    identifiability: tuple = ()
+    runs: int = 0
 
     @property
     def adequate(self) -> bool:
@@ -109,7 +131,7 @@ class Identification:
         """The JSON object of ``tapeid identify --json`` (without ``files``)."""
         doc = self.fit.to_json()
         doc["dataset"] = self.dataset
-        doc["estimator"] = self.frf.estimator
+        doc["estimator"] = "output-error" if self.frf is None else self.frf.estimator
         doc["crlb"] = {k: float(v) for k, v in self.crlb.items()}
         doc["structure"] = list(self.structure)
         doc["automatic_structure"] = bool(self.automatic)
@@ -117,6 +139,8 @@ class Identification:
         if self.adequacy is not None:
             doc["adequate"] = bool(self.adequacy.adequate)
             doc["adequacy"] = self.adequacy.to_json()
+        if self.identifiability:
+            doc["identifiability"] = [i.to_json() for i in self.identifiability]
         if self.direct_bias is not None:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
@@ -130,9 +154,10 @@ class Identification:
         return fig
 
 
-def operating_point_of(dataset: Dataset) -> OperatingPoint:
-    """The noise-injection runs' operating point: set-points from the dataset, radii averaged over the runs."""
-    runs = dataset.runs_of_kind("noise_injection")
+def operating_point_of(dataset: Dataset, runs: Sequence | None = None) -> OperatingPoint:
+    """The operating point of ``runs`` (default: the noise-injection runs): set-points from the
+    dataset, radii averaged over the runs."""
+    runs = dataset.runs_of_kind("noise_injection") if runs is None else tuple(runs)
     if not runs:
         kinds = ", ".join(sorted({r.kind for r in dataset.runs})) or "none"
         raise DatasetError(f"{dataset.path}: no noise_injection runs (runs present: {kinds}); K, D, the delays, the "
@@ -252,10 +277,55 @@ def leave_one_out(problem: EngineProblem, data: ProblemData, dataset: Dataset, e
     return tuple(out)
 
 
+def periodic_covariance_factor(realisations: int, n_channels: int) -> float | None:
+    """The expected 2V/nu of a right model fitted with a periodic FRF's covariance.
+
+    With two or more realisations the covariance is the sample covariance of the realisations'
+    estimates (nu = M - 1 degrees of freedom, p = ``n_channels`` complex dimensions), independent of
+    their mean; then E[r^H S^-1 r] = p nu/(nu - p) instead of p (the inverse complex Wishart).
+    With one realisation it is the periods' scatter over many degrees of freedom: the
+    noise-injection `COVARIANCE_FACTOR` is kept. None when nu <= p: the scatter of so few
+    realisations does not fix the covariance well enough to judge a fit by (no adequacy gate).
+    """
+    if realisations < 2:
+        return COVARIANCE_FACTOR
+    nu = realisations - 1
+    return nu / (nu - n_channels) if nu > n_channels else None
+
+
+def multisine_runs(dataset: Dataset) -> tuple:
+    """The runs of a multisine dataset that carry an excitation block (`tapeid.ident.frf.multisine_arrays`)."""
+    return tuple(r for r in dataset.runs if r.multisine_block is not None)
+
+
+def leave_one_realisation_out(problem: EngineProblem, data: ProblemData, dataset: Dataset,
+                              select: Callable[[FrequencyResponse], FrequencyResponse]) -> tuple[ProblemData, ...]:
+    """The periodic FRF of a multisine dataset without each realisation (a set of random phases,
+    one run per excitation block) in turn, packed for the engine: the jackknife's replicates over
+    the independent parts of a multisine experiment; empty with fewer than 4 realisations."""
+    u, y, d, period, blocks, reals = multisine_arrays(dataset)
+    names = sorted(set(reals))
+    if len(names) < 4:
+        return ()
+    lines = dataset.multisine.get("lines")
+    out = []
+    for m in names:
+        keep = np.array([r != m for r in reals])
+        frf_m = select(analyze_periodic(u[keep], y[keep], d[keep], period, dataset.sample_rate_hz, lines=lines,
+                                        blocks=[b for b, k in zip(blocks, keep) if k],
+                                        realisations=[r for r, k in zip(reals, keep) if k]).frf)
+        if len(frf_m.freqs_hz) != len(problem.freqs) or not np.allclose(frf_m.freqs_hz, problem.freqs):
+            return ()
+        out.append(problem.with_response(data, frf_m.response, frf_m.covariance))
+    return tuple(out)
+
+
 def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
              parameters: Sequence[str] | str = "auto", band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
              progress: Callable[[str], None] | None = None, jackknife: bool = True) -> Identification:
-    """Estimate the FRF of ``dataset``'s noise-injection runs and fit the model to it.
+    """Estimate the FRF of ``dataset``'s noise-injection runs (or the periodic FRF of its multisine
+    runs) and fit the model to it; a dataset without injection is fitted in the time domain
+    (`identify_logs`).
 
     Parameters
     ----------
@@ -285,7 +355,8 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     Raises
     ------
     DatasetError
-        No noise-injection runs, no operating point, no coherent line.
+        No usable run (no noise injection, no multisine table and no start-up, steady or other
+        run), no operating point, no coherent line.
     ParameterError
         An unknown or unidentifiable parameter name, a band outside (0, Nyquist).
     SolverError
@@ -318,11 +389,25 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     if parameters != "auto":
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         slots, effects = slots_of(names)
-    op = operating_point_of(ds)
-    check_inputs_excited(ds, estimator)
-    say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
-    frf = estimate_frf(ds, estimator=estimator)
-    bias = direct_bias(ds, frf) if estimator == "instrumented" else None
+    periodic = bool(ds.multisine)
+    if not periodic and not ds.runs_of_kind("noise_injection"):
+        return identify_logs(ds, parameters, say)
+    if periodic:
+        # whole periods of a periodic excitation: the periods averaged, the noise covariance
+        # from their scatter (no window, no leakage), the distortion from the unexcited lines
+        runs = multisine_runs(ds)
+        op = operating_point_of(ds, runs)
+        say(f"{ds.name}: periodic FRF of {len(runs)} multisine runs ({ds.multisine['period_samples']} samples a period)")
+        analysis = analyze_multisine(ds)
+        frf, bias = analysis.frf, None
+        factor = periodic_covariance_factor(analysis.realisations, frf.n_inputs * frf.n_outputs)
+    else:
+        op = operating_point_of(ds)
+        check_inputs_excited(ds, estimator)
+        say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
+        frf = estimate_frf(ds, estimator=estimator)
+        bias = direct_bias(ds, frf) if estimator == "instrumented" else None
+        factor = COVARIANCE_FACTOR
     band = frf.select(lo, hi)
     if len(band.freqs_hz) < 8:
         raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz holds {len(band.freqs_hz)} lines of the FRF; "
@@ -332,8 +417,10 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     say(f"{ds.name}: building the fitting engine ({len(band.freqs_hz)} lines; once per grid)")
     problem = engine_problem(band.freqs_hz, hold, ds.plant, op)
     data = problem.data(band.response, band.covariance, ds.plant, op)
-    replicates = leave_one_out(problem, data, ds, estimator, lambda f: f.select(lo, hi)) \
-        if (jackknife or parameters == "auto") else ()
+    replicates = ()
+    if jackknife or parameters == "auto":
+        replicates = leave_one_realisation_out(problem, data, ds, lambda f: f.select(lo, hi)) if periodic \
+            else leave_one_out(problem, data, ds, estimator, lambda f: f.select(lo, hi))
     if parameters == "auto":
         selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"),
                             replicates=replicates)
@@ -345,7 +432,8 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
         say(f"{ds.name}: fitting {', '.join(names)}")
         sel = selector.fit_given(effects, slots)
         members, sol, trials = sel.members, sel.solution, sel.trials
-    adequacy = assess_adequacy(problem, data, sol, problem.n_res - len(sol.free), band.response, band.covariance)
+    adequacy = None if factor is None else assess_adequacy(problem, data, sol, problem.n_res - len(sol.free),
+                                                           band.response, band.covariance, factor)
     se_runs = None
     if jackknife:
         say(f"{ds.name}: standard errors from the scatter between runs (jackknife)")
@@ -354,3 +442,25 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     crlb = {n: float(math.sqrt(max(result.covariance[i, i], 0.0))) for i, n in enumerate(result.names)}
     return Identification(ds.name, frf, result, op, bias, tuple(trials), crlb, adequacy, tuple(members),
                           parameters == "auto")
+
+
+def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
+                  progress: Callable[[str], None] | None = None) -> Identification:
+    """The time-domain output-error fit of a dataset without injection (start-up, steady and other
+    operating runs; `tapeid.ident.fit_logs`), reported as `identify` reports a frequency response."""
+    runs = log_runs(ds)
+    steady = [r for r in runs if r.kind == "steady"]
+    op = operating_point_of(ds, steady or runs)
+    if parameters != "auto":
+        names = [parameters] if isinstance(parameters, str) else list(parameters)
+        for name in names:
+            key = PARAMETER_ALIASES.get(name, name) if isinstance(name, str) else name
+            if key not in FITTABLE:
+                raise ParameterError(f"parameter {name!r} cannot be identified from runs without injection; valid "
+                                     f"names are {', '.join(sorted(display_name(k) for k in FITTABLE))}")
+        parameters = names
+    res = fit_logs(ds, op, parameters, progress)
+    crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}
+    return Identification(ds.name, None, res.fit, op, None, res.trials, crlb, res.adequacy, res.structure,
+                          parameters == "auto", res.identifiability, len(res.runs))
+

@@ -314,10 +314,8 @@ def identify_stage(ctx: Context) -> StageOutput:
     s = ctx.settings
     ds = ctx.need("validate", "dataset")
     runs = ds.runs_of_kind("noise_injection")
-    if not runs:
-        raise StageUnavailable("no noise_injection runs: the frequency response and the fit of K, D and the "
-                               "delay need noise-injection runs (Appendix B); the other runs are compared with "
-                               "the model in the diagnosis")
+    if not runs and not ds.multisine:
+        return identify_logs(ctx)
     estimator = s.estimator
     if estimator == "auto":
         estimator = "instrumented" if all(r.has_excitation for r in runs) else "direct"
@@ -329,6 +327,71 @@ def identify_stage(ctx: Context) -> StageOutput:
     notes += sorted({str(w.message) for w in caught})
     frf, res = ident.frf, ident.fit
     fj = ident.to_json()
+    params = _params_section(ident, fj, ds, notes)
+    lin = res.linear_model()
+    band = frf.select(s.fmin_hz, s.fmax_hz)
+    g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
+    residuals = {}
+    for ch in band.channels:
+        o, i = band.channel_index(ch)
+        r = g_model[:, o, i] - band.channel(ch)
+        var = np.maximum(band.variance(ch), 1e-300)
+        inside = np.abs(r) <= np.sqrt(CHI2_2_95 * var / 2.0)
+        residuals[ch] = {"inside_95": q(inside.mean(), "1"),
+                         "normalised_rms": q(np.sqrt(np.mean(np.abs(r) ** 2 / var)), "1")}
+    coh = band.coherence
+    section = {
+        "frf": {"estimator": frf.estimator, "transient": frf.transient, "runs": count(frf.n_runs),
+                "frequencies": count(frf.freqs_hz.size), "f_min": q(frf.freqs_hz.min(), "Hz"),
+                "f_max": q(frf.freqs_hz.max(), "Hz"),
+                "coherence_mean": {o: q(coh[:, k].mean(), "1") for k, o in enumerate(frf.outputs)},
+                "coherence_min": {o: q(coh[:, k].min(), "1") for k, o in enumerate(frf.outputs)},
+                "condition_number_max": q(band.condition_number.max(), "1")},
+        "fit": {**_fit_section(fj, params, lin),
+                "band": {"f_min": q(s.fmin_hz, "Hz"), "f_max": q(s.fmax_hz, "Hz")},
+                "hold": q(res.hold, "s") if res.hold else None, "sampling": fj.get("sampling")},
+        "residuals": residuals,
+    }
+    if ident.direct_bias is not None:
+        b = ident.direct_bias
+        section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
+                                  for ch in b.gain_db}
+    bode = plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
+    figures = (FigureOut("bode", "Frequency response of each channel u -> V, T (dots, 95% band shaded) with the "
+                                 "fitted model (line); axis limits follow the coherent band, faded points have "
+                                 "coherence below 0.5 and are not to be trusted", bode),
+               FigureOut("coherence", "Multiple coherence of V and T against frequency: near 1 the estimate is "
+                                      "reliable, in the grey band below 0.5 the points are mostly noise",
+                         plotting.coherence_plot(frf)),
+               FigureOut("residuals", "Model error divided by the FRF's own 95% radius per channel: values below "
+                                      "the dashed line at 1 mean the model lies inside the data's uncertainty",
+                         _residual_figure(band, g_model)))
+    return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
+                                 "fit_json": fj},
+                       figures, tuple(notes))
+
+
+def _fit_section(fj: Mapping[str, Any], params: dict, lin) -> dict:
+    """The fit's figures common to a frequency-response and a time-domain fit."""
+    return {"params": params,
+            "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
+            "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
+            "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
+            "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
+            "solver_status": fj["solver_status"],
+            "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
+            "selection": fj.get("selection", []),
+            "structure": fj.get("structure", []),
+            "automatic_structure": fj.get("automatic_structure"),
+            "adequate": fj.get("adequate"),
+            "adequacy": fj.get("adequacy"),
+            "model": fj["model"]}
+
+
+def _params_section(ident, fj: Mapping[str, Any], ds, notes: list) -> dict:
+    """The fitted parameters with their errors, Cramer-Rao bound and bounds; a note for each one at a
+    bound or not identifiable, and for each failed trial."""
+    res = ident.fit
     params = {}
     _, fitted, _, _ = resolve_parameters(list(res.names), (), ds.plant)
     bounds = {fp.name: fp for fp in fitted}
@@ -356,59 +419,31 @@ def identify_stage(ctx: Context) -> StageOutput:
     for t in fj.get("selection", []):
         if t.get("decision") == "failed":
             notes.append(failed_trial_message(t))
+    return params
+
+
+def identify_logs(ctx: Context) -> StageOutput:
+    """The identification of a dataset without injection (start-up, steady, other runs): the
+    time-domain output-error fit with its parameters, what the runs can and cannot identify, and
+    the adequacy against the logged tension's noise floor."""
+    s = ctx.settings
+    ds = ctx.need("validate", "dataset")
+    notes: list[str] = []
+    ident = identify(ds, parameters="auto" if s.fit == ("auto",) else s.fit)
+    res = ident.fit
+    fj = ident.to_json()
+    params = _params_section(ident, fj, ds, notes)
+    for v in ident.identifiability:
+        if not v.identifiable:
+            notes.append(f"{v.name} is not identifiable from these runs: {v.reason}")
     lin = res.linear_model()
-    band = frf.select(s.fmin_hz, s.fmax_hz)
-    g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
-    residuals = {}
-    for ch in band.channels:
-        o, i = band.channel_index(ch)
-        r = g_model[:, o, i] - band.channel(ch)
-        var = np.maximum(band.variance(ch), 1e-300)
-        inside = np.abs(r) <= np.sqrt(CHI2_2_95 * var / 2.0)
-        residuals[ch] = {"inside_95": q(inside.mean(), "1"),
-                         "normalised_rms": q(np.sqrt(np.mean(np.abs(r) ** 2 / var)), "1")}
-    coh = band.coherence
     section = {
-        "frf": {"estimator": frf.estimator, "transient": frf.transient, "runs": count(frf.n_runs),
-                "frequencies": count(frf.freqs_hz.size), "f_min": q(frf.freqs_hz.min(), "Hz"),
-                "f_max": q(frf.freqs_hz.max(), "Hz"),
-                "coherence_mean": {o: q(coh[:, k].mean(), "1") for k, o in enumerate(frf.outputs)},
-                "coherence_min": {o: q(coh[:, k].min(), "1") for k, o in enumerate(frf.outputs)},
-                "condition_number_max": q(band.condition_number.max(), "1")},
-        "fit": {"params": params,
-                "tension_mode_hz": q(fj["tension_mode_hz"], "Hz"),
-                "phase_lag_at_mode_deg": q(fj["phase_lag_at_mode_deg"], "deg"),
-                "cost": q(fj["cost"], "1"), "dof": count(fj["dof"]),
-                "chi2_per_dof": q(2.0 * fj["cost"] / max(fj["dof"], 1), "1"),
-                "solver_status": fj["solver_status"],
-                "band": {"f_min": q(s.fmin_hz, "Hz"), "f_max": q(s.fmax_hz, "Hz")},
-                "states": count(lin.A.shape[0]), "delay": q(lin.delay, "s"),
-                "hold": q(res.hold, "s") if res.hold else None, "sampling": fj.get("sampling"),
-                "selection": fj.get("selection", []),
-                "structure": fj.get("structure", []),
-                "automatic_structure": fj.get("automatic_structure"),
-                "adequate": fj.get("adequate"),
-                "adequacy": fj.get("adequacy"),
-                "model": fj["model"]},
-        "residuals": residuals,
+        "method": "time",
+        "fit": {**_fit_section(fj, params, lin), "runs": count(ident.runs),
+                "identifiability": fj.get("identifiability", [])},
     }
-    if ident.direct_bias is not None:
-        b = ident.direct_bias
-        section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
-                                  for ch in b.gain_db}
-    bode = plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
-    figures = (FigureOut("bode", "Frequency response of each channel u -> V, T (dots, 95% band shaded) with the "
-                                 "fitted model (line); axis limits follow the coherent band, faded points have "
-                                 "coherence below 0.5 and are not to be trusted", bode),
-               FigureOut("coherence", "Multiple coherence of V and T against frequency: near 1 the estimate is "
-                                      "reliable, in the grey band below 0.5 the points are mostly noise",
-                         plotting.coherence_plot(frf)),
-               FigureOut("residuals", "Model error divided by the FRF's own 95% radius per channel: values below "
-                                      "the dashed line at 1 mean the model lies inside the data's uncertainty",
-                         _residual_figure(band, g_model)))
-    return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
-                                 "fit_json": fj},
-                       figures, tuple(notes))
+    return StageOutput(section, {"fit": res, "linear_model": lin, "identification": ident, "fit_json": fj},
+                       (), tuple(notes))
 
 
 def _residual_figure(frf, g_model):
