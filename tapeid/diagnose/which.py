@@ -193,6 +193,15 @@ def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, re
     return 2.0 * math.sqrt(line.power) / line.n_points if line is not None else 0.0
 
 
+def _with_friction(spec: ModelSpec, ev: Evidence, testable: Sequence[str]) -> ModelSpec:
+    """``spec`` with its Coulomb friction fitted to the steady inputs when it has none yet (and
+    friction is testable): a replay of the measured inputs that is to hold the reels' speeds needs
+    it, whether or not friction is significant enough to join the chain (C near 0 changes nothing)."""
+    if "coulomb_friction" in spec.effects or "coulomb_friction" not in testable or not ev.steady_inputs:
+        return spec
+    return fit_coulomb(spec, ev)
+
+
 def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     """The reel and e whose predicted once-per-revolution line best removes the measured lines."""
     # the replay carries the chain's effects that set the reels' speeds (friction, a torque ratio):
@@ -200,9 +209,12 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     # the ripple, tracked in the measured reel angle, smears (a 17-fold e with 3 mN m of friction)
     # (and the sensor lag, which attenuates the measured line: 0.55 at 30 Hz with 8 ms, the air
     # film's softer spring and the amplifier lag; a pure delay leaves the amplitude as it is)
-    keep = tuple(e for e in spec.effects if e in ("coulomb_friction", "torque_mismatch", "sensor_lag",
-                                                   "amplifier_lag", "air_entrainment"))
-    vals = {k: v for k, v in spec.values.items() if k.partition(".")[0] in keep}
+    # (friction fitted to the steady inputs even before it joins the chain: an eccentricity tried
+    # first replayed without it gave e 4-7 times too large with 2.5 mN m of friction)
+    ref = _with_friction(spec, ev, ("coulomb_friction",))
+    keep = tuple(e for e in ref.effects if e in ("coulomb_friction", "torque_mismatch", "sensor_lag",
+                                                  "amplifier_lag", "air_entrainment"))
+    vals = {k: v for k, v in ref.values.items() if k.partition(".")[0] in keep}
     base = ModelSpec(spec.plant, keep + ("reel_eccentricity",), {**vals, "reel_eccentricity.phase1": 0.0})
     model = base.model()
     sim = Simulator(model, sample_time=1.0 / ev.fs, compile=False)
@@ -524,13 +536,15 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
                 notes.append(f"the response effects {' + '.join(members)} selected on the frequency response are "
                              f"not kept: {why}")
                 chain = []
-    if ev.lines and current.effects and "reel_eccentricity" in others:
+    if ev.lines and "reel_eccentricity" in others:
         # the lines the response chain's replay leaves: under feedback the measured inputs carry the
         # controller's reaction to a ripple, and only a model with the chain's response (its lags,
         # air film, delays) removes it at the line's frequency; against the nominal replay an
         # amplifier lag left a third of the line in the residual (e 20-30 % off)
-        ev = residual_lines(ev, dataset, replay(current, ev.fs))
-        base, current_a = assess(base_spec, ev), assess(current, ev)
+        ref = _with_friction(current, ev, others)
+        if ref.effects:
+            ev = residual_lines(ev, dataset, replay(ref, ev.fs))
+            base, current_a = assess(base_spec, ev), assess(current, ev)
     # friction and eccentricity, on the base for the ranking and greedily on the chain's model
     first = [try_effect(name, base_spec, base, ev, dataset) for name in others]
     ranking += score_step(first, base) if first else []

@@ -56,7 +56,7 @@ from scipy import special
 from tapeid.data.dataset import Dataset
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident.fit_frequency import inverse_fisher
-from tapeid.ident.fit_result import ALIASES, FitResult, display_name, resolve_parameters
+from tapeid.ident.fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
 from tapeid.ident.fit_time import start_state
 from tapeid.ident.residuals import whiteness
 from tapeid.ident.selection import RESOLUTION, Adequacy, Trial
@@ -564,7 +564,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     trials = []
     # the probe: the spring, the damping and every candidate at its probe value, fitted together;
     # the Fisher information at its optimum says what these runs identify
-    probe_keys = base + [ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
+    probe_keys = base + [PARAMETER_ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
                                                      "Kt_ratio")]
     probe_effects = base_effects + list(CANDIDATES)
     probe_start = {**{k: v for k, v in PROBE.items() if k in probe_keys}, **start}
@@ -584,7 +584,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                       f"{_neutral(k)} (3 bounds, or the model's resolution): left out") for k, v in zip(probe_keys, verdict)]
     else:
         names = [parameters] if isinstance(parameters, str) else list(parameters)
-        keys = [ALIASES.get(n, n) for n in names]
+        keys = [PARAMETER_ALIASES.get(n, n) for n in names]
         if win.from_rest and "K" in keys and spring not in keys:
             keys[keys.index("K")] = spring
     effects = list(base_effects)
