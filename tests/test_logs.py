@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
 from tapeid.control.design import load_design
 from tapeid.data.dataset import write_dataset
@@ -19,6 +20,7 @@ from tapeid.ident.identify import identify
 from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT
 from tapeid.lab.experiments import (
     DATASET_COLUMNS,
+    DATASET_DIGITS,
     Lab,
     lab_plant_model,
     multisine,
@@ -139,7 +141,7 @@ def test_identify_reads_a_multisine_dataset(lab, tmp_path, capsys):
     design = load_design(DESIGN)
     pm = lab_plant_model(lab, 0.013, 0.019, 5.0, 0.28)
     ex = design_multisine(pm, design, pm.operating_point, period=512, periods=2, runs=20)
-    multisine(lab, ex, output=tmp_path / "ms")
+    write_dataset_folder(multisine(lab, ex).dataset, tmp_path / "ms", digits=DATASET_DIGITS)
     assert main(["identify", str(tmp_path / "ms"), "--json", "-q"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["structure"] == ["transport_delay", "sensor_lag", "amplifier_lag"]

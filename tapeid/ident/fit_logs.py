@@ -509,8 +509,8 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
     dof = 2 * R * W - len(sol.w)
     return FitResult(tuple(q.name for q in fitted), values, se, tuple(q.unit for q in fitted), cov, sol.cost, dof,
                      sol.status, plant.with_values(**nominal) if nominal else plant, effect_params,
-                     tuple(e.name for e in problem.model.effects), 1.0, op, "time", problem.win.sample_time, 0,
-                     problem.velocity_average, False, se, np.full(len(fitted), np.nan), at_bound)
+                     tuple(e.name for e in problem.model.effects), 1.0, op, "time", problem.win.sample_time,
+                     problem.velocity_average, se, np.full(len(fitted), np.nan), at_bound)
 
 
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
