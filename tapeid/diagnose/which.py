@@ -193,11 +193,11 @@ def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, re
     return 2.0 * math.sqrt(line.power) / line.n_points if line is not None else 0.0
 
 
-def _with_friction(spec: ModelSpec, ev: Evidence, testable: Sequence[str]) -> ModelSpec:
+def _with_friction(spec: ModelSpec, ev: Evidence, allowed: bool = True) -> ModelSpec:
     """``spec`` with its Coulomb friction fitted to the steady inputs when it has none yet (and
-    friction is testable): a replay of the measured inputs that is to hold the reels' speeds needs
-    it, whether or not friction is significant enough to join the chain (C near 0 changes nothing)."""
-    if "coulomb_friction" in spec.effects or "coulomb_friction" not in testable or not ev.steady_inputs:
+    ``allowed``): a replay of the measured inputs that is to hold the reels' speeds needs it,
+    whether or not friction is significant enough to join the chain (C near 0 changes nothing)."""
+    if "coulomb_friction" in spec.effects or not allowed or not ev.steady_inputs:
         return spec
     return fit_coulomb(spec, ev)
 
@@ -211,7 +211,7 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     # film's softer spring and the amplifier lag; a pure delay leaves the amplitude as it is)
     # (friction fitted to the steady inputs even before it joins the chain: an eccentricity tried
     # first replayed without it gave e 4-7 times too large with 2.5 mN m of friction)
-    ref = _with_friction(spec, ev, ("coulomb_friction",))
+    ref = _with_friction(spec, ev)
     keep = tuple(e for e in ref.effects if e in ("coulomb_friction", "torque_mismatch", "sensor_lag",
                                                   "amplifier_lag", "air_entrainment"))
     vals = {k: v for k, v in ref.values.items() if k.partition(".")[0] in keep}
@@ -541,7 +541,7 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
         # controller's reaction to a ripple, and only a model with the chain's response (its lags,
         # air film, delays) removes it at the line's frequency; against the nominal replay an
         # amplifier lag left a third of the line in the residual (e 20-30 % off)
-        ref = _with_friction(current, ev, others)
+        ref = _with_friction(current, ev, allowed="coulomb_friction" in others)
         if ref.effects:
             ev = residual_lines(ev, dataset, replay(ref, ev.fs))
             base, current_a = assess(base_spec, ev), assess(current, ev)
