@@ -85,6 +85,9 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     # the film's time constant: 0.44 +- 0.08 s (the lab's 0.5), above the 10 % the verdict asks for
     assert not verdict["air_entrainment.tau_air"].identifiable
     assert "fitted all the same" in verdict["air_entrainment.tau_air"].reason
+    # the spring softens over the run: the film is taken against the plain spring by far
+    film = next(t for t in ident.selection if t.effect == "air_entrainment")
+    assert film.decision == "taken" and "likelihood ratio" in film.note
     # the lab has no measurement delay: the runs tell (V witnesses the input delay), and it is left out
     assert verdict["measurement_delay.tau"].identifiable and verdict["measurement_delay.tau"].value < 3e-4
     assert "left out" in verdict["measurement_delay.tau"].reason and "measurement_delay" not in ident.structure
@@ -94,6 +97,29 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     assert set(doc["params"]["D"]) >= {"value", "se", "unit"} and doc["params"]["D"]["unit"] == "N s/m"
     assert doc["adequate"] is True and doc["identifiability"][0]["name"] == "air_entrainment.K_eff"
     json.dumps(doc, allow_nan=False)
+
+
+def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
+    """The Fig. 4 plant without its air film (a tape that entrains none): the same runs give the
+    tape's spring K = E h w / L of the plant table (2010 N/m) within 1 %, and no film."""
+    plain = tuple(e for e in PAPER_FIG4_EFFECTS if not e.startswith("air_entrainment"))
+    lab = Lab.create(load_design(DESIGN), plain)
+    up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
+    run = steady(lab, duration_s=2.0, seed=1)
+    ident = identify(_write(tmp_path / "plain", up.runs + run.runs, ["startup", "startup", "steady"]))
+    values = dict(zip(ident.fit.names, ident.fit.values))
+    se = dict(zip(ident.fit.names, ident.fit.se))
+    k_true = PlantParameters().K
+    # 1991 +- 18 N/m against 2010: the start-ups swing the tension through the tape's resonance
+    assert abs(values["K"] - k_true) < 0.05 * k_true and abs(values["K"] - k_true) < 3 * se["K"]
+    assert se["K"] < 0.02 * k_true
+    assert "air_entrainment" not in ident.structure and ident.structure[0] == "transport_delay"
+    film = next(t for t in ident.selection if t.effect == "air_entrainment")
+    assert film.decision == "rejected"
+    assert abs(values["tau"] - 2e-3) < 1e-4
+    assert abs(values["sensor_lag.tau"] - 6e-3) < 0.03 * 6e-3
+    assert abs(values["amplifier_lag.tau"] - 3e-3) < 0.03 * 3e-3
+    assert ident.adequate and all(np.isfinite(ident.fit.se))
 
 
 def test_a_steady_run_alone_names_the_lags_it_cannot_identify(lab, tmp_path):

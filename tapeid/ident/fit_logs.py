@@ -34,10 +34,19 @@ free, with the initial states as nuisance. A parameter whose Cramer-Rao bound is
 against its value (`IDENTIFIABLE`) is named as not identifiable with its bound and the reason (the
 runs do not excite it, or it cannot be told from another parameter), held at its neutral value (a
 lag absent, no delay) and left out of the fit; so is an identifiable one whose estimate does not
-differ from its neutral value (`present`). A start-up from rest passes through the stiff tape at rest and the air film that builds
-with speed; when the runs hold one (`START_FRACTION`) the model carries the air film
-(``air_entrainment``), the plant table's K is the spring at rest, and the fitted spring at the
-operating point is ``air_entrainment.K_eff`` (defined at 5 m/s and 0.28 N).
+differ from its neutral value (`present`).
+
+The spring: a start-up from rest (`START_FRACTION`) passes through the tape at rest, and an air
+film that builds with speed (``air_entrainment``) shows as a spring that softens over the run. So
+from rest the probe is fitted twice, with the plain spring K and with the air film (the plant
+table's K the spring at rest, the film's ``K_eff`` at 5 m/s and 0.28 N and its time constant
+fitted), and the film is taken when its likelihood ratio (`film_statistic`) clears the threshold
+of the frequency-domain selection (`tapeid.ident.selection.ALPHA`, and the BIC's 2 ln N for its
+two parameters). Without the film the fitted spring is K. The film's K_eff is seen only once the
+film has built (about tau_air after the start-up's transient), where the loop moves the plant with
+little more than the fed-back sensor noise: on the lab's Fig. 4
+plant two 2 s start-ups and a steady run bound it to about 9 %, where the same runs of a plain
+spring bound K to 1 %.
 """
 
 from __future__ import annotations
@@ -59,7 +68,7 @@ from tapeid.ident.fit_frequency import inverse_fisher
 from tapeid.ident.fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
 from tapeid.ident.fit_time import start_state
 from tapeid.ident.residuals import whiteness
-from tapeid.ident.selection import RESOLUTION, Adequacy, Trial
+from tapeid.ident.selection import ALPHA, RESOLUTION, Adequacy, Trial
 from tapeid.model.codegen import compiled
 from tapeid.model.effects import EFFECTS
 from tapeid.model.linearize import trim
@@ -540,13 +549,57 @@ def _trial(step: int, action: str, effect: str | None, effects: Sequence[str], p
                  0.0, decision, note)
 
 
+@dataclass(frozen=True, eq=False)
+class _Probe:
+    """One probe fit: the spring (plain, or with the air film), the damping and every candidate free."""
+
+    keys: list
+    effects: list
+    base: list
+    problem: LogsProblem
+    solution: LogsSolution
+    values: np.ndarray
+    verdict: list
+
+
+def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool) -> _Probe:
+    """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
+    time constant fitted, the spring at rest the plant table's K), else the plain spring K."""
+    base = ["air_entrainment.K_eff", "D", "air_entrainment.tau_air"] if film else ["K", "D"]
+    effects = (["air_entrainment"] if film else []) + list(CANDIDATES)
+    keys = base + [PARAMETER_ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
+                                                         "Kt_ratio")]
+    start = {k: v for k, v in PROBE.items() if k in keys}
+    if film:
+        start["air_entrainment.K_eff"] = plant.K * 0.5
+    problem = LogsProblem(keys, effects, {}, plant, op, win, start=start)
+    sol = fit_structure(problem, sigma0)
+    cov = covariance(sol, problem.n_theta) * np.outer(problem.scales, problem.scales)
+    values = sol.w[:problem.n_theta] * problem.scales
+    return _Probe(keys, effects, base, problem, sol, values,
+                  judge(keys, values, cov, [q.unit for q in problem.fitted], base))
+
+
+def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
+    """The likelihood ratio of the air film against the plain spring, each output's noise variance
+    estimated: ``N sum_o ln(RSS_o,plain / RSS_o,film)`` over the N samples of each output
+    (chi-square with the film's two parameters when there is no film)."""
+    def rss(sol):
+        n = len(sol.residual) // 2
+        return np.sum((sol.residual.reshape(n, 2) * sol.sigma) ** 2, axis=0), n
+
+    (a, n), (b, _) = rss(plain), rss(film)
+    return float(n * np.sum(np.log(a / np.maximum(b, 1e-300))))
+
+
 def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | str = "auto",
              progress: Callable[[str], None] | None = None) -> LogsFit:
     """The time-domain identification of ``dataset``'s start-up, steady and other runs (module doc).
 
-    ``parameters``: ``"auto"`` (K or the air film's K_eff, D and the probed effects the runs
-    identify) or names (``K``, ``D``, ``tau``, ``sensor_lag``, ``amplifier_lag``, ``Kt_ratio``,
-    ``air_entrainment.K_eff``, ...): exactly these, their identifiability reported all the same.
+    ``parameters``: ``"auto"`` (the spring K, or the air film's K_eff and time constant when
+    start-ups from rest show one, D and the probed effects the runs identify) or names (``K``,
+    ``D``, ``tau``, ``sensor_lag``, ``amplifier_lag``, ``Kt_ratio``, ``air_entrainment.K_eff``,
+    ...): exactly these, their identifiability reported all the same.
     """
     say = progress or (lambda text: None)
     runs = log_runs(dataset)
@@ -554,58 +607,59 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     win = windows_of(dataset, runs, op.speed)
     R, W, _ = win.y.shape
     sigma0 = noise_floor(win)
-    spring = "air_entrainment.K_eff" if win.from_rest else "K"
-    base_effects = ["air_entrainment"] if win.from_rest else []
-    base = [spring, "D"] + (["air_entrainment.tau_air"] if win.from_rest else [])
-    start = {"air_entrainment.K_eff": plant.K * 0.5, "air_entrainment.tau_air": PROBE["air_entrainment.tau_air"]} \
-        if win.from_rest else {}
-    say(f"{dataset.name}: time-domain fit of {len(runs)} runs in {R} windows of {W} samples"
-        + (" (a start-up from rest: the model carries the air film)" if win.from_rest else ""))
+    names = None if parameters == "auto" else ([parameters] if isinstance(parameters, str) else list(parameters))
+    wants_film = names is not None and any(n.startswith("air_entrainment") for n in names)
+    say(f"{dataset.name}: time-domain fit of {len(runs)} runs in {R} windows of {W} samples")
     trials = []
     # the probe: the spring, the damping and every candidate at its probe value, fitted together;
     # the Fisher information at its optimum says what these runs identify
-    probe_keys = base + [PARAMETER_ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
-                                                     "Kt_ratio")]
-    probe_effects = base_effects + list(CANDIDATES)
-    probe_start = {**{k: v for k, v in PROBE.items() if k in probe_keys}, **start}
-    probe = LogsProblem(probe_keys, probe_effects, {}, plant, op, win, start=probe_start)
-    say(f"{dataset.name}: fitting the probe structure {', '.join(display_name(k) for k in probe_keys)}")
-    sol = fit_structure(probe, sigma0)
-    trials.append(_trial(0, "start", None, probe_effects, probe, sol, "start",
+    say(f"{dataset.name}: fitting the probe structure with " + ("the air film" if wants_film else "the plain spring"))
+    probe = _probe(plant, op, win, sigma0, film=wants_film)
+    trials.append(_trial(0, "start", None, probe.effects, probe.problem, probe.solution, "start",
                          "the probe: the spring, the damping and every candidate free"))
-    cov = covariance(sol, probe.n_theta) * np.outer(probe.scales, probe.scales)
-    values = sol.w[:probe.n_theta] * probe.scales
-    verdict = judge(probe_keys, values, cov, [q.unit for q in probe.fitted], base)
-    by_key = dict(zip(probe_keys, verdict))
-    if parameters == "auto":
-        keys = [k for k in probe_keys if k in base or (by_key[k].identifiable and present(by_key[k], k))]
+    if names is None and win.from_rest:
+        # a start-up from rest passes through the tape at rest; an air film that builds with speed
+        # (section II) shows as a spring that softens over the run: the film's two parameters are
+        # taken when the likelihood ratio clears the engine's threshold
+        say(f"{dataset.name}: a start-up from rest: fitting the probe with the air film")
+        film = _probe(plant, op, win, sigma0, film=True)
+        statistic = film_statistic(probe.solution, film.solution)
+        threshold = max(float(special.chdtri(2, ALPHA)), 2.0 * math.log(2 * R * W))
+        taken = statistic > threshold
+        trials.append(_trial(1, "add", "air_entrainment", film.effects, film.problem, film.solution,
+                             "taken" if taken else "rejected",
+                             f"the air film: likelihood ratio {statistic:.3g} against the plain spring "
+                             f"(threshold {threshold:.3g})"))
+        if taken:
+            probe = film
+    by_key = dict(zip(probe.keys, probe.verdict))
+    verdict = probe.verdict
+    if names is None:
+        keys = [k for k in probe.keys if k in probe.base or (by_key[k].identifiable and present(by_key[k], k))]
         verdict = [v if k in keys or not v.identifiable else dataclasses.replace(
             v, reason=f"{v.reason}; the estimate {v.value:.3g} {v.unit} does not differ from "
-                      f"{_neutral(k)} (3 bounds, or the model's resolution): left out") for k, v in zip(probe_keys, verdict)]
+                      f"{_neutral(k)} (3 bounds, or the model's resolution): left out")
+                   for k, v in zip(probe.keys, verdict)]
     else:
-        names = [parameters] if isinstance(parameters, str) else list(parameters)
         keys = [PARAMETER_ALIASES.get(n, n) for n in names]
-        if win.from_rest and "K" in keys and spring not in keys:
-            keys[keys.index("K")] = spring
-    effects = list(base_effects)
+    effects = [e for e in probe.effects if e == "air_entrainment"]
     for k in keys:
         e = k.partition(".")[0] if "." in k else None
         if e and e not in effects:
             effects.append(e)
-    final = probe
-    if keys != probe_keys:
-        fitted_now = dict(zip(probe_keys, values))
+    final, sol = probe.problem, probe.solution
+    if keys != probe.keys:
+        fitted_now = dict(zip(probe.keys, probe.values))
         final_start = {k: fitted_now[k] for k in keys if k in fitted_now}
         final = LogsProblem(keys, effects, {}, plant, op, win, start=final_start)
         say(f"{dataset.name}: fitting {', '.join(display_name(k) for k in keys)}")
-        sol = fit_structure(final, sol.sigma, final.carried(probe, sol.w))
-        dropped = [display_name(k) for k in probe_keys if k not in keys]
-        trials.append(_trial(1, "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
+        sol = fit_structure(final, sol.sigma, final.carried(probe.problem, sol.w))
+        dropped = [display_name(k) for k in probe.keys if k not in keys]
+        trials.append(_trial(len(trials), "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
                              "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
                                                   if dropped else "the structure as given")))
     result = _fit_result(final, sol, plant, op, keys)
-    structure = tuple(e for e in effects)
-    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), structure, R, tuple(r.file.name for r in runs),
+    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials))
 
 
