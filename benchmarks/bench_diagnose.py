@@ -25,10 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from tapeid.data import load_dataset  # noqa: E402
-from tapeid.diagnose import diagnose  # noqa: E402
-from tapeid.diagnose.blindcheck import generator2_scenario, lab_scenario, run_blindcheck  # noqa: E402
-from tapeid.diagnose.compare import ModelSpec  # noqa: E402
-from tapeid.diagnose.residual import residual_tests  # noqa: E402
+from tapeid.diagnose import (  # noqa: E402
+    ModelSpec,  # noqa: E402
+    diagnose,  # noqa: E402
+    generator2_scenario,
+    lab_scenario,
+    residual_tests,  # noqa: E402
+    run_blindcheck,
+)
 
 
 def bench_speed() -> None:

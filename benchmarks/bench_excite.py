@@ -28,11 +28,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tapeid.control.design import load_design  # noqa: E402
-from tapeid.ident.excitation import design_multisine  # noqa: E402
-from tapeid.ident.frf import analyze_periodic, estimate_frf_arrays  # noqa: E402
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS  # noqa: E402
-from tapeid.lab.experiments import Lab, lab_plant_model, multisine, noise_injection  # noqa: E402
+from tapeid.control import load_design  # noqa: E402
+from tapeid.ident import (  # noqa: E402
+    analyze_periodic,
+    design_multisine,  # noqa: E402
+    estimate_frf_arrays,
+)
+from tapeid.lab import (  # noqa: E402
+    PAPER_FIG4_EFFECTS,  # noqa: E402
+    Lab,
+    lab_plant_model,
+    multisine,
+    noise_injection,
+)
 
 
 def best_of(f, n=5):

@@ -28,11 +28,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from tapeid.ident import FrequencyDomainFit, TimeDomainFit
-from tapeid.ident.fit_time import TimeRecords
-from tapeid.ident.frf import FrequencyResponse
-from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim
-from tapeid.model.effects import make_effects
+from tapeid.ident import FrequencyDomainFit, FrequencyResponse, TimeDomainFit, TimeRecords
+from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, make_effects, trim
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_fit import TRUTH as SAMPLED_TRUTH  # noqa: E402  (the tests' simulated runs, shared)

@@ -38,9 +38,7 @@ print(json.dumps(out))
 BASELINE = """
 from scipy import stats
 from tapeid.data import load_dataset
-from tapeid.ident import FrequencyDomainFit
-from tapeid.ident.frf import estimate_frf
-from tapeid.ident.identify import operating_point_of
+from tapeid.ident import FrequencyDomainFit, estimate_frf, operating_point_of
 ds = load_dataset({dataset!r}); op = operating_point_of(ds); frf = estimate_frf(ds)
 def fit(names):
     return FrequencyDomainFit(names, fmin=2.0, fmax=150.0, hold=1 / ds.sample_rate_hz).fit(frf, ds.plant, op).result_
@@ -54,7 +52,7 @@ out = {{"wall": time.perf_counter() - t0, "structure": chosen, "K": res.params["
 """
 
 SECOND = """
-from tapeid.ident.identify import identify
+from tapeid.ident import identify
 a = identify({dataset!r}); t1 = time.perf_counter()
 b = identify({second!r}); t2 = time.perf_counter()
 out = {{"first": t1 - t0, "second": t2 - t1, "structure": list(a.structure), "second_structure": list(b.structure)}}
@@ -82,7 +80,7 @@ def selection_table(n: int, seed: int) -> None:
     sys.path.insert(0, str(ROOT / "tests"))
     import selection_set as S  # noqa: E402  (the tests' case maker)
 
-    from tapeid.ident.identify import identify
+    from tapeid.ident import identify
 
     scores = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -26,11 +26,9 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from tapeid.control.design import load_design
-from tapeid.control.runtime import ENCODER_COUNTS
-from tapeid.lab.experiments import Lab, noise_injection, startup
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint
+from tapeid.control import ENCODER_COUNTS, load_design
+from tapeid.lab import Lab, noise_injection, startup
+from tapeid.model import OperatingPoint, trim
 
 ROOT = Path(__file__).resolve().parents[1]
 

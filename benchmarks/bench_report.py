@@ -2,7 +2,7 @@
 runs per dataset, and a batch with bad datasets among good ones.
 
 Task: a fleet of N datasets (default 24) made by the virtual lab, each a drive with an effect drawn
-as the blind check draws them (`tapeid.diagnose.blindcheck.draw_case`; 20 noise-injection runs of
+as the blind check draws them (`tapeid.diagnose.draw_case`; 20 noise-injection runs of
 1024 samples and a steady run, `lab_generator`), of which three are bad: one with a corrupt CSV
 cell, one folder that is not a dataset, one unexcited dataset. Every good dataset is reported in
 full (validate, FRF, auto-selected fit, diagnosis, figures, HTML, PDF, JSON).
@@ -40,11 +40,11 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main as tapeid_main
-from tapeid.control.design import load_design
+from tapeid.control import load_design
 from tapeid.data import load_dataset
-from tapeid.diagnose.blindcheck import NOISE_GAINS, draw_case, find_design, lab_generator
-from tapeid.ident.frf import estimate_frf
-from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection
+from tapeid.diagnose import NOISE_GAINS, draw_case, find_design, lab_generator
+from tapeid.ident import estimate_frf
+from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.report import Settings, run_batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))

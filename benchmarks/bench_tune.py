@@ -35,13 +35,21 @@ from pathlib import Path
 import numpy as np
 
 from tapeid.errors import ParameterError, SolverError
-from tapeid.tune.convex import convex_tune
-from tapeid.tune.nlp import TuningNLP
-from tapeid.tune.plant import load_fit
-from tapeid.tune.spec import load_spec, spec_from_dict
-from tapeid.tune.structure import apply
-from tapeid.tune.tuner import consistent_start, detuned_starts, objective_crossover, plant_set_for, tune, velocity_in_range
-from tapeid.tune.verify import verify
+from tapeid.tune import (
+    TuningNLP,
+    apply,
+    consistent_start,
+    convex_tune,
+    detuned_starts,
+    load_fit,
+    load_spec,
+    objective_crossover,
+    plant_set_for,
+    spec_from_dict,
+    tune,
+    velocity_in_range,
+    verify,
+)
 
 SPEC = Path(__file__).resolve().parents[1] / "design" / "tune.toml"
 
@@ -197,8 +205,7 @@ def _settle(t: np.ndarray, ok: np.ndarray, t_start: float) -> float:
 
 
 def lab_startup(spec, tuned) -> None:
-    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-    from tapeid.lab.experiments import Lab, startup, steady
+    from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, startup, steady
 
     print("5. start-up in the virtual lab (calibrated Fig. 4 plant: air entrainment, 2 ms delay, 6 ms sensor lag, "
           "3 ms amplifier lag; the design's gain schedule)")

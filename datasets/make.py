@@ -3,7 +3,7 @@
     python datasets/make.py                 # all of them, next to this file
     python datasets/make.py paper-fig4      # one
 
-Each dataset is the virtual lab (`tapeid.lab.experiments`) running ``design/paper.toml`` on the
+Each dataset is the virtual lab (`tapeid.lab._experiments`) running ``design/paper.toml`` on the
 plant below; its ``[truth]`` table records the effects, their parameters, the seed, the noise
 levels and the tension-sensor gain. The same seed, the same tapeid and the same CasADi give the
 same files.
@@ -16,14 +16,13 @@ import sys
 from pathlib import Path
 
 from tapeid.artefacts import write_dataset_folder
-from tapeid.control.design import load_design
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection, startup, stderr_progress
+from tapeid.control import load_design
+from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, noise_injection, startup, stderr_progress
 
 HERE = Path(__file__).resolve().parent
 DESIGN = HERE.parent / "design" / "paper.toml"
 
-#: The run-time plant of the paper's Fig. 4 and its sensor gain: see tapeid/lab/calibration.py
+#: The run-time plant of the paper's Fig. 4 and its sensor gain: see tapeid/lab/_calibration.py
 #: for the effects chosen and why. The sensor gain is design/paper.toml's (the one that puts
 #: C_ten's crossover at 113 rad/s on that plant).
 PAPER_FIG4_SENSOR_GAIN = None

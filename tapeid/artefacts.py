@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from tapeid import atomic
-from tapeid.data.dataset import write_dataset
+from tapeid.data import write_dataset
 from tapeid.errors import ParameterError
 from tapeid.outputs import mark, record
 
@@ -140,22 +140,25 @@ def write_identification(ident: Any, folder: str | os.PathLike) -> dict[str, str
 
 
 def write_diagnosis_figures(diagnosis: Any, folder: str | os.PathLike) -> list[Path]:
-    """The three figures of a diagnosis (`tapeid.diagnose.plots`) as ``diagnosis-NAME.png`` in ``folder``."""
-    from tapeid.diagnose import plots  # here, not at the top: the diagnosis pulls in CasADi and matplotlib
+    """The three figures of a diagnosis (`tapeid.diagnose._plots`) as ``diagnosis-NAME.png`` in ``folder``."""
+    from tapeid.diagnose import (  # here, not at the top: the diagnosis pulls in CasADi and matplotlib
+        plot_channels,
+        plot_residual_spectrum,
+        plot_shrink,
+    )
 
-    drawn = {"channels": plots.plot_channels, "shrink": plots.plot_shrink,
-             "residual-spectrum": plots.plot_residual_spectrum}
+    drawn = {"channels": plot_channels, "shrink": plot_shrink, "residual-spectrum": plot_residual_spectrum}
     return [write_figure(Path(folder) / f"diagnosis-{name}.png", drawn[name](diagnosis)) for name in DIAGNOSIS_FIGURES]
 
 
 def write_design(design: Any, path: str | os.PathLike, owner: str | None = None) -> Path:
-    """Write ``design`` as its TOML file (`tapeid.control.design.design_toml`) atomically.
+    """Write ``design`` as its TOML file (`tapeid.control.design_toml`) atomically.
 
     ``owner`` (e.g. ``"tapeid tune"``) puts tapeid's ownership marker on the first line
     (`tapeid.outputs.mark`), so that a later run may replace this file and no other. The file
     gets the mode of the umask (``0666 & ~umask``).
     """
-    from tapeid.control.design import design_toml  # here, not at the top: tapeid.control imports python-control
+    from tapeid.control import design_toml  # here, not at the top: tapeid.control imports python-control
 
     path = Path(path)
     text = design_toml(design, str(path))
@@ -171,7 +174,7 @@ def write_dataset_folder(dataset: Any, folder: str | os.PathLike, *, overwrite: 
 
     Every ``[[run]]`` table is written as the run holds it (`Run.table`), the signals with
     ``digits`` significant digits (``t`` with 17); the folder is written beside its destination,
-    validated and renamed into place with its manifest (`tapeid.data.dataset.write_dataset`).
+    validated and renamed into place with its manifest (`tapeid.data.write_dataset`).
     """
     runs = []
     for run in dataset.runs:
@@ -192,9 +195,9 @@ def write_csv_table(path: str | os.PathLike, header: Sequence[str], rows: Iterab
 
 
 def write_fault_dataset(result: Any, folder: str | os.PathLike, *, overwrite: bool = False, digits: int = 12) -> Path:
-    """A fault experiment's dataset (`tapeid.lab.faults.FaultResult`) with its ``events.csv``:
+    """A fault experiment's dataset (`tapeid.lab.FaultResult`) with its ``events.csv``:
     columns ``t`` [s], ``test``, ``fault``, ``action``, one row per check that fired."""
-    from tapeid.lab.faults import EVENT_COLUMNS  # here, not at the top: the lab pulls in CasADi
+    from tapeid.lab import EVENT_COLUMNS  # here, not at the top: the lab pulls in CasADi
 
     path = write_dataset_folder(result.dataset, folder, overwrite=overwrite, digits=digits)
     write_csv_table(path / "events.csv", EVENT_COLUMNS,

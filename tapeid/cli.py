@@ -16,14 +16,16 @@ import sys
 from collections.abc import Sequence
 
 from tapeid import __version__
-from tapeid.commands import diagnose as diagnose_command
-from tapeid.commands import excite as excite_command
-from tapeid.commands import export as export_command
-from tapeid.commands import identify as identify_command
-from tapeid.commands import lab as lab_command
-from tapeid.commands import model as model_command
-from tapeid.commands import report as report_command
-from tapeid.commands import tune as tune_command
+from tapeid.commands import (
+    register_diagnose,
+    register_excite,
+    register_export,
+    register_identify,
+    register_lab,
+    register_model,
+    register_report,
+    register_tune,
+)
 from tapeid.errors import TapeidError
 
 #: Exit status of every refused command (bad input, bad output, failed solver, a bug).
@@ -38,14 +40,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the Python traceback of an unexpected error (a bug: please report it)")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    model_command.register(sub)
-    lab_command.register(sub)
-    identify_command.register(sub)
-    tune_command.register(sub)
-    diagnose_command.register(sub)
-    report_command.register(sub)
-    excite_command.register(sub)
-    export_command.register(sub)
+    register_model(sub)
+    register_lab(sub)
+    register_identify(sub)
+    register_tune(sub)
+    register_diagnose(sub)
+    register_report(sub)
+    register_excite(sub)
+    register_export(sub)
     return parser
 
 

@@ -1,6 +1,6 @@
 """Names of a package that load their module on first use (PEP 562).
 
-A package's ``__init__`` lists every public name in ``__all__``; the names of modules with a heavy
+A package's ``__init__`` lists every public name in ``__all__``; the names of (private) modules with a heavy
 import (scipy.signal, matplotlib, the lab's CasADi closed loop) are bound by `first_use`, so that
 ``from tapeid.control import load_design`` does not pay for the controller runtime.
 """

@@ -2,7 +2,7 @@
 
 Figures are built as :class:`matplotlib.figure.Figure` objects, never through pyplot's global
 state, so this works headless and in threads. Nothing from tapeid is imported here: the functions
-take any object with the attributes of ``tapeid.ident.frf.FrequencyResponse`` (``freqs_hz``,
+take any object with the attributes of ``tapeid.ident.FrequencyResponse`` (``freqs_hz``,
 ``channels``, ``outputs``, ``inputs``, ``output_units``, ``input_units``, ``coherence`` and the
 methods ``magnitude_db``, ``phase_deg``, ``bounds95``, ``channel``).
 """

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from tapeid.control.design import load_design
+from tapeid.control import load_design
 from tapeid.data import load_dataset
-from tapeid.ident.identify import identify
+from tapeid.ident import identify
 from tapeid.model import TransportModel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ NOMINAL_NOISE = DATASETS / "nominal-noise"
 PAPER_STARTUP = DATASETS / "paper-startup"
 #: The stored fit of paper-fig4 (tests/data/README.md), the tuner's input.
 PAPER_FIT_JSON = ROOT / "tests" / "data" / "fit-paper-fig4.json"
-#: The calibration's parameters (tapeid/lab/calibration.py) named explicitly: one fit instead of
+#: The calibration's parameters (tapeid/lab/_calibration.py) named explicitly: one fit instead of
 #: the automatic selection's trials.
 PAPER_FIT_PARAMETERS = ("K", "D", "tau", "sensor_lag", "amplifier_lag")
 

@@ -20,10 +20,8 @@ import numpy as np
 from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
-from tapeid.lab import Lab
-from tapeid.lab.experiments import DATASET_DIGITS, noise_injection
-from tapeid.model.effects import air_spring_constant
-from tapeid.model.parameters import PlantParameters
+from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
+from tapeid.model import PlantParameters, air_spring_constant
 
 try:  # tests/ on the path (pytest) or the repository root (benchmarks)
     import generator2
@@ -97,7 +95,7 @@ def true_K(case: Case, plant: PlantParameters | None = None) -> float:
     plant = plant or PlantParameters()
     if case.K_eff is None:
         return plant.K
-    if case.generator == "lab":  # K_eff is defined at 5 m/s, 0.28 N (tapeid.model.effects)
+    if case.generator == "lab":  # K_eff is defined at 5 m/s, 0.28 N (tapeid.model._effects)
         return air_spring_constant(plant.K, case.K_eff, case.speed, case.tension)
     return case.K_eff  # generator2 refers its film law to the dataset's operating point
 

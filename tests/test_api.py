@@ -58,4 +58,4 @@ def test_the_package_exports_the_job_not_its_module():
     from tapeid.ident import identify
 
     assert callable(identify)
-    assert importlib.import_module("tapeid.ident.identify").identify is identify
+    assert importlib.import_module("tapeid.ident._identify").identify is identify

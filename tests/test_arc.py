@@ -10,16 +10,24 @@ import numpy as np
 import pytest
 from conftest import PAPER_DESIGN
 
-from tapeid.commands import lab as lab_command
-from tapeid.control.arc import ARC_OFF, PAPER_ARC, ArcSettings, arc_plant
-from tapeid.control.design import load_design
+from tapeid.commands import _lab as lab_command
+from tapeid.control import ARC_OFF, PAPER_ARC, ArcSettings, arc_plant, load_design
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError
-from tapeid.lab.arc_experiments import automatic, convergent_gains, reduction, ripple, steady_runs
-from tapeid.lab.arc_setting import line_growth_rate, parse_arc, search_arc_phases, searched_arc
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import Lab
-from tapeid.model.parameters import OperatingPoint
+from tapeid.lab import (
+    PAPER_FIG4_EFFECTS,
+    Lab,
+    automatic,
+    convergent_gains,
+    line_growth_rate,
+    parse_arc,
+    reduction,
+    ripple,
+    search_arc_phases,
+    searched_arc,
+    steady_runs,
+)
+from tapeid.model import OperatingPoint
 
 ECCENTRIC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
 #: Section IV: "reel-2 full and tape-up on reel-1", at the paper's speed.

@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from tapeid.commands.diagnose import register
-from tapeid.data import load_dataset
-from tapeid.data.dataset import dataset_in_memory
-from tapeid.diagnose.blindcheck import (
+from tapeid.commands._diagnose import register
+from tapeid.data import dataset_in_memory, load_dataset
+from tapeid.diagnose import (
     DELAYS,
     OPERATING_RANGES,
     OUTSIDE_RANGES,

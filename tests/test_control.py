@@ -32,8 +32,7 @@ from tapeid.control import (
     update_radii,
 )
 from tapeid.errors import ParameterError
-from tapeid.model import OperatingPoint, PlantParameters, TransportModel, decoupling_matrix, linearise
-from tapeid.model.effects import make_effects
+from tapeid.model import OperatingPoint, PlantParameters, TransportModel, decoupling_matrix, linearise, make_effects
 
 OP = OperatingPoint(r1=13e-3, r2=19e-3, speed=5.0, tension=0.28)
 DELAY_S = 0.004

@@ -22,12 +22,9 @@ from test_diagnose_schema import check_report
 from test_report import make_dataset as report_make_dataset
 
 from tapeid.artefacts import write_dataset_folder
-from tapeid.commands.diagnose import EXIT_INADEQUATE, register
+from tapeid.commands._diagnose import EXIT_INADEQUATE, register
 from tapeid.data import load_dataset, write_dataset
-from tapeid.diagnose import diagnose
-from tapeid.diagnose.blindcheck import blinded, run_blindcheck
-from tapeid.diagnose.evidence import gather
-from tapeid.diagnose.which import which
+from tapeid.diagnose import blinded, diagnose, gather, run_blindcheck, which
 
 
 @pytest.fixture(scope="module")

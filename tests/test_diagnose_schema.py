@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from tapeid.model.effects import EFFECTS
+from tapeid.model import EFFECTS
 
 REPORTED = {name: set(cls.reported) for name, cls in EFFECTS.items()}
 

@@ -11,18 +11,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tapeid.data.dataset import Dataset, Run
-from tapeid.diagnose.compare import STEADY_REL_FLOOR, Assessment, ModelSpec, assess, response, steady_prediction
-from tapeid.diagnose.evidence import LINE_BINS, Evidence, OrderLine, SteadyInput, order_line
-from tapeid.diagnose.residual import SKIP_S, ChannelTest, ResidualTests, replay_residuals, residual_tests
-from tapeid.diagnose.verdict import hinted
-from tapeid.diagnose.where import LINE_THRESHOLD, MIN_LINES, frequency_gaps, line_gaps, steady_gaps
-from tapeid.ident.frf import FrequencyResponse
-from tapeid.ident.residuals import ResidualTest, independence
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.simulate import Simulator
+from tapeid.data import Dataset, Run
+from tapeid.diagnose import Assessment, Evidence, ModelSpec, ResidualTests, assess, residual_tests
+from tapeid.diagnose._compare import STEADY_REL_FLOOR, response, steady_prediction
+from tapeid.diagnose._evidence import LINE_BINS, OrderLine, SteadyInput, order_line
+from tapeid.diagnose._residual import SKIP_S, ChannelTest, replay_residuals
+from tapeid.diagnose._verdict import hinted
+from tapeid.diagnose._where import LINE_THRESHOLD, MIN_LINES, frequency_gaps, line_gaps, steady_gaps
+from tapeid.ident import FrequencyResponse, ResidualTest, independence
+from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, trim
 
 FS = 500.0
 OP = OperatingPoint(0.013, 0.019, 5.0, 0.28)

@@ -15,14 +15,14 @@ from numpydoc.docscrape import get_doc_object
 
 #: The main public entry points: (module, name) and the numpydoc sections each must fill.
 ENTRY_POINTS = {
-    ("tapeid.data.dataset", "load_dataset"): ("Parameters", "Returns", "Raises", "Examples"),
-    ("tapeid.ident.frf", "estimate_frf"): ("Parameters", "Returns", "Raises", "Examples"),
-    ("tapeid.ident.identify", "identify"): ("Parameters", "Returns", "Raises", "Examples"),
-    ("tapeid.ident.fit_frequency", "FrequencyDomainFit"): ("Parameters", "Raises", "Examples"),
-    ("tapeid.tune.tuner", "tune"): ("Parameters", "Returns", "Raises", "Examples"),
-    ("tapeid.diagnose.report", "diagnose"): ("Parameters", "Returns", "Raises", "Examples"),
-    ("tapeid.model.simulate", "Simulator"): ("Parameters", "Raises", "Examples"),
-    ("tapeid.model.plant_model", "PlantModel"): ("Parameters", "Raises", "Examples"),
+    ("tapeid.data", "load_dataset"): ("Parameters", "Returns", "Raises", "Examples"),
+    ("tapeid.ident", "estimate_frf"): ("Parameters", "Returns", "Raises", "Examples"),
+    ("tapeid.ident", "identify"): ("Parameters", "Returns", "Raises", "Examples"),
+    ("tapeid.ident", "FrequencyDomainFit"): ("Parameters", "Raises", "Examples"),
+    ("tapeid.tune", "tune"): ("Parameters", "Returns", "Raises", "Examples"),
+    ("tapeid.diagnose", "diagnose"): ("Parameters", "Returns", "Raises", "Examples"),
+    ("tapeid.model", "Simulator"): ("Parameters", "Raises", "Examples"),
+    ("tapeid.model", "PlantModel"): ("Parameters", "Raises", "Examples"),
 }
 #: Names the reference must document at the package level (each package's ``__all__``).
 REFERENCED = ("tapeid.data.load_dataset", "tapeid.ident.estimate_frf", "tapeid.ident.FrequencyResponse",

@@ -10,22 +10,28 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from tapeid.commands import effects as effects_command
+from tapeid.commands import _effects as effects_command
 from tapeid.errors import ParameterError
-from tapeid.model import NOMINAL_PARAMETERS, STATE_NAMES, OperatingPoint, PlantParameters, Simulator, TransportModel
-from tapeid.model.effects import (
+from tapeid.model import (
     EFFECTS,
+    NOMINAL_PARAMETERS,
+    STATE_NAMES,
+    OperatingPoint,
+    PlantParameters,
     ReelEccentricity,
+    Simulator,
+    TransportModel,
     air_compliance_steady,
     air_spring_constant,
     build_effects,
     describe_effects,
+    linearise,
     make_effects,
     min_substeps,
     parse_effect_option,
     reported_parameters,
+    trim,
 )
-from tapeid.model.linearize import linearise, trim
 
 PLANT = PlantParameters()
 OP = OperatingPoint(r1=13e-3, r2=19e-3, speed=5.0, tension=0.28)

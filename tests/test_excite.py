@@ -14,13 +14,18 @@ from conftest import PAPER_DESIGN
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
-from tapeid.control.design import load_design
+from tapeid.control import load_design
 from tapeid.data import load_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.excitation import design_multisine, load_excitation
-from tapeid.ident.frf import analyze_multisine, analyze_periodic, detect_transient, estimate_frf_arrays
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import DATASET_DIGITS, Lab, lab_plant_model, multisine, noise_injection
+from tapeid.ident import (
+    analyze_multisine,
+    analyze_periodic,
+    design_multisine,
+    detect_transient,
+    estimate_frf_arrays,
+    load_excitation,
+)
+from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, lab_plant_model, multisine, noise_injection
 
 BAND = (5.0, 60.0)
 
@@ -145,8 +150,8 @@ def test_transient_is_detected_when_the_log_starts_with_the_excitation(setup):
 
 
 def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
-    from tapeid.commands import excite as excite_cmd
-    from tapeid.ident import excitation
+    from tapeid.commands import _excite as excite_cmd
+    from tapeid.ident import _excitation as excitation
 
     assert excite_cmd.FIG4_EFFECTS == PAPER_FIG4_EFFECTS
     assert excite_cmd.GRIDS == excitation.GRIDS and excite_cmd.SHAPES == excitation.SHAPES
@@ -187,10 +192,8 @@ def test_a_period_that_does_not_divide_the_runs_is_named(tmp_path):
 
 def _fit(frf, op, names=("K", "D", "tau", "sensor_lag", "amplifier_lag")):
     """K, D and the lags fitted by the engine of `tapeid identify` on 2-100 Hz (the lab's structure given)."""
-    from tapeid.ident.engine import engine_problem
-    from tapeid.ident.identify import slots_of
-    from tapeid.ident.selection import Selector
-    from tapeid.model.parameters import PlantParameters
+    from tapeid.ident import Selector, engine_problem, slots_of
+    from tapeid.model import PlantParameters
 
     band = frf.select(2.0, 100.0)
     slots, effects = slots_of(list(names))
@@ -203,7 +206,7 @@ def _fit(frf, op, names=("K", "D", "tau", "sensor_lag", "amplifier_lag")):
 def test_fitted_k_and_lags_from_the_multisine(setup, tmp_path):
     """Both experiments of paper-fig4's length through their datasets; the truth is the lab's
     K_eff 600 N/m, delay 2 ms, sensor lag 6 ms, amplifier lag 3 ms."""
-    from tapeid.ident.frf import estimate_frf
+    from tapeid.ident import estimate_frf
 
     design, lab, pm, op = setup
     write_dataset_folder(noise_injection(lab).dataset, tmp_path / "n", digits=DATASET_DIGITS)

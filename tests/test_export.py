@@ -11,12 +11,10 @@ import pytest
 from conftest import PAPER_DESIGN
 
 from tapeid.cli import main
-from tapeid.control.design import load_design
-from tapeid.control.export import SCHEMA, ReferenceController, c_header, export_design, json_text
+from tapeid.control import ReferenceController, c_header, export_design, json_text, load_design
+from tapeid.control._export import SCHEMA
 from tapeid.errors import ParameterError
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import Lab, startup
-from tapeid.lab.measurement import encoder_counts
+from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, encoder_counts, startup
 
 
 @pytest.fixture(scope="module")

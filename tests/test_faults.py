@@ -11,14 +11,12 @@ import numpy as np
 import pytest
 from conftest import PAPER_DESIGN
 
-from tapeid.commands import lab as lab_command
-from tapeid.control.faults import InitTestSettings, MonitorSettings, observer_matrices
-from tapeid.control.runtime import EXTRA_STATE_NAMES, ControllerRuntime
+from tapeid.commands import _lab as lab_command
+from tapeid.control import EXTRA_STATE_NAMES, ControllerRuntime, InitTestSettings, MonitorSettings, observer_matrices
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.faults import FAULTS, check_fault, fault_lab, init_tests, monitor_events, run_time
-from tapeid.model.parameters import PlantParameters
+from tapeid.lab import FAULTS, PAPER_FIG4_EFFECTS, check_fault, fault_lab, init_tests, monitor_events, run_time
+from tapeid.model import PlantParameters
 
 DT = 0.002
 ECCENTRIC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
@@ -200,7 +198,7 @@ def test_bad_fault_input_is_refused(paper_design, tmp_path):
 
 def test_fault_lab_without_a_fault_is_the_plain_lab(paper_design):
     """The disengaged stiction effect and the zero fault switches change nothing."""
-    from tapeid.lab.experiments import Lab, steady
+    from tapeid.lab import Lab, steady
 
     plain = steady(Lab.create(paper_design, PAPER_FIG4_EFFECTS), duration_s=0.3, seed=5).runs[0]
     with_faults = steady(fault_lab(paper_design, PAPER_FIG4_EFFECTS), duration_s=0.3, seed=5).runs[0]

@@ -6,13 +6,26 @@ import numpy as np
 import pytest
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
-from tapeid.ident import FitResult, FrequencyDomainFit, TimeDomainFit, tension_mode, whitening
-from tapeid.ident.fit_result import response_mode
-from tapeid.ident.fit_time import TimeRecords
-from tapeid.ident.frf import FrequencyResponse
-from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise, trim
-from tapeid.model.effects import make_effects
-from tapeid.model.sampled import sampled_response
+from tapeid.ident import (
+    FitResult,
+    FrequencyDomainFit,
+    FrequencyResponse,
+    TimeDomainFit,
+    TimeRecords,
+    response_mode,
+    tension_mode,
+    whitening,
+)
+from tapeid.model import (
+    OperatingPoint,
+    PlantParameters,
+    Simulator,
+    TransportModel,
+    linearise,
+    make_effects,
+    sampled_response,
+    trim,
+)
 
 PLANT = PlantParameters.table_ii()
 OP = OperatingPoint()
@@ -221,7 +234,7 @@ def simulated_sampled_frf(compile: bool = False):
     runs: at 10 um r1 drifts by 1.2 mm per run at 5 m/s, which a fit at one operating point cannot
     represent. Shared with benchmarks/bench_fit.py.
     """
-    from tapeid.ident.frf import estimate_frf_arrays
+    from tapeid.ident import estimate_frf_arrays
 
     thin = PLANT.with_values(thickness=1e-9)
     model = TransportModel(make_effects(["transport_delay"]))

@@ -17,10 +17,8 @@ from scipy.signal import cont2discrete
 from tapeid.artefacts import frf_csv_text, frf_npz_bytes
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident import FrequenciesDroppedWarning, FrequencyResponse, estimate_frf, estimate_frf_arrays
-from tapeid.ident.frf import local_regression
-from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel
-from tapeid.model.linearize import linearise
+from tapeid.ident import FrequenciesDroppedWarning, FrequencyResponse, estimate_frf, estimate_frf_arrays, local_regression
+from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise
 
 FS = 500.0
 DT = 1.0 / FS

@@ -21,11 +21,11 @@ from conftest import PAPER_DESIGN, TUNE_SPEC
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tapeid.control.design import load_design
+from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import TapeidError
 from tapeid.files import read_json_object
-from tapeid.tune.spec import load_spec
+from tapeid.tune import load_spec
 
 try:
     import tomllib

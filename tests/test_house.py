@@ -33,11 +33,11 @@ WRITING_FUNCTIONS = frozenset({
 WRITING_MODULES = frozenset({"tapeid.atomic", "tapeid.artefacts", "tapeid.outputs"})
 #: Lines allowed to write, with the reason. The key is (path, the line's text without indentation).
 ALLOWED = {
-    ("tapeid/model/codegen.py", "with tempfile.TemporaryDirectory() as tmp:"):
+    ("tapeid/model/_codegen.py", "with tempfile.TemporaryDirectory() as tmp:"):
         "the compile cache: CasADi generates the C source into a temporary folder, removed at once",
-    ("tapeid/model/codegen.py", "target.parent.mkdir(parents=True, exist_ok=True)"):
+    ("tapeid/model/_codegen.py", "target.parent.mkdir(parents=True, exist_ok=True)"):
         "the compile cache's folder ($TAPEID_CACHE), not an output",
-    ("tapeid/model/codegen.py", "os.replace(partial, target)  # atomic: a concurrent process never loads half a file"):
+    ("tapeid/model/_codegen.py", "os.replace(partial, target)  # atomic: a concurrent process never loads half a file"):
         "the compiled function put into the cache, not an output",
 }
 
@@ -151,9 +151,9 @@ def test_the_check_finds_each_writer_and_no_reader():
     # a writer added back into a computing module's source is named with its file and line
     src = (ROOT / "tapeid" / "diagnose" / "plots.py").read_text(encoding="utf-8")
     n = len(src.splitlines())
-    hits = file_writes(src + "\n\ndef save(fig, path):\n    fig.savefig(path)\n", "tapeid/diagnose/plots.py")
-    assert hits == [f"tapeid/diagnose/plots.py:{n + 4}: fig.savefig(path)"]
+    hits = file_writes(src + "\n\ndef save(fig, path):\n    fig.savefig(path)\n", "tapeid/diagnose/_plots.py")
+    assert hits == [f"tapeid/diagnose/_plots.py:{n + 4}: fig.savefig(path)"]
     # an allowance holds for its own line only
-    codegen = "tapeid/model/codegen.py"
+    codegen = "tapeid/model/_codegen.py"
     assert file_writes("target.parent.mkdir(parents=True, exist_ok=True)\n", codegen) == []
     assert file_writes("target.mkdir()\n", codegen) == [f"{codegen}:1: target.mkdir()"]

@@ -11,13 +11,11 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from tapeid.commands import identify as identify_command
+from tapeid.commands import _identify as identify_command
 from tapeid.data import write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.frf import estimate_frf
-from tapeid.ident.identify import identify, operating_point_of
-from tapeid.model import PlantParameters, TransportModel, linearise
-from tapeid.model.sampled import sampled_response
+from tapeid.ident import estimate_frf, identify, operating_point_of
+from tapeid.model import PlantParameters, TransportModel, linearise, sampled_response
 
 
 def test_paper_fig4_fit_recovers_the_labs_truth(paper_plant, paper_fig4):

@@ -18,17 +18,13 @@ except ModuleNotFoundError:  # pragma: no cover
 from conftest import DATASETS, PAPER_DESIGN
 
 from tapeid.artefacts import write_dataset_folder
-from tapeid.commands import lab as lab_command
-from tapeid.control.design import load_design
-from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
+from tapeid.commands import _lab as lab_command
+from tapeid.control import ENCODER_COUNTS, load_design, raised_cosine
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.features import frf_resonance
-from tapeid.ident.frf import estimate_frf
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, calibrated_sensor_gain
-from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection, startup, steady
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint
+from tapeid.ident import estimate_frf, frf_resonance
+from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, calibrated_sensor_gain, noise_injection, startup, steady
+from tapeid.model import OperatingPoint, trim
 
 DT = 0.002
 
@@ -147,8 +143,7 @@ def test_measurement_delay_is_in_the_loop_and_the_log(paper_design, options):
     the sensor noise) is, to 1e-12 N, what the open-loop `Simulator` with the measurement delay
     gives for the logged commands (its V is the logged true V); T_true stays undelayed. Radii
     frozen (thickness 0 in p) so that the trim is an equilibrium before the run."""
-    from tapeid.model.physics import NOMINAL_PARAMETERS
-    from tapeid.model.simulate import Simulator
+    from tapeid.model import NOMINAL_PARAMETERS, Simulator
 
     lab = Lab.create(paper_design, options, sensor_gain=0.3, compile=False)
     cl = lab.closed_loop

@@ -11,25 +11,23 @@ import pytest
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
-from tapeid.control.design import load_design
-from tapeid.data.dataset import write_dataset
+from tapeid.control import load_design
+from tapeid.data import write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.excitation import design_multisine
-from tapeid.ident.fit_time import TimeDomainFit, TimeRecords
-from tapeid.ident.identify import identify
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT
-from tapeid.lab.experiments import (
-    DATASET_COLUMNS,
+from tapeid.ident import TimeDomainFit, TimeRecords, design_multisine, identify
+from tapeid.lab import (
     DATASET_DIGITS,
+    PAPER_FIG4_EFFECTS,
+    PAPER_FIG4_OPERATING_POINT,
     Lab,
     lab_plant_model,
     multisine,
     startup,
     steady,
 )
-from tapeid.model.parameters import PlantParameters
-from tapeid.report.pipeline import Settings, run_pipeline
-from tapeid.report.writer import write_report
+from tapeid.lab._experiments import DATASET_COLUMNS
+from tapeid.model import PlantParameters
+from tapeid.report import Settings, run_pipeline, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "design" / "paper.toml"

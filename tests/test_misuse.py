@@ -8,7 +8,6 @@ index that merges runs. Item 4 is tests/test_readme.py, item 7 tests/test_fuzz.p
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import os
 import shutil
@@ -35,19 +34,17 @@ def no_compute(monkeypatch):
         raise AssertionError("computing started before the output was checked")
 
     import tapeid.diagnose
-    import tapeid.diagnose.blindcheck
-    import tapeid.lab.experiments
-    import tapeid.lab.faults
-    import tapeid.report.batch
-    import tapeid.tune.tuner
+    import tapeid.ident
+    import tapeid.lab
+    import tapeid.report._batch
+    import tapeid.tune
 
-    # the module, where the command looks the job up (tapeid.ident.identify is the function itself)
-    identify_module = importlib.import_module("tapeid.ident.identify")
-    for mod, name in ((identify_module, "identify"), (tapeid.diagnose, "diagnose"),
-                      (tapeid.diagnose.blindcheck, "run_blindcheck"), (tapeid.tune.tuner, "tune"),
-                      (tapeid.tune.tuner, "plant_set_for"), (tapeid.report.batch, "process_item"),
-                      (tapeid.lab.experiments, "startup"), (tapeid.lab.experiments, "noise_injection"),
-                      (tapeid.lab.faults, "fault")):
+    # the package faces, where the commands look the jobs up; the batch's per-dataset step is internal
+    for mod, name in ((tapeid.ident, "identify"), (tapeid.diagnose, "diagnose"),
+                      (tapeid.diagnose, "run_blindcheck"), (tapeid.tune, "tune"),
+                      (tapeid.tune, "plant_set_for"), (tapeid.report._batch, "process_item"),
+                      (tapeid.lab, "startup"), (tapeid.lab, "noise_injection"),
+                      (tapeid.lab, "fault")):
         monkeypatch.setattr(mod, name, boom)
 
 
@@ -102,12 +99,12 @@ def test_existing_files_and_datasets_in_the_way_are_refused_before_any_work(no_c
 
 
 def test_an_unexpected_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsys):
-    import tapeid.model.summary
+    import tapeid.model
 
     def bug(*a, **k):
         raise ZeroDivisionError("float division by zero")
 
-    monkeypatch.setattr(tapeid.model.summary, "describe", bug)
+    monkeypatch.setattr(tapeid.model, "describe", bug)
     err = one_line_refusal(capsys, ["model"], "ZeroDivisionError", "run with --debug for the traceback")
     assert "float division by zero" in err
     with pytest.raises(ZeroDivisionError):
@@ -125,21 +122,20 @@ def test_help_imports_no_numerical_library_and_the_repeated_constants_agree():
                          env={**os.environ, "PYTHONPATH": str(ROOT)}).stdout
     assert out.strip() == "[]"
     from tapeid.artefacts import DIAGNOSIS_FIGURES, IDENTIFICATION_FILES
-    from tapeid.commands import diagnose as diagnose_cmd
-    from tapeid.commands import identify as identify_cmd
-    from tapeid.commands import lab as lab_cmd
-    from tapeid.commands import report as report_cmd
-    from tapeid.ident.identify import DEFAULT_BAND_HZ
-    from tapeid.lab.experiments import EXPERIMENTS
-    from tapeid.lab.faults import FAULTS
+    from tapeid.commands import _diagnose as diagnose_cmd
+    from tapeid.commands import _identify as identify_cmd
+    from tapeid.commands import _lab as lab_cmd
+    from tapeid.commands import _report as report_cmd
+    from tapeid.ident import DEFAULT_BAND_HZ
+    from tapeid.lab import EXPERIMENTS, FAULTS
 
     assert identify_cmd.DEFAULT_BAND_HZ == DEFAULT_BAND_HZ and report_cmd.DEFAULT_FMAX_HZ == DEFAULT_BAND_HZ[1]
     assert lab_cmd.LAB_EXPERIMENTS == (*EXPERIMENTS, "arc", "fault")
     assert set(lab_cmd.FAULT_NAMES) == set(FAULTS)
     assert identify_cmd.OUTPUT_FILES == tuple(IDENTIFICATION_FILES.values())
     assert diagnose_cmd.OUTPUT_FILES == ("diagnosis.json", *(f"diagnosis-{n}.png" for n in DIAGNOSIS_FIGURES))
-    from tapeid.commands.common import DEFAULT_OPERATING_POINT as cli_point
-    from tapeid.model.parameters import DEFAULT_OPERATING_POINT
+    from tapeid.commands._common import DEFAULT_OPERATING_POINT as cli_point
+    from tapeid.model import DEFAULT_OPERATING_POINT
 
     assert dict(cli_point) == dataclasses.asdict(DEFAULT_OPERATING_POINT)
 
@@ -165,7 +161,7 @@ def test_one_spelling_of_overwrite_quiet_and_json_on_every_writing_command():
 
 def test_a_design_file_is_replaced_only_when_tapeid_wrote_it(tmp_path):
     from tapeid.artefacts import write_design
-    from tapeid.control.design import load_design
+    from tapeid.control import load_design
 
     design = load_design(DESIGN)
     out = tmp_path / "tuned.toml"
@@ -220,7 +216,7 @@ def test_output_modes_follow_the_umask(tmp_path):
     import numpy as np
 
     from tapeid.artefacts import write_design
-    from tapeid.control.design import load_design
+    from tapeid.control import load_design
     from tapeid.data import write_dataset
 
     t = np.arange(64) / 500.0
@@ -355,8 +351,7 @@ def test_a_second_run_into_a_locked_output_is_refused_with_a_clear_message(no_co
 
 
 def test_the_index_merges_the_datasets_of_every_run_into_the_folder(tmp_path):
-    from tapeid.report.batch import run_batch
-    from tapeid.report.pipeline import Settings, Stage, validate_stage
+    from tapeid.report import Settings, Stage, run_batch, validate_stage
 
     stages = (Stage("validate", validate_stage),)
     settings = Settings(formats=("json",))
@@ -393,18 +388,18 @@ def test_an_output_folder_holds_a_manifest_and_only_its_files_are_replaced(tmp_p
 
 
 def test_report_prints_the_index_as_json(monkeypatch, capsys, tmp_path):
-    import tapeid.report.batch
-    from tapeid.report.batch import BatchResult
+    import tapeid.report
+    from tapeid.report import BatchResult
 
     index = {"schema": "tapeid-index/1", "datasets": []}
-    monkeypatch.setattr(tapeid.report.batch, "run_batch",
+    monkeypatch.setattr(tapeid.report, "run_batch",
                         lambda *a, **k: BatchResult(index, 0, (), (), (), 0.0))
     assert main(["report", FIG4, "-o", str(tmp_path / "r"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == index
 
 
 def test_an_arc_search_without_a_ripple_says_what_to_change(capsys, tmp_path):
-    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
+    from tapeid.lab import PAPER_FIG4_EFFECTS
 
     effects = [a for e in PAPER_FIG4_EFFECTS for a in ("--effect", e)]
     one_line_refusal(capsys, ["lab", "run", "--design", DESIGN, "--experiment", "arc", "--arc", "search", "-q",

@@ -9,12 +9,12 @@ from tapeid.model import (
     PlantParameters,
     closed_form_reduced,
     decoupling_matrix,
+    describe,
     linearise,
     reduce_to_paper_state,
+    simulated_frequency_response,
     trim,
 )
-from tapeid.model.summary import describe
-from tapeid.model.sweep import simulated_frequency_response
 
 
 def relative_difference(M, ref):

@@ -21,24 +21,34 @@ import pytest
 import scipy.io
 from scipy.signal import cont2discrete
 
-from tapeid.commands import report as report_cmd
-from tapeid.data import load_dataset, write_dataset
-from tapeid.data.matlab import load_mat_dataset
+from tapeid.commands import _report as report_cmd
+from tapeid.data import load_dataset, load_mat_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident import FitResult, tension_mode
-from tapeid.ident.frf import estimate_frf
-from tapeid.model.effects import make_effects
-from tapeid.model.linearize import linearise
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.report import Settings, Stage, StageOutput, export, index, run_batch
-from tapeid.report.batch import STATE_FILE, discover, ignored_files
-from tapeid.report.html import Page, fmt, render_index, render_report, resolve, tune_section
-from tapeid.report.pdf import render_pdf
-from tapeid.report.pipeline import Context, count, failed_trial_message, q, tune_stage, validate_stage
-from tapeid.report.progress import Progress
-from tapeid.report.summary import build_summary, param_text, where_rows
-from tapeid.report.writer import with_summary
+from tapeid.ident import FitResult, estimate_frf, tension_mode
+from tapeid.model import OperatingPoint, PlantParameters, TransportModel, linearise, make_effects
+from tapeid.report import (
+    STATE_FILE,
+    Context,
+    Progress,
+    Settings,
+    Stage,
+    StageOutput,
+    build_summary,
+    discover,
+    failed_trial_message,
+    ignored_files,
+    render_index,
+    render_pdf,
+    render_report,
+    run_batch,
+    validate_stage,
+    with_summary,
+)
+from tapeid.report import _export as export
+from tapeid.report import _index as index
+from tapeid.report._html import Page, fmt, resolve, tune_section
+from tapeid.report._pipeline import count, q, tune_stage
+from tapeid.report._summary import param_text, where_rows
 
 FS = 500.0
 TAU = 0.004
@@ -465,7 +475,7 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
             np.testing.assert_array_equal(r_mat.signals[col], r_csv.signals[col])
     np.testing.assert_allclose(estimate_frf(ds).response, estimate_frf(csv_ds).response, rtol=1e-6, atol=1e-9)
     # the pipeline's validate stage reads it too
-    from tapeid.report.pipeline import Context
+    from tapeid.report import Context
 
     out = validate_stage(Context(folder, Settings(), {}))
     assert out.section["format"] == "mat" and out.section["noise_runs"]["value"] == 4
@@ -483,7 +493,7 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     (folder / "dataset.toml").write_text(toml)
     with pytest.raises(DatasetError, match=r"log\.mat, run 1, column 'omega1' \(variable 'bench\.w1'\), sample 10"):
         load_mat_dataset(folder)
-    # the same clock rule as the CSV reader (tapeid.data.dataset.check_clock): a dropped sample
+    # the same clock rule as the CSV reader (tapeid.data._dataset.check_clock): a dropped sample
     late = dict(log, time=np.where(np.arange(1024) >= 500, log["time"] + 1.0 / FS, log["time"]))
     scipy.io.savemat(folder / "log.mat", late)
     with pytest.raises(DatasetError, match=r"log\.mat, run 1: sample 501, column 't': step .* the clock must be uniform"):
@@ -494,8 +504,7 @@ def test_exports_python_control_matlab_and_csv(serial):
     out, _ = serial
     import control
 
-    from tapeid.ident import FitResult
-    from tapeid.ident.frf import FrequencyResponse
+    from tapeid.ident import FitResult, FrequencyResponse
 
     d = out / "drive-a"
     doc = json.loads((d / "report.json").read_text())
@@ -577,7 +586,7 @@ _LAST_LAYOUT_TEXT: dict[int, str] = {}
 
 
 def _render_pdf(doc: dict, pngs: dict) -> bytes:
-    from tapeid.report.pdf import layout
+    from tapeid.report._pdf import layout
 
     pdf = render_pdf(doc, (), pngs)
     _LAST_LAYOUT_TEXT[len(pdf)] = " ".join(o[3] for page in layout(doc, pngs).pages for o in page if o[0] == "text")
@@ -809,7 +818,7 @@ def test_pdf_pages_are_typeset_not_blank_and_carry_the_tables(serial, tmp_path):
     the chain table in the text layer; page numbers."""
     import subprocess
 
-    from tapeid.report.pdf import PAGE_H, layout
+    from tapeid.report._pdf import PAGE_H, layout
 
     out, _ = serial
     doc = json.loads((out / "drive-a" / "report.json").read_text())
@@ -851,7 +860,8 @@ def _fake_diagnosis(with_frf: bool = True):
     effect shrinks more than the first (ranked by score)."""
     from types import SimpleNamespace
 
-    from tapeid.diagnose.compare import ModelSpec, response
+    from tapeid.diagnose import ModelSpec
+    from tapeid.diagnose._compare import response
 
     plant = PlantParameters()
     f = np.geomspace(1.0, 150.0, 120)
@@ -872,7 +882,7 @@ def _fake_diagnosis(with_frf: bool = True):
 
 def test_diagnosis_channels_titles_every_panel_limits_from_the_coherent_band():
     """Issue 15: "which is u1->V?", -100 dB limits set by noisy lines above 100 Hz, a tiny legend."""
-    from tapeid.diagnose import plots
+    from tapeid.diagnose import _plots as plots
 
     d = _fake_diagnosis()
     d.result = None  # the nominal model only: no fit needed for the figure
@@ -887,7 +897,7 @@ def test_diagnosis_channels_titles_every_panel_limits_from_the_coherent_band():
 
 def test_shrink_chart_follows_the_ranking_and_says_so():
     """Issue 15: "best = air_entrainment" over a chart whose tallest bar is sensor_lag."""
-    from tapeid.diagnose import plots
+    from tapeid.diagnose import _plots as plots
 
     fig = plots.plot_shrink(_fake_diagnosis())
     ax = fig.axes[0]

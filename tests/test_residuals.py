@@ -1,4 +1,4 @@
-"""The residual tests (tapeid.ident.residuals): known statistics, power against coloured and
+"""The residual tests (tapeid.ident._residuals): known statistics, power against coloured and
 correlated residuals, false-alarm rates near the level on white and on coloured-but-independent
 sequences, bad input."""
 
@@ -9,7 +9,7 @@ import pytest
 from scipy import signal, stats
 
 from tapeid.errors import ParameterError
-from tapeid.ident.residuals import autocorrelation, independence, whiteness
+from tapeid.ident import autocorrelation, independence, whiteness
 
 
 def _ar1(rng, a: float, n: int) -> np.ndarray:

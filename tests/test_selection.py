@@ -23,16 +23,10 @@ from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.engine import engine_problem
-from tapeid.ident.frf import estimate_frf
-from tapeid.ident.identify import identify, operating_point_of
-from tapeid.ident.selection import Selector, assess_adequacy
-from tapeid.lab import Lab
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import DATASET_DIGITS, noise_injection
-from tapeid.model.effects import air_spring_constant
-from tapeid.model.plant_model import PlantModel
-from tapeid.model.sampled import reference_response, sampled_response
+from tapeid.ident import Selector, engine_problem, estimate_frf, identify, operating_point_of
+from tapeid.ident._selection import assess_adequacy
+from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, noise_injection
+from tapeid.model import PlantModel, air_spring_constant, reference_response, sampled_response
 
 #: The candidates of the selection; both generators make each of them.
 EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
@@ -268,7 +262,7 @@ def test_every_trial_is_recorded_with_status_and_decision():
             assert t["cost"] is not None and t["lr"] is not None
     assert doc["solver_status"] == res.fit.status
     # the engine is built once: a second dataset on the same grid reuses it
-    from tapeid.ident import engine
+    from tapeid.ident import _engine as engine
     n = len(engine._CACHE)
     identify(DATASETS / "nominal-noise", jackknife=False)
     assert len(engine._CACHE) == n

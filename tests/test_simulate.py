@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from tapeid.errors import ParameterError
-from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, simulate_reference, trim
-from tapeid.model.effects import make_effects
+from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, make_effects, simulate_reference, trim
 
 DT = 0.002
 

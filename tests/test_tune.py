@@ -8,15 +8,26 @@ import numpy as np
 import pytest
 from conftest import DESIGNS, PAPER_DESIGN, PAPER_FIT_JSON, TUNE_SPEC
 
-from tapeid.control.design import load_design
+from tapeid.control import load_design
 from tapeid.errors import ParameterError, SolverError
-from tapeid.tune.convex import convex_tune
-from tapeid.tune.nlp import TuningNLP, margin_disc
-from tapeid.tune.plant import PlantSet, RadiusPlant, load_fit
-from tapeid.tune.spec import load_spec, spec_from_dict
-from tapeid.tune.structure import apply
-from tapeid.tune.tuner import InfeasibleSpecError, detuned_starts, plant_set_for, tune
-from tapeid.tune.verify import loop_functions, reference_margins, verify
+from tapeid.tune import (
+    InfeasibleSpecError,
+    PlantSet,
+    RadiusPlant,
+    TuningNLP,
+    apply,
+    convex_tune,
+    detuned_starts,
+    load_fit,
+    load_spec,
+    loop_functions,
+    margin_disc,
+    plant_set_for,
+    reference_margins,
+    spec_from_dict,
+    tune,
+    verify,
+)
 
 try:
     import tomllib
@@ -45,7 +56,7 @@ def fit_path():
 
 
 def test_fixture_is_the_fit_of_paper_fig4():
-    """The stored fit recovers the lab's calibration (tapeid/lab/calibration.py) within 2 %."""
+    """The stored fit recovers the lab's calibration (tapeid/lab/_calibration.py) within 2 %."""
     f = load_fit(FIT)
     assert f.effects == ("amplifier_lag", "sensor_lag", "transport_delay")
     assert f["K"] == pytest.approx(600.0, rel=0.02)            # air entrainment K_eff = 600 N/m
@@ -144,8 +155,8 @@ def test_sampled_plant_state_space_matches_its_frequency_response(plants):
     assert np.max(np.abs(H - p.frequency_response(w))) < 1e-12
     # the hold adds half a sample of delay at low frequency: d22 lags the continuous (frozen-radius)
     # model with its delay by w T / 2 = 1 mrad at 1 rad/s
-    from tapeid.control.loops import FROZEN_STATES
-    from tapeid.model.linearize import transfer_matrix
+    from tapeid.control import FROZEN_STATES
+    from tapeid.model import transfer_matrix
     lin = p.continuous
     keep = [i for i, s in enumerate(lin.state_names) if s not in FROZEN_STATES]
     g = transfer_matrix(lin.A[np.ix_(keep, keep)], lin.B[keep] @ p.De, lin.C[:, keep], lin.D,
@@ -192,8 +203,8 @@ def test_verification_agrees_with_python_control(paper_check, plants, spec):
 
 
 def test_verification_agrees_with_the_control_loops_module(paper_check, plants, spec):
-    """tapeid.control.loops (another implementation of eq. (21) and the ZOH plant) gives the same."""
-    from tapeid.control import loops
+    """tapeid.control._loops (another implementation of eq. (21) and the ZOH plant) gives the same."""
+    from tapeid.control import _loops as loops
     for i, p in enumerate(plants.nominal):
         theirs = {m.loop: m for m in loops.loop_margins(p.continuous, p.De, spec.start, discrete=True)
                   if m.condition == "other_closed"}
@@ -212,7 +223,7 @@ def test_verification_agrees_with_the_control_loops_module(paper_check, plants, 
 
 @pytest.fixture(scope="module")
 def tuned(fit_path, tmp_path_factory):
-    from tapeid.commands.tune import register
+    from tapeid.commands._tune import register
     out = tmp_path_factory.mktemp("tuned") / "tuned.toml"
     ap = argparse.ArgumentParser()
     register(ap.add_subparsers(dest="command"))
@@ -261,8 +272,7 @@ def _settle(t, ok, t0):
 def test_tuned_design_meets_table_i_in_the_lab(tuned):
     """Nonlinear closed loop on the calibrated Fig. 4 plant, the design's gain schedule: start-up
     at three radius pairs against Table I, and the steady tension noise against the paper's."""
-    from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-    from tapeid.lab.experiments import Lab, startup, steady
+    from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, startup, steady
     _, out = tuned
     assert out.exists(), "the tuning test (which writes the tuned design) must run first"
     radii = ((0.013, 0.019), (0.020, 0.0114), (0.0115, 0.01995))

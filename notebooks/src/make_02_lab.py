@@ -11,7 +11,7 @@ md("""# 02 — The virtual lab: the paper's Figs. 4, 6, 7 and Table I
 
 Mathur & Messner (1998), section III. The lab (`tapeid.lab`) closes the paper's controller (`design/paper.toml`:
 decoupling eq. (19), C_ten eq. (20), C_vel eq. (22), gain schedule, friction bias eq. (30), radius computation eq. (34))
-around the one CasADi model with the unmodelled effects of the calibrated run-time plant (`tapeid/lab/calibration.py`):
+around the one CasADi model with the unmodelled effects of the calibrated run-time plant (`tapeid/lab/_calibration.py`):
 air entrainment (K_eff = 600 N/m), a 2 ms transport delay, a 6 ms tension-sensor lag and a 3 ms amplifier lag.
 
 * **Fig. 4**: the measured u->T frequency response of the shipped `paper-fig4` noise-injection dataset
@@ -27,15 +27,11 @@ from IPython.display import display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tapeid.control.design import load_design
-from tapeid.control.loops import loop_responses
+from tapeid.control import load_design, loop_responses
 from tapeid.data import load_dataset
-from tapeid.ident.features import frf_resonance
-from tapeid.ident.frf import estimate_frf
-from tapeid.lab import Lab, startup
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT
-from tapeid.model import PlantParameters, TransportModel, decoupling_matrix, linearise
-from tapeid.model.effects import build_effects
+from tapeid.ident import estimate_frf, frf_resonance
+from tapeid.lab import PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT, Lab, startup
+from tapeid.model import PlantParameters, TransportModel, build_effects, decoupling_matrix, linearise
 
 ROOT = Path.cwd().parent
 design = load_design(ROOT / "design" / "paper.toml")

@@ -25,9 +25,7 @@ import numpy as np
 from IPython.display import display
 
 from tapeid.data import load_dataset
-from tapeid.ident.features import frf_resonance
-from tapeid.ident.frf import estimate_frf
-from tapeid.ident.identify import identify
+from tapeid.ident import estimate_frf, frf_resonance, identify
 
 ROOT = Path.cwd().parent
 ds = load_dataset(ROOT / "datasets" / "paper-fig4")

@@ -29,13 +29,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from tapeid.artefacts import write_design
-from tapeid.control.design import load_design
-from tapeid.ident.identify import identify
-from tapeid.lab import Lab, startup, steady
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.tune.spec import load_spec
-from tapeid.tune.tuner import plant_set_for, tune
-from tapeid.tune.verify import loop_functions, verify
+from tapeid.control import load_design
+from tapeid.ident import identify
+from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, startup, steady
+from tapeid.tune import load_spec, loop_functions, plant_set_for, tune, verify
 
 ROOT = Path.cwd().parent
 t0 = time.perf_counter()
@@ -90,7 +87,7 @@ ax[0, 0].set_ylim(-40, 60)
 fig.tight_layout()
 plt.show()"""),
 md("## Nyquist plots (tension loop), with the unit circle and the margin disc of PM 45 deg / GM 6 dB"),
-code("""from tapeid.tune.nlp import margin_disc
+code("""from tapeid.tune import margin_disc
 sigma, rho = margin_disc(spec.goals["tension_loop"])
 th = np.linspace(0, 2 * np.pi, 400)
 wn = np.geomspace(1.0, np.pi / paper.sample_time, 4000)

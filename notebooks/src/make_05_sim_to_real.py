@@ -23,9 +23,7 @@ from pathlib import Path
 from IPython.display import display
 
 from tapeid.data import load_dataset
-from tapeid.diagnose import diagnose
-from tapeid.diagnose.blindcheck import lab_generator, run_blindcheck
-from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
+from tapeid.diagnose import diagnose, lab_generator, plot_channels, plot_residual_spectrum, plot_shrink, run_blindcheck
 
 ROOT = Path.cwd().parent
 ds = load_dataset(ROOT / "datasets" / "paper-fig4")

@@ -16,7 +16,7 @@ def code(s):
 md("""# 06 — Adaptive ripple cancellation and fault tolerance (sections IV and V)
 
 The virtual lab runs the paper's controller (`design/paper.toml`) on the calibrated run-time plant of Fig. 4
-(`tapeid.lab.calibration.PAPER_FIG4_EFFECTS`) with eccentric packs on both reels (20 µm each). This notebook
+(`tapeid.lab.PAPER_FIG4_EFFECTS`) with eccentric packs on both reels (20 µm each). This notebook
 reproduces
 
 * **Fig. 9**: tension spectra with and without ARC, at the paper's radii (reel 2 full, tape winding onto reel 1);
@@ -37,14 +37,10 @@ import numpy as np
 import matplotlib.pyplot as plt
 from scipy.signal import welch
 
-from tapeid.control.arc import PAPER_ARC, ArcSettings, arc_plant
-from tapeid.control.design import load_design
-from tapeid.lab.arc_experiments import automatic, convergent_gains, reduction, ripple, startup_runs, steady_runs
-from tapeid.lab.arc_setting import parse_arc, search_arc_phases, searched_arc
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.experiments import Lab
-from tapeid.lab.faults import fault_lab, monitor_events, run_time
-from tapeid.model.parameters import OperatingPoint
+from tapeid.control import PAPER_ARC, ArcSettings, arc_plant, load_design
+from tapeid.lab import (PAPER_FIG4_EFFECTS, Lab, automatic, convergent_gains, fault_lab, monitor_events, parse_arc,
+                        reduction, ripple, run_time, search_arc_phases, searched_arc, startup_runs, steady_runs)
+from tapeid.model import OperatingPoint
 
 design = load_design("../design/paper.toml")
 ECC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
@@ -189,7 +185,7 @@ md("""## Every fault, at power-up and at run time
 
 The initialisation tests (section V-A) on a good transport and on each faulty one, then the run-time checks
 (section V-B) with each run-time fault switched on at 0.6 s (the stiction is there from power-up).""")
-code("""from tapeid.lab.faults import FAULTS, init_tests
+code("""from tapeid.lab import FAULTS, init_tests
 for name in (None,) + FAULTS:
     rep, _ = init_tests(flab, name)
     last = rep.tests[-1]

@@ -15,7 +15,7 @@ OVERWRITE_HELP = ("replace tapeid's own earlier output there (files tapeid did n
                   "they are refused with their name)")
 
 
-#: `tapeid.model.parameters.DEFAULT_OPERATING_POINT` (r1, r2 [m], speed [m/s], tension [N]), repeated so
+#: `tapeid.model.DEFAULT_OPERATING_POINT` (r1, r2 [m], speed [m/s], tension [N]), repeated so
 #: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
 DEFAULT_OPERATING_POINT: Mapping[str, float] = MappingProxyType({"r1": 0.013, "r2": 0.019, "speed": 5.0,
                                                                  "tension": 0.28})

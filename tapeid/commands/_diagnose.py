@@ -1,7 +1,7 @@
 """``tapeid diagnose DATASET`` and ``tapeid blindcheck --cases N``: options in, library calls, text or JSON out.
 
-No computation here: `tapeid.diagnose.diagnose` and `tapeid.diagnose.blindcheck.run_blindcheck`
-do the work; `tapeid.diagnose.plots` draws the figures.
+No computation here: `tapeid.diagnose.diagnose` and `tapeid.diagnose.run_blindcheck`
+do the work; `tapeid.diagnose._plots` draws the figures.
 
 Exit status of ``diagnose``: 0 with an answer, 3 when the data cannot support a conclusion
 (too short, unexcited, saturated, slack: the report says why).
@@ -15,7 +15,7 @@ import functools
 import json
 from pathlib import Path
 
-from tapeid.commands.common import add_json, add_overwrite, add_quiet, positive_int, progress_for
+from tapeid.commands._common import add_json, add_overwrite, add_quiet, positive_int, progress_for
 
 EXIT_INADEQUATE = 3
 #: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.artefacts.write_diagnosis_figures`).
@@ -70,7 +70,7 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_dataset_folder
     from tapeid.atomic import write_json
-    from tapeid.diagnose.blindcheck import generator2_scenario, lab_scenario, run_blindcheck
+    from tapeid.diagnose import generator2_scenario, lab_scenario, run_blindcheck
     from tapeid.errors import ParameterError
 
     if args.generator == "generator2":

@@ -1,6 +1,6 @@
 """``tapeid lab effects``: the effect library with its parameters, units and physical ranges.
 
-Formatting only; the table comes from `tapeid.model.effects.describe_effects`.
+Formatting only; the table comes from `tapeid.model.describe_effects`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def effects_table() -> list[dict]:
     """The library as JSON-ready data: one entry per effect with its parameter rows."""
-    from tapeid.model.effects import EFFECTS, describe_effects
+    from tapeid.model import EFFECTS, describe_effects
 
     rows = describe_effects()
     return [

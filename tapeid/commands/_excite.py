@@ -3,7 +3,7 @@
 Random-phase multisines on d1 and d2 in two Hadamard blocks (block 1 flips d2), on a grid of DFT
 lines of the period inside a band (default: from the model's tension resonance), crest factor
 minimised, the amplitude chosen so that the tension predicted on the model stays inside
-``--tension-band`` (0.2: the paper's 20 %) of the operating tension (`tapeid.ident.excitation`).
+``--tension-band`` (0.2: the paper's 20 %) of the operating tension (`tapeid.ident._excitation`).
 The model is the lab's calibrated Fig. 4 plant unless ``--nominal`` or ``--effect`` say otherwise.
 Writes into the ``-o`` folder ``excitation.csv`` (t, d1, d2: every run in turn), ``excitation.mat``
 (the same, ``runs_d`` per run, the lines and the settings, for the rig's controller) and a
@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import argparse
 
-from tapeid.commands.common import add_operating_point, add_output_folder, finite_float, positive_int
+from tapeid.commands._common import add_operating_point, add_output_folder, finite_float, positive_int
 
 OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
-GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident.excitation.GRIDS, repeated for a fast --help
+GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident._excitation.GRIDS, repeated for a fast --help
 SHAPES = ("tension", "flat")
-#: `tapeid.lab.calibration.PAPER_FIG4_EFFECTS`, repeated so that excite needs no import of the lab (the
+#: `tapeid.lab.PAPER_FIG4_EFFECTS`, repeated so that excite needs no import of the lab (the
 #: closed loop's CasADi graphs); tests/test_excite.py checks that they agree.
 FIG4_EFFECTS = ("air_entrainment:K_eff=600,tau_air=0.5", "transport_delay:tau=0.002", "sensor_lag:tau=0.006",
                 "amplifier_lag:tau=0.003")
@@ -89,10 +89,9 @@ def cmd_excite(args: argparse.Namespace) -> int:
 
     from tapeid import outputs
     from tapeid.atomic import write_bytes, write_text
-    from tapeid.control.design import load_design
-    from tapeid.ident.excitation import design_multisine
-    from tapeid.model import OperatingPoint
-    from tapeid.model.plant_model import PlantModel
+    from tapeid.control import load_design
+    from tapeid.ident import design_multisine
+    from tapeid.model import OperatingPoint, PlantModel
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:

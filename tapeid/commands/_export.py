@@ -2,7 +2,7 @@
 
 Writes into the ``-o`` folder ``controller.json`` (schema ``tapeid-controller/1``: the biquad
 sections per loop, the decoupling with its radius table, the scheduling rule, the radius
-estimate and the friction bias; `tapeid.control.export`), ``controller.h`` (the same numbers as
+estimate and the friction bias; `tapeid.control._export`), ``controller.h`` (the same numbers as
 ``static const float`` data with the sample rate and a version stamp) and ``reference.py`` (a
 plain-numpy implementation of the difference equations that reads ``controller.json``).
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from tapeid.commands.common import add_output_folder
+from tapeid.commands._common import add_output_folder
 
 OUTPUT_FILES = ("controller.json", "controller.h", "reference.py")
 
@@ -29,14 +29,14 @@ def reference_source() -> str:
     """``reference.py``: `ReferenceController` as a standalone module (numpy only)."""
     import inspect
 
-    from tapeid.control import export
+    from tapeid.control import CONTROLLER_SCHEMA, ReferenceController
 
     return ('"""Plain-numpy reference of the exported controller (tapeid-controller/1), written by tapeid export.\n\n'
             'Usage: ctl = ReferenceController(json.load(open("controller.json")), r1_0, r2_0);\n'
             'xc, u = ctl.step(xc, [count1, count2, T_meas, r1, r2], [v_ref, T_ref], [d1, d2]).\n"""\n\n'
             "import math\nfrom typing import Any, Mapping, Sequence\n\nimport numpy as np\n\n"
-            f"SCHEMA = {export.SCHEMA!r}\nParameterError = ValueError\n\n\n"
-            + inspect.getsource(export.ReferenceController))
+            f"CONTROLLER_SCHEMA = {CONTROLLER_SCHEMA!r}\nParameterError = ValueError\n\n\n"
+            + inspect.getsource(ReferenceController))
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -45,8 +45,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     from tapeid import outputs
     from tapeid.atomic import write_text
-    from tapeid.control.design import load_design
-    from tapeid.control.export import c_header, export_design, json_text
+    from tapeid.control import c_header, export_design, json_text, load_design
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:

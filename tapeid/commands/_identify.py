@@ -12,9 +12,9 @@ import json
 import sys
 from pathlib import Path
 
-from tapeid.commands.common import add_json, add_overwrite, add_quiet, progress_for
+from tapeid.commands._common import add_json, add_overwrite, add_quiet, progress_for
 
-#: `tapeid.ident.identify.DEFAULT_BAND_HZ`, repeated so that ``--help`` needs no numerical import
+#: `tapeid.ident.DEFAULT_BAND_HZ`, repeated so that ``--help`` needs no numerical import
 #: (tests/test_misuse.py checks that they agree).
 DEFAULT_BAND_HZ = (2.0, 150.0)
 #: The files ``-o`` receives (`tapeid.artefacts.write_identification`; tests/test_misuse.py checks that they agree).
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_identification
-    from tapeid.ident.identify import identify
+    from tapeid.ident import identify
 
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
     ident = identify(args.dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),

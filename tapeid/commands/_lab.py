@@ -1,9 +1,9 @@
 """``tapeid lab``: the virtual lab. ``lab run`` runs one experiment and writes its dataset;
 ``lab effects`` lists the effect library.
 
-Parsing and printing only; the experiments live in `tapeid.lab.experiments` and return their
+Parsing and printing only; the experiments live in `tapeid.lab._experiments` and return their
 dataset, which `tapeid.artefacts` writes. Every experiment
-runs on the calibrated Fig. 4 plant (`tapeid.lab.calibration.PAPER_FIG4_EFFECTS`, the plant
+runs on the calibrated Fig. 4 plant (`tapeid.lab.PAPER_FIG4_EFFECTS`, the plant
 ``design/paper.toml``'s sensor gain is calibrated for) unless ``--nominal`` (the bare model of
 section II) or ``--effect`` (exactly the effects given) says otherwise; the dataset's notes say
 which plant it was.
@@ -16,8 +16,7 @@ import dataclasses
 import json
 import sys
 
-from tapeid.commands import effects as effects_command
-from tapeid.commands.common import (
+from tapeid.commands._common import (
     add_json,
     add_operating_point,
     add_overwrite,
@@ -26,18 +25,19 @@ from tapeid.commands.common import (
     positive_int,
     progress_for,
 )
+from tapeid.commands._effects import register as register_effects
 
-#: `tapeid.lab.experiments.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
+#: `tapeid.lab.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
 #: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
 LAB_EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine", "arc", "fault")
-#: The faults of ``--fault`` (`tapeid.lab.faults.FAULTS`; ``none``: a nominal run with the checks on).
+#: The faults of ``--fault`` (`tapeid.lab.FAULTS`; ``none``: a nominal run with the checks on).
 FAULT_NAMES = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
 #: Loop-gain factors (velocity, tension) of a noise injection on the nominal model: its 46 Hz mode is
 #: not notched by the paper's C_ten, so the tension gain is lowered far more (as datasets/make.py does).
 NOMINAL_NOISE_GAINS = (0.5, 0.03)
 
 PLANT_HELP = ("default plant: the calibrated Fig. 4 plant (air_entrainment K_eff=600 N/m, transport_delay 2 ms, "
-              "sensor_lag 6 ms, amplifier_lag 3 ms; tapeid/lab/calibration.py), the plant design/paper.toml's "
+              "sensor_lag 6 ms, amplifier_lag 3 ms; tapeid/lab/_calibration.py), the plant design/paper.toml's "
               "sensor gain is calibrated for; --experiment arc adds the 20 um reel eccentricity whose ripple ARC "
               "cancels")
 
@@ -85,12 +85,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     add_quiet(run)
     run.add_argument("-o", "--output", required=True, help="dataset folder to write")
     run.set_defaults(func=cmd_run)
-    effects_command.register(sub)
+    register_effects(sub)
     return lab
 
 
 def _effects(args: argparse.Namespace) -> tuple[str, ...]:
-    from tapeid.lab.calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
+    from tapeid.lab import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
 
     if args.nominal:
         return ()
@@ -105,7 +105,7 @@ def _advice(args: argparse.Namespace) -> str:
                 "(the calibrated Fig. 4 plant) or lower --sensor-gain")
     if args.effect is not None:
         return ("the paper's controller is calibrated for all four Fig. 4 effects (a delay without the sensor and "
-                "amplifier lags leaves the sampled loop unstable, tapeid/lab/calibration.py): drop --effect for "
+                "amplifier lags leaves the sampled loop unstable, tapeid/lab/_calibration.py): drop --effect for "
                 "the calibrated Fig. 4 plant, or give all four with your values (tapeid lab effects)")
     return "lower --sensor-gain, or check --r1/--r2/--speed against the design"
 
@@ -113,9 +113,9 @@ def _advice(args: argparse.Namespace) -> str:
 def cmd_run(args: argparse.Namespace) -> int:
     """Run ``args.experiment`` and write the dataset; prints a summary, exit code 0 (1 on tape events)."""
     from tapeid import outputs
-    from tapeid.control.design import load_design
+    from tapeid.control import load_design
     from tapeid.errors import ParameterError, SolverError
-    from tapeid.lab.experiments import describe_plant
+    from tapeid.lab import describe_plant
 
     if args.experiment != "fault" and (args.fault is not None or args.at is not None):
         raise ParameterError("--fault and --at belong to --experiment fault")
@@ -155,16 +155,16 @@ def _report(args: argparse.Namespace, doc: dict, text: str) -> None:
 
 
 def _write(args: argparse.Namespace, dataset):
-    """Write the experiment's ``dataset`` to ``-o`` (its digits: `tapeid.lab.experiments.DATASET_DIGITS`)."""
+    """Write the experiment's ``dataset`` to ``-o`` (its digits: `tapeid.lab.DATASET_DIGITS`)."""
     from tapeid.artefacts import write_dataset_folder
-    from tapeid.lab.experiments import DATASET_DIGITS
+    from tapeid.lab import DATASET_DIGITS
 
     return write_dataset_folder(dataset, args.output, overwrite=args.overwrite, digits=DATASET_DIGITS)
 
 
 def _run(args: argparse.Namespace, design, effects, label) -> int:
     from tapeid.errors import ParameterError
-    from tapeid.lab.experiments import Lab, multisine, noise_injection, startup, steady
+    from tapeid.lab import Lab, multisine, noise_injection, startup, steady
 
     lab = Lab.create(design, effects, sensor_gain=args.sensor_gain, label=label)
     if args.experiment == "arc":
@@ -175,7 +175,7 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
         result = noise_injection(lab, r1=args.r1, r2=args.r2, speed=args.speed,
                                  runs=20 if args.runs is None else args.runs, samples=args.samples, **extra, **common)
     elif args.experiment == "multisine":
-        from tapeid.ident.excitation import load_excitation
+        from tapeid.ident import load_excitation
 
         if args.runs is not None:
             raise ParameterError(f"--runs {args.runs}: a multisine experiment runs as many runs as its excitation "
@@ -205,8 +205,7 @@ def _run_fault(args: argparse.Namespace, design, effects, label) -> int:
     """``--experiment fault``: exit 0 when the drive did what it should (no fault: no check fired; a fault:
     detected under its name), 1 otherwise."""
     from tapeid.artefacts import write_fault_dataset
-    from tapeid.lab.experiments import DATASET_DIGITS, Lab
-    from tapeid.lab.faults import fault, fault_lab
+    from tapeid.lab import DATASET_DIGITS, Lab, fault, fault_lab
 
     if args.sensor_gain is not None:
         Lab.create(design, (), sensor_gain=args.sensor_gain, compile=False)  # the same check of the value
@@ -224,8 +223,7 @@ def _run_fault(args: argparse.Namespace, design, effects, label) -> int:
 
 def _run_arc(args: argparse.Namespace, lab) -> int:
     """``--experiment arc``: steady running with ARC; the setting is refused outside its stability region."""
-    from tapeid.lab.arc_experiments import arc_steady
-    from tapeid.lab.arc_setting import parse_arc, search_arc_phases, searched_arc
+    from tapeid.lab import arc_steady, parse_arc, search_arc_phases, searched_arc
 
     text = "auto" if args.arc is None else args.arc
     lines = []

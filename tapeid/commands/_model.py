@@ -1,7 +1,7 @@
 """``tapeid model``: the linear model at an operating point (paper section II-C).
 
 ``tapeid model [--r1 R1] [--r2 R2] [--speed V] [--tension T] [--full] [--json]``. Formatting only;
-the work is `tapeid.model.summary.describe` on the Table II plant.
+the work is `tapeid.model.describe` on the Table II plant.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import argparse
 import json
 from collections.abc import Sequence
 
-from tapeid.commands.common import add_json, add_operating_point
+from tapeid.commands._common import add_json, add_operating_point
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -61,8 +61,7 @@ def format_model_summary(summary) -> str:
 
 
 def cmd_model(args: argparse.Namespace) -> int:
-    from tapeid.model.parameters import OperatingPoint, PlantParameters
-    from tapeid.model.summary import describe
+    from tapeid.model import OperatingPoint, PlantParameters, describe
 
     plant = PlantParameters()
     op = OperatingPoint(r1=args.r1, r2=args.r2, speed=args.speed, tension=args.tension).validated(plant)

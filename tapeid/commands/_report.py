@@ -14,9 +14,9 @@ import json
 import sys
 from pathlib import Path
 
-from tapeid.commands.common import OVERWRITE_HELP, add_json, positive_int
+from tapeid.commands._common import OVERWRITE_HELP, add_json, positive_int
 
-#: `tapeid.ident.identify.DEFAULT_BAND_HZ`'s upper end (tests/test_misuse.py checks that they agree).
+#: `tapeid.ident.DEFAULT_BAND_HZ`'s upper end (tests/test_misuse.py checks that they agree).
 DEFAULT_FMAX_HZ = 150.0
 
 
@@ -53,9 +53,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run the batch; returns the number of failed datasets."""
     from tapeid.errors import ParameterError
-    from tapeid.report.batch import check_band, check_outputs, check_settings, discover, ignored_files, run_batch
-    from tapeid.report.pipeline import Settings
-    from tapeid.report.progress import Progress
+    from tapeid.report import Progress, Settings, check_band, check_outputs, check_settings, discover, ignored_files, run_batch
 
     spec_text = ""
     if args.tune:
@@ -94,8 +92,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def summaries(out: Path, index: dict) -> list[str]:
-    """The summary of each report of the index (`tapeid.report.summary.summary_text`), the verdict first."""
-    from tapeid.report.summary import summary_text
+    """The summary of each report of the index (`tapeid.report.summary_text`), the verdict first."""
+    from tapeid.report import summary_text
 
     lines = []
     for e in index.get("datasets", []):

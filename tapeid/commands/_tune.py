@@ -1,6 +1,6 @@
 """``tapeid tune SPEC.toml --plant FIT.json [-o OUT.toml] [--json]``: auto-tune the controller.
 
-Formatting only; the work is `tapeid.tune.tuner.tune`. Progress goes to stderr; the margin table
+Formatting only; the work is `tapeid.tune.tune`. Progress goes to stderr; the margin table
 (start and tuned design, per loop and radius) or the JSON object to stdout.
 """
 
@@ -11,7 +11,7 @@ import json
 import math
 from pathlib import Path
 
-from tapeid.commands.common import add_json, add_overwrite, add_quiet, progress_for
+from tapeid.commands._common import add_json, add_overwrite, add_quiet, progress_for
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -48,9 +48,7 @@ def margin_table(title: str, check) -> str:
 def run(args: argparse.Namespace) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_design
-    from tapeid.tune.plant import load_fit
-    from tapeid.tune.spec import load_spec
-    from tapeid.tune.tuner import plant_set_for, tune
+    from tapeid.tune import load_fit, load_spec, plant_set_for, tune
 
     spec = load_spec(args.spec)
     out = Path(args.output) if args.output else Path(f"tuned-{spec.name}.toml")

@@ -8,7 +8,7 @@ with. The lab and the tuner sit above.
 
 from types import MappingProxyType
 
-from tapeid.control.design import (
+from tapeid.control._design import (
     LOOPS,
     PHASES,
     ControllerDesign,
@@ -29,7 +29,7 @@ from tapeid.control.design import (
     schedule_phases,
     update_radii,
 )
-from tapeid.control.discretize import (
+from tapeid.control._discretize import (
     Agreement,
     Biquad,
     DiscreteDesign,
@@ -41,7 +41,7 @@ from tapeid.control.discretize import (
     discretize_loop,
     notch_centres,
 )
-from tapeid.control.loops import (
+from tapeid.control._loops import (
     FROZEN_STATES,
     PAPER_TENSION_CROSSOVER_RAD_S,
     PAPER_TENSION_PM_DEG,
@@ -68,12 +68,13 @@ from tapeid.lazy import first_use
 #: The names of the modules that need CasADi or scipy.signal (the runtime, ARC, the fault monitor, the export),
 #: loaded on their first use so that reading and discretising a design does not pay for them.
 _ON_FIRST_USE = MappingProxyType({
-    "ARC_OFF": "arc", "ArcSettings": "arc", "PAPER_ARC": "arc", "arc_plant": "arc", "automatic_arc": "arc",
-    "ReferenceController": "export", "c_header": "export", "export_design": "export", "json_text": "export",
-    "ACTIONS": "faults", "InitReport": "faults", "InitTestSettings": "faults", "MonitorSettings": "faults",
-    "check_name": "faults", "evaluate_init_tests": "faults", "fault_name": "faults", "observer_matrices": "faults",
-    "ControllerRuntime": "runtime", "ENCODER_COUNTS": "runtime", "EXTRA_STATE_NAMES": "runtime", "SIGNAL_NAMES": "runtime",
-    "raised_cosine": "runtime",
+    "ARC_OFF": "_arc", "ArcSettings": "_arc", "PAPER_ARC": "_arc", "arc_plant": "_arc", "automatic_arc": "_arc",
+    "CONTROLLER_SCHEMA": "_export", "ReferenceController": "_export", "c_header": "_export", "export_design": "_export",
+    "json_text": "_export",
+    "ACTIONS": "_faults", "InitReport": "_faults", "InitTestSettings": "_faults", "MonitorSettings": "_faults",
+    "check_name": "_faults", "evaluate_init_tests": "_faults", "fault_name": "_faults", "observer_matrices": "_faults",
+    "ControllerRuntime": "_runtime", "ENCODER_COUNTS": "_runtime", "EXTRA_STATE_NAMES": "_runtime", "SIGNAL_NAMES": "_runtime",
+    "raised_cosine": "_runtime",
 })
 
 __getattr__ = first_use(__name__, _ON_FIRST_USE)
@@ -81,6 +82,7 @@ __getattr__ = first_use(__name__, _ON_FIRST_USE)
 __all__ = [
     "ACTIONS",
     "ARC_OFF",
+    "CONTROLLER_SCHEMA",
     "ENCODER_COUNTS",
     "EXTRA_STATE_NAMES",
     "FROZEN_STATES",

@@ -25,7 +25,7 @@ suspended at rest and in start and stop transitions).
 The convention (regressor ``theta_i + phi_i``, error ``T_ref - T_meas``, u_ff added to the motor
 command u_i after the decoupling, ``psi_i`` the phase from u_i to T_meas with the loops closed,
 conjugated when the reels turn backwards) is checked on the lab by the paper's own procedure
-(`tapeid.lab.arc_experiments.search_arc_phase`): the average of the lab's two instability
+(`tapeid.lab.search_arc_phase`): the average of the lab's two instability
 boundaries lies within 12 deg of ``psi_i`` at the paper's radii, and the paper's 44/180 deg lie
 inside the lab's regions, which no sign flip of phi or of the error would give.
 
@@ -43,13 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
-from tapeid.control.discretize import discretize
-from tapeid.control.loops import zoh_frequency_response, zoh_plant
+from tapeid.control._design import ControllerDesign
+from tapeid.control._discretize import discretize
+from tapeid.control._loops import zoh_frequency_response, zoh_plant
 from tapeid.errors import ParameterError
-from tapeid.model.linearize import decoupling_matrix, linearise
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
+from tapeid.model import OperatingPoint, PlantParameters, TransportModel, decoupling_matrix, linearise
 
 #: Points of the radius schedule of the automatic phase (interpolated linearly in r1).
 ARC_TABLE_POINTS = 12
@@ -98,7 +96,7 @@ class ArcSettings:
                 raise ParameterError(f"ARC schedule: {len(self.schedule)} rows; at most {ARC_TABLE_POINTS}")
 
     def vector(self) -> list[float]:
-        """The numbers the controller step reads (`tapeid.control.runtime`), in its order."""
+        """The numbers the controller step reads (`tapeid.control._runtime`), in its order."""
         p1, p2 = (math.radians(p) for p in self.phi_deg)
         head = [1.0 if self.enabled else 0.0, self.k[0], self.k[1], 0.0 if self.schedule is None else 1.0,
                 math.cos(p1), math.sin(p1), math.cos(p2), math.sin(p2)]
@@ -255,8 +253,8 @@ def arc_plant(model: TransportModel, plant: PlantParameters, design: ControllerD
               effect_params: Mapping[str, float] | None = None, gains: tuple[float, float] | None = None) -> ArcPlant:
     """``P_i(e^{j w_i T})``, i = 1, 2, of the lab plant at ``op`` with the design's loops closed.
 
-    The plant is linearised exactly (`tapeid.model.linearize.linearise`) and held at the
-    design's period with its delay (`tapeid.control.loops.zoh_frequency_response`); the loops
+    The plant is linearised exactly (`tapeid.model.linearise`) and held at the
+    design's period with its delay (`tapeid.control.zoh_frequency_response`); the loops
     are ``u = De [C_v g_v (-V), C_t g_t g_s (-T)] + u_ff`` with De of eq. (19) and the steady
     schedule factors ``gains`` (velocity, tension). The closed loop from ``u_ff`` to the
     outputs is ``(I + G De K)^-1 G`` (eq. (21) with the velocity loop closed as well).

@@ -461,7 +461,7 @@ def schedule_gains(phase, schedule: Schedule) -> tuple[np.ndarray, np.ndarray]:
     Velocity loop: doubled during start-up ("velocity_startup_gain"), and already so while
     stopped, so that a start begins at the start-up gain; back to the steady factor once settled.
     Tension loop: divided by four when stopped, the start-up factor during start-up, reduced once
-    settled. (`tapeid.control.runtime` applies the same targets symbolically.)
+    settled. (`tapeid.control._runtime` applies the same targets symbolically.)
     """
     ph = np.asarray(phase)
     if not np.all(np.isin(ph, (0, 1, 2))):
@@ -510,7 +510,7 @@ def update_radii(r_prev_m: tuple[float, float], omega1_rad_s: float, omega2_rad_
     reels turn faster than ``min_speed_rad_s`` in the same direction; ``r1`` is smoothed by a
     first-order filter of time constant ``filter_time_s`` (factor ``dt/(tau + dt)``, none at 0)
     and ``r2`` follows from the conserved area, eq. (32). Otherwise the previous radii are held.
-    (`tapeid.control.runtime` does the same symbolically.)
+    (`tapeid.control._runtime` does the same symbolically.)
     """
     w1, w2 = float(omega1_rad_s), float(omega2_rad_s)
     if not (tension_n > setting.min_tension_n and min(abs(w1), abs(w2)) > setting.min_speed_rad_s and w1 * w2 > 0):

@@ -23,7 +23,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.control.design import LOOPS, ControllerDesign, LoopDesign, Section
+from tapeid.control._design import LOOPS, ControllerDesign, LoopDesign, Section
 from tapeid.errors import ParameterError
 
 

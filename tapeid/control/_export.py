@@ -1,12 +1,12 @@
 """The discrete controller of a design as it runs, for a real rig (issue 17, item 4).
 
 `export_design(design)` gives one plain document (``tapeid-controller/1``) holding what the lab's
-run-time controller (`tapeid.control.runtime.ControllerRuntime`, ARC and the monitor off) does
+run-time controller (`tapeid.control.ControllerRuntime`, ARC and the monitor off) does
 at each sample:
 
 - ``loops.tension`` / ``loops.velocity``: the loop gain (applied to the scaled error at the input)
   and the second-order sections ``[b0, b1, b2, 1, a1, a2]`` (scipy's ``sos`` layout) of the
-  prewarped biquads (`tapeid.control.discretize`), realised in transposed direct form II:
+  prewarped biquads (`tapeid.control._discretize`), realised in transposed direct form II:
   ``y = b0 x + s1; s1 <- b1 x - a1 y + s2; s2 <- b2 x - a2 y``. The biquads do not depend on the
   radii: the radius enters through the decoupling only.
 - ``decoupling``: eq. (19), ``u = [a (v_i - t_i), v_i + t_i]`` with ``a = r2 J(r1) / (r1 J(r2))``,
@@ -35,12 +35,12 @@ from typing import Any
 import numpy as np
 
 from tapeid import __version__
-from tapeid.control.design import ControllerDesign
-from tapeid.control.discretize import discretize
+from tapeid.control._design import ControllerDesign
+from tapeid.control._discretize import discretize
 from tapeid.errors import ParameterError
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
+from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters
 
-SCHEMA = "tapeid-controller/1"
+CONTROLLER_SCHEMA = "tapeid-controller/1"
 #: Radii of the exported decoupling table [m] (the reel's range is r_inner..r_outer).
 TABLE_POINTS = 12
 
@@ -76,7 +76,7 @@ def export_design(design: ControllerDesign, *, nominal: PlantParameters | None =
     a_tab = r2s * Jf(r1s) / (r1s * Jf(r2s))
     s, fb, rd = design.schedule, design.friction_bias, design.radius
     return {
-        "format": SCHEMA,
+        "format": CONTROLLER_SCHEMA,
         "tapeid_version": __version__,
         "design": design.name,
         "sample_rate_hz": float(design.sample_rate_hz),
@@ -190,8 +190,8 @@ class ReferenceController:
     """
 
     def __init__(self, doc: Mapping[str, Any], r1_0: float, r2_0: float, gain_scale: Sequence[float] = (1.0, 1.0)):
-        if doc.get("format") != SCHEMA:
-            raise ParameterError(f"controller document format {doc.get('format')!r}; expected {SCHEMA!r}")
+        if doc.get("format") != CONTROLLER_SCHEMA:
+            raise ParameterError(f"controller document format {doc.get('format')!r}; expected {CONTROLLER_SCHEMA!r}")
         self.doc = doc
         self.dt = float(doc["sample_time_s"])
         self.sos = {k: np.asarray([s["sos"] for s in v["sections"]], dtype=float) for k, v in doc["loops"].items()}

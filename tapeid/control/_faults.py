@@ -1,7 +1,7 @@
 """Fault detection and recovery of section V: the run-time checks, the reduced-order observer of
 eqs. (23)-(27) and the logic of the initialisation tests.
 
-Run-time tests (section V-B), evaluated in the controller step (`tapeid.control.runtime`):
+Run-time tests (section V-B), evaluated in the controller step (`tapeid.control._runtime`):
 
 - the tape slack (measured tension below ``slack_tension_n``) for more than ``slack_time_s``
   (20 ms), or the tension above ``over_tension_n`` (0.6 N): both reels are stopped independently
@@ -42,7 +42,7 @@ import numpy as np
 from scipy.signal import cont2discrete
 
 from tapeid.errors import ParameterError
-from tapeid.model.parameters import PlantParameters
+from tapeid.model import PlantParameters
 
 #: Which check fired, by the code the controller step logs (0: none).
 TEST_NAMES = ("", "slack", "over_tension", "observer", "stop_timeout")
@@ -120,7 +120,7 @@ class MonitorSettings:
                 raise ParameterError(f"monitor setting {name} = {v!r}; expected a number in [{lo:g}, {hi:g}]")
 
     def vector(self) -> list[float]:
-        """The numbers the controller step reads (`tapeid.control.runtime`), in its order."""
+        """The numbers the controller step reads (`tapeid.control._runtime`), in its order."""
         return [1.0 if self.enabled else 0.0, self.slack_tension_n, self.slack_time_s, self.over_tension_n,
                 self.observer_ratio, self.observer_floor_rad_s, float(self.observer_samples),
                 float(self.frozen_samples), self.stop_time_constant_s, self.decay, self.observer_pole,

@@ -31,10 +31,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tapeid.control.design import LOOPS, ControllerDesign
-from tapeid.control.discretize import discretize
+from tapeid.control._design import LOOPS, ControllerDesign
+from tapeid.control._discretize import discretize
 from tapeid.errors import ParameterError
-from tapeid.model.sampled import delay_line_state_space, hold_factor, sampled_frequency_response, zoh_sample
+from tapeid.model import delay_line_state_space, hold_factor, sampled_frequency_response, zoh_sample
 
 #: The paper's tension-loop crossover [rad/s] and phase margin [deg] (section III-B).
 PAPER_TENSION_CROSSOVER_RAD_S = 113.0
@@ -276,7 +276,7 @@ def broken_loops(d11, d12, d21, d22, k_v, k_t):
 
     ``d_ij`` the entries of the decoupled plant D = G De, ``k_v``, ``k_t`` the loop gains ``K_v``,
     ``K_t`` (schedule factors and sensor gain included). Any operands with ``+ - * /`` serve: numpy
-    arrays over frequency, or the (re, im) pairs of CasADi expressions of `tapeid.tune.loopresp`.
+    arrays over frequency, or the (re, im) pairs of CasADi expressions of `tapeid.tune._loopresp`.
     """
     return (k_t * (d22 - d21 * k_v * d12 / (1 + k_v * d11)),
             k_v * (d11 - d12 * k_t * d21 / (1 + k_t * d22)))  # eq. (21), (1,1) entry
@@ -302,7 +302,7 @@ def loop_responses(plant, De: np.ndarray, design: ControllerDesign, *, discrete:
     plant
         See `plant_response`.
     De : ndarray (2, 2)
-        Decoupling matrix of eq. (19) at the plant's radii (`tapeid.model.linearize.decoupling_matrix`).
+        Decoupling matrix of eq. (19) at the plant's radii (`tapeid.model.decoupling_matrix`).
     discrete : bool
         Use the prewarped biquads at the design's sample rate (and the hold) instead of C(s).
     w_rad_s : ndarray, optional

@@ -21,7 +21,7 @@ with
 - ``signals`` (`SIGNAL_NAMES`): encoder velocities omega1, omega2 [rad/s], the controller's speed
   estimate V [m/s] (eq. (10)), its radii r1_hat, r2_hat [m], the schedule's gain factors g_v,
   g_t, the ARC feedforward arc1, arc2 [V], the observer's velocities obs1, obs2 [rad/s] (eqs.
-  (23)-(27)), and the monitor's codes mode, test, fault (`tapeid.control.faults`).
+  (23)-(27)), and the monitor's codes mode, test, fault (`tapeid.control._faults`).
 
 Velocity is the encoder count differenced over one sample. The radii are the measured ones or
 those of eq. (34), updated only when the tension is positive and both reels turn (Appendix C) and
@@ -29,11 +29,11 @@ smoothed by ``radius.filter_time_s``. The gain schedule multiplies each loop's e
 (stopped / start-up / steady, section III-B); the factor follows its target through a first-order
 ramp of ``gain_ramp_s``, so that a switch never steps the command (bumpless).
 
-Adaptive ripple cancellation (section IV, `tapeid.control.arc`) and the run-time tests with the
-stop logic (section V-B, `tapeid.control.faults`) are part of the same step, switched by their
+Adaptive ripple cancellation (section IV, `tapeid.control._arc`) and the run-time tests with the
+stop logic (section V-B, `tapeid.control._faults`) are part of the same step, switched by their
 settings in ``q`` (`parameters`: ``arc=``, ``monitor=``); both off (the default) the step gives
 exactly the numbers of the controller of section III alone. Once a check fires the step latches
-a mode (`tapeid.control.faults.ACTIONS`): the two-step stop (v_i decaying by 0.95 per sample from
+a mode (`tapeid.control.ACTIONS`): the two-step stop (v_i decaying by 0.95 per sample from
 the velocity compensator's state output, the tension loop on; then t_i = 0 too if the tape
 slacks or the tension leaves the band; no friction bias, whose selection needs the encoder
 speeds) or the proportional stop ``u_i = -J_i/(Kt tau_stop) omega_i``; the loop states freeze
@@ -48,13 +48,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from tapeid.control.arc import ARC_OFF, ARC_TABLE_POINTS, ARC_VECTOR_SIZE, ArcSettings
-from tapeid.control.design import ControllerDesign
-from tapeid.control.discretize import DiscreteDesign, discretize
-from tapeid.control.faults import MODE_DECAY, MODE_PSTOP, MODE_ZERO, MONITOR_OFF, MONITOR_VECTOR_SIZE, MonitorSettings
+from tapeid.control._arc import ARC_OFF, ARC_TABLE_POINTS, ARC_VECTOR_SIZE, ArcSettings
+from tapeid.control._design import ControllerDesign
+from tapeid.control._discretize import DiscreteDesign, discretize
+from tapeid.control._faults import MODE_DECAY, MODE_PSTOP, MODE_ZERO, MONITOR_OFF, MONITOR_VECTOR_SIZE, MonitorSettings
 from tapeid.errors import ParameterError
-from tapeid.model.parameters import PlantParameters
-from tapeid.model.physics import NOMINAL_PARAMETERS, TransportModel
+from tapeid.model import NOMINAL_PARAMETERS, PlantParameters, TransportModel
 
 #: Encoder resolution: 1024 lines in 4x quadrature (section II-A).
 ENCODER_COUNTS = 4096
@@ -150,9 +149,9 @@ class ControllerRuntime:
         arc = ARC_OFF if arc is None else arc
         monitor = MONITOR_OFF if monitor is None else monitor
         if not isinstance(arc, ArcSettings):
-            raise ParameterError(f"arc = {arc!r}; expected an ArcSettings (tapeid.control.arc) or None")
+            raise ParameterError(f"arc = {arc!r}; expected an ArcSettings (tapeid.control._arc) or None")
         if not isinstance(monitor, MonitorSettings):
-            raise ParameterError(f"monitor = {monitor!r}; expected a MonitorSettings (tapeid.control.faults) or None")
+            raise ParameterError(f"monitor = {monitor!r}; expected a MonitorSettings (tapeid.control._faults) or None")
         d = self.design
         for name, g in zip(("velocity", "tension"), gain_scale):
             if not (isinstance(g, (int, float)) and 0 < g <= 100 and math.isfinite(g)):
@@ -231,7 +230,7 @@ class ControllerRuntime:
         g_v = gv_f + alpha_g * (g_v_target - gv_f)
         g_t = gt_f + alpha_g * (g_t_target - gt_f)
 
-        # Loop compensators: cascaded biquads (tapeid.control.discretize), error scaled by the
+        # Loop compensators: cascaded biquads (tapeid.control._discretize), error scaled by the
         # schedule and, for tension, by the sensor gain [V/N].
         At = ca.reshape(Q["At"], nt, nt)
         Av = ca.reshape(Q["Av"], nv, nv)

@@ -1,16 +1,17 @@
 """Dataset reading and writing (the tapeid dataset format, ``shared/spec/dataset-format.md``)."""
 
-from tapeid.data.dataset import (
+from tapeid.data._dataset import (
     FORMAT,
     KINDS,
     OPTIONAL_COLUMNS,
     REQUIRED_COLUMNS,
     Dataset,
     Run,
+    dataset_in_memory,
     load_dataset,
     write_dataset,
 )
-from tapeid.data.matlab import has_mat_table, load_mat_dataset
+from tapeid.data._matlab import has_mat_table, load_mat_dataset
 
 __all__ = [
     "FORMAT",
@@ -19,6 +20,7 @@ __all__ = [
     "REQUIRED_COLUMNS",
     "Dataset",
     "Run",
+    "dataset_in_memory",
     "has_mat_table",
     "load_dataset",
     "load_mat_dataset",

@@ -32,7 +32,7 @@ import numpy as np
 from tapeid.atomic import folder_mode
 from tapeid.errors import DatasetError, OutputExistsError, ParameterError
 from tapeid.files import read_toml
-from tapeid.model.parameters import PlantParameters
+from tapeid.model import PlantParameters
 from tapeid.outputs import check_dataset_folder, record
 
 FORMAT = "tapeid-dataset/1"
@@ -414,7 +414,7 @@ def check_top_level(doc: Mapping[str, Any], toml_path: Path, extra: Sequence[str
         close = difflib.get_close_matches(k, valid, n=1, cutoff=0.6)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise DatasetError(f"{toml_path}: unknown {kind} {k!r}{hint}; valid keys and tables are {', '.join(valid)}"
-                           + ("; a [mat] table is read by tapeid.data.matlab.load_mat_dataset" if k == "mat" else ""))
+                           + ("; a [mat] table is read by tapeid.data.load_mat_dataset" if k == "mat" else ""))
 
 
 def load_dataset(path: str | os.PathLike) -> Dataset:

@@ -42,10 +42,10 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from tapeid.data.dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_clock, check_top_level
+from tapeid.data._dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_clock, check_top_level
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
-from tapeid.model.parameters import PlantParameters
+from tapeid.model import PlantParameters
 
 
 def has_mat_table(path: str | os.PathLike) -> bool:

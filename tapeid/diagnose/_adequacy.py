@@ -22,8 +22,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.diagnose.evidence import FLOOR_BINS, MIN_SPEED, Evidence
-from tapeid.model.effects import EFFECTS
+from tapeid.diagnose._evidence import FLOOR_BINS, MIN_SPEED, Evidence
+from tapeid.model import EFFECTS
 
 MIN_SAMPLES = 256
 MIN_REVOLUTIONS = 4 * FLOOR_BINS

@@ -40,12 +40,12 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.control.design import load_design
-from tapeid.data.dataset import Dataset, dataset_in_memory
-from tapeid.diagnose.report import diagnose
+from tapeid.control import load_design
+from tapeid.data import Dataset, dataset_in_memory
+from tapeid.diagnose._report import diagnose
 from tapeid.errors import ParameterError, SolverError
-from tapeid.lab.experiments import DATASET_DIGITS, Lab, noise_injection
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
+from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
+from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters
 
 #: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
 #: present but physically modest (the paper's Fig. 4 effects are larger).
@@ -514,9 +514,9 @@ def lab_scenario(scenario: Mapping, seed: int, design: str | Path | None = None)
     """The virtual lab running ``design`` with the scenario's library effects at its operating point
     and tape: 20 noise-injection runs and a steady run. Air entrainment's K_eff (the spring
     constant at the scenario's speed and tension) is given to the lab as its reference value
-    (`tapeid.model.effects.air_reference_K_eff`). The signals are those a lab dataset's files hold
+    (`tapeid.model.air_reference_K_eff`). The signals are those a lab dataset's files hold
     (`DATASET_DIGITS` digits), so that a case diagnoses the same in memory and written."""
-    from tapeid.model.effects import air_reference_K_eff
+    from tapeid.model import air_reference_K_eff
 
     speed, tension = float(scenario["speed"]), float(scenario["tension"])
     thickness = float(scenario.get("thickness", PAPER_POINT["thickness"]))

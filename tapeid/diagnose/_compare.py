@@ -28,12 +28,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.diagnose.evidence import LINE_BINS, Evidence
-from tapeid.model.effects import air_spring_constant, make_effects
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.plant_model import PlantModel
+from tapeid.diagnose._evidence import LINE_BINS, Evidence
+from tapeid.model import OperatingPoint, PlantModel, PlantParameters, TransportModel, air_spring_constant, make_effects, trim
 
 #: Relative systematic uncertainty of a modelled steady input (the [plant] friction and torque
 #: constants are known to about this): below it an input offset is not called a gap.
@@ -107,7 +103,7 @@ def small_signal(spec: ModelSpec, op: OperatingPoint, hold: float | None = None)
 def response(spec: ModelSpec, op: OperatingPoint, freqs_hz, hold: float | None = None) -> np.ndarray:
     """G (nf, [V, T], [u1, u2]) of the spec's small-signal plant at ``op`` (`small_signal`).
 
-    With ``hold`` [s] the exact sampled-data response the data see (`tapeid.model.sampled`: held
+    With ``hold`` [s] the exact sampled-data response the data see (`tapeid.model._sampled`: held
     inputs, the delays placed exactly, encoder-differenced speeds); otherwise the continuous one.
     """
     return small_signal(spec, op, hold).response(np.asarray(freqs_hz, float), sampled=bool(hold))

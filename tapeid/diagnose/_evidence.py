@@ -2,11 +2,11 @@
 
 Three kinds of evidence, each with its own uncertainty:
 
-* the measured frequency response u -> [V, T] (``tapeid.ident.frf.estimate_frf``, instrumented
+* the measured frequency response u -> [V, T] (``tapeid.ident.estimate_frf``, instrumented
   estimator, LPM), as measured. The data see a zero-order-hold plant sampled at T = 1/fs, and a
   speed from encoder angles differenced over one sample (the mean over the previous sample):
   every model response compared with them is the sampled-data response of the frequency-domain
-  fit (`tapeid.diagnose.compare.response`), the hold and the speed average on the model side,
+  fit (`tapeid.diagnose._compare.response`), the hold and the speed average on the model side,
   inside the alias sum. (Dividing the data by the average's factor at the base frequency only
   is wrong by the alias terms: 8 % on u->V at 100 Hz, far beyond the response's uncertainty on
   data with little speed noise.)
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tapeid.errors import DatasetError
-from tapeid.ident.frf import FrequencyResponse, estimate_frf
-from tapeid.model.parameters import OperatingPoint
+from tapeid.ident import FrequencyResponse, estimate_frf
+from tapeid.model import OperatingPoint
 
 #: Band [Hz] in which the diagnosis compares models with the measured response.
 BAND_HZ = (2.0, 100.0)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from tapeid.diagnose.compare import ModelSpec, response
+from tapeid.diagnose._compare import ModelSpec, response
 
 
 def _figure(nrows: int = 1, ncols: int = 1, figsize=(7, 3.5), **kwargs):

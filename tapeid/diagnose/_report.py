@@ -6,7 +6,7 @@ keys ``adequate``, ``problems``, ``chain`` (each step as fitted when it was adde
 jointly refitted ``params`` of every effect of the chain, and the total), ``misfit_measure``,
 ``testable``/``untestable`` (effect -> reason), ``residual_tests`` (per channel whiteness and
 independence tests of the nominal model, and of the chain's final model when there is a chain;
-`tapeid.diagnose.residual`) and ``warnings``. The diagnosis never reads the
+`tapeid.diagnose._residual`) and ``warnings``. The diagnosis never reads the
 dataset's ``[truth]`` table.
 """
 
@@ -16,13 +16,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from tapeid.diagnose.adequacy import DataAdequacy, assess_data
-from tapeid.diagnose.compare import ModelSpec, assess
-from tapeid.diagnose.evidence import BAND_HZ, Evidence, gather, residual_lines
-from tapeid.diagnose.residual import ResidualTests, residual_tests
-from tapeid.diagnose.verdict import Verdict, hinted, judge, remaining_gaps, top_hz
-from tapeid.diagnose.where import WHERE_BAND, Gap, where
-from tapeid.diagnose.which import Candidate, WhichResult, baseline, replay, reported, which
+from tapeid.diagnose._adequacy import DataAdequacy, assess_data
+from tapeid.diagnose._compare import ModelSpec, assess
+from tapeid.diagnose._evidence import BAND_HZ, Evidence, gather, residual_lines
+from tapeid.diagnose._residual import ResidualTests, residual_tests
+from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
+from tapeid.diagnose._where import WHERE_BAND, Gap, where
+from tapeid.diagnose._which import Candidate, WhichResult, baseline, replay, reported, which
 
 MISFIT_MEASURE = (
     "sqrt(mean over evidence blocks of chi2/dof), each block's mean squared standardised residual, "

@@ -14,7 +14,7 @@ The first `SKIP_S` of each replay (the fast decay of the start-state error) is d
   residual is not tested (an output-error model has no noise model to whiten it with); the
   independence test stays valid (its covariance allows for a coloured residual).
 
-Tests (`tapeid.ident.residuals`): whiteness of the tension residual (Ljung-Box), and per channel
+Tests (`tapeid.ident._residuals`): whiteness of the tension residual (Ljung-Box), and per channel
 ``u_j->y`` independence of y's residual from the *injected* signal d_j (the motor inputs are
 correlated with the noise through the feedback, d_j is not). A channel is "flagged" when its
 independence test fails: a model error in that channel puts the injection into the residual.
@@ -25,7 +25,7 @@ only near the state the run started in; an effect with a slow state of its own (
 under excitation differs from the film at the mean tension), and the stiffness it sets changes the
 response over the whole run. So the initial state is estimated per run, linearly, as an
 output-error fit would: the residual minus its least-squares fit by the exact sensitivities of the
-replayed outputs to the initial state (`tapeid.model.simulate.Simulator.output_sensitivity`),
+replayed outputs to the initial state (`tapeid.model.Simulator.output_sensitivity`),
 besides a constant and a trend. (paper-fig4, the lab's own model: the tension residual of a
 noise-free record falls from 0.2-2 mN to 0.01-0.1 mN; the final chain then passes both tests.)
 """
@@ -36,12 +36,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tapeid.diagnose.compare import ModelSpec
+from tapeid.diagnose._compare import ModelSpec
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, independence, whiteness
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint
-from tapeid.model.simulate import Simulator
+from tapeid.ident import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, independence, whiteness
+from tapeid.model import OperatingPoint, Simulator, trim
 
 #: Start of each replay dropped [s]: the start-state error (the run starts near, not at, the trim)
 #: decays with the tension mode and the 0.1 s speed mode.

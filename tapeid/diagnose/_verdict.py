@@ -4,9 +4,9 @@ remaining gap's shape suggests.
 ``explained`` (diagnosis.md) is true when the final model (nominal plus the chain) agrees with the
 data within their own uncertainty:
 
-* every block of evidence (`tapeid.diagnose.compare.assess`: u->T and u->V response, tension lines,
+* every block of evidence (`tapeid.diagnose.assess`: u->T and u->V response, tension lines,
   steady inputs) has chi2/dof within its acceptance level `block_limit`: the fitting engine's
-  adequacy gate (``tapeid.ident.selection``: `COVARIANCE_FACTOR` (1 + `ADEQUACY_SIGMAS` sqrt(2/dof)))
+  adequacy gate (``tapeid.ident._selection``: `COVARIANCE_FACTOR` (1 + `ADEQUACY_SIGMAS` sqrt(2/dof)))
   and, for the blocks of few degrees of freedom (the steady inputs), the chi-square quantile at
   `BLOCK_P`;
 * the independence tests of the final model (each channel's residual against its injection) pass
@@ -15,7 +15,7 @@ data within their own uncertainty:
   p ~ 1e-3 to 1e-5). The whiteness of the tension residual is reported, not gated on: the
   sensor noise of an independent simulator is not white (p ~ 1e-66 with the right model);
 * no band of the measured response up to `TOP_FRACTION` of the Nyquist frequency (beyond the
-  2-100 Hz fitting band: a mode at 120 Hz) departs from the final model (`tapeid.diagnose.where.frequency_gaps`,
+  2-100 Hz fitting band: a mode at 120 Hz) departs from the final model (`tapeid.diagnose._where.frequency_gaps`,
   on the channels the residual tests flag).
 
 The remaining gap (`remaining_gaps`) is then placed and described (`hint`): on the T channels and
@@ -34,11 +34,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
-from tapeid.diagnose.compare import Assessment, ModelSpec, response
-from tapeid.diagnose.evidence import Evidence
-from tapeid.diagnose.residual import ResidualTests
-from tapeid.diagnose.where import MIN_DB, Gap, frequency_gaps, line_gaps, steady_gaps
-from tapeid.ident.selection import ADEQUACY_SIGMAS, COVARIANCE_FACTOR
+from tapeid.diagnose._compare import Assessment, ModelSpec, response
+from tapeid.diagnose._evidence import Evidence
+from tapeid.diagnose._residual import ResidualTests
+from tapeid.diagnose._where import MIN_DB, Gap, frequency_gaps, line_gaps, steady_gaps
+from tapeid.ident import ADEQUACY_SIGMAS, COVARIANCE_FACTOR
 
 #: Chi-square tail probability of a block of few degrees of freedom called a miss.
 BLOCK_P = 1e-6

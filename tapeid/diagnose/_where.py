@@ -6,7 +6,7 @@
   bridged, at least `MIN_LINES` long) form a band, reported in magnitude [dB] and phase [deg] (the
   largest gap in the band, phase unwrapped along it) when that exceeds 3 of its own standard errors
   and `MIN_DB` / `MIN_DEG`. Up to 100 Hz. A channel is searched only when the residual tests
-  (`tapeid.diagnose.residual`: the replayed residual against the injected signal) say the model
+  (`tapeid.diagnose._residual`: the replayed residual against the injected signal) say the model
   misses it.
 * Tension lines once per revolution of a reel (frequency V/(2 pi r) of the runs): combined power
   against the noise floor (chi-square with 2*LINE_BINS*runs dof, p < 1e-6): quantity ``ripple``.
@@ -24,11 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
-from tapeid.diagnose.compare import ModelSpec, response, steady_block, steady_prediction
-from tapeid.diagnose.evidence import LINE_BINS, Evidence
-from tapeid.diagnose.residual import ResidualTests
+from tapeid.diagnose._compare import ModelSpec, response, steady_block, steady_prediction
+from tapeid.diagnose._evidence import LINE_BINS, Evidence
+from tapeid.diagnose._residual import ResidualTests
 from tapeid.errors import ParameterError, SolverError
-from tapeid.model.simulate import Simulator
+from tapeid.model import Simulator
 
 LINE_THRESHOLD = -math.log(1e-4)
 MERGE = 2
@@ -53,7 +53,7 @@ class Gap:
     unit: str
     window_s: tuple[float, float] | None = None
     run: str | None = None
-    #: what the gap's shape and channels suggest (`tapeid.diagnose.verdict.hint`)
+    #: what the gap's shape and channels suggest (`tapeid.diagnose._verdict.hint`)
     hint: str | None = None
     #: the model the gap is measured from: ``nominal`` or ``final`` (the remaining gap)
     model: str | None = None

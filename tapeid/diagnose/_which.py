@@ -8,7 +8,7 @@ the data cannot separate them).
 
 The effects that change the small-signal response (air entrainment as K, the input and
 measurement delays, the sensor and amplifier lags, the torque ratio) are chosen by the one
-structure selection of `tapeid.ident.selection` — the same engine, rules and trials as
+structure selection of `tapeid.ident._selection` — the same engine, rules and trials as
 ``tapeid identify`` (nested trials from the parent's optimum, forward selection by the
 likelihood ratio, significance against the scatter between runs, backward elimination) — on the
 diagnosis's band of the response. Its first step (each effect added to M0) is the ranking's entry
@@ -25,7 +25,7 @@ The diagnosis's own rules on the engine's answer:
 * the response effects are kept only when they shrink the response blocks' misfit by
   `MIN_SHRINK` without spoiling another block (`_not_helping`): on an effect outside the library
   (a load-cell peak) the engine's likelihood ratio takes a torque ratio of 1.4 that spoils the
-  steady inputs; then the chain is empty and the answer `unexplained` (`tapeid.diagnose.verdict`).
+  steady inputs; then the chain is empty and the answer `unexplained` (`tapeid.diagnose._verdict`).
 
 Then, on top of that model, the effects seen by other evidence:
 
@@ -56,15 +56,21 @@ from types import MappingProxyType
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
-from tapeid.diagnose.compare import Assessment, ModelSpec, assess, steady_prediction
-from tapeid.diagnose.evidence import Evidence, band_of, order_line, residual_lines
+from tapeid.diagnose._compare import Assessment, ModelSpec, assess, steady_prediction
+from tapeid.diagnose._evidence import Evidence, band_of, order_line, residual_lines
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.engine import SLOTS, ProblemData, effect_value, engine_problem, neutral_value
-from tapeid.ident.identify import leave_one_out
-from tapeid.ident.selection import CANDIDATE_SLOTS, Selector, Trial
-from tapeid.model.effects import EFFECTS, air_reference_K_eff, air_spring_constant
-from tapeid.model.physics import TransportModel
-from tapeid.model.simulate import Simulator
+from tapeid.ident import (
+    CANDIDATE_SLOTS,
+    SLOTS,
+    ProblemData,
+    Selector,
+    Trial,
+    effect_value,
+    engine_problem,
+    leave_one_out,
+    neutral_value,
+)
+from tapeid.model import EFFECTS, Simulator, TransportModel, air_reference_K_eff, air_spring_constant
 
 #: The effects the engine selects on the response (air entrainment as the spring constant K).
 FRF_EFFECTS: tuple[str, ...] = tuple(CANDIDATE_SLOTS)
@@ -382,7 +388,7 @@ def _not_helping(before: Assessment, after: Assessment) -> str:
     blocks' misfit must shrink by `MIN_SHRINK`, and no other block (lines, steady inputs) may be
     pushed above its acceptance level and its former value (a torque ratio of 1.4 fitted to a
     load-cell peak spoils the steady inputs)."""
-    from tapeid.diagnose.verdict import block_limit
+    from tapeid.diagnose._verdict import block_limit
 
     def resp(a):
         per = [a.chi2[b] / a.dof[b] for b in RESPONSE_BLOCKS if a.dof.get(b, 0) > 0]
@@ -402,7 +408,7 @@ def _not_helping(before: Assessment, after: Assessment) -> str:
 
 def _response_adequate(spec: ModelSpec, ev: Evidence) -> bool:
     """The spec's u->T and u->V response blocks within their acceptance level (`verdict.block_limit`)."""
-    from tapeid.diagnose.verdict import block_limit
+    from tapeid.diagnose._verdict import block_limit
 
     a = assess(spec, ev)
     return all(a.chi2[b] / a.dof[b] <= block_limit(a.dof[b]) for b in ("frf", "frf_V") if a.dof.get(b, 0) > 0)

@@ -1,16 +1,14 @@
 """Identification: the MIMO frequency response (Appendix B), the fitting engine and the identification job.
 
 `identify` is the job (a dataset in; the FRF, the fitted plant with its structure, adequacy and
-standard errors out, as an `Identification`). The function carries the name of its module,
-``tapeid.ident.identify``, and hides it as an attribute of this package: import the function from
-here (``from tapeid.ident import identify``) and the module's other names by their full path
-(``from tapeid.ident.identify import DEFAULT_BAND_HZ``), never ``tapeid.ident.identify`` as a module
-object. `FrequencyResponse`/`estimate_frf` are the nonparametric estimate; the fitting engine
+standard errors out, as an `Identification`). Every public name comes from here
+(``from tapeid.ident import identify, DEFAULT_BAND_HZ``); the modules behind it are private.
+`FrequencyResponse`/`estimate_frf` are the nonparametric estimate; the fitting engine
 (`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with; `FrequencyDomainFit`
 and `TimeDomainFit` fit a chosen parameter list; `design_multisine` plans an excitation.
 """
 
-from tapeid.ident.engine import (
+from tapeid.ident._engine import (
     SLOTS,
     EngineProblem,
     ProblemData,
@@ -20,10 +18,10 @@ from tapeid.ident.engine import (
     neutral_value,
     plant_model_of,
 )
-from tapeid.ident.excitation import MultisineDesign, design_multisine, load_excitation
-from tapeid.ident.features import Resonance, frf_resonance, resonance
-from tapeid.ident.fit_frequency import FrequencyDomainFit, inverse_fisher, whitening
-from tapeid.ident.fit_result import (
+from tapeid.ident._excitation import MultisineDesign, design_multisine, load_excitation
+from tapeid.ident._features import Resonance, frf_resonance, resonance
+from tapeid.ident._fit_frequency import OK_STATUSES, FrequencyDomainFit, inverse_fisher, whitening
+from tapeid.ident._fit_result import (
     PARAMETER_ALIASES,
     TENSION_GAIN,
     FitParameter,
@@ -32,8 +30,8 @@ from tapeid.ident.fit_result import (
     response_mode,
     tension_mode,
 )
-from tapeid.ident.fit_time import TimeDomainFit, TimeRecords
-from tapeid.ident.frf import (
+from tapeid.ident._fit_time import TimeDomainFit, TimeRecords
+from tapeid.ident._frf import (
     CHI2_2_95,
     FrequenciesDroppedWarning,
     FrequencyResponse,
@@ -44,16 +42,9 @@ from tapeid.ident.frf import (
     estimate_frf_arrays,
     local_regression,
 )
-from tapeid.ident.identify import (
-    DEFAULT_BAND_HZ,
-    Identification,
-    identify,
-    leave_one_out,
-    operating_point_of,
-    slots_of,
-)
-from tapeid.ident.residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, autocorrelation, independence, whiteness
-from tapeid.ident.selection import (
+from tapeid.ident._identify import DEFAULT_BAND_HZ, Identification, identify, leave_one_out, operating_point_of, slots_of
+from tapeid.ident._residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, autocorrelation, independence, whiteness
+from tapeid.ident._selection import (
     ADEQUACY_SIGMAS,
     CANDIDATE_SLOTS,
     COVARIANCE_FACTOR,
@@ -69,6 +60,7 @@ __all__ = [
     "CHI2_2_95",
     "COVARIANCE_FACTOR",
     "DEFAULT_BAND_HZ",
+    "OK_STATUSES",
     "PARAMETER_ALIASES",
     "RESIDUAL_ALPHA",
     "RESIDUAL_LAGS",

@@ -14,10 +14,10 @@ equal bounds (IPOPT makes it a parameter).
 A nested trial therefore starts exactly at its parent's optimum (the new slot at its neutral
 value has the parent's cost), and IPOPT is told not to push that start off its bounds.
 
-The model is the exact sampled-data response (`tapeid.model.sampled`): held inputs, the delays
+The model is the exact sampled-data response (`tapeid.model._sampled`): held inputs, the delays
 placed exactly, encoder-differenced speeds. The cost is the frequency-domain ML cost
 ``V = sum_k r_k^H Cov_k^-1 r_k`` (``whitening``), the trim of the operating point is a set of
-equality constraints as in `tapeid.ident.fit_frequency`, and the Gauss-Newton Hessian J^T J is
+equality constraints as in `tapeid.ident._fit_frequency`, and the Gauss-Newton Hessian J^T J is
 the Fisher information; `EngineProblem.fisher` gives it through the trim (implicit function).
 """
 
@@ -33,14 +33,24 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.ident.fit_frequency import OK_STATUSES, _stack, ipopt_print_level, whitening
-from tapeid.ident.fit_result import TENSION_GAIN
-from tapeid.model.effects import EFFECTS, make_effects
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
-from tapeid.model.physics import STATE_NAMES, TransportModel
-from tapeid.model.plant_model import PlantModel, output_reaching_states
-from tapeid.model.sampled import balancing, response_on_grid, response_polynomials, squarings_for
+from tapeid.ident._fit_frequency import OK_STATUSES, _stack, ipopt_print_level, whitening
+from tapeid.ident._fit_result import TENSION_GAIN
+from tapeid.model import (
+    EFFECTS,
+    PARAMETER_SPECS,
+    STATE_NAMES,
+    OperatingPoint,
+    PlantModel,
+    PlantParameters,
+    TransportModel,
+    balancing,
+    make_effects,
+    output_reaching_states,
+    response_on_grid,
+    response_polynomials,
+    squarings_for,
+    trim,
+)
 
 #: The engine's effects: every effect the small-signal response can express, besides K.
 ENGINE_EFFECTS: tuple[str, ...] = ("transport_delay", "measurement_delay", "torque_mismatch", "amplifier_lag",

@@ -254,9 +254,8 @@ def closed_loop_tension_response(plant_model, design, op, freqs_hz: np.ndarray,
     """
     from dataclasses import replace
 
-    from tapeid.control.discretize import discretize
-    from tapeid.model.parameters import PlantParameters
-    from tapeid.model.physics import TransportModel
+    from tapeid.control import discretize
+    from tapeid.model import PlantParameters, TransportModel
 
     w = 2 * np.pi * np.asarray(freqs_hz, float)
     G = plant_model.response(freqs_hz, op, sampled=True)              # (nf, 2, 2)
@@ -290,7 +289,7 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
 
     Parameters
     ----------
-    plant_model : tapeid.model.plant_model.PlantModel
+    plant_model : tapeid.model.PlantModel
         The model (or a fit) the amplitude is chosen on; its ``hold`` should be the sample period.
     design : ControllerDesign
         The loops closed during the experiment (sample rate, compensators, decoupling).

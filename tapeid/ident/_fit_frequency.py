@@ -2,7 +2,7 @@
 
 The model is the one `TransportModel(effects)`; its linearisation is written as a symbolic
 function of the fitted parameters theta: the trim unknowns z = [S, u1, u2, effect states] (as in
-`tapeid.model.linearize.trim`) are decision variables of the NLP with the trim conditions
+`tapeid.model.trim`) are decision variables of the NLP with the trim conditions
 (T = T0, d omega_i/dt = 0, steady effect states) as equality constraints, so the operating-point
 state follows theta exactly (e.g. S = T0/K). With A(theta, z), B, C, D the exact CasADi Jacobians
 of ``model.ode``/``model.output``,
@@ -18,7 +18,7 @@ That is 6x fewer operations than the per-frequency symbolic solve (66k against 3
 lines) and 15x faster to build; it agrees with `LinearModel.frequency_response` to ~1e-9
 relative (tested). States that influence neither the outputs nor other states (the reel angles)
 are dropped structurally. For sampled data with held inputs (``hold``) the model is the exact
-sampled-data response of `tapeid.model.sampled` (the fitting engine's).
+sampled-data response of `tapeid.model._sampled` (the fitting engine's).
 
 Cost (frequency-domain ML for circular complex Gaussian errors of known covariance
 Cov_k = Cov(vec G_k)): ``V = sum_k r_k^H Cov_k^-1 r_k``, r_k = vec(G_meas - G_model) (column
@@ -42,11 +42,8 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import STATE_NAMES, Effect
-from tapeid.model.sampled import balancing, response_parts, squarings_for
+from tapeid.ident._fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
+from tapeid.model import STATE_NAMES, Effect, OperatingPoint, PlantParameters, balancing, response_parts, squarings_for, trim
 
 #: Points of the grid on which the cost is screened for starting values of the input delay.
 DELAY_GRID = 41
@@ -127,7 +124,7 @@ class _Problem:
         theta_s = ca.SX.sym("theta_s", n_theta)
         theta = ca.vertcat(*[theta_s[i] * q.scale for i, q in enumerate(fitted)])
         p, gain = symbolic_parameters(p0, gain0, fitted, names, theta, ca.SX)
-        # Trim unknowns, as tapeid.model.linearize.trim, scaled by the start trim.
+        # Trim unknowns, as tapeid.model.trim, scaled by the start trim.
         x_trim, u_trim = trim(model, plant, op, p0)
         z_nom = np.concatenate([[x_trim[0]], u_trim, x_trim[len(STATE_NAMES):]])
         self.z_scale = np.where(np.abs(z_nom) > 1e-12, np.abs(z_nom), 1.0)
@@ -157,7 +154,7 @@ class _Problem:
         omega0 = max(float(np.max(np.abs(np.linalg.eigvals(A_num)))), 1.0)
         T, Tinv = ca.DM(np.diag(bal)), ca.DM(np.diag(1.0 / bal))
         if hold:
-            # the exact sampled-data response of held inputs (tapeid.model.sampled), its squarings
+            # the exact sampled-data response of held inputs (tapeid.model._sampled), its squarings
             # for 16x the start's norm (a fitted lag or stiffness may move that far)
             Ab, Bb, Cb = Tinv @ A @ T, Tinv @ B, C @ T
             B_num = np.asarray(ca.Function("fdml_b0", [theta_s, z_s], [Bb])(w_start[:n_theta], w_start[n_theta:]))
@@ -328,7 +325,7 @@ class FrequencyDomainFit:
     hold : float or None
         Sample period [s] of the zero-order hold of the inputs (default 2 ms, the paper's 500 Hz
         controller; pass ``1/sample_rate_hz`` of the dataset). The model is then the exact
-        sampled-data response of the held inputs (`tapeid.model.sampled`), so that tau is the
+        sampled-data response of the held inputs (`tapeid.model._sampled`), so that tau is the
         plant's own delay. None fits the continuous model (for an FRF computed from a continuous
         model).
     velocity_average : bool
@@ -364,9 +361,7 @@ class FrequencyDomainFit:
     with the dataset's own hold and operating point:
 
     >>> from tapeid.data import load_dataset
-    >>> from tapeid.ident import estimate_frf
-    >>> from tapeid.ident.fit_frequency import OK_STATUSES, FrequencyDomainFit
-    >>> from tapeid.ident.identify import operating_point_of
+    >>> from tapeid.ident import OK_STATUSES, FrequencyDomainFit, estimate_frf, operating_point_of
     >>> ds = load_dataset("datasets/nominal-noise")
     >>> fit = FrequencyDomainFit(["K", "D"], fmin=30.0, fmax=60.0, hold=1 / ds.sample_rate_hz)
     >>> fit = fit.fit(estimate_frf(ds), ds.plant, operating_point_of(ds))

@@ -53,19 +53,14 @@ import casadi as ca
 import numpy as np
 from scipy import special
 
-from tapeid.data.dataset import Dataset
+from tapeid.data import Dataset
 from tapeid.errors import DatasetError, ParameterError, SolverError
-from tapeid.ident.fit_frequency import inverse_fisher
-from tapeid.ident.fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
-from tapeid.ident.fit_time import start_state
-from tapeid.ident.residuals import whiteness
-from tapeid.ident.selection import RESOLUTION, Adequacy, Trial
-from tapeid.model.codegen import compiled
-from tapeid.model.effects import EFFECTS
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import STATE_NAMES
-from tapeid.model.simulate import Simulator
+from tapeid.ident._fit_frequency import inverse_fisher
+from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
+from tapeid.ident._fit_time import start_state
+from tapeid.ident._residuals import whiteness
+from tapeid.ident._selection import RESOLUTION, Adequacy, Trial
+from tapeid.model import EFFECTS, STATE_NAMES, OperatingPoint, PlantParameters, Simulator, compiled, trim
 
 #: Run kinds the time-domain fit reads (``fault`` runs are excluded: their plant is not the plant).
 LOG_KINDS: tuple[str, ...] = ("startup", "steady", "other")

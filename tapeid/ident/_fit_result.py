@@ -20,11 +20,19 @@ import numpy as np
 
 from tapeid.errors import ParameterError
 from tapeid.frozen import readonly
-from tapeid.model.effects import EFFECTS, make_effects
-from tapeid.model.linearize import LinearModel, transfer_matrix
-from tapeid.model.parameters import PARAMETER_SPECS, OperatingPoint, PlantParameters
-from tapeid.model.physics import NOMINAL_PARAMETERS, Effect, TransportModel
-from tapeid.model.plant_model import PlantModel
+from tapeid.model import (
+    EFFECTS,
+    NOMINAL_PARAMETERS,
+    PARAMETER_SPECS,
+    Effect,
+    LinearModel,
+    OperatingPoint,
+    PlantModel,
+    PlantParameters,
+    TransportModel,
+    make_effects,
+    transfer_matrix,
+)
 
 #: The tension-sensor gain: a calibration scale on the measured T (not physics), dimensionless.
 TENSION_GAIN = "T_gain"
@@ -208,7 +216,7 @@ class FitResult:
     hold : float or None
         Zero-order-hold period [s] of the sampled-data model the FRF was fitted with (None:
         continuous); see `frequency_response`. The sampled-data model is the exact one of
-        `tapeid.model.sampled`.
+        `tapeid.model._sampled`.
     velocity_average : bool
         The V rows were modelled as encoder-differenced velocities (the mean over the previous
         sample; see `FrequencyDomainFit`).

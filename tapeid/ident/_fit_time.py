@@ -1,7 +1,7 @@
 """Time-domain output-error fit of the same parameters over logged runs (single shooting).
 
 Each run's measured inputs are replayed through the one model's fixed-step integrator
-(`tapeid.model.simulate.Simulator.sample`, chained by ``mapaccum`` over the record and ``map``
+(`tapeid.model.Simulator.sample`, chained by ``mapaccum`` over the record and ``map``
 over the runs), from an initial state estimated per run (stretch S, omega1, omega2 and the
 effects' states; radii from the run, angles 0). The cost is the output error
 
@@ -30,13 +30,9 @@ import numpy as np
 
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.frozen import readonly
-from tapeid.ident.fit_frequency import OK_STATUSES, inverse_fisher, ipopt_print_level
-from tapeid.ident.fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
-from tapeid.model.codegen import compiled
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import STATE_NAMES, Effect
-from tapeid.model.simulate import Simulator
+from tapeid.ident._fit_frequency import OK_STATUSES, inverse_fisher, ipopt_print_level
+from tapeid.ident._fit_result import TENSION_GAIN, FitResult, resolve_parameters, symbolic_parameters
+from tapeid.model import STATE_NAMES, Effect, OperatingPoint, PlantParameters, Simulator, compiled, trim
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,7 +84,7 @@ class TimeDomainFit:
     Parameters
     ----------
     parameters, effects, effect_params, bounds, start
-        As `tapeid.ident.fit_frequency.FrequencyDomainFit`.
+        As `tapeid.ident.FrequencyDomainFit`.
     noise_std : (float, float), optional
         Output noise standard deviations (sigma_V [m/s], sigma_T [N]); default: estimated from
         the residuals of a first pass.
@@ -99,7 +95,7 @@ class TimeDomainFit:
     Each run starts from the trim at its first sample (its radii, logged speed and tension: a
     start-up starts at rest), and its initial stretch, velocities and effect states are fitted.
     The model's measurement delay (``measurement_delay``: the measured tension only) is refused:
-    the shift of T against V is not part of this fit (`tapeid.ident.fit_logs` models it).
+    the shift of T against V is not part of this fit (`tapeid.ident._fit_logs` models it).
 
     Attributes (after `fit`)
     ------------------------

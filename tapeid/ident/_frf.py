@@ -775,7 +775,7 @@ def analyze_periodic(u: Any, y: Any, d: Any, period: int, fs: float = 500.0, *,
         The excitation block of each run (default: every run its own block). The periods of the
         runs of a block are pooled; the blocks' excitations must make the input matrix
         ``[D_1 .. D_B]`` invertible at each excited line (B >= n_in), e.g. the Hadamard blocks
-        of `tapeid.ident.excitation`.
+        of `tapeid.ident._excitation`.
     period : int
         Samples per period; it must divide every run.
     fs : float

@@ -2,9 +2,9 @@
 
 `identify` estimates the frequency response of the noise-injection runs (Appendix B; the
 instrumented estimator by default) and fits the one CasADi model's exact sampled-data response to
-it with the fitting engine (`tapeid.ident.engine`): K and D always, and the structure — the
+it with the fitting engine (`tapeid.ident._engine`): K and D always, and the structure — the
 input delay, the measurement delay, the sensor and amplifier lags, the torque-constant ratio —
-chosen by the engine's selection (`tapeid.ident.selection`: nested trials from the parent's
+chosen by the engine's selection (`tapeid.ident._selection`: nested trials from the parent's
 optimum, forward selection by a penalised likelihood ratio, backward elimination), or given by
 the caller. The result says whether the fit is adequate (the chi-square gate), carries every
 trial of the selection, and gives each parameter two standard errors: from the Fisher
@@ -14,7 +14,7 @@ A multisine dataset (a ``[multisine]`` table, `tapeid excite`) gives its periodi
 periods averaged, the noise covariance from their scatter (no window, no leakage) and, with
 several realisations, the covariance from the realisations' scatter; the same engine fits it, and
 the jackknife leaves out one realisation at a time. A dataset without injection (start-up, steady
-and other operating runs only) is fitted in the time domain (`tapeid.ident.fit_logs`), which also
+and other operating runs only) is fitted in the time domain (`tapeid.ident._fit_logs`), which also
 says which parameters such runs can and cannot identify.
 The edge writes the result (`tapeid.artefacts.write_identification`: the FRF as NPZ and CSV, the
 fit as JSON and the figures of `Identification.bode_figure` and the FRF's coherence).
@@ -30,13 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from tapeid.data.dataset import Dataset, load_dataset
+from tapeid.data import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident.engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
-from tapeid.ident.fit_frequency import inverse_fisher
-from tapeid.ident.fit_logs import FITTABLE, fit_logs, log_runs
-from tapeid.ident.fit_result import PARAMETER_ALIASES, FitResult, display_name
-from tapeid.ident.frf import (
+from tapeid.ident._engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
+from tapeid.ident._fit_frequency import inverse_fisher
+from tapeid.ident._fit_logs import FITTABLE, fit_logs, log_runs
+from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
+from tapeid.ident._frf import (
     FrequencyResponse,
     analyze_multisine,
     analyze_periodic,
@@ -45,8 +45,8 @@ from tapeid.ident.frf import (
     multisine_arrays,
     run_arrays,
 )
-from tapeid.ident.selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
-from tapeid.model.parameters import OperatingPoint
+from tapeid.ident._selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
+from tapeid.model import OperatingPoint
 
 #: Always fitted: the tape's spring constant and damping.
 REQUIRED_SLOTS: tuple[str, ...] = ("K", "D")
@@ -102,7 +102,7 @@ class Identification:
         The adequacy gate of the final fit (``adequacy.adequate``; the reason when it is not).
     identifiability : tuple of Identifiability
         For a time-domain fit of runs without injection: whether the runs identify each probed
-        parameter, with its Cramer-Rao bound and the reason (`tapeid.ident.fit_logs`); empty for
+        parameter, with its Cramer-Rao bound and the reason (`tapeid.ident._fit_logs`); empty for
         a frequency response.
     structure : tuple of str
         The effects of the final model.
@@ -294,7 +294,7 @@ def periodic_covariance_factor(realisations: int, n_channels: int) -> float | No
 
 
 def multisine_runs(dataset: Dataset) -> tuple:
-    """The runs of a multisine dataset that carry an excitation block (`tapeid.ident.frf.multisine_arrays`)."""
+    """The runs of a multisine dataset that carry an excitation block (`tapeid.ident._frf.multisine_arrays`)."""
     return tuple(r for r in dataset.runs if r.multisine_block is not None)
 
 
@@ -368,7 +368,7 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     K and D alone; the engine is built once per frequency grid (about a second), the fit takes a
     fraction of that:
 
-    >>> from tapeid.ident.identify import identify
+    >>> from tapeid.ident import identify
     >>> res = identify("datasets/nominal-noise", parameters=["K", "D"], jackknife=False)
     >>> round(res.fit.params["K"]), round(res.fit.params["D"], 2), res.structure, res.adequate
     (2011, 2.0, (), True)
@@ -447,7 +447,7 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
 def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
                   progress: Callable[[str], None] | None = None) -> Identification:
     """The time-domain output-error fit of a dataset without injection (start-up, steady and other
-    operating runs; `tapeid.ident.fit_logs`), reported as `identify` reports a frequency response."""
+    operating runs; `tapeid.ident._fit_logs`), reported as `identify` reports a frequency response."""
     runs = log_runs(ds)
     steady = [r for r in runs if r.kind == "steady"]
     op = operating_point_of(ds, steady or runs)

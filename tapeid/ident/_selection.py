@@ -1,6 +1,6 @@
 """Structure selection: which effects the frequency response asks for, and whether the result is adequate.
 
-One engine (`tapeid.ident.engine`) and one procedure for `identify` and the diagnosis:
+One engine (`tapeid.ident._engine`) and one procedure for `identify` and the diagnosis:
 
 1. the start structure is fitted from a few starts (the multimodal slots — K, the delays —
    screened on a grid);
@@ -41,8 +41,8 @@ import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.errors import SolverError
-from tapeid.ident.engine import SLOTS, EngineProblem, ProblemData, Solution, neutral_value
-from tapeid.ident.residuals import whiteness
+from tapeid.ident._engine import SLOTS, EngineProblem, ProblemData, Solution, neutral_value
+from tapeid.ident._residuals import whiteness
 
 #: The effects the structure selection can add, by the slots they fit.
 CANDIDATE_SLOTS: Mapping[str, tuple[str, ...]] = MappingProxyType({

@@ -6,7 +6,7 @@ unmodelled effects and measurement realism, running the paper's experiments into
 run on it. `PAPER_FIG4_EFFECTS` is the calibrated plant of the paper's Fig. 4.
 """
 
-from tapeid.lab.arc_experiments import (
+from tapeid.lab._arc_experiments import (
     Ripple,
     RippleReduction,
     arc_steady,
@@ -17,7 +17,7 @@ from tapeid.lab.arc_experiments import (
     startup_runs,
     steady_runs,
 )
-from tapeid.lab.arc_setting import (
+from tapeid.lab._arc_setting import (
     PhaseSearch,
     PhaseTrial,
     line_growth_rate,
@@ -26,14 +26,10 @@ from tapeid.lab.arc_setting import (
     search_arc_phases,
     searched_arc,
 )
-from tapeid.lab.calibration import (
-    PAPER_ARC_EFFECTS,
-    PAPER_FIG4_EFFECTS,
-    PAPER_FIG4_OPERATING_POINT,
-    calibrated_sensor_gain,
-)
-from tapeid.lab.closedloop import LOG_NAMES, ClosedLoop, ClosedLoopResult
-from tapeid.lab.experiments import (
+from tapeid.lab._calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS, PAPER_FIG4_OPERATING_POINT, calibrated_sensor_gain
+from tapeid.lab._closedloop import LOG_NAMES, ClosedLoop, ClosedLoopResult
+from tapeid.lab._experiments import (
+    DATASET_DIGITS,
     EXPERIMENTS,
     ExperimentResult,
     Lab,
@@ -45,7 +41,8 @@ from tapeid.lab.experiments import (
     stderr_progress,
     steady,
 )
-from tapeid.lab.faults import (
+from tapeid.lab._faults import (
+    EVENT_COLUMNS,
     FAULTS,
     FaultEvent,
     FaultResult,
@@ -56,9 +53,11 @@ from tapeid.lab.faults import (
     monitor_events,
     run_time,
 )
-from tapeid.lab.measurement import OVER_TENSION_N, NoiseLevels, TapeEvent, encoder_counts, tape_events
+from tapeid.lab._measurement import OVER_TENSION_N, NoiseLevels, TapeEvent, encoder_counts, tape_events
 
 __all__ = [
+    "DATASET_DIGITS",
+    "EVENT_COLUMNS",
     "EXPERIMENTS",
     "FAULTS",
     "LOG_NAMES",

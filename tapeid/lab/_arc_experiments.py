@@ -18,14 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tapeid.control.arc import ArcSettings, arc_plant, automatic_arc
-from tapeid.control.runtime import raised_cosine
-from tapeid.data.dataset import Dataset, dataset_in_memory
+from tapeid.control import ArcSettings, arc_plant, automatic_arc, raised_cosine
+from tapeid.data import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
-from tapeid.lab.closedloop import ClosedLoopResult, check_radii_range
-from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
-from tapeid.lab.measurement import NoiseLevels
-from tapeid.model.parameters import OperatingPoint
+from tapeid.lab._closedloop import ClosedLoopResult, check_radii_range
+from tapeid.lab._experiments import TENSION_SENSOR_STD, Lab, plant_note
+from tapeid.lab._measurement import NoiseLevels
+from tapeid.model import OperatingPoint
 
 #: Convergence time [s] of the averaged adaptation that `convergent_gains` aims at (not in the paper).
 ARC_CONVERGENCE_S = 0.2

@@ -17,12 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tapeid.control.arc import PAPER_ARC, ArcSettings, arc_plant
+from tapeid.control import PAPER_ARC, ArcSettings, arc_plant
 from tapeid.errors import ParameterError, SolverError
-from tapeid.lab.arc_experiments import automatic, steady_runs
-from tapeid.lab.closedloop import ClosedLoopResult
-from tapeid.lab.experiments import Lab
-from tapeid.model.parameters import OperatingPoint
+from tapeid.lab._arc_experiments import automatic, steady_runs
+from tapeid.lab._closedloop import ClosedLoopResult
+from tapeid.lab._experiments import Lab
+from tapeid.model import OperatingPoint
 
 #: Length [s] of one trial run of the phase search (the radii drift by under 0.5 mm at 5 m/s).
 SEARCH_TRIAL_S = 2.0

@@ -25,12 +25,8 @@ about 45 deg), gain margin 7 dB, peak sensitivity 5.6 dB, and the start-up meets
 
 from __future__ import annotations
 
-from tapeid.control.design import ControllerDesign
-from tapeid.control.loops import PAPER_TENSION_CROSSOVER_RAD_S, SensorGainChoice, tension_sensor_gain_for_crossover
-from tapeid.model.linearize import decoupling_matrix
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.plant_model import PlantModel
+from tapeid.control import PAPER_TENSION_CROSSOVER_RAD_S, ControllerDesign, SensorGainChoice, tension_sensor_gain_for_crossover
+from tapeid.model import DEFAULT_OPERATING_POINT, OperatingPoint, PlantModel, PlantParameters, TransportModel, decoupling_matrix
 
 #: The effects of the Fig. 4 plant, as ``--effect`` options of ``tapeid lab run``.
 PAPER_FIG4_EFFECTS: tuple[str, ...] = (

@@ -36,17 +36,20 @@ from types import MappingProxyType
 import casadi as ca
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
-from tapeid.control.runtime import SIGNAL_NAMES, ControllerRuntime
+from tapeid.control import SIGNAL_NAMES, ControllerDesign, ControllerRuntime
 from tapeid.errors import ParameterError, SolverError
-from tapeid.lab.measurement import TapeEvent, encoder_counts, tape_events
-from tapeid.model.codegen import compiled
-from tapeid.model.effects import min_substeps
-from tapeid.model.faults import GuideStiction
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.simulate import Simulator, rk4
+from tapeid.lab._measurement import TapeEvent, encoder_counts, tape_events
+from tapeid.model import (
+    GuideStiction,
+    OperatingPoint,
+    PlantParameters,
+    Simulator,
+    TransportModel,
+    compiled,
+    min_substeps,
+    rk4,
+    trim,
+)
 
 #: Per-sample log of the closed loop, in order (SI units; see `ClosedLoopResult`).
 LOG_NAMES = ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "theta1", "theta2", "V", "r1", "r2",

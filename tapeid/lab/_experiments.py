@@ -31,16 +31,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
-from tapeid.control.runtime import raised_cosine
-from tapeid.data.dataset import Dataset, dataset_in_memory
+from tapeid.control import ControllerDesign, raised_cosine
+from tapeid.data import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
-from tapeid.lab.closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
-from tapeid.lab.measurement import NoiseLevels, TapeEvent
-from tapeid.model.effects import reported_parameters
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.plant_model import PlantModel
+from tapeid.lab._closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
+from tapeid.lab._measurement import NoiseLevels, TapeEvent
+from tapeid.model import DEFAULT_OPERATING_POINT, OperatingPoint, PlantModel, PlantParameters, TransportModel, reported_parameters
 
 EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine")
 #: Columns written to the datasets by experiment (the truth columns T_true etc. stay in the
@@ -184,7 +180,7 @@ def _columns(res: ClosedLoopResult, kind: str) -> dict[str, np.ndarray]:
 
 def describe_plant(effects: Sequence[str]) -> str:
     """The plant of a lab in words: the calibrated Fig. 4 plant, the bare model, or the effects given."""
-    from tapeid.lab.calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
+    from tapeid.lab._calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
 
     effects = tuple(effects)
     if effects == tuple(PAPER_FIG4_EFFECTS):

@@ -34,27 +34,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tapeid.control.design import ControllerDesign
-from tapeid.control.faults import (
+from tapeid.control import (
     ACTIONS,
+    ENCODER_COUNTS,
+    ControllerDesign,
     InitReport,
     InitTestSettings,
     MonitorSettings,
     check_name,
     evaluate_init_tests,
     fault_name,
+    raised_cosine,
 )
-from tapeid.control.runtime import ENCODER_COUNTS, raised_cosine
-from tapeid.data.dataset import Dataset, dataset_in_memory
+from tapeid.data import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
-from tapeid.lab.calibration import PAPER_FIG4_EFFECTS
-from tapeid.lab.closedloop import FAULT_ROWS, ClosedLoop, ClosedLoopResult
-from tapeid.lab.experiments import TENSION_SENSOR_STD, Lab, plant_note
-from tapeid.lab.measurement import NoiseLevels
-from tapeid.model.effects import build_effects
-from tapeid.model.faults import GuideStiction
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PlantParameters
-from tapeid.model.physics import TransportModel
+from tapeid.lab._calibration import PAPER_FIG4_EFFECTS
+from tapeid.lab._closedloop import FAULT_ROWS, ClosedLoop, ClosedLoopResult
+from tapeid.lab._experiments import TENSION_SENSOR_STD, Lab, plant_note
+from tapeid.lab._measurement import NoiseLevels
+from tapeid.model import DEFAULT_OPERATING_POINT, GuideStiction, PlantParameters, TransportModel, build_effects
 
 FAULTS = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
 #: Default time of each fault [s]: in mid-run, or present at power-up.

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from tapeid.control.runtime import ENCODER_COUNTS
+from tapeid.control import ENCODER_COUNTS
 from tapeid.errors import ParameterError
 
 #: Section V-B: the peak tension [N] above which the drive is stopped.

@@ -8,8 +8,8 @@ is the paper's operating point, the default of every command, experiment and rep
 from types import MappingProxyType
 
 from tapeid.lazy import first_use
-from tapeid.model.codegen import compiled
-from tapeid.model.effects import (
+from tapeid.model._codegen import compiled
+from tapeid.model._effects import (
     EFFECTS,
     EffectRow,
     LibraryEffect,
@@ -24,8 +24,8 @@ from tapeid.model.effects import (
     parse_effect_option,
     reported_parameters,
 )
-from tapeid.model.faults import GuideStiction
-from tapeid.model.linearize import (
+from tapeid.model._faults import GuideStiction
+from tapeid.model._linearize import (
     LinearModel,
     closed_form_reduced,
     decoupling_matrix,
@@ -34,14 +34,8 @@ from tapeid.model.linearize import (
     transfer_matrix,
     trim,
 )
-from tapeid.model.parameters import (
-    DEFAULT_OPERATING_POINT,
-    PARAMETER_SPECS,
-    OperatingPoint,
-    ParameterSpec,
-    PlantParameters,
-)
-from tapeid.model.physics import (
+from tapeid.model._parameters import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, ParameterSpec, PlantParameters
+from tapeid.model._physics import (
     INPUT_NAMES,
     NOMINAL_PARAMETERS,
     OUTPUT_NAMES,
@@ -51,18 +45,18 @@ from tapeid.model.physics import (
     EffectParameter,
     TransportModel,
 )
-from tapeid.model.simulate import SimulationResult, Simulator, rk4, simulate_reference
+from tapeid.model._simulate import SimulationResult, Simulator, rk4, simulate_reference
 
 #: The names of the modules that need scipy (linalg, optimize), loaded on their first use so that
 #: the light uses of the model (its parameters, effects and the CasADi functions) do not pay for it.
 _ON_FIRST_USE = MappingProxyType({
-    "PlantModel": "plant_model", "output_reaching_states": "plant_model",
-    "balancing": "sampled", "delay_line_state_space": "sampled", "hold_factor": "sampled", "reference_response": "sampled",
-    "response_on_grid": "sampled", "response_parts": "sampled", "response_polynomials": "sampled",
-    "sampled_frequency_response": "sampled", "sampled_response": "sampled", "squarings_for": "sampled",
-    "zoh_sample": "sampled",
-    "ChannelAtMode": "summary", "ModelSummary": "summary", "describe": "summary", "tension_pole": "summary",
-    "simulated_frequency_response": "sweep",
+    "PlantModel": "_plant_model", "output_reaching_states": "_plant_model",
+    "balancing": "_sampled", "delay_line_state_space": "_sampled", "hold_factor": "_sampled", "reference_response": "_sampled",
+    "response_on_grid": "_sampled", "response_parts": "_sampled", "response_polynomials": "_sampled",
+    "sampled_frequency_response": "_sampled", "sampled_response": "_sampled", "squarings_for": "_sampled",
+    "zoh_sample": "_sampled",
+    "ChannelAtMode": "_summary", "ModelSummary": "_summary", "describe": "_summary", "tension_pole": "_summary",
+    "simulated_frequency_response": "_sweep",
 })
 
 __getattr__ = first_use(__name__, _ON_FIRST_USE)

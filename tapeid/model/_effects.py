@@ -1,6 +1,6 @@
 """The library of unmodelled effects of ``shared/spec/diagnosis.md``, as `Effect` subclasses.
 
-Each effect extends the one `TransportModel` (``tapeid.model.physics``) through its hooks; none
+Each effect extends the one `TransportModel` (``tapeid.model._physics``) through its hooks; none
 copies the physics. The names and reported parameters are a contract with the diagnosis report:
 
 =====================  ===========================================  ========================
@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.model.physics import BuildContext, Effect, EffectParameter, TransportModel
+from tapeid.model._physics import BuildContext, Effect, EffectParameter, TransportModel
 
 #: Operating point at which ``air_entrainment.K_eff`` is defined: the paper's 5 m/s, 0.28 N (Table I).
 AIR_REFERENCE_SPEED = 5.0

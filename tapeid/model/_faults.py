@@ -1,7 +1,7 @@
 """Faults of the transport that need the physics (section V), as extensions of the one model.
 
 Only stiction at the guides needs a new law; the other faults of the lab are switched parameters
-or measurement-side changes (`tapeid.lab.closedloop.FAULT_ROWS`).
+or measurement-side changes (`tapeid.lab._closedloop.FAULT_ROWS`).
 
 `GuideStiction`: the tape drags on a guide between the reels, with the dry-friction force
 ``F = engaged F_s tanh(V/v_s)`` opposing its motion (V of eq. (10)). The guide and the tension
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from tapeid.model.physics import BuildContext, Effect, EffectParameter
+from tapeid.model._physics import BuildContext, Effect, EffectParameter
 
 
 class GuideStiction(Effect):

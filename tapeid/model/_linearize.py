@@ -15,8 +15,8 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError, SolverError
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import NOMINAL_PARAMETERS, STATE_NAMES, TransportModel
+from tapeid.model._parameters import OperatingPoint, PlantParameters
+from tapeid.model._physics import NOMINAL_PARAMETERS, STATE_NAMES, TransportModel
 
 
 @dataclass(frozen=True)

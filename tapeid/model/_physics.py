@@ -10,7 +10,7 @@ commands ``u1``, ``u2`` [V]. Outputs: tape speed ``V`` [m/s] (eq. 10) and measur
 compression and goes slack).
 
 The paper writes the state with T instead of S; we integrate S because T is not a state on the
-slack branch of eq. (9), and recover the paper's coordinates exactly in `tapeid.model.linearize`.
+slack branch of eq. (9), and recover the paper's coordinates exactly in `tapeid.model._linearize`.
 
 Unmodelled effects (``shared/spec/diagnosis.md``) are `Effect` objects handed to the
 constructor: each may add states and parameters, rewrite one stage of the physics (the motor
@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.model.parameters import PlantParameters
+from tapeid.model._parameters import PlantParameters
 
 STATE_NAMES: tuple[str, ...] = ("S", "r1", "r2", "omega1", "omega2", "theta1", "theta2")
 INPUT_NAMES: tuple[str, ...] = ("u1", "u2")

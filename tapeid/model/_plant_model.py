@@ -5,7 +5,7 @@ Table II parameters, the tension-sensor gain and the measurement convention of t
 compared with (the sample period of the held inputs and whether the speeds are
 encoder-differenced). Everything downstream asks it for the one `TransportModel`, its
 linearisation at an operating point, or its frequency response — continuous, or sampled exactly
-as the data are (`tapeid.model.sampled`).
+as the data are (`tapeid.model._sampled`).
 """
 
 from __future__ import annotations
@@ -18,11 +18,11 @@ from types import MappingProxyType
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.model.effects import build_effects, make_effects
-from tapeid.model.linearize import LinearModel, linearise
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.sampled import sampled_response
+from tapeid.model._effects import build_effects, make_effects
+from tapeid.model._linearize import LinearModel, linearise
+from tapeid.model._parameters import OperatingPoint, PlantParameters
+from tapeid.model._physics import TransportModel
+from tapeid.model._sampled import sampled_response
 
 
 def output_reaching_states(A: np.ndarray, C: np.ndarray) -> list[int]:
@@ -76,8 +76,7 @@ class PlantModel:
     --------
     Table II with a 2 ms transport delay, sampled at 500 Hz as the data see it:
 
-    >>> from tapeid.model import OperatingPoint, PlantParameters
-    >>> from tapeid.model.plant_model import PlantModel
+    >>> from tapeid.model import OperatingPoint, PlantModel, PlantParameters
     >>> pm = PlantModel(PlantParameters(), ("transport_delay",), {"transport_delay.tau": 0.002},
     ...                 operating_point=OperatingPoint(0.013, 0.019, 5.0, 0.28), hold=0.002)
     >>> G = pm.response([10.0, 46.0])  # (nf, [V, T], [u1, u2])
@@ -108,7 +107,7 @@ class PlantModel:
     @classmethod
     def from_options(cls, options, operating_point: OperatingPoint | None = None, hold: float | None = None,
                      plant: PlantParameters | None = None, velocity_average: bool = True) -> PlantModel:
-        """The plant of effect options ``NAME[:param=value,...]`` (`tapeid.model.effects.build_effects`,
+        """The plant of effect options ``NAME[:param=value,...]`` (`tapeid.model.build_effects`,
         as the lab and the CLI take them) on ``plant`` (default Table II), the sensor reading the tension."""
         objs, values = build_effects([options] if isinstance(options, str) else options)
         return cls(plant or PlantParameters(), tuple(e.name for e in objs), values, 1.0, operating_point, hold,

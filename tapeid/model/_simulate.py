@@ -28,8 +28,8 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError, SolverError
-from tapeid.model.codegen import compiled
-from tapeid.model.physics import TransportModel
+from tapeid.model._codegen import compiled
+from tapeid.model._physics import TransportModel
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,9 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from tapeid.errors import ParameterError
-from tapeid.model.linearize import LinearModel, linearise, reduce_to_paper_state
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
+from tapeid.model._linearize import LinearModel, linearise, reduce_to_paper_state
+from tapeid.model._parameters import OperatingPoint, PlantParameters
+from tapeid.model._physics import TransportModel
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,11 @@ import math
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.model.linearize import trim
-from tapeid.model.parameters import OperatingPoint, PlantParameters
-from tapeid.model.physics import TransportModel
-from tapeid.model.sampled import hold_factor
-from tapeid.model.simulate import Simulator
+from tapeid.model._linearize import trim
+from tapeid.model._parameters import OperatingPoint, PlantParameters
+from tapeid.model._physics import TransportModel
+from tapeid.model._sampled import hold_factor
+from tapeid.model._simulate import Simulator
 
 
 def simulated_frequency_response(

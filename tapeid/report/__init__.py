@@ -8,7 +8,7 @@ rendered from report.json, the progress display (terminal bars or log lines) and
 (discovery, content hash, skip/force/resume, process pool or Dask cluster, failure capture).
 """
 
-from tapeid.report.batch import (
+from tapeid.report._batch import (
     STATE_FILE,
     BatchResult,
     check_band,
@@ -18,9 +18,9 @@ from tapeid.report.batch import (
     ignored_files,
     run_batch,
 )
-from tapeid.report.html import render_index, render_report
-from tapeid.report.pdf import render_pdf
-from tapeid.report.pipeline import (
+from tapeid.report._html import render_index, render_report
+from tapeid.report._pdf import render_pdf
+from tapeid.report._pipeline import (
     DEFAULT_STAGES,
     Context,
     PipelineResult,
@@ -32,9 +32,9 @@ from tapeid.report.pipeline import (
     run_pipeline,
     validate_stage,
 )
-from tapeid.report.progress import Progress
-from tapeid.report.summary import build_summary, summary_text
-from tapeid.report.writer import with_summary, write_report
+from tapeid.report._progress import Progress
+from tapeid.report._summary import build_summary, summary_text
+from tapeid.report._writer import with_summary, write_report
 
 __all__ = [
     "DEFAULT_STAGES",

@@ -35,15 +35,15 @@ from typing import Any
 from tapeid import __version__, atomic, outputs
 from tapeid.errors import ParameterError
 from tapeid.ident import resolve_parameters
-from tapeid.model.parameters import PlantParameters
-from tapeid.report import index
-from tapeid.report.pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
-from tapeid.report.progress import NullProgress, Progress
-from tapeid.report.writer import write_report
+from tapeid.model import PlantParameters
+from tapeid.report import _index
+from tapeid.report._pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
+from tapeid.report._progress import NullProgress, Progress
+from tapeid.report._writer import write_report
 
 STATE_FILE = ".tapeid-state.json"
 _CHUNK = 1 << 20
-#: The files of one report folder (`tapeid.report.writer.write_report`; ``figures/`` besides).
+#: The files of one report folder (`tapeid.report.write_report`; ``figures/`` besides).
 REPORT_FILES = ("report.json", "report.html", "report.pdf", "frf.csv", "frf.npz", "model.mat", "fit.json", STATE_FILE)
 INDEX_FILES = ("index.json", "index.html")
 
@@ -235,9 +235,9 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
             atomic.write_json(report_dir / STATE_FILE, {"hash": digest, "status": doc["status"],
                                                         "tapeid_version": __version__})
             outputs.record(report_dir, [*doc.get("files", {}), STATE_FILE])  # tapeid's own files, hashed
-        entry = index.entry(doc, item.name)
+        entry = _index.entry(doc, item.name)
     except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
-        entry = index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
+        entry = _index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
     return {"name": item.name, "entry": entry, "skipped": skipped,
             "seconds": time.perf_counter() - t0, "peak_rss_mb": _peak_rss_mb(), "pid": os.getpid()}
 
@@ -275,7 +275,7 @@ class _Batch:
         self.write_index(final=False)
 
     def fail(self, item: WorkItem, message: str) -> None:
-        self.record({"name": item.name, "entry": index.failure_entry(item.name, item.path, message),
+        self.record({"name": item.name, "entry": _index.failure_entry(item.name, item.path, message),
                      "skipped": False, "seconds": 0.0, "peak_rss_mb": 0.0, "pid": None})
 
     def write_index(self, final: bool) -> dict:
@@ -286,7 +286,7 @@ class _Batch:
             elif not final:
                 entries.append({"dataset": it.name, "folder": it.path, "status": "pending", "error": None,
                                 "report": None, "warnings": {"value": 0, "unit": "1"}})
-        return index.write(self.out_dir, entries)
+        return _index.write(self.out_dir, entries)
 
 
 def _drain(events: Any, progress: Progress) -> None:

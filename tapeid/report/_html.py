@@ -3,7 +3,7 @@
 Every number on a page is rendered by `Page.num` from a path into the document
 (``stages.identify.fit.params.K.value``), as ``<span class="num" data-path=... data-unit=...>``,
 so the page shows exactly what report.json holds, with the unit stored next to it. The page opens
-with the ``summary`` section (`tapeid.report.summary`), rendered from the same strings as the PDF,
+with the ``summary`` section (`tapeid.report._summary`), rendered from the same strings as the PDF,
 the index and the text output. Figures are
 embedded as base64 PNG (``data:`` URIs); the page loads no external resource and prints cleanly.
 """
@@ -39,7 +39,7 @@ td.err{font-size:.92em;min-width:16em;overflow-wrap:anywhere}
 table,figure{page-break-inside:avoid}}
 """
 
-from tapeid.report.summary import fmt, plural, where_rows  # noqa: E402 - one formatting for every file
+from tapeid.report._summary import fmt, plural, where_rows  # noqa: E402 - one formatting for every file
 
 
 def resolve(doc: Any, path: str) -> Any:

@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from tapeid import __version__, atomic, outputs
-from tapeid.report.html import render_index
-from tapeid.report.summary import build_summary, clean_message
+from tapeid.report._html import render_index
+from tapeid.report._summary import build_summary, clean_message
 
 SCHEMA = "tapeid-index/1"
 

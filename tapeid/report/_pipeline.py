@@ -31,20 +31,14 @@ from typing import Any
 import numpy as np
 
 from tapeid import __version__, plotting
-from tapeid.control.design import design_to_dict
-from tapeid.data.dataset import load_dataset
-from tapeid.data.matlab import has_mat_table, load_mat_dataset
-from tapeid.diagnose import diagnose
-from tapeid.diagnose.plots import plot_channels, plot_residual_spectrum, plot_shrink
+from tapeid.control import design_to_dict
+from tapeid.data import has_mat_table, load_dataset, load_mat_dataset
+from tapeid.diagnose import diagnose, plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
-from tapeid.ident import identify
-from tapeid.ident.fit_result import resolve_parameters
-from tapeid.ident.frf import CHI2_2_95
-from tapeid.ident.identify import DEFAULT_BAND_HZ
-from tapeid.model.parameters import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
-from tapeid.report.summary import clean_message
-from tapeid.tune.spec import load_spec
-from tapeid.tune.tuner import plant_set_for, tune
+from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, identify, resolve_parameters
+from tapeid.model import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
+from tapeid.report._summary import clean_message
+from tapeid.tune import load_spec, plant_set_for, tune
 
 SCHEMA = "tapeid-report/1"
 ESTIMATORS = ("auto", "instrumented", "direct")
@@ -71,7 +65,7 @@ def _finite_or_none(x: Any) -> float | None:
 
 
 def failed_trial_message(t: Mapping[str, Any]) -> str:
-    """The warning of a trial fit that failed (`tapeid.ident.selection.Trial.to_json`)."""
+    """The warning of a trial fit that failed (`tapeid.ident.Trial.to_json`)."""
     what = {"add": f"adding {t.get('effect')}", "drop": f"dropping {t.get('effect')}",
             "start": "the starting model"}.get(str(t.get("action")), str(t.get("effect")))
     structure = " + ".join(t.get("structure") or []) or "nominal"
@@ -308,7 +302,7 @@ def _signals_figure(runs, thickness: float):
 
 
 def identify_stage(ctx: Context) -> StageOutput:
-    """The identification job of ``tapeid identify`` (`tapeid.ident.identify`): FRF with
+    """The identification job of ``tapeid identify`` (`tapeid.ident._identify`): FRF with
     95% bands, the fit (``settings.fit``; ``auto`` selects the lags by likelihood ratio) with
     standard errors and the Cramer-Rao bound; plus residual checks of the fitted model on the FRF."""
     s = ctx.settings

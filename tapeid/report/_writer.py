@@ -9,15 +9,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from tapeid import artefacts, atomic
-from tapeid.report import export
-from tapeid.report.html import render_report
-from tapeid.report.pdf import render_pdf
-from tapeid.report.pipeline import PipelineResult, Settings, error_message
-from tapeid.report.summary import build_summary
+from tapeid.report import _export
+from tapeid.report._html import render_report
+from tapeid.report._pdf import render_pdf
+from tapeid.report._pipeline import PipelineResult, Settings, error_message
+from tapeid.report._summary import build_summary
 
 
 def with_summary(doc: dict, report_dir: Path | None) -> dict:
-    """``doc`` with its ``summary`` (`tapeid.report.summary.build_summary`) placed right after the status."""
+    """``doc`` with its ``summary`` (`tapeid.report.build_summary`) placed right after the status."""
     summary = build_summary(doc, report_dir)
     out: dict = {}
     for k, v in doc.items():
@@ -54,7 +54,7 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
                     ("frf.npz", "FRF with covariance and coherence (numpy)", lambda: artefacts.frf_npz_bytes(frf))]
     if fit is not None:
         exports.append(("model.mat", "fitted linear model A, B, C, D and delay for MATLAB",
-                        lambda: export.model_mat_bytes(fit)))
+                        lambda: _export.model_mat_bytes(fit)))
     for name, what, make in exports:
         try:
             atomic.write_bytes(report_dir / name, make())

@@ -8,21 +8,12 @@ other closed, eq. (21)), `verify` (margins independent of the optimisers), the N
 the convex start (cvxpy/Clarabel) and the tuner.
 """
 
-from tapeid.tune.convex import ConvexResult, GainFloorConflict, convex_tune
-from tapeid.tune.nlp import NLPSolution, TuningNLP, margin_disc
-from tapeid.tune.plant import PlantSet, RadiusPlant, build_plant_set, load_fit, radii_for
-from tapeid.tune.spec import (
-    OBJECTIVES,
-    POSITIONS,
-    LoopGoals,
-    PlantCase,
-    RadiusCase,
-    TuneSpec,
-    load_spec,
-    spec_from_dict,
-)
-from tapeid.tune.structure import TunableParameter, apply, current_value
-from tapeid.tune.tuner import (
+from tapeid.tune._convex import ConvexResult, GainFloorConflict, convex_tune
+from tapeid.tune._nlp import NLPSolution, TuningNLP, margin_disc
+from tapeid.tune._plant import PlantSet, RadiusPlant, build_plant_set, load_fit, radii_for
+from tapeid.tune._spec import OBJECTIVES, POSITIONS, LoopGoals, PlantCase, RadiusCase, TuneSpec, load_spec, spec_from_dict
+from tapeid.tune._structure import TunableParameter, apply, current_value
+from tapeid.tune._tuner import (
     InfeasibleSpecError,
     TuneResult,
     consistent_start,
@@ -32,7 +23,7 @@ from tapeid.tune.tuner import (
     tune,
     velocity_in_range,
 )
-from tapeid.tune.verify import (
+from tapeid.tune._verify import (
     RadiusMargins,
     Verification,
     loop_functions,

@@ -7,7 +7,7 @@ With every pole and zero of the structure fixed, the tension compensator is line
 loop with the other closed at its current value (the paper's sequential loop closing, eq. (21)),
 ``L = theta^T psi(w)`` is affine in that loop's parameters theta.
 
-The non-convex margin constraints "L outside a disc" (`tapeid.tune.nlp.margin_disc` and the Ms
+The non-convex margin constraints "L outside a disc" (`tapeid.tune.margin_disc` and the Ms
 circle) are replaced by the tangent half-planes at the previous loop, ``Re{conj(n_k)(L_k - c)}
 >= r`` with ``n_k`` the unit vector from the disc centre c to ``L_prev,k``: linear in theta and
 conservative (``Re{conj(n) z} <= |z|``), so every iterate is feasible for the true discs on the
@@ -35,15 +35,14 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from tapeid.control.design import LOOPS, ControllerDesign
-from tapeid.control.discretize import discretize
+from tapeid.control import LOOPS, ControllerDesign, discretize
 from tapeid.errors import ParameterError, SolverError
-from tapeid.tune.loopresp import loops_numeric
-from tapeid.tune.nlp import margin_disc
-from tapeid.tune.plant import PlantSet
-from tapeid.tune.spec import TuneSpec
-from tapeid.tune.structure import TunableParameter, current_value
-from tapeid.tune.verify import loop_functions
+from tapeid.tune._loopresp import loops_numeric
+from tapeid.tune._nlp import margin_disc
+from tapeid.tune._plant import PlantSet
+from tapeid.tune._spec import TuneSpec
+from tapeid.tune._structure import TunableParameter, current_value
+from tapeid.tune._verify import loop_functions
 
 TRUST = 1.5  # each iterate stays within this factor of the previous value
 

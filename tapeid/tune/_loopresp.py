@@ -12,9 +12,9 @@ numpy complex arrays and `Cx`, the (re, im) pairs the CasADi problems are built 
 no complex type).
 
 `SymbolicLoop` writes a compensator's response with some of its numbers symbolic: each section
-is evaluated exactly as its prewarped bilinear transform responds (`tapeid.control.discretize`:
+is evaluated exactly as its prewarped bilinear transform responds (`tapeid.control._discretize`:
 ``H_d(e^{jwT}) = H_c(j c tan(wT/2))``, ``c = w0/tan(w0 T/2)``), with the prewarp frequency w0
-following the tuned numbers by the rule of `tapeid.control.design.Section`.
+following the tuned numbers by the rule of `tapeid.control.Section`.
 """
 
 from __future__ import annotations
@@ -25,9 +25,8 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from tapeid.control.design import LoopDesign
-from tapeid.control.loops import broken_loops
-from tapeid.tune.structure import TunableParameter
+from tapeid.control import LoopDesign, broken_loops
+from tapeid.tune._structure import TunableParameter
 
 
 class Cx:
@@ -92,7 +91,7 @@ def _cx(o) -> Cx:
 
 def decoupled_loops(D, c_vel, c_ten, gs: float):
     """(L_ten, L_vel) of eq. (21)'s loops on the decoupled plant ``D``, one broken with the other
-    closed (`tapeid.control.loops.broken_loops`, the sensor gain ``gs`` on the tension compensator).
+    closed (`tapeid.control.broken_loops`, the sensor gain ``gs`` on the tension compensator).
 
     ``D`` is a sequence-like with ``D[i][j]`` = d_{i+1, j+1} (arrays over frequency, or `Cx`).
     """
@@ -153,7 +152,7 @@ class SymbolicLoop:
 
     @staticmethod
     def _prewarp(s, groups):
-        """The section's prewarp frequency [rad/s] (rule of `tapeid.control.design.Section`)."""
+        """The section's prewarp frequency [rad/s] (rule of `tapeid.control.Section`)."""
         if s.prewarp_given:
             return s.prewarp_rad_s
         for kind in ("zeros", "poles"):

@@ -1,12 +1,12 @@
 """The tuning NLP: CasADi symbols for the structure parameters, IPOPT, exact derivatives.
 
-Decision variables: the logarithms of the tuned numbers (`tapeid.tune.structure`) and
+Decision variables: the logarithms of the tuned numbers (`tapeid.tune._structure`) and
 ``y = log(w_c)``, the tension crossover [rad/s] guaranteed at every radius of the objective
 members of the plant set (the nominal case, and cases marked ``objective``). Objective: maximise y.
 
-The plant responses are numbers (the ZOH sample with the fitted delay, `tapeid.tune.plant`); the
+The plant responses are numbers (the ZOH sample with the fitted delay, `tapeid.tune._plant`); the
 compensators are symbolic and respond exactly as their prewarped biquads (`SymbolicLoop`). For
-every plant of the set and each loop broken with the other closed (`tapeid.tune.loopresp`), at
+every plant of the set and each loop broken with the other closed (`tapeid.tune._loopresp`), at
 every point of a dense log grid up to Nyquist:
 
 - margin disc: L outside ``|L - sigma| < rho``, the disc through ``-1/GM`` and the phase-margin
@@ -54,12 +54,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from tapeid.control.design import LOOPS
+from tapeid.control import LOOPS
 from tapeid.errors import SolverError
-from tapeid.tune.loopresp import Cx, SymbolicLoop, decoupled_loops, plant_at_symbolic
-from tapeid.tune.plant import PlantSet
-from tapeid.tune.spec import LoopGoals, TuneSpec
-from tapeid.tune.verify import loop_functions
+from tapeid.tune._loopresp import Cx, SymbolicLoop, decoupled_loops, plant_at_symbolic
+from tapeid.tune._plant import PlantSet
+from tapeid.tune._spec import LoopGoals, TuneSpec
+from tapeid.tune._verify import loop_functions
 
 #: Spacing of the crossover grid in log frequency (2 %).
 CROSSOVER_STEP = 0.02

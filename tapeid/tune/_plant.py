@@ -15,7 +15,7 @@ so the plant the compensator sees is the exact ZOH sample of ``G(s) exp(-s tau)`
     Phi = exp(A T), Gamma1 = int_0^{T-e} exp(A s) ds B, Gamma0 = exp(A (T-e)) int_0^e exp(A s) ds B,
 
 whose frequency response at z = exp(j w T) includes the hold and the fractional delay exactly. The
-sampling and the delay line are `tapeid.model.sampled.zoh_sample` and `delay_line_state_space`
+sampling and the delay line are `tapeid.model.zoh_sample` and `delay_line_state_space`
 (whose Gamma0, Gamma1 are this module's Gamma1, Gamma0), shared with the control module.
 """
 
@@ -27,12 +27,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tapeid.control.loops import frozen_state_space
+from tapeid.control import frozen_state_space
 from tapeid.errors import ParameterError
 from tapeid.files import read_json_object
-from tapeid.ident.fit_result import FitResult
-from tapeid.model.linearize import LinearModel, decoupling_matrix
-from tapeid.model.sampled import delay_line_state_space, sampled_frequency_response, zoh_sample
+from tapeid.ident import FitResult
+from tapeid.model import LinearModel, decoupling_matrix, delay_line_state_space, sampled_frequency_response, zoh_sample
 
 
 @dataclass(frozen=True)
@@ -61,7 +60,7 @@ class RadiusPlant:
     continuous : LinearModel
         The linearisation it was sampled from (frozen radii not removed).
     case : str
-        Operating case (`tapeid.tune.spec.PlantCase`; "" the nominal: the fit, the design's gains).
+        Operating case (`tapeid.tune.PlantCase`; "" the nominal: the fit, the design's gains).
     velocity_gain, tension_gain : float
         Factors on the loop gains in this case (the design's schedule).
     goals : mapping loop -> LoopGoals, or None
@@ -101,7 +100,7 @@ class RadiusPlant:
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Discrete (A, B, C, D) from [v_i, t_i] to [V, T_measured], delay line as states
-        (`tapeid.model.sampled.delay_line_state_space`)."""
+        (`tapeid.model.delay_line_state_space`)."""
         return delay_line_state_space(self.Phi, self.Gamma1, self.Gamma0, self.C, np.zeros((2, 2)), self.n_delay)
 
 
@@ -137,7 +136,7 @@ class PlantSet:
 
 def sample_plant(lin: LinearModel, De: np.ndarray, T: float, label: str) -> RadiusPlant:
     """The ZOH sample (with the fitted fractional delay) of ``lin`` at period ``T`` [s], De at its
-    input (`tapeid.model.sampled.zoh_sample`: sampling is linear in B, so Gamma(B De) = Gamma(B) De)."""
+    input (`tapeid.model.zoh_sample`: sampling is linear in B, so Gamma(B De) = Gamma(B) De)."""
     A, B, C, D = frozen_state_space(lin)
     if np.any(D):
         raise ParameterError("the fitted model has a direct feedthrough D != 0; the tuner expects a strictly proper plant")
@@ -206,7 +205,7 @@ def build_plant_set(fit: FitResult, cases, T: float, source: str = "<fit>",
         Controller sample period [s].
     speed, tension : float, optional
         Operating speed [m/s] and tension [N]; default the fit's.
-    operating_cases : sequence of `tapeid.tune.spec.PlantCase`
+    operating_cases : sequence of `tapeid.tune.PlantCase`
         Further cases, each at every radius, after the nominal ones.
     """
     model = fit.transport_model()

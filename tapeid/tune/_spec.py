@@ -1,7 +1,7 @@
 """Tuning specs (``tapeid-tune/1``, e.g. ``design/tune.toml``): structure, bounds, plant set, goals.
 
 A spec names a start design (``start``, a ``tapeid-design/1`` file, relative to the spec), the
-tunable parameters of its loops with bounds (`tapeid.tune.structure`), the radius cases of the
+tunable parameters of its loops with bounds (`tapeid.tune._structure`), the radius cases of the
 plant set, the hard goals of each loop (phase margin [deg], gain margin [dB], peak sensitivity
 [dB], every loop broken in turn with the other closed, as the paper's sequential loop closing)
 and the objective. Every key is checked: unknown keys, lower > upper, a start outside its
@@ -18,11 +18,11 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from tapeid.control.design import LOOPS, ControllerDesign, load_design
+from tapeid.control import LOOPS, ControllerDesign, load_design
 from tapeid.errors import ParameterError
 from tapeid.files import read_toml
 from tapeid.tables import TableReader
-from tapeid.tune.structure import TunableParameter, resolve
+from tapeid.tune._structure import TunableParameter, resolve
 
 FORMAT = "tapeid-tune/1"
 OBJECTIVES = ("tension_crossover",)
@@ -90,7 +90,7 @@ class TuneSpec:
     w_min, w_max_fraction : float
         Frequency grid from ``w_min`` [rad/s] to ``w_max_fraction`` of Nyquist, ``points`` log-spaced.
     starts, seed, max_iter : int
-        NLP starts (in the order of `tapeid.tune.tuner.tune`: the convex layer's start, the detuned
+        NLP starts (in the order of `tapeid.tune.tune`: the convex layer's start, the detuned
         start design, the start design, then random points in the bounds), RNG seed, IPOPT iterations.
     convex_start : bool
         Add the convex layer's result as a start.

@@ -11,7 +11,7 @@ A parameter is addressed in a spec by its loop and a path in that loop's section
 
 All tuned values are positive; the tuners work on their logarithms. `apply` writes values back
 into a new `ControllerDesign` (validated and with its prewarp frequencies recomputed by
-`tapeid.control.design`).
+`tapeid.control._design`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
-from tapeid.control.design import LOOPS, ControllerDesign, Factor, LoopDesign, design_from_dict, design_to_dict
+from tapeid.control import LOOPS, ControllerDesign, Factor, LoopDesign, design_from_dict, design_to_dict
 from tapeid.errors import ParameterError
 
 _PATH = re.compile(r"^(?P<section>[^.\[\]]+)\.(?P<kind>zeros|poles)\[(?P<index>\d+)\]\.(?P<quantity>\w+)$")

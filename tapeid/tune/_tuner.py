@@ -1,8 +1,8 @@
 """A whole tuning run: spec + fitted plant -> tuned design, verified independently.
 
 `tune` builds the plant set of the spec from the fit, measures the start design
-(`tapeid.tune.verify`), solves the NLP (`tapeid.tune.nlp`) from ``spec.starts`` starting points
-(in this order: the convex layer's result (`tapeid.tune.convex`, a start certified on the grid,
+(`tapeid.tune._verify`), solves the NLP (`tapeid.tune._nlp`) from ``spec.starts`` starting points
+(in this order: the convex layer's result (`tapeid.tune._convex`, a start certified on the grid,
 from the best detuned start design; without the spec's low-frequency gain floor when that cannot
 hold with the poles fixed) when ``spec.convex_start``; the start design detuned until its sampled
 loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in
@@ -21,16 +21,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tapeid.control.design import LOOPS, ControllerDesign
-from tapeid.control.discretize import discretize
+from tapeid.control import LOOPS, ControllerDesign, discretize
 from tapeid.errors import ParameterError, SolverError
-from tapeid.ident.fit_result import FitResult
-from tapeid.tune.convex import ConvexResult, GainFloorConflict, convex_tune
-from tapeid.tune.nlp import NLPSolution, TuningNLP
-from tapeid.tune.plant import PlantSet, build_plant_set, radii_for
-from tapeid.tune.spec import TuneSpec
-from tapeid.tune.structure import apply
-from tapeid.tune.verify import Verification, max_pole_radius, verify
+from tapeid.ident import FitResult
+from tapeid.tune._convex import ConvexResult, GainFloorConflict, convex_tune
+from tapeid.tune._nlp import NLPSolution, TuningNLP
+from tapeid.tune._plant import PlantSet, build_plant_set, radii_for
+from tapeid.tune._spec import TuneSpec
+from tapeid.tune._structure import apply
+from tapeid.tune._verify import Verification, max_pole_radius, verify
 
 
 class InfeasibleSpecError(SolverError):
@@ -168,7 +167,7 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
     Parameters
     ----------
     spec : TuneSpec
-        The tuning spec (`tapeid.tune.spec.load_spec`): start design, tuned parameters and their
+        The tuning spec (`tapeid.tune.load_spec`): start design, tuned parameters and their
         bounds, goals per loop, radii and operating cases.
     plants : PlantSet
         The fitted plant at the spec's radii and cases (`plant_set_for`).
@@ -196,9 +195,7 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
     The spec of ``design/tune.toml`` on the stored fit of paper-fig4, three radii times three
     cases (nominal, steady gains, start-up without the air film):
 
-    >>> from tapeid.tune.plant import load_fit
-    >>> from tapeid.tune.spec import load_spec
-    >>> from tapeid.tune.tuner import plant_set_for, tune
+    >>> from tapeid.tune import load_fit, load_spec, plant_set_for, tune
     >>> spec = load_spec("design/tune.toml")
     >>> plants = plant_set_for(spec, load_fit("tests/data/fit-paper-fig4.json"))
     >>> spec.start.name, len(plants.plants)

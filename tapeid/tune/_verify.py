@@ -1,21 +1,21 @@
 """Margins of a design on a plant set, independent of the optimisers.
 
-The design is discretised by `tapeid.control.discretize` (prewarped biquads at its sample rate);
-the plant is the exact ZOH sample of the fitted model with its delay (`tapeid.tune.plant`). For
-each radius and loop (broken with the other closed, `tapeid.tune.loopresp`):
+The design is discretised by `tapeid.control._discretize` (prewarped biquads at its sample rate);
+the plant is the exact ZOH sample of the fitted model with its delay (`tapeid.tune._plant`). For
+each radius and loop (broken with the other closed, `tapeid.tune._loopresp`):
 
 - crossover [rad/s]: the lowest frequency where |L| falls through 1; PM [deg]: the least phase
   margin over every crossing of |L| = 1; GM [dB]: ``-20 log10 |L|`` at the crossing of the
   negative real axis (a sampled loop's Nyquist end point included) closest to 0 dB, negative
   when the gain must fall to reach instability there (the convention of
-  `tapeid.control.loops` and python-control). Crossings are located on a fine log grid (20,000
+  `tapeid.control._loops` and python-control). Crossings are located on a fine log grid (20,000
   points up to Nyquist) and interpolated between grid points;
 - Ms [dB]: max |1/(1 + L)| (L piecewise linear between grid points); disk margin
   alpha = 1/max|S - 1/2| (balanced, Seiler et al. 2020);
 - the closed-loop poles of the whole sampled MIMO loop (both compensators, plant, delay line):
   stable when every |z| < 1.
 
-The margins and the closed loop are those of `tapeid.control.loops` (`margins_from_response`,
+The margins and the closed loop are those of `tapeid.control._loops` (`margins_from_response`,
 `sampled_closed_loop`), applied to the tuner's plant set.
 
 `reference_margins` recomputes the same numbers with python-control (`stability_margins`,
@@ -31,11 +31,9 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.control.design import LOOPS, ControllerDesign
-from tapeid.control.discretize import discretize
-from tapeid.control.loops import margins_from_response, sampled_closed_loop
-from tapeid.tune.loopresp import loops_numeric
-from tapeid.tune.plant import PlantSet, RadiusPlant
+from tapeid.control import LOOPS, ControllerDesign, discretize, margins_from_response, sampled_closed_loop
+from tapeid.tune._loopresp import loops_numeric
+from tapeid.tune._plant import PlantSet, RadiusPlant
 
 
 @dataclass(frozen=True)
@@ -135,7 +133,7 @@ def _loops_on(design: ControllerDesign, dd, plant: RadiusPlant, w: np.ndarray, D
 
 def radius_margins(L: np.ndarray, w: np.ndarray, loop: str, radius: str) -> RadiusMargins:
     """Margins of the loop response ``L`` on the grid ``w`` [rad/s]
-    (`tapeid.control.loops.margins_from_response`, interpolated between grid points; a sampled
+    (`tapeid.control.margins_from_response`, interpolated between grid points; a sampled
     loop's grid should end at Nyquist, where L is real). The crossover is the lowest frequency
     where ``|L|`` falls through 1."""
     m = margins_from_response(w, L, loop)
@@ -155,7 +153,7 @@ def verification_grid(T: float, n: int = 20000, w_min: float = 0.1) -> np.ndarra
 
 def max_pole_radius(design: ControllerDesign, plant: RadiusPlant, discretized=None) -> float:
     """Largest ``|z|`` of the sampled MIMO closed loop (plant with its delay line, both compensators,
-    the case's gain factors; `tapeid.control.loops.sampled_closed_loop`)."""
+    the case's gain factors; `tapeid.control.sampled_closed_loop`)."""
     return sampled_closed_loop(plant.state_space(), design, (plant.velocity_gain, plant.tension_gain),
                                discretized).worst
 
