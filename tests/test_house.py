@@ -1,12 +1,18 @@
-"""The house rule on files: the computing packages return objects, only the edge writes.
+"""The house rules on files and on faces, read from the syntax trees of tapeid's modules.
 
-Every module of tapeid/model, control, lab, ident, tune and diagnose is read (its syntax tree, so
-that a docstring or a comment that names a writer is not taken for one) for what writes a file:
-``open`` with a writing mode, ``write_text``/``write_bytes``, ``savefig``, ``np.save``/``savez``/
-``savetxt``, ``to_csv``, ``mkdir``, the writers of `tapeid.atomic` and `tapeid.artefacts`,
-``write_dataset``, ``json.dump``/``tomli_w.dump``, temporary folders, renames and removals. Each
-finding is reported as ``path:line: text``. The edge (tapeid/commands, tapeid/report,
-tapeid/artefacts.py, tapeid/outputs.py, tapeid/atomic.py) is not read.
+Files: the computing packages return objects, only the edge writes. Every module of tapeid/model,
+control, lab, ident, tune and diagnose is read (its syntax tree, so that a docstring or a comment
+that names a writer is not taken for one) for what writes a file: ``open`` with a writing mode,
+``write_text``/``write_bytes``, ``savefig``, ``np.save``/``savez``/``savetxt``, ``to_csv``,
+``mkdir``, the writers of `tapeid.atomic` and `tapeid.artefacts`, ``write_dataset``,
+``json.dump``/``tomli_w.dump``, temporary folders, renames and removals. The edge (tapeid/commands,
+tapeid/report, tapeid/artefacts.py, tapeid/outputs.py, tapeid/atomic.py) is not read.
+
+Faces: each package's ``__init__`` is its one public face and its modules are private
+(``_name.py``); a module of tapeid imports another package only through its face
+(``from tapeid.model import PlantParameters``), never its private modules (``tapeid.model._physics``)
+nor its private names (``from tapeid.lab import _trimmed``). Its own package's private modules
+it imports by their path. Each finding is reported as ``path:line: text``.
 """
 
 from __future__ import annotations
@@ -149,7 +155,7 @@ def test_the_check_finds_each_writer_and_no_reader():
     assert found[0] == 'w.py:2: with open(path, "w") as fh:'
     assert file_writes(READERS, "r.py") == []
     # a writer added back into a computing module's source is named with its file and line
-    src = (ROOT / "tapeid" / "diagnose" / "plots.py").read_text(encoding="utf-8")
+    src = (ROOT / "tapeid" / "diagnose" / "_plots.py").read_text(encoding="utf-8")
     n = len(src.splitlines())
     hits = file_writes(src + "\n\ndef save(fig, path):\n    fig.savefig(path)\n", "tapeid/diagnose/_plots.py")
     assert hits == [f"tapeid/diagnose/_plots.py:{n + 4}: fig.savefig(path)"]
@@ -157,3 +163,91 @@ def test_the_check_finds_each_writer_and_no_reader():
     codegen = "tapeid/model/_codegen.py"
     assert file_writes("target.parent.mkdir(parents=True, exist_ok=True)\n", codegen) == []
     assert file_writes("target.mkdir()\n", codegen) == [f"{codegen}:1: target.mkdir()"]
+
+
+# ----------------------------------------------------------------------------------- faces
+
+#: The packages of tapeid, each with its face (``__init__``) and private modules.
+PACKAGES = ("model", "control", "lab", "ident", "tune", "diagnose", "data", "report", "commands")
+
+
+def _imported(node: ast.AST, here: list[str]) -> list[tuple[str, str | None]]:
+    """``(module, name)`` of what an import statement takes (``name`` None for ``import module``);
+    a relative import is resolved against ``here``, the module's package path."""
+    if isinstance(node, ast.Import):
+        return [(a.name, None) for a in node.names]
+    if isinstance(node, ast.ImportFrom):
+        base = here[:len(here) - node.level + 1] if node.level else []
+        module = ".".join(base + ([node.module] if node.module else []))
+        return [(module, a.name) for a in node.names]
+    return []
+
+
+def private_imports(source: str, path: str) -> list[str]:
+    """``path:line: text`` of every import in ``source`` (the module at ``path``, relative to the
+    repository) of another package's private module or private name."""
+    parts = Path(path).with_suffix("").parts  # ("tapeid", "ident", "_engine") or ("tapeid", "cli")
+    own = parts[1] if len(parts) > 2 else None
+    lines = source.splitlines()
+    found = []
+    for node in ast.walk(ast.parse(source, path)):
+        for module, name in _imported(node, list(parts[:-1])):
+            dotted = module.split(".") + ([name] if name else [])
+            if dotted[0] != "tapeid" or len(dotted) < 3 or dotted[1] not in PACKAGES or dotted[1] == own:
+                continue
+            if any(p.startswith("_") for p in dotted[2:]):
+                found.append(f"{path}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    return sorted(set(found), key=lambda s: int(s.split(":")[1]))
+
+
+def _tapeid_modules() -> list[Path]:
+    return sorted((ROOT / "tapeid").rglob("*.py"))
+
+
+def test_no_module_imports_another_package_past_its_face():
+    assert len(_tapeid_modules()) > 80
+    found = [hit for p in _tapeid_modules()
+             for hit in private_imports(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix())]
+    assert not found, "an import past another package's face (import the name from tapeid.PACKAGE):\n" + \
+        "\n".join(found)
+
+
+def test_every_module_of_a_package_is_private():
+    public = [p.relative_to(ROOT).as_posix() for pkg in PACKAGES for p in (ROOT / "tapeid" / pkg).glob("*.py")
+              if p.name != "__init__.py" and not p.name.startswith("_")]
+    assert not public, f"a package's modules are private (_name.py); its __init__ is the face: {public}"
+
+
+PAST_THE_FACE = '''\
+from tapeid.model._physics import TransportModel
+from tapeid.lab import _trimmed
+import tapeid.lab._faults
+from tapeid.control import ControllerDesign, _Ctx
+def f():
+    from tapeid.diagnose._where import where
+    from ..model._sampled import zoh_sample
+'''
+THROUGH_THE_FACE = '''\
+"""A docstring that names tapeid.model._physics is no import."""
+from tapeid.model import TransportModel
+from tapeid.ident._engine import engine_problem
+from tapeid.ident import _fit_time
+from tapeid.errors import ParameterError
+import tapeid.control
+from ._selection import Selector
+'''
+
+
+def test_the_face_check_finds_each_import_past_a_face_and_no_other():
+    found = private_imports(PAST_THE_FACE, "tapeid/ident/_x.py")
+    assert [int(h.split(":")[1]) for h in found] == [1, 2, 3, 4, 6, 7], found
+    assert found[0] == "tapeid/ident/_x.py:1: from tapeid.model._physics import TransportModel"
+    assert private_imports(THROUGH_THE_FACE, "tapeid/ident/_x.py") == []
+    # a top-level module (tapeid/cli.py) has no package of its own: every private module is another's
+    assert private_imports("from tapeid.commands._lab import register\n", "tapeid/cli.py") == \
+        ["tapeid/cli.py:1: from tapeid.commands._lab import register"]
+    # a bad line added to a real module is named with its file and line
+    src = (ROOT / "tapeid" / "report" / "_pipeline.py").read_text(encoding="utf-8")
+    n = len(src.splitlines())
+    hits = private_imports(src + "\nfrom tapeid.ident._identify import identify\n", "tapeid/report/_pipeline.py")
+    assert hits == [f"tapeid/report/_pipeline.py:{n + 2}: from tapeid.ident._identify import identify"]
