@@ -73,6 +73,16 @@ def python_loop(lab: Lab, x0, xc0, u0, v_ref, T_ref, d, noise, q) -> np.ndarray:
     return T_true
 
 
+def _median_time(run, repeats: int):
+    """``run()``'s last result and its median wall time [s] over ``repeats`` calls."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = run()
+        times.append(time.perf_counter() - t0)
+    return result, float(np.median(times))
+
+
 def main() -> None:
     mk = _make_module()
     design = load_design(ROOT / "design" / "paper.toml")
@@ -82,18 +92,8 @@ def main() -> None:
     noise_injection(lab, seed=1)
     first = time.perf_counter() - t0
 
-    reps = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        su = startup(lab, duration_s=2.0)
-        reps.append(time.perf_counter() - t0)
-    t_su = float(np.median(reps))
-    reps = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        ni = noise_injection(lab, seed=1)
-        reps.append(time.perf_counter() - t0)
-    t_ni = float(np.median(reps))
+    su, t_su = _median_time(lambda: startup(lab, duration_s=2.0), 5)
+    ni, t_ni = _median_time(lambda: noise_injection(lab, seed=1), 3)
     sim_su = 2.0
     n_ni = 22 * (100 + 1024)  # two pilots and 20 runs, warm-up included
     sim_ni = n_ni * lab.closed_loop.dt

@@ -236,18 +236,6 @@ def test_a_run_shorter_than_its_neighbours(tmp_path):
     assert "run-01.csv" in msg and "54 samples" in msg and "2 noise_injection run(s) have 64" in msg
 
 
-def test_missing_or_wrong_format_string(tmp_path):
-    folder = make(tmp_path)
-    rewrite_toml(folder, 'format = "tapeid-dataset/1"\n', "")
-    with pytest.raises(DatasetError, match=r"dataset.toml: missing the required key 'format'"):
-        load_dataset(folder)
-    folder = make(tmp_path, name="b")
-    rewrite_toml(folder, 'format = "tapeid-dataset/1"', 'format = "tapeid-dataset/2"')
-    with pytest.raises(DatasetError, match=r"format = 'tapeid-dataset/2', expected exactly "
-                                           r"'tapeid-dataset/1'"):
-        load_dataset(folder)
-
-
 @pytest.mark.parametrize("key, value", [("r1", "0.025"), ("r2", "0.005")])
 def test_run_radius_outside_the_plant_radii(tmp_path, key, value):
     folder = make(tmp_path)
@@ -263,23 +251,22 @@ def test_run_radius_outside_the_plant_radii(tmp_path, key, value):
     assert "[0.00975, 0.0212] m" in msg
 
 
-def test_other_required_keys(tmp_path):
+@pytest.mark.parametrize("old, new, match", [
+    ('format = "tapeid-dataset/1"\n', "", r"dataset.toml: missing the required key 'format'"),
+    ('format = "tapeid-dataset/1"', 'format = "tapeid-dataset/2"',
+     r"format = 'tapeid-dataset/2', expected exactly 'tapeid-dataset/1'"),
+    ('kind = "noise_injection"', 'kind = "noise"', r"\[\[run\]\] number 1 .*unknown kind 'noise'"),
+    ("sample_rate_hz = 500.0\n", "", "missing 'sample_rate_hz'"),
+    ('file = "run-02.csv"', 'file = "run-09.csv"', r"run-09.csv: run file listed in dataset.toml does not exist"),
+    ("thickness = 1e-05", "thickness = -1e-05", r"dataset.toml: \[plant\].*'thickness'"),
+], ids=["no format", "other format", "unknown kind", "no sample rate", "no run file", "negative thickness"])
+def test_a_missing_or_wrong_key_of_dataset_toml(tmp_path, old, new, match):
     folder = make(tmp_path)
-    rewrite_toml(folder, 'kind = "noise_injection"', 'kind = "noise"')
-    with pytest.raises(DatasetError, match=r"\[\[run\]\] number 1 .*unknown kind 'noise'"):
+    rewrite_toml(folder, old, new)
+    with pytest.raises(DatasetError, match=match):
         load_dataset(folder)
-    folder = make(tmp_path, name="b")
-    rewrite_toml(folder, "sample_rate_hz = 500.0\n", "")
-    with pytest.raises(DatasetError, match="missing 'sample_rate_hz'"):
-        load_dataset(folder)
-    folder = make(tmp_path, name="c")
-    rewrite_toml(folder, 'file = "run-02.csv"', 'file = "run-09.csv"')
-    with pytest.raises(DatasetError, match=r"run-09.csv: run file listed in dataset.toml does "
-                                           r"not exist"):
-        load_dataset(folder)
-    folder = make(tmp_path, name="d")
-    rewrite_toml(folder, "thickness = 1e-05", "thickness = -1e-05")
-    with pytest.raises(DatasetError, match=r"dataset.toml: \[plant\].*'thickness'"):
-        load_dataset(folder)
+
+
+def test_a_folder_without_dataset_toml(tmp_path):
     with pytest.raises(DatasetError, match="no dataset.toml"):
         load_dataset(tmp_path)

@@ -11,8 +11,7 @@ import pytest
 from conftest import PAPER_DESIGN
 
 from tapeid.cli import main
-from tapeid.control import ReferenceController, c_header, export_design, json_text, load_design
-from tapeid.control._export import SCHEMA
+from tapeid.control import CONTROLLER_SCHEMA, ReferenceController, c_header, export_design, json_text, load_design
 from tapeid.errors import ParameterError
 from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, encoder_counts, startup
 
@@ -51,7 +50,7 @@ def test_reference_reproduces_runtime(recorded):
 def test_document_contents():
     design = load_design(PAPER_DESIGN)
     doc = export_design(design)
-    assert doc["format"] == SCHEMA and doc["sample_rate_hz"] == 500.0
+    assert doc["format"] == CONTROLLER_SCHEMA and doc["sample_rate_hz"] == 500.0
     assert [len(v["sections"]) for v in doc["loops"].values()] == [3, 1]
     for loop in doc["loops"].values():
         for s in loop["sections"]:
@@ -87,7 +86,7 @@ def test_export_command(tmp_path, capsys, recorded):
     out = tmp_path / "ctl"
     assert main(["export", "--design", str(PAPER_DESIGN), "-o", str(out)]) == 0
     doc = json.loads((out / "controller.json").read_text())
-    assert doc["format"] == SCHEMA
+    assert doc["format"] == CONTROLLER_SCHEMA
     # the standalone reference.py (numpy only) reproduces the lab's logged command from the files alone
     spec = importlib.util.spec_from_file_location("exported_reference", out / "reference.py")
     mod = importlib.util.module_from_spec(spec)

@@ -148,58 +148,53 @@ def _read_or_refuse(read, path) -> None:
         assert "np.float64" not in str(exc)
 
 
-def _count(name: str) -> None:
-    COUNTS[name] = COUNTS.get(name, 0) + 1
+def _fuzz(name: str, read_mutated) -> None:
+    """``read_mutated(data, folder)`` on every input Hypothesis draws (`FUZZ`), each in a fresh
+    temporary folder; at least `MIN_EXAMPLES` of them counted under ``name``."""
+    @FUZZ
+    @given(st.data())
+    def check(data):
+        COUNTS[name] = COUNTS.get(name, 0) + 1
+        with tempfile.TemporaryDirectory() as d:
+            read_mutated(data, Path(d))
+
+    check()
+    assert COUNTS[name] >= MIN_EXAMPLES
 
 
 def test_dataset_reader_reads_or_refuses_every_malformed_dataset():
-    @FUZZ
-    @given(st.data())
-    def check(data):
-        _count("dataset")
-        with tempfile.TemporaryDirectory() as d:
-            ds = Path(d) / "ds"
-            ds.mkdir()
-            which = data.draw(st.sampled_from(["toml", "csv", "both"]))
-            (ds / "dataset.toml").write_bytes(mutate_toml(data, DATASET_TOML) if which != "csv"
-                                              else DATASET_TOML.encode())
-            (ds / "run-00.csv").write_bytes(mutate_csv(data, RUN_CSV) if which != "toml" else RUN_CSV.encode())
-            _read_or_refuse(load_dataset, ds)
+    def read(data, folder):
+        ds = folder / "ds"
+        ds.mkdir()
+        which = data.draw(st.sampled_from(["toml", "csv", "both"]))
+        (ds / "dataset.toml").write_bytes(mutate_toml(data, DATASET_TOML) if which != "csv"
+                                          else DATASET_TOML.encode())
+        (ds / "run-00.csv").write_bytes(mutate_csv(data, RUN_CSV) if which != "toml" else RUN_CSV.encode())
+        _read_or_refuse(load_dataset, ds)
 
-    check()
-    assert COUNTS["dataset"] >= MIN_EXAMPLES
+    _fuzz("dataset", read)
 
 
 def test_design_reader_reads_or_refuses_every_malformed_design():
-    @FUZZ
-    @given(st.data())
-    def check(data):
-        _count("design")
-        with tempfile.TemporaryDirectory() as d:
-            p = Path(d) / "design.toml"
-            p.write_bytes(mutate_toml(data, DESIGN_TOML))
-            _read_or_refuse(load_design, p)
+    def read(data, folder):
+        p = folder / "design.toml"
+        p.write_bytes(mutate_toml(data, DESIGN_TOML))
+        _read_or_refuse(load_design, p)
 
-    check()
-    assert COUNTS["design"] >= MIN_EXAMPLES
+    _fuzz("design", read)
 
 
 def test_spec_and_fit_readers_read_or_refuse_every_malformed_input():
-    @FUZZ
-    @given(st.data())
-    def check(data):
-        _count("spec")
-        with tempfile.TemporaryDirectory() as d:
-            (Path(d) / "paper.toml").write_text(DESIGN_TOML)
-            p = Path(d) / "tune.toml"
-            p.write_bytes(mutate_toml(data, SPEC_TOML))
-            _read_or_refuse(load_spec, p)
-            j = Path(d) / "fit.json"
-            j.write_bytes(data.draw(st.binary(max_size=30) | st.text(max_size=30).map(str.encode)))
-            _read_or_refuse(lambda q: read_json_object(q, "fit", TapeidError), j)
+    def read(data, folder):
+        (folder / "paper.toml").write_text(DESIGN_TOML)
+        p = folder / "tune.toml"
+        p.write_bytes(mutate_toml(data, SPEC_TOML))
+        _read_or_refuse(load_spec, p)
+        j = folder / "fit.json"
+        j.write_bytes(data.draw(st.binary(max_size=30) | st.text(max_size=30).map(str.encode)))
+        _read_or_refuse(lambda q: read_json_object(q, "fit", TapeidError), j)
 
-    check()
-    assert COUNTS["spec"] >= MIN_EXAMPLES
+    _fuzz("spec", read)
 
 
 def test_the_fuzz_tried_over_a_thousand_inputs():

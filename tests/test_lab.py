@@ -110,18 +110,29 @@ def test_encoder_velocity_is_quantised_and_unbiased(calibrated):
     assert np.std(res["omega1"] - res["omega1_true"]) > 0.1 * step  # the quantisation is there
 
 
+def _run_from_trim(lab, n_samples, injection):
+    """``n_samples`` of the lab's closed loop from the trim at 5 m/s, 0.28 N (r1 13 mm, r2 19 mm), with
+    injections of standard deviation ``injection`` [V] and 2 mN of sensor noise drawn from seed 5:
+    ``(x0, xc0, u0, q, d, noise, log)``, the plant's and the controller's initial states, the trim
+    input, the controller's parameters, the injection, the noise and the run's log."""
+    cl = lab.closed_loop
+    r1, r2, N = 0.013, 0.019, n_samples
+    x0, u0 = trim(lab.model, lab.plant, OperatingPoint(r1, r2, 5.0, 0.28), cl.p)
+    xc0 = cl.runtime.initial_state(u0, r1, r2, 5 / r1, 5 / r2, v_ref=5.0)
+    q = cl.runtime.parameters(r1, r2)
+    rng = np.random.default_rng(5)
+    d, noise = injection * rng.standard_normal((N, 2)), 0.002 * rng.standard_normal(N)
+    log = cl.run(x0[None], xc0[None], u0[None], np.full((1, N), 5.0), np.full((1, N), 0.28), d[None], noise[None], [q])[0]
+    return x0, xc0, u0, q, d, noise, log
+
+
 def test_closed_loop_graph_matches_a_step_by_step_loop(paper_design):
     """The compiled mapaccum graph equals the controller and plant steps called one by one,
     including the input-delay buffer (tau = 2.5 samples)."""
     lab = Lab.create(paper_design, ["transport_delay:tau=0.005", "air_entrainment"], sensor_gain=0.3)
     cl = lab.closed_loop
-    r1, r2, N = 0.013, 0.019, 60
-    x0, u0 = trim(lab.model, lab.plant, OperatingPoint(r1, r2, 5.0, 0.28), cl.p)
-    xc0 = cl.runtime.initial_state(u0, r1, r2, 5 / r1, 5 / r2, v_ref=5.0)
-    q = cl.runtime.parameters(r1, r2)
-    rng = np.random.default_rng(5)
-    d, noise = 0.05 * rng.standard_normal((N, 2)), 0.002 * rng.standard_normal(N)
-    res = cl.run(x0[None], xc0[None], u0[None], np.full((1, N), 5.0), np.full((1, N), 0.28), d[None], noise[None], [q])[0]
+    N = 60
+    x0, xc0, u0, q, d, noise, res = _run_from_trim(lab, N, 0.05)
     names = lab.model.state_names
     x, xc, us = x0.copy(), xc0.copy(), [u0] * 3
     for k in range(N):
@@ -148,13 +159,7 @@ def test_measurement_delay_is_in_the_loop_and_the_log(paper_design, options):
     lab = Lab.create(paper_design, options, sensor_gain=0.3, compile=False)
     cl = lab.closed_loop
     cl.p[NOMINAL_PARAMETERS.index("thickness")] = 0.0
-    r1, r2, N = 0.013, 0.019, 80
-    x0, u0 = trim(lab.model, lab.plant, OperatingPoint(r1, r2, 5.0, 0.28), cl.p)
-    xc0 = cl.runtime.initial_state(u0, r1, r2, 5 / r1, 5 / r2, v_ref=5.0)
-    q = cl.runtime.parameters(r1, r2)
-    rng = np.random.default_rng(5)
-    d, noise = 0.02 * rng.standard_normal((N, 2)), 0.002 * rng.standard_normal(N)
-    res = cl.run(x0[None], xc0[None], u0[None], np.full((1, N), 5.0), np.full((1, N), 0.28), d[None], noise[None], [q])[0]
+    x0, _, u0, _, _, noise, res = _run_from_trim(lab, 80, 0.02)
     u = np.column_stack([res["u1"], res["u2"]])
     sim = Simulator(lab.model, cl.dt, cl.sim.substeps, compile=False)
     pre = 30  # the steady pre-history of the input delay: u0

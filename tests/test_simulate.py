@@ -105,20 +105,29 @@ def _assert_matches_central_differences(sim, m, x0, u, p, dY, names):
         assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
 
 
-def test_output_sensitivity_to_the_initial_state_is_exact():
-    """The forward sensitivities of the outputs to x0 (through the same RK4 sample, the input
-    delay split included) agree with central differences of whole simulations, for the states the
-    outputs depend on linearly (S, omega1) and nonlinearly (the air film's compliance)."""
-    m = TransportModel(make_effects(["air_entrainment", "transport_delay"]))
+def _checked_sensitivity(effects, values, states):
+    """The output sensitivity to x0 of the Table II plant with ``effects`` (parameters ``values``)
+    over 300 samples of inputs about the trim, checked against central differences in ``states``:
+    ``(model, p, simulator, x0, u, dY)``."""
+    m = TransportModel(make_effects(effects))
     plant = PlantParameters.table_ii()
-    p = m.parameter_vector(plant, {"air_entrainment.K_eff": 600.0, "air_entrainment.tau_air": 0.5,
-                                   "transport_delay.tau": 0.003})
+    p = m.parameter_vector(plant, values)
     x0, u0 = trim(m, plant, OperatingPoint(), p)
     u = u0 + 0.05 * np.random.default_rng(0).standard_normal((300, 2))
     sim = Simulator(m, DT, 4, compile=False)
     dY = sim.output_sensitivity(x0, u, p)
     assert dY.shape == (300, 2, m.n_states)
-    _assert_matches_central_differences(sim, m, x0, u, p, dY, ("S", "omega1", "air_entrainment.compliance"))
+    _assert_matches_central_differences(sim, m, x0, u, p, dY, states)
+    return m, p, sim, x0, u, dY
+
+
+def test_output_sensitivity_to_the_initial_state_is_exact():
+    """The forward sensitivities of the outputs to x0 (through the same RK4 sample, the input
+    delay split included) agree with central differences of whole simulations, for the states the
+    outputs depend on linearly (S, omega1) and nonlinearly (the air film's compliance)."""
+    _checked_sensitivity(["air_entrainment", "transport_delay"],
+                         {"air_entrainment.K_eff": 600.0, "air_entrainment.tau_air": 0.5, "transport_delay.tau": 0.003},
+                         ("S", "omega1", "air_entrainment.compliance"))
 
 
 def test_output_sensitivity_with_a_measurement_delay_is_exact():
@@ -127,14 +136,9 @@ def test_output_sensitivity_with_a_measurement_delay_is_exact():
     the T rows are the undelayed model's shifted: a delay of whole samples (2) gives exactly
     the undelayed rows two samples later (the first sample's rows before)."""
     plant = PlantParameters.table_ii()
-    m = TransportModel(make_effects(["measurement_delay", "transport_delay"]))
-    p = m.parameter_vector(plant, {"measurement_delay.tau": 0.0033, "transport_delay.tau": 0.003})
-    x0, u0 = trim(m, plant, OperatingPoint(), p)
-    u = u0 + 0.05 * np.random.default_rng(0).standard_normal((300, 2))
-    sim = Simulator(m, DT, 4, compile=False)
-    dY = sim.output_sensitivity(x0, u, p)
-    assert dY.shape == (300, 2, m.n_states)
-    _assert_matches_central_differences(sim, m, x0, u, p, dY, ("S", "omega1", "omega2"))
+    m, p, sim, x0, u, _ = _checked_sensitivity(["measurement_delay", "transport_delay"],
+                                                {"measurement_delay.tau": 0.0033, "transport_delay.tau": 0.003},
+                                                ("S", "omega1", "omega2"))
     base = TransportModel(make_effects(["transport_delay"]))
     p_base = base.parameter_vector(plant, {"transport_delay.tau": 0.003})
     dY0 = Simulator(base, DT, 4, compile=False).output_sensitivity(x0, u, p_base)

@@ -116,18 +116,36 @@ class Plant:
         Reel 1 and reel 2 are handled as the two rows of (2, n) slices; ``SIGN`` = (+1, -1) carries
         the opposite signs of the tension and dJ/dt terms in eqs. (6) and (7).
         """
-        p, fx = self.p, self.fx
         if self.nx == NX_IDLER:
             return self._deriv_idler(x, u)
         a = self.arms(x)
         T, Sdot = self.tension(x, a)
+        dx = self._reel_rates(x, u, a, T, T)
+        dx[S] = Sdot
+        return dx
+
+    def _deriv_idler(self, x, u):
+        """`deriv` with the idler roller: reel 1 pulled by span a, reel 2 by span b, the roller between."""
+        a = self.arms(x)
+        Ta, Tb, Sa_dot, Sb_dot = self.span_tensions(x, a)
+        dx = self._reel_rates(x, u, a, np.stack([Ta, Tb]), Tb)
+        dx[S] = Sa_dot
+        dx[SB] = Sb_dot
+        dx[WR] = self.r_r * (Tb - Ta) / self.J_r
+        dx[THR] = x[WR]
+        return dx
+
+    def _reel_rates(self, x, u, a, T, T_sensed):
+        """dx/dt of the rows both tape paths share: the radii, speeds and angles of the reels, the
+        amplifier lag and the air film's span; ``T`` pulls the reels (one tension, or one per span),
+        ``T_sensed`` sets the air film's span. The span rows are the caller's."""
+        p, fx = self.p, self.fx
         r = x[R1:R2 + 1]
         w = x[W1:W2 + 1]
         c = self.kt_col * u
         tq = x[Q1:Q2 + 1] if fx.amp_tau > 0.0 else c
         J = self.J_m + self.kj * (r**4 - self.ri4)
         dx = np.zeros_like(x)
-        dx[S] = Sdot
         dx[R1:R2 + 1] = self.rdot_col * w  # eqs. (1), (2)
         # eqs. (6), (7) with the tension acting on the contact radius, plus the friction effect
         dx[W1:W2 + 1] = (tq - p["beta"] * w - fx.friction(w) + SIGN * (T * a + self.g * r**3 * w * w)) / J
@@ -136,33 +154,7 @@ class Plant:
             dx[Q1:Q2 + 1] = (c - tq) / fx.amp_tau
         if fx.air_dL > 0.0:
             V = 0.5 * (a[0] * w[0] + a[1] * w[1])
-            dx[LX] = (fx.air_span_steady(V, T) - x[LX]) / fx.air_tau
-        return dx
-
-    def _deriv_idler(self, x, u):
-        """`deriv` with the idler roller: reel 1 pulled by span a, reel 2 by span b, the roller between."""
-        p, fx = self.p, self.fx
-        a = self.arms(x)
-        Ta, Tb, Sa_dot, Sb_dot = self.span_tensions(x, a)
-        T = np.stack([Ta, Tb])
-        r = x[R1:R2 + 1]
-        w = x[W1:W2 + 1]
-        c = self.kt_col * u
-        tq = x[Q1:Q2 + 1] if fx.amp_tau > 0.0 else c
-        J = self.J_m + self.kj * (r**4 - self.ri4)
-        dx = np.zeros_like(x)
-        dx[S] = Sa_dot
-        dx[SB] = Sb_dot
-        dx[R1:R2 + 1] = self.rdot_col * w
-        dx[W1:W2 + 1] = (tq - p["beta"] * w - fx.friction(w) + SIGN * (T * a + self.g * r**3 * w * w)) / J
-        dx[TH1:TH2 + 1] = w
-        dx[WR] = self.r_r * (Tb - Ta) / self.J_r
-        dx[THR] = x[WR]
-        if fx.amp_tau > 0.0:
-            dx[Q1:Q2 + 1] = (c - tq) / fx.amp_tau
-        if fx.air_dL > 0.0:
-            V = 0.5 * (a[0] * w[0] + a[1] * w[1])
-            dx[LX] = (fx.air_span_steady(V, Tb) - x[LX]) / fx.air_tau
+            dx[LX] = (fx.air_span_steady(V, T_sensed) - x[LX]) / fx.air_tau
         return dx
 
     def heun(self, x, u, dt=DT_FINE):
