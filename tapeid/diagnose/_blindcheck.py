@@ -45,7 +45,7 @@ from tapeid.data import Dataset, dataset_in_memory
 from tapeid.diagnose._report import diagnose
 from tapeid.errors import ParameterError, SolverError
 from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
-from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters
+from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters, air_reference_K_eff
 
 #: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
 #: present but physically modest (the paper's Fig. 4 effects are larger).
@@ -516,8 +516,6 @@ def lab_scenario(scenario: Mapping, seed: int, design: str | Path | None = None)
     constant at the scenario's speed and tension) is given to the lab as its reference value
     (`tapeid.model.air_reference_K_eff`). The signals are those a lab dataset's files hold
     (`DATASET_DIGITS` digits), so that a case diagnoses the same in memory and written."""
-    from tapeid.model import air_reference_K_eff
-
     speed, tension = float(scenario["speed"]), float(scenario["tension"])
     thickness = float(scenario.get("thickness", PAPER_POINT["thickness"]))
     base = PlantParameters()

@@ -58,6 +58,7 @@ from scipy import special  # chi-square tails (scipy.stats costs half a second t
 
 from tapeid.diagnose._compare import Assessment, ModelSpec, assess, steady_prediction
 from tapeid.diagnose._evidence import Evidence, band_of, order_line, residual_lines
+from tapeid.diagnose._verdict import block_limit
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident import (
     CANDIDATE_SLOTS,
@@ -388,8 +389,6 @@ def _not_helping(before: Assessment, after: Assessment) -> str:
     blocks' misfit must shrink by `MIN_SHRINK`, and no other block (lines, steady inputs) may be
     pushed above its acceptance level and its former value (a torque ratio of 1.4 fitted to a
     load-cell peak spoils the steady inputs)."""
-    from tapeid.diagnose._verdict import block_limit
-
     def resp(a):
         per = [a.chi2[b] / a.dof[b] for b in RESPONSE_BLOCKS if a.dof.get(b, 0) > 0]
         return math.sqrt(sum(per) / len(per)) if per else 0.0
@@ -408,8 +407,6 @@ def _not_helping(before: Assessment, after: Assessment) -> str:
 
 def _response_adequate(spec: ModelSpec, ev: Evidence) -> bool:
     """The spec's u->T and u->V response blocks within their acceptance level (`verdict.block_limit`)."""
-    from tapeid.diagnose._verdict import block_limit
-
     a = assess(spec, ev)
     return all(a.chi2[b] / a.dof[b] <= block_limit(a.dof[b]) for b in ("frf", "frf_V") if a.dof.get(b, 0) > 0)
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from tapeid.artefacts import REPORT_FIGURE_DPI, figure_png
+from tapeid.report._html import _params_text_plain  # one parameter formatting for both
 from tapeid.report._summary import fmt, plural, where_rows
 
 PAGE_W, PAGE_H = 8.27, 11.69  # A4 [in]
@@ -192,8 +193,6 @@ class Layout:
 
 def blocks(doc: Mapping[str, Any]) -> list[Block]:
     """The report as blocks, section by section as in the HTML (`tapeid.report.render_report`)."""
-    from tapeid.report._html import _params_text_plain  # one parameter formatting for both
-
     out: list[Block] = [Block("h1", f"Identification report: {doc['dataset']}")]
     s = doc.get("summary")
     if s:
