@@ -1,0 +1,70 @@
+"""``tapeid tune SPEC.toml --plant FIT.json [-o OUT.toml] [--json]``: auto-tune the controller.
+
+Formatting only; the work is `tapeid.tune.tune`. Progress goes to stderr; the margin table
+(start and tuned design, per loop and radius) or the JSON object to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from tapeid.commands._common import add_json, add_overwrite, add_quiet, progress_for
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``tune`` subcommand to ``subparsers``."""
+    p = subparsers.add_parser("tune", help="auto-tune the controller against margin goals over the reel radii",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("spec", help="tuning spec (tapeid-tune/1 TOML, e.g. design/tune.toml)")
+    p.add_argument("--plant", required=True, help="fitted plant: the JSON of 'tapeid identify --json'")
+    p.add_argument("-o", "--output", default=None, help="tuned design file (default: tuned-<spec name>.toml)")
+    add_json(p)
+    add_quiet(p)
+    add_overwrite(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def _f(v: float, fmt: str) -> str:
+    return format(v, fmt) if math.isfinite(v) else "inf"
+
+
+def margin_table(title: str, check) -> str:
+    """Text table: case, loop, radius, crossover, PM, GM, Ms, disk margin ("nominal": the fit at
+    the design's gains; the other cases of the spec's [[plant.case]] after it)."""
+    lines = [title, f"  {'case':<23}{'loop':<14}{'radius':<15}{'w_c [rad/s]':>12}{'PM [deg]':>10}{'GM [dB]':>9}"
+                    f"{'Ms [dB]':>9}{'disk':>7}"]
+    for m in check.margins:
+        lines.append(f"  {(m.case or 'nominal')[:22]:<23}{m.loop:<14}{m.radius:<15}{_f(m.crossover_rad_s, '12.1f')}"
+                     f"{_f(m.pm_deg, '10.1f')}{_f(m.gm_db, '9.2f')}{_f(m.ms_db, '9.2f')}{_f(m.disk_margin, '7.3f')}")
+    lines.append("  closed loop: " + ("stable" if check.stable else "UNSTABLE") + ", max |z| per member "
+                 + ", ".join(f"{r:.4f}" for r in check.max_pole_radius))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tapeid import outputs
+    from tapeid.artefacts import write_design
+    from tapeid.tune import load_fit, load_spec, plant_set_for, tune
+
+    spec = load_spec(args.spec)
+    out = Path(args.output) if args.output else Path(f"tuned-{spec.name}.toml")
+    with outputs.claim_file("-o", out, overwrite=args.overwrite, inputs=[args.spec, args.plant, spec.start_path]):
+        fit = load_fit(args.plant)
+        plants = plant_set_for(spec, fit, args.plant)
+        progress = progress_for(args, "tapeid tune: ") or (lambda s: None)
+        result = tune(spec, plants, progress)
+        write_design(result.tuned, out, owner="tapeid tune")
+    if args.json:
+        print(json.dumps(result.to_json(str(out)), indent=2))
+        return 0
+    print(margin_table(f"start design '{result.start.name}' (loop-at-a-time, discrete at "
+                       f"{result.start.sample_rate_hz:g} Hz, fitted delay):", result.start_check))
+    print()
+    print(margin_table(f"tuned design ({result.solver_status}, {result.iterations} iterations, "
+                       f"{result.elapsed_s:.1f} s):", result.tuned_check))
+    print(f"\nwrote {out}")
+    return 0
