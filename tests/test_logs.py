@@ -32,7 +32,7 @@ from tapeid.report import Settings, run_pipeline, write_report
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "design" / "paper.toml"
 #: The lab's Fig. 4 plant: K_eff 600 N/m (the spring with the air film at 5 m/s, 0.28 N), input
-#: delay 2 ms, sensor lag 6 ms, amplifier lag 3 ms (tapeid/lab/calibration.py).
+#: delay 2 ms, sensor lag 6 ms, amplifier lag 3 ms (tapeid/lab/_calibration.py).
 TRUTH = {"air_entrainment.K_eff": 600.0, "tau": 2e-3, "sensor_lag.tau": 6e-3, "amplifier_lag.tau": 3e-3}
 
 

@@ -3,7 +3,7 @@ and other operating runs, and what such data can and cannot identify.
 
 Runs without injected noise carry no frequency response to fit; what they carry is the response of
 the plant to the inputs the controller applied. The output-error fit replays the logged inputs
-u1, u2 through the one model's RK4 sample (`tapeid.model.simulate.Simulator.sample`) and fits the
+u1, u2 through the one model's RK4 sample (`tapeid.model.Simulator.sample`) and fits the
 parameters and each window's initial state to the logged outputs [V, T]:
 
     V = 1/2 sum_windows sum_k sum_o ((y_o,model[k] - y_o,meas[k]) / sigma_o)^2,
@@ -294,7 +294,7 @@ class LogsProblem:
         if m + 1 > win.pre:
             raise ParameterError(f"input delay {tau * 1e3:.3g} ms exceeds the {win.pre} samples of pre-history")
         # the measurement delay tau_m = (m_out + b) dt: T measured at k is the tension at the fraction
-        # g = 1 - b of sample k - m_out - 1 (`tapeid.model.simulate`), continuous in b
+        # g = 1 - b of sample k - m_out - 1 (`tapeid.model._simulate`), continuous in b
         tau_m = model.output_delay(p)
         m_out = math.floor(tau_m / dt + 1e-12)
         g = 1.0 - (tau_m / dt - m_out)
@@ -461,7 +461,7 @@ def _neutral(key: str) -> str:
 
 def present(verdict: Identifiability, key: str) -> bool:
     """The effect an identifiable candidate stands for is there: its estimate lies more than three
-    Cramer-Rao bounds, and more than the model's resolution (`tapeid.ident.selection.RESOLUTION`),
+    Cramer-Rao bounds, and more than the model's resolution (`tapeid.ident._selection.RESOLUTION`),
     from its neutral value (no delay, no lag, equal torque constants)."""
     neutral = 1.0 if key == "torque_mismatch.ratio" else 0.0
     return abs(verdict.value - neutral) > max(3 * verdict.crlb, RESOLUTION.get(key, 0.0))

@@ -81,7 +81,7 @@ def reduction(off: Ripple, on: Ripple) -> RippleReduction:
 
 def convergent_gains(lab: Lab, op: OperatingPoint, convergence_s: float = ARC_CONVERGENCE_S) -> tuple[float, float]:
     """Adaptation gains k_i giving the averaged ARC loop the time constant ``convergence_s`` [s]:
-    ``k_i = 2 T/(g_s |P_i| convergence_s)`` (see `tapeid.control.arc`)."""
+    ``k_i = 2 T/(g_s |P_i| convergence_s)`` (see `tapeid.control._arc`)."""
     pl = arc_plant(lab.model, lab.plant, lab.design, op, lab.closed_loop.effect_params)
     T = lab.design.sample_time
     return tuple(2 * T / (pl.sensor_gain * g * convergence_s) for g in pl.gain_n_per_v)
@@ -89,7 +89,7 @@ def convergent_gains(lab: Lab, op: OperatingPoint, convergence_s: float = ARC_CO
 
 def automatic(lab: Lab, r1_range: tuple[float, float], area: float, speed: float, tension: float | None = None,
               points: int = 12, convergence_s: float = ARC_CONVERGENCE_S) -> ArcSettings:
-    """The automatic ARC of `tapeid.control.arc.automatic_arc` over reel-1 radii ``r1_range`` [m]:
+    """The automatic ARC of `tapeid.control.automatic_arc` over reel-1 radii ``r1_range`` [m]:
     phases and gains (for ``convergence_s`` at every radius) from the lab's linearised plant."""
     tension = lab.design.reference.tension_n if tension is None else tension
     r1s = np.linspace(min(r1_range), max(r1_range), points)
@@ -103,7 +103,7 @@ def steady_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2: 
                 seed: int = 0) -> list[ClosedLoopResult]:
     """One steady run per ARC setting (None: off), from the trimmed point, the same noise in each.
 
-    The settings are not checked against the stability region (`tapeid.control.arc.ArcPlant.check`
+    The settings are not checked against the stability region (`tapeid.control._arc.ArcPlant.check`
     does that; the CLI and `parse_arc` call it), so that an unstable one can be shown diverging.
     """
     cl = lab.closed_loop

@@ -6,7 +6,7 @@ corresponding instability boundaries. The actual phase of the plant is close to 
 these two measurements." `search_arc_phase` does this by experiment on the lab: one reel's ARC
 alone at the paper's gain, a short run per trial phase, the growth rate of that reel's ripple line
 from a log-linear fit; the boundaries are where the rate changes sign. The model's own region
-(`tapeid.control.arc`) is kept beside the result for comparison; the search never uses it.
+(`tapeid.control._arc`) is kept beside the result for comparison; the search never uses it.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ class PhaseSearch:
     trials : tuple of PhaseTrial
         Every trial, in the order run.
     model_region_deg : (float, float) or None
-        The stable interval of phi [deg] at this k computed by `tapeid.control.arc`
+        The stable interval of phi [deg] at this k computed by `tapeid.control._arc`
         (`ArcPlant.stable_phases`) on the linearised plant, for comparison.
     model_phase_deg : float
         The linearised plant's phase psi_i [deg] (what `automatic_arc` would set).

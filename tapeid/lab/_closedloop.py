@@ -2,10 +2,10 @@
 
 One sample at the controller's rate: the plant's outputs at the sample time are measured (encoder
 counts of the reel angles, tension plus sensor noise), the controller step
-(`tapeid.control.runtime.ControllerRuntime.step`) gives the command, and the plant is integrated
-over the sample with that command held (`tapeid.model.simulate.Simulator.sample`, which also
+(`tapeid.control.ControllerRuntime.step`) gives the command, and the plant is integrated
+over the sample with that command held (`tapeid.model.Simulator.sample`, which also
 splits the sample for an input-delay effect). The sample is chained by ``mapaccum`` over the
-record, ``map`` over runs, and compiled to C (`tapeid.model.codegen.compiled`): no Python loop
+record, ``map`` over runs, and compiled to C (`tapeid.model.compiled`): no Python loop
 runs per step. Noise arrays are drawn beforehand and enter the graph as inputs.
 
 A measurement delay (``measurement_delay``, an output delay of the tension only) sits in the
@@ -22,7 +22,7 @@ encoder); ``tape_break`` switches the tape spring and damper of eq. (9) to zero 
 broken or unthreaded tape carries no tension); ``amplifier1``/``amplifier2`` zero that reel's
 command at the plant (a failed motor amplifier; the controller's command is still logged);
 ``sensor_offset_n`` [N] is added to the measured tension; ``guide_stiction`` switches on the
-``guide_stiction`` effect of the model (`tapeid.model.faults`), when it has one. All zero, the
+``guide_stiction`` effect of the model (`tapeid.model._faults`), when it has one. All zero, the
 sample is exactly the fault-free one.
 """
 
@@ -74,7 +74,7 @@ class ClosedLoopResult:
         the truth T_true [N], V_true [m/s], r1_true, r2_true [m], omega1_true, omega2_true
         [rad/s]; the scheduled gain factors g_v, g_t; the ARC feedforward arc1, arc2 [V]; the
         observer's velocities obs1, obs2 [rad/s]; the monitor's mode, test and fault codes
-        (`tapeid.control.faults`).
+        (`tapeid.control._faults`).
     x_final : ndarray
         Plant state after the last sample.
     events : tuple of TapeEvent
@@ -236,7 +236,7 @@ class ClosedLoop:
 
     # ------------------------------------------------------------------ running
     def trim(self, op: OperatingPoint) -> tuple[np.ndarray, np.ndarray]:
-        """``(x0, u0)`` holding ``op`` on this plant (`tapeid.model.linearize.trim`, cached by point)."""
+        """``(x0, u0)`` holding ``op`` on this plant (`tapeid.model.trim`, cached by point)."""
         key = (op.r1, op.r2, op.speed, op.tension)
         if key not in self._trims:
             self._trims[key] = trim(self.model, self.plant, op.validated(self.plant), self.p)

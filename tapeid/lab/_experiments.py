@@ -7,7 +7,7 @@
 - `startup` (section III-B): from rest with the tension held, the raised-cosine speed reference
   to 5.08 m/s and 0.28 N.
 - `steady`: running at a chosen speed.
-- `multisine` (issue 17): plays a `tapeid.ident.excitation.MultisineDesign` (the file of
+- `multisine` (issue 17): plays a `tapeid.ident.MultisineDesign` (the file of
   ``tapeid excite``) at the operating point with the Appendix B loop gains, both Hadamard blocks in
   one continuous record (as a rig plays the file), logged as one run per block (kind ``other``,
   ``multisine_block`` b) into a dataset with the design's ``[multisine]`` table; the start of each
@@ -110,7 +110,7 @@ class Lab:
     @classmethod
     def create(cls, design: ControllerDesign, effects: Sequence[str] = (), plant: PlantParameters | None = None,
                sensor_gain: float | None = None, compile: bool = True, label: str = "") -> Lab:
-        """``effects``: options ``NAME[:param=value,...]`` (`tapeid.model.effects.parse_effect_option`).
+        """``effects``: options ``NAME[:param=value,...]`` (`tapeid.model.parse_effect_option`).
 
         ``sensor_gain`` [V/N] replaces the design's ``tension_sensor_gain`` when given.
         """
@@ -184,10 +184,10 @@ def describe_plant(effects: Sequence[str]) -> str:
 
     effects = tuple(effects)
     if effects == tuple(PAPER_FIG4_EFFECTS):
-        return ("the calibrated Fig. 4 plant (tapeid/lab/calibration.py: " + ", ".join(effects) + ")")
+        return ("the calibrated Fig. 4 plant (tapeid/lab/_calibration.py: " + ", ".join(effects) + ")")
     if effects == tuple(PAPER_ARC_EFFECTS):
         return ("the calibrated Fig. 4 plant with the reel eccentricity of the ARC experiments "
-                "(tapeid/lab/calibration.py: " + ", ".join(effects) + ")")
+                "(tapeid/lab/_calibration.py: " + ", ".join(effects) + ")")
     if not effects:
         return "the nominal model of section II (no unmodelled effect)"
     return "the model of section II with " + ", ".join(effects)

@@ -6,21 +6,21 @@ The faults (`FAULTS`), each switched on at a time ``at`` [s] of the run:
 - ``encoder_disconnect``: reel 1's encoder count freezes (Fig. 11);
 - ``tape_break``: the tape parts (K, D -> 0);
 - ``unthreaded``: the tape is not threaded (K, D -> 0 from power-up);
-- ``guide_stiction``: the tape drags on a guide (`tapeid.model.faults.GuideStiction`);
+- ``guide_stiction``: the tape drags on a guide (`tapeid.model.GuideStiction`);
 - ``sensor_offset``: the tension sensor reads ``SENSOR_OFFSET_N`` too much;
 - ``amplifier_failure``: reel 1's motor amplifier gives no torque.
 
 A fault present at power-up (``at = 0``, the default of the last four but tape_break) meets the
 initialisation tests (section V-A); the drive does not start when they fail, and the user is
 told the fault's name. Otherwise the drive starts (the raised cosine of section III-B) with the
-run-time tests on (`tapeid.control.faults.MonitorSettings`), and the fault comes at ``at``.
+run-time tests on (`tapeid.control.MonitorSettings`), and the fault comes at ``at``.
 
 ``fault(lab, name, at_s)`` returns the dataset in memory (run 0: the initialisation tests; run 1:
 the run, when the drive started) and the events; the edge writes them
 (`tapeid.artefacts.write_fault_dataset`), the events as ``events.csv`` with columns ``t`` [s],
 ``test``, ``fault``, ``action``: one row per check that fired (header only when none did). The ``t`` of an
 initialisation-test row (``test = init:NAME``) is the time in run 0 at which that test ended; of a
-run-time row, the time in run 1. Limits of the diagnosis (`tapeid.control.faults`): a trip in a
+run-time row, the time in run 1. Limits of the diagnosis (`tapeid.control._faults`): a trip in a
 start or stop transition is named ``guide_stiction``; a sensor offset that appears in mid-run is
 not seen by the run-time checks (the tension loop holds the offset reading), only by the
 initialisation tests.
