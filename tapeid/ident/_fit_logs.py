@@ -41,7 +41,7 @@ film that builds with speed (``air_entrainment``) shows as a spring that softens
 from rest the probe is fitted twice, with the plain spring K and with the air film (the plant
 table's K the spring at rest, the film's ``K_eff`` at 5 m/s and 0.28 N and its time constant
 fitted), and the film is taken when its likelihood ratio (`film_statistic`) clears the threshold
-of the frequency-domain selection (`tapeid.ident.selection.ALPHA`, and the BIC's 2 ln N for its
+of the frequency-domain selection (`tapeid.ident._selection.ALPHA`, and the BIC's 2 ln N for its
 two parameters). Without the film the fitted spring is K. The film's K_eff is seen only once the
 film has built (about tau_air after the start-up's transient), where the loop moves the plant with
 little more than the fed-back sensor noise: on the lab's Fig. 4
