@@ -9,7 +9,8 @@ Prints, each next to its baseline from the same run:
   (`estimate_frf_arrays`, LPM) of the same data length, 20 x 1024 (target: under 50 ms);
 * the median FRF variance over 5-60 Hz per channel of the multisine (designed with the tension inside
   +-20 % of 0.28 N, and at the noise injection's own convention, tension std 20 %) next to the
-  20 x 1024 noise injection, and the lab's tension range.
+  20 x 1024 noise injection at tension std 20 %, and the lab's tension range; and the peak design next
+  to a noise injection scaled to the same tension peak.
 
 Usage: ``python benchmarks/bench_excite.py``.
 """
@@ -106,6 +107,21 @@ def main() -> None:
               f"V {lv['V']['distortion'] / lv['V']['noise']:.2f}, T {lv['T']['distortion'] / lv['T']['noise']:.2f}")
     Tn = np.concatenate([r["T_true"] for r in ni.runs])
     print(f"  [baseline noise injection 20 x 1024: tension [{Tn.min():.3f}, {Tn.max():.3f}] N, std {Tn.std():.4f} N]")
+    # like with like in the peak reading: the noise's level scaled (the loop is linear in it) so that
+    # its tension peak is that of the multisine designed to stay inside +-20 %
+    an_peak, _, _, tmin, tmax = rows["peak: tension inside +-20 %"]
+    peak = max(0.28 - tmin, tmax - 0.28)
+    level = 0.2 * peak / float(np.max(np.abs(Tn - 0.28)))
+    ni_peak = noise_injection(lab, tension_variation=level)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g_peak = estimate_frf_arrays(arrays(ni_peak, ["u1", "u2"]), arrays(ni_peak, ["V", "T"]),
+                                     arrays(ni_peak, ["d1", "d2"]), 500.0).select(5, 60)
+    ms = an_peak.frf.select(5, 60)
+    Tp = np.concatenate([r["T_true"] for r in ni_peak.runs])
+    print(f"  {'peak, noise at the same peak':28s} "
+          + ", ".join(f"{c} x{np.median(g_peak.variance(c)) / np.median(ms.variance(c)):.2f}" for c in ms.channels)
+          + f"; noise injection at tension std {100 * level:.1f} %: tension [{Tp.min():.3f}, {Tp.max():.3f}] N")
 
 
 if __name__ == "__main__":

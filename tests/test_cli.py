@@ -11,10 +11,10 @@ from tapeid.cli import main
 def test_model_json_has_the_documented_keys_and_numbers(capsys):
     assert main(["model", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("A", "B", "C", "D", "poles", "tension_mode_hz", "tension_mode_damping"):
+    for key in ("A", "B", "C", "D", "poles", "tension_pole_hz", "tension_pole_damping"):
         assert key in out
     assert len(out["A"]) == 3 and len(out["B"][0]) == 2 and len(out["C"]) == 2
-    assert out["tension_mode_hz"] == pytest.approx(47.3, abs=0.3)
+    assert out["tension_pole_hz"] == pytest.approx(47.3, abs=0.3)
     assert all(len(p) == 2 for p in out["poles"])
     assert max(p[1] for p in out["poles"]) / (2 * 3.141592653589793) == pytest.approx(46.6, abs=0.3)
 

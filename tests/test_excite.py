@@ -123,6 +123,31 @@ def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tensio
     assert np.median(rel) < 0.05
 
 
+def _noise_frf(lab, tension_variation):
+    ni = noise_injection(lab, tension_variation=tension_variation)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = estimate_frf_arrays(_arrays(ni, ["u1", "u2"]), _arrays(ni, ["V", "T"]), _arrays(ni, ["d1", "d2"]), 500.0)
+    return g, float(np.max(np.abs(np.concatenate([r["T_true"] for r in ni.runs]) - 0.28)))
+
+
+def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_peak(setup, peak_run):
+    """The other reading of the paper's 20 %: both experiments keep the tension inside +-20 % of
+    0.28 N. The multisine's low crest factor then carries several times the noise's power."""
+    design, lab, pm, op = setup
+    ex, res = peak_run
+    an = _analyze(res, ex)
+    peak = float(np.max(np.abs(np.concatenate([r["T_true"] for r in res.runs]) - 0.28)))
+    assert peak < 0.2 * 0.28                            # the design's band holds on the lab
+    # the noise's level scaled (the loop is linear in it) so that its tension peak is the multisine's
+    _, peak_20 = _noise_frf(lab, 0.2)
+    g, peak_noise = _noise_frf(lab, 0.2 * peak / peak_20)
+    assert abs(peak_noise - peak) < 0.1 * peak
+    ms, nz = an.frf.select(*BAND), g.select(*BAND)
+    for ch in ms.channels:
+        assert np.median(nz.variance(ch)) / np.median(ms.variance(ch)) > 2.0, ch
+
+
 def test_distortion_below_noise_nominal_and_above_with_light_slack(setup, peak_run):
     design, lab, pm, op = setup
     ex, res = peak_run

@@ -159,6 +159,19 @@ def test_one_spelling_of_overwrite_quiet_and_json_on_every_writing_command():
         assert {"--overwrite", "-q", "--quiet", "--json", "-o"} <= flags, name
 
 
+def test_the_estimator_choices_of_the_commands_are_the_librarys():
+    """The commands spell their choices out (their modules load no numerical library); these are
+    the estimators of `tapeid.ident` and the report's settings."""
+    from tapeid.ident import ESTIMATORS
+    from tapeid.report._pipeline import ESTIMATOR_CHOICES
+
+    cmds = _subparsers(build_parser())
+    choices = {name: next(a.choices for a in cmds[name]._actions if "--estimator" in a.option_strings)
+               for name in ("identify", "report")}
+    assert set(choices["identify"]) == set(ESTIMATORS)
+    assert set(choices["report"]) == set(ESTIMATOR_CHOICES) == {"auto", *ESTIMATORS}
+
+
 def test_a_design_file_is_replaced_only_when_tapeid_wrote_it(tmp_path):
     from tapeid.artefacts import write_design
     from tapeid.control import load_design

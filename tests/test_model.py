@@ -45,8 +45,8 @@ def test_tension_mode_matches_the_paper(transport_model):
     assert lags["u1->T"] == pytest.approx(65.0, abs=3.0)
     assert lags["u2->T"] == pytest.approx(65.0, abs=3.0)
     # "the model predicts about 47 Hz": the natural frequency of the pair
-    assert summary.tension_mode_hz == pytest.approx(47.2, abs=0.3)
-    assert 0.1 < summary.tension_mode_damping < 0.25
+    assert summary.tension_pole_hz == pytest.approx(47.2, abs=0.3)
+    assert 0.1 < summary.tension_pole_damping < 0.25
 
 
 def test_full_model_agrees_with_reduced_above_a_few_hertz(transport_model):

@@ -51,8 +51,8 @@ def format_model_summary(summary) -> str:
         _format_matrix("D", lin.D, lin.output_names, lin.input_names),
         "",
         "poles [rad/s]: " + ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" for p in lin.poles),
-        f"tension mode: {summary.tension_mode_hz:.2f} Hz natural frequency, damping ratio "
-        f"{summary.tension_mode_damping:.3f}; |u2->T| peaks at {summary.peak_hz:.2f} Hz",
+        f"tension mode pole: {summary.tension_pole_hz:.2f} Hz natural frequency, damping ratio "
+        f"{summary.tension_pole_damping:.3f}; |u2->T| peaks at {summary.peak_hz:.2f} Hz",
     ]
     for c in summary.channels:
         out.append(f"  {c.channel}: {c.gain_db:7.2f} dB, phase {c.phase_deg:8.2f} deg "

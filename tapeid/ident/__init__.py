@@ -33,6 +33,7 @@ from tapeid.ident._fit_result import (
 from tapeid.ident._fit_time import TimeDomainFit, TimeRecords
 from tapeid.ident._frf import (
     CHI2_2_95,
+    ESTIMATORS,
     FrequenciesDroppedWarning,
     FrequencyResponse,
     analyze_multisine,
@@ -58,6 +59,7 @@ __all__ = [
     "ADEQUACY_SIGMAS",
     "CANDIDATE_SLOTS",
     "CHI2_2_95",
+    "ESTIMATORS",
     "COVARIANCE_FACTOR",
     "DEFAULT_BAND_HZ",
     "OK_STATUSES",

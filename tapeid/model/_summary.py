@@ -31,9 +31,9 @@ class ModelSummary:
     ----------
     linear : LinearModel
         The model reported (the paper's reduced [T, omega1, omega2] model, or the full one).
-    tension_mode_hz : float
+    tension_pole_hz : float
         Natural frequency |lambda|/(2 pi) of the tension mode (the complex pole pair) [Hz].
-    tension_mode_damping : float
+    tension_pole_damping : float
         Its damping ratio -Re(lambda)/|lambda| [-].
     peak_hz : float
         Frequency of the |u2->T| peak near the mode [Hz].
@@ -42,8 +42,8 @@ class ModelSummary:
     """
 
     linear: LinearModel
-    tension_mode_hz: float
-    tension_mode_damping: float
+    tension_pole_hz: float
+    tension_pole_damping: float
     peak_hz: float
     channels: tuple[ChannelAtMode, ...]
 
@@ -61,8 +61,8 @@ class ModelSummary:
             "C": lin.C.tolist(),
             "D": lin.D.tolist(),
             "poles": [[float(p.real), float(p.imag)] for p in lin.poles],
-            "tension_mode_hz": self.tension_mode_hz,
-            "tension_mode_damping": self.tension_mode_damping,
+            "tension_pole_hz": self.tension_pole_hz,
+            "tension_pole_damping": self.tension_pole_damping,
             "peak_hz": self.peak_hz,
             "channels_at_mode": {
                 c.channel: {"gain_db": c.gain_db, "phase_deg": c.phase_deg, "lag_deg": c.lag_deg}

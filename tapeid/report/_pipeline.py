@@ -35,13 +35,15 @@ from tapeid.control import design_to_dict
 from tapeid.data import has_mat_table, load_dataset, load_mat_dataset
 from tapeid.diagnose import diagnose, plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
-from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, identify, resolve_parameters
+from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, ESTIMATORS, identify, resolve_parameters
 from tapeid.model import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
 from tapeid.report._summary import clean_message
 from tapeid.tune import load_spec, plant_set_for, tune
 
 SCHEMA = "tapeid-report/1"
-ESTIMATORS = ("auto", "instrumented", "direct")
+#: The report's ``--estimator`` settings: the FRF estimators, or "auto" (instrumented when the
+#: injected signals d1, d2 are logged, else direct).
+ESTIMATOR_CHOICES = ("auto", *ESTIMATORS)
 FORMATS = ("html", "pdf", "json")
 
 
@@ -108,8 +110,8 @@ class Settings:
     formats: tuple[str, ...] = FORMATS
 
     def __post_init__(self) -> None:
-        if self.estimator not in ESTIMATORS:
-            raise ParameterError(f"estimator = {self.estimator!r}; expected one of {', '.join(ESTIMATORS)}")
+        if self.estimator not in ESTIMATOR_CHOICES:
+            raise ParameterError(f"estimator = {self.estimator!r}; expected one of {', '.join(ESTIMATOR_CHOICES)}")
         object.__setattr__(self, "fit", tuple(self.fit))
         object.__setattr__(self, "formats", tuple(self.formats))
         if not self.fit:
