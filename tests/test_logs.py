@@ -11,6 +11,7 @@ import pytest
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
+from tapeid.commands._identify import summary_table
 from tapeid.control import load_design
 from tapeid.data import write_dataset
 from tapeid.errors import DatasetError, ParameterError
@@ -86,6 +87,7 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     # the spring softens over the run: the film is taken against the plain spring by far
     film = next(t for t in ident.selection if t.effect == "air_entrainment")
     assert film.decision == "taken" and "likelihood ratio" in film.note
+    assert "spring: the air film (likelihood ratio" in summary_table(ident)
     # the lab has no measurement delay: the runs tell (V witnesses the input delay), and it is left out
     assert verdict["measurement_delay.tau"].identifiable and verdict["measurement_delay.tau"].value < 3e-4
     assert "left out" in verdict["measurement_delay.tau"].reason and "measurement_delay" not in ident.structure
@@ -99,7 +101,7 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
 
 def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
     """The Fig. 4 plant without its air film (a tape that entrains none): the same runs give the
-    tape's spring K = E h w / L of the plant table (2010 N/m) within 1 %, and no film."""
+    tape's spring K = E h w / L of the plant table (2010 N/m) within 2 % (five seeds), and no film."""
     plain = tuple(e for e in PAPER_FIG4_EFFECTS if not e.startswith("air_entrainment"))
     lab = Lab.create(load_design(DESIGN), plain)
     up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
@@ -113,7 +115,7 @@ def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
     assert se["K"] < 0.02 * k_true
     assert "air_entrainment" not in ident.structure and ident.structure[0] == "transport_delay"
     film = next(t for t in ident.selection if t.effect == "air_entrainment")
-    assert film.decision == "rejected"
+    assert film.decision == "rejected" and "spring: plain, no air film" in summary_table(ident)
     assert abs(values["tau"] - 2e-3) < 1e-4
     assert abs(values["sensor_lag.tau"] - 6e-3) < 0.03 * 6e-3
     assert abs(values["amplifier_lag.tau"] - 3e-3) < 0.03 * 3e-3

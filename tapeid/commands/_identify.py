@@ -73,6 +73,10 @@ def summary_table(ident) -> str:
     solver = "Levenberg-Marquardt" if fit.method == "time" else "IPOPT"
     lines.append(f"  ML cost {fit.cost:.1f} on {fit.dof} degrees of freedom (2 cost/dof = {2 * fit.cost / fit.dof:.2f}); "
                  f"{solver}: {fit.status}")
+    for trial in ident.selection:
+        if fit.method == "time" and trial.effect == "air_entrainment":
+            lines.append(f"  spring: {'the air film' if trial.decision == 'taken' else 'plain, no air film'} "
+                         f"({trial.note.removeprefix('the air film: ')})")
     for verdict in ident.identifiability:
         if not verdict.identifiable:
             lines.append(f"  not identifiable from these runs: {verdict.name}: {verdict.reason}")

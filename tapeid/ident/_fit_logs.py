@@ -45,8 +45,8 @@ of the frequency-domain selection (`tapeid.ident._selection.ALPHA`, and the BIC'
 two parameters). Without the film the fitted spring is K. The film's K_eff is seen only once the
 film has built (about tau_air after the start-up's transient), where the loop moves the plant with
 little more than the fed-back sensor noise: on the lab's Fig. 4
-plant two 2 s start-ups and a steady run bound it to about 9 %, where the same runs of a plain
-spring bound K to 1 %.
+plant two 2 s start-ups and a steady run bound it to about 9 % (twelve start-ups: 5 %), where the
+same runs of a plain spring bound K to 1 %.
 """
 
 from __future__ import annotations
@@ -623,8 +623,8 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         taken = statistic > threshold
         trials.append(_trial(1, "add", "air_entrainment", film.effects, film.problem, film.solution,
                              "taken" if taken else "rejected",
-                             f"the air film: likelihood ratio {statistic:.3g} against the plain spring "
-                             f"(threshold {threshold:.3g})"))
+                             f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
+                             f"threshold {threshold:.3g}"))
         if taken:
             probe = film
     by_key = dict(zip(probe.keys, probe.verdict))
