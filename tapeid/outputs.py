@@ -277,7 +277,7 @@ def lock(flag: str, target: str | os.PathLike, lock_file: str | os.PathLike | No
     checked after locking so that a file removed by a previous holder is never shared.
     """
     try:
-        import fcntl
+        import fcntl  # POSIX only
     except ImportError:  # pragma: no cover - not POSIX (Windows): no lock, the checks still apply
         yield Path(target)
         return

@@ -48,8 +48,8 @@ def _shade(ax: Any, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, good: np.ndar
            label: str | None = None) -> None:
     """The 95% band between ``lo`` and ``hi`` (full where ``good``, faded elsewhere) and the points
     that are not ``good`` as faded dots, all in one PolyCollection."""
-    from matplotlib.collections import PolyCollection
-    from matplotlib.colors import to_rgba
+    from matplotlib.collections import PolyCollection  # with the figure: see the module doc
+    from matplotlib.colors import to_rgba  # with the figure
 
     polys, colors = [], []
     start = 0

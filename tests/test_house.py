@@ -251,3 +251,30 @@ def test_the_face_check_finds_each_import_past_a_face_and_no_other():
     n = len(src.splitlines())
     hits = private_imports(src + "\nfrom tapeid.ident._identify import identify\n", "tapeid/report/_pipeline.py")
     assert hits == [f"tapeid/report/_pipeline.py:{n + 2}: from tapeid.ident._identify import identify"]
+
+
+def unexplained_local_imports(source: str, path: str) -> list[str]:
+    """Imports inside a function with no comment on their line: a module imports at its top, and
+    one that waits for its first use (a heavy library, asked for by a figure) says why."""
+    lines = source.splitlines()
+    found = []
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, (ast.Import, ast.ImportFrom)) and "#" not in lines[node.lineno - 1]:
+                found.append(f"{path}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    return found
+
+
+def test_an_import_inside_a_function_says_why():
+    """Outside the commands (whose modules import nothing numerical, so that ``tapeid --help`` is quick)."""
+    found = []
+    for p in _tapeid_modules():
+        rel = p.relative_to(ROOT).as_posix()
+        if rel.startswith("tapeid/commands/") or rel == "tapeid/cli.py":
+            continue
+        found += unexplained_local_imports(p.read_text(), rel)
+    assert not found, "\n".join(found)
+    bad = "def f():\n    from tapeid import plotting\n    import numpy  # the reason\n"
+    assert unexplained_local_imports(bad, "x.py") == ["x.py:2: from tapeid import plotting"]

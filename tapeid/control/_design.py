@@ -24,12 +24,13 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from tapeid.errors import ParameterError
 from tapeid.files import read_toml
@@ -400,8 +401,6 @@ def _loop_table(loop: LoopDesign) -> dict[str, Any]:
 
 def design_to_dict(design: ControllerDesign) -> dict[str, Any]:
     """The TOML table of ``design`` (loops carry their continuous numerator/denominator)."""
-    from dataclasses import asdict
-
     return {
         "format": FORMAT, "name": design.name, "description": design.description,
         "sample_rate_hz": design.sample_rate_hz, "tension_sensor_gain": design.tension_sensor_gain,
@@ -419,8 +418,6 @@ def design_toml(design: ControllerDesign, source: str = "design") -> str:
     so that no file is ever written that tapeid would refuse to read. The edge writes it
     (`tapeid.artefacts.write_design`).
     """
-    import tomli_w
-
     text = tomli_w.dumps(design_to_dict(design))
     design_from_dict(tomllib.loads(text), source)
     return text

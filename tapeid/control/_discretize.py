@@ -258,7 +258,7 @@ def notch_centres(loop: LoopDesign, discrete: DiscreteLoop, whole_loop: bool = T
     found by a bounded scalar minimisation (scipy) of the whole loop's gain (``whole_loop``) or of
     the section's alone.
     """
-    from scipy.optimize import minimize_scalar
+    from scipy.optimize import minimize_scalar  # scipy.optimize loads on first use
 
     out = []
     for sec, bq in zip(loop.sections, discrete.biquads):

@@ -120,7 +120,7 @@ class LoopResponse:
 
     def to_frd(self):
         """The loop as a python-control `FrequencyResponseData` (interpolating)."""
-        import control
+        import control  # python-control loads on first use (0.5 s)
 
         return control.frd(self.L, self.w_rad_s, smooth=True)
 
@@ -475,7 +475,7 @@ def closed_loop_stability(model, De, design: ControllerDesign, *, discrete: bool
     ``discrete``: the plant and its delay are discretised exactly (`zoh_plant`) at the design's
     sample period and closed with the biquad cascades (`DiscreteLoop.state_space`).
     """
-    import control
+    import control  # python-control loads on first use (0.5 s)
 
     kv, kt = _check_gains(gains)
     De = np.asarray(De, float)
@@ -507,7 +507,7 @@ def sampled_closed_loop(plant_ss, design: ControllerDesign, gains=(1.0, 1.0), di
     `discretize` result when at hand. The errors are ``e = -G y`` (zero references), ``G =
     diag(k_v, k_t g_s)``, and the compensators' output ``u = Cc xc + Dc e``.
     """
-    from scipy.linalg import block_diag
+    from scipy.linalg import block_diag  # scipy.linalg loads on first use
 
     kv, kt = _check_gains(gains)
     Ap, Bp, Cp, Dp = (np.asarray(x, float) for x in plant_ss)

@@ -91,7 +91,7 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
     Returns the same immutable `Dataset` as `tapeid.data.load_dataset`; each run's ``file`` is
     the ``.mat`` file.
     """
-    import scipy.io
+    import scipy.io  # only for MATLAB files
 
     folder = Path(path)
     if folder.name == "dataset.toml":

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -556,8 +557,6 @@ def generator2_scenario():
     """The second, independent generator of the source tree's tests (``tests/generator2``) as a
     scenario generator (20 noise runs and a 4096-sample steady run); a `ParameterError` outside a
     source tree."""
-    import sys
-
     for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
         if (base / "tests" / "generator2" / "__init__.py").is_file():
             if str(base / "tests") not in sys.path:
@@ -566,7 +565,7 @@ def generator2_scenario():
     else:
         raise ParameterError("tests/generator2 was found neither in the current folder nor next to the tapeid "
                              "package (it ships with the source tree only)")
-    from generator2 import simulate_dataset
+    from generator2 import simulate_dataset  # tests/generator2, put on the path just above
 
     def generator2(scenario, seed):
         made = simulate_dataset({k: dict(v) for k, v in scenario["effects"].items()} or None, seed, steady=True,

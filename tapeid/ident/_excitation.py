@@ -32,11 +32,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
-from tapeid.errors import ParameterError
+from tapeid.control import discretize
+from tapeid.errors import DatasetError, ParameterError
+from tapeid.files import read_toml
+from tapeid.model import PlantParameters, TransportModel
 
 GRIDS = ("random-odd", "odd", "all", "log")
 SHAPES = ("tension", "flat")
@@ -252,11 +256,6 @@ def closed_loop_tension_response(plant_model, design, op, freqs_hz: np.ndarray,
     in the measurement path only (`MEASUREMENT_EFFECTS`: a sensor lag or delay filters the T the
     controller sees, not the tension that may slacken).
     """
-    from dataclasses import replace
-
-    from tapeid.control import discretize
-    from tapeid.model import PlantParameters, TransportModel
-
     w = 2 * np.pi * np.asarray(freqs_hz, float)
     G = plant_model.response(freqs_hz, op, sampled=True)              # (nf, 2, 2)
     disc = discretize(design)
@@ -426,11 +425,6 @@ def design_multisine(plant_model, design, op, *, period: int = 1024, periods: in
 def load_excitation(folder) -> MultisineDesign:
     """Read the excitation ``tapeid excite`` wrote into ``folder`` (``excitation.csv`` and the
     ``[multisine]`` table of its ``dataset.toml`` stub). Raises `DatasetError` naming the file."""
-    from pathlib import Path
-
-    from tapeid.errors import DatasetError
-    from tapeid.files import read_toml
-
     folder = Path(folder)
     stub, csv = folder / "dataset.toml", folder / "excitation.csv"
     for f in (stub, csv):

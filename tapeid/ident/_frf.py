@@ -277,7 +277,7 @@ class FrequencyResponse:
 
     def plot_coherence(self, ax: Any = None):
         """Multiple coherence of each output; see :func:`tapeid.plotting.coherence_plot`."""
-        from tapeid import plotting
+        from tapeid import plotting  # matplotlib only when a figure is asked for
 
         return plotting.coherence_plot(self, ax=ax)
 

@@ -34,6 +34,7 @@ import numpy as np
 from tapeid.control import ControllerDesign, raised_cosine
 from tapeid.data import Dataset, dataset_in_memory
 from tapeid.errors import ParameterError
+from tapeid.lab._calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
 from tapeid.lab._closedloop import ClosedLoop, ClosedLoopResult, check_radii_range
 from tapeid.lab._measurement import NoiseLevels, TapeEvent
 from tapeid.model import DEFAULT_OPERATING_POINT, OperatingPoint, PlantModel, PlantParameters, TransportModel, reported_parameters
@@ -180,8 +181,6 @@ def _columns(res: ClosedLoopResult, kind: str) -> dict[str, np.ndarray]:
 
 def describe_plant(effects: Sequence[str]) -> str:
     """The plant of a lab in words: the calibrated Fig. 4 plant, the bare model, or the effects given."""
-    from tapeid.lab._calibration import PAPER_ARC_EFFECTS, PAPER_FIG4_EFFECTS
-
     effects = tuple(effects)
     if effects == tuple(PAPER_FIG4_EFFECTS):
         return ("the calibrated Fig. 4 plant (tapeid/lab/_calibration.py: " + ", ".join(effects) + ")")

@@ -34,6 +34,7 @@ from typing import Any
 
 from tapeid import __version__, atomic, outputs
 from tapeid.errors import ParameterError
+from tapeid.files import read_toml
 from tapeid.ident import resolve_parameters
 from tapeid.model import PlantParameters
 from tapeid.report import _index
@@ -142,8 +143,6 @@ def check_band(items: Sequence[WorkItem], settings: Settings) -> None:
     """Refuse an ``fmax`` at or above the Nyquist frequency of a dataset of the batch, or at or
     below the band's lower end (`ParameterError`, before any work). A dataset whose sample rate
     cannot be read is left to its own report (it fails there, named)."""
-    from tapeid.files import read_toml
-
     fmax = settings.fmax_hz
     for it in items:
         toml = Path(it.path) / "dataset.toml"
@@ -213,7 +212,7 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
     ``events``: a queue receiving ``("stage", name, stage, k, n)`` before each stage.
     Never raises for bad data or a failed write: the failure becomes the entry's error.
     """
-    import matplotlib
+    import matplotlib  # in the worker process, before any figure
 
     matplotlib.use("Agg", force=False)  # figures are drawn off-screen
     t0 = time.perf_counter()
@@ -424,7 +423,7 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
 
 def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, force: bool) -> None:
     try:
-        from distributed import Client, as_completed
+        from distributed import Client, as_completed  # optional: dask.distributed
     except ImportError:
         raise ParameterError("--scheduler needs dask.distributed: pip install 'tapeid[dask]'") from None
     own = not isinstance(scheduler, Client)

@@ -37,7 +37,7 @@ def to_transfer_function(fit: Any, pade_order: int | None = None):
     Without ``pade_order`` returns ``(tf, delay)`` with the delay [s] apart; with an integer order
     returns ``(tf * pade(delay), 0.0)``, the delay replaced by its Pade approximant.
     """
-    import control
+    import control  # python-control loads on first use (0.5 s)
 
     ss, delay = to_statespace(fit)
     tf = control.ss2tf(ss)
@@ -53,7 +53,7 @@ def to_transfer_function(fit: Any, pade_order: int | None = None):
 
 def model_mat_bytes(fit: Any) -> bytes:
     """The fitted linear model as the bytes of a MATLAB v5 ``.mat`` file (scipy.io.savemat)."""
-    import scipy.io
+    import scipy.io  # only for MATLAB files
 
     lin = _linear(fit)
     op = lin.operating_point

@@ -152,7 +152,7 @@ class Layout:
         self.y += 0.12
 
     def figure(self, png: bytes, caption: str) -> None:
-        import matplotlib.image as mpimg
+        import matplotlib.image as mpimg  # matplotlib only when a PDF is drawn
 
         img = mpimg.imread(io.BytesIO(png), format="png")
         ih, iw = img.shape[:2]
@@ -432,11 +432,11 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
     ``figures`` are objects with ``.name`` and ``.figure`` (matplotlib); a figure whose PNG is not
     in ``pngs`` is rasterised here.
     """
-    import matplotlib
-    from matplotlib.backends.backend_pdf import PdfPages
-    from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Rectangle
+    import matplotlib  # matplotlib only when a PDF is drawn
+    from matplotlib.backends.backend_pdf import PdfPages  # (idem)
+    from matplotlib.figure import Figure  # (idem)
+    from matplotlib.lines import Line2D  # (idem)
+    from matplotlib.patches import Rectangle  # (idem)
 
     pngs = dict(pngs or {})
     for f in figures:

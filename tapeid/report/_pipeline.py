@@ -285,7 +285,7 @@ def validate_stage(ctx: Context) -> StageOutput:
 
 
 def _signals_figure(runs, thickness: float):
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # matplotlib only when a figure is drawn
 
     fig = Figure(figsize=(6.5, 4.0), layout="constrained")
     ax_v, ax_t = fig.subplots(2, 1, sharex=True)
@@ -443,7 +443,7 @@ def identify_logs(ctx: Context) -> StageOutput:
 
 
 def _residual_figure(frf, g_model):
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # matplotlib only when a figure is drawn
 
     fig = Figure(figsize=(6.5, 3.0), layout="constrained")
     ax = fig.subplots()

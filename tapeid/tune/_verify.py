@@ -179,7 +179,7 @@ def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n
     (on the loop's frequency response data computed by python-control) and
     `control.disk_margins` (balanced, skew 0).
     """
-    import control
+    import control  # python-control loads on first use (0.5 s)
 
     T = design.sample_time
     dd = discretize(design)
