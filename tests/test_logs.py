@@ -122,6 +122,28 @@ def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
     assert ident.adequate and all(np.isfinite(ident.fit.se))
 
 
+def test_a_failed_air_film_trial_keeps_the_plain_spring_and_says_why(lab, tmp_path, monkeypatch):
+    """The film's probe is an optional trial: when its replay fails, the plain spring's fit stands."""
+    from tapeid.errors import SolverError
+    from tapeid.ident import _fit_logs
+
+    plain_probe = _fit_logs._probe
+
+    def failing(plant, op, win, sigma0, film):
+        if film:
+            raise SolverError("the replay of the logged inputs diverged (non-finite output)", "diverged")
+        return plain_probe(plant, op, win, sigma0, film)
+
+    monkeypatch.setattr(_fit_logs, "_probe", failing)
+    up = startup(lab, radii=((0.013, 0.019),), duration_s=1.0)
+    ident = identify(_write(tmp_path / "one", up.runs, ["startup"]))
+    film = next(t for t in ident.selection if t.effect == "air_entrainment")
+    assert film.decision == "failed" and film.status == "diverged" and "plain spring is kept" in film.note
+    assert "air_entrainment" not in ident.structure and "K" in ident.fit.names
+    assert "its fit failed" in summary_table(ident)
+    json.dumps(ident.to_json(), allow_nan=False)
+
+
 def test_a_steady_run_alone_names_the_lags_it_cannot_identify(lab, tmp_path):
     """At speed without injection only the sensor noise fed back moves the plant: too little to see
     a lag of a few ms; the fit says so, with the bound and the reason."""

@@ -537,11 +537,11 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
 
 
 def _trial(step: int, action: str, effect: str | None, effects: Sequence[str], problem: LogsProblem,
-           sol: LogsSolution, decision: str, note: str) -> Trial:
+           sol: LogsSolution, decision: str, note: str, lr: float | None = None, threshold: float = 0.0) -> Trial:
     values = {q.name: float(v) for q, v in zip(problem.fitted, sol.w[:problem.n_theta] * problem.scales)}
     R, W, _ = problem.win.y.shape
-    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * R * W - len(sol.w), sol.status, None,
-                 0.0, decision, note)
+    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * R * W - len(sol.w), sol.status, lr,
+                 threshold, decision, note)
 
 
 @dataclass(frozen=True, eq=False)
@@ -617,16 +617,22 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         # (section II) shows as a spring that softens over the run: the film's two parameters are
         # taken when the likelihood ratio clears the engine's threshold
         say(f"{dataset.name}: a start-up from rest: fitting the probe with the air film")
-        film = _probe(plant, op, win, sigma0, film=True)
-        statistic = film_statistic(probe.solution, film.solution)
         threshold = max(float(special.chdtri(2, ALPHA)), 2.0 * math.log(2 * R * W))
-        taken = statistic > threshold
-        trials.append(_trial(1, "add", "air_entrainment", film.effects, film.problem, film.solution,
-                             "taken" if taken else "rejected",
-                             f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
-                             f"threshold {threshold:.3g}"))
-        if taken:
-            probe = film
+        try:
+            film = _probe(plant, op, win, sigma0, film=True)
+        except SolverError as exc:  # the plain spring's fit stands; the trial says why the film has none
+            trials.append(Trial(1, "add", "air_entrainment", ("air_entrainment", *CANDIDATES), {}, None, 0,
+                                exc.status or "failed", None, threshold, "failed",
+                                f"the air film: its fit failed ({exc}); the plain spring is kept"))
+        else:
+            statistic = film_statistic(probe.solution, film.solution)
+            taken = statistic > threshold
+            trials.append(_trial(1, "add", "air_entrainment", film.effects, film.problem, film.solution,
+                                 "taken" if taken else "rejected",
+                                 f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
+                                 f"threshold {threshold:.3g}", lr=statistic, threshold=threshold))
+            if taken:
+                probe = film
     by_key = dict(zip(probe.keys, probe.verdict))
     verdict = probe.verdict
     if names is None:
