@@ -104,15 +104,27 @@ def test_bad_designs_are_named(setup):
         design_multisine(pm, design, op, runs=5)
 
 
-def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_std(setup):
+def _noise_frf(lab, tension_variation):
+    """The noise injection's FRF at ``tension_variation`` (the std of the tension) and its tension peak [N]."""
+    ni = noise_injection(lab, tension_variation=tension_variation)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = estimate_frf_arrays(_arrays(ni, ["u1", "u2"]), _arrays(ni, ["V", "T"]), _arrays(ni, ["d1", "d2"]), 500.0)
+    return g, float(np.max(np.abs(np.concatenate([r["T_true"] for r in ni.runs]) - 0.28)))
+
+
+@pytest.fixture(scope="module")
+def noise_20(setup):
+    """The lab's noise injection as paper-fig4 logs it: 20 x 1024, tension std 20 % of 0.28 N."""
+    return _noise_frf(setup[1], 0.2)
+
+
+def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_std(setup, noise_20):
     """At the lab's noise-injection convention (tension std 20 % of 0.28 N) and the same logged length."""
     design, lab, pm, op = setup
     ex = design_multisine(pm, design, op, period=512, periods=2, runs=20, band_measure="std")
     an = _analyze(multisine(lab, ex), ex)
-    ni = noise_injection(lab)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        g = estimate_frf_arrays(_arrays(ni, ["u1", "u2"]), _arrays(ni, ["V", "T"]), _arrays(ni, ["d1", "d2"]), 500.0)
+    g, _ = noise_20
     ms, nz = an.frf.select(*BAND), g.select(*BAND)
     for ch in ms.channels:
         ratio = np.median(nz.variance(ch)) / np.median(ms.variance(ch))
@@ -123,15 +135,7 @@ def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tensio
     assert np.median(rel) < 0.05
 
 
-def _noise_frf(lab, tension_variation):
-    ni = noise_injection(lab, tension_variation=tension_variation)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        g = estimate_frf_arrays(_arrays(ni, ["u1", "u2"]), _arrays(ni, ["V", "T"]), _arrays(ni, ["d1", "d2"]), 500.0)
-    return g, float(np.max(np.abs(np.concatenate([r["T_true"] for r in ni.runs]) - 0.28)))
-
-
-def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_peak(setup, peak_run):
+def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tension_peak(setup, peak_run, noise_20):
     """The other reading of the paper's 20 %: both experiments keep the tension inside +-20 % of
     0.28 N. The multisine's low crest factor then carries several times the noise's power."""
     design, lab, pm, op = setup
@@ -140,7 +144,7 @@ def test_periodic_frf_has_lower_variance_than_noise_injection_at_the_same_tensio
     peak = float(np.max(np.abs(np.concatenate([r["T_true"] for r in res.runs]) - 0.28)))
     assert peak < 0.2 * 0.28                            # the design's band holds on the lab
     # the noise's level scaled (the loop is linear in it) so that its tension peak is the multisine's
-    _, peak_20 = _noise_frf(lab, 0.2)
+    _, peak_20 = noise_20
     g, peak_noise = _noise_frf(lab, 0.2 * peak / peak_20)
     assert abs(peak_noise - peak) < 0.1 * peak
     ms, nz = an.frf.select(*BAND), g.select(*BAND)
