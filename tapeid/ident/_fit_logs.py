@@ -44,9 +44,9 @@ fitted), and the film is taken when its likelihood ratio (`film_statistic`) clea
 of the frequency-domain selection (`tapeid.ident._selection.ALPHA`, and the BIC's 2 ln N for its
 two parameters). Without the film the fitted spring is K. The film's K_eff is seen only once the
 film has built (about tau_air after the start-up's transient), where the loop moves the plant with
-little more than the fed-back sensor noise: on the lab's Fig. 4
-plant two 2 s start-ups and a steady run bound it to about 9 % (twelve start-ups: 5 %), where the
-same runs of a plain spring bound K to 1 %.
+little more than the fed-back sensor noise: on the lab's Fig. 4 plant two 2 s start-ups and a
+steady run bound it to about 9 % (twelve start-ups: 5 %), where the same runs of a plain spring
+bound K to 1 %.
 """
 
 from __future__ import annotations
