@@ -28,7 +28,6 @@ from tapeid.control import load_design  # noqa: E402
 from tapeid.data import dataset_in_memory  # noqa: E402
 from tapeid.ident import identify  # noqa: E402
 from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, startup, steady  # noqa: E402
-from tapeid.lab._experiments import DATASET_COLUMNS  # noqa: E402
 from tapeid.model import PlantParameters  # noqa: E402
 
 #: r1^2 + r2^2 [m^2] of the start-ups' radii (the tape of the lab's Fig. 4 point, 13 and 19 mm).
@@ -39,13 +38,10 @@ def logs(lab: Lab, n_startups: int, seed: int):
     """``n_startups`` start-ups from rest at radii spread over the reels, and one steady run, as a dataset."""
     r1 = np.linspace(0.0125, 0.018, n_startups) if n_startups > 1 else np.array([0.013])
     radii = [(float(a), float(np.sqrt(PACK - a * a))) for a in r1]
-    results = startup(lab, radii=radii, duration_s=2.0, seed=seed).runs + steady(lab, duration_s=2.0,
-                                                                                   seed=seed + 1).runs
-    runs = []
-    for i, res in enumerate(results):
-        kind = "startup" if i < n_startups else "steady"
-        meta = {"file": f"run-{i:02d}.csv", "kind": kind, "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0])}
-        runs.append((meta, {"t": res.t, **{c: res[c] for c in DATASET_COLUMNS[kind]}}))
+    logged = startup(lab, radii=radii, duration_s=2.0, seed=seed).dataset.runs + steady(
+        lab, duration_s=2.0, seed=seed + 1).dataset.runs
+    # the experiments' own runs (their tables and columns), renumbered into one dataset
+    runs = [(dict(r.table, file=f"run-{i:02d}.csv"), {"t": r.t, **r.signals}) for i, r in enumerate(logged)]
     return dataset_in_memory(f"logs-{n_startups}", 1.0 / lab.closed_loop.dt, runs, plant=PlantParameters().as_dict(),
                              operating_point={"speed": 5.0, "tension": 0.28})
 
