@@ -12,7 +12,8 @@ Faces: each package's ``__init__`` is its one public face and its modules are pr
 (``_name.py``); a module of tapeid imports another package only through its face
 (``from tapeid.model import PlantParameters``), never its private modules (``tapeid.model._physics``)
 nor its private names (``from tapeid.lab import _trimmed``). Its own package's private modules
-it imports by their path. Each finding is reported as ``path:line: text``.
+it imports by their path. An import inside a function says why on its line (a heavy library on
+first use). Each finding is reported as ``path:line: text``.
 """
 
 from __future__ import annotations
@@ -257,14 +258,9 @@ def unexplained_local_imports(source: str, path: str) -> list[str]:
     """Imports inside a function with no comment on their line: a module imports at its top, and
     one that waits for its first use (a heavy library, asked for by a figure) says why."""
     lines = source.splitlines()
-    found = []
-    for fn in ast.walk(ast.parse(source)):
-        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
-            continue
-        for node in ast.walk(fn):
-            if isinstance(node, (ast.Import, ast.ImportFrom)) and "#" not in lines[node.lineno - 1]:
-                found.append(f"{path}:{node.lineno}: {lines[node.lineno - 1].strip()}")
-    return found
+    local = {node.lineno for fn in ast.walk(ast.parse(source)) if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef))
+             for node in ast.walk(fn) if isinstance(node, (ast.Import, ast.ImportFrom))}  # nested functions: once
+    return [f"{path}:{n}: {lines[n - 1].strip()}" for n in sorted(local) if "#" not in lines[n - 1]]
 
 
 def test_an_import_inside_a_function_says_why():
@@ -276,5 +272,6 @@ def test_an_import_inside_a_function_says_why():
             continue
         found += unexplained_local_imports(p.read_text(), rel)
     assert not found, "\n".join(found)
-    bad = "def f():\n    from tapeid import plotting\n    import numpy  # the reason\n"
-    assert unexplained_local_imports(bad, "x.py") == ["x.py:2: from tapeid import plotting"]
+    bad = ("def f():\n    from tapeid import plotting\n    import numpy  # the reason\n"
+           "    def g():\n        import scipy\n")
+    assert unexplained_local_imports(bad, "x.py") == ["x.py:2: from tapeid import plotting", "x.py:5: import scipy"]
