@@ -557,11 +557,16 @@ class _Probe:
     verdict: list
 
 
+def _probe_effects(film: bool) -> list[str]:
+    """The effects of a probe: every candidate, after the air film for ``film``."""
+    return (["air_entrainment"] if film else []) + list(CANDIDATES)
+
+
 def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool) -> _Probe:
     """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
     time constant fitted, the spring at rest the plant table's K), else the plain spring K."""
     base = ["air_entrainment.K_eff", "D", "air_entrainment.tau_air"] if film else ["K", "D"]
-    effects = (["air_entrainment"] if film else []) + list(CANDIDATES)
+    effects = _probe_effects(film)
     keys = base + [PARAMETER_ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
                                                          "Kt_ratio")]
     start = {k: v for k, v in PROBE.items() if k in keys}
@@ -621,7 +626,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         try:
             film = _probe(plant, op, win, sigma0, film=True)
         except SolverError as exc:  # the plain spring's fit stands; the trial says why the film has none
-            trials.append(Trial(1, "add", "air_entrainment", ("air_entrainment", *CANDIDATES), {}, None, 0,
+            trials.append(Trial(1, "add", "air_entrainment", tuple(_probe_effects(True)), {}, None, 0,
                                 exc.status or "failed", None, threshold, "failed",
                                 f"the air film: its fit failed ({exc}); the plain spring is kept"))
         else:
