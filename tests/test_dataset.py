@@ -171,24 +171,25 @@ def test_text_in_a_cell_names_file_row_and_column(tmp_path):
 
 def test_non_uniform_clock_names_the_row(tmp_path):
     folder = make(tmp_path)
-    # row 40 is late by 25 % of a step
+    # row 40 is late by 25 % of a step: beyond jitter (20 %), and the strict reader's 1 %
     set_cell(folder / "run-00.csv", 40, "t", repr(39 / FS + 0.25 / FS))
-    with pytest.raises(DatasetError, match=r"run-00.csv: data row 40 .*column 't'.*uniform"):
-        load_dataset(folder)
+    for strict in (False, True):
+        with pytest.raises(DatasetError, match=r"run-00.csv: data row 40 .*column 't'.*uniform"):
+            load_dataset(folder, strict_clock=strict)
 
 
-def test_dropped_sample_is_a_non_uniform_clock(tmp_path):
+def test_strict_clock_refuses_a_dropped_sample(tmp_path):
     folder = make(tmp_path)
     rewrite_csv(folder / "run-01.csv", lambda lines: lines[:21] + lines[22:])  # drop data row 21
     with pytest.raises(DatasetError, match=r"run-01.csv: data row 21 .*column 't'"):
-        load_dataset(folder)
+        load_dataset(folder, strict_clock=True)
 
 
-def test_time_going_backwards_names_the_row(tmp_path):
+def test_strict_clock_refuses_time_going_backwards_naming_the_row(tmp_path):
     folder = make(tmp_path)
     set_cell(folder / "run-00.csv", 30, "t", repr(28 / FS))
     with pytest.raises(DatasetError, match=r"data row 30 .*does not increase"):
-        load_dataset(folder)
+        load_dataset(folder, strict_clock=True)
 
 
 def test_sample_rate_disagreeing_with_the_clock(tmp_path):
@@ -270,3 +271,118 @@ def test_a_missing_or_wrong_key_of_dataset_toml(tmp_path, old, new, match):
 def test_a_folder_without_dataset_toml(tmp_path):
     with pytest.raises(DatasetError, match="no dataset.toml"):
         load_dataset(tmp_path)
+
+
+# ----------------------------------------------------------------------------- clocks as they are
+# shared/spec/dataset-format.md, "Clocks": jitter accepted on the nominal grid, a gap splits the run,
+# a repeated or out-of-order stamp is dropped, a drifting clock refused; strict_clock refuses all.
+
+def write_t(path, t):
+    """Replace the t column (the first) of a run file by ``t``, printed with 17 digits."""
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0]] + [f"{x:.17g}," + line.split(",", 1)[1]
+                                            for x, line in zip(t, lines[1:])]) + "\n")
+
+
+def make_long(tmp_path, kinds=("noise_injection", "noise_injection", "steady"), n=1024, name="long"):
+    runs = [({"file": f"run-{i:02d}.csv", "kind": kind, "r1": 0.013, "r2": 0.019}, columns(i, n=n))
+            for i, kind in enumerate(kinds)]
+    return write_dataset(tmp_path / name, name, FS, runs, plant={"thickness": 10e-6})
+
+
+def test_jittered_stamps_are_read_on_the_nominal_grid_and_the_jitter_reported(tmp_path):
+    folder = make_long(tmp_path)
+    rng = np.random.default_rng(3)
+    e = rng.uniform(-0.1, 0.1, 1024)              # up to 10 % of a sample, no cumulative error
+    write_t(folder / "run-01.csv", (np.arange(1024) + e) / FS)
+    ds = load_dataset(folder)
+    run = ds.runs[1]
+    assert run.n_samples == 1024 and run.segment is None
+    # on the grid a + n / fs, a the least-squares intercept: within a few us of the true grid
+    np.testing.assert_allclose(np.diff(run.t), 1 / FS, rtol=1e-9)
+    assert abs(run.t[0]) < 0.01 / FS
+    (f,) = ds.findings
+    assert (f.run, f.file, f.kind, f.time_s, f.count) == (1, "run-01.csv", "clock_jitter", None, 0)
+    # uniform on +-0.1: rms 0.1/sqrt(3) = 0.0577, max just under 0.1 (of a sample)
+    assert f.values["rms"] == pytest.approx(0.1 / math.sqrt(3), rel=0.05)
+    assert 0.095 < f.values["max"] < 0.11      # from the fitted line, not the true grid
+    assert f.values["rate_hz"] == pytest.approx(FS, rel=1e-4)
+    assert "run-01.csv" in f.message and "grid" in f.message
+    assert f.to_json()["values"]["max"] == f.values["max"]
+    with pytest.raises(TypeError):
+        f.values["rms"] = 0.0                     # an immutable record
+    # the signals are the file's, sample for sample
+    np.testing.assert_allclose(run.signals["T"], columns(1, n=1024)["T"], rtol=1e-11)
+    with pytest.raises(DatasetError, match=r"run-01.csv: data row \d+ .*column 't'.*uniform"):
+        load_dataset(folder, strict_clock=True)
+
+
+def test_a_gap_splits_a_run_and_is_reported_with_the_time_and_the_samples_missing(tmp_path):
+    folder = make_long(tmp_path, kinds=("steady",), n=2000)
+    rewrite_csv(folder / "run-00.csv", lambda lines: lines[:801] + lines[804:])  # rows 801..803 lost
+    ds = load_dataset(folder)
+    a, b = ds.runs
+    assert (a.source_run, a.segment, b.source_run, b.segment) == (0, 0, 0, 1)
+    assert (a.n_samples, b.n_samples) == (800, 1197)
+    assert b.t[0] == pytest.approx(803 / FS, abs=1e-9)     # the grid goes on across the gap
+    assert b.label == "run-00.csv (segment 2 of 2)"
+    want = columns(0, n=2000)
+    np.testing.assert_allclose(b.signals["omega1"], want["omega1"][803:], rtol=1e-11)
+    # segment 2 starts at the radius the reels reached, integrated across the gap (eq. (1))
+    w1 = want["omega1"]
+    r1_803 = 0.013 - 10e-6 / (2 * np.pi) * (np.trapezoid(w1[:800], dx=1 / FS) + 0.5 * (w1[799] + w1[803]) * 4 / FS)
+    assert b.r1 == pytest.approx(r1_803, rel=1e-12)
+    (gap,) = ds.findings
+    assert (gap.run, gap.kind, gap.count) == (0, "gap", 3)
+    assert gap.time_s == pytest.approx(799 / FS) and gap.values["step_s"] == pytest.approx(4 / FS)
+    assert "3 sample(s) missing after t = 1.598 s" in gap.message
+    # a segment is a run of its own when written out
+    assert [r.table["file"] for r in ds.runs] == ["run-00-1.csv", "run-00-2.csv"]
+    with pytest.raises(DatasetError, match=r"data row 801 .*column 't'"):
+        load_dataset(folder, strict_clock=True)
+
+
+def test_noise_injection_segments_shorter_than_the_other_runs_are_left_out_and_said_so(tmp_path):
+    folder = make_long(tmp_path)
+    rewrite_csv(folder / "run-00.csv", lambda lines: lines[:301] + lines[303:])
+    ds = load_dataset(folder)
+    assert [(r.source_run, r.segment, r.n_samples) for r in ds.runs] == [(1, None, 1024), (2, None, 1024)]
+    kinds = [(f.kind, f.count) for f in ds.findings]
+    assert kinds == [("segment_unused", 300), ("gap", 2), ("segment_unused", 722)]   # in time order
+    assert "combined frequency by frequency" in ds.findings[0].message
+
+
+def test_a_short_segment_of_another_kind_is_left_out(tmp_path):
+    folder = make_long(tmp_path, kinds=("startup",), n=1024)
+    rewrite_csv(folder / "run-00.csv", lambda lines: lines[:101] + lines[102:])
+    ds = load_dataset(folder)
+    assert [(r.segment, r.n_samples) for r in ds.runs] == [(1, 923)]
+    assert [(f.kind, f.count) for f in ds.findings] == [("segment_unused", 100), ("gap", 1)]
+
+
+@pytest.mark.parametrize("edit, row", [
+    (lambda lines: lines[:301] + [lines[300]] + lines[301:], 301),             # row 300 written twice
+    (lambda lines: lines[:300] + [lines[301], lines[300]] + lines[302:], 300),  # rows 300 and 301 swapped
+])
+def test_a_repeated_or_out_of_order_stamp_is_dropped(tmp_path, edit, row):
+    folder = make_long(tmp_path, kinds=("steady",))
+    rewrite_csv(folder / "run-00.csv", edit)
+    ds = load_dataset(folder)
+    dropped = ds.findings_of_kind("dropped_stamp")
+    assert [(f.run, f.count) for f in dropped] == [(0, 1)]
+    assert f"data row {row} " in dropped[0].message
+    # a repeated sample leaves the run whole; a swapped one leaves a gap of one sample
+    assert [r.n_samples for r in ds.runs] == ([1024] if row == 301 else [300, 723])
+    with pytest.raises(DatasetError, match="does not increase|uniform"):
+        load_dataset(folder, strict_clock=True)
+
+
+def test_a_clock_that_drifts_from_the_sample_rate_is_refused_with_its_rate(tmp_path):
+    folder = make_long(tmp_path, kinds=("steady",))
+    write_t(folder / "run-00.csv", np.arange(1024) / (FS * 1.002))      # 0.2 % slow
+    with pytest.raises(DatasetError, match=r"runs at 499\.0\d* Hz .*sample_rate_hz = 500.0.*0.1 %"):
+        load_dataset(folder)
+    write_t(folder / "run-00.csv", np.arange(1024) / (FS * 1.0005))     # 0.05 %: within the spec's 0.1 %
+    assert load_dataset(folder).runs[0].n_samples == 1024
+    with pytest.raises(DatasetError, match="1e-04 relative"):
+        load_dataset(folder, strict_clock=True)

@@ -1,5 +1,6 @@
 """Dataset reading and writing (the tapeid dataset format, ``shared/spec/dataset-format.md``)."""
 
+from tapeid.data._clock import Finding
 from tapeid.data._dataset import (
     FORMAT,
     KINDS,
@@ -7,11 +8,10 @@ from tapeid.data._dataset import (
     REQUIRED_COLUMNS,
     Dataset,
     Run,
-    dataset_in_memory,
     load_dataset,
-    write_dataset,
 )
 from tapeid.data._matlab import has_mat_table, load_mat_dataset
+from tapeid.data._write import dataset_in_memory, write_dataset
 
 __all__ = [
     "FORMAT",
@@ -19,6 +19,7 @@ __all__ = [
     "OPTIONAL_COLUMNS",
     "REQUIRED_COLUMNS",
     "Dataset",
+    "Finding",
     "Run",
     "dataset_in_memory",
     "has_mat_table",

@@ -18,27 +18,25 @@ import difflib
 import io
 import math
 import os
-import shutil
-import tempfile
 from collections import Counter
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from tapeid.atomic import folder_mode
-from tapeid.errors import DatasetError, OutputExistsError, ParameterError
+from tapeid.data._clock import Finding, read_clock
+from tapeid.data._columns import Layout, column_map
+from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
 from tapeid.model import PlantParameters
-from tapeid.outputs import check_dataset_folder, record
 
 FORMAT = "tapeid-dataset/1"
 #: The keys and tables of dataset.toml (``shared/spec/dataset-format.md``); any other is refused.
 TOP_LEVEL_KEYS = ("format", "name", "sample_rate_hz", "notes", "plant", "operating_point", "truth", "multisine",
-                  "run")
+                  "columns", "file", "run_column", "run")
 #: Keys of the optional ``[multisine]`` table (periodic excitation of ``tapeid excite``): the period
 #: [samples], periods per block, number of Hadamard blocks, the excited DFT lines of a period; the
 #: others are descriptive. Each multisine run carries ``multisine_block = b`` (0-based) and
@@ -52,19 +50,20 @@ KNOWN_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
 # Runs of this kind are combined frequency by frequency in the FRF estimation, so they must all
 # have the same number of samples.
 EQUAL_LENGTH_KINDS = ("noise_injection",)
-# Clock tolerances. Each step of t may differ from the median step by CLOCK_STEP_RTOL of a step:
-# a clock written with 6 significant digits (a spreadsheet, MATLAB's default) is off by up to
-# half a unit of its last digit, 0.5 % of a 2 ms step at t ~ 2 s, and 1 % of a step (20 us at
-# 500 Hz) shifts the phase at 100 Hz by 0.7 deg. A dropped or repeated sample (a 100 % step
-# error) is always caught. The mean rate over the run must agree with sample_rate_hz to
-# CLOCK_RATE_RTOL.
-CLOCK_STEP_RTOL = 1e-2
-CLOCK_RATE_RTOL = 1e-4
+# The clock's rules and tolerances live in tapeid.data._clock ("Clocks" of the spec).
+#: A segment of a run split at a gap is used when it holds at least this many samples (half a
+#: second at 500 Hz: the diagnosis's shortest run) -- noise-injection segments must moreover hold
+#: the common length of their kind, multisine segments whole periods.
+MIN_SEGMENT_SAMPLES = 256
 
 
 @dataclass(frozen=True, eq=False)
 class Run:
-    """One logged run (one CSV file) of a dataset.
+    """One logged run (one CSV file, or its rows of a one-file dataset) of a dataset, or one segment of it.
+
+    A run whose clock has a gap is split there into segments ("Clocks" of the format), each a
+    `Run` of its own in `Dataset.runs`: ``source_run`` says which ``[[run]]`` it came from,
+    ``segment`` which piece (None when the run is whole), ``label`` names it for a person.
 
     Attributes
     ----------
@@ -79,7 +78,7 @@ class Run:
     signals : Mapping[str, ndarray]
         Read-only mapping column name -> 1-D float array (read-only) for every column of the CSV
         except ``t``: ``u1``, ``u2`` (V), ``omega1``, ``omega2`` (rad/s), ``T`` (N) and every
-        optional or extra column.
+        optional or extra column, in SI units (a ``[columns]`` scale applied).
     """
 
     file: Path
@@ -94,6 +93,17 @@ class Run:
     multisine_realisation: int | None = None
     #: The run's ``[[run]]`` table as read (or to be written), every key in its order.
     table: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    #: The run's ``[[run]]`` table, 0-based (the runs in their order when the dataset was made in memory).
+    source_run: int = 0
+    #: The piece of a run split at its gaps, 0-based in time order; None when the run is whole.
+    segment: int | None = None
+    #: What names the run besides its file: ``"run 3"`` in a one-file dataset, ``"segment 2 of 2"``.
+    part: str = ""
+
+    @property
+    def label(self) -> str:
+        """The run for a person: its file name, with ``part`` in brackets when there is one."""
+        return f"{self.file.name} ({self.part})" if self.part else self.file.name
 
     @property
     def n_samples(self) -> int:
@@ -203,7 +213,13 @@ class Dataset:
         diagnosis must never read it (nothing in ``tapeid.ident`` does); it is kept only so that
         tests and benchmarks can score a diagnosis.
     runs : tuple of Run
-        The runs, in the order of the ``[[run]]`` tables.
+        The runs, in the order of the ``[[run]]`` tables; a run split at gaps of its clock gives
+        one `Run` for each segment used (`Run.source_run`, `Run.segment`).
+    findings : tuple of Finding
+        What the reader saw in the clocks and did about it (``tapeid.data.Finding``: ``run``,
+        ``file``, ``kind`` -- ``clock_jitter``, ``gap``, ``dropped_stamp``, ``segment_unused`` --,
+        ``time_s``, ``count``, ``message``, ``values``), in run order; empty for a clean dataset
+        and under ``strict_clock`` (which refuses instead).
     """
 
     path: Path
@@ -217,6 +233,11 @@ class Dataset:
     plant: PlantParameters
     #: The ``[multisine]`` table (``MULTISINE_REQUIRED`` keys checked), or None.
     multisine: dict | None = None
+    findings: tuple[Finding, ...] = ()
+
+    def findings_of_kind(self, kind: str) -> tuple[Finding, ...]:
+        """The findings of one kind (``clock_jitter``, ``gap``, ``dropped_stamp``, ``segment_unused``)."""
+        return tuple(f for f in self.findings if f.kind == kind)
 
     def runs_of_kind(self, kind: str) -> tuple[Run, ...]:
         """Runs whose ``kind`` is `kind` (one of ``KINDS``), in dataset order."""
@@ -244,15 +265,6 @@ def _numeric_table(doc: dict, key: str, toml_path: Path) -> dict:
     return dict(table)
 
 
-def _suggest(name: str, header: Sequence[str]) -> str:
-    candidates = [h for h in header if h not in KNOWN_COLUMNS]
-    for h in candidates:
-        if h.strip() == name or h.strip().lower() == name.lower() and name not in ("t", "T"):
-            return f" (did you mean {h!r}?)"
-    close = difflib.get_close_matches(name, candidates, n=1, cutoff=0.5)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
 def _locate_bad_cell(text: str, header: list[str], csv_path: Path) -> DatasetError:
     """Find the first malformed row/cell of a CSV that np.loadtxt refused (slow path)."""
     reader = csv.reader(io.StringIO(text))
@@ -277,7 +289,8 @@ def _locate_bad_cell(text: str, header: list[str], csv_path: Path) -> DatasetErr
     return DatasetError(f"{csv_path}: could not parse the file as comma-separated numbers")
 
 
-def _read_csv(csv_path: Path) -> tuple[list[str], np.ndarray]:
+def _read_csv(csv_path: Path, layout: Layout) -> tuple[list[str], np.ndarray, list[tuple[int, str, float]]]:
+    """The header, the numbers and the columns (`Layout.resolve`) of a run file."""
     try:
         text = csv_path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -291,13 +304,7 @@ def _read_csv(csv_path: Path) -> tuple[list[str], np.ndarray]:
     dupes = [h for h, c in Counter(header).items() if c > 1]
     if dupes:
         raise DatasetError(f"{csv_path}: header row repeats column(s) {', '.join(map(repr, dupes))}")
-    for name in REQUIRED_COLUMNS:
-        if name not in header:
-            raise DatasetError(
-                f"{csv_path}: required column {name!r} is missing from the header "
-                f"{', '.join(header)}{_suggest(name, header)}; required columns are "
-                f"{', '.join(REQUIRED_COLUMNS)}"
-            )
+    resolved = layout.resolve(header, csv_path, KNOWN_COLUMNS, REQUIRED_COLUMNS)
     if not any(line.strip() for line in text.splitlines()[1:]):
         raise DatasetError(f"{csv_path}: no data rows after the header")
     try:
@@ -316,75 +323,132 @@ def _read_csv(csv_path: Path) -> tuple[list[str], np.ndarray]:
             f"{csv_path}: data row {row + 1} (line {row + 2}), column {header[col]!r}: sample is "
             f"{float(data[row, col])}, expected a finite number"
         )
-    return header, data
+    return header, data, resolved
 
 
-def check_clock(t: np.ndarray, fs: float, where: str, sample_label=None) -> None:
-    """Refuse a clock that is not strictly increasing, not uniform, or not at `fs` (Hz).
-
-    The one rule of the dataset format for every reader (CSV runs and MATLAB logs alike).
-    ``where`` names the file (and variable) in the message; ``sample_label(i)`` names sample ``i``
-    (0-based), by default as the CSV's data row and line.
-    """
-    label = sample_label or (lambda i: f"data row {i + 1} (line {i + 2})")
-    if t.size < 2:
-        raise DatasetError(f"{where}: {t.size} sample(s), expected at least 2")
-    dt = np.diff(t)
-    nonpos = np.flatnonzero(dt <= 0)
-    if nonpos.size:
-        i = nonpos[0] + 1  # 0-based index of the offending sample
-        raise DatasetError(
-            f"{where}: {label(i)}, column 't': t = {float(t[i])!r} s does not "
-            f"increase (the previous sample has t = {float(t[i - 1])!r} s); t must be strictly increasing"
-        )
-    step = float(np.median(dt))
-    off = np.flatnonzero(np.abs(dt - step) > CLOCK_STEP_RTOL * step)
-    if off.size:
-        i = off[0] + 1
-        raise DatasetError(
-            f"{where}: {label(i)}, column 't': step {float(dt[i - 1])!r} s from "
-            f"the previous sample differs from the run's median step {step!r} s by more than "
-            f"{100 * CLOCK_STEP_RTOL:g} %; the clock must be uniform (a dropped, repeated or "
-            f"late sample?)"
-        )
-    measured = (t.size - 1) / (t[-1] - t[0])
-    if abs(measured - fs) > CLOCK_RATE_RTOL * fs:
-        raise DatasetError(
-            f"{where}: column 't' runs at {measured:.9g} Hz (samples 1 to {t.size}) but "
-            f"dataset.toml says sample_rate_hz = {fs!r}; they must agree to "
-            f"{CLOCK_RATE_RTOL:g} relative"
-        )
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    a.setflags(write=False)
+    return a
 
 
-def _make_run(csv_path: Path, meta: dict, fs: float) -> Run:
-    header, data = _read_csv(csv_path)
-    t = np.ascontiguousarray(data[:, header.index("t")])
-    check_clock(t, fs, str(csv_path))
-    t.setflags(write=False)
-    signals = {}
-    for j, name in enumerate(header):
-        if name == "t":
-            continue
-        col = np.ascontiguousarray(data[:, j])
-        col.setflags(write=False)
-        signals[name] = col
+def _unused(run: Run, n: int, why: str, t0: float | None = None) -> Finding:
+    """A `Finding` ``segment_unused``: ``n`` samples of ``run`` (from ``t0``, default its first) left out."""
+    t0 = float(run.t[0]) if t0 is None else t0
+    return Finding(run.source_run, run.file.name, "segment_unused", t0, n,
+                   f"{run.file}: {run.part or 'the run'} (from t = {t0:.6g} s): {n} samples left out, {why}")
+
+
+def _run_pieces(i: int, meta: dict, csv_path: Path, resolved: list[tuple[int, str, float]], data: np.ndarray,
+                rows: np.ndarray | None, fs: float, plant: PlantParameters, strict: bool,
+                period: int | None) -> tuple[list[Run], list[Finding]]:
+    """The run of ``[[run]]`` number ``i`` (0-based) from the rows ``rows`` of ``data`` (all when None): one
+    `Run`, or one for each segment between the gaps of its clock long enough to be used."""
+    shared = rows is not None
+    rows = np.arange(data.shape[0]) if rows is None else rows
+    name = str(meta.get("file", csv_path.name))
+    (tj, t_scale), = [(j, s) for j, c, s in resolved if c == "t"]
+    where = f"{csv_path}, run {i}" if shared else str(csv_path)
+    clock = read_clock(data[rows, tj] * t_scale, fs, where, run=i, file=csv_path.name, strict=strict,
+                       sample_label=lambda k: f"data row {rows[k] + 1} (line {rows[k] + 2})")
+    picked = rows[clock.keep]
+    signals = {c: _frozen(data[picked, j] * s) for j, c, s in resolved if c != "t"}
     block, real = meta.get("multisine_block"), meta.get("multisine_realisation")
-    return Run(file=csv_path, kind=meta["kind"], r1=float(meta["r1"]), r2=float(meta["r2"]), t=t,
-               signals=MappingProxyType(signals), multisine_block=None if block is None else int(block),
-               multisine_realisation=None if real is None else int(real), table=MappingProxyType(dict(meta)))
+    base = Path(name) if not shared else Path(f"{Path(name).stem}-run{i:02d}.csv")
+    table = {**meta, "file": base.as_posix()} if shared else dict(meta)
+    common = {"kind": meta["kind"], "multisine_block": None if block is None else int(block),
+              "multisine_realisation": None if real is None else int(real), "source_run": i}
+    whole = Run(file=csv_path, r1=float(meta["r1"]), r2=float(meta["r2"]), t=_frozen(clock.t),
+                signals=MappingProxyType(signals), table=MappingProxyType(table),
+                part=f"run {i}" if shared else "", **common)
+    if len(clock.segments) == 1:
+        return [whole], list(clock.findings)
+    r1, r2 = whole.radii(plant.thickness)   # across the gaps: the reels turned while the logger missed samples
+    pieces, findings, m = [], list(clock.findings), len(clock.segments)
+    for k, seg in enumerate(clock.segments):
+        start, stop = seg.start, seg.stop
+        if period:  # whole periods of the excitation, on the run's grid
+            g0, g1 = int(clock.grid[start]), int(clock.grid[stop - 1]) + 1
+            start, stop = start + (-g0 % period), stop - (g1 % period)
+        part = (f"run {i}, " if shared else "") + f"segment {k + 1} of {m}"
+        sl = slice(start, max(start, stop))
+        at = min(sl.start, r1.size - 1)
+        piece = Run(file=csv_path, r1=float(r1[at]), r2=float(r2[at]), t=whole.t[sl],
+                    signals=MappingProxyType({c: v[sl] for c, v in signals.items()}),
+                    table=MappingProxyType({**table, "file": f"{base.stem}-{k + 1}{base.suffix}",
+                                            "r1": float(r1[at]), "r2": float(r2[at])}),
+                    segment=k, part=part, **common)
+        t0 = float(whole.t[seg.start])
+        n_seg = seg.stop - seg.start
+        if period and piece.n_samples < period:
+            findings.append(_unused(piece, n_seg, f"it holds no whole period of the multisine ({period} samples)", t0))
+        elif meta["kind"] not in EQUAL_LENGTH_KINDS and piece.n_samples < MIN_SEGMENT_SAMPLES:
+            findings.append(_unused(piece, n_seg, f"shorter than the {MIN_SEGMENT_SAMPLES} samples a segment needs", t0))
+        else:
+            if period and piece.n_samples < n_seg:
+                findings.append(_unused(piece, n_seg - piece.n_samples, "the parts of periods at its ends", t0))
+            pieces.append(piece)
+    return pieces, findings
 
 
-def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters) -> None:
+def _head(run: Run, n: int) -> Run:
+    """The first ``n`` samples of ``run``."""
+    return replace(run, t=run.t[:n], signals=MappingProxyType({c: v[:n] for c, v in run.signals.items()}))
+
+
+def _equal_lengths(runs: list[Run], kind: str) -> tuple[list[Run], list[Finding]]:
+    """Runs of ``kind`` (one of `EQUAL_LENGTH_KINDS`) of one length: whole runs of another length refused,
+    segments cut to it or left out (they are combined frequency by frequency with the whole runs)."""
+    same = [r for r in runs if r.kind == kind]
+    whole = [r for r in same if r.segment is None]
+    pieces = [r for r in same if r.segment is not None]
+    if len(whole) >= 2:
+        lengths = Counter(r.n_samples for r in whole)
+        common = max(lengths, key=lambda n: (lengths[n], n))
+        odd = [r for r in whole if r.n_samples != common]
+        if odd:
+            listing = ", ".join(f"{r.label} has {r.n_samples}" for r in odd)
+            raise DatasetError(
+                f"{odd[0].file}: {kind} runs must all have the same length because they are "
+                f"combined frequency by frequency; {listing} samples while the other "
+                f"{lengths[common]} {kind} run(s) have {common}"
+            )
+    if not pieces:
+        return runs, []
+    if whole:
+        n = whole[0].n_samples
+    else:  # every run split: the length that keeps the most samples
+        sizes = [r.n_samples for r in pieces]
+        n = max(sizes, key=lambda m: (m * sum(s >= m for s in sizes), m))
+    out, findings = [], []
+    for r in runs:
+        if r.kind != kind or r.segment is None:
+            out.append(r)
+        elif r.n_samples < n:
+            findings.append(_unused(r, r.n_samples, f"shorter than the {n} samples of the other {kind} runs, with "
+                                    f"which it would be combined frequency by frequency"))
+        else:
+            if r.n_samples > n:
+                findings.append(_unused(r, r.n_samples - n, f"its samples after the first {n}, the length of the "
+                                        f"other {kind} runs"))
+            out.append(_head(r, n))
+    return out, findings
+
+
+def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters, one_file: str | None) -> None:
     where = f"{toml_path}: [[run]] number {i + 1}"
     if not isinstance(meta, dict):
         raise DatasetError(f"{where} must be a table, got {meta!r}")
     if "file" in meta:
         where += f" (file {meta['file']!r})"
-    for key in ("file", "kind", "r1", "r2"):
+    for key in ("kind", "r1", "r2") if one_file else ("file", "kind", "r1", "r2"):
         if key not in meta:
             raise DatasetError(f"{where} is missing the required key {key!r}")
-    if not isinstance(meta["file"], str) or not meta["file"].strip():
+    if "file" in meta and (not isinstance(meta["file"], str) or not meta["file"].strip()):
         raise DatasetError(f"{where}: 'file' must be a non-empty string, got {meta['file']!r}")
+    if one_file and meta.get("file", one_file) != one_file:
+        raise DatasetError(f"{where}: file = {meta['file']!r}, but every run is in {one_file!r} (the top-level "
+                           f"'file'); expected no 'file' in [[run]] tables")
     if meta["kind"] not in KINDS:
         raise DatasetError(
             f"{where}: unknown kind {meta['kind']!r}; expected one of {' | '.join(KINDS)}"
@@ -403,6 +467,44 @@ def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters) 
             )
 
 
+def _layout(doc: Mapping[str, Any], toml_path: Path, n_runs: int) -> tuple[Layout, str | None]:
+    """The ``[columns]`` table, ``run_column`` and the top-level ``file`` of a one-file dataset, checked."""
+    mapping = column_map(doc["columns"], toml_path, KNOWN_COLUMNS) if "columns" in doc else {}
+    one_file, run_column = doc.get("file"), doc.get("run_column")
+    if one_file is not None and (not isinstance(one_file, str) or not one_file.strip()):
+        raise DatasetError(f"{toml_path}: file = {one_file!r}; expected the name of the one CSV file holding every run")
+    if run_column is not None:
+        if not isinstance(run_column, str) or not run_column.strip():
+            raise DatasetError(f"{toml_path}: run_column = {run_column!r}; expected the name of the column that "
+                               f"numbers the runs")
+        if one_file is None:
+            raise DatasetError(f"{toml_path}: run_column = {run_column!r} but no top-level 'file'; expected "
+                               f"file = \"log.csv\", the one file holding every run")
+        if run_column in KNOWN_COLUMNS or run_column in {c for c, _ in mapping.values()}:
+            raise DatasetError(f"{toml_path}: run_column = {run_column!r} is a signal column; expected the column "
+                               f"that numbers the runs 0, 1, 2 ...")
+    elif one_file is not None and n_runs > 1:
+        raise DatasetError(f"{toml_path}: file = {one_file!r} holds the {n_runs} runs but there is no run_column; "
+                           f"expected run_column = \"run\", the column numbering the runs 0..{n_runs - 1}")
+    return Layout(MappingProxyType(mapping), run_column), one_file
+
+
+def _run_rows(numbers: np.ndarray, n_runs: int, csv_path: Path, column: str) -> list[np.ndarray]:
+    """The rows of each run of a one-file dataset from its run-number column."""
+    bad = np.flatnonzero((numbers != np.rint(numbers)) | (numbers < 0) | (numbers >= n_runs))
+    if bad.size:
+        r = int(bad[0])
+        raise DatasetError(f"{csv_path}: data row {r + 1} (line {r + 2}), column {column!r}: {numbers[r]!r} is not a "
+                           f"run number; expected an integer 0..{n_runs - 1} (the order of the {n_runs} [[run]] "
+                           f"tables)")
+    rows = [np.flatnonzero(numbers == i) for i in range(n_runs)]
+    empty = [i for i, r in enumerate(rows) if not r.size]
+    if empty:
+        raise DatasetError(f"{csv_path}: no row has {column} = {empty[0]}, but dataset.toml has a [[run]] number "
+                           f"{empty[0] + 1}; expected rows for runs 0..{n_runs - 1}")
+    return rows
+
+
 def check_top_level(doc: Mapping[str, Any], toml_path: Path, extra: Sequence[str] = ()) -> None:
     """Refuse a key or table of dataset.toml that the format does not know (a misspelt ``[plantx]``
     would otherwise be ignored), naming the valid ones; ``extra``: those of a particular reader."""
@@ -417,7 +519,7 @@ def check_top_level(doc: Mapping[str, Any], toml_path: Path, extra: Sequence[str
                            + ("; a [mat] table is read by tapeid.data.load_mat_dataset" if k == "mat" else ""))
 
 
-def load_dataset(path: str | os.PathLike) -> Dataset:
+def load_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> Dataset:
     """Read and validate a dataset folder.
 
     Parameters
@@ -489,36 +591,54 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         raise DatasetError(f"{toml_path}: no [[run]] table; expected one per CSV file")
     if not isinstance(metas, list):
         raise DatasetError(f"{toml_path}: 'run' must be an array of tables ([[run]])")
+    layout, one_file = _layout(doc, toml_path, len(metas))
     for i, meta in enumerate(metas):
-        _check_run_meta(i, meta, toml_path, plant_parameters)
-    runs = tuple(_make_run(folder / meta["file"], meta, float(fs)) for meta in metas)
-
+        _check_run_meta(i, meta, toml_path, plant_parameters, one_file)
+    ms = doc.get("multisine")
+    period = ms.get("period_samples") if isinstance(ms, dict) else None
+    period = period if isinstance(period, int) and not isinstance(period, bool) and period > 0 else None
+    pieces: list[Run] = []
+    findings: list[Finding] = []
+    if one_file is not None:
+        csv_path = folder / one_file
+        header, data, resolved = _read_csv(csv_path, layout)
+        if layout.run_column is None:
+            every = [None]
+        else:
+            every = _run_rows(data[:, header.index(layout.run_column)], len(metas), csv_path, layout.run_column)
+        for i, (meta, rows) in enumerate(zip(metas, every)):
+            got, seen = _run_pieces(i, meta, csv_path, resolved, data, rows, float(fs), plant_parameters,
+                                    strict_clock, period if "multisine_block" in meta else None)
+            pieces += got
+            findings += seen
+    else:
+        for i, meta in enumerate(metas):
+            csv_path = folder / meta["file"]
+            header, data, resolved = _read_csv(csv_path, layout)
+            got, seen = _run_pieces(i, meta, csv_path, resolved, data, None, float(fs), plant_parameters,
+                                    strict_clock, period if "multisine_block" in meta else None)
+            pieces += got
+            findings += seen
     for kind in EQUAL_LENGTH_KINDS:
-        same = [r for r in runs if r.kind == kind]
-        if len(same) < 2:
-            continue
-        lengths = Counter(r.n_samples for r in same)
-        common = max(lengths, key=lambda n: (lengths[n], n))
-        odd = [r for r in same if r.n_samples != common]
-        if odd:
-            listing = ", ".join(f"{r.file.name} has {r.n_samples}" for r in odd)
-            raise DatasetError(
-                f"{odd[0].file}: {kind} runs must all have the same length because they are "
-                f"combined frequency by frequency; {listing} samples while the other "
-                f"{lengths[common]} {kind} run(s) have {common}"
-            )
+        pieces, seen = _equal_lengths(pieces, kind)
+        findings += seen
+    if not pieces:
+        raise DatasetError(f"{toml_path}: no run is left to use: " + "; ".join(f.message for f in findings))
+    findings.sort(key=lambda f: (f.run, -1 if f.time_s is None else f.time_s))
+    runs = tuple(pieces)
     multisine = _check_multisine(doc.get("multisine"), metas, runs, toml_path)
     return Dataset(path=folder, name=name, sample_rate_hz=float(fs), notes=notes,
                    plant_table=plant, operating_point=op, truth=truth, runs=runs,
-                   plant=plant_parameters, multisine=multisine)
+                   plant=plant_parameters, multisine=multisine, findings=tuple(findings))
 
 
 def _check_multisine(table: Any, metas: list, runs: Sequence[Run], toml_path: Path) -> dict | None:
     """Validate the ``[multisine]`` table and the ``multisine_block`` of the runs (a period must divide each run)."""
-    marked = [(m, r) for m, r in zip(metas, runs) if "multisine_block" in m]
+    marked = [(metas[r.source_run], r) for r in runs if "multisine_block" in metas[r.source_run]]
     if table is None:
-        if marked:
-            raise DatasetError(f"{toml_path}: run {marked[0][0]['file']!r} has multisine_block but the dataset has "
+        if any("multisine_block" in m for m in metas):
+            first = next(m for m in metas if "multisine_block" in m)
+            raise DatasetError(f"{toml_path}: run {first.get('file', '')!r} has multisine_block but the dataset has "
                                f"no [multisine] table (period_samples, periods, blocks, lines)")
         return None
     if not isinstance(table, dict):
@@ -536,7 +656,7 @@ def _check_multisine(table: Any, metas: list, runs: Sequence[Run], toml_path: Pa
             or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k < period / 2 for k in lines)):
         raise DatasetError(f"{toml_path}: [multisine] lines must be a non-empty list of DFT lines in "
                            f"1..{(period - 1) // 2} (period {period} samples)")
-    if not marked:
+    if not any("multisine_block" in m for m in metas):
         raise DatasetError(f"{toml_path}: [multisine] table but no [[run]] has multisine_block")
     for meta, run in marked:
         b = meta["multisine_block"]
@@ -551,177 +671,3 @@ def _check_multisine(table: Any, metas: list, runs: Sequence[Run], toml_path: Pa
             raise DatasetError(f"{run.file}: {run.n_samples} samples is not a whole number of multisine periods "
                                f"of {period} samples ([multisine] period_samples); log whole periods")
     return dict(table)
-
-
-# ----------------------------------------------------------------------------------- writing
-
-
-def _plain(x: Any) -> Any:
-    """Convert numpy scalars/arrays (recursively) to TOML-serialisable Python objects."""
-    if isinstance(x, Mapping):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.floating):
-        return float(x)
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
-def _column_order(names: Iterable[str]) -> list[str]:
-    names = list(names)
-    known = [c for c in KNOWN_COLUMNS if c in names]
-    return known + [c for c in names if c not in KNOWN_COLUMNS]
-
-
-def _run_columns(i: int, meta: Mapping[str, Any], columns: Mapping[str, Any]) -> tuple[str, dict[str, np.ndarray]]:
-    """The file name and the float columns of run ``i``, refused when a required column is
-    missing or the columns are not 1-D of one length."""
-    file = meta.get("file")
-    if not isinstance(file, str):
-        raise DatasetError(f"run {i + 1}: meta must hold 'file' (a string), got {file!r}")
-    cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
-    missing = [c for c in REQUIRED_COLUMNS if c not in cols]
-    if missing:
-        raise DatasetError(f"run {i + 1} ({file}): missing column(s) {', '.join(missing)}")
-    lengths = {k: v.shape for k, v in cols.items()}
-    if any(len(s) != 1 for s in lengths.values()) or len(set(lengths.values())) != 1:
-        raise DatasetError(f"run {i + 1} ({file}): columns must be 1-D arrays of equal "
-                           f"length, got shapes {lengths}")
-    return file, cols
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)  # a copy: the caller's array stays writable and unshared
-    a.setflags(write=False)
-    return a
-
-
-def dataset_in_memory(name: str, sample_rate_hz: float,
-                      runs: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]],
-                      plant: Mapping[str, float] | None = None,
-                      operating_point: Mapping[str, float] | None = None,
-                      truth: Mapping[str, Any] | None = None, notes: str = "",
-                      multisine: Mapping[str, Any] | None = None) -> Dataset:
-    """A `Dataset` held in memory: what `write_dataset` would write, without a folder.
-
-    The arguments are those of `write_dataset`; the tables are kept as TOML would hold them
-    (numpy scalars made Python numbers), each run's ``meta`` as its `Run.table`. ``path`` is
-    ``<in-memory dataset NAME>`` (messages name it), each run's file that name / ``meta["file"]``.
-    The signals keep their full precision (a file holds the digits its writer is given).
-    """
-    folder = Path(f"<in-memory dataset {name}>")
-    plant_table = _plain(dict(plant or {}))
-    out = []
-    for i, (meta, columns) in enumerate(runs):
-        file, cols = _run_columns(i, meta, columns)
-        table = _plain(dict(meta))
-        block, real = table.get("multisine_block"), table.get("multisine_realisation")
-        out.append(Run(file=folder / file, kind=table["kind"], r1=float(table["r1"]), r2=float(table["r2"]),
-                       t=_read_only(cols.pop("t")), signals=MappingProxyType({k: _read_only(v) for k, v in cols.items()}),
-                       multisine_block=None if block is None else int(block),
-                       multisine_realisation=None if real is None else int(real), table=MappingProxyType(table)))
-    return Dataset(path=folder, name=name, sample_rate_hz=float(sample_rate_hz), notes=notes, plant_table=plant_table,
-                   operating_point=_plain(dict(operating_point or {})),
-                   truth=None if truth is None else _plain(truth), runs=tuple(out),
-                   plant=PlantParameters.from_table(plant_table, source=f"{folder}: [plant]"),
-                   multisine=None if multisine is None else _plain(multisine))
-
-
-def write_dataset(path: str | os.PathLike, name: str, sample_rate_hz: float,
-                  runs: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]],
-                  plant: Mapping[str, float] | None = None,
-                  operating_point: Mapping[str, float] | None = None,
-                  truth: Mapping[str, Any] | None = None, notes: str | None = None, *,
-                  overwrite: bool = False, digits: int = 12, multisine: Mapping[str, Any] | None = None) -> Path:
-    """Write a dataset folder atomically.
-
-    The folder is first written to a temporary sibling directory and validated with
-    :func:`load_dataset`; only then is it renamed into place, so a reader never sees a
-    half-written or invalid dataset.
-
-    Parameters
-    ----------
-    path : str or PathLike
-        Destination folder.
-    name : str
-        Dataset name.
-    sample_rate_hz : float
-        Sample rate of every run, Hz.
-    runs : sequence of (meta, columns)
-        ``meta`` holds ``file``, ``kind``, ``r1``, ``r2`` (m) (extra keys are written too);
-        ``columns`` maps column name -> 1-D array (``t``, ``u1``, ``u2``, ``omega1``, ``omega2``,
-        ``T`` required; optional and extra columns allowed).
-    plant, operating_point, truth, multisine : mapping, optional
-        The ``[plant]``, ``[operating_point]``, ``[truth]`` and ``[multisine]`` tables.
-    notes : str, optional
-        Free text.
-    overwrite : bool, default False
-        Replace an existing dataset folder at `path`.
-    digits : int, default 12
-        Significant digits of the signal columns (>= 9). ``t`` is always written with 17
-        significant digits so that it round-trips exactly and passes the clock check.
-
-    Returns
-    -------
-    Path
-        The dataset folder.
-    """
-    dest = Path(path)
-    if not isinstance(digits, int) or not 9 <= digits <= 17:
-        raise ParameterError(f"digits must be an integer in 9..17, got {digits!r}")
-    empty = dest.is_dir() and not any(dest.iterdir())  # an empty folder holds nothing to lose
-    if dest.exists() and not overwrite and not empty:
-        raise OutputExistsError(f"{dest} already exists (pass overwrite=True to replace it)")
-    if dest.exists():  # replaced only when every file in it is one tapeid wrote (tapeid.outputs)
-        check_dataset_folder("dataset", dest, overwrite=True)
-    doc: dict[str, Any] = {"format": FORMAT, "name": name, "sample_rate_hz": float(sample_rate_hz)}
-    if notes is not None:
-        doc["notes"] = notes
-    if plant:
-        doc["plant"] = _plain(plant)
-    if operating_point:
-        doc["operating_point"] = _plain(operating_point)
-    if truth is not None:
-        doc["truth"] = _plain(truth)
-    if multisine is not None:
-        doc["multisine"] = _plain(multisine)
-    doc["run"] = [_plain(meta) for meta, _ in runs]
-
-    import tomli_w  # a dependency of tapeid; imported here so reading does not need it
-
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.tmp-", dir=dest.parent))
-    try:
-        for i, (meta, columns) in enumerate(runs):
-            file, cols = _run_columns(i, meta, columns)
-            order = _column_order(cols)
-            table = np.column_stack([cols[c] for c in order])
-            fmt = ["%.17g" if c == "t" else f"%.{digits}g" for c in order]
-            target = tmp / file
-            target.parent.mkdir(parents=True, exist_ok=True)
-            with open(target, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(",".join(order) + "\n")
-                np.savetxt(fh, table, fmt=fmt, delimiter=",")
-        (tmp / "dataset.toml").write_text(tomli_w.dumps(doc), encoding="utf-8")
-        load_dataset(tmp)  # never publish a dataset that the reader would refuse
-        record(tmp)  # the manifest: which files tapeid wrote, with their hashes
-        os.chmod(tmp, folder_mode())  # mkdtemp makes 0700; a dataset is as readable as any folder
-        if dest.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
-            os.replace(dest, old / "d")
-            os.replace(tmp, dest)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return dest

@@ -42,7 +42,8 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from tapeid.data._dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_clock, check_top_level
+from tapeid.data._clock import check_clock
+from tapeid.data._dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_top_level
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
 from tapeid.model import PlantParameters
