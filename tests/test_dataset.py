@@ -379,10 +379,10 @@ def test_a_repeated_or_out_of_order_stamp_is_dropped(tmp_path, edit, row):
 
 def test_a_clock_that_drifts_from_the_sample_rate_is_refused_with_its_rate(tmp_path):
     folder = make_long(tmp_path, kinds=("steady",))
-    write_t(folder / "run-00.csv", np.arange(1024) / (FS * 1.002))      # 0.2 % slow
+    write_t(folder / "run-00.csv", np.arange(1024) * 1.002 / FS)        # 0.2 % slow
     with pytest.raises(DatasetError, match=r"runs at 499\.0\d* Hz .*sample_rate_hz = 500.0.*0.1 %"):
         load_dataset(folder)
-    write_t(folder / "run-00.csv", np.arange(1024) / (FS * 1.0005))     # 0.05 %: within the spec's 0.1 %
+    write_t(folder / "run-00.csv", np.arange(1024) * 1.0005 / FS)       # 0.05 %: within the 0.1 %
     assert load_dataset(folder).runs[0].n_samples == 1024
-    with pytest.raises(DatasetError, match="1e-04 relative"):
+    with pytest.raises(DatasetError, match=r"runs at 499.75\d* Hz .*0.0001 relative"):
         load_dataset(folder, strict_clock=True)
