@@ -493,11 +493,16 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     (folder / "dataset.toml").write_text(toml)
     with pytest.raises(DatasetError, match=r"log\.mat, run 1, column 'omega1' \(variable 'bench\.w1'\), sample 10"):
         load_mat_dataset(folder)
-    # the same clock rule as the CSV reader (tapeid.data._dataset.check_clock): a dropped sample
+    # the same clock rules as the CSV reader (tapeid.data._clock): a dropped sample splits the runs, strict refuses it
     late = dict(log, time=np.where(np.arange(1024) >= 500, log["time"] + 1.0 / FS, log["time"]))
     scipy.io.savemat(folder / "log.mat", late)
     with pytest.raises(DatasetError, match=r"log\.mat, run 1: sample 501, column 't': step .* the clock must be uniform"):
-        load_mat_dataset(folder)
+        load_mat_dataset(folder, strict_clock=True)
+    split = load_mat_dataset(folder)
+    gaps = split.findings_of_kind("gap")
+    assert [(f.run, f.count, round(f.time_s * FS)) for f in gaps] == [(i, 1, 499) for i in range(4)]
+    # every run split at sample 500 of 1025: the segments of 500 samples are the common length
+    assert {(r.segment, r.n_samples) for r in split.runs} == {(0, 500), (1, 500)}
 
 
 def test_exports_python_control_matlab_and_csv(serial):

@@ -41,6 +41,12 @@ def add_quiet(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 
 
+def add_strict_clock(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--strict-clock", action="store_true",
+                   help="refuse a dataset whose clock has jitter, gaps or repeated stamps (default: read it as it "
+                        "is, on the nominal grid, split at its gaps, and report what was seen)")
+
+
 def add_overwrite(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
 

@@ -15,7 +15,7 @@ import functools
 import json
 from pathlib import Path
 
-from tapeid.commands._common import add_json, add_overwrite, add_quiet, positive_int, progress_for
+from tapeid.commands._common import add_json, add_overwrite, add_quiet, add_strict_clock, positive_int, progress_for
 
 EXIT_INADEQUATE = 3
 #: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.artefacts.write_diagnosis_figures`).
@@ -43,7 +43,7 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid.data import load_dataset
     from tapeid.diagnose import diagnose
 
-    d = diagnose(load_dataset(args.dataset), progress=progress_for(args))
+    d = diagnose(load_dataset(args.dataset, strict_clock=args.strict_clock), progress=progress_for(args))
     report = d.to_json()
     files = []
     if out is not None:
@@ -110,6 +110,7 @@ def register(subparsers) -> None:
     p.add_argument("dataset", help="dataset folder (tapeid dataset format)")
     add_json(p, "the report")
     p.add_argument("-o", "--output", help="folder for diagnosis.json and the figures")
+    add_strict_clock(p)
     add_quiet(p)
     add_overwrite(p)
     p.set_defaults(func=_cmd_diagnose)

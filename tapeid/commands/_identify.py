@@ -1,4 +1,4 @@
-"""``tapeid identify DATASET [-o DIR] [--json] [--estimator instrumented|direct] [--fit K,D,tau,...] [--strict]``.
+"""``tapeid identify DATASET [-o DIR] [--json] [--estimator ...] [--fit K,D,tau,...] [--strict] [--strict-clock]``.
 
 Formatting only; the work is `tapeid.ident.identify`. Progress goes to stderr; the
 parameter table (or, with ``--json``, one JSON object) to stdout. A fit that fails the adequacy
@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from tapeid.commands._common import add_json, add_overwrite, add_quiet, progress_for
+from tapeid.commands._common import add_json, add_overwrite, add_quiet, add_strict_clock, progress_for
 
 #: `tapeid.ident.DEFAULT_BAND_HZ`, repeated so that ``--help`` needs no numerical import
 #: (tests/test_misuse.py checks that they agree).
@@ -40,6 +40,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                         "default)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 3 when the fit fails the adequacy gate (the model misses the data)")
+    add_strict_clock(p)
     p.add_argument("--band", nargs=2, type=float, default=DEFAULT_BAND_HZ, metavar=("LOW", "HIGH"),
                    help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g})")
     p.set_defaults(func=run)
@@ -102,10 +103,12 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_identification
+    from tapeid.data import load_dataset
     from tapeid.ident import identify
 
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
-    ident = identify(args.dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
+    dataset = load_dataset(args.dataset, strict_clock=args.strict_clock)
+    ident = identify(dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
                      progress=progress_for(args))
     files = write_identification(ident, out) if out is not None else {}
     if out is not None:

@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from tapeid.commands._common import OVERWRITE_HELP, add_json, positive_int
+from tapeid.commands._common import OVERWRITE_HELP, add_json, add_strict_clock, positive_int
 
 #: `tapeid.ident.DEFAULT_BAND_HZ`'s upper end (tests/test_misuse.py checks that they agree).
 DEFAULT_FMAX_HZ = 150.0
@@ -39,6 +39,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="FRF estimator (default: instrumented when d1, d2 are logged)")
     p.add_argument("--fit", default="auto", metavar="NAMES",
                    help="parameters to fit, comma-separated, or 'auto' (K, D, tau and the lags the data ask for; default)")
+    add_strict_clock(p)
     p.add_argument("--fmax", type=float, default=DEFAULT_FMAX_HZ, metavar="HZ",
                    help=f"upper end of the fit band, below every dataset's Nyquist frequency "
                         f"(default {DEFAULT_FMAX_HZ:g} Hz)")
@@ -67,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     settings = Settings(estimator=args.estimator, fit=tuple(x.strip() for x in args.fit.split(",") if x.strip()),
                         fmax_hz=args.fmax, tune_spec=str(Path(args.tune).resolve()) if args.tune else None,
                         tune_spec_text=spec_text,
-                        formats=tuple(x.strip() for x in args.format.split(",") if x.strip()))
+                        formats=tuple(x.strip() for x in args.format.split(",") if x.strip()),
+                        strict_clock=args.strict_clock)
     items = discover(args.datasets, args.output)  # refuses bad paths before any work
     check_settings(settings)
     check_band(items, settings)

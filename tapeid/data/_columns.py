@@ -86,16 +86,15 @@ def _suggest(name: str, candidates: Sequence[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def column_map(doc: Mapping[str, Any], toml_path: Path, known: Sequence[str], where: str = "[columns]"
-               ) -> dict[str, tuple[str, float]]:
-    """The ``[columns]`` table of ``doc`` (or the table ``doc`` itself when ``where`` names another)
-    validated: tapeid name -> (file column, scale)."""
-    table = doc
+def column_map(table: Mapping[str, Any], toml_path: Path, known: Sequence[str], where: str = "[columns]",
+               extra: bool = False) -> dict[str, tuple[str, float]]:
+    """The ``[columns]`` table (``where`` names it in messages) validated: tapeid name -> (file
+    column, scale); ``extra``: names outside ``known`` are mapped too (a MATLAB file's extra signals)."""
     if not isinstance(table, Mapping):
         raise DatasetError(f"{toml_path}: {where} must be a table tapeid name -> file column, got {table!r}")
     out: dict[str, tuple[str, float]] = {}
     for name, spec in table.items():
-        if name not in known:
+        if name not in known and not extra:
             close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise DatasetError(f"{toml_path}: {where} maps {name!r}, which is not a column of the format{hint}; "

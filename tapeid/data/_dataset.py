@@ -339,23 +339,30 @@ def _unused(run: Run, n: int, why: str, t0: float | None = None) -> Finding:
                    f"{run.file}: {run.part or 'the run'} (from t = {t0:.6g} s): {n} samples left out, {why}")
 
 
-def _run_pieces(i: int, meta: dict, csv_path: Path, resolved: list[tuple[int, str, float]], data: np.ndarray,
-                rows: np.ndarray | None, fs: float, plant: PlantParameters, strict: bool,
-                period: int | None) -> tuple[list[Run], list[Finding]]:
+def run_pieces(i: int, meta: dict, csv_path: Path, resolved: list[tuple[int, str, float]], data: np.ndarray,
+               rows: np.ndarray | None, fs: float, plant: PlantParameters, strict: bool,
+               period: int | None, sample_label=None, where: str | None = None) -> tuple[list[Run], list[Finding]]:
     """The run of ``[[run]]`` number ``i`` (0-based) from the rows ``rows`` of ``data`` (all when None): one
-    `Run`, or one for each segment between the gaps of its clock long enough to be used."""
+    `Run`, or one for each segment between the gaps of its clock long enough to be used.
+
+    ``resolved``: (column of ``data``, tapeid name, scale) of each signal (`Layout.resolve`); ``period``:
+    the multisine period of a multisine run (its segments are cut to whole periods); ``sample_label(k)``
+    names the ``k``-th sample in messages (default: the CSV's data row and line), ``where`` the run (default:
+    the file, and the run of a one-file dataset)."""
     shared = rows is not None
     rows = np.arange(data.shape[0]) if rows is None else rows
     name = str(meta.get("file", csv_path.name))
     (tj, t_scale), = [(j, s) for j, c, s in resolved if c == "t"]
-    where = f"{csv_path}, run {i}" if shared else str(csv_path)
+    where = where or (f"{csv_path}, run {i}" if shared else str(csv_path))
+    label = sample_label or (lambda k: f"data row {rows[k] + 1} (line {rows[k] + 2})")
     clock = read_clock(data[rows, tj] * t_scale, fs, where, run=i, file=csv_path.name, strict=strict,
-                       sample_label=lambda k: f"data row {rows[k] + 1} (line {rows[k] + 2})")
+                       sample_label=label)
     picked = rows[clock.keep]
     signals = {c: _frozen(data[picked, j] * s) for j, c, s in resolved if c != "t"}
     block, real = meta.get("multisine_block"), meta.get("multisine_realisation")
-    base = Path(name) if not shared else Path(f"{Path(name).stem}-run{i:02d}.csv")
-    table = {**meta, "file": base.as_posix()} if shared else dict(meta)
+    own_file = "file" in meta and not shared     # else the run's file when written as a dataset of CSV files
+    base = Path(name) if own_file else Path(f"{Path(name).stem}-run{i:02d}.csv")
+    table = dict(meta) if own_file else {**meta, "file": base.as_posix()}
     common = {"kind": meta["kind"], "multisine_block": None if block is None else int(block),
               "multisine_realisation": None if real is None else int(real), "source_run": i}
     whole = Run(file=csv_path, r1=float(meta["r1"]), r2=float(meta["r2"]), t=_frozen(clock.t),
@@ -396,7 +403,7 @@ def _head(run: Run, n: int) -> Run:
     return replace(run, t=run.t[:n], signals=MappingProxyType({c: v[:n] for c, v in run.signals.items()}))
 
 
-def _equal_lengths(runs: list[Run], kind: str) -> tuple[list[Run], list[Finding]]:
+def equal_lengths(runs: list[Run], kind: str) -> tuple[list[Run], list[Finding]]:
     """Runs of ``kind`` (one of `EQUAL_LENGTH_KINDS`) of one length: whole runs of another length refused,
     segments cut to it or left out (they are combined frequency by frequency with the whole runs)."""
     same = [r for r in runs if r.kind == kind]
@@ -607,7 +614,7 @@ def load_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> Data
         else:
             every = _run_rows(data[:, header.index(layout.run_column)], len(metas), csv_path, layout.run_column)
         for i, (meta, rows) in enumerate(zip(metas, every)):
-            got, seen = _run_pieces(i, meta, csv_path, resolved, data, rows, float(fs), plant_parameters,
+            got, seen = run_pieces(i, meta, csv_path, resolved, data, rows, float(fs), plant_parameters,
                                     strict_clock, period if "multisine_block" in meta else None)
             pieces += got
             findings += seen
@@ -615,12 +622,12 @@ def load_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> Data
         for i, meta in enumerate(metas):
             csv_path = folder / meta["file"]
             header, data, resolved = _read_csv(csv_path, layout)
-            got, seen = _run_pieces(i, meta, csv_path, resolved, data, None, float(fs), plant_parameters,
+            got, seen = run_pieces(i, meta, csv_path, resolved, data, None, float(fs), plant_parameters,
                                     strict_clock, period if "multisine_block" in meta else None)
             pieces += got
             findings += seen
     for kind in EQUAL_LENGTH_KINDS:
-        pieces, seen = _equal_lengths(pieces, kind)
+        pieces, seen = equal_lengths(pieces, kind)
         findings += seen
     if not pieces:
         raise DatasetError(f"{toml_path}: no run is left to use: " + "; ".join(f.message for f in findings))

@@ -32,7 +32,6 @@ import math
 import os
 from dataclasses import fields
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -42,8 +41,18 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from tapeid.data._clock import check_clock
-from tapeid.data._dataset import FORMAT, KINDS, REQUIRED_COLUMNS, Dataset, Run, check_top_level
+from tapeid.data._columns import column_map
+from tapeid.data._dataset import (
+    EQUAL_LENGTH_KINDS,
+    FORMAT,
+    KINDS,
+    KNOWN_COLUMNS,
+    REQUIRED_COLUMNS,
+    Dataset,
+    check_top_level,
+    equal_lengths,
+    run_pieces,
+)
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
 from tapeid.model import PlantParameters
@@ -86,11 +95,13 @@ def _lookup(data: dict, name: str, mat_path: Path, column: str) -> np.ndarray:
     return arr
 
 
-def load_mat_dataset(path: str | os.PathLike) -> Dataset:
+def load_mat_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> Dataset:
     """Read and validate a dataset whose runs are in a ``.mat`` file (see the module docstring).
 
     Returns the same immutable `Dataset` as `tapeid.data.load_dataset`; each run's ``file`` is
-    the ``.mat`` file.
+    the ``.mat`` file. Its clocks are read as `tapeid.data.load_dataset` reads them (jitter on the
+    nominal grid, a gap splits the run, `Dataset.findings`; ``strict_clock`` refuses them instead).
+    A column may carry a scale to SI units: ``T = { name = "tension_mN", scale = 0.001 }``.
     """
     import scipy.io  # only for MATLAB files
 
@@ -122,9 +133,8 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
     if not isinstance(columns, dict) or not columns:
         raise DatasetError(f"{toml_path}: [mat] key 'columns' must be a table column -> MATLAB variable, "
                            f"e.g. columns = {{ t = \"time\", u1 = \"cmd1\", ... }}")
-    for col, var in columns.items():
-        if not isinstance(var, str) or not var.strip():
-            raise DatasetError(f"{toml_path}: [mat.columns] {col} = {var!r}; expected a MATLAB variable name")
+    scaled = column_map(columns, toml_path, KNOWN_COLUMNS, "[mat.columns]", extra=True)
+    columns = {c: v for c, (v, _) in scaled.items()}
     missing = [c for c in REQUIRED_COLUMNS if c not in columns]
     if missing:
         raise DatasetError(f"{toml_path}: [mat.columns] does not map the required column(s) "
@@ -146,9 +156,13 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
                            f"save(..., '-v7')") from None
     except Exception as exc:  # scipy raises ValueError/TypeError/MatReadError on a corrupt file
         raise DatasetError(f"{mat_path}: cannot read as a MATLAB .mat file ({exc})") from None
-    arrays = {c: _lookup(data, v, mat_path, c) for c, v in columns.items()}
+    arrays = {c: _lookup(data, v, mat_path, c) * scaled[c][1] for c, v in columns.items()}
     n_runs = len(metas)
-    runs = []
+    try:
+        plant = PlantParameters.from_table(doc.get("plant", {}), source=f"{toml_path}: [plant]")
+    except ParameterError as exc:
+        raise DatasetError(str(exc)) from None
+    runs, findings = [], []
     for i, meta in enumerate(metas):
         where = f"{toml_path}: [[run]] number {i + 1}"
         if not isinstance(meta, dict):
@@ -186,26 +200,21 @@ def load_mat_dataset(path: str | os.PathLike) -> Dataset:
             if bad.size:
                 raise DatasetError(f"{run_where}, column {c!r} (variable {columns[c]!r}), sample {bad[0] + 1}: "
                                    f"{v[bad[0]]!r}, expected a finite number")
-        check_clock(cols["t"], float(fs), run_where, lambda i: f"sample {i + 1}")
-        frozen = {}
-        for c, v in cols.items():
-            v = np.array(v, dtype=float)
-            v.setflags(write=False)
-            frozen[c] = v
-        t = frozen.pop("t")
-        runs.append(Run(file=mat_path, kind=meta["kind"], r1=float(meta["r1"]), r2=float(meta["r2"]), t=t,
-                        signals=MappingProxyType(frozen)))
-    ni = [r for r in runs if r.kind == "noise_injection"]
-    if len({r.n_samples for r in ni}) > 1:
-        raise DatasetError(f"{mat_path}: noise_injection runs must all have the same length, got "
-                           f"{sorted({r.n_samples for r in ni})} samples")
+        names = list(cols)
+        got, seen = run_pieces(i, meta, mat_path, [(j, c, 1.0) for j, c in enumerate(names)],
+                               np.column_stack([cols[c] for c in names]), None, float(fs), plant, strict_clock,
+                               None, lambda k: f"sample {k + 1}", run_where)
+        runs += got
+        findings += seen
+    for kind in EQUAL_LENGTH_KINDS:
+        runs, seen = equal_lengths(runs, kind)
+        findings += seen
+    if not runs:
+        raise DatasetError(f"{mat_path}: no run is left to use: " + "; ".join(f.message for f in findings))
     truth = doc.get("truth")
-    try:
-        plant = PlantParameters.from_table(doc.get("plant", {}), source=f"{toml_path}: [plant]")
-    except ParameterError as exc:
-        raise DatasetError(str(exc)) from None
     # the validated plant is a field of Dataset in the current reader; older ones lack it
     extra = {"plant": plant} if "plant" in {f.name for f in fields(Dataset)} else {}
     return Dataset(path=folder, name=name, sample_rate_hz=float(fs), notes=str(doc.get("notes", "")),
                    plant_table=dict(doc.get("plant", {})), operating_point=dict(doc.get("operating_point", {})),
-                   truth=truth if isinstance(truth, dict) else None, runs=tuple(runs), **extra)
+                   truth=truth if isinstance(truth, dict) else None, runs=tuple(runs), findings=tuple(findings),
+                   **extra)

@@ -99,6 +99,9 @@ class Settings:
     formats : tuple of str
         Files written: any of ``html``, ``pdf``, ``json`` (report.json is always written: it is the
         record of the run).
+    strict_clock : bool
+        Refuse a dataset whose clock has jitter, gaps or repeated stamps instead of reading it as it
+        is (`tapeid.data.load_dataset`'s ``strict_clock``).
     """
 
     estimator: str = "auto"
@@ -108,6 +111,7 @@ class Settings:
     tune_spec: str | None = None
     tune_spec_text: str = ""
     formats: tuple[str, ...] = FORMATS
+    strict_clock: bool = False
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_CHOICES:
@@ -127,7 +131,7 @@ class Settings:
         """The settings as recorded in report.json (the spec's path, not its text)."""
         return {"estimator": self.estimator, "fit": list(self.fit), "fit_band_hz": [self.fmin_hz, self.fmax_hz],
                 "tune_spec": self.tune_spec,
-                "formats": list(self.formats)}
+                "formats": list(self.formats), **({"strict_clock": True} if self.strict_clock else {})}
 
     def hash_key(self) -> dict:
         """What of the settings changes a report's content (formats are checked file by file)."""
@@ -205,20 +209,22 @@ class PipelineResult:
 # ----------------------------------------------------------------------------------- stages
 
 
-def open_dataset(path: Path):
-    """Load a dataset folder: CSV runs (`tapeid.data.load_dataset`) or a ``[mat]`` table (`load_mat_dataset`)."""
+def open_dataset(path: Path, strict_clock: bool = False):
+    """Load a dataset folder: CSV runs (`tapeid.data.load_dataset`) or a ``[mat]`` table (`load_mat_dataset`);
+    ``strict_clock``: refuse a clock with jitter, gaps or repeated stamps."""
 
     if path.is_file():
         raise DatasetError(f"{path}: is a file; a dataset is a folder holding dataset.toml and its runs")
     if not (path / "dataset.toml").is_file():
         raise DatasetError(f"{path}: not a dataset (no dataset.toml in the folder)")
-    return load_mat_dataset(path) if has_mat_table(path) else load_dataset(path)
+    load = load_mat_dataset if has_mat_table(path) else load_dataset
+    return load(path, strict_clock=strict_clock)
 
 
 def validate_stage(ctx: Context) -> StageOutput:
     """Read and check the dataset; the operating point of the fit; what data went in."""
 
-    ds = open_dataset(ctx.path)
+    ds = open_dataset(ctx.path, ctx.settings.strict_clock)
     toml = ctx.path / "dataset.toml"
     plant = PlantParameters.from_table(ds.plant_table, source=f"{toml} [plant]")
     runs = ds.runs_of_kind("noise_injection")
