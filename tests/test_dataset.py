@@ -386,3 +386,117 @@ def test_a_clock_that_drifts_from_the_sample_rate_is_refused_with_its_rate(tmp_p
     assert load_dataset(folder).runs[0].n_samples == 1024
     with pytest.raises(DatasetError, match=r"runs at 499.75\d* Hz .*0.0001 relative"):
         load_dataset(folder, strict_clock=True)
+
+
+# ----------------------------------------------------------------------------- the user's own layout
+# shared/spec/dataset-format.md, "Your own column names, units and files"
+
+RENAME = {"T": "tension_mN", "omega1": "w1", "u1": "cmd_1"}
+COLUMNS_TABLE = '[columns]\nT = { name = "tension_mN", scale = 0.001 }\nomega1 = "w1"\nu1 = "cmd_1"\n'
+
+
+def own_names(path, rename=RENAME):
+    """Rename the header cells of a run file and write its T in mN."""
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    j = header.index("T")
+    out = [",".join(rename.get(h, h) for h in header)]
+    for line in lines[1:]:
+        cells = line.split(",")
+        cells[j] = repr(float(cells[j]) * 1000.0)
+        out.append(",".join(cells))
+    path.write_text("\n".join(out) + "\n")
+
+
+def with_columns(folder, table=COLUMNS_TABLE):
+    p = folder / "dataset.toml"
+    text = p.read_text()
+    head, sep, tail = text.partition("[[run]]")
+    p.write_text(head + table + "\n" + sep + tail)
+
+
+def test_a_columns_table_maps_and_scales_the_files_columns(tmp_path):
+    folder = make(tmp_path)
+    for i in range(3):
+        own_names(folder / f"run-{i:02d}.csv")
+    with_columns(folder)
+    ds = load_dataset(folder)
+    for i, run in enumerate(ds.runs):
+        want = columns(i)
+        for name in ("u1", "u2", "omega1", "omega2", "T", "d1", "d2", "motor_temp"):
+            np.testing.assert_allclose(run.signals[name], want[name], rtol=1e-11, atol=0)
+        assert not {"tension_mN", "w1", "cmd_1"} & set(run.signals)      # known under tapeid's names only
+    assert ds.findings == ()
+
+
+def test_one_csv_holding_every_run_with_a_run_column(tmp_path):
+    folder = make(tmp_path)
+    rows = []
+    for i in range(3):
+        lines = (folder / f"run-{i:02d}.csv").read_text().splitlines()
+        header = lines[0]
+        rows += [f"{i},{line}" for line in lines[1:]]
+        (folder / f"run-{i:02d}.csv").unlink()
+    (folder / "log.csv").write_text("\n".join(["run," + header] + rows) + "\n")
+    text = (folder / "dataset.toml").read_text()
+    for i in range(3):      # the [[run]] tables need no file (tomli_w writes them inline)
+        text = text.replace(f'file = "run-{i:02d}.csv", ', "")
+    (folder / "dataset.toml").write_text(text.replace('format = "tapeid-dataset/1"\n', 'format = "tapeid-dataset/1"\n'
+                                                      'file = "log.csv"\nrun_column = "run"\n'))
+    ds = load_dataset(folder)
+    assert [(r.source_run, r.label, r.n_samples) for r in ds.runs] == [
+        (i, f"log.csv (run {i})", N) for i in range(3)]
+    for i, run in enumerate(ds.runs):
+        np.testing.assert_allclose(run.signals["omega2"], columns(i)["omega2"], rtol=1e-11)
+        assert "run" not in run.signals
+    # written out, it is a dataset of one file a run
+    from tapeid.artefacts import write_dataset_folder
+    again = load_dataset(write_dataset_folder(ds, tmp_path / "again"))
+    assert [r.file.name for r in again.runs] == ["log-run00.csv", "log-run01.csv", "log-run02.csv"]
+    np.testing.assert_allclose(again.runs[2].signals["T"], columns(2)["T"], rtol=1e-11)
+    # a run number that is not one, and a run without rows
+    set_cell(folder / "log.csv", 5, "run", "1.5")
+    with pytest.raises(DatasetError, match=r"log.csv: data row 5 \(line 6\), column 'run': 1.5 is not a run number; "
+                                           r"expected an integer 0..2"):
+        load_dataset(folder)
+    set_cell(folder / "log.csv", 5, "run", "0")
+    rewrite_csv(folder / "log.csv", lambda lines: [line for line in lines if not line.startswith("2,")])
+    with pytest.raises(DatasetError, match=r"log.csv: no row has run = 2, but dataset.toml has a \[\[run\]\] number 3"):
+        load_dataset(folder)
+
+
+@pytest.mark.parametrize("table, match", [
+    ('[columns]\nT = { name = "tension_N", scale = 0.001 }\nomega1 = "w1"\nu1 = "cmd_1"\n',
+     r"run-00.csv: column 'tension_N' that \[columns\] maps to T is missing from the header .*did you mean 'tension_mN'"),
+    ('[columns]\nT = { name = "tension_mN", scale = 0 }\nomega1 = "w1"\nu1 = "cmd_1"\n',
+     r"dataset.toml: \[columns\] T: scale = 0; expected a finite non-zero number"),
+    ('[columns]\nT = { name = "tension_mN", scale = "mN" }\nomega1 = "w1"\nu1 = "cmd_1"\n',
+     r"dataset.toml: \[columns\] T: scale = 'mN'; expected a finite non-zero number"),
+    ('[columns]\nT = { name = "tension_mN", unit = "mN" }\n',
+     r"dataset.toml: \[columns\] T has unknown key\(s\) 'unit'"),
+    ('[columns]\nT = { name = "tension_mN", scale = 0.001 }\nomgea1 = "w1"\nu1 = "cmd_1"\n',
+     r"dataset.toml: \[columns\] maps 'omgea1', which is not a column of the format \(did you mean 'omega1'\?\)"),
+    ('[columns]\nT = { name = "tension_mN", scale = 0.001 }\nomega1 = "w1"\nu2 = "cmd_1"\n',
+     r"run-00.csv: column 'u2' is in the file but \[columns\] maps u2 to the file's column 'cmd_1'"),
+    ('[columns]\nT = { name = "tension_mN", scale = 0.001 }\nomega1 = "w1"\nomega2 = "w1"\n',
+     r"dataset.toml: \[columns\] maps omega1 and omega2 to the same file column 'w1'"),
+    ('[columns]\nT = { name = "tension_mN", scale = 0.001 }\nomega1 = "w1"\n',
+     r"run-00.csv: required column 'u1' is missing from the header t, cmd_1, u2, w1, .*; required .*\[columns\]"),
+    ('[columns]\nT = 3\n', r"dataset.toml: \[columns\] T = 3; expected the file's column name"),
+    ('columns = "T=tension"\n', r"dataset.toml: \[columns\] must be a table"),
+    ('run_column = "run"\n', r"dataset.toml: run_column = 'run' but no top-level 'file'"),
+    ('file = "log.csv"\n', r"dataset.toml: file = 'log.csv' holds the 3 runs but there is no run_column"),
+], ids=["missing mapped column", "zero scale", "text scale", "unknown key", "unknown tapeid name", "shadowed column",
+        "one column twice", "required unmapped", "not a name", "not a table", "run column without file",
+        "file without run column"])
+def test_a_bad_columns_table_names_the_file_the_field_and_what_was_expected(tmp_path, table, match):
+    folder = make(tmp_path)
+    for i in range(3):
+        own_names(folder / f"run-{i:02d}.csv")
+    if table.startswith(("run_column", "file", "columns =")):   # top-level keys go before any table
+        p = folder / "dataset.toml"
+        p.write_text(table + p.read_text())
+    else:
+        with_columns(folder, table)
+    with pytest.raises(DatasetError, match=match):
+        load_dataset(folder)

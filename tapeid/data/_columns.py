@@ -69,7 +69,8 @@ class Layout:
         have = {name for _, name, _ in out}
         for name in required:
             if name not in have:
-                candidates = [h for h in header if h not in known and h not in self.mapping.values()]
+                mapped = {c for c, _ in self.mapping.values()}
+                candidates = [h for h in header if h not in known and h not in mapped]
                 raise DatasetError(
                     f"{csv_path}: required column {name!r} is missing from the header "
                     f"{', '.join(header)}{_suggest(name, candidates)}; required columns are "

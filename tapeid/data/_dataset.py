@@ -501,7 +501,7 @@ def _run_rows(numbers: np.ndarray, n_runs: int, csv_path: Path, column: str) -> 
     bad = np.flatnonzero((numbers != np.rint(numbers)) | (numbers < 0) | (numbers >= n_runs))
     if bad.size:
         r = int(bad[0])
-        raise DatasetError(f"{csv_path}: data row {r + 1} (line {r + 2}), column {column!r}: {numbers[r]!r} is not a "
+        raise DatasetError(f"{csv_path}: data row {r + 1} (line {r + 2}), column {column!r}: {float(numbers[r])!r} is not a "
                            f"run number; expected an integer 0..{n_runs - 1} (the order of the {n_runs} [[run]] "
                            f"tables)")
     rows = [np.flatnonzero(numbers == i) for i in range(n_runs)]
