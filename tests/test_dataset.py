@@ -2,6 +2,8 @@
 
 import math
 import os
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -500,3 +502,73 @@ def test_a_bad_columns_table_names_the_file_the_field_and_what_was_expected(tmp_
         with_columns(folder, table)
     with pytest.raises(DatasetError, match=match):
         load_dataset(folder)
+
+
+# ----------------------------------------------------------------------------- what the fit makes of them
+# datasets/paper-fig4 (20 noise-injection runs of 1024 samples) with its CSV time columns perturbed. The
+# standard errors are those identify reports (the larger of the Fisher and the between-runs jackknife).
+
+PAPER_FIG4 = Path(__file__).resolve().parents[1] / "datasets" / "paper-fig4"
+GAPPED_RUNS = (3, 9, 15)
+
+
+def perturbed_copy(dest, edit):
+    shutil.copytree(PAPER_FIG4, dest)
+    for p in sorted(dest.glob("run-*.csv")):
+        lines = p.read_text().splitlines()
+        p.write_text("\n".join(edit(int(p.stem[-2:]), lines)) + "\n")
+    return dest
+
+
+@pytest.fixture(scope="module")
+def fig4_fits(tmp_path_factory):
+    from tapeid.ident import identify
+
+    tmp = tmp_path_factory.mktemp("fig4")
+
+    def gaps(i, lines):        # two samples lost in runs 3, 9 and 15, each at its own place
+        k = 200 + 30 * i
+        return lines[:k] + lines[k + 2:] if i in GAPPED_RUNS else lines
+
+    rng = np.random.default_rng(7)
+
+    def jitter(i, lines):      # every stamp off by up to 10 % of a sample, independently
+        return [lines[0]] + [f"{float(line.split(',', 1)[0]) + rng.uniform(-0.1, 0.1) / 500:.9f},"
+                             + line.split(",", 1)[1] for line in lines[1:]]
+
+    folders = {"clean": PAPER_FIG4, "gaps": perturbed_copy(tmp / "gaps", gaps),
+               "jitter": perturbed_copy(tmp / "jitter", jitter)}
+    return {name: (load_dataset(folder), identify(load_dataset(folder))) for name, folder in folders.items()}
+
+
+def test_gaps_in_3_of_20_runs_leave_the_parameters_within_1_standard_error(fig4_fits):
+    ds, fit = fig4_fits["gaps"]
+    assert [(f.run, f.count) for f in ds.findings_of_kind("gap")] == [(i, 2) for i in GAPPED_RUNS]
+    assert len(ds.runs) == 17 and {r.source_run for r in ds.runs}.isdisjoint(GAPPED_RUNS)
+    _, clean = fig4_fits["clean"]
+    assert fit.structure == clean.structure
+    for name, value in clean.fit.params.items():
+        se = clean.fit.standard_errors[name]
+        assert abs(fit.fit.params[name] - value) < se, (name, fit.fit.params[name], value, se)
+
+
+def test_stamps_jittered_by_10_percent_leave_the_parameters_within_0_2_standard_errors(fig4_fits):
+    ds, fit = fig4_fits["jitter"]
+    jit = ds.findings_of_kind("clock_jitter")
+    assert [f.run for f in jit] == list(range(20)) and len(ds.runs) == 20
+    assert all(0.09 < f.values["max"] < 0.11 and 0.05 < f.values["rms"] < 0.065 for f in jit)
+    _, clean = fig4_fits["clean"]
+    assert fit.structure == clean.structure
+    for name, value in clean.fit.params.items():
+        assert abs(fit.fit.params[name] - value) < 0.2 * clean.fit.standard_errors[name], name
+
+
+@pytest.mark.parametrize("command", ["identify", "diagnose"])
+def test_strict_clock_on_the_command_line_refuses_what_the_reader_accepts(tmp_path, capsys, command):
+    from tapeid.cli import main
+
+    folder = make_long(tmp_path, kinds=("noise_injection", "noise_injection"))
+    rewrite_csv(folder / "run-01.csv", lambda lines: lines[:501] + lines[502:])
+    assert main([command, str(folder), "--strict-clock"]) == 2
+    err = capsys.readouterr().err
+    assert f"tapeid {command}: error:" in err and "run-01.csv: data row 501" in err and "uniform" in err

@@ -229,6 +229,8 @@ def read_clock(t: np.ndarray, fs: float, where: str, *, run: int, file: str, str
     if not np.all(np.diff(t) > 0):
         keep = everything[np.concatenate(([True], np.diff(t) != 0))]   # a stamp written again: the first stays
         keep = keep[_increasing(t[keep])]
+    if keep.size < 2:
+        raise DatasetError(f"{where}: column 't': {keep.size} sample(s) left in order, expected at least 2")
     # ... and a stamp within half a period of the one before is the same sample written twice
     p = float(np.median(np.diff(t[keep])))
     close = np.flatnonzero(np.diff(t[keep]) < 0.5 * p)

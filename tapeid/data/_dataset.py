@@ -1,9 +1,12 @@
-"""Reading and writing tapeid datasets (``shared/spec/dataset-format.md``, version 1).
+"""Reading tapeid datasets (``shared/spec/dataset-format.md``, version 1).
 
-A dataset is a folder holding ``dataset.toml`` and one CSV file per run. :func:`load_dataset`
-validates it and returns an immutable :class:`Dataset`; :func:`dataset_in_memory` builds one from
-arrays without a folder (what the virtual lab returns); :func:`write_dataset` writes one
-atomically (the edge's `tapeid.artefacts.write_dataset_folder` writes a `Dataset` with it).
+A dataset is a folder holding ``dataset.toml`` and one CSV file per run, or one CSV holding every
+run with a run-number column (``file`` and ``run_column`` at the top level); a ``[columns]`` table
+maps the format's names to the file's, with a scale to SI units (`tapeid.data._columns`).
+:func:`load_dataset` validates it and returns an immutable :class:`Dataset`. A run's clock is read
+as the logger wrote it (`tapeid.data._clock`): jitter on the nominal grid, a gap splits the run
+into segments (each a `Run`), repeated stamps dropped, all of it in `Dataset.findings`;
+``strict_clock=True`` refuses such clocks instead. Writing is `tapeid.data._write`.
 Every problem raises :class:`tapeid.errors.DatasetError` whose message names the file, the row
 and the column, what was found and what was expected.
 
@@ -533,6 +536,12 @@ def load_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> Data
     ----------
     path : str or PathLike
         The dataset folder (the one holding ``dataset.toml``), or the ``dataset.toml`` file.
+    strict_clock : bool, default False
+        Refuse a clock with jitter beyond 1 % of a step, a gap, a repeated or out-of-order stamp
+        or a rate off ``sample_rate_hz`` by more than 1e-4 (the reader before the spec's "Clocks").
+        By default such a clock is read as it is (`tapeid.data._clock`) and `Dataset.findings` says
+        what was seen and done; only a rate off by more than 0.1 % or stamps more than 0.2 of a
+        sample off any uniform grid are refused.
 
     Returns
     -------

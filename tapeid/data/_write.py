@@ -94,7 +94,8 @@ def dataset_in_memory(name: str, sample_rate_hz: float,
         out.append(Run(file=folder / file, kind=table["kind"], r1=float(table["r1"]), r2=float(table["r2"]),
                        t=_read_only(cols.pop("t")), signals=MappingProxyType({k: _read_only(v) for k, v in cols.items()}),
                        multisine_block=None if block is None else int(block),
-                       multisine_realisation=None if real is None else int(real), table=MappingProxyType(table)))
+                       multisine_realisation=None if real is None else int(real), table=MappingProxyType(table),
+                       source_run=i))
     return Dataset(path=folder, name=name, sample_rate_hz=float(sample_rate_hz), notes=notes, plant_table=plant_table,
                    operating_point=_plain(dict(operating_point or {})),
                    truth=None if truth is None else _plain(truth), runs=tuple(out),
