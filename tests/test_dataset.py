@@ -572,3 +572,21 @@ def test_strict_clock_on_the_command_line_refuses_what_the_reader_accepts(tmp_pa
     assert main([command, str(folder), "--strict-clock"]) == 2
     err = capsys.readouterr().err
     assert f"tapeid {command}: error:" in err and "run-01.csv: data row 501" in err and "uniform" in err
+
+
+def test_a_multisine_run_split_at_a_gap_keeps_whole_periods_on_its_grid(tmp_path):
+    runs = [({"file": f"run-{i:02d}.csv", "kind": "noise_injection", "r1": 0.013, "r2": 0.019,
+              "multisine_block": i}, columns(i, n=1024)) for i in range(2)]
+    folder = write_dataset(tmp_path / "ms", "ms", FS, runs, plant={"thickness": 10e-6},
+                           multisine={"period_samples": 64, "periods": 16, "blocks": 2, "lines": [1, 2, 3]})
+    for i in range(2):      # sample 300 lost in both runs: grid 0..299 and 301..1023
+        rewrite_csv(folder / f"run-{i:02d}.csv", lambda lines: lines[:301] + lines[302:])
+    ds = load_dataset(folder)
+    # segment 1 keeps periods 0..3 (256 samples), segment 2 periods 5..15 (grid 320..1023, 704 samples);
+    # the runs are combined at one length: the 704-sample segments, the shorter ones left out
+    assert [(r.source_run, r.segment, r.n_samples, r.multisine_block) for r in ds.runs] == [(0, 1, 704, 0),
+                                                                                             (1, 1, 704, 1)]
+    assert ds.runs[0].t[0] == pytest.approx(320 / FS, abs=1e-9)
+    np.testing.assert_allclose(ds.runs[1].signals["u2"], columns(1, n=1024)["u2"][320:], rtol=1e-11)
+    unused = [(f.run, f.count) for f in ds.findings_of_kind("segment_unused")]
+    assert sorted(unused) == [(0, 19), (0, 44), (0, 256), (1, 19), (1, 44), (1, 256)]
