@@ -385,7 +385,12 @@ def test_a_clock_that_drifts_from_the_sample_rate_is_refused_with_its_rate(tmp_p
     with pytest.raises(DatasetError, match=r"runs at 499\.0\d* Hz .*sample_rate_hz = 500.0.*0.1 %"):
         load_dataset(folder)
     write_t(folder / "run-00.csv", np.arange(1024) * 1.0005 / FS)       # 0.05 %: within the 0.1 %
-    assert load_dataset(folder).runs[0].n_samples == 1024
+    ds = load_dataset(folder)
+    assert ds.runs[0].n_samples == 1024
+    np.testing.assert_allclose(np.diff(ds.runs[0].t), 1 / FS, rtol=1e-9)  # on the nominal grid
+    (f,) = ds.findings
+    assert (f.kind, f.time_s, f.count) == ("clock_rate", None, 0)
+    assert f.values["rate_hz"] == pytest.approx(FS / 1.0005, rel=1e-9) and "-0.05 % off" in f.message
     with pytest.raises(DatasetError, match=r"runs at 499.75\d* Hz .*0.0001 relative"):
         load_dataset(folder, strict_clock=True)
 

@@ -44,7 +44,7 @@ JITTER_REPORTED = 5e-3
 #: Findings of one kind listed one by one per run; the rest are counted in one more finding.
 MAX_LISTED = 10
 #: The kinds of `Finding`.
-FINDING_KINDS = ("clock_jitter", "gap", "dropped_stamp", "segment_unused")
+FINDING_KINDS = ("clock_jitter", "clock_rate", "gap", "dropped_stamp", "segment_unused")
 
 
 @dataclass(frozen=True)
@@ -59,21 +59,23 @@ class Finding:
         The run's file name (relative to the dataset folder).
     kind : str
         ``"clock_jitter"`` (stamps scatter around the grid; the samples were put on it),
+        ``"clock_rate"`` (the stamps' mean rate is off ``sample_rate_hz`` by more than the strict
+        reader's 1e-4 but within 0.1 %; the samples were put on the nominal grid),
         ``"gap"`` (samples missing: the run was split there), ``"dropped_stamp"`` (a repeated or
         out-of-order stamp: its sample was left out) or ``"segment_unused"`` (a segment too
         short for its use, or not a whole number of multisine periods, was left out).
     time_s : float or None
         Where: the stamp of the last sample before the gap or the dropped stamp(s), the start of
-        the unused segment, s; None for ``clock_jitter`` (the whole run).
+        the unused segment, s; None for ``clock_jitter`` and ``clock_rate`` (the whole run).
     count : int
         Samples concerned: missing in the gap, stamps dropped, samples left out; 0 for
-        ``clock_jitter``.
+        ``clock_jitter`` and ``clock_rate``.
     message : str
         One line for a person, naming the file and what was done.
     values : Mapping[str, float]
         Figures of the finding (read-only): ``clock_jitter``: ``rms`` and ``max`` (fraction of a
-        sample period) and ``rate_hz`` (the clock's mean rate); ``gap``: ``step_s`` (the step
-        over the gap); others: empty.
+        sample period) and ``rate_hz`` (the clock's mean rate); ``clock_rate``: ``rate_hz``;
+        ``gap``: ``step_s`` (the step over the gap); others: empty.
     """
 
     run: int
@@ -281,6 +283,11 @@ def read_clock(t: np.ndarray, fs: float, where: str, *, run: int, file: str, str
                                    f"{where}: the stamps scatter around the {fs:g} Hz grid by {100 * rms:.2g} % of a "
                                    f"sample rms, {100 * peak:.2g} % at most; the samples are used on the grid",
                                    {"rms": rms, "max": peak, "rate_hz": float(rate)}))
+    if abs(rate - fs) > CLOCK_RATE_RTOL * fs:
+        findings.insert(0, Finding(run, file, "clock_rate", None, 0,
+                                   f"{where}: the clock runs at {rate:.9g} Hz, {100 * (rate / fs - 1):+.3g} % off "
+                                   f"sample_rate_hz = {fs:g}; the samples are used on the {fs:g} Hz grid",
+                                   {"rate_hz": float(rate)}))
     # 5. gaps split the run
     gaps = np.flatnonzero(steps >= 2)
     listed = []
