@@ -8,6 +8,9 @@ instance serves every test.
 
 from __future__ import annotations
 
+import os
+import shutil
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -33,6 +36,36 @@ PAPER_FIT_JSON = ROOT / "tests" / "data" / "fit-paper-fig4.json"
 #: The calibration's parameters (tapeid/lab/_calibration.py) named explicitly: one fit instead of
 #: the automatic selection's trials.
 PAPER_FIT_PARAMETERS = ("K", "D", "tau", "sensor_lag", "amplifier_lag")
+
+
+#: The values of ``$CI`` that mean "this is the CI run" (GitHub Actions, GitLab and ``.ci/run`` set ``CI=true``).
+CI_VALUES = ("true", "1", "yes")
+
+
+def in_ci(environ: Mapping[str, str] = os.environ) -> bool:
+    """Whether this is a CI run (``CI=true``), where every tool the suite uses is installed by ``.ci/run``."""
+    return environ.get("CI", "").strip().lower() in CI_VALUES
+
+
+def absent_tool(tool: str, install: str, environ: Mapping[str, str] = os.environ) -> tuple[str, str]:
+    """What a test does when ``tool`` is missing: ``("fail", reason)`` in CI, else ``("skip", reason)``.
+
+    A fresh machine without the tool (the README's Quickstart) skips the test with its reason; CI,
+    where ``.ci/run`` installs the tool, must run it, so there a missing tool is a failure.
+    """
+    where = "CI=true: .ci/run installs it, so it must be there" if in_ci(environ) else "set CI=true to require it"
+    reason = f"{tool} is not installed ({install}); {where}"
+    return ("fail" if in_ci(environ) else "skip"), reason
+
+
+def require_tool(names, tool: str, install: str, environ: Mapping[str, str] = os.environ) -> str:
+    """The path of the first of ``names`` on PATH; otherwise the test is skipped, or failed in CI
+    (`absent_tool`)."""
+    for name in names:
+        if name and shutil.which(name):
+            return shutil.which(name)
+    outcome, reason = absent_tool(tool, install, environ)
+    (pytest.fail if outcome == "fail" else pytest.skip)(reason)
 
 
 @pytest.fixture(scope="session")

@@ -3,8 +3,10 @@
 Chromium is driven over the DevTools protocol (``websocket-client``): each page is loaded from
 ``file://``, every <img> must have decoded (``naturalWidth > 0``), no console error, JavaScript
 exception or failed request may occur, no request may leave the file (self-contained), and a
-full-page screenshot is kept in pytest's tmp folder (``.../artefacts/*.png``). The test fails,
-never skips, when Chromium is missing: ``.ci/run`` installs Debian's ``chromium``.
+full-page screenshot is kept in pytest's tmp folder (``.../artefacts/*.png``). Where Chromium is
+missing the test is skipped with that reason (the README's Quickstart on a fresh machine), except in
+CI (``CI=true``), where ``.ci/run`` installs Debian's ``chromium`` and a missing browser fails
+(`conftest.require_tool`).
 """
 
 from __future__ import annotations
@@ -13,24 +15,50 @@ import base64
 import json
 import os
 import re
-import shutil
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
 import websocket
+from conftest import absent_tool, in_ci, require_tool
 from test_report import make_dataset, run_cli
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
 
+CHROMIUM_INSTALL = f"looked for {', '.join(CHROMIUM_NAMES)} or $CHROMIUM; install Debian's 'chromium' package"
+
+
 def chromium_binary() -> str:
-    for name in (os.environ.get("CHROMIUM", ""), *CHROMIUM_NAMES):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    pytest.fail("headless Chromium is required for the browser test and was not found (looked for "
-                f"{', '.join(CHROMIUM_NAMES)} or $CHROMIUM); install Debian's 'chromium' package")
+    """The headless browser; absent, the test is skipped with the reason, or failed in CI."""
+    return require_tool((os.environ.get("CHROMIUM", ""), *CHROMIUM_NAMES), "headless Chromium", CHROMIUM_INSTALL)
+
+
+@pytest.mark.parametrize(("environ", "outcome"), [
+    ({}, "skip"), ({"CI": "true"}, "fail"), ({"CI": "TRUE"}, "fail"), ({"CI": "1"}, "fail"),
+    ({"CI": "false"}, "skip"), ({"CI": ""}, "skip"), ({"CI": "0"}, "skip")])
+def test_a_missing_browser_skips_on_a_fresh_machine_and_fails_in_ci(environ, outcome):
+    assert in_ci(environ) is (outcome == "fail")
+    kind, reason = absent_tool("headless Chromium", CHROMIUM_INSTALL, environ)
+    assert kind == outcome
+    assert reason.startswith("headless Chromium is not installed (looked for chromium, chromium-browser")
+    assert ("CI=true: .ci/run installs it" in reason) is (outcome == "fail")
+
+
+def test_chromium_binary_skips_or_fails_by_ci_where_no_browser_is_on_the_path(monkeypatch, tmp_path):
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: no browser anywhere
+    monkeypatch.delenv("CHROMIUM", raising=False)
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="headless Chromium is not installed"):
+        chromium_binary()
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="CI=true: .ci/run installs it"):
+        chromium_binary()
+    fake = tmp_path / "chromium"  # and one on the path is found, in CI or not
+    fake.write_text("#!/bin/sh\n")
+    fake.chmod(0o755)
+    assert chromium_binary() == str(fake)
 
 
 class DevTools:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io
+from conftest import absent_tool, in_ci
 from scipy.signal import cont2discrete
 
 from tapeid.commands import _report as report_cmd
@@ -827,6 +828,8 @@ def test_pdf_pages_are_typeset_not_blank_and_carry_the_tables(serial, tmp_path):
     pdf.write_bytes(_render_pdf(doc, pngs))
     assert pdf.read_bytes() == (out / "drive-a" / "report.pdf").read_bytes()  # what the batch wrote
     exe = shutil.which("pdftoppm")
+    if exe is None and in_ci():  # .ci/run installs poppler: there the pages are drawn, not only laid out
+        pytest.fail(absent_tool("pdftoppm", "Debian's poppler-utils")[1])
     if exe is not None:  # each page as poppler draws it: the share of 50 horizontal bands with no ink
         from PIL import Image
 
