@@ -78,11 +78,13 @@ def significant(x: float, digits: int = BARE_DIGITS) -> str:
     e = math.floor(math.log10(abs(x)))
     if not -4 <= e < 9:
         return f"{x:.{digits - 1}e}"
-    d = digits - 1 - e
-    text = fixed(x, d)
-    if "." in text:  # trailing zeros say nothing without an error: 22.10 -> 22.1
-        text = text.rstrip("0").rstrip(".")
-    return text
+    return fixed(x, digits - 1 - e)
+
+
+def signed(x: float, decimals: int = 1) -> str:
+    """``x`` with its sign always written (``+0.02``, ``-1.3``) and never ``-0.0``."""
+    text = fixed(x, decimals)
+    return text if text.startswith("-") else f"+{text}"
 
 
 def quantity_parts(value: float, se: float | None = None, unit: str = "", at_bound: bool = False) -> tuple[str, str, str]:
@@ -157,4 +159,4 @@ def milliseconds(seconds: float, decimals: int = 2) -> str:
 
 
 __all__ = ["BARE_DIGITS", "DISPLAY_UNITS", "display_unit", "error_decimals", "fixed", "frequency", "milliseconds",
-           "percent", "phase", "quantity", "quantity_parts", "significant", "wrap_phase"]
+           "percent", "phase", "quantity", "quantity_parts", "significant", "signed", "wrap_phase"]

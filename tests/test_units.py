@@ -14,6 +14,7 @@ from tapeid.units import (
     phase,
     quantity,
     quantity_parts,
+    signed,
     significant,
     wrap_phase,
 )
@@ -47,7 +48,7 @@ def test_a_value_without_a_usable_error_says_so_with_four_digits():
     assert quantity(0.0020169600419, math.nan, "s") == "2.017 ms (no error)"
     assert quantity(590.566131, math.inf, "N/m") == "590.6 N/m (no error)"
     assert quantity(590.566131, 0.0, "N/m") == "590.6 N/m (no error)"
-    assert quantity(0.003, 1e-6, "s", at_bound=True) == "3 ms (at its bound)"
+    assert quantity(0.003, 1e-6, "s", at_bound=True) == "3.000 ms (at its bound)"
     assert quantity_parts(0.00201696, 7.011e-6, "s") == ("2.017", "± 0.007", "ms")
 
 
@@ -79,5 +80,6 @@ def test_phases_are_wrapped_to_plus_minus_180_degrees():
 def test_bare_numbers_keep_four_significant_digits_without_exponents_in_the_engineering_range():
     assert significant(22.06, 3) == "22.1" and significant(150.0, 3) == "150" and significant(1234.5, 3) == "1230"
     assert significant(0.000123456) == "0.0001235" and significant(1.234e-6) == "1.234e-06"
-    assert significant(22.0) == "22" and significant(0.0) == "0" and significant(math.inf) == "—"
-    assert frequency(22.06) == "22.1 Hz" and frequency(0.48828125) == "0.488 Hz"
+    assert significant(22.0) == "22.00" and significant(0.0) == "0" and significant(math.inf) == "—"
+    assert frequency(22.06) == "22.1 Hz" and frequency(21.97) == "22.0 Hz" and frequency(0.48828125) == "0.488 Hz"
+    assert signed(-0.04) == "+0.0" and signed(-0.06) == "-0.1" and signed(0.02, 2) == "+0.02"

@@ -33,6 +33,7 @@ from tapeid.model import (
     make_effects,
     transfer_matrix,
 )
+from tapeid.units import fixed, frequency, quantity_parts
 
 #: The tension-sensor gain: a calibration scale on the measured T (not physics), dimensionless.
 TENSION_GAIN = "T_gain"
@@ -307,6 +308,73 @@ class FitResult:
         if sampled and self.hold:
             return self.plant_model().response(freqs_hz, sampled=True)
         return self.linear_model().frequency_response(freqs_hz)
+
+    def to_control(self, dt: float | None = None, pade_order: int | None = None):
+        """The fitted plant at its operating point as a python-control `StateSpace`, delays included.
+
+        By default the exact discrete-time model at the fit's sample period (``hold``, or ``dt``):
+        held inputs, the input and measurement delays as delay states, the encoder-differenced
+        speeds (`PlantModel.to_control`). Its response at ``z = exp(j 2 pi f dt)`` equals
+        `frequency_response` ``(f)`` to rounding. ``pade_order=N`` gives instead a continuous
+        model with each delay replaced by its order-N Pade approximant, close to
+        ``frequency_response(f, sampled=False)``. A fit to continuous data (``hold`` None) needs
+        ``dt`` or ``pade_order``.
+
+        Examples
+        --------
+        >>> sys = fit.to_control()  # doctest: +SKIP
+        >>> sys.dt, sys.ninputs, sys.noutputs  # doctest: +SKIP
+        (0.002, 2, 2)
+        """
+        return self.plant_model().to_control(dt=dt, pade_order=pade_order)
+
+    # ------------------------------------------------------------------ what a person reads
+    def parameter_lines(self) -> list[str]:
+        """The parameter table: name, value, standard error and unit, in engineering units with the
+        digits each error supports (`tapeid.units`)."""
+        rows = [(n, *quantity_parts(v, s, u, b)) for n, v, s, u, b in
+                zip(self.names, self.values, self.se, self.units, self.at_bound)]
+        width = max([len("parameter")] + [len(r[0]) for r in rows]) + 2
+        whole = max([len(r[1].split(".")[0]) for r in rows] + [5])
+        err_whole = max([len(r[2].split(".")[0]) for r in rows] + [3])
+
+        def aligned(text: str, left: int) -> str:  # on the decimal point
+            head, dot, tail = text.partition(".")
+            return head.rjust(left) + dot + tail
+
+        cells = [(n, aligned(v, whole), aligned(e, err_whole) if e.startswith("±") else e, u) for n, v, e, u in rows]
+        vw = max(len(c[1]) for c in cells)
+        ew = max([len(c[2]) for c in cells] + [len("std. error")])
+        lines = [f"  {'parameter':<{width}}{'value':<{vw}}  {'std. error':<{ew}}  unit"]
+        lines += [f"  {n:<{width}}{v:<{vw}}  {e:<{ew}}  {u}".rstrip() for n, v, e, u in cells]
+        return lines
+
+    def summary(self) -> str:
+        """The fit in a few lines: how it was fitted, the structure, the operating point, the
+        parameter table with units and errors, the fit's chi-square figure and the tension mode."""
+        how = ("time-domain output-error fit (Levenberg-Marquardt)" if self.method == "time"
+               else "frequency-domain ML fit (IPOPT)")
+        if self.hold:
+            how += f" of the exact sampled-data model at {1 / self.hold:.4g} Hz"
+        op = self.operating_point
+        lines = [f"FitResult: {how}; solver: {self.status}",
+                 f"  structure: {' + '.join(self.effects) or 'nominal (no effects)'}",
+                 f"  operating point: r1 = {op.r1 * 1e3:.2f} mm, r2 = {op.r2 * 1e3:.2f} mm, {op.speed:g} m/s, "
+                 f"{op.tension:g} N"]
+        lines += self.parameter_lines()
+        if self.dof > 0:
+            lines.append(f"  2 cost/dof = {2 * self.cost / self.dof:.3g} (ML cost {fixed(self.cost, 1)} on {self.dof} "
+                         "degrees of freedom; 1 when the model is right)")
+        try:
+            f_mode, lag = self.tension_mode()
+            lines.append(f"  tension mode {frequency(f_mode)}, u1->T lags its 0.1 Hz phase by {lag:.1f}° there")
+        except (ParameterError, ValueError, np.linalg.LinAlgError):  # a repr must not fail on a model it cannot trim
+            lines.append("  tension mode: not computed (the model could not be evaluated)")
+        lines.append("  .params, .standard_errors, .covariance; .to_control() (python-control), .to_json()")
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return self.summary()
 
     def tension_mode(self, f_max: float = 250.0, channel: tuple[int, int] = (1, 0)) -> tuple[float, float]:
         """``(f_mode [Hz], phase lag [deg])`` of the fitted model at its operating point.

@@ -147,6 +147,11 @@ class FrequencyResponse:
                  for oi, o in enumerate(names[0])}
         object.__setattr__(self, "_index", index)
 
+    def __repr__(self) -> str:  # the estimate by channel, not its arrays
+        from tapeid.ident._summary import frf_summary  # no cycle: _summary imports no ident module
+
+        return frf_summary(self)
+
     # ------------------------------------------------------------------ channel access
     @property
     def frequencies(self) -> np.ndarray:

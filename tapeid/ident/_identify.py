@@ -46,6 +46,7 @@ from tapeid.ident._frf import (
     run_arrays,
 )
 from tapeid.ident._selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
+from tapeid.ident._summary import identification_summary
 from tapeid.model import OperatingPoint
 
 #: Always fitted: the tape's spring constant and damping.
@@ -126,6 +127,9 @@ class Identification:
     @property
     def adequate(self) -> bool:
         return bool(self.adequacy is None or self.adequacy.adequate)
+
+    def __repr__(self) -> str:  # the verdict, structure and parameter table, not the arrays
+        return identification_summary(self)
 
     def to_json(self) -> dict:
         """The JSON object of ``tapeid identify --json`` (without ``files``)."""

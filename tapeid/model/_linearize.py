@@ -69,12 +69,62 @@ class LinearModel:
             valid = [f"{i}->{o}" for o in self.output_names for i in self.input_names]
             raise ParameterError(f"unknown channel {channel!r}; valid channels are {valid}") from exc
 
-    def to_control(self):
-        """The model as a python-control `StateSpace` (the delay is not included; see ``delay``)."""
-        import control  # python-control is an export target only
+    def to_control(self, pade_order: int | None = None, delays_apart: bool = False):
+        """The model as a continuous python-control `StateSpace`; a delay is never dropped silently.
 
-        return control.ss(self.A, self.B, self.C, self.D, inputs=list(self.input_names),
-                          outputs=list(self.output_names), states=list(self.state_names))
+        Without delays (``delay`` and ``output_delay`` zero) it is ``(A, B, C, D)`` as it stands.
+        With a delay, either ``pade_order=N`` replaces each delay by its order-N Pade approximant
+        (``control.pade``: N states per delayed signal, the input delay on both inputs, the
+        measurement delay on the T row; its phase error grows with omega * delay), or
+        ``delays_apart=True`` returns the delay-free part and the caller keeps ``delay`` and
+        ``output_delay``; with neither it raises `ParameterError`. The exact model of sampled
+        data, delays included, is discrete: `PlantModel.to_control` / `FitResult.to_control`.
+        """
+        import control  # python-control is an export target only (0.5 s to import)
+
+        names = dict(inputs=list(self.input_names), outputs=list(self.output_names))
+        delays = [(d, what) for d, what in ((self.delay, "an input delay"), (self.output_delay, "a measurement delay"))
+                  if d]
+        if not delays or (delays_apart and pade_order is None):
+            return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_names), **names)
+        if pade_order is None:
+            said = " and ".join(f"{what} of {d * 1e3:.4g} ms" for d, what in delays)
+            raise ParameterError(f"the model has {said}, which a continuous StateSpace cannot hold exactly: give "
+                                 "pade_order=N for a Pade approximant, delays_apart=True to keep the delays "
+                                 "apart (attributes delay, output_delay), or take the exact discrete model "
+                                 "(PlantModel.to_control, FitResult.to_control)")
+        if isinstance(pade_order, bool) or not isinstance(pade_order, int) or pade_order < 1:
+            raise ParameterError(f"pade_order = {pade_order!r}; expected a positive integer (the approximant's order)")
+        A, B, C, D = (np.asarray(m, float) for m in (self.A, self.B, self.C, self.D))
+        states = list(self.state_names)
+        if self.delay:  # u -> Pade -> plant: the same approximant on each input
+            a, b, c, d = _pade(self.delay, pade_order)
+            n, p, m = len(A), len(a), B.shape[1]
+            Az, Bz, Cz = np.kron(np.eye(m), a), np.kron(np.eye(m), b), np.kron(np.eye(m), c)
+            A = np.block([[A, B @ Cz], [np.zeros((m * p, n)), Az]])
+            B = np.vstack([B * d, Bz])
+            C = np.hstack([C, D @ Cz])
+            D = D * d
+            states += [f"{u}.pade{k + 1}" for u in self.input_names for k in range(p)]
+        if self.output_delay:  # the T row (output 1) through its own approximant
+            a, b, c, d = _pade(self.output_delay, pade_order)
+            n, p = len(A), len(a)
+            A = np.block([[A, np.zeros((n, p))], [b @ C[1:2], a]])
+            B = np.vstack([B, b @ D[1:2]])
+            C = np.vstack([np.hstack([C[:1], np.zeros((1, p))]), np.hstack([d * C[1:2], c])])
+            D = np.vstack([D[:1], d * D[1:2]])
+            states += [f"{self.output_names[1]}.pade{k + 1}" for k in range(p)]
+        return control.ss(A, B, C, D, states=states, **names)
+
+
+def _pade(delay: float, order: int):
+    """``(a, b, c, d)`` of the order-``order`` Pade approximant of ``exp(-s delay)`` (``control.pade``)."""
+    import control  # python-control is an export target only
+
+    num, den = control.pade(delay, order)
+    sys = control.tf2ss(control.tf(num, den))
+    return (np.asarray(sys.A, float), np.asarray(sys.B, float).reshape(-1, 1), np.asarray(sys.C, float).reshape(1, -1),
+            float(np.asarray(sys.D).ravel()[0]))
 
 
 def transfer_matrix(A, B, C, D, freqs_hz, delay: float = 0.0, output_delay: float = 0.0) -> np.ndarray:

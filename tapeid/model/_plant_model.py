@@ -22,7 +22,7 @@ from tapeid.model._effects import build_effects, make_effects
 from tapeid.model._linearize import LinearModel, linearise
 from tapeid.model._parameters import OperatingPoint, PlantParameters
 from tapeid.model._physics import TransportModel
-from tapeid.model._sampled import sampled_response
+from tapeid.model._sampled import sampled_response, sampled_state_space
 
 
 def output_reaching_states(A: np.ndarray, C: np.ndarray) -> list[int]:
@@ -155,3 +155,43 @@ class PlantModel:
         A, B, C = lin.A[np.ix_(keep, keep)], lin.B[keep], lin.C[:, keep]
         return sampled_response(A, B, C, lin.D, freqs_hz, self.hold, lin.delay, lin.delay + lin.output_delay,
                                 self.velocity_average)
+
+    def to_control(self, op: OperatingPoint | None = None, dt: float | None = None, pade_order: int | None = None):
+        """The plant at ``op`` as a python-control `StateSpace`, its delays included.
+
+        By default it is the exact discrete-time model at the sample period ``dt`` (default
+        ``hold``) of the data's convention: inputs held over each sample, the input delay and the
+        measurement delay placed exactly between samples, the speeds encoder-differenced when
+        ``velocity_average`` (`tapeid.model._sampled.sampled_state_space`). Its response at
+        ``z = exp(j 2 pi f dt)`` is `response` ``(f)`` to rounding (1e-11 relative). Its states
+        are those of the linearisation that reach an output (`output_reaching_states`: the reel
+        angles are dropped), then ``V.encoder`` and the delay lines ``V.delay1``...,
+        ``T.delay1``... (one state per sample of each row's delay, plus one).
+
+        ``pade_order=N`` gives the continuous model instead, each delay replaced by its order-N
+        Pade approximant (`LinearModel.to_control`): it approximates ``response(f, sampled=False)``
+        (the hold and the encoder averaging are sampled-data effects and are not in it).
+        """
+        import control  # python-control is an export target only (0.5 s to import)
+
+        lin = self.linear(op)
+        if pade_order is not None:
+            if dt is not None:
+                raise ParameterError("give dt (the exact discrete model) or pade_order (a continuous "
+                                     "approximant), not both")
+            return lin.to_control(pade_order=pade_order)
+        dt = self.hold if dt is None else dt
+        if dt is None:
+            raise ParameterError("a continuous plant (hold None) has no sample period: give dt [s] for the exact "
+                                 "discrete model, or pade_order=N for a continuous Pade approximant")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and dt > 0):
+            raise ParameterError(f"dt = {dt!r} s; expected a positive sample period")
+        keep = output_reaching_states(lin.A, lin.C)
+        A, B, C = lin.A[np.ix_(keep, keep)], lin.B[keep], lin.C[:, keep]
+        if np.any(lin.D != 0):
+            raise ParameterError("the sampled-data model assumes outputs without direct feedthrough (D = 0)")
+        Ad, Bd, Cd, Dd, extra = sampled_state_space(A, B, C, float(dt), lin.delay, lin.delay + lin.output_delay,
+                                                    self.velocity_average)
+        states = [lin.state_names[k] for k in keep] + list(extra)
+        return control.ss(Ad, Bd, Cd, Dd, float(dt), states=states, inputs=list(lin.input_names),
+                          outputs=list(lin.output_names))

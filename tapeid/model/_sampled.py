@@ -246,6 +246,80 @@ def delay_line_state_space(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int | No
     return Ad, Bd, Cd, D @ Eu
 
 
+def sampled_state_space(A, B, C, hold: float, delay_v: float = 0.0, delay_t: float = 0.0,
+                        velocity_average: bool = True):
+    """The discrete state space whose response is exactly `sampled_response`: ``(Ad, Bd, Cd, Dd, names)``.
+
+    ``A`` (n, n), ``B`` (n, 2), ``C`` (2, n) with rows [V, T] (no feedthrough), as `sampled_response`
+    takes them. The first n states are the continuous states at the sample instants,
+    ``x[k+1] = Phi x[k] + Gamma u[k]``. Each row's delay ``delta = m h + beta`` (`response_parts`)
+    is a line of ``m + 1`` scalar delay states fed by the state between two samples,
+    ``c (e^{A s} x[k] + Gamma(s) u[k])`` with ``s = h - beta``: the row reads the line's last state.
+    An encoder-differenced speed, ``(q(kh - delta) - q((k-1)h - delta))/h`` with q the integral of
+    the speed, needs no integrator state (its pole at z = 1 would cancel against the difference):
+    with the augmented exponential of `response_polynomials` the difference is
+    ``p[j-1] + b u[j]``, ``p[j] = c_hat x[j] + g_hat u[j]``, so one state ``V.encoder`` holds
+    ``p[k-1]`` and feeds the V row's delay line. ``names`` are those of the added states
+    (``V.encoder``, ``V.delay1``..., ``T.delay1``...); the matrices use the same exponential
+    as the fit (`hold_blocks`).
+    """
+    A, B, C = (np.asarray(x, float) for x in (A, B, C))
+    n, nu = B.shape
+    if not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold > 0):
+        raise ParameterError(f"hold = {hold!r} s; expected the sample period of the held inputs")
+    for name, d in (("delay_v", delay_v), ("delay_t", delay_t)):
+        if not (math.isfinite(d) and d >= 0):
+            raise ParameterError(f"{name} = {d!r} s; expected a non-negative delay")
+    scale = balancing(A)  # the exponentials in balanced coordinates, the result in the original ones
+    Ab, Bb, Cb = (A * scale[None, :]) / scale[:, None], B / scale[:, None], C * scale[None, :]
+    Aa = np.block([[Ab, np.zeros((n, 1))], [Cb[:1], np.zeros((1, 1))]])  # q' = V
+    Ba = np.vstack([Bb, np.zeros((1, nu))])
+    sq = squarings_for(np.abs(np.block([[Aa, Ba], [np.zeros((nu, n + 1 + nu))]])).sum(axis=0).max() * hold)
+
+    def blocks(t):  # (e^{Aa t} - I, Gamma_a(t)) of the augmented model: its first n rows are the plant's
+        P, G = hold_blocks(ca.DM(Aa), ca.DM(Ba), t, sq)
+        return np.asarray(P), np.asarray(G)
+
+    P_h, G_h = blocks(hold)
+    Phi, Gamma = np.eye(n) + P_h[:n, :n], G_h[:n]
+    rows = []  # (feed on x, feed on u, extra states before the line, names)
+    for i, delta in enumerate((float(delay_v), float(delay_t))):
+        m = math.floor(delta / hold)
+        P_s, G_s = blocks(hold - (delta - m * hold))
+        name = ("V", "T")[i]
+        if i == 0 and velocity_average:
+            alpha, beta = P_s[n, :n], G_s[n]  # v[j] = alpha x[j] + q[j] + beta u[j]
+            c_hat = alpha @ P_h[:n, :n] + P_h[n, :n]  # q[j] - q[j-1] = P_h[n, :n] x[j-1] + G_h[n] u[j-1]
+            g_hat = alpha @ Gamma + G_h[n] - beta
+            rows.append((c_hat, g_hat, beta, m + 1, 1.0 / hold, name))
+        else:
+            c = Cb[i]
+            rows.append((c @ (np.eye(n) + P_s[:n, :n]), c @ G_s[:n], None, m + 1, 1.0, name))
+    N = n + sum(L + (b is not None) for _, _, b, L, _, _ in rows)
+    Ad, Bd, Cd = np.zeros((N, N)), np.zeros((N, nu)), np.zeros((len(rows), N))
+    Ad[:n, :n], Bd[:n] = Phi, Gamma
+    names = []
+    k = n
+    for r, (fx, fu, b, L, gain, name) in enumerate(rows):
+        if b is not None:  # V.encoder = p[k-1]; the line is fed by p[k-1] + b u[k]
+            Ad[k, :n], Bd[k] = fx, fu
+            names.append(f"{name}.encoder")
+            Ad[k + 1, k], Bd[k + 1] = 1.0, b
+            k += 1
+        else:
+            Ad[k, :n], Bd[k] = fx, fu
+        for j in range(1, L):
+            Ad[k + j, k + j - 1] = 1.0
+        names += [f"{name}.delay{j}" for j in range(1, L + 1)]
+        Cd[r, k + L - 1] = gain
+        k += L
+    Ad[:n, :n] = Ad[:n, :n] * (1 / scale)[None, :] * scale[:, None]  # back to the original coordinates
+    Ad[:n, n:] = Ad[:n, n:] * scale[:, None]
+    Ad[n:, :n] = Ad[n:, :n] / scale[None, :]
+    Bd[:n] = Bd[:n] * scale[:, None]
+    return Ad, Bd, Cd, np.zeros((len(rows), nu)), tuple(names)
+
+
 def sampled_frequency_response(Phi, Gamma0, Gamma1, C, D, d: int, d_direct: int, T: float, w_rad_s) -> np.ndarray:
     """The response at ``z = e^{jwT}`` of the sampled plant of `zoh_sample` (shape (nf, outputs,
     inputs)): ``C (zI - Phi)^-1 (Gamma0 + Gamma1 z^-1) z^-d + D z^-d_direct``, without the delay
