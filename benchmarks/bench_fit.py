@@ -49,7 +49,7 @@ def truth_model():
 
 def experiment(rel=0.03, seed=7):
     model, plant, vals = truth_model()
-    G = linearise(model, plant, OP, vals).frequency_response(FREQS)
+    G = linearise(model, plant, OP, vals).response(FREQS)
     vec = np.swapaxes(G, 1, 2).reshape(len(FREQS), -1)
     rng = np.random.default_rng(seed)
     L = np.eye(4) + 0.3 * (rng.standard_normal((4, 4)) + 1j * rng.standard_normal((4, 4)))

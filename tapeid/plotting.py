@@ -18,8 +18,10 @@ from matplotlib.figure import Figure
 
 def _model_channel(model: Any, channel: str, frf: Any, f_hz: np.ndarray) -> np.ndarray:
     """Complex response of one channel of a model on the grid `f_hz` (Hz)."""
-    if hasattr(model, "frequency_response") and callable(model.frequency_response):
-        model = model.frequency_response                      # a LinearModel
+    if callable(getattr(model, "response", None)):
+        model = model.response                                # a LinearModel or PlantModel: f_hz -> (nf, out, in)
+    elif hasattr(model, "frequency_response") and callable(model.frequency_response):
+        model = model.frequency_response                      # a FitResult
     value = model(f_hz) if callable(model) else model
     if hasattr(value, "response") and hasattr(value, "freqs_hz"):   # another FrequencyResponse
         return value.channel(channel)
@@ -38,7 +40,7 @@ def _model_channel(model: Any, channel: str, frf: Any, f_hz: np.ndarray) -> np.n
 def _model_grid(model: Any, frf: Any) -> np.ndarray:
     if hasattr(model, "freqs_hz") and hasattr(model, "response"):
         return np.asarray(model.freqs_hz)
-    if callable(model) or hasattr(model, "frequency_response"):   # dense grid, smooth curves
+    if callable(model) or hasattr(model, "frequency_response") or callable(getattr(model, "response", None)):  # dense grid
         f = np.asarray(frf.freqs_hz)
         return np.geomspace(f.min(), f.max(), max(400, f.size))
     return np.asarray(frf.freqs_hz)

@@ -361,7 +361,7 @@ def test_measured_sampled_response_gives_the_same_loops(paper_design, softened):
     np.testing.assert_allclose(a.L, b.L, rtol=1e-12)
     # the hold approximation on the continuous response (aliases neglected) agrees to 1 % and
     # 0.2 deg up to an eighth of Nyquist, and is off by more than 20 % towards Nyquist
-    c = loop_responses((w, lm.frequency_response(w / (2 * np.pi))), De, paper_design, discrete=True).tension
+    c = loop_responses((w, lm.response(w / (2 * np.pi))), De, paper_design, discrete=True).tension
     ratio = c.L / b.L
     low = w < np.pi / paper_design.sample_time / 8
     assert np.max(np.abs(np.abs(ratio[low]) - 1)) < 0.01 and np.max(np.abs(np.angle(ratio[low], deg=True))) < 0.2
@@ -375,14 +375,14 @@ def test_loop_inputs_are_checked(paper_design, nominal):
     with pytest.raises(ParameterError, match="schedule factors"):
         loop_responses(lm, De, paper_design, gains=(1.0, -1.0))
     w = np.logspace(0, 3, 10)
-    G = lm.frequency_response(w / 2 / np.pi)
+    G = lm.response(w / 2 / np.pi)
     G[4, 1, 1] = np.nan
     with pytest.raises(ParameterError, match="not finite at"):
         loop_responses((w, G), De, paper_design)
     with pytest.raises(ParameterError, match="shape"):
         loop_responses((w, G[:, :1]), De, paper_design)
     with pytest.raises(ParameterError, match="outside the plant's frequency grid"):
-        tension_sensor_gain_for_crossover((w, lm.frequency_response(w / 2 / np.pi)), De, paper_design, 5000.0)
+        tension_sensor_gain_for_crossover((w, lm.response(w / 2 / np.pi)), De, paper_design, 5000.0)
     with pytest.raises(ParameterError, match="zero or not finite"):
         margins_from_response(w, np.zeros(10))
 

@@ -55,7 +55,7 @@ def _db(G):
 def _resonance_hz(lin):
     """Frequency [Hz] of the peak of |u2->T| (the tension resonance), on a 5 mHz grid."""
     f = np.linspace(5.0, 100.0, 19001)
-    return float(f[np.argmax(np.abs(lin.frequency_response(f)[:, 1, 1]))])
+    return float(f[np.argmax(np.abs(lin.response(f)[:, 1, 1]))])
 
 
 def _steady(names, values=None, n=1500, op=OP, u=None):
@@ -75,7 +75,7 @@ def test_transport_delay_phase_falls_linearly_and_magnitude_is_unchanged(nominal
     tau = 0.004
     lin = _lin(["transport_delay"], {"transport_delay.tau": tau})
     assert lin.delay == tau
-    G, G0 = lin.frequency_response(F_HZ), nominal.frequency_response(F_HZ)
+    G, G0 = lin.response(F_HZ), nominal.response(F_HZ)
     assert np.max(np.abs(_db(G) - _db(G0))) < 0.01
     for o in range(2):
         for i in range(2):
@@ -216,7 +216,7 @@ def test_measurement_delay_matches_the_sampled_linear_model_on_T_only(nominal):
 def test_sensor_lag_rolls_off_the_tension_only(nominal):
     tau = 0.006
     lin = _lin(["sensor_lag"], {"sensor_lag.tau": tau})
-    G, G0 = lin.frequency_response(F_HZ), nominal.frequency_response(F_HZ)
+    G, G0 = lin.response(F_HZ), nominal.response(F_HZ)
     w = 2 * np.pi * F_HZ
     for i in range(2):
         ratio = np.abs(G[:, 1, i] / G0[:, 1, i])
@@ -229,7 +229,7 @@ def test_sensor_lag_rolls_off_the_tension_only(nominal):
 def test_amplifier_lag_lags_all_four_channels(nominal):
     tau = 0.002
     lin = _lin(["amplifier_lag"], {"amplifier_lag.tau": tau})
-    G, G0 = lin.frequency_response(F_HZ), nominal.frequency_response(F_HZ)
+    G, G0 = lin.response(F_HZ), nominal.response(F_HZ)
     lag = 1 / (1 + 2j * np.pi * F_HZ * tau)
     np.testing.assert_allclose(G / G0, np.broadcast_to(lag[:, None, None], G.shape), rtol=1e-6, atol=1e-9)
     # the trim torques are the steady commands Kt*u0
@@ -320,7 +320,7 @@ def test_coulomb_friction_raises_the_holding_torque_by_C():
 def test_torque_mismatch_scales_the_u2_channels_by_the_ratio(nominal):
     ratio = 1.25
     lin = _lin(["torque_mismatch"], {"torque_mismatch.ratio": ratio})
-    G, G0 = lin.frequency_response(F_HZ), nominal.frequency_response(F_HZ)
+    G, G0 = lin.response(F_HZ), nominal.response(F_HZ)
     np.testing.assert_allclose(G[:, :, 1], ratio * G0[:, :, 1], rtol=1e-9)
     np.testing.assert_allclose(G[:, :, 0], G0[:, :, 0], rtol=1e-9)
     assert lin.u0[1] == pytest.approx(nominal.u0[1] / ratio, rel=1e-12)
@@ -350,9 +350,9 @@ def test_effects_compose_and_their_order_does_not_matter(nominal):
     assert lin.state_names == lin_b.state_names
     np.testing.assert_array_equal(lin.A, lin_b.A)
     s = 2j * np.pi * F_HZ
-    expected = nominal.frequency_response(F_HZ) * (np.exp(-s * 0.003) / (1 + s * 0.001))[:, None, None]
+    expected = nominal.response(F_HZ) * (np.exp(-s * 0.003) / (1 + s * 0.001))[:, None, None]
     expected[:, 1, :] /= (1 + s * 0.004)[:, None]
-    np.testing.assert_allclose(lin.frequency_response(F_HZ), expected, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(lin.response(F_HZ), expected, rtol=1e-6, atol=1e-12)
 
 
 def test_many_effects_at_once_simulate_and_linearise():
@@ -362,7 +362,7 @@ def test_many_effects_at_once_simulate_and_linearise():
     model = TransportModel(effects)
     lin = linearise(model, PLANT, OP, values)
     assert lin.delay == 0.003
-    assert np.all(np.isfinite(lin.frequency_response(F_HZ)))
+    assert np.all(np.isfinite(lin.response(F_HZ)))
     p = model.parameter_vector(PLANT, values)
     x0, u0 = trim(model, PLANT, OP, p)
     res = Simulator(model, DT, substeps=min_substeps(model, p), compile=False).simulate(x0, np.tile(u0, (300, 1)), p)

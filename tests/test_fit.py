@@ -46,7 +46,7 @@ def _mixing(seed=7):
 
 def synthetic(lin, freqs=FREQS, rel=0.03, seed=0, scale_T=1.0):
     """FRF of ``lin`` plus circular complex Gaussian noise of a known (correlated) covariance."""
-    G = lin.frequency_response(freqs)
+    G = lin.response(freqs)
     G[:, 1, :] *= scale_T
     vec = np.swapaxes(G, 1, 2).reshape(len(freqs), -1)
     level = (rel * np.abs(vec).mean(axis=1)) ** 2
@@ -174,7 +174,7 @@ def test_json_round_trip_and_fitted_linear_model(kdtau):
     hold = fit.result_.hold
     def true_u1_t(f):
         if not hold:
-            return lin.frequency_response(f)[:, 1, 0]
+            return lin.response(f)[:, 1, 0]
         return sampled_response(lin.A, lin.B, lin.C, lin.D, f, hold, lin.delay, lin.delay,
                                 fit.result_.velocity_average)[:, 1, 0]
 
@@ -186,8 +186,8 @@ def test_json_round_trip_and_fitted_linear_model(kdtau):
     np.testing.assert_allclose(back.covariance, fit.result_.covariance)
     other = back.linear_model(r1=0.018, r2=0.014)
     assert other.operating_point.r1 == 0.018 and other.delay == pytest.approx(fit.params_["tau"])
-    np.testing.assert_allclose(back.linear_model().frequency_response(FREQS[:5]),
-                               fit.result_.linear_model().frequency_response(FREQS[:5]))
+    np.testing.assert_allclose(back.linear_model().response(FREQS[:5]),
+                               fit.result_.linear_model().response(FREQS[:5]))
     with pytest.raises(ParameterError, match="not a tapeid fit JSON"):
         FitResult.from_json({"params": {}})
 

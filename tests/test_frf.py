@@ -4,7 +4,7 @@ the result object, and bad input.
 The reference ("true") response of sampled data is the zero-order-hold discretisation of the
 linearised model (scipy ``cont2discrete``), evaluated at z = exp(j 2 pi f / fs): the inputs are
 held over each 2 ms sample, which adds about half a sample of lag (36 deg at 100 Hz) to the
-continuous ``LinearModel.frequency_response``.
+continuous ``LinearModel.response``.
 """
 
 import dataclasses

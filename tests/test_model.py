@@ -56,7 +56,7 @@ def test_full_model_agrees_with_reduced_above_a_few_hertz(transport_model):
     red = reduce_to_paper_state(transport_model, plant, op)
     assert full.A.shape == (7, 7) and full.B.shape == (7, 2) and full.C.shape == (2, 7)
     f = np.geomspace(5, 200, 50)
-    ratio = full.frequency_response(f) / red.frequency_response(f)
+    ratio = full.response(f) / red.response(f)
     assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) < 0.1
     assert np.max(np.abs(np.angle(ratio, deg=True))) < 1.0
 
@@ -67,7 +67,7 @@ def test_fig3_linear_model_matches_nonlinear_simulation(transport_model):
     plant = PlantParameters()
     op = OperatingPoint(r1=16e-3, r2=16.2e-3)
     f, G_sim = simulated_frequency_response(transport_model, plant, op, np.geomspace(1, 100, 12))
-    G_lin = reduce_to_paper_state(transport_model, plant, op).frequency_response(f)
+    G_lin = reduce_to_paper_state(transport_model, plant, op).response(f)
     ratio = G_sim / G_lin
     assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) < 1.0
     assert np.max(np.abs(np.angle(ratio, deg=True))) < 5.0
@@ -79,7 +79,7 @@ def test_fig5_decoupling_at_equal_packs(transport_model):
     r = 15.5e-3
     lin = linearise(transport_model, plant, OperatingPoint(r1=r, r2=r))
     f = np.geomspace(10, 250, 200)
-    GD = lin.frequency_response(f) @ decoupling_matrix(transport_model, plant, r, r)
+    GD = lin.response(f) @ decoupling_matrix(transport_model, plant, r, r)
     # Compare within each output row, where the units agree: v_i->V vs t_i->V and t_i->T vs v_i->T.
     v_row = 20 * np.log10(np.abs(GD[:, 0, 1]) / np.abs(GD[:, 0, 0]))
     t_row = 20 * np.log10(np.abs(GD[:, 1, 0]) / np.abs(GD[:, 1, 1]))
@@ -91,7 +91,7 @@ def test_decoupling_breaks_down_at_low_frequency_when_radii_differ(transport_mod
     plant = PlantParameters()
     r1, r2 = 10e-3, 21e-3
     lin = linearise(transport_model, plant, OperatingPoint(r1=r1, r2=r2))
-    GD = lin.frequency_response(np.array([1.0])) @ decoupling_matrix(transport_model, plant, r1, r2)
+    GD = lin.response(np.array([1.0])) @ decoupling_matrix(transport_model, plant, r1, r2)
     assert 20 * np.log10(abs(GD[0, 1, 0]) / abs(GD[0, 1, 1])) > -20
 
 

@@ -523,14 +523,14 @@ def test_exports_python_control_matlab_and_csv(serial):
     ss, delay = export.to_statespace(fit)
     assert isinstance(ss, control.StateSpace) and delay == pytest.approx(lin.delay)
     g_ss = np.moveaxis(ss(2j * np.pi * f), -1, 0) * np.exp(-2j * np.pi * f * delay)[:, None, None]
-    np.testing.assert_allclose(g_ss, lin.frequency_response(f), rtol=1e-8)
+    np.testing.assert_allclose(g_ss, lin.response(f), rtol=1e-8)
     tf, delay_tf = export.to_transfer_function(fit)
     assert isinstance(tf, control.TransferFunction) and delay_tf == delay
     np.testing.assert_allclose(np.moveaxis(tf(2j * np.pi * f), -1, 0) * np.exp(-2j * np.pi * f * delay)[:, None, None],
-                               lin.frequency_response(f), rtol=1e-5)
+                               lin.response(f), rtol=1e-5)
     tfp, zero = export.to_transfer_function(fit, pade_order=6)
     assert zero == 0.0
-    np.testing.assert_allclose(np.moveaxis(tfp(2j * np.pi * f), -1, 0), lin.frequency_response(f), rtol=1e-3)
+    np.testing.assert_allclose(np.moveaxis(tfp(2j * np.pi * f), -1, 0), lin.response(f), rtol=1e-3)
     frf = FrequencyResponse.load_npz(d / "frf.npz")
     table = np.loadtxt(d / "frf.csv", delimiter=",", skiprows=1)
     header = (d / "frf.csv").read_text().splitlines()[0].split(",")

@@ -23,6 +23,8 @@ from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
 from tapeid.diagnose._where import WHERE_BAND, Gap, where
 from tapeid.diagnose._which import Candidate, WhichResult, baseline, replay, reported, which
+from tapeid.model import EFFECTS
+from tapeid.units import percent, quantity, significant, wrap_phase
 
 MISFIT_MEASURE = (
     "sqrt(mean over evidence blocks of chi2/dof), each block's mean squared standardised residual, "
@@ -161,6 +163,47 @@ class Diagnosis:
         if self.explained:
             return f"dataset {self.dataset}: explained by {chain}{at}"
         return f"dataset {self.dataset}: {chain} helps but does NOT explain the data (explained: false){at}{where}"
+
+    def __repr__(self) -> str:  # the verdict, the chain and the gaps in about 20 lines, not the evidence's arrays
+        return self.brief()
+
+    def brief(self, top: int = 3) -> str:
+        """The diagnosis in about 20 lines (its ``repr``): the headline, the chain with its fitted
+        parameters and shrink, the ``top`` candidates of the ranking and the ``top`` gaps, in
+        engineering units (`tapeid.units`); `summary` is the full text."""
+        out = [f"Diagnosis: {self.headline()}",
+               f"  best = {self.best}, explained = {str(self.explained).lower()}, data adequate = "
+               f"{str(self.adequacy.ok).lower()}"]
+        out += [f"  the data cannot support a conclusion: {p}" for p in self.adequacy.problems[:top]]
+        if self.verdict is not None:
+            out += [f"  not explained: {r}" for r in self.verdict.reasons[:top]]
+        r = self.result
+        if r is not None and r.chain:
+            j = self.to_json()["chain"]
+            out.append(f"  chain {' + '.join(self.chain)}: misfit {significant(j['misfit_before'], 4)} -> "
+                       f"{significant(j['misfit_after'], 3)} (shrink {percent(j['shrink'])}), u->T gap shrink "
+                       f"{percent(j['gap_uT_shrink'])}")
+            for effect, params in j["params"].items():
+                units = {q.name: q.unit for q in EFFECTS[effect]().parameters} if effect in EFFECTS else {}
+                shown = ", ".join(f"{k} = {v}" if k == "reel" else f"{k} = {quantity(v, None, units.get(k, ''))}"
+                                  .replace(" (no error)", "") for k, v in params.items())
+                out.append(f"    {effect}: {shown}")
+        if r is not None and r.ranking:
+            out.append(f"  ranking (first {min(top, len(r.ranking))} of {len(r.ranking)}; * significant):")
+            for c in r.ranking[:top]:
+                out.append(f"    {c.effect:<20} misfit {significant(c.misfit_before, 4)} -> "
+                           f"{significant(c.misfit_after, 4)} (shrink {percent(c.shrink)}){' *' if c.significant else ''}")
+        if self.gaps:
+            out.append(f"  where the model misses (first {min(top, len(self.gaps))} of {len(self.gaps)}):")
+            for g in self.gaps[:top]:
+                size = f"{wrap_phase(g.size):.1f}°" if g.unit in ("deg", "°") else f"{significant(g.size, 3)} {g.unit}"
+                at = (f"{g.run} {g.window_s[0]:.3f}-{g.window_s[1]:.3f} s" if g.window_s else
+                      f"{significant(g.band_hz[0], 3)}-{significant(g.band_hz[1], 3)} Hz")
+                out.append(f"    {g.channel} {at} {g.quantity}: {size}" + (f" [{g.model}]" if g.model else ""))
+        n_warn = len(self.adequacy.warnings) + len(self._extra_warnings())
+        out.append(f"  {n_warn} warning{'s' if n_warn != 1 else ''}; .summary() for the full text, .to_json() for "
+                   "the report")
+        return "\n".join(out)
 
     def summary(self) -> str:
         """Human-readable text of ``tapeid diagnose``: the verdict first."""

@@ -15,7 +15,7 @@ written as C adj(sI - A) B / det(sI - A) with the polynomial coefficients from t
 Faddeev-LeVerrier recursion on the balanced, frequency-scaled A (once per evaluation, independent
 of frequency); each frequency then costs a few multiply-adds with the numeric powers (j w)^m.
 That is 6x fewer operations than the per-frequency symbolic solve (66k against 368k for 204
-lines) and 15x faster to build; it agrees with `LinearModel.frequency_response` to ~1e-9
+lines) and 15x faster to build; it agrees with `LinearModel.response` to ~1e-9
 relative (tested). States that influence neither the outputs nor other states (the reel angles)
 are dropped structurally. For sampled data with held inputs (``hold``) the model is the exact
 sampled-data response of `tapeid.model._sampled` (the fitting engine's).

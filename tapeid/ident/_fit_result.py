@@ -307,7 +307,7 @@ class FitResult:
         """
         if sampled and self.hold:
             return self.plant_model().response(freqs_hz, sampled=True)
-        return self.linear_model().frequency_response(freqs_hz)
+        return self.linear_model().response(freqs_hz)
 
     def to_control(self, dt: float | None = None, pade_order: int | None = None):
         """The fitted plant at its operating point as a python-control `StateSpace`, delays included.

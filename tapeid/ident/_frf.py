@@ -271,8 +271,9 @@ class FrequencyResponse:
 
         `model` is a dict label -> model, or a single model (labelled "model"). A model is a
         complex array (nf, n_out, n_in) on this grid, a dict channel -> array, a callable
-        ``f_hz -> array``, an object with a ``frequency_response(f_hz)`` method (a
-        ``LinearModel``) or another FrequencyResponse. Returns a matplotlib Figure.
+        ``f_hz -> array``, an object with a ``response(f_hz)`` method (a ``LinearModel``) or a
+        ``frequency_response(f_hz)`` one (a ``FitResult``), or another FrequencyResponse. Returns a
+        matplotlib Figure.
         """
         from tapeid import plotting  # matplotlib is imported only when a figure is asked for
 

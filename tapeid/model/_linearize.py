@@ -23,6 +23,19 @@ from tapeid.model._physics import NOMINAL_PARAMETERS, STATE_NAMES, TransportMode
 class LinearModel:
     """A continuous-time linear model ``dx = A x + B u``, ``y = C x + D u``, inputs delayed by ``delay``.
 
+    Its states (the one place that says which model has which):
+
+    * `linearise` (and `PlantModel.linear`, `FitResult.linear_model`): every state of the
+      `TransportModel`, ``S, r1, r2, omega1, omega2, theta1, theta2`` (7) and then each effect's
+      own states (a lag's filtered signal, ...); the delays are not states but ``delay`` and
+      ``output_delay``. The reel angles reach no output and are pure integrators, and the radii
+      drift with the tape (eqs. (1)-(2)) - hence three (near-)zero poles.
+    * `reduce_to_paper_state` (``tapeid model``): the paper's third-order model in
+      ``[T, omega1, omega2]``, eqs. (12)-(16), the radii frozen and the angles dropped.
+    * `PlantModel.to_control` / `FitResult.to_control` (exact discrete at the sample rate): the
+      states of `linearise` that reach an output (the angles dropped, `output_reaching_states`),
+      then ``V.encoder`` and one delay state per sample of each row's delay.
+
     Attributes
     ----------
     A, B, C, D : ndarray
@@ -56,9 +69,21 @@ class LinearModel:
         ev = np.linalg.eigvals(self.A)
         return ev[np.lexsort((ev.real, ev.imag))]
 
-    def frequency_response(self, freqs_hz: np.ndarray) -> np.ndarray:
-        """G(j 2 pi f) as an array (n_freq, n_out, n_in), vectorised over frequency."""
+    def response(self, freqs_hz: np.ndarray) -> np.ndarray:
+        """G(j 2 pi f) exp(-j 2 pi f delay) at ``freqs_hz`` [Hz] as an array (n_freq, n_out, n_in),
+        vectorised over frequency, delays included.
+
+        Named apart from python-control's ``frequency_response(omega)`` (rad/s, shape (out, in,
+        nf)): for that, ``to_control(...)``. `PlantModel.response` has the same convention.
+        """
         return transfer_matrix(self.A, self.B, self.C, self.D, freqs_hz, self.delay, self.output_delay)
+
+    def __getattr__(self, name: str):
+        if name == "frequency_response":  # the old name: refused, so that it is not taken for python-control's
+            raise AttributeError("LinearModel.frequency_response is now LinearModel.response(freqs_hz): Hz in, "
+                                 "(nf, out, in) out, delays included; python-control's frequency_response(omega) "
+                                 "takes rad/s and returns (out, in, nf): use to_control() for it")
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def channel_index(self, channel: str) -> tuple[int, int]:
         """(output, input) indices of a channel named like ``"u1->T"``."""

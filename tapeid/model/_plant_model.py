@@ -150,7 +150,7 @@ class PlantModel:
         """
         lin = self.linear(op)
         if not (sampled and self.hold):
-            return lin.frequency_response(freqs_hz)
+            return lin.response(freqs_hz)
         keep = output_reaching_states(lin.A, lin.C)
         A, B, C = lin.A[np.ix_(keep, keep)], lin.B[keep], lin.C[:, keep]
         return sampled_response(A, B, C, lin.D, freqs_hz, self.hold, lin.delay, lin.delay + lin.output_delay,

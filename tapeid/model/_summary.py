@@ -86,13 +86,13 @@ def channel_at_peak(lin: LinearModel, mode: complex) -> tuple[float, tuple[Chann
     f_d = abs(mode.imag) / (2 * np.pi)
 
     def neg_gain(f):
-        return -abs(lin.frequency_response(np.array([f]))[0, out, inp])
+        return -abs(lin.response(np.array([f]))[0, out, inp])
 
     peak = minimize_scalar(neg_gain, bounds=(0.5 * f_d, 1.5 * f_d), method="bounded",
                            options={"xatol": 1e-6}).x
     # Unwrap from low frequency up to the peak, so the lag is the phase actually accumulated.
     grid = np.concatenate([np.geomspace(0.01, peak, 2000)])
-    G = lin.frequency_response(grid)
+    G = lin.response(grid)
     rows = []
     for ch in ("u1->T", "u2->T"):
         o, i = lin.channel_index(ch)

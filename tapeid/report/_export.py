@@ -4,7 +4,7 @@
   (``control.TransferFunction``); the input delay is returned next to them (python-control has
   no pure delay) or, on request, folded in as a Pade approximant.
 - MATLAB: `model_mat_bytes` gives a ``.mat`` file (v5) with ``A``, ``B``, ``C``, ``D`` (SI units),
-  ``delay`` [s], the state/input/output names and the operating point.
+  ``delay`` [s] (of both inputs), ``output_delay`` [s] (of T), the state/input/output names and the operating point.
 
 The FRF's files (``frf.csv``, ``frf.npz``) are those of ``tapeid identify -o``: `tapeid.artefacts`.
 """
@@ -26,9 +26,17 @@ def _linear(fit: Any):
 
 
 def to_statespace(fit: Any):
-    """``(sys, delay)``: the fitted model at its operating point as ``control.StateSpace`` and its input delay [s]."""
+    """``(sys, delay)``: the fitted model at its operating point as ``control.StateSpace`` and its input delay [s].
+
+    A fit with a measurement delay (on T only) is refused: one input delay cannot carry it (the
+    fit's own ``to_control()`` holds every delay).
+    """
     lin = _linear(fit)
-    return lin.to_control(), float(lin.delay)
+    if lin.output_delay:
+        raise ParameterError(f"the fit has a measurement delay of {lin.output_delay * 1e3:.4g} ms on T besides the "
+                             "input delay, which (sys, delay) cannot carry: use fit.to_control() (exact, discrete) "
+                             "or fit.to_control(pade_order=N)")
+    return lin.to_control(delays_apart=True), float(lin.delay)
 
 
 def to_transfer_function(fit: Any, pade_order: int | None = None):
@@ -39,16 +47,12 @@ def to_transfer_function(fit: Any, pade_order: int | None = None):
     """
     import control  # python-control loads on first use (0.5 s)
 
-    ss, delay = to_statespace(fit)
-    tf = control.ss2tf(ss)
-    if pade_order is None or delay == 0.0:
-        return tf, delay
+    if pade_order is None:
+        ss, delay = to_statespace(fit)
+        return control.ss2tf(ss), delay
     if not isinstance(pade_order, int) or pade_order < 1:
         raise ParameterError(f"pade_order must be a positive integer, got {pade_order!r}")
-    num, den = control.pade(delay, pade_order)
-    pd = control.tf2ss(control.tf(num, den))
-    delayed = ss * control.append(*([pd] * ss.ninputs))  # the delay acts on every input
-    return control.ss2tf(delayed), 0.0
+    return control.ss2tf(_linear(fit).to_control(pade_order=pade_order)), 0.0  # every delay as its approximant
 
 
 def model_mat_bytes(fit: Any) -> bytes:
@@ -62,6 +66,7 @@ def model_mat_bytes(fit: Any) -> bytes:
         "A": np.asarray(lin.A, float), "B": np.asarray(lin.B, float),
         "C": np.asarray(lin.C, float), "D": np.asarray(lin.D, float),
         "delay": float(lin.delay),
+        "output_delay": float(lin.output_delay),  # the measurement delay of T [s], besides the input delay
         "state_names": np.array(lin.state_names, dtype=object),
         "input_names": np.array(lin.input_names, dtype=object),
         "output_names": np.array(lin.output_names, dtype=object),
