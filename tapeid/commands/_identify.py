@@ -48,6 +48,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def summary_table(ident) -> str:
     """Text: the fitted parameters with standard errors and CRLB, the mode and the fit's figures."""
+    from tapeid.units import display_unit, quantity_parts, signed, significant
+
     fit = ident.fit
     op = ident.operating_point
     f_mode, lag = fit.tension_mode()
@@ -64,11 +66,15 @@ def summary_table(ident) -> str:
              f"  {'parameter':<24}{'value':>14}{'std. error':>12}{'(Fisher)':>11}{'(runs)':>11}  unit"]
     for name, value, se, sf, sr, unit, bound in zip(fit.names, fit.values, fit.se, fit.se_fisher, fit.se_runs,
                                                     fit.units, fit.at_bound):
+        # in the unit an engineer reads (ms, %), the value to the digits its error supports (tapeid.units)
+        shown, error, shown_unit = quantity_parts(value, se, unit, bound)
         if bound:
-            lines.append(f"  {name:<24}{value:>14.6g}{'at its bound':>34}  {unit}")
+            lines.append(f"  {name:<24}{shown:>14}{'at its bound':>34}  {shown_unit}")
             continue
-        runs = f"{sr:>11.3g}" if sr == sr else f"{'-':>11}"
-        lines.append(f"  {name:<24}{value:>14.6g}{se:>12.3g}{sf:>11.3g}{runs}  {unit}")
+        factor, _ = display_unit(unit, value)
+        runs = f"{significant(sr * factor, 2):>11}" if sr == sr else f"{'-':>11}"
+        lines.append(f"  {name:<24}{shown:>14}{error.removeprefix('± '):>12}{significant(sf * factor, 2):>11}{runs}"
+                     f"  {shown_unit}")
     lines.append(f"  tension mode {f_mode:.2f} Hz, u1->T phase lag there {lag:.1f} deg (relative to low frequency)")
     solver = "Levenberg-Marquardt" if fit.method == "time" else "IPOPT"
     lines.append(f"  ML cost {fit.cost:.1f} on {fit.dof} degrees of freedom (2 cost/dof = {2 * fit.cost / fit.dof:.2f}); "
@@ -85,7 +91,7 @@ def summary_table(ident) -> str:
     if ident.direct_bias is not None:
         b = ident.direct_bias
         lines.append(f"  direct estimator's bias, {b.band_hz[0]:g}-{b.band_hz[1]:g} Hz median: " + ", ".join(
-            f"{ch} {b.gain_db[ch]:+.2f} dB {b.phase_deg[ch]:+.1f} deg" for ch in ("u1->T", "u2->T")))
+            f"{ch} {signed(b.gain_db[ch], 2)} dB {signed(b.phase_deg[ch])} deg" for ch in ("u1->T", "u2->T")))
     return "\n".join(lines)
 
 
