@@ -300,7 +300,10 @@ class FitResult:
         return self.plant_model().linear(op)
 
     def frequency_response(self, freqs_hz, sampled: bool = True) -> np.ndarray:
-        """G (nf, 2, 2) of the fitted model as the fit compared it with the data.
+        """G (nf, 2, 2) of the fitted model as the fit compared it with the data, at ``freqs_hz`` [Hz].
+
+        Not python-control's convention (rad/s in, (out, in, nf) out): `to_control` gives the
+        python-control model with the same response.
 
         With ``sampled`` and a ``hold``, the exact sampled-data response of held inputs
         (`PlantModel.response`); otherwise the continuous G(j w) exp(-j w tau).
@@ -318,13 +321,8 @@ class FitResult:
         `frequency_response` ``(f)`` to rounding. ``pade_order=N`` gives instead a continuous
         model with each delay replaced by its order-N Pade approximant, close to
         ``frequency_response(f, sampled=False)``. A fit to continuous data (``hold`` None) needs
-        ``dt`` or ``pade_order``.
-
-        Examples
-        --------
-        >>> sys = fit.to_control()  # doctest: +SKIP
-        >>> sys.dt, sys.ninputs, sys.noutputs  # doctest: +SKIP
-        (0.002, 2, 2)
+        ``dt`` or ``pade_order``. On paper-fig4 it has 13 states, ``dt`` = 0.002 s
+        (tests/test_repr.py).
         """
         return self.plant_model().to_control(dt=dt, pade_order=pade_order)
 

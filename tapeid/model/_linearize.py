@@ -28,8 +28,9 @@ class LinearModel:
     * `linearise` (and `PlantModel.linear`, `FitResult.linear_model`): every state of the
       `TransportModel`, ``S, r1, r2, omega1, omega2, theta1, theta2`` (7) and then each effect's
       own states (a lag's filtered signal, ...); the delays are not states but ``delay`` and
-      ``output_delay``. The reel angles reach no output and are pure integrators, and the radii
-      drift with the tape (eqs. (1)-(2)) - hence three (near-)zero poles.
+      ``output_delay``. The two reel angles reach no output and are pure integrators, and the
+      radii, which drift as the tape winds (eqs. (1)-(2)), add a third zero pole and a slow one
+      (-0.004 rad/s at the paper's operating point): three zero poles besides the tension pair.
     * `reduce_to_paper_state` (``tapeid model``): the paper's third-order model in
       ``[T, omega1, omega2]``, eqs. (12)-(16), the radii frozen and the angles dropped.
     * `PlantModel.to_control` / `FitResult.to_control` (exact discrete at the sample rate): the
