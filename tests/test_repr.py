@@ -64,6 +64,35 @@ def test_to_control_is_the_fitted_frequency_response_on_the_fitted_band_delays_i
     assert np.max(np.abs(H0 - G) / np.abs(G)) > 0.5
 
 
+@pytest.mark.parametrize("velocity_average", [True, False])
+@pytest.mark.parametrize(("delay_v", "delay_t"), [(0.0, 0.0), (0.0007, 0.002), (0.004, 0.0053), (0.002, 0.002)])
+def test_the_discrete_state_space_is_the_sampled_response_for_any_delays(stored_fit, velocity_average, delay_v,
+                                                                         delay_t):
+    """Each row's own delay (whole samples, fractions, none) and both speed conventions: the state
+    space of `sampled_state_space` against the independent check `reference_response` (scipy's
+    expm, a solve per frequency) to 1e-11, and against the fit's `sampled_response` to 1e-9 on the
+    fitted band (below 2 Hz the latter's Faddeev-LeVerrier polynomials lose digits: 5e-9 at 0.3 Hz)."""
+    from tapeid.model import output_reaching_states, reference_response, sampled_response, sampled_state_space
+
+    lin = stored_fit.linear_model()
+    keep = output_reaching_states(lin.A, lin.C)
+    A, B, C = lin.A[np.ix_(keep, keep)], lin.B[keep], lin.C[:, keep]
+    h, f = 0.002, np.linspace(1.0, 240.0, 120)
+    Ad, Bd, Cd, Dd, names = sampled_state_space(A, B, C, h, delay_v, delay_t, velocity_average)
+    lines = [1 + int(np.floor(d / h)) for d in (delay_v, delay_t)]  # one state per sample of delay, plus one
+    assert names == (("V.encoder",) if velocity_average else ()) + tuple(
+        f"{row}.delay{k}" for row, n in zip("VT", lines) for k in range(1, n + 1))
+    assert len(Ad) == len(keep) + len(names)
+    z = np.exp(2j * np.pi * f * h)
+    H = np.array([Cd @ np.linalg.solve(zk * np.eye(len(Ad)) - Ad, Bd) + Dd for zk in z])
+    R = reference_response(A, B, C, f, h, delay_v, delay_t, velocity_average)
+    assert np.max(np.abs(H - R) / np.abs(R)) < 1e-11
+    band = f >= 2.0
+    G = sampled_response(A, B, C, lin.D, f[band], h, delay_v, delay_t, velocity_average)
+    assert np.max(np.abs(H[band] - G) / np.abs(G)) < 1e-9
+    assert np.max(np.abs(np.linalg.eigvals(Ad))) < 1.0 + 1e-9  # no integrator added: the encoder needs none
+
+
 def test_to_control_with_pade_delays_is_the_continuous_response(stored_fit):
     f = np.linspace(2.0, 150.0, 200)
     G = stored_fit.frequency_response(f, sampled=False)
