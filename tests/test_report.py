@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io
+from conftest import absent_tool, in_ci
 from scipy.signal import cont2discrete
 
 from tapeid.commands import _report as report_cmd
@@ -527,14 +528,14 @@ def test_exports_python_control_matlab_and_csv(serial):
     ss, delay = export.to_statespace(fit)
     assert isinstance(ss, control.StateSpace) and delay == pytest.approx(lin.delay)
     g_ss = np.moveaxis(ss(2j * np.pi * f), -1, 0) * np.exp(-2j * np.pi * f * delay)[:, None, None]
-    np.testing.assert_allclose(g_ss, lin.frequency_response(f), rtol=1e-8)
+    np.testing.assert_allclose(g_ss, lin.response(f), rtol=1e-8)
     tf, delay_tf = export.to_transfer_function(fit)
     assert isinstance(tf, control.TransferFunction) and delay_tf == delay
     np.testing.assert_allclose(np.moveaxis(tf(2j * np.pi * f), -1, 0) * np.exp(-2j * np.pi * f * delay)[:, None, None],
-                               lin.frequency_response(f), rtol=1e-5)
+                               lin.response(f), rtol=1e-5)
     tfp, zero = export.to_transfer_function(fit, pade_order=6)
     assert zero == 0.0
-    np.testing.assert_allclose(np.moveaxis(tfp(2j * np.pi * f), -1, 0), lin.frequency_response(f), rtol=1e-3)
+    np.testing.assert_allclose(np.moveaxis(tfp(2j * np.pi * f), -1, 0), lin.response(f), rtol=1e-3)
     frf = FrequencyResponse.load_npz(d / "frf.npz")
     table = np.loadtxt(d / "frf.csv", delimiter=",", skiprows=1)
     header = (d / "frf.csv").read_text().splitlines()[0].split(",")
@@ -832,6 +833,8 @@ def test_pdf_pages_are_typeset_not_blank_and_carry_the_tables(serial, tmp_path):
     pdf.write_bytes(_render_pdf(doc, pngs))
     assert pdf.read_bytes() == (out / "drive-a" / "report.pdf").read_bytes()  # what the batch wrote
     exe = shutil.which("pdftoppm")
+    if exe is None and in_ci():  # .ci/run installs poppler: there the pages are drawn, not only laid out
+        pytest.fail(absent_tool("pdftoppm", "Debian's poppler-utils")[1])
     if exe is not None:  # each page as poppler draws it: the share of 50 horizontal bands with no ink
         from PIL import Image
 

@@ -147,6 +147,11 @@ class FrequencyResponse:
                  for oi, o in enumerate(names[0])}
         object.__setattr__(self, "_index", index)
 
+    def __repr__(self) -> str:  # the estimate by channel, not its arrays
+        from tapeid.ident._summary import frf_summary  # no cycle: _summary imports no ident module
+
+        return frf_summary(self)
+
     # ------------------------------------------------------------------ channel access
     @property
     def frequencies(self) -> np.ndarray:
@@ -266,8 +271,9 @@ class FrequencyResponse:
 
         `model` is a dict label -> model, or a single model (labelled "model"). A model is a
         complex array (nf, n_out, n_in) on this grid, a dict channel -> array, a callable
-        ``f_hz -> array``, an object with a ``frequency_response(f_hz)`` method (a
-        ``LinearModel``) or another FrequencyResponse. Returns a matplotlib Figure.
+        ``f_hz -> array``, an object with a ``response(f_hz)`` method (a ``LinearModel``) or a
+        ``frequency_response(f_hz)`` one (a ``FitResult``), or another FrequencyResponse. Returns a
+        matplotlib Figure.
         """
         from tapeid import plotting  # matplotlib is imported only when a figure is asked for
 
