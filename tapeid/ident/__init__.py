@@ -18,6 +18,7 @@ from tapeid.ident._engine import (
     neutral_value,
     plant_model_of,
 )
+from tapeid.ident._estimators import ESTIMATORS, estimate_frf, estimate_frf_arrays
 from tapeid.ident._excitation import MultisineDesign, design_multisine, load_excitation
 from tapeid.ident._features import Resonance, frf_resonance, resonance
 from tapeid.ident._fit_frequency import OK_STATUSES, FrequencyDomainFit, inverse_fisher, whitening
@@ -31,19 +32,10 @@ from tapeid.ident._fit_result import (
     tension_mode,
 )
 from tapeid.ident._fit_time import TimeDomainFit, TimeRecords
-from tapeid.ident._frf import (
-    CHI2_2_95,
-    ESTIMATORS,
-    FrequenciesDroppedWarning,
-    FrequencyResponse,
-    analyze_multisine,
-    analyze_periodic,
-    detect_transient,
-    estimate_frf,
-    estimate_frf_arrays,
-    local_regression,
-)
+from tapeid.ident._frf import CHI2_2_95, FrequenciesDroppedWarning, FrequencyResponse
 from tapeid.ident._identify import DEFAULT_BAND_HZ, Identification, identify, leave_one_out, operating_point_of, slots_of
+from tapeid.ident._lpm import local_regression
+from tapeid.ident._periodic import analyze_multisine, analyze_periodic, detect_transient
 from tapeid.ident._residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, autocorrelation, independence, whiteness
 from tapeid.ident._selection import (
     ADEQUACY_SIGMAS,

@@ -33,18 +33,12 @@ import numpy as np
 from tapeid.data import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident._engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
+from tapeid.ident._estimators import estimate_frf, estimate_frf_arrays, run_arrays
 from tapeid.ident._fit_frequency import inverse_fisher
 from tapeid.ident._fit_logs import FITTABLE, fit_logs, log_runs
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
-from tapeid.ident._frf import (
-    FrequencyResponse,
-    analyze_multisine,
-    analyze_periodic,
-    estimate_frf,
-    estimate_frf_arrays,
-    multisine_arrays,
-    run_arrays,
-)
+from tapeid.ident._frf import FrequencyResponse
+from tapeid.ident._periodic import analyze_multisine, analyze_periodic, multisine_arrays
 from tapeid.ident._selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
 from tapeid.model import OperatingPoint
 
@@ -294,7 +288,7 @@ def periodic_covariance_factor(realisations: int, n_channels: int) -> float | No
 
 
 def multisine_runs(dataset: Dataset) -> tuple:
-    """The runs of a multisine dataset that carry an excitation block (`tapeid.ident._frf.multisine_arrays`)."""
+    """The runs of a multisine dataset that carry an excitation block (`tapeid.ident._periodic.multisine_arrays`)."""
     return tuple(r for r in dataset.runs if r.multisine_block is not None)
 
 
