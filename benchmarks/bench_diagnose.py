@@ -36,7 +36,7 @@ from tapeid.diagnose import (  # noqa: E402
 
 
 def bench_speed() -> None:
-    from generator2 import make_dataset
+    from generator2_files import make_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "case"

@@ -40,9 +40,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main as tapeid_main
-from tapeid.control import load_design
+from tapeid.control import find_design, load_design
 from tapeid.data import load_dataset
-from tapeid.diagnose import NOISE_GAINS, draw_case, find_design, lab_generator
+from tapeid.diagnose import NOISE_GAINS, draw_case, lab_generator
 from tapeid.ident import estimate_frf
 from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.report import Settings, run_batch

@@ -24,9 +24,9 @@ from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.model import PlantParameters, air_spring_constant
 
 try:  # tests/ on the path (pytest) or the repository root (benchmarks)
-    import generator2
+    import generator2_files
 except ImportError:  # pragma: no cover
-    from tests import generator2
+    from tests import generator2_files
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Effects the structure selection can find, with the magnitudes the cases draw from.
@@ -124,7 +124,7 @@ def make_case(case: Case, path: Path) -> Path:
     else:
         if case.K_eff is not None:
             effects["air_entrainment"] = {"K_eff": case.K_eff}
-        generator2.make_dataset(path, effects or None, case.seed, name=case.label, speed=case.speed,
+        generator2_files.make_dataset(path, effects or None, case.seed, name=case.label, speed=case.speed,
                                 tension=case.tension)
     return path
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("model", "data", "control", "lab", "ident", "tune", "diagnose", "report")
+PACKAGES = ("model", "data", "control", "lab", "ident", "tune", "diagnose", "generator2", "report")
 
 
 def _readme_api() -> str:

@@ -1,6 +1,6 @@
 """The blind check's modes (issue 13): what it draws (combos, outside, points, nulls), how it scores
 each kind of case, the lab refusing effects outside the library, and a small real run on the
-independent generator (tests/generator2)."""
+independent generator (tapeid.generator2)."""
 
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import DATASETS
-from generator2 import make_dataset
+from generator2_files import make_dataset
 from test_diagnose_schema import check_report
 from test_report import make_dataset as report_make_dataset
 
@@ -34,7 +34,7 @@ def nominal(nominal_noise):
 
 @pytest.fixture(scope="module")
 def delayed(tmp_path_factory):
-    """Second generator (tests/generator2), transport delay 6 ms, 20 noise-injection runs."""
+    """Second generator (tapeid.generator2), transport delay 6 ms, 20 noise-injection runs."""
     path = tmp_path_factory.mktemp("g2") / "delay"
     truth = make_dataset(path, {"transport_delay": {"tau": 0.006}}, seed=11)
     return truth, diagnose(load_dataset(path))

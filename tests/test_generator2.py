@@ -1,6 +1,7 @@
-"""The second, independent data generator (tests/generator2, issue 6 item 3): layout, physics, determinism.
+"""The second, independent data generator (`tapeid.generator2`, issue 6 item 3): layout, physics, determinism.
 
-The generator shares no code with tapeid; neither does this test.
+The generator shares no code with the rest of tapeid; neither does this test (its datasets are written by
+``generator2_files`` and read here from the format contract).
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomllib
-from generator2 import (
+from generator2_files import make_dataset, make_scenario
+
+from tapeid.generator2 import (
     LIBRARY_RANGES,
     N_SAMPLES,
     N_STEADY,
@@ -20,8 +23,6 @@ from generator2 import (
     RANGES,
     TABLE_II,
     THICKNESSES,
-    make_dataset,
-    make_scenario,
     random_case,
     random_scenario,
 )
@@ -424,14 +425,17 @@ def test_outside_and_library_effects_at_their_extremes_stay_in_range(tmp_path):
 
 
 def test_generator_shares_no_code_with_tapeid():
+    """Its modules import numpy, scipy and each other (relatively), nothing else of tapeid."""
     import ast
 
-    for path in (Path(__file__).parent / "generator2").glob("*.py"):
+    paths = sorted((Path(__file__).resolve().parents[1] / "tapeid" / "generator2").glob("*.py"))
+    assert [p.name for p in paths] == ["__init__.py", "_effects.py", "_experiment.py", "_plant.py", "_simulate.py"]
+    for path in paths:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
-                names = [node.module or ""]
+                names = [] if node.level else [node.module or ""]  # a relative import stays inside generator2
             else:
                 continue
             assert not any(n.split(".")[0] == "tapeid" for n in names), f"{path.name} imports {names}"

@@ -1,7 +1,7 @@
 """The house rules on files and on faces, read from the syntax trees of tapeid's modules.
 
 Files: the computing packages return objects, only the edge writes. Every module of tapeid/model,
-control, lab, ident, tune and diagnose is read (its syntax tree, so that a docstring or a comment
+control, lab, ident, tune, diagnose and generator2 is read (its syntax tree, so that a docstring or a comment
 that names a writer is not taken for one) for what writes a file: ``open`` with a writing mode,
 ``write_text``/``write_bytes``, ``savefig``, ``np.save``/``savez``/``savetxt``, ``to_csv``,
 ``mkdir``, the writers of `tapeid.atomic` and `tapeid.artefacts`, ``write_dataset``,
@@ -22,7 +22,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-COMPUTING = ("model", "control", "lab", "ident", "tune", "diagnose")
+COMPUTING = ("model", "control", "lab", "ident", "tune", "diagnose", "generator2")
 
 #: Methods whose call writes (or removes) a file whatever they are called on.
 WRITING_METHODS = frozenset({
@@ -169,7 +169,7 @@ def test_the_check_finds_each_writer_and_no_reader():
 # ----------------------------------------------------------------------------------- faces
 
 #: The packages of tapeid, each with its face (``__init__``) and private modules.
-PACKAGES = ("model", "control", "lab", "ident", "tune", "diagnose", "data", "report", "commands")
+PACKAGES = ("model", "control", "lab", "ident", "tune", "diagnose", "generator2", "data", "report", "commands")
 
 
 def _imported(node: ast.AST, here: list[str]) -> list[tuple[str, str | None]]:
@@ -275,3 +275,35 @@ def test_an_import_inside_a_function_says_why():
     bad = ("def f():\n    from tapeid import plotting\n    import numpy  # the reason\n"
            "    def g():\n        import scipy\n")
     assert unexplained_local_imports(bad, "x.py") == ["x.py:2: from tapeid import plotting", "x.py:5: import scipy"]
+
+
+def source_tree_reaches(source: str, path: str) -> list[str]:
+    """``path:line: text`` of each place where a module finds files by its own location (``__file__``)
+    or changes the import path (``sys.path``): after ``pip install .`` there is no source tree around
+    the package (no tests/, benchmarks/, design/), so the library's data are package data
+    (`importlib.resources`) and its modules are packages' modules."""
+    lines = source.splitlines()
+    found = set()
+    for node in ast.walk(ast.parse(source, path)):
+        if (isinstance(node, ast.Name) and node.id == "__file__") or (
+                isinstance(node, ast.Attribute) and node.attr == "path" and isinstance(node.value, ast.Name)
+                and node.value.id == "sys"):
+            found.add(node.lineno)
+    return [f"{path}:{n}: {lines[n - 1].strip()}" for n in sorted(found)]
+
+
+def test_the_library_stands_alone():
+    found = [hit for p in _tapeid_modules()
+             for hit in source_tree_reaches(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix())]
+    assert not found, "a module reaches into the source tree (ship package data, import packages):\n" + "\n".join(found)
+    bad = ('"""Names __file__ and sys.path in a docstring only."""\nimport sys\nfrom pathlib import Path\n'
+           'ROOT = Path(__file__).parents[2]\nsys.path.insert(0, str(ROOT / "tests"))\nprint(sys.argv)\n')
+    assert source_tree_reaches(bad, "x.py") == ["x.py:4: ROOT = Path(__file__).parents[2]",
+                                                 'x.py:5: sys.path.insert(0, str(ROOT / "tests"))']
+    # the design the blind check runs by default ships with the package, the same file as design/paper.toml
+    from tapeid.control import find_design
+
+    shipped = find_design()
+    assert shipped.parent == ROOT / "tapeid" / "control" / "designs"
+    assert shipped.read_bytes() == (ROOT / "design" / "paper.toml").read_bytes()
+

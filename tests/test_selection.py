@@ -1,7 +1,7 @@
 """The fitting engine on data it was not tuned to: structure selection, adequacy, honest errors, exactness.
 
 The selection set (tests/selection_set.py) is made here by the virtual lab and by the independent
-generator (tests/generator2), over random seeds, single effects and pairs, at two operating points;
+generator (tapeid.generator2), over random seeds, single effects and pairs, at two operating points;
 `identify` never sees the truth.
 """
 
@@ -13,7 +13,7 @@ import time
 import warnings
 from pathlib import Path
 
-import generator2
+import generator2_files
 import numpy as np
 import pytest
 import selection_set as S
@@ -240,7 +240,7 @@ def test_a_load_cell_resonance_fails_the_gate_and_strict_exits_3(tmp_path, capsy
     # generator2's load-cell mounting mode: no structure of the library expresses it
     from tapeid.cli import main
 
-    generator2.make_dataset(tmp_path / "loadcell", {"load_cell_resonance": {"f_hz": 85.0, "zeta": 0.1}}, seed=4)
+    generator2_files.make_dataset(tmp_path / "loadcell", {"load_cell_resonance": {"f_hz": 85.0, "zeta": 0.1}}, seed=4)
     res = identify(tmp_path / "loadcell", jackknife=False)
     assert not res.adequate and res.adequacy.ratio > 2 * res.adequacy.limit
     assert res.to_json()["adequate"] is False and "misses the data" in res.to_json()["adequacy"]["reason"]

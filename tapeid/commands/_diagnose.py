@@ -131,7 +131,7 @@ def register(subparsers) -> None:
                    help="operating point (3-5 m/s, 0.2-0.28 N) and tape (10 or 15 um) drawn per case")
     b.add_argument("--nulls", type=int, default=0, help="nominal datasets added to the cases (default 0)")
     b.add_argument("--generator", choices=("lab", "generator2"), default="lab",
-                   help="the virtual lab (default) or the source tree's independent tests/generator2")
+                   help="the virtual lab (default) or the independent second generator (tapeid.generator2)")
     b.add_argument("--design", default=None,
-                   help="controller design the lab runs (default: design/paper.toml of the current folder or source tree)")
+                   help="controller design the lab runs (default: the paper's, design/paper.toml, shipped with tapeid)")
     b.set_defaults(func=_cmd_blindcheck)

@@ -25,6 +25,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
+from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -385,6 +386,23 @@ def load_design(path: str | os.PathLike) -> ControllerDesign:
     """
     path = Path(path)
     return design_from_dict(read_toml(path, "design file", ParameterError), str(path))
+
+
+def find_design(name: str = "paper.toml") -> Path:
+    """The controller design file ``name`` shipped with tapeid (package data, ``tapeid/control/designs``).
+
+    ``paper.toml`` is the paper's controller of section III, the same file as the source tree's
+    ``design/paper.toml`` (a test holds them equal); it is what the blind check's lab runs unless
+    given another design.
+    """
+    shipped = resources.files(__package__) / "designs"
+    resource = shipped / name
+    if not resource.is_file():
+        known = sorted(p.name for p in shipped.iterdir() if p.name.endswith(".toml"))
+        raise ParameterError(f"no design {name!r} ships with tapeid (it has {', '.join(known)}); pass the design "
+                             f"file (--design PATH)")
+    # an installed package is a folder of files (not a zip), so the resource is a path on disk
+    return Path(str(resource))
 
 
 def _loop_table(loop: LoopDesign) -> dict[str, Any]:

@@ -24,7 +24,7 @@ _ON_FIRST_USE = MappingProxyType({
     "BlindCheck": "_blindcheck", "Case": "_blindcheck", "DELAYS": "_blindcheck", "NOISE_GAINS": "_blindcheck",
     "OPERATING_RANGES": "_blindcheck", "OUTSIDE_RANGES": "_blindcheck", "PAPER_POINT": "_blindcheck",
     "RANGES": "_blindcheck", "THICKNESSES": "_blindcheck", "draw_case": "_blindcheck", "draw_scenario": "_blindcheck",
-    "find_design": "_blindcheck", "generator2_scenario": "_blindcheck", "lab_generator": "_blindcheck",
+    "generator2_scenario": "_blindcheck", "lab_generator": "_blindcheck",
     "lab_scenario": "_blindcheck", "nominal_scenario": "_blindcheck", "run_blindcheck": "_blindcheck",
     "blinded": "_blindcheck", "plot_channels": "_plots", "plot_residual_spectrum": "_plots", "plot_shrink": "_plots",
 })
@@ -56,7 +56,6 @@ __all__ = [
     "diagnose",
     "draw_case",
     "draw_scenario",
-    "find_design",
     "gather",
     "generator2_scenario",
     "lab_generator",

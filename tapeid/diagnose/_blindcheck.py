@@ -2,7 +2,7 @@
 
 Modes (`run_blindcheck`): single effects of the library or none (the default); ``combos``, two or
 three distinct library effects per case; ``outside``, an effect outside the library (a load-cell
-resonance, an idler roller between the reels: `tests/generator2` only), alone or with one library
+resonance, an idler roller between the reels: `tapeid.generator2` only), alone or with one library
 effect; ``points``, the operating point (speed, tension) and the tape (10 or 15 um) drawn per case
 (`OPERATING_RANGES`, `THICKNESSES`); ``nulls``, that many nominal datasets added. A case is right
 when: ``none`` for a nominal dataset; the reported chain's set of effects exactly the truth's (with
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
-import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -41,10 +40,11 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.control import load_design
+from tapeid.control import find_design, load_design
 from tapeid.data import Dataset, dataset_in_memory
 from tapeid.diagnose._report import diagnose
 from tapeid.errors import ParameterError, SolverError
+from tapeid.generator2 import simulate_dataset
 from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters, air_reference_K_eff
 
@@ -61,7 +61,7 @@ RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
     "torque_mismatch": {"ratio": (0.80, 0.92)},
 })
 CASES = ("none",) + tuple(RANGES)
-#: Effects outside the library (`tests/generator2` makes them) and their ranges.
+#: Effects outside the library (`tapeid.generator2` makes them) and their ranges.
 OUTSIDE_RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
     "load_cell_resonance": {"f_hz": (60.0, 120.0), "zeta": (0.05, 0.2)},
     "idler_roller": {"f_hz": (60.0, 150.0), "split": (0.35, 0.65)},
@@ -489,19 +489,9 @@ def _lab_option(effect: str, params: Mapping[str, float]) -> list[str]:
     return [effect + ":" + ",".join(f"{k}={v!r}" for k, v in params.items())]
 
 
-def find_design(name: str = "paper.toml") -> Path:
-    """``design/NAME`` in the current folder or in the source tree next to the package."""
-    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
-        candidate = base / "design" / name
-        if candidate.is_file():
-            return candidate
-    raise ParameterError(f"design/{name} was found neither in the current folder nor next to the tapeid package; "
-                         f"pass the design file (--design PATH)")
-
-
 def lab_generator(effect: str, params: Mapping[str, float], seed: int, design: str | Path | None = None) -> Dataset:
-    """The virtual lab (`tapeid.lab`) running ``design`` (default `find_design`): 20 noise-injection
-    runs and a steady run at 5 m/s."""
+    """The virtual lab (`tapeid.lab`) running ``design`` (default: the paper's, `tapeid.control.find_design`):
+    20 noise-injection runs and a steady run at 5 m/s."""
     effects = {} if effect == "none" else {effect: dict(params)}
     return lab_scenario({"effects": effects, **PAPER_POINT}, seed, design=design)
 
@@ -554,18 +544,8 @@ lab_scenario.library_only = True  # type: ignore[attr-defined]
 
 
 def generator2_scenario():
-    """The second, independent generator of the source tree's tests (``tests/generator2``) as a
-    scenario generator (20 noise runs and a 4096-sample steady run); a `ParameterError` outside a
-    source tree."""
-    for base in (Path.cwd(), Path(__file__).resolve().parents[2]):
-        if (base / "tests" / "generator2" / "__init__.py").is_file():
-            if str(base / "tests") not in sys.path:
-                sys.path.insert(0, str(base / "tests"))
-            break
-    else:
-        raise ParameterError("tests/generator2 was found neither in the current folder nor next to the tapeid "
-                             "package (it ships with the source tree only)")
-    from generator2 import simulate_dataset  # tests/generator2, put on the path just above
+    """The second, independent generator (`tapeid.generator2`) as a scenario generator (20 noise runs
+    and a 4096-sample steady run)."""
 
     def generator2(scenario, seed):
         made = simulate_dataset({k: dict(v) for k, v in scenario["effects"].items()} or None, seed, steady=True,

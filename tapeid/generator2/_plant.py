@@ -21,9 +21,13 @@ the input held over each fine step (halving the step changes the logged tension 
 
 from __future__ import annotations
 
+__all__ = ["TABLE_II"]
+
 import math
 
 import numpy as np
+
+from ._effects import IDLER_RADIUS
 
 #: Table II of the paper (the [plant] table of the dataset), SI units.
 TABLE_II = {
@@ -76,9 +80,7 @@ class Plant:
         self.kt_col = np.array([[self.p["Kt"]], [self.p["Kt"] * fx.kt_ratio]])
         self.rdot_col = np.array([[-self.eps / (2.0 * math.pi)], [self.eps / (2.0 * math.pi)]])
         self.nx = NX
-        if fx.idler_f > 0.0:  # effects.py, idler_roller
-            from .effects import IDLER_RADIUS
-
+        if fx.idler_f > 0.0:  # _effects.py, idler_roller
             self.nx = NX_IDLER
             self.L_a, self.L_b = fx.idler_split * self.L, (1.0 - fx.idler_split) * self.L
             self.K_a, self.K_b = self.EA / self.L_a, self.EA / self.L_b

@@ -1,4 +1,6 @@
-"""Write a dataset folder per ``shared/spec/dataset-format.md`` (tapeid-dataset/1), from the contract.
+"""generator2's datasets (`tapeid.generator2`) written to folders per ``shared/spec/dataset-format.md``
+(tapeid-dataset/1), from the contract and not with tapeid's writer, so that the reader is tested on
+files it did not write.
 
 No ``[truth]`` table is written: the truth goes back to the caller only.
 """
@@ -9,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import tomli_w
+
+from tapeid.generator2 import N_STEADY, simulate_dataset
 
 FORMAT = "tapeid-dataset/1"
 
@@ -40,3 +44,20 @@ def write_dataset(path, name: str, sample_rate_hz: float, plant: dict, operating
     with open(folder / "dataset.toml", "wb") as fh:
         tomli_w.dump(doc, fh)
     return folder
+
+
+def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
+                 steady: bool = False, name: str | None = None,
+                 steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
+                 thickness: float | None = None) -> dict:
+    """Write the dataset of `simulate_dataset` (same arguments) to ``path``; returns its truth."""
+    made = simulate_dataset(effects, seed, runs, steady, name, steady_samples, speed, tension, thickness)
+    write_dataset(path, made["name"], made["sample_rate_hz"], made["plant"], made["operating_point"], made["runs"],
+                  notes=made["notes"])
+    return made["truth"]
+
+
+def make_scenario(path, scenario: dict, seed: int, runs: int = 20, **kwargs) -> dict:
+    """`make_dataset` of a `random_scenario` (its effects, operating point and tape); the truth."""
+    return make_dataset(path, scenario["effects"], seed, runs=runs, speed=scenario["speed"],
+                        tension=scenario["tension"], thickness=scenario["thickness"], **kwargs)

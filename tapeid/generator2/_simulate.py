@@ -1,49 +1,23 @@
-"""A second, independent data generator for the tests (issue 6 item 3).
+"""generator2's datasets and its random cases and scenarios (see the package docstring).
 
-Shares no code with ``tapeid``: the paper's nonlinear plant (eqs. 1-11, Table II) in numpy,
-integrated by a fixed-step Heun (explicit trapezoid) rule at 0.2 ms, 10 steps per 2 ms sample,
-vectorised across the runs (``plant``); the effects of
-``shared/spec/diagnosis.md`` implemented from their physics (``effects``); a closed loop at 500 Hz
-with decoupling (eq. 19) and two PI loops, uniform-coloured noise injection, a noisy 12-bit tension
-sensor and a 2048-count encoder (``experiment``); the dataset written from the format contract
-(``writer``).
-
-Public API
-----------
-``make_dataset(path, effects, seed, runs=20, steady=False, speed=None, tension=None, thickness=None) -> truth``
-    ``effects``: ``None`` or ``{name: {param: value}}`` with the spec's names and parameters, one or
-    several combined, and the effects outside the library (``effects.OUTSIDE``:
-    ``load_cell_resonance``, ``idler_roller``). The operating point (default 5 m/s, 0.28 N) and
-    the tape thickness (default 10 um; K scales with it, E t w / L) go into ``[operating_point]``
-    and ``[plant]``. The truth is returned, never written (the dataset has no [truth] table).
-``random_case(rng) -> (effect_name or "none", params)``
-    uniform over ``none`` and the seven effects of ``RANGES``, magnitude uniform in ``RANGES``
-    (unchanged: it draws neither ``measurement_delay`` nor the operating point).
-``random_scenario(rng) -> scenario``
-    a combination of 2-3 library effects (``LIBRARY_RANGES``, ``measurement_delay`` included) or an
-    effect outside the library (``OUTSIDE_RANGES``, alone or with one library effect), and an
-    operating point and tape (``OPERATING_RANGES``); ``make_scenario(path, scenario, seed)`` writes it.
-
-What the data can show: all noise runs of a dataset are at one operating point, so
-``coulomb_friction`` only adds a constant torque (taken up by the integrators: invisible in the
-FRFs, only in the steady-state commands) and the speed/tension dependence of ``air_entrainment``
-is not exercised within a dataset (``K_eff`` is the spring constant at the dataset's operating
-point, the film's law is referred to it).
+``simulate_dataset`` returns a dataset as plain data (``{"name", "sample_rate_hz", "plant",
+"operating_point", "runs", "notes", "truth"}``); writing it to a folder is for its caller (the
+tests write it from the format contract, the blind check hands it to `tapeid.data.dataset_in_memory`).
 """
 
+
 from __future__ import annotations
+
+__all__ = ["simulate_dataset", "random_case", "random_scenario", "RANGES", "LIBRARY_RANGES", "OUTSIDE_RANGES",
+           "OPERATING_RANGES", "THICKNESSES", "N_SAMPLES", "N_STEADY"]
 
 import math
 
 import numpy as np
 
-from .effects import OUTSIDE, T_SET, V_SET, check_effects
-from .experiment import FS, R1_STEADY, run_experiment
-from .plant import TABLE_II
-from .writer import write_dataset
-
-__all__ = ["make_dataset", "simulate_dataset", "random_case", "random_scenario", "make_scenario", "RANGES", "LIBRARY_RANGES",
-           "OUTSIDE_RANGES", "OPERATING_RANGES", "THICKNESSES", "N_SAMPLES", "N_STEADY", "TABLE_II"]
+from ._effects import OUTSIDE, T_SET, V_SET, check_effects
+from ._experiment import FS, R1_STEADY, run_experiment
+from ._plant import TABLE_II
 
 N_SAMPLES = 1024
 N_STEADY = 4096
@@ -95,17 +69,6 @@ def _checked(name: str, v, lo: float, hi: float, unit: str) -> float:
     return v
 
 
-def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
-                 steady: bool = False, name: str | None = None,
-                 steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
-                 thickness: float | None = None) -> dict:
-    """Write the dataset of `simulate_dataset` (same arguments) to ``path``; returns its truth."""
-    made = simulate_dataset(effects, seed, runs, steady, name, steady_samples, speed, tension, thickness)
-    write_dataset(path, made["name"], made["sample_rate_hz"], made["plant"], made["operating_point"], made["runs"],
-                  notes=made["notes"])
-    return made["truth"]
-
-
 def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
                      steady: bool = False, name: str | None = None,
                      steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
@@ -114,8 +77,8 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
     middle of each run at r1 = 13 mm, r2 = 19 mm) and, if ``steady``, one steady run without
     injection (``steady_samples``, default 4096, r1 from 17.9 mm down to about 13.8 mm). ``name``:
     the dataset name (default from the effects and seed). Returns ``{"name", "sample_rate_hz",
-    "plant", "operating_point", "runs", "notes", "truth"}`` (``runs`` as `writer.write_dataset` takes
-    them), the truth being:
+    "plant", "operating_point", "runs", "notes", "truth"}`` (``runs``: ``{"kind", "columns": {name: 1-D array}}``
+    each), the truth being:
     ``{"effect": name or "none", "params": {...}, "effects": {name: params}, "best": name, "seed": seed}``
     (never written to disk). With several effects, ``effect``/``best`` are their names joined by
     ``+`` (in the order given) and ``params`` is empty: read ``effects``. With an effect outside the
@@ -155,7 +118,7 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
         truth["operating_point"] = {"speed": speed, "tension": tension}
         truth["thickness"] = params["thickness"]
     return {"name": label, "sample_rate_hz": FS, "plant": params, "operating_point": {"speed": speed, "tension": tension},
-            "runs": out_runs, "notes": "second independent generator (tests/generator2)", "truth": truth}
+            "runs": out_runs, "notes": "second independent generator (tapeid.generator2)", "truth": truth}
 
 
 def _draw_library(rng: np.random.Generator, name: str) -> dict[str, float]:
@@ -202,9 +165,3 @@ def random_scenario(rng: np.random.Generator, kind: str | None = None) -> dict:
     expected = "+".join(effects) if kind == "combination" else "unexplained"
     return {"kind": kind, "effects": effects, "speed": speed, "tension": tension, "thickness": thickness,
             "expected": expected}
-
-
-def make_scenario(path, scenario: dict, seed: int, runs: int = 20, **kwargs) -> dict:
-    """`make_dataset` of a `random_scenario` (its effects, operating point and tape); the truth."""
-    return make_dataset(path, scenario["effects"], seed, runs=runs, speed=scenario["speed"],
-                        tension=scenario["tension"], thickness=scenario["thickness"], **kwargs)

@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.linalg import expm
 
 #: the effects by name: parameter -> (low, high) of what the generator accepts
 ACCEPTED = {
@@ -182,8 +183,6 @@ class SecondOrderSensor:
     an input varying linearly over the step (first-order hold); starts at rest at y0."""
 
     def __init__(self, f_hz: float, zeta: float, dt: float, y0):
-        from scipy.linalg import expm
-
         w = 2.0 * math.pi * f_hz
         # augmented state [y, y', x0, slope]: x(t) = x0 + slope t over the step
         A = np.array([[0.0, 1.0, 0.0, 0.0], [-w * w, -2.0 * zeta * w, w * w, 0.0],

@@ -35,8 +35,8 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
-from .effects import T_SET, V_SET, DelayLine, Effects, FirstOrderLag, SecondOrderSensor
-from .plant import DT_FINE, LX, NX_IDLER, Q1, Q2, R1, R2, SB, TH1, TH2, W1, W2, WR, Plant, S, inertia
+from ._effects import T_SET, V_SET, DelayLine, Effects, FirstOrderLag, SecondOrderSensor
+from ._plant import DT_FINE, LX, NX_IDLER, Q1, Q2, R1, R2, SB, TH1, TH2, W1, W2, WR, Plant, S, inertia
 
 FS = 500.0
 TS = 1.0 / FS
