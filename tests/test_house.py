@@ -307,3 +307,104 @@ def test_the_library_stands_alone():
     assert shipped.parent == ROOT / "tapeid" / "control" / "designs"
     assert shipped.read_bytes() == (ROOT / "design" / "paper.toml").read_bytes()
 
+
+
+#: The package faces held to one list per public name (the commands' face renames each module's ``register``).
+FACES = tuple(p for p in PACKAGES if p != "commands")
+
+
+def _defined(tree: ast.Module) -> set[str]:
+    """Names a module binds at its top level by ``def``, ``class`` or assignment (not by import)."""
+    out = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        out |= {t.id for t in targets if isinstance(t, ast.Name)}
+    return out
+
+
+def face_lists(source: str, path: str) -> tuple[list[str], list[str], list[str]]:
+    """What a package face (``__init__``) holds besides its docstring: ``(findings, eager, lazy)``, the
+    eager modules star-imported (``from tapeid.pkg._m import *``), the lazy ones named in its
+    ``first_use`` table, and ``path:line: text`` of every other statement (a hand-kept list of names)."""
+    lines = source.splitlines()
+    package = Path(path).parent.name
+    found, eager, lazy = [], [], []
+    for k, node in enumerate(ast.parse(source).body):
+        if k == 0 and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            continue  # the docstring
+        if isinstance(node, ast.ImportFrom) and [a.name for a in node.names] == ["*"]:
+            module = "." * node.level + (node.module or "")
+            own = module.removeprefix(f"tapeid.{package}.") if not node.level else module.lstrip(".")
+            if own.startswith("_") and "." not in own and own != module:
+                eager.append(own)
+                continue
+        if isinstance(node, ast.ImportFrom) and node.module == "tapeid.lazy" and \
+                [(a.name, a.asname) for a in node.names] == [("first_use", "_first_use")]:
+            continue
+        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in getattr(node.targets[0], "elts", [])] == \
+                ["__getattr__", "_ON_FIRST_USE"] and isinstance(node.value, ast.Call) and \
+                getattr(node.value.func, "id", None) == "_first_use":
+            modules = node.value.args[1] if len(node.value.args) == 2 else None
+            if isinstance(modules, ast.Tuple) and all(isinstance(e, ast.Constant) for e in modules.elts):
+                lazy += [e.value for e in modules.elts]
+                continue
+        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in node.targets] == ["__all__"] and \
+                not isinstance(node.value, (ast.List, ast.Tuple, ast.Set)) and "dir()" in ast.unparse(node.value):
+            continue  # derived from what the star imports (and the lazy table) bound
+        found.append(f"{path}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    return found, eager, lazy
+
+
+BAD_FACE = '''\
+"""Face."""
+from tapeid.x._a import *
+from tapeid.x._b import name
+from tapeid.lazy import first_use as _first_use
+__getattr__, _ON_FIRST_USE = _first_use(__name__, ("_c",))
+__all__ = ["name"]
+__all__ = sorted([s for s in dir() if not s.startswith("_")] + list(_ON_FIRST_USE))
+'''
+
+
+def test_a_public_name_is_listed_once():
+    """scipy's way: the ``__all__`` of the private module that defines a name is the one list of it; the face
+    star-imports its modules (the heavy ones it names in a table of module names, `tapeid.lazy.first_use`,
+    which reads their ``__all__`` without importing them) and derives its ``__all__``."""
+    import importlib
+
+    from tapeid.lazy import ALL_STATEMENT, module_all
+
+    found = []
+    for package in FACES:
+        folder = ROOT / "tapeid" / package
+        hits, eager, lazy = face_lists((folder / "__init__.py").read_text(), f"tapeid/{package}/__init__.py")
+        found += hits
+        owner: dict[str, str] = {}
+        for p in sorted(folder.glob("_*.py")):
+            if p.name == "__init__.py":
+                continue
+            source = p.read_text(encoding="utf-8")
+            tree = ast.parse(source)
+            lists = [n for n in tree.body if isinstance(n, (ast.Assign, ast.AugAssign)) and
+                     "__all__" in [getattr(t, "id", None) for t in getattr(n, "targets", [getattr(n, "target", None)])]]
+            rel = p.relative_to(ROOT).as_posix()
+            if p.stem not in eager + lazy:
+                found += [f"{rel}:{n.lineno}: an __all__ its face does not take" for n in lists]
+                continue
+            if len(lists) != 1 or ALL_STATEMENT not in "\n" + source:
+                found.append(f"{rel}: needs one top-level '__all__ = [...]' (has {len(lists)})")
+                continue
+            names = module_all(f"tapeid.{package}", p.stem)
+            found += [f"{rel}: __all__ names {n!r}, which it does not define" for n in names if n not in _defined(tree)]
+            found += [f"{rel}: {n!r} is also in {owner[n]}'s __all__" for n in names if n in owner]
+            owner.update(dict.fromkeys(names, p.stem))
+        face = importlib.import_module(f"tapeid.{package}")
+        if sorted(face.__all__) != sorted(owner):
+            found.append(f"tapeid/{package}: __all__ is not its modules' lists")
+    assert not found, "one list per public name: the defining module's __all__\n" + "\n".join(found)
+    bad = BAD_FACE
+    assert face_lists(bad, "tapeid/x/__init__.py") == (
+        ["tapeid/x/__init__.py:3: from tapeid.x._b import name", 'tapeid/x/__init__.py:6: __all__ = ["name"]'],
+        ["_a"], ["_c"])

@@ -367,5 +367,10 @@ def automatic_arc(model: TransportModel, plant: PlantParameters, design: Control
     return settings, tuple(plants)
 
 
-__all__ = ["ARC_OFF", "ARC_TABLE_POINTS", "ARC_VECTOR_SIZE", "ArcPlant", "ArcSettings", "PAPER_ARC", "arc_plant",
-           "automatic_arc"]
+__all__ = [
+    "ARC_OFF",
+    "ArcSettings",
+    "PAPER_ARC",
+    "arc_plant",
+    "automatic_arc",
+]

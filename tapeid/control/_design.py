@@ -21,6 +21,29 @@ Factor forms (one table each, optional ``count`` for repeated roots):
 
 from __future__ import annotations
 
+__all__ = [
+    "ControllerDesign",
+    "Factor",
+    "FrictionBias",
+    "LOOPS",
+    "LoopDesign",
+    "PHASES",
+    "RadiusSetting",
+    "Reference",
+    "Schedule",
+    "Section",
+    "computed_radii",
+    "design_from_dict",
+    "design_to_dict",
+    "design_toml",
+    "find_design",
+    "friction_bias_v",
+    "load_design",
+    "schedule_gains",
+    "schedule_phases",
+    "update_radii",
+]
+
 import math
 import os
 from collections.abc import Mapping

@@ -16,6 +16,19 @@ stays a pole at z = 1 with a low-frequency gain off by ``tan(w0 T/2)/(w0 T/2)`` 
 
 from __future__ import annotations
 
+__all__ = [
+    "Agreement",
+    "Biquad",
+    "DiscreteDesign",
+    "DiscreteLoop",
+    "NotchCentre",
+    "bilinear_section",
+    "compare",
+    "discretize",
+    "discretize_loop",
+    "notch_centres",
+]
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass

@@ -27,6 +27,14 @@ command (tests/test_export.py: to 1e-9 V on a recorded lab run).
 
 from __future__ import annotations
 
+__all__ = [
+    "CONTROLLER_SCHEMA",
+    "ReferenceController",
+    "c_header",
+    "export_design",
+    "json_text",
+]
+
 import json
 import math
 from collections.abc import Mapping, Sequence

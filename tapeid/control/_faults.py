@@ -346,7 +346,13 @@ def evaluate_init_tests(t, T_meas, theta1, theta2, settings: InitTestSettings, a
     return InitReport(tuple(out), "" if ok else "guide_stiction", (r1, r2))
 
 
-__all__ = ["ACTIONS", "FAULT_NAMES", "MONITOR_OFF", "MONITOR_VECTOR_SIZE", "MODE_DECAY", "MODE_PSTOP", "MODE_RUN", "MODE_ZERO",
-           "MonitorSettings", "ObserverMatrices", "OBSERVER_POLE", "TEST_NAMES", "fault_name",
-           "INIT_TESTS", "InitReport", "InitTestResult", "InitTestSettings", "evaluate_init_tests",
-           "observer_matrices", "check_name"]
+__all__ = [
+    "ACTIONS",
+    "InitReport",
+    "InitTestSettings",
+    "MonitorSettings",
+    "check_name",
+    "evaluate_init_tests",
+    "fault_name",
+    "observer_matrices",
+]

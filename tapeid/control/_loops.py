@@ -26,6 +26,29 @@ for the distance to -1. python-control's `stability_margins` on a `FrequencyResp
 
 from __future__ import annotations
 
+__all__ = [
+    "ClosedLoopStability",
+    "FROZEN_STATES",
+    "LoopMargins",
+    "LoopResponse",
+    "LoopSet",
+    "PAPER_TENSION_CROSSOVER_RAD_S",
+    "PAPER_TENSION_PM_DEG",
+    "SensorGainChoice",
+    "broken_loops",
+    "closed_loop_stability",
+    "default_grid",
+    "frozen_state_space",
+    "loop_margins",
+    "loop_responses",
+    "margins_from_response",
+    "plant_response",
+    "sampled_closed_loop",
+    "tension_sensor_gain_for_crossover",
+    "zoh_frequency_response",
+    "zoh_plant",
+]
+
 import math
 from dataclasses import dataclass, replace
 

@@ -42,6 +42,14 @@ when their loop is off.
 
 from __future__ import annotations
 
+__all__ = [
+    "ControllerRuntime",
+    "ENCODER_COUNTS",
+    "EXTRA_STATE_NAMES",
+    "SIGNAL_NAMES",
+    "raised_cosine",
+]
+
 import math
 from dataclasses import dataclass
 

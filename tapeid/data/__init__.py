@@ -1,28 +1,6 @@
 """Dataset reading and writing (the tapeid dataset format, ``shared/spec/dataset-format.md``)."""
 
-from tapeid.data._dataset import (
-    FORMAT,
-    KINDS,
-    OPTIONAL_COLUMNS,
-    REQUIRED_COLUMNS,
-    Dataset,
-    Run,
-    dataset_in_memory,
-    load_dataset,
-    write_dataset,
-)
-from tapeid.data._matlab import has_mat_table, load_mat_dataset
+from tapeid.data._dataset import *
+from tapeid.data._matlab import *
 
-__all__ = [
-    "FORMAT",
-    "KINDS",
-    "OPTIONAL_COLUMNS",
-    "REQUIRED_COLUMNS",
-    "Dataset",
-    "Run",
-    "dataset_in_memory",
-    "has_mat_table",
-    "load_dataset",
-    "load_mat_dataset",
-    "write_dataset",
-]
+__all__ = [s for s in dir() if not s.startswith("_")]

@@ -13,6 +13,18 @@ the file is given next to them (``line = row + 1``).
 
 from __future__ import annotations
 
+__all__ = [
+    "Dataset",
+    "FORMAT",
+    "KINDS",
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "Run",
+    "dataset_in_memory",
+    "load_dataset",
+    "write_dataset",
+]
+
 import csv
 import difflib
 import io

@@ -28,6 +28,8 @@ Every problem raises `DatasetError` naming the file, the key or variable, the ru
 
 from __future__ import annotations
 
+__all__ = ["has_mat_table", "load_mat_dataset"]
+
 import math
 import os
 from dataclasses import fields

@@ -16,6 +16,8 @@ not diagnosed. Each library effect needs particular evidence:
 
 from __future__ import annotations
 
+__all__ = ["DataAdequacy", "assess_data"]
+
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType

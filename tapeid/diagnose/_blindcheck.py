@@ -559,5 +559,22 @@ def generator2_scenario():
     return generator2
 
 
-__all__ = ["BlindCheck", "CASES", "Case", "OUTSIDE_RANGES", "RANGES", "draw_case", "draw_scenario", "generator2_scenario",
-           "lab_generator", "lab_scenario", "nominal_scenario", "run_blindcheck", "blinded"]
+__all__ = [
+    "BlindCheck",
+    "Case",
+    "DELAYS",
+    "NOISE_GAINS",
+    "OPERATING_RANGES",
+    "OUTSIDE_RANGES",
+    "PAPER_POINT",
+    "RANGES",
+    "THICKNESSES",
+    "blinded",
+    "draw_case",
+    "draw_scenario",
+    "generator2_scenario",
+    "lab_generator",
+    "lab_scenario",
+    "nominal_scenario",
+    "run_blindcheck",
+]

@@ -21,6 +21,8 @@ uncertainty.
 
 from __future__ import annotations
 
+__all__ = ["Assessment", "ModelSpec", "assess"]
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field

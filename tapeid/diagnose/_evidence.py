@@ -21,6 +21,8 @@ Three kinds of evidence, each with its own uncertainty:
 
 from __future__ import annotations
 
+__all__ = ["Evidence", "gather"]
+
 import dataclasses
 import math
 import warnings

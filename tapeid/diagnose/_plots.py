@@ -11,6 +11,8 @@ Each returns a matplotlib Figure; the edge saves them (`tapeid.artefacts.write_d
 
 from __future__ import annotations
 
+__all__ = ["plot_channels", "plot_residual_spectrum", "plot_shrink"]
+
 import numpy as np
 from matplotlib.figure import Figure
 

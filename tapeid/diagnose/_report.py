@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from tapeid.diagnose._adequacy import DataAdequacy, assess_data
-from tapeid.diagnose._compare import ModelSpec, assess
+from tapeid.diagnose._compare import ModelSpec
 from tapeid.diagnose._evidence import BAND_HZ, Evidence, gather, residual_lines
 from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
@@ -287,4 +287,4 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict)
 
 
-__all__ = ["Diagnosis", "MISFIT_MEASURE", "assess", "diagnose"]
+__all__ = ["Diagnosis", "MISFIT_MEASURE", "diagnose"]

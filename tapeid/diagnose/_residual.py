@@ -171,4 +171,4 @@ def residual_tests(spec: ModelSpec, dataset, fs: float, label: str, lags: int = 
                          "coloured by construction)")
 
 
-__all__ = ["ChannelTest", "ResidualTests", "SKIP_S", "replay_residuals", "residual_tests"]
+__all__ = ["ResidualTests", "residual_tests"]

@@ -190,4 +190,4 @@ def remaining_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None) -
     return gaps + lines + steady_gaps(spec, ev)
 
 
-__all__ = ["BLOCK_P", "RESIDUAL_P", "Verdict", "block_limit", "hinted", "judge", "remaining_gaps"]
+__all__ = ["Verdict"]

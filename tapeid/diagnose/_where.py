@@ -18,6 +18,8 @@
 
 from __future__ import annotations
 
+__all__ = ["Gap", "where"]
+
 import math
 from dataclasses import dataclass
 

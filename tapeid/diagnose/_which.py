@@ -46,6 +46,8 @@ response effects are significant when the engine takes them.
 
 from __future__ import annotations
 
+__all__ = ["WhichResult", "which"]
+
 import dataclasses
 import itertools
 import math

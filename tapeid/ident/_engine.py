@@ -433,5 +433,13 @@ def plant_model_of(sol: Solution, plant: PlantParameters, op: OperatingPoint, ho
     return PlantModel(fitted_plant, tuple(members), values, sol.value(TENSION_GAIN), op, hold, velocity_average)
 
 
-__all__ = ["ENGINE_EFFECTS", "effect_value", "EngineProblem", "LAG_NEUTRAL", "NEUTRAL", "ProblemData", "SLOTS", "Solution",
-           "TENSION_GAIN", "UNITS", "engine_problem", "neutral_value", "plant_model_of", "slot_bounds"]
+__all__ = [
+    "EngineProblem",
+    "ProblemData",
+    "SLOTS",
+    "Solution",
+    "effect_value",
+    "engine_problem",
+    "neutral_value",
+    "plant_model_of",
+]

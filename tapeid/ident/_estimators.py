@@ -30,6 +30,8 @@ Bad data raise :class:`tapeid.errors.DatasetError`, bad settings
 
 from __future__ import annotations
 
+__all__ = ["ESTIMATORS", "estimate_frf", "estimate_frf_arrays"]
+
 import math
 import warnings
 from collections.abc import Sequence

@@ -30,6 +30,8 @@ Bad settings raise `tapeid.errors.ParameterError` naming the setting.
 
 from __future__ import annotations
 
+__all__ = ["MultisineDesign", "design_multisine", "load_excitation"]
+
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace

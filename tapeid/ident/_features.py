@@ -10,6 +10,8 @@ of a plant with delays, lags and a resonance above the band is linear in frequen
 
 from __future__ import annotations
 
+__all__ = ["Resonance", "frf_resonance", "resonance"]
+
 from dataclasses import dataclass
 
 import numpy as np

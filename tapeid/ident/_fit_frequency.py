@@ -34,6 +34,13 @@ grid of starts for the input delay (the cost is multimodal in tau: every 1/f of 
 
 from __future__ import annotations
 
+__all__ = [
+    "FrequencyDomainFit",
+    "OK_STATUSES",
+    "inverse_fisher",
+    "whitening",
+]
+
 import math
 import os
 from collections.abc import Mapping, Sequence

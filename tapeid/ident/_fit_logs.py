@@ -668,6 +668,3 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials))
 
-
-__all__ = ["CANDIDATES", "LOG_KINDS", "WINDOW_SAMPLES", "Identifiability", "LogsFit", "LogsProblem", "fit_logs",
-           "log_runs", "windows_of"]

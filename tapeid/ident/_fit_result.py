@@ -10,6 +10,16 @@ with their values, operating point); it writes and reads the JSON contract of
 
 from __future__ import annotations
 
+__all__ = [
+    "FitParameter",
+    "FitResult",
+    "PARAMETER_ALIASES",
+    "TENSION_GAIN",
+    "resolve_parameters",
+    "response_mode",
+    "tension_mode",
+]
+
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass

@@ -20,6 +20,8 @@ ends at 0 or 1.
 
 from __future__ import annotations
 
+__all__ = ["TimeDomainFit", "TimeRecords"]
+
 import hashlib
 import math
 from collections.abc import Mapping, Sequence

@@ -6,6 +6,8 @@ Local Polynomial Method of `_lpm`; `_periodic`: multisine runs) and what the fit
 
 from __future__ import annotations
 
+__all__ = ["CHI2_2_95", "FrequenciesDroppedWarning", "FrequencyResponse"]
+
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field

@@ -22,6 +22,15 @@ fit as JSON and the figures of `Identification.bode_figure` and the FRF's cohere
 
 from __future__ import annotations
 
+__all__ = [
+    "DEFAULT_BAND_HZ",
+    "Identification",
+    "identify",
+    "leave_one_out",
+    "operating_point_of",
+    "slots_of",
+]
+
 import math
 import warnings
 from collections.abc import Callable, Sequence

@@ -19,6 +19,8 @@ polynomial); its covariance is then purely the run-to-run scatter, N - n_in degr
 
 from __future__ import annotations
 
+__all__ = ["local_regression"]
+
 import numpy as np
 
 COND_LIMIT = 1e10

@@ -7,6 +7,8 @@ no leakage, and returns a `PeriodicAnalysis`: the best linear approximation on t
 
 from __future__ import annotations
 
+__all__ = ["analyze_multisine", "analyze_periodic", "detect_transient"]
+
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass

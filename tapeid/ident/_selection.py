@@ -32,6 +32,16 @@ decision.
 
 from __future__ import annotations
 
+__all__ = [
+    "ADEQUACY_SIGMAS",
+    "Adequacy",
+    "CANDIDATE_SLOTS",
+    "COVARIANCE_FACTOR",
+    "SelectionResult",
+    "Selector",
+    "Trial",
+]
+
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field

@@ -119,8 +119,17 @@ def steady_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2: 
     return out
 
 
-__all__ = ["ARC_CONVERGENCE_S", "Ripple", "RippleReduction", "automatic", "convergent_gains", "reduction", "ripple",
-           "steady_runs"]
+__all__ = [
+    "Ripple",
+    "RippleReduction",
+    "arc_steady",
+    "automatic",
+    "convergent_gains",
+    "reduction",
+    "ripple",
+    "startup_runs",
+    "steady_runs",
+]
 
 
 def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed: float, duration_s: float,
@@ -141,9 +150,6 @@ def arc_steady(lab: Lab, arc: ArcSettings | None, *, r1: float, r2: float, speed
                                 operating_point={"speed": speed, "tension": lab.design.reference.tension_n},
                                 truth=truth, notes=notes)
     return res, dataset
-
-
-__all__ += ["arc_steady"]
 
 
 def startup_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2: float, direction: int = 1,
@@ -167,6 +173,3 @@ def startup_runs(lab: Lab, arcs: Sequence[ArcSettings | None], *, r1: float, r2:
         out += cl.run(x0[None], xc0[None], u0[None], v_ref, np.full((1, n), ref.tension_n), np.zeros((1, n, 2)),
                       noise, [cl.runtime.parameters(r1, r2, arc=a)])
     return out
-
-
-__all__ += ["startup_runs"]

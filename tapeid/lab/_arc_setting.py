@@ -193,8 +193,15 @@ def searched_arc(searches: Sequence[PhaseSearch]) -> ArcSettings:
     return ArcSettings(phi_deg=(by_reel[1].phi_deg, by_reel[2].phi_deg), k=(by_reel[1].k, by_reel[2].k))
 
 
-__all__ = ["PhaseSearch", "PhaseTrial", "SEARCH_TRIAL_S", "SEARCH_WINDOW_S", "line_growth_rate", "search_arc_phase",
-            "search_arc_phases", "searched_arc"]
+__all__ = [
+    "PhaseSearch",
+    "PhaseTrial",
+    "line_growth_rate",
+    "parse_arc",
+    "search_arc_phase",
+    "search_arc_phases",
+    "searched_arc",
+]
 
 
 def parse_arc(text: str, lab: Lab, r1: float, r2: float, speed: float) -> ArcSettings | None:
@@ -235,6 +242,3 @@ def parse_arc(text: str, lab: Lab, r1: float, r2: float, speed: float) -> ArcSet
         settings = ArcSettings(phi_deg=phi, k=k)
     arc_plant(lab.model, lab.plant, lab.design, op, lab.closed_loop.effect_params).check(settings)
     return settings
-
-
-__all__ += ["parse_arc"]

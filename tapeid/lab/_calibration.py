@@ -25,6 +25,13 @@ about 45 deg), gain margin 7 dB, peak sensitivity 5.6 dB, and the start-up meets
 
 from __future__ import annotations
 
+__all__ = [
+    "PAPER_ARC_EFFECTS",
+    "PAPER_FIG4_EFFECTS",
+    "PAPER_FIG4_OPERATING_POINT",
+    "calibrated_sensor_gain",
+]
+
 from tapeid.control import PAPER_TENSION_CROSSOVER_RAD_S, ControllerDesign, SensorGainChoice, tension_sensor_gain_for_crossover
 from tapeid.model import DEFAULT_OPERATING_POINT, OperatingPoint, PlantModel, PlantParameters, TransportModel, decoupling_matrix
 

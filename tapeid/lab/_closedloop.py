@@ -362,4 +362,4 @@ def check_radii_range(plant: PlantParameters, r1: float, r2: float, speed: float
                              f"wind past a hub or rim ([{plant.r_inner:g}, {plant.r_outer:g}] m); shorten it")
 
 
-__all__ = ["ClosedLoop", "ClosedLoopResult", "FAULT_ROWS", "LOG_NAMES", "check_radii_range"]
+__all__ = ["ClosedLoop", "ClosedLoopResult", "LOG_NAMES"]

@@ -23,6 +23,20 @@ metadata (``ok = false``), so a bad run is never taken for good data. The edge w
 
 from __future__ import annotations
 
+__all__ = [
+    "DATASET_DIGITS",
+    "EXPERIMENTS",
+    "ExperimentResult",
+    "Lab",
+    "describe_plant",
+    "lab_plant_model",
+    "multisine",
+    "noise_injection",
+    "startup",
+    "stderr_progress",
+    "steady",
+]
+
 import dataclasses
 import math
 import sys

@@ -327,6 +327,15 @@ def _dataset(lab: Lab, name: str, fault: str | None, at_s: float, init: InitRepo
                              truth=truth, notes=notes)
 
 
-__all__ = ["DEFAULT_AT_S", "EVENT_COLUMNS", "FAULTS", "FaultEvent", "FaultResult", "GUIDE_STICTION_N",
-           "SENSOR_OFFSET_N", "check_fault", "fault", "fault_lab", "fault_rows", "first_fault", "init_tests",
-           "monitor_events", "run_time"]
+__all__ = [
+    "EVENT_COLUMNS",
+    "FAULTS",
+    "FaultEvent",
+    "FaultResult",
+    "check_fault",
+    "fault",
+    "fault_lab",
+    "init_tests",
+    "monitor_events",
+    "run_time",
+]

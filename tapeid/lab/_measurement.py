@@ -8,6 +8,14 @@ records such events so that a bad run is never taken for good data.
 
 from __future__ import annotations
 
+__all__ = [
+    "NoiseLevels",
+    "OVER_TENSION_N",
+    "TapeEvent",
+    "encoder_counts",
+    "tape_events",
+]
+
 import math
 from dataclasses import dataclass
 

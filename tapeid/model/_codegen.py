@@ -7,6 +7,8 @@ the function is returned as it is (CasADi's virtual machine), with a warning: sl
 
 from __future__ import annotations
 
+__all__ = ["compiled"]
+
 import hashlib
 import os
 import shutil

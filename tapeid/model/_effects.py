@@ -24,6 +24,22 @@ substeps in the `Simulator`: see `min_substeps`.
 
 from __future__ import annotations
 
+__all__ = [
+    "EFFECTS",
+    "EffectRow",
+    "LibraryEffect",
+    "ReelEccentricity",
+    "air_compliance_steady",
+    "air_reference_K_eff",
+    "air_spring_constant",
+    "build_effects",
+    "describe_effects",
+    "make_effects",
+    "min_substeps",
+    "parse_effect_option",
+    "reported_parameters",
+]
+
 import math
 import numbers
 from collections.abc import Iterable, Mapping

@@ -9,6 +9,16 @@ the terms in epsilon and changing coordinates from the stretch S to the tension 
 
 from __future__ import annotations
 
+__all__ = [
+    "LinearModel",
+    "closed_form_reduced",
+    "decoupling_matrix",
+    "linearise",
+    "reduce_to_paper_state",
+    "transfer_matrix",
+    "trim",
+]
+
 from dataclasses import dataclass
 
 import casadi as ca

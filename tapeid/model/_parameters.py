@@ -8,6 +8,14 @@ inertia or a hub larger than the full reel.
 
 from __future__ import annotations
 
+__all__ = [
+    "DEFAULT_OPERATING_POINT",
+    "OperatingPoint",
+    "PARAMETER_SPECS",
+    "ParameterSpec",
+    "PlantParameters",
+]
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace

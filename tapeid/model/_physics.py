@@ -21,6 +21,17 @@ extend this one model; they never copy it.
 
 from __future__ import annotations
 
+__all__ = [
+    "BuildContext",
+    "Effect",
+    "EffectParameter",
+    "INPUT_NAMES",
+    "NOMINAL_PARAMETERS",
+    "OUTPUT_NAMES",
+    "STATE_NAMES",
+    "TransportModel",
+]
+
 import math
 import numbers
 from collections.abc import Mapping, Sequence

@@ -10,6 +10,8 @@ as the data are (`tapeid.model._sampled`).
 
 from __future__ import annotations
 
+__all__ = ["PlantModel", "output_reaching_states"]
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace

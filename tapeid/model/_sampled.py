@@ -26,6 +26,20 @@ frequency costs a few multiply-adds with the numeric powers ``z^p``.
 
 from __future__ import annotations
 
+__all__ = [
+    "balancing",
+    "delay_line_state_space",
+    "hold_factor",
+    "reference_response",
+    "response_on_grid",
+    "response_parts",
+    "response_polynomials",
+    "sampled_frequency_response",
+    "sampled_response",
+    "squarings_for",
+    "zoh_sample",
+]
+
 import math
 
 import casadi as ca

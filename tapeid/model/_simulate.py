@@ -21,6 +21,13 @@ is never negative; the kink costs accuracy only in the step in which the tape go
 
 from __future__ import annotations
 
+__all__ = [
+    "SimulationResult",
+    "Simulator",
+    "rk4",
+    "simulate_reference",
+]
+
 import math
 from dataclasses import dataclass
 

@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+__all__ = [
+    "ChannelAtMode",
+    "ModelSummary",
+    "describe",
+    "tension_pole",
+]
+
 from dataclasses import dataclass
 
 import numpy as np

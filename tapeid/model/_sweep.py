@@ -14,6 +14,8 @@ at the window's centre.
 
 from __future__ import annotations
 
+__all__ = ["simulated_frequency_response"]
+
 import math
 
 import numpy as np

@@ -17,6 +17,17 @@ index entry), so memory per worker is that of one dataset.
 
 from __future__ import annotations
 
+__all__ = [
+    "BatchResult",
+    "STATE_FILE",
+    "check_band",
+    "check_outputs",
+    "check_settings",
+    "discover",
+    "ignored_files",
+    "run_batch",
+]
+
 import hashlib
 import json
 import math

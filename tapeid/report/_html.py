@@ -10,6 +10,8 @@ embedded as base64 PNG (``data:`` URIs); the page loads no external resource and
 
 from __future__ import annotations
 
+__all__ = ["render_index", "render_report"]
+
 import base64
 import html
 from collections.abc import Mapping

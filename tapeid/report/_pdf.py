@@ -13,6 +13,8 @@ on every page. Text is embedded as TrueType
 
 from __future__ import annotations
 
+__all__ = ["render_pdf"]
+
 import io
 import textwrap
 from collections.abc import Mapping, Sequence

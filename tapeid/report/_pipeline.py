@@ -20,6 +20,19 @@ bands and the K, D, tau fit with standard errors and CRLB, residual checks), `di
 
 from __future__ import annotations
 
+__all__ = [
+    "Context",
+    "DEFAULT_STAGES",
+    "PipelineResult",
+    "Settings",
+    "Stage",
+    "StageOutput",
+    "StageUnavailable",
+    "failed_trial_message",
+    "run_pipeline",
+    "validate_stage",
+]
+
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence

@@ -12,6 +12,8 @@ once a dataset has finished, by the mean time of the finished ones.
 
 from __future__ import annotations
 
+__all__ = ["Progress"]
+
 import sys
 import time
 from typing import TextIO

@@ -18,6 +18,8 @@ functions here (`param_text`, `where_rows`), so the files cannot contradict each
 
 from __future__ import annotations
 
+__all__ = ["build_summary", "summary_text"]
+
 import math
 import os
 import re

@@ -6,6 +6,8 @@ means the report is complete.
 
 from __future__ import annotations
 
+__all__ = ["with_summary", "write_report"]
+
 from pathlib import Path
 
 from tapeid import artefacts, atomic

@@ -8,67 +8,12 @@ other closed, eq. (21)), `verify` (margins independent of the optimisers), the N
 the convex start (cvxpy/Clarabel) and the tuner.
 """
 
-from tapeid.tune._convex import ConvexResult, GainFloorConflict, convex_tune
-from tapeid.tune._nlp import NLPSolution, TuningNLP, margin_disc
-from tapeid.tune._plant import PlantSet, RadiusPlant, build_plant_set, load_fit, radii_for
-from tapeid.tune._spec import OBJECTIVES, POSITIONS, LoopGoals, PlantCase, RadiusCase, TuneSpec, load_spec, spec_from_dict
-from tapeid.tune._structure import TunableParameter, apply, current_value
-from tapeid.tune._tuner import (
-    InfeasibleSpecError,
-    TuneResult,
-    consistent_start,
-    detuned_starts,
-    objective_crossover,
-    plant_set_for,
-    tune,
-    velocity_in_range,
-)
-from tapeid.tune._verify import (
-    RadiusMargins,
-    Verification,
-    loop_functions,
-    max_pole_radius,
-    radius_margins,
-    reference_margins,
-    verify,
-)
+from tapeid.tune._convex import *
+from tapeid.tune._nlp import *
+from tapeid.tune._plant import *
+from tapeid.tune._spec import *
+from tapeid.tune._structure import *
+from tapeid.tune._tuner import *
+from tapeid.tune._verify import *
 
-__all__ = [
-    "OBJECTIVES",
-    "POSITIONS",
-    "ConvexResult",
-    "GainFloorConflict",
-    "InfeasibleSpecError",
-    "LoopGoals",
-    "NLPSolution",
-    "PlantCase",
-    "PlantSet",
-    "RadiusCase",
-    "RadiusMargins",
-    "RadiusPlant",
-    "TunableParameter",
-    "TuneResult",
-    "TuneSpec",
-    "TuningNLP",
-    "Verification",
-    "apply",
-    "build_plant_set",
-    "consistent_start",
-    "convex_tune",
-    "current_value",
-    "detuned_starts",
-    "load_fit",
-    "load_spec",
-    "loop_functions",
-    "margin_disc",
-    "max_pole_radius",
-    "objective_crossover",
-    "plant_set_for",
-    "radii_for",
-    "radius_margins",
-    "reference_margins",
-    "spec_from_dict",
-    "tune",
-    "velocity_in_range",
-    "verify",
-]
+__all__ = [s for s in dir() if not s.startswith("_")]

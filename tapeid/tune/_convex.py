@@ -28,6 +28,8 @@ Clarabel at every iteration.
 
 from __future__ import annotations
 
+__all__ = ["ConvexResult", "GainFloorConflict", "convex_tune"]
+
 import math
 import time
 from dataclasses import dataclass

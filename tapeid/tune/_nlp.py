@@ -47,6 +47,8 @@ verification, and designs that fail it are discarded.
 
 from __future__ import annotations
 
+__all__ = ["NLPSolution", "TuningNLP", "margin_disc"]
+
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass

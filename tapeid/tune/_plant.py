@@ -21,6 +21,14 @@ sampling and the delay line are `tapeid.model.zoh_sample` and `delay_line_state_
 
 from __future__ import annotations
 
+__all__ = [
+    "PlantSet",
+    "RadiusPlant",
+    "build_plant_set",
+    "load_fit",
+    "radii_for",
+]
+
 import math
 import os
 from dataclasses import dataclass, field, replace

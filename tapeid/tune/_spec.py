@@ -10,6 +10,17 @@ bounds, or a bad value raise `ParameterError` naming the key.
 
 from __future__ import annotations
 
+__all__ = [
+    "LoopGoals",
+    "OBJECTIVES",
+    "POSITIONS",
+    "PlantCase",
+    "RadiusCase",
+    "TuneSpec",
+    "load_spec",
+    "spec_from_dict",
+]
+
 import math
 import os
 from collections.abc import Mapping

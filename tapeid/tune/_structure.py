@@ -16,6 +16,8 @@ into a new `ControllerDesign` (validated and with its prewarp frequencies recomp
 
 from __future__ import annotations
 
+__all__ = ["TunableParameter", "apply", "current_value"]
+
 import math
 import re
 from collections.abc import Mapping, Sequence

@@ -14,6 +14,17 @@ and the best margins reached.
 
 from __future__ import annotations
 
+__all__ = [
+    "InfeasibleSpecError",
+    "TuneResult",
+    "consistent_start",
+    "detuned_starts",
+    "objective_crossover",
+    "plant_set_for",
+    "tune",
+    "velocity_in_range",
+]
+
 import math
 import time
 from collections.abc import Callable

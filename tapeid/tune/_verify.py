@@ -24,6 +24,16 @@ The margins and the closed loop are those of `tapeid.control._loops` (`margins_f
 
 from __future__ import annotations
 
+__all__ = [
+    "RadiusMargins",
+    "Verification",
+    "loop_functions",
+    "max_pole_radius",
+    "radius_margins",
+    "reference_margins",
+    "verify",
+]
+
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
