@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import pytest
-import websocket
 from test_report import make_dataset, run_cli
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
@@ -37,6 +36,8 @@ class DevTools:
     """A minimal DevTools-protocol session with one page target."""
 
     def __init__(self, binary: str, profile: Path):
+        import websocket  # here, not at the top: the collection does not pay for it
+
         self.proc = subprocess.Popen(
             [binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
              "--no-first-run", "--no-default-browser-check", "--remote-debugging-port=0",

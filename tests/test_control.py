@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import control
 import numpy as np
 import pytest
 from conftest import PAPER_DESIGN
@@ -201,6 +200,8 @@ def test_discrete_parts_from_continuous_above_crossover_below_nyquist(paper_desi
 
 
 def test_discrete_state_space_matches_biquads_and_steady_state_holds(paper_design):
+    import control  # here, not at the top: the collection does not pay for it
+
     dd = discretize(paper_design)
     w = np.logspace(0, 3, 50)
     for loop in dd.loops.values():
@@ -217,6 +218,8 @@ def test_discrete_state_space_matches_biquads_and_steady_state_holds(paper_desig
 # --------------------------------------------------------------------------- loops and margins
 
 def test_margins_agree_with_python_control(paper_design, nominal, softened):
+    import control  # here, not at the top: the collection does not pay for it
+
     checked_ms = 0
     for lm, De in (nominal, softened):
         for discrete in (False, True):
@@ -247,6 +250,8 @@ def test_margins_agree_with_python_control(paper_design, nominal, softened):
 def test_disk_margin_agrees_with_python_control(paper_design):
     """On the softened plant with the 4 ms delay as a Pade approximant, so that python-control
     can take the loop as a transfer function."""
+    import control  # here, not at the top: the collection does not pay for it
+
     plant = PlantParameters.table_ii().with_values(K=K_SOFT)
     lm = linearise(TransportModel(), plant, OP)
     De = decoupling_matrix(TransportModel(), plant, OP.r1, OP.r2)
@@ -272,6 +277,8 @@ def test_disk_margin_agrees_with_python_control(paper_design):
 
 
 def test_sensor_gain_puts_tension_crossover_at_113(paper_design, nominal, softened):
+    import control  # here, not at the top: the collection does not pay for it
+
     figures = {}
     for label, (lm, De) in (("nominal", nominal), ("softened+delay", softened)):
         for discrete in (False, True):

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from tapeid.data import Dataset, Run
 from tapeid.diagnose import Assessment, Evidence, ModelSpec, ResidualTests, assess, residual_tests
@@ -109,6 +108,8 @@ def _line(reel: int, chi2: float, amplitude: float = 1e-3, run: int = 0) -> Orde
 
 
 def test_a_line_is_a_ripple_gap_exactly_when_its_chi_square_passes_the_1e_6_tail():
+    from scipy import stats  # here, not at the top: the collection does not pay for it
+
     dof = 2 * LINE_BINS
     critical = float(stats.chi2.isf(1e-6, dof))  # 35.9 for 6 dof
     assert line_gaps(_evidence(lines=[_line(1, 0.99 * critical), _line(2, dof)])) == []

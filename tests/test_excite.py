@@ -9,7 +9,6 @@ import warnings
 
 import numpy as np
 import pytest
-import scipy.io
 from conftest import PAPER_DESIGN
 
 from tapeid.artefacts import write_dataset_folder
@@ -179,6 +178,8 @@ def test_transient_is_detected_when_the_log_starts_with_the_excitation(setup):
 
 
 def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
+    import scipy.io  # here, not at the top: the collection does not pay for it
+
     from tapeid.commands import _excite as excite_cmd
     from tapeid.ident import _excitation as excitation
 

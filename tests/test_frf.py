@@ -12,7 +12,6 @@ import warnings
 
 import numpy as np
 import pytest
-from scipy.signal import cont2discrete
 
 from tapeid.artefacts import frf_csv_text, frf_npz_bytes
 from tapeid.data import load_dataset, write_dataset
@@ -29,6 +28,8 @@ def zoh_response(lin, f_hz):
     """G(z) of the ZOH-sampled linear model at z = exp(j 2 pi f dt), shape (nf, 2, 2).
 
     `lin` is a LinearModel or a tuple (A, B, C, D)."""
+    from scipy.signal import cont2discrete  # here, not at the top: the collection does not pay for it
+
     abcd = (lin.A, lin.B, lin.C, lin.D) if hasattr(lin, "A") else lin
     ad, bd, cd, dd, _ = cont2discrete(abcd, DT, "zoh")
     z = np.exp(2j * np.pi * np.asarray(f_hz) * DT)
@@ -131,6 +132,8 @@ def tension_speed_plant(lin):
 def closed_loop_runs(plant, noise_std, seed=7, burn=256):
     """A discrete LTI closed loop: the ZOH plant, a proportional controller on the measured
     [V, T] deviations, sensor noise fed back. Returns u, y_measured, d (deviations)."""
+    from scipy.signal import cont2discrete  # here, not at the top: the collection does not pay for it
+
     ad, bd, cd, _, _ = cont2discrete(plant, DT, "zoh")
     g_low = zoh_response(plant, [1.0])[0].real
     kc = 0.8 * np.linalg.inv(g_low)             # loop gain 0.8 at 1 Hz in both loops

@@ -11,15 +11,15 @@ Every test counts the inputs it tried; together they are well over 1,000 (`MIN_E
 from __future__ import annotations
 
 import copy
+import functools
 import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import tomli_w
 from conftest import PAPER_DESIGN, TUNE_SPEC
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
@@ -34,8 +34,6 @@ except ModuleNotFoundError:  # pragma: no cover
 
 EXAMPLES = 400
 MIN_EXAMPLES = 350
-FUZZ = settings(max_examples=EXAMPLES, deadline=1000, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 COUNTS: dict[str, int] = {}
 
 
@@ -50,15 +48,24 @@ def _base_dataset() -> tuple[str, str]:
         return (Path(d) / "ds" / "dataset.toml").read_text(), (Path(d) / "ds" / "run-00.csv").read_text()
 
 
-DATASET_TOML, RUN_CSV = _base_dataset()
-DESIGN_TOML = PAPER_DESIGN.read_text()
-SPEC_TOML = TUNE_SPEC.read_text()
+@functools.cache
+def fuzz_inputs() -> SimpleNamespace:
+    """What the fuzz draws with, built on its first use rather than when the tests are collected
+    (Hypothesis and the base dataset cost most of a second): the settings (`EXAMPLES` each), the
+    strategy of any TOML value and the valid texts it mutates."""
+    from hypothesis import HealthCheck, settings  # here, not at the top: the collection does not pay for it
+    from hypothesis import strategies as st  # (idem)
 
-scalars = (st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True, allow_infinity=True)
-           | st.text(max_size=12) | st.sampled_from(["", "noise_injection", "run-00.csv", "tapeid-dataset/1",
-                                                     "../../etc/passwd", "run-00.csv\x00"]))
-values = st.recursive(scalars, lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(min_size=1, max_size=6), c,
-                                                                                    max_size=3), max_leaves=6)
+    scalars = (st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True, allow_infinity=True)
+               | st.text(max_size=12) | st.sampled_from(["", "noise_injection", "run-00.csv", "tapeid-dataset/1",
+                                                         "../../etc/passwd", "run-00.csv\x00"]))
+    values = st.recursive(scalars, lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(min_size=1, max_size=6),
+                                                                                        c, max_size=3), max_leaves=6)
+    dataset_toml, run_csv = _base_dataset()
+    return SimpleNamespace(settings=settings(max_examples=EXAMPLES, deadline=1000, derandomize=True, database=None,
+                                             suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]),
+                           values=values, dataset_toml=dataset_toml, run_csv=run_csv,
+                           design_toml=PAPER_DESIGN.read_text(), spec_toml=TUNE_SPEC.read_text())
 
 
 def _paths(doc, prefix=()):
@@ -80,6 +87,8 @@ def _get(doc, prefix):
 
 def mutate_toml(data, text: str) -> bytes:
     """A mutated TOML document: structure edits on the parsed table, or raw text/byte edits."""
+    from hypothesis import strategies as st  # here, not at the top: the collection does not pay for it
+
     kind = data.draw(st.sampled_from(["structure", "structure", "structure", "text", "bytes"]))
     if kind == "structure":
         doc = copy.deepcopy(tomllib.loads(text))
@@ -90,11 +99,11 @@ def mutate_toml(data, text: str) -> bytes:
             parent = _get(doc, prefix)
             if op == "add":
                 target = parent if isinstance(parent, dict) else doc
-                target[data.draw(st.text(min_size=1, max_size=8))] = data.draw(values)
+                target[data.draw(st.text(min_size=1, max_size=8))] = data.draw(fuzz_inputs().values)
             elif op == "delete":
                 del parent[key]
             elif op == "replace":
-                parent[key] = data.draw(values)
+                parent[key] = data.draw(fuzz_inputs().values)
             elif isinstance(parent, dict):
                 parent[str(key) + data.draw(st.sampled_from(["x", "_", "s", "X"]))] = parent.pop(key)
         try:
@@ -110,6 +119,8 @@ def mutate_toml(data, text: str) -> bytes:
 
 
 def mutate_csv(data, text: str) -> bytes:
+    from hypothesis import strategies as st  # here, not at the top: the collection does not pay for it
+
     lines = text.splitlines()
     for _ in range(data.draw(st.integers(1, 3))):
         op = data.draw(st.sampled_from(["cell", "cell", "drop", "dup", "header", "truncate", "bytes", "swap"]))
@@ -149,9 +160,12 @@ def _read_or_refuse(read, path) -> None:
 
 
 def _fuzz(name: str, read_mutated) -> None:
-    """``read_mutated(data, folder)`` on every input Hypothesis draws (`FUZZ`), each in a fresh
+    """``read_mutated(data, folder)`` on every input Hypothesis draws (`fuzz_inputs`), each in a fresh
     temporary folder; at least `MIN_EXAMPLES` of them counted under ``name``."""
-    @FUZZ
+    from hypothesis import given  # here, not at the top: the collection does not pay for it
+    from hypothesis import strategies as st  # (idem)
+
+    @fuzz_inputs().settings
     @given(st.data())
     def check(data):
         COUNTS[name] = COUNTS.get(name, 0) + 1
@@ -163,13 +177,16 @@ def _fuzz(name: str, read_mutated) -> None:
 
 
 def test_dataset_reader_reads_or_refuses_every_malformed_dataset():
+    from hypothesis import strategies as st  # here, not at the top: the collection does not pay for it
+
     def read(data, folder):
         ds = folder / "ds"
         ds.mkdir()
         which = data.draw(st.sampled_from(["toml", "csv", "both"]))
-        (ds / "dataset.toml").write_bytes(mutate_toml(data, DATASET_TOML) if which != "csv"
-                                          else DATASET_TOML.encode())
-        (ds / "run-00.csv").write_bytes(mutate_csv(data, RUN_CSV) if which != "toml" else RUN_CSV.encode())
+        base = fuzz_inputs()
+        (ds / "dataset.toml").write_bytes(mutate_toml(data, base.dataset_toml) if which != "csv"
+                                          else base.dataset_toml.encode())
+        (ds / "run-00.csv").write_bytes(mutate_csv(data, base.run_csv) if which != "toml" else base.run_csv.encode())
         _read_or_refuse(load_dataset, ds)
 
     _fuzz("dataset", read)
@@ -178,17 +195,19 @@ def test_dataset_reader_reads_or_refuses_every_malformed_dataset():
 def test_design_reader_reads_or_refuses_every_malformed_design():
     def read(data, folder):
         p = folder / "design.toml"
-        p.write_bytes(mutate_toml(data, DESIGN_TOML))
+        p.write_bytes(mutate_toml(data, fuzz_inputs().design_toml))
         _read_or_refuse(load_design, p)
 
     _fuzz("design", read)
 
 
 def test_spec_and_fit_readers_read_or_refuse_every_malformed_input():
+    from hypothesis import strategies as st  # here, not at the top: the collection does not pay for it
+
     def read(data, folder):
-        (folder / "paper.toml").write_text(DESIGN_TOML)
+        (folder / "paper.toml").write_text(fuzz_inputs().design_toml)
         p = folder / "tune.toml"
-        p.write_bytes(mutate_toml(data, SPEC_TOML))
+        p.write_bytes(mutate_toml(data, fuzz_inputs().spec_toml))
         _read_or_refuse(load_spec, p)
         j = folder / "fit.json"
         j.write_bytes(data.draw(st.binary(max_size=30) | st.text(max_size=30).map(str.encode)))

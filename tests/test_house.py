@@ -408,3 +408,23 @@ def test_a_public_name_is_listed_once():
     assert face_lists(bad, "tapeid/x/__init__.py") == (
         ["tapeid/x/__init__.py:3: from tapeid.x._b import name", 'tapeid/x/__init__.py:6: __all__ = ["name"]'],
         ["_a"], ["_c"])
+
+
+#: Libraries that take most of a second each to import: the test modules and the faces they import
+#: leave them to the tests that use them, so that collecting the tests stays quick.
+HEAVY = ("scipy.signal", "scipy.optimize", "scipy.stats", "cvxpy", "matplotlib", "control", "hypothesis", "nbformat",
+         "nbclient", "websocket")
+
+
+def test_collecting_the_tests_imports_no_heavy_library():
+    """Every test module imported as pytest collects it (in a fresh interpreter): none of `HEAVY` is loaded."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import importlib, pathlib, sys; sys.path.insert(0, 'tests'); "
+            "[importlib.import_module(p.stem) for p in sorted(pathlib.Path('tests').glob('test_*.py'))]; "
+            f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}).stdout
+    assert out.strip() == "[]", f"collecting the tests imports {out.strip()}: import it in the tests that use it"

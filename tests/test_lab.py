@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import math
 import warnings
@@ -29,14 +30,13 @@ from tapeid.model import OperatingPoint, trim
 DT = 0.002
 
 
-def _load_make():
+@functools.cache
+def make_module():
+    """datasets/make.py as a module, loaded on first use (not when the tests are collected)."""
     spec = importlib.util.spec_from_file_location("datasets_make", DATASETS / "make.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-MAKE = _load_make()
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def _settle_time(res, t_ref_start):
 
 def test_table_i_startup_on_calibrated_plant(calibrated):
     hold = 0.02
-    result = startup(calibrated, radii=MAKE.STARTUP_RADII, duration_s=0.6, hold_s=hold)
+    result = startup(calibrated, radii=make_module().STARTUP_RADII, duration_s=0.6, hold_s=hold)
     assert result.ok and len(result.runs) == 3
     for res in result.runs:
         T = res["T_true"]
@@ -271,7 +271,7 @@ def test_shipped_nominal_noise_peaks_at_46_hz(nominal_noise):
 
 def test_make_regenerates_bit_for_bit(tmp_path):
     for name in ("paper-startup", "nominal-noise"):
-        MAKE.make(name, tmp_path)
+        make_module().make(name, tmp_path)
         shipped = DATASETS / name
         files = sorted(p.name for p in shipped.iterdir())
         assert files == sorted(p.name for p in (tmp_path / name).iterdir())

@@ -1,10 +1,8 @@
 """Every notebook in notebooks/ executes top to bottom (the paper's figures, reproduced)."""
 
 
-import nbformat
 import pytest
 from conftest import ROOT
-from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
@@ -14,6 +12,9 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 def test_notebook_executes(path, tmp_path, monkeypatch):
     # The kernel inherits our environment: MPLBACKEND=Agg (set by CI for the tests) would stop
     # ipykernel from selecting its inline backend, and the figures would never reach the notebook.
+    import nbformat  # here, not at the top: the collection does not pay for it
+    from nbclient import NotebookClient  # here, not at the top: the collection does not pay for it
+
     monkeypatch.delenv("MPLBACKEND", raising=False)
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()

@@ -18,8 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.io
-from scipy.signal import cont2discrete
 
 from tapeid.commands import _report as report_cmd
 from tapeid.data import load_dataset, load_mat_dataset, write_dataset
@@ -64,6 +62,8 @@ def truth_model():
 def simulate_columns(seed: int, n_runs: int = 4, n: int = 1024, excite: bool = True) -> list[dict]:
     """Columns of each run: u = u0 + d (d white, 0.05 V), ZOH linear response, sensor noise; omega
     from the reel angles differenced over one sample (as an encoder gives it)."""
+    from scipy.signal import cont2discrete  # here, not at the top: the collection does not pay for it
+
     lin = truth_model()
     Ad, Bd, *_ = cont2discrete((lin.A, lin.B, lin.C, lin.D), 1 / FS, method="zoh")
     lag = int(round(TAU * FS))
@@ -451,6 +451,8 @@ def test_progress_bars_on_a_terminal_and_lines_elsewhere():
 
 
 def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_path):
+    import scipy.io  # here, not at the top: the collection does not pay for it
+
     csv_ds = load_dataset(inputs["a"])
     folder = tmp_path / "mat-drive"
     folder.mkdir()
@@ -501,6 +503,8 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
 
 
 def test_exports_python_control_matlab_and_csv(serial):
+    import scipy.io  # here, not at the top: the collection does not pay for it
+
     out, _ = serial
     import control
 

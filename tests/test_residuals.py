@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import signal, stats
 
 from tapeid.errors import ParameterError
 from tapeid.ident import autocorrelation, independence, whiteness
 
 
 def _ar1(rng, a: float, n: int) -> np.ndarray:
+    from scipy import signal  # here, not at the top: the collection does not pay for it
+
     return signal.lfilter([1.0], [1.0, -a], rng.standard_normal(n))
 
 
@@ -56,6 +57,8 @@ def test_independence_allows_for_a_coloured_residual_and_a_coloured_input():
     """Both AR(1) with a = 0.8 and independent: sum_k rho_e(k) rho_u(k) = (1 + ab)/(1 - ab) = 4.6,
     so a statistic that ignored the colour would reject nearly always; Bartlett's covariance
     keeps the false-alarm rate at the level."""
+    from scipy import stats  # here, not at the top: the collection does not pay for it
+
     alpha, trials = 0.05, 200
     rejected = naive = 0
     for seed in range(trials):

@@ -39,7 +39,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from tapeid.errors import ParameterError
 from tapeid.model import PlantParameters
@@ -169,6 +168,8 @@ def observer_matrices(plant: PlantParameters, r1: float, r2: float, T: float = 0
     J1, J2 = (plant.J_m + plant.K_J * (r**4 - plant.r_inner**4) for r in (r1, r2))  # eq. (3)
     Ac = np.diag([-plant.beta / J1, -plant.beta / J2])  # eq. (26)
     Bc = np.array([[plant.Kt / J1, 0.0, r1 / J1], [0.0, plant.Kt / J2, -r2 / J2]])  # eq. (27)
+    from scipy.signal import cont2discrete  # on first use: scipy.signal costs about a second to import
+
     Phi, Gamma, *_ = cont2discrete((Ac, Bc, np.eye(2), np.zeros((2, 3))), T, method="zoh")
     L = Phi - pole * np.eye(2)  # diagonal: both error poles at `pole`
     out = (Phi, Gamma, L, np.linalg.eigvals(Phi - L))

@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ._effects import T_SET, V_SET, DelayLine, Effects, FirstOrderLag, SecondOrderSensor
 from ._plant import DT_FINE, LX, NX_IDLER, Q1, Q2, R1, R2, SB, TH1, TH2, W1, W2, WR, Plant, S, inertia
@@ -71,6 +70,8 @@ def injection(rng, n, n_runs):
     """Uniform white noise through a one-pole low-pass, scaled to D_RMS: shape (n, 2, n_runs)."""
     w = rng.uniform(-1.0, 1.0, size=(n + 200, 2, n_runs))
     a = math.exp(-2 * math.pi * D_CUTOFF / FS)
+    from scipy.signal import lfilter  # on first use: scipy.signal costs about a second to import
+
     y = lfilter([1.0 - a], [1.0, -a], w, axis=0)[200:]
     # rms of the filtered uniform noise: var(w) = 1/3, gain^2 = (1-a)^2/(1-a^2) = (1-a)/(1+a)
     rms = math.sqrt((1.0 / 3.0) * (1.0 - a) / (1.0 + a))
@@ -81,6 +82,8 @@ def sensor_noise(rng, n, n_runs):
     white = rng.uniform(-1.0, 1.0, size=(n, n_runs)) * SENSOR_WHITE * math.sqrt(3.0)
     p = 0.995
     e = rng.uniform(-1.0, 1.0, size=(n + 2000, n_runs)) * math.sqrt(3.0) * SENSOR_DRIFT * math.sqrt(1 - p * p)
+    from scipy.signal import lfilter  # (idem)
+
     drift = lfilter([1.0], [1.0, -p], e, axis=0)[2000:]
     return white + drift
 

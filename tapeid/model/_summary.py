@@ -12,7 +12,6 @@ __all__ = [
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from tapeid.errors import ParameterError
 from tapeid.model._linearize import LinearModel, linearise, reduce_to_paper_state
@@ -94,6 +93,8 @@ def channel_at_peak(lin: LinearModel, mode: complex) -> tuple[float, tuple[Chann
 
     def neg_gain(f):
         return -abs(lin.frequency_response(np.array([f]))[0, out, inp])
+
+    from scipy.optimize import minimize_scalar  # on first use: scipy.optimize costs most of a second to import
 
     peak = minimize_scalar(neg_gain, bounds=(0.5 * f_d, 1.5 * f_d), method="bounded",
                            options={"xatol": 1e-6}).x

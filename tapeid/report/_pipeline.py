@@ -43,10 +43,10 @@ from typing import Any
 
 import numpy as np
 
-from tapeid import __version__, plotting
+from tapeid import __version__
 from tapeid.control import design_to_dict
 from tapeid.data import has_mat_table, load_dataset, load_mat_dataset
-from tapeid.diagnose import diagnose, plot_channels, plot_residual_spectrum, plot_shrink
+from tapeid.diagnose import diagnose
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
 from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, ESTIMATORS, identify, resolve_parameters
 from tapeid.model import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
@@ -365,6 +365,8 @@ def identify_stage(ctx: Context) -> StageOutput:
         b = ident.direct_bias
         section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
                                   for ch in b.gain_db}
+    from tapeid import plotting  # matplotlib only when a figure is drawn
+
     bode = plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
     figures = (FigureOut("bode", "Frequency response of each channel u -> V, T (dots, 95% band shaded) with the "
                                  "fitted model (line); axis limits follow the coherent band, faded points have "
@@ -482,6 +484,8 @@ def diagnose_stage(ctx: Context) -> StageOutput:
     section = d.to_json()
     figures = ()
     if section.get("adequate", True):
+        from tapeid.diagnose import plot_channels, plot_residual_spectrum, plot_shrink  # matplotlib only when drawn
+
         figures = (FigureOut("diagnosis-channels", "Measured response (dots) of each channel against the nominal "
                              "model, nominal + the best effect and nominal + the whole chain (lines); red shading marks "
                              "where the nominal model misses, faded points have low coherence", plot_channels(d)),

@@ -34,7 +34,6 @@ import math
 import time
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 
 from tapeid.control import LOOPS, ControllerDesign, discretize
@@ -76,6 +75,8 @@ class _Stage:
     """One loop's convex problem: max c^T theta s.t. G theta >= h, trust box; built once."""
 
     def __init__(self, n_rows: int, p: int, objective: np.ndarray):
+        import cvxpy as cp  # on first use: cvxpy costs most of a second to import
+
         self.theta = cp.Variable(p)
         self.G = cp.Parameter((n_rows, p))
         self.h = cp.Parameter(n_rows)
@@ -86,7 +87,7 @@ class _Stage:
 
     def solve(self, G, h, lo, hi):
         self.G.value, self.h.value, self.lo.value, self.hi.value = G, h, lo, hi
-        self.problem.solve(solver=cp.CLARABEL)
+        self.problem.solve(solver="CLARABEL")  # cvxpy's name of the solver (cp.CLARABEL)
         if self.problem.status not in ("optimal", "optimal_inaccurate"):
             raise SolverError("convex layer: Clarabel did not solve the linearised problem", self.problem.status)
         return np.asarray(self.theta.value, float), self.problem.status
