@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import pytest
-import websocket
 from conftest import absent_tool, in_ci, require_tool
 from test_report import make_dataset, run_cli
 
@@ -65,6 +64,8 @@ class DevTools:
     """A minimal DevTools-protocol session with one page target."""
 
     def __init__(self, binary: str, profile: Path):
+        import websocket  # here, not at the top: the collection does not pay for it
+
         self.proc = subprocess.Popen(
             [binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
              "--no-first-run", "--no-default-browser-check", "--remote-debugging-port=0",

@@ -1,7 +1,7 @@
 """The house rules on files and on faces, read from the syntax trees of tapeid's modules.
 
 Files: the computing packages return objects, only the edge writes. Every module of tapeid/model,
-control, lab, ident, tune and diagnose is read (its syntax tree, so that a docstring or a comment
+control, lab, ident, tune, diagnose and generator2 is read (its syntax tree, so that a docstring or a comment
 that names a writer is not taken for one) for what writes a file: ``open`` with a writing mode,
 ``write_text``/``write_bytes``, ``savefig``, ``np.save``/``savez``/``savetxt``, ``to_csv``,
 ``mkdir``, the writers of `tapeid.atomic` and `tapeid.artefacts`, ``write_dataset``,
@@ -22,7 +22,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-COMPUTING = ("model", "control", "lab", "ident", "tune", "diagnose")
+COMPUTING = ("model", "control", "lab", "ident", "tune", "diagnose", "generator2")
 
 #: Methods whose call writes (or removes) a file whatever they are called on.
 WRITING_METHODS = frozenset({
@@ -169,7 +169,7 @@ def test_the_check_finds_each_writer_and_no_reader():
 # ----------------------------------------------------------------------------------- faces
 
 #: The packages of tapeid, each with its face (``__init__``) and private modules.
-PACKAGES = ("model", "control", "lab", "ident", "tune", "diagnose", "data", "report", "commands")
+PACKAGES = ("model", "control", "lab", "ident", "tune", "diagnose", "generator2", "data", "report", "commands")
 
 
 def _imported(node: ast.AST, here: list[str]) -> list[tuple[str, str | None]]:
@@ -275,3 +275,156 @@ def test_an_import_inside_a_function_says_why():
     bad = ("def f():\n    from tapeid import plotting\n    import numpy  # the reason\n"
            "    def g():\n        import scipy\n")
     assert unexplained_local_imports(bad, "x.py") == ["x.py:2: from tapeid import plotting", "x.py:5: import scipy"]
+
+
+def source_tree_reaches(source: str, path: str) -> list[str]:
+    """``path:line: text`` of each place where a module finds files by its own location (``__file__``)
+    or changes the import path (``sys.path``): after ``pip install .`` there is no source tree around
+    the package (no tests/, benchmarks/, design/), so the library's data are package data
+    (`importlib.resources`) and its modules are packages' modules."""
+    lines = source.splitlines()
+    found = set()
+    for node in ast.walk(ast.parse(source, path)):
+        if (isinstance(node, ast.Name) and node.id == "__file__") or (
+                isinstance(node, ast.Attribute) and node.attr == "path" and isinstance(node.value, ast.Name)
+                and node.value.id == "sys"):
+            found.add(node.lineno)
+    return [f"{path}:{n}: {lines[n - 1].strip()}" for n in sorted(found)]
+
+
+def test_the_library_stands_alone():
+    found = [hit for p in _tapeid_modules()
+             for hit in source_tree_reaches(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix())]
+    assert not found, "a module reaches into the source tree (ship package data, import packages):\n" + "\n".join(found)
+    bad = ('"""Names __file__ and sys.path in a docstring only."""\nimport sys\nfrom pathlib import Path\n'
+           'ROOT = Path(__file__).parents[2]\nsys.path.insert(0, str(ROOT / "tests"))\nprint(sys.argv)\n')
+    assert source_tree_reaches(bad, "x.py") == ["x.py:4: ROOT = Path(__file__).parents[2]",
+                                                 'x.py:5: sys.path.insert(0, str(ROOT / "tests"))']
+    # the design the blind check runs by default ships with the package, the same file as design/paper.toml
+    from tapeid.control import find_design
+
+    shipped = find_design()
+    assert shipped.parent == ROOT / "tapeid" / "control" / "designs"
+    assert shipped.read_bytes() == (ROOT / "design" / "paper.toml").read_bytes()
+
+
+
+#: The package faces held to one list per public name (the commands' face renames each module's ``register``).
+FACES = tuple(p for p in PACKAGES if p != "commands")
+
+
+def _defined(tree: ast.Module) -> set[str]:
+    """Names a module binds at its top level by ``def``, ``class`` or assignment (not by import)."""
+    out = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        out |= {t.id for t in targets if isinstance(t, ast.Name)}
+    return out
+
+
+def face_lists(source: str, path: str) -> tuple[list[str], list[str], list[str]]:
+    """What a package face (``__init__``) holds besides its docstring: ``(findings, eager, lazy)``, the
+    eager modules star-imported (``from tapeid.pkg._m import *``), the lazy ones named in its
+    ``first_use`` table, and ``path:line: text`` of every other statement (a hand-kept list of names)."""
+    lines = source.splitlines()
+    package = Path(path).parent.name
+    found, eager, lazy = [], [], []
+    for k, node in enumerate(ast.parse(source).body):
+        if k == 0 and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            continue  # the docstring
+        if isinstance(node, ast.ImportFrom) and [a.name for a in node.names] == ["*"]:
+            module = "." * node.level + (node.module or "")
+            own = module.removeprefix(f"tapeid.{package}.") if not node.level else module.lstrip(".")
+            if own.startswith("_") and "." not in own and own != module:
+                eager.append(own)
+                continue
+        if isinstance(node, ast.ImportFrom) and node.module == "tapeid.lazy" and \
+                [(a.name, a.asname) for a in node.names] == [("first_use", "_first_use")]:
+            continue
+        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in getattr(node.targets[0], "elts", [])] == \
+                ["__getattr__", "_ON_FIRST_USE"] and isinstance(node.value, ast.Call) and \
+                getattr(node.value.func, "id", None) == "_first_use":
+            modules = node.value.args[1] if len(node.value.args) == 2 else None
+            if isinstance(modules, ast.Tuple) and all(isinstance(e, ast.Constant) for e in modules.elts):
+                lazy += [e.value for e in modules.elts]
+                continue
+        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in node.targets] == ["__all__"] and \
+                not isinstance(node.value, (ast.List, ast.Tuple, ast.Set)) and "dir()" in ast.unparse(node.value):
+            continue  # derived from what the star imports (and the lazy table) bound
+        found.append(f"{path}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    return found, eager, lazy
+
+
+BAD_FACE = '''\
+"""Face."""
+from tapeid.x._a import *
+from tapeid.x._b import name
+from tapeid.lazy import first_use as _first_use
+__getattr__, _ON_FIRST_USE = _first_use(__name__, ("_c",))
+__all__ = ["name"]
+__all__ = sorted([s for s in dir() if not s.startswith("_")] + list(_ON_FIRST_USE))
+'''
+
+
+def test_a_public_name_is_listed_once():
+    """scipy's way: the ``__all__`` of the private module that defines a name is the one list of it; the face
+    star-imports its modules (the heavy ones it names in a table of module names, `tapeid.lazy.first_use`,
+    which reads their ``__all__`` without importing them) and derives its ``__all__``."""
+    import importlib
+
+    from tapeid.lazy import ALL_STATEMENT, module_all
+
+    found = []
+    for package in FACES:
+        folder = ROOT / "tapeid" / package
+        hits, eager, lazy = face_lists((folder / "__init__.py").read_text(), f"tapeid/{package}/__init__.py")
+        found += hits
+        owner: dict[str, str] = {}
+        for p in sorted(folder.glob("_*.py")):
+            if p.name == "__init__.py":
+                continue
+            source = p.read_text(encoding="utf-8")
+            tree = ast.parse(source)
+            lists = [n for n in tree.body if isinstance(n, (ast.Assign, ast.AugAssign)) and
+                     "__all__" in [getattr(t, "id", None) for t in getattr(n, "targets", [getattr(n, "target", None)])]]
+            rel = p.relative_to(ROOT).as_posix()
+            if p.stem not in eager + lazy:
+                found += [f"{rel}:{n.lineno}: an __all__ its face does not take" for n in lists]
+                continue
+            if len(lists) != 1 or ALL_STATEMENT not in "\n" + source:
+                found.append(f"{rel}: needs one top-level '__all__ = [...]' (has {len(lists)})")
+                continue
+            names = module_all(f"tapeid.{package}", p.stem)
+            found += [f"{rel}: __all__ names {n!r}, which it does not define" for n in names if n not in _defined(tree)]
+            found += [f"{rel}: {n!r} is also in {owner[n]}'s __all__" for n in names if n in owner]
+            owner.update(dict.fromkeys(names, p.stem))
+        face = importlib.import_module(f"tapeid.{package}")
+        if sorted(face.__all__) != sorted(owner):
+            found.append(f"tapeid/{package}: __all__ is not its modules' lists")
+    assert not found, "one list per public name: the defining module's __all__\n" + "\n".join(found)
+    bad = BAD_FACE
+    assert face_lists(bad, "tapeid/x/__init__.py") == (
+        ["tapeid/x/__init__.py:3: from tapeid.x._b import name", 'tapeid/x/__init__.py:6: __all__ = ["name"]'],
+        ["_a"], ["_c"])
+
+
+#: Libraries that take most of a second each to import: the test modules and the faces they import
+#: leave them to the tests that use them, so that collecting the tests stays quick.
+HEAVY = ("scipy.signal", "scipy.optimize", "scipy.stats", "cvxpy", "matplotlib", "control", "hypothesis", "nbformat",
+         "nbclient", "websocket")
+
+
+def test_collecting_the_tests_imports_no_heavy_library():
+    """Every test module imported as pytest collects it (in a fresh interpreter): none of `HEAVY` is loaded."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import importlib, pathlib, sys; sys.path.insert(0, 'tests'); "
+            "[importlib.import_module(p.stem) for p in sorted(pathlib.Path('tests').glob('test_*.py'))]; "
+            f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}).stdout
+    assert out.strip() == "[]", f"collecting the tests imports {out.strip()}: import it in the tests that use it"

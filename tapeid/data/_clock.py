@@ -16,6 +16,8 @@ dataset the strict reader accepts reads the same in both modes.
 
 from __future__ import annotations
 
+__all__ = ["Finding"]
+
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType

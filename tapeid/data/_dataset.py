@@ -16,6 +16,16 @@ the file is given next to them (``line = row + 1``).
 
 from __future__ import annotations
 
+__all__ = [
+    "Dataset",
+    "FORMAT",
+    "KINDS",
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "Run",
+    "load_dataset",
+]
+
 import csv
 import difflib
 import io

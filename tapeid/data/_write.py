@@ -4,6 +4,8 @@ builds the same `Dataset` without a folder (what the virtual lab returns)."""
 
 from __future__ import annotations
 
+__all__ = ["dataset_in_memory", "write_dataset"]
+
 import os
 import shutil
 import tempfile
