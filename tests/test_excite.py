@@ -182,7 +182,6 @@ def test_excite_command_files_and_lab_round_trip(tmp_path, capsys):
     from tapeid.commands import _excite as excite_cmd
     from tapeid.ident import _excitation as excitation
 
-    assert excite_cmd.FIG4_EFFECTS == PAPER_FIG4_EFFECTS
     assert excite_cmd.GRIDS == excitation.GRIDS and excite_cmd.SHAPES == excitation.SHAPES
     out = tmp_path / "exc"
     assert main(["excite", "--design", str(PAPER_DESIGN), "--runs", "4", "--periods", "2", "--period", "256",

@@ -21,10 +21,6 @@ from tapeid.commands._common import add_operating_point, add_output_folder, fini
 OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
 GRIDS = ("random-odd", "odd", "all", "log")  # tapeid.ident._excitation.GRIDS, repeated for a fast --help
 SHAPES = ("tension", "flat")
-#: `tapeid.lab.PAPER_FIG4_EFFECTS`, repeated so that excite needs no import of the lab (the
-#: closed loop's CasADi graphs); tests/test_excite.py checks that they agree.
-FIG4_EFFECTS = ("air_entrainment:K_eff=600,tau_air=0.5", "transport_delay:tau=0.002", "sensor_lag:tau=0.006",
-                "amplifier_lag:tau=0.003")
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -96,7 +92,12 @@ def cmd_excite(args: argparse.Namespace) -> int:
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:
         design = load_design(args.design)
-        effects = () if args.nominal else tuple(args.effect) if args.effect is not None else FIG4_EFFECTS
+        if args.nominal or args.effect is not None:
+            effects = () if args.nominal else tuple(args.effect)
+        else:
+            from tapeid.lab import PAPER_FIG4_EFFECTS  # the calibrated Fig. 4 plant (the lab only when it is asked for)
+
+            effects = PAPER_FIG4_EFFECTS
         gain_scale = tuple(args.gain_scale) if args.gain_scale else (0.5, 0.03) if args.nominal else (0.5, 0.5)
         pm = PlantModel.from_options(effects, OperatingPoint(args.r1, args.r2, args.speed, args.tension),
                                      design.sample_time)

@@ -36,8 +36,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="instrumented (uses the logged injection d; default) or the paper's direct estimator")
     p.add_argument("--fit", default="auto",
                    help="comma-separated parameters (K,D,tau,measurement_delay,sensor_lag,amplifier_lag,Kt_ratio,"
-                        "beta,Kt,J_m,T_gain) or 'auto' (K, D and the delays, lags and torque ratio the data ask for; "
-                        "default)")
+                        "sensor_gain,beta,Kt,J_m) or 'auto' (K, D and the delays, lags, torque ratio and tension-sensor "
+                        "gain the data ask for; default)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 3 when the fit fails the adequacy gate (the model misses the data)")
     p.add_argument("--band", nargs=2, type=float, default=DEFAULT_BAND_HZ, metavar=("LOW", "HIGH"),
@@ -48,6 +48,9 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def summary_table(ident) -> str:
     """Text: the fitted parameters with standard errors and CRLB, the mode and the fit's figures."""
+    from tapeid.model import spring_effect
+
+    spring = spring_effect()  # the air film's trial of a time-domain fit
     fit = ident.fit
     op = ident.operating_point
     f_mode, lag = fit.tension_mode()
@@ -74,7 +77,7 @@ def summary_table(ident) -> str:
     lines.append(f"  ML cost {fit.cost:.1f} on {fit.dof} degrees of freedom (2 cost/dof = {2 * fit.cost / fit.dof:.2f}); "
                  f"{solver}: {fit.status}")
     for trial in ident.selection:
-        if fit.method == "time" and trial.effect == "air_entrainment":
+        if fit.method == "time" and trial.effect == spring:
             lines.append(f"  spring: {'the air film' if trial.decision == 'taken' else 'plain, no air film'} "
                          f"({trial.note.removeprefix('the air film: ')})")
     for verdict in ident.identifiability:

@@ -116,6 +116,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from tapeid.control import load_design
     from tapeid.errors import ParameterError, SolverError
     from tapeid.lab import describe_plant
+    from tapeid.model import LINES, effects_seen_by, parse_effect_option
 
     if args.experiment != "fault" and (args.fault is not None or args.at is not None):
         raise ParameterError("--fault and --at belong to --experiment fault")
@@ -137,7 +138,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         except SolverError as exc:
             text = str(exc).split(" (solver status")[0]
             if exc.status == "no single region":  # the ARC phase search found no clear stability region
-                eccentric = any(e.startswith("reel_eccentricity") for e in effects)
+                eccentric = any(parse_effect_option(e)[0] in effects_seen_by(LINES) for e in effects)
                 advice = _advice(args) if args.nominal or eccentric else (
                     "the search needs the once-per-revolution ripple of a reel eccentricity: drop --effect (the "
                     "default arc plant has one) or add --effect reel_eccentricity:e1=2e-5,e2=2e-5")

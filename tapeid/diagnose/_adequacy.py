@@ -3,8 +3,8 @@
 A dataset too short, unexcited, saturated or slack is reported as such (`DataAdequacy.problems`) and
 not diagnosed. Each library effect needs particular evidence:
 
-* the small-signal effects (delay, lags, torque mismatch, air entrainment) need the measured
-  frequency response: at least two noise-injection runs with the injected noise logged;
+* the small-signal effects (delays, lags, torque mismatch, sensor gain, air entrainment) need the
+  measured frequency response: at least two noise-injection runs with the injected noise logged;
 * air entrainment at one speed is a softer spring: it cannot be told from a wrong K (the data
   would need runs at several speeds or tensions); it is reported as K_eff with that caveat;
 * Coulomb friction shows in the steady inputs (C/Kt on both); it needs a steady or start-up run
@@ -23,7 +23,7 @@ from types import MappingProxyType
 import numpy as np
 
 from tapeid.diagnose._evidence import FLOOR_BINS, MIN_SPEED, Evidence
-from tapeid.model import EFFECTS
+from tapeid.model import EFFECTS, FREQUENCY_RESPONSE, LINES, STEADY_INPUTS, effects_seen_by
 
 MIN_SAMPLES = 256
 MIN_REVOLUTIONS = 4 * FLOOR_BINS
@@ -35,8 +35,31 @@ SLACK_LEVEL = 0.05
 SLACK_FRACTION = 0.005
 #: Median multiple coherence of T (2-100 Hz) below which the noise runs are called unexcited.
 MIN_COHERENCE = 0.3
-FRF_EFFECTS = ("air_entrainment", "transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
-               "torque_mismatch")
+#: The evidence the diagnosis tests the effects with, in the order it looks: an effect is tested by
+#: the first kind that sees one of its parameters (the registry's `EffectParameter.evidence`).
+DIAGNOSIS_EVIDENCE = (FREQUENCY_RESPONSE, STEADY_INPUTS, LINES)
+
+
+def effects_tested_by(evidence: str) -> tuple[str, ...]:
+    """The effects the diagnosis tests with ``evidence`` (the first of `DIAGNOSIS_EVIDENCE` that
+    sees them), in registry order."""
+    earlier = DIAGNOSIS_EVIDENCE[:DIAGNOSIS_EVIDENCE.index(evidence)]
+    return tuple(e for e in effects_seen_by(evidence) if not any(EFFECTS[e].seen_by(k) for k in earlier))
+
+
+def hint_of(effect: str) -> str:
+    """The effect's hints (`EffectParameter.hint`) of the parameters the diagnosis tests it by."""
+    cls = EFFECTS[effect]
+    return "; ".join(q.hint for q in cls.parameters if q.hint and any(q.seen_by(k) for k in DIAGNOSIS_EVIDENCE))
+
+
+def _with_hint(text: str, effect: str) -> str:
+    hint = hint_of(effect)
+    return f"{text} ({hint})" if hint else text
+
+
+#: The registry's response effects at import (`effects_tested_by` reads it when called).
+FRF_EFFECTS = effects_tested_by(FREQUENCY_RESPONSE)
 
 
 @dataclass(frozen=True)
@@ -100,28 +123,26 @@ def assess_data(dataset, ev: Evidence) -> DataAdequacy:
         if coh < MIN_COHERENCE:
             problems.append(f"unexcited: the median coherence of T with the injected noise is {coh:.2f} in "
                             f"2-100 Hz (at least {MIN_COHERENCE} is needed)")
-        for e in FRF_EFFECTS:
-            testable[e] = f"frequency response from {len(noise)} noise-injection runs"
-        testable["air_entrainment"] += (" (at one speed a softer spring: air entrainment cannot be told from a "
-                                        "wrong K; K_eff is the spring constant the data show)")
+        for e in effects_tested_by(FREQUENCY_RESPONSE):
+            testable[e] = _with_hint(f"frequency response from {len(noise)} noise-injection runs", e)
     else:
         why = (f"needs a frequency response from at least 2 noise-injection runs with d1, d2 logged "
                f"(the dataset has {len(noise)})")
-        for e in FRF_EFFECTS:
+        for e in effects_tested_by(FREQUENCY_RESPONSE):
             untestable[e] = why
     moving = [r for r in dataset.runs if r.kind in ("steady", "startup")]
-    if moving and ev.steady_inputs:
-        testable["coulomb_friction"] = (f"steady inputs of {len(ev.steady_inputs)} constant-speed record(s) "
-                                        "(at one speed C cannot be told from a wrong viscous friction beta)")
-    else:
-        untestable["coulomb_friction"] = ("needs a steady or start-up run: noise-injection runs at one speed "
-                                          "cannot reveal Coulomb friction")
-    if ev.lines:
-        testable["reel_eccentricity"] = (f"once-per-revolution tension lines of {len({ln.run for ln in ev.lines})} "
-                                         "run(s) at speed")
-    else:
-        untestable["reel_eccentricity"] = (f"needs runs at speed (> {MIN_SPEED} m/s) over at least "
-                                           f"{MIN_REVOLUTIONS} revolutions of a reel")
+    for e in effects_tested_by(STEADY_INPUTS):
+        if moving and ev.steady_inputs:
+            testable[e] = _with_hint(f"steady inputs of {len(ev.steady_inputs)} constant-speed record(s)", e)
+        else:
+            untestable[e] = "needs a steady or start-up run: noise-injection runs at one speed cannot reveal it"
+    for e in effects_tested_by(LINES):
+        if ev.lines:
+            testable[e] = _with_hint(f"once-per-revolution tension lines of {len({ln.run for ln in ev.lines})} "
+                                     "run(s) at speed", e)
+        else:
+            untestable[e] = (f"needs runs at speed (> {MIN_SPEED} m/s) over at least "
+                             f"{MIN_REVOLUTIONS} revolutions of a reel")
     if not testable:
         problems.append("no effect of the library can be tested with these runs")
     if len(noise) and ev.frf is None:

@@ -46,20 +46,12 @@ from tapeid.data import Dataset, dataset_in_memory
 from tapeid.diagnose._report import diagnose
 from tapeid.errors import ParameterError, SolverError
 from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
-from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters, air_reference_K_eff
+from tapeid.model import DEFAULT_OPERATING_POINT, EFFECTS, PlantParameters, blind_ranges, delay_effects
 
-#: Magnitudes drawn (uniformly in each interval), stated in the report. Chosen to be clearly
-#: present but physically modest (the paper's Fig. 4 effects are larger).
-RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
-    "transport_delay": {"tau": (0.003, 0.010)},
-    "measurement_delay": {"tau": (0.002, 0.008)},
-    "sensor_lag": {"tau": (0.003, 0.010)},
-    "amplifier_lag": {"tau": (0.002, 0.006)},
-    "air_entrainment": {"K_eff": (450.0, 1300.0)},
-    "coulomb_friction": {"C": (1.0e-3, 4.0e-3)},
-    "reel_eccentricity": {"e": (2e-6, 5e-6)},
-    "torque_mismatch": {"ratio": (0.80, 0.92)},
-})
+#: Magnitudes drawn (uniformly in each interval), stated in the report: each effect's
+#: `LibraryEffect.blind_ranges` (clearly present but physically modest; the paper's Fig. 4 effects
+#: are larger), the registry's at import (`tapeid.model.blind_ranges` reads it when called).
+RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType(blind_ranges())
 CASES = ("none",) + tuple(RANGES)
 #: Effects outside the library (`tests/generator2` makes them) and their ranges.
 OUTSIDE_RANGES: Mapping[str, Mapping[str, tuple[float, float]]] = MappingProxyType({
@@ -75,7 +67,7 @@ PAPER_POINT = MappingProxyType({"speed": DEFAULT_OPERATING_POINT.speed, "tension
 #: A fitted parameter is right within this relative error; air entrainment's K_eff within K_TOLERANCE.
 PARAM_TOLERANCE = 0.25
 K_TOLERANCE = 0.05
-DELAYS = ("transport_delay", "measurement_delay")
+DELAYS = delay_effects()
 #: Loop-gain factors (velocity, tension) of the lab's noise-injection runs.
 NOISE_GAINS = (0.5, 0.03)
 
@@ -83,26 +75,18 @@ Generator = Callable[[str, Mapping[str, float], int], Dataset]
 
 
 def draw_case(rng: np.random.Generator) -> tuple[str, dict]:
-    """An effect drawn uniformly from ``none`` and the library, at a magnitude drawn from `RANGES`
-    (eccentricity on reel 1 or 2; a torque ratio below 1 or mirrored above)."""
-    name = CASES[int(rng.integers(len(CASES)))]
+    """An effect drawn uniformly from ``none`` and the library's effects with blind ranges, at a
+    magnitude drawn by its `LibraryEffect.blind_draw` (eccentricity on reel 1 or 2; a torque ratio
+    below 1 or mirrored above)."""
+    cases = ("none",) + tuple(blind_ranges())
+    name = cases[int(rng.integers(len(cases)))]
     if name == "none":
         return "none", {}
-    params = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES[name].items()}
-    if name == "reel_eccentricity":
-        params = {"reel": int(rng.integers(1, 3)), "e": params["e"]}
-    if name == "torque_mismatch" and rng.uniform() < 0.5:
-        params["ratio"] = 2.0 - params["ratio"]
-    return name, params
+    return name, _draw_params(rng, name)
 
 
 def _draw_params(rng: np.random.Generator, name: str) -> dict:
-    params = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES[name].items()}
-    if name == "reel_eccentricity":
-        params = {"reel": int(rng.integers(1, 3)), "e": params["e"]}
-    if name == "torque_mismatch" and rng.uniform() < 0.5:
-        params["ratio"] = 2.0 - params["ratio"]
-    return params
+    return EFFECTS[name].blind_draw(rng)
 
 
 def draw_scenario(rng: np.random.Generator, combos: bool = False, outside: bool = False,
@@ -111,7 +95,7 @@ def draw_scenario(rng: np.random.Generator, combos: bool = False, outside: bool 
     ``combos`` and ``outside`` each case is one or the other with equal probability."""
     kinds = [k for k, on in (("combination", combos), ("outside", outside)) if on] or ["single"]
     kind = kinds[int(rng.integers(len(kinds)))]
-    library = tuple(RANGES)
+    library = tuple(blind_ranges())
     effects: dict[str, dict] = {}
     if kind == "single":
         name, params = draw_case(rng)
@@ -482,10 +466,9 @@ def _in_workers(run_case: Callable[[int], Case], total: int, jobs: int,
 
 
 def _lab_option(effect: str, params: Mapping[str, float]) -> list[str]:
+    """The ``--effect`` option of already converted lab parameters (`LibraryEffect.lab_parameters`)."""
     if effect == "none":
         return []
-    if effect == "air_entrainment":
-        params = dict(params, tau_air=0.5)
     return [effect + ":" + ",".join(f"{k}={v!r}" for k, v in params.items())]
 
 
@@ -523,13 +506,12 @@ def lab_scenario(scenario: Mapping, seed: int, design: str | Path | None = None)
     plant = base.with_values(thickness=thickness, K=base.K * thickness / base.thickness)
     options = []
     for effect, params in scenario["effects"].items():
-        if effect not in RANGES:
+        if effect not in EFFECTS:
             raise ParameterError(f"the virtual lab has no effect {effect!r} (outside the library): use the second "
                                  "generator (--generator generator2)")
-        params = dict(params)
-        if effect == "air_entrainment":
-            params["K_eff"] = air_reference_K_eff(plant.K, params["K_eff"], speed, tension)
-        options += _lab_option(effect, params)
+        # reported values at the scenario's point -> the lab's parameters (air entrainment's
+        # K_eff its reference value, the film's time constant held)
+        options += _lab_option(effect, EFFECTS[effect].lab_parameters(dict(params), plant, speed, tension))
     design_file = Path(design) if design is not None else find_design()
     lab = Lab.create(load_design(design_file), options, plant=plant)
     # Appendix B's lowered loop gains, with the tension gain low enough for the stiff nominal

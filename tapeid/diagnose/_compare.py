@@ -29,16 +29,39 @@ from types import MappingProxyType
 import numpy as np
 
 from tapeid.diagnose._evidence import LINE_BINS, Evidence
-from tapeid.model import OperatingPoint, PlantModel, PlantParameters, TransportModel, air_spring_constant, make_effects, trim
+from tapeid.model import (
+    EFFECTS,
+    FREQUENCY_RESPONSE,
+    OperatingPoint,
+    PlantModel,
+    PlantParameters,
+    TransportModel,
+    make_effects,
+    parameters_seen_by,
+    trim,
+)
 
 #: Relative systematic uncertainty of a modelled steady input (the [plant] friction and torque
 #: constants are known to about this): below it an input offset is not called a gap.
 STEADY_REL_FLOOR = 0.005
-#: Effects the small-signal response carries as they are (air entrainment enters as its spring
-#: constant at the operating point; friction and eccentricity do not change the response).
-SMALL_SIGNAL_EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
-#: Effect parameters held fixed by the diagnosis (not reported, poorly determined by the data).
-FIXED = MappingProxyType({"air_entrainment.tau_air": 0.5})
+
+
+def small_signal_effects() -> tuple[str, ...]:
+    """Effects the small-signal response carries as they are: those with a parameter of their own
+    the response sees (air entrainment enters as its spring constant at the operating point;
+    friction and eccentricity do not change the response)."""
+    return tuple(dict.fromkeys(k.partition(".")[0] for k in parameters_seen_by(FREQUENCY_RESPONSE)))
+
+
+def fixed_values() -> dict[str, float]:
+    """Effect parameters held fixed by the diagnosis (`EffectParameter.held`: not reported, poorly
+    determined by the data)."""
+    return {f"{name}.{q.name}": q.held for name, cls in EFFECTS.items() for q in cls.parameters if q.held is not None}
+
+
+#: The registry's tables at import.
+SMALL_SIGNAL_EFFECTS = small_signal_effects()
+FIXED = MappingProxyType(fixed_values())
 
 
 @dataclass(frozen=True)
@@ -66,7 +89,7 @@ class ModelSpec:
     def parameters(self, model: TransportModel | None = None) -> dict[str, float]:
         model = model or self.model()
         names = set(model.parameter_names)
-        out = {k: v for k, v in FIXED.items() if k in names}
+        out = {k: v for k, v in fixed_values().items() if k in names}
         out.update({k: float(v) for k, v in self.values.items() if k in names})
         return out
 
@@ -87,17 +110,18 @@ class Assessment:
 
 
 def small_signal(spec: ModelSpec, op: OperatingPoint, hold: float | None = None) -> PlantModel:
-    """The spec's small-signal plant at ``op``, as the fitting engine fits it: air entrainment is
-    the spring constant its steady film gives at ``op`` (`air_spring_constant`; the film's own slow
-    dynamics, tau_air >= 0.5 s, move the resonance by less than 0.5 %), every other effect as it is.
-    """
-    effects = tuple(e for e in spec.effects if e in SMALL_SIGNAL_EFFECTS)
-    values = {k: v for k, v in spec.values.items() if k.partition(".")[0] in effects}
-    plant = spec.plant
-    if "air_entrainment" in spec.effects:
-        plant = plant.with_values(K=air_spring_constant(plant.K, spec.values["air_entrainment.K_eff"], op.speed,
-                                                        op.tension))
-    return PlantModel(plant, effects, values, 1.0, op, hold, True)
+    """The spec's small-signal plant at ``op``, as the fitting engine fits it: each effect as its
+    `LibraryEffect.small_signal` gives it (air entrainment is the spring constant its steady film
+    gives at ``op``; the film's own slow dynamics, tau_air >= 0.5 s, move the resonance by less than
+    0.5 %), and only the effects that change the response."""
+    carried = small_signal_effects()
+    plant, values, effects = spec.plant, {}, []
+    for e in spec.effects:
+        plant, values_e = EFFECTS[e].small_signal(spec.values, plant, op)
+        if e in carried:
+            effects.append(e)
+            values.update(values_e)
+    return PlantModel(plant, tuple(effects), values, 1.0, op, hold, True)
 
 
 def response(spec: ModelSpec, op: OperatingPoint, freqs_hz, hold: float | None = None) -> np.ndarray:

@@ -23,6 +23,7 @@ from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
 from tapeid.diagnose._where import WHERE_BAND, Gap, where
 from tapeid.diagnose._which import Candidate, WhichResult, baseline, replay, reported, which
+from tapeid.model import LINES, effects_seen_by
 
 MISFIT_MEASURE = (
     "sqrt(mean over evidence blocks of chi2/dof), each block's mean squared standardised residual, "
@@ -215,10 +216,11 @@ def _without_ripple(spec: ModelSpec) -> ModelSpec:
     """``spec`` without reel eccentricity, for the residual tests: the ripple's phase is not fitted
     (only its amplitude, from the order lines), and a replayed ripple of the wrong phase is a
     model error the tests of the response to the injection must not see."""
-    if "reel_eccentricity" not in spec.effects:
+    ripple = [e for e in spec.effects if e in effects_seen_by(LINES)]
+    if not ripple:
         return spec
-    return ModelSpec(spec.plant, tuple(e for e in spec.effects if e != "reel_eccentricity"),
-                     {k: v for k, v in spec.values.items() if not k.startswith("reel_eccentricity.")})
+    return ModelSpec(spec.plant, tuple(e for e in spec.effects if e not in ripple),
+                     {k: v for k, v in spec.values.items() if k.partition(".")[0] not in ripple})
 
 
 def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosis:

@@ -56,25 +56,34 @@ from types import MappingProxyType
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
+from tapeid.diagnose._adequacy import effects_tested_by
 from tapeid.diagnose._compare import Assessment, ModelSpec, assess, steady_prediction
 from tapeid.diagnose._evidence import Evidence, band_of, order_line, residual_lines
 from tapeid.diagnose._verdict import block_limit
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident import (
-    CANDIDATE_SLOTS,
-    SLOTS,
     ProblemData,
     Selector,
     Trial,
-    effect_value,
     engine_problem,
     leave_one_out,
     neutral_value,
 )
-from tapeid.model import EFFECTS, Simulator, TransportModel, air_reference_K_eff, air_spring_constant
+from tapeid.model import (
+    EFFECTS,
+    FREQUENCY_RESPONSE,
+    LINES,
+    STEADY_INPUTS,
+    Simulator,
+    TransportModel,
+    delay_effects,
+    response_slots,
+    spring_effect,
+)
 
-#: The effects the engine selects on the response (air entrainment as the spring constant K).
-FRF_EFFECTS: tuple[str, ...] = tuple(CANDIDATE_SLOTS)
+#: The effects the engine selects on the response (air entrainment as the spring constant K): the
+#: registry's at import (`effects_tested_by` reads it when called).
+FRF_EFFECTS: tuple[str, ...] = effects_tested_by(FREQUENCY_RESPONSE)
 MIN_SHRINK = 0.2
 MAX_CHAIN = 4
 SIGNIFICANCE = 0.999
@@ -87,8 +96,22 @@ ECC_RUNS = 2
 #: is no air film (a K a little above the [plant] value on data from an independent simulator
 #: of a 15 um tape was otherwise reported as air entrainment with K_eff = K).
 AIR_RESOLUTION = 0.02
-#: The evidence block each effect seen outside the response shows in (`score_step`).
-OWN_BLOCK = MappingProxyType({"reel_eccentricity": "lines", "coulomb_friction": "steady"})
+#: The evidence block (`tapeid.diagnose._compare.assess`) of each kind of evidence outside the response.
+BLOCK_OF = MappingProxyType({LINES: "lines", STEADY_INPUTS: "steady"})
+
+
+def own_block(effect: str) -> str | None:
+    """The evidence block an effect seen outside the response shows in (`score_step`)."""
+    return next((BLOCK_OF[k] for k in BLOCK_OF if effect in effects_tested_by(k)), None)
+
+
+def _one(evidence: str) -> str:
+    """The one effect the diagnosis tests with ``evidence`` (friction by the steady inputs,
+    eccentricity by the lines); a fitting rule is written for it."""
+    names = effects_tested_by(evidence)
+    if len(names) != 1:
+        raise ParameterError(f"the diagnosis has one fitting rule for {evidence}; the library has {names}")
+    return names[0]
 
 
 @dataclass(frozen=True)
@@ -152,25 +175,23 @@ def response_fit(ev: Evidence, dataset) -> ResponseFit:
 
 
 def spec_of(values: Mapping[str, float], members: Sequence[str], ev: Evidence) -> ModelSpec:
-    """The `ModelSpec` of engine slot values: D fitted, and each member's parameter (air
-    entrainment's K_eff from the fitted spring constant at the dataset's operating point)."""
+    """The `ModelSpec` of engine slot values: D fitted, and each member's parameters
+    (`LibraryEffect.from_response`: air entrainment's K_eff from the fitted spring constant at the
+    dataset's operating point)."""
     plant = ev.plant.with_values(D=float(values["D"]))
     out = {}
     for m in members:
-        if m == "air_entrainment":
-            op = ev.operating_point
-            out["air_entrainment.K_eff"] = min(max(air_reference_K_eff(ev.plant.K, float(values["K"]), op.speed,
-                                                                       op.tension), 1.0), 1e6)
-        else:
-            for slot in CANDIDATE_SLOTS[m]:
-                out[slot] = effect_value(slot, values[slot])
+        out.update(EFFECTS[m].from_response(values, ev.plant, ev.operating_point))
     return ModelSpec(plant, tuple(members), out)
 
 
 def fit_coulomb(spec: ModelSpec, ev: Evidence) -> ModelSpec:
     """C >= 0 by weighted least squares of the steady inputs (affine in C through the model's trim)."""
-    base = spec.with_effect("coulomb_friction", {"coulomb_friction.C": 0.0})
-    ref = spec.with_effect("coulomb_friction", {"coulomb_friction.C": C_REF})
+    name = _one(STEADY_INPUTS)
+    q = next(q for q in EFFECTS[name].parameters if q.seen_by(STEADY_INPUTS))
+    key = f"{name}.{q.name}"
+    base = spec.with_effect(name, {key: 0.0})
+    ref = spec.with_effect(name, {key: C_REF})
     mb, mr = base.model(), ref.model()
     num = den = 0.0
     for item in ev.steady_inputs:
@@ -180,9 +201,8 @@ def fit_coulomb(spec: ModelSpec, ev: Evidence) -> ModelSpec:
         d = np.asarray(item.u_mean) - u0
         num += float(np.sum(slope * d / se2))
         den += float(np.sum(slope * slope / se2))
-    hi = EFFECTS["coulomb_friction"].parameters[0].upper
-    C = min(max(num / den, 0.0), hi) if den > 0 else 0.0
-    return spec.with_effect("coulomb_friction", {"coulomb_friction.C": C})
+    C = min(max(num / den, 0.0), q.upper) if den > 0 else 0.0
+    return spec.with_effect(name, {key: C})
 
 
 def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, reel: int) -> float:
@@ -191,8 +211,9 @@ def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, re
     w1, w2 = run.signals["omega1"][0], run.signals["omega2"][0]
     stretch = max(float(run.signals["T"][0]), 0.0) / spec.plant.K
     ys = []
+    name = _one(LINES)
     for e in (0.0, E_REF):
-        vals = dict(p_vals, **{f"reel_eccentricity.e{reel}": e, f"reel_eccentricity.e{3 - reel}": 0.0})
+        vals = dict(p_vals, **{f"{name}.{k}": v for k, v in EFFECTS[name].from_report(reel, e).items()})
         p = model.parameter_vector(spec.plant, vals)
         x0 = model.initial_state(spec.plant, run.r1, run.r2, w1, w2, stretch, vals)
         ys.append(sim.simulate(x0, run.u, p).y[:, 1])
@@ -204,7 +225,7 @@ def _with_friction(spec: ModelSpec, ev: Evidence, allowed: bool = True) -> Model
     """``spec`` with its Coulomb friction fitted to the steady inputs when it has none yet (and
     ``allowed``): a replay of the measured inputs that is to hold the reels' speeds needs it,
     whether or not friction is significant enough to join the chain (C near 0 changes nothing)."""
-    if "coulomb_friction" in spec.effects or not allowed or not ev.steady_inputs:
+    if _one(STEADY_INPUTS) in spec.effects or not allowed or not ev.steady_inputs:
         return spec
     return fit_coulomb(spec, ev)
 
@@ -218,11 +239,12 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     # film's softer spring and the amplifier lag; a pure delay leaves the amplitude as it is)
     # (friction fitted to the steady inputs even before it joins the chain: an eccentricity tried
     # first replayed without it gave e 4-7 times too large with 2.5 mN m of friction)
+    # (every effect of the chain but the pure delays and the eccentricity itself)
+    ecc = _one(LINES)
     ref = _with_friction(spec, ev)
-    keep = tuple(e for e in ref.effects if e in ("coulomb_friction", "torque_mismatch", "sensor_lag",
-                                                  "amplifier_lag", "air_entrainment"))
+    keep = tuple(e for e in ref.effects if e not in delay_effects() and e != ecc)
     vals = {k: v for k, v in ref.values.items() if k.partition(".")[0] in keep}
-    base = ModelSpec(spec.plant, keep + ("reel_eccentricity",), {**vals, "reel_eccentricity.phase1": 0.0})
+    base = ModelSpec(spec.plant, keep + (ecc,), vals)
     model = base.model()
     sim = Simulator(model, sample_time=1.0 / ev.fs, compile=False)
     best = None
@@ -246,10 +268,10 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
             continue
         main = max(gain_of, key=lambda k: len(groups[k]))
         e = float(np.mean([ln.amplitude for ln in groups[main]]) / gain_of[main])
-        e = min(e, EFFECTS["reel_eccentricity"].parameters[0].upper)
+        e = min(e, EFFECTS[ecc].parameters[0].upper)
         amps = {(ln.run, reel): e * gain_of.get(kind, gain_of[main]) for kind, lns in groups.items() for ln in lns}
-        values = {"reel_eccentricity.e1": e if reel == 1 else 0.0, "reel_eccentricity.e2": e if reel == 2 else 0.0}
-        cand = spec.with_effect("reel_eccentricity", values, line_amplitudes=amps)
+        values = {f"{ecc}.{k}": v for k, v in EFFECTS[ecc].from_report(reel, e).items()}
+        cand = spec.with_effect(ecc, values, line_amplitudes=amps)
         a = assess(cand, ev)
         if best is None or a.chi2.get("lines", 0.0) < best[1]:
             best = (cand, a.chi2.get("lines", 0.0))
@@ -262,10 +284,8 @@ def reported(spec: ModelSpec, effect: str, op=None) -> dict[str, object]:
     """The spec's reported parameters of ``effect`` (diagnosis.md); air entrainment's K_eff is the
     spring constant at the operating point ``op`` (the dataset's) when given."""
     cls = EFFECTS[effect]
-    values = {k: v for k, v in spec.values.items() if k.startswith(effect + ".")}
-    out = cls().report(values)
-    if effect == "air_entrainment" and op is not None:
-        out["K_eff"] = air_spring_constant(spec.plant.K, values["air_entrainment.K_eff"], op.speed, op.tension)
+    values = {k: v for k, v in spec.values.items() if k.partition(".")[0] == effect}
+    out = cls.reported_at(values, spec.plant, op)
     return {k: (int(v) if k == "reel" else float(v)) for k, v in out.items()}
 
 
@@ -273,9 +293,9 @@ def try_effect(effect: str, spec: ModelSpec, before: Assessment, ev: Evidence, d
     """Fit ``effect`` on top of ``spec``; the candidate is scored later, with its rivals (`score_step`)."""
     m = before.misfit
     try:
-        if effect == "coulomb_friction":
+        if effect in effects_tested_by(STEADY_INPUTS):
             cand, k = fit_coulomb(spec, ev), 1
-        elif effect == "reel_eccentricity":
+        elif effect in effects_tested_by(LINES):
             cand, k = fit_eccentricity(spec, ev, dataset), 2
         else:
             raise ParameterError(f"the diagnosis has no fitting rule for effect {effect!r}")
@@ -313,7 +333,7 @@ def score_step(cands: Sequence[Candidate], before: Assessment) -> list[Candidate
         threshold = float(special.chdtri(c.k, 1.0 - SIGNIFICANCE))
         # the shrink of the effect's own block counts too: a ripple left in the lines alone moves
         # the misfit (a mean over four blocks) by less than MIN_SHRINK when everything else fits
-        own = OWN_BLOCK.get(c.effect)
+        own = own_block(c.effect)
         shrink = c.shrink
         if own in before.chi2 and before.chi2[own] > 0:
             shrink = max(shrink, 1.0 - math.sqrt(max(c.assessment.chi2[own], 0.0) / before.chi2[own]))
@@ -366,16 +386,17 @@ def _trial_candidate(t: Trial, ev: Evidence, before: Assessment, members: Sequen
 def _drop_stiff_air(selector: Selector, members: list[str], sol, ev: Evidence, notes: list[str]):
     """Air entrainment with a spring constant not below (1 - `AIR_RESOLUTION`) K is no air film:
     the rest refitted without it (K at the [plant] value)."""
-    if "air_entrainment" not in members or sol.value("K") <= (1.0 - AIR_RESOLUTION) * ev.plant.K:
+    air = spring_effect()
+    if air not in members or sol.value("K") <= (1.0 - AIR_RESOLUTION) * ev.plant.K:
         return members, sol
-    rest = [m for m in members if m != "air_entrainment"]
-    start = {s_: sol.value(s_) for s_ in SLOTS}
+    rest = [m for m in members if m != air]
+    start = {s_: sol.value(s_) for s_ in sol.slots}
     start["K"] = neutral_value("K", ev.plant)
-    free = ("D",) + tuple(slot for m in rest for slot in CANDIDATE_SLOTS[m])
+    free = ("D",) + tuple(slot for m in rest for slot in response_slots(m))
     refit, _ = selector.best_of([start], free)
     if refit is None:
         return members, sol
-    notes.append(f"air_entrainment dropped: the fitted spring constant {sol.value('K'):.4g} N/m is not "
+    notes.append(f"{air} dropped: the fitted spring constant {sol.value('K'):.4g} N/m is not "
                  f"below the [plant] K = {ev.plant.K:.4g} N/m by more than {AIR_RESOLUTION:.0%} "
                  "(an air film only softens the span)")
     return rest, refit
@@ -423,11 +444,11 @@ def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequen
     def reduced_without(removed):
         """The selection's model refitted without the ``removed`` members (theirs at neutral)."""
         rest = [x for x in members if x not in removed]
-        start = {s_: sol.value(s_) for s_ in SLOTS}
+        start = {s_: sol.value(s_) for s_ in sol.slots}
         for m in removed:
-            for slot in CANDIDATE_SLOTS[m]:
+            for slot in response_slots(m):
                 start[slot] = neutral_value(slot, plant)
-        free = ("D",) + tuple(slot for x in rest for slot in CANDIDATE_SLOTS[x])
+        free = ("D",) + tuple(slot for x in rest for slot in response_slots(x))
         return rest, selector.best_of([start], free)[0]
 
     for m in members:
@@ -479,8 +500,9 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
     then friction and eccentricity greedily on top (module doc)."""
     base_spec = base_spec or baseline(ev, progress)
     base = assess(base_spec, ev)
-    frf = [e for e in testable if e in FRF_EFFECTS]
-    others = [e for e in testable if e not in FRF_EFFECTS]
+    frf_effects = effects_tested_by(FREQUENCY_RESPONSE)
+    frf = [e for e in testable if e in frf_effects]
+    others = [e for e in testable if e not in frf_effects]
     ranking: list[Candidate] = []
     chain: list[Candidate] = []
     current, current_a, trials = base_spec, base, ()
@@ -539,12 +561,12 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
                 notes.append(f"the response effects {' + '.join(members)} selected on the frequency response are "
                              f"not kept: {why}")
                 chain = []
-    if ev.lines and "reel_eccentricity" in others:
+    if ev.lines and any(e in effects_tested_by(LINES) for e in others):
         # the lines the response chain's replay leaves: under feedback the measured inputs carry the
         # controller's reaction to a ripple, and only a model with the chain's response (its lags,
         # air film, delays) removes it at the line's frequency; against the nominal replay an
         # amplifier lag left a third of the line in the residual (e 20-30 % off)
-        ref = _with_friction(current, ev, allowed="coulomb_friction" in others)
+        ref = _with_friction(current, ev, allowed=any(e in effects_tested_by(STEADY_INPUTS) for e in others))
         if ref.effects:
             ev = residual_lines(ev, dataset, replay(ref, ev.fs))
             base, current_a = assess(base_spec, ev), assess(current, ev)

@@ -1,11 +1,12 @@
 """The fitting engine: one compiled frequency-domain ML problem that serves every structure.
 
 Every structure the frequency response can express is a subset of one model: the paper's physics
-with the input delay (``transport_delay``), the tension-measurement delay
-(``measurement_delay``), the torque-constant ratio (``torque_mismatch``), the amplifier lag and
-the sensor lag, plus the Table II parameters and the tension-sensor gain. A structure fits some
-of these slots and holds the others at their neutral values (delays 0, ratio 1, lags
-`LAG_NEUTRAL`, the plant's own values), so one CasADi/IPOPT problem — built once per frequency
+with every library effect whose own parameters the response sees (`engine_effects`: the input and
+measurement delays, the torque-constant ratio, the amplifier and sensor lags, the tension-sensor
+gain), plus the Table II parameters. The slots, their neutral values, fit bounds, scales and units
+are the effects' own (`tapeid.model.EffectParameter`), read from the registry when a problem is
+built. A structure fits some of these slots and holds the others at their neutral values (delays
+0, ratio 1, gain 1, lags `LAG_NEUTRAL`, the plant's own values), so one CasADi/IPOPT problem — built once per frequency
 grid and sample period and kept in a process-wide cache — answers every trial of the structure
 selection, for every dataset on that grid: the data, their covariance, the operating point, the
 fixed plant values and the scales are parameters of the NLP, and a held slot is a variable with
@@ -34,9 +35,9 @@ import numpy as np
 
 from tapeid.errors import ParameterError
 from tapeid.ident._fit_frequency import OK_STATUSES, _stack, ipopt_print_level, whitening
-from tapeid.ident._fit_result import TENSION_GAIN
 from tapeid.model import (
-    EFFECTS,
+    FREQUENCY_RESPONSE,
+    LAG_NEUTRAL,
     PARAMETER_SPECS,
     STATE_NAMES,
     OperatingPoint,
@@ -44,52 +45,54 @@ from tapeid.model import (
     PlantParameters,
     TransportModel,
     balancing,
+    delay_parameter,
     make_effects,
     output_reaching_states,
+    parameter_of,
+    parameters_seen_by,
     response_on_grid,
     response_polynomials,
     squarings_for,
     trim,
 )
 
-#: The engine's effects: every effect the small-signal response can express, besides K.
-ENGINE_EFFECTS: tuple[str, ...] = ("transport_delay", "measurement_delay", "torque_mismatch", "amplifier_lag",
-                                   "sensor_lag")
-#: The slots of the parameter vector, in order: Table II values, the sensor gain, the effects'.
-SLOTS: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", TENSION_GAIN, "transport_delay.tau",
-                          "measurement_delay.tau", "torque_mismatch.ratio", "amplifier_lag.tau",
-                          "sensor_lag.tau")
-#: A lag held at this time constant [s] is absent in every figure that matters (0.05 deg of
-#: phase at 150 Hz, 0.007 deg at 20 Hz, where the FRF's own scatter is ~0.5 deg); the lag states
-#: stay in the one model so that no structure needs a build of its own.
-LAG_NEUTRAL = 1e-6
-#: Neutral values of the effect slots (a structure without the effect holds them there).
-NEUTRAL: Mapping[str, float] = MappingProxyType({
-    TENSION_GAIN: 1.0, "transport_delay.tau": 0.0, "measurement_delay.tau": 0.0,
-    "torque_mismatch.ratio": 1.0, "amplifier_lag.tau": LAG_NEUTRAL, "sensor_lag.tau": LAG_NEUTRAL,
-})
-#: Fit bounds of the effect slots (a delay beyond 20 ms or a lag beyond 50 ms is no longer a
-#: small correction of this plant at 500 Hz: the loops would not have been stable).
-EFFECT_BOUNDS: Mapping[str, tuple[float, float]] = MappingProxyType({
-    TENSION_GAIN: (0.2, 5.0), "transport_delay.tau": (0.0, 0.02), "measurement_delay.tau": (0.0, 0.02),
-    "torque_mismatch.ratio": (0.5, 2.0), "amplifier_lag.tau": (LAG_NEUTRAL, 0.05),
-    "sensor_lag.tau": (LAG_NEUTRAL, 0.05),
-})
-#: Scales of the effect slots (typical magnitudes) for the scaled decision variables.
-EFFECT_SCALES: Mapping[str, float] = MappingProxyType({
-    TENSION_GAIN: 1.0, "transport_delay.tau": 2e-3, "measurement_delay.tau": 2e-3,
-    "torque_mismatch.ratio": 1.0, "amplifier_lag.tau": 2e-3, "sensor_lag.tau": 2e-3,
-})
+#: The Table II parameters the response fits (the first slots of the parameter vector).
+NOMINAL_SLOTS: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m")
 #: Fitted Table II values may move this factor either side of the dataset's value.
 NOMINAL_RANGE = 10.0
 #: Plant values that are never fitted by the response (they enter as NLP parameters).
 FIXED_PLANT: tuple[str, ...] = ("thickness", "density", "width", "r_inner")
+
+
+def engine_slots() -> tuple[str, ...]:
+    """The slots of the parameter vector, in order: the Table II values, then every effect
+    parameter the frequency response sees as a parameter of its own (registry order)."""
+    return NOMINAL_SLOTS + parameters_seen_by(FREQUENCY_RESPONSE)
+
+
+def engine_effects() -> tuple[str, ...]:
+    """The engine's effects: those with a slot (air entrainment is the spring constant K)."""
+    return tuple(dict.fromkeys(s.partition(".")[0] for s in engine_slots() if "." in s))
+
+
+#: The registry's tables at import (the engine itself reads the registry when it is built).
+ENGINE_EFFECTS: tuple[str, ...] = engine_effects()
+SLOTS: tuple[str, ...] = engine_slots()
+#: Neutral values of the effect slots (a structure without the effect holds them there).
+NEUTRAL: Mapping[str, float] = MappingProxyType({s: parameter_of(s)[1].neutral for s in SLOTS if "." in s})
+#: Fit bounds of the effect slots (`EffectParameter.fit_bounds`).
+EFFECT_BOUNDS: Mapping[str, tuple[float, float]] = MappingProxyType({
+    s: parameter_of(s)[1].fit_bounds for s in SLOTS if "." in s})
+#: Scales of the effect slots (typical magnitudes) for the scaled decision variables.
+EFFECT_SCALES: Mapping[str, float] = MappingProxyType({s: parameter_of(s)[1].typical for s in SLOTS if "." in s})
+
+
+def slot_unit(slot: str) -> str:
+    return parameter_of(slot)[1].unit if "." in slot else PARAMETER_SPECS[slot].unit
+
+
 #: Units of the slots.
-UNITS: Mapping[str, str] = MappingProxyType({
-    **{k: PARAMETER_SPECS[k].unit for k in ("K", "D", "beta", "Kt", "J_m")}, TENSION_GAIN: "-",
-    "transport_delay.tau": "s", "measurement_delay.tau": "s", "torque_mismatch.ratio": "-",
-    "amplifier_lag.tau": "s", "sensor_lag.tau": "s",
-})
+UNITS: Mapping[str, str] = MappingProxyType({s: slot_unit(s) for s in SLOTS})
 #: IPOPT's iteration limit per solve.
 MAX_ITERATIONS = 150
 #: Points of the grid on which the cost is screened for the starts of a multimodal slot.
@@ -98,19 +101,25 @@ SCREEN_POINTS = 41
 
 def slot_bounds(slot: str, plant: PlantParameters) -> tuple[float, float]:
     """Fit bounds of ``slot`` for a dataset with this plant table."""
-    if slot in EFFECT_BOUNDS:
-        return EFFECT_BOUNDS[slot]
+    if "." in slot:
+        return parameter_of(slot)[1].fit_bounds
     v, spec = getattr(plant, slot), PARAMETER_SPECS[slot]
     return max(v / NOMINAL_RANGE, spec.lower), min(v * NOMINAL_RANGE, spec.upper)
 
 
 def neutral_value(slot: str, plant: PlantParameters) -> float:
     """The value a structure without ``slot`` holds it at."""
-    return NEUTRAL[slot] if slot in NEUTRAL else float(getattr(plant, slot))
+    return float(parameter_of(slot)[1].neutral) if "." in slot else float(getattr(plant, slot))
 
 
 def slot_scale(slot: str, plant: PlantParameters) -> float:
-    return EFFECT_SCALES[slot] if slot in EFFECT_SCALES else float(getattr(plant, slot))
+    return parameter_of(slot)[1].typical if "." in slot else float(getattr(plant, slot))
+
+
+def slot_reference(slot: str, plant: PlantParameters) -> float:
+    """A value of ``slot`` with its effect present but small (`EffectParameter.reference`: a lag at
+    its typical 2 ms, not at its neutral 1 us), at which the problem is balanced and trimmed."""
+    return parameter_of(slot)[1].reference if "." in slot else float(getattr(plant, slot))
 
 
 @dataclass(frozen=True)
@@ -123,13 +132,15 @@ class Solution:
     status: str
     iterations: int
     free: tuple[str, ...]
+    #: the slots of ``theta`` (the problem's `EngineProblem.slots`)
+    slots: tuple[str, ...] = SLOTS
 
     @property
     def ok(self) -> bool:
         return self.status in OK_STATUSES and math.isfinite(self.cost) and bool(np.all(np.isfinite(self.theta)))
 
     def value(self, slot: str) -> float:
-        return float(self.theta[SLOTS.index(slot)])
+        return float(self.theta[self.slots.index(slot)])
 
 
 class EngineProblem:
@@ -144,19 +155,24 @@ class EngineProblem:
         self.freqs = np.asarray(freqs_hz, float)
         self.hold, self.velocity_average = float(hold), bool(velocity_average)
         nf = len(self.freqs)
-        model = TransportModel(make_effects(ENGINE_EFFECTS))
+        #: the slots of this problem and its effects, from the registry as it is now
+        self.slots = SLOTS_ = engine_slots()
+        self.effects = engine_effects()
+        model = TransportModel(make_effects(self.effects))
         self.model = model
         names = model.parameter_names
-        n = len(SLOTS)
+        n = len(SLOTS_)
         theta_s = ca.SX.sym("theta_s", n)
         theta_scale = ca.SX.sym("theta_scale", n)
         theta = theta_s * theta_scale
         fixed = ca.SX.sym("fixed_plant", len(FIXED_PLANT))
         opv = ca.SX.sym("op", 4)  # r1, r2, speed, tension
-        by_name = {s: theta[i] for i, s in enumerate(SLOTS)}
+        by_name = {s: theta[i] for i, s in enumerate(SLOTS_)}
         by_name.update({s: fixed[i] for i, s in enumerate(FIXED_PLANT)})
+        # an engine effect's parameters the response does not see (a sensor's offset) are held at
+        # their neutral values
+        by_name.update({k: ca.SX(self._held(k)) for k in names if k not in by_name})
         p = ca.vertcat(*[by_name[k] for k in names])
-        gain = by_name[TENSION_GAIN]
         n_extra = model.n_states - len(STATE_NAMES)
         self.nz = 3 + n_extra
         z_s, z_scale = ca.SX.sym("z_s", self.nz), ca.SX.sym("z_scale", self.nz)
@@ -175,9 +191,11 @@ class EngineProblem:
         keep = output_reaching_states(sp_a, sp_c)
         A, B, C = A[keep, keep], B[keep, :], C[:, keep]
         xdot = model.ode(x, u, p)
-        g = ca.vertcat(model.tension(x, u, p) - T0, xdot[3], xdot[4], xdot[len(STATE_NAMES):]) / T0
+        # the trim holds the measured tension (the reading the loop holds; `tapeid.model.trim`)
+        g = ca.vertcat(model.output(x, u, p)[1] - T0, xdot[3], xdot[4], xdot[len(STATE_NAMES):]) / T0
         # A fixed similarity (balancing at the reference plant) and the squarings for the largest
-        # norm the bounds allow (a lag at its neutral 1 us): numbers chosen once per build.
+        # norm the bounds allow (a lag at its shortest fitted time constant, its neutral 1 us):
+        # numbers chosen once per build.
         ref = self._reference(plant_ref, op_ref)
         A_num = np.asarray(ca.Function("a_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [A])(*ref))
         d = balancing(A_num)
@@ -186,10 +204,12 @@ class EngineProblem:
         Cb = ca.mtimes(C, ca.diag(ca.DM(d)))
         Ab_num = np.diag(1 / d) @ A_num @ np.diag(d)
         B_num = np.asarray(ca.Function("b_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [Bb])(*ref))
-        norm = (np.abs(np.hstack([Ab_num, B_num])).sum(axis=0).max() + 1.0 / LAG_NEUTRAL) * self.hold
+        fastest = min([parameter_of(s)[1].fit_bounds[0] for s in SLOTS_ if "." in s and parameter_of(s)[1].unit == "s"
+                       and parameter_of(s)[1].fit_bounds[0] > 0] or [LAG_NEUTRAL])
+        norm = (np.abs(np.hstack([Ab_num, B_num])).sum(axis=0).max() + 1.0 / fastest) * self.hold
         self.squarings = squarings_for(norm)
         omega0 = min(max(float(np.max(np.abs(np.linalg.eigvals(Ab_num)))), 1.0), 2.0 / self.hold)
-        tau_u, tau_m = by_name["transport_delay.tau"], by_name["measurement_delay.tau"]
+        tau_u, tau_m = by_name[delay_parameter("input")], by_name[delay_parameter("output")]
         # Two levels, as CasADi's sysid example: the frequency-independent polynomials of the
         # response (SX, small: the exponentials and Faddeev-LeVerrier of one state matrix) in one
         # Function, and their evaluation on the grid, the residual and the cost in MX on whole
@@ -200,7 +220,7 @@ class EngineProblem:
                                      self.velocity_average)
         w_sx = ca.vertcat(theta_s, z_s)
         small_sx = ca.vertcat(theta_scale, fixed, opv, z_scale)
-        poly_fn = ca.Function("engine_polynomials", [w_sx, small_sx], [*polys, gain])
+        poly_fn = ca.Function("engine_polynomials", [w_sx, small_sx], [*polys])
         trim_fn = ca.Function("engine_trim", [w_sx, small_sx], [g])
         self.n_theta = n
         nw = w_sx.shape[0]
@@ -210,11 +230,9 @@ class EngineProblem:
         GM = ca.reshape(par[:8 * nf], 8, nf)
         QM = ca.reshape(par[8 * nf:self.n_data], 64, nf)
         small = par[self.n_data:]
-        den, num_v, num_t, m_v, m_t, gain_m = poly_fn(w, small)
+        den, num_v, num_t, m_v, m_t = poly_fn(w, small)
         re, im = response_on_grid(den, num_v, num_t, m_v, m_t, self.freqs, self.hold, self.hold * omega0,
                                   self.velocity_average)
-        row_gain = ca.horzcat(1, gain_m, 1, gain_m)  # vec order: u1->V, u1->T, u2->V, u2->T
-        re, im = re * ca.repmat(row_gain, nf, 1), im * ca.repmat(row_gain, nf, 1)
         model_ri = ca.horzcat(re, im).T  # (8, nf)
         e = GM - model_ri
         rows = [sum(QM[8 * i + j, :] * e[j, :] for j in range(8)) for i in range(8)]
@@ -259,11 +277,20 @@ class EngineProblem:
         self._lock = threading.Lock()
 
     @staticmethod
-    def _reference(plant: PlantParameters, op: OperatingPoint):
-        theta = np.array([neutral_value(s, plant) for s in SLOTS])
-        theta[SLOTS.index("amplifier_lag.tau")] = theta[SLOTS.index("sensor_lag.tau")] = 2e-3
-        scales = np.array([slot_scale(s, plant) for s in SLOTS])
-        z = np.ones(3 + TransportModel(make_effects(ENGINE_EFFECTS)).n_states - len(STATE_NAMES))
+    def _held(key: str) -> float:
+        q = parameter_of(key)[1]
+        return float(q.neutral if q.neutral is not None else q.default)
+
+    def reference_values(self, plant: PlantParameters) -> dict[str, float]:
+        """Every effect parameter of the problem's model at its reference value (`slot_reference`;
+        a parameter without a slot at its neutral one)."""
+        return {k: (slot_reference(k, plant) if k in self.slots else self._held(k))
+                for k in self.model.parameter_names if "." in k}
+
+    def _reference(self, plant: PlantParameters, op: OperatingPoint):
+        theta = np.array([slot_reference(s, plant) for s in self.slots])
+        scales = np.array([slot_scale(s, plant) for s in self.slots])
+        z = np.ones(3 + self.model.n_states - len(STATE_NAMES))
         fixed = np.array([getattr(plant, k) for k in FIXED_PLANT])
         opv = np.array([op.r1, op.r2, op.speed, op.tension])
         return theta / scales, scales, fixed, opv, z, z * op.tension / plant.K
@@ -275,13 +302,11 @@ class EngineProblem:
         if len(g_meas) != len(self.freqs):
             raise ParameterError(f"the FRF has {len(g_meas)} lines; this problem was built for {len(self.freqs)}")
         q = whitening(covariance)
-        scales = np.array([slot_scale(s, plant) for s in SLOTS])
+        scales = np.array([slot_scale(s, plant) for s in self.slots])
         fixed = np.array([getattr(plant, k) for k in FIXED_PLANT])
         opv = np.array([op.r1, op.r2, op.speed, op.tension])
         model = self.model
-        p0 = model.parameter_vector(plant, {"amplifier_lag.tau": 2e-3, "sensor_lag.tau": 2e-3,
-                                            "transport_delay.tau": 0.0, "measurement_delay.tau": 0.0,
-                                            "torque_mismatch.ratio": 1.0})
+        p0 = model.parameter_vector(plant, self.reference_values(plant))
         x0, u0 = trim(model, plant, op, p0)
         z_nom = np.concatenate([[x0[0]], u0, x0[len(STATE_NAMES):]])
         z_scale = np.where(np.abs(z_nom) > 1e-12, np.abs(z_nom), 1.0)
@@ -301,11 +326,11 @@ class EngineProblem:
               z_start: np.ndarray | None = None) -> Solution:
         """Fit the ``free`` slots from ``start`` (every slot's value; held slots stay there)."""
         plant = data.plant
-        theta0 = np.array([float(start.get(s, neutral_value(s, plant))) for s in SLOTS])
+        theta0 = np.array([float(start.get(s, neutral_value(s, plant))) for s in self.slots])
         lbx = theta0.copy()
         ubx = theta0.copy()
         for s in free:
-            i = SLOTS.index(s)
+            i = self.slots.index(s)
             lo, hi = slot_bounds(s, plant)
             lbx[i], ubx[i] = lo, hi
             theta0[i] = min(max(theta0[i], lo), hi)
@@ -319,7 +344,7 @@ class EngineProblem:
         wv = np.asarray(sol["x"]).ravel()
         theta = np.clip(wv[:self.n_theta] * data.scales, lbx, ubx)
         return Solution(theta, wv[self.n_theta:], float(sol["f"]), str(stats["return_status"]),
-                        int(stats.get("iter_count", -1)), tuple(free))
+                        int(stats.get("iter_count", -1)), tuple(free), self.slots)
 
     def screen(self, data: ProblemData, base: Solution, slot: str, n_best: int = 2,
                below: float = math.inf) -> list[float]:
@@ -327,11 +352,11 @@ class EngineProblem:
         multimodal slot (a delay's phase wraps every 1/f). Only minima whose cost is below
         ``below`` are returned (a start that cannot beat a known solution is not worth a solve)."""
         lo, hi = slot_bounds(slot, data.plant)
-        if slot == "K":
+        if "." not in slot:  # a Table II value (the spring K): its bounds are a factor either side
             grid = np.geomspace(lo, hi, SCREEN_POINTS)
         else:
             grid = np.linspace(lo, hi, SCREEN_POINTS)
-        i = SLOTS.index(slot)
+        i = self.slots.index(slot)
         th = np.repeat((base.theta / data.scales)[:, None], SCREEN_POINTS, axis=1)
         th[i] = grid / data.scales[i]
         zs = np.repeat(base.z[:, None], SCREEN_POINTS, axis=1)
@@ -346,7 +371,7 @@ class EngineProblem:
         w = np.concatenate([sol.theta / data.scales, sol.z])
         e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.jacobians(w, data.vector))
         J = e_t - e_z @ np.linalg.solve(g_z, g_t)
-        idx = [SLOTS.index(s) for s in sol.free]
+        idx = [self.slots.index(s) for s in sol.free]
         J = J[:, idx] / data.scales[idx][None, :]
         return J.T @ J
 
@@ -364,7 +389,7 @@ class EngineProblem:
         nf, nw = len(self.freqs), len(w)
         dmodel = dmodel.reshape(nf, 8, nw)  # d [Re; Im] vec G_model / d w per line
         d_theta = dmodel[:, :, :self.n_theta] - dmodel[:, :, self.n_theta:] @ np.linalg.solve(g_z, g_t)
-        idx = [SLOTS.index(s) for s in sol.free]
+        idx = [self.slots.index(s) for s in sol.free]
         d_theta = d_theta[:, :, idx]
         out = []
         for rep in replicates:
@@ -408,7 +433,7 @@ def engine_problem(freqs_hz, hold: float, plant: PlantParameters, op: OperatingP
     plant, operating point and data are parameters, so nothing is rebuilt.
     """
     freqs = np.asarray(freqs_hz, float)
-    key = (freqs.tobytes(), float(hold), bool(velocity_average))
+    key = (freqs.tobytes(), float(hold), bool(velocity_average), engine_slots())
     with _CACHE_LOCK:
         if key not in _CACHE:
             _CACHE[key] = EngineProblem(freqs, hold, velocity_average, plant, op)
@@ -418,8 +443,7 @@ def engine_problem(freqs_hz, hold: float, plant: PlantParameters, op: OperatingP
 def effect_value(slot: str, value: float) -> float:
     """An effect slot's value within its effect's physical range (a lag the fit left at its neutral
     1 us sits below a lag the library can model, and is as absent as that)."""
-    effect, _, name = slot.partition(".")
-    q = next(q for q in EFFECTS[effect].parameters if q.name == name)
+    q = parameter_of(slot)[1]
     return min(max(float(value), q.lower), q.upper)
 
 
@@ -427,11 +451,11 @@ def plant_model_of(sol: Solution, plant: PlantParameters, op: OperatingPoint, ho
                    velocity_average: bool, members: Sequence[str]) -> PlantModel:
     """The `PlantModel` of a solution: the fitted Table II values, and the effects of ``members``
     (effect names) with their values; the slots of absent effects are at their neutral values."""
-    nominal = {s: sol.value(s) for s in ("K", "D", "beta", "Kt", "J_m")}
+    nominal = {s: sol.value(s) for s in NOMINAL_SLOTS}
     fitted_plant = plant.with_values(**{k: v for k, v in nominal.items() if v != getattr(plant, k)})
-    values = {s: effect_value(s, sol.value(s)) for s in SLOTS if "." in s and s.partition(".")[0] in members}
-    return PlantModel(fitted_plant, tuple(members), values, sol.value(TENSION_GAIN), op, hold, velocity_average)
+    values = {s: effect_value(s, sol.value(s)) for s in sol.slots if "." in s and s.partition(".")[0] in members}
+    return PlantModel(fitted_plant, tuple(members), values, 1.0, op, hold, velocity_average)
 
 
 __all__ = ["ENGINE_EFFECTS", "effect_value", "EngineProblem", "LAG_NEUTRAL", "NEUTRAL", "ProblemData", "SLOTS", "Solution",
-           "TENSION_GAIN", "UNITS", "engine_problem", "neutral_value", "plant_model_of", "slot_bounds"]
+           "UNITS", "engine_effects", "engine_problem", "engine_slots", "neutral_value", "plant_model_of", "slot_bounds"]

@@ -40,7 +40,7 @@ import numpy as np
 from tapeid.control import discretize
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
-from tapeid.model import PlantParameters, TransportModel
+from tapeid.model import PlantParameters, TransportModel, measurement_effects
 
 GRIDS = ("random-odd", "odd", "all", "log")
 SHAPES = ("tension", "flat")
@@ -49,8 +49,9 @@ SHAPES = ("tension", "flat")
 BAND_MEASURES = ("peak", "std")
 #: Largest ratio of line amplitudes of the ``tension`` shape.
 AMPLITUDE_RANGE = 10.0
-#: Effects of the measurement path only (the tension that slackens is before them).
-MEASUREMENT_EFFECTS = ("sensor_lag", "measurement_delay")
+#: Effects of the measurement path only (the tension that slackens is before them): the
+#: registry's at import (`tapeid.model.measurement_effects`).
+MEASUREMENT_EFFECTS = measurement_effects()
 #: Hadamard signs of the two inputs in the two blocks (rows: block, columns: input).
 HADAMARD = np.array([[1.0, 1.0], [1.0, -1.0]])
 
@@ -269,7 +270,7 @@ def closed_loop_tension_response(plant_model, design, op, freqs_hz: np.ndarray,
     De = np.array([[a, -a], [1.0, 1.0]])
     K = De[None] * np.stack([cv, ct], axis=1)[:, None, :]              # De @ diag(cv, ct)
     Si = np.linalg.inv(np.eye(2)[None] + K @ G)
-    true_effects = tuple(e for e in plant_model.effects if e not in MEASUREMENT_EFFECTS)
+    true_effects = tuple(e for e in plant_model.effects if e not in measurement_effects())
     if true_effects != tuple(plant_model.effects):
         values = {k: v for k, v in plant_model.values.items() if k.split(".")[0] in true_effects}
         G_true = replace(plant_model, effects=true_effects, values=values).response(freqs_hz, op, sampled=True)

@@ -31,7 +31,7 @@ pre-history), and in a window inside a run the first tensions, measured before i
 What these data can identify: the Fisher information of the probe structure (K or the air film,
 D, the input and measurement delays, both lags, the torque ratio), fitted with every candidate
 free, with the initial states as nuisance. A parameter whose Cramer-Rao bound is not small
-against its value (`IDENTIFIABLE`) is named as not identifiable with its bound and the reason (the
+against its value (`identifiable_limit`) is named as not identifiable with its bound and the reason (the
 runs do not excite it, or it cannot be told from another parameter), held at its neutral value (a
 lag absent, no delay) and left out of the fit; so is an identifiable one whose estimate does not
 differ from its neutral value (`present`).
@@ -68,36 +68,66 @@ from tapeid.ident._fit_frequency import inverse_fisher
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
 from tapeid.ident._fit_time import start_state
 from tapeid.ident._residuals import whiteness
-from tapeid.ident._selection import ALPHA, RESOLUTION, Adequacy, Trial
-from tapeid.model import EFFECTS, STATE_NAMES, OperatingPoint, PlantParameters, Simulator, compiled, trim
+from tapeid.ident._selection import ALPHA, Adequacy, Trial, resolution
+from tapeid.model import (
+    STATE_NAMES,
+    TIME_DOMAIN,
+    OperatingPoint,
+    PlantParameters,
+    Simulator,
+    compiled,
+    delay_parameter,
+    effects_seen_by,
+    parameter_of,
+    parameters_seen_by,
+    spring_effect,
+    trim,
+)
 
 #: Run kinds the time-domain fit reads (``fault`` runs are excluded: their plant is not the plant).
 LOG_KINDS: tuple[str, ...] = ("startup", "steady", "other")
-#: The parameters the time-domain fit can be given (besides ``effect.param`` names of its effects).
-FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m", "transport_delay.tau", "measurement_delay.tau",
-                             "sensor_lag.tau",
-                             "amplifier_lag.tau", "torque_mismatch.ratio", "air_entrainment.K_eff",
-                             "air_entrainment.tau_air")
+#: The Table II values the time-domain fit can be given.
+NOMINAL_FITTABLE: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m")
+
+
+def fittable() -> tuple[str, ...]:
+    """The parameters the time-domain fit can be given: Table II's, and every effect parameter the
+    time domain sees (the registry's `EffectParameter.evidence`)."""
+    return NOMINAL_FITTABLE + parameters_seen_by(TIME_DOMAIN, own_slots=False)
+
+
+def candidates() -> tuple[str, ...]:
+    """The candidate effects of the time-domain probe: every effect the time domain sees, but the
+    air film, which is a probe of its own (`fit_logs`)."""
+    return tuple(e for e in effects_seen_by(TIME_DOMAIN) if e != spring_effect())
+
+
+def probe_value(key: str) -> float | None:
+    """The value at which the sensitivity to ``key`` is probed (`EffectParameter.probe`: a lag of
+    2 ms, a delay of 1 ms; the sensitivity of the outputs to a lag at 0 vanishes)."""
+    return parameter_of(key)[1].probe if "." in key else None
+
+
+def identifiable_limit(key: str, value: float) -> float:
+    """A parameter is identifiable when its Cramer-Rao bound is below this: the parameter's own
+    absolute limit (`EffectParameter.identifiable`: a delay [s], the ratio [-]), else
+    `RELATIVE_LIMIT` of its value."""
+    q = parameter_of(key)[1] if "." in key else None
+    return q.identifiable if q is not None and q.identifiable is not None else RELATIVE_LIMIT * abs(value)
+
+
+#: The registry's tables at import.
+FITTABLE: tuple[str, ...] = fittable()
+#: The relative Cramer-Rao bound below which a parameter without a limit of its own is identifiable.
+RELATIVE_LIMIT = 0.1
 #: Samples per window (2 s at 500 Hz): the model replays a 2 s start-up of the lab within the
 #: sensor noise, and fewer windows mean fewer nuisance states and iterations (1 s windows took 3x
 #: as long on the lab's start-ups for the same precision); longer runs are cut.
 WINDOW_SAMPLES = 1000
 #: A run is a start-up from rest when its speed starts below this fraction of the operating speed.
 START_FRACTION = 0.1
-#: The candidate effects of the time-domain probe.
-CANDIDATES: tuple[str, ...] = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
-                               "torque_mismatch")
-#: Values at which the sensitivity to a candidate is probed (a lag of 2 ms, a delay of 1 ms): the
-#: sensitivity of the outputs to a lag at 0 vanishes, so it is measured at a typical value.
-PROBE: Mapping[str, float] = MappingProxyType({
-    "transport_delay.tau": 1e-3, "measurement_delay.tau": 1e-3, "sensor_lag.tau": 2e-3, "amplifier_lag.tau": 2e-3,
-    "torque_mismatch.ratio": 1.0, "air_entrainment.tau_air": 0.5,
-})
-#: A parameter is identifiable when its Cramer-Rao bound is below these (relative to its value for
-#: the positive parameters, absolute for the delay [s] and the ratio [-]).
-IDENTIFIABLE: Mapping[str, float] = MappingProxyType({
-    "relative": 0.1, "transport_delay.tau": 5e-4, "measurement_delay.tau": 5e-4, "torque_mismatch.ratio": 0.02,
-})
+#: The candidate effects of the time-domain probe (the registry's at import; `candidates`).
+CANDIDATES: tuple[str, ...] = candidates()
 #: Two parameters whose estimates correlate beyond this cannot be told apart by these runs.
 CORRELATED = 0.995
 #: Levenberg-Marquardt: iterations, and the decrease of the cost (half a chi-square) that ends them:
@@ -158,7 +188,7 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
     the longest input delay the library allows, carry the delay's pre-history (the run's first
     input before the run)."""
     eps = dataset.plant.thickness
-    tau_max = next(q.upper for q in EFFECTS["transport_delay"].parameters if q.name == "tau")
+    tau_max = parameter_of(delay_parameter("input"))[1].upper
     pre = math.ceil(tau_max * dataset.sample_rate_hz) + 2
     W = min(window, min(r.n_samples for r in runs))
     us, ys, rs, firsts = [], [], [], []
@@ -249,7 +279,7 @@ class LogsProblem:
         self.x_base = np.array([start_state(model, plant, op, self.p0, win.radii[r], win.y[r, 0, 0], win.y[r, 0, 1])
                                 for r in range(R)])  # (R, nx): the trim at each window's first sample
         self.delay_index = next((i for i, q in enumerate(fitted) if q.is_delay), None)
-        tau_max = next(q.upper for q in EFFECTS["measurement_delay"].parameters if q.name == "tau")
+        tau_max = parameter_of(delay_parameter("output"))[1].upper
         self.masked = math.ceil(tau_max / win.sample_time) + 1  # samples of T left out with a measurement delay
 
     def states(self, w: np.ndarray) -> np.ndarray:
@@ -453,18 +483,17 @@ class LogsFit:
 
 
 def _neutral(key: str) -> str:
-    return {"transport_delay.tau": "no input delay", "measurement_delay.tau": "no measurement delay",
-            "sensor_lag.tau": "no sensor lag",
-            "amplifier_lag.tau": "no amplifier lag", "torque_mismatch.ratio": "equal torque constants"
-            }.get(key, "the plant table's value")
+    q = parameter_of(key)[1] if "." in key else None
+    return q.absent if q is not None and q.absent and q.neutral is not None else "the plant table's value"
 
 
 def present(verdict: Identifiability, key: str) -> bool:
     """The effect an identifiable candidate stands for is there: its estimate lies more than three
-    Cramer-Rao bounds, and more than the model's resolution (`tapeid.ident._selection.RESOLUTION`),
-    from its neutral value (no delay, no lag, equal torque constants)."""
-    neutral = 1.0 if key == "torque_mismatch.ratio" else 0.0
-    return abs(verdict.value - neutral) > max(3 * verdict.crlb, RESOLUTION.get(key, 0.0))
+    Cramer-Rao bounds, and more than the model's resolution (`tapeid.ident._selection.resolution`),
+    from its neutral value (no delay, no lag, equal torque constants; a lag's neutral 1 us as 0)."""
+    q = parameter_of(key)[1]
+    neutral = q.neutral if q.lower <= q.neutral <= q.upper else 0.0
+    return abs(verdict.value - neutral) > max(3 * verdict.crlb, resolution(key))
 
 
 def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Sequence[str],
@@ -477,7 +506,7 @@ def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Seque
     out = []
     for i, key in enumerate(keys):
         v, s = float(values[i]), float(sd[i])
-        limit = IDENTIFIABLE.get(key, IDENTIFIABLE["relative"] * abs(v))
+        limit = identifiable_limit(key, v)
         shown = display_name(key)
         if math.isfinite(s) and s <= limit:
             out.append(Identifiability(shown, True, v, s, units[i], f"Cramer-Rao bound {s:.3g} {units[i]} "
@@ -559,19 +588,25 @@ class _Probe:
 
 def _probe_effects(film: bool) -> list[str]:
     """The effects of a probe: every candidate, after the air film for ``film``."""
-    return (["air_entrainment"] if film else []) + list(CANDIDATES)
+    return ([spring_effect()] if film else []) + list(candidates())
+
+
+def _film_keys() -> list[str]:
+    """The air film's parameters the time domain sees (its K_eff and its time constant)."""
+    return [k for k in parameters_seen_by(TIME_DOMAIN, own_slots=False) if k.partition(".")[0] == spring_effect()]
 
 
 def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool) -> _Probe:
     """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
     time constant fitted, the spring at rest the plant table's K), else the plain spring K."""
-    base = ["air_entrainment.K_eff", "D", "air_entrainment.tau_air"] if film else ["K", "D"]
+    film_keys = _film_keys()
+    # the film's spring, then D, then its other parameters (its time constant)
+    base = [film_keys[0], "D", *film_keys[1:]] if film else ["K", "D"]
     effects = _probe_effects(film)
-    keys = base + [PARAMETER_ALIASES.get(c, c) for c in ("tau", "measurement_delay", "sensor_lag", "amplifier_lag",
-                                                         "Kt_ratio")]
-    start = {k: v for k, v in PROBE.items() if k in keys}
+    keys = base + [k for k in parameters_seen_by(TIME_DOMAIN) if k.partition(".")[0] in candidates()]
+    start = {k: probe_value(k) for k in keys if probe_value(k) is not None}
     if film:
-        start["air_entrainment.K_eff"] = plant.K * 0.5
+        start[film_keys[0]] = plant.K * 0.5
     problem = LogsProblem(keys, effects, {}, plant, op, win, start=start)
     sol = fit_structure(problem, sigma0)
     cov = covariance(sol, problem.n_theta) * np.outer(problem.scales, problem.scales)
@@ -608,7 +643,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     R, W, _ = win.y.shape
     sigma0 = noise_floor(win)
     names = None if parameters == "auto" else ([parameters] if isinstance(parameters, str) else list(parameters))
-    wants_film = names is not None and any(n.startswith("air_entrainment") for n in names)
+    wants_film = names is not None and any(n.partition(".")[0] == spring_effect() for n in names)
     say(f"{dataset.name}: time-domain fit of {len(runs)} runs in {R} windows of {W} samples")
     trials = []
     # the probe: the spring, the damping and every candidate at its probe value, fitted together;
@@ -626,13 +661,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         try:
             film = _probe(plant, op, win, sigma0, film=True)
         except SolverError as exc:  # the plain spring's fit stands; the trial says why the film has none
-            trials.append(Trial(1, "add", "air_entrainment", tuple(_probe_effects(True)), {}, None, 0,
+            trials.append(Trial(1, "add", spring_effect(), tuple(_probe_effects(True)), {}, None, 0,
                                 exc.status or "failed", None, threshold, "failed",
                                 f"the air film: its fit failed ({exc}); the plain spring is kept"))
         else:
             statistic = film_statistic(probe.solution, film.solution)
             taken = statistic > threshold
-            trials.append(_trial(1, "add", "air_entrainment", film.effects, film.problem, film.solution,
+            trials.append(_trial(1, "add", spring_effect(), film.effects, film.problem, film.solution,
                                  "taken" if taken else "rejected",
                                  f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
                                  f"threshold {threshold:.3g}", lr=statistic, threshold=threshold))
@@ -648,7 +683,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                    for k, v in zip(probe.keys, verdict)]
     else:
         keys = [PARAMETER_ALIASES.get(n, n) for n in names]
-    effects = [e for e in probe.effects if e == "air_entrainment"]
+    effects = [e for e in probe.effects if e == spring_effect()]
     for k in keys:
         e = k.partition(".")[0] if "." in k else None
         if e and e not in effects:

@@ -31,30 +31,23 @@ from tapeid.model import (
     PlantParameters,
     TransportModel,
     make_effects,
+    parameter_aliases,
     transfer_matrix,
 )
+from tapeid.model import display_name as _display_name
 
 #: The tension-sensor gain: a calibration scale on the measured T (not physics), dimensionless.
 TENSION_GAIN = "T_gain"
-#: Short names accepted for effect parameters (``"tau"`` for ``"transport_delay.tau"``).
-PARAMETER_ALIASES: Mapping[str, str] = MappingProxyType({
-    "tau": "transport_delay.tau",
-    "delay": "transport_delay.tau",
-    "Kt_ratio": "torque_mismatch.ratio",
-    "ratio": "torque_mismatch.ratio",
-    "sensor_lag": "sensor_lag.tau",
-    "amplifier_lag": "amplifier_lag.tau",
-    "K_eff": "air_entrainment.K_eff",
-    "measurement_delay": "measurement_delay.tau",
-    "tension_gain": TENSION_GAIN,
-})
+#: Short names accepted for effect parameters (``"tau"`` for the input delay's): the registry's
+#: (`tapeid.model.parameter_aliases`), and the tension gain of the frequency- and time-domain fits.
+PARAMETER_ALIASES: Mapping[str, str] = MappingProxyType({**parameter_aliases(), "tension_gain": TENSION_GAIN})
 #: Default bounds of a fitted nominal parameter: this factor either side of its start value.
 NOMINAL_RANGE = 10.0
 
 
 def display_name(key: str) -> str:
-    """The name a result reports for parameter ``key`` (``"tau"`` for the transport delay)."""
-    return "tau" if key == "transport_delay.tau" else key
+    """The name a result reports for parameter ``key`` (``"tau"`` for the input delay)."""
+    return _display_name(key)
 
 
 @dataclass(frozen=True)

@@ -32,9 +32,18 @@ import numpy as np
 
 from tapeid.data import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident._engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
+from tapeid.ident._engine import (
+    EngineProblem,
+    ProblemData,
+    Solution,
+    engine_problem,
+    engine_slots,
+    plant_model_of,
+    slot_bounds,
+    slot_unit,
+)
 from tapeid.ident._fit_frequency import inverse_fisher
-from tapeid.ident._fit_logs import FITTABLE, fit_logs, log_runs
+from tapeid.ident._fit_logs import fit_logs, fittable, log_runs
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
 from tapeid.ident._frf import (
     FrequencyResponse,
@@ -45,18 +54,29 @@ from tapeid.ident._frf import (
     multisine_arrays,
     run_arrays,
 )
-from tapeid.ident._selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy
-from tapeid.model import OperatingPoint
+from tapeid.ident._selection import COVARIANCE_FACTOR, Adequacy, Selector, assess_adequacy, candidate_slots
+from tapeid.model import EFFECTS, OperatingPoint
 
 #: Always fitted: the tape's spring constant and damping.
 REQUIRED_SLOTS: tuple[str, ...] = ("K", "D")
-#: The structure the selection starts from (every drive has some input delay; the backward
-#: elimination drops it when the data do not ask for it).
-START_EFFECTS: tuple[str, ...] = ("transport_delay",)
-#: The effects the automatic selection may add (K is always fitted, so air entrainment is not
-#: a separate candidate here: the fitted K is the spring constant with the air film).
-CANDIDATES: tuple[str, ...] = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
-                               "torque_mismatch")
+
+
+def start_effects() -> tuple[str, ...]:
+    """The structure the selection starts from: the input delay (every drive has some; the
+    backward elimination drops it when the data do not ask for it)."""
+    return tuple(name for name, cls in EFFECTS.items() if cls.input_delay and name in candidate_slots())
+
+
+def candidates() -> tuple[str, ...]:
+    """The effects the automatic selection may add: every candidate of the selection whose slots
+    are not always fitted (K is, so air entrainment is no separate candidate here: the fitted K
+    is the spring constant with the air film)."""
+    return tuple(name for name, slots in candidate_slots().items() if not set(slots) <= set(REQUIRED_SLOTS))
+
+
+#: The registry's start structure and candidates at import (`identify` asks when it runs).
+START_EFFECTS: tuple[str, ...] = start_effects()
+CANDIDATES: tuple[str, ...] = candidates()
 #: Default fitted band [Hz]: below 2 Hz the loops' integrators reject the injection (the lines
 #: carry little information and most of the LPM's edge effects); above 150 Hz the coherence of
 #: the tension channels falls off on the paper's experiment.
@@ -194,16 +214,17 @@ def direct_bias(dataset: Dataset, instrumented: FrequencyResponse, band_hz=(2.0,
 
 def slots_of(parameters: Sequence[str]) -> tuple[list[str], list[str]]:
     """``(slots, effects)`` for user-given parameter names (``K``, ``D``, ``tau``, ``sensor_lag``,
-    ``amplifier_lag``, ``measurement_delay``, ``Kt_ratio``, ``beta``, ``Kt``, ``J_m``, ``T_gain``
-    or ``effect.param``); an unknown or unidentifiable name is refused with the valid list."""
+    ``amplifier_lag``, ``measurement_delay``, ``Kt_ratio``, ``sensor_gain``, ``beta``, ``Kt``,
+    ``J_m`` or ``effect.param``); an unknown or unidentifiable name is refused with the valid list."""
     slots, effects = [], []
+    all_slots = engine_slots()
     for name in parameters:
         if not isinstance(name, str):
             raise ParameterError(f"parameter name {name!r} is not a string")
         key = PARAMETER_ALIASES.get(name, name)
-        if key not in SLOTS:
-            valid = sorted({display_name(s) for s in SLOTS}
-                           | {k for k, v in PARAMETER_ALIASES.items() if v in SLOTS})
+        if key not in all_slots:
+            valid = sorted({display_name(s) for s in all_slots}
+                           | {k for k, v in PARAMETER_ALIASES.items() if v in all_slots})
             raise ParameterError(f"parameter {name!r} cannot be identified from the frequency response; "
                                  f"valid names are {', '.join(valid)}")
         if key in slots:
@@ -250,7 +271,7 @@ def _result(problem: EngineProblem, data: ProblemData, sol: Solution, members: S
         at_bound.append(bool(abs(v - lo) <= 1e-6 * max(abs(lo), abs(hi), 1e-12)
                              or abs(v - hi) <= 1e-6 * max(abs(lo), abs(hi), 1e-12)))
     pm = plant_model_of(sol, data.plant, op, hold, problem.velocity_average, members)
-    return FitResult(tuple(display_name(s) for s in from_slots), values, se, tuple(UNITS[s] for s in from_slots),
+    return FitResult(tuple(display_name(s) for s in from_slots), values, se, tuple(slot_unit(s) for s in from_slots),
                      cov, float(sol.cost), problem.n_res - len(from_slots), sol.status, pm.plant, dict(pm.values),
                      tuple(pm.effects), pm.tension_gain, op, "frequency", hold, problem.velocity_average,
                      se_f, se_r, tuple(at_bound))
@@ -337,7 +358,7 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     parameters : ``"auto"`` or names
         ``"auto"``: K, D and the structure the engine's selection finds (module doc). Names:
         exactly these (``K``, ``D``, ``tau``, ``measurement_delay``, ``sensor_lag``,
-        ``amplifier_lag``, ``Kt_ratio``, ``beta``, ``Kt``, ``J_m``, ``T_gain``).
+        ``amplifier_lag``, ``Kt_ratio``, ``sensor_gain``, ``beta``, ``Kt``, ``J_m``).
     band_hz : (float, float)
         The fitted band [Hz]; its top must lie below the Nyquist frequency of the dataset.
     progress : callable, optional
@@ -424,7 +445,7 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     if parameters == "auto":
         selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"),
                             replicates=replicates)
-        sel = selector.run(list(START_EFFECTS), CANDIDATES)
+        sel = selector.run(list(start_effects()), candidates())
         members, sol, trials = sel.members, sel.solution, sel.trials
     else:
         required = [s for s in slots if "." not in s]
@@ -455,9 +476,9 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         for name in names:
             key = PARAMETER_ALIASES.get(name, name) if isinstance(name, str) else name
-            if key not in FITTABLE:
+            if key not in fittable():
                 raise ParameterError(f"parameter {name!r} cannot be identified from runs without injection; valid "
-                                     f"names are {', '.join(sorted(display_name(k) for k in FITTABLE))}")
+                                     f"names are {', '.join(sorted(display_name(k) for k in fittable()))}")
         parameters = names
     res = fit_logs(ds, op, parameters, progress)
     crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}

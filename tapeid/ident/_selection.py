@@ -19,7 +19,7 @@ One engine (`tapeid.ident._engine`) and one procedure for `identify` and the dia
    Wald statistic of its value against its neutral one with the delete-one-run jackknife's
    standard error (when the runs are given as replicates). The radii drift within and between
    runs, which the model at the mean radii does not see; and it must exceed the model's
-   resolution (`RESOLUTION`: a torque ratio of 1.003 is significant on data from an independent
+   resolution (each parameter's `EffectParameter.resolution`: a torque ratio of 1.003 is significant on data from an independent
    simulator with matched motors, and means nothing);
 4. the adequacy gate: the final fit's ``2 V/nu`` against its distribution (`ADEQUACY_LEVEL`), per
    channel as well, and the whiteness of the standardised residual across frequency.
@@ -41,18 +41,19 @@ import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.errors import SolverError
-from tapeid.ident._engine import SLOTS, EngineProblem, ProblemData, Solution, neutral_value
+from tapeid.ident._engine import EngineProblem, ProblemData, Solution, neutral_value
 from tapeid.ident._residuals import whiteness
+from tapeid.model import FREQUENCY_RESPONSE, effects_seen_by, response_slots, slot_parameter
 
-#: The effects the structure selection can add, by the slots they fit.
-CANDIDATE_SLOTS: Mapping[str, tuple[str, ...]] = MappingProxyType({
-    "air_entrainment": ("K",),
-    "transport_delay": ("transport_delay.tau",),
-    "measurement_delay": ("measurement_delay.tau",),
-    "sensor_lag": ("sensor_lag.tau",),
-    "amplifier_lag": ("amplifier_lag.tau",),
-    "torque_mismatch": ("torque_mismatch.ratio",),
-})
+
+def candidate_slots() -> dict[str, tuple[str, ...]]:
+    """The effects the structure selection can add, by the slots they fit: every effect the
+    frequency response sees (air entrainment as the spring constant K), from the registry now."""
+    return {name: response_slots(name) for name in effects_seen_by(FREQUENCY_RESPONSE)}
+
+
+#: The candidates of the registry at import (`candidate_slots` reads it when called).
+CANDIDATE_SLOTS: Mapping[str, tuple[str, ...]] = MappingProxyType(candidate_slots())
 #: Significance level of a likelihood-ratio step.
 ALPHA = 1e-3
 #: The adequacy gate: the fit is inadequate when 2V/nu exceeds its expected value by more than
@@ -65,17 +66,29 @@ COVARIANCE_FACTOR = 1.08
 MAX_MEMBERS = 6
 #: Relative tolerance of "a richer model ends above its parent".
 ABOVE_PARENT_TOL = 1e-7
-#: The smallest effect the selection reports, as a distance from the neutral value: below these
-#: an effect changes the response by less than the systematic error of the linearised,
-#: frozen-radius model on data from an independent simulator (a torque ratio of 1.002-1.004 was
-#: found significant on the lab and generator2 with matched motors: the radius drift over a run
-#: and the simulators' own discretisation); the tolerances of the must-show are 2 % and 0.5 ms.
-RESOLUTION: Mapping[str, float] = MappingProxyType({
-    "torque_mismatch.ratio": 0.01, "transport_delay.tau": 1e-4, "measurement_delay.tau": 1e-4,
-    "sensor_lag.tau": 1e-4, "amplifier_lag.tau": 1e-4,
-})
-#: Extra starts of a new lag [s] besides its neutral value.
-LAG_STARTS = (3e-3,)
+
+
+def resolution(slot: str) -> float:
+    """The smallest effect the selection reports, as a distance from the neutral value
+    (`EffectParameter.resolution`): below it an effect changes the response by less than the
+    systematic error of the linearised, frozen-radius model on data from an independent simulator
+    (a torque ratio of 1.002-1.004 was found significant on the lab and generator2 with matched
+    motors: the radius drift over a run and the simulators' own discretisation); the tolerances of
+    the must-show are 2 % and 0.5 ms."""
+    q = slot_parameter(slot)
+    return q.resolution if q is not None else 0.0
+
+
+def multimodal(slot: str) -> bool:
+    """The cost is multimodal in ``slot`` (the spring K, a delay): its starts are screened."""
+    q = slot_parameter(slot)
+    return bool(q is not None and q.multimodal)
+
+
+def extra_starts(slot: str) -> tuple[float, ...]:
+    """Starts of a new ``slot`` besides its neutral value (a lag's typical time constant)."""
+    q = slot_parameter(slot)
+    return q.starts if q is not None else ()
 
 
 @dataclass(frozen=True)
@@ -137,7 +150,7 @@ class SelectionResult:
 def _free(required: Sequence[str], members: Sequence[str]) -> tuple[str, ...]:
     slots = list(required)
     for m in members:
-        slots += [s for s in CANDIDATE_SLOTS[m] if s not in slots]
+        slots += [s for s in response_slots(m) if s not in slots]
     return tuple(slots)
 
 
@@ -146,7 +159,7 @@ def _values(sol: Solution) -> dict[str, float]:
 
 
 def _start_of(sol: Solution) -> dict[str, float]:
-    return {s: sol.value(s) for s in SLOTS}
+    return {s: sol.value(s) for s in sol.slots}
 
 
 class Selector:
@@ -187,16 +200,16 @@ class Selector:
         between runs (inf without replicates, so that the likelihood ratio alone decides)."""
         se = self.jackknife(sol) if se_runs is None else se_runs
         out = math.inf
-        for slot in CANDIDATE_SLOTS[effect]:
+        for slot in response_slots(effect):
             i = sol.free.index(slot)
             if np.isfinite(se[i]) and se[i] > 0:
                 out = min(out, ((sol.value(slot) - neutral_value(slot, self.data.plant)) / se[i]) ** 2)
         return out
 
     def resolved(self, sol: Solution, effect: str) -> bool:
-        """The effect's value lies beyond `RESOLUTION` from its neutral value."""
-        return all(abs(sol.value(s) - neutral_value(s, self.data.plant)) > RESOLUTION.get(s, 0.0)
-                   for s in CANDIDATE_SLOTS[effect])
+        """The effect's value lies beyond its `resolution` from its neutral value."""
+        return all(abs(sol.value(s) - neutral_value(s, self.data.plant)) > resolution(s)
+                   for s in response_slots(effect))
 
     def best_of(self, starts: Sequence[Mapping[str, float]], free: Sequence[str]) -> tuple[Solution | None, list[Solution]]:
         sols = [self.problem.solve(self.data, st, free) for st in starts]
@@ -204,25 +217,27 @@ class Selector:
         return (min(ok, key=lambda s: s.cost) if ok else None), sols
 
     def fit_start(self, members: Sequence[str]) -> Solution:
-        """The start structure: K and the input delay screened on their grids first (one after the
-        other, from the plant's values), one solve from the best point, then a solve from any
-        other screened minimum that beats that solution (the cost is multimodal in both)."""
+        """The start structure: its multimodal slots (K, the delays) screened on their grids first
+        (one after the other, from the plant's values), one solve from the best point, then a solve
+        from any other screened minimum that beats that solution."""
         free = _free(self.required, members)
         plant = self.data.plant
-        point = Solution(np.array([neutral_value(s, plant) for s in SLOTS]), self.data.z_start, math.inf, "", 0,
-                         tuple(free))
+        slots = self.problem.slots
+        point = Solution(np.array([neutral_value(s, plant) for s in slots]), self.data.z_start, math.inf, "", 0,
+                         tuple(free), slots)
         start: dict[str, float] = {}
-        for slot in ("K", "transport_delay.tau"):
+        screened = [s for s in free if multimodal(s)]
+        for slot in screened:
             if slot in free:
                 best_v = self.problem.screen(self.data, point, slot, n_best=1)
                 if best_v:
                     start[slot] = best_v[0]
                     theta = point.theta.copy()
-                    theta[SLOTS.index(slot)] = best_v[0]
-                    point = Solution(theta, point.z, math.inf, "", 0, point.free)
+                    theta[slots.index(slot)] = best_v[0]
+                    point = Solution(theta, point.z, math.inf, "", 0, point.free, slots)
         first = self.problem.solve(self.data, start, free)
         base = first if first.ok else point
-        starts = [{**_start_of(base), slot: v} for slot in ("K", "transport_delay.tau") if slot in free
+        starts = [{**_start_of(base), slot: v} for slot in screened
                   for v in self.problem.screen(self.data, base, slot, below=base.cost)]
         best, sols = self.best_of(starts, free)
         cands = [s for s in [first, best] if s is not None and s.ok]
@@ -237,7 +252,7 @@ class Selector:
         slots reported in ``order`` (default: required, then the members')."""
         sol = self.fit_start(members)
         if order is not None:
-            sol = Solution(sol.theta, sol.z, sol.cost, sol.status, sol.iterations, tuple(order))
+            sol = Solution(sol.theta, sol.z, sol.cost, sol.status, sol.iterations, tuple(order), sol.slots)
         self._record(0, "start", None, members, sol, None, "start")
         return SelectionResult(tuple(members), self.required, sol, self.dof(sol.free), tuple(self.trials))
 
@@ -248,11 +263,10 @@ class Selector:
         first, sols = self.best_of([start], free)
         below = first.cost if first is not None else math.inf
         starts = []
-        for slot in CANDIDATE_SLOTS[effect]:
-            if slot.endswith("delay.tau") or slot == "K":  # multimodal: screened starts that beat the first
+        for slot in response_slots(effect):
+            if multimodal(slot):  # screened starts that beat the first
                 starts += [{**start, slot: v} for v in self.problem.screen(self.data, parent, slot, below=below)]
-            elif slot.endswith("lag.tau"):
-                starts += [{**start, slot: v} for v in LAG_STARTS]
+            starts += [{**start, slot: v} for v in extra_starts(slot)]
         more, more_sols = self.best_of(starts, free)
         sols += more_sols
         ok = [s for s in (first, more) if s is not None]
@@ -261,7 +275,7 @@ class Selector:
             # cannot be the optimum of a model containing the parent: retry from the parent's
             # optimum with the new slot a little off neutral, then give up on it
             retry, _ = self.best_of([{**start, s: neutral_value(s, self.data.plant) * 1.01 + 1e-4}
-                                     for s in CANDIDATE_SLOTS[effect]], free)
+                                     for s in response_slots(effect)], free)
             best = retry if retry is not None and retry.cost <= parent.cost * (1 + ABOVE_PARENT_TOL) + 1e-9 else None
             if best is None:
                 self._record(step, "add", effect, list(members) + [effect], min(sols, key=lambda s: s.cost)
@@ -307,7 +321,7 @@ class Selector:
                     continue
                 if not self.resolved(sol_i, eff_i):
                     notes[eff_i] = (f"LR {lr_i:.3g}, but its value is within the resolution of the model "
-                                    f"({', '.join(f'{s} = {sol_i.value(s):.4g}' for s in CANDIDATE_SLOTS[eff_i])})")
+                                    f"({', '.join(f'{s} = {sol_i.value(s):.4g}' for s in response_slots(eff_i))})")
                     continue
                 w = self.wald(sol_i, eff_i)
                 if w <= self.threshold:
@@ -336,7 +350,7 @@ class Selector:
                 rest = [x for x in members if x != m]
                 free = _free(self.required, rest)
                 start = _start_of(current)
-                for s in CANDIDATE_SLOTS[m]:
+                for s in response_slots(m):
                     if s not in self.required:
                         start[s] = neutral_value(s, self.data.plant)
                 sol, _ = self.best_of([start], free)

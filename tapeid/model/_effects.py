@@ -14,7 +14,16 @@ name                   law                                          reported par
 ``coulomb_friction``   C tanh(omega/omega_s) opposing each reel     ``C`` [N m]
 ``reel_eccentricity``  contact radius r + e cos(theta + phase)      ``reel`` (1, 2), ``e`` [m]
 ``torque_mismatch``    Kt2 = ratio Kt1                              ``ratio`` [-]
+``sensor_gain``        measured T = gain T + offset                 ``gain`` [-], ``offset`` [N]
 =====================  ===========================================  ========================
+
+Each effect's `EffectParameter` rows are the one definition of what the effect is to every
+consumer: its neutral value, library range and fit bounds, scale, resolution, unit, the evidence
+that can see it, whether its cost is multimodal, and the diagnosis's hint. The engine's slots,
+the selection's candidates, the logs fit's tables, the diagnosis's tables, the lab's options and
+the blind check's draws are derived from `EFFECTS` by the functions at the end of this module
+(`parameters_seen_by`, `response_slots`, `parameter_aliases`, ...), when they are needed: an
+effect added to the registry reaches them all.
 
 Use: ``TransportModel(make_effects(["sensor_lag"]))`` and values by ``"effect.param"`` name in
 `TransportModel.parameter_vector`; `build_effects` does both from CLI options
@@ -34,7 +43,17 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.model._physics import BuildContext, Effect, EffectParameter, TransportModel
+from tapeid.model._parameters import OperatingPoint, PlantParameters
+from tapeid.model._physics import (
+    FREQUENCY_RESPONSE,
+    LINES,
+    STEADY_INPUTS,
+    TIME_DOMAIN,
+    BuildContext,
+    Effect,
+    EffectParameter,
+    TransportModel,
+)
 
 #: Operating point at which ``air_entrainment.K_eff`` is defined: the paper's 5 m/s, 0.28 N (Table I).
 AIR_REFERENCE_SPEED = 5.0
@@ -44,6 +63,15 @@ AIR_REFERENCE_TENSION = 0.28
 AIR_TENSION_FLOOR = 0.02
 #: Speed [m/s] below which |V|^(2/3) is rounded off, so that the law is smooth (finite Jacobian) at rest.
 AIR_SPEED_SMOOTHING = 0.01
+#: A lag held at this time constant [s] is absent in every figure that matters (0.05 deg of
+#: phase at 150 Hz, 0.007 deg at 20 Hz, where an FRF's own scatter is ~0.5 deg): the neutral value
+#: of the lags, below their library range, so that a fit's model keeps the lag's states and no
+#: structure needs a build of its own.
+LAG_NEUTRAL = 1e-6
+#: Fit bounds of the delays [s]: beyond 20 ms a delay is no longer a small correction of this plant
+#: at 500 Hz (the loops would not have been stable), though the library simulates up to 50 ms; a
+#: delay's cost is screened on a grid over these bounds.
+DELAY_FIT_UPPER = 0.02
 
 
 def _film_speed_factor(V):
@@ -103,6 +131,71 @@ class LibraryEffect(Effect):
 
     #: Names of the parameters the report gives (``shared/spec/diagnosis.md``).
     reported: ClassVar[tuple[str, ...]] = ()
+    #: The blind check's draws of the reported parameters (uniform in each interval; chosen to be
+    #: clearly present but physically modest). Empty: the blind check does not draw this effect.
+    blind_ranges: ClassVar[Mapping[str, tuple[float, float]]] = MappingProxyType({})
+
+    @classmethod
+    def parameter(cls, name: str) -> EffectParameter:
+        """The `EffectParameter` called ``name``."""
+        for q in cls.parameters:
+            if q.name == name:
+                return q
+        raise ParameterError(f"effect '{cls.name}' has no parameter {name!r}; it has "
+                             f"{', '.join(q.name for q in cls.parameters)}")
+
+    @classmethod
+    def seen_by(cls, evidence: str) -> bool:
+        """Some parameter of this effect is seen by ``evidence``."""
+        return any(q.seen_by(evidence) for q in cls.parameters)
+
+    @classmethod
+    def measurement_only(cls) -> bool:
+        """The effect acts on the measured tension only (the true tension, which may slacken, is before it)."""
+        hooks = ("motor_torque", "friction_torque", "contact_radius", "spring_constant", "state_derivatives")
+        own = [h for h in hooks if getattr(cls, h) is not getattr(Effect, h)]
+        touches = cls.measured_tension is not Effect.measured_tension or cls.output_delay
+        return bool(touches) and not own and not cls.input_delay
+
+    @classmethod
+    def small_signal(cls, values: Mapping[str, float], plant: PlantParameters,
+                     op: OperatingPoint) -> tuple[PlantParameters, dict[str, float]]:
+        """``(plant, values)`` of the small-signal response at ``op``: by default the effect as it is
+        (an effect whose parameters the response sees as nominal ones rewrites the plant instead)."""
+        return plant, {k: float(v) for k, v in values.items() if k.partition(".")[0] == cls.name}
+
+    @classmethod
+    def from_response(cls, slots: Mapping[str, float], plant: PlantParameters,
+                      op: OperatingPoint) -> dict[str, float]:
+        """This effect's ``"effect.param"`` values from the fitted slots of the response (each kept
+        within the library's range: a lag left at its neutral 1 us is as absent as the shortest the
+        library models)."""
+        out = {}
+        for q in cls.parameters:
+            key = f"{cls.name}.{q.name}"
+            if q.seen_by(FREQUENCY_RESPONSE) and q.seen_as is None and key in slots:
+                out[key] = min(max(float(slots[key]), q.lower), q.upper)
+        return out
+
+    @classmethod
+    def reported_at(cls, values: Mapping[str, float], plant: PlantParameters,
+                    op: OperatingPoint | None) -> dict[str, float]:
+        """The reported parameters from ``"effect.param"`` values, as at the operating point ``op``."""
+        return cls().report(values)
+
+    @classmethod
+    def lab_parameters(cls, reported: Mapping[str, float], plant: PlantParameters, speed: float,
+                       tension: float) -> dict[str, float]:
+        """The parameters of a ``--effect`` option from reported values at (speed, tension), with the
+        parameters the report leaves out at their `EffectParameter.held` values."""
+        out = {q.name: q.held for q in cls.parameters if q.held is not None and q.name not in cls.reported}
+        out.update(reported)
+        return out
+
+    @classmethod
+    def blind_draw(cls, rng: np.random.Generator) -> dict[str, float]:
+        """Reported parameters drawn uniformly in `blind_ranges`."""
+        return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in cls.blind_ranges.items()}
 
     def local(self, values: Mapping[str, float]) -> dict[str, float]:
         """This effect's parameter values from ``values`` keyed ``"effect.param"`` or ``"param"``."""
@@ -145,11 +238,45 @@ class AirEntrainment(LibraryEffect):
     parameters = (
         # default (22/47)^2 * 2000 N/m: the paper's run-time resonance shift, 47 Hz -> 22 Hz (Fig. 4)
         EffectParameter("K_eff", "N/m", 0.219 * 2000.0, 1.0, 1e6,
-                        "spring constant with the steady film of 5 m/s and 0.28 N"),
-        EffectParameter("tau_air", "s", 0.05, 1e-3, 2.0, "time constant of the air-film build-up"),
+                        "spring constant with the steady film of 5 m/s and 0.28 N",
+                        evidence=(FREQUENCY_RESPONSE, TIME_DOMAIN), seen_as="K", multimodal=True,
+                        aliases=("K_eff",), absent="no air film (the plain spring K)",
+                        hint="at one speed a softer spring: air entrainment cannot be told from a wrong K; "
+                             "K_eff is the spring constant the data show"),
+        # held at 0.5 s where it is not fitted: the film builds over a start-up and is frozen at the
+        # tension resonance (the calibrated Fig. 4 plant's, `tapeid.lab._calibration`)
+        EffectParameter("tau_air", "s", 0.05, 1e-3, 2.0, "time constant of the air-film build-up",
+                        evidence=(TIME_DOMAIN,), probe=0.5, held=0.5, absent="the film's build-up"),
     )
     states = ("compliance",)
     reported = ("K_eff",)
+    blind_ranges = MappingProxyType({"K_eff": (450.0, 1300.0)})
+
+    @classmethod
+    def small_signal(cls, values, plant, op):
+        # the small-signal response sees the film as its steady spring constant at op (the film's own
+        # slow dynamics, tau_air >= 0.5 s, move the resonance by less than 0.5 %)
+        return plant.with_values(K=air_spring_constant(plant.K, values[f"{cls.name}.K_eff"], op.speed,
+                                                       op.tension)), {}
+
+    @classmethod
+    def from_response(cls, slots, plant, op):
+        K_eff = air_reference_K_eff(plant.K, float(slots["K"]), op.speed, op.tension)
+        q = cls.parameter("K_eff")
+        return {f"{cls.name}.K_eff": min(max(K_eff, q.lower), q.upper)}
+
+    @classmethod
+    def reported_at(cls, values, plant, op):
+        out = cls().report(values)
+        if op is not None:  # the spring constant at the dataset's operating point
+            out["K_eff"] = air_spring_constant(plant.K, values[f"{cls.name}.K_eff"], op.speed, op.tension)
+        return out
+
+    @classmethod
+    def lab_parameters(cls, reported, plant, speed, tension):
+        out = super().lab_parameters(reported, plant, speed, tension)
+        out["K_eff"] = air_reference_K_eff(plant.K, reported["K_eff"], speed, tension)
+        return out
 
     def _c_ref(self, K_eff, K):
         return ca.fmax(1.0 / K_eff - 1.0 / K, 0.0)
@@ -179,9 +306,14 @@ class TransportDelay(LibraryEffect):
 
     name = "transport_delay"
     description = "pure delay of both inputs (propagation along the tape path, computation, sampling)"
-    parameters = (EffectParameter("tau", "s", 0.005, 0.0, 0.05, "input delay"),)
+    parameters = (EffectParameter("tau", "s", 0.005, 0.0, 0.05, "input delay", neutral=0.0, fit_upper=DELAY_FIT_UPPER,
+                                  scale=2e-3, resolution=1e-4, evidence=(FREQUENCY_RESPONSE, TIME_DOMAIN),
+                                  multimodal=True, probe=1e-3, identifiable=5e-4, aliases=("tau", "delay"),
+                                  display=True, absent="no input delay",
+                                  hint="delays V and T alike: the V channel tells it from a measurement delay"),)
     input_delay = "tau"
     reported = ("tau",)
+    blind_ranges = MappingProxyType({"tau": (0.003, 0.010)})
 
 
 class MeasurementDelay(LibraryEffect):
@@ -194,9 +326,14 @@ class MeasurementDelay(LibraryEffect):
 
     name = "measurement_delay"
     description = "pure delay of the measured tension only (sensor path, electronics, logging); V not delayed"
-    parameters = (EffectParameter("tau", "s", 0.002, 0.0, 0.05, "tension-measurement delay"),)
+    parameters = (EffectParameter("tau", "s", 0.002, 0.0, 0.05, "tension-measurement delay", neutral=0.0,
+                                  fit_upper=DELAY_FIT_UPPER, scale=2e-3, resolution=1e-4,
+                                  evidence=(FREQUENCY_RESPONSE, TIME_DOMAIN), multimodal=True, probe=1e-3,
+                                  identifiable=5e-4, absent="no measurement delay",
+                                  hint="delays T only: V, not delayed, tells it from an input delay"),)
     output_delay = "tau"
     reported = ("tau",)
+    blind_ranges = MappingProxyType({"tau": (0.002, 0.008)})
 
 
 class SensorLag(LibraryEffect):
@@ -207,9 +344,15 @@ class SensorLag(LibraryEffect):
 
     name = "sensor_lag"
     description = "first-order low-pass on the measured tension only (strain-gauge amplifier)"
-    parameters = (EffectParameter("tau", "s", 0.005, 1e-4, 0.2, "tension-sensor time constant"),)
+    # fitted below 50 ms (a longer lag is no small correction of this plant at 500 Hz), from its
+    # neutral 1 us (below the range: absent) and from 3 ms
+    parameters = (EffectParameter("tau", "s", 0.005, 1e-4, 0.2, "tension-sensor time constant", neutral=LAG_NEUTRAL,
+                                  fit_lower=LAG_NEUTRAL, fit_upper=0.05, scale=2e-3, resolution=1e-4,
+                                  evidence=(FREQUENCY_RESPONSE, TIME_DOMAIN), starts=(3e-3,), probe=2e-3,
+                                  absent="no sensor lag", hint="filters T only, not V"),)
     states = ("T_measured",)
     reported = ("tau",)
+    blind_ranges = MappingProxyType({"tau": (0.003, 0.010)})
 
     def measured_tension(self, ctx: BuildContext) -> None:
         Tm = ctx.state[f"{self.name}.T_measured"]
@@ -234,9 +377,13 @@ class AmplifierLag(LibraryEffect):
 
     name = "amplifier_lag"
     description = "first-order lag between each command and its motor torque (current amplifier)"
-    parameters = (EffectParameter("tau", "s", 0.001, 1e-5, 0.05, "amplifier time constant"),)
+    parameters = (EffectParameter("tau", "s", 0.001, 1e-5, 0.05, "amplifier time constant", neutral=LAG_NEUTRAL,
+                                  fit_lower=LAG_NEUTRAL, scale=2e-3, resolution=1e-4,
+                                  evidence=(FREQUENCY_RESPONSE, TIME_DOMAIN), starts=(3e-3,), probe=2e-3,
+                                  absent="no amplifier lag", hint="filters both inputs: V and T alike"),)
     states = ("torque1", "torque2")
     reported = ("tau",)
+    blind_ranges = MappingProxyType({"tau": (0.002, 0.006)})
     order = 20
 
     def motor_torque(self, ctx: BuildContext) -> None:
@@ -270,8 +417,11 @@ class CoulombFriction(LibraryEffect):
 
     name = "coulomb_friction"
     description = "Coulomb friction torque C*sign(omega) opposing each reel (smoothed by tanh)"
-    parameters = (EffectParameter("C", "N m", 1.5e-3, 0.0, 0.05, "Coulomb friction torque per reel"),)
+    parameters = (EffectParameter("C", "N m", 1.5e-3, 0.0, 0.05, "Coulomb friction torque per reel", neutral=0.0,
+                                  scale=1e-3, evidence=(STEADY_INPUTS,), absent="no Coulomb friction",
+                                  hint="at one speed C cannot be told from a wrong viscous friction beta"),)
     reported = ("C",)
+    blind_ranges = MappingProxyType({"C": (1.0e-3, 4.0e-3)})
 
     def __init__(self, omega_s: float = 2.0):
         if isinstance(omega_s, bool) or not isinstance(omega_s, (int, float)) or not (0 < omega_s <= 1e3):
@@ -306,12 +456,22 @@ class ReelEccentricity(LibraryEffect):
     name = "reel_eccentricity"
     description = "out-of-round reel pack: tension ripple once per revolution of a reel"
     parameters = (
-        EffectParameter("e1", "m", 5e-6, 0.0, 1e-3, "radius-modulation amplitude of reel 1"),
-        EffectParameter("e2", "m", 0.0, 0.0, 1e-3, "radius-modulation amplitude of reel 2"),
+        EffectParameter("e1", "m", 5e-6, 0.0, 1e-3, "radius-modulation amplitude of reel 1", neutral=0.0, scale=5e-6,
+                        evidence=(LINES,), absent="a round reel 1"),
+        EffectParameter("e2", "m", 0.0, 0.0, 1e-3, "radius-modulation amplitude of reel 2", neutral=0.0, scale=5e-6,
+                        evidence=(LINES,), absent="a round reel 2"),
+        # the phases are not fitted: the lines' amplitudes scale e, their phases are not modelled
         EffectParameter("phase1", "rad", 0.0, -2 * math.pi, 2 * math.pi, "angle of reel 1's high point"),
         EffectParameter("phase2", "rad", 0.0, -2 * math.pi, 2 * math.pi, "angle of reel 2's high point"),
     )
     reported = ("reel", "e")
+    blind_ranges = MappingProxyType({"e": (2e-6, 5e-6)})
+
+    @classmethod
+    def blind_draw(cls, rng):
+        # the amplitude, then the reel (1 or 2, equally likely)
+        params = super().blind_draw(rng)
+        return {"reel": int(rng.integers(1, 3)), "e": params["e"]}
 
     def contact_radius(self, ctx: BuildContext) -> None:
         ctx.contact_radius = [
@@ -347,20 +507,174 @@ class TorqueMismatch(LibraryEffect):
 
     name = "torque_mismatch"
     description = "unequal torque constants: Kt2 = ratio * Kt1"
-    parameters = (EffectParameter("ratio", "-", 1.1, 0.5, 2.0, "Kt2/Kt1"),)
+    parameters = (EffectParameter("ratio", "-", 1.1, 0.5, 2.0, "Kt2/Kt1", neutral=1.0, scale=1.0, resolution=0.01,
+                                  evidence=(FREQUENCY_RESPONSE, TIME_DOMAIN), identifiable=0.02, probe=1.0,
+                                  aliases=("Kt_ratio", "ratio"), absent="equal torque constants",
+                                  hint="scales the u2 column: V and T alike"),)
     reported = ("ratio",)
     order = 10  # acts on the command before an amplifier lag filters it
+    blind_ranges = MappingProxyType({"ratio": (0.80, 0.92)})
+
+    @classmethod
+    def blind_draw(cls, rng):
+        # a ratio below 1, or its mirror above 1 with equal probability
+        params = super().blind_draw(rng)
+        if rng.uniform() < 0.5:
+            params["ratio"] = 2.0 - params["ratio"]
+        return params
 
     def motor_torque(self, ctx: BuildContext) -> None:
         tau1, tau2 = ctx.motor_torque
         ctx.motor_torque = [tau1, ctx.param(self, "ratio") * tau2]
 
 
-#: The library by name (read-only).
-EFFECTS: Mapping[str, type[LibraryEffect]] = MappingProxyType({
-    cls.name: cls for cls in (AirEntrainment, TransportDelay, MeasurementDelay, SensorLag, AmplifierLag, CoulombFriction,
-                              ReelEccentricity, TorqueMismatch)
-})
+class SensorGain(LibraryEffect):
+    """A tension sensor (load cell) calibrated wrong: the measured tension is ``gain * T + offset``.
+
+    The plant is untouched; the reading is what the data log and what the controller sees, so the
+    loop holds the *reading* at its reference: the operating point's tension is the measured one
+    (`tapeid.model.trim` trims the measured tension), and the true tension is
+    ``(T_ref - offset)/gain``. The gain acts before a sensor lag and a measurement delay (it is the
+    load cell's, the amplifier and the logging come after it).
+
+    What the evidence sees of it: in the frequency response a pure gain on the T rows, u1->T and
+    u2->T scaled alike, V untouched. That is partly confounded with the plant's own gains: a torque
+    ratio scales the u2 column (u2->T and u2->V), a torque constant Kt or the inertia scale both
+    rows, and K, D shape T's resonance. Only a gain on T alone leaves V exactly as it was, so the V
+    channel is the witness that tells a miscalibrated sensor from a torque mismatch (a 6 % gain
+    error fitted without this effect comes out as a torque ratio of about 1.05 that misses V).
+    The offset is not seen by the frequency response at all (it shifts the true operating tension,
+    on which the small-signal response hardly depends); no evidence here fits it, it is for
+    simulating a sensor's zero error.
+    """
+
+    name = "sensor_gain"
+    description = "tension sensor calibrated wrong: measured T = gain * T + offset (the controller sees the same)"
+    parameters = (
+        EffectParameter("gain", "-", 1.05, 0.5, 2.0, "tension-sensor gain error (1: calibrated)", neutral=1.0,
+                        scale=1.0, resolution=0.01, evidence=(FREQUENCY_RESPONSE,), aliases=("sensor_gain",),
+                        absent="a calibrated tension sensor (gain 1)",
+                        hint="scales u1->T and u2->T alike and leaves V untouched: the V channel tells it from a "
+                             "torque mismatch (which scales u2->V too)"),
+        EffectParameter("offset", "N", 0.0, -0.2, 0.2, "tension-sensor zero error", neutral=0.0, scale=0.01,
+                        absent="no zero error"),
+    )
+    reported = ("gain", "offset")
+    order = 90  # the load cell's own error: before a sensor lag filters the reading
+
+    def measured_tension(self, ctx: BuildContext) -> None:
+        ctx.measured_tension = ctx.param(self, "gain") * ctx.measured_tension + ctx.param(self, "offset")
+
+
+#: The library by name, in the order of the spec's table and of the blind check's draws. The
+#: registry: a `MappingProxyType` over this module's one dict, so that every holder of `EFFECTS`
+#: sees an effect registered (a test registers a toy effect for its duration).
+_REGISTRY: dict[str, type[LibraryEffect]] = {
+    cls.name: cls for cls in (TransportDelay, MeasurementDelay, SensorLag, AmplifierLag, AirEntrainment,
+                              CoulombFriction, ReelEccentricity, TorqueMismatch, SensorGain)
+}
+EFFECTS: Mapping[str, type[LibraryEffect]] = MappingProxyType(_REGISTRY)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The tables derived from the registry. Every consumer (the engine's slots, the selection's
+# candidates, the logs fit, the diagnosis, the lab's options, the blind check) asks these at the
+# time it needs them, so that an effect added to the registry reaches all of them.
+
+def parameter_of(key: str) -> tuple[type[LibraryEffect], EffectParameter]:
+    """The effect class and `EffectParameter` of ``"effect.param"``."""
+    effect, _, name = key.partition(".")
+    return _effect_class(effect), _effect_class(effect).parameter(name)
+
+
+def effects_seen_by(evidence: str) -> tuple[str, ...]:
+    """The effects some parameter of which ``evidence`` sees, in registry order."""
+    return tuple(name for name, cls in EFFECTS.items() if cls.seen_by(evidence))
+
+
+def parameters_seen_by(evidence: str, own_slots: bool = True) -> tuple[str, ...]:
+    """``"effect.param"`` of every parameter ``evidence`` sees; ``own_slots``: only those that are
+    parameters of their own (not seen as a nominal one: air entrainment's K_eff is the spring K)."""
+    return tuple(f"{name}.{q.name}" for name, cls in EFFECTS.items() for q in cls.parameters
+                 if q.seen_by(evidence) and not (own_slots and q.seen_as))
+
+
+def response_slots(effect: str) -> tuple[str, ...]:
+    """The slots the frequency response fits for ``effect``: its own ``"effect.param"``, or the
+    nominal parameter it is seen as (``"K"`` for air entrainment)."""
+    cls = _effect_class(effect)
+    return tuple(q.seen_as or f"{cls.name}.{q.name}" for q in cls.parameters if q.seen_by(FREQUENCY_RESPONSE))
+
+
+def slot_parameter(slot: str) -> EffectParameter | None:
+    """The `EffectParameter` behind a response slot (an ``"effect.param"``, or the nominal name a
+    parameter is seen as); None for a nominal slot no effect is seen as."""
+    if "." in slot:
+        return parameter_of(slot)[1]
+    return next((q for cls in EFFECTS.values() for q in cls.parameters
+                 if q.seen_as == slot and q.seen_by(FREQUENCY_RESPONSE)), None)
+
+
+def delay_effect(kind: str) -> str:
+    """The effect that holds the model's ``"input"`` or ``"output"`` delay."""
+    attr = {"input": "input_delay", "output": "output_delay"}[kind]
+    names = [name for name, cls in EFFECTS.items() if getattr(cls, attr)]
+    if len(names) != 1:
+        raise ParameterError(f"the library has {len(names)} {kind}-delay effects ({names}); expected one")
+    return names[0]
+
+
+def delay_parameter(kind: str) -> str:
+    """``"effect.param"`` of the ``"input"`` or ``"output"`` delay."""
+    name = delay_effect(kind)
+    cls = EFFECTS[name]
+    return f"{name}.{cls.input_delay if kind == 'input' else cls.output_delay}"
+
+
+def delay_effects() -> tuple[str, ...]:
+    """The effects that are pure delays (input or output)."""
+    return tuple(name for name, cls in EFFECTS.items() if cls.input_delay or cls.output_delay)
+
+
+def spring_effect() -> str:
+    """The effect whose parameter the response sees as the spring constant K (the air film)."""
+    names = [name for name, cls in EFFECTS.items() if any(q.seen_as == "K" for q in cls.parameters)]
+    if len(names) != 1:
+        raise ParameterError(f"the library has {len(names)} effects seen as the spring constant ({names}); expected one")
+    return names[0]
+
+
+def measurement_effects() -> tuple[str, ...]:
+    """The effects on the measured tension only (`LibraryEffect.measurement_only`)."""
+    return tuple(name for name, cls in EFFECTS.items() if cls.measurement_only())
+
+
+def parameter_aliases() -> dict[str, str]:
+    """Short names -> ``"effect.param"``: each parameter's `EffectParameter.aliases`, and the name
+    of an effect with one parameter, or with one the frequency response sees, for that parameter."""
+    out: dict[str, str] = {}
+    for name, cls in EFFECTS.items():
+        seen = [q for q in cls.parameters if q.seen_by(FREQUENCY_RESPONSE)]
+        if len(cls.parameters) == 1 or len(seen) == 1:
+            out.setdefault(name, f"{name}.{(cls.parameters[0] if len(cls.parameters) == 1 else seen[0]).name}")
+        for q in cls.parameters:
+            for a in q.aliases:
+                out[a] = f"{name}.{q.name}"
+    return out
+
+
+def display_name(key: str) -> str:
+    """The name a result reports parameter ``key`` by (``"tau"`` for the input delay)."""
+    if "." in key and key.partition(".")[0] in EFFECTS:
+        q = parameter_of(key)[1]
+        if q.display and q.aliases:
+            return q.aliases[0]
+    return key
+
+
+def blind_ranges() -> dict[str, dict[str, tuple[float, float]]]:
+    """The blind check's draws: ``{effect: {reported param: (low, high)}}`` of the effects that have them."""
+    return {name: dict(cls.blind_ranges) for name, cls in EFFECTS.items() if cls.blind_ranges}
 
 
 def _effect_class(name: object) -> type[LibraryEffect]:

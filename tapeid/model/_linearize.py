@@ -102,6 +102,10 @@ def trim(model: TransportModel, plant: PlantParameters, op: OperatingPoint, p: n
     Solved by Newton's method on the model itself (``casadi.rootfinder``): the unknowns are the
     stretch S, the inputs and the effects' states; the equations are T = tension, d(omega)/dt = 0
     and steady effect states. Returns ``(x0, u0)``.
+
+    The tension of ``op`` is the *measured* one: the loop holds the sensor's reading at its
+    reference, so a miscalibrated sensor (``sensor_gain``) runs the tape at another true tension;
+    with every other effect the reading equals the tension in steady state.
     """
     op.validated(plant)
     if p is None:
@@ -112,7 +116,7 @@ def trim(model: TransportModel, plant: PlantParameters, op: OperatingPoint, p: n
     x = ca.vertcat(z[0], op.r1, op.r2, w1, w2, 0.0, 0.0, z[3:])
     u = z[1:3]
     xdot = model.ode(x, u, p)
-    T = model.tension(x, u, p)
+    T = model.output(x, u, p)[1]  # the measured tension (the reading the loop holds)
     g = ca.vertcat(T - op.tension, xdot[3], xdot[4], xdot[len(STATE_NAMES):])
     solver = ca.rootfinder("trim", "newton", {"x": z, "g": g}, {"abstol": 1e-14, "max_iter": 50, "error_on_fail": False})
     z0 = np.concatenate([[op.tension / plant.K], [0.0, 0.0], np.zeros(n_extra)])

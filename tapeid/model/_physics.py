@@ -41,9 +41,63 @@ OUTPUT_UNITS: tuple[str, ...] = ("m/s", "N")
 NOMINAL_PARAMETERS: tuple[str, ...] = ("K", "D", "J_m", "Kt", "beta", "thickness", "density", "width", "r_inner")
 
 
+#: The kinds of evidence a dataset offers (the dataset assessment's uses of a run): the measured
+#: frequency response of noise-injection or multisine runs, the time-domain replay of logged
+#: runs, the mean inputs of constant-speed runs, the once-per-revolution tension lines.
+FREQUENCY_RESPONSE = "frequency_response"
+TIME_DOMAIN = "time_domain"
+STEADY_INPUTS = "steady_inputs"
+LINES = "lines"
+EVIDENCE: tuple[str, ...] = (FREQUENCY_RESPONSE, TIME_DOMAIN, STEADY_INPUTS, LINES)
+
+
 @dataclass(frozen=True)
 class EffectParameter:
-    """One parameter of an effect: name, unit, default and the physical range it may take."""
+    """One parameter of an effect: what every consumer needs to know about it, in one place.
+
+    The first six fields are the physics (name, unit, default, the physical range the library
+    accepts, description). The others say how the fits and the diagnosis treat it; the engine's
+    slots, the selection's candidates, the logs fit's tables, the diagnosis's tables, the lab's
+    options and the blind check are derived from them (`tapeid.model._effects`).
+
+    Attributes
+    ----------
+    neutral : float or None
+        The value at which the effect is absent (a delay 0, a ratio 1; a lag a time constant too
+        short to matter, which may lie below the library's range). None: no such value (a phase).
+    fit_lower, fit_upper : float or None
+        Bounds of a fit, when narrower (or, for a lag's neutral, wider) than the library's range;
+        None: the range. `fit_bounds` gives the pair.
+    scale : float or None
+        Typical magnitude, for the scaled decision variables (None: the default's magnitude).
+    resolution : float
+        The smallest distance from ``neutral`` a fit reports as the effect being there.
+    evidence : tuple of str
+        The kinds of evidence (`EVIDENCE`) that can see this parameter.
+    multimodal : bool
+        Its cost has several local minima (a delay's phase wraps every 1/f): a fit screens starts.
+    starts : tuple of float
+        Extra starts of a new fit of it besides ``neutral`` (a lag's typical value).
+    seen_as : str or None
+        The nominal parameter the small-signal response sees it as (air entrainment's K_eff is the
+        spring constant K at the operating point); None: it is a slot of its own.
+    probe : float or None
+        The value at which the time-domain fit probes its sensitivity (a lag's is 0 at 0).
+    identifiable : float or None
+        The Cramer-Rao bound below which the time-domain fit calls it identifiable, absolute in
+        its unit (None: 10 % of its value).
+    held : float or None
+        The value the fits hold it at when they do not fit it (None: the default).
+    aliases : tuple of str
+        Short names accepted for ``"effect.param"`` (``"tau"`` for the input delay); the first is
+        the name a fit reports it by when ``display`` is set.
+    display : bool
+        A fit reports it by its first alias rather than ``"effect.param"``.
+    absent : str
+        The effect at its neutral value, in words ("no input delay").
+    hint : str
+        What the diagnosis says about what the data can and cannot tell of it.
+    """
 
     name: str
     unit: str
@@ -51,6 +105,55 @@ class EffectParameter:
     lower: float
     upper: float
     description: str
+    neutral: float | None = None
+    fit_lower: float | None = None
+    fit_upper: float | None = None
+    scale: float | None = None
+    resolution: float = 0.0
+    evidence: tuple[str, ...] = ()
+    multimodal: bool = False
+    starts: tuple[float, ...] = ()
+    seen_as: str | None = None
+    probe: float | None = None
+    identifiable: float | None = None
+    held: float | None = None
+    aliases: tuple[str, ...] = ()
+    display: bool = False
+    absent: str = ""
+    hint: str = ""
+
+    def __post_init__(self):
+        unknown = [e for e in self.evidence if e not in EVIDENCE]
+        if unknown:
+            raise ParameterError(f"effect parameter '{self.name}': unknown evidence {unknown}; valid are "
+                                 f"{', '.join(EVIDENCE)}")
+        lo, hi = self.fit_bounds
+        if not (lo < hi):
+            raise ParameterError(f"effect parameter '{self.name}': fit bounds ({lo!r}, {hi!r}); expected lower < upper")
+
+    @property
+    def fit_bounds(self) -> tuple[float, float]:
+        """``(lower, upper)`` of a fit (`fit_lower`/`fit_upper`, else the library's range)."""
+        return (self.lower if self.fit_lower is None else self.fit_lower,
+                self.upper if self.fit_upper is None else self.fit_upper)
+
+    @property
+    def typical(self) -> float:
+        """`scale`, else the default's magnitude (1 for a default of 0)."""
+        if self.scale is not None:
+            return float(self.scale)
+        return abs(self.default) if self.default != 0 else 1.0
+
+    @property
+    def reference(self) -> float:
+        """A value at which the effect is present but small: ``neutral`` when the library's range
+        holds it, else the typical magnitude (a lag's neutral lies below its range)."""
+        if self.neutral is not None and self.lower <= self.neutral <= self.upper:
+            return float(self.neutral)
+        return self.typical
+
+    def seen_by(self, evidence: str) -> bool:
+        return evidence in self.evidence
 
 
 @dataclass
