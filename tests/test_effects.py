@@ -329,16 +329,36 @@ def test_torque_mismatch_scales_the_u2_channels_by_the_ratio(nominal):
 
 @pytest.mark.parametrize("name", list(EFFECTS))
 def test_trim_gives_consistent_effect_states(name):
-    """At the trim every effect state is steady, the tension is the operating tension and the
-    reels do not accelerate; the default parameters of each effect change the model."""
+    """At the trim every effect state is steady, the measured tension is the operating tension (the
+    loop holds the reading), the true one too but for a miscalibrated sensor, and the reels do not
+    accelerate."""
     model = TransportModel(make_effects([name]))
     p = model.parameter_vector(PLANT)
     x0, u0 = trim(model, PLANT, OP, p)
     xdot = np.asarray(model.ode(x0, u0, p)).ravel()
-    assert float(model.tension(x0, u0, p)) == pytest.approx(0.28, abs=1e-12)
+    true = 0.28 / 1.05 if name == "sensor_gain" else 0.28  # the default gain 1.05, offset 0
+    assert float(model.tension(x0, u0, p)) == pytest.approx(true, abs=1e-12)
     assert np.max(np.abs(xdot[3:5])) < 1e-8
     assert np.max(np.abs(xdot[len(STATE_NAMES):]), initial=0.0) < 1e-10
-    assert float(model.output(x0, u0, p)[1]) == pytest.approx(0.28, abs=1e-9)
+    assert float(model.output(x0, u0, p)[1]) == pytest.approx(0.28, abs=1e-12)
+
+
+def test_sensor_gain_scales_the_tension_rows_only_and_the_offset_is_no_response(nominal):
+    # measured T = gain T + offset: u1->T and u2->T scaled by the gain, V untouched (the witness)
+    values = {"sensor_gain.gain": 1.06, "sensor_gain.offset": 0.01}
+    G = _lin(["sensor_gain"], values).frequency_response(F_HZ)
+    # at the true tension the reading 0.28 N implies: (0.28 - 0.01)/1.06
+    G0 = _lin([], op=OperatingPoint(OP.r1, OP.r2, OP.speed, 0.27 / 1.06)).frequency_response(F_HZ)
+    np.testing.assert_allclose(G[:, 1, :], 1.06 * G0[:, 1, :], rtol=1e-9)
+    np.testing.assert_allclose(G[:, 0, :], G0[:, 0, :], rtol=1e-9)
+    # and the true operating tension hardly moves the response (the offset is invisible to it)
+    np.testing.assert_allclose(G0, nominal.frequency_response(F_HZ), rtol=1e-3)
+    # a closed loop holds the reading: the simulated reading of the trimmed state is the operating tension
+    model = TransportModel(make_effects(["sensor_gain"]))
+    p = model.parameter_vector(PLANT, values)
+    x0, u0 = trim(model, PLANT, OP, p)
+    assert float(model.output(x0, u0, p)[1]) == pytest.approx(0.28, abs=1e-12)
+    assert float(model.tension(x0, u0, p)) == pytest.approx(0.27 / 1.06, abs=1e-12)
 
 
 # ----------------------------------------------------------------------------- composition
@@ -429,7 +449,7 @@ def test_describe_effects_lists_every_parameter_with_unit_and_range():
     rows = describe_effects()
     assert {r.name for r in rows} == set(EFFECTS) == {
         "air_entrainment", "transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
-        "coulomb_friction", "reel_eccentricity", "torque_mismatch"}
+        "coulomb_friction", "reel_eccentricity", "torque_mismatch", "sensor_gain"}
     by_key = {(r.name, r.parameter): r for r in rows}
     assert by_key["air_entrainment", "K_eff"].unit == "N/m"
     assert by_key["coulomb_friction", "C"].unit == "N m"
@@ -440,7 +460,8 @@ def test_describe_effects_lists_every_parameter_with_unit_and_range():
         assert cls.reported == {"air_entrainment": ("K_eff",), "transport_delay": ("tau",),
                                 "measurement_delay": ("tau",), "sensor_lag": ("tau",),
                                 "amplifier_lag": ("tau",), "coulomb_friction": ("C",),
-                                "reel_eccentricity": ("reel", "e"), "torque_mismatch": ("ratio",)}[name]
+                                "reel_eccentricity": ("reel", "e"), "torque_mismatch": ("ratio",),
+                                "sensor_gain": ("gain", "offset")}[name]
 
 
 def test_lab_effects_command_prints_the_table(capsys):

@@ -24,6 +24,10 @@ Names and parameters are the spec's; the implementations are this generator's ow
                       history kept at the 0.2 ms step, ``tau`` back with linear interpolation, before
                       the noise and the converter: T_meas(t) = T(t - tau). V (from the encoders) is
                       not delayed. Before the run the history is the starting tension.
+``sensor_gain``       gain [-], offset [N] (optional, default 0): the tension sensor is miscalibrated, its
+                      reading (before the noise and the converter, after its lag and delay) is
+                      gain * T_sensed + offset; the controller holds that reading at its set-point, so
+                      the tape runs at the true tension (T_set - offset) / gain, where each run starts.
 
 Effects outside the library (not names of the spec; a diagnosis should answer ``unexplained``):
 
@@ -58,14 +62,15 @@ ACCEPTED = {
     "reel_eccentricity": {"reel": (1, 2), "e": (0.0, 2e-4)},
     "torque_mismatch": {"ratio": (0.5, 2.0)},
     "measurement_delay": {"tau": (0.0, 0.05)},
+    "sensor_gain": {"gain": (0.5, 2.0), "offset": (-0.2, 0.2)},
     # outside the library
     "load_cell_resonance": {"f_hz": (20.0, 500.0), "zeta": (0.01, 1.0)},
     "idler_roller": {"f_hz": (30.0, 300.0), "split": (0.2, 0.8)},
 }
 #: parameters that may be left out, with their values
-OPTIONAL = {"idler_roller": {"split": 0.5}}
+OPTIONAL = {"idler_roller": {"split": 0.5}, "sensor_gain": {"offset": 0.0}}
 #: the effects of the spec's library, and those outside it
-LIBRARY = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "air_entrainment",
+LIBRARY = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "air_entrainment", "sensor_gain",
            "coulomb_friction", "reel_eccentricity", "torque_mismatch")
 OUTSIDE = ("load_cell_resonance", "idler_roller")
 IDLER_RADIUS = 6e-3  # m
@@ -119,6 +124,8 @@ class Effects:
         self.amp_tau = e.get("amplifier_lag", {}).get("tau", 0.0)
         self.coulomb = e.get("coulomb_friction", {}).get("C", 0.0)
         self.kt_ratio = e.get("torque_mismatch", {}).get("ratio", 1.0)
+        self.sensor_gain = e.get("sensor_gain", {}).get("gain", 1.0)
+        self.sensor_offset = e.get("sensor_gain", {}).get("offset", 0.0)
         ecc = e.get("reel_eccentricity")
         self.ecc_reel = ecc["reel"] if ecc else 0
         self.ecc_e = ecc["e"] if ecc else 0.0
@@ -145,6 +152,14 @@ class Effects:
         if self.coulomb == 0.0:
             return 0.0
         return self.coulomb * np.clip(w / OMEGA_DEADBAND, -1.0, 1.0)
+
+    def reading(self, T):
+        """The miscalibrated sensor's reading of the (lagged, delayed) tension T."""
+        return self.sensor_gain * T + self.sensor_offset
+
+    def true_tension(self, T_reading):
+        """The tension at which the sensor reads ``T_reading``."""
+        return (T_reading - self.sensor_offset) / self.sensor_gain
 
     def air_span_steady(self, V, T):
         return self.air_dL * (np.abs(V) / self.v_ref) * np.sqrt(self.t_ref / np.maximum(T, 0.05))

@@ -112,14 +112,15 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
     x[W1], x[W2] = speed / r1_0, speed / r2_0
     x[TH1] = rng.uniform(0, 2 * math.pi, size=n_runs)
     x[TH2] = rng.uniform(0, 2 * math.pi, size=n_runs)
-    x[LX] = fx.air_span_steady(np.full(n_runs, speed), np.full(n_runs, tension)) if fx.air_dL > 0 else 0.0
+    t_true = fx.true_tension(tension)  # the loop holds the sensor's reading at the set-point
+    x[LX] = fx.air_span_steady(np.full(n_runs, speed), np.full(n_runs, t_true)) if fx.air_dL > 0 else 0.0
     if plant.nx == NX_IDLER:  # two spans and the roller turning with the tape
-        x[S] = tension * plant.L_a / plant.EA
-        x[SB] = tension * (plant.L_b + x[LX]) / plant.EA
+        x[S] = t_true * plant.L_a / plant.EA
+        x[SB] = t_true * (plant.L_b + x[LX]) / plant.EA
         x[WR] = speed / plant.r_r
     else:
-        x[S] = tension * (plant.L + x[LX]) / plant.EA
-    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, speed, tension)
+        x[S] = t_true * (plant.L + x[LX]) / plant.EA
+    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, speed, t_true)
     x[Q1], x[Q2] = tq1, tq2
 
     def decoupling_gain(r1, r2):
@@ -159,7 +160,7 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
             T_true = sensor.y
         else:
             T_true, _ = plant.tension(x)
-        T_m = np.round((T_true + noise_T[k]) / ADC_STEP) * ADC_STEP
+        T_m = np.round((fx.reading(T_true) + noise_T[k]) / ADC_STEP) * ADC_STEP
         th_q = np.floor((np.stack([x[TH1], x[TH2]]) + enc_off) / q) * q
         w_m = (th_q - th_prev) / TS
         th_prev = th_q
