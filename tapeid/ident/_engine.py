@@ -192,7 +192,7 @@ class EngineProblem:
         A, B, C = A[keep, keep], B[keep, :], C[:, keep]
         xdot = model.ode(x, u, p)
         # the trim holds the measured tension (the reading the loop holds; `tapeid.model.trim`)
-        g = ca.vertcat(model.output(x, u, p)[1] - T0, xdot[3], xdot[4], xdot[len(STATE_NAMES):]) / T0
+        g = ca.vertcat(model.reading(x, u, p) - T0, xdot[3], xdot[4], xdot[len(STATE_NAMES):]) / T0
         # A fixed similarity (balancing at the reference plant) and the squarings for the largest
         # norm the bounds allow (a lag at its shortest fitted time constant, its neutral 1 us):
         # numbers chosen once per build.

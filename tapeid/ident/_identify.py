@@ -3,7 +3,8 @@
 `identify` estimates the frequency response of the noise-injection runs (Appendix B; the
 instrumented estimator by default) and fits the one CasADi model's exact sampled-data response to
 it with the fitting engine (`tapeid.ident._engine`): K and D always, and the structure — the
-input delay, the measurement delay, the sensor and amplifier lags, the torque-constant ratio —
+input delay, the measurement delay, the sensor and amplifier lags, the torque-constant ratio, the
+tension-sensor gain: every effect the registry says the response sees —
 chosen by the engine's selection (`tapeid.ident._selection`: nested trials from the parent's
 optimum, forward selection by a penalised likelihood ratio, backward elimination), or given by
 the caller. The result says whether the fit is adequate (the chi-square gate), carries every

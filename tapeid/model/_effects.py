@@ -3,19 +3,7 @@
 Each effect extends the one `TransportModel` (``tapeid.model._physics``) through its hooks; none
 copies the physics. The names and reported parameters are a contract with the diagnosis report:
 
-=====================  ===========================================  ========================
-name                   law                                          reported parameters
-=====================  ===========================================  ========================
-``air_entrainment``    air-film compliance in series with K         ``K_eff`` [N/m]
-``transport_delay``    both inputs delayed by tau                   ``tau`` [s]
-``measurement_delay``  the measured tension delayed by tau          ``tau`` [s]
-``sensor_lag``         first-order low-pass on the measured T       ``tau`` [s]
-``amplifier_lag``      first-order lag from command to torque       ``tau`` [s]
-``coulomb_friction``   C tanh(omega/omega_s) opposing each reel     ``C`` [N m]
-``reel_eccentricity``  contact radius r + e cos(theta + phase)      ``reel`` (1, 2), ``e`` [m]
-``torque_mismatch``    Kt2 = ratio Kt1                              ``ratio`` [-]
-``sensor_gain``        measured T = gain T + offset                 ``gain`` [-], ``offset`` [N]
-=====================  ===========================================  ========================
+{library_table}
 
 Each effect's `EffectParameter` rows are the one definition of what the effect is to every
 consumer: its neutral value, library range and fit bounds, scale, resolution, unit, the evidence
@@ -563,7 +551,9 @@ class SensorGain(LibraryEffect):
     order = 90  # the load cell's own error: before a sensor lag filters the reading
 
     def measured_tension(self, ctx: BuildContext) -> None:
-        ctx.measured_tension = ctx.param(self, "gain") * ctx.measured_tension + ctx.param(self, "offset")
+        gain, offset = ctx.param(self, "gain"), ctx.param(self, "offset")
+        ctx.measured_tension = gain * ctx.measured_tension + offset
+        ctx.steady_reading = gain * ctx.steady_reading + offset  # a static error: the steady reading too
 
 
 #: The library by name, in the order of the spec's table and of the blind check's draws. The
@@ -787,3 +777,26 @@ def min_substeps(model: TransportModel, p, sample_time: float = 0.002, substeps:
     values = dict(zip(model.parameter_names, np.asarray(p, dtype=float).tolist()))
     taus = [t for e in model.effects if isinstance(e, LibraryEffect) for t in e.time_constants(values)]
     return max(int(substeps), *(math.ceil(sample_time / t - 1e-9) for t in taus if t > 0), 1)
+
+
+def library_table() -> str:
+    """The library as a reStructuredText table (the module's documentation is made from it): each
+    effect, what it does, its parameters with unit, library range, fit bounds, neutral value and
+    the evidence that sees them."""
+    rows = [("name", "parameter", "unit", "range", "fit bounds", "neutral", "seen by")]
+    for name, cls in EFFECTS.items():
+        for i, q in enumerate(cls.parameters):
+            fit = "" if q.fit_bounds == (q.lower, q.upper) else f"[{q.fit_bounds[0]:g}, {q.fit_bounds[1]:g}]"
+            rows.append((f"``{name}``" if i == 0 else "", f"``{q.name}``" + (" (reported)" if q.name in cls.reported
+                                                                         else ""),
+                         q.unit, f"[{q.lower:g}, {q.upper:g}]", fit, "" if q.neutral is None else f"{q.neutral:g}",
+                         ", ".join(e.replace("_", " ") for e in q.evidence) or "-"))
+    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+    rule = "  ".join("=" * w for w in widths)
+    lines = [rule, "  ".join(v.ljust(w) for v, w in zip(rows[0], widths)).rstrip(), rule]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows[1:]]
+    return "\n".join([*lines, rule])
+
+
+if __doc__:  # the module's documentation shows the registry itself (python -OO strips docstrings)
+    __doc__ = __doc__.replace("{library_table}", library_table())

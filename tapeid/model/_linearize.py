@@ -116,7 +116,7 @@ def trim(model: TransportModel, plant: PlantParameters, op: OperatingPoint, p: n
     x = ca.vertcat(z[0], op.r1, op.r2, w1, w2, 0.0, 0.0, z[3:])
     u = z[1:3]
     xdot = model.ode(x, u, p)
-    T = model.output(x, u, p)[1]  # the measured tension (the reading the loop holds)
+    T = model.reading(x, u, p)  # the measured tension in steady state (the reading the loop holds)
     g = ca.vertcat(T - op.tension, xdot[3], xdot[4], xdot[len(STATE_NAMES):])
     solver = ca.rootfinder("trim", "newton", {"x": z, "g": g}, {"abstol": 1e-14, "max_iter": 50, "error_on_fail": False})
     z0 = np.concatenate([[op.tension / plant.K], [0.0, 0.0], np.zeros(n_extra)])

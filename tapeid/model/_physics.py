@@ -173,6 +173,10 @@ class BuildContext:
     spring_constant: ca.SX
     tension: ca.SX | None = None
     measured_tension: ca.SX | None = None
+    #: the sensor's reading of the true tension in steady state: a lag passes it unchanged and a
+    #: delay does not delay a constant, so only a static error of the sensor (``sensor_gain``)
+    #: rewrites it, together with ``measured_tension``
+    steady_reading: ca.SX | None = None
     extra_rhs: dict[str, ca.SX] = field(default_factory=dict)
 
     def param(self, effect: Effect, name: str) -> ca.SX:
@@ -255,6 +259,9 @@ class TransportModel:
         ``(x, u, p) -> y = [V, T_measured]``.
     tension : casadi.Function
         ``(x, u, p) -> T``, the true tape tension of eq. (9) (before any sensor effect).
+    reading : casadi.Function
+        ``(x, u, p) -> T_reading``, the sensor's reading of that tension in steady state (the
+        true tension but for a static sensor error): what a loop that holds the reading holds.
     reel_inertia : casadi.Function
         ``(r, p) -> J(r)`` of eq. (3) [kg m^2].
     """
@@ -313,6 +320,7 @@ class TransportModel:
         T = ca.fmax(0.0, ctx.spring_constant * S + D * dS)
         ctx.tension = T
         ctx.measured_tension = T
+        ctx.steady_reading = T
         for e in effects:
             e.measured_tension(ctx)
         for e in effects:
@@ -337,6 +345,7 @@ class TransportModel:
         self.ode = ca.Function("ode", [x, u, p], [ca.vertcat(*rhs)], ["x", "u", "p"], ["xdot"])
         self.output = ca.Function("output", [x, u, p], [ca.vertcat(V, ctx.measured_tension)], ["x", "u", "p"], ["y"])
         self.tension = ca.Function("tension", [x, u, p], [T], ["x", "u", "p"], ["T"])
+        self.reading = ca.Function("reading", [x, u, p], [ctx.steady_reading], ["x", "u", "p"], ["T_reading"])
 
     # ------------------------------------------------------------------ parameter vectors
     @property
