@@ -48,7 +48,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
     rows, right, within = [], 0, 0
-    print(f"{'case':<18}{'point':>9}  {'truth':<44}{'found':<44}{'gain':>8}{'err %':>8}{'s':>6}")
+    print(f"{'case':<18}{'point':>9}  {'truth':<50}{'found':<36}{'gain':>8}{'err %':>8}{'s':>6}")
     with tempfile.TemporaryDirectory() as tmp:
         for case in draw(args.cases, args.seed):
             path = S.make_case(case, Path(tmp) / case.label)
@@ -62,7 +62,7 @@ def main() -> int:
             right += ok_s
             within += bool(abs(err) <= 1.0)
             t = "+".join(f"{k}({', '.join(f'{v:.4g}' for v in p.values())})" for k, p in sorted(case.effects.items()))
-            print(f"{case.label:<18}{case.speed:>4g}/{case.tension:<4g}  {t:<44}{'+'.join(sorted(res.structure)):<44}"
+            print(f"{case.label:<18}{case.speed:>4g}/{case.tension:<4g}  {t:<50}{'+'.join(sorted(res.structure)):<36}"
                   f"{got:>8.4f}{err:>+8.2f}{dt:>6.1f}" + ("" if ok_s else "  WRONG STRUCTURE"), flush=True)
             rows.append(err)
     errs = np.abs(np.asarray(rows))

@@ -156,18 +156,18 @@ class EngineProblem:
         self.hold, self.velocity_average = float(hold), bool(velocity_average)
         nf = len(self.freqs)
         #: the slots of this problem and its effects, from the registry as it is now
-        self.slots = SLOTS_ = engine_slots()
+        self.slots = slots = engine_slots()
         self.effects = engine_effects()
         model = TransportModel(make_effects(self.effects))
         self.model = model
         names = model.parameter_names
-        n = len(SLOTS_)
+        n = len(slots)
         theta_s = ca.SX.sym("theta_s", n)
         theta_scale = ca.SX.sym("theta_scale", n)
         theta = theta_s * theta_scale
         fixed = ca.SX.sym("fixed_plant", len(FIXED_PLANT))
         opv = ca.SX.sym("op", 4)  # r1, r2, speed, tension
-        by_name = {s: theta[i] for i, s in enumerate(SLOTS_)}
+        by_name = {s: theta[i] for i, s in enumerate(slots)}
         by_name.update({s: fixed[i] for i, s in enumerate(FIXED_PLANT)})
         # an engine effect's parameters the response does not see (a sensor's offset) are held at
         # their neutral values
@@ -204,7 +204,7 @@ class EngineProblem:
         Cb = ca.mtimes(C, ca.diag(ca.DM(d)))
         Ab_num = np.diag(1 / d) @ A_num @ np.diag(d)
         B_num = np.asarray(ca.Function("b_ref", [theta_s, theta_scale, fixed, opv, z_s, z_scale], [Bb])(*ref))
-        fastest = min([parameter_of(s)[1].fit_bounds[0] for s in SLOTS_ if "." in s and parameter_of(s)[1].unit == "s"
+        fastest = min([parameter_of(s)[1].fit_bounds[0] for s in slots if "." in s and parameter_of(s)[1].unit == "s"
                        and parameter_of(s)[1].fit_bounds[0] > 0] or [LAG_NEUTRAL])
         norm = (np.abs(np.hstack([Ab_num, B_num])).sum(axis=0).max() + 1.0 / fastest) * self.hold
         self.squarings = squarings_for(norm)

@@ -534,6 +534,10 @@ class SensorGain(LibraryEffect):
     The offset is not seen by the frequency response at all (it shifts the true operating tension,
     on which the small-signal response hardly depends); no evidence here fits it, it is for
     simulating a sensor's zero error.
+
+    Not the controller design's ``tension_sensor_gain`` [V/N] (``tapeid lab run --sensor-gain``):
+    that is the controller's own scale of the reading, known to it; this is the error of the
+    reading itself, unknown to the controller.
     """
 
     name = "sensor_gain"
