@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import selection_set as S
 
+from tapeid.data import load_dataset
+from tapeid.diagnose import diagnose
 from tapeid.ident import identify
 
 
@@ -42,3 +44,14 @@ def test_generator2_sensor_gain_with_a_delay(tmp_path):
     assert set(res.structure) == {"sensor_gain", "transport_delay"}, res.structure
     assert abs(res.fit.params["sensor_gain.gain"] - 1.08) <= 0.01 * 1.08
     assert abs(res.fit.params["tau"] - 0.004) <= 0.5e-3
+
+
+def test_the_diagnosis_names_the_sensor_gain_where_a_torque_ratio_alone_misses_V(tmp_path):
+    case = S.Case("generator2", 12, {"sensor_gain": {"gain": 1.06}}, 5.0, 0.28, None, "g2-gain")
+    rep = diagnose(load_dataset(S.make_case(case, tmp_path / case.label))).to_json()
+    assert rep["best"] == "sensor_gain" and rep["explained"] is True, rep["chain"]
+    assert abs(rep["chain"]["params"]["sensor_gain"]["gain"] - 1.06) <= 0.01 * 1.06
+    ranking = {r["effect"]: r for r in rep["ranking"]}
+    # the look-alike, alone: a torque ratio of about 1.05 that does not close the gap
+    assert ranking["torque_mismatch"]["shrink"] < ranking["sensor_gain"]["shrink"]
+    assert "the V channel" in rep["testable"]["sensor_gain"]

@@ -547,7 +547,7 @@ class SensorGain(LibraryEffect):
                         scale=1.0, resolution=0.01, evidence=(FREQUENCY_RESPONSE,), aliases=("sensor_gain",),
                         absent="a calibrated tension sensor (gain 1)",
                         hint="scales u1->T and u2->T alike and leaves V untouched: the V channel tells it from a "
-                             "torque mismatch (which scales u2->V too)"),
+                             "torque mismatch, which scales u2->V too"),
         EffectParameter("offset", "N", 0.0, -0.2, 0.2, "tension-sensor zero error", neutral=0.0, scale=0.01,
                         absent="no zero error"),
     )
