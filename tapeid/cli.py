@@ -11,8 +11,11 @@ for the traceback. The command modules import the numerical libraries only when 
 from __future__ import annotations
 
 import argparse
+import os
 import re
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from tapeid import __version__
@@ -30,6 +33,14 @@ from tapeid.errors import TapeidError
 
 #: Exit status of every refused command (bad input, bad output, failed solver, a bug).
 EXIT_ERROR = 2
+#: Exit status of a command stopped by Ctrl-C (128 + SIGINT, as the shell reports it).
+EXIT_INTERRUPTED = 130
+#: After a Ctrl-C the command unwinds (an output being written is removed, the folder's lock
+#: released) and exits at once. Python runs its SIGINT handler between two steps of Python code;
+#: inside one long call of a numerical library that looks for no signal (CasADi's Jacobian of the
+#: engine's whole residual takes seconds) the handler waits for the call's end. When it has not
+#: run this long [s] after the signal, the process ends without it: no output is open then.
+INTERRUPT_GRACE_S = 0.5
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,13 +67,68 @@ def plain_numbers(text: str) -> str:
     return re.sub(r"np\.(?:float|int|uint|bool_?)\d*\(([^()]*)\)", r"\1", text)
 
 
+class _Interrupts:
+    """Ctrl-C in a process the command owns (the console script): the handler's run is recorded,
+    a watcher thread ends the process when the handler does not run in `INTERRUPT_GRACE_S`, and
+    the process ends without the interpreter's teardown (freeing the compiled CasADi problems
+    takes half a second) once the command has unwound."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.seen = threading.Event()  # a SIGINT arrived (the signal's C handler, at once)
+        self.handled = threading.Event()  # Python's handler ran: the command is unwinding
+        self.ending = threading.Lock()
+        read, write = os.pipe()
+        os.set_blocking(write, False)
+        signal.signal(signal.SIGINT, self.on_sigint)
+        signal.set_wakeup_fd(write)  # the C-level handler writes the signal's number here
+        threading.Thread(target=self.watch, args=(read,), name="tapeid-interrupts", daemon=True).start()
+
+    def on_sigint(self, signum, frame):
+        self.handled.set()
+        raise KeyboardInterrupt
+
+    def watch(self, read: int) -> None:
+        while signal.SIGINT not in os.read(read, 64):
+            pass
+        self.seen.set()
+        if not self.handled.wait(INTERRUPT_GRACE_S):
+            self.end(EXIT_INTERRUPTED, say=True)
+
+    def end(self, code: int, say: bool) -> None:
+        """Exit with ``code`` now (one line first when ``say``); the first caller wins."""
+        with self.ending:
+            if say:
+                print(f"tapeid {self.name}: interrupted", file=sys.stderr)
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):  # a reader that went away, a closed stream
+                    pass
+            os._exit(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``tapeid`` console script."""
+    """Entry point of the ``tapeid`` console script.
+
+    Called without ``argv`` (the console script, ``python -m tapeid.cli``) the command owns the
+    process: Ctrl-C ends it within a second with status 130 (`_Interrupts`). Called with ``argv``
+    (tests, a caller's own process) it returns 130 after a `KeyboardInterrupt`.
+    """
+    own = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv  # anywhere on the line, not only before the subcommand
     args = build_parser().parse_args([a for a in argv if a != "--debug"])
     args.debug = debug
     name = args.command
+    interrupts = _Interrupts(name) if own and threading.current_thread() is threading.main_thread() else None
+    code = _run(args, name)
+    if interrupts is not None and (interrupts.seen.is_set() or interrupts.handled.is_set()):
+        interrupts.end(code, say=False)  # unwound: nothing of the interpreter's teardown is needed
+    return code
+
+
+def _run(args: argparse.Namespace, name: str) -> int:
     try:
         return args.func(args)
     except TapeidError as exc:
@@ -75,7 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except KeyboardInterrupt:
         print(f"tapeid {name}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - the one place where a bug becomes one line
         if args.debug:
             raise

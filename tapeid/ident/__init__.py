@@ -4,8 +4,8 @@
 standard errors out, as an `Identification`). Every public name comes from here
 (``from tapeid.ident import identify, DEFAULT_BAND_HZ``); the modules behind it are private.
 `FrequencyResponse`/`estimate_frf` are the nonparametric estimate; the fitting engine
-(`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with; `FrequencyDomainFit`
-and `TimeDomainFit` fit a chosen parameter list; `design_multisine` plans an excitation.
+(`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with (a chosen parameter
+list too: ``identify(..., parameters=[...])``); `design_multisine` plans an excitation.
 """
 
 from tapeid.ident._engine import (
@@ -15,12 +15,13 @@ from tapeid.ident._engine import (
     Solution,
     effect_value,
     engine_problem,
+    inverse_fisher,
     neutral_value,
     plant_model_of,
+    whitening,
 )
 from tapeid.ident._excitation import MultisineDesign, design_multisine, load_excitation
 from tapeid.ident._features import Resonance, frf_resonance, resonance
-from tapeid.ident._fit_frequency import OK_STATUSES, FrequencyDomainFit, inverse_fisher, whitening
 from tapeid.ident._fit_result import (
     PARAMETER_ALIASES,
     TENSION_GAIN,
@@ -30,7 +31,6 @@ from tapeid.ident._fit_result import (
     response_mode,
     tension_mode,
 )
-from tapeid.ident._fit_time import TimeDomainFit, TimeRecords
 from tapeid.ident._frf import (
     CHI2_2_95,
     ESTIMATORS,
@@ -62,7 +62,6 @@ __all__ = [
     "ESTIMATORS",
     "COVARIANCE_FACTOR",
     "DEFAULT_BAND_HZ",
-    "OK_STATUSES",
     "PARAMETER_ALIASES",
     "RESIDUAL_ALPHA",
     "RESIDUAL_LAGS",
@@ -73,7 +72,6 @@ __all__ = [
     "FitParameter",
     "FitResult",
     "FrequenciesDroppedWarning",
-    "FrequencyDomainFit",
     "FrequencyResponse",
     "Identification",
     "MultisineDesign",
@@ -83,8 +81,6 @@ __all__ = [
     "SelectionResult",
     "Selector",
     "Solution",
-    "TimeDomainFit",
-    "TimeRecords",
     "Trial",
     "analyze_multisine",
     "analyze_periodic",

@@ -17,8 +17,11 @@ value has the parent's cost), and IPOPT is told not to push that start off its b
 The model is the exact sampled-data response (`tapeid.model._sampled`): held inputs, the delays
 placed exactly, encoder-differenced speeds. The cost is the frequency-domain ML cost
 ``V = sum_k r_k^H Cov_k^-1 r_k`` (``whitening``), the trim of the operating point is a set of
-equality constraints as in `tapeid.ident._fit_frequency`, and the Gauss-Newton Hessian J^T J is
-the Fisher information; `EngineProblem.fisher` gives it through the trim (implicit function).
+equality constraints (z = [S, u1, u2, effect states] are decision variables, so the operating
+point's state follows the parameters exactly, e.g. S = T0/K), and the Gauss-Newton Hessian J^T J
+is the Fisher information; `EngineProblem.fisher` gives it through the trim (implicit function),
+and `inverse_fisher` the covariance. IPOPT is set up by `tapeid.model.ipopt_solver` (the options
+every solve shares, and a Ctrl-C that stops the command).
 """
 
 from __future__ import annotations
@@ -33,10 +36,10 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError
-from tapeid.ident._fit_frequency import OK_STATUSES, _stack, ipopt_print_level, whitening
 from tapeid.ident._fit_result import TENSION_GAIN
 from tapeid.model import (
     EFFECTS,
+    OK_STATUSES,
     PARAMETER_SPECS,
     STATE_NAMES,
     OperatingPoint,
@@ -44,6 +47,7 @@ from tapeid.model import (
     PlantParameters,
     TransportModel,
     balancing,
+    ipopt_solver,
     make_effects,
     output_reaching_states,
     response_on_grid,
@@ -94,6 +98,51 @@ UNITS: Mapping[str, str] = MappingProxyType({
 MAX_ITERATIONS = 150
 #: Points of the grid on which the cost is screened for the starts of a multimodal slot.
 SCREEN_POINTS = 41
+
+
+
+def whitening(covariance: np.ndarray) -> np.ndarray:
+    """Q_k (nf, 2m, 2m) with Q^T Q = Sigma^-1, Sigma the real covariance of [Re r; Im r].
+
+    ``covariance`` is Cov(vec G) (nf, m, m), Hermitian positive definite (circular errors):
+    Sigma = 1/2 [[Re C, -Im C], [Im C, Re C]], so that the whitened residual eps = Q [Re r; Im r]
+    gives r^H C^-1 r = ||eps||^2 / 2, the frequency-domain ML cost.
+    """
+    c = np.asarray(covariance, dtype=complex)
+    if c.ndim != 3 or c.shape[1] != c.shape[2]:
+        raise ParameterError(f"covariance must have shape (nf, m, m), got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ParameterError("covariance holds NaN or infinite entries")
+    sig = 0.5 * np.block([[c.real, -c.imag], [c.imag, c.real]])
+    sig = 0.5 * (sig + np.swapaxes(sig, 1, 2))
+    try:
+        L = np.linalg.cholesky(sig)  # Sigma = L L^T -> Sigma^-1 = L^-T L^-1, Q = L^-1
+    except np.linalg.LinAlgError:
+        ev = np.linalg.eigvalsh(sig)
+        bad = np.flatnonzero(ev.min(axis=1) <= 0)
+        raise ParameterError(f"the FRF covariance is not positive definite at frequency index(es) "
+                             f"{bad[:10].tolist()}; expected Cov(vec G) > 0 at every frequency") from None
+    eye = np.broadcast_to(np.eye(sig.shape[1]), sig.shape)
+    return np.linalg.solve(L, eye)
+
+
+def inverse_fisher(F: np.ndarray) -> np.ndarray:
+    """F^-1, with an infinite variance on unidentifiable directions (never a NaN)."""
+    d = np.sqrt(np.maximum(np.diag(F), 1e-300))
+    Fn = F / np.outer(d, d)
+    if not np.all(np.isfinite(Fn)) or np.linalg.cond(Fn) > 1e12:
+        cov = np.linalg.pinv(Fn, rcond=1e-12) / np.outer(d, d)
+        bad = np.linalg.svd(Fn)[1] < 1e-12 * np.linalg.svd(Fn)[1].max()
+        if bad.any():
+            cov = np.where(np.eye(len(F), dtype=bool), np.inf, cov)  # unidentifiable: infinite se
+        return cov
+    return np.linalg.inv(Fn) / np.outer(d, d)
+
+
+def _stack(g: np.ndarray) -> np.ndarray:
+    """[Re vec G; Im vec G] (nf, 2m), vec column-stacked (input-major)."""
+    v = np.swapaxes(g, 1, 2).reshape(len(g), -1)
+    return np.concatenate([v.real, v.imag], axis=1)
 
 
 def slot_bounds(slot: str, plant: PlantParameters) -> tuple[float, float]:
@@ -242,20 +291,19 @@ class EngineProblem:
         Jd = ca.densify(Jw)
         Hm = lam_f * ca.mtimes(Jd.T, Jd) + con_hess(w, small, lam_g)
         hess = ca.Function("engine_hess", [w, par, lam_f, lam_g], [ca.triu(Hm)])
-        opts = {"hess_lag": hess, "ipopt.print_level": ipopt_print_level(), "print_time": False, "ipopt.sb": "yes",
-                # a fit from a warm start settles in < 100 iterations; beyond, IPOPT is cycling
-                # between the lobes of a delay's cost (a wrong structure far from the data):
-                # that trial is failed either way, and retried from other starts
-                "ipopt.max_iter": MAX_ITERATIONS, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-3,
-                # a selection needs the cost to ~1e-9 relative, not the gradient to 1e-8: stop
-                # once the cost has settled at an acceptable point
-                "ipopt.acceptable_iter": 2, "ipopt.acceptable_obj_change_tol": 1e-10,
-                "ipopt.mu_strategy": "adaptive",
-                # keep a warm start where it is: a nested trial starts at its parent's optimum
-                "ipopt.bound_push": 1e-10, "ipopt.bound_frac": 1e-10, "ipopt.mu_init": 1e-6,
-                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-10,
-                "ipopt.warm_start_bound_frac": 1e-10, "ipopt.warm_start_mult_bound_push": 1e-10}
-        self.solver = ca.nlpsol("engine", "ipopt", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(eps), "g": g}, opts)
+        self.solver = ipopt_solver("engine", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(eps), "g": g}, {
+            # a fit from a warm start settles in < 100 iterations; beyond, IPOPT is cycling
+            # between the lobes of a delay's cost (a wrong structure far from the data):
+            # that trial is failed either way, and retried from other starts
+            "max_iter": MAX_ITERATIONS, "tol": 1e-8, "acceptable_tol": 1e-3,
+            # a selection needs the cost to ~1e-9 relative, not the gradient to 1e-8: stop
+            # once the cost has settled at an acceptable point
+            "acceptable_iter": 2, "acceptable_obj_change_tol": 1e-10,
+            "mu_strategy": "adaptive",
+            # keep a warm start where it is: a nested trial starts at its parent's optimum
+            "bound_push": 1e-10, "bound_frac": 1e-10, "mu_init": 1e-6,
+            "warm_start_init_point": "yes", "warm_start_bound_push": 1e-10,
+            "warm_start_bound_frac": 1e-10, "warm_start_mult_bound_push": 1e-10}, hess_lag=hess)
         self._lock = threading.Lock()
 
     @staticmethod
@@ -434,4 +482,5 @@ def plant_model_of(sol: Solution, plant: PlantParameters, op: OperatingPoint, ho
 
 
 __all__ = ["ENGINE_EFFECTS", "effect_value", "EngineProblem", "LAG_NEUTRAL", "NEUTRAL", "ProblemData", "SLOTS", "Solution",
-           "TENSION_GAIN", "UNITS", "engine_problem", "neutral_value", "plant_model_of", "slot_bounds"]
+           "TENSION_GAIN", "UNITS", "engine_problem", "inverse_fisher", "neutral_value", "plant_model_of", "slot_bounds",
+           "whitening"]

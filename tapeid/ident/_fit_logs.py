@@ -64,9 +64,8 @@ from scipy import special
 
 from tapeid.data import Dataset
 from tapeid.errors import DatasetError, ParameterError, SolverError
-from tapeid.ident._fit_frequency import inverse_fisher
+from tapeid.ident._engine import inverse_fisher
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
-from tapeid.ident._fit_time import start_state
 from tapeid.ident._residuals import whiteness
 from tapeid.ident._selection import ALPHA, RESOLUTION, Adequacy, Trial
 from tapeid.model import EFFECTS, STATE_NAMES, OperatingPoint, PlantParameters, Simulator, compiled, trim
@@ -179,6 +178,18 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
             firsts.append(k == 0)
     return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest,
                    tuple(firsts))
+
+
+def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, p0, radii, speed: float,
+                tension: float) -> np.ndarray:
+    """The trim at a window's first sample (its radii [m], logged speed [m/s] and tension [N]): the
+    start of its initial state (a start-up begins at rest, a steady run at speed); the operating
+    point's trim where the logged tension is implausibly low or the model cannot hold that state."""
+    tension = tension if tension > 0.05 * operating_point.tension else operating_point.tension
+    try:
+        return trim(model, plant, OperatingPoint(float(radii[0]), float(radii[1]), float(speed), tension), p0)[0]
+    except SolverError:
+        return trim(model, plant, operating_point, p0)[0]
 
 
 class SensitivityStep:

@@ -219,7 +219,7 @@ class FitResult:
         `tapeid.model._sampled`.
     velocity_average : bool
         The V rows were modelled as encoder-differenced velocities (the mean over the previous
-        sample; see `FrequencyDomainFit`).
+        sample; the dataset format's ``omega``), so that they carry the hold's average once more.
     se_fisher, se_runs : ndarray or None
         The standard error from the Fisher information and from the scatter between runs
         (delete-one-run jackknife; NaN where it could not be formed); ``se`` is the larger.

@@ -74,7 +74,7 @@ class FrequenciesDroppedWarning(RuntimeWarning):
 class FrequencyResponse:
     """An immutable estimated MIMO frequency response with its uncertainty.
 
-    This is the interface the parametric fit (`FrequencyDomainFit`) builds on; the attributes
+    This is the interface the fitting engine (`engine_problem`, through `identify`) builds on; the attributes
     below are stable. All arrays are read-only.
 
     Attributes

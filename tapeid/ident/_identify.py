@@ -32,8 +32,17 @@ import numpy as np
 
 from tapeid.data import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident._engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
-from tapeid.ident._fit_frequency import inverse_fisher
+from tapeid.ident._engine import (
+    SLOTS,
+    UNITS,
+    EngineProblem,
+    ProblemData,
+    Solution,
+    engine_problem,
+    inverse_fisher,
+    plant_model_of,
+    slot_bounds,
+)
 from tapeid.ident._fit_logs import FITTABLE, fit_logs, log_runs
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
 from tapeid.ident._frf import (

@@ -25,6 +25,7 @@ from tapeid.model._effects import (
     reported_parameters,
 )
 from tapeid.model._faults import GuideStiction
+from tapeid.model._ipopt import OK_STATUSES, IpoptSolver, ipopt_solver
 from tapeid.model._linearize import (
     LinearModel,
     closed_form_reduced,
@@ -66,6 +67,7 @@ __all__ = [
     "EFFECTS",
     "INPUT_NAMES",
     "NOMINAL_PARAMETERS",
+    "OK_STATUSES",
     "OUTPUT_NAMES",
     "PARAMETER_SPECS",
     "STATE_NAMES",
@@ -75,6 +77,7 @@ __all__ = [
     "EffectParameter",
     "EffectRow",
     "GuideStiction",
+    "IpoptSolver",
     "LibraryEffect",
     "LinearModel",
     "ModelSummary",
@@ -98,6 +101,7 @@ __all__ = [
     "describe",
     "describe_effects",
     "hold_factor",
+    "ipopt_solver",
     "linearise",
     "make_effects",
     "min_substeps",

@@ -23,6 +23,7 @@ import math
 import multiprocessing as mp
 import os
 import resource
+import signal
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -237,6 +238,10 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
         entry = _index.entry(doc, item.name)
     except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
         entry = _index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
+    except KeyboardInterrupt:
+        if mp.parent_process() is not None:  # a pool's worker: its writes are unwound; no next dataset
+            os._exit(130)
+        raise
     return {"name": item.name, "entry": entry, "skipped": skipped,
             "seconds": time.perf_counter() - t0, "peak_rss_mb": _peak_rss_mb(), "pid": os.getpid()}
 
@@ -415,10 +420,29 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
                                    "report was finished; rerun to resume")
                     except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                         batch.fail(futures[fut], f"worker error: {error_message(exc)}")
-        except BaseException:
+        except BaseException:  # e.g. Ctrl-C: the running reports stop too, not only the queued ones
+            workers = list((getattr(pool, "_processes", None) or {}).values())  # CPython's own table
             pool.shutdown(wait=False, cancel_futures=True)
+            _stop_workers(workers)
             raise
         pool.shutdown(wait=True)
+
+
+#: Time [s] the workers of an interrupted pool have to unwind before they are terminated.
+WORKER_STOP_S = 0.3
+
+
+def _stop_workers(workers: Sequence[Any]) -> None:
+    """Stop a pool's worker processes: SIGINT (each unwinds its writes and exits, `process_item`),
+    then SIGTERM for one still running after `WORKER_STOP_S` (inside a long library call)."""
+    for proc in workers:
+        if proc.is_alive():
+            os.kill(proc.pid, signal.SIGINT)
+    deadline = time.monotonic() + WORKER_STOP_S
+    for proc in workers:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.terminate()
 
 
 def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, force: bool) -> None:

@@ -89,7 +89,7 @@ class Settings:
     estimator : {"auto", "instrumented", "direct"}
         FRF estimator; ``auto`` uses the injected noise as instrument when it is logged.
     fit : tuple of str
-        Parameters fitted (names of `tapeid.ident.FrequencyDomainFit`).
+        Parameters fitted (``auto``, or names as `tapeid.ident.identify` takes them).
     fmin_hz, fmax_hz : float
         Band of the fit [Hz].
     tune_spec : str or None

@@ -56,6 +56,7 @@ import numpy as np
 
 from tapeid.control import LOOPS
 from tapeid.errors import SolverError
+from tapeid.model import ipopt_solver
 from tapeid.tune._loopresp import Cx, SymbolicLoop, decoupled_loops, plant_at_symbolic
 from tapeid.tune._plant import PlantSet
 from tapeid.tune._spec import LoopGoals, TuneSpec
@@ -285,10 +286,8 @@ class TuningNLP:
         gvec = ca.vertcat(*g)
         self.lbg = np.zeros(gvec.shape[0])
         self.g_fun = ca.Function("g", [z], [gvec])
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": spec.max_iter,
-                "ipopt.hessian_approximation": "limited-memory", "ipopt.sb": "yes", "expand": EXPAND,
-                **{f"ipopt.{k}": v for k, v in (IPOPT_OPTIONS if lean else IPOPT_OPTIONS_BASELINE).items()}}
-        self.solver = ca.nlpsol("tune", "ipopt", {"x": z, "f": -z[n], "g": gvec}, opts)
+        self.solver = ipopt_solver("tune", {"x": z, "f": -z[n], "g": gvec}, {"max_iter": spec.max_iter, "hessian_approximation":
+                                   "limited-memory", **(IPOPT_OPTIONS if lean else IPOPT_OPTIONS_BASELINE)}, expand=EXPAND)
 
     def start_vector(self, values: Sequence[float], wc: float) -> np.ndarray:
         """z for tuned ``values`` (their units) and tension crossover ``wc`` [rad/s]."""

@@ -1,0 +1,94 @@
+"""IPOPT through CasADi, set up in one place: the options every solve shares, and a Ctrl-C that stops.
+
+Every IPOPT problem of tapeid (the fitting engine of `tapeid.ident`, the tuning NLP of
+`tapeid.tune`) is built by `ipopt_solver`, which adds the options they all share (quiet unless
+``TAPEID_IPOPT_DEBUG`` is set, no banner, no timing table) to the problem's own.
+
+Ctrl-C. CasADi's IPOPT interface polls for a pending signal at each iteration
+(``PyErr_CheckSignals``, which runs Python's SIGINT handler). When the handler raises
+`KeyboardInterrupt`, CasADi catches it, prints a ``KeyboardInterruptException`` warning on stderr
+and returns from the solve with status ``NonIpopt_Exception_Thrown``: to the caller a failed solve
+like any other, so a structure selection went on with its next start and a command ran to its end
+(only a second Ctrl-C, outside a solve, stopped it). `IpoptSolver` wraps the handler for the
+length of a solve: when it raises `KeyboardInterrupt` the solve is marked interrupted, CasADi's
+warning is held back, and the interrupt is raised again as soon as CasADi returns (one iteration
+after the signal: milliseconds). The command line turns it into exit status 130 with one line.
+Only the main thread receives signals, so a solve in another thread runs as CasADi runs it.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import sys
+import threading
+from collections.abc import Mapping
+from typing import Any
+
+import casadi as ca
+
+#: IPOPT's statuses of a converged solve.
+OK_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def print_level() -> int:
+    """IPOPT's print level: 0, or 5 when the environment sets ``TAPEID_IPOPT_DEBUG`` (for diagnosis)."""
+    return 5 if os.environ.get("TAPEID_IPOPT_DEBUG") else 0
+
+
+def ipopt_options(ipopt: Mapping[str, Any] | None = None, **casadi: Any) -> dict:
+    """The nlpsol options of a solve: the shared ones, IPOPT's own ``ipopt`` (names without the
+    ``ipopt.`` prefix) and CasADi's ``casadi`` (``hess_lag``, ``expand``...)."""
+    return {"ipopt.print_level": print_level(), "ipopt.sb": "yes", "print_time": False,
+            **{f"ipopt.{k}": v for k, v in (ipopt or {}).items()}, **casadi}
+
+
+class IpoptSolver:
+    """A CasADi IPOPT solver (``casadi.nlpsol``) whose call raises `KeyboardInterrupt` on Ctrl-C
+    (module doc); ``stats()`` as CasADi's."""
+
+    def __init__(self, name: str, nlp: Mapping[str, Any], ipopt: Mapping[str, Any] | None = None,
+                 **casadi: Any):
+        self.name = name
+        self._solver = ca.nlpsol(name, "ipopt", dict(nlp), ipopt_options(dict(ipopt or {}), **casadi))
+
+    def stats(self) -> dict:
+        return self._solver.stats()
+
+    def __call__(self, **args: Any) -> dict:
+        previous = signal.getsignal(signal.SIGINT)
+        if threading.current_thread() is not threading.main_thread() or not callable(previous):
+            return self._solver(**args)  # no Python handler runs here: nothing of ours to catch
+        interrupted = False
+
+        def on_sigint(signum, frame):
+            nonlocal interrupted
+            try:
+                previous(signum, frame)
+            except KeyboardInterrupt:
+                interrupted = True
+                raise
+
+        stderr, held = sys.stderr, io.StringIO()
+        signal.signal(signal.SIGINT, on_sigint)
+        sys.stderr = held  # CasADi writes its warnings through Python's stderr
+        try:
+            out = self._solver(**args)
+        finally:
+            sys.stderr = stderr
+            signal.signal(signal.SIGINT, previous)
+        if interrupted:
+            raise KeyboardInterrupt
+        if held.getvalue():  # a warning of a solve that was not interrupted is the user's to see
+            stderr.write(held.getvalue())
+        return out
+
+
+def ipopt_solver(name: str, nlp: Mapping[str, Any], ipopt: Mapping[str, Any] | None = None,
+                 **casadi: Any) -> IpoptSolver:
+    """The IPOPT solver of ``nlp`` (``{"x", "p", "f", "g"}`` as ``casadi.nlpsol``) with IPOPT's
+    options ``ipopt`` (without the ``ipopt.`` prefix) and CasADi's ``casadi``, besides the shared
+    ones (`ipopt_options`)."""
+    return IpoptSolver(name, nlp, ipopt, **casadi)
+
