@@ -47,6 +47,7 @@ from tapeid.model import (
     PlantParameters,
     TransportModel,
     balancing,
+    interruptible,
     ipopt_solver,
     make_effects,
     output_reaching_states,
@@ -459,7 +460,8 @@ def engine_problem(freqs_hz, hold: float, plant: PlantParameters, op: OperatingP
     key = (freqs.tobytes(), float(hold), bool(velocity_average))
     with _CACHE_LOCK:
         if key not in _CACHE:
-            _CACHE[key] = EngineProblem(freqs, hold, velocity_average, plant, op)
+            # seconds of CasADi calls that look for no signal: in a thread, so that Ctrl-C stops it
+            _CACHE[key] = interruptible(lambda: EngineProblem(freqs, hold, velocity_average, plant, op))
         return _CACHE[key]
 
 

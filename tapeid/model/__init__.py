@@ -25,7 +25,7 @@ from tapeid.model._effects import (
     reported_parameters,
 )
 from tapeid.model._faults import GuideStiction
-from tapeid.model._ipopt import OK_STATUSES, IpoptSolver, ipopt_solver
+from tapeid.model._ipopt import OK_STATUSES, IpoptSolver, interruptible, ipopt_solver
 from tapeid.model._linearize import (
     LinearModel,
     closed_form_reduced,
@@ -101,6 +101,7 @@ __all__ = [
     "describe",
     "describe_effects",
     "hold_factor",
+    "interruptible",
     "ipopt_solver",
     "linearise",
     "make_effects",

@@ -14,6 +14,12 @@ length of a solve: when it raises `KeyboardInterrupt` the solve is marked interr
 warning is held back, and the interrupt is raised again as soon as CasADi returns (one iteration
 after the signal: milliseconds). The command line turns it into exit status 130 with one line.
 Only the main thread receives signals, so a solve in another thread runs as CasADi runs it.
+
+Building a problem is one long call too: CasADi's Jacobian of the fitting engine's whole residual
+takes seconds and looks for no signal, so Python's handler waits for its end. CasADi lets go of
+the GIL in such calls, so `interruptible` runs a build in a thread that the main thread waits
+for in short steps, taking the Ctrl-C at once; the build, dropped, ends in the background, and the
+next `interruptible` build waits for it first (two CasADi builds never run at once).
 """
 
 from __future__ import annotations
@@ -23,10 +29,12 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar
 
 import casadi as ca
+
+T = TypeVar("T")
 
 #: IPOPT's statuses of a converged solve.
 OK_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -92,3 +100,36 @@ def ipopt_solver(name: str, nlp: Mapping[str, Any], ipopt: Mapping[str, Any] | N
     ones (`ipopt_options`)."""
     return IpoptSolver(name, nlp, ipopt, **casadi)
 
+
+
+#: Builds left running by an interrupt (`interruptible`).
+_DROPPED: list[threading.Thread] = []
+
+
+def interruptible(build: Callable[[], T]) -> T:
+    """``build()``, in a thread the main thread waits for so that Ctrl-C stops it at once (module
+    doc); in any other thread, ``build()`` as it is."""
+    while _DROPPED:  # an interrupted build still running: CasADi builds one at a time
+        _DROPPED[0].join()
+        _DROPPED.pop(0)
+    if threading.current_thread() is not threading.main_thread():
+        return build()
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["value"] = build()
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread, raised there
+            box["error"] = exc
+
+    worker = threading.Thread(target=run, name="tapeid-build", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:
+        _DROPPED.append(worker)
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]

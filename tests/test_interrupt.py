@@ -1,0 +1,193 @@
+"""Ctrl-C (issue 23 item 5): a real SIGINT stops every command within a second, in IPOPT solves too.
+
+IPOPT, through CasADi, catches SIGINT: the solve returned "NonIpopt_Exception_Thrown" with a
+``KeyboardInterruptException`` warning on stderr and the command ran on to exit 0. The commands
+below are started as real processes; once their progress shows the fit under way, SIGINT is sent
+and the time to their exit is measured (printed; bounded here by 5 s, the requirement is 1 s:
+tests on a loaded machine are no benchmark). Each must exit 130 with one line, no CasADi warning
+and no traceback, and leave in its output folder only complete files: no temporary file, a report
+folder either complete or without its report.json, an index that parses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tapeid.model import OK_STATUSES, ipopt_solver
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG4 = ROOT / "datasets" / "paper-fig4"
+#: The bound of the test [s] (the requirement: 1 s; see the module doc).
+BOUND_S = 5.0
+
+
+def _long_problem(n: int = 3000):
+    """An extended Rosenbrock problem that IPOPT (L-BFGS, no acceptable stop) works on for seconds."""
+    x = ca.SX.sym("x", n)
+    f = ca.sum1(100 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2)
+    return ipopt_solver("long", {"x": x, "f": f}, {"max_iter": 100000, "tol": 1e-30, "acceptable_iter": 0,
+                                                    "hessian_approximation": "limited-memory"}), n
+
+
+def test_a_sigint_during_a_solve_raises_keyboard_interrupt_without_casadi_warning(capfd):
+    solver, n = _long_problem()
+    sent = []
+
+    def fire():
+        time.sleep(0.5)
+        sent.append(time.perf_counter())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=fire, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        solver(x0=np.zeros(n))
+    after = time.perf_counter() - sent[0]
+    err = capfd.readouterr().err
+    with capfd.disabled():
+        print(f"\nsolve stopped {after * 1e3:.1f} ms after SIGINT ({solver.stats()['iter_count']} iterations)")
+    assert after < BOUND_S
+    assert solver.stats()["return_status"] not in OK_STATUSES  # it did stop, not finish
+    assert "KeyboardInterruptException" not in err  # CasADi's warning held back
+
+
+def test_a_solve_without_interrupt_converges_as_before():
+    x = ca.SX.sym("x", 2)
+    solver = ipopt_solver("small", {"x": x, "f": (x[0] - 1) ** 2 + (x[1] + 2) ** 2})
+    sol = solver(x0=[0, 0])
+    assert solver.stats()["return_status"] == "Solve_Succeeded"
+    np.testing.assert_allclose(np.asarray(sol["x"]).ravel(), [1.0, -2.0], atol=1e-8)
+
+
+class _Command:
+    """A tapeid command run as its own process (``python -m tapeid.cli``), stderr read as it comes."""
+
+    def __init__(self, *args: str, cwd: Path):
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        self.proc = subprocess.Popen([sys.executable, "-m", "tapeid.cli", *args], cwd=cwd, env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, marker: str, timeout: float = 240.0) -> None:
+        t0 = time.monotonic()
+        while not any(marker in line for line in self.lines):
+            if self.proc.poll() is not None:
+                raise AssertionError(f"exited {self.proc.returncode} before '{marker}': {self.lines[-5:]}")
+            if time.monotonic() - t0 > timeout:
+                self.proc.kill()
+                raise AssertionError(f"no '{marker}' in {timeout} s: {self.lines[-5:]}")
+            time.sleep(0.02)
+
+    def interrupt(self) -> float:
+        """SIGINT now; the seconds until the process exits."""
+        t0 = time.perf_counter()
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise AssertionError(f"still running 60 s after SIGINT: {self.lines[-5:]}") from None
+        seconds = time.perf_counter() - t0
+        self.reader.join(5)
+        self.proc.stdout.close()
+        return seconds
+
+
+def _check_stopped(cmd: _Command, name: str, seconds: float) -> None:
+    print(f"tapeid {name}: exit {cmd.proc.returncode} {seconds:.2f} s after SIGINT")
+    assert cmd.proc.returncode == 130, cmd.lines[-5:]
+    assert seconds < BOUND_S
+    said = [line for line in cmd.lines if "interrupted" in line]
+    assert len(said) == 1 and said[0].startswith(f"tapeid {name}: interrupted"), cmd.lines[-5:]
+    assert cmd.lines[-1] == said[0]
+    assert not any("Traceback" in line or "KeyboardInterruptException" in line or "WARNING" in line
+                   for line in cmd.lines), cmd.lines
+
+
+def _check_folder(out: Path) -> list[str]:
+    """Nothing half-written under ``out``: no temporary file, every JSON parses, a report folder
+    holding report.json has every file it lists. Returns the files found (relative)."""
+    if not out.exists():
+        return []
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert not [f for f in files if f.endswith(".tmp")], files
+    for f in files:
+        if f.endswith(".json"):
+            doc = json.loads((out / f).read_text(encoding="utf-8"))
+            if Path(f).name == "report.json":
+                folder = (out / f).parent
+                missing = [k for k in doc.get("files", {}) if not (folder / k).is_file()]
+                assert not missing, (f, missing)
+    return files
+
+
+@pytest.mark.parametrize("marker", ["step 1: trying", "standard errors from the scatter"])
+def test_identify_stops_on_sigint_in_the_fit(marker, tmp_path):
+    cmd = _Command("identify", str(FIG4), "-o", str(tmp_path / "out"), cwd=tmp_path)
+    cmd.wait_for(marker)
+    _check_stopped(cmd, "identify", cmd.interrupt())
+    assert _check_folder(tmp_path / "out") == []  # identify writes its folder only at the end
+
+
+def test_identify_stops_on_sigint_while_the_engine_is_built(tmp_path):
+    cmd = _Command("identify", str(FIG4), cwd=tmp_path)
+    cmd.wait_for("building the fitting engine")
+    _check_stopped(cmd, "identify", cmd.interrupt())
+
+
+def test_diagnose_stops_on_sigint_in_the_selection(tmp_path):
+    cmd = _Command("diagnose", str(FIG4), "-o", str(tmp_path / "out"), cwd=tmp_path)
+    cmd.wait_for("step 1: trying")
+    _check_stopped(cmd, "diagnose", cmd.interrupt())
+    assert _check_folder(tmp_path / "out") == []
+
+
+def test_report_stops_on_sigint_and_leaves_only_complete_files(tmp_path):
+    out = tmp_path / "reports"
+    cmd = _Command("report", str(FIG4), "-o", str(out), cwd=tmp_path)
+    cmd.wait_for("identify (2/3)")
+    time.sleep(2.0)  # into the fit
+    _check_stopped(cmd, "report", cmd.interrupt())
+    files = _check_folder(out)
+    assert "paper-fig4/report.json" not in files  # the unfinished report is not there
+    if "index.json" in files:  # the index says so
+        doc = json.loads((out / "index.json").read_text(encoding="utf-8"))
+        assert [e["status"] for e in doc["datasets"]] == ["pending"]
+
+
+def test_report_with_workers_stops_them_on_sigint(tmp_path):
+    out = tmp_path / "reports"
+    second = tmp_path / "second"
+    second.symlink_to(FIG4, target_is_directory=True)
+    cmd = _Command("report", str(FIG4), str(second), "-o", str(out), "--jobs", "2", cwd=tmp_path)
+    cmd.wait_for("identify (2/3)")
+    time.sleep(2.0)
+    _check_stopped(cmd, "report", cmd.interrupt())
+    time.sleep(1.0)  # a worker left running would go on writing its report
+    files = _check_folder(out)
+    assert not [f for f in files if f.endswith("report.json")], files
+
+
+def test_blindcheck_stops_on_sigint(tmp_path):
+    out = tmp_path / "check"
+    cmd = _Command("blindcheck", "--cases", "2", "-o", str(out), cwd=tmp_path)
+    cmd.wait_for("case 1/2")
+    time.sleep(8.0)  # into the case's diagnosis
+    _check_stopped(cmd, "blindcheck", cmd.interrupt())
+    assert "blindcheck.json" not in _check_folder(out)
