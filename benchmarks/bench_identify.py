@@ -9,8 +9,9 @@ Each job runs in a fresh child process (its wall time and peak resident set are 
   structure ``--fit K,D,tau,sensor_lag,amplifier_lag``;
 * in one process: the automatic identification of DATASET, then of a second dataset on the same
   grid (``datasets/nominal-noise``): the engine is built once, so the second costs only its solves;
-* the baseline: the previous engine (`FrequencyDomainFit`, one CasADi build per structure), K, D,
-  tau and then each lag by a likelihood-ratio test, as `identify` did.
+* the baseline: the previous engine (`FrequencyDomainFit`, one CasADi build per structure, retired
+  by issue 22 item 4 and run from its last commit's tree, `_baseline`), K, D, tau and then each lag
+  by a likelihood-ratio test, as `identify` did.
 
 ``--selection N`` also prints the structure-selection table of N cases (tests/selection_set.py:
 the lab and generator2, single effects and pairs, two operating points).
@@ -25,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _baseline import baseline_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,10 +65,11 @@ out = {{"first": t1 - t0, "second": t2 - t1, "structure": list(a.structure), "se
 PEAK = "\nimport resource as _r, sys as _s; print('PEAK', _r.getrusage(_r.RUSAGE_SELF).ru_maxrss, file=_s.stderr)"
 
 
-def child(code: str, capture: bool = False) -> tuple[float, float, dict | None]:
-    """(wall [s], its own peak RSS [MB], parsed JSON stdout or None) of ``python -c code`` in a fresh child."""
+def child(code: str, capture: bool = False, cwd: Path = ROOT) -> tuple[float, float, dict | None]:
+    """(wall [s], its own peak RSS [MB], parsed JSON stdout or None) of ``python -c code`` in a fresh
+    child working in ``cwd`` (whose ``tapeid/`` it imports)."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", code + PEAK], check=True, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-c", code + PEAK], check=True, cwd=cwd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     peak = float(proc.stderr.strip().splitlines()[-1].split()[1]) / 1024.0  # Linux reports kB
     doc = json.loads(proc.stdout.strip().splitlines()[-1]) if capture else None
@@ -112,7 +116,9 @@ def main() -> None:
     rows.append((f"in one process: {name} (automatic)", doc["first"], m, "+".join(doc["structure"]), ""))
     rows.append((f"  then {Path(a.second).name} (automatic)", doc["second"], m,
                  "+".join(doc["second_structure"]) or "nominal", "<= 2 s"))
-    w, m, doc = child(TIMED.format(body=BASELINE.format(dataset=a.dataset)), capture=True)
+    with baseline_tree() as tree:
+        w, m, doc = child(TIMED.format(body=BASELINE.format(dataset=str(Path(a.dataset).resolve()))), capture=True,
+                          cwd=tree)
     rows.append((f"baseline: previous engine, {name} (automatic)", doc["wall"], m,
                  "+".join(doc["structure"]), f"K {doc['K']:.1f}, 2V/nu {doc['ratio']:.3f}"))
     print(f"{'job':<52}{'wall [s]':>10}{'peak RSS [MB]':>15}  structure / note")

@@ -18,7 +18,6 @@ ENTRY_POINTS = {
     ("tapeid.data", "load_dataset"): ("Parameters", "Returns", "Raises", "Examples"),
     ("tapeid.ident", "estimate_frf"): ("Parameters", "Returns", "Raises", "Examples"),
     ("tapeid.ident", "identify"): ("Parameters", "Returns", "Raises", "Examples"),
-    ("tapeid.ident", "FrequencyDomainFit"): ("Parameters", "Raises", "Examples"),
     ("tapeid.tune", "tune"): ("Parameters", "Returns", "Raises", "Examples"),
     ("tapeid.diagnose", "diagnose"): ("Parameters", "Returns", "Raises", "Examples"),
     ("tapeid.model", "Simulator"): ("Parameters", "Raises", "Examples"),

@@ -232,7 +232,7 @@ THROUGH_THE_FACE = '''\
 """A docstring that names tapeid.model._physics is no import."""
 from tapeid.model import TransportModel
 from tapeid.ident._engine import engine_problem
-from tapeid.ident import _fit_time
+from tapeid.ident import _fit_logs
 from tapeid.errors import ParameterError
 import tapeid.control
 from ._selection import Selector

@@ -14,12 +14,11 @@ from tapeid.cli import main
 from tapeid.commands._identify import summary_table
 from tapeid.control import load_design
 from tapeid.data import write_dataset
-from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident import TimeDomainFit, TimeRecords, design_multisine, identify
+from tapeid.errors import DatasetError
+from tapeid.ident import design_multisine, identify
 from tapeid.lab import (
     DATASET_DIGITS,
     PAPER_FIG4_EFFECTS,
-    PAPER_FIG4_OPERATING_POINT,
     Lab,
     lab_plant_model,
     multisine,
@@ -176,13 +175,6 @@ def test_a_dataset_without_a_usable_run_is_named(lab, tmp_path):
     path = _write(tmp_path / "short", res, ["steady"])
     with pytest.raises(DatasetError, match="no usable run"):
         identify(path)
-
-
-def test_time_domain_fit_refuses_the_measurement_delay_by_name():
-    n = 40
-    rec = TimeRecords(np.zeros((1, n, 2)), np.ones((1, n, 2)), np.array([[0.013, 0.019]]), 0.002)
-    with pytest.raises(ParameterError, match="measurement_delay.tau"):
-        TimeDomainFit(["K", "D", "measurement_delay"]).fit(rec, PlantParameters(), PAPER_FIG4_OPERATING_POINT)
 
 
 def test_identify_reads_a_multisine_dataset(lab, tmp_path, capsys):
