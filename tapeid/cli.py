@@ -82,7 +82,15 @@ class _Interrupts:
         os.set_blocking(write, False)
         signal.signal(signal.SIGINT, self.on_sigint)
         signal.set_wakeup_fd(write)  # the C-level handler writes the signal's number here
+        os.register_at_fork(after_in_child=self.forked)  # a forked worker's signals are its own
         threading.Thread(target=self.watch, args=(read,), name="tapeid-interrupts", daemon=True).start()
+
+    @staticmethod
+    def forked() -> None:
+        try:
+            signal.set_wakeup_fd(-1)
+        except ValueError:  # forked from another thread: it has no wakeup fd to drop
+            pass
 
     def on_sigint(self, signum, frame):
         self.handled.set()
