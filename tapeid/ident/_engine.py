@@ -101,7 +101,6 @@ MAX_ITERATIONS = 150
 SCREEN_POINTS = 41
 
 
-
 def whitening(covariance: np.ndarray) -> np.ndarray:
     """Q_k (nf, 2m, 2m) with Q^T Q = Sigma^-1, Sigma the real covariance of [Re r; Im r].
 
