@@ -191,3 +191,13 @@ def test_blindcheck_stops_on_sigint(tmp_path):
     time.sleep(8.0)  # into the case's diagnosis
     _check_stopped(cmd, "blindcheck", cmd.interrupt())
     assert "blindcheck.json" not in _check_folder(out)
+
+
+def test_tune_stops_on_sigint_in_its_nlp(tmp_path):
+    out = tmp_path / "tuned.toml"
+    cmd = _Command("tune", str(ROOT / "design" / "tune.toml"), "--plant", str(ROOT / "tests" / "data" / "fit-paper-fig4.json"),
+                   "-o", str(out), cwd=tmp_path)
+    cmd.wait_for("start design")
+    time.sleep(1.0)  # into the IPOPT solves from the starts
+    _check_stopped(cmd, "tune", cmd.interrupt())
+    assert not out.exists() and not list(tmp_path.glob(".*tmp"))
