@@ -238,10 +238,6 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
         entry = _index.entry(doc, item.name)
     except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
         entry = _index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
-    except KeyboardInterrupt:
-        if mp.parent_process() is not None:  # a pool's worker: its writes are unwound; no next dataset
-            os._exit(130)
-        raise
     return {"name": item.name, "entry": entry, "skipped": skipped,
             "seconds": time.perf_counter() - t0, "peak_rss_mb": _peak_rss_mb(), "pid": os.getpid()}
 
@@ -291,6 +287,15 @@ class _Batch:
                 entries.append({"dataset": it.name, "folder": it.path, "status": "pending", "error": None,
                                 "report": None, "warnings": {"value": 0, "unit": "1"}})
         return _index.write(self.out_dir, entries)
+
+
+def _pool_item(*args: Any) -> dict:
+    """`process_item` in a pool's worker: on Ctrl-C (or the parent's SIGINT, `_stop_workers`) its
+    writes unwind, and the worker ends rather than take the next dataset off the queue."""
+    try:
+        return process_item(*args)
+    except KeyboardInterrupt:
+        os._exit(130)
 
 
 def _drain(events: Any, progress: Progress) -> None:
@@ -407,7 +412,7 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
         events = manager.Queue()
         pool = ProcessPoolExecutor(max_workers=min(jobs, len(batch.items)), mp_context=ctx)
         try:
-            futures = {pool.submit(process_item, it, settings, stages, force, events): it for it in batch.items}
+            futures = {pool.submit(_pool_item, it, settings, stages, force, events): it for it in batch.items}
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
