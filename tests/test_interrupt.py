@@ -171,6 +171,27 @@ def test_report_stops_on_sigint_and_leaves_only_complete_files(tmp_path):
         assert [e["status"] for e in doc["datasets"]] == ["pending"]
 
 
+def _descendants(pid: int) -> set[int]:
+    """The processes below ``pid`` (Linux: /proc/PID/task/*/children)."""
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids = [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            continue
+        for k in kids:
+            out |= {k} | _descendants(k)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
 def test_report_with_workers_stops_them_on_sigint(tmp_path):
     out = tmp_path / "reports"
     second = tmp_path / "second"
@@ -178,8 +199,14 @@ def test_report_with_workers_stops_them_on_sigint(tmp_path):
     cmd = _Command("report", str(FIG4), str(second), "-o", str(out), "--jobs", "2", cwd=tmp_path)
     cmd.wait_for("identify (2/3)")
     time.sleep(2.0)
+    workers = _descendants(cmd.proc.pid)
+    assert len(workers) >= 2, workers  # the two workers (and the queue's manager)
     _check_stopped(cmd, "report", cmd.interrupt())
-    time.sleep(1.0)  # a worker left running would go on writing its report
+    t0 = time.perf_counter()
+    while any(_alive(p) for p in workers) and time.perf_counter() - t0 < BOUND_S:
+        time.sleep(0.05)
+    print(f"  its {len(workers)} child processes gone {time.perf_counter() - t0:.2f} s after the parent")
+    assert not [p for p in workers if _alive(p)]  # none left writing a report
     files = _check_folder(out)
     assert not [f for f in files if f.endswith("report.json")], files
 
