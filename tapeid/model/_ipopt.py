@@ -19,7 +19,9 @@ Building a problem is one long call too: CasADi's Jacobian of the fitting engine
 takes seconds and looks for no signal, so Python's handler waits for its end. CasADi lets go of
 the GIL in such calls, so `interruptible` runs a build in a thread that the main thread waits
 for in short steps, taking the Ctrl-C at once; the build, dropped, ends in the background, and the
-next `interruptible` build waits for it first (two CasADi builds never run at once).
+next `interruptible` build waits for it first (two CasADi builds never run at once). Any other long
+call that looks for no signal is the command line's to cut short (`tapeid.cli`: the process ends
+half a second after a Ctrl-C that Python's handler has not taken).
 """
 
 from __future__ import annotations
