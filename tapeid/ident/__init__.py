@@ -4,17 +4,15 @@
 standard errors out, as an `Identification`). Every public name comes from here
 (``from tapeid.ident import identify, DEFAULT_BAND_HZ``); the modules behind it are private.
 `FrequencyResponse`/`estimate_frf` are the nonparametric estimate; the fitting engine
-(`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with; `FrequencyDomainFit`
-and `TimeDomainFit` fit a chosen parameter list; `design_multisine` plans an excitation.
+(`engine_problem`, `Selector`) is what `identify` and the diagnosis fit with (a chosen parameter
+list too: ``identify(..., parameters=[...])``); `design_multisine` plans an excitation.
 """
 
 from tapeid.ident._engine import *
 from tapeid.ident._estimators import *
 from tapeid.ident._excitation import *
 from tapeid.ident._features import *
-from tapeid.ident._fit_frequency import *
 from tapeid.ident._fit_result import *
-from tapeid.ident._fit_time import *
 from tapeid.ident._frf import *
 from tapeid.ident._identify import *
 from tapeid.ident._lpm import *

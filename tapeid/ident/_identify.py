@@ -48,12 +48,12 @@ from tapeid.ident._engine import (
     Solution,
     engine_problem,
     engine_slots,
+    inverse_fisher,
     plant_model_of,
     slot_bounds,
     slot_unit,
 )
 from tapeid.ident._estimators import estimate_frf, estimate_frf_arrays, run_arrays
-from tapeid.ident._fit_frequency import inverse_fisher
 from tapeid.ident._fit_logs import fit_logs, fittable, log_runs
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
 from tapeid.ident._frf import FrequencyResponse

@@ -9,6 +9,7 @@ from tapeid.lazy import first_use as _first_use
 from tapeid.model._codegen import *
 from tapeid.model._effects import *
 from tapeid.model._faults import *
+from tapeid.model._ipopt import *
 from tapeid.model._linearize import *
 from tapeid.model._parameters import *
 from tapeid.model._physics import *

@@ -34,6 +34,7 @@ import math
 import multiprocessing as mp
 import os
 import resource
+import signal
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -299,6 +300,15 @@ class _Batch:
         return _index.write(self.out_dir, entries)
 
 
+def _pool_item(*args: Any) -> dict:
+    """`process_item` in a pool's worker: on Ctrl-C (or the parent's SIGINT, `_stop_workers`) its
+    writes unwind, and the worker ends rather than take the next dataset off the queue."""
+    try:
+        return process_item(*args)
+    except KeyboardInterrupt:
+        os._exit(130)
+
+
 def _drain(events: Any, progress: Progress) -> None:
     while True:
         try:
@@ -413,7 +423,7 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
         events = manager.Queue()
         pool = ProcessPoolExecutor(max_workers=min(jobs, len(batch.items)), mp_context=ctx)
         try:
-            futures = {pool.submit(process_item, it, settings, stages, force, events): it for it in batch.items}
+            futures = {pool.submit(_pool_item, it, settings, stages, force, events): it for it in batch.items}
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -426,10 +436,29 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
                                    "report was finished; rerun to resume")
                     except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                         batch.fail(futures[fut], f"worker error: {error_message(exc)}")
-        except BaseException:
+        except BaseException:  # e.g. Ctrl-C: the running reports stop too, not only the queued ones
+            workers = list((getattr(pool, "_processes", None) or {}).values())  # CPython's own table
             pool.shutdown(wait=False, cancel_futures=True)
+            _stop_workers(workers)
             raise
         pool.shutdown(wait=True)
+
+
+#: Time [s] the workers of an interrupted pool have to unwind before they are terminated.
+WORKER_STOP_S = 0.3
+
+
+def _stop_workers(workers: Sequence[Any]) -> None:
+    """Stop a pool's worker processes: SIGINT (each unwinds its writes and exits, `process_item`),
+    then SIGTERM for one still running after `WORKER_STOP_S` (inside a long library call)."""
+    for proc in workers:
+        if proc.is_alive():
+            os.kill(proc.pid, signal.SIGINT)
+    deadline = time.monotonic() + WORKER_STOP_S
+    for proc in workers:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.terminate()
 
 
 def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, force: bool) -> None:
