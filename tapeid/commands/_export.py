@@ -3,8 +3,11 @@
 Writes into the ``-o`` folder ``controller.json`` (schema ``tapeid-controller/1``: the biquad
 sections per loop, the decoupling with its radius table, the scheduling rule, the radius
 estimate and the friction bias; `tapeid.control._export`), ``controller.h`` (the same numbers as
-``static const float`` data with the sample rate and a version stamp) and ``reference.py`` (a
-plain-numpy implementation of the difference equations that reads ``controller.json``).
+``static const float`` data with the sample rate and a version stamp, the state struct and the
+prototypes of ``tapeid_init`` and ``tapeid_step``), ``controller.c`` (the step a drive runs:
+single-precision C99, no allocation, ``<math.h>`` only; `tapeid.control._ccode`), ``replay.c``
+(a host program that runs a logged run through the step) and ``reference.py`` (a plain-numpy
+implementation of the difference equations that reads ``controller.json``, the C's readable twin).
 """
 
 from __future__ import annotations
@@ -13,14 +16,14 @@ import argparse
 
 from tapeid.commands._common import add_output_folder
 
-OUTPUT_FILES = ("controller.json", "controller.h", "reference.py")
+OUTPUT_FILES = ("controller.json", "controller.h", "controller.c", "replay.c", "reference.py")
 
 
 def register(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("export", help="a design's discrete controller as JSON, a C header and numpy code",
+    p = subparsers.add_parser("export", help="a design's discrete controller as JSON, C (header and step) and numpy code",
                               description=__doc__.splitlines()[0])
     p.add_argument("--design", required=True, help="controller design file (tapeid-design/1), e.g. design/paper.toml")
-    add_output_folder(p, "controller.json, controller.h, reference.py", "the files written")
+    add_output_folder(p, "controller.json, controller.h, controller.c, replay.c, reference.py", "the files written")
     p.set_defaults(func=cmd_export)
     return p
 
@@ -45,13 +48,14 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     from tapeid import outputs
     from tapeid.atomic import write_text
-    from tapeid.control import c_header, export_design, json_text, load_design
+    from tapeid.control import c_header, c_replay, c_source, export_design, json_text, load_design
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
                               inputs=[args.design]) as out:
         doc = export_design(load_design(args.design))
         out = Path(out)
-        texts = {"controller.json": json_text(doc), "controller.h": c_header(doc), "reference.py": reference_source()}
+        texts = {"controller.json": json_text(doc), "controller.h": c_header(doc), "controller.c": c_source(doc),
+                 "replay.c": c_replay(), "reference.py": reference_source()}
         for name, text in texts.items():
             write_text(out / name, text)
         files = [str(out / n) for n in OUTPUT_FILES]

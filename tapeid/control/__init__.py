@@ -65,12 +65,12 @@ from tapeid.control._loops import (
 )
 from tapeid.lazy import first_use
 
-#: The names of the modules that need CasADi or scipy.signal (the runtime, ARC, the fault monitor, the export),
-#: loaded on their first use so that reading and discretising a design does not pay for them.
+#: The names of the modules that need CasADi or scipy.signal (the runtime, ARC, the fault monitor, the export
+#: and its C code), loaded on their first use so that reading and discretising a design does not pay for them.
 _ON_FIRST_USE = MappingProxyType({
     "ARC_OFF": "_arc", "ArcSettings": "_arc", "PAPER_ARC": "_arc", "arc_plant": "_arc", "automatic_arc": "_arc",
-    "CONTROLLER_SCHEMA": "_export", "ReferenceController": "_export", "c_header": "_export", "export_design": "_export",
-    "json_text": "_export",
+    "CONTROLLER_SCHEMA": "_export", "ReferenceController": "_export", "export_design": "_export", "json_text": "_export",
+    "c_header": "_ccode", "c_replay": "_ccode", "c_source": "_ccode", "settle_samples": "_ccode",
     "ACTIONS": "_faults", "InitReport": "_faults", "InitTestSettings": "_faults", "MonitorSettings": "_faults",
     "check_name": "_faults", "evaluate_init_tests": "_faults", "fault_name": "_faults", "observer_matrices": "_faults",
     "ControllerRuntime": "_runtime", "ENCODER_COUNTS": "_runtime", "EXTRA_STATE_NAMES": "_runtime", "SIGNAL_NAMES": "_runtime",
@@ -121,6 +121,8 @@ __all__ = [
     "bilinear_section",
     "broken_loops",
     "c_header",
+    "c_replay",
+    "c_source",
     "check_name",
     "closed_loop_stability",
     "compare",
@@ -148,6 +150,7 @@ __all__ = [
     "sampled_closed_loop",
     "schedule_gains",
     "schedule_phases",
+    "settle_samples",
     "tension_sensor_gain_for_crossover",
     "update_radii",
     "zoh_frequency_response",

@@ -19,10 +19,12 @@ at each sample:
 - ``friction_bias``: eq. (30). ``encoder``: counts per revolution (velocity = count difference
   over one sample).
 
-`json_text`, `c_header` render it (the header as ``static const float`` arrays with the sample
-rate and a version stamp); `ReferenceController` is a plain-numpy implementation of the
-difference equations read from the document only, which reproduces the run-time controller's
-command (tests/test_export.py: to 1e-9 V on a recorded lab run).
+`json_text` renders it; `tapeid.control._ccode` gives it as C (``controller.h``: the numbers as
+``static const float`` arrays with the sample rate and a version stamp, the state struct and the
+prototypes; ``controller.c``: ``tapeid_init`` and ``tapeid_step`` in single precision).
+`ReferenceController` is a plain-numpy implementation of the difference equations read from the
+document only, which reproduces the run-time controller's command (tests/test_export.py: to 1e-9 V
+on a recorded lab run); it is the C's readable twin.
 """
 
 from __future__ import annotations
@@ -110,66 +112,6 @@ def export_design(design: ControllerDesign, *, nominal: PlantParameters | None =
 def json_text(doc: Mapping[str, Any]) -> str:
     """The document as JSON (floats in their shortest exact repr)."""
     return json.dumps(doc, indent=1, allow_nan=False) + "\n"
-
-
-def _cident(name: str) -> str:
-    out = "".join(c if c.isalnum() else "_" for c in name).upper()
-    return out if not out[:1].isdigit() else "_" + out
-
-
-def _f(x: float) -> str:
-    """A C float literal (always with a point or exponent before the ``f`` suffix)."""
-    text = f"{float(x):.9g}"
-    if not any(c in text for c in ".eE"):
-        text += ".0"
-    return text + "f"
-
-
-def c_header(doc: Mapping[str, Any]) -> str:
-    """The document as a C header of ``static const float`` data (no code, C89)."""
-    guard = f"TAPEID_CONTROLLER_{_cident(doc['design'])}_H"
-    lines = [f"/* {doc['format']}: controller '{doc['design']}' exported by tapeid {doc['tapeid_version']}.",
-             " * Second-order sections {b0, b1, b2, 1, a1, a2}, transposed direct form II:",
-             " *   y = b0 x + s1; s1 = b1 x - a1 y + s2; s2 = b2 x - a2 y;",
-             " * the loop gain multiplies the scaled error at the cascade input. */",
-             f"#ifndef {guard}", f"#define {guard}", "",
-             f'#define TAPEID_VERSION "{doc["tapeid_version"]}"',
-             f'#define TAPEID_CONTROLLER_FORMAT "{doc["format"]}"',
-             f"static const float TAPEID_SAMPLE_RATE_HZ = {_f(doc['sample_rate_hz'])};",
-             f"static const float TAPEID_SAMPLE_TIME_S = {_f(doc['sample_time_s'])};",
-             f"static const float TAPEID_TENSION_SENSOR_GAIN = {_f(doc['tension_sensor_gain_v_per_n'])};",
-             f"static const int TAPEID_ENCODER_COUNTS_PER_REV = {int(doc['encoder']['counts_per_rev'])};", ""]
-    for name, loop in doc["loops"].items():
-        n = len(loop["sections"])
-        up = _cident(name)
-        lines.append(f"#define TAPEID_{up}_N_SECTIONS {n}")
-        lines.append(f"static const float TAPEID_{up}_GAIN = {_f(loop['gain'])};")
-        rows = ",\n".join("    {" + ", ".join(_f(c) for c in s["sos"]) + "}  /* " + s["name"] + " */"
-                          for s in loop["sections"])
-        lines += [f"static const float TAPEID_{up}_SOS[{n}][6] = {{", rows, "};", ""]
-    dc = doc["decoupling"]
-    tab = dc["radius_table"]
-    m = len(tab["r_m"])
-    lines += [f"static const float TAPEID_J_M = {_f(dc['J_m'])};", f"static const float TAPEID_K_J = {_f(dc['K_J'])};",
-              f"static const float TAPEID_R_INNER = {_f(dc['r_inner'])};", f"#define TAPEID_RADIUS_TABLE_N {m}",
-              f"static const float TAPEID_RADIUS_TABLE_R[{m}] = {{{', '.join(_f(x) for x in tab['r_m'])}}};",
-              f"static const float TAPEID_RADIUS_TABLE_J[{m}] = {{{', '.join(_f(x) for x in tab['J_kg_m2'])}}};"]
-    pk = dc["pack_table"]
-    n = len(pk["a"])
-    lines += [f"#define TAPEID_PACK_TABLE_N {n}  /* decoupling a along {pk['note']} */"]
-    for key, name in (("r1_m", "R1"), ("r2_m", "R2"), ("a", "A")):
-        lines.append(f"static const float TAPEID_PACK_TABLE_{name}[{n}] = {{{', '.join(_f(x) for x in pk[key])}}};")
-    lines.append("")
-    for table in ("schedule", "radius", "friction_bias"):
-        for key, val in doc[table].items():
-            if isinstance(val, bool):
-                lines.append(f"static const int TAPEID_{_cident(table)}_{_cident(key)} = {int(val)};")
-            elif isinstance(val, (int, float)):
-                lines.append(f"static const float TAPEID_{_cident(table)}_{_cident(key)} = {_f(val)};")
-            elif table == "radius" and key == "source":
-                lines.append(f"static const int TAPEID_RADIUS_MEASURED = {int(val == 'measured')};")
-    lines += ["", f"#endif /* {guard} */", ""]
-    return "\n".join(lines)
 
 
 class ReferenceController:
