@@ -264,6 +264,27 @@ def test_tuned_design_meets_the_goals_by_independent_verification(tuned, capsys,
     assert ref["pm_deg"] == pytest.approx(m.pm_deg, abs=0.05) and ref["wgc"] == pytest.approx(wc, rel=1e-3)
 
 
+def test_tuned_tension_loop_beats_the_paper_at_every_radius_by_python_control(tuned, plants, spec):
+    """Issue 26, item 1: on the fitted plant, python-control on the exact discrete loop (the ZOH
+    sample with the fitted delay as a delay line, the velocity loop closed): the tuned tension
+    crossover at least the paper's design's at every radius (117.9 / 108.9 / 100.1 rad/s), with
+    PM >= 45 deg, GM >= 6 dB and Ms <= 6 dB there."""
+    args, out = tuned
+    if not out.exists():
+        assert args.func(args) == 0
+    d = load_design(out)
+    for p in plants.nominal:
+        mine = reference_margins(d, p, "tension_loop")
+        paper = reference_margins(spec.start, p, "tension_loop")
+        assert mine["crossover_rad_s"] >= paper["crossover_rad_s"], p.label
+        assert mine["pm_deg"] >= 45.0 and mine["gm_db"] >= 6.0 and mine["ms_db"] <= 6.0, (p.label, mine)
+    # python-control's gain margin includes the Nyquist end point, as the verification's
+    paper_empty = reference_margins(spec.start, plants.nominal[0], "tension_loop")
+    assert paper_empty["gm_db"] == pytest.approx(6.87, abs=0.02) and paper_empty["wpc"] == pytest.approx(math.pi / 0.002)
+    assert paper_empty["crossover_rad_s"] == pytest.approx(117.9, abs=0.2)
+    assert paper_empty["ms_db"] == pytest.approx(5.88, abs=0.02)
+
+
 def _settle(t, ok, t0):
     bad = np.nonzero(~ok)[0]
     return 0.0 if not len(bad) else (math.inf if bad[-1] + 1 >= len(t) else float(t[bad[-1] + 1] - t0))

@@ -175,9 +175,14 @@ def verify(design: ControllerDesign, plants: PlantSet, n: int = 20000) -> Verifi
 def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n: int = 3000) -> dict:
     """python-control's margins of one broken loop, from its own state-space interconnection.
 
-    Returns ``{"gm_db", "pm_deg", "wpc", "wgc", "disk_margin"}`` of `control.stability_margins`
-    (on the loop's frequency response data computed by python-control) and
-    `control.disk_margins` (balanced, skew 0).
+    The plant is the exact discrete loop of `RadiusPlant.state_space` (the ZOH sample with the
+    fitted delay as a delay line of states), the compensators their discretised state spaces; the
+    other loop is closed by `control.feedback`. Returns ``{"gm_db", "pm_deg", "wpc", "wgc",
+    "disk_margin", "ms_db", "crossover_rad_s"}``: `control.stability_margins` (on the loop's
+    frequency response data computed by python-control; the gain margin also at Nyquist, z = -1,
+    where a sampled loop is real, and the crossing closest to 0 dB taken, as `verify` does),
+    `control.disk_margins` (balanced, skew 0), the peak of the sensitivity ``control.feedback(1, L)`` on the grid, and the lowest
+    frequency where |L| falls through 1 (interpolated in log frequency and log magnitude).
     """
     import control  # python-control loads on first use (0.5 s)
 
@@ -198,5 +203,23 @@ def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n
     frd = control.frd(resp.complex.ravel(), w, dt=T)
     gm, pm, _, wpc, wgc, _ = control.stability_margins(frd, returnall=False)
     dm, _, _ = control.disk_margins(L, w, skew=0.0)
-    return {"gm_db": 20 * math.log10(gm) if gm and math.isfinite(gm) else math.inf, "pm_deg": float(pm),
-            "wpc": float(wpc), "wgc": float(wgc), "disk_margin": float(np.min(dm))}
+    S = np.abs(control.frequency_response(control.feedback(1, L), w).complex.ravel())
+    mag = np.abs(resp.complex.ravel())
+    down = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    if len(down):
+        k = down[0]
+        lm0, lm1 = math.log(mag[k]), math.log(mag[k + 1])
+        wc = math.exp(math.log(w[k]) + (math.log(w[k + 1]) - math.log(w[k])) * lm0 / (lm0 - lm1))
+    else:
+        wc = math.nan
+    gm_db = 20 * math.log10(gm) if gm and math.isfinite(gm) else math.inf
+    # a sampled loop is real at Nyquist (z = -1): negative there, it crosses the negative real axis
+    # at the end of the frequency axis, which stability_margins' interior crossings do not include
+    L_nyquist = complex(control.evalfr(L, -1.0))
+    if L_nyquist.real < 0 and abs(L_nyquist) > 0:
+        gm_nyquist = -20 * math.log10(abs(L_nyquist))
+        if abs(gm_nyquist) < abs(gm_db):  # the crossing closest to 0 dB, as `verify`
+            gm_db, wpc = gm_nyquist, math.pi / T
+    return {"gm_db": gm_db, "pm_deg": float(pm),
+            "wpc": float(wpc), "wgc": float(wgc), "disk_margin": float(np.min(dm)),
+            "ms_db": float(20 * math.log10(np.max(S))), "crossover_rad_s": float(wc)}
