@@ -17,9 +17,15 @@ and a fitted plant (``--plant FIT.json`` from ``tapeid identify --json``; defaul
 5. start-up in the virtual lab (nonlinear closed loop with the design's gain schedule on the
    calibrated Fig. 4 plant, ``PAPER_FIG4_EFFECTS``), paper vs tuned, against Table I: speed within 5 % and tension
    within 15 % (settling times from the start of the reference), peak tension <= 0.56 N, no slack,
-   and the steady tension standard deviation.
+   and the steady tension standard deviation;
+6. (``--check``, issue 26) python-control's margins on the exact discrete loop (the ZOH sample with the
+   fitted delay as a delay line, the velocity loop closed; `tapeid.tune.reference_margins`) per radius of the
+   tension loop, for the paper's design, the tuner with one NLP start (the spec's former setting) and the
+   spec's starts; against the goals: a crossover at least the paper's at every radius, PM >= 45 deg,
+   GM >= 6 dB, Ms <= 6 dB.
 
 Run:  python benchmarks/bench_tune.py [--plant FIT.json] [--starts 100] [--spread 2] [--no-lab] [--search-only]
+      python benchmarks/bench_tune.py --check [--plant FIT.json]   (task 6 alone)
 (one NLP run from a random start takes 5-40 s on two shared cores: 100 starts take half an hour or more;
 ``--search-only --starts 50 --seed 1`` and ``--seed 2`` in two processes split them)
 Targets: tuning < 10 s, convex layer < 2 s, tuned crossover within 3 % of the best of the search.
@@ -45,6 +51,7 @@ from tapeid.tune import (
     load_spec,
     objective_crossover,
     plant_set_for,
+    reference_margins,
     spec_from_dict,
     tune,
     velocity_in_range,
@@ -67,11 +74,16 @@ def main() -> None:
                     help="search starts: each tuned number times a log-uniform factor in [1/spread, spread] of the "
                          "start design's (clipped to the bounds); 0: uniform (in log) over the whole bounds")
     ap.add_argument("--search-only", action="store_true", help="only the multi-start search (task 4)")
+    ap.add_argument("--check", action="store_true", help="only the per-radius python-control check (task 6)")
     args = ap.parse_args()
     spec = load_spec(SPEC)
     fit_path = Path(args.plant)
     fit = load_fit(fit_path)
     plants = plant_set_for(spec, fit, str(fit_path))
+
+    if args.check:
+        radius_check(spec, plants)
+        return
 
     if args.search_only:
         hold = [m.crossover_rad_s for m in verify(spec.start, plants).of("velocity_loop")]
@@ -143,6 +155,34 @@ def main() -> None:
         search(spec, plants, nlp, hold, wc_tuned, args)
     if not args.no_lab:
         lab_startup(spec, res.tuned)
+
+
+def radius_check(spec, plants) -> None:
+    """Task 6: python-control per radius (tension loop, nominal case) for the paper's design, one start, the spec's."""
+    from dataclasses import replace
+
+    print("6. tension loop per radius, python-control on the exact discrete loop (velocity loop closed)")
+    rows = [("paper's design", spec.start, None)]
+    for starts in (1, spec.starts):
+        t0 = time.perf_counter()
+        r = tune(replace(spec, starts=starts), plants)
+        rows.append((f"tuned, {starts} NLP start{'s' if starts > 1 else ''}", r.tuned, time.perf_counter() - t0))
+    paper = {p.label: reference_margins(spec.start, p, "tension_loop") for p in plants.nominal}
+    print(f"   {'design':24s} {'radius':14s} {'w_c [rad/s]':>11s} {'PM [deg]':>8s} {'GM [dB]':>7s} {'Ms [dB]':>7s}  "
+          "goals (w_c >= paper's, PM >= 45, GM >= 6, Ms <= 6)")
+    for name, d, wall in rows:
+        worst = []
+        for p in plants.nominal:
+            m = reference_margins(d, p, "tension_loop")
+            g = spec.goals["tension_loop"]
+            ok = (m["crossover_rad_s"] >= paper[p.label]["crossover_rad_s"] and m["pm_deg"] >= g.pm_deg
+                  and m["gm_db"] >= g.gm_db and m["ms_db"] <= g.ms_db)
+            worst.append(m)
+            print(f"   {name:24s} {p.label:14s} {m['crossover_rad_s']:11.1f} {m['pm_deg']:8.1f} {m['gm_db']:7.2f} "
+                  f"{m['ms_db']:7.2f}  {'met' if ok else 'MISSED'}")
+        print(f"   {name:24s} {'worst':14s} {'':11s} {min(m['pm_deg'] for m in worst):8.1f} "
+              f"{min(m['gm_db'] for m in worst):7.2f} {max(m['ms_db'] for m in worst):7.2f}"
+              + (f"  (tuning {wall:.1f} s wall)" if wall is not None else ""))
 
 
 def _with_floor(spec, fraction: float):

@@ -7,7 +7,9 @@ from the best detuned start design; without the spec's low-frequency gain floor 
 hold with the poles fixed) when ``spec.convex_start``; the start design detuned until its sampled
 loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in
 the bounds), and keeps the candidate whose *verified* margins meet every goal at every
-radius with the largest verified tension crossover (least over the radii). When no candidate
+radius with the largest verified tension crossover (least over the radii). The NLP is not convex:
+one run's optimum depends on IPOPT's path, which a change of the plant at rounding level can turn
+(design/tune.toml's note), so a spec takes more than one start to be reproducible. When no candidate
 meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
 and the best margins reached.
 """
@@ -201,7 +203,7 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
     >>> spec.start.name, len(plants.plants)
     ('paper', 9)
 
-    The tuning itself takes about 6 s (``tests/test_tune.py`` runs it and checks its margins):
+    The tuning itself (three NLP starts) takes about 20 s (``tests/test_tune.py`` runs it and checks its margins):
 
     >>> result = tune(spec, plants)  # doctest: +SKIP
     >>> round(result.crossover_rad_s()["tension_loop"])  # doctest: +SKIP
@@ -229,8 +231,8 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
             convex = convex_tune(spec, plants, d0, hold)
         except GainFloorConflict as exc:
             # the floor needs the poles to move, which only the NLP does: the convex layer's start
-            # without the floor, from which the NLP restores it (on design/tune.toml it reaches the
-            # best crossover of the benchmark's 100-start search)
+            # without the floor, from which the NLP restores it (on design/tune.toml into a local
+            # optimum, 96.3 rad/s, below the 102.6 of the other two starts: hence three starts)
             say(f"{exc}; the convex layer's start without the floor")
             try:
                 convex = convex_tune(replace(spec, tension_gain_hold_rad_s=None), plants, d0, hold)
