@@ -3,10 +3,12 @@
 import argparse
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from conftest import DESIGNS, PAPER_DESIGN, PAPER_FIT_JSON, TUNE_SPEC
+from scipy.stats import chi2
 
 from tapeid.control import load_design
 from tapeid.errors import ParameterError, SolverError
@@ -14,16 +16,22 @@ from tapeid.tune import (
     InfeasibleSpecError,
     PlantSet,
     RadiusPlant,
+    RegionTooWide,
     TuningNLP,
     apply,
+    confidence_region,
     convex_tune,
     detuned_starts,
+    fit_at,
     load_fit,
     load_spec,
     loop_functions,
     margin_disc,
+    members_at,
     plant_set_for,
     reference_margins,
+    region_draws,
+    robust_tune,
     spec_from_dict,
     tune,
     verify,
@@ -449,3 +457,99 @@ def test_a_fit_with_a_measurement_delay_is_refused_by_the_tuner_with_the_reason(
     p.write_text(json.dumps(doc))
     with pytest.raises(ParameterError, match=r"measurement delay of 1.5 ms.*input only"):
         plant_set_for(spec, load_fit(p))
+
+
+# ------------------------------------------------------------------ robust tuning (issue 26, item 2)
+
+def test_the_confidence_region_is_the_fits_own():
+    fit = load_fit(FIT)
+    region = confidence_region(fit, 0.95)
+    assert region.names == fit.names
+    assert region.radius == pytest.approx(math.sqrt(chi2.ppf(0.95, 5)))   # 3.327 for five parameters
+    assert region.radius == pytest.approx(3.3272, abs=1e-4)
+    # the standard errors are the larger of Fisher's and the scatter between runs (K: 0.51 N/m, not 0.26)
+    assert np.sqrt(np.diag(region.covariance)) == pytest.approx(fit.se, rel=1e-12)
+    assert region.half_widths()[0] == pytest.approx(region.radius * fit.se[0])
+    Sinv = np.linalg.inv(region.covariance)
+    corners = region.corners()
+    assert len(corners) == 10
+    for c in corners:  # on the region's boundary
+        d = c - region.centre
+        assert d @ Sinv @ d == pytest.approx(region.radius ** 2, rel=1e-9)
+    draws = region_draws(region, 200, seed=1)
+    d = draws - region.centre
+    assert draws.shape == (200, 5) and np.all(np.einsum("ij,jk,ik->i", d, Sinv, d) <= region.radius ** 2)
+    assert np.std(d[:, 0]) > 0.3 * fit.se[0]                            # not collapsed on the centre
+    # a parameter set rebuilds the fit: K in the plant table, tau the transport delay's
+    theta = region.centre.copy()
+    theta[0], theta[2] = 600.0, 0.0025
+    f2 = fit_at(fit, theta)
+    assert f2.plant.K == 600.0 and f2.effect_params["transport_delay.tau"] == 0.0025
+    assert f2.linear_model().delay == pytest.approx(0.0025)
+    with pytest.raises(ParameterError, match="confidence level"):
+        confidence_region(fit, 1.5)
+    with pytest.raises(ParameterError, match="K = -1 .*positive"):
+        fit_at(fit, [-1.0, *theta[1:]])
+    wide = confidence_region(replace(fit, se=np.asarray(fit.se) * 10), 0.95)
+    assert wide.half_widths() == pytest.approx(10 * region.half_widths())
+
+
+@pytest.fixture(scope="module")
+def robust(fit_path, tmp_path_factory):
+    """``tapeid tune --robust 0.95 --json`` on the stored fit of paper-fig4."""
+    from tapeid.commands._tune import register
+    out = tmp_path_factory.mktemp("robust") / "robust.toml"
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers(dest="command"))
+    args = ap.parse_args(["tune", SPEC, "--plant", str(fit_path), "-o", str(out), "--json", "--robust", "0.95", "-q"])
+    return args, out
+
+
+def test_robust_tuning_holds_the_goals_over_the_confidence_region(robust, capsys, spec, plants):
+    args, out = robust
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rb = doc["robust"]
+    assert rb["level"] == 0.95 and rb["corners"] == 10
+    w = rb["worst"]
+    assert set(w) == {"loop", "radius", "pm_deg", "gm_db", "ms_db", "params"}
+    assert set(w["params"]) == {"K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau"}
+    g = spec.goals["tension_loop"]
+    for loop, v in rb["loops"].items():
+        gl = spec.goals[loop]
+        assert v["worst"]["pm_deg"] >= gl.pm_deg and v["worst"]["gm_db"] >= gl.gm_db and v["worst"]["ms_db"] <= gl.ms_db
+        assert v["worst"]["pm_deg"] <= v["nominal"]["pm_deg"] and v["worst"]["ms_db"] >= v["nominal"]["ms_db"]
+    # paper-fig4's region is narrow (K +- 0.29 %, tau +- 1.2 %): the worst case costs a fraction of a degree
+    assert rb["loops"]["tension_loop"]["nominal"]["pm_deg"] - w["pm_deg"] < 1.0
+    # an independent check: 200 parameter sets drawn inside the region, the tuned design at every radius
+    d = load_design(out)
+    fit = load_fit(FIT)
+    region = confidence_region(fit, 0.95)
+    draws = region_draws(region, 200, seed=7)
+    members = members_at(plants, fit, draws, "draw")
+    chk = verify(d, PlantSet(tuple(members), fit, "draws"), n=4000)
+    assert chk.stable
+    drawn = chk.of("tension_loop", None)
+    assert len(drawn) == 600                                            # 200 draws x 3 radii
+    for m in drawn:
+        assert m.pm_deg >= g.pm_deg and m.gm_db >= g.gm_db and m.ms_db <= g.ms_db, (m.radius, m.case)
+    # ... python-control on the exact discrete loop agrees on the worst draw and on the worst corner
+    worst = min(drawn, key=lambda m: m.pm_deg)
+    ref = reference_margins(d, next(p for p in members if (p.label, p.case) == (worst.radius, worst.case)),
+                            "tension_loop")
+    assert ref["pm_deg"] == pytest.approx(worst.pm_deg, abs=0.1) and ref["pm_deg"] >= g.pm_deg
+    corner = members_at(plants, fit, [list(w["params"].values())], "worst corner")
+    ref = reference_margins(d, next(p for p in corner if p.label == w["radius"]), w["loop"])
+    assert ref["pm_deg"] == pytest.approx(w["pm_deg"], abs=0.1) and ref["ms_db"] == pytest.approx(w["ms_db"], abs=0.05)
+
+
+def test_a_region_too_wide_to_tune_for_is_refused_naming_the_parameter(spec):
+    """A logs-only fit's spring (K +- 10 % over the region, as the time-domain fit of start-ups gives)."""
+    fit = load_fit(FIT)
+    se = np.asarray(fit.se, dtype=float).copy()
+    se[0] = 0.10 * fit.values[0] / confidence_region(fit, 0.95).radius
+    with pytest.raises(RegionTooWide) as exc:
+        robust_tune(spec, replace(fit, se=se), 0.95)
+    msg = str(exc.value)
+    assert exc.value.parameter == "K"
+    assert "K = 590.6 +- 59.1 (10.0 %)" in msg and "noise injection" in msg

@@ -1,7 +1,9 @@
-"""``tapeid tune SPEC.toml --plant FIT.json [-o OUT.toml] [--json]``: auto-tune the controller.
+"""``tapeid tune SPEC.toml --plant FIT.json [-o OUT.toml] [--json] [--robust LEVEL]``: auto-tune the controller.
 
-Formatting only; the work is `tapeid.tune.tune`. Progress goes to stderr; the margin table
-(start and tuned design, per loop and radius) or the JSON object to stdout.
+Formatting only; the work is `tapeid.tune.tune` (with ``--robust``: `tapeid.tune.robust_tune`, the
+goals held over the fit's LEVEL confidence region). Progress goes to stderr; the margin table
+(start and tuned design, per loop and radius; with ``--robust`` the nominal and worst-case margins
+per loop and the parameter set of the worst case) or the JSON object to stdout.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("spec", help="tuning spec (tapeid-tune/1 TOML, e.g. design/tune.toml)")
     p.add_argument("--plant", required=True, help="fitted plant: the JSON of 'tapeid identify --json'")
     p.add_argument("-o", "--output", default=None, help="tuned design file (default: tuned-<spec name>.toml)")
+    p.add_argument("--robust", type=float, default=None, metavar="LEVEL",
+                   help="hold the goals over the fit's LEVEL confidence region (e.g. 0.95): its corners at every radius")
     add_json(p)
     add_quiet(p)
     add_overwrite(p)
@@ -45,26 +49,55 @@ def margin_table(title: str, check) -> str:
     return "\n".join(lines)
 
 
+def robust_table(robust) -> str:
+    """Text table of `tapeid.tune.RobustResult`: per loop the nominal and worst-case margins, the worst case's parameters."""
+    doc = robust.to_json()
+    lines = [f"over the fit's {doc['level']:.0%} confidence region ({doc['corners']} corners at every radius, "
+             f"{doc['rounds']} tuning round(s); half-widths "
+             + ", ".join(f"{k} {v:.3g}" for k, v in doc["half_widths"].items()) + "):",
+             f"  {'loop':<14}{'':<9}{'PM [deg]':>10}{'GM [dB]':>9}{'Ms [dB]':>9}  worst case at"]
+    for loop, d in doc["loops"].items():
+        for what in ("nominal", "worst"):
+            m = d[what]
+            where = ""
+            if what == "worst":
+                wm = d["worst_member"]
+                where = f"radius '{wm['radius']}', " + ", ".join(f"{k} = {v:.5g}" for k, v in wm["params"].items())
+            lines.append(f"  {loop if what == 'nominal' else '':<14}{what:<9}{_f(m['pm_deg'], '10.1f')}"
+                         f"{_f(m['gm_db'], '9.2f')}{_f(m['ms_db'], '9.2f')}  {where}")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_design
-    from tapeid.tune import load_fit, load_spec, plant_set_for, tune
+    from tapeid.tune import load_fit, load_spec, plant_set_for, robust_tune, tune
 
     spec = load_spec(args.spec)
     out = Path(args.output) if args.output else Path(f"tuned-{spec.name}.toml")
+    robust = None
     with outputs.claim_file("-o", out, overwrite=args.overwrite, inputs=[args.spec, args.plant, spec.start_path]):
         fit = load_fit(args.plant)
-        plants = plant_set_for(spec, fit, args.plant)
         progress = progress_for(args, "tapeid tune: ") or (lambda s: None)
-        result = tune(spec, plants, progress)
+        if args.robust is not None:
+            robust = robust_tune(spec, fit, args.robust, args.plant, progress)
+            result = robust.result
+        else:
+            result = tune(spec, plant_set_for(spec, fit, args.plant), progress)
         write_design(result.tuned, out, owner="tapeid tune")
     if args.json:
-        print(json.dumps(result.to_json(str(out)), indent=2))
+        doc = result.to_json(str(out))
+        if robust is not None:
+            doc["robust"] = robust.to_json()
+        print(json.dumps(doc, indent=2))
         return 0
     print(margin_table(f"start design '{result.start.name}' (loop-at-a-time, discrete at "
                        f"{result.start.sample_rate_hz:g} Hz, fitted delay):", result.start_check))
     print()
     print(margin_table(f"tuned design ({result.solver_status}, {result.iterations} iterations, "
                        f"{result.elapsed_s:.1f} s):", result.tuned_check))
+    if robust is not None:
+        print()
+        print(robust_table(robust))
     print(f"\nwrote {out}")
     return 0

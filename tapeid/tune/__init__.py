@@ -5,12 +5,22 @@
 top: the spec (tuning specs as TOML), the tunable structure of a design, the plant set (the fitted
 plant at several reel radii, sampled with its delay), the loop responses (one loop broken and the
 other closed, eq. (21)), `verify` (margins independent of the optimisers), the NLP (CasADi/IPOPT),
-the convex start (cvxpy/Clarabel) and the tuner.
+the convex start (cvxpy/Clarabel), the tuner, and robust tuning over the fit's confidence region.
 """
 
 from tapeid.tune._convex import ConvexResult, GainFloorConflict, convex_tune
 from tapeid.tune._nlp import NLPSolution, TuningNLP, margin_disc
 from tapeid.tune._plant import PlantSet, RadiusPlant, build_plant_set, load_fit, radii_for
+from tapeid.tune._robust import (
+    ConfidenceRegion,
+    RegionTooWide,
+    RobustResult,
+    confidence_region,
+    fit_at,
+    members_at,
+    region_draws,
+    robust_tune,
+)
 from tapeid.tune._spec import OBJECTIVES, POSITIONS, LoopGoals, PlantCase, RadiusCase, TuneSpec, load_spec, spec_from_dict
 from tapeid.tune._structure import TunableParameter, apply, current_value
 from tapeid.tune._tuner import (
@@ -36,6 +46,7 @@ from tapeid.tune._verify import (
 __all__ = [
     "OBJECTIVES",
     "POSITIONS",
+    "ConfidenceRegion",
     "ConvexResult",
     "GainFloorConflict",
     "InfeasibleSpecError",
@@ -46,6 +57,8 @@ __all__ = [
     "RadiusCase",
     "RadiusMargins",
     "RadiusPlant",
+    "RegionTooWide",
+    "RobustResult",
     "TunableParameter",
     "TuneResult",
     "TuneSpec",
@@ -53,20 +66,25 @@ __all__ = [
     "Verification",
     "apply",
     "build_plant_set",
+    "confidence_region",
     "consistent_start",
     "convex_tune",
     "current_value",
     "detuned_starts",
+    "fit_at",
     "load_fit",
     "load_spec",
     "loop_functions",
     "margin_disc",
     "max_pole_radius",
+    "members_at",
     "objective_crossover",
     "plant_set_for",
     "radii_for",
     "radius_margins",
     "reference_margins",
+    "region_draws",
+    "robust_tune",
     "spec_from_dict",
     "tune",
     "velocity_in_range",

@@ -163,7 +163,7 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
 
 
 def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
-         extra_starts: tuple = (), lean: bool = True) -> TuneResult:
+         extra_starts: tuple = (), lean: bool = True, warm_start=None) -> TuneResult:
     """Tune ``spec`` on ``plants`` (see module docstring).
 
     Parameters
@@ -179,6 +179,9 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
         Further starts of the NLP (parameter vectors, log scale), tried after the spec's.
     lean : bool
         See `TuningNLP` (False: the benchmark's baseline).
+    warm_start : sequence of float, optional
+        Tuned values (their units) of a design to start from first, before the spec's starts
+        (`tapeid.tune._robust` re-tunes so from the last design with more members).
 
     Returns
     -------
@@ -249,6 +252,8 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
             starts.insert(0, consistent_start(spec, plants, nlp, convex.values, wc0))
     starts += [consistent_start(spec, plants, nlp, [p.start for p in spec.parameters], wc0)]
     starts += [consistent_start(spec, plants, nlp, v, wc0) for v in extra_starts]
+    if warm_start is not None:
+        starts.insert(0, consistent_start(spec, plants, nlp, warm_start, wc0))
     starts = starts[:spec.starts] + [consistent_start(spec, plants, nlp, np.exp(z[:nlp.n]), wc0) for z in
                                      nlp.random_starts(max(spec.starts - len(starts), 0), spec.seed)]
     runs, best = [], None
