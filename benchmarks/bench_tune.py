@@ -22,10 +22,17 @@ and a fitted plant (``--plant FIT.json`` from ``tapeid identify --json``; defaul
    fitted delay as a delay line, the velocity loop closed; `tapeid.tune.reference_margins`) per radius of the
    tension loop, for the paper's design, the tuner with one NLP start (the spec's former setting) and the
    spec's starts; against the goals: a crossover at least the paper's at every radius, PM >= 45 deg,
-   GM >= 6 dB, Ms <= 6 dB.
+   GM >= 6 dB, Ms <= 6 dB;
+7. (``--robust``, issue 26) ``tapeid tune --robust 0.95`` beside the nominal tuning (wall time, the
+   target: at most 3x), on the fit and on the fit with its standard errors times ``--widen`` (default
+   10); the worst-case margins over the region's corners, and an independent check: ``--draws``
+   (default 200) parameter sets drawn from the covariance inside the region, python-control's
+   margins of the tension loop at every radius on each (`reference_margins`), the count below the
+   goals and the worst.
 
 Run:  python benchmarks/bench_tune.py [--plant FIT.json] [--starts 100] [--spread 2] [--no-lab] [--search-only]
       python benchmarks/bench_tune.py --check [--plant FIT.json]   (task 6 alone)
+      python benchmarks/bench_tune.py --robust [--draws 200] [--widen 10] [--plant FIT.json]   (task 7 alone)
 (one NLP run from a random start takes 5-40 s on two shared cores: 100 starts take half an hour or more;
 ``--search-only --starts 50 --seed 1`` and ``--seed 2`` in two processes split them)
 Targets: tuning < 10 s, convex layer < 2 s, tuned crossover within 3 % of the best of the search.
@@ -42,6 +49,7 @@ import numpy as np
 
 from tapeid.errors import ParameterError, SolverError
 from tapeid.tune import (
+    RegionTooWide,
     TuningNLP,
     apply,
     consistent_start,
@@ -49,9 +57,12 @@ from tapeid.tune import (
     detuned_starts,
     load_fit,
     load_spec,
+    members_at,
     objective_crossover,
     plant_set_for,
     reference_margins,
+    region_draws,
+    robust_tune,
     spec_from_dict,
     tune,
     velocity_in_range,
@@ -75,6 +86,9 @@ def main() -> None:
                          "start design's (clipped to the bounds); 0: uniform (in log) over the whole bounds")
     ap.add_argument("--search-only", action="store_true", help="only the multi-start search (task 4)")
     ap.add_argument("--check", action="store_true", help="only the per-radius python-control check (task 6)")
+    ap.add_argument("--robust", action="store_true", help="only robust tuning against nominal (task 7)")
+    ap.add_argument("--draws", type=int, default=200, help="task 7: parameter sets of the independent check")
+    ap.add_argument("--widen", type=float, default=10.0, help="task 7: factor on the standard errors of the wide fit")
     args = ap.parse_args()
     spec = load_spec(SPEC)
     fit_path = Path(args.plant)
@@ -83,6 +97,9 @@ def main() -> None:
 
     if args.check:
         radius_check(spec, plants)
+        return
+    if args.robust:
+        robust_check(spec, fit, plants, args)
         return
 
     if args.search_only:
@@ -183,6 +200,44 @@ def radius_check(spec, plants) -> None:
         print(f"   {name:24s} {'worst':14s} {'':11s} {min(m['pm_deg'] for m in worst):8.1f} "
               f"{min(m['gm_db'] for m in worst):7.2f} {max(m['ms_db'] for m in worst):7.2f}"
               + (f"  (tuning {wall:.1f} s wall)" if wall is not None else ""))
+
+
+def robust_check(spec, fit, plants, args) -> None:
+    """Task 7: robust tuning (``--robust 0.95``) beside the nominal, and an independent check on drawn parameter sets."""
+    from dataclasses import replace
+
+    print("7. robust tuning over the fit's 95 % confidence region, beside the nominal tuning")
+    t0 = time.perf_counter()
+    nominal = tune(spec, plants)
+    t_nominal = time.perf_counter() - t0
+    print(f"   nominal tuning: {t_nominal:.1f} s wall, least tension crossover "
+          f"{nominal.tuned_check.crossover('tension_loop'):.1f} rad/s")
+    g = spec.goals["tension_loop"]
+    for what, f in (("the fit", fit), (f"the fit, standard errors x {args.widen:g}", replace(fit, se=fit.se * args.widen))):
+        t0 = time.perf_counter()
+        try:
+            rb = robust_tune(spec, f, 0.95)
+        except RegionTooWide as exc:
+            print(f"   {what}: refused in {time.perf_counter() - t0:.1f} s: {exc}")
+            continue
+        wall = time.perf_counter() - t0
+        doc = rb.to_json()
+        print(f"   {what}: {wall:.1f} s wall ({wall / t_nominal:.2f} x the nominal; target <= 3), {doc['rounds']} round(s), "
+              "half-widths " + ", ".join(f"{k} {100 * v / abs(c):.2g} %" for (k, v), c in
+                                         zip(doc["half_widths"].items(), rb.region.centre)))
+        for loop, v in doc["loops"].items():
+            print(f"     {loop}: nominal PM {v['nominal']['pm_deg']:.1f} deg, GM {v['nominal']['gm_db']:.2f} dB, Ms "
+                  f"{v['nominal']['ms_db']:.2f} dB; worst PM {v['worst']['pm_deg']:.1f}, GM {v['worst']['gm_db']:.2f}, "
+                  f"Ms {v['worst']['ms_db']:.2f} at radius '{v['worst_member']['radius']}'")
+        w = doc["worst"]
+        print(f"     worst case: {w['loop']} at '{w['radius']}', " + ", ".join(f"{k} = {x:.5g}" for k, x in w["params"].items()))
+        t0 = time.perf_counter()
+        members = members_at(plants, f, region_draws(rb.region, args.draws, seed=11), "draw")
+        refs = [reference_margins(rb.result.tuned, p, "tension_loop", n=1500, disk=False) for p in members]
+        below = sum(1 for r in refs if r["pm_deg"] < g.pm_deg or r["gm_db"] < g.gm_db or r["ms_db"] > g.ms_db)
+        print(f"     python-control on {args.draws} drawn sets x {len(plants.nominal)} radii ({time.perf_counter() - t0:.0f} s): "
+              f"{below} below the goals; least PM {min(r['pm_deg'] for r in refs):.2f} deg, least GM "
+              f"{min(r['gm_db'] for r in refs):.2f} dB, largest Ms {max(r['ms_db'] for r in refs):.2f} dB")
 
 
 def _with_floor(spec, fraction: float):

@@ -172,7 +172,7 @@ def verify(design: ControllerDesign, plants: PlantSet, n: int = 20000) -> Verifi
     return Verification(tuple(out), tuple(poles), MappingProxyType(cg))
 
 
-def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n: int = 3000) -> dict:
+def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n: int = 3000, disk: bool = True) -> dict:
     """python-control's margins of one broken loop, from its own state-space interconnection.
 
     The plant is the exact discrete loop of `RadiusPlant.state_space` (the ZOH sample with the
@@ -181,8 +181,9 @@ def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n
     "disk_margin", "ms_db", "crossover_rad_s"}``: `control.stability_margins` (on the loop's
     frequency response data computed by python-control; the gain margin also at Nyquist, z = -1,
     where a sampled loop is real, and the crossing closest to 0 dB taken, as `verify` does),
-    `control.disk_margins` (balanced, skew 0), the peak of the sensitivity ``control.feedback(1, L)`` on the grid, and the lowest
-    frequency where |L| falls through 1 (interpolated in log frequency and log magnitude).
+    `control.disk_margins` (balanced, skew 0; NaN with ``disk=False``, which saves its time), the
+    peak of the sensitivity ``control.feedback(1, L)`` on the grid, and the lowest frequency where
+    |L| falls through 1 (interpolated in log frequency and log magnitude).
     """
     import control  # python-control loads on first use (0.5 s)
 
@@ -202,7 +203,7 @@ def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n
     resp = control.frequency_response(L, w)
     frd = control.frd(resp.complex.ravel(), w, dt=T)
     gm, pm, _, wpc, wgc, _ = control.stability_margins(frd, returnall=False)
-    dm, _, _ = control.disk_margins(L, w, skew=0.0)
+    dm = control.disk_margins(L, w, skew=0.0)[0] if disk else np.array([math.nan])  # disk=False: not computed
     S = np.abs(control.frequency_response(control.feedback(1, L), w).complex.ravel())
     mag = np.abs(resp.complex.ravel())
     down = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
