@@ -543,13 +543,44 @@ def test_robust_tuning_holds_the_goals_over_the_confidence_region(robust, capsys
     assert ref["pm_deg"] == pytest.approx(w["pm_deg"], abs=0.1) and ref["ms_db"] == pytest.approx(w["ms_db"], abs=0.05)
 
 
-def test_a_region_too_wide_to_tune_for_is_refused_naming_the_parameter(spec):
-    """A logs-only fit's spring (K +- 10 % over the region, as the time-domain fit of start-ups gives)."""
-    fit = load_fit(FIT)
+def _widened(fit, **half_widths):
+    """``fit`` with the standard errors that give each named parameter the relative half-width given over the 95 % region."""
     se = np.asarray(fit.se, dtype=float).copy()
-    se[0] = 0.10 * fit.values[0] / confidence_region(fit, 0.95).radius
+    c = confidence_region(fit, 0.95).radius
+    for name, frac in half_widths.items():
+        k = fit.names.index(name.replace("__", "."))
+        se[k] = frac * fit.values[k] / c
+    return replace(fit, se=se)
+
+
+def test_robust_tuning_on_a_wide_spring_costs_crossover_and_holds_the_goals(spec, plants):
+    """A logs-only fit's spring, K +- 10 % over the region (the time-domain fit of two start-ups: 662 +- 52 N/m)."""
+    fit = _widened(load_fit(FIT), K=0.10)
+    rb = robust_tune(spec, fit, 0.95)
+    assert rb.rounds >= 2                            # the nominal design misses PM at the soft-spring corner
+    doc = rb.to_json()
+    for loop, v in doc["loops"].items():
+        gl = spec.goals[loop]
+        assert v["worst"]["pm_deg"] >= gl.pm_deg and v["worst"]["gm_db"] >= gl.gm_db and v["worst"]["ms_db"] <= gl.ms_db
+    assert doc["worst"]["params"]["K"] < 0.95 * fit["K"]  # the soft spring is the worst case
+    wc = [m.crossover_rad_s for m in rb.result.tuned_check.of("tension_loop")]
+    assert max(wc) < 135.0                           # robustness costs bandwidth (nominal tuning: 139 / 119 / 103)
+    # independently: 200 parameter sets drawn inside the region, every radius
+    members = members_at(plants, fit, region_draws(rb.region, 200, seed=3), "draw")
+    chk = verify(rb.result.tuned, PlantSet(tuple(members), fit, "draws"), n=4000)
+    g = spec.goals["tension_loop"]
+    assert chk.stable
+    for m in chk.of("tension_loop", None):
+        assert m.pm_deg >= g.pm_deg and m.gm_db >= g.gm_db and m.ms_db <= g.ms_db, (m.radius, m.case)
+
+
+def test_a_region_too_wide_to_tune_for_is_refused_naming_the_parameter(spec):
+    """A logs-only fit's lags: a steady run does not identify them (the time-domain fit names both)."""
+    fit = _widened(load_fit(FIT), K=0.10, sensor_lag__tau=1.5)
     with pytest.raises(RegionTooWide) as exc:
-        robust_tune(spec, replace(fit, se=se), 0.95)
+        robust_tune(spec, fit, 0.95)
     msg = str(exc.value)
-    assert exc.value.parameter == "K"
-    assert "K = 590.6 +- 59.1 (10.0 %)" in msg and "noise injection" in msg
+    assert exc.value.parameter == "sensor_lag.tau"
+    assert "nonpositive values of sensor_lag.tau" in msg and "(150 %)" in msg and "multisine" in msg
+    with pytest.raises(ParameterError, match="confidence level"):
+        robust_tune(spec, fit, 0.2)

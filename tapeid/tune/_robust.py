@@ -13,8 +13,12 @@ every radius of the nominal case); corners where a goal fails join the plant set
 must meet the goals (not maximised), and the tuning is repeated from the last design, until every
 corner holds or `MAX_ROUNDS` pass. The result reports per loop the nominal and the worst-case
 margins and the parameter set of the worst case. A region too wide to tune for is refused by
-`RegionTooWide`, naming the parameter whose uncertainty alone costs most margin at the nominal
-design and the experiment that narrows it.
+`RegionTooWide`, naming the blocking parameter and the experiment that narrows it: one that reaches
+nonpositive values of a parameter (a spring, damping, delay or lag the model cannot have), or whose
+corners the tuning cannot meet the goals at (the parameter whose excursion alone costs most margin
+at the last design is named). Corners along the principal axes are a sample of the region's
+boundary, not its worst point: the independent check on parameter sets drawn inside the region
+(tests, benchmark) is what shows that none between them falls short.
 
 `region_draws` gives parameter sets drawn from ``N(theta_hat, Sigma)`` inside the region, for an
 independent check (tests/test_tune.py, benchmarks/bench_tune.py: python-control on each).
@@ -242,10 +246,7 @@ def _blocking_parameter(spec, plants, fit, region, design) -> tuple[str, str]:
     """(name, text): the parameter whose excursion alone (``+- c se``) costs most slack at ``design``."""
     worst = None
     for i, name in enumerate(region.names):
-        try:
-            members = members_at(plants, fit, region.axis_corners(i), CORNER_CASE)
-        except ParameterError as exc:
-            return name, str(exc)
+        members = members_at(plants, fit, region.axis_corners(i), CORNER_CASE)
         chk = verify(design, PlantSet(tuple(members), fit, plants.source))
         m = min(chk.margins, key=lambda m: _slack(m, spec))
         s = _slack(m, spec)
@@ -278,11 +279,18 @@ def robust_tune(spec: TuneSpec, fit: FitResult, level: float, source: str = "<fi
     say(f"robust {level:g}: {len(corners)} corners of the confidence region (c = {region.radius:.3f}; half-widths "
         + ", ".join(f"{n} {100 * h / abs(v):.2g} %" for n, h, v in zip(region.names, region.half_widths(), region.centre))
         + ")")
-    try:
-        members = members_at(plants, fit, corners, CORNER_CASE)
-    except ParameterError as exc:
-        result = tune(spec, plants, progress)
-        raise _refuse(spec, plants, fit, region, result.tuned, f"a corner leaves the parameters' range: {exc}") from None
+    outside = [i for i in range(len(region.names)) if any(c[i] <= 0 for c in corners)]
+    if outside:
+        # a corner with a nonpositive spring, damping, delay or lag: the region reaches past what
+        # the model can be, and no design is checked there; the widest such parameter blocks it
+        i = max(outside, key=lambda k: region.half_widths()[k] / abs(region.centre[k]))
+        name, hw, v = region.names[i], region.half_widths()[i], region.centre[i]
+        raise RegionTooWide(
+            f"--robust {level:g}: the fit's {level:.0%} confidence region is too wide to tune for: it reaches "
+            f"nonpositive values of {', '.join(region.names[k] for k in outside)}; the uncertainty of {name} = "
+            f"{v:.4g} +- {hw:.3g} ({100 * hw / abs(v):.0f} %) blocks it; narrow it with "
+            f"{EXPERIMENTS.get(name, DEFAULT_EXPERIMENT)}", name)
+    members = members_at(plants, fit, corners, CORNER_CASE)
     all_corners = PlantSet(tuple(members), fit, source)
     result = tune(spec, plants, progress)
     added: list = []
