@@ -183,7 +183,7 @@ def reference_margins(design: ControllerDesign, plant: RadiusPlant, loop: str, n
     where a sampled loop is real, and the crossing closest to 0 dB taken, as `verify` does),
     `control.disk_margins` (balanced, skew 0; NaN with ``disk=False``, which saves its time), the
     peak of the sensitivity ``control.feedback(1, L)`` on the grid, and the lowest frequency where
-    |L| falls through 1 (interpolated in log frequency and log magnitude).
+    ``|L|`` falls through 1 (interpolated in log frequency and log magnitude).
     """
     import control  # python-control loads on first use (0.5 s)
 
