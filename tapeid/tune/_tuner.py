@@ -7,7 +7,9 @@ from the best detuned start design; without the spec's low-frequency gain floor 
 hold with the poles fixed) when ``spec.convex_start``; the start design detuned until its sampled
 loop is stable, `detuned_starts`; the start design itself; any ``extra_starts``; then random points in
 the bounds), and keeps the candidate whose *verified* margins meet every goal at every
-radius with the largest verified tension crossover (least over the radii). When no candidate
+radius with the largest verified tension crossover (least over the radii). The NLP is not convex:
+one run's optimum depends on IPOPT's path, which a change of the plant at rounding level can turn
+(design/tune.toml's note), so a spec takes more than one start to be reproducible. When no candidate
 meets the goals, `InfeasibleSpecError` names the binding constraint (loop, radius, frequency)
 and the best margins reached.
 """
@@ -172,7 +174,7 @@ def detuned_starts(spec: TuneSpec, plants: PlantSet, nlp: TuningNLP, wc: float, 
 
 
 def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | None = None,
-         extra_starts: tuple = (), lean: bool = True) -> TuneResult:
+         extra_starts: tuple = (), lean: bool = True, warm_start=None) -> TuneResult:
     """Tune ``spec`` on ``plants`` (see module docstring).
 
     Parameters
@@ -188,6 +190,9 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
         Further starts of the NLP (parameter vectors, log scale), tried after the spec's.
     lean : bool
         See `TuningNLP` (False: the benchmark's baseline).
+    warm_start : sequence of float, optional
+        Tuned values (their units) of a design to start from first, before the spec's starts
+        (`tapeid.tune._robust` re-tunes so from the last design with more members).
 
     Returns
     -------
@@ -212,7 +217,7 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
     >>> spec.start.name, len(plants.plants)
     ('paper', 9)
 
-    The tuning itself takes about 6 s (``tests/test_tune.py`` runs it and checks its margins):
+    The tuning itself (three NLP starts) takes about 20 s (``tests/test_tune.py`` runs it and checks its margins):
 
     >>> result = tune(spec, plants)  # doctest: +SKIP
     >>> round(result.crossover_rad_s()["tension_loop"])  # doctest: +SKIP
@@ -240,8 +245,8 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
             convex = convex_tune(spec, plants, d0, hold)
         except GainFloorConflict as exc:
             # the floor needs the poles to move, which only the NLP does: the convex layer's start
-            # without the floor, from which the NLP restores it (on design/tune.toml it reaches the
-            # best crossover of the benchmark's 100-start search)
+            # without the floor, from which the NLP restores it (on design/tune.toml into a local
+            # optimum, 96.3 rad/s, below the 102.6 of the other two starts: hence three starts)
             say(f"{exc}; the convex layer's start without the floor")
             try:
                 convex = convex_tune(replace(spec, tension_gain_hold_rad_s=None), plants, d0, hold)
@@ -258,6 +263,8 @@ def tune(spec: TuneSpec, plants: PlantSet, progress: Callable[[str], None] | Non
             starts.insert(0, consistent_start(spec, plants, nlp, convex.values, wc0))
     starts += [consistent_start(spec, plants, nlp, [p.start for p in spec.parameters], wc0)]
     starts += [consistent_start(spec, plants, nlp, v, wc0) for v in extra_starts]
+    if warm_start is not None:
+        starts.insert(0, consistent_start(spec, plants, nlp, warm_start, wc0))
     starts = starts[:spec.starts] + [consistent_start(spec, plants, nlp, np.exp(z[:nlp.n]), wc0) for z in
                                      nlp.random_starts(max(spec.starts - len(starts), 0), spec.seed)]
     runs, best = [], None
