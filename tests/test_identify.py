@@ -68,7 +68,7 @@ def test_nominal_noise_auto_selection_finds_the_nominal_structure_and_reports_th
     doc = res.to_json()
     assert doc["adequate"] is True and doc["structure"] == [] and doc["automatic_structure"] is True
     tried = {t["effect"] for t in doc["selection"] if t["action"] == "add"}
-    assert tried == {"measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch"}
+    assert tried == {"measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch", "sensor_gain"}
     assert not any(t["decision"] == "taken" for t in doc["selection"])
 
 
