@@ -344,14 +344,18 @@ def test_a_gap_splits_a_run_and_is_reported_with_the_time_and_the_samples_missin
         load_dataset(folder, strict_clock=True)
 
 
-def test_noise_injection_segments_shorter_than_the_other_runs_are_left_out_and_said_so(tmp_path):
+def test_noise_injection_segments_of_half_the_runs_length_are_kept_shorter_ones_left_out_and_said_so(tmp_path):
     folder = make_long(tmp_path)
     rewrite_csv(folder / "run-00.csv", lambda lines: lines[:301] + lines[303:])
     ds = load_dataset(folder)
-    assert [(r.source_run, r.segment, r.n_samples) for r in ds.runs] == [(1, None, 1024), (2, None, 1024)]
+    # 300 + 722 samples either side of the gap: the 722 are used on their own DFT lines (at least
+    # half of the other runs' 1024, `min_noise_segment`), the 300 are too few
+    assert [(r.source_run, r.segment, r.n_samples) for r in ds.runs] == [(0, 1, 722), (1, None, 1024),
+                                                                         (2, None, 1024)]
     kinds = [(f.kind, f.count) for f in ds.findings]
-    assert kinds == [("segment_unused", 300), ("gap", 2), ("segment_unused", 722)]   # in time order
-    assert "combined frequency by frequency" in ds.findings[0].message
+    assert kinds == [("segment_unused", 300), ("gap", 2)]   # in time order
+    assert "shorter than the 512 samples (half of the other noise_injection runs' 1024)" in ds.findings[0].message
+    np.testing.assert_allclose(ds.runs[0].signals["u1"], columns(0, n=1024)["u1"][302:], rtol=1e-11)
 
 
 def test_a_short_segment_of_another_kind_is_left_out(tmp_path):
@@ -549,7 +553,13 @@ def fig4_fits(tmp_path_factory):
 def test_gaps_in_3_of_20_runs_leave_the_parameters_within_1_standard_error(fig4_fits):
     ds, fit = fig4_fits["gaps"]
     assert [(f.run, f.count) for f in ds.findings_of_kind("gap")] == [(i, 2) for i in GAPPED_RUNS]
-    assert len(ds.runs) == 17 and {r.source_run for r in ds.runs}.isdisjoint(GAPPED_RUNS)
+    # the 17 whole runs and the longer segment of each gapped run (at least half of the 1024 samples,
+    # `min_noise_segment`), each on its own DFT lines: 38.7 s of the 41.0 logged, where only the 17 whole
+    # runs (34.8 s) were used before the estimator took runs of unequal lengths
+    assert [(r.source_run, r.n_samples) for r in ds.runs if r.segment is not None] == [(3, 733), (9, 553), (15, 649)]
+    assert len(ds.runs) == 20 and sum(r.n_samples for r in ds.runs) == 17 * 1024 + 733 + 553 + 649
+    assert [(f.run, f.count) for f in ds.findings_of_kind("segment_unused")] == [(3, 289), (9, 469), (15, 373)]
+    assert fit.frf.n_runs == 20
     _, clean = fig4_fits["clean"]
     assert fit.structure == clean.structure
     for name, value in clean.fit.params.items():

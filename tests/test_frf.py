@@ -8,6 +8,7 @@ continuous ``LinearModel.response``.
 """
 
 import dataclasses
+import shutil
 import warnings
 
 import numpy as np
@@ -17,6 +18,8 @@ from tapeid.artefacts import frf_csv_text, frf_npz_bytes
 from tapeid.data import load_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident import FrequenciesDroppedWarning, FrequencyResponse, estimate_frf, estimate_frf_arrays, local_regression
+from tapeid.ident._estimators import run_arrays
+from tapeid.ident._lpm import local_regression_runs
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, linearise
 
 FS = 500.0
@@ -182,6 +185,117 @@ def test_closed_loop_direct_estimator_is_biased_instrumented_is_not(open_loop):
         assert frac_d < 0.4, (ch, frac_d)
         assert db(direct.response) < -1.5 and deg(direct.response) < -5.0
         assert abs(db(inst.response)) < 0.6 and abs(deg(inst.response)) < 3.0
+
+
+# --------------------------------------------------------------------- runs split at a clock's gaps
+
+GAPPED = (3, 9, 15)
+
+
+def lose_two_samples(runs):
+    """Runs (arrays or lists of (n, channels) arrays) with two samples lost in runs 3, 9 and 15, each at its
+    own place (200 + 30 i): each split in two, as the reader splits a run at a gap ("Clocks")."""
+    out = []
+    for i, r in enumerate(runs):
+        k = 200 + 30 * i
+        out += [r[:k], r[k + 2:]] if i in GAPPED else [r]
+    return out
+
+
+def test_segmented_runs_frf_agrees_with_the_unsegmented_within_its_standard_errors(open_loop, tmp_path):
+    """The dataset with gaps in 3 of 20 runs, as read from its files: the segments of at least half a run
+    are used on their own DFT lines, and the response is the gap-free one's within its own errors, honest
+    against the model, and tighter than from the 17 whole runs alone (what was used before)."""
+    ds, lin_mid, _ = open_loop
+    folder = shutil.copytree(ds.path, tmp_path / "gaps")
+    for i in GAPPED:
+        p = folder / f"run-{i:02d}.csv"
+        lines = p.read_text().splitlines()
+        k = 1 + 200 + 30 * i                     # after the header: data rows k-1 and k lost
+        p.write_text("\n".join(lines[:k] + lines[k + 2:]) + "\n")
+    gapped = load_dataset(folder)
+    used = [(r.source_run, r.n_samples) for r in gapped.runs if r.segment is not None]
+    assert used == [(3, 732), (9, 552), (15, 650)]     # the longer piece of each: 200 + 30 i samples, 2 lost, the rest
+    assert sorted((f.run, f.count) for f in gapped.findings_of_kind("segment_unused")) == [(3, 290), (9, 470),
+                                                                                          (15, 372)]
+    whole, seg = estimate_frf(ds), estimate_frf(gapped)
+    np.testing.assert_array_equal(seg.freqs_hz, whole.freqs_hz)            # on the whole runs' lines
+    assert seg.n_runs == 20 and seg.estimator == "instrumented"
+    u, y, d = run_arrays(ds)                                                 # what estimate_frf stacks
+    keep = np.array([i not in GAPPED for i in range(20)])
+    old = estimate_frf_arrays(u[keep], y[keep], d[keep], FS)                 # the 17 whole runs
+    truth = zoh_response(lin_mid, seg.freqs_hz)
+    band = (seg.freqs_hz >= 2) & (seg.freqs_hz <= 100)
+    for ch in seg.channels:
+        z = np.abs(seg.channel(ch) - whole.channel(ch))[band] / seg.std(ch)[band]
+        ratio = np.median(seg.std(ch)[band] / whole.std(ch)[band])
+        tighter = np.median(seg.std(ch)[band] / old.std(ch)[band])
+        print(f"{ch}: |segmented - whole| / se median {np.median(z):.2f}, 95 % {np.quantile(z, 0.95):.2f}, "
+              f"max {z.max():.2f}; se / whole's {ratio:.3f}, / 17 runs' {tighter:.3f}")
+        assert np.median(z) < 0.4 and np.quantile(z, 0.95) < 1.0, ch
+        assert 1.0 < ratio < 1.06 and tighter < 0.98, ch
+    for ch in ("u1->T", "u2->T"):
+        frac, med = coverage(seg, truth, ch)
+        assert frac >= 0.90 and 0.5 < med < 1.1, (ch, frac, med)
+
+
+def test_segments_in_closed_loop_instrumented_estimate_is_unbiased(open_loop):
+    """Closed loop, 6 of 20 runs split at a 2-sample gap into segments of 229 to 793 samples (every one
+    used, on its own DFT lines): the instrumented estimate stays unbiased with honest bounds."""
+    plant = tension_speed_plant(open_loop[2])
+    u, y, d = closed_loop_runs(plant, np.array([1e-3, 1e-2]))
+    cut = {1, 4, 7, 10, 13, 16}
+
+    def split(runs):
+        out = []
+        for i, r in enumerate(runs):
+            k = 200 + 30 * i
+            out += [r[:k], r[k + 2:]] if i in cut else [r]
+        return out
+
+    seg = estimate_frf_arrays(split(u), split(y), split(d), FS, "instrumented")
+    assert seg.n_runs == 26 and seg.freqs_hz.size == N // 2
+    truth = zoh_response(plant, seg.freqs_hz)
+    band = (seg.freqs_hz >= 2) & (seg.freqs_hz <= 100)
+    for ch in ("u1->T", "u2->T"):
+        frac, med = coverage(seg, truth, ch)
+        o, i = 1, int(ch[1]) - 1
+        ratio = seg.response[band, o, i] / truth[band, o, i]
+        db, deg = np.median(20 * np.log10(np.abs(ratio))), np.median(np.degrees(np.angle(ratio)))
+        print(f"{ch}: truth in the 95 % circle at {frac:.0%}, median |err|/se {med:.2f}, bias {db:+.2f} dB "
+              f"{deg:+.1f} deg")
+        assert frac >= 0.90 and 0.5 < med < 1.1, (ch, frac, med)
+        assert abs(db) < 0.6 and abs(deg) < 3.0
+
+
+def test_runs_of_one_length_given_as_a_list_are_the_stacked_estimate():
+    u, y, d = random_data()
+    stacked = estimate_frf_arrays(u, y, d, FS)
+    listed = estimate_frf_arrays(list(u), list(y), list(d), FS)
+    for a in ("freqs_hz", "response", "covariance", "coherence", "condition_number"):
+        np.testing.assert_array_equal(getattr(listed, a), getattr(stacked, a))
+
+
+@pytest.mark.parametrize("order", [2, None])
+def test_unequal_length_lpm_is_the_lpm_on_runs_of_one_length(order):
+    """`local_regression_runs` on runs of the grid's length is `local_regression` (its DFT lines scaled by
+    1/sqrt(n), which cancels in G and in its covariance)."""
+    rng = np.random.default_rng(4)
+    n = 256
+    x = np.fft.rfft(rng.standard_normal((5, n, 2)), axis=1)[:, 1:n // 2 + 1]
+    z = np.fft.rfft(rng.standard_normal((5, n, 2)), axis=1)[:, 1:n // 2 + 1] + x @ np.array([[1.0, 0.3], [-0.2, 2.0]])
+    g, cov, cond, _, coh = local_regression(z, x, 3, order)
+    g2, cov2, cond2, _, coh2 = local_regression_runs(list(z), list(x), [n] * 5, n, 3, order)
+    np.testing.assert_allclose(g2, g, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(cov2, cov, rtol=1e-9, atol=1e-14 * np.abs(cov).max())
+    np.testing.assert_allclose(cond2, cond, rtol=1e-9)
+    np.testing.assert_allclose(coh2, coh, rtol=1e-12, atol=1e-13)
+
+
+def test_a_run_too_short_for_its_lpm_window_is_refused():
+    u, y, d = random_data()
+    with pytest.raises(DatasetError, match="run 4 has 6 samples, fewer DFT lines than the 4 of its LPM window"):
+        estimate_frf_arrays(list(u) + [u[0][:6]], list(y) + [y[0][:6]], list(d) + [d[0][:6]], FS)
 
 
 # --------------------------------------------------------------------- the LPM itself

@@ -66,7 +66,7 @@ EQUAL_LENGTH_KINDS = ("noise_injection",)
 # The clock's rules and tolerances live in tapeid.data._clock ("Clocks" of the spec).
 #: A segment of a run split at a gap is used when it holds at least this many samples (half a
 #: second at 500 Hz: the diagnosis's shortest run) -- noise-injection segments must moreover hold
-#: the common length of their kind, multisine segments whole periods.
+#: `min_noise_segment` of the common length of their kind, multisine segments whole periods.
 MIN_SEGMENT_SAMPLES = 256
 
 
@@ -417,8 +417,10 @@ def _head(run: Run, n: int) -> Run:
 
 
 def equal_lengths(runs: list[Run], kind: str) -> tuple[list[Run], list[Finding]]:
-    """Runs of ``kind`` (one of `EQUAL_LENGTH_KINDS`) of one length: whole runs of another length refused,
-    segments cut to it or left out (they are combined frequency by frequency with the whole runs)."""
+    """Runs of ``kind`` (one of `EQUAL_LENGTH_KINDS`) as the frequency response combines them: whole runs of
+    one length (another length refused); segments of noise-injection runs kept down to `min_noise_segment`
+    of that length (the estimator takes each on its own DFT lines), longer ones cut to it; multisine
+    segments (whole periods, averaged period by period) cut to it or left out."""
     same = [r for r in runs if r.kind == kind]
     whole = [r for r in same if r.segment is None]
     pieces = [r for r in same if r.segment is not None]
@@ -435,24 +437,50 @@ def equal_lengths(runs: list[Run], kind: str) -> tuple[list[Run], list[Finding]]
             )
     if not pieces:
         return runs, []
+    sizes = [r.n_samples for r in pieces]
     if whole:
         n = whole[0].n_samples
-    else:  # every run split: the length that keeps the most samples
-        sizes = [r.n_samples for r in pieces]
+    elif any(r.multisine_block is not None for r in pieces):  # every run split: the length that keeps the most
         n = max(sizes, key=lambda m: (m * sum(s >= m for s in sizes), m))
+    else:  # every run split: the longest segment's lines (the finest grid) are the estimate's
+        n = max(sizes)
+    shortest = min_noise_segment(n)
     out, findings = [], []
     for r in runs:
         if r.kind != kind or r.segment is None:
             out.append(r)
-        elif r.n_samples < n:
-            findings.append(_unused(r, r.n_samples, f"shorter than the {n} samples of the other {kind} runs, with "
-                                    f"which it would be combined frequency by frequency"))
+            continue
+        multisine = r.multisine_block is not None
+        least = n if multisine else shortest
+        if r.n_samples < least:
+            why = (f"shorter than the {n} samples of the other {kind} runs, with which it would be combined "
+                   f"frequency by frequency" if multisine else
+                   f"shorter than the {shortest} samples (half of the other {kind} runs' {n}) the frequency "
+                   f"response's local polynomial method needs of a segment")
+            findings.append(_unused(r, r.n_samples, why))
         else:
             if r.n_samples > n:
                 findings.append(_unused(r, r.n_samples - n, f"its samples after the first {n}, the length of the "
                                         f"other {kind} runs"))
-            out.append(_head(r, n))
+            out.append(_head(r, n) if r.n_samples > n else r)
     return out, findings
+
+
+def min_noise_segment(n_common: int) -> int:
+    """The fewest samples of a noise-injection segment the frequency response uses beside runs of
+    ``n_common`` samples: half of them.
+
+    The LPM (tapeid.ident, defaults R = 3, order 2) estimates each line of the ``n_common`` grid
+    from every run's own DFT lines in the band of the whole runs' window of 2R+1 = 7 lines, and
+    at least order + 2 = 4 of them, the fewest that leave one equation besides the run's transient
+    polynomial (order + 1 coefficients). A segment of half the length has 4 lines in 8 lines of the
+    common grid, one more than the whole runs' window, so the plant polynomial common to the runs
+    spans almost the same band; a shorter one would stretch it (a quarter: 16 lines), over which
+    the lightly damped tension resonance is no longer quadratic: in a simulated 20-run set with
+    a resonance of pole radius 0.99, segments down to a quarter raised the mean squared error in
+    standard errors near the resonance from 2.9 (down to half) to 3.6, down to an eighth to 4.9.
+    """
+    return max(1, n_common // 2)
 
 
 def _check_run_meta(i: int, meta: Any, toml_path: Path, plant: PlantParameters, one_file: str | None) -> None:

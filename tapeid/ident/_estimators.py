@@ -34,6 +34,7 @@ __all__ = ["ESTIMATORS", "estimate_frf", "estimate_frf_arrays"]
 
 import math
 import warnings
+from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,18 +42,19 @@ import numpy as np
 
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident._frf import FrequenciesDroppedWarning, FrequencyResponse
-from tapeid.ident._lpm import COND_LIMIT, _batched_kron, _cond, local_regression
+from tapeid.ident._lpm import COND_LIMIT, _batched_kron, _cond, local_regression, local_regression_runs, window_lines
 
 ESTIMATORS = ("direct", "instrumented")
 TRANSIENTS = ("lpm", "none")
 
 
-def _check_finite(name: str, a: np.ndarray, labels: Sequence[str]) -> None:
-    bad = ~np.isfinite(a)
-    if bad.any():
-        r, k, c = np.argwhere(bad)[0]
-        raise DatasetError(f"{name} holds a non-finite value {a[r, k, c]!r} (run {r}, sample {k}, "
-                           f"channel {labels[c]!r}); remove or repair the sample first")
+def _check_finite(name: str, runs: Sequence[np.ndarray], labels: Sequence[str]) -> None:
+    for r, a in enumerate(runs):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            k, c = np.argwhere(bad)[0]
+            raise DatasetError(f"{name} holds a non-finite value {a[k, c]!r} (run {r}, sample {k}, "
+                               f"channel {labels[c]!r}); remove or repair the sample first")
 
 
 def _as3d(name: str, a: Any) -> np.ndarray:
@@ -63,6 +65,38 @@ def _as3d(name: str, a: Any) -> np.ndarray:
     return arr
 
 
+def _as_runs(name: str, a: Any) -> list[np.ndarray]:
+    """The runs of ``a``: an array (n_runs, n_samples, n_channels), or a sequence of arrays
+    (n_samples_r, n_channels), one a run, whose lengths may differ (segments of split runs)."""
+    if isinstance(a, np.ndarray) and a.dtype != object:
+        return list(_as3d(name, a))
+    try:
+        runs = [np.asarray(r, dtype=float) for r in a]
+    except (TypeError, ValueError):
+        raise DatasetError(f"{name} must be an array (n_runs, n_samples, n_channels) or a sequence "
+                           f"of arrays (n_samples, n_channels), one a run") from None
+    if not runs:
+        raise DatasetError(f"{name} holds no run")
+    for r, arr in enumerate(runs):
+        if arr.ndim != 2 or arr.shape[1] != runs[0].shape[1]:
+            raise DatasetError(f"{name}: run {r} has shape {arr.shape}; expected (n_samples, "
+                               f"{runs[0].shape[1] if runs[0].ndim == 2 else 'n_channels'})")
+    return runs
+
+
+def _shape(runs: list[np.ndarray]) -> Any:
+    """The shape of runs for a message: (runs, samples, channels), or each run's when they differ."""
+    shapes = [r.shape for r in runs]
+    return (len(runs), *shapes[0]) if len(set(shapes)) == 1 else shapes
+
+
+def grid_length(lengths: Sequence[int]) -> int:
+    """The run length whose DFT lines an estimate from runs of ``lengths`` samples is made on: the
+    most common one, the longest among equally common ones (the whole runs of a dataset whose
+    other runs are segments; `tapeid.data`'s ``equal_lengths`` picks it alike)."""
+    counts = Counter(int(n) for n in lengths)
+    return max(counts, key=lambda n: (counts[n], n))
+
 
 def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
                         estimator: str = "instrumented", transient: str = "lpm", *,
@@ -70,15 +104,17 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
                         outputs: Sequence[str] = ("V", "T"), inputs: Sequence[str] = ("u1", "u2"),
                         output_units: Sequence[str] = ("m/s", "N"),
                         input_units: Sequence[str] = ("V", "V")) -> FrequencyResponse:
-    """Estimate the MIMO frequency response from N equally long runs.
+    """Estimate the MIMO frequency response from N runs.
 
     Parameters
     ----------
-    u : array_like, shape (N, n, n_in)
-        Plant inputs (V) of each run.
-    y : array_like, shape (N, n, n_out)
+    u : array_like, shape (N, n, n_in), or a sequence of N arrays (n_r, n_in)
+        Plant inputs (V) of each run. Runs of unequal lengths (the segments of runs split at the
+        gaps of their clock) are given as a sequence; see Returns for the lines they are
+        estimated on.
+    y : array_like, shape (N, n, n_out), or a sequence of N arrays (n_r, n_out)
         Plant outputs of each run (V in m/s, T in N).
-    d : array_like, shape (N, n, n_in), optional
+    d : array_like, shape (N, n, n_in), or a sequence of N arrays (n_r, n_in), optional
         Injected excitation (V); required by ``estimator="instrumented"``.
     fs : float
         Sample rate, Hz.
@@ -98,7 +134,10 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
     FrequencyResponse
         On the DFT lines k = 1..n/2 (f = k fs/n) except the ones dropped because the input
         matrix is singular there (cond > 1e10), which are announced with a
-        :class:`FrequenciesDroppedWarning`.
+        :class:`FrequenciesDroppedWarning`. For runs of unequal lengths n is the most common
+        length (the longest of equally common ones), and every run enters each line with the
+        lines of its own DFT in the band of the LPM window there, at least ``order + 2``
+        (`tapeid.ident._lpm.local_regression_runs`): a shorter run counts less.
 
     Raises
     ------
@@ -106,7 +145,8 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
         Unknown estimator/transient, bad fs, half_width or order.
     DatasetError
         Bad data: shapes, non-finite samples, fewer runs than inputs, an input or excitation
-        that is never excited, missing or all-zero d for the instrumented estimator.
+        that is never excited, missing or all-zero d for the instrumented estimator, a run too
+        short for the LPM window.
     """
     if estimator not in ESTIMATORS:
         raise ParameterError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
@@ -114,41 +154,47 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
         raise ParameterError(f"transient must be one of {TRANSIENTS}, got {transient!r}")
     if not (isinstance(fs, (int, float, np.floating)) and math.isfinite(fs) and fs > 0):
         raise ParameterError(f"fs must be a positive sample rate in Hz, got {fs!r}")
-    u, y = _as3d("u", u), _as3d("y", y)
-    n_runs, n, n_in = u.shape
+    u_runs, y_runs = _as_runs("u", u), _as_runs("y", y)
+    n_runs, n_in = len(u_runs), u_runs[0].shape[1]
+    lengths = [r.shape[0] for r in u_runs]
     inputs, outputs = tuple(inputs), tuple(outputs)
-    if y.shape[:2] != (n_runs, n):
-        raise DatasetError(f"y has shape {y.shape} but u has {u.shape}: need the same runs and "
-                           f"samples")
-    if len(inputs) != n_in or len(outputs) != y.shape[2]:
-        raise ParameterError(f"{n_in} inputs and {y.shape[2]} outputs in the data but names "
+    if len(y_runs) != n_runs or [r.shape[0] for r in y_runs] != lengths:
+        raise DatasetError(f"y has shape {_shape(y_runs)} but u has {_shape(u_runs)}: need the same "
+                           f"runs and samples")
+    n_out = y_runs[0].shape[1]
+    if len(inputs) != n_in or len(outputs) != n_out:
+        raise ParameterError(f"{n_in} inputs and {n_out} outputs in the data but names "
                              f"{inputs} and {outputs}")
-    _check_finite("u", u, inputs)
-    _check_finite("y", y, outputs)
+    _check_finite("u", u_runs, inputs)
+    _check_finite("y", y_runs, outputs)
     if n_runs < n_in:
         raise DatasetError(f"{n_runs} run(s) for {n_in} inputs: at least {n_in} runs are needed "
                            f"to separate the inputs (Appendix B)")
     for i, name in enumerate(inputs):
-        if np.ptp(u[:, :, i]) == 0.0:
-            raise DatasetError(f"input {name!r} is never excited (constant {u[0, 0, i]!r} in every "
-                               f"run); inject noise into it")
+        if all(np.ptp(r[:, i]) == 0.0 for r in u_runs) and len({float(r[0, i]) for r in u_runs}) == 1:
+            raise DatasetError(f"input {name!r} is never excited (constant {u_runs[0][0, i]!r} in "
+                               f"every run); inject noise into it")
+    d_runs: list[np.ndarray] = []
     if estimator == "instrumented":
         if d is None:
             raise DatasetError("estimator='instrumented' needs the injected excitation d; pass d "
                                "or use estimator=\"direct\"")
-        d = _as3d("d", d)
-        if d.shape != u.shape:
-            raise DatasetError(f"d has shape {d.shape}, expected the shape of u {u.shape}")
-        _check_finite("d", d, [f"d{i + 1}" for i in range(n_in)])
-        if not np.any(d):
+        d_runs = _as_runs("d", d)
+        if [r.shape for r in d_runs] != [r.shape for r in u_runs]:
+            raise DatasetError(f"d has runs of shapes {[r.shape for r in d_runs]}, expected the "
+                               f"shapes of u {[r.shape for r in u_runs]}")
+        _check_finite("d", d_runs, [f"d{i + 1}" for i in range(n_in)])
+        if not any(np.any(r) for r in d_runs):
             raise DatasetError("the excitation d is zero in every run and channel, so it cannot "
                                "serve as instrument; use estimator=\"direct\" (biased under "
                                "feedback) or log the injected noise")
         for i, name in enumerate(inputs):
-            if np.ptp(d[:, :, i]) == 0.0:
+            if all(np.ptp(r[:, i]) == 0.0 for r in d_runs) and len({float(r[0, i]) for r in d_runs}) == 1:
                 raise DatasetError(f"excitation d{i + 1} (of input {name!r}) is never excited "
                                    f"(constant in every run); the instrumented estimator needs "
                                    f"noise injected into every input")
+    equal = len(set(lengths)) == 1
+    n = grid_length(lengths)
     nlines = n // 2
     if transient == "lpm":
         if not isinstance(half_width, (int, np.integer)) or half_width < 1:
@@ -156,30 +202,52 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
         if not isinstance(order, (int, np.integer)) or order < 0:
             raise ParameterError(f"order must be a non-negative integer, got {order!r}")
         nx = n_in
-        dof = n_runs * (2 * half_width + 1 - (order + 1)) - (order + 1) * nx
+        widths = [window_lines(m, n, half_width, order) for m in lengths]
+        dof = sum(w - (order + 1) for w in widths) - (order + 1) * nx
         if 2 * half_width + 1 > nlines or dof < 1:
             raise ParameterError(f"LPM with half_width={half_width}, order={order} leaves {dof} "
                                  f"degrees of freedom on {nlines} lines for {n_runs} runs; "
                                  f"increase half_width or the number of runs")
+        short = [r for r, (m, w) in enumerate(zip(lengths, widths)) if m // 2 < w]
+        if short:
+            raise DatasetError(f"run {short[0]} has {lengths[short[0]]} samples, fewer DFT lines "
+                               f"than the {widths[short[0]]} of its LPM window (half_width="
+                               f"{half_width}, order={order}); leave it out or lengthen it")
         reg_order: int | None = int(order)
     else:
         if n_runs <= n_in:
             raise DatasetError(f"transient='none' needs more than {n_in} runs to estimate the "
                                f"covariance, got {n_runs}; use transient='lpm'")
+        short = [r for r, m in enumerate(lengths) if m < 2]
+        if short:
+            raise DatasetError(f"run {short[0]} has {lengths[short[0]]} sample(s): no DFT line")
         reg_order = None
     freqs = np.arange(1, nlines + 1) * fs / n
-    # DFT lines k = 1..n/2 (DC is the operating point, not a small-signal response)
-    uf = np.fft.rfft(u, axis=1)[:, 1:nlines + 1]
-    yf = np.fft.rfft(y, axis=1)[:, 1:nlines + 1]
-    n_out = yf.shape[2]
+    if equal:
+        # DFT lines k = 1..n/2 (DC is the operating point, not a small-signal response)
+        def dft(runs: list[np.ndarray]) -> np.ndarray:
+            return np.fft.rfft(np.stack(runs), axis=1)[:, 1:nlines + 1]
+
+        def regress(z: np.ndarray, x: np.ndarray):
+            return local_regression(z, x, half_width, reg_order)
+    else:
+        # each run on its own DFT lines, the estimate on those of the most common length
+        def dft(runs: list[np.ndarray]) -> list[np.ndarray]:
+            return [np.fft.rfft(r, axis=0)[1:r.shape[0] // 2 + 1] for r in runs]
+
+        def regress(z: Any, x: Any):
+            return local_regression_runs(z, x, lengths, n, half_width, reg_order)
+    uf, yf = dft(u_runs), dft(y_runs)
     if estimator == "direct":
         # eq. (31): G = Phi Psi^H (Psi Psi^H)^-1, as a (local-polynomial) least-squares fit
-        g, cov, cond_full, a00, coh = local_regression(yf, uf, half_width, reg_order)
+        g, cov, cond_full, a00, coh = regress(yf, uf)
         cond = _cond(a00)
     else:
-        df = np.fft.rfft(d, axis=1)[:, 1:nlines + 1]
-        zf = np.concatenate((yf, uf), axis=2)                    # joint [y; u] against d
-        gzd, covzd, cond_full, a00, coh_z = local_regression(zf, df, half_width, reg_order)
+        df = dft(d_runs)
+        # joint [y; u] against d
+        zf = (np.concatenate((yf, uf), axis=2) if equal else
+              [np.concatenate((yr, ur), axis=1) for yr, ur in zip(yf, uf)])
+        gzd, covzd, cond_full, a00, coh_z = regress(zf, df)
         gyd, gud = gzd[:, :n_out], gzd[:, n_out:]
         # U D^H in the local sense = G_ud (D D^H); D D^H = conj(A_00)
         cond = _cond(gud @ a00.conj())
@@ -212,7 +280,8 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
 
 
 def run_arrays(dataset: Any, estimator: str = "instrumented", thickness: float | None = None):
-    """``(u, y, d)`` of a dataset's ``noise_injection`` runs, stacked (runs, samples, channels):
+    """``(u, y, d)`` of a dataset's ``noise_injection`` runs, stacked (runs, samples, channels), or
+    as object arrays of runs when their lengths differ (segments of runs split at a gap):
     the inputs, the outputs ``[V, T]`` (V from eq. (10) with each run's reel radii) and, for the
     instrumented estimator, the injected signal (None otherwise)."""
     runs = dataset.runs_of_kind("noise_injection")
@@ -222,10 +291,22 @@ def run_arrays(dataset: Any, estimator: str = "instrumented", thickness: float |
                            f"{', '.join(sorted({r.kind for r in dataset.runs}))})")
     if thickness is None:
         thickness = float(dataset.plant.thickness)
-    u = np.stack([r.u for r in runs])
-    y = np.stack([np.column_stack((r.tape_speed(thickness), r.signals["T"])) for r in runs])
-    d = np.stack([r.d for r in runs]) if estimator == "instrumented" else None
+    u = _stack([r.u for r in runs])
+    y = _stack([np.column_stack((r.tape_speed(thickness), r.signals["T"])) for r in runs])
+    d = _stack([r.d for r in runs]) if estimator == "instrumented" else None
     return u, y, d
+
+
+def _stack(runs: list[np.ndarray]) -> np.ndarray:
+    """Runs of one length as one array (runs, samples, channels); of unequal lengths (segments of
+    runs split at their clock's gaps) as a 1-D object array of them, which indexes by run alike
+    (``u[keep]``, ``len(u)``) and `estimate_frf_arrays` takes as a sequence of runs."""
+    if len({r.shape for r in runs}) == 1:
+        return np.stack(runs)
+    out = np.empty(len(runs), dtype=object)
+    for i, r in enumerate(runs):
+        out[i] = r
+    return out
 
 
 def estimate_frf(dataset: Any, estimator: str = "instrumented", transient: str = "lpm",
@@ -238,7 +319,8 @@ def estimate_frf(dataset: Any, estimator: str = "instrumented", transient: str =
     Parameters
     ----------
     dataset : tapeid.data.Dataset
-        A loaded dataset with at least two ``noise_injection`` runs of equal length.
+        A loaded dataset with at least two ``noise_injection`` runs (whole runs of one length, and
+        any segments of runs split at their clock's gaps, each on its own DFT lines).
     estimator, transient : str
         See :func:`estimate_frf_arrays`.
     thickness : float, optional

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 __all__ = ["local_regression"]
 
+from collections.abc import Sequence
+
 import numpy as np
 
 COND_LIMIT = 1e10
@@ -151,7 +153,12 @@ def local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int |
                     n_l, p_max, wp, n_ch, n_runs).transpose(0, 1, 3, 2, 4).reshape(
                     n_l, p_max * n_ch, wp, n_runs)
         dsel = dsel.reshape(nlines, n_poly * nx + nz, n_eq)
-    nq = n_poly * nx
+    return _solve(dsel, nx, nz, n_poly * nx, n_eq)
+
+
+def _solve(dsel: np.ndarray, nx: int, nz: int, nq: int, n_eq: int):
+    """The least-squares fit of every line from its equations ``dsel`` (K, nq + nz, n_eq): the rows
+    are the nq regressors (the G polynomial's coefficients, G first) and the nz regressands."""
     dof = n_eq - nq
     # one Gram matrix per line gives the normal equations, the cross terms and the output power
     gram = dsel.conj() @ dsel.transpose(0, 2, 1)                           # (K, nq+nz, nq+nz)
@@ -173,3 +180,73 @@ def local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int |
     cond_full = np.where(bad, np.inf, cond_full)
     return g, cov, cond_full, a[:, :nx, :nx], coh
 
+
+
+def window_lines(n_run: int, n_grid: int, half_width: int, order: int | None) -> int:
+    """The DFT lines of a run of ``n_run`` samples in its LPM window on the lines of ``n_grid``:
+    those in the band of the ``n_grid`` runs' 2R+1 lines, ``(2R+1) n_run / n_grid`` rounded, and at
+    least ``order + 2`` (one equation besides the transient's order + 1); 1 for the plain DFT."""
+    if order is None:
+        return 1
+    return max(order + 2, int(round((2 * half_width + 1) * n_run / n_grid)))
+
+
+def local_regression_runs(z: Sequence[np.ndarray], x: Sequence[np.ndarray], n_samples: Sequence[int],
+                          n_grid: int, half_width: int, order: int | None):
+    """`local_regression` for runs of unequal lengths (the segments of runs split at a clock's gaps).
+
+    Run r of ``n_samples[r]`` samples has its own DFT lines ``l fs / n_r``; the estimate is made on
+    the lines ``k fs / n_grid``, k = 1..n_grid/2. At each line k every run contributes the
+    `window_lines` lines of its own grid nearest to ``f_k`` (shifted inwards at the ends): about
+    the band ``(2R+1) fs / n_grid`` of the ``n_grid`` runs' window, so that the plant polynomial
+    ``G_k + g_1 delta + g_2 delta^2``, common to the runs in the frequency offset
+    ``delta = (f - f_k) / (R fs / n_grid)``, spans the same band for every run (a shorter run's
+    2R+1 own lines would span a wider one, over which a lightly damped resonance is not
+    quadratic). Each run's transient polynomial is removed by its own projector, as in
+    `local_regression`, which leaves it ``window_lines - (order + 1)`` equations: a shorter run
+    counts less. For runs of ``n_grid`` samples this is exactly `local_regression`. A run's DFT
+    lines are divided by ``sqrt(n_r)`` first, so that white noise has the same variance on every
+    run's lines (an unnormalised DFT line of n samples holds n times the noise variance): the
+    least-squares fit weighs every equation alike, and the residual covariance and ``(A^-1)_00``
+    are those of one common noise level.
+
+    Parameters
+    ----------
+    z, x : sequences of ndarray (K_r, nz) and (K_r, nx), complex
+        Regressand and regressor DFT lines 1..n_r/2 of each run.
+    n_samples : sequence of int
+        n_r, the samples of each run; each needs ``n_r / 2 >= window_lines``.
+    n_grid : int
+        The length whose DFT lines the estimate is made on.
+    half_width, order
+        As in `local_regression`.
+
+    Returns
+    -------
+    The tuple of `local_regression`, on the lines k = 1..n_grid/2.
+    """
+    nz, nx = z[0].shape[1], x[0].shape[1]
+    nlines = n_grid // 2
+    k = np.arange(1, nlines + 1)
+    n_poly = 1 if order is None else order + 1
+    nq = n_poly * nx
+    blocks = []
+    for zr, xr, n_r in zip(z, x, n_samples):
+        w = window_lines(n_r, n_grid, half_width, order)
+        scale = 1.0 / np.sqrt(float(n_r))
+        start = np.clip(np.rint(k * (n_r / n_grid) - (w - 1) / 2).astype(int), 1, zr.shape[0] - w + 1)
+        lines = start[:, None] + np.arange(w)[None, :]                           # (K, W), 1-based
+        xw, zw = xr[lines - 1] * scale, zr[lines - 1] * scale                   # (K, W, n_ch)
+        if order is None:
+            blocks.append(np.concatenate((xw, zw), axis=2).transpose(0, 2, 1))  # (K, nx + nz, 1)
+            continue
+        delta = (lines * (n_grid / n_r) - k[:, None]) / max(half_width, 1)      # (K, W)
+        powers = delta[:, :, None] ** np.arange(n_poly)                           # (K, W, P)
+        q, _ = np.linalg.qr(powers, mode="complete")
+        qc_t = q[:, :, n_poly:].transpose(0, 2, 1)                               # (K, W-P, W)
+        # rows p*nx + channel: qc^T diag(delta^p) X, as `local_regression` lays them out
+        rows_x = np.einsum("kqw,kwp,kwc->kpcq", qc_t, powers, xw).reshape(nlines, nq, w - n_poly)
+        rows_z = np.einsum("kqw,kwc->kcq", qc_t, zw)
+        blocks.append(np.concatenate((rows_x, rows_z), axis=1))
+    dsel = np.concatenate(blocks, axis=2)
+    return _solve(dsel, nx, nz, nq, dsel.shape[2])
