@@ -5,8 +5,11 @@ perturbed: two samples lost in 3 (and 6) of the runs, each at its own place, and
 by up to 2 % and 10 % of a sample. For each, prints the fitted parameters' distance from the clean
 log's, in the standard errors `identify` reports (the larger of the Fisher and the between-runs
 jackknife) and, beside it, in the Fisher errors alone; the baseline is the clean log itself (0).
-A gapped noise-injection run's segments are shorter than the 1024 samples the FRF combines, so
-they are left out (`Dataset.findings` says so): 17 runs remain of 20.
+A gapped noise-injection run's segments are shorter than the 1024 samples of the whole runs; the
+FRF takes each on its own DFT lines, and the reader keeps the ones of at least half that length
+(`tapeid.data`'s ``min_noise_segment``; the others are in `Dataset.findings`): ``runs`` and ``s used``
+are the noise-injection runs and seconds the FRF combines (before the estimator took runs of unequal
+lengths: 17 runs, 34.8 s with gaps in 3 runs; 14 runs, 28.7 s with gaps in 6).
 
 Usage: ``python benchmarks/bench_clock.py [--seed 7]``.
 """
@@ -75,8 +78,8 @@ def main() -> None:
     names = list(clean.fit.names)
     print(f"paper-fig4, structure {', '.join(clean.structure)}; clean: "
           + ", ".join(f"{n} = {clean.fit.params[n]:.6g} +- {clean.fit.standard_errors[n]:.3g}" for n in names))
-    print(f"{'case':<26}{'runs':>5}  " + "".join(f"{n:>22}" for n in names) + f"{'time':>8}")
-    print(f"{'':<26}{'':>5}  " + "".join(f"{'se (Fisher se)':>22}" for _ in names))
+    print(f"{'case':<26}{'runs':>5}{'s used':>8}  " + "".join(f"{n:>22}" for n in names) + f"{'time':>8}")
+    print(f"{'':<26}{'':>5}{'':>8}  " + "".join(f"{'se (Fisher se)':>22}" for _ in names))
     for name, (ds, fit, dt) in fits.items():
         cells = []
         for n in names:
@@ -84,7 +87,10 @@ def main() -> None:
             se, sf = clean.fit.standard_errors[n], clean.fit.se_fisher[clean.fit.names.index(n)]
             cells.append(f"{diff / se:+.3f} ({diff / sf:+.3f})")
         same = "" if fit.structure == clean.structure else f"  structure {', '.join(fit.structure)}"
-        print(f"{name:<26}{len(ds.runs):>5}  " + "".join(f"{c:>22}" for c in cells) + f"{dt:>7.1f}s{same}")
+        noise = ds.runs_of_kind("noise_injection")
+        used = sum(r.n_samples for r in noise) / ds.sample_rate_hz
+        print(f"{name:<26}{len(noise):>5}{used:>8.2f}  " + "".join(f"{c:>22}" for c in cells)
+              + f"{dt:>7.1f}s{same}")
 
 
 if __name__ == "__main__":

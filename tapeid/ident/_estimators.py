@@ -34,7 +34,6 @@ __all__ = ["ESTIMATORS", "estimate_frf", "estimate_frf_arrays"]
 
 import math
 import warnings
-from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -92,10 +91,9 @@ def _shape(runs: list[np.ndarray]) -> Any:
 
 def grid_length(lengths: Sequence[int]) -> int:
     """The run length whose DFT lines an estimate from runs of ``lengths`` samples is made on: the
-    most common one, the longest among equally common ones (the whole runs of a dataset whose
-    other runs are segments; `tapeid.data`'s ``equal_lengths`` picks it alike)."""
-    counts = Counter(int(n) for n in lengths)
-    return max(counts, key=lambda n: (counts[n], n))
+    longest, the finest resolution (the whole runs of a dataset whose other runs are segments of
+    runs split at their clock's gaps; `tapeid.data`'s ``equal_lengths`` cuts no segment below it)."""
+    return int(max(lengths))
 
 
 def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
@@ -134,8 +132,8 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
     FrequencyResponse
         On the DFT lines k = 1..n/2 (f = k fs/n) except the ones dropped because the input
         matrix is singular there (cond > 1e10), which are announced with a
-        :class:`FrequenciesDroppedWarning`. For runs of unequal lengths n is the most common
-        length (the longest of equally common ones), and every run enters each line with the
+        :class:`FrequenciesDroppedWarning`. For runs of unequal lengths n is the longest
+        run's length, and every run enters each line with the
         lines of its own DFT in the band of the LPM window there, at least ``order + 2``
         (`tapeid.ident._lpm.local_regression_runs`): a shorter run counts less.
 
@@ -231,7 +229,7 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
         def regress(z: np.ndarray, x: np.ndarray):
             return local_regression(z, x, half_width, reg_order)
     else:
-        # each run on its own DFT lines, the estimate on those of the most common length
+        # each run on its own DFT lines, the estimate on those of the longest
         def dft(runs: list[np.ndarray]) -> list[np.ndarray]:
             return [np.fft.rfft(r, axis=0)[1:r.shape[0] // 2 + 1] for r in runs]
 
