@@ -504,8 +504,13 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     split = load_mat_dataset(folder)
     gaps = split.findings_of_kind("gap")
     assert [(f.run, f.count, round(f.time_s * FS)) for f in gaps] == [(i, 1, 499) for i in range(4)]
-    # every run split at sample 500 of 1025: the segments of 500 samples are the common length
-    assert {(r.segment, r.n_samples) for r in split.runs} == {(0, 500), (1, 500)}
+    # every run split at sample 500 of 1025: both segments kept whole (500 and 524 samples, at least half the
+    # longest), the frequency response on the 524-sample lines
+    assert sorted((r.source_run, r.segment, r.n_samples) for r in split.runs) == [(i, s, n) for i in range(4)
+                                                                                for s, n in ((0, 500), (1, 524))]
+    assert not split.findings_of_kind("segment_unused")
+    section = validate_stage(Context(folder, Settings(), {})).section       # the report reads segments alike
+    assert section["noise_runs"]["value"] == 8 and section["samples_per_run"]["value"] == 524
 
 
 def test_exports_python_control_matlab_and_csv(serial):

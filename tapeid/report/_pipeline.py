@@ -258,20 +258,19 @@ def validate_stage(ctx: Context) -> StageOutput:
                         ).validated(plant, source=f"{toml} operating point")
     excitation: dict[str, Any] = {}
     if runs:
-        u = np.stack([r.u for r in runs])
-        u_std = u.std(axis=1).mean(axis=0)
+        # run by run: the segments of a run split at a gap differ in length from the whole runs
+        u_std = np.mean([r.u.std(axis=0) for r in runs], axis=0)
         for i in range(2):
-            if not np.any(np.ptp(u[:, :, i], axis=1) > 0):
+            if not any(np.ptp(r.u[:, i]) > 0 for r in runs):
                 raise DatasetError(f"{toml}: unexcited: input u{i + 1} is constant in every noise_injection run; "
                                    f"inject noise into both inputs")
         excitation.update(u1_std=q(u_std[0], "V"), u2_std=q(u_std[1], "V"))
     if runs and all(r.has_excitation for r in runs):
-        d = np.stack([r.d for r in runs])
         for i in range(2):
-            if not np.any(d[:, :, i]):
+            if not any(np.any(r.d[:, i]) for r in runs):
                 raise DatasetError(f"{toml}: unexcited: the injected excitation d{i + 1} is zero in every "
                                    f"noise_injection run")
-        d_std = d.std(axis=1).mean(axis=0)
+        d_std = np.mean([r.d.std(axis=0) for r in runs], axis=0)
         excitation.update(d1_std=q(d_std[0], "V"), d2_std=q(d_std[1], "V"))
     elif runs:
         notes.append("the injected excitation d1, d2 is not logged: the FRF uses the direct estimator, "
@@ -281,7 +280,7 @@ def validate_stage(ctx: Context) -> StageOutput:
         notes.append(f"the tension reaches {np.min(T):.3g} N <= 0: the tape went slack during a noise run, "
                      "the linear model does not hold there")
     kinds = {k: sum(r.kind == k for r in ds.runs) for k in sorted({r.kind for r in ds.runs})}
-    n = basis[0].n_samples
+    n = max(r.n_samples for r in basis)      # the whole runs' (a gap's segments are shorter): the FRF's lines
     section = {
         "name": ds.name, "notes": ds.notes, "format": "mat" if basis[0].file.suffix == ".mat" else "csv",
         "sample_rate_hz": q(ds.sample_rate_hz, "Hz"),
