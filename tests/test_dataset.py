@@ -560,6 +560,15 @@ def test_gaps_in_3_of_20_runs_leave_the_parameters_within_1_standard_error(fig4_
     assert len(ds.runs) == 20 and sum(r.n_samples for r in ds.runs) == 17 * 1024 + 733 + 553 + 649
     assert [(f.run, f.count) for f in ds.findings_of_kind("segment_unused")] == [(3, 289), (9, 469), (15, 373)]
     assert fit.frf.n_runs == 20
+    # the response of the segmented dataset is the gap-free one's within its own standard errors (2-100 Hz)
+    from tapeid.ident import estimate_frf  # here, as the fixture imports identify: test_dataset collects without tapeid.ident
+
+    seg, whole = estimate_frf(ds), estimate_frf(fig4_fits["clean"][0])
+    np.testing.assert_array_equal(seg.freqs_hz, whole.freqs_hz)
+    band = (seg.freqs_hz >= 2) & (seg.freqs_hz <= 100)
+    for ch in seg.channels:
+        z = np.abs(seg.channel(ch) - whole.channel(ch))[band] / seg.std(ch)[band]
+        assert np.median(z) < 0.4 and np.quantile(z, 0.95) < 1.0 and z.max() < 1.5, (ch, np.median(z), z.max())
     _, clean = fig4_fits["clean"]
     assert fit.structure == clean.structure
     for name, value in clean.fit.params.items():

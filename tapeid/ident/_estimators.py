@@ -16,6 +16,17 @@ Estimators
 
 The transient term of each run is removed by the Local Polynomial Method (`tapeid.ident._lpm`).
 
+Runs of unequal lengths
+-----------------------
+A run split at a gap of its clock gives segments shorter than the whole runs ("Clocks" of the
+dataset format). They are not cut to one length: the estimate is made on the DFT lines of the
+longest run, and each run enters each line with its own DFT lines in the band of the LPM window
+there (at least ``order + 2``), its own transient polynomial removed, its lines scaled by
+``1/sqrt(n_r)`` so that every equation carries the same noise variance
+(`tapeid.ident._lpm.local_regression_runs`). A shorter run thus counts less (fewer equations per
+line), and the covariance is that of the least-squares fit of all the equations, as for equal runs.
+Runs of one length take the stacked path of before, unchanged to the bit.
+
 Covariance
 ----------
 ``covariance[k]`` is ``Cov(vec G)`` (column-stacked: index ``i*n_out + o`` for input i, output o)

@@ -231,22 +231,29 @@ def local_regression_runs(z: Sequence[np.ndarray], x: Sequence[np.ndarray], n_sa
     n_poly = 1 if order is None else order + 1
     nq = n_poly * nx
     blocks = []
-    for zr, xr, n_r in zip(z, x, n_samples):
+    # runs of one length share their window geometry and projector: one batched product per length
+    for n_r in sorted(set(int(m) for m in n_samples), reverse=True):
+        idx = [i for i, m in enumerate(n_samples) if int(m) == n_r]
         w = window_lines(n_r, n_grid, half_width, order)
         scale = 1.0 / np.sqrt(float(n_r))
-        start = np.clip(np.rint(k * (n_r / n_grid) - (w - 1) / 2).astype(int), 1, zr.shape[0] - w + 1)
+        k_r = z[idx[0]].shape[0]
+        start = np.clip(np.rint(k * (n_r / n_grid) - (w - 1) / 2).astype(int), 1, k_r - w + 1)
         lines = start[:, None] + np.arange(w)[None, :]                           # (K, W), 1-based
-        xw, zw = xr[lines - 1] * scale, zr[lines - 1] * scale                   # (K, W, n_ch)
+        xw = np.stack([x[i] for i in idx], axis=-1)[lines - 1] * scale          # (K, W, n_ch, runs)
+        zw = np.stack([z[i] for i in idx], axis=-1)[lines - 1] * scale
+        g = len(idx)
         if order is None:
-            blocks.append(np.concatenate((xw, zw), axis=2).transpose(0, 2, 1))  # (K, nx + nz, 1)
+            blocks.append(np.concatenate((xw, zw), axis=2)[:, 0])                # (K, nx + nz, runs)
             continue
         delta = (lines * (n_grid / n_r) - k[:, None]) / max(half_width, 1)      # (K, W)
         powers = delta[:, :, None] ** np.arange(n_poly)                           # (K, W, P)
         q, _ = np.linalg.qr(powers, mode="complete")
         qc_t = q[:, :, n_poly:].transpose(0, 2, 1)                               # (K, W-P, W)
-        # rows p*nx + channel: qc^T diag(delta^p) X, as `local_regression` lays them out
-        rows_x = np.einsum("kqw,kwp,kwc->kpcq", qc_t, powers, xw).reshape(nlines, nq, w - n_poly)
-        rows_z = np.einsum("kqw,kwc->kcq", qc_t, zw)
+        wp = w - n_poly
+        # rows p*nx + channel: qc^T diag(delta^p) X, as `local_regression` lays them out; equations (s, run)
+        ops = qc_t[:, None, :, :] * powers.transpose(0, 2, 1)[:, :, None, :]     # (K, P, W-P, W)
+        rows_x = np.einsum("kpqw,kwcr->kpcqr", ops, xw).reshape(nlines, nq, wp * g)
+        rows_z = np.einsum("kqw,kwcr->kcqr", qc_t, zw).reshape(nlines, nz, wp * g)
         blocks.append(np.concatenate((rows_x, rows_z), axis=1))
     dsel = np.concatenate(blocks, axis=2)
     return _solve(dsel, nx, nz, nq, dsel.shape[2])
