@@ -476,9 +476,11 @@ def min_noise_segment(n_common: int) -> int:
     polynomial (order + 1 coefficients). A segment of half the length has 4 lines in 8 lines of the
     common grid, one more than the whole runs' window, so the plant polynomial common to the runs
     spans almost the same band; a shorter one would stretch it (a quarter: 16 lines), over which
-    the lightly damped tension resonance is no longer quadratic: in a simulated 20-run set with
-    a resonance of pole radius 0.99, segments down to a quarter raised the mean squared error in
-    standard errors near the resonance from 2.9 (down to half) to 3.6, down to an eighth to 4.9.
+    the lightly damped tension resonance is no longer quadratic. ``benchmarks/bench_segments.py``
+    (20 simulated runs, 6 split at a gap, a 46 Hz resonance of pole radius 0.99): the mean squared
+    error in standard errors within 5 Hz of the resonance is 2.9 with segments down to half a run,
+    3.6 down to a quarter, 5.2 down to an eighth, against 3.3 for the gap-free runs (the LPM's own
+    bias at so sharp a resonance); over 2-250 Hz 1.09, 1.12 and 1.19 against 1.11.
     """
     return max(1, n_common // 2)
 
