@@ -181,7 +181,6 @@ def _solve(dsel: np.ndarray, nx: int, nz: int, nq: int, n_eq: int):
     return g, cov, cond_full, a[:, :nx, :nx], coh
 
 
-
 def window_lines(n_run: int, n_grid: int, half_width: int, order: int | None) -> int:
     """The DFT lines of a run of ``n_run`` samples in its LPM window on the lines of ``n_grid``:
     those in the band of the ``n_grid`` runs' 2R+1 lines, ``(2R+1) n_run / n_grid`` rounded, and at
