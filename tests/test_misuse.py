@@ -168,8 +168,8 @@ def test_the_estimator_choices_of_the_commands_are_the_librarys():
     cmds = _subparsers(build_parser())
     choices = {name: next(a.choices for a in cmds[name]._actions if "--estimator" in a.option_strings)
                for name in ("identify", "report")}
-    assert set(choices["identify"]) == set(ESTIMATORS)
-    assert set(choices["report"]) == set(ESTIMATOR_CHOICES) == {"auto", *ESTIMATORS}
+    # both commands choose the estimator by the one assessment ("auto") unless told
+    assert set(choices["identify"]) == set(choices["report"]) == set(ESTIMATOR_CHOICES) == {"auto", *ESTIMATORS}
 
 
 def test_a_design_file_is_replaced_only_when_tapeid_wrote_it(tmp_path):

@@ -32,8 +32,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     add_json(p)
     add_quiet(p)
     add_overwrite(p)
-    p.add_argument("--estimator", choices=("instrumented", "direct"), default="instrumented",
-                   help="instrumented (uses the logged injection d; default) or the paper's direct estimator")
+    p.add_argument("--estimator", choices=("auto", "instrumented", "direct"), default="auto",
+                   help="auto (default: instrumented when the injection d1, d2 is logged, else direct), "
+                        "instrumented (uses the logged injection d) or the paper's direct estimator")
     p.add_argument("--fit", default="auto",
                    help="comma-separated parameters (K,D,tau,measurement_delay,sensor_lag,amplifier_lag,Kt_ratio,"
                         "beta,Kt,J_m,T_gain) or 'auto' (K, D and the delays, lags and torque ratio the data ask for; "
@@ -82,6 +83,12 @@ def summary_table(ident) -> str:
             lines.append(f"  not identifiable from these runs: {verdict.name}: {verdict.reason}")
     if ident.adequacy is not None:
         lines.append(f"  adequacy: {'adequate' if ident.adequate else 'INADEQUATE'} ({ident.adequacy.reason})")
+    for note in (ident.assessment.notes if ident.assessment is not None else ()):
+        lines.append(f"  data: {note}")
+    if ident.bias_bound is not None:
+        bb = ident.bias_bound
+        lines.append(f"  direct estimator's closed-loop bias bound, {bb.band_hz[0]:g}-{bb.band_hz[1]:g} Hz median: "
+                     + ", ".join(f"{o} {v:.1%}" for o, v in bb.relative.items()))
     if ident.direct_bias is not None:
         b = ident.direct_bias
         lines.append(f"  direct estimator's bias, {b.band_hz[0]:g}-{b.band_hz[1]:g} Hz median: " + ", ".join(

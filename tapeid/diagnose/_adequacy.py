@@ -1,7 +1,10 @@
 """Can the data support a conclusion, and which effects can they test?
 
-A dataset too short, unexcited, saturated or slack is reported as such (`DataAdequacy.problems`) and
-not diagnosed. Each library effect needs particular evidence:
+Which runs are used is the dataset's assessment's (`tapeid.ident.assess_dataset`, the same for
+every command): a run too short, saturated, slack or unexcited is excluded there, with a note
+(`DataAdequacy.warnings`), and the rest is diagnosed. What is left here is whether the used runs
+can support a conclusion (`DataAdequacy.problems`: a response with no coherence, no testable
+effect). Each library effect needs particular evidence:
 
 * the small-signal effects (delay, lags, torque mismatch, air entrainment) need the measured
   frequency response: at least two noise-injection runs with the injected noise logged;
@@ -22,18 +25,13 @@ from types import MappingProxyType
 
 import numpy as np
 
-from tapeid.diagnose._evidence import FLOOR_BINS, MIN_SPEED, Evidence
+from tapeid.diagnose._evidence import BAND_HZ, FLOOR_BINS, MIN_SPEED, Evidence
+from tapeid.ident import DataAssessment
 from tapeid.model import EFFECTS
 
-MIN_SAMPLES = 256
 MIN_REVOLUTIONS = 4 * FLOOR_BINS
-#: Fraction of samples of a run at one extreme value that is called saturation.
-SATURATION_FRACTION = 0.01
-#: A run is slack when the tension falls below this fraction of the operating tension for more than
-#: `SLACK_FRACTION` of its samples.
-SLACK_LEVEL = 0.05
-SLACK_FRACTION = 0.005
-#: Median multiple coherence of T (2-100 Hz) below which the noise runs are called unexcited.
+
+#: Median multiple coherence of T (in the fitted band) below which the noise runs are called unexcited.
 MIN_COHERENCE = 0.3
 FRF_EFFECTS = ("air_entrainment", "transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag",
                "torque_mismatch")
@@ -55,51 +53,19 @@ class DataAdequacy:
         return not self.problems
 
 
-def _saturated(x: np.ndarray) -> bool:
-    for extreme in (x.max(), x.min()):
-        if np.count_nonzero(np.abs(x - extreme) <= 1e-9 * max(abs(extreme), 1.0)) > SATURATION_FRACTION * len(x):
-            return np.ptp(x) > 0
-    return False
-
-
-def run_problems(dataset, tension: float) -> list[str]:
-    """Per-run problems: too short, unexcited inputs, saturated commands, slack tape."""
-    out = []
-    for run in dataset.runs:
-        name = run.file.name
-        if run.n_samples < MIN_SAMPLES:
-            out.append(f"{name}: too short ({run.n_samples} samples; at least {MIN_SAMPLES} are needed)")
-        u = run.u
-        for j in range(2):
-            if _saturated(u[:, j]):
-                out.append(f"{name}: u{j + 1} is saturated (stuck at its extreme {u[:, j].max():.4g} V "
-                           f"or {u[:, j].min():.4g} V for more than {SATURATION_FRACTION:.0%} of the samples)")
-        if run.kind == "noise_injection":
-            if not run.has_excitation:
-                out.append(f"{name}: noise-injection run without the injected noise d1, d2")
-            elif np.any(np.ptp(run.d, axis=0) == 0):
-                out.append(f"{name}: unexcited (the injected noise d1 or d2 is constant)")
-        T = run.signals["T"]
-        slack = np.count_nonzero(T < SLACK_LEVEL * tension)
-        if slack > SLACK_FRACTION * len(T):
-            out.append(f"{name}: the tape is slack (T < {SLACK_LEVEL * tension:.3g} N) in {slack} of "
-                       f"{len(T)} samples")
-    return out
-
-
-def assess_data(dataset, ev: Evidence) -> DataAdequacy:
-    """Problems, testable and untestable effects of ``dataset`` given its evidence ``ev``."""
-    problems = run_problems(dataset, ev.operating_point.tension)
-    bad_runs = bool(problems)
-    warnings = list(ev.warnings)
+def assess_data(dataset, ev: Evidence, assessment: DataAssessment | None = None) -> DataAdequacy:
+    """Problems, testable and untestable effects of ``dataset`` (the assessment's used runs) given
+    its evidence ``ev``; the assessment's notes (the runs excluded and why) lead the warnings."""
+    problems: list[str] = []
+    warnings = list(assessment.notes if assessment is not None else ()) + list(ev.warnings)
     testable: dict[str, str] = {}
     untestable: dict[str, str] = {}
     noise = dataset.runs_of_kind("noise_injection")
     if ev.frf_band is not None:
         coh = float(np.median(ev.frf_band.coherence[:, 1]))
         if coh < MIN_COHERENCE:
-            problems.append(f"unexcited: the median coherence of T with the injected noise is {coh:.2f} in "
-                            f"2-100 Hz (at least {MIN_COHERENCE} is needed)")
+            problems.append(f"unexcited: the median coherence of T with the inputs is {coh:.2f} in "
+                            f"{BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz (at least {MIN_COHERENCE} is needed)")
         for e in FRF_EFFECTS:
             testable[e] = f"frequency response from {len(noise)} noise-injection runs"
         testable["air_entrainment"] += (" (at one speed a softer spring: air entrainment cannot be told from a "
@@ -130,4 +96,4 @@ def assess_data(dataset, ev: Evidence) -> DataAdequacy:
     testable = {k: testable[k] for k in order if k in testable}
     untestable = {k: untestable[k] for k in order if k in untestable}
     return DataAdequacy(tuple(problems), MappingProxyType(testable), MappingProxyType(untestable), tuple(warnings),
-                    bad_runs or ev.frf is None and bool(noise))
+                        ev.frf is None and bool(noise))

@@ -29,20 +29,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from tapeid.errors import DatasetError
-from tapeid.ident import FrequencyResponse, estimate_frf
+from tapeid.ident import DEFAULT_BAND_HZ, MIN_SAMPLES, FrequencyResponse, assess_dataset, estimate_frf
+from tapeid.ident import MIN_SPEED as ASSESSED_MIN_SPEED
 from tapeid.model import OperatingPoint
 
-#: Band [Hz] in which the diagnosis compares models with the measured response.
-BAND_HZ = (2.0, 100.0)
-#: Use every STRIDE-th DFT line: LPM estimates of neighbouring lines are correlated (a 7-line window),
-#: and the fit problems are built per frequency (their build time dominates).
-STRIDE = 3
+#: Band [Hz] in which the diagnosis compares models with the measured response: the one band rule
+#: of the analysis, identify's fitted band (`tapeid.ident.DEFAULT_BAND_HZ`, or the band the caller
+#: fitted), so that the diagnosis reuses the identification's response, engine and fit.
+BAND_HZ = tuple(DEFAULT_BAND_HZ)
+#: Every STRIDE-th DFT line of the band, as identify fits them (every line: the LPM's correlation
+#: of neighbouring lines is in the jackknife's scatter and the adequacy gate's covariance factor).
+STRIDE = 1
 #: Half-width (bins) of the neighbourhood whose median gives the noise floor of an order line.
 FLOOR_BINS = 12
 #: Number of order-1 bins summed (the line and one either side).
 LINE_BINS = 3
-#: Minimum speed [m/s] of a run used for lines and steady inputs.
-MIN_SPEED = 0.5
+#: Minimum speed [m/s] of a run used for lines and steady inputs, and the shortest run (the assessment's).
+MIN_SPEED = ASSESSED_MIN_SPEED
 
 
 @dataclass(frozen=True)
@@ -101,36 +104,11 @@ TENSION_TOLERANCE = 0.30
 
 
 def operating_point(dataset) -> OperatingPoint:
-    """Speed and tension from ``[operating_point]``, checked against the runs (the noise runs'
-    mean encoder speed and measured tension); radii: the noise runs' mean r1, r2 (else all runs').
-
-    A missing ``[operating_point]`` speed or tension, or one that contradicts the runs (by more than
-    `SPEED_TOLERANCE` / `TENSION_TOLERANCE`), is a `DatasetError` naming both values: the operating
-    point sets the linearisation and the reported parameters (K_eff at its speed).
-    """
-    runs = dataset.runs_of_kind("noise_injection") or dataset.runs
-    eps = dataset.plant.thickness
-    radii = [r.radii(eps) for r in runs]
-    r1 = float(np.mean([np.mean(a) for a, _ in radii]))
-    r2 = float(np.mean([np.mean(b) for _, b in radii]))
-    opt = dataset.operating_point or {}
-    measured_speed = float(np.mean([np.mean(r.tape_speed(eps)) for r in runs]))
-    measured_tension = float(np.mean([np.mean(r.signals["T"]) for r in runs]))
-    speed, tension = opt.get("speed"), opt.get("tension")
-    for key, value, got, unit in (("speed", speed, measured_speed, "m/s (the encoders)"),
-                                  ("tension", tension, measured_tension, "N (the tension sensor)")):
-        if value is None:
-            raise DatasetError(f"{dataset.name}: [operating_point] has no {key}; the runs measure "
-                               f"{got:.4g} {unit}: write {key} = ... in dataset.toml")
-    for key, value, got, tol, unit in (("speed", speed, measured_speed, SPEED_TOLERANCE, "m/s from the encoders"),
-                                       ("tension", tension, measured_tension, TENSION_TOLERANCE,
-                                        "N from the tension sensor")):
-        if abs(got - float(value)) > tol * max(abs(float(value)), 1e-9):
-            raise DatasetError(f"{dataset.name}: [operating_point] {key} = {float(value):.4g} contradicts its runs: "
-                               f"they measure {got:.4g} {unit} (more than {tol:.0%} apart)")
-    r1 = min(max(r1, dataset.plant.r_inner), dataset.plant.r_outer)
-    r2 = min(max(r2, dataset.plant.r_inner), dataset.plant.r_outer)
-    return OperatingPoint(r1, r2, float(speed), float(tension))
+    """The operating point of the dataset's assessment (`tapeid.ident.assess_dataset`): one for
+    every command. A missing or contradicted ``[operating_point]`` is a `DatasetError`."""
+    a = assess_dataset(dataset)
+    a.check()
+    return a.operating_point
 
 
 def _integrate(t, w):
@@ -209,21 +187,23 @@ def residual_lines(ev: Evidence, dataset, predict) -> Evidence:
     return dataclasses.replace(ev, lines=tuple(lines))
 
 
-def band_of(frf: FrequencyResponse) -> FrequencyResponse:
-    """The lines of ``frf`` the diagnosis compares models with: `BAND_HZ`, every `STRIDE`-th line."""
+def band_of(frf: FrequencyResponse, band_hz: tuple[float, float] = BAND_HZ) -> FrequencyResponse:
+    """The lines of ``frf`` the diagnosis compares models with: ``band_hz``, every `STRIDE`-th line."""
     f = frf.freqs_hz
-    idx = np.flatnonzero((f >= BAND_HZ[0]) & (f <= BAND_HZ[1]))[::STRIDE]
+    idx = np.flatnonzero((f >= band_hz[0]) & (f <= band_hz[1]))[::STRIDE]
     return dataclasses.replace(frf, freqs_hz=f[idx], response=frf.response[idx], covariance=frf.covariance[idx],
                                coherence=frf.coherence[idx], condition_number=frf.condition_number[idx])
 
 
-def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
-    """The evidence of ``dataset`` (a `tapeid.data.Dataset`); ``frf`` to reuse an estimate.
+def gather(dataset, frf: FrequencyResponse | None = None, op: OperatingPoint | None = None,
+           band_hz: tuple[float, float] = BAND_HZ, estimator: str = "instrumented") -> Evidence:
+    """The evidence of ``dataset`` (a `tapeid.data.Dataset`, its excluded runs left out); ``frf``
+    to reuse an estimate, ``op`` the assessment's operating point, ``band_hz`` the fitted band.
 
     Reads the runs, ``[plant]`` and ``[operating_point]`` only.
     """
     notes: list[str] = []
-    op = operating_point(dataset)
+    op = op or operating_point(dataset)
     fs = float(dataset.sample_rate_hz)
     eps = dataset.plant.thickness
     noise = dataset.runs_of_kind("noise_injection")
@@ -232,11 +212,11 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                measured = frf if frf is not None else estimate_frf(dataset)
+                measured = frf if frf is not None else estimate_frf(dataset, estimator)
             notes += [str(w.message) for w in caught]
-            band = band_of(measured)
+            band = band_of(measured, band_hz)
             if len(band.freqs_hz) < 8:
-                notes.append(f"only {len(band.freqs_hz)} frequencies of the response lie in {BAND_HZ} Hz")
+                notes.append(f"only {len(band.freqs_hz)} frequencies of the response lie in {band_hz} Hz")
                 band = None
         except DatasetError as exc:
             notes.append(f"no frequency response: {exc}")
@@ -253,7 +233,7 @@ def gather(dataset, frf: FrequencyResponse | None = None) -> Evidence:
         if run.kind not in ("noise_injection", "steady"):
             continue
         V = run.tape_speed(eps)
-        if abs(np.mean(V)) < MIN_SPEED or run.n_samples < 256:
+        if abs(np.mean(V)) < MIN_SPEED or run.n_samples < MIN_SAMPLES:
             continue
         for reel in (1, 2):
             for order, found in ((1, lines), (2, twice)):

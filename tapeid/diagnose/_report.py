@@ -22,7 +22,8 @@ from tapeid.diagnose._evidence import BAND_HZ, Evidence, gather, residual_lines
 from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
 from tapeid.diagnose._where import WHERE_BAND, Gap, where
-from tapeid.diagnose._which import Candidate, WhichResult, baseline, replay, reported, which
+from tapeid.diagnose._which import Candidate, ResponseFit, WhichResult, baseline, replay, reported, which
+from tapeid.ident import DataAssessment, Identification, assess_dataset
 
 MISFIT_MEASURE = (
     "sqrt(mean over evidence blocks of chi2/dof), each block's mean squared standardised residual, "
@@ -53,6 +54,8 @@ class Diagnosis:
     residuals: tuple[ResidualTests, ...] = ()
     #: does the final model explain the data (None: the data cannot support a conclusion)
     verdict: Verdict | None = None
+    #: the dataset's assessment (runs used and excluded, and why; the same for every command)
+    assessment: DataAssessment | None = None
 
     @property
     def explained(self) -> bool:
@@ -130,6 +133,8 @@ class Diagnosis:
             "residual_tests": {t.model: t.to_json() for t in self.residuals},
             "selection": [t.to_json() for t in r.trials] if r else [],
             "warnings": list(self.adequacy.warnings) + self._extra_warnings(),
+            **({"assessment": self.assessment.to_json(), "notes": list(self.assessment.notes)}
+               if self.assessment is not None else {}),
         }
 
     def _extra_warnings(self) -> list[str]:
@@ -221,7 +226,8 @@ def _without_ripple(spec: ModelSpec) -> ModelSpec:
                      {k: v for k, v in spec.values.items() if not k.startswith("reel_eccentricity.")})
 
 
-def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosis:
+def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessment: DataAssessment | None = None,
+             identification: Identification | None = None) -> Diagnosis:
     """Diagnose ``dataset``: where the nominal model misses, which effect explains it, how far the gap shrinks.
 
     Never reads the dataset's ``[truth]`` table.
@@ -232,6 +238,13 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
         A loaded dataset (`tapeid.data.load_dataset`).
     progress : callable, optional
         Called with one line per stage.
+    assessment : DataAssessment, optional
+        The dataset's assessment (`tapeid.ident.assess_dataset`; made here by default): its
+        excluded runs are left out, its operating point and estimator used, its refusal raised.
+    identification : Identification, optional
+        The identification of the same dataset (`tapeid.ident.identify`): its response, engine,
+        assessment and (for a selected structure) its structure and fit are reused (one analysis;
+        `tapeid.diagnose.analyse`).
 
     Returns
     -------
@@ -242,7 +255,8 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     Raises
     ------
     DatasetError
-        An ``[operating_point]`` missing or contradicting what the runs measure.
+        An ``[operating_point]`` missing or contradicting what the runs measure; too few usable runs
+        (the assessment's refusal).
 
     Examples
     --------
@@ -258,19 +272,34 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     >>> gap.channel, gap.quantity, gap.run, round(gap.size, 2), gap.unit
     ('time', 'tension', 'run-00.csv', 0.18, 'N')
     """
-    ev = gather(dataset)
-    adequacy = assess_data(dataset, ev)
+    if identification is not None and identification.assessment is not None:
+        assessment = identification.assessment
+    assessment = assessment or assess_dataset(dataset)
+    assessment.check()
+    dataset = assessment.dataset
+    frf = response = selection = None
+    band = BAND_HZ
+    if identification is not None and identification.engine is not None \
+            and identification.frf.transient != "periodic":
+        frf = identification.frf
+        problem, data, replicates, sol = identification.engine
+        band = (float(problem.freqs.min()), float(problem.freqs.max()))
+        response = ResponseFit(problem, data, tuple(replicates))
+        if identification.automatic:
+            selection = (tuple(identification.structure), sol, tuple(identification.selection))
+    ev = gather(dataset, frf, assessment.operating_point, band, assessment.estimator or "instrumented")
+    adequacy = assess_data(dataset, ev, assessment)
     if not adequacy.ok:
         # runs that are fine but test no effect (start-up runs only): still say where the model misses
         if adequacy.run_problems:
-            return Diagnosis(dataset.name, adequacy, ev, (), None)
+            return Diagnosis(dataset.name, adequacy, ev, (), None, assessment=assessment)
         tests = residual_tests(ModelSpec(ev.plant), dataset, ev.fs, "nominal")
         return Diagnosis(dataset.name, adequacy, ev, tuple(where(ModelSpec(ev.plant), ev, dataset, tests)), None,
-                         (tests,))
+                         (tests,), assessment=assessment)
     base = baseline(ev, progress)
     if ev.lines:
         ev = residual_lines(ev, dataset, replay(base, ev.fs))
-    result = which(ev, dataset, list(adequacy.testable), progress, base)
+    result = which(ev, dataset, list(adequacy.testable), progress, base, response, selection)
     ev = result.evidence or ev  # the lines the chain was scored on
     nominal = ModelSpec(result.baseline.plant)
     tests = (residual_tests(nominal, dataset, ev.fs, "nominal"),)
@@ -284,7 +313,7 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     verdict = judge(result.final_assessment, final_tests, remaining)
     if result.chain and not verdict.explained:
         gaps = hinted(result.final, ev, remaining, "final") + gaps
-    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict)
+    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict, assessment)
 
 
 __all__ = ["Diagnosis", "MISFIT_MEASURE", "assess", "diagnose"]

@@ -158,11 +158,14 @@ def residual_tests(spec: ModelSpec, dataset, fs: float, label: str, lags: int = 
         res_T, res_V = replay_residuals(spec, runs, fs)
     except (SolverError, ParameterError) as exc:
         return ResidualTests(label, (), lags, alpha, f"replay failed: {exc}")
-    # the injection over the samples kept (both residuals start SKIP_S into the run)
+    # the injection over the samples kept (both residuals start SKIP_S into the run); each input's
+    # test pools the runs that inject into it (runs exciting one input at a time test that one)
     d = [[np.asarray(r.signals[f"d{j}"])[-len(e):] for r, e in zip(runs, res_T)] for j in (1, 2)]
+    live = [[k for k, x in enumerate(d[j]) if np.ptp(x) > 0] for j in (0, 1)]
     try:
         white_T = whiteness(res_T, lags, alpha)
-        channels = [ChannelTest(f"u{j + 1}->{y}", white, independence(res, d[j], lags, alpha))
+        channels = [ChannelTest(f"u{j + 1}->{y}", white, independence([res[k] for k in live[j]],
+                                                                     [d[j][k] for k in live[j]], lags, alpha))
                     for y, res, white in (("V", res_V, None), ("T", res_T, white_T)) for j in (0, 1)]
     except ParameterError as exc:  # e.g. an injection that is constant (unexcited runs)
         return ResidualTests(label, (), lags, alpha, f"not tested: {exc}")

@@ -147,8 +147,73 @@ def response_fit(ev: Evidence, dataset) -> ResponseFit:
     band = ev.frf_band
     problem = engine_problem(band.freqs_hz, 1.0 / ev.fs, ev.plant, ev.operating_point)
     data = problem.data(band.response, band.covariance, ev.plant, ev.operating_point)
-    replicates = leave_one_out(problem, data, dataset, "instrumented", band_of) if dataset is not None else ()
+    lo, hi = float(band.freqs_hz.min()), float(band.freqs_hz.max())
+    replicates = leave_one_out(problem, data, dataset, ev.frf.estimator, lambda f: band_of(f, (lo, hi))) \
+        if dataset is not None else ()
     return ResponseFit(problem, data, replicates)
+
+
+def _from_identification(selector: Selector, selection, candidates: Sequence[str], ev: Evidence,
+                         notes: list[str]):
+    """The identification's structure and fit as the diagnosis's response chain (one selection for
+    every command): its effects, and air entrainment when its spring constant lies below (1 -
+    `AIR_RESOLUTION`) K of ``[plant]`` (an air film only softens the span). Returns (members,
+    solution) in the diagnosis's parametrisation (D required, K an air-entrainment slot): one solve
+    from the identification's optimum (K at the [plant] value when there is no air film)."""
+    id_members, id_sol, _ = selection
+    soft = id_sol.value("K") <= (1.0 - AIR_RESOLUTION) * ev.plant.K
+    members = (["air_entrainment"] if soft and "air_entrainment" in candidates else []) \
+        + [m for m in id_members if m in candidates]
+    start = {s_: id_sol.value(s_) for s_ in SLOTS}
+    if not soft:
+        start["K"] = neutral_value("K", ev.plant)
+        notes.append(f"air_entrainment not in the chain: the fitted spring constant {id_sol.value('K'):.4g} N/m is "
+                     f"not below the [plant] K = {ev.plant.K:.4g} N/m by more than {AIR_RESOLUTION:.0%}; the "
+                     "chain's values are refitted with K at the [plant] value")
+    free = ("D",) + tuple(slot for m in members for slot in CANDIDATE_SLOTS[m])
+    sol, _ = selector.best_of([start], free)
+    if sol is None:
+        raise SolverError("the identification's structure could not be refitted for the diagnosis", "failed")
+    return members, sol
+
+
+def _ranking_from_trials(selection, candidates: Sequence[str], members: Sequence[str], ev: Evidence,
+                         base: Assessment) -> list[Candidate]:
+    """The ranking's response effects from the identification's selection (no second fit): each
+    effect as its first trial fitted it (the start structure for the effects it holds, step 1 for
+    the others; air entrainment from the start's spring constant), assessed on every block."""
+    _, _, trials = selection
+    start = next((t for t in trials if t.action == "start" and t.cost is not None), None)
+    out = []
+    for effect in candidates:
+        if effect == "air_entrainment":
+            t = start
+        elif start is not None and effect in start.structure:
+            t = start
+        else:
+            t = next((t for t in trials if t.step == 1 and t.action == "add" and t.effect == effect), None)
+        if t is None or t.cost is None or t.decision == "failed":
+            m = base.misfit
+            out.append(Candidate(effect, None, {}, m, m, 0.0, 0.0, 0, 0, 0.0, False, None,
+                                 "not tried by the identification's selection" if t is None else
+                                 f"fit failed: {t.note}"))
+            continue
+        soft = float(t.values["K"]) <= (1.0 - AIR_RESOLUTION) * ev.plant.K
+        if effect == "air_entrainment":
+            trial_members = ["air_entrainment"]
+        else:
+            trial_members = (["air_entrainment"] if soft else []) + [x for x in t.structure if x in CANDIDATE_SLOTS]
+        spec = spec_of(t.values, trial_members, ev)
+        after = assess(spec, ev)
+        m = base.misfit
+        shrink = 1.0 - after.misfit / m if m > 0 else 0.0
+        taken = effect in members
+        note = ("" if taken else "not in the identification's structure") + \
+            f" (as fitted by the identification's {'start' if t is start else 'step 1'}: " \
+            f"{' + '.join(trial_members)})"
+        out.append(Candidate(effect, spec, reported(spec, effect, ev.operating_point), m, after.misfit, shrink,
+                             float(t.lr or 0.0), 1, 0, 0.0, taken, after, note.strip()))
+    return out
 
 
 def spec_of(values: Mapping[str, float], members: Sequence[str], ev: Evidence) -> ModelSpec:
@@ -463,20 +528,26 @@ def exchange(selector: Selector, members: Sequence[str], sol, candidates: Sequen
     return best if 2 * (sol.cost - best_cost) / disp > selector.threshold else None
 
 
-def _final_candidate(effect: str, members: Sequence[str], sol, ev: Evidence, before: Assessment) -> Candidate:
+def _final_candidate(effect: str, members: Sequence[str], sol, ev: Evidence, before: Assessment,
+                     note: str = "came in by an exchange (final fit's values)") -> Candidate:
     """A chain step from the final fit's values of ``members`` (the effects up to ``effect``)."""
     spec = spec_of({s_: sol.value(s_) for s_ in sol.free}, list(members), ev)
     after = assess(spec, ev)
     m = before.misfit
     shrink = 1.0 - after.misfit / m if m > 0 else 0.0
     return Candidate(effect, spec, reported(spec, effect, ev.operating_point), m, after.misfit, shrink, 0.0, 1, 0,
-                     0.0, True, after, "came in by an exchange (final fit's values)")
+                     0.0, True, after, note)
 
 
 def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[str], None] | None = None,
-          base_spec: ModelSpec | None = None) -> WhichResult:
+          base_spec: ModelSpec | None = None, response: ResponseFit | None = None,
+          selection: tuple | None = None) -> WhichResult:
     """Rank every testable effect on M0 and build the chain: the engine's selection on the response,
-    then friction and eccentricity greedily on top (module doc)."""
+    then friction and eccentricity greedily on top (module doc).
+
+    ``response``: the engine problem, data and replicates the identification fitted (reused, not
+    rebuilt); ``selection``: the identification's ``(structure, solution)``, taken as the response
+    chain instead of a second selection (`_from_identification`)."""
     base_spec = base_spec or baseline(ev, progress)
     base = assess(base_spec, ev)
     frf = [e for e in testable if e in FRF_EFFECTS]
@@ -486,14 +557,21 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
     current, current_a, trials = base_spec, base, ()
     notes: list[str] = []
     if frf and ev.frf_band is not None:
-        rf = response_fit(ev, dataset)
+        rf = response or response_fit(ev, dataset)
         selector = Selector(rf.problem, rf.data, ("D",), progress=progress, replicates=rf.replicates)
-        sel = selector.run([], frf)
-        trials = sel.trials
-        members, sol = list(sel.members), sel.solution
+        if selection is not None:
+            members, sol = _from_identification(selector, selection, frf, ev, notes)
+            trials = tuple(selection[2])
+        else:
+            sel = selector.run([], frf)
+            trials = sel.trials
+            members, sol = list(sel.members), sel.solution
         members, sol = _drop_stiff_air(selector, members, sol, ev, notes)
-        step1 = [t for t in trials if t.step == 1 and t.action == "add"]
-        ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
+        if selection is not None:
+            ranking = _ranking_from_trials(selection, frf, members, ev, base)
+        else:
+            step1 = [t for t in trials if t.step == 1 and t.action == "add"]
+            ranking = [_trial_candidate(t, ev, base, [t.effect]) for t in step1]
         selected = spec_of({s_: sol.value(s_) for s_ in sol.free}, members, ev) if members else None
         # the exchange only where the selection helps but misses (a wrong member); not where
         # nothing of the library helps (an effect outside it: dozens of wasted refits)
@@ -510,12 +588,12 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
                              f"{' + '.join(swapped[0])} fits it better ({' + '.join(new_members)} after "
                              "forward selection and elimination)")
                 members, sol = _drop_stiff_air(selector, list(new_members), new_sol, ev, notes)
-                trials = tuple(selector.trials)
+                trials = tuple(selector.trials) if selection is None else tuple(selection[2]) + tuple(selector.trials)
         # the chain: the final members in the order they were found, each step as fitted when added
         # (a member that came in by an exchange: the final fit's values)
         prev = base
         seen: list[str] = []
-        for t in trials:
+        for t in (trials if selection is None else ()):  # the identification's joint fit: its values
             if t.decision == "taken" and t.effect in members and t.effect not in seen:
                 seen.append(t.effect)
                 c = _trial_candidate(t, ev, prev, [x for x in t.structure if x in members])
@@ -524,7 +602,8 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
         for m in members:
             if m not in seen:
                 seen.append(m)
-                c = _final_candidate(m, seen, sol, ev, prev)
+                c = _final_candidate(m, seen, sol, ev, prev) if selection is None else _final_candidate(
+                    m, seen, sol, ev, prev, "the identification's joint fit (its values)")
                 chain.append(c)
                 prev = c.assessment or prev
         if members:

@@ -8,6 +8,16 @@ standard errors out, as an `Identification`). Every public name comes from here
 and `TimeDomainFit` fit a chosen parameter list; `design_multisine` plans an excitation.
 """
 
+from tapeid.ident._assessment import (
+    MIN_SAMPLES,
+    MIN_SPEED,
+    SEVERITIES,
+    USES,
+    DataAssessment,
+    Finding,
+    RunAssessment,
+    assess_dataset,
+)
 from tapeid.ident._engine import (
     SLOTS,
     EngineProblem,
@@ -43,7 +53,15 @@ from tapeid.ident._frf import (
     estimate_frf_arrays,
     local_regression,
 )
-from tapeid.ident._identify import DEFAULT_BAND_HZ, Identification, identify, leave_one_out, operating_point_of, slots_of
+from tapeid.ident._identify import (
+    DEFAULT_BAND_HZ,
+    DirectBound,
+    Identification,
+    identify,
+    leave_one_out,
+    operating_point_of,
+    slots_of,
+)
 from tapeid.ident._residuals import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, autocorrelation, independence, whiteness
 from tapeid.ident._selection import (
     ADEQUACY_SIGMAS,
@@ -62,6 +80,10 @@ __all__ = [
     "ESTIMATORS",
     "COVARIANCE_FACTOR",
     "DEFAULT_BAND_HZ",
+    "MIN_SAMPLES",
+    "MIN_SPEED",
+    "SEVERITIES",
+    "USES",
     "OK_STATUSES",
     "PARAMETER_ALIASES",
     "RESIDUAL_ALPHA",
@@ -75,7 +97,12 @@ __all__ = [
     "FrequenciesDroppedWarning",
     "FrequencyDomainFit",
     "FrequencyResponse",
+    "DataAssessment",
+    "DirectBound",
+    "Finding",
     "Identification",
+    "RunAssessment",
+    "assess_dataset",
     "MultisineDesign",
     "ProblemData",
     "ResidualTest",

@@ -32,6 +32,7 @@ import numpy as np
 
 from tapeid.data import Dataset, load_dataset
 from tapeid.errors import DatasetError, ParameterError
+from tapeid.ident._assessment import DataAssessment, assess_dataset
 from tapeid.ident._engine import SLOTS, UNITS, EngineProblem, ProblemData, Solution, engine_problem, plant_model_of, slot_bounds
 from tapeid.ident._fit_frequency import inverse_fisher
 from tapeid.ident._fit_logs import FITTABLE, fit_logs, log_runs
@@ -73,6 +74,35 @@ class DirectBias:
     band_hz: tuple[float, float]
     gain_db: dict
     phase_deg: dict
+
+
+@dataclass(frozen=True)
+class DirectBound:
+    """The bound of the direct estimator's closed-loop bias, from the coherence (no injection logged).
+
+    Under feedback the noise v at the outputs reaches the inputs, and the direct estimate
+    S_yu/S_uu is off by S_vu/S_uu; by Cauchy-Schwarz |S_vu|^2 <= S_vv S_uu, and with S_vv the
+    part of the output the inputs do not explain, (1 - gamma^2) S_yy, the relative error is at most
+    sqrt((1 - gamma^2)/gamma^2) (gamma^2 the output's multiple coherence with the inputs).
+    ``relative`` per output (``"V"``, ``"T"``): that bound's median over ``band_hz``.
+    """
+
+    band_hz: tuple[float, float]
+    relative: dict
+
+    def to_json(self) -> dict:
+        return {"band_hz": list(self.band_hz), "relative": {k: float(v) for k, v in self.relative.items()},
+                "rule": "median over the band of sqrt((1 - coherence)/coherence), coherence the output's "
+                        "multiple coherence with u (Cauchy-Schwarz on the noise fed back)"}
+
+
+def direct_bound(frf: FrequencyResponse, band_hz: tuple[float, float]) -> DirectBound:
+    """The closed-loop bias bound of a direct estimate over ``band_hz`` (`DirectBound`)."""
+    band = frf.select(*band_hz)
+    coh = np.clip(np.asarray(band.coherence, float), 1e-6, 1.0)
+    rel = np.sqrt((1.0 - coh) / coh)
+    return DirectBound(tuple(float(b) for b in band_hz),
+                       {o: float(np.median(rel[:, k])) for k, o in enumerate(band.outputs)})
 
 
 @dataclass(frozen=True)
@@ -122,6 +152,13 @@ class Identification:
     automatic: bool = False
     identifiability: tuple = ()
     runs: int = 0
+    #: the dataset's assessment (runs used and excluded, and why; `tapeid.ident._assessment`)
+    assessment: DataAssessment | None = None
+    #: the direct estimator's closed-loop bias bound (runs without the injection logged)
+    bias_bound: DirectBound | None = None
+    #: the engine problem, its data and the selector the fit was made with (for the diagnosis, which
+    #: reuses them: one response, one engine); not part of the JSON
+    engine: tuple | None = None
 
     @property
     def adequate(self) -> bool:
@@ -144,6 +181,14 @@ class Identification:
         if self.direct_bias is not None:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
+        if self.bias_bound is not None:
+            doc["direct_bias_bound"] = self.bias_bound.to_json()
+        op = self.operating_point
+        doc["operating_point"] = {"r1": float(op.r1), "r2": float(op.r2), "speed": float(op.speed),
+                                  "tension": float(op.tension)}
+        if self.assessment is not None:
+            doc["assessment"] = self.assessment.to_json()
+            doc["notes"] = list(self.assessment.notes)
         return doc
 
     def bode_figure(self):
@@ -213,18 +258,6 @@ def slots_of(parameters: Sequence[str]) -> tuple[list[str], list[str]]:
         if effect and effect not in effects:
             effects.append(effect)
     return slots, effects
-
-
-def check_inputs_excited(dataset: Dataset, estimator: str) -> None:
-    """Refuse noise-injection runs one of whose inputs carries no injection, naming what is lost."""
-    runs = dataset.runs_of_kind("noise_injection")
-    for j in (0, 1):
-        if estimator == "instrumented" and all(r.has_excitation for r in runs) \
-                and all(np.ptp(r.d[:, j]) == 0 for r in runs):
-            raise DatasetError(f"{dataset.path}: input u{j + 1} is not excited (d{j + 1} is constant in every "
-                               f"noise-injection run): the u{j + 1} columns of the 2x2 response cannot be measured, "
-                               "so K, D, the delays and the lags cannot be identified from it; inject noise into "
-                               "both inputs (Appendix B)")
 
 
 def check_excitation(frf: FrequencyResponse, name: str) -> None:
@@ -320,9 +353,10 @@ def leave_one_realisation_out(problem: EngineProblem, data: ProblemData, dataset
     return tuple(out)
 
 
-def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
+def identify(dataset: Dataset | str | Path, estimator: str = "auto",
              parameters: Sequence[str] | str = "auto", band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
-             progress: Callable[[str], None] | None = None, jackknife: bool = True) -> Identification:
+             progress: Callable[[str], None] | None = None, jackknife: bool = True,
+             assessment: DataAssessment | None = None, frf: FrequencyResponse | None = None) -> Identification:
     """Estimate the FRF of ``dataset``'s noise-injection runs (or the periodic FRF of its multisine
     runs) and fit the model to it; a dataset without injection is fitted in the time domain
     (`identify_logs`).
@@ -332,8 +366,9 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     dataset : Dataset or path
         A loaded dataset or its folder (read with `tapeid.data.load_dataset`).
     estimator : str
-        ``"instrumented"`` (uses the logged injection d; the default) or ``"direct"`` (the
-        paper's Appendix B estimator; biased under feedback).
+        ``"auto"`` (the default: instrumented when every usable noise run logs its injection d,
+        else direct, as the assessment chooses), ``"instrumented"`` (uses the logged injection d)
+        or ``"direct"`` (the paper's Appendix B estimator; biased under feedback, its bound reported).
     parameters : ``"auto"`` or names
         ``"auto"``: K, D and the structure the engine's selection finds (module doc). Names:
         exactly these (``K``, ``D``, ``tau``, ``measurement_delay``, ``sensor_lag``,
@@ -345,6 +380,11 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     jackknife : bool
         Also estimate the standard errors from the scatter between runs (the automatic selection
         always uses that scatter to judge an effect's significance).
+    assessment : DataAssessment, optional
+        The dataset's assessment (`tapeid.ident.assess_dataset`), when the caller made it; by
+        default it is made here. Excluded runs are left out; a refusal raises.
+    frf : FrequencyResponse, optional
+        The response of the assessment's noise runs, when the caller estimated it.
 
     Returns
     -------
@@ -376,38 +416,50 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     True
     """
     say = progress or (lambda text: None)
-    ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
-    if estimator not in ("instrumented", "direct"):
-        raise ParameterError(f"estimator = {estimator!r}; expected 'instrumented' or 'direct'")
+    loaded = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+    if estimator not in ("auto", "instrumented", "direct"):
+        raise ParameterError(f"estimator = {estimator!r}; expected 'auto', 'instrumented' or 'direct'")
     lo, hi = (float(b) for b in band_hz)
-    nyquist = ds.sample_rate_hz / 2
+    nyquist = loaded.sample_rate_hz / 2
     if not (0 <= lo < hi and math.isfinite(hi)):
         raise ParameterError(f"band_hz = {band_hz!r}; expected 0 <= low < high [Hz]")
     if hi >= nyquist:
         raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz: the top must lie below the Nyquist frequency "
-                             f"{nyquist:g} Hz of {ds.name} (sample rate {ds.sample_rate_hz:g} Hz)")
+                             f"{nyquist:g} Hz of {loaded.name} (sample rate {loaded.sample_rate_hz:g} Hz)")
     if parameters != "auto":
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         slots, effects = slots_of(names)
-    periodic = bool(ds.multisine)
-    if not periodic and not ds.runs_of_kind("noise_injection"):
-        return identify_logs(ds, parameters, say)
-    if periodic:
+    if assessment is None:
+        assessment = assess_dataset(loaded, estimator)
+    assessment.check()
+    for line in assessment.notes:
+        say(f"{loaded.name}: {line}")
+    ds = assessment.dataset
+    op = assessment.operating_point
+    if assessment.source == "time_fit":
+        return identify_logs(ds, parameters, say, assessment)
+    periodic = assessment.source == "multisine"
+    bound = None
+    if frf is not None:
+        bias = None
+        factor = COVARIANCE_FACTOR
+        estimator = frf.estimator
+    elif periodic:
         # whole periods of a periodic excitation: the periods averaged, the noise covariance
         # from their scatter (no window, no leakage), the distortion from the unexcited lines
         runs = multisine_runs(ds)
-        op = operating_point_of(ds, runs)
         say(f"{ds.name}: periodic FRF of {len(runs)} multisine runs ({ds.multisine['period_samples']} samples a period)")
         analysis = analyze_multisine(ds)
         frf, bias = analysis.frf, None
         factor = periodic_covariance_factor(analysis.realisations, frf.n_inputs * frf.n_outputs)
     else:
-        op = operating_point_of(ds)
-        check_inputs_excited(ds, estimator)
+        estimator = assessment.estimator
         say(f"{ds.name}: FRF ({estimator}) of {len(ds.runs_of_kind('noise_injection'))} noise-injection runs")
         frf = estimate_frf(ds, estimator=estimator)
         bias = direct_bias(ds, frf) if estimator == "instrumented" else None
         factor = COVARIANCE_FACTOR
+    if frf.estimator == "direct" and not periodic:
+        bound = direct_bound(frf, (lo, hi))
     band = frf.select(lo, hi)
     if len(band.freqs_hz) < 8:
         raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz holds {len(band.freqs_hz)} lines of the FRF; "
@@ -441,16 +493,18 @@ def identify(dataset: Dataset | str | Path, estimator: str = "instrumented",
     result = _result(problem, data, sol, members, hold, op, se_runs)
     crlb = {n: float(math.sqrt(max(result.covariance[i, i], 0.0))) for i, n in enumerate(result.names)}
     return Identification(ds.name, frf, result, op, bias, tuple(trials), crlb, adequacy, tuple(members),
-                          parameters == "auto")
+                          parameters == "auto", assessment=assessment, bias_bound=bound,
+                          engine=(problem, data, replicates, sol))
 
 
 def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
-                  progress: Callable[[str], None] | None = None) -> Identification:
+                  progress: Callable[[str], None] | None = None,
+                  assessment: DataAssessment | None = None) -> Identification:
     """The time-domain output-error fit of a dataset without injection (start-up, steady and other
     operating runs; `tapeid.ident._fit_logs`), reported as `identify` reports a frequency response."""
     runs = log_runs(ds)
     steady = [r for r in runs if r.kind == "steady"]
-    op = operating_point_of(ds, steady or runs)
+    op = assessment.operating_point if assessment is not None else operating_point_of(ds, steady or runs)
     if parameters != "auto":
         names = [parameters] if isinstance(parameters, str) else list(parameters)
         for name in names:
@@ -462,5 +516,5 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
     res = fit_logs(ds, op, parameters, progress)
     crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}
     return Identification(ds.name, None, res.fit, op, None, res.trials, crlb, res.adequacy, res.structure,
-                          parameters == "auto", res.identifiability, len(res.runs))
+                          parameters == "auto", res.identifiability, len(res.runs), assessment=assessment)
 

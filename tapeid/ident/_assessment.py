@@ -1,0 +1,344 @@
+"""One assessment of a dataset: what each run can be used for, its problems, and what is left out.
+
+Every command (``identify``, ``diagnose``, ``report``, ``blindcheck``) reads a dataset through
+`assess_dataset`, so that they accept and refuse the same runs for the same reasons. For each
+run the assessment says
+
+* what it can be used for (`USES`): the frequency response (a noise-injection run), the
+  time-domain fit (start-up, steady and other operating runs), the steady inputs (a run at
+  constant speed, or the settled half of a start-up) and the once-per-revolution lines (a run at
+  speed);
+* its findings, each with a severity (`SEVERITIES`): ``excludes`` leaves the run out of every
+  analysis (too short, a saturated command, slack tape, non-finite samples, an injection that
+  excites neither input), ``limits`` keeps it with a caveat (one input excited: runs that excite
+  one input at a time are as usable as runs that excite both, so long as every input is excited
+  by some run), ``note`` is information.
+
+A problem in one run excludes that run, not the dataset; the dataset is refused (`refusal`,
+one message naming the runs) only when too few usable runs remain: fewer than two noise-injection
+runs and no operating run. Dataset-level findings (`DataAssessment.findings`: the estimator
+chosen, an input no run excites, or records another stage attaches, such as clock findings of the
+loader) sit next to the runs' and fold in the same way (`with_findings`).
+
+The estimator is chosen here, once: ``instrumented`` when every usable noise-injection run logs
+its injected noise ``d1``, ``d2``; else the paper's ``direct`` estimator (Appendix B), biased under
+feedback; the bound of that bias is computed with the response (`tapeid.ident._identify`).
+
+The operating point is chosen here, once (`operating_point`): speed and tension from
+``[operating_point]`` (checked against what the runs measure), radii the mean over the usable
+runs of the source (the noise-injection runs, else the operating runs) of the radii integrated
+over each run (eqs. (1)-(2)).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from tapeid.data import Dataset
+from tapeid.errors import DatasetError
+from tapeid.model import OperatingPoint
+
+#: What a run can be used for.
+USES = ("frequency_response", "time_fit", "steady_inputs", "lines")
+#: How bad a finding is: ``excludes`` the run, ``limits`` what it shows, or a ``note``.
+SEVERITIES = ("excludes", "limits", "note")
+#: A run shorter than this is left out (its spectrum has too few lines, its replay too few samples).
+MIN_SAMPLES = 256
+#: Fraction of samples of a run at one extreme value that is called saturation.
+SATURATION_FRACTION = 0.01
+#: A run is slack when the tension falls below this fraction of the operating tension for more than
+#: `SLACK_FRACTION` of its samples.
+SLACK_LEVEL = 0.05
+SLACK_FRACTION = 0.005
+#: At least this many usable noise-injection runs give a frequency response (two inputs).
+MIN_NOISE_RUNS = 2
+#: Minimum speed [m/s] of a run used for lines and steady inputs.
+MIN_SPEED = 0.5
+#: Largest relative difference between ``[operating_point]`` and what the runs measure (speed from
+#: the encoders, tension from the sensor) before the dataset is called contradictory.
+SPEED_TOLERANCE = 0.10
+TENSION_TOLERANCE = 0.30
+#: The run kinds the time-domain fit reads (`tapeid.ident._fit_logs.LOG_KINDS`).
+OPERATING_KINDS = ("startup", "steady", "other")
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One thing found about a run (``run`` its file name) or about the dataset (``run`` None)."""
+
+    code: str
+    severity: str
+    message: str
+    run: str | None = None
+
+    def to_json(self) -> dict:
+        return {"run": self.run, "code": self.code, "severity": self.severity, "message": self.message}
+
+
+@dataclass(frozen=True)
+class RunAssessment:
+    """One run: its index in the dataset, file name, kind, uses and findings."""
+
+    index: int
+    file: str
+    kind: str
+    uses: tuple[str, ...]
+    findings: tuple[Finding, ...] = ()
+
+    @property
+    def excluded(self) -> bool:
+        return any(f.severity == "excludes" for f in self.findings)
+
+    @property
+    def reason(self) -> str:
+        """Why the run is excluded ("" when it is not)."""
+        return "; ".join(f.message for f in self.findings if f.severity == "excludes")
+
+    def to_json(self) -> dict:
+        return {"run": self.file, "kind": self.kind, "uses": [] if self.excluded else list(self.uses),
+                "excluded": self.excluded, "reason": self.reason or None,
+                "findings": [f.to_json() for f in self.findings]}
+
+
+@dataclass(frozen=True, eq=False)
+class DataAssessment:
+    """The assessment of one dataset (module doc). Immutable; `assess_dataset` builds it.
+
+    ``source`` is what the plant is identified from: ``frequency_response`` (noise-injection
+    runs), ``multisine`` (a periodic excitation), ``time_fit`` (operating runs only) or None (the
+    dataset is refused: ``refusal`` says why). ``estimator`` is the FRF estimator of the noise
+    runs (None without them). ``dataset`` is the dataset without its excluded runs: what every
+    analysis reads.
+    """
+
+    name: str
+    runs: tuple[RunAssessment, ...]
+    source: str | None
+    estimator: str | None
+    findings: tuple[Finding, ...]
+    refusal: str | None
+    dataset: Dataset
+    operating_point: OperatingPoint | None
+    #: the dataset as loaded, every run (what `with_findings` reassesses)
+    original: Dataset | None = None
+
+    @property
+    def excluded(self) -> tuple[RunAssessment, ...]:
+        return tuple(r for r in self.runs if r.excluded)
+
+    @property
+    def used(self) -> tuple[RunAssessment, ...]:
+        return tuple(r for r in self.runs if not r.excluded)
+
+    def usable(self, use: str) -> tuple[RunAssessment, ...]:
+        """The runs kept that can serve ``use`` (one of `USES`)."""
+        return tuple(r for r in self.used if use in r.uses)
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """One line per excluded run and per dataset-level finding above a note: what every output says."""
+        out = [f"{r.file} excluded: {r.reason}" for r in self.excluded]
+        out += [f.message for f in self.findings if f.severity != "note"]
+        out += [f"{r.file}: {f.message}" for r in self.used for f in r.findings if f.severity == "limits"]
+        return tuple(out)
+
+    def check(self) -> None:
+        """Raise the refusal as a `DatasetError` (nothing when the dataset can be analysed)."""
+        if self.refusal:
+            raise DatasetError(self.refusal)
+
+    def with_findings(self, findings: Sequence[Finding]) -> DataAssessment:
+        """The assessment with dataset-level ``findings`` added (e.g. the loader's clock findings);
+        a finding of a run (``run`` set) that ``excludes`` leaves that run out too."""
+        runs = list(self.runs)
+        extra = []
+        for f in findings:
+            hit = [i for i, r in enumerate(runs) if f.run is not None and r.file == f.run]
+            if hit:
+                r = runs[hit[0]]
+                runs[hit[0]] = dataclasses.replace(r, findings=r.findings + (f,))
+            else:
+                extra.append(f)
+        return _finish(self.original, tuple(runs), tuple(self.findings) + tuple(extra), self.estimator or "direct")
+
+    def to_json(self) -> dict:
+        return {"source": self.source, "estimator": self.estimator, "refusal": self.refusal,
+                "used": [r.file for r in self.used],
+                "excluded": [{"run": r.file, "reason": r.reason} for r in self.excluded],
+                "runs": [r.to_json() for r in self.runs],
+                "findings": [f.to_json() for f in self.findings]}
+
+
+def _saturated(x: np.ndarray) -> bool:
+    for extreme in (x.max(), x.min()):
+        if np.count_nonzero(np.abs(x - extreme) <= 1e-9 * max(abs(extreme), 1.0)) > SATURATION_FRACTION * len(x):
+            return bool(np.ptp(x) > 0)
+    return False
+
+
+def _run_findings(run, tension: float | None) -> list[Finding]:
+    name = run.file.name
+    out = []
+    bad = [k for k, v in run.signals.items() if not np.all(np.isfinite(v))]
+    if bad or not np.all(np.isfinite(run.t)):
+        out.append(Finding("non_finite", "excludes", f"non-finite samples in {', '.join(bad or ['t'])}", name))
+        return out
+    if run.n_samples < MIN_SAMPLES:
+        out.append(Finding("too_short", "excludes",
+                           f"too short ({run.n_samples} samples; at least {MIN_SAMPLES} are needed)", name))
+    u = run.u
+    for j in range(2):
+        if _saturated(u[:, j]):
+            out.append(Finding("saturated", "excludes",
+                               f"u{j + 1} is saturated (stuck at its extreme {u[:, j].max():.4g} V or "
+                               f"{u[:, j].min():.4g} V for more than {SATURATION_FRACTION:.0%} of the samples)", name))
+    if tension is not None:
+        T = run.signals["T"]
+        slack = int(np.count_nonzero(T < SLACK_LEVEL * tension))
+        if slack > SLACK_FRACTION * len(T):
+            out.append(Finding("slack", "excludes", f"the tape is slack (T < {SLACK_LEVEL * tension:.3g} N) in "
+                                                    f"{slack} of {len(T)} samples", name))
+    if run.kind == "noise_injection" and run.has_excitation:
+        quiet = [j for j in range(2) if np.ptp(run.d[:, j]) == 0]
+        if len(quiet) == 2:
+            out.append(Finding("unexcited", "excludes", "unexcited: the injected noise d1 and d2 are both constant",
+                               name))
+        elif quiet:
+            j = quiet[0]
+            out.append(Finding("one_input", "note", f"excites u{2 - j} only (d{j + 1} is constant)", name))
+    return out
+
+
+def _uses(run, dataset: Dataset) -> tuple[str, ...]:
+    uses = []
+    if run.kind == "noise_injection":
+        uses.append("frequency_response")
+    if run.kind in OPERATING_KINDS:
+        uses.append("time_fit")
+    if run.kind in ("steady", "startup", "noise_injection"):
+        uses.append("steady_inputs")
+    if run.kind in ("steady", "noise_injection") and run.n_samples >= MIN_SAMPLES:
+        if abs(float(np.mean(run.tape_speed(dataset.plant.thickness)))) >= MIN_SPEED:
+            uses.append("lines")
+    return tuple(uses)
+
+
+def operating_point(dataset: Dataset, runs: Sequence) -> OperatingPoint:
+    """Speed and tension from ``[operating_point]``, checked against ``runs`` (their mean encoder
+    speed and measured tension); radii the mean over ``runs`` of each run's mean radii (eqs. (1)-(2)).
+
+    A missing speed or tension, or one that contradicts the runs by more than `SPEED_TOLERANCE` /
+    `TENSION_TOLERANCE`, is a `DatasetError` naming both values: the operating point sets the
+    linearisation and the reported parameters (K_eff at its speed).
+    """
+    eps = dataset.plant.thickness
+    toml = dataset.path / "dataset.toml"
+    opt = dataset.operating_point or {}
+    measured_speed = float(np.mean([np.mean(r.tape_speed(eps)) for r in runs]))
+    measured_tension = float(np.mean([np.mean(r.signals["T"]) for r in runs]))
+    for key, got, tol, unit in (("speed", measured_speed, SPEED_TOLERANCE, "m/s from the encoders"),
+                                ("tension", measured_tension, TENSION_TOLERANCE, "N from the tension sensor")):
+        if key not in opt:
+            raise DatasetError(f"{toml}: [operating_point] has no {key}; the runs measure {got:.4g} {unit}: "
+                               f"write {key} = ... (the {key} the controller held)")
+        value = float(opt[key])
+        if abs(got - value) > tol * max(abs(value), 1e-9):
+            raise DatasetError(f"{toml}: [operating_point] {key} = {value:.4g} contradicts its runs: they measure "
+                               f"{got:.4g} {unit} (more than {tol:.0%} apart)")
+    r1 = float(np.mean([np.mean(r.radii(eps)[0]) for r in runs]))
+    r2 = float(np.mean([np.mean(r.radii(eps)[1]) for r in runs]))
+    plant = dataset.plant
+    r1 = min(max(r1, plant.r_inner), plant.r_outer)
+    r2 = min(max(r2, plant.r_inner), plant.r_outer)
+    return OperatingPoint(r1, r2, float(opt["speed"]), float(opt["tension"])).validated(plant, source=str(toml))
+
+
+def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
+    """The assessment of ``dataset`` (module doc). ``estimator``: ``auto`` (instrumented when every
+    usable noise run logs d1, d2, else direct), ``instrumented`` or ``direct``."""
+    tension = (dataset.operating_point or {}).get("tension")
+    runs = [RunAssessment(i, r.file.name, r.kind, _uses(r, dataset) if not _nonfinite(r) else (),
+                          tuple(_run_findings(r, None if tension is None else float(tension))))
+            for i, r in enumerate(dataset.runs)]
+    findings = []
+    if estimator not in ("auto", "instrumented", "direct"):
+        raise DatasetError(f"estimator = {estimator!r}; expected 'auto', 'instrumented' or 'direct'")
+    noise = [r for r in runs if not r.excluded and r.kind == "noise_injection"]
+    if estimator == "auto":
+        estimator = "instrumented" if noise and all(dataset.runs[r.index].has_excitation for r in noise) else "direct"
+    if estimator == "instrumented":
+        bare = [r.file for r in noise if not dataset.runs[r.index].has_excitation]
+        if bare:
+            findings.append(Finding("no_injection", "limits", f"the injected noise d1, d2 is not logged in "
+                                    f"{', '.join(bare)}: the instrumented estimator cannot use them", None))
+            runs = [dataclasses.replace(r, findings=r.findings + (Finding(
+                "no_injection", "excludes", "no injected noise d1, d2 logged (instrumented estimator)", r.file),))
+                    if r.file in bare else r for r in runs]
+    elif noise:
+        findings.append(Finding("direct_estimator", "limits",
+                                "the injected noise d1, d2 is not logged: the frequency response uses the direct "
+                                "estimator (Appendix B), biased under feedback (its bound is reported with the fit)"))
+    return _finish(dataset, tuple(runs), tuple(findings), estimator)
+
+
+def _nonfinite(run) -> bool:
+    return not all(np.all(np.isfinite(v)) for v in run.signals.values())
+
+
+def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[Finding, ...],
+            estimator: str = "instrumented") -> DataAssessment:
+    kept = [r for r in runs if not r.excluded]
+    noise = [r for r in kept if r.kind == "noise_injection"]
+    operating = [r for r in kept if r.kind in OPERATING_KINDS]
+    reduced = dataclasses.replace(dataset, runs=tuple(dataset.runs[r.index] for r in kept))
+    refusal = None
+    source = None
+    excluded = [r for r in runs if r.excluded]
+    why = "; ".join(f"{r.file}: {r.reason}" for r in excluded)
+    if dataset.multisine:
+        source = "multisine"
+    elif len(noise) >= MIN_NOISE_RUNS:
+        source = "frequency_response"
+        if estimator == "instrumented":
+            d = [dataset.runs[r.index].d for r in noise]
+            for j in range(2):
+                if all(np.ptp(x[:, j]) == 0 for x in d):
+                    refusal = (f"{dataset.path}: input u{j + 1} is not excited (d{j + 1} is constant in every usable "
+                               f"noise-injection run): the u{j + 1} columns of the 2x2 response cannot be measured, "
+                               "so K, D, the delays and the lags cannot be identified from it; inject noise into "
+                               "each input in some of the runs (Appendix B)" + (f"; excluded: {why}" if why else ""))
+    elif operating:
+        source = "time_fit"
+        if any(r.kind == "noise_injection" for r in runs):
+            findings = findings + (Finding("too_few_noise_runs", "limits",
+                                           f"{len(noise)} usable noise-injection run(s) (at least {MIN_NOISE_RUNS} "
+                                           "give a frequency response): the operating runs are fitted in the time "
+                                           "domain"),)
+    else:
+        n_all = sum(r.kind == "noise_injection" for r in runs)
+        kinds = ", ".join(sorted({r.kind for r in runs})) or "none"
+        refusal = (f"{dataset.path}: too few usable runs: {len(noise)} usable noise-injection run(s) of {n_all} "
+                   f"(at least {MIN_NOISE_RUNS} give the frequency response) and no usable start-up, steady or "
+                   f"other run (kinds present: {kinds})" + (f"; excluded: {why}" if why else ""))
+    if len(noise) == 0 and estimator == "direct":
+        estimator = None
+    op = None
+    if refusal is None:
+        basis = noise if source == "frequency_response" else (operating or kept)
+        if source == "multisine":
+            basis = [r for r in kept if dataset.runs[r.index].multisine_block is not None] or kept
+        try:
+            op = operating_point(dataset, [dataset.runs[r.index] for r in basis])
+        except DatasetError as exc:
+            refusal = str(exc)
+    return DataAssessment(dataset.name, runs, source if refusal is None else None,
+                          estimator if source == "frequency_response" else None, findings, refusal, reduced, op,
+                          dataset)
+
+
+__all__ = ["MIN_NOISE_RUNS", "MIN_SAMPLES", "MIN_SPEED", "SEVERITIES", "USES", "DataAssessment", "Finding", "RunAssessment",
+           "assess_dataset", "operating_point"]
