@@ -41,10 +41,18 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid.artefacts import write_diagnosis_figures
     from tapeid.atomic import write_json
     from tapeid.data import load_dataset
-    from tapeid.diagnose import diagnose
+    from tapeid.diagnose import analyse
 
-    d = diagnose(load_dataset(args.dataset), progress=progress_for(args))
+    analysis = analyse(load_dataset(args.dataset), progress=progress_for(args))
+    d = analysis.diagnosis
     report = d.to_json()
+    ident = analysis.identification
+    if ident is not None:
+        # the identification the diagnosis reused: its fit is the one value of each parameter
+        report["fit"] = {"params": {n: p["value"] for n, p in ident.to_json()["params"].items()},
+                         "structure": list(ident.structure), "adequate": bool(ident.adequate)}
+    elif analysis.identify_error:
+        report["fit"] = {"error": analysis.identify_error}
     files = []
     if out is not None:
         write_json(out / "diagnosis.json", report)
@@ -54,6 +62,9 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
         print(json.dumps(report, indent=2))
     else:
         print(d.summary())
+        if ident is not None:
+            print("fitted plant (identify): " + ", ".join(
+                f"{n} = {v:.6g}" for n, v in report["fit"]["params"].items()))
         for f in files:
             print(f"wrote {f}")
     return 0 if d.adequacy.ok else EXIT_INADEQUATE

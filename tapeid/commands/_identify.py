@@ -41,8 +41,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                         "default)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 3 when the fit fails the adequacy gate (the model misses the data)")
-    p.add_argument("--band", nargs=2, type=float, default=DEFAULT_BAND_HZ, metavar=("LOW", "HIGH"),
-                   help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g})")
+    p.add_argument("--band", nargs=2, type=float, default=None, metavar=("LOW", "HIGH"),
+                   help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g}, its top below "
+                        "0.8 of the Nyquist frequency)")
     p.set_defaults(func=run)
     return p
 
@@ -109,11 +110,13 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_identification
-    from tapeid.ident import identify
+    from tapeid.data import load_dataset
+    from tapeid.diagnose import analyse
 
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
-    ident = identify(args.dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
-                     progress=progress_for(args))
+    # the identification of the one analysis (`tapeid.diagnose.analyse`), without its diagnosis
+    ident = analyse(load_dataset(args.dataset), estimator=args.estimator, parameters=params, band_hz=args.band,
+                    diagnosis=False, progress=progress_for(args)).identification
     files = write_identification(ident, out) if out is not None else {}
     if out is not None:
         outputs.record(out, files.values())

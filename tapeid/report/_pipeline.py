@@ -33,10 +33,10 @@ import numpy as np
 from tapeid import __version__, plotting
 from tapeid.control import design_to_dict
 from tapeid.data import has_mat_table, load_dataset, load_mat_dataset
-from tapeid.diagnose import diagnose, plot_channels, plot_residual_spectrum, plot_shrink
+from tapeid.diagnose import analysis_band, diagnose, plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
-from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, ESTIMATORS, identify, resolve_parameters
-from tapeid.model import DEFAULT_OPERATING_POINT, PARAMETER_SPECS, OperatingPoint, PlantParameters
+from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, ESTIMATORS, assess_dataset, identify, resolve_parameters
+from tapeid.model import PARAMETER_SPECS, PlantParameters
 from tapeid.report._summary import clean_message
 from tapeid.tune import load_spec, plant_set_for, tune
 
@@ -221,52 +221,37 @@ def validate_stage(ctx: Context) -> StageOutput:
     ds = open_dataset(ctx.path)
     toml = ctx.path / "dataset.toml"
     plant = PlantParameters.from_table(ds.plant_table, source=f"{toml} [plant]")
-    runs = ds.runs_of_kind("noise_injection")
-    notes = []
-    if len(runs) == 1:
-        raise DatasetError(f"{toml}: 1 noise_injection run; the 2x2 frequency response needs at least 2")
-    if not runs:
-        notes.append(f"no noise_injection runs (kinds present: {', '.join(sorted({r.kind for r in ds.runs}))}): "
-                     "no frequency response can be estimated from these data")
-    opt = ds.operating_point
-    for key, default in (("speed", DEFAULT_OPERATING_POINT.speed), ("tension", DEFAULT_OPERATING_POINT.tension)):
-        if key not in opt:
-            notes.append(f"[operating_point] has no {key!r}; the paper's {default} is assumed")
-    basis = runs or ds.runs
-    op = OperatingPoint(float(np.mean([r.r1 for r in basis])), float(np.mean([r.r2 for r in basis])),
-                        float(opt.get("speed", DEFAULT_OPERATING_POINT.speed)),
-                        float(opt.get("tension", DEFAULT_OPERATING_POINT.tension))
-                        ).validated(plant, source=f"{toml} operating point")
+    # the one assessment of the dataset (`tapeid.ident.assess_dataset`): the runs used and excluded,
+    # the estimator, the operating point; the identify and diagnose stages read it, not the files
+    assessment = assess_dataset(ds, ctx.settings.estimator)
+    assessment.check()
+    notes = list(assessment.notes)
+    used = assessment.dataset
+    runs = used.runs_of_kind("noise_injection")
+    op = assessment.operating_point
     excitation: dict[str, Any] = {}
     if runs:
         u = np.stack([r.u for r in runs])
         u_std = u.std(axis=1).mean(axis=0)
-        for i in range(2):
-            if not np.any(np.ptp(u[:, :, i], axis=1) > 0):
-                raise DatasetError(f"{toml}: unexcited: input u{i + 1} is constant in every noise_injection run; "
-                                   f"inject noise into both inputs")
         excitation.update(u1_std=q(u_std[0], "V"), u2_std=q(u_std[1], "V"))
     if runs and all(r.has_excitation for r in runs):
-        d = np.stack([r.d for r in runs])
-        for i in range(2):
-            if not np.any(d[:, :, i]):
-                raise DatasetError(f"{toml}: unexcited: the injected excitation d{i + 1} is zero in every "
-                                   f"noise_injection run")
-        d_std = d.std(axis=1).mean(axis=0)
+        d_std = np.stack([r.d for r in runs]).std(axis=1).mean(axis=0)
         excitation.update(d1_std=q(d_std[0], "V"), d2_std=q(d_std[1], "V"))
-    elif runs:
-        notes.append("the injected excitation d1, d2 is not logged: the FRF uses the direct estimator, "
-                     "biased under feedback")
+    basis = runs or used.runs
     T = np.concatenate([r.signals["T"] for r in basis])
     if runs and np.min(T) <= 0.0:
         notes.append(f"the tension reaches {np.min(T):.3g} N <= 0: the tape went slack during a noise run, "
                      "the linear model does not hold there")
+    if runs and np.min(np.concatenate([r.signals["T"] for r in runs])) <= 0.0:
+        notes.append(f"the tension reaches {np.min(T):.3g} N <= 0 in a noise run: the tape went slack there, "
+                     "the linear model does not hold")
     kinds = {k: sum(r.kind == k for r in ds.runs) for k in sorted({r.kind for r in ds.runs})}
     n = basis[0].n_samples
     section = {
         "name": ds.name, "notes": ds.notes, "format": "mat" if basis[0].file.suffix == ".mat" else "csv",
         "sample_rate_hz": q(ds.sample_rate_hz, "Hz"),
         "runs": count(len(ds.runs)), "noise_runs": count(len(runs)),
+        "assessment": assessment.to_json(),
         "runs_by_kind": {k: count(v) for k, v in kinds.items()},
         "samples_per_run": count(n), "run_duration_s": q(n / ds.sample_rate_hz, "s"),
         "resolution_hz": q(ds.sample_rate_hz / n, "Hz"),
@@ -281,7 +266,8 @@ def validate_stage(ctx: Context) -> StageOutput:
     figures = (FigureOut("signals", "Logged tape speed (top) and tension (bottom) of up to three runs other than "
                                     "noise injection, against time from each run's start",
                          _signals_figure(others, plant.thickness)),) if others else ()
-    return StageOutput(section, {"dataset": ds, "plant": plant, "operating_point": op}, figures, tuple(notes))
+    return StageOutput(section, {"dataset": ds, "plant": plant, "operating_point": op, "assessment": assessment},
+                       figures, tuple(notes))
 
 
 def _signals_figure(runs, thickness: float):
@@ -309,23 +295,20 @@ def identify_stage(ctx: Context) -> StageOutput:
     standard errors and the Cramer-Rao bound; plus residual checks of the fitted model on the FRF."""
     s = ctx.settings
     ds = ctx.need("validate", "dataset")
-    runs = ds.runs_of_kind("noise_injection")
-    if not runs and not ds.multisine:
+    assessment = ctx.need("validate", "assessment")
+    if assessment.source == "time_fit":
         return identify_logs(ctx)
-    estimator = s.estimator
-    if estimator == "auto":
-        estimator = "instrumented" if all(r.has_excitation for r in runs) else "direct"
     notes = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        ident = identify(ds, estimator=estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
-                                 band_hz=(s.fmin_hz, s.fmax_hz))
+        ident = identify(ds, estimator=s.estimator, parameters="auto" if s.fit == ("auto",) else s.fit,
+                         band_hz=_band(s, ds), assessment=assessment)
     notes += sorted({str(w.message) for w in caught})
     frf, res = ident.frf, ident.fit
     fj = ident.to_json()
     params = _params_section(ident, fj, ds, notes)
     lin = res.linear_model()
-    band = frf.select(s.fmin_hz, s.fmax_hz)
+    band = frf.select(*_band(s, ds))
     g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
     residuals = {}
     for ch in band.channels:
@@ -344,10 +327,12 @@ def identify_stage(ctx: Context) -> StageOutput:
                 "coherence_min": {o: q(coh[:, k].min(), "1") for k, o in enumerate(frf.outputs)},
                 "condition_number_max": q(band.condition_number.max(), "1")},
         "fit": {**_fit_section(fj, params, lin),
-                "band": {"f_min": q(s.fmin_hz, "Hz"), "f_max": q(s.fmax_hz, "Hz")},
+                "band": {"f_min": q(_band(s, ds)[0], "Hz"), "f_max": q(_band(s, ds)[1], "Hz")},
                 "hold": q(res.hold, "s") if res.hold else None, "sampling": fj.get("sampling")},
         "residuals": residuals,
     }
+    if ident.bias_bound is not None:
+        section["direct_bias_bound"] = {o: q(v, "1") for o, v in ident.bias_bound.relative.items()}
     if ident.direct_bias is not None:
         b = ident.direct_bias
         section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
@@ -365,6 +350,12 @@ def identify_stage(ctx: Context) -> StageOutput:
     return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
                                  "fit_json": fj},
                        figures, tuple(notes))
+
+
+def _band(s: Settings, ds) -> tuple[float, float]:
+    """The fitted band: the settings' when given, else the one band rule (`tapeid.diagnose.analysis_band`)."""
+    given = (s.fmin_hz, s.fmax_hz) != tuple(DEFAULT_BAND_HZ)
+    return analysis_band(ds.sample_rate_hz, (s.fmin_hz, s.fmax_hz) if given else None)
 
 
 def _fit_section(fj: Mapping[str, Any], params: dict, lin) -> dict:
@@ -425,7 +416,8 @@ def identify_logs(ctx: Context) -> StageOutput:
     s = ctx.settings
     ds = ctx.need("validate", "dataset")
     notes: list[str] = []
-    ident = identify(ds, parameters="auto" if s.fit == ("auto",) else s.fit)
+    ident = identify(ds, parameters="auto" if s.fit == ("auto",) else s.fit,
+                     assessment=ctx.need("validate", "assessment"))
     res = ident.fit
     fj = ident.to_json()
     params = _params_section(ident, fj, ds, notes)
@@ -465,8 +457,11 @@ def diagnose_stage(ctx: Context) -> StageOutput:
     """The sim-to-real diagnosis (`tapeid.diagnose.diagnose`): where the nominal model misses, the
     chain of effects that explains it and how far the gap shrinks; the spec's report as the section."""
     ds = ctx.need("validate", "dataset")
-    d = diagnose(ds)
+    # the one analysis: the identify stage's response, engine and structure, the validate stage's assessment
+    ident = ctx.previous["identify"].objects.get("identification") if "identify" in ctx.previous else None
+    d = diagnose(ds, assessment=ctx.need("validate", "assessment"), identification=ident)
     section = d.to_json()
+    section["values"] = _chain_values(section, ident)
     figures = ()
     if section.get("adequate", True):
         figures = (FigureOut("diagnosis-channels", "Measured response (dots) of each channel against the nominal "
@@ -482,6 +477,21 @@ def diagnose_stage(ctx: Context) -> StageOutput:
     notes = [str(w) for w in section.get("warnings", ())]
     notes += [failed_trial_message(t) for t in section.get("selection", []) if t.get("decision") == "failed"]
     return StageOutput(section, {"diagnosis": d}, figures, tuple(notes))
+
+
+def _chain_values(section: Mapping[str, Any], ident) -> dict:
+    """Each chain parameter with the fit's value of the same quantity: ``{effect: {param: {"chain",
+    "fit", "fit_name"}}}``. The fit's value is the one the report shows; the chain's is the
+    diagnosis's joint refit (with K at the [plant] value when there is no air film, and with the
+    effects seen outside the response), used for its misfit."""
+    fit = dict(zip(ident.fit.names, map(float, ident.fit.values))) if ident is not None else {}
+    out: dict[str, dict] = {}
+    for effect, params in (section.get("chain") or {}).get("params", {}).items():
+        for k, v in params.items():
+            name = "K" if (effect, k) == ("air_entrainment", "K_eff") else \
+                "tau" if (effect, k) == ("transport_delay", "tau") else f"{effect}.{k}"
+            out.setdefault(effect, {})[k] = {"chain": v, "fit": fit.get(name), "fit_name": name if name in fit else None}
+    return out
 
 
 def tune_stage(ctx: Context) -> StageOutput:

@@ -147,6 +147,19 @@ def _rel(path: str | os.PathLike) -> str:
     return str(path) if rel.startswith("..") else rel
 
 
+def _chain_param(name: str, chain_value: Any, link: Mapping[str, Any] | None) -> str:
+    """A chain parameter as the summary shows it: the fit's value of the same quantity (one value per
+    parameter in the report), and the chain's own refit only where it differs in the shown digits,
+    saying what it is for."""
+    fit = (link or {}).get("fit")
+    if fit is None:
+        return f"{name} = {fmt(chain_value)}"
+    text = f"{name} = {fmt(fit)} (the fit's {link.get('fit_name')})"
+    if fmt(fit) != fmt(chain_value):
+        text += f"; the diagnosis's joint refit gives {fmt(chain_value)}, used only for its misfit"
+    return text
+
+
 def build_summary(doc: Mapping[str, Any], report_dir: str | os.PathLike | None = None) -> dict:
     """The summary section of ``doc`` (see the module docstring); ``report_dir`` is where the
     report is written (for the next step's command)."""
@@ -222,7 +235,8 @@ def build_summary(doc: Mapping[str, Any], report_dir: str | os.PathLike | None =
         else:
             head = f"Sim-to-real gap: nominal misfit {fmt(m0)} (1 = within the data's own uncertainty)"
             if effects:
-                ps = "; ".join(f"{e}: " + ", ".join(f"{k} = {fmt(v)}" for k, v in p.items())
+                ps = "; ".join(f"{e}: " + ", ".join(_chain_param(k, v, (diag.get("values") or {}).get(e, {}).get(k))
+                                                    for k, v in p.items())
                                for e, p in gap["params"].items())
                 head += (f"; explained by {' + '.join(effects)} ({ps}): misfit {fmt(m0)} -> {fmt(m1)}, "
                          f"shrink {fmt(gap['shrink']['value'])}")
