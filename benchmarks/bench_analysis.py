@@ -1,0 +1,95 @@
+"""One analysis for every command (issue 22): ``tapeid identify``, ``diagnose`` and ``report`` on
+``datasets/paper-fig4``, today's code against this tree's, side by side in one run.
+
+"Today" is the tree at ``--baseline`` (a git revision, default the commit this work started from),
+extracted with ``git archive`` into a temporary folder; "after" is this tree. Each command runs as
+a user runs it (a fresh ``python -m tapeid.cli`` process), the two versions interleaved, their
+order alternating between repeats, after one untimed warm-up of each (the compiled-model cache on
+disk is shared). Wall time and the child's CPU time (user + system: less disturbed by other
+processes on a shared machine) are printed, the median over the repeats, with the issue's targets.
+
+Run:  python benchmarks/bench_analysis.py [--repeats 3] [--baseline 0725c05] [--dataset datasets/paper-fig4]
+(about 6 minutes with 3 repeats on two quiet cores)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The issue's table: today's figures and the targets [s].
+TARGETS = {"report": (34.0, 15.0), "diagnose": (17.4, 8.0), "identify": (5.4, 4.0)}
+
+
+def command(job: str, dataset: str, out: Path) -> list[str]:
+    if job == "report":
+        return ["report", dataset, "-o", str(out), "-q", "--overwrite"]
+    return [job, dataset, "--json", "-q"]
+
+
+def timed(tree: Path, argv: list[str]) -> tuple[float, float, int]:
+    """(wall [s], child CPU [s], exit status) of ``python -m tapeid.cli argv`` importing ``tree``'s tapeid."""
+    env = dict(os.environ, PYTHONPATH=str(tree), MPLBACKEND="Agg")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    rc = subprocess.run([sys.executable, "-m", "tapeid.cli", *argv], cwd=ROOT, env=env,
+                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, rc
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--baseline", default="0725c05", help="git revision of today's code")
+    ap.add_argument("--dataset", default="datasets/paper-fig4")
+    ap.add_argument("--jobs", default="identify,diagnose,report")
+    args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="tapeid-bench-analysis-"))
+    try:
+        base = work / "baseline"
+        base.mkdir()
+        archive = subprocess.run(["git", "archive", args.baseline, "tapeid"], cwd=ROOT, capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", str(base)], input=archive.stdout, check=True)
+        trees = {"today": base, "after": ROOT}
+        jobs = [j.strip() for j in args.jobs.split(",") if j.strip()]
+        results: dict[tuple[str, str], list[tuple[float, float]]] = {}
+        for job in jobs:
+            for name, tree in trees.items():  # warm-up: the compiled-model cache, the OS's file cache
+                timed(tree, command(job, args.dataset, work / f"warm-{name}"))
+        for k in range(args.repeats):
+            for job in jobs:
+                order = list(trees.items()) if k % 2 == 0 else list(trees.items())[::-1]
+                for name, tree in order:
+                    wall, cpu, rc = timed(tree, command(job, args.dataset, work / f"out-{name}"))
+                    results.setdefault((job, name), []).append((wall, cpu))
+                    print(f"  repeat {k + 1} {job:<9} {name:<6} wall {wall:6.1f} s  cpu {cpu:6.1f} s  exit {rc}",
+                          flush=True)
+        print(f"\n`tapeid JOB {args.dataset}`, median of {args.repeats} (today = {args.baseline}, after = this tree)")
+        print(f"{'job':<10}{'today wall':>12}{'after wall':>12}{'today cpu':>12}{'after cpu':>12}"
+              f"{'issue today':>13}{'target':>9}")
+        for job in jobs:
+            tw = statistics.median(w for w, _ in results[(job, "today")])
+            aw = statistics.median(w for w, _ in results[(job, "after")])
+            tc = statistics.median(c for _, c in results[(job, "today")])
+            ac = statistics.median(c for _, c in results[(job, "after")])
+            issue, target = TARGETS.get(job, (float("nan"), float("nan")))
+            print(f"{job:<10}{tw:>11.1f}s{aw:>11.1f}s{tc:>11.1f}s{ac:>11.1f}s{issue:>12.1f}s{target:>8.1f}s")
+        print(f"load average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())} (2 cores)")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

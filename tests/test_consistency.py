@@ -1,0 +1,129 @@
+"""identify, diagnose and report are views of one analysis: on every dataset of the consistency
+set (tests/consistency_set.py: the shipped datasets, lab and generator2 datasets, one of each
+defect) they agree on the runs used and excluded and why, the operating point, every parameter's
+value (to the printed digit), adequacy and the exit status class.
+
+Slow (each dataset is identified, diagnosed and reported: minutes in all); the datasets are built
+once for the module, and the commands run in this process, as a user's would on the command line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import time
+
+import consistency_set
+import pytest
+
+from tapeid.cli import main
+
+pytestmark = pytest.mark.slow
+
+LABELS = (list(consistency_set.SHIPPED) + [c[0] for c in consistency_set.LAB]
+          + [c[0] for c in consistency_set.GENERATOR2 + consistency_set.SENSOR_GAIN] + list(consistency_set.DEFECTS))
+
+
+def _run(argv: list[str]) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory):
+    """Every dataset built once, and its three outputs: ``{label: {"identify", "identify_text",
+    "diagnose", "report", ...}}``; the time it took is printed (pytest -s)."""
+    root = tmp_path_factory.mktemp("consistency")
+    t0 = time.perf_counter()
+    folders = consistency_set.build_all(root / "data")
+    t1 = time.perf_counter()
+    out = {}
+    for label, folder in folders.items():
+        rc_i, text_i, err_i = _run(["identify", str(folder), "--json", "-q"])
+        rc_t, text_t, _ = _run(["identify", str(folder), "-q"]) if rc_i == 0 else (rc_i, "", "")
+        rc_d, text_d, err_d = _run(["diagnose", str(folder), "--json", "-q"])
+        rc_r, _, err_r = _run(["report", str(folder), "-o", str(root / "reports" / label), "-q", "--format", "json"])
+        doc = json.loads((root / "reports" / label / label / "report.json").read_text())
+        out[label] = {"identify": json.loads(text_i) if rc_i == 0 else None, "rc_identify": rc_i, "err_identify": err_i,
+                      "identify_text": text_t, "diagnose": json.loads(text_d) if rc_d in (0, 3) else None,
+                      "rc_diagnose": rc_d, "err_diagnose": err_d, "report": doc, "rc_report": rc_r}
+    t2 = time.perf_counter()
+    print(f"\nconsistency set: {len(folders)} datasets built in {t1 - t0:.1f} s; identify, diagnose and report "
+          f"of all of them in {t2 - t1:.1f} s")
+    return out
+
+
+def test_the_set_holds_at_least_twenty_datasets_with_every_defect():
+    assert len(LABELS) >= 20
+    assert set(consistency_set.DEFECTS) == {"one-motor-at-a-time", "no-d", "slack-run", "nan-run", "resonance"}
+
+
+def _status_class(o: dict) -> tuple[str, str, str]:
+    ident = "refused" if o["rc_identify"] == 2 else "answered" if o["rc_identify"] == 0 else f"rc {o['rc_identify']}"
+    diag = "refused" if o["rc_diagnose"] == 2 else "answered" if o["rc_diagnose"] in (0, 3) else f"rc {o['rc_diagnose']}"
+    rep = "answered" if o["report"]["status"] == "ok" else "refused"
+    return ident, diag, rep
+
+
+@pytest.mark.parametrize("label", LABELS)
+def test_the_commands_agree(outputs, label):
+    o = outputs[label]
+    ident, diag, rep = _status_class(o)
+    assert ident == diag == rep, (label, ident, diag, rep, o["err_identify"], o["err_diagnose"], o["report"]["error"])
+    if ident == "refused":
+        # one refusal, the same words: the message of identify's error line is in the others
+        why = o["err_identify"].split("error: ", 1)[1].strip()
+        assert why[:60] in o["err_diagnose"]
+        assert why[:60] in o["report"]["error"]
+        return
+    i, d, r = o["identify"], o["diagnose"], o["report"]
+    # the runs used and excluded, and why
+    runs_i = (i["assessment"]["used"], i["assessment"]["excluded"])
+    runs_d = (d["assessment"]["used"], d["assessment"]["excluded"])
+    runs_r = (r["stages"]["validate"]["assessment"]["used"], r["stages"]["validate"]["assessment"]["excluded"])
+    assert runs_i == runs_d == runs_r
+    # the operating point
+    op_i = i["operating_point"]
+    op_d = d["operating_point"]
+    op_r = {k: v["value"] for k, v in r["stages"]["validate"]["operating_point"].items()}
+    for k in ("r1", "r2", "speed", "tension"):
+        assert op_i[k] == op_d[k] == op_r[k], (k, op_i[k], op_d[k], op_r[k])
+    # every parameter's value, to the digit identify prints (6 significant), and adequacy
+    fit_i = {n: p["value"] for n, p in i["params"].items()}
+    fit_d = d["fit"]["params"]
+    fit_r = {n: p["value"] for n, p in r["stages"]["identify"]["fit"]["params"].items()}
+    assert list(fit_i) == list(fit_d) == list(fit_r)
+    for n, v in fit_i.items():
+        printed = next(line.split()[1] for line in o["identify_text"].splitlines()
+                       if line.split() and line.split()[0] == n)
+        assert f"{v:.6g}" == f"{fit_d[n]:.6g}" == f"{fit_r[n]:.6g}" == printed, (n, v, fit_d[n], fit_r[n], printed)
+    assert i.get("adequate") == d["fit"]["adequate"] == r["stages"]["identify"]["fit"]["adequate"]
+    # the diagnosis's chain shows the fit's value where it has the same quantity (one value each)
+    values = r["stages"]["diagnose"].get("values", {})
+    for effect, params in values.items():
+        for k, link in params.items():
+            if link["fit"] is not None and "air_entrainment" in d["chain"]["effects"]:
+                assert f"{link['chain']:.6g}" == f"{link['fit']:.6g}", (effect, k, link)
+
+
+def test_the_defects_are_handled_run_by_run(outputs):
+    """One motor at a time is as usable as both; without d the direct estimator answers; a slack run
+    is left out (the dataset is not); a NaN run is refused alike by every command (the loader)."""
+    one = outputs["one-motor-at-a-time"]
+    assert one["diagnose"]["best"] != "none" and one["diagnose"]["assessment"]["excluded"] == []
+    assert one["identify"]["structure"] == ["transport_delay"]
+    assert abs(one["identify"]["params"]["tau"]["value"] - 0.004) < 0.5e-3
+    nod = outputs["no-d"]
+    assert nod["identify"]["estimator"] == "direct"
+    assert nod["report"]["status"] == "ok" and "direct_bias_bound" in nod["identify"]
+    slack = outputs["slack-run"]
+    assert [e["run"] for e in slack["diagnose"]["assessment"]["excluded"]] == ["run-03.csv"]
+    assert "slack" in slack["diagnose"]["assessment"]["excluded"][0]["reason"]
+    assert slack["diagnose"]["best"] == "unexplained"
+    assert any("run-03.csv excluded" in n for n in slack["diagnose"]["notes"])
+    assert any("run-03.csv excluded" in w["message"] for w in slack["report"]["warnings"])
+    assert _status_class(outputs["nan-run"]) == ("refused",) * 3
+    assert outputs["resonance"]["diagnose"]["best"] == "unexplained"
