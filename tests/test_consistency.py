@@ -63,7 +63,11 @@ def test_the_set_holds_at_least_twenty_datasets_with_every_defect():
 
 def _status_class(o: dict) -> tuple[str, str, str]:
     ident = "refused" if o["rc_identify"] == 2 else "answered" if o["rc_identify"] == 0 else f"rc {o['rc_identify']}"
-    diag = "refused" if o["rc_diagnose"] == 2 else "answered" if o["rc_diagnose"] in (0, 3) else f"rc {o['rc_diagnose']}"
+    # a refusal for too few usable runs is the diagnosis's one problem (exit 3 with its report);
+    # one it cannot even place (a file the loader refuses) is its error (exit 2)
+    refusal = (o["diagnose"] or {}).get("assessment", {}).get("refusal")
+    diag = "refused" if o["rc_diagnose"] == 2 or (o["rc_diagnose"] == 3 and refusal) else \
+        "answered" if o["rc_diagnose"] in (0, 3) else f"rc {o['rc_diagnose']}"
     rep = "answered" if o["report"]["status"] == "ok" else "refused"
     return ident, diag, rep
 
@@ -76,7 +80,8 @@ def test_the_commands_agree(outputs, label):
     if ident == "refused":
         # one refusal, the same words: the message of identify's error line is in the others
         why = o["err_identify"].split("error: ", 1)[1].strip()
-        assert why[:60] in o["err_diagnose"]
+        said = o["err_diagnose"] if o["rc_diagnose"] == 2 else " ".join(o["diagnose"]["problems"])
+        assert why[:60] in said
         assert why[:60] in o["report"]["error"]
         return
     i, d, r = o["identify"], o["diagnose"], o["report"]

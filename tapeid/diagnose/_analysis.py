@@ -64,11 +64,16 @@ def analyse(dataset: Dataset, *, estimator: str = "auto", parameters: Sequence[s
     ------
     DatasetError
         The assessment's refusal (too few usable runs, an input no run excites, a missing or
-        contradicted operating point).
+        contradicted operating point); with ``diagnosis`` a refusal for too few usable runs is the
+        diagnosis's one problem instead (``tapeid diagnose`` exits 3 with its report).
     ParameterError
         A band outside (0, Nyquist), an unknown parameter name.
     """
     assessment = assess_dataset(dataset, estimator)
+    if assessment.refusal is not None and diagnosis and assessment.operating_point is not None:
+        # too few usable runs: no identification; the diagnosis reports the refusal as its problem
+        return Analysis(dataset.name, assessment, None, diagnose(dataset, progress, assessment=assessment),
+                        assessment.refusal)
     assessment.check()
     band = analysis_band(dataset.sample_rate_hz, band_hz)
     ident, error = None, None

@@ -14,7 +14,7 @@ was told (by the V channel).
 
 A generator (default: the virtual lab, `lab_generator`; the tests also use an independent one)
 makes each case's dataset; the blind check drops its ``[truth]`` table (`blinded`: the truth
-stays in this module's memory, the `Case` list), runs `tapeid.diagnose.diagnose` on what
+stays in this module's memory, the `Case` list), runs the one analysis (`tapeid.diagnose.analyse`) on what
 remains and scores the answers: top-1 accuracy, the confusion matrix, the false-positive rate on
 ``none`` cases, the relative error of each fitted effect parameter, and the shrink. The blinded
 datasets are handed to ``keep`` when given (``tapeid blindcheck -o`` writes them there).
@@ -43,7 +43,7 @@ import numpy as np
 
 from tapeid.control import load_design
 from tapeid.data import Dataset, dataset_in_memory
-from tapeid.diagnose._report import diagnose
+from tapeid.diagnose._analysis import analyse
 from tapeid.errors import ParameterError, SolverError
 from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.model import DEFAULT_OPERATING_POINT, PlantParameters, air_reference_K_eff
@@ -420,7 +420,7 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
         if keep is not None:
             keep(i, dataset)
         t0 = time.perf_counter()
-        d = diagnose(dataset)
+        d = analyse(dataset).diagnosis  # the one analysis, as `tapeid diagnose` answers
         point = {k: sc[k] for k in ("speed", "tension", "thickness")}
         return _score(i, case_seed, sc["kind"], effects, point, d, time.perf_counter() - t0)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import MappingProxyType
 
 from tapeid.diagnose._adequacy import DataAdequacy, assess_data
 from tapeid.diagnose._compare import ModelSpec, assess
@@ -185,7 +186,8 @@ class Diagnosis:
                 if g.hint:
                     out.append(f"  {'':>16} -> {g.hint}")
         if self.result is not None:
-            out.append("ranking (each effect added to the nominal model with D refitted):")
+            out.append("ranking (each effect as its first fit had it; misfit against the nominal model with D "
+                       "refitted):")
             for c in self.result.ranking:
                 ps = ", ".join(f"{k}={v:.4g}" for k, v in c.params.items())
                 out.append(f"  {c.effect:>18}: misfit {c.misfit_before:.4g} -> {c.misfit_after:.4g} "
@@ -275,7 +277,14 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessme
     if identification is not None and identification.assessment is not None:
         assessment = identification.assessment
     assessment = assessment or assess_dataset(dataset)
-    assessment.check()
+    if assessment.refusal is not None:
+        if assessment.operating_point is None:
+            assessment.check()  # nothing to report the refusal at: the error itself
+        # too few usable runs: the refusal (naming them) is the one problem, nothing is diagnosed
+        ev = gather(assessment.original, None, assessment.operating_point)
+        refused = DataAdequacy((assessment.refusal,), MappingProxyType({}), MappingProxyType({}),
+                               tuple(assessment.notes) + tuple(ev.warnings), True)
+        return Diagnosis(dataset.name, refused, ev, (), None, assessment=assessment)
     dataset = assessment.dataset
     frf = response = selection = None
     band = BAND_HZ

@@ -14,6 +14,13 @@ likelihood ratio, significance against the scatter between runs, backward elimin
 diagnosis's band of the response. Its first step (each effect added to M0) is the ranking's entry
 for that effect.
 
+In the one analysis (`tapeid.diagnose.analyse`) that selection is identify's: the diagnosis
+takes the identification's response, engine problem, run replicates, structure and fit
+(`_from_identification`; air entrainment when its fitted K lies below the [plant] value by more
+than `AIR_RESOLUTION`), so that a parameter has one value in every output, and its ranking of
+the response effects is read from the identification's trials (`_ranking_from_trials`: each
+effect as its first trial fitted it). Without an identification it runs the selection itself.
+
 The diagnosis's own rules on the engine's answer:
 
 * air entrainment only softens the span: a fitted spring constant not below (1 - `AIR_RESOLUTION`)

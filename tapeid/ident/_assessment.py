@@ -205,7 +205,8 @@ def _run_findings(run, tension: float | None) -> list[Finding]:
     if run.kind == "noise_injection" and run.has_excitation:
         quiet = [j for j in range(2) if np.ptp(run.d[:, j]) == 0]
         if len(quiet) == 2:
-            out.append(Finding("unexcited", "excludes", "unexcited: the injected noise d1 and d2 are both constant",
+            out.append(Finding("unexcited", "excludes", "unexcited: the injected noise d1 and d2 are both constant (neither "
+                               "u1 nor u2 is excited)",
                                name))
         elif quiet:
             j = quiet[0]
@@ -327,6 +328,16 @@ def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[F
     if len(noise) == 0 and estimator == "direct":
         estimator = None
     op = None
+    if refusal is not None and any(r.kind == "noise_injection" or r.kind in OPERATING_KINDS for r in runs):
+        # the runs' operating point all the same (every run, excluded or not), for a report that
+        # says why the dataset is refused where it ran; None when that cannot be had either
+        basis = [dataset.runs[r.index] for r in runs if r.kind == "noise_injection" and "non_finite"
+                 not in {f.code for f in r.findings}] or [dataset.runs[r.index] for r in runs
+                                                          if "non_finite" not in {f.code for f in r.findings}]
+        try:
+            op = operating_point(dataset, basis) if basis else None
+        except DatasetError:
+            op = None
     if refusal is None:
         basis = noise if source == "frequency_response" else (operating or kept)
         if source == "multisine":

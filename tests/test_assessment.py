@@ -1,0 +1,109 @@
+"""The one assessment of a dataset (`tapeid.ident.assess_dataset`): per-run uses and findings, a bad
+run excluded (not the dataset), one refusal when too few usable runs remain, the estimator and the
+operating point chosen once."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tapeid.data import dataset_in_memory
+from tapeid.errors import DatasetError
+from tapeid.ident import Finding, assess_dataset
+
+
+def _edited(ds, edit):
+    """``ds`` with ``edit(k, columns) -> columns`` applied to each run's columns."""
+    runs = []
+    for k, run in enumerate(ds.runs):
+        cols = {"t": np.asarray(run.t), **{c: np.array(v) for c, v in run.signals.items()}}
+        runs.append(({"file": f"run-{k:02d}.csv", "kind": run.kind, "r1": run.r1, "r2": run.r2}, edit(k, cols)))
+    return dataset_in_memory(ds.name, ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
+
+
+def test_a_clean_dataset_uses_every_run_for_the_response(nominal_noise):
+    a = assess_dataset(nominal_noise)
+    assert a.refusal is None and a.source == "frequency_response" and a.estimator == "instrumented"
+    assert len(a.used) == 20 and a.excluded == () and a.notes == ()
+    assert all("frequency_response" in r.uses and "lines" in r.uses for r in a.runs)
+    eps = nominal_noise.plant.thickness
+    r1 = np.mean([np.mean(r.radii(eps)[0]) for r in nominal_noise.runs])
+    assert a.operating_point.r1 == pytest.approx(r1, rel=1e-12)
+    assert (a.operating_point.speed, a.operating_point.tension) == (5.0, 0.28)
+    assert len(a.dataset.runs) == 20
+
+
+def test_one_slack_run_is_excluded_not_the_dataset(nominal_noise):
+    def slack(k, cols):
+        if k == 3:
+            cols["T"][500:514] = 0.0  # 14 samples: 1.4 % of the run
+        return cols
+
+    a = assess_dataset(_edited(nominal_noise, slack))
+    assert a.refusal is None and [r.file for r in a.excluded] == ["run-03.csv"]
+    assert "slack" in a.excluded[0].reason and "14 of 1024" in a.excluded[0].reason
+    assert len(a.dataset.runs) == 19 and "run-03.csv" not in {r.file.name for r in a.dataset.runs}
+    assert a.notes[0].startswith("run-03.csv excluded: the tape is slack")
+    assert a.to_json()["excluded"] == [{"run": "run-03.csv", "reason": a.excluded[0].reason}]
+
+
+def test_runs_exciting_one_input_at_a_time_are_usable(nominal_noise):
+    def one_at_a_time(k, cols):
+        cols["d2" if k % 2 == 0 else "d1"] = np.zeros_like(cols["d1"])
+        return cols
+
+    a = assess_dataset(_edited(nominal_noise, one_at_a_time))
+    assert a.refusal is None and a.excluded == () and a.estimator == "instrumented"
+    assert {f.code for r in a.runs for f in r.findings} == {"one_input"}
+    assert all(f.severity == "note" for r in a.runs for f in r.findings)
+
+
+def test_an_input_no_run_excites_is_one_refusal_naming_it(nominal_noise):
+    def no_u2(k, cols):
+        cols["d2"] = np.zeros_like(cols["d2"])
+        return cols
+
+    a = assess_dataset(_edited(nominal_noise, no_u2))
+    assert a.refusal is not None and "input u2 is not excited" in a.refusal
+    with pytest.raises(DatasetError, match="u2 is not excited"):
+        a.check()
+
+
+def test_without_the_injection_logged_the_direct_estimator_is_chosen(nominal_noise):
+    a = assess_dataset(_edited(nominal_noise, lambda k, c: {n: v for n, v in c.items() if n not in ("d1", "d2")}))
+    assert a.refusal is None and a.estimator == "direct" and a.excluded == ()
+    assert any(f.code == "direct_estimator" and f.severity == "limits" for f in a.findings)
+    assert any("direct estimator" in n for n in a.notes)
+
+
+def test_too_few_usable_runs_is_one_refusal_naming_them(nominal_noise):
+    def unexcited(k, cols):
+        cols["d1"] = np.zeros_like(cols["d1"])
+        cols["d2"] = np.zeros_like(cols["d2"])
+        return cols
+
+    a = assess_dataset(_edited(nominal_noise, unexcited))
+    assert a.source is None and len(a.excluded) == 20
+    assert "too few usable runs" in a.refusal and "run-00.csv: unexcited" in a.refusal and "run-19.csv" in a.refusal
+    assert a.operating_point is not None  # where the refused runs ran, for the report that says so
+
+
+def test_a_run_with_non_finite_samples_is_excluded(nominal_noise):
+    def nan(k, cols):
+        if k == 2:
+            cols["T"][100] = np.nan
+        return cols
+
+    a = assess_dataset(_edited(nominal_noise, nan))
+    assert [r.file for r in a.excluded] == ["run-02.csv"] and "non-finite samples in T" in a.excluded[0].reason
+    assert np.isfinite(a.operating_point.r1)
+
+
+def test_dataset_level_findings_fold_in(nominal_noise):
+    """Findings another stage makes (the loader's clock records): a run's excluding one leaves that
+    run out, a dataset-level one joins the notes."""
+    a = assess_dataset(nominal_noise).with_findings([
+        Finding("clock_gap", "excludes", "a gap of 3 samples in t", "run-05.csv"),
+        Finding("clock_jitter", "limits", "the clock jitters by 2 % of a sample")])
+    assert [r.file for r in a.excluded] == ["run-05.csv"] and len(a.dataset.runs) == 19
+    assert "the clock jitters by 2 % of a sample" in a.notes
