@@ -49,8 +49,12 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     ident = analysis.identification
     if ident is not None:
         # the identification the diagnosis reused: its fit is the one value of each parameter
-        report["fit"] = {"params": {n: p["value"] for n, p in ident.to_json()["params"].items()},
-                         "structure": list(ident.structure), "adequate": bool(ident.adequate)}
+        fj = ident.to_json()
+        report["fit"] = {"params": {n: p["value"] for n, p in fj["params"].items()},
+                         "structure": list(ident.structure), "adequate": bool(ident.adequate),
+                         "estimator": fj["estimator"]}
+        if "direct_bias_bound" in fj:
+            report["fit"]["direct_bias_bound"] = fj["direct_bias_bound"]
     elif analysis.identify_error:
         report["fit"] = {"error": analysis.identify_error}
     files = []
