@@ -97,12 +97,6 @@ class Evidence:
     twice_lines: tuple[OrderLine, ...] = ()
 
 
-#: Largest relative difference between ``[operating_point]`` and what the runs measure (speed from
-#: the encoders, tension from the sensor) before the dataset is called contradictory.
-SPEED_TOLERANCE = 0.10
-TENSION_TOLERANCE = 0.30
-
-
 def operating_point(dataset) -> OperatingPoint:
     """The operating point of the dataset's assessment (`tapeid.ident.assess_dataset`): one for
     every command. A missing or contradicted ``[operating_point]`` is a `DatasetError`."""
