@@ -41,7 +41,9 @@ def timed(tree: Path, argv: list[str]) -> tuple[float, float, int]:
     env = dict(os.environ, PYTHONPATH=str(tree), MPLBACKEND="Agg")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    rc = subprocess.run([sys.executable, "-m", "tapeid.cli", *argv], cwd=ROOT, env=env,
+    # -P: no current folder on sys.path (with -m it would come before PYTHONPATH: this tree's tapeid
+    # would be imported for "today" too)
+    rc = subprocess.run([sys.executable, "-P", "-m", "tapeid.cli", *argv], cwd=ROOT, env=env,
                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -67,6 +69,11 @@ def main() -> None:
         results: dict[tuple[str, str], list[tuple[float, float]]] = {}
         for job in jobs:
             for name, tree in trees.items():  # warm-up: the compiled-model cache, the OS's file cache
+                check = subprocess.run([sys.executable, "-P", "-c", "import tapeid; print(tapeid.__file__)"],
+                                       cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(tree)), capture_output=True,
+                                       text=True).stdout.strip()
+                if job == jobs[0]:
+                    print(f"  {name}: {check}", flush=True)
                 timed(tree, command(job, args.dataset, work / f"warm-{name}"))
         for k in range(args.repeats):
             for job in jobs:
