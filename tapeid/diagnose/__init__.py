@@ -9,7 +9,7 @@ here too (``from tapeid.diagnose import where, which``); the modules behind them
 from types import MappingProxyType
 
 from tapeid.diagnose._adequacy import DataAdequacy, assess_data
-from tapeid.diagnose._analysis import Analysis, analyse, analysis_band
+from tapeid.diagnose._analysis import Analysis, analyse
 from tapeid.diagnose._compare import Assessment, ModelSpec, assess
 from tapeid.diagnose._evidence import Evidence, gather
 from tapeid.diagnose._report import MISFIT_MEASURE, Diagnosis, diagnose
@@ -54,7 +54,6 @@ __all__ = [
     "Verdict",
     "WhichResult",
     "analyse",
-    "analysis_band",
     "assess",
     "assess_data",
     "diagnose",

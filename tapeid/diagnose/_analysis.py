@@ -2,7 +2,7 @@
 
 dataset -> assessment (`tapeid.ident.assess_dataset`: the runs used and excluded, and why; the
 estimator; the operating point) -> frequency response (estimated once, on the one band rule
-`analysis_band`) -> structure selection (`tapeid.ident.identify`: one engine build) -> diagnosis
+`tapeid.ident.analysis_band`) -> structure selection (`tapeid.ident.identify`: one engine build) -> diagnosis
 (`tapeid.diagnose.diagnose` with that identification: it reuses the response, the engine and
 the selected structure and fit, so that one parameter has one value in every output).
 
@@ -19,20 +19,7 @@ from dataclasses import dataclass
 from tapeid.data import Dataset
 from tapeid.diagnose._report import Diagnosis, diagnose
 from tapeid.errors import SolverError
-from tapeid.ident import DEFAULT_BAND_HZ, DataAssessment, Identification, assess_dataset, identify
-
-#: The band's top stays below this fraction of the Nyquist frequency when the caller gives no band
-#: (the response next to Nyquist is as much the sampling's as the plant's).
-TOP_FRACTION = 0.8
-
-
-def analysis_band(sample_rate_hz: float, band_hz: Sequence[float] | None = None) -> tuple[float, float]:
-    """The one band rule: the caller's band as given, else `tapeid.ident.DEFAULT_BAND_HZ` with its top
-    below `TOP_FRACTION` of the Nyquist frequency."""
-    if band_hz is not None:
-        return float(band_hz[0]), float(band_hz[1])
-    lo, hi = DEFAULT_BAND_HZ
-    return float(lo), float(min(hi, TOP_FRACTION * sample_rate_hz / 2))
+from tapeid.ident import DataAssessment, Identification, analysis_band, assess_dataset, identify
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,8 +71,9 @@ def analyse(dataset: Dataset, *, estimator: str = "auto", parameters: Sequence[s
         if not diagnosis:
             raise
         error = str(exc)
-    diag = diagnose(dataset, progress, assessment=assessment, identification=ident) if diagnosis else None
+    diag = diagnose(dataset, progress, assessment=assessment, identification=ident,
+                    identify_first=error is None) if diagnosis else None
     return Analysis(dataset.name, assessment, ident, diag, error)
 
 
-__all__ = ["TOP_FRACTION", "Analysis", "analyse", "analysis_band"]
+__all__ = ["Analysis", "analyse"]

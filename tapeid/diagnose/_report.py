@@ -24,7 +24,8 @@ from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
 from tapeid.diagnose._where import WHERE_BAND, Gap, where
 from tapeid.diagnose._which import Candidate, ResponseFit, WhichResult, baseline, replay, reported, which
-from tapeid.ident import DataAssessment, Identification, assess_dataset
+from tapeid.errors import SolverError
+from tapeid.ident import DataAssessment, Identification, analysis_band, assess_dataset, identify
 
 MISFIT_MEASURE = (
     "sqrt(mean over evidence blocks of chi2/dof), each block's mean squared standardised residual, "
@@ -229,7 +230,7 @@ def _without_ripple(spec: ModelSpec) -> ModelSpec:
 
 
 def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessment: DataAssessment | None = None,
-             identification: Identification | None = None) -> Diagnosis:
+             identification: Identification | None = None, identify_first: bool = True) -> Diagnosis:
     """Diagnose ``dataset``: where the nominal model misses, which effect explains it, how far the gap shrinks.
 
     Never reads the dataset's ``[truth]`` table.
@@ -246,7 +247,8 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessme
     identification : Identification, optional
         The identification of the same dataset (`tapeid.ident.identify`): its response, engine,
         assessment and (for a selected structure) its structure and fit are reused (one analysis;
-        `tapeid.diagnose.analyse`).
+        `tapeid.diagnose.analyse`). Made here for a noise-injection dataset when not given (and
+        ``identify_first``; false: the caller's fit failed, the diagnosis selects on its own).
 
     Returns
     -------
@@ -285,6 +287,14 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessme
         refused = DataAdequacy((assessment.refusal,), MappingProxyType({}), MappingProxyType({}),
                                tuple(assessment.notes) + tuple(ev.warnings), True)
         return Diagnosis(dataset.name, refused, ev, (), None, assessment=assessment)
+    if identification is None and identify_first and assessment.source == "frequency_response":
+        # the one analysis: the response, engine and structure are identify's, made here when the
+        # caller has none (`tapeid.diagnose.analyse`); a fit that fails leaves the diagnosis its own
+        try:
+            identification = identify(dataset, band_hz=analysis_band(dataset.sample_rate_hz), progress=progress,
+                                      jackknife=False, assessment=assessment)
+        except SolverError:
+            identification = None
     dataset = assessment.dataset
     frf = response = selection = None
     band = BAND_HZ

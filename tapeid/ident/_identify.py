@@ -62,6 +62,18 @@ CANDIDATES: tuple[str, ...] = ("transport_delay", "measurement_delay", "sensor_l
 #: carry little information and most of the LPM's edge effects); above 150 Hz the coherence of
 #: the tension channels falls off on the paper's experiment.
 DEFAULT_BAND_HZ = (2.0, 150.0)
+#: Without a band given, its top stays below this fraction of the Nyquist frequency (the response
+#: next to Nyquist is as much the sampling's as the plant's).
+TOP_FRACTION = 0.8
+
+
+def analysis_band(sample_rate_hz: float, band_hz: Sequence[float] | None = None) -> tuple[float, float]:
+    """The one band rule of the analysis (identify's fit, the diagnosis's evidence): the caller's band
+    as given, else `DEFAULT_BAND_HZ` with its top below `TOP_FRACTION` of the Nyquist frequency."""
+    if band_hz is not None:
+        return float(band_hz[0]), float(band_hz[1])
+    lo, hi = DEFAULT_BAND_HZ
+    return float(lo), float(min(hi, TOP_FRACTION * sample_rate_hz / 2))
 
 
 @dataclass(frozen=True)

@@ -33,9 +33,17 @@ import numpy as np
 from tapeid import __version__, plotting
 from tapeid.control import design_to_dict
 from tapeid.data import has_mat_table, load_dataset, load_mat_dataset
-from tapeid.diagnose import analysis_band, diagnose, plot_channels, plot_residual_spectrum, plot_shrink
+from tapeid.diagnose import diagnose, plot_channels, plot_residual_spectrum, plot_shrink
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
-from tapeid.ident import CHI2_2_95, DEFAULT_BAND_HZ, ESTIMATORS, assess_dataset, identify, resolve_parameters
+from tapeid.ident import (
+    CHI2_2_95,
+    DEFAULT_BAND_HZ,
+    ESTIMATORS,
+    analysis_band,
+    assess_dataset,
+    identify,
+    resolve_parameters,
+)
 from tapeid.model import PARAMETER_SPECS, PlantParameters
 from tapeid.report._summary import clean_message
 from tapeid.tune import load_spec, plant_set_for, tune
@@ -353,7 +361,7 @@ def identify_stage(ctx: Context) -> StageOutput:
 
 
 def _band(s: Settings, ds) -> tuple[float, float]:
-    """The fitted band: the settings' when given, else the one band rule (`tapeid.diagnose.analysis_band`)."""
+    """The fitted band: the settings' when given, else the one band rule (`tapeid.ident.analysis_band`)."""
     given = (s.fmin_hz, s.fmax_hz) != tuple(DEFAULT_BAND_HZ)
     return analysis_band(ds.sample_rate_hz, (s.fmin_hz, s.fmax_hz) if given else None)
 
