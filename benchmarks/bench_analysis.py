@@ -10,6 +10,17 @@ processes on a shared machine) are printed, the median over the repeats, with th
 
 Run:  python benchmarks/bench_analysis.py [--repeats 3] [--baseline 0725c05] [--dataset datasets/paper-fig4]
 (about 6 minutes with 3 repeats on two quiet cores)
+
+Measured 2026-12-23, ``--repeats 2``, on the shared 2-core machine (load average 6-8), medians::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify         12.3s       12.0s        4.9s        5.0s         5.4s     4.0s
+    diagnose         35.4s       23.8s       15.3s        9.3s        17.4s     8.0s
+    report           61.4s       38.3s       28.9s       18.9s        34.0s    15.0s
+
+The diagnosis no longer makes a second selection (it reuses identify's; ``tapeid diagnose`` now
+includes the identification, about 5 s of its 9); what is left of the report is mostly the
+figures and the PDF (about 8 s CPU of its 19: six PNGs and the pages).
 """
 
 from __future__ import annotations
