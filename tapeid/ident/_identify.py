@@ -93,7 +93,7 @@ class DirectBound:
     """The bound of the direct estimator's closed-loop bias, from the coherence (no injection logged).
 
     Under feedback the noise v at the outputs reaches the inputs, and the direct estimate
-    S_yu/S_uu is off by S_vu/S_uu; by Cauchy-Schwarz |S_vu|^2 <= S_vv S_uu, and with S_vv the
+    S_yu/S_uu is off by S_vu/S_uu; by Cauchy-Schwarz abs(S_vu)^2 <= S_vv S_uu, and with S_vv the
     part of the output the inputs do not explain, (1 - gamma^2) S_yy, the relative error is at most
     sqrt((1 - gamma^2)/gamma^2) (gamma^2 the output's multiple coherence with the inputs).
     ``relative`` per output (``"V"``, ``"T"``): that bound's median over ``band_hz``.
