@@ -1,6 +1,6 @@
 """The tension-sensor gain (``sensor_gain``) found by the structure selection: gain errors of 3 to
 8 % either way, alone and with one other effect, on the virtual lab and on the independent
-generator (tests/generator2), at the selection set's two operating points.
+generator (tapeid.generator2), at the selection set's two operating points.
 
 Prints one row per case (the truth, the structure found, the fitted gain and its error) and the
 totals: right structure, gain within 1 %. Run from the repository root:

@@ -1,6 +1,6 @@
 """The tension sensor's calibration error, ``sensor_gain`` (issue 22, item 3): added to the library
 through its registry entry only, it is found by the structure selection within 1 % of its value on
-data of the virtual lab and of the independent generator (tests/generator2), alone and with one
+data of the virtual lab and of the independent generator (tapeid.generator2), alone and with one
 other effect, and the V channel tells it from a torque mismatch. (That it is never chosen on data
 without it is the selection set's: tests/test_selection.py. benchmarks/bench_sensor_gain.py
 measures more gains and pairs.)"""

@@ -32,8 +32,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     add_json(p)
     add_quiet(p)
     add_overwrite(p)
-    p.add_argument("--estimator", choices=("instrumented", "direct"), default="instrumented",
-                   help="instrumented (uses the logged injection d; default) or the paper's direct estimator")
+    p.add_argument("--estimator", choices=("auto", "instrumented", "direct"), default="auto",
+                   help="auto (default: instrumented when the injection d1, d2 is logged, else direct), "
+                        "instrumented (uses the logged injection d) or the paper's direct estimator")
     p.add_argument("--fit", default="auto",
                    help="comma-separated parameters (K,D,tau,measurement_delay,sensor_lag,amplifier_lag,Kt_ratio,"
                         "sensor_gain,beta,Kt,J_m) or 'auto' (K, D and the delays, lags, torque ratio and tension-sensor "
@@ -41,8 +42,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true",
                    help="exit with status 3 when the fit fails the adequacy gate (the model misses the data)")
     add_strict_clock(p)
-    p.add_argument("--band", nargs=2, type=float, default=DEFAULT_BAND_HZ, metavar=("LOW", "HIGH"),
-                   help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g})")
+    p.add_argument("--band", nargs=2, type=float, default=None, metavar=("LOW", "HIGH"),
+                   help=f"fitted band [Hz] (default {DEFAULT_BAND_HZ[0]:g} {DEFAULT_BAND_HZ[1]:g}, its top below "
+                        "0.8 of the Nyquist frequency)")
     p.set_defaults(func=run)
     return p
 
@@ -91,6 +93,12 @@ def summary_table(ident) -> str:
             lines.append(f"  not identifiable from these runs: {verdict.name}: {verdict.reason}")
     if ident.adequacy is not None:
         lines.append(f"  adequacy: {'adequate' if ident.adequate else 'INADEQUATE'} ({ident.adequacy.reason})")
+    for note in (ident.assessment.notes if ident.assessment is not None else ()):
+        lines.append(f"  data: {note}")
+    if ident.bias_bound is not None:
+        bb = ident.bias_bound
+        lines.append(f"  direct estimator's closed-loop bias bound, {bb.band_hz[0]:g}-{bb.band_hz[1]:g} Hz median: "
+                     + ", ".join(f"{o} {v:.1%}" for o, v in bb.relative.items()))
     if ident.direct_bias is not None:
         b = ident.direct_bias
         lines.append(f"  direct estimator's bias, {b.band_hz[0]:g}-{b.band_hz[1]:g} Hz median: " + ", ".join(
@@ -112,12 +120,13 @@ def _run(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_identification
     from tapeid.data import load_dataset
-    from tapeid.ident import identify
+    from tapeid.diagnose import analyse
 
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
+    # the identification of the one analysis (`tapeid.diagnose.analyse`), without its diagnosis
     dataset = load_dataset(args.dataset, strict_clock=args.strict_clock)
-    ident = identify(dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
-                     progress=progress_for(args))
+    ident = analyse(dataset, estimator=args.estimator, parameters=params, band_hz=args.band,
+                    diagnosis=False, progress=progress_for(args)).identification
     files = write_identification(ident, out) if out is not None else {}
     if out is not None:
         outputs.record(out, files.values())

@@ -7,6 +7,7 @@ here too (``from tapeid.diagnose import where, which``); the modules behind them
 """
 
 from tapeid.diagnose._adequacy import *
+from tapeid.diagnose._analysis import *
 from tapeid.diagnose._compare import *
 from tapeid.diagnose._evidence import *
 from tapeid.diagnose._report import *

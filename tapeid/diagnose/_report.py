@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import MappingProxyType
 
 from tapeid.diagnose._adequacy import DataAdequacy, assess_data
 from tapeid.diagnose._compare import ModelSpec
@@ -22,7 +23,9 @@ from tapeid.diagnose._evidence import BAND_HZ, Evidence, gather, residual_lines
 from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
 from tapeid.diagnose._where import WHERE_BAND, Gap, where
-from tapeid.diagnose._which import Candidate, WhichResult, baseline, replay, reported, which
+from tapeid.diagnose._which import Candidate, ResponseFit, WhichResult, baseline, replay, reported, which
+from tapeid.errors import SolverError
+from tapeid.ident import DataAssessment, Identification, analysis_band, assess_dataset, identify
 from tapeid.model import EFFECTS, LINES, effects_seen_by
 from tapeid.units import percent, quantity, significant, wrap_phase
 
@@ -55,6 +58,8 @@ class Diagnosis:
     residuals: tuple[ResidualTests, ...] = ()
     #: does the final model explain the data (None: the data cannot support a conclusion)
     verdict: Verdict | None = None
+    #: the dataset's assessment (runs used and excluded, and why; the same for every command)
+    assessment: DataAssessment | None = None
 
     @property
     def explained(self) -> bool:
@@ -132,6 +137,8 @@ class Diagnosis:
             "residual_tests": {t.model: t.to_json() for t in self.residuals},
             "selection": [t.to_json() for t in r.trials] if r else [],
             "warnings": list(self.adequacy.warnings) + self._extra_warnings(),
+            **({"assessment": self.assessment.to_json(), "notes": list(self.assessment.notes)}
+               if self.assessment is not None else {}),
         }
 
     def _extra_warnings(self) -> list[str]:
@@ -223,7 +230,8 @@ class Diagnosis:
                 if g.hint:
                     out.append(f"  {'':>16} -> {g.hint}")
         if self.result is not None:
-            out.append("ranking (each effect added to the nominal model with D refitted):")
+            out.append("ranking (each effect as its first fit had it; misfit against the nominal model with D "
+                       "refitted):")
             for c in self.result.ranking:
                 ps = ", ".join(f"{k}={v:.4g}" for k, v in c.params.items())
                 out.append(f"  {c.effect:>18}: misfit {c.misfit_before:.4g} -> {c.misfit_after:.4g} "
@@ -265,7 +273,8 @@ def _without_ripple(spec: ModelSpec) -> ModelSpec:
                      {k: v for k, v in spec.values.items() if k.partition(".")[0] not in ripple})
 
 
-def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosis:
+def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessment: DataAssessment | None = None,
+             identification: Identification | None = None, identify_first: bool = True) -> Diagnosis:
     """Diagnose ``dataset``: where the nominal model misses, which effect explains it, how far the gap shrinks.
 
     Never reads the dataset's ``[truth]`` table.
@@ -276,6 +285,14 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
         A loaded dataset (`tapeid.data.load_dataset`).
     progress : callable, optional
         Called with one line per stage.
+    assessment : DataAssessment, optional
+        The dataset's assessment (`tapeid.ident.assess_dataset`; made here by default): its
+        excluded runs are left out, its operating point and estimator used, its refusal raised.
+    identification : Identification, optional
+        The identification of the same dataset (`tapeid.ident.identify`): its response, engine,
+        assessment and (for a selected structure) its structure and fit are reused (one analysis;
+        `tapeid.diagnose.analyse`). Made here for a noise-injection dataset when not given (and
+        ``identify_first``; false: the caller's fit failed, the diagnosis selects on its own).
 
     Returns
     -------
@@ -286,7 +303,8 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     Raises
     ------
     DatasetError
-        An ``[operating_point]`` missing or contradicting what the runs measure.
+        An ``[operating_point]`` missing or contradicting what the runs measure; too few usable runs
+        (the assessment's refusal).
 
     Examples
     --------
@@ -302,19 +320,49 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     >>> gap.channel, gap.quantity, gap.run, round(gap.size, 2), gap.unit
     ('time', 'tension', 'run-00.csv', 0.18, 'N')
     """
-    ev = gather(dataset)
-    adequacy = assess_data(dataset, ev)
+    if identification is not None and identification.assessment is not None:
+        assessment = identification.assessment
+    assessment = assessment or assess_dataset(dataset)
+    if assessment.refusal is not None:
+        if assessment.operating_point is None:
+            assessment.check()  # nothing to report the refusal at: the error itself
+        # too few usable runs: the refusal (naming them) is the one problem, nothing is diagnosed
+        ev = gather(assessment.original, None, assessment.operating_point)
+        refused = DataAdequacy((assessment.refusal,), MappingProxyType({}), MappingProxyType({}),
+                               tuple(assessment.notes) + tuple(ev.warnings), True)
+        return Diagnosis(dataset.name, refused, ev, (), None, assessment=assessment)
+    if identification is None and identify_first and assessment.source == "frequency_response":
+        # the one analysis: the response, engine and structure are identify's, made here when the
+        # caller has none (`tapeid.diagnose.analyse`); a fit that fails leaves the diagnosis its own
+        try:
+            identification = identify(dataset, band_hz=analysis_band(dataset.sample_rate_hz), progress=progress,
+                                      jackknife=False, assessment=assessment)
+        except SolverError:
+            identification = None
+    dataset = assessment.dataset
+    frf = response = selection = None
+    band = BAND_HZ
+    if identification is not None and identification.engine is not None \
+            and identification.frf.transient != "periodic":
+        frf = identification.frf
+        problem, data, replicates, sol = identification.engine
+        band = (float(problem.freqs.min()), float(problem.freqs.max()))
+        response = ResponseFit(problem, data, tuple(replicates))
+        if identification.automatic:
+            selection = (tuple(identification.structure), sol, tuple(identification.selection))
+    ev = gather(dataset, frf, assessment.operating_point, band, assessment.estimator or "instrumented")
+    adequacy = assess_data(dataset, ev, assessment)
     if not adequacy.ok:
         # runs that are fine but test no effect (start-up runs only): still say where the model misses
         if adequacy.run_problems:
-            return Diagnosis(dataset.name, adequacy, ev, (), None)
+            return Diagnosis(dataset.name, adequacy, ev, (), None, assessment=assessment)
         tests = residual_tests(ModelSpec(ev.plant), dataset, ev.fs, "nominal")
         return Diagnosis(dataset.name, adequacy, ev, tuple(where(ModelSpec(ev.plant), ev, dataset, tests)), None,
-                         (tests,))
+                         (tests,), assessment=assessment)
     base = baseline(ev, progress)
     if ev.lines:
         ev = residual_lines(ev, dataset, replay(base, ev.fs))
-    result = which(ev, dataset, list(adequacy.testable), progress, base)
+    result = which(ev, dataset, list(adequacy.testable), progress, base, response, selection)
     ev = result.evidence or ev  # the lines the chain was scored on
     nominal = ModelSpec(result.baseline.plant)
     tests = (residual_tests(nominal, dataset, ev.fs, "nominal"),)
@@ -328,7 +376,7 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None) -> Diagnosi
     verdict = judge(result.final_assessment, final_tests, remaining)
     if result.chain and not verdict.explained:
         gaps = hinted(result.final, ev, remaining, "final") + gaps
-    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict)
+    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict, assessment)
 
 
 __all__ = ["Diagnosis", "MISFIT_MEASURE", "diagnose"]

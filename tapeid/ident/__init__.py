@@ -8,6 +8,7 @@ standard errors out, as an `Identification`). Every public name comes from here
 list too: ``identify(..., parameters=[...])``); `design_multisine` plans an excitation.
 """
 
+from tapeid.ident._assessment import *
 from tapeid.ident._engine import *
 from tapeid.ident._estimators import *
 from tapeid.ident._excitation import *
