@@ -9,7 +9,7 @@ import pytest
 
 from tapeid.data import dataset_in_memory
 from tapeid.errors import DatasetError
-from tapeid.ident import Finding, assess_dataset
+from tapeid.ident import AssessmentFinding, assess_dataset
 
 
 def _edited(ds, edit):
@@ -103,7 +103,7 @@ def test_dataset_level_findings_fold_in(nominal_noise):
     """Findings another stage makes (the loader's clock records): a run's excluding one leaves that
     run out, a dataset-level one joins the notes."""
     a = assess_dataset(nominal_noise).with_findings([
-        Finding("clock_gap", "excludes", "a gap of 3 samples in t", "run-05.csv"),
-        Finding("clock_jitter", "limits", "the clock jitters by 2 % of a sample")])
+        AssessmentFinding("clock_gap", "excludes", "a gap of 3 samples in t", "run-05.csv"),
+        AssessmentFinding("clock_jitter", "limits", "the clock jitters by 2 % of a sample")])
     assert [r.file for r in a.excluded] == ["run-05.csv"] and len(a.dataset.runs) == 19
     assert "the clock jitters by 2 % of a sample" in a.notes

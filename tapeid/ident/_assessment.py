@@ -67,7 +67,7 @@ OPERATING_KINDS = ("startup", "steady", "other")
 
 
 @dataclass(frozen=True)
-class Finding:
+class AssessmentFinding:
     """One thing found about a run (``run`` its file name) or about the dataset (``run`` None)."""
 
     code: str
@@ -87,7 +87,7 @@ class RunAssessment:
     file: str
     kind: str
     uses: tuple[str, ...]
-    findings: tuple[Finding, ...] = ()
+    findings: tuple[AssessmentFinding, ...] = ()
 
     @property
     def excluded(self) -> bool:
@@ -119,7 +119,7 @@ class DataAssessment:
     runs: tuple[RunAssessment, ...]
     source: str | None
     estimator: str | None
-    findings: tuple[Finding, ...]
+    findings: tuple[AssessmentFinding, ...]
     refusal: str | None
     dataset: Dataset
     operating_point: OperatingPoint | None
@@ -151,7 +151,7 @@ class DataAssessment:
         if self.refusal:
             raise DatasetError(self.refusal)
 
-    def with_findings(self, findings: Sequence[Finding]) -> DataAssessment:
+    def with_findings(self, findings: Sequence[AssessmentFinding]) -> DataAssessment:
         """The assessment with dataset-level ``findings`` added (e.g. the loader's clock findings);
         a finding of a run (``run`` set) that ``excludes`` leaves that run out too."""
         runs = list(self.runs)
@@ -180,37 +180,36 @@ def _saturated(x: np.ndarray) -> bool:
     return False
 
 
-def _run_findings(run, tension: float | None) -> list[Finding]:
+def _run_findings(run, tension: float | None) -> list[AssessmentFinding]:
     name = run.file.name
     out = []
     bad = [k for k, v in run.signals.items() if not np.all(np.isfinite(v))]
     if bad or not np.all(np.isfinite(run.t)):
-        out.append(Finding("non_finite", "excludes", f"non-finite samples in {', '.join(bad or ['t'])}", name))
+        out.append(AssessmentFinding("non_finite", "excludes", f"non-finite samples in {', '.join(bad or ['t'])}", name))
         return out
     if run.n_samples < MIN_SAMPLES:
-        out.append(Finding("too_short", "excludes",
+        out.append(AssessmentFinding("too_short", "excludes",
                            f"too short ({run.n_samples} samples; at least {MIN_SAMPLES} are needed)", name))
     u = run.u
     for j in range(2):
         if _saturated(u[:, j]):
-            out.append(Finding("saturated", "excludes",
+            out.append(AssessmentFinding("saturated", "excludes",
                                f"u{j + 1} is saturated (stuck at its extreme {u[:, j].max():.4g} V or "
                                f"{u[:, j].min():.4g} V for more than {SATURATION_FRACTION:.0%} of the samples)", name))
     if tension is not None:
         T = run.signals["T"]
         slack = int(np.count_nonzero(T < SLACK_LEVEL * tension))
         if slack > SLACK_FRACTION * len(T):
-            out.append(Finding("slack", "excludes", f"the tape is slack (T < {SLACK_LEVEL * tension:.3g} N) in "
+            out.append(AssessmentFinding("slack", "excludes", f"the tape is slack (T < {SLACK_LEVEL * tension:.3g} N) in "
                                                     f"{slack} of {len(T)} samples", name))
     if run.kind == "noise_injection" and run.has_excitation:
         quiet = [j for j in range(2) if np.ptp(run.d[:, j]) == 0]
         if len(quiet) == 2:
-            out.append(Finding("unexcited", "excludes", "unexcited: the injected noise d1 and d2 are both constant (neither "
-                               "u1 nor u2 is excited)",
-                               name))
+            out.append(AssessmentFinding("unexcited", "excludes", "unexcited: the injected noise d1 and d2 are both "
+                                         "constant (neither u1 nor u2 is excited)", name))
         elif quiet:
             j = quiet[0]
-            out.append(Finding("one_input", "note", f"excites u{2 - j} only (d{j + 1} is constant)", name))
+            out.append(AssessmentFinding("one_input", "note", f"excites u{2 - j} only (d{j + 1} is constant)", name))
     return out
 
 
@@ -265,7 +264,9 @@ def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
     runs = [RunAssessment(i, r.file.name, r.kind, _uses(r, dataset) if not _nonfinite(r) else (),
                           tuple(_run_findings(r, None if tension is None else float(tension))))
             for i, r in enumerate(dataset.runs)]
-    findings = []
+    # the loader's records (`tapeid.data.Finding`: clock jitter, a gap that split a run, dropped
+    # stamps, unused segments) as notes of the dataset, so that every output reports them
+    findings = [AssessmentFinding(f.kind, "note", f.message, f.file) for f in dataset.findings]
     if estimator not in ("auto", "instrumented", "direct"):
         raise DatasetError(f"estimator = {estimator!r}; expected 'auto', 'instrumented' or 'direct'")
     noise = [r for r in runs if not r.excluded and r.kind == "noise_injection"]
@@ -274,13 +275,13 @@ def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
     if estimator == "instrumented":
         bare = [r.file for r in noise if not dataset.runs[r.index].has_excitation]
         if bare:
-            findings.append(Finding("no_injection", "limits", f"the injected noise d1, d2 is not logged in "
+            findings.append(AssessmentFinding("no_injection", "limits", f"the injected noise d1, d2 is not logged in "
                                     f"{', '.join(bare)}: the instrumented estimator cannot use them", None))
-            runs = [dataclasses.replace(r, findings=r.findings + (Finding(
+            runs = [dataclasses.replace(r, findings=r.findings + (AssessmentFinding(
                 "no_injection", "excludes", "no injected noise d1, d2 logged (instrumented estimator)", r.file),))
                     if r.file in bare else r for r in runs]
     elif noise:
-        findings.append(Finding("direct_estimator", "limits",
+        findings.append(AssessmentFinding("direct_estimator", "limits",
                                 "the injected noise d1, d2 is not logged: the frequency response uses the direct "
                                 "estimator (Appendix B), biased under feedback (its bound is reported with the fit)"))
     return _finish(dataset, tuple(runs), tuple(findings), estimator)
@@ -290,7 +291,7 @@ def _nonfinite(run) -> bool:
     return not all(np.all(np.isfinite(v)) for v in run.signals.values())
 
 
-def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[Finding, ...],
+def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[AssessmentFinding, ...],
             estimator: str = "instrumented") -> DataAssessment:
     kept = [r for r in runs if not r.excluded]
     noise = [r for r in kept if r.kind == "noise_injection"]
@@ -315,7 +316,7 @@ def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[F
     elif operating:
         source = "time_fit"
         if any(r.kind == "noise_injection" for r in runs):
-            findings = findings + (Finding("too_few_noise_runs", "limits",
+            findings = findings + (AssessmentFinding("too_few_noise_runs", "limits",
                                            f"{len(noise)} usable noise-injection run(s) (at least {MIN_NOISE_RUNS} "
                                            "give a frequency response): the operating runs are fitted in the time "
                                            "domain"),)
@@ -351,5 +352,5 @@ def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[F
                           dataset)
 
 
-__all__ = ["MIN_NOISE_RUNS", "MIN_SAMPLES", "MIN_SPEED", "SEVERITIES", "USES", "DataAssessment", "Finding", "RunAssessment",
-           "assess_dataset", "operating_point"]
+__all__ = ["MIN_NOISE_RUNS", "MIN_SAMPLES", "MIN_SPEED", "SEVERITIES", "USES", "AssessmentFinding", "DataAssessment",
+           "RunAssessment", "assess_dataset", "operating_point"]
