@@ -44,10 +44,8 @@ GENERATOR2 = (
 )
 #: The defects, each on a generator2 dataset: what every command must treat alike.
 DEFECTS = ("one-motor-at-a-time", "no-d", "slack-run", "nan-run", "resonance")
-# sensor_gain (issue 22, item 3) is being added to the effect library by another branch: its
-# dataset joins GENERATOR2 (and LAB) here, e.g. ("g2-sensor-gain", {"sensor_gain": {"gain": 1.06}}, 17),
-# once generator2 and the lab can make it.
-SENSOR_GAIN: tuple = ()
+#: A tension sensor calibrated 6 % high (issue 22, item 3: the effect every command must see alike).
+SENSOR_GAIN: tuple = (("g2-sensor-gain", {"sensor_gain": {"gain": 1.06}}, 17),)
 
 
 def lab_dataset(path: Path, label: str, options, seed: int = 3) -> Path:
