@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
+
+from tapeid.errors import OutputError
 
 
 def _umask() -> int:
@@ -73,11 +76,42 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     return write_bytes(path, text.encode("utf-8"))
 
 
-def dumps_json(doc: Any) -> str:
-    """Strict JSON (NaN and infinities refused: ``ValueError``), indented, keys in insertion order."""
-    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+class NonFiniteJSONError(OutputError, ValueError):
+    """A document for a JSON writer holds NaN or an infinity: a value that cannot be computed must
+    be ``null`` with a reason (its producer's bug); the message names the field."""
+
+
+def non_finite_fields(doc: Any, where: str = "") -> list[str]:
+    """The fields of ``doc`` (dotted paths, list items as ``[i]``) that hold NaN or an infinity."""
+    if isinstance(doc, float | int) and not isinstance(doc, bool):
+        # numpy scalars included: np.float64 is a float, np.float32 is not but converts
+        return [] if math.isfinite(float(doc)) else [f"{where or '(the document)'} = {float(doc)!r}"]
+    if hasattr(doc, "dtype") and getattr(doc, "shape", None) == ():  # a numpy scalar of another type
+        return non_finite_fields(doc.item(), where)
+    if isinstance(doc, Mapping):
+        return [f for k, v in doc.items() for f in non_finite_fields(v, f"{where}.{k}" if where else str(k))]
+    if isinstance(doc, list | tuple):
+        return [f for i, v in enumerate(doc) for f in non_finite_fields(v, f"{where}[{i}]")]
+    return []
+
+
+def check_finite(doc: Any, what: str = "the JSON document") -> None:
+    """Raise `NonFiniteJSONError` naming every field of ``doc`` that holds NaN or an infinity."""
+    bad = non_finite_fields(doc)
+    if bad:
+        shown = ", ".join(bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        raise NonFiniteJSONError(f"{what}: not written: {shown} (JSON has no NaN or infinity; a value that "
+                                 f"cannot be computed is null with a reason: this is a bug of tapeid, please report "
+                                 f"it with the command)")
+
+
+def dumps_json(doc: Any, indent: int = 2, what: str = "the JSON document") -> str:
+    """Strict JSON, indented, keys in insertion order; NaN and infinities refused
+    (`NonFiniteJSONError`, naming the fields)."""
+    check_finite(doc, what)
+    return json.dumps(doc, indent=indent, allow_nan=False) + "\n"
 
 
 def write_json(path: str | os.PathLike, doc: Any) -> Path:
-    """Write ``doc`` as strict JSON to ``path`` atomically."""
-    return write_text(path, dumps_json(doc))
+    """Write ``doc`` as strict JSON to ``path`` atomically (NaN and infinities refused, the file left as it was)."""
+    return write_text(path, dumps_json(doc, what=str(path)))

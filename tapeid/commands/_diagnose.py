@@ -12,9 +12,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
-import json
 from pathlib import Path
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_json, add_overwrite, add_quiet, add_strict_clock, positive_int, progress_for
 
 EXIT_INADEQUATE = 3
@@ -51,7 +51,7 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
         files = [str(out / "diagnosis.json")] + [str(p) for p in write_diagnosis_figures(d, out)]
         outputs.record(out, files)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(dumps_json(report, what="tapeid diagnose --json"), end="")
     else:
         print(d.summary())
         for f in files:
@@ -99,7 +99,7 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
         write_json(out / "blindcheck.json", report)
         outputs.record(out, [out / "blindcheck.json",
                              *(p for p in work.rglob("*") if p.is_file())])
-    print(json.dumps(report, indent=2) if args.json else res.summary())
+    print(dumps_json(report, what="tapeid blindcheck --json") if args.json else res.summary(), end="" if args.json else "\n")
     return 0
 
 

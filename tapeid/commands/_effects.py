@@ -6,7 +6,8 @@ Formatting only; the table comes from `tapeid.model.describe_effects`.
 from __future__ import annotations
 
 import argparse
-import json
+
+from tapeid.atomic import dumps_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,7 +53,7 @@ def format_effects_table() -> str:
 def run(args: argparse.Namespace) -> int:
     """Print the effects table (text, or JSON with ``--json``); exit code 0."""
     if getattr(args, "json", False):
-        print(json.dumps(effects_table(), indent=2))
+        print(dumps_json(effects_table(), what="tapeid effects --json"), end="")
     else:
         print(format_effects_table())
     return 0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_operating_point, add_output_folder, finite_float, positive_int
 
 OUTPUT_FILES = ("excitation.csv", "excitation.mat", "dataset.toml")
@@ -77,7 +78,6 @@ def stub_toml(ms, design, op, name: str = "multisine") -> str:
 
 def cmd_excite(args: argparse.Namespace) -> int:
     import io
-    import json
     from pathlib import Path
 
     import numpy as np
@@ -125,7 +125,7 @@ def cmd_excite(args: argparse.Namespace) -> int:
         outputs.record(out, files)
     if args.json:
         doc = dict(ms.table(), crest_factors=list(ms.crest_factors), files=files)
-        print(json.dumps(doc, indent=2))
+        print(dumps_json(doc, what="tapeid excite --json"), end="")
     else:
         print(ms.summary())
         for f in files:

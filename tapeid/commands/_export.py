@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_output_folder
 
 OUTPUT_FILES = ("controller.json", "controller.h", "reference.py")
@@ -40,7 +41,6 @@ def reference_source() -> str:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from tapeid import outputs
@@ -57,7 +57,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         files = [str(out / n) for n in OUTPUT_FILES]
         outputs.record(out, files)
     if args.json:
-        print(json.dumps({"design": doc["design"], "sample_rate_hz": doc["sample_rate_hz"], "files": files}, indent=2))
+        summary = {"design": doc["design"], "sample_rate_hz": doc["sample_rate_hz"], "files": files}
+        print(dumps_json(summary, what="tapeid export --json"), end="")
     else:
         sec = ", ".join(f"{k} {len(v['sections'])} sections" for k, v in doc["loops"].items())
         print(f"controller '{doc['design']}' at {doc['sample_rate_hz']:g} Hz ({sec})")

@@ -8,10 +8,10 @@ gate prints one warning line on stderr, and with ``--strict`` the exit status is
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_json, add_overwrite, add_quiet, add_strict_clock, progress_for
 
 #: `tapeid.ident.DEFAULT_BAND_HZ`, repeated so that ``--help`` needs no numerical import
@@ -124,7 +124,7 @@ def _run(args: argparse.Namespace, out: Path | None) -> int:
     if args.json:
         doc = ident.to_json()
         doc["files"] = files
-        print(json.dumps(doc, indent=2, allow_nan=False))
+        print(dumps_json(doc, what="tapeid identify --json"), end="")
     else:
         print(summary_table(ident))
         for path in files.values():

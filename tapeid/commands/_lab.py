@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import (
     add_json,
     add_operating_point,
@@ -150,7 +150,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace, doc: dict, text: str) -> None:
     if args.json:
-        print(json.dumps(doc, indent=2, allow_nan=False))
+        print(dumps_json(doc, what="tapeid lab --json"), end="")
     else:
         print(text)
 

@@ -7,9 +7,9 @@ the work is `tapeid.model.describe` on the Table II plant.
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_json, add_operating_point
 
 
@@ -67,7 +67,7 @@ def cmd_model(args: argparse.Namespace) -> int:
     op = OperatingPoint(r1=args.r1, r2=args.r2, speed=args.speed, tension=args.tension).validated(plant)
     summary = describe(plant, op, full=args.full)
     if args.json:
-        print(json.dumps(summary.to_dict(), indent=2))
+        print(dumps_json(summary.to_dict(), what="tapeid model --json"), end="")
     else:
         print(format_model_summary(summary))
     return 0

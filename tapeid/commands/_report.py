@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import OVERWRITE_HELP, add_json, add_strict_clock, positive_int
 
 #: `tapeid.ident.DEFAULT_BAND_HZ`'s upper end (tests/test_misuse.py checks that they agree).
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         print("tapeid report: interrupted; finished reports are kept, rerun to resume", file=sys.stderr)
         return 130
     if args.json:
-        print(json.dumps(result.index, indent=2, allow_nan=False))
+        print(dumps_json(result.index, what="tapeid report --json"), end="")
     elif not args.quiet:
         for line in summaries(Path(args.output), result.index):
             print(line)

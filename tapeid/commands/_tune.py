@@ -7,10 +7,10 @@ Formatting only; the work is `tapeid.tune.tune`. Progress goes to stderr; the ma
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_json, add_overwrite, add_quiet, progress_for
 
 
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         result = tune(spec, plants, progress)
         write_design(result.tuned, out, owner="tapeid tune")
     if args.json:
-        print(json.dumps(result.to_json(str(out)), indent=2))
+        print(dumps_json(result.to_json(str(out)), what="tapeid tune --json"), end="")
         return 0
     print(margin_table(f"start design '{result.start.name}' (loop-at-a-time, discrete at "
                        f"{result.start.sample_rate_hz:g} Hz, fitted delay):", result.start_check))

@@ -150,7 +150,8 @@ class Identifiability:
     reason: str
 
     def to_json(self) -> dict:
-        return {"name": self.name, "identifiable": bool(self.identifiable), "value": float(self.value),
+        return {"name": self.name, "identifiable": bool(self.identifiable),
+                "value": float(self.value) if math.isfinite(self.value) else None,
                 "crlb": float(self.crlb) if math.isfinite(self.crlb) else None, "unit": self.unit,
                 "reason": self.reason}
 

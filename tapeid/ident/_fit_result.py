@@ -407,9 +407,19 @@ class FitResult:
         def number(x):
             return float(x) if np.isfinite(x) else None
 
+        def param(v, s, sf, sr, u, b):
+            doc = {"value": number(v), "se": number(s), "se_fisher": number(sf), "se_runs": number(sr), "unit": u,
+                   "at_bound": bool(b)}
+            if not np.isfinite(s):
+                # an infinite standard error: the data carry no information in this direction
+                doc["se_reason"] = ("not identifiable from these data: the Fisher information is singular in this "
+                                    "parameter's direction (the error is unbounded)")
+            if not np.isfinite(sr):
+                doc["se_runs_reason"] = "no scatter between runs or windows to measure (a single realisation)"
+            return doc
+
         return {
-            "params": {n: {"value": float(v), "se": number(s), "se_fisher": number(sf), "se_runs": number(sr),
-                           "unit": u, "at_bound": bool(b)}
+            "params": {n: param(v, s, sf, sr, u, b)
                        for n, v, s, sf, sr, u, b in zip(self.names, self.values, self.se, self.se_fisher,
                                                         self.se_runs, self.units, self.at_bound)},
             "tension_mode_hz": float(f_mode),
@@ -418,7 +428,8 @@ class FitResult:
             "dof": int(self.dof),
             "solver_status": self.status,
             "method": self.method,
-            "covariance": self.covariance.tolist(),
+            # an entry that cannot be computed (an unidentifiable direction) is null: see the params' se_reason
+            "covariance": [[number(c) for c in row] for row in np.asarray(self.covariance, float)],
             "hold": self.hold,
             "velocity_average": bool(self.velocity_average),
             "sampling": "exact" if self.hold else "continuous",

@@ -160,7 +160,8 @@ class Identification:
         doc = self.fit.to_json()
         doc["dataset"] = self.dataset
         doc["estimator"] = "output-error" if self.frf is None else self.frf.estimator
-        doc["crlb"] = {k: float(v) for k, v in self.crlb.items()}
+        # an infinite bound (the data carry nothing on the parameter) is null, and the params' se_reason says why
+        doc["crlb"] = {k: float(v) if math.isfinite(v) else None for k, v in self.crlb.items()}
         doc["structure"] = list(self.structure)
         doc["automatic_structure"] = bool(self.automatic)
         doc["selection"] = [t.to_json() for t in self.selection]
