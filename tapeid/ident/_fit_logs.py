@@ -482,6 +482,67 @@ def covariance(sol: LogsSolution, n_theta: int) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class HonestCovariance:
+    """The fitted parameters' errors [scaled units] three ways, and the one reported (the largest).
+
+    ``fisher``: J^T J with white residuals (the Cramer-Rao bound); ``sandwich``: the block sandwich
+    H^-1 (sum_b g_b g_b^T) H^-1 over blocks of `SANDWICH_BLOCKS_S` (g_b the block's score J_b^T e_b),
+    which holds when the residual is coloured (a lag or a drift the model misses, mains hum; the
+    time-domain residual is never white); ``windows``: the same with each window a block, the
+    linearised jackknife over windows (the scatter between them; NaN below `MIN_WINDOWS_SCATTER`).
+    ``se`` the largest of the three for each parameter, ``covariance`` Fisher's correlations at it.
+    """
+
+    fisher: np.ndarray
+    se_fisher: np.ndarray
+    se_sandwich: np.ndarray
+    se_windows: np.ndarray
+    se: np.ndarray
+    covariance: np.ndarray
+
+
+#: Block lengths [s] of the block sandwich: a residual correlated over less than a block is
+#: covered; the largest of the two is reported (0.4 s: five blocks in a 2 s window).
+SANDWICH_BLOCKS_S = (0.1, 0.4)
+#: Windows needed for their scatter to be a standard error of its own.
+MIN_WINDOWS_SCATTER = 4
+
+
+def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows) -> HonestCovariance:
+    """`HonestCovariance` of ``sol``: Fisher, the block sandwich and the scatter between windows."""
+    J, e = sol.jacobian, sol.residual
+    R, W, _ = win.y.shape
+    n = J.shape[1]
+    H_inv = inverse_fisher(J.T @ J)
+    fisher = H_inv[:n_theta, :n_theta]
+    with np.errstate(invalid="ignore"):
+        se_f = np.sqrt(np.where(np.isfinite(np.diag(fisher)), np.maximum(np.diag(fisher), 0.0), np.inf))
+    # each sample's score, summed over the two outputs
+    score = (J * e[:, None]).reshape(R, W, 2, n).sum(axis=2)  # (R, W, n)
+    # the sandwich only on the identified directions (an unbounded one stays unbounded)
+    H_fin = np.where(np.isfinite(H_inv), H_inv, 0.0)
+
+    def sandwich(blocks: np.ndarray) -> np.ndarray:
+        G = len(blocks)
+        B = blocks.T @ blocks * (G / max(G - 1, 1))  # the small-sample factor of the cluster sandwich
+        var = np.diag(H_fin @ B @ H_fin)[:n_theta]
+        return np.where(np.isfinite(se_f), np.sqrt(np.maximum(var, 0.0)), np.inf)
+
+    se_s = np.zeros(n_theta)
+    for block_s in SANDWICH_BLOCKS_S:
+        L = max(1, min(W, int(round(block_s / win.sample_time))))
+        starts = np.arange(0, W, L)
+        se_s = np.maximum(se_s, sandwich(np.add.reduceat(score, starts, axis=1).reshape(-1, n)))
+    se_w = sandwich(score.sum(axis=1)) if R >= MIN_WINDOWS_SCATTER else np.full(n_theta, np.nan)
+    se = np.fmax(np.maximum(se_f, se_s), se_w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = fisher / np.outer(se_f, se_f)
+    cov = np.where(np.isfinite(corr), corr, 0.0) * np.outer(se, se)
+    cov[np.diag_indices(n_theta)] = se ** 2
+    return HonestCovariance(fisher, se_f, se_s, se_w, se, cov)
+
+
+@dataclass(frozen=True, eq=False)
 class LogsFit:
     """What `fit_logs` produced: the fit, the identifiability of each probed parameter, the adequacy."""
 
@@ -492,6 +553,73 @@ class LogsFit:
     windows: int
     runs: tuple
     trials: tuple = ()
+    observed: Mapping = dataclasses.field(default_factory=dict)  # parameter name -> `Observed`
+
+
+#: The runs observe the spring at the operating speed when at least this share of its information
+#: (`observed_at`) comes from samples within `SPEED_BAND` of that speed.
+OPERATING_SHARE = 0.5
+#: Relative band of speeds around the operating speed counted as "at the operating speed".
+SPEED_BAND = 0.1
+
+
+@dataclass(frozen=True)
+class Observed:
+    """Where the runs observe one parameter: the speed [m/s] its information comes from (the
+    samples' |V| weighted by their share of its Fisher information, the other parameters and the
+    initial states profiled out), the share from the operating speed (within `SPEED_BAND`) and the
+    share from the tape at rest (|V| below `START_FRACTION` of it)."""
+
+    speed: float
+    share_at_operating_speed: float
+    share_at_rest: float
+
+    def to_json(self) -> dict:
+        return {"speed_m_s": float(self.speed), "share_at_operating_speed": float(self.share_at_operating_speed),
+                "share_at_rest": float(self.share_at_rest)}
+
+
+def observed_at(sol: LogsSolution, problem: LogsProblem, op: OperatingPoint) -> dict[str, Observed]:
+    """`Observed` of each fitted parameter of ``sol``: its Jacobian column less its projection on
+    every other column (what only this parameter explains), squared per sample, as the weight."""
+    J = sol.jacobian
+    R, W, _ = problem.win.y.shape
+    speed = np.abs(problem.win.y[:, :, 0])  # (R, W) the logged tape speed
+    v_op = max(abs(op.speed), 1e-9)
+    out = {}
+    for i, q in enumerate(problem.fitted):
+        others = np.delete(J, i, axis=1)
+        coef, *_ = np.linalg.lstsq(others, J[:, i], rcond=None)
+        own = (J[:, i] - others @ coef).reshape(R, W, 2)
+        info = np.sum(own ** 2, axis=2)
+        total = float(np.sum(info))
+        if not (math.isfinite(total) and total > 0):
+            continue
+        out[q.name] = Observed(float(np.sum(info * speed) / total),
+                               float(np.sum(info[np.abs(speed - v_op) <= SPEED_BAND * v_op]) / total),
+                               float(np.sum(info[speed < START_FRACTION * v_op]) / total))
+    return out
+
+
+def operating_point_verdict(name: str, observed: Observed, value: float, se: float, op: OperatingPoint,
+                            film: bool) -> Identifiability | None:
+    """The spring at the dataset's operating speed: identifiable only when the runs observe the tape
+    there (`OPERATING_SHARE` of the spring's information); otherwise what they do identify (the
+    spring at the speed they observe it) and the experiment that would identify it."""
+    if observed.share_at_operating_speed >= OPERATING_SHARE:
+        return None
+    what = "the air film's K_eff" if film else "K"
+    at = (f"{what} = {value:.4g} +- {se:.2g} N/m is the spring at {observed.speed:.3g} m/s where these runs observe it "
+          f"({100 * (1 - observed.share_at_operating_speed):.0f} % of its information away from {op.speed:g} m/s"
+          + (f", {100 * observed.share_at_rest:.0f} % from the tape at rest in the start-ups" if observed.share_at_rest
+             >= 0.05 else "") + ")")
+    return Identifiability(f"K_eff at {op.speed:g} m/s", False, value, se, "N/m",
+                           f"K_eff at {op.speed:g} m/s is not identifiable from these runs: {at}"
+                           + ("; the film's law carries it to the operating speed, an extrapolation" if film else
+                              "; with an air film the spring softens with speed, so K there need not be K_eff at "
+                              "the operating speed")
+                           + f"; to identify it, log a speed-step or tension-set-point-step run at {op.speed:g} m/s "
+                             f"(ordinary operation with small steps of the set-points)")
 
 
 def _neutral(key: str) -> str:
@@ -499,13 +627,21 @@ def _neutral(key: str) -> str:
     return q.absent if q is not None and q.absent and q.neutral is not None else "the plant table's value"
 
 
-def present(verdict: Identifiability, key: str) -> bool:
-    """The effect an identifiable candidate stands for is there: its estimate lies more than three
-    Cramer-Rao bounds, and more than the model's resolution (`tapeid.ident._selection.resolution`),
-    from its neutral value (no delay, no lag, equal torque constants; a lag's neutral 1 us as 0)."""
+def present(verdict: Identifiability, key: str, se: float | None = None, n_samples: int = 0) -> bool:
+    """The effect an identifiable candidate stands for is there: its estimate differs from its
+    neutral value (no delay, no lag, equal torque constants; a lag's neutral 1 us as 0) by more
+    than the model's resolution (`tapeid.ident._selection.resolution`) and by the likelihood
+    ratio's threshold of the frequency-domain selection (chi-square(1) at `ALPHA`, and the BIC's
+    ln N) in its Wald form with the honest variance ``se`` (`honest_covariance`: the residual's
+    colour, not white noise, sets it; default the Cramer-Rao bound): ((value - neutral) / se)^2.
+    An error that is 0 or unbounded is no evidence: the effect is not kept."""
     q = parameter_of(key)[1]
     neutral = q.neutral if q.lower <= q.neutral <= q.upper else 0.0
-    return abs(verdict.value - neutral) > max(3 * verdict.crlb, resolution(key))
+    se = verdict.crlb if se is None else se
+    if not (math.isfinite(se) and se > 0):
+        return False
+    threshold = max(float(special.chdtri(1, ALPHA)), math.log(max(n_samples, 1)))
+    return abs(verdict.value - neutral) > max(math.sqrt(threshold) * se, resolution(key))
 
 
 def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Sequence[str],
@@ -538,11 +674,14 @@ def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Seque
 
 def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters, op: OperatingPoint,
                 order: Sequence[str]) -> FitResult:
-    cov_s = covariance(sol, problem.n_theta)
+    honest = honest_covariance(sol, problem.n_theta, problem.win)
     idx = [next(i for i, q in enumerate(problem.fitted) if q.key == k) for k in order]
     theta = sol.w[:problem.n_theta] * problem.scales
-    cov = (cov_s * np.outer(problem.scales, problem.scales))[np.ix_(idx, idx)]
-    se = np.sqrt(np.where(np.isfinite(np.diag(cov)), np.maximum(np.diag(cov), 0.0), np.inf))
+    cov = (honest.covariance * np.outer(problem.scales, problem.scales))[np.ix_(idx, idx)]
+    # the reported error: the largest of Fisher's, the block sandwich's and the windows' scatter
+    se = (honest.se * problem.scales)[idx]
+    se_fisher = (honest.se_fisher * problem.scales)[idx]
+    se_windows = (honest.se_windows * problem.scales)[idx]
     fitted = [problem.fitted[i] for i in idx]
     values = theta[idx]
     at_bound = tuple(bool(abs(v - q.lower) <= 1e-6 * q.scale or abs(v - q.upper) <= 1e-6 * q.scale)
@@ -555,7 +694,7 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
     return FitResult(tuple(q.name for q in fitted), values, se, tuple(q.unit for q in fitted), cov, sol.cost, dof,
                      sol.status, plant.with_values(**nominal) if nominal else plant, effect_params,
                      tuple(e.name for e in problem.model.effects), 1.0, op, "time", problem.win.sample_time,
-                     problem.velocity_average, se, np.full(len(fitted), np.nan), at_bound)
+                     problem.velocity_average, se_fisher, se_windows, at_bound)
 
 
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
@@ -596,6 +735,7 @@ class _Probe:
     solution: LogsSolution
     values: np.ndarray
     verdict: list
+    se: np.ndarray  # the honest standard errors (`honest_covariance`) [physical units]
 
 
 def _probe_effects(film: bool) -> list[str]:
@@ -621,10 +761,11 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
         start[film_keys[0]] = plant.K * 0.5
     problem = LogsProblem(keys, effects, {}, plant, op, win, start=start)
     sol = fit_structure(problem, sigma0)
-    cov = covariance(sol, problem.n_theta) * np.outer(problem.scales, problem.scales)
+    honest = honest_covariance(sol, problem.n_theta, win)
+    cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
     return _Probe(keys, effects, base, problem, sol, values,
-                  judge(keys, values, cov, [q.unit for q in problem.fitted], base))
+                  judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales)
 
 
 def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
@@ -688,10 +829,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     by_key = dict(zip(probe.keys, probe.verdict))
     verdict = probe.verdict
     if names is None:
-        keys = [k for k in probe.keys if k in probe.base or (by_key[k].identifiable and present(by_key[k], k))]
+        honest = dict(zip(probe.keys, probe.se))
+        keys = [k for k in probe.keys if k in probe.base
+                or (by_key[k].identifiable and present(by_key[k], k, honest[k], 2 * R * W))]
         verdict = [v if k in keys or not v.identifiable else dataclasses.replace(
             v, reason=f"{v.reason}; the estimate {v.value:.3g} {v.unit} does not differ from "
-                      f"{_neutral(k)} (3 bounds, or the model's resolution): left out")
+                      f"{_neutral(k)} (its honest error {honest[k]:.3g} {v.unit}, the residual's colour counted: "
+                      f"the likelihood ratio's threshold, or the model's resolution): left out")
                    for k, v in zip(probe.keys, verdict)]
     else:
         keys = [PARAMETER_ALIASES.get(n, n) for n in names]
@@ -712,6 +856,22 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                              "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
                                                   if dropped else "the structure as given")))
     result = _fit_result(final, sol, plant, op, keys)
+    # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
+    shown = {display_name(k): k for k in keys}
+    bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
+    verdict = [dataclasses.replace(v, identifiable=False, reason=f"{v.reason}; in the final fit its standard error is "
+                                   f"{'0' if bad[v.name] == 0 else 'unbounded'}: not identifiable from these runs, "
+                                   "its value is no estimate")
+               if v.name in bad and v.name in shown else v for v in verdict]
+    # where the runs observe each parameter; the spring at the operating speed only when they observe it there
+    observed = observed_at(sol, final, op)
+    spring = next((n for n in result.names if n in ("K", display_name(_film_keys()[0]))), None)
+    if spring is not None and spring in observed:
+        i = result.names.index(spring)
+        at_op = operating_point_verdict(spring, observed[spring], float(result.values[i]), float(result.se[i]), op,
+                                        spring != "K")
+        if at_op is not None:
+            verdict = [at_op, *verdict]
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
-                   tuple(trials))
+                   tuple(trials), MappingProxyType(observed))
 

@@ -34,8 +34,8 @@ __all__ = [
 
 import math
 import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -147,6 +147,7 @@ class Identification:
     automatic: bool = False
     identifiability: tuple = ()
     runs: int = 0
+    observed: Mapping = field(default_factory=dict)  # time-domain fit: parameter -> where the runs observe it
 
     @property
     def adequate(self) -> bool:
@@ -170,6 +171,9 @@ class Identification:
             doc["adequacy"] = self.adequacy.to_json()
         if self.identifiability:
             doc["identifiability"] = [i.to_json() for i in self.identifiability]
+        for name, where in self.observed.items():  # the operating point each parameter was observed at
+            if name in doc["params"]:
+                doc["params"][name]["observed_at"] = where.to_json()
         if self.direct_bias is not None:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
@@ -492,5 +496,5 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
     res = fit_logs(ds, op, parameters, progress)
     crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}
     return Identification(ds.name, None, res.fit, op, None, res.trials, crlb, res.adequacy, res.structure,
-                          parameters == "auto", res.identifiability, len(res.runs))
+                          parameters == "auto", res.identifiability, len(res.runs), res.observed)
 

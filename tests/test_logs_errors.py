@@ -1,0 +1,90 @@
+"""The honest errors of the time-domain fit (issue 24 item 2) and where it observes the spring
+(item 1), on linear least-squares problems whose answer is known: no plant simulation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tapeid.ident._fit_logs import (
+    Identifiability,
+    LogsSolution,
+    Observed,
+    Windows,
+    honest_covariance,
+    operating_point_verdict,
+    present,
+)
+from tapeid.model import OperatingPoint
+
+R, W, DT = 4, 1000, 2e-3
+
+
+def _windows() -> Windows:
+    return Windows((), np.zeros((R, W, 2)), np.zeros((R, 2)), 0, DT, (), False)
+
+
+def _scatter(rng, colour: float, trials: int = 200):
+    """The spread of the least-squares estimate of a slow regressor's coefficient over ``trials``
+    realisations of AR(1) noise of pole ``colour``, against the median reported errors."""
+    t = np.arange(W) * DT
+    x = np.tile(np.sin(2 * np.pi * 0.7 * t), (R, 1))  # a slow regressor, as a spring's response is
+    J = np.zeros((R, W, 2, 1))
+    J[:, :, 1, 0] = x
+    J = J.reshape(-1, 1)
+    estimates, fisher, honest = [], [], []
+    for _ in range(trials):
+        w = rng.normal(size=(R, W + 200))
+        e = np.zeros_like(w)
+        for k in range(1, w.shape[1]):
+            e[:, k] = colour * e[:, k - 1] + w[:, k]
+        e = e[:, 200:] * math.sqrt(1 - colour ** 2)  # unit variance, as the weighted residual has
+        y = np.zeros((R, W, 2))
+        y[:, :, 1] = e
+        y = y.reshape(-1)
+        theta = float(J[:, 0] @ y / (J[:, 0] @ J[:, 0]))
+        residual = y - J[:, 0] * theta
+        c = honest_covariance(LogsSolution(np.array([theta]), 0.0, "Converged", 1, np.ones(2), J, residual), 1,
+                              _windows())
+        estimates.append(theta)
+        fisher.append(c.se_fisher[0])
+        honest.append(c.se[0])
+    return float(np.std(estimates)), float(np.median(fisher)), float(np.median(honest))
+
+
+def test_white_residual_the_honest_error_is_fisher_s():
+    spread, fisher, honest = _scatter(np.random.default_rng(1), 0.0)
+    assert abs(fisher - spread) < 0.15 * spread
+    assert fisher <= honest < 1.3 * fisher
+
+
+def test_a_coloured_residual_widens_the_error_to_its_true_spread():
+    """AR(1) noise of pole 0.98 (a 0.1 s correlation at 500 Hz): Fisher's white error is about 7x
+    too small; the block sandwich's covers the spread of the estimates."""
+    spread, fisher, honest = _scatter(np.random.default_rng(2), 0.98)
+    assert fisher < 0.3 * spread
+    assert 0.7 * spread < honest < 1.6 * spread
+
+
+def test_an_error_of_zero_or_unbounded_keeps_no_effect():
+    v = Identifiability("amplifier_lag.tau", True, 1.8e-4, 0.0, "s", "")
+    assert not present(v, "amplifier_lag.tau", 0.0, 4000)
+    assert not present(v, "amplifier_lag.tau", math.inf, 4000)
+    # 0.18 ms against an honest error of 0.1 ms: 1.8 errors, below the likelihood ratio's threshold
+    assert not present(v, "amplifier_lag.tau", 1e-4, 4000)
+    assert present(Identifiability("amplifier_lag.tau", True, 3e-3, 1e-5, "s", ""), "amplifier_lag.tau", 1e-4, 4000)
+
+
+@pytest.mark.parametrize("share, identifiable", [(0.05, False), (0.9, True)])
+def test_the_spring_at_the_operating_speed_only_where_it_was_observed(share, identifiable):
+    op = OperatingPoint(0.013, 0.019, 5.0, 0.28)
+    verdict = operating_point_verdict("K", Observed(0.52, share, 0.2), 1512.0, 1.2, op, film=False)
+    if identifiable:
+        assert verdict is None
+        return
+    assert verdict.name == "K_eff at 5 m/s" and not verdict.identifiable
+    assert "not identifiable from these runs" in verdict.reason and "0.52 m/s" in verdict.reason
+    assert "1512" in verdict.reason and "at rest" in verdict.reason
+    assert "speed-step or tension-set-point-step run at 5 m/s" in verdict.reason
