@@ -15,6 +15,7 @@ from tapeid.ident._fit_logs import (
     Windows,
     honest_covariance,
     operating_point_verdict,
+    partial_inverse,
     present,
 )
 from tapeid.model import OperatingPoint
@@ -88,3 +89,13 @@ def test_the_spring_at_the_operating_speed_only_where_it_was_observed(share, ide
     assert "not identifiable from these runs" in verdict.reason and "0.52 m/s" in verdict.reason
     assert "1512" in verdict.reason and "at rest" in verdict.reason
     assert "speed-step or tension-set-point-step run at 5 m/s" in verdict.reason
+
+
+def test_a_direction_the_runs_do_not_see_leaves_the_others_their_error():
+    """One lost direction (a nuisance state the runs do not see) makes only its own variance
+    unbounded, not every parameter's."""
+    F = np.diag([4.0, 100.0, 1.0])
+    F[2, 2] = 0.0  # the third: no information at all
+    cov = partial_inverse(F)
+    assert cov[0, 0] == pytest.approx(0.25) and cov[1, 1] == pytest.approx(0.01)
+    assert math.isinf(cov[2, 2])

@@ -481,6 +481,26 @@ def covariance(sol: LogsSolution, n_theta: int) -> np.ndarray:
     return inverse_fisher(sol.jacobian.T @ sol.jacobian)[:n_theta, :n_theta]
 
 
+def partial_inverse(F: np.ndarray) -> np.ndarray:
+    """F^-1 of a Fisher information, with an infinite variance only on the directions that take
+    part in its null space (`tapeid.ident._engine.inverse_fisher` makes every variance infinite
+    when one direction is lost: one nuisance state the runs do not see would leave no error bar)."""
+    d = np.sqrt(np.maximum(np.diag(F), 1e-300))
+    Fn = F / np.outer(d, d)
+    if not np.all(np.isfinite(Fn)):
+        return np.full_like(F, np.inf)
+    lam, V = np.linalg.eigh(Fn)
+    lost = lam < 1e-12 * max(float(lam[-1]), 1e-300)
+    if not lost.any():
+        return np.linalg.inv(Fn) / np.outer(d, d)
+    keep = ~lost
+    cov = (V[:, keep] / lam[keep]) @ V[:, keep].T / np.outer(d, d)
+    in_null = np.sum(V[:, lost] ** 2, axis=1) > 1e-6
+    cov[in_null, :] = np.inf
+    cov[:, in_null] = np.inf
+    return cov
+
+
 @dataclass(frozen=True, eq=False)
 class HonestCovariance:
     """The fitted parameters' errors [scaled units] three ways, and the one reported (the largest).
@@ -513,7 +533,7 @@ def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows) -> HonestCo
     J, e = sol.jacobian, sol.residual
     R, W, _ = win.y.shape
     n = J.shape[1]
-    H_inv = inverse_fisher(J.T @ J)
+    H_inv = partial_inverse(J.T @ J)
     fisher = H_inv[:n_theta, :n_theta]
     with np.errstate(invalid="ignore"):
         se_f = np.sqrt(np.where(np.isfinite(np.diag(fisher)), np.maximum(np.diag(fisher), 0.0), np.inf))
