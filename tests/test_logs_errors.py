@@ -86,7 +86,8 @@ def test_the_spring_at_the_operating_speed_only_where_it_was_observed(share, ide
         assert verdict is None
         return
     assert verdict.name == "K_eff at 5 m/s" and not verdict.identifiable
-    assert "not identifiable from these runs" in verdict.reason and "0.52 m/s" in verdict.reason
+    assert "where these runs observe it" in verdict.reason and "0.52 m/s" in verdict.reason
+    assert "95 % of its information away from 5 m/s" in verdict.reason
     assert "1512" in verdict.reason and "at rest" in verdict.reason
     assert "speed-step or tension-set-point-step run at 5 m/s" in verdict.reason
 

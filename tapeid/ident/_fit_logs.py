@@ -223,6 +223,19 @@ def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, 
         return trim(model, plant, operating_point, p0)[0]
 
 
+def is_lag(key: str) -> bool:
+    """A first-order lag's time constant (not a delay, not the air film's slow build-up)."""
+    if "." not in key:
+        return False
+    q = parameter_of(key)[1]
+    return q.unit == "s" and key != delay_parameter("input") and key != delay_parameter("output") and q.upper <= 1.0
+
+
+def lag_floor(sample_time: float, substeps: int) -> float:
+    """The shortest lag [s] the replay resolves: one RK4 substep."""
+    return sample_time / substeps
+
+
 class SensitivityStep:
     """One RK4 sample of a model with the forward sensitivities of its state and outputs to
     ``n_dir`` directions (``jtimes``), compiled once per model structure (module doc), mapped
@@ -284,7 +297,12 @@ class LogsProblem:
         self.n_theta, self.nxf = len(fitted), len(self.free)
         self.n_dir = self.n_theta + self.nxf
         self.scales = np.array([q.scale for q in fitted])
-        self.lower = np.array([q.lower for q in fitted]) / self.scales
+        # a lag shorter than the RK4 substep is not replayed (h/tau beyond RK4's stability, 2.78, the
+        # sensitivities blow up and the Fisher information with them: a spurious lag of 0.2 ms with
+        # an error of 0): the time domain fits a lag from one substep up (`lag_floor`)
+        self.floor = lag_floor(win.sample_time, substeps)
+        self.lower = np.array([max(q.lower, self.floor) if is_lag(q.key) else q.lower
+                               for q in fitted]) / self.scales
         self.upper = np.array([q.upper for q in fitted]) / self.scales
         self.step = SensitivityStep.of(model, win.sample_time, substeps, self.n_dir)
         R = len(win.y)
@@ -634,7 +652,7 @@ def operating_point_verdict(name: str, observed: Observed, value: float, se: flo
           + (f", {100 * observed.share_at_rest:.0f} % from the tape at rest in the start-ups" if observed.share_at_rest
              >= 0.05 else "") + ")")
     return Identifiability(f"K_eff at {op.speed:g} m/s", False, value, se, "N/m",
-                           f"K_eff at {op.speed:g} m/s is not identifiable from these runs: {at}"
+                           at
                            + ("; the film's law carries it to the operating speed, an extrapolation" if film else
                               "; with an air film the spring softens with speed, so K there need not be K_eff at "
                               "the operating speed")
@@ -850,12 +868,16 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     verdict = probe.verdict
     if names is None:
         honest = dict(zip(probe.keys, probe.se))
+        floor = probe.problem.floor
+        at_floor = {k for k, v in zip(probe.keys, probe.values) if is_lag(k) and v <= 1.01 * floor}
         keys = [k for k in probe.keys if k in probe.base
-                or (by_key[k].identifiable and present(by_key[k], k, honest[k], 2 * R * W))]
+                or (by_key[k].identifiable and k not in at_floor and present(by_key[k], k, honest[k], 2 * R * W))]
         verdict = [v if k in keys or not v.identifiable else dataclasses.replace(
             v, reason=f"{v.reason}; the estimate {v.value:.3g} {v.unit} does not differ from "
                       f"{_neutral(k)} (its honest error {honest[k]:.3g} {v.unit}, the residual's colour counted: "
-                      f"the likelihood ratio's threshold, or the model's resolution): left out")
+                      f"the likelihood ratio's threshold, or the model's resolution)"
+                      + (f"; it sits at the shortest lag the replay resolves ({floor * 1e3:.3g} ms), so the runs "
+                         "do not tell it from no lag" if k in at_floor else "") + ": left out")
                    for k, v in zip(probe.keys, verdict)]
     else:
         keys = [PARAMETER_ALIASES.get(n, n) for n in names]
@@ -891,7 +913,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         at_op = operating_point_verdict(spring, observed[spring], float(result.values[i]), float(result.se[i]), op,
                                         spring != "K")
         if at_op is not None:
-            verdict = [at_op, *verdict]
+            verdict = [*verdict, at_op]
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
