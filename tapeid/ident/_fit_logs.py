@@ -20,8 +20,18 @@ structure, so it is compiled to C once per structure and cached on disk for ever
 length and number of runs (a compiled chain of a whole record would be built anew for each shape,
 about a minute each on a small machine); the samples are stepped in Python, all windows at once.
 The minimisation is Levenberg-Marquardt on the Gauss-Newton Hessian J^T J, which is also the
-Fisher information: the standard errors come from it with the initial states as nuisance
-parameters, and so does the identifiability below.
+Fisher information with white residuals: the Cramer-Rao bounds come from it with the initial
+states as nuisance parameters, and so does the identifiability below. The time-domain residual is
+not white (a lag or a drift the model misses, mains hum), so the reported standard error is the
+largest of Fisher's, the block sandwich's (blocks of 0.1 and 0.4 s) and the scatter between
+windows (`honest_covariance`), and the candidates are kept by the likelihood ratio's threshold in
+its Wald form with that error (`present`). A lag is fitted from one RK4 substep up (`lag_floor`):
+a shorter one is not replayed and its sensitivities blow up.
+
+Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
+spring at the dataset's operating speed is called identifiable only when the runs observe it there
+(`operating_point_verdict`): otherwise the output says so, gives the spring where they observe it,
+and names the run that would identify it (a speed-step or tension-set-point step at that speed).
 
 The measurement delay (the tension only, V not delayed) is exact as in the `Simulator`: the
 measured T at sample k is the tension at the fraction g = 1 - b of sample k - m - 1 for a delay
@@ -575,7 +585,9 @@ def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows) -> HonestCo
     se = np.fmax(np.maximum(se_f, se_s), se_w)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = fisher / np.outer(se_f, se_f)
-    cov = np.where(np.isfinite(corr), corr, 0.0) * np.outer(se, se)
+    # an unbounded parameter: infinite variance, no covariance with the others (not 0 x inf)
+    finite = np.where(np.isfinite(se), se, 0.0)
+    cov = np.where(np.isfinite(corr), corr, 0.0) * np.outer(finite, finite)
     cov[np.diag_indices(n_theta)] = se ** 2
     return HonestCovariance(fisher, se_f, se_s, se_w, se, cov)
 
