@@ -203,3 +203,24 @@ def test_report_includes_the_time_domain_fit(logs, tmp_path):
     html = (tmp_path / "report.html").read_text()
     assert "Time-domain fit" in html and "What these runs identify" in html
     assert (tmp_path / "report.pdf").stat().st_size > 1000 and (tmp_path / "fit.json").exists()
+
+
+def test_the_spring_at_the_operating_speed_is_not_claimed_from_runs_elsewhere(lab, tmp_path):
+    """Issue 24 item 1: one start-up and a steady run at 0.5 m/s (the dataset's operating point 5 m/s):
+    most of the spring's information comes from below 5 m/s, so K_eff at 5 m/s is called not
+    identifiable, with where the runs observe the spring and the run that would identify it."""
+    up = startup(lab, radii=((0.013, 0.019),), duration_s=2.0)
+    slow = steady(lab, duration_s=2.0, speed=0.5, seed=1)
+    ident = identify(_write(tmp_path / "slow", up.runs + slow.runs, ["startup", "steady"]))
+    verdict = {v.name: v for v in ident.identifiability}
+    at_op = verdict["K_eff at 5 m/s"]
+    assert not at_op.identifiable
+    assert "where these runs observe it" in at_op.reason and "from the tape at rest" in at_op.reason
+    assert "speed-step or tension-set-point-step run at 5 m/s" in at_op.reason
+    spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in ident.fit.names else "K"
+    where = ident.observed[spring]
+    assert where.share_at_operating_speed < 0.5 and 0.5 < where.speed < 5.0
+    doc = ident.to_json()
+    assert doc["params"][spring]["observed_at"]["speed_m_s"] == pytest.approx(where.speed)
+    assert "K_eff at 5 m/s" in summary_table(ident)
+    json.dumps(doc, allow_nan=False)
