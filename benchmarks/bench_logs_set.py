@@ -39,7 +39,8 @@ BASE = {"K": PLANT.K, "D": PLANT.D, "tau": 2e-3, "sensor_lag.tau": 6e-3, "amplif
 CASES = {
     "plain": (LAGS, BASE, None),
     "film": (("air_entrainment:K_eff=600,tau_air=0.5", *LAGS),
-             {**BASE, "air_entrainment.K_eff": 600.0, "air_entrainment.tau_air": 0.5}, None),
+             {**{k: v for k, v in BASE.items() if k != "K"}, "air_entrainment.K_eff": 600.0,
+              "air_entrainment.tau_air": 0.5}, None),
     "meas-delay": ((*LAGS, "measurement_delay:tau=0.002"), {**BASE, "measurement_delay.tau": 2e-3}, None),
     "lag-hum": (("transport_delay:tau=0.002", "sensor_lag:tau=0.004"),
                 {**BASE, "sensor_lag.tau": 4e-3, "amplifier_lag.tau": 0.0}, "hum"),
@@ -103,6 +104,10 @@ def main() -> None:
             ok = verdict[n].identifiable if n in verdict else "-"
             print(f"{name:<11}{n:<24}{true:>10.4g}{v:>11.4g}{s:>10.2g}{z:>8.1f}{sf:>11.2g}{zf:>8.1f}  "
                   f"{'identifiable' if ok is True else 'NOT identifiable' if ok is False else ok}", flush=True)
+        for v in ident.identifiability:  # the spring at the operating speed (issue 24 item 1)
+            if v.name.startswith("K_eff at"):
+                print(f"{name:<11}  {v.name}: {'identifiable' if v.identifiable else 'NOT identifiable'}: "
+                      f"{v.reason}", flush=True)
         left = [k for k in truth if k not in ident.fit.names and truth[k] != NO_EFFECT.get(k)]
         print(f"{name:<11}  structure {'+'.join(ident.structure) or 'none'}; adequate {ident.adequate}; "
               f"{elapsed:.0f} s" + (f"; missed: {', '.join(left)}" if left else ""), flush=True)
