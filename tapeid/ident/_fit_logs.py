@@ -74,7 +74,6 @@ from scipy import special
 
 from tapeid.data import Dataset
 from tapeid.errors import DatasetError, ParameterError, SolverError
-from tapeid.ident._engine import inverse_fisher
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
 from tapeid.ident._residuals import whiteness
 from tapeid.ident._selection import ALPHA, Adequacy, Trial, resolution
@@ -502,11 +501,6 @@ def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | Non
     r = (first.residual.reshape(R * W, 2)) * sigma0
     sigma = np.maximum(np.sqrt(np.mean(r ** 2, axis=0)), 1e-12)
     return levenberg_marquardt(problem, first.w, sigma)
-
-
-def covariance(sol: LogsSolution, n_theta: int) -> np.ndarray:
-    """The fitted parameters' covariance [scaled units] from J^T J, the initial states as nuisance."""
-    return inverse_fisher(sol.jacobian.T @ sol.jacobian)[:n_theta, :n_theta]
 
 
 def partial_inverse(F: np.ndarray) -> np.ndarray:
