@@ -9,10 +9,10 @@ per loop and the parameter set of the worst case) or the JSON object to stdout.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
+from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_json, add_overwrite, add_quiet, progress_for
 
 
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         doc = result.to_json(str(out))
         if robust is not None:
             doc["robust"] = robust.to_json()
-        print(json.dumps(doc, indent=2))
+        print(dumps_json(doc, what="tapeid tune --json"), end="")
         return 0
     print(margin_table(f"start design '{result.start.name}' (loop-at-a-time, discrete at "
                        f"{result.start.sample_rate_hz:g} Hz, fitted delay):", result.start_check))

@@ -36,8 +36,8 @@ __all__ = [
 
 import math
 import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -191,6 +191,7 @@ class Identification:
     automatic: bool = False
     identifiability: tuple = ()
     runs: int = 0
+    observed: Mapping = field(default_factory=dict)  # time-domain fit: parameter -> where the runs observe it
     #: the dataset's assessment (runs used and excluded, and why; `tapeid.ident._assessment`)
     assessment: DataAssessment | None = None
     #: the direct estimator's closed-loop bias bound (runs without the injection logged)
@@ -211,7 +212,8 @@ class Identification:
         doc = self.fit.to_json()
         doc["dataset"] = self.dataset
         doc["estimator"] = "output-error" if self.frf is None else self.frf.estimator
-        doc["crlb"] = {k: float(v) for k, v in self.crlb.items()}
+        # an infinite bound (the data carry nothing on the parameter) is null, and the params' se_reason says why
+        doc["crlb"] = {k: float(v) if math.isfinite(v) else None for k, v in self.crlb.items()}
         doc["structure"] = list(self.structure)
         doc["automatic_structure"] = bool(self.automatic)
         doc["selection"] = [t.to_json() for t in self.selection]
@@ -220,6 +222,9 @@ class Identification:
             doc["adequacy"] = self.adequacy.to_json()
         if self.identifiability:
             doc["identifiability"] = [i.to_json() for i in self.identifiability]
+        for name, where in self.observed.items():  # the operating point each parameter was observed at
+            if name in doc["params"]:
+                doc["params"][name]["observed_at"] = where.to_json()
         if self.direct_bias is not None:
             doc["direct_bias"] = {"band_hz": list(self.direct_bias.band_hz),
                                   "gain_db": self.direct_bias.gain_db, "phase_deg": self.direct_bias.phase_deg}
@@ -559,5 +564,6 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
     res = fit_logs(ds, op, parameters, progress)
     crlb = {n: float(s) for n, s in zip(res.fit.names, res.fit.se_fisher)}
     return Identification(ds.name, None, res.fit, op, None, res.trials, crlb, res.adequacy, res.structure,
-                          parameters == "auto", res.identifiability, len(res.runs), assessment=assessment)
+                          parameters == "auto", res.identifiability, len(res.runs), observed=res.observed,
+                          assessment=assessment)
 
