@@ -3,8 +3,9 @@
 The computing packages (model, control, lab, ident, tune, diagnose) return objects and never
 write; `tapeid.commands` and `tapeid.report` hand those objects to this module, which turns them
 into files through `tapeid.atomic` (a reader never sees a half-written file). The checks of an
-output before the work, the manifest and the locks stay with `tapeid.outputs`; a caller that
-writes into a folder of its own records the files there (`tapeid.outputs.record`).
+output before the work, the manifest and the locks stay with `tapeid.outputs`; a file written
+into an output folder goes through `tapeid.outputs.publish`, which records it in the folder's
+manifest before it is in place (a kill at any instant leaves no file of tapeid's unrecorded).
 
 One format per kind of file:
 
@@ -34,7 +35,7 @@ import numpy as np
 from tapeid import atomic
 from tapeid.data import write_dataset
 from tapeid.errors import ParameterError
-from tapeid.outputs import mark, record
+from tapeid.outputs import Publication, mark, publish
 
 #: Resolution of the figures of ``identify -o`` and ``diagnose -o`` [dots per inch].
 FIGURE_DPI = 110
@@ -107,11 +108,14 @@ def frf_npz_bytes(frf: Any) -> bytes:
     return buf.getvalue()
 
 
-def write_frf(folder: str | os.PathLike, frf: Any) -> dict[str, Path]:
-    """``frf.csv`` and ``frf.npz`` of ``frf`` in ``folder``; returns them by role."""
-    folder = Path(folder)
-    return {"frf_npz": atomic.write_bytes(folder / "frf.npz", frf_npz_bytes(frf)),
-            "frf_csv": atomic.write_text(folder / "frf.csv", frf_csv_text(frf))}
+def write_frf(folder: str | os.PathLike, frf: Any, publication: Publication | None = None) -> dict[str, Path]:
+    """``frf.csv`` and ``frf.npz`` of ``frf`` in ``folder`` (recorded in its manifest, `tapeid.outputs.publish`,
+    or staged into ``publication``); returns them by role."""
+    if publication is None:
+        with publish(folder) as pub:
+            return write_frf(folder, frf, pub)
+    return {"frf_npz": publication.write_bytes("frf.npz", frf_npz_bytes(frf)),
+            "frf_csv": publication.write_text("frf.csv", frf_csv_text(frf))}
 
 
 # ----------------------------------------------------------------------------------- results
@@ -121,34 +125,42 @@ def write_identification(ident: Any, folder: str | os.PathLike) -> dict[str, str
     """The files of ``tapeid identify -o`` from an `Identification`: the FRF (``frf.npz``,
     ``frf.csv``), the fit (``fit.json``, with the files listed) and the figures (``bode.png``:
     the FRF with 95 % bands and the fitted model; ``coherence.png``); only ``fit.json`` for a
-    time-domain fit (no FRF). Returns the files by role."""
+    time-domain fit (no FRF). Every file is recorded in the folder's manifest before it is in
+    place (`tapeid.outputs.publish`). Returns the files by role."""
     folder = Path(folder)
-    if ident.frf is None:  # a time-domain fit of logs without injection: no frequency response to write
-        fit = folder / IDENTIFICATION_FILES["fit"]
+    with publish(folder) as pub:
+        if ident.frf is None:  # a time-domain fit of logs without injection: no frequency response to write
+            fit = folder / IDENTIFICATION_FILES["fit"]
+            doc = ident.to_json()
+            doc["files"] = {"fit": str(fit)}
+            pub.write_json(IDENTIFICATION_FILES["fit"], doc)
+            return {"fit": str(fit)}
+        files = {role: folder / name for role, name in IDENTIFICATION_FILES.items()}
+        write_frf(folder, ident.frf, pub)
         doc = ident.to_json()
-        doc["files"] = {"fit": str(fit)}
-        atomic.write_json(fit, doc)
-        return {"fit": str(fit)}
-    files = {role: folder / name for role, name in IDENTIFICATION_FILES.items()}
-    write_frf(folder, ident.frf)
-    doc = ident.to_json()
-    doc["files"] = {k: str(v) for k, v in files.items()}
-    atomic.write_json(files["fit"], doc)
-    write_figure(files["bode"], ident.bode_figure())
-    write_figure(files["coherence"], ident.frf.plot_coherence())
+        doc["files"] = {k: str(v) for k, v in files.items()}
+        pub.write_json(IDENTIFICATION_FILES["fit"], doc)
+        pub.write_bytes(IDENTIFICATION_FILES["bode"], figure_png(ident.bode_figure()))
+        pub.write_bytes(IDENTIFICATION_FILES["coherence"], figure_png(ident.frf.plot_coherence()))
     return {k: str(v) for k, v in files.items()}
 
 
-def write_diagnosis_figures(diagnosis: Any, folder: str | os.PathLike) -> list[Path]:
-    """The three figures of a diagnosis (`tapeid.diagnose._plots`) as ``diagnosis-NAME.png`` in ``folder``."""
+def write_diagnosis_figures(diagnosis: Any, folder: str | os.PathLike,
+                            publication: Publication | None = None) -> list[Path]:
+    """The three figures of a diagnosis (`tapeid.diagnose._plots`) as ``diagnosis-NAME.png`` in ``folder``
+    (recorded in its manifest, `tapeid.outputs.publish`, or staged into ``publication``)."""
     from tapeid.diagnose import (  # here, not at the top: the diagnosis pulls in CasADi and matplotlib
         plot_channels,
         plot_residual_spectrum,
         plot_shrink,
     )
 
+    if publication is None:
+        with publish(folder) as pub:
+            return write_diagnosis_figures(diagnosis, folder, pub)
     drawn = {"channels": plot_channels, "shrink": plot_shrink, "residual-spectrum": plot_residual_spectrum}
-    return [write_figure(Path(folder) / f"diagnosis-{name}.png", drawn[name](diagnosis)) for name in DIAGNOSIS_FIGURES]
+    return [publication.write_bytes(f"diagnosis-{name}.png", figure_png(drawn[name](diagnosis)))
+            for name in DIAGNOSIS_FIGURES]
 
 
 def write_design(design: Any, path: str | os.PathLike, owner: str | None = None) -> Path:
@@ -185,13 +197,18 @@ def write_dataset_folder(dataset: Any, folder: str | os.PathLike, *, overwrite: 
                          overwrite=overwrite, digits=digits, multisine=dataset.multisine)
 
 
-def write_csv_table(path: str | os.PathLike, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
-    """A small CSV table (a header row, then ``rows``) written atomically."""
+def csv_text(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """A small CSV table: a header row, then ``rows``."""
     buf = io.StringIO(newline="")
     w = csv.writer(buf)
     w.writerow(header)
     w.writerows(rows)
-    return atomic.write_text(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def write_csv_table(path: str | os.PathLike, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    """A small CSV table (a header row, then ``rows``) written atomically."""
+    return atomic.write_text(path, csv_text(header, rows))
 
 
 def write_fault_dataset(result: Any, folder: str | os.PathLike, *, overwrite: bool = False, digits: int = 12) -> Path:
@@ -200,7 +217,7 @@ def write_fault_dataset(result: Any, folder: str | os.PathLike, *, overwrite: bo
     from tapeid.lab import EVENT_COLUMNS  # here, not at the top: the lab pulls in CasADi
 
     path = write_dataset_folder(result.dataset, folder, overwrite=overwrite, digits=digits)
-    write_csv_table(path / "events.csv", EVENT_COLUMNS,
-                    ([f"{e.t:.6f}", e.test, e.fault, e.action] for e in result.events))
-    record(path, ["events.csv"])  # tapeid wrote it: a later --overwrite may replace it
+    with publish(path) as pub:  # recorded before it is in place: a later --overwrite may replace it
+        pub.write_text("events.csv", csv_text(EVENT_COLUMNS, ([f"{e.t:.6f}", e.test, e.fault, e.action]
+                                                              for e in result.events)))
     return path

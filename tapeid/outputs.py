@@ -21,13 +21,16 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import hashlib
 import json
 import os
+import re
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
-from tapeid.atomic import file_mode, write_text
+from tapeid.atomic import dumps_json, file_mode, is_temporary, stage_bytes, write_text
 from tapeid.errors import OutputError
 
 MANIFEST = ".tapeid-manifest.json"
@@ -47,55 +50,207 @@ def sha256_file(path: Path) -> str:
 
 
 # ----------------------------------------------------------------------------------- manifest
+#
+# The manifest is ``{"schema", "files": {rel: sha256}}``, plus ``"pending": {rel: sha256}`` while a
+# `Publication` renames its files into place. A file is tapeid's own when its hash is the one
+# ``files`` or ``pending`` lists: a process killed at any instant of a publication leaves every
+# file it renamed listed (``pending`` is written before the first rename) and every file it did
+# not rename under a temporary name (`tapeid.atomic.is_temporary`) that `settle` removes.
+
+
+def _read_doc(folder: Path) -> dict | None:
+    """The manifest's ``files`` and ``pending`` tables (each ``{rel: sha256}``); None without a manifest."""
+    try:
+        doc = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {"files": {}, "pending": {}}
+    out = {}
+    for key in ("files", "pending"):
+        table = doc.get(key) if isinstance(doc, dict) else None
+        out[key] = {str(k): str(v) for k, v in table.items()} if isinstance(table, dict) else {}
+    return out
 
 
 def read_manifest(folder: str | os.PathLike) -> dict[str, str] | None:
     """``{relative path: sha256}`` of the files tapeid wrote into ``folder``; None without a manifest."""
-    p = Path(folder) / MANIFEST
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    doc = _read_doc(Path(folder))
+    return None if doc is None else doc["files"]
+
+
+def _owned_hashes(folder: Path) -> dict[str, set[str]] | None:
+    """Every hash a file of ``folder`` may have and be tapeid's (``files`` and ``pending``); None without a manifest."""
+    doc = _read_doc(folder)
+    if doc is None:
         return None
-    except (OSError, ValueError):
-        return {}
-    files = doc.get("files") if isinstance(doc, dict) else None
-    if not isinstance(files, dict):
-        return {}
-    return {str(k): str(v) for k, v in files.items()}
+    out: dict[str, set[str]] = {}
+    for table in (doc["files"], doc["pending"]):
+        for rel, h in table.items():
+            out.setdefault(rel, set()).add(h)
+    return out
 
 
-def _write_manifest(folder: Path, files: Mapping[str, str]) -> None:
-    doc = {"schema": MANIFEST_SCHEMA, "files": dict(sorted(files.items()))}
+def _write_manifest(folder: Path, files: Mapping[str, str], pending: Mapping[str, str] | None = None) -> None:
+    doc: dict = {"schema": MANIFEST_SCHEMA, "files": dict(sorted(files.items()))}
+    if pending:
+        doc["pending"] = dict(sorted(pending.items()))
     write_text(folder / MANIFEST, json.dumps(doc, indent=1) + "\n")
 
 
+def relative_name(folder: str | os.PathLike, path: str | os.PathLike) -> str:
+    """``path`` as the manifest names it: relative to ``folder``, POSIX separators.
+
+    ``path`` is relative to ``folder`` or absolute (then it must lie inside ``folder``, compared
+    after resolving symbolic links, so ``fit/``, ``./fit`` and a link to it name the same files).
+    """
+    p = Path(path)
+    if not p.is_absolute():
+        rel = Path(os.path.normpath(p))
+    else:
+        base = Path(folder).resolve()
+        try:
+            rel = p.resolve().relative_to(base)
+        except ValueError:
+            try:  # a path that is not resolved yet (a file not written) under a resolved folder
+                rel = Path(os.path.normpath(p)).relative_to(Path(os.path.abspath(folder)))
+            except ValueError:
+                raise ValueError(f"{path} is not inside the output folder {folder}") from None
+    if rel.parts[:1] == ("..",) or rel.is_absolute():
+        raise ValueError(f"{path} is not inside the output folder {folder}")
+    return rel.as_posix()
+
+
 def record(folder: str | os.PathLike, files: Iterable[str | os.PathLike] | None = None) -> None:
-    """Add ``files`` (paths inside ``folder``, or relative to it) with their hashes to the manifest.
+    """Add ``files`` (paths relative to ``folder``, or absolute paths inside it) with their hashes to the manifest.
 
     ``files=None``: every file under ``folder`` except the hidden ones (a folder tapeid has just
-    written from scratch, e.g. a dataset before it is renamed into place).
+    written from scratch, e.g. a dataset before it is renamed into place). A file written into a
+    folder tapeid owns goes through `publish` instead, which records it before it is in place.
     """
     folder = Path(folder)
-    known = read_manifest(folder) or {}
+    doc = _read_doc(folder) or {"files": {}, "pending": {}}
+    known = doc["files"]
     if files is None:
-        names = [p for p in folder.rglob("*") if p.is_file()
-                 and not any(part.startswith(".") for part in p.relative_to(folder).parts)]
+        rels = [str(p.relative_to(folder).as_posix()) for p in folder.rglob("*") if p.is_file()
+                and not any(part.startswith(".") for part in p.relative_to(folder).parts)]
     else:
-        names = [Path(f) if Path(f).is_absolute() else folder / f for f in files]
-    for p in names:
-        rel = str(Path(os.path.relpath(p, folder)).as_posix())
+        rels = [relative_name(folder, f) for f in files]
+    for rel in rels:
+        p = folder / rel
         if p.is_file():
             known[rel] = sha256_file(p)
         else:
             known.pop(rel, None)
-    _write_manifest(folder, known)
+    _write_manifest(folder, known, doc["pending"])
 
 
-def is_owned(folder: Path, rel: str, manifest: Mapping[str, str] | None = None) -> bool:
-    """True when ``folder/rel`` is a file tapeid wrote there and nobody changed since."""
-    manifest = read_manifest(folder) if manifest is None else manifest
+def is_owned(folder: Path, rel: str, manifest: Mapping[str, Any] | None = None) -> bool:
+    """True when ``folder/rel`` is a file tapeid wrote there and nobody changed since.
+
+    ``manifest``: `read_manifest`'s ``{rel: sha256}`` or ``{rel: {sha256, ...}}`` (read here when None).
+    """
+    manifest = _owned_hashes(folder) if manifest is None else manifest
+    if not manifest or rel not in manifest:
+        return False
     p = folder / rel
-    return bool(manifest) and rel in manifest and p.is_file() and sha256_file(p) == manifest[rel]
+    if not p.is_file():
+        return False
+    known = manifest[rel]
+    return sha256_file(p) in ({known} if isinstance(known, str) else known)
+
+
+class Publication:
+    """Files to put into an output folder as one step, each recorded in the manifest before it is in place.
+
+    `write_bytes` (and `write_text`, `write_json`) writes a temporary file next to its
+    destination at once; `commit` adds every hash to the manifest's ``pending`` table, renames
+    the files into place in the order they were written (so the last one written, e.g.
+    ``report.json``, is the last to appear), then moves them to ``files``. Use `publish`.
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self._staged: dict[str, tuple[Path, str]] = {}
+
+    def write_bytes(self, name: str | os.PathLike, data: bytes) -> Path:
+        """Stage ``data`` as ``folder/name`` (``name`` relative to the folder, or absolute inside it); returns the destination."""
+        rel = relative_name(self.folder, name)
+        earlier = self._staged.pop(rel, None)
+        if earlier is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(earlier[0])
+        tmp = stage_bytes(self.folder / rel, data)
+        self._staged[rel] = (tmp, hashlib.sha256(data).hexdigest())
+        return self.folder / rel
+
+    def write_text(self, name: str | os.PathLike, text: str) -> Path:
+        return self.write_bytes(name, text.encode("utf-8"))
+
+    def write_json(self, name: str | os.PathLike, doc: Any) -> Path:
+        """Strict JSON (`tapeid.atomic.dumps_json`)."""
+        return self.write_text(name, dumps_json(doc))
+
+    def commit(self) -> None:
+        if not self._staged:
+            return
+        doc = _read_doc(self.folder) or {"files": {}, "pending": {}}
+        files, pending = doc["files"], doc["pending"]
+        pending.update({rel: h for rel, (_, h) in self._staged.items()})
+        _write_manifest(self.folder, files, pending)  # before any rename: a kill from here on leaves owned files
+        for rel, (tmp, _) in self._staged.items():
+            os.replace(tmp, self.folder / rel)
+        for rel, (_, h) in self._staged.items():
+            files[rel] = h
+            pending.pop(rel, None)
+        _write_manifest(self.folder, files, pending)
+        self._staged = {}
+
+    def abort(self) -> None:
+        for tmp, _ in self._staged.values():
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        self._staged = {}
+
+
+@contextlib.contextmanager
+def publish(folder: str | os.PathLike) -> Iterator[Publication]:
+    """A `Publication` into ``folder``, committed when the block ends cleanly, its temporary files
+    removed when it raises (a kill leaves them to `settle`)."""
+    pub = Publication(folder)
+    try:
+        yield pub
+    except BaseException:
+        pub.abort()
+        raise
+    pub.commit()
+
+
+def settle(folder: str | os.PathLike, prefixes: Iterable[str] = ()) -> None:
+    """Tidy what a killed tapeid run left in ``folder`` (hold its `lock`): remove tapeid's temporary
+    files there, under the sub-folders ``prefixes`` and in the sub-folders a publication was writing
+    into, and resolve the manifest's ``pending`` table (a file with the hash it lists is recorded;
+    the other entries are dropped)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    doc = _read_doc(folder)
+    found = [p for p in folder.iterdir() if p.is_file()]
+    for pre in prefixes:
+        found += [p for p in (folder / pre).rglob("*") if p.is_file()] if (folder / pre).is_dir() else []
+    for sub in sorted({str(Path(rel).parent) for rel in (doc or {}).get("pending", {})} - {"."}):
+        found += [p for p in (folder / sub).iterdir() if p.is_file()] if (folder / sub).is_dir() else []
+    for p in found:
+        if is_temporary(p.name):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(p)
+    if doc is not None and doc["pending"]:
+        files = doc["files"]
+        for rel, h in doc["pending"].items():
+            p = folder / rel
+            if p.is_file() and sha256_file(p) == h:
+                files[rel] = h
+        _write_manifest(folder, files)
 
 
 # ----------------------------------------------------------------------------------- checks
@@ -141,6 +296,24 @@ def _writable_folder(flag: str, folder: Path) -> None:
                           f"give a writable folder") from None
 
 
+_DATASET_TEMP = re.compile(r"^\..+\.(tmp|old)-[a-z0-9_]{8}$")  # tapeid.data.write_dataset's folders beside a dataset
+
+
+def _owned_inside(folder: Path, rel: str) -> bool:
+    """True when ``folder/rel`` belongs to a folder tapeid wrote whole inside ``folder`` (a dataset
+    with its own manifest, e.g. a case of ``blindcheck -o``), or to one of the temporary folders
+    it writes a dataset in before the rename (left by a killed run)."""
+    parts = Path(rel).parts
+    for k in range(len(parts) - 1, 0, -1):
+        inner = folder.joinpath(*parts[:k])
+        if _DATASET_TEMP.match(parts[k - 1]):
+            return True
+        if (inner / MANIFEST).is_file():
+            rest = "/".join(parts[k:])
+            return rest == MANIFEST or is_owned(inner, rest)
+    return False
+
+
 def check_folder(flag: str, folder: str | os.PathLike, names: Iterable[str] = (), *, overwrite: bool = False,
                  inputs: Iterable[str | os.PathLike] = (), prefixes: Iterable[str] = (),
                  resumable: bool = False) -> Path:
@@ -159,12 +332,13 @@ def check_folder(flag: str, folder: str | os.PathLike, names: Iterable[str] = ()
     _writable_folder(flag, folder)
     if not folder.is_dir():
         return folder
-    manifest = read_manifest(folder)
+    manifest = _owned_hashes(folder)
     wanted = list(names)
     for pre in prefixes:
         sub = folder / pre
-        if sub.is_dir():
-            wanted += [str(p.relative_to(folder).as_posix()) for p in sub.rglob("*") if p.is_file()]
+        if sub.is_dir():  # tapeid's temporary files there are its own, removed under the lock (settle)
+            wanted += [str(p.relative_to(folder).as_posix()) for p in sub.rglob("*")
+                       if p.is_file() and not is_temporary(p.name)]
         elif sub.exists():
             raise OutputError(f"{flag} {folder}: {sub} is in the way (a file where tapeid writes a folder); "
                               f"move it away or give another {flag}")
@@ -173,7 +347,7 @@ def check_folder(flag: str, folder: str | os.PathLike, names: Iterable[str] = ()
         p = folder / rel
         if not (p.exists() or p.is_symlink()):
             continue
-        if p.is_dir() or not is_owned(folder, rel, manifest):
+        if p.is_dir() or not (is_owned(folder, rel, manifest) or _owned_inside(folder, rel)):
             why = "not written by tapeid" if not manifest or rel not in manifest else "changed since tapeid wrote it"
             raise OutputError(f"{flag} {folder}: {p} is in the way ({why}); tapeid replaces only its own "
                               f"files: move it away or give another {flag}")
@@ -199,7 +373,7 @@ def check_dataset_folder(flag: str, folder: str | os.PathLike, *, overwrite: boo
     _writable_folder(flag, folder.parent if not folder.exists() else folder)
     if not folder.exists():
         return folder
-    entries = [p for p in folder.rglob("*") if p.name != LOCK and not p.is_dir()]
+    entries = [p for p in folder.rglob("*") if p.name != LOCK and not p.is_dir() and not is_temporary(p.name)]
     if not entries and not any(folder.iterdir()):
         return folder  # an empty folder: nothing to lose
     if not (folder / "dataset.toml").is_file():
@@ -207,7 +381,7 @@ def check_dataset_folder(flag: str, folder: str | os.PathLike, *, overwrite: boo
                           f"datasets it wrote: move it away or give another {flag}")
     if not overwrite:
         raise OutputError(f"{flag} {folder}: the dataset exists; {_REPLACE_HINT}")
-    manifest = read_manifest(folder)
+    manifest = _owned_hashes(folder)
     if manifest is None:
         raise OutputError(f"{flag} {folder}: a dataset tapeid did not write (no {MANIFEST}); tapeid "
                           f"replaces only its own datasets: move it away or give another {flag}")
@@ -335,6 +509,7 @@ def claim_folder(flag: str, folder: str | os.PathLike, names: Iterable[str] = ()
         raise OutputError(f"{flag} {folder}: cannot create the folder ({exc.strerror or exc})") from None
     try:
         with lock(flag, folder):
+            settle(folder, prefixes)  # what a killed earlier run left: its temporary files, its pending entries
             check_folder(flag, folder, names, overwrite=overwrite, inputs=inputs, prefixes=prefixes,
                          resumable=resumable)
             yield folder
@@ -363,5 +538,9 @@ def claim_file(flag: str, path: str | os.PathLike, *, overwrite: bool = False,
     inputs = list(inputs)
     path = check_file(flag, path, overwrite=overwrite, inputs=inputs)
     with lock(flag, path, lock_file=path.parent / f".{path.name}.tapeid-lock"):
+        for p in path.parent.glob(f".{glob.escape(path.name)}.tapeid-*.tmp"):  # a killed earlier run's
+            if is_temporary(p.name):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(p)
         check_file(flag, path, overwrite=overwrite, inputs=inputs)
         yield path

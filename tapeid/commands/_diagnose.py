@@ -39,7 +39,6 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_diagnosis_figures
-    from tapeid.atomic import write_json
     from tapeid.data import load_dataset
     from tapeid.diagnose import diagnose
 
@@ -47,9 +46,9 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     report = d.to_json()
     files = []
     if out is not None:
-        write_json(out / "diagnosis.json", report)
-        files = [str(out / "diagnosis.json")] + [str(p) for p in write_diagnosis_figures(d, out)]
-        outputs.record(out, files)
+        with outputs.publish(out) as pub:  # each file recorded in out's manifest before it is in place
+            pub.write_json("diagnosis.json", report)
+            files = [str(out / "diagnosis.json")] + [str(p) for p in write_diagnosis_figures(d, out, pub)]
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -69,7 +68,6 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
 
     from tapeid import outputs
     from tapeid.artefacts import write_dataset_folder
-    from tapeid.atomic import write_json
     from tapeid.diagnose import generator2_scenario, lab_scenario, run_blindcheck
     from tapeid.errors import ParameterError
 
@@ -96,9 +94,9 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
                          nulls=args.nulls, scenario_generator=generator, jobs=args.jobs)
     report = res.to_json()
     if out is not None:
-        write_json(out / "blindcheck.json", report)
-        outputs.record(out, [out / "blindcheck.json",
-                             *(p for p in work.rglob("*") if p.is_file())])
+        outputs.record(out, [p for p in work.rglob("*") if p.is_file()])  # each case written whole, then renamed
+        with outputs.publish(out) as pub:
+            pub.write_json("blindcheck.json", report)
     print(json.dumps(report, indent=2) if args.json else res.summary())
     return 0
 

@@ -80,6 +80,7 @@ def stub_toml(ms, design, op, name: str = "multisine") -> str:
 
 
 def cmd_excite(args: argparse.Namespace) -> int:
+    import contextlib
     import io
     import json
     from pathlib import Path
@@ -88,13 +89,13 @@ def cmd_excite(args: argparse.Namespace) -> int:
     import scipy.io
 
     from tapeid import outputs
-    from tapeid.atomic import write_bytes, write_text
     from tapeid.control import load_design
     from tapeid.ident import design_multisine
     from tapeid.model import OperatingPoint, PlantModel
 
-    with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
-                              inputs=[args.design]) as out:
+    with contextlib.ExitStack() as stack:
+        out = stack.enter_context(outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
+                                                       inputs=[args.design]))
         design = load_design(args.design)
         effects = () if args.nominal else tuple(args.effect) if args.effect is not None else FIG4_EFFECTS
         gain_scale = tuple(args.gain_scale) if args.gain_scale else (0.5, 0.03) if args.nominal else (0.5, 0.5)
@@ -110,7 +111,8 @@ def cmd_excite(args: argparse.Namespace) -> int:
         buf = io.StringIO()
         buf.write("t,d1,d2\n")
         np.savetxt(buf, np.column_stack([t, d]), fmt=["%.17g", "%.12g", "%.12g"], delimiter=",")
-        write_text(out / "excitation.csv", buf.getvalue())
+        pub = stack.enter_context(outputs.publish(out))  # each file recorded in out's manifest before it is in place
+        pub.write_text("excitation.csv", buf.getvalue())
         mat = io.BytesIO()
         runs = np.stack([ms.run_signal(r) for r in range(ms.runs)])      # (runs, samples, 2)
         scipy.io.savemat(mat, {"t": t[:, None], "d1": d[:, :1], "d2": d[:, 1:], "runs_d": runs,
@@ -118,10 +120,9 @@ def cmd_excite(args: argparse.Namespace) -> int:
                                "periods": float(ms.periods), "runs": float(ms.runs),
                                "lines": ms.lines.astype(float)[None], "freqs_hz": ms.freqs_hz[None],
                                "signs": ms.signs, "rms_v": ms.rms_v}, do_compression=True)
-        write_bytes(out / "excitation.mat", mat.getvalue())
-        write_text(out / "dataset.toml", stub_toml(ms, design, op))
+        pub.write_bytes("excitation.mat", mat.getvalue())
+        pub.write_text("dataset.toml", stub_toml(ms, design, op))
         files = [str(out / n) for n in OUTPUT_FILES]
-        outputs.record(out, files)
     if args.json:
         doc = dict(ms.table(), crest_factors=list(ms.crest_factors), files=files)
         print(json.dumps(doc, indent=2))

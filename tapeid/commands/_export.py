@@ -44,7 +44,6 @@ def cmd_export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from tapeid import outputs
-    from tapeid.atomic import write_text
     from tapeid.control import c_header, export_design, json_text, load_design
 
     with outputs.claim_folder("-o", args.output, OUTPUT_FILES, overwrite=args.overwrite,
@@ -52,10 +51,10 @@ def cmd_export(args: argparse.Namespace) -> int:
         doc = export_design(load_design(args.design))
         out = Path(out)
         texts = {"controller.json": json_text(doc), "controller.h": c_header(doc), "reference.py": reference_source()}
-        for name, text in texts.items():
-            write_text(out / name, text)
+        with outputs.publish(out) as pub:  # each file recorded in out's manifest before it is in place
+            for name, text in texts.items():
+                pub.write_text(name, text)
         files = [str(out / n) for n in OUTPUT_FILES]
-        outputs.record(out, files)
     if args.json:
         print(json.dumps({"design": doc["design"], "sample_rate_hz": doc["sample_rate_hz"], "files": files}, indent=2))
     else:

@@ -100,16 +100,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, out: Path | None) -> int:
-    from tapeid import outputs
     from tapeid.artefacts import write_identification
     from tapeid.ident import identify
 
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
     ident = identify(args.dataset, estimator=args.estimator, parameters=params, band_hz=tuple(args.band),
                      progress=progress_for(args))
-    files = write_identification(ident, out) if out is not None else {}
-    if out is not None:
-        outputs.record(out, files.values())
+    files = write_identification(ident, out) if out is not None else {}  # recorded in out's manifest
     if args.json:
         doc = ident.to_json()
         doc["files"] = files

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tapeid import __version__, atomic, outputs
+from tapeid import __version__, outputs
 from tapeid.errors import ParameterError
 from tapeid.files import read_toml
 from tapeid.ident import resolve_parameters
@@ -220,20 +220,25 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
     path = Path(item.path)
     skipped = False
     try:
-        digest = content_hash(path, settings, stages)
-        doc = None if force else up_to_date(report_dir, digest)
-        if doc is not None:
-            skipped = True
-        else:
-            def on_stage(stage: str, k: int, n: int) -> None:
-                if events is not None:
-                    events.put(("stage", item.name, stage, k, n))
+        # One writer per report folder (a Dask task retried elsewhere while a lost worker still runs);
+        # under the lock, what a killed earlier writer left is tidied first (outputs.settle).
+        with outputs.lock("-o", report_dir):
+            outputs.settle(report_dir, ("figures",))
+            digest = content_hash(path, settings, stages)
+            doc = None if force else up_to_date(report_dir, digest)
+            if doc is not None:
+                skipped = True
+            else:
+                def on_stage(stage: str, k: int, n: int) -> None:
+                    if events is not None:
+                        events.put(("stage", item.name, stage, k, n))
 
-            result = run_pipeline(path, settings, stages, label=item.name, on_stage=on_stage)
-            doc = write_report(result, report_dir, settings)
-            atomic.write_json(report_dir / STATE_FILE, {"hash": digest, "status": doc["status"],
-                                                        "tapeid_version": __version__})
-            outputs.record(report_dir, [*doc.get("files", {}), STATE_FILE])  # tapeid's own files, hashed
+                result = run_pipeline(path, settings, stages, label=item.name, on_stage=on_stage)
+                # every file is in the manifest before it is in place; the state file comes last
+                with outputs.publish(report_dir) as pub:
+                    doc = write_report(result, report_dir, settings, pub)
+                    pub.write_json(STATE_FILE, {"hash": digest, "status": doc["status"],
+                                                "tapeid_version": __version__})
         entry = _index.entry(doc, item.name)
     except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
         entry = _index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
@@ -276,6 +281,19 @@ class _Batch:
     def fail(self, item: WorkItem, message: str) -> None:
         self.record({"name": item.name, "entry": _index.failure_entry(item.name, item.path, message),
                      "skipped": False, "seconds": 0.0, "peak_rss_mb": 0.0, "pid": None})
+
+    def lost(self, item: WorkItem, message: str, settings: Settings, stages: Sequence[Stage]) -> None:
+        """A worker died with ``item`` (or its result was lost): its entry is that of the report on
+        disk when the worker had finished it (complete and up to date), else a failure with ``message``."""
+        try:
+            doc = up_to_date(Path(item.out_dir) / item.name, content_hash(Path(item.path), settings, stages))
+        except OSError:
+            doc = None
+        if doc is None:
+            self.fail(item, message)
+            return
+        self.record({"name": item.name, "entry": _index.entry(doc, item.name), "skipped": False, "seconds": 0.0,
+                     "peak_rss_mb": 0.0, "pid": None})
 
     def write_index(self, final: bool) -> dict:
         entries = list(self.earlier)
@@ -410,9 +428,9 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
                 for fut in done:
                     try:
                         batch.record(fut.result())
-                    except BrokenProcessPool:
-                        batch.fail(futures[fut], "worker process died (killed or out of memory) before the "
-                                   "report was finished; rerun to resume")
+                    except BrokenProcessPool:  # the pool terminates every worker when one dies
+                        batch.lost(futures[fut], "worker process died (killed or out of memory) before the "
+                                   "report was finished; rerun to resume", settings, stages)
                     except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                         batch.fail(futures[fut], f"worker error: {error_message(exc)}")
         except BaseException:
@@ -440,7 +458,8 @@ def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, 
                 try:
                     batch.record(fut.result())
                 except Exception as exc:  # noqa: BLE001 - a worker that died, a lost task
-                    batch.fail(by_key[fut.key], f"dask worker error: {error_message(exc)}; rerun to resume")
+                    batch.lost(by_key[fut.key], f"dask worker error: {error_message(exc)}; rerun to resume",
+                               settings, stages)
         except BaseException:
             client.cancel(futures)
             raise

@@ -11,7 +11,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from tapeid import __version__, atomic, outputs
+from tapeid import __version__, outputs
 from tapeid.report._html import render_index
 from tapeid.report._summary import build_summary, clean_message
 
@@ -100,9 +100,10 @@ def build(entries: Sequence[Mapping[str, Any]], base: Path | None = None) -> dic
 
 
 def write(out_dir: Path, entries: Sequence[Mapping[str, Any]]) -> dict:
-    """Write index.json and index.html atomically; returns the index document."""
+    """Write index.json and index.html (recorded in the folder's manifest before they are in place);
+    returns the index document."""
     doc = build(entries, Path(out_dir))
-    atomic.write_json(out_dir / "index.json", doc)
-    atomic.write_text(out_dir / "index.html", render_index(doc))
-    outputs.record(out_dir, ["index.json", "index.html"])
+    with outputs.publish(out_dir) as pub:
+        pub.write_json("index.json", doc)
+        pub.write_text("index.html", render_index(doc))
     return doc

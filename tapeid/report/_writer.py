@@ -1,14 +1,15 @@
 """Write the files of one report: figures, exports, report.html, report.pdf and (last) report.json.
 
-Each file is written atomically; report.json is written after every file it lists, so its presence
-means the report is complete.
+The files are one `tapeid.outputs.Publication`: each is recorded in the folder's manifest before it
+is renamed into place, and report.json is renamed after every file it lists, so its presence means
+the report is complete.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from tapeid import artefacts, atomic
+from tapeid import artefacts, atomic, outputs
 from tapeid.report import _export
 from tapeid.report._html import render_report
 from tapeid.report._pdf import render_pdf
@@ -30,8 +31,16 @@ def with_summary(doc: dict, report_dir: Path | None) -> dict:
     return out
 
 
-def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -> dict:
-    """Write every file of ``result`` into ``report_dir``; returns the document as written to report.json."""
+def write_report(result: PipelineResult, report_dir: Path, settings: Settings,
+                 publication: outputs.Publication | None = None) -> dict:
+    """Write every file of ``result`` into ``report_dir``; returns the document as written to report.json.
+
+    ``publication``: stage the files into it (the caller commits it, e.g. with a state file after
+    report.json); by default they are published here."""
+    if publication is None:
+        with outputs.publish(report_dir) as pub:
+            return write_report(result, report_dir, settings, pub)
+    pub = publication
     doc = dict(result.document)
     doc["warnings"] = list(doc["warnings"])
     files: dict[str, str] = {}
@@ -39,7 +48,7 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
     drawn = result.figures if {"html", "pdf"} & set(settings.formats) else ()
     for f in drawn:
         pngs[f.name] = artefacts.figure_png(f.figure, artefacts.REPORT_FIGURE_DPI)
-        atomic.write_bytes(report_dir / "figures" / f"{f.name}.png", pngs[f.name])
+        pub.write_bytes(f"figures/{f.name}.png", pngs[f.name])
         files[f"figures/{f.name}.png"] = f"figure: {f.caption}"
     frf, fit = result.objects.get("frf"), result.objects.get("fit")
     ident = result.objects.get("identification")
@@ -57,7 +66,7 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
                         lambda: _export.model_mat_bytes(fit)))
     for name, what, make in exports:
         try:
-            atomic.write_bytes(report_dir / name, make())
+            pub.write_bytes(name, make())
             files[name] = what
         except Exception as exc:  # noqa: BLE001 - an export that fails is a warning, not a lost report
             doc["warnings"].append({"stage": "export", "message": f"{name} not written: {error_message(exc)}"})
@@ -69,8 +78,8 @@ def write_report(result: PipelineResult, report_dir: Path, settings: Settings) -
     doc["files"] = files
     doc = with_summary(doc, report_dir)
     if "pdf" in settings.formats:
-        atomic.write_bytes(report_dir / "report.pdf", render_pdf(doc, result.figures, pngs))
+        pub.write_bytes("report.pdf", render_pdf(doc, result.figures, pngs))
     if "html" in settings.formats:
-        atomic.write_text(report_dir / "report.html", render_report(doc, pngs))
-    atomic.write_json(report_dir / "report.json", doc)
+        pub.write_text("report.html", render_report(doc, pngs))
+    pub.write_json("report.json", doc)
     return doc
