@@ -11,21 +11,29 @@ import argparse
 import html.parser
 import io
 import json
+import multiprocessing as mp
+import multiprocessing.forkserver
 import os
 import re
 import shutil
+import signal
+import threading
+import time
 from pathlib import Path
 
+import matplotlib.figure
 import numpy as np
 import pytest
 import scipy.io
 from scipy.signal import cont2discrete
 
+from tapeid.atomic import is_temporary
 from tapeid.commands import _report as report_cmd
 from tapeid.data import load_dataset, load_mat_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident import FitResult, estimate_frf, tension_mode
 from tapeid.model import OperatingPoint, PlantParameters, TransportModel, linearise, make_effects
+from tapeid.outputs import sha256_file
 from tapeid.report import (
     STATE_FILE,
     Context,
@@ -34,6 +42,7 @@ from tapeid.report import (
     Stage,
     StageOutput,
     build_summary,
+    check_outputs,
     discover,
     failed_trial_message,
     ignored_files,
@@ -44,10 +53,11 @@ from tapeid.report import (
     validate_stage,
     with_summary,
 )
+from tapeid.report import _batch as batch_module
 from tapeid.report import _export as export
 from tapeid.report import _index as index
 from tapeid.report._html import Page, fmt, resolve, tune_section
-from tapeid.report._pipeline import count, q, tune_stage
+from tapeid.report._pipeline import FigureOut, count, q, tune_stage
 from tapeid.report._summary import param_text, where_rows
 
 FS = 500.0
@@ -338,6 +348,185 @@ def test_a_killed_worker_is_recorded_and_the_rerun_redoes_only_the_unfinished(in
     assert set(res.skipped) | set(res.computed) == {"drive-a", "drive-b", "drive-corrupt", "notes"}
     assert (out / "index.json").read_text().replace(str(out), str(tmp_path / "ref")) == \
         (tmp_path / "ref" / "index.json").read_text()
+
+
+# --------------------------------------------------------------- a kill at any instant (issue 27)
+#
+# The batch process (1 job) or the worker (2 jobs) is SIGKILLed before each file-system call that
+# writes (every write boundary) of the last dataset's report and the index after it, and at random
+# instants; each rerun must resume, redo only the unfinished reports and end with the index of an
+# uninterrupted run, every file of the output recorded in its folder's manifest. The trials start
+# from a forkserver (one import of tapeid, then a fork per trial) and fork their pool's workers, so
+# that a trial costs a fraction of a second.
+
+#: The file-system calls that change a folder or complete a file; a kill before any of them is a write boundary.
+FS_CALLS = ("open", "write", "fsync", "ftruncate", "chmod", "replace", "rename", "unlink", "rmdir", "mkdir")
+_WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT
+KILL_SPEC = "TAPEID_TEST_KILL_SPEC"
+
+
+def _cheap(ctx) -> StageOutput:
+    """A stage that reads nothing but the folder's name, with one small figure (a file in ``figures/``)."""
+    fig = matplotlib.figure.Figure(figsize=(0.5, 0.5))
+    fig.text(0.5, 0.5, ctx.path.name[-1])
+    return StageOutput({"name": ctx.path.name}, figures=(FigureOut("mark", "the dataset's letter", fig),))
+
+
+def _arm_kill(spec: dict) -> None:
+    real = {n: getattr(os, n) for n in FS_CALLS}
+    log = real["open"](spec["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644) if spec.get("log") else None
+    count, t0 = [0], time.perf_counter()
+
+    def wrap(name):
+        def call(*args, **kwargs):
+            if name == "open" and not (args[1] if len(args) > 1 else kwargs.get("flags", 0)) & _WRITE_FLAGS:
+                return real[name](*args, **kwargs)  # opening to read writes nothing
+            count[0] += 1
+            if count[0] == spec.get("k"):
+                os.kill(os.getpid(), signal.SIGKILL)
+            if log is not None:
+                line = f"{count[0]} {time.perf_counter() - t0:.6f} {name} {args[0] if args else ''}\n"
+                real["write"](log, line.encode())
+            return real[name](*args, **kwargs)
+        return call
+
+    for name in FS_CALLS:
+        setattr(os, name, wrap(name))
+    if spec.get("delay") is not None:
+        timer = threading.Timer(spec["delay"], os.kill, (os.getpid(), signal.SIGKILL))
+        timer.daemon = True
+        timer.start()
+
+
+def _arm(ctx) -> StageOutput:
+    """The last stage: in the dataset the kill spec names (the JSON file of $TAPEID_TEST_KILL_SPEC),
+    count the writing file-system calls from here on and SIGKILL this process before call ``k`` or
+    after ``delay`` s (``log``: write the calls down; ``once``: a marker file, only the first time)."""
+    path = os.environ.get(KILL_SPEC)
+    if not path or not os.path.isfile(path):
+        return StageOutput({})
+    spec = json.loads(Path(path).read_text())
+    if spec["dataset"] == ctx.path.name and os.getpid() != spec["spare"] \
+            and not (spec.get("once") and os.path.exists(spec["once"])):
+        if spec.get("once"):
+            Path(spec["once"]).touch()
+        _arm_kill(spec)
+    return StageOutput({})
+
+
+KILLING = (Stage("mark", _cheap), Stage("arm", _arm))
+#: An earlier run's stages: reports of other content, which a killed run is replacing.
+OLD = (Stage("mark", _cheap),)
+KILL_SETTINGS = Settings(formats=("json", "html"))
+
+
+def _no_fsync(fd: int) -> None:
+    """fsync makes a file last through a power cut, which a kill is not: the trials skip its 10 ms."""
+
+
+def _kill_trial(paths: list, out: str, jobs: int, spec: dict, spec_path: str) -> None:
+    Path(spec_path).write_text(json.dumps(spec))
+    os.environ[KILL_SPEC] = spec_path
+    os.fsync = _no_fsync  # still a write boundary (counted by _arm_kill), as cheap as the others
+    batch_module.START_METHOD = "fork"  # this process is a fresh single-threaded fork of the forkserver
+    run_batch(paths, out, KILL_SETTINGS, jobs=jobs, stages=KILLING)
+
+
+@pytest.fixture(scope="module")
+def kill_lab(tmp_path_factory):
+    """Two small datasets, the forkserver the trials start from, a reference run and a stale output."""
+    root = tmp_path_factory.mktemp("kill")
+    paths = [make_dataset(root / "data" / f"k-{c}", seed=10 + i, n_runs=2) for i, c in enumerate("ab")]
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["matplotlib.figure", "tapeid.report", __name__])
+    with pytest.MonkeyPatch.context() as mpatch:  # the forkserver ignores sys.path: it finds this module so
+        mpatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(Path(__file__).parent),
+                                                                    os.environ.get("PYTHONPATH")])))
+        mp.forkserver.ensure_running()
+    ref = run_batch(paths, root / "ref", KILL_SETTINGS, stages=KILLING)
+    assert ref.failures == 0
+    run_batch(paths, root / "old", KILL_SETTINGS, stages=OLD)
+    lab = {"root": root, "paths": paths, "ctx": ctx, "n": 0,
+           "names": [p.name for p in paths], "ref": root / "ref", "old": root / "old"}
+    yield lab
+
+
+def _run_trial(lab: dict, jobs: int, spec: dict, over_old: bool) -> tuple[Path, int]:
+    """One killed batch into a fresh output (a copy of the stale one with ``over_old``); returns it and the exit code."""
+    lab["n"] += 1
+    out = lab["root"] / f"t{lab['n']:03d}"
+    if over_old:
+        shutil.copytree(lab["old"], out, symlinks=True)
+    spec = {"spare": os.getpid(), **spec}
+    p = lab["ctx"].Process(target=_kill_trial, args=(lab["paths"], str(out), jobs, spec, str(out) + ".spec.json"))
+    p.start()
+    p.join(120)
+    assert not p.is_alive(), "a killed batch hung"
+    return out, p.exitcode
+
+
+def _boundaries(lab: dict, jobs: int, target: str) -> tuple[int, float]:
+    """Writing calls from the target's last stage to the end of the process doing it, and their duration [s]."""
+    log = lab["root"] / f"calls-{jobs}.log"
+    out, code = _run_trial(lab, jobs, {"dataset": target, "log": str(log)}, over_old=False)
+    assert code == 0
+    lines = log.read_text().splitlines()
+    return len(lines), float(lines[-1].split()[1])
+
+
+def _finished(out: Path, ref: Path, name: str) -> bool:
+    """True when ``out/name`` holds the reference's report, complete (its state file too)."""
+    try:
+        doc = (out / name / "report.json").read_text().replace(str(out), str(ref))
+        state = json.loads((out / name / STATE_FILE).read_text())
+    except FileNotFoundError:
+        return False
+    return doc == (ref / name / "report.json").read_text() and \
+        state == json.loads((ref / name / STATE_FILE).read_text())
+
+
+def _assert_resumes(lab: dict, out: Path) -> None:
+    """The rerun into a killed batch's output: no refusal, only the unfinished redone, the reference's
+    index, and every file recorded in its folder's manifest (no temporary file, no pending entry)."""
+    names, ref = lab["names"], lab["ref"]
+    done = {n for n in names if _finished(out, ref, n)}
+    res = run_batch(lab["paths"], out, KILL_SETTINGS, stages=KILLING)
+    assert set(res.skipped) == done and set(res.computed) == set(names) - done and res.failures == 0
+    assert (out / "index.json").read_text().replace(str(out), str(ref)) == (ref / "index.json").read_text()
+    assert not [p for p in out.rglob("*") if is_temporary(p.name) or p.name == ".tapeid-lock"]
+    for folder in [out, *(out / n for n in names)]:
+        files = [out / "index.json", out / "index.html"] if folder == out else \
+            [p for p in folder.rglob("*") if p.is_file() and p.name != ".tapeid-manifest.json"]
+        doc = json.loads((folder / ".tapeid-manifest.json").read_text())
+        assert "pending" not in doc
+        assert doc["files"] == {str(p.relative_to(folder).as_posix()): sha256_file(p) for p in files}
+    # and the output is tapeid's own for the next run too
+    check_outputs(discover(lab["paths"], out), out, lab["paths"])
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_kill_at_every_write_boundary_resumes(kill_lab, jobs, monkeypatch):
+    monkeypatch.setattr(os, "fsync", _no_fsync)
+    target = kill_lab["names"][-1]
+    n_calls, _ = _boundaries(kill_lab, jobs, target)
+    assert n_calls >= 20  # the report's 4 files, the manifest twice, the lock (and with 1 job the index)
+    for k in range(1, n_calls + 2):
+        for over_old in (False, True):
+            out, code = _run_trial(kill_lab, jobs, {"dataset": target, "k": k}, over_old)
+            assert code == (-signal.SIGKILL if jobs == 1 and k <= n_calls else 0), (k, over_old)
+            _assert_resumes(kill_lab, out)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_kill_at_random_instants_resumes(kill_lab, jobs, monkeypatch):
+    monkeypatch.setattr(os, "fsync", _no_fsync)
+    rng = np.random.default_rng(27 + jobs)
+    _, span = _boundaries(kill_lab, jobs, kill_lab["names"][-1])
+    for trial in range(50):
+        target = kill_lab["names"][rng.integers(2)]
+        out, _ = _run_trial(kill_lab, jobs, {"dataset": target, "delay": float(rng.uniform(0, 1.5 * span))},
+                            over_old=bool(trial % 2))
+        _assert_resumes(kill_lab, out)
 
 
 def _numbers(out: Path, names) -> dict:

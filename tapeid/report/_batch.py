@@ -395,6 +395,10 @@ class _DirectEvents:
             self.progress.stage(*event[1:])
 
 
+#: How the worker processes of ``jobs > 1`` start: spawn, not fork, so that no process holding threads
+#: (BLAS, CasADi, a Dask client) is forked. A caller that is itself a fresh single-threaded process
+#: may set "fork" (tests/test_report.py's kill trials do, to start hundreds of pools cheaply).
+START_METHOD = "spawn"
 #: Worker processes run single-threaded BLAS: N workers x N BLAS threads would oversubscribe the cores.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -405,7 +409,7 @@ def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force
     for k, v in WORKER_ENV.items():
         os.environ.setdefault(k, v)  # inherited by the spawned workers (a user's own setting wins)
     try:
-        _pool(batch, jobs, settings, stages, force, mp.get_context("spawn"))
+        _pool(batch, jobs, settings, stages, force, mp.get_context(START_METHOD))
     finally:
         for k, v in saved.items():
             if v is None:
@@ -415,7 +419,6 @@ def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force
 
 
 def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool, ctx) -> None:
-    # spawn, not fork: no fork of a process holding threads (BLAS, CasADi, a Dask client)
     with ctx.Manager() as manager:
         events = manager.Queue()
         pool = ProcessPoolExecutor(max_workers=min(jobs, len(batch.items)), mp_context=ctx)
