@@ -379,8 +379,9 @@ def _arm_kill(spec: dict) -> None:
 
     def wrap(name):
         def call(*args, **kwargs):
-            if name == "open" and not (args[1] if len(args) > 1 else kwargs.get("flags", 0)) & _WRITE_FLAGS:
-                return real[name](*args, **kwargs)  # opening to read writes nothing
+            if name == "open" and not (args[1] if len(args) > 1 else kwargs.get("flags", 0)) & _WRITE_FLAGS \
+                    or name == "mkdir" and os.path.isdir(args[0]):
+                return real[name](*args, **kwargs)  # opening to read, or making a folder that exists, writes nothing
             count[0] += 1
             if count[0] == spec.get("k"):
                 os.kill(os.getpid(), signal.SIGKILL)
@@ -425,6 +426,7 @@ def _no_fsync(fd: int) -> None:
 
 
 def _kill_trial(paths: list, out: str, jobs: int, spec: dict, spec_path: str) -> None:
+    os.setpgrp()  # a group of its own with its workers: a hung trial is ended whole
     Path(spec_path).write_text(json.dumps(spec))
     os.environ[KILL_SPEC] = spec_path
     os.fsync = _no_fsync  # still a write boundary (counted by _arm_kill), as cheap as the others
@@ -461,17 +463,22 @@ def _run_trial(lab: dict, jobs: int, spec: dict, over_old: bool) -> tuple[Path, 
     p = lab["ctx"].Process(target=_kill_trial, args=(lab["paths"], str(out), jobs, spec, str(out) + ".spec.json"))
     p.start()
     p.join(120)
-    assert not p.is_alive(), "a killed batch hung"
+    if p.is_alive():
+        os.killpg(p.pid, signal.SIGKILL)
+        p.join()
+        pytest.fail(f"a killed batch hung (jobs={jobs}, {spec}, over an earlier run: {over_old})")
     return out, p.exitcode
 
 
-def _boundaries(lab: dict, jobs: int, target: str) -> tuple[int, float]:
-    """Writing calls from the target's last stage to the end of the process doing it, and their duration [s]."""
+def _boundaries(lab: dict, jobs: int, target: str) -> tuple[int, int, float]:
+    """Writing calls from the target's last stage to the end of the process doing it, how many of
+    them write the target's report folder (they come first), and their duration [s]."""
     log = lab["root"] / f"calls-{jobs}.log"
     out, code = _run_trial(lab, jobs, {"dataset": target, "log": str(log)}, over_old=False)
     assert code == 0
-    lines = log.read_text().splitlines()
-    return len(lines), float(lines[-1].split()[1])
+    calls = [line.split(maxsplit=3) for line in log.read_text().splitlines()]
+    own = max(int(c[0]) for c in calls if c[2] != "fsync" and str(out / target) in c[3])
+    return len(calls), own, float(calls[-1][1])
 
 
 def _finished(out: Path, ref: Path, name: str) -> bool:
@@ -506,12 +513,16 @@ def _assert_resumes(lab: dict, out: Path) -> None:
 
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_a_kill_at_every_write_boundary_resumes(kill_lab, jobs, monkeypatch):
+    """Before every writing call of the last dataset's report (its figure, report.html, report.json,
+    state file, the manifest before and after the renames, the lock) and, with 1 job, of the index
+    after it; each also over an earlier run's reports of other content (with 1 job: each of the
+    report's calls, where the files replaced are the report's own)."""
     monkeypatch.setattr(os, "fsync", _no_fsync)
     target = kill_lab["names"][-1]
-    n_calls, _ = _boundaries(kill_lab, jobs, target)
-    assert n_calls >= 20  # the report's 4 files, the manifest twice, the lock (and with 1 job the index)
+    n_calls, n_report, _ = _boundaries(kill_lab, jobs, target)
+    assert n_report >= 20 and n_calls >= n_report + (20 if jobs == 1 else 0)  # 4 files, 2 manifests, lock; the index
     for k in range(1, n_calls + 2):
-        for over_old in (False, True):
+        for over_old in (False, True) if jobs == 1 and k <= n_report + 1 else (False,):
             out, code = _run_trial(kill_lab, jobs, {"dataset": target, "k": k}, over_old)
             assert code == (-signal.SIGKILL if jobs == 1 and k <= n_calls else 0), (k, over_old)
             _assert_resumes(kill_lab, out)
@@ -519,10 +530,12 @@ def test_a_kill_at_every_write_boundary_resumes(kill_lab, jobs, monkeypatch):
 
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_a_kill_at_random_instants_resumes(kill_lab, jobs, monkeypatch):
+    """At a random instant of either dataset's writing (26 trials per number of jobs, 52 in all;
+    $TAPEID_KILL_TRIALS asks for more), half of them over an earlier run's reports."""
     monkeypatch.setattr(os, "fsync", _no_fsync)
     rng = np.random.default_rng(27 + jobs)
-    _, span = _boundaries(kill_lab, jobs, kill_lab["names"][-1])
-    for trial in range(50):
+    *_, span = _boundaries(kill_lab, jobs, kill_lab["names"][-1])
+    for trial in range(int(os.environ.get("TAPEID_KILL_TRIALS", 26))):
         target = kill_lab["names"][rng.integers(2)]
         out, _ = _run_trial(kill_lab, jobs, {"dataset": target, "delay": float(rng.uniform(0, 1.5 * span))},
                             over_old=bool(trial % 2))

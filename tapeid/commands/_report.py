@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     check_band(items, settings)
     check_outputs(items, args.output, args.datasets)
     for f in ignored_files(args.datasets):
-        print(f"tapeid report: left out {f}: a file, not a dataset folder", file=sys.stderr)
+        what = "a file" if Path(f).is_file() else "an output folder of tapeid's"
+        print(f"tapeid report: left out {f}: {what}, not a dataset folder", file=sys.stderr)
     verbosity = 0 if args.quiet or args.json else 2 if args.verbose else 1
     progress = Progress(len(items), stream=sys.stderr, verbosity=verbosity)
     try:

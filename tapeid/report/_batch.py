@@ -73,9 +73,17 @@ class BatchResult:
 # ----------------------------------------------------------------------------------- discovery
 
 
+def is_output_folder(path: str | os.PathLike) -> bool:
+    """True for a folder tapeid wrote as an output (it holds tapeid's manifest) that is not a dataset:
+    ``identify -o datasets/fit`` next to the datasets, which ``tapeid report datasets/*`` then leaves out."""
+    p = Path(path)
+    return p.is_dir() and (p / outputs.MANIFEST).is_file() and not (p / "dataset.toml").is_file()
+
+
 def ignored_files(paths: Sequence[str | os.PathLike]) -> list[str]:
-    """The plain files among ``paths`` that `discover` leaves out (not folders, not dataset.toml)."""
-    return [str(p) for p in paths if Path(p).is_file() and Path(p).name != "dataset.toml"]
+    """What `discover` leaves out of ``paths``: plain files (not dataset.toml) and tapeid's output
+    folders (`is_output_folder`)."""
+    return [str(p) for p in paths if Path(p).is_file() and Path(p).name != "dataset.toml" or is_output_folder(p)]
 
 
 def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> list[WorkItem]:
@@ -84,7 +92,8 @@ def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> 
     A path holding ``dataset.toml`` (or that file itself) is a dataset. A folder without one whose
     subfolders hold datasets stands for all its (non-hidden) subfolders. Any other folder is kept
     as an item and fails as "not a dataset"; other plain files (what ``datasets/*`` also expands
-    to: a README, a script) are left out, and `ignored_files` names them. Names are the folder
+    to: a README, a script) and tapeid's own output folders (``-o datasets/fit``: `is_output_folder`)
+    are left out, and `ignored_files` names them. Names are the folder
     names, made unique with ``-2``, ``-3``...
 
     Raises
@@ -100,15 +109,16 @@ def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> 
     missing = [str(p) for p in paths if not Path(p).exists()]
     if missing:
         raise ParameterError(f"dataset path(s) do not exist: {', '.join(missing)}")
-    if not any(p.is_dir() or p.name == "dataset.toml" for p in map(Path, paths)):
-        raise ParameterError(f"no dataset among the paths given ({', '.join(map(str, paths))}): they are files; "
-                             f"expected dataset folders (holding dataset.toml)")
+    if not any(p.is_dir() and not is_output_folder(p) or p.name == "dataset.toml" for p in map(Path, paths)):
+        raise ParameterError(f"no dataset among the paths given ({', '.join(map(str, paths))}): they are files "
+                             f"or tapeid's output folders; expected dataset folders (holding dataset.toml)")
     folders: list[Path] = []
     for p in map(Path, paths):
-        if p.is_file() and p.name != "dataset.toml":
-            continue  # a README or a script next to the datasets (see ignored_files)
+        if p.is_file() and p.name != "dataset.toml" or is_output_folder(p):
+            continue  # a README or a script next to the datasets, an output of tapeid's (see ignored_files)
         if p.is_dir() and not (p / "dataset.toml").is_file():
-            subs = sorted(c for c in p.iterdir() if c.is_dir() and not c.name.startswith("."))
+            subs = sorted(c for c in p.iterdir()
+                          if c.is_dir() and not c.name.startswith(".") and not is_output_folder(c))
             if any((c / "dataset.toml").is_file() for c in subs):
                 folders += subs
                 continue
@@ -439,7 +449,29 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
-        pool.shutdown(wait=True)
+        _end_pool(pool)
+
+
+#: Seconds an idle worker is given to exit once every result is in (it has nothing left to write).
+WORKER_EXIT_S = 10.0
+
+
+def _end_pool(pool: ProcessPoolExecutor) -> None:
+    """Shut the pool down once every result is in, without hanging on a worker that a dead sibling blocks.
+
+    A worker killed while idle dies holding the lock of the pool's task queue (it was waiting there
+    for the next task); the pool does not see it (no task was lost) and its shutdown waits for ever
+    on the other workers, which wait for that lock. They have nothing left to do, so a worker still
+    there after `WORKER_EXIT_S` (at once when a sibling is already dead) is terminated.
+    """
+    workers = list((getattr(pool, "_processes", None) or {}).values())  # private, but the only handle on them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in workers:
+        dead = any(q.exitcode not in (None, 0) for q in workers)
+        p.join(timeout=0.5 if dead else WORKER_EXIT_S)
+        if p.is_alive():
+            p.terminate()
+            p.join()
 
 
 def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, force: bool) -> None:
