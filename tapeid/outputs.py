@@ -9,6 +9,13 @@ status 2) *before* its work, and never replaces a file it did not write:
   the manifest lists it with the hash it has now (tapeid wrote it and nobody edited it since), and
   only with ``--overwrite`` where the command asks for it; anything else is refused with its name,
   whatever the options say.
+* A file goes into such a folder through `publish`: written under a temporary name
+  (``.NAME.tapeid-XXXXXXXX.tmp``), its hash added to the manifest's ``pending`` table, renamed
+  into place, then moved to ``files``. A run killed at any instant (SIGKILL, the OOM killer, a lost
+  Dask worker) leaves each file either listed or under a temporary name; the next run into the
+  folder removes those and settles ``pending`` under its lock (`settle`), so it is never refused
+  by a file tapeid wrote itself. Paths are named relative to the folder, so ``-o fit/``,
+  ``-o ./fit``, an absolute path and a symbolic link to the folder record the same files.
 * An output **file** outside such a folder (``tapeid tune -o tuned.toml``) carries its own marker:
   a first line ``# written by tapeid ... sha256=<hash of the rest>``; the same rule applies.
 * ``lock(path)`` holds an exclusive ``flock`` on a lock file for the run; a second run into the

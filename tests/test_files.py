@@ -1,10 +1,24 @@
-"""The one reader of input files (tapeid/files.py): every way a file can be unreadable is refused
-with the caller's error, naming the file and what it should have been."""
+"""Files in and out. The one reader of input files (tapeid/files.py): every way a file can be
+unreadable is refused with the caller's error, naming the file and what it should have been. The
+output folders (tapeid/outputs.py): every file a command writes is in the folder's manifest,
+whatever the spelling of ``-o``, and a rerun with ``--overwrite`` replaces it."""
+
+import json
+import os
+import shutil
+from pathlib import Path
 
 import pytest
+from conftest import NOMINAL_NOISE, PAPER_DESIGN
 
+from tapeid import outputs
+from tapeid.cli import main
+from tapeid.commands._excite import OUTPUT_FILES as EXCITE_FILES
+from tapeid.commands._export import OUTPUT_FILES as EXPORT_FILES
+from tapeid.commands._identify import OUTPUT_FILES as IDENTIFY_FILES
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_json_object, read_toml
+from tapeid.report import BatchResult, discover, ignored_files
 
 
 @pytest.mark.parametrize("read, syntax, invalid", [
@@ -33,3 +47,95 @@ def test_a_json_file_that_is_not_an_object_is_refused(tmp_path):
     (tmp_path / "ok.toml").write_text('format = "tapeid-tune/1"\n[grid]\npoints = 200\n')
     assert read_toml(tmp_path / "ok.toml", "tuning spec", ParameterError) == {"format": "tapeid-tune/1",
                                                                              "grid": {"points": 200}}
+
+
+# --------------------------------------------------------------- outputs that own their files (issue 25)
+
+#: Spellings of one output folder ``ctl`` (``link`` is a symbolic link to it; ABS its absolute path).
+SPELLINGS = ["ctl", "ctl/", "./ctl", "./ctl/", "sub/../ctl", "ABS", "ABS/", "link", "link/"]
+
+
+def _spell(tmp_path: Path, spelling: str) -> str:
+    (tmp_path / "ctl").mkdir(exist_ok=True)
+    (tmp_path / "sub").mkdir(exist_ok=True)
+    if not (tmp_path / "link").is_symlink():
+        os.symlink("ctl", tmp_path / "link")
+    return spelling.replace("ABS", str(tmp_path / "ctl"))
+
+
+def _assert_owned(folder: Path, names) -> None:
+    """The manifest lists exactly ``names``, each with the hash the file has (no pending entry)."""
+    doc = json.loads((folder / outputs.MANIFEST).read_text())
+    assert "pending" not in doc
+    assert doc["files"] == {n: outputs.sha256_file(folder / n) for n in names}
+
+
+@pytest.mark.parametrize("spelling", SPELLINGS)
+def test_export_records_its_files_whatever_the_spelling_of_o(tmp_path, monkeypatch, capsys, spelling):
+    monkeypatch.chdir(tmp_path)
+    o = _spell(tmp_path, spelling)
+    argv = ["export", "--design", str(PAPER_DESIGN), "-o", o, "-q"]
+    assert main(argv) == 0
+    _assert_owned(tmp_path / "ctl", EXPORT_FILES)
+    (tmp_path / "ctl" / "controller.h").write_text("stale\n")  # tapeid's earlier output, then edited: refused
+    assert main(argv + ["--overwrite"]) == 2
+    assert "controller.h is in the way (changed since tapeid wrote it)" in capsys.readouterr().err
+    (tmp_path / "ctl" / "controller.h").unlink()
+    assert main(argv) == 2 and "pass --overwrite" in capsys.readouterr().err
+    assert main(argv + ["--overwrite"]) == 0  # the rerun replaces tapeid's own files
+    _assert_owned(tmp_path / "ctl", EXPORT_FILES)
+    assert sorted(p.name for p in (tmp_path / "ctl").iterdir()) == sorted([*EXPORT_FILES, outputs.MANIFEST])
+
+
+@pytest.mark.parametrize("spelling", ["ctl/", "link", "ABS/"])
+def test_excite_records_its_files_whatever_the_spelling_of_o(tmp_path, monkeypatch, spelling):
+    monkeypatch.chdir(tmp_path)
+    argv = ["excite", "--design", str(PAPER_DESIGN), "--runs", "2", "--period", "128", "-q",
+            "-o", _spell(tmp_path, spelling)]
+    assert main(argv) == 0
+    _assert_owned(tmp_path / "ctl", EXCITE_FILES)
+    assert main(argv + ["--overwrite"]) == 0
+    _assert_owned(tmp_path / "ctl", EXCITE_FILES)
+
+
+def test_identify_with_a_trailing_slash_records_its_files_and_reruns_with_overwrite(tmp_path, monkeypatch):
+    """The README's line ``tapeid identify DATASET -o fit/``, run twice (the second with --overwrite:
+    the identification is reused, the files are written again)."""
+    import tapeid.ident  # the command looks identify up there at each run
+
+    done, real = [], tapeid.ident.identify
+
+    def once(*args, **kwargs):
+        if not done:
+            done.append(real(*args, **kwargs))
+        return done[0]
+
+    monkeypatch.setattr(tapeid.ident, "identify", once)
+    monkeypatch.chdir(tmp_path)
+    argv = ["identify", str(NOMINAL_NOISE), "--fit", "K,D", "-q", "-o", "fit/"]
+    assert main(argv) == 0
+    _assert_owned(tmp_path / "fit", IDENTIFY_FILES)
+    assert main(argv) == 2
+    assert main(argv + ["--overwrite"]) == 0
+    _assert_owned(tmp_path / "fit", IDENTIFY_FILES)
+
+
+def test_an_output_folder_beside_the_datasets_is_left_out_of_a_batch(tmp_path, monkeypatch, capsys):
+    """``-o datasets/out`` is tapeid's output, not a dataset: ``tapeid report datasets/*`` leaves it
+    out (and names it) instead of failing on it."""
+    datasets = tmp_path / "datasets"
+    shutil.copytree(NOMINAL_NOISE, datasets / "nominal-noise")
+    assert main(["export", "--design", str(PAPER_DESIGN), "-o", str(datasets / "out"), "-q"]) == 0
+    globbed = sorted(str(p) for p in datasets.iterdir())
+    assert [it.name for it in discover(globbed, tmp_path / "reports")] == ["nominal-noise"]
+    assert [it.name for it in discover([datasets], tmp_path / "reports")] == ["nominal-noise"]
+    assert ignored_files(globbed) == [str(datasets / "out")]
+    with pytest.raises(ParameterError, match="no dataset among the paths given .*output folders"):
+        discover([str(datasets / "out")], tmp_path / "reports")
+    import tapeid.report  # the command looks run_batch up there: no reports computed here
+
+    seen = []
+    monkeypatch.setattr(tapeid.report, "run_batch", lambda paths, *a, **k: seen.append(paths) or
+                        BatchResult({"datasets": []}, 0, (), (), (), 0.0))
+    assert main(["report", *globbed, "-o", str(tmp_path / "reports"), "-q"]) == 0
+    assert f"left out {datasets / 'out'}: an output folder of tapeid's" in capsys.readouterr().err

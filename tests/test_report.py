@@ -542,6 +542,33 @@ def test_a_kill_at_random_instants_resumes(kill_lab, jobs, monkeypatch):
         _assert_resumes(kill_lab, out)
 
 
+def test_a_dask_worker_lost_between_two_writes_is_replaced_and_the_batch_completes(kill_lab, monkeypatch):
+    """Under the Dask scheduler a worker killed before a writing call of a report (the first, one a
+    third and two thirds in, the last) is restarted by its nanny and the task retried: the retry
+    is not refused by what the dead worker left, the batch ends with the reference's index, and a
+    rerun redoes nothing."""
+    from distributed import LocalCluster  # optional: dask.distributed
+
+    monkeypatch.setattr(os, "fsync", _no_fsync)
+    target = kill_lab["names"][-1]
+    n_calls, _, _ = _boundaries(kill_lab, 2, target)
+    spec_path = kill_lab["root"] / "dask-spec.json"
+    monkeypatch.setenv(KILL_SPEC, str(spec_path))  # the workers inherit it when they start
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        for k in sorted({1, n_calls // 3, 2 * n_calls // 3, n_calls}):
+            kill_lab["n"] += 1
+            out = kill_lab["root"] / f"t{kill_lab['n']:03d}"
+            once = kill_lab["root"] / f"dask-killed-{k}"
+            spec_path.write_text(json.dumps({"dataset": target, "k": k, "once": str(once), "spare": os.getpid()}))
+            res = run_batch(kill_lab["paths"], out, KILL_SETTINGS, scheduler=cluster.scheduler_address,
+                            stages=KILLING)
+            assert once.exists(), k  # the worker was armed (and killed before call k)
+            assert res.failures == 0 and set(res.computed) == set(kill_lab["names"]), (k, res.index)
+            assert (out / "index.json").read_text().replace(str(out), str(kill_lab["ref"])) == \
+                (kill_lab["ref"] / "index.json").read_text()
+            _assert_resumes(kill_lab, out)
+
+
 def _numbers(out: Path, names) -> dict:
     return {n: json.loads((out / n / "report.json").read_text())["stages"] for n in names}
 
