@@ -12,11 +12,12 @@ import pytest
 from conftest import NOMINAL_NOISE, PAPER_DESIGN
 
 from tapeid import outputs
+from tapeid.atomic import is_temporary
 from tapeid.cli import main
 from tapeid.commands._excite import OUTPUT_FILES as EXCITE_FILES
 from tapeid.commands._export import OUTPUT_FILES as EXPORT_FILES
 from tapeid.commands._identify import OUTPUT_FILES as IDENTIFY_FILES
-from tapeid.errors import DatasetError, ParameterError
+from tapeid.errors import DatasetError, OutputError, ParameterError
 from tapeid.files import read_json_object, read_toml
 from tapeid.report import BatchResult, discover, ignored_files
 
@@ -139,3 +140,47 @@ def test_an_output_folder_beside_the_datasets_is_left_out_of_a_batch(tmp_path, m
                         BatchResult({"datasets": []}, 0, (), (), (), 0.0))
     assert main(["report", *globbed, "-o", str(tmp_path / "reports"), "-q"]) == 0
     assert f"left out {datasets / 'out'}: an output folder of tapeid's" in capsys.readouterr().err
+
+
+def test_a_folder_written_whole_inside_an_output_is_tapeids_own_without_the_outer_manifest(tmp_path):
+    """``blindcheck -o`` killed before it recorded its cases: each case folder has its own manifest
+    (and a dataset's temporary folder is tapeid's too), so the rerun with --overwrite may replace
+    them; a user's file among them is still refused."""
+    out = tmp_path / "bc"
+    case = out / "cases" / "case-000"
+    case.mkdir(parents=True)
+    (case / "run-00.csv").write_text("t,u1\n0,1\n")
+    outputs.record(case)
+    (out / "cases" / ".case-001.tmp-ab12cd34").mkdir()
+    (out / "cases" / ".case-001.tmp-ab12cd34" / "run-00.csv").write_text("t\n")
+    outputs.check_folder("-o", out, ["blindcheck.json"], prefixes=["cases"], overwrite=True)
+    (case / "run-00.csv").write_text("t,u1\n0,2\n")
+    with pytest.raises(OutputError, match=r"run-00\.csv is in the way"):
+        outputs.check_folder("-o", out, ["blindcheck.json"], prefixes=["cases"], overwrite=True)
+    outputs.record(case)
+    (out / "cases" / "notes.txt").write_text("mine\n")
+    with pytest.raises(OutputError, match=r"notes\.txt is in the way \(not written by tapeid\)"):
+        outputs.check_folder("-o", out, ["blindcheck.json"], prefixes=["cases"], overwrite=True)
+
+
+def test_settle_removes_tapeids_temporaries_and_resolves_pending_entries(tmp_path):
+    """What a publication killed after its manifest's ``pending`` write leaves: one file renamed, one
+    still temporary; settling records the first, drops the second and removes its temporary file."""
+    out = tmp_path / "o"
+    with outputs.publish(out) as pub:
+        pub.write_text("a.txt", "old a\n")
+    pub = outputs.Publication(out)
+    pub.write_text("a.txt", "new a\n")
+    pub.write_text("figures/b.png", "b\n")
+    staged = {rel: tmp for rel, (tmp, _) in pub._staged.items()}
+    files = outputs.read_manifest(out)
+    pending = {rel: h for rel, (_, h) in pub._staged.items()}
+    outputs._write_manifest(out, files, pending)  # the publication's first step, then the kill after one rename
+    os.replace(staged["a.txt"], out / "a.txt")
+    assert outputs.is_owned(out, "a.txt") and (out / "a.txt").read_text() == "new a\n"
+    assert is_temporary(staged["figures/b.png"].name)
+    outputs.check_folder("-o", out, ["a.txt"], prefixes=["figures"], overwrite=True)
+    outputs.settle(out, ["figures"])
+    assert not staged["figures/b.png"].exists() and not (out / "figures" / "b.png").exists()
+    doc = json.loads((out / outputs.MANIFEST).read_text())
+    assert doc == {"schema": outputs.MANIFEST_SCHEMA, "files": {"a.txt": outputs.sha256_file(out / "a.txt")}}

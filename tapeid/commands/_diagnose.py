@@ -94,7 +94,8 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
                          nulls=args.nulls, scenario_generator=generator, jobs=args.jobs)
     report = res.to_json()
     if out is not None:
-        outputs.record(out, [p for p in work.rglob("*") if p.is_file()])  # each case written whole, then renamed
+        # each case was written whole, then renamed into place (its own manifest lists its files)
+        outputs.record(out, [p.relative_to(out) for p in work.rglob("*") if p.is_file()])
         with outputs.publish(out) as pub:
             pub.write_json("blindcheck.json", report)
     print(json.dumps(report, indent=2) if args.json else res.summary())
