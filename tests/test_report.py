@@ -563,7 +563,8 @@ def test_a_dask_worker_lost_between_two_writes_is_replaced_and_the_batch_complet
             res = run_batch(kill_lab["paths"], out, KILL_SETTINGS, scheduler=cluster.scheduler_address,
                             stages=KILLING)
             assert once.exists(), k  # the worker was armed (and killed before call k)
-            assert res.failures == 0 and set(res.computed) == set(kill_lab["names"]), (k, res.index)
+            # the retry redid the report, or found it finished (a kill before the lock's release)
+            assert res.failures == 0 and set(res.computed) | set(res.skipped) == set(kill_lab["names"]), k
             assert (out / "index.json").read_text().replace(str(out), str(kill_lab["ref"])) == \
                 (kill_lab["ref"] / "index.json").read_text()
             _assert_resumes(kill_lab, out)
