@@ -9,7 +9,11 @@ files, the settings, the stages and the tapeid version, and every file it lists 
 unless ``force``. A failing dataset becomes an index entry with its error and the batch goes on;
 the number of failures is the CLI's exit code. An interrupted batch leaves every finished report
 intact (files are renamed into place, report.json and the state file last) and the next run
-redoes only the rest.
+redoes only the rest. A worker killed at any instant (SIGKILL, the OOM killer, a lost Dask
+worker; the process pool also terminates every other worker when one dies) never blocks that
+run: each file of a report is in its folder's manifest before it is in place, or still under a
+temporary name (`tapeid.outputs.publish`), and each report folder is written by one worker at a
+time under its lock, which first tidies what a dead writer left (`tapeid.outputs.settle`).
 
 Workers stream: each one loads one dataset, writes its report and returns a small summary (the
 index entry), so memory per worker is that of one dataset.
