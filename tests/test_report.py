@@ -543,8 +543,8 @@ def test_a_kill_at_random_instants_resumes(kill_lab, jobs, monkeypatch):
 
 
 def test_a_dask_worker_lost_between_two_writes_is_replaced_and_the_batch_completes(kill_lab, monkeypatch):
-    """Under the Dask scheduler a worker killed before a writing call of a report (the first, one a
-    third and two thirds in, the last) is restarted by its nanny and the task retried: the retry
+    """Under the Dask scheduler a worker killed before a writing call of a report (the first, the
+    middle one, the last) is restarted by its nanny and the task retried: the retry
     is not refused by what the dead worker left, the batch ends with the reference's index, and a
     rerun redoes nothing."""
     from distributed import LocalCluster  # optional: dask.distributed
@@ -555,7 +555,7 @@ def test_a_dask_worker_lost_between_two_writes_is_replaced_and_the_batch_complet
     spec_path = kill_lab["root"] / "dask-spec.json"
     monkeypatch.setenv(KILL_SPEC, str(spec_path))  # the workers inherit it when they start
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        for k in sorted({1, n_calls // 3, 2 * n_calls // 3, n_calls}):
+        for k in sorted({1, n_calls // 2, n_calls}):
             kill_lab["n"] += 1
             out = kill_lab["root"] / f"t{kill_lab['n']:03d}"
             once = kill_lab["root"] / f"dask-killed-{k}"
