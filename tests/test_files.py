@@ -1,10 +1,25 @@
-"""The one reader of input files (tapeid/files.py): every way a file can be unreadable is refused
-with the caller's error, naming the file and what it should have been."""
+"""Files in and out. The one reader of input files (tapeid/files.py): every way a file can be
+unreadable is refused with the caller's error, naming the file and what it should have been. The
+output folders (tapeid/outputs.py): every file a command writes is in the folder's manifest,
+whatever the spelling of ``-o``, and a rerun with ``--overwrite`` replaces it."""
+
+import json
+import os
+import shutil
+from pathlib import Path
 
 import pytest
+from conftest import NOMINAL_NOISE, PAPER_DESIGN
 
-from tapeid.errors import DatasetError, ParameterError
+from tapeid import outputs
+from tapeid.atomic import is_temporary
+from tapeid.cli import main
+from tapeid.commands._excite import OUTPUT_FILES as EXCITE_FILES
+from tapeid.commands._export import OUTPUT_FILES as EXPORT_FILES
+from tapeid.commands._identify import OUTPUT_FILES as IDENTIFY_FILES
+from tapeid.errors import DatasetError, OutputError, ParameterError
 from tapeid.files import read_json_object, read_toml
+from tapeid.report import BatchResult, discover, ignored_files
 
 
 @pytest.mark.parametrize("read, syntax, invalid", [
@@ -33,3 +48,139 @@ def test_a_json_file_that_is_not_an_object_is_refused(tmp_path):
     (tmp_path / "ok.toml").write_text('format = "tapeid-tune/1"\n[grid]\npoints = 200\n')
     assert read_toml(tmp_path / "ok.toml", "tuning spec", ParameterError) == {"format": "tapeid-tune/1",
                                                                              "grid": {"points": 200}}
+
+
+# --------------------------------------------------------------- outputs that own their files (issue 25)
+
+#: Spellings of one output folder ``ctl`` (``link`` is a symbolic link to it; ABS its absolute path).
+SPELLINGS = ["ctl", "ctl/", "./ctl", "./ctl/", "sub/../ctl", "ABS", "ABS/", "link", "link/"]
+
+
+def _spell(tmp_path: Path, spelling: str) -> str:
+    (tmp_path / "ctl").mkdir(exist_ok=True)
+    (tmp_path / "sub").mkdir(exist_ok=True)
+    if not (tmp_path / "link").is_symlink():
+        os.symlink("ctl", tmp_path / "link")
+    return spelling.replace("ABS", str(tmp_path / "ctl"))
+
+
+def _assert_owned(folder: Path, names) -> None:
+    """The manifest lists exactly ``names``, each with the hash the file has (no pending entry)."""
+    doc = json.loads((folder / outputs.MANIFEST).read_text())
+    assert "pending" not in doc
+    assert doc["files"] == {n: outputs.sha256_file(folder / n) for n in names}
+
+
+@pytest.mark.parametrize("spelling", SPELLINGS)
+def test_export_records_its_files_whatever_the_spelling_of_o(tmp_path, monkeypatch, capsys, spelling):
+    monkeypatch.chdir(tmp_path)
+    o = _spell(tmp_path, spelling)
+    argv = ["export", "--design", str(PAPER_DESIGN), "-o", o, "-q"]
+    assert main(argv) == 0
+    _assert_owned(tmp_path / "ctl", EXPORT_FILES)
+    (tmp_path / "ctl" / "controller.h").write_text("stale\n")  # tapeid's earlier output, then edited: refused
+    assert main(argv + ["--overwrite"]) == 2
+    assert "controller.h is in the way (changed since tapeid wrote it)" in capsys.readouterr().err
+    (tmp_path / "ctl" / "controller.h").unlink()
+    assert main(argv) == 2 and "pass --overwrite" in capsys.readouterr().err
+    assert main(argv + ["--overwrite"]) == 0  # the rerun replaces tapeid's own files
+    _assert_owned(tmp_path / "ctl", EXPORT_FILES)
+    assert sorted(p.name for p in (tmp_path / "ctl").iterdir()) == sorted([*EXPORT_FILES, outputs.MANIFEST])
+
+
+@pytest.mark.parametrize("spelling", ["ctl/", "link", "ABS/"])
+def test_excite_records_its_files_whatever_the_spelling_of_o(tmp_path, monkeypatch, spelling):
+    monkeypatch.chdir(tmp_path)
+    argv = ["excite", "--design", str(PAPER_DESIGN), "--runs", "2", "--period", "128", "-q",
+            "-o", _spell(tmp_path, spelling)]
+    assert main(argv) == 0
+    _assert_owned(tmp_path / "ctl", EXCITE_FILES)
+    assert main(argv + ["--overwrite"]) == 0
+    _assert_owned(tmp_path / "ctl", EXCITE_FILES)
+
+
+def test_identify_with_a_trailing_slash_records_its_files_and_reruns_with_overwrite(tmp_path, monkeypatch):
+    """The README's line ``tapeid identify DATASET -o fit/``, run twice (the second with --overwrite:
+    the identification is reused, the files are written again)."""
+    import tapeid.ident  # the command looks identify up there at each run
+
+    done, real = [], tapeid.ident.identify
+
+    def once(*args, **kwargs):
+        if not done:
+            done.append(real(*args, **kwargs))
+        return done[0]
+
+    monkeypatch.setattr(tapeid.ident, "identify", once)
+    monkeypatch.chdir(tmp_path)
+    argv = ["identify", str(NOMINAL_NOISE), "--fit", "K,D", "-q", "-o", "fit/"]
+    assert main(argv) == 0
+    _assert_owned(tmp_path / "fit", IDENTIFY_FILES)
+    assert main(argv) == 2
+    assert main(argv + ["--overwrite"]) == 0
+    _assert_owned(tmp_path / "fit", IDENTIFY_FILES)
+
+
+def test_an_output_folder_beside_the_datasets_is_left_out_of_a_batch(tmp_path, monkeypatch, capsys):
+    """``-o datasets/out`` is tapeid's output, not a dataset: ``tapeid report datasets/*`` leaves it
+    out (and names it) instead of failing on it."""
+    datasets = tmp_path / "datasets"
+    shutil.copytree(NOMINAL_NOISE, datasets / "nominal-noise")
+    assert main(["export", "--design", str(PAPER_DESIGN), "-o", str(datasets / "out"), "-q"]) == 0
+    globbed = sorted(str(p) for p in datasets.iterdir())
+    assert [it.name for it in discover(globbed, tmp_path / "reports")] == ["nominal-noise"]
+    assert [it.name for it in discover([datasets], tmp_path / "reports")] == ["nominal-noise"]
+    assert ignored_files(globbed) == [str(datasets / "out")]
+    with pytest.raises(ParameterError, match="no dataset among the paths given .*output folders"):
+        discover([str(datasets / "out")], tmp_path / "reports")
+    import tapeid.report  # the command looks run_batch up there: no reports computed here
+
+    seen = []
+    monkeypatch.setattr(tapeid.report, "run_batch", lambda paths, *a, **k: seen.append(paths) or
+                        BatchResult({"datasets": []}, 0, (), (), (), 0.0))
+    assert main(["report", *globbed, "-o", str(tmp_path / "reports"), "-q"]) == 0
+    assert f"left out {datasets / 'out'}: an output folder of tapeid's" in capsys.readouterr().err
+
+
+def test_a_folder_written_whole_inside_an_output_is_tapeids_own_without_the_outer_manifest(tmp_path):
+    """``blindcheck -o`` killed before it recorded its cases: each case folder has its own manifest
+    (and a dataset's temporary folder is tapeid's too), so the rerun with --overwrite may replace
+    them; a user's file among them is still refused."""
+    out = tmp_path / "bc"
+    case = out / "cases" / "case-000"
+    case.mkdir(parents=True)
+    (case / "run-00.csv").write_text("t,u1\n0,1\n")
+    outputs.record(case)
+    (out / "cases" / ".case-001.tmp-ab12cd34").mkdir()
+    (out / "cases" / ".case-001.tmp-ab12cd34" / "run-00.csv").write_text("t\n")
+    outputs.check_folder("-o", out, ["blindcheck.json"], prefixes=["cases"], overwrite=True)
+    (case / "run-00.csv").write_text("t,u1\n0,2\n")
+    with pytest.raises(OutputError, match=r"run-00\.csv is in the way"):
+        outputs.check_folder("-o", out, ["blindcheck.json"], prefixes=["cases"], overwrite=True)
+    outputs.record(case)
+    (out / "cases" / "notes.txt").write_text("mine\n")
+    with pytest.raises(OutputError, match=r"notes\.txt is in the way \(not written by tapeid\)"):
+        outputs.check_folder("-o", out, ["blindcheck.json"], prefixes=["cases"], overwrite=True)
+
+
+def test_settle_removes_tapeids_temporaries_and_resolves_pending_entries(tmp_path):
+    """What a publication killed after its manifest's ``pending`` write leaves: one file renamed, one
+    still temporary; settling records the first, drops the second and removes its temporary file."""
+    out = tmp_path / "o"
+    with outputs.publish(out) as pub:
+        pub.write_text("a.txt", "old a\n")
+    pub = outputs.Publication(out)
+    pub.write_text("a.txt", "new a\n")
+    pub.write_text("figures/b.png", "b\n")
+    staged = {rel: tmp for rel, (tmp, _) in pub._staged.items()}
+    files = outputs.read_manifest(out)
+    pending = {rel: h for rel, (_, h) in pub._staged.items()}
+    outputs._write_manifest(out, files, pending)  # the publication's first step, then the kill after one rename
+    os.replace(staged["a.txt"], out / "a.txt")
+    assert outputs.is_owned(out, "a.txt") and (out / "a.txt").read_text() == "new a\n"
+    assert is_temporary(staged["figures/b.png"].name)
+    outputs.check_folder("-o", out, ["a.txt"], prefixes=["figures"], overwrite=True)
+    outputs.settle(out, ["figures"])
+    assert not staged["figures/b.png"].exists() and not (out / "figures" / "b.png").exists()
+    doc = json.loads((out / outputs.MANIFEST).read_text())
+    assert doc == {"schema": outputs.MANIFEST_SCHEMA, "files": {"a.txt": outputs.sha256_file(out / "a.txt")}}

@@ -39,7 +39,6 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid import outputs
     from tapeid.artefacts import write_diagnosis_figures
-    from tapeid.atomic import write_json
     from tapeid.data import load_dataset
     from tapeid.diagnose import analyse
 
@@ -59,9 +58,9 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
         report["fit"] = {"error": analysis.identify_error}
     files = []
     if out is not None:
-        write_json(out / "diagnosis.json", report)
-        files = [str(out / "diagnosis.json")] + [str(p) for p in write_diagnosis_figures(d, out)]
-        outputs.record(out, files)
+        with outputs.publish(out) as pub:  # each file recorded in out's manifest before it is in place
+            pub.write_json("diagnosis.json", report)
+            files = [str(out / "diagnosis.json")] + [str(p) for p in write_diagnosis_figures(d, out, pub)]
     if args.json:
         print(dumps_json(report, what="tapeid diagnose --json"), end="")
     else:
@@ -84,7 +83,6 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
 
     from tapeid import outputs
     from tapeid.artefacts import write_dataset_folder
-    from tapeid.atomic import write_json
     from tapeid.diagnose import generator2_scenario, lab_scenario, run_blindcheck
     from tapeid.errors import ParameterError
 
@@ -111,9 +109,10 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
                          nulls=args.nulls, scenario_generator=generator, jobs=args.jobs)
     report = res.to_json()
     if out is not None:
-        write_json(out / "blindcheck.json", report)
-        outputs.record(out, [out / "blindcheck.json",
-                             *(p for p in work.rglob("*") if p.is_file())])
+        # each case was written whole, then renamed into place (its own manifest lists its files)
+        outputs.record(out, [p.relative_to(out) for p in work.rglob("*") if p.is_file()])
+        with outputs.publish(out) as pub:
+            pub.write_json("blindcheck.json", report)
     print(dumps_json(report, what="tapeid blindcheck --json") if args.json else res.summary(), end="" if args.json else "\n")
     return 0
 

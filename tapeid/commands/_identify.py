@@ -117,7 +117,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, out: Path | None) -> int:
-    from tapeid import outputs
     from tapeid.artefacts import write_identification
     from tapeid.data import load_dataset
     from tapeid.diagnose import analyse
@@ -127,9 +126,7 @@ def _run(args: argparse.Namespace, out: Path | None) -> int:
     dataset = load_dataset(args.dataset, strict_clock=args.strict_clock)
     ident = analyse(dataset, estimator=args.estimator, parameters=params, band_hz=args.band,
                     diagnosis=False, progress=progress_for(args)).identification
-    files = write_identification(ident, out) if out is not None else {}
-    if out is not None:
-        outputs.record(out, files.values())
+    files = write_identification(ident, out) if out is not None else {}  # recorded in out's manifest
     if args.json:
         doc = ident.to_json()
         doc["files"] = files

@@ -9,7 +9,11 @@ files, the settings, the stages and the tapeid version, and every file it lists 
 unless ``force``. A failing dataset becomes an index entry with its error and the batch goes on;
 the number of failures is the CLI's exit code. An interrupted batch leaves every finished report
 intact (files are renamed into place, report.json and the state file last) and the next run
-redoes only the rest.
+redoes only the rest. A worker killed at any instant (SIGKILL, the OOM killer, a lost Dask
+worker; the process pool also terminates every other worker when one dies) never blocks that
+run: each file of a report is in its folder's manifest before it is in place, or still under a
+temporary name (`tapeid.outputs.publish`), and each report folder is written by one worker at a
+time under its lock, which first tidies what a dead writer left (`tapeid.outputs.settle`).
 
 Workers stream: each one loads one dataset, writes its report and returns a small summary (the
 index entry), so memory per worker is that of one dataset.
@@ -44,7 +48,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tapeid import __version__, atomic, outputs
+from tapeid import __version__, outputs
 from tapeid.errors import ParameterError
 from tapeid.files import read_toml
 from tapeid.ident import resolve_parameters
@@ -85,9 +89,17 @@ class BatchResult:
 # ----------------------------------------------------------------------------------- discovery
 
 
+def is_output_folder(path: str | os.PathLike) -> bool:
+    """True for a folder tapeid wrote as an output (it holds tapeid's manifest) that is not a dataset:
+    ``identify -o datasets/fit`` next to the datasets, which ``tapeid report datasets/*`` then leaves out."""
+    p = Path(path)
+    return p.is_dir() and (p / outputs.MANIFEST).is_file() and not (p / "dataset.toml").is_file()
+
+
 def ignored_files(paths: Sequence[str | os.PathLike]) -> list[str]:
-    """The plain files among ``paths`` that `discover` leaves out (not folders, not dataset.toml)."""
-    return [str(p) for p in paths if Path(p).is_file() and Path(p).name != "dataset.toml"]
+    """What `discover` leaves out of ``paths``: plain files (not dataset.toml) and tapeid's output
+    folders (`is_output_folder`)."""
+    return [str(p) for p in paths if Path(p).is_file() and Path(p).name != "dataset.toml" or is_output_folder(p)]
 
 
 def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> list[WorkItem]:
@@ -96,7 +108,8 @@ def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> 
     A path holding ``dataset.toml`` (or that file itself) is a dataset. A folder without one whose
     subfolders hold datasets stands for all its (non-hidden) subfolders. Any other folder is kept
     as an item and fails as "not a dataset"; other plain files (what ``datasets/*`` also expands
-    to: a README, a script) are left out, and `ignored_files` names them. Names are the folder
+    to: a README, a script) and tapeid's own output folders (``-o datasets/fit``: `is_output_folder`)
+    are left out, and `ignored_files` names them. Names are the folder
     names, made unique with ``-2``, ``-3``...
 
     Raises
@@ -112,15 +125,16 @@ def discover(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike) -> 
     missing = [str(p) for p in paths if not Path(p).exists()]
     if missing:
         raise ParameterError(f"dataset path(s) do not exist: {', '.join(missing)}")
-    if not any(p.is_dir() or p.name == "dataset.toml" for p in map(Path, paths)):
-        raise ParameterError(f"no dataset among the paths given ({', '.join(map(str, paths))}): they are files; "
-                             f"expected dataset folders (holding dataset.toml)")
+    if not any(p.is_dir() and not is_output_folder(p) or p.name == "dataset.toml" for p in map(Path, paths)):
+        raise ParameterError(f"no dataset among the paths given ({', '.join(map(str, paths))}): they are files "
+                             f"or tapeid's output folders; expected dataset folders (holding dataset.toml)")
     folders: list[Path] = []
     for p in map(Path, paths):
-        if p.is_file() and p.name != "dataset.toml":
-            continue  # a README or a script next to the datasets (see ignored_files)
+        if p.is_file() and p.name != "dataset.toml" or is_output_folder(p):
+            continue  # a README or a script next to the datasets, an output of tapeid's (see ignored_files)
         if p.is_dir() and not (p / "dataset.toml").is_file():
-            subs = sorted(c for c in p.iterdir() if c.is_dir() and not c.name.startswith("."))
+            subs = sorted(c for c in p.iterdir()
+                          if c.is_dir() and not c.name.startswith(".") and not is_output_folder(c))
             if any((c / "dataset.toml").is_file() for c in subs):
                 folders += subs
                 continue
@@ -232,20 +246,25 @@ def process_item(item: WorkItem, settings: Settings, stages: Sequence[Stage] = D
     path = Path(item.path)
     skipped = False
     try:
-        digest = content_hash(path, settings, stages)
-        doc = None if force else up_to_date(report_dir, digest)
-        if doc is not None:
-            skipped = True
-        else:
-            def on_stage(stage: str, k: int, n: int) -> None:
-                if events is not None:
-                    events.put(("stage", item.name, stage, k, n))
+        # One writer per report folder (a Dask task retried elsewhere while a lost worker still runs);
+        # under the lock, what a killed earlier writer left is tidied first (outputs.settle).
+        with outputs.lock("-o", report_dir):
+            outputs.settle(report_dir, ("figures",))
+            digest = content_hash(path, settings, stages)
+            doc = None if force else up_to_date(report_dir, digest)
+            if doc is not None:
+                skipped = True
+            else:
+                def on_stage(stage: str, k: int, n: int) -> None:
+                    if events is not None:
+                        events.put(("stage", item.name, stage, k, n))
 
-            result = run_pipeline(path, settings, stages, label=item.name, on_stage=on_stage)
-            doc = write_report(result, report_dir, settings)
-            atomic.write_json(report_dir / STATE_FILE, {"hash": digest, "status": doc["status"],
-                                                        "tapeid_version": __version__})
-            outputs.record(report_dir, [*doc.get("files", {}), STATE_FILE])  # tapeid's own files, hashed
+                result = run_pipeline(path, settings, stages, label=item.name, on_stage=on_stage)
+                # every file is in the manifest before it is in place; the state file comes last
+                with outputs.publish(report_dir) as pub:
+                    doc = write_report(result, report_dir, settings, pub)
+                    pub.write_json(STATE_FILE, {"hash": digest, "status": doc["status"],
+                                                "tapeid_version": __version__})
         entry = _index.entry(doc, item.name)
     except Exception as exc:  # noqa: BLE001 - e.g. an unwritable output folder: a line in the index
         entry = _index.failure_entry(item.name, item.path, f"report not written: {error_message(exc)}")
@@ -288,6 +307,19 @@ class _Batch:
     def fail(self, item: WorkItem, message: str) -> None:
         self.record({"name": item.name, "entry": _index.failure_entry(item.name, item.path, message),
                      "skipped": False, "seconds": 0.0, "peak_rss_mb": 0.0, "pid": None})
+
+    def lost(self, item: WorkItem, message: str, settings: Settings, stages: Sequence[Stage]) -> None:
+        """A worker died with ``item`` (or its result was lost): its entry is that of the report on
+        disk when the worker had finished it (complete and up to date), else a failure with ``message``."""
+        try:
+            doc = up_to_date(Path(item.out_dir) / item.name, content_hash(Path(item.path), settings, stages))
+        except OSError:
+            doc = None
+        if doc is None:
+            self.fail(item, message)
+            return
+        self.record({"name": item.name, "entry": _index.entry(doc, item.name), "skipped": False, "seconds": 0.0,
+                     "peak_rss_mb": 0.0, "pid": None})
 
     def write_index(self, final: bool) -> dict:
         entries = list(self.earlier)
@@ -398,6 +430,10 @@ class _DirectEvents:
             self.progress.stage(*event[1:])
 
 
+#: How the worker processes of ``jobs > 1`` start: spawn, not fork, so that no process holding threads
+#: (BLAS, CasADi, a Dask client) is forked. A caller that is itself a fresh single-threaded process
+#: may set "fork" (tests/test_report.py's kill trials do, to start hundreds of pools cheaply).
+START_METHOD = "spawn"
 #: Worker processes run single-threaded BLAS: N workers x N BLAS threads would oversubscribe the cores.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -408,7 +444,7 @@ def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force
     for k, v in WORKER_ENV.items():
         os.environ.setdefault(k, v)  # inherited by the spawned workers (a user's own setting wins)
     try:
-        _pool(batch, jobs, settings, stages, force, mp.get_context("spawn"))
+        _pool(batch, jobs, settings, stages, force, mp.get_context(START_METHOD))
     finally:
         for k, v in saved.items():
             if v is None:
@@ -418,7 +454,6 @@ def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force
 
 
 def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool, ctx) -> None:
-    # spawn, not fork: no fork of a process holding threads (BLAS, CasADi, a Dask client)
     with ctx.Manager() as manager:
         events = manager.Queue()
         pool = ProcessPoolExecutor(max_workers=min(jobs, len(batch.items)), mp_context=ctx)
@@ -431,9 +466,9 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
                 for fut in done:
                     try:
                         batch.record(fut.result())
-                    except BrokenProcessPool:
-                        batch.fail(futures[fut], "worker process died (killed or out of memory) before the "
-                                   "report was finished; rerun to resume")
+                    except BrokenProcessPool:  # the pool terminates every worker when one dies
+                        batch.lost(futures[fut], "worker process died (killed or out of memory) before the "
+                                   "report was finished; rerun to resume", settings, stages)
                     except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                         batch.fail(futures[fut], f"worker error: {error_message(exc)}")
         except BaseException:  # e.g. Ctrl-C: the running reports stop too, not only the queued ones
@@ -441,7 +476,29 @@ def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bo
             pool.shutdown(wait=False, cancel_futures=True)
             _stop_workers(workers)
             raise
-        pool.shutdown(wait=True)
+        _end_pool(pool)
+
+
+#: Seconds an idle worker is given to exit once every result is in (it has nothing left to write).
+WORKER_EXIT_S = 10.0
+
+
+def _end_pool(pool: ProcessPoolExecutor) -> None:
+    """Shut the pool down once every result is in, without hanging on a worker that a dead sibling blocks.
+
+    A worker killed while idle dies holding the lock of the pool's task queue (it was waiting there
+    for the next task); the pool does not see it (no task was lost) and its shutdown waits for ever
+    on the other workers, which wait for that lock. They have nothing left to do, so a worker still
+    there after `WORKER_EXIT_S` (at once when a sibling is already dead) is terminated.
+    """
+    workers = list((getattr(pool, "_processes", None) or {}).values())  # private, but the only handle on them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in workers:
+        dead = any(q.exitcode not in (None, 0) for q in workers)
+        p.join(timeout=0.5 if dead else WORKER_EXIT_S)
+        if p.is_alive():
+            p.terminate()
+            p.join()
 
 
 #: Time [s] the workers of an interrupted pool have to unwind before they are terminated.
@@ -480,7 +537,8 @@ def _run_dask(batch: _Batch, scheduler: Any, settings: Settings, stages: tuple, 
                 try:
                     batch.record(fut.result())
                 except Exception as exc:  # noqa: BLE001 - a worker that died, a lost task
-                    batch.fail(by_key[fut.key], f"dask worker error: {error_message(exc)}; rerun to resume")
+                    batch.lost(by_key[fut.key], f"dask worker error: {error_message(exc)}; rerun to resume",
+                               settings, stages)
         except BaseException:
             client.cancel(futures)
             raise
