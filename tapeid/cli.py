@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 from tapeid import __version__
 from tapeid.commands import (
+    register_dataset,
     register_diagnose,
     register_excite,
     register_export,
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_model(sub)
     register_lab(sub)
+    register_dataset(sub)
     register_identify(sub)
     register_tune(sub)
     register_diagnose(sub)

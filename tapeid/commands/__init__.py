@@ -5,6 +5,7 @@ runs it) to the parser `tapeid.cli` builds; the modules import the numerical lib
 subcommand runs.
 """
 
+from tapeid.commands._dataset import register as register_dataset
 from tapeid.commands._diagnose import register as register_diagnose
 from tapeid.commands._excite import register as register_excite
 from tapeid.commands._export import register as register_export
@@ -15,6 +16,7 @@ from tapeid.commands._report import register as register_report
 from tapeid.commands._tune import register as register_tune
 
 __all__ = [
+    "register_dataset",
     "register_diagnose",
     "register_excite",
     "register_export",

@@ -33,8 +33,9 @@ over each run (eqs. (1)-(2)).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -171,6 +172,108 @@ class DataAssessment:
                 "excluded": [{"run": r.file, "reason": r.reason} for r in self.excluded],
                 "runs": [r.to_json() for r in self.runs],
                 "findings": [f.to_json() for f in self.findings]}
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What one run holds, before any analysis (`summarise_runs`; ``tapeid dataset check`` prints it).
+
+    ``inputs`` are ``u1``, ``u2``; per input ``excited`` says whether its injected noise (``d1``,
+    ``d2``) varies, ``excitation_rms`` is that noise's RMS [V], ``input_mean`` and ``input_std``
+    the plant input's mean and standard deviation [V], ``saturated_samples`` the samples stuck at
+    the input's most frequent extreme (0 when it occurs once; above `SATURATION_FRACTION` of the
+    samples the assessment excludes the run).
+    ``slack_samples`` counts the samples below `SLACK_LEVEL` of the operating tension,
+    ``tension_offset`` is the mean tension minus ``[operating_point]`` tension [N], ``mean_speed``
+    the encoders' mean tape speed [m/s] (eq. (10)). A figure that cannot be had is None, and
+    ``missing`` (field -> reason) says why.
+    """
+
+    index: int
+    file: str
+    kind: str
+    n_samples: int
+    duration_s: float
+    excited: tuple[bool | None, bool | None]
+    excitation_rms: tuple[float | None, float | None]
+    input_mean: tuple[float | None, float | None]
+    input_std: tuple[float | None, float | None]
+    saturated_samples: tuple[int | None, int | None]
+    slack_samples: int | None
+    mean_tension: float | None
+    tension_offset: float | None
+    mean_speed: float | None
+    missing: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "missing", MappingProxyType(dict(self.missing)))
+
+    def to_json(self) -> dict:
+        per_input = {f"u{j + 1}": {"excited": self.excited[j], "excitation_rms_v": self.excitation_rms[j],
+                                   "mean_v": self.input_mean[j], "std_v": self.input_std[j],
+                                   "saturated_samples": self.saturated_samples[j]} for j in range(2)}
+        return {"run": self.file, "kind": self.kind, "samples": self.n_samples, "duration_s": self.duration_s,
+                "inputs": per_input, "slack_samples": self.slack_samples, "mean_tension_n": self.mean_tension,
+                "tension_offset_n": self.tension_offset, "mean_speed_m_s": self.mean_speed,
+                "null_reasons": dict(self.missing)}
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def _extreme_count(x: np.ndarray) -> int:
+    """Samples of ``x`` stuck at its most frequent extreme: 0 when each extreme occurs once (a signal
+    that only touches its maximum) and for a constant signal (nothing to saturate)."""
+    if np.ptp(x) == 0:
+        return 0
+    n = max(int(np.count_nonzero(np.abs(x - e) <= 1e-9 * max(abs(e), 1.0))) for e in (x.max(), x.min()))
+    return n if n > 1 else 0
+
+
+def summarise_runs(dataset: Dataset) -> tuple[RunSummary, ...]:
+    """One `RunSummary` per run of ``dataset`` (a segment of a split run is a run of its own)."""
+    tension = (dataset.operating_point or {}).get("tension")
+    out = []
+    for i, run in enumerate(dataset.runs):
+        missing: dict[str, str] = {}
+        finite = {k: bool(np.all(np.isfinite(v))) for k, v in run.signals.items()}
+        excited, rms = [None, None], [None, None]
+        mean, std, sat = [None, None], [None, None], [None, None]
+        for j in range(2):
+            d, u = f"d{j + 1}", f"u{j + 1}"
+            if d not in run.signals:
+                missing[f"{u}.excitation"] = f"{d} is not logged"
+            elif not finite[d]:
+                missing[f"{u}.excitation"] = f"non-finite samples in {d}"
+            else:
+                excited[j] = bool(np.ptp(run.signals[d]) > 0)
+                rms[j] = float(np.sqrt(np.mean(run.signals[d] ** 2)))
+            if finite[u]:
+                x = run.signals[u]
+                mean[j], std[j], sat[j] = float(np.mean(x)), float(np.std(x)), _extreme_count(x)
+            else:
+                missing[u] = f"non-finite samples in {u}"
+        T = run.signals["T"]
+        slack = mean_T = offset = None
+        if not finite["T"]:
+            missing["T"] = "non-finite samples in T"
+        else:
+            mean_T = float(np.mean(T))
+            if tension is None:
+                missing["slack_samples"] = missing["tension_offset"] = "[operating_point] has no tension"
+            else:
+                slack = int(np.count_nonzero(T < SLACK_LEVEL * float(tension)))
+                offset = mean_T - float(tension)
+        speed = None
+        if finite["omega1"] and finite["omega2"] and np.all(np.isfinite(run.t)):
+            speed = _finite(np.mean(run.tape_speed(dataset.plant.thickness)))
+        if speed is None:
+            missing["mean_speed"] = "non-finite samples in t, omega1 or omega2"
+        out.append(RunSummary(i, run.label, run.kind, run.n_samples, run.n_samples / dataset.sample_rate_hz,
+                              tuple(excited), tuple(rms), tuple(mean), tuple(std), tuple(sat), slack, mean_T,
+                              offset, speed, missing))
+    return tuple(out)
 
 
 def _saturated(x: np.ndarray) -> bool:
@@ -353,4 +456,4 @@ def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[A
 
 
 __all__ = ["MIN_NOISE_RUNS", "MIN_SAMPLES", "MIN_SPEED", "SEVERITIES", "USES", "AssessmentFinding", "DataAssessment",
-           "RunAssessment", "assess_dataset", "operating_point"]
+           "RunAssessment", "RunSummary", "assess_dataset", "operating_point", "summarise_runs"]
