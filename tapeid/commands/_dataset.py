@@ -91,12 +91,13 @@ def check_text(dataset, summaries, assessment) -> str:
         kinds[s.kind] = kinds.get(s.kind, 0) + 1
     out = [f"{dataset.name} ({dataset.path}): {len(summaries)} run(s) at {dataset.sample_rate_hz:g} Hz: "
            + ", ".join(f"{n} {k}" for k, n in kinds.items())]
-    out.append(f"  {'run':<24}{'kind':<17}{'samples':>8}{'s':>7}  {'excited':<9}{'d rms V':>18}"
+    w = max(24, *(len(s.file) + 2 for s in summaries)) if summaries else 24
+    out.append(f"  {'run':<{w}}{'kind':<17}{'samples':>8}{'s':>7}  {'excited':<9}{'d rms V':>18}"
                f"{'u mean V':>18}{'u std V':>18}{'sat.':>8}{'slack':>7}{'T off. N':>10}{'V m/s':>8}")
     for s in summaries:
         exc = "+".join(f"u{j + 1}" for j in range(2) if s.excited[j]) or ("none" if None not in s.excited else "-")
         pair = lambda v, f=".3g": "/".join(_num(x, f) for x in v)  # noqa: E731 - a formatter of a pair
-        out.append(f"  {s.file:<24}{s.kind:<17}{s.n_samples:>8}{s.duration_s:>7.3g}  {exc:<9}"
+        out.append(f"  {s.file:<{w}}{s.kind:<17}{s.n_samples:>8}{s.duration_s:>7.3g}  {exc:<9}"
                    f"{pair(s.excitation_rms):>18}{pair(s.input_mean):>18}{pair(s.input_std):>18}"
                    f"{pair(s.saturated_samples, 'd'):>8}{_num(s.slack_samples, 'd'):>7}"
                    f"{_num(s.tension_offset, '+.3g'):>10}{_num(s.mean_speed, '.3g'):>8}")
@@ -110,7 +111,8 @@ def check_text(dataset, summaries, assessment) -> str:
         state = f"excluded: {r.reason}" if r.excluded else "uses " + ", ".join(USE_WORDS[u] for u in r.uses)
         out.append(f"  {r.file}: {state}")
         out += [f"    {f.severity}: {f.message}" for f in r.findings if f.severity != "excludes"]
-    out += [f"  {f.severity}: {f.message}" for f in a.findings]
+    clock = {f.message for f in dataset.findings}  # printed under "clock:" already
+    out += [f"  {f.severity}: {f.message}" for f in a.findings if f.message not in clock]
     op = a.operating_point
     if op is not None:
         out.append(f"  operating point r1 = {op.r1 * 1e3:.2f} mm, r2 = {op.r2 * 1e3:.2f} mm, {op.speed:g} m/s, "
