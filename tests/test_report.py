@@ -21,7 +21,6 @@ import threading
 import time
 from pathlib import Path
 
-import matplotlib.figure
 import numpy as np
 import pytest
 from conftest import absent_tool, in_ci
@@ -368,6 +367,8 @@ KILL_SPEC = "TAPEID_TEST_KILL_SPEC"
 
 def _cheap(ctx) -> StageOutput:
     """A stage that reads nothing but the folder's name, with one small figure (a file in ``figures/``)."""
+    import matplotlib.figure  # here, not at the top: the collection does not pay for it
+
     fig = matplotlib.figure.Figure(figsize=(0.5, 0.5))
     fig.text(0.5, 0.5, ctx.path.name[-1])
     return StageOutput({"name": ctx.path.name}, figures=(FigureOut("mark", "the dataset's letter", fig),))
