@@ -12,14 +12,17 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import time
 
 import consistency_set
 import pytest
 
 from tapeid.cli import main
+from tapeid.units import quantity_parts
 
 pytestmark = pytest.mark.slow
+
 
 LABELS = (list(consistency_set.SHIPPED) + [c[0] for c in consistency_set.LAB]
           + [c[0] for c in consistency_set.GENERATOR2 + consistency_set.SENSOR_GAIN] + list(consistency_set.DEFECTS))
@@ -102,9 +105,14 @@ def test_the_commands_agree(outputs, label):
     fit_r = {n: p["value"] for n, p in r["stages"]["identify"]["fit"]["params"].items()}
     assert list(fit_i) == list(fit_d) == list(fit_r)
     for n, v in fit_i.items():
-        printed = next(line.split()[1] for line in o["identify_text"].splitlines()
-                       if line.split() and line.split()[0] == n)
-        assert f"{v:.6g}" == f"{fit_d[n]:.6g}" == f"{fit_r[n]:.6g}" == printed, (n, v, fit_d[n], fit_r[n], printed)
+        assert f"{v:.6g}" == f"{fit_d[n]:.6g}" == f"{fit_r[n]:.6g}", (n, v, fit_d[n], fit_r[n])
+        # identify prints it in the unit an engineer reads, to the digits its error supports: the
+        # JSON's value, so formatted (`tapeid.units.quantity_parts`), is the printed one
+        p = i["params"][n]
+        row = next(line.split() for line in o["identify_text"].splitlines() if line.split() and line.split()[0] == n)
+        se = p["se"] if p["se"] is not None else math.inf
+        shown, _, unit = quantity_parts(v, se, p["unit"], bool(p.get("at_bound")))
+        assert (row[1], " ".join(row[-len(unit.split()):])) == (shown, unit), (n, v, row, shown, unit)
     assert i.get("adequate") == d["fit"]["adequate"] == r["stages"]["identify"]["fit"]["adequate"]
     # the diagnosis's chain shows the fit's value where it has the same quantity (one value each)
     values = r["stages"]["diagnose"].get("values", {})
