@@ -246,8 +246,14 @@ def _ranking_from_trials(selection, candidates: Sequence[str], members: Sequence
         note = ("" if taken else "not in the identification's structure") + \
             f" (as fitted by the identification's {'start' if t is start else 'step 1'}: " \
             f"{' + '.join(trial_members)})"
+        lr = t.lr
+        if t is start:
+            # the start structure was not added, so its trial has no ratio: an effect of it is scored
+            # by the backward step that tried to drop it (its ratio against the structure without it)
+            drop = next((d for d in trials if d.action == "drop" and d.effect == effect and d.lr is not None), None)
+            lr = drop.lr if drop is not None else None
         out.append(Candidate(effect, spec, reported(spec, effect, ev.operating_point), m, after.misfit, shrink,
-                             float(t.lr or 0.0), 1, 0, 0.0, taken, after, note.strip()))
+                             float(lr or 0.0), 1, 0, 0.0, taken, after, note.strip()))
     return out
 
 
