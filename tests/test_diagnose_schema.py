@@ -55,8 +55,9 @@ def check_report(rep: dict) -> None:
     names = [e["effect"] for e in rep["ranking"]]
     assert len(set(names)) == len(names)
     assert set(names) | set(rep["untestable"]) == set(EFFECTS) or not rep["adequate"]
-    scores = [e["score"] for e in rep["ranking"]]
-    assert scores == sorted(scores, reverse=True)  # best first
+    # best first: the effects of the chain (significant), then the others, each group by its score
+    keys = [(not e["significant"], -e["score"]) for e in rep["ranking"]]
+    assert keys == sorted(keys)
     for e in rep["ranking"]:
         assert e["effect"] in EFFECTS
         assert set(e["params"]) == REPORTED[e["effect"]] or not e["params"]

@@ -688,10 +688,10 @@ def which(ev: Evidence, dataset, testable: Sequence[str], progress: Callable[[st
 
 
 def _ranked(ranking: list[Candidate], base: Assessment, chain: set[str]) -> list[Candidate]:
-    """Every candidate with its score (the LR less the BIC penalty), best first; a response effect's
-    LR is the engine's, the others' the evidence blocks' (`score_step`). An effect is significant
-    here only when it is in the final chain (a first step the elimination or the misfit rule
-    removed is not)."""
+    """Every candidate with its score (the LR less the BIC penalty), best first (the effects of the
+    final chain, then the others, each group by score); a response effect's LR is the engine's, the
+    others' the evidence blocks' (`score_step`). An effect is significant here only when it is in the
+    final chain (a first step the elimination or the misfit rule removed is not)."""
     n = sum(base.dof.values())
     out = []
     for c in ranking:
