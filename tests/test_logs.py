@@ -173,7 +173,8 @@ def test_a_measurement_delay_is_fitted_in_the_time_domain(tmp_path):
 def test_a_dataset_without_a_usable_run_is_named(lab, tmp_path):
     res = steady(lab, duration_s=0.05).runs
     path = _write(tmp_path / "short", res, ["steady"])
-    with pytest.raises(DatasetError, match="no usable run"):
+    # the assessment's one refusal names each run and why it is left out
+    with pytest.raises(DatasetError, match=r"too few usable runs: .*excluded: run-00\.csv: too short \(25 samples"):
         identify(path)
 
 

@@ -217,7 +217,8 @@ def test_a_dataset_without_a_usable_run_is_named(tmp_path):
     runs = [({"file": f"run-{k:02d}.csv", "kind": "fault", "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t), **{c: np.asarray(v) for c, v in r.signals.items()}}) for k, r in enumerate(ds.runs)]
     path = write_dataset(tmp_path / "faults", "faults", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
-    with pytest.raises(DatasetError, match=r"no usable run: identification needs noise_injection runs"):
+    with pytest.raises(DatasetError, match=r"too few usable runs: 0 usable noise-injection run\(s\) of 0 \(at least 2 give "
+                       r"the frequency response\) and no usable start-up, steady or other run \(kinds present: fault\)"):
         identify(path)
 
 

@@ -330,13 +330,15 @@ def _uses(run, dataset: Dataset) -> tuple[str, ...]:
     return tuple(uses)
 
 
-def operating_point(dataset: Dataset, runs: Sequence) -> OperatingPoint:
+def operating_point(dataset: Dataset, runs: Sequence, check: bool = True) -> OperatingPoint:
     """Speed and tension from ``[operating_point]``, checked against ``runs`` (their mean encoder
     speed and measured tension); radii the mean over ``runs`` of each run's mean radii (eqs. (1)-(2)).
 
     A missing speed or tension, or one that contradicts the runs by more than `SPEED_TOLERANCE` /
     `TENSION_TOLERANCE`, is a `DatasetError` naming both values: the operating point sets the
-    linearisation and the reported parameters (K_eff at its speed).
+    linearisation and the reported parameters (K_eff at its speed). ``check=False`` (the runs of a
+    time-domain fit: start-ups accelerate through every speed, a steady run may hold another one)
+    takes ``[operating_point]`` as written; the fit then says where its runs observe each parameter.
     """
     eps = dataset.plant.thickness
     toml = dataset.path / "dataset.toml"
@@ -349,7 +351,7 @@ def operating_point(dataset: Dataset, runs: Sequence) -> OperatingPoint:
             raise DatasetError(f"{toml}: [operating_point] has no {key}; the runs measure {got:.4g} {unit}: "
                                f"write {key} = ... (the {key} the controller held)")
         value = float(opt[key])
-        if abs(got - value) > tol * max(abs(value), 1e-9):
+        if check and abs(got - value) > tol * max(abs(value), 1e-9):
             raise DatasetError(f"{toml}: [operating_point] {key} = {value:.4g} contradicts its runs: they measure "
                                f"{got:.4g} {unit} (more than {tol:.0%} apart)")
     r1 = float(np.mean([np.mean(r.radii(eps)[0]) for r in runs]))
@@ -447,7 +449,7 @@ def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[A
         if source == "multisine":
             basis = [r for r in kept if dataset.runs[r.index].multisine_block is not None] or kept
         try:
-            op = operating_point(dataset, [dataset.runs[r.index] for r in basis])
+            op = operating_point(dataset, [dataset.runs[r.index] for r in basis], check=source != "time_fit")
         except DatasetError as exc:
             refusal = str(exc)
     return DataAssessment(dataset.name, runs, source if refusal is None else None,
