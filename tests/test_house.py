@@ -304,7 +304,9 @@ def test_the_library_stands_alone():
     from tapeid.control import find_design
 
     shipped = find_design()
-    assert shipped.parent == ROOT / "tapeid" / "control" / "designs"
+    # inside the installed package (site-packages in CI, the source tree in an editable install)
+    assert shipped.parts[-4:] == ("tapeid", "control", "designs", "paper.toml")
+    assert (ROOT / "tapeid" / "control" / "designs" / "paper.toml").read_bytes() == shipped.read_bytes()
     assert shipped.read_bytes() == (ROOT / "design" / "paper.toml").read_bytes()
 
 
