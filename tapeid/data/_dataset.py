@@ -416,6 +416,17 @@ def _head(run: Run, n: int) -> Run:
     return replace(run, t=run.t[:n], signals=MappingProxyType({c: v[:n] for c, v in run.signals.items()}))
 
 
+def usable_runs(runs: list[Run], findings: list[Finding], where) -> list[Run]:
+    """The runs each reader keeps: every `EQUAL_LENGTH_KINDS` kind through `equal_lengths` (its
+    findings appended to ``findings``); a `DatasetError` at ``where`` when none is left."""
+    for kind in EQUAL_LENGTH_KINDS:
+        runs, seen = equal_lengths(runs, kind)
+        findings += seen
+    if not runs:
+        raise DatasetError(f"{where}: no run is left to use: " + "; ".join(f.message for f in findings))
+    return runs
+
+
 def equal_lengths(runs: list[Run], kind: str) -> tuple[list[Run], list[Finding]]:
     """Runs of ``kind`` (one of `EQUAL_LENGTH_KINDS`) as the frequency response combines them: whole runs of
     one length (another length refused); segments of noise-injection runs kept down to `min_noise_segment`
@@ -675,11 +686,7 @@ def load_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> Data
                                     strict_clock, period if "multisine_block" in meta else None)
             pieces += got
             findings += seen
-    for kind in EQUAL_LENGTH_KINDS:
-        pieces, seen = equal_lengths(pieces, kind)
-        findings += seen
-    if not pieces:
-        raise DatasetError(f"{toml_path}: no run is left to use: " + "; ".join(f.message for f in findings))
+    pieces = usable_runs(pieces, findings, toml_path)
     findings.sort(key=lambda f: (f.run, -1 if f.time_s is None else f.time_s))
     runs = tuple(pieces)
     multisine = _check_multisine(doc.get("multisine"), metas, runs, toml_path)

@@ -45,15 +45,14 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from tapeid.data._columns import column_map
 from tapeid.data._dataset import (
-    EQUAL_LENGTH_KINDS,
     FORMAT,
     KINDS,
     KNOWN_COLUMNS,
     REQUIRED_COLUMNS,
     Dataset,
     check_top_level,
-    equal_lengths,
     run_pieces,
+    usable_runs,
 )
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_toml
@@ -208,11 +207,7 @@ def load_mat_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> 
                                None, lambda k: f"sample {k + 1}", run_where)
         runs += got
         findings += seen
-    for kind in EQUAL_LENGTH_KINDS:
-        runs, seen = equal_lengths(runs, kind)
-        findings += seen
-    if not runs:
-        raise DatasetError(f"{mat_path}: no run is left to use: " + "; ".join(f.message for f in findings))
+    runs = usable_runs(runs, findings, mat_path)
     truth = doc.get("truth")
     # the validated plant is a field of Dataset in the current reader; older ones lack it
     extra = {"plant": plant} if "plant" in {f.name for f in fields(Dataset)} else {}
