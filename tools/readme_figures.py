@@ -1,0 +1,236 @@
+"""The figures README.md quotes from tapeid's own output, against today's output (issue 25, item 4).
+
+    python tools/readme_figures.py            # runs the README's lines in a temporary folder, prints the table
+    python tools/readme_figures.py --from DIR # reads what those lines wrote in DIR (fit.json, tune.txt, diagnose.json)
+
+Each `Figure` is a regular expression that must match README.md exactly once; its groups are the
+numbers the README prints, compared with the same numbers computed from the output of the README's
+own command lines (``tapeid identify datasets/paper-fig4 --json > fit.json``, ``tapeid tune
+design/tune.toml --plant fit.json -o tuned.toml``, ``tapeid diagnose datasets/paper-fig4 --json``)
+and of the model (``describe``). A printed figure holds when today's value is within 0.6 units of its
+last printed digit (it rounds to it, with room for the last digit of a solver's tolerance).
+tests/test_readme.py checks every figure on the outputs of its newcomer run (no computation of its
+own); this script prints them side by side for the one who edits the README.
+
+Figures the README takes from benchmarks (timings, Monte Carlo runs, blind checks) name their script
+beside them (``python benchmarks/NAME.py`` prints them); they are not in this list.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: The README lines whose output the figures are read from: (source, command, the file it is kept in).
+SOURCES = {
+    "model": ("tapeid model --r1 0.013 --r2 0.019 --json", "model.json"),
+    "fit": ("tapeid identify datasets/paper-fig4 --json > fit.json", "fit.json"),
+    "tune": ("tapeid tune design/tune.toml --plant fit.json -o tuned.toml", "tune.txt"),
+    "diagnosis": ("tapeid diagnose datasets/paper-fig4 --json", "diagnose.json"),
+}
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One quoted figure: ``pattern`` (one match in README.md, a group per number) and ``today``,
+    the same numbers from the outputs (``{source: text}``)."""
+
+    name: str
+    source: str
+    pattern: str
+    today: Callable[[dict], list]  # numbers, or words compared exactly
+
+
+def _fit(out: dict) -> dict:
+    return json.loads(out["fit"])
+
+
+def _param(out: dict, name: str, key: str = "value") -> float:
+    return _fit(out)["params"][name][key]
+
+
+def _diag(out: dict) -> dict:
+    return json.loads(out["diagnosis"])
+
+
+def margin_rows(text: str, title: str) -> list[dict]:
+    """The rows of one margin table printed by ``tapeid tune`` (``title``: its first words)."""
+    rows, inside = [], False
+    for line in text.splitlines():
+        if line.startswith(title):
+            inside = True
+            continue
+        if inside:
+            parts = line.split()
+            if not parts or parts[0] == "closed":
+                break
+            if parts[0] == "case":
+                continue
+            # case (may hold spaces), loop, radius (may hold spaces), w_c, PM, GM, Ms, disk
+            nums = parts[-5:]
+            rows.append({"line": line, "loop": next(p for p in parts if p.endswith("_loop")),
+                         "nominal": parts[0] == "nominal", "radius": line.split("_loop", 1)[1][:15].strip(),
+                         "w_c": float(nums[0]), "pm": float(nums[1]), "gm": float(nums[2]),
+                         "ms": float(nums[3])})
+    if not rows:
+        raise ValueError(f"tapeid tune's output has no table '{title}'")
+    return rows
+
+
+def _tension(out: dict, title: str) -> list[dict]:
+    """The nominal tension-loop rows at reel 1 empty, mid, full (the order tapeid tune prints)."""
+    rows = [r for r in margin_rows(out["tune"], title) if r["nominal"] and r["loop"] == "tension_loop"]
+    if len(rows) != 3:
+        raise ValueError(f"expected the tension loop at three radii in '{title}', found {len(rows)} rows")
+    return rows
+
+
+def _crossovers(out: dict, title: str) -> list[float]:
+    return [r["w_c"] for r in _tension(out, title)]
+
+
+def _pm_range(out: dict, title: str) -> list[float]:
+    pm = [r["pm"] for r in _tension(out, title)]
+    return [min(pm), max(pm)]
+
+
+START, TUNED = "start design", "tuned design"
+
+
+def _residuals(out: dict, model: str) -> list[dict]:
+    """The channels of the residual tests of ``model`` ("nominal" or "final": the chain's)."""
+    return _diag(out)["residual_tests"][model]["channels"]
+
+
+def _model(out: dict) -> dict:
+    return json.loads(out["model"])
+
+
+FIGURES = [
+    Figure("the model's tension mode: damped and natural frequency [Hz]", "model",
+           r"poles at (\d+\.\d+) Hz \(natural frequency (\d+\.\d+) Hz\)",
+           lambda o: [max(p[1] for p in _model(o)["poles"]) / (2 * math.pi), _model(o)["tension_pole_hz"]]),
+    Figure("the model's |u2->T| peak [Hz], lags at the mode [deg]", "model",
+           r"\\\|u2->T\\\| peak (\d+\.\d) Hz, lag (\d+\.\d)° / (\d+\.\d)° \(u1->T / u2->T\)",
+           lambda o: [_model(o)["peak_hz"], *(_model(o)["channels_at_mode"][c]["lag_deg"] for c in ("u1->T", "u2->T"))]),
+    Figure("the API example's tension pole [Hz]", "model", r"tension_pole_hz\)\s+# (\d+\.\d): the tension pole",
+           lambda o: [_model(o)["tension_pole_hz"]]),
+    Figure("fitted K and its standard error", "fit", r"K (\d+\.\d) ± (\d+\.\d) N/m \(600 for small",
+           lambda o: [_param(o, "K"), _param(o, "K", "se")]),
+    Figure("K's Fisher and between-runs errors", "fit", r"Fisher error (\d+\.\d+), between runs (\d+\.\d+)",
+           lambda o: [_param(o, "K", "se_fisher"), _param(o, "K", "se_runs")]),
+    Figure("fitted delay and lags [ms]", "fit",
+           r"tau (\d+\.\d+) ms \(2\), sensor lag (\d+\.\d+) ms \(6\), amplifier lag (\d+\.\d+) ms \(3\)",
+           lambda o: [1e3 * _param(o, n) for n in ("tau", "sensor_lag.tau", "amplifier_lag.tau")]),
+    Figure("the fit's 2V/nu", "fit", r"2V/nu (\d+\.\d+), adequate",
+           lambda o: [_fit(o)["adequacy"]["chi2_ratio"]]),
+    Figure("fitted tension mode and its lag", "fit", r"fitted mode (\d+\.\d) Hz, (\d+\.\d)°",
+           lambda o: [_fit(o)["tension_mode_hz"], _fit(o)["phase_lag_at_mode_deg"]]),
+    Figure("the API example's K", "fit", r"\{'K': (\d+\.\d), \.\.\.\}", lambda o: [_param(o, "K")]),
+    Figure("the paper's design on the fit: crossovers [rad/s]", "tune",
+           r"paper's design re-evaluated: (\d+) / (\d+) / (\d+) rad/s", lambda o: _crossovers(o, START)),
+    Figure("the paper's design on the fit: PM range [deg]", "tune",
+           r"reel 1 empty / mid / full, PM (\d+)-(\d+)°; tuned", lambda o: _pm_range(o, START)),
+    Figure("tuned crossovers [rad/s]", "tune", r"tuned: (\d+) / (\d+) / (\d+) rad/s",
+           lambda o: _crossovers(o, TUNED)),
+    Figure("tuned PM range, least GM, largest Ms", "tune",
+           r"tuned: [^|]*?PM (\d+)-(\d+)°, GM >= (\d+\.\d+) dB, Ms <= (\d+\.\d+) dB",
+           lambda o: [*_pm_range(o, TUNED), min(r["gm"] for r in _tension(o, TUNED)),
+                      max(r["ms"] for r in _tension(o, TUNED))]),
+    Figure("the diagnosis's chain of effects", "diagnosis", r"diagnosed \| [^|]* \| chain ([a-z_, ]+); misfit",
+           lambda o: [", ".join(_diag(o)["chain"]["effects"])]),
+    Figure("the diagnosis: misfit before and after the chain, its shrink [%]", "diagnosis",
+           r"misfit (\d+) -> (\d+\.\d+) \(shrink (\d+\.\d) %\)",
+           lambda o: [_diag(o)["chain"]["misfit_before"], _diag(o)["chain"]["misfit_after"],
+                      100 * _diag(o)["chain"]["shrink"]]),
+    Figure("the chain's residuals: Ljung-Box p, least independence p", "diagnosis",
+           r"residual white \(Ljung-Box p (\d\.\d+)\) and independent of the injection \(p >= (\d\.\d+)\)",
+           lambda o: [min(c["whiteness"]["p_value"] for c in _residuals(o, "final") if c["whiteness"]),
+                      min(c["independence"]["p_value"] for c in _residuals(o, "final"))]),
+    Figure("the nominal model's least independence S (in hundreds), dof", "diagnosis",
+           r"the nominal model's not \(S > (\d+)00, dof (\d+)\)",
+           lambda o: [min(c["independence"]["statistic"] for c in _residuals(o, "nominal")) // 100,
+                      _residuals(o, "nominal")[0]["independence"]["dof"]]),
+]
+
+
+def _decimals(text: str) -> int:
+    return len(text.split(".", 1)[1]) if "." in text else 0
+
+
+def quoted(readme: str, figure: Figure) -> list[str]:
+    """The numbers ``figure`` quotes in ``readme``, as printed; a pattern must match exactly once."""
+    hits = list(re.finditer(figure.pattern, readme))
+    if len(hits) != 1:
+        raise ValueError(f"README.md: the figure '{figure.name}' (pattern {figure.pattern!r}) is quoted "
+                         f"{len(hits)} times; expected once")
+    return list(hits[0].groups())
+
+
+def compare(readme: str, outputs: dict) -> list[tuple[str, list[str], list[float], bool]]:
+    """``(name, printed, today, holds)`` for every figure (``outputs``: the text of each source)."""
+    rows = []
+    for fig in FIGURES:
+        printed = quoted(readme, fig)
+        today = fig.today(outputs)
+        if len(today) != len(printed):
+            raise ValueError(f"figure '{fig.name}': {len(printed)} numbers quoted, {len(today)} computed")
+        holds = all(p == v if isinstance(v, str) else
+                    math.isfinite(v) and abs(float(p) - v) <= 0.6 * 10.0 ** -_decimals(p)
+                    for p, v in zip(printed, today))
+        rows.append((fig.name, printed, today, holds))
+    return rows
+
+
+def rounded(printed: list[str], today: list) -> str:
+    return ", ".join(v if isinstance(v, str) else f"{v:.{_decimals(p)}f}" for p, v in zip(printed, today))
+
+
+def run_sources(folder: Path) -> dict:
+    """Run the README's source lines in ``folder`` (a copy of design/ and datasets/); return their outputs."""
+    for cmd, keep in SOURCES.values():
+        proc = subprocess.run(["bash", "-c", cmd], cwd=folder, capture_output=True, text=True)
+        if proc.returncode != 0:
+            sys.exit(f"readme_figures: '{cmd}' exited {proc.returncode}: {proc.stderr[-2000:]}")
+        if ">" not in cmd:
+            (folder / keep).write_text(proc.stdout, encoding="utf-8")
+    return read_sources(folder)
+
+
+def read_sources(folder: Path) -> dict:
+    return {name: (folder / keep).read_text(encoding="utf-8") for name, (_, keep) in SOURCES.items()}
+
+
+def main(argv: list[str]) -> int:
+    if argv[:1] == ["--from"] and len(argv) == 2:
+        outputs = read_sources(Path(argv[1]))
+    elif not argv:
+        import shutil  # only for a run of its own
+
+        tmp = Path(tempfile.mkdtemp(prefix="readme-figures-"))
+        for sub in ("design", "datasets"):
+            shutil.copytree(ROOT / sub, tmp / sub)
+        outputs = run_sources(tmp)
+        print(f"outputs kept in {tmp}")
+    else:
+        sys.exit(__doc__)
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    bad = 0
+    print(f"{'figure':<68}{'README':<30}today")
+    for name, printed, today, holds in compare(readme, outputs):
+        bad += not holds
+        print(f"{name:<68}{', '.join(printed):<30}{rounded(printed, today)}{'' if holds else '   STALE'}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
