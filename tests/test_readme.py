@@ -1,35 +1,67 @@
-"""Every command line of README.md and datasets/README.md runs as written (issue 14, item 4).
+"""A newcomer follows the README: every line runs as written in a fresh clone, twice, and every figure
+the README quotes from tapeid's output is today's output (issue 14 item 4; issue 25 item 4).
 
-The lines are taken from the files themselves, in order, and run by bash in one temporary folder
-holding a copy of ``design/`` and ``datasets/`` (later lines use what earlier ones wrote: ``fit.json``
-feeds ``tapeid tune``). A line whose next line in the README is a ``tapeid ...: error:`` message
-must exit with status 2 and print exactly that message; every other line must exit 0 (``tapeid
-report`` exits with the number of failed datasets: none of the shipped ones fails). The Quickstart lines set up a virtual
-environment first (``python3 -m venv .venv && ... pip install . &&``): the test runs them in the
-environment it runs in, from the first ``tapeid`` on; the second Quickstart line is ``pytest``, this
-very suite, and is not run from inside itself (``.ci/run`` runs it, tests/test_setup.py checks that).
-The Python blocks of the section "The Python API" run last, each as one script in the same folder.
+The newcomer run (`newcomer`, one per module) clones the repository (``git clone`` of its committed
+HEAD into a temporary folder: uncommitted edits are not in it, commit them first) and runs, in the
+clone and in order, the command lines of README.md and then of datasets/README.md, each by bash:
 
-Lines that compute for long (identify, tune, diagnose, blind check, report) are marked ``slow``:
-``pytest -m "not slow" tests/test_readme.py`` runs the rest in about a minute.
+- pass 1 runs every line as written; later lines use what earlier ones wrote (``fit.json`` feeds
+  ``tapeid tune``); then the Python blocks of "The Python API", each as one script;
+- pass 2 runs every line again, with ``--overwrite`` added to each line that writes (an ``-o``): a
+  rerun of the README must replace tapeid's own earlier output, whatever the spelling of ``-o``.
+
+A line whose next line in the README is a ``tapeid ...: error:`` message must exit with status 2 and
+print exactly that message, both times; every other line must exit 0 both times (``tapeid report``
+exits with the number of failed datasets: none of the shipped ones fails). Not run, and why:
+
+- the Quickstart's ``python3 -m venv .venv && . .venv/bin/activate && pip install ...`` prefix: the
+  lines run from their first ``tapeid`` on, with the tapeid under test (a fresh virtual environment and
+  an install per test run would cost minutes; ``.ci/run`` does exactly that, and tests/test_setup.py
+  keeps the README's install-and-test line equal to the one ``.ci/run`` runs);
+- the Quickstart's second line ends in ``pytest``: this very suite (``.ci/run`` runs it);
+- the Python blocks in pass 2: they write no file (the test checks that the clone's files are the
+  same before and after them), so a rerun has nothing to replace.
+
+After both passes no tracked file of the clone has changed (``datasets/make.py`` regenerates the
+shipped datasets bit for bit, and no line writes into the repository's own files). The figures the
+README quotes are read by tools/readme_figures.py from the outputs of the README's own lines in
+pass 1, and the shipped screenshot's text (docs/report-summary.json) is compared with today's
+report of the Quickstart line; in CI the screenshot is rendered again from that report.
+
+The tests of the newcomer run are ``slow`` (minutes: the README's identify, tune, diagnose, blind
+check and report lines, twice); ``pytest -m "not slow" tests/test_readme.py`` runs the checks of the
+text and of the tools alone.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import os
 import re
-import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, in_ci, require_tool
 
-#: Lines that compute for long (a refused one does not: it stops before any work).
+#: Lines refused before any work are quick; these compute for long (the module's cost).
 SLOW = ("tapeid identify", "tapeid tune", "tapeid diagnose", "tapeid blindcheck", "tapeid report", "python datasets/make.py")
-#: Calls of the Python API that compute for long (as the commands of SLOW).
-SLOW_CALLS = ("identify(", "tune(", "diagnose(", "run_blindcheck(", "run_batch(", "run_pipeline(")
+
+
+def _tool(name: str):
+    """A script of tools/ as a module (tools/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(f"tools.{name}", ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # a dataclass looks its module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+figures = _tool("readme_figures")
+screenshot = _tool("readme_screenshot")
 
 
 def _console_lines(text: str) -> list[tuple[str, str | None]]:
@@ -77,9 +109,9 @@ def _datasets_readme_lines(text: str) -> list[str]:
     return out
 
 
-def readme_commands() -> list[tuple[str, str, str | None]]:
-    """``(where, command, expected error line)`` in the order a reader meets them."""
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+def readme_commands(root: Path = ROOT) -> list[tuple[str, str, str | None]]:
+    """``(where, command, expected error line)`` of the shell lines, in the order a reader meets them."""
+    readme = (root / "README.md").read_text(encoding="utf-8")
     cmds: list[tuple[str, str, str | None]] = []
     for line in _quickstart_lines(readme):
         if "pytest" in line.split("&&")[-1]:
@@ -88,10 +120,23 @@ def readme_commands() -> list[tuple[str, str, str | None]]:
         cmds.append(("README.md Quickstart", tail, None))
     cmds += [("README.md", c, e) for c, e in _console_lines(readme)]
     cmds += [("datasets/README.md", c, None) for c in
-             _datasets_readme_lines((ROOT / "datasets" / "README.md").read_text(encoding="utf-8"))]
-    # the Python API's examples, after the commands (the tuning example reads nothing they wrote)
-    cmds += [("README.md The Python API", f"python - <<'EOF'\n{block}EOF", None) for block in api_blocks(readme)]
+             _datasets_readme_lines((root / "datasets" / "README.md").read_text(encoding="utf-8"))]
     return cmds
+
+
+def with_overwrite(cmd: str) -> str:
+    """``cmd`` as the rerun gives it: ``--overwrite`` after a line's arguments where it writes (an ``-o``),
+    before its comment."""
+    if not cmd.startswith("tapeid ") or not re.search(r"\s-o\s", cmd):
+        return cmd
+    body = bare(cmd)
+    return f"{body} --overwrite{cmd[len(body):]}"
+
+
+def bare(cmd: str) -> str:
+    """A line without its comment."""
+    m = re.search(r"\s+#\s", cmd)
+    return cmd[:m.start()] if m else cmd
 
 
 COMMANDS = readme_commands()
@@ -106,17 +151,41 @@ def test_the_readmes_hold_the_commands_this_test_runs():
                  "python datasets/make.py paper-fig4"):
         assert any(must in c for c in cmds), must
     assert sum(e is not None for _, _, e in COMMANDS) >= 3
+    assert len(api_blocks((ROOT / "README.md").read_text(encoding="utf-8"))) >= 4
+    # every source line of the figures is a README line, as written
+    for cmd, _ in figures.SOURCES.values():
+        assert cmd in map(bare, cmds), cmd
 
 
-@pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
-    ws = tmp_path_factory.mktemp("readme")
-    shutil.copytree(ROOT / "design", ws / "design")
-    shutil.copytree(ROOT / "datasets", ws / "datasets")
-    return ws
+@pytest.mark.parametrize("cmd, rerun", [
+    ("tapeid identify datasets/paper-fig4 -o fit/            # FRF (NPZ, CSV), fit.json",
+     "tapeid identify datasets/paper-fig4 -o fit/ --overwrite            # FRF (NPZ, CSV), fit.json"),
+    ("tapeid report datasets/* -o reports/ --jobs 2", "tapeid report datasets/* -o reports/ --jobs 2 --overwrite"),
+    ("tapeid identify datasets/paper-fig4 --json > fit.json  # params",
+     "tapeid identify datasets/paper-fig4 --json > fit.json  # params"),
+    ("tapeid model --r1 0.013 --r2 0.019 --json", "tapeid model --r1 0.013 --r2 0.019 --json"),
+    ("python datasets/make.py paper-fig4", "python datasets/make.py paper-fig4"),
+])
+def test_the_rerun_adds_overwrite_to_the_lines_that_write(cmd, rerun):
+    assert with_overwrite(cmd) == rerun
 
 
-def _env() -> dict:
+def test_the_figures_are_read_from_the_readme_and_a_stale_one_is_found():
+    """tools/readme_figures.py finds each figure once in README.md and calls a changed one stale."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    printed = {f.name: figures.quoted(readme, f) for f in figures.FIGURES}
+    assert printed["tuned crossovers [rad/s]"] and len(printed) == len(figures.FIGURES) >= 15
+    fig = next(f for f in figures.FIGURES if f.name == "the fit's 2V/nu")
+    (value,) = printed[fig.name]
+    ok = figures.compare(readme, {}, [figures.Figure(fig.name, fig.source, fig.pattern, lambda o: [float(value)])])
+    off = figures.compare(readme, {}, [figures.Figure(fig.name, fig.source, fig.pattern,
+                                                      lambda o: [float(value) + 0.01])])
+    assert ok[0][3] and not off[0][3]
+    with pytest.raises(ValueError, match="quoted 0 times"):
+        figures.quoted(readme, figures.Figure("absent", "fit", r"no such figure (\d+)", lambda o: [1.0]))
+
+
+def _env(clone: Path) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
     env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
@@ -124,23 +193,145 @@ def _env() -> dict:
     return env
 
 
-def _params():
-    out = []
-    for k, (where, cmd, err) in enumerate(COMMANDS):
-        slow = err is None and (cmd.startswith(SLOW) or cmd.startswith("python - <<") and any(
-            call in cmd for call in SLOW_CALLS))
-        marks = [pytest.mark.slow] if slow else []
-        label = cmd.splitlines()[1] if cmd.startswith("python - <<") else cmd
-        out.append(pytest.param(where, cmd, err, marks=marks, id=f"{k:02d}-{label[:60]}"))
+def _files(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every file under ``folder`` but .git: its size and modification time."""
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in folder.rglob("*") if p.is_file() and ".git" not in p.relative_to(folder).parts}
+
+
+@pytest.fixture(scope="module")
+def newcomer(tmp_path_factory):
+    """The fresh clone and the record of both passes: ``{"clone", "runs", "api_writes"}``."""
+    git = require_tool(("git",), "git", "install git")
+    if subprocess.run([git, "-C", str(ROOT), "rev-parse", "--git-dir"], capture_output=True).returncode:
+        pytest.fail(f"{ROOT} is not a git repository: the newcomer test clones it")
+    clone = tmp_path_factory.mktemp("newcomer") / "tapeid"
+    subprocess.run([git, "clone", "-q", str(ROOT), str(clone)], check=True, timeout=300)
+    if (clone / "README.md").read_bytes() != (ROOT / "README.md").read_bytes():
+        warnings.warn("README.md has changes not committed: the fresh clone runs the committed one", stacklevel=1)
+    env = _env(clone)
+    runs = []
+
+    def run(pass_no: int, where: str, cmd: str, err: str | None) -> None:
+        proc = subprocess.run(["bash", "-c", cmd], cwd=clone, env=env, capture_output=True, text=True, timeout=1800)
+        runs.append({"pass": pass_no, "where": where, "cmd": cmd, "err": err, "rc": proc.returncode,
+                     "stdout": proc.stdout, "stderr": proc.stderr})
+
+    commands = readme_commands(clone)
+    for where, cmd, err in commands:
+        run(1, where, cmd, err)
+    before = _files(clone)
+    for block in api_blocks((clone / "README.md").read_text(encoding="utf-8")):
+        run(1, "README.md The Python API", f"python - <<'EOF'\n{block}EOF", None)
+    after = _files(clone)
+    api_writes = sorted(k for k in after.keys() | before.keys() if before.get(k) != after.get(k))
+    for where, cmd, err in commands:
+        run(2, where, cmd if err else with_overwrite(cmd), err)
+    return {"clone": clone, "runs": runs, "api_writes": api_writes}
+
+
+@pytest.mark.slow
+def test_every_readme_line_exits_0_in_a_fresh_clone_both_times(newcomer):
+    runs = newcomer["runs"]
+    shell = [r for r in runs if r["pass"] == 1 and not r["where"].endswith("The Python API")]
+    assert sum(r["pass"] == 2 for r in runs) == len(shell) >= 18
+    assert sum("--overwrite" in r["cmd"] for r in runs if r["pass"] == 2) >= 10  # the lines that write
+    bad = []
+    for r in runs:
+        expected = 2 if r["err"] else 0
+        last = r["stderr"].strip().splitlines()[-1:] if r["stderr"].strip() else []
+        if r["rc"] != expected or "Traceback" in r["stderr"] or (r["err"] and last != [r["err"]]):
+            bad.append(f"pass {r['pass']}, {r['where']}: {r['cmd']}\n  exit {r['rc']} (expected {expected})\n"
+                       f"{r['stderr'][-2000:]}")
+    assert not bad, "\n\n".join(bad)
+    assert newcomer["api_writes"] == [], "the Python API blocks wrote files"
+
+
+@pytest.mark.slow
+def test_no_tracked_file_of_the_clone_changes(newcomer):
+    """Both passes leave the repository's files as cloned (datasets/make.py is bit for bit)."""
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=newcomer["clone"],
+                            capture_output=True, text=True, check=True).stdout
+    assert status == ""
+
+
+def _outputs(newcomer) -> dict:
+    """The text of each figure source: the pass-1 stdout of its README line, or the file it redirects to."""
+    out = {}
+    for name, (cmd, keep) in figures.SOURCES.items():
+        (run,) = [r for r in newcomer["runs"] if r["pass"] == 1 and bare(r["cmd"]) == cmd]
+        out[name] = (newcomer["clone"] / keep).read_text(encoding="utf-8") if ">" in cmd else run["stdout"]
     return out
 
 
-@pytest.mark.parametrize("where, cmd, err", _params())
-def test_readme_line_runs_as_written(workspace, where, cmd, err):
-    proc = subprocess.run(["bash", "-c", cmd], cwd=workspace, env=_env(), capture_output=True, text=True,
-                          timeout=1800)
-    expected = 2 if err else 0
-    assert proc.returncode == expected, f"{where}: {cmd}\nexit {proc.returncode}\n{proc.stderr[-3000:]}"
-    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
-    if err:
-        assert proc.stderr.strip().splitlines()[-1] == err
+@pytest.mark.slow
+def test_every_quoted_figure_is_todays_output(newcomer):
+    """Each figure of tools/readme_figures.py, as the README prints it, against the README lines' output."""
+    readme = (newcomer["clone"] / "README.md").read_text(encoding="utf-8")
+    rows = figures.compare(readme, _outputs(newcomer))
+    stale = [f"{name}: README {', '.join(p)}, today {figures.rounded(p, t)}" for name, p, t, ok in rows if not ok]
+    assert not stale, "stale figures in README.md (python tools/readme_figures.py prints them all):\n" + "\n".join(stale)
+
+
+def _same_shown(shipped: str, today: str) -> list[str]:
+    """The differences of two screenshot texts: words exactly, numbers at the shipped text's digits."""
+    number = r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?"
+    words = [re.sub(number, "#", s) for s in (shipped, today)]
+    if words[0] != words[1]:
+        return [f"the text differs:\nshipped: {words[0]}\ntoday:   {words[1]}"]
+    out = []
+    for a, b in zip(re.findall(number, shipped), re.findall(number, today)):
+        digits = len(a.split("e")[0].split(".")[1]) if "." in a.split("e")[0] else 0
+        scale = 10.0 ** int(a.split("e")[1]) if "e" in a else 1.0
+        if abs(float(a) - float(b)) > 0.6 * 10.0 ** -digits * scale:
+            out.append(f"{a} shown, {b} today")
+    return out
+
+
+def test_same_shown_tells_a_changed_number_from_a_rounded_one():
+    assert _same_shown("misfit 122 -> 1.018, se 1.22e-05", "misfit 122 -> 1.0183, se 1.2204e-05") == []
+    assert _same_shown("misfit 122 -> 1.018", "misfit 135 -> 1.018") == ["122 shown, 135 today"]
+    assert _same_shown("misfit 122", "gap 122")[0].startswith("the text differs")
+
+
+@pytest.mark.slow
+def test_the_shipped_screenshot_shows_todays_report(newcomer):
+    """docs/report-summary.json is the text of docs/report-summary.png (its hash) and today's report of the
+    Quickstart line shows the same (regenerate: the lines of tools/readme_screenshot.py's docstring)."""
+    clone = newcomer["clone"]
+    side = json.loads((clone / "docs" / "report-summary.json").read_text(encoding="utf-8"))
+    image = clone / "docs" / "report-summary.png"
+    assert f"]({image.relative_to(clone)})" in (clone / "README.md").read_text(encoding="utf-8")
+    assert screenshot.sidecar(clone / side["report"], image)["png_sha256"] == side["png_sha256"], \
+        "docs/report-summary.png is not the image docs/report-summary.json describes"
+    today = screenshot.shown_text((clone / side["report"]).read_text(encoding="utf-8"))
+    assert today.startswith("Identification report: paper-fig4\nSummary\n")
+    diff = _same_shown(side["shown"], today)
+    assert not diff, "the README's screenshot is not today's report:\n" + "\n".join(diff)
+
+
+@pytest.mark.slow
+def test_the_screenshot_is_rendered_again_from_todays_report(newcomer, tmp_path):
+    """In CI (and wherever Chromium is) tools/readme_screenshot.py renders today's report: the image
+    shows the shipped text and has the shipped width (the summary block was found); it is kept in
+    $TAPEID_ARTEFACTS."""
+    require_tool((os.environ.get("CHROMIUM", ""), "chromium", "chromium-browser", "google-chrome"),
+                 "headless Chromium", "install Debian's 'chromium' package")
+    clone = newcomer["clone"]
+    keep = Path(os.environ.get("TAPEID_ARTEFACTS") or tmp_path)
+    keep.mkdir(parents=True, exist_ok=True)
+    out = keep / "report-summary.png"
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "readme_screenshot.py"),
+                           str(clone / "reports" / "paper-fig4" / "report.html"), str(out)],
+                          capture_output=True, text=True, timeout=300, env=_env(clone))
+    assert proc.returncode == 0, proc.stderr
+    from PIL import Image  # here: only this test reads images
+
+    shipped = json.loads((clone / "docs" / "report-summary.json").read_text(encoding="utf-8"))
+    rendered = json.loads(out.with_suffix(".json").read_text(encoding="utf-8"))
+    assert _same_shown(shipped["shown"], rendered["shown"]) == []
+    with Image.open(clone / "docs" / "report-summary.png") as a, Image.open(out) as b:
+        assert abs(a.width - b.width) <= 8, (a.size, b.size)
+        assert 0.8 < b.height / a.height < 1.25, (a.size, b.size)
+    if in_ci():
+        assert os.environ.get("TAPEID_ARTEFACTS"), "CI keeps the rendered screenshot in $TAPEID_ARTEFACTS"

@@ -176,10 +176,10 @@ def quoted(readme: str, figure: Figure) -> list[str]:
     return list(hits[0].groups())
 
 
-def compare(readme: str, outputs: dict) -> list[tuple[str, list[str], list[float], bool]]:
+def compare(readme: str, outputs: dict, figures: list[Figure] = FIGURES) -> list[tuple[str, list[str], list, bool]]:
     """``(name, printed, today, holds)`` for every figure (``outputs``: the text of each source)."""
     rows = []
-    for fig in FIGURES:
+    for fig in figures:
         printed = quoted(readme, fig)
         today = fig.today(outputs)
         if len(today) != len(printed):
