@@ -41,6 +41,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -157,6 +158,17 @@ def test_the_readmes_hold_the_commands_this_test_runs():
         assert cmd in map(bare, cmds), cmd
 
 
+def test_the_install_the_newcomer_test_leaves_out_is_the_one_ci_runs():
+    """The Quickstart's first line installs as its second does (the one .ci/run runs, tests/test_setup.py),
+    without the test extra; the newcomer test runs it from its first ``tapeid`` on."""
+    first, second = _quickstart_lines((ROOT / "README.md").read_text(encoding="utf-8"))
+    install, tail = first.split(" && tapeid ", 1)
+    assert install == second.split(" && pytest")[0].replace('pip install ".[test]"', "pip install .")
+    assert install == "python3 -m venv .venv && . .venv/bin/activate && pip install ."
+    assert second in (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    assert COMMANDS[0][1] == "tapeid " + tail
+
+
 @pytest.mark.parametrize("cmd, rerun", [
     ("tapeid identify datasets/paper-fig4 -o fit/            # FRF (NPZ, CSV), fit.json",
      "tapeid identify datasets/paper-fig4 -o fit/ --overwrite            # FRF (NPZ, CSV), fit.json"),
@@ -213,9 +225,10 @@ def newcomer(tmp_path_factory):
     runs = []
 
     def run(pass_no: int, where: str, cmd: str, err: str | None) -> None:
+        start = time.perf_counter()
         proc = subprocess.run(["bash", "-c", cmd], cwd=clone, env=env, capture_output=True, text=True, timeout=1800)
         runs.append({"pass": pass_no, "where": where, "cmd": cmd, "err": err, "rc": proc.returncode,
-                     "stdout": proc.stdout, "stderr": proc.stderr})
+                     "stdout": proc.stdout, "stderr": proc.stderr, "seconds": time.perf_counter() - start})
 
     commands = readme_commands(clone)
     for where, cmd, err in commands:
@@ -227,6 +240,12 @@ def newcomer(tmp_path_factory):
     api_writes = sorted(k for k in after.keys() | before.keys() if before.get(k) != after.get(k))
     for where, cmd, err in commands:
         run(2, where, cmd if err else with_overwrite(cmd), err)
+    if os.environ.get("TAPEID_ARTEFACTS"):  # the README's cost per line, for whoever makes it cheaper (not a check)
+        keep = Path(os.environ["TAPEID_ARTEFACTS"])
+        keep.mkdir(parents=True, exist_ok=True)
+        (keep / "readme-lines.txt").write_text("".join(
+            f"{r['pass']}  {r['seconds']:7.1f} s  exit {r['rc']}  {r['cmd'].splitlines()[min(1, r['cmd'].count(chr(10)))]}\n"
+            for r in runs), encoding="utf-8")
     return {"clone": clone, "runs": runs, "api_writes": api_writes}
 
 
