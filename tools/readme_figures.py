@@ -225,10 +225,10 @@ def main(argv: list[str]) -> int:
         sys.exit(__doc__)
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     bad = 0
-    print(f"{'figure':<68}{'README':<30}today")
+    print(f"{'figure':<68}{'README':<30}  today")
     for name, printed, today, holds in compare(readme, outputs):
         bad += not holds
-        print(f"{name:<68}{', '.join(printed):<30}{rounded(printed, today)}{'' if holds else '   STALE'}")
+        print(f"{name:<68}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
     return 1 if bad else 0
 
 
