@@ -1,0 +1,76 @@
+"""A slice of the rig-artefact set (tests/rig_set.py; the whole set: benchmarks/bench_rig_set.py).
+
+Three datasets as a test stand writes them, each through ``tapeid identify --json`` and ``tapeid
+diagnose --json`` in this process: the lab at 500 Hz with its stamps jittered by up to 10 % of a
+sample, 2 samples dropped in 3 runs, a 10-bit tension converter and a [columns] table (T in mN);
+generator2 at 1 kHz with 4x the tension noise, a repeated and an out-of-order stamp, shuffled and
+extra columns and every run in one CSV with a run column; and a NaN sample, which every command
+refuses with one message. Each command is right (identify: the structure, and K and the effects'
+parameters within the selection set's tolerances; diagnose: the chain of the true effects) and the
+two agree on the runs they use.
+"""
+
+from __future__ import annotations
+
+import pytest
+import rig_set as R
+
+pytestmark = pytest.mark.slow
+
+SLICE = ("L5-combo", "G1k-combo", "G5-nan")
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rigset")
+    out = {}
+    for label in SLICE:
+        case = R.BY_LABEL[label]
+        o = R.run_commands(R.build(case, root / label))
+        out[label] = (R.score(case, o), o)
+    return out
+
+
+def test_the_slice_holds_three_or_four_artefacts_at_once_on_both_generators_and_rates():
+    cases = [R.BY_LABEL[c] for c in SLICE]
+    assert {c.generator for c in cases} == {"lab", "generator2"} and {c.rate_hz for c in cases} == {500.0, 1000.0}
+    assert all(3 <= len(c.artefacts) <= 4 for c in cases[:2])
+
+
+def test_the_whole_set_holds_every_artefact_on_at_least_thirty_datasets():
+    assert len(R.CASES) >= 30 and len(R.BY_LABEL) == len(R.CASES)
+    seen = {a for c in R.CASES for a in c.artefacts}
+    assert seen == set(R.ARTEFACTS)
+    alone = {c.artefacts[0] for c in R.CASES if len(c.artefacts) == 1}
+    assert alone == set(R.ARTEFACTS)       # each artefact alone, and
+    assert sum(len(c.artefacts) >= 3 for c in R.CASES) >= 4   # three or four combined
+    assert {(c.generator, c.rate_hz, c.controller) for c in R.CASES} >= {
+        ("lab", 500.0, "paper"), ("lab", 1000.0, "paper"), ("lab", 500.0, "stiff"),
+        ("generator2", 500.0, "paper"), ("generator2", 1000.0, "paper"), ("generator2", 500.0, "stiff")}
+    assert any(not c.effects for c in R.CASES) and any(c.effects for c in R.CASES)
+
+
+@pytest.mark.parametrize("label", SLICE[:2])
+def test_identify_and_diagnose_are_right_and_agree(scored, label):
+    s, o = scored[label]
+    assert s.agree and s.identify_ok and s.diagnose_ok, s.why
+    assert set(s.structure) == set(s.case.effects) == set(s.chain)
+    # every true parameter within its tolerance, and within a few of its reported standard errors
+    assert set(s.errors) == {"K", *s.case.effects}
+    assert all(ok and abs(z) < 4 for _, _, ok, z in s.errors.values()), s.errors
+    assert o["identify"]["assessment"]["excluded"] == o["diagnose"]["assessment"]["excluded"] == []
+
+
+def test_the_clock_and_the_layout_are_read_as_the_format_says(scored):
+    lab = scored["L5-combo"][1]["identify"]
+    # 2 samples dropped in runs 3, 9, 15: each split, its longer segment used; all 20 runs used
+    assert len(lab["assessment"]["used"]) == 20
+    g2 = scored["G1k-combo"][1]["identify"]
+    assert len(g2["assessment"]["used"]) == 20
+    assert g2["operating_point"]["tension"] == pytest.approx(0.28) and g2["dataset"] == "G1k-combo"
+
+
+def test_a_nan_sample_is_refused_by_every_command_with_one_message(scored):
+    s, o = scored["G5-nan"]
+    assert s.identify_status == s.diagnose_status == "refused" and s.agree, s.why
+    assert "run-02.csv" in o["err_identify"] and "run-02.csv" in o["err_diagnose"] + str(o["diagnose"])
