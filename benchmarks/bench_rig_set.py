@@ -19,6 +19,7 @@ Usage: ``python benchmarks/bench_rig_set.py [--cases L5,G5-gaps,...] [--keep DIR
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import tempfile
@@ -59,9 +60,12 @@ def main() -> int:
         o = R.run_commands(folder)
         s = R.score(case, o)
         outputs[case.label] = o
+        for name in ("identify", "diagnose"):  # beside the dataset, to read a wrong case's answer
+            (where / f"{case.label}.{name}.json").write_text(json.dumps(o[name], indent=1))
         scores.append(s)
         ident = "REFUSED" if s.identify_status == "refused" else "+".join(sorted(s.structure)) or "none"
-        diag = "REFUSED" if s.diagnose_status == "refused" else "+".join(sorted(s.chain)) or "none"
+        diag = s.diagnose_status.upper() if s.diagnose_status in ("refused", "declined") else \
+            "+".join(sorted(s.chain)) or "none"
         z = s.max_se
         print(f"{case.label:<13}{'lab' if case.generator == 'lab' else 'g2':<5}{case.rate_hz:>5.0f} {case.controller:<6}"
               f"{('REFUSE: ' if case.refused else '') + _effects(case.effects):<46}{','.join(case.artefacts) or '-':<48}"

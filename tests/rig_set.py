@@ -499,13 +499,17 @@ def _run(argv: list[str]) -> tuple[int, str, str]:
     return rc, out.getvalue(), err.getvalue()
 
 
-def run_commands(folder: Path) -> dict:
-    """``tapeid identify DIR --json -q`` and ``tapeid diagnose DIR --json -q``: exit codes, JSON, stderr."""
+def run_identify(folder: Path) -> dict:
+    """``tapeid identify DIR --json -q``: its exit code, JSON (None unless it answered) and stderr."""
     rc_i, out_i, err_i = _run(["identify", str(folder), "--json", "-q"])
+    return {"rc_identify": rc_i, "identify": json.loads(out_i) if rc_i == 0 else None, "err_identify": err_i}
+
+
+def run_commands(folder: Path) -> dict:
+    """`run_identify` and ``tapeid diagnose DIR --json -q``: exit codes, JSON, stderr."""
     rc_d, out_d, err_d = _run(["diagnose", str(folder), "--json", "-q"])
-    return {"rc_identify": rc_i, "identify": json.loads(out_i) if rc_i == 0 else None, "err_identify": err_i,
-            "rc_diagnose": rc_d, "diagnose": json.loads(out_d) if rc_d in (0, 3) and out_d.strip() else None,
-            "err_diagnose": err_d}
+    return {**run_identify(folder), "rc_diagnose": rc_d,
+            "diagnose": json.loads(out_d) if rc_d in (0, 3) and out_d.strip() else None, "err_diagnose": err_d}
 
 
 @dataclass(frozen=True)
@@ -528,9 +532,13 @@ class RigScore:
 
 
 def _status(o: dict) -> tuple[str, str]:
+    """Each command's answer: "answered", "refused" (exit 2, or the diagnosis's exit 3 with the
+    assessment's refusal, as tests/test_consistency.py reads them) or, for the diagnosis, "declined"
+    (exit 3 with a problem: the data "cannot support a conclusion", so no answer either)."""
     ident = "refused" if o["rc_identify"] == 2 else "answered" if o["rc_identify"] == 0 else f"rc {o['rc_identify']}"
-    refusal = (o["diagnose"] or {}).get("assessment", {}).get("refusal")
-    diag = "refused" if o["rc_diagnose"] == 2 or (o["rc_diagnose"] == 3 and refusal) else \
+    d = o["diagnose"] or {}
+    diag = "refused" if o["rc_diagnose"] == 2 or (o["rc_diagnose"] == 3 and d.get("assessment", {}).get("refusal")) \
+        else "declined" if o["rc_diagnose"] == 3 and d.get("problems") else \
         "answered" if o["rc_diagnose"] in (0, 3) else f"rc {o['rc_diagnose']}"
     return ident, diag
 
@@ -587,7 +595,8 @@ def score(case: RigCase, o: dict) -> RigScore:
     i, d = o["identify"], o["diagnose"]
     agree = ident == diag == "answered"
     if not agree:
-        why.append(f"identify {ident}, diagnose {diag}: " + (o["err_identify"] or o["err_diagnose"]).strip()[-300:])
+        said = o["err_identify"] or o["err_diagnose"] or "; ".join((d or {}).get("problems", []))
+        why.append(f"identify {ident}, diagnose {diag}: " + said.strip()[-300:])
     structure = tuple(i["structure"]) if i else ()
     errors = parameter_errors(case, i) if i else {}
     i_ok = bool(i) and frozenset(structure) == case.structure and all(ok for _, _, ok, _ in errors.values())
@@ -610,7 +619,7 @@ def score(case: RigCase, o: dict) -> RigScore:
                 if name == "identify":
                     i_ok = False
     d_ok = False
-    if d:
+    if d and diag == "answered":
         d_ok, said = _diagnosis_ok(case, d)
         if not d_ok:
             why.append(said)

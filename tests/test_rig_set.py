@@ -74,3 +74,27 @@ def test_a_nan_sample_is_refused_by_every_command_with_one_message(scored):
     s, o = scored["G5-nan"]
     assert s.identify_status == s.diagnose_status == "refused" and s.agree, s.why
     assert "run-02.csv" in o["err_identify"] and "run-02.csv" in o["err_diagnose"] + str(o["diagnose"])
+
+
+@pytest.fixture(scope="module")
+def clock_fits(tmp_path_factory):
+    """generator2's G5 (a 5 ms sensor lag, 20 runs at 500 Hz) and the same logs with a PC clock's
+    stamps (up to 10 % of a sample) and with 2 samples dropped in 3 of the 20 runs: identify's fits."""
+    root, cache = tmp_path_factory.mktemp("rigclock"), {}
+    return {label: R.run_identify(R.build(R.BY_LABEL[label], root / label, cache))["identify"]
+            for label in ("G5", "G5-jitter10", "G5-gaps")}
+
+
+def test_jittered_stamps_leave_the_parameters_within_0_2_standard_errors_of_the_clean_log(clock_fits):
+    # tests/test_dataset.py asserts it on the lab's paper-fig4; here on the independent generator
+    clean, jittered = clock_fits["G5"], clock_fits["G5-jitter10"]
+    assert jittered["structure"] == clean["structure"] == ["sensor_lag"]
+    diff = R.compared_with_base(jittered, clean)
+    assert set(diff) == {"K", "D", "sensor_lag.tau"} and all(abs(v) < 0.2 for v in diff.values()), diff
+
+
+def test_gaps_in_3_of_20_runs_leave_the_parameters_within_1_standard_error_of_the_gap_free_log(clock_fits):
+    clean, gapped = clock_fits["G5"], clock_fits["G5-gaps"]
+    assert gapped["structure"] == clean["structure"] and len(gapped["assessment"]["used"]) == 20
+    diff = R.compared_with_base(gapped, clean)
+    assert set(diff) == {"K", "D", "sensor_lag.tau"} and all(abs(v) < 1.0 for v in diff.values()), diff
