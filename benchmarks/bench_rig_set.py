@@ -13,6 +13,14 @@ targets (identify right on 95 %, diagnose on 90 %, no disagreement), and each cl
 against the fit of the same simulation with a clean clock (jitter: within 0.2 se; gaps in 3 of
 20 runs: within 1 se).
 
+Measured on the 43 datasets (about 26 min on the shared 2-core machine): identify right on 43/43,
+diagnose on 40/43, the commands agree on 42/43. Wrong: G5-noise4x (diagnose exits 3, "unexcited",
+the median coherence of T 0.28 under its 0.3 gate, where identify answers the 5 ms sensor lag within
+0.4 %), G5n-hum60 (60 Hz hum taken for reel 1's eccentricity: reel 1 turns at about 61 Hz), L1ks-combo
+(the direct estimator's feedback bias under the stiff loops, a -5 dB dip in u1->V at 2-6 Hz, called
+unexplained; the same logs with d logged are diagnosed none). Jittered clocks: the fit is the clean
+log's to the last digit; gaps in 3 of 20 runs: within 0.66 se (lab) and 0.50 se (generator2).
+
 Usage: ``python benchmarks/bench_rig_set.py [--cases L5,G5-gaps,...] [--keep DIR]``.
 """
 
