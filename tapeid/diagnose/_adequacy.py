@@ -33,7 +33,10 @@ from tapeid.model import EFFECTS, FREQUENCY_RESPONSE, LINES, STEADY_INPUTS, effe
 
 MIN_REVOLUTIONS = 4 * FLOOR_BINS
 
-#: Median multiple coherence of T (in the fitted band) below which the noise runs are called unexcited.
+#: Median multiple coherence of T (in the fitted band) below which the diagnosis warns that the
+#: tension is noisy. It is a warning, not a refusal: the assessment decides which runs are excited (by
+#: their injected d), and the response's covariance already widens every test on noisy data, so a
+#: noisy dataset that `identify` fits is diagnosed too (one analysis for every command).
 MIN_COHERENCE = 0.3
 #: The evidence the diagnosis tests the effects with, in the order it looks: an effect is tested by
 #: the first kind that sees one of its parameters (the registry's `EffectParameter.evidence`).
@@ -89,8 +92,8 @@ def assess_data(dataset, ev: Evidence, assessment: DataAssessment | None = None)
     if ev.frf_band is not None:
         coh = float(np.median(ev.frf_band.coherence[:, 1]))
         if coh < MIN_COHERENCE:
-            problems.append(f"unexcited: the median coherence of T with the inputs is {coh:.2f} in "
-                            f"{BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz (at least {MIN_COHERENCE} is needed)")
+            warnings.append(f"noisy tension: the median coherence of T with the inputs is {coh:.2f} in "
+                            f"{BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz (below {MIN_COHERENCE}); the response's bounds are wide")
         for e in effects_tested_by(FREQUENCY_RESPONSE):
             testable[e] = _with_hint(f"frequency response from {len(noise)} noise-injection runs", e)
     else:
