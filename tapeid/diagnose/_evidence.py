@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tapeid.errors import DatasetError
-from tapeid.ident import DEFAULT_BAND_HZ, MIN_SAMPLES, FrequencyResponse, assess_dataset, estimate_frf
+from tapeid.ident import DEFAULT_BAND_HZ, MIN_SAMPLES, FrequencyResponse, assess_dataset, estimate_frf, fitted_lines
 from tapeid.ident import MIN_SPEED as ASSESSED_MIN_SPEED
 from tapeid.model import OperatingPoint
 
@@ -97,6 +97,9 @@ class Evidence:
     warnings: tuple[str, ...]
     #: The twice-per-revolution lines (no library effect makes one: they are reported, not fitted).
     twice_lines: tuple[OrderLine, ...] = ()
+    #: Bands [Hz] left out of ``frf`` and ``frf_band``: the assessment's mains-hum lines
+    #: (`tapeid.ident.DataAssessment.excluded_hz`), as identify leaves them out of its fit.
+    excluded_hz: tuple[tuple[float, float], ...] = ()
 
 
 def operating_point(dataset) -> OperatingPoint:
@@ -183,18 +186,23 @@ def residual_lines(ev: Evidence, dataset, predict) -> Evidence:
     return dataclasses.replace(ev, lines=tuple(lines))
 
 
-def band_of(frf: FrequencyResponse, band_hz: tuple[float, float] = BAND_HZ) -> FrequencyResponse:
-    """The lines of ``frf`` the diagnosis compares models with: ``band_hz``, every `STRIDE`-th line."""
+def band_of(frf: FrequencyResponse, band_hz: tuple[float, float] = BAND_HZ,
+            excluded_hz: tuple[tuple[float, float], ...] = ()) -> FrequencyResponse:
+    """The lines of ``frf`` the diagnosis compares models with: identify's (`tapeid.ident.fitted_lines`:
+    ``band_hz`` without the ``excluded_hz`` hum lines), every `STRIDE`-th line."""
+    frf = fitted_lines(frf, band_hz, excluded_hz)
     f = frf.freqs_hz
-    idx = np.flatnonzero((f >= band_hz[0]) & (f <= band_hz[1]))[::STRIDE]
+    idx = np.arange(len(f))[::STRIDE]
     return dataclasses.replace(frf, freqs_hz=f[idx], response=frf.response[idx], covariance=frf.covariance[idx],
                                coherence=frf.coherence[idx], condition_number=frf.condition_number[idx])
 
 
 def gather(dataset, frf: FrequencyResponse | None = None, op: OperatingPoint | None = None,
-           band_hz: tuple[float, float] = BAND_HZ, estimator: str = "instrumented") -> Evidence:
+           band_hz: tuple[float, float] = BAND_HZ, estimator: str = "instrumented",
+           excluded_hz: tuple[tuple[float, float], ...] = ()) -> Evidence:
     """The evidence of ``dataset`` (a `tapeid.data.Dataset`, its excluded runs left out); ``frf``
-    to reuse an estimate, ``op`` the assessment's operating point, ``band_hz`` the fitted band.
+    to reuse an estimate, ``op`` the assessment's operating point, ``band_hz`` the fitted band,
+    ``excluded_hz`` the assessment's hum bands (left out of the response: no line there is evidence).
 
     Reads the runs, ``[plant]`` and ``[operating_point]`` only.
     """
@@ -210,6 +218,7 @@ def gather(dataset, frf: FrequencyResponse | None = None, op: OperatingPoint | N
                 warnings.simplefilter("always")
                 measured = frf if frf is not None else estimate_frf(dataset, estimator)
             notes += [str(w.message) for w in caught]
+            measured = measured.without(excluded_hz)
             band = band_of(measured, band_hz)
             if len(band.freqs_hz) < 8:
                 notes.append(f"only {len(band.freqs_hz)} frequencies of the response lie in {band_hz} Hz")
@@ -253,4 +262,4 @@ def gather(dataset, frf: FrequencyResponse | None = None, op: OperatingPoint | N
         steady.append(SteadyInput(f"{len(m)} noise-injection runs", tuple(map(float, m.mean(axis=0))),
                                   tuple(map(float, m.std(axis=0, ddof=1) / math.sqrt(len(m)))), mean_op))
     return Evidence(dataset.name, fs, dataset.plant, op, measured, band, tuple(lines), tuple(steady), tuple(notes),
-                    tuple(twice))
+                    tuple(twice), tuple(excluded_hz))

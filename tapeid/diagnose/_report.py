@@ -350,7 +350,8 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessme
         response = ResponseFit(problem, data, tuple(replicates))
         if identification.automatic:
             selection = (tuple(identification.structure), sol, tuple(identification.selection))
-    ev = gather(dataset, frf, assessment.operating_point, band, assessment.estimator or "instrumented")
+    ev = gather(dataset, frf, assessment.operating_point, band, assessment.estimator or "instrumented",
+                assessment.excluded_hz)
     adequacy = assess_data(dataset, ev, assessment)
     if not adequacy.ok:
         # runs that are fine but test no effect (start-up runs only): still say where the model misses

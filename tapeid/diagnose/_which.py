@@ -180,7 +180,8 @@ def response_fit(ev: Evidence, dataset) -> ResponseFit:
     problem = engine_problem(band.freqs_hz, 1.0 / ev.fs, ev.plant, ev.operating_point)
     data = problem.data(band.response, band.covariance, ev.plant, ev.operating_point)
     lo, hi = float(band.freqs_hz.min()), float(band.freqs_hz.max())
-    replicates = leave_one_out(problem, data, dataset, ev.frf.estimator, lambda f: band_of(f, (lo, hi))) \
+    replicates = leave_one_out(problem, data, dataset, ev.frf.estimator,
+                               lambda f: band_of(f, (lo, hi), ev.excluded_hz)) \
         if dataset is not None else ()
     return ResponseFit(problem, data, replicates)
 

@@ -41,6 +41,7 @@ import numpy as np
 
 from tapeid.data import Dataset
 from tapeid.errors import DatasetError
+from tapeid.ident._sensor import HumLine, hum_lines, tension_trend
 from tapeid.model import OperatingPoint
 
 #: What a run can be used for.
@@ -65,6 +66,16 @@ SPEED_TOLERANCE = 0.10
 TENSION_TOLERANCE = 0.30
 #: The run kinds the time-domain fit reads (`tapeid.ident._fit_logs.LOG_KINDS`).
 OPERATING_KINDS = ("startup", "steady", "other")
+#: Half-width of the frequency band left out around a mains-hum line, in DFT lines of the coarsest
+#: noise-injection run: the LPM's window (R = 3 lines either side, `tapeid.ident._lpm`) sees a line
+#: from that far, and a sinusoid between two lines leaks into its neighbours.
+HUM_HALF_WIDTH_LINES = 4
+#: A run's mean tension off the set point, or its drift over the run, is noted above this fraction
+#: of the set point (and 4 standard errors): a sensor offset or a slow drift (`tapeid.ident._sensor`).
+TREND_NOTE_FRACTION = 0.02
+TREND_NOTE_SE = 4.0
+#: The run kinds whose tension should sit at the set point (a start-up's passes through its transient).
+HELD_KINDS = ("noise_injection", "steady")
 
 
 @dataclass(frozen=True)
@@ -126,6 +137,11 @@ class DataAssessment:
     operating_point: OperatingPoint | None
     #: the dataset as loaded, every run (what `with_findings` reassesses)
     original: Dataset | None = None
+    #: the mains-hum lines found (`tapeid.ident._sensor.hum_lines`): of each run, and of the runs together
+    hum: tuple[HumLine, ...] = ()
+    #: frequency bands [Hz] left out of every fit and of the diagnosis's evidence: the hum lines
+    #: of the runs used, `HUM_HALF_WIDTH_LINES` either side (`tapeid.ident.fitted_lines`)
+    excluded_hz: tuple[tuple[float, float], ...] = ()
 
     @property
     def excluded(self) -> tuple[RunAssessment, ...]:
@@ -164,14 +180,17 @@ class DataAssessment:
                 runs[hit[0]] = dataclasses.replace(r, findings=r.findings + (f,))
             else:
                 extra.append(f)
-        return _finish(self.original, tuple(runs), tuple(self.findings) + tuple(extra), self.estimator or "direct")
+        return _finish(self.original, tuple(runs), tuple(self.findings) + tuple(extra), self.estimator or "direct",
+                       self.hum)
 
     def to_json(self) -> dict:
         return {"source": self.source, "estimator": self.estimator, "refusal": self.refusal,
                 "used": [r.file for r in self.used],
                 "excluded": [{"run": r.file, "reason": r.reason} for r in self.excluded],
                 "runs": [r.to_json() for r in self.runs],
-                "findings": [f.to_json() for f in self.findings]}
+                "findings": [f.to_json() for f in self.findings],
+                "hum_lines": [h.to_json() for h in self.hum],
+                "excluded_hz": [[lo, hi] for lo, hi in self.excluded_hz]}
 
 
 @dataclass(frozen=True)
@@ -184,8 +203,10 @@ class RunSummary:
     the input's most frequent extreme (0 when it occurs once; above `SATURATION_FRACTION` of the
     samples the assessment excludes the run).
     ``slack_samples`` counts the samples below `SLACK_LEVEL` of the operating tension,
-    ``tension_offset`` is the mean tension minus ``[operating_point]`` tension [N], ``mean_speed``
-    the encoders' mean tape speed [m/s] (eq. (10)). A figure that cannot be had is None, and
+    ``tension_offset`` is the mean tension minus ``[operating_point]`` tension [N],
+    ``tension_drift`` the slope of a straight line through the tension [N/s]
+    (`tapeid.ident._sensor.tension_trend`), ``mean_speed`` the encoders' mean tape speed [m/s]
+    (eq. (10)). A figure that cannot be had is None, and
     ``missing`` (field -> reason) says why.
     """
 
@@ -204,6 +225,7 @@ class RunSummary:
     tension_offset: float | None
     mean_speed: float | None
     missing: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    tension_drift: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "missing", MappingProxyType(dict(self.missing)))
@@ -214,7 +236,8 @@ class RunSummary:
                                    "saturated_samples": self.saturated_samples[j]} for j in range(2)}
         return {"run": self.file, "kind": self.kind, "samples": self.n_samples, "duration_s": self.duration_s,
                 "inputs": per_input, "slack_samples": self.slack_samples, "mean_tension_n": self.mean_tension,
-                "tension_offset_n": self.tension_offset, "mean_speed_m_s": self.mean_speed,
+                "tension_offset_n": self.tension_offset, "tension_drift_n_s": self.tension_drift,
+                "mean_speed_m_s": self.mean_speed,
                 "null_reasons": dict(self.missing)}
 
 
@@ -255,11 +278,16 @@ def summarise_runs(dataset: Dataset) -> tuple[RunSummary, ...]:
             else:
                 missing[u] = f"non-finite samples in {u}"
         T = run.signals["T"]
-        slack = mean_T = offset = None
+        slack = mean_T = offset = drift = None
         if not finite["T"]:
-            missing["T"] = "non-finite samples in T"
+            missing["T"] = missing["tension_drift"] = "non-finite samples in T"
         else:
             mean_T = float(np.mean(T))
+            trend = tension_trend(T, dataset.sample_rate_hz, None)
+            drift = None if trend is None else trend.drift
+            if trend is None:
+                missing["tension_drift"] = "fewer than 128 samples"
+
             if tension is None:
                 missing["slack_samples"] = missing["tension_offset"] = "[operating_point] has no tension"
             else:
@@ -272,7 +300,7 @@ def summarise_runs(dataset: Dataset) -> tuple[RunSummary, ...]:
             missing["mean_speed"] = "non-finite samples in t, omega1 or omega2"
         out.append(RunSummary(i, run.label, run.kind, run.n_samples, run.n_samples / dataset.sample_rate_hz,
                               tuple(excited), tuple(rms), tuple(mean), tuple(std), tuple(sat), slack, mean_T,
-                              offset, speed, missing))
+                              offset, speed, missing, drift))
     return tuple(out)
 
 
@@ -369,6 +397,17 @@ def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
     runs = [RunAssessment(i, r.file.name, r.kind, _uses(r, dataset) if not _nonfinite(r) else (),
                           tuple(_run_findings(r, None if tension is None else float(tension))))
             for i, r in enumerate(dataset.runs)]
+    # the sensor artefacts of the runs not excluded so far: trends first, then the hum lines
+    runs = [dataclasses.replace(r, findings=r.findings + _trend_findings(dataset.runs[r.index], dataset.sample_rate_hz,
+                                                                         tension)) if not r.excluded else r
+            for r in runs]
+    hum = hum_lines([dataset.runs[r.index] for r in runs if not r.excluded], dataset.sample_rate_hz)
+    by_run: dict[str, list[HumLine]] = {}
+    for line in hum:
+        if line.run is not None:
+            by_run.setdefault(line.run, []).append(line)
+    runs = [dataclasses.replace(r, findings=r.findings + (_hum_finding(by_run[label], r.file),))
+            if (label := dataset.runs[r.index].label) in by_run else r for r in runs]
     # the loader's records (`tapeid.data.Finding`: clock jitter, a gap that split a run, dropped
     # stamps, unused segments) as notes of the dataset, so that every output reports them
     findings = [AssessmentFinding(f.kind, "note", f.message, f.file) for f in dataset.findings]
@@ -389,7 +428,47 @@ def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
         findings.append(AssessmentFinding("direct_estimator", "limits",
                                 "the injected noise d1, d2 is not logged: the frequency response uses the direct "
                                 "estimator (Appendix B), biased under feedback (its bound is reported with the fit)"))
-    return _finish(dataset, tuple(runs), tuple(findings), estimator)
+    together = [line for line in hum if line.run is None]
+    if together:
+        findings.append(_hum_finding(together, None))
+    return _finish(dataset, tuple(runs), tuple(findings), estimator, hum)
+
+
+def _hum_finding(lines: Sequence[HumLine], run: str | None) -> AssessmentFinding:
+    """One ``hum`` finding (``limits``: its lines are left out of the fits and of the diagnosis's
+    evidence) for the ``lines`` of one run, or of the runs together (``run`` None)."""
+    per_signal: dict[str, list[HumLine]] = {}
+    for line in sorted(lines, key=lambda x: (x.signal, x.nominal_hz)):
+        per_signal.setdefault(line.signal, []).append(line)
+    what = "; ".join(f"in {sig}: " + ", ".join(x.describe() for x in found) for sig, found in per_signal.items())
+    where = "" if run is not None else f" (the {max(x.n_runs for x in lines)} runs together)"
+    return AssessmentFinding("hum", "limits", f"mains hum{where} {what}: the frequency response's lines within "
+                             f"{HUM_HALF_WIDTH_LINES} DFT lines of these frequencies are left out of the fits and of "
+                             "the diagnosis", run)
+
+
+def _trend_findings(run, fs: float, set_point) -> tuple[AssessmentFinding, ...]:
+    """The ``tension_offset`` and ``tension_drift`` notes of a run that should hold its set point
+    (module constants `TREND_NOTE_FRACTION`, `TREND_NOTE_SE`)."""
+    if run.kind not in HELD_KINDS:
+        return ()
+    trend = tension_trend(run.signals["T"], fs, None if set_point is None else float(set_point))
+    if trend is None:
+        return ()
+    level = float(set_point) if set_point is not None else abs(float(np.mean(run.signals["T"])))
+    out = []
+    if trend.offset is not None and abs(trend.offset) > max(TREND_NOTE_FRACTION * level,
+                                                            TREND_NOTE_SE * trend.offset_se):
+        out.append(AssessmentFinding("tension_offset", "note", f"the mean tension is {trend.offset * 1e3:+.3g} mN off "
+                                     f"the set point {float(set_point):g} N (+-{trend.offset_se * 1e3:.2g} mN): a "
+                                     "sensor offset or a loop that does not hold it; the frequency response does not "
+                                     "see it (the DFT line 0 is not used)", run.file.name))
+    change = abs(trend.drift) * trend.duration_s
+    if change > TREND_NOTE_FRACTION * level and abs(trend.drift) > TREND_NOTE_SE * trend.drift_se:
+        out.append(AssessmentFinding("tension_drift", "note", f"the tension drifts by {trend.drift * 1e3:+.3g} mN/s "
+                                     f"(+-{trend.drift_se * 1e3:.2g} mN/s; {change * 1e3:.3g} mN over the run): the "
+                                     "LPM's transient term absorbs a slow drift", run.file.name))
+    return tuple(out)
 
 
 def _nonfinite(run) -> bool:
@@ -397,7 +476,7 @@ def _nonfinite(run) -> bool:
 
 
 def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[AssessmentFinding, ...],
-            estimator: str = "instrumented") -> DataAssessment:
+            estimator: str = "instrumented", hum: Sequence[HumLine] = ()) -> DataAssessment:
     kept = [r for r in runs if not r.excluded]
     noise = [r for r in kept if r.kind == "noise_injection"]
     operating = [r for r in kept if r.kind in OPERATING_KINDS]
@@ -454,8 +533,28 @@ def _finish(dataset: Dataset, runs: tuple[RunAssessment, ...], findings: tuple[A
             refusal = str(exc)
     return DataAssessment(dataset.name, runs, source if refusal is None else None,
                           estimator if source == "frequency_response" else None, findings, refusal, reduced, op,
-                          dataset)
+                          dataset, tuple(hum), _hum_bands(dataset, kept, hum))
 
 
-__all__ = ["MIN_NOISE_RUNS", "MIN_SAMPLES", "MIN_SPEED", "SEVERITIES", "USES", "AssessmentFinding", "DataAssessment",
+def _hum_bands(dataset: Dataset, kept: Sequence[RunAssessment], hum: Sequence[HumLine]) -> tuple:
+    """The bands [Hz] left out around the hum lines of the ``kept`` runs (and of the runs together):
+    `HUM_HALF_WIDTH_LINES` DFT lines of the coarsest kept noise-injection run either side, merged."""
+    labels = {dataset.runs[r.index].label for r in kept}
+    lines = [x for x in hum if x.run is None or x.run in labels]
+    if not lines:
+        return ()
+    noise = [dataset.runs[r.index].n_samples for r in kept if r.kind == "noise_injection"]
+    spacing = dataset.sample_rate_hz / min(noise) if noise else max(x.resolution_hz for x in lines)
+    half = HUM_HALF_WIDTH_LINES * spacing
+    bands: list[list[float]] = []
+    for f in sorted(x.freq_hz for x in lines):
+        if bands and f - half <= bands[-1][1]:
+            bands[-1][1] = max(bands[-1][1], f + half)
+        else:
+            bands.append([f - half, f + half])
+    return tuple((float(lo), float(hi)) for lo, hi in bands)
+
+
+__all__ = ["HUM_HALF_WIDTH_LINES", "MIN_NOISE_RUNS", "MIN_SAMPLES", "MIN_SPEED", "SEVERITIES", "USES", "AssessmentFinding",
+           "DataAssessment",
            "RunAssessment", "RunSummary", "assess_dataset", "operating_point", "summarise_runs"]

@@ -202,6 +202,14 @@ class FrequencyResponse:
             raise ParameterError(f"select needs fmin <= fmax, got {fmin!r} > {fmax!r}")
         return self._replace((self.freqs_hz >= fmin) & (self.freqs_hz <= fmax))
 
+    def without(self, bands_hz: Sequence[tuple[float, float]]) -> FrequencyResponse:
+        """The response without its lines inside any of ``bands_hz`` ((low, high) Hz, inclusive): the
+        lines a mains-hum line corrupts (`tapeid.ident.DataAssessment.excluded_hz`)."""
+        keep = np.ones(len(self.freqs_hz), bool)
+        for lo, hi in bands_hz:
+            keep &= ~((self.freqs_hz >= lo) & (self.freqs_hz <= hi))
+        return self if keep.all() else self._replace(keep)
+
     def to_control(self):
         """The response as a MIMO :class:`control.FrequencyResponseData` (omega in rad/s)."""
         import control  # imported lazily: python-control is slow to import

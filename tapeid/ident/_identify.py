@@ -28,6 +28,7 @@ __all__ = [
     "DirectBound",
     "Identification",
     "analysis_band",
+    "fitted_lines",
     "identify",
     "leave_one_out",
     "operating_point_of",
@@ -101,6 +102,15 @@ def analysis_band(sample_rate_hz: float, band_hz: Sequence[float] | None = None)
         return float(band_hz[0]), float(band_hz[1])
     lo, hi = DEFAULT_BAND_HZ
     return float(lo), float(min(hi, TOP_FRACTION * sample_rate_hz / 2))
+
+
+def fitted_lines(frf: FrequencyResponse, band_hz: Sequence[float],
+                 excluded_hz: Sequence[tuple[float, float]] = ()) -> FrequencyResponse:
+    """The lines of ``frf`` the analysis fits and the diagnosis compares models with: those in
+    ``band_hz`` (`analysis_band`) outside the assessment's ``excluded_hz`` (the mains-hum lines,
+    `tapeid.ident.DataAssessment.excluded_hz`). The one selection of every fit's lines: identify's
+    fit, its run replicates and the diagnosis's evidence (`tapeid.diagnose`)."""
+    return frf.without(excluded_hz).select(float(band_hz[0]), float(band_hz[1]))
 
 
 @dataclass(frozen=True)
@@ -506,9 +516,12 @@ def identify(dataset: Dataset | str | Path, estimator: str = "auto",
         frf = estimate_frf(ds, estimator=estimator)
         bias = direct_bias(ds, frf) if estimator == "instrumented" else None
         factor = COVARIANCE_FACTOR
+    excluded = assessment.excluded_hz
     if frf.estimator == "direct" and not periodic:
-        bound = direct_bound(frf, (lo, hi))
-    band = frf.select(lo, hi)
+        bound = direct_bound(frf.without(excluded), (lo, hi))
+    band = fitted_lines(frf, (lo, hi), excluded)
+    for a, b in excluded:
+        say(f"{ds.name}: {a:.4g}-{b:.4g} Hz left out of the fit (mains hum)")
     if len(band.freqs_hz) < 8:
         raise ParameterError(f"band_hz = ({lo:g}, {hi:g}) Hz holds {len(band.freqs_hz)} lines of the FRF; "
                              "expected at least 8")
@@ -519,8 +532,11 @@ def identify(dataset: Dataset | str | Path, estimator: str = "auto",
     data = problem.data(band.response, band.covariance, ds.plant, op)
     replicates = ()
     if jackknife or parameters == "auto":
-        replicates = leave_one_realisation_out(problem, data, ds, lambda f: f.select(lo, hi)) if periodic \
-            else leave_one_out(problem, data, ds, estimator, lambda f: f.select(lo, hi))
+        def select(f: FrequencyResponse) -> FrequencyResponse:
+            return fitted_lines(f, (lo, hi), excluded)
+
+        replicates = leave_one_realisation_out(problem, data, ds, select) if periodic \
+            else leave_one_out(problem, data, ds, estimator, select)
     if parameters == "auto":
         selector = Selector(problem, data, REQUIRED_SLOTS, progress=lambda t: say(f"{ds.name}: {t}"),
                             replicates=replicates)
