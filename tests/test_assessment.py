@@ -54,7 +54,9 @@ def test_runs_exciting_one_input_at_a_time_are_usable(nominal_noise):
 
     a = assess_dataset(_edited(nominal_noise, one_at_a_time))
     assert a.refusal is None and a.excluded == () and a.estimator == "instrumented"
-    assert {f.code for r in a.runs for f in r.findings} == {"one_input"}
+    # nominal-noise's weak tension loop holds its mean about 9 mN high: a tension_offset note in each run
+    assert {f.code for r in a.runs for f in r.findings} == {"one_input", "tension_offset"}
+    assert sum(f.code == "one_input" for r in a.runs for f in r.findings) == 20
     assert all(f.severity == "note" for r in a.runs for f in r.findings)
 
 

@@ -1,21 +1,27 @@
 """``tapeid dataset check DIR``: what tapeid sees in a dataset before any work (issue 23, item 3).
 
-On every shipped dataset and on copies of paper-fig4 with a jittered clock, a gap, a slack run and
-no logged injection: the runs, kinds, rates and excitation found, the loader's clock records and
-the runs the assessment (`tapeid.ident.assess_dataset`) gives each command; ``--json`` says the
-same as the text.
+On every shipped dataset and on copies of paper-fig4 with each artefact of a rig's logs: a jittered
+clock, a gap, a repeated stamp, mains hum at 50 Hz (and harmonics) and at 60 Hz, a tension offset and
+a drift, a slack run, a non-finite sample, a saturated command, one motor excited at a time and no
+logged injection; and a generator2 dataset whose eccentricity line sweeps through 60 Hz (not hum).
+Asserted: the runs, kinds, rates and excitation found, the loader's clock records, the sensor
+artefacts (`tapeid.ident._sensor`) and the runs the assessment (`tapeid.ident.assess_dataset`)
+gives each command; ``--json`` says the same as the text.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from generator2_files import make_dataset
 
 from tapeid.cli import main
+from tapeid.ident import HUM_HALF_WIDTH_LINES
 
 DATASETS = Path(__file__).resolve().parents[1] / "datasets"
 FIG4 = DATASETS / "paper-fig4"
@@ -39,6 +45,35 @@ def edited_copy(dest, edit, source=FIG4):
     return dest
 
 
+def column_copy(dest, edit, source=FIG4):
+    """A copy of ``source`` with ``edit(run_index, columns)`` applied to each run's columns (a dict of
+    arrays, edited in place; ``t`` among them), the file rewritten with every value round-tripped."""
+    shutil.copytree(source, dest)
+    for p in sorted(dest.glob("run-*.csv")):
+        header = p.read_text().splitlines()[0].split(",")
+        data = np.loadtxt(p, delimiter=",", skiprows=1)
+        cols = {c: data[:, j].copy() for j, c in enumerate(header)}
+        edit(int(p.stem[-2:]), cols)
+        rows = np.column_stack([cols[c] for c in header])
+        p.write_text(",".join(header) + "\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in rows))
+    return dest
+
+
+def hum(lines, seed=5):
+    """``edit`` adding sinusoids ``[(column, f_hz, amplitude), ...]``, each run and line its own phase."""
+    rng = np.random.default_rng(seed)
+
+    def edit(i, cols):
+        for name, f, a in lines:
+            cols[name] = cols[name] + a * np.sin(2 * np.pi * f * cols["t"] + rng.uniform(0, 2 * np.pi))
+    return edit
+
+
+def codes(doc, run=None):
+    """The finding codes of the assessment's ``run`` (all runs' with None)."""
+    return [f["code"] for r in doc["assessment"]["runs"] if run in (None, r["run"]) for f in r["findings"]]
+
+
 def agrees(text, doc):
     """Every run of the JSON is a line of the text with its kind and sample count, and each command's
     runs and reason are the text's."""
@@ -51,14 +86,22 @@ def agrees(text, doc):
         assert use["why"] in line and (not use["runs"] or f"({len(use['runs'])} run(s): " in line)
 
 
-@pytest.mark.parametrize("name, kind, n_runs, samples, source, estimator, offset_n", [
-    ("paper-fig4", "noise_injection", 20, 1024, "frequency_response", "instrumented", 0.002),
-    # the nominal plant's tension loop runs at x0.03 of the design's gain: its mean is ~10 mN high
-    ("nominal-noise", "noise_injection", 20, 1024, "frequency_response", "instrumented", 0.015),
-    ("paper-startup", "startup", 3, 500, "time_fit", None, 0.005),
+@pytest.mark.parametrize("name, kind, n_runs, samples, source, estimator, offset_n, sensor_notes", [
+    ("paper-fig4", "noise_injection", 20, 1024, "frequency_response", "instrumented", 0.002, []),
+    # the nominal plant's tension loop runs at x0.03 of the design's gain: its mean is 8 to 10 mN
+    # high, above 2 % of the set point (and 3 standard errors) in every run: each has its offset note
+    ("nominal-noise", "noise_injection", 20, 1024, "frequency_response", "instrumented", 0.015,
+     ["tension_offset"] * 20),
+    # a start-up passes through its transient: no offset or drift is noted for it
+    ("paper-startup", "startup", 3, 500, "time_fit", None, 0.005, []),
 ])
-def test_every_shipped_dataset(capsys, name, kind, n_runs, samples, source, estimator, offset_n):
+def test_every_shipped_dataset(capsys, name, kind, n_runs, samples, source, estimator, offset_n, sensor_notes):
     code, text, doc, err = check(capsys, DATASETS / name)
+    assert doc["assessment"]["hum_lines"] == [] and doc["assessment"]["excluded_hz"] == []
+    assert "hum: no line at 50 or 60 Hz or their harmonics in T, u1, u2 or V" in text.splitlines()
+    assert codes(doc) == sensor_notes
+    for f in (f for r in doc["assessment"]["runs"] for f in r["findings"]):
+        assert f["severity"] == "note" and f"    note: {f['message']}" in text.splitlines()
     assert code == 0 and err == ""
     assert doc["sample_rate_hz"] == 500.0 and doc["clock"] == []
     assert [(r["kind"], r["samples"], r["duration_s"]) for r in doc["runs"]] == [(kind, samples, samples / 500)] * n_runs
@@ -190,3 +233,144 @@ def test_a_malformed_dataset_gives_the_loaders_error(capsys, tmp_path):
     assert main(["dataset", "check", str(folder)]) == 2
     out, err = capsys.readouterr()
     assert out == "" and "run-02.csv" in err and "'T'" in err
+
+
+def test_mains_hum_at_50_hz_and_its_harmonics_is_found_and_its_lines_left_out(capsys, tmp_path):
+    # 3 mN at 50 Hz and 1 mN at 100 and 150 Hz: below the tension's noise in one run near the
+    # 46 Hz resonance, found in the 20 runs together
+    lines = [("T", 50.0, 3e-3), ("T", 100.0, 1e-3), ("T", 150.0, 1e-3)]
+    code, text, doc, _ = check(capsys, column_copy(tmp_path / "hum50", hum(lines)))
+    assert code == 0
+    a = doc["assessment"]
+    together = {(h["signal"], h["mains_hz"], h["harmonic"]): h for h in a["hum_lines"] if h["run"] is None}
+    assert sorted(together) == [("T", 50.0, 1), ("T", 50.0, 2), ("T", 50.0, 3)]
+    for (_, _, k), (_, f, amp) in zip(sorted(together), lines):
+        h = together[("T", 50.0, k)]
+        assert h["n_runs"] == 20 and h["freq_hz"] == pytest.approx(f, abs=0.1) and h["unit"] == "N"
+        assert h["amplitude"] == pytest.approx(amp, rel=0.2) and h["p_value"] < 1e-7
+    half = HUM_HALF_WIDTH_LINES * 500 / 1024
+    assert len(a["excluded_hz"]) == 3
+    for (lo, hi), (_, f, _) in zip(a["excluded_hz"], lines):
+        assert lo < f < hi and hi - lo == pytest.approx(2 * half)
+    (finding,) = [f for f in a["findings"] if f["code"] == "hum"]
+    said = re.search(r"in T: 50 Hz ([0-9.]+) mN, 100 Hz ([0-9.]+) mN, 150 Hz ([0-9.]+) mN", finding["message"])
+    assert [float(x) for x in said.groups()] == pytest.approx([3.0, 1.0, 1.0], rel=0.2)
+    assert finding["severity"] == "limits" and f"  limits: {finding['message']}" in text.splitlines()
+    assert f"  T: 50 Hz {said.group(1)} mN at " in text
+    assert f"  left out of the fits and the diagnosis: {a['excluded_hz'][0][0]:.2f}-" in text
+    assert a["used"] == [f"run-{i:02d}.csv" for i in range(20)]  # hum excludes no run
+    assert a["source"] == "frequency_response" and a["estimator"] == "instrumented"
+    agrees(text, doc)
+
+
+def test_strong_hum_at_60_hz_in_the_tension_and_an_input_is_found_in_each_run(capsys, tmp_path):
+    edit = hum([("T", 60.0, 20e-3), ("T", 120.0, 5e-3), ("u1", 60.0, 0.03)])
+    code, text, doc, _ = check(capsys, column_copy(tmp_path / "hum60", edit))
+    assert code == 0
+    a = doc["assessment"]
+    t60 = [h for h in a["hum_lines"] if h["run"] is not None and h["signal"] == "T" and h["mains_hz"] == 60.0
+           and h["harmonic"] == 1]
+    assert sorted(h["run"] for h in t60) == [f"run-{i:02d}.csv" for i in range(20)]
+    assert all(h["amplitude"] == pytest.approx(0.020, rel=0.15) for h in t60)
+    u1 = [h for h in a["hum_lines"] if h["run"] is None and h["signal"] == "u1"]
+    assert [(h["mains_hz"], h["harmonic"], h["unit"]) for h in u1] == [(60.0, 1, "V")]
+    assert u1[0]["amplitude"] == pytest.approx(0.03, rel=0.2)
+    assert not any(h["mains_hz"] == 50.0 for h in a["hum_lines"])
+    assert codes(doc).count("hum") == 20 and all(
+        f["severity"] == "limits" for r in a["runs"] for f in r["findings"] if f["code"] == "hum")
+    assert [round((lo + hi) / 2) for lo, hi in a["excluded_hz"]] == [60, 120]
+    assert "    limits: mains hum in T: 60 Hz 20" in text
+    agrees(text, doc)
+
+
+def test_an_offset_and_a_drift_are_noted_for_their_runs(capsys, tmp_path):
+    _, _, clean, _ = check(capsys, FIG4)
+
+    def edit(i, cols):
+        if i == 5:
+            cols["T"] = cols["T"] + 0.020  # reads 20 mN high
+        if i == 0:
+            cols["T"] = cols["T"] + 0.020 * (cols["t"] - cols["t"].mean())  # drifts by 20 mN/s, no offset
+    code, text, doc, _ = check(capsys, column_copy(tmp_path / "trend", edit))
+    assert code == 0
+    assert codes(doc) == ["tension_drift", "tension_offset"]
+    assert codes(doc, "run-00.csv") == ["tension_drift"] and codes(doc, "run-05.csv") == ["tension_offset"]
+    run0, run5 = doc["runs"][0], doc["runs"][5]
+    assert run5["tension_offset_n"] == pytest.approx(clean["runs"][5]["tension_offset_n"] + 0.020, abs=1e-9)
+    assert run0["tension_drift_n_s"] == pytest.approx(clean["runs"][0]["tension_drift_n_s"] + 0.020, abs=1e-6)
+    assert run0["tension_offset_n"] == pytest.approx(clean["runs"][0]["tension_offset_n"], abs=1e-6)
+    notes = {r["run"]: r["findings"][0] for r in doc["assessment"]["runs"] if r["findings"]}
+    assert notes["run-05.csv"]["severity"] == notes["run-00.csv"]["severity"] == "note"
+    offset = re.search(r"mean tension is ([-+0-9.]+) mN off the set point 0.28 N", notes["run-05.csv"]["message"])
+    assert float(offset.group(1)) == pytest.approx(1e3 * run5["tension_offset_n"], abs=0.05)
+    drift = re.search(r"drifts by ([-+0-9.]+) mN/s", notes["run-00.csv"]["message"])
+    assert float(drift.group(1)) == pytest.approx(1e3 * run0["tension_drift_n_s"], abs=0.05)
+    assert f"    note: {notes['run-00.csv']['message']}" in text.splitlines()
+    assert doc["assessment"]["used"] == clean["assessment"]["used"] and doc["assessment"]["hum_lines"] == []
+    agrees(text, doc)
+
+
+def test_a_repeated_stamp_is_dropped_and_reported(capsys, tmp_path):
+    code, text, doc, _ = check(capsys, edited_copy(tmp_path / "dup", lambda i, ln: ln[:101] + ln[100:] if i == 2
+                                                   else ln))
+    assert code == 0
+    (f,) = doc["clock"]
+    assert (f["file"], f["kind"], f["count"]) == ("run-02.csv", "dropped_stamp", 1)
+    assert f"  {f['message']}" in text.splitlines()
+    assert doc["runs"][2]["samples"] == 1024 and len(doc["assessment"]["used"]) == 20
+    agrees(text, doc)
+
+
+def test_a_non_finite_sample_in_a_file_is_the_loaders_error_naming_it(capsys, tmp_path):
+    # a CSV cell "nan" is refused by the reader (row, column, what was expected); a dataset made in
+    # memory with one is assessed, and the run excluded (tests/test_assessment.py)
+    def nan(i, cols):
+        if i == 2:
+            cols["T"][100] = np.nan
+    assert main(["dataset", "check", str(column_copy(tmp_path / "nan", nan))]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and "run-02.csv: data row 101 (line 102), column 'T': sample is nan, expected a finite number" in err
+
+
+def test_a_saturated_command_excludes_its_run(capsys, tmp_path):
+    def clip(i, cols):
+        if i == 4:  # u1 stuck at its 97th percentile in 3 % of the samples
+            cols["u1"] = np.minimum(cols["u1"], np.quantile(cols["u1"], 0.97))
+    code, text, doc, _ = check(capsys, column_copy(tmp_path / "sat", clip))
+    assert code == 0
+    a = doc["assessment"]
+    assert [e["run"] for e in a["excluded"]] == ["run-04.csv"] and "u1 is saturated" in a["excluded"][0]["reason"]
+    assert doc["runs"][4]["inputs"]["u1"]["saturated_samples"] == 31  # 3 % of 1024, and the top one
+    assert all(r["inputs"]["u1"]["saturated_samples"] == 0 for k, r in enumerate(doc["runs"]) if k != 4)
+    assert len(doc["commands"]["identify"]["runs"]) == 19
+    agrees(text, doc)
+
+
+def test_one_motor_excited_at_a_time_uses_every_run(capsys, tmp_path):
+    def one(i, cols):
+        cols["d2" if i % 2 == 0 else "d1"] = np.zeros_like(cols["d1"])
+    code, text, doc, _ = check(capsys, column_copy(tmp_path / "one", one))
+    assert code == 0
+    a = doc["assessment"]
+    assert (a["source"], a["estimator"], a["excluded"]) == ("frequency_response", "instrumented", [])
+    assert codes(doc) == ["one_input"] * 20
+    assert [r["inputs"]["u1"]["excited"] for r in doc["runs"]] == [k % 2 == 0 for k in range(20)]
+    assert [r["inputs"]["u2"]["excited"] for r in doc["runs"]] == [k % 2 == 1 for k in range(20)]
+    assert "    note: excites u1 only (d2 is constant)" in text.splitlines()
+    assert len(doc["commands"]["identify"]["runs"]) == 20
+    agrees(text, doc)
+
+
+def test_an_eccentricity_line_sweeping_through_60_hz_is_not_hum(capsys, tmp_path):
+    # reel 1's once-per-revolution line at 5 m/s: 58-64 Hz over each noise-injection run (r1 13 mm),
+    # 44-58 Hz over the steady run; a resonance of the plant near 46 Hz; neither is mains hum
+    # (3e-5 m: the line holds some 2000 times the tension's power at 70-80 Hz; the tape stays taut)
+    make_dataset(tmp_path / "ecc", {"reel_eccentricity": {"reel": 1, "e": 3e-5}}, 5, runs=8, steady=True)
+    code, text, doc, _ = check(capsys, tmp_path / "ecc")
+    assert code == 0
+    assert doc["assessment"]["hum_lines"] == [] and doc["assessment"]["excluded_hz"] == []
+    assert "hum" not in codes(doc)
+    assert "hum: no line at 50 or 60 Hz or their harmonics in T, u1, u2 or V" in text.splitlines()
+    assert [r["kind"] for r in doc["runs"]] == ["noise_injection"] * 8 + ["steady"]
+    assert len(doc["assessment"]["used"]) == 9
+    agrees(text, doc)

@@ -1,7 +1,8 @@
 """``tapeid dataset check DIR [--json] [--strict-clock]``: what tapeid sees in a dataset, before any work.
 
 The runs (kind, samples, duration, excitation and level of each input, saturated and slack
-samples, offsets), the sample rate, the loader's clock records (jitter, gaps, dropped stamps:
+samples, the tension's offset from the set point and its drift), the sample rate, the mains-hum
+lines and the frequency bands they take out of the fits, the loader's clock records (jitter, gaps, dropped stamps:
 `tapeid.data.Finding`) and the assessment every command reads the dataset through
 (`tapeid.ident.assess_dataset`): which runs ``identify``, ``diagnose`` and ``report`` use, which
 they leave out and why. Formatting only; the figures are `tapeid.ident.summarise_runs`.
@@ -83,6 +84,20 @@ def check_json(dataset, summaries, assessment) -> dict:
             "commands": command_uses(assessment)}
 
 
+def hum_text(assessment) -> list[str]:
+    """The mains-hum lines of the runs together (else of each run) and the bands left out of the fits."""
+    lines = [h for h in assessment.hum if h.run is None] or list(assessment.hum)
+    if not lines:
+        return ["hum: no line at 50 or 60 Hz or their harmonics in T, u1, u2 or V"]
+    out = ["hum:"]
+    for h in sorted(lines, key=lambda x: (x.signal, x.nominal_hz, x.run or "")):
+        where = f"the {h.n_runs} runs together" if h.run is None else h.run
+        out.append(f"  {h.signal}: {h.describe()} at {h.freq_hz:.2f} Hz ({where}; {h.ratio:.3g} times the floor)")
+    bands = ", ".join(f"{lo:.2f}-{hi:.2f} Hz" for lo, hi in assessment.excluded_hz)
+    out.append(f"  left out of the fits and the diagnosis: {bands or 'nothing (no run used shows it)'}")
+    return out
+
+
 def check_text(dataset, summaries, assessment) -> str:
     """The text of ``tapeid dataset check``."""
     a = assessment
@@ -93,19 +108,21 @@ def check_text(dataset, summaries, assessment) -> str:
            + ", ".join(f"{n} {k}" for k, n in kinds.items())]
     w = max(24, *(len(s.file) + 2 for s in summaries)) if summaries else 24
     out.append(f"  {'run':<{w}}{'kind':<17}{'samples':>8}{'s':>7}  {'excited':<9}{'d rms V':>18}"
-               f"{'u mean V':>18}{'u std V':>18}{'sat.':>8}{'slack':>7}{'T off. N':>10}{'V m/s':>8}")
+               f"{'u mean V':>18}{'u std V':>18}{'sat.':>8}{'slack':>7}{'T off. N':>10}{'T N/s':>10}{'V m/s':>8}")
     for s in summaries:
         exc = "+".join(f"u{j + 1}" for j in range(2) if s.excited[j]) or ("none" if None not in s.excited else "-")
         pair = lambda v, f=".3g": "/".join(_num(x, f) for x in v)  # noqa: E731 - a formatter of a pair
         out.append(f"  {s.file:<{w}}{s.kind:<17}{s.n_samples:>8}{s.duration_s:>7.3g}  {exc:<9}"
                    f"{pair(s.excitation_rms):>18}{pair(s.input_mean):>18}{pair(s.input_std):>18}"
                    f"{pair(s.saturated_samples, 'd'):>8}{_num(s.slack_samples, 'd'):>7}"
-                   f"{_num(s.tension_offset, '+.3g'):>10}{_num(s.mean_speed, '.3g'):>8}")
+                   f"{_num(s.tension_offset, '+.3g'):>10}{_num(s.tension_drift, '+.3g'):>10}"
+                   f"{_num(s.mean_speed, '.3g'):>8}")
     for s in summaries:
         if s.missing:
             out.append(f"  {s.file}: not computed: " + "; ".join(f"{k} ({why})" for k, why in s.missing.items()))
     out.append("clock:" if dataset.findings else "clock: uniform in every run (no jitter, gap or dropped stamp)")
     out += [f"  {f.message}" for f in dataset.findings]
+    out += hum_text(a)
     out.append("assessment (tapeid.ident.assess_dataset, read by identify, diagnose and report):")
     for r in a.runs:
         state = f"excluded: {r.reason}" if r.excluded else "uses " + ", ".join(USE_WORDS[u] for u in r.uses)

@@ -71,9 +71,9 @@ OPERATING_KINDS = ("startup", "steady", "other")
 #: from that far, and a sinusoid between two lines leaks into its neighbours.
 HUM_HALF_WIDTH_LINES = 4
 #: A run's mean tension off the set point, or its drift over the run, is noted above this fraction
-#: of the set point (and 4 standard errors): a sensor offset or a slow drift (`tapeid.ident._sensor`).
+#: of the set point (and 3 standard errors): a sensor offset or a slow drift (`tapeid.ident._sensor`).
 TREND_NOTE_FRACTION = 0.02
-TREND_NOTE_SE = 4.0
+TREND_NOTE_SE = 3.0
 #: The run kinds whose tension should sit at the set point (a start-up's passes through its transient).
 HELD_KINDS = ("noise_injection", "steady")
 
