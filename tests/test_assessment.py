@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from tapeid.data import dataset_in_memory
+from tapeid.diagnose._evidence import gather  # the evidence the diagnosis compares models with
 from tapeid.errors import DatasetError
-from tapeid.ident import AssessmentFinding, assess_dataset
+from tapeid.ident import HUM_HALF_WIDTH_LINES, AssessmentFinding, assess_dataset, estimate_frf, fitted_lines
 
 
 def _edited(ds, edit):
@@ -109,3 +110,67 @@ def test_dataset_level_findings_fold_in(nominal_noise):
         AssessmentFinding("clock_jitter", "limits", "the clock jitters by 2 % of a sample")])
     assert [r.file for r in a.excluded] == ["run-05.csv"] and len(a.dataset.runs) == 19
     assert "the clock jitters by 2 % of a sample" in a.notes
+
+
+def _hum(lines, seed=3):
+    """``edit`` adding sinusoids ``[(column, f_hz, amplitude), ...]``, each run and line its own phase."""
+    rng = np.random.default_rng(seed)
+
+    def edit(k, cols):
+        for name, f, amp in lines:
+            cols[name] = cols[name] + amp * np.sin(2 * np.pi * f * cols["t"] + rng.uniform(0, 2 * np.pi))
+        return cols
+    return edit
+
+
+def test_mains_hum_limits_the_runs_and_its_bands_are_left_out(nominal_noise):
+    # nominal-noise's tension is loud near its 50 Hz resonance (the bare model, a weak loop): 40 mN there
+    # are 10 times the floor, found in the 20 runs together (20 mN only just); a run alone needs some
+    # 100 times its floor (its floor is fitted to fewer lines), which the 30 mV on u2 reach in some runs
+    a = assess_dataset(_edited(nominal_noise, _hum([("T", 50.0, 0.04), ("u2", 60.0, 0.03)])))
+    assert a.refusal is None and a.excluded == () and len(a.used) == 20
+    together = sorted((h.signal, h.nominal_hz) for h in a.hum if h.run is None)
+    assert together == [("T", 50.0), ("u2", 60.0)]
+    for h in (h for h in a.hum if h.run is None):
+        assert h.n_runs == 20 and h.amplitude == pytest.approx(0.04 if h.signal == "T" else 0.03, rel=0.15)
+        assert abs(h.freq_hz - h.nominal_hz) < 0.1 and h.unit == ("N" if h.signal == "T" else "V")
+    per_run = {h.run for h in a.hum if h.run is not None}
+    assert {h.signal for h in a.hum if h.run is not None} == {"u2"} and 3 <= len(per_run) <= 10
+    assert all(h.ratio > 80 and h.amplitude == pytest.approx(0.03, rel=0.3) for h in a.hum if h.run is not None)
+    assert {r.file for r in a.runs if any(f.code == "hum" for f in r.findings)} == per_run
+    half = HUM_HALF_WIDTH_LINES * 500 / 1024
+    assert len(a.excluded_hz) == 2
+    for (lo, hi), f in zip(a.excluded_hz, (50.0, 60.0)):  # around the line's measured frequency
+        assert hi - lo == pytest.approx(2 * half) and (lo + hi) / 2 == pytest.approx(f, abs=0.15)
+    (hum,) = [f for f in a.findings if f.code == "hum"]
+    assert hum.severity == "limits" and hum.run is None and hum.message in a.notes  # every output says it
+    assert all(f.severity == "limits" for r in a.runs for f in r.findings if f.code == "hum")
+    doc = a.to_json()
+    assert len(doc["hum_lines"]) == len(a.hum) and doc["excluded_hz"] == [list(b) for b in a.excluded_hz]
+    # the loader's findings folded in later keep the hum and its bands
+    b = a.with_findings([AssessmentFinding("clock_jitter", "note", "jitter", "run-01.csv")])
+    assert b.hum == a.hum and b.excluded_hz == a.excluded_hz
+
+
+def test_a_clean_dataset_has_no_hum_and_its_offset_is_noted(nominal_noise, paper_fig4):
+    for ds in (nominal_noise, paper_fig4):
+        a = assess_dataset(ds)
+        assert a.hum == () and a.excluded_hz == ()
+    # nominal-noise's tension sits 8-10 mN above its set point (a weak tension loop), 3 % of it
+    notes = [f for r in assess_dataset(nominal_noise).runs for f in r.findings]
+    assert len(notes) == 20 and {(f.code, f.severity) for f in notes} == {("tension_offset", "note")}
+    assert {f.code for r in assess_dataset(paper_fig4).runs for f in r.findings} == set()
+
+
+def test_the_fitted_lines_and_the_diagnosis_evidence_leave_the_hum_bands_out(nominal_noise):
+    bands = ((48.0, 52.0), (98.0, 102.0))
+    frf = estimate_frf(nominal_noise)
+    fitted = fitted_lines(frf, (2.0, 150.0), bands)
+    f = fitted.freqs_hz
+    assert not np.any(((f >= 48) & (f <= 52)) | ((f >= 98) & (f <= 102)))
+    whole = frf.select(2.0, 150.0).freqs_hz
+    inside = ((whole >= 48) & (whole <= 52)) | ((whole >= 98) & (whole <= 102))
+    assert np.array_equal(f, whole[~inside]) and inside.sum() == 2 * 8  # 8 lines of 0.49 Hz in each 4 Hz
+    ev = gather(nominal_noise, frf, assess_dataset(nominal_noise).operating_point, (2.0, 150.0), "instrumented", bands)
+    assert np.array_equal(ev.frf_band.freqs_hz, f) and ev.excluded_hz == bands
+    assert not np.any((ev.frf.freqs_hz >= 48) & (ev.frf.freqs_hz <= 52))
