@@ -140,8 +140,9 @@ def test_mains_hum_limits_the_runs_and_its_bands_are_left_out(nominal_noise):
     assert {r.file for r in a.runs if any(f.code == "hum" for f in r.findings)} == per_run
     half = HUM_HALF_WIDTH_LINES * 500 / 1024
     assert len(a.excluded_hz) == 2
-    for (lo, hi), f in zip(a.excluded_hz, (50.0, 60.0)):  # around the line's measured frequency
-        assert hi - lo == pytest.approx(2 * half) and (lo + hi) / 2 == pytest.approx(f, abs=0.15)
+    for (lo, hi), f in zip(a.excluded_hz, (50.0, 60.0)):
+        # around each measured frequency of the line (the runs' own and theirs together), merged
+        assert 2 * half - 1e-9 <= hi - lo <= 2 * half + 0.3 and (lo + hi) / 2 == pytest.approx(f, abs=0.15)
     (hum,) = [f for f in a.findings if f.code == "hum"]
     assert hum.severity == "limits" and hum.run is None and hum.message in a.notes  # every output says it
     assert all(f.severity == "limits" for r in a.runs for f in r.findings if f.code == "hum")
