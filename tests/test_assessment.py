@@ -25,7 +25,10 @@ def _edited(ds, edit):
 def test_a_clean_dataset_uses_every_run_for_the_response(nominal_noise):
     a = assess_dataset(nominal_noise)
     assert a.refusal is None and a.source == "frequency_response" and a.estimator == "instrumented"
-    assert len(a.used) == 20 and a.excluded == () and a.notes == ()
+    assert len(a.used) == 20 and a.excluded == ()
+    # its weak tension loop holds the mean 8-10 mN high: the one line every output says
+    assert a.notes == ("tension off its set point in 20 of 20 run(s) holding the set point: +7.82 to +10.2 mN (a "
+                       "sensor offset or a loop that does not hold it; the frequency response does not see it)",)
     assert all("frequency_response" in r.uses and "lines" in r.uses for r in a.runs)
     eps = nominal_noise.plant.thickness
     r1 = np.mean([np.mean(r.radii(eps)[0]) for r in nominal_noise.runs])

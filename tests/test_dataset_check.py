@@ -301,6 +301,8 @@ def test_an_offset_and_a_drift_are_noted_for_their_runs(capsys, tmp_path):
     assert run0["tension_offset_n"] == pytest.approx(clean["runs"][0]["tension_offset_n"], abs=1e-6)
     notes = {r["run"]: r["findings"][0] for r in doc["assessment"]["runs"] if r["findings"]}
     assert notes["run-05.csv"]["severity"] == notes["run-00.csv"]["severity"] == "note"
+    assert notes["run-05.csv"]["value"] == pytest.approx(run5["tension_offset_n"], abs=1e-9)
+    assert notes["run-00.csv"]["value"] == pytest.approx(run0["tension_drift_n_s"], abs=1e-9)
     offset = re.search(r"mean tension is ([-+0-9.]+) mN off the set point 0.28 N", notes["run-05.csv"]["message"])
     assert float(offset.group(1)) == pytest.approx(1e3 * run5["tension_offset_n"], abs=0.05)
     drift = re.search(r"drifts by ([-+0-9.]+) mN/s", notes["run-00.csv"]["message"])

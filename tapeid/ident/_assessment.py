@@ -76,6 +76,10 @@ TREND_NOTE_FRACTION = 0.02
 TREND_NOTE_SE = 3.0
 #: The run kinds whose tension should sit at the set point (a start-up's passes through its transient).
 HELD_KINDS = ("noise_injection", "steady")
+#: The trend notes summed up in `DataAssessment.notes`: code, what, scale to the unit, unit, why harmless.
+TREND_NOTES = (("tension_offset", "tension off its set point", 1e3, "mN",
+                "a sensor offset or a loop that does not hold it; the frequency response does not see it"),
+               ("tension_drift", "tension drifting", 1e3, "mN/s", "the LPM's transient term absorbs a slow drift"))
 
 
 @dataclass(frozen=True)
@@ -86,9 +90,15 @@ class AssessmentFinding:
     severity: str
     message: str
     run: str | None = None
+    #: the figure the finding is about, in SI units (a ``tension_offset`` in N, a ``tension_drift``
+    #: in N/s), None for the others
+    value: float | None = None
 
     def to_json(self) -> dict:
-        return {"run": self.run, "code": self.code, "severity": self.severity, "message": self.message}
+        out = {"run": self.run, "code": self.code, "severity": self.severity, "message": self.message}
+        if self.value is not None:
+            out["value"] = self.value
+        return out
 
 
 @dataclass(frozen=True)
@@ -157,10 +167,18 @@ class DataAssessment:
 
     @property
     def notes(self) -> tuple[str, ...]:
-        """One line per excluded run and per dataset-level finding above a note: what every output says."""
+        """One line per excluded run, per dataset-level finding above a note and per run's limit, and one
+        for the runs whose tension is off its set point or drifts: what every output says."""
         out = [f"{r.file} excluded: {r.reason}" for r in self.excluded]
         out += [f.message for f in self.findings if f.severity != "note"]
         out += [f"{r.file}: {f.message}" for r in self.used for f in r.findings if f.severity == "limits"]
+        # the sensor's offset and drift, one line each for the runs that show them (their notes say how much)
+        for code, what, scale, unit, why in TREND_NOTES:
+            seen = [f.value for r in self.used for f in r.findings if f.code == code and f.value is not None]
+            if seen:
+                held = sum(r.kind in HELD_KINDS for r in self.used)
+                out.append(f"{what} in {len(seen)} of {held} run(s) holding the set point: {min(seen) * scale:+.3g} to "
+                           f"{max(seen) * scale:+.3g} {unit} ({why})")
         return tuple(out)
 
     def check(self) -> None:
@@ -462,12 +480,12 @@ def _trend_findings(run, fs: float, set_point) -> tuple[AssessmentFinding, ...]:
         out.append(AssessmentFinding("tension_offset", "note", f"the mean tension is {trend.offset * 1e3:+.3g} mN off "
                                      f"the set point {float(set_point):g} N (+-{trend.offset_se * 1e3:.2g} mN): a "
                                      "sensor offset or a loop that does not hold it; the frequency response does not "
-                                     "see it (the DFT line 0 is not used)", run.file.name))
+                                     "see it (the DFT line 0 is not used)", run.file.name, trend.offset))
     change = abs(trend.drift) * trend.duration_s
     if change > TREND_NOTE_FRACTION * level and abs(trend.drift) > TREND_NOTE_SE * trend.drift_se:
         out.append(AssessmentFinding("tension_drift", "note", f"the tension drifts by {trend.drift * 1e3:+.3g} mN/s "
                                      f"(+-{trend.drift_se * 1e3:.2g} mN/s; {change * 1e3:.3g} mN over the run): the "
-                                     "LPM's transient term absorbs a slow drift", run.file.name))
+                                     "LPM's transient term absorbs a slow drift", run.file.name, trend.drift))
     return tuple(out)
 
 
