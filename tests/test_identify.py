@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import warnings
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pytest
-from conftest import DATASETS
+from conftest import DATASETS, PAPER_FIT_PARAMETERS
 
 from tapeid.commands import _identify as identify_command
 from tapeid.data import write_dataset
@@ -115,3 +117,37 @@ def test_missing_operating_point_is_refused_naming_the_table(tmp_path):
     path = _tiny_dataset(tmp_path / "noop", op=False)
     with pytest.raises(DatasetError, match=r"\[operating_point\]"):
         identify(path, parameters=["K", "D", "tau"])
+
+
+def test_mains_hum_is_harmless_its_lines_are_left_out_and_said(paper_plant, paper_fig4):
+    # 20 mN at 50 Hz and 5 mN at 100 and 150 Hz on the logged tension, 30 mV at 60 Hz on u1, each
+    # run its own phase: the same parameters as without (within half a standard error: the lines
+    # left out alone move them by up to 0.33 of one, benchmarks/bench_hum.py), the lines not fitted
+    rng = np.random.default_rng(11)
+    runs = []
+    for r in paper_fig4.runs:
+        s = {k: np.array(v) for k, v in r.signals.items()}
+        t = np.asarray(r.t)
+        for name, f, a in (("T", 50.0, 0.02), ("T", 100.0, 0.005), ("T", 150.0, 0.005), ("u1", 60.0, 0.03)):
+            s[name] = s[name] + a * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi))
+        runs.append(dataclasses.replace(r, signals=MappingProxyType(s)))
+    said = []
+    res = identify(dataclasses.replace(paper_fig4, runs=tuple(runs)), parameters=list(PAPER_FIT_PARAMETERS),
+                   progress=said.append)
+    bands = res.assessment.excluded_hz
+    assert [round((lo + hi) / 2) for lo, hi in bands] == [50, 60, 100, 150]
+    f = res.engine[0].freqs
+    assert not any(np.any((f >= lo) & (f <= hi)) for lo, hi in bands)
+    clean = paper_plant.engine[0].freqs
+    inside = np.zeros(len(clean), bool)
+    for lo, hi in bands:
+        inside |= (clean >= lo) & (clean <= hi)
+    assert np.array_equal(f, clean[~inside]) and inside.sum() >= 3 * 8  # 8 lines of 0.49 Hz in a whole band
+    for n in paper_plant.fit.names:
+        assert abs(res.fit.params[n] - paper_plant.fit.params[n]) < 0.5 * paper_plant.fit.standard_errors[n], n
+    assert res.adequate == paper_plant.adequate
+    doc = res.to_json()
+    (hum,) = [x for x in doc["assessment"]["findings"] if x["code"] == "hum"]
+    assert hum["severity"] == "limits" and hum["message"] in doc["notes"]
+    assert "in T: 50 Hz 20" in hum["message"] and "in u1: 60 Hz 3" in hum["message"]
+    assert any("48.0" in line and "left out of the fit (mains hum)" in line for line in said)
