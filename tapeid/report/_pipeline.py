@@ -54,6 +54,7 @@ from tapeid.ident import (
     ESTIMATORS,
     analysis_band,
     assess_dataset,
+    fitted_lines,
     identify,
     resolve_parameters,
 )
@@ -335,7 +336,7 @@ def identify_stage(ctx: Context) -> StageOutput:
     fj = ident.to_json()
     params = _params_section(ident, fj, ds, notes)
     lin = res.linear_model()
-    band = frf.select(*_band(s, ds))
+    band = fitted_lines(frf, _band(s, ds), assessment.excluded_hz)  # the fitted lines: no hum band
     g_model = res.frequency_response(band.freqs_hz)  # as the FRF sees the model: exact hold, delays, encoders
     residuals = {}
     for ch in band.channels:
