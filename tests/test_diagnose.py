@@ -364,3 +364,30 @@ def test_an_operating_point_missing_or_contradicting_the_runs_is_an_error_naming
         diagnose(load_dataset(path))
     for w in words:
         assert w in str(err.value)
+
+
+def test_mains_hum_is_no_effect_the_diagnosis_finds_what_it_finds_without(tmp_path):
+    # a 4 ms transport delay (generator2, 8 runs), with and without 20 mN of 50 Hz hum (5 mN at 100
+    # and 150 Hz) on the logged tension: the same chain; the hum bands are no evidence (left out of
+    # the response), and the report says it saw the hum
+    make_dataset(tmp_path / "delay", {"transport_delay": {"tau": 0.004}}, seed=31, runs=8)
+    clean = load_dataset(tmp_path / "delay")
+    rng = np.random.default_rng(4)
+    runs = []
+    for r in clean.runs:
+        s = {k: np.array(v) for k, v in r.signals.items()}
+        for f, a in ((50.0, 0.02), (100.0, 0.005), (150.0, 0.005)):
+            s["T"] = s["T"] + a * np.sin(2 * np.pi * f * np.asarray(r.t) + rng.uniform(0, 2 * np.pi))
+        runs.append(dataclasses.replace(r, signals=s))
+    base, hummed = diagnose(clean), diagnose(dataclasses.replace(clean, runs=tuple(runs)))
+    assert base.chain == hummed.chain == ("transport_delay",) and hummed.explained and base.explained
+    bands = hummed.assessment.excluded_hz
+    assert [round((lo + hi) / 2) for lo, hi in bands] == [50, 100, 150]
+    for ev in (hummed.evidence.frf, hummed.evidence.frf_band):
+        assert not any(np.any((ev.freqs_hz >= lo) & (ev.freqs_hz <= hi)) for lo, hi in bands)
+    # where the nominal model misses (the delay's phase, over wide bands): the same places
+    assert [(g.channel, g.quantity, g.model) for g in hummed.gaps] == [(g.channel, g.quantity, g.model)
+                                                                        for g in base.gaps]
+    assert all(np.allclose(g.band_hz, h.band_hz, atol=1.0) for g, h in zip(base.gaps, hummed.gaps))
+    doc = hummed.to_json()
+    assert any("mains hum" in n and "50 Hz 2" in n for n in doc["notes"])
