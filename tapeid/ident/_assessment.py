@@ -12,7 +12,15 @@ run the assessment says
   analysis (too short, a saturated command, slack tape, non-finite samples, an injection that
   excites neither input), ``limits`` keeps it with a caveat (one input excited: runs that excite
   one input at a time are as usable as runs that excite both, so long as every input is excited
-  by some run), ``note`` is information.
+  by some run; mains hum), ``note`` is information (the tension off its set point, or drifting).
+
+Sensor artefacts (`tapeid.ident._sensor`): mains-hum lines at 50 or 60 Hz and their harmonics in
+T, u1, u2 or a logged V, found in each run and in the runs together, cost no run: the bands
+around them (`HUM_HALF_WIDTH_LINES` DFT lines either side, `DataAssessment.excluded_hz`) are left
+out of every fit and of the diagnosis's evidence (`tapeid.ident.fitted_lines`), and a ``hum``
+finding (``limits``) says so. A tension offset or a slow drift is noted per run
+(``tension_offset``, ``tension_drift``) and summed up in `DataAssessment.notes`; the frequency
+response does not see them.
 
 A problem in one run excludes that run, not the dataset; the dataset is refused (`refusal`,
 one message naming the runs) only when too few usable runs remain: fewer than two noise-injection
