@@ -10,7 +10,14 @@ import pytest
 from tapeid.data import dataset_in_memory
 from tapeid.diagnose._evidence import gather  # the evidence the diagnosis compares models with
 from tapeid.errors import DatasetError
-from tapeid.ident import HUM_HALF_WIDTH_LINES, AssessmentFinding, assess_dataset, estimate_frf, fitted_lines
+from tapeid.ident import (
+    HUM_HALF_WIDTH_LINES,
+    AssessmentFinding,
+    assess_dataset,
+    estimate_frf,
+    fitted_lines,
+    hum_lines,
+)
 
 
 def _edited(ds, edit):
@@ -178,3 +185,11 @@ def test_the_fitted_lines_and_the_diagnosis_evidence_leave_the_hum_bands_out(nom
     ev = gather(nominal_noise, frf, assess_dataset(nominal_noise).operating_point, (2.0, 150.0), "instrumented", bands)
     assert np.array_equal(ev.frf_band.freqs_hz, f) and ev.excluded_hz == bands
     assert not np.any((ev.frf.freqs_hz >= 48) & (ev.frf.freqs_hz <= 52))
+
+
+def test_a_periodic_excitations_own_line_at_a_mains_harmonic_is_not_hum(paper_fig4):
+    # 30 mV at 50 Hz on u1 is hum, unless the excitation puts a line there (a multisine's grid)
+    lines = _edited(paper_fig4, _hum([("u1", 50.0, 0.03)])).runs
+    found = [h for h in hum_lines(lines, 500.0) if h.run is None]
+    assert [(h.signal, h.nominal_hz) for h in found] == [("u1", 50.0)]
+    assert hum_lines(lines, 500.0, excited_hz=[49.0, 50.0, 51.0]) == ()

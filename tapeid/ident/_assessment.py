@@ -427,7 +427,8 @@ def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
     runs = [dataclasses.replace(r, findings=r.findings + _trend_findings(dataset.runs[r.index], dataset.sample_rate_hz,
                                                                          tension)) if not r.excluded else r
             for r in runs]
-    hum = hum_lines([dataset.runs[r.index] for r in runs if not r.excluded], dataset.sample_rate_hz)
+    hum = hum_lines([dataset.runs[r.index] for r in runs if not r.excluded], dataset.sample_rate_hz,
+                    _excited_hz(dataset))
     by_run: dict[str, list[HumLine]] = {}
     for line in hum:
         if line.run is not None:
@@ -458,6 +459,17 @@ def assess_dataset(dataset: Dataset, estimator: str = "auto") -> DataAssessment:
     if together:
         findings.append(_hum_finding(together, None))
     return _finish(dataset, tuple(runs), tuple(findings), estimator, hum)
+
+
+def _excited_hz(dataset: Dataset) -> np.ndarray:
+    """The frequencies [Hz] a multisine dataset excites on purpose (its ``[multisine]`` lines, every
+    line of its period when they are not listed); none for noise injection."""
+    table = dataset.multisine or {}
+    if "period_samples" not in table:
+        return np.zeros(0)
+    period = int(table["period_samples"])
+    lines = np.asarray(table.get("lines", np.arange(1, period // 2 + 1)), float)
+    return lines * dataset.sample_rate_hz / period
 
 
 def _hum_finding(lines: Sequence[HumLine], run: str | None) -> AssessmentFinding:

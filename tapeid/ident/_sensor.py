@@ -188,11 +188,14 @@ def _amplitude(P: np.ndarray, m: int, j0: int, j: int, n: int) -> float:
     return 2.0 * math.sqrt(max(excess, 0.0) / (n * 0.375 * (n - 1)))  # sum of Hann's w^2: 3 (n - 1)/8
 
 
-def hum_lines(runs: Sequence, fs: float) -> tuple[HumLine, ...]:
+def hum_lines(runs: Sequence, fs: float, excited_hz: Sequence[float] = ()) -> tuple[HumLine, ...]:
     """The mains-hum lines (module doc) of the ``T``, ``u1``, ``u2`` and (when logged) ``V`` columns
     of ``runs`` (`tapeid.data.Run` with finite samples) sampled at ``fs`` [Hz]: those of each run,
-    then those of the runs of each length together (two runs or more)."""
+    then those of the runs of each length together (two runs or more). A harmonic within two DFT
+    lines of one of ``excited_hz`` (the lines of a periodic excitation, a multisine's: as narrow as
+    hum, and put there on purpose) is not tested."""
     fs = float(fs)
+    excited = np.asarray(excited_hz, float)
     out: list[HumLine] = []
     groups: dict[tuple[int, str], list[tuple[np.ndarray, object]]] = {}
     for run in runs:
@@ -214,6 +217,8 @@ def hum_lines(runs: Sequence, fs: float) -> tuple[HumLine, ...]:
                 f = h * mains
                 j0 = int(round(f / df))
                 if j0 - FLOOR_BINS < 1 or j0 + FLOOR_BINS + 6 >= n // 2:
+                    continue
+                if excited.size and np.min(np.abs(excited - f)) <= 2 * df:
                     continue
                 fit = []
                 for P, (rotation, shares), label in members:
