@@ -11,12 +11,15 @@ from types import MappingProxyType
 
 import numpy as np
 import pytest
-from conftest import DATASETS, PAPER_FIT_PARAMETERS
+from conftest import DATASETS, PAPER_DESIGN, PAPER_FIT_PARAMETERS
 
 from tapeid.commands import _identify as identify_command
+from tapeid.control import load_design
 from tapeid.data import write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident import estimate_frf, identify, operating_point_of
+from tapeid.ident import assess_dataset, estimate_frf, identify, operating_point_of
+from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, noise_injection
+from tapeid.lab._measurement import NoiseLevels  # the sensor noise the lab draws: hum added to it
 from tapeid.model import PlantParameters, TransportModel, linearise, sampled_response
 
 
@@ -151,3 +154,41 @@ def test_mains_hum_is_harmless_its_lines_are_left_out_and_said(paper_plant, pape
     assert hum["severity"] == "limits" and hum["message"] in doc["notes"]
     assert "in T: 50 Hz 20" in hum["message"] and "in u1: 60 Hz 3" in hum["message"]
     assert any("48.0" in line and "left out of the fit (mains hum)" in line for line in said)
+
+
+def test_hum_the_controller_sees_biases_the_direct_estimate_unless_its_lines_are_left_out(monkeypatch):
+    # the lab's tension sensor hums (20 mN at 50 Hz, 5 mN at 150 Hz) and the tension loop feeds it
+    # back: the hum is in T and, through the controller, in u1 and u2, correlated. The direct
+    # estimator (no d logged) takes it for the plant's response at those lines: left in, tau is off
+    # by some 11 standard errors; left out (as identify does) every parameter stays within one
+    # (benchmarks/bench_hum_loop.py prints both estimators)
+    plain = NoiseLevels.draw
+
+    def humming(self, rng, n_runs, n_samples):
+        d, n = plain(self, rng, n_runs, n_samples)
+        t = np.arange(n_samples) / 500.0
+        phase = np.random.default_rng(9).uniform(0, 2 * np.pi, (n_runs, 2))
+        return d, n + 0.02 * np.sin(2 * np.pi * 50 * t + phase[:, :1]) + 0.005 * np.sin(2 * np.pi * 150 * t
+                                                                                          + phase[:, 1:])
+
+    def direct_log(hum):
+        if hum:
+            monkeypatch.setattr(NoiseLevels, "draw", humming)
+        lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
+        ds = noise_injection(lab, seed=2, runs=20, gain_scale=(0.5, 0.5)).dataset  # as datasets/paper-fig4
+        monkeypatch.setattr(NoiseLevels, "draw", plain)
+        runs = [dataclasses.replace(r, signals=MappingProxyType({k: v for k, v in r.signals.items()
+                                                                  if k not in ("d1", "d2")})) for r in ds.runs]
+        return dataclasses.replace(ds, runs=tuple(runs))
+
+    clean, hummed = direct_log(False), direct_log(True)
+    names = list(PAPER_FIT_PARAMETERS)
+    base = identify(clean, parameters=names)
+    a = assess_dataset(hummed)
+    assert a.estimator == "direct" and [round((lo + hi) / 2) for lo, hi in a.excluded_hz] == [50, 150]
+    masked = identify(hummed, parameters=names, assessment=a)
+    unmasked = identify(hummed, parameters=names, assessment=dataclasses.replace(a, excluded_hz=()))
+    z = {n: (masked.fit.params[n] - base.fit.params[n]) / base.fit.standard_errors[n] for n in base.fit.names}
+    z_in = {n: (unmasked.fit.params[n] - base.fit.params[n]) / base.fit.standard_errors[n] for n in base.fit.names}
+    assert max(abs(v) for v in z.values()) < 1.0, z
+    assert abs(z_in["tau"]) > 5.0 and abs(z_in["D"]) > 3.0, z_in
