@@ -10,6 +10,7 @@ import pytest
 
 from tapeid.data import Dataset, load_dataset, write_dataset
 from tapeid.errors import DatasetError
+from tapeid.ident import assess_dataset
 
 FS = 500.0
 N = 64
@@ -135,7 +136,7 @@ def test_write_refuses_to_replace_without_overwrite_and_is_atomic(tmp_path):
         make(tmp_path)
     # a failing write (a run the reader would refuse) leaves the old dataset intact
     bad = columns(0)
-    bad["T"][5] = np.nan
+    bad["t"][5] = np.nan  # a clock the reader cannot read
     with pytest.raises(DatasetError, match="row 6"):
         write_dataset(folder, "ds", FS, [({"file": "run-00.csv", "kind": "noise_injection",
                                            "r1": 0.013, "r2": 0.019}, bad)], overwrite=True)
@@ -151,13 +152,23 @@ def test_write_refuses_to_replace_without_overwrite_and_is_atomic(tmp_path):
 
 
 @pytest.mark.parametrize("value, word", [("nan", "nan"), ("inf", "inf"), ("-inf", "inf")])
-def test_non_finite_sample_names_file_row_and_column(tmp_path, value, word):
+def test_non_finite_sample_excludes_its_run_and_a_non_finite_clock_names_file_row_and_column(tmp_path, value, word):
+    """A NaN or inf signal sample is its run's problem (issue 22): the dataset loads, the assessment
+    excludes that run naming the signal and where; a non-finite time stamp cannot be read at all."""
     folder = make(tmp_path)
     set_cell(folder / "run-01.csv", 17, "omega2", value)
+    ds = load_dataset(folder)
+    assert len(ds.runs) == 3 and not np.isfinite(ds.runs[1].signals["omega2"][16])
+    # (these 64-sample runs are all too short for an analysis: the reasons tell the NaN run apart)
+    reasons = {r.file: r.reason for r in assess_dataset(ds).excluded}
+    assert "non-finite samples in omega2" in reasons["run-01.csv"]
+    assert f"t = {ds.runs[1].t[16]:.6g} s" in reasons["run-01.csv"], reasons
+    assert "too short" in reasons["run-00.csv"] and "non-finite" not in reasons["run-00.csv"] + reasons["run-02.csv"]
+    set_cell(folder / "run-02.csv", 9, "t", value)
     with pytest.raises(DatasetError) as exc:
         load_dataset(folder)
     msg = str(exc.value)
-    assert "run-01.csv" in msg and "data row 17" in msg and "'omega2'" in msg and word in msg
+    assert "run-02.csv" in msg and "data row 9" in msg and "'t'" in msg and word in msg
 
 
 def test_text_in_a_cell_names_file_row_and_column(tmp_path):

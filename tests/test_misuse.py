@@ -310,7 +310,7 @@ def test_dataset_reader_refuses_unknown_tables_header_only_csvs_and_prints_numbe
     (ds / "dataset.toml").write_text(toml)
     lines = (ds / "run-01.csv").read_text().splitlines()
     cells = lines[3].split(",")
-    cells[5] = "nan"
+    cells[0] = "nan"  # a time stamp (a NaN signal sample only excludes its run)
     (ds / "run-01.csv").write_text("\n".join([*lines[:3], ",".join(cells), *lines[4:]]) + "\n")
     with pytest.raises(DatasetError, match="sample is nan, expected a finite number") as exc:
         load_dataset(ds)

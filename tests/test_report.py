@@ -29,7 +29,7 @@ from tapeid.atomic import is_temporary
 from tapeid.commands import _report as report_cmd
 from tapeid.data import load_dataset, load_mat_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.ident import FitResult, estimate_frf, tension_mode
+from tapeid.ident import FitResult, assess_dataset, estimate_frf, tension_mode
 from tapeid.model import OperatingPoint, PlantParameters, TransportModel, linearise, make_effects
 from tapeid.outputs import sha256_file
 from tapeid.report import (
@@ -722,10 +722,19 @@ def test_mat_reader_with_a_column_mapping_matches_the_csv_dataset(inputs, tmp_pa
     with pytest.raises(DatasetError, match=r"\[mat.columns\] does not map the required column\(s\) T"):
         load_mat_dataset(folder)
     bad = dict(log)
-    bad["bench"] = dict(log["bench"], w1=np.where(np.arange(1024)[:, None] == 9, np.nan, log["bench"]["w1"]))
+    # a NaN signal sample excludes its run (issue 22: the assessment's, as the CSV reader's runs); a NaN
+    # time stamp cannot be read
+    nan_w1 = np.array(log["bench"]["w1"], float)
+    nan_w1[9, 0] = np.nan
+    bad["bench"] = dict(log["bench"], w1=nan_w1)
     scipy.io.savemat(folder / "log.mat", bad)
     (folder / "dataset.toml").write_text(toml)
-    with pytest.raises(DatasetError, match=r"log\.mat, run 1, column 'omega1' \(variable 'bench\.w1'\), sample 10"):
+    a = assess_dataset(load_mat_dataset(folder))
+    assert len(a.excluded) == 1 and len(a.used) == 3 and "non-finite samples in omega1" in a.excluded[0].reason
+    bad_t = np.array(log["time"], float)
+    bad_t[9] = np.nan
+    scipy.io.savemat(folder / "log.mat", dict(log, time=bad_t))
+    with pytest.raises(DatasetError, match=r"log\.mat, run 1, column 't' \(variable 'time'\), sample 10"):
         load_mat_dataset(folder)
     # the same clock rules as the CSV reader (tapeid.data._clock): a dropped sample splits the runs, strict refuses it
     late = dict(log, time=np.where(np.arange(1024) >= 500, log["time"] + 1.0 / FS, log["time"]))

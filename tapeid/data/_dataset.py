@@ -329,9 +329,16 @@ def _read_csv(csv_path: Path, layout: Layout) -> tuple[list[str], np.ndarray, li
         raise DatasetError(f"{csv_path}: no data rows after the header")
     if data.shape[1] != len(header):
         raise _locate_bad_cell(text, header, csv_path)
-    bad = ~np.isfinite(data)
+    # A non-finite sample of a signal (a NaN or inf the logger wrote) is the run's problem, not the
+    # dataset's: the run is kept and the assessment excludes it, with a note in every output (issue
+    # 22). The clock and the run numbers are read before any assessment: those must be finite.
+    structural = [j for j, c, _ in resolved if c == "t"]
+    if layout.run_column is not None and layout.run_column in header:
+        structural.append(header.index(layout.run_column))
+    bad = ~np.isfinite(data[:, structural])
     if bad.any():
-        row, col = np.argwhere(bad)[0]
+        row, k = np.argwhere(bad)[0]
+        col = structural[k]
         raise DatasetError(
             f"{csv_path}: data row {row + 1} (line {row + 2}), column {header[col]!r}: sample is "
             f"{float(data[row, col])}, expected a finite number"

@@ -197,7 +197,9 @@ def load_mat_dataset(path: str | os.PathLike, *, strict_clock: bool = False) -> 
             if v.size != n:
                 raise DatasetError(f"{run_where}: column {c!r} (variable {columns[c]!r}) has {v.size} samples, "
                                    f"'t' has {n}")
-            bad = np.flatnonzero(~np.isfinite(v))
+            # a non-finite signal sample is the run's problem (the assessment excludes the run); the
+            # clock must be finite to be read (as the CSV reader)
+            bad = np.flatnonzero(~np.isfinite(v)) if c == "t" else np.array([], int)
             if bad.size:
                 raise DatasetError(f"{run_where}, column {c!r} (variable {columns[c]!r}), sample {bad[0] + 1}: "
                                    f"{v[bad[0]]!r}, expected a finite number")

@@ -288,7 +288,14 @@ def _run_findings(run, tension: float | None) -> list[AssessmentFinding]:
     out = []
     bad = [k for k, v in run.signals.items() if not np.all(np.isfinite(v))]
     if bad or not np.all(np.isfinite(run.t)):
-        out.append(AssessmentFinding("non_finite", "excludes", f"non-finite samples in {', '.join(bad or ['t'])}", name))
+        # where the logger wrote them (a NaN or inf sample): the user's way back to the file
+        where = ""
+        if bad:
+            hit = np.flatnonzero(~np.isfinite(np.asarray(run.signals[bad[0]])))
+            where = (f" ({hit.size} sample{'s' if hit.size > 1 else ''} of {bad[0]}, the first at "
+                     f"t = {float(run.t[hit[0]]):.6g} s)")
+        out.append(AssessmentFinding("non_finite", "excludes",
+                                     f"non-finite samples in {', '.join(bad or ['t'])}{where}", name))
         return out
     if run.n_samples < MIN_SAMPLES:
         out.append(AssessmentFinding("too_short", "excludes",
