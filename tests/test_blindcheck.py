@@ -105,3 +105,25 @@ def test_a_small_blind_check_of_combinations_at_drawn_operating_points():
     t = res.tables()
     assert t["nulls"]["correct"] == 1
     assert t["combos"]["correct"] == 2, res.summary()
+
+
+def test_sensor_gain_is_drawn_as_a_three_to_eight_percent_error_either_way():
+    """The blind ranges of `sensor_gain` come from its registry entry: a gain 3-8 % high or low, no offset."""
+    assert RANGES["sensor_gain"] == {"gain": (1.03, 1.08)}
+    rng = np.random.default_rng(2)
+    gains = [draw_scenario(rng)["effects"].get("sensor_gain", {}).get("gain") for _ in range(300)]
+    gains = [g for g in gains if g is not None]
+    assert len(gains) > 15
+    assert all(1.03 <= g <= 1.08 or 0.92 <= g <= 0.97 for g in gains)
+    assert any(g < 1 for g in gains) and any(g > 1 for g in gains)
+
+
+def test_a_blind_check_case_of_sensor_gain_is_found_within_one_percent():
+    """Seed 15 draws one single case, the tension sensor reading 7 % low (gain 0.929) on the virtual
+    lab: the blinded diagnosis names sensor_gain alone, explained, its gain within 1 %."""
+    res = run_blindcheck(1, seed=15, scenario_generator=lab_scenario)
+    case, = res.cases
+    assert case.truth == "sensor_gain" and abs(case.truth_params["gain"] - 0.9292) < 1e-4
+    assert case.chain == ("sensor_gain",) and case.best == "sensor_gain" and case.explained, res.summary()
+    assert case.correct
+    assert abs(case.fitted["gain"] - case.truth_params["gain"]) <= 0.01 * case.truth_params["gain"], case.fitted

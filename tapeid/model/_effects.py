@@ -584,6 +584,17 @@ class SensorGain(LibraryEffect):
     )
     reported = ("gain", "offset")
     order = 90  # the load cell's own error: before a sensor lag filters the reading
+    # a 3 to 8 % calibration error (issue 22), read high or (mirrored, `blind_draw`) low; the
+    # offset is not drawn (no zero error: the frequency response cannot see one)
+    blind_ranges = MappingProxyType({"gain": (1.03, 1.08)})
+
+    @classmethod
+    def blind_draw(cls, rng):
+        # a gain above 1, or its mirror below 1 with equal probability
+        params = super().blind_draw(rng)
+        if rng.uniform() < 0.5:
+            params["gain"] = 2.0 - params["gain"]
+        return params
 
     def measured_tension(self, ctx: BuildContext) -> None:
         gain, offset = ctx.param(self, "gain"), ctx.param(self, "offset")
