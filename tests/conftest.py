@@ -8,9 +8,12 @@ instance serves every test.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import shutil
-from collections.abc import Mapping
+import warnings
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -96,3 +99,78 @@ def paper_plant():
 def transport_model():
     """The bare model of section II (no effects): the one CasADi model, built once."""
     return TransportModel()
+
+
+# ------------------------------------------------------------------------------ one analysis per dataset
+
+#: Where the one analysis's two computing stages are looked up by the commands (`tapeid.diagnose.analyse`
+#: for ``identify`` and ``diagnose``, the report's stages, the diagnosis's own identification).
+ANALYSIS_LOOKUPS = {"identify": ("tapeid.diagnose._analysis", "tapeid.diagnose._report", "tapeid.report._pipeline"),
+                    "diagnose": ("tapeid.diagnose._analysis", "tapeid.report._pipeline")}
+
+
+def _dataset_key(dataset) -> tuple:
+    return (str(Path(dataset.path).resolve()) if getattr(dataset, "path", None) else None, dataset.name)
+
+
+def _assessment_key(assessment) -> str | None:
+    return None if assessment is None else json.dumps(assessment.to_json(), sort_keys=True, default=str)
+
+
+def _replayed(compute, key, cache: dict):
+    """``compute()`` once per ``key``; a later call gets the same object, and the Python warnings the
+    first call gave are given again (the report turns them into notes)."""
+    if key not in cache:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            value = compute()
+        cache[key] = (value, [(w.message, w.category) for w in caught])
+    value, given = cache[key]
+    for message, category in given:
+        warnings.warn(message, category, stacklevel=3)
+    return value
+
+
+@contextlib.contextmanager
+def one_analysis_per_dataset() -> Iterator[dict]:
+    """While open, the commands compute each dataset's identification and diagnosis once: a second
+    command on the same dataset (same folder, same assessment, same settings) renders the objects
+    the first one computed, as the one analysis means (issue 22), without paying for them again.
+
+    Only for tests whose point is what the commands render of one analysis (they agree, they say
+    the same). The cache is the context's own: nothing outlives it. Yields the cache.
+    """
+    import importlib
+
+    from tapeid import diagnose as diagnose_package
+    from tapeid import ident as ident_package
+
+    real_identify, real_diagnose = ident_package.identify, diagnose_package.diagnose
+    cache: dict = {}
+
+    def identify(dataset, *args, **kw):
+        if args or getattr(dataset, "path", None) is None or kw.get("frf") is not None:
+            return real_identify(dataset, *args, **kw)  # a path, an in-memory dataset, a given response: as it is
+        band = kw.get("band_hz")
+        params = kw.get("parameters", "auto")
+        key = ("identify", _dataset_key(dataset), kw.get("estimator", "auto"),
+               params if isinstance(params, str) else tuple(params), None if band is None else tuple(band),
+               kw.get("jackknife", True), _assessment_key(kw.get("assessment")))
+        return _replayed(lambda: real_identify(dataset, **kw), key, cache)
+
+    def diagnose(dataset, progress=None, **kw):
+        ident = kw.get("identification")
+        if getattr(dataset, "path", None) is None:
+            return real_diagnose(dataset, progress, **kw)
+        key = ("diagnose", _dataset_key(dataset), _assessment_key(kw.get("assessment")),
+               None if ident is None else id(ident), kw.get("identify_first", True))
+        if ident is not None:
+            cache.setdefault(("keep", id(ident)), ident)  # its id stays its own while the cache lives
+        return _replayed(lambda: real_diagnose(dataset, progress, **kw), key, cache)
+
+    patches = [(importlib.import_module(m), "identify", identify) for m in ANALYSIS_LOOKUPS["identify"]]
+    patches += [(importlib.import_module(m), "diagnose", diagnose) for m in ANALYSIS_LOOKUPS["diagnose"]]
+    with pytest.MonkeyPatch.context() as mp:
+        for module, name, value in patches:
+            mp.setattr(module, name, value)
+        yield cache

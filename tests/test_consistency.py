@@ -17,6 +17,7 @@ import time
 
 import consistency_set
 import pytest
+from conftest import one_analysis_per_dataset
 
 from tapeid.cli import main
 from tapeid.units import quantity_parts
@@ -35,6 +36,12 @@ def _run(argv: list[str]) -> tuple[int, str, str]:
     return rc, out.getvalue(), err.getvalue()
 
 
+#: Datasets whose four command runs each compute their own analysis, as four processes would (the
+#: others share one analysis per dataset, `conftest.one_analysis_per_dataset`: what the commands
+#: render of it is this module's point, and these show that computing it again gives the same).
+COMPUTED_BY_EACH_COMMAND = ("paper-fig4", "g2-sensor-gain", "slack-run")
+
+
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
     """Every dataset built once, and its three outputs: ``{label: {"identify", "identify_text",
@@ -45,18 +52,25 @@ def outputs(tmp_path_factory):
     t1 = time.perf_counter()
     out = {}
     for label, folder in folders.items():
-        rc_i, text_i, err_i = _run(["identify", str(folder), "--json", "-q"])
-        rc_t, text_t, _ = _run(["identify", str(folder), "-q"]) if rc_i == 0 else (rc_i, "", "")
-        rc_d, text_d, err_d = _run(["diagnose", str(folder), "--json", "-q"])
-        rc_r, _, err_r = _run(["report", str(folder), "-o", str(root / "reports" / label), "-q", "--format", "json"])
-        doc = json.loads((root / "reports" / label / label / "report.json").read_text())
-        out[label] = {"identify": json.loads(text_i) if rc_i == 0 else None, "rc_identify": rc_i, "err_identify": err_i,
-                      "identify_text": text_t, "diagnose": json.loads(text_d) if rc_d in (0, 3) else None,
-                      "rc_diagnose": rc_d, "err_diagnose": err_d, "report": doc, "rc_report": rc_r}
+        shared = contextlib.nullcontext() if label in COMPUTED_BY_EACH_COMMAND else one_analysis_per_dataset()
+        with shared:
+            out[label] = _outputs(label, folder, root)
     t2 = time.perf_counter()
     print(f"\nconsistency set: {len(folders)} datasets built in {t1 - t0:.1f} s; identify, diagnose and report "
           f"of all of them in {t2 - t1:.1f} s")
     return out
+
+
+def _outputs(label: str, folder, root) -> dict:
+    """The three commands' outputs on one dataset, as the command line gives them."""
+    rc_i, text_i, err_i = _run(["identify", str(folder), "--json", "-q"])
+    rc_t, text_t, _ = _run(["identify", str(folder), "-q"]) if rc_i == 0 else (rc_i, "", "")
+    rc_d, text_d, err_d = _run(["diagnose", str(folder), "--json", "-q"])
+    rc_r, _, err_r = _run(["report", str(folder), "-o", str(root / "reports" / label), "-q", "--format", "json"])
+    doc = json.loads((root / "reports" / label / label / "report.json").read_text())
+    return {"identify": json.loads(text_i) if rc_i == 0 else None, "rc_identify": rc_i, "err_identify": err_i,
+            "identify_text": text_t, "diagnose": json.loads(text_d) if rc_d in (0, 3) else None,
+            "rc_diagnose": rc_d, "err_diagnose": err_d, "report": doc, "rc_report": rc_r}
 
 
 def test_the_set_holds_at_least_twenty_datasets_with_every_defect():
@@ -124,7 +138,7 @@ def test_the_commands_agree(outputs, label):
 
 def test_the_defects_are_handled_run_by_run(outputs):
     """One motor at a time is as usable as both; without d the direct estimator answers; a slack run
-    is left out (the dataset is not); a NaN run is refused alike by every command (the loader)."""
+    is left out (the dataset is not), and so is a run with a NaN sample, with a note in every output."""
     one = outputs["one-motor-at-a-time"]
     assert one["diagnose"]["best"] != "none" and one["diagnose"]["assessment"]["excluded"] == []
     assert one["identify"]["structure"] == ["transport_delay"]
@@ -138,5 +152,13 @@ def test_the_defects_are_handled_run_by_run(outputs):
     assert slack["diagnose"]["best"] == "unexplained"
     assert any("run-03.csv excluded" in n for n in slack["diagnose"]["notes"])
     assert any("run-03.csv excluded" in w["message"] for w in slack["report"]["warnings"])
-    assert _status_class(outputs["nan-run"]) == ("refused",) * 3
+    nan = outputs["nan-run"]
+    assert _status_class(nan) == ("answered",) * 3
+    for runs in (nan["identify"]["assessment"], nan["diagnose"]["assessment"],
+                 nan["report"]["stages"]["validate"]["assessment"]):
+        assert [e["run"] for e in runs["excluded"]] == ["run-02.csv"] and len(runs["used"]) == 7
+        assert "non-finite samples in T" in runs["excluded"][0]["reason"]
+    assert any("run-02.csv excluded: non-finite samples in T" in n for n in nan["diagnose"]["notes"])
+    assert any("run-02.csv excluded: non-finite samples in T" in w["message"] for w in nan["report"]["warnings"])
+    assert "run-02.csv excluded: non-finite samples in T" in nan["identify_text"]
     assert outputs["resonance"]["diagnose"]["best"] == "unexplained"
