@@ -33,6 +33,7 @@ __all__ = [
     "validate_stage",
 ]
 
+import functools
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -164,11 +165,20 @@ class Settings:
 
 @dataclass(frozen=True, eq=False)
 class FigureOut:
-    """A figure of a report: file stem, caption and the matplotlib Figure."""
+    """A figure of a report: file stem, caption and the matplotlib Figure.
+
+    ``draw`` is the Figure or a function of no argument that makes it: made when ``figure`` is
+    first asked for (a report written as JSON alone draws nothing: neither the figures nor the
+    import of matplotlib are paid for), once.
+    """
 
     name: str
     caption: str
-    figure: Any
+    draw: Any
+
+    @functools.cached_property
+    def figure(self) -> Any:
+        return self.draw() if callable(self.draw) else self.draw
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,7 +302,7 @@ def validate_stage(ctx: Context) -> StageOutput:
     others = [r for r in ds.runs if r.kind != "noise_injection"][:3]
     figures = (FigureOut("signals", "Logged tape speed (top) and tension (bottom) of up to three runs other than "
                                     "noise injection, against time from each run's start",
-                         _signals_figure(others, plant.thickness)),) if others else ()
+                         lambda: _signals_figure(others, plant.thickness)),) if others else ()
     return StageOutput(section, {"dataset": ds, "plant": plant, "operating_point": op, "assessment": assessment},
                        figures, tuple(notes))
 
@@ -364,18 +374,24 @@ def identify_stage(ctx: Context) -> StageOutput:
         b = ident.direct_bias
         section["direct_bias"] = {ch: {"gain": q(b.gain_db[ch], "dB"), "phase": q(b.phase_deg[ch], "deg")}
                                   for ch in b.gain_db}
-    from tapeid import plotting  # matplotlib only when a figure is drawn
+    def bode():
+        from tapeid import plotting  # matplotlib only when a figure is drawn
 
-    bode = plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
+        return plotting.bode(frf.select(0.0, 150.0), models={"fitted model": res.frequency_response})
+
+    def coherence():
+        from tapeid import plotting  # matplotlib only when a figure is drawn
+
+        return plotting.coherence_plot(frf)
+
     figures = (FigureOut("bode", "Frequency response of each channel u -> V, T (dots, 95% band shaded) with the "
                                  "fitted model (line); axis limits follow the coherent band, faded points have "
                                  "coherence below 0.5 and are not to be trusted", bode),
                FigureOut("coherence", "Multiple coherence of V and T against frequency: near 1 the estimate is "
-                                      "reliable, in the grey band below 0.5 the points are mostly noise",
-                         plotting.coherence_plot(frf)),
+                                      "reliable, in the grey band below 0.5 the points are mostly noise", coherence),
                FigureOut("residuals", "Model error divided by the FRF's own 95% radius per channel: values below "
                                       "the dashed line at 1 mean the model lies inside the data's uncertainty",
-                         _residual_figure(band, g_model)))
+                         lambda: _residual_figure(band, g_model)))
     return StageOutput(section, {"frf": frf, "fit": res, "linear_model": lin, "identification": ident,
                                  "fit_json": fj},
                        figures, tuple(notes))
@@ -493,18 +509,23 @@ def diagnose_stage(ctx: Context) -> StageOutput:
     section["values"] = _chain_values(section, ident)
     figures = ()
     if section.get("adequate", True):
-        from tapeid.diagnose import plot_channels, plot_residual_spectrum, plot_shrink  # matplotlib only when drawn
+        def plot(name: str):
+            def draw():
+                import tapeid.diagnose as diagnose_package  # its plots import matplotlib: only when drawn
+
+                return getattr(diagnose_package, name)(d)
+            return draw
 
         figures = (FigureOut("diagnosis-channels", "Measured response (dots) of each channel against the nominal "
                              "model, nominal + the best effect and nominal + the whole chain (lines); red shading marks "
-                             "where the nominal model misses, faded points have low coherence", plot_channels(d)),
+                             "where the nominal model misses, faded points have low coherence", plot("plot_channels")),
                    FigureOut("diagnosis-shrink", "Shrink of the misfit when each effect alone is added to the nominal "
                              "model, in ranking order (by score, penalised for added parameters): the first bar is the "
                              "best effect, grey bars are not significant, the dashed line is the whole chain's shrink",
-                             plot_shrink(d)),
+                             plot("plot_shrink")),
                    FigureOut("diagnosis-spectrum", "Each point is one run's tension line at a reel's rotation "
                              "frequency V/(2 pi r), as power over the neighbouring noise floor: points well above 1 "
-                             "mean a reel is eccentric", plot_residual_spectrum(d)))
+                             "mean a reel is eccentric", plot("plot_residual_spectrum")))
     notes = [str(w) for w in section.get("warnings", ())]
     notes += [failed_trial_message(t) for t in section.get("selection", []) if t.get("decision") == "failed"]
     return StageOutput(section, {"diagnosis": d}, figures, tuple(notes))
