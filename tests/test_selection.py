@@ -17,7 +17,7 @@ import generator2_files
 import numpy as np
 import pytest
 import selection_set as S
-from conftest import DATASETS, PAPER_DESIGN
+from conftest import DATASETS, PAPER_DESIGN, one_analysis_per_dataset
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
@@ -245,10 +245,13 @@ def test_a_load_cell_resonance_fails_the_gate_and_strict_exits_3(tmp_path, capsy
     res = identify(tmp_path / "loadcell", jackknife=False)
     assert not res.adequate and res.adequacy.ratio > 2 * res.adequacy.limit
     assert res.to_json()["adequate"] is False and "misses the data" in res.to_json()["adequacy"]["reason"]
-    assert main(["identify", str(tmp_path / "loadcell"), "--strict", "-q"]) == 3
-    err = capsys.readouterr().err
-    assert err.count("warning:") == 1 and "inadequate" in err
-    assert main(["identify", str(tmp_path / "loadcell"), "-q"]) == 0  # without --strict: a warning only
+    # the two command runs render one analysis (what --strict changes is the exit status alone)
+    with one_analysis_per_dataset():
+        assert main(["identify", str(tmp_path / "loadcell"), "--strict", "-q"]) == 3
+        err = capsys.readouterr().err
+        assert err.count("warning:") == 1 and "inadequate" in err
+        assert main(["identify", str(tmp_path / "loadcell"), "-q"]) == 0  # without --strict: a warning only
+        assert capsys.readouterr().err.count("warning:") == 1
 
 
 def test_every_trial_is_recorded_with_status_and_decision():
