@@ -18,6 +18,20 @@ Measured 2026-12-23, ``--repeats 2``, on the shared 2-core machine (load average
     diagnose         35.4s       23.8s       15.3s        9.3s        17.4s     8.0s
     report           61.4s       38.3s       28.9s       18.9s        34.0s    15.0s
 
+Measured 2026-12-24, ``--repeats 1 --baseline e85e271`` (load average 15-16 on the 2 cores: the wall
+times are the machine's, the CPU times the commands')::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify         99.6s      105.5s        5.4s        5.6s         5.4s     4.0s
+    diagnose        178.1s      191.7s        9.8s       10.0s        17.4s     8.0s
+    report          272.2s      185.8s       19.6s       18.5s        34.0s    15.0s
+
+No change of the commands' own work beyond noise (a report written as JSON alone no longer draws its
+figures; the default report draws all six). Where the CPU goes (cProfile, one report): the figures'
+PNGs about 36 % (constrained layout and tick labels the most), the PDF about 22 % (half of it the
+TrueType subsetting of six fonts), the identification's IPOPT solves and the diagnosis's replays
+the rest; the engine build is 0.8 s (its serialised form, 350 MB and 5 s to load, is no cache).
+
 The diagnosis no longer makes a second selection (it reuses identify's; ``tapeid diagnose`` now
 includes the identification, about 5 s of its 9); what is left of the report is mostly the
 figures and the PDF (about 8 s CPU of its 19: six PNGs and the pages).
