@@ -102,13 +102,15 @@ class RigCase:
 
     @property
     def refused(self) -> bool:
-        """A NaN sample: every command refuses the dataset (the loader), with one message."""
-        return "nan-run" in self.artefacts
+        """A NaN sample in every run: no usable run is left, so every command refuses the dataset
+        (the assessment's one message naming the runs)."""
+        return "nan-every-run" in self.artefacts
 
     @property
     def excluded(self) -> tuple[str, ...]:
         """The runs every command must leave out (and say why)."""
-        return (f"run-{SLACK_RUN:02d}.csv",) if "slack-run" in self.artefacts else ()
+        runs = {SLACK_RUN: "slack-run", NAN_RUN: "nan-run"}
+        return tuple(f"run-{k:02d}.csv" for k, artefact in sorted(runs.items()) if artefact in self.artefacts)
 
     @property
     def n_runs(self) -> int:
@@ -168,9 +170,18 @@ def _slack(made: dict, case: RigCase) -> None:
 
 
 def _nan(made: dict, case: RigCase) -> None:
+    """One NaN tension sample in one run: the assessment excludes that run, in every command."""
     T = np.array(made["runs"][NAN_RUN]["columns"]["T"], float)
     T[100] = np.nan
     made["runs"][NAN_RUN]["columns"]["T"] = T
+
+
+def _nan_every_run(made: dict, case: RigCase) -> None:
+    """A NaN tension sample in every run: nothing usable is left, and every command refuses."""
+    for run in made["runs"]:
+        T = np.array(run["columns"]["T"], float)
+        T[100] = np.nan
+        run["columns"]["T"] = T
 
 
 def _adc_10bit(made: dict, case: RigCase) -> None:
@@ -302,6 +313,7 @@ ARTEFACTS = {
     "no-d": Artefact("the injection not logged", post=_drop("d1", "d2")),
     "slack-run": Artefact(f"one run with 14 samples of slack tape (run {SLACK_RUN})", post=_slack),
     "nan-run": Artefact(f"one NaN tension sample (run {NAN_RUN})", post=_nan),
+    "nan-every-run": Artefact("a NaN tension sample in every run", post=_nan_every_run),
     "adc-10bit": Artefact("a 10-bit tension converter", g2={"ADC_STEP": 1.0 / 1024}, post_lab=_adc_10bit),
     "encoder-1024": Artefact("1024-count encoders", g2={"COUNTS": 1024}, generators=("generator2",)),
     "noise-4x": Artefact("4x the tension noise", g2={"SENSOR_WHITE": 4 * g2_experiment.SENSOR_WHITE},
@@ -366,6 +378,7 @@ CASES: tuple[RigCase, ...] = (
     _case("G5-nod", "generator2", 500, "paper", _G5, ["no-d"], 201),
     _case("G5-slack", "generator2", 500, "paper", _G5, ["slack-run"], 201),
     _case("G5-nan", "generator2", 500, "paper", _G5, ["nan-run"], 201),
+    _case("G5-nan-all", "generator2", 500, "paper", _G5, ["nan-every-run"], 201),
     _case("G5-onemotor", "generator2", 500, "paper", _G5, ["one-motor"], 202),
     _case("G5-encoder", "generator2", 500, "paper", _G5, ["encoder-1024"], 203),
     _case("G5-adc10", "generator2", 500, "paper", _G5, ["adc-10bit"], 204),

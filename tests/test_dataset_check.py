@@ -323,15 +323,19 @@ def test_a_repeated_stamp_is_dropped_and_reported(capsys, tmp_path):
     agrees(text, doc)
 
 
-def test_a_non_finite_sample_in_a_file_is_the_loaders_error_naming_it(capsys, tmp_path):
-    # a CSV cell "nan" is refused by the reader (row, column, what was expected); a dataset made in
-    # memory with one is assessed, and the run excluded (tests/test_assessment.py)
+def test_a_non_finite_sample_in_a_file_excludes_its_run_with_the_reason(capsys, tmp_path):
+    # a CSV cell "nan" in a signal: the reader keeps the run and the assessment leaves it out (the
+    # dataset is refused only when too few usable runs are left: tests/test_rig_set.py)
     def nan(i, cols):
         if i == 2:
             cols["T"][100] = np.nan
-    assert main(["dataset", "check", str(column_copy(tmp_path / "nan", nan))]) == 2
-    out, err = capsys.readouterr()
-    assert out == "" and "run-02.csv: data row 101 (line 102), column 'T': sample is nan, expected a finite number" in err
+    code, text, doc, err = check(capsys, column_copy(tmp_path / "nan", nan))
+    assert code == 0 and err == ""
+    assert "  run-02.csv: excluded: non-finite samples in T (1 sample of T, the first at t = 0.2 s)" in text.splitlines()
+    (gone,) = doc["assessment"]["excluded"]
+    assert gone["run"] == "run-02.csv" and "non-finite samples in T" in json.dumps(gone)
+    assert len(doc["assessment"]["used"]) == 19 and "run-02.csv" not in doc["assessment"]["used"]
+    agrees(text, doc)
 
 
 def test_a_saturated_command_excludes_its_run(capsys, tmp_path):

@@ -1,32 +1,35 @@
 """A slice of the rig-artefact set (tests/rig_set.py; the whole set: benchmarks/bench_rig_set.py).
 
-Three datasets as a test stand writes them, each through ``tapeid identify --json`` and ``tapeid
+Four datasets as a test stand writes them, each through ``tapeid identify --json`` and ``tapeid
 diagnose --json`` in this process: the lab at 500 Hz with its stamps jittered by up to 10 % of a
 sample, 2 samples dropped in 3 runs, a 10-bit tension converter and a [columns] table (T in mN);
 generator2 at 1 kHz with 4x the tension noise, a repeated and an out-of-order stamp, shuffled and
-extra columns and every run in one CSV with a run column; and a NaN sample, which every command
-refuses with one message. Each command is right (identify: the structure, and K and the effects'
+extra columns and every run in one CSV with a run column; a NaN sample in one run, which every
+command leaves out with its reason; and one in every run, which every command refuses with one
+message. Each command is right (identify: the structure, and K and the effects'
 parameters within the selection set's tolerances; diagnose: the chain of the true effects) and the
 two agree on the runs they use.
 """
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import rig_set as R
 
 pytestmark = pytest.mark.slow
 
-SLICE = ("L5-combo", "G1k-combo", "G5-nan")
+SLICE = ("L5-combo", "G1k-combo", "G5-nan", "G5-nan-all")
 
 
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory):
     root = tmp_path_factory.mktemp("rigset")
-    out = {}
+    out, simulated = {}, {}  # the two NaN cases share one simulation
     for label in SLICE:
         case = R.BY_LABEL[label]
-        o = R.run_commands(R.build(case, root / label))
+        o = R.run_commands(R.build(case, root / label, simulated))
         out[label] = (R.score(case, o), o)
     return out
 
@@ -70,8 +73,17 @@ def test_the_clock_and_the_layout_are_read_as_the_format_says(scored):
     assert g2["operating_point"]["tension"] == pytest.approx(0.28) and g2["dataset"] == "G1k-combo"
 
 
-def test_a_nan_sample_is_refused_by_every_command_with_one_message(scored):
+def test_a_nan_sample_excludes_its_run_in_every_command(scored):
     s, o = scored["G5-nan"]
+    assert s.identify_status == s.diagnose_status == "answered" and s.agree and s.identify_ok, s.why
+    for name in ("identify", "diagnose"):
+        (gone,) = o[name]["assessment"]["excluded"]
+        assert gone["run"] == "run-02.csv" and "non-finite" in json.dumps(gone), gone
+    assert len(o["identify"]["assessment"]["used"]) == 19
+
+
+def test_a_nan_sample_in_every_run_is_refused_by_every_command_with_one_message(scored):
+    s, o = scored["G5-nan-all"]
     assert s.identify_status == s.diagnose_status == "refused" and s.agree, s.why
     assert "run-02.csv" in o["err_identify"] and "run-02.csv" in o["err_diagnose"] + str(o["diagnose"])
 
