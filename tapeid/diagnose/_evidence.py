@@ -46,6 +46,7 @@ STRIDE = 1
 FLOOR_BINS = 12
 #: Number of order-1 bins summed (the line and one either side).
 LINE_BINS = 3
+ORDER_NAMES = {1: "once-per-revolution", 2: "twice-per-revolution"}
 #: Minimum speed [m/s] of a run used for lines and steady inputs, and the shortest run (the assessment's).
 MIN_SPEED = ASSESSED_MIN_SPEED
 
@@ -179,7 +180,8 @@ def residual_lines(ev: Evidence, dataset, predict) -> Evidence:
     for ln_run in sorted({ln.run for ln in ev.lines}):
         run = dataset.runs[ln_run]
         resid = np.asarray(run.signals["T"]) - predict(run)
-        for reel in (1, 2):
+        # only the reels whose line the evidence kept (one crossing a hum band was left out)
+        for reel in sorted({ln.reel for ln in ev.lines if ln.run == ln_run}):
             line = order_line(run.t, resid, run.signals[f"omega{reel}"], ln_run, reel)
             if line is not None:
                 lines.append(line)
@@ -241,7 +243,18 @@ def gather(dataset, frf: FrequencyResponse | None = None, op: OperatingPoint | N
         if abs(np.mean(V)) < MIN_SPEED or run.n_samples < MIN_SAMPLES:
             continue
         for reel in (1, 2):
+            omega = np.abs(run.signals[f"omega{reel}"])
             for order, found in ((1, lines), (2, twice)):
+                # A reel's line sweeps with its radius; where it crosses a mains-hum band the power
+                # there is the hum's, so that line is no evidence of eccentricity (as the response's
+                # hum lines are none of the plant's).
+                swept = (order * float(np.min(omega)) / (2 * np.pi), order * float(np.max(omega)) / (2 * np.pi))
+                hum = [b for b in excluded_hz if b[0] <= swept[1] and swept[0] <= b[1]]
+                if hum:
+                    notes.append(f"run {i} ({run.file.name}): reel {reel}'s {ORDER_NAMES[order]} line "
+                                 f"({swept[0]:.1f}-{swept[1]:.1f} Hz) crosses the mains-hum band "
+                                 f"{hum[0][0]:.1f}-{hum[0][1]:.1f} Hz and is left out")
+                    continue
                 line = order_line(run.t, run.signals["T"], run.signals[f"omega{reel}"], i, reel, order)
                 if line is not None:
                     found.append(line)
