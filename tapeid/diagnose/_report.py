@@ -22,7 +22,7 @@ from tapeid.diagnose._compare import ModelSpec
 from tapeid.diagnose._evidence import BAND_HZ, Evidence, gather, residual_lines
 from tapeid.diagnose._residual import ResidualTests, residual_tests
 from tapeid.diagnose._verdict import Verdict, hinted, judge, remaining_gaps, top_hz
-from tapeid.diagnose._where import WHERE_BAND, Gap, where
+from tapeid.diagnose._where import WHERE_BAND, Gap, bias_notes, where
 from tapeid.diagnose._which import Candidate, ResponseFit, WhichResult, baseline, replay, reported, which
 from tapeid.errors import SolverError
 from tapeid.ident import DataAssessment, Identification, analysis_band, assess_dataset, identify
@@ -60,6 +60,8 @@ class Diagnosis:
     verdict: Verdict | None = None
     #: the dataset's assessment (runs used and excluded, and why; the same for every command)
     assessment: DataAssessment | None = None
+    #: misses of a direct response within its closed-loop bias bound (`tapeid.diagnose._where.bias_notes`)
+    bias_notes: tuple[str, ...] = ()
 
     @property
     def explained(self) -> bool:
@@ -143,6 +145,7 @@ class Diagnosis:
 
     def _extra_warnings(self) -> list[str]:
         out = list(self.result.notes) if self.result is not None else []
+        out += list(self.bias_notes)
         if self.best in ("none", "unexplained") and self.gaps and self.adequacy.untestable:
             out.append(f"the model misses the data in {len(self.gaps)} place(s) (see where) but no testable effect "
                        f"explains it; these data cannot test {', '.join(self.adequacy.untestable)}")
@@ -376,7 +379,9 @@ def diagnose(dataset, progress: Callable[[str], None] | None = None, *, assessme
     verdict = judge(result.final_assessment, final_tests, remaining)
     if result.chain and not verdict.explained:
         gaps = hinted(result.final, ev, remaining, "final") + gaps
-    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict, assessment)
+    # the final model's misses of a direct response that its closed-loop bias can make (no gap)
+    notes = bias_notes(result.final, ev, final_tests, band=(1.0, top_hz(ev))) if top_hz(ev) > 0 else []
+    return Diagnosis(dataset.name, adequacy, ev, tuple(gaps), result, tests, verdict, assessment, tuple(notes))
 
 
 __all__ = ["Diagnosis", "MISFIT_MEASURE", "diagnose"]

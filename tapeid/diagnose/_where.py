@@ -8,6 +8,12 @@
   and `MIN_DB` / `MIN_DEG`. Up to 100 Hz. A channel is searched only when the residual tests
   (`tapeid.diagnose._residual`: the replayed residual against the injected signal) say the model
   misses it.
+  A direct estimate (no injection logged) is biased under feedback by up to the closed-loop bias
+  bound sqrt((1 - coherence)/coherence) of its output, relative (`tapeid.ident.DirectBound`, here
+  per line): a line is off only when its miss exceeds that bound by `LINE_THRESHOLD` of its noise
+  (|G_data - G_model| - b |G_model| against the variance), since a miss within the bound is not
+  evidence of a missing effect; the bands the noise alone would have flagged are returned as
+  notes (`bias_notes`: run with d logged to resolve them).
 * Tension lines once per revolution of a reel (frequency V/(2 pi r) of the runs): combined power
   against the noise floor (chi-square with 2*LINE_BINS*runs dof, p < 1e-6): quantity ``ripple``.
 * Steady inputs against the model's trim: quantity ``offset`` on the ``steady-input`` channel.
@@ -18,7 +24,7 @@
 
 from __future__ import annotations
 
-__all__ = ["Gap", "where"]
+__all__ = ["Gap", "bias_notes", "where"]
 
 import math
 from dataclasses import dataclass
@@ -96,14 +102,54 @@ def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = 
     its injection at the tests' level is not flagged: the FRF lines alone are many, and a few
     outliers of a right model on noisy data must not make a gap.
     """
+    return _frequency_search(spec, ev, tests, band)[0]
+
+
+def bias_notes(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = None,
+               band: tuple[float, float] = WHERE_BAND) -> list[str]:
+    """The bands where ``spec`` misses a direct estimate by more than its noise but within the
+    estimator's closed-loop bias bound (module doc), in words; empty for an instrumented estimate."""
+    return _frequency_search(spec, ev, tests, band)[1]
+
+
+def _bias_bound(frf) -> np.ndarray | None:
+    """Per line and output the relative closed-loop bias bound of a direct estimate (the rule of
+    `tapeid.ident.DirectBound`, line by line), None for an estimate that is not biased so."""
+    if frf.estimator != "direct":
+        return None
+    coh = np.clip(np.asarray(frf.coherence, float), 1e-6, 1.0)
+    return np.sqrt((1.0 - coh) / coh)
+
+
+def _band_gaps(channel: str, f, d, m, var, a: int, b: int) -> list[Gap]:
+    """The magnitude and phase gaps of lines ``a..b`` of one channel (data ``d``, model ``m``)."""
+    sl = slice(a, b + 1)
+    ratio = d[sl] / m[sl]
+    rel_se = np.sqrt(var[sl]) / np.abs(m[sl])
+    mag = 20 * np.log10(np.abs(ratio))
+    ph = np.degrees(np.unwrap(np.angle(ratio)))
+    ph -= 360.0 * np.round(np.median(ph) / 360.0)
+    band = (float(f[a]), float(f[b]))
+    jm, jp = int(np.argmax(np.abs(mag))), int(np.argmax(np.abs(ph)))
+    out = []
+    if abs(mag[jm]) > max(3 * 8.686 * rel_se[jm], MIN_DB):
+        out.append(Gap(channel, band, "magnitude", float(mag[jm]), "dB"))
+    if abs(ph[jp]) > max(3 * np.degrees(rel_se[jp]), MIN_DEG):
+        out.append(Gap(channel, band, "phase", float(ph[jp]), "deg"))
+    return out
+
+
+def _frequency_search(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None,
+                      band: tuple[float, float]) -> tuple[list[Gap], list[str]]:
     if ev.frf is None:
-        return []
+        return [], []
     frf = ev.frf
     keep = (frf.freqs_hz >= band[0]) & (frf.freqs_hz <= band[1])
     f = frf.freqs_hz[keep]
     Gd = frf.response[keep]
     Gm = response(spec, ev.operating_point, f, 1.0 / ev.fs)
-    gaps = []
+    bound = _bias_bound(frf)
+    gaps, notes = [], []
     for i, u in enumerate(frf.inputs):
         for o, y in enumerate(frf.outputs):
             test = tests.channel(f"{u}->{y}") if tests is not None else None
@@ -111,21 +157,28 @@ def frequency_gaps(spec: ModelSpec, ev: Evidence, tests: ResidualTests | None = 
                 continue
             var = np.real(frf.covariance[keep][:, i * frf.n_outputs + o, i * frf.n_outputs + o])
             d, m = Gd[:, o, i], Gm[:, o, i]
-            z = np.abs(d - m) ** 2 / np.maximum(var, 1e-300)
-            for a, b in _bands(z > LINE_THRESHOLD):
-                sl = slice(a, b + 1)
-                ratio = d[sl] / m[sl]
-                rel_se = np.sqrt(var[sl]) / np.abs(m[sl])
-                mag = 20 * np.log10(np.abs(ratio))
-                ph = np.degrees(np.unwrap(np.angle(ratio)))
-                ph -= 360.0 * np.round(np.median(ph) / 360.0)
-                band = (float(f[a]), float(f[b]))
-                jm, jp = int(np.argmax(np.abs(mag))), int(np.argmax(np.abs(ph)))
-                if abs(mag[jm]) > max(3 * 8.686 * rel_se[jm], MIN_DB):
-                    gaps.append(Gap(f"{u}->{y}", band, "magnitude", float(mag[jm]), "dB"))
-                if abs(ph[jp]) > max(3 * np.degrees(rel_se[jp]), MIN_DEG):
-                    gaps.append(Gap(f"{u}->{y}", band, "phase", float(ph[jp]), "deg"))
-    return gaps
+            miss = np.abs(d - m)
+            off = miss**2 / np.maximum(var, 1e-300) > LINE_THRESHOLD
+            if bound is not None:
+                # the miss the closed-loop bias can make is no evidence: only what exceeds it counts
+                bb = bound[keep][:, o]
+                beyond = np.maximum(miss - bb * np.abs(m), 0.0) ** 2 / np.maximum(var, 1e-300) > LINE_THRESHOLD
+                kept = _bands(beyond)
+                for a, z in _bands(off):
+                    if any(a <= z2 and a2 <= z for a2, z2 in kept) or not _band_gaps("", f, d, m, var, a, z):
+                        continue
+                    rel = float(np.max(miss[a:z + 1] / np.abs(m[a:z + 1])))
+                    lone = int(np.count_nonzero(beyond[a:z + 1]))
+                    notes.append(f"{u}->{y} {f[a]:.3g}-{f[z]:.3g} Hz: the model misses the direct estimate by up to "
+                                 f"{100 * rel:.0f} %, within the direct estimator's closed-loop bias bound of up to "
+                                 f"{100 * float(np.max(bb[a:z + 1])):.0f} % (and its noise)"
+                                 + (f" but for {lone} isolated line(s), fewer than the {MIN_LINES} of a band"
+                                    if lone else "")
+                                 + ": not evidence of a missing effect; run with d logged to resolve it")
+                off = beyond
+            for a, b in _bands(off):
+                gaps += _band_gaps(f"{u}->{y}", f, d, m, var, a, b)
+    return gaps, notes
 
 
 def line_gaps(ev: Evidence, p_value: float = 1e-6, once: bool = True) -> list[Gap]:
