@@ -15,6 +15,9 @@ from __future__ import annotations
 import pytest
 import rig_set as R
 
+from tapeid.data import load_dataset
+from tapeid.diagnose import analyse
+
 pytestmark = pytest.mark.slow
 
 SLICE = ("L5-combo", "G1k-combo", "G5-nan")
@@ -98,3 +101,18 @@ def test_gaps_in_3_of_20_runs_leave_the_parameters_within_1_standard_error_of_th
     assert gapped["structure"] == clean["structure"] and len(gapped["assessment"]["used"]) == 20
     diff = R.compared_with_base(gapped, clean)
     assert set(diff) == {"K", "D", "sensor_lag.tau"} and all(abs(v) < 1.0 for v in diff.values()), diff
+
+
+def test_a_direct_response_missed_within_its_closed_loop_bias_bound_is_none_with_a_note(tmp_path):
+    # L1ks-combo: the lab at 1 kHz, the stiff controller, no effect, drift + offset and no d columns.
+    # The direct estimate misses the nominal model by 45 % (u1->V) and 40 % (u1->T) near 2 Hz, where
+    # the feedback dominates; beyond its per-line bias bound only at 1.95 Hz (one line, no band).
+    # identify says none; so must the diagnosis, with the miss as a note, not an unexplained gap.
+    a = analyse(load_dataset(R.build(R.BY_LABEL["L1ks-combo"], tmp_path / "L1ks-combo")), jackknife=False)
+    d = a.diagnosis
+    assert a.identification.frf.estimator == "direct" and a.identification.structure == ()
+    assert (d.best, d.explained) == ("none", True), d.summary()
+    assert not [g for g in d.gaps if "->" in g.channel] and not d.verdict.reasons
+    assert {n.split()[0] for n in d.bias_notes} == {"u1->V", "u1->T"}
+    assert all("closed-loop bias bound" in n and "d logged" in n for n in d.bias_notes)
+    assert set(d.bias_notes) <= set(d.to_json()["warnings"])

@@ -24,7 +24,7 @@
 
 from __future__ import annotations
 
-__all__ = ["Gap", "bias_notes", "where"]
+__all__ = ["Gap", "where"]
 
 import math
 from dataclasses import dataclass
