@@ -18,7 +18,9 @@ diagnose on 40/43, the commands agree on 42/43. Wrong: G5-noise4x (diagnose exit
 the median coherence of T 0.28 under its 0.3 gate, where identify answers the 5 ms sensor lag within
 0.4 %), G5n-hum60 (60 Hz hum taken for reel 1's eccentricity: reel 1 turns at about 61 Hz), L1ks-combo
 (the direct estimator's feedback bias under the stiff loops, a -5 dB dip in u1->V at 2-6 Hz, called
-unexplained; the same logs with d logged are diagnosed none). Jittered clocks: the fit is the clean
+unexplained; the same logs with d logged are diagnosed none; since s8-bias a direct response's miss
+within its per-line closed-loop bias bound is a note, not a gap: L1ks-combo none, and L5s-nod,
+G5-nod still right, `--cases L5s-nod,G5-nod,L1ks-combo` 3/3 in 52 s). Jittered clocks: the fit is the clean
 log's to the last digit; gaps in 3 of 20 runs: within 0.66 se (lab) and 0.50 se (generator2).
 
 Usage: ``python benchmarks/bench_rig_set.py [--cases L5,G5-gaps,...] [--keep DIR]``.
