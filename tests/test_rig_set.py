@@ -128,3 +128,14 @@ def test_a_direct_response_missed_within_its_closed_loop_bias_bound_is_none_with
     assert {n.split()[0] for n in d.bias_notes} == {"u1->V", "u1->T"}
     assert all("closed-loop bias bound" in n and "d logged" in n for n in d.bias_notes)
     assert set(d.bias_notes) <= set(d.to_json()["warnings"])
+
+
+def test_60_hz_hum_where_a_reel_turns_near_60_hz_is_not_called_its_eccentricity(tmp_path):
+    # G5n-hum60: generator2, no effect, 3 mN of 60 Hz hum in the loop; reel 1 turns at 59-65 Hz.
+    # The assessment finds the hum; the reel's line that sweeps through its band is left out of the
+    # evidence (before, it was diagnosed as reel 1's eccentricity, e = 0.29 um).
+    a = analyse(load_dataset(R.build(R.BY_LABEL["G5n-hum60"], tmp_path / "G5n-hum60")), jackknife=False)
+    assert 60 in {round(ln.freq_hz) for ln in a.assessment.hum if ln.signal == "T" and ln.run is None}
+    assert a.identification.structure == () and (a.diagnosis.best, a.diagnosis.explained) == ("none", True)
+    crossing = [w for w in a.diagnosis.to_json()["warnings"] if "crosses the mains-hum band" in w]
+    assert crossing and all("reel 1's once-per-revolution line" in w for w in crossing), crossing
