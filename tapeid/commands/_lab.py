@@ -17,6 +17,7 @@ import sys
 
 from tapeid.atomic import dumps_json
 from tapeid.commands._common import (
+    DEFAULT_OPERATING_POINT,
     add_json,
     add_operating_point,
     add_overwrite,
@@ -29,7 +30,7 @@ from tapeid.commands._effects import register as register_effects
 
 #: `tapeid.lab.EXPERIMENTS` plus ARC (section IV) and faults (section V); repeated here so
 #: that ``--help`` needs no numerical import (tests/test_misuse.py checks that they agree).
-LAB_EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine", "arc", "fault")
+LAB_EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine", "steps", "arc", "fault")
 #: The faults of ``--fault`` (`tapeid.lab.FAULTS`; ``none``: a nominal run with the checks on).
 FAULT_NAMES = ("encoder_disconnect", "tape_break", "unthreaded", "guide_stiction", "sensor_offset", "amplifier_failure")
 #: Loop-gain factors (velocity, tension) of a noise injection on the nominal model: its 46 Hz mode is
@@ -62,7 +63,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                           "or PHI1,PHI2[:K1,K2] [deg]; "
                           "write --arc=-126,120 for a setting that starts with a minus sign")
     run.add_argument("--excitation", default=None, metavar="DIR",
-                     help="multisine experiment: the folder tapeid excite wrote (excitation.csv, dataset.toml)")
+                     help="multisine experiment: the folder tapeid excite wrote (excitation.csv, dataset.toml); "
+                          "steps experiment: the folder tapeid excite --steps wrote (steps.csv, dataset.toml)")
     plant = run.add_mutually_exclusive_group()
     plant.add_argument("--effect", action="append", default=None, metavar="NAME[:param=value,...]",
                        help="the plant is the model of section II with exactly these effects (repeatable; "
@@ -122,9 +124,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ParameterError("--fault and --at belong to --experiment fault")
     if args.arc is not None and args.experiment != "arc":
         raise ParameterError("--arc belongs to --experiment arc")
-    if (args.excitation is not None) != (args.experiment == "multisine"):
+    if (args.excitation is not None) != (args.experiment in ("multisine", "steps")):
         raise ParameterError("--experiment multisine needs --excitation DIR (the folder tapeid excite wrote), "
-                             "and --excitation belongs to --experiment multisine")
+                             "--experiment steps the folder tapeid excite --steps wrote, and --excitation belongs "
+                             "to these two")
     if args.fault is not None and args.fault.strip() == "none":
         args.fault = None
     design = load_design(args.design)
@@ -165,7 +168,7 @@ def _write(args: argparse.Namespace, dataset):
 
 def _run(args: argparse.Namespace, design, effects, label) -> int:
     from tapeid.errors import ParameterError
-    from tapeid.lab import Lab, multisine, noise_injection, startup, steady
+    from tapeid.lab import Lab, load_steps, multisine, noise_injection, startup, steady, steps
 
     lab = Lab.create(design, effects, sensor_gain=args.sensor_gain, label=label)
     if args.experiment == "arc":
@@ -183,6 +186,15 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
                                  f"lists (tapeid excite --runs)")
         ex = load_excitation(args.excitation)  # played with the loop gains it was designed for
         result = multisine(lab, ex, r1=args.r1, r2=args.r2, speed=args.speed, tension=ex.tension_n, **common)
+    elif args.experiment == "steps":
+        if args.runs is not None:
+            raise ParameterError(f"--runs {args.runs}: a steps experiment runs as many runs as its schedule lists "
+                                 f"(tapeid excite --steps --runs)")
+        moved = [f"--{k}" for k in ("speed", "r1", "r2") if getattr(args, k) != DEFAULT_OPERATING_POINT[k]]
+        if moved:
+            raise ParameterError(f"{', '.join(moved)}: a steps experiment runs at the speed and from the radii its "
+                                 f"schedule lists (tapeid excite --steps --speed --r1 --r2)")
+        result = steps(lab, load_steps(args.excitation), **common)
     elif args.experiment == "startup":
         if args.runs not in (None, 1):
             raise ParameterError(f"--runs {args.runs}: a startup experiment runs once per (r1, r2); give --r1/--r2")

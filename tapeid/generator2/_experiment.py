@@ -90,13 +90,15 @@ def sensor_noise(rng, n, n_runs):
 
 def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator, n_runs: int,
                    n_samples: int, inject: bool = True, r1_first=None, speed: float = V_SET,
-                   tension: float = T_SET) -> dict[str, np.ndarray]:
+                   tension: float = T_SET, v_set=None, T_set=None) -> dict[str, np.ndarray]:
     """Simulate ``n_runs`` closed-loop runs side by side; returns columns of shape (n_samples, n_runs).
 
     ``r1_first``: reel-1 radius at the first recorded sample (array or float); by default chosen so
     that the middle of the record is at r1 = 13 mm, r2 = 19 mm (with +-0.1 mm jitter per run).
     ``speed`` [m/s], ``tension`` [N]: the operating point, the controller's set-points (and the
-    feed-forward's and the warm start's).
+    feed-forward's and the warm start's). ``v_set``, ``T_set`` (n_samples,) [m/s], [N]: set-point
+    schedules of the logged samples instead (speed and tension steps; the warm-up holds the
+    operating point); the feed-forward follows them, the air film stays referred to the operating point.
     """
     fx = Effects(effects, params, speed, tension)
     plant = Plant(params, fx)
@@ -110,6 +112,13 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
     fx.ecc_phase = rng.uniform(0, 2 * math.pi, size=n_runs)
 
     # initial state: steady at the set-point with the true effects
+    v_sched = np.full(n_samples, float(speed)) if v_set is None else np.asarray(v_set, float)
+    T_sched = np.full(n_samples, float(tension)) if T_set is None else np.asarray(T_set, float)
+    if v_sched.shape != (n_samples,) or T_sched.shape != (n_samples,):
+        raise ValueError(f"v_set, T_set: expected {n_samples} set-points each, got {v_sched.shape}, {T_sched.shape}")
+    # the set-points of every sample, the warm-up at the operating point
+    v_all = np.concatenate([np.full(n_warm, float(speed)), v_sched])
+    T_all = np.concatenate([np.full(n_warm, float(tension)), T_sched])
     x = np.zeros((plant.nx, n_runs))
     x[R1], x[R2] = r1_0, r2_0
     x[W1], x[W2] = speed / r1_0, speed / r2_0
@@ -131,8 +140,8 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
 
     nominal = Plant(params, Effects(None, params, speed, tension))
 
-    def feedforward(r1, r2):
-        u1, u2, _, _ = nominal.equilibrium_inputs(r1, r2, speed, tension)
+    def feedforward(r1, r2, v=speed, T=tension):
+        u1, u2, _, _ = nominal.equilibrium_inputs(r1, r2, v, T)
         return np.stack([u1, u2])
 
     g0 = decoupling_gain(r1_0, r2_0)
@@ -170,14 +179,14 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
         r1, r2 = x[R1].copy(), x[R2].copy()
         V_m = 0.5 * (r1 * w_m[0] + r2 * w_m[1])
         # --- controller ---
-        e_t = tension - T_m
-        e_v = speed - V_m
+        e_t = T_all[k] - T_m
+        e_v = v_all[k] - V_m
         t_i = KP_T * e_t + xi_t
         v_i = KP_V * e_v + xi_v
         xi_t = xi_t + KI_T * TS * e_t
         xi_v = xi_v + KI_V * TS * e_v
         g = decoupling_gain(r1, r2)
-        u = np.stack([g * (v_i - t_i), v_i + t_i]) + feedforward(r1, r2) + d[k]
+        u = np.stack([g * (v_i - t_i), v_i + t_i]) + feedforward(r1, r2, v_all[k], T_all[k]) + d[k]
         if k >= n_warm:
             j = k - n_warm
             o = out
@@ -189,8 +198,8 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
             o["theta1"][j], o["theta2"][j] = th_q
             o["V"][j] = V_m
             o["r1"][j], o["r2"][j] = r1, r2
-            o["v_ref"][j] = speed
-            o["T_ref"][j] = tension
+            o["v_ref"][j] = v_all[k]
+            o["T_ref"][j] = T_all[k]
         # --- plant over one sample interval ---
         for _ in range(SUB):
             ud = delay.push_read(u)

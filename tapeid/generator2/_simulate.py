@@ -72,7 +72,7 @@ def _checked(name: str, v, lo: float, hi: float, unit: str) -> float:
 def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
                      steady: bool = False, name: str | None = None,
                      steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
-                     thickness: float | None = None) -> dict:
+                     thickness: float | None = None, steps: dict | None = None) -> dict:
     """The dataset of ``runs`` noise-injection runs (1024 samples at 500 Hz, 5 m/s, 0.28 N,
     middle of each run at r1 = 13 mm, r2 = 19 mm) and, if ``steady``, one steady run without
     injection (``steady_samples``, default 4096, r1 from 17.9 mm down to about 13.8 mm). ``name``:
@@ -89,6 +89,11 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
     (2..30 um): the tape, written to ``[plant]`` with ``K`` scaled by thickness/10 um (E t w / L;
     default Table II: 10 um, K = 2000 N/m). Given any of them, the truth also holds
     ``"operating_point": {"speed", "tension"}`` and ``"thickness"``.
+
+    ``steps``: ``{"v_ref": (R, n), "T_ref": (R, n)}`` [m/s], [N], set-point schedules (a rig playing
+    speed and tension steps, e.g. the file of ``tapeid excite --steps``): R more runs without
+    injection, of kind ``other``, each from the operating point with the middle of its record at
+    r1 = 13 mm, r2 = 19 mm, the set-points stepped as given.
     """
     fx = check_effects(effects)
     custom = not (speed is None and tension is None and thickness is None)
@@ -109,6 +114,18 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
         cols = run_experiment(params, fx, rng_steady, 1, int(steady_samples), inject=False, r1_first=R1_STEADY,
                               speed=speed, tension=tension)
         out_runs.append({"kind": "steady", "columns": {c: v[:, 0] for c, v in cols.items()}})
+    if steps is not None:
+        v_set, T_set = (np.atleast_2d(np.asarray(steps[k], float)) for k in ("v_ref", "T_ref"))
+        if v_set.shape != T_set.shape or not (np.all(np.isfinite(v_set)) and np.all(np.isfinite(T_set))):
+            raise ValueError(f"steps: v_ref {v_set.shape} and T_ref {T_set.shape}: expected two finite (runs, samples)"
+                             f" arrays of one shape")
+        if np.any(T_set < 0.05) or np.any(T_set > 0.6) or np.any(np.abs(v_set) > 10.0):
+            raise ValueError("steps: set-points outside |v_ref| <= 10 m/s, 0.05 <= T_ref <= 0.6 N")
+        (rng_steps,) = rng.spawn(1)  # after the two above: the noise and steady runs stay as they were
+        for i in range(len(v_set)):
+            cols = run_experiment(params, fx, rng_steps, 1, v_set.shape[1], inject=False, speed=speed,
+                                  tension=tension, v_set=v_set[i], T_set=T_set[i])
+            out_runs.append({"kind": "other", "columns": {c: v[:, 0] for c, v in cols.items()}})
     label = name or ("g2-" + ("+".join(fx) if fx else "none") + f"-s{seed}")
     effect = next(iter(fx)) if len(fx) == 1 else ("none" if not fx else "+".join(fx))
     best = "unexplained" if any(n in OUTSIDE for n in fx) else effect

@@ -30,8 +30,9 @@ a shorter one is not replayed and its sensitivities blow up.
 
 Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
 spring at the dataset's operating speed is called identifiable only when the runs observe it there
-(`operating_point_verdict`): otherwise the output says so, gives the spring where they observe it,
-and names the run that would identify it (a speed-step or tension-set-point step at that speed).
+(`operating_point_verdict`), to within `tapeid.ident._step_advice.SPRING_AIM` of its value: otherwise
+the output says so, gives the spring where they observe it, and names the run that would identify
+it (a speed-step or tension-set-point step at that speed: ``tapeid excite --steps``).
 
 The measurement delay (the tension only, V not delayed) is exact as in the `Simulator`: the
 measured T at sample k is the tension at the fraction g = 1 - b of sample k - m - 1 for a delay
@@ -77,6 +78,7 @@ from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
 from tapeid.ident._residuals import whiteness
 from tapeid.ident._selection import ALPHA, Adequacy, Trial, resolution
+from tapeid.ident._step_advice import SPRING_AIM, step_experiment
 from tapeid.model import (
     STATE_NAMES,
     TIME_DOMAIN,
@@ -650,9 +652,16 @@ def operating_point_verdict(name: str, observed: Observed, value: float, se: flo
     """The spring at the dataset's operating speed: identifiable only when the runs observe the tape
     there (`OPERATING_SHARE` of the spring's information); otherwise what they do identify (the
     spring at the speed they observe it) and the experiment that would identify it."""
-    if observed.share_at_operating_speed >= OPERATING_SHARE:
-        return None
     what = "the air film's K_eff" if film else "K"
+    if observed.share_at_operating_speed >= OPERATING_SHARE:
+        if math.isfinite(se) and se <= SPRING_AIM * abs(value):
+            return None
+        # observed there, but too loosely for an answer (`tapeid.ident._step_advice`)
+        return Identifiability(f"K_eff at {op.speed:g} m/s", False, value, se, "N/m",
+                               f"{what} = {value:.4g} +- {se:.2g} N/m is seen at {observed.speed:.3g} m/s, but its "
+                               f"error is {100 * se / max(abs(value), 1e-300):.3g} % of its value, above the "
+                               f"{100 * SPRING_AIM:g} % that puts a 5 % answer at two standard errors: not "
+                               f"identifiable to 5 % from these runs; {step_experiment(op)}")
     at = (f"{what} = {value:.4g} +- {se:.2g} N/m is the spring at {observed.speed:.3g} m/s where these runs observe it "
           f"({100 * (1 - observed.share_at_operating_speed):.0f} % of its information away from {op.speed:g} m/s"
           + (f", {100 * observed.share_at_rest:.0f} % from the tape at rest in the start-ups" if observed.share_at_rest
@@ -662,8 +671,7 @@ def operating_point_verdict(name: str, observed: Observed, value: float, se: flo
                            + ("; the film's law carries it to the operating speed, an extrapolation" if film else
                               "; with an air film the spring softens with speed, so K there need not be K_eff at "
                               "the operating speed")
-                           + f"; to identify it, log a speed-step or tension-set-point-step run at {op.speed:g} m/s "
-                             f"(ordinary operation with small steps of the set-points)")
+                           + f"; {step_experiment(op)}")
 
 
 def _neutral(key: str) -> str:

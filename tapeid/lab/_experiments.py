@@ -12,6 +12,8 @@
   one continuous record (as a rig plays the file), logged as one run per block (kind ``other``,
   ``multisine_block`` b) into a dataset with the design's ``[multisine]`` table; the start of each
   block is logged too, so its transient is there for the estimator to detect.
+- `steps` (`tapeid.lab._steps`, issue 24): plays a schedule of speed and tension set-point steps
+  at the operating point (``tapeid excite --steps``), no injection, runs of kind ``other``.
 
 Each returns an `ExperimentResult` whose ``dataset`` is the experiment as a `Dataset` in memory
 (``shared/spec/dataset-format.md``) with ``[plant]``, ``[operating_point]`` and a ``[truth]``
@@ -53,7 +55,7 @@ from tapeid.lab._closedloop import ClosedLoop, ClosedLoopResult, check_radii_ran
 from tapeid.lab._measurement import NoiseLevels, TapeEvent
 from tapeid.model import DEFAULT_OPERATING_POINT, OperatingPoint, PlantModel, PlantParameters, TransportModel, reported_parameters
 
-EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine")
+EXPERIMENTS = ("noise_injection", "startup", "steady", "multisine", "steps")
 #: Columns written to the datasets by experiment (the truth columns T_true etc. stay in the
 #: results; the reel angles and constant references are left out to keep the files small).
 DATASET_COLUMNS = {
