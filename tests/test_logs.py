@@ -91,6 +91,13 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     assert verdict["measurement_delay.tau"].identifiable and verdict["measurement_delay.tau"].value < 3e-4
     assert "left out" in verdict["measurement_delay.tau"].reason and "measurement_delay" not in ident.structure
     assert ident.adequate and ident.adequacy.ratio < 1.2
+    # issue 24's Fig. 4 check: K_eff within 5 % of 600 N/m or called not identifiable at 5 m/s with
+    # the experiment to run (here 662 +- 52 N/m: observed at 5 m/s, but to 8 %)
+    at_op = verdict.get("K_eff at 5 m/s")
+    assert abs(k - 600.0) < 0.05 * 600.0 or (at_op is not None and not at_op.identifiable), at_op
+    if at_op is not None:
+        assert "not identifiable to 5 %" in at_op.reason and "tapeid excite --steps" in at_op.reason
+        assert "K_eff at 5 m/s" in summary_table(ident)
     doc = ident.to_json()
     assert doc["method"] == "time" and doc["estimator"] == "output-error" and doc["solver_status"] == "Converged"
     assert set(doc["params"]["D"]) >= {"value", "se", "unit"} and doc["params"]["D"]["unit"] == "N s/m"
@@ -218,6 +225,13 @@ def test_the_spring_at_the_operating_speed_is_not_claimed_from_runs_elsewhere(la
     assert not at_op.identifiable
     assert "where these runs observe it" in at_op.reason and "from the tape at rest" in at_op.reason
     assert "speed-step or tension-set-point-step run at 5 m/s" in at_op.reason
+    # the experiment named is a command line that runs: tapeid excite --steps ... -o steps
+    command = at_op.reason.split("`")[1]
+    assert command.startswith("tapeid excite --steps ") and command.endswith(" -o steps")
+    argv = command.split()[1:]
+    argv[argv.index("--design") + 1] = str(DESIGN)
+    argv[argv.index("-o") + 1] = str(tmp_path / "steps")
+    assert main([*argv, "-q"]) == 0 and (tmp_path / "steps" / "steps.csv").is_file()
     spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in ident.fit.names else "K"
     where = ident.observed[spring]
     assert where.share_at_operating_speed < 0.5 and 0.5 < where.speed < 5.0

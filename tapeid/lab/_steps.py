@@ -162,8 +162,7 @@ def _start_radii(lab: Lab, r1: float, r2: float, v_ref: np.ndarray, dt: float) -
     shift = eps * half / math.pi
     r1_0_sq, r2_0_sq = r1 ** 2 + shift, r2 ** 2 - shift
     if r2_0_sq <= 0:
-        raise ParameterError(f"a run of {len(v_ref) * dt:g} s at {float(np.mean(v_ref)):g} m/s centred at r1 = "
-                             f"{r1:g} m, r2 = {r2:g} m would start past reel 2's hub; shorten --dwell")
+        raise ParameterError("it would start past reel 2's hub")
     return math.sqrt(r1_0_sq), math.sqrt(r2_0_sq)
 
 
@@ -220,8 +219,12 @@ def design_steps(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float 
     T_pattern = np.array([tension * (1 + s * tension_step) for _, s in PATTERN])
     v_ref, T_ref = np.repeat(v_pattern, dwell), np.repeat(T_pattern, dwell)
     n = len(v_ref)
-    radii = _start_radii(lab, r1, r2, v_ref, cl.dt)
-    check_radii_range(lab.plant, radii[0], radii[1], float(np.mean(v_ref)), n * cl.dt)
+    try:
+        radii = _start_radii(lab, r1, r2, v_ref, cl.dt)
+        check_radii_range(lab.plant, radii[0], radii[1], float(np.mean(v_ref)), n * cl.dt)
+    except ParameterError as exc:
+        raise ParameterError(f"the reels do not hold a run of {n * cl.dt:g} s ({float(np.sum(v_ref)) * cl.dt:.4g} m of "
+                             f"tape) with its middle at r1 = {r1:g} m, r2 = {r2:g} m ({exc}); shorten --dwell") from None
     schedule = StepSchedule(fs, speed, tension, speed_step, tension_step, dwell * cl.dt, np.tile(v_ref, (runs, 1)),
                             np.tile(T_ref, (runs, 1)), (radii[0],) * runs, (radii[1],) * runs, r1, r2, tension_band)
     # the prediction: the schedule on the model, no noise (one run: every run is the same)

@@ -1,0 +1,141 @@
+"""Logs that carry information without injection (issue 24, item 4): ``tapeid excite --steps``, the
+lab's ``steps`` experiment and generator2 playing the schedule, and the time-domain fit of such a
+log identifying the spring at the operating speed (the lab's Fig. 4 plant: K_eff 600 N/m at 5 m/s)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import tomllib
+from conftest import PAPER_DESIGN
+from generator2_files import write_dataset as write_g2
+
+from tapeid.cli import main
+from tapeid.control import load_design
+from tapeid.data import load_dataset, write_dataset
+from tapeid.generator2 import simulate_dataset
+from tapeid.ident import identify
+from tapeid.lab import PAPER_FIG4_EFFECTS, STEP_COLUMNS, Lab, design_steps, load_steps, startup, steady, steps
+from tapeid.lab._experiments import DATASET_COLUMNS
+from tapeid.model import PlantParameters
+
+#: The lab's Fig. 4 plant: the spring with the air film at 5 m/s and 0.28 N.
+K_EFF = 600.0
+
+
+def _excite(capsys, folder, *extra):
+    code = main(["excite", "--steps", "--design", str(PAPER_DESIGN), "-o", str(folder), "--json", "-q", *extra])
+    return code, json.loads(capsys.readouterr().out)
+
+
+def test_excite_steps_writes_a_schedule_inside_the_limits(tmp_path, capsys):
+    code, doc = _excite(capsys, tmp_path / "steps")
+    assert code == 0
+    assert [p.rsplit("/", 1)[-1] for p in doc["files"]] == ["steps.csv", "steps.mat", "dataset.toml"]
+    # +-10 % speed and +-20 % tension around 5 m/s and 0.28 N, nine dwells of 0.5 s
+    assert doc["speed_step"] == 0.1 and doc["tension_step"] == 0.2 and doc["samples_per_run"] == 9 * 250
+    data = np.loadtxt(tmp_path / "steps" / "steps.csv", delimiter=",", skiprows=1)
+    assert sorted(set(np.round(data[:, 2], 9))) == [4.5, 5.0, 5.5]
+    assert sorted(set(np.round(data[:, 3], 9))) == [0.224, 0.28, 0.336]
+    assert np.all(data[:, 0] == 0) and np.allclose(np.diff(data[:, 1]), 0.002)
+    # the prediction on the calibrated plant: the tension within 20 % of 0.28 N beyond the lowest and
+    # the highest set-point (0.2077 to 0.3519 N), every step settled in 0.1 s of its 0.5 s dwell
+    pred = doc["prediction"]
+    lo, hi = pred["tension_range_n"]
+    assert 0.224 - 0.056 < lo < 0.224 and 0.336 < hi < 0.336 + 0.056
+    assert len(pred["settling_s"]) == 8 and 0 < max(pred["settling_s"]) < 0.2
+    assert 0 < pred["command_range_v"][0] < pred["command_range_v"][1] < 5.0
+    # the stub holds the dataset format's fields only: one run to log, of kind other, from the radii
+    # that put its middle at 13/19 mm (the reel packs of eqs. (1)-(2))
+    stub = tomllib.loads((tmp_path / "steps" / "dataset.toml").read_text())
+    assert set(stub) == {"format", "name", "sample_rate_hz", "notes", "operating_point", "run"}
+    (run,) = stub["run"]
+    assert run["kind"] == "other" and set(run) == {"file", "kind", "r1", "r2"}
+    assert 0.014 < run["r1"] < 0.0145 and 0.0178 < run["r2"] < 0.0182
+    back = load_steps(tmp_path / "steps")
+    assert back.runs == 1 and back.speed_step == pytest.approx(0.1) and back.dwell_s == pytest.approx(0.5)
+    assert np.allclose(back.v_ref[0], data[:, 2]) and back.r1 == (run["r1"],)
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--max-command", "2"], "beyond --max-command 2 V"),                 # 1.36 V at rest, 3.1 V at a step
+    (["--dwell", "0.05"], "has not settled within its dwell of 0.05 s"),  # the loops settle in 0.09 s
+    (["--tension-step", "0.5", "--tension-band", "0.05"], "outside the band"),
+    (["--dwell", "5"], "the reels do not hold a run of 45 s (225 m of tape)"),
+    (["--period", "256"], "--period belong to the multisine design"),
+])
+def test_excite_steps_refuses_a_schedule_outside_the_limits(tmp_path, capsys, extra, words):
+    code = main(["excite", "--steps", "--design", str(PAPER_DESIGN), "-o", str(tmp_path / "s"), "-q", *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err and err.startswith("tapeid excite: error: ")
+    assert not (tmp_path / "s" / "steps.csv").exists()
+
+
+def test_step_settings_belong_to_steps(tmp_path, capsys):
+    code = main(["excite", "--design", str(PAPER_DESIGN), "-o", str(tmp_path / "m"), "-q", "--speed-step", "0.1"])
+    assert code == 2 and "--speed-step belong to --steps" in capsys.readouterr().err
+
+
+def test_a_lab_step_log_identifies_k_eff_at_the_operating_speed(tmp_path, capsys):
+    """The schedule of ``excite --steps`` played by ``lab run --experiment steps`` (4.5 s, no
+    injection): the plain spring fitted to it is the spring at 5 m/s, K_eff = 600 N/m, within 5 %
+    (601.5 +- 9.1 N/m, seed 2), where two start-ups and a steady run bound it to 8 %."""
+    assert _excite(capsys, tmp_path / "steps")[0] == 0
+    assert main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "steps", "--excitation",
+                 str(tmp_path / "steps"), "--seed", "2", "-o", str(tmp_path / "log"), "-q"]) == 0
+    capsys.readouterr()
+    ds = load_dataset(tmp_path / "log")
+    assert [r.kind for r in ds.runs] == ["other"] and {"v_ref", "T_ref"} <= set(ds.runs[0].signals)
+    ident = identify(ds)
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in values else "K"
+    assert abs(values[spring] - K_EFF) < 0.05 * K_EFF
+    assert se[spring] < 0.025 * values[spring] and abs(values[spring] - K_EFF) < 3 * se[spring]
+    assert ident.observed[spring].share_at_operating_speed > 0.9
+    assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)  # identified there
+    json.dumps(ident.to_json(), allow_nan=False)
+
+
+def test_generator2_playing_the_schedule_gives_its_k_eff(tmp_path, capsys):
+    """A rig that is not tapeid's (generator2: its own plant, controller, air film and sensors) plays
+    the file of ``excite --steps``: the fit of its log gives the spring at 5 m/s, K_eff = 800 N/m,
+    within 5 % (806.6 +- 9.8 N/m, seed 3)."""
+    assert _excite(capsys, tmp_path / "steps")[0] == 0
+    schedule = load_steps(tmp_path / "steps")
+    made = simulate_dataset({"air_entrainment": {"K_eff": 800.0}}, seed=3, runs=0,
+                            steps={"v_ref": schedule.v_ref, "T_ref": schedule.T_ref})
+    assert [r["kind"] for r in made["runs"]] == ["other"]
+    assert np.array_equal(made["runs"][0]["columns"]["v_ref"], schedule.v_ref[0])
+    path = write_g2(tmp_path / "g2", made["name"], made["sample_rate_hz"], made["plant"], made["operating_point"],
+                    made["runs"])
+    ident = identify(path)
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in values else "K"
+    assert abs(values[spring] - 800.0) < 0.05 * 800.0 and se[spring] < 0.025 * values[spring]
+    assert ident.observed[spring].share_at_operating_speed > 0.9
+    assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)
+
+
+def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
+    """Issue 24's Fig. 4 check, second half: two start-ups and a steady run (K_eff 662 +- 52 N/m, not
+    identifiable to 5 % at 5 m/s: tests/test_logs.py) with the step log of the default schedule
+    added: the air film's K_eff at 5 m/s within 5 % of 600 N/m, and identifiable there."""
+    lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
+    up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
+    run = steady(lab, duration_s=2.0, seed=1)
+    logged = steps(lab, design_steps(lab), seed=2)
+    kinds = ["startup", "startup", "steady", "other"]
+    columns = dict(DATASET_COLUMNS, other=STEP_COLUMNS)
+    runs = [({"file": f"run-{i:02d}.csv", "kind": kind, "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0])},
+             {"t": res.t, **{c: res[c] for c in columns[kind]}})
+            for i, (res, kind) in enumerate(zip(up.runs + run.runs + logged.runs, kinds))]
+    path = write_dataset(tmp_path / "fig4-steps", "fig4-steps", 500.0, runs, plant=PlantParameters().as_dict(),
+                         operating_point={"speed": 5.0, "tension": 0.28}, digits=9)
+    ident = identify(path)
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in values else "K"
+    assert abs(values[spring] - K_EFF) < 0.05 * K_EFF and abs(values[spring] - K_EFF) < 3 * se[spring]
+    assert se[spring] < 0.025 * values[spring]
+    assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)
