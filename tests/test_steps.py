@@ -139,3 +139,15 @@ def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
     assert abs(values[spring] - K_EFF) < 0.05 * K_EFF and abs(values[spring] - K_EFF) < 3 * se[spring]
     assert se[spring] < 0.025 * values[spring]
     assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)
+
+
+@pytest.mark.parametrize("extra, words", [
+    ([], "--experiment steps the folder tapeid excite --steps wrote"),
+    (["--excitation", "{steps}", "--speed", "3"], "--speed: a steps experiment runs at the speed"),
+    (["--excitation", "{steps}", "--runs", "2"], "--runs 2: a steps experiment runs as many runs"),
+])
+def test_lab_steps_takes_its_runs_speed_and_radii_from_the_schedule(tmp_path, capsys, extra, words):
+    argv = ["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "steps", "-o", str(tmp_path / "log"), "-q"]
+    code = main(argv + [a.format(steps=tmp_path / "steps") for a in extra])
+    assert code == 2 and words in capsys.readouterr().err
+    assert not (tmp_path / "log").exists()

@@ -128,6 +128,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ParameterError("--experiment multisine needs --excitation DIR (the folder tapeid excite wrote), "
                              "--experiment steps the folder tapeid excite --steps wrote, and --excitation belongs "
                              "to these two")
+    if args.experiment == "steps":
+        if args.runs is not None:
+            raise ParameterError(f"--runs {args.runs}: a steps experiment runs as many runs as its schedule lists "
+                                 f"(tapeid excite --steps --runs)")
+        moved = [f"--{k}" for k in ("speed", "r1", "r2") if getattr(args, k) != DEFAULT_OPERATING_POINT[k]]
+        if moved:
+            raise ParameterError(f"{', '.join(moved)}: a steps experiment runs at the speed and from the radii its "
+                                 f"schedule lists (tapeid excite --steps --speed --r1 --r2)")
     if args.fault is not None and args.fault.strip() == "none":
         args.fault = None
     design = load_design(args.design)
@@ -187,14 +195,7 @@ def _run(args: argparse.Namespace, design, effects, label) -> int:
         ex = load_excitation(args.excitation)  # played with the loop gains it was designed for
         result = multisine(lab, ex, r1=args.r1, r2=args.r2, speed=args.speed, tension=ex.tension_n, **common)
     elif args.experiment == "steps":
-        if args.runs is not None:
-            raise ParameterError(f"--runs {args.runs}: a steps experiment runs as many runs as its schedule lists "
-                                 f"(tapeid excite --steps --runs)")
-        moved = [f"--{k}" for k in ("speed", "r1", "r2") if getattr(args, k) != DEFAULT_OPERATING_POINT[k]]
-        if moved:
-            raise ParameterError(f"{', '.join(moved)}: a steps experiment runs at the speed and from the radii its "
-                                 f"schedule lists (tapeid excite --steps --speed --r1 --r2)")
-        result = steps(lab, load_steps(args.excitation), **common)
+        result = steps(lab, load_steps(args.excitation), **common)  # the runs, speed and radii it lists
     elif args.experiment == "startup":
         if args.runs not in (None, 1):
             raise ParameterError(f"--runs {args.runs}: a startup experiment runs once per (r1, r2); give --r1/--r2")
