@@ -650,8 +650,9 @@ def observed_at(sol: LogsSolution, problem: LogsProblem, op: OperatingPoint) -> 
 def operating_point_verdict(name: str, observed: Observed, value: float, se: float, op: OperatingPoint,
                             film: bool) -> Identifiability | None:
     """The spring at the dataset's operating speed: identifiable only when the runs observe the tape
-    there (`OPERATING_SHARE` of the spring's information); otherwise what they do identify (the
-    spring at the speed they observe it) and the experiment that would identify it."""
+    there (`OPERATING_SHARE` of the spring's information) and bound it to `SPRING_AIM` of its value
+    (None: identified); otherwise what they do identify (the spring at the speed they observe it,
+    or how loosely) and the experiment that would identify it (`step_experiment`)."""
     what = "the air film's K_eff" if film else "K"
     if observed.share_at_operating_speed >= OPERATING_SHARE:
         if math.isfinite(se) and se <= SPRING_AIM * abs(value):
