@@ -17,9 +17,10 @@ from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
 from tapeid.generator2 import simulate_dataset
 from tapeid.ident import identify
+from tapeid.ident._fit_logs import Observed, operating_point_verdict
 from tapeid.lab import PAPER_FIG4_EFFECTS, STEP_COLUMNS, Lab, design_steps, load_steps, startup, steady, steps
 from tapeid.lab._experiments import DATASET_COLUMNS
-from tapeid.model import PlantParameters
+from tapeid.model import OperatingPoint, PlantParameters
 
 #: The lab's Fig. 4 plant: the spring with the air film at 5 m/s and 0.28 N.
 K_EFF = 600.0
@@ -151,3 +152,17 @@ def test_lab_steps_takes_its_runs_speed_and_radii_from_the_schedule(tmp_path, ca
     code = main(argv + [a.format(steps=tmp_path / "steps") for a in extra])
     assert code == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "log").exists()
+
+
+@pytest.mark.parametrize("se, identified", [(9.1, True), (52.0, False)])
+def test_the_spring_seen_at_the_operating_speed_is_identified_to_the_aim_only(se, identified):
+    """Seen at 5 m/s (98 % of its information there), K_eff 662 N/m is an answer at 9.1 N/m (1.4 %),
+    not at 52 N/m (7.9 %, the two start-ups and a steady run): then the step experiment is named."""
+    verdict = operating_point_verdict("air_entrainment.K_eff", Observed(4.96, 0.98, 0.01), 662.0, se,
+                                      OperatingPoint(0.013, 0.019, 5.0, 0.28), film=True)
+    if identified:
+        assert verdict is None
+        return
+    assert verdict.name == "K_eff at 5 m/s" and not verdict.identifiable and verdict.crlb == 52.0
+    assert "7.85 % of its value, above the 2.5 %" in verdict.reason and "not identifiable to 5 %" in verdict.reason
+    assert "`tapeid excite --steps --design design/paper.toml --speed 5 --tension 0.28 -o steps`" in verdict.reason
