@@ -169,8 +169,10 @@ def cmd_steps(args: argparse.Namespace) -> int:
         try:
             schedule = design_steps(lab, **settings)
         except SolverError as exc:
-            raise ParameterError(f"the design '{design.name}' does not hold {label} through these steps on the model "
-                                 f"({exc}); lower --speed-step / --tension-step, or check the design") from None
+            raise ParameterError(f"the closed loop of the design '{design.name}' on {label} diverges through these "
+                                 f"steps on the model ({exc}): the design does not hold this plant at its own gains "
+                                 f"(drop --nominal / --effect for the calibrated Fig. 4 plant the paper's design is "
+                                 f"tuned for), or lower --speed-step / --tension-step") from None
         out = Path(out)
         n = schedule.samples
         t = np.arange(n) / schedule.fs
