@@ -42,7 +42,7 @@ SHAPES = ("tension", "flat")
 
 
 def register(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("excite", help="design a multisine injection for a rig from the model",
+    p = subparsers.add_parser("excite", help="design a multisine injection (--steps: set-point steps) for a rig from the model",
                               description=__doc__.splitlines()[0])
     p.add_argument("--design", required=True, help="controller design file (tapeid-design/1), e.g. design/paper.toml")
     plant = p.add_mutually_exclusive_group()
