@@ -5,7 +5,11 @@ noise fed back, so logs of ordinary operation bound the spring at the operating 
 the lab's Fig. 4 plant two start-ups and a steady run give K_eff to about 9 %). What ordinary
 operation can include at little cost is a few small steps of the set-points at the operating point:
 each step kicks the loops, and the loops' transient swings the tension through the tape's resonance
-at the operating speed, where the spring (with its air film) is what the data show.
+at the operating speed, where the spring (with its air film) is what the data show. The speed steps
+are needed (at least `MIN_SPEED_STEP`): they move V, which witnesses the input delay and the
+amplifier lag; tension steps alone leave those to the tension, which cannot tell them from the
+sensor lag (on the Fig. 4 plant the spring then comes out 26 % low, confidently). The tension steps
+carry most of the spring's information (speed steps alone bound it to about 5 %).
 
 `design_steps` lays out the schedule: each run holds the operating point for a dwell, then steps the
 speed set-point up by ``speed_step`` (a fraction of the operating speed) and back, down and back,
@@ -64,6 +68,10 @@ OVER_TENSION = 0.6
 #: set-point and the true tension within `SETTLE_TENSION` of the operating tension of its set-point.
 SETTLE_SPEED = 0.005
 SETTLE_TENSION = 0.02
+#: The smallest speed step (a fraction of the speed): the speed steps let V witness the input delay
+#: and the amplifier lag (tension steps alone leave them to the tension, which confuses them with
+#: the sensor lag: tests/test_steps.py).
+MIN_SPEED_STEP = 0.02
 #: The dwells of one run: (speed factor, tension factor) in steps of the set-points.
 PATTERN = ((0, 0), (1, 0), (0, 0), (-1, 0), (0, 0), (0, 1), (0, 0), (0, -1), (0, 0))
 
@@ -207,8 +215,12 @@ def design_steps(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float 
     tension = _check_float("tension", tension, 0.01, OVER_TENSION, "N")
     speed_step = _check_float("speed_step", speed_step, 0.0, 0.3, "(fraction of the speed)")
     tension_step = _check_float("tension_step", tension_step, 0.0, 0.5, "(fraction of the tension)")
-    if speed_step == 0 and tension_step == 0:
-        raise ParameterError("speed_step = tension_step = 0: no step to play; give a speed or a tension step")
+    if speed_step < MIN_SPEED_STEP:
+        raise ParameterError(f"speed_step = {speed_step:g}: a log of tension steps alone moves the speed too little "
+                             f"for V to witness the input delay and the amplifier lag, and the tension alone cannot "
+                             f"tell them from the sensor lag (on the lab's Fig. 4 plant the fit then gives the spring "
+                             f"as 445 +- 6 N/m against 600); give a speed step of at least {MIN_SPEED_STEP:g} "
+                             f"(--speed-step)")
     tension_band = _check_float("tension_band", tension_band, 0.01, 0.9, "(fraction of the tension)")
     runs = _check_int("runs", runs, 1, 100)
     dwell_s = _check_float("dwell_s", dwell_s, 0.05, 60.0, "s")
