@@ -77,7 +77,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     steps.add_argument("--steps", action="store_true",
                        help="design speed and tension set-point steps at the operating point instead of a multisine")
     steps.add_argument("--speed-step", type=finite_float, default=None, metavar="FRACTION",
-                       help="speed set-point step, a fraction of --speed (default 0.1: +-10 %%)")
+                       help="speed set-point step, a fraction of --speed (default 0.1: +-10 %%; at least 0.02, so that V "
+                            "witnesses the delays)")
     steps.add_argument("--tension-step", type=finite_float, default=None, metavar="FRACTION",
                        help="tension set-point step, a fraction of --tension (default 0.2: +-20 %%)")
     steps.add_argument("--dwell", type=finite_float, default=None, metavar="SECONDS",
