@@ -1,14 +1,15 @@
 """Logs that carry information without injection: the spring at 5 m/s from set-point steps (issue 24, item 4).
 
-The schedule of ``tapeid excite --steps`` (default: speed +-10 %, tension +-20 %, 0.5 s dwells, one
-4.5 s run at 5 m/s and 0.28 N) is played by the lab's Fig. 4 plant (air film, K_eff 600 N/m at 5 m/s)
-and by generator2 (its own plant and controller, air film K_eff 800 N/m); next to them, as the
-baseline of the same run, the Fig. 4 check: two 2 s start-ups and a 2 s steady run, without and with
-the step log added. For each dataset it prints the spring fitted (the air film's K_eff or the plain
-K), its honest standard error, its error against the truth, the verdict at 5 m/s (identifiable to
-`tapeid.ident._step_advice.SPRING_AIM`, or why not) and the time of `identify`.
+The schedule of ``tapeid excite --steps`` (speed +-10 %, tension +-20 %, 0.5 s dwells, 4.5 s runs
+at 5 m/s and 0.28 N; ``--runs``, default 1 here, of the command's 2) is played by the lab's Fig. 4
+plant (air film, K_eff 600 N/m at 5 m/s) and by generator2 (its own plant and controller, air film
+K_eff 800 N/m); next to them, as the baseline of the same run, the Fig. 4 check: two 2 s start-ups
+and a 2 s steady run, without and with the step log added. For each dataset it prints the spring
+fitted (the air film's K_eff or the plain K), its honest standard error, its error against the
+truth, the verdict at 5 m/s (identifiable to `tapeid.ident._step_advice.SPRING_AIM`, or why not)
+and the time of `identify`.
 
-Usage: ``python benchmarks/bench_steps.py [--seed 2] [--only lab,g2,fig4,fig4+steps]``.
+Usage: ``python benchmarks/bench_steps.py [--seed 2] [--runs 1] [--only lab,g2,fig4,fig4+steps]``.
 """
 
 from __future__ import annotations
@@ -49,11 +50,12 @@ def _g2(schedule, seed):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--runs", type=int, default=1, help="runs of the step schedule (default 1)")
     ap.add_argument("--only", default=",".join(CASES))
     args = ap.parse_args()
     lab = Lab.create(load_design(ROOT / "design" / "paper.toml"), PAPER_FIG4_EFFECTS)
     t0 = time.perf_counter()
-    schedule = design_steps(lab)
+    schedule = design_steps(lab, runs=args.runs)
     print(schedule.summary())
     print(f"  (designed and checked on the model in {time.perf_counter() - t0:.2f} s)")
     step_runs = steps(lab, schedule, seed=args.seed).dataset.runs

@@ -37,10 +37,11 @@ def test_excite_steps_writes_a_schedule_inside_the_limits(tmp_path, capsys):
     assert [p.rsplit("/", 1)[-1] for p in doc["files"]] == ["steps.csv", "steps.mat", "dataset.toml"]
     # +-10 % speed and +-20 % tension around 5 m/s and 0.28 N, nine dwells of 0.5 s
     assert doc["speed_step"] == 0.1 and doc["tension_step"] == 0.2 and doc["samples_per_run"] == 9 * 250
+    assert doc["runs"] == 2
     data = np.loadtxt(tmp_path / "steps" / "steps.csv", delimiter=",", skiprows=1)
     assert sorted(set(np.round(data[:, 2], 9))) == [4.5, 5.0, 5.5]
     assert sorted(set(np.round(data[:, 3], 9))) == [0.224, 0.28, 0.336]
-    assert np.all(data[:, 0] == 0) and np.allclose(np.diff(data[:, 1]), 0.002)
+    assert np.array_equal(data[:, 0], np.repeat([0, 1], 9 * 250)) and np.allclose(np.diff(data[:2250, 1]), 0.002)
     # the prediction on the calibrated plant: the tension within 20 % of 0.28 N beyond the lowest and
     # the highest set-point (0.2077 to 0.3519 N), every step settled in 0.1 s of its 0.5 s dwell
     pred = doc["prediction"]
@@ -48,16 +49,16 @@ def test_excite_steps_writes_a_schedule_inside_the_limits(tmp_path, capsys):
     assert 0.224 - 0.056 < lo < 0.224 and 0.336 < hi < 0.336 + 0.056
     assert len(pred["settling_s"]) == 8 and 0 < max(pred["settling_s"]) < 0.2
     assert 0 < pred["command_range_v"][0] < pred["command_range_v"][1] < 5.0
-    # the stub holds the dataset format's fields only: one run to log, of kind other, from the radii
-    # that put its middle at 13/19 mm (the reel packs of eqs. (1)-(2))
+    # the stub holds the dataset format's fields only: two runs to log, of kind other, each from the
+    # radii that put its middle at 13/19 mm (the reel packs of eqs. (1)-(2))
     stub = tomllib.loads((tmp_path / "steps" / "dataset.toml").read_text())
     assert set(stub) == {"format", "name", "sample_rate_hz", "notes", "operating_point", "run"}
-    (run,) = stub["run"]
-    assert run["kind"] == "other" and set(run) == {"file", "kind", "r1", "r2"}
+    run, other = stub["run"]
+    assert run["kind"] == "other" and set(run) == {"file", "kind", "r1", "r2"} and other["r1"] == run["r1"]
     assert 0.014 < run["r1"] < 0.0145 and 0.0178 < run["r2"] < 0.0182
     back = load_steps(tmp_path / "steps")
-    assert back.runs == 1 and back.speed_step == pytest.approx(0.1) and back.dwell_s == pytest.approx(0.5)
-    assert np.allclose(back.v_ref[0], data[:, 2]) and back.r1 == (run["r1"],)
+    assert back.runs == 2 and back.speed_step == pytest.approx(0.1) and back.dwell_s == pytest.approx(0.5)
+    assert np.allclose(back.v_ref[1], data[2250:, 2]) and back.r1 == (run["r1"], run["r1"])
 
 
 @pytest.mark.parametrize("extra, words", [
@@ -81,10 +82,12 @@ def test_step_settings_belong_to_steps(tmp_path, capsys):
 
 
 def test_a_lab_step_log_identifies_k_eff_at_the_operating_speed(tmp_path, capsys):
-    """The schedule of ``excite --steps`` played by ``lab run --experiment steps`` (4.5 s, no
-    injection): the plain spring fitted to it is the spring at 5 m/s, K_eff = 600 N/m, within 5 %
-    (601.5 +- 9.1 N/m, seed 2), where two start-ups and a steady run bound it to 8 %."""
-    assert _excite(capsys, tmp_path / "steps")[0] == 0
+    """The schedule of ``excite --steps`` played by ``lab run --experiment steps``, one run of the
+    default two (4.5 s, no injection: the shortest honest log): the plain spring fitted to it is the
+    spring at 5 m/s, K_eff = 600 N/m, within 5 % (601.5 +- 9.1 N/m, seed 2; seeds 5 and 7: 610.8 +-
+    12.0 and 606.2 +- 17.0, the last above the 2.5 % of an identified spring, which two runs meet:
+    616.7 +- 7.3), where two start-ups and a steady run bound it to 8 %."""
+    assert _excite(capsys, tmp_path / "steps", "--runs", "1")[0] == 0
     assert main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "steps", "--excitation",
                  str(tmp_path / "steps"), "--seed", "2", "-o", str(tmp_path / "log"), "-q"]) == 0
     capsys.readouterr()
@@ -102,9 +105,9 @@ def test_a_lab_step_log_identifies_k_eff_at_the_operating_speed(tmp_path, capsys
 
 def test_generator2_playing_the_schedule_gives_its_k_eff(tmp_path, capsys):
     """A rig that is not tapeid's (generator2: its own plant, controller, air film and sensors) plays
-    the file of ``excite --steps``: the fit of its log gives the spring at 5 m/s, K_eff = 800 N/m,
-    within 5 % (806.6 +- 9.8 N/m, seed 3)."""
-    assert _excite(capsys, tmp_path / "steps")[0] == 0
+    the file of ``excite --steps`` (one run of 4.5 s): the fit of its log gives the spring at 5 m/s,
+    K_eff = 800 N/m, within 5 % (806.6 +- 9.8 N/m, seed 3)."""
+    assert _excite(capsys, tmp_path / "steps", "--runs", "1")[0] == 0
     schedule = load_steps(tmp_path / "steps")
     made = simulate_dataset({"air_entrainment": {"K_eff": 800.0}}, seed=3, runs=0,
                             steps={"v_ref": schedule.v_ref, "T_ref": schedule.T_ref})
@@ -122,12 +125,12 @@ def test_generator2_playing_the_schedule_gives_its_k_eff(tmp_path, capsys):
 
 def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
     """Issue 24's Fig. 4 check, second half: two start-ups and a steady run (K_eff 662 +- 52 N/m, not
-    identifiable to 5 % at 5 m/s: tests/test_logs.py) with the step log of the default schedule
-    added: the air film's K_eff at 5 m/s within 5 % of 600 N/m, and identifiable there."""
+    identifiable to 5 % at 5 m/s: tests/test_logs.py) with one run of the default schedule added
+    (4.5 s): the air film's K_eff at 5 m/s within 5 % of 600 N/m (589.1 +- 13.7), and identifiable there."""
     lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
     up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
     run = steady(lab, duration_s=2.0, seed=1)
-    logged = steps(lab, design_steps(lab), seed=2)
+    logged = steps(lab, design_steps(lab, runs=1), seed=2)
     kinds = ["startup", "startup", "steady", "other"]
     columns = dict(DATASET_COLUMNS, other=STEP_COLUMNS)
     runs = [({"file": f"run-{i:02d}.csv", "kind": kind, "r1": float(res["r1_true"][0]), "r2": float(res["r2_true"][0])},

@@ -53,7 +53,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--period", type=positive_int, default=512, help="samples per period (default 512)")
     p.add_argument("--periods", type=positive_int, default=2, help="periods per run (default 2)")
     p.add_argument("--runs", type=positive_int, default=None,
-                   help="runs, alternating the two blocks (default 20); --steps: runs of the step pattern (default 1)")
+                   help="runs, alternating the two blocks (default 20); --steps: runs of the step pattern (default 2)")
     p.add_argument("--band", type=finite_float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="band [Hz] (default: f_r/20 to 4 f_r of the model's tension resonance f_r)")
     p.add_argument("--grid", choices=GRIDS, default="random-odd", help="excited lines (default random-odd)")
@@ -165,7 +165,7 @@ def cmd_steps(args: argparse.Namespace) -> int:
         settings = dict(r1=args.r1, r2=args.r2, speed=args.speed, tension=args.tension,
                         speed_step=0.1 if args.speed_step is None else args.speed_step,
                         tension_step=0.2 if args.tension_step is None else args.tension_step,
-                        dwell_s=0.5 if args.dwell is None else args.dwell, runs=1 if args.runs is None else args.runs,
+                        dwell_s=0.5 if args.dwell is None else args.dwell, runs=2 if args.runs is None else args.runs,
                         tension_band=args.tension_band, max_command=args.max_command)
         try:
             schedule = design_steps(lab, **settings)

@@ -15,7 +15,11 @@ carry most of the spring's information (speed steps alone bound it to about 5 %)
 speed set-point up by ``speed_step`` (a fraction of the operating speed) and back, down and back,
 then the tension set-point up by ``tension_step`` (a fraction of the operating tension) and back,
 down and back, each set-point held for ``dwell_s``: nine dwells, all at the operating speed within
-``speed_step``. Each run starts where the middle of its record is at the operating point's radii
+``speed_step``; ``runs`` (default 2) such runs, each from the same radii (a rig rewinds between them).
+One 4.5 s run of the default schedule bounds the spring at 5 m/s on the Fig. 4 plant to 1.5-2.8 %
+(seeds 2, 5, 7: 601.5 +- 9.1, 610.8 +- 12.0, 606.2 +- 17.0 N/m), so the 2.5 % the fit asks before it
+calls it identified there is met in two of three; two runs: 616.7 +- 7.3 N/m (seed 7).
+Each run starts where the middle of its record is at the operating point's radii
 (eqs. (1)-(2): the reels hold a few seconds of tape at 5 m/s), and the schedule is refused when the
 pack cannot hold it. The schedule is checked on the model before anyone plays it: it is run on the
 virtual lab's closed loop of the design on that plant (no noise) and refused, naming the step and
@@ -202,7 +206,7 @@ def _play(lab: Lab, schedule: StepSchedule, noise: np.ndarray) -> list:
 
 def design_steps(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float = DEFAULT_OPERATING_POINT.r2,
                  speed: float = DEFAULT_OPERATING_POINT.speed, tension: float = DEFAULT_OPERATING_POINT.tension,
-                 speed_step: float = 0.1, tension_step: float = 0.2, dwell_s: float = 0.5, runs: int = 1,
+                 speed_step: float = 0.1, tension_step: float = 0.2, dwell_s: float = 0.5, runs: int = 2,
                  tension_band: float = 0.2, max_command: float | None = None) -> StepSchedule:
     """The schedule of set-point steps at the operating point (module doc), checked on ``lab`` (the
     design's closed loop on the model's plant): refused with a `ParameterError` naming the setting
