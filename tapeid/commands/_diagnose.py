@@ -41,8 +41,10 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid.artefacts import write_diagnosis_figures
     from tapeid.data import load_dataset
     from tapeid.diagnose import analyse
+    from tapeid.report import analysis_summary, next_text
 
-    analysis = analyse(load_dataset(args.dataset, strict_clock=args.strict_clock), progress=progress_for(args))
+    dataset = load_dataset(args.dataset, strict_clock=args.strict_clock)
+    analysis = analyse(dataset, progress=progress_for(args))
     d = analysis.diagnosis
     report = d.to_json()
     ident = analysis.identification
@@ -56,6 +58,10 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
             report["fit"]["direct_bias_bound"] = fj["direct_bias_bound"]
     elif analysis.identify_error:
         report["fit"] = {"error": analysis.identify_error}
+    # the verdict and the next steps of the report's summary (one function for every command)
+    summary = analysis_summary(dataset, ident, d, out) if ident is not None else None
+    if summary is not None:
+        report["summary"] = summary
     files = []
     if out is not None:
         with outputs.publish(out) as pub:  # each file recorded in out's manifest before it is in place
@@ -64,12 +70,16 @@ def _diagnose(args: argparse.Namespace, out: Path | None) -> int:
     if args.json:
         print(dumps_json(report, what="tapeid diagnose --json"), end="")
     else:
+        if summary is not None:
+            print(summary["verdict"][0])  # the fit's verdict before any number, as identify and report say it
         print(d.summary())
-        if ident is not None:
-            print("fitted plant (identify): " + ", ".join(
-                f"{n} = {v:.6g}" for n, v in report["fit"]["params"].items()))
+        if summary is not None:
+            print(summary["verdict"][1])  # the fitted plant (identify), in engineering units
         for f in files:
             print(f"wrote {f}")
+        if summary is not None:
+            print("Next steps:")
+            print("\n".join(f"  {t}" for t in next_text(summary["next"])))
     return 0 if d.adequacy.ok else EXIT_INADEQUATE
 
 

@@ -91,8 +91,6 @@ def summary_table(ident) -> str:
     for verdict in ident.identifiability:
         if not verdict.identifiable:
             lines.append(f"  not identifiable from these runs: {verdict.name}: {verdict.reason}")
-    if ident.adequacy is not None:
-        lines.append(f"  adequacy: {'adequate' if ident.adequate else 'INADEQUATE'} ({ident.adequacy.reason})")
     for note in (ident.assessment.notes if ident.assessment is not None else ()):
         lines.append(f"  data: {note}")
     if ident.bias_bound is not None:
@@ -120,6 +118,7 @@ def _run(args: argparse.Namespace, out: Path | None) -> int:
     from tapeid.artefacts import write_identification
     from tapeid.data import load_dataset
     from tapeid.diagnose import analyse
+    from tapeid.report import analysis_summary, next_text
 
     params = "auto" if args.fit.strip() == "auto" else [p.strip() for p in args.fit.split(",") if p.strip()]
     # the identification of the one analysis (`tapeid.diagnose.analyse`), without its diagnosis
@@ -127,14 +126,20 @@ def _run(args: argparse.Namespace, out: Path | None) -> int:
     ident = analyse(dataset, estimator=args.estimator, parameters=params, band_hz=args.band,
                     diagnosis=False, progress=progress_for(args)).identification
     files = write_identification(ident, out) if out is not None else {}  # recorded in out's manifest
+    # the verdict and the next steps of the report's summary (one function for every command)
+    summary = analysis_summary(dataset, ident, None, out, fit_written=out is not None)
     if args.json:
         doc = ident.to_json()
         doc["files"] = files
+        doc["summary"] = summary
         print(dumps_json(doc, what="tapeid identify --json"), end="")
     else:
+        print(summary["verdict"][0])  # the verdict before any number
         print(summary_table(ident))
         for path in files.values():
             print(f"  wrote {path}")
+        print("Next steps:")
+        print("\n".join(f"  {t}" for t in next_text(summary["next"])))
     if not ident.adequate:
         print(f"tapeid identify: warning: {ident.dataset}: the fitted model is inadequate: {ident.adequacy.reason}; "
               "its parameters and errors may be wrong (try `tapeid diagnose` for what is missing)",

@@ -20,5 +20,6 @@ from tapeid.ident._lpm import *
 from tapeid.ident._periodic import *
 from tapeid.ident._residuals import *
 from tapeid.ident._selection import *
+from tapeid.ident._summary import *
 
 __all__ = [s for s in dir() if not s.startswith("_")]

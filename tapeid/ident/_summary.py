@@ -8,24 +8,62 @@ FRF by channel. They are the objects' ``repr`` (and ``str``); the arrays stay at
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from tapeid.units import frequency, percent, signed, significant
 
+__all__ = ["verdict_of", "verdict_text"]
+
+
+def verdict_of(fit: Mapping[str, Any]) -> dict:
+    """The one classification of a fit, from its JSON (`Identification.to_json`, or the report's
+    ``stages.identify.fit``): ``{"kind", "weak", "reason"}``.
+
+    ``kind`` is ``inadequate`` (the model misses the data), ``unidentifiable`` (adequate, but some
+    fitted parameters are not identifiable from these data: at a bound, without a finite error,
+    or judged so by the identifiability check; ``weak`` names them), ``adequate``, or
+    ``not assessed`` (no adequacy gate ran). Every output's verdict line is `verdict_text` of it.
+    """
+    params = fit.get("params") or {}
+    weak = [v["name"] for v in fit.get("identifiability") or []
+            if not v.get("identifiable", True) and (v["name"] in params or not params)]
+    for name, p in params.items():
+        se = p.get("se")
+        finite = se is not None and math.isfinite(float(se))
+        if (p.get("at_bound") or not finite) and name not in weak:
+            weak.append(name)
+    adequacy = fit.get("adequacy") or {}
+    adequate = fit.get("adequate", adequacy.get("adequate"))
+    kind = ("inadequate" if adequate is False else "unidentifiable" if weak else
+            "adequate" if adequate else "not assessed")
+    return {"kind": kind, "weak": weak, "reason": adequacy.get("reason")}
+
+
+def verdict_text(v: Mapping[str, Any]) -> str:
+    """The verdict of `verdict_of` as one sentence, before any number."""
+    why = f" ({v['reason']})" if v.get("reason") else ""
+    if v["kind"] == "inadequate":
+        return f"INADEQUATE: the model misses the data: {v.get('reason') or 'see the adequacy check'}"
+    if v["kind"] == "unidentifiable":
+        return (f"ADEQUATE, BUT NOT IDENTIFIABLE from these data: {', '.join(v['weak'])} (fitted all the same; "
+                f"their values mean little){why}")
+    if v["kind"] == "adequate":
+        return f"adequate: the model explains the data within their uncertainty{why}"
+    return "adequacy not assessed (no adequacy check ran on this fit)"
+
 
 def verdict_line(ident: Any) -> str:
     """The verdict before any number: adequate, INADEQUATE (why), or adequate with parameters not identifiable."""
-    weak = [v.name for v in ident.identifiability if not v.identifiable]
-    weak += [n for n, b in zip(ident.fit.names, ident.fit.at_bound) if b and n not in weak]
-    if ident.adequacy is not None and not ident.adequacy.adequate:
-        return f"  INADEQUATE: the model misses the data: {ident.adequacy.reason}"
-    why = f" ({ident.adequacy.reason})" if ident.adequacy is not None else ""
-    if weak:
-        return (f"  ADEQUATE, BUT NOT IDENTIFIABLE from these data: {', '.join(weak)} (fitted all the same; "
-                f"their values mean little){why}")
-    return f"  adequate: the model explains the data within their uncertainty{why}"
+    fit = ident.fit
+    doc = {"params": {n: {"se": float(se), "at_bound": bool(b)} for n, se, b in zip(fit.names, fit.se, fit.at_bound)},
+           "identifiability": [{"name": v.name, "identifiable": v.identifiable} for v in ident.identifiability],
+           "adequate": None if ident.adequacy is None else bool(ident.adequacy.adequate),
+           "adequacy": {} if ident.adequacy is None else {"reason": ident.adequacy.reason}}
+    return "  " + verdict_text(verdict_of(doc))
 
 
 def identification_summary(ident: Any) -> str:

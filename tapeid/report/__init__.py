@@ -2,7 +2,8 @@
 
 `run_batch` is the job (dataset folders in, one report folder each and an index out); `run_pipeline`
 reports one dataset. Layers: the pipeline (per-dataset stages returning JSON-able sections), the
-summary (the verdict every file shows first: plant, gap, data quality, failed fits, next step),
+summary (the verdict every file shows first: plant, gap, data quality, failed fits, the next
+steps; `analysis_summary` gives ``identify`` and ``diagnose`` the same),
 the exports (fitted model and FRF in interoperable formats), the HTML, PDF and index documents
 rendered from report.json, the progress display (terminal bars or log lines) and the batch
 (discovery, content hash, skip/force/resume, process pool or Dask cluster, failure capture).
@@ -14,6 +15,7 @@ from tapeid.report._pdf import *
 from tapeid.report._pipeline import *
 from tapeid.report._progress import *
 from tapeid.report._summary import *
+from tapeid.report._verdict import *
 from tapeid.report._writer import *
 
 __all__ = [s for s in dir() if not s.startswith("_")]

@@ -41,7 +41,7 @@ td.err{font-size:.92em;min-width:16em;overflow-wrap:anywhere}
 table,figure{page-break-inside:avoid}}
 """
 
-from tapeid.report._summary import fmt, plural, where_rows  # noqa: E402 - one formatting for every file
+from tapeid.report._summary import fmt, headline, plural, where_rows  # noqa: E402 - one formatting for every file
 
 
 def resolve(doc: Any, path: str) -> Any:
@@ -101,7 +101,8 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
     p.add(f"<h1>Identification report: {esc(doc['dataset'])}</h1>")
     if doc.get("summary"):
         p.add(_summary_section(p, doc["summary"]))
-    p.add(f'<p>Status: <span class="{esc(doc["status"])}">{esc(doc["status"])}</span> · dataset '
+    state = headline(doc["summary"]) if doc.get("summary") else doc["status"]
+    p.add(f'<p>Status: <span class="{esc(doc["status"])}">{esc(state)}</span> · dataset '
           f'{esc(doc["name"])} · folder <code>{esc(doc["folder"])}</code> · tapeid {esc(doc["tapeid_version"])}</p>')
     if doc.get("error"):
         p.add(f'<div class="error"><strong>The report could not be completed.</strong> {esc(doc["error"])}</div>')
@@ -222,9 +223,11 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
 def _summary_section(p: Page, s: Mapping[str, Any]) -> str:
     """The verdict: plant, gap, data quality, failures and the next step (from ``doc["summary"]``)."""
     items = []
-    for k, line in enumerate(s.get("verdict", [])[:-1]):  # the last line is the next step, listed below
+    for k, line in enumerate(s.get("verdict", [])):
         head, sep, rest = line.partition(": ")
-        cls = ' class="failed"' if (k == 0 and s.get("status") != "ok") or "failed" in head else ""
+        bad = k == 0 and (s.get("status") != "ok" or (s.get("fit_verdict") or {}).get("kind") in
+                          ("inadequate", "unidentifiable"))
+        cls = ' class="failed"' if bad or "failed" in head else ""
         items.append(f"<li{cls}><strong>{esc(head)}{sep.strip()}</strong> {esc(rest)}</li>" if sep and len(head) < 60
                      else f"<li{cls}>{esc(line)}</li>")
     nxt = []
@@ -232,8 +235,8 @@ def _summary_section(p: Page, s: Mapping[str, Any]) -> str:
         cmd = f" <code>{esc(n['command'])}</code>" if n.get("command") else ""
         cls = ' class="next"' if k == 0 else ""
         nxt.append(f"<li{cls}>{esc(n['text'])}{cmd}</li>")
-    return ('<section id="summary" class="summary"><h2>Summary</h2><ul>' + "".join(items) + "</ul>"
-            "<h3>Recommended next step</h3><ol>" + "".join(nxt) + "</ol></section>")
+    return (f'<section id="summary" class="summary"><h2>Summary: {esc(headline(s))}</h2><ul>' + "".join(items)
+            + "</ul><h3>Next steps</h3><ol>" + "".join(nxt) + "</ol></section>")
 
 
 def _figures(doc: Mapping[str, Any], figures_png: Mapping[str, bytes], names: tuple[str, ...]) -> str:
@@ -419,6 +422,8 @@ def render_index(index: Mapping[str, Any]) -> str:
         link = f'<a href="{esc(e["report"])}">{esc(e["dataset"])}</a>' if e.get("report") else esc(e["dataset"])
         st_ = e["status"]
         cells = [(link, e["dataset"]), (f'<span class="{esc(st_)}">{esc(st_)}</span>'
+                                        + (f'<br><span class="muted">{esc(e["verdict"].removeprefix("report complete; "))}'
+                                           "</span>" if e.get("verdict") and st_ == "ok" else "")
                                         + (f' <span class="failed">({esc(plural(len(e["failures"]), "failed fit"))})</span>'
                                            if e.get("failures") else ""), STATUS_ORDER.get(st_, 3))]
         texts = e.get("param_text") or {}
@@ -438,9 +443,11 @@ def render_index(index: Mapping[str, Any]) -> str:
             cells.append(("—", ""))
         cells.append((p.num(b + "warnings|value", False), e["warnings"]["value"]))
         msg = e.get("error") or "; ".join(e.get("failures") or []) or ""
-        nxt = e.get("next") or {}
+        nxt = e.get("next") or []
         if not msg and nxt:
-            msg = esc(nxt.get("text", "")) + (f" <code>{esc(nxt['command'])}</code>" if nxt.get("command") else "")
+            msg = "<ol>" + "".join(f"<li>{esc(n.get('text', ''))}" + (f" <code>{esc(n['command'])}</code>"
+                                                                       if n.get("command") else "") + "</li>"
+                                   for n in nxt) + "</ol>"
         else:
             msg = esc(msg)
         cells.append((msg, ""))
@@ -449,7 +456,7 @@ def render_index(index: Mapping[str, Any]) -> str:
                                            + f">{c}</td>" for j, (c, v) in enumerate(cells)) + "</tr>")
     heads = [("dataset", True), ("status", True), ("fitted plant", False), ("mode", True),
              ("chain of effects", True), ("misfit<br>nominal", True), ("misfit<br>final", True), ("chain<br>shrink", True),
-             ("tuned", False), ("warn.", True), ("error / next step", False)]
+             ("tuned", False), ("warn.", True), ("error / next steps", False)]
     head = "".join(f"<th{' data-sort' if srt else ''}>{h}</th>" for h, srt in heads)
     p.add(f'<table id="index"><thead><tr>{head}</tr></thead><tbody>' + "".join(rows) + "</tbody></table>")
     p.add("<p class=\"muted\">Misfit: 1 means agreement within the data's own uncertainty; chain shrink = 1 - "

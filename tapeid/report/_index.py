@@ -13,7 +13,7 @@ from typing import Any
 
 from tapeid import __version__, outputs
 from tapeid.report._html import render_index
-from tapeid.report._summary import build_summary, clean_message
+from tapeid.report._summary import build_summary, clean_message, headline
 
 SCHEMA = "tapeid-index/1"
 
@@ -51,7 +51,8 @@ def entry(doc: Mapping[str, Any], report_dir: str) -> dict:
             e["misfit_after"] = dict(gap["misfit_after"])
     nxt = summ.get("next") or []
     if nxt:
-        e["next"] = dict(nxt[0])
+        e["next"] = [dict(n) for n in nxt]  # every step, in the report's order
+    e["verdict"] = headline(summ)
     tune = st.get("tune", {})
     if tune.get("crossover_rad_s") is not None:
         e["crossover_rad_s"] = {"value": float(tune["crossover_rad_s"]), "unit": "rad/s"}

@@ -23,7 +23,7 @@ from typing import Any
 
 from tapeid.artefacts import REPORT_FIGURE_DPI, figure_png
 from tapeid.report._html import _params_text_plain  # one parameter formatting for both
-from tapeid.report._summary import fmt, plural, where_rows
+from tapeid.report._summary import fmt, headline, next_text, plural, where_rows
 
 PAGE_W, PAGE_H = 8.27, 11.69  # A4 [in]
 MARGIN_X, MARGIN_TOP, MARGIN_BOTTOM = 0.75, 0.7, 0.8
@@ -198,13 +198,13 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
     out: list[Block] = [Block("h1", f"Identification report: {doc['dataset']}")]
     s = doc.get("summary")
     if s:
-        out.append(Block("h2", "Summary"))
-        out += [Block("li", line) for line in s.get("verdict", [])[:-1]]  # the last: the next step, below
-        out.append(Block("h3", "Recommended next step"))
-        for k, n in enumerate(s.get("next") or []):
-            out.append(Block("li", f"{k + 1}. {n['text']}" + (f": {n['command']}" if n.get("command") else ""),
-                             extra={"bold": k == 0, "numbered": True}))
-    out.append(Block("p", f"Status: {doc['status']} · dataset {doc['name']} · folder {doc['folder']} · "
+        out.append(Block("h2", f"Summary: {headline(s)}"))
+        out += [Block("li", line, extra={"bold": k == 0}) for k, line in enumerate(s.get("verdict", []))]
+        out.append(Block("h3", "Next steps"))
+        out += [Block("li", line, extra={"bold": k == 0, "numbered": True})
+                for k, line in enumerate(next_text(s.get("next") or []))]
+    state = headline(s) if s else doc["status"]
+    out.append(Block("p", f"Status: {state} · dataset {doc['name']} · folder {doc['folder']} · "
                           f"tapeid {doc['tapeid_version']}"))
     if doc.get("error"):
         out.append(Block("p", f"The report could not be completed. {doc['error']}", extra={"color": "#a40e0e"}))

@@ -401,6 +401,8 @@ def _fit_section(fj: Mapping[str, Any], params: dict, lin) -> dict:
             "automatic_structure": fj.get("automatic_structure"),
             "adequate": fj.get("adequate"),
             "adequacy": fj.get("adequacy"),
+            # what the verdict reads (`tapeid.ident.verdict_of`): the same in every output
+            "identifiability": fj.get("identifiability", []),
             "model": fj["model"]}
 
 
