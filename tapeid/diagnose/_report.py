@@ -225,8 +225,9 @@ class Diagnosis:
             out.append("where the nominal model misses:")
             for g in self.gaps:
                 win = f" window {g.window_s[0]:.3f}-{g.window_s[1]:.3f} s ({g.run})" if g.window_s else ""
+                size = f"{wrap_phase(g.size):.1f}°" if g.unit in ("deg", "°") else f"{g.size:.4g} {g.unit}"
                 out.append(f"  {g.channel:>16} {g.band_hz[0]:7.2f}-{g.band_hz[1]:7.2f} Hz {g.quantity}: "
-                           f"{g.size:.4g} {g.unit}{win}" + (f" [{g.model}]" if g.model else ""))
+                           f"{size}{win}" + (f" [{g.model}]" if g.model else ""))
                 if g.hint:
                     out.append(f"  {'':>16} -> {g.hint}")
         if self.result is not None:

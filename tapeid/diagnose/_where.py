@@ -31,6 +31,7 @@ from tapeid.diagnose._evidence import LINE_BINS, Evidence
 from tapeid.diagnose._residual import ResidualTests
 from tapeid.errors import ParameterError, SolverError
 from tapeid.model import Simulator
+from tapeid.units import wrap_phase
 
 LINE_THRESHOLD = -math.log(1e-4)
 MERGE = 2
@@ -63,6 +64,12 @@ class Gap:
     def to_json(self) -> dict:
         out = {"channel": self.channel, "band_hz": [float(self.band_hz[0]), float(self.band_hz[1])],
                "quantity": self.quantity, "size": float(self.size), "unit": self.unit}
+        if self.quantity == "phase" and self.unit == "deg":
+            # the one phase convention of every output: wrapped to (-180, 180] deg, the phase
+            # accumulated over the band kept beside it (the report's summary reads both)
+            out["size"] = wrap_phase(float(self.size))
+            if out["size"] != float(self.size):
+                out["size_unwrapped"] = float(self.size)
         if self.window_s is not None:
             out["window_s"] = [float(self.window_s[0]), float(self.window_s[1])]
         if self.run is not None:

@@ -41,7 +41,8 @@ td.err{font-size:.92em;min-width:16em;overflow-wrap:anywhere}
 table,figure{page-break-inside:avoid}}
 """
 
-from tapeid.report._summary import fmt, headline, plural, where_rows  # noqa: E402 - one formatting for every file
+from tapeid.report._summary import _effect_units, fmt, headline, plural, show, where_rows  # noqa: E402 - one formatting for every file
+from tapeid.units import display_unit, fixed, quantity_parts  # noqa: E402
 
 
 def resolve(doc: Any, path: str) -> Any:
@@ -61,14 +62,31 @@ class Page:
     def add(self, text: str) -> None:
         self.parts.append(text)
 
-    def num(self, path: str, unit: bool = True) -> str:
-        """The number at ``path`` as a span, followed by its unit (from the sibling ``unit`` key)."""
+    def num(self, path: str, unit: bool = True, se: Any = None, text: str | None = None, ratio: bool = False) -> str:
+        """The number at ``path`` as a span, followed by its unit (from the sibling ``unit`` key), in
+        the unit an engineer reads (`tapeid.units`: ms, %, °) with the digits its error ``se`` (SI)
+        supports; the span keeps the SI unit and the factor shown/SI (``data-unit``, ``data-factor``)."""
         value = resolve(self.doc, path)
         parent = resolve(self.doc, path.rpartition("|")[0]) if "|" in path else {}
         u = parent.get("unit", "") if isinstance(parent, Mapping) else ""
-        span = (f'<span class="num" data-path="{html.escape(path)}" data-unit="{html.escape(u)}">'
-                f"{fmt(value)}</span>")
-        return span + (f" {html.escape(u)}" if unit and u and u != "1" else "")
+        factor, shown = display_unit(u, value if isinstance(value, (int, float)) else None)
+        if ratio:  # a shrink: a ratio without a unit key, in %
+            factor, shown = 100.0, "%"
+        elif u in ("", "1", "deg") or isinstance(value, bool) or isinstance(value, int) or value is None:
+            factor, shown = 1.0, ("°" if u == "deg" else u)
+        if text is None:
+            if value is None or isinstance(value, (bool, int)) or factor == 1.0 and se is None:
+                text = fmt(value)
+            elif ratio:
+                text = fixed(100.0 * float(value), 1)
+            else:
+                text = quantity_parts(float(value), se, u)[0] if se is not None else fmt(float(value) * factor)
+        attr = f' data-factor="{factor:g}"' if factor != 1.0 else ""
+        span = (f'<span class="num" data-path="{html.escape(path)}" data-unit="{html.escape(u)}"{attr}>'
+                f"{text}</span>")
+        if not unit or not shown or shown == "1":
+            return span
+        return span + ("°" if shown == "°" else f" {html.escape(shown)}")
 
     def render(self, script: str = "") -> str:
         return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
@@ -152,12 +170,20 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
         fit = i["fit"]
         rows = []
         for n, pr in fit["params"].items():
+            # the value to the digits its error supports, in the unit an engineer reads (tapeid.units)
+            v_text, e_text, shown = quantity_parts(pr["value"], None if pr.get("at_bound") else pr.get("se"),
+                                                   pr["unit"], bool(pr.get("at_bound")))
             if pr.get("at_bound"):
                 se = f"at its {esc(pr.get('bound_side') or '')} bound: no error bar"
+            elif pr.get("se") is None:
+                se = "not identifiable: no finite error"
             else:
-                se = p.num(f"{b}fit|params|{n}|se", False)
-            rows.append([esc(n), p.num(f"{b}fit|params|{n}|value", False), se,
-                         p.num(f"{b}fit|params|{n}|crlb_sd", False), esc(pr["unit"])])
+                se = p.num(f"{b}fit|params|{n}|se", False, text=e_text.removeprefix("± "))
+            crlb = pr.get("crlb_sd")
+            factor = display_unit(pr["unit"], pr["value"])[0]
+            rows.append([esc(n), p.num(f"{b}fit|params|{n}|value", False, text=v_text), se,
+                         p.num(f"{b}fit|params|{n}|crlb_sd", False,
+                               text=None if crlb is None else fmt(float(crlb) * factor)), esc(shown)])
         p.add(_table(["parameter", "estimate", "standard error", "CRLB (sd)", "unit"], rows))
         if fit.get("adequate") is not None:
             a = fit.get("adequacy") or {}
@@ -173,7 +199,7 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
             p.add("<h3>What these runs identify</h3>")
             p.add(_table(["parameter", "identifiable", "Cramer-Rao bound", "why"],
                          [[esc(v["name"]), "yes" if v["identifiable"] else "no",
-                           esc("-" if v["crlb"] is None else f"{v['crlb']:.3g} {v['unit']}"), esc(v["reason"])]
+                           esc("-" if v["crlb"] is None else show(v["crlb"], v["unit"])), esc(v["reason"])]
                           for v in fit.get("identifiability", [])]))
     if "identify" in st and st["identify"].get("available") is not False and "frf" in st["identify"]:
         i, b = st["identify"], "stages|identify|"
@@ -245,19 +271,25 @@ def _figures(doc: Mapping[str, Any], figures_png: Mapping[str, bytes], names: tu
                    for f in doc["figures"] if f["name"] in names and f["name"] in figures_png)
 
 
-def _params_text(params: Any) -> str:
-    """``{'tau': 0.00203}`` as ``tau = 0.00203``; nested ``{effect: {...}}`` as ``effect: tau = ...``."""
+def _params_text(params: Any, effect: str | None = None) -> str:
+    """``{'tau': 0.00203}`` of ``effect`` as ``tau = 2.03 ms``; nested ``{effect: {...}}`` as
+    ``effect: tau = ...`` (each in the unit an engineer reads, `tapeid.units`)."""
     if not isinstance(params, Mapping):
         return esc(params)
+    units = _effect_units(effect) if effect else {}
     parts = []
     for k, v in params.items():
-        parts.append(f"{esc(k)}: {_params_text(v)}" if isinstance(v, Mapping) else f"{esc(k)} = {fmt(v)}")
+        if isinstance(v, Mapping):
+            parts.append(f"{esc(k)}: {_params_text(v, k)}")
+        else:
+            parts.append(f"{esc(k)} = " + (esc(v) if k == "reel" else esc(show(v, units.get(k, "")))))
     return "; ".join(parts)
 
 
-def _params_text_plain(params: Any) -> str:
+def _params_text_plain(params: Any, effect: str | None = None) -> str:
     """`_params_text` without HTML escaping (the PDF and the text output)."""
-    return html.unescape(_params_text(params))
+    return html.unescape(_params_text(params, effect))
+
 
 
 def _band_text(band: Any) -> str:
@@ -268,7 +300,7 @@ def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
     """The diagnosis of ``shared/spec/diagnosis.md``: best effect, where, the chain, the ranking."""
     chain = d.get("chain") or {}
     out = [f"<p>Best effect: <strong>{esc(d['best'])}</strong>"
-           + (f"; chain {esc(' + '.join(chain['effects']))}, shrink {p.num(b + 'chain|shrink')}"
+           + (f"; chain {esc(' + '.join(chain['effects']))}, shrink {p.num(b + 'chain|shrink', ratio=True)}"
               if chain.get("effects") and chain.get("shrink") is not None else "")
            + (f"; explained: {'yes' if d['explained'] else 'no'}" if d.get("explained") is not None else "")
            + ".</p>"]
@@ -279,26 +311,25 @@ def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
     if rows_w:
         rows = []
         for r in rows_w:
-            size = f"{fmt(r['size']['value'])} {esc(r['size']['unit'])}"
-            if r.get("size_unwrapped"):
-                size += f" <span class=\"muted\">(accumulated {fmt(r['size_unwrapped']['value'])})</span>"
+            size = esc(r["size_text"])
             rows.append([esc(r["channel"]), esc(r["quantity"]), f'<span class="nw">{r["band_text"]}</span>',
                          f'<span class="nw">{r["window_text"]}</span>', size,
                          esc(plural(r["count"], "run")) if r["runs"] else str(r["count"]), esc(r.get("hint") or "—")])
         out.append("<h3>Where the nominal model misses</h3>" + _table(
             ["channel", "quantity", "band [Hz]", "window [s]", "largest size", "places", "what it suggests"], rows)
-            + "<p class=\"muted\">Phase differences are shown modulo one turn, on (-180, 180] deg; the phase "
-              "accumulated over the band is in brackets.</p>")
+            + "<p class=\"muted\">Phases are shown modulo one turn, on (-180, 180]°; the phase accumulated "
+              "over the band (a delay's lag) is in report.json (<code>size_unwrapped</code>).</p>")
     chain = d.get("chain") or {}
     if chain.get("steps"):
         final = chain.get("params") or {}
         rows = [["nominal", "—", "—", "—", p.num(f"{b}chain|misfit_before"), "—"]]
         for k, s_ in enumerate(chain["steps"]):
-            rows.append([esc(s_["effect"]), _params_text(s_["params"]), _params_text(final.get(s_["effect"], {})),
+            rows.append([esc(s_["effect"]), _params_text(s_["params"], s_["effect"]),
+                         _params_text(final.get(s_["effect"], {}), s_["effect"]),
                          p.num(f"{b}chain|steps|{k}|misfit_before"), p.num(f"{b}chain|steps|{k}|misfit_after"),
-                         p.num(f"{b}chain|steps|{k}|shrink")])
+                         p.num(f"{b}chain|steps|{k}|shrink", ratio=True)])
         rows.append(["<strong>whole chain</strong>", "—", _params_text(final), p.num(b + "chain|misfit_before"),
-                     p.num(b + "chain|misfit_after"), "<strong>" + p.num(b + "chain|shrink") + "</strong>"])
+                     p.num(b + "chain|misfit_after"), "<strong>" + p.num(b + "chain|shrink", ratio=True) + "</strong>"])
         out.append("<h3>The chain of effects</h3>" + _table(
             ["effect added", "parameters when added", "parameters in the final joint fit", "misfit before",
              "misfit after", "shrink"], rows))
@@ -312,8 +343,8 @@ def _diagnosis_section(p: Page, d: Mapping[str, Any], b: str) -> str:
                          f'<span class="failed">fit failed</span> ({esc(t.get("solver_status"))})', "—", "—", "—", "—"])
             continue
         rows.append([str(k + 1) + (" (best)" if k == 0 and r["effect"] == d.get("best") else ""), esc(r["effect"]),
-                     _params_text(r["params"]), p.num(f"{b}ranking|{k}|misfit_before"),
-                     p.num(f"{b}ranking|{k}|misfit_after"), p.num(f"{b}ranking|{k}|shrink"),
+                     _params_text(r["params"], r["effect"]), p.num(f"{b}ranking|{k}|misfit_before"),
+                     p.num(f"{b}ranking|{k}|misfit_after"), p.num(f"{b}ranking|{k}|shrink", ratio=True),
                      p.num(f"{b}ranking|{k}|score")])
     out.append("<h3>Every effect tried alone on the nominal model, ranked</h3>"
                "<p>Ranked by score: the likelihood gain penalised for the parameters an effect adds, so an effect "
@@ -435,7 +466,8 @@ def render_index(index: Mapping[str, Any]) -> str:
         cells.append((esc(chain), chain))
         for key in ("misfit_before", "misfit_after", "shrink"):
             v = (e.get(key) or {}).get("value")
-            cells.append((p.num(b + f"{key}|value") if v is not None else "—", "" if v is None else v))
+            cells.append((p.num(b + f"{key}|value", ratio=key == "shrink") if v is not None else "—",
+                          "" if v is None else v))
         if e.get("crossover_rad_s"):
             cells.append((p.num(b + "crossover_rad_s|value") + (", PM " + p.num(b + "min_pm_deg|value")
                                                                   if e.get("min_pm_deg") else ""), ""))

@@ -3,7 +3,7 @@
 The same sections, tables and figures as the HTML, in the same order, summary first: headings,
 wrapped paragraphs, real tables (ruled, header repeated after a page break, columns sized to their
 contents and wrapped to the text width), figures scaled to the text width (or the space left on
-the page; a wide figure on a landscape page of its own) with their captions, and ``page k of n``
+the page), every page portrait with their captions, and ``page k of n``
 on every page. Text is embedded as TrueType
 (``pdf.fonttype`` 42) so it is searchable and extractable (pdftotext).
 
@@ -23,15 +23,14 @@ from typing import Any
 
 from tapeid.artefacts import REPORT_FIGURE_DPI, figure_png
 from tapeid.report._html import _params_text_plain  # one parameter formatting for both
-from tapeid.report._summary import fmt, headline, next_text, plural, where_rows
+from tapeid.report._summary import fmt, headline, next_text, plural, show, where_rows
+from tapeid.units import display_unit, percent, quantity_parts, significant
 
 PAGE_W, PAGE_H = 8.27, 11.69  # A4 [in]
 MARGIN_X, MARGIN_TOP, MARGIN_BOTTOM = 0.75, 0.7, 0.8
 TEXT_W = PAGE_W - 2 * MARGIN_X
 #: mean advance of a DejaVu Sans character in em (a little generous, so wrapped lines never overflow)
 CHAR_EM = 0.56
-#: A figure at least this wide (pixels at 100 dpi: wider than 10 in) is placed on a landscape page.
-WIDE_PX = 1000
 
 
 @dataclass
@@ -58,7 +57,8 @@ class Layout:
     def __init__(self) -> None:
         self.pages: list[list[tuple]] = [[]]
         self.y = MARGIN_TOP
-        #: pages turned to landscape (a wide figure alone, e.g. the 2 x 4 Bode panels)
+        #: pages turned to landscape: none (every page is portrait, a wide figure at the text width
+        #: in the flow of the text, so no page is left half empty)
         self.landscape: set[int] = set()
 
     @property
@@ -160,23 +160,6 @@ class Layout:
         ih, iw = img.shape[:2]
         cap_lines = len(textwrap.wrap(caption, _chars(TEXT_W, 8.5))) or 1
         cap_h = cap_lines * 8.5 * 1.32 / 72.0 + 0.1
-        if iw >= WIDE_PX:  # a wide figure gets a landscape page of its own, at a readable size
-            # a short lead-in alone on this page (a section's heading and its first lines) goes
-            # with its figure onto the landscape page instead of leaving a page nearly blank
-            lead_in = bool(self.pages[-1]) and self.y - MARGIN_TOP < 0.3 * PAGE_W
-            if self.pages[-1] and not lead_in:
-                self.new_page()
-            self.landscape.add(len(self.pages) - 1)
-            w = PAGE_H - 2 * MARGIN_X
-            h = w * ih / iw
-            room = PAGE_W - self.y - MARGIN_BOTTOM - cap_h
-            if h > room:
-                w, h = w * room / h, room
-            self.op("image", MARGIN_X + (PAGE_H - 2 * MARGIN_X - w) / 2, self.y, w, h, img)
-            self.y += h + 0.05
-            self.lines(caption, 8.5, style="italic", color="#444444", gap=0.18)
-            self.new_page()
-            return
         w = TEXT_W
         h = w * ih / iw
         full = self.bottom - MARGIN_TOP - cap_h
@@ -240,11 +223,11 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
                               f"logged speed and tension (output error); Levenberg-Marquardt status "
                               f"{fit['solver_status']}, cost {_q(fit['cost'])} with {_q(fit['dof'])} degrees of freedom."))
         out.append(Block("table", header=["parameter", "estimate", "standard error", "unit"],
-                         rows=[[n, fmt(p["value"]), fmt(p.get("se")), p["unit"]] for n, p in fit["params"].items()]))
+                         rows=[_param_row(n, p)[:3] + _param_row(n, p)[4:] for n, p in fit["params"].items()]))
         out.append(Block("h3", "What these runs identify"))
         out.append(Block("table", header=["parameter", "identifiable", "Cramer-Rao bound", "why"],
                          rows=[[v["name"], "yes" if v["identifiable"] else "no",
-                                "-" if v["crlb"] is None else f"{fmt(v['crlb'])} {v['unit']}", v["reason"]]
+                                "-" if v["crlb"] is None else show(v["crlb"], v["unit"]), v["reason"]]
                                for v in fit.get("identifiability", [])]))
         if fit.get("adequate") is not None:
             out.append(Block("p", f"Adequacy: {'adequate' if fit['adequate'] else 'NOT adequate'}; "
@@ -262,8 +245,7 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
             figure(name)
         fit = i["fit"]
         out.append(Block("h2", "Fitted parameters"))
-        rows = [[n, fmt(p["value"]), f"at its {p.get('bound_side') or ''} bound: no error bar" if p.get("at_bound")
-                 else fmt(p.get("se")), fmt(p.get("crlb_sd")), p["unit"]] for n, p in fit["params"].items()]
+        rows = [_param_row(n, p) for n, p in fit["params"].items()]
         out.append(Block("table", header=["parameter", "estimate", "standard error", "CRLB (sd)", "unit"], rows=rows))
         if fit.get("adequate") is not None:
             a = fit.get("adequacy") or {}
@@ -288,7 +270,7 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
     if d and d.get("available") is not False and "best" in d:
         chain = d.get("chain") or {}
         out.append(Block("p", f"Best effect: {d['best']}"
-                         + (f"; chain {' + '.join(chain['effects'])}, shrink {fmt(chain.get('shrink'))}"
+                         + (f"; chain {' + '.join(chain['effects'])}, shrink {percent(chain.get('shrink'))}"
                             if chain.get("effects") and chain.get("shrink") is not None else "")
                          + (f"; explained: {'yes' if d['explained'] else 'no'}" if d.get("explained") is not None
                             else "") + "."))
@@ -301,18 +283,17 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
                 out.append(Block("table", header=["channel", "quantity", "band [Hz]", "window [s]", "largest size",
                                                   "places", "what it suggests"],
                                  rows=[[r["channel"], r["quantity"], r["band_text"], r["window_text"],
-                                        f"{fmt(r['size']['value'])} {r['size']['unit']}"
-                                        + (f" (accumulated {fmt(r['size_unwrapped']['value'])})"
-                                           if r.get("size_unwrapped") else ""),
+                                        r["size_text"],
                                         plural(r["count"], "run") if r["runs"] else str(r["count"]),
                                         r.get("hint") or "—"] for r in rw]))
             if chain.get("steps"):
                 final = chain.get("params") or {}
                 rows = [["nominal", "—", "—", "—", fmt(chain.get("misfit_before")), "—"]]
-                rows += [[c["effect"], _params_text_plain(c["params"]), _params_text_plain(final.get(c["effect"], {})),
-                          fmt(c["misfit_before"]), fmt(c["misfit_after"]), fmt(c["shrink"])] for c in chain["steps"]]
+                rows += [[c["effect"], _params_text_plain(c["params"], c["effect"]),
+                          _params_text_plain(final.get(c["effect"], {}), c["effect"]),
+                          fmt(c["misfit_before"]), fmt(c["misfit_after"]), percent(c["shrink"])] for c in chain["steps"]]
                 rows.append(["whole chain", "—", _params_text_plain(final), fmt(chain.get("misfit_before")),
-                             fmt(chain.get("misfit_after")), fmt(chain.get("shrink"))])
+                             fmt(chain.get("misfit_after")), percent(chain.get("shrink") or 0.0)])
                 out.append(Block("h3", "The chain of effects"))
                 out.append(Block("table", header=["effect added", "parameters when added",
                                                   "parameters in the final joint fit", "misfit before",
@@ -326,8 +307,8 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
                                  "—", "—", "—", "—"])
                 else:
                     rows.append([str(k + 1) + (" (best)" if k == 0 and r["effect"] == d.get("best") else ""),
-                                 r["effect"], _params_text_plain(r["params"]), fmt(r["misfit_before"]),
-                                 fmt(r["misfit_after"]), fmt(r["shrink"]), fmt(r["score"])])
+                                 r["effect"], _params_text_plain(r["params"], r["effect"]), fmt(r["misfit_before"]),
+                                 fmt(r["misfit_after"]), percent(r["shrink"]), fmt(r["score"])])
             out.append(Block("h3", "Every effect tried alone on the nominal model, ranked"))
             out.append(Block("p", "Ranked by score: the likelihood gain penalised for the parameters an effect adds, "
                                   "so an effect with a slightly larger shrink may rank lower. The best effect is the "
@@ -385,11 +366,23 @@ def blocks(doc: Mapping[str, Any]) -> list[Block]:
 
 
 def _q(x: Any) -> str:
-    """A quantity ``{"value", "unit"}`` as text."""
+    """A quantity ``{"value", "unit"}`` as text, in the unit an engineer reads (`tapeid.report._summary.show`)."""
     if not isinstance(x, Mapping):
         return fmt(x)
-    u = x.get("unit", "")
-    return fmt(x.get("value")) + (f" {u}" if u and u != "1" else "")
+    if isinstance(x.get("value"), int) and not isinstance(x.get("value"), bool):
+        return str(x["value"])
+    return show(x.get("value"), x.get("unit", ""))
+
+
+def _param_row(name: str, p: Mapping[str, Any]) -> list[str]:
+    """``[name, value, error, CRLB, unit]``: the value to the digits its error supports, in ms, %, N/m."""
+    bound = bool(p.get("at_bound"))
+    v, e, unit = quantity_parts(p["value"], None if bound else p.get("se"), p["unit"], bound)
+    factor = display_unit(p["unit"], p["value"])[0]
+    err = (f"at its {p.get('bound_side') or ''} bound: no error bar" if bound else
+           "not identifiable: no finite error" if p.get("se") is None else e.removeprefix("± "))
+    crlb = "—" if p.get("crlb_sd") is None else significant(float(p["crlb_sd"]) * factor, 2)
+    return [name, v, err, crlb, unit]
 
 
 def summary_lines(doc: Mapping[str, Any]) -> list[str]:
