@@ -30,7 +30,7 @@ from tapeid.commands import _report as report_cmd
 from tapeid.data import load_dataset, load_mat_dataset, write_dataset
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident import FitResult, estimate_frf, tension_mode
-from tapeid.model import OperatingPoint, PlantParameters, TransportModel, linearise, make_effects
+from tapeid.model import EFFECTS, OperatingPoint, PlantParameters, TransportModel, linearise, make_effects
 from tapeid.outputs import sha256_file
 from tapeid.report import (
     STATE_FILE,
@@ -54,9 +54,10 @@ from tapeid.report import (
 from tapeid.report import _batch as batch_module
 from tapeid.report import _export as export
 from tapeid.report import _index as index
-from tapeid.report._html import Page, fmt, resolve, tune_section
+from tapeid.report._html import Page, resolve, tune_section
 from tapeid.report._pipeline import FigureOut, count, q, tune_stage
-from tapeid.report._summary import param_text, where_rows
+from tapeid.report._summary import headline, param_text, show, where_rows
+from tapeid.units import percent
 
 FS = 500.0
 TAU = 0.004
@@ -207,7 +208,7 @@ class _Spans(html.parser.HTMLParser):
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
         if tag == "span" and "data-path" in a:
-            self._cur = [a["data-path"], a["data-unit"], ""]
+            self._cur = [a["data-path"], a["data-unit"], "", a]
 
     def handle_data(self, data):
         if self._cur is not None:
@@ -225,14 +226,19 @@ def _check_page(page: Path, doc: dict) -> int:
     parser.feed(text)
     visible = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", text)
     assert not re.search(r"\b(nan|inf|-inf|infinity)\b", visible, re.IGNORECASE)
-    for path, unit, shown in parser.spans:
+    for path, unit, shown, attrs in parser.spans:
         value = resolve(doc, path)
         parent = resolve(doc, path.rpartition("|")[0])
         assert unit == parent.get("unit", ""), path
         if value is None:
             assert shown == "—", path
         else:
-            assert float(shown) == pytest.approx(value, rel=6e-4, abs=1e-300), path
+            # shown in the unit an engineer reads (data-factor: shown / SI), to the digits its error
+            # supports: the JSON's value within half the last digit shown, or 4 significant digits
+            factor = float(attrs.get("data-factor", 1.0))
+            last = 10.0 ** -len(shown.split(".")[1]) if "." in shown else 1.0
+            assert abs(float(shown) - value * factor) <= max(0.5 * last * (1 + 1e-9), 6e-4 * abs(value * factor)), \
+                (path, shown, value)
     return len(parser.spans)
 
 
@@ -590,8 +596,8 @@ def _entries(out: Path, names=None) -> list:
                 e["error"] = e["error"].replace(e["folder"], absolute)
             e["failures"] = [m.replace(e["folder"], absolute) for m in e.get("failures", [])]
             e["folder"] = absolute
-        if (e.get("next") or {}).get("command"):
-            e["next"] = {**e["next"], "command": e["next"]["command"].replace(str(out), "OUT")}
+        e["next"] = [{**n, "command": n["command"].replace(str(out), "OUT") if n.get("command") else None}
+                     for n in e.get("next") or []]
         rows.append(e)
     return rows
 
@@ -881,7 +887,7 @@ def test_one_truth_html_pdf_json_and_index_agree(serial, tmp_path):
     assert "fit failed (Maximum_Iterations_Exceeded)" in page and "fit failed" in pdf  # a table cell, not shrink 0
     # the bounded parameter is a bound, never an error bar
     bound = param_text("tau", doc["stages"]["identify"]["fit"]["params"]["tau"])
-    assert bound == "tau = 0 s (at its lower bound; no error bar)"
+    assert bound == "tau = 0 ms (at its lower bound; no error bar)"
     assert [p["text"] for p in s["plant"]["params"] if p["name"] == "tau"] == [bound]
     for text in (page, pdf, idx_page):
         assert bound in text and "0 ± 1.149e-06" not in text
@@ -892,14 +898,14 @@ def test_one_truth_html_pdf_json_and_index_agree(serial, tmp_path):
     assert s["gap"]["shrink"]["value"] == shrink and idx["datasets"][0]["shrink"]["value"] == shrink
     assert idx["datasets"][0]["shrink"]["value"] != d["ranking"][0]["shrink"] or len(d["chain"]["effects"]) == 1
     for text in (page, pdf):
-        assert f"shrink {fmt(shrink)}" in text and s["gap"]["text"] in text
-    assert fmt(shrink) in idx_page
+        assert f"shrink {percent(shrink)}" in text and s["gap"]["text"] in text
+    assert percent(shrink) in idx_page
     # the same verdict and next step in HTML, PDF and the text output
-    for line in s["verdict"][:-1]:
+    for line in s["verdict"]:
         assert _flat(line) in page and _flat(line) in pdf
     cmd = s["next"][0]["command"]
     assert cmd and cmd in page and cmd in pdf
-    assert idx["datasets"][0]["next"] == s["next"][0]
+    assert idx["datasets"][0]["next"] == s["next"]
 
 
 def test_summary_first_with_verdict_and_next_step(serial):
@@ -914,16 +920,20 @@ def test_summary_first_with_verdict_and_next_step(serial):
     # this generator holds the radii fixed while the reader integrates them (1.2 mm per run), so the
     # replayed speed residual follows the injection and the diagnosis calls the gap unexplained: the
     # first step is then to look at the gap, and the tuning command waits for an explained gap
+    # (issue 25: tuning comes second, with a warning, each command with its -o in the report's folder)
+    rdir = str(out / "drive-a")
     if s["gap"].get("explained") is False:
-        assert s["next"][0]["command"] == f"tapeid diagnose {s['next'][0]['command'].split()[-1]}"
-        assert s["next"][0]["command"].endswith("drive-a")
-        assert not any((n["command"] or "").startswith("tapeid tune") for n in s["next"])
+        assert s["next"][0]["command"].startswith("tapeid diagnose ") and "drive-a" in s["next"][0]["command"]
+        assert s["next"][0]["command"].endswith(f"-o {rdir}/diagnosis")
+        assert not any((n["command"] or "").startswith("tapeid tune") for n in s["next"][:1])
+        assert all("WARNING" in n["text"] for n in s["next"] if (n["command"] or "").startswith("tapeid tune"))
     else:
-        assert s["next"][0]["command"].startswith("tapeid tune ") and s["next"][0]["command"].endswith("fit.json")
+        assert s["next"][0]["command"] == (f"tapeid tune design/tune.toml --plant {rdir}/fit.json "
+                                           f"-o {rdir}/tuned.toml")
     assert (out / "drive-a" / "fit.json").is_file()  # the file a tuning step would name exists
     # the text output of `tapeid report`: the same verdict, first
     lines = report_cmd.summaries(out, json.loads((out / "index.json").read_text()))
-    k = lines.index("Summary of drive-a: ok")
+    k = lines.index(f"Summary of drive-a: {headline(s)}")
     assert lines[k + 1:k + 1 + len(s["verdict"])] == [f"- {v}" for v in s["verdict"]]
     page = (out / "drive-a" / "report.html").read_text()
     body = page[page.index("<body"):]
@@ -954,9 +964,10 @@ def test_chain_table_shows_final_parameters_and_a_nominal_row(serial):
     table = table[:table.index("</table>")]
     assert "parameters in the final joint fit" in table and "<td>nominal</td>" in table and "whole chain" in table
     final = doc["stages"]["diagnose"]["chain"]["params"]
-    for ps in final.values():
+    for effect, ps in final.items():
+        units = {q.name: q.unit for q in EFFECTS[effect]().parameters}
         for k, v in ps.items():
-            assert f"{k} = {fmt(v)}" in table
+            assert html.escape(f"{k} = {show(v, units.get(k, ''))}") in table
 
 
 def test_summary_of_an_unexplained_gap_names_where_and_a_check():
