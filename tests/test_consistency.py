@@ -17,6 +17,7 @@ import time
 
 import consistency_set
 import pytest
+from test_summary import check_summary
 
 from tapeid.cli import main
 from tapeid.units import quantity_parts
@@ -120,6 +121,26 @@ def test_the_commands_agree(outputs, label):
         for k, link in params.items():
             if link["fit"] is not None and "air_entrainment" in d["chain"]["effects"]:
                 assert f"{link['chain']:.6g}" == f"{link['fit']:.6g}", (effect, k, link)
+
+
+@pytest.mark.parametrize("label", LABELS)
+def test_the_summary_tells_the_truth_first_alike_in_every_output(outputs, label):
+    """Issue 25, item 2, on the set: no inadequate or partly unidentifiable fit recommends tuning
+    first; the report's five outputs list the same next steps (`test_summary.check_summary`, on
+    the report.json computed above: no analysis more); identify and diagnose say the same verdict
+    and, diagnose, the same steps."""
+    o = outputs[label]
+    r = o["report"]
+    if r["status"] != "ok":
+        return
+    check_summary(r, None)
+    s = r["summary"]
+    if o["identify"] is not None:
+        assert o["identify"]["summary"]["verdict"][0] == s["verdict"][0]
+    d = (o["diagnose"] or {}).get("summary")
+    if d is not None:
+        assert d["verdict"][0] == s["verdict"][0]
+        assert [(n["text"], n["kind"]) for n in d["next"]] == [(n["text"], n["kind"]) for n in s["next"]]
 
 
 def test_the_defects_are_handled_run_by_run(outputs):

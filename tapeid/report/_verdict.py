@@ -31,7 +31,9 @@ def analysis_summary(dataset: Any, identification: Any, diagnosis: Any = None,
         if identification.frf is None:
             section["method"] = "time"
         stages["identify"] = section
-    warnings = [{"stage": "identify", "message": m} for m in notes]
+    assessment = getattr(identification, "assessment", None)
+    warnings = [{"stage": "validate", "message": str(m)} for m in (assessment.notes if assessment is not None else ())]
+    warnings += [{"stage": "identify", "message": m} for m in notes]
     if diagnosis is not None:
         d = diagnosis.to_json()
         d["values"] = _chain_values(d, identification)
