@@ -29,8 +29,7 @@ def verdict_of(fit: Mapping[str, Any]) -> dict:
     ``not assessed`` (no adequacy gate ran). Every output's verdict line is `verdict_text` of it.
     """
     params = fit.get("params") or {}
-    weak = [v["name"] for v in fit.get("identifiability") or []
-            if not v.get("identifiable", True) and (v["name"] in params or not params)]
+    weak = [v["name"] for v in fit.get("identifiability") or [] if not v.get("identifiable", True)]
     for name, p in params.items():
         se = p.get("se")
         finite = se is not None and math.isfinite(float(se))

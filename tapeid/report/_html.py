@@ -42,7 +42,7 @@ table,figure{page-break-inside:avoid}}
 """
 
 from tapeid.report._summary import _effect_units, fmt, headline, plural, show, where_rows  # noqa: E402 - one formatting for every file
-from tapeid.units import display_unit, fixed, quantity_parts  # noqa: E402
+from tapeid.units import display_unit, fixed, quantity_parts, significant  # noqa: E402
 
 
 def resolve(doc: Any, path: str) -> Any:
@@ -183,7 +183,7 @@ def render_report(doc: Mapping[str, Any], figures_png: Mapping[str, bytes]) -> s
             factor = display_unit(pr["unit"], pr["value"])[0]
             rows.append([esc(n), p.num(f"{b}fit|params|{n}|value", False, text=v_text), se,
                          p.num(f"{b}fit|params|{n}|crlb_sd", False,
-                               text=None if crlb is None else fmt(float(crlb) * factor)), esc(shown)])
+                               text=None if crlb is None else significant(float(crlb) * factor, 2)), esc(shown)])
         p.add(_table(["parameter", "estimate", "standard error", "CRLB (sd)", "unit"], rows))
         if fit.get("adequate") is not None:
             a = fit.get("adequacy") or {}
