@@ -44,6 +44,12 @@ def check_report(rep: dict) -> None:
         assert 0.0 <= lo <= hi
         assert isinstance(w["quantity"], str) and isinstance(w["unit"], str)
         assert isinstance(w["size"], float)
+        if w["quantity"] == "phase" and w["unit"] == "deg":
+            # issue 25: one phase convention in every output, wrapped to (-180, 180] deg, the
+            # accumulated phase beside it (the report's summary shows the same size)
+            assert -180.0 < w["size"] <= 180.0
+            assert "size_unwrapped" not in w or (isinstance(w["size_unwrapped"], float)
+                                                 and w["size_unwrapped"] != w["size"])
         if w["channel"] == "time":
             a, b = w["window_s"]
             assert 0.0 <= a <= b
@@ -74,6 +80,10 @@ def check_report(rep: dict) -> None:
         assert isinstance(rep["verdict"]["explained"], bool) and rep["verdict"]["explained"] == rep["explained"]
     for key in ("chain", "misfit_measure", "testable", "untestable", "warnings", "adequate", "problems"):
         assert key in rep
+    if "summary" in rep:  # the CLI's: the report's verdict and next steps (tapeid.report.analysis_summary)
+        s = rep["summary"]
+        assert s["verdict"][0].startswith(("Fit ", "No plant fitted")) and s["next"]
+        assert all(set(n) == {"text", "command", "kind"} for n in s["next"])
     assert isinstance(rep["misfit_measure"], str) and "shrink" in rep["misfit_measure"]
     # extra key: the residual tests per model tested and channel
     for label, t in rep["residual_tests"].items():

@@ -64,8 +64,9 @@ def plot_channels(diagnosis, fmax: float = 150.0):
             models.append(("nominal + " + " + ".join(diagnosis.chain), res.final))
     curves = [(label, response(spec, ev.operating_point, f, 1.0 / ev.fs)) for label, spec in models]
     # the panels in the FRF's channel order (u1->V, u1->T, u2->V, u2->T), as in every 2 x 4 figure (`tapeid.plotting.bode`)
-    for j, name in enumerate(ev.frf.channels):
-        o, i = ev.frf.channel_index(name)
+    order = [(i, o) for i in range(len(ev.frf.inputs)) for o in range(len(ev.frf.outputs))]  # vec(G), column-stacked
+    for j, (i, o) in enumerate(order):
+        name = f"{ev.frf.inputs[i]}->{ev.frf.outputs[o]}"
         good = coh[:, o] >= COHERENCE_MIN
         am, ap = axes[0, j], axes[1, j]
         mag_d = 20 * np.log10(np.abs(Gd[:, o, i]))
