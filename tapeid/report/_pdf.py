@@ -2,8 +2,8 @@
 
 The same sections, tables and figures as the HTML, in the same order, summary first: headings,
 wrapped paragraphs, real tables (ruled, header repeated after a page break, columns sized to their
-contents and wrapped to the text width), figures scaled to the text width (or the space left on
-the page), every page portrait with their captions, and ``page k of n``
+contents and wrapped to the text width), figures with their captions scaled to the text width
+(or the space left on the page) in the flow of the text, every page portrait, and ``page k of n``
 on every page. Text is embedded as TrueType
 (``pdf.fonttype`` 42) so it is searchable and extractable (pdftotext).
 

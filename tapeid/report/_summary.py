@@ -3,17 +3,22 @@
 `build_summary(doc, report_dir)` reads the stage sections of a report document and returns the
 ``summary`` section of report.json::
 
-    {"status", "verdict": [line, ...],
+    {"status", "fit_verdict": {"kind", "weak", "reason"}, "verdict": [line, ...],
      "plant": {"params": [{name, value, se, unit, at_bound, bound_side, text}], "adequate",
                "chi2_ratio", "limit", "reason", "tension_mode_hz", "text"},
      "gap": {"available", "best", "explained", "misfit_before", "misfit_after", "shrink",
              "chain": [...], "where": [...rows...], "text"},
      "data": {"problems": [...]}, "failures": [...],
-     "next": [{"text", "command"}, ...]}
+     "next": [{"text", "command", "kind"}, ...]}
 
-Every number the HTML, the PDF, the text output and the index show of the verdict is a value of
-this object (quantities as ``{"value", "unit"}``), and every phrase about it comes from the
-functions here (`param_text`, `where_rows`), so the files cannot contradict each other.
+The first verdict line is the fit's verdict, before any number (`tapeid.ident.verdict_of`:
+adequate, INADEQUATE, or adequate with parameters NOT IDENTIFIABLE); ``next`` is the one ordered
+list of next steps (`next_steps`), rendered whole by the terminal text, the HTML, the PDF and the
+index. Every number the files show of the verdict is a value of this object (quantities as
+``{"value", "unit"}``, shown in engineering units with the digits their errors support by
+`tapeid.units`: ms, %, N/m, phases wrapped to (-180, 180]°), and every phrase about it comes
+from the functions here (`param_text`, `where_rows`, `show`), so the files cannot contradict
+each other.
 """
 
 from __future__ import annotations
