@@ -209,8 +209,8 @@ def test_golden_values_in_the_rendered_report(analyses):
 
 def test_every_2x4_figure_has_one_panel_order(analyses):
     """The Bode figure and the diagnosis figure: u1->V, u1->T, u2->V, u2->T, left to right."""
-    from tapeid import plotting
-    from tapeid.diagnose import plot_channels
+    from tapeid import plotting  # matplotlib only in this test
+    from tapeid.diagnose import plot_channels  # (idem)
 
     _, objects, _ = analyses["paper-fig4"]
     bode = plotting.bode(objects["frf"])
