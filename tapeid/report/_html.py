@@ -474,14 +474,12 @@ def render_index(index: Mapping[str, Any]) -> str:
         else:
             cells.append(("—", ""))
         cells.append((p.num(b + "warnings|value", False), e["warnings"]["value"]))
-        msg = e.get("error") or "; ".join(e.get("failures") or []) or ""
+        msg = esc(e.get("error") or "; ".join(e.get("failures") or []) or "")
         nxt = e.get("next") or []
-        if not msg and nxt:
-            msg = "<ol>" + "".join(f"<li>{esc(n.get('text', ''))}" + (f" <code>{esc(n['command'])}</code>"
-                                                                       if n.get("command") else "") + "</li>"
-                                   for n in nxt) + "</ol>"
-        else:
-            msg = esc(msg)
+        if nxt:  # every next step, in the report's order, below the error or the failed fits
+            msg += "<ol>" + "".join(f"<li>{esc(n.get('text', ''))}" + (f" <code>{esc(n['command'])}</code>"
+                                                                        if n.get("command") else "") + "</li>"
+                                    for n in nxt) + "</ol>"
         cells.append((msg, ""))
         cls = ' class="bad"' if st_ == "failed" else ""
         rows.append(f"<tr{cls}>" + "".join(f'<td data-v="{esc(v)}"' + (' class="err"' if j == len(cells) - 1 else "")
