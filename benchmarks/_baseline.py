@@ -21,10 +21,10 @@ BASELINE_COMMIT = "0725c05da72f2608ab4062ee545cbb7630fb8216"
 
 
 @contextlib.contextmanager
-def baseline_tree() -> Iterator[Path]:
-    """A temporary folder holding ``tapeid/`` as of `BASELINE_COMMIT` (a child run there imports it)."""
+def baseline_tree(commit: str = BASELINE_COMMIT) -> Iterator[Path]:
+    """A temporary folder holding ``tapeid/`` as of ``commit`` (a child run there imports it)."""
     with tempfile.TemporaryDirectory(prefix="tapeid-baseline-") as tmp:
-        tar = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", BASELINE_COMMIT, "tapeid"],
+        tar = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", commit, "tapeid"],
                              capture_output=True, check=True).stdout
         with tarfile.open(fileobj=io.BytesIO(tar)) as archive:
             archive.extractall(tmp, filter="data")

@@ -61,11 +61,16 @@ bound K to 1 %.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import functools
 import hashlib
+import inspect
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 
 import casadi as ca
@@ -83,9 +88,12 @@ from tapeid.model import (
     OperatingPoint,
     PlantParameters,
     Simulator,
-    compiled,
+    TransportModel,
+    compiled_library,
     delay_parameter,
     effects_seen_by,
+    generated_source,
+    openmp_flags,
     parameter_of,
     parameters_seen_by,
     spring_effect,
@@ -247,46 +255,215 @@ def lag_floor(sample_time: float, substeps: int) -> float:
 
 class SensitivityStep:
     """One RK4 sample of a model with the forward sensitivities of its state and outputs to
-    ``n_dir`` directions (``jtimes``), compiled once per model structure (module doc), mapped
-    over the windows."""
+    ``n_dir`` directions, chained over the samples of each window (module doc).
+
+    The sensitivities go through the sample's Jacobians: ``S_next = d x_next / d [x, p, frac, g]
+    [S; dP; dfrac; dg]`` (CasADi picks forward or reverse mode for each Jacobian, and the measured
+    tension's is one row, by reverse mode), exact as ``jtimes`` along the directions but about a
+    third of its operations (``jtimes`` carries every direction through every parameter of the
+    sample). With a C compiler the step and a driver that chains it over the samples and the
+    windows (one thread per window, OpenMP) are one library, compiled once per model structure and
+    cached on disk under a key of what it depends on (`chain_key`), so that a cached library
+    loads without building the expression graph; without one, the step is mapped over the windows
+    and chained over the samples in CasADi's virtual machine (``mapaccum``).
+    """
 
     def __init__(self, model, sample_time: float, substeps: int, n_dir: int):
-        sim = Simulator(model, sample_time, substeps, compile=False)
-        nx, n_p = model.n_states, len(model.parameter_names)
-        x, S = ca.SX.sym("x", nx), ca.SX.sym("S", nx, n_dir)
-        up, un, p, dP = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", n_p), ca.SX.sym("dP", n_p, n_dir)
-        fr, dfr = ca.SX.sym("frac"), ca.SX.sym("dfrac", 1, n_dir)
-        g, dg = ca.SX.sym("g"), ca.SX.sym("dg", 1, n_dir)
-        x_next, y = sim.sample(x, up, un, p, fr)
-        # the tension at the fraction g of the sample (the measurement delay's building block)
-        T_g = sim.measure(x, up, un, p, fr, g) if sim.measure is not None else y[1]
-        arg, seed = ca.vertcat(x, p, fr, g), ca.vertcat(S, dP, dfr, dg)
-        tag = hashlib.sha1(repr((model.state_names, model.parameter_names, sample_time, substeps, n_dir)).encode())
-        step = ca.Function(f"tapeid_logs_step_{tag.hexdigest()[:10]}", [x, S, up, un, p, dP, fr, dfr, g, dg],
-                           [x_next, ca.jtimes(x_next, arg, seed), y, ca.jtimes(y, arg, seed), T_g,
-                            ca.jtimes(T_g, arg, seed)], {"cse": True})
-        self.step = compiled(step, ("-O1",))
+        self.model, self.sample_time, self.substeps, self.n_dir = model, sample_time, substeps, n_dir
+        self.nx, self.n_p = model.n_states, len(model.parameter_names)
+        key = chain_key(model, sample_time, substeps, n_dir)
+        tag = repr((model.state_names, model.parameter_names, sample_time, substeps, n_dir))
+        self.name = f"tapeid_logs_step_{hashlib.sha1(tag.encode()).hexdigest()[:10]}"
+        self._functions: tuple[ca.Function, ca.Function] | None = None
+        flags = CHAIN_FLAGS + openmp_flags()
+        library = compiled_library(self.name, self._source, flags, key)
+        self.chain = None
+        if library is not None:
+            self.chain = ctypes.CDLL(str(library)).tapeid_logs_chain
+            self.chain.restype = ctypes.c_int
+            self.chain.argtypes = [ctypes.c_longlong] * 4 + [ctypes.c_void_p] * 16
         self.maps: dict[int, ca.Function] = {}
 
     @classmethod
     def of(cls, model, sample_time: float, substeps: int, n_dir: int) -> SensitivityStep:
-        key = (model.state_names, model.parameter_names, sample_time, substeps, n_dir)
+        key = (chain_key(model, sample_time, substeps, n_dir) or id(model), model.state_names,
+               model.parameter_names, sample_time, substeps, n_dir)
         if key not in _STEPS:
             _STEPS[key] = cls(model, sample_time, substeps, n_dir)
         return _STEPS[key]
 
-    def record(self, n_windows: int, n_samples: int) -> ca.Function:
-        """The step mapped over the windows and chained over the samples (``mapaccum``, in CasADi's
-        virtual machine around the compiled step): (x0, S0, U_prev, U, P, dP, frac, dfrac, g, dg)
-        -> (X, S, Y, dY, T_g, dT_g), the windows side by side in each sample's block of columns."""
-        key = (n_windows, n_samples)
+    def functions(self) -> tuple[ca.Function, ca.Function]:
+        """The sample with its sensitivities ``(x, S, u_prev, u, p, dP, frac, dfrac, g, dg) ->
+        (x_next, S_next, y, dy, T_g, dT_g)``, and without ``(x, u_prev, u, p, frac, g) -> (x_next,
+        y, T_g)`` (a trial step's cost)."""
+        if self._functions is None:
+            sim = Simulator(self.model, self.sample_time, self.substeps, compile=False)
+            nx, n_p, n_dir = self.nx, self.n_p, self.n_dir
+            x, S = ca.SX.sym("x", nx), ca.SX.sym("S", nx, n_dir)
+            up, un = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2)
+            p, dP = ca.SX.sym("p", n_p), ca.SX.sym("dP", n_p, n_dir)
+            fr, dfr = ca.SX.sym("frac"), ca.SX.sym("dfrac", 1, n_dir)
+            g, dg = ca.SX.sym("g"), ca.SX.sym("dg", 1, n_dir)
+            x_next, y = sim.sample(x, up, un, p, fr)
+            # the tension at the fraction g of the sample (the measurement delay's building block)
+            T_g = sim.measure(x, up, un, p, fr, g) if sim.measure is not None else y[1]
+            arg, seed = ca.vertcat(x, p, fr, g), ca.vertcat(S, dP, dfr, dg)
+            sens = [ca.densify(ca.jacobian(out, arg) @ seed) for out in (x_next, y, T_g)]
+            step = ca.Function(f"{self.name}_sens", [x, S, up, un, p, dP, fr, dfr, g, dg],
+                               [x_next, sens[0], y, sens[1], T_g, sens[2]], {"cse": True})
+            plain = ca.Function(f"{self.name}_plain", [x, up, un, p, fr, g], [x_next, y, T_g], {"cse": True})
+            self._functions = (step, plain)
+        return self._functions
+
+    def _source(self) -> str:
+        """The C library: CasADi's two functions and the driver that chains them (`CHAIN_DRIVER`)."""
+        step, plain = self.functions()
+        return generated_source(step, plain, name=self.name) + CHAIN_DRIVER.replace(
+            "STEP", step.name()).replace("PLAIN", plain.name()).replace("NX", str(self.nx)).replace(
+            "ND", str(self.n_dir))
+
+    def run(self, x0: np.ndarray, S0: np.ndarray, u_prev: np.ndarray, u_now: np.ndarray, p: np.ndarray,
+            dP: np.ndarray, frac: float, dfrac: np.ndarray, g: float, dg: np.ndarray, sensitivities: bool = True):
+        """The windows replayed: x0 (R, nx), S0 (R, nx, n_dir), inputs (R, W, 2), p (n_p,), dP (n_p,
+        n_dir), dfrac and dg (n_dir,) -> X (R, W, nx) the states after each sample, Y (R, W, 2) the
+        outputs at each sample, T_g (R, W), and with ``sensitivities`` their derivatives along the
+        directions S (R, W, nx, n_dir), dY (R, W, 2, n_dir), dT_g (R, W, n_dir) (else None)."""
+        R, W, _ = u_now.shape
+        nx, nd = self.nx, self.n_dir
+        if self.chain is None:
+            return self._run_vm(x0, S0, u_prev, u_now, p, dP, frac, dfrac, g, dg, sensitivities)
+        c = np.ascontiguousarray
+        args = [c(x0, float), c(S0.transpose(0, 2, 1), float), c(u_prev, float), c(u_now, float), c(p, float),
+                c(dP.T, float), np.array([frac], float), c(dfrac, float), np.array([g], float), c(dg, float)]
+        X, Y, T = np.empty((R, W, nx)), np.empty((R, W, 2)), np.empty((R, W))
+        S, dY, dT = (np.empty((R, W, nd, nx)), np.empty((R, W, nd, 2)), np.empty((R, W, nd))) if sensitivities \
+            else (np.empty(1), np.empty(1), np.empty(1))
+        outs = [X, S, Y, dY, T, dT]
+        threads = max(1, min(R, os.cpu_count() or 1))
+        failed = self.chain(int(sensitivities), threads, R, W, *(a.ctypes.data for a in args + outs))
+        if failed:
+            raise SolverError(f"the replay of the logged inputs failed in {failed} windows", "diverged")
+        if not sensitivities:
+            return X, Y, T, None, None, None
+        return X, Y, T, S.transpose(0, 1, 3, 2), dY.transpose(0, 1, 3, 2), dT
+
+    def _run_vm(self, x0, S0, u_prev, u_now, p, dP, frac, dfrac, g, dg, sensitivities):
+        """`run` in CasADi's virtual machine (no C compiler): the step mapped over the windows and
+        chained over the samples, the windows side by side in each sample's block of columns."""
+        R, W, _ = u_now.shape
+        nx, nd = self.nx, self.n_dir
+        key = (R, W)
         if key not in self.maps:
-            self.maps[key] = self.step.map(n_windows, "serial").mapaccum(f"{self.step.name()}_record", n_samples,
-                                                                         [0, 1], [0, 1])
-        return self.maps[key]
+            step = self.functions()[0]
+            self.maps[key] = step.map(R, "serial").mapaccum(f"{step.name()}_record", W, [0, 1], [0, 1])
+        col = lambda a: a.transpose(2, 1, 0).reshape(a.shape[2], W * R)  # noqa: E731 (R, W, m) -> (m, k*R + r)
+        out = self.maps[key](x0.T, S0.transpose(1, 0, 2).reshape(nx, R * nd), col(u_prev), col(u_now),
+                             np.tile(p[:, None], (1, R * W)), np.tile(dP, (1, R * W)), np.full((1, R * W), frac),
+                             np.tile(dfrac[None, :], (1, R * W)), np.full((1, R * W), g),
+                             np.tile(dg[None, :], (1, R * W)))
+        xn, sn, y, dy, tg, dtg = (np.asarray(o) for o in out)
+        X = xn.reshape(nx, W, R).transpose(2, 1, 0)
+        Y = y.reshape(2, W, R).transpose(2, 1, 0)
+        T = tg.reshape(W, R).T
+        if not sensitivities:
+            return X, Y, T, None, None, None
+        return (X, Y, T, sn.reshape(nx, W, R, nd).transpose(2, 1, 0, 3), dy.reshape(2, W, R, nd).transpose(2, 1, 0, 3),
+                dtg.reshape(W, R, nd).transpose(1, 0, 2))
 
 
 _STEPS: dict[tuple, SensitivityStep] = {}
+
+#: Compiler flags of the chain: -O1 compiles the ~60,000 operations of one sample with its
+#: sensitivities in about ten seconds (once per model structure, cached on disk); -O2 takes
+#: twice as long and runs no faster.
+CHAIN_FLAGS = ("-O1",)
+
+#: The driver of the compiled chain: each window (one per thread) from its initial state and
+#: sensitivity, sample after sample, each sample's state the next one's start (CasADi's column-
+#: major layout: a sensitivity block is n_dir columns of nx). ``sens`` 0 replays without them.
+CHAIN_DRIVER = r"""
+#include <stdlib.h>
+CASADI_SYMBOL_EXPORT int tapeid_logs_chain(casadi_int sens, casadi_int n_threads, casadi_int R, casadi_int W,
+    const casadi_real* x0, const casadi_real* S0, const casadi_real* u_prev, const casadi_real* u,
+    const casadi_real* p, const casadi_real* dP, const casadi_real* frac, const casadi_real* dfrac,
+    const casadi_real* g, const casadi_real* dg, casadi_real* X, casadi_real* S, casadi_real* Y,
+    casadi_real* dY, casadi_real* T, casadi_real* dT) {
+  const casadi_int nx = NX, nd = ND;
+  casadi_int r, failed = 0;
+  #pragma omp parallel for schedule(dynamic, 1) num_threads(n_threads) reduction(+:failed)
+  for (r = 0; r < R; ++r) {
+    casadi_int sz_arg, sz_res, sz_iw, sz_w, k;
+    const casadi_real** arg;
+    casadi_real** res;
+    casadi_int* iw;
+    casadi_real* w;
+    if (sens) STEP_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    else PLAIN_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    arg = malloc((sz_arg + 1) * sizeof(casadi_real*));
+    res = malloc((sz_res + 1) * sizeof(casadi_real*));
+    iw = malloc((sz_iw + 1) * sizeof(casadi_int));
+    w = malloc((sz_w + 1) * sizeof(casadi_real));
+    if (arg && res && iw && w) {
+      for (k = 0; k < W; ++k) {
+        casadi_int i = r * W + k;
+        arg[0] = k ? X + (i - 1) * nx : x0 + r * nx;
+        if (sens) {
+          arg[1] = k ? S + (i - 1) * nx * nd : S0 + r * nx * nd;
+          arg[2] = u_prev + 2 * i; arg[3] = u + 2 * i; arg[4] = p; arg[5] = dP; arg[6] = frac; arg[7] = dfrac;
+          arg[8] = g; arg[9] = dg;
+          res[0] = X + i * nx; res[1] = S + i * nx * nd; res[2] = Y + 2 * i; res[3] = dY + 2 * i * nd;
+          res[4] = T + i; res[5] = dT + i * nd;
+          if (STEP(arg, res, iw, w, 0)) { failed += 1; break; }
+        } else {
+          arg[1] = u_prev + 2 * i; arg[2] = u + 2 * i; arg[3] = p; arg[4] = frac; arg[5] = g;
+          res[0] = X + i * nx; res[1] = Y + 2 * i; res[2] = T + i;
+          if (PLAIN(arg, res, iw, w, 0)) { failed += 1; break; }
+        }
+      }
+    } else {
+      failed += 1;
+    }
+    free(arg); free(res); free(iw); free(w);
+  }
+  return (int) failed;
+}
+"""
+
+
+def chain_key(model, sample_time: float, substeps: int, n_dir: int) -> str | None:
+    """What the compiled chain of ``model`` depends on (`SensitivityStep`): its states, parameters
+    and effects (class and options), the sampling, the number of directions, CasADi's version and
+    the source of the model package, of `SensitivityStep` and its driver and of each effect's
+    module. None when an effect's source is no file or its options have no stable text (the
+    generated source is then hashed instead)."""
+    parts = [repr((model.state_names, model.parameter_names, float(sample_time), int(substeps), int(n_dir),
+                   ca.__version__)), _code_digest()]
+    for e in model.effects:
+        cls = type(e)
+        try:
+            digest = _file_digest(inspect.getfile(cls))
+        except TypeError:
+            return None
+        options = repr(sorted(vars(e).items()))
+        if digest is None or " at 0x" in options:
+            return None
+        parts.append(f"{cls.__module__}.{cls.__qualname__} {options} {digest}")
+    return "\n".join(parts)
+
+
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> str:
+    """The hash of the code every chain is built from: the model package and `SensitivityStep`."""
+    sources = [_file_digest(str(f)) or "" for f in sorted(Path(inspect.getfile(TransportModel)).parent.glob("*.py"))]
+    return hashlib.sha256("\n".join([*sources, inspect.getsource(SensitivityStep), CHAIN_DRIVER]).encode()).hexdigest()
+
+
+@functools.lru_cache(maxsize=64)
+def _file_digest(path: str) -> str | None:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 class LogsProblem:
@@ -350,9 +527,9 @@ class LogsProblem:
             p[self.names.index(q.key)] = w[i] * self.scales[i]
         return p
 
-    def simulate(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def simulate(self, w: np.ndarray, sensitivities: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Model outputs (R, W, 2) and their derivatives (R, W, 2, n_dir) with respect to
-        [theta (scaled), the window's own initial state (scaled)]."""
+        [theta (scaled), the window's own initial state (scaled)] (None without ``sensitivities``)."""
         win, model = self.win, self.model
         R, W, _ = win.y.shape
         nx, nt, nd, dt = model.n_states, self.n_theta, self.n_dir, win.sample_time
@@ -368,53 +545,52 @@ class LogsProblem:
         m_out = math.floor(tau_m / dt + 1e-12)
         g = 1.0 - (tau_m / dt - m_out)
         dP = np.zeros((len(p), nd))
-        dfr, dg = np.zeros((1, nd)), np.zeros((1, nd))
+        dfr, dg = np.zeros(nd), np.zeros(nd)
         for i, q in enumerate(self.fitted):
             dP[self.names.index(q.key), i] = self.scales[i]
             if i == self.delay_index:
-                dfr[0, i] = self.scales[i] / dt
+                dfr[i] = self.scales[i] / dt
             if q.key == model.output_delay_parameter:
-                dg[0, i] = -self.scales[i] / dt
-        x0 = self.states(w).T  # (nx, R)
-        S0 = np.zeros((nx, R, nd))
+                dg[i] = -self.scales[i] / dt
+        x0 = self.states(w)  # (R, nx)
+        S0 = np.zeros((R, nx, nd))
         for j, f in enumerate(self.free):
-            S0[f, :, nt + j] = self.x_scale[j]
+            S0[:, f, nt + j] = self.x_scale[j]
         u = np.stack(win.u)  # (R, pre + W, 2)
         first = win.pre - m  # u[first + k] is the input of sample k, delayed by m whole samples
-        u_prev = u[:, first - 1:first - 1 + W].transpose(2, 1, 0).reshape(2, W * R)  # column k*R + r
-        u_now = u[:, first:first + W].transpose(2, 1, 0).reshape(2, W * R)
-        out = self.step.record(R, W)(x0, S0.reshape(nx, R * nd), u_prev, u_now, np.tile(p[:, None], (1, R * W)),
-                                     np.tile(dP, (1, R * W)), np.full((1, R * W), frac), np.tile(dfr, (1, R * W)),
-                                     np.full((1, R * W), g), np.tile(dg, (1, R * W)))
-        xn, sn, y, dy, tg, dtg = (np.asarray(o) for o in out)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy)) and np.all(np.isfinite(tg))):
+        xn, Y, tg, sn, dY, dtg = self.step.run(x0, S0, u[:, first - 1:first - 1 + W], u[:, first:first + W], p, dP,
+                                               frac, dfr, g, dg, sensitivities)
+        if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(tg))
+                and (not sensitivities or np.all(np.isfinite(dY)) and np.all(np.isfinite(dtg)))):
             raise SolverError("the replay of the logged inputs diverged (non-finite output)", "diverged")
-        Y = y.reshape(2, W, R).transpose(2, 1, 0).copy()
-        dY = dy.reshape(2, W, R, nd).transpose(2, 1, 0, 3).copy()
+        Y, dY = Y.copy(), (dY.copy() if sensitivities else None)
         if model.output_delay_parameter is not None:
             # shifted by m_out + 1 samples; before that the tension of the first sample (a run's
             # steady pre-history; masked in the residual for a window inside a run)
-            T_g = tg.reshape(W, R).T
-            dT_g = dtg.reshape(W, R, nd).transpose(1, 0, 2)
             k0 = min(m_out + 1, W)
-            Y[:, k0:, 1], dY[:, k0:, 1] = T_g[:, :W - k0], dT_g[:, :W - k0]
-            Y[:, :k0, 1], dY[:, :k0, 1] = Y[:, :1, 1], dY[:, :1, 1]
+            Y[:, k0:, 1] = tg[:, :W - k0]
+            Y[:, :k0, 1] = Y[:, :1, 1]
+            if sensitivities:
+                dY[:, k0:, 1] = dtg[:, :W - k0]
+                dY[:, :k0, 1] = dY[:, :1, 1]
         if self.velocity_average:
             # eq. (10) with each reel's velocity the angle differenced over the sample before; before
             # the window the reels turned at their initial velocities
             keep = [1, 2, 5, 6]  # r1, r2, theta1, theta2 at the sample times 0..W-1
-            xs = np.concatenate([x0[keep][:, None, :], xn.reshape(nx, W, R)[keep, :W - 1]], axis=1)  # (4, W, R)
-            ss = np.concatenate([S0[keep][:, None], sn.reshape(nx, W, R, nd)[keep, :W - 1]], axis=1)  # (4, W, R, nd)
-            d_theta = np.concatenate([x0[3:5][:, None, :] * dt, np.diff(xs[2:4], axis=1)], axis=1)
-            ds = np.concatenate([S0[3:5][:, None] * dt, np.diff(ss[2:4], axis=1)], axis=1)
-            Y[:, :, 0] = (np.sum(xs[0:2] * d_theta, axis=0) / (2 * dt)).T
-            dv = np.sum(ss[0:2] * d_theta[..., None] + xs[0:2][..., None] * ds, axis=0) / (2 * dt)  # (W, R, nd)
-            dY[:, :, 0, :] = dv.transpose(1, 0, 2)
+            xs = np.concatenate([x0[:, None, keep], xn[:, :W - 1, keep]], axis=1)  # (R, W, 4)
+            d_theta = np.concatenate([x0[:, None, 3:5] * dt, np.diff(xs[:, :, 2:4], axis=1)], axis=1)  # (R, W, 2)
+            Y[:, :, 0] = np.sum(xs[:, :, 0:2] * d_theta, axis=2) / (2 * dt)
+            if sensitivities:
+                ss = np.concatenate([S0[:, None, keep], sn[:, :W - 1, keep]], axis=1)  # (R, W, 4, nd)
+                ds = np.concatenate([S0[:, None, 3:5] * dt, np.diff(ss[:, :, 2:4], axis=1)], axis=1)
+                dY[:, :, 0, :] = np.sum(ss[:, :, 0:2] * d_theta[..., None] + xs[:, :, 0:2, None] * ds,
+                                        axis=2) / (2 * dt)
         return Y, dY
 
-    def residual(self, w: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nxf), window-sparse."""
-        Y, dY = self.simulate(w)
+    def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nxf), window-sparse
+        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost)."""
+        Y, dY = self.simulate(w, jacobian)
         R, W, _ = Y.shape
         weight = np.ones((R, W, 2))
         if self.model.output_delay_parameter is not None:
@@ -423,6 +599,8 @@ class LogsProblem:
                 if not first:
                     weight[r, :self.masked, 1] = 0.0
         e = ((Y - self.win.y) / sigma * weight).ravel()
+        if not jacobian:
+            return e, None
         J = np.zeros((R, W, 2, self.n_theta + R * self.nxf))
         dYw = dY / sigma[None, None, :, None] * weight[..., None]
         J[..., :self.n_theta] = dYw[..., :self.n_theta]
@@ -430,6 +608,27 @@ class LogsProblem:
             c = self.n_theta + r * self.nxf
             J[r, :, :, c:c + self.nxf] = dYw[r, :, :, self.n_theta:]
         return e, J.reshape(R * W * 2, -1)
+
+    def gram(self, J: np.ndarray, e: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """J^T J and J^T e of the window-sparse Jacobian ``J`` (`residual`), block by block: the
+        parameters' columns against each other and against each window's own states, each
+        window's states against themselves (a product of the whole J spends its time on zeros,
+        and on a busy machine the BLAS threads of a large product wait on each other)."""
+        nt, nxf, R = self.n_theta, self.nxf, len(self.win.y)
+        Jr = J.reshape(R, -1, J.shape[1])
+        A = Jr[:, :, :nt]
+        B = np.stack([Jr[r, :, nt + r * nxf:nt + (r + 1) * nxf] for r in range(R)])
+        H = np.zeros((J.shape[1], J.shape[1]))
+        H[:nt, :nt] = np.einsum("rmi,rmj->ij", A, A)
+        AB, BB = np.einsum("rmi,rmj->rij", A, B), np.einsum("rmi,rmj->rij", B, B)
+        for r in range(R):
+            c = slice(nt + r * nxf, nt + (r + 1) * nxf)
+            H[:nt, c], H[c, :nt], H[c, c] = AB[r], AB[r].T, BB[r]
+        if e is None:
+            return H, None
+        er = e.reshape(R, -1)
+        g = np.concatenate([np.einsum("rmi,rm->i", A, er), np.einsum("rmi,rm->ri", B, er).ravel()])
+        return H, g
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         n = self.n_theta + len(self.win.y) * self.nxf
@@ -450,37 +649,62 @@ class LogsSolution:
 
 
 def levenberg_marquardt(problem: LogsProblem, w0: np.ndarray, sigma: np.ndarray,
-                        max_iter: int = MAX_ITERATIONS) -> LogsSolution:
-    """Minimise 1/2 |e(w)|^2 within the bounds of the fitted parameters (projected steps)."""
+                        max_iter: int = MAX_ITERATIONS,
+                        start: tuple[np.ndarray, np.ndarray] | None = None) -> LogsSolution:
+    """Minimise 1/2 |e(w)|^2 within the bounds of the fitted parameters; ``start`` the residual
+    and Jacobian at ``w0`` when known.
+
+    A parameter at a bound that the gradient pushes outwards is held there for the step (the
+    active set: a step clipped at the bound instead would leave the others a step meant for a
+    move they do not get, and the iterations crawl). The iterations end when the Gauss-Newton
+    step's predicted decrease of the cost is below `COST_TOL` (the estimates within a few
+    hundredths of their errors of the minimum), or when no step lowers the cost. A trial step
+    whose cost may not fall is replayed without the sensitivities (a fifth of the work) and
+    only an accepted one with them.
+    """
     lo, hi = problem.bounds()
     w = np.clip(w0, lo, hi)
-    e, J = problem.residual(w, sigma)
+    e, J = start if start is not None else problem.residual(w, sigma)
     cost = 0.5 * float(e @ e)
     lam, status, it = 1e-3, "Maximum_Iterations_Exceeded", 0
+    hopeful = True  # the last iteration's first trial was taken: try the next one with sensitivities
     for it in range(1, max_iter + 1):  # noqa: B007 (the count is returned after the loop)
-        H, g = J.T @ J, J.T @ e
+        H, g = problem.gram(J, e)
         d = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
+        free = ~(((w <= lo) & (g > 0)) | ((w >= hi) & (g < 0)))
+        Hf, gf, df = H[np.ix_(free, free)], g[free], d[free]
+        # the Gauss-Newton step (undamped but for rounding): its predicted decrease ends the iterations
+        gn = np.linalg.lstsq(Hf + 1e-12 * np.diag(df), -gf, rcond=None)[0]
+        if -(gf @ gn + 0.5 * gn @ Hf @ gn) < COST_TOL:
+            status = "Converged"
+            it -= 1
+            break
         improved = False
-        for _ in range(12):
-            step = np.linalg.solve(H + lam * np.diag(d), -g)
+        for attempt in range(12):
+            step = np.zeros_like(w)
+            step[free] = np.linalg.solve(Hf + lam * np.diag(df), -gf)
             w_new = np.clip(w + step, lo, hi)
+            with_jacobian = hopeful and attempt == 0
             try:
-                e_new, J_new = problem.residual(w_new, sigma)
+                e_new, J_new = problem.residual(w_new, sigma, with_jacobian)
                 cost_new = 0.5 * float(e_new @ e_new)
             except SolverError:
                 cost_new = math.inf
             if cost_new < cost:
                 improved = True
+                hopeful = attempt == 0
                 break
+            hopeful = False
             lam *= 10.0
         if not improved:
             status = "Converged"  # no step lowers the cost: a (bounded) minimum to machine precision
             break
-        change = cost - cost_new
+        if J_new is None:
+            e_new, J_new = problem.residual(w_new, sigma)
         moved = float(np.max(np.abs(w_new - w)))
-        w, e, J, cost = w_new, e_new, J_new, cost_new
+        w, e, J, cost = w_new, e_new, J_new, 0.5 * float(e_new @ e_new)
         lam = max(lam / 10.0, 1e-9)
-        if change < COST_TOL or moved < 1e-8:
+        if moved < 1e-8:
             status = "Converged"
             break
     return LogsSolution(w, cost, status, it, sigma, J, e)
@@ -495,12 +719,14 @@ def noise_floor(win: Windows) -> np.ndarray:
 
 
 def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | None = None) -> LogsSolution:
-    """Two passes: weighted by ``sigma0``, then by the residual noise of the first pass."""
+    """Two passes: weighted by ``sigma0``, then by the residual noise of the first pass (which
+    starts from the first's residual and Jacobian, reweighted: no replay)."""
     first = levenberg_marquardt(problem, problem.start() if w0 is None else w0, sigma0)
     R, W, _ = problem.win.y.shape
     r = (first.residual.reshape(R * W, 2)) * sigma0
     sigma = np.maximum(np.sqrt(np.mean(r ** 2, axis=0)), 1e-12)
-    return levenberg_marquardt(problem, first.w, sigma)
+    rows = np.tile(sigma0 / sigma, R * W)
+    return levenberg_marquardt(problem, first.w, sigma, start=(first.residual * rows, first.jacobian * rows[:, None]))
 
 
 def partial_inverse(F: np.ndarray) -> np.ndarray:
@@ -550,12 +776,13 @@ SANDWICH_BLOCKS_S = (0.1, 0.4)
 MIN_WINDOWS_SCATTER = 4
 
 
-def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows) -> HonestCovariance:
-    """`HonestCovariance` of ``sol``: Fisher, the block sandwich and the scatter between windows."""
+def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows, H: np.ndarray | None = None) -> HonestCovariance:
+    """`HonestCovariance` of ``sol``: Fisher, the block sandwich and the scatter between windows;
+    ``H`` J^T J when known (`LogsProblem.gram`)."""
     J, e = sol.jacobian, sol.residual
     R, W, _ = win.y.shape
     n = J.shape[1]
-    H_inv = partial_inverse(J.T @ J)
+    H_inv = partial_inverse(J.T @ J if H is None else H)
     fisher = H_inv[:n_theta, :n_theta]
     with np.errstate(invalid="ignore"):
         se_f = np.sqrt(np.where(np.isfinite(np.diag(fisher)), np.maximum(np.diag(fisher), 0.0), np.inf))
@@ -627,14 +854,16 @@ def observed_at(sol: LogsSolution, problem: LogsProblem, op: OperatingPoint) -> 
     """`Observed` of each fitted parameter of ``sol``: its Jacobian column less its projection on
     every other column (what only this parameter explains), squared per sample, as the weight."""
     J = sol.jacobian
+    H = problem.gram(J)[0]
     R, W, _ = problem.win.y.shape
     speed = np.abs(problem.win.y[:, :, 0])  # (R, W) the logged tape speed
     v_op = max(abs(op.speed), 1e-9)
     out = {}
     for i, q in enumerate(problem.fitted):
-        others = np.delete(J, i, axis=1)
-        coef, *_ = np.linalg.lstsq(others, J[:, i], rcond=None)
-        own = (J[:, i] - others @ coef).reshape(R, W, 2)
+        # the least-squares projection on the other columns, by their normal equations
+        others = np.delete(np.arange(J.shape[1]), i)
+        coef, *_ = np.linalg.lstsq(H[np.ix_(others, others)], H[others, i], rcond=None)
+        own = (J[:, i] - J[:, others] @ coef).reshape(R, W, 2)
         info = np.sum(own ** 2, axis=2)
         total = float(np.sum(info))
         if not (math.isfinite(total) and total > 0):
@@ -718,7 +947,7 @@ def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Seque
 
 def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters, op: OperatingPoint,
                 order: Sequence[str]) -> FitResult:
-    honest = honest_covariance(sol, problem.n_theta, problem.win)
+    honest = honest_covariance(sol, problem.n_theta, problem.win, problem.gram(sol.jacobian)[0])
     idx = [next(i for i, q in enumerate(problem.fitted) if q.key == k) for k in order]
     theta = sol.w[:problem.n_theta] * problem.scales
     cov = (honest.covariance * np.outer(problem.scales, problem.scales))[np.ix_(idx, idx)]
@@ -805,7 +1034,7 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
         start[film_keys[0]] = plant.K * 0.5
     problem = LogsProblem(keys, effects, {}, plant, op, win, start=start)
     sol = fit_structure(problem, sigma0)
-    honest = honest_covariance(sol, problem.n_theta, win)
+    honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
     return _Probe(keys, effects, base, problem, sol, values,
