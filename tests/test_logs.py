@@ -225,3 +225,46 @@ def test_the_spring_at_the_operating_speed_is_not_claimed_from_runs_elsewhere(la
     assert doc["params"][spring]["observed_at"]["speed_m_s"] == pytest.approx(where.speed)
     assert "K_eff at 5 m/s" in summary_table(ident)
     json.dumps(doc, allow_nan=False)
+
+
+def test_the_compiled_chain_is_exact_and_equals_casadi_s_virtual_machine():
+    # the plain probe's structure (cached by the other tests' fits): the chain's sensitivities are
+    # the derivatives of its states and outputs, and the chain without a compiler gives the same
+    from tapeid.ident._fit_logs import CANDIDATES, SensitivityStep  # not on the package face: the fit's chain
+    from tapeid.model import STATE_NAMES, OperatingPoint, TransportModel, make_effects, trim
+
+    model = TransportModel(make_effects(CANDIDATES))
+    n_dir = 7 + 3 + model.n_states - len(STATE_NAMES)
+    step = SensitivityStep.of(model, 2e-3, 4, n_dir)
+    assert step.chain is not None  # a C compiler is there (cc): the compiled driver runs
+    p = model.parameter_vector(PlantParameters(), {"transport_delay.tau": 2e-3, "measurement_delay.tau": 1e-3,
+                                                    "sensor_lag.tau": 6e-3, "amplifier_lag.tau": 3e-3,
+                                                    "torque_mismatch.ratio": 1.02})
+    k, delay = model.parameter_names.index("K"), model.parameter_names.index("transport_delay.tau")
+    x, u = trim(model, PlantParameters(), OperatingPoint(0.013, 0.019, 5.0, 0.28), p)
+    R, W = 2, 40
+    rng = np.random.default_rng(3)
+    x0 = np.tile(x, (R, 1))
+    x0[1, 0] *= 1.01
+    U = np.asarray(u, float)[None, None, :] * (1 + 0.02 * rng.standard_normal((R, W + 1, 2)))
+    S0 = rng.standard_normal((R, model.n_states, n_dir)) * 1e-3
+    dP = np.zeros((len(p), n_dir))
+    dP[k, 0], dP[delay, 1] = 1.0, 1e-3  # K and the input delay
+    dfr, dg = np.zeros(n_dir), np.zeros(n_dir)
+    dfr[1] = 1e-3 / 2e-3
+    args = (U[:, :-1], U[:, 1:], p, dP, 0.6, dfr, 0.4, dg)
+    X, Y, T, S, dY, dT = step.run(x0, S0, *args)
+    # a directional derivative: K up by h and the initial state along S0[:, :, 0] by h
+    h = 1e-3
+    p_h = p.copy()
+    p_h[k] += h
+    X_h, Y_h, T_h, *_ = step.run(x0 + h * S0[:, :, 0], S0, U[:, :-1], U[:, 1:], p_h, dP, 0.6, dfr, 0.4, dg,
+                                 sensitivities=False)
+    scale = np.max(np.abs(S[..., 0]))
+    assert np.max(np.abs((X_h - X) / h - S[..., 0])) < 1e-4 * scale
+    assert np.max(np.abs((T_h - T) / h - dT[..., 0])) < 1e-4 * np.max(np.abs(dT[..., 0]))
+    # the virtual machine's chain (no compiler): the same numbers
+    vm = SensitivityStep.__new__(SensitivityStep)
+    vm.__dict__.update(step.__dict__, chain=None, maps={})
+    for a, b in zip(vm.run(x0, S0, *args), (X, Y, T, S, dY, dT)):
+        assert np.allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))

@@ -15,13 +15,16 @@ motor parameters, and a window bounds that drift while keeping every sample.
 
 Exact derivatives without a compile per dataset: one CasADi function takes one sample and carries
 the forward sensitivities of the state to the fitted parameters and the window's initial state
-(``jtimes`` of the RK4 sample: exact, no finite differences). It depends only on the model's
-structure, so it is compiled to C once per structure and cached on disk for every dataset, record
-length and number of runs (a compiled chain of a whole record would be built anew for each shape,
-about a minute each on a small machine); the samples are stepped in Python, all windows at once.
-The minimisation is Levenberg-Marquardt on the Gauss-Newton Hessian J^T J, which is also the
-Fisher information with white residuals: the Cramer-Rao bounds come from it with the initial
-states as nuisance parameters, and so does the identifiability below. The time-domain residual is
+(through the sample's Jacobians: exact, no finite differences). It depends only on the model's
+structure, so it is compiled to C once per structure, with a driver that steps it over the samples
+of every window (the windows in parallel), and cached on disk under a key of the code it is built
+from, for every dataset, record length and number of runs (`SensitivityStep`): a dataset whose
+structures are cached builds no expression graph and compiles nothing.
+
+The minimisation is Levenberg-Marquardt on the Gauss-Newton Hessian J^T J (a trial step's cost
+replayed without the sensitivities, the bounds by an active set), which is also the Fisher
+information with white residuals: the Cramer-Rao bounds come from it with the initial states as
+nuisance parameters, and so does the identifiability below. The time-domain residual is
 not white (a lag or a drift the model misses, mains hum), so the reported standard error is the
 largest of Fisher's, the block sandwich's (blocks of 0.1 and 0.4 s) and the scatter between
 windows (`honest_covariance`), and the candidates are kept by the likelihood ratio's threshold in
