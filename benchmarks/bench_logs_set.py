@@ -41,7 +41,9 @@ CASES = {
     "film": (("air_entrainment:K_eff=600,tau_air=0.5", *LAGS),
              {**{k: v for k, v in BASE.items() if k != "K"}, "air_entrainment.K_eff": 600.0,
               "air_entrainment.tau_air": 0.5}, None),
-    "meas-delay": ((*LAGS, "measurement_delay:tau=0.002"), {**BASE, "measurement_delay.tau": 2e-3}, None),
+    # 1 ms: with 2 ms more in the tension's measurement the lab's loop (2 ms input delay, 6 and 3 ms
+    # lags) oscillates until the tape is slack in most samples, and the dataset is refused
+    "meas-delay": ((*LAGS, "measurement_delay:tau=0.001"), {**BASE, "measurement_delay.tau": 1e-3}, None),
     "lag-hum": (("transport_delay:tau=0.002", "sensor_lag:tau=0.004"),
                 {**BASE, "sensor_lag.tau": 4e-3, "amplifier_lag.tau": 0.0}, "hum"),
     "kt-drift": ((*LAGS, "torque_mismatch:ratio=1.08"), {**BASE, "torque_mismatch.ratio": 1.08}, "drift"),
