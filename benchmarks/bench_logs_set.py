@@ -42,8 +42,10 @@ CASES = {
              {**{k: v for k, v in BASE.items() if k != "K"}, "air_entrainment.K_eff": 600.0,
               "air_entrainment.tau_air": 0.5}, None),
     # 1 ms: with 2 ms more in the tension's measurement the lab's loop (2 ms input delay, 6 and 3 ms
-    # lags) oscillates until the tape is slack in most samples, and the dataset is refused
+    # lags) oscillates until the tape is slack in most samples, and the dataset is refused; at 1 ms
+    # the start-up still swings down to 0.02 N (the loop near its limit), at 0.5 ms it does not
     "meas-delay": ((*LAGS, "measurement_delay:tau=0.001"), {**BASE, "measurement_delay.tau": 1e-3}, None),
+    "meas-delay-0.5": ((*LAGS, "measurement_delay:tau=0.0005"), {**BASE, "measurement_delay.tau": 5e-4}, None),
     "lag-hum": (("transport_delay:tau=0.002", "sensor_lag:tau=0.004"),
                 {**BASE, "sensor_lag.tau": 4e-3, "amplifier_lag.tau": 0.0}, "hum"),
     "kt-drift": ((*LAGS, "torque_mismatch:ratio=1.08"), {**BASE, "torque_mismatch.ratio": 1.08}, "drift"),
@@ -81,7 +83,7 @@ def main() -> None:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated, of " + ", ".join(CASES))
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    print(f"{'case':<11}{'parameter':<24}{'truth':>10}{'value':>11}{'+- se':>10}{'err/se':>8}"
+    print(f"{'case':<15}{'parameter':<24}{'truth':>10}{'value':>11}{'+- se':>10}{'err/se':>8}"
           f"{'se Fisher':>11}{'err/seF':>8}  verdict")
     within, total = 0, 0
     for name in args.cases.split(","):
@@ -90,28 +92,28 @@ def main() -> None:
         try:
             ident = identify(dataset(name, args.seed))
         except Exception as exc:  # noqa: BLE001 - the benchmark reports a crash and goes on
-            print(f"{name:<11}CRASH {type(exc).__name__}: {exc}", flush=True)
+            print(f"{name:<15}CRASH {type(exc).__name__}: {exc}", flush=True)
             continue
         elapsed = time.perf_counter() - t0
         verdict = {v.name: v for v in ident.identifiability}
         for n, v, s, sf in zip(ident.fit.names, ident.fit.values, ident.fit.se, ident.fit.se_fisher):
             true = truth.get(n, NO_EFFECT.get(n))
             if true is None:
-                print(f"{name:<11}{n:<24}{'?':>10}{v:>11.4g}{s:>10.2g}", flush=True)
+                print(f"{name:<15}{n:<24}{'?':>10}{v:>11.4g}{s:>10.2g}", flush=True)
                 continue
             err = v - true
             z, zf = err / s if s > 0 else np.inf, err / sf if sf > 0 else np.inf
             total += 1
             within += abs(z) <= 3
             ok = verdict[n].identifiable if n in verdict else "-"
-            print(f"{name:<11}{n:<24}{true:>10.4g}{v:>11.4g}{s:>10.2g}{z:>8.1f}{sf:>11.2g}{zf:>8.1f}  "
+            print(f"{name:<15}{n:<24}{true:>10.4g}{v:>11.4g}{s:>10.2g}{z:>8.1f}{sf:>11.2g}{zf:>8.1f}  "
                   f"{'identifiable' if ok is True else 'NOT identifiable' if ok is False else ok}", flush=True)
         for v in ident.identifiability:  # the spring at the operating speed (issue 24 item 1)
             if v.name.startswith("K_eff at"):
-                print(f"{name:<11}  {v.name}: {'identifiable' if v.identifiable else 'NOT identifiable'}: "
+                print(f"{name:<15}  {v.name}: {'identifiable' if v.identifiable else 'NOT identifiable'}: "
                       f"{v.reason}", flush=True)
         left = [k for k in truth if k not in ident.fit.names and truth[k] != NO_EFFECT.get(k)]
-        print(f"{name:<11}  structure {'+'.join(ident.structure) or 'none'}; adequate {ident.adequate}; "
+        print(f"{name:<15}  structure {'+'.join(ident.structure) or 'none'}; adequate {ident.adequate}; "
               f"{elapsed:.0f} s" + (f"; missed: {', '.join(left)}" if left else ""), flush=True)
     print(f"within 3 reported se: {within}/{total}")
 
