@@ -40,6 +40,8 @@ WRITING_FUNCTIONS = frozenset({
 WRITING_MODULES = frozenset({"tapeid.atomic", "tapeid.artefacts", "tapeid.outputs"})
 #: Lines allowed to write, with the reason. The key is (path, the line's text without indentation).
 ALLOWED = {
+    ("tapeid/model/_codegen.py", "with tempfile.TemporaryDirectory() as tmp:"):
+        "the compile cache: CasADi generates the C source into a temporary folder, removed at once",
     ("tapeid/model/_codegen.py", "target.parent.mkdir(parents=True, exist_ok=True)"):
         "the compile cache's folder ($TAPEID_CACHE), not an output",
     ("tapeid/model/_codegen.py", "os.replace(partial, target)  # atomic: a concurrent process never loads half a file"):

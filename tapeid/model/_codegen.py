@@ -16,6 +16,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -39,7 +40,20 @@ def _compiler() -> str | None:
 def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
     """``function`` as generated, compiled C (cached), or unchanged when no compiler is found."""
     name = function.name()
-    target = compiled_library(name, lambda: generated_source(function), flags)
+
+    def source() -> str:
+        # CasADi's file as ``generate`` writes it (its header included): the cache's hashes of the
+        # functions compiled before `compiled_library` stay valid
+        with tempfile.TemporaryDirectory() as tmp:
+            cwd = os.getcwd()
+            try:
+                os.chdir(tmp)
+                c_file = function.generate(f"{name}.c", {"with_header": False})
+                return Path(tmp, c_file).read_text()
+            finally:
+                os.chdir(cwd)
+
+    target = compiled_library(name, source, flags)
     return function if target is None else ca.external(name, str(target))
 
 
