@@ -324,7 +324,7 @@ def test_the_shipped_screenshot_shows_todays_report(newcomer):
     assert screenshot.sidecar(clone / side["report"], image)["png_sha256"] == side["png_sha256"], \
         "docs/report-summary.png is not the image docs/report-summary.json describes"
     today = screenshot.shown_text((clone / side["report"]).read_text(encoding="utf-8"))
-    assert today.startswith("Identification report: paper-fig4\nSummary\n")
+    assert today.startswith("Identification report: paper-fig4\nSummary: report complete; fit ")
     diff = _same_shown(side["shown"], today)
     assert not diff, "the README's screenshot is not today's report:\n" + "\n".join(diff)
 

@@ -139,11 +139,13 @@ def test_paper_startup_is_not_sent_to_tuning(analyses):
     doc, _, rdir = analyses["paper-startup"]
     s = doc["summary"]
     assert s["fit_verdict"]["kind"] == "unidentifiable"
-    assert s["fit_verdict"]["weak"] == ["air_entrainment.K_eff", "air_entrainment.tau_air"]
+    # the film's parameters, and the spring at the operating speed (the start-ups' 5.08 m/s: issue 24)
+    assert s["fit_verdict"]["weak"] == ["air_entrainment.K_eff", "air_entrainment.tau_air", "K_eff at 5.08 m/s"]
     assert s["verdict"][0].startswith("Fit ADEQUATE, BUT NOT IDENTIFIABLE from these data: air_entrainment.K_eff, "
-                                      "air_entrainment.tau_air")
+                                      "air_entrainment.tau_air, K_eff at 5.08 m/s")
+    # the experiment that identifies it: set-point steps at that speed, written inside the report's folder
     assert s["next"][0]["kind"] == "experiment" and s["next"][0]["command"] == \
-        f"tapeid excite --design design/paper.toml -o {rdir}/excitation"
+        f"tapeid excite --steps --design design/paper.toml --speed 5.08 --tension 0.28 -o {rdir}/steps"
     assert s["next"][1]["kind"] == "tune-warned" and s["next"][1]["command"] == \
         f"tapeid tune design/tune.toml --plant {rdir}/fit.json -o {rdir}/tuned.toml"
     assert headline(s) == "report complete; fit adequate, parameters NOT IDENTIFIABLE"

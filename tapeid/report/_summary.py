@@ -202,6 +202,19 @@ def _step(text: str, command: str | None = None, kind: str = "act") -> dict:
     return {"text": text, "command": command, "kind": kind}
 
 
+#: The step experiment's command in a fit's identifiability reasons (`tapeid.ident._step_advice`).
+_STEPS_COMMAND = re.compile(r"`(tapeid excite --steps [^`]*?) -o \S+`")
+
+
+def _steps_command(fit: Mapping[str, Any] | None, out: str) -> str | None:
+    """The ``tapeid excite --steps`` command a fit's reasons name, writing into ``out`` (None: none named)."""
+    for entry in (fit or {}).get("identifiability") or ():
+        m = _STEPS_COMMAND.search(str(entry.get("reason") or ""))
+        if m and not entry.get("identifiable", True):
+            return f"{m.group(1)} -o {out}"
+    return None
+
+
 def next_steps(*, fit: Mapping[str, Any] | None, gap: Mapping[str, Any] | None, problems: Sequence[str] = (),
                failures: Sequence[str] = (), tuned: Mapping[str, Any] | None = None, folder: str = "DATASET",
                out: str | None = None, spec: str = "design/tune.toml", fit_file: str | None = None,
@@ -256,10 +269,20 @@ def next_steps(*, fit: Mapping[str, Any] | None, gap: Mapping[str, Any] | None, 
     if unexcited:
         what = ("these runs do not excite " + ", ".join(unexcited) + ": record noise-injection runs (both inputs "
                 "excited, d1, d2 logged; Appendix B) or a multisine designed on the model, then identify again")
+        command = excite_cmd
         if method != "time":
             what = (", ".join(unexcited) + " not identifiable from these data (no finite error): record longer or "
                     "stronger excitation (a multisine designed on the model), then identify again")
-        steps.append(_step(what, excite_cmd, "experiment"))
+        else:
+            # logs without injection: the fit names the step experiment that identifies the spring at
+            # the operating speed (tapeid.ident._step_advice); its command, with -o in this folder
+            steps_cmd = _steps_command(fit, f"{base}/steps")
+            if steps_cmd is not None:
+                what = ("these runs do not excite " + ", ".join(unexcited) + ": log set-point steps at the "
+                        "operating speed (ordinary operation with small speed and tension steps; or noise-injection "
+                        "runs, Appendix B), add the runs to the dataset, then identify again")
+                command = steps_cmd
+        steps.append(_step(what, command, "experiment"))
     if at_bound:
         keep = [n for n in (fit or {}).get("params", {}) if n not in at_bound]
         steps.append(_step(f"{', '.join(at_bound)} at {'its' if len(at_bound) == 1 else 'their'} bound: the data do "
