@@ -36,8 +36,10 @@ def _long_problem(n: int = 3000):
     """An extended Rosenbrock problem that IPOPT (L-BFGS, no acceptable stop) works on for seconds."""
     x = ca.SX.sym("x", n)
     f = ca.sum1(100 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2)
+    # max_wall_time: a Ctrl-C that is lost fails the test in a minute instead of hanging the suite
     return ipopt_solver("long", {"x": x, "f": f}, {"max_iter": 100000, "tol": 1e-30, "acceptable_iter": 0,
-                                                    "hessian_approximation": "limited-memory"}), n
+                                                    "hessian_approximation": "limited-memory",
+                                                    "max_wall_time": 60.0}), n
 
 
 def test_a_sigint_during_a_solve_raises_keyboard_interrupt_without_casadi_warning(capfd):

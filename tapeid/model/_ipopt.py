@@ -13,6 +13,11 @@ like any other, so a structure selection went on with its next start and a comma
 length of a solve: when it raises `KeyboardInterrupt` the solve is marked interrupted, CasADi's
 warning is held back, and the interrupt is raised again as soon as CasADi returns (one iteration
 after the signal: milliseconds). The command line turns it into exit status 130 with one line.
+CasADi also looks for a signal inside the evaluations of the problem's functions, where a raised
+`KeyboardInterrupt` is taken as a failed evaluation: IPOPT shortens its step and goes on, and the
+one Ctrl-C is spent (a test saw a solve run on for minutes). So once the handler has raised, a
+SIGALRM every `REARM_S` raises it again until CasADi returns: one of them lands in the
+per-iteration check, which stops the solve.
 Only the main thread receives signals, so a solve in another thread runs as CasADi runs it.
 
 Building a problem is one long call too: CasADi's Jacobian of the fitting engine's whole residual
@@ -39,6 +44,9 @@ from typing import Any, TypeVar
 import casadi as ca
 
 T = TypeVar("T")
+
+#: The interval [s] at which an interrupt is raised again until CasADi's solve returns (module doc).
+REARM_S = 0.02
 
 #: IPOPT's statuses of a converged solve.
 OK_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -72,25 +80,45 @@ class IpoptSolver:
         previous = signal.getsignal(signal.SIGINT)
         if threading.current_thread() is not threading.main_thread() or not callable(previous):
             return self._solver(**args)  # no Python handler runs here: nothing of ours to catch
-        interrupted = False
+        state = {"interrupted": False, "solving": True}
+        # Re-raise by SIGALRM until CasADi stops (module doc), unless the caller uses the alarm.
+        rearm = hasattr(signal, "setitimer") and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None)
+        alarm = signal.getsignal(signal.SIGALRM) if rearm else None
 
         def on_sigint(signum, frame):
-            nonlocal interrupted
+            if not state["solving"]:  # the solve has returned: the interrupt is raised below
+                state["interrupted"] = True
+                return
             try:
                 previous(signum, frame)
             except KeyboardInterrupt:
-                interrupted = True
+                state["interrupted"] = True
+                if rearm:
+                    signal.setitimer(signal.ITIMER_REAL, REARM_S)
                 raise
+
+        def on_alarm(signum, frame):
+            if state["solving"]:
+                signal.setitimer(signal.ITIMER_REAL, REARM_S)
+                raise KeyboardInterrupt
 
         stderr, held = sys.stderr, io.StringIO()
         signal.signal(signal.SIGINT, on_sigint)
+        if rearm:
+            signal.signal(signal.SIGALRM, on_alarm)
         sys.stderr = held  # CasADi writes its warnings through Python's stderr
         try:
             out = self._solver(**args)
+        except KeyboardInterrupt:  # raised by a handler after CasADi returned
+            state["interrupted"] = True
         finally:
+            state["solving"] = False  # first: no handler raises from here on
+            if rearm:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+                signal.signal(signal.SIGALRM, alarm)
             sys.stderr = stderr
             signal.signal(signal.SIGINT, previous)
-        if interrupted:
+        if state["interrupted"]:
             raise KeyboardInterrupt
         if held.getvalue():  # a warning of a solve that was not interrupted is the user's to see
             stderr.write(held.getvalue())
