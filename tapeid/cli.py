@@ -138,31 +138,50 @@ def main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` comes of a Ctrl-C: a `KeyboardInterrupt` raised inside a C call that returned a
+    result all the same surfaces as a ``SystemError`` (or a failed solve) caused by it."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _run(args: argparse.Namespace, name: str) -> int:
     try:
         return args.func(args)
-    except TapeidError as exc:
-        if args.debug:
-            raise
-        print(f"tapeid {name}: error: {plain_numbers(str(exc))}", file=sys.stderr)
-        return EXIT_ERROR
-    except BrokenPipeError:  # the reader (e.g. `| head`) went away: not an error of ours
-        sys.stderr.close()
-        return 0
+    except Exception as exc:  # noqa: BLE001 - every error becomes one line (`_error`)
+        if not _caused_by_interrupt(exc):
+            return _error(args, name, exc)
+        print(f"tapeid {name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:
         print(f"tapeid {name}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except Exception as exc:  # noqa: BLE001 - the one place where a bug becomes one line
-        if args.debug:
-            raise
-        text = plain_numbers(str(exc).splitlines()[0] if str(exc).strip() else "")
-        what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-        if isinstance(exc, OSError) and exc.filename:  # the system refused a file (disk full, permission)
-            print(f"tapeid {name}: error: {exc.filename}: {exc.strerror or what} (run with --debug for the "
-                  f"traceback)", file=sys.stderr)
-        else:
-            print(f"tapeid {name}: error: {what} (unexpected; run with --debug for the traceback)", file=sys.stderr)
+
+
+def _error(args: argparse.Namespace, name: str, exc: Exception) -> int:
+    """One line for an error, and its exit status; the traceback with ``--debug``."""
+    if isinstance(exc, BrokenPipeError):  # the reader (e.g. `| head`) went away: not an error of ours
+        sys.stderr.close()
+        return 0
+    if args.debug:
+        raise exc
+    if isinstance(exc, TapeidError):
+        print(f"tapeid {name}: error: {plain_numbers(str(exc))}", file=sys.stderr)
         return EXIT_ERROR
+    # the one place where a bug becomes one line
+    text = plain_numbers(str(exc).splitlines()[0] if str(exc).strip() else "")
+    what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename:  # the system refused a file (disk full, permission)
+        print(f"tapeid {name}: error: {exc.filename}: {exc.strerror or what} (run with --debug for the "
+              f"traceback)", file=sys.stderr)
+    else:
+        print(f"tapeid {name}: error: {what} (unexpected; run with --debug for the traceback)", file=sys.stderr)
+    return EXIT_ERROR
 
 
 if __name__ == "__main__":

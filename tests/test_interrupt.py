@@ -230,3 +230,25 @@ def test_tune_stops_on_sigint_in_its_nlp(tmp_path):
     time.sleep(1.0)  # into the IPOPT solves from the starts
     _check_stopped(cmd, "tune", cmd.interrupt())
     assert not out.exists() and not list(tmp_path.glob(".*tmp"))
+
+
+def test_an_error_that_a_ctrl_c_caused_is_the_interrupt_not_a_bug(capsys):
+    # A KeyboardInterrupt raised by the handler inside a C call that then returns a result surfaces
+    # as "SystemError: ... returned a result with an exception set" (seen in blindcheck): exit 130.
+    import argparse  # here: only this test builds a command's namespace by hand
+
+    from tapeid.cli import EXIT_ERROR, EXIT_INTERRUPTED, _run
+
+    def interrupted_inside_c(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("<built-in method __array__> returned a result with an exception set") from exc
+
+    def a_bug(args):
+        raise SystemError("a bug of ours")
+
+    assert _run(argparse.Namespace(func=interrupted_inside_c, debug=False), "blindcheck") == EXIT_INTERRUPTED
+    assert capsys.readouterr().err == "tapeid blindcheck: interrupted\n"
+    assert _run(argparse.Namespace(func=a_bug, debug=False), "blindcheck") == EXIT_ERROR
+    assert "SystemError: a bug of ours (unexpected" in capsys.readouterr().err
