@@ -42,24 +42,38 @@ def _long_problem(n: int = 3000):
                                                     "max_wall_time": 60.0}), n
 
 
-def test_a_sigint_during_a_solve_raises_keyboard_interrupt_without_casadi_warning(capfd):
-    solver, n = _long_problem()
-    sent = []
+#: A process of its own for the solve: the library's state left by the suite's other tests (a compiled
+#: step's OpenMP threads, handlers) is not this test's subject; a real SIGINT to a real process is.
+_SOLVE_SCRIPT = """
+import json, sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from test_interrupt import _long_problem
+solver, n = _long_problem()
+print("solving", file=sys.stderr, flush=True)
+try:
+    solver(x0=np.zeros(n))
+    raised = False
+except KeyboardInterrupt:
+    raised = True
+print(json.dumps({"raised": raised, "status": solver.stats()["return_status"],
+                  "iterations": solver.stats()["iter_count"]}), flush=True)
+"""
 
-    def fire():
-        time.sleep(0.5)
-        sent.append(time.perf_counter())
-        os.kill(os.getpid(), signal.SIGINT)
 
-    threading.Thread(target=fire, daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        solver(x0=np.zeros(n))
-    after = time.perf_counter() - sent[0]
-    err = capfd.readouterr().err
-    with capfd.disabled():
-        print(f"\nsolve stopped {after * 1e3:.1f} ms after SIGINT ({solver.stats()['iter_count']} iterations)")
-    assert after < BOUND_S
-    assert solver.stats()["return_status"] not in OK_STATUSES  # it did stop, not finish
+def test_a_sigint_during_a_solve_raises_keyboard_interrupt_without_casadi_warning():
+    proc = subprocess.Popen([sys.executable, "-c", _SOLVE_SCRIPT, str(ROOT / "tests")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.stderr.readline().strip() == "solving"
+    time.sleep(0.5)  # into IPOPT's iterations
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    after = time.perf_counter() - t0
+    doc = json.loads(out)
+    print(f"\nsolve stopped, process ended {after * 1e3:.1f} ms after SIGINT ({doc['iterations']} iterations)")
+    assert doc["raised"] and after < BOUND_S, (doc, err)
+    assert doc["status"] not in OK_STATUSES  # it did stop, not finish
     assert "KeyboardInterruptException" not in err  # CasADi's warning held back
 
 
