@@ -208,6 +208,14 @@ def describe_plant(effects: Sequence[str]) -> str:
     return "the model of section II with " + ", ".join(effects)
 
 
+def events_note(events) -> str:
+    """The dataset note's warning of the runs' slack or over-tension events (up to ten described; "" with none)."""
+    if not events:
+        return ""
+    return (" WARNING: this dataset holds slack or over-tension events (section V-B); it is not good data: "
+            + "; ".join(e.describe() for e in events[:10]) + (" ..." if len(events) > 10 else ""))
+
+
 def plant_note(lab: Lab) -> str:
     """`Lab.label` as a sentence of the dataset's notes ("" when unset)."""
     return f" Plant: {lab.label}." if lab.label else ""
@@ -222,10 +230,7 @@ def _dataset(lab: Lab, name: str, kind: str, results: Sequence[ClosedLoopResult]
                 "over_tension_samples": int(np.sum(res["T_true"] > 0.6))}
         runs.append((meta, _columns(res, kind)))
     events = [e for r in results for e in r.events]
-    if events:
-        notes += (" WARNING: this dataset holds slack or over-tension events (section V-B); it is not good data: "
-                  + "; ".join(e.describe() for e in events[:10]) + (" ..." if len(events) > 10 else ""))
-    notes += plant_note(lab)
+    notes += events_note(events) + plant_note(lab)
     plant = lab.plant.as_dict()
     return dataset_in_memory(name, lab.design.sample_rate_hz, runs, plant=plant, operating_point=op, truth=truth,
                              notes=notes)

@@ -59,6 +59,7 @@ from tapeid.lab._experiments import (
     _check_float,
     _check_int,
     _progress,
+    events_note,
     plant_note,
 )
 from tapeid.lab._measurement import NoiseLevels
@@ -297,10 +298,7 @@ def steps(lab: Lab, schedule: StepSchedule, *, tension_sensor_std: float = TENSI
              f"{schedule.samples / schedule.fs:g} s at {schedule.speed:g} m/s and {schedule.tension:g} N, the speed "
              f"set-point stepped by +-{100 * schedule.speed_step:g} % and the tension set-point by "
              f"+-{100 * schedule.tension_step:g} %, each held {schedule.dwell_s:g} s (v_ref, T_ref); no injection.")
-    if events:
-        notes += (" WARNING: this dataset holds slack or over-tension events (section V-B); it is not good data: "
-                  + "; ".join(e.describe() for e in events[:10]))
-    notes += plant_note(lab)
+    notes += events_note(events) + plant_note(lab)
     metas = []
     for r, res in enumerate(results):
         meta = {"file": f"run-{r:02d}.csv", "kind": "other", "r1": float(res["r1_true"][0]),
