@@ -10,12 +10,14 @@ for the traceback. The command modules import the numerical libraries only when 
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import os
 import re
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 
 from tapeid import __version__
@@ -42,6 +44,18 @@ EXIT_INTERRUPTED = 130
 #: engine's whole residual takes seconds) the handler waits for the call's end. When it has not
 #: run this long [s] after the signal, the process ends without it: no output is open then.
 INTERRUPT_GRACE_S = 0.5
+#: A `KeyboardInterrupt` that Python's handler raised can still be lost: raised where a library
+#: takes it as a failed step and goes on. CasADi's operators try each overload in turn, converting
+#: a numpy argument by calling Python (``DM_from_array``); an exception raised inside that try is
+#: read as "not this overload" and dropped (a tune ran on for a minute after its Ctrl-C, 2 in ~50
+#: trials on a loaded machine, the handler's frame in ``DM_from_array`` under ``casadi.minus``).
+#: IPOPT's evaluations drop it the same way (`tapeid.model.IpoptSolver`). When the command has not
+#: ended this long [s]
+#: after the handler ran (a batch's unwinding, which stops its workers, takes well under it), the
+#: interrupt is raised again (as a second Ctrl-C would), every `INTERRUPT_GRACE_S`, and after
+#: `INTERRUPT_GIVE_UP_S` the process ends without unwinding.
+INTERRUPT_AGAIN_S = 2.0
+INTERRUPT_GIVE_UP_S = 6.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,7 +85,8 @@ def plain_numbers(text: str) -> str:
 
 class _Interrupts:
     """Ctrl-C in a process the command owns (the console script): the handler's run is recorded,
-    a watcher thread ends the process when the handler does not run in `INTERRUPT_GRACE_S`, and
+    a watcher thread ends the process when the handler does not run in `INTERRUPT_GRACE_S` (or
+    raises the interrupt again when the command has not ended `INTERRUPT_AGAIN_S` after it), and
     the process ends without the interpreter's teardown (freeing the compiled CasADi problems
     takes half a second) once the command has unwound."""
 
@@ -104,6 +119,15 @@ class _Interrupts:
         self.seen.set()
         if not self.handled.wait(INTERRUPT_GRACE_S):
             self.end(EXIT_INTERRUPTED, say=True)
+        # handled: the command unwinds and `main` ends the process; if it is still here, the
+        # interrupt was lost (`INTERRUPT_AGAIN_S`)
+        waited = INTERRUPT_AGAIN_S
+        time.sleep(INTERRUPT_AGAIN_S)
+        while waited < INTERRUPT_GIVE_UP_S:
+            _thread.interrupt_main(signal.SIGINT)  # Python's handler runs again in the main thread
+            time.sleep(INTERRUPT_GRACE_S)
+            waited += INTERRUPT_GRACE_S
+        self.end(EXIT_INTERRUPTED, say=True)
 
     def end(self, code: int, say: bool) -> None:
         """Exit with ``code`` now (one line first when ``say``); the first caller wins."""

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from tapeid.cli import INTERRUPT_AGAIN_S
 from tapeid.model import OK_STATUSES, ipopt_solver
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,6 +76,93 @@ def test_a_sigint_during_a_solve_raises_keyboard_interrupt_without_casadi_warnin
     assert doc["raised"] and after < BOUND_S, (doc, err)
     assert doc["status"] not in OK_STATUSES  # it did stop, not finish
     assert "KeyboardInterruptException" not in err  # CasADi's warning held back
+
+
+class _SlowTerm(ca.Callback):
+    """A zero term of the objective evaluated in Python, slowly: nearly all of the solve's time is
+    spent inside its evaluations, where CasADi also looks for a pending signal."""
+
+    def __init__(self, n: int):
+        ca.Callback.__init__(self)
+        self.n, self.calls = n, 0
+        self.construct("slow_term", {})
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.n, 1)
+
+    def eval(self, arg):
+        self.calls += 1
+        time.sleep(0.01)
+        return [0.0]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        x, out = ca.MX.sym("x", self.n), ca.MX.sym("out", 1)
+        return ca.Function(name, [x, out], [ca.MX.zeros(1, self.n)], inames, onames, opts)
+
+
+def test_a_sigint_inside_an_evaluation_stops_the_solve_in_process(capfd):
+    """The race of the old handler (the module doc of tapeid/model/_ipopt.py): a KeyboardInterrupt
+    raised inside a function evaluation was a failed evaluation, the Ctrl-C spent and the solve run
+    on. Here the signal lands inside one (the slow term takes ~all of the time): the solve stops."""
+    n = 200
+    x = ca.MX.sym("x", n)
+    term = _SlowTerm(n)
+    f = ca.sumsqr(x - 1) * ca.sumsqr(x + 1) + term(x)
+    solver = ipopt_solver("slow", {"x": x, "f": f}, {"max_iter": 100000, "tol": 1e-30, "acceptable_iter": 0,
+                                                      "hessian_approximation": "limited-memory",
+                                                      "max_wall_time": 60.0})
+    sent = []
+
+    def fire():
+        time.sleep(0.5)
+        sent.append(time.perf_counter())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=fire, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        solver(x0=np.linspace(-3, 3, n))
+    after = time.perf_counter() - sent[0]
+    assert term.calls > 20  # the signal came during the solve, among its evaluations
+    assert after < BOUND_S, after
+    assert solver.stats()["return_status"] == "User_Requested_Stop"
+    assert "KeyboardInterruptException" not in capfd.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is given back
+
+
+_SWALLOW_SCRIPT = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from tapeid.cli import _Interrupts
+interrupts = _Interrupts("swallow")
+print("waiting", flush=True)
+try:
+    while True:
+        time.sleep(0.01)
+except KeyboardInterrupt:  # a library that takes the Ctrl-C as a failed step and goes on
+    t0 = time.perf_counter()
+    print("lost", flush=True)
+try:
+    while True:
+        time.sleep(0.01)
+except KeyboardInterrupt:
+    print(f"raised again after {time.perf_counter() - t0:.2f} s", flush=True)
+    interrupts.end(130, say=False)
+"""
+
+
+def test_an_interrupt_that_a_library_drops_is_raised_again():
+    proc = subprocess.Popen([sys.executable, "-c", _SWALLOW_SCRIPT, str(ROOT)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "waiting"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    lines = out.splitlines()
+    assert proc.returncode == 130 and lines[0] == "lost", (out, err)
+    again = float(lines[1].split()[3])
+    assert INTERRUPT_AGAIN_S - 0.5 < again < INTERRUPT_AGAIN_S + 2.0, lines
 
 
 def test_a_solve_without_interrupt_converges_as_before():

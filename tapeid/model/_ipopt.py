@@ -4,20 +4,18 @@ Every IPOPT problem of tapeid (the fitting engine of `tapeid.ident`, the tuning 
 `tapeid.tune`) is built by `ipopt_solver`, which adds the options they all share (quiet unless
 ``TAPEID_IPOPT_DEBUG`` is set, no banner, no timing table) to the problem's own.
 
-Ctrl-C. CasADi's IPOPT interface polls for a pending signal at each iteration
-(``PyErr_CheckSignals``, which runs Python's SIGINT handler). When the handler raises
-`KeyboardInterrupt`, CasADi catches it, prints a ``KeyboardInterruptException`` warning on stderr
-and returns from the solve with status ``NonIpopt_Exception_Thrown``: to the caller a failed solve
-like any other, so a structure selection went on with its next start and a command ran to its end
-(only a second Ctrl-C, outside a solve, stopped it). `IpoptSolver` wraps the handler for the
-length of a solve: when it raises `KeyboardInterrupt` the solve is marked interrupted, CasADi's
-warning is held back, and the interrupt is raised again as soon as CasADi returns (one iteration
-after the signal: milliseconds). The command line turns it into exit status 130 with one line.
-CasADi also looks for a signal inside the evaluations of the problem's functions, where a raised
-`KeyboardInterrupt` is taken as a failed evaluation: IPOPT shortens its step and goes on, and the
-one Ctrl-C is spent (a test saw a solve run on for minutes). So once the handler has raised, a
-SIGALRM every `REARM_S` raises it again until CasADi returns: one of them lands in the
-per-iteration check, which stops the solve.
+Ctrl-C. CasADi's IPOPT interface polls for a pending signal at each iteration and inside the
+evaluations of the problem's functions (``PyErr_CheckSignals``, which runs Python's SIGINT handler).
+A `KeyboardInterrupt` raised by the handler is taken as a failed solve (status
+``NonIpopt_Exception_Thrown``, with a ``KeyboardInterruptException`` warning) when the iteration's
+check meets it, and as a failed *evaluation* when an evaluation's check meets it: IPOPT shortens its
+step and goes on, and the Ctrl-C is spent. Which check meets a signal is a race, lost more often on
+a loaded machine (a test's solve ran on for a minute after its SIGINT, and re-raising the interrupt
+every 20 ms did not always win it either). So during a solve `IpoptSolver`'s handler raises
+nothing: it records the interrupt, and the solve's iteration callback (CasADi's
+``iteration_callback``, called at the end of every IPOPT iteration) returns 1, which IPOPT obeys
+with ``User_Requested_Stop``; the interrupt is raised again as soon as CasADi returns (within one
+iteration of the signal: milliseconds). The command line turns it into exit status 130 with one line.
 Only the main thread receives signals, so a solve in another thread runs as CasADi runs it.
 
 Building a problem is one long call too: CasADi's Jacobian of the fitting engine's whole residual
@@ -45,9 +43,6 @@ import casadi as ca
 
 T = TypeVar("T")
 
-#: The interval [s] at which an interrupt is raised again until CasADi's solve returns (module doc).
-REARM_S = 0.02
-
 #: IPOPT's statuses of a converged solve.
 OK_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -64,6 +59,38 @@ def ipopt_options(ipopt: Mapping[str, Any] | None = None, **casadi: Any) -> dict
             **{f"ipopt.{k}": v for k, v in (ipopt or {}).items()}, **casadi}
 
 
+class _StopRequest(ca.Callback):
+    """CasADi's ``iteration_callback`` of a solve: 1 (stop) once `requested`, else 0 (module doc).
+
+    Its inputs are the solver's outputs at the current iterate (``nlpsol_out``: x, f, g, lam_x,
+    lam_g, lam_p), read by nothing."""
+
+    def __init__(self, name: str, n_x: int, n_g: int, n_p: int):
+        ca.Callback.__init__(self)
+        self.requested = False
+        self._sizes = {"x": n_x, "f": 1, "g": n_g, "lam_x": n_x, "lam_g": n_g, "lam_p": n_p}
+        self.construct(f"{name}_stop_request", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg):
+        return [1 if self.requested else 0]
+
+
+def _numel(nlp: Mapping[str, Any], key: str) -> int:
+    return int(nlp[key].numel()) if key in nlp else 0
+
+
 class IpoptSolver:
     """A CasADi IPOPT solver (``casadi.nlpsol``) whose call raises `KeyboardInterrupt` on Ctrl-C
     (module doc); ``stats()`` as CasADi's."""
@@ -71,7 +98,11 @@ class IpoptSolver:
     def __init__(self, name: str, nlp: Mapping[str, Any], ipopt: Mapping[str, Any] | None = None,
                  **casadi: Any):
         self.name = name
-        self._solver = ca.nlpsol(name, "ipopt", dict(nlp), ipopt_options(dict(ipopt or {}), **casadi))
+        nlp = dict(nlp)
+        # Kept referenced for the solver's life: CasADi holds the callback without owning it.
+        self._stop = _StopRequest(name, _numel(nlp, "x"), _numel(nlp, "g"), _numel(nlp, "p"))
+        self._solver = ca.nlpsol(name, "ipopt", nlp,
+                                 ipopt_options(dict(ipopt or {}), iteration_callback=self._stop, **casadi))
 
     def stats(self) -> dict:
         return self._solver.stats()
@@ -80,45 +111,25 @@ class IpoptSolver:
         previous = signal.getsignal(signal.SIGINT)
         if threading.current_thread() is not threading.main_thread() or not callable(previous):
             return self._solver(**args)  # no Python handler runs here: nothing of ours to catch
-        state = {"interrupted": False, "solving": True}
-        # Re-raise by SIGALRM until CasADi stops (module doc), unless the caller uses the alarm.
-        rearm = hasattr(signal, "setitimer") and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None)
-        alarm = signal.getsignal(signal.SIGALRM) if rearm else None
+        stop = self._stop
+        stop.requested = False
 
         def on_sigint(signum, frame):
-            if not state["solving"]:  # the solve has returned: the interrupt is raised below
-                state["interrupted"] = True
-                return
             try:
-                previous(signum, frame)
+                previous(signum, frame)  # the caller's handler decides whether this is an interrupt
             except KeyboardInterrupt:
-                state["interrupted"] = True
-                if rearm:
-                    signal.setitimer(signal.ITIMER_REAL, REARM_S)
-                raise
-
-        def on_alarm(signum, frame):
-            if state["solving"]:
-                signal.setitimer(signal.ITIMER_REAL, REARM_S)
-                raise KeyboardInterrupt
+                stop.requested = True  # the next iteration's callback stops the solve (module doc)
 
         stderr, held = sys.stderr, io.StringIO()
         signal.signal(signal.SIGINT, on_sigint)
-        if rearm:
-            signal.signal(signal.SIGALRM, on_alarm)
         sys.stderr = held  # CasADi writes its warnings through Python's stderr
         try:
             out = self._solver(**args)
-        except KeyboardInterrupt:  # raised by a handler after CasADi returned
-            state["interrupted"] = True
         finally:
-            state["solving"] = False  # first: no handler raises from here on
-            if rearm:
-                signal.setitimer(signal.ITIMER_REAL, 0)
-                signal.signal(signal.SIGALRM, alarm)
-            sys.stderr = stderr
             signal.signal(signal.SIGINT, previous)
-        if state["interrupted"]:
+            sys.stderr = stderr
+        if stop.requested:
+            stop.requested = False
             raise KeyboardInterrupt
         if held.getvalue():  # a warning of a solve that was not interrupted is the user's to see
             stderr.write(held.getvalue())
