@@ -1,9 +1,10 @@
 """Numbers as an engineer reads them: engineering units and the digits the uncertainty supports.
 
-What a person reads (the reprs, the terminal) shows delays and lags in ms, ratios and shrinks in
-per cent, phases wrapped to (-180, 180] degrees, and each value with as many digits as its
-standard error supports: ``2.017 ± 0.007 ms``, not ``0.002017 ± 7.011e-06 s``. The JSON files keep
-SI units and full precision; this module is for text only.
+What a person reads (the reprs, the terminal) shows delays and lags in ms (a time of 0.1 s or more,
+such as the air film's build-up, in s), lengths in mm (a reel radius; below 1 mm, a tape thickness or a
+reel's eccentricity, in µm), ratios and shrinks in per cent, phases wrapped to (-180, 180] degrees,
+and each value with as many digits as its standard error supports: ``2.017 ± 0.007 ms``, not
+``0.002017 ± 7.011e-06 s``. The JSON files keep SI units and full precision; this module is for text only.
 
 The digits follow the rounding rule of the Particle Data Group (Review of Particle Physics,
 "Introduction: rounding"): the three leading digits of the error decide its significant digits —
@@ -17,20 +18,35 @@ import math
 from decimal import ROUND_HALF_UP, Decimal
 
 #: SI unit -> (factor, unit shown): the unit an engineer reads for it. Times (delays, lags) in
-#: ms; dimensionless ratios in %; the rest as they are.
-DISPLAY_UNITS = {"s": (1e3, "ms"), "-": (1e2, "%"), "1": (1e2, "%"), "": (1e2, "%"), "rad": (180 / math.pi, "°")}
+#: ms, lengths (radii) in mm, dimensionless ratios in %; the rest as they are (`display_unit` moves
+#: a time of 0.1 s or more to s and a length below 1 mm to µm, one of 1 m or more to m).
+DISPLAY_UNITS = {"s": (1e3, "ms"), "m": (1e3, "mm"), "-": (1e2, "%"), "1": (1e2, "%"), "": (1e2, "%"),
+                 "rad": (180 / math.pi, "°")}
+#: At or above this time [s] a time is shown in s: a build-up or a record length, not a delay
+#: (0.42 ± 0.13 s reads better than 420 ± 130 ms; 98 ms stays in ms).
+SECONDS_FROM = 0.1
+#: Below this length [m] a length is shown in µm (a tape thickness, an eccentricity: 5 µm, not 0.005 mm).
+MICROMETRES_BELOW = 1e-3
 #: Significant digits of a value shown without a usable error.
 BARE_DIGITS = 4
 
 
 def display_unit(unit: str, value: float | None = None) -> tuple[float, str]:
-    """``(factor, unit shown)`` for a quantity in SI ``unit``: seconds below 1 s as ms, a ratio as %.
+    """``(factor, unit shown)`` for a quantity in SI ``unit``: a time below 0.1 s in ms, a length
+    in mm, a ratio as %; the unit is chosen by the value (its error is shown in the same unit).
 
-    A time of a second or more stays in seconds (a record length, not a delay).
+    A time of 0.1 s or more stays in seconds (a build-up, a record length: not a delay); a length
+    below 1 mm is in µm, one of 1 m or more in m. Without a value: ms, mm.
     """
     factor, shown = DISPLAY_UNITS.get(unit, (1.0, unit))
-    if unit == "s" and value is not None and math.isfinite(value) and abs(value) >= 1.0:
+    known = value is not None and math.isfinite(value)
+    if unit == "s" and known and abs(value) >= SECONDS_FROM:
         return 1.0, "s"
+    if unit == "m" and known:
+        if abs(value) >= 1.0:
+            return 1.0, "m"
+        if abs(value) < MICROMETRES_BELOW:
+            return 1e6, "µm"
     return factor, shown
 
 
@@ -158,5 +174,6 @@ def milliseconds(seconds: float, decimals: int = 2) -> str:
     return f"{fixed(seconds * 1e3, decimals)} ms"
 
 
-__all__ = ["BARE_DIGITS", "DISPLAY_UNITS", "display_unit", "error_decimals", "fixed", "frequency", "milliseconds",
-           "percent", "phase", "quantity", "quantity_parts", "significant", "signed", "wrap_phase"]
+__all__ = ["BARE_DIGITS", "DISPLAY_UNITS", "MICROMETRES_BELOW", "SECONDS_FROM", "display_unit", "error_decimals",
+           "fixed", "frequency", "milliseconds", "percent", "phase", "quantity", "quantity_parts", "significant", "signed",
+           "wrap_phase"]

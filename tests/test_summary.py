@@ -184,6 +184,11 @@ def test_golden_parameter_texts_in_engineering_units():
         "K_eff = 661.0 N/m (not identifiable: no finite error)"
     assert show(0.9925, "1") == "0.9925" and show(176.7, "deg") == "176.7°" and show(-183.3, "deg") == "176.7°"
     assert show(22.06, "Hz") == "22.06 Hz" and show(0.00599, "s") == "5.990 ms"
+    # the air film's build-up is a time constant of tenths of a second: in s, not 420 ± 130 ms
+    assert param_text("air_entrainment.tau_air", {"value": 0.4213, "se": 0.1312, "unit": "s"}) == \
+        "air_entrainment.tau_air = 0.42 ± 0.13 s"
+    # radii in mm, a tape's thickness in µm (the report's operating point and [plant] table)
+    assert show(0.013, "m") == "13.00 mm" and show(0.0114, "m") == "11.40 mm" and show(10e-6, "m") == "10.00 µm"
     assert quantity(0.00201696, 7.011e-6, "s") == "2.017 ± 0.007 ms"
 
 
@@ -207,6 +212,13 @@ def test_golden_values_in_the_rendered_report(analyses):
     tau = doc["stages"]["identify"]["fit"]["params"]["tau"]
     assert param_text("tau", tau).endswith(" ms") and "e-0" not in param_text("tau", tau)
     assert not re.search(r"\d\.\d+e-0\d s\b", page) and not re.search(r"\d\.\d+e-0\d s\b", pdf)
+    # the operating point's radii in mm and the tape's thickness in µm, in both
+    r1 = doc["stages"]["validate"]["operating_point"]["r1"]["value"]
+    assert 0.005 < r1 < 0.03
+    assert f"operating point r1 {1e3 * r1:.4g} mm" in page, "the HTML's radius is not in mm"
+    assert f"operating point r1 | {show(r1, 'm')}" in " ".join(summary_lines(doc)), "the PDF's radius is not in mm"
+    assert "thickness = 10 µm" in page and "thickness = 10.00 µm" in pdf
+    assert not re.search(r"operating point r[12] 0\.0\d+ m\b", page)
 
 
 def test_every_2x4_figure_has_one_panel_order(analyses):

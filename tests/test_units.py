@@ -7,6 +7,7 @@ import math
 import pytest
 
 from tapeid.units import (
+    display_unit,
     error_decimals,
     fixed,
     frequency,
@@ -36,8 +37,18 @@ from tapeid.units import (
     # errors of tens: the value to the tens, never a spurious decimal; a value below its error
     (12345.0, 230.0, "N/m", "12350 ± 230 N/m"),
     (-0.00001, 0.5, "N", "0.0 ± 0.5 N"),
-    # a time of a second or more is not a delay: it stays in s
+    # a time of 0.1 s or more is not a delay: it stays in s (the air film's build-up, a record length)
     (2.5, 0.0123, "s", "2.500 ± 0.012 s"),
+    (0.4213, 0.1312, "s", "0.42 ± 0.13 s"),  # tau_air, once shown as 420 ± 130 ms
+    (0.1, 0.0123, "s", "0.100 ± 0.012 s"),
+    (0.0983, 0.0123, "s", "98 ± 12 ms"),
+    # lengths: a reel radius in mm, a thickness or an eccentricity below 1 mm in µm, a span of 1 m or more in m
+    (0.013, 2.1e-5, "m", "13.000 ± 0.021 mm"),
+    (0.0114, 1.234e-4, "m", "11.40 ± 0.12 mm"),
+    (5.2e-6, 1.1e-6, "m", "5.2 ± 1.1 µm"),
+    (1.5, 0.0123, "m", "1.500 ± 0.012 m"),
+    # units with an m in them are not lengths
+    (5.08, 0.0123, "m/s", "5.080 ± 0.012 m/s"),
 ])
 def test_a_value_shows_the_digits_its_error_supports_in_engineering_units(value, se, unit, text):
     assert quantity(value, se, unit) == text
@@ -50,6 +61,11 @@ def test_a_value_without_a_usable_error_says_so_with_four_digits():
     assert quantity(590.566131, 0.0, "N/m") == "590.6 N/m (no error)"
     assert quantity(0.003, 1e-6, "s", at_bound=True) == "3.000 ms (at its bound)"
     assert quantity_parts(0.00201696, 7.011e-6, "s") == ("2.017", "± 0.007", "ms")
+    # radii and the air film's build-up as the report's operating point and parameter table show them
+    assert quantity(0.0114, None, "m") == "11.40 mm (no error)" and quantity(0.33, None, "m") == "330.0 mm (no error)"
+    assert quantity(0.42, None, "s") == "0.4200 s (no error)" and quantity(10e-6, None, "m") == "10.00 µm (no error)"
+    assert display_unit("m") == (1e3, "mm") and display_unit("s") == (1e3, "ms")
+    assert display_unit("m", 0.0) == (1e6, "µm") and display_unit("s", -0.5) == (1.0, "s")
 
 
 @pytest.mark.parametrize(("se", "decimals"), [(0.0354, 3), (0.0355, 2), (0.949, 1), (0.95, 1), (0.9996, 1),
