@@ -9,9 +9,11 @@ instance serves every test.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import os
 import shutil
+import sys
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -43,6 +45,18 @@ PAPER_FIT_PARAMETERS = ("K", "D", "tau", "sensor_lag", "amplifier_lag")
 
 #: The values of ``$CI`` that mean "this is the CI run" (GitHub Actions, GitLab and ``.ci/run`` set ``CI=true``).
 CI_VALUES = ("true", "1", "yes")
+
+
+def tool(name: str):
+    """A script of tools/ as a module (tools/ is not a package), loaded once: ``tool("readme_figures")``."""
+    key = f"tools.{name}"
+    if key in sys.modules:
+        return sys.modules[key]
+    spec = importlib.util.spec_from_file_location(key, ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[key] = module  # a dataclass looks its module up there
+    spec.loader.exec_module(module)
+    return module
 
 
 def in_ci(environ: Mapping[str, str] = os.environ) -> bool:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PAPER_DESIGN, PAPER_FIG4, PAPER_STARTUP
+from conftest import PAPER_DESIGN, PAPER_FIG4, PAPER_STARTUP, tool
 
 from tapeid.cli import main
 from tapeid.control import (
@@ -27,6 +27,8 @@ from tapeid.control import (
 from tapeid.data import load_dataset
 from tapeid.errors import ParameterError
 from tapeid.lab import PAPER_FIG4_EFFECTS, Lab, encoder_counts, startup
+
+figures = tool("readme_figures")  # README.md quotes the C step's differences (test_c_step_matches_runtime)
 
 
 @pytest.fixture(scope="module")
@@ -226,6 +228,10 @@ def test_c_step_matches_runtime(exported):
     assert np.any(np.abs(sig["omega1"]) < 7.12) and np.any(np.abs(sig["omega1"]) > 7.12)
     noise = rows[3]
     assert np.std(noise["u_py"][:, 0]) > 0.05  # the injection drives the command
+    # README.md quotes these differences (the export's paragraph and bench_export.py's row)
+    emitted = {"largest_v": max(r["largest_v"] for r in rows), **{f"run_{i}_v": r["largest_v"] for i, r in enumerate(rows)}}
+    stale = figures.stale("tests/test_export.py", emitted)
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")

@@ -35,7 +35,6 @@ text and of the tools alone.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -46,23 +45,14 @@ import warnings
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, in_ci, require_tool
+from conftest import ROOT, in_ci, require_tool, tool
 
 #: Lines refused before any work are quick; these compute for long (the module's cost).
 SLOW = ("tapeid identify", "tapeid tune", "tapeid diagnose", "tapeid blindcheck", "tapeid report", "python datasets/make.py")
 
 
-def _tool(name: str):
-    """A script of tools/ as a module (tools/ is not a package)."""
-    spec = importlib.util.spec_from_file_location(f"tools.{name}", ROOT / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # a dataclass looks its module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-figures = _tool("readme_figures")
-screenshot = _tool("readme_screenshot")
+figures = tool("readme_figures")
+screenshot = tool("readme_screenshot")
 
 
 def _console_lines(text: str) -> list[tuple[str, str | None]]:

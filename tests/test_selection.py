@@ -17,7 +17,7 @@ import generator2_files
 import numpy as np
 import pytest
 import selection_set as S
-from conftest import DATASETS, PAPER_DESIGN, one_analysis_per_dataset
+from conftest import DATASETS, PAPER_DESIGN, one_analysis_per_dataset, tool
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
@@ -27,6 +27,8 @@ from tapeid.ident import Selector, engine_problem, estimate_frf, identify, opera
 from tapeid.ident._selection import assess_adequacy
 from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, noise_injection
 from tapeid.model import PlantModel, air_spring_constant, reference_response, sampled_response
+
+figures = tool("readme_figures")  # README.md quotes the selection set's scores
 
 #: The candidates of the selection; both generators make each of them.
 EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag", "torque_mismatch")
@@ -58,6 +60,21 @@ def test_selection_set_right_structure_and_parameters(selection_scores):
     within = sum(s.ok for s in scores) / len(scores)
     assert right >= 0.95, S.table([s for s in scores if not s.structure_ok])
     assert within >= 0.95, S.table([s for s in scores if not s.ok])
+
+
+def test_the_readme_quotes_todays_selection_scores(selection_scores):
+    """README.md's row of the selection set (right structures, parameters within the tolerances it
+    names, a quiet adequacy gate) against this run's scores (tools/readme_figures.py)."""
+    scores, _ = selection_scores
+    right = [s for s in scores if s.structure_ok]
+    values = {"cases": len(scores), "right": len(right), "within": sum(s.ok for s in scores),
+              "quiet": sum(s.adequate for s in scores), "K_tol_pct": 100 * S.TOLERANCE["K"][1],
+              "delay_tol_ms": 1e3 * S.TOLERANCE["transport_delay"][1], "lag_tol_pct": 100 * S.TOLERANCE["sensor_lag"][1],
+              "ratio_tol_pct": 100 * S.TOLERANCE["torque_mismatch"][1]}
+    assert S.TOLERANCE["measurement_delay"] == S.TOLERANCE["transport_delay"]
+    assert S.TOLERANCE["amplifier_lag"] == S.TOLERANCE["sensor_lag"]
+    stale = figures.stale("tests/test_selection.py", values)
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
 
 
 def test_no_nested_trial_ends_above_its_parent(selection_scores):

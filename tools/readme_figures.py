@@ -163,8 +163,110 @@ FIGURES = [
 ]
 
 
+def _emitted(out: dict, source: str) -> dict:
+    """The values ``source`` emitted: a dict, or its JSON text."""
+    values = out[source]
+    return json.loads(values) if isinstance(values, str) else values
+
+
+def emitted(name: str, source: str, pattern: str, *keys: str, words: Callable[[dict], list] | None = None) -> Figure:
+    """A figure whose numbers a notebook or a test emits as data (``keys`` of its values, in the
+    pattern's order); ``words``: words computed from the values instead, compared exactly."""
+    if words is not None:
+        return Figure(name, source, pattern, lambda o: words(_emitted(o, source)))
+    return Figure(name, source, pattern, lambda o: [_emitted(o, source)[k] for k in keys])
+
+
+#: The figures the README takes from the notebooks and the tests, each emitted by its source as
+#: data and compared there with README.md: a notebook displays ``{key: value}`` under the MIME type
+#: `NOTEBOOK_MIME` (tests/test_notebooks.py collects them when it executes the notebook), a test
+#: passes the values it computed anyway to `stale` (the test named in the source).
+NOTEBOOK_MIME = "application/vnd.tapeid.readme+json"
+EMITTED = [
+    emitted("Fig. 3: linear model against the nonlinear simulation, 1-100 Hz [dB, deg]", "notebooks/01-model.ipynb",
+            r"1-100 Hz \| agree \| within (\d\.\d+) dB, (\d\.\d+)°", "linear_vs_nonlinear_db",
+            "linear_vs_nonlinear_deg"),
+    emitted("Fig. 4 measured: resonance [Hz] and lag [deg], u1->T / u2->T", "notebooks/02-lab.ipynb",
+            r"`paper-fig4`: (\d+\.\d) / (\d+\.\d) Hz, (\d+)° / (\d+)° \(u1->T / u2->T\)",
+            "fig4_peak_u1T_hz", "fig4_peak_u2T_hz", "fig4_lag_u1T_deg", "fig4_lag_u2T_deg"),
+    emitted("the paper's design on the calibrated plant: tension loop", "notebooks/02-lab.ipynb",
+            r"(\d+) rad/s with a tension-sensor gain of (\d\.\d+) V/N: PM (\d+\.\d)°, GM (\d+\.\d) dB, Ms (\d+\.\d) dB",
+            "tension_loop_crossover_rad_s", "tension_sensor_gain_v_per_n", "tension_loop_pm_deg", "tension_loop_gm_db",
+            "tension_loop_ms_db"),
+    emitted("the paper's design on the calibrated plant: velocity loop", "notebooks/02-lab.ipynb",
+            r"\| ~36 rad/s \| (\d+\.\d) rad/s, PM (\d+\.\d)°", "velocity_loop_crossover_rad_s", "velocity_loop_pm_deg"),
+    emitted("start-up at three radii: settling [ms], peak tension [N]", "notebooks/02-lab.ipynb",
+            r"\| met \| (\d+)-(\d+) ms at three radii, peak (\d\.\d+) N", "startup_settle_min_ms",
+            "startup_settle_max_ms", "startup_peak_n"),
+    emitted("start-up at three radii: never slack", "notebooks/02-lab.ipynb", r"peak \d\.\d+ N, (never slack)",
+            words=lambda v: ["never slack" if v["startup_least_n"] > 0 else f"slack (least {v['startup_least_n']:.3f} N)"]),
+    emitted("the spring of the Fig. 4 recipe at 10 % and 5 % tension std [N/m]", "notebooks/03-identification.ipynb",
+            r"at 10 % and 5 % std (\d+\.\d) and (\d+\.\d)\)", "K_at_10pct_std", "K_at_5pct_std"),
+    emitted("ARC: the searched phases [deg]", "notebooks/06-ripple-and-faults.ipynb",
+            r"found on the lab: (-?\d+) / (-?\d+) deg\)", "searched_phi1_deg", "searched_phi2_deg"),
+    emitted("ARC, the paper's procedure: std and lines [%, dB]", "notebooks/06-ripple-and-faults.ipynb",
+            r"with its k = 0\.06: (-\d+) %, lines (-\d+) / (-\d+) dB \(2-4 s\)", "procedure_std_pct",
+            "procedure_line1_db", "procedure_line2_db"),
+    emitted("ARC, the paper's numbers: std and lines [%, dB]", "notebooks/06-ripple-and-faults.ipynb",
+            r"44 / 180 deg on this plant: (-\d+) %, (-\d+) / (-\d+) dB", "numbers_std_pct", "numbers_line1_db",
+            "numbers_line2_db"),
+    Figure("ARC, automatic phases: std, lines [%, dB], least over a reel [%]", "notebooks/06-ripple-and-faults.ipynb",
+           r"automatic phases: (-\d+) %, lines (-\d+) / (-\d+) dB, >= (\d+) % over a whole reel",
+           lambda o: [*(_emitted(o, "notebooks/06-ripple-and-faults.ipynb")[k] for k in
+                        ("automatic_std_pct", "automatic_line1_db", "automatic_line2_db")),
+                      _at_least(_emitted(o, "notebooks/06-ripple-and-faults.ipynb")["automatic_least_over_reel_pct"], 80)]),
+    emitted("structure selection on the selection set: right structures, parameters within, tolerances, quiet gate",
+            "tests/test_selection.py",
+            r"right structure (\d+)/(\d+), (every) parameter within K (\d+) %, delays (\d\.\d) ms, lags (\d+) %, "
+            r"ratio (\d+) %; adequacy gate quiet on (all \d+)",
+            words=lambda v: [v["right"], v["cases"], "every" if v["within"] == v["cases"] else f"{v['within']}/{v['cases']}",
+                             v["K_tol_pct"], v["delay_tol_ms"], v["lag_tol_pct"], v["ratio_tol_pct"],
+                             f"all {v['cases']}" if v["quiet"] == v["cases"] else f"{v['quiet']} of {v['cases']}"]),
+    emitted("the exported C step against the Python runtime: largest difference [V]", "tests/test_export.py",
+            r"noise-injection runs of `paper-fig4` is within (\d\.\de-\d) V of the Python runtime's", "largest_v"),
+    emitted("bench_export.py: largest difference of the C step's command, overall and per run [V]", "tests/test_export.py",
+            r"runtime's: (\d\.\de-\d) V \((\d\.\de-\d), (\d\.\de-\d), (\d\.\de-\d), (\d\.\de-\d), (\d\.\de-\d) per run\)",
+            "largest_v", "run_0_v", "run_1_v", "run_2_v", "run_3_v", "run_4_v"),
+    emitted("encoder disconnected: detection [ms], tension during the stop [N]", "notebooks/06-ripple-and-faults.ipynb",
+            r"observer trips (\d+) ms after, two-step stop, tension within (\d\.\d+)-(\d\.\d+) N",
+            "encoder_detected_after_ms", "encoder_stop_least_n", "encoder_stop_most_n"),
+]
+
+
+def _at_least(value: float, bound: float) -> float:
+    """A figure the README states as a bound (">= 80 %"): the bound itself while ``value`` holds it,
+    else ``value`` (which then differs from the printed bound)."""
+    return float(bound) if value >= bound else value
+
+
+def stale(source: str, values: dict, readme: str | None = None) -> list[str]:
+    """What README.md quotes from ``source`` (a notebook or a test) otherwise than ``values``: one line
+    per stale figure, naming it with the README's and today's numbers; ``[]`` when every one holds."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8") if readme is None else readme
+    mine = [f for f in EMITTED if f.source == source]
+    if not mine:
+        raise ValueError(f"no README figure comes from {source!r}; sources: {sorted({f.source for f in EMITTED})}")
+    return [f"{name}: README {', '.join(printed)}, today {rounded(printed, today)} ({source})"
+            for name, printed, today, holds in compare(readme, {source: values}, mine) if not holds]
+
+
+def notebook_values(nb) -> dict:
+    """The values an executed notebook (an nbformat node) emitted under `NOTEBOOK_MIME`, merged."""
+    values = {}
+    for cell in nb.cells:
+        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+            values.update(out.get("data", {}).get(NOTEBOOK_MIME, {}))
+    return values
+
+
 def _decimals(text: str) -> int:
     return len(text.split(".", 1)[1]) if "." in text else 0
+
+
+def last_digit(text: str) -> float:
+    """The size of the last printed digit of ``text``: 0.01 for ``1.08``, 1e-7 for ``7.3e-6``."""
+    mantissa, _, exponent = text.lower().partition("e")
+    return 10.0 ** (int(exponent or 0) - _decimals(mantissa))
 
 
 def quoted(readme: str, figure: Figure) -> list[str]:
@@ -185,14 +287,20 @@ def compare(readme: str, outputs: dict, figures: list[Figure] = FIGURES) -> list
         if len(today) != len(printed):
             raise ValueError(f"figure '{fig.name}': {len(printed)} numbers quoted, {len(today)} computed")
         holds = all(p == v if isinstance(v, str) else
-                    math.isfinite(v) and abs(float(p) - v) <= 0.6 * 10.0 ** -_decimals(p)
+                    math.isfinite(v) and abs(float(p) - v) <= 0.6 * last_digit(p)
                     for p, v in zip(printed, today))
         rows.append((fig.name, printed, today, holds))
     return rows
 
 
+def _as_printed(p: str, v: float) -> str:
+    """``v`` with the digits of the printed ``p`` (``7.3e-6``: ``7.3e-06``)."""
+    mantissa, e, _ = p.lower().partition("e")
+    return f"{v:.{_decimals(mantissa)}e}" if e else f"{v:.{_decimals(p)}f}"
+
+
 def rounded(printed: list[str], today: list) -> str:
-    return ", ".join(v if isinstance(v, str) else f"{v:.{_decimals(p)}f}" for p, v in zip(printed, today))
+    return ", ".join(v if isinstance(v, str) else _as_printed(p, v) for p, v in zip(printed, today))
 
 
 def run_sources(folder: Path) -> dict:

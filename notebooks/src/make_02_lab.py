@@ -37,7 +37,12 @@ ROOT = Path.cwd().parent
 design = load_design(ROOT / "design" / "paper.toml")
 plant = PlantParameters()
 op = PAPER_FIG4_OPERATING_POINT
-print(f"tension-sensor gain {design.tension_sensor_gain} V/N; calibrated plant: {', '.join(PAPER_FIG4_EFFECTS)}")"""),
+print(f"tension-sensor gain {design.tension_sensor_gain} V/N; calibrated plant: {', '.join(PAPER_FIG4_EFFECTS)}")
+
+def readme_figures(**values):
+    # the figures README.md quotes from this notebook, as data (tests/test_notebooks.py compares them with it)
+    display({"application/vnd.tapeid.readme+json": {k: float(v) for k, v in values.items()}}, raw=True)
+readme_figures(tension_sensor_gain_v_per_n=design.tension_sensor_gain)"""),
 md("## Fig. 4 — the run-time plant, measured"),
 code("""with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -46,9 +51,11 @@ nominal = linearise(TransportModel(), plant, op)          # the paper's model: ~
 fig = fig4.select(fmax=150.0).plot(channels=["u1->T", "u2->T"], model={"nominal model (Table II)": nominal})
 fig.suptitle("Fig. 4: measured u->T (paper-fig4, 95 % bands) and the nominal model")
 display(fig)  # the figure belongs to tapeid's plotting module, not to pyplot's state
-for ch in ("u1->T", "u2->T"):
-    r = frf_resonance(fig4, ch)
-    print(f"{ch}: resonance {r.peak_hz:.2f} Hz, phase lag at it {r.lag_deg:.0f} deg   (paper: 22 Hz, 128 deg)")"""),
+resonance = {ch: frf_resonance(fig4, ch) for ch in ("u1->T", "u2->T")}
+for ch, r in resonance.items():
+    print(f"{ch}: resonance {r.peak_hz:.2f} Hz, phase lag at it {r.lag_deg:.0f} deg   (paper: 22 Hz, 128 deg)")
+readme_figures(fig4_peak_u1T_hz=resonance["u1->T"].peak_hz, fig4_peak_u2T_hz=resonance["u2->T"].peak_hz,
+               fig4_lag_u1T_deg=resonance["u1->T"].lag_deg, fig4_lag_u2T_deg=resonance["u2->T"].lag_deg)"""),
 md("""## Figs. 6 and 7 — closed-loop responses of the design on the calibrated plant
 
 Discrete controller (prewarped biquads at 500 Hz) on the exactly sampled plant. Fig. 6: the tension loop closed,
@@ -73,13 +80,16 @@ ax[0, 0].set_ylabel("magnitude [dB]"); ax[1, 0].set_ylabel("phase [deg]")
 plt.tight_layout(); plt.show()
 for m in steady.margins()[:2]:
     print(f"{m.loop:>13} ({m.condition}): crossover {m.crossover_rad_s:.1f} rad/s, PM {m.pm_deg:.1f} deg, "
-          f"GM {m.gm_db:.1f} dB, peak sensitivity {m.ms_db:.1f} dB, disk margin {m.disk_margin:.2f}")"""),
+          f"GM {m.gm_db:.1f} dB, peak sensitivity {m.ms_db:.1f} dB, disk margin {m.disk_margin:.2f}")
+    readme_figures(**{f"{m.loop}_crossover_rad_s": m.crossover_rad_s, f"{m.loop}_pm_deg": m.pm_deg,
+                      f"{m.loop}_gm_db": m.gm_db, f"{m.loop}_ms_db": m.ms_db})"""),
 md("## Table I — the start-up transient at three reel radii"),
 code("""lab = Lab.create(design, PAPER_FIG4_EFFECTS)
 radii = ((0.013, 0.019), (0.020, 0.0114), (0.0115, 0.01995))
 hold = 0.02
 res = startup(lab, radii=radii, duration_s=0.6, hold_s=hold, seed=3)
 fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+settles, peaks, least = [], [], []
 for (r1, r2), run in zip(radii, res.runs):
     t = (run.t - hold) * 1e3
     ax[0].plot(t, run["V_true"], label=f"r1 = {r1*1e3:.1f} mm, r2 = {r2*1e3:.1f} mm")
@@ -87,6 +97,7 @@ for (r1, r2), run in zip(radii, res.runs):
     V, T = run["V_true"], run["T_true"]
     out = np.nonzero((np.abs(V - 5.08) > 0.05 * 5.08) | (np.abs(T - 0.28) > 0.15 * 0.28))[0]
     settle = (run.t[out[-1] + 1] - hold) * 1e3
+    settles.append(settle); peaks.append(T.max()); least.append(T.min())
     print(f"r1 = {r1*1e3:4.1f} mm: within Table I's bands after {settle:.0f} ms (< 150), "
           f"peak tension {T.max():.3f} N (<= 0.56), least {T.min():.3f} N (> 0: never slack)")
 ax[0].axhspan(0.95 * 5.08, 1.05 * 5.08, color="g", alpha=0.15); ax[0].set_ylabel("speed V [m/s]"); ax[0].legend()
@@ -94,7 +105,9 @@ ax[1].axhspan(0.85 * 0.28, 1.15 * 0.28, color="g", alpha=0.15); ax[1].axhline(0.
 ax[1].set_ylabel("tension T [N]"); ax[1].set_xlabel("time from the start of the reference [ms]")
 for a in ax: a.axvline(150, color="k", ls=":"); a.grid(alpha=0.3)
 ax[0].set_title("Start-up under design/paper.toml on the calibrated plant (Table I bands shaded)")
-plt.tight_layout(); plt.show()"""),
+plt.tight_layout(); plt.show()
+readme_figures(startup_settle_min_ms=min(settles), startup_settle_max_ms=max(settles), startup_peak_n=max(peaks),
+               startup_least_n=min(least))"""),
 ]
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, Path(__file__).resolve().parents[1] / "02-lab.ipynb")

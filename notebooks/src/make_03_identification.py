@@ -28,6 +28,12 @@ from tapeid.data import load_dataset
 from tapeid.ident import estimate_frf, frf_resonance, identify
 
 ROOT = Path.cwd().parent
+
+
+def readme_figures(**values):
+    # the figures README.md quotes from this notebook, as data (tests/test_notebooks.py compares them with it)
+    display({"application/vnd.tapeid.readme+json": {k: float(v) for k, v in values.items()}}, raw=True)
+
 ds = load_dataset(ROOT / "datasets" / "paper-fig4")
 res = identify(ds, parameters=["K", "D", "tau", "sensor_lag", "amplifier_lag"])
 with warnings.catch_warnings():
@@ -79,6 +85,30 @@ unbiased.
 
 ## Coherence"""),
     code("""display(res.frf.plot_coherence())"""),
+    md("""## The spring against the injection's level
+
+The air film's compliance grows as T^-2/3 (`tapeid.model.air_spring_constant`), so under the 20 % tension std of
+the Fig. 4 recipe the best linear spring is softer than the small-signal 600 N/m. The same recipe (`datasets/make.py`:
+seed 2, loop gains halved) at 10 % and 5 % tension std, each through `identify` with the structure chosen from the
+data, shows the spring stiffening towards it."""),
+    code("""import tempfile
+
+from tapeid.artefacts import write_dataset_folder
+from tapeid.control import load_design
+from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, noise_injection
+
+lab = Lab.create(load_design(ROOT / "design" / "paper.toml"), PAPER_FIG4_EFFECTS)
+springs = {}
+with tempfile.TemporaryDirectory() as tmp:
+    for level in (0.1, 0.05):
+        run = noise_injection(lab, gain_scale=(0.5, 0.5), seed=2, tension_variation=level, name=f"fig4-{level:g}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = identify(write_dataset_folder(run.dataset, Path(tmp) / f"fig4-{level:g}", digits=DATASET_DIGITS))
+        springs[level] = r.fit.params["K"]
+        print(f"tension std {level:.0%}: {', '.join(r.structure)}; K {r.fit.params['K']:.1f} "
+              f"± {r.fit.standard_errors['K']:.1f} N/m")
+readme_figures(K_at_10pct_std=springs[0.1], K_at_5pct_std=springs[0.05])"""),
 ]
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, Path(__file__).resolve().parents[1] / "03-identification.ipynb")

@@ -41,6 +41,13 @@ from tapeid.control import PAPER_ARC, ArcSettings, arc_plant, load_design
 from tapeid.lab import (PAPER_FIG4_EFFECTS, Lab, automatic, convergent_gains, fault_lab, monitor_events, parse_arc,
                         reduction, ripple, run_time, search_arc_phases, searched_arc, startup_runs, steady_runs)
 from tapeid.model import OperatingPoint
+from IPython.display import display
+
+
+def readme_figures(**values):
+    # the figures README.md quotes from this notebook, as data (tests/test_notebooks.py compares them with it)
+    display({"application/vnd.tapeid.readme+json": {k: float(v) for k, v in values.items()}}, raw=True)
+
 
 design = load_design("../design/paper.toml")
 ECC = "reel_eccentricity:e1=2e-5,e2=2e-5,phase1=0.3,phase2=1.1"
@@ -74,7 +81,8 @@ for s, ax in zip(searches, axes):
     ax.axvline(s.model_phase_deg, color="r", lw=0.8, label=f"model phase {s.model_phase_deg:.1f} deg")
     ax.set_xlabel(f"phi_{s.reel} [deg]"); ax.set_ylabel("line growth rate [1/s]"); ax.set_title(f"reel {s.reel}, k = {s.k:g}")
     ax.legend(fontsize=7)
-plt.tight_layout(); plt.show()""")
+plt.tight_layout(); plt.show()
+readme_figures(searched_phi1_deg=searches[0].phi_deg, searched_phi2_deg=searches[1].phi_deg)""")
 md("""On reel 2 the lab's boundaries fall within 5° of the model's region; on reel 1 the lower one within 5° and the
 upper one 18° inside it, because the radii drift in a 2 s trial at 5 m/s (with 1 s trials it lands within 1° of
 the model's, but the slow reel-1 rate is then measured over half as many windows). The paper's φ₁ = 44° and
@@ -90,7 +98,11 @@ print("window [2, 4) s, after 2 s of adaptation:")
 for name, r in zip(names, runs):
     rp, red = ripple(r, 2.0), reduction(r_off, ripple(r, 2.0))
     print(f"{name:18s} std {1e3 * rp.std:5.2f} mN ({100 * red.std_fraction:4.0f} % less), lines "
-          f"{1e3 * rp.lines[0]:5.2f} / {1e3 * rp.lines[1]:5.2f} mN ({red.lines_db[0]:4.1f} / {red.lines_db[1]:4.1f} dB less)")""")
+          f"{1e3 * rp.lines[0]:5.2f} / {1e3 * rp.lines[1]:5.2f} mN ({red.lines_db[0]:4.1f} / {red.lines_db[1]:4.1f} dB less)")
+    if r is not off:  # the README quotes each setting's std reduction and line reductions (as falls: negative)
+        key = {"paper's procedure": "procedure", "paper's numbers": "numbers", "automatic phase": "automatic"}[name]
+        readme_figures(**{f"{key}_std_pct": -100 * red.std_fraction, f"{key}_line1_db": -red.lines_db[0],
+                          f"{key}_line2_db": -red.lines_db[1]})""")
 code("""fig, ax = plt.subplots(figsize=(8, 4))
 fs = design.sample_rate_hz
 labels = ("(a) no ARC", "(b) ARC, paper's procedure (searched phi, k = 0.06)", "paper's numbers (44, 180 deg)",
@@ -157,7 +169,8 @@ rows = np.array(whole.schedule)
 ax[1].plot(rows[:, 0] * 1e3, rows[:, 1], "o-", label="phi_1"); ax[1].plot(rows[:, 0] * 1e3, rows[:, 2], "s-", label="phi_2")
 ax[1].set_xlabel("reel-1 radius [mm]"); ax[1].set_ylabel("regressor phase [deg]"); ax[1].legend()
 plt.tight_layout(); plt.show()
-print(f"least reduction over the reel: {100 * min(red):.0f} %")""")
+print(f"least reduction over the reel: {100 * min(red):.0f} %")
+readme_figures(automatic_least_over_reel_pct=100 * min(red))""")
 md("""## Fig. 11 — an encoder disconnected in mid-run
 
 Reel 1's encoder count freezes at t = 0.6 s. The observer's estimate and the (now zero) encoder velocity part by
@@ -179,7 +192,9 @@ for a in axes:
     a.axvline(ev[0].t, color="k", ls=":")
 axes[0].set_title("Fig. 11: encoder 1 disconnected at 0.6 s, detected, stopped under tension control"); plt.show()
 k = int(0.6 / 0.002)
-print(f"tension during the stop: [{res['T_true'][k:].min():.3f}, {res['T_true'][k:].max():.3f}] N")""")
+print(f"tension during the stop: [{res['T_true'][k:].min():.3f}, {res['T_true'][k:].max():.3f}] N")
+readme_figures(encoder_detected_after_ms=1e3 * (ev[0].t - 0.6), encoder_stop_least_n=res["T_true"][k:].min(),
+               encoder_stop_most_n=res["T_true"][k:].max())""")
 
 md("""## Every fault, at power-up and at run time
 
