@@ -24,6 +24,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _record import record  # noqa: E402  (benchmarks/_record.py, beside this script)
+
 from tapeid.control import load_design  # noqa: E402
 from tapeid.data import dataset_in_memory  # noqa: E402
 from tapeid.ident import identify  # noqa: E402
@@ -68,14 +70,18 @@ def main() -> None:
     truth = {"air_entrainment.K_eff": 600.0, "K": PlantParameters().K}
     print("start-ups + 1 steady run, 2 s each | Fig. 4 plant (air film): spring, error, structure, time | "
           "[baseline: the plain spring]")
+    figures = {}
     for n in counts:
         row = []
-        for lab in (film_lab, plain_lab):
+        for which, lab in (("film", film_lab), ("plain", plain_lab)):
             key, k, s, structure, elapsed = fit(lab, n, args.seed)
             err = 100 * (k - truth[key]) / truth[key]
             row.append(f"{key} {k:.1f} +- {s:.1f} N/m ({100 * s / k:.1f} %), error {err:+.1f} %, "
                        f"{'+'.join(structure) or 'none'}, {elapsed:.0f} s")
+            figures[f"{n} {which}"] = {"spring": key, "K": k, "se": s, "error_pct": err,
+                                       "structure": list(structure), "identify_s": elapsed}
         print(f"  {n:2d} start-ups: {row[0]}   [{row[1]}]", flush=True)
+    record("bench_logs", sys.argv[1:], figures)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _record import record  # noqa: E402  (benchmarks/_record.py, beside this script)
+
 from tapeid.control import load_design  # noqa: E402
 from tapeid.data import dataset_in_memory  # noqa: E402
 from tapeid.generator2 import simulate_dataset  # noqa: E402
@@ -69,6 +71,7 @@ def main() -> None:
               "fig4": (600.0, lambda: fig4(False)), "fig4+steps": (600.0, lambda: fig4(True))}
     print(f"\n{'dataset':<12}{'runs':>5}{'spring':>24}{'value':>9}{'se':>7}{'se %':>6}{'error':>8}  {'at 5 m/s':<24}"
           f"{'identify':>9}")
+    figures = {}
     for case in args.only.split(","):
         truth, make = makers[case]
         ds = make()
@@ -83,6 +86,10 @@ def main() -> None:
               f"{100 * (values[key] / truth - 1):>+7.1f}%  {verdict:<24}{elapsed:>8.0f}s")
         if at_op is not None:
             print(f"{'':<12}{at_op.reason}")
+        figures[case] = {"spring": key, "K": values[key], "se": se[key], "error_pct": 100 * (values[key] / truth - 1),
+                         "error_in_se": (values[key] - truth) / se[key], "identifiable_at_5_m_s": at_op is None,
+                         "identify_s": elapsed}
+    record("bench_steps", sys.argv[1:], figures)
 
 
 if __name__ == "__main__":

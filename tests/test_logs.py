@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tool
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
@@ -29,6 +30,7 @@ from tapeid.lab._experiments import DATASET_COLUMNS
 from tapeid.model import PlantParameters
 from tapeid.report import Settings, run_pipeline, write_report
 
+figures = tool("readme_figures")  # README.md quotes these fits (its row of the spring from logs)
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "design" / "paper.toml"
 #: The lab's Fig. 4 plant: K_eff 600 N/m (the spring with the air film at 5 m/s, 0.28 N), input
@@ -86,6 +88,11 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     # the spring softens over the run: the film is taken against the plain spring by far
     film = next(t for t in ident.selection if t.effect == "air_entrainment")
     assert film.decision == "taken" and "likelihood ratio" in film.note
+    # README.md's row of these runs (tools/readme_figures.py)
+    stale = figures.stale("tests/test_logs.py::test_time_domain_fit_of_startup_and_steady_runs",
+                          {"lr": film.lr, "threshold": film.threshold, "K_eff": k, "se": se["air_entrainment.K_eff"],
+                           "bound_pct": 100 * se["air_entrainment.K_eff"] / k})
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
     assert "spring: the air film (likelihood ratio" in summary_table(ident)
     # the lab has no measurement delay: the runs tell (V witnesses the input delay), and it is left out
     assert verdict["measurement_delay.tau"].identifiable and verdict["measurement_delay.tau"].value < 3e-4
@@ -116,12 +123,15 @@ def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
     values = dict(zip(ident.fit.names, ident.fit.values))
     se = dict(zip(ident.fit.names, ident.fit.se))
     k_true = PlantParameters().K
-    # 1991 +- 18 N/m against 2010: the start-ups swing the tension through the tape's resonance
+    # 1991 +- 21 N/m against 2010: the start-ups swing the tension through the tape's resonance
     assert abs(values["K"] - k_true) < 0.05 * k_true and abs(values["K"] - k_true) < 3 * se["K"]
     assert se["K"] < 0.02 * k_true
     assert "air_entrainment" not in ident.structure and ident.structure[0] == "transport_delay"
     film = next(t for t in ident.selection if t.effect == "air_entrainment")
     assert film.decision == "rejected" and "spring: plain, no air film" in summary_table(ident)
+    stale = figures.stale("tests/test_logs.py::test_startups_of_a_plain_spring_give_k_and_no_air_film",
+                          {"K": values["K"], "se": se["K"], "K_true": k_true})
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
     assert abs(values["tau"] - 2e-3) < 1e-4
     assert abs(values["sensor_lag.tau"] - 6e-3) < 0.03 * 6e-3
     assert abs(values["amplifier_lag.tau"] - 3e-3) < 0.03 * 3e-3

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 import tomllib
-from conftest import PAPER_DESIGN
+from conftest import PAPER_DESIGN, tool
 from generator2_files import write_dataset as write_g2
 
 from tapeid.cli import main
@@ -24,6 +24,7 @@ from tapeid.model import OperatingPoint, PlantParameters
 
 #: The lab's Fig. 4 plant: the spring with the air film at 5 m/s and 0.28 N.
 K_EFF = 600.0
+figures = tool("readme_figures")  # README.md quotes the springs these tests fit
 
 
 def _excite(capsys, folder, *extra):
@@ -100,6 +101,9 @@ def test_a_lab_step_log_identifies_k_eff_at_the_operating_speed(tmp_path, capsys
     assert se[spring] < 0.025 * values[spring] and abs(values[spring] - K_EFF) < 3 * se[spring]
     assert ident.observed[spring].share_at_operating_speed > 0.9
     assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)  # identified there
+    stale = figures.stale("tests/test_steps.py::test_a_lab_step_log_identifies_k_eff_at_the_operating_speed",
+                          {"K": values[spring], "se": se[spring]})
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)  # its paragraph on excite --steps
     json.dumps(ident.to_json(), allow_nan=False)
 
 
@@ -121,6 +125,9 @@ def test_generator2_playing_the_schedule_gives_its_k_eff(tmp_path, capsys):
     assert abs(values[spring] - 800.0) < 0.05 * 800.0 and se[spring] < 0.025 * values[spring]
     assert ident.observed[spring].share_at_operating_speed > 0.9
     assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)
+    stale = figures.stale("tests/test_steps.py::test_generator2_playing_the_schedule_gives_its_k_eff",
+                          {"K": values[spring], "se": se[spring]})
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)  # its paragraph on excite --steps
 
 
 def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
@@ -144,6 +151,9 @@ def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
     assert abs(values[spring] - K_EFF) < 0.05 * K_EFF and abs(values[spring] - K_EFF) < 3 * se[spring]
     assert se[spring] < 0.025 * values[spring]
     assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)
+    stale = figures.stale("tests/test_steps.py::test_fig4_startups_and_a_steady_run_with_a_step_log_added",
+                          {"K": values[spring], "se": se[spring]})
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)  # its paragraph on excite --steps
 
 
 @pytest.mark.parametrize("extra, words", [
