@@ -25,6 +25,7 @@ from tapeid.ident import (
     load_excitation,
 )
 from tapeid.lab import DATASET_DIGITS, PAPER_FIG4_EFFECTS, Lab, lab_plant_model, multisine, noise_injection
+from tapeid.lab._experiments import events_note
 
 BAND = (5.0, 60.0)
 
@@ -53,6 +54,20 @@ def peak_run(setup):
     design, lab, pm, op = setup
     ex = design_multisine(pm, design, op, period=512, periods=2, runs=20)
     return ex, multisine(lab, ex)
+
+
+def test_a_multisine_that_slackens_the_tape_warns_in_its_notes_as_every_experiment(setup):
+    """Eight times the designed amplitude slackens the tape: the dataset's notes carry the one
+    warning every experiment writes (events_note: section V-B, ten events described, then ' ...')."""
+    design, lab, pm, op = setup
+    ex = design_multisine(pm, design, op, period=256, periods=2, runs=2)
+    res = multisine(lab, dataclasses.replace(ex, signals=ex.signals * 8))
+    assert len(res.events) > 10 and not res.truth["ok"]
+    note = events_note(res.events)
+    assert note.startswith(" WARNING: this dataset holds slack or over-tension events (section V-B)")
+    assert note.endswith(" ...") and note.count("; run ") == 9
+    assert note in res.dataset.notes and res.dataset.notes.count("WARNING") == 1
+    assert events_note(()) == ""
 
 
 def test_design_grid_orthogonality_and_speed(setup):

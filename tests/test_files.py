@@ -18,7 +18,9 @@ from tapeid.commands._excite import OUTPUT_FILES as EXCITE_FILES
 from tapeid.commands._export import OUTPUT_FILES as EXPORT_FILES
 from tapeid.commands._identify import OUTPUT_FILES as IDENTIFY_FILES
 from tapeid.errors import DatasetError, OutputError, ParameterError
-from tapeid.files import read_json_object, read_toml
+from tapeid.files import read_excite_folder, read_json_object, read_toml
+from tapeid.ident import load_excitation
+from tapeid.lab import load_steps
 from tapeid.report import BatchResult, discover, ignored_files
 
 
@@ -37,6 +39,51 @@ def test_every_unreadable_file_is_named_with_what_it_should_be(tmp_path, read, s
     (tmp_path / "broken.x").write_text(syntax)
     with pytest.raises(ParameterError, match=rf"--plant .*broken\.x: {invalid} design file \("):
         read(tmp_path / "broken.x", "design file", ParameterError, label=f"--plant {tmp_path / 'broken.x'}")
+
+
+STEPS = ("steps.csv", ("run", "t", "v_ref", "T_ref"), "tapeid excite --steps")
+
+
+def _excite_folder(folder: Path, csv_name: str, csv_text: str, stub: str = 'sample_rate_hz = 500.0\n') -> Path:
+    folder.mkdir()
+    (folder / "dataset.toml").write_text(stub, encoding="utf-8")
+    (folder / csv_name).write_text(csv_text, encoding="utf-8")
+    return folder
+
+
+@pytest.mark.parametrize("csv_text, message", [
+    ("run,t,v_ref\n0,0,5\n", r"steps\.csv: header 'run,t,v_ref'; expected run,t,v_ref,T_ref"),
+    ("run,t,v_ref,T_ref\n", r"steps\.csv: no rows below the header; expected the run,t,v_ref,T_ref table tapeid excite --steps"),
+    ("run,t,v_ref,T_ref\n0,0,5,x\n", r"steps\.csv: not a run,t,v_ref,T_ref table of numbers"),
+    ("run,t,v_ref,T_ref\n0,0,5,0.28\n0,0.002,nan,0.28\n", r"steps\.csv: row 2, column v_ref = nan; expected a finite number"),
+])
+def test_an_excite_folder_is_read_in_one_place_naming_file_field_and_expectation(tmp_path, csv_text, message):
+    """tapeid.files.read_excite_folder, the reader behind load_steps and load_excitation: each fault
+    of the folder's CSV is refused naming the file, the column or header, and what was expected."""
+    folder = _excite_folder(tmp_path / "steps", "steps.csv", csv_text)
+    with pytest.raises(DatasetError, match=message):
+        read_excite_folder(folder, *STEPS, DatasetError)
+    with pytest.raises(DatasetError, match=message):
+        load_steps(folder)
+
+
+def test_an_excite_folder_without_its_files_names_the_command_that_writes_them(tmp_path):
+    folder = _excite_folder(tmp_path / "ex", "steps.csv", "t,d1,d2\n0,0,0\n")
+    with pytest.raises(DatasetError, match=r"excitation\.csv: missing; expected the folder tapeid excite wrote "
+                                           r"\(dataset\.toml, excitation\.csv\)"):
+        load_excitation(folder)
+    (folder / "excitation.csv").write_text("t,d2,d1\n0,0,0\n", encoding="utf-8")
+    with pytest.raises(DatasetError, match=r"excitation\.csv: header 't,d2,d1'; expected t,d1,d2"):
+        load_excitation(folder)
+    (folder / "excitation.csv").write_text("t,d1,d2\n0,0,0\n", encoding="utf-8")
+    with pytest.raises(DatasetError, match=r"dataset\.toml: no complete \[multisine\] table"):
+        load_excitation(folder)
+    (folder / "dataset.toml").write_text("a = [1,", encoding="utf-8")
+    with pytest.raises(DatasetError, match=r"dataset\.toml: not a valid TOML dataset stub of tapeid excite"):
+        load_excitation(folder)
+    doc, data = read_excite_folder(_excite_folder(tmp_path / "ok", "steps.csv", "run,t,v_ref,T_ref\n0,0,5,0.28\n"),
+                                   *STEPS, DatasetError)
+    assert doc == {"sample_rate_hz": 500.0} and data.tolist() == [[0.0, 0.0, 5.0, 0.28]]
 
 
 def test_a_json_file_that_is_not_an_object_is_refused(tmp_path):

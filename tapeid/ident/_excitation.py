@@ -41,7 +41,7 @@ import numpy as np
 
 from tapeid.control import discretize
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.files import read_toml
+from tapeid.files import read_excite_folder
 from tapeid.model import PlantParameters, TransportModel, measurement_effects
 
 GRIDS = ("random-odd", "odd", "all", "log")
@@ -430,19 +430,12 @@ def load_excitation(folder) -> MultisineDesign:
     ``[multisine]`` table of its ``dataset.toml`` stub). Raises `DatasetError` naming the file."""
     folder = Path(folder)
     stub, csv = folder / "dataset.toml", folder / "excitation.csv"
-    for f in (stub, csv):
-        if not f.is_file():
-            raise DatasetError(f"{f}: missing; expected the folder tapeid excite wrote (dataset.toml, excitation.csv)")
-    doc = read_toml(stub, "excitation dataset stub", DatasetError)
+    doc, data = read_excite_folder(folder, "excitation.csv", ("t", "d1", "d2"), "tapeid excite", DatasetError)
     tab = doc.get("multisine")
     keys = ("period_samples", "periods", "runs", "lines", "signs", "grid", "rms_v", "band_hz", "seed", "tension_n",
             "tension_band", "predicted_tension_n", "resonance_hz")
     if not isinstance(tab, dict) or any(k not in tab for k in keys):
         raise DatasetError(f"{stub}: no complete [multisine] table (expected {', '.join(keys)})")
-    try:
-        data = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise DatasetError(f"{csv}: not a t,d1,d2 table of numbers ({exc})") from None
     period, periods = int(tab["period_samples"]), int(tab["periods"])
     fs = float(doc.get("sample_rate_hz", 0.0))
     signs = np.asarray(tab["signs"], float)

@@ -423,10 +423,7 @@ def multisine(lab: Lab, excitation, *, r1: float = DEFAULT_OPERATING_POINT.r1, r
              f"{runs} runs of {excitation.periods} period(s) of {excitation.period} samples alternating two "
              f"Hadamard blocks (d2's sign flipped in block 1), each from r1 = {r1 * 1e3:g} mm, r2 = {r2 * 1e3:g} mm, "
              f"{speed:g} m/s, {tension:g} N after {skip * cl.dt:g} s of unlogged warm-up with the excitation on.")
-    if events:
-        notes += (" WARNING: this dataset holds slack or over-tension events; it is not good data: "
-                  + "; ".join(e.describe() for e in events[:10]))
-    notes += plant_note(lab)
+    notes += events_note(events) + plant_note(lab)
     metas = []
     for r, res in enumerate(results):
         meta = {"file": f"run-{r:02d}.csv", "kind": "other", "multisine_block": r % 2, "multisine_realisation": r // 2,

@@ -49,7 +49,7 @@ import numpy as np
 
 from tapeid.data import dataset_in_memory
 from tapeid.errors import DatasetError, ParameterError
-from tapeid.files import read_toml
+from tapeid.files import read_excite_folder
 from tapeid.lab._closedloop import check_radii_range
 from tapeid.lab._experiments import (
     DATASET_COLUMNS,
@@ -316,10 +316,8 @@ def load_steps(folder) -> StepSchedule:
     `DatasetError` naming the file and what was expected."""
     folder = Path(folder)
     stub, csv = folder / "dataset.toml", folder / "steps.csv"
-    for f in (stub, csv):
-        if not f.is_file():
-            raise DatasetError(f"{f}: missing; expected the folder tapeid excite --steps wrote (dataset.toml, steps.csv)")
-    doc = read_toml(stub, "step schedule dataset stub", DatasetError)
+    doc, data = read_excite_folder(folder, "steps.csv", ("run", "t", "v_ref", "T_ref"), "tapeid excite --steps",
+                                   DatasetError)
     fs = doc.get("sample_rate_hz")
     op = doc.get("operating_point")
     runs = doc.get("run")
@@ -331,16 +329,6 @@ def load_steps(folder) -> StepSchedule:
     if not isinstance(runs, list) or not runs or not all(isinstance(r, dict) and isinstance(r.get("r1"), (int, float))
                                                          and isinstance(r.get("r2"), (int, float)) for r in runs):
         raise DatasetError(f"{stub}: no [[run]] tables with r1 and r2; expected the stub tapeid excite --steps wrote")
-    with open(csv, encoding="utf-8") as fh:
-        header = fh.readline().strip().split(",")
-    if header != ["run", "t", "v_ref", "T_ref"]:
-        raise DatasetError(f"{csv}: header {','.join(header)!r}; expected run,t,v_ref,T_ref")
-    try:
-        data = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise DatasetError(f"{csv}: not a run,t,v_ref,T_ref table of numbers ({exc})") from None
-    if data.shape[1] != 4 or not np.all(np.isfinite(data)):
-        raise DatasetError(f"{csv}: expected 4 finite columns run,t,v_ref,T_ref")
     index = data[:, 0]
     if not np.array_equal(np.unique(index), np.arange(len(runs))):
         raise DatasetError(f"{csv}: run column holds {sorted(set(index.astype(int).tolist()))}; expected the runs "
