@@ -187,6 +187,50 @@ def test_the_figures_are_read_from_the_readme_and_a_stale_one_is_found():
         figures.quoted(readme, figures.Figure("absent", "fit", r"no such figure (\d+)", lambda o: [1.0]))
 
 
+def test_every_figure_of_every_kind_is_quoted_once():
+    """The notebooks', the tests' and the recorded benchmarks' figures are each found once in README.md,
+    and their names are unique (a test names the figure it finds stale)."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    every = figures.FIGURES + figures.EMITTED + figures.RECORDED
+    assert len({f.name for f in every}) == len(every) and len(figures.EMITTED) >= 15 and len(figures.RECORDED) >= 5
+    for f in every:
+        figures.quoted(readme, f)
+
+
+def test_an_emitted_figure_that_changed_is_stale_and_one_that_rounds_to_it_is_not():
+    """`stale` (the notebooks' and the tests' check) holds a value that rounds to the printed digit
+    and names one that does not, with the README's and today's numbers."""
+    source = "tests/test_export.py"
+    good = {"largest_v": 7.26e-6, **{f"run_{i}_v": v for i, v in enumerate((5.69e-6, 5.55e-6, 7.26e-6, 2.77e-6, 5.07e-6))}}
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert figures.stale(source, good, readme) == []
+    bad = figures.stale(source, {**good, "run_3_v": 2.9e-6}, readme)
+    assert len(bad) == 1 and "README 7.3e-6, 5.7e-6, 5.5e-6, 7.3e-6, 2.8e-6, 5.1e-6" in bad[0] and "2.9e-06" in bad[0]
+    with pytest.raises(ValueError, match="no README figure comes from"):
+        figures.stale("tests/test_nothing.py", {})
+    with pytest.raises(KeyError):  # a source that stops emitting a figure is not taken as holding it
+        figures.stale(source, {"largest_v": 7.26e-6})
+
+
+def test_the_benchmark_figures_are_those_of_their_last_recorded_run():
+    """Each figure README.md takes from a benchmark that runs for minutes (benchmarks/records/, written
+    by the benchmark: `python tools/readme_figures.py --records` prints them) equals what the last
+    run of its command line recorded; that run's commit and time are named when it does not. These
+    are the figures of the benchmark's last run, not recomputed here."""
+    runs = figures.load_records()
+    for f in figures.RECORDED:
+        for cmd in f.commands:
+            assert cmd in runs, f"{f.name}: no recorded run of python benchmarks/{cmd} (run it, commit its record)"
+            assert runs[cmd]["commit"], cmd
+    stale = figures.stale_recorded(runs=runs)
+    assert not stale, "README.md differs from the benchmarks' last recorded runs:\n" + "\n".join(stale)
+    # and a record that differs is found
+    cmd = "bench_steps.py --seed 5 --only lab"
+    changed = {**runs, cmd: {**runs[cmd], "figures": {"lab": {**runs[cmd]["figures"]["lab"], "K": 620.0}}}}
+    (line,) = figures.stale_recorded(runs=changed)
+    assert "recorded 620.0" in line and f"commit {runs[cmd]['commit']}" in line
+
+
 def _env(clone: Path) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import DESIGNS, PAPER_DESIGN, PAPER_FIT_JSON, TUNE_SPEC
+from conftest import DESIGNS, PAPER_DESIGN, PAPER_FIT_JSON, TUNE_SPEC, tool
 
 from tapeid.control import load_design
 from tapeid.errors import ParameterError, SolverError
@@ -47,6 +47,7 @@ SPEC = str(TUNE_SPEC)
 #: ``tapeid identify datasets/paper-fig4 --json`` (the real fit of the lab's calibrated Fig. 4
 #: plant: K, D, tau, sensor_lag.tau, amplifier_lag.tau), stored once; see tests/data/README.md.
 FIT = PAPER_FIT_JSON
+figures = tool("readme_figures")  # README.md quotes the robust tunings of this module
 
 
 def _fit_doc(drop_effect=None):
@@ -542,6 +543,15 @@ def test_robust_tuning_holds_the_goals_over_the_confidence_region(robust, capsys
     corner = members_at(plants, fit, [list(w["params"].values())], "worst corner")
     ref = reference_margins(d, next(p for p in corner if p.label == w["radius"]), w["loop"])
     assert ref["pm_deg"] == pytest.approx(w["pm_deg"], abs=0.1) and ref["ms_db"] == pytest.approx(w["ms_db"], abs=0.05)
+    # README.md's row of robust tuning (tools/readme_figures.py)
+    tl = rb["loops"]["tension_loop"]
+    values = {"half_widths_pct": [100 * rb["half_widths"][n] / fit[n] for n in
+                                  ("K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau")],
+              "rounds": rb["rounds"], "corners": rb["corners"], "worst_pm": tl["worst"]["pm_deg"],
+              "nominal_pm": tl["nominal"]["pm_deg"], "worst_gm": tl["worst"]["gm_db"], "nominal_gm": tl["nominal"]["gm_db"],
+              "worst_ms": tl["worst"]["ms_db"], "nominal_ms": tl["nominal"]["ms_db"]}
+    stale = figures.stale("tests/test_tune.py::test_robust_tuning_holds_the_goals_over_the_confidence_region", values)
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
 
 
 def _widened(fit, **half_widths):
@@ -573,6 +583,11 @@ def test_robust_tuning_on_a_wide_spring_costs_crossover_and_holds_the_goals(spec
     assert chk.stable
     for m in chk.of("tension_loop", None):
         assert m.pm_deg >= g.pm_deg and m.gm_db >= g.gm_db and m.ms_db <= g.ms_db, (m.radius, m.case)
+    tl = doc["loops"]["tension_loop"]["worst"]
+    stale = figures.stale("tests/test_tune.py::test_robust_tuning_on_a_wide_spring_costs_crossover_and_holds_the_goals",
+                          {"rounds": rb.rounds, "worst_pm": tl["pm_deg"], "worst_gm": tl["gm_db"], "worst_ms": tl["ms_db"],
+                           "crossovers": wc})
+    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
 
 
 def test_a_region_too_wide_to_tune_for_is_refused_naming_the_parameter(spec):

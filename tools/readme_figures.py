@@ -1,19 +1,29 @@
-"""The figures README.md quotes from tapeid's own output, against today's output (issue 25, item 4).
+"""The figures README.md quotes, against today's output (issue 25, item 4).
 
     python tools/readme_figures.py            # runs the README's lines in a temporary folder, prints the table
     python tools/readme_figures.py --from DIR # reads what those lines wrote in DIR (fit.json, tune.txt, diagnose.json)
+    python tools/readme_figures.py --notebook notebooks/02-lab.ipynb ...   # executes the notebooks, prints theirs
+    python tools/readme_figures.py --records  # the benchmarks' figures against their last recorded run
+    python tools/readme_figures.py --list     # every figure checked, and where
 
 Each `Figure` is a regular expression that must match README.md exactly once; its groups are the
-numbers the README prints, compared with the same numbers computed from the output of the README's
-own command lines (``tapeid identify datasets/paper-fig4 --json > fit.json``, ``tapeid tune
-design/tune.toml --plant fit.json -o tuned.toml``, ``tapeid diagnose datasets/paper-fig4 --json``)
-and of the model (``describe``). A printed figure holds when today's value is within 0.6 units of its
-last printed digit (it rounds to it, with room for the last digit of a solver's tolerance).
-tests/test_readme.py checks every figure on the outputs of its newcomer run (no computation of its
-own); this script prints them side by side for the one who edits the README.
+numbers the README prints. A printed figure holds when today's value is within 0.6 units of its
+last printed digit (it rounds to it, with room for the last digit of a solver's tolerance). Three
+kinds, by where today's value comes from:
 
-Figures the README takes from benchmarks (timings, Monte Carlo runs, blind checks) name their script
-beside them (``python benchmarks/NAME.py`` prints them); they are not in this list.
+- `FIGURES`: the output of the README's own command lines (``tapeid identify datasets/paper-fig4
+  --json > fit.json``, ``tapeid tune ...``, ``tapeid diagnose ...``) and of the model (``describe``);
+  tests/test_readme.py checks them on the outputs of its newcomer run (no computation of its own).
+- `EMITTED`: the notebooks' and the tests' figures. Each notebook displays the figures it computes
+  as data (MIME type `NOTEBOOK_MIME`) and tests/test_notebooks.py, which executes it, compares them;
+  a test that computes a figure anyway passes it to `stale` (tests/test_export.py, test_selection.py,
+  test_logs.py, test_steps.py).
+- `RECORDED`: figures of benchmarks that run for minutes, compared with the last run of the command
+  line kept in benchmarks/records/ (benchmarks/_record.py writes it; tests/test_readme.py compares
+  and names the run's commit and time): the figures of the last run, not recomputed by the suite.
+
+Figures the README takes from other benchmarks (timings, blind checks of many cases) name their
+script beside them (``python benchmarks/NAME.py`` prints them); they are in none of these lists.
 """
 
 from __future__ import annotations
@@ -48,6 +58,7 @@ class Figure:
     source: str
     pattern: str
     today: Callable[[dict], list]  # numbers, or words compared exactly
+    commands: tuple[str, ...] = ()  # a recorded figure's benchmark command lines
 
 
 def _fit(out: dict) -> dict:
@@ -238,6 +249,20 @@ EMITTED = [
     emitted("generator2 playing one step run: K_eff and its error [N/m]",
             "tests/test_steps.py::test_generator2_playing_the_schedule_gives_its_k_eff",
             r"on generator2 \(K_eff 800\) one run gives (\d+\.\d) \+-\s+(\d+\.\d) N/m", "K", "se"),
+    emitted("robust tuning over paper-fig4's 95 % region: half-widths [%], corners, worst and nominal PM, GM, Ms",
+            "tests/test_tune.py::test_robust_tuning_holds_the_goals_over_the_confidence_region",
+            r"paper-fig4's region \(K ± (\d\.\d+) %, D ± (\d\.\d+) %, tau ± (\d\.\d) %, lags ± (\d\.\d) / (\d\.\d) %\): "
+            r"(the nominal design) holds at its (\d+) corners x 3 radii, worst PM (\d+\.\d)° \(nominal (\d+\.\d)°\), "
+            r"GM (\d+\.\d+) dB \((\d+\.\d+)\), Ms (\d+\.\d+) dB \((\d+\.\d+)\)",
+            words=lambda v: [*v["half_widths_pct"], "the nominal design" if v["rounds"] == 1 else f"{v['rounds']} rounds",
+                             v["corners"], v["worst_pm"], v["nominal_pm"], v["worst_gm"], v["nominal_gm"], v["worst_ms"],
+                             v["nominal_ms"]]),
+    emitted("robust tuning with a logs-only spring (K ± 10 %): rounds, worst PM, GM, Ms, crossovers [rad/s]",
+            "tests/test_tune.py::test_robust_tuning_on_a_wide_spring_costs_crossover_and_holds_the_goals",
+            r"a logs-only spring \(K ± 10 %\): (\w+ rounds?), worst PM (\d+\.\d)°, GM (\d+\.\d+) dB, Ms (\d+\.\d+) dB, "
+            r"at the cost of bandwidth \((\d+) / (\d+) / (\d+) rad/s\)",
+            words=lambda v: [{1: "one round", 2: "two rounds", 3: "three rounds"}.get(v["rounds"], f"{v['rounds']} rounds"),
+                             v["worst_pm"], v["worst_gm"], v["worst_ms"], *v["crossovers"]]),
     emitted("the exported C step against the Python runtime: largest difference [V]", "tests/test_export.py",
             r"noise-injection runs of `paper-fig4` is within (\d\.\de-\d) V of the Python runtime's", "largest_v"),
     emitted("bench_export.py: largest difference of the C step's command, overall and per run [V]", "tests/test_export.py",
@@ -247,6 +272,86 @@ EMITTED = [
             r"observer trips (\d+) ms after, two-step stop, tension within (\d\.\d+)-(\d\.\d+) N",
             "encoder_detected_after_ms", "encoder_stop_least_n", "encoder_stop_most_n"),
 ]
+
+
+RECORDS = ROOT / "benchmarks" / "records"
+
+
+def load_records(folder: Path = RECORDS) -> dict:
+    """``{"bench_x.py ARGS": run}`` of every run kept in ``folder`` (benchmarks/_record.py writes them)."""
+    out = {}
+    for path in sorted(folder.glob("*.json")):
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        for args, run in doc["runs"].items():
+            out[f"{path.stem}.py {args}".strip()] = run
+    return out
+
+
+def _dig(run: dict, path: str):
+    value = run["figures"]
+    for key in path.split("|"):
+        value = value[key]
+    return value
+
+
+def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[list], list] | None = None) -> Figure:
+    """A figure of a benchmark's last recorded run: ``items`` are ``(command, path)``, the command
+    line as ``bench_x.py ARGS`` and the figure's keys joined by ``|`` (``"6 film|K"``); ``words``
+    turns the values into what is compared (signs, bounds)."""
+    def today(out: dict) -> list:
+        runs = out["benchmarks"]
+        missing = [cmd for cmd, _ in items if cmd not in runs]
+        if missing:
+            raise ValueError(f"figure '{name}': no recorded run of {', '.join(missing)} in benchmarks/records/ "
+                             f"(run python benchmarks/{missing[0]} and commit its record)")
+        values = [_dig(runs[cmd], path) for cmd, path in items]
+        return words(values) if words else values
+    return Figure(name, "benchmarks", pattern, today, tuple(dict.fromkeys(cmd for cmd, _ in items)))
+
+
+#: The figures the README takes from benchmarks that run for minutes: compared with the last run of
+#: each command line kept in benchmarks/records/ (not recomputed here; the check names the run's
+#: commit and time). Timings are figures of that run's machine and load.
+RECORDED = [
+    recorded("bench_steps.py: one step run at seeds 5 and 7, the spring and its error [N/m]",
+             r"seeds 5, 7: (\d+\.\d) \+- (\d+\.\d), (\d+\.\d) \+- (\d+\.\d)\)",
+             ("bench_steps.py --seed 5 --only lab", "lab|K"), ("bench_steps.py --seed 5 --only lab", "lab|se"),
+             ("bench_steps.py --seed 7 --only lab", "lab|K"), ("bench_steps.py --seed 7 --only lab", "lab|se")),
+    recorded("bench_steps.py: the default two step runs (seed 7), the spring and its error [N/m]",
+             r"the default two runs (\d+\.\d) \+- (\d+\.\d) \(seed 7\)",
+             ("bench_steps.py --seed 7 --runs 2 --only lab", "lab|K"),
+             ("bench_steps.py --seed 7 --runs 2 --only lab", "lab|se")),
+    recorded("bench_steps.py: start-ups, a steady run and two step runs: K_eff, error [N/m], its error [%, se]",
+             r"with two (\d+\.\d) \+- (\d+\.\d) \((-?\d+\.\d) %, (\d+\.\d) standard errors",
+             *(("bench_steps.py --runs 2 --only fig4+steps", f"fig4+steps|{k}") for k in ("K", "se", "error_pct",
+                                                                                          "error_in_se")),
+             words=lambda v: [v[0], v[1], v[2], abs(v[3])]),
+    recorded("bench_logs.py: six and twelve start-ups, K_eff and its error [N/m]",
+             r"six and twelve start-ups: (\d+) ± (\d+), (\d+) ± (\d+);",
+             *(("bench_logs.py", f"{n} film|{k}") for n in (6, 12) for k in ("K", "se"))),
+    recorded("bench_logs.py: K_eff, its error [N/m] and error [%] with 2 / 6 / 12 start-ups; identify [s]",
+             r"2 / 6 / 12 start-ups: K_eff (\d+) ± (\d+) \(([+-]?\d+) %\), (\d+) ± (\d+) \(([+-]?\d+) %\), "
+             r"(\d+) ± (\d+) \(([+-]?\d+) %\); `identify` (\d+) / (\d+) / (\d+) s",
+             *(("bench_logs.py", f"{n} film|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct")),
+             *(("bench_logs.py", f"{n} film|identify_s") for n in (2, 6, 12))),
+    recorded("bench_logs.py's baseline: the plain spring with 2 / 6 / 12 start-ups [N/m, %]",
+             r"\(K 2010 N/m\): (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), "
+             r"(\d+) ± (\d+) \(([+-]?\d+\.\d) %\)",
+             *(("bench_logs.py", f"{n} plain|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct"))),
+]
+
+
+def stale_recorded(readme: str | None = None, runs: dict | None = None) -> list[str]:
+    """What README.md quotes from the benchmarks' recorded runs otherwise than they recorded, one line
+    each, naming the run (its commit and time); ``[]`` when every one holds."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8") if readme is None else readme
+    runs = load_records() if runs is None else runs
+    out = []
+    for (name, printed, today, holds), fig in zip(compare(readme, {"benchmarks": runs}, RECORDED), RECORDED):
+        if not holds:
+            when = "; ".join(f"{c}: commit {runs[c]['commit']}, {runs[c]['utc']}" for c in fig.commands)
+            out.append(f"{name}: README {', '.join(printed)}, recorded {rounded(printed, today)} ({when})")
+    return out
 
 
 def _at_least(value: float, bound: float) -> float:
@@ -334,7 +439,54 @@ def read_sources(folder: Path) -> dict:
     return {name: (folder / keep).read_text(encoding="utf-8") for name, (_, keep) in SOURCES.items()}
 
 
+def _table(rows, head: str) -> int:
+    bad = 0
+    print(f"{'figure':<68}{'README':<30}  {head}")
+    for name, printed, today, holds in rows:
+        bad += not holds
+        print(f"{name:<68}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
+    return bad
+
+
+def _run_notebooks(paths: list[str]) -> int:
+    import nbformat  # only for --notebook: executing a notebook
+    from nbclient import NotebookClient  # (idem)
+
+    readme, bad = (ROOT / "README.md").read_text(encoding="utf-8"), 0
+    for p in paths:
+        path = (Path.cwd() / p).resolve()
+        source = path.relative_to(ROOT).as_posix()
+        mine = [f for f in EMITTED if f.source == source]
+        if not mine:
+            sys.exit(f"readme_figures: README.md quotes no figure from {source}")
+        nb = nbformat.read(path, as_version=4)
+        NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+        print(source)
+        bad += _table(compare(readme, {source: notebook_values(nb)}, mine), "today")
+    return bad
+
+
 def main(argv: list[str]) -> int:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    if argv[:1] == ["--notebook"] and len(argv) > 1:
+        return 1 if _run_notebooks(argv[1:]) else 0
+    if argv == ["--records"]:
+        runs = load_records()
+        bad = _table(compare(readme, {"benchmarks": runs}, RECORDED), "recorded (the benchmark's last run, not today's)")
+        for cmd in dict.fromkeys(c for f in RECORDED for c in f.commands):
+            r = runs.get(cmd)
+            print(f"  python benchmarks/{cmd}: " + ("never recorded" if r is None else
+                  f"commit {r['commit']}{' + uncommitted changes' if r['uncommitted_changes'] else ''}, {r['utc']}, "
+                  f"load {r['load_1min']} on {r['cpus']} CPUs"))
+        return 1 if bad else 0
+    if argv == ["--list"]:
+        for f in FIGURES:
+            print(f"{f.name:<100} the README's line: {SOURCES[f.source][0]}")
+        for f in EMITTED:
+            print(f"{f.name:<100} {f.source}")
+        for f in RECORDED:
+            print(f"{f.name:<100} recorded: {', '.join('benchmarks/' + c for c in f.commands)}")
+        return 0
     if argv[:1] == ["--from"] and len(argv) == 2:
         outputs = read_sources(Path(argv[1]))
     elif not argv:
@@ -347,13 +499,7 @@ def main(argv: list[str]) -> int:
         print(f"outputs kept in {tmp}")
     else:
         sys.exit(__doc__)
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    bad = 0
-    print(f"{'figure':<68}{'README':<30}  today")
-    for name, printed, today, holds in compare(readme, outputs):
-        bad += not holds
-        print(f"{name:<68}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
-    return 1 if bad else 0
+    return 1 if _table(compare(readme, outputs), "today") else 0
 
 
 if __name__ == "__main__":
