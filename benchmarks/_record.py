@@ -2,7 +2,7 @@
 
 A benchmark whose figures README.md quotes ends with `record(name, argv, figures)`: it writes
 ``benchmarks/records/NAME.json``, one entry per command line (the arguments as given), holding the
-commit it ran on (and whether the tree had uncommitted changes), the UTC time, the machine's load
+commit it ran on (taken at its start; and whether the tree then had uncommitted changes), the UTC time, the machine's load
 and the figures. ``python tools/readme_figures.py --records`` and tests/test_readme.py compare the
 README's text with the last recorded run of each command line, and say so: a benchmark takes
 minutes, so these figures are those of its last run, not recomputed by the test suite (rerun the
@@ -29,6 +29,11 @@ def _git(*args: str) -> str:
     return out.stdout.strip() if out.returncode == 0 else ""
 
 
+#: The commit the benchmark runs on, taken when it starts (this module is imported at its start).
+_COMMIT = _git("rev-parse", "--short", "HEAD") or None
+_UNCOMMITTED = bool(_git("status", "--porcelain", "--untracked-files=no"))
+
+
 def record(name: str, argv: list[str], figures: dict) -> Path:
     """Keep ``figures`` (plain numbers and words, nested dicts) of benchmark ``name`` run with ``argv``."""
     path = RECORDS / f"{name}.json"
@@ -37,8 +42,8 @@ def record(name: str, argv: list[str], figures: dict) -> Path:
     runs = doc.setdefault("runs", {})
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     runs[" ".join(argv)] = {
-        "commit": _git("rev-parse", "--short", "HEAD") or None,
-        "uncommitted_changes": bool(_git("status", "--porcelain", "--untracked-files=no")),
+        "commit": _COMMIT,
+        "uncommitted_changes": _UNCOMMITTED,
         "utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "load_1min": None if load is None else round(load, 2),
         "cpus": os.cpu_count(),

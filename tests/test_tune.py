@@ -543,15 +543,6 @@ def test_robust_tuning_holds_the_goals_over_the_confidence_region(robust, capsys
     corner = members_at(plants, fit, [list(w["params"].values())], "worst corner")
     ref = reference_margins(d, next(p for p in corner if p.label == w["radius"]), w["loop"])
     assert ref["pm_deg"] == pytest.approx(w["pm_deg"], abs=0.1) and ref["ms_db"] == pytest.approx(w["ms_db"], abs=0.05)
-    # README.md's row of robust tuning (tools/readme_figures.py)
-    tl = rb["loops"]["tension_loop"]
-    values = {"half_widths_pct": [100 * rb["half_widths"][n] / fit[n] for n in
-                                  ("K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau")],
-              "rounds": rb["rounds"], "corners": rb["corners"], "worst_pm": tl["worst"]["pm_deg"],
-              "nominal_pm": tl["nominal"]["pm_deg"], "worst_gm": tl["worst"]["gm_db"], "nominal_gm": tl["nominal"]["gm_db"],
-              "worst_ms": tl["worst"]["ms_db"], "nominal_ms": tl["nominal"]["ms_db"]}
-    stale = figures.stale("tests/test_tune.py::test_robust_tuning_holds_the_goals_over_the_confidence_region", values)
-    assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
 
 
 def _widened(fit, **half_widths):

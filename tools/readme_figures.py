@@ -46,6 +46,7 @@ SOURCES = {
     "fit": ("tapeid identify datasets/paper-fig4 --json > fit.json", "fit.json"),
     "tune": ("tapeid tune design/tune.toml --plant fit.json -o tuned.toml", "tune.txt"),
     "diagnosis": ("tapeid diagnose datasets/paper-fig4 --json", "diagnose.json"),
+    "robust": ("tapeid tune design/tune.toml --plant fit.json --robust 0.95 -o tuned-robust.toml", "tune-robust.txt"),
 }
 
 
@@ -122,6 +123,33 @@ def _residuals(out: dict, model: str) -> list[dict]:
     return _diag(out)["residual_tests"][model]["channels"]
 
 
+def robust_summary(text: str) -> dict:
+    """What ``tapeid tune --robust`` prints of its region: ``{corners, rounds, half_widths: {name: value},
+    loops: {loop: {nominal: (pm, gm, ms), worst: (pm, gm, ms)}}}``."""
+    head = re.search(r"confidence region \((\d+) corners at every radius, (\d+) tuning round\(s\); half-widths (.*)\):",
+                     text)
+    if head is None:
+        raise ValueError("tapeid tune --robust's output has no line 'over the fit's ... confidence region'")
+    widths = dict((k, float(v)) for k, v in (w.rsplit(" ", 1) for w in head.group(3).split(", ")))
+    loops, loop = {}, None
+    for line in text[head.end():].splitlines()[2:]:  # past the line's end and the table's header
+        parts = line.split()
+        if parts and parts[0].endswith("_loop"):
+            loop, parts = parts[0], parts[1:]
+        if loop is None or not parts or parts[0] not in ("nominal", "worst"):
+            break
+        loops.setdefault(loop, {})[parts[0]] = tuple(float(x) if x != "—" else math.nan for x in parts[1:4])
+    return {"corners": int(head.group(1)), "rounds": int(head.group(2)), "half_widths": widths, "loops": loops}
+
+
+def _robust_row(out: dict) -> list:
+    r, fit = robust_summary(out["robust"]), _fit(out)["params"]
+    tl = r["loops"]["tension_loop"]
+    rel = [100 * r["half_widths"][n] / fit[n]["value"] for n in ("K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau")]
+    return [*rel, "the nominal design" if r["rounds"] == 1 else f"{r['rounds']} rounds", r["corners"],
+            tl["worst"][0], tl["nominal"][0], tl["worst"][1], tl["nominal"][1], tl["worst"][2], tl["nominal"][2]]
+
+
 def _model(out: dict) -> dict:
     return json.loads(out["model"])
 
@@ -157,6 +185,10 @@ FIGURES = [
            r"tuned: [^|]*?PM (\d+)-(\d+)°, GM >= (\d+\.\d+) dB, Ms <= (\d+\.\d+) dB",
            lambda o: [*_pm_range(o, TUNED), min(r["gm"] for r in _tension(o, TUNED)),
                       max(r["ms"] for r in _tension(o, TUNED))]),
+    Figure("robust tuning over paper-fig4's 95 % region: half-widths [%], corners, worst and nominal PM, GM, Ms", "robust",
+           r"paper-fig4's region \(K ± (\d\.\d+) %, D ± (\d\.\d+) %, tau ± (\d\.\d) %, lags ± (\d\.\d) / (\d\.\d) %\): "
+           r"(the nominal design) holds at its (\d+) corners x 3 radii, worst PM (\d+\.\d)° \(nominal (\d+\.\d)°\), "
+           r"GM (\d+\.\d+) dB \((\d+\.\d+)\), Ms (\d+\.\d+) dB \((\d+\.\d+)\)", _robust_row),
     Figure("the diagnosis's chain of effects", "diagnosis", r"diagnosed \| [^|]* \| chain ([a-z_, ]+); misfit",
            lambda o: [", ".join(_diag(o)["chain"]["effects"])]),
     Figure("the diagnosis: misfit before and after the chain, its shrink [%]", "diagnosis",
@@ -249,14 +281,6 @@ EMITTED = [
     emitted("generator2 playing one step run: K_eff and its error [N/m]",
             "tests/test_steps.py::test_generator2_playing_the_schedule_gives_its_k_eff",
             r"on generator2 \(K_eff 800\) one run gives (\d+\.\d) \+-\s+(\d+\.\d) N/m", "K", "se"),
-    emitted("robust tuning over paper-fig4's 95 % region: half-widths [%], corners, worst and nominal PM, GM, Ms",
-            "tests/test_tune.py::test_robust_tuning_holds_the_goals_over_the_confidence_region",
-            r"paper-fig4's region \(K ± (\d\.\d+) %, D ± (\d\.\d+) %, tau ± (\d\.\d) %, lags ± (\d\.\d) / (\d\.\d) %\): "
-            r"(the nominal design) holds at its (\d+) corners x 3 radii, worst PM (\d+\.\d)° \(nominal (\d+\.\d)°\), "
-            r"GM (\d+\.\d+) dB \((\d+\.\d+)\), Ms (\d+\.\d+) dB \((\d+\.\d+)\)",
-            words=lambda v: [*v["half_widths_pct"], "the nominal design" if v["rounds"] == 1 else f"{v['rounds']} rounds",
-                             v["corners"], v["worst_pm"], v["nominal_pm"], v["worst_gm"], v["nominal_gm"], v["worst_ms"],
-                             v["nominal_ms"]]),
     emitted("robust tuning with a logs-only spring (K ± 10 %): rounds, worst PM, GM, Ms, crossovers [rad/s]",
             "tests/test_tune.py::test_robust_tuning_on_a_wide_spring_costs_crossover_and_holds_the_goals",
             r"a logs-only spring \(K ± 10 %\): (\w+ rounds?), worst PM (\d+\.\d)°, GM (\d+\.\d+) dB, Ms (\d+\.\d+) dB, "
