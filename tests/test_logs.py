@@ -130,7 +130,9 @@ def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
     film = next(t for t in ident.selection if t.effect == "air_entrainment")
     assert film.decision == "rejected" and "spring: plain, no air film" in summary_table(ident)
     stale = figures.stale("tests/test_logs.py::test_startups_of_a_plain_spring_give_k_and_no_air_film",
-                          {"K": values["K"], "se": se["K"], "K_true": k_true})
+                          {"K": values["K"], "se": se["K"], "K_true": k_true, "film": "air_entrainment" in ident.structure,
+                           "worst_timing_error_pct": 100 * max(abs(values[n] / t - 1) for n, t in TRUTH.items()
+                                                               if n != "air_entrainment.K_eff")})
     assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
     assert abs(values["tau"] - 2e-3) < 1e-4
     assert abs(values["sensor_lag.tau"] - 6e-3) < 0.03 * 6e-3

@@ -267,7 +267,11 @@ EMITTED = [
                              f"all {v['cases']}" if v["quiet"] == v["cases"] else f"{v['quiet']} of {v['cases']}"]),
     emitted("logs of a plain spring: K and its error, the truth [N/m]",
             "tests/test_logs.py::test_startups_of_a_plain_spring_give_k_and_no_air_film",
-            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+);", "K", "se", "K_true"),
+            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+); within 2 % over "
+            r"five seeds\), lags and delay (within \d+ %), (no film)",
+            words=lambda v: [v["K"], v["se"], v["K_true"],
+                             _within(v["worst_timing_error_pct"], 3),
+                             "no film" if not v["film"] else "a film"]),
     emitted("logs of the Fig. 4 plant: the film's likelihood ratio and threshold, K_eff and its error [N/m], its bound [%]",
             "tests/test_logs.py::test_time_domain_fit_of_startup_and_steady_runs",
             r"the air film chosen \(likelihood ratio (\d+), threshold (\d+\.\d)\), K_eff (\d+) ± (\d+) N/m "
@@ -378,6 +382,11 @@ def stale_recorded(readme: str | None = None, runs: dict | None = None) -> list[
     return out
 
 
+def _within(error_pct: float, bound: int) -> str:
+    """``within N %`` as the README states a bound: the bound while ``error_pct`` holds it, else the error."""
+    return f"within {bound} %" if abs(error_pct) <= bound else f"within {abs(error_pct):.1f} % (above {bound} %)"
+
+
 def _at_least(value: float, bound: float) -> float:
     """A figure the README states as a bound (">= 80 %"): the bound itself while ``value`` holds it,
     else ``value`` (which then differs from the printed bound)."""
@@ -464,11 +473,13 @@ def read_sources(folder: Path) -> dict:
 
 
 def _table(rows, head: str) -> int:
+    rows = list(rows)
+    width = max([len("figure"), *(len(r[0]) for r in rows)]) + 2
     bad = 0
-    print(f"{'figure':<68}{'README':<30}  {head}")
+    print(f"{'figure':<{width}}{'README':<30}  {head}")
     for name, printed, today, holds in rows:
         bad += not holds
-        print(f"{name:<68}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
+        print(f"{name:<{width}}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
     return bad
 
 
