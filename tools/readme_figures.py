@@ -1,19 +1,29 @@
-"""The figures README.md quotes from tapeid's own output, against today's output (issue 25, item 4).
+"""The figures README.md quotes, against today's output (issue 25, item 4).
 
     python tools/readme_figures.py            # runs the README's lines in a temporary folder, prints the table
     python tools/readme_figures.py --from DIR # reads what those lines wrote in DIR (fit.json, tune.txt, diagnose.json)
+    python tools/readme_figures.py --notebook notebooks/02-lab.ipynb ...   # executes the notebooks, prints theirs
+    python tools/readme_figures.py --records  # the benchmarks' figures against their last recorded run
+    python tools/readme_figures.py --list     # every figure checked, and where
 
 Each `Figure` is a regular expression that must match README.md exactly once; its groups are the
-numbers the README prints, compared with the same numbers computed from the output of the README's
-own command lines (``tapeid identify datasets/paper-fig4 --json > fit.json``, ``tapeid tune
-design/tune.toml --plant fit.json -o tuned.toml``, ``tapeid diagnose datasets/paper-fig4 --json``)
-and of the model (``describe``). A printed figure holds when today's value is within 0.6 units of its
-last printed digit (it rounds to it, with room for the last digit of a solver's tolerance).
-tests/test_readme.py checks every figure on the outputs of its newcomer run (no computation of its
-own); this script prints them side by side for the one who edits the README.
+numbers the README prints. A printed figure holds when today's value is within 0.6 units of its
+last printed digit (it rounds to it, with room for the last digit of a solver's tolerance). Three
+kinds, by where today's value comes from:
 
-Figures the README takes from benchmarks (timings, Monte Carlo runs, blind checks) name their script
-beside them (``python benchmarks/NAME.py`` prints them); they are not in this list.
+- `FIGURES`: the output of the README's own command lines (``tapeid identify datasets/paper-fig4
+  --json > fit.json``, ``tapeid tune ...``, ``tapeid diagnose ...``) and of the model (``describe``);
+  tests/test_readme.py checks them on the outputs of its newcomer run (no computation of its own).
+- `EMITTED`: the notebooks' and the tests' figures. Each notebook displays the figures it computes
+  as data (MIME type `NOTEBOOK_MIME`) and tests/test_notebooks.py, which executes it, compares them;
+  a test that computes a figure anyway passes it to `stale` (tests/test_export.py, test_selection.py,
+  test_logs.py, test_steps.py).
+- `RECORDED`: figures of benchmarks that run for minutes, compared with the last run of the command
+  line kept in benchmarks/records/ (benchmarks/_record.py writes it; tests/test_readme.py compares
+  and names the run's commit and time): the figures of the last run, not recomputed by the suite.
+
+Figures the README takes from other benchmarks (timings, blind checks of many cases) name their
+script beside them (``python benchmarks/NAME.py`` prints them); they are in none of these lists.
 """
 
 from __future__ import annotations
@@ -36,6 +46,7 @@ SOURCES = {
     "fit": ("tapeid identify datasets/paper-fig4 --json > fit.json", "fit.json"),
     "tune": ("tapeid tune design/tune.toml --plant fit.json -o tuned.toml", "tune.txt"),
     "diagnosis": ("tapeid diagnose datasets/paper-fig4 --json", "diagnose.json"),
+    "robust": ("tapeid tune design/tune.toml --plant fit.json --robust 0.95 -o tuned-robust.toml", "tune-robust.txt"),
 }
 
 
@@ -48,6 +59,7 @@ class Figure:
     source: str
     pattern: str
     today: Callable[[dict], list]  # numbers, or words compared exactly
+    commands: tuple[str, ...] = ()  # a recorded figure's benchmark command lines
 
 
 def _fit(out: dict) -> dict:
@@ -111,6 +123,33 @@ def _residuals(out: dict, model: str) -> list[dict]:
     return _diag(out)["residual_tests"][model]["channels"]
 
 
+def robust_summary(text: str) -> dict:
+    """What ``tapeid tune --robust`` prints of its region: ``{corners, rounds, half_widths: {name: value},
+    loops: {loop: {nominal: (pm, gm, ms), worst: (pm, gm, ms)}}}``."""
+    head = re.search(r"confidence region \((\d+) corners at every radius, (\d+) tuning round\(s\); half-widths (.*)\):",
+                     text)
+    if head is None:
+        raise ValueError("tapeid tune --robust's output has no line 'over the fit's ... confidence region'")
+    widths = dict((k, float(v)) for k, v in (w.rsplit(" ", 1) for w in head.group(3).split(", ")))
+    loops, loop = {}, None
+    for line in text[head.end():].splitlines()[2:]:  # past the line's end and the table's header
+        parts = line.split()
+        if parts and parts[0].endswith("_loop"):
+            loop, parts = parts[0], parts[1:]
+        if loop is None or not parts or parts[0] not in ("nominal", "worst"):
+            break
+        loops.setdefault(loop, {})[parts[0]] = tuple(float(x) if x != "—" else math.nan for x in parts[1:4])
+    return {"corners": int(head.group(1)), "rounds": int(head.group(2)), "half_widths": widths, "loops": loops}
+
+
+def _robust_row(out: dict) -> list:
+    r, fit = robust_summary(out["robust"]), _fit(out)["params"]
+    tl = r["loops"]["tension_loop"]
+    rel = [100 * r["half_widths"][n] / fit[n]["value"] for n in ("K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau")]
+    return [*rel, "the nominal design" if r["rounds"] == 1 else f"{r['rounds']} rounds", r["corners"],
+            tl["worst"][0], tl["nominal"][0], tl["worst"][1], tl["nominal"][1], tl["worst"][2], tl["nominal"][2]]
+
+
 def _model(out: dict) -> dict:
     return json.loads(out["model"])
 
@@ -146,6 +185,10 @@ FIGURES = [
            r"tuned: [^|]*?PM (\d+)-(\d+)°, GM >= (\d+\.\d+) dB, Ms <= (\d+\.\d+) dB",
            lambda o: [*_pm_range(o, TUNED), min(r["gm"] for r in _tension(o, TUNED)),
                       max(r["ms"] for r in _tension(o, TUNED))]),
+    Figure("robust tuning over paper-fig4's 95 % region: half-widths [%], corners, worst and nominal PM, GM, Ms", "robust",
+           r"paper-fig4's region \(K ± (\d\.\d+) %, D ± (\d\.\d+) %, tau ± (\d\.\d) %, lags ± (\d\.\d) / (\d\.\d) %\): "
+           r"(the nominal design) holds at its (\d+) corners x 3 radii, worst PM (\d+\.\d)° \(nominal (\d+\.\d)°\), "
+           r"GM (\d+\.\d+) dB \((\d+\.\d+)\), Ms (\d+\.\d+) dB \((\d+\.\d+)\)", _robust_row),
     Figure("the diagnosis's chain of effects", "diagnosis", r"diagnosed \| [^|]* \| chain ([a-z_, ]+); misfit",
            lambda o: [", ".join(_diag(o)["chain"]["effects"])]),
     Figure("the diagnosis: misfit before and after the chain, its shrink [%]", "diagnosis",
@@ -163,8 +206,221 @@ FIGURES = [
 ]
 
 
+def _emitted(out: dict, source: str) -> dict:
+    """The values ``source`` emitted: a dict, or its JSON text."""
+    values = out[source]
+    return json.loads(values) if isinstance(values, str) else values
+
+
+def emitted(name: str, source: str, pattern: str, *keys: str, words: Callable[[dict], list] | None = None) -> Figure:
+    """A figure whose numbers a notebook or a test emits as data (``keys`` of its values, in the
+    pattern's order); ``words``: words computed from the values instead, compared exactly."""
+    if words is not None:
+        return Figure(name, source, pattern, lambda o: words(_emitted(o, source)))
+    return Figure(name, source, pattern, lambda o: [_emitted(o, source)[k] for k in keys])
+
+
+#: The figures the README takes from the notebooks and the tests, each emitted by its source as
+#: data and compared there with README.md: a notebook displays ``{key: value}`` under the MIME type
+#: `NOTEBOOK_MIME` (tests/test_notebooks.py collects them when it executes the notebook), a test
+#: passes the values it computed anyway to `stale` (the test named in the source).
+NOTEBOOK_MIME = "application/vnd.tapeid.readme+json"
+EMITTED = [
+    emitted("Fig. 3: linear model against the nonlinear simulation, 1-100 Hz [dB, deg]", "notebooks/01-model.ipynb",
+            r"1-100 Hz \| agree \| within (\d\.\d+) dB, (\d\.\d+)°", "linear_vs_nonlinear_db",
+            "linear_vs_nonlinear_deg"),
+    emitted("Fig. 4 measured: resonance [Hz] and lag [deg], u1->T / u2->T", "notebooks/02-lab.ipynb",
+            r"`paper-fig4`: (\d+\.\d) / (\d+\.\d) Hz, (\d+)° / (\d+)° \(u1->T / u2->T\)",
+            "fig4_peak_u1T_hz", "fig4_peak_u2T_hz", "fig4_lag_u1T_deg", "fig4_lag_u2T_deg"),
+    emitted("the paper's design on the calibrated plant: tension loop", "notebooks/02-lab.ipynb",
+            r"(\d+) rad/s with a tension-sensor gain of (\d\.\d+) V/N: PM (\d+\.\d)°, GM (\d+\.\d) dB, Ms (\d+\.\d) dB",
+            "tension_loop_crossover_rad_s", "tension_sensor_gain_v_per_n", "tension_loop_pm_deg", "tension_loop_gm_db",
+            "tension_loop_ms_db"),
+    emitted("the paper's design on the calibrated plant: velocity loop", "notebooks/02-lab.ipynb",
+            r"\| ~36 rad/s \| (\d+\.\d) rad/s, PM (\d+\.\d)°", "velocity_loop_crossover_rad_s", "velocity_loop_pm_deg"),
+    emitted("start-up at three radii: settling [ms], peak tension [N]", "notebooks/02-lab.ipynb",
+            r"\| met \| (\d+)-(\d+) ms at three radii, peak (\d\.\d+) N", "startup_settle_min_ms",
+            "startup_settle_max_ms", "startup_peak_n"),
+    emitted("start-up at three radii: never slack", "notebooks/02-lab.ipynb", r"peak \d\.\d+ N, (never slack)",
+            words=lambda v: ["never slack" if v["startup_least_n"] > 0 else f"slack (least {v['startup_least_n']:.3f} N)"]),
+    emitted("the spring of the Fig. 4 recipe at 10 % and 5 % tension std [N/m]", "notebooks/03-identification.ipynb",
+            r"at 10 % and 5 % std (\d+\.\d) and (\d+\.\d)\)", "K_at_10pct_std", "K_at_5pct_std"),
+    emitted("ARC: the searched phases [deg]", "notebooks/06-ripple-and-faults.ipynb",
+            r"found on the lab: (-?\d+) / (-?\d+) deg\)", "searched_phi1_deg", "searched_phi2_deg"),
+    emitted("ARC, the paper's procedure: std and lines [%, dB]", "notebooks/06-ripple-and-faults.ipynb",
+            r"with its k = 0\.06: (-\d+) %, lines (-\d+) / (-\d+) dB \(2-4 s\)", "procedure_std_pct",
+            "procedure_line1_db", "procedure_line2_db"),
+    emitted("ARC, the paper's numbers: std and lines [%, dB]", "notebooks/06-ripple-and-faults.ipynb",
+            r"44 / 180 deg on this plant: (-\d+) %, (-\d+) / (-\d+) dB", "numbers_std_pct", "numbers_line1_db",
+            "numbers_line2_db"),
+    Figure("ARC, automatic phases: std, lines [%, dB], least over a reel [%]", "notebooks/06-ripple-and-faults.ipynb",
+           r"automatic phases: (-\d+) %, lines (-\d+) / (-\d+) dB, >= (\d+) % over a whole reel",
+           lambda o: [*(_emitted(o, "notebooks/06-ripple-and-faults.ipynb")[k] for k in
+                        ("automatic_std_pct", "automatic_line1_db", "automatic_line2_db")),
+                      _at_least(_emitted(o, "notebooks/06-ripple-and-faults.ipynb")["automatic_least_over_reel_pct"], 80)]),
+    emitted("structure selection on the selection set: right structures, parameters within, tolerances, quiet gate",
+            "tests/test_selection.py",
+            r"right structure (\d+)/(\d+), (every) parameter within K (\d+) %, delays (\d\.\d) ms, lags (\d+) %, "
+            r"ratio (\d+) %; adequacy gate quiet on (all \d+)",
+            words=lambda v: [v["right"], v["cases"], "every" if v["within"] == v["cases"] else f"{v['within']}/{v['cases']}",
+                             v["K_tol_pct"], v["delay_tol_ms"], v["lag_tol_pct"], v["ratio_tol_pct"],
+                             f"all {v['cases']}" if v["quiet"] == v["cases"] else f"{v['quiet']} of {v['cases']}"]),
+    emitted("logs of a plain spring: K and its error, the truth [N/m]",
+            "tests/test_logs.py::test_startups_of_a_plain_spring_give_k_and_no_air_film",
+            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+); within 2 % over "
+            r"five seeds\), lags and delay (within \d+ %), (no film)",
+            words=lambda v: [v["K"], v["se"], v["K_true"],
+                             _within(v["worst_timing_error_pct"], 3),
+                             "no film" if not v["film"] else "a film"]),
+    emitted("logs of the Fig. 4 plant: the film's likelihood ratio and threshold, K_eff and its error [N/m], its bound [%]",
+            "tests/test_logs.py::test_time_domain_fit_of_startup_and_steady_runs",
+            r"the air film chosen \(likelihood ratio (\d+), threshold (\d+\.\d)\), K_eff (\d+) ± (\d+) N/m "
+            r"\(600: its own bound is (\d+) %", "lr", "threshold", "K_eff", "se", "bound_pct"),
+    emitted("a step log of the Fig. 4 plant, one run (seed 2): the spring at 5 m/s and its error [N/m]",
+            "tests/test_steps.py::test_a_lab_step_log_identifies_k_eff_at_the_operating_speed",
+            r"run alone gives the spring at 5 m/s as (\d+\.\d) \+- (\d+\.\d) N/m \(K_eff 600;", "K", "se"),
+    emitted("two start-ups and a steady run with one step run added: K_eff and its error [N/m]",
+            "tests/test_steps.py::test_fig4_startups_and_a_steady_run_with_a_step_log_added",
+            r"with one step run added they give (\d+\.\d) \+- (\d+\.\d),", "K", "se"),
+    emitted("generator2 playing one step run: K_eff and its error [N/m]",
+            "tests/test_steps.py::test_generator2_playing_the_schedule_gives_its_k_eff",
+            r"on generator2 \(K_eff 800\) one run gives (\d+\.\d) \+-\s+(\d+\.\d) N/m", "K", "se"),
+    emitted("robust tuning with a logs-only spring (K ± 10 %): rounds, worst PM, GM, Ms, crossovers [rad/s]",
+            "tests/test_tune.py::test_robust_tuning_on_a_wide_spring_costs_crossover_and_holds_the_goals",
+            r"a logs-only spring \(K ± 10 %\): (\w+ rounds?), worst PM (\d+\.\d)°, GM (\d+\.\d+) dB, Ms (\d+\.\d+) dB, "
+            r"at the cost of bandwidth \((\d+) / (\d+) / (\d+) rad/s\)",
+            words=lambda v: [{1: "one round", 2: "two rounds", 3: "three rounds"}.get(v["rounds"], f"{v['rounds']} rounds"),
+                             v["worst_pm"], v["worst_gm"], v["worst_ms"], *v["crossovers"]]),
+    emitted("the exported C step against the Python runtime: largest difference [V]", "tests/test_export.py",
+            r"noise-injection runs of `paper-fig4` is within (\d\.\de-\d) V of the Python runtime's", "largest_v"),
+    emitted("bench_export.py: largest difference of the C step's command, overall and per run [V]", "tests/test_export.py",
+            r"runtime's: (\d\.\de-\d) V \((\d\.\de-\d), (\d\.\de-\d), (\d\.\de-\d), (\d\.\de-\d), (\d\.\de-\d) per run\)",
+            "largest_v", "run_0_v", "run_1_v", "run_2_v", "run_3_v", "run_4_v"),
+    emitted("encoder disconnected: detection [ms], tension during the stop [N]", "notebooks/06-ripple-and-faults.ipynb",
+            r"observer trips (\d+) ms after, two-step stop, tension within (\d\.\d+)-(\d\.\d+) N",
+            "encoder_detected_after_ms", "encoder_stop_least_n", "encoder_stop_most_n"),
+]
+
+
+RECORDS = ROOT / "benchmarks" / "records"
+
+
+def load_records(folder: Path = RECORDS) -> dict:
+    """``{"bench_x.py ARGS": run}`` of every run kept in ``folder`` (benchmarks/_record.py writes them)."""
+    out = {}
+    for path in sorted(folder.glob("*.json")):
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        for args, run in doc["runs"].items():
+            out[f"{path.stem}.py {args}".strip()] = run
+    return out
+
+
+def _dig(run: dict, path: str):
+    value = run["figures"]
+    for key in path.split("|"):
+        value = value[key]
+    return value
+
+
+def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[list], list] | None = None) -> Figure:
+    """A figure of a benchmark's last recorded run: ``items`` are ``(command, path)``, the command
+    line as ``bench_x.py ARGS`` and the figure's keys joined by ``|`` (``"6 film|K"``); ``words``
+    turns the values into what is compared (signs, bounds)."""
+    def today(out: dict) -> list:
+        runs = out["benchmarks"]
+        missing = [cmd for cmd, _ in items if cmd not in runs]
+        if missing:
+            raise ValueError(f"figure '{name}': no recorded run of {', '.join(missing)} in benchmarks/records/ "
+                             f"(run python benchmarks/{missing[0]} and commit its record)")
+        values = [_dig(runs[cmd], path) for cmd, path in items]
+        return words(values) if words else values
+    return Figure(name, "benchmarks", pattern, today, tuple(dict.fromkeys(cmd for cmd, _ in items)))
+
+
+#: The figures the README takes from benchmarks that run for minutes: compared with the last run of
+#: each command line kept in benchmarks/records/ (not recomputed here; the check names the run's
+#: commit and time). Timings are figures of that run's machine and load.
+RECORDED = [
+    recorded("bench_steps.py: one step run at seeds 5 and 7, the spring and its error [N/m]",
+             r"seeds 5, 7: (\d+\.\d) \+- (\d+\.\d), (\d+\.\d) \+- (\d+\.\d)\)",
+             ("bench_steps.py --seed 5 --only lab", "lab|K"), ("bench_steps.py --seed 5 --only lab", "lab|se"),
+             ("bench_steps.py --seed 7 --only lab", "lab|K"), ("bench_steps.py --seed 7 --only lab", "lab|se")),
+    recorded("bench_steps.py: the default two step runs (seed 7), the spring and its error [N/m]",
+             r"the default two runs (\d+\.\d) \+- (\d+\.\d) \(seed 7\)",
+             ("bench_steps.py --seed 7 --runs 2 --only lab", "lab|K"),
+             ("bench_steps.py --seed 7 --runs 2 --only lab", "lab|se")),
+    recorded("bench_steps.py: start-ups, a steady run and two step runs: K_eff, error [N/m], its error [%, se]",
+             r"with two (\d+\.\d) \+- (\d+\.\d) \((-?\d+\.\d) %, (\d+\.\d) standard errors",
+             *(("bench_steps.py --runs 2 --only fig4+steps", f"fig4+steps|{k}") for k in ("K", "se", "error_pct",
+                                                                                          "error_in_se")),
+             words=lambda v: [v[0], v[1], v[2], abs(v[3])]),
+    recorded("bench_logs.py: six and twelve start-ups, K_eff and its error [N/m]",
+             r"six and twelve start-ups: (\d+) ± (\d+), (\d+) ± (\d+);",
+             *(("bench_logs.py", f"{n} film|{k}") for n in (6, 12) for k in ("K", "se"))),
+    recorded("bench_logs.py: K_eff, its error [N/m] and error [%] with 2 / 6 / 12 start-ups; identify [s]",
+             r"2 / 6 / 12 start-ups: K_eff (\d+) ± (\d+) \(([+-]?\d+) %\), (\d+) ± (\d+) \(([+-]?\d+) %\), "
+             r"(\d+) ± (\d+) \(([+-]?\d+) %\); `identify` (\d+) / (\d+) / (\d+) s",
+             *(("bench_logs.py", f"{n} film|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct")),
+             *(("bench_logs.py", f"{n} film|identify_s") for n in (2, 6, 12))),
+    recorded("bench_logs.py's baseline: the plain spring with 2 / 6 / 12 start-ups [N/m, %]",
+             r"\(K 2010 N/m\): (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), "
+             r"(\d+) ± (\d+) \(([+-]?\d+\.\d) %\)",
+             *(("bench_logs.py", f"{n} plain|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct"))),
+]
+
+
+def stale_recorded(readme: str | None = None, runs: dict | None = None) -> list[str]:
+    """What README.md quotes from the benchmarks' recorded runs otherwise than they recorded, one line
+    each, naming the run (its commit and time); ``[]`` when every one holds."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8") if readme is None else readme
+    runs = load_records() if runs is None else runs
+    out = []
+    for (name, printed, today, holds), fig in zip(compare(readme, {"benchmarks": runs}, RECORDED), RECORDED):
+        if not holds:
+            when = "; ".join(f"{c}: commit {runs[c]['commit']}, {runs[c]['utc']}" for c in fig.commands)
+            out.append(f"{name}: README {', '.join(printed)}, recorded {rounded(printed, today)} ({when})")
+    return out
+
+
+def _within(error_pct: float, bound: int) -> str:
+    """``within N %`` as the README states a bound: the bound while ``error_pct`` holds it, else the error."""
+    return f"within {bound} %" if abs(error_pct) <= bound else f"within {abs(error_pct):.1f} % (above {bound} %)"
+
+
+def _at_least(value: float, bound: float) -> float:
+    """A figure the README states as a bound (">= 80 %"): the bound itself while ``value`` holds it,
+    else ``value`` (which then differs from the printed bound)."""
+    return float(bound) if value >= bound else value
+
+
+def stale(source: str, values: dict, readme: str | None = None) -> list[str]:
+    """What README.md quotes from ``source`` (a notebook or a test) otherwise than ``values``: one line
+    per stale figure, naming it with the README's and today's numbers; ``[]`` when every one holds."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8") if readme is None else readme
+    mine = [f for f in EMITTED if f.source == source]
+    if not mine:
+        raise ValueError(f"no README figure comes from {source!r}; sources: {sorted({f.source for f in EMITTED})}")
+    return [f"{name}: README {', '.join(printed)}, today {rounded(printed, today)} ({source})"
+            for name, printed, today, holds in compare(readme, {source: values}, mine) if not holds]
+
+
+def notebook_values(nb) -> dict:
+    """The values an executed notebook (an nbformat node) emitted under `NOTEBOOK_MIME`, merged."""
+    values = {}
+    for cell in nb.cells:
+        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+            values.update(out.get("data", {}).get(NOTEBOOK_MIME, {}))
+    return values
+
+
 def _decimals(text: str) -> int:
     return len(text.split(".", 1)[1]) if "." in text else 0
+
+
+def last_digit(text: str) -> float:
+    """The size of the last printed digit of ``text``: 0.01 for ``1.08``, 1e-7 for ``7.3e-6``."""
+    mantissa, _, exponent = text.lower().partition("e")
+    return 10.0 ** (int(exponent or 0) - _decimals(mantissa))
 
 
 def quoted(readme: str, figure: Figure) -> list[str]:
@@ -185,14 +441,20 @@ def compare(readme: str, outputs: dict, figures: list[Figure] = FIGURES) -> list
         if len(today) != len(printed):
             raise ValueError(f"figure '{fig.name}': {len(printed)} numbers quoted, {len(today)} computed")
         holds = all(p == v if isinstance(v, str) else
-                    math.isfinite(v) and abs(float(p) - v) <= 0.6 * 10.0 ** -_decimals(p)
+                    math.isfinite(v) and abs(float(p) - v) <= 0.6 * last_digit(p)
                     for p, v in zip(printed, today))
         rows.append((fig.name, printed, today, holds))
     return rows
 
 
+def _as_printed(p: str, v: float) -> str:
+    """``v`` with the digits of the printed ``p`` (``7.3e-6``: ``7.3e-06``)."""
+    mantissa, e, _ = p.lower().partition("e")
+    return f"{v:.{_decimals(mantissa)}e}" if e else f"{v:.{_decimals(p)}f}"
+
+
 def rounded(printed: list[str], today: list) -> str:
-    return ", ".join(v if isinstance(v, str) else f"{v:.{_decimals(p)}f}" for p, v in zip(printed, today))
+    return ", ".join(v if isinstance(v, str) else _as_printed(p, v) for p, v in zip(printed, today))
 
 
 def run_sources(folder: Path) -> dict:
@@ -210,7 +472,56 @@ def read_sources(folder: Path) -> dict:
     return {name: (folder / keep).read_text(encoding="utf-8") for name, (_, keep) in SOURCES.items()}
 
 
+def _table(rows, head: str) -> int:
+    rows = list(rows)
+    width = max([len("figure"), *(len(r[0]) for r in rows)]) + 2
+    bad = 0
+    print(f"{'figure':<{width}}{'README':<30}  {head}")
+    for name, printed, today, holds in rows:
+        bad += not holds
+        print(f"{name:<{width}}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
+    return bad
+
+
+def _run_notebooks(paths: list[str]) -> int:
+    import nbformat  # only for --notebook: executing a notebook
+    from nbclient import NotebookClient  # (idem)
+
+    readme, bad = (ROOT / "README.md").read_text(encoding="utf-8"), 0
+    for p in paths:
+        path = (Path.cwd() / p).resolve()
+        source = path.relative_to(ROOT).as_posix()
+        mine = [f for f in EMITTED if f.source == source]
+        if not mine:
+            sys.exit(f"readme_figures: README.md quotes no figure from {source}")
+        nb = nbformat.read(path, as_version=4)
+        NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+        print(source)
+        bad += _table(compare(readme, {source: notebook_values(nb)}, mine), "today")
+    return bad
+
+
 def main(argv: list[str]) -> int:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    if argv[:1] == ["--notebook"] and len(argv) > 1:
+        return 1 if _run_notebooks(argv[1:]) else 0
+    if argv == ["--records"]:
+        runs = load_records()
+        bad = _table(compare(readme, {"benchmarks": runs}, RECORDED), "recorded (the benchmark's last run, not today's)")
+        for cmd in dict.fromkeys(c for f in RECORDED for c in f.commands):
+            r = runs.get(cmd)
+            print(f"  python benchmarks/{cmd}: " + ("never recorded" if r is None else
+                  f"commit {r['commit']}{' + uncommitted changes' if r['uncommitted_changes'] else ''}, {r['utc']}, "
+                  f"load {r['load_1min']} on {r['cpus']} CPUs"))
+        return 1 if bad else 0
+    if argv == ["--list"]:
+        for f in FIGURES:
+            print(f"{f.name:<100} the README's line: {SOURCES[f.source][0]}")
+        for f in EMITTED:
+            print(f"{f.name:<100} {f.source}")
+        for f in RECORDED:
+            print(f"{f.name:<100} recorded: {', '.join('benchmarks/' + c for c in f.commands)}")
+        return 0
     if argv[:1] == ["--from"] and len(argv) == 2:
         outputs = read_sources(Path(argv[1]))
     elif not argv:
@@ -223,13 +534,7 @@ def main(argv: list[str]) -> int:
         print(f"outputs kept in {tmp}")
     else:
         sys.exit(__doc__)
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    bad = 0
-    print(f"{'figure':<68}{'README':<30}  today")
-    for name, printed, today, holds in compare(readme, outputs):
-        bad += not holds
-        print(f"{name:<68}{', '.join(printed):<30}  {rounded(printed, today)}{'' if holds else '   STALE'}")
-    return 1 if bad else 0
+    return 1 if _table(compare(readme, outputs), "today") else 0
 
 
 if __name__ == "__main__":
