@@ -282,3 +282,48 @@ def test_the_compiled_chain_is_exact_and_equals_casadi_s_virtual_machine():
     vm.__dict__.update(step.__dict__, chain=None, maps={})
     for a, b in zip(vm.run(x0, S0, *args), (X, Y, T, S, dY, dT)):
         assert np.allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))
+
+
+def _logs_of(name, effects, added=None, seed=0):
+    """One 2 s start-up from rest (13/19 mm) and one 2 s steady run at 0.5 m/s of the lab with
+    ``effects`` (the plain spring of the plant table), ``added(t, rng)`` [N] on the logged tension."""
+    from tapeid.data import dataset_in_memory
+
+    lab = Lab.create(load_design(DESIGN), effects)
+    logged = startup(lab, radii=[(0.013, 0.019)], duration_s=2.0, seed=seed).dataset.runs + steady(
+        lab, duration_s=2.0, speed=0.5, seed=seed + 1).dataset.runs
+    rng = np.random.default_rng(seed + 7)
+    runs = []
+    for i, r in enumerate(logged):
+        signals = dict(r.signals)
+        if added is not None:
+            signals["T"] = signals["T"] + added(r.t, rng)
+        runs.append((dict(r.table, file=f"run-{i:02d}.csv"), {"t": r.t, **signals}))
+    return dataset_in_memory(name, 1.0 / lab.closed_loop.dt, runs, plant=PlantParameters().as_dict(),
+                             operating_point={"speed": 5.0, "tension": 0.28})
+
+
+LAGS = ("transport_delay:tau=0.002", "sensor_lag:tau=0.006", "amplifier_lag:tau=0.003")
+
+
+def test_a_drifting_tension_sensor_gets_an_offset_per_window_and_the_torque_ratio_stays_right():
+    """A torque ratio of 1.08 with a tension sensor whose zero drifts (a random walk of 1 mN/sqrt(s)):
+    without an offset per window the drift pulled the ratio to 1.0786 +- 0.0003 (-4.4 se; Fisher's
+    error 5e-5, -28 of them); the score test asks for the offsets and the ratio comes back within
+    3 se of 1.08 (1.0801 +- 7e-5)."""
+    drift = lambda t, rng: np.cumsum(rng.normal(0.0, 1e-3 * np.sqrt(t[1] - t[0]), len(t)))  # noqa: E731
+    ident = identify(_logs_of("kt-drift", (*LAGS, "torque_mismatch:ratio=1.08"), drift))
+    offsets = next(t for t in ident.selection if t.effect == "tension offsets")
+    assert offsets.decision == "taken" and offsets.lr > 10 * offsets.threshold, offsets
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    ratio = values["torque_mismatch.ratio"]
+    assert abs(ratio - 1.08) < 3 * se["torque_mismatch.ratio"] and se["torque_mismatch.ratio"] < 1e-3
+    assert abs(values["tau"] - 2e-3) < 3 * se["tau"] and abs(values["amplifier_lag.tau"] - 3e-3) < 3e-4
+    assert ident.adequate
+
+
+def test_a_sensor_that_holds_its_zero_gets_no_offsets(logs):
+    """The Fig. 4 runs (no drift): the score test of the offsets stays below its threshold."""
+    _, ident = logs
+    offsets = next(t for t in ident.selection if t.effect == "tension offsets")
+    assert offsets.decision == "rejected" and offsets.lr < 0.5 * offsets.threshold, offsets

@@ -100,3 +100,23 @@ def test_a_direction_the_runs_do_not_see_leaves_the_others_their_error():
     cov = partial_inverse(F)
     assert cov[0, 0] == pytest.approx(0.25) and cov[1, 1] == pytest.approx(0.01)
     assert math.isinf(cov[2, 2])
+
+
+def test_the_last_window_of_a_run_counts_no_sample_twice():
+    """A run of 2500 samples in windows of 1000: windows at 0, 1000 and 1500 (the last ends at the
+    run's end), the last one's first 500 samples (in the window before) not counted: each sample once."""
+    from tapeid.data import dataset_in_memory  # the in-memory dataset of one run, for the windows only
+    from tapeid.ident._fit_logs import windows_of
+
+    n, fs = 2500, 500.0
+    t = np.arange(n) / fs
+    cols = {"t": t, "u1": np.full(n, 0.5), "u2": np.full(n, 0.4), "T": 0.28 + 0 * t,
+            "theta1": 5.0 / 0.013 * t, "theta2": -5.0 / 0.019 * t, "omega1": np.full(n, 5.0 / 0.013),
+            "omega2": np.full(n, -5.0 / 0.019)}
+    ds = dataset_in_memory("w", fs, [({"file": "run-00.csv", "kind": "steady", "r1": 0.013, "r2": 0.019}, cols)],
+                           operating_point={"speed": 5.0, "tension": 0.28})
+    win = windows_of(ds, ds.runs, 5.0, window=1000)
+    assert win.y.shape == (3, 1000, 2) and win.skip == (0, 0, 500)
+    counted = win.counted()
+    assert int(counted.sum()) == n and not counted[2, :500].any() and counted[2, 500:].all()
+    assert np.allclose(win.y[2, 500:, 1], ds.runs[0].signals["T"][2000:])

@@ -158,6 +158,8 @@ COST_TOL = 1e-3
 #: The adequacy gate: the tension residual's variance against the noise floor of the tension
 #: (from second differences of the logged tension) may exceed 1 by this factor.
 ADEQUACY_LIMIT = 1.5
+#: The scale [N] of a window's tension sensor offset in the decision vector (`LogsProblem`).
+OFFSET_SCALE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -191,6 +193,14 @@ class Windows:
     runs: tuple
     from_rest: bool
     at_run_start: tuple = ()  # per window: it starts at its run's first sample (steady pre-history)
+    skip: tuple = ()  # per window: its first samples, already in the window before (a run's last window), not counted
+
+    def counted(self) -> np.ndarray:
+        """(R, W) True where a sample is counted: each sample of a run once (`windows_of`)."""
+        keep = np.ones(self.y.shape[:2], bool)
+        for r, k in enumerate(self.skip):
+            keep[r, :k] = False
+        return keep
 
 
 def log_runs(dataset: Dataset) -> tuple:
@@ -206,14 +216,16 @@ def log_runs(dataset: Dataset) -> tuple:
 
 def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window: int = WINDOW_SAMPLES) -> Windows:
     """``runs`` cut into windows of ``window`` samples (a shorter run is one window of its length;
-    the last window of a run ends at its last sample); the inputs before each window, as long as
+    the last window of a run ends at its last sample, and its samples that the window before holds
+    are not counted again (`Windows.skip`: counted twice they would double their information and
+    halve their share of the error bar)); the inputs before each window, as long as
     the longest input delay the library allows, carry the delay's pre-history (the run's first
     input before the run)."""
     eps = dataset.plant.thickness
     tau_max = parameter_of(delay_parameter("input"))[1].upper
     pre = math.ceil(tau_max * dataset.sample_rate_hz) + 2
     W = min(window, min(r.n_samples for r in runs))
-    us, ys, rs, firsts = [], [], [], []
+    us, ys, rs, firsts, skips = [], [], [], [], []
     from_rest = False
     for r in runs:
         y = np.column_stack((r.tape_speed(eps), r.signals["T"]))
@@ -224,13 +236,14 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
         starts = list(range(0, r.n_samples - W + 1, W))
         if starts[-1] + W < r.n_samples:
             starts.append(r.n_samples - W)
-        for k in starts:
+        for i, k in enumerate(starts):
+            skips.append(starts[i - 1] + W - k if i else 0)
             us.append(u[k:k + pre + W])
             ys.append(y[k:k + W])
             rs.append([r1[k], r2[k]])
             firsts.append(k == 0)
     return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest,
-                   tuple(firsts))
+                   tuple(firsts), tuple(skips))
 
 
 def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, p0, radii, speed: float,
@@ -476,7 +489,7 @@ class LogsProblem:
 
     def __init__(self, parameters: Sequence[str], effects: Sequence[str], effect_params: Mapping[str, float],
                  plant: PlantParameters, op: OperatingPoint, win: Windows, velocity_average: bool = True,
-                 substeps: int = 4, start: Mapping[str, float] | None = None):
+                 substeps: int = 4, start: Mapping[str, float] | None = None, offsets: bool = False):
         model, fitted, p0, _ = resolve_parameters(list(parameters), list(effects), plant, dict(effect_params),
                                                   start=dict(start or {}))
         self.model, self.fitted, self.p0, self.win = model, tuple(fitted), np.asarray(p0, float), win
@@ -487,6 +500,11 @@ class LogsProblem:
         self.x_scale = np.where(np.abs(x_op[self.free]) > 1e-12, np.abs(x_op[self.free]), 1.0)
         self.n_theta, self.nxf = len(fitted), len(self.free)
         self.n_dir = self.n_theta + self.nxf
+        # ``offsets``: each window's tension sensor offset [N] a nuisance of its own, after its initial
+        # state (a drifting sensor: `tension_offsets_needed`); additive on the measured T, so it
+        # takes no direction through the replay
+        self.offsets = bool(offsets)
+        self.nw = self.nxf + int(self.offsets)  # the nuisance parameters of one window
         self.scales = np.array([q.scale for q in fitted])
         # a lag shorter than the RK4 substep is not replayed (h/tau beyond RK4's stability, 2.78, the
         # sensitivities blow up and the Fisher information with them: a spurious lag of 0.2 ms with
@@ -506,8 +524,14 @@ class LogsProblem:
     def states(self, w: np.ndarray) -> np.ndarray:
         """The windows' initial states (R, nx) of the decision vector ``w``."""
         x = self.x_base.copy()
-        x[:, self.free] = w[self.n_theta:].reshape(len(x), self.nxf) * self.x_scale
+        x[:, self.free] = w[self.n_theta:].reshape(len(x), self.nw)[:, :self.nxf] * self.x_scale
         return x
+
+    def tension_offsets(self, w: np.ndarray) -> np.ndarray:
+        """The windows' tension sensor offsets [N] of ``w`` (zeros without ``offsets``)."""
+        if not self.offsets:
+            return np.zeros(len(self.win.y))
+        return w[self.n_theta:].reshape(len(self.win.y), self.nw)[:, self.nxf] * OFFSET_SCALE
 
     def carried(self, other: LogsProblem, w_other: np.ndarray) -> np.ndarray:
         """The start of this problem with the initial states of ``other``'s solution ``w_other``
@@ -518,12 +542,18 @@ class LogsProblem:
         for j, name in enumerate(self.model.state_names):
             if name in other.model.state_names:
                 x[:, j] = x_other[:, other.model.state_names.index(name)]
-        w[self.n_theta:] = (x[:, self.free] / self.x_scale).ravel()
+        nuisance = w[self.n_theta:].reshape(len(x), self.nw)
+        nuisance[:, :self.nxf] = x[:, self.free] / self.x_scale
+        if self.offsets:
+            nuisance[:, self.nxf] = other.tension_offsets(w_other) / OFFSET_SCALE
+        w[self.n_theta:] = nuisance.ravel()
         return w
 
     def start(self) -> np.ndarray:
         theta = np.array([q.start / q.scale for q in self.fitted])
         x0 = np.array([self.x_base[r][self.free] / self.x_scale for r in range(len(self.win.y))])
+        if self.offsets:
+            x0 = np.column_stack([x0, np.zeros(len(x0))])
         return np.concatenate([theta, x0.ravel()])
 
     def parameter_vector(self, w: np.ndarray) -> np.ndarray:
@@ -590,28 +620,40 @@ class LogsProblem:
                 ds = np.concatenate([S0[:, None, 3:5] * dt, np.diff(ss[:, :, 2:4], axis=1)], axis=1)
                 dY[:, :, 0, :] = np.sum(ss[:, :, 0:2] * d_theta[..., None] + xs[:, :, 0:2, None] * ds,
                                         axis=2) / (2 * dt)
+        if self.offsets:
+            Y[:, :, 1] += self.tension_offsets(w)[:, None]
+            if sensitivities:
+                column = np.zeros((R, W, 2, 1))
+                column[:, :, 1, 0] = OFFSET_SCALE
+                dY = np.concatenate([dY, column], axis=3)
         return Y, dY
 
-    def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nxf), window-sparse
-        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost)."""
-        Y, dY = self.simulate(w, jacobian)
-        R, W, _ = Y.shape
-        weight = np.ones((R, W, 2))
+    def weights(self) -> np.ndarray:
+        """(R, W, 2) 1 where a sample's output is counted in the residual, else 0: a sample the
+        window before holds (`Windows.skip`), and with a measurement delay the first tensions of a
+        window inside a run (measured before it starts, not simulated)."""
+        weight = np.repeat(self.win.counted()[:, :, None], 2, axis=2).astype(float)
         if self.model.output_delay_parameter is not None:
-            # a window inside a run: its first tensions are measured before it starts (not simulated)
             for r, first in enumerate(self.win.at_run_start):
                 if not first:
                     weight[r, :self.masked, 1] = 0.0
+        return weight
+
+    def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nw), window-sparse
+        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost)."""
+        Y, dY = self.simulate(w, jacobian)
+        R, W, _ = Y.shape
+        weight = self.weights()
         e = ((Y - self.win.y) / sigma * weight).ravel()
         if not jacobian:
             return e, None
-        J = np.zeros((R, W, 2, self.n_theta + R * self.nxf))
+        J = np.zeros((R, W, 2, self.n_theta + R * self.nw))
         dYw = dY / sigma[None, None, :, None] * weight[..., None]
         J[..., :self.n_theta] = dYw[..., :self.n_theta]
         for r in range(R):
-            c = self.n_theta + r * self.nxf
-            J[r, :, :, c:c + self.nxf] = dYw[r, :, :, self.n_theta:]
+            c = self.n_theta + r * self.nw
+            J[r, :, :, c:c + self.nw] = dYw[r, :, :, self.n_theta:]
         return e, J.reshape(R * W * 2, -1)
 
     def gram(self, J: np.ndarray, e: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -619,7 +661,7 @@ class LogsProblem:
         parameters' columns against each other and against each window's own states, each
         window's states against themselves (a product of the whole J spends its time on zeros,
         and on a busy machine the BLAS threads of a large product wait on each other)."""
-        nt, nxf, R = self.n_theta, self.nxf, len(self.win.y)
+        nt, nxf, R = self.n_theta, self.nw, len(self.win.y)
         Jr = J.reshape(R, -1, J.shape[1])
         A = Jr[:, :, :nt]
         B = np.stack([Jr[r, :, nt + r * nxf:nt + (r + 1) * nxf] for r in range(R)])
@@ -636,7 +678,7 @@ class LogsProblem:
         return H, g
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        n = self.n_theta + len(self.win.y) * self.nxf
+        n = self.n_theta + len(self.win.y) * self.nw
         lo, hi = -np.inf * np.ones(n), np.inf * np.ones(n)
         lo[:self.n_theta], hi[:self.n_theta] = self.lower, self.upper
         return lo, hi
@@ -729,7 +771,8 @@ def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | Non
     first = levenberg_marquardt(problem, problem.start() if w0 is None else w0, sigma0)
     R, W, _ = problem.win.y.shape
     r = (first.residual.reshape(R * W, 2)) * sigma0
-    sigma = np.maximum(np.sqrt(np.mean(r ** 2, axis=0)), 1e-12)
+    n = np.maximum(problem.weights().reshape(R * W, 2).sum(axis=0), 1.0)  # the samples counted
+    sigma = np.maximum(np.sqrt(np.sum(r ** 2, axis=0) / n), 1e-12)
     rows = np.tile(sigma0 / sigma, R * W)
     return levenberg_marquardt(problem, first.w, sigma, start=(first.residual * rows, first.jacobian * rows[:, None]))
 
@@ -974,8 +1017,7 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
     nominal = {q.key: float(v) for q, v in zip(fitted, values) if "." not in q.key}
     p = problem.parameter_vector(sol.w)
     effect_params = {n: float(v) for n, v in zip(problem.names, p) if "." in n}
-    R, W, _ = problem.win.y.shape
-    dof = 2 * R * W - len(sol.w)
+    dof = 2 * int(problem.win.counted().sum()) - len(sol.w)
     return FitResult(tuple(q.name for q in fitted), values, se, tuple(q.unit for q in fitted), cov, sol.cost, dof,
                      sol.status, plant.with_values(**nominal) if nominal else plant, effect_params,
                      tuple(e.name for e in problem.model.effects), 1.0, op, "time", problem.win.sample_time,
@@ -989,10 +1031,11 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     R, W, _ = win.y.shape
     r = sol.residual.reshape(R, W, 2) * sol.sigma
     floor = noise_floor(win)
-    ratio = {name: float(np.mean(r[:, :, o] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
-    white = {name: float(whiteness([r[i, :, o] for i in range(R)], lags=min(25, W // 4)).p_value)
+    keep = win.counted()  # each sample once
+    ratio = {name: float(np.mean(r[:, :, o][keep] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
+    white = {name: float(whiteness([r[i, keep[i], o] for i in range(R)], lags=min(25, W // 4)).p_value)
              for o, name in enumerate(("V", "T"))}
-    n = R * W
+    n = int(keep.sum())
     p_value = float(special.chdtrc(n, n * ratio["T"]))
     ok = ratio["T"] <= ADEQUACY_LIMIT
     reason = (f"tension residual {ratio['T']:.3g} times the noise floor of the logged tension "
@@ -1004,8 +1047,8 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
 def _trial(step: int, action: str, effect: str | None, effects: Sequence[str], problem: LogsProblem,
            sol: LogsSolution, decision: str, note: str, lr: float | None = None, threshold: float = 0.0) -> Trial:
     values = {q.name: float(v) for q, v in zip(problem.fitted, sol.w[:problem.n_theta] * problem.scales)}
-    R, W, _ = problem.win.y.shape
-    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * R * W - len(sol.w), sol.status, lr,
+    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * int(problem.win.counted().sum())
+                 - len(sol.w), sol.status, lr,
                  threshold, decision, note)
 
 
@@ -1033,9 +1076,12 @@ def _film_keys() -> list[str]:
     return [k for k in parameters_seen_by(TIME_DOMAIN, own_slots=False) if k.partition(".")[0] == spring_effect()]
 
 
-def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool) -> _Probe:
+def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool,
+           offsets: bool = False, warm: _Probe | None = None) -> _Probe:
     """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
-    time constant fitted, the spring at rest the plant table's K), else the plain spring K."""
+    time constant fitted, the spring at rest the plant table's K), else the plain spring K;
+    ``offsets`` each window's tension sensor offset a nuisance (`offset_statistic`); ``warm`` a probe
+    of the same spring whose solution starts this one."""
     film_keys = _film_keys()
     # the film's spring, then D, then its other parameters (its time constant)
     base = [film_keys[0], "D", *film_keys[1:]] if film else ["K", "D"]
@@ -1044,13 +1090,38 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     start = {k: probe_value(k) for k in keys if probe_value(k) is not None}
     if film:
         start[film_keys[0]] = plant.K * 0.5
-    problem = LogsProblem(keys, effects, {}, plant, op, win, start=start)
-    sol = fit_structure(problem, sigma0)
+    w0 = None
+    if warm is not None:
+        start.update(zip(warm.keys, warm.values))
+    problem = LogsProblem(keys, effects, {}, plant, op, win, start=start, offsets=offsets)
+    if warm is not None:
+        w0 = problem.carried(warm.problem, warm.solution.w)
+    sol = fit_structure(problem, sigma0, w0)
     honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
     return _Probe(keys, effects, base, problem, sol, values,
                   judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales)
+
+
+def offset_statistic(problem: LogsProblem, sol: LogsSolution) -> tuple[float, float]:
+    """The score (Lagrange multiplier) test of a tension sensor offset per window at ``sol``, a fit
+    without them, and its threshold: the statistic g^T I^-1 g of the offsets' score g (each window's
+    weighted tension residual summed) with their information I, the fitted parameters and the
+    initial states profiled out (chi-square with one degree per window when the sensor holds its
+    zero); the threshold that of the frequency-domain selection (`ALPHA`, and the BIC's ln N per
+    offset)."""
+    R, W, _ = problem.win.y.shape
+    e = sol.residual.reshape(R, W, 2)[:, :, 1]
+    col = problem.weights()[:, :, 1] * OFFSET_SCALE / sol.sigma[1]  # (R, W): d e / d offset_r
+    g = np.sum(col * e, axis=1)
+    C = np.einsum("rk,rkn->rn", col, sol.jacobian.reshape(R, W, 2, -1)[:, :, 1, :])  # the offsets' J^T J against w
+    H_inv = partial_inverse(problem.gram(sol.jacobian)[0])
+    H_inv = np.where(np.isfinite(H_inv), H_inv, 0.0)  # a direction the runs do not see takes no share
+    info = np.diag(np.sum(col ** 2, axis=1)) - C @ H_inv @ C.T
+    statistic = float(g @ np.linalg.lstsq(info, g, rcond=None)[0])
+    n = 2 * int(problem.win.counted().sum())
+    return statistic, max(float(special.chdtri(R, ALPHA)), R * math.log(n))
 
 
 def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
@@ -1090,6 +1161,19 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     probe = _probe(plant, op, win, sigma0, film=wants_film)
     trials.append(_trial(0, "start", None, probe.effects, probe.problem, probe.solution, "start",
                          "the probe: the spring, the damping and every candidate free"))
+    # a tension sensor that drifts (its zero wanders over the runs) biases what the tension's
+    # level carries (the torque ratio): each window's offset a nuisance when the score test asks
+    statistic, threshold = offset_statistic(probe.problem, probe.solution)
+    offsets = bool(statistic > threshold)
+    if offsets:
+        say(f"{dataset.name}: the tension sensor's zero moves between windows: fitting an offset per window")
+        probe = _probe(plant, op, win, sigma0, film=wants_film, offsets=True, warm=probe)
+    trials.append(_trial(len(trials), "add", "tension offsets", probe.effects, probe.problem, probe.solution,
+                         "taken" if offsets else "rejected",
+                         f"a tension sensor offset per window: score statistic {statistic:.3g}, threshold "
+                         f"{threshold:.3g}" + (" (offsets " + ", ".join(
+                             f"{1e3 * b:.3g}" for b in probe.problem.tension_offsets(probe.solution.w)) + " mN)"
+                                                if offsets else ""), lr=statistic, threshold=threshold))
     if names is None and win.from_rest:
         # a start-up from rest passes through the tape at rest; an air film that builds with speed
         # (section II) shows as a spring that softens over the run: the film's two parameters are
@@ -1097,15 +1181,15 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         say(f"{dataset.name}: a start-up from rest: fitting the probe with the air film")
         threshold = max(float(special.chdtri(2, ALPHA)), 2.0 * math.log(2 * R * W))
         try:
-            film = _probe(plant, op, win, sigma0, film=True)
+            film = _probe(plant, op, win, sigma0, film=True, offsets=offsets)
         except SolverError as exc:  # the plain spring's fit stands; the trial says why the film has none
-            trials.append(Trial(1, "add", spring_effect(), tuple(_probe_effects(True)), {}, None, 0,
+            trials.append(Trial(len(trials), "add", spring_effect(), tuple(_probe_effects(True)), {}, None, 0,
                                 exc.status or "failed", None, threshold, "failed",
                                 f"the air film: its fit failed ({exc}); the plain spring is kept"))
         else:
             statistic = film_statistic(probe.solution, film.solution)
             taken = statistic > threshold
-            trials.append(_trial(1, "add", spring_effect(), film.effects, film.problem, film.solution,
+            trials.append(_trial(len(trials), "add", spring_effect(), film.effects, film.problem, film.solution,
                                  "taken" if taken else "rejected",
                                  f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
                                  f"threshold {threshold:.3g}", lr=statistic, threshold=threshold))
@@ -1137,7 +1221,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     if keys != probe.keys:
         fitted_now = dict(zip(probe.keys, probe.values))
         final_start = {k: fitted_now[k] for k in keys if k in fitted_now}
-        final = LogsProblem(keys, effects, {}, plant, op, win, start=final_start)
+        final = LogsProblem(keys, effects, {}, plant, op, win, start=final_start, offsets=offsets)
         say(f"{dataset.name}: fitting {', '.join(display_name(k) for k in keys)}")
         sol = fit_structure(final, sol.sigma, final.carried(probe.problem, sol.w))
         dropped = [display_name(k) for k in probe.keys if k not in keys]
