@@ -104,7 +104,8 @@ def test_a_direction_the_runs_do_not_see_leaves_the_others_their_error():
 
 def test_the_last_window_of_a_run_counts_no_sample_twice():
     """A run of 2500 samples in windows of 1000: windows at 0, 1000 and 1500 (the last ends at the
-    run's end), the last one's first 500 samples (in the window before) not counted: each sample once."""
+    run's end), the second's last 500 samples (the last window's first) counted in the last only:
+    each sample once."""
     from tapeid.data import dataset_in_memory  # the in-memory dataset of one run, for the windows only
     from tapeid.ident._fit_logs import windows_of
 
@@ -116,7 +117,7 @@ def test_the_last_window_of_a_run_counts_no_sample_twice():
     ds = dataset_in_memory("w", fs, [({"file": "run-00.csv", "kind": "steady", "r1": 0.013, "r2": 0.019}, cols)],
                            operating_point={"speed": 5.0, "tension": 0.28})
     win = windows_of(ds, ds.runs, 5.0, window=1000)
-    assert win.y.shape == (3, 1000, 2) and win.skip == (0, 0, 500)
+    assert win.y.shape == (3, 1000, 2) and win.tail == (0, 500, 0)
     counted = win.counted()
-    assert int(counted.sum()) == n and not counted[2, :500].any() and counted[2, 500:].all()
-    assert np.allclose(win.y[2, 500:, 1], ds.runs[0].signals["T"][2000:])
+    assert int(counted.sum()) == n and not counted[1, 500:].any() and counted[1, :500].all() and counted[2].all()
+    assert np.allclose(win.y[2, :, 1], ds.runs[0].signals["T"][1500:])

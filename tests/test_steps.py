@@ -4,6 +4,7 @@ log identifying the spring at the operating speed (the lab's Fig. 4 plant: K_eff
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,7 +15,7 @@ from generator2_files import write_dataset as write_g2
 
 from tapeid.cli import main
 from tapeid.control import load_design
-from tapeid.data import load_dataset, write_dataset
+from tapeid.data import dataset_in_memory, load_dataset, write_dataset
 from tapeid.generator2 import simulate_dataset
 from tapeid.ident import identify
 from tapeid.ident._fit_logs import Observed, operating_point_verdict
@@ -84,9 +85,9 @@ def test_step_settings_belong_to_steps(tmp_path, capsys):
 def test_a_lab_step_log_identifies_k_eff_at_the_operating_speed(tmp_path, capsys):
     """The schedule of ``excite --steps`` played by ``lab run --experiment steps``, one run of the
     default two (4.5 s, no injection: the shortest honest log): the plain spring fitted to it is the
-    spring at 5 m/s, K_eff = 600 N/m, within 5 % (601.5 +- 9.1 N/m, seed 2; seeds 5 and 7: 610.8 +-
-    12.0 and 606.2 +- 17.0, the last above the 2.5 % of an identified spring, which two runs meet:
-    616.7 +- 7.3), where two start-ups and a steady run bound it to 8 %."""
+    spring at 5 m/s, K_eff = 600 N/m, within 5 % (602.8 +- 12 N/m, seed 2, each sample counted once;
+    601.5 +- 9.1 when the last window counted 750 samples twice), where two start-ups and a steady
+    run bound it to 8 %."""
     assert _excite(capsys, tmp_path / "steps", "--runs", "1")[0] == 0
     assert main(["lab", "run", "--design", str(PAPER_DESIGN), "--experiment", "steps", "--excitation",
                  str(tmp_path / "steps"), "--seed", "2", "-o", str(tmp_path / "log"), "-q"]) == 0
@@ -106,7 +107,8 @@ def test_a_lab_step_log_identifies_k_eff_at_the_operating_speed(tmp_path, capsys
 def test_generator2_playing_the_schedule_gives_its_k_eff(tmp_path, capsys):
     """A rig that is not tapeid's (generator2: its own plant, controller, air film and sensors) plays
     the file of ``excite --steps`` (one run of 4.5 s): the fit of its log gives the spring at 5 m/s,
-    K_eff = 800 N/m, within 5 % (806.6 +- 9.8 N/m, seed 3)."""
+    K_eff = 800 N/m, within 5 % (798.7 +- 15 N/m, seed 3; 806.6 +- 9.8 when the last window counted
+    750 samples twice)."""
     assert _excite(capsys, tmp_path / "steps", "--runs", "1")[0] == 0
     schedule = load_steps(tmp_path / "steps")
     made = simulate_dataset({"air_entrainment": {"K_eff": 800.0}}, seed=3, runs=0,
@@ -126,7 +128,9 @@ def test_generator2_playing_the_schedule_gives_its_k_eff(tmp_path, capsys):
 def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
     """Issue 24's Fig. 4 check, second half: two start-ups and a steady run (K_eff 662 +- 52 N/m, not
     identifiable to 5 % at 5 m/s: tests/test_logs.py) with one run of the default schedule added
-    (4.5 s): the air film's K_eff at 5 m/s within 5 % of 600 N/m (589.1 +- 13.7), and identifiable there."""
+    (4.5 s): the air film's K_eff at 5 m/s within 5 % of 600 N/m (590.9 +- 17.5; 589.1 +- 13.7 when
+    the step run's last window counted 750 of its samples twice), its error 3.0 % of its value, so
+    called not identifiable to the 2.5 % aim, with the experiment that would (more step runs)."""
     lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
     up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)
     run = steady(lab, duration_s=2.0, seed=1)
@@ -142,8 +146,9 @@ def test_fig4_startups_and_a_steady_run_with_a_step_log_added(tmp_path):
     values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
     spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in values else "K"
     assert abs(values[spring] - K_EFF) < 0.05 * K_EFF and abs(values[spring] - K_EFF) < 3 * se[spring]
-    assert se[spring] < 0.025 * values[spring]
-    assert not any(v.name == "K_eff at 5 m/s" for v in ident.identifiability)
+    assert 0.025 * values[spring] < se[spring] < 0.04 * values[spring]
+    at_op = next(v for v in ident.identifiability if v.name == "K_eff at 5 m/s")
+    assert not at_op.identifiable and "not identifiable to 5 %" in at_op.reason and "tapeid excite --steps" in at_op.reason
 
 
 @pytest.mark.parametrize("extra, words", [
@@ -170,3 +175,31 @@ def test_the_spring_seen_at_the_operating_speed_is_identified_to_the_aim_only(se
     assert verdict.name == "K_eff at 5 m/s" and not verdict.identifiable and verdict.crlb == 52.0
     assert "7.85 % of its value, above the 2.5 %" in verdict.reason and "not identifiable to 5 %" in verdict.reason
     assert "`tapeid excite --steps --design design/paper.toml --speed 5 --tension 0.28 -o steps`" in verdict.reason
+
+
+def test_a_log_of_tension_steps_alone_keeps_the_lags_it_cannot_identify_and_the_spring_right():
+    """A user's log of tension set-point steps at 5 m/s and no speed step (the schedule
+    `design_steps` refuses, played all the same): the runs do not tell the input delay and the
+    amplifier lag from the sensor lag, and holding them at no lag pulled the spring to 441.8 +- 8.8
+    N/m (seed 2; the user's 445 +- 6) against 600, called identifiable. The backward step's
+    likelihood ratio (910 against a threshold of 34) refuses that drop: they stay in the fit, named
+    not identifiable, and the spring comes out 592.5 +- 13 N/m."""
+    lab = Lab.create(load_design(PAPER_DESIGN), PAPER_FIG4_EFFECTS)
+    schedule = design_steps(lab, runs=1)
+    tension_only = dataclasses.replace(schedule, v_ref=np.full_like(schedule.v_ref, schedule.speed), speed_step=0.0)
+    logged = steps(lab, tension_only, seed=2).dataset.runs
+    runs = [(dict(r.table, file=f"run-{i:02d}.csv"), {"t": r.t, **r.signals}) for i, r in enumerate(logged)]
+    ds = dataset_in_memory("tension-steps", 500.0, runs, plant=PlantParameters().as_dict(),
+                           operating_point={"speed": 5.0, "tension": 0.28})
+    assert np.ptp(ds.runs[0].signals["v_ref"]) == 0 and np.ptp(ds.runs[0].signals["T_ref"]) > 0.1
+    ident = identify(ds)
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    spring = "air_entrainment.K_eff" if "air_entrainment.K_eff" in values else "K"
+    assert abs(values[spring] - K_EFF) < 0.05 * K_EFF and abs(values[spring] - K_EFF) < 3 * se[spring]
+    refused = next(t for t in ident.selection if t.action == "drop" and t.decision == "rejected")
+    assert refused.lr > 10 * refused.threshold and "refused" in refused.note
+    verdict = {v.name: v for v in ident.identifiability}
+    for name in ("tau", "amplifier_lag.tau"):
+        assert not verdict[name].identifiable and "kept in the fit all the same" in verdict[name].reason
+        assert name in ident.fit.names
+    assert "measurement_delay.tau" not in ident.fit.names  # at no delay: holding it there moves nothing

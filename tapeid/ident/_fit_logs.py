@@ -193,13 +193,13 @@ class Windows:
     runs: tuple
     from_rest: bool
     at_run_start: tuple = ()  # per window: it starts at its run's first sample (steady pre-history)
-    skip: tuple = ()  # per window: its first samples, already in the window before (a run's last window), not counted
+    tail: tuple = ()  # per window: its last samples, which the next window (a run's last) holds: not counted
 
     def counted(self) -> np.ndarray:
         """(R, W) True where a sample is counted: each sample of a run once (`windows_of`)."""
         keep = np.ones(self.y.shape[:2], bool)
-        for r, k in enumerate(self.skip):
-            keep[r, :k] = False
+        for r, k in enumerate(self.tail):
+            keep[r, keep.shape[1] - k:] = False
         return keep
 
 
@@ -216,16 +216,18 @@ def log_runs(dataset: Dataset) -> tuple:
 
 def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window: int = WINDOW_SAMPLES) -> Windows:
     """``runs`` cut into windows of ``window`` samples (a shorter run is one window of its length;
-    the last window of a run ends at its last sample, and its samples that the window before holds
-    are not counted again (`Windows.skip`: counted twice they would double their information and
-    halve their share of the error bar)); the inputs before each window, as long as
+    the last window of a run ends at its last sample, and the samples it shares with the window
+    before are counted in it only (`Windows.tail`: counted twice they would double their information
+    and shrink the error bars, and left out of the last window instead they would leave its initial
+    state to the samples furthest from it, which an open-loop replay drifts away from)); the inputs
+    before each window, as long as
     the longest input delay the library allows, carry the delay's pre-history (the run's first
     input before the run)."""
     eps = dataset.plant.thickness
     tau_max = parameter_of(delay_parameter("input"))[1].upper
     pre = math.ceil(tau_max * dataset.sample_rate_hz) + 2
     W = min(window, min(r.n_samples for r in runs))
-    us, ys, rs, firsts, skips = [], [], [], [], []
+    us, ys, rs, firsts, tails = [], [], [], [], []
     from_rest = False
     for r in runs:
         y = np.column_stack((r.tape_speed(eps), r.signals["T"]))
@@ -237,13 +239,13 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
         if starts[-1] + W < r.n_samples:
             starts.append(r.n_samples - W)
         for i, k in enumerate(starts):
-            skips.append(starts[i - 1] + W - k if i else 0)
+            tails.append(k + W - starts[i + 1] if i + 1 < len(starts) else 0)
             us.append(u[k:k + pre + W])
             ys.append(y[k:k + W])
             rs.append([r1[k], r2[k]])
             firsts.append(k == 0)
     return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest,
-                   tuple(firsts), tuple(skips))
+                   tuple(firsts), tuple(tails))
 
 
 def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, p0, radii, speed: float,
@@ -950,6 +952,14 @@ def operating_point_verdict(name: str, observed: Observed, value: float, se: flo
                            + f"; {step_experiment(op)}")
 
 
+def _neutral_value(key: str) -> float:
+    """The value of ``key`` that stands for no effect (`present`)."""
+    q = parameter_of(key)[1] if "." in key else None
+    if q is None or q.neutral is None:
+        return math.nan
+    return q.neutral if q.lower <= q.neutral <= q.upper else 0.0
+
+
 def _neutral(key: str) -> str:
     q = parameter_of(key)[1] if "." in key else None
     return q.absent if q is not None and q.absent and q.neutral is not None else "the plant table's value"
@@ -1124,7 +1134,43 @@ def offset_statistic(problem: LogsProblem, sol: LogsSolution) -> tuple[float, fl
     return statistic, max(float(special.chdtri(R, ALPHA)), R * math.log(n))
 
 
-def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
+def _effects_of(probe: _Probe, keys: Sequence[str]) -> list[str]:
+    """The effects of a fit of ``keys`` after ``probe``: its air film when it has one, then the
+    effect of each effect parameter."""
+    effects = [e for e in probe.effects if e == spring_effect()]
+    for k in keys:
+        e = k.partition(".")[0] if "." in k else None
+        if e and e not in effects:
+            effects.append(e)
+    return effects
+
+
+def _final_fit(name: str, probe: _Probe, keys: Sequence[str], plant: PlantParameters, op: OperatingPoint,
+               win: Windows, offsets: bool, trials: list, say: Callable[[str], None]) -> tuple[LogsProblem, LogsSolution]:
+    """The fit of ``keys`` from ``probe``'s solution, its trial appended to ``trials``."""
+    effects = _effects_of(probe, keys)
+    fitted_now = dict(zip(probe.keys, probe.values))
+    final = LogsProblem(list(keys), effects, {}, plant, op, win, start={k: fitted_now[k] for k in keys
+                                                                          if k in fitted_now}, offsets=offsets)
+    say(f"{name}: fitting {', '.join(display_name(k) for k in keys)}")
+    sol = fit_structure(final, probe.solution.sigma, final.carried(probe.problem, probe.solution.w))
+    dropped = [display_name(k) for k in probe.keys if k not in keys]
+    trials.append(_trial(len(trials), "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
+                         "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
+                                              if dropped else "the structure as given")))
+    return final, sol
+
+
+def drop_statistic(full: LogsSolution, reduced: LogsSolution, dropped: Sequence[str], n: int) -> tuple[float, float]:
+    """The likelihood ratio of the ``full`` fit against the ``reduced`` one without ``dropped``
+    (`film_statistic`, over the ``n`` samples counted of each output) and its threshold: that of the
+    frequency-domain selection's backward step (chi-square at `ALPHA` with a degree per dropped
+    parameter, and the BIC's ln N for each)."""
+    k = max(len(dropped), 1)
+    return film_statistic(reduced, full, n), max(float(special.chdtri(k, ALPHA)), k * math.log(2 * n))
+
+
+def film_statistic(plain: LogsSolution, film: LogsSolution, n: int | None = None) -> float:
     """The likelihood ratio of the air film against the plain spring, each output's noise variance
     estimated: ``N sum_o ln(RSS_o,plain / RSS_o,film)`` over the N samples of each output
     (chi-square with the film's two parameters when there is no film)."""
@@ -1132,8 +1178,8 @@ def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
         n = len(sol.residual) // 2
         return np.sum((sol.residual.reshape(n, 2) * sol.sigma) ** 2, axis=0), n
 
-    (a, n), (b, _) = rss(plain), rss(film)
-    return float(n * np.sum(np.log(a / np.maximum(b, 1e-300))))
+    (a, m), (b, _) = rss(plain), rss(film)
+    return float((m if n is None else n) * np.sum(np.log(a / np.maximum(b, 1e-300))))
 
 
 def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | str = "auto",
@@ -1187,7 +1233,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                                 exc.status or "failed", None, threshold, "failed",
                                 f"the air film: its fit failed ({exc}); the plain spring is kept"))
         else:
-            statistic = film_statistic(probe.solution, film.solution)
+            statistic = film_statistic(probe.solution, film.solution, int(win.counted().sum()))
             taken = statistic > threshold
             trials.append(_trial(len(trials), "add", spring_effect(), film.effects, film.problem, film.solution,
                                  "taken" if taken else "rejected",
@@ -1212,22 +1258,35 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                    for k, v in zip(probe.keys, verdict)]
     else:
         keys = [PARAMETER_ALIASES.get(n, n) for n in names]
-    effects = [e for e in probe.effects if e == spring_effect()]
-    for k in keys:
-        e = k.partition(".")[0] if "." in k else None
-        if e and e not in effects:
-            effects.append(e)
+        at_floor = set()
     final, sol = probe.problem, probe.solution
     if keys != probe.keys:
-        fitted_now = dict(zip(probe.keys, probe.values))
-        final_start = {k: fitted_now[k] for k in keys if k in fitted_now}
-        final = LogsProblem(keys, effects, {}, plant, op, win, start=final_start, offsets=offsets)
-        say(f"{dataset.name}: fitting {', '.join(display_name(k) for k in keys)}")
-        sol = fit_structure(final, sol.sigma, final.carried(probe.problem, sol.w))
-        dropped = [display_name(k) for k in probe.keys if k not in keys]
-        trials.append(_trial(len(trials), "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
-                             "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
-                                                  if dropped else "the structure as given")))
+        final, sol = _final_fit(dataset.name, probe, keys, plant, op, win, offsets, trials, say)
+        # the backward step's test (`drop_statistic`): a parameter the runs do not identify is held
+        # at its neutral value only when that leaves the fit as good; one whose value the others
+        # lean on (a lag that tension steps alone do not tell from the sensor lag, held at no lag,
+        # pulled the spring from 591 to 442 N/m) is kept in the fit, its verdict unchanged, so the
+        # others' errors carry its uncertainty
+        statistic, threshold = drop_statistic(probe.solution, sol, [k for k in probe.keys if k not in keys],
+                                              int(win.counted().sum()))
+        kept = [k for k in probe.keys if k not in keys and not by_key[k].identifiable and k not in at_floor
+                and abs(by_key[k].value - _neutral_value(k)) > resolution(k)]  # one at its neutral value moves nothing
+        if names is None and kept and statistic > threshold:
+            keys = [k for k in probe.keys if k in keys or k in kept]
+            trials[-1] = dataclasses.replace(trials[-1], decision="rejected", lr=statistic, threshold=threshold,
+                                             note=f"{trials[-1].note}: likelihood ratio {statistic:.3g} against "
+                                                  f"the probe, threshold {threshold:.3g}: refused")
+            verdict = [dataclasses.replace(v, reason=v.reason.replace(
+                f"held at {_neutral(k)}", f"kept in the fit all the same: held at {_neutral(k)} it moves the fit "
+                f"(likelihood ratio {statistic:.3g} against the probe, threshold {threshold:.3g}), so the other "
+                "parameters' errors carry its uncertainty")) if k in kept else v for k, v in zip(probe.keys, verdict)]
+            final, sol = (probe.problem, probe.solution) if keys == probe.keys else _final_fit(
+                dataset.name, probe, keys, plant, op, win, offsets, trials, say)
+        elif trials[-1].action == "drop":
+            trials[-1] = dataclasses.replace(trials[-1], lr=statistic, threshold=threshold,
+                                             note=f"{trials[-1].note}: likelihood ratio {statistic:.3g} against "
+                                                  f"the probe, threshold {threshold:.3g}")
+    effects = _effects_of(probe, keys)
     result = _fit_result(final, sol, plant, op, keys)
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
