@@ -135,10 +135,10 @@ def test_a_failed_air_film_trial_keeps_the_plain_spring_and_says_why(lab, tmp_pa
 
     plain_probe = _fit_logs._probe
 
-    def failing(plant, op, win, sigma0, film):
+    def failing(plant, op, win, sigma0, film, **options):
         if film:
             raise SolverError("the replay of the logged inputs diverged (non-finite output)", "diverged")
-        return plain_probe(plant, op, win, sigma0, film)
+        return plain_probe(plant, op, win, sigma0, film, **options)
 
     monkeypatch.setattr(_fit_logs, "_probe", failing)
     up = startup(lab, radii=((0.013, 0.019),), duration_s=1.0)
@@ -152,15 +152,21 @@ def test_a_failed_air_film_trial_keeps_the_plain_spring_and_says_why(lab, tmp_pa
 
 def test_a_steady_run_alone_names_the_lags_it_cannot_identify(lab, tmp_path):
     """At speed without injection only the sensor noise fed back moves the plant: too little to see
-    a lag of a few ms; the fit says so, with the bound and the reason."""
+    a lag of a few ms; the fit says so, with the bound and the reason. Holding them at no lag moves
+    the fit beyond the backward step's threshold, so they stay in it (their values no estimates) and
+    the spring's error carries their uncertainty."""
     path = _write(tmp_path / "steady", steady(lab, duration_s=2.0, seed=3).runs, ["steady"])
     ident = identify(path)
     verdict = {v.name: v for v in ident.identifiability}
     missing = [n for n in ("sensor_lag.tau", "amplifier_lag.tau") if not verdict[n].identifiable]
     assert missing, verdict
+    refused = [t for t in ident.selection if t.action == "drop" and t.decision == "rejected"]
     for n in missing:
         assert "do not excite" in verdict[n].reason or "cannot be told" in verdict[n].reason
-        assert n not in ident.fit.names          # held at its neutral value: no lag
+        if n in ident.fit.names:                 # kept: held at no lag the fit is worse (the LR says)
+            assert "kept in the fit all the same" in verdict[n].reason and refused and refused[0].lr > refused[0].threshold
+        else:                                    # held at its neutral value: no lag
+            assert "held at no" in verdict[n].reason
     assert "K" in ident.fit.names                 # at one speed the film is steady: K is the spring there
 
 
