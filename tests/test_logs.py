@@ -13,7 +13,7 @@ from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
 from tapeid.commands._identify import summary_table
 from tapeid.control import load_design
-from tapeid.data import write_dataset
+from tapeid.data import dataset_in_memory, write_dataset
 from tapeid.errors import DatasetError
 from tapeid.ident import design_multisine, identify
 from tapeid.lab import (
@@ -293,8 +293,6 @@ def test_the_compiled_chain_is_exact_and_equals_casadi_s_virtual_machine():
 def _logs_of(name, effects, added=None, seed=0):
     """One 2 s start-up from rest (13/19 mm) and one 2 s steady run at 0.5 m/s of the lab with
     ``effects`` (the plain spring of the plant table), ``added(t, rng)`` [N] on the logged tension."""
-    from tapeid.data import dataset_in_memory
-
     lab = Lab.create(load_design(DESIGN), effects)
     logged = startup(lab, radii=[(0.013, 0.019)], duration_s=2.0, seed=seed).dataset.runs + steady(
         lab, duration_s=2.0, speed=0.5, seed=seed + 1).dataset.runs
