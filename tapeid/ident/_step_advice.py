@@ -9,7 +9,8 @@ operating speed is called identifiable only when its honest standard error is wi
 of its value: the 5 % the issue asks of every identifiable parameter, at two standard errors.
 Otherwise the output names the experiment that identifies it: a log of set-point steps at the
 operating speed (`tapeid excite --steps`, `tapeid.lab.design_steps`), which on the same plant
-bounds it to about 1.5 % with no injection.
+bounds it to 2-4 % a 4.5 s run with no injection (seeds 2, 5, 7: 602.8 +- 12, 608.5 +- 19, 599.8 +-
+22 N/m, each sample counted once), so a log of two or more such runs is what to ask for.
 """
 
 from __future__ import annotations
