@@ -14,7 +14,7 @@ from tapeid.artefacts import write_dataset_folder
 from tapeid.cli import main
 from tapeid.commands._identify import summary_table
 from tapeid.control import load_design
-from tapeid.data import write_dataset
+from tapeid.data import dataset_in_memory, write_dataset
 from tapeid.errors import DatasetError
 from tapeid.ident import design_multisine, identify
 from tapeid.lab import (
@@ -147,10 +147,10 @@ def test_a_failed_air_film_trial_keeps_the_plain_spring_and_says_why(lab, tmp_pa
 
     plain_probe = _fit_logs._probe
 
-    def failing(plant, op, win, sigma0, film):
+    def failing(plant, op, win, sigma0, film, **options):
         if film:
             raise SolverError("the replay of the logged inputs diverged (non-finite output)", "diverged")
-        return plain_probe(plant, op, win, sigma0, film)
+        return plain_probe(plant, op, win, sigma0, film, **options)
 
     monkeypatch.setattr(_fit_logs, "_probe", failing)
     up = startup(lab, radii=((0.013, 0.019),), duration_s=1.0)
@@ -164,15 +164,21 @@ def test_a_failed_air_film_trial_keeps_the_plain_spring_and_says_why(lab, tmp_pa
 
 def test_a_steady_run_alone_names_the_lags_it_cannot_identify(lab, tmp_path):
     """At speed without injection only the sensor noise fed back moves the plant: too little to see
-    a lag of a few ms; the fit says so, with the bound and the reason."""
+    a lag of a few ms; the fit says so, with the bound and the reason. Holding them at no lag moves
+    the fit beyond the backward step's threshold, so they stay in it (their values no estimates) and
+    the spring's error carries their uncertainty."""
     path = _write(tmp_path / "steady", steady(lab, duration_s=2.0, seed=3).runs, ["steady"])
     ident = identify(path)
     verdict = {v.name: v for v in ident.identifiability}
     missing = [n for n in ("sensor_lag.tau", "amplifier_lag.tau") if not verdict[n].identifiable]
     assert missing, verdict
+    refused = [t for t in ident.selection if t.action == "drop" and t.decision == "rejected"]
     for n in missing:
         assert "do not excite" in verdict[n].reason or "cannot be told" in verdict[n].reason
-        assert n not in ident.fit.names          # held at its neutral value: no lag
+        if n in ident.fit.names:                 # kept: held at no lag the fit is worse (the LR says)
+            assert "kept in the fit all the same" in verdict[n].reason and refused and refused[0].lr > refused[0].threshold
+        else:                                    # held at its neutral value: no lag
+            assert "held at no" in verdict[n].reason
     assert "K" in ident.fit.names                 # at one speed the film is steady: K is the spring there
 
 
@@ -294,3 +300,46 @@ def test_the_compiled_chain_is_exact_and_equals_casadi_s_virtual_machine():
     vm.__dict__.update(step.__dict__, chain=None, maps={})
     for a, b in zip(vm.run(x0, S0, *args), (X, Y, T, S, dY, dT)):
         assert np.allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))
+
+
+def _logs_of(name, effects, added=None, seed=0):
+    """One 2 s start-up from rest (13/19 mm) and one 2 s steady run at 0.5 m/s of the lab with
+    ``effects`` (the plain spring of the plant table), ``added(t, rng)`` [N] on the logged tension."""
+    lab = Lab.create(load_design(DESIGN), effects)
+    logged = startup(lab, radii=[(0.013, 0.019)], duration_s=2.0, seed=seed).dataset.runs + steady(
+        lab, duration_s=2.0, speed=0.5, seed=seed + 1).dataset.runs
+    rng = np.random.default_rng(seed + 7)
+    runs = []
+    for i, r in enumerate(logged):
+        signals = dict(r.signals)
+        if added is not None:
+            signals["T"] = signals["T"] + added(r.t, rng)
+        runs.append((dict(r.table, file=f"run-{i:02d}.csv"), {"t": r.t, **signals}))
+    return dataset_in_memory(name, 1.0 / lab.closed_loop.dt, runs, plant=PlantParameters().as_dict(),
+                             operating_point={"speed": 5.0, "tension": 0.28})
+
+
+LAGS = ("transport_delay:tau=0.002", "sensor_lag:tau=0.006", "amplifier_lag:tau=0.003")
+
+
+def test_a_drifting_tension_sensor_gets_an_offset_per_window_and_the_torque_ratio_stays_right():
+    """A torque ratio of 1.08 with a tension sensor whose zero drifts (a random walk of 1 mN/sqrt(s)):
+    without an offset per window the drift pulled the ratio to 1.0786 +- 0.0003 (-4.4 se; Fisher's
+    error 5e-5, -28 of them); the score test asks for the offsets and the ratio comes back within
+    3 se of 1.08 (1.0801 +- 7e-5)."""
+    drift = lambda t, rng: np.cumsum(rng.normal(0.0, 1e-3 * np.sqrt(t[1] - t[0]), len(t)))  # noqa: E731
+    ident = identify(_logs_of("kt-drift", (*LAGS, "torque_mismatch:ratio=1.08"), drift))
+    offsets = next(t for t in ident.selection if t.effect == "tension offsets")
+    assert offsets.decision == "taken" and offsets.lr > 10 * offsets.threshold, offsets
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    ratio = values["torque_mismatch.ratio"]
+    assert abs(ratio - 1.08) < 3 * se["torque_mismatch.ratio"] and se["torque_mismatch.ratio"] < 1e-3
+    assert abs(values["tau"] - 2e-3) < 3 * se["tau"] and abs(values["amplifier_lag.tau"] - 3e-3) < 3e-4
+    assert ident.adequate
+
+
+def test_a_sensor_that_holds_its_zero_gets_no_offsets(logs):
+    """The Fig. 4 runs (no drift): the score test of the offsets stays below its threshold."""
+    _, ident = logs
+    offsets = next(t for t in ident.selection if t.effect == "tension offsets")
+    assert offsets.decision == "rejected" and offsets.lr < 0.5 * offsets.threshold, offsets

@@ -18,7 +18,7 @@ the forward sensitivities of the state to the fitted parameters and the window's
 (through the sample's Jacobians: exact, no finite differences). It depends only on the model's
 structure, so it is compiled to C once per structure, with a driver that steps it over the samples
 of every window (the windows in parallel), and cached on disk under a key of the code it is built
-from, for every dataset, record length and number of runs (`SensitivityStep`): a dataset whose
+from, for every dataset, record length and number of runs (`tapeid.ident._logs_chain.SensitivityStep`): a dataset whose
 structures are cached builds no expression graph and compiles nothing.
 
 The minimisation is Levenberg-Marquardt on the Gauss-Newton Hessian J^T J (a trial step's cost
@@ -65,25 +65,19 @@ bound K to 1 %.
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
-import functools
-import hashlib
-import inspect
 import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from types import MappingProxyType
 
-import casadi as ca
 import numpy as np
 from scipy import special
 
 from tapeid.data import Dataset
 from tapeid.errors import DatasetError, ParameterError, SolverError
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name, resolve_parameters
+from tapeid.ident._logs_chain import SensitivityStep
 from tapeid.ident._residuals import whiteness
 from tapeid.ident._selection import ALPHA, Adequacy, Trial, resolution
 from tapeid.ident._step_advice import SPRING_AIM, step_experiment
@@ -92,13 +86,8 @@ from tapeid.model import (
     TIME_DOMAIN,
     OperatingPoint,
     PlantParameters,
-    Simulator,
-    TransportModel,
-    compiled_library,
     delay_parameter,
     effects_seen_by,
-    generated_source,
-    openmp_flags,
     parameter_of,
     parameters_seen_by,
     spring_effect,
@@ -158,6 +147,8 @@ COST_TOL = 1e-3
 #: The adequacy gate: the tension residual's variance against the noise floor of the tension
 #: (from second differences of the logged tension) may exceed 1 by this factor.
 ADEQUACY_LIMIT = 1.5
+#: The scale [N] of a window's tension sensor offset in the decision vector (`LogsProblem`).
+OFFSET_SCALE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -191,6 +182,14 @@ class Windows:
     runs: tuple
     from_rest: bool
     at_run_start: tuple = ()  # per window: it starts at its run's first sample (steady pre-history)
+    tail: tuple = ()  # per window: its last samples, which the next window (a run's last) holds: not counted
+
+    def counted(self) -> np.ndarray:
+        """(R, W) True where a sample is counted: each sample of a run once (`windows_of`)."""
+        keep = np.ones(self.y.shape[:2], bool)
+        for r, k in enumerate(self.tail):
+            keep[r, keep.shape[1] - k:] = False
+        return keep
 
 
 def log_runs(dataset: Dataset) -> tuple:
@@ -206,14 +205,18 @@ def log_runs(dataset: Dataset) -> tuple:
 
 def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window: int = WINDOW_SAMPLES) -> Windows:
     """``runs`` cut into windows of ``window`` samples (a shorter run is one window of its length;
-    the last window of a run ends at its last sample); the inputs before each window, as long as
+    the last window of a run ends at its last sample, and the samples it shares with the window
+    before are counted in it only (`Windows.tail`: counted twice they would double their information
+    and shrink the error bars, and left out of the last window instead they would leave its initial
+    state to the samples furthest from it, which an open-loop replay drifts away from)); the inputs
+    before each window, as long as
     the longest input delay the library allows, carry the delay's pre-history (the run's first
     input before the run)."""
     eps = dataset.plant.thickness
     tau_max = parameter_of(delay_parameter("input"))[1].upper
     pre = math.ceil(tau_max * dataset.sample_rate_hz) + 2
     W = min(window, min(r.n_samples for r in runs))
-    us, ys, rs, firsts = [], [], [], []
+    us, ys, rs, firsts, tails = [], [], [], [], []
     from_rest = False
     for r in runs:
         y = np.column_stack((r.tape_speed(eps), r.signals["T"]))
@@ -224,13 +227,14 @@ def windows_of(dataset: Dataset, runs: Sequence, operating_speed: float, window:
         starts = list(range(0, r.n_samples - W + 1, W))
         if starts[-1] + W < r.n_samples:
             starts.append(r.n_samples - W)
-        for k in starts:
+        for i, k in enumerate(starts):
+            tails.append(k + W - starts[i + 1] if i + 1 < len(starts) else 0)
             us.append(u[k:k + pre + W])
             ys.append(y[k:k + W])
             rs.append([r1[k], r2[k]])
             firsts.append(k == 0)
     return Windows(tuple(us), np.stack(ys), np.array(rs), pre, 1.0 / dataset.sample_rate_hz, tuple(runs), from_rest,
-                   tuple(firsts))
+                   tuple(firsts), tuple(tails))
 
 
 def start_state(model, plant: PlantParameters, operating_point: OperatingPoint, p0, radii, speed: float,
@@ -258,225 +262,12 @@ def lag_floor(sample_time: float, substeps: int) -> float:
     return sample_time / substeps
 
 
-class SensitivityStep:
-    """One RK4 sample of a model with the forward sensitivities of its state and outputs to
-    ``n_dir`` directions, chained over the samples of each window (module doc).
-
-    The sensitivities go through the sample's Jacobians: ``S_next = d x_next / d [x, p, frac, g]
-    [S; dP; dfrac; dg]`` (CasADi picks forward or reverse mode for each Jacobian, and the measured
-    tension's is one row, by reverse mode), exact as ``jtimes`` along the directions but about a
-    third of its operations (``jtimes`` carries every direction through every parameter of the
-    sample). With a C compiler the step and a driver that chains it over the samples and the
-    windows (one thread per window, OpenMP) are one library, compiled once per model structure and
-    cached on disk under a key of what it depends on (`chain_key`), so that a cached library
-    loads without building the expression graph; without one, the step is mapped over the windows
-    and chained over the samples in CasADi's virtual machine (``mapaccum``).
-    """
-
-    def __init__(self, model, sample_time: float, substeps: int, n_dir: int):
-        self.model, self.sample_time, self.substeps, self.n_dir = model, sample_time, substeps, n_dir
-        self.nx, self.n_p = model.n_states, len(model.parameter_names)
-        key = chain_key(model, sample_time, substeps, n_dir)
-        tag = repr((model.state_names, model.parameter_names, sample_time, substeps, n_dir))
-        self.name = f"tapeid_logs_step_{hashlib.sha1(tag.encode()).hexdigest()[:10]}"
-        self._functions: tuple[ca.Function, ca.Function] | None = None
-        flags = CHAIN_FLAGS + openmp_flags()
-        library = compiled_library(self.name, self._source, flags, key)
-        self.chain = None
-        if library is not None:
-            self.chain = ctypes.CDLL(str(library)).tapeid_logs_chain
-            self.chain.restype = ctypes.c_int
-            self.chain.argtypes = [ctypes.c_longlong] * 4 + [ctypes.c_void_p] * 16
-        self.maps: dict[int, ca.Function] = {}
-
-    @classmethod
-    def of(cls, model, sample_time: float, substeps: int, n_dir: int) -> SensitivityStep:
-        key = (chain_key(model, sample_time, substeps, n_dir) or id(model), model.state_names,
-               model.parameter_names, sample_time, substeps, n_dir)
-        if key not in _STEPS:
-            _STEPS[key] = cls(model, sample_time, substeps, n_dir)
-        return _STEPS[key]
-
-    def functions(self) -> tuple[ca.Function, ca.Function]:
-        """The sample with its sensitivities ``(x, S, u_prev, u, p, dP, frac, dfrac, g, dg) ->
-        (x_next, S_next, y, dy, T_g, dT_g)``, and without ``(x, u_prev, u, p, frac, g) -> (x_next,
-        y, T_g)`` (a trial step's cost)."""
-        if self._functions is None:
-            sim = Simulator(self.model, self.sample_time, self.substeps, compile=False)
-            nx, n_p, n_dir = self.nx, self.n_p, self.n_dir
-            x, S = ca.SX.sym("x", nx), ca.SX.sym("S", nx, n_dir)
-            up, un = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2)
-            p, dP = ca.SX.sym("p", n_p), ca.SX.sym("dP", n_p, n_dir)
-            fr, dfr = ca.SX.sym("frac"), ca.SX.sym("dfrac", 1, n_dir)
-            g, dg = ca.SX.sym("g"), ca.SX.sym("dg", 1, n_dir)
-            x_next, y = sim.sample(x, up, un, p, fr)
-            # the tension at the fraction g of the sample (the measurement delay's building block)
-            T_g = sim.measure(x, up, un, p, fr, g) if sim.measure is not None else y[1]
-            arg, seed = ca.vertcat(x, p, fr, g), ca.vertcat(S, dP, dfr, dg)
-            sens = [ca.densify(ca.jacobian(out, arg) @ seed) for out in (x_next, y, T_g)]
-            step = ca.Function(f"{self.name}_sens", [x, S, up, un, p, dP, fr, dfr, g, dg],
-                               [x_next, sens[0], y, sens[1], T_g, sens[2]], {"cse": True})
-            plain = ca.Function(f"{self.name}_plain", [x, up, un, p, fr, g], [x_next, y, T_g], {"cse": True})
-            self._functions = (step, plain)
-        return self._functions
-
-    def _source(self) -> str:
-        """The C library: CasADi's two functions and the driver that chains them (`CHAIN_DRIVER`)."""
-        step, plain = self.functions()
-        return generated_source(step, plain, name=self.name) + CHAIN_DRIVER.replace(
-            "STEP", step.name()).replace("PLAIN", plain.name()).replace("NX", str(self.nx)).replace(
-            "ND", str(self.n_dir))
-
-    def run(self, x0: np.ndarray, S0: np.ndarray, u_prev: np.ndarray, u_now: np.ndarray, p: np.ndarray,
-            dP: np.ndarray, frac: float, dfrac: np.ndarray, g: float, dg: np.ndarray, sensitivities: bool = True):
-        """The windows replayed: x0 (R, nx), S0 (R, nx, n_dir), inputs (R, W, 2), p (n_p,), dP (n_p,
-        n_dir), dfrac and dg (n_dir,) -> X (R, W, nx) the states after each sample, Y (R, W, 2) the
-        outputs at each sample, T_g (R, W), and with ``sensitivities`` their derivatives along the
-        directions S (R, W, nx, n_dir), dY (R, W, 2, n_dir), dT_g (R, W, n_dir) (else None)."""
-        R, W, _ = u_now.shape
-        nx, nd = self.nx, self.n_dir
-        if self.chain is None:
-            return self._run_vm(x0, S0, u_prev, u_now, p, dP, frac, dfrac, g, dg, sensitivities)
-        c = np.ascontiguousarray
-        args = [c(x0, float), c(S0.transpose(0, 2, 1), float), c(u_prev, float), c(u_now, float), c(p, float),
-                c(dP.T, float), np.array([frac], float), c(dfrac, float), np.array([g], float), c(dg, float)]
-        X, Y, T = np.empty((R, W, nx)), np.empty((R, W, 2)), np.empty((R, W))
-        S, dY, dT = (np.empty((R, W, nd, nx)), np.empty((R, W, nd, 2)), np.empty((R, W, nd))) if sensitivities \
-            else (np.empty(1), np.empty(1), np.empty(1))
-        outs = [X, S, Y, dY, T, dT]
-        threads = max(1, min(R, os.cpu_count() or 1))
-        failed = self.chain(int(sensitivities), threads, R, W, *(a.ctypes.data for a in args + outs))
-        if failed:
-            raise SolverError(f"the replay of the logged inputs failed in {failed} windows", "diverged")
-        if not sensitivities:
-            return X, Y, T, None, None, None
-        return X, Y, T, S.transpose(0, 1, 3, 2), dY.transpose(0, 1, 3, 2), dT
-
-    def _run_vm(self, x0, S0, u_prev, u_now, p, dP, frac, dfrac, g, dg, sensitivities):
-        """`run` in CasADi's virtual machine (no C compiler): the step mapped over the windows and
-        chained over the samples, the windows side by side in each sample's block of columns."""
-        R, W, _ = u_now.shape
-        nx, nd = self.nx, self.n_dir
-        key = (R, W)
-        if key not in self.maps:
-            step = self.functions()[0]
-            self.maps[key] = step.map(R, "serial").mapaccum(f"{step.name()}_record", W, [0, 1], [0, 1])
-        col = lambda a: a.transpose(2, 1, 0).reshape(a.shape[2], W * R)  # noqa: E731 (R, W, m) -> (m, k*R + r)
-        out = self.maps[key](x0.T, S0.transpose(1, 0, 2).reshape(nx, R * nd), col(u_prev), col(u_now),
-                             np.tile(p[:, None], (1, R * W)), np.tile(dP, (1, R * W)), np.full((1, R * W), frac),
-                             np.tile(dfrac[None, :], (1, R * W)), np.full((1, R * W), g),
-                             np.tile(dg[None, :], (1, R * W)))
-        xn, sn, y, dy, tg, dtg = (np.asarray(o) for o in out)
-        X = xn.reshape(nx, W, R).transpose(2, 1, 0)
-        Y = y.reshape(2, W, R).transpose(2, 1, 0)
-        T = tg.reshape(W, R).T
-        if not sensitivities:
-            return X, Y, T, None, None, None
-        return (X, Y, T, sn.reshape(nx, W, R, nd).transpose(2, 1, 0, 3), dy.reshape(2, W, R, nd).transpose(2, 1, 0, 3),
-                dtg.reshape(W, R, nd).transpose(1, 0, 2))
-
-
-_STEPS: dict[tuple, SensitivityStep] = {}
-
-#: Compiler flags of the chain: -O1 compiles the ~60,000 operations of one sample with its
-#: sensitivities in about ten seconds (once per model structure, cached on disk); -O2 takes
-#: twice as long and runs no faster.
-CHAIN_FLAGS = ("-O1",)
-
-#: The driver of the compiled chain: each window (one per thread) from its initial state and
-#: sensitivity, sample after sample, each sample's state the next one's start (CasADi's column-
-#: major layout: a sensitivity block is n_dir columns of nx). ``sens`` 0 replays without them.
-CHAIN_DRIVER = r"""
-#include <stdlib.h>
-CASADI_SYMBOL_EXPORT int tapeid_logs_chain(casadi_int sens, casadi_int n_threads, casadi_int R, casadi_int W,
-    const casadi_real* x0, const casadi_real* S0, const casadi_real* u_prev, const casadi_real* u,
-    const casadi_real* p, const casadi_real* dP, const casadi_real* frac, const casadi_real* dfrac,
-    const casadi_real* g, const casadi_real* dg, casadi_real* X, casadi_real* S, casadi_real* Y,
-    casadi_real* dY, casadi_real* T, casadi_real* dT) {
-  const casadi_int nx = NX, nd = ND;
-  casadi_int r, failed = 0;
-  #pragma omp parallel for schedule(dynamic, 1) num_threads(n_threads) reduction(+:failed)
-  for (r = 0; r < R; ++r) {
-    casadi_int sz_arg, sz_res, sz_iw, sz_w, k;
-    const casadi_real** arg;
-    casadi_real** res;
-    casadi_int* iw;
-    casadi_real* w;
-    if (sens) STEP_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    else PLAIN_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    arg = malloc((sz_arg + 1) * sizeof(casadi_real*));
-    res = malloc((sz_res + 1) * sizeof(casadi_real*));
-    iw = malloc((sz_iw + 1) * sizeof(casadi_int));
-    w = malloc((sz_w + 1) * sizeof(casadi_real));
-    if (arg && res && iw && w) {
-      for (k = 0; k < W; ++k) {
-        casadi_int i = r * W + k;
-        arg[0] = k ? X + (i - 1) * nx : x0 + r * nx;
-        if (sens) {
-          arg[1] = k ? S + (i - 1) * nx * nd : S0 + r * nx * nd;
-          arg[2] = u_prev + 2 * i; arg[3] = u + 2 * i; arg[4] = p; arg[5] = dP; arg[6] = frac; arg[7] = dfrac;
-          arg[8] = g; arg[9] = dg;
-          res[0] = X + i * nx; res[1] = S + i * nx * nd; res[2] = Y + 2 * i; res[3] = dY + 2 * i * nd;
-          res[4] = T + i; res[5] = dT + i * nd;
-          if (STEP(arg, res, iw, w, 0)) { failed += 1; break; }
-        } else {
-          arg[1] = u_prev + 2 * i; arg[2] = u + 2 * i; arg[3] = p; arg[4] = frac; arg[5] = g;
-          res[0] = X + i * nx; res[1] = Y + 2 * i; res[2] = T + i;
-          if (PLAIN(arg, res, iw, w, 0)) { failed += 1; break; }
-        }
-      }
-    } else {
-      failed += 1;
-    }
-    free(arg); free(res); free(iw); free(w);
-  }
-  return (int) failed;
-}
-"""
-
-
-def chain_key(model, sample_time: float, substeps: int, n_dir: int) -> str | None:
-    """What the compiled chain of ``model`` depends on (`SensitivityStep`): its states, parameters
-    and effects (class and options), the sampling, the number of directions, CasADi's version and
-    the source of the model package, of `SensitivityStep` and its driver and of each effect's
-    module. None when an effect's source is no file or its options have no stable text (the
-    generated source is then hashed instead)."""
-    parts = [repr((model.state_names, model.parameter_names, float(sample_time), int(substeps), int(n_dir),
-                   ca.__version__)), _code_digest()]
-    for e in model.effects:
-        cls = type(e)
-        try:
-            digest = _file_digest(inspect.getfile(cls))
-        except TypeError:
-            return None
-        options = repr(sorted(vars(e).items()))
-        if digest is None or " at 0x" in options:
-            return None
-        parts.append(f"{cls.__module__}.{cls.__qualname__} {options} {digest}")
-    return "\n".join(parts)
-
-
-@functools.lru_cache(maxsize=1)
-def _code_digest() -> str:
-    """The hash of the code every chain is built from: the model package and `SensitivityStep`."""
-    sources = [_file_digest(str(f)) or "" for f in sorted(Path(inspect.getfile(TransportModel)).parent.glob("*.py"))]
-    return hashlib.sha256("\n".join([*sources, inspect.getsource(SensitivityStep), CHAIN_DRIVER]).encode()).hexdigest()
-
-
-@functools.lru_cache(maxsize=64)
-def _file_digest(path: str) -> str | None:
-    try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    except OSError:
-        return None
-
-
 class LogsProblem:
     """The output-error problem of one structure on the windows: residuals and their exact Jacobian."""
 
     def __init__(self, parameters: Sequence[str], effects: Sequence[str], effect_params: Mapping[str, float],
                  plant: PlantParameters, op: OperatingPoint, win: Windows, velocity_average: bool = True,
-                 substeps: int = 4, start: Mapping[str, float] | None = None):
+                 substeps: int = 4, start: Mapping[str, float] | None = None, offsets: bool = False):
         model, fitted, p0, _ = resolve_parameters(list(parameters), list(effects), plant, dict(effect_params),
                                                   start=dict(start or {}))
         self.model, self.fitted, self.p0, self.win = model, tuple(fitted), np.asarray(p0, float), win
@@ -487,6 +278,11 @@ class LogsProblem:
         self.x_scale = np.where(np.abs(x_op[self.free]) > 1e-12, np.abs(x_op[self.free]), 1.0)
         self.n_theta, self.nxf = len(fitted), len(self.free)
         self.n_dir = self.n_theta + self.nxf
+        # ``offsets``: each window's tension sensor offset [N] a nuisance of its own, after its initial
+        # state (a drifting sensor: `tension_offsets_needed`); additive on the measured T, so it
+        # takes no direction through the replay
+        self.offsets = bool(offsets)
+        self.nw = self.nxf + int(self.offsets)  # the nuisance parameters of one window
         self.scales = np.array([q.scale for q in fitted])
         # a lag shorter than the RK4 substep is not replayed (h/tau beyond RK4's stability, 2.78, the
         # sensitivities blow up and the Fisher information with them: a spurious lag of 0.2 ms with
@@ -506,8 +302,14 @@ class LogsProblem:
     def states(self, w: np.ndarray) -> np.ndarray:
         """The windows' initial states (R, nx) of the decision vector ``w``."""
         x = self.x_base.copy()
-        x[:, self.free] = w[self.n_theta:].reshape(len(x), self.nxf) * self.x_scale
+        x[:, self.free] = w[self.n_theta:].reshape(len(x), self.nw)[:, :self.nxf] * self.x_scale
         return x
+
+    def tension_offsets(self, w: np.ndarray) -> np.ndarray:
+        """The windows' tension sensor offsets [N] of ``w`` (zeros without ``offsets``)."""
+        if not self.offsets:
+            return np.zeros(len(self.win.y))
+        return w[self.n_theta:].reshape(len(self.win.y), self.nw)[:, self.nxf] * OFFSET_SCALE
 
     def carried(self, other: LogsProblem, w_other: np.ndarray) -> np.ndarray:
         """The start of this problem with the initial states of ``other``'s solution ``w_other``
@@ -518,12 +320,18 @@ class LogsProblem:
         for j, name in enumerate(self.model.state_names):
             if name in other.model.state_names:
                 x[:, j] = x_other[:, other.model.state_names.index(name)]
-        w[self.n_theta:] = (x[:, self.free] / self.x_scale).ravel()
+        nuisance = w[self.n_theta:].reshape(len(x), self.nw)
+        nuisance[:, :self.nxf] = x[:, self.free] / self.x_scale
+        if self.offsets:
+            nuisance[:, self.nxf] = other.tension_offsets(w_other) / OFFSET_SCALE
+        w[self.n_theta:] = nuisance.ravel()
         return w
 
     def start(self) -> np.ndarray:
         theta = np.array([q.start / q.scale for q in self.fitted])
         x0 = np.array([self.x_base[r][self.free] / self.x_scale for r in range(len(self.win.y))])
+        if self.offsets:
+            x0 = np.column_stack([x0, np.zeros(len(x0))])
         return np.concatenate([theta, x0.ravel()])
 
     def parameter_vector(self, w: np.ndarray) -> np.ndarray:
@@ -590,28 +398,40 @@ class LogsProblem:
                 ds = np.concatenate([S0[:, None, 3:5] * dt, np.diff(ss[:, :, 2:4], axis=1)], axis=1)
                 dY[:, :, 0, :] = np.sum(ss[:, :, 0:2] * d_theta[..., None] + xs[:, :, 0:2, None] * ds,
                                         axis=2) / (2 * dt)
+        if self.offsets:
+            Y[:, :, 1] += self.tension_offsets(w)[:, None]
+            if sensitivities:
+                column = np.zeros((R, W, 2, 1))
+                column[:, :, 1, 0] = OFFSET_SCALE
+                dY = np.concatenate([dY, column], axis=3)
         return Y, dY
 
-    def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nxf), window-sparse
-        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost)."""
-        Y, dY = self.simulate(w, jacobian)
-        R, W, _ = Y.shape
-        weight = np.ones((R, W, 2))
+    def weights(self) -> np.ndarray:
+        """(R, W, 2) 1 where a sample's output is counted in the residual, else 0: a sample the
+        window before holds (`Windows.skip`), and with a measurement delay the first tensions of a
+        window inside a run (measured before it starts, not simulated)."""
+        weight = np.repeat(self.win.counted()[:, :, None], 2, axis=2).astype(float)
         if self.model.output_delay_parameter is not None:
-            # a window inside a run: its first tensions are measured before it starts (not simulated)
             for r, first in enumerate(self.win.at_run_start):
                 if not first:
                     weight[r, :self.masked, 1] = 0.0
+        return weight
+
+    def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nw), window-sparse
+        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost)."""
+        Y, dY = self.simulate(w, jacobian)
+        R, W, _ = Y.shape
+        weight = self.weights()
         e = ((Y - self.win.y) / sigma * weight).ravel()
         if not jacobian:
             return e, None
-        J = np.zeros((R, W, 2, self.n_theta + R * self.nxf))
+        J = np.zeros((R, W, 2, self.n_theta + R * self.nw))
         dYw = dY / sigma[None, None, :, None] * weight[..., None]
         J[..., :self.n_theta] = dYw[..., :self.n_theta]
         for r in range(R):
-            c = self.n_theta + r * self.nxf
-            J[r, :, :, c:c + self.nxf] = dYw[r, :, :, self.n_theta:]
+            c = self.n_theta + r * self.nw
+            J[r, :, :, c:c + self.nw] = dYw[r, :, :, self.n_theta:]
         return e, J.reshape(R * W * 2, -1)
 
     def gram(self, J: np.ndarray, e: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -619,7 +439,7 @@ class LogsProblem:
         parameters' columns against each other and against each window's own states, each
         window's states against themselves (a product of the whole J spends its time on zeros,
         and on a busy machine the BLAS threads of a large product wait on each other)."""
-        nt, nxf, R = self.n_theta, self.nxf, len(self.win.y)
+        nt, nxf, R = self.n_theta, self.nw, len(self.win.y)
         Jr = J.reshape(R, -1, J.shape[1])
         A = Jr[:, :, :nt]
         B = np.stack([Jr[r, :, nt + r * nxf:nt + (r + 1) * nxf] for r in range(R)])
@@ -636,7 +456,7 @@ class LogsProblem:
         return H, g
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        n = self.n_theta + len(self.win.y) * self.nxf
+        n = self.n_theta + len(self.win.y) * self.nw
         lo, hi = -np.inf * np.ones(n), np.inf * np.ones(n)
         lo[:self.n_theta], hi[:self.n_theta] = self.lower, self.upper
         return lo, hi
@@ -729,7 +549,8 @@ def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | Non
     first = levenberg_marquardt(problem, problem.start() if w0 is None else w0, sigma0)
     R, W, _ = problem.win.y.shape
     r = (first.residual.reshape(R * W, 2)) * sigma0
-    sigma = np.maximum(np.sqrt(np.mean(r ** 2, axis=0)), 1e-12)
+    n = np.maximum(problem.weights().reshape(R * W, 2).sum(axis=0), 1.0)  # the samples counted
+    sigma = np.maximum(np.sqrt(np.sum(r ** 2, axis=0) / n), 1e-12)
     rows = np.tile(sigma0 / sigma, R * W)
     return levenberg_marquardt(problem, first.w, sigma, start=(first.residual * rows, first.jacobian * rows[:, None]))
 
@@ -907,6 +728,14 @@ def operating_point_verdict(name: str, observed: Observed, value: float, se: flo
                            + f"; {step_experiment(op)}")
 
 
+def _neutral_value(key: str) -> float:
+    """The value of ``key`` that stands for no effect (`present`)."""
+    q = parameter_of(key)[1] if "." in key else None
+    if q is None or q.neutral is None:
+        return math.nan
+    return q.neutral if q.lower <= q.neutral <= q.upper else 0.0
+
+
 def _neutral(key: str) -> str:
     q = parameter_of(key)[1] if "." in key else None
     return q.absent if q is not None and q.absent and q.neutral is not None else "the plant table's value"
@@ -974,8 +803,7 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
     nominal = {q.key: float(v) for q, v in zip(fitted, values) if "." not in q.key}
     p = problem.parameter_vector(sol.w)
     effect_params = {n: float(v) for n, v in zip(problem.names, p) if "." in n}
-    R, W, _ = problem.win.y.shape
-    dof = 2 * R * W - len(sol.w)
+    dof = 2 * int(problem.win.counted().sum()) - len(sol.w)
     return FitResult(tuple(q.name for q in fitted), values, se, tuple(q.unit for q in fitted), cov, sol.cost, dof,
                      sol.status, plant.with_values(**nominal) if nominal else plant, effect_params,
                      tuple(e.name for e in problem.model.effects), 1.0, op, "time", problem.win.sample_time,
@@ -989,10 +817,11 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     R, W, _ = win.y.shape
     r = sol.residual.reshape(R, W, 2) * sol.sigma
     floor = noise_floor(win)
-    ratio = {name: float(np.mean(r[:, :, o] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
-    white = {name: float(whiteness([r[i, :, o] for i in range(R)], lags=min(25, W // 4)).p_value)
+    keep = win.counted()  # each sample once
+    ratio = {name: float(np.mean(r[:, :, o][keep] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
+    white = {name: float(whiteness([r[i, keep[i], o] for i in range(R)], lags=min(25, W // 4)).p_value)
              for o, name in enumerate(("V", "T"))}
-    n = R * W
+    n = int(keep.sum())
     p_value = float(special.chdtrc(n, n * ratio["T"]))
     ok = ratio["T"] <= ADEQUACY_LIMIT
     reason = (f"tension residual {ratio['T']:.3g} times the noise floor of the logged tension "
@@ -1004,8 +833,8 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
 def _trial(step: int, action: str, effect: str | None, effects: Sequence[str], problem: LogsProblem,
            sol: LogsSolution, decision: str, note: str, lr: float | None = None, threshold: float = 0.0) -> Trial:
     values = {q.name: float(v) for q, v in zip(problem.fitted, sol.w[:problem.n_theta] * problem.scales)}
-    R, W, _ = problem.win.y.shape
-    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * R * W - len(sol.w), sol.status, lr,
+    return Trial(step, action, effect, tuple(effects), values, sol.cost, 2 * int(problem.win.counted().sum())
+                 - len(sol.w), sol.status, lr,
                  threshold, decision, note)
 
 
@@ -1033,9 +862,12 @@ def _film_keys() -> list[str]:
     return [k for k in parameters_seen_by(TIME_DOMAIN, own_slots=False) if k.partition(".")[0] == spring_effect()]
 
 
-def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool) -> _Probe:
+def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool,
+           offsets: bool = False, warm: _Probe | None = None) -> _Probe:
     """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
-    time constant fitted, the spring at rest the plant table's K), else the plain spring K."""
+    time constant fitted, the spring at rest the plant table's K), else the plain spring K;
+    ``offsets`` each window's tension sensor offset a nuisance (`offset_statistic`); ``warm`` a probe
+    of the same spring whose solution starts this one."""
     film_keys = _film_keys()
     # the film's spring, then D, then its other parameters (its time constant)
     base = [film_keys[0], "D", *film_keys[1:]] if film else ["K", "D"]
@@ -1044,8 +876,13 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     start = {k: probe_value(k) for k in keys if probe_value(k) is not None}
     if film:
         start[film_keys[0]] = plant.K * 0.5
-    problem = LogsProblem(keys, effects, {}, plant, op, win, start=start)
-    sol = fit_structure(problem, sigma0)
+    w0 = None
+    if warm is not None:
+        start.update(zip(warm.keys, warm.values))
+    problem = LogsProblem(keys, effects, {}, plant, op, win, start=start, offsets=offsets)
+    if warm is not None:
+        w0 = problem.carried(warm.problem, warm.solution.w)
+    sol = fit_structure(problem, sigma0, w0)
     honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
@@ -1053,7 +890,63 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
                   judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales)
 
 
-def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
+def offset_statistic(problem: LogsProblem, sol: LogsSolution) -> tuple[float, float]:
+    """The score (Lagrange multiplier) test of a tension sensor offset per window at ``sol``, a fit
+    without them, and its threshold: the statistic g^T I^-1 g of the offsets' score g (each window's
+    weighted tension residual summed) with their information I, the fitted parameters and the
+    initial states profiled out (chi-square with one degree per window when the sensor holds its
+    zero); the threshold that of the frequency-domain selection (`ALPHA`, and the BIC's ln N per
+    offset)."""
+    R, W, _ = problem.win.y.shape
+    e = sol.residual.reshape(R, W, 2)[:, :, 1]
+    col = problem.weights()[:, :, 1] * OFFSET_SCALE / sol.sigma[1]  # (R, W): d e / d offset_r
+    g = np.sum(col * e, axis=1)
+    C = np.einsum("rk,rkn->rn", col, sol.jacobian.reshape(R, W, 2, -1)[:, :, 1, :])  # the offsets' J^T J against w
+    H_inv = partial_inverse(problem.gram(sol.jacobian)[0])
+    H_inv = np.where(np.isfinite(H_inv), H_inv, 0.0)  # a direction the runs do not see takes no share
+    info = np.diag(np.sum(col ** 2, axis=1)) - C @ H_inv @ C.T
+    statistic = float(g @ np.linalg.lstsq(info, g, rcond=None)[0])
+    n = 2 * int(problem.win.counted().sum())
+    return statistic, max(float(special.chdtri(R, ALPHA)), R * math.log(n))
+
+
+def _effects_of(probe: _Probe, keys: Sequence[str]) -> list[str]:
+    """The effects of a fit of ``keys`` after ``probe``: its air film when it has one, then the
+    effect of each effect parameter."""
+    effects = [e for e in probe.effects if e == spring_effect()]
+    for k in keys:
+        e = k.partition(".")[0] if "." in k else None
+        if e and e not in effects:
+            effects.append(e)
+    return effects
+
+
+def _final_fit(name: str, probe: _Probe, keys: Sequence[str], plant: PlantParameters, op: OperatingPoint,
+               win: Windows, offsets: bool, trials: list, say: Callable[[str], None]) -> tuple[LogsProblem, LogsSolution]:
+    """The fit of ``keys`` from ``probe``'s solution, its trial appended to ``trials``."""
+    effects = _effects_of(probe, keys)
+    fitted_now = dict(zip(probe.keys, probe.values))
+    final = LogsProblem(list(keys), effects, {}, plant, op, win, start={k: fitted_now[k] for k in keys
+                                                                          if k in fitted_now}, offsets=offsets)
+    say(f"{name}: fitting {', '.join(display_name(k) for k in keys)}")
+    sol = fit_structure(final, probe.solution.sigma, final.carried(probe.problem, probe.solution.w))
+    dropped = [display_name(k) for k in probe.keys if k not in keys]
+    trials.append(_trial(len(trials), "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
+                         "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
+                                              if dropped else "the structure as given")))
+    return final, sol
+
+
+def drop_statistic(full: LogsSolution, reduced: LogsSolution, dropped: Sequence[str], n: int) -> tuple[float, float]:
+    """The likelihood ratio of the ``full`` fit against the ``reduced`` one without ``dropped``
+    (`film_statistic`, over the ``n`` samples counted of each output) and its threshold: that of the
+    frequency-domain selection's backward step (chi-square at `ALPHA` with a degree per dropped
+    parameter, and the BIC's ln N for each)."""
+    k = max(len(dropped), 1)
+    return film_statistic(reduced, full, n), max(float(special.chdtri(k, ALPHA)), k * math.log(2 * n))
+
+
+def film_statistic(plain: LogsSolution, film: LogsSolution, n: int | None = None) -> float:
     """The likelihood ratio of the air film against the plain spring, each output's noise variance
     estimated: ``N sum_o ln(RSS_o,plain / RSS_o,film)`` over the N samples of each output
     (chi-square with the film's two parameters when there is no film)."""
@@ -1061,8 +954,8 @@ def film_statistic(plain: LogsSolution, film: LogsSolution) -> float:
         n = len(sol.residual) // 2
         return np.sum((sol.residual.reshape(n, 2) * sol.sigma) ** 2, axis=0), n
 
-    (a, n), (b, _) = rss(plain), rss(film)
-    return float(n * np.sum(np.log(a / np.maximum(b, 1e-300))))
+    (a, m), (b, _) = rss(plain), rss(film)
+    return float((m if n is None else n) * np.sum(np.log(a / np.maximum(b, 1e-300))))
 
 
 def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | str = "auto",
@@ -1090,6 +983,19 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     probe = _probe(plant, op, win, sigma0, film=wants_film)
     trials.append(_trial(0, "start", None, probe.effects, probe.problem, probe.solution, "start",
                          "the probe: the spring, the damping and every candidate free"))
+    # a tension sensor that drifts (its zero wanders over the runs) biases what the tension's
+    # level carries (the torque ratio): each window's offset a nuisance when the score test asks
+    statistic, threshold = offset_statistic(probe.problem, probe.solution)
+    offsets = bool(statistic > threshold)
+    if offsets:
+        say(f"{dataset.name}: the tension sensor's zero moves between windows: fitting an offset per window")
+        probe = _probe(plant, op, win, sigma0, film=wants_film, offsets=True, warm=probe)
+    trials.append(_trial(len(trials), "add", "tension offsets", probe.effects, probe.problem, probe.solution,
+                         "taken" if offsets else "rejected",
+                         f"a tension sensor offset per window: score statistic {statistic:.3g}, threshold "
+                         f"{threshold:.3g}" + (" (offsets " + ", ".join(
+                             f"{1e3 * b:.3g}" for b in probe.problem.tension_offsets(probe.solution.w)) + " mN)"
+                                                if offsets else ""), lr=statistic, threshold=threshold))
     if names is None and win.from_rest:
         # a start-up from rest passes through the tape at rest; an air film that builds with speed
         # (section II) shows as a spring that softens over the run: the film's two parameters are
@@ -1097,15 +1003,15 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         say(f"{dataset.name}: a start-up from rest: fitting the probe with the air film")
         threshold = max(float(special.chdtri(2, ALPHA)), 2.0 * math.log(2 * R * W))
         try:
-            film = _probe(plant, op, win, sigma0, film=True)
+            film = _probe(plant, op, win, sigma0, film=True, offsets=offsets)
         except SolverError as exc:  # the plain spring's fit stands; the trial says why the film has none
-            trials.append(Trial(1, "add", spring_effect(), tuple(_probe_effects(True)), {}, None, 0,
+            trials.append(Trial(len(trials), "add", spring_effect(), tuple(_probe_effects(True)), {}, None, 0,
                                 exc.status or "failed", None, threshold, "failed",
                                 f"the air film: its fit failed ({exc}); the plain spring is kept"))
         else:
-            statistic = film_statistic(probe.solution, film.solution)
+            statistic = film_statistic(probe.solution, film.solution, int(win.counted().sum()))
             taken = statistic > threshold
-            trials.append(_trial(1, "add", spring_effect(), film.effects, film.problem, film.solution,
+            trials.append(_trial(len(trials), "add", spring_effect(), film.effects, film.problem, film.solution,
                                  "taken" if taken else "rejected",
                                  f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
                                  f"threshold {threshold:.3g}", lr=statistic, threshold=threshold))
@@ -1128,22 +1034,35 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                    for k, v in zip(probe.keys, verdict)]
     else:
         keys = [PARAMETER_ALIASES.get(n, n) for n in names]
-    effects = [e for e in probe.effects if e == spring_effect()]
-    for k in keys:
-        e = k.partition(".")[0] if "." in k else None
-        if e and e not in effects:
-            effects.append(e)
+        at_floor = set()
     final, sol = probe.problem, probe.solution
     if keys != probe.keys:
-        fitted_now = dict(zip(probe.keys, probe.values))
-        final_start = {k: fitted_now[k] for k in keys if k in fitted_now}
-        final = LogsProblem(keys, effects, {}, plant, op, win, start=final_start)
-        say(f"{dataset.name}: fitting {', '.join(display_name(k) for k in keys)}")
-        sol = fit_structure(final, sol.sigma, final.carried(probe.problem, sol.w))
-        dropped = [display_name(k) for k in probe.keys if k not in keys]
-        trials.append(_trial(len(trials), "drop", ", ".join(dropped) or None, effects, final, sol, "taken",
-                             "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
-                                                  if dropped else "the structure as given")))
+        final, sol = _final_fit(dataset.name, probe, keys, plant, op, win, offsets, trials, say)
+        # the backward step's test (`drop_statistic`): a parameter the runs do not identify is held
+        # at its neutral value only when that leaves the fit as good; one whose value the others
+        # lean on (a lag that tension steps alone do not tell from the sensor lag, held at no lag,
+        # pulled the spring from 591 to 442 N/m) is kept in the fit, its verdict unchanged, so the
+        # others' errors carry its uncertainty
+        statistic, threshold = drop_statistic(probe.solution, sol, [k for k in probe.keys if k not in keys],
+                                              int(win.counted().sum()))
+        kept = [k for k in probe.keys if k not in keys and not by_key[k].identifiable and k not in at_floor
+                and abs(by_key[k].value - _neutral_value(k)) > resolution(k)]  # one at its neutral value moves nothing
+        if names is None and kept and statistic > threshold:
+            keys = [k for k in probe.keys if k in keys or k in kept]
+            trials[-1] = dataclasses.replace(trials[-1], decision="rejected", lr=statistic, threshold=threshold,
+                                             note=f"{trials[-1].note}: likelihood ratio {statistic:.3g} against "
+                                                  f"the probe, threshold {threshold:.3g}: refused")
+            verdict = [dataclasses.replace(v, reason=v.reason.replace(
+                f"held at {_neutral(k)}", f"kept in the fit all the same: held at {_neutral(k)} it moves the fit "
+                f"(likelihood ratio {statistic:.3g} against the probe, threshold {threshold:.3g}), so the other "
+                "parameters' errors carry its uncertainty")) if k in kept else v for k, v in zip(probe.keys, verdict)]
+            final, sol = (probe.problem, probe.solution) if keys == probe.keys else _final_fit(
+                dataset.name, probe, keys, plant, op, win, offsets, trials, say)
+        elif trials[-1].action == "drop":
+            trials[-1] = dataclasses.replace(trials[-1], lr=statistic, threshold=threshold,
+                                             note=f"{trials[-1].note}: likelihood ratio {statistic:.3g} against "
+                                                  f"the probe, threshold {threshold:.3g}")
+    effects = _effects_of(probe, keys)
     result = _fit_result(final, sol, plant, op, keys)
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
