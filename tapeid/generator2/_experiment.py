@@ -39,7 +39,7 @@ from ._plant import DT_FINE, LX, NX_IDLER, Q1, Q2, R1, R2, SB, TH1, TH2, W1, W2,
 
 FS = 500.0
 TS = 1.0 / FS
-SUB = int(round(TS / DT_FINE))  # 20 fine steps per sample
+SUB = int(round(TS / DT_FINE))  # 10 fine steps per sample
 KP_T, KI_T = 0.05, 15.0
 KP_V, KI_V = 0.3, 3.0
 D_RMS = 0.0115  # V, injected noise level per input
@@ -66,10 +66,12 @@ def radii_at_start(params, r1_at, t_before, speed=V_SET):
     return r1, r2
 
 
-def injection(rng, n, n_runs):
-    """Uniform white noise through a one-pole low-pass, scaled to D_RMS: shape (n, 2, n_runs)."""
+def injection(rng, n, n_runs, fs=None):
+    """Uniform white noise through a one-pole low-pass, scaled to D_RMS: shape (n, 2, n_runs), at
+    ``fs`` [Hz] (default `FS`)."""
+    fs = FS if fs is None else fs
     w = rng.uniform(-1.0, 1.0, size=(n + 200, 2, n_runs))
-    a = math.exp(-2 * math.pi * D_CUTOFF / FS)
+    a = math.exp(-2 * math.pi * D_CUTOFF / fs)
     from scipy.signal import lfilter  # on first use: scipy.signal costs about a second to import
 
     y = lfilter([1.0 - a], [1.0, -a], w, axis=0)[200:]
@@ -90,7 +92,8 @@ def sensor_noise(rng, n, n_runs):
 
 def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator, n_runs: int,
                    n_samples: int, inject: bool = True, r1_first=None, speed: float = V_SET,
-                   tension: float = T_SET, v_set=None, T_set=None) -> dict[str, np.ndarray]:
+                   tension: float = T_SET, v_set=None, T_set=None, v_start: float | None = None,
+                   fs: float | None = None) -> dict[str, np.ndarray]:
     """Simulate ``n_runs`` closed-loop runs side by side; returns columns of shape (n_samples, n_runs).
 
     ``r1_first``: reel-1 radius at the first recorded sample (array or float); by default chosen so
@@ -99,16 +102,27 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
     feed-forward's and the warm start's). ``v_set``, ``T_set`` (n_samples,) [m/s], [N]: set-point
     schedules of the logged samples instead (speed and tension steps; the warm-up holds the
     operating point); the feed-forward follows them, the air film stays referred to the operating point.
+    ``v_start`` [m/s]: the speed of the warm-up and of the initial state instead of ``speed`` (0: a
+    start-up from rest; the tension held at ``tension`` throughout the warm-up). ``fs`` [Hz]: the
+    controller's and the logger's rate (default `FS`, 500 Hz), one whose sample is a whole number of
+    the `DT_FINE` integration steps (1 kHz: 5 per sample); the PI gains are the same continuous ones.
     """
+    fs = FS if fs is None else float(fs)
+    ts = 1.0 / fs
+    sub = int(round(ts / DT_FINE))
+    if sub < 1 or abs(sub * DT_FINE - ts) > 1e-9 * ts:
+        raise ValueError(f"fs = {fs:g} Hz: expected a rate whose sample is a whole number of the {DT_FINE:g} s "
+                         f"integration step (e.g. 500 or 1000 Hz)")
+    v_start = float(speed) if v_start is None else float(v_start)
     fx = Effects(effects, params, speed, tension)
     plant = Plant(params, fx)
-    n_warm = int(round(WARMUP * FS))
+    n_warm = int(round(WARMUP * fs))
     n_tot = n_warm + n_samples
     if r1_first is None:
         r1_mid = R1_MID + rng.uniform(-1e-4, 1e-4, size=n_runs)
-        r1_0, r2_0 = radii_at_start(params, r1_mid, WARMUP + 0.5 * n_samples * TS, speed)
-    else:
-        r1_0, r2_0 = radii_at_start(params, np.broadcast_to(np.asarray(r1_first, float), (n_runs,)), WARMUP, speed)
+        r1_0, r2_0 = radii_at_start(params, r1_mid, WARMUP + 0.5 * n_samples * ts, speed)
+    else:  # the warm-up rewound at its own speed (none from rest)
+        r1_0, r2_0 = radii_at_start(params, np.broadcast_to(np.asarray(r1_first, float), (n_runs,)), WARMUP, v_start)
     fx.ecc_phase = rng.uniform(0, 2 * math.pi, size=n_runs)
 
     # initial state: steady at the set-point with the true effects
@@ -117,22 +131,22 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
     if v_sched.shape != (n_samples,) or T_sched.shape != (n_samples,):
         raise ValueError(f"v_set, T_set: expected {n_samples} set-points each, got {v_sched.shape}, {T_sched.shape}")
     # the set-points of every sample, the warm-up at the operating point
-    v_all = np.concatenate([np.full(n_warm, float(speed)), v_sched])
+    v_all = np.concatenate([np.full(n_warm, v_start), v_sched])
     T_all = np.concatenate([np.full(n_warm, float(tension)), T_sched])
     x = np.zeros((plant.nx, n_runs))
     x[R1], x[R2] = r1_0, r2_0
-    x[W1], x[W2] = speed / r1_0, speed / r2_0
+    x[W1], x[W2] = v_start / r1_0, v_start / r2_0
     x[TH1] = rng.uniform(0, 2 * math.pi, size=n_runs)
     x[TH2] = rng.uniform(0, 2 * math.pi, size=n_runs)
     t_true = fx.true_tension(tension)  # the loop holds the sensor's reading at the set-point
-    x[LX] = fx.air_span_steady(np.full(n_runs, speed), np.full(n_runs, t_true)) if fx.air_dL > 0 else 0.0
+    x[LX] = fx.air_span_steady(np.full(n_runs, v_start), np.full(n_runs, t_true)) if fx.air_dL > 0 else 0.0
     if plant.nx == NX_IDLER:  # two spans and the roller turning with the tape
         x[S] = t_true * plant.L_a / plant.EA
         x[SB] = t_true * (plant.L_b + x[LX]) / plant.EA
-        x[WR] = speed / plant.r_r
+        x[WR] = v_start / plant.r_r
     else:
         x[S] = t_true * (plant.L + x[LX]) / plant.EA
-    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, speed, t_true)
+    u1e, u2e, tq1, tq2 = plant.equilibrium_inputs(r1_0, r2_0, v_start, t_true)
     x[Q1], x[Q2] = tq1, tq2
 
     def decoupling_gain(r1, r2):
@@ -145,11 +159,11 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
         return np.stack([u1, u2])
 
     g0 = decoupling_gain(r1_0, r2_0)
-    ff0 = feedforward(r1_0, r2_0)
+    ff0 = feedforward(r1_0, r2_0, v_start)
     xi_v = 0.5 * ((u2e - ff0[1]) + (u1e - ff0[0]) / g0)
     xi_t = 0.5 * ((u2e - ff0[1]) - (u1e - ff0[0]) / g0)
 
-    d = injection(rng, n_tot, n_runs) if inject else np.zeros((n_tot, 2, n_runs))
+    d = injection(rng, n_tot, n_runs, fs) if inject else np.zeros((n_tot, 2, n_runs))
     noise_T = sensor_noise(rng, n_tot, n_runs)
     delay = DelayLine(fx.delay, DT_FINE, np.stack([u1e, u2e]))
     T0, _ = plant.tension(x)
@@ -161,7 +175,7 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
         T_sensed = np.array(T0, dtype=float)
     q = 2 * math.pi / COUNTS
     enc_off = rng.uniform(0, q, size=(2, n_runs))
-    th_prev = np.floor((np.stack([x[TH1], x[TH2]]) - np.stack([x[W1], x[W2]]) * TS + enc_off) / q) * q
+    th_prev = np.floor((np.stack([x[TH1], x[TH2]]) - np.stack([x[W1], x[W2]]) * ts + enc_off) / q) * q
 
     out = {c: np.empty((n_samples, n_runs)) for c in COLUMNS}
     for k in range(n_tot):
@@ -174,7 +188,7 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
             T_true, _ = plant.tension(x)
         T_m = np.round((fx.reading(T_true) + noise_T[k]) / ADC_STEP) * ADC_STEP
         th_q = np.floor((np.stack([x[TH1], x[TH2]]) + enc_off) / q) * q
-        w_m = (th_q - th_prev) / TS
+        w_m = (th_q - th_prev) / ts
         th_prev = th_q
         r1, r2 = x[R1].copy(), x[R2].copy()
         V_m = 0.5 * (r1 * w_m[0] + r2 * w_m[1])
@@ -183,14 +197,14 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
         e_v = v_all[k] - V_m
         t_i = KP_T * e_t + xi_t
         v_i = KP_V * e_v + xi_v
-        xi_t = xi_t + KI_T * TS * e_t
-        xi_v = xi_v + KI_V * TS * e_v
+        xi_t = xi_t + KI_T * ts * e_t
+        xi_v = xi_v + KI_V * ts * e_v
         g = decoupling_gain(r1, r2)
         u = np.stack([g * (v_i - t_i), v_i + t_i]) + feedforward(r1, r2, v_all[k], T_all[k]) + d[k]
         if k >= n_warm:
             j = k - n_warm
             o = out
-            o["t"][j] = j * TS
+            o["t"][j] = j * ts
             o["u1"][j], o["u2"][j] = u
             o["omega1"][j], o["omega2"][j] = w_m
             o["T"][j] = T_m
@@ -201,7 +215,7 @@ def run_experiment(params: dict, effects: dict | None, rng: np.random.Generator,
             o["v_ref"][j] = v_all[k]
             o["T_ref"][j] = T_all[k]
         # --- plant over one sample interval ---
-        for _ in range(SUB):
+        for _ in range(sub):
             ud = delay.push_read(u)
             x = plant.heun(x, ud)
             if chain:

@@ -16,11 +16,17 @@ import math
 import numpy as np
 
 from ._effects import OUTSIDE, T_SET, V_SET, check_effects
-from ._experiment import FS, R1_STEADY, run_experiment
+from ._experiment import FS, R1_MID, R1_STEADY, run_experiment
 from ._plant import TABLE_II
 
 N_SAMPLES = 1024
 N_STEADY = 4096
+#: A start-up (``startups``): the speed set-point rises from rest to the operating speed along a
+#: raised cosine of this duration [s], starting `START_HOLD` s into the record, the tension held.
+#: Half a second: this generator's speed loop (crossover near 1 Hz) and its feed-forward (no
+#: acceleration term) would let a faster ramp pull the tape slack.
+START_RISE = 0.5
+START_HOLD = 0.02
 
 #: the magnitudes ``random_case`` draws from (uniform in each interval)
 RANGES = {
@@ -72,7 +78,8 @@ def _checked(name: str, v, lo: float, hi: float, unit: str) -> float:
 def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
                      steady: bool = False, name: str | None = None,
                      steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
-                     thickness: float | None = None, steps: dict | None = None) -> dict:
+                     thickness: float | None = None, steps: dict | None = None, sample_rate_hz: float | None = None,
+                     startups: int = 0, startup_s: float = 2.0, steady_speeds=(), steady_s: float = 2.0) -> dict:
     """The dataset of ``runs`` noise-injection runs (1024 samples at 500 Hz, 5 m/s, 0.28 N,
     middle of each run at r1 = 13 mm, r2 = 19 mm) and, if ``steady``, one steady run without
     injection (``steady_samples``, default 4096, r1 from 17.9 mm down to about 13.8 mm). ``name``:
@@ -94,6 +101,14 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
     speed and tension steps, e.g. the file of ``tapeid excite --steps``): R more runs without
     injection, of kind ``other``, each from the operating point with the middle of its record at
     r1 = 13 mm, r2 = 19 mm, the set-points stepped as given.
+
+    ``sample_rate_hz``: the loop's and the logs' rate (default 500 Hz; 1000 for a 1 kHz rig; the
+    runs keep their sample counts). ``startups``: that many start-ups of ``startup_s`` [s] (kind
+    ``startup``), each from rest at the operating tension, the speed set-point a raised cosine to
+    the operating speed over `START_RISE`; ``steady_speeds`` [m/s]: one steady run of ``steady_s``
+    [s] at each speed (kind ``steady``; the operating point, the film's reference, stays ``speed``).
+    Both after the runs above (their random streams are drawn after them, so adding them leaves the
+    others as they were), each with the middle of its record at r1 = 13 mm.
     """
     fx = check_effects(effects)
     custom = not (speed is None and tension is None and thickness is None)
@@ -103,16 +118,21 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
     if thickness is not None:
         params["thickness"] = _checked("thickness", thickness, 2e-6, 30e-6, "m")
         params["K"] = TABLE_II["K"] * params["thickness"] / TABLE_II["thickness"]
+    fs = FS if sample_rate_hz is None else _checked("sample_rate_hz", sample_rate_hz, 100.0, 5000.0, "Hz")
+    startups = int(startups)
+    if startups < 0:
+        raise ValueError(f"startups = {startups}; expected a count >= 0")
+    steady_speeds = [_checked("steady_speeds", v, 0.1, 10.0, "m/s") for v in steady_speeds]
     rng = np.random.default_rng(seed)
     rng_runs, rng_steady = rng.spawn(2)
     out_runs = []
     if runs > 0:
-        cols = run_experiment(params, fx, rng_runs, runs, N_SAMPLES, inject=True, speed=speed, tension=tension)
+        cols = run_experiment(params, fx, rng_runs, runs, N_SAMPLES, inject=True, speed=speed, tension=tension, fs=fs)
         for i in range(runs):
             out_runs.append({"kind": "noise_injection", "columns": {c: v[:, i] for c, v in cols.items()}})
     if steady:
         cols = run_experiment(params, fx, rng_steady, 1, int(steady_samples), inject=False, r1_first=R1_STEADY,
-                              speed=speed, tension=tension)
+                              speed=speed, tension=tension, fs=fs)
         out_runs.append({"kind": "steady", "columns": {c: v[:, 0] for c, v in cols.items()}})
     if steps is not None:
         v_set, T_set = (np.atleast_2d(np.asarray(steps[k], float)) for k in ("v_ref", "T_ref"))
@@ -124,8 +144,25 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
         (rng_steps,) = rng.spawn(1)  # after the two above: the noise and steady runs stay as they were
         for i in range(len(v_set)):
             cols = run_experiment(params, fx, rng_steps, 1, v_set.shape[1], inject=False, speed=speed,
-                                  tension=tension, v_set=v_set[i], T_set=T_set[i])
+                                  tension=tension, v_set=v_set[i], T_set=T_set[i], fs=fs)
             out_runs.append({"kind": "other", "columns": {c: v[:, 0] for c, v in cols.items()}})
+    plays = []  # (kind, speed set-points, starting speed)
+    if startups:
+        for n in [int(round(startup_s * fs))] * startups:
+            s = np.clip((np.arange(n) / fs - START_HOLD) / START_RISE, 0.0, 1.0)
+            plays.append(("startup", speed * 0.5 * (1.0 - np.cos(math.pi * s)), 0.0))
+    for v in steady_speeds:
+        plays.append(("steady", np.full(int(round(steady_s * fs)), v), v))
+    if plays:
+        (rng_more,) = rng.spawn(1)  # after the runs above, which stay as they were
+        for kind, v_sched, v0 in plays:
+            # the first radius that puts the record's middle at r1 = 13 mm (eq. 1: d(r1^2)/dt = -eps V / pi)
+            wound = float(np.sum(np.abs(v_sched[:len(v_sched) // 2]))) / fs
+            r1_first = math.sqrt(R1_MID**2 + params["thickness"] * wound / math.pi)
+            cols = run_experiment(params, fx, rng_more, 1, len(v_sched), inject=False, r1_first=r1_first,
+                                  speed=speed, tension=tension, v_set=v_sched, T_set=np.full(len(v_sched), tension),
+                                  v_start=v0, fs=fs)
+            out_runs.append({"kind": kind, "columns": {c: v[:, 0] for c, v in cols.items()}})
     label = name or ("g2-" + ("+".join(fx) if fx else "none") + f"-s{seed}")
     effect = next(iter(fx)) if len(fx) == 1 else ("none" if not fx else "+".join(fx))
     best = "unexplained" if any(n in OUTSIDE for n in fx) else effect
@@ -134,7 +171,7 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
     if custom:
         truth["operating_point"] = {"speed": speed, "tension": tension}
         truth["thickness"] = params["thickness"]
-    return {"name": label, "sample_rate_hz": FS, "plant": params, "operating_point": {"speed": speed, "tension": tension},
+    return {"name": label, "sample_rate_hz": fs, "plant": params, "operating_point": {"speed": speed, "tension": tension},
             "runs": out_runs, "notes": "second independent generator (tapeid.generator2)", "truth": truth}
 
 
