@@ -1,15 +1,20 @@
-"""Logs without injection (issue 24): does every reported error cover the error of its parameter?
+"""Logs without injection (issue 24, "What it must show"): the logs-only set, per dataset and parameter.
 
-A small logs-only set from the virtual lab: each dataset one 2 s start-up from rest (13/19 mm) and
-one 2 s steady run at 0.5 m/s (the dataset's operating point 5 m/s, 0.28 N), no noise injected,
-on plants with a plain spring, the air film, lags, a measurement delay, a torque ratio 1.08 with a
-slowly drifting tension sensor, and a 4 ms sensor lag with 50 Hz mains hum on the tension. For each
+The set of tests/logs_set.py: start-ups, steady runs at two speeds and set-point step runs
+(``tapeid excite --steps``), from the virtual lab and from generator2, at 500 Hz and 1 kHz, with
+the air film, lags, delays and a torque ratio; no noise injected. Each dataset is fitted by
+`tapeid.ident.identify` (the path of ``tapeid identify`` for logs without injection). For each
 reported parameter it prints the truth, the value with its reported standard error (the largest of
-Fisher's, the block sandwich's and the windows' scatter: `tapeid.ident._fit_logs.honest_covariance`),
-the error in reported standard errors, Fisher's (white-residual) error alone and the error in
-those, and the identifiability verdict; then the share of parameters within 3 reported errors.
+Fisher's, the block sandwich's and the windows' scatter), the error in reported standard errors,
+the output's verdict (identifiable or not) and, when identifiable, whether it is within its
+tolerance (5 %, lags 15 %, delays 0.5 ms); then the spring at the operating speed (``K_eff at 5
+m/s``: its verdict, and its tolerance when identifiable), each dataset's pass or miss, and the
+counts: datasets fully within 3 se, parameters within 3 se, identifiable ones within tolerance,
+crashes; the wall and CPU time of the fits. A plain spring fitted on a film plant is compared with
+the spring at the speed the output says the runs observe it.
 
-Usage: ``python benchmarks/bench_logs_set.py [--cases plain,film,...] [--seed 0]``.
+Usage: ``python benchmarks/bench_logs_set.py [--cases plain,film,...] [--seed 0]`` (``--seed``
+is added to every case's seed; ``--list`` lists the cases).
 """
 
 from __future__ import annotations
@@ -17,105 +22,96 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import traceback
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 
-from tapeid.control import load_design  # noqa: E402
-from tapeid.data import dataset_in_memory  # noqa: E402
+from logs_set import BY_LABEL, CASES, Z_LIMIT, dataset, score, tolerance  # noqa: E402
+
 from tapeid.ident import identify  # noqa: E402
-from tapeid.lab import Lab, startup, steady  # noqa: E402
-from tapeid.model import PlantParameters  # noqa: E402
-
-PLANT = PlantParameters()
-LAGS = ("transport_delay:tau=0.002", "sensor_lag:tau=0.006", "amplifier_lag:tau=0.003")
-NO_EFFECT = {"sensor_lag.tau": 0.0, "amplifier_lag.tau": 0.0, "measurement_delay.tau": 0.0,
-             "torque_mismatch.ratio": 1.0, "tau": 0.0}
-BASE = {"K": PLANT.K, "D": PLANT.D, "tau": 2e-3, "sensor_lag.tau": 6e-3, "amplifier_lag.tau": 3e-3}
-#: name: (lab effects, truth of the reported parameters, what is added to the logged tension)
-CASES = {
-    "plain": (LAGS, BASE, None),
-    "film": (("air_entrainment:K_eff=600,tau_air=0.5", *LAGS),
-             {**{k: v for k, v in BASE.items() if k != "K"}, "air_entrainment.K_eff": 600.0,
-              "air_entrainment.tau_air": 0.5}, None),
-    # 1 ms: with 2 ms more in the tension's measurement the lab's loop (2 ms input delay, 6 and 3 ms
-    # lags) oscillates until the tape is slack in most samples, and the dataset is refused; at 1 ms
-    # the start-up still swings down to 0.02 N (the loop near its limit), at 0.5 ms it does not
-    "meas-delay": ((*LAGS, "measurement_delay:tau=0.001"), {**BASE, "measurement_delay.tau": 1e-3}, None),
-    "meas-delay-0.5": ((*LAGS, "measurement_delay:tau=0.0005"), {**BASE, "measurement_delay.tau": 5e-4}, None),
-    "lag-hum": (("transport_delay:tau=0.002", "sensor_lag:tau=0.004"),
-                {**BASE, "sensor_lag.tau": 4e-3, "amplifier_lag.tau": 0.0}, "hum"),
-    "kt-drift": ((*LAGS, "torque_mismatch:ratio=1.08"), {**BASE, "torque_mismatch.ratio": 1.08}, "drift"),
-    "no-delay": (("sensor_lag:tau=0.006", "amplifier_lag:tau=0.003"), {**BASE, "tau": 0.0}, None),
-}
 
 
-def added(kind: str | None, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Sensor disturbances on the logged tension [N]: 50 Hz hum of 3 mN, or a random-walk drift
-    (1 mN/sqrt(s) at 500 Hz)."""
-    if kind == "hum":
-        return 3e-3 * np.sin(2 * np.pi * 50.0 * t + 0.3)
-    if kind == "drift":
-        return np.cumsum(rng.normal(0.0, 1e-3 * np.sqrt(t[1] - t[0]), len(t)))
-    return np.zeros_like(t)
-
-
-def dataset(name: str, seed: int):
-    effects, _, extra = CASES[name]
-    lab = Lab.create(load_design(ROOT / "design" / "paper.toml"), effects)
-    logged = startup(lab, radii=[(0.013, 0.019)], duration_s=2.0, seed=seed).dataset.runs + steady(
-        lab, duration_s=2.0, speed=0.5, seed=seed + 1).dataset.runs
-    rng = np.random.default_rng(seed + 7)
-    runs = []
-    for i, r in enumerate(logged):
-        signals = dict(r.signals)
-        signals["T"] = signals["T"] + added(extra, r.t, rng)
-        runs.append((dict(r.table, file=f"run-{i:02d}.csv"), {"t": r.t, **signals}))
-    return dataset_in_memory(name, 1.0 / lab.closed_loop.dt, runs, plant=PLANT.as_dict(),
-                             operating_point={"speed": 5.0, "tension": 0.28})
+def _fmt(x: float | None, spec: str = ".4g") -> str:
+    return "?" if x is None else format(x, spec)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated, of " + ", ".join(CASES))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cases", default=",".join(c.label for c in CASES), help="comma-separated labels (--list)")
+    ap.add_argument("--seed", type=int, default=0, help="added to every case's seed (default 0)")
+    ap.add_argument("--list", action="store_true", help="list the cases and exit")
     args = ap.parse_args()
-    print(f"{'case':<15}{'parameter':<24}{'truth':>10}{'value':>11}{'+- se':>10}{'err/se':>8}"
-          f"{'se Fisher':>11}{'err/seF':>8}  verdict")
-    within, total = 0, 0
-    for name in args.cases.split(","):
-        truth = CASES[name][1]
-        t0 = time.perf_counter()
+    if args.list:
+        for c in CASES:
+            print(f"{c.label:<17}{c.generator:<11}{c.rate_hz:>6g} Hz  {c.runs_text():<45}{c.effects_text()}")
+        return
+    names = [n for n in args.cases.split(",") if n]
+    unknown = [n for n in names if n not in BY_LABEL]
+    if unknown:
+        raise SystemExit(f"unknown case(s) {', '.join(unknown)}; known: {', '.join(BY_LABEL)}")
+    print(f"{'case':<17}{'parameter':<24}{'truth':>10}{'value':>11}{'+- se':>10}{'err/se':>8}  verdict")
+    n_pass = n_within_all = n_params = n_within = n_ident = n_ident_ok = 0
+    crashes, misses = [], []
+    wall = cpu = 0.0
+    for name in names:
+        case = BY_LABEL[name]
+        print(f"{name:<17}[{case.generator}, {case.rate_hz:g} Hz; {case.runs_text()}; {case.effects_text()}]",
+              flush=True)
         try:
-            ident = identify(dataset(name, args.seed))
+            ds = dataset(case, args.seed)
+            t0, c0 = time.perf_counter(), time.process_time()
+            ident = identify(ds)
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            sc = score(case, ident)
         except Exception as exc:  # noqa: BLE001 - the benchmark reports a crash and goes on
-            print(f"{name:<15}CRASH {type(exc).__name__}: {exc}", flush=True)
+            print(f"{name:<17}CRASH {type(exc).__name__}: {exc}", flush=True)
+            traceback.print_exc(file=sys.stdout)
+            crashes.append(name)
             continue
-        elapsed = time.perf_counter() - t0
-        verdict = {v.name: v for v in ident.identifiability}
-        for n, v, s, sf in zip(ident.fit.names, ident.fit.values, ident.fit.se, ident.fit.se_fisher):
-            true = truth.get(n, NO_EFFECT.get(n))
-            if true is None:
-                print(f"{name:<15}{n:<24}{'?':>10}{v:>11.4g}{s:>10.2g}", flush=True)
-                continue
-            err = v - true
-            z, zf = err / s if s > 0 else np.inf, err / sf if sf > 0 else np.inf
-            total += 1
-            within += abs(z) <= 3
-            ok = verdict[n].identifiable if n in verdict else "-"
-            print(f"{name:<15}{n:<24}{true:>10.4g}{v:>11.4g}{s:>10.2g}{z:>8.1f}{sf:>11.2g}{zf:>8.1f}  "
-                  f"{'identifiable' if ok is True else 'NOT identifiable' if ok is False else ok}", flush=True)
-        for v in ident.identifiability:  # the spring at the operating speed (issue 24 item 1)
-            if v.name.startswith("K_eff at"):
-                print(f"{name:<15}  {v.name}: {'identifiable' if v.identifiable else 'NOT identifiable'}: "
-                      f"{v.reason}", flush=True)
-        left = [k for k in truth if k not in ident.fit.names and truth[k] != NO_EFFECT.get(k)]
-        print(f"{name:<15}  structure {'+'.join(ident.structure) or 'none'}; adequate {ident.adequate}; "
-              f"{elapsed:.0f} s" + (f"; missed: {', '.join(left)}" if left else ""), flush=True)
-    print(f"within 3 reported se: {within}/{total}")
+        wall, cpu = wall + dt, cpu + dc
+        for r in sc.rows:
+            verdict = {True: "identifiable", False: "NOT identifiable", None: "-"}[r.identifiable]
+            if r.within_tolerance is not None:
+                verdict += f" ({'within' if r.within_tolerance else 'OUTSIDE'} {tolerance(r.name, r.truth)[1]})"
+            print(f"{name:<17}{r.name:<24}{_fmt(r.truth):>10}{r.value:>11.4g}{r.se:>10.2g}{r.z:>8.1f}  {verdict}"
+                  + (f"  [{r.note}]" if r.note else ""), flush=True)
+        op = sc.operating
+        if op is not None:
+            tol = "" if op.within_tolerance is None else \
+                f" ({'within' if op.within_tolerance else 'OUTSIDE'} 5 % of {op.truth:.4g})"
+            print(f"{name:<17}  {op.name}: {'identifiable' if op.identifiable else 'NOT identifiable'}{tol}: "
+                  f"{op.value:.4g} +- {op.se:.2g} (bound)", flush=True)
+        scored = sc.scored
+        n_params += len(sc.rows)
+        n_within += sum(r.within_se for r in sc.rows)
+        n_within_all += sc.all_within_se
+        n_ident += len(sc.identifiable_rows)
+        n_ident_ok += sum(bool(r.within_tolerance) for r in sc.identifiable_rows)
+        n_pass += sc.passed
+        why = [f"{r.name} {r.z:+.1f} se" for r in sc.rows if not r.within_se]
+        why += [f"{r.name} {100 * (r.value / r.truth - 1) if r.truth else 0:+.1f} % (identifiable)"
+                for r in sc.identifiable_rows if not r.within_tolerance]
+        if why:
+            misses.append(f"{name}: {'; '.join(why)}")
+        print(f"{name:<17}  {'PASS' if sc.passed else 'MISS'}: {len(scored)} parameters, "
+              f"{sum(r.within_se for r in sc.rows)} within {Z_LIMIT:g} se; structure {sc.structure}; "
+              f"adequate {sc.adequate}; {dt:.1f} s wall, {dc:.1f} s CPU"
+              + (f"; missed: {', '.join(sc.missed)}" if sc.missed else ""), flush=True)
+    done = len(names) - len(crashes)
+    print()
+    print(f"datasets: {len(names)} ({done} fitted, {len(crashes)} crashed"
+          + (f": {', '.join(crashes)}" if crashes else "") + ")")
+    print(f"datasets with every reported parameter within {Z_LIMIT:g} se: {n_within_all}/{len(names)}"
+          f" ({100 * n_within_all / max(len(names), 1):.0f} %; the issue asks >= 95 %)")
+    print(f"parameters within {Z_LIMIT:g} reported se: {n_within}/{n_params}")
+    print(f"identifiable (as the output calls them) within tolerance: {n_ident_ok}/{n_ident}")
+    print(f"datasets passing both: {n_pass}/{len(names)}")
+    print(f"fit time: {wall:.0f} s wall, {cpu:.0f} s CPU ({wall / max(done, 1):.1f} s wall per dataset)")
+    for m in misses:
+        print(f"  miss {m}")
 
 
 if __name__ == "__main__":
