@@ -49,9 +49,10 @@ def write_dataset(path, name: str, sample_rate_hz: float, plant: dict, operating
 def make_dataset(path, effects: dict[str, dict[str, float]] | None, seed: int, runs: int = 20,
                  steady: bool = False, name: str | None = None,
                  steady_samples: int = N_STEADY, speed: float | None = None, tension: float | None = None,
-                 thickness: float | None = None) -> dict:
-    """Write the dataset of `simulate_dataset` (same arguments) to ``path``; returns its truth."""
-    made = simulate_dataset(effects, seed, runs, steady, name, steady_samples, speed, tension, thickness)
+                 thickness: float | None = None, **options) -> dict:
+    """Write the dataset of `simulate_dataset` (same arguments; ``options``: its keyword options,
+    e.g. ``steps``, ``sample_rate_hz``, ``startups``, ``steady_speeds``) to ``path``; returns its truth."""
+    made = simulate_dataset(effects, seed, runs, steady, name, steady_samples, speed, tension, thickness, **options)
     write_dataset(path, made["name"], made["sample_rate_hz"], made["plant"], made["operating_point"], made["runs"],
                   notes=made["notes"])
     return made["truth"]

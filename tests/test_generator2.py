@@ -25,6 +25,7 @@ from tapeid.generator2 import (
     THICKNESSES,
     random_case,
     random_scenario,
+    simulate_dataset,
 )
 
 REQUIRED = ("t", "u1", "u2", "omega1", "omega2", "T")
@@ -439,3 +440,34 @@ def test_generator_shares_no_code_with_tapeid():
             else:
                 continue
             assert not any(n.split(".")[0] == "tapeid" for n in names), f"{path.name} imports {names}"
+
+
+def test_startups_steady_speeds_and_1khz_are_keyword_options(tmp_path):
+    """``sample_rate_hz=1000``, ``startups=1``, ``steady_speeds=(0.5, 2.0)`` (the logs-only set of
+    issue 24): stamps 1 ms apart; the start-up starts at rest (|V| below 0.1 m/s over its first
+    10 ms) and ends at the operating speed (within 2 % over its last 0.2 s), its tension held within
+    30 mN of 0.28 N; each steady run holds its own speed (mean within 1 %) while [operating_point]
+    stays 5 m/s; each record's middle at r1 = 13 mm (0.2 mm); and the noise runs are those of the
+    same seed without the extra runs (their random streams are drawn first)."""
+    fx = {"sensor_lag": {"tau": 0.004}}
+    make_dataset(tmp_path / "d", fx, seed=5, runs=2, sample_rate_hz=1000.0, startups=1, startup_s=1.5,
+                 steady_speeds=(0.5, 2.0), steady_s=1.0)
+    meta, runs = load(tmp_path / "d")
+    assert meta["sample_rate_hz"] == 1000.0 and meta["operating_point"] == {"speed": 5.0, "tension": 0.28}
+    assert [e["kind"] for e, _ in runs] == ["noise_injection"] * 2 + ["startup", "steady", "steady"]
+    assert [len(c["t"]) for _, c in runs] == [N_SAMPLES] * 2 + [1500, 1000, 1000]
+    for _, c in runs:
+        assert np.allclose(np.diff(c["t"]), 1e-3, rtol=0, atol=1e-12)
+        assert abs(c["r1"][len(c["t"]) // 2] - 13e-3) < 2e-4
+    start = runs[2][1]
+    print(f"start-up: |V| <= {np.abs(start['V'][:10]).max():.3f} m/s at first, {start['V'][-200:].mean():.3f} m/s "
+          f"at the end, T {start['T'].min():.4f}..{start['T'].max():.4f} N")
+    assert np.abs(start["V"][:10]).max() < 0.1 and abs(start["V"][-200:].mean() - 5.0) < 0.1
+    assert np.abs(start["T"] - 0.28).max() < 0.03
+    for (_, c), v in zip(runs[3:], (0.5, 2.0)):
+        assert abs(c["V"].mean() - v) < 0.01 * v and np.all(c["v_ref"] == v)
+    plain = simulate_dataset(fx, 5, runs=2, sample_rate_hz=1000.0)
+    for (_, c), r in zip(runs[:2], plain["runs"]):
+        assert np.array_equal(c["T"], r["columns"]["T"]) and np.array_equal(c["u1"], r["columns"]["u1"])
+    with pytest.raises(ValueError, match="fs = 1234"):
+        simulate_dataset(None, 1, runs=1, sample_rate_hz=1234.0)
