@@ -203,26 +203,28 @@ def _lab(rate_hz: float, options: tuple[str, ...]) -> Lab:
 @functools.cache
 def _nominal_schedule(rate_hz: float, runs: int):
     """The default step schedule, designed (and checked) on the paper's design at this rate on the
-    calibrated Fig. 4 plant, as ``tapeid excite --steps`` does by default: what a rig (generator2)
-    is then given to play. (The schedule's set-points do not depend on the plant; its check does.)"""
+    calibrated Fig. 4 plant, as ``tapeid excite --steps`` does by default: what a rig (the lab's
+    plant of the case, or generator2) is then given to play. (Its set-points do not depend on the
+    plant, its check does: on the lab's plant with a torque ratio 0.92 and a 0.5 ms measurement delay
+    the check refuses the default steps, the tension peaking at 0.397 N past the 0.392 N band.)"""
     lab = Lab.create(_design(rate_hz), PAPER_FIG4_EFFECTS, compile=False)  # as excite: no compile
     return design_steps(lab, runs=runs)
 
 
 def _lab_runs(case: LogCase, seed: int) -> list:
     lab = _lab(case.rate_hz, tuple(_options(case.effects)))
-    logged = []
+    played = []
     if case.startups:
-        logged += startup(lab, radii=[(0.013, 0.019)] * case.startups, duration_s=STARTUP_S,
-                          seed=seed).dataset.runs
+        played.append(startup(lab, radii=[(0.013, 0.019)] * case.startups, duration_s=STARTUP_S, seed=seed))
     for i, v in enumerate(case.steady_speeds):
-        logged += steady(lab, duration_s=STEADY_S, speed=v, seed=seed + 1 + i).dataset.runs
-    if case.step_runs:
-        schedule = design_steps(lab, runs=case.step_runs)
-        played = steps(lab, schedule, seed=seed + 10)
-        if not played.ok:
-            raise RuntimeError(f"{case.label}: the step runs hold tape events: {played.summary()}")
-        logged += played.dataset.runs
+        played.append(steady(lab, duration_s=STEADY_S, speed=v, seed=seed + 1 + i))
+    if case.step_runs:  # the schedule excite writes by default (checked on the Fig. 4 plant), played on this one
+        played.append(steps(lab, _nominal_schedule(case.rate_hz, case.step_runs), seed=seed + 10))
+    logged = []
+    for res in played:
+        if not res.ok:  # a slack or over-tensioned tape is no log of ordinary operation
+            raise RuntimeError(f"{case.label}: the lab's runs hold tape events: {res.summary()}")
+        logged += res.dataset.runs
     rng = np.random.default_rng(seed + 7)
     runs = []
     for i, r in enumerate(logged):

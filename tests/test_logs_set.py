@@ -1,0 +1,67 @@
+"""A slice of the logs-only set (issue 24, "What it must show"; the whole set: benchmarks/bench_logs_set.py).
+
+Each case is made by tests/logs_set.py and fitted by `tapeid.ident.identify` as ``tapeid identify``
+fits logs without injection. The criteria are the issue's: every reported parameter's error within
+3 of its reported standard errors, every parameter the output calls identifiable within 5 % (lags
+15 %, delays 0.5 ms), and what cannot be identified called so: the spring at 5 m/s from a start-up
+and a steady run at 0.5 m/s, with the experiment that would identify it named.
+"""
+
+from __future__ import annotations
+
+import pytest
+from logs_set import BY_LABEL, Z_LIMIT, dataset, score, tolerance
+
+from tapeid.ident import identify
+
+pytestmark = pytest.mark.slow  # three datasets simulated and fitted: about a minute on a quiet machine
+
+
+def _scored(label: str):
+    case = BY_LABEL[label]
+    sc = score(case, identify(dataset(case)))
+    for r in sc.rows:
+        print(f"{label}: {r.name} truth {r.truth:.4g} value {r.value:.4g} +- {r.se:.2g} ({r.z:+.1f} se), "
+              f"identifiable {r.identifiable} {r.note}")
+    if sc.operating is not None:
+        print(f"{label}: {sc.operating.name} identifiable {sc.operating.identifiable}: {sc.operating.reason}")
+    return sc
+
+
+def _assert_criteria(sc) -> None:
+    far = [f"{r.name} {r.z:+.1f} se" for r in sc.rows if not r.within_se]
+    assert not far, f"errors beyond {Z_LIMIT:g} reported se: {far}"
+    off = [f"{r.name} {r.value:.4g} vs {r.truth:.4g} (tolerance {tolerance(r.name, r.truth)[1]})"
+           for r in sc.identifiable_rows if not r.within_tolerance]
+    assert not off, f"called identifiable, outside the tolerance: {off}"
+
+
+def test_lab_startup_and_slow_steady_run_do_not_identify_the_spring_at_5_m_s():
+    """The lab (input delay 2 ms, lags 6 and 3 ms), one start-up and a steady run at 0.5 m/s: K, D,
+    the delay and both lags identified within tolerance and within 3 se; the spring at 5 m/s called
+    not identifiable, naming the step experiment that would identify it."""
+    sc = _scored("plain")
+    _assert_criteria(sc)
+    assert {r.name for r in sc.rows} == {"K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau"}
+    assert all(r.identifiable for r in sc.rows)
+    assert sc.operating is not None and sc.operating.identifiable is False
+    assert "tapeid excite --steps" in sc.operating.note
+
+
+def test_lab_step_run_identifies_the_spring_at_5_m_s():
+    """The lab's Fig. 4 plant (air film K_eff 600 N/m at 5 m/s), one run of the default step schedule:
+    the spring it observes at 5 m/s is identified within 5 % of 600 N/m, every parameter within 3 se."""
+    sc = _scored("L-steps-fig4")
+    _assert_criteria(sc)
+    spring = next(r for r in sc.rows if r.name in ("K", "air_entrainment.K_eff"))
+    assert spring.identifiable and abs(spring.truth - 600.0) < 1.0  # the spring at 5 m/s: K_eff
+    assert sc.operating is None or sc.operating.identifiable  # no "not identifiable at 5 m/s"
+
+
+def test_generator2_step_run_is_fitted_within_its_errors():
+    """generator2 (its own plant and loops; input delay 3 ms, sensor lag 5 ms, amplifier lag 3 ms),
+    one run of the default step schedule: every reported parameter within 3 se, the identifiable
+    ones within tolerance."""
+    sc = _scored("G-steps-lags")
+    _assert_criteria(sc)
+    assert "K" in {r.name for r in sc.rows}
