@@ -29,13 +29,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from logs_set import BY_LABEL, CASES, Z_LIMIT, dataset, score, tolerance  # noqa: E402
+from logs_set import BY_LABEL, CASES, DELAYS, Z_LIMIT, dataset, score, tolerance  # noqa: E402
 
 from tapeid.ident import identify  # noqa: E402
 
 
 def _fmt(x: float | None, spec: str = ".4g") -> str:
     return "?" if x is None else format(x, spec)
+
+
+def _error(r) -> str:
+    """A row's error: in ms for a delay (or an absent lag), else in per cent of the truth."""
+    if r.name in DELAYS or not r.truth:
+        return f"{1e3 * (r.value - r.truth):+.2f} ms"
+    return f"{100 * (r.value / r.truth - 1):+.1f} %"
 
 
 def main() -> None:
@@ -85,19 +92,18 @@ def main() -> None:
             print(f"{name:<17}  {op.name}: {'identifiable' if op.identifiable else 'NOT identifiable'}{tol}: "
                   f"{op.value:.4g} +- {op.se:.2g} (bound)", flush=True)
         scored = sc.scored
-        n_params += len(sc.rows)
-        n_within += sum(r.within_se for r in sc.rows)
+        n_params += len(scored)
+        n_within += sum(r.within_se for r in scored)
         n_within_all += sc.all_within_se
         n_ident += len(sc.identifiable_rows)
         n_ident_ok += sum(bool(r.within_tolerance) for r in sc.identifiable_rows)
         n_pass += sc.passed
-        why = [f"{r.name} {r.z:+.1f} se" for r in sc.rows if not r.within_se]
-        why += [f"{r.name} {100 * (r.value / r.truth - 1) if r.truth else 0:+.1f} % (identifiable)"
-                for r in sc.identifiable_rows if not r.within_tolerance]
+        why = [f"{r.name} {r.z:+.1f} se" for r in scored if not r.within_se]
+        why += [f"{r.name} {_error(r)} (called identifiable)" for r in sc.identifiable_rows if not r.within_tolerance]
         if why:
             misses.append(f"{name}: {'; '.join(why)}")
         print(f"{name:<17}  {'PASS' if sc.passed else 'MISS'}: {len(scored)} parameters, "
-              f"{sum(r.within_se for r in sc.rows)} within {Z_LIMIT:g} se; structure {sc.structure}; "
+              f"{sum(r.within_se for r in scored)} within {Z_LIMIT:g} se; structure {sc.structure}; "
               f"adequate {sc.adequate}; {dt:.1f} s wall, {dc:.1f} s CPU"
               + (f"; missed: {', '.join(sc.missed)}" if sc.missed else ""), flush=True)
     done = len(names) - len(crashes)

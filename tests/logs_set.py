@@ -150,7 +150,8 @@ BY_LABEL = {c.label: c for c in CASES}
 # ----------------------------------------------------------------------------- truth
 
 def truth(case: LogCase) -> dict[str, float]:
-    """The true value of every parameter the fit can report, by its reported name."""
+    """The true value of every parameter the fit can report, by its reported name (a lag or delay
+    the plant has not: 0; no torque mismatch: 1; no air film: ``air_entrainment.K_eff`` = K)."""
     out = {"K": PLANT.K if case.generator == _LAB else TABLE_II["K"],
            "D": PLANT.D if case.generator == _LAB else TABLE_II["D"], **NEUTRAL}
     for name, params in case.effects.items():
@@ -158,13 +159,15 @@ def truth(case: LogCase) -> dict[str, float]:
             out[REPORTED_NAME[(name, k)]] = float(v)
     if "air_entrainment" in case.effects and case.generator == _G2:
         out["air_entrainment.tau_air"] = G2_TAU_AIR
+    if "air_entrainment" not in case.effects:  # a film the plant has not: absent at K_eff = K (tau_air: no truth)
+        out["air_entrainment.K_eff"] = out["K"]
     return out
 
 
 def spring_at(case: LogCase, speed: float, tension: float = OPERATING_POINT["tension"]) -> float:
     """The steady spring constant [N/m] of the case's plant at ``speed`` [m/s] and ``tension`` [N]."""
     t = truth(case)
-    if "air_entrainment.K_eff" not in t:
+    if "air_entrainment" not in case.effects:
         return t["K"]
     K, K_eff = t["K"], t["air_entrainment.K_eff"]
     if case.generator == _LAB:
@@ -317,7 +320,7 @@ class Score:
 
     @property
     def all_within_se(self) -> bool:
-        return all(r.within_se for r in self.rows)
+        return all(r.within_se for r in self.scored)
 
     @property
     def identifiable_rows(self) -> list[Row]:
@@ -337,7 +340,7 @@ def score(case: LogCase, ident) -> Score:
     t = truth(case)
     verdict = {v.name: v for v in ident.identifiability}
     observed = dict(getattr(ident, "observed", {}) or {})
-    film = "air_entrainment.K_eff" in t
+    film = "air_entrainment" in case.effects
     rows = []
     for n, v, s in zip(ident.fit.names, ident.fit.values, ident.fit.se):
         true, note = t.get(n), ""
@@ -352,5 +355,5 @@ def score(case: LogCase, ident) -> Score:
             operating = Row(v.name, spring_at(case, OPERATING_POINT["speed"]), float(v.value), float(v.crlb),
                             bool(v.identifiable), v.reason)
     missed = [k for k, true in t.items() if k not in ("K", "D") and k not in ident.fit.names
-              and true != NEUTRAL.get(k)]
+              and true != NEUTRAL.get(k) and (film or k != "air_entrainment.K_eff")]
     return Score(rows, operating, missed, "+".join(ident.structure) or "none", bool(ident.adequate))

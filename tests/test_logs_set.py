@@ -21,7 +21,7 @@ def _scored(label: str):
     case = BY_LABEL[label]
     sc = score(case, identify(dataset(case)))
     for r in sc.rows:
-        print(f"{label}: {r.name} truth {r.truth:.4g} value {r.value:.4g} +- {r.se:.2g} ({r.z:+.1f} se), "
+        print(f"{label}: {r.name} truth {r.truth} value {r.value:.4g} +- {r.se:.2g} ({r.z:+.1f} se), "
               f"identifiable {r.identifiable} {r.note}")
     if sc.operating is not None:
         print(f"{label}: {sc.operating.name} identifiable {sc.operating.identifiable}: {sc.operating.reason}")
@@ -29,7 +29,7 @@ def _scored(label: str):
 
 
 def _assert_criteria(sc) -> None:
-    far = [f"{r.name} {r.z:+.1f} se" for r in sc.rows if not r.within_se]
+    far = [f"{r.name} {r.z:+.1f} se" for r in sc.scored if not r.within_se]
     assert not far, f"errors beyond {Z_LIMIT:g} reported se: {far}"
     off = [f"{r.name} {r.value:.4g} vs {r.truth:.4g} (tolerance {tolerance(r.name, r.truth)[1]})"
            for r in sc.identifiable_rows if not r.within_tolerance]
@@ -58,10 +58,13 @@ def test_lab_step_run_identifies_the_spring_at_5_m_s():
     assert sc.operating is None or sc.operating.identifiable  # no "not identifiable at 5 m/s"
 
 
-def test_generator2_step_run_is_fitted_within_its_errors():
-    """generator2 (its own plant and loops; input delay 3 ms, sensor lag 5 ms, amplifier lag 3 ms),
-    one run of the default step schedule: every reported parameter within 3 se, the identifiable
-    ones within tolerance."""
-    sc = _scored("G-steps-lags")
+def test_generator2_step_run_identifies_its_spring_at_5_m_s():
+    """generator2 (its own plant, loops and air-film law; K_eff 800 N/m at 5 m/s, sensor lag 4 ms),
+    one run of the default step schedule: the spring at 5 m/s within 5 % of 800 N/m, the sensor lag
+    found, every reported parameter within 3 se."""
+    sc = _scored("G-steps-film")
     _assert_criteria(sc)
-    assert "K" in {r.name for r in sc.rows}
+    rows = {r.name: r for r in sc.rows}
+    spring = rows.get("K") or rows["air_entrainment.K_eff"]
+    assert spring.identifiable and abs(spring.truth - 800.0) < 1.0
+    assert rows["sensor_lag.tau"].identifiable
