@@ -65,10 +65,10 @@ def main() -> None:
     wall = cpu = 0.0
     for name in names:
         case = BY_LABEL[name]
-        print(f"{name:<17}[{case.generator}, {case.rate_hz:g} Hz; {case.runs_text()}; {case.effects_text()}]",
-              flush=True)
         try:
             ds = dataset(case, args.seed)
+            print(f"{name:<17}[{case.generator}, {case.rate_hz:g} Hz; {case.runs_text()}; {case.effects_text()}; "
+                  f"{ds.notes.rsplit('; ', 1)[-1]}]", flush=True)
             t0, c0 = time.perf_counter(), time.process_time()
             ident = identify(ds)
             dt, dc = time.perf_counter() - t0, time.process_time() - c0

@@ -223,18 +223,14 @@ def _lab_runs(case: LogCase, seed: int) -> list:
         played.append(steady(lab, duration_s=STEADY_S, speed=v, seed=seed + 1 + i))
     if case.step_runs:  # the schedule excite writes by default (checked on the Fig. 4 plant), played on this one
         played.append(steps(lab, _nominal_schedule(case.rate_hz, case.step_runs), seed=seed + 10))
-    logged = []
-    for res in played:
-        if not res.ok:  # a slack or over-tensioned tape is no log of ordinary operation
-            raise RuntimeError(f"{case.label}: the lab's runs hold tape events: {res.summary()}")
-        logged += res.dataset.runs
+    logged = [run for res in played for run in res.dataset.runs]
     rng = np.random.default_rng(seed + 7)
     runs = []
     for i, r in enumerate(logged):
         signals = dict(r.signals)
         signals["T"] = signals["T"] + _sensor_added(case.sensor, r.t, rng)
         runs.append((dict(r.table, file=f"run-{i:02d}.csv"), {"t": r.t, **signals}))
-    return runs
+    return runs, sum(len(res.events) for res in played)
 
 
 def _g2_runs(case: LogCase, seed: int) -> tuple[list, dict]:
@@ -252,15 +248,21 @@ def _g2_runs(case: LogCase, seed: int) -> tuple[list, dict]:
 
 def dataset(case: LogCase, seed_offset: int = 0):
     """The case's dataset in memory (`tapeid.data.dataset_in_memory`; no ``[truth]`` table), at the
-    operating point 5 m/s, 0.28 N; ``seed_offset`` is added to the case's seed."""
+    operating point 5 m/s, 0.28 N; ``seed_offset`` is added to the case's seed. Its notes count the
+    tape events (the lab's: slack or over 0.6 N; generator2's: in the logged tension): the lab's
+    start-ups of ``meas-delay`` and ``lag-hum`` hold some (the loop near its limit), kept as the set's
+    first seven had them."""
     seed = case.seed + seed_offset
     if case.generator == _LAB:
-        runs, plant = _lab_runs(case, seed), PLANT.as_dict()
+        (runs, events), plant = _lab_runs(case, seed), PLANT.as_dict()
     elif case.generator == _G2:
         runs, plant = _g2_runs(case, seed)
+        events = sum(int(np.sum((c["T"] <= 0.0) | (c["T"] > 0.6))) for _, c in runs)
     else:
         raise ValueError(f"{case.label}: generator {case.generator!r}; expected 'lab' or 'generator2'")
-    return dataset_in_memory(case.label, float(case.rate_hz), runs, plant=plant, operating_point=OPERATING_POINT)
+    notes = f"logs-only set (issue 24): {case.runs_text()}; {events} tape event(s) (slack or over 0.6 N)"
+    return dataset_in_memory(case.label, float(case.rate_hz), runs, plant=plant, operating_point=OPERATING_POINT,
+                             notes=notes)
 
 
 # ----------------------------------------------------------------------------- scoring

@@ -24,7 +24,7 @@ def _scored(label: str):
         print(f"{label}: {r.name} truth {r.truth} value {r.value:.4g} +- {r.se:.2g} ({r.z:+.1f} se), "
               f"identifiable {r.identifiable} {r.note}")
     if sc.operating is not None:
-        print(f"{label}: {sc.operating.name} identifiable {sc.operating.identifiable}: {sc.operating.reason}")
+        print(f"{label}: {sc.operating.name} identifiable {sc.operating.identifiable}: {sc.operating.note}")
     return sc
 
 
