@@ -15,8 +15,9 @@ import math
 
 import numpy as np
 
+from . import _experiment  # its FS read at each call: a caller may replace it (tests/rig_set.py does)
 from ._effects import OUTSIDE, T_SET, V_SET, check_effects
-from ._experiment import FS, R1_MID, R1_STEADY, run_experiment
+from ._experiment import R1_MID, R1_STEADY, run_experiment
 from ._plant import TABLE_II
 
 N_SAMPLES = 1024
@@ -118,7 +119,7 @@ def simulate_dataset(effects: dict[str, dict[str, float]] | None, seed: int, run
     if thickness is not None:
         params["thickness"] = _checked("thickness", thickness, 2e-6, 30e-6, "m")
         params["K"] = TABLE_II["K"] * params["thickness"] / TABLE_II["thickness"]
-    fs = FS if sample_rate_hz is None else _checked("sample_rate_hz", sample_rate_hz, 100.0, 5000.0, "Hz")
+    fs = _experiment.FS if sample_rate_hz is None else _checked("sample_rate_hz", sample_rate_hz, 100.0, 5000.0, "Hz")
     startups = int(startups)
     if startups < 0:
         raise ValueError(f"startups = {startups}; expected a count >= 0")
