@@ -29,6 +29,9 @@ from tapeid.units import display_unit, percent, quantity_parts, significant
 PAGE_W, PAGE_H = 8.27, 11.69  # A4 [in]
 MARGIN_X, MARGIN_TOP, MARGIN_BOTTOM = 0.75, 0.7, 0.8
 TEXT_W = PAGE_W - 2 * MARGIN_X
+#: The text's font features: no ligatures (a ligature glyph such as "fi" goes into a font subset
+#: of its own, which costs a TrueType subsetting per face; pdftotext reads the letters either way).
+NO_LIGATURES = ("-liga",)
 #: mean advance of a DejaVu Sans character in em (a little generous, so wrapped lines never overflow)
 CHAR_EM = 0.56
 
@@ -439,7 +442,10 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
             pngs[f.name] = figure_png(f.figure, REPORT_FIGURE_DPI)
     lay = layout(doc, pngs)
     buf = io.BytesIO()
-    with matplotlib.rc_context({"pdf.fonttype": 42, "font.family": "DejaVu Sans"}):
+    # ps.fonttype too: matplotlib's PDF writer sizes its font subsets by it (256 glyphs for the
+    # default Type 3, so a dash or a bullet opened a second subset of each face: six TrueType
+    # subsets to make instead of three, the subsetting half the PDF's time)
+    with matplotlib.rc_context({"pdf.fonttype": 42, "ps.fonttype": 42, "font.family": "DejaVu Sans"}):
         with PdfPages(buf, metadata={"Title": f"tapeid report {doc['dataset']}", "Creator": "tapeid",
                                      "CreationDate": None}) as pdf:
             n = len(lay.pages)
@@ -457,6 +463,7 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
                     if o[0] == "text":
                         _, x, y, s, kw = o
                         page.text(X(x), Y(y), s, ha="left", va="top", fontsize=kw.pop("size"), parse_math=False,
+                                  fontfeatures=NO_LIGATURES,
                                   fontweight=kw.pop("weight", "normal"), fontstyle=kw.pop("style", "normal"),
                                   color=kw.pop("color", "#222222"), family=kw.pop("family", "sans-serif"))
                     elif o[0] == "line":
@@ -473,6 +480,7 @@ def render_pdf(doc: Mapping[str, Any], figures: Sequence[Any] = (), pngs: Mappin
                         ax.imshow(img, interpolation="antialiased", aspect="auto")
                         ax.set_axis_off()
                 page.text(0.5, MARGIN_BOTTOM / 2 / ph, f"tapeid report {doc['dataset']} — page {k + 1} of {n}",
-                          ha="center", va="center", fontsize=7.5, color="#666666", parse_math=False)
+                          ha="center", va="center", fontsize=7.5, color="#666666", parse_math=False,
+                          fontfeatures=NO_LIGATURES)
                 pdf.savefig(page)
     return buf.getvalue()
