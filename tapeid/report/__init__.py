@@ -9,13 +9,13 @@ rendered from report.json, the progress display (terminal bars or log lines) and
 (discovery, content hash, skip/force/resume, process pool or Dask cluster, failure capture).
 """
 
-from tapeid.report._batch import *
-from tapeid.report._html import *
-from tapeid.report._pdf import *
+from tapeid.lazy import first_use as _first_use
 from tapeid.report._pipeline import *
-from tapeid.report._progress import *
 from tapeid.report._summary import *
 from tapeid.report._verdict import *
-from tapeid.report._writer import *
 
-__all__ = [s for s in dir() if not s.startswith("_")]
+#: The batch (process pools), the documents and the progress display, loaded on their first use: the
+#: summary that ``identify`` and ``diagnose`` print needs none of them.
+__getattr__, _ON_FIRST_USE = _first_use(__name__, ("_batch", "_html", "_pdf", "_progress", "_writer"))
+
+__all__ = sorted([s for s in dir() if not s.startswith("_")] + list(_ON_FIRST_USE))

@@ -61,7 +61,6 @@ from tapeid.ident import (
 )
 from tapeid.model import PARAMETER_SPECS, PlantParameters
 from tapeid.report._summary import clean_message
-from tapeid.tune import load_spec, plant_set_for, tune
 
 SCHEMA = "tapeid-report/1"
 #: The report's ``--estimator`` settings: the FRF estimators, or "auto" (instrumented when the
@@ -553,6 +552,8 @@ def tune_stage(ctx: Context) -> StageOutput:
     """Tuning against the fitted model (`tapeid.tune`): the spec ``--tune SPEC.toml`` on the
     plant set of the identify stage's fit, verified independently; the tuned design's loops
     (numerator and denominator in s) go into the section."""
+    from tapeid.tune import load_spec, plant_set_for, tune  # only with --tune: its import is a fifth of a second
+
     spec = load_spec(ctx.settings.tune_spec)
     fit = ctx.need("identify", "fit")
     result = tune(spec, plant_set_for(spec, fit, str(ctx.path)))
