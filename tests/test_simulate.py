@@ -79,6 +79,27 @@ def test_compiled_and_virtual_machine_agree(transport_model, simulator):
     np.testing.assert_allclose(simulator.simulate(x0, u, p).y, vm.simulate(x0, u, p).y, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("effects", [(), ("transport_delay", "sensor_lag"), ("measurement_delay",)])
+def test_a_compiled_sample_gives_the_virtual_machines_numbers_bit_for_bit(effects):
+    """``compile="sample"`` (the diagnosis's replays): the one sample in C, chained by CasADi's VM,
+    gives exactly the VM's states and outputs, an input delay's split and an output delay included."""
+    plant = PlantParameters()
+    m = TransportModel(make_effects(list(effects)))
+    values = {"transport_delay.tau": 0.0033, "sensor_lag.tau": 0.006, "measurement_delay.tau": 0.0031}
+    p = m.parameter_vector(plant, {k: v for k, v in values.items() if k.partition(".")[0] in effects})
+    x0, u0 = trim(m, plant, OperatingPoint(), p)
+    us = u0 + 0.05 * np.random.default_rng(5).standard_normal((2, 300, 2))
+    vm = Simulator(m, sample_time=DT, substeps=4, compile=False).simulate_runs(np.repeat(x0[None], 2, axis=0), us, p)
+    sample = Simulator(m, sample_time=DT, substeps=4, compile="sample")
+    got = sample.simulate_runs(np.repeat(x0[None], 2, axis=0), us, p)
+    for a, b in zip(vm, got):
+        assert np.array_equal(a.x, b.x) and np.array_equal(a.y, b.y)
+    assert not np.array_equal(got[0].y, got[1].y)
+    assert float(np.ptp(got[0].y[:, 1])) > 1e-3  # the inputs moved the tension: a real comparison
+    with pytest.raises(ParameterError, match="compile = 'yes'"):
+        Simulator(m, sample_time=DT, compile="yes")
+
+
 def test_bad_simulation_input_is_refused(transport_model, simulator):
     plant = PlantParameters()
     p = transport_model.parameter_vector(plant)

@@ -119,7 +119,7 @@ def replay_residuals(spec: ModelSpec, runs, fs: float) -> tuple[list[np.ndarray]
     """(tension residuals, speed residuals) of ``runs`` replayed through ``spec``, one array per run
     in the order of ``runs``, each starting `SKIP_S` into the run (module doc)."""
     model = spec.model()
-    sim = Simulator(model, sample_time=1.0 / fs, compile=False)
+    sim = Simulator(model, sample_time=1.0 / fs, compile="sample")
     vals = spec.parameters(model)
     p = model.parameter_vector(spec.plant, vals)
     eps = spec.plant.thickness

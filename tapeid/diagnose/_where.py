@@ -231,7 +231,7 @@ def time_gaps(spec: ModelSpec, dataset, fs: float) -> list[Gap]:
     if not runs:
         return []
     model = spec.model()
-    sim = Simulator(model, sample_time=1.0 / fs, compile=False)
+    sim = Simulator(model, sample_time=1.0 / fs, compile="sample")
     vals = spec.parameters(model)
     p = model.parameter_vector(spec.plant, vals)
     gaps = []

@@ -83,6 +83,10 @@ def rk4(ode: ca.Function, x, u, p, h, n: int):
 #: machine; -O1 compiles it in a few seconds (once per model structure, cached on disk), -O3
 #: would take several times longer for little more.
 SENSITIVITY_FLAGS = ("-O1",)
+#: Compiler flags of the one sample of ``Simulator(compile="sample")``: ~3,000 operations, a few
+#: tenths of a second to compile (once per model structure, cached on disk), then about ten times
+#: faster than CasADi's virtual machine.
+SAMPLE_FLAGS = ("-O1",)
 
 
 class Simulator:
@@ -95,8 +99,12 @@ class Simulator:
         Sample period [s]; the paper's controller runs at 500 Hz (2 ms).
     substeps : int
         RK4 steps per sample (per part of a sample when an input delay splits it).
-    compile : bool
-        Generate and compile C for whole records (cached on disk); otherwise CasADi's VM.
+    compile : bool or "sample"
+        True: generate and compile C for whole records (cached on disk, once per model structure
+        and record shape); ``"sample"``: compile the one sample only (once per model structure),
+        which CasADi's VM chains over the records of any shape (for callers that replay many
+        structures on records of many lengths: the diagnosis); False: CasADi's VM, whose numbers
+        ``"sample"`` gives bit for bit (the same operations in the same order).
 
     Attributes
     ----------
@@ -135,11 +143,14 @@ class Simulator:
     0.364
     """
 
-    def __init__(self, model: TransportModel, sample_time: float = 0.002, substeps: int = 4, compile: bool = True):
+    def __init__(self, model: TransportModel, sample_time: float = 0.002, substeps: int = 4,
+                 compile: bool | str = True):
         if not (isinstance(sample_time, (int, float)) and sample_time > 0 and math.isfinite(sample_time)):
             raise ParameterError(f"sample_time = {sample_time!r} s; expected a positive period")
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ParameterError(f"substeps = {substeps!r}; expected a positive integer")
+        if compile not in (True, False, "sample"):
+            raise ParameterError(f"compile = {compile!r}; expected True, False or 'sample'")
         self.model = model
         self.sample_time = float(sample_time)
         self.substeps = substeps
@@ -175,6 +186,7 @@ class Simulator:
                 "tapeid_measured_sample", [x, u_prev, u, p, frac, g], [x_next, y, T_g],
                 ["x", "u_prev", "u", "p", "frac", "g"], ["x_next", "y", "T_g"], {"cse": True})
         self.compile = compile
+        self._steps: dict[str, ca.Function] = {}
         self._records: dict[tuple[int, int], ca.Function] = {}
         self._measured_records: dict[tuple[int, int], ca.Function] = {}
         self._sensitivity: ca.Function | None = None
@@ -193,10 +205,14 @@ class Simulator:
         """``sample`` chained by ``mapaccum`` over a record and ``map`` over the runs, compiled once per shape."""
         key = (n_samples, n_runs)
         if key not in cache:
+            if self.compile == "sample":
+                if name not in self._steps:
+                    self._steps[name] = compiled(sample, SAMPLE_FLAGS)
+                sample = self._steps[name]
             record = sample.mapaccum(f"{name}_record", n_samples)
             if n_runs > 1:
                 record = record.map(f"{name}_runs_{n_runs}", "serial", n_runs, [], [])
-            cache[key] = compiled(record, ("-O3",)) if self.compile else record
+            cache[key] = compiled(record, ("-O3",)) if self.compile is True else record
         return cache[key]
 
     def measured_record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
