@@ -15,6 +15,11 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+#: The titles' height in axes units, given so that matplotlib does not place them itself: its
+#: placement measures every tick label of the axes at each draw (a quarter of a Bode figure's
+#: drawing) to lift a title over ticks or an offset text at the top, which these axes do not have.
+TITLE_Y = 1.0
+
 
 def _model_channel(model: Any, channel: str, frf: Any, f_hz: np.ndarray) -> np.ndarray:
     """Complex response of one channel of a model on the grid `f_hz` (Hz)."""
@@ -150,8 +155,8 @@ def bode(frf: Any, channels: Sequence[str] | None = None,
             if v.size >= 3:  # limits from the coherent band: noisy points beyond it do not set them
                 span = max(float(v.max() - v.min()), 1e-9)
                 a.set_ylim(float(v.min()) - 0.08 * span, float(v.max()) + 0.08 * span)
-        ax_m.set_title(f"{ch}: magnitude", fontsize=10)
-        ax_p.set_title(f"{ch}: phase", fontsize=10)
+        ax_m.set_title(f"{ch}: magnitude", fontsize=10, y=TITLE_Y)
+        ax_p.set_title(f"{ch}: phase", fontsize=10, y=TITLE_Y)
         ax_m.set_ylabel(f"|G| [dB re 1 {o_unit}/{i_unit}]")
         ax_p.set_ylabel("phase [deg]")
         ax_p.set_xlabel("frequency [Hz]")
@@ -180,7 +185,7 @@ def coherence_plot(frf: Any, ax: Any = None) -> Figure:
         ax.semilogx(f, np.asarray(frf.coherence)[:, o], "-", lw=1.0, label=name)
     ax.axhspan(0.0, 0.5, color="0.5", alpha=0.08, lw=0, label="below 0.5: mostly noise")
     ax.set_ylim(0.0, 1.05)
-    ax.set_title("multiple coherence per output", fontsize=10)
+    ax.set_title("multiple coherence per output", fontsize=10, y=TITLE_Y)
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("multiple coherence")
     ax.grid(True, which="both", alpha=0.3)

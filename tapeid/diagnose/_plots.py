@@ -18,6 +18,11 @@ from matplotlib.figure import Figure
 
 from tapeid.diagnose._compare import ModelSpec, response
 
+#: The titles' height in axes units, given so that matplotlib does not place them itself: its
+#: placement measures every tick label of the axes at each draw (a quarter of a Bode figure's
+#: drawing) to lift a title over ticks or an offset text at the top, which these axes do not have.
+TITLE_Y = 1.0
+
 
 def _figure(nrows: int = 1, ncols: int = 1, figsize=(7, 3.5), **kwargs):
     """A Figure not registered with pyplot (no global state, any backend), and its axes."""
@@ -94,8 +99,8 @@ def plot_channels(diagnosis, fmax: float = 150.0):
             if g.channel == name:
                 for ax in (am, ap):
                     ax.axvspan(g.band_hz[0], g.band_hz[1], color="tab:red", alpha=0.08)
-        am.set_title(f"{name}: magnitude", fontsize=11)
-        ap.set_title(f"{name}: phase", fontsize=11)
+        am.set_title(f"{name}: magnitude", fontsize=11, y=TITLE_Y)
+        ap.set_title(f"{name}: phase", fontsize=11, y=TITLE_Y)
         ap.set_xlabel("frequency [Hz]")
     axes[0, 0].set_ylabel("magnitude [dB]")
     axes[1, 0].set_ylabel("phase [deg]")
@@ -129,7 +134,7 @@ def plot_shrink(diagnosis):
                                                              f"{shrink:.4g}")
         ax.legend(fontsize=9, loc="upper right")
     ax.set_ylim(0, 1.12)
-    ax.set_title(f"{diagnosis.dataset}: effects ranked by score; best = {best}", fontsize=11)
+    ax.set_title(f"{diagnosis.dataset}: effects ranked by score; best = {best}", fontsize=11, y=TITLE_Y)
     ax.grid(True, axis="y", alpha=0.3)
     return fig
 
@@ -146,7 +151,7 @@ def plot_residual_spectrum(diagnosis):
         for ln in lines:
             ax.axvline(ln.freq_hz, color=color, alpha=0.15)
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.set_title("once-per-revolution tension lines, one point per run and reel", fontsize=11)
+    ax.set_title("once-per-revolution tension lines, one point per run and reel", fontsize=11, y=TITLE_Y)
     ax.set_xlabel("reel rotation frequency V/(2 pi r) [Hz]")
     ax.set_ylabel("tension line power / noise floor")
     if ax.get_legend_handles_labels()[0]:

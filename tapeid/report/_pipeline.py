@@ -494,7 +494,8 @@ def _residual_figure(frf, g_model):
     ax.set_yscale("log")
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("|model - data| / 95% radius")
-    ax.set_title("model error per channel, in units of the FRF's 95% radius", fontsize=10)
+    # y given: matplotlib's own placement measures every tick label at each draw (`tapeid.plotting.TITLE_Y`)
+    ax.set_title("model error per channel, in units of the FRF's 95% radius", fontsize=10, y=1.0)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=9, ncol=5)
     return fig
