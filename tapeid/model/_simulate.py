@@ -28,14 +28,18 @@ __all__ = [
     "simulate_reference",
 ]
 
+import functools
+import hashlib
+import inspect
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from tapeid.errors import ParameterError, SolverError
-from tapeid.model._codegen import compiled
+from tapeid.model._codegen import compiled, compiled_library, generated_source
 from tapeid.model._physics import TransportModel
 
 
@@ -87,6 +91,42 @@ SENSITIVITY_FLAGS = ("-O1",)
 #: tenths of a second to compile (once per model structure, cached on disk), then about ten times
 #: faster than CasADi's virtual machine.
 SAMPLE_FLAGS = ("-O1",)
+
+
+def _structure_key(model: TransportModel, sample_time: float, substeps: int, name: str) -> str | None:
+    """What a compiled step ``name`` of ``model``'s `Simulator` depends on: the model's states,
+    parameters and effects (class, options and the source file of each), the sampling, and the
+    source of the model package (this module's RK4 and samples included); CasADi's version and the
+    compiler flags are `compiled_library`'s. None when an effect's source is no file or its
+    options have no stable text (the caller hashes the generated source instead)."""
+    parts = [name, repr((model.state_names, model.parameter_names, float(sample_time), int(substeps))),
+             _package_digest()]
+    for effect in model.effects:
+        cls = type(effect)
+        try:
+            digest = _file_digest(inspect.getfile(cls))
+        except TypeError:
+            return None
+        options = repr(sorted(vars(effect).items()))
+        if digest is None or " at 0x" in options:
+            return None
+        parts.append(f"{cls.__module__}.{cls.__qualname__} {options} {digest}")
+    return "\n".join(parts)
+
+
+@functools.lru_cache(maxsize=1)
+def _package_digest() -> str:
+    """The hash of the model package's sources, which every step is built from."""
+    folder = Path(inspect.getfile(TransportModel)).parent
+    return hashlib.sha256("\n".join(_file_digest(str(f)) or "" for f in sorted(folder.glob("*.py"))).encode()).hexdigest()
+
+
+@functools.lru_cache(maxsize=64)
+def _file_digest(path: str) -> str | None:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 class Simulator:
@@ -192,6 +232,18 @@ class Simulator:
         self._sensitivity: ca.Function | None = None
         self._sensitivity_records: dict[object, ca.Function] = {}
 
+    def _compiled_step(self, name: str, build, flags: tuple[str, ...]) -> ca.Function:
+        """The function ``build()`` (named ``name``) as compiled C, cached on disk under the key of
+        what it is built from (`_structure_key`): a cached step is loaded without building its
+        expression graph or generating its C (a sensitivity step's Jacobian takes a few tenths of a
+        second to form, its source another tenth to write). Without a stable key, `compiled`
+        (which hashes the generated source)."""
+        key = _structure_key(self.model, self.sample_time, self.substeps, name)
+        if key is None:
+            return compiled(build(), flags)
+        target = compiled_library(name, lambda: generated_source(build()), flags, key=key)
+        return build() if target is None else ca.external(name, str(target))
+
     def record_function(self, n_samples: int, n_runs: int = 1) -> ca.Function:
         """``(x0, U_prev, U, p, frac) -> (X, Y)`` for ``n_runs`` records of ``n_samples``.
 
@@ -207,7 +259,7 @@ class Simulator:
         if key not in cache:
             if self.compile == "sample":
                 if name not in self._steps:
-                    self._steps[name] = compiled(sample, SAMPLE_FLAGS)
+                    self._steps[name] = self._compiled_step(sample.name(), lambda: sample, SAMPLE_FLAGS)
                 sample = self._steps[name]
             record = sample.mapaccum(f"{name}_record", n_samples)
             if n_runs > 1:
@@ -337,14 +389,16 @@ class Simulator:
         if self.model.output_delay_parameter is not None:
             return self._delayed_output_sensitivity(x0, u_prev, u_now, p, frac)
         if self._sensitivity is None:
-            x = ca.SX.sym("x", nx)
-            S = ca.SX.sym("S", nx, nx)
-            up, un, q, fr = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
-            x_next, y = self.sample(x, up, un, q, fr)
-            step = ca.Function("tapeid_sensitivity_sample", [x, S, up, un, q, fr],
-                               [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1)],
-                               {"cse": True})
-            self._sensitivity = compiled(step, SENSITIVITY_FLAGS)
+            def build() -> ca.Function:
+                x = ca.SX.sym("x", nx)
+                S = ca.SX.sym("S", nx, nx)
+                up, un, q, fr = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
+                x_next, y = self.sample(x, up, un, q, fr)
+                return ca.Function("tapeid_sensitivity_sample", [x, S, up, un, q, fr],
+                                   [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1)],
+                                   {"cse": True})
+
+            self._sensitivity = self._compiled_step("tapeid_sensitivity_sample", build, SENSITIVITY_FLAGS)
         if N not in self._sensitivity_records:  # one chain per record length, as record_function
             self._sensitivity_records[N] = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
         _, _, dY = self._sensitivity_records[N](x0, np.eye(nx), u_prev.T, u_now.T,
@@ -356,15 +410,17 @@ class Simulator:
         nx, N = self.model.n_states, len(u_now)
         key = ("measured", N)
         if key not in self._sensitivity_records:
-            x = ca.SX.sym("x", nx)
-            S = ca.SX.sym("S", nx, nx)
-            up, un, q = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p))
-            fr, g = ca.SX.sym("frac"), ca.SX.sym("g")
-            x_next, y, T_g = self._measured_sample(x, up, un, q, fr, g)
-            step = ca.Function("tapeid_measured_sensitivity_sample", [x, S, up, un, q, fr, g],
-                               [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1),
-                                ca.reshape(ca.jacobian(T_g, x) @ S, nx, 1)], {"cse": True})
-            step = compiled(step, SENSITIVITY_FLAGS)
+            def build() -> ca.Function:
+                x = ca.SX.sym("x", nx)
+                S = ca.SX.sym("S", nx, nx)
+                up, un, q = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p))
+                fr, g = ca.SX.sym("frac"), ca.SX.sym("g")
+                x_next, y, T_g = self._measured_sample(x, up, un, q, fr, g)
+                return ca.Function("tapeid_measured_sensitivity_sample", [x, S, up, un, q, fr, g],
+                                   [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1),
+                                    ca.reshape(ca.jacobian(T_g, x) @ S, nx, 1)], {"cse": True})
+
+            step = self._compiled_step("tapeid_measured_sensitivity_sample", build, SENSITIVITY_FLAGS)
             self._sensitivity_records[key] = step.mapaccum("tapeid_measured_sensitivity_record", N, 2)
         _, b = self.output_delay_split(p)
         _, _, dY, dTg = self._sensitivity_records[key](x0, np.eye(nx), u_prev.T, u_now.T,
