@@ -32,6 +32,35 @@ PNGs about 36 % (constrained layout and tick labels the most), the PDF about 22 
 TrueType subsetting of six fonts), the identification's IPOPT solves and the diagnosis's replays
 the rest; the engine build is 0.8 s (its serialised form, 350 MB and 5 s to load, is no cache).
 
+Measured 2026-12-24 06:00 UTC after the speed work (branch ``speed``), ``--repeats 1 --baseline e85e271``
+(load average 7-10 on the 2 cores; one repeat: a second or so of noise on each CPU figure)::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify         16.5s       16.3s        6.4s        6.3s         5.4s     4.0s
+    diagnose         28.0s       26.2s       11.1s       10.7s        17.4s     8.0s
+    report           56.8s       46.9s       23.1s       21.3s        34.0s    15.0s
+
+Against this branch's start (``--repeats 1 --baseline 8abe4be --jobs diagnose,report``, same hour;
+e85e271 -> 8abe4be is other work that made the commands no faster)::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    diagnose         17.1s       14.5s       11.3s        9.6s        17.4s     8.0s
+    report           30.6s       28.8s       21.8s       18.9s        34.0s    15.0s
+
+What that work changed, every output the same (``identify`` text and ``diagnose --json`` byte for byte
+on the three shipped datasets, the six PNGs of paper-fig4 byte for byte, the PDF's text as pdftotext
+reads it): the diagnosis's replays run a compiled sample (``Simulator(compile="sample")``, bit for bit
+the VM's numbers) and load their compiled sensitivity steps by key without forming them (the
+residual tests of the nominal model and the final chain 3.3 -> about 2.1 s CPU, the chain's
+``which`` 1.8 -> 1.2 s); the PDF embeds one TrueType subset per face instead of
+two (``ps.fonttype`` sizes matplotlib's subsets; ligatures off), 2.65 -> 2.2 s; the figures' titles
+have a fixed height (matplotlib's own placement measures every tick label at each draw), about 7 %
+of the figures' drawing; identify and diagnose no longer import tapeid.tune and the report's batch
+and writers (about 0.15 s). Left: identify is its 19 IPOPT solves (~2.8 s: ~210 iterations of
+~13 ms, 7 ms of which the SX forward derivative of the response polynomials, 1.2 M instructions in
+CasADi's VM), the engine build (1.0 s, 0.6 s of it the MX Jacobian) and imports (~1.2 s, of which
+~0.5 s compiling tapeid's sources: ``PYTHONDONTWRITEBYTECODE=1`` in the agents' environment).
+
 The diagnosis no longer makes a second selection (it reuses identify's; ``tapeid diagnose`` now
 includes the identification, about 5 s of its 9); what is left of the report is mostly the
 figures and the PDF (about 8 s CPU of its 19: six PNGs and the pages).
