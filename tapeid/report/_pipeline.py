@@ -61,7 +61,6 @@ from tapeid.ident import (
 )
 from tapeid.model import PARAMETER_SPECS, PlantParameters
 from tapeid.report._summary import clean_message
-from tapeid.tune import load_spec, plant_set_for, tune
 
 SCHEMA = "tapeid-report/1"
 #: The report's ``--estimator`` settings: the FRF estimators, or "auto" (instrumented when the
@@ -495,7 +494,8 @@ def _residual_figure(frf, g_model):
     ax.set_yscale("log")
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("|model - data| / 95% radius")
-    ax.set_title("model error per channel, in units of the FRF's 95% radius", fontsize=10)
+    # y given: matplotlib's own placement measures every tick label at each draw (`tapeid.plotting.TITLE_Y`)
+    ax.set_title("model error per channel, in units of the FRF's 95% radius", fontsize=10, y=1.0)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=9, ncol=5)
     return fig
@@ -553,6 +553,8 @@ def tune_stage(ctx: Context) -> StageOutput:
     """Tuning against the fitted model (`tapeid.tune`): the spec ``--tune SPEC.toml`` on the
     plant set of the identify stage's fit, verified independently; the tuned design's loops
     (numerator and denominator in s) go into the section."""
+    from tapeid.tune import load_spec, plant_set_for, tune  # only with --tune: its import is a fifth of a second
+
     spec = load_spec(ctx.settings.tune_spec)
     fit = ctx.need("identify", "fit")
     result = tune(spec, plant_set_for(spec, fit, str(ctx.path)))
