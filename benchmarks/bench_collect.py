@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _record import record  # benchmarks/_record.py, beside this script
+
 ROOT = Path(__file__).resolve().parents[1]
 COMMAND = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider"]
 
@@ -77,11 +79,18 @@ def main() -> None:
     cache = "on" if args.bytecode else f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}"
     print(f"python -m pytest --collect-only -q, {args.repeats} runs per tree in turns; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; bytecode cache: {cache}")
+    load = os.getloadavg()[0]
     print(f"{'tree':24s} {'tests':>5s}  {'pytest s (median, min)':>22s}  {'wall s':>14s}  {'CPU s':>14s}")
     for name, rows in runs.items():
         cols = list(zip(*rows))
         figures = "  ".join(f"{statistics.median(c):6.2f} {min(c):6.2f}" for c in cols[1:])
         print(f"{name:24s} {cols[0][0]:5d}  {figures}")
+    # the tree's name, not the baseline's ref, keys the figures (the ref is in the command line)
+    record("bench_collect", sys.argv[1:], {
+        ("baseline" if name.startswith("baseline") else "this tree"): {
+            "tests": rows[0][0], "pytest_s": statistics.median(r[1] for r in rows),
+            "wall_s": statistics.median(r[2] for r in rows), "cpu_s": statistics.median(r[3] for r in rows)}
+        for name, rows in runs.items()} | {"load_at_end": round(load, 1)})
 
 
 if __name__ == "__main__":

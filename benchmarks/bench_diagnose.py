@@ -24,6 +24,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from _record import record  # noqa: E402  (benchmarks/_record.py, beside this script)
+
 from tapeid.data import load_dataset  # noqa: E402
 from tapeid.diagnose import (  # noqa: E402
     ModelSpec,  # noqa: E402
@@ -51,6 +53,9 @@ def bench_speed() -> None:
     print(f"diagnosis of {kinds.count('noise_injection')} noise runs + {kinds.count('steady')} steady run with "
           f"three effects: {dt:.1f} s (goal <= 15 s); best = {d.best}, chain = {list(d.chain)}, "
           f"explained = {d.explained}")
+    record("bench_diagnose", sys.argv[1:], {"diagnose_s": dt, "noise_runs": kinds.count("noise_injection"),
+                                            "steady_runs": kinds.count("steady"), "best": d.best,
+                                            "chain": list(d.chain), "explained": bool(d.explained)})
 
 
 def bench_blind(cases: int, seed: int, which: str, out: str | None, combos: bool, outside: bool, points: bool,

@@ -25,6 +25,7 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 
 import numpy as np
+from _record import record  # benchmarks/_record.py, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -82,6 +83,7 @@ def main() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t_lpm, g_noise = best_of(lambda: estimate_frf_arrays(u, y, d, 500.0))
+    figures = {"excite_s": t_cli, "model_s": t_model, "design_s": t_design, "lpm_ms": 1e3 * t_lpm}
     rows = {}
     for label, kw in (("peak: tension inside +-20 %", {}), ("std: tension std 20 %", {"band_measure": "std"})):
         e = design_multisine(pm, design, op, period=512, periods=2, runs=20, **kw)
@@ -102,10 +104,14 @@ def main() -> None:
         ms = an.frf.select(5, 60)
         ratios = {ch: float(np.median(nz.variance(ch)) / np.median(ms.variance(ch))) for ch in ms.channels}
         lv = an.levels()
+        figures[label.split(":")[0] + " ratios"] = ratios
+        figures[label.split(":")[0] + " tension_n"] = [float(tmin), float(tmax)]
         print(f"  {label:28s} " + ", ".join(f"{c} x{r:.2f}" for c, r in ratios.items())
               + f"; lab tension [{tmin:.3f}, {tmax:.3f}] N; distortion/noise at the detection lines "
               f"V {lv['V']['distortion'] / lv['V']['noise']:.2f}, T {lv['T']['distortion'] / lv['T']['noise']:.2f}")
     Tn = np.concatenate([r["T_true"] for r in ni.runs])
+    figures.update({"periodic_20_ms": 1e3 * t_half, "periodic_40_ms": 1e3 * t_full,
+                    "noise_tension_n": [float(Tn.min()), float(Tn.max())]})
     print(f"  [baseline noise injection 20 x 1024: tension [{Tn.min():.3f}, {Tn.max():.3f}] N, std {Tn.std():.4f} N]")
     # like with like in the peak reading: the noise's level scaled (the loop is linear in it) so that
     # its tension peak is that of the multisine designed to stay inside +-20 %
@@ -122,6 +128,10 @@ def main() -> None:
     print(f"  {'peak, noise at the same peak':28s} "
           + ", ".join(f"{c} x{np.median(g_peak.variance(c)) / np.median(ms.variance(c)):.2f}" for c in ms.channels)
           + f"; noise injection at tension std {100 * level:.1f} %: tension [{Tp.min():.3f}, {Tp.max():.3f}] N")
+    figures["peak, noise at the same peak ratios"] = {
+        c: float(np.median(g_peak.variance(c)) / np.median(ms.variance(c))) for c in ms.channels}
+    figures["same_peak_noise_std_pct"] = 100 * level
+    record("bench_excite", sys.argv[1:], figures)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from _baseline import baseline_tree
+from _record import record  # benchmarks/_record.py, beside this script
 
 from tapeid.ident import Solution, engine_problem, inverse_fisher
 
@@ -62,7 +63,7 @@ def estimated_covariance(cov: np.ndarray, rng: np.random.Generator, q: int = Q_D
     return v @ v.conj().transpose(0, 2, 1) / q
 
 
-def bench_frequency(G: np.ndarray) -> None:
+def bench_frequency(G: np.ndarray) -> dict:
     print(f"== frequency-domain ML fit of K, D, tau: {len(FREQS)} lines, {FREQS[0]:.2f}..{FREQS[-1]:.1f} Hz ==")
     g, cov = synthetic(G, seed=1)
     t = time.perf_counter()
@@ -88,9 +89,11 @@ def bench_frequency(G: np.ndarray) -> None:
     print(f"retired  : build {doc['build']:.2f} s (once per parameter list), fit {doc['fit'] * 1e3:.0f} ms; "
           f"K {doc['params']['K']:.6g} +- {doc['se']['K']:.3g}, D {doc['params']['D']:.6g}, "
           f"tau {doc['params']['tau']:.6g}, cost {doc['cost']:.2f}  (FrequencyDomainFit, its last commit)")
+    return {"build_s": t_build, "fit_s": min(times), "baseline_build_s": doc["build"], "baseline_fit_s": doc["fit"],
+            "K": sol.value("K"), "baseline_K": doc["params"]["K"]}
 
 
-def monte_carlo(G: np.ndarray, M: int) -> None:
+def monte_carlo(G: np.ndarray, M: int) -> dict:
     print(f"== Monte-Carlo: {M} noise realisations ==")
     problem = engine_problem(FREQS, HOLD, PLANT, OP)
     _, cov = synthetic(G, seed=0)
@@ -99,6 +102,7 @@ def monte_carlo(G: np.ndarray, M: int) -> None:
     crlb = inverse_fisher(problem.fisher(Solution(at_truth.theta, at_truth.z, 0.0, at_truth.status, 0, FREE), data))
     n = 4
     theory = Q_DOF * (Q_DOF - n) / ((Q_DOF - n) ** 2 - 1)
+    figures = {"theory_var_x": theory, "theory_se2_x": (Q_DOF - n) / Q_DOF}
     for label, est in (("known covariance", False), (f"covariance estimated (q = {Q_DOF} dof)", True)):
         rng = np.random.default_rng(100 + est)
         vals, ses = [], []
@@ -111,6 +115,7 @@ def monte_carlo(G: np.ndarray, M: int) -> None:
             vals.append([sol.value(s) for s in FREE])
             ses.append(np.sqrt(np.diag(inverse_fisher(problem.fisher(sol, d)))))
         vals, ses = np.array(vals), np.array(ses)
+        mine = figures.setdefault("estimated" if est else "known", {})
         print(f"-- {label}: {time.perf_counter() - t:.1f} s ({(time.perf_counter() - t) / M * 1e3:.0f} ms per fit)")
         print(f"   {'':20s} {'truth':>10s} {'mean':>12s} {'(mean-truth)/SE':>16s} {'var/CRLB':>9s} "
               f"{'mean se^2/CRLB':>15s}")
@@ -120,9 +125,12 @@ def monte_carlo(G: np.ndarray, M: int) -> None:
             ratio = vals[:, i].var(ddof=1) / crlb[i, i]
             print(f"   {s:20s} {TRUTH[s]:10.5g} {m:12.6g} {(m - TRUTH[s]) / se_mean:16.2f} {ratio:9.3f} "
                   f"{np.mean(ses[:, i] ** 2) / crlb[i, i]:15.3f}")
+            mine[s] = {"mean_minus_truth": m - TRUTH[s], "mean_minus_truth_in_se": (m - TRUTH[s]) / se_mean,
+                       "var_over_crlb": ratio, "se2_over_crlb": np.mean(ses[:, i] ** 2) / crlb[i, i]}
     print("   CRLB sd: " + ", ".join(f"{s} {np.sqrt(crlb[i, i]):.3g}" for i, s in enumerate(FREE)))
     print(f"   theory for an estimated covariance (complex Wishart, q = {Q_DOF}, 4 channels): variance "
           f"x {theory:.3f}, reported se^2 x {(Q_DOF - n) / Q_DOF:.3f}")
+    return figures
 
 
 def main():
@@ -130,9 +138,10 @@ def main():
     ap.add_argument("--mc", type=int, default=200)
     args = ap.parse_args()
     G = truth_response()
-    bench_frequency(G)
+    figures = bench_frequency(G)
     if args.mc > 0:
-        monte_carlo(G, args.mc)
+        figures["mc"] = monte_carlo(G, args.mc)
+    record("bench_fit", sys.argv[1:], figures)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,12 @@ The machine may be shared: the minimum of the repeats is printed too.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import warnings
 
 import numpy as np
+from _record import record  # benchmarks/_record.py, beside this script
 
 from tapeid.ident import estimate_frf_arrays
 
@@ -96,6 +98,9 @@ def main(argv=None):
     diff = np.max(np.abs(frf_d.response - g_b)) / np.max(np.abs(g_b))
     print(f"  speed-up of tapeid direct over the loop: {med_b / med_d:.0f}x; largest difference "
           f"of the two estimates {diff:.1e} (relative to max |G|)")
+    record("bench_frf", sys.argv[1:] if argv is None else list(argv),
+           {"direct_ms": med_d, "instrumented_ms": results["instrumented"][1], "baseline_ms": med_b,
+            "largest_difference": float(diff)})
 
 
 if __name__ == "__main__":

@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _record import record  # benchmarks/_record.py, beside this script
 from scipy.integrate import solve_ivp
 
 from tapeid.control import ENCODER_COUNTS, load_design
@@ -136,6 +138,10 @@ def main() -> None:
     print(f"(noise injection: {sim_ni:.1f} s of tape motion; baseline timed on 2 records and scaled by 11)")
     print(f"start-up tension, python loop vs tapeid: max |difference| {dev:.2e} N "
           f"(RK45 at rtol 1e-6 vs RK4 with {cl.sim.substeps} substeps)")
+    record("bench_lab", sys.argv[1:], {
+        "startup_s": t_su, "startup_realtime_x": sim_su / t_su, "startup_baseline_s": t_py_su,
+        "noise_injection_s": t_ni, "noise_injection_realtime_x": sim_ni / t_ni, "noise_injection_baseline_s": t_py_ni,
+        "startup_difference_n": dev})
 
 
 if __name__ == "__main__":

@@ -14,9 +14,11 @@ Targets: >= 1000x realtime, >= 20x faster than the baseline.
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 import numpy as np
+from _record import record  # benchmarks/_record.py, beside this script
 from scipy.integrate import solve_ivp
 
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, simulate_reference, trim
@@ -97,6 +99,9 @@ def main() -> None:
           f">= 20x faster than baseline [{'met' if t_scipy / t_casadi >= 20 else 'MISSED'}]")
     verdict = "less accurate, which favours it" if err_scipy > err_casadi else "at least as accurate"
     print(f"baseline error is {err_scipy / err_casadi:.1f}x tapeid's: the baseline is {verdict}")
+    record("bench_simulate", sys.argv[1:], {
+        "tapeid_s": t_casadi, "tapeid_realtime_x": sim_seconds / t_casadi, "tapeid_error": float(err_casadi),
+        "baseline_s": t_scipy, "baseline_realtime_x": sim_seconds / t_scipy, "baseline_error": float(err_scipy)})
 
 
 if __name__ == "__main__":

@@ -42,10 +42,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _record import record  # benchmarks/_record.py, beside this script
 
 from tapeid.errors import ParameterError, SolverError
 from tapeid.tune import (
@@ -132,6 +134,10 @@ def main() -> None:
           "are shared); the start design (paper): least tension crossover "
           f"{res.start_check.crossover('tension_loop'):.1f} rad/s")
     wc_tuned = res.tuned_check.crossover("tension_loop")
+    figures = {f"{'nominal' if sp_label.startswith('3 radii') else 'spec'} {how}":
+               {"wall_s": t, "cpu_s": c, "iterations": r.iterations, "status": r.solver_status,
+                "tension_crossover_rad_s": r.tuned_check.crossover("tension_loop")}
+               for sp_label, how, t, c, r in rows}
 
     print("2. convex layer alone (cvxpy + Clarabel, built once, re-solved), from the detuned start design")
     hold = [m.crossover_rad_s for m in res.start_check.of("velocity_loop")]
@@ -150,6 +156,7 @@ def main() -> None:
     for what, sp, pl in (("design/tune.toml without the floor", spec_nf, plants),
                          ("nominal case, floor 0.4", _with_floor(spec3, 0.4), plants3)):
         cv = convex_tune(sp, pl, d0, hold)
+        figures.setdefault("convex_s", []).append(cv.elapsed_s)
         cchk = verify(apply(sp.start, sp.parameters, cv.values), pl)
         print(f"   {what}: {cv.elapsed_s:.3f} s (target < 2 s), {cv.iterations} convex-concave iterations, {cv.status}, "
               f"floor slack {cv.floor_slack:.3g}; verified: goals met {cchk.meets(sp.goals)}, least tension crossover "
@@ -167,6 +174,7 @@ def main() -> None:
     print(f"   NLP (all {nlp.n} parameters) from it:              {objective_crossover(nchk, spec):7.1f} rad/s in "
           f"{t_nlp:.2f} s, {sol.iterations} iterations, {sol.status}, goals met {nchk.meets(spec.goals)}")
     print(f"   the tuner (task 1):                               {wc_tuned:7.1f} rad/s")
+    record("bench_tune", sys.argv[1:], figures)  # tasks 1-3 (the search and the lab run print theirs)
 
     if args.starts > 0:
         search(spec, plants, nlp, hold, wc_tuned, args)
