@@ -114,7 +114,7 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
 
 def test_startups_of_a_plain_spring_give_k_and_no_air_film(tmp_path):
     """The Fig. 4 plant without its air film (a tape that entrains none): the same runs give the
-    tape's spring K = E h w / L of the plant table (2010 N/m) within 2 % (five seeds), and no film."""
+    tape's spring K = E h w / L of the plant table (2010 N/m) within 2 % (one seed: the README says so), and no film."""
     plain = tuple(e for e in PAPER_FIG4_EFFECTS if not e.startswith("air_entrainment"))
     lab = Lab.create(load_design(DESIGN), plain)
     up = startup(lab, radii=((0.013, 0.019), (0.017, 0.015)), duration_s=2.0)

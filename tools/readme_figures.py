@@ -267,9 +267,9 @@ EMITTED = [
                              f"all {v['cases']}" if v["quiet"] == v["cases"] else f"{v['quiet']} of {v['cases']}"]),
     emitted("logs of a plain spring: K and its error, the truth [N/m]",
             "tests/test_logs.py::test_startups_of_a_plain_spring_give_k_and_no_air_film",
-            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+); within 2 % over "
-            r"five seeds\), lags and delay (within \d+ %), (no film)",
-            words=lambda v: [v["K"], v["se"], v["K_true"],
+            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+); (within \d+ %), "
+            r"one seed\), lags and delay (within \d+ %), (no film)",
+            words=lambda v: [v["K"], v["se"], v["K_true"], _within(100 * (v["K"] / v["K_true"] - 1), 2),
                              _within(v["worst_timing_error_pct"], 3),
                              "no film" if not v["film"] else "a film"]),
     emitted("logs of the Fig. 4 plant: the film's likelihood ratio and threshold, K_eff and its error [N/m], its bound [%]",
@@ -316,6 +316,8 @@ def load_records(folder: Path = RECORDS) -> dict:
 
 
 def _dig(run: dict, path: str):
+    if path.startswith("@"):  # the run's own field (``@load_1min``: the machine's load it saw), not a figure
+        return run[path[1:]]
     value = run["figures"]
     for key in path.split("|"):
         value = value[key]
@@ -324,7 +326,8 @@ def _dig(run: dict, path: str):
 
 def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[list], list] | None = None) -> Figure:
     """A figure of a benchmark's last recorded run: ``items`` are ``(command, path)``, the command
-    line as ``bench_x.py ARGS`` and the figure's keys joined by ``|`` (``"6 film|K"``); ``words``
+    line as ``bench_x.py ARGS`` and the figure's keys joined by ``|`` (``"6 film|K"``; ``"@load_1min"``: the
+    run's load average, which the README states beside a timing); ``words``
     turns the values into what is compared (signs, bounds)."""
     def today(out: dict) -> list:
         runs = out["benchmarks"]
@@ -366,6 +369,21 @@ RECORDED = [
              r"\(K 2010 N/m\): (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), "
              r"(\d+) ± (\d+) \(([+-]?\d+\.\d) %\)",
              *(("bench_logs.py", f"{n} plain|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct"))),
+    recorded("bench_simulate.py: tapeid's wall time [s], realtime factor, error; the load; the baseline's time [s] and factor",
+             r"\| (\d\.\d+) s, (\d+)x realtime, error (\d\.\de-\d) vs CVODES \(load (\d+\.\d) on 2 cores\) \| "
+             r"`solve_ivp` on a numpy RHS: (\d+\.\d) s, (\d+\.\d)x realtime \|",
+             *(("bench_simulate.py", k) for k in ("tapeid_s", "tapeid_realtime_x", "tapeid_error", "@load_1min",
+                                                  "baseline_s", "baseline_realtime_x"))),
+    recorded("bench_frf.py: instrumented and direct LPM [ms], the load; the per-line loop [ms]",
+             r"\| (\d+) ms instrumented, (\d+) ms direct \(load (\d+\.\d) on 2 cores\) \| per-line loop: (\d+) ms \|",
+             *(("bench_frf.py", k) for k in ("instrumented_ms", "direct_ms", "@load_1min", "baseline_ms"))),
+    recorded("bench_lab.py: start-up [ms] and noise injection [s] with their realtime factors, the load; the Python loop [s]",
+             r"\| (\d+\.\d) ms \((\d+)x realtime\) / (\d\.\d+) s \((\d+)x\) \(load (\d+\.\d) on 2 cores\) \| "
+             r"Python loop over `solve_ivp`: (\d+\.\d) s / (\d+) s \|",
+             ("bench_lab.py", "startup_s"), ("bench_lab.py", "startup_realtime_x"), ("bench_lab.py", "noise_injection_s"),
+             ("bench_lab.py", "noise_injection_realtime_x"), ("bench_lab.py", "@load_1min"),
+             ("bench_lab.py", "startup_baseline_s"), ("bench_lab.py", "noise_injection_baseline_s"),
+             words=lambda v: [1e3 * v[0], *v[1:]]),
 ]
 
 
