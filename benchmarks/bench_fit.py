@@ -126,7 +126,8 @@ def monte_carlo(G: np.ndarray, M: int) -> dict:
             print(f"   {s:20s} {TRUTH[s]:10.5g} {m:12.6g} {(m - TRUTH[s]) / se_mean:16.2f} {ratio:9.3f} "
                   f"{np.mean(ses[:, i] ** 2) / crlb[i, i]:15.3f}")
             mine[s] = {"mean_minus_truth": m - TRUTH[s], "mean_minus_truth_in_se": (m - TRUTH[s]) / se_mean,
-                       "var_over_crlb": ratio, "se2_over_crlb": np.mean(ses[:, i] ** 2) / crlb[i, i]}
+                       "var_over_crlb": ratio, "se2_over_crlb": np.mean(ses[:, i] ** 2) / crlb[i, i],
+                       "crlb_sd": float(np.sqrt(crlb[i, i]))}
     print("   CRLB sd: " + ", ".join(f"{s} {np.sqrt(crlb[i, i]):.3g}" for i, s in enumerate(FREE)))
     print(f"   theory for an estimated covariance (complex Wishart, q = {Q_DOF}, 4 channels): variance "
           f"x {theory:.3f}, reported se^2 x {(Q_DOF - n) / Q_DOF:.3f}")

@@ -68,7 +68,7 @@ def test_excite_steps_writes_a_schedule_inside_the_limits(tmp_path, capsys):
     (["--tension-step", "0.5", "--tension-band", "0.05"], "outside the band"),
     (["--dwell", "5"], "the reels do not hold a run of 45 s (225 m of tape)"),
     (["--period", "256"], "--period belong to the multisine design"),
-    (["--speed-step", "0"], "give a speed step of at least 0.02"),        # tension steps alone: K 445 +- 6
+    (["--speed-step", "0"], "give a speed step of at least 0.02"),        # V must witness the delay and amplifier lag
 ])
 def test_excite_steps_refuses_a_schedule_outside_the_limits(tmp_path, capsys, extra, words):
     code = main(["excite", "--steps", "--design", str(PAPER_DESIGN), "-o", str(tmp_path / "s"), "-q", *extra])
