@@ -340,6 +340,9 @@ def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[
     return Figure(name, "benchmarks", pattern, today, tuple(dict.fromkeys(cmd for cmd, _ in items)))
 
 
+#: bench_fit.py's Monte-Carlo run the README quotes (its number of realisations is in the README's row)
+FIT_MC = "bench_fit.py --mc 50"
+
 #: The figures the README takes from benchmarks that run for minutes: compared with the last run of
 #: each command line kept in benchmarks/records/ (not recomputed here; the check names the run's
 #: commit and time). Timings are figures of that run's machine and load.
@@ -384,6 +387,42 @@ RECORDED = [
              ("bench_lab.py", "noise_injection_realtime_x"), ("bench_lab.py", "@load_1min"),
              ("bench_lab.py", "startup_baseline_s"), ("bench_lab.py", "noise_injection_baseline_s"),
              words=lambda v: [1e3 * v[0], *v[1:]]),
+    recorded("bench_diagnose.py speed: one diagnosis [s], the load; its chain",
+             r"three effects\); blind checks of 24 cases[^|]*\| (\d+\.\d) s \(load (\d+\.\d) on 2 cores; target 15 s; "
+             r"chain ([a-z_, ]+)\);",
+             ("bench_diagnose.py speed", "diagnose_s"), ("bench_diagnose.py speed", "@load_1min"),
+             ("bench_diagnose.py speed", "chain"), words=lambda v: [v[0], v[1], ", ".join(v[2])]),
+    recorded("bench_excite.py: excite and the design [s], periodic FRF of 20 / 40 periods [ms], the load; variance "
+             "ratios (least-most over the four channels) and tensions [N]; tapeid model [s], the LPM [ms], noise's tension [N]",
+             r"\| (\d+\.\d) s \(in-process design (\d\.\d+) s\) / (\d+\.\d) / (\d+\.\d) ms \(load (\d+\.\d) on 2 cores\) / "
+             r"designed for a tension std of 20 % \(the lab's noise-injection convention\): (\d+\.\d)-(\d+\.\d)x lower on the "
+             r"four channels; designed to keep the tension inside \+-20 % \((\d\.\d+)-(\d\.\d+) N on the lab\): "
+             r"(\d\.\d)-(\d\.\d)x against that noise, (\d+\.\d)-(\d+)x against a noise injection scaled to the same "
+             r"tension peak \(std (\d\.\d) %\) \| `tapeid model`: (\d+\.\d) s / noise-injection LPM FRF of 20 x 1024: (\d+) ms / "
+             r"noise injection 20 x 1024, its tension (\d\.\d+)-(\d\.\d+) N \|",
+             *(("bench_excite.py", k) for k in ("excite_s", "design_s", "periodic_20_ms", "periodic_40_ms", "@load_1min",
+                                                "std ratios", "peak tension_n", "peak ratios",
+                                                "peak, noise at the same peak ratios", "same_peak_noise_std_pct",
+                                                "model_s", "lpm_ms", "noise_tension_n")),
+             words=lambda v: [*v[:5], min(v[5].values()), max(v[5].values()), *v[6], min(v[7].values()),
+                              max(v[7].values()), min(v[8].values()), max(v[8].values()), *v[9:12], *v[12]]),
+    recorded("bench_fit.py: the engine's fit and build [s], the load; the retired fitter's [s]; same estimates",
+             r"\| (\d\.\d+) s / (\d+\.\d) s \(load (\d+\.\d) on 2 cores\) \| the retired `FrequencyDomainFit`, run from "
+             r"its last commit \(`benchmarks/_baseline.py`\): (\d\.\d+) s / (\d+\.\d) s per parameter list; (same estimates) \|",
+             *((FIT_MC, k) for k in ("fit_s", "build_s", "@load_1min", "baseline_fit_s", "baseline_build_s", "K",
+                                     "baseline_K")),
+             words=lambda v: [*v[:5], "same estimates" if abs(v[5] / v[6] - 1) < 1e-4 else f"K {v[5]:.6g} / {v[6]:.6g}"]),
+    recorded(f"{FIT_MC}: variance / CRLB and se^2 / CRLB of K, D, tau (known, then estimated covariance); "
+             "the theory's factors; tau's bias [us, CRLB sd]",
+             r"\| (\d\.\d+), (\d\.\d+), (\d\.\d+); (\d\.\d+), (\d\.\d+), (\d\.\d+) \(known noise covariance\); "
+             r"(\d\.\d+), (\d\.\d+), (\d\.\d+); (\d\.\d+), (\d\.\d+), (\d\.\d+) \(covariance of 74 dof, theory "
+             r"(\d\.\d+); (\d\.\d+)\); tau's mean (\d\.\d) us short of the truth \(the two lags held at their neutral "
+             r"1 us, (\d\.\d) standard errors at this 3 % noise\)",
+             *((FIT_MC, f"mc|{c}|{p}|{k}") for c in ("known", "estimated") for k in ("var_over_crlb", "se2_over_crlb")
+               for p in ("K", "D", "transport_delay.tau")),
+             (FIT_MC, "mc|theory_var_x"), (FIT_MC, "mc|theory_se2_x"),
+             (FIT_MC, "mc|known|transport_delay.tau|mean_minus_truth"), (FIT_MC, "mc|known|transport_delay.tau|crlb_sd"),
+             words=lambda v: [*v[:14], -1e6 * v[14], -v[14] / v[15]]),
 ]
 
 
