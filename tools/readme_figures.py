@@ -406,6 +406,19 @@ RECORDED = [
                                                 "model_s", "lpm_ms", "noise_tension_n")),
              words=lambda v: [*v[:5], min(v[5].values()), max(v[5].values()), *v[6], min(v[7].values()),
                               max(v[7].values()), min(v[8].values()), max(v[8].values()), *v[9:12], *v[12]]),
+    recorded("bench_collect.py: tests; the loads; pytest's collection and CPU [s] without and with the bytecode cache, "
+             "this tree and the baseline",
+             r"--collect-only -q` \((\d+) tests\), fresh copies of both trees, in turns \(a shared machine: load (\d+\.\d) / "
+             r"(\d+\.\d) on 2 cores\) \| (\d+\.\d) s pytest / (\d+\.\d) s CPU with `PYTHONDONTWRITEBYTECODE=1` \(every run "
+             r"rewrites the tests' asserts\); (\d+\.\d) s / (\d+\.\d) s CPU with the bytecode cache \(`--bytecode`\); no heavy "
+             r"library imported \(tests/test_house.py\) \| 0725c05 \(issue 22, (\d+) tests\): (\d+\.\d) s / (\d+\.\d) s CPU; "
+             r"(\d+\.\d) s / (\d+\.\d) s CPU \|",
+             ("bench_collect.py", "this tree|tests"), ("bench_collect.py", "@load_1min"),
+             ("bench_collect.py --bytecode", "@load_1min"),
+             *((c, f"this tree|{k}") for c in ("bench_collect.py", "bench_collect.py --bytecode") for k in ("pytest_s", "cpu_s")),
+             ("bench_collect.py", "baseline|tests"),
+             *((c, f"baseline|{k}") for c in ("bench_collect.py", "bench_collect.py --bytecode")
+               for k in ("pytest_s", "cpu_s"))),
     recorded("bench_fit.py: the engine's fit and build [s], the load; the retired fitter's [s]; same estimates",
              r"\| (\d\.\d+) s / (\d+\.\d) s \(load (\d+\.\d) on 2 cores\) \| the retired `FrequencyDomainFit`, run from "
              r"its last commit \(`benchmarks/_baseline.py`\): (\d\.\d+) s / (\d+\.\d) s per parameter list; (same estimates) \|",
