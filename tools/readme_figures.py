@@ -340,6 +340,9 @@ def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[
     return Figure(name, "benchmarks", pattern, today, tuple(dict.fromkeys(cmd for cmd, _ in items)))
 
 
+#: bench_tune.py's run the README quotes (tasks 1-3: no multi-start search, no lab run)
+TUNE = "bench_tune.py --starts 0 --no-lab"
+
 #: bench_fit.py's Monte-Carlo run the README quotes (its number of realisations is in the README's row)
 FIT_MC = "bench_fit.py --mc 50"
 
@@ -419,6 +422,16 @@ RECORDED = [
              ("bench_collect.py", "baseline|tests"),
              *((c, f"baseline|{k}") for c in ("bench_collect.py", "bench_collect.py --bytecode")
                for k in ("pytest_s", "cpu_s"))),
+    recorded("bench_tune.py tasks 1-2: the spec's tuning CPU and wall [s], the load, iterations, nominal case CPU [s], "
+             "the convex layer [s], the tuned crossover [rad/s]; the previous NLP's CPU [s], iterations, nominal case CPU [s]",
+             r"\| (\d+\.\d) s CPU \((\d+\.\d) s wall, load (\d+\.\d) on 2 cores\), (\d+) iterations of the chosen start "
+             r"\(nominal case only: (\d+\.\d) s CPU\); convex layer (\d\.\d+)-(\d\.\d+) s; tuned (\d+\.\d) rad/s "
+             r"\(`--starts 0 --no-lab`\);[^|]*\| the previous NLP rebuilt in the same run: (\d+\.\d) s CPU, (\d+) iterations "
+             r"\(nominal case only: (\d+\.\d) s CPU\)",
+             *((TUNE, k) for k in ("spec now|cpu_s", "spec now|wall_s", "@load_1min", "spec now|iterations",
+                                   "nominal now|cpu_s", "convex_s", "spec now|tension_crossover_rad_s", "spec baseline|cpu_s",
+                                   "spec baseline|iterations", "nominal baseline|cpu_s")),
+             words=lambda v: [*v[:5], min(v[5]), max(v[5]), *v[6:]]),
     recorded("bench_fit.py: the engine's fit and build [s], the load; the retired fitter's [s]; same estimates",
              r"\| (\d\.\d+) s / (\d+\.\d) s \(load (\d+\.\d) on 2 cores\) \| the retired `FrequencyDomainFit`, run from "
              r"its last commit \(`benchmarks/_baseline.py`\): (\d\.\d+) s / (\d+\.\d) s per parameter list; (same estimates) \|",
