@@ -23,7 +23,8 @@ kinds, by where today's value comes from:
   and names the run's commit and time): the figures of the last run, not recomputed by the suite.
 
 Figures the README takes from other benchmarks (timings, blind checks of many cases) name their
-script beside them (``python benchmarks/NAME.py`` prints them); they are in none of these lists.
+script beside them (``python benchmarks/NAME.py`` prints them); they are in none of these lists:
+`UNRECORDED` names them (``--list`` prints them too).
 """
 
 from __future__ import annotations
@@ -452,6 +453,16 @@ RECORDED = [
 ]
 
 
+#: The README's benchmark figures that no record checks yet, and why.
+UNRECORDED = [
+    ("bench_identify.py row", "not recorded yet: the commands' speed was being changed when the records were made"),
+    ("bench_analysis.py figures", "idem"),
+    ("bench_diagnose.py: the blind checks (24 cases each, --jobs 2)", "minutes per check; an earlier run's figures"),
+    ("bench_tune.py: the 100-start search, --robust and --check", "half an hour and more; an earlier run's figures"),
+    ("bench_report.py row (24 datasets, --jobs 2 and 1)", "about half an hour; no reduced run gives the row's figures"),
+]
+
+
 def stale_recorded(readme: str | None = None, runs: dict | None = None) -> list[str]:
     """What README.md quotes from the benchmarks' recorded runs otherwise than they recorded, one line
     each, naming the run (its commit and time); ``[]`` when every one holds."""
@@ -604,6 +615,8 @@ def main(argv: list[str]) -> int:
             print(f"{f.name:<100} {f.source}")
         for f in RECORDED:
             print(f"{f.name:<100} recorded: {', '.join('benchmarks/' + c for c in f.commands)}")
+        for what, why in UNRECORDED:
+            print(f"{what:<100} unchecked: {why}")
         return 0
     if argv[:1] == ["--from"] and len(argv) == 2:
         outputs = read_sources(Path(argv[1]))
