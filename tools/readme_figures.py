@@ -345,7 +345,7 @@ def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[
 TUNE = "bench_tune.py --starts 0 --no-lab"
 
 #: bench_fit.py's Monte-Carlo run the README quotes (its number of realisations is in the README's row)
-FIT_MC = "bench_fit.py --mc 50"
+FIT_MC = "bench_fit.py --mc 200"
 
 #: The figures the README takes from benchmarks that run for minutes: compared with the last run of
 #: each command line kept in benchmarks/records/ (not recomputed here; the check names the run's
