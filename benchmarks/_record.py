@@ -31,7 +31,8 @@ def _git(*args: str) -> str:
 
 #: The commit the benchmark runs on, taken when it starts (this module is imported at its start).
 _COMMIT = _git("rev-parse", "--short", "HEAD") or None
-_UNCOMMITTED = bool(_git("status", "--porcelain", "--untracked-files=no"))
+# (records/ itself left out: an earlier benchmark's record written since the commit is no change to the code)
+_UNCOMMITTED = bool(_git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks/records"))
 
 
 def record(name: str, argv: list[str], figures: dict) -> Path:
