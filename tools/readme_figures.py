@@ -23,7 +23,8 @@ kinds, by where today's value comes from:
   and names the run's commit and time): the figures of the last run, not recomputed by the suite.
 
 Figures the README takes from other benchmarks (timings, blind checks of many cases) name their
-script beside them (``python benchmarks/NAME.py`` prints them); they are in none of these lists.
+script beside them (``python benchmarks/NAME.py`` prints them); they are in none of these lists:
+`UNRECORDED` names them (``--list`` prints them too).
 """
 
 from __future__ import annotations
@@ -267,9 +268,9 @@ EMITTED = [
                              f"all {v['cases']}" if v["quiet"] == v["cases"] else f"{v['quiet']} of {v['cases']}"]),
     emitted("logs of a plain spring: K and its error, the truth [N/m]",
             "tests/test_logs.py::test_startups_of_a_plain_spring_give_k_and_no_air_film",
-            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+); within 2 % over "
-            r"five seeds\), lags and delay (within \d+ %), (no film)",
-            words=lambda v: [v["K"], v["se"], v["K_true"],
+            r"a plain spring \(the Fig\. 4 plant without its air film\): K (\d+) ± (\d+) N/m \((\d+); (within \d+ %), "
+            r"one seed\), lags and delay (within \d+ %), (no film)",
+            words=lambda v: [v["K"], v["se"], v["K_true"], _within(100 * (v["K"] / v["K_true"] - 1), 2),
                              _within(v["worst_timing_error_pct"], 3),
                              "no film" if not v["film"] else "a film"]),
     emitted("logs of the Fig. 4 plant: the film's likelihood ratio and threshold, K_eff and its error [N/m], its bound [%]",
@@ -316,6 +317,8 @@ def load_records(folder: Path = RECORDS) -> dict:
 
 
 def _dig(run: dict, path: str):
+    if path.startswith("@"):  # the run's own field (``@load_1min``: the machine's load it saw), not a figure
+        return run[path[1:]]
     value = run["figures"]
     for key in path.split("|"):
         value = value[key]
@@ -324,7 +327,8 @@ def _dig(run: dict, path: str):
 
 def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[list], list] | None = None) -> Figure:
     """A figure of a benchmark's last recorded run: ``items`` are ``(command, path)``, the command
-    line as ``bench_x.py ARGS`` and the figure's keys joined by ``|`` (``"6 film|K"``); ``words``
+    line as ``bench_x.py ARGS`` and the figure's keys joined by ``|`` (``"6 film|K"``; ``"@load_1min"``: the
+    run's load average, which the README states beside a timing); ``words``
     turns the values into what is compared (signs, bounds)."""
     def today(out: dict) -> list:
         runs = out["benchmarks"]
@@ -336,6 +340,12 @@ def recorded(name: str, pattern: str, *items: tuple[str, str], words: Callable[[
         return words(values) if words else values
     return Figure(name, "benchmarks", pattern, today, tuple(dict.fromkeys(cmd for cmd, _ in items)))
 
+
+#: bench_tune.py's run the README quotes (tasks 1-3: no multi-start search, no lab run)
+TUNE = "bench_tune.py --starts 0 --no-lab"
+
+#: bench_fit.py's Monte-Carlo run the README quotes (its number of realisations is in the README's row)
+FIT_MC = "bench_fit.py --mc 200"
 
 #: The figures the README takes from benchmarks that run for minutes: compared with the last run of
 #: each command line kept in benchmarks/records/ (not recomputed here; the check names the run's
@@ -366,6 +376,90 @@ RECORDED = [
              r"\(K 2010 N/m\): (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), "
              r"(\d+) ± (\d+) \(([+-]?\d+\.\d) %\)",
              *(("bench_logs.py", f"{n} plain|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct"))),
+    recorded("bench_simulate.py: tapeid's wall time [s], realtime factor, error; the load; the baseline's time [s] and factor",
+             r"\| (\d\.\d+) s, (\d+)x realtime, error (\d\.\de-\d) vs CVODES \(load (\d+\.\d) on 2 cores\) \| "
+             r"`solve_ivp` on a numpy RHS: (\d+\.\d) s, (\d+\.\d)x realtime \|",
+             *(("bench_simulate.py", k) for k in ("tapeid_s", "tapeid_realtime_x", "tapeid_error", "@load_1min",
+                                                  "baseline_s", "baseline_realtime_x"))),
+    recorded("bench_frf.py: instrumented and direct LPM [ms], the load; the per-line loop [ms]",
+             r"\| (\d+) ms instrumented, (\d+) ms direct \(load (\d+\.\d) on 2 cores\) \| per-line loop: (\d+) ms \|",
+             *(("bench_frf.py", k) for k in ("instrumented_ms", "direct_ms", "@load_1min", "baseline_ms"))),
+    recorded("bench_lab.py: start-up [ms] and noise injection [s] with their realtime factors, the load; the Python loop [s]",
+             r"\| (\d+\.\d) ms \((\d+)x realtime\) / (\d\.\d+) s \((\d+)x\) \(load (\d+\.\d) on 2 cores\) \| "
+             r"Python loop over `solve_ivp`: (\d+\.\d) s / (\d+) s \|",
+             ("bench_lab.py", "startup_s"), ("bench_lab.py", "startup_realtime_x"), ("bench_lab.py", "noise_injection_s"),
+             ("bench_lab.py", "noise_injection_realtime_x"), ("bench_lab.py", "@load_1min"),
+             ("bench_lab.py", "startup_baseline_s"), ("bench_lab.py", "noise_injection_baseline_s"),
+             words=lambda v: [1e3 * v[0], *v[1:]]),
+    recorded("bench_diagnose.py speed: one diagnosis [s], the load; its chain",
+             r"three effects\); blind checks of 24 cases[^|]*\| (\d+\.\d) s \(load (\d+\.\d) on 2 cores; target 15 s; "
+             r"chain ([a-z_, ]+)\);",
+             ("bench_diagnose.py speed", "diagnose_s"), ("bench_diagnose.py speed", "@load_1min"),
+             ("bench_diagnose.py speed", "chain"), words=lambda v: [v[0], v[1], ", ".join(v[2])]),
+    recorded("bench_excite.py: excite and the design [s], periodic FRF of 20 / 40 periods [ms], the load; variance "
+             "ratios (least-most over the four channels) and tensions [N]; tapeid model [s], the LPM [ms], noise's tension [N]",
+             r"\| (\d+\.\d) s \(in-process design (\d\.\d+) s\) / (\d+\.\d) / (\d+\.\d) ms \(load (\d+\.\d) on 2 cores\) / "
+             r"designed for a tension std of 20 % \(the lab's noise-injection convention\): (\d+\.\d)-(\d+\.\d)x lower on the "
+             r"four channels; designed to keep the tension inside \+-20 % \((\d\.\d+)-(\d\.\d+) N on the lab\): "
+             r"(\d\.\d)-(\d\.\d)x against that noise, (\d+\.\d)-(\d+)x against a noise injection scaled to the same "
+             r"tension peak \(std (\d\.\d) %\) \| `tapeid model`: (\d+\.\d) s / noise-injection LPM FRF of 20 x 1024: (\d+) ms / "
+             r"noise injection 20 x 1024, its tension (\d\.\d+)-(\d\.\d+) N \|",
+             *(("bench_excite.py", k) for k in ("excite_s", "design_s", "periodic_20_ms", "periodic_40_ms", "@load_1min",
+                                                "std ratios", "peak tension_n", "peak ratios",
+                                                "peak, noise at the same peak ratios", "same_peak_noise_std_pct",
+                                                "model_s", "lpm_ms", "noise_tension_n")),
+             words=lambda v: [*v[:5], min(v[5].values()), max(v[5].values()), *v[6], min(v[7].values()),
+                              max(v[7].values()), min(v[8].values()), max(v[8].values()), *v[9:12], *v[12]]),
+    recorded("bench_collect.py: tests; the loads; pytest's collection and CPU [s] without and with the bytecode cache, "
+             "this tree and the baseline",
+             r"--collect-only -q` \((\d+) tests\), fresh copies of both trees, in turns \(a shared machine: load (\d+\.\d) / "
+             r"(\d+\.\d) on 2 cores\) \| (\d+\.\d) s pytest / (\d+\.\d) s CPU with `PYTHONDONTWRITEBYTECODE=1` \(every run "
+             r"rewrites the tests' asserts\); (\d+\.\d) s / (\d+\.\d) s CPU with the bytecode cache \(`--bytecode`\); no heavy "
+             r"library imported \(tests/test_house.py\) \| 0725c05 \(issue 22, (\d+) tests\): (\d+\.\d) s / (\d+\.\d) s CPU; "
+             r"(\d+\.\d) s / (\d+\.\d) s CPU \|",
+             ("bench_collect.py", "this tree|tests"), ("bench_collect.py", "@load_1min"),
+             ("bench_collect.py --bytecode", "@load_1min"),
+             *((c, f"this tree|{k}") for c in ("bench_collect.py", "bench_collect.py --bytecode") for k in ("pytest_s", "cpu_s")),
+             ("bench_collect.py", "baseline|tests"),
+             *((c, f"baseline|{k}") for c in ("bench_collect.py", "bench_collect.py --bytecode")
+               for k in ("pytest_s", "cpu_s"))),
+    recorded("bench_tune.py tasks 1-2: the spec's tuning CPU and wall [s], the load, iterations, nominal case CPU [s], "
+             "the convex layer [s], the tuned crossover [rad/s]; the previous NLP's CPU [s], iterations, nominal case CPU [s]",
+             r"\| (\d+\.\d) s CPU \((\d+\.\d) s wall, load (\d+\.\d) on 2 cores\), (\d+) iterations of the chosen start "
+             r"\(nominal case only: (\d+\.\d) s CPU\); convex layer (\d\.\d+)-(\d\.\d+) s; tuned (\d+\.\d) rad/s "
+             r"\(`--starts 0 --no-lab`\);[^|]*\| the previous NLP rebuilt in the same run: (\d+\.\d) s CPU, (\d+) iterations "
+             r"\(nominal case only: (\d+\.\d) s CPU\)",
+             *((TUNE, k) for k in ("spec now|cpu_s", "spec now|wall_s", "@load_1min", "spec now|iterations",
+                                   "nominal now|cpu_s", "convex_s", "spec now|tension_crossover_rad_s", "spec baseline|cpu_s",
+                                   "spec baseline|iterations", "nominal baseline|cpu_s")),
+             words=lambda v: [*v[:5], min(v[5]), max(v[5]), *v[6:]]),
+    recorded("bench_fit.py: the engine's fit and build [s], the load; the retired fitter's [s]; same estimates",
+             r"\| (\d\.\d+) s / (\d+\.\d) s \(load (\d+\.\d) on 2 cores\) \| the retired `FrequencyDomainFit`, run from "
+             r"its last commit \(`benchmarks/_baseline.py`\): (\d\.\d+) s / (\d+\.\d) s per parameter list; (same estimates) \|",
+             *((FIT_MC, k) for k in ("fit_s", "build_s", "@load_1min", "baseline_fit_s", "baseline_build_s", "K",
+                                     "baseline_K")),
+             words=lambda v: [*v[:5], "same estimates" if abs(v[5] / v[6] - 1) < 1e-4 else f"K {v[5]:.6g} / {v[6]:.6g}"]),
+    recorded(f"{FIT_MC}: variance / CRLB and se^2 / CRLB of K, D, tau (known, then estimated covariance); "
+             "the theory's factors; tau's bias [us, CRLB sd]",
+             r"\| (\d\.\d+), (\d\.\d+), (\d\.\d+); (\d\.\d+), (\d\.\d+), (\d\.\d+) \(known noise covariance\); "
+             r"(\d\.\d+), (\d\.\d+), (\d\.\d+); (\d\.\d+), (\d\.\d+), (\d\.\d+) \(covariance of 74 dof, theory "
+             r"(\d\.\d+); (\d\.\d+)\); tau's mean (\d\.\d) us short of the truth \(the two lags held at their neutral "
+             r"1 us, (\d\.\d) standard errors at this 3 % noise\)",
+             *((FIT_MC, f"mc|{c}|{p}|{k}") for c in ("known", "estimated") for k in ("var_over_crlb", "se2_over_crlb")
+               for p in ("K", "D", "transport_delay.tau")),
+             (FIT_MC, "mc|theory_var_x"), (FIT_MC, "mc|theory_se2_x"),
+             (FIT_MC, "mc|known|transport_delay.tau|mean_minus_truth"), (FIT_MC, "mc|known|transport_delay.tau|crlb_sd"),
+             words=lambda v: [*v[:14], -1e6 * v[14], -v[14] / v[15]]),
+]
+
+
+#: The README's benchmark figures that no record checks yet, and why.
+UNRECORDED = [
+    ("bench_identify.py row", "not recorded yet: the commands' speed was being changed when the records were made"),
+    ("bench_analysis.py figures", "idem"),
+    ("bench_diagnose.py: the blind checks (24 cases each, --jobs 2)", "minutes per check; an earlier run's figures"),
+    ("bench_tune.py: the 100-start search, --robust and --check", "half an hour and more; an earlier run's figures"),
+    ("bench_report.py row (24 datasets, --jobs 2 and 1)", "about half an hour; no reduced run gives the row's figures"),
 ]
 
 
@@ -521,6 +615,8 @@ def main(argv: list[str]) -> int:
             print(f"{f.name:<100} {f.source}")
         for f in RECORDED:
             print(f"{f.name:<100} recorded: {', '.join('benchmarks/' + c for c in f.commands)}")
+        for what, why in UNRECORDED:
+            print(f"{what:<100} unchecked: {why}")
         return 0
     if argv[:1] == ["--from"] and len(argv) == 2:
         outputs = read_sources(Path(argv[1]))
