@@ -144,6 +144,8 @@ CORRELATED = 0.995
 #: 1e-3 moves an estimate by a few hundredths of its standard error.
 MAX_ITERATIONS = 40
 COST_TOL = 1e-3
+#: The Levenberg-Marquardt steps of a screened restart (`restarts`).
+SCREEN_ITERATIONS = 5
 #: The adequacy gate: the tension residual's variance against the noise floor of the tension
 #: (from second differences of the logged tension) may exceed 1 by this factor.
 ADEQUACY_LIMIT = 1.5
@@ -555,6 +557,40 @@ def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | Non
     return levenberg_marquardt(problem, first.w, sigma, start=(first.residual * rows, first.jacobian * rows[:, None]))
 
 
+def restarts(problem: LogsProblem, sol: LogsSolution, iterations: int = SCREEN_ITERATIONS) -> LogsSolution:
+    """``sol``, or a better minimum reached from the registry's starts of a fitted parameter.
+
+    The cost is multimodal along the valley of the input delay, the amplifier lag and the damping:
+    on the lab's plant with a 1 ms measurement delay (`benchmarks/bench_logs_set.py`, meas-delay)
+    the fit from every start ended at an input delay of 2.13 ms, the damping +12 and the amplifier
+    lag -11 of their errors off, while the minimum at the truth was a likelihood ratio of 48 better
+    behind a ridge (the input delay held on a grid around the estimate, the others refitted, did
+    not cross it). So each fitted parameter with starts of its own (`EffectParameter.starts`, a
+    lag's typical value) is moved to each of them from ``sol`` (the others and the initial states
+    at ``sol``), the fit screened by ``iterations`` Levenberg-Marquardt steps, and run to
+    convergence from the best screen when that beats ``sol``."""
+    best, best_w = sol.cost, None
+    for i, q in enumerate(problem.fitted):
+        starts = parameter_of(q.key)[1].starts if "." in q.key else ()
+        for value in starts:
+            v = value / problem.scales[i]
+            if not problem.lower[i] <= v <= problem.upper[i] or abs(value - sol.w[i] * problem.scales[i]) \
+                    <= resolution(q.key):
+                continue
+            w0 = sol.w.copy()
+            w0[i] = v
+            try:
+                trial = levenberg_marquardt(problem, w0, sol.sigma, max_iter=iterations)
+            except SolverError:
+                continue
+            if trial.cost < best - COST_TOL:
+                best, best_w = trial.cost, trial.w
+    if best_w is None:
+        return sol
+    better = levenberg_marquardt(problem, best_w, sol.sigma)
+    return better if better.cost < sol.cost else sol
+
+
 def partial_inverse(F: np.ndarray) -> np.ndarray:
     """F^-1 of a Fisher information, with an infinite variance only on the directions that take
     part in its null space (`tapeid.ident._engine.inverse_fisher` makes every variance infinite
@@ -882,7 +918,7 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     problem = LogsProblem(keys, effects, {}, plant, op, win, start=start, offsets=offsets)
     if warm is not None:
         w0 = problem.carried(warm.problem, warm.solution.w)
-    sol = fit_structure(problem, sigma0, w0)
+    sol = restarts(problem, fit_structure(problem, sigma0, w0))
     honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
