@@ -331,3 +331,18 @@ def test_a_sensor_that_holds_its_zero_gets_no_offsets(logs):
     _, ident = logs
     offsets = next(t for t in ident.selection if t.effect == "tension offsets")
     assert offsets.decision == "rejected" and offsets.lr < 0.5 * offsets.threshold, offsets
+
+
+def test_a_measurement_delay_near_the_loop_s_limit_ends_in_the_true_minimum_not_a_neighbour():
+    """The lab with 1 ms of measurement delay on top of its 2 ms input delay and 6/3 ms lags (the
+    start-up swings down to 0.02 N): every start ended at an input delay of 2.13 ms with the damping
+    +12 and the amplifier lag -11 of their errors off, a likelihood ratio of 48 worse than the
+    minimum at the truth; the probe's restarts from the lags' typical values (`restarts`) find it."""
+    ident = identify(_logs_of("meas-delay", (*LAGS, "measurement_delay:tau=0.001")))
+    truth = {"K": PlantParameters().K, "D": PlantParameters().D, "tau": 2e-3, "measurement_delay.tau": 1e-3,
+             "sensor_lag.tau": 6e-3, "amplifier_lag.tau": 3e-3}
+    values, se = dict(zip(ident.fit.names, ident.fit.values)), dict(zip(ident.fit.names, ident.fit.se))
+    assert set(truth) <= set(values), ident.fit.names
+    for name, true in truth.items():
+        assert abs(values[name] - true) < 3 * se[name], (name, values[name], se[name])
+    assert abs(values["tau"] - 2e-3) < 5e-5 and abs(values["D"] - truth["D"]) < 0.02
