@@ -149,6 +149,11 @@ SCREEN_ITERATIONS = 5
 #: The adequacy gate: the tension residual's variance against the noise floor of the tension
 #: (from second differences of the logged tension) may exceed 1 by this factor.
 ADEQUACY_LIMIT = 1.5
+#: The orders of the differences whose smallest noise estimate is the gate's floor (`noise_floor`):
+#: the lab with a 1 ms measurement delay, its start-up swinging near the loop's limit, gave
+#: 4.6 mN from the second differences, 2.6 mN from the fourth, against the 2.1 mN of the plants
+#: whose response is smooth (all three orders agree there within 3 %).
+GATE_ORDERS: tuple[int, ...] = (2, 4)
 #: The scale [N] of a window's tension sensor offset in the decision vector (`LogsProblem`).
 OFFSET_SCALE = 1e-3
 
@@ -537,12 +542,17 @@ def levenberg_marquardt(problem: LogsProblem, w0: np.ndarray, sigma: np.ndarray,
     return LogsSolution(w, cost, status, it, sigma, J, e)
 
 
-def noise_floor(win: Windows) -> np.ndarray:
-    """Standard deviation of white noise on each output from second differences (robust: median
-    absolute deviation), which a smooth response hardly reaches at 500 Hz."""
-    d2 = np.diff(win.y, n=2, axis=1).reshape(-1, 2)
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return np.maximum(1.4826 * mad / math.sqrt(6.0), 1e-12)
+def noise_floor(win: Windows, orders: Sequence[int] = (2,)) -> np.ndarray:
+    """Standard deviation of white noise on each output from its differences of each of ``orders``
+    (robust: the median absolute deviation; white noise's n-th difference has the variance
+    C(2n, n) sigma^2), the smallest: a smooth response hardly reaches the second differences at
+    500 Hz, and a response that swings fast (the loop near its limit) less the higher ones."""
+    floors = []
+    for n in orders:
+        d = np.diff(win.y, n=n, axis=1).reshape(-1, 2)
+        mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+        floors.append(1.4826 * mad / math.sqrt(special.comb(2 * n, n)))
+    return np.maximum(np.min(floors, axis=0), 1e-12)
 
 
 def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | None = None) -> LogsSolution:
@@ -852,7 +862,7 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     speed's quantisation noise is not white, so its floor from second differences is not its level)."""
     R, W, _ = win.y.shape
     r = sol.residual.reshape(R, W, 2) * sol.sigma
-    floor = noise_floor(win)
+    floor = noise_floor(win, GATE_ORDERS)
     keep = win.counted()  # each sample once
     ratio = {name: float(np.mean(r[:, :, o][keep] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
     white = {name: float(whiteness([r[i, keep[i], o] for i in range(R)], lags=min(25, W // 4)).p_value)
