@@ -28,7 +28,9 @@ nuisance parameters, and so does the identifiability below. The time-domain resi
 not white (a lag or a drift the model misses, mains hum), so the reported standard error is the
 largest of Fisher's, the block sandwich's (blocks of 0.1 and 0.4 s) and the scatter between
 windows (`honest_covariance`), and the candidates are kept by the likelihood ratio's threshold in
-its Wald form with that error (`present`). A lag is fitted from one RK4 substep up (`lag_floor`):
+its Wald form with that error (`present`). The cost has more than one minimum along the valley
+of the input delay, the amplifier lag and the damping, so each probe is restarted from the
+registry's starts of its lags (`restarts`) and keeps the better minimum. A lag is fitted from one RK4 substep up (`lag_floor`):
 a shorter one is not replayed and its sensitivities blow up.
 
 Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
