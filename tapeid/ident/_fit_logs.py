@@ -28,7 +28,9 @@ nuisance parameters, and so does the identifiability below. The time-domain resi
 not white (a lag or a drift the model misses, mains hum), so the reported standard error is the
 largest of Fisher's, the block sandwich's (blocks of 0.1 and 0.4 s) and the scatter between
 windows (`honest_covariance`), and the candidates are kept by the likelihood ratio's threshold in
-its Wald form with that error (`present`). A lag is fitted from one RK4 substep up (`lag_floor`):
+its Wald form with that error (`present`). The cost has more than one minimum along the valley
+of the input delay, the amplifier lag and the damping, so each probe is restarted from the
+registry's starts of its lags (`restarts`) and keeps the better minimum. A lag is fitted from one RK4 substep up (`lag_floor`):
 a shorter one is not replayed and its sensitivities blow up.
 
 Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
@@ -144,9 +146,16 @@ CORRELATED = 0.995
 #: 1e-3 moves an estimate by a few hundredths of its standard error.
 MAX_ITERATIONS = 40
 COST_TOL = 1e-3
+#: The Levenberg-Marquardt steps of a screened restart (`restarts`).
+SCREEN_ITERATIONS = 5
 #: The adequacy gate: the tension residual's variance against the noise floor of the tension
 #: (from second differences of the logged tension) may exceed 1 by this factor.
 ADEQUACY_LIMIT = 1.5
+#: The orders of the differences whose smallest noise estimate is the gate's floor (`noise_floor`):
+#: the lab with a 1 ms measurement delay, its start-up swinging near the loop's limit, gave
+#: 4.6 mN from the second differences, 2.6 mN from the fourth, against the 2.1 mN of the plants
+#: whose response is smooth (all three orders agree there within 3 %).
+GATE_ORDERS: tuple[int, ...] = (2, 4)
 #: The scale [N] of a window's tension sensor offset in the decision vector (`LogsProblem`).
 OFFSET_SCALE = 1e-3
 
@@ -535,12 +544,17 @@ def levenberg_marquardt(problem: LogsProblem, w0: np.ndarray, sigma: np.ndarray,
     return LogsSolution(w, cost, status, it, sigma, J, e)
 
 
-def noise_floor(win: Windows) -> np.ndarray:
-    """Standard deviation of white noise on each output from second differences (robust: median
-    absolute deviation), which a smooth response hardly reaches at 500 Hz."""
-    d2 = np.diff(win.y, n=2, axis=1).reshape(-1, 2)
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return np.maximum(1.4826 * mad / math.sqrt(6.0), 1e-12)
+def noise_floor(win: Windows, orders: Sequence[int] = (2,)) -> np.ndarray:
+    """Standard deviation of white noise on each output from its differences of each of ``orders``
+    (robust: the median absolute deviation; white noise's n-th difference has the variance
+    C(2n, n) sigma^2), the smallest: a smooth response hardly reaches the second differences at
+    500 Hz, and a response that swings fast (the loop near its limit) less the higher ones."""
+    floors = []
+    for n in orders:
+        d = np.diff(win.y, n=n, axis=1).reshape(-1, 2)
+        mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+        floors.append(1.4826 * mad / math.sqrt(special.comb(2 * n, n)))
+    return np.maximum(np.min(floors, axis=0), 1e-12)
 
 
 def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | None = None) -> LogsSolution:
@@ -553,6 +567,40 @@ def fit_structure(problem: LogsProblem, sigma0: np.ndarray, w0: np.ndarray | Non
     sigma = np.maximum(np.sqrt(np.sum(r ** 2, axis=0) / n), 1e-12)
     rows = np.tile(sigma0 / sigma, R * W)
     return levenberg_marquardt(problem, first.w, sigma, start=(first.residual * rows, first.jacobian * rows[:, None]))
+
+
+def restarts(problem: LogsProblem, sol: LogsSolution, iterations: int = SCREEN_ITERATIONS) -> LogsSolution:
+    """``sol``, or a better minimum reached from the registry's starts of a fitted parameter.
+
+    The cost is multimodal along the valley of the input delay, the amplifier lag and the damping:
+    on the lab's plant with a 1 ms measurement delay (`benchmarks/bench_logs_set.py`, meas-delay)
+    the fit from every start ended at an input delay of 2.13 ms, the damping +12 and the amplifier
+    lag -11 of their errors off, while the minimum at the truth was a likelihood ratio of 48 better
+    behind a ridge (the input delay held on a grid around the estimate, the others refitted, did
+    not cross it). So each fitted parameter with starts of its own (`EffectParameter.starts`, a
+    lag's typical value) is moved to each of them from ``sol`` (the others and the initial states
+    at ``sol``), the fit screened by ``iterations`` Levenberg-Marquardt steps, and run to
+    convergence from the best screen when that beats ``sol``."""
+    best, best_w = sol.cost, None
+    for i, q in enumerate(problem.fitted):
+        starts = parameter_of(q.key)[1].starts if "." in q.key else ()
+        for value in starts:
+            v = value / problem.scales[i]
+            if not problem.lower[i] <= v <= problem.upper[i] or abs(value - sol.w[i] * problem.scales[i]) \
+                    <= resolution(q.key):
+                continue
+            w0 = sol.w.copy()
+            w0[i] = v
+            try:
+                trial = levenberg_marquardt(problem, w0, sol.sigma, max_iter=iterations)
+            except SolverError:
+                continue
+            if trial.cost < best - COST_TOL:
+                best, best_w = trial.cost, trial.w
+    if best_w is None:
+        return sol
+    better = levenberg_marquardt(problem, best_w, sol.sigma)
+    return better if better.cost < sol.cost else sol
 
 
 def partial_inverse(F: np.ndarray) -> np.ndarray:
@@ -816,7 +864,7 @@ def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     speed's quantisation noise is not white, so its floor from second differences is not its level)."""
     R, W, _ = win.y.shape
     r = sol.residual.reshape(R, W, 2) * sol.sigma
-    floor = noise_floor(win)
+    floor = noise_floor(win, GATE_ORDERS)
     keep = win.counted()  # each sample once
     ratio = {name: float(np.mean(r[:, :, o][keep] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
     white = {name: float(whiteness([r[i, keep[i], o] for i in range(R)], lags=min(25, W // 4)).p_value)
@@ -882,7 +930,7 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     problem = LogsProblem(keys, effects, {}, plant, op, win, start=start, offsets=offsets)
     if warm is not None:
         w0 = problem.carried(warm.problem, warm.solution.w)
-    sol = fit_structure(problem, sigma0, w0)
+    sol = restarts(problem, fit_structure(problem, sigma0, w0))
     honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
