@@ -8,7 +8,8 @@ each step kicks the loops, and the loops' transient swings the tension through t
 at the operating speed, where the spring (with its air film) is what the data show. The speed steps
 are needed (at least `MIN_SPEED_STEP`): they move V, which witnesses the input delay and the
 amplifier lag; tension steps alone leave those to the tension, which cannot tell them from the
-sensor lag (on the Fig. 4 plant the spring then comes out 26 % low, confidently). The tension steps
+sensor lag (on the Fig. 4 plant the fit then keeps both at values it cannot identify, and the spring
+holds only through them: 592.5 +- 13 N/m, seed 2; `tests/test_steps.py`). The tension steps
 carry most of the spring's information (speed steps alone bound it to about 5 %).
 
 `design_steps` lays out the schedule: each run holds the operating point for a dwell, then steps the
@@ -223,8 +224,8 @@ def design_steps(lab: Lab, *, r1: float = DEFAULT_OPERATING_POINT.r1, r2: float 
     if speed_step < MIN_SPEED_STEP:
         raise ParameterError(f"speed_step = {speed_step:g}: a log of tension steps alone moves the speed too little "
                              f"for V to witness the input delay and the amplifier lag, and the tension alone cannot "
-                             f"tell them from the sensor lag (on the lab's Fig. 4 plant the fit then gives the spring "
-                             f"as 445 +- 6 N/m against 600); give a speed step of at least {MIN_SPEED_STEP:g} "
+                             f"tell them from the sensor lag (on the lab's Fig. 4 plant the fit then cannot identify "
+                             f"either); give a speed step of at least {MIN_SPEED_STEP:g} "
                              f"(--speed-step)")
     tension_band = _check_float("tension_band", tension_band, 0.01, 0.9, "(fraction of the tension)")
     runs = _check_int("runs", runs, 1, 100)
