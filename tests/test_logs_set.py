@@ -12,6 +12,7 @@ from __future__ import annotations
 import pytest
 from logs_set import BY_LABEL, Z_LIMIT, dataset, score, tolerance
 
+from tapeid.atomic import dumps_json
 from tapeid.ident import identify
 
 pytestmark = pytest.mark.slow  # three datasets simulated and fitted: about a minute on a quiet machine
@@ -68,3 +69,50 @@ def test_generator2_step_run_identifies_its_spring_at_5_m_s():
     spring = rows.get("K") or rows["air_entrainment.K_eff"]
     assert spring.identifiable and abs(spring.truth - 800.0) < 1.0
     assert rows["sensor_lag.tau"].identifiable
+
+
+def _verdicts(label: str):
+    case = BY_LABEL[label]
+    ident = identify(dataset(case))
+    return ident, score(case, ident)
+
+
+def test_generator2_film_at_two_speeds_reports_no_unbounded_error_as_identified():
+    """generator2's film (K_eff 800 N/m) from a start-up and steady runs at 0.5 and 5 m/s: an earlier
+    fit kept the film with K_eff 3660 +- inf. Every reported error is finite and nonzero or its
+    parameter called not identifiable; a film whose parameters the runs do not bound is not kept
+    (its trial says why); the JSON is strict."""
+    ident, _ = _verdicts("G-film-2speeds")
+    verdict = {v.name: v for v in ident.identifiability}
+    for n, s in zip(ident.fit.names, ident.fit.se):
+        assert (0 < s < float("inf")) or not verdict[n].identifiable, f"{n}: se {s} called identifiable"
+    film = [t for t in ident.selection if t.effect == "air_entrainment"]
+    if "air_entrainment" in ident.structure:
+        assert all(0 < s < float("inf") for n, s in zip(ident.fit.names, ident.fit.se) if n.startswith("air_"))
+    else:
+        assert film and film[-1].decision == "rejected"
+    dumps_json(ident.to_json())  # refuses NaN and infinities
+
+
+def test_lab_film_at_two_speeds_gives_one_verdict_for_the_spring_at_5_m_s():
+    """The lab's film (K_eff 600 N/m at 5 m/s) from a start-up and steady runs at 0.5 and 5 m/s: the
+    spring is observed mostly away from 5 m/s, so "K_eff at 5 m/s" is not identifiable, and the
+    film's K_eff parameter (the same quantity) is not called identifiable either (an earlier fit
+    called 532.9 +- 48 identifiable, -11 %), its reason pointing to the operating-point verdict."""
+    ident, sc = _verdicts("L-film-2speeds")
+    verdict = {v.name: v for v in ident.identifiability}
+    at_op = next(v for v in ident.identifiability if v.name.startswith("K_eff at"))
+    spring = verdict.get("air_entrainment.K_eff") or verdict["K"]
+    if not at_op.identifiable and spring.name != "K":
+        assert not spring.identifiable and at_op.name in spring.reason
+    _assert_criteria(sc)
+
+
+def test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film():
+    """generator2's plain plant (K 2000 N/m, no film) from a start-up and steady runs at 0.5 and 2
+    m/s: an earlier fit kept a film of 136 +- 21 N/m. A film is kept only when its likelihood ratio
+    passes and its spring's honest error is within the limit."""
+    ident, _ = _verdicts("G-plain-2speeds")
+    film = [t for t in ident.selection if t.effect == "air_entrainment"]
+    assert "air_entrainment" not in ident.structure, [t.note for t in film]
+    assert film and film[-1].decision == "rejected"

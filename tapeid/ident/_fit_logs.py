@@ -938,6 +938,23 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
                   judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales)
 
 
+def film_weakness(film: _Probe) -> str | None:
+    """Why the air film of the probe ``film`` is not bounded by its runs, or None: each of its
+    parameters needs a finite, nonzero honest error, and its spring one within its limit
+    (`identifiable_limit`), the rule the candidates' selection keeps (`present`)."""
+    spring = _film_keys()[0]
+    for k, v, s in zip(film.keys, film.values, film.se):
+        if k.partition(".")[0] != spring_effect():
+            continue
+        if not (math.isfinite(s) and s > 0):
+            return (f"its {display_name(k)}'s standard error is {'0' if s == 0 else 'unbounded'}: the runs do not "
+                    "identify the film")
+        if k == spring and s > identifiable_limit(k, v):
+            return (f"its {display_name(k)} = {v:.4g} +- {s:.2g} N/m, an error above the "
+                    f"{100 * RELATIVE_LIMIT:g} % that identifies it: the runs do not identify the film")
+    return None
+
+
 def offset_statistic(problem: LogsProblem, sol: LogsSolution) -> tuple[float, float]:
     """The score (Lagrange multiplier) test of a tension sensor offset per window at ``sol``, a fit
     without them, and its threshold: the statistic g^T I^-1 g of the offsets' score g (each window's
@@ -1058,11 +1075,18 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                                 f"the air film: its fit failed ({exc}); the plain spring is kept"))
         else:
             statistic = film_statistic(probe.solution, film.solution, int(win.counted().sum()))
-            taken = statistic > threshold
+            # an effect is kept only when its likelihood ratio passes and the runs bound its
+            # parameters: a film whose spring the honest error does not bound (generator2's plain
+            # plant at two steady speeds: a "film" of 136 +- 21 N/m against K 2000, its time
+            # constant soaking up what the model misses) explains a misfit, not a film
+            weak = film_weakness(film)
+            taken = statistic > threshold and weak is None
             trials.append(_trial(len(trials), "add", spring_effect(), film.effects, film.problem, film.solution,
                                  "taken" if taken else "rejected",
                                  f"the air film: likelihood ratio {statistic:.3g} against the plain spring, "
-                                 f"threshold {threshold:.3g}", lr=statistic, threshold=threshold))
+                                 f"threshold {threshold:.3g}" + ("" if weak is None or statistic <= threshold
+                                                                 else f"; refused: {weak}"),
+                                 lr=statistic, threshold=threshold))
             if taken:
                 probe = film
     by_key = dict(zip(probe.keys, probe.verdict))
@@ -1093,8 +1117,10 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         # others' errors carry its uncertainty
         statistic, threshold = drop_statistic(probe.solution, sol, [k for k in probe.keys if k not in keys],
                                               int(win.counted().sum()))
+        se_probe = dict(zip(probe.keys, probe.se))
         kept = [k for k in probe.keys if k not in keys and not by_key[k].identifiable and k not in at_floor
-                and abs(by_key[k].value - _neutral_value(k)) > resolution(k)]  # one at its neutral value moves nothing
+                and abs(by_key[k].value - _neutral_value(k)) > resolution(k)  # one at its neutral value moves nothing
+                and math.isfinite(se_probe[k]) and se_probe[k] > 0]  # one the runs leave unbounded bounds nothing
         if names is None and kept and statistic > threshold:
             keys = [k for k in probe.keys if k in keys or k in kept]
             trials[-1] = dataclasses.replace(trials[-1], decision="rejected", lr=statistic, threshold=threshold,
@@ -1127,6 +1153,12 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         at_op = operating_point_verdict(spring, observed[spring], float(result.values[i]), float(result.se[i]), op,
                                         spring != "K")
         if at_op is not None:
+            # one verdict per quantity: the film's K_eff is the spring at the operating speed, so it
+            # is not called identifiable when that is not
+            verdict = [dataclasses.replace(v, identifiable=False, reason=(
+                f"{v.reason}; it is the spring at the operating speed, which these runs do not identify "
+                f"(see {at_op.name})")) if spring != "K" and v.name == spring and v.identifiable else v
+                for v in verdict]
             verdict = [*verdict, at_op]
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
