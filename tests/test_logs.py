@@ -78,8 +78,14 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     assert abs(values["amplifier_lag.tau"] - 3e-3) < 0.03 * 3e-3
     assert abs(values["D"] - 2.0) < 3 * se["D"]
     verdict = {v.name: v for v in ident.identifiability}
-    for name in ("air_entrainment.K_eff", "tau", "sensor_lag.tau", "amplifier_lag.tau"):
+    for name in ("tau", "sensor_lag.tau", "amplifier_lag.tau"):
         assert verdict[name].identifiable, verdict[name]
+    # one verdict per quantity: the film's K_eff is the spring at 5 m/s, identifiable as a
+    # parameter exactly when the operating point's verdict says so (else its reason points there)
+    at_op = verdict.get("K_eff at 5 m/s")
+    assert verdict["air_entrainment.K_eff"].identifiable == (at_op is None or at_op.identifiable)
+    if at_op is not None and not at_op.identifiable:
+        assert "(see K_eff at 5 m/s)" in verdict["air_entrainment.K_eff"].reason
     # the film's time constant: 0.44 +- 0.08 s (the lab's 0.5), above the 10 % the verdict asks for
     assert not verdict["air_entrainment.tau_air"].identifiable
     assert "fitted all the same" in verdict["air_entrainment.tau_air"].reason
@@ -93,7 +99,6 @@ def test_time_domain_fit_of_startup_and_steady_runs(logs):
     assert ident.adequate and ident.adequacy.ratio < 1.2
     # issue 24's Fig. 4 check: K_eff within 5 % of 600 N/m or called not identifiable at 5 m/s with
     # the experiment to run (here 662 +- 52 N/m: observed at 5 m/s, but to 8 %)
-    at_op = verdict.get("K_eff at 5 m/s")
     assert abs(k - 600.0) < 0.05 * 600.0 or (at_op is not None and not at_op.identifiable), at_op
     if at_op is not None:
         assert "not identifiable to 5 %" in at_op.reason and "tapeid excite --steps" in at_op.reason
