@@ -58,7 +58,10 @@ from rest the probe is fitted twice, with the plain spring K and with the air fi
 table's K the spring at rest, the film's ``K_eff`` at 5 m/s and 0.28 N and its time constant
 fitted), and the film is taken when its likelihood ratio (`film_statistic`) clears the threshold
 of the frequency-domain selection (`tapeid.ident._selection.ALPHA`, and the BIC's 2 ln N for its
-two parameters). Without the film the fitted spring is K. The film's K_eff is seen only once the
+two parameters) and the runs bound it (`film_weakness`: its parameters' honest errors finite, its
+spring's within `RELATIVE_LIMIT`). The film's K_eff is the spring at the operating speed: it is
+called identifiable only when that is (`operating_point_verdict`). Without the film the fitted
+spring is K. The film's K_eff is seen only once the
 film has built (about tau_air after the start-up's transient), where the loop moves the plant with
 little more than the fed-back sensor noise: on the lab's Fig. 4 plant two 2 s start-ups and a
 steady run bound it to about 9 % (twelve start-ups: 5 %), where the same runs of a plain spring
@@ -1076,9 +1079,11 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         else:
             statistic = film_statistic(probe.solution, film.solution, int(win.counted().sum()))
             # an effect is kept only when its likelihood ratio passes and the runs bound its
-            # parameters: a film whose spring the honest error does not bound (generator2's plain
-            # plant at two steady speeds: a "film" of 136 +- 21 N/m against K 2000, its time
-            # constant soaking up what the model misses) explains a misfit, not a film
+            # parameters: a film whose spring the honest error does not bound explains a misfit,
+            # not a film (generator2's plain plant, a start-up and steady runs at 0.5 and 2 m/s: a
+            # "film" of 148 +- 59 N/m against K 2000, its time constant 28 ms and D at its bound,
+            # likelihood ratio 42 against 17; the residual's colour inflates the ratio, which counts
+            # every sample as white, while the plain spring's own bound there is 26 %)
             weak = film_weakness(film)
             taken = statistic > threshold and weak is None
             trials.append(_trial(len(trials), "add", spring_effect(), film.effects, film.problem, film.solution,
