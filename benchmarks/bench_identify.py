@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 from _baseline import baseline_tree
+from _record import record
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -103,7 +104,8 @@ def main() -> None:
     ap.add_argument("--second", default=str(ROOT / "datasets" / "nominal-noise"))
     ap.add_argument("--selection", type=int, default=0, help="also print the selection table of N cases")
     ap.add_argument("--seed", type=int, default=1)
-    a = ap.parse_args()
+    argv = sys.argv[1:]
+    a = ap.parse_args(argv)
     name = Path(a.dataset).name
     rows = []
     w, m, _ = child(f"import tapeid.cli; from tapeid.data import load_dataset; load_dataset({a.dataset!r})")
@@ -124,6 +126,11 @@ def main() -> None:
     print(f"{'job':<52}{'wall [s]':>10}{'peak RSS [MB]':>15}  structure / note")
     for label, wall, peak, structure, note in rows:
         print(f"{label:<52}{wall:>10.2f}{peak:>15.0f}  {structure} {note}")
+    figures = {key: {"wall_s": round(wall, 3), "peak_mb": round(peak, 1), "structure": structure}
+               for key, (_, wall, peak, structure, _) in zip(
+                   ("import", "automatic", "fixed", "first_in_process", "second_in_process", "baseline"), rows)}
+    figures["baseline"]["note"] = rows[-1][4]
+    record("bench_identify", argv, figures)
     if a.selection:
         selection_table(a.selection, a.seed)
 
