@@ -450,13 +450,19 @@ RECORDED = [
              (FIT_MC, "mc|theory_var_x"), (FIT_MC, "mc|theory_se2_x"),
              (FIT_MC, "mc|known|transport_delay.tau|mean_minus_truth"), (FIT_MC, "mc|known|transport_delay.tau|crlb_sd"),
              words=lambda v: [*v[:14], -1e6 * v[14], -v[14] / v[15]]),
+    recorded("bench_identify.py: tapeid identify paper-fig4 automatic / fixed / a second dataset in the same process, "
+             "import + load [s], the automatic run's peak [MB], the load; the previous engine [s, MB]",
+             r"\| (\d+\.\d) s / (\d+\.\d) s / (\d+\.\d) s; (\d\.\d+) s; peak (\d+) MB \(load (\d+\.\d) on 2 cores; "
+             r"targets 8 / 3 / 2 s, 1\.5 s, 600 MB\) \| the previous engine \(`FrequencyDomainFit`, one build per "
+             r"structure, run from its last commit\) in the same run: (\d+\.\d) s, (\d+) MB \|",
+             *(("bench_identify.py", k) for k in ("automatic|wall_s", "fixed|wall_s", "second_in_process|wall_s",
+                                                  "import|wall_s", "automatic|peak_mb", "@load_1min",
+                                                  "baseline|wall_s", "baseline|peak_mb"))),
 ]
 
 
 #: The README's benchmark figures that no record checks yet, and why.
 UNRECORDED = [
-    ("bench_identify.py row", "not recorded yet: the commands' speed was being changed when the records were made"),
-    ("bench_analysis.py figures", "idem"),
     ("bench_diagnose.py: the blind checks (24 cases each, --jobs 2)", "minutes per check; an earlier run's figures"),
     ("bench_tune.py: the 100-start search, --robust and --check", "half an hour and more; an earlier run's figures"),
     ("bench_report.py row (24 datasets, --jobs 2 and 1)", "about half an hour; no reduced run gives the row's figures"),
