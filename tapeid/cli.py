@@ -155,7 +155,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args([a for a in argv if a != "--debug"])
     args.debug = debug
     name = args.command
-    interrupts = _Interrupts(name) if own and threading.current_thread() is threading.main_thread() else None
+    # a command started with SIGINT ignored (a background job: `cmd &` in a script, nohup) keeps it ignored
+    terminal = signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+    interrupts = _Interrupts(name) if own and terminal and threading.current_thread() is threading.main_thread() else None
     code = _run(args, name)
     if interrupts is not None and (interrupts.seen.is_set() or interrupts.handled.is_set()):
         interrupts.end(code, say=False)  # unwound: nothing of the interpreter's teardown is needed

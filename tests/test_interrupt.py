@@ -33,6 +33,21 @@ FIG4 = ROOT / "datasets" / "paper-fig4"
 BOUND_S = 5.0
 
 
+def _as_in_a_terminal() -> None:
+    """A child's SIGINT as a foreground command's: the default. A suite started in the background
+    (``cmd &`` in a script, ``nohup``) ignores SIGINT, its children inherit that, and Python (and
+    tapeid's command line) then leaves the signal ignored, as a background job should."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture
+def sigint_default():
+    """Python's own SIGINT handler for an in-process test, whatever the suite was started with."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def _long_problem(n: int = 3000):
     """An extended Rosenbrock problem that IPOPT (L-BFGS, no acceptable stop) works on for seconds."""
     x = ca.SX.sym("x", n)
@@ -64,7 +79,8 @@ print(json.dumps({"raised": raised, "status": solver.stats()["return_status"],
 
 def test_a_sigint_during_a_solve_raises_keyboard_interrupt_without_casadi_warning():
     proc = subprocess.Popen([sys.executable, "-c", _SOLVE_SCRIPT, str(ROOT / "tests")], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            preexec_fn=_as_in_a_terminal)
     assert proc.stderr.readline().strip() == "solving"
     time.sleep(0.5)  # into IPOPT's iterations
     t0 = time.perf_counter()
@@ -103,7 +119,7 @@ class _SlowTerm(ca.Callback):
         return ca.Function(name, [x, out], [ca.MX.zeros(1, self.n)], inames, onames, opts)
 
 
-def test_a_sigint_inside_an_evaluation_stops_the_solve_in_process(capfd):
+def test_a_sigint_inside_an_evaluation_stops_the_solve_in_process(capfd, sigint_default):
     """The race of the old handler (the module doc of tapeid/model/_ipopt.py): a KeyboardInterrupt
     raised inside a function evaluation was a failed evaluation, the Ctrl-C spent and the solve run
     on. Here the signal lands inside one (the slow term takes ~all of the time): the solve stops."""
@@ -137,8 +153,8 @@ import sys, time
 sys.path.insert(0, sys.argv[1])
 from tapeid.cli import _Interrupts
 interrupts = _Interrupts("swallow")
-print("waiting", flush=True)
 try:
+    print("waiting", flush=True)  # inside the try: the test's SIGINT may come at once
     while True:
         time.sleep(0.01)
 except KeyboardInterrupt:  # a library that takes the Ctrl-C as a failed step and goes on
@@ -155,7 +171,7 @@ except KeyboardInterrupt:
 
 def test_an_interrupt_that_a_library_drops_is_raised_again():
     proc = subprocess.Popen([sys.executable, "-c", _SWALLOW_SCRIPT, str(ROOT)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_in_a_terminal)
     assert proc.stdout.readline().strip() == "waiting"
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
@@ -179,7 +195,7 @@ class _Command:
     def __init__(self, *args: str, cwd: Path):
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         self.proc = subprocess.Popen([sys.executable, "-m", "tapeid.cli", *args], cwd=cwd, env=env,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_as_in_a_terminal)
         self.lines: list[str] = []
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
@@ -332,6 +348,25 @@ def test_tune_stops_on_sigint_in_its_nlp(tmp_path):
     time.sleep(1.0)  # into the IPOPT solves from the starts
     _check_stopped(cmd, "tune", cmd.interrupt())
     assert not out.exists() and not list(tmp_path.glob(".*tmp"))
+
+
+def test_a_command_started_with_sigint_ignored_keeps_it_ignored(tmp_path):
+    """A background job (``tapeid identify ... &`` in a script) is not stopped by the terminal's
+    Ctrl-C: it runs to its end and writes its outputs."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "tapeid.cli", "identify", str(FIG4), "-o", str(tmp_path / "out")],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    err = []
+    for line in proc.stderr:
+        err.append(line)
+        if "step 1: trying" in line:
+            break
+    proc.send_signal(signal.SIGINT)
+    out, rest = proc.communicate(timeout=600)
+    err.append(rest)
+    assert proc.returncode == 0 and "interrupted" not in "".join(err), err[-3:]
+    assert (tmp_path / "out" / "fit.json").is_file()
 
 
 def test_an_error_that_a_ctrl_c_caused_is_the_interrupt_not_a_bug(capsys):
