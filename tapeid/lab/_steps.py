@@ -17,9 +17,9 @@ speed set-point up by ``speed_step`` (a fraction of the operating speed) and bac
 then the tension set-point up by ``tension_step`` (a fraction of the operating tension) and back,
 down and back, each set-point held for ``dwell_s``: nine dwells, all at the operating speed within
 ``speed_step``; ``runs`` (default 2) such runs, each from the same radii (a rig rewinds between them).
-One 4.5 s run of the default schedule bounds the spring at 5 m/s on the Fig. 4 plant to 1.5-2.8 %
-(seeds 2, 5, 7: 601.5 +- 9.1, 610.8 +- 12.0, 606.2 +- 17.0 N/m), so the 2.5 % the fit asks before it
-calls it identified there is met in two of three; two runs: 616.7 +- 7.3 N/m (seed 7).
+One 4.5 s run of the default schedule bounds the spring at 5 m/s on the Fig. 4 plant to 2.1-3.7 %
+(seeds 2, 5, 7: 602.8 +- 12.5, 608.5 +- 19.3, 599.8 +- 22.0 N/m), so the 2.5 % the fit asks before it
+calls it identified there is met in one of three; two runs: 614.5 +- 10.2 N/m (seed 7).
 Each run starts where the middle of its record is at the operating point's radii
 (eqs. (1)-(2): the reels hold a few seconds of tape at 5 m/s), and the schedule is refused when the
 pack cannot hold it. The schedule is checked on the model before anyone plays it: it is run on the
