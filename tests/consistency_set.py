@@ -73,8 +73,8 @@ def one_motor_at_a_time(path: Path) -> Path:
     """Noise injected into u1 in the even runs and into u2 in the odd ones (d of the other input 0)."""
     plain = g2_experiment.injection
 
-    def one_at_a_time(rng, n, n_runs):
-        d = plain(rng, n, n_runs)
+    def one_at_a_time(rng, n, n_runs, fs=None):
+        d = plain(rng, n, n_runs, fs)
         d[:, 1, 0::2] = 0.0
         d[:, 0, 1::2] = 0.0
         return d
