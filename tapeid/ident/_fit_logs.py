@@ -1158,11 +1158,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         at_op = operating_point_verdict(spring, observed[spring], float(result.values[i]), float(result.se[i]), op,
                                         spring != "K")
         if at_op is not None:
-            # one verdict per quantity: the film's K_eff is the spring at the operating speed, so it
-            # is not called identifiable when that is not
+            # one verdict per quantity: the film's K_eff is the spring at the operating speed, and so
+            # is a plain K that the runs observe mostly there (a step log at 5 m/s): neither is called
+            # identifiable when that is not (a K observed at another speed is the spring there)
+            same = spring != "K" or observed[spring].share_at_operating_speed >= 0.5
             verdict = [dataclasses.replace(v, identifiable=False, reason=(
                 f"{v.reason}; it is the spring at the operating speed, which these runs do not identify "
-                f"(see {at_op.name})")) if spring != "K" and v.name == spring and v.identifiable else v
+                f"(see {at_op.name})")) if same and v.name == spring and v.identifiable else v
                 for v in verdict]
             verdict = [*verdict, at_op]
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
