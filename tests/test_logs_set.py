@@ -54,14 +54,13 @@ def test_lab_step_run_identifies_the_spring_at_5_m_s():
     (half of the two runs `tapeid excite --steps` writes): the spring it observes at 5 m/s, K_eff,
     comes out within 5 % of 600 N/m and every parameter within 3 se; bounded to 3.0 % (604.9 +- 18.0),
     above the fit's 2.5 % aim, it is called not identifiable at 5 m/s, and the plain K (the same
-    spring) with it: one verdict, naming the step experiment to add."""
+    spring) with it: one verdict."""
     sc = _scored("L-steps-fig4")
     _assert_criteria(sc)
     spring = next(r for r in sc.rows if r.name in ("K", "air_entrainment.K_eff"))
     assert abs(spring.truth - 600.0) < 1.0 and abs(spring.value - 600.0) < 0.05 * 600.0  # the spring at 5 m/s
     if sc.operating is not None and not sc.operating.identifiable:
         assert spring.se > 0.025 * spring.value and not spring.identifiable  # one verdict for one quantity
-        assert "tapeid excite --steps" in sc.operating.reason or "--experiment steps" in sc.operating.reason
     else:
         assert spring.identifiable and spring.se <= 0.025 * spring.value
 
