@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from tapeid.errors import SolverError
-from tapeid.model import Simulator, TransportModel, compiled_library, generated_source, openmp_flags
+from tapeid.model import Simulator, TransportModel, compiled_library, effects_key, file_digest, generated_source, openmp_flags
 
 
 class SensitivityStep:
@@ -201,31 +201,18 @@ def chain_key(model, sample_time: float, substeps: int, n_dir: int) -> str | Non
     the source of the model package, of `SensitivityStep` and its driver and of each effect's
     module. None when an effect's source is no file or its options have no stable text (the
     generated source is then hashed instead)."""
+    effects = effects_key(model)
+    if effects is None:
+        return None
     parts = [repr((model.state_names, model.parameter_names, float(sample_time), int(substeps), int(n_dir),
-                   ca.__version__)), _code_digest()]
-    for e in model.effects:
-        cls = type(e)
-        try:
-            digest = _file_digest(inspect.getfile(cls))
-        except TypeError:
-            return None
-        options = repr(sorted(vars(e).items()))
-        if digest is None or " at 0x" in options:
-            return None
-        parts.append(f"{cls.__module__}.{cls.__qualname__} {options} {digest}")
+                   ca.__version__)), _code_digest(), *effects]
     return "\n".join(parts)
 
 
 @functools.lru_cache(maxsize=1)
 def _code_digest() -> str:
     """The hash of the code every chain is built from: the model package and `SensitivityStep`."""
-    sources = [_file_digest(str(f)) or "" for f in sorted(Path(inspect.getfile(TransportModel)).parent.glob("*.py"))]
+    sources = [file_digest(str(f)) or "" for f in sorted(Path(inspect.getfile(TransportModel)).parent.glob("*.py"))]
     return hashlib.sha256("\n".join([*sources, inspect.getsource(SensitivityStep), CHAIN_DRIVER]).encode()).hexdigest()
 
 
-@functools.lru_cache(maxsize=64)
-def _file_digest(path: str) -> str | None:
-    try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    except OSError:
-        return None

@@ -24,6 +24,8 @@ from __future__ import annotations
 __all__ = [
     "SimulationResult",
     "Simulator",
+    "effects_key",
+    "file_digest",
     "rk4",
     "simulate_reference",
 ]
@@ -99,30 +101,42 @@ def _structure_key(model: TransportModel, sample_time: float, substeps: int, nam
     source of the model package (this module's RK4 and samples included); CasADi's version and the
     compiler flags are `compiled_library`'s. None when an effect's source is no file or its
     options have no stable text (the caller hashes the generated source instead)."""
+    effects = effects_key(model)
+    if effects is None:
+        return None
     parts = [name, repr((model.state_names, model.parameter_names, float(sample_time), int(substeps))),
-             _package_digest()]
+             _package_digest(), *effects]
+    return "\n".join(parts)
+
+
+def effects_key(model: TransportModel) -> list[str] | None:
+    """What a compiled function of ``model`` depends on through its effects: each effect's class,
+    options and the hash of its source file (a cache key's part, `compiled_library`); None when an
+    effect's source is no file or its options have no stable text (an object's address)."""
+    parts = []
     for effect in model.effects:
         cls = type(effect)
         try:
-            digest = _file_digest(inspect.getfile(cls))
+            digest = file_digest(inspect.getfile(cls))
         except TypeError:
             return None
         options = repr(sorted(vars(effect).items()))
         if digest is None or " at 0x" in options:
             return None
         parts.append(f"{cls.__module__}.{cls.__qualname__} {options} {digest}")
-    return "\n".join(parts)
+    return parts
 
 
 @functools.lru_cache(maxsize=1)
 def _package_digest() -> str:
     """The hash of the model package's sources, which every step is built from."""
     folder = Path(inspect.getfile(TransportModel)).parent
-    return hashlib.sha256("\n".join(_file_digest(str(f)) or "" for f in sorted(folder.glob("*.py"))).encode()).hexdigest()
+    return hashlib.sha256("\n".join(file_digest(str(f)) or "" for f in sorted(folder.glob("*.py"))).encode()).hexdigest()
 
 
 @functools.lru_cache(maxsize=64)
-def _file_digest(path: str) -> str | None:
+def file_digest(path: str) -> str | None:
+    """The SHA-256 of a file's bytes (hex), or None when it cannot be read."""
     try:
         return hashlib.sha256(Path(path).read_bytes()).hexdigest()
     except OSError:
