@@ -50,10 +50,9 @@ INTERRUPT_GRACE_S = 0.5
 #: read as "not this overload" and dropped (a tune ran on for a minute after its Ctrl-C, 2 in ~50
 #: trials on a loaded machine, the handler's frame in ``DM_from_array`` under ``casadi.minus``).
 #: IPOPT's evaluations drop it the same way (`tapeid.model.IpoptSolver`). When the command has not
-#: ended this long [s]
-#: after the handler ran (a batch's unwinding, which stops its workers, takes well under it), the
-#: interrupt is raised again (as a second Ctrl-C would), every `INTERRUPT_GRACE_S`, and after
-#: `INTERRUPT_GIVE_UP_S` the process ends without unwinding.
+#: ended this long [s] after the handler ran (a batch's unwinding, which stops its workers, takes
+#: well under it), the interrupt is raised again (as a second Ctrl-C would), every
+#: `INTERRUPT_GRACE_S`, and after `INTERRUPT_GIVE_UP_S` the process ends without unwinding.
 INTERRUPT_AGAIN_S = 2.0
 INTERRUPT_GIVE_UP_S = 6.0
 
