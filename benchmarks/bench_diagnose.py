@@ -75,6 +75,11 @@ def bench_blind(cases: int, seed: int, which: str, out: str | None, combos: bool
             print(f"  {key:>8}: {t[key]['correct']}/{t[key]['n']} = {t[key]['rate']:.0%} (goal: {goal})")
     if out:
         Path(out).write_text(json.dumps(j, indent=2))
+    # the README's row quotes the tables, the wall time and the parameters' largest errors (eccentricity apart)
+    record("bench_diagnose", sys.argv[1:], {
+        "wall_s": wall, "cases": len(res.cases), "tables": t,
+        "parameter_errors": {f"{e}.{k}": v["max_abs_rel"] for e, ps in j["parameter_errors"].items()
+                             for k, v in ps.items()}})
     return 0
 
 

@@ -48,6 +48,7 @@ from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.report import Settings, run_batch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from _record import record  # noqa: E402  (benchmarks/_record.py, beside this script)
 from test_report import make_dataset  # noqa: E402  (the tests' synthetic transport, for the unexcited one)
 
 
@@ -103,14 +104,14 @@ def main() -> None:
         raise SystemExit("--datasets must be at least 4 (three of them are bad)")
     tmp = Path(tempfile.mkdtemp(prefix="bench-report-"))
     try:
-        if not args.scaling_only:
-            fleet(tmp, args)
-        scaling(tmp, args)
+        figures = {} if args.scaling_only else fleet(tmp, args)
+        figures["scaling"] = scaling(tmp, args)
+        record("bench_report", sys.argv[1:], figures)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def fleet(tmp: Path, args) -> None:
+def fleet(tmp: Path, args) -> dict:
     """The batch of `make_fleet` with --jobs 1 and 2, its failures, memory and the CLI's exit code."""
     t0 = time.perf_counter()
     paths, truth = make_fleet(tmp / "data", args.datasets, args.seed)
@@ -148,9 +149,13 @@ def fleet(tmp: Path, args) -> None:
     index = json.loads((tmp / "out2" / "index.json").read_text())
     print(f"`tapeid report DATASETS -o OUT --jobs 2` rerun: exit code {code} (expected: the number of failures, 3) in "
           f"{time.perf_counter() - t:.1f} s; index lists {len(index['datasets'])} datasets")
+    return {"datasets": len(paths), "wall_jobs1_s": w1, "wall_jobs2_s": w2, "speedup": w1 / w2, "reports": n_ok,
+            "failures": r2.failures, "indexes_equal": r1.index["datasets"] == r2.index["datasets"],
+            "failed": sorted(e["dataset"] for e in r2.index["datasets"] if e["status"] != "ok"),
+            "peak_mb_per_worker": sorted(peak.values()), "exit_code": code}
 
 
-def scaling(tmp: Path, args) -> None:
+def scaling(tmp: Path, args) -> dict:
     """Time per dataset against its number of runs; the O(runs) part (reading, the FRF) apart."""
     sizes = [int(x) for x in args.runs.split(",")]
     # the nominal lab (no effect): every size gets the same diagnosis path (answer `none`),
@@ -175,11 +180,15 @@ def scaling(tmp: Path, args) -> None:
             estimate_frf(load_dataset(path))
         io.append((time.perf_counter() - t1) / len(ps))
         print(f"{n:>5} {t:>21.1f} {io[-1]:>15.3f} {max(o['peak_rss_mb'] for o in res.outcomes):>14.0f}")
+    line = {}
     for label, y in (("whole report", per), ("read + FRF", io)):
         slope, icpt = np.polyfit(sizes, y, 1)
         pred = np.polyval([slope, icpt], sizes)
+        deviation = np.max(np.abs(pred - np.asarray(y))) / np.mean(y) * 100
         print(f"{label}: straight line {icpt:.3g} s + {slope * 1e3:.3g} ms per run; largest deviation "
-              f"{np.max(np.abs(pred - np.asarray(y))) / np.mean(y) * 100:.1f}% of the mean")
+              f"{deviation:.1f}% of the mean")
+        line[label] = {"intercept_s": float(icpt), "per_run_s": float(slope), "deviation_pct": float(deviation)}
+    return {"runs": sizes, "per_dataset_s": per, "read_frf_s": io, "line": line}
 
 
 if __name__ == "__main__":

@@ -193,6 +193,7 @@ def radius_check(spec, plants) -> None:
         r = tune(replace(spec, starts=starts), plants)
         rows.append((f"tuned, {starts} NLP start{'s' if starts > 1 else ''}", r.tuned, time.perf_counter() - t0))
     paper = {p.label: reference_margins(spec.start, p, "tension_loop") for p in plants.nominal}
+    figures: dict = {}
     print(f"   {'design':24s} {'radius':14s} {'w_c [rad/s]':>11s} {'PM [deg]':>8s} {'GM [dB]':>7s} {'Ms [dB]':>7s}  "
           "goals (w_c >= paper's, PM >= 45, GM >= 6, Ms <= 6)")
     for name, d, wall in rows:
@@ -208,6 +209,10 @@ def radius_check(spec, plants) -> None:
         print(f"   {name:24s} {'worst':14s} {'':11s} {min(m['pm_deg'] for m in worst):8.1f} "
               f"{min(m['gm_db'] for m in worst):7.2f} {max(m['ms_db'] for m in worst):7.2f}"
               + (f"  (tuning {wall:.1f} s wall)" if wall is not None else ""))
+        figures[name] = {"crossover_rad_s": [m["crossover_rad_s"] for m in worst],
+                         "pm_deg": [m["pm_deg"] for m in worst], "gm_db": [m["gm_db"] for m in worst],
+                         "ms_db": [m["ms_db"] for m in worst], "tuning_wall_s": wall}
+    record("bench_tune", sys.argv[1:], figures)  # task 6: per radius, reel 1 empty / mid / full
 
 
 def robust_check(spec, fit, plants, args) -> None:
@@ -221,12 +226,14 @@ def robust_check(spec, fit, plants, args) -> None:
     print(f"   nominal tuning: {t_nominal:.1f} s wall, least tension crossover "
           f"{nominal.tuned_check.crossover('tension_loop'):.1f} rad/s")
     g = spec.goals["tension_loop"]
+    figures: dict = {"nominal_wall_s": t_nominal}
     for what, f in (("the fit", fit), (f"the fit, standard errors x {args.widen:g}", replace(fit, se=fit.se * args.widen))):
         t0 = time.perf_counter()
         try:
             rb = robust_tune(spec, f, 0.95)
         except RegionTooWide as exc:
             print(f"   {what}: refused in {time.perf_counter() - t0:.1f} s: {exc}")
+            figures[what] = {"refused": str(exc)}
             continue
         wall = time.perf_counter() - t0
         doc = rb.to_json()
@@ -246,6 +253,13 @@ def robust_check(spec, fit, plants, args) -> None:
         print(f"     python-control on {args.draws} drawn sets x {len(plants.nominal)} radii ({time.perf_counter() - t0:.0f} s): "
               f"{below} below the goals; least PM {min(r['pm_deg'] for r in refs):.2f} deg, least GM "
               f"{min(r['gm_db'] for r in refs):.2f} dB, largest Ms {max(r['ms_db'] for r in refs):.2f} dB")
+        tl = doc["loops"]["tension_loop"]
+        figures[what] = {"wall_s": wall, "x_nominal": wall / t_nominal, "rounds": doc["rounds"],
+                         "worst": dict(tl["worst"]), "nominal": dict(tl["nominal"]), "draws": args.draws,
+                         "draws_below": below, "draws_least_pm_deg": min(r["pm_deg"] for r in refs),
+                         "draws_least_gm_db": min(r["gm_db"] for r in refs),
+                         "draws_largest_ms_db": max(r["ms_db"] for r in refs)}
+    record("bench_tune", sys.argv[1:], figures)  # task 7
 
 
 def _with_floor(spec, fraction: float):
@@ -290,6 +304,10 @@ def search(spec, plants, nlp, hold, wc_tuned: float, args) -> None:
     print(f"   {args.starts} starts in {time.perf_counter() - t0:.0f} s: {n_conv} converged (IPOPT), {n_feas} feasible "
           f"on the grid, {n_ok} verified designs; iterations median {np.median(iters):.0f}, max {max(iters)}")
     ref = max(best, wc_tuned)
+    if args.search_only:  # (the full run records tasks 1-3 under its own command line)
+        record("bench_tune", sys.argv[1:], {"starts": args.starts, "converged": n_conv, "feasible": n_feas,
+                                            "verified": n_ok, "best_rad_s": best if n_ok else None,
+                                            "iterations_median": float(np.median(iters)), "wall_s": time.perf_counter() - t0})
     if math.isnan(wc_tuned):
         print(f"   best of the search {best:.1f} rad/s (the tuned design: task 1)")
     elif n_ok == 0:
