@@ -132,7 +132,7 @@ class _Interrupts:
         """Exit with ``code`` now (one line first when ``say``); the first caller wins."""
         with self.ending:
             if say:
-                print(f"tapeid {self.name}: interrupted", file=sys.stderr)
+                _interrupted(self.name)
             for stream in (sys.stdout, sys.stderr):
                 try:
                     stream.flush()
@@ -181,11 +181,15 @@ def _run(args: argparse.Namespace, name: str) -> int:
     except Exception as exc:  # noqa: BLE001 - every error becomes one line (`_error`)
         if not _caused_by_interrupt(exc):
             return _error(args, name, exc)
-        print(f"tapeid {name}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted(name)
     except KeyboardInterrupt:
-        print(f"tapeid {name}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted(name)
+
+
+def _interrupted(name: str) -> int:
+    """The one line of a command that a Ctrl-C ended, and its exit status."""
+    print(f"tapeid {name}: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 def _error(args: argparse.Namespace, name: str, exc: Exception) -> int:
