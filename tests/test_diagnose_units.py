@@ -17,6 +17,7 @@ from tapeid.diagnose._evidence import LINE_BINS, OrderLine, SteadyInput, order_l
 from tapeid.diagnose._residual import SKIP_S, ChannelTest, replay_residuals
 from tapeid.diagnose._verdict import hinted
 from tapeid.diagnose._where import LINE_THRESHOLD, MIN_LINES, frequency_gaps, line_gaps, steady_gaps
+from tapeid.errors import SolverError
 from tapeid.ident import FrequencyResponse, ResidualTest, independence
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, trim
 
@@ -255,3 +256,22 @@ def test_independence_of_a_residual_equal_to_its_input_has_correlation_one_at_la
     assert corr[0] == pytest.approx(1.0, abs=1e-12)
     assert max(abs(corr[t]) for t in corr if t != 0) < 0.1
     assert not res.passed
+
+
+def test_a_chain_with_a_lag_far_below_the_sample_time_replays_with_the_substeps_it_needs(model_records):
+    # a blind check's case (lab, --points, seed 1, case 15): the chain held an amplifier lag of 40 us,
+    # and its replay at 500 Hz with the default 4 RK4 substeps diverged to a non-finite state
+    spec = ModelSpec(PLANT, ("amplifier_lag",), {"amplifier_lag.tau": 40e-6})
+    model, sim, vals, p = spec.replayer(FS)
+    assert sim.substeps == 50  # a step of 2 ms / 50 = 40 us, the lag's time constant
+    run = model_records[0]
+    x0 = model.initial_state(PLANT, run.r1, run.r2, run.signals["omega1"][0], run.signals["omega2"][0],
+                             run.signals["T"][0] / PLANT.K, vals)
+    with pytest.raises(SolverError, match="diverged"):
+        Simulator(model, sample_time=1.0 / FS, compile=False).simulate(x0, run.u, p)
+    res_T, res_V = replay_residuals(spec, model_records, FS)
+    # a 40 us lag on the torque the nominal records were made without: a residual of a few % of the
+    # tension's swing, finite
+    swing = np.std(run.signals["T"])
+    assert all(np.all(np.isfinite(e)) for e in res_T + res_V)
+    assert 0.005 * swing < max(np.max(np.abs(e)) for e in res_T) < 0.05 * swing

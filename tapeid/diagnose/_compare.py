@@ -37,8 +37,10 @@ from tapeid.model import (
     OperatingPoint,
     PlantModel,
     PlantParameters,
+    Simulator,
     TransportModel,
     make_effects,
+    min_substeps,
     parameters_seen_by,
     trim,
 )
@@ -94,6 +96,17 @@ class ModelSpec:
         out = {k: v for k, v in fixed_values().items() if k in names}
         out.update({k: float(v) for k, v in self.values.items() if k in names})
         return out
+
+    def replayer(self, fs: float) -> tuple[TransportModel, Simulator, dict[str, float], np.ndarray]:
+        """The model, its simulator at ``fs`` [Hz], its values and its parameter vector: the one way a
+        diagnosis replays measured inputs. The RK4 substeps are those its fastest lag needs
+        (`tapeid.model.min_substeps`): a chain with an amplifier lag of 40 us, replayed at 500 Hz with
+        the default 4 substeps, diverged to a non-finite state (a blind check's case)."""
+        model = self.model()
+        vals = self.parameters(model)
+        p = model.parameter_vector(self.plant, vals)
+        sim = Simulator(model, sample_time=1.0 / fs, substeps=min_substeps(model, p, 1.0 / fs), compile="sample")
+        return model, sim, vals, p
 
 
 @dataclass(frozen=True)

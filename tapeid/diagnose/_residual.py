@@ -39,7 +39,7 @@ import numpy as np
 from tapeid.diagnose._compare import ModelSpec
 from tapeid.errors import ParameterError, SolverError
 from tapeid.ident import RESIDUAL_ALPHA, RESIDUAL_LAGS, ResidualTest, independence, whiteness
-from tapeid.model import OperatingPoint, Simulator, trim
+from tapeid.model import OperatingPoint, trim
 
 #: Start of each replay dropped [s]: the start-state error (the run starts near, not at, the trim)
 #: decays with the tension mode and the 0.1 s speed mode.
@@ -118,10 +118,7 @@ def _project_out(e: np.ndarray, free: np.ndarray) -> np.ndarray:
 def replay_residuals(spec: ModelSpec, runs, fs: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(tension residuals, speed residuals) of ``runs`` replayed through ``spec``, one array per run
     in the order of ``runs``, each starting `SKIP_S` into the run (module doc)."""
-    model = spec.model()
-    sim = Simulator(model, sample_time=1.0 / fs, compile="sample")
-    vals = spec.parameters(model)
-    p = model.parameter_vector(spec.plant, vals)
+    model, sim, vals, p = spec.replayer(fs)
     eps = spec.plant.thickness
     i1, i2 = model.state_names.index("theta1"), model.state_names.index("theta2")
     skip = max(int(round(SKIP_S * fs)), 1)  # the model speed needs one sample before

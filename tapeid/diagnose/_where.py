@@ -36,7 +36,6 @@ from tapeid.diagnose._compare import ModelSpec, response, steady_block, steady_p
 from tapeid.diagnose._evidence import LINE_BINS, Evidence
 from tapeid.diagnose._residual import ResidualTests
 from tapeid.errors import ParameterError, SolverError
-from tapeid.model import Simulator
 from tapeid.units import wrap_phase
 
 LINE_THRESHOLD = -math.log(1e-4)
@@ -230,10 +229,7 @@ def time_gaps(spec: ModelSpec, dataset, fs: float) -> list[Gap]:
     runs = [r for r in dataset.runs if r.kind in ("startup", "steady")]
     if not runs:
         return []
-    model = spec.model()
-    sim = Simulator(model, sample_time=1.0 / fs, compile="sample")
-    vals = spec.parameters(model)
-    p = model.parameter_vector(spec.plant, vals)
+    model, sim, vals, p = spec.replayer(fs)
     gaps = []
     seg = max(int(round(SEGMENT_S * fs)), 5)
     width = max(int(round(TIME_WINDOW_S * fs)), 3)

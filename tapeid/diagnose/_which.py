@@ -329,8 +329,7 @@ def fit_eccentricity(spec: ModelSpec, ev: Evidence, dataset) -> ModelSpec:
     keep = tuple(e for e in ref.effects if e not in delay_effects() and e != ecc)
     vals = {k: v for k, v in ref.values.items() if k.partition(".")[0] in keep}
     base = ModelSpec(spec.plant, keep + (ecc,), vals)
-    model = base.model()
-    sim = Simulator(model, sample_time=1.0 / ev.fs, compile="sample")
+    model, sim, _, _ = base.replayer(ev.fs)  # (the eccentricity's values change per replay, not its lags)
     best = None
     for reel in (1, 2):
         lines = [ln for ln in ev.lines if ln.reel == reel]
@@ -440,10 +439,7 @@ def baseline(ev: Evidence, progress: Callable[[str], None] | None = None) -> Mod
 
 def replay(spec: ModelSpec, fs: float):
     """``predict(run) -> T`` [N]: the run's measured inputs through ``spec`` from its measured start."""
-    model = spec.model()
-    sim = Simulator(model, sample_time=1.0 / fs, compile="sample")
-    vals = spec.parameters(model)
-    p = model.parameter_vector(spec.plant, vals)
+    model, sim, vals, p = spec.replayer(fs)
 
     def predict(run):
         T0 = max(float(run.signals["T"][0]), 0.0)
