@@ -394,6 +394,14 @@ class EngineProblem:
         return Solution(theta, wv[self.n_theta:], float(sol["f"]), str(stats["return_status"]),
                         int(stats.get("iter_count", -1)), tuple(free), self.slots)
 
+    def cost_at(self, data: ProblemData, start: Mapping[str, float], z_start: np.ndarray | None = None) -> float:
+        """The cost V at ``start`` (every slot's value; a missing one at its neutral value) with the
+        trim states ``z_start`` (default the dataset's nominal trim), as `solve` would start."""
+        theta = np.array([float(start.get(s, neutral_value(s, data.plant))) for s in self.slots])
+        zs = data.z_start if z_start is None else z_start
+        cost = float(self.cost(np.concatenate([theta / data.scales, zs]), data.vector))
+        return cost if math.isfinite(cost) else math.inf
+
     def screen(self, data: ProblemData, base: Solution, slot: str, n_best: int = 2,
                below: float = math.inf) -> list[float]:
         """The lowest local minima of the cost along ``slot`` (others at ``base``): starts of a

@@ -184,6 +184,14 @@ class Selector:
         self.say = progress or (lambda text: None)
         self.threshold = max(float(special.chdtri(1, alpha)), math.log(problem.n_res))
         self.trials: list[Trial] = []
+        #: the best optimum found so far of each structure, by its set of free slots (`optimum`)
+        self.optima: dict[frozenset[str], Solution] = {}
+
+    def _keep(self, sol: Solution | None) -> None:
+        if sol is not None and sol.ok:
+            known = self.optima.get(frozenset(sol.free))
+            if known is None or sol.cost < known.cost:
+                self.optima[frozenset(sol.free)] = sol
 
     def dof(self, free: Sequence[str]) -> int:
         return self.problem.n_res - len(free)
@@ -224,6 +232,8 @@ class Selector:
     def best_of(self, starts: Sequence[Mapping[str, float]], free: Sequence[str]) -> tuple[Solution | None, list[Solution]]:
         sols = [self.problem.solve(self.data, st, free) for st in starts]
         ok = [s for s in sols if s.ok]
+        for s in ok:
+            self._keep(s)
         return (min(ok, key=lambda s: s.cost) if ok else None), sols
 
     def fit_start(self, members: Sequence[str]) -> Solution:
@@ -363,7 +373,17 @@ class Selector:
                 for s in response_slots(m):
                     if s not in self.required:
                         start[s] = neutral_value(s, self.data.plant)
-                sol, _ = self.best_of([start], free)
+                # The reduced structure was fitted by a forward step (from its parent's optimum and
+                # the starts of its new slot): that optimum is its fit when its cost is below that of
+                # this start. A solve from it only settles again (IPOPT takes 4 to 10 iterations to
+                # reach its tolerance from an acceptable optimum; paper-fig4: two of its three drops,
+                # 0.27 s of solves).
+                known = self.optima.get(frozenset(free))
+                if known is not None and known.cost <= self.problem.cost_at(self.data, start):
+                    sol = Solution(known.theta, known.z, known.cost, known.status, known.iterations, free,
+                                   known.slots)
+                else:
+                    sol, _ = self.best_of([start], free)
                 if sol is None:
                     self._record(step, "drop", m, rest, None, None, "failed", "the reduced model did not solve",
                                  current)
