@@ -292,6 +292,32 @@ def test_unequal_length_lpm_is_the_lpm_on_runs_of_one_length(order):
     np.testing.assert_allclose(coh2, coh, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.parametrize("estimator", ["instrumented", "direct"])
+def test_leave_one_out_by_downdating_is_the_estimate_of_the_other_runs(estimator):
+    """`leave_one_out_arrays` (the whole set's normal equations less each run's own) gives, run by
+    run, `estimate_frf_arrays` of the other runs, to rounding; a set where leaving a run out leaves
+    an injection unexcited is refused as that estimate refuses it."""
+    from tapeid.ident._estimators import leave_one_out_arrays  # private: the jackknife's replicates
+
+    u, y, d = random_data(n_runs=6, seed=3)
+    d = d + 0.5 * np.random.default_rng(5).standard_normal(d.shape)  # an instrument that is not u itself
+    loo = leave_one_out_arrays(u, y, d if estimator == "instrumented" else None, FS, estimator)
+    assert len(loo) == 6
+    for i, got in enumerate(loo):
+        keep = np.arange(6) != i
+        want = estimate_frf_arrays(u[keep], y[keep], d[keep] if estimator == "instrumented" else None, FS, estimator)
+        np.testing.assert_array_equal(got.freqs_hz, want.freqs_hz)
+        assert got.n_runs == want.n_runs == 5 and got.estimator == want.estimator
+        np.testing.assert_allclose(got.response, want.response, rtol=1e-9, atol=1e-12 * np.abs(want.response).max())
+        np.testing.assert_allclose(got.covariance, want.covariance, rtol=1e-7,
+                                   atol=1e-10 * np.abs(want.covariance).max())
+        np.testing.assert_allclose(got.coherence, want.coherence, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(got.condition_number, want.condition_number, rtol=1e-7)
+    d[1:, :, 1] = 0.0  # d2 injected in run 0 only: without it, d2 is never excited
+    with pytest.raises(DatasetError, match="excitation d2 .* never excited"):
+        leave_one_out_arrays(u, y, d, FS, "instrumented")
+
+
 def test_a_run_too_short_for_its_lpm_window_is_refused():
     u, y, d = random_data()
     with pytest.raises(DatasetError, match="run 4 has 6 samples, fewer DFT lines than the 4 of its LPM window"):

@@ -52,7 +52,17 @@ import numpy as np
 
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.ident._frf import FrequenciesDroppedWarning, FrequencyResponse
-from tapeid.ident._lpm import COND_LIMIT, _batched_kron, _cond, local_regression, local_regression_runs, window_lines
+from tapeid.ident._lpm import (
+    COND_LIMIT,
+    _batched_kron,
+    _cond,
+    leave_one_out_grams,
+    local_equations,
+    local_regression,
+    local_regression_runs,
+    solve_gram,
+    window_lines,
+)
 
 ESTIMATORS = ("direct", "instrumented")
 TRANSIENTS = ("lpm", "none")
@@ -249,14 +259,27 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
     uf, yf = dft(u_runs), dft(y_runs)
     if estimator == "direct":
         # eq. (31): G = Phi Psi^H (Psi Psi^H)^-1, as a (local-polynomial) least-squares fit
-        g, cov, cond_full, a00, coh = regress(yf, uf)
-        cond = _cond(a00)
+        zf, xf = yf, uf
     else:
-        df = dft(d_runs)
         # joint [y; u] against d
+        xf = dft(d_runs)
         zf = (np.concatenate((yf, uf), axis=2) if equal else
               [np.concatenate((yr, ur), axis=1) for yr, ur in zip(yf, uf)])
-        gzd, covzd, cond_full, a00, coh_z = regress(zf, df)
+    return _response(regress(zf, xf), estimator, freqs, n_runs, transient, outputs, inputs, output_units,
+                     input_units)
+
+
+def _response(regression: tuple, estimator: str, freqs: np.ndarray, n_runs: int, transient: str,
+              outputs: Sequence[str], inputs: Sequence[str], output_units: Sequence[str],
+              input_units: Sequence[str]) -> FrequencyResponse:
+    """The `FrequencyResponse` of a regression (`local_regression`'s tuple): of y on u (direct), or
+    of [y; u] on d (instrumented: G = G_yd G_ud^-1 and its covariance)."""
+    n_out, n_in = len(outputs), len(inputs)
+    if estimator == "direct":
+        g, cov, cond_full, a00, coh = regression
+        cond = _cond(a00)
+    else:
+        gzd, covzd, cond_full, a00, coh_z = regression
         gyd, gud = gzd[:, :n_out], gzd[:, n_out:]
         # U D^H in the local sense = G_ud (D D^H); D D^H = conj(A_00)
         cond = _cond(gud @ a00.conj())
@@ -282,10 +305,74 @@ def estimate_frf_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
         left = ", ".join(f"{f:.4g}" for f in freqs[~keep])
         warnings.warn(f"{np.count_nonzero(~keep)} frequencies left out because the input matrix "
                       f"is singular there (condition number > {COND_LIMIT:g}): {left} Hz",
-                      FrequenciesDroppedWarning, stacklevel=2)
+                      FrequenciesDroppedWarning, stacklevel=3)  # the caller of estimate_frf_arrays
     return FrequencyResponse(freqs[keep], g[keep], cov[keep], coh[keep], cond[keep], estimator,
                              n_runs, transient, outputs, inputs, tuple(output_units),
                              tuple(input_units))
+
+
+def _excited(runs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per run and channel: whether the channel is constant in the run, and its first sample."""
+    return (np.array([np.ptp(r, axis=0) == 0.0 for r in runs]), np.array([r[0] for r in runs]))
+
+
+def _never_excited(flags: tuple[np.ndarray, np.ndarray], keep: np.ndarray) -> bool:
+    """A channel constant in every kept run, at one value in all of them: `estimate_frf_arrays`
+    refuses such runs (an input or an injection never excited; an injection zero everywhere too)."""
+    const, first = flags[0][keep], flags[1][keep]
+    return bool(np.any(np.all(const, axis=0) & np.all(first == first[:1], axis=0)))
+
+
+def leave_one_out_arrays(u: Any, y: Any, d: Any = None, fs: float = 500.0,
+                         estimator: str = "instrumented") -> list[FrequencyResponse]:
+    """`estimate_frf_arrays` (its default settings) from the runs without each run in turn.
+
+    Runs of one length: each run's LPM equations are its own, so the normal equations of the
+    other runs are the whole set's less the run's own Gram matrix (`tapeid.ident._lpm.leave_one_out_grams`):
+    the DFTs and equations are formed once, not once per left-out run (paper-fig4's 20 estimates
+    of 19 runs: 0.35 s -> 0.12 s), and each estimate is that of the other runs to rounding. Runs of
+    unequal lengths, and a set where leaving a run out leaves an input or an injection unexcited
+    (refused with `estimate_frf_arrays`' error), are estimated run set by run set.
+    """
+    u_runs, y_runs = _as_runs("u", u), _as_runs("y", y)
+    d_runs = _as_runs("d", d) if estimator == "instrumented" and d is not None else None
+    n_runs = len(u_runs)
+    keeps = [np.arange(n_runs) != i for i in range(n_runs)]
+
+    def subset(a: Any, keep: np.ndarray) -> Any:
+        return None if a is None else (a[keep] if isinstance(a, np.ndarray) else [r for r, k in zip(a, keep) if k])
+
+    def one_by_one() -> list[FrequencyResponse]:
+        return [estimate_frf_arrays(subset(u, k), subset(y, k), subset(d, k), fs, estimator) for k in keeps]
+
+    if estimator not in ESTIMATORS or len({r.shape for r in u_runs}) != 1 or n_runs < 4 \
+            or (estimator == "instrumented" and d_runs is None):
+        return one_by_one()
+    flags = [_excited(u_runs)] + ([_excited(d_runs)] if d_runs is not None else [])
+    if any(_never_excited(f, k) for f in flags for k in keeps):
+        return one_by_one()
+    full = estimate_frf_arrays(u, y, d, fs, estimator)  # the whole set's checks, as each subset's
+    n = u_runs[0].shape[0]
+    nlines = n // 2
+
+    def dft(runs: list[np.ndarray]) -> np.ndarray:
+        return np.fft.rfft(np.stack(runs), axis=1)[:, 1:nlines + 1]
+
+    uf, yf = dft(u_runs), dft(y_runs)
+    if estimator == "direct":
+        zf, xf = yf, uf
+    else:
+        xf, zf = dft(d_runs), np.concatenate((yf, uf), axis=2)
+    half_width, order = 3, 2  # estimate_frf_arrays' defaults
+    dsel, nq = local_equations(zf, xf, half_width, order)
+    per_run = dsel.shape[2] // n_runs
+    freqs = np.arange(1, nlines + 1) * fs / n
+    out = []
+    for gram in leave_one_out_grams(dsel, n_runs):
+        reg = solve_gram(gram, xf.shape[2], zf.shape[2], nq, dsel.shape[2] - per_run - nq)
+        out.append(_response(reg, estimator, freqs, n_runs - 1, "lpm", full.outputs, full.inputs,
+                             full.output_units, full.input_units))
+    return out
 
 
 def run_arrays(dataset: Any, estimator: str = "instrumented", thickness: float | None = None):

@@ -57,7 +57,7 @@ from tapeid.ident._engine import (
     slot_bounds,
     slot_unit,
 )
-from tapeid.ident._estimators import estimate_frf, estimate_frf_arrays, run_arrays
+from tapeid.ident._estimators import estimate_frf, leave_one_out_arrays, run_arrays
 from tapeid.ident._fit_logs import fit_logs, fittable, log_runs
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
 from tapeid.ident._frf import FrequencyResponse
@@ -356,12 +356,10 @@ def leave_one_out(problem: EngineProblem, data: ProblemData, dataset: Dataset, e
     if M < 4:
         return ()
     out = []
-    for i in range(M):
-        keep = np.arange(M) != i
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            frf_i = select(estimate_frf_arrays(u[keep], y[keep], None if d is None else d[keep],
-                                               dataset.sample_rate_hz, estimator))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        estimates = [select(f) for f in leave_one_out_arrays(u, y, d, dataset.sample_rate_hz, estimator)]
+    for frf_i in estimates:
         if len(frf_i.freqs_hz) != len(problem.freqs) or not np.allclose(frf_i.freqs_hz, problem.freqs):
             return ()
         out.append(problem.with_response(data, frf_i.response, frf_i.covariance))

@@ -100,6 +100,16 @@ def local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int |
     a00 : (K, nx, nx) block of A belonging to G at the centre line (conj(X X^H) for R = 0).
     coh : (K, nz) multiple coherence 1 - SS_res/SS_tot of each regressand.
     """
+    dsel, nq = local_equations(z, x, half_width, order)
+    return _solve(dsel, x.shape[2], z.shape[2], nq, dsel.shape[2])
+
+
+def local_equations(z: np.ndarray, x: np.ndarray, half_width: int, order: int | None) -> tuple[np.ndarray, int]:
+    """The equations of `local_regression` at every line, ``dsel`` (K, nq + nz, n_eq), and nq: the
+    rows are the nq regressors and the nz regressands, the equations ordered (offset, run), the
+    run fastest (``dsel.reshape(K, nq + nz, n_eq // N, N)[..., r]`` are run r's). A run's
+    equations are its own (its transient projector is its own): the normal matrices of a subset of
+    the runs are the sums of the runs' own Gram matrices (`leave_one_out_grams`)."""
     n_runs, nlines, nz = z.shape
     nx = x.shape[2]
     # columns ordered (channel, run): x channels first, then z
@@ -153,15 +163,30 @@ def local_regression(z: np.ndarray, x: np.ndarray, half_width: int, order: int |
                     n_l, p_max, wp, n_ch, n_runs).transpose(0, 1, 3, 2, 4).reshape(
                     n_l, p_max * n_ch, wp, n_runs)
         dsel = dsel.reshape(nlines, n_poly * nx + nz, n_eq)
-    return _solve(dsel, nx, nz, n_poly * nx, n_eq)
+    return dsel, n_poly * nx
 
 
 def _solve(dsel: np.ndarray, nx: int, nz: int, nq: int, n_eq: int):
     """The least-squares fit of every line from its equations ``dsel`` (K, nq + nz, n_eq): the rows
     are the nq regressors (the G polynomial's coefficients, G first) and the nz regressands."""
-    dof = n_eq - nq
     # one Gram matrix per line gives the normal equations, the cross terms and the output power
-    gram = dsel.conj() @ dsel.transpose(0, 2, 1)                           # (K, nq+nz, nq+nz)
+    return solve_gram(dsel.conj() @ dsel.transpose(0, 2, 1), nx, nz, nq, n_eq - nq)
+
+
+def leave_one_out_grams(dsel: np.ndarray, n_runs: int):
+    """The Gram matrices (K, nq + nz, nq + nz) of `local_equations`' ``dsel`` without each run in
+    turn (a generator): the whole Gram matrix less the run's own (rank-``n_eq / N`` downdating; to
+    rounding the Gram matrix of the other runs' equations, without forming them again)."""
+    gram = dsel.conj() @ dsel.transpose(0, 2, 1)
+    per_run = dsel.reshape(dsel.shape[0], dsel.shape[1], -1, n_runs)
+    for r in range(n_runs):
+        own = np.ascontiguousarray(per_run[..., r])
+        yield gram - own.conj() @ own.transpose(0, 2, 1)
+
+
+def solve_gram(gram: np.ndarray, nx: int, nz: int, nq: int, dof: int):
+    """`_solve` from the Gram matrix of the equations (K, nq + nz, nq + nz) and the residual's
+    degrees of freedom (equations less nq)."""
     a, b, zz = gram[:, :nq, :nq], gram[:, :nq, nq:], gram[:, nq:, nq:]
     ainv, cond_full = _inverse_and_condition(a)
     bad = ~np.isfinite(cond_full) | (cond_full > COND_LIMIT)
