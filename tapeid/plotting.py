@@ -21,6 +21,20 @@ from matplotlib.figure import Figure
 TITLE_Y = 1.0
 
 
+def fixed_layout(fig: Figure, nrows: int, ncols: int, left: float, right: float, bottom: float, top: float,
+                 wspace: float, hspace: float) -> None:
+    """Place a grid of axes by margins and gaps in inches (``subplots_adjust``), instead of a
+    layout engine. Matplotlib's constrained layout measures every tick label of every axes before
+    each draw (a third of a 2 x 4 Bode figure's drawing: 0.4 s of a report's); these figures' labels
+    are of known kinds (a few digits, one-line titles and axis labels), for which the margins are
+    given with room for a tick label one digit longer than paper-fig4's."""
+    w, h = fig.get_size_inches()
+    aw = (w - left - right - (ncols - 1) * wspace) / ncols
+    ah = (h - bottom - top - (nrows - 1) * hspace) / nrows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace / aw, hspace=hspace / ah)
+
+
 def _model_channel(model: Any, channel: str, frf: Any, f_hz: np.ndarray) -> np.ndarray:
     """Complex response of one channel of a model on the grid `f_hz` (Hz)."""
     if callable(getattr(model, "response", None)):
@@ -108,8 +122,11 @@ def bode(frf: Any, channels: Sequence[str] | None = None,
     """
     channels = list(frf.channels if channels is None else channels)
     if ax is None:
-        fig = Figure(figsize=(3.2 * len(channels) + 1.0, 5.5), layout="constrained")
+        fig = Figure(figsize=(3.2 * len(channels) + 1.0, 5.5))
         axes = fig.subplots(2, len(channels), sharex=True, squeeze=False)
+        # constrained layout placed paper-fig4's axes 0.73 in from the left, 0.77 in apart, 0.04 in
+        # from the right, 0.50 in from the bottom, 0.33 in apart and 0.24 in from the top
+        fixed_layout(fig, 2, len(channels), left=0.82, right=0.06, bottom=0.5, top=0.24, wspace=0.86, hspace=0.34)
         pairs = [(axes[0, j], axes[1, j]) for j in range(len(channels))]
     else:
         flat = list(np.ravel(ax))

@@ -188,3 +188,21 @@ def one_analysis_per_dataset() -> Iterator[dict]:
         for module, name, value in patches:
             mp.setattr(module, name, value)
         yield cache
+
+
+def assert_labels_fit(fig):
+    """Every axes of ``fig`` with its tick labels, axis labels and title inside the figure, and no
+    two of them overlapping (the figures are placed by fixed margins, not a layout engine)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # here: the collection does not pay for it
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]
+    page = fig.bbox
+    for ax, b in zip(fig.axes, boxes):
+        assert b.x0 >= page.x0 - 0.5 and b.x1 <= page.x1 + 0.5 and b.y0 >= page.y0 - 0.5 and b.y1 <= page.y1 + 0.5, \
+            (ax.get_title(), b, page)
+    for i, a in enumerate(boxes):
+        for j, b in enumerate(boxes[:i]):
+            overlap = min(a.x1, b.x1) - max(a.x0, b.x0), min(a.y1, b.y1) - max(a.y0, b.y0)
+            assert min(overlap) <= 0.5, (fig.axes[i].get_title(), fig.axes[j].get_title(), a, b)

@@ -13,6 +13,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import assert_labels_fit
 
 from tapeid.artefacts import frf_csv_text, frf_npz_bytes
 from tapeid.data import load_dataset, write_dataset
@@ -468,6 +469,8 @@ def test_plots(frf, open_loop):
     assert np.max(np.abs(np.diff(frf.phase_deg("u1->T")))) < 90
     fig2 = frf.plot_coherence()
     assert len(fig2.axes[0].lines) == 2 and fig2.axes[0].get_ylim()[1] >= 1.0
+    assert_labels_fit(frf.plot(model=open_loop[1]))
+
 
 
 # --------------------------------------------------------------------- bad input

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import absent_tool, in_ci
+from conftest import absent_tool, assert_labels_fit, in_ci
 
 from tapeid.atomic import is_temporary
 from tapeid.commands import _report as report_cmd
@@ -1161,6 +1161,7 @@ def test_diagnosis_channels_titles_every_panel_limits_from_the_coherent_band():
     for ax in fig.axes[:4]:
         assert ax.get_ylim()[0] > -95, (ax.get_title(), ax.get_ylim())  # the -100 dB noise does not set it
     assert fig.legends and min(t.get_fontsize() for t in fig.legends[0].get_texts()) >= 10
+    assert_labels_fit(fig)  # placed by fixed margins: every label inside the figure, none overlapping
 
 
 def test_shrink_chart_follows_the_ranking_and_says_so():

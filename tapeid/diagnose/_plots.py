@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from tapeid.diagnose._compare import ModelSpec, response
+from tapeid.plotting import fixed_layout
 
 #: The titles' height in axes units, given so that matplotlib does not place them itself: its
 #: placement measures every tick label of the axes at each draw (a quarter of a Bode figure's
@@ -49,7 +50,11 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     bands shaded. Every panel is titled with its channel and quantity; the axis limits follow the
     coherent points (multiple coherence >= `COHERENCE_MIN`), the other points are drawn faded."""
     ev = diagnosis.evidence
-    fig, axes = _figure(2, 4, figsize=(16, 7), sharex=True)
+    fig = Figure(figsize=(16, 7))
+    axes = fig.subplots(2, 4, sharex=True)
+    # constrained layout placed paper-fig4's axes 0.69 in from the left, 0.53 in apart, 0.04 in from
+    # the right, 0.98 in from the bottom (the figure legend below), 0.33 in apart, 0.24 in from the top
+    fixed_layout(fig, 2, 4, left=0.78, right=0.06, bottom=0.98, top=0.25, wspace=0.62, hspace=0.34)
     if ev.frf is None:
         for ax in axes.ravel():
             ax.text(0.5, 0.5, "no frequency response (no noise-injection runs)", transform=ax.transAxes,
@@ -106,7 +111,6 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     axes[1, 0].set_ylabel("phase [deg]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=11, frameon=False)
-    fig.get_layout_engine().set(rect=(0, 0.07, 1, 0.93))  # room for the figure legend below the axes
     return fig
 
 
