@@ -77,6 +77,18 @@ def test_nominal_noise_auto_selection_finds_the_nominal_structure_and_reports_th
     assert not any(t["decision"] == "taken" for t in doc["selection"])
 
 
+def test_a_table_ii_value_fitted_by_name_has_its_own_derivatives():
+    """The engine's Jacobians and Hessian leave out beta, Kt and J_m (the selection never frees
+    them); a fit that names one solves with derivatives that include it: beta of the bare model's
+    data recovered within its standard error, which is finite (a zero derivative would make it
+    infinite, and IPOPT would not move beta off its start)."""
+    res = identify(DATASETS / "nominal-noise", parameters=["K", "D", "beta"], jackknife=False)
+    beta, se = res.fit.params["beta"], res.fit.standard_errors["beta"]
+    assert 0 < se < 0.01 * PlantParameters().beta
+    assert abs(beta - PlantParameters().beta) < 3 * se
+    assert res.fit.params["K"] == pytest.approx(PlantParameters().K, rel=0.01)
+
+
 def test_cli_json_has_the_documented_keys_and_writes_files(tmp_path, capsys):
     p = argparse.ArgumentParser()
     sub = p.add_subparsers()

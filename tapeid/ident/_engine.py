@@ -67,6 +67,10 @@ NOMINAL_SLOTS: tuple[str, ...] = ("K", "D", "beta", "Kt", "J_m")
 NOMINAL_RANGE = 10.0
 #: Plant values that are never fitted by the response (they enter as NLP parameters).
 FIXED_PLANT: tuple[str, ...] = ("thickness", "density", "width", "r_inner")
+#: The Table II slots a fit frees only when it is asked for them by name (the structure selection
+#: fits K and D and the effects): the problem's Jacobians and Hessian leave them out, and a solve
+#: that frees one uses a second set of functions with them, built on first use.
+NAMED_ONLY: tuple[str, ...] = ("beta", "Kt", "J_m")
 
 
 def engine_slots() -> tuple[str, ...]:
@@ -274,7 +278,16 @@ class EngineProblem:
         self.n_theta = n
         nw = w_sx.shape[0]
         self.n_data = 72 * nf
-        w = ca.MX.sym("w", nw)
+        # w as runs of symbols, so that the derivatives can be taken with respect to the slots the
+        # selection frees (`w_fitted`) and not the `NAMED_ONLY` ones
+        named = np.zeros(nw, bool)
+        named[[slots.index(s) for s in NAMED_ONLY if s in slots]] = True
+        edges = [0] + [i for i in range(1, nw) if named[i] != named[i - 1]] + [nw]
+        self._runs = [(a, b, bool(named[a])) for a, b in zip(edges[:-1], edges[1:])]
+        parts = [ca.MX.sym(f"w_{a}", b - a) for a, b, _ in self._runs]
+        w = ca.vertcat(*parts)
+        w_fitted = ca.vertcat(*[q for q, (_, _, is_named) in zip(parts, self._runs) if not is_named])
+        self.named_only = tuple(s for s in slots if named[slots.index(s)])
         par = ca.MX.sym("par", self.n_data + small_sx.shape[0])  # [vec GM; vec QM; scales, plant, op, z scales]
         GM = ca.reshape(par[:8 * nf], 8, nf)
         QM = ca.reshape(par[8 * nf:self.n_data], 64, nf)
@@ -289,27 +302,50 @@ class EngineProblem:
         g = trim_fn(w, small)
         self.n_res = 8 * nf
         self.residual = ca.Function("engine_eps", [w, par], [eps])
-        Jw, Gw = ca.jacobian(eps, w), ca.jacobian(g, w)
-        self.jacobians = ca.Function("engine_jac", [w, par], [Jw[:, :n], Jw[:, n:], Gw[:, :n], Gw[:, n:]])
+        Gw = ca.jacobian(g, w)
         self.constraint = ca.Function("engine_g", [w, par], [g])
         self.constraint_jac = ca.Function("engine_g_z", [w, par], [Gw[:, n:]])
         cost = ca.Function("engine_cost", [w, par], [0.5 * ca.sumsqr(eps)])
         self.cost = cost
         self.cost_grid = cost.map("engine_cost_grid", "serial", SCREEN_POINTS, [1], [])
         self.response = ca.Function("engine_response", [w, par], [model_ri])
-        # the model's response and its Jacobian (line-major rows) and the trim's: data-independent
-        model_lines = ca.vec(model_ri)
-        self.response_jacobians = ca.Function("engine_response_jac", [w, par], [
-            model_ri, ca.jacobian(model_lines, w), Gw[:, :n], Gw[:, n:]])
-        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature
-        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
         lam_sx = ca.SX.sym("lam_g", g.shape[0])
         con_hess = ca.Function("engine_con_hess", [w_sx, small_sx, lam_sx],
                                [ca.hessian(ca.dot(lam_sx, trim_fn(w_sx, small_sx)), w_sx)[0]])
+        self._symbols = (w, w_fitted, par, small, eps, g, Gw, model_ri, con_hess)
+        # The derivatives with respect to the fitted slots only (the NAMED_ONLY columns zero): the
+        # forward sweep through the response polynomials takes one direction per column, and three
+        # of paper-fig4's fourteen were never used (the Hessian 8.6 -> 7.0 ms an iteration).
+        self.jacobians, self.response_jacobians, self.solver = self._functions(w_fitted)
+        self._with_named: tuple | None = None
+        self._lock = threading.Lock()
+
+    def _widen(self, jac: ca.MX) -> ca.MX:
+        """A Jacobian with respect to the fitted slots (and z) as one with respect to w: zero
+        columns at the `NAMED_ONLY` slots."""
+        cols, k = [], 0
+        for a, b, is_named in self._runs:
+            cols.append(ca.MX(jac.shape[0], b - a) if is_named else jac[:, k:k + b - a])
+            k += 0 if is_named else b - a
+        return ca.horzcat(*cols)
+
+    def _functions(self, wrt: ca.MX) -> tuple:
+        """The Jacobians of the residual and of the response, and the IPOPT solver, with their
+        derivatives taken with respect to ``wrt`` (all of w, or the fitted slots and z)."""
+        w, w_fitted, par, small, eps, g, Gw, model_ri, con_hess = self._symbols
+        n = self.n_theta
+        widen = self._widen if wrt is w_fitted else (lambda jac: jac)
+        Jw = widen(ca.jacobian(eps, wrt))
+        jacobians = ca.Function("engine_jac", [w, par], [Jw[:, :n], Jw[:, n:], Gw[:, :n], Gw[:, n:]])
+        # the model's response and its Jacobian (line-major rows) and the trim's: data-independent
+        response_jacobians = ca.Function("engine_response_jac", [w, par], [
+            model_ri, widen(ca.jacobian(ca.vec(model_ri), wrt)), Gw[:, :n], Gw[:, n:]])
+        # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
         Jd = ca.densify(Jw)
         Hm = lam_f * ca.mtimes(Jd.T, Jd) + con_hess(w, small, lam_g)
         hess = ca.Function("engine_hess", [w, par, lam_f, lam_g], [ca.triu(Hm)])
-        self.solver = ipopt_solver("engine", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(eps), "g": g}, {
+        solver = ipopt_solver("engine", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(eps), "g": g}, {
             # a fit from a warm start settles in < 100 iterations; beyond, IPOPT is cycling
             # between the lobes of a delay's cost (a wrong structure far from the data):
             # that trial is failed either way, and retried from other starts
@@ -322,7 +358,17 @@ class EngineProblem:
             "bound_push": 1e-10, "bound_frac": 1e-10, "mu_init": 1e-6,
             "warm_start_init_point": "yes", "warm_start_bound_push": 1e-10,
             "warm_start_bound_frac": 1e-10, "warm_start_mult_bound_push": 1e-10}, hess_lag=hess)
-        self._lock = threading.Lock()
+        return jacobians, response_jacobians, solver
+
+    def functions_for(self, free: Sequence[str]) -> tuple:
+        """(jacobians, response_jacobians, solver) for a fit of ``free``: those of the fitted slots,
+        or, when ``free`` holds a `NAMED_ONLY` slot, those of all of w (built on its first use)."""
+        if not set(free) & set(self.named_only):
+            return self.jacobians, self.response_jacobians, self.solver
+        if self._with_named is None:
+            # seconds of CasADi calls that look for no signal: in a thread, so that Ctrl-C stops it
+            self._with_named = interruptible(lambda: self._functions(self._symbols[0]))
+        return self._with_named
 
     @staticmethod
     def _held(key: str) -> float:
@@ -387,8 +433,9 @@ class EngineProblem:
         lb = np.concatenate([lbx / data.scales, -np.inf * np.ones(self.nz)])
         ub = np.concatenate([ubx / data.scales, np.inf * np.ones(self.nz)])
         with self._lock:  # one solver object; IPOPT's state is not shared between threads
-            sol = self.solver(x0=w0, p=data.vector, lbx=lb, ubx=ub, lbg=0.0, ubg=0.0)
-            stats = self.solver.stats()
+            solver = self.functions_for(free)[2]
+            sol = solver(x0=w0, p=data.vector, lbx=lb, ubx=ub, lbg=0.0, ubg=0.0)
+            stats = solver.stats()
         wv = np.asarray(sol["x"]).ravel()
         theta = np.clip(wv[:self.n_theta] * data.scales, lbx, ubx)
         return Solution(theta, wv[self.n_theta:], float(sol["f"]), str(stats["return_status"]),
@@ -425,7 +472,7 @@ class EngineProblem:
     def fisher(self, sol: Solution, data: ProblemData) -> np.ndarray:
         """F = J^T J of the free slots in physical units, J = d eps/d theta through the trim."""
         w = np.concatenate([sol.theta / data.scales, sol.z])
-        e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.jacobians(w, data.vector))
+        e_t, e_z, g_t, g_z = (np.asarray(m) for m in self.functions_for(sol.free)[0](w, data.vector))
         J = e_t - e_z @ np.linalg.solve(g_z, g_t)
         idx = [self.slots.index(s) for s in sol.free]
         J = J[:, idx] / data.scales[idx][None, :]
@@ -441,7 +488,7 @@ class EngineProblem:
         each replicate only whitens its own residual (numpy).
         """
         w = np.concatenate([sol.theta / data.scales, sol.z])
-        model_ri, dmodel, g_t, g_z = (np.asarray(m) for m in self.response_jacobians(w, data.vector))
+        model_ri, dmodel, g_t, g_z = (np.asarray(m) for m in self.functions_for(sol.free)[1](w, data.vector))
         nf, nw = len(self.freqs), len(w)
         dmodel = dmodel.reshape(nf, 8, nw)  # d [Re; Im] vec G_model / d w per line
         d_theta = dmodel[:, :, :self.n_theta] - dmodel[:, :, self.n_theta:] @ np.linalg.solve(g_z, g_t)
