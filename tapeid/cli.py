@@ -34,6 +34,14 @@ from tapeid.commands import (
 )
 from tapeid.errors import TapeidError
 
+# One BLAS thread unless the environment sets it (before numpy is imported, which the commands do
+# when they run): tapeid's linear algebra is many small problems (least squares of a run's 1,024
+# samples on ten columns, 8 x 8 and 10 x 10 stacks), for which OpenBLAS's threads cost more than
+# they share; on a busy 2-core machine they spin: the diagnosis's 80 least-squares projections of
+# paper-fig4's replays took 0.64 s CPU (1.9 s wall) with its threads, 0.02 s with one, the same
+# numbers to the bit (diagnose --json byte for byte).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 #: Exit status of every refused command (bad input, bad output, failed solver, a bug).
 EXIT_ERROR = 2
 #: Exit status of a command stopped by Ctrl-C (128 + SIGINT, as the shell reports it).
