@@ -64,6 +64,36 @@ CasADi's VM), the engine build (1.0 s, 0.6 s of it the MX Jacobian) and imports 
 The diagnosis no longer makes a second selection (it reuses identify's; ``tapeid diagnose`` now
 includes the identification, about 5 s of its 9); what is left of the report is mostly the
 figures and the PDF (about 8 s CPU of its 19: six PNGs and the pages).
+
+Measured 2026-12-24 08:50 UTC after the second speed work (branch ``speed3``),
+``python benchmarks/bench_analysis.py --repeats 1 --baseline e13b953`` (load average 8-9 on the
+2 cores; one repeat: about a second of noise on each CPU figure)::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify         11.9s        8.8s        5.8s        4.5s         5.4s     4.0s
+    diagnose         19.3s       15.9s        8.4s        6.7s        17.4s     8.0s
+    report           37.8s       31.6s       14.9s       12.8s        34.0s    15.0s
+
+What that work changed (each its own commit, with its measured gain; identify's text output, the
+fit's values and diagnose --json the same to the printed digit, tests/test_selection.py,
+test_consistency.py, test_identify.py pass): the backward elimination reuses a forward step's
+optimum of the same structure (two of paper-fig4's three drop solves, 21 of 215 IPOPT iterations);
+the jackknife's 20 leave-one-out FRFs by downdating the LPM normal equations (0.38 -> 0.12 s); the
+engine's Jacobians and Hessian with respect to the slots the selection frees (beta, Kt, J_m left
+out: 3 of the 14 directions of the forward sweep through the response polynomials, bit for bit the
+same columns; the Hessian's Jacobian 9.5-10.2 -> 7.8-8.5 ms an iteration); the two 2 x 4 Bode
+figures placed by fixed margins instead of constrained layout (their PNGs 1.46 -> 0.90 and
+1.00 -> 0.67 s); one OpenBLAS thread in the command line (the diagnosis's 80 least-squares
+projections of its replays 0.64 s CPU -> 0.02 s: OpenBLAS's threads spin on a busy machine).
+Tried and left: skipping a lag's second start (or starting only from the lower of its two
+starts) when the first settles inside its bounds: the same values, but paper-fig4's final fit
+then ends "Solved_To_Acceptable_Level" instead of "Solve_Succeeded" (a printed result: the second
+start is the winner's); a cached gradient (IPOPT asks for it twice at each iterate) as a CasADi
+Callback: its Python round trip costs what the second evaluation did. Left in identify's 4.5 s:
+imports ~1.2 s (about 0.2 s of it compiling tapeid's sources, ``PYTHONDONTWRITEBYTECODE=1`` in
+the agents' environment), the engine build ~0.9 s (0.5 s of it the SX forward derivative of the
+response polynomials), 17 IPOPT solves ~2.0 s (194 iterations; each ~7 ms of Hessian, ~1 ms of
+gradient, asked twice).
 """
 
 from __future__ import annotations
