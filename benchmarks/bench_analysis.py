@@ -74,6 +74,14 @@ Measured 2026-12-24 08:50 UTC after the second speed work (branch ``speed3``),
     diagnose         19.3s       15.9s        8.4s        6.7s        17.4s     8.0s
     report           37.8s       31.6s       14.9s       12.8s        34.0s    15.0s
 
+and at 09:00 UTC with ``--repeats 2`` (medians, load average 7-8; the wall times follow the load,
+the report's two "after" walls 25.6 and 26.3 s against 27.3 and 22.7 s)::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify          9.3s        7.9s        5.3s        4.4s         5.4s     4.0s
+    diagnose         13.7s       11.3s        7.8s        6.4s        17.4s     8.0s
+    report           25.0s       25.9s       14.6s       12.6s        34.0s    15.0s
+
 What that work changed (each its own commit, with its measured gain; identify's text output, the
 fit's values and diagnose --json the same to the printed digit, tests/test_selection.py,
 test_consistency.py, test_identify.py pass): the backward elimination reuses a forward step's
@@ -93,7 +101,8 @@ Callback: its Python round trip costs what the second evaluation did. Left in id
 imports ~1.2 s (about 0.2 s of it compiling tapeid's sources, ``PYTHONDONTWRITEBYTECODE=1`` in
 the agents' environment), the engine build ~0.9 s (0.5 s of it the SX forward derivative of the
 response polynomials), 17 IPOPT solves ~2.0 s (194 iterations; each ~7 ms of Hessian, ~1 ms of
-gradient, asked twice).
+gradient, asked twice). The targets in CPU time: diagnose and report below theirs, identify
+0.4 s above.
 """
 
 from __future__ import annotations
