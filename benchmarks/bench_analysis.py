@@ -5,10 +5,13 @@
 extracted with ``git archive`` into a temporary folder; "after" is this tree. Each command runs as
 a user runs it (a fresh ``python -m tapeid.cli`` process), the two versions interleaved, their
 order alternating between repeats, after one untimed warm-up of each (the compiled-model cache on
-disk is shared). Wall time and the child's CPU time (user + system: less disturbed by other
+disk is shared; Python's bytecode cache kept in a temporary folder, as a user's Python keeps it beside
+the sources: ``--no-bytecode`` compiles them on every command, as this machine's environment makes it
+do). Wall time and the child's CPU time (user + system: less disturbed by other
 processes on a shared machine) are printed, the median over the repeats, with the issue's targets.
 
 Run:  python benchmarks/bench_analysis.py [--repeats 3] [--baseline 0725c05] [--dataset datasets/paper-fig4]
+      [--no-bytecode]
 (about 6 minutes with 3 repeats on two quiet cores)
 
 Measured 2026-12-23, ``--repeats 2``, on the shared 2-core machine (load average 6-8), medians::
@@ -118,6 +121,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _record import record  # benchmarks/_record.py, beside this script
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The issue's table: today's figures and the targets [s].
 TARGETS = {"report": (34.0, 15.0), "diagnose": (17.4, 8.0), "identify": (5.4, 4.0)}
@@ -129,9 +134,20 @@ def command(job: str, dataset: str, out: Path) -> list[str]:
     return [job, dataset, "--json", "-q"]
 
 
-def timed(tree: Path, argv: list[str]) -> tuple[float, float, int]:
-    """(wall [s], child CPU [s], exit status) of ``python -m tapeid.cli argv`` importing ``tree``'s tapeid."""
+def child_env(tree: Path, pycache: Path | None) -> dict[str, str]:
+    """The environment of a command importing ``tree``'s tapeid; with ``pycache``, Python keeps its
+    compiled sources there, as a user's Python does beside them (this machine's environment sets
+    ``PYTHONDONTWRITEBYTECODE=1``, and every command then compiled tapeid's sources again: ~0.2 s)."""
     env = dict(os.environ, PYTHONPATH=str(tree), MPLBACKEND="Agg")
+    if pycache is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(pycache)  # (outside both trees: nothing written into them)
+    return env
+
+
+def timed(tree: Path, argv: list[str], pycache: Path | None = None) -> tuple[float, float, int]:
+    """(wall [s], child CPU [s], exit status) of ``python -m tapeid.cli argv`` importing ``tree``'s tapeid."""
+    env = child_env(tree, pycache)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     # -P: no current folder on sys.path (with -m it would come before PYTHONPATH: this tree's tapeid
@@ -150,8 +166,12 @@ def main() -> None:
     ap.add_argument("--baseline", default="0725c05", help="git revision of today's code")
     ap.add_argument("--dataset", default="datasets/paper-fig4")
     ap.add_argument("--jobs", default="identify,diagnose,report")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="the commands compile tapeid's sources every time (PYTHONDONTWRITEBYTECODE as this machine "
+                         "sets it), not from Python's bytecode cache as on a user's machine")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="tapeid-bench-analysis-"))
+    pycache = None if args.no_bytecode else work / "pycache"
     try:
         base = work / "baseline"
         base.mkdir()
@@ -163,22 +183,23 @@ def main() -> None:
         for job in jobs:
             for name, tree in trees.items():  # warm-up: the compiled-model cache, the OS's file cache
                 check = subprocess.run([sys.executable, "-P", "-c", "import tapeid; print(tapeid.__file__)"],
-                                       cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(tree)), capture_output=True,
+                                       cwd=ROOT, env=child_env(tree, pycache), capture_output=True,
                                        text=True).stdout.strip()
                 if job == jobs[0]:
                     print(f"  {name}: {check}", flush=True)
-                timed(tree, command(job, args.dataset, work / f"warm-{name}"))
+                timed(tree, command(job, args.dataset, work / f"warm-{name}"), pycache)
         for k in range(args.repeats):
             for job in jobs:
                 order = list(trees.items()) if k % 2 == 0 else list(trees.items())[::-1]
                 for name, tree in order:
-                    wall, cpu, rc = timed(tree, command(job, args.dataset, work / f"out-{name}"))
+                    wall, cpu, rc = timed(tree, command(job, args.dataset, work / f"out-{name}"), pycache)
                     results.setdefault((job, name), []).append((wall, cpu))
                     print(f"  repeat {k + 1} {job:<9} {name:<6} wall {wall:6.1f} s  cpu {cpu:6.1f} s  exit {rc}",
                           flush=True)
         print(f"\n`tapeid JOB {args.dataset}`, median of {args.repeats} (today = {args.baseline}, after = this tree)")
         print(f"{'job':<10}{'today wall':>12}{'after wall':>12}{'today cpu':>12}{'after cpu':>12}"
               f"{'issue today':>13}{'target':>9}")
+        figures: dict = {"repeats": args.repeats, "baseline": args.baseline, "bytecode": pycache is not None}
         for job in jobs:
             tw = statistics.median(w for w, _ in results[(job, "today")])
             aw = statistics.median(w for w, _ in results[(job, "after")])
@@ -186,7 +207,10 @@ def main() -> None:
             ac = statistics.median(c for _, c in results[(job, "after")])
             issue, target = TARGETS.get(job, (float("nan"), float("nan")))
             print(f"{job:<10}{tw:>11.1f}s{aw:>11.1f}s{tc:>11.1f}s{ac:>11.1f}s{issue:>12.1f}s{target:>8.1f}s")
+            figures[job] = {"today_wall_s": tw, "after_wall_s": aw, "today_cpu_s": tc, "after_cpu_s": ac,
+                            "target_s": target}
         print(f"load average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())} (2 cores)")
+        record("bench_analysis", sys.argv[1:], figures)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
