@@ -161,6 +161,12 @@ def scaling(tmp: Path, args) -> dict:
     # the nominal lab (no effect): every size gets the same diagnosis path (answer `none`),
     # so the table shows how the time grows with the runs alone
     lab = Lab.create(load_design(find_design()))
+    # one untimed report first: the first in a process pays the first use of the compiled steps and
+    # of matplotlib's fonts (the 10-run size came out slower than the 20-run one without it)
+    warm = tmp / "warm-up" / "drive"
+    write_dataset_folder(noise_injection(lab, seed=499, runs=sizes[0], gain_scale=NOISE_GAINS, name="drive").dataset,
+                         warm, digits=DATASET_DIGITS)
+    batch([warm], tmp / "out-warm-up", 1)
     per, io = [], []
     print(f"\n{'runs':>5} {'time per dataset [s]':>21} {'read + FRF [s]':>15} {'peak RSS [MB]':>14}")
     for n in sizes:
