@@ -132,7 +132,10 @@ def fleet(tmp: Path, args) -> dict:
           f"worker: {np.mean([o['seconds'] for o in r1.outcomes]):.1f} s serial, "
           f"{np.mean([o['seconds'] for o in r2.outcomes]):.1f} s with 2 workers; "
           f"{os.cpu_count()} CPUs, load average now {os.getloadavg()[0]:.1f} (other processes count)")
-    print(f"--jobs 1 and --jobs 2 indexes equal: {r1.index['datasets'] == r2.index['datasets']}")
+    # (each entry's next steps name their -o inside the report's own folder: out1 and out2 told apart)
+    same = (json.dumps(r1.index["datasets"]).replace("out1/", "OUT/")
+            == json.dumps(r2.index["datasets"]).replace("out2/", "OUT/"))
+    print(f"--jobs 1 and --jobs 2 indexes equal (but for the output folder's name in the suggested commands): {same}")
     print(f"\n{n_ok} reports; failures named in the index:")
     for e in r2.index["datasets"]:
         if e["status"] != "ok":
@@ -150,7 +153,7 @@ def fleet(tmp: Path, args) -> dict:
     print(f"`tapeid report DATASETS -o OUT --jobs 2` rerun: exit code {code} (expected: the number of failures, 3) in "
           f"{time.perf_counter() - t:.1f} s; index lists {len(index['datasets'])} datasets")
     return {"datasets": len(paths), "wall_jobs1_s": w1, "wall_jobs2_s": w2, "speedup": w1 / w2, "reports": n_ok,
-            "failures": r2.failures, "indexes_equal": r1.index["datasets"] == r2.index["datasets"],
+            "failures": r2.failures, "indexes_equal": same,
             "failed": sorted(e["dataset"] for e in r2.index["datasets"] if e["status"] != "ok"),
             "peak_mb_per_worker": sorted(peak.values()), "exit_code": code}
 
