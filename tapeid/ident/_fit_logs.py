@@ -337,6 +337,29 @@ class LogsProblem:
         if self.offsets:
             nuisance[:, self.nxf] = other.tension_offsets(w_other) / OFFSET_SCALE
         w[self.n_theta:] = nuisance.ravel()
+        inside = np.array([not first for first in self.win.at_run_start], dtype=bool)
+        if other.model.output_delay_parameter is not None and self.model.output_delay_parameter is None \
+                and inside.any():
+            # ``other`` left out the first tensions of a window inside a run (its measurement delay),
+            # so the states only they see were free there: a sensor lag's measured tension wandered
+            # to -98 N in generator2's step run (5 ms lag, offsets fitted), which this problem, that
+            # counts those tensions, replays at a cost of 5e9 against the probe's 2.2e3, and the fit
+            # from there ended in another minimum (input delay 4.37 ms, amplifier lag 1.12 ms for 3
+            # and 3). In each such window the effect states start at their trim when that replays
+            # its samples better, or all its states at their trim (the logged speed and tension).
+            effect_states = [i for i, j in enumerate(self.free) if j >= len(STATE_NAMES)]
+            trimmed = self.x_base[:, self.free] / self.x_scale
+            options = [w]
+            for states in (effect_states, list(range(self.nxf))):
+                v = w.copy()
+                v[self.n_theta:].reshape(len(x), self.nw)[:, states] = trimmed[:, states]
+                options.append(v)
+            sigma = noise_floor(self.win)
+            costs = np.array([np.sum(self.residual(v, sigma, jacobian=False)[0].reshape(len(x), -1) ** 2, axis=1)
+                              for v in options])  # (option, window)
+            best = np.where(inside, np.argmin(costs, axis=0), 0)
+            nuisance = np.stack([v[self.n_theta:].reshape(len(x), self.nw) for v in options])
+            w[self.n_theta:] = nuisance[best, np.arange(len(x))].ravel()
         return w
 
     def start(self) -> np.ndarray:
@@ -861,6 +884,26 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
                      problem.velocity_average, se_fisher, se_windows, at_bound)
 
 
+def _with_probe_errors(result: FitResult, keys: Sequence[str], by_key: Mapping[str, Identifiability],
+                       se_probe: Mapping[str, float]) -> FitResult:
+    """``result`` (fitted in the order of ``keys``) with the error of each parameter the probe does
+    not identify (``by_key``) raised to its honest error in the probe (``se_probe``, every candidate
+    free), the covariance scaled to keep its correlations."""
+    se = np.array(result.se, dtype=float)
+    for i, k in enumerate(keys):
+        s = se_probe.get(k)
+        if k in by_key and not by_key[k].identifiable and s is not None and math.isfinite(s) and s > se[i]:
+            se[i] = s
+    if np.array_equal(se, result.se):
+        return result
+    old = np.asarray(result.se, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where((old > 0) & np.isfinite(old), se / old, 1.0)
+    cov = np.asarray(result.covariance, dtype=float) * np.outer(scale, scale)
+    cov[np.diag_indices(len(se))] = se ** 2
+    return dataclasses.replace(result, se=se, covariance=cov)
+
+
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     """The residual against the outputs' noise floor (`noise_floor`): a right model leaves only the
     noise, so the tension residual's variance over the floor's is near 1; gated on T (the encoder
@@ -1143,6 +1186,12 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                                                   f"the probe, threshold {threshold:.3g}")
     effects = _effects_of(probe, keys)
     result = _fit_result(final, sol, plant, op, keys)
+    # a parameter the probe does not identify (kept all the same, or always fitted) has in the final
+    # fit an error conditional on the parameters it cannot be told from being held at their neutral
+    # values: its error is at least the probe's, where they are free (generator2's 3 ms input delay
+    # at 500 Hz: the probe's delay and amplifier lag correlate at -1.000, each 0 or 3.0 +- 2.8 ms;
+    # the delay, at 0, was held and the lag kept at 3.01 +- 0.036 ms, 83 standard errors from none)
+    result = _with_probe_errors(result, keys, by_key, dict(zip(probe.keys, probe.se)))
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
     bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
