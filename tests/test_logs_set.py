@@ -88,10 +88,17 @@ def test_generator2_film_at_two_speeds_reports_no_unbounded_error_as_identified(
     fit kept the film with K_eff 3660 +- inf. Every reported error is finite and nonzero or its
     parameter called not identifiable; a film whose parameters the runs do not bound is not kept
     (its trial says why); the JSON is strict."""
-    ident, _ = _verdicts("G-film-2speeds")
+    ident, sc = _verdicts("G-film-2speeds")
     verdict = {v.name: v for v in ident.identifiability}
     for n, s in zip(ident.fit.names, ident.fit.se):
         assert (0 < s < float("inf")) or not verdict[n].identifiable, f"{n}: se {s} called identifiable"
+    # the 3 ms input delay and an amplifier lag correlate at -1.000 at 500 Hz: the probe put it all in
+    # the lag, the delay (at 0) was held and the lag kept at 3.01 +- 0.036 ms (83 se from none);
+    # a parameter the probe does not identify now reports at least its probe's error (about 2.8 ms)
+    rows = {r.name: r for r in sc.rows}
+    if "amplifier_lag.tau" in rows:
+        assert not rows["amplifier_lag.tau"].identifiable and rows["amplifier_lag.tau"].se > 1e-3
+    _assert_criteria(sc)
     film = [t for t in ident.selection if t.effect == "air_entrainment"]
     if "air_entrainment" in ident.structure:
         assert all(0 < s < float("inf") for n, s in zip(ident.fit.names, ident.fit.se) if n.startswith("air_"))
@@ -122,3 +129,18 @@ def test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film():
     film = [t for t in ident.selection if t.effect == "air_entrainment"]
     assert "air_entrainment" not in ident.structure, [t.note for t in film]
     assert film and film[-1].decision == "rejected"
+
+
+def test_generator2_step_run_with_three_lags_replays_the_final_fit_from_the_probe():
+    """generator2's step run with a 3 ms input delay and 5 and 3 ms lags: the probe (a measurement
+    delay among its candidates, at 0) is right, and the final fit without the measurement delay
+    counts the first tensions of the windows inside the run, which the probe left out: carried
+    from the probe, a sensor lag's state there had wandered to -98 N, the final fit started at a
+    cost of 5e9 and ended in another minimum (delay 4.37 ms and amplifier lag 1.12 ms, 8.5 and 33
+    se off). Every reported parameter within 3 se, the delay and both lags within tolerance."""
+    _, sc = _verdicts("G-steps-lags")
+    far = [f"{r.name} {r.z:+.1f} se" for r in sc.scored if not r.within_se]
+    assert not far, far
+    rows = {r.name: r for r in sc.rows}
+    for name in ("tau", "sensor_lag.tau", "amplifier_lag.tau"):
+        assert abs(rows[name].value - rows[name].truth) <= tolerance(name, rows[name].truth)[0], rows[name]
