@@ -28,7 +28,10 @@ nuisance parameters, and so does the identifiability below. The time-domain resi
 not white (a lag or a drift the model misses, mains hum), so the reported standard error is the
 largest of Fisher's, the block sandwich's (blocks of 0.1 and 0.4 s) and the scatter between
 windows (`honest_covariance`), and the candidates are kept by the likelihood ratio's threshold in
-its Wald form with that error (`present`). The cost has more than one minimum along the valley
+its Wald form with that error (`present`). A parameter the probe does not identify but the final
+fit keeps reports at least its honest error in the probe, where the parameters it cannot be told
+from are free (`_with_probe_errors`): in the final fit, with those held, its error is conditional
+on them. The cost has more than one minimum along the valley
 of the input delay, the amplifier lag and the damping, so each probe is restarted from the
 registry's starts of its lags (`restarts`) and keeps the better minimum. A lag is fitted from one RK4 substep up (`lag_floor`):
 a shorter one is not replayed and its sensitivities blow up.
