@@ -9,13 +9,17 @@ instance serves every test.
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import json
+import multiprocessing
 import os
 import shutil
 import sys
+import time
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -83,6 +87,57 @@ def require_tool(names, tool: str, install: str, environ: Mapping[str, str] = os
             return shutil.which(name)
     outcome, reason = absent_tool(tool, install, environ)
     (pytest.fail if outcome == "fail" else pytest.skip)(reason)
+
+
+#: Worker processes of `in_workers`: the cores of the machine the suite runs on (CI's has two).
+WORKERS = 2
+#: What each worker process is given: single-threaded BLAS and OpenMP, as the report's workers
+#: (`tapeid.report._batch.WORKER_ENV`): two workers of two threads each would oversubscribe two cores.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def in_workers(function: Callable, items: Iterable, workers: int = WORKERS) -> list:
+    """``[function(item) for item in items]``, computed in ``workers`` fresh (spawned) processes: the
+    same results in the same order, in about half the time for a loop of independent datasets.
+
+    ``function`` is a module-level function of an importable module (tests/ is on the workers'
+    path, as on pytest's) and each item is self-contained: a worker shares nothing with the test
+    process or the other worker but the compiled-function cache on disk (written atomically). What
+    a worker keeps in memory from one item to its next is what the test process keeps from one
+    test to the next (the fitting engine of a frequency grid, built once and balanced at the first
+    dataset it meets: a difference in the last digits, as the order of the suite's tests makes).
+    An exception in one item is raised here; results travel by pickle (an `Identification` does
+    not: return what the test reads of it).
+    """
+    items = list(items)
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(WORKER_ENV)  # a spawned worker takes the environment it starts with
+    start = time.perf_counter()
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(items)) or 1,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            timed = list(pool.map(functools.partial(_timed, function), items))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    # where the time went (pytest -s): on a loaded machine the wall time says little, the busiest
+    # worker's CPU time is about what a quiet two-core machine takes (issue 22)
+    cpu: dict[int, float] = {}
+    for pid, seconds, _ in timed:
+        cpu[pid] = cpu.get(pid, 0.0) + seconds
+    print(f"\n{getattr(function, '__qualname__', function)}: {len(items)} items in {len(cpu)} worker processes, "
+          f"{time.perf_counter() - start:.1f} s; CPU per worker " + ", ".join(f"{s:.1f} s" for s in cpu.values()))
+    return [result for _, _, result in timed]
+
+
+def _timed(function: Callable, item) -> tuple[int, float, object]:
+    """``function(item)`` in a worker, with the worker's id and the CPU time it took."""
+    t0 = time.process_time()
+    result = function(item)
+    return os.getpid(), time.process_time() - t0, result
 
 
 @pytest.fixture(scope="session")

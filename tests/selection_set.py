@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import numpy as np
 from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
 from tapeid.data import load_dataset, write_dataset
+from tapeid.ident import identify
 from tapeid.lab import DATASET_DIGITS, Lab, noise_injection
 from tapeid.model import PlantParameters, air_spring_constant
 
@@ -160,6 +162,26 @@ def score(case: Case, ident, seconds: float = 0.0) -> Score:
         err = (got - value) / value if kind == "rel" else got - value
         errors[name] = (err, tol, abs(err) <= tol)
     return Score(case, found, found == case.structure, errors, ident.adequate, ident.adequacy.ratio, seconds)
+
+
+@dataclass(frozen=True)
+class Trials:
+    """What the tests read of a case's `Identification` besides its `Score`: its dataset's name and
+    its selection's trials (an `Identification` itself does not pickle, and `run_case` runs in a
+    worker process)."""
+    dataset: str
+    selection: tuple
+
+
+def run_case(case: Case) -> tuple[Score, Trials]:
+    """The case's dataset written to a temporary folder and identified without the jackknife, as
+    ``tapeid identify`` does: its score and its trials (`Trials`). Self-contained, for a worker process."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = make_case(case, Path(tmp) / case.label)
+        t0 = time.perf_counter()
+        res = identify(path, jackknife=False)
+        seconds = time.perf_counter() - t0
+    return score(case, res, seconds), Trials(res.dataset, tuple(res.selection))
 
 
 def table(scores) -> str:

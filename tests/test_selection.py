@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import generator2_files
 import numpy as np
 import pytest
 import selection_set as S
-from conftest import DATASETS, PAPER_DESIGN, one_analysis_per_dataset, tool
+from conftest import DATASETS, PAPER_DESIGN, in_workers, one_analysis_per_dataset, tool
 
 from tapeid.artefacts import write_dataset_folder
 from tapeid.control import load_design
@@ -36,15 +35,10 @@ EFFECTS = ("transport_delay", "measurement_delay", "sensor_lag", "amplifier_lag"
 
 @pytest.fixture(scope="module")
 def selection_scores():
-    cases = S.draw_cases(32, seed=2026)
-    scores, results = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for case in cases:
-            path = S.make_case(case, Path(tmp) / case.label)
-            t0 = time.perf_counter()
-            res = identify(path, jackknife=False)
-            scores.append(S.score(case, res, time.perf_counter() - t0))
-            results.append(res)
+    """The 32 cases, each made and identified in one of two worker processes (`conftest.in_workers`):
+    their scores and trials (`selection_set.run_case`), in the cases' order."""
+    scored = in_workers(S.run_case, S.draw_cases(32, seed=2026))
+    scores, results = [s for s, _ in scored], [t for _, t in scored]
     print("\n" + S.table(scores))
     return scores, results
 
@@ -100,24 +94,35 @@ def _paper_fig4_lab(seed: int, path: Path) -> Path:
     return path
 
 
-def test_paper_fig4_recipe_over_ten_seeds_with_honest_errors(tmp_path):
-    # datasets/make.py's paper-fig4 recipe (the calibrated Fig. 4 plant) with seeds 11..20
+def fig4_seed(seed: int) -> dict:
+    """datasets/make.py's paper-fig4 recipe with ``seed``, identified: what the ten-seeds test reads
+    of it (an `Identification` does not pickle; this runs in a worker process)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = _paper_fig4_lab(seed, Path(tmp) / f"s{seed}")
+        level = float(np.std(np.concatenate([r.signals["T"] for r in load_dataset(path).runs])))
+        res = identify(path)
+    return {"level": level, "structure": set(res.structure), "params": dict(res.fit.params),
+            "se_K": res.fit.standard_errors["K"], "fisher_K": float(res.fit.se_fisher[res.fit.names.index("K")]),
+            "adequate": res.adequate, "reason": res.adequacy.reason}
+
+
+def test_paper_fig4_recipe_over_ten_seeds_with_honest_errors():
+    # datasets/make.py's paper-fig4 recipe (the calibrated Fig. 4 plant) with seeds 11..20, in two
+    # worker processes (`conftest.in_workers`)
     K_true = air_spring_constant(2000.0, 600.0, 5.0, 0.28)
     Ks, ses, levels, fisher = [], [], [], []
-    for seed in range(11, 21):
-        path = _paper_fig4_lab(seed, tmp_path / f"s{seed}")
-        levels.append(float(np.std(np.concatenate([r.signals["T"] for r in load_dataset(path).runs]))))
-        res = identify(path)
-        p = res.fit.params
-        assert set(res.structure) == {"transport_delay", "sensor_lag", "amplifier_lag"}, (seed, res.structure)
+    for seed, res in zip(range(11, 21), in_workers(fig4_seed, range(11, 21))):
+        p = res["params"]
+        levels.append(res["level"])
+        assert res["structure"] == {"transport_delay", "sensor_lag", "amplifier_lag"}, (seed, res["structure"])
         assert p["K"] == pytest.approx(K_true, rel=0.02), seed
         assert p["sensor_lag.tau"] == pytest.approx(0.006, rel=0.15), seed
         assert p["amplifier_lag.tau"] == pytest.approx(0.003, rel=0.15), seed
         assert abs(p["tau"] - 0.002) < 0.5e-3, seed
-        assert res.adequate, (seed, res.adequacy.reason)
+        assert res["adequate"], (seed, res["reason"])
         Ks.append(p["K"])
-        ses.append(res.fit.standard_errors["K"])
-        fisher.append(float(res.fit.se_fisher[res.fit.names.index("K")]))
+        ses.append(res["se_K"])
+        fisher.append(res["fisher_K"])
     scatter = float(np.std(Ks, ddof=1))
     se = float(np.mean(ses))
     # The recipe sets the injection by pilot runs, so the tension variation differs from seed to
