@@ -264,16 +264,17 @@ def test_a_load_cell_resonance_fails_the_gate_and_strict_exits_3(tmp_path, capsy
     from tapeid.cli import main
 
     generator2_files.make_dataset(tmp_path / "loadcell", {"load_cell_resonance": {"f_hz": 85.0, "zeta": 0.1}}, seed=4)
-    res = identify(tmp_path / "loadcell", jackknife=False)
-    assert not res.adequate and res.adequacy.ratio > 2 * res.adequacy.limit
-    assert res.to_json()["adequate"] is False and "misses the data" in res.to_json()["adequacy"]["reason"]
     # the two command runs render one analysis (what --strict changes is the exit status alone)
-    with one_analysis_per_dataset():
+    with one_analysis_per_dataset() as analyses:
         assert main(["identify", str(tmp_path / "loadcell"), "--strict", "-q"]) == 3
         err = capsys.readouterr().err
         assert err.count("warning:") == 1 and "inadequate" in err
         assert main(["identify", str(tmp_path / "loadcell"), "-q"]) == 0  # without --strict: a warning only
         assert capsys.readouterr().err.count("warning:") == 1
+    # that analysis's identification (the commands' one, not a second fit of the same data)
+    (res,) = [value for key, (value, _) in analyses.items() if key[0] == "identify"]
+    assert not res.adequate and res.adequacy.ratio > 2 * res.adequacy.limit
+    assert res.to_json()["adequate"] is False and "misses the data" in res.to_json()["adequacy"]["reason"]
 
 
 def test_every_trial_is_recorded_with_status_and_decision():
