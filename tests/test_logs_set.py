@@ -9,7 +9,11 @@ and a steady run at 0.5 m/s, with the experiment that would identify it named.
 
 from __future__ import annotations
 
+import traceback
+from types import SimpleNamespace
+
 import pytest
+from conftest import in_workers
 from logs_set import BY_LABEL, Z_LIMIT, dataset, score, tolerance
 
 from tapeid.atomic import dumps_json
@@ -18,9 +22,52 @@ from tapeid.ident import identify
 pytestmark = pytest.mark.slow  # three datasets simulated and fitted: about a minute on a quiet machine
 
 
-def _scored(label: str):
+#: The case each test fits: the `fits` fixture fits those of the tests this run selects (``-k`` fits
+#: only theirs), two at a time in two worker processes.
+CASE_OF = {
+    "test_lab_startup_and_slow_steady_run_do_not_identify_the_spring_at_5_m_s": "plain",
+    "test_lab_step_run_identifies_the_spring_at_5_m_s": "L-steps-fig4",
+    "test_generator2_step_run_identifies_its_spring_at_5_m_s": "G-steps-film",
+    "test_generator2_film_at_two_speeds_reports_no_unbounded_error_as_identified": "G-film-2speeds",
+    "test_lab_film_at_two_speeds_gives_one_verdict_for_the_spring_at_5_m_s": "L-film-2speeds",
+    "test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film": "G-plain-2speeds",
+}
+
+
+def fit(label: str) -> tuple:
+    """The case's dataset made and identified: its `score` and what the tests read of the
+    `Identification` (which does not pickle; this runs in a worker process): its verdicts, the fit's
+    names, values and errors, the trials, the structure and its JSON document; ``(None, the
+    traceback)`` when it raised (that case's test fails with it, the others go on)."""
     case = BY_LABEL[label]
-    sc = score(case, identify(dataset(case)))
+    try:
+        ident = identify(dataset(case))
+    except Exception:
+        return None, traceback.format_exc()
+    read = SimpleNamespace(identifiability=tuple(ident.identifiability), selection=tuple(ident.selection),
+                           fit=SimpleNamespace(names=tuple(ident.fit.names), values=tuple(ident.fit.values),
+                                               se=tuple(ident.fit.se)),
+                           structure=tuple(ident.structure), json=ident.to_json())
+    return score(case, ident), read
+
+
+@pytest.fixture(scope="module")
+def fits(request) -> dict:
+    """``{label: fit(label)}`` for the cases of the tests this run selects (`CASE_OF`)."""
+    labels = sorted({CASE_OF[item.originalname] for item in request.session.items
+                     if item.module is request.module and getattr(item, "originalname", "") in CASE_OF})
+    return dict(zip(labels, in_workers(fit, labels)))
+
+
+def _fitted(fits: dict, label: str) -> tuple:
+    sc, ident = fits[label]
+    if sc is None:
+        pytest.fail(f"{label}: identify raised\n{ident}")
+    return sc, ident
+
+
+def _scored(fits: dict, label: str):
+    sc, _ = _fitted(fits, label)
     for r in sc.rows:
         print(f"{label}: {r.name} truth {r.truth} value {r.value:.4g} +- {r.se:.2g} ({r.z:+.1f} se), "
               f"identifiable {r.identifiable} {r.note}")
@@ -37,11 +84,11 @@ def _assert_criteria(sc) -> None:
     assert not off, f"called identifiable, outside the tolerance: {off}"
 
 
-def test_lab_startup_and_slow_steady_run_do_not_identify_the_spring_at_5_m_s():
+def test_lab_startup_and_slow_steady_run_do_not_identify_the_spring_at_5_m_s(fits):
     """The lab (input delay 2 ms, lags 6 and 3 ms), one start-up and a steady run at 0.5 m/s: K, D,
     the delay and both lags identified within tolerance and within 3 se; the spring at 5 m/s called
     not identifiable, naming the step experiment that would identify it."""
-    sc = _scored("plain")
+    sc = _scored(fits, "plain")
     _assert_criteria(sc)
     assert {r.name for r in sc.rows} == {"K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau"}
     assert all(r.identifiable for r in sc.rows)
@@ -49,13 +96,13 @@ def test_lab_startup_and_slow_steady_run_do_not_identify_the_spring_at_5_m_s():
     assert "tapeid excite --steps" in sc.operating.note
 
 
-def test_lab_step_run_identifies_the_spring_at_5_m_s():
+def test_lab_step_run_identifies_the_spring_at_5_m_s(fits):
     """The lab's Fig. 4 plant (air film K_eff 600 N/m at 5 m/s), one run of the default step schedule
     (half of the two runs `tapeid excite --steps` writes): the spring it observes at 5 m/s, K_eff,
     comes out within 5 % of 600 N/m and every parameter within 3 se; bounded to 3.0 % (604.9 +- 18.0),
     above the fit's 2.5 % aim, it is called not identifiable at 5 m/s, and the plain K (the same
     spring) with it: one verdict."""
-    sc = _scored("L-steps-fig4")
+    sc = _scored(fits, "L-steps-fig4")
     _assert_criteria(sc)
     spring = next(r for r in sc.rows if r.name in ("K", "air_entrainment.K_eff"))
     assert abs(spring.truth - 600.0) < 1.0 and abs(spring.value - 600.0) < 0.05 * 600.0  # the spring at 5 m/s
@@ -65,11 +112,11 @@ def test_lab_step_run_identifies_the_spring_at_5_m_s():
         assert spring.identifiable and spring.se <= 0.025 * spring.value
 
 
-def test_generator2_step_run_identifies_its_spring_at_5_m_s():
+def test_generator2_step_run_identifies_its_spring_at_5_m_s(fits):
     """generator2 (its own plant, loops and air-film law; K_eff 800 N/m at 5 m/s, sensor lag 4 ms),
     one run of the default step schedule: the spring at 5 m/s within 5 % of 800 N/m, the sensor lag
     found, every reported parameter within 3 se."""
-    sc = _scored("G-steps-film")
+    sc = _scored(fits, "G-steps-film")
     _assert_criteria(sc)
     rows = {r.name: r for r in sc.rows}
     spring = rows.get("K") or rows["air_entrainment.K_eff"]
@@ -77,18 +124,17 @@ def test_generator2_step_run_identifies_its_spring_at_5_m_s():
     assert rows["sensor_lag.tau"].identifiable
 
 
-def _verdicts(label: str):
-    case = BY_LABEL[label]
-    ident = identify(dataset(case))
-    return ident, score(case, ident)
+def _verdicts(fits: dict, label: str):
+    sc, ident = _fitted(fits, label)
+    return ident, sc
 
 
-def test_generator2_film_at_two_speeds_reports_no_unbounded_error_as_identified():
+def test_generator2_film_at_two_speeds_reports_no_unbounded_error_as_identified(fits):
     """generator2's film (K_eff 800 N/m) from a start-up and steady runs at 0.5 and 5 m/s: an earlier
     fit kept the film with K_eff 3660 +- inf. Every reported error is finite and nonzero or its
     parameter called not identifiable; a film whose parameters the runs do not bound is not kept
     (its trial says why); the JSON is strict."""
-    ident, _ = _verdicts("G-film-2speeds")
+    ident, _ = _verdicts(fits, "G-film-2speeds")
     verdict = {v.name: v for v in ident.identifiability}
     for n, s in zip(ident.fit.names, ident.fit.se):
         assert (0 < s < float("inf")) or not verdict[n].identifiable, f"{n}: se {s} called identifiable"
@@ -97,15 +143,15 @@ def test_generator2_film_at_two_speeds_reports_no_unbounded_error_as_identified(
         assert all(0 < s < float("inf") for n, s in zip(ident.fit.names, ident.fit.se) if n.startswith("air_"))
     else:
         assert film and film[-1].decision == "rejected"
-    dumps_json(ident.to_json())  # refuses NaN and infinities
+    dumps_json(ident.json)  # the Identification's to_json(); refuses NaN and infinities
 
 
-def test_lab_film_at_two_speeds_gives_one_verdict_for_the_spring_at_5_m_s():
+def test_lab_film_at_two_speeds_gives_one_verdict_for_the_spring_at_5_m_s(fits):
     """The lab's film (K_eff 600 N/m at 5 m/s) from a start-up and steady runs at 0.5 and 5 m/s: the
     spring is observed mostly away from 5 m/s, so "K_eff at 5 m/s" is not identifiable, and the
     film's K_eff parameter (the same quantity) is not called identifiable either (an earlier fit
     called 532.9 +- 48 identifiable, -11 %), its reason pointing to the operating-point verdict."""
-    ident, sc = _verdicts("L-film-2speeds")
+    ident, sc = _verdicts(fits, "L-film-2speeds")
     verdict = {v.name: v for v in ident.identifiability}
     at_op = next(v for v in ident.identifiability if v.name.startswith("K_eff at"))
     spring = verdict.get("air_entrainment.K_eff") or verdict["K"]
@@ -114,11 +160,11 @@ def test_lab_film_at_two_speeds_gives_one_verdict_for_the_spring_at_5_m_s():
     _assert_criteria(sc)
 
 
-def test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film():
+def test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film(fits):
     """generator2's plain plant (K 2000 N/m, no film) from a start-up and steady runs at 0.5 and 2
     m/s: an earlier fit kept a film of 136 +- 21 N/m. A film is kept only when its likelihood ratio
     passes and its spring's honest error is within the limit."""
-    ident, _ = _verdicts("G-plain-2speeds")
+    ident, _ = _verdicts(fits, "G-plain-2speeds")
     film = [t for t in ident.selection if t.effect == "air_entrainment"]
     assert "air_entrainment" not in ident.structure, [t.note for t in film]
     assert film and film[-1].decision == "rejected"
