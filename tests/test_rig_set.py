@@ -17,6 +17,7 @@ import json
 
 import pytest
 import rig_set as R
+from conftest import in_workers
 
 from tapeid.data import load_dataset
 from tapeid.diagnose import analyse
@@ -27,14 +28,19 @@ SLICE = ("L5-combo", "G1k-combo", "G5-nan", "G5-nan-all")
 
 
 @pytest.fixture(scope="module")
-def scored(tmp_path_factory):
+def simulations() -> dict:
+    """The module's simulations, shared between its fixtures (`rig_set.simulate`'s cache): G5-nan,
+    G5-nan-all and the clock fits' three G5 cases are one generator2 simulation, made once."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory, simulations):
+    """The slice's datasets, built here; each through both commands in one of two worker processes
+    (`conftest.in_workers`), each command computing its own analysis as on the command line."""
     root = tmp_path_factory.mktemp("rigset")
-    out, simulated = {}, {}  # the two NaN cases share one simulation
-    for label in SLICE:
-        case = R.BY_LABEL[label]
-        o = R.run_commands(R.build(case, root / label, simulated))
-        out[label] = (R.score(case, o), o)
-    return out
+    folders = [R.build(R.BY_LABEL[label], root / label, simulations) for label in SLICE]
+    return {label: (R.score(R.BY_LABEL[label], o), o) for label, o in zip(SLICE, in_workers(R.run_commands, folders))}
 
 
 def test_the_slice_holds_three_or_four_artefacts_at_once_on_both_generators_and_rates():
@@ -92,12 +98,13 @@ def test_a_nan_sample_in_every_run_is_refused_by_every_command_with_one_message(
 
 
 @pytest.fixture(scope="module")
-def clock_fits(tmp_path_factory):
+def clock_fits(tmp_path_factory, simulations):
     """generator2's G5 (a 5 ms sensor lag, 20 runs at 500 Hz) and the same logs with a PC clock's
-    stamps (up to 10 % of a sample) and with 2 samples dropped in 3 of the 20 runs: identify's fits."""
-    root, cache = tmp_path_factory.mktemp("rigclock"), {}
-    return {label: R.run_identify(R.build(R.BY_LABEL[label], root / label, cache))["identify"]
-            for label in ("G5", "G5-jitter10", "G5-gaps")}
+    stamps (up to 10 % of a sample) and with 2 samples dropped in 3 of the 20 runs: identify's fits,
+    in two worker processes."""
+    root, labels = tmp_path_factory.mktemp("rigclock"), ("G5", "G5-jitter10", "G5-gaps")
+    folders = [R.build(R.BY_LABEL[label], root / label, simulations) for label in labels]
+    return {label: o["identify"] for label, o in zip(labels, in_workers(R.run_identify, folders))}
 
 
 def test_jittered_stamps_leave_the_parameters_within_0_2_standard_errors_of_the_clean_log(clock_fits):
