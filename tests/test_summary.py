@@ -4,7 +4,7 @@ The shipped datasets are analysed once each (the report's pipeline, module fixtu
 renderer (the terminal text, the HTML, the PDF's text, report.json and the index) is checked on
 that one analysis, and ``tapeid identify``'s and ``tapeid diagnose``'s verdict and next steps
 (`tapeid.report.analysis_summary`) on the pipeline's own objects. One dataset (paper-startup)
-goes through the whole ``tapeid report`` command. The consistency set's datasets are checked the
+goes through the whole ``tapeid report`` command, on that same analysis. The consistency set's datasets are checked the
 same way in tests/test_consistency.py on the outputs that module computes anyway
 (`check_summary` is shared).
 """
@@ -19,7 +19,7 @@ import re
 from collections.abc import Mapping, Sequence
 
 import pytest
-from conftest import DATASETS
+from conftest import DATASETS, one_analysis_per_dataset
 
 from tapeid.cli import main
 from tapeid.report import (
@@ -102,7 +102,17 @@ def check_summary(doc: Mapping, report_dir: str | None = None) -> None:
 
 
 @pytest.fixture(scope="module")
-def analyses(tmp_path_factory):
+def one_analysis():
+    """While this module runs, each shipped dataset's identification and diagnosis are computed once
+    (`conftest.one_analysis_per_dataset`): the pipeline of `analyses` and the whole ``tapeid report``
+    command of `test_the_report_command_on_paper_startup` render the same analysis, whichever runs
+    first (only these two compute; every other test here renders what they computed)."""
+    with one_analysis_per_dataset() as cache:
+        yield cache
+
+
+@pytest.fixture(scope="module")
+def analyses(tmp_path_factory, one_analysis):
     """Each shipped dataset through the report's pipeline once: ``{name: (doc, objects, report_dir)}``."""
     out = tmp_path_factory.mktemp("summary")
     res = {}
@@ -152,8 +162,10 @@ def test_paper_startup_is_not_sent_to_tuning(analyses):
     assert headline(s) == "report complete; fit adequate, parameters NOT IDENTIFIABLE"
 
 
-def test_the_report_command_on_paper_startup(tmp_path):
-    """The whole `tapeid report`: its terminal text, report.json, the HTML, the PDF and the index agree."""
+def test_the_report_command_on_paper_startup(tmp_path, one_analysis):
+    """The whole `tapeid report`: its terminal text, report.json, the HTML, the PDF and the index agree
+    (on the analysis `analyses` computed for paper-startup: what is checked is what the command
+    renders and writes)."""
     out = tmp_path / "reports"
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
