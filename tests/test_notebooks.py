@@ -1,26 +1,53 @@
 """Every notebook in notebooks/ executes top to bottom (the paper's figures, reproduced), and the
 figures README.md quotes from it are today's (each notebook emits them as data: tools/readme_figures.py)."""
 
+import os
+from pathlib import Path
 
 import pytest
-from conftest import ROOT, tool
+from conftest import ROOT, in_workers, tool
 
 figures = tool("readme_figures")
 
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
-@pytest.mark.notebook
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_executes(path, tmp_path, monkeypatch):
-    # The kernel inherits our environment: MPLBACKEND=Agg (set by CI for the tests) would stop
-    # ipykernel from selecting its inline backend, and the figures would never reach the notebook.
+def execute(path: Path) -> tuple[str | None, str | None]:
+    """The notebook at ``path`` executed top to bottom in a fresh kernel: ``(its executed text, None)``,
+    or ``(None, the error)`` when a cell raised. For a worker process (`conftest.in_workers`): the
+    kernel inherits its environment, without MPLBACKEND (MPLBACKEND=Agg, set by CI for the tests,
+    would stop ipykernel from selecting its inline backend, and the figures would never reach the
+    notebook)."""
     import nbformat  # here, not at the top: the collection does not pay for it
     from nbclient import NotebookClient  # here, not at the top: the collection does not pay for it
 
-    monkeypatch.delenv("MPLBACKEND", raising=False)
+    os.environ.pop("MPLBACKEND", None)  # the worker's own environment, the kernel's
     nb = nbformat.read(path, as_version=4)
-    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+    try:
+        NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+    except Exception as exc:  # the test of this notebook fails with it; the other notebooks' tests go on
+        return None, f"{type(exc).__name__}: {exc}"
+    return nbformat.writes(nb), None
+
+
+@pytest.fixture(scope="module")
+def executed(request) -> dict:
+    """``{path: execute(path)}`` for every notebook this run tests (``-k`` runs only those), two at a
+    time in two worker processes, each notebook in its own kernel (no notebook writes outside its
+    own temporary folders, so two at once share nothing)."""
+    wanted = sorted({item.callspec.params["path"] for item in request.session.items
+                     if item.module is request.module and getattr(item, "originalname", "") == "test_notebook_executes"})
+    return dict(zip(wanted, in_workers(execute, wanted)))
+
+
+@pytest.mark.notebook
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_executes(path, executed, tmp_path):
+    import nbformat  # here, not at the top: the collection does not pay for it
+
+    text, error = executed[path]
+    assert error is None, error
+    nb = nbformat.reads(text, as_version=4)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
     drawn = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
