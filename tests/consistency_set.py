@@ -118,18 +118,31 @@ def resonance(path: Path) -> Path:
     return _write(path, _g2({"load_cell_resonance": {"f_hz": 90.0, "zeta": 0.08}}, 25), "resonance")
 
 
+#: Each defect's builder.
+DEFECT_BUILDERS = dict(zip(DEFECTS, (one_motor_at_a_time, no_d, slack_run, nan_run, resonance)))
+#: Every label of the set, in the order `build_all` writes them.
+LABELS = (SHIPPED + tuple(label for label, _ in LAB) + tuple(label for label, _, _ in GENERATOR2 + SENSOR_GAIN)
+          + DEFECTS)
+
+
+def build(label: str, root: Path) -> Path:
+    """The set's dataset ``label`` written to ``root / label``; its folder. Each dataset is its own
+    (a seed of its own, nothing shared with the others), so they can be built in any order."""
+    path = root / label
+    if label in SHIPPED:
+        return Path(shutil.copytree(ROOT / "datasets" / label, path))
+    if label in DEFECT_BUILDERS:
+        return DEFECT_BUILDERS[label](path)
+    lab = dict(LAB)
+    if label in lab:
+        return lab_dataset(path, label, lab[label])
+    effects, seed = {c[0]: c[1:] for c in GENERATOR2 + SENSOR_GAIN}[label]
+    return g2_dataset(path, label, effects, seed)
+
+
 def build_all(root: Path) -> dict[str, Path]:
     """Every dataset of the set under ``root``: ``{label: folder}``."""
-    out = {}
-    for name in SHIPPED:
-        out[name] = Path(shutil.copytree(ROOT / "datasets" / name, root / name))
-    for label, options in LAB:
-        out[label] = lab_dataset(root / label, label, options)
-    for label, effects, seed in GENERATOR2 + SENSOR_GAIN:
-        out[label] = g2_dataset(root / label, label, effects, seed)
-    for label, build in zip(DEFECTS, (one_motor_at_a_time, no_d, slack_run, nan_run, resonance)):
-        out[label] = build(root / label)
-    return out
+    return {label: build(label, root) for label in LABELS}
 
 
 if __name__ == "__main__":  # build the set into a folder: python tests/consistency_set.py DIR

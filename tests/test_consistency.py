@@ -14,10 +14,11 @@ import io
 import json
 import math
 import time
+from pathlib import Path
 
 import consistency_set
 import pytest
-from conftest import one_analysis_per_dataset
+from conftest import in_workers, one_analysis_per_dataset
 from test_summary import check_summary
 
 from tapeid.cli import main
@@ -43,23 +44,32 @@ def _run(argv: list[str]) -> tuple[int, str, str]:
 COMPUTED_BY_EACH_COMMAND = ("paper-fig4", "g2-sensor-gain", "slack-run")
 
 
+#: The order the datasets go to the two workers: the costliest first (the three above, then the
+#: shipped ones of 20 runs), so that neither worker is left with a long one at the end.
+ORDER = sorted(LABELS, key=lambda label: (label not in COMPUTED_BY_EACH_COMMAND, label not in consistency_set.SHIPPED))
+
+
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
     """Every dataset built once, and its three outputs: ``{label: {"identify", "identify_text",
-    "diagnose", "report", ...}}``; the time it took is printed (pytest -s)."""
+    "diagnose", "report", ...}}``; the time it took is printed (pytest -s). Each dataset is built and
+    run through the commands in one of two worker processes (`conftest.in_workers`), all of it in
+    that process, as a user's would be on the command line."""
     root = tmp_path_factory.mktemp("consistency")
     t0 = time.perf_counter()
-    folders = consistency_set.build_all(root / "data")
-    t1 = time.perf_counter()
-    out = {}
-    for label, folder in folders.items():
-        shared = contextlib.nullcontext() if label in COMPUTED_BY_EACH_COMMAND else one_analysis_per_dataset()
-        with shared:
-            out[label] = _outputs(label, folder, root)
-    t2 = time.perf_counter()
-    print(f"\nconsistency set: {len(folders)} datasets built in {t1 - t0:.1f} s; identify, diagnose and report "
-          f"of all of them in {t2 - t1:.1f} s")
+    out = dict(zip(ORDER, in_workers(built_and_run, [(label, root) for label in ORDER])))
+    print(f"\nconsistency set: {len(out)} datasets built, and identify, diagnose and report of all of them, "
+          f"in {time.perf_counter() - t0:.1f} s")
     return out
+
+
+def built_and_run(job: tuple[str, Path]) -> dict:
+    """The dataset ``label`` built under ``root / "data"`` and its three outputs (`_outputs`), in
+    one worker process; the analysis shared by the commands unless `COMPUTED_BY_EACH_COMMAND`."""
+    label, root = job
+    folder = consistency_set.build(label, root / "data")
+    with contextlib.nullcontext() if label in COMPUTED_BY_EACH_COMMAND else one_analysis_per_dataset():
+        return _outputs(label, folder, root)
 
 
 def _outputs(label: str, folder, root) -> dict:
