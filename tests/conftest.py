@@ -98,7 +98,9 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 
 def in_workers(function: Callable, items: Iterable, workers: int = WORKERS) -> list:
     """``[function(item) for item in items]``, computed in ``workers`` fresh (spawned) processes: the
-    same results in the same order, in about half the time for a loop of independent datasets.
+    same results in the same order (to the last digits: a worker's BLAS runs one thread, which can
+    change a sum's rounding, e.g. 01-model's figure in its 14th digit), in about half the time of
+    the loop for independent datasets on a quiet two-core machine.
 
     ``function`` is a module-level function of an importable module (tests/ is on the workers'
     path, as on pytest's) and each item is self-contained: a worker shares nothing with the test
