@@ -461,12 +461,94 @@ RECORDED = [
 ]
 
 
-#: The README's benchmark figures that no record checks yet, and why.
-UNRECORDED = [
-    ("bench_diagnose.py: the blind checks (24 cases each, --jobs 2)", "minutes per check; an earlier run's figures"),
-    ("bench_tune.py: the 100-start search, --robust and --check", "half an hour and more; an earlier run's figures"),
-    ("bench_report.py row (24 datasets, --jobs 2 and 1)", "about half an hour; no reduced run gives the row's figures"),
+#: bench_diagnose.py's blind checks the README quotes (seed 1, 24 cases, two workers)
+BLIND = "bench_diagnose.py blind --cases 24 --seed 1 --generator {} --jobs 2"
+LAB_COMBOS, G2_COMBOS = BLIND.format("lab --combos"), BLIND.format("generator2 --combos")
+G2_OUTSIDE = BLIND.format("generator2 --outside --nulls 8")
+LAB_POINTS, G2_POINTS = BLIND.format("lab --points --nulls 8"), BLIND.format("generator2 --points")
+#: the parameters the README states apart from the others' largest error
+APART = ("coulomb_friction.C", "reel_eccentricity.e")
+
+
+def _blind_errors(errors: dict) -> list[float]:
+    """[largest error of the parameters but `APART`, then each of `APART`] [%] of one blind check."""
+    return [100 * max(v for k, v in errors.items() if k not in APART), *(100 * errors[k] for k in APART)]
+
+
+def _none(count: int) -> str:
+    return "none" if count == 0 else str(count)
+
+
+TUNE_ROBUST, TUNE_CHECK, WIDE = "bench_tune.py --robust", "bench_tune.py --check", "the fit, standard errors x 10"
+#: the rows of `--check` the README quotes (not `TUNED`/`START`: those are tapeid tune's tables)
+CHECK_TUNED, CHECK_PAPER = "tuned, 3 NLP starts", "paper's design"
+
+RECORDED += [
+    recorded("bench_diagnose.py: the combos' blind checks, lab and generator2: right, cases, wall [s]; parameters' "
+             "largest errors [%]; the lab's eccentricity miss [%]; delays told",
+             r"combos exactly right (\d+)/(\d+) on the lab \((\d+) s\) and (\d+)/(\d+) on generator2 \((\d+) s\), "
+             r"their parameters within (\d+\.\d) % and (\d+\.\d) % but Coulomb friction \((\d+\.\d) %, (\d+\.\d) %\) "
+             r"and the eccentricity \((\d+\.\d) %, (\d+\.\d) %; the lab's misses: an eccentricity (\d+\.\d) % low[^)]*\), "
+             r"delays told apart (\d+)/(\d+) and (\d+)/(\d+);",
+             *((c, k) for c in (LAB_COMBOS, G2_COMBOS) for k in ("tables|combos|correct", "tables|combos|n", "wall_s")),
+             (LAB_COMBOS, "parameter_errors"), (G2_COMBOS, "parameter_errors"),
+             *((c, k) for c in (LAB_COMBOS, G2_COMBOS) for k in ("tables|delays|correct", "tables|delays|n")),
+             words=lambda v: [*v[:6], *(x for pair in zip(_blind_errors(v[6]), _blind_errors(v[7])) for x in pair),
+                              _blind_errors(v[6])[2], *v[8:]]),
+    recorded("bench_diagnose.py: outside the library and nulls (generator2): right, cases, nulls, wall [s]",
+             r"outside the library (\d+)/(\d+) unexplained with the band and path, nulls (\d+)/(\d+) `none` "
+             r"\(generator2, `--outside --nulls 8`, (\d+) s\)",
+             *((G2_OUTSIDE, k) for k in ("tables|outside|correct", "tables|outside|n", "tables|nulls|correct",
+                                         "tables|nulls|n", "wall_s"))),
+    recorded("bench_diagnose.py: single effects over operating points, lab (with nulls) and generator2: right, cases, wall [s]",
+             r"\(`--points`\) (\d+)/(\d+) on the lab \((\d+) s; nulls (\d+)/(\d+) with `--nulls 8`\) and (\d+)/(\d+) on "
+             r"generator2 \((\d+) s\)",
+             *((LAB_POINTS, k) for k in ("tables|singles|correct", "tables|singles|n", "wall_s", "tables|nulls|correct",
+                                         "tables|nulls|n")),
+             *((G2_POINTS, k) for k in ("tables|singles|correct", "tables|singles|n", "wall_s"))),
+    recorded("bench_tune.py's search: the best verified crossover [rad/s], verified designs, starts, wall [s]",
+             r"the best of a (\d+)-start search \(`--search-only --starts 30 --seed 1`\) (\d+\.\d) rad/s \((\d+) of (\d+) starts "
+             r"verified, (\d+) s\)",
+             *(("bench_tune.py --search-only --starts 30 --seed 1", k) for k in ("starts", "best_rad_s", "verified", "starts",
+                                                                               "wall_s"))),
+    recorded("bench_tune.py --robust: wall against the nominal [x, s]; 200 draws below the goals, least PM, GM, largest Ms; "
+             "the same with standard errors x 10",
+             r"`--robust` on the stored paper-fig4 fit: (\d+\.\d+)x the nominal wall time \((\d+\.\d) s against (\d+\.\d) s; "
+             r"target 3x\), python-control on (\d+) drawn parameter sets x 3 radii: (none|\d+) below the goals \(least PM "
+             r"(\d+\.\d+)°, GM (\d+\.\d+) dB, largest Ms (\d+\.\d+) dB; standard errors x 10: (\d+\.\d+)x, (none|\d+) below, "
+             r"(\d+\.\d+)°, (\d+\.\d+) dB, (\d+\.\d+) dB\)",
+             *((TUNE_ROBUST, k) for k in ("the fit|x_nominal", "the fit|wall_s", "nominal_wall_s", "the fit|draws",
+                                          "the fit|draws_below", "the fit|draws_least_pm_deg", "the fit|draws_least_gm_db",
+                                          "the fit|draws_largest_ms_db")),
+             *((TUNE_ROBUST, f"{WIDE}|{k}") for k in ("x_nominal", "draws_below", "draws_least_pm_deg",
+                                                     "draws_least_gm_db", "draws_largest_ms_db")),
+             words=lambda v: [*v[:4], _none(v[4]), *v[5:9], _none(v[9]), *v[10:]]),
+    recorded("bench_tune.py --check: python-control's tuned crossovers [rad/s], PM range [deg], least GM, largest Ms; "
+             "the paper's design's crossovers and PM range; one start's and three starts' tuning [s]",
+             r"`--check`: python-control on the exact discrete loop, tuned (\d+\.\d) / (\d+\.\d) / (\d+\.\d) rad/s, PM "
+             r"(\d+\.\d)-(\d+\.\d)°, GM >= (\d+\.\d+) dB, Ms <= (\d+\.\d+) dB, the paper's design (\d+\.\d) / (\d+\.\d) / "
+             r"(\d+\.\d) rad/s, PM (\d+\.\d)-(\d+\.\d)°[^|]*\| [^|]*one start \(`--check`\): (\d+\.\d) s wall against three "
+             r"starts' (\d+\.\d) s \|",
+             *((TUNE_CHECK, f"{CHECK_TUNED}|{k}") for k in ("crossover_rad_s", "pm_deg", "gm_db", "ms_db")),
+             *((TUNE_CHECK, f"{CHECK_PAPER}|{k}") for k in ("crossover_rad_s", "pm_deg")),
+             (TUNE_CHECK, "tuned, 1 NLP start|tuning_wall_s"), (TUNE_CHECK, f"{CHECK_TUNED}|tuning_wall_s"),
+             words=lambda v: [*v[0], min(v[1]), max(v[1]), min(v[2]), max(v[3]), *v[4], min(v[5]), max(v[5]), v[6], v[7]]),
+    recorded("bench_report.py: the 24-dataset batch with two workers [s], speed-up, reports, failures, exit code, peak per "
+             "worker [MB]; the runs-per-dataset line [s, ms], 10/20/40 runs [s], its deviation [%]; one worker [s]",
+             r"\| `--jobs 2`: (\d+) s, (\d+\.\d+)x; (\d+) reports, the (\d+) failures named, exit code (\d+); peak (\d+) / (\d+) "
+             r"MB per worker; per dataset \(`--scaling-only`\) (\d+\.\d+) s \+ (\d+) ms per run \(10/20/40 runs: (\d+\.\d) / "
+             r"(\d+\.\d) / (\d+\.\d) s, linear within (\d+\.\d) %\) \| `--jobs 1`: (\d+) s \|",
+             *(("bench_report.py", k) for k in ("wall_jobs2_s", "speedup", "reports", "failures", "exit_code",
+                                                "peak_mb_per_worker")),
+             *(("bench_report.py --scaling-only", f"scaling|{k}") for k in ("line|whole report|intercept_s",
+                                                                           "line|whole report|per_run_s", "per_dataset_s",
+                                                                           "line|whole report|deviation_pct")),
+             ("bench_report.py", "wall_jobs1_s"),
+             words=lambda v: [*v[:5], *v[5], v[6], 1e3 * v[7], *v[8], *v[9:]]),
 ]
+
+#: The README's benchmark figures that no record checks yet, and why.
+UNRECORDED: list[tuple[str, str]] = []
 
 
 def stale_recorded(readme: str | None = None, runs: dict | None = None) -> list[str]:
