@@ -5,11 +5,13 @@ independent generator (tapeid.generator2)."""
 from __future__ import annotations
 
 import argparse
+import json
 
 import numpy as np
 import pytest
 from conftest import DATASETS
 
+import tapeid.diagnose
 from tapeid.commands._diagnose import register
 from tapeid.data import dataset_in_memory, load_dataset
 from tapeid.diagnose import (
@@ -18,13 +20,14 @@ from tapeid.diagnose import (
     OUTSIDE_RANGES,
     RANGES,
     THICKNESSES,
+    _blindcheck,
     draw_scenario,
     generator2_scenario,
     lab_scenario,
     nominal_scenario,
     run_blindcheck,
 )
-from tapeid.errors import ParameterError
+from tapeid.errors import ParameterError, SolverError
 
 
 def test_draws_combos_outside_and_points_reproducibly():
@@ -61,13 +64,13 @@ def test_the_lab_refuses_effects_outside_the_library(capsys):
         args.func(args)
 
 
-def _short_copy():
+def _short_copy(name: str = "short"):
     """nominal-noise cut to 200 samples: inadequate data, every answer `none`."""
     ds = load_dataset(DATASETS / "nominal-noise")
     runs = [({"file": f"run-{k:02d}.csv", "kind": r.kind, "r1": r.r1, "r2": r.r2},
              {"t": np.asarray(r.t)[:200], **{c: np.asarray(v)[:200] for c, v in r.signals.items()}})
             for k, r in enumerate(ds.runs)]
-    return dataset_in_memory("short", ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
+    return dataset_in_memory(name, ds.sample_rate_hz, runs, ds.plant_table, ds.operating_point)
 
 
 def test_scoring_of_each_kind_of_case():
@@ -127,3 +130,80 @@ def test_a_blind_check_case_of_sensor_gain_is_found_within_one_percent():
     assert case.chain == ("sensor_gain",) and case.best == "sensor_gain" and case.explained, res.summary()
     assert case.correct
     assert abs(case.fitted["gain"] - case.truth_params["gain"]) <= 0.01 * case.truth_params["gain"], case.fitted
+
+
+def _case_seeds(n: int, seed: int) -> list[int]:
+    """The cases' seeds of ``run_blindcheck(n, seed)`` in its default mode (its plan, then the seeds)."""
+    rng = np.random.default_rng(seed)
+    plan = [draw_scenario(rng) for _ in range(n)]
+    return [int(rng.integers(1, 2**31 - 1)) for _ in plan]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_case_that_raises_is_scored_as_wrong_and_the_check_goes_on(monkeypatch, jobs):
+    """Case 1's generation diverges, case 2's diagnosis fails: both are wrong with their one-line
+    errors, the other two are scored as usual (inadequate data: `none`), in one process and in two."""
+    seeds = _case_seeds(4, 5)
+    real = _blindcheck.diagnose
+
+    def gen(scenario, seed):
+        if seed == seeds[1]:
+            raise SolverError("the fixed-step simulation diverged\n(step 812 of 1024)")
+        return _short_copy(f"short-{seed}")
+
+    def diagnose(dataset):
+        if dataset.name == f"short-{seeds[2]}":
+            raise ValueError("a singular matrix")
+        return real(dataset)
+
+    monkeypatch.setattr(_blindcheck, "diagnose", diagnose)
+    res = run_blindcheck(4, seed=5, scenario_generator=gen, jobs=jobs)
+    assert [c.index for c in res.cases] == [0, 1, 2, 3] and [c.seed for c in res.cases] == seeds
+    assert [c.error for c in res.cases] == [None, "generating: SolverError: the fixed-step simulation diverged",
+                                             "diagnosing: ValueError: a singular matrix", None]
+    assert [c.index for c in res.errored] == [1, 2]
+    assert not res.cases[1].correct and not res.cases[2].correct and res.cases[1].best == "error"
+    assert [c.best for c in (res.cases[0], res.cases[3])] == ["none", "none"]
+    # counted as wrong: the right ones are the nominal cases among 0 and 3
+    right = sum(c.truth == "none" for c in (res.cases[0], res.cases[3]))
+    assert res.accuracy == right / 4
+    j = res.to_json()
+    assert j["n_errors"] == 2 and j["tables"]["errors"] == {"n": 2, "cases": [1, 2]}
+    assert [c["error"] for c in j["cases"]] == [c.error for c in res.cases]
+    summary = res.summary()
+    assert "2 errored (scored as wrong)" in summary.splitlines()[0]
+    assert f"case   1      single: {res.cases[1].truth} -> ERROR: generating: SolverError: the fixed-step " \
+           "simulation diverged" in summary
+    assert "case   2      single:" in summary and "-> ERROR: diagnosing: ValueError: a singular matrix" in summary
+
+
+def test_a_ctrl_c_in_a_case_still_stops_the_blind_check():
+    def gen(scenario, seed):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_blindcheck(3, seed=5, scenario_generator=gen)
+
+
+def test_blindcheck_command_says_how_many_cases_errored(monkeypatch, capsys, tmp_path):
+    """``tapeid blindcheck``: the errored case in the summary, on stderr and in blindcheck.json;
+    the exit status is their number."""
+    seeds = _case_seeds(3, 2)
+
+    def gen(scenario, seed):
+        if seed == seeds[0]:
+            raise SolverError("the fixed-step simulation diverged")
+        return _short_copy()
+
+    monkeypatch.setattr(tapeid.diagnose, "lab_scenario", gen)
+    parser = argparse.ArgumentParser(prog="tapeid")
+    register(parser.add_subparsers(dest="command"))
+    out = tmp_path / "bc"
+    args = parser.parse_args(["blindcheck", "--cases", "3", "--seed", "2", "-q", "-o", str(out)])
+    assert args.func(args) == 1
+    captured = capsys.readouterr()
+    assert "ERROR: generating: SolverError: the fixed-step simulation diverged" in captured.out
+    assert "tapeid blindcheck: 1 of 3 cases errored (scored as wrong): case 0" in captured.err
+    report = json.loads((out / "blindcheck.json").read_text())
+    assert report["n_errors"] == 1 and report["cases"][0]["error"].startswith("generating: SolverError")
+    assert sorted(p.name for p in (out / "cases").iterdir()) == ["case-001", "case-002"]

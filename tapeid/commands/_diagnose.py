@@ -4,7 +4,10 @@ No computation here: `tapeid.diagnose.diagnose` and `tapeid.diagnose.run_blindch
 do the work; `tapeid.diagnose._plots` draws the figures.
 
 Exit status of ``diagnose``: 0 with an answer, 3 when the data cannot support a conclusion
-(too short, unexcited, saturated, slack: the report says why).
+(too short, unexcited, saturated, slack: the report says why). Exit status of ``blindcheck``: the
+number of cases whose generation or diagnosis raised (0: none; at most `MAX_EXIT_ERRORED`), as
+``tapeid report`` counts its failed datasets; those cases are scored as wrong, their errors in the
+summary and in ``blindcheck.json`` (``n_errors``, each case's ``error``).
 """
 
 from __future__ import annotations
@@ -12,12 +15,16 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import sys
 from pathlib import Path
 
 from tapeid.atomic import dumps_json
 from tapeid.commands._common import add_json, add_overwrite, add_quiet, add_strict_clock, positive_int, progress_for
 
 EXIT_INADEQUATE = 3
+#: The largest exit status that counts errored blind-check cases (above: 126-128 and 128 + a signal
+#: mean other things to a shell).
+MAX_EXIT_ERRORED = 125
 #: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.artefacts.write_diagnosis_figures`).
 OUTPUT_FILES = ("diagnosis.json", "diagnosis-channels.png", "diagnosis-shrink.png",
                 "diagnosis-residual-spectrum.png")
@@ -124,7 +131,10 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
         with outputs.publish(out) as pub:
             pub.write_json("blindcheck.json", report)
     print(dumps_json(report, what="tapeid blindcheck --json") if args.json else res.summary(), end="" if args.json else "\n")
-    return 0
+    if res.errored:
+        print(f"tapeid blindcheck: {len(res.errored)} of {len(res.cases)} cases errored (scored as wrong): "
+              + ", ".join(f"case {c.index}" for c in res.errored), file=sys.stderr)
+    return min(len(res.errored), MAX_EXIT_ERRORED)
 
 
 def register(subparsers) -> None:
@@ -140,7 +150,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=_cmd_diagnose)
     b = subparsers.add_parser("blindcheck", help="diagnose lab datasets with random hidden effects and score it",
                               description="The blind check of the diagnosis (truth kept from it): single effects "
-                                          "by default; --combos, --outside, --points change what is drawn.")
+                                          "by default; --combos, --outside, --points change what is drawn. A case "
+                                          "that raises is scored as wrong and the check goes on; the exit status "
+                                          "is the number of such cases (0: none).")
     b.add_argument("--cases", type=positive_int, default=24, help="number of datasets, at least 1 (default 24)")
     b.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
     b.add_argument("--jobs", type=positive_int, default=1, metavar="N",

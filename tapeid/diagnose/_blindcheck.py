@@ -17,7 +17,10 @@ makes each case's dataset; the blind check drops its ``[truth]`` table (`blinded
 stays in this module's memory, the `Case` list), runs `tapeid.diagnose.diagnose` on what
 remains and scores the answers: top-1 accuracy, the confusion matrix, the false-positive rate on
 ``none`` cases, the relative error of each fitted effect parameter, and the shrink. The blinded
-datasets are handed to ``keep`` when given (``tapeid blindcheck -o`` writes them there).
+datasets are handed to ``keep`` when given (``tapeid blindcheck -o`` writes them there). A case
+whose generation or diagnosis raised (a diverged simulation, a failed solver) is scored as wrong
+with the error's one line kept (`Case.error`), and the check goes on with the next case: one bad
+case must not cost the scores of the others. A Ctrl-C (`KeyboardInterrupt`) still stops the check.
 
 A generator is a callable ``generate(effect, params, seed)`` returning a `Dataset` with the effect
 ``effect`` (a library name or ``"none"``) at the reported parameters ``params``
@@ -142,7 +145,9 @@ class Case:
     names with ``unexplained`` expected (outside); ``effect_errors``: per true effect and parameter
     the relative error of the fitted value (only effects the chain reports); ``where_ok``/
     ``path_ok``: an outside case's band containing the mode and the hint's path; ``delay_ok``: a
-    case with a delay told its kind (None when the truth has no delay).
+    case with a delay told its kind (None when the truth has no delay); ``error``: None, or the
+    one line of the exception that the case's generation or diagnosis raised (the case is wrong,
+    with no answer: ``best`` is ``"error"``).
     """
 
     index: int
@@ -166,10 +171,14 @@ class Case:
     path_ok: bool | None = None
     delay_ok: bool | None = None
     misfit: float = 0.0
+    error: str | None = None
 
     @property
     def params_ok(self) -> bool:
-        """Every fitted parameter of a true effect within its tolerance (K_eff 5 %, others 25 %)."""
+        """Every fitted parameter of a true effect within its tolerance (K_eff 5 %, others 25 %);
+        False for a case that errored (no parameter was fitted)."""
+        if self.error is not None:
+            return False
         for errs in self.effect_errors.values():
             for k, v in errs.items():
                 if abs(v) > (K_TOLERANCE if k == "K_eff" else PARAM_TOLERANCE):
@@ -178,6 +187,8 @@ class Case:
 
     @property
     def correct(self) -> bool:
+        if self.error is not None:
+            return False
         if self.kind in ("single", "null"):
             return self.best == self.truth
         if self.kind == "combination":
@@ -194,7 +205,7 @@ class Case:
                 "effect_errors": {k: dict(v) for k, v in self.effect_errors.items()},
                 "params_ok": self.params_ok, "where_ok": self.where_ok, "path_ok": self.path_ok,
                 "delay_ok": self.delay_ok, "shrink": self.shrink, "misfit": self.misfit,
-                "adequate": self.adequate, "correct": self.correct, "seconds": self.seconds}
+                "adequate": self.adequate, "correct": self.correct, "seconds": self.seconds, "error": self.error}
 
 
 def _rate(cases) -> dict:
@@ -216,10 +227,16 @@ class BlindCheck:
         return sum(c.correct for c in self.cases) / len(self.cases) if self.cases else 0.0
 
     @property
+    def errored(self) -> tuple[Case, ...]:
+        """The cases whose generation or diagnosis raised (each scored as wrong)."""
+        return tuple(c for c in self.cases if c.error is not None)
+
+    @property
     def false_positive_rate(self) -> float:
-        """Fraction of ``none`` cases diagnosed as an effect (0 when there is none)."""
+        """Fraction of ``none`` cases diagnosed as an effect (0 when there is none); a ``none`` case
+        that errored is wrong but claimed no effect, so it is no false positive."""
         nones = [c for c in self.cases if c.truth == "none"]
-        return sum(c.best != "none" for c in nones) / len(nones) if nones else 0.0
+        return sum(_false_positive(c) for c in nones) / len(nones) if nones else 0.0
 
     @property
     def confusion(self) -> dict[str, dict[str, int]]:
@@ -239,7 +256,7 @@ class BlindCheck:
         by = {k: [c for c in self.cases if c.kind == k] for k in ("single", "null", "combination", "outside")}
         nones = [c for c in self.cases if c.truth == "none"]
         out = {"singles": _rate([c for c in by["single"] if c.truth != "none"]),
-               "nulls": dict(_rate(nones), false_positives=sum(c.best != "none" for c in nones)),
+               "nulls": dict(_rate(nones), false_positives=sum(_false_positive(c) for c in nones)),
                "combos": dict(_rate(by["combination"]),
                               exact_set=sum(set(c.chain) == set(c.truth_effects) for c in by["combination"]),
                               params_ok=sum(c.params_ok for c in by["combination"])),
@@ -250,6 +267,7 @@ class BlindCheck:
         delays = [c for c in self.cases if c.delay_ok is not None]
         out["delays"] = {"n": len(delays), "correct": sum(bool(c.delay_ok) for c in delays),
                          "rate": sum(bool(c.delay_ok) for c in delays) / len(delays) if delays else 0.0}
+        out["errors"] = {"n": len(self.errored), "cases": [c.index for c in self.errored]}
         return out
 
     def parameter_errors(self) -> dict[str, dict[str, float]]:
@@ -265,7 +283,8 @@ class BlindCheck:
 
     def to_json(self) -> dict:
         shrinks = [c.shrink for c in self.cases if c.truth != "none" and c.correct]
-        return {"generator": self.generator, "n_cases": len(self.cases), "accuracy": self.accuracy,
+        return {"generator": self.generator, "n_cases": len(self.cases), "n_errors": len(self.errored),
+                "accuracy": self.accuracy,
                 "false_positive_rate_none": self.false_positive_rate, "confusion": self.confusion,
                 "tables": self.tables(), "parameter_errors": self.parameter_errors(),
                 "shrink": {"mean": float(np.mean(shrinks)) if shrinks else 0.0,
@@ -279,8 +298,12 @@ class BlindCheck:
         j = self.to_json()
         out = [f"blind check ({self.generator}): {len(self.cases)} cases, right {self.accuracy:.1%}, "
                f"false positives on none {self.false_positive_rate:.1%}, mean shrink {j['shrink']['mean']:.3f}, "
-               f"{j['seconds']['total']:.0f} s diagnosing (longest {j['seconds']['max']:.1f} s)"]
+               f"{j['seconds']['total']:.0f} s diagnosing (longest {j['seconds']['max']:.1f} s)"
+               + (f", {len(self.errored)} errored (scored as wrong)" if self.errored else "")]
         for c in self.cases:
+            if c.error is not None:
+                out.append(f"  case {c.index:3d} {c.kind:>11}: {c.truth} -> ERROR: {c.error} ({c.seconds:.1f} s)")
+                continue
             errs = ", ".join(f"{e}.{k} {v:+.1%}" for e, ps in c.effect_errors.items() for k, v in ps.items())
             pt = (f" @{c.point['speed']:.2f} m/s {c.point['tension']:.3f} N {c.point['thickness'] * 1e6:.0f} um"
                   if c.point else "")
@@ -303,6 +326,29 @@ class BlindCheck:
             for k, v in ps.items():
                 out.append(f"  {e}.{k}: max |error| {v['max_abs_rel']:.1%}, mean {v['mean_abs_rel']:.1%} (n={v['n']})")
         return "\n".join(out)
+
+
+def _false_positive(case: Case) -> bool:
+    return case.best != "none" and case.error is None
+
+
+def _one_line(stage: str, exc: Exception) -> str:
+    """``exc`` as one line of a case's report: where it was raised, its type and its message's
+    first line (a solver's message may run on over lines)."""
+    text = str(exc).strip().splitlines()
+    return f"{stage}: {type(exc).__name__}" + (f": {text[0].strip()}" if text else "")
+
+
+def _failed(index: int, seed: int, kind: str, effects: Mapping[str, Mapping], point: Mapping, error: str,
+            seconds: float) -> Case:
+    """The scored case of a generation or diagnosis that raised: wrong, with no answer."""
+    single = next(iter(effects)) if len(effects) == 1 and kind == "single" else None
+    truth = ("+".join(effects) + " (unexplained)" if kind == "outside" else "+".join(effects) if effects else "none")
+    delays = {e for e in effects if e in DELAYS}
+    where_ok = False if kind == "outside" else None
+    return Case(index, seed, truth, dict(effects[single]) if single else {}, "error", (), {}, {}, 0.0, False,
+                seconds, kind, {k: dict(v) for k, v in effects.items()}, dict(point), True, {}, True, where_ok,
+                None, False if delays else None, 0.0, error)
 
 
 def _errors(truth: str, tparams: Mapping, fitted: Mapping) -> dict[str, float]:
@@ -396,23 +442,36 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
     def run_case(i: int) -> Case:
         sc, case_seed = plan[i], seeds[i]
         effects = sc["effects"]
-        if generator is not None:
-            (eff, params), = effects.items() if effects else (("none", {}),)
-            dataset = blinded(generator(eff, dict(params), case_seed))
-        else:
-            dataset = blinded(scenario_generator(sc, case_seed))
+        point = {k: sc[k] for k in ("speed", "tension", "thickness")}
+        # an Exception of the generator or the diagnosis is this case's (scored, the check goes
+        # on); a KeyboardInterrupt is no Exception and stops the check
+        try:
+            if generator is not None:
+                (eff, params), = effects.items() if effects else (("none", {}),)
+                dataset = blinded(generator(eff, dict(params), case_seed))
+            else:
+                dataset = blinded(scenario_generator(sc, case_seed))
+        except Exception as exc:
+            return _failed(i, case_seed, sc["kind"], effects, point, _one_line("generating", exc), 0.0)
         if keep is not None:
             keep(i, dataset)
         t0 = time.perf_counter()
-        d = diagnose(dataset)
-        point = {k: sc[k] for k in ("speed", "tension", "thickness")}
+        try:
+            d = diagnose(dataset)
+        except Exception as exc:
+            return _failed(i, case_seed, sc["kind"], effects, point, _one_line("diagnosing", exc),
+                           time.perf_counter() - t0)
         return _score(i, case_seed, sc["kind"], effects, point, d, time.perf_counter() - t0)
 
     def told(case: Case, done: int) -> None:
-        if progress:
-            progress(f"case {case.index + 1}/{total} ({done} done): truth {case.truth} -> "
-                     f"{'+'.join(case.chain) or case.best} (explained {str(case.explained).lower()}) "
-                     f"{'ok' if case.correct else 'BAD'} ({case.seconds:.1f} s)")
+        if not progress:
+            return
+        if case.error is not None:
+            progress(f"case {case.index + 1}/{total} ({done} done): truth {case.truth} -> ERROR: {case.error}")
+            return
+        progress(f"case {case.index + 1}/{total} ({done} done): truth {case.truth} -> "
+                 f"{'+'.join(case.chain) or case.best} (explained {str(case.explained).lower()}) "
+                 f"{'ok' if case.correct else 'BAD'} ({case.seconds:.1f} s)")
 
     if jobs == 1 or total < 2:
         for i in range(total):
@@ -428,7 +487,9 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
 
 def _worker(run_case: Callable[[int], Case], tasks, results) -> None:
     """A forked worker: cases by index from ``tasks`` until None, each result (or the error's
-    text) onto ``results``."""
+    text) onto ``results``. A case's generation and diagnosis errors are in its `Case` already
+    (``run_case`` scores them); what is caught here is the check's own failure (writing a kept
+    case), which stops it as in one process."""
     while (i := tasks.get()) is not None:
         try:
             results.put((i, run_case(i), None))
