@@ -1176,3 +1176,40 @@ def test_shrink_chart_follows_the_ranking_and_says_so():
     bars = ax.patches
     assert bars[0].get_facecolor() != bars[1].get_facecolor()  # the best (first ranked) is highlighted
     assert any("whole chain" in t.get_text() and "0.992" in t.get_text() for t in ax.get_legend().get_texts())
+
+
+def test_shrink_chart_of_an_effect_that_made_the_fit_worse_draws_with_no_warning():
+    """A nominal 40-run lab dataset (noise_injection seed 500) ranked sensor_lag alone at a shrink of
+    -1.80: its value, written at the bar's end far below the axes, made constrained layout collapse
+    them ("axes sizes collapsed to zero", the layout not applied). Now drawn with no warning: the
+    negative bars below a zero line, cut at the floor, every value written inside the axes."""
+    import warnings
+    from types import SimpleNamespace
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from tapeid.artefacts import REPORT_FIGURE_DPI, figure_png
+    from tapeid.diagnose import _plots as plots
+
+    d = _fake_diagnosis()
+    d.result.ranking = (SimpleNamespace(effect="torque_mismatch", shrink=-0.00467, significant=False),
+                        SimpleNamespace(effect="measurement_delay", shrink=1.05e-05, significant=False),
+                        SimpleNamespace(effect="sensor_lag", shrink=-1.805, significant=False),
+                        SimpleNamespace(effect="amplifier_lag", shrink=-0.0361, significant=False))
+    d.best, d.chain = "none", ()
+    fig = plots.plot_shrink(d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        png = figure_png(fig, REPORT_FIGURE_DPI)
+    assert png.startswith(b"\x89PNG")
+    ax = fig.axes[0]
+    assert ax.get_ylim() == pytest.approx((-0.55, 1.12))
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    box = ax.get_window_extent(renderer)
+    assert box.height > 0.5 * fig.bbox.height  # the axes kept their height
+    values = [t for t in ax.texts]
+    assert [t.get_text() for t in values] == ["-0.00467", "1.05e-05", "-1.8", "-0.0361"]
+    for t in values:
+        b = t.get_window_extent(renderer)
+        assert box.y0 <= b.y0 and b.y1 <= box.y1, (t.get_text(), b, box)
+    assert_labels_fit(fig)

@@ -31,6 +31,10 @@ def _figure(nrows: int = 1, ncols: int = 1, figsize=(7, 3.5), **kwargs):
     return fig, fig.subplots(nrows, ncols, **kwargs)
 
 
+#: The lowest shrink the shrink chart's axis shows: an effect that made the fit worse than that is cut
+#: there (its value is written), so that the positive shrinks keep most of the height.
+SHRINK_AXIS_FLOOR = -0.5
+
 #: Below this multiple coherence an FRF point is mostly noise: drawn faded, and left out of the axis limits.
 COHERENCE_MIN = 0.5
 
@@ -117,7 +121,8 @@ def plot_channels(diagnosis, fmax: float = 150.0):
 def plot_shrink(diagnosis):
     """Bar chart of the shrink of each effect tried alone on the nominal model, in the ranking's
     order (by score): the first bar, the best effect, is highlighted; the whole chain's shrink is a
-    dashed line."""
+    dashed line. An effect that made the fit worse (a negative shrink) is a bar below zero, cut at
+    `SHRINK_AXIS_FLOOR`, its value written above the zero line."""
     fig, ax = _figure(figsize=(7, 3.8))
     ranking = diagnosis.result.ranking if diagnosis.result else ()
     names = [c.effect for c in ranking]
@@ -125,8 +130,14 @@ def plot_shrink(diagnosis):
     best = diagnosis.best
     colors = ["tab:blue" if c.effect == best else "tab:cyan" if c.significant else "lightgray" for c in ranking]
     ax.bar(range(len(names)), vals, color=colors)
+    # a value written at its bar's end: a negative one at zero instead, inside the axes (written at
+    # a shrink of -1.8 it lay far below them, and constrained layout, fitting it into the figure,
+    # collapsed the axes to nothing: a nominal 40-run lab dataset's sensor_lag)
     for k, v in enumerate(vals):
-        ax.text(k, v, f"{v:.3g}", ha="center", va="bottom", fontsize=9)
+        ax.text(k, max(v, 0.0), f"{v:.3g}", ha="center", va="bottom", fontsize=9)
+    lowest = min(vals, default=0.0)
+    if lowest < 0:
+        ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xticks(range(len(names)), [f"{k + 1}. {n}" for k, n in enumerate(names)], rotation=25, ha="right",
                   fontsize=9)
     ax.set_ylabel("shrink = 1 - after/before")
@@ -137,7 +148,7 @@ def plot_shrink(diagnosis):
         ax.axhline(shrink, color="k", ls="--", lw=1.0, label=f"whole chain ({' + '.join(diagnosis.chain)}): "
                                                              f"{shrink:.4g}")
         ax.legend(fontsize=9, loc="upper right")
-    ax.set_ylim(0, 1.12)
+    ax.set_ylim(max(lowest, SHRINK_AXIS_FLOOR) * 1.1 if lowest < 0 else 0.0, 1.12)
     ax.set_title(f"{diagnosis.dataset}: effects ranked by score; best = {best}", fontsize=11, y=TITLE_Y)
     ax.grid(True, axis="y", alpha=0.3)
     return fig
