@@ -12,7 +12,7 @@ import pytest
 
 from tapeid.data import Dataset, Run
 from tapeid.diagnose import Assessment, Evidence, ModelSpec, ResidualTests, assess, residual_tests
-from tapeid.diagnose._compare import STEADY_REL_FLOOR, response, steady_prediction
+from tapeid.diagnose._compare import STEADY_REL_FLOOR, response, start_state, steady_prediction
 from tapeid.diagnose._evidence import LINE_BINS, OrderLine, SteadyInput, order_line
 from tapeid.diagnose._residual import SKIP_S, ChannelTest, replay_residuals
 from tapeid.diagnose._verdict import hinted
@@ -275,3 +275,24 @@ def test_a_chain_with_a_lag_far_below_the_sample_time_replays_with_the_substeps_
     swing = np.std(run.signals["T"])
     assert all(np.all(np.isfinite(e)) for e in res_T + res_V)
     assert 0.005 * swing < max(np.max(np.abs(e)) for e in res_T) < 0.05 * swing
+
+
+def test_a_replay_with_an_air_film_starts_at_the_measured_tension():
+    """A blind check's case (lab, --combos, seed 1, case 8: an air film of K_eff 576 N/m and an
+    eccentric reel 2): the replays started from the stretch T0/K, at a tension T0 K_eff/K (0.08 N of
+    0.28 N), and the eccentricity came out 33 % low. The start's spring force is the measured
+    tension now; the plain spring's start is T0/K as before, to the bit."""
+    V, T0, K_eff = 5.0, 0.28, 575.7
+    w1, w2 = V / OP.r1, V / OP.r2  # no stretch rate: the tension is the spring's force alone
+    spec = ModelSpec(PLANT, ("air_entrainment",), {"air_entrainment.K_eff": K_eff})
+    model, _, vals, p = spec.replayer(FS)
+    x0 = model.initial_state(PLANT, OP.r1, OP.r2, w1, w2, T0 / PLANT.K, vals)
+    assert float(model.tension(x0, np.zeros(2), p)) == pytest.approx(T0 * K_eff / PLANT.K, rel=1e-9)  # the old start
+    x = start_state(model, PLANT, OP.r1, OP.r2, w1, w2, T0, vals, p)
+    assert float(model.tension(x, np.zeros(2), p)) == pytest.approx(T0, rel=1e-9)
+    S = model.state_names.index("S")
+    assert x[S] == pytest.approx(T0 / K_eff, rel=1e-9)  # the film at 5 m/s, 0.28 N: the spring K_eff
+    assert np.array_equal(np.delete(x, S), np.delete(x0, S))  # the film's state that of the measured tension
+    nominal, _, nvals, np_ = SPEC.replayer(FS)
+    run_x = start_state(nominal, PLANT, OP.r1, OP.r2, w1 * 1.01, w2, T0, nvals, np_)
+    assert np.array_equal(run_x, nominal.initial_state(PLANT, OP.r1, OP.r2, w1 * 1.01, w2, T0 / PLANT.K, nvals))

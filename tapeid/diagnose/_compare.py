@@ -21,7 +21,7 @@ uncertainty.
 
 from __future__ import annotations
 
-__all__ = ["Assessment", "ModelSpec", "assess"]
+__all__ = ["Assessment", "ModelSpec", "assess", "start_state"]
 
 import math
 from collections.abc import Mapping
@@ -107,6 +107,33 @@ class ModelSpec:
         p = model.parameter_vector(self.plant, vals)
         sim = Simulator(model, sample_time=1.0 / fs, substeps=min_substeps(model, p, 1.0 / fs), compile="sample")
         return model, sim, vals, p
+
+
+def start_state(model: TransportModel, plant: PlantParameters, r1: float, r2: float, omega1: float, omega2: float,
+                tension: float, vals: Mapping[str, float], p: np.ndarray) -> np.ndarray:
+    """The state of a replay started from a measured one: radii [m], reel speeds [rad/s] and the
+    stretch S whose spring force is the measured ``tension`` [N].
+
+    S = T/K is that of the plain spring (eq. (9)); an air film in series softens the spring to
+    K(c) = 1/(1/K + c) (air_entrainment), and from T/K a replay started at T K(c)/K (0.08 N of
+    0.28 N with K_eff 575 N/m), where the film, softer at a low tension, changed the replayed
+    response: a blind check's eccentricity came out 33 % low with an air film. The film's own
+    state is that of the measured tension already (`initial_state` gives it for the tension K S),
+    so the stretch alone is scaled, by K/K(c); the spring's K(c) is the slope of the model's
+    tension in S (eq. (9) is affine in S: K(c) S + D dS/dt)."""
+    x = model.initial_state(plant, r1, r2, omega1, omega2, tension / plant.K, vals)
+    i = model.state_names.index("S")
+    S = float(x[i])
+    if S <= 0:
+        return x
+    x2 = x.copy()
+    x2[i] = 2 * S
+    T1, T2 = float(model.tension(x, np.zeros(2), p)), float(model.tension(x2, np.zeros(2), p))
+    spring = (T2 - T1) / S
+    # (the plain spring's stretch left as it is, to the bit; a slack start, T1 = 0, has no slope)
+    if T1 > 0 and spring > 0 and abs(spring - plant.K) > 1e-9 * plant.K:
+        x[i] = S * plant.K / spring
+    return x
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
-from tapeid.diagnose._compare import ModelSpec, response, steady_block, steady_prediction
+from tapeid.diagnose._compare import ModelSpec, response, start_state, steady_block, steady_prediction
 from tapeid.diagnose._evidence import LINE_BINS, Evidence
 from tapeid.diagnose._residual import ResidualTests
 from tapeid.errors import ParameterError, SolverError
@@ -223,8 +223,8 @@ def time_gaps(spec: ModelSpec, dataset, fs: float) -> list[Gap]:
     """Windows of start-up/steady runs where the replayed model's tension leaves the data.
 
     The measured inputs are replayed in segments of `SEGMENT_S`, each started from the measured
-    state (radii, reel speeds, stretch = T/K), so that a local model error is not confused with
-    the drift an open-loop replay of a closed-loop record accumulates.
+    state (radii, reel speeds, the stretch of the measured tension: `start_state`), so that a local
+    model error is not confused with the drift an open-loop replay of a closed-loop record accumulates.
     """
     runs = [r for r in dataset.runs if r.kind in ("startup", "steady")]
     if not runs:
@@ -243,10 +243,10 @@ def time_gaps(spec: ModelSpec, dataset, fs: float) -> list[Gap]:
         r1, r2 = run.radii(eps)
         starts = range(0, n, seg)
         try:
-            x0s = np.array([model.initial_state(
-                spec.plant, float(np.clip(r1[k], spec.plant.r_inner, spec.plant.r_outer)),
+            x0s = np.array([start_state(
+                model, spec.plant, float(np.clip(r1[k], spec.plant.r_inner, spec.plant.r_outer)),
                 float(np.clip(r2[k], spec.plant.r_inner, spec.plant.r_outer)), run.signals["omega1"][k],
-                run.signals["omega2"][k], max(float(T[k]), 0.0) / spec.plant.K, vals) for k in starts])
+                run.signals["omega2"][k], max(float(T[k]), 0.0), vals, p) for k in starts])
             us = np.stack([run.u[k:k + seg] for k in starts])
             y = np.concatenate([r.y[:, 1] for r in sim.simulate_runs(x0s, us, p)])
         except (SolverError, ParameterError):

@@ -66,7 +66,7 @@ import numpy as np
 from scipy import special  # chi-square tails (scipy.stats costs half a second to import)
 
 from tapeid.diagnose._adequacy import effects_tested_by
-from tapeid.diagnose._compare import Assessment, ModelSpec, assess, steady_prediction
+from tapeid.diagnose._compare import Assessment, ModelSpec, assess, start_state, steady_prediction
 from tapeid.diagnose._evidence import Evidence, band_of, order_line, residual_lines
 from tapeid.diagnose._verdict import block_limit
 from tapeid.errors import ParameterError, SolverError
@@ -293,13 +293,13 @@ def _replay_line(spec: ModelSpec, run, sim: Simulator, model: TransportModel, re
     """Order-1 amplitude [N] of the tension difference between e = E_REF on ``reel`` and e = 0."""
     p_vals = spec.parameters(model)
     w1, w2 = run.signals["omega1"][0], run.signals["omega2"][0]
-    stretch = max(float(run.signals["T"][0]), 0.0) / spec.plant.K
+    T0 = max(float(run.signals["T"][0]), 0.0)
     ys = []
     name = _one(LINES)
     for e in (0.0, E_REF):
         vals = dict(p_vals, **{f"{name}.{k}": v for k, v in EFFECTS[name].from_report(reel, e).items()})
         p = model.parameter_vector(spec.plant, vals)
-        x0 = model.initial_state(spec.plant, run.r1, run.r2, w1, w2, stretch, vals)
+        x0 = start_state(model, spec.plant, run.r1, run.r2, w1, w2, T0, vals, p)
         ys.append(sim.simulate(x0, run.u, p).y[:, 1])
     line = order_line(run.t, ys[1] - ys[0], run.signals[f"omega{reel}"], 0, reel)
     return 2.0 * math.sqrt(line.power) / line.n_points if line is not None else 0.0
@@ -443,8 +443,8 @@ def replay(spec: ModelSpec, fs: float):
 
     def predict(run):
         T0 = max(float(run.signals["T"][0]), 0.0)
-        x0 = model.initial_state(spec.plant, run.r1, run.r2, run.signals["omega1"][0], run.signals["omega2"][0],
-                                 T0 / spec.plant.K, vals)
+        x0 = start_state(model, spec.plant, run.r1, run.r2, run.signals["omega1"][0], run.signals["omega2"][0], T0,
+                         vals, p)
         return sim.simulate(x0, run.u, p).y[:, 1]
 
     return predict
