@@ -134,6 +134,28 @@ def identifiable_limit(key: str, value: float) -> float:
     return q.identifiable if q is not None and q.identifiable is not None else RELATIVE_LIMIT * abs(value)
 
 
+def promised_error(key: str, value: float) -> float:
+    """The error the output promises for a parameter it calls identifiable: the parameter's own
+    absolute limit (`EffectParameter.identifiable`: a delay's 0.5 ms, the ratio's 0.02), a lag's
+    `LAG_PROMISE` of its value (a time constant moves the response less than a gain), else
+    `PROMISE` of its value. The reported parameter is called identifiable only when two of its
+    honest standard errors fit inside it (`reported_verdict`): a value known to 4 % is no 5 %
+    answer (the spring at the operating speed keeps the same rule, `SPRING_AIM`)."""
+    q = parameter_of(key)[1] if "." in key else None
+    if q is not None and q.identifiable is not None:
+        return q.identifiable
+    return (LAG_PROMISE if is_lag(key) else PROMISE) * abs(value)
+
+
+#: The relative error promised for a parameter called identifiable (`promised_error`), and for a lag.
+PROMISE = 0.05
+LAG_PROMISE = 0.15
+#: A parameter the final fit keeps takes the probe's error of a parameter held at its neutral value
+#: when their estimates correlate beyond this in the probe (`_with_probe_errors`).
+LEANS_ON = 0.9
+#: A kept parameter moved by more than this many of its probe errors when the others are held
+#: leans on them (`_moved`).
+MOVED = 2.0
 #: The registry's tables at import.
 FITTABLE: tuple[str, ...] = fittable()
 #: The relative Cramer-Rao bound below which a parameter without a limit of its own is identifiable.
@@ -888,14 +910,19 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
 
 
 def _with_probe_errors(result: FitResult, keys: Sequence[str], by_key: Mapping[str, Identifiability],
-                       se_probe: Mapping[str, float]) -> FitResult:
+                       se_probe: Mapping[str, float], probe: _Probe | None = None) -> FitResult:
     """``result`` (fitted in the order of ``keys``) with the error of each parameter the probe does
     not identify (``by_key``) raised to its honest error in the probe (``se_probe``, every candidate
-    free), the covariance scaled to keep its correlations."""
+    free), and so the error of one whose probe estimate correlates beyond `LEANS_ON` with a
+    parameter the final fit holds (``probe``'s keys not in ``keys``): held, the other's error is
+    conditional on it being at its neutral value; the covariance scaled to keep its correlations."""
     se = np.array(result.se, dtype=float)
+    held = [j for j, k in enumerate(probe.keys) if k not in keys] if probe is not None else []
     for i, k in enumerate(keys):
         s = se_probe.get(k)
-        if k in by_key and not by_key[k].identifiable and s is not None and math.isfinite(s) and s > se[i]:
+        leans = bool(held) and k in probe.keys and any(
+            abs(probe.correlation[probe.keys.index(k), j]) > LEANS_ON for j in held)
+        if k in by_key and (not by_key[k].identifiable or leans) and s is not None and math.isfinite(s) and s > se[i]:
             se[i] = s
     if np.array_equal(se, result.se):
         return result
@@ -905,6 +932,27 @@ def _with_probe_errors(result: FitResult, keys: Sequence[str], by_key: Mapping[s
     cov = np.asarray(result.covariance, dtype=float) * np.outer(scale, scale)
     cov[np.diag_indices(len(se))] = se ** 2
     return dataclasses.replace(result, se=se, covariance=cov)
+
+
+def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
+                     result: FitResult) -> list[Identifiability]:
+    """``verdict`` with each reported parameter (``keys``, in ``result``'s order) called identifiable
+    only when two of its reported standard errors fit inside its promised error (`promised_error`):
+    the probe's Cramer-Rao bound selects the model, the reported error says how well it is known
+    (G-steps-lags: D = 1.864 +- 0.076, called identifiable at the probe's 10 % rule, lay 6.8 % off)."""
+    reported = {display_name(k): (promised_error(k, float(v)), float(s)) for k, v, s in zip(keys, result.values,
+                                                                                              result.se)}
+    out = []
+    for v in verdict:
+        if v.identifiable and v.name in reported:
+            promise, s = reported[v.name]
+            if not (math.isfinite(s) and 2 * s <= promise):
+                v = dataclasses.replace(v, identifiable=False, reason=(
+                    f"{v.reason}; its reported error {s:.3g} {v.unit} is above half the {promise:.3g} {v.unit} "
+                    "an identifiable parameter promises (two standard errors inside it): fitted, but not "
+                    "identifiable to that from these runs"))
+        out.append(v)
+    return out
 
 
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
@@ -947,6 +995,7 @@ class _Probe:
     values: np.ndarray
     verdict: list
     se: np.ndarray  # the honest standard errors (`honest_covariance`) [physical units]
+    correlation: np.ndarray  # the estimates' correlations (Fisher's; NaN where a bound is 0 or unbounded)
 
 
 def _probe_effects(film: bool) -> list[str]:
@@ -983,8 +1032,12 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = cov / np.outer(sd, sd)
     return _Probe(keys, effects, base, problem, sol, values,
-                  judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales)
+                  judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales,
+                  correlation)
 
 
 def film_weakness(film: _Probe) -> str | None:
@@ -1049,6 +1102,23 @@ def _final_fit(name: str, probe: _Probe, keys: Sequence[str], plant: PlantParame
                          "the final fit: " + (f"without {', '.join(dropped)}, which these runs do not identify"
                                               if dropped else "the structure as given")))
     return final, sol
+
+
+def _moved(probe: _Probe, final: LogsProblem, sol: LogsSolution, keys: Sequence[str]) -> str | None:
+    """How holding the parameters the probe does not identify moved the others, or None: a kept
+    parameter whose final estimate lies more than `MOVED` of its honest probe error from its probe
+    estimate leans on them (generator2 at 1 kHz, a 1 ms measurement delay and a 4 ms sensor lag on a
+    step run: the probe's 0.74 +- 0.67 ms delay held at none pulled K from 1995 +- 17 to 1900 and
+    the sensor lag from 3.99 to 4.94 ms, while the likelihood ratio stayed under its threshold)."""
+    values = dict(zip((q.key for q in final.fitted), sol.w[:final.n_theta] * final.scales))
+    worst, text = 0.0, None
+    for k, v, s in zip(probe.keys, probe.values, probe.se):
+        if k in keys and k in values and math.isfinite(s) and s > 0:
+            shift = abs(values[k] - v) / s
+            if shift > max(worst, MOVED):
+                worst, text = shift, (f"held, they move {display_name(k)} from {v:.4g} to {values[k]:.4g}, "
+                                      f"{shift:.2g} of its probe error")
+    return text
 
 
 def drop_statistic(full: LogsSolution, reduced: LogsSolution, dropped: Sequence[str], n: int) -> tuple[float, float]:
@@ -1172,11 +1242,27 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
         kept = [k for k in probe.keys if k not in keys and not by_key[k].identifiable and k not in at_floor
                 and abs(by_key[k].value - _neutral_value(k)) > resolution(k)  # one at its neutral value moves nothing
                 and math.isfinite(se_probe[k]) and se_probe[k] > 0]  # one the runs leave unbounded bounds nothing
-        if names is None and kept and statistic > threshold:
+        moved = _moved(probe, final, sol, keys)
+        # held, they move the others beyond their probe errors: so is a candidate the probe bounds
+        # but the selection finds no different from its neutral value (`present`) leaned on, and
+        # kept, not called identifiable (its error the probe's, `_with_probe_errors`)
+        leaned = [] if moved is None else [
+            k for k in probe.keys if k not in keys and k not in kept and by_key[k].identifiable
+            and k not in at_floor and abs(by_key[k].value - _neutral_value(k)) > resolution(k)
+            and math.isfinite(se_probe[k]) and se_probe[k] > 0]
+        if leaned:
+            by_key = {k: dataclasses.replace(v, identifiable=False) if k in leaned else v for k, v in by_key.items()}
+            verdict = [dataclasses.replace(v, identifiable=False, reason=f"{v.reason.replace(': left out', '')}; "
+                                           f"kept in the fit all the same: {moved}, so the other parameters' errors "
+                                           "carry its uncertainty") if k in leaned else v
+                       for k, v in zip(probe.keys, verdict)]
+            kept = kept + leaned
+        if names is None and kept and (statistic > threshold or moved is not None):
             keys = [k for k in probe.keys if k in keys or k in kept]
             trials[-1] = dataclasses.replace(trials[-1], decision="rejected", lr=statistic, threshold=threshold,
                                              note=f"{trials[-1].note}: likelihood ratio {statistic:.3g} against "
-                                                  f"the probe, threshold {threshold:.3g}: refused")
+                                                  f"the probe, threshold {threshold:.3g}"
+                                                  + ("" if moved is None else f"; {moved}") + ": refused")
             verdict = [dataclasses.replace(v, reason=v.reason.replace(
                 f"held at {_neutral(k)}", f"kept in the fit all the same: held at {_neutral(k)} it moves the fit "
                 f"(likelihood ratio {statistic:.3g} against the probe, threshold {threshold:.3g}), so the other "
@@ -1194,7 +1280,8 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     # values: its error is at least the probe's, where they are free (generator2's 3 ms input delay
     # at 500 Hz: the probe's delay and amplifier lag correlate at -1.000, each 0 or 3.0 +- 2.8 ms;
     # the delay, at 0, was held and the lag kept at 3.01 +- 0.036 ms, 83 standard errors from none)
-    result = _with_probe_errors(result, keys, by_key, dict(zip(probe.keys, probe.se)))
+    result = _with_probe_errors(result, keys, by_key, dict(zip(probe.keys, probe.se)), probe)
+    verdict = reported_verdict(verdict, keys, result)
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
     bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
