@@ -32,6 +32,7 @@ CASE_OF = {
     "test_lab_film_at_two_speeds_gives_one_verdict_for_the_spring_at_5_m_s": "L-film-2speeds",
     "test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film": "G-plain-2speeds",
     "test_generator2_step_run_with_three_lags_replays_the_final_fit_from_the_probe": "G-steps-lags",
+    "test_generator2_1khz_step_run_keeps_the_measurement_delay_the_others_lean_on": "G1k-steps-md",
 }
 
 
@@ -87,12 +88,16 @@ def _assert_criteria(sc) -> None:
 
 def test_lab_startup_and_slow_steady_run_do_not_identify_the_spring_at_5_m_s(fits):
     """The lab (input delay 2 ms, lags 6 and 3 ms), one start-up and a steady run at 0.5 m/s: K, D,
-    the delay and both lags identified within tolerance and within 3 se; the spring at 5 m/s called
-    not identifiable, naming the step experiment that would identify it."""
+    the delay and both lags identified within tolerance and within 3 se, but D (1.948 +- 0.060: its
+    3.1 % error is above the 2.5 % that puts a 5 % answer at two standard errors, so it is fitted but
+    not called identifiable); the spring at 5 m/s called not identifiable, naming the step
+    experiment that would identify it."""
     sc = _scored(fits, "plain")
     _assert_criteria(sc)
     assert {r.name for r in sc.rows} == {"K", "D", "tau", "sensor_lag.tau", "amplifier_lag.tau"}
-    assert all(r.identifiable for r in sc.rows)
+    assert all(r.identifiable for r in sc.rows if r.name != "D")
+    d = next(r for r in sc.rows if r.name == "D")
+    assert d.identifiable is False and d.se > 0.025 * d.value
     assert sc.operating is not None and sc.operating.identifiable is False
     assert "tapeid excite --steps" in sc.operating.note
 
@@ -191,3 +196,23 @@ def test_generator2_step_run_with_three_lags_replays_the_final_fit_from_the_prob
     rows = {r.name: r for r in sc.rows}
     for name in ("tau", "sensor_lag.tau", "amplifier_lag.tau"):
         assert abs(rows[name].value - rows[name].truth) <= tolerance(name, rows[name].truth)[0], rows[name]
+    # D 1.864 +- 0.076 (-6.8 %): its 4.1 % error is above the 2.5 % that puts a 5 % answer at two
+    # standard errors, so it is not called identifiable (at the probe's 10 % rule it was, and missed)
+    assert rows["D"].se > 0.025 * rows["D"].value and rows["D"].identifiable is False
+    _assert_criteria(sc)
+
+
+def test_generator2_1khz_step_run_keeps_the_measurement_delay_the_others_lean_on(fits):
+    """generator2 at 1 kHz, a step run with a 1 ms measurement delay and a 4 ms sensor lag: the probe
+    finds the delay at 0.74 +- 0.67 ms, no different from none, and held at none it pulled K from
+    1995 to 1900 (-8.7 se) and the sensor lag from 3.99 to 4.94 ms (+11 se) under a likelihood ratio
+    below its threshold. A kept parameter moved beyond 2 of its probe errors leans on the held one:
+    the delay is kept (not called identifiable, its error the probe's), and every reported
+    parameter is within 3 se, the identifiable ones within tolerance."""
+    ident, sc = _verdicts(fits, "G1k-steps-md")
+    rows = {r.name: r for r in sc.rows}
+    assert "measurement_delay.tau" in rows and rows["measurement_delay.tau"].identifiable is False
+    assert rows["measurement_delay.tau"].se > 5e-4
+    refused = [t for t in ident.selection if t.action == "drop" and t.decision == "rejected"]
+    assert refused and "of its probe error" in refused[0].note
+    _assert_criteria(sc)

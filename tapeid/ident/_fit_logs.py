@@ -1281,7 +1281,6 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     # at 500 Hz: the probe's delay and amplifier lag correlate at -1.000, each 0 or 3.0 +- 2.8 ms;
     # the delay, at 0, was held and the lag kept at 3.01 +- 0.036 ms, 83 standard errors from none)
     result = _with_probe_errors(result, keys, by_key, dict(zip(probe.keys, probe.se)), probe)
-    verdict = reported_verdict(verdict, keys, result)
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
     bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
@@ -1306,6 +1305,8 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
                 f"(see {at_op.name})")) if same and v.name == spring and v.identifiable else v
                 for v in verdict]
             verdict = [*verdict, at_op]
+    # after the operating point's verdict, whose reason a spring it calls not identifiable points to
+    verdict = reported_verdict(verdict, keys, result)
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
