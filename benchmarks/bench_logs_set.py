@@ -13,11 +13,12 @@ counts: datasets fully within 3 se, parameters within 3 se, identifiable ones wi
 crashes; the wall and CPU time of the fits. A plain spring fitted on a film plant is compared with
 the spring at the speed the output says the runs observe it.
 
-Last full run (load 8-9 on 2 cores, 1101 s wall): 22/25 datasets (88 %) with every reported
-parameter within 3 se (18/25 before the final fit's carried start and the probe's errors for the
-parameters it does not identify), 115/121 parameters, 90/97 called identifiable within tolerance,
-21/25 passing both, no crash; misses L-steady2-lags, G-steps-lags (tolerance only: D -6.8 %),
-G-lags-start, G1k-steps-md (README.md's benchmark table says why).
+Last full run (load 8-10 on 2 cores, 1242 s wall): 23/25 datasets (92 %) with every reported
+parameter within 3 se (22/25 before a parameter was called identifiable only with two reported
+errors inside its tolerance and a held delay the others lean on kept; 18/25 before the final fit's
+carried start and the probe's errors for the parameters it does not identify), 119/123
+parameters, 76/78 called identifiable within tolerance, 23/25 passing both, no crash; misses
+L-steady2-lags and G-lags-start (README.md's benchmark table says why).
 
 Usage: ``python benchmarks/bench_logs_set.py [--cases plain,film,...] [--seed 0]`` (``--seed``
 is added to every case's seed; ``--list`` lists the cases).

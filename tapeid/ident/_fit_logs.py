@@ -53,7 +53,10 @@ free, with the initial states as nuisance. A parameter whose Cramer-Rao bound is
 against its value (`identifiable_limit`) is named as not identifiable with its bound and the reason (the
 runs do not excite it, or it cannot be told from another parameter), held at its neutral value (a
 lag absent, no delay) and left out of the fit; so is an identifiable one whose estimate does not
-differ from its neutral value (`present`).
+differ from its neutral value (`present`), unless holding it moves a kept parameter beyond
+`MOVED` of its probe error (`_moved`): then it is kept, not called identifiable. The bound
+selects the model; the output calls a reported parameter identifiable only when two of its
+reported errors fit inside the error it promises (`promised_error`, `reported_verdict`).
 
 The spring: a start-up from rest (`START_FRACTION`) passes through the tape at rest, and an air
 film that builds with speed (``air_entrainment``) shows as a spring that softens over the run. So
