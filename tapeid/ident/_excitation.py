@@ -39,7 +39,6 @@ from pathlib import Path
 
 import numpy as np
 
-from tapeid.control import discretize
 from tapeid.errors import DatasetError, ParameterError
 from tapeid.files import read_excite_folder
 from tapeid.model import PlantParameters, TransportModel, measurement_effects
@@ -259,6 +258,7 @@ def closed_loop_tension_response(plant_model, design, op, freqs_hz: np.ndarray,
     in the measurement path only (`MEASUREMENT_EFFECTS`: a sensor lag or delay filters the T the
     controller sees, not the tension that may slacken).
     """
+    from tapeid.control import discretize  # on first use: identify never needs tapeid.control (~35 ms to import)
     w = 2 * np.pi * np.asarray(freqs_hz, float)
     G = plant_model.response(freqs_hz, op, sampled=True)              # (nf, 2, 2)
     disc = discretize(design)

@@ -58,7 +58,6 @@ from tapeid.ident._engine import (
     slot_unit,
 )
 from tapeid.ident._estimators import estimate_frf, leave_one_out_arrays, run_arrays
-from tapeid.ident._fit_logs import fit_logs, fittable, log_runs
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
 from tapeid.ident._frf import FrequencyResponse
 from tapeid.ident._periodic import analyze_multisine, analyze_periodic, multisine_arrays
@@ -564,6 +563,7 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
                   assessment: DataAssessment | None = None) -> Identification:
     """The time-domain output-error fit of a dataset without injection (start-up, steady and other
     operating runs; `tapeid.ident._fit_logs`), reported as `identify` reports a frequency response."""
+    from tapeid.ident._fit_logs import fit_logs, fittable, log_runs  # on first use: a response fit never needs it (~25 ms)
     runs = log_runs(ds)
     steady = [r for r in runs if r.kind == "steady"]
     op = assessment.operating_point if assessment is not None else operating_point_of(ds, steady or runs)

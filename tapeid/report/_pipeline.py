@@ -45,7 +45,6 @@ from typing import Any
 import numpy as np
 
 from tapeid import __version__
-from tapeid.control import design_to_dict
 from tapeid.data import has_mat_table, load_dataset, load_mat_dataset
 from tapeid.diagnose import diagnose
 from tapeid.errors import DatasetError, ParameterError, SolverError, TapeidError
@@ -553,6 +552,7 @@ def tune_stage(ctx: Context) -> StageOutput:
     """Tuning against the fitted model (`tapeid.tune`): the spec ``--tune SPEC.toml`` on the
     plant set of the identify stage's fit, verified independently; the tuned design's loops
     (numerator and denominator in s) go into the section."""
+    from tapeid.control import design_to_dict  # only with --tune: identify and diagnose never need tapeid.control
     from tapeid.tune import load_spec, plant_set_for, tune  # only with --tune: its import is a fifth of a second
 
     spec = load_spec(ctx.settings.tune_spec)
