@@ -104,6 +104,9 @@ def slot_unit(slot: str) -> str:
 UNITS: Mapping[str, str] = MappingProxyType({s: slot_unit(s) for s in SLOTS})
 #: IPOPT's iteration limit per solve.
 MAX_ITERATIONS = 150
+#: The engine's solves run the Ctrl-C check (CasADi's iteration callback) at every this many
+#: IPOPT iterations (~12 ms each), not at each one: the check costs a gradient evaluation.
+CALLBACK_STEP = 8
 #: Points of the grid on which the cost is screened for the starts of a multimodal slot.
 SCREEN_POINTS = 41
 
@@ -357,7 +360,12 @@ class EngineProblem:
             # keep a warm start where it is: a nested trial starts at its parent's optimum
             "bound_push": 1e-10, "bound_frac": 1e-10, "mu_init": 1e-6,
             "warm_start_init_point": "yes", "warm_start_bound_push": 1e-10,
-            "warm_start_bound_frac": 1e-10, "warm_start_mult_bound_push": 1e-10}, hess_lag=hess)
+            "warm_start_bound_frac": 1e-10, "warm_start_mult_bound_push": 1e-10}, hess_lag=hess,
+            # CasADi's iteration callback (the Ctrl-C check, `tapeid.model.ipopt_solver`) evaluates
+            # the cost's gradient once more at each iterate it runs at (paper-fig4: 457 gradients
+            # for 194 iterations, 262 without it); every CALLBACK_STEP-th iteration: the same
+            # iterates, a Ctrl-C within CALLBACK_STEP iterations (~0.1 s)
+            iteration_callback_step=CALLBACK_STEP)
         return jacobians, response_jacobians, solver
 
     def functions_for(self, free: Sequence[str]) -> tuple:

@@ -15,7 +15,9 @@ every 20 ms did not always win it either). So during a solve `IpoptSolver`'s han
 nothing: it records the interrupt, and the solve's iteration callback (CasADi's
 ``iteration_callback``, called at the end of every IPOPT iteration) returns 1, which IPOPT obeys
 with ``User_Requested_Stop``; the interrupt is raised again as soon as CasADi returns (within one
-iteration of the signal: milliseconds). The command line turns it into exit status 130 with one line.
+iteration of the signal: milliseconds; within ``iteration_callback_step`` iterations for a solver
+that runs the callback only every few, as the fitting engine's: each run costs CasADi a gradient).
+The command line turns it into exit status 130 with one line.
 Only the main thread receives signals, so a solve in another thread runs as CasADi runs it.
 
 Building a problem is one long call too: CasADi's Jacobian of the fitting engine's whole residual
