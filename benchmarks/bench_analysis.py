@@ -106,6 +106,33 @@ the agents' environment), the engine build ~0.9 s (0.5 s of it the SX forward de
 response polynomials), 17 IPOPT solves ~2.0 s (194 iterations; each ~7 ms of Hessian, ~1 ms of
 gradient, asked twice). The targets in CPU time: diagnose and report below theirs, identify
 0.4 s above.
+
+Measured 2026-12-24 09:49-09:58 UTC after the third speed work (branch ``speed4``),
+``python benchmarks/bench_analysis.py --repeats 2 --baseline e13b953`` (medians; load average
+9-11 on the 2 cores, the identify "after" CPU 3.9 and 4.5 s in the two repeats)::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify         14.1s       11.0s        5.6s        4.2s         5.4s     4.0s
+    diagnose         18.8s       13.8s        7.9s        6.1s        17.4s     8.0s
+    report           22.1s       17.3s       14.1s       11.3s        34.0s    15.0s
+
+What that work changed (identify's text and --json byte for byte the same; tests/test_identify.py,
+test_selection.py and test_interrupt.py's identify/diagnose stops pass): the engine's solves run
+CasADi's iteration callback (the Ctrl-C check) every 8th IPOPT iteration, not at each: each run
+of it evaluates the cost's gradient once more (paper-fig4: 457 -> 278 gradients for the same 194
+iterates, 0.51-0.54 -> 0.33 s CPU; a Ctrl-C now stops a solve within 8 iterations, ~0.1 s);
+identify and diagnose no longer import tapeid.control nor the logs fit (~5 ms: tapeid's own
+imports are ~0.1 s of the ~0.45 s, the rest numpy 0.17 s, scipy.linalg/special 0.3 s, of which
+~0.12 s is numpy's lazy submodules f2py, testing, ma... that scipy's array-API shim touches with
+``hasattr`` on every name of ``dir(numpy)``). Tried and left: the response polynomials' forward
+derivative (``fwd11_engine_polynomials``, 875 k SX instructions) compiled to C: a 24 MB source,
+gcc -O0 100 s and 3.7 GB to compile, then 3.7 ms a call against ~6 ms in CasADi's VM (no cache
+worth a first run of that length); the screen's cost map without its reduced data input (free to
+build instead of 0.04 s, but each screen 0.18 s instead of 0.03 s). Left in identify's ~4.0-4.2 s
+(quiet load): imports ~0.45 s plus interpreter start, the engine build ~0.7-0.8 s (0.69 s the MX
+Jacobian of the residual, most of it forming the SX forward derivative; nlpsol 0.19 s; the
+screen's map 0.04-0.08 s), 17 solves ~2.0 s (Hessian 193 x ~7.5 ms = 1.4-1.5 s, gradient 0.33 s,
+cost 0.1 s), the FRF, the jackknife and the assessment ~0.4 s.
 """
 
 from __future__ import annotations
