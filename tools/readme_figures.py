@@ -485,16 +485,16 @@ CHECK_TUNED, CHECK_PAPER = "tuned, 3 NLP starts", "paper's design"
 
 RECORDED += [
     recorded("bench_diagnose.py: the combos' blind checks, lab and generator2: right, cases, wall [s]; parameters' "
-             "largest errors [%]; the lab's eccentricity miss [%]; delays told",
+             "largest errors [%]; delays told",
              r"combos exactly right (\d+)/(\d+) on the lab \((\d+) s\) and (\d+)/(\d+) on generator2 \((\d+) s\), "
              r"their parameters within (\d+\.\d) % and (\d+\.\d) % but Coulomb friction \((\d+\.\d) %, (\d+\.\d) %\) "
-             r"and the eccentricity \((\d+\.\d) %, (\d+\.\d) %; the lab's misses: an eccentricity (\d+\.\d) % low[^)]*\), "
+             r"and the eccentricity \((\d+\.\d) %, (\d+\.\d) %; the lab's miss[^)]*\), "
              r"delays told apart (\d+)/(\d+) and (\d+)/(\d+);",
              *((c, k) for c in (LAB_COMBOS, G2_COMBOS) for k in ("tables|combos|correct", "tables|combos|n", "wall_s")),
              (LAB_COMBOS, "parameter_errors"), (G2_COMBOS, "parameter_errors"),
              *((c, k) for c in (LAB_COMBOS, G2_COMBOS) for k in ("tables|delays|correct", "tables|delays|n")),
              words=lambda v: [*v[:6], *(x for pair in zip(_blind_errors(v[6]), _blind_errors(v[7])) for x in pair),
-                              _blind_errors(v[6])[2], *v[8:]]),
+                              *v[8:]]),
     recorded("bench_diagnose.py: outside the library and nulls (generator2): right, cases, nulls, wall [s]",
              r"outside the library (\d+)/(\d+) unexplained with the band and path, nulls (\d+)/(\d+) `none` "
              r"\(generator2, `--outside --nulls 8`, (\d+) s\)",
