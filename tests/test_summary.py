@@ -147,13 +147,15 @@ def test_identify_and_diagnose_say_the_reports_verdict_and_steps(analyses, name)
 def test_paper_startup_is_not_sent_to_tuning(analyses):
     """The issue's case: an adequate time-domain fit of start-ups, which do not excite the air film
     (its trial is rejected: its spring's error above 10 %, `film_weakness`) nor the spring at the
-    operating speed: the plain spring they see, and "K_eff at 5.08 m/s" not identifiable."""
+    operating speed: the plain spring they see (K 1800 +- 78 N/m, D 2.31 +- 0.14 N s/m: errors above
+    half the 5 % an identifiable parameter promises, so not identifiable either), and "K_eff at 5.08
+    m/s" not identifiable."""
     doc, _, rdir = analyses["paper-startup"]
     s = doc["summary"]
     assert s["fit_verdict"]["kind"] == "unidentifiable"
-    # the spring at the operating speed (the start-ups' 5.08 m/s: issue 24)
-    assert s["fit_verdict"]["weak"] == ["K_eff at 5.08 m/s"]
-    assert s["verdict"][0].startswith("Fit ADEQUATE, BUT NOT IDENTIFIABLE from these data: K_eff at 5.08 m/s")
+    # the spring at the operating speed (the start-ups' 5.08 m/s: issue 24), and K and D to 5 %
+    assert s["fit_verdict"]["weak"] == ["K", "D", "K_eff at 5.08 m/s"]
+    assert s["verdict"][0].startswith("Fit ADEQUATE, BUT NOT IDENTIFIABLE from these data: K, D, K_eff at 5.08 m/s")
     # the experiment that identifies it: set-point steps at that speed, written inside the report's folder
     assert s["next"][0]["kind"] == "experiment" and s["next"][0]["command"] == \
         f"tapeid excite --steps --design design/paper.toml --speed 5.08 --tension 0.28 -o {rdir}/steps"
