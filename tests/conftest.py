@@ -142,6 +142,16 @@ def _timed(function: Callable, item) -> tuple[int, float, object]:
     return os.getpid(), time.process_time() - t0, result
 
 
+def pytest_collection_modifyitems(config, items):
+    """The modules that compute for minutes (a test marked ``slow`` or ``notebook``) run first, the
+    rest after in their usual order: with ``-n auto`` each module stays on one worker (``--dist
+    loadscope``, pyproject.toml), and a module of minutes started last would leave the other core
+    idle to the end of the run (longest first: the usual remedy of a greedy schedule)."""
+    long = {item.module.__name__ for item in items
+            if item.get_closest_marker("slow") or item.get_closest_marker("notebook")}
+    items.sort(key=lambda item: item.module.__name__ not in long)  # a stable sort: the order within stays
+
+
 @pytest.fixture(scope="session")
 def paper_design():
     """The paper's controller design, loaded once."""

@@ -43,6 +43,7 @@ def selection_scores():
     return scores, results
 
 
+@pytest.mark.slow  # 32 datasets made and identified: minutes
 def test_selection_set_right_structure_and_parameters(selection_scores):
     scores, _ = selection_scores
     assert len(scores) >= 30
