@@ -5,6 +5,7 @@ import pytest
 
 from tapeid.errors import ParameterError
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, make_effects, simulate_reference, trim
+from tapeid.model._simulate import FLAT_SUBSTEPS
 
 DT = 0.002
 
@@ -126,7 +127,7 @@ def _assert_matches_central_differences(sim, m, x0, u, p, dY, names):
         assert np.max(np.abs(fd - dY[:, :, j])) < 1e-5 * np.max(np.abs(fd)), name
 
 
-def _checked_sensitivity(effects, values, states):
+def _checked_sensitivity(effects, values, states, substeps=4):
     """The output sensitivity to x0 of the Table II plant with ``effects`` (parameters ``values``)
     over 300 samples of inputs about the trim, checked against central differences in ``states``:
     ``(model, p, simulator, x0, u, dY)``."""
@@ -135,7 +136,7 @@ def _checked_sensitivity(effects, values, states):
     p = m.parameter_vector(plant, values)
     x0, u0 = trim(m, plant, OperatingPoint(), p)
     u = u0 + 0.05 * np.random.default_rng(0).standard_normal((300, 2))
-    sim = Simulator(m, DT, 4, compile=False)
+    sim = Simulator(m, DT, substeps, compile=False)
     dY = sim.output_sensitivity(x0, u, p)
     assert dY.shape == (300, 2, m.n_states)
     _assert_matches_central_differences(sim, m, x0, u, p, dY, states)
@@ -168,6 +169,19 @@ def test_output_sensitivity_with_a_measurement_delay_is_exact():
     np.testing.assert_array_equal(dY2[:, 0], dY0[:, 0])
     np.testing.assert_array_equal(dY2[2:, 1], dY0[:-2, 1])
     np.testing.assert_array_equal(dY2[:2, 1], dY0[[0, 0], 1])
+
+
+def test_output_sensitivity_over_many_substeps_is_the_chained_substep_and_exact():
+    """Beyond FLAT_SUBSTEPS the sensitivity sample chains one substep's sensitivity (its C does not
+    grow with the substeps: 50 substeps of one flat expression took two minutes to compile); with
+    12 substeps, an input delay of 1.5 samples and a measurement delay of 1.65 samples, it agrees
+    with central differences of whole simulations (relative 1e-5)."""
+    assert 12 > FLAT_SUBSTEPS
+    _checked_sensitivity(["measurement_delay", "transport_delay", "amplifier_lag"],
+                         {"measurement_delay.tau": 0.0033, "transport_delay.tau": 0.003, "amplifier_lag.tau": 3e-4},
+                         ("S", "omega1", "omega2"), substeps=12)
+    _checked_sensitivity(["air_entrainment"], {"air_entrainment.K_eff": 600.0, "air_entrainment.tau_air": 0.5},
+                         ("S", "air_entrainment.compliance"), substeps=12)
 
 
 def test_measurement_delay_runs_together_match_one_by_one_and_the_reference_refuses_it():

@@ -89,6 +89,11 @@ def rk4(ode: ca.Function, x, u, p, h, n: int):
 #: machine; -O1 compiles it in a few seconds (once per model structure, cached on disk), -O3
 #: would take several times longer for little more.
 SENSITIVITY_FLAGS = ("-O1",)
+#: RK4 substeps up to which a sensitivity step is one flat expression. Its C grows with the
+#: substeps (the Jacobian through every one of them): 4 compile in a few seconds, 50 (an amplifier
+#: lag of 40 us replayed at 500 Hz, `min_substeps`) took two minutes. Beyond, one substep's
+#: sensitivity is chained by ``mapaccum``, a loop in the generated C of the same size for any count.
+FLAT_SUBSTEPS = 4
 #: Compiler flags of the one sample of ``Simulator(compile="sample")``: ~3,000 operations, a few
 #: tenths of a second to compile (once per model structure, cached on disk), then about ten times
 #: faster than CasADi's virtual machine.
@@ -104,8 +109,9 @@ def _structure_key(model: TransportModel, sample_time: float, substeps: int, nam
     effects = effects_key(model)
     if effects is None:
         return None
-    parts = [name, repr((model.state_names, model.parameter_names, float(sample_time), int(substeps))),
-             _package_digest(), *effects]
+    # the build of a sensitivity step (flat or chained) is part of what it is
+    parts = [name, repr((model.state_names, model.parameter_names, float(sample_time), int(substeps),
+                         int(substeps) > FLAT_SUBSTEPS)), _package_digest(), *effects]
     return "\n".join(parts)
 
 
@@ -404,6 +410,8 @@ class Simulator:
             return self._delayed_output_sensitivity(x0, u_prev, u_now, p, frac)
         if self._sensitivity is None:
             def build() -> ca.Function:
+                if self.substeps > FLAT_SUBSTEPS:
+                    return self._chained_sensitivity_sample(measured=False)
                 x = ca.SX.sym("x", nx)
                 S = ca.SX.sym("S", nx, nx)
                 up, un, q, fr = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
@@ -425,6 +433,8 @@ class Simulator:
         key = ("measured", N)
         if key not in self._sensitivity_records:
             def build() -> ca.Function:
+                if self.substeps > FLAT_SUBSTEPS:
+                    return self._chained_sensitivity_sample(measured=True)
                 x = ca.SX.sym("x", nx)
                 S = ca.SX.sym("S", nx, nx)
                 up, un, q = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p))
@@ -442,6 +452,48 @@ class Simulator:
         dY = np.asarray(dY).T.reshape(N, nx, 2).transpose(0, 2, 1).copy()
         dY[:, 1, :] = self.delay_output(dY[:, 1, :], np.asarray(dTg).T, p)
         return dY
+
+
+    def _chained_sensitivity_sample(self, measured: bool) -> ca.Function:
+        """The sensitivity sample of `output_sensitivity` (``measured``: of the output-delay chain)
+        for more than `FLAT_SUBSTEPS` substeps: the same RK4 substeps and the same derivatives as
+        the flat expression, one substep's sensitivity (x, S) -> (x+, dx+/dx S) chained by
+        ``mapaccum`` over the substeps, so that its generated C does not grow with their count."""
+        model, n = self.model, self.substeps
+        nx, npar = model.n_states, len(model.parameter_names)
+        xs, Ss = ca.SX.sym("x", nx), ca.SX.sym("S", nx, nx)
+        us, qs, hs = ca.SX.sym("u", 2), ca.SX.sym("p", npar), ca.SX.sym("h")
+        x1 = rk4(model.ode, xs, us, qs, hs, 1)
+        substep = ca.Function("tapeid_substep_sensitivity", [xs, Ss, us, qs, hs], [x1, ca.jacobian(x1, xs) @ Ss],
+                              {"cse": True})
+        chain = substep.mapaccum("tapeid_substeps_sensitivity", n, 2)
+        y = model.output(xs, us, qs)
+        dy = ca.Function("tapeid_output_sensitivity", [xs, Ss, us, qs],
+                         [ca.reshape(ca.jacobian(y, xs) @ Ss, 2 * nx, 1), ca.reshape(ca.jacobian(y[1], xs) @ Ss, nx, 1)],
+                         {"cse": True})
+        x, S = ca.MX.sym("x", nx), ca.MX.sym("S", nx, nx)
+        up, un, q, fr = ca.MX.sym("u_prev", 2), ca.MX.sym("u", 2), ca.MX.sym("p", npar), ca.MX.sym("frac")
+        h = self.sample_time / n
+
+        def advance(x, S, u, step):  # n substeps of size ``step`` with ``u`` held
+            X, SS = chain(x, S, ca.repmat(u, 1, n), ca.repmat(q, 1, n), ca.repmat(step, 1, n))
+            return X[:, -1], SS[:, -nx:]
+
+        if model.input_delay_parameter is None:
+            x_next, S_next = advance(x, S, un, h)
+        else:
+            x_next, S_next = advance(*advance(x, S, up, fr * h), un, (1 - fr) * h)
+        dY = dy(x, S, un, q)[0]
+        if not measured:
+            return ca.Function("tapeid_sensitivity_sample", [x, S, up, un, q, fr], [x_next, S_next, dY])
+        g = ca.MX.sym("g")
+        if model.input_delay_parameter is None:
+            x_g, S_g = advance(x, S, un, g * h)
+        else:  # u_prev up to min(frac, g), then u up to g, as `measure`
+            a = ca.fmin(fr, g)
+            x_g, S_g = advance(*advance(x, S, up, a * h), un, (g - a) * h)
+        return ca.Function("tapeid_measured_sensitivity_sample", [x, S, up, un, q, fr, g],
+                           [x_next, S_next, dY, dy(x_g, S_g, un, q)[1]])
 
 
 def simulate_reference(model: TransportModel, x0, u, p, sample_time: float = 0.002,
