@@ -482,15 +482,26 @@ class LogsProblem:
 
     def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nw), window-sparse
-        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost)."""
+        (None without ``jacobian``: the replay without sensitivities, for a trial step's cost).
+
+        With ``velocity_average`` (V the encoders' angle differenced over a sample) the speed's
+        residual is compared as the tape position (`encoder_position`): ``sigma[0]`` is then the
+        position's noise [m], else the speed's [m/s]; ``sigma[1]`` the tension's [N]."""
         Y, dY = self.simulate(w, jacobian)
         R, W, _ = Y.shape
         weight = self.weights()
-        e = ((Y - self.win.y) / sigma * weight).ravel()
+        d = (Y - self.win.y) * weight
+        if self.velocity_average:
+            d[:, :, 0] = encoder_position(d[:, :, 0], weight[:, :, 0], self.win.sample_time)
+        e = (d / sigma).ravel()
         if not jacobian:
             return e, None
         J = np.zeros((R, W, 2, self.n_theta + R * self.nw))
-        dYw = dY / sigma[None, None, :, None] * weight[..., None]
+        dYw = dY * weight[..., None]
+        if self.velocity_average:
+            # the same linear map on each column of the Jacobian: exact
+            dYw[:, :, 0, :] = encoder_position(dYw[:, :, 0, :], weight[:, :, 0], self.win.sample_time)
+        dYw = dYw / sigma[None, None, :, None]
         J[..., :self.n_theta] = dYw[..., :self.n_theta]
         for r in range(R):
             c = self.n_theta + r * self.nw
@@ -598,14 +609,55 @@ def levenberg_marquardt(problem: LogsProblem, w0: np.ndarray, sigma: np.ndarray,
     return LogsSolution(w, cost, status, it, sigma, J, e)
 
 
-def noise_floor(win: Windows, orders: Sequence[int] = (2,)) -> np.ndarray:
-    """Standard deviation of white noise on each output from its differences of each of ``orders``
-    (robust: the median absolute deviation; white noise's n-th difference has the variance
-    C(2n, n) sigma^2), the smallest: a smooth response hardly reaches the second differences at
-    500 Hz, and a response that swings fast (the loop near its limit) less the higher ones."""
+def encoder_position(v: np.ndarray, counted: np.ndarray, sample_time: float) -> np.ndarray:
+    """The tape position [m] of a tape-speed residual ``v`` [m/s] (R, W) or its Jacobian
+    (R, W, n) over each window: its running sum times the sample time ``sample_time`` [s] over the
+    ``counted`` samples (R, W; 1 counted, 0 not: a prefix of the window), whitened against the
+    window's unknown starting count.
+
+    Why the position: V is each reel's encoder angle differenced over one sample (eq. (10), section
+    II-A: 4096 counts per revolution; generator2 2048), so its quantisation noise is white noise on
+    the angle, differenced: the speed's residual at the truth has a lag-1 autocorrelation near -0.5
+    (-0.45 on the lab's steady runs at 0.5 and 2 m/s, L-steady2-lags, the tension's 0.006), which a
+    fit that weights V as white reads as signal: there the sensor lag came out 12.1 +- 0.5 ms
+    against 6 (the likelihood of the wrong lag better by 62 on 2000 samples, all of it in V). Its
+    running sum is the angle's quantisation error q_k less the one of the count before the window,
+    q_-1: white but for that common term, so over the n counted samples the position error has the
+    covariance sigma_q^2 (I + 1 1^T), whose inverse square root is I - (1 - 1/sqrt(n + 1)) 1 1^T / n:
+    the running sum less that share of its mean is white (exact, and linear, so the Jacobian's
+    columns take the same map)."""
+    p = np.cumsum(v, axis=1) * sample_time
+    c = counted.reshape(counted.shape + (1,) * (v.ndim - 2))
+    p = p * c
+    n = np.maximum(np.sum(counted, axis=1), 1.0).reshape((-1,) + (1,) * (v.ndim - 1))
+    share = 1.0 - 1.0 / np.sqrt(n + 1.0)
+    return p - share * np.sum(p, axis=1, keepdims=True) / n * c
+
+
+def compared_outputs(win: Windows, position: bool = True) -> np.ndarray:
+    """(R, W, 2) the outputs as the residual compares them (`LogsProblem.residual`): with
+    ``position`` the logged speed's running sum over each window, the tape position [m] from the
+    window's start (`encoder_position`, whose noise is white), and the tension [N]."""
+    y = win.y.copy()
+    if position:
+        y[:, :, 0] = np.cumsum(y[:, :, 0], axis=1) * win.sample_time
+    return y
+
+
+def noise_floor(win: Windows, orders: Sequence[int] = (2,), position: bool = True) -> np.ndarray:
+    """Standard deviation of white noise on each output as the residual compares it
+    (`compared_outputs`: with ``position`` the tape position [m], whose encoder quantisation noise
+    is white, not the speed) from its differences of each of ``orders`` (robust: the median
+    absolute deviation; white noise's n-th difference has the variance C(2n, n) sigma^2), the
+    smallest: a smooth response hardly reaches the second differences at 500 Hz, and a response
+    that swings fast (the loop near its limit) less the higher ones. The position's floor from its
+    second differences is the speed's from its second differences times dt sqrt(3/10), as it is
+    for white noise on the angle differenced (C(4, 2) / C(6, 3)): within 7 % on the lab's runs and
+    generator2's (the quantisation is not Gaussian, so the orders' estimates differ by as much)."""
+    y = compared_outputs(win, position)
     floors = []
     for n in orders:
-        d = np.diff(win.y, n=n, axis=1).reshape(-1, 2)
+        d = np.diff(y, n=n, axis=1).reshape(-1, 2)
         mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
         floors.append(1.4826 * mad / math.sqrt(special.comb(2 * n, n)))
     return np.maximum(np.min(floors, axis=0), 1e-12)
@@ -958,13 +1010,14 @@ def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
     return out
 
 
-def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
+def adequacy_of(sol: LogsSolution, win: Windows, position: bool = True) -> Adequacy:
     """The residual against the outputs' noise floor (`noise_floor`): a right model leaves only the
-    noise, so the tension residual's variance over the floor's is near 1; gated on T (the encoder
-    speed's quantisation noise is not white, so its floor from second differences is not its level)."""
+    noise, so the tension residual's variance over the floor's is near 1; gated on T (the speed's
+    channel, the tape position with ``position`` (`encoder_position`), is reported beside it: its
+    quantisation noise is uniform, not Gaussian, so the floor's robust estimate is not its level)."""
     R, W, _ = win.y.shape
     r = sol.residual.reshape(R, W, 2) * sol.sigma
-    floor = noise_floor(win, GATE_ORDERS)
+    floor = noise_floor(win, GATE_ORDERS, position)
     keep = win.counted()  # each sample once
     ratio = {name: float(np.mean(r[:, :, o][keep] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
     white = {name: float(whiteness([r[i, keep[i], o] for i in range(R)], lags=min(25, W // 4)).p_value)
@@ -1310,6 +1363,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
             verdict = [*verdict, at_op]
     # after the operating point's verdict, whose reason a spring it calls not identifiable points to
     verdict = reported_verdict(verdict, keys, result)
-    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
+    return LogsFit(result, tuple(verdict), adequacy_of(sol, win, final.velocity_average), tuple(effects), R,
+                   tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
