@@ -8,7 +8,11 @@ parameters and each window's initial state to the logged outputs [V, T]:
 
     V = 1/2 sum_windows sum_k sum_o ((y_o,model[k] - y_o,meas[k]) / sigma_o)^2,
 
-with V as the encoders give it (each reel's angle differenced over the sample before). The runs
+with V as the encoders give it (each reel's angle differenced over the sample before). On runs
+that hold no start-up from rest the speed's residual is compared as the tape position, its running
+sum over the window (`encoder_position`): the encoder's quantisation is white noise on the angle,
+so differenced white noise on V, and weighted as white it pulled the lab's sensor lag on steady
+runs at 0.5 and 2 m/s to twice its value. The runs
 are cut into windows of `WINDOW_SAMPLES`, each with its own initial state: the plant's speed is
 an integrator, so over a long record an open-loop replay drifts with any small error of the
 motor parameters, and a window bounds that drift while keeping every sample.
@@ -223,6 +227,7 @@ class Windows:
     from_rest: bool
     at_run_start: tuple = ()  # per window: it starts at its run's first sample (steady pre-history)
     tail: tuple = ()  # per window: its last samples, which the next window (a run's last) holds: not counted
+    position: bool = False  # the speed's residual compared as the tape position (`encoder_position`)
 
     def counted(self) -> np.ndarray:
         """(R, W) True where a sample is counted: each sample of a run once (`windows_of`)."""
@@ -483,22 +488,21 @@ class LogsProblem:
     def residual(self, w: np.ndarray, sigma: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Weighted residual e (R*W*2,) and its Jacobian (R*W*2, n_theta + R*nw), window-sparse
         (None without ``jacobian``: the replay without sensitivities, for a trial step's cost).
-
-        With ``velocity_average`` (V the encoders' angle differenced over a sample) the speed's
-        residual is compared as the tape position (`encoder_position`): ``sigma[0]`` is then the
-        position's noise [m], else the speed's [m/s]; ``sigma[1]`` the tension's [N]."""
+        With the windows' ``position`` the speed's residual is compared as the tape position
+        (`encoder_position`): ``sigma[0]`` is then the position's noise [m], else the speed's [m/s];
+        ``sigma[1]`` the tension's [N]."""
         Y, dY = self.simulate(w, jacobian)
         R, W, _ = Y.shape
         weight = self.weights()
         d = (Y - self.win.y) * weight
-        if self.velocity_average:
+        if self.win.position:
             d[:, :, 0] = encoder_position(d[:, :, 0], weight[:, :, 0], self.win.sample_time)
         e = (d / sigma).ravel()
         if not jacobian:
             return e, None
         J = np.zeros((R, W, 2, self.n_theta + R * self.nw))
         dYw = dY * weight[..., None]
-        if self.velocity_average:
+        if self.win.position:
             # the same linear map on each column of the Jacobian: exact
             dYw[:, :, 0, :] = encoder_position(dYw[:, :, 0, :], weight[:, :, 0], self.win.sample_time)
         dYw = dYw / sigma[None, None, :, None]
@@ -610,51 +614,41 @@ def levenberg_marquardt(problem: LogsProblem, w0: np.ndarray, sigma: np.ndarray,
 
 
 def encoder_position(v: np.ndarray, counted: np.ndarray, sample_time: float) -> np.ndarray:
-    """The tape position [m] of a tape-speed residual ``v`` [m/s] (R, W) or its Jacobian
-    (R, W, n) over each window: its running sum times the sample time ``sample_time`` [s] over the
+    """The tape position [m] of a tape-speed residual ``v`` [m/s] (R, W), or of its Jacobian
+    (R, W, n), over each window: its running sum times the sample time ``sample_time`` [s] over the
     ``counted`` samples (R, W; 1 counted, 0 not: a prefix of the window), whitened against the
     window's unknown starting count.
 
     Why the position: V is each reel's encoder angle differenced over one sample (eq. (10), section
-    II-A: 4096 counts per revolution; generator2 2048), so its quantisation noise is white noise on
-    the angle, differenced: the speed's residual at the truth has a lag-1 autocorrelation near -0.5
-    (-0.45 on the lab's steady runs at 0.5 and 2 m/s, L-steady2-lags, the tension's 0.006), which a
-    fit that weights V as white reads as signal: there the sensor lag came out 12.1 +- 0.5 ms
-    against 6 (the likelihood of the wrong lag better by 62 on 2000 samples, all of it in V). Its
-    running sum is the angle's quantisation error q_k less the one of the count before the window,
-    q_-1: white but for that common term, so over the n counted samples the position error has the
-    covariance sigma_q^2 (I + 1 1^T), whose inverse square root is I - (1 - 1/sqrt(n + 1)) 1 1^T / n:
-    the running sum less that share of its mean is white (exact, and linear, so the Jacobian's
-    columns take the same map)."""
-    p = np.cumsum(v, axis=1) * sample_time
+    II-A: 4096 counts per revolution; generator2 2048), so the angle's quantisation, white, reaches
+    V differenced: V's residual at the truth is lag-1 autocorrelated near -0.5 (-0.45 on the lab's
+    steady runs at 0.5 and 2 m/s, L-steady2-lags; the tension's 0.006; -0.4 to -0.5 on every window
+    of the lab's and generator2's runs, start-ups too), which a fit that weights V as white reads as
+    signal: there the sensor lag came out 12.1 +- 0.5 ms against 6, the wrong lag's likelihood
+    better by 62 on 2000 samples, all of it in V. The running sum is the angle's quantisation
+    error q_k less that of the count before the window, q_-1: white but for that common term, so
+    over the n counted samples the position error has the covariance sigma_q^2 (I + 1 1^T), whose
+    inverse square root is I - (1 - 1/sqrt(n + 1)) 1 1^T / n: the running sum less that share of its
+    mean is white (exact, and linear: the Jacobian's columns take the same map)."""
     c = counted.reshape(counted.shape + (1,) * (v.ndim - 2))
-    p = p * c
+    p = np.cumsum(v * c, axis=1) * sample_time * c
     n = np.maximum(np.sum(counted, axis=1), 1.0).reshape((-1,) + (1,) * (v.ndim - 1))
     share = 1.0 - 1.0 / np.sqrt(n + 1.0)
     return p - share * np.sum(p, axis=1, keepdims=True) / n * c
 
 
-def compared_outputs(win: Windows, position: bool = True) -> np.ndarray:
-    """(R, W, 2) the outputs as the residual compares them (`LogsProblem.residual`): with
-    ``position`` the logged speed's running sum over each window, the tape position [m] from the
-    window's start (`encoder_position`, whose noise is white), and the tension [N]."""
+def noise_floor(win: Windows, orders: Sequence[int] = (2,)) -> np.ndarray:
+    """Standard deviation of white noise on each output as the residual compares it (with the
+    windows' ``position`` the tape position [m], the logged speed's running sum: `encoder_position`)
+    from its differences of each of ``orders`` (robust: the median absolute deviation; white
+    noise's n-th difference has the variance C(2n, n) sigma^2), the smallest: a smooth response
+    hardly reaches the second differences at 500 Hz, and a response that swings fast (the loop near
+    its limit) less the higher ones. The position's floor from its second differences is the
+    speed's from its second differences times dt sqrt(3/10), as for white noise on the angle
+    differenced (C(4, 2) / C(6, 3)): within 7 % on the lab's runs and generator2's."""
     y = win.y.copy()
-    if position:
+    if win.position:
         y[:, :, 0] = np.cumsum(y[:, :, 0], axis=1) * win.sample_time
-    return y
-
-
-def noise_floor(win: Windows, orders: Sequence[int] = (2,), position: bool = True) -> np.ndarray:
-    """Standard deviation of white noise on each output as the residual compares it
-    (`compared_outputs`: with ``position`` the tape position [m], whose encoder quantisation noise
-    is white, not the speed) from its differences of each of ``orders`` (robust: the median
-    absolute deviation; white noise's n-th difference has the variance C(2n, n) sigma^2), the
-    smallest: a smooth response hardly reaches the second differences at 500 Hz, and a response
-    that swings fast (the loop near its limit) less the higher ones. The position's floor from its
-    second differences is the speed's from its second differences times dt sqrt(3/10), as it is
-    for white noise on the angle differenced (C(4, 2) / C(6, 3)): within 7 % on the lab's runs and
-    generator2's (the quantisation is not Gaussian, so the orders' estimates differ by as much)."""
-    y = compared_outputs(win, position)
     floors = []
     for n in orders:
         d = np.diff(y, n=n, axis=1).reshape(-1, 2)
@@ -1010,14 +1004,14 @@ def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
     return out
 
 
-def adequacy_of(sol: LogsSolution, win: Windows, position: bool = True) -> Adequacy:
+def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     """The residual against the outputs' noise floor (`noise_floor`): a right model leaves only the
-    noise, so the tension residual's variance over the floor's is near 1; gated on T (the speed's
-    channel, the tape position with ``position`` (`encoder_position`), is reported beside it: its
-    quantisation noise is uniform, not Gaussian, so the floor's robust estimate is not its level)."""
+    noise, so the tension residual's variance over the floor's is near 1; gated on T (the encoder
+    speed's quantisation noise is uniform, not Gaussian, so its floor's robust estimate is not its
+    level)."""
     R, W, _ = win.y.shape
     r = sol.residual.reshape(R, W, 2) * sol.sigma
-    floor = noise_floor(win, GATE_ORDERS, position)
+    floor = noise_floor(win, GATE_ORDERS)
     keep = win.counted()  # each sample once
     ratio = {name: float(np.mean(r[:, :, o][keep] ** 2) / floor[o] ** 2) for o, name in enumerate(("V", "T"))}
     white = {name: float(whiteness([r[i, keep[i], o] for i in range(R)], lags=min(25, W // 4)).p_value)
@@ -1064,12 +1058,9 @@ def _film_keys() -> list[str]:
     return [k for k in parameters_seen_by(TIME_DOMAIN, own_slots=False) if k.partition(".")[0] == spring_effect()]
 
 
-def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool,
-           offsets: bool = False, warm: _Probe | None = None) -> _Probe:
-    """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
-    time constant fitted, the spring at rest the plant table's K), else the plain spring K;
-    ``offsets`` each window's tension sensor offset a nuisance (`offset_statistic`); ``warm`` a probe
-    of the same spring whose solution starts this one."""
+def _probe_problem(plant: PlantParameters, op: OperatingPoint, win: Windows, film: bool, offsets: bool = False,
+                   warm: _Probe | None = None) -> tuple[list, list, list, LogsProblem]:
+    """The keys, effects, base keys and problem of a probe (`_probe`)."""
     film_keys = _film_keys()
     # the film's spring, then D, then its other parameters (its time constant)
     base = [film_keys[0], "D", *film_keys[1:]] if film else ["K", "D"]
@@ -1078,10 +1069,35 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     start = {k: probe_value(k) for k in keys if probe_value(k) is not None}
     if film:
         start[film_keys[0]] = plant.K * 0.5
-    w0 = None
     if warm is not None:
         start.update(zip(warm.keys, warm.values))
-    problem = LogsProblem(keys, effects, {}, plant, op, win, start=start, offsets=offsets)
+    return keys, effects, base, LogsProblem(keys, effects, {}, plant, op, win, start=start, offsets=offsets)
+
+
+def position_windows(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray,
+                     film: bool) -> tuple[Windows, np.ndarray | None]:
+    """``win`` with the speed's residual compared as the tape position (`encoder_position`) when
+    they hold no start-up from rest, and the start of the probe there: a first fit with the speed
+    weighted as white (from the plain start the position's fit of the lab's steady runs stalled at a
+    cost of 2367 against 2000). With a start-up from rest the speed stays weighted as white: in the
+    position the lab's plain plant (a 2 s start-up and a steady run at 0.5 m/s) was fitted no better
+    than 1.6 times its steady window's position floor, its residual lag-1 autocorrelated at +0.77
+    (a drift, not the quantisation), and the air film was taken (K_eff 220 N/m against K 2010): the
+    start-up's replay drifts with what the model misses, which the position weighs by its drift."""
+    if win.from_rest:
+        return win, None
+    problem = _probe_problem(plant, op, win, film)[3]
+    first = levenberg_marquardt(problem, problem.start(), sigma0)
+    return dataclasses.replace(win, position=True), first.w
+
+
+def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray, film: bool,
+           offsets: bool = False, warm: _Probe | None = None, w0: np.ndarray | None = None) -> _Probe:
+    """The probe of one spring model: ``film`` the air film (its K_eff at the operating point and its
+    time constant fitted, the spring at rest the plant table's K), else the plain spring K;
+    ``offsets`` each window's tension sensor offset a nuisance (`offset_statistic`); ``warm`` a probe
+    of the same spring whose solution starts this one, or ``w0`` its start."""
+    keys, effects, base, problem = _probe_problem(plant, op, win, film, offsets, warm)
     if warm is not None:
         w0 = problem.carried(warm.problem, warm.solution.w)
     sol = restarts(problem, fit_structure(problem, sigma0, w0))
@@ -1217,10 +1233,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     wants_film = names is not None and any(n.partition(".")[0] == spring_effect() for n in names)
     say(f"{dataset.name}: time-domain fit of {len(runs)} runs in {R} windows of {W} samples")
     trials = []
+    # the speed's residual as the tape position where the runs hold no start-up (`position_windows`)
+    win, w_first = position_windows(plant, op, win, sigma0, wants_film)
+    sigma0 = noise_floor(win)
     # the probe: the spring, the damping and every candidate at its probe value, fitted together;
     # the Fisher information at its optimum says what these runs identify
     say(f"{dataset.name}: fitting the probe structure with " + ("the air film" if wants_film else "the plain spring"))
-    probe = _probe(plant, op, win, sigma0, film=wants_film)
+    probe = _probe(plant, op, win, sigma0, film=wants_film, w0=w_first)
     trials.append(_trial(0, "start", None, probe.effects, probe.problem, probe.solution, "start",
                          "the probe: the spring, the damping and every candidate free"))
     # a tension sensor that drifts (its zero wanders over the runs) biases what the tension's
@@ -1363,7 +1382,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
             verdict = [*verdict, at_op]
     # after the operating point's verdict, whose reason a spring it calls not identifiable points to
     verdict = reported_verdict(verdict, keys, result)
-    return LogsFit(result, tuple(verdict), adequacy_of(sol, win, final.velocity_average), tuple(effects), R,
+    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R,
                    tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
