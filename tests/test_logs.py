@@ -363,3 +363,31 @@ def test_a_measurement_delay_near_the_loop_s_limit_ends_in_the_true_minimum_not_
     for name, true in truth.items():
         assert abs(values[name] - true) < 3 * se[name], (name, values[name], se[name])
     assert abs(values["tau"] - 2e-3) < 5e-5 and abs(values["D"] - truth["D"]) < 0.02
+
+
+def test_the_encoder_speed_compared_as_the_tape_position_has_white_quantisation_noise():
+    """V is each reel's quantised angle differenced over a sample: its noise, white on the angle
+    (uniform over a count), is lag-1 autocorrelated at -0.5 on V. Its running sum over a window
+    (`encoder_position`) is white: unit variance per sample and no correlation between samples
+    (its common term, the count before the window, whitened away), the samples a window does not
+    count (its tail) left at 0."""
+    from tapeid.ident._fit_logs import encoder_position  # not on the package face: the fit's residual
+
+    rng = np.random.default_rng(1)
+    n_windows, W, dt, step = 4000, 40, 2e-3, 1.5e-6  # a count of tape [m]
+    q = rng.uniform(-0.5, 0.5, (n_windows, W + 1)) * step  # the angle's quantisation, the count before the window first
+    v = np.diff(q, axis=1) / dt  # (n_windows, W) [m/s]
+    rho_v = np.mean(v[:, 1:] * v[:, :-1]) / np.mean(v ** 2)
+    assert -0.53 < rho_v < -0.47
+    counted = np.ones((n_windows, W))
+    counted[:, W - 5:] = 0.0  # a last window's tail, counted in the window before
+    p = encoder_position(v, counted, dt)
+    assert np.all(p[:, W - 5:] == 0.0)
+    cov = np.cov(p[:, :W - 5], rowvar=False) / (step ** 2 / 12)  # in units of the quantisation's variance
+    assert np.allclose(np.diag(cov), 1.0, atol=0.08)
+    off = cov[~np.eye(W - 5, dtype=bool)]
+    assert np.max(np.abs(off)) < 0.08 and abs(np.mean(off)) < 0.01
+    # linear: the Jacobian's columns take the same map
+    J = rng.normal(size=(n_windows, W, 3))
+    mapped = encoder_position(J, counted, dt)
+    assert np.allclose(mapped[:, :, 1], encoder_position(J[:, :, 1], counted, dt))

@@ -8,11 +8,12 @@ parameters and each window's initial state to the logged outputs [V, T]:
 
     V = 1/2 sum_windows sum_k sum_o ((y_o,model[k] - y_o,meas[k]) / sigma_o)^2,
 
-with V as the encoders give it (each reel's angle differenced over the sample before). On runs
-that hold no start-up from rest the speed's residual is compared as the tape position, its running
-sum over the window (`encoder_position`): the encoder's quantisation is white noise on the angle,
-so differenced white noise on V, and weighted as white it pulled the lab's sensor lag on steady
-runs at 0.5 and 2 m/s to twice its value. The runs
+with V as the encoders give it (each reel's angle differenced over the sample before). When every
+run is steady the speed's residual is compared as the tape position, its running sum over the
+window (`encoder_position`): the encoder's quantisation is white noise on the angle, so differenced
+white noise on V, and the loop, excited by its own sensor noise alone, feeds it into the logged
+inputs; weighted as white it pulled the lab's sensor lag on steady runs at 0.5 and 2 m/s to twice
+its value (`position_windows`). The runs
 are cut into windows of `WINDOW_SAMPLES`, each with its own initial state: the plant's speed is
 an integrator, so over a long record an open-loop replay drifts with any small error of the
 motor parameters, and a window bounds that drift while keeping every sample.
@@ -1077,14 +1078,21 @@ def _probe_problem(plant: PlantParameters, op: OperatingPoint, win: Windows, fil
 def position_windows(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.ndarray,
                      film: bool) -> tuple[Windows, np.ndarray | None]:
     """``win`` with the speed's residual compared as the tape position (`encoder_position`) when
-    they hold no start-up from rest, and the start of the probe there: a first fit with the speed
+    every run is a steady run, and the start of the probe there: a first fit with the speed
     weighted as white (from the plain start the position's fit of the lab's steady runs stalled at a
-    cost of 2367 against 2000). With a start-up from rest the speed stays weighted as white: in the
-    position the lab's plain plant (a 2 s start-up and a steady run at 0.5 m/s) was fitted no better
-    than 1.6 times its steady window's position floor, its residual lag-1 autocorrelated at +0.77
-    (a drift, not the quantisation), and the air film was taken (K_eff 220 N/m against K 2010): the
-    start-up's replay drifts with what the model misses, which the position weighs by its drift."""
-    if win.from_rest:
+    cost of 2367 against 2000).
+
+    Why steady runs only: there the loop's only excitation is its own sensor noise, so the speed's
+    quantisation, fed back into the logged inputs, correlates with the residual's past unless its
+    colour is modelled (the closed-loop bias of an output-error fit with the noise's colour wrong:
+    the lab's lags at 0.5 and 2 m/s, L-steady2-lags, the sensor lag twice its value, called
+    identifiable). A start-up or a step run is excited from outside, and the position weighs by
+    its drift what the replay misses at low frequency: the lab's plain plant from a 2 s start-up
+    and a steady run came out with a spurious air film (K_eff 220 N/m against K 2010, the plain
+    spring's steady window fitted to 1.9 times the position's floor, its residual lag-1
+    autocorrelated at +0.77: a drift, not the quantisation), the lab's Fig. 4 plant from a step run
+    with a plain spring with D = 1.79 +- 0.04 against 2 (speed weighted as white: 2.005 +- 0.07)."""
+    if not all(r.kind == "steady" for r in win.runs):
         return win, None
     problem = _probe_problem(plant, op, win, film)[3]
     first = levenberg_marquardt(problem, problem.start(), sigma0)
@@ -1233,7 +1241,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     wants_film = names is not None and any(n.partition(".")[0] == spring_effect() for n in names)
     say(f"{dataset.name}: time-domain fit of {len(runs)} runs in {R} windows of {W} samples")
     trials = []
-    # the speed's residual as the tape position where the runs hold no start-up (`position_windows`)
+    # the speed's residual as the tape position where every run is steady (`position_windows`)
     win, w_first = position_windows(plant, op, win, sigma0, wants_film)
     sigma0 = noise_floor(win)
     # the probe: the spring, the damping and every candidate at its probe value, fitted together;
