@@ -1390,7 +1390,6 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
             verdict = [*verdict, at_op]
     # after the operating point's verdict, whose reason a spring it calls not identifiable points to
     verdict = reported_verdict(verdict, keys, result)
-    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R,
-                   tuple(r.file.name for r in runs),
+    return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
