@@ -33,6 +33,7 @@ CASE_OF = {
     "test_generator2_plain_plant_at_two_speeds_keeps_no_unbounded_film": "G-plain-2speeds",
     "test_generator2_step_run_with_three_lags_replays_the_final_fit_from_the_probe": "G-steps-lags",
     "test_generator2_1khz_step_run_keeps_the_measurement_delay_the_others_lean_on": "G1k-steps-md",
+    "test_lab_steady_runs_at_two_speeds_do_not_call_a_wrong_sensor_lag_identifiable": "L-steady2-lags",
 }
 
 
@@ -215,4 +216,17 @@ def test_generator2_1khz_step_run_keeps_the_measurement_delay_the_others_lean_on
     assert rows["measurement_delay.tau"].se > 5e-4
     refused = [t for t in ident.selection if t.action == "drop" and t.decision == "rejected"]
     assert refused and "of its probe error" in refused[0].note
+    _assert_criteria(sc)
+
+
+def test_lab_steady_runs_at_two_speeds_do_not_call_a_wrong_sensor_lag_identifiable(fits):
+    """The lab (input delay 2 ms, lags 6 and 3 ms) from steady runs at 0.5 and 2 m/s alone: the loop
+    is excited by its own sensor noise only, and the encoder speed's quantisation (the angle's,
+    differenced over a sample) weighted as white noise gave the sensor lag 12.07 +- 0.53 ms (+11.5
+    se), called identifiable. With the speed compared as the tape position (`encoder_position`)
+    every reported parameter is within 3 se, and the lags, which these runs do not tell apart, are
+    not called identifiable."""
+    ident, sc = _verdicts(fits, "L-steady2-lags")
+    verdict = {v.name: v for v in ident.identifiability}
+    assert verdict["sensor_lag.tau"].identifiable is False, verdict["sensor_lag.tau"]
     _assert_criteria(sc)
