@@ -76,6 +76,7 @@ bound K to 1 %.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -741,6 +742,132 @@ def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows, H: np.ndarr
     return HonestCovariance(fisher, se_f, se_s, se_w, se, cov)
 
 
+#: The profile likelihood (`profile_error`): a parameter is held at its estimate +- this many of its
+#: reported errors, the rest refitted; a 2 Delta below this many squared says the valley curves.
+PROFILE_STEP = 2.0
+#: A kept parameter within this many of its reported errors of a bound of its fit is profiled: its
+#: Wald error there is one-sided (G-lags-start: D at its bound 0.02 +- 0.37 against the truth 2).
+NEAR_BOUND = 1.0
+#: Holds of one side of a profile (`profile_error`), and the widening of its error below which the
+#: side is settled (a quadratic valley: 1).
+PROFILE_ROUNDS = 3
+PROFILE_SETTLED = 1.1
+
+
+@dataclass(frozen=True)
+class Profile:
+    """The profile likelihood of one parameter at its estimate +- `PROFILE_STEP` reported errors.
+
+    ``held`` the values held [physical units] and ``two_delta`` 2 (cost - the optimum's cost) at
+    each, the others and the initial states refitted; ``inflation`` the reported error over
+    Fisher's (the residual's colour); ``se`` the profile error [physical units]: the larger over the
+    sides of inflation |held - value| / sqrt(2 Delta), NaN when no side was refitted.
+    """
+
+    key: str
+    value: float
+    se_reported: float
+    held: tuple
+    two_delta: tuple
+    inflation: float
+    se: float
+
+    @property
+    def widens(self) -> bool:
+        """The profile error is larger than the reported one (the valley curves within two errors)."""
+        return math.isfinite(self.se) and self.se > self.se_reported
+
+
+def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se_fisher: float) -> Profile:
+    """`Profile` of the fitted parameter ``i`` of ``sol`` with its reported error ``se`` and Fisher's
+    ``se_fisher`` [physical units].
+
+    The Wald error se is the curvature at the optimum: on a curved valley (G-lags-start, the input
+    delay and the amplifier lag correlated at -1.000, the spring's profile flat and bimodal) it
+    is not what the data allow. So the parameter is held at its estimate +- `PROFILE_STEP` se
+    (within its bounds: one side only at a bound), the others and the initial states refitted by
+    `levenberg_marquardt` (exact Jacobians) from the linearised profile path (the others moved by
+    their regression on it, Fisher's), then `restarts` (the valley's other minima); 2 Delta there
+    is a chi-square(1) in white units. On a quadratic valley 2 Delta = (2 se / se_fisher)^2, so
+    the side's profile error c |Delta theta| / sqrt(2 Delta), c = se / se_fisher (the residual's
+    colour, which the white cost does not count), equals se. A side whose error comes out larger
+    is held again at two of its new errors (`PROFILE_ROUNDS` in all, while it widens by more than
+    `PROFILE_SETTLED`): the error then is a quarter of the profile interval where 2 Delta reaches
+    4 c^2 (the last hold's), on the side where the valley is flattest (the larger side is taken)."""
+    scale = problem.scales[i]
+    inflation = max(se / se_fisher, 1.0) if math.isfinite(se_fisher) and se_fisher > 0 else 1.0
+    # the linearised profile path: d w / d w_i along the valley, from the whole Fisher inverse
+    cov = partial_inverse(problem.gram(sol.jacobian)[0])
+    path = cov[:, i] / cov[i, i] if np.all(np.isfinite(cov[:, i])) and cov[i, i] > 0 else np.eye(len(sol.w))[i]
+    lo, hi = problem.bounds()
+    held_problem = copy.copy(problem)
+    held, two_delta, widest = [], [], math.nan
+    for sign in (-1.0, 1.0):
+        side_se, w_from, last = se, sol.w, math.nan  # last: the side's error from its last hold
+        for _ in range(PROFILE_ROUNDS):
+            v = float(np.clip(sol.w[i] + sign * PROFILE_STEP * side_se / scale, problem.lower[i], problem.upper[i]))
+            if abs(v - w_from[i]) <= 1e-9 * max(abs(sol.w[i]), 1.0):
+                break  # at the bound on this side: nothing (further) to hold
+            held_problem.lower, held_problem.upper = problem.lower.copy(), problem.upper.copy()
+            held_problem.lower[i] = held_problem.upper[i] = v
+            w0 = np.clip(w_from + (v - w_from[i]) * path, lo, hi)
+            w0[i] = v
+            try:
+                fit = restarts(held_problem, levenberg_marquardt(held_problem, w0, sol.sigma))
+            except SolverError:
+                break  # the replay diverged there: no evidence from this side
+            d = 2.0 * (fit.cost - sol.cost)
+            held.append(v * scale)
+            two_delta.append(d)
+            # a side no worse than the optimum: the data do not bound it within the step; the error
+            # is at least the step over the smallest 2 Delta the fit resolves (its cost tolerance)
+            new = inflation * abs(v - sol.w[i]) * scale / math.sqrt(max(d, 2.0 * COST_TOL))
+            last = new
+            if new <= PROFILE_SETTLED * side_se:
+                break
+            side_se, w_from = new, fit.w
+        if math.isfinite(last):
+            widest = last if not math.isfinite(widest) else max(widest, last)
+    return Profile(problem.fitted[i].key, float(sol.w[i] * scale), float(se), tuple(held), tuple(two_delta),
+                   float(inflation), float(widest))
+
+
+def profiled(problem: LogsProblem, sol: LogsSolution, result: FitResult, keys: Sequence[str],
+             spring_keys: Sequence[str]) -> tuple[FitResult, dict[str, Profile]]:
+    """``result`` (fitted in the order of ``keys``) with the error of the spring (``spring_keys``)
+    and of each parameter within `NEAR_BOUND` reported errors of a bound widened to its profile
+    error (`profile_error`) where that is larger; the profiles by key."""
+    se = np.array(result.se, dtype=float)
+    se_fisher = np.asarray(result.se_fisher if result.se_fisher is not None else result.se, dtype=float)
+    index = {q.key: j for j, q in enumerate(problem.fitted)}
+    profiles = {}
+    for n, k in enumerate(keys):
+        q, v, s = problem.fitted[index[k]], float(result.values[n]), float(se[n])
+        if not (math.isfinite(s) and s > 0):
+            continue  # no error to widen: the verdict says so (`fit_logs`)
+        j = index[k]
+        near = min(v - problem.lower[j] * q.scale, problem.upper[j] * q.scale - v) <= NEAR_BOUND * s
+        if k not in spring_keys and not near:
+            continue
+        p = profile_error(problem, sol, j, s, float(se_fisher[n]))
+        profiles[k] = p
+        if p.widens:
+            se[n] = p.se
+    return _with_errors(result, se), profiles
+
+
+def _with_errors(result: FitResult, se: np.ndarray) -> FitResult:
+    """``result`` with the standard errors ``se``, the covariance scaled to keep its correlations."""
+    if np.array_equal(se, result.se):
+        return result
+    old = np.asarray(result.se, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where((old > 0) & np.isfinite(old), se / old, 1.0)
+    cov = np.asarray(result.covariance, dtype=float) * np.outer(scale, scale)
+    cov[np.diag_indices(len(se))] = se ** 2
+    return dataclasses.replace(result, se=se, covariance=cov)
+
+
 @dataclass(frozen=True, eq=False)
 class LogsFit:
     """What `fit_logs` produced: the fit, the identifiability of each probed parameter, the adequacy."""
@@ -900,8 +1027,10 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
     se_windows = (honest.se_windows * problem.scales)[idx]
     fitted = [problem.fitted[i] for i in idx]
     values = theta[idx]
-    at_bound = tuple(bool(abs(v - q.lower) <= 1e-6 * q.scale or abs(v - q.upper) <= 1e-6 * q.scale)
-                     for v, q in zip(values, fitted))
+    # the bounds of the fit (a lag's the shortest the replay resolves, `lag_floor`)
+    lower, upper = (problem.lower * problem.scales)[idx], (problem.upper * problem.scales)[idx]
+    at_bound = tuple(bool(abs(v - a) <= 1e-6 * q.scale or abs(v - b) <= 1e-6 * q.scale)
+                     for v, a, b, q in zip(values, lower, upper, fitted))
     nominal = {q.key: float(v) for q, v in zip(fitted, values) if "." not in q.key}
     p = problem.parameter_vector(sol.w)
     effect_params = {n: float(v) for n, v in zip(problem.names, p) if "." in n}
@@ -927,14 +1056,7 @@ def _with_probe_errors(result: FitResult, keys: Sequence[str], by_key: Mapping[s
             abs(probe.correlation[probe.keys.index(k), j]) > LEANS_ON for j in held)
         if k in by_key and (not by_key[k].identifiable or leans) and s is not None and math.isfinite(s) and s > se[i]:
             se[i] = s
-    if np.array_equal(se, result.se):
-        return result
-    old = np.asarray(result.se, dtype=float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where((old > 0) & np.isfinite(old), se / old, 1.0)
-    cov = np.asarray(result.covariance, dtype=float) * np.outer(scale, scale)
-    cov[np.diag_indices(len(se))] = se ** 2
-    return dataclasses.replace(result, se=se, covariance=cov)
+    return _with_errors(result, se)
 
 
 def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
@@ -956,6 +1078,27 @@ def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
                     "identifiable to that from these runs"))
         out.append(v)
     return out
+
+
+def profile_text(p: Profile, unit: str) -> str:
+    """What the profile likelihood ``p`` says of a parameter's error (its verdict's reason)."""
+    sides = ", ".join(f"{h:.4g} {unit} (2 Delta {d:.3g})" for h, d in zip(p.held, p.two_delta))
+    return (f"its profile likelihood (held at {sides}, the others refitted) gives the error {p.se:.3g} {unit}, "
+            f"against the {p.se_reported:.3g} {unit} of the curvature at the optimum: the likelihood's valley "
+            "curves, and the larger error is reported")
+
+
+def bound_verdict(verdict: Sequence[Identifiability], result: FitResult) -> list[Identifiability]:
+    """``verdict`` with each reported parameter at a bound of its fit (``result.at_bound``) not
+    identifiable: the optimum there is no minimum of the likelihood, so its error is one-sided
+    and its value says only that the data push it to the bound (G-lags-start: D at 0.02 against
+    the truth 2 N s/m)."""
+    at = {n for n, b in zip(result.names, result.at_bound) if b}
+    value = dict(zip(result.names, result.values))
+    return [dataclasses.replace(v, identifiable=False, reason=(
+        f"{v.reason}; it sits at a bound of its fit ({value[v.name]:.3g} {v.unit}): the optimum there is no "
+        "minimum of the likelihood, its error is one-sided, and these runs only push it to the bound: "
+        "not identifiable from these runs")) if v.name in at else v for v in verdict]
 
 
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
@@ -1284,6 +1427,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     # at 500 Hz: the probe's delay and amplifier lag correlate at -1.000, each 0 or 3.0 +- 2.8 ms;
     # the delay, at 0, was held and the lag kept at 3.01 +- 0.036 ms, 83 standard errors from none)
     result = _with_probe_errors(result, keys, by_key, dict(zip(probe.keys, probe.se)), probe)
+    # the Wald error is the curvature at the optimum: the spring's, and that of a parameter at (or
+    # near) a bound, from its profile likelihood where the valley curves (`profiled`; G-lags-start:
+    # K 2235 +- 48 N/m, 11.8 % off and called identifiable, its profile flat to 2 Delta 1.1 at 2300)
+    result, profiles = profiled(final, sol, result, keys, ("K", _film_keys()[0]))
+    widened = {display_name(k): p for k, p in profiles.items() if p.widens}
+    verdict = [dataclasses.replace(v, reason=f"{v.reason}; {profile_text(widened[v.name], v.unit)}")
+               if v.name in widened else v for v in verdict]
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
     bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
@@ -1310,6 +1460,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
             verdict = [*verdict, at_op]
     # after the operating point's verdict, whose reason a spring it calls not identifiable points to
     verdict = reported_verdict(verdict, keys, result)
+    verdict = bound_verdict(verdict, result)
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
