@@ -1101,6 +1101,73 @@ def bound_verdict(verdict: Sequence[Identifiability], result: FitResult) -> list
         "not identifiable from these runs")) if v.name in at else v for v in verdict]
 
 
+#: Two delays or lags (`is_timing`) whose reported estimates correlate beyond this: the verdict of
+#: one not identifiable names the other and the run that separates them; beyond `CORRELATED` each is
+#: not identifiable, the runs identify their sum (`timing_verdict`).
+TIMING_CORRELATED = 0.9
+
+
+def is_timing(key: str) -> bool:
+    """A delay (input or measurement) or a first-order lag (`is_lag`)."""
+    return key in (delay_parameter("input"), delay_parameter("output")) or is_lag(key)
+
+
+def _on_measurement(key: str) -> bool:
+    """The delay or lag holds back only the logged tension (the measurement delay, the sensor lag),
+    not the input that moves both outputs."""
+    return key == delay_parameter("output") or key.partition(".")[0] == "sensor_lag"
+
+
+def _separating_run(a: str, b: str, kinds: Sequence[str]) -> str:
+    """The run that tells the delay or lag ``a`` from ``b`` (the run kinds of the dataset ``kinds``)."""
+    if _on_measurement(a) != _on_measurement(b):
+        only_steady = bool(kinds) and all(k == "steady" for k in kinds)
+        return ("one holds back only the logged tension, the other the input to both outputs, so a run in which "
+                "the speed follows the input separates them: a start-up from rest or a speed-step run (`tapeid excite "
+                "--steps`)" + ("; steady runs alone cannot tell them apart (the loop sees their sum)"
+                               if only_steady else ""))
+    return ("a delay and a lag of about the same sum differ only in the fast part of the response: a run of sharp "
+            "set-point steps (`tapeid excite --steps`) or a noise-injection run separates them")
+
+
+def timing_verdict(verdict: Sequence[Identifiability], keys: Sequence[str], result: FitResult,
+                   kinds: Sequence[str]) -> list[Identifiability]:
+    """``verdict`` with each reported delay or lag whose estimate correlates beyond `CORRELATED`
+    with another's (``result``'s covariance, in the order of ``keys``) not identifiable: the runs
+    identify their sum, not each (G-lags-start's probe: the input delay and the amplifier lag at
+    -1.000). One not identifiable (by its reported error) that correlates beyond
+    `TIMING_CORRELATED` is told so too. The reason names the run that separates them (``kinds``:
+    the dataset's run kinds). Between the two, a delay or lag called identifiable stays so: its
+    reported error counts the correlation (the lab's plain plant: the input delay and the amplifier
+    lag at -0.985, 1.98 +- 0.064 ms and 3.02 +- 0.065 ms against 2 and 3)."""
+    cov = np.asarray(result.covariance, dtype=float)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    why: dict[str, list[str]] = {}
+    flip: set[str] = set()
+    told = {v.name: v.identifiable for v in verdict}
+    for i, a in enumerate(keys):
+        for j, b in enumerate(keys):
+            if i == j or not (is_timing(a) and is_timing(b)) or not (math.isfinite(corr[i, j])
+                                                                     and abs(corr[i, j]) > TIMING_CORRELATED):
+                continue
+            if abs(corr[i, j]) > CORRELATED:
+                flip.add(display_name(a))
+            elif told.get(display_name(a), False):
+                continue  # its reported error bounds it all the same
+            total = float(result.values[i] + result.values[j])
+            var = cov[i, i] + cov[j, j] + 2.0 * cov[i, j]
+            bound = f"{math.sqrt(var) * 1e3:.2g} ms" if math.isfinite(var) and var >= 0 else "an unbounded error"
+            why.setdefault(display_name(a), []).append(
+                f"it cannot be told from {display_name(b)} on these runs (their estimates correlate at "
+                f"{corr[i, j]:+.3f}; their sum {total * 1e3:.3g} ms +- {bound} is what they identify): "
+                f"{_separating_run(a, b, kinds)}")
+    return [dataclasses.replace(v, identifiable=v.identifiable and v.name not in flip,
+                                reason=f"{v.reason}; " + "; ".join(why[v.name])) if v.name in why else v
+            for v in verdict]
+
+
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
     """The residual against the outputs' noise floor (`noise_floor`): a right model leaves only the
     noise, so the tension residual's variance over the floor's is near 1; gated on T (the encoder
@@ -1461,6 +1528,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     # after the operating point's verdict, whose reason a spring it calls not identifiable points to
     verdict = reported_verdict(verdict, keys, result)
     verdict = bound_verdict(verdict, result)
+    verdict = timing_verdict(verdict, keys, result, [r.kind for r in runs])
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
