@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,10 +14,14 @@ from tapeid.ident._fit_logs import (
     LogsSolution,
     Observed,
     Windows,
+    bound_verdict,
     honest_covariance,
+    levenberg_marquardt,
     operating_point_verdict,
     partial_inverse,
     present,
+    profile_error,
+    timing_verdict,
 )
 from tapeid.model import OperatingPoint
 
@@ -121,3 +126,108 @@ def test_the_last_window_of_a_run_counts_no_sample_twice():
     counted = win.counted()
     assert int(counted.sum()) == n and not counted[1, 500:].any() and counted[1, :500].all() and counted[2].all()
     assert np.allclose(win.y[2, :, 1], ds.runs[0].signals["T"][1500:])
+
+
+class _Valley:
+    """A least-squares problem of two parameters (a, b) on a curved valley, the duck of a
+    `LogsProblem` for `levenberg_marquardt` and `profile_error`: the product a b is pinned
+    ((a b - 1) / 0.001), b loosely (b - 1) / ``loose``; ``curved`` False makes the first residual
+    (a + b - 2) / 0.001, a straight valley (linear: the Wald error is exact)."""
+
+    def __init__(self, loose: float, curved: bool = True):
+        self.loose, self.curved = loose, curved
+        self.fitted = (SimpleNamespace(key="a"), SimpleNamespace(key="b"))
+        self.n_theta = 2
+        self.scales = np.ones(2)
+        self.lower, self.upper = np.array([0.1, 0.1]), np.array([10.0, 10.0])
+
+    def bounds(self):
+        return self.lower.copy(), self.upper.copy()
+
+    def residual(self, w, sigma, jacobian=True):
+        a, b = w
+        first = (a * b - 1.0) if self.curved else (a + b - 2.0)
+        e = np.array([first / 1e-3, (b - 1.0) / self.loose])
+        J = np.array([[b, a] if self.curved else [1.0, 1.0], [0.0, 0.0]])
+        J[0] /= 1e-3
+        J[1, 1] = 1.0 / self.loose
+        return e, (J if jacobian else None)
+
+    def gram(self, J, e=None):
+        return J.T @ J, (None if e is None else J.T @ e)
+
+
+def _valley_fit(problem):
+    sol = levenberg_marquardt(problem, np.array([1.3, 0.8]), np.ones(2))
+    se_wald = float(np.sqrt(np.linalg.inv(problem.gram(sol.jacobian)[0])[0, 0]))
+    return sol, se_wald
+
+
+def test_on_a_curved_valley_the_profile_error_is_the_profile_interval_s():
+    """a b = 1 pinned, b = 1 +- 0.2: the Wald error of a at (1, 1) is 0.2, but along the valley
+    a = 1 / b, so a held at a0 costs 2 Delta = ((1 / a0 - 1) / 0.2)^2: 2.04 at 1 + 2 x 0.2 (the
+    valley flattens above a = 1), and it reaches 4 at a = 5 / 3, a quarter of the profile interval
+    an error of 1 / 3 on that side (at 1 - 2 x 0.2 it is 11.1, the side is steeper than Wald's)."""
+    problem = _Valley(0.2)
+    sol, se_wald = _valley_fit(problem)
+    assert sol.w == pytest.approx([1.0, 1.0], abs=0.01)  # within COST_TOL: a twentieth of an error
+    assert se_wald == pytest.approx(0.2, rel=1e-3)
+    p = profile_error(problem, sol, 0, se_wald, se_wald)
+    assert p.held[0] == pytest.approx(0.6, rel=1e-3) and p.two_delta[0] == pytest.approx(11.11, rel=0.01)
+    assert p.held[1] == pytest.approx(1.4, rel=1e-3) and p.two_delta[1] == pytest.approx(2.041, rel=0.01)
+    assert p.widens and p.se == pytest.approx(1.0 / 3.0, rel=0.05)
+    # the residual's colour (the reported error 1.5x Fisher's) scales the profile error alike
+    coloured = profile_error(problem, sol, 0, 1.5 * se_wald, se_wald)
+    assert coloured.se > 1.5 * se_wald and coloured.inflation == pytest.approx(1.5)
+
+
+def test_on_a_straight_valley_the_profile_error_is_the_wald_error():
+    problem = _Valley(0.2, curved=False)
+    sol, se_wald = _valley_fit(problem)
+    p = profile_error(problem, sol, 0, se_wald, se_wald)
+    # 4 on each side but for the fit's own tolerance (its optimum a twentieth of an error off)
+    assert p.two_delta == pytest.approx((4.0, 4.0), rel=0.05)
+    assert se_wald <= p.se < 1.03 * se_wald
+
+
+def test_a_parameter_at_a_bound_is_profiled_on_its_free_side_only():
+    """a bounded below by 1.2 (its free optimum 1): the fit ends on the bound, where b = 1 / 1.2; held
+    at 1.2 + 2 se the cost rises by 2 Delta = ((1 / a0 - 1) / 0.2)^2 - ((1 / 1.2 - 1) / 0.2)^2."""
+    problem = _Valley(0.2)
+    problem.lower = np.array([1.2, 0.1])
+    sol, se_wald = _valley_fit(problem)
+    assert sol.w[0] == 1.2
+    p = profile_error(problem, sol, 0, se_wald, se_wald)
+    assert p.held[0] == pytest.approx(1.2 + 2 * se_wald) and all(h > 1.2 for h in p.held)
+    a0 = p.held[0]
+    assert p.two_delta[0] == pytest.approx(((1 / a0 - 1) / 0.2) ** 2 - ((1 / 1.2 - 1) / 0.2) ** 2, rel=0.02)
+
+
+def test_a_parameter_at_a_bound_is_never_called_identifiable():
+    verdict = [Identifiability("K", True, 2235.0, 20.0, "N/m", "Cramer-Rao bound 20 N/m"),
+               Identifiability("D", True, 0.2, 0.01, "N s/m", "Cramer-Rao bound 0.01 N s/m")]
+    result = SimpleNamespace(names=("K", "D"), values=np.array([2235.0, 0.02]), at_bound=(False, True))
+    out = bound_verdict(verdict, result)
+    assert out[0] == verdict[0]
+    assert not out[1].identifiable and "it sits at a bound of its fit (0.02 N s/m)" in out[1].reason
+
+
+def test_two_delays_that_cannot_be_told_apart_are_each_not_identifiable():
+    """An input delay and a measurement delay at -0.998 after steady runs: neither identifiable,
+    their sum named, and the run that separates them; at -0.95 one called identifiable stays so."""
+    keys = ["K", "transport_delay.tau", "measurement_delay.tau"]
+    verdict = [Identifiability("K", True, 2000.0, 5.0, "N/m", "bound"),
+               Identifiability("tau", True, 2e-3, 1e-4, "s", "bound"),
+               Identifiability("measurement_delay.tau", False, 1e-3, 1e-3, "s", "bound")]
+    for r, flipped in ((-0.998, True), (-0.95, False)):
+        se = np.array([5.0, 1e-4, 1e-4])
+        corr = np.eye(3)
+        corr[1, 2] = corr[2, 1] = r
+        result = SimpleNamespace(values=np.array([2000.0, 2e-3, 1e-3]), covariance=corr * np.outer(se, se))
+        out = timing_verdict(verdict, keys, result, ["steady", "steady"])
+        assert out[0] == verdict[0]
+        assert out[1].identifiable is not flipped
+        assert not out[2].identifiable and "cannot be told from tau" in out[2].reason
+        # the sum's error sqrt(2 (1 + r)) x 0.1 ms
+        assert f"their sum 3 ms +- {'0.0063' if flipped else '0.032'} ms" in out[2].reason
+        assert "steady runs alone cannot tell them apart" in out[2].reason
