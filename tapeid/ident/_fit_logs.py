@@ -34,7 +34,11 @@ from are free (`_with_probe_errors`): in the final fit, with those held, its err
 on them. The cost has more than one minimum along the valley
 of the input delay, the amplifier lag and the damping, so each probe is restarted from the
 registry's starts of its lags (`restarts`) and keeps the better minimum. A lag is fitted from one RK4 substep up (`lag_floor`):
-a shorter one is not replayed and its sensitivities blow up.
+a shorter one is not replayed and its sensitivities blow up. On such a curved valley the Wald
+error (the curvature at the optimum) is too small: the spring's error, and that of a parameter at
+or near a bound, is its profile likelihood's where that is larger (`profiled`: held at the
+estimate +- two errors, the rest refitted), and a parameter at a bound is not called identifiable
+(`bound_verdict`); nor is a delay or lag the runs cannot tell from another (`timing_verdict`).
 
 Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
 spring at the dataset's operating speed is called identifiable only when the runs observe it there
