@@ -187,7 +187,7 @@ def test_on_a_straight_valley_the_profile_error_is_the_wald_error():
     p = profile_error(problem, sol, 0, se_wald, se_wald)
     # 4 on each side but for the fit's own tolerance (its optimum a twentieth of an error off)
     assert p.two_delta == pytest.approx((4.0, 4.0), rel=0.05)
-    assert se_wald <= p.se < 1.03 * se_wald
+    assert se_wald <= p.se < 1.03 * se_wald and not p.widens
 
 
 def test_a_parameter_at_a_bound_is_profiled_on_its_free_side_only():
@@ -212,22 +212,25 @@ def test_a_parameter_at_a_bound_is_never_called_identifiable():
     assert not out[1].identifiable and "it sits at a bound of its fit (0.02 N s/m)" in out[1].reason
 
 
-def test_two_delays_that_cannot_be_told_apart_are_each_not_identifiable():
-    """An input delay and a measurement delay at -0.998 after steady runs: neither identifiable,
-    their sum named, and the run that separates them; at -0.95 one called identifiable stays so."""
+def test_two_delays_that_cannot_be_told_apart_name_each_other_and_the_run_that_separates_them():
+    """An input delay and a measurement delay correlated after steady runs: the one not identifiable
+    names the other, their sum and the run that separates them; the one its error bounds stays
+    identifiable (its error counts the correlation), and below 0.9 nothing is said."""
     keys = ["K", "transport_delay.tau", "measurement_delay.tau"]
     verdict = [Identifiability("K", True, 2000.0, 5.0, "N/m", "bound"),
                Identifiability("tau", True, 2e-3, 1e-4, "s", "bound"),
                Identifiability("measurement_delay.tau", False, 1e-3, 1e-3, "s", "bound")]
-    for r, flipped in ((-0.998, True), (-0.95, False)):
+    for r, said in ((-0.998, True), (-0.95, True), (-0.8, False)):
         se = np.array([5.0, 1e-4, 1e-4])
         corr = np.eye(3)
         corr[1, 2] = corr[2, 1] = r
         result = SimpleNamespace(values=np.array([2000.0, 2e-3, 1e-3]), covariance=corr * np.outer(se, se))
         out = timing_verdict(verdict, keys, result, ["steady", "steady"])
-        assert out[0] == verdict[0]
-        assert out[1].identifiable is not flipped
+        assert out[:2] == verdict[:2]
+        if not said:
+            assert out[2] == verdict[2]
+            continue
         assert not out[2].identifiable and "cannot be told from tau" in out[2].reason
         # the sum's error sqrt(2 (1 + r)) x 0.1 ms
-        assert f"their sum 3 ms +- {'0.0063' if flipped else '0.032'} ms" in out[2].reason
+        assert f"their sum 3 ms +- {'0.0063' if r < -0.99 else '0.032'} ms" in out[2].reason
         assert "steady runs alone cannot tell them apart" in out[2].reason

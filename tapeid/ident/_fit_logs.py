@@ -38,7 +38,8 @@ a shorter one is not replayed and its sensitivities blow up. On such a curved va
 error (the curvature at the optimum) is too small: the spring's error, and that of a parameter at
 or near a bound, is its profile likelihood's where that is larger (`profiled`: held at the
 estimate +- two errors, the rest refitted), and a parameter at a bound is not called identifiable
-(`bound_verdict`); nor is a delay or lag the runs cannot tell from another (`timing_verdict`).
+(`bound_verdict`); a delay or lag the runs cannot tell from another is told so, with the run that
+separates them (`timing_verdict`).
 
 Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
 spring at the dataset's operating speed is called identifiable only when the runs observe it there
@@ -778,8 +779,10 @@ class Profile:
 
     @property
     def widens(self) -> bool:
-        """The profile error is larger than the reported one (the valley curves within two errors)."""
-        return math.isfinite(self.se) and self.se > self.se_reported
+        """The profile error is larger than the reported one by more than `PROFILE_SETTLED` (the
+        valley curves within two errors; less is the fit's own tolerance, its optimum a few
+        hundredths of an error off, which tilts the two sides' 2 Delta by a few %)."""
+        return math.isfinite(self.se) and self.se > PROFILE_SETTLED * self.se_reported
 
 
 def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se_fisher: float) -> Profile:
@@ -797,7 +800,8 @@ def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se
     colour, which the white cost does not count), equals se. A side whose error comes out larger
     is held again at two of its new errors (`PROFILE_ROUNDS` in all, while it widens by more than
     `PROFILE_SETTLED`): the error then is a quarter of the profile interval where 2 Delta reaches
-    4 c^2 (the last hold's), on the side where the valley is flattest (the larger side is taken)."""
+    4 c^2 (the last hold's), on the side where the valley is flattest (the larger side is taken),
+    and at most half the parameter's range in the fit."""
     scale = problem.scales[i]
     inflation = max(se / se_fisher, 1.0) if math.isfinite(se_fisher) and se_fisher > 0 else 1.0
     # the linearised profile path: d w / d w_i along the valley, from the whole Fisher inverse
@@ -832,6 +836,9 @@ def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se
             side_se, w_from = new, fit.w
         if math.isfinite(last):
             widest = last if not math.isfinite(widest) else max(widest, last)
+    # a profile flat to the bound: the runs do not bound it within its range, whose half is the most
+    # an error can say (L-steady2-lags: a measurement delay of 3.2 ms, flat from 0 to 20 ms)
+    widest = min(widest, 0.5 * (problem.upper[i] - problem.lower[i]) * scale)
     return Profile(problem.fitted[i].key, float(sol.w[i] * scale), float(se), tuple(held), tuple(two_delta),
                    float(inflation), float(widest))
 
@@ -1106,8 +1113,7 @@ def bound_verdict(verdict: Sequence[Identifiability], result: FitResult) -> list
 
 
 #: Two delays or lags (`is_timing`) whose reported estimates correlate beyond this: the verdict of
-#: one not identifiable names the other and the run that separates them; beyond `CORRELATED` each is
-#: not identifiable, the runs identify their sum (`timing_verdict`).
+#: one not identifiable names the other, their sum, and the run that separates them (`timing_verdict`).
 TIMING_CORRELATED = 0.9
 
 
@@ -1136,30 +1142,27 @@ def _separating_run(a: str, b: str, kinds: Sequence[str]) -> str:
 
 def timing_verdict(verdict: Sequence[Identifiability], keys: Sequence[str], result: FitResult,
                    kinds: Sequence[str]) -> list[Identifiability]:
-    """``verdict`` with each reported delay or lag whose estimate correlates beyond `CORRELATED`
-    with another's (``result``'s covariance, in the order of ``keys``) not identifiable: the runs
-    identify their sum, not each (G-lags-start's probe: the input delay and the amplifier lag at
-    -1.000). One not identifiable (by its reported error) that correlates beyond
-    `TIMING_CORRELATED` is told so too. The reason names the run that separates them (``kinds``:
-    the dataset's run kinds). Between the two, a delay or lag called identifiable stays so: its
-    reported error counts the correlation (the lab's plain plant: the input delay and the amplifier
-    lag at -0.985, 1.98 +- 0.064 ms and 3.02 +- 0.065 ms against 2 and 3)."""
+    """``verdict`` with the reason of each reported delay or lag not identifiable whose estimate
+    correlates beyond `TIMING_CORRELATED` with another's (``result``'s covariance, in the order of
+    ``keys``) naming it, their sum (what the runs identify) and the run that separates them
+    (``kinds``: the dataset's run kinds). The correlation alone calls nothing not identifiable: the
+    reported error counts it (lag-hum: the input delay 1.995 +- 0.0065 ms beside a measurement delay
+    of 0.006 +- 0.063 ms, correlated beyond 0.995; the lab's plain plant: the input delay and the
+    amplifier lag at -0.985, 1.98 +- 0.064 ms and 3.02 +- 0.065 ms against 2 and 3), and where the
+    valley curves the spring's and a bounded parameter's profile errors do (`profiled`)."""
     cov = np.asarray(result.covariance, dtype=float)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
     why: dict[str, list[str]] = {}
-    flip: set[str] = set()
     told = {v.name: v.identifiable for v in verdict}
     for i, a in enumerate(keys):
         for j, b in enumerate(keys):
             if i == j or not (is_timing(a) and is_timing(b)) or not (math.isfinite(corr[i, j])
                                                                      and abs(corr[i, j]) > TIMING_CORRELATED):
                 continue
-            if abs(corr[i, j]) > CORRELATED:
-                flip.add(display_name(a))
-            elif told.get(display_name(a), False):
-                continue  # its reported error bounds it all the same
+            if told.get(display_name(a), True):
+                continue  # its reported error bounds it all the same (or it has no verdict)
             total = float(result.values[i] + result.values[j])
             var = cov[i, i] + cov[j, j] + 2.0 * cov[i, j]
             bound = f"{math.sqrt(var) * 1e3:.2g} ms" if math.isfinite(var) and var >= 0 else "an unbounded error"
@@ -1167,8 +1170,7 @@ def timing_verdict(verdict: Sequence[Identifiability], keys: Sequence[str], resu
                 f"it cannot be told from {display_name(b)} on these runs (their estimates correlate at "
                 f"{corr[i, j]:+.3f}; their sum {total * 1e3:.3g} ms +- {bound} is what they identify): "
                 f"{_separating_run(a, b, kinds)}")
-    return [dataclasses.replace(v, identifiable=v.identifiable and v.name not in flip,
-                                reason=f"{v.reason}; " + "; ".join(why[v.name])) if v.name in why else v
+    return [dataclasses.replace(v, reason=f"{v.reason}; " + "; ".join(why[v.name])) if v.name in why else v
             for v in verdict]
 
 
