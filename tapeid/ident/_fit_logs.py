@@ -1095,7 +1095,7 @@ def profile_text(p: Profile, unit: str) -> str:
     """What the profile likelihood ``p`` says of a parameter's error (its verdict's reason)."""
     sides = ", ".join(f"{h:.4g} {unit} (2 Delta {d:.3g})" for h, d in zip(p.held, p.two_delta))
     return (f"its profile likelihood (held at {sides}, the others refitted) gives the error {p.se:.3g} {unit}, "
-            f"against the {p.se_reported:.3g} {unit} of the curvature at the optimum: the likelihood's valley "
+            f"against the {p.se_reported:.3g} {unit} from the curvature at the optimum: the likelihood's valley "
             "curves, and the larger error is reported")
 
 
