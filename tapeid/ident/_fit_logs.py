@@ -794,8 +794,8 @@ def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se
     is not what the data allow. So the parameter is held at its estimate +- `PROFILE_STEP` se
     (within its bounds: one side only at a bound), the others and the initial states refitted by
     `levenberg_marquardt` (exact Jacobians) from the linearised profile path (the others moved by
-    their regression on it, Fisher's), then `restarts` (the valley's other minima); 2 Delta there
-    is a chi-square(1) in white units. On a quadratic valley 2 Delta = (2 se / se_fisher)^2, so
+    their regression on it, Fisher's), then `restarts` where the side settles (the valley's other
+    minima); 2 Delta there is a chi-square(1) in white units. On a quadratic valley 2 Delta = (2 se / se_fisher)^2, so
     the side's profile error c |Delta theta| / sqrt(2 Delta), c = se / se_fisher (the residual's
     colour, which the white cost does not count), equals se. A side whose error comes out larger
     is held again at two of its new errors (`PROFILE_ROUNDS` in all, while it widens by more than
@@ -821,15 +821,17 @@ def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se
             w0 = np.clip(w_from + (v - w_from[i]) * path, lo, hi)
             w0[i] = v
             try:
-                fit = restarts(held_problem, levenberg_marquardt(held_problem, w0, sol.sigma))
+                fit = levenberg_marquardt(held_problem, w0, sol.sigma)
+                new = _side_error(fit, sol, v, i, scale, inflation)
+                if new <= PROFILE_SETTLED * side_se:
+                    # the side looks settled: another minimum of the valley there would widen it
+                    # (a side that widens is held further out anyway, its restarts then)
+                    fit = restarts(held_problem, fit)
+                    new = _side_error(fit, sol, v, i, scale, inflation)
             except SolverError:
                 break  # the replay diverged there: no evidence from this side
-            d = 2.0 * (fit.cost - sol.cost)
             held.append(v * scale)
-            two_delta.append(d)
-            # a side no worse than the optimum: the data do not bound it within the step; the error
-            # is at least the step over the smallest 2 Delta the fit resolves (its cost tolerance)
-            new = inflation * abs(v - sol.w[i]) * scale / math.sqrt(max(d, 2.0 * COST_TOL))
+            two_delta.append(2.0 * (fit.cost - sol.cost))
             last = new
             if new <= PROFILE_SETTLED * side_se:
                 break
@@ -841,6 +843,14 @@ def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se
     widest = min(widest, 0.5 * (problem.upper[i] - problem.lower[i]) * scale)
     return Profile(problem.fitted[i].key, float(sol.w[i] * scale), float(se), tuple(held), tuple(two_delta),
                    float(inflation), float(widest))
+
+
+def _side_error(fit: LogsSolution, sol: LogsSolution, v: float, i: int, scale: float, inflation: float) -> float:
+    """The profile error [physical units] of one side: ``fit`` with parameter ``i`` held at ``v``
+    [scaled] against the optimum ``sol``. A side no worse than the optimum: the data do not bound it
+    within the step, and the error is at least the step over the smallest 2 Delta the fit resolves
+    (its cost tolerance)."""
+    return inflation * abs(v - sol.w[i]) * scale / math.sqrt(max(2.0 * (fit.cost - sol.cost), 2.0 * COST_TOL))
 
 
 def profiled(problem: LogsProblem, sol: LogsSolution, result: FitResult, keys: Sequence[str],
