@@ -39,7 +39,12 @@ from are free (`_with_probe_errors`): in the final fit, with those held, its err
 on them. The cost has more than one minimum along the valley
 of the input delay, the amplifier lag and the damping, so each probe is restarted from the
 registry's starts of its lags (`restarts`) and keeps the better minimum. A lag is fitted from one RK4 substep up (`lag_floor`):
-a shorter one is not replayed and its sensitivities blow up.
+a shorter one is not replayed and its sensitivities blow up. On such a curved valley the Wald
+error (the curvature at the optimum) is too small: the spring's error, and that of a parameter at
+or near a bound, is its profile likelihood's where that is larger (`profiled`: held at the
+estimate +- two errors, the rest refitted), and a parameter at a bound is not called identifiable
+(`bound_verdict`); a delay or lag the runs cannot tell from another is told so, with the run that
+separates them (`timing_verdict`).
 
 Where the runs observe each parameter (`observed_at`): the speed its information comes from. The
 spring at the dataset's operating speed is called identifiable only when the runs observe it there
@@ -81,6 +86,7 @@ bound K to 1 %.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -788,6 +794,148 @@ def honest_covariance(sol: LogsSolution, n_theta: int, win: Windows, H: np.ndarr
     return HonestCovariance(fisher, se_f, se_s, se_w, se, cov)
 
 
+#: The profile likelihood (`profile_error`): a parameter is held at its estimate +- this many of its
+#: reported errors, the rest refitted; a 2 Delta below this many squared says the valley curves.
+PROFILE_STEP = 2.0
+#: A kept parameter within this many of its reported errors of a bound of its fit is profiled: its
+#: Wald error there is one-sided (G-lags-start: D at its bound 0.02 +- 0.37 against the truth 2).
+NEAR_BOUND = 1.0
+#: Holds of one side of a profile (`profile_error`), and the widening of its error below which the
+#: side is settled (a quadratic valley: 1).
+PROFILE_ROUNDS = 3
+PROFILE_SETTLED = 1.1
+
+
+@dataclass(frozen=True)
+class Profile:
+    """The profile likelihood of one parameter at its estimate +- `PROFILE_STEP` reported errors.
+
+    ``held`` the values held [physical units] and ``two_delta`` 2 (cost - the optimum's cost) at
+    each, the others and the initial states refitted; ``inflation`` the reported error over
+    Fisher's (the residual's colour); ``se`` the profile error [physical units]: the larger over the
+    sides of inflation |held - value| / sqrt(2 Delta), NaN when no side was refitted.
+    """
+
+    key: str
+    value: float
+    se_reported: float
+    held: tuple
+    two_delta: tuple
+    inflation: float
+    se: float
+
+    @property
+    def widens(self) -> bool:
+        """The profile error is larger than the reported one by more than `PROFILE_SETTLED` (the
+        valley curves within two errors; less is the fit's own tolerance, its optimum a few
+        hundredths of an error off, which tilts the two sides' 2 Delta by a few %)."""
+        return math.isfinite(self.se) and self.se > PROFILE_SETTLED * self.se_reported
+
+
+def profile_error(problem: LogsProblem, sol: LogsSolution, i: int, se: float, se_fisher: float) -> Profile:
+    """`Profile` of the fitted parameter ``i`` of ``sol`` with its reported error ``se`` and Fisher's
+    ``se_fisher`` [physical units].
+
+    The Wald error se is the curvature at the optimum: on a curved valley (G-lags-start, the input
+    delay and the amplifier lag correlated at -1.000, the spring's profile flat and bimodal) it
+    is not what the data allow. So the parameter is held at its estimate +- `PROFILE_STEP` se
+    (within its bounds: one side only at a bound), the others and the initial states refitted by
+    `levenberg_marquardt` (exact Jacobians) from the linearised profile path (the others moved by
+    their regression on it, Fisher's), then `restarts` where the side settles (the valley's other
+    minima); 2 Delta there is a chi-square(1) in white units. On a quadratic valley 2 Delta = (2 se / se_fisher)^2, so
+    the side's profile error c |Delta theta| / sqrt(2 Delta), c = se / se_fisher (the residual's
+    colour, which the white cost does not count), equals se. A side whose error comes out larger
+    is held again at two of its new errors (`PROFILE_ROUNDS` in all, while it widens by more than
+    `PROFILE_SETTLED`): the error then is a quarter of the profile interval where 2 Delta reaches
+    4 c^2 (the last hold's), on the side where the valley is flattest (the larger side is taken),
+    and at most half the parameter's range in the fit."""
+    scale = problem.scales[i]
+    inflation = max(se / se_fisher, 1.0) if math.isfinite(se_fisher) and se_fisher > 0 else 1.0
+    # the linearised profile path: d w / d w_i along the valley, from the whole Fisher inverse
+    cov = partial_inverse(problem.gram(sol.jacobian)[0])
+    path = cov[:, i] / cov[i, i] if np.all(np.isfinite(cov[:, i])) and cov[i, i] > 0 else np.eye(len(sol.w))[i]
+    lo, hi = problem.bounds()
+    held_problem = copy.copy(problem)
+    held, two_delta, widest = [], [], math.nan
+    for sign in (-1.0, 1.0):
+        side_se, w_from, last = se, sol.w, math.nan  # last: the side's error from its last hold
+        for _ in range(PROFILE_ROUNDS):
+            v = float(np.clip(sol.w[i] + sign * PROFILE_STEP * side_se / scale, problem.lower[i], problem.upper[i]))
+            if abs(v - w_from[i]) <= 1e-9 * max(abs(sol.w[i]), 1.0):
+                break  # at the bound on this side: nothing (further) to hold
+            held_problem.lower, held_problem.upper = problem.lower.copy(), problem.upper.copy()
+            held_problem.lower[i] = held_problem.upper[i] = v
+            w0 = np.clip(w_from + (v - w_from[i]) * path, lo, hi)
+            w0[i] = v
+            try:
+                fit = levenberg_marquardt(held_problem, w0, sol.sigma)
+                new = _side_error(fit, sol, v, i, scale, inflation)
+                if new <= PROFILE_SETTLED * side_se:
+                    # the side looks settled: another minimum of the valley there would widen it
+                    # (a side that widens is held further out anyway, its restarts then)
+                    fit = restarts(held_problem, fit)
+                    new = _side_error(fit, sol, v, i, scale, inflation)
+            except SolverError:
+                break  # the replay diverged there: no evidence from this side
+            held.append(v * scale)
+            two_delta.append(2.0 * (fit.cost - sol.cost))
+            last = new
+            if new <= PROFILE_SETTLED * side_se:
+                break
+            side_se, w_from = new, fit.w
+        if math.isfinite(last):
+            widest = last if not math.isfinite(widest) else max(widest, last)
+    # a profile flat to the bound: the runs do not bound it within its range, whose half is the most
+    # an error can say (L-steady2-lags: a measurement delay of 3.2 ms, flat from 0 to 20 ms)
+    widest = min(widest, 0.5 * (problem.upper[i] - problem.lower[i]) * scale)
+    return Profile(problem.fitted[i].key, float(sol.w[i] * scale), float(se), tuple(held), tuple(two_delta),
+                   float(inflation), float(widest))
+
+
+def _side_error(fit: LogsSolution, sol: LogsSolution, v: float, i: int, scale: float, inflation: float) -> float:
+    """The profile error [physical units] of one side: ``fit`` with parameter ``i`` held at ``v``
+    [scaled] against the optimum ``sol``. A side no worse than the optimum: the data do not bound it
+    within the step, and the error is at least the step over the smallest 2 Delta the fit resolves
+    (its cost tolerance)."""
+    return inflation * abs(v - sol.w[i]) * scale / math.sqrt(max(2.0 * (fit.cost - sol.cost), 2.0 * COST_TOL))
+
+
+def profiled(problem: LogsProblem, sol: LogsSolution, result: FitResult, keys: Sequence[str],
+             spring_keys: Sequence[str]) -> tuple[FitResult, dict[str, Profile]]:
+    """``result`` (fitted in the order of ``keys``) with the error of the spring (``spring_keys``)
+    and of each parameter within `NEAR_BOUND` reported errors of a bound widened to its profile
+    error (`profile_error`) where that is larger; the profiles by key."""
+    se = np.array(result.se, dtype=float)
+    se_fisher = np.asarray(result.se_fisher if result.se_fisher is not None else result.se, dtype=float)
+    index = {q.key: j for j, q in enumerate(problem.fitted)}
+    profiles = {}
+    for n, k in enumerate(keys):
+        q, v, s = problem.fitted[index[k]], float(result.values[n]), float(se[n])
+        if not (math.isfinite(s) and s > 0):
+            continue  # no error to widen: the verdict says so (`fit_logs`)
+        j = index[k]
+        near = min(v - problem.lower[j] * q.scale, problem.upper[j] * q.scale - v) <= NEAR_BOUND * s
+        if k not in spring_keys and not near:
+            continue
+        p = profile_error(problem, sol, j, s, float(se_fisher[n]))
+        profiles[k] = p
+        if p.widens:
+            se[n] = p.se
+    return _with_errors(result, se), profiles
+
+
+def _with_errors(result: FitResult, se: np.ndarray) -> FitResult:
+    """``result`` with the standard errors ``se``, the covariance scaled to keep its correlations."""
+    if np.array_equal(se, result.se):
+        return result
+    old = np.asarray(result.se, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where((old > 0) & np.isfinite(old), se / old, 1.0)
+    cov = np.asarray(result.covariance, dtype=float) * np.outer(scale, scale)
+    cov[np.diag_indices(len(se))] = se ** 2
+    return dataclasses.replace(result, se=se, covariance=cov)
+
+
 @dataclass(frozen=True, eq=False)
 class LogsFit:
     """What `fit_logs` produced: the fit, the identifiability of each probed parameter, the adequacy."""
@@ -947,8 +1095,10 @@ def _fit_result(problem: LogsProblem, sol: LogsSolution, plant: PlantParameters,
     se_windows = (honest.se_windows * problem.scales)[idx]
     fitted = [problem.fitted[i] for i in idx]
     values = theta[idx]
-    at_bound = tuple(bool(abs(v - q.lower) <= 1e-6 * q.scale or abs(v - q.upper) <= 1e-6 * q.scale)
-                     for v, q in zip(values, fitted))
+    # the bounds of the fit (a lag's the shortest the replay resolves, `lag_floor`)
+    lower, upper = (problem.lower * problem.scales)[idx], (problem.upper * problem.scales)[idx]
+    at_bound = tuple(bool(abs(v - a) <= 1e-6 * q.scale or abs(v - b) <= 1e-6 * q.scale)
+                     for v, a, b, q in zip(values, lower, upper, fitted))
     nominal = {q.key: float(v) for q, v in zip(fitted, values) if "." not in q.key}
     p = problem.parameter_vector(sol.w)
     effect_params = {n: float(v) for n, v in zip(problem.names, p) if "." in n}
@@ -974,14 +1124,7 @@ def _with_probe_errors(result: FitResult, keys: Sequence[str], by_key: Mapping[s
             abs(probe.correlation[probe.keys.index(k), j]) > LEANS_ON for j in held)
         if k in by_key and (not by_key[k].identifiable or leans) and s is not None and math.isfinite(s) and s > se[i]:
             se[i] = s
-    if np.array_equal(se, result.se):
-        return result
-    old = np.asarray(result.se, dtype=float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where((old > 0) & np.isfinite(old), se / old, 1.0)
-    cov = np.asarray(result.covariance, dtype=float) * np.outer(scale, scale)
-    cov[np.diag_indices(len(se))] = se ** 2
-    return dataclasses.replace(result, se=se, covariance=cov)
+    return _with_errors(result, se)
 
 
 def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
@@ -1003,6 +1146,89 @@ def reported_verdict(verdict: Sequence[Identifiability], keys: Sequence[str],
                     "identifiable to that from these runs"))
         out.append(v)
     return out
+
+
+def profile_text(p: Profile, unit: str) -> str:
+    """What the profile likelihood ``p`` says of a parameter's error (its verdict's reason)."""
+    sides = ", ".join(f"{h:.4g} {unit} (2 Delta {d:.3g})" for h, d in zip(p.held, p.two_delta))
+    return (f"its profile likelihood (held at {sides}, the others refitted) gives the error {p.se:.3g} {unit}, "
+            f"against the {p.se_reported:.3g} {unit} from the curvature at the optimum: the likelihood's valley "
+            "curves, and the larger error is reported")
+
+
+def bound_verdict(verdict: Sequence[Identifiability], result: FitResult) -> list[Identifiability]:
+    """``verdict`` with each reported parameter at a bound of its fit (``result.at_bound``) not
+    identifiable: the optimum there is no minimum of the likelihood, so its error is one-sided
+    and its value says only that the data push it to the bound (G-lags-start: D at 0.02 against
+    the truth 2 N s/m)."""
+    at = {n for n, b in zip(result.names, result.at_bound) if b}
+    value = dict(zip(result.names, result.values))
+    return [dataclasses.replace(v, identifiable=False, reason=(
+        f"{v.reason}; it sits at a bound of its fit ({value[v.name]:.3g} {v.unit}): the optimum there is no "
+        "minimum of the likelihood, its error is one-sided, and these runs only push it to the bound: "
+        "not identifiable from these runs")) if v.name in at else v for v in verdict]
+
+
+#: Two delays or lags (`is_timing`) whose reported estimates correlate beyond this: the verdict of
+#: one not identifiable names the other, their sum, and the run that separates them (`timing_verdict`).
+TIMING_CORRELATED = 0.9
+
+
+def is_timing(key: str) -> bool:
+    """A delay (input or measurement) or a first-order lag (`is_lag`)."""
+    return key in (delay_parameter("input"), delay_parameter("output")) or is_lag(key)
+
+
+def _on_measurement(key: str) -> bool:
+    """The delay or lag holds back only the logged tension (the measurement delay, the sensor lag),
+    not the input that moves both outputs."""
+    return key == delay_parameter("output") or key.partition(".")[0] == "sensor_lag"
+
+
+def _separating_run(a: str, b: str, kinds: Sequence[str]) -> str:
+    """The run that tells the delay or lag ``a`` from ``b`` (the run kinds of the dataset ``kinds``)."""
+    if _on_measurement(a) != _on_measurement(b):
+        only_steady = bool(kinds) and all(k == "steady" for k in kinds)
+        return ("one holds back only the logged tension, the other the input to both outputs, so a run in which "
+                "the speed follows the input separates them: a start-up from rest or a speed-step run (`tapeid excite "
+                "--steps`)" + ("; steady runs alone cannot tell them apart (the loop sees their sum)"
+                               if only_steady else ""))
+    return ("a delay and a lag of about the same sum differ only in the fast part of the response: a run of sharp "
+            "set-point steps (`tapeid excite --steps`) or a noise-injection run separates them")
+
+
+def timing_verdict(verdict: Sequence[Identifiability], keys: Sequence[str], result: FitResult,
+                   kinds: Sequence[str]) -> list[Identifiability]:
+    """``verdict`` with the reason of each reported delay or lag not identifiable whose estimate
+    correlates beyond `TIMING_CORRELATED` with another's (``result``'s covariance, in the order of
+    ``keys``) naming it, their sum (what the runs identify) and the run that separates them
+    (``kinds``: the dataset's run kinds). The correlation alone calls nothing not identifiable: the
+    reported error counts it (lag-hum: the input delay 1.995 +- 0.0065 ms beside a measurement delay
+    of 0.006 +- 0.063 ms, correlated beyond 0.995; the lab's plain plant: the input delay and the
+    amplifier lag at -0.985, 1.98 +- 0.064 ms and 3.02 +- 0.065 ms against 2 and 3), and where the
+    valley curves the spring's and a bounded parameter's profile errors do (`profiled`)."""
+    cov = np.asarray(result.covariance, dtype=float)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    why: dict[str, list[str]] = {}
+    told = {v.name: v.identifiable for v in verdict}
+    for i, a in enumerate(keys):
+        for j, b in enumerate(keys):
+            if i == j or not (is_timing(a) and is_timing(b)) or not (math.isfinite(corr[i, j])
+                                                                     and abs(corr[i, j]) > TIMING_CORRELATED):
+                continue
+            if told.get(display_name(a), True):
+                continue  # its reported error bounds it all the same (or it has no verdict)
+            total = float(result.values[i] + result.values[j])
+            var = cov[i, i] + cov[j, j] + 2.0 * cov[i, j]
+            bound = f"{math.sqrt(var) * 1e3:.2g} ms" if math.isfinite(var) and var >= 0 else "an unbounded error"
+            why.setdefault(display_name(a), []).append(
+                f"it cannot be told from {display_name(b)} on these runs (their estimates correlate at "
+                f"{corr[i, j]:+.3f}; their sum {total * 1e3:.3g} ms +- {bound} is what they identify): "
+                f"{_separating_run(a, b, kinds)}")
+    return [dataclasses.replace(v, reason=f"{v.reason}; " + "; ".join(why[v.name])) if v.name in why else v
+            for v in verdict]
 
 
 def adequacy_of(sol: LogsSolution, win: Windows) -> Adequacy:
@@ -1364,6 +1590,13 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     # at 500 Hz: the probe's delay and amplifier lag correlate at -1.000, each 0 or 3.0 +- 2.8 ms;
     # the delay, at 0, was held and the lag kept at 3.01 +- 0.036 ms, 83 standard errors from none)
     result = _with_probe_errors(result, keys, by_key, dict(zip(probe.keys, probe.se)), probe)
+    # the Wald error is the curvature at the optimum: the spring's, and that of a parameter at (or
+    # near) a bound, from its profile likelihood where the valley curves (`profiled`; G-lags-start:
+    # K 2235 +- 48 N/m, 11.8 % off and called identifiable, its profile flat to 2 Delta 1.1 at 2300)
+    result, profiles = profiled(final, sol, result, keys, ("K", _film_keys()[0]))
+    widened = {display_name(k): p for k, p in profiles.items() if p.widens}
+    verdict = [dataclasses.replace(v, reason=f"{v.reason}; {profile_text(widened[v.name], v.unit)}")
+               if v.name in widened else v for v in verdict]
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
     bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
@@ -1390,6 +1623,8 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
             verdict = [*verdict, at_op]
     # after the operating point's verdict, whose reason a spring it calls not identifiable points to
     verdict = reported_verdict(verdict, keys, result)
+    verdict = bound_verdict(verdict, result)
+    verdict = timing_verdict(verdict, keys, result, [r.kind for r in runs])
     return LogsFit(result, tuple(verdict), adequacy_of(sol, win), tuple(effects), R, tuple(r.file.name for r in runs),
                    tuple(trials), MappingProxyType(observed))
 
