@@ -5,7 +5,6 @@ import pytest
 
 from tapeid.errors import ParameterError
 from tapeid.model import OperatingPoint, PlantParameters, Simulator, TransportModel, make_effects, simulate_reference, trim
-from tapeid.model._simulate import FLAT_SUBSTEPS
 
 DT = 0.002
 
@@ -172,11 +171,10 @@ def test_output_sensitivity_with_a_measurement_delay_is_exact():
 
 
 def test_output_sensitivity_over_many_substeps_is_the_chained_substep_and_exact():
-    """Beyond FLAT_SUBSTEPS the sensitivity sample chains one substep's sensitivity (its C does not
-    grow with the substeps: 50 substeps of one flat expression took two minutes to compile); with
-    12 substeps, an input delay of 1.5 samples and a measurement delay of 1.65 samples, it agrees
-    with central differences of whole simulations (relative 1e-5)."""
-    assert 12 > FLAT_SUBSTEPS
+    """The sensitivity sample chains one substep's sensitivity (its C does not grow with the
+    substeps: 50 substeps of one flat expression took minutes to compile); with 12 substeps, an
+    input delay of 1.5 samples and a measurement delay of 1.65 samples, it agrees with central
+    differences of whole simulations (relative 1e-5)."""
     _checked_sensitivity(["measurement_delay", "transport_delay", "amplifier_lag"],
                          {"measurement_delay.tau": 0.0033, "transport_delay.tau": 0.003, "amplifier_lag.tau": 3e-4},
                          ("S", "omega1", "omega2"), substeps=12)

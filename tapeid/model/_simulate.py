@@ -84,16 +84,10 @@ def rk4(ode: ca.Function, x, u, p, h, n: int):
     return x
 
 
-#: Compiler flags of the one-sample sensitivity step: the Jacobian of four RK4 substeps times
-#: the sensitivity is ~15,000 operations a sample, 10x faster compiled than in CasADi's virtual
-#: machine; -O1 compiles it in a few seconds (once per model structure, cached on disk), -O3
-#: would take several times longer for little more.
+#: Compiler flags of the one-sample sensitivity step (`_chained_sensitivity_sample`): one
+#: substep's Jacobian times the sensitivity, chained; -O1 compiles it in about a second (once per
+#: model structure, cached on disk), 10x faster than CasADi's virtual machine.
 SENSITIVITY_FLAGS = ("-O1",)
-#: RK4 substeps up to which a sensitivity step is one flat expression. Its C grows with the
-#: substeps (the Jacobian through every one of them): 4 compile in a few seconds, 50 (an amplifier
-#: lag of 40 us replayed at 500 Hz, `min_substeps`) took two minutes. Beyond, one substep's
-#: sensitivity is chained by ``mapaccum``, a loop in the generated C of the same size for any count.
-FLAT_SUBSTEPS = 4
 #: Compiler flags of the one sample of ``Simulator(compile="sample")``: ~3,000 operations, a few
 #: tenths of a second to compile (once per model structure, cached on disk), then about ten times
 #: faster than CasADi's virtual machine.
@@ -109,9 +103,8 @@ def _structure_key(model: TransportModel, sample_time: float, substeps: int, nam
     effects = effects_key(model)
     if effects is None:
         return None
-    # the build of a sensitivity step (flat or chained) is part of what it is
-    parts = [name, repr((model.state_names, model.parameter_names, float(sample_time), int(substeps),
-                         int(substeps) > FLAT_SUBSTEPS)), _package_digest(), *effects]
+    parts = [name, repr((model.state_names, model.parameter_names, float(sample_time), int(substeps))),
+             _package_digest(), *effects]
     return "\n".join(parts)
 
 
@@ -409,18 +402,8 @@ class Simulator:
         if self.model.output_delay_parameter is not None:
             return self._delayed_output_sensitivity(x0, u_prev, u_now, p, frac)
         if self._sensitivity is None:
-            def build() -> ca.Function:
-                if self.substeps > FLAT_SUBSTEPS:
-                    return self._chained_sensitivity_sample(measured=False)
-                x = ca.SX.sym("x", nx)
-                S = ca.SX.sym("S", nx, nx)
-                up, un, q, fr = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p)), ca.SX.sym("frac")
-                x_next, y = self.sample(x, up, un, q, fr)
-                return ca.Function("tapeid_sensitivity_sample", [x, S, up, un, q, fr],
-                                   [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1)],
-                                   {"cse": True})
-
-            self._sensitivity = self._compiled_step("tapeid_sensitivity_sample", build, SENSITIVITY_FLAGS)
+            self._sensitivity = self._compiled_step(
+                "tapeid_sensitivity_sample", lambda: self._chained_sensitivity_sample(measured=False), SENSITIVITY_FLAGS)
         if N not in self._sensitivity_records:  # one chain per record length, as record_function
             self._sensitivity_records[N] = self._sensitivity.mapaccum("tapeid_sensitivity_record", N, 2)
         _, _, dY = self._sensitivity_records[N](x0, np.eye(nx), u_prev.T, u_now.T,
@@ -432,19 +415,8 @@ class Simulator:
         nx, N = self.model.n_states, len(u_now)
         key = ("measured", N)
         if key not in self._sensitivity_records:
-            def build() -> ca.Function:
-                if self.substeps > FLAT_SUBSTEPS:
-                    return self._chained_sensitivity_sample(measured=True)
-                x = ca.SX.sym("x", nx)
-                S = ca.SX.sym("S", nx, nx)
-                up, un, q = ca.SX.sym("u_prev", 2), ca.SX.sym("u", 2), ca.SX.sym("p", len(p))
-                fr, g = ca.SX.sym("frac"), ca.SX.sym("g")
-                x_next, y, T_g = self._measured_sample(x, up, un, q, fr, g)
-                return ca.Function("tapeid_measured_sensitivity_sample", [x, S, up, un, q, fr, g],
-                                   [x_next, ca.jacobian(x_next, x) @ S, ca.reshape(ca.jacobian(y, x) @ S, 2 * nx, 1),
-                                    ca.reshape(ca.jacobian(T_g, x) @ S, nx, 1)], {"cse": True})
-
-            step = self._compiled_step("tapeid_measured_sensitivity_sample", build, SENSITIVITY_FLAGS)
+            step = self._compiled_step("tapeid_measured_sensitivity_sample",
+                                       lambda: self._chained_sensitivity_sample(measured=True), SENSITIVITY_FLAGS)
             self._sensitivity_records[key] = step.mapaccum("tapeid_measured_sensitivity_record", N, 2)
         _, b = self.output_delay_split(p)
         _, _, dY, dTg = self._sensitivity_records[key](x0, np.eye(nx), u_prev.T, u_now.T,
@@ -455,10 +427,13 @@ class Simulator:
 
 
     def _chained_sensitivity_sample(self, measured: bool) -> ca.Function:
-        """The sensitivity sample of `output_sensitivity` (``measured``: of the output-delay chain)
-        for more than `FLAT_SUBSTEPS` substeps: the same RK4 substeps and the same derivatives as
-        the flat expression, one substep's sensitivity (x, S) -> (x+, dx+/dx S) chained by
-        ``mapaccum`` over the substeps, so that its generated C does not grow with their count."""
+        """The sensitivity sample of `output_sensitivity` (``measured``: of the output-delay chain):
+        the sample's RK4 substeps with one substep's sensitivity (x, S) -> (x+, dx+/dx S) chained
+        by ``mapaccum``, a loop in the generated C. The Jacobian of the whole sample as one flat
+        expression is the same to 1e-14 but its C grows with the substeps: four took ~10 s to
+        compile (once per model structure, the diagnosis's first run of a chain), fifty (an
+        amplifier lag of 40 us replayed at 500 Hz, `min_substeps`) minutes; chained, ~1 s for
+        any count, and no slower to run (paper-fig4's diagnosis: 7.0 s CPU either way)."""
         model, n = self.model, self.substeps
         nx, npar = model.n_states, len(model.parameter_names)
         xs, Ss = ca.SX.sym("x", nx), ca.SX.sym("S", nx, nx)
