@@ -15,7 +15,7 @@ the spring at the speed the output says the runs observe it.
 
 Last full run (load 8-11 on 2 cores, 1369 s wall): 24/25 datasets (96 %) with every reported
 parameter within 3 se (23/25 before the encoder speed of runs that are all steady was compared as
-the tape position, `tapeid.ident._fit_logs.encoder_position`: L-steady2-lags' sensor lag had come
+the tape position, `tapeid.ident._logs_problem.encoder_position`: L-steady2-lags' sensor lag had come
 out 12.07 +- 0.53 ms against 6, called identifiable; 22/25 before a parameter was called
 identifiable only with two reported errors inside its tolerance and a held delay the others lean
 on kept; 18/25 before the final fit's carried start and the probe's errors for the parameters it

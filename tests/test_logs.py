@@ -267,7 +267,8 @@ def test_the_spring_at_the_operating_speed_is_not_claimed_from_runs_elsewhere(la
 def test_the_compiled_chain_is_exact_and_equals_casadi_s_virtual_machine():
     # the plain probe's structure (cached by the other tests' fits): the chain's sensitivities are
     # the derivatives of its states and outputs, and the chain without a compiler gives the same
-    from tapeid.ident._fit_logs import CANDIDATES, SensitivityStep  # not on the package face: the fit's chain
+    from tapeid.ident._fit_logs import CANDIDATES
+    from tapeid.ident._logs_chain import SensitivityStep  # not on the package face: the fit's chain
     from tapeid.model import STATE_NAMES, OperatingPoint, TransportModel, make_effects, trim
 
     model = TransportModel(make_effects(CANDIDATES))
@@ -371,7 +372,7 @@ def test_the_encoder_speed_compared_as_the_tape_position_has_white_quantisation_
     (`encoder_position`) is white: unit variance per sample and no correlation between samples
     (its common term, the count before the window, whitened away), the samples a window does not
     count (its tail) left at 0."""
-    from tapeid.ident._fit_logs import encoder_position  # not on the package face: the fit's residual
+    from tapeid.ident._logs_problem import encoder_position  # not on the package face: the fit's residual
 
     rng = np.random.default_rng(1)
     n_windows, W, dt, step = 4000, 40, 2e-3, 1.5e-6  # a count of tape [m]

@@ -11,18 +11,14 @@ import pytest
 
 from tapeid.ident._fit_logs import (
     Identifiability,
-    LogsSolution,
     Observed,
-    Windows,
     bound_verdict,
-    honest_covariance,
-    levenberg_marquardt,
     operating_point_verdict,
-    partial_inverse,
     present,
-    profile_error,
     timing_verdict,
 )
+from tapeid.ident._logs_errors import honest_covariance, partial_inverse, profile_error
+from tapeid.ident._logs_problem import LogsSolution, Windows, levenberg_marquardt
 from tapeid.model import OperatingPoint
 
 R, W, DT = 4, 1000, 2e-3
@@ -112,7 +108,7 @@ def test_the_last_window_of_a_run_counts_no_sample_twice():
     run's end), the second's last 500 samples (the last window's first) counted in the last only:
     each sample once."""
     from tapeid.data import dataset_in_memory  # the in-memory dataset of one run, for the windows only
-    from tapeid.ident._fit_logs import windows_of
+    from tapeid.ident._logs_problem import windows_of
 
     n, fs = 2500, 500.0
     t = np.arange(n) / fs

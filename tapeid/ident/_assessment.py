@@ -72,7 +72,7 @@ MIN_SPEED = 0.5
 #: the encoders, tension from the sensor) before the dataset is called contradictory.
 SPEED_TOLERANCE = 0.10
 TENSION_TOLERANCE = 0.30
-#: The run kinds the time-domain fit reads (`tapeid.ident._fit_logs.LOG_KINDS`).
+#: The run kinds the time-domain fit reads (`tapeid.ident._logs_problem.LOG_KINDS`).
 OPERATING_KINDS = ("startup", "steady", "other")
 #: Half-width of the frequency band left out around a mains-hum line, in DFT lines of the coarsest
 #: noise-injection run: the LPM's window (R = 3 lines either side, `tapeid.ident._lpm`) sees a line

@@ -563,7 +563,8 @@ def identify_logs(ds: Dataset, parameters: Sequence[str] | str = "auto",
                   assessment: DataAssessment | None = None) -> Identification:
     """The time-domain output-error fit of a dataset without injection (start-up, steady and other
     operating runs; `tapeid.ident._fit_logs`), reported as `identify` reports a frequency response."""
-    from tapeid.ident._fit_logs import fit_logs, fittable, log_runs  # on first use: a response fit never needs it (~25 ms)
+    from tapeid.ident._fit_logs import fit_logs, fittable  # on first use: a response fit never needs it (~25 ms)
+    from tapeid.ident._logs_problem import log_runs  # on first use, as _fit_logs
     runs = log_runs(ds)
     steady = [r for r in runs if r.kind == "steady"]
     op = assessment.operating_point if assessment is not None else operating_point_of(ds, steady or runs)
