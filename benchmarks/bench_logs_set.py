@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from _record import record  # noqa: E402  (benchmarks/_record.py, beside this script)
 from logs_set import BY_LABEL, CASES, DELAYS, Z_LIMIT, dataset, score, tolerance  # noqa: E402
 
 from tapeid.ident import identify  # noqa: E402
@@ -127,6 +128,10 @@ def main() -> None:
     print(f"fit time: {wall:.0f} s wall, {cpu:.0f} s CPU ({wall / max(done, 1):.1f} s wall per dataset)")
     for m in misses:
         print(f"  miss {m}")
+    record("bench_logs_set", sys.argv[1:], {
+        "datasets": len(names), "crashes": len(crashes), "within_se": n_within_all, "parameters": n_params,
+        "parameters_within_se": n_within, "identifiable": n_ident, "identifiable_within": n_ident_ok,
+        "passed": n_pass, "wall_s": round(wall), "cpu_s": round(cpu), "misses": [m.split(":")[0] for m in misses]})
 
 
 if __name__ == "__main__":
