@@ -13,14 +13,15 @@ counts: datasets fully within 3 se, parameters within 3 se, identifiable ones wi
 crashes; the wall and CPU time of the fits. A plain spring fitted on a film plant is compared with
 the spring at the speed the output says the runs observe it.
 
-Last full run (load 8-11 on 2 cores, 1369 s wall): 24/25 datasets (96 %) with every reported
-parameter within 3 se (23/25 before the encoder speed of runs that are all steady was compared as
-the tape position, `tapeid.ident._logs_problem.encoder_position`: L-steady2-lags' sensor lag had come
-out 12.07 +- 0.53 ms against 6, called identifiable; 22/25 before a parameter was called
-identifiable only with two reported errors inside its tolerance and a held delay the others lean
-on kept; 18/25 before the final fit's carried start and the probe's errors for the parameters it
-does not identify), 123/125 parameters, 75/76 called identifiable within tolerance, 24/25 passing
-both, no crash; the miss G-lags-start (README.md's benchmark table says why).
+Last full run: README.md's benchmark table (its record: benchmarks/records/bench_logs_set.json).
+25/25 datasets with every reported parameter within 3 se since the encoder speed of runs that are
+all steady is compared as the tape position (`tapeid.ident._logs_problem.encoder_position`;
+L-steady2-lags' sensor lag had come out 12.07 +- 0.53 ms against 6, called identifiable) and the
+spring's error, and that of a parameter near a bound, is its profile likelihood's where the valley
+curves (`tapeid.ident._logs_errors.profiled`; G-lags-start's K 2235 +- 48 called identifiable);
+23/25 before those two; 22/25 before a parameter was called identifiable only with two reported
+errors inside its tolerance and a held delay the others lean on kept; 18/25 before the final
+fit's carried start and the probe's errors for the parameters it does not identify.
 
 Usage: ``python benchmarks/bench_logs_set.py [--cases plain,film,...] [--seed 0]`` (``--seed``
 is added to every case's seed; ``--list`` lists the cases).

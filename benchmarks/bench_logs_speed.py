@@ -48,7 +48,7 @@ case, seed = sys.argv[2], int(sys.argv[3])
 if case == "fig4":
     ds = bench_logs.logs(Lab.create(load_design(bench_logs.ROOT / "design" / "paper.toml"), PAPER_FIG4_EFFECTS), 2, seed)
 else:
-    ds = bench_logs_set.dataset(case, seed)
+    ds = bench_logs_set.dataset(bench_logs_set.BY_LABEL[case], seed)
 t0, c0 = time.perf_counter(), time.process_time()
 ident = tapeid.ident.identify(ds)
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0

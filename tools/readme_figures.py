@@ -376,6 +376,14 @@ RECORDED = [
              r"\(K 2010 N/m\): (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), (\d+) ± (\d+) \(([+-]?\d+\.\d) %\), "
              r"(\d+) ± (\d+) \(([+-]?\d+\.\d) %\)",
              *(("bench_logs.py", f"{n} plain|{k}") for n in (2, 6, 12) for k in ("K", "se", "error_pct"))),
+    recorded("bench_logs_set.py: datasets within 3 se, parameters within 3 se, identifiable within tolerance, both; "
+             "wall [s]",
+             r"every reported parameter within 3 se on (\d+)/(\d+) datasets \(\d+ %; the issue asks 95 %\), "
+             r"(\d+)/(\d+) parameters; called identifiable and within tolerance (\d+)/(\d+) .*?; both (\d+)/\d+; "
+             r"(\d+) crash(?:es)?; (\d+) s wall for the 25 fits",
+             *(("bench_logs_set.py", k) for k in ("within_se", "datasets", "parameters_within_se", "parameters",
+                                                  "identifiable_within", "identifiable", "passed", "crashes",
+                                                  "wall_s"))),
     recorded("bench_simulate.py: tapeid's wall time [s], realtime factor, error; the load; the baseline's time [s] and factor",
              r"\| (\d\.\d+) s, (\d+)x realtime, error (\d\.\de-\d) vs CVODES \(load (\d+\.\d) on 2 cores\) \| "
              r"`solve_ivp` on a numpy RHS: (\d+\.\d) s, (\d+\.\d)x realtime \|",
