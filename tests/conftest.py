@@ -28,6 +28,7 @@ from tapeid.control import load_design
 from tapeid.data import load_dataset
 from tapeid.ident import identify
 from tapeid.model import TransportModel
+from tapeid.workers import worker_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 DATASETS = ROOT / "datasets"
@@ -91,9 +92,6 @@ def require_tool(names, tool: str, install: str, environ: Mapping[str, str] = os
 
 #: Worker processes of `in_workers`: the cores of the machine the suite runs on (CI's has two).
 WORKERS = 2
-#: What each worker process is given: single-threaded BLAS and OpenMP, as the report's workers
-#: (`tapeid.report._batch.WORKER_ENV`): two workers of two threads each would oversubscribe two cores.
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def in_workers(function: Callable, items: Iterable, workers: int = WORKERS) -> list:
@@ -112,19 +110,11 @@ def in_workers(function: Callable, items: Iterable, workers: int = WORKERS) -> l
     not: return what the test reads of it).
     """
     items = list(items)
-    saved = {k: os.environ.get(k) for k in WORKER_ENV}
-    os.environ.update(WORKER_ENV)  # a spawned worker takes the environment it starts with
     start = time.perf_counter()
-    try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(items)) or 1,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
-            timed = list(pool.map(functools.partial(_timed, function), items))
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    # each worker single-threaded BLAS, as the report's (`tapeid.workers`), forced: the same figures everywhere
+    with worker_environment(force=True), ProcessPoolExecutor(
+            max_workers=min(workers, len(items)) or 1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        timed = list(pool.map(functools.partial(_timed, function), items))
     # where the time went (pytest -s): on a loaded machine the wall time says little, the busiest
     # worker's CPU time is about what a quiet two-core machine takes (issue 22)
     cpu: dict[int, float] = {}

@@ -57,6 +57,7 @@ from tapeid.report import _index
 from tapeid.report._pipeline import DEFAULT_STAGES, Settings, Stage, error_message, run_pipeline
 from tapeid.report._progress import NullProgress, Progress
 from tapeid.report._writer import write_report
+from tapeid.workers import worker_environment
 
 STATE_FILE = ".tapeid-state.json"
 _CHUNK = 1 << 20
@@ -434,23 +435,10 @@ class _DirectEvents:
 #: (BLAS, CasADi, a Dask client) is forked. A caller that is itself a fresh single-threaded process
 #: may set "fork" (tests/test_report.py's kill trials do, to start hundreds of pools cheaply).
 START_METHOD = "spawn"
-#: Worker processes run single-threaded BLAS: N workers x N BLAS threads would oversubscribe the cores.
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
 def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool) -> None:
-
-    saved = {k: os.environ.get(k) for k in WORKER_ENV}
-    for k, v in WORKER_ENV.items():
-        os.environ.setdefault(k, v)  # inherited by the spawned workers (a user's own setting wins)
-    try:
+    # the workers run single-threaded BLAS, inherited by the spawned workers (a user's own setting wins)
+    with worker_environment():
         _pool(batch, jobs, settings, stages, force, mp.get_context(START_METHOD))
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool, ctx) -> None:
