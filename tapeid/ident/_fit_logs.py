@@ -98,7 +98,7 @@ from scipy import special
 from tapeid.data import Dataset
 from tapeid.errors import SolverError
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
-from tapeid.ident._logs_errors import Profile, honest_covariance, partial_inverse, profiled, with_errors
+from tapeid.ident._logs_errors import Profile, correlation, honest_covariance, partial_inverse, profiled, with_errors
 from tapeid.ident._logs_problem import (
     OFFSET_SCALE,
     START_FRACTION,
@@ -340,8 +340,7 @@ def judge(keys: Sequence[str], values: np.ndarray, cov: np.ndarray, units: Seque
     """Identifiable or not, for each parameter, from its Cramer-Rao bound and its correlations;
     the parameters ``always`` fitted are kept in the fit all the same (their error says how well)."""
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(sd, sd)
+    corr = correlation(cov)
     out = []
     for i, key in enumerate(keys):
         v, s = float(values[i]), float(sd[i])
@@ -488,9 +487,7 @@ def timing_verdict(verdict: Sequence[Identifiability], keys: Sequence[str], resu
     amplifier lag at -0.985, 1.98 +- 0.064 ms and 3.02 +- 0.065 ms against 2 and 3), and where the
     valley curves the spring's and a bounded parameter's profile errors do (`profiled`)."""
     cov = np.asarray(result.covariance, dtype=float)
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(sd, sd)
+    corr = correlation(cov)
     why: dict[str, list[str]] = {}
     told = {v.name: v.identifiable for v in verdict}
     for i, a in enumerate(keys):
@@ -618,12 +615,9 @@ def _probe(plant: PlantParameters, op: OperatingPoint, win: Windows, sigma0: np.
     honest = honest_covariance(sol, problem.n_theta, win, problem.gram(sol.jacobian)[0])
     cov = honest.fisher * np.outer(problem.scales, problem.scales)
     values = sol.w[:problem.n_theta] * problem.scales
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        correlation = cov / np.outer(sd, sd)
     return _Probe(keys, effects, base, problem, sol, values,
                   judge(keys, values, cov, [q.unit for q in problem.fitted], base), honest.se * problem.scales,
-                  correlation)
+                  correlation(cov))
 
 
 def film_weakness(film: _Probe) -> str | None:

@@ -37,6 +37,13 @@ def partial_inverse(F: np.ndarray) -> np.ndarray:
     return cov
 
 
+def correlation(cov: np.ndarray) -> np.ndarray:
+    """The correlation matrix of the covariance ``cov`` (NaN where a variance is 0 or unbounded)."""
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return cov / np.outer(sd, sd)
+
+
 @dataclass(frozen=True, eq=False)
 class HonestCovariance:
     """The fitted parameters' errors [scaled units] three ways, and the one reported (the largest).

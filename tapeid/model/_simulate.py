@@ -425,7 +425,6 @@ class Simulator:
         dY[:, 1, :] = self.delay_output(dY[:, 1, :], np.asarray(dTg).T, p)
         return dY
 
-
     def _chained_sensitivity_sample(self, measured: bool) -> ca.Function:
         """The sensitivity sample of `output_sensitivity` (``measured``: of the output-delay chain):
         the sample's RK4 substeps with one substep's sensitivity (x, S) -> (x+, dx+/dx S) chained

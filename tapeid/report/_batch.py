@@ -435,6 +435,8 @@ class _DirectEvents:
 #: (BLAS, CasADi, a Dask client) is forked. A caller that is itself a fresh single-threaded process
 #: may set "fork" (tests/test_report.py's kill trials do, to start hundreds of pools cheaply).
 START_METHOD = "spawn"
+
+
 def _run_pool(batch: _Batch, jobs: int, settings: Settings, stages: tuple, force: bool) -> None:
     # the workers run single-threaded BLAS, inherited by the spawned workers (a user's own setting wins)
     with worker_environment():
