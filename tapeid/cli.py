@@ -167,6 +167,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     interrupts = _Interrupts(name) if own and terminal and threading.current_thread() is threading.main_thread() else None
     code = _run(args, name)
     if interrupts is not None and (interrupts.seen.is_set() or interrupts.handled.is_set()):
+        if code != EXIT_INTERRUPTED:
+            # a Ctrl-C the command did not stop on: the interrupt was lost inside a library call
+            # (`INTERRUPT_AGAIN_S`) and the command ended before it was raised again; what it
+            # computed after the loss (a solve the lost interrupt failed) is no result to exit 0 on
+            code = _interrupted(name)
         interrupts.end(code, say=False)  # unwound: nothing of the interpreter's teardown is needed
     return code
 

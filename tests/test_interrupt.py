@@ -181,6 +181,40 @@ def test_an_interrupt_that_a_library_drops_is_raised_again():
     assert INTERRUPT_AGAIN_S - 0.5 < again < INTERRUPT_AGAIN_S + 2.0, lines
 
 
+_LOST_SCRIPT = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+import tapeid.cli as cli
+
+def run(args, name):  # a command in which a library drops the Ctrl-C, and that ends before it is raised again
+    try:
+        print("waiting", flush=True)
+        while True:
+            time.sleep(0.01)
+    except KeyboardInterrupt:
+        print("lost", flush=True)
+    return 0
+
+cli._run = run
+sys.argv = ["tapeid", "model", "--r1", "0.013", "--r2", "0.019"]
+sys.exit(cli.main())
+"""
+
+
+def test_a_command_that_ends_after_a_lost_interrupt_exits_130_not_0():
+    """identify once ended with exit 0 after its Ctrl-C (the interrupt dropped inside CasADi in its
+    last second, the command done before `INTERRUPT_AGAIN_S`): a command that ends after a Ctrl-C
+    it did not stop on says "interrupted" and exits 130 (what it computed after the loss may hold
+    a solve the lost interrupt failed)."""
+    proc = subprocess.Popen([sys.executable, "-c", _LOST_SCRIPT, str(ROOT)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_in_a_terminal)
+    assert proc.stdout.readline().strip() == "waiting"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and out.splitlines() == ["lost"], (out, err)
+    assert err.strip().splitlines() == ["tapeid model: interrupted"], err
+
+
 def test_a_solve_without_interrupt_converges_as_before():
     x = ca.SX.sym("x", 2)
     solver = ipopt_solver("small", {"x": x, "f": (x[0] - 1) ** 2 + (x[1] + 2) ** 2})
