@@ -46,6 +46,8 @@ ALLOWED = {
         "the compile cache's folder ($TAPEID_CACHE), not an output",
     ("tapeid/model/_codegen.py", "os.replace(partial, target)  # atomic: a concurrent process never loads half a file"):
         "the compiled function put into the cache, not an output",
+    ("tapeid/model/_codegen.py", 'with open(target.with_suffix(".lock"), "a") as handle:'):
+        "the compile cache's lock (an empty file the compiles of one library queue on), not an output",
 }
 
 

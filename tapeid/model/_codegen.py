@@ -11,9 +11,11 @@ from __future__ import annotations
 
 __all__ = ["compiled", "compiled_library", "generated_source", "openmp_flags"]
 
+import contextlib
 import functools
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -22,6 +24,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
+
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None
 
 
 def cache_dir() -> Path:
@@ -55,6 +62,79 @@ def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
 
     target = compiled_library(name, source, flags)
     return function if target is None else ca.external(name, str(target))
+
+
+#: Statements of a generated function per compiled part (`split_functions`).
+PART_LINES = 300
+_SX_FUNCTION = re.compile(r"^static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
+                          r"casadi_int\* iw, casadi_real\* w, int mem\) \{$")
+_SX_STATEMENT = re.compile(r"^  (a\d+=.*;|if \(res\[\d+\]!=0\) res\[\d+\]\[\d+\]=a\d+;)$")
+_SX_SCALAR = re.compile(r"\ba(\d+)\b")
+
+
+def split_functions(text: str, part_lines: int = PART_LINES) -> str:
+    """CasADi's C text with each long straight-line function (an SX function: scalar statements on
+    its locals ``a0, a1, ...``) cut into parts of ``part_lines`` statements that share those
+    values in one array.
+
+    Why: gcc's register allocation grows much faster than the length of a function; one sample of
+    the logs fit with its sensitivities is ~55,000 statements in one function, 22 s at -O1, and
+    7 s as parts of 300 (each compiled on its own: ``noinline``), with the same operations in the
+    same order, so the same numbers to the bit, and the run time within a few per cent. A function
+    of any other form (an MX function, a call, a loop) is left as it is.
+    """
+    lines = text.split("\n")
+    out, i, changed = [], 0, False
+    while i < len(lines):
+        m = _SX_FUNCTION.match(lines[i])
+        j = i + 1
+        n_scalars = 0
+        while m and j < len(lines) and lines[j].startswith("  casadi_real a"):
+            n_scalars += lines[j].count(",") + 1
+            j += 1
+        k = j
+        while m and k < len(lines) and _SX_STATEMENT.match(lines[k]):
+            k += 1
+        if (not m or n_scalars == 0 or k - j <= part_lines or k + 1 >= len(lines)
+                or lines[k] != "  return 0;" or lines[k + 1] != "}"):
+            out.append(lines[i])
+            i += 1
+            continue
+        name, body = m.group(1), [_SX_SCALAR.sub(_indexed, ln) for ln in lines[j:k]]
+        parts = [body[q:q + part_lines] for q in range(0, len(body), part_lines)]
+        for q, part in enumerate(parts):
+            out.append(f"static TAPEID_NOINLINE void {name}_part{q}(const casadi_real** arg, casadi_real** res, "
+                       "casadi_real* TAPEID_RESTRICT a) {")
+            out += part
+            out.append("}")
+        out.append(lines[i])
+        # the values on the heap beyond 64 kB (a thread's stack may be small)
+        if n_scalars <= 8192:
+            out.append(f"  casadi_real a[{n_scalars}];")
+        else:
+            out += [f"  casadi_real* a = (casadi_real*) malloc({n_scalars} * sizeof(casadi_real));", "  if (!a) return 1;"]
+        out += [f"  {name}_part{q}(arg, res, a);" for q in range(len(parts))]
+        out += ["  free(a);"] if n_scalars > 8192 else []
+        out += ["  return 0;", "}"]
+        i, changed = k + 2, True
+    if not changed:
+        return text
+    return SPLIT_PRELUDE + "\n".join(out)
+
+
+def _indexed(m: re.Match) -> str:
+    return f"a[{int(m.group(1))}]"  # a0010 is a[10], not the octal a[0010]
+
+
+SPLIT_PRELUDE = """#include <stdlib.h>
+#if defined(__GNUC__) || defined(__clang__)
+#define TAPEID_NOINLINE __attribute__((noinline))
+#define TAPEID_RESTRICT __restrict__
+#else
+#define TAPEID_NOINLINE
+#define TAPEID_RESTRICT
+#endif
+"""
 
 
 def generated_source(*functions: ca.Function, name: str | None = None) -> str:
@@ -91,15 +171,38 @@ def compiled_library(name: str, source: Callable[[], str], flags: tuple[str, ...
     target = cache_dir() / f"{name}-{digest}.so"
     if target.exists():
         return target
-    text = source() if text is None else text
     target.parent.mkdir(parents=True, exist_ok=True)
+    with _compile_lock(target):
+        if target.exists():  # another process compiled it while this one waited
+            return target
+        return _compile(cc, name, text if text is not None else source(), flags, target)
+
+
+@contextlib.contextmanager
+def _compile_lock(target: Path):
+    """Held while ``target`` is compiled: processes that need the same library at the same time (the
+    test suite's workers, a batch's) wait for one compile instead of each running its own. Without
+    ``fcntl`` (Windows) there is no lock: the compiles then race, and the last rename wins."""
+    if fcntl is None:
+        yield
+        return
+    with open(target.with_suffix(".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _compile(cc: str, name: str, text: str, flags: tuple[str, ...], target: Path) -> Path | None:
+    text = split_functions(text)
     partial = target.with_suffix(f".{os.getpid()}.tmp")
     # the source on the compiler's standard input: no source file is written
     cmd = [cc, *flags, "-shared", "-fPIC", "-o", str(partial), "-x", "c", "-", "-lm"]
     result = subprocess.run(cmd, input=text, capture_output=True, text=True)
     if result.returncode != 0:
         warnings.warn(f"compiling {name} failed ({' '.join(cmd)}): {result.stderr.strip()[:500]}; "
-                      "falling back to CasADi's virtual machine", RuntimeWarning, stacklevel=2)
+                      "falling back to CasADi's virtual machine", RuntimeWarning, stacklevel=3)
         return None
     os.replace(partial, target)  # atomic: a concurrent process never loads half a file
     return target
