@@ -1,5 +1,6 @@
-"""A newcomer follows the README: every line runs as written in a fresh clone, twice, and every figure
-the README quotes from tapeid's output is today's output (issue 14 item 4; issue 25 item 4).
+"""A newcomer follows the README: every line runs as written in a fresh clone (those that write or must
+fail twice), and every figure the README quotes from tapeid's output is today's output (issue 14 item
+4; issue 25 item 4).
 
 The newcomer run (`newcomer`, one per module) clones the repository (``git clone`` of its committed
 HEAD into a temporary folder: uncommitted edits are not in it, commit them first) and runs, in the
@@ -7,11 +8,14 @@ clone and in order, the command lines of README.md and then of datasets/README.m
 
 - pass 1 runs every line as written; later lines use what earlier ones wrote (``fit.json`` feeds
   ``tapeid tune``); then the Python blocks of "The Python API", each as one script;
-- pass 2 runs every line again, with ``--overwrite`` added to each line that writes (an ``-o``): a
-  rerun of the README must replace tapeid's own earlier output, whatever the spelling of ``-o``.
+- pass 2 runs again every line that writes (an ``-o``), with ``--overwrite`` added: a rerun of the
+  README must replace tapeid's own earlier output, whatever the spelling of ``-o``; and every line
+  that must fail (its refusal holds over pass 1's outputs) and every script that regenerates files
+  (``python datasets/make.py``). A line that writes nothing (``tapeid diagnose --json``,
+  ``tapeid blindcheck``, ``tapeid model``...) runs once: a rerun has nothing to replace (`rerun`).
 
 A line whose next line in the README is a ``tapeid ...: error:`` message must exit with status 2 and
-print exactly that message, both times; every other line must exit 0 both times (``tapeid report``
+print exactly that message, both times; every other line must exit 0 each time it runs (``tapeid report``
 exits with the number of failed datasets: none of the shipped ones fails). Not run, and why:
 
 - the Quickstart's ``python3 -m venv .venv && . .venv/bin/activate && pip install ...`` prefix: the
@@ -29,7 +33,7 @@ pass 1, and the shipped screenshot's text (docs/report-summary.json) is compared
 report of the Quickstart line; in CI the screenshot is rendered again from that report.
 
 The tests of the newcomer run are ``slow`` (minutes: the README's identify, tune, diagnose, blind
-check and report lines, twice); ``pytest -m "not slow" tests/test_readme.py`` runs the checks of the
+check and report lines, the writing ones twice); ``pytest -m "not slow" tests/test_readme.py`` runs the checks of the
 text and of the tools alone.
 """
 
@@ -124,6 +128,11 @@ def with_overwrite(cmd: str) -> str:
     return f"{body} --overwrite{cmd[len(body):]}"
 
 
+def rerun(cmd: str, err: str | None) -> bool:
+    """Pass 2 runs the line again: it writes through an ``-o``, must fail, or is a script (module doc)."""
+    return bool(err) or not cmd.startswith("tapeid ") or bool(re.search(r"\s-o\s", cmd))
+
+
 def bare(cmd: str) -> str:
     """A line without its comment."""
     m = re.search(r"\s+#\s", cmd)
@@ -170,6 +179,18 @@ def test_the_install_the_newcomer_test_leaves_out_is_the_one_ci_runs():
 ])
 def test_the_rerun_adds_overwrite_to_the_lines_that_write(cmd, rerun):
     assert with_overwrite(cmd) == rerun
+
+
+@pytest.mark.parametrize("cmd, err, again", [
+    ("tapeid identify datasets/paper-fig4 -o fit/            # FRF (NPZ, CSV), fit.json", None, True),
+    ("tapeid diagnose datasets/paper-fig4 --json             # the report", None, False),
+    ("tapeid blindcheck --cases 4 --seed 1 --jobs 2", None, False),
+    ("tapeid identify datasets/paper-fig4 --json > fit.json  # params", None, False),
+    ("tapeid blindcheck --cases 0", "tapeid blindcheck: error: --cases must be at least 1", True),
+    ("python datasets/make.py paper-fig4", None, True),
+])
+def test_the_second_pass_reruns_the_lines_that_write_fail_or_regenerate(cmd, err, again):
+    assert rerun(cmd, err) is again
 
 
 def test_the_figures_are_read_from_the_readme_and_a_stale_one_is_found():
@@ -273,7 +294,8 @@ def newcomer(tmp_path_factory):
     after = _files(clone)
     api_writes = sorted(k for k in after.keys() | before.keys() if before.get(k) != after.get(k))
     for where, cmd, err in commands:
-        run(2, where, cmd if err else with_overwrite(cmd), err)
+        if rerun(cmd, err):
+            run(2, where, cmd if err else with_overwrite(cmd), err)
     if os.environ.get("TAPEID_ARTEFACTS"):  # the README's cost per line, for whoever makes it cheaper (not a check)
         keep = Path(os.environ["TAPEID_ARTEFACTS"])
         keep.mkdir(parents=True, exist_ok=True)
@@ -287,7 +309,8 @@ def newcomer(tmp_path_factory):
 def test_every_readme_line_exits_0_in_a_fresh_clone_both_times(newcomer):
     runs = newcomer["runs"]
     shell = [r for r in runs if r["pass"] == 1 and not r["where"].endswith("The Python API")]
-    assert sum(r["pass"] == 2 for r in runs) == len(shell) >= 18
+    assert len(shell) >= 18
+    assert sum(r["pass"] == 2 for r in runs) == sum(rerun(r["cmd"], r["err"]) for r in shell) >= 15
     assert sum("--overwrite" in r["cmd"] for r in runs if r["pass"] == 2) >= 10  # the lines that write
     bad = []
     for r in runs:
