@@ -291,17 +291,35 @@ class EngineProblem:
         w = ca.vertcat(*parts)
         w_fitted = ca.vertcat(*[q for q, (_, _, is_named) in zip(parts, self._runs) if not is_named])
         self.named_only = tuple(s for s in slots if named[slots.index(s)])
-        par = ca.MX.sym("par", self.n_data + small_sx.shape[0])  # [vec GM; vec QM; scales, plant, op, z scales]
-        GM = ca.reshape(par[:8 * nf], 8, nf)
-        QM = ca.reshape(par[8 * nf:self.n_data], 64, nf)
+        par = ca.MX.sym("par", self.n_data + small_sx.shape[0])  # [vec GM; each Q_k by columns; scales, plant, op, z scales]
         small = par[self.n_data:]
-        den, num_v, num_t, m_v, m_t = poly_fn(w, small)
-        re, im = response_on_grid(den, num_v, num_t, m_v, m_t, self.freqs, self.hold, self.hold * omega0,
-                                  self.velocity_average)
-        model_ri = ca.horzcat(re, im).T  # (8, nf)
-        e = GM - model_ri
-        rows = [sum(QM[8 * i + j, :] * e[j, :] for j in range(8)) for i in range(8)]
-        eps = ca.vec(ca.vertcat(*rows))  # eps_k = Q_k e_k, frequency-major
+        freqs, hold, velocity_average = self.freqs, self.hold, self.velocity_average
+        # Q = blockdiag(Q_k): column 8k+j holds Q_k[:, j] (`data` packs each Q_k by columns)
+        whitening_sparsity = ca.Sparsity(8 * nf, 8 * nf, list(range(0, 64 * nf + 1, 8)),
+                                         list(np.repeat(np.arange(0, 8 * nf, 8), 64) + np.tile(np.arange(8), 8 * nf)))
+
+        def grid(den, num_v, num_t, m_v, m_t, par):
+            """The model's response on the grid (8, nf) and the whitened residual from the polynomials."""
+            re, im = response_on_grid(den, num_v, num_t, m_v, m_t, freqs, hold, hold * omega0, velocity_average)
+            model_ri = ca.horzcat(re, im).T  # (8, nf)
+            # eps_k = Q_k e_k, frequency-major: one product with the block-diagonal whitening
+            # (a node per derivative direction, not one per entry of Q_k)
+            Q = ca.sparsity_cast(par[8 * nf:self.n_data], whitening_sparsity)
+            return model_ri, ca.mtimes(Q, par[:8 * nf] - ca.vec(model_ri))
+
+        model_ri, eps = grid(*poly_fn(w, small), par)
+        # The derivatives by the chain rule through the polynomials (`_functions`):
+        # the polynomials' Jacobian is the SX Function's own, the grid level's forward sweep takes
+        # its columns as seeds.
+        shapes = [polys[0].shape, polys[1].shape, polys[2].shape]
+        n_poly = sum(a * b for a, b in shapes)
+        P, m_sym = ca.MX.sym("polys", n_poly), ca.MX.sym("shifts", 2)
+        cut = np.cumsum([0] + [a * b for a, b in shapes])
+        parts_p = [ca.reshape(P[cut[i]:cut[i + 1]], *shapes[i]) for i in range(3)]
+        par_g = ca.MX.sym("par_g", par.shape[0])
+        ri_g, eps_g = grid(*parts_p, m_sym[0], m_sym[1], par_g)
+        self._grid = (P, m_sym, par_g, ri_g, eps_g)
+        self._poly_sx = (w_sx, small_sx, ca.vertcat(*[ca.vec(q) for q in polys[:3]]), ca.vertcat(polys[3], polys[4]))
         g = trim_fn(w, small)
         self.n_res = 8 * nf
         self.residual = ca.Function("engine_eps", [w, par], [eps])
@@ -315,6 +333,7 @@ class EngineProblem:
         lam_sx = ca.SX.sym("lam_g", g.shape[0])
         con_hess = ca.Function("engine_con_hess", [w_sx, small_sx, lam_sx],
                                [ca.hessian(ca.dot(lam_sx, trim_fn(w_sx, small_sx)), w_sx)[0]])
+        self._named_mask = named
         self._symbols = (w, w_fitted, par, small, eps, g, Gw, model_ri, con_hess)
         # The derivatives with respect to the fitted slots only (the NAMED_ONLY columns zero): the
         # forward sweep through the response polynomials takes one direction per column, and three
@@ -338,11 +357,26 @@ class EngineProblem:
         w, w_fitted, par, small, eps, g, Gw, model_ri, con_hess = self._symbols
         n = self.n_theta
         widen = self._widen if wrt is w_fitted else (lambda jac: jac)
-        Jw = widen(ca.jacobian(eps, wrt))
+        # d eps/d w = d eps/d polys . d polys/d w: the polynomials' Jacobian with respect to the
+        # columns of ``wrt`` from their SX Function (609k operations for 17 columns, against 1.3M for
+        # the 17 forward directions CasADi's MX Jacobian would push through it), the grid level's
+        # forward sweep seeded with its columns
+        w_sx, small_sx, p_vec, shifts = self._poly_sx
+        cols = [i for i in range(w_sx.shape[0]) if wrt is w or not self._named_mask[i]]
+        tag = "fitted" if wrt is w_fitted else "all"
+        poly_jac = ca.Function(f"engine_polynomials_jac_{tag}", [w_sx, small_sx],
+                               [p_vec, shifts, ca.jacobian(p_vec, w_sx[cols])])
+        P, m_sym, par_g, ri_g, eps_g = self._grid
+        V = ca.MX.sym("V", P.shape[0], len(cols))
+        fwd_eps = ca.Function(f"engine_grid_jac_{tag}", [P, m_sym, par_g, V], [ca.jtimes(eps_g, P, V)])
+        fwd_ri = ca.Function(f"engine_grid_response_jac_{tag}", [P, m_sym, par_g, V],
+                             [ca.jtimes(ca.vec(ri_g), P, V)])
+        pv, sh, dp = poly_jac(w, small)
+        Jw = widen(fwd_eps(pv, sh, par, dp))
         jacobians = ca.Function("engine_jac", [w, par], [Jw[:, :n], Jw[:, n:], Gw[:, :n], Gw[:, n:]])
         # the model's response and its Jacobian (line-major rows) and the trim's: data-independent
         response_jacobians = ca.Function("engine_response_jac", [w, par], [
-            model_ri, widen(ca.jacobian(ca.vec(model_ri), wrt)), Gw[:, :n], Gw[:, n:]])
+            model_ri, widen(fwd_ri(pv, sh, par, dp)), Gw[:, :n], Gw[:, n:]])
         # the Gauss-Newton Hessian J^T J (the Fisher information) plus the trim's exact curvature
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
         Jd = ca.densify(Jw)
@@ -412,14 +446,14 @@ class EngineProblem:
         x0, u0 = trim(model, plant, op, p0)
         z_nom = np.concatenate([[x0[0]], u0, x0[len(STATE_NAMES):]])
         z_scale = np.where(np.abs(z_nom) > 1e-12, np.abs(z_nom), 1.0)
-        head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
+        head = np.concatenate([_stack(g_meas).T.ravel(order="F"), np.transpose(q, (0, 2, 1)).ravel()])
         return ProblemData(np.concatenate([head, scales, fixed, opv, z_scale]), scales, z_nom / z_scale, plant, op,
                            _stack(g_meas), q)
 
     def with_response(self, data: ProblemData, g_meas: np.ndarray, covariance: np.ndarray) -> ProblemData:
         """``data`` with another FRF and covariance on the same grid (the same dataset's runs)."""
         q = whitening(covariance)
-        head = np.concatenate([_stack(g_meas).T.ravel(order="F"), q.reshape(len(q), 64).T.ravel(order="F")])
+        head = np.concatenate([_stack(g_meas).T.ravel(order="F"), np.transpose(q, (0, 2, 1)).ravel()])
         return ProblemData(np.concatenate([head, data.vector[len(head):]]), data.scales, data.z_start, data.plant,
                            data.op, _stack(g_meas), q)
 
