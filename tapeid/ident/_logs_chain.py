@@ -138,9 +138,10 @@ class SensitivityStep:
 
 _STEPS: dict[tuple, SensitivityStep] = {}
 
-#: Compiler flags of the chain: -O1 compiles the ~60,000 operations of one sample with its
-#: sensitivities in about ten seconds (once per model structure, cached on disk); -O2 takes
-#: twice as long and runs no faster.
+#: Compiler flags of the chain: -O1 compiles the ~55,000 statements of one sample with its
+#: sensitivities in about 7 s, in parts (`tapeid.model._codegen.split_functions`; 22 s as one
+#: function), once per model structure, cached on disk; -O2 takes twice as long and runs no
+#: faster, -O0 compiles in 2 s and runs 4-5x slower.
 CHAIN_FLAGS = ("-O1",)
 
 #: The driver of the compiled chain: each window (one per thread) from its initial state and
