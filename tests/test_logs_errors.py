@@ -15,6 +15,7 @@ from tapeid.ident._fit_logs import (
     bound_verdict,
     operating_point_verdict,
     present,
+    profile_verdict,
     timing_verdict,
 )
 from tapeid.ident._logs_errors import honest_covariance, partial_inverse, profile_error
@@ -197,6 +198,34 @@ def test_a_parameter_at_a_bound_is_profiled_on_its_free_side_only():
     assert p.held[0] == pytest.approx(1.2 + 2 * se_wald) and all(h > 1.2 for h in p.held)
     a0 = p.held[0]
     assert p.two_delta[0] == pytest.approx(((1 / a0 - 1) / 0.2) ** 2 - ((1 / 1.2 - 1) / 0.2) ** 2, rel=0.02)
+
+
+def test_a_profile_whose_replays_diverge_on_both_sides_is_said_in_the_verdict(monkeypatch):
+    """Held at +-2 errors, every refit raises (the replay of the logged inputs diverged there): no side
+    is refitted, the error stays the curvature's, and the verdict's reason says the profile could not be
+    computed; a profile that widens says its error, one that settles says nothing."""
+    import tapeid.ident._logs_errors as errors
+    from tapeid.errors import SolverError
+
+    problem = _Valley(0.2)
+    sol, se_wald = _valley_fit(problem)
+
+    def diverged(*args, **kwargs):
+        raise SolverError("the replay of the logged inputs failed in 3 windows", "diverged")
+
+    with monkeypatch.context() as m:
+        m.setattr(errors, "levenberg_marquardt", diverged)
+        failed = profile_error(problem, sol, 0, se_wald, se_wald)
+    assert failed.held == () and math.isnan(failed.se) and not failed.widens
+    curved = profile_error(problem, sol, 0, se_wald, se_wald)
+    straight_problem = _Valley(0.2, curved=False)
+    straight_sol, straight_se = _valley_fit(straight_problem)
+    straight = profile_error(straight_problem, straight_sol, 0, straight_se, straight_se)
+    verdict = [Identifiability(n, True, 1.0, se_wald, "", "Cramer-Rao bound") for n in ("a", "b", "c")]
+    out = profile_verdict(verdict, {"a": failed, "b": curved, "c": straight})
+    assert out[0].identifiable and "its profile likelihood could not be computed" in out[0].reason
+    assert f"gives the error {curved.se:.3g}" in out[1].reason and "could not" not in out[1].reason
+    assert out[2] == verdict[2]
 
 
 def test_a_parameter_at_a_bound_is_never_called_identifiable():

@@ -98,7 +98,15 @@ from scipy import special
 from tapeid.data import Dataset
 from tapeid.errors import SolverError
 from tapeid.ident._fit_result import PARAMETER_ALIASES, FitResult, display_name
-from tapeid.ident._logs_errors import Profile, correlation, honest_covariance, partial_inverse, profiled, with_errors
+from tapeid.ident._logs_errors import (
+    PROFILE_STEP,
+    Profile,
+    correlation,
+    honest_covariance,
+    partial_inverse,
+    profiled,
+    with_errors,
+)
 from tapeid.ident._logs_problem import (
     OFFSET_SCALE,
     START_FRACTION,
@@ -433,6 +441,25 @@ def profile_text(p: Profile, unit: str) -> str:
     return (f"its profile likelihood (held at {sides}, the others refitted) gives the error {p.se:.3g} {unit}, "
             f"against the {p.se_reported:.3g} {unit} from the curvature at the optimum: the likelihood's valley "
             "curves, and the larger error is reported")
+
+
+def profile_verdict(verdict: Sequence[Identifiability], profiles: Mapping[str, Profile]) -> list[Identifiability]:
+    """``verdict`` with what each profiled parameter's likelihood says (``profiles`` by display name):
+    a wider error (`profile_text`), or that no side could be refitted (the replay diverged where it
+    was held, or a bound is beside it): its error is then the curvature's alone, which a curved
+    valley understates, and the reason says so."""
+    out = []
+    for v in verdict:
+        p = profiles.get(v.name)
+        if p is not None and p.widens:
+            v = dataclasses.replace(v, reason=f"{v.reason}; {profile_text(p, v.unit)}")
+        elif p is not None and not p.held:
+            v = dataclasses.replace(v, reason=(
+                f"{v.reason}; its profile likelihood could not be computed (held at {PROFILE_STEP:g} errors on "
+                "either side, the replay of the logged inputs diverged or a bound was reached): its error is the "
+                "curvature's at the optimum alone, which understates it if the likelihood's valley curves"))
+        out.append(v)
+    return out
 
 
 def bound_verdict(verdict: Sequence[Identifiability], result: FitResult) -> list[Identifiability]:
@@ -868,9 +895,7 @@ def fit_logs(dataset: Dataset, op: OperatingPoint, parameters: Sequence[str] | s
     # near) a bound, from its profile likelihood where the valley curves (`profiled`; G-lags-start:
     # K 2235 +- 48 N/m, 11.8 % off and called identifiable, its profile flat to 2 Delta 1.1 at 2300)
     result, profiles = profiled(final, sol, result, keys, ("K", _film_keys()[0]))
-    widened = {display_name(k): p for k, p in profiles.items() if p.widens}
-    verdict = [dataclasses.replace(v, reason=f"{v.reason}; {profile_text(widened[v.name], v.unit)}")
-               if v.name in widened else v for v in verdict]
+    verdict = profile_verdict(verdict, {display_name(k): p for k, p in profiles.items()})
     # a reported error of 0 or unbounded is no error bar: the parameter is marked not identifiable
     shown = {display_name(k): k for k in keys}
     bad = {n: s for n, s in zip(result.names, result.se) if not (math.isfinite(s) and s > 0)}
