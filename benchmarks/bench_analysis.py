@@ -133,6 +133,25 @@ build instead of 0.04 s, but each screen 0.18 s instead of 0.03 s). Left in iden
 Jacobian of the residual, most of it forming the SX forward derivative; nlpsol 0.19 s; the
 screen's map 0.04-0.08 s), 17 solves ~2.0 s (Hessian 193 x ~7.5 ms = 1.4-1.5 s, gradient 0.33 s,
 cost 0.1 s), the FRF, the jackknife and the assessment ~0.4 s.
+
+Measured 2026-12-24 15:42-15:48 UTC after the engine's chain-rule Jacobian (ad469a8),
+``python benchmarks/bench_analysis.py --repeats 3 --baseline 0725c05`` (medians; a quiet machine,
+load average 1.0-1.6 on the 2 cores; the third repeat's "after" identify 4.6 s when the load rose)::
+
+    job         today wall  after wall   today cpu   after cpu  issue today   target
+    identify          4.4s        3.2s        4.7s        3.2s         5.4s     4.0s
+    diagnose         13.8s        5.2s       14.6s        5.2s        17.4s     8.0s
+    report           28.2s       11.0s       29.0s       10.9s        34.0s    15.0s
+
+Against 320cd19 (the commit before, ``--repeats 3 --baseline 320cd19 --jobs identify``, same
+hour): identify 3.8 -> 3.3 s CPU. What changed: the residual's Jacobian by the chain rule through
+the response polynomials, their Jacobian the SX Function's own (469 k instructions for the 14
+fitted columns, 2.9 ms; CasADi's MX Jacobian pushed 14 forward directions through them, 1.1 M
+instructions) and the grid level's forward sweep seeded with its columns; and the whitening as one
+product with the block-diagonal Q (one node per direction instead of 64): the Hessian 9.0 -> 7.0 ms
+an iteration, the cost 2.0 -> 1.2 ms. Identify's text and values the same to the printed digit
+(the values within 1e-12 relative); paper-fig4's final fit now ends "Solved_To_Acceptable_Level"
+(its cost settled to 1e-10) where it ended "Solve_Succeeded".
 """
 
 from __future__ import annotations
