@@ -148,8 +148,9 @@ hour): identify 3.8 -> 3.3 s CPU. What changed: the residual's Jacobian by the c
 the response polynomials, their Jacobian the SX Function's own (469 k instructions for the 14
 fitted columns, 2.9 ms; CasADi's MX Jacobian pushed 14 forward directions through them, 1.1 M
 instructions) and the grid level's forward sweep seeded with its columns; and the whitening as one
-product with the block-diagonal Q (one node per direction instead of 64): the Hessian 9.0 -> 7.0 ms
-an iteration, the cost 2.0 -> 1.2 ms. Identify's text and values the same to the printed digit
+product with the block-diagonal Q (one node per direction instead of 64): the Hessian 9.4-11.1 ->
+6.9-7.1 ms an iteration, the cost's gradient 3.0 -> 2.9 ms, the cost itself ~2 ms either way (the
+response on the grid, not the whitening, is its cost). Identify's text and values the same to the printed digit
 (the values within 1e-12 relative); paper-fig4's final fit now ends "Solved_To_Acceptable_Level"
 (its cost settled to 1e-10) where it ended "Solve_Succeeded".
 """
