@@ -24,11 +24,21 @@ from pathlib import Path
 
 import pytest
 
-from tapeid.control import load_design
-from tapeid.data import load_dataset
-from tapeid.ident import identify
-from tapeid.model import TransportModel
-from tapeid.workers import worker_environment
+from tapeid.workers import WORKER_ENV
+
+# Every test process runs single-threaded BLAS and OpenMP, as the command line and the workers do
+# (`tapeid.workers`): ``pytest -n auto`` runs one process per core, and the BLAS threads beyond
+# them spin on the busy cores (tests/test_tune.py and test_diagnose.py under two workers: 193 ->
+# 184 s CPU, 108 -> 98 s wall). Set before numpy is first imported (below), which reads it then;
+# a user's own setting wins.
+for _name, _value in WORKER_ENV.items():
+    os.environ.setdefault(_name, _value)
+
+from tapeid.control import load_design  # noqa: E402  (after the environment above)
+from tapeid.data import load_dataset  # noqa: E402
+from tapeid.ident import identify  # noqa: E402
+from tapeid.model import TransportModel  # noqa: E402
+from tapeid.workers import worker_environment  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATASETS = ROOT / "datasets"

@@ -27,3 +27,22 @@ def test_the_environment_is_restored_when_the_block_raises(monkeypatch):
     except RuntimeError:
         pass
     assert "OMP_NUM_THREADS" not in os.environ
+
+
+def test_the_test_processes_themselves_run_single_threaded_blas():
+    """tests/conftest.py sets `WORKER_ENV` before numpy is first imported (a user's own setting
+    wins): one test process per core under ``pytest -n auto``, no BLAS threads spinning beyond them;
+    numpy's OpenBLAS, read at its import, runs that many threads."""
+    import ctypes
+    import glob
+
+    import numpy
+
+    for name in WORKER_ENV:
+        assert os.environ.get(name) is not None, name
+    libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*"))
+    getter = next((getattr(ctypes.CDLL(lib), n) for lib in libs for n in
+                   ("scipy_openblas_get_num_threads64_", "openblas_get_num_threads64_", "openblas_get_num_threads")
+                   if hasattr(ctypes.CDLL(lib), n)), None)
+    if getter is not None:  # numpy's own OpenBLAS (a pip wheel); another BLAS is not asked
+        assert getter() == int(os.environ["OPENBLAS_NUM_THREADS"])
