@@ -78,3 +78,35 @@ def test_processes_that_need_one_library_at_once_compile_it_once(cache, tmp_path
     assert len(out) == 3 and out[0] is not None and len(set(out)) == 1 and out[0].exists()
     assert log.read_text().split() == ["compile"]
     assert not [p for p in os.listdir(out[0].parent) if p.endswith(".tmp")]
+
+
+def test_the_logs_chain_runs_as_many_threads_as_openmp_is_given_with_the_same_numbers(monkeypatch):
+    """The compiled chain of the logs fit (one window per thread) takes ``OMP_NUM_THREADS`` when it
+    is set (a worker's environment: one thread, a process per core already) and gives the same
+    numbers to the bit with one thread or two."""
+    from tapeid.ident._logs_chain import SensitivityStep, chain_threads
+    from tapeid.model import OperatingPoint, PlantParameters, TransportModel, trim
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert chain_threads() == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "4,2")  # a nested setting: one per core
+    assert chain_threads() == (os.cpu_count() or 1)
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert chain_threads() == (os.cpu_count() or 1)
+    model = TransportModel()
+    plant = PlantParameters()
+    p = model.parameter_vector(plant)
+    x0, u0 = trim(model, plant, OperatingPoint(), p)
+    R, W, nd = 4, 200, 5
+    rng = np.random.default_rng(2)
+    step = SensitivityStep.of(model, 0.002, 4, nd)
+    assert step.chain is not None or (shutil.which("cc") or shutil.which("gcc")) is None  # the compiled chain
+    args = dict(x0=np.repeat(x0[None], R, axis=0), S0=1e-3 * rng.normal(size=(R, model.n_states, nd)),
+                u_prev=u0 + 0.02 * rng.normal(size=(R, W, 2)), u_now=u0 + 0.02 * rng.normal(size=(R, W, 2)), p=p,
+                dP=1e-3 * rng.normal(size=(len(p), nd)), frac=0.0, dfrac=np.zeros(nd), g=0.0, dg=np.zeros(nd))
+    runs = {}
+    for threads in ("1", "2"):
+        monkeypatch.setenv("OMP_NUM_THREADS", threads)
+        runs[threads] = step.run(**args)
+    assert all(np.array_equal(a, b) for a, b in zip(runs["1"], runs["2"]))
+    assert float(np.ptp(runs["1"][1][..., 1])) > 1e-4  # the inputs moved the tension: a real comparison

@@ -104,7 +104,7 @@ class SensitivityStep:
         S, dY, dT = (np.empty((R, W, nd, nx)), np.empty((R, W, nd, 2)), np.empty((R, W, nd))) if sensitivities \
             else (np.empty(1), np.empty(1), np.empty(1))
         outs = [X, S, Y, dY, T, dT]
-        threads = max(1, min(R, os.cpu_count() or 1))
+        threads = max(1, min(R, chain_threads()))
         failed = self.chain(int(sensitivities), threads, R, W, *(a.ctypes.data for a in args + outs))
         if failed:
             raise SolverError(f"the replay of the logged inputs failed in {failed} windows", "diverged")
@@ -194,6 +194,17 @@ CASADI_SYMBOL_EXPORT int tapeid_logs_chain(casadi_int sens, casadi_int n_threads
   return (int) failed;
 }
 """
+
+
+def chain_threads() -> int:
+    """Threads of the compiled chain (one window each): ``OMP_NUM_THREADS`` when it is set, else one
+    per core. A worker process of the report's batch or of the test suite runs with one
+    (`tapeid.workers`): there is a process per core already, and a chain's second thread would only
+    wait for a core (its windows' results are the same with any number of threads)."""
+    try:
+        return max(1, int(os.environ.get("OMP_NUM_THREADS", "")))
+    except ValueError:
+        return os.cpu_count() or 1
 
 
 def chain_key(model, sample_time: float, substeps: int, n_dir: int) -> str | None:
