@@ -295,8 +295,7 @@ class EngineProblem:
         small = par[self.n_data:]
         freqs, hold, velocity_average = self.freqs, self.hold, self.velocity_average
         # Q = blockdiag(Q_k): column 8k+j holds Q_k[:, j] (`data` packs each Q_k by columns)
-        whitening_sparsity = ca.Sparsity(8 * nf, 8 * nf, list(range(0, 64 * nf + 1, 8)),
-                                         list(np.repeat(np.arange(0, 8 * nf, 8), 64) + np.tile(np.arange(8), 8 * nf)))
+        whitening_sparsity = ca.diagcat(*[ca.Sparsity.dense(8, 8)] * nf)
 
         def grid(den, num_v, num_t, m_v, m_t, par):
             """The model's response on the grid (8, nf) and the whitened residual from the polynomials."""
@@ -312,9 +311,8 @@ class EngineProblem:
         # the polynomials' Jacobian is the SX Function's own, the grid level's forward sweep takes
         # its columns as seeds.
         shapes = [polys[0].shape, polys[1].shape, polys[2].shape]
-        n_poly = sum(a * b for a, b in shapes)
-        P, m_sym = ca.MX.sym("polys", n_poly), ca.MX.sym("shifts", 2)
         cut = np.cumsum([0] + [a * b for a, b in shapes])
+        P, m_sym = ca.MX.sym("polys", int(cut[-1])), ca.MX.sym("shifts", 2)
         parts_p = [ca.reshape(P[cut[i]:cut[i + 1]], *shapes[i]) for i in range(3)]
         par_g = ca.MX.sym("par_g", par.shape[0])
         ri_g, eps_g = grid(*parts_p, m_sym[0], m_sym[1], par_g)
@@ -333,10 +331,9 @@ class EngineProblem:
         lam_sx = ca.SX.sym("lam_g", g.shape[0])
         con_hess = ca.Function("engine_con_hess", [w_sx, small_sx, lam_sx],
                                [ca.hessian(ca.dot(lam_sx, trim_fn(w_sx, small_sx)), w_sx)[0]])
-        self._named_mask = named
         self._symbols = (w, w_fitted, par, small, eps, g, Gw, model_ri, con_hess)
         # The derivatives with respect to the fitted slots only (the NAMED_ONLY columns zero): the
-        # forward sweep through the response polynomials takes one direction per column, and three
+        # polynomials' Jacobian takes one column per slot, the grid's sweep one direction, and three
         # of paper-fig4's fourteen were never used (the Hessian 8.6 -> 7.0 ms an iteration).
         self.jacobians, self.response_jacobians, self.solver = self._functions(w_fitted)
         self._with_named: tuple | None = None
@@ -362,7 +359,7 @@ class EngineProblem:
         # the 17 forward directions CasADi's MX Jacobian would push through it), the grid level's
         # forward sweep seeded with its columns
         w_sx, small_sx, p_vec, shifts = self._poly_sx
-        cols = [i for i in range(w_sx.shape[0]) if wrt is w or not self._named_mask[i]]
+        cols = [i for a, b, is_named in self._runs if wrt is w or not is_named for i in range(a, b)]
         tag = "fitted" if wrt is w_fitted else "all"
         poly_jac = ca.Function(f"engine_polynomials_jac_{tag}", [w_sx, small_sx],
                                [p_vec, shifts, ca.jacobian(p_vec, w_sx[cols])])
