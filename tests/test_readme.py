@@ -122,15 +122,20 @@ def readme_commands(root: Path = ROOT) -> list[tuple[str, str, str | None]]:
 def with_overwrite(cmd: str) -> str:
     """``cmd`` as the rerun gives it: ``--overwrite`` after a line's arguments where it writes (an ``-o``),
     before its comment."""
-    if not cmd.startswith("tapeid ") or not re.search(r"\s-o\s", cmd):
+    if not writes(cmd):
         return cmd
     body = bare(cmd)
     return f"{body} --overwrite{cmd[len(body):]}"
 
 
+def writes(cmd: str) -> bool:
+    """A ``tapeid`` line that writes its output through an ``-o``."""
+    return cmd.startswith("tapeid ") and re.search(r"\s-o\s", cmd) is not None
+
+
 def rerun(cmd: str, err: str | None) -> bool:
     """Pass 2 runs the line again: it writes through an ``-o``, must fail, or is a script (module doc)."""
-    return bool(err) or not cmd.startswith("tapeid ") or bool(re.search(r"\s-o\s", cmd))
+    return bool(err) or not cmd.startswith("tapeid ") or writes(cmd)
 
 
 def bare(cmd: str) -> str:
