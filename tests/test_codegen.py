@@ -51,6 +51,19 @@ def test_a_long_function_is_compiled_in_parts_with_the_virtual_machines_numbers(
         assert abs(float(want[0])) > 1.0  # a real number, not a zero from an unwritten output
 
 
+def test_a_function_of_more_values_than_the_stack_holds_keeps_them_on_the_heap(cache, monkeypatch):
+    """Beyond `STACK_SCALARS` values the parts share a heap array (freed after), same numbers."""
+    import tapeid.model._codegen as codegen
+
+    monkeypatch.setattr(codegen, "STACK_SCALARS", 100)
+    f = _long_function()
+    split = split_functions(generated_source(f))
+    assert "malloc(" in split and "free(a);" in split
+    g = compiled(f)
+    x = np.array([0.3, -1.2])
+    assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(f(x), g(x)))
+
+
 def test_a_function_of_another_form_is_left_as_generated():
     x = ca.MX.sym("x", 4)
     f = ca.Function("tapeid_test_mx", [x], [ca.mtimes(ca.DM.ones(4, 4), ca.sin(x))])

@@ -66,6 +66,9 @@ def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
 
 #: Statements of a generated function per compiled part (`split_functions`).
 PART_LINES = 300
+#: A split function keeps at most this many values on its stack (64 kB), more on the heap (a
+#: thread's stack may be small).
+STACK_SCALARS = 8192
 _SX_FUNCTION = re.compile(r"^static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
                           r"casadi_int\* iw, casadi_real\* w, int mem\) \{$")
 _SX_STATEMENT = re.compile(r"^  (a\d+=.*;|if \(res\[\d+\]!=0\) res\[\d+\]\[\d+\]=a\d+;)$")
@@ -108,13 +111,12 @@ def split_functions(text: str, part_lines: int = PART_LINES) -> str:
             out += part
             out.append("}")
         out.append(lines[i])
-        # the values on the heap beyond 64 kB (a thread's stack may be small)
-        if n_scalars <= 8192:
+        if n_scalars <= STACK_SCALARS:
             out.append(f"  casadi_real a[{n_scalars}];")
         else:
             out += [f"  casadi_real* a = (casadi_real*) malloc({n_scalars} * sizeof(casadi_real));", "  if (!a) return 1;"]
         out += [f"  {name}_part{q}(arg, res, a);" for q in range(len(parts))]
-        out += ["  free(a);"] if n_scalars > 8192 else []
+        out += ["  free(a);"] if n_scalars > STACK_SCALARS else []
         out += ["  return 0;", "}"]
         i, changed = k + 2, True
     if not changed:
