@@ -1213,3 +1213,26 @@ def test_shrink_chart_of_an_effect_that_made_the_fit_worse_draws_with_no_warning
         b = t.get_window_extent(renderer)
         assert box.y0 <= b.y0 and b.y1 <= box.y1, (t.get_text(), b, box)
     assert_labels_fit(fig)
+
+
+def test_a_batch_of_more_failures_than_an_exit_status_holds_exits_125_not_their_count_mod_256(tmp_path, monkeypatch):
+    """The exit status counts the failed datasets up to 125: a status is one byte, so 256 failures
+    would exit 0 ("all well"), and 130 is a shell's Ctrl-C. Three real failures, then the batch's
+    count made 256 (a batch of 256 failed datasets takes minutes: each one's report is typeset too)."""
+    import dataclasses
+
+    import tapeid.report
+    from tapeid.cli import main
+    from tapeid.commands._common import exit_count
+
+    folders = []
+    for i in range(3):
+        f = tmp_path / "in" / f"notes-{i}"
+        f.mkdir(parents=True)
+        (f / "readme.txt").write_text("not a dataset\n")
+        folders.append(str(f))
+    assert main(["report", *folders, "-o", str(tmp_path / "out"), "-q"]) == 3
+    batch = tapeid.report.run_batch
+    monkeypatch.setattr(tapeid.report, "run_batch", lambda *a, **k: dataclasses.replace(batch(*a, **k), failures=256))
+    assert main(["report", *folders, "-o", str(tmp_path / "out2"), "-q"]) == 125
+    assert [exit_count(n) for n in (0, 3, 125, 126, 256)] == [0, 3, 125, 125, 125]

@@ -23,6 +23,17 @@ OPERATING_POINT_HELP: Mapping[str, str] = MappingProxyType({
     "r1": "reel-1 radius [m]", "r2": "reel-2 radius [m]", "speed": "tape speed [m/s]", "tension": "tape tension [N]"})
 
 
+#: The largest exit status that counts failures (a batch's failed datasets, the blind check's errored
+#: cases): a status is one byte (256 failures would exit 0), and a shell takes 126-128 and 128 + a
+#: signal (130: Ctrl-C) for other things.
+MAX_EXIT_COUNT = 125
+
+
+def exit_count(n: int) -> int:
+    """The exit status of a command that exits with a number of failures ``n`` (at most `MAX_EXIT_COUNT`)."""
+    return min(int(n), MAX_EXIT_COUNT)
+
+
 def add_operating_point(p: argparse.ArgumentParser, names: tuple[str, ...] = ("r1", "r2", "speed", "tension"),
                         helps: Mapping[str, str] | None = None) -> None:
     """``--r1``, ``--r2``, ``--speed``, ``--tension`` (those of ``names``), defaulting to the paper's

@@ -5,7 +5,7 @@ do the work; `tapeid.diagnose._plots` draws the figures.
 
 Exit status of ``diagnose``: 0 with an answer, 3 when the data cannot support a conclusion
 (too short, unexcited, saturated, slack: the report says why). Exit status of ``blindcheck``: the
-number of cases whose generation or diagnosis raised (0: none; at most `MAX_EXIT_ERRORED`), as
+number of cases whose generation or diagnosis raised (0: none; at most 125, `tapeid.commands._common.exit_count`), as
 ``tapeid report`` counts its failed datasets; those cases are scored as wrong, their errors in the
 summary and in ``blindcheck.json`` (``n_errors``, each case's ``error``).
 """
@@ -19,12 +19,17 @@ import sys
 from pathlib import Path
 
 from tapeid.atomic import dumps_json
-from tapeid.commands._common import add_json, add_overwrite, add_quiet, add_strict_clock, positive_int, progress_for
+from tapeid.commands._common import (
+    add_json,
+    add_overwrite,
+    add_quiet,
+    add_strict_clock,
+    exit_count,
+    positive_int,
+    progress_for,
+)
 
 EXIT_INADEQUATE = 3
-#: The largest exit status that counts errored blind-check cases (above: 126-128 and 128 + a signal
-#: mean other things to a shell).
-MAX_EXIT_ERRORED = 125
 #: The files ``diagnose -o`` writes (diagnosis.json and `tapeid.artefacts.write_diagnosis_figures`).
 OUTPUT_FILES = ("diagnosis.json", "diagnosis-channels.png", "diagnosis-shrink.png",
                 "diagnosis-residual-spectrum.png")
@@ -134,7 +139,7 @@ def _blindcheck(args: argparse.Namespace, out: Path | None) -> int:
     if res.errored:
         print(f"tapeid blindcheck: {len(res.errored)} of {len(res.cases)} cases errored (scored as wrong): "
               + ", ".join(f"case {c.index}" for c in res.errored), file=sys.stderr)
-    return min(len(res.errored), MAX_EXIT_ERRORED)
+    return exit_count(len(res.errored))
 
 
 def register(subparsers) -> None:

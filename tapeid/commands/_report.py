@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from tapeid.atomic import dumps_json
-from tapeid.commands._common import OVERWRITE_HELP, add_json, add_strict_clock, positive_int
+from tapeid.commands._common import OVERWRITE_HELP, add_json, add_strict_clock, exit_count, positive_int
 
 #: `tapeid.ident.DEFAULT_BAND_HZ`'s upper end (tests/test_misuse.py checks that they agree).
 DEFAULT_FMAX_HZ = 150.0
@@ -53,7 +53,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the batch; returns the number of failed datasets."""
+    """Run the batch; returns the number of failed datasets (at most 125, `exit_count`)."""
     from tapeid.errors import ParameterError
     from tapeid.report import Progress, Settings, check_band, check_outputs, check_settings, discover, ignored_files, run_batch
 
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         for line in summaries(Path(args.output), result.index):
             print(line)
         print(f"{Path(args.output) / 'index.html'}")
-    return result.failures
+    return exit_count(result.failures)
 
 
 def summaries(out: Path, index: dict) -> list[str]:
