@@ -35,6 +35,25 @@ def fixed_layout(fig: Figure, nrows: int, ncols: int, left: float, right: float,
                         wspace=wspace / aw, hspace=hspace / ah)
 
 
+#: The height of a row of a figure legend below the axes (`legend_below`) at 11 pt [in].
+LEGEND_ROW_IN = 0.3
+
+
+def legend_below(fig: Figure, handles: Sequence[Any], labels: Sequence[str], fontsize: float = 11) -> int:
+    """A figure legend centred at the bottom of ``fig``, in as many columns as fit its width (one row
+    when the labels are short; a chain of four effects is one long label); returns its rows, for
+    the margin below the axes (`LEGEND_ROW_IN` a row beyond the first)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # measured as the PNG draws the text
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    for ncol in range(len(labels), 0, -1):
+        legend = fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=fontsize, frameon=False)
+        if ncol == 1 or legend.get_window_extent(renderer).width <= 0.98 * fig.bbox.width:
+            return -(-len(labels) // ncol)
+        legend.remove()
+    return 0  # no labels
+
+
 def _model_channel(model: Any, channel: str, frf: Any, f_hz: np.ndarray) -> np.ndarray:
     """Complex response of one channel of a model on the grid `f_hz` (Hz)."""
     if callable(getattr(model, "response", None)):

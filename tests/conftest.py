@@ -258,18 +258,20 @@ def one_analysis_per_dataset() -> Iterator[dict]:
 
 
 def assert_labels_fit(fig):
-    """Every axes of ``fig`` with its tick labels, axis labels and title inside the figure, and no
-    two of them overlapping (the figures are placed by fixed margins, not a layout engine)."""
+    """Every axes of ``fig`` with its tick labels, axis labels and title, and every figure legend,
+    inside the figure, and no two of them overlapping (the figures are placed by fixed margins, not
+    a layout engine)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # here: the collection does not pay for it
 
     renderer = FigureCanvasAgg(fig).get_renderer()
     fig.draw(renderer)
-    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes] + [leg.get_window_extent(renderer) for leg in fig.legends]
+    names = [ax.get_title() for ax in fig.axes] + [f"figure legend {k + 1}" for k in range(len(fig.legends))]
     page = fig.bbox
-    for ax, b in zip(fig.axes, boxes):
+    for name, b in zip(names, boxes):
         assert b.x0 >= page.x0 - 0.5 and b.x1 <= page.x1 + 0.5 and b.y0 >= page.y0 - 0.5 and b.y1 <= page.y1 + 0.5, \
-            (ax.get_title(), b, page)
+            (name, b, page)
     for i, a in enumerate(boxes):
         for j, b in enumerate(boxes[:i]):
             overlap = min(a.x1, b.x1) - max(a.x0, b.x0), min(a.y1, b.y1) - max(a.y0, b.y0)
-            assert min(overlap) <= 0.5, (fig.axes[i].get_title(), fig.axes[j].get_title(), a, b)
+            assert min(overlap) <= 0.5, (names[i], names[j], a, b)

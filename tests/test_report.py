@@ -1164,6 +1164,28 @@ def test_diagnosis_channels_titles_every_panel_limits_from_the_coherent_band():
     assert_labels_fit(fig)  # placed by fixed margins: every label inside the figure, none overlapping
 
 
+def test_diagnosis_channels_legend_of_a_long_chain_wraps_inside_the_figure():
+    """A chain of four effects is one long legend label: the legend below the panels was one row
+    wider than the figure (paper-fig4's "... + sensor_lag + amplifier_lag" cut off at the right);
+    now it takes the columns that fit and the rows it needs, below the axes' labels."""
+    from types import SimpleNamespace
+
+    from tapeid.diagnose import ModelSpec
+    from tapeid.diagnose import _plots as plots
+
+    d = _fake_diagnosis()
+    spec = ModelSpec(PlantParameters())
+    chain = ("air_entrainment", "transport_delay", "sensor_lag", "amplifier_lag")
+    d.chain = chain
+    d.result = SimpleNamespace(baseline=spec, chain=tuple(SimpleNamespace(effect=e, spec=spec) for e in chain),
+                               final=spec)
+    fig = plots.plot_channels(d)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[-1] == "nominal + " + " + ".join(chain) and len(labels) == 5
+    assert fig.legends[0]._ncols < 5  # not one row
+    assert_labels_fit(fig)  # the legend inside the figure, clear of the frequency axes' labels
+
+
 def test_shrink_chart_follows_the_ranking_and_says_so():
     """Issue 15: "best = air_entrainment" over a chart whose tallest bar is sensor_lag."""
     from tapeid.diagnose import _plots as plots

@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from tapeid.diagnose._compare import ModelSpec, response
-from tapeid.plotting import fixed_layout
+from tapeid.plotting import LEGEND_ROW_IN, fixed_layout, legend_below
 
 #: The titles' height in axes units, given so that matplotlib does not place them itself: its
 #: placement measures every tick label of the axes at each draw (a quarter of a Bode figure's
@@ -114,7 +114,10 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     axes[0, 0].set_ylabel("magnitude [dB]")
     axes[1, 0].set_ylabel("phase [deg]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=11, frameon=False)
+    rows = legend_below(fig, handles, labels, fontsize=11)
+    if rows > 1:  # the legend's further rows below the axes' tick and axis labels
+        fixed_layout(fig, 2, 4, left=0.78, right=0.06, bottom=0.98 + (rows - 1) * LEGEND_ROW_IN, top=0.25,
+                     wspace=0.62, hspace=0.34)
     return fig
 
 
