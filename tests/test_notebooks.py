@@ -1,6 +1,7 @@
 """Every notebook in notebooks/ executes top to bottom (the paper's figures, reproduced), and the
 figures README.md quotes from it are today's (each notebook emits them as data: tools/readme_figures.py)."""
 
+import json
 import os
 from pathlib import Path
 
@@ -54,11 +55,14 @@ def test_notebook_executes(path, executed, tmp_path):
     assert drawn, "a figure notebook that draws no figure"
     nbformat.write(nb, tmp_path / path.name)  # the executed copy, for inspection
     source = f"notebooks/{path.name}"
+    values = figures.notebook_values(nb)
     if any(f.source == source for f in figures.EMITTED):
-        values = figures.notebook_values(nb)
         print(f"\n{source}: README figures {values}")
         stale = figures.stale(source, values)
         assert not stale, "stale figures in README.md:\n" + "\n".join(stale)
+    if any(f.source == source for f in figures.PROSE):  # the figures the notebook's own text quotes
+        stale = figures.stale_prose(source, values, figures.prose(nb))
+        assert not stale, f"stale figures in the text of {source}:\n" + "\n".join(stale)
 
 
 def test_every_notebook_the_readme_quotes_exists_and_emits_data():
@@ -71,3 +75,5 @@ def test_every_notebook_the_readme_quotes_exists_and_emits_data():
         assert figures.NOTEBOOK_MIME in (ROOT / src).read_text(encoding="utf-8"), src
     for f in figures.EMITTED:
         figures.quoted(readme, f)
+    for f in figures.PROSE:  # each quoted once in its notebook's text
+        figures.quoted(figures.prose(json.loads((ROOT / f.source).read_text(encoding="utf-8"))), f, f.source)

@@ -18,6 +18,8 @@ kinds, by where today's value comes from:
   as data (MIME type `NOTEBOOK_MIME`) and tests/test_notebooks.py, which executes it, compares them;
   a test that computes a figure anyway passes it to `stale` (tests/test_export.py, test_selection.py,
   test_logs.py, test_steps.py).
+- `PROSE`: figures a notebook's own text quotes (its markdown cells), from the values it emits as
+  for `EMITTED`; tests/test_notebooks.py compares them with that text when it executes the notebook.
 - `RECORDED`: figures of benchmarks that run for minutes, compared with the last run of the command
   line kept in benchmarks/records/ (benchmarks/_record.py writes it; tests/test_readme.py compares
   and names the run's commit and time): the figures of the last run, not recomputed by the suite.
@@ -303,6 +305,20 @@ EMITTED = [
 ]
 
 
+#: The figures a notebook's text quotes (its markdown cells), from the values it emits; each pattern
+#: must match that notebook's markdown exactly once (`prose`, `stale_prose`).
+PROSE = [
+    Figure("ARC phase search: the lab's boundaries off the model's region, reel 2 and reel 1's lower [deg]; "
+           "reel 1's upper inside it [deg]", "notebooks/06-ripple-and-faults.ipynb",
+           r"On reel 2 the lab's boundaries fall within (\d+)° of the model's region; on reel 1 the lower one within "
+           r"(\d+)° and the\s+upper one (\d+)° inside it",
+           lambda o: [_at_most(_emitted(o, "notebooks/06-ripple-and-faults.ipynb")["arc_reel2_off_model_deg"], 5),
+                      _at_most(_emitted(o, "notebooks/06-ripple-and-faults.ipynb")["arc_reel1_lower_off_model_deg"], 5),
+                      _emitted(o, "notebooks/06-ripple-and-faults.ipynb")["arc_reel1_upper_inside_model_deg"]]),
+    emitted("ARC: the paper's phi_1 = 44 deg from the searched phase [deg]", "notebooks/06-ripple-and-faults.ipynb",
+            r"φ₁ = 44° is (\d+)° from the searched phase", "arc_paper_phi1_off_searched_deg"),
+]
+
 RECORDS = ROOT / "benchmarks" / "records"
 
 
@@ -583,6 +599,12 @@ def _at_least(value: float, bound: float) -> float:
     return float(bound) if value >= bound else value
 
 
+def _at_most(value: float, bound: float) -> float:
+    """A figure the text states as a bound ("within 5°"): the bound itself while ``value`` holds it,
+    else ``value`` (which then differs from the printed bound, unless it rounds to it)."""
+    return float(bound) if value <= bound else value
+
+
 def stale(source: str, values: dict, readme: str | None = None) -> list[str]:
     """What README.md quotes from ``source`` (a notebook or a test) otherwise than ``values``: one line
     per stale figure, naming it with the README's and today's numbers; ``[]`` when every one holds."""
@@ -603,6 +625,21 @@ def notebook_values(nb) -> dict:
     return values
 
 
+def prose(nb) -> str:
+    """The text of a notebook's markdown cells (an nbformat node, or the notebook's JSON as a dict)."""
+    cells = nb["cells"] if isinstance(nb, dict) else nb.cells
+    return "\n\n".join("".join(c["source"]) if isinstance(c["source"], list) else c["source"]
+                         for c in cells if c["cell_type"] == "markdown")
+
+
+def stale_prose(source: str, values: dict, text: str) -> list[str]:
+    """What the notebook ``source``'s own ``text`` (`prose`) quotes otherwise than ``values``: one line
+    per stale figure; ``[]`` when every one holds."""
+    mine = [f for f in PROSE if f.source == source]
+    return [f"{name}: the notebook's text {', '.join(printed)}, today {rounded(printed, today)} ({source})"
+            for name, printed, today, holds in compare(text, {source: values}, mine, document=source) if not holds]
+
+
 def _decimals(text: str) -> int:
     return len(text.split(".", 1)[1]) if "." in text else 0
 
@@ -613,20 +650,23 @@ def last_digit(text: str) -> float:
     return 10.0 ** (int(exponent or 0) - _decimals(mantissa))
 
 
-def quoted(readme: str, figure: Figure) -> list[str]:
-    """The numbers ``figure`` quotes in ``readme``, as printed; a pattern must match exactly once."""
+def quoted(readme: str, figure: Figure, document: str = "README.md") -> list[str]:
+    """The numbers ``figure`` quotes in ``readme`` (the text of ``document``), as printed; a pattern
+    must match exactly once."""
     hits = list(re.finditer(figure.pattern, readme))
     if len(hits) != 1:
-        raise ValueError(f"README.md: the figure '{figure.name}' (pattern {figure.pattern!r}) is quoted "
+        raise ValueError(f"{document}: the figure '{figure.name}' (pattern {figure.pattern!r}) is quoted "
                          f"{len(hits)} times; expected once")
     return list(hits[0].groups())
 
 
-def compare(readme: str, outputs: dict, figures: list[Figure] = FIGURES) -> list[tuple[str, list[str], list, bool]]:
-    """``(name, printed, today, holds)`` for every figure (``outputs``: the text of each source)."""
+def compare(readme: str, outputs: dict, figures: list[Figure] = FIGURES,
+            document: str = "README.md") -> list[tuple[str, list[str], list, bool]]:
+    """``(name, printed, today, holds)`` for every figure (``outputs``: the text of each source;
+    ``readme``: the text of ``document`` that quotes them)."""
     rows = []
     for fig in figures:
-        printed = quoted(readme, fig)
+        printed = quoted(readme, fig, document)
         today = fig.today(outputs)
         if len(today) != len(printed):
             raise ValueError(f"figure '{fig.name}': {len(printed)} numbers quoted, {len(today)} computed")
@@ -709,6 +749,8 @@ def main(argv: list[str]) -> int:
             print(f"{f.name:<100} the README's line: {SOURCES[f.source][0]}")
         for f in EMITTED:
             print(f"{f.name:<100} {f.source}")
+        for f in PROSE:
+            print(f"{f.name:<100} {f.source}, in its own text")
         for f in RECORDED:
             print(f"{f.name:<100} recorded: {', '.join('benchmarks/' + c for c in f.commands)}")
         for what, why in UNRECORDED:

@@ -82,7 +82,19 @@ for s, ax in zip(searches, axes):
     ax.set_xlabel(f"phi_{s.reel} [deg]"); ax.set_ylabel("line growth rate [1/s]"); ax.set_title(f"reel {s.reel}, k = {s.k:g}")
     ax.legend(fontsize=7)
 plt.tight_layout(); plt.show()
-readme_figures(searched_phi1_deg=searches[0].phi_deg, searched_phi2_deg=searches[1].phi_deg)""")
+readme_figures(searched_phi1_deg=searches[0].phi_deg, searched_phi2_deg=searches[1].phi_deg)
+
+
+def apart(a, b):  # degrees from a to b, wrapped to (-180, 180]
+    return (b - a + 180) % 360 - 180
+
+
+# what the text below says of the search (tests/test_notebooks.py compares it with these)
+(lo1, hi1), (lo2, hi2) = searches[0].boundaries_deg, searches[1].boundaries_deg
+(mlo1, mhi1), (mlo2, mhi2) = searches[0].model_region_deg, searches[1].model_region_deg
+readme_figures(arc_reel2_off_model_deg=max(abs(apart(mlo2, lo2)), abs(apart(mhi2, hi2))),
+               arc_reel1_lower_off_model_deg=abs(apart(mlo1, lo1)), arc_reel1_upper_inside_model_deg=apart(hi1, mhi1),
+               arc_paper_phi1_off_searched_deg=abs(apart(44.0, searches[0].phi_deg)))""")
 md("""On reel 2 the lab's boundaries fall within 5° of the model's region; on reel 1 the lower one within 5° and the
 upper one 18° inside it, because the radii drift in a 2 s trial at 5 m/s (with 1 s trials it lands within 1° of
 the model's, but the slow reel-1 rate is then measured over half as many windows). The paper's φ₁ = 44° and
