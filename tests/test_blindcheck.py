@@ -207,3 +207,30 @@ def test_blindcheck_command_says_how_many_cases_errored(monkeypatch, capsys, tmp
     report = json.loads((out / "blindcheck.json").read_text())
     assert report["n_errors"] == 1 and report["cases"][0]["error"].startswith("generating: SolverError")
     assert sorted(p.name for p in (out / "cases").iterdir()) == ["case-001", "case-002"]
+
+
+def test_a_worker_that_dies_stops_the_check_with_an_error_instead_of_a_wait_for_ever():
+    """A forked worker killed in a case (SIGKILL here: out of memory, a SIGINT of its own) sends no
+    result: the parent names it within a poll (`WORKER_POLL_S`) instead of waiting on its queue."""
+    import os
+    import signal
+    import time
+
+    from tapeid.diagnose import _blindcheck
+    from tapeid.errors import SolverError
+
+    def run_case(i):
+        if i == 1:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return f"case {i}"
+
+    seen = []
+    t0 = time.perf_counter()
+    with pytest.raises(SolverError, match=r"a worker process ended \(exit status -9\) with \d of 4 cases not done"):
+        _blindcheck._in_workers(run_case, 4, 2, lambda case, done: seen.append(case))
+    assert time.perf_counter() - t0 < 10 * _blindcheck.WORKER_POLL_S + 5
+    # the cases done (by the other worker) were told before the error
+    assert set(seen) <= {"case 0", "case 2", "case 3"}
+    # and all is well when no worker dies: every case, in index order
+    assert _blindcheck._in_workers(lambda i: f"case {i}", 4, 2, lambda case, done: None) == \
+        ["case 0", "case 1", "case 2", "case 3"]

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import queue
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -485,6 +486,10 @@ def run_blindcheck(n_cases: int, seed: int = 0, generator: Generator | None = No
     return BlindCheck(tuple(cases), label)
 
 
+#: How often [s] the parent of the blind check's workers looks whether one ended without its cases.
+WORKER_POLL_S = 0.5
+
+
 def _worker(run_case: Callable[[int], Case], tasks, results) -> None:
     """A forked worker: cases by index from ``tasks`` until None, each result (or the error's
     text) onto ``results``. A case's generation and diagnosis errors are in its `Case` already
@@ -513,7 +518,16 @@ def _in_workers(run_case: Callable[[int], Case], total: int, jobs: int,
     out: dict[int, Case] = {}
     try:
         while len(out) < total:
-            i, case, error = results.get()
+            try:
+                i, case, error = results.get(timeout=WORKER_POLL_S)
+            except queue.Empty:
+                # a worker that ended without its cases (killed, out of memory, a SIGINT of its own)
+                # sends nothing more: waiting on would wait for ever
+                ended = [p for p in procs if p.exitcode not in (None, 0)]
+                if ended:
+                    raise SolverError(f"blind check: a worker process ended (exit status {ended[0].exitcode}) "
+                                      f"with {total - len(out)} of {total} cases not done") from None
+                continue
             if error is not None:
                 raise SolverError(f"blind check case {i + 1}/{total} failed in a worker: {error}")
             out[i] = case
