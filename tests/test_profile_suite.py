@@ -1,7 +1,7 @@
 """tools/profile_suite.py: py-spy's samples of a suite run summed by owner, hot spot and import (issue 22)."""
 
 import pytest
-from conftest import tool
+from conftest import require_tool, tool
 
 profile = tool("profile_suite")
 
@@ -57,3 +57,30 @@ def test_the_command_reads_a_recorded_run_and_refuses_what_it_cannot_read(tmp_pa
         profile.main(["--raw", str(tmp_path / "nope.txt")])
     with pytest.raises(ValueError, match="rate_hz: expected a positive sampling rate, got 0"):
         profile.summarise([], 0.0)
+
+
+def test_the_compiler_wrapper_logs_each_compile_and_the_log_is_summed_by_library(tmp_path):
+    """gcc is no Python process, so py-spy does not sample it: the run's $CC is a wrapper that runs the
+    compiler and logs each output file with its CPU seconds; the table sums them by library kind."""
+    import subprocess
+
+    cc = require_tool(("cc", "gcc", "clang"), "a C compiler", "apt-get install gcc")
+    log = tmp_path / "cc.log"
+    wrapper = profile.compiler_wrapper(tmp_path, log, cc)
+    lib = tmp_path / "tapeid_logs_step_0799e44ccd-64eefab705620922e5e5.123.tmp"
+    src = "double f(double x) { return 2 * x; }\n"
+    done = subprocess.run([str(wrapper), "-O1", "-shared", "-fPIC", "-o", str(lib), "-x", "c", "-"], input=src,
+                          text=True, capture_output=True)
+    assert done.returncode == 0, done.stderr
+    assert lib.is_file()
+    name, seconds = log.read_text().split()
+    assert name == lib.name and float(seconds) >= 0.0
+    bad = subprocess.run([str(wrapper), "-o", str(tmp_path / "x.so"), "-x", "c", "-"], input="not C\n", text=True,
+                         capture_output=True)
+    assert bad.returncode != 0  # the compiler's status is the wrapper's
+    rows = profile.compiles(["tapeid_logs_step_0799e44ccd-64eefab705620922e5e5.123.tmp 9.5",
+                             "tapeid_logs_step_b4520d1cc2-2fd195ec25055df45db6.77.tmp 10.5",
+                             "tapeid_lab_sample-82e8a90460e0ed897f7c.19340.tmp 1.25", "a torn line"])
+    assert rows == (("tapeid_logs_step", 2, 20.0), ("tapeid_lab_sample", 1, 1.25))
+    text = profile.compile_report(rows)
+    assert "3 compiles, 21.2 s of CPU" in text and "    20.0      2  tapeid_logs_step" in text

@@ -12,8 +12,9 @@ py-spy (``pip install py-spy``; not a dependency of tapeid) samples every proces
 pools. A sample is one thread's stack while py-spy deems it busy; seconds are samples / rate. So
 the figures are thread time, not wall time, and py-spy counts some waits as busy (an event loop's
 poll in a notebook kernel): read the shares. A compiler run (gcc, of the compiled simulators and
-of the logs fit's chain) is no Python process and is not sampled; it shows as the time of the
-frame that waits for it (`tapeid/model/_codegen.py`).
+of the logs fit's chain) is no Python process and py-spy does not sample it: the run's compiler
+is a wrapper (`compiler_wrapper`, as ``$CC``) that logs each compile's CPU seconds, summed by
+library (its name without the hash) in a table of its own.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import argparse
 import os
 import re
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -175,8 +177,64 @@ def report(summary: Summary, top: int = 25) -> str:
     return "\n".join(lines)
 
 
+#: The compiler wrapper's source (`compiler_wrapper`): runs the real compiler, then appends
+#: ``output-file user+system-CPU-seconds`` to the log.
+WRAPPER = """#!{python}
+import os, resource, subprocess, sys
+args = sys.argv[1:]
+out = args[args.index("-o") + 1] if "-o" in args[:-1] else "?"
+before = resource.getrusage(resource.RUSAGE_CHILDREN)
+code = subprocess.call([{compiler!r}, *args])
+after = resource.getrusage(resource.RUSAGE_CHILDREN)
+cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+with open({log!r}, "a") as fh:
+    fh.write(f"{{os.path.basename(out)}} {{cpu:.3f}}\\n")
+sys.exit(code)
+"""
+
+
+def compiler_wrapper(folder: Path, log: Path, compiler: str) -> Path:
+    """An executable in ``folder`` that runs ``compiler`` with its arguments and logs each run's
+    output file and CPU seconds to ``log`` (for ``$CC``: tapeid compiles with ``$CC`` first)."""
+    path = folder / "cc"
+    path.write_text(WRAPPER.format(python=sys.executable, compiler=compiler, log=str(log)))
+    path.chmod(path.stat().st_mode | stat.S_IXUSR)
+    return path
+
+
+#: A compiled library's name: the part before its hash (``tapeid_logs_step_0799e44ccd-64ee...so``
+#: -> ``tapeid_logs_step``), so that a kind of library is one row.
+LIBRARY = re.compile(r"^(?P<kind>[a-z0-9_]+?)(?:_[0-9a-f]{10})?-[0-9a-f]+\.")
+
+
+def compiles(lines: Iterable[str]) -> tuple[tuple[str, int, float], ...]:
+    """``(library kind, compiles, CPU seconds)`` of the wrapper's log, the costliest first; a line
+    that is not ``name seconds`` is skipped."""
+    count, cpu = Counter(), Counter()
+    for line in lines:
+        name, _, seconds = line.strip().rpartition(" ")
+        try:
+            value = float(seconds)
+        except ValueError:
+            continue
+        m = LIBRARY.match(name)
+        kind = m["kind"] if m else name
+        count[kind] += 1
+        cpu[kind] += value
+    return tuple((k, count[k], cpu[k]) for k, _ in cpu.most_common())
+
+
+def compile_report(rows: tuple[tuple[str, int, float], ...]) -> str:
+    total = sum(c for _, _, c in rows)
+    out = [f"\ncompiler (not sampled): {sum(n for _, n, _ in rows)} compiles, {total:.1f} s of CPU",
+           f"{'s':>8} {'count':>6}  library"]
+    out += [f"{c:8.1f} {n:6d}  {k}" for k, n, c in rows]
+    return "\n".join(out)
+
+
 def record(raw: Path, rate_hz: float, pytest_args: list[str], warm: bool) -> int:
-    """The suite run under py-spy into ``raw``; pytest's exit status."""
+    """The suite run under py-spy into ``raw`` (and its compiles' CPU into ``raw`` + ``.cc``);
+    pytest's exit status."""
     spy = shutil.which("py-spy") or shutil.which("py-spy", path=str(Path(sys.executable).parent))
     if spy is None:
         raise SystemExit("profile_suite: py-spy not found (pip install py-spy); or pass --raw FILE of a recorded run")
@@ -185,6 +243,11 @@ def record(raw: Path, rate_hz: float, pytest_args: list[str], warm: bool) -> int
     with tempfile.TemporaryDirectory(prefix="tapeid-cache-") as cache:
         if not warm:
             env["TAPEID_CACHE"] = cache  # as CI runs it: every library compiled once, in the run
+        compiler = next((shutil.which(c) for c in (env.get("CC"), "cc", "gcc", "clang") if c and shutil.which(c)), None)
+        log = Path(f"{raw}.cc")
+        log.write_text("")
+        if compiler is not None:
+            env["CC"] = str(compiler_wrapper(Path(cache), log, compiler))
         cmd = [spy, "record", "--subprocesses", "--rate", f"{rate_hz:g}", "--format", "raw", "-o", str(raw), "--",
                sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *(pytest_args or ["-n", "auto"])]
         print("profile_suite:", " ".join(cmd), file=sys.stderr)
@@ -210,6 +273,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"profile_suite: {args.raw}: no such file (py-spy's raw output expected)")
     with open(args.raw, encoding="utf-8", errors="replace") as fh:
         print(report(summarise(parse_raw(fh), args.rate), args.top))
+    cc_log = Path(f"{args.raw}.cc")
+    if cc_log.is_file():
+        print(compile_report(compiles(cc_log.read_text(encoding="utf-8").splitlines())))
     return status
 
 
