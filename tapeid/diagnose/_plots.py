@@ -13,6 +13,8 @@ from __future__ import annotations
 
 __all__ = ["plot_channels", "plot_residual_spectrum", "plot_shrink"]
 
+from types import MappingProxyType
+
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -49,6 +51,13 @@ def coherent_limits(values, mask, pad: float = 0.08):
     return lo - pad * span, hi + pad * span
 
 
+#: The channels figure's margins and gaps [in] (`tapeid.plotting.fixed_layout`): constrained layout
+#: placed paper-fig4's axes 0.69 in from the left, 0.53 in apart, 0.04 in from the right, 0.98 in
+#: from the bottom (a one-row figure legend below), 0.33 in apart, 0.24 in from the top.
+CHANNELS_MARGINS_IN = MappingProxyType({"left": 0.78, "right": 0.06, "bottom": 0.98, "top": 0.25,
+                                        "wspace": 0.62, "hspace": 0.34})
+
+
 def plot_channels(diagnosis, fmax: float = 150.0):
     """Bode plots of the four channels: data, nominal, nominal + best effect, nominal + chain; gap
     bands shaded. Every panel is titled with its channel and quantity; the axis limits follow the
@@ -56,9 +65,7 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     ev = diagnosis.evidence
     fig = Figure(figsize=(16, 7))
     axes = fig.subplots(2, 4, sharex=True)
-    # constrained layout placed paper-fig4's axes 0.69 in from the left, 0.53 in apart, 0.04 in from
-    # the right, 0.98 in from the bottom (the figure legend below), 0.33 in apart, 0.24 in from the top
-    fixed_layout(fig, 2, 4, left=0.78, right=0.06, bottom=0.98, top=0.25, wspace=0.62, hspace=0.34)
+    fixed_layout(fig, 2, 4, **CHANNELS_MARGINS_IN)
     if ev.frf is None:
         for ax in axes.ravel():
             ax.text(0.5, 0.5, "no frequency response (no noise-injection runs)", transform=ax.transAxes,
@@ -116,8 +123,8 @@ def plot_channels(diagnosis, fmax: float = 150.0):
     handles, labels = axes[0, 0].get_legend_handles_labels()
     rows = legend_below(fig, handles, labels, fontsize=11)
     if rows > 1:  # the legend's further rows below the axes' tick and axis labels
-        fixed_layout(fig, 2, 4, left=0.78, right=0.06, bottom=0.98 + (rows - 1) * LEGEND_ROW_IN, top=0.25,
-                     wspace=0.62, hspace=0.34)
+        bottom = CHANNELS_MARGINS_IN["bottom"] + (rows - 1) * LEGEND_ROW_IN
+        fixed_layout(fig, 2, 4, **{**CHANNELS_MARGINS_IN, "bottom": bottom})
     return fig
 
 
