@@ -173,7 +173,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['wall_s'] / 60:>7.1f} m {r['cpu_s'] / 60:>7.1f} m")
     print(f"(pytest logs: {keep})")
     if not args.only:
-        record("bench_suite", sys.argv[1:] if argv is None else argv,
+        # the record's command line without --keep (where the logs went says nothing of the figures)
+        given = sys.argv[1:] if argv is None else list(argv)
+        if "--keep" in given:
+            del given[given.index("--keep"):given.index("--keep") + 2]
+        record("bench_suite", given,
                {name: {side: {k: v for k, v in r.items() if k != "summary"} for side, r in by_side.items()}
                 for name, by_side in results.items()})
     return 0
