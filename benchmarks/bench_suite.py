@@ -16,6 +16,19 @@ Run:  python benchmarks/bench_suite.py [--baseline 0725c05] [--whole] [--keep DI
       (the same tests: about 25 minutes on two quiet cores; --whole: about 35 more)
       python benchmarks/bench_suite.py --only tests/test_units.py   (a quick check of the script)
 
+Measured 2026-12-24 (``--whole``, 20:37-21:53 UTC, this machine's two cores shared with nothing heavy; 2c79f3f is
+c8adc59 with this script: the suite of session 13)::
+
+    selection    side      commit   passed failed      wall       CPU
+    same tests   baseline  0725c05     450      0    24.8 m    27.8 m
+    same tests   head      2c79f3f     443      0     9.1 m    17.8 m
+    whole suite  baseline  0725c05     466      0    26.4 m    29.6 m
+    whole suite  head      2c79f3f     790      0    16.5 m    32.3 m
+
+The baseline's suite took 26 min here, not the 16 min the issue quotes: a target on this machine is its
+ratio to the baseline in the same run (12/16 = 0.75). The whole suite now takes 0.63 of the baseline's
+wall with 324 tests more; the tests both commits have take 0.37 of it, and 0.64 of its CPU.
+
 Prints, per side and selection: the tests run, passed and failed, the wall time of pytest and the CPU
 time of pytest and its children (user + system). The pytest logs are kept in ``--keep`` (default a
 temporary folder, named at the end).
@@ -102,9 +115,9 @@ def environment(folder: Path, cache: Path) -> dict:
 
 
 def run_suite(folder: Path, selection: list[str] | None, keep: Path, tag: str) -> dict:
-    """pytest as the commit's CI runs it, on ``selection`` (node ids and modules; None: all), timed."""
-    cache = Path(tempfile.mkdtemp(prefix=f"tapeid-bench-cache-{tag}-"))
-    env = environment(folder, cache)
+    """pytest as the commit's CI runs it, on ``selection`` (node ids and modules; None: all), timed,
+    with an empty compile cache of its own beside the checkout."""
+    env = environment(folder, folder.parent / f"cache-{tag}")
     args = [str(folder / ".venv" / "bin" / "python"), "-m", "pytest", *test_line(folder), "-p", "no:cacheprovider"]
     if selection is not None:
         plugin = keep / "plugin"
