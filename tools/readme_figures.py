@@ -503,6 +503,9 @@ def _none(count: int) -> str:
     return "none" if count == 0 else str(count)
 
 
+#: bench_suite.py's run the README quotes (both selections: the same tests and the whole suites)
+SUITE = "bench_suite.py --whole"
+
 TUNE_ROBUST, TUNE_CHECK, WIDE = "bench_tune.py --robust", "bench_tune.py --check", "the fit, standard errors x 10"
 #: the rows of `--check` the README quotes (not `TUNED`/`START`: those are tapeid tune's tables)
 CHECK_TUNED, CHECK_PAPER = "tuned, 3 NLP starts", "paper's design"
@@ -569,6 +572,19 @@ RECORDED += [
                                                                            "line|whole report|deviation_pct")),
              ("bench_report.py", "wall_jobs1_s"),
              words=lambda v: [*v[:5], *v[5], v[6], 1e3 * v[7], *v[8], *v[9:]]),
+    recorded("bench_suite.py: the load; this tree's whole suite: passed, wall and CPU [min], its wall over the baseline's; "
+             "the same tests: passed, wall, CPU [min]; the baseline's whole suite and the same tests: passed, wall, CPU [min]",
+             r"\(load (\d+\.\d+) on 2 cores at the end\) \| the whole suite: (\d+) passed in (\d+\.\d) min \(`pytest -n auto`; "
+             r"CPU (\d+\.\d) min\), (\d\.\d\d) of the baseline's wall; the tests both have \(and each one's README test\): "
+             r"(\d+) passed in (\d+\.\d) min \(CPU (\d+\.\d) min\) \| 0725c05 \(`pytest`, one process\): the whole suite "
+             r"(\d+) passed in (\d+\.\d) min \(CPU (\d+\.\d) min\); the same tests (\d+) passed in (\d+\.\d) min "
+             r"\(CPU (\d+\.\d) min\) \|",
+             (SUITE, "@load_1min"),
+             *((SUITE, f"whole suite|head|{k}") for k in ("passed", "wall_s", "cpu_s")), (SUITE, "whole suite|baseline|wall_s"),
+             *((SUITE, f"same tests|head|{k}") for k in ("passed", "wall_s", "cpu_s")),
+             *((SUITE, f"{sel}|baseline|{k}") for sel in ("whole suite", "same tests") for k in ("passed", "wall_s", "cpu_s")),
+             words=lambda v: [v[0], v[1], v[2] / 60, v[3] / 60, v[2] / v[4], v[5], v[6] / 60, v[7] / 60,
+                              v[8], v[9] / 60, v[10] / 60, v[11], v[12] / 60, v[13] / 60]),
 ]
 
 #: The README's benchmark figures that no record checks yet, and why.
