@@ -13,8 +13,8 @@ tests that are gone (the retired fitters', issue 22 item 4) and this tree's new 
 are what ``--whole`` adds.
 
 Run:  python benchmarks/bench_suite.py [--baseline 0725c05] [--whole] [--keep DIR]
-      (the same tests: about 25 minutes on two quiet cores; --whole: about 35 more)
-      python benchmarks/bench_suite.py --only tests/test_units.py   (a quick check of the script)
+      (the same tests: about 40 minutes on two quiet cores; --whole: about 45 more)
+      python benchmarks/bench_suite.py --only tests/test_frf.py   (a check of the script: about 4 minutes)
 
 Measured 2026-12-24 (``--whole``, 20:37-21:53 UTC, this machine's two cores shared with nothing heavy; 2c79f3f is
 c8adc59 with this script: the suite of session 13)::
