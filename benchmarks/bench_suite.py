@@ -62,8 +62,9 @@ def pytest_collection_modifyitems(config, items):
     lines = [ln.rstrip("\\n") for ln in open(os.environ["TAPEID_BENCH_SELECT"], encoding="utf-8") if ln.strip()]
     ids = {ln for ln in lines if "::" in ln}
     modules = {ln for ln in lines if "::" not in ln}
-    keep = [item for item in items if item.nodeid in ids or item.nodeid.split("::")[0] in modules]
-    drop = [item for item in items if item not in keep]
+    keep, drop = [], []
+    for item in items:
+        (keep if item.nodeid in ids or item.nodeid.split("::")[0] in modules else drop).append(item)
     if drop:
         config.hook.pytest_deselected(items=drop)
         items[:] = keep
@@ -114,11 +115,11 @@ def environment(folder: Path, cache: Path) -> dict:
     return env
 
 
-def run_suite(folder: Path, selection: list[str] | None, keep: Path, tag: str) -> dict:
-    """pytest as the commit's CI runs it, on ``selection`` (node ids and modules; None: all), timed,
-    with an empty compile cache of its own beside the checkout."""
+def run_suite(folder: Path, pytest_args: list[str], selection: list[str] | None, keep: Path, tag: str) -> dict:
+    """pytest with ``pytest_args`` (its CI's, `test_line`) on ``selection`` (node ids and modules; None:
+    all), timed, with an empty compile cache of its own beside the checkout."""
     env = environment(folder, folder.parent / f"cache-{tag}")
-    args = [str(folder / ".venv" / "bin" / "python"), "-m", "pytest", *test_line(folder), "-p", "no:cacheprovider"]
+    args = [str(folder / ".venv" / "bin" / "python"), "-m", "pytest", *pytest_args, "-p", "no:cacheprovider"]
     if selection is not None:
         plugin = keep / "plugin"
         plugin.mkdir(exist_ok=True)
@@ -161,11 +162,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{side} {commit}: clone, virtual environment, pip install", flush=True)
             folders[side] = checkout(commit, Path(tmp) / side)
         ids = {side: collected(f, environment(f, Path(tmp) / "collect-cache")) for side, f in folders.items()}
+        shared = set(ids["baseline"]) & set(ids["head"])
         if args.only:
             common = list(args.only)
         else:
-            shared = set(ids["baseline"]) & set(ids["head"])
             common = sorted(i for i in shared if i.split("::")[0] not in WHOLE_MODULES) + list(WHOLE_MODULES)
+        lines = {side: test_line(f) for side, f in folders.items()}
         selections = {"same tests": common}
         if args.whole and not args.only:
             selections["whole suite"] = None
@@ -173,12 +175,11 @@ def main(argv: list[str] | None = None) -> int:
         for name, selection in selections.items():
             for side, folder in folders.items():
                 tag = f"{side}-{name.replace(' ', '-')}"
-                print(f"{side} {sides[side]}, {name}: pytest {' '.join(test_line(folder))}", flush=True)
-                results.setdefault(name, {})[side] = r = run_suite(folder, selection, keep, tag)
+                print(f"{side} {sides[side]}, {name}: pytest {' '.join(lines[side])}", flush=True)
+                results.setdefault(name, {})[side] = r = run_suite(folder, lines[side], selection, keep, tag)
                 print(f"  {r['summary']}  (wall {r['wall_s']:.0f} s, CPU {r['cpu_s']:.0f} s)", flush=True)
-    shared = len(set(ids["baseline"]) & set(ids["head"]))
     print(f"\nthe test suite, {args.baseline} (issue 22's today: 16 min) against {head} (target 12 min); "
-          f"tests collected: {len(ids['baseline'])} and {len(ids['head'])}, shared by id {shared}")
+          f"tests collected: {len(ids['baseline'])} and {len(ids['head'])}, shared by id {len(shared)}")
     print(f"{'selection':<12} {'side':<9} {'commit':<8} {'passed':>6} {'failed':>6} {'wall':>9} {'CPU':>9}")
     for name, by_side in results.items():
         for side, r in by_side.items():
